@@ -1,0 +1,63 @@
+//! Errors of the library. Every variant says what is wrong in words a user can
+//! act on; the I/O variants name the file and, where it applies, the line.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in fluxcal's library.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A file could not be opened, read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file concerned.
+        path: PathBuf,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// A data file has a problem at a given line (1-based, counting the header as line 1).
+    #[error("{path}:{line}{}: {message}", column.as_ref().map(|c| format!(": column '{c}'")).unwrap_or_default())]
+    Data {
+        /// The file concerned.
+        path: PathBuf,
+        /// 1-based line number (0 when the problem is with the whole file).
+        line: u64,
+        /// The column, where one is concerned.
+        column: Option<String>,
+        /// What is wrong.
+        message: String,
+    },
+    /// A calibration file is not valid.
+    #[error("{path}: not a valid fluxcal calibration file: {message}")]
+    CalibrationFile {
+        /// The file concerned.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// Fewer samples than the model has parameters.
+    #[error("{samples} samples cannot determine the {params} parameters of model '{model}': at least {params} are needed, and several times as many for a trustworthy fit")]
+    TooFewSamples {
+        /// Number of samples given.
+        samples: usize,
+        /// Number of parameters of the model.
+        params: usize,
+        /// Model name.
+        model: String,
+    },
+    /// The data do not describe an ellipsoid (the linear start failed).
+    #[error("the readings do not describe an ellipsoid ({0}); check that the columns are the three vector components and that the sensor was rotated through many orientations")]
+    NotEllipsoid(String),
+    /// The data cannot determine the model's parameters.
+    #[error("{0}")]
+    PoorCoverage(String),
+    /// An option has an invalid value.
+    #[error("invalid option: {0}")]
+    InvalidOption(String),
+    /// A numerical failure (singular system, non-finite values).
+    #[error("numerical failure: {0}")]
+    Numerical(String),
+}
+
+/// Result type of the library.
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,576 @@
+//! Fitting: Levenberg–Marquardt over streamed normal equations, and the
+//! scalar calibration built on it.
+//!
+//! The scalar calibration minimises `Σ w_k r_k²` with `r_k = |B(m_k)| - F_k`
+//! (paper eq. 7), starting from the ellipsoid of [`crate::quadric`]. It works
+//! in the basis of [`crate::model::Basis`]: centre = the linear start's
+//! offsets, radius = RMS of `|m - e|`, reference scale = RMS of `F`. Higher
+//! polynomial orders start from the next lower order's optimum with the new
+//! coefficients at zero (continuation), so the in-sample RMS can only fall
+//! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
+//! lower the cost.
+
+use crate::accumulate::{chunked, NormalEquations};
+use crate::error::{Error, Result};
+use crate::metrics;
+use crate::model::{Basis, BasisModel, ModelSpec, Params};
+use crate::quadric;
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+/// A nonlinear least-squares problem whose normal equations can be streamed.
+pub trait Problem: Sync {
+    /// Number of parameters.
+    fn n_params(&self) -> usize;
+    /// `JᵀWJ`, `JᵀWr` and `Σ w r²` at `p`.
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations;
+    /// `Σ w r²` at `p` (cheaper than the normal equations).
+    fn cost(&self, p: &[f64]) -> f64;
+}
+
+/// Options of [`levenberg_marquardt`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LmOptions {
+    /// Stop after this many iterations (accepted or rejected steps).
+    pub max_iterations: usize,
+    /// Stop when an accepted step lowers the cost by less than this fraction.
+    pub ftol: f64,
+    /// Stop when a step changes the parameters by less than this, relative.
+    pub xtol: f64,
+    /// Stop when the scaled gradient (cosine between residual and every
+    /// Jacobian column) falls below this.
+    pub gtol: f64,
+}
+
+impl Default for LmOptions {
+    fn default() -> Self {
+        LmOptions {
+            max_iterations: 200,
+            ftol: 1e-12,
+            xtol: 1e-10,
+            gtol: 1e-10,
+        }
+    }
+}
+
+impl LmOptions {
+    /// Checks that the tolerances are finite and non-negative.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("ftol", self.ftol),
+            ("xtol", self.xtol),
+            ("gtol", self.gtol),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::InvalidOption(format!(
+                    "{name} must be a finite number >= 0, got {v}"
+                )));
+            }
+        }
+        if self.max_iterations == 0 {
+            return Err(Error::InvalidOption(
+                "max_iterations must be at least 1".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Why [`levenberg_marquardt`] stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum Termination {
+    /// The relative cost reduction fell below `ftol`.
+    CostConverged,
+    /// The relative step fell below `xtol`.
+    StepConverged,
+    /// The scaled gradient fell below `gtol`.
+    GradientConverged,
+    /// The residuals are zero.
+    ZeroResidual,
+    /// `max_iterations` was reached before convergence.
+    MaxIterations,
+    /// No step lowered the cost even with very strong damping.
+    NoProgress,
+    /// The cost or the normal equations became non-finite.
+    NonFinite,
+}
+
+impl Termination {
+    /// Whether this is a convergence criterion (as opposed to giving up).
+    pub fn converged(&self) -> bool {
+        matches!(
+            self,
+            Termination::CostConverged
+                | Termination::StepConverged
+                | Termination::GradientConverged
+                | Termination::ZeroResidual
+        )
+    }
+}
+
+impl std::fmt::Display for Termination {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Termination::CostConverged => "converged: relative cost reduction below ftol",
+            Termination::StepConverged => "converged: relative step below xtol",
+            Termination::GradientConverged => "converged: gradient below gtol",
+            Termination::ZeroResidual => "converged: zero residual",
+            Termination::MaxIterations => "stopped: maximum number of iterations reached",
+            Termination::NoProgress => "stopped: no step lowers the cost",
+            Termination::NonFinite => "stopped: non-finite cost",
+        })
+    }
+}
+
+/// Outcome of [`levenberg_marquardt`].
+#[derive(Debug, Clone)]
+pub struct LmReport {
+    /// Parameters at the end (the best point found).
+    pub params: Vec<f64>,
+    /// Why it stopped.
+    pub termination: Termination,
+    /// Iterations (solves of the damped system).
+    pub iterations: usize,
+    /// Cost `Σ w r²` at the end.
+    pub cost: f64,
+    /// Normal equations at the end (symmetrised), for the covariance.
+    pub normal: NormalEquations,
+}
+
+/// Solves `(JᵀJ + λ D) δ = -Jᵀr` with Cholesky; `None` if not positive definite.
+fn damped_step(ne: &NormalEquations, d: &[f64], lambda: f64) -> Option<Vec<f64>> {
+    let n = ne.n;
+    let a = DMatrix::from_fn(n, n, |i, j| {
+        ne.jtj[i * n + j] + if i == j { lambda * d[i] } else { 0.0 }
+    });
+    let chol = nalgebra::linalg::Cholesky::new(a)?;
+    let x = chol.solve(&DVector::from_iterator(n, ne.jtr.iter().map(|v| -v)));
+    x.iter()
+        .all(|v| v.is_finite())
+        .then(|| x.iter().copied().collect())
+}
+
+/// Levenberg–Marquardt with Marquardt's diagonal scaling (`D` = the largest
+/// diagonal of `JᵀJ` seen so far, as MINPACK) and Nielsen's damping update.
+///
+/// Only steps that lower the cost are accepted, so the cost at the end is
+/// never above the cost at `p0`.
+pub fn levenberg_marquardt<P: Problem>(problem: &P, p0: &[f64], options: &LmOptions) -> LmReport {
+    let n = problem.n_params();
+    let mut p = p0.to_vec();
+    let mut ne = problem.normal_equations(&p);
+    ne.symmetrize();
+    let mut cost = ne.ssr;
+    let mut d: Vec<f64> = (0..n).map(|i| ne.jtj[i * n + i].max(1e-300)).collect();
+    let mut lambda = 1e-3;
+    let mut nu = 2.0;
+    let mut iterations = 0;
+    let finish = |p, termination, iterations, cost, normal| LmReport {
+        params: p,
+        termination,
+        iterations,
+        cost,
+        normal,
+    };
+    if !cost.is_finite() {
+        return finish(p, Termination::NonFinite, 0, cost, ne);
+    }
+    loop {
+        if cost == 0.0 {
+            return finish(p, Termination::ZeroResidual, iterations, cost, ne);
+        }
+        // Scaled gradient: max over columns of |J_jᵀ r| / (|J_j| |r|).
+        let gnorm = (0..n)
+            .map(|j| {
+                let cj = ne.jtj[j * n + j].sqrt();
+                if cj > 0.0 {
+                    ne.jtr[j].abs() / (cj * cost.sqrt())
+                } else {
+                    0.0
+                }
+            })
+            .fold(0.0, f64::max);
+        if gnorm <= options.gtol {
+            return finish(p, Termination::GradientConverged, iterations, cost, ne);
+        }
+        if iterations >= options.max_iterations {
+            return finish(p, Termination::MaxIterations, iterations, cost, ne);
+        }
+        iterations += 1;
+        for (i, di) in d.iter_mut().enumerate() {
+            *di = di.max(ne.jtj[i * n + i]);
+        }
+        let Some(step) = damped_step(&ne, &d, lambda) else {
+            lambda *= nu;
+            nu *= 2.0;
+            if lambda > 1e30 {
+                return finish(p, Termination::NoProgress, iterations, cost, ne);
+            }
+            continue;
+        };
+        let trial: Vec<f64> = p.iter().zip(&step).map(|(a, b)| a + b).collect();
+        let trial_cost = problem.cost(&trial);
+        // Predicted reduction of the quadratic model: -(2 δᵀJᵀr + δᵀJᵀJδ).
+        let jtj_step: f64 = (0..n)
+            .map(|i| step[i] * (0..n).map(|j| ne.jtj[i * n + j] * step[j]).sum::<f64>())
+            .sum();
+        let predicted =
+            -(2.0 * step.iter().zip(&ne.jtr).map(|(a, b)| a * b).sum::<f64>() + jtj_step);
+        if trial_cost.is_finite() && trial_cost < cost {
+            let rho = if predicted > 0.0 {
+                (cost - trial_cost) / predicted
+            } else {
+                1.0
+            };
+            lambda *= f64::max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0).powi(3));
+            nu = 2.0;
+            let reduction = (cost - trial_cost) / cost;
+            let pnorm = p.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let snorm = step.iter().map(|v| v * v).sum::<f64>().sqrt();
+            p = trial;
+            ne = problem.normal_equations(&p);
+            ne.symmetrize();
+            cost = ne.ssr;
+            if !cost.is_finite() {
+                return finish(p, Termination::NonFinite, iterations, cost, ne);
+            }
+            if reduction <= options.ftol {
+                return finish(p, Termination::CostConverged, iterations, cost, ne);
+            }
+            if snorm <= options.xtol * (pnorm + options.xtol) {
+                return finish(p, Termination::StepConverged, iterations, cost, ne);
+            }
+        } else {
+            lambda *= nu;
+            nu *= 2.0;
+            if lambda > 1e30 {
+                return finish(p, Termination::NoProgress, iterations, cost, ne);
+            }
+        }
+    }
+}
+
+/// The scalar-calibration problem: residuals `|B'(t_k)| - F_k / f_scale` in
+/// the basis of `model`, optionally weighted.
+#[derive(Debug, Clone, Copy)]
+pub struct ScalarProblem<'a> {
+    /// Model and basis.
+    pub model: BasisModel,
+    /// Raw readings, input units.
+    pub m: &'a [[f64; 3]],
+    /// Reference magnitudes, reference units.
+    pub f: &'a [f64],
+    /// Per-sample weights (all 1 when `None`).
+    pub weights: Option<&'a [f64]>,
+}
+
+impl ScalarProblem<'_> {
+    /// Residuals in input units at internal parameters `p` (`|B| - F`).
+    pub fn residuals(&self, p: &[f64]) -> Vec<f64> {
+        let fs = self.model.basis.f_scale;
+        self.m
+            .iter()
+            .zip(self.f)
+            .map(|(m, f)| self.model.magnitude(p, self.model.to_basis(*m), None) * fs - f)
+            .collect()
+    }
+}
+
+impl Problem for ScalarProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.model.spec.n_params()
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        let n = self.n_params();
+        let inv_fs = 1.0 / self.model.basis.f_scale;
+        chunked(
+            self.m,
+            || NormalEquations::new(n),
+            |ne, start, chunk| {
+                let mut g = [0.0; crate::model::MAX_PARAMS];
+                for (j, m) in chunk.iter().enumerate() {
+                    let k = start + j;
+                    let mag = self
+                        .model
+                        .magnitude(p, self.model.to_basis(*m), Some(&mut g[..n]));
+                    let w = self.weights.map_or(1.0, |w| w[k]);
+                    ne.add(&g[..n], mag - self.f[k] * inv_fs, w);
+                }
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        let inv_fs = 1.0 / self.model.basis.f_scale;
+        chunked(
+            self.m,
+            || 0.0,
+            |acc, start, chunk| {
+                for (j, m) in chunk.iter().enumerate() {
+                    let k = start + j;
+                    let r =
+                        self.model.magnitude(p, self.model.to_basis(*m), None) - self.f[k] * inv_fs;
+                    *acc += self.weights.map_or(1.0, |w| w[k]) * r * r;
+                }
+            },
+            |a, b| *a += b,
+        )
+    }
+}
+
+/// Options of [`fit`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitOptions {
+    /// The model to fit.
+    pub model: ModelSpec,
+    /// Levenberg–Marquardt options.
+    pub lm: LmOptions,
+}
+
+impl FitOptions {
+    /// Default LM options for `model`.
+    pub fn new(model: ModelSpec) -> Self {
+        FitOptions {
+            model,
+            lm: LmOptions::default(),
+        }
+    }
+}
+
+/// One stage of a fit: the linear start or one LM refinement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stage {
+    /// Model of the stage (`ellipsoid` for the linear start).
+    pub model: String,
+    /// In-sample RMS after the stage (eq. 8), reference units.
+    pub rms: f64,
+    /// LM iterations of the stage (0 for the linear start).
+    pub iterations: usize,
+    /// Why the stage stopped.
+    pub termination: Option<Termination>,
+}
+
+/// The result of [`fit`], returned whether or not LM converged.
+#[derive(Debug, Clone)]
+pub struct FitReport {
+    /// The fitted model.
+    pub model: ModelSpec,
+    /// Fitted parameters, paper units (Table I layout).
+    pub params: Params,
+    /// Number of samples.
+    pub n: usize,
+    /// RMS of `|m| - F` before calibration (eq. 8), reference units.
+    pub rms_before: f64,
+    /// RMS of `|B(m)| - F` after calibration (eq. 8), reference units.
+    pub rms_after: f64,
+    /// Why the final LM stage stopped.
+    pub termination: Termination,
+    /// LM iterations over all stages.
+    pub iterations: usize,
+    /// The linear start and each LM stage, in order.
+    pub stages: Vec<Stage>,
+    /// Parameter names, in the order of `std_errors` and `covariance`.
+    pub param_names: Vec<String>,
+    /// Standard errors in paper units (k in (input unit)^-n, angles in
+    /// degrees, offsets in input units): `√diag(G (JᵀJ)⁻¹ Gᵀ σ²)` with
+    /// `σ² = Σr²/(N - P)`. `None` when N = P or `JᵀJ` is singular.
+    pub std_errors: Option<Vec<f64>>,
+    /// Covariance in paper units, row-major P × P (see `std_errors`).
+    pub covariance: Option<Vec<f64>>,
+    /// The basis the fit worked in.
+    pub basis: Basis,
+    /// The internal parameters at the optimum (in `basis`).
+    pub internal: Vec<f64>,
+}
+
+impl FitReport {
+    /// Correlation matrix (row-major), from the covariance.
+    pub fn correlation(&self) -> Option<Vec<f64>> {
+        let c = self.covariance.as_ref()?;
+        let n = self.param_names.len();
+        Some(
+            (0..n * n)
+                .map(|ij| {
+                    let (i, j) = (ij / n, ij % n);
+                    let d = (c[i * n + i] * c[j * n + j]).sqrt();
+                    if d > 0.0 {
+                        c[ij] / d
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        )
+    }
+}
+
+/// Checks the inputs of a fit.
+fn check_inputs(
+    m: &[[f64; 3]],
+    f: &[f64],
+    spec: &ModelSpec,
+    weights: Option<&[f64]>,
+) -> Result<()> {
+    spec.validate()?;
+    if m.len() != f.len() || weights.is_some_and(|w| w.len() != m.len()) {
+        return Err(Error::InvalidOption(format!(
+            "{} readings but {} reference values{}",
+            m.len(),
+            f.len(),
+            weights
+                .map(|w| format!(" and {} weights", w.len()))
+                .unwrap_or_default()
+        )));
+    }
+    if m.len() < spec.n_params() {
+        return Err(Error::TooFewSamples {
+            samples: m.len(),
+            params: spec.n_params(),
+            model: spec.to_string(),
+        });
+    }
+    if let Some(k) = m.iter().position(|x| x.iter().any(|v| !v.is_finite())) {
+        return Err(Error::InvalidOption(format!("reading {k} is not finite")));
+    }
+    if let Some(k) = f.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+        return Err(Error::InvalidOption(format!(
+            "reference value {k} is {}: the field magnitude must be a positive number",
+            f[k]
+        )));
+    }
+    Ok(())
+}
+
+/// The basis for a linear start: centre at its offsets, radius the RMS of
+/// `|m - e|`, reference scale the RMS of `F`.
+pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
+    let e = start.offset;
+    let n = m.len() as f64;
+    let r2 = chunked(
+        m,
+        || 0.0,
+        |acc, _, c| {
+            for x in c {
+                *acc += (x[0] - e[0]).powi(2) + (x[1] - e[1]).powi(2) + (x[2] - e[2]).powi(2);
+            }
+        },
+        |a, b| *a += b,
+    );
+    let f2: f64 = f.iter().map(|v| v * v).sum();
+    Basis {
+        center: e,
+        radius: (r2 / n).sqrt(),
+        f_scale: (f2 / n).sqrt(),
+    }
+}
+
+/// Fits a calibration to readings `m` (input units) and reference magnitudes
+/// `f` (reference units).
+pub fn fit(m: &[[f64; 3]], f: &[f64], options: &FitOptions) -> Result<FitReport> {
+    fit_weighted(m, f, None, options)
+}
+
+/// [`fit`] with per-sample weights (e.g. from a robust reweighting).
+pub fn fit_weighted(
+    m: &[[f64; 3]],
+    f: &[f64],
+    weights: Option<&[f64]>,
+    options: &FitOptions,
+) -> Result<FitReport> {
+    let spec = options.model;
+    check_inputs(m, f, &spec, weights)?;
+    options.lm.validate()?;
+    let (_, start) = quadric::fit_ellipsoid(m, f)?;
+    let basis = basis_from_start(m, f, &start);
+    let mut stages = vec![Stage {
+        model: "ellipsoid".into(),
+        rms: metrics::rms_after(&start, m, f),
+        iterations: 0,
+        termination: None,
+    }];
+
+    // Continuation: the order-0 model of this structure, then orders 1, 2, 3
+    // (each axis capped at its own order), each from the previous optimum.
+    let max_order = spec.orders.iter().copied().max().unwrap_or(0);
+    let mut current = BasisModel {
+        spec: spec.capped(0),
+        basis,
+    };
+    let mut p = current.from_params(&start);
+    let mut iterations = 0;
+    let mut last = None;
+    for order in 0..=max_order {
+        let stage_spec = spec.capped(order);
+        if order > 0 && stage_spec == current.spec {
+            continue;
+        }
+        let next = BasisModel {
+            spec: stage_spec,
+            basis,
+        };
+        p = next.from_params(&current.to_params(&p));
+        current = next;
+        let problem = ScalarProblem {
+            model: current,
+            m,
+            f,
+            weights,
+        };
+        let report = levenberg_marquardt(&problem, &p, &options.lm);
+        iterations += report.iterations;
+        p = report.params.clone();
+        let params = current.to_params(&p);
+        stages.push(Stage {
+            model: stage_spec.to_string(),
+            rms: metrics::rms_after(&params, m, f),
+            iterations: report.iterations,
+            termination: Some(report.termination),
+        });
+        last = Some(report);
+    }
+    let last = last.expect("at least one LM stage runs");
+    let params = current.to_params(&p);
+    let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
+    Ok(FitReport {
+        model: spec,
+        n: m.len(),
+        rms_before: metrics::rms_before(m, f),
+        rms_after: metrics::rms_after(&params, m, f),
+        termination: last.termination,
+        iterations,
+        stages,
+        param_names: spec.param_names(),
+        std_errors,
+        covariance,
+        basis,
+        internal: p,
+        params,
+    })
+}
+
+/// Covariance `G (JᵀJ)⁻¹ Gᵀ σ²` in paper units and its standard errors.
+fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Vec<f64>, Vec<f64>)> {
+    let n = lm.normal.n;
+    if n_samples <= n {
+        return None;
+    }
+    let sigma2 = lm.cost / (n_samples - n) as f64;
+    let jtj = DMatrix::from_row_slice(n, n, &lm.normal.jtj);
+    // Equilibrate before inverting: the columns differ in size.
+    let d = DVector::from_fn(n, |i, _| 1.0 / jtj[(i, i)].max(f64::MIN_POSITIVE).sqrt());
+    let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] * d[i] * d[j]);
+    let inv = nalgebra::linalg::Cholesky::new(scaled)?.inverse();
+    let cov_int = DMatrix::from_fn(n, n, |i, j| inv[(i, j)] * d[i] * d[j] * sigma2);
+    let g = DMatrix::from_row_slice(n, n, &model.paper_jacobian());
+    let cov = &g * cov_int * g.transpose();
+    let se: Vec<f64> = (0..n).map(|i| cov[(i, i)].max(0.0).sqrt()).collect();
+    let flat: Vec<f64> = (0..n)
+        .flat_map(|i| (0..n).map(move |j| (i, j)))
+        .map(|(i, j)| cov[(i, j)])
+        .collect();
+    Some((se, flat))
+}
