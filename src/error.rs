@@ -8,15 +8,16 @@ use std::path::PathBuf;
 #[non_exhaustive]
 pub enum Error {
     /// A file could not be opened, read or written.
-    #[error("{path}: {source}")]
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file concerned.
         path: PathBuf,
-        /// The operating system's error.
-        source: std::io::Error,
+        /// The operating system's error (not marked as the source, so that
+        /// error chains print it once).
+        error: std::io::Error,
     },
     /// A data file has a problem at a given line (1-based, counting the header as line 1).
-    #[error("{path}:{line}{}: {message}", column.as_ref().map(|c| format!(": column '{c}'")).unwrap_or_default())]
+    #[error("{}:{line}{}: {message}", path.display(), column.as_ref().map(|c| format!(": column '{c}'")).unwrap_or_default())]
     Data {
         /// The file concerned.
         path: PathBuf,
@@ -28,7 +29,7 @@ pub enum Error {
         message: String,
     },
     /// A calibration file is not valid.
-    #[error("{path}: not a valid fluxcal calibration file: {message}")]
+    #[error("{}: not a valid fluxcal calibration file: {message}", path.display())]
     CalibrationFile {
         /// The file concerned.
         path: PathBuf,

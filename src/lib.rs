@@ -12,6 +12,7 @@
 pub mod accumulate;
 pub mod error;
 pub mod fit;
+pub mod io;
 pub mod metrics;
 pub mod model;
 pub mod quadric;

@@ -336,7 +336,6 @@ impl Params {
             let k = &self.k[i];
             let e = self.offset[i];
             let mut x = e + v[i] / k[0];
-            let mut done = false;
             for _ in 0..50 {
                 let g = horner(k, x) * (x - e) - v[i];
                 let dk: f64 = k
@@ -345,18 +344,17 @@ impl Params {
                     .skip(1)
                     .rev()
                     .fold(0.0, |acc, (n, &c)| acc * x + n as f64 * c);
-                let dg = dk * (x - e) + horner(k, x);
-                let dx = g / dg;
+                let dx = g / (dk * (x - e) + horner(k, x));
                 x -= dx;
                 if !x.is_finite() {
                     return None;
                 }
-                if dx.abs() <= 1e-15 * x.abs().max(1.0) {
-                    done = true;
+                if dx.abs() <= 1e-13 * x.abs().max(1.0) {
                     break;
                 }
             }
-            if !done {
+            // Accept only a root: Newton can stall at rounding level.
+            if (horner(k, x) * (x - e) - v[i]).abs() > 1e-9 * v[i].abs().max(1e-300) {
                 return None;
             }
             m[i] = x;

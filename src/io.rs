@@ -1,0 +1,821 @@
+//! Files: CSV samples in, calibrated CSV out, and the calibration file.
+//!
+//! CSV input has a header row; the vector columns (default `x,y,z`) and the
+//! reference column (default `f`) are found by name. Parsing goes through
+//! `csv::ByteRecord`, with no allocation per field. Every error names the
+//! file, the line (1-based, the header is line 1) and, where it applies, the
+//! column. Outputs are written to a temporary file in the destination's
+//! folder and renamed into place on success, so a failed run never leaves a
+//! half-written file or destroys an existing one.
+
+use crate::error::{Error, Result};
+use crate::fit::{FitReport, Stage};
+use crate::model::{ModelSpec, Params, Structure};
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::io::{self, BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+
+/// The path that means standard input or standard output.
+pub const STDIO: &str = "-";
+
+/// Names of the columns to read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Columns {
+    /// The three vector components, raw readings.
+    pub vector: [String; 3],
+    /// The reference magnitude; `None` when the reference is not in the file
+    /// (a constant `--field` instead).
+    pub reference: Option<String>,
+}
+
+impl Default for Columns {
+    fn default() -> Self {
+        Columns {
+            vector: ["x", "y", "z"].map(String::from),
+            reference: Some("f".into()),
+        }
+    }
+}
+
+/// How to read samples.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReadOptions {
+    /// Which columns to read.
+    pub columns: Columns,
+    /// Constant reference magnitude used when `columns.reference` is `None`.
+    pub field: Option<f64>,
+    /// Skip malformed rows (counting them) instead of failing.
+    pub skip_bad: bool,
+}
+
+/// A malformed row that was skipped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SkippedRow {
+    /// 1-based line number.
+    pub line: u64,
+    /// What was wrong.
+    pub reason: String,
+}
+
+/// Samples read from a CSV file.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Table {
+    /// Raw readings, input units.
+    pub m: Vec<[f64; 3]>,
+    /// Reference magnitudes.
+    pub f: Vec<f64>,
+    /// 1-based line number of each sample in the file.
+    pub lines: Vec<u64>,
+    /// Rows skipped with `skip_bad`.
+    pub skipped: Vec<SkippedRow>,
+}
+
+fn display(path: &Path) -> PathBuf {
+    if path.as_os_str() == STDIO {
+        PathBuf::from("<stdin>")
+    } else {
+        path.to_path_buf()
+    }
+}
+
+/// Opens a file for reading, or standard input for `-`.
+pub fn open_input(path: &Path) -> Result<Box<dyn Read>> {
+    if path.as_os_str() == STDIO {
+        return Ok(Box::new(io::stdin().lock()));
+    }
+    let file = File::open(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        error: source,
+    })?;
+    if file.metadata().map(|m| m.is_dir()).unwrap_or(false) {
+        return Err(Error::Io {
+            path: path.to_path_buf(),
+            error: io::Error::new(io::ErrorKind::InvalidInput, "is a directory, not a file"),
+        });
+    }
+    Ok(Box::new(BufReader::with_capacity(1 << 16, file)))
+}
+
+fn data_err(path: &Path, line: u64, column: Option<&str>, message: impl Into<String>) -> Error {
+    Error::Data {
+        path: display(path),
+        line,
+        column: column.map(String::from),
+        message: message.into(),
+    }
+}
+
+/// Converts a csv crate error into one naming the file and line.
+fn csv_err(path: &Path, e: csv::Error) -> Error {
+    let line = e.position().map(|p| p.line()).unwrap_or(0);
+    let message = match e.kind() {
+        csv::ErrorKind::UnequalLengths {
+            expected_len, len, ..
+        } => {
+            format!("this row has {len} fields but the header has {expected_len}")
+        }
+        csv::ErrorKind::Io(err) => format!("read error: {err}"),
+        csv::ErrorKind::Utf8 { .. } => "not valid UTF-8 text".to_string(),
+        _ => e.to_string(),
+    };
+    data_err(path, line, None, message)
+}
+
+/// A CSV reader over bytes with the header validated, and the indices of the
+/// wanted columns.
+pub struct CsvInput {
+    path: PathBuf,
+    reader: csv::Reader<Box<dyn Read>>,
+    headers: csv::ByteRecord,
+}
+
+impl CsvInput {
+    /// Opens `path` (or stdin for `-`) and reads its header.
+    pub fn open(path: &Path) -> Result<CsvInput> {
+        let inner = open_input(path)?;
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .buffer_capacity(1 << 16)
+            .from_reader(inner);
+        let headers = reader.byte_headers().map_err(|e| csv_err(path, e))?.clone();
+        if headers.is_empty() || (headers.len() == 1 && headers[0].is_empty()) {
+            return Err(data_err(
+                path,
+                1,
+                None,
+                "the file is empty: expected a header row such as 'x,y,z,f'",
+            ));
+        }
+        if let Err(e) = std::str::from_utf8(headers.as_slice()) {
+            return Err(data_err(
+                path,
+                1,
+                None,
+                format!("the header is not valid UTF-8 text ({e})"),
+            ));
+        }
+        Ok(CsvInput {
+            path: path.to_path_buf(),
+            reader,
+            headers,
+        })
+    }
+
+    /// The header row.
+    pub fn headers(&self) -> &csv::ByteRecord {
+        &self.headers
+    }
+
+    /// The header names as text.
+    pub fn header_names(&self) -> Vec<String> {
+        self.headers
+            .iter()
+            .map(|h| String::from_utf8_lossy(h).trim().to_string())
+            .collect()
+    }
+
+    /// Index of the column called `name`, or an error listing the columns.
+    pub fn column(&self, name: &str) -> Result<usize> {
+        let names = self.header_names();
+        names.iter().position(|h| h == name).ok_or_else(|| {
+            data_err(
+                &self.path,
+                1,
+                Some(name),
+                format!("no such column; the columns are: {}", names.join(", ")),
+            )
+        })
+    }
+
+    /// The file's path as given.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Reads the next record into `rec`; `Ok(false)` at the end.
+    pub fn next_record(&mut self, rec: &mut csv::ByteRecord) -> Result<bool> {
+        self.reader
+            .read_byte_record(rec)
+            .map_err(|e| csv_err(&self.path, e))
+    }
+}
+
+/// Parses one numeric field; the error says what the field holds.
+#[inline]
+pub fn parse_field(bytes: &[u8]) -> Result<f64, String> {
+    let text = std::str::from_utf8(bytes).map_err(|_| "not valid UTF-8 text".to_string())?;
+    let t = text.trim();
+    let v: f64 = t.parse().map_err(|_| {
+        if t.is_empty() {
+            "the field is empty, expected a number".to_string()
+        } else {
+            format!(
+                "'{}' is not a number",
+                t.chars().take(40).collect::<String>()
+            )
+        }
+    })?;
+    if !v.is_finite() {
+        return Err(format!("'{t}' is not a finite number"));
+    }
+    Ok(v)
+}
+
+/// Reads the samples of a CSV file.
+pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
+    let mut input = CsvInput::open(path)?;
+    let cols = &options.columns;
+    let idx = [
+        input.column(&cols.vector[0])?,
+        input.column(&cols.vector[1])?,
+        input.column(&cols.vector[2])?,
+    ];
+    let fidx = match (&cols.reference, options.field) {
+        (_, Some(field)) => {
+            if !(field.is_finite() && field > 0.0) {
+                return Err(Error::InvalidOption(format!(
+                    "the field magnitude must be a positive number, got {field}"
+                )));
+            }
+            None
+        }
+        (Some(name), None) => Some(input.column(name)?),
+        (None, None) => {
+            return Err(Error::InvalidOption(
+                "no reference: name a reference column or give a constant field".into(),
+            ))
+        }
+    };
+    let names: Vec<&str> = cols
+        .vector
+        .iter()
+        .map(String::as_str)
+        .chain(cols.reference.as_deref())
+        .collect();
+    let mut table = Table::default();
+    let mut rec = csv::ByteRecord::new();
+    loop {
+        let more = match input.next_record(&mut rec) {
+            Ok(more) => more,
+            Err(e @ Error::Data { .. }) if options.skip_bad => {
+                if let Error::Data { line, message, .. } = &e {
+                    table.skipped.push(SkippedRow {
+                        line: *line,
+                        reason: message.clone(),
+                    });
+                }
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        if !more {
+            break;
+        }
+        let line = rec.position().map(|p| p.line()).unwrap_or(0);
+        let parsed = (|| -> Result<([f64; 3], f64), (usize, String)> {
+            let mut m = [0.0; 3];
+            for i in 0..3 {
+                m[i] = parse_field(&rec[idx[i]]).map_err(|e| (i, e))?;
+            }
+            let f = match fidx {
+                Some(j) => {
+                    let f = parse_field(&rec[j]).map_err(|e| (3, e))?;
+                    if f <= 0.0 {
+                        return Err((3, format!("the reference magnitude {f} is not positive")));
+                    }
+                    f
+                }
+                None => options.field.unwrap_or(1.0),
+            };
+            Ok((m, f))
+        })();
+        match parsed {
+            Ok((m, f)) => {
+                table.m.push(m);
+                table.f.push(f);
+                table.lines.push(line);
+            }
+            Err((col, message)) if options.skip_bad => table.skipped.push(SkippedRow {
+                line,
+                reason: format!("column '{}': {message}", names[col]),
+            }),
+            Err((col, message)) => return Err(data_err(path, line, Some(names[col]), message)),
+        }
+    }
+    if table.m.is_empty() {
+        let what = if table.skipped.is_empty() {
+            "the file has a header but no data rows".to_string()
+        } else {
+            format!("all {} data rows are malformed", table.skipped.len())
+        };
+        return Err(data_err(path, 0, None, what));
+    }
+    Ok(table)
+}
+
+/// Refuses an output path that is one of the inputs (same file, or same path
+/// if it does not exist yet).
+pub fn ensure_distinct(output: &Path, inputs: &[&Path]) -> Result<()> {
+    if output.as_os_str() == STDIO {
+        return Ok(());
+    }
+    let out = std::fs::canonicalize(output).ok();
+    for input in inputs {
+        if input.as_os_str() == STDIO {
+            continue;
+        }
+        let same = match (&out, std::fs::canonicalize(input).ok()) {
+            (Some(a), Some(b)) => *a == b,
+            _ => output == *input,
+        };
+        if same {
+            return Err(Error::InvalidOption(format!(
+                "the output {} is also an input: refusing to overwrite the data; choose another output path",
+                output.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// A file written atomically: to a temporary file in the destination's folder,
+/// renamed into place by [`AtomicFile::commit`]. Dropped without commit, the
+/// temporary file is removed and the destination is untouched. For `-` it
+/// writes to standard output.
+pub struct AtomicFile {
+    target: PathBuf,
+    temp: Option<PathBuf>,
+    writer: Option<BufWriter<Box<dyn Write>>>,
+}
+
+impl AtomicFile {
+    /// Starts writing `path` (or standard output for `-`).
+    pub fn create(path: &Path) -> Result<AtomicFile> {
+        if path.as_os_str() == STDIO {
+            let out: Box<dyn Write> = Box::new(io::stdout().lock());
+            return Ok(AtomicFile {
+                target: path.into(),
+                temp: None,
+                writer: Some(BufWriter::with_capacity(1 << 16, out)),
+            });
+        }
+        let name = path.file_name().ok_or_else(|| Error::Io {
+            path: path.into(),
+            error: io::Error::new(io::ErrorKind::InvalidInput, "not a file name"),
+        })?;
+        let dir = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        let temp = dir.join(format!(
+            ".{}.{}.tmp",
+            name.to_string_lossy(),
+            std::process::id()
+        ));
+        let file = File::create(&temp).map_err(|source| Error::Io {
+            path: path.into(),
+            error: source,
+        })?;
+        let out: Box<dyn Write> = Box::new(file);
+        Ok(AtomicFile {
+            target: path.into(),
+            temp: Some(temp),
+            writer: Some(BufWriter::with_capacity(1 << 16, out)),
+        })
+    }
+
+    /// The destination path.
+    pub fn path(&self) -> &Path {
+        &self.target
+    }
+
+    /// Flushes and renames the temporary file into place.
+    pub fn commit(mut self) -> Result<()> {
+        let io_err = |source| Error::Io {
+            path: self.target.clone(),
+            error: source,
+        };
+        let writer = self.writer.take().expect("writer present until commit");
+        let inner = writer.into_inner().map_err(|e| io_err(e.into_error()))?;
+        drop(inner);
+        if let Some(temp) = self.temp.take() {
+            std::fs::rename(&temp, &self.target).map_err(|e| {
+                let _ = std::fs::remove_file(&temp);
+                io_err(e)
+            })?;
+        }
+        Ok(())
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.writer
+            .as_mut()
+            .expect("writer present until commit")
+            .write(buf)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.writer
+            .as_mut()
+            .expect("writer present until commit")
+            .flush()
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if let Some(temp) = self.temp.take() {
+            self.writer.take();
+            let _ = std::fs::remove_file(temp);
+        }
+    }
+}
+
+/// Writes `contents` to `path` atomically.
+pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
+    let mut f = AtomicFile::create(path)?;
+    f.write_all(contents).map_err(|source| Error::Io {
+        path: path.into(),
+        error: source,
+    })?;
+    f.commit()
+}
+
+/// Counts of an [`apply_csv`] run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ApplySummary {
+    /// Rows written.
+    pub rows: u64,
+    /// Rows skipped with `skip_bad`.
+    pub skipped: Vec<SkippedRow>,
+}
+
+/// Streams `input` to `output` in constant memory: the vector columns are
+/// replaced by the calibrated components and a column `mag_column` with the
+/// calibrated magnitude is appended; every other column passes through
+/// unchanged.
+pub fn apply_csv(
+    params: &Params,
+    input: &Path,
+    output: &Path,
+    vector: &[String; 3],
+    mag_column: &str,
+    skip_bad: bool,
+) -> Result<ApplySummary> {
+    ensure_distinct(output, &[input])?;
+    let mut reader = CsvInput::open(input)?;
+    let idx = [
+        reader.column(&vector[0])?,
+        reader.column(&vector[1])?,
+        reader.column(&vector[2])?,
+    ];
+    if reader.header_names().iter().any(|h| h == mag_column) {
+        return Err(data_err(
+            input,
+            1,
+            Some(mag_column),
+            "the input already has a column of this name; choose another name for the calibrated magnitude",
+        ));
+    }
+    let out = AtomicFile::create(output)?;
+    let mut writer = csv::WriterBuilder::new().from_writer(out);
+    let werr = |e: csv::Error| Error::Io {
+        path: output.into(),
+        error: io::Error::other(e.to_string()),
+    };
+    let mut header = reader.headers().clone();
+    header.push_field(mag_column.as_bytes());
+    writer.write_byte_record(&header).map_err(werr)?;
+    let ap = params.applier();
+    let mut rec = csv::ByteRecord::new();
+    let mut row = csv::ByteRecord::new();
+    let mut summary = ApplySummary::default();
+    let mut buf = [
+        ryu::Buffer::new(),
+        ryu::Buffer::new(),
+        ryu::Buffer::new(),
+        ryu::Buffer::new(),
+    ];
+    loop {
+        match reader.next_record(&mut rec) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(Error::Data { line, message, .. }) if skip_bad => {
+                summary.skipped.push(SkippedRow {
+                    line,
+                    reason: message,
+                });
+                continue;
+            }
+            Err(e) => return Err(e),
+        }
+        let line = rec.position().map(|p| p.line()).unwrap_or(0);
+        let mut m = [0.0; 3];
+        let mut bad = None;
+        for i in 0..3 {
+            match parse_field(&rec[idx[i]]) {
+                Ok(v) => m[i] = v,
+                Err(e) => {
+                    bad = Some((i, e));
+                    break;
+                }
+            }
+        }
+        if let Some((i, message)) = bad {
+            if skip_bad {
+                summary.skipped.push(SkippedRow {
+                    line,
+                    reason: format!("column '{}': {message}", vector[i]),
+                });
+                continue;
+            }
+            return Err(data_err(input, line, Some(&vector[i]), message));
+        }
+        let b = ap.apply(m);
+        let mag = crate::model::norm(b);
+        row.clear();
+        for (j, field) in rec.iter().enumerate() {
+            match idx.iter().position(|&c| c == j) {
+                Some(i) => row.push_field(buf[i].format(b[i]).as_bytes()),
+                None => row.push_field(field),
+            }
+        }
+        row.push_field(buf[3].format(mag).as_bytes());
+        writer.write_byte_record(&row).map_err(werr)?;
+        summary.rows += 1;
+    }
+    let out = writer.into_inner().map_err(|e| Error::Io {
+        path: output.into(),
+        error: e.into_error(),
+    })?;
+    out.commit()?;
+    Ok(summary)
+}
+
+/// The `format` value of a calibration file.
+pub const FORMAT: &str = "fluxcal-calibration";
+/// The calibration-file version this build reads and writes.
+pub const VERSION: u32 = 1;
+
+/// Standard errors in paper units, in the layout of [`Params`], with the
+/// correlation matrix.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Uncertainty {
+    /// Standard errors of `k[i][n]`, (input unit)^-n.
+    pub k: [Vec<f64>; 3],
+    /// Standard error of alpha, degrees (absent when the model fixes it).
+    pub alpha_deg: Option<f64>,
+    /// Standard error of beta, degrees.
+    pub beta_deg: Option<f64>,
+    /// Standard error of gamma, degrees.
+    pub gamma_deg: Option<f64>,
+    /// Standard errors of the offsets, input units.
+    pub offset: [f64; 3],
+    /// Parameter names, in the order of `correlation`.
+    pub names: Vec<String>,
+    /// Correlation matrix, rows in the order of `names`.
+    pub correlation: Vec<Vec<f64>>,
+}
+
+impl Uncertainty {
+    /// The uncertainty of a fit, when its covariance exists.
+    pub fn from_report(report: &FitReport) -> Option<Uncertainty> {
+        let se = report.std_errors.as_ref()?;
+        let corr = report.correlation()?;
+        let spec = &report.model;
+        let n = se.len();
+        let mut pos = 0;
+        let k = match spec.structure {
+            Structure::Offset => {
+                pos = 1;
+                [vec![se[0]], vec![se[0]], vec![se[0]]]
+            }
+            _ => [0, 1, 2].map(|i| {
+                let v = se[pos..pos + spec.orders[i] + 1].to_vec();
+                pos += spec.orders[i] + 1;
+                v
+            }),
+        };
+        let (alpha_deg, beta_deg, gamma_deg) = if spec.structure == Structure::Full {
+            pos += 3;
+            (Some(se[pos - 3]), Some(se[pos - 2]), Some(se[pos - 1]))
+        } else {
+            (None, None, None)
+        };
+        Some(Uncertainty {
+            k,
+            alpha_deg,
+            beta_deg,
+            gamma_deg,
+            offset: [se[pos], se[pos + 1], se[pos + 2]],
+            names: report.param_names.clone(),
+            correlation: (0..n).map(|i| corr[i * n..(i + 1) * n].to_vec()).collect(),
+        })
+    }
+}
+
+/// How a calibration was fitted (the `fit` section of the file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FitSummary {
+    /// Number of samples.
+    pub n: usize,
+    /// Eq. 8 RMS before calibration, reference units.
+    pub rms_before: f64,
+    /// Eq. 8 RMS after calibration (in-sample), reference units.
+    pub rms_after: f64,
+    /// LM iterations over all stages.
+    pub iterations: usize,
+    /// Why the last LM stage stopped.
+    pub termination: crate::fit::Termination,
+    /// Whether it converged.
+    pub converged: bool,
+    /// The linear start and each LM stage.
+    pub stages: Vec<Stage>,
+    /// The input the calibration was fitted to, as given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input: Option<String>,
+}
+
+/// A calibration file: `{"format": "fluxcal-calibration", "version": 1,
+/// "model": .., "units": .., "params": {..}, "uncertainty": {..}, "fit": {..}}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationFile {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Always [`VERSION`].
+    pub version: u32,
+    /// Model name (`linear`, `poly3`, ...).
+    pub model: String,
+    /// Unit of the raw readings (`nT`, `uT`, `counts`, ...).
+    pub units: String,
+    /// The parameters, paper Table I units.
+    pub params: Params,
+    /// Standard errors and correlations, when known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<Uncertainty>,
+    /// How it was fitted, when it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit: Option<FitSummary>,
+}
+
+impl CalibrationFile {
+    /// A calibration file for a fit.
+    pub fn from_report(report: &FitReport, units: &str, input: Option<&str>) -> CalibrationFile {
+        CalibrationFile {
+            format: FORMAT.into(),
+            version: VERSION,
+            model: report.model.to_string(),
+            units: units.into(),
+            params: report.params.clone(),
+            uncertainty: Uncertainty::from_report(report),
+            fit: Some(FitSummary {
+                n: report.n,
+                rms_before: report.rms_before,
+                rms_after: report.rms_after,
+                iterations: report.iterations,
+                termination: report.termination,
+                converged: report.termination.converged(),
+                stages: report.stages.clone(),
+                input: input.map(String::from),
+            }),
+        }
+    }
+
+    /// The model named in the file.
+    pub fn spec(&self) -> Result<ModelSpec> {
+        self.model.parse()
+    }
+
+    /// Parses and validates a calibration file's text; `path` names it in errors.
+    pub fn from_json(text: &str, path: &Path) -> Result<CalibrationFile> {
+        let bad = |message: String| Error::CalibrationFile {
+            path: display(path),
+            message,
+        };
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| bad(format!("{e}")))?;
+        let format = value.get("format").and_then(|v| v.as_str());
+        if format != Some(FORMAT) {
+            return Err(bad(match format {
+                Some(other) => format!("its format is '{other}', expected '{FORMAT}'"),
+                None => format!("it has no \"format\": \"{FORMAT}\" field"),
+            }));
+        }
+        match value.get("version").and_then(|v| v.as_u64()) {
+            Some(v) if v == VERSION as u64 => {}
+            Some(v) => {
+                return Err(bad(format!(
+                    "version {v} is not supported; this fluxcal reads version {VERSION}"
+                )))
+            }
+            None => return Err(bad("it has no integer \"version\" field".into())),
+        }
+        let file: CalibrationFile = serde_json::from_str(text).map_err(|e| bad(format!("{e}")))?;
+        let spec = file.spec().map_err(|e| bad(e.to_string()))?;
+        file.params.validate().map_err(bad)?;
+        let orders = file.params.orders();
+        if spec.structure != Structure::Offset && orders != spec.orders {
+            return Err(bad(format!(
+                "model '{}' has scale-factor orders {:?} but params.k has orders {:?}",
+                file.model, spec.orders, orders
+            )));
+        }
+        Ok(file)
+    }
+
+    /// Reads and validates a calibration file.
+    pub fn read(path: &Path) -> Result<CalibrationFile> {
+        let mut text = String::new();
+        open_input(path)?
+            .read_to_string(&mut text)
+            .map_err(|source| {
+                if source.kind() == io::ErrorKind::InvalidData {
+                    Error::CalibrationFile {
+                        path: display(path),
+                        message: "it is not UTF-8 text".into(),
+                    }
+                } else {
+                    Error::Io {
+                        path: path.into(),
+                        error: source,
+                    }
+                }
+            })?;
+        CalibrationFile::from_json(&text, path)
+    }
+
+    /// The file's JSON text (every f64 round-trips exactly).
+    pub fn to_json(&self) -> String {
+        let mut s =
+            serde_json::to_string_pretty(self).expect("a calibration file always serialises");
+        s.push('\n');
+        s
+    }
+
+    /// Writes the file atomically.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        write_atomic(path, self.to_json().as_bytes())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parse_field_messages() {
+        assert_eq!(parse_field(b" 1.5e3 ").unwrap(), 1500.0);
+        assert!(parse_field(b"abc")
+            .unwrap_err()
+            .contains("'abc' is not a number"));
+        assert!(parse_field(b"NaN")
+            .unwrap_err()
+            .contains("not a finite number"));
+        assert!(parse_field(b"inf")
+            .unwrap_err()
+            .contains("not a finite number"));
+        assert!(parse_field(b"").unwrap_err().contains("empty"));
+        assert!(parse_field(&[0xff, 0x31]).unwrap_err().contains("UTF-8"));
+    }
+
+    #[test]
+    fn calibration_file_round_trips_exactly() {
+        let file = CalibrationFile {
+            format: FORMAT.into(),
+            version: VERSION,
+            model: "poly3".into(),
+            units: "nT".into(),
+            params: Params {
+                k: [
+                    vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
+                    vec![0.1 + 0.2, 6.9e-9, 4.1e-14, -1.1e-23],
+                    vec![1.0036, 1.5e-6, 4.5e-14, std::f64::consts::PI * 1e-22],
+                ],
+                alpha_deg: -0.06628,
+                beta_deg: -0.01718,
+                gamma_deg: -0.25009,
+                offset: [-1009.3, -799.2, 1.0 / 3.0],
+            },
+            uncertainty: None,
+            fit: None,
+        };
+        let back = CalibrationFile::from_json(&file.to_json(), Path::new("t.json")).unwrap();
+        assert_eq!(back, file);
+    }
+
+    #[test]
+    fn calibration_file_errors_say_what_is_wrong() {
+        let p = Path::new("c.json");
+        let err = |s: &str| CalibrationFile::from_json(s, p).unwrap_err().to_string();
+        assert!(err("{\"format\": \"other\"}").contains("format is 'other'"));
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 2}").contains("version 2"));
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"linear\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}, \"extra\": 1}").contains("unknown field"));
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"vers").contains("EOF"));
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"poly3\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}}").contains("orders"));
+    }
+}

@@ -1,0 +1,200 @@
+//! End-to-end tests of `fit`, `apply` and `eval`: the built binary on files.
+
+use fluxcal::model::Params;
+use fluxcal::simulate::{random_fields, rng, synthesize, Samples};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fluxcal"))
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn write_csv(path: &Path, data: &Samples, header: &str) {
+    let mut s = format!("{header}\n");
+    for (i, (m, f)) in data.m.iter().zip(&data.f).enumerate() {
+        s.push_str(&format!("{i},{},{},{},{},ok\n", m[0], m[1], m[2], f));
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+fn run(cmd: &mut Command) -> Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{:?} failed: {}",
+        cmd,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+fn poly3_sensor() -> Params {
+    Params {
+        k: [
+            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-18],
+            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-18],
+            vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-18],
+        ],
+        alpha_deg: -0.06628,
+        beta_deg: -0.01718,
+        gamma_deg: -0.25009,
+        offset: [-1009.3, -799.2, -829.7],
+    }
+}
+
+/// The core issue's acceptance run: poly3 sensor, 2000 random orientations,
+/// 1 nT noise, constant 49 000 nT reference.
+#[test]
+fn fit_eval_apply_poly3_sensor() {
+    let d = dir("poly3");
+    let truth = poly3_sensor();
+    let mut r = rng(7);
+    let train = synthesize(&truth, &random_fields(2000, 49_000.0, &mut r), 1.0, &mut r);
+    let check = synthesize(&truth, &random_fields(2000, 49_000.0, &mut r), 1.0, &mut r);
+    write_csv(&d.join("train.csv"), &train, "id,x,y,z,f,flag");
+    write_csv(&d.join("check.csv"), &check, "id,x,y,z,f,flag");
+    let cal = d.join("cal.json");
+    let out = run(bin()
+        .args(["fit", "--model", "poly3", "--json", "-o"])
+        .arg(&cal)
+        .arg(d.join("train.csv")));
+    let v = json(&out);
+    assert_eq!(v["n"], 2000);
+    assert!(v["rms_after"].as_f64().unwrap() < 1.1);
+    assert!(v["rms_before"].as_f64().unwrap() > 500.0);
+
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    assert_eq!(file["format"], "fluxcal-calibration");
+    assert_eq!(file["version"], 1);
+    assert_eq!(file["model"], "poly3");
+    let p = &file["params"];
+    assert!((p["gamma_deg"].as_f64().unwrap() - truth.gamma_deg).abs() < 0.01);
+    assert!((p["alpha_deg"].as_f64().unwrap() - truth.alpha_deg).abs() < 0.01);
+    assert!((p["beta_deg"].as_f64().unwrap() - truth.beta_deg).abs() < 0.01);
+    for i in 0..3 {
+        assert!((p["offset"][i].as_f64().unwrap() - truth.offset[i]).abs() < 3.0);
+        assert!((p["k"][i][0].as_f64().unwrap() - truth.k[i][0]).abs() < 2e-4);
+        assert_eq!(p["k"][i].as_array().unwrap().len(), 4);
+    }
+
+    let out = run(bin()
+        .args(["eval", "--json"])
+        .arg(&cal)
+        .arg(d.join("check.csv")));
+    let v = json(&out);
+    let rms = v["rms_after"].as_f64().unwrap();
+    assert!(
+        rms < 1.15 && rms > 0.8,
+        "out-of-sample RMS {rms} is not at the 1 nT noise level"
+    );
+
+    let applied = d.join("applied.csv");
+    run(bin()
+        .arg("apply")
+        .arg(&cal)
+        .arg(d.join("check.csv"))
+        .arg("-o")
+        .arg(&applied));
+    let text = std::fs::read_to_string(&applied).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), "id,x,y,z,f,flag,b");
+    let mut n = 0;
+    for (i, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f[0], i.to_string(), "pass-through column");
+        assert_eq!(f[5], "ok");
+        let b: Vec<f64> = f[1..4].iter().map(|s| s.parse().unwrap()).collect();
+        let mag: f64 = f[6].parse().unwrap();
+        assert!((b.iter().map(|v| v * v).sum::<f64>().sqrt() - mag).abs() < 1e-6);
+        assert!((mag - f[4].parse::<f64>().unwrap()).abs() < 6.0);
+        n += 1;
+    }
+    assert_eq!(n, 2000);
+}
+
+#[test]
+fn human_output_names_the_figures() {
+    let d = dir("human");
+    let mut r = rng(8);
+    let train = synthesize(
+        &poly3_sensor(),
+        &random_fields(300, 49_000.0, &mut r),
+        1.0,
+        &mut r,
+    );
+    write_csv(&d.join("in.csv"), &train, "id,x,y,z,f,flag");
+    let out = run(bin()
+        .args(["fit", "--model", "linear"])
+        .arg(d.join("in.csv")));
+    let s = String::from_utf8_lossy(&out.stdout);
+    for word in [
+        "RMS before",
+        "RMS after",
+        "kx0",
+        "gamma",
+        "Er3",
+        "converged",
+    ] {
+        assert!(s.contains(word), "missing '{word}' in:\n{s}");
+    }
+}
+
+/// A MEMS log in raw counts: offsets five times the field radius, F = 1.
+#[test]
+fn mems_counts_with_unit_field() {
+    let d = dir("mems");
+    let truth = Params {
+        k: [vec![1.0 / 1090.0], vec![1.0 / 1020.0], vec![1.0 / 980.0]],
+        alpha_deg: 2.0,
+        beta_deg: -1.5,
+        gamma_deg: 3.0,
+        offset: [5400.0, -4800.0, 6100.0],
+    };
+    let mut r = rng(9);
+    let data = synthesize(&truth, &random_fields(600, 1.0, &mut r), 2.0, &mut r);
+    let mut s = String::from("mx,my,mz\n");
+    for m in &data.m {
+        s.push_str(&format!(
+            "{},{},{}\n",
+            m[0].round(),
+            m[1].round(),
+            m[2].round()
+        ));
+    }
+    std::fs::write(d.join("mems.csv"), s).unwrap();
+    let cal = d.join("cal.json");
+    let out = run(bin()
+        .args([
+            "fit", "--cols", "mx,my,mz", "--field", "1", "--units", "counts", "--model", "poly3",
+            "--json", "-o",
+        ])
+        .arg(&cal)
+        .arg(d.join("mems.csv")));
+    let v = json(&out);
+    assert!(v["rms_after"].as_f64().unwrap() < 3e-3, "{v}");
+    assert!(v["rms_before"].as_f64().unwrap() > 1000.0);
+    for i in 0..3 {
+        assert!(
+            (v["params"]["offset"][i].as_f64().unwrap() - truth.offset[i]).abs() < 2.0,
+            "{v}"
+        );
+    }
+    let out = run(bin()
+        .args(["eval", "--json", "--cols", "mx,my,mz", "--field", "1"])
+        .arg(&cal)
+        .arg(d.join("mems.csv")));
+    assert!(json(&out)["rms_after"].as_f64().unwrap() < 3e-3);
+}
