@@ -1,9 +1,8 @@
 //! `fluxcal eval`: scalar RMS of a calibration on a file.
 
-use super::{ReferenceColumn, VectorColumns};
 use anyhow::Result;
 use clap::Args;
-use fluxcal::io::{self, CalibrationFile, Columns, ReadOptions};
+use fluxcal::io::CalibrationFile;
 use fluxcal::metrics;
 use std::path::PathBuf;
 
@@ -20,35 +19,12 @@ pub struct EvalArgs {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub vector: VectorColumns,
-    #[command(flatten)]
-    pub reference: ReferenceColumn,
-    /// A constant field magnitude instead of a reference column.
-    #[arg(long, value_name = "VALUE")]
-    pub field: Option<f64>,
-    /// Skip malformed rows instead of stopping at the first.
-    #[arg(long)]
-    pub skip_bad: bool,
+    pub input_args: super::input::InputArgs,
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let cal = CalibrationFile::read(&args.calibration)?;
-    let columns = Columns {
-        vector: args.vector.vector.clone(),
-        reference: args
-            .field
-            .is_none()
-            .then(|| args.reference.reference.clone()),
-    };
-    let table = io::read_samples(
-        &args.input,
-        &ReadOptions {
-            columns,
-            field: args.field,
-            skip_bad: args.skip_bad,
-        },
-    )?;
-    super::report_skipped(&table.skipped);
+    let table = args.input_args.load(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);
     let after = metrics::rms_after(&cal.params, &table.m, &table.f);
     if args.json {

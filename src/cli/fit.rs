@@ -1,9 +1,9 @@
 //! `fluxcal fit`: fit a calibration to a CSV of raw readings and a reference.
 
-use super::{format_params, ReferenceColumn, VectorColumns};
+use super::format_params;
 use anyhow::{Context, Result};
 use clap::Args;
-use fluxcal::io::{self, CalibrationFile, Columns, ReadOptions};
+use fluxcal::io::{self, CalibrationFile};
 use fluxcal::{FitOptions, ModelSpec};
 use std::path::PathBuf;
 
@@ -33,19 +33,7 @@ pub struct FitArgs {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub vector: VectorColumns,
-    #[command(flatten)]
-    pub reference: ReferenceColumn,
-    /// A constant field magnitude instead of a reference column (e.g. 1 for
-    /// a unit sphere when the magnitude is unknown).
-    #[arg(long, value_name = "VALUE")]
-    pub field: Option<f64>,
-    /// Unit of the raw readings, stored in the calibration file.
-    #[arg(long, default_value = "nT")]
-    pub units: String,
-    /// Skip malformed rows instead of stopping at the first.
-    #[arg(long)]
-    pub skip_bad: bool,
+    pub input_args: super::input::InputArgs,
 }
 
 fn parse_model(s: &str) -> Result<ModelSpec, String> {
@@ -56,25 +44,10 @@ pub fn run(args: FitArgs) -> Result<()> {
     if let Some(out) = &args.output {
         io::ensure_distinct(out, &[&args.input])?;
     }
-    let columns = Columns {
-        vector: args.vector.vector.clone(),
-        reference: args
-            .field
-            .is_none()
-            .then(|| args.reference.reference.clone()),
-    };
-    let table = io::read_samples(
-        &args.input,
-        &ReadOptions {
-            columns,
-            field: args.field,
-            skip_bad: args.skip_bad,
-        },
-    )?;
-    super::report_skipped(&table.skipped);
+    let table = args.input_args.load(&args.input)?;
     let report = fluxcal::fit(&table.m, &table.f, &FitOptions::new(args.model))
         .with_context(|| format!("fitting model '{}' to {}", args.model, args.input.display()))?;
-    let file = CalibrationFile::from_report(&report, &args.units, args.input.to_str());
+    let file = CalibrationFile::from_report(&report, &args.input_args.units, args.input.to_str());
     if let Some(out) = &args.output {
         file.write(out)?;
     }
@@ -95,7 +68,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         });
         println!("{v}");
     } else {
-        let u = &args.units;
+        let u = &args.input_args.units;
         println!(
             "fluxcal fit: model {} ({} parameters), {} samples from {}",
             report.model,

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 mod apply;
 mod eval;
 mod fit;
+mod input;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
