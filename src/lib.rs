@@ -9,6 +9,11 @@
 // Loops over the three axes index several per-axis arrays at once.
 #![allow(clippy::needless_range_loop)]
 
+/// The README's examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;
+
 pub mod accumulate;
 pub mod error;
 pub mod fit;
