@@ -585,32 +585,15 @@ impl Uncertainty {
     pub fn from_report(report: &FitReport) -> Option<Uncertainty> {
         let se = report.std_errors.as_ref()?;
         let corr = report.correlation()?;
-        let spec = &report.model;
         let n = se.len();
-        let mut pos = 0;
-        let k = match spec.structure {
-            Structure::Offset => {
-                pos = 1;
-                [vec![se[0]], vec![se[0]], vec![se[0]]]
-            }
-            _ => [0, 1, 2].map(|i| {
-                let v = se[pos..pos + spec.orders[i] + 1].to_vec();
-                pos += spec.orders[i] + 1;
-                v
-            }),
-        };
-        let (alpha_deg, beta_deg, gamma_deg) = if spec.structure == Structure::Full {
-            pos += 3;
-            (Some(se[pos - 3]), Some(se[pos - 2]), Some(se[pos - 1]))
-        } else {
-            (None, None, None)
-        };
+        let split = report.model.split(se);
+        let angle = |i: usize| split.angles.map(|a| a[i]);
         Some(Uncertainty {
-            k,
-            alpha_deg,
-            beta_deg,
-            gamma_deg,
-            offset: [se[pos], se[pos + 1], se[pos + 2]],
+            k: split.k,
+            alpha_deg: angle(0),
+            beta_deg: angle(1),
+            gamma_deg: angle(2),
+            offset: split.offset,
             names: report.param_names.clone(),
             correlation: (0..n).map(|i| corr[i * n..(i + 1) * n].to_vec()).collect(),
         })

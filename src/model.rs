@@ -154,6 +154,30 @@ impl ModelSpec {
         names
     }
 
+    /// Splits a vector in parameter order (values, standard errors, ...) into
+    /// the layout of [`Params`]: per-axis scale coefficients (the offset
+    /// structure's common scale repeated on each axis), the angles when the
+    /// structure has them, and the offsets.
+    pub fn split(&self, values: &[f64]) -> ParamLayout {
+        let k = match self.structure {
+            Structure::Offset => [0; 3].map(|_| vec![values[0]]),
+            _ => [0, 1, 2].map(|i| {
+                let s0 = self.scale_start(i);
+                values[s0..=s0 + self.orders[i]].to_vec()
+            }),
+        };
+        let angles = (self.structure == Structure::Full).then(|| {
+            let a0 = self.angles_start();
+            [values[a0], values[a0 + 1], values[a0 + 2]]
+        });
+        let o = self.offsets_start();
+        ParamLayout {
+            k,
+            angles,
+            offset: [values[o], values[o + 1], values[o + 2]],
+        }
+    }
+
     /// Index of the first scale coefficient of `axis` in the parameter vector.
     fn scale_start(&self, axis: usize) -> usize {
         match self.structure {
@@ -225,6 +249,18 @@ impl FromStr for ModelSpec {
         spec.validate()?;
         Ok(spec)
     }
+}
+
+/// A parameter-ordered vector split into the layout of [`Params`]
+/// (see [`ModelSpec::split`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamLayout {
+    /// Per-axis scale-factor entries.
+    pub k: [Vec<f64>; 3],
+    /// `alpha, beta, gamma` entries, for the full structure.
+    pub angles: Option<[f64; 3]>,
+    /// Offset entries.
+    pub offset: [f64; 3],
 }
 
 /// Calibration parameters exactly as paper Table I prints them.
@@ -566,48 +602,21 @@ impl BasisModel {
     /// Converts internal parameters to [`Params`] (re-expanding each
     /// polynomial in `t = (m - c)/r` into one in `m`).
     pub fn to_params(&self, p: &[f64]) -> Params {
-        let spec = &self.spec;
-        let Basis {
-            center,
-            radius: r,
-            f_scale,
-        } = self.basis;
-        let k: [Vec<f64>; 3] = [0, 1, 2].map(|i| {
-            if spec.structure == Structure::Offset {
-                return vec![p[0] * f_scale / r];
-            }
-            let s0 = spec.scale_start(i);
-            let ord = spec.orders[i];
-            (0..=ord)
-                .map(|kn| {
-                    (kn..=ord)
-                        .map(|j| {
-                            p[s0 + j] * f_scale / r
-                                * binomial(j, kn)
-                                * (-center[i]).powi((j - kn) as i32)
-                                / r.powi(j as i32)
-                        })
-                        .sum()
-                })
-                .collect()
-        });
-        let (alpha, beta, gamma) = if spec.structure == Structure::Full {
-            let a0 = spec.angles_start();
-            (
-                p[a0].to_degrees(),
-                p[a0 + 1].to_degrees(),
-                p[a0 + 2].to_degrees(),
-            )
-        } else {
-            (0.0, 0.0, 0.0)
-        };
-        let o = spec.offsets_start();
+        // The conversion is exactly linear: paper = G p + (centre on the offsets).
+        let n = p.len();
+        let g = self.paper_jacobian();
+        let flat: Vec<f64> = (0..n)
+            .map(|i| (0..n).map(|j| g[i * n + j] * p[j]).sum())
+            .collect();
+        let split = self.spec.split(&flat);
+        let [alpha_deg, beta_deg, gamma_deg] = split.angles.unwrap_or([0.0; 3]);
+        let c = self.basis.center;
         Params {
-            k,
-            alpha_deg: alpha,
-            beta_deg: beta,
-            gamma_deg: gamma,
-            offset: [0, 1, 2].map(|i| center[i] + r * p[o + i]),
+            k: split.k,
+            alpha_deg,
+            beta_deg,
+            gamma_deg,
+            offset: [0, 1, 2].map(|i| c[i] + split.offset[i]),
         }
     }
 
