@@ -17,7 +17,7 @@ pub enum Error {
         error: std::io::Error,
     },
     /// A data file has a problem at a given line (1-based, counting the header as line 1).
-    #[error("{}:{line}{}: {message}", path.display(), column.as_ref().map(|c| format!(": column '{c}'")).unwrap_or_default())]
+    #[error("{}{}{}: {message}", path.display(), if *line > 0 { format!(":{line}") } else { String::new() }, column.as_ref().map(|c| format!(": column '{c}'")).unwrap_or_default())]
     Data {
         /// The file concerned.
         path: PathBuf,
@@ -52,6 +52,10 @@ pub enum Error {
     /// The data cannot determine the model's parameters.
     #[error("{0}")]
     PoorCoverage(String),
+    /// Readings or reference magnitudes too large or too small to compute
+    /// with in f64.
+    #[error("{0}")]
+    OutOfRange(String),
     /// An option has an invalid value.
     #[error("invalid option: {0}")]
     InvalidOption(String),

@@ -442,8 +442,29 @@ fn check_inputs(
             f[k]
         )));
     }
+    // Eq. 7's cubic terms, the linear start's sums of squares and the
+    // conversion of k[i][n] to (input unit)^-n raise magnitudes to powers up
+    // to 4: within these bounds they stay far inside f64's 1e±308, outside
+    // them the arithmetic overflows or underflows and the fit is meaningless.
+    let largest = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+    let (f_lo, f_hi) = f.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
+        (lo.min(*v), hi.max(*v))
+    });
+    let out_of_range = |v: f64| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&v);
+    if out_of_range(largest) || out_of_range(f_lo) || out_of_range(f_hi) {
+        return Err(Error::OutOfRange(format!(
+            "the readings reach {largest:e} and the reference lies in [{f_lo:e}, {f_hi:e}]: \
+             fluxcal fits magnitudes between {MIN_MAGNITUDE:e} and {MAX_MAGNITUDE:e}; \
+             express the data in another unit"
+        )));
+    }
     Ok(())
 }
+
+/// Smallest reading or reference magnitude [`fit`] accepts (see `check_inputs`).
+pub const MIN_MAGNITUDE: f64 = 1e-50;
+/// Largest reading or reference magnitude [`fit`] accepts.
+pub const MAX_MAGNITUDE: f64 = 1e50;
 
 /// The basis for a linear start: centre at its offsets, radius the RMS of
 /// `|m - e|`, reference scale the RMS of `F`.
@@ -534,6 +555,10 @@ pub fn fit_weighted(
     }
     let last = last.expect("at least one LM stage runs");
     let params = current.to_params(&p);
+    // A result that cannot be written or applied is a failure, not a fit.
+    params
+        .validate()
+        .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
     let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
     Ok(FitReport {
         model: spec,

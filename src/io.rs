@@ -12,9 +12,11 @@ use crate::error::{Error, Result};
 use crate::fit::{FitReport, Stage};
 use crate::model::{ModelSpec, Params, Structure};
 use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
 use std::fs::File;
 use std::io::{self, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 /// The path that means standard input or standard output.
 pub const STDIO: &str = "-";
@@ -115,10 +117,17 @@ fn csv_err(path: &Path, e: csv::Error) -> Error {
         } => {
             format!("this row has {len} fields but the header has {expected_len}")
         }
-        csv::ErrorKind::Io(err) => format!("read error: {err}"),
         csv::ErrorKind::Utf8 { .. } => "not valid UTF-8 text".to_string(),
         _ => e.to_string(),
     };
+    // A read error is not a malformed row: it must stop even `skip_bad`
+    // (which skips `Error::Data`), or a failing device would loop forever.
+    if let csv::ErrorKind::Io(err) = e.kind() {
+        return Error::Io {
+            path: display(path),
+            error: io::Error::new(err.kind(), format!("read error at line {line}: {err}")),
+        };
+    }
     data_err(path, line, None, message)
 }
 
@@ -126,14 +135,24 @@ fn csv_err(path: &Path, e: csv::Error) -> Error {
 /// wanted columns.
 pub struct CsvInput {
     path: PathBuf,
-    reader: csv::Reader<Box<dyn Read>>,
+    reader: csv::Reader<LineTracked>,
     headers: csv::ByteRecord,
+    window: Rc<RefCell<ReadWindow>>,
 }
 
 impl CsvInput {
     /// Opens `path` (or stdin for `-`) and reads its header.
     pub fn open(path: &Path) -> Result<CsvInput> {
-        let inner = open_input(path)?;
+        CsvInput::from_reader(open_input(path)?, path)
+    }
+
+    /// Reads the header of an open reader; `path` names it in errors.
+    pub fn from_reader(inner: Box<dyn Read>, path: &Path) -> Result<CsvInput> {
+        let window = Rc::new(RefCell::new(ReadWindow::default()));
+        let inner = LineTracked {
+            inner,
+            window: Rc::clone(&window),
+        };
         let mut reader = csv::ReaderBuilder::new()
             .has_headers(true)
             .buffer_capacity(1 << 16)
@@ -159,6 +178,7 @@ impl CsvInput {
             path: path.to_path_buf(),
             reader,
             headers,
+            window,
         })
     }
 
@@ -178,14 +198,29 @@ impl CsvInput {
     /// Index of the column called `name`, or an error listing the columns.
     pub fn column(&self, name: &str) -> Result<usize> {
         let names = self.header_names();
-        names.iter().position(|h| h == name).ok_or_else(|| {
+        let mut found = names.iter().enumerate().filter(|(_, h)| *h == name);
+        let first = found.next().map(|(i, _)| i).ok_or_else(|| {
             data_err(
                 &self.path,
                 1,
                 Some(name),
                 format!("no such column; the columns are: {}", names.join(", ")),
             )
-        })
+        })?;
+        // Reading the first of two equal names would silently pick one.
+        if let Some((second, _)) = found.next() {
+            return Err(data_err(
+                &self.path,
+                1,
+                Some(name),
+                format!(
+                    "the header names this column twice (fields {} and {}); rename one",
+                    first + 1,
+                    second + 1
+                ),
+            ));
+        }
+        Ok(first)
     }
 
     /// The file's path as given.
@@ -195,9 +230,27 @@ impl CsvInput {
 
     /// Reads the next record into `rec`; `Ok(false)` at the end.
     pub fn next_record(&mut self, rec: &mut csv::ByteRecord) -> Result<bool> {
-        self.reader
-            .read_byte_record(rec)
-            .map_err(|e| csv_err(&self.path, e))
+        let result = self.reader.read_byte_record(rec);
+        // Borrowed only after the read: the reader itself extends the window.
+        let mut window = self.window.borrow_mut();
+        match result {
+            Ok(more) => {
+                if let Some(p) = rec.position() {
+                    let mut p = p.clone();
+                    p.set_line(window.record_line(p.byte(), p.line()));
+                    rec.set_position(Some(p));
+                }
+                Ok(more)
+            }
+            Err(e) => {
+                let fixed = e.position().map(|p| window.record_line(p.byte(), p.line()));
+                let mut err = csv_err(&self.path, e);
+                if let (Error::Data { line, .. }, Some(fixed)) = (&mut err, fixed) {
+                    *line = fixed;
+                }
+                Err(err)
+            }
+        }
     }
 }
 
@@ -222,9 +275,14 @@ pub fn parse_field(bytes: &[u8]) -> Result<f64, String> {
     Ok(v)
 }
 
-/// Reads the samples of a CSV file.
-pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
-    let mut input = CsvInput::open(path)?;
+/// Reads the samples of CSV text from an open reader (a file, standard input,
+/// bytes in memory); `path` names it in errors.
+pub fn read_samples_from_reader(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+) -> Result<Table> {
+    let mut input = CsvInput::from_reader(reader, path)?;
     let cols = &options.columns;
     let idx = [
         input.column(&cols.vector[0])?,
@@ -535,6 +593,18 @@ pub fn apply_csv(
         }
         let b = ap.apply(m);
         let mag = crate::model::norm(b);
+        if !mag.is_finite() {
+            // Writing inf or NaN would be silently wrong output.
+            let message = "the calibrated value overflows: the reading is far outside the range this calibration was fitted on".to_string();
+            if skip_bad {
+                summary.skipped.push(SkippedRow {
+                    line,
+                    reason: message,
+                });
+                continue;
+            }
+            return Err(data_err(input, line, None, message));
+        }
         row.clear();
         for (j, field) in rec.iter().enumerate() {
             match idx.iter().position(|&c| c == j) {
@@ -680,8 +750,11 @@ impl CalibrationFile {
             path: display(path),
             message,
         };
+        if text.trim().is_empty() {
+            return Err(bad("the file is empty".into()));
+        }
         let value: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| bad(format!("{e}")))?;
+            serde_json::from_str(text).map_err(|e| bad(json_message(&e)))?;
         let format = value.get("format").and_then(|v| v.as_str());
         if format != Some(FORMAT) {
             return Err(bad(match format {
@@ -698,7 +771,8 @@ impl CalibrationFile {
             }
             None => return Err(bad("it has no integer \"version\" field".into())),
         }
-        let file: CalibrationFile = serde_json::from_str(text).map_err(|e| bad(format!("{e}")))?;
+        let file: CalibrationFile =
+            serde_json::from_str(text).map_err(|e| bad(json_message(&e)))?;
         let spec = file.spec().map_err(|e| bad(e.to_string()))?;
         file.params.validate().map_err(bad)?;
         let orders = file.params.orders();
@@ -743,6 +817,70 @@ impl CalibrationFile {
     /// Writes the file atomically.
     pub fn write(&self, path: &Path) -> Result<()> {
         write_atomic(path, self.to_json().as_bytes())
+    }
+}
+
+/// Reads the samples of a CSV file (`-` for standard input).
+pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
+    read_samples_from_reader(open_input(path)?, path, options)
+}
+
+/// The bytes the CSV parser has read since the start of the last record, so
+/// that a record's first line can be told exactly. The csv crate gives the
+/// position where its parse began, before it skips the `\n` of a CRLF and any
+/// blank lines, so on a CRLF file every line it reports is one too low
+/// (rust-csv issue #395).
+#[derive(Debug, Default)]
+struct ReadWindow {
+    /// Stream offset of `bytes[0]`.
+    start: u64,
+    bytes: std::collections::VecDeque<u8>,
+}
+
+impl ReadWindow {
+    /// The line of the first byte of the record whose parse began at stream
+    /// offset `byte` on line `line`: `line` plus the line breaks the parser
+    /// skips there. Forgets the bytes before `byte` (offsets only grow).
+    fn record_line(&mut self, byte: u64, line: u64) -> u64 {
+        let drop = usize::try_from(byte.saturating_sub(self.start))
+            .unwrap_or(usize::MAX)
+            .min(self.bytes.len());
+        self.bytes.drain(..drop);
+        self.start += drop as u64;
+        let skipped = self
+            .bytes
+            .iter()
+            .take_while(|b| **b == b'\r' || **b == b'\n')
+            .filter(|b| **b == b'\n')
+            .count();
+        line + skipped as u64
+    }
+}
+
+/// A reader that keeps what it reads in a [`ReadWindow`].
+struct LineTracked {
+    inner: Box<dyn Read>,
+    window: Rc<RefCell<ReadWindow>>,
+}
+
+impl Read for LineTracked {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.window.borrow_mut().bytes.extend(&buf[..n]);
+        Ok(n)
+    }
+}
+
+/// A JSON error in words: an early end of the text says the file is truncated.
+fn json_message(e: &serde_json::Error) -> String {
+    if e.is_eof() {
+        format!(
+            "the text ends unexpectedly at line {} column {}: the file is truncated or incomplete",
+            e.line(),
+            e.column()
+        )
+    } else {
+        e.to_string()
     }
 }
 
@@ -798,7 +936,7 @@ mod tests {
         assert!(err("{\"format\": \"other\"}").contains("format is 'other'"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 2}").contains("version 2"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"linear\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}, \"extra\": 1}").contains("unknown field"));
-        assert!(err("{\"format\": \"fluxcal-calibration\", \"vers").contains("EOF"));
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"vers").contains("truncated"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"poly3\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}}").contains("orders"));
     }
 }

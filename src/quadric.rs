@@ -170,7 +170,10 @@ pub fn fit_ellipsoid(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
         });
     }
     let (mu, sigma) = normalisation(m);
-    if sigma.is_nan() || sigma <= 0.0 || sigma.is_infinite() {
+    // Spread at rounding level of the mean is no spread: the readings are
+    // identical but for the last digits.
+    let centre = mu.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    if sigma.is_nan() || sigma <= 1e-10 * centre || sigma <= 0.0 || sigma.is_infinite() {
         return Err(Error::PoorCoverage(
             "all readings are identical: rotate the sensor through many orientations".into(),
         ));

@@ -27,6 +27,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let table = args.input_args.load(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);
     let after = metrics::rms_after(&cal.params, &table.m, &table.f);
+    if !(before.is_finite() && after.is_finite()) {
+        anyhow::bail!(
+            "{}: the RMS overflows (before {before:e}, after {after:e}): the readings are far outside the range the calibration was fitted on",
+            args.input.display()
+        );
+    }
     if args.json {
         let v = serde_json::json!({
             "n": table.m.len(),

@@ -12,7 +12,12 @@ mod input;
 pub const EXIT_FAILURE: u8 = 1;
 
 const AFTER_HELP: &str = "\
-Exit codes: 0 success, 1 failure while running (bad input, failed fit, I/O), 2 usage error.
+Exit codes:
+  0  success
+  1  failure while running: unreadable or malformed input (the message names
+     the file, line and column), a fit that fails, an output that cannot be
+     written; an existing output file is then left as it was
+  2  usage error: unknown subcommand or option, missing or invalid argument
 
 Typical session:
   fluxcal fit rotation.csv --model poly3 -o cal.json    fit a calibration
@@ -67,6 +72,7 @@ fn parse_three(s: &str) -> Result<[String; 3], String> {
 /// Runs the program and maps errors to exit codes (clap exits with 2 itself
 /// on usage errors).
 pub fn main() -> ExitCode {
+    restore_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fit(a) => fit::run(a),
@@ -79,6 +85,18 @@ pub fn main() -> ExitCode {
             eprintln!("fluxcal: error: {e:#}");
             ExitCode::from(EXIT_FAILURE)
         }
+    }
+}
+
+/// Lets a closed standard output (`fluxcal ... | head`) end the process the
+/// way it ends other Unix filters, by SIGPIPE. Rust ignores SIGPIPE, so every
+/// `println!` after the reader has gone would otherwise panic.
+fn restore_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any thread exists; SIG_DFL
+    // is a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

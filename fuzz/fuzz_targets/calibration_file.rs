@@ -1,0 +1,9 @@
+//! cargo-fuzz target: see `harness::calibration_file` for what it checks.
+#![no_main]
+
+// Each target uses one function of the shared harness.
+#[allow(dead_code)]
+#[path = "../harness.rs"]
+mod harness;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| harness::calibration_file(data));

@@ -1,0 +1,9 @@
+//! cargo-fuzz target: see `harness::csv_reader` for what it checks.
+#![no_main]
+
+// Each target uses one function of the shared harness.
+#[allow(dead_code)]
+#[path = "../harness.rs"]
+mod harness;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| harness::csv_reader(data));
