@@ -11,6 +11,7 @@
 
 pub mod accumulate;
 pub mod error;
+pub mod experiment;
 pub mod fit;
 pub mod metrics;
 pub mod model;
