@@ -54,6 +54,9 @@ pub enum Error {
     /// An option has an invalid value.
     #[error("invalid option: {0}")]
     InvalidOption(String),
+    /// A figure could not be drawn.
+    #[error("could not draw the figure: {0}")]
+    Plot(String),
     /// A numerical failure (singular system, non-finite values).
     #[error("numerical failure: {0}")]
     Numerical(String),

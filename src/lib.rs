@@ -15,6 +15,7 @@ pub mod experiment;
 pub mod fit;
 pub mod metrics;
 pub mod model;
+pub mod plot;
 pub mod quadric;
 pub mod simulate;
 
