@@ -746,6 +746,34 @@ impl CalibrationFile {
     }
 }
 
+/// Reads sensor parameters for the simulator: either a calibration file
+/// (its `params`) or a bare object in the calibration file's `params`
+/// schema (`{"k": [[..],[..],[..]], "alpha_deg": .., ..}`).
+pub fn read_params(path: &Path) -> Result<Params> {
+    let mut text = String::new();
+    open_input(path)?
+        .read_to_string(&mut text)
+        .map_err(|error| Error::Io {
+            path: path.into(),
+            error,
+        })?;
+    let bad = |message: String| Error::CalibrationFile {
+        path: display(path),
+        message,
+    };
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(format!("{e}")))?;
+    if value.get("format").is_some() {
+        return Ok(CalibrationFile::from_json(&text, path)?.params);
+    }
+    let params: Params = serde_json::from_value(value).map_err(|e| {
+        bad(format!(
+            "neither a calibration file nor a params object ({{\"k\": [[..], [..], [..]], \"alpha_deg\": .., \"beta_deg\": .., \"gamma_deg\": .., \"offset\": [..]}}): {e}"
+        ))
+    })?;
+    params.validate().map_err(bad)?;
+    Ok(params)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

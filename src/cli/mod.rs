@@ -4,9 +4,11 @@ use clap::{Args, Parser, Subcommand};
 use std::process::ExitCode;
 
 mod apply;
+mod demo;
 mod eval;
 mod fit;
 mod input;
+mod simulate;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
@@ -35,6 +37,8 @@ enum Command {
     Fit(fit::FitArgs),
     Apply(apply::ApplyArgs),
     Eval(eval::EvalArgs),
+    Simulate(simulate::SimulateArgs),
+    Demo(demo::DemoArgs),
 }
 
 /// Column names of the CSV input, shared by the subcommands.
@@ -72,6 +76,8 @@ pub fn main() -> ExitCode {
         Command::Fit(a) => fit::run(a),
         Command::Apply(a) => apply::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Demo(a) => demo::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

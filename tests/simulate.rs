@@ -1,0 +1,135 @@
+//! End-to-end: `fluxcal simulate` writes a CSV that `fluxcal fit` reads,
+//! reproducibly, and `--truth` writes a calibration file of the true sensor.
+
+use std::path::Path;
+use std::process::Command;
+
+fn fluxcal(dir: &Path, args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_fluxcal"))
+        .current_dir(dir)
+        .args(args)
+        .output()
+        .expect("run fluxcal")
+}
+
+fn tempdir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("fluxcal-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn simulate_is_reproducible_and_fit_reads_it() {
+    let d = tempdir("simulate");
+    for (out, seed) in [("a.csv", "5"), ("b.csv", "5"), ("c.csv", "6")] {
+        let o = fluxcal(
+            &d,
+            &[
+                "simulate",
+                "--strategy",
+                "random",
+                "-n",
+                "300",
+                "--seed",
+                seed,
+                "-o",
+                out,
+            ],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let a = std::fs::read(d.join("a.csv")).unwrap();
+    assert_eq!(a, std::fs::read(d.join("b.csv")).unwrap());
+    assert_ne!(a, std::fs::read(d.join("c.csv")).unwrap());
+    let text = String::from_utf8(a).unwrap();
+    assert!(text.starts_with("t,x,y,z,f\n"));
+    assert_eq!(text.lines().count(), 301);
+
+    let o = fluxcal(&d, &["fit", "a.csv", "--model", "poly3", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["n"], 300);
+    let (before, after) = (
+        v["rms_before"].as_f64().unwrap(),
+        v["rms_after"].as_f64().unwrap(),
+    );
+    assert!(before > 800.0 && after < 100.0, "{v}");
+}
+
+#[test]
+fn truth_file_calibrates_an_ideal_run_and_params_round_trip() {
+    let d = tempdir("truth");
+    let o = fluxcal(
+        &d,
+        &[
+            "simulate",
+            "--sensor",
+            "ideal",
+            "-o",
+            "sym.csv",
+            "--truth",
+            "truth.json",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("truth.json")).unwrap()).unwrap();
+    assert_eq!(truth["format"], "fluxcal-calibration");
+    assert_eq!(truth["model"], "poly3");
+    assert_eq!(truth["params"]["offset"][0], -1009.3);
+    // 36 averaged positions of an ideal sensor: the truth calibrates them to
+    // the quantisation level.
+    let o = fluxcal(&d, &["eval", "truth.json", "sym.csv", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["n"], 36);
+    assert!(v["rms_after"].as_f64().unwrap() < 0.5, "{v}");
+    assert!(v["rms_before"].as_f64().unwrap() > 800.0, "{v}");
+
+    // A bare params object is accepted too: simulate it back.
+    std::fs::write(d.join("p.json"), truth["params"].to_string()).unwrap();
+    let o = fluxcal(
+        &d,
+        &[
+            "simulate", "--sensor", "ideal", "--params", "p.json", "-o", "p.csv",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        std::fs::read(d.join("p.csv")).unwrap(),
+        std::fs::read(d.join("sym.csv")).unwrap()
+    );
+}
+
+#[test]
+fn raw_symmetric_stream_has_position_labels() {
+    let d = tempdir("raw");
+    let o = fluxcal(&d, &["simulate", "--raw", "--dwell", "1", "-o", "raw.csv"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(d.join("raw.csv")).unwrap();
+    assert!(text.starts_with("t,position,x,y,z,f\n"));
+    let labelled = text
+        .lines()
+        .skip(1)
+        .filter(|l| !l.split(',').nth(1).unwrap().is_empty());
+    assert_eq!(labelled.count(), 36 * 20);
+    // fit reads it too (extra columns are ignored).
+    let o = fluxcal(&d, &["fit", "raw.csv", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn bad_options_fail_with_a_message() {
+    let d = tempdir("bad");
+    let o = fluxcal(&d, &["simulate", "--step", "50"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("must divide 360"));
+    let o = fluxcal(&d, &["simulate", "--sensor", "nope"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("mag3300"));
+    std::fs::write(d.join("bad.json"), "{\"k\": 3}").unwrap();
+    let o = fluxcal(&d, &["simulate", "--params", "bad.json"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bad.json"));
+}
