@@ -215,7 +215,8 @@ pub fn mag3300_params() -> Params {
 /// are similar"), so we read it as `1.5e-9`. Keeping the printed pattern
 /// (signs and relative sizes) and scaling all of them by this one factor
 /// gives the nonlinear part of the error the size the paper's RMS figures
-/// imply; the factor was tuned by running the demo.
+/// imply (linear − nonlinear, ~180 nT); the factor was tuned by running the
+/// demo over many seeds.
 pub const MAG3300_NONLINEARITY_FACTOR: f64 = 62.0;
 
 impl Bench {
@@ -230,21 +231,34 @@ impl Bench {
     /// - Range ±100 000 nT, resolution 1 nT (paper §III-A).
     /// - Noise 5 nT per 20 Hz sample: instrument plus site ("ambient noise",
     ///   which the paper averages away in the symmetric strategy).
-    /// - Hysteresis: play operator of half-width 55 nT per axis. The paper
+    /// - Hysteresis: play operator of half-width 110 nT per axis. The paper
     ///   attributes its remaining ~60 nT to "hysteresis, temperature error,
     ///   and noise"; this width makes hysteresis the main part, as it must be
-    ///   for the random strategy (25 s of data see little thermal drift).
-    ///   A modern fluxgate's perming is far smaller; the paper's instrument
-    ///   "has been used for several years".
-    /// - Offset temperature coefficients (8, −6, 10) nT/K with a warm-up of
-    ///   3 K (time constant 15 min) after power-on: the ~40 min symmetric run
-    ///   sees the offsets move by ~20–30 nT.
+    ///   for the random strategy (25 s of data see almost no thermal drift).
+    ///   Part of it is absorbed by the fits (the lag's sign follows the
+    ///   direction of rotation, which correlates with orientation), so the
+    ///   width is about twice the residual it leaves. A modern fluxgate's
+    ///   perming is far smaller; the paper's instrument "has been used for
+    ///   several years".
+    /// - Offset temperature coefficients (15, −12, 18) nT/K; the sensor warms
+    ///   by 4 K after power-on (time constant 15 min) and its temperature
+    ///   fluctuates by 3 K RMS about that (correlation time 5 min: sun, cloud
+    ///   and wind outdoors). This matters for the ~45 min symmetric run only;
+    ///   the slow part is absorbed by the fitted offsets and scale factors
+    ///   (time order follows the horizontal angle).
+    /// - Nonlinearity: Table I's coefficients × [`MAG3300_NONLINEARITY_FACTOR`]
+    ///   (62), `kz1` read as 1.5e-9: scale factors change by up to ~2 % across
+    ///   ±50 000 nT.
     /// - Proton reference: 0.1 nT resolution, ±1 nT accuracy (paper §III-A).
     /// - Site: 49 000 nT, inclination 45° (roughly central China, where the
     ///   authors' partner laboratory is; approximate, not from a field
     ///   model), with a 3 nT slow variation (period 6 h).
-    /// - Turntable: dial error 0.1°, moves at 10°/s; random rotation at
-    ///   40°/s RMS per stage, direction kept for ~2 s.
+    /// - Turntable: dial error 0.1°, moves at 10°/s; random strategy: each
+    ///   stage turns at 45–135°/s and reverses on average every 6 s.
+    ///
+    /// Measured with the demo (seeds 1–20): symmetric raw 1387–1448 nT,
+    /// linear 186–212 nT, poly3 49–78 nT (median ratio 0.31); random raw
+    /// 1102–1620 nT, linear 142–185 nT, poly3 56–64 nT (median ratio 0.36).
     pub fn mag3300() -> Bench {
         Bench {
             fluxgate: Fluxgate {
