@@ -4,7 +4,7 @@
 //! scale factors) calibration of Pang et al., "A New Calibration Method of
 //! Three Axis Magnetometer With Nonlinearity Suppression", IEEE Trans. Magn.
 //! 49(9), 2013. See [`model`] for the equations, [`quadric`] for the linear
-//! start and [`fit`] for the refinement.
+//! start and [`fit`](mod@fit) for the refinement.
 #![warn(missing_docs)]
 // Loops over the three axes index several per-axis arrays at once.
 #![allow(clippy::needless_range_loop)]

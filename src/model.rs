@@ -358,8 +358,10 @@ impl Params {
     ///
     /// `T` is invertible for angles below 90°, and then each axis is the
     /// scalar equation `k_i(m_i)(m_i - e_i) = (T⁻¹B)_i`, solved by Newton's
-    /// method from the linear solution. `None` if it does not converge (a
-    /// scale factor that changes sign within the range).
+    /// method from the linear solution. Convergence is judged against the
+    /// size of the whole reading, `|v_i| + |e_i| + 1`, not of `m_i` alone (a
+    /// reading near zero beside a 1000 nT offset). `None` if it does not
+    /// converge (a scale factor that changes sign within the range).
     pub fn invert(&self, b: [f64; 3]) -> Option<[f64; 3]> {
         let t = self.angle_matrix();
         // T = [[t00, t01, 0], [0, t11, 0], [t20, t21, 1]]: back-substitution.
@@ -371,26 +373,28 @@ impl Params {
         for i in 0..3 {
             let k = &self.k[i];
             let e = self.offset[i];
-            let mut x = e + v[i] / k[0];
-            for _ in 0..50 {
-                let g = horner(k, x) * (x - e) - v[i];
-                let dk: f64 = k
+            let scale = v[i].abs() + e.abs() + 1.0;
+            let mut x = e + v[i] / *k.first()?;
+            let mut done = false;
+            for _ in 0..100 {
+                let kx = horner(k, x);
+                let dk = k
                     .iter()
                     .enumerate()
                     .skip(1)
                     .rev()
                     .fold(0.0, |acc, (n, &c)| acc * x + n as f64 * c);
-                let dx = g / (dk * (x - e) + horner(k, x));
-                x -= dx;
-                if !x.is_finite() {
+                let dx = (kx * (x - e) - v[i]) / (dk * (x - e) + kx);
+                if !dx.is_finite() {
                     return None;
                 }
-                if dx.abs() <= 1e-13 * x.abs().max(1.0) {
+                x -= dx;
+                if dx.abs() <= 1e-13 * scale {
+                    done = true;
                     break;
                 }
             }
-            // Accept only a root: Newton can stall at rounding level.
-            if (horner(k, x) * (x - e) - v[i]).abs() > 1e-9 * v[i].abs().max(1e-300) {
+            if !done {
                 return None;
             }
             m[i] = x;

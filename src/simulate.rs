@@ -40,7 +40,7 @@ pub fn synthesize(truth: &Params, b: &[[f64; 3]], noise: f64, rng: &mut ChaCha8R
     let normal = Normal::new(0.0, noise.max(0.0)).expect("finite standard deviation");
     let mut out = Samples::default();
     for bk in b {
-        let Some(m) = invert(truth, *bk) else {
+        let Some(m) = truth.invert(*bk) else {
             continue;
         };
         out.m.push(m.map(|x| x + normal.sample(rng)));
@@ -681,7 +681,7 @@ impl<'a> Run<'a> {
     fn sample(&mut self, h: f64, v: f64) -> Result<([f64; 3], f64)> {
         let fg = &self.bench.fluxgate;
         let b = self.sensor_field(h, v);
-        let ideal = invert(&fg.params, b).ok_or_else(|| {
+        let ideal = fg.params.invert(b).ok_or_else(|| {
             Error::InvalidOption(format!(
                 "the sensor parameters cannot produce the field ({:.0}, {:.0}, {:.0}) nT: a scale factor changes sign within the range",
                 b[0], b[1], b[2]
@@ -718,57 +718,6 @@ impl<'a> Run<'a> {
             a * self.temperature + env.temperature_fluctuation_k * (1.0 - a * a).sqrt() * z;
         Ok((m, f))
     }
-}
-
-/// The raw reading that `params` calibrates to `b` (the inverse of
-/// [`Params::apply`]): back-substitution through the angle matrix, then per
-/// axis Newton's method on `k_i(m_i)(m_i - e_i) = v_i`. Convergence is
-/// judged against the size of the whole reading, not of `m_i` alone (a
-/// reading near zero beside a 1000 nT offset). `None` if it does not
-/// converge (a scale factor that changes sign within the range).
-pub fn invert(params: &Params, b: [f64; 3]) -> Option<[f64; 3]> {
-    let (sa, ca) = params.alpha_deg.to_radians().sin_cos();
-    let (sb, cb) = params.beta_deg.to_radians().sin_cos();
-    let (sg, cg) = params.gamma_deg.to_radians().sin_cos();
-    // T = [[ca, cg sb, 0], [0, cg cb, 0], [sa, sg, 1]] (paper eq. 1).
-    let v1 = b[1] / (cg * cb);
-    let v0 = (b[0] - cg * sb * v1) / ca;
-    let v2 = b[2] - sa * v0 - sg * v1;
-    let v = [v0, v1, v2];
-    let mut m = [0.0; 3];
-    for i in 0..3 {
-        let k = &params.k[i];
-        let e = params.offset[i];
-        let k0 = *k.first()?;
-        let scale = v[i].abs() + e.abs() + 1.0;
-        let mut x = e + v[i] / k0;
-        let mut done = false;
-        for _ in 0..100 {
-            let kx = crate::model::horner(k, x);
-            let dk = k
-                .iter()
-                .enumerate()
-                .skip(1)
-                .rev()
-                .fold(0.0, |acc, (n, &c)| acc * x + n as f64 * c);
-            let g = kx * (x - e) - v[i];
-            let dg = dk * (x - e) + kx;
-            let dx = g / dg;
-            if !dx.is_finite() {
-                return None;
-            }
-            x -= dx;
-            if dx.abs() <= 1e-13 * scale {
-                done = true;
-                break;
-            }
-        }
-        if !done || !x.is_finite() {
-            return None;
-        }
-        m[i] = x;
-    }
-    Some(m)
 }
 
 /// Simulates one run of `strategy` on `bench`. The same bench, strategy and
@@ -1029,13 +978,13 @@ mod tests {
             [1.0, 2.0, 3.0],
             [0.0, -49_000.0, 0.0],
         ] {
-            let m = invert(&p, b).unwrap();
+            let m = p.invert(b).unwrap();
             let back = p.apply(m);
             for i in 0..3 {
                 assert!((back[i] - b[i]).abs() < 1e-6, "{b:?} -> {m:?} -> {back:?}");
             }
         }
-        assert!(norm(p.apply(invert(&p, [3e4, 3e4, 2e4]).unwrap())) > 4e4);
+        assert!(norm(p.apply(p.invert([3e4, 3e4, 2e4]).unwrap())) > 4e4);
     }
 
     #[test]
