@@ -680,19 +680,7 @@ mod tests {
     use approx::assert_relative_eq;
 
     fn table1() -> Params {
-        // Paper Table I, angles read in degrees and kz1 as 1.5e-8 rather than
-        // the printed 1.5e-6 (DESIGN.md §5).
-        Params {
-            k: [
-                vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
-                vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-23],
-                vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-22],
-            ],
-            alpha_deg: -0.06628,
-            beta_deg: -0.01718,
-            gamma_deg: -0.25009,
-            offset: [-1009.3, -799.2, -829.7],
-        }
+        crate::simulate::mag3300_params()
     }
 
     fn basis() -> Basis {

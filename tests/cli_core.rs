@@ -1,6 +1,8 @@
 //! End-to-end tests of `fit`, `apply` and `eval`: the built binary on files.
 
-use fluxcal::model::Params;
+mod common;
+use common::{mems_sensor, poly3_sensor};
+
 use fluxcal::simulate::{random_fields, rng, synthesize, Samples};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -38,20 +40,6 @@ fn run(cmd: &mut Command) -> Output {
 fn json(out: &Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
-}
-
-fn poly3_sensor() -> Params {
-    Params {
-        k: [
-            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-18],
-            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-18],
-            vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-18],
-        ],
-        alpha_deg: -0.06628,
-        beta_deg: -0.01718,
-        gamma_deg: -0.25009,
-        offset: [-1009.3, -799.2, -829.7],
-    }
 }
 
 /// The core issue's acceptance run: poly3 sensor, 2000 random orientations,
@@ -156,13 +144,7 @@ fn human_output_names_the_figures() {
 #[test]
 fn mems_counts_with_unit_field() {
     let d = dir("mems");
-    let truth = Params {
-        k: [vec![1.0 / 1090.0], vec![1.0 / 1020.0], vec![1.0 / 980.0]],
-        alpha_deg: 2.0,
-        beta_deg: -1.5,
-        gamma_deg: 3.0,
-        offset: [5400.0, -4800.0, 6100.0],
-    };
+    let truth = mems_sensor();
     let mut r = rng(9);
     let data = synthesize(&truth, &random_fields(600, 1.0, &mut r), 2.0, &mut r);
     let mut s = String::from("mx,my,mz\n");

@@ -2,27 +2,14 @@
 //! was built with, and reaches the same optimum as an independent solver
 //! (the `levenberg-marquardt` crate, a MINPACK port).
 
+mod common;
+use common::{mems_sensor, poly3_sensor};
+
 use approx::assert_abs_diff_eq;
 use fluxcal::simulate::{random_fields, random_fields_varying, rng, synthesize};
 use fluxcal::{fit, FitOptions, ModelSpec, Params};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
-
-/// A MAG3300-like sensor with cubic scale factors (paper Table I, angles in
-/// degrees, with nonlinearity strong enough to matter: ~1e-3 across ±50 µT).
-fn poly3_sensor() -> Params {
-    Params {
-        k: [
-            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-18],
-            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-18],
-            vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-18],
-        ],
-        alpha_deg: -0.06628,
-        beta_deg: -0.01718,
-        gamma_deg: -0.25009,
-        offset: [-1009.3, -799.2, -829.7],
-    }
-}
 
 fn linear_sensor() -> Params {
     Params {
@@ -118,13 +105,7 @@ fn linear_recovers_truth_with_varying_reference() {
 #[test]
 fn mems_counts_with_large_offsets_and_unit_field() {
     // Raw counts: field radius ~1090 counts, offsets five times that, F = 1.
-    let truth = Params {
-        k: [vec![1.0 / 1090.0], vec![1.0 / 1020.0], vec![1.0 / 980.0]],
-        alpha_deg: 2.0,
-        beta_deg: -1.5,
-        gamma_deg: 3.0,
-        offset: [5400.0, -4800.0, 6100.0],
-    };
+    let truth = mems_sensor();
     let mut r = rng(4);
     let data = synthesize(&truth, &random_fields(800, 1.0, &mut r), 2.0, &mut r);
     for name in ["linear", "poly3"] {
