@@ -5,7 +5,10 @@
 
 use fluxcal::io::{CalibrationFile, Uncertainty, FORMAT, VERSION};
 use fluxcal::model::{norm, ModelSpec, Params, Structure};
-use fluxcal::simulate::{random_fields, random_fields_varying, rng, synthesize, Samples};
+use fluxcal::simulate::{
+    random_fields, random_fields_varying, record, rng, synthesize, Bench, Samples,
+    Strategy as SimStrategy,
+};
 use fluxcal::{fit, FitOptions};
 use proptest::prelude::*;
 use std::path::Path;
@@ -185,19 +188,22 @@ proptest! {
     }
 }
 
-/// Simulated samples as CSV bytes, every f64 in shortest round-trip form.
-fn csv_bytes(s: &Samples) -> Vec<u8> {
-    let mut out = b"x,y,z,f\n".to_vec();
-    for (m, f) in s.m.iter().zip(&s.f) {
-        out.extend(format!("{:?},{:?},{:?},{:?}\n", m[0], m[1], m[2], f).bytes());
-    }
-    out
+/// `fluxcal simulate`'s output for a mag3300 bench carrying `truth`.
+fn simulate(truth: &Params, strategy: &SimStrategy, seed: u64) -> String {
+    let mut bench = Bench::mag3300();
+    bench.fluxgate.params = truth.clone();
+    record(&bench, strategy, seed).unwrap().to_csv_string()
 }
 
-fn simulate(truth: &Params, seed: u64, n: usize) -> Vec<u8> {
-    let mut r = rng(seed);
-    let fields = random_fields(n, 49_000.0, &mut r);
-    csv_bytes(&synthesize(truth, &fields, 1.0, &mut r))
+fn strategy() -> impl Strategy<Value = SimStrategy> {
+    prop_oneof![
+        (50..300usize).prop_map(|n| SimStrategy::Random { n }),
+        (any::<bool>(), 2.0..10.0f64).prop_map(|(raw, dwell_s)| SimStrategy::Symmetric {
+            step_deg: 90.0,
+            dwell_s,
+            raw,
+        }),
+    ]
 }
 
 proptest! {
@@ -205,11 +211,11 @@ proptest! {
 
     /// The same seed simulates byte-identical output; another seed does not.
     #[test]
-    fn same_seed_same_bytes(truth in sensor(true), seed in any::<u64>()) {
-        let a = simulate(&truth, seed, 200);
-        let b = simulate(&truth, seed, 200);
+    fn same_seed_same_bytes(truth in sensor(true), how in strategy(), seed in any::<u64>()) {
+        let a = simulate(&truth, &how, seed);
+        let b = simulate(&truth, &how, seed);
         prop_assert!(a == b, "two runs with seed {} differ", seed);
-        let c = simulate(&truth, seed.wrapping_add(1), 200);
+        let c = simulate(&truth, &how, seed.wrapping_add(1));
         prop_assert!(a != c, "seeds {} and {} give the same output", seed, seed.wrapping_add(1));
     }
 
