@@ -891,3 +891,44 @@ fn line_numbers_are_right_with_crlf_and_blank_lines() {
         "{err}"
     );
 }
+
+#[test]
+fn simulate_refuses_to_overwrite_its_sensor_file() {
+    let d = dir("simulate");
+    let cal = calibration(&d);
+    let before = std::fs::read(&cal).unwrap();
+    for args in [
+        vec!["simulate", "--params", "cal.json", "-o", "./cal.json"],
+        vec![
+            "simulate", "--params", "cal.json", "-o", "sim.csv", "--truth", "cal.json",
+        ],
+    ] {
+        fails(
+            bin().args(&args),
+            &d,
+            1,
+            &["is also an input", "refusing to overwrite"],
+        );
+    }
+    assert_eq!(std::fs::read(&cal).unwrap(), before);
+    fails(
+        bin().args(["simulate", "--params", "nothere.json", "-o", "sim.csv"]),
+        &d,
+        1,
+        &["nothere.json", "No such file"],
+    );
+    assert!(!d.join("sim.csv").exists());
+    // A usage error in the new subcommands is still exit code 2.
+    fails(
+        bin().args(["simulate", "--seed", "abc"]),
+        &d,
+        2,
+        &["--seed"],
+    );
+    fails(
+        bin().args(["demo", "--no-such-flag"]),
+        &d,
+        2,
+        &["--no-such-flag"],
+    );
+}

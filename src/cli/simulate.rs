@@ -74,6 +74,12 @@ pub enum StrategyName {
 
 pub fn run(args: SimulateArgs) -> Result<()> {
     let mut bench = Bench::profile(&args.sensor)?;
+    // Neither output may overwrite the sensor file it is simulated from.
+    let inputs: Vec<&std::path::Path> = args.params.iter().map(PathBuf::as_path).collect();
+    io::ensure_distinct(&args.output, &inputs)?;
+    if let Some(t) = &args.truth {
+        io::ensure_distinct(t, &inputs)?;
+    }
     if let Some(path) = &args.params {
         bench.fluxgate.params = io::read_params(path)?;
     }
