@@ -55,6 +55,18 @@ pub enum Error {
     /// An option has an invalid value.
     #[error("invalid option: {0}")]
     InvalidOption(String),
+    /// A fit inside cross-validation failed.
+    #[error("cross-validation fold {fold} of {folds} (fitted without {held_out} of the samples): {error}")]
+    Fold {
+        /// 1-based fold number.
+        fold: usize,
+        /// Number of folds.
+        folds: usize,
+        /// Samples held out in that fold.
+        held_out: usize,
+        /// What went wrong (not marked as the source, so that chains print it once).
+        error: Box<Error>,
+    },
     /// A numerical failure (singular system, non-finite values).
     #[error("numerical failure: {0}")]
     Numerical(String),

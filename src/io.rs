@@ -638,6 +638,18 @@ pub struct FitSummary {
     /// The input the calibration was fitted to, as given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input: Option<String>,
+    /// Cross-validated (out-of-sample) RMS, when computed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cv: Option<crate::crossval::CvSummary>,
+    /// Orientation coverage of the samples for the model, when assessed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coverage: Option<crate::coverage::Coverage>,
+    /// Robust fitting: method, scale, down-weighted and rejected samples.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust: Option<crate::robust::RobustSummary>,
+    /// The `--model auto` comparison, when the model was chosen.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<crate::select::Selection>,
 }
 
 /// A calibration file: `{"format": "fluxcal-calibration", "version": 1,
@@ -682,6 +694,10 @@ impl CalibrationFile {
                 converged: report.termination.converged(),
                 stages: report.stages.clone(),
                 input: input.map(String::from),
+                cv: None,
+                coverage: None,
+                robust: None,
+                selection: None,
             }),
         }
     }

@@ -10,12 +10,16 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod accumulate;
+pub mod coverage;
+pub mod crossval;
 pub mod error;
 pub mod fit;
 pub mod io;
 pub mod metrics;
 pub mod model;
 pub mod quadric;
+pub mod robust;
+pub mod select;
 pub mod simulate;
 
 pub use error::{Error, Result};

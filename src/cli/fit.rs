@@ -1,10 +1,14 @@
 //! `fluxcal fit`: fit a calibration to a CSV of raw readings and a reference.
 
 use super::format_params;
-use anyhow::{Context, Result};
-use clap::Args;
-use fluxcal::io::{self, CalibrationFile};
-use fluxcal::{FitOptions, ModelSpec};
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use fluxcal::crossval::CvOptions;
+use fluxcal::io;
+use fluxcal::model::Structure;
+use fluxcal::robust::RobustOptions;
+use fluxcal::select::{calibrate, CalibrateOptions, Calibration, ModelChoice};
+use fluxcal::{LmOptions, ModelSpec};
 use std::path::PathBuf;
 
 /// Fit a calibration: raw vector readings plus the true field magnitude in,
@@ -16,16 +20,45 @@ Models (paper eq. 2, 6, 7):
   diag     offsets + three scale factors (6)
   linear   offsets, scale factors, 3 non-orthogonality angles (9; paper eq. 2)
   poly1..3 each scale factor a polynomial of its axis reading (poly3 = the paper's 18)
-  polyA,B,C  one order per axis, e.g. poly3,3,1
+  polyA,B,C  one order per axis, e.g. poly3,3,1 (or --model linear --orders 3,3,1)
+  auto     fit offset, diag, linear, poly1..3 and keep the fewest parameters whose
+           cross-validated RMS is within one standard error of the best
 
-Example:
-  fluxcal fit rotation.csv --model poly3 -o cal.json")]
+Quality figures: in-sample RMS (eq. 8) beside the k-fold cross-validated RMS,
+standard errors and correlations of the parameters, orientation coverage.
+Data that cannot determine the model (one plane, a small cap, fewer samples
+than parameters) is refused unless --force.
+
+Examples:
+  fluxcal fit rotation.csv --model poly3 -o cal.json
+  fluxcal fit rotation.csv --model auto --folds 10 --seed 1
+  fluxcal fit rotation.csv --model linear --robust huber --reject-sigma 4")]
 pub struct FitArgs {
     /// CSV file with a header row (`-` for standard input).
     pub input: PathBuf,
-    /// Calibration model.
+    /// Calibration model, or `auto`.
     #[arg(long, short, default_value = "linear", value_parser = parse_model)]
-    pub model: ModelSpec,
+    pub model: ModelChoice,
+    /// Polynomial order of each axis's scale factor, e.g. 3,3,1 (applies to
+    /// the structure of --model: diag or linear/polyN).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_orders)]
+    pub orders: Option<[usize; 3]>,
+    /// Number of cross-validation folds (0: no cross-validation).
+    #[arg(long, default_value_t = fluxcal::crossval::DEFAULT_FOLDS)]
+    pub folds: usize,
+    /// Seed of the cross-validation split.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Robust fitting: Huber weights by iteratively reweighted least squares.
+    #[arg(long, value_enum)]
+    pub robust: Option<RobustMethod>,
+    /// Reject samples whose residual exceeds S robust standard deviations,
+    /// and refit without them.
+    #[arg(long, value_name = "S")]
+    pub reject_sigma: Option<f64>,
+    /// Fit even when the orientation coverage cannot determine the model.
+    #[arg(long)]
+    pub force: bool,
     /// Write the calibration file here (JSON).
     #[arg(long, short)]
     pub output: Option<PathBuf>,
@@ -36,71 +69,112 @@ pub struct FitArgs {
     pub input_args: super::input::InputArgs,
 }
 
-fn parse_model(s: &str) -> Result<ModelSpec, String> {
+/// Robust fitting methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RobustMethod {
+    /// Huber weights (c = 1.345 robust standard deviations).
+    Huber,
+}
+
+fn parse_model(s: &str) -> Result<ModelChoice, String> {
     s.parse().map_err(|e: fluxcal::Error| e.to_string())
+}
+
+fn parse_orders(s: &str) -> Result<[usize; 3], String> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|t| t.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected three orders such as 3,3,1, got '{s}'"))?;
+    <[usize; 3]>::try_from(v).map_err(|_| format!("expected three orders such as 3,3,1, got '{s}'"))
+}
+
+/// The model choice with `--orders` applied.
+fn model_choice(args: &FitArgs) -> Result<ModelChoice> {
+    let Some(orders) = args.orders else {
+        return Ok(args.model);
+    };
+    match args.model {
+        ModelChoice::Auto => bail!("--orders cannot be combined with --model auto"),
+        ModelChoice::Fixed(spec) if spec.structure == Structure::Offset => {
+            bail!("the 'offset' model has one constant scale factor; use --model diag or linear with --orders")
+        }
+        ModelChoice::Fixed(spec) => {
+            let spec = ModelSpec {
+                structure: spec.structure,
+                orders,
+            };
+            spec.validate()?;
+            Ok(ModelChoice::Fixed(spec))
+        }
+    }
 }
 
 pub fn run(args: FitArgs) -> Result<()> {
     if let Some(out) = &args.output {
         io::ensure_distinct(out, &[&args.input])?;
     }
+    let model = model_choice(&args)?;
     let table = args.input_args.load(&args.input)?;
-    let report = fluxcal::fit(&table.m, &table.f, &FitOptions::new(args.model))
-        .with_context(|| format!("fitting model '{}' to {}", args.model, args.input.display()))?;
-    let file = CalibrationFile::from_report(&report, &args.input_args.units, args.input.to_str());
+    let options = CalibrateOptions {
+        model,
+        lm: LmOptions::default(),
+        cv: (args.folds > 0).then_some(CvOptions {
+            folds: args.folds,
+            seed: args.seed,
+        }),
+        robust: (args.robust.is_some() || args.reject_sigma.is_some()).then(|| RobustOptions {
+            huber: args.robust == Some(RobustMethod::Huber),
+            reject_sigma: args.reject_sigma,
+            ..RobustOptions::default()
+        }),
+        force: args.force,
+        lines: Some(table.lines.clone()),
+    };
+    let name = match model {
+        ModelChoice::Auto => "auto".to_string(),
+        ModelChoice::Fixed(s) => s.to_string(),
+    };
+    let cal = calibrate(&table.m, &table.f, &options)
+        .with_context(|| format!("fitting model '{name}' to {}", args.input.display()))?;
+    let file = cal.to_file(&args.input_args.units, args.input.to_str());
     if let Some(out) = &args.output {
         file.write(out)?;
     }
+    let report = &cal.report;
     if args.json {
+        let fit = file.fit.as_ref();
         let v = serde_json::json!({
-            "n": report.n,
+            "n": table.m.len(),
+            "n_fitted": report.n,
             "model": report.model.to_string(),
+            "n_params": report.model.n_params(),
             "rms_before": report.rms_before,
             "rms_after": report.rms_after,
+            "cv_rms": cal.cv_rms(),
+            "cv": fit.and_then(|f| f.cv.as_ref()),
             "iterations": report.iterations,
             "termination": report.termination,
             "converged": report.termination.converged(),
             "params": file.params,
             "uncertainty": file.uncertainty,
+            "coverage": cal.coverage,
+            "robust": cal.robust,
+            "selection": cal.selection,
             "stages": report.stages,
             "skipped_rows": table.skipped.len(),
             "output": args.output,
         });
         println!("{v}");
     } else {
-        let u = &args.input_args.units;
-        println!(
-            "fluxcal fit: model {} ({} parameters), {} samples from {}",
-            report.model,
-            report.model.n_params(),
-            report.n,
-            args.input.display()
-        );
-        println!(
-            "  RMS before (raw |m| - F, eq. 8): {:.4} {u}",
-            report.rms_before
-        );
-        println!(
-            "  RMS after  (|B| - F, eq. 8):     {:.4} {u}",
-            report.rms_after
-        );
-        println!(
-            "  {} after {} iterations",
-            report.termination, report.iterations
-        );
-        for s in &report.stages {
-            println!(
-                "    stage {:<10} RMS {:.4} {u}, {} iterations",
-                s.model, s.rms, s.iterations
-            );
-        }
-        println!("Parameters (paper Table I layout; ± one standard error):");
-        print!(
-            "{}",
-            format_params(&file.params, file.uncertainty.as_ref(), u)
-        );
-        if let Some(out) = &args.output {
-            println!("wrote {}", out.display());
+        print_human(&args, &cal, &file);
+    }
+    for w in cal.coverage.warnings() {
+        eprintln!("fluxcal: warning: {w}");
+    }
+    if args.force {
+        if let Some(e) = cal.coverage.refusal() {
+            eprintln!("fluxcal: warning: fitted anyway (--force): {e}");
         }
     }
     if !report.termination.converged() {
@@ -110,4 +184,145 @@ pub fn run(args: FitArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
+    let report = &cal.report;
+    let u = &args.input_args.units;
+    if let Some(sel) = &cal.selection {
+        println!(
+            "Model choice (--model auto; {} folds, seed {}): {}",
+            args.folds, args.seed, sel.rule
+        );
+        println!(
+            "  {:<8} {:>6} {:>14} {:>14} {:>10}",
+            "model", "params", "in-sample RMS", "CV RMS", "CV SE"
+        );
+        let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
+        for c in &sel.candidates {
+            let mark = if c.model == sel.chosen {
+                " <- chosen"
+            } else {
+                ""
+            };
+            println!(
+                "  {:<8} {:>6} {:>14} {:>14} {:>10}{mark}{}",
+                c.model,
+                c.n_params,
+                f(c.rms),
+                f(c.cv_rms),
+                f(c.cv_std_error),
+                c.skipped
+                    .as_ref()
+                    .map(|s| format!(" skipped: {s}"))
+                    .unwrap_or_default()
+            );
+        }
+    }
+    println!(
+        "fluxcal fit: model {} ({} parameters), {} samples from {}",
+        report.model,
+        report.model.n_params(),
+        report.n,
+        args.input.display()
+    );
+    println!(
+        "  RMS before (raw |m| - F, eq. 8):   {:.4} {u}",
+        report.rms_before
+    );
+    println!(
+        "  RMS after, in-sample (eq. 8):      {:.4} {u}",
+        report.rms_after
+    );
+    if let (Some(cv), Some(rms)) = (&cal.cv, cal.cv_rms()) {
+        println!(
+            "  RMS after, {}-fold cross-validated: {:.4} ± {:.4} {u} (seed {})",
+            cv.folds,
+            rms,
+            cv.std_error(),
+            cv.seed
+        );
+    }
+    println!(
+        "  {} after {} iterations",
+        report.termination, report.iterations
+    );
+    for s in &report.stages {
+        println!(
+            "    stage {:<10} RMS {:.4} {u}, {} iterations",
+            s.model, s.rms, s.iterations
+        );
+    }
+    let c = &cal.coverage;
+    println!(
+        "Coverage: within {:.1}° of one plane (90 = full sphere), directions' scatter eigenvalues {:.3} {:.3} {:.3} (1/3 each = uniform), cap {:.0}°, {} of {} equal-area cells hit, scaled Jacobian condition {}",
+        c.plane_deg,
+        c.eigenvalues[0],
+        c.eigenvalues[1],
+        c.eigenvalues[2],
+        c.cap_deg,
+        c.cells_hit,
+        c.cells,
+        c.condition
+            .map(|x| format!("{x:.3e} (weakest {})", c.weakest.as_deref().unwrap_or("?")))
+            .unwrap_or_else(|| "not computed".into())
+    );
+    if let Some(r) = &cal.robust {
+        println!(
+            "Robust fit ({}): robust scale {:.4} {u}, {} fits, {} samples down-weighted, {} rejected",
+            r.method,
+            r.scale,
+            r.fits,
+            r.downweighted.len(),
+            r.rejected.len()
+        );
+        for (what, list) in [
+            ("rejected", &r.rejected),
+            ("down-weighted", &r.downweighted),
+        ] {
+            for x in list.iter().take(10) {
+                println!(
+                    "  {what:<13} line {:>7}: residual {:>12.4} {u}, weight {:.3}",
+                    x.line.map_or("?".to_string(), |l| l.to_string()),
+                    x.residual,
+                    x.weight
+                );
+            }
+            if list.len() > 10 {
+                println!("  ... {} more {what} (all in --json)", list.len() - 10);
+            }
+        }
+    }
+    println!("Parameters (paper Table I layout; ± one standard error):");
+    print!(
+        "{}",
+        format_params(&file.params, file.uncertainty.as_ref(), u)
+    );
+    if let Some(unc) = &file.uncertainty {
+        let n = unc.names.len();
+        let mut strong = Vec::new();
+        for i in 0..n {
+            for j in i + 1..n {
+                let r = unc.correlation[i][j];
+                if r.abs() >= 0.5 {
+                    strong.push((r, &unc.names[i], &unc.names[j]));
+                }
+            }
+        }
+        strong.sort_by(|a, b| b.0.abs().total_cmp(&a.0.abs()));
+        if strong.is_empty() {
+            println!("Correlations: none with |r| >= 0.5 (full matrix in the file and --json)");
+        } else {
+            println!("Correlations with |r| >= 0.5 (full matrix in the file and --json):");
+            for (r, a, b) in strong.iter().take(12) {
+                println!("  {a:<6} {b:<6} {r:+.3}");
+            }
+            if strong.len() > 12 {
+                println!("  ... {} more", strong.len() - 12);
+            }
+        }
+    }
+    if let Some(out) = &args.output {
+        println!("wrote {}", out.display());
+    }
 }

@@ -1,0 +1,247 @@
+//! Out-of-sample error by k-fold cross-validation.
+//!
+//! In-sample RMS flatters a richer model: 18 parameters fitted to 36 samples
+//! also fit part of the noise. k-fold cross-validation splits the samples
+//! into `k` folds of (almost) equal size by a seeded shuffle, fits to all
+//! folds but one and evaluates the residual `|B(m_k)| - F_k` (paper eq. 7) on
+//! the fold left out. Every sample is predicted exactly once by a calibration
+//! that never saw it; the CV RMS is eq. 8 over these out-of-fold residuals.
+//!
+//! The split depends only on `(N, k, seed)`, so every model compared on the
+//! same data sees the same folds, and a run can be repeated exactly.
+
+use crate::error::{Error, Result};
+use crate::model::Params;
+use crate::{metrics, simulate};
+use rand::seq::SliceRandom;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Default number of folds.
+pub const DEFAULT_FOLDS: usize = 5;
+
+/// How to cross-validate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CvOptions {
+    /// Number of folds, at least 2.
+    pub folds: usize,
+    /// Seed of the shuffle that assigns samples to folds.
+    pub seed: u64,
+}
+
+impl Default for CvOptions {
+    fn default() -> Self {
+        CvOptions {
+            folds: DEFAULT_FOLDS,
+            seed: 0,
+        }
+    }
+}
+
+/// Fold (0-based) of each of `n` samples: a seeded shuffle of the indices,
+/// dealt round-robin, so fold sizes differ by at most one.
+pub fn assign_folds(n: usize, folds: usize, seed: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut simulate::rng(seed));
+    let mut fold = vec![0; n];
+    for (pos, &i) in order.iter().enumerate() {
+        fold[i] = pos % folds.max(1);
+    }
+    fold
+}
+
+/// The result of [`cross_validate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CrossValidation {
+    /// Number of folds.
+    pub folds: usize,
+    /// Seed of the split.
+    pub seed: u64,
+    /// Fold of each sample (0-based).
+    pub fold_of: Vec<usize>,
+    /// Out-of-fold residual `|B(m_k)| - F_k` of each sample, reference units.
+    pub residuals: Vec<f64>,
+    /// RMS of the residuals within each fold, `√(Σ r²/n_j)`.
+    pub fold_rms: Vec<f64>,
+}
+
+impl CrossValidation {
+    /// CV RMS: eq. 8 over the out-of-fold residuals of the samples where
+    /// `keep` is true (all when `None`).
+    pub fn rms(&self, keep: Option<&[bool]>) -> f64 {
+        metrics::rms_eq8(
+            self.residuals
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| keep.map_or(true, |k| k[*i]))
+                .map(|(_, r)| *r),
+        )
+    }
+
+    /// Standard error of the CV RMS: the spread of the fold RMS values over
+    /// `√k` (used by the one-standard-error rule of [`crate::select`]).
+    pub fn std_error(&self) -> f64 {
+        let k = self.fold_rms.len() as f64;
+        let mean = self.fold_rms.iter().sum::<f64>() / k;
+        let var = self
+            .fold_rms
+            .iter()
+            .map(|v| (v - mean).powi(2))
+            .sum::<f64>()
+            / (k - 1.0);
+        (var / k).sqrt()
+    }
+
+    /// The figures stored in a calibration file.
+    pub fn summary(&self, keep: Option<&[bool]>) -> CvSummary {
+        CvSummary {
+            folds: self.folds,
+            seed: self.seed,
+            rms: self.rms(keep),
+            std_error: self.std_error(),
+            fold_rms: self.fold_rms.clone(),
+        }
+    }
+}
+
+/// Cross-validation figures of a fit, as stored in the calibration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CvSummary {
+    /// Number of folds.
+    pub folds: usize,
+    /// Seed of the split.
+    pub seed: u64,
+    /// CV RMS (eq. 8 over out-of-fold residuals), reference units.
+    pub rms: f64,
+    /// Standard error of the CV RMS, reference units.
+    pub std_error: f64,
+    /// RMS within each fold, reference units.
+    pub fold_rms: Vec<f64>,
+}
+
+/// k-fold cross-validation of the calibration that `fit` produces from a
+/// training set. The folds are fitted in parallel; results do not depend on
+/// the number of threads.
+pub fn cross_validate<F>(
+    m: &[[f64; 3]],
+    f: &[f64],
+    options: &CvOptions,
+    fit: F,
+) -> Result<CrossValidation>
+where
+    F: Fn(&[[f64; 3]], &[f64]) -> Result<Params> + Sync,
+{
+    let (n, k) = (m.len(), options.folds);
+    if k < 2 {
+        return Err(Error::InvalidOption(format!(
+            "cross-validation needs at least 2 folds, got {k}"
+        )));
+    }
+    if n < k {
+        return Err(Error::InvalidOption(format!(
+            "{n} samples cannot be split into {k} cross-validation folds"
+        )));
+    }
+    let fold_of = assign_folds(n, k, options.seed);
+    let per_fold: Vec<Result<Vec<(usize, f64)>>> = (0..k)
+        .into_par_iter()
+        .map(|j| {
+            let (mut tm, mut tf, mut held) = (Vec::new(), Vec::new(), Vec::new());
+            for i in 0..n {
+                if fold_of[i] == j {
+                    held.push(i);
+                } else {
+                    tm.push(m[i]);
+                    tf.push(f[i]);
+                }
+            }
+            let params = fit(&tm, &tf).map_err(|e| Error::Fold {
+                fold: j + 1,
+                folds: k,
+                held_out: held.len(),
+                error: Box::new(e),
+            })?;
+            let ap = params.applier();
+            Ok(held
+                .into_iter()
+                .map(|i| (i, ap.magnitude(m[i]) - f[i]))
+                .collect())
+        })
+        .collect();
+    let mut residuals = vec![f64::NAN; n];
+    let mut fold_rms = Vec::with_capacity(k);
+    for part in per_fold {
+        let part = part?;
+        let ss: f64 = part.iter().map(|(_, r)| r * r).sum();
+        fold_rms.push((ss / part.len() as f64).sqrt());
+        for (i, r) in part {
+            residuals[i] = r;
+        }
+    }
+    Ok(CrossValidation {
+        folds: k,
+        seed: options.seed,
+        fold_of,
+        residuals,
+        fold_rms,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simulate::{random_fields, rng, synthesize};
+    use crate::{fit, FitOptions, ModelSpec};
+
+    #[test]
+    fn folds_are_balanced_seeded_and_deterministic() {
+        let a = assign_folds(103, 5, 7);
+        assert_eq!(a, assign_folds(103, 5, 7));
+        assert_ne!(a, assign_folds(103, 5, 8));
+        for j in 0..5 {
+            let c = a.iter().filter(|&&x| x == j).count();
+            assert!(c == 20 || c == 21, "fold {j}: {c}");
+        }
+    }
+
+    #[test]
+    fn cv_rms_exceeds_in_sample_rms_when_overfitting() {
+        let truth = Params {
+            k: [vec![0.97], vec![0.98], vec![1.004]],
+            alpha_deg: 0.3,
+            beta_deg: -0.2,
+            gamma_deg: 0.1,
+            offset: [-1000.0, 800.0, -500.0],
+        };
+        let mut r = rng(11);
+        let d = synthesize(&truth, &random_fields(40, 49_000.0, &mut r), 5.0, &mut r);
+        let spec = ModelSpec::poly(3).unwrap();
+        let full = fit(&d.m, &d.f, &FitOptions::new(spec)).unwrap();
+        let cv = cross_validate(&d.m, &d.f, &CvOptions::default(), |m, f| {
+            Ok(fit(m, f, &FitOptions::new(spec))?.params)
+        })
+        .unwrap();
+        assert!(cv.residuals.iter().all(|r| r.is_finite()));
+        assert!(
+            cv.rms(None) > full.rms_after,
+            "cv {} in-sample {}",
+            cv.rms(None),
+            full.rms_after
+        );
+        assert!(cv.std_error() > 0.0);
+    }
+
+    #[test]
+    fn a_failing_fold_is_named() {
+        let m = vec![[1.0, 0.0, 0.0]; 10];
+        let f = vec![1.0; 10];
+        let err = cross_validate(&m, &f, &CvOptions::default(), |m, f| {
+            Ok(fit(m, f, &FitOptions::new(ModelSpec::LINEAR))?.params)
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(err.starts_with("cross-validation fold"), "{err}");
+        assert!(err.contains("samples"), "{err}");
+    }
+}

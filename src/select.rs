@@ -1,0 +1,343 @@
+//! Model choice and the checked calibration that `fluxcal fit` runs.
+//!
+//! [`calibrate`] is the one entry point a program needs: it checks the
+//! orientation coverage ([`crate::coverage`]) and refuses data that cannot
+//! determine the model, fits (robustly if asked, [`crate::robust`]),
+//! cross-validates ([`crate::crossval`]) and, for `--model auto`, chooses
+//! the model.
+//!
+//! **The choice rule** (`auto`): every candidate of [`CANDIDATES`] (offset,
+//! diag, linear, poly1, poly2, poly3: 4 to 18 parameters) is fitted and
+//! cross-validated on the same folds. Let `b` be the candidate with the
+//! lowest CV RMS and `SE_b` the standard error of its CV RMS (spread of the
+//! fold RMS values over `√k`). The chosen model is the one with the fewest
+//! parameters whose CV RMS is at most `CV_b + SE_b` — the one-standard-error
+//! rule (Hastie, Tibshirani & Friedman, *The Elements of Statistical
+//! Learning*, §7.10): an extra parameter must lower the out-of-sample error
+//! by more than the noise in its estimate. Candidates whose parameters the
+//! data cannot determine (coverage [`Level::Poor`]) are skipped with the
+//! reason.
+
+use crate::coverage::{self, Coverage, Level};
+use crate::crossval::{cross_validate, CrossValidation, CvOptions};
+use crate::error::{Error, Result};
+use crate::fit::{fit, FitOptions, FitReport, LmOptions};
+use crate::io::CalibrationFile;
+use crate::model::ModelSpec;
+use crate::robust::{fit_robust, RobustOptions, RobustSummary};
+use serde::{Deserialize, Serialize};
+
+/// The candidates of `--model auto`, in order of increasing parameter count.
+pub const CANDIDATES: [&str; 6] = ["offset", "diag", "linear", "poly1", "poly2", "poly3"];
+
+/// Which model to fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelChoice {
+    /// This model.
+    Fixed(ModelSpec),
+    /// Choose among [`CANDIDATES`] by cross-validated RMS.
+    Auto,
+}
+
+impl std::str::FromStr for ModelChoice {
+    type Err = Error;
+    /// `auto` or any model name [`ModelSpec`] parses.
+    fn from_str(s: &str) -> Result<Self> {
+        if s == "auto" {
+            Ok(ModelChoice::Auto)
+        } else {
+            s.parse().map(ModelChoice::Fixed)
+        }
+    }
+}
+
+/// Options of [`calibrate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrateOptions {
+    /// The model, or `auto`.
+    pub model: ModelChoice,
+    /// Levenberg–Marquardt options.
+    pub lm: LmOptions,
+    /// Cross-validation (`None`: none; `auto` requires it).
+    pub cv: Option<CvOptions>,
+    /// Robust fitting (`None`: plain least squares).
+    pub robust: Option<RobustOptions>,
+    /// Fit even when the coverage check refuses the data.
+    pub force: bool,
+    /// 1-based file lines of the samples, to name flagged samples.
+    pub lines: Option<Vec<u64>>,
+}
+
+impl CalibrateOptions {
+    /// Plain fit of `model` with 5-fold CV (seed 0), no robust weighting.
+    pub fn new(model: ModelChoice) -> Self {
+        CalibrateOptions {
+            model,
+            lm: LmOptions::default(),
+            cv: Some(CvOptions::default()),
+            robust: None,
+            force: false,
+            lines: None,
+        }
+    }
+}
+
+/// One row of the `auto` comparison table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Candidate {
+    /// Model name.
+    pub model: String,
+    /// Number of parameters.
+    pub n_params: usize,
+    /// In-sample RMS (eq. 8), reference units; `None` when skipped.
+    pub rms: Option<f64>,
+    /// CV RMS, reference units.
+    pub cv_rms: Option<f64>,
+    /// Standard error of the CV RMS.
+    pub cv_std_error: Option<f64>,
+    /// Why the candidate was skipped, if it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub skipped: Option<String>,
+}
+
+/// The `auto` comparison and its outcome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Selection {
+    /// All candidates, in order of increasing parameter count.
+    pub candidates: Vec<Candidate>,
+    /// The chosen model.
+    pub chosen: String,
+    /// The model with the lowest CV RMS.
+    pub best_cv: String,
+    /// The rule, in words.
+    pub rule: String,
+}
+
+/// Everything [`calibrate`] found.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    /// The final fit.
+    pub report: FitReport,
+    /// Coverage for the fitted model.
+    pub coverage: Coverage,
+    /// Cross-validation of the fitted model.
+    pub cv: Option<CrossValidation>,
+    /// Which samples cross-validation scores: all, or those not rejected.
+    pub kept: Vec<bool>,
+    /// Robust fitting summary, when robust fitting was used.
+    pub robust: Option<RobustSummary>,
+    /// Weight of every sample in the final fit (1 for a plain fit).
+    pub weights: Vec<f64>,
+    /// The `auto` comparison.
+    pub selection: Option<Selection>,
+}
+
+impl Calibration {
+    /// CV RMS over the kept samples.
+    pub fn cv_rms(&self) -> Option<f64> {
+        self.cv.as_ref().map(|c| c.rms(Some(&self.kept)))
+    }
+
+    /// The calibration file, with cross-validation, coverage, robust and
+    /// selection figures in its `fit` section.
+    pub fn to_file(&self, units: &str, input: Option<&str>) -> CalibrationFile {
+        let mut file = CalibrationFile::from_report(&self.report, units, input);
+        if let Some(fit) = file.fit.as_mut() {
+            fit.cv = self.cv.as_ref().map(|c| c.summary(Some(&self.kept)));
+            fit.coverage = Some(self.coverage.clone());
+            fit.robust = self.robust.clone();
+            fit.selection = self.selection.clone();
+        }
+        file
+    }
+}
+
+/// One fit of `spec` with its coverage and CV.
+fn fit_one(
+    m: &[[f64; 3]],
+    f: &[f64],
+    spec: ModelSpec,
+    coverage: Coverage,
+    options: &CalibrateOptions,
+) -> Result<Calibration> {
+    let fo = FitOptions {
+        model: spec,
+        lm: options.lm,
+    };
+    let lines = options.lines.as_deref();
+    let (report, robust, weights) = match &options.robust {
+        Some(r) => {
+            let rf = fit_robust(m, f, lines, &fo, r)?;
+            (rf.report, Some(rf.summary), rf.weights)
+        }
+        None => (fit(m, f, &fo)?, None, vec![1.0; m.len()]),
+    };
+    let kept: Vec<bool> = weights.iter().map(|w| *w > 0.0).collect();
+    let cv = match &options.cv {
+        Some(cvo) => Some(cross_validate(m, f, cvo, |tm, tf| match &options.robust {
+            Some(r) => Ok(fit_robust(tm, tf, None, &fo, r)?.report.params),
+            None => Ok(fit(tm, tf, &fo)?.params),
+        })?),
+        None => None,
+    };
+    Ok(Calibration {
+        report,
+        coverage,
+        cv,
+        kept,
+        robust,
+        weights,
+        selection: None,
+    })
+}
+
+/// Index of the chosen candidate by the one-standard-error rule, from
+/// `(n_params, cv_rms, cv_se)` of the candidates that ran; `None` if none did.
+pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
+    let best = (0..rows.len())
+        .filter(|&i| rows[i].1.is_finite())
+        .min_by(|&a, &b| rows[a].1.total_cmp(&rows[b].1))?;
+    let limit = rows[best].1 + rows[best].2;
+    (0..rows.len())
+        .filter(|&i| rows[i].1 <= limit)
+        .min_by_key(|&i| rows[i].0)
+}
+
+/// Checks coverage, fits, cross-validates and (for `auto`) chooses the
+/// model; see the module documentation. Refuses data whose coverage is
+/// [`Level::Poor`] for the model (for `auto`: for every candidate) with
+/// [`Error::PoorCoverage`] unless `force`.
+pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+    if m.len() != f.len() {
+        return Err(Error::InvalidOption(format!(
+            "{} readings but {} reference values",
+            m.len(),
+            f.len()
+        )));
+    }
+    let spec = match options.model {
+        ModelChoice::Fixed(spec) => spec,
+        ModelChoice::Auto => return calibrate_auto(m, f, options),
+    };
+    let coverage = coverage::assess(m, f, spec);
+    if !options.force {
+        if let Some(e) = coverage.refusal() {
+            return Err(e);
+        }
+    }
+    fit_one(m, f, spec, coverage, options)
+}
+
+fn calibrate_auto(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+    if options.cv.is_none() {
+        return Err(Error::InvalidOption(
+            "--model auto chooses by cross-validated RMS and needs at least 2 folds".into(),
+        ));
+    }
+    let mut rows = Vec::new();
+    let mut fits: Vec<Option<Calibration>> = Vec::new();
+    let mut first_refusal = None;
+    for name in CANDIDATES {
+        let spec: ModelSpec = name.parse()?;
+        let cov = coverage::assess(m, f, spec);
+        let refused = (cov.level == Level::Poor && !options.force).then(|| cov.refusal());
+        let refused = refused.flatten();
+        let mut row = Candidate {
+            model: name.into(),
+            n_params: spec.n_params(),
+            rms: None,
+            cv_rms: None,
+            cv_std_error: None,
+            skipped: None,
+        };
+        if let Some(e) = refused {
+            row.skipped = Some(e.to_string());
+            first_refusal.get_or_insert(e);
+            rows.push(row);
+            fits.push(None);
+            continue;
+        }
+        match fit_one(m, f, spec, cov, options) {
+            Ok(c) => {
+                row.rms = Some(c.report.rms_after);
+                row.cv_rms = c.cv_rms();
+                row.cv_std_error = c.cv.as_ref().map(|x| x.std_error());
+                rows.push(row);
+                fits.push(Some(c));
+            }
+            Err(e) => {
+                row.skipped = Some(e.to_string());
+                rows.push(row);
+                fits.push(None);
+            }
+        }
+    }
+    let ran: Vec<usize> = (0..rows.len()).filter(|&i| fits[i].is_some()).collect();
+    let table: Vec<(usize, f64, f64)> = ran
+        .iter()
+        .map(|&i| {
+            (
+                rows[i].n_params,
+                rows[i].cv_rms.unwrap_or(f64::INFINITY),
+                rows[i].cv_std_error.unwrap_or(0.0),
+            )
+        })
+        .collect();
+    let Some(pick) = one_se_rule(&table) else {
+        return Err(first_refusal.unwrap_or_else(|| {
+            Error::Numerical(format!(
+                "no candidate model could be fitted: {}",
+                rows.iter()
+                    .filter_map(|r| r.skipped.as_ref().map(|s| format!("{}: {s}", r.model)))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ))
+        }));
+    };
+    let best = (0..table.len())
+        .min_by(|&a, &b| table[a].1.total_cmp(&table[b].1))
+        .expect("pick exists, so some candidate ran");
+    let chosen = ran[pick];
+    let selection = Selection {
+        chosen: rows[chosen].model.clone(),
+        best_cv: rows[ran[best]].model.clone(),
+        rule: "fewest parameters with CV RMS within one standard error of the lowest".into(),
+        candidates: rows,
+    };
+    let mut cal = fits[chosen].take().expect("chosen candidate ran");
+    cal.selection = Some(selection);
+    Ok(cal)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_se_rule_prefers_fewer_parameters_within_the_noise() {
+        // poly3 is best, but linear is within its standard error.
+        let rows = [
+            (6, 50.0, 2.0),
+            (9, 10.3, 0.5),
+            (12, 10.2, 0.5),
+            (18, 10.0, 0.4),
+        ];
+        assert_eq!(one_se_rule(&rows), Some(1));
+        // poly3 clearly better.
+        let rows = [(9, 12.0, 0.5), (18, 10.0, 0.4)];
+        assert_eq!(one_se_rule(&rows), Some(1));
+        assert_eq!(one_se_rule(&[]), None);
+    }
+
+    #[test]
+    fn model_choice_parses() {
+        assert_eq!("auto".parse::<ModelChoice>().unwrap(), ModelChoice::Auto);
+        assert_eq!(
+            "linear".parse::<ModelChoice>().unwrap(),
+            ModelChoice::Fixed(ModelSpec::LINEAR)
+        );
+        assert!("cubic".parse::<ModelChoice>().is_err());
+    }
+}
