@@ -61,8 +61,6 @@ pub struct CrossValidation {
     pub fold_of: Vec<usize>,
     /// Out-of-fold residual `|B(m_k)| - F_k` of each sample, reference units.
     pub residuals: Vec<f64>,
-    /// RMS of the residuals within each fold, `√(Σ r²/n_j)`.
-    pub fold_rms: Vec<f64>,
 }
 
 impl CrossValidation {
@@ -78,17 +76,41 @@ impl CrossValidation {
         )
     }
 
+    /// RMS of the out-of-fold residuals within each fold, `√(Σ r²/n_j)`,
+    /// over the samples where `keep` is true (all when `None`).
+    pub fn fold_rms(&self, keep: Option<&[bool]>) -> Vec<f64> {
+        let mut ss = vec![0.0; self.folds];
+        let mut n = vec![0usize; self.folds];
+        for (i, r) in self.residuals.iter().enumerate() {
+            if keep.map_or(true, |k| k[i]) {
+                ss[self.fold_of[i]] += r * r;
+                n[self.fold_of[i]] += 1;
+            }
+        }
+        ss.iter()
+            .zip(&n)
+            .map(|(s, &c)| {
+                if c > 0 {
+                    (s / c as f64).sqrt()
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect()
+    }
+
     /// Standard error of the CV RMS: the spread of the fold RMS values over
-    /// `√k` (used by the one-standard-error rule of [`crate::select`]).
-    pub fn std_error(&self) -> f64 {
-        let k = self.fold_rms.len() as f64;
-        let mean = self.fold_rms.iter().sum::<f64>() / k;
-        let var = self
-            .fold_rms
-            .iter()
-            .map(|v| (v - mean).powi(2))
-            .sum::<f64>()
-            / (k - 1.0);
+    /// `√k` (used by the one-standard-error rule of [`crate::select`]), over
+    /// the samples where `keep` is true.
+    pub fn std_error(&self, keep: Option<&[bool]>) -> f64 {
+        let v: Vec<f64> = self
+            .fold_rms(keep)
+            .into_iter()
+            .filter(|x| x.is_finite())
+            .collect();
+        let k = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / k;
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (k - 1.0);
         (var / k).sqrt()
     }
 
@@ -98,8 +120,8 @@ impl CrossValidation {
             folds: self.folds,
             seed: self.seed,
             rms: self.rms(keep),
-            std_error: self.std_error(),
-            fold_rms: self.fold_rms.clone(),
+            std_error: self.std_error(keep),
+            fold_rms: self.fold_rms(keep),
         }
     }
 }
@@ -170,12 +192,8 @@ where
         })
         .collect();
     let mut residuals = vec![f64::NAN; n];
-    let mut fold_rms = Vec::with_capacity(k);
     for part in per_fold {
-        let part = part?;
-        let ss: f64 = part.iter().map(|(_, r)| r * r).sum();
-        fold_rms.push((ss / part.len() as f64).sqrt());
-        for (i, r) in part {
+        for (i, r) in part? {
             residuals[i] = r;
         }
     }
@@ -184,7 +202,6 @@ where
         seed: options.seed,
         fold_of,
         residuals,
-        fold_rms,
     })
 }
 
@@ -229,7 +246,7 @@ mod tests {
             cv.rms(None),
             full.rms_after
         );
-        assert!(cv.std_error() > 0.0);
+        assert!(cv.std_error(None) > 0.0);
     }
 
     #[test]

@@ -67,6 +67,14 @@ pub enum Error {
         /// What went wrong (not marked as the source, so that chains print it once).
         error: Box<Error>,
     },
+    /// Drawing a plot failed.
+    #[error("drawing the plot '{plot}' failed: {message}")]
+    Plot {
+        /// Which plot.
+        plot: String,
+        /// What went wrong.
+        message: String,
+    },
     /// A numerical failure (singular system, non-finite values).
     #[error("numerical failure: {0}")]
     Numerical(String),

@@ -23,6 +23,7 @@ pub mod io;
 pub mod metrics;
 pub mod model;
 pub mod quadric;
+pub mod report;
 pub mod robust;
 pub mod select;
 pub mod simulate;

@@ -263,7 +263,7 @@ fn calibrate_auto(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resu
             Ok(c) => {
                 row.rms = Some(c.report.rms_after);
                 row.cv_rms = c.cv_rms();
-                row.cv_std_error = c.cv.as_ref().map(|x| x.std_error());
+                row.cv_std_error = c.cv.as_ref().map(|x| x.std_error(Some(&c.kept)));
                 rows.push(row);
                 fits.push(Some(c));
             }

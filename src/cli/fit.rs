@@ -239,7 +239,7 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
             "  RMS after, {}-fold cross-validated: {:.4} ± {:.4} {u} (seed {})",
             cv.folds,
             rms,
-            cv.std_error(),
+            cv.std_error(Some(&cal.kept)),
             cv.seed
         );
     }

@@ -7,6 +7,7 @@ mod apply;
 mod eval;
 mod fit;
 mod input;
+mod report;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
@@ -17,7 +18,8 @@ Exit codes: 0 success, 1 failure while running (bad input, failed fit, I/O), 2 u
 Typical session:
   fluxcal fit rotation.csv --model poly3 -o cal.json    fit a calibration
   fluxcal eval cal.json check.csv                       RMS on another file
-  fluxcal apply cal.json log.csv -o log_cal.csv         calibrate a log";
+  fluxcal apply cal.json log.csv -o log_cal.csv         calibrate a log
+  fluxcal report cal.json rotation.csv --out report/    plots + HTML page";
 
 /// Scalar calibration of three-axis magnetometers (Pang et al., IEEE Trans.
 /// Magn. 2013): fit offsets, scale factors, non-orthogonality angles and
@@ -35,6 +37,7 @@ enum Command {
     Fit(fit::FitArgs),
     Apply(apply::ApplyArgs),
     Eval(eval::EvalArgs),
+    Report(report::ReportArgs),
 }
 
 /// Column names of the CSV input, shared by the subcommands.
@@ -72,6 +75,7 @@ pub fn main() -> ExitCode {
         Command::Fit(a) => fit::run(a),
         Command::Apply(a) => apply::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Report(a) => report::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
