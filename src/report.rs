@@ -118,7 +118,7 @@ fn residual_range(vals: &[f64]) -> ((f64, f64), usize) {
     let s = crate::robust::robust_scale(vals);
     let mut sorted: Vec<f64> = vals.iter().copied().filter(|x| x.is_finite()).collect();
     sorted.sort_by(f64::total_cmp);
-    if sorted.is_empty() || !(s > 0.0) {
+    if sorted.is_empty() || s.is_nan() || s <= 0.0 {
         return (full, 0);
     }
     let med = sorted[sorted.len() / 2];
@@ -559,9 +559,9 @@ fn html_page(
             fs.rms_after
         );
         if let Some(cv) = &fs.cv {
-            let _ = write!(
+            let _ = writeln!(
                 h,
-                "<tr><th class=\"l\">{}-fold cross-validated RMS (seed {})</th><td>{:.4} ± {:.4} {u}</td></tr>\n",
+                "<tr><th class=\"l\">{}-fold cross-validated RMS (seed {})</th><td>{:.4} ± {:.4} {u}</td></tr>",
                 cv.folds, cv.seed, cv.rms, cv.std_error
             );
         }
