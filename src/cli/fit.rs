@@ -43,9 +43,12 @@ pub struct FitArgs {
     /// the structure of --model: diag or linear/polyN).
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_orders)]
     pub orders: Option<[usize; 3]>,
-    /// Number of cross-validation folds (0: no cross-validation).
-    #[arg(long, default_value_t = fluxcal::crossval::DEFAULT_FOLDS)]
-    pub folds: usize,
+    /// Number of cross-validation folds (0: none). Default: 5 up to 100000
+    /// samples; above, none (each fold costs a full fit, and with that many
+    /// samples the in-sample RMS is within P/N of the out-of-sample one),
+    /// except for --model auto, which always cross-validates.
+    #[arg(long)]
+    pub folds: Option<usize>,
     /// Seed of the cross-validation split.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -110,17 +113,27 @@ fn model_choice(args: &FitArgs) -> Result<ModelChoice> {
     }
 }
 
+/// Up to this many samples `fit` cross-validates by default.
+const CV_DEFAULT_LIMIT: usize = 100_000;
+
 pub fn run(args: FitArgs) -> Result<()> {
     if let Some(out) = &args.output {
         io::ensure_distinct(out, &[&args.input])?;
     }
     let model = model_choice(&args)?;
     let table = args.input_args.load(&args.input)?;
+    let folds = args.folds.unwrap_or(
+        if model == ModelChoice::Auto || table.m.len() <= CV_DEFAULT_LIMIT {
+            fluxcal::crossval::DEFAULT_FOLDS
+        } else {
+            0
+        },
+    );
     let options = CalibrateOptions {
         model,
         lm: LmOptions::default(),
-        cv: (args.folds > 0).then_some(CvOptions {
-            folds: args.folds,
+        cv: (folds > 0).then_some(CvOptions {
+            folds,
             seed: args.seed,
         }),
         robust: (args.robust.is_some() || args.reject_sigma.is_some()).then(|| RobustOptions {
@@ -168,6 +181,11 @@ pub fn run(args: FitArgs) -> Result<()> {
         println!("{v}");
     } else {
         print_human(&args, &cal, &file);
+        if cal.cv.is_none() && args.folds.is_none() {
+            println!(
+                "  (no cross-validation by default above {CV_DEFAULT_LIMIT} samples; --folds 5 adds it at the cost of 5 more fits)"
+            );
+        }
     }
     for w in cal.coverage.warnings() {
         eprintln!("fluxcal: warning: {w}");
@@ -192,7 +210,9 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
     if let Some(sel) = &cal.selection {
         println!(
             "Model choice (--model auto; {} folds, seed {}): {}",
-            args.folds, args.seed, sel.rule
+            cal.cv.as_ref().map_or(0, |c| c.folds),
+            args.seed,
+            sel.rule
         );
         println!(
             "  {:<8} {:>6} {:>14} {:>14} {:>10}",
