@@ -15,6 +15,8 @@
 pub struct ReadmeDoctests;
 
 pub mod accumulate;
+pub mod coverage;
+pub mod crossval;
 pub mod error;
 pub mod experiment;
 pub mod fit;
@@ -23,6 +25,9 @@ pub mod metrics;
 pub mod model;
 pub mod plot;
 pub mod quadric;
+pub mod report;
+pub mod robust;
+pub mod select;
 pub mod simulate;
 
 pub use error::{Error, Result};

@@ -51,14 +51,20 @@ pub const BEFORE_RGB: (u8, u8, u8) = (200, 40, 40);
 pub const AFTER_RGB: (u8, u8, u8) = (30, 80, 200);
 
 fn plot_err<E: std::fmt::Debug>(e: E) -> Error {
-    Error::Plot(format!("{e:?}"))
+    Error::Plot {
+        plot: "figure".into(),
+        message: format!("{e:?}"),
+    }
 }
 
 /// Draws `figure` as SVG: panels stacked vertically, each with a zero line,
 /// its series as lines with markers, and a legend.
 pub fn figure_svg(figure: &Figure) -> Result<String> {
     if figure.panels.is_empty() {
-        return Err(Error::Plot("a figure needs at least one panel".into()));
+        return Err(Error::Plot {
+            plot: figure.title.to_string(),
+            message: "a figure needs at least one panel".into(),
+        });
     }
     let mut svg = String::new();
     {

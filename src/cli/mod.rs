@@ -8,6 +8,7 @@ mod demo;
 mod eval;
 mod fit;
 mod input;
+mod report;
 mod simulate;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
@@ -24,7 +25,8 @@ Exit codes:
 Typical session:
   fluxcal fit rotation.csv --model poly3 -o cal.json    fit a calibration
   fluxcal eval cal.json check.csv                       RMS on another file
-  fluxcal apply cal.json log.csv -o log_cal.csv         calibrate a log";
+  fluxcal apply cal.json log.csv -o log_cal.csv         calibrate a log
+  fluxcal report cal.json rotation.csv --out report/    plots + HTML page";
 
 /// Scalar calibration of three-axis magnetometers (Pang et al., IEEE Trans.
 /// Magn. 2013): fit offsets, scale factors, non-orthogonality angles and
@@ -44,6 +46,7 @@ enum Command {
     Eval(eval::EvalArgs),
     Simulate(simulate::SimulateArgs),
     Demo(demo::DemoArgs),
+    Report(report::ReportArgs),
 }
 
 /// Column names of the CSV input, shared by the subcommands.
@@ -84,6 +87,7 @@ pub fn main() -> ExitCode {
         Command::Eval(a) => eval::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Report(a) => report::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
