@@ -16,11 +16,15 @@ pub struct ReadmeDoctests;
 
 pub mod accumulate;
 pub mod error;
+pub mod export;
 pub mod fit;
 pub mod io;
+pub mod merge;
 pub mod metrics;
 pub mod model;
+pub mod prep;
 pub mod quadric;
+pub mod reference;
 pub mod simulate;
 
 pub use error::{Error, Result};

@@ -5,8 +5,10 @@ use std::process::ExitCode;
 
 mod apply;
 mod eval;
+mod export;
 mod fit;
 mod input;
+mod merge;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
@@ -35,6 +37,8 @@ enum Command {
     Fit(fit::FitArgs),
     Apply(apply::ApplyArgs),
     Eval(eval::EvalArgs),
+    Merge(merge::MergeArgs),
+    Export(export::ExportArgs),
 }
 
 /// Column names of the CSV input, shared by the subcommands.
@@ -72,6 +76,8 @@ pub fn main() -> ExitCode {
         Command::Fit(a) => fit::run(a),
         Command::Apply(a) => apply::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Merge(a) => merge::run(a),
+        Command::Export(a) => export::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
