@@ -1,0 +1,78 @@
+#!/bin/sh
+# Runs fluxcal on every real recording in ../shared/data/ (see its README.md
+# and each SOURCE.md) and prints the README's real-data table (Markdown).
+#
+# For each recording and model: samples, RMS of |m| - F before and |B| - F
+# after calibration (paper eq. 8, in the reference's unit), in-sample and
+# held out (fit on the first half of the log in time, evaluate on the second
+# half), and the scale-free relative spread std/mean of |m| before and of |B|
+# after (in-sample), which is the meaningful figure when the field is only
+# known up to scale (--field 1), and the length R of the mean direction
+# |mean(v/|v|)| of the raw and calibrated vectors: near 0 for directions
+# spread over the sphere, near 1 when they all point one way. A calibration
+# that sends R to 1 has collapsed the data onto one point (a degenerate fit
+# whose small RMS means nothing).
+#
+# Usage: sh scripts/real_data_table.sh [DATA_DIR] [MODELS]
+#   DATA_DIR defaults to ../shared/data, MODELS to "linear poly3";
+#   FLUXCAL names the binary (default target/release/fluxcal).
+set -eu
+data=${1:-../shared/data}
+models=${2:-linear poly3}
+bin=${FLUXCAL:-target/release/fluxcal}
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+
+num() { sed -n "s/.*\"$1\":\([-0-9.eE+]*\).*/\1/p"; }
+
+# relspread FILE COLS: std/mean of the magnitude of three named columns.
+relspread() {
+    awk -F, -v cols="$2" '
+        NR == 1 { n = split(cols, c, ","); for (i = 1; i <= NF; i++) for (j = 1; j <= 3; j++) if ($i == c[j]) k[j] = i; next }
+        { m = sqrt($(k[1])^2 + $(k[2])^2 + $(k[3])^2); s += m; ss += m * m; cnt++ }
+        END { mean = s / cnt; printf "%.2f %%", 100 * sqrt((ss - cnt * mean * mean) / (cnt - 1)) / mean }' "$1"
+}
+
+# meandir FILE COLS: length of the mean unit vector of three named columns.
+meandir() {
+    awk -F, -v cols="$2" '
+        NR == 1 { n = split(cols, c, ","); for (i = 1; i <= NF; i++) for (j = 1; j <= 3; j++) if ($i == c[j]) k[j] = i; next }
+        { m = sqrt($(k[1])^2 + $(k[2])^2 + $(k[3])^2); if (m > 0) { x += $(k[1]) / m; y += $(k[2]) / m; z += $(k[3]) / m; cnt++ } }
+        END { printf "%.3f", sqrt(x * x + y * y + z * z) / cnt }' "$1"
+}
+
+# row NAME FILE COLS REFERENCE-OPTIONS...
+row() {
+    name=$1; file=$2; cols=$3; shift 3
+    n=$(($(wc -l < "$file") - 1))
+    half=$((n / 2))
+    head -n $((half + 1)) "$file" > "$tmp/first.csv"
+    { head -n 1 "$file"; tail -n +$((half + 2)) "$file"; } > "$tmp/second.csv"
+    for model in $models; do
+        fit=$("$bin" fit "$file" --cols "$cols" --model "$model" -o "$tmp/cal.json" --json "$@" 2>/dev/null)
+        "$bin" apply "$tmp/cal.json" "$file" --cols "$cols" -o "$tmp/applied.csv"  2>/dev/null
+        "$bin" fit "$tmp/first.csv" --cols "$cols" --model "$model" -o "$tmp/half.json" --json "$@" > /dev/null 2>&1
+        ev=$("$bin" eval "$tmp/half.json" "$tmp/second.csv" --cols "$cols" --json "$@" 2>/dev/null)
+        chosen=$(echo "$fit" | sed -n 's/.*"model":"\([^"]*\)".*/\1/p')
+        printf '| %s | %s | %s | %.4g | %.4g | %.4g | %.4g | %s → %s | %s → %s |\n' \
+            "$name" "$n" "$([ "$chosen" = "$model" ] && echo "$model" || echo "$model → $chosen")" \
+            "$(echo "$fit" | num rms_before)" "$(echo "$fit" | num rms_after)" \
+            "$(echo "$ev" | num rms_before)" "$(echo "$ev" | num rms_after)" \
+            "$(relspread "$file" "$cols")" "$(relspread "$tmp/applied.csv" "$cols")" \
+            "$(meandir "$file" "$cols")" "$(meandir "$tmp/applied.csv" "$cols")"
+    done
+}
+
+echo "| recording | samples | model | RMS before | RMS after (in-sample) | RMS before (2nd half) | RMS after (held out) | std/mean \|m\| → \|B\| | R raw → calibrated |"
+echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+b=$data/broad_myon_rotation
+row "BROAD 01 slow (myon aktos-t, µT, --field 43.1)" "$b/01_undisturbed_slow_rotation_A_derived.csv" mag_x_uT,mag_y_uT,mag_z_uT --field 43.1 --units uT
+row "BROAD 06 fast (myon aktos-t, µT, --field 43.1)" "$b/06_undisturbed_fast_rotation_A_derived.csv" mag_x_uT,mag_y_uT,mag_z_uT --field 43.1 --units uT
+h=$data/sensorfusion_hmc5883l_sphere/hmc5883l_compass_derived.csv
+row "HMC5883L sphere (G, --field 1)" "$h" x_gauss,y_gauss,z_gauss --field 1 --units G
+for q in filtered noisy; do
+    # Two preamble lines precede the header.
+    tail -n +3 "$data/qmc5883l_uncuyo/${q}_raw_data.csv" > "$tmp/qmc_$q.csv"
+    row "QMC5883L $q (counts, --field 1)" "$tmp/qmc_$q.csv" mx,my,mz --field 1 --units counts
+done
+row "GyroLib IMU (counts, --field 1)" "$data/gyrolib_calibration/calibrationGyroLib_derived.csv" Mx,My,Mz --field 1 --units counts
