@@ -56,12 +56,20 @@ pub struct Prepared {
     pub threshold: f64,
     /// Whether `threshold` was derived from the data (not given).
     pub threshold_auto: bool,
+    /// Samples left out because their label was empty (e.g. while the
+    /// turntable moved).
+    pub unlabelled: usize,
 }
 
 impl Prepared {
     /// Number of kept segments.
     pub fn kept(&self) -> usize {
         self.segments.iter().filter(|s| s.kept).count()
+    }
+
+    /// Number of raw samples in the kept segments.
+    pub fn kept_samples(&self) -> usize {
+        self.segments.iter().filter(|s| s.kept).map(|s| s.n).sum()
     }
 }
 
@@ -118,8 +126,10 @@ pub const LABEL_THRESHOLD_FACTOR: f64 = 5.0;
 
 /// Averages all samples that share a label (the paper's per-position mean).
 ///
-/// `labels[i]` is the label of sample `i`. Groups appear in the order of
-/// their first sample. A group whose spread exceeds `threshold` is dropped;
+/// `labels[i]` is the label of sample `i`; samples with an empty label (a
+/// log that leaves the position blank while the turntable moves) belong to
+/// no position and are left out. Groups appear in the order of their first
+/// sample. A group whose spread exceeds `threshold` is dropped;
 /// without a threshold, it is [`LABEL_THRESHOLD_FACTOR`] times the median
 /// spread of the groups of two or more samples.
 pub fn average_by_label(
@@ -137,7 +147,12 @@ pub fn average_by_label(
     }
     let mut order: Vec<&str> = Vec::new();
     let mut groups: HashMap<&str, Vec<usize>> = HashMap::new();
+    let mut unlabelled = 0;
     for (i, l) in labels.iter().enumerate() {
+        if l.is_empty() {
+            unlabelled += 1;
+            continue;
+        }
         groups
             .entry(l.as_str())
             .or_insert_with(|| {
@@ -182,7 +197,9 @@ pub fn average_by_label(
             ));
         }
     }
-    finish(segments, threshold, auto, table)
+    let mut p = finish(segments, threshold, auto, table)?;
+    p.unlabelled = unlabelled;
+    Ok(p)
 }
 
 fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> Result<Prepared> {
@@ -195,6 +212,11 @@ fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> 
         out.f.push(s.mean_f);
         out.lines.push(s.first_line);
     }
+    if segments.is_empty() {
+        return Err(Error::InvalidOption(
+            "no sample has a position label: every label is empty".into(),
+        ));
+    }
     if out.m.is_empty() {
         return Err(Error::PoorCoverage(format!(
             "no still segment: all {} segments were dropped (threshold {threshold:.4}); give a larger --still-threshold or check the log",
@@ -206,6 +228,7 @@ fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> 
         segments,
         threshold,
         threshold_auto: auto,
+        unlabelled: 0,
     })
 }
 
@@ -478,8 +501,14 @@ mod tests {
                 ]);
                 labels.push(format!("p{g}"));
             }
+            // Moving to the next position: no label.
+            for k in 0..5 {
+                m.push([10.0 * k as f64, 0.0, 0.0]);
+                labels.push(String::new());
+            }
         }
         let p = average_by_label(&table(m), &labels, None).unwrap();
+        assert_eq!(p.unlabelled, 30);
         assert_eq!(p.segments.len(), 6);
         assert_eq!(p.kept(), 5);
         let dropped = &p.segments[4];
@@ -491,7 +520,7 @@ mod tests {
         }
         let g2 = &p.table.m[2];
         assert!((g2[0] - 200.0).abs() < 1.0 && (g2[1] + 50.0).abs() < 1.0);
-        assert_eq!(p.table.lines[1], 32);
+        assert_eq!(p.table.lines[1], 37);
     }
 
     #[test]

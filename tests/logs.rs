@@ -115,6 +115,13 @@ fn average_by_label_averages_positions_and_drops_the_moved_one() {
             let m = raw(&truth, dir.map(|c| c * F0), 20.0, &mut rng);
             writeln!(csv, "P{pos:02},{},{},{},{F0}", m[0], m[1], m[2]).unwrap();
         }
+        // The turntable moves on: no position label.
+        let next = unit_vector(&mut rng);
+        for k in 1..=10 {
+            let v = slerp(u, next, k as f64 / 10.0).map(|c| c * F0);
+            let m = raw(&truth, v, 20.0, &mut rng);
+            writeln!(csv, ",{},{},{},{F0}", m[0], m[1], m[2]).unwrap();
+        }
     }
     let input = d.join("positions.csv");
     std::fs::write(&input, csv).unwrap();
@@ -130,9 +137,10 @@ fn average_by_label_averages_positions_and_drops_the_moved_one() {
     let avg = json(&so);
     assert_eq!(avg["n"], 35, "{se}");
     assert!(
-        se.contains("36 positions labelled by column 'pos' in 2160 samples"),
+        se.contains("36 positions labelled by column 'pos' in 2520 samples"),
         "{se}"
     );
+    assert!(se.contains("360 samples with an empty label"), "{se}");
     assert!(se.contains("35 kept, 1 dropped"), "{se}");
     let line17 = se
         .lines()

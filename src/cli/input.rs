@@ -181,6 +181,19 @@ impl InputArgs {
             p.kept(),
             p.segments.len() - p.kept()
         );
+        if p.unlabelled > 0 {
+            eprintln!(
+                "fluxcal: {} samples with an empty label belong to no position and were left out",
+                p.unlabelled
+            );
+        }
+        let share = p.kept_samples() as f64 / raw.max(1) as f64;
+        if self.average_by.is_none() && share < 0.25 {
+            eprintln!(
+                "fluxcal: warning: only {:.1} % of the samples lie in kept still segments: --detect-stationary expects a stop-and-go log (the sensor held still at each position); for continuous rotation fit the raw samples instead",
+                100.0 * share
+            );
+        }
         eprintln!(
             "  {:>4}  {:<12} {:>17}  {:>8}  {:>14}  status",
             "#", "label", "lines", "samples", "spread"
