@@ -3,8 +3,8 @@
 # and each SOURCE.md) and prints the README's real-data table (Markdown).
 #
 # For each recording and model: samples, RMS of |m| - F before and |B| - F
-# after calibration (paper eq. 8, in the reference's unit), in-sample and
-# held out (fit on the first half of the log in time, evaluate on the second
+# after calibration (paper eq. 8, in the reference's unit), in-sample,
+# cross-validated (when this fluxcal reports cv_rms) and held out (fit on the first half of the log in time, evaluate on the second
 # half), and the scale-free relative spread std/mean of |m| before and of |B|
 # after (in-sample), which is the meaningful figure when the field is only
 # known up to scale (--field 1), and the length R of the mean direction
@@ -14,7 +14,8 @@
 # whose small RMS means nothing).
 #
 # Usage: sh scripts/real_data_table.sh [DATA_DIR] [MODELS]
-#   DATA_DIR defaults to ../shared/data, MODELS to "linear poly3";
+#   DATA_DIR defaults to ../shared/data, MODELS to "linear poly3" (add auto
+#   where --model auto exists);
 #   FLUXCAL names the binary (default target/release/fluxcal).
 set -eu
 data=${1:-../shared/data}
@@ -54,17 +55,19 @@ row() {
         "$bin" fit "$tmp/first.csv" --cols "$cols" --model "$model" -o "$tmp/half.json" --json "$@" > /dev/null 2>&1
         ev=$("$bin" eval "$tmp/half.json" "$tmp/second.csv" --cols "$cols" --json "$@" 2>/dev/null)
         chosen=$(echo "$fit" | sed -n 's/.*"model":"\([^"]*\)".*/\1/p')
-        printf '| %s | %s | %s | %.4g | %.4g | %.4g | %.4g | %s → %s | %s → %s |\n' \
+        cv=$(echo "$fit" | num cv_rms)
+        printf '| %s | %s | %s | %.4g | %.4g | %s | %.4g | %.4g | %s → %s | %s → %s |\n' \
             "$name" "$n" "$([ "$chosen" = "$model" ] && echo "$model" || echo "$model → $chosen")" \
             "$(echo "$fit" | num rms_before)" "$(echo "$fit" | num rms_after)" \
+            "$([ -n "$cv" ] && printf '%.4g' "$cv" || echo n/a)" \
             "$(echo "$ev" | num rms_before)" "$(echo "$ev" | num rms_after)" \
             "$(relspread "$file" "$cols")" "$(relspread "$tmp/applied.csv" "$cols")" \
             "$(meandir "$file" "$cols")" "$(meandir "$tmp/applied.csv" "$cols")"
     done
 }
 
-echo "| recording | samples | model | RMS before | RMS after (in-sample) | RMS before (2nd half) | RMS after (held out) | std/mean \|m\| → \|B\| | R raw → calibrated |"
-echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+echo "| recording | samples | model | RMS before | RMS after (in-sample) | RMS after (5-fold CV) | RMS before (2nd half) | RMS after (held out) | std/mean \|m\| → \|B\| | R raw → calibrated |"
+echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 b=$data/broad_myon_rotation
 row "BROAD 01 slow (myon aktos-t, µT, --field 43.1)" "$b/01_undisturbed_slow_rotation_A_derived.csv" mag_x_uT,mag_y_uT,mag_z_uT --field 43.1 --units uT
 row "BROAD 06 fast (myon aktos-t, µT, --field 43.1)" "$b/06_undisturbed_fast_rotation_A_derived.csv" mag_x_uT,mag_y_uT,mag_z_uT --field 43.1 --units uT
