@@ -202,6 +202,11 @@ pub fn merge_csv(
     options: &MergeOptions,
 ) -> Result<MergeSummary> {
     io::ensure_distinct(output, &[vector, scalar])?;
+    if vector.as_os_str() == io::STDIO && scalar.as_os_str() == io::STDIO {
+        return Err(Error::InvalidOption(
+            "the vector and the scalar log cannot both be read from standard input".into(),
+        ));
+    }
     if !options.lag_s.is_finite() {
         return Err(Error::InvalidOption(format!(
             "the lag must be a finite number of seconds, got {}",
