@@ -645,3 +645,45 @@ fn real_broad_log_calibrates() {
     assert!(poly > 1.5, "poly3 shrank the spread of |B| by {poly}");
     assert!(poly >= lin * 0.999, "poly3 {poly} vs linear {lin}");
 }
+
+#[test]
+fn simulated_turntable_stream_gives_36_positions_both_ways() {
+    let d = dir("simulated_stream");
+    let raw_csv = d.join("raw.csv");
+    ok(&["simulate", "--raw", "--seed", "3", "-o", p(&raw_csv)]);
+    let (so, se) = ok(&[
+        "fit",
+        p(&raw_csv),
+        "--average-by",
+        "position",
+        "--model",
+        "poly3",
+        "--json",
+    ]);
+    assert!(
+        se.contains("36 positions labelled by column 'position'"),
+        "{se}"
+    );
+    assert!(se.contains("36 kept, 0 dropped"), "{se}");
+    let by_label = json(&so);
+    assert_eq!(by_label["n"], 36);
+    let (so, se) = ok(&[
+        "fit",
+        p(&raw_csv),
+        "--detect-stationary",
+        "--model",
+        "poly3",
+        "--json",
+    ]);
+    assert!(se.contains("36 still segments"), "{se}");
+    assert!(se.contains("36 kept, 0 dropped"), "{se}");
+    let detected = json(&so);
+    assert_eq!(detected["n"], 36);
+    // The detected segments lose only their edges: the averages, and so the
+    // fits, agree closely with the labelled ones.
+    let (a, b) = (
+        by_label["rms_after"].as_f64().unwrap(),
+        detected["rms_after"].as_f64().unwrap(),
+    );
+    assert!((a - b).abs() < 0.05 * a, "labelled {a} vs detected {b}");
+}
