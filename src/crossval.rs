@@ -71,7 +71,7 @@ impl CrossValidation {
             self.residuals
                 .iter()
                 .enumerate()
-                .filter(|(i, _)| keep.map_or(true, |k| k[*i]))
+                .filter(|(i, _)| keep.is_none_or(|k| k[*i]))
                 .map(|(_, r)| *r),
         )
     }
@@ -82,7 +82,7 @@ impl CrossValidation {
         let mut ss = vec![0.0; self.folds];
         let mut n = vec![0usize; self.folds];
         for (i, r) in self.residuals.iter().enumerate() {
-            if keep.map_or(true, |k| k[i]) {
+            if keep.is_none_or(|k| k[i]) {
                 ss[self.fold_of[i]] += r * r;
                 n[self.fold_of[i]] += 1;
             }

@@ -6,8 +6,10 @@ use std::process::ExitCode;
 mod apply;
 mod demo;
 mod eval;
+mod export;
 mod fit;
 mod input;
+mod merge;
 mod report;
 mod simulate;
 
@@ -41,12 +43,14 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    Fit(fit::FitArgs),
-    Apply(apply::ApplyArgs),
-    Eval(eval::EvalArgs),
-    Simulate(simulate::SimulateArgs),
     Demo(demo::DemoArgs),
+    Fit(fit::FitArgs),
+    Eval(eval::EvalArgs),
+    Apply(apply::ApplyArgs),
     Report(report::ReportArgs),
+    Simulate(simulate::SimulateArgs),
+    Merge(merge::MergeArgs),
+    Export(export::ExportArgs),
 }
 
 /// Column names of the CSV input, shared by the subcommands.
@@ -88,6 +92,8 @@ pub fn main() -> ExitCode {
         Command::Simulate(a) => simulate::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Report(a) => report::run(a),
+        Command::Merge(a) => merge::run(a),
+        Command::Export(a) => export::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
