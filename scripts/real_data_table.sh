@@ -24,7 +24,9 @@ bin=${FLUXCAL:-target/release/fluxcal}
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 
-num() { sed -n "s/.*\"$1\":\([-0-9.eE+]*\).*/\1/p"; }
+# num KEY: the first value of KEY in a JSON object (serde_json prints keys in
+# sorted order, so the top-level key comes before the nested ones of later keys).
+num() { tr ',{' '\n\n' | sed -n "s/^\"$1\":\([-0-9.eE+]*\)\$/\1/p" | head -n 1; }
 
 # relspread FILE COLS: std/mean of the magnitude of three named columns.
 relspread() {
@@ -50,7 +52,12 @@ row() {
     head -n $((half + 1)) "$file" > "$tmp/first.csv"
     { head -n 1 "$file"; tail -n +$((half + 2)) "$file"; } > "$tmp/second.csv"
     for model in $models; do
-        fit=$("$bin" fit "$file" --cols "$cols" --model "$model" -o "$tmp/cal.json" --json "$@" 2>/dev/null)
+        if ! fit=$("$bin" fit "$file" --cols "$cols" --model "$model" -o "$tmp/cal.json" --json "$@" 2>"$tmp/err"); then
+            # A refused fit is a result too: say why (first clause of the message).
+            why=$(sed -n 's/.*: \(the [a-z0-9]* fit maps\)/\1/p; s/.*the data cannot determine/the data cannot determine/p' "$tmp/err" | head -n 1 | cut -d: -f1)
+            printf '| %s | %s | %s | refused: %s | | | | | | |\n' "$name" "$n" "$model" "${why:-$(head -c 120 "$tmp/err")}"
+            continue
+        fi
         "$bin" apply "$tmp/cal.json" "$file" --cols "$cols" -o "$tmp/applied.csv"  2>/dev/null
         "$bin" fit "$tmp/first.csv" --cols "$cols" --model "$model" -o "$tmp/half.json" --json "$@" > /dev/null 2>&1
         ev=$("$bin" eval "$tmp/half.json" "$tmp/second.csv" --cols "$cols" --json "$@" 2>/dev/null)
