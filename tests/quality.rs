@@ -180,6 +180,43 @@ fn poly3_cv_rms_is_worse_than_in_sample_on_the_symmetric_36_set() {
     assert_eq!(again.cv_rms(), Some(cv));
 }
 
+/// The done-when run on the simulated paper experiment (`mag3300` bench,
+/// symmetric strategy: 36 averaged positions; random strategy: 500 samples).
+#[test]
+fn paper_sets_report_cv_rms_worse_than_in_sample_for_poly3() {
+    use fluxcal::simulate::{record, Bench, Strategy};
+    for (name, strategy) in [
+        ("symmetric", Strategy::PAPER_SYMMETRIC),
+        ("random", Strategy::PAPER_RANDOM),
+    ] {
+        let d = record(&Bench::mag3300(), &strategy, 1).unwrap().samples();
+        let mut rows = Vec::new();
+        for model in ["linear", "poly3"] {
+            let cal = calibrate(
+                &d.m,
+                &d.f,
+                &CalibrateOptions::new(ModelChoice::Fixed(model.parse().unwrap())),
+            )
+            .unwrap();
+            let cv = cal.cv_rms().unwrap();
+            println!(
+                "{name} ({} samples) {model}: raw {:.3} in-sample {:.3} CV {cv:.3} nT, coverage {:?}",
+                d.m.len(),
+                cal.report.rms_before,
+                cal.report.rms_after,
+                cal.coverage.level
+            );
+            assert!(cv > cal.report.rms_after, "{name} {model}");
+            rows.push((cal.report.rms_after, cv));
+        }
+        if name == "symmetric" {
+            assert_eq!(d.m.len(), 36);
+            // 18 parameters from 36 samples: the flattery is large.
+            assert!(rows[1].1 > 1.2 * rows[1].0, "{rows:?}");
+        }
+    }
+}
+
 #[test]
 fn planar_data_is_refused_and_force_overrides() {
     let mut r = rng(8);

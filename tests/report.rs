@@ -94,10 +94,11 @@ fn report_writes_plots_and_a_self_contained_page() {
         let svg = std::fs::read_to_string(out.join(f)).unwrap();
         assert!(svg.starts_with("<svg"), "{f}");
         assert!(svg.trim_end().ends_with("</svg>"), "{f}");
-        let mark = if f == "residual_histogram.svg" {
-            "<rect"
-        } else {
-            "<circle"
+        let mark = match f {
+            "residual_histogram.svg" => "<rect",
+            // Lines without markers above 120 measurements (plot.rs).
+            "error_per_sample.svg" => "<polyline",
+            _ => "<circle",
         };
         assert!(svg.matches(mark).count() > 5, "{f} has no data drawn");
     }
@@ -124,7 +125,7 @@ fn report_writes_plots_and_a_self_contained_page() {
         "poly3 ←",
         "Robust fit (huber+reject)",
         "rejected",
-        "Scalar error per sample",
+        "Scalar error per measurement",
         "Residual histogram",
         "Residual against each axis",
         "directions on the sphere",

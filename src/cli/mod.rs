@@ -4,10 +4,12 @@ use clap::{Args, Parser, Subcommand};
 use std::process::ExitCode;
 
 mod apply;
+mod demo;
 mod eval;
 mod fit;
 mod input;
 mod report;
+mod simulate;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
@@ -37,6 +39,8 @@ enum Command {
     Fit(fit::FitArgs),
     Apply(apply::ApplyArgs),
     Eval(eval::EvalArgs),
+    Simulate(simulate::SimulateArgs),
+    Demo(demo::DemoArgs),
     Report(report::ReportArgs),
 }
 
@@ -75,6 +79,8 @@ pub fn main() -> ExitCode {
         Command::Fit(a) => fit::run(a),
         Command::Apply(a) => apply::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Demo(a) => demo::run(a),
         Command::Report(a) => report::run(a),
     };
     match result {
