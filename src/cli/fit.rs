@@ -9,6 +9,7 @@ use fluxcal::model::Structure;
 use fluxcal::robust::RobustOptions;
 use fluxcal::select::{calibrate, CalibrateOptions, Calibration, ModelChoice};
 use fluxcal::{LmOptions, ModelSpec};
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// Fit a calibration: raw vector readings plus the true field magnitude in,
@@ -113,6 +114,19 @@ fn model_choice(args: &FitArgs) -> Result<ModelChoice> {
     }
 }
 
+/// Writes `text` to standard output; a closed pipe (`fluxcal fit ... | head`)
+/// ends the output quietly instead of panicking like `println!`.
+pub fn print_out(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::new(e).context("writing to standard output"))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Up to this many samples `fit` cross-validates by default.
 const CV_DEFAULT_LIMIT: usize = 100_000;
 
@@ -178,14 +192,16 @@ pub fn run(args: FitArgs) -> Result<()> {
             "skipped_rows": table.skipped.len(),
             "output": args.output,
         });
-        println!("{v}");
+        print_out(&format!("{v}\n"))?;
     } else {
-        print_human(&args, &cal, &file);
+        let mut o = print_human(&args, &cal, &file);
         if cal.cv.is_none() && args.folds.is_none() {
-            println!(
+            let _ = writeln!(
+                o,
                 "  (no cross-validation by default above {CV_DEFAULT_LIMIT} samples; --folds 5 adds it at the cost of 5 more fits)"
             );
         }
+        print_out(&o)?;
     }
     for w in cal.coverage.warnings() {
         eprintln!("fluxcal: warning: {w}");
@@ -204,17 +220,20 @@ pub fn run(args: FitArgs) -> Result<()> {
     Ok(())
 }
 
-fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
+fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) -> String {
+    let mut o = String::new();
     let report = &cal.report;
     let u = &args.input_args.units;
     if let Some(sel) = &cal.selection {
-        println!(
+        let _ = writeln!(
+            o,
             "Model choice (--model auto; {} folds, seed {}): {}",
             cal.cv.as_ref().map_or(0, |c| c.folds),
             args.seed,
             sel.rule
         );
-        println!(
+        let _ = writeln!(
+            o,
             "  {:<8} {:>6} {:>14} {:>14} {:>10}",
             "model", "params", "in-sample RMS", "CV RMS", "CV SE"
         );
@@ -225,7 +244,8 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
             } else {
                 ""
             };
-            println!(
+            let _ = writeln!(
+                o,
                 "  {:<8} {:>6} {:>14} {:>14} {:>10}{mark}{}",
                 c.model,
                 c.n_params,
@@ -239,23 +259,27 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
             );
         }
     }
-    println!(
+    let _ = writeln!(
+        o,
         "fluxcal fit: model {} ({} parameters), {} samples from {}",
         report.model,
         report.model.n_params(),
         report.n,
         args.input.display()
     );
-    println!(
+    let _ = writeln!(
+        o,
         "  RMS before (raw |m| - F, eq. 8):   {:.4} {u}",
         report.rms_before
     );
-    println!(
+    let _ = writeln!(
+        o,
         "  RMS after, in-sample (eq. 8):      {:.4} {u}",
         report.rms_after
     );
     if let (Some(cv), Some(rms)) = (&cal.cv, cal.cv_rms()) {
-        println!(
+        let _ = writeln!(
+            o,
             "  RMS after, {}-fold cross-validated: {:.4} ± {:.4} {u} (seed {})",
             cv.folds,
             rms,
@@ -263,18 +287,20 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
             cv.seed
         );
     }
-    println!(
+    let _ = writeln!(
+        o,
         "  {} after {} iterations",
         report.termination, report.iterations
     );
     for s in &report.stages {
-        println!(
+        let _ = writeln!(
+            o,
             "    stage {:<10} RMS {:.4} {u}, {} iterations",
             s.model, s.rms, s.iterations
         );
     }
     let c = &cal.coverage;
-    println!(
+    let _ = writeln!(o,
         "Coverage: within {:.1}° of one plane (90 = full sphere), directions' scatter eigenvalues {:.3} {:.3} {:.3} (1/3 each = uniform), cap {:.0}°, {} of {} equal-area cells hit, scaled Jacobian condition {}",
         c.plane_deg,
         c.eigenvalues[0],
@@ -288,7 +314,7 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
             .unwrap_or_else(|| "not computed".into())
     );
     if let Some(r) = &cal.robust {
-        println!(
+        let _ = writeln!(o,
             "Robust fit ({}): robust scale {:.4} {u}, {} fits, {} samples down-weighted, {} rejected",
             r.method,
             r.scale,
@@ -301,7 +327,8 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
             ("down-weighted", &r.downweighted),
         ] {
             for x in list.iter().take(10) {
-                println!(
+                let _ = writeln!(
+                    o,
                     "  {what:<13} line {:>7}: residual {:>12.4} {u}, weight {:.3}",
                     x.line.map_or("?".to_string(), |l| l.to_string()),
                     x.residual,
@@ -309,12 +336,16 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
                 );
             }
             if list.len() > 10 {
-                println!("  ... {} more {what} (all in --json)", list.len() - 10);
+                let _ = writeln!(o, "  ... {} more {what} (all in --json)", list.len() - 10);
             }
         }
     }
-    println!("Parameters (paper Table I layout; ± one standard error):");
-    print!(
+    let _ = writeln!(
+        o,
+        "Parameters (paper Table I layout; ± one standard error):"
+    );
+    let _ = write!(
+        o,
         "{}",
         format_params(&file.params, file.uncertainty.as_ref(), u)
     );
@@ -331,18 +362,25 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) {
         }
         strong.sort_by(|a, b| b.0.abs().total_cmp(&a.0.abs()));
         if strong.is_empty() {
-            println!("Correlations: none with |r| >= 0.5 (full matrix in the file and --json)");
+            let _ = writeln!(
+                o,
+                "Correlations: none with |r| >= 0.5 (full matrix in the file and --json)"
+            );
         } else {
-            println!("Correlations with |r| >= 0.5 (full matrix in the file and --json):");
+            let _ = writeln!(
+                o,
+                "Correlations with |r| >= 0.5 (full matrix in the file and --json):"
+            );
             for (r, a, b) in strong.iter().take(12) {
-                println!("  {a:<6} {b:<6} {r:+.3}");
+                let _ = writeln!(o, "  {a:<6} {b:<6} {r:+.3}");
             }
             if strong.len() > 12 {
-                println!("  ... {} more", strong.len() - 12);
+                let _ = writeln!(o, "  ... {} more", strong.len() - 12);
             }
         }
     }
     if let Some(out) = &args.output {
-        println!("wrote {}", out.display());
+        let _ = writeln!(o, "wrote {}", out.display());
     }
+    o
 }

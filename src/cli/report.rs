@@ -60,11 +60,11 @@ pub fn run(args: ReportArgs) -> Result<()> {
             "coverage": report.coverage,
             "written": written,
         });
-        println!("{v}");
+        super::fit::print_out(&format!("{v}\n"))?;
     } else {
         let u = &cal.units;
-        println!(
-            "fluxcal report: model {} on {} samples from {}: RMS {:.4} -> {:.4} {u}",
+        let mut o = format!(
+            "fluxcal report: model {} on {} samples from {}: RMS {:.4} -> {:.4} {u}\n",
             cal.model,
             table.m.len(),
             args.input.display(),
@@ -72,8 +72,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
             report.rms_after
         );
         for p in &written {
-            println!("wrote {}", p.display());
+            o.push_str(&format!("wrote {}\n", p.display()));
         }
+        super::fit::print_out(&o)?;
     }
     Ok(())
 }
