@@ -41,6 +41,9 @@ use crate::Error;
 use nalgebra::{DMatrix, Matrix3, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
+/// Most samples [`assess`] measures; above, every k-th.
+pub const ASSESS_MAX: usize = 20_000;
+
 /// Equal-area bands in `u_z`.
 pub const BANDS: usize = 4;
 /// Azimuth sectors per band.
@@ -101,17 +104,22 @@ pub struct Coverage {
     pub n_params: usize,
     /// Angle within which all samples lie of one plane, degrees (90 for a
     /// full sphere).
+    #[serde(with = "crate::crossval::nan_as_null")]
     pub plane_deg: f64,
-    /// Eigenvalues of the direction scatter matrix, descending, sum 1.
-    pub eigenvalues: [f64; 3],
+    /// Eigenvalues of the direction scatter matrix, descending, sum 1
+    /// (NaN, stored as `null`, if they could not be computed).
+    #[serde(with = "crate::crossval::nan_as_null::vec")]
+    pub eigenvalues: Vec<f64>,
     /// Largest angle between a direction and the mean direction, degrees.
+    #[serde(with = "crate::crossval::nan_as_null")]
     pub cap_deg: f64,
     /// Equal-area cells hit by a direction.
     pub cells_hit: usize,
     /// Number of equal-area cells ([`CELLS`]).
     pub cells: usize,
     /// Condition number of the column-scaled Jacobian at the linear start
-    /// (`None` when the linear start failed).
+    /// (`None` when the linear start failed; an infinite one, for a
+    /// singular Jacobian, is stored as `null` and reads back as `None`).
     pub condition: Option<f64>,
     /// Parameter with the largest share of the worst-determined direction.
     pub weakest: Option<String>,
@@ -207,6 +215,18 @@ pub fn cell_of(u: [f64; 3]) -> usize {
     band * SECTORS + sector
 }
 
+/// `2nd`, `3rd`, `11th`, `21st`, ...
+pub fn ordinal(k: usize) -> String {
+    let suffix = match (k % 10, k % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    format!("{k}{suffix}")
+}
+
 /// Unit field directions in the sensor frame: the linear start's calibrated
 /// vectors when it exists, else the readings about their centroid.
 pub fn directions(m: &[[f64; 3]], start: Option<&Params>) -> Vec<[f64; 3]> {
@@ -278,8 +298,32 @@ fn conditioning(
 
 /// Measures the coverage of readings `m` (input units) with reference `f`
 /// for model `spec`. Never fails: what cannot be computed is a finding.
-pub fn assess(m: &[[f64; 3]], f: &[f64], spec: ModelSpec) -> Coverage {
-    let n = m.len();
+///
+/// Above [`ASSESS_MAX`] samples the measures are taken on every k-th sample
+/// (k = ⌈N / ASSESS_MAX⌉, so the whole recording is spanned): the spread of
+/// directions and the scaled condition number do not need a million samples,
+/// and the check then costs milliseconds beside the fit.
+pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
+    let n = m_all.len();
+    let step = n.div_ceil(ASSESS_MAX).max(1);
+    let (m_sub, f_sub): (Vec<[f64; 3]>, Vec<f64>) = if step > 1 {
+        (
+            m_all.iter().step_by(step).copied().collect(),
+            f_all.iter().step_by(step).copied().collect(),
+        )
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let (m, f) = if step > 1 {
+        (&m_sub[..], &f_sub[..])
+    } else {
+        (m_all, f_all)
+    };
+    let all = if step > 1 {
+        format!("the {n} samples (every {} measured)", ordinal(step))
+    } else {
+        format!("all {n} samples")
+    };
     let n_params = spec.n_params();
     let mut findings = Vec::new();
     let mut add = |level, message: String| findings.push(Finding { level, message });
@@ -298,9 +342,9 @@ pub fn assess(m: &[[f64; 3]], f: &[f64], spec: ModelSpec) -> Coverage {
 
     let plane_deg = if n >= 3 { plane_angle(m) } else { 0.0 };
     if n >= 3 && plane_deg < PLANE_REFUSE_DEG {
-        add(Level::Poor, format!("all {n} samples lie within {plane_deg:.1}° of one plane: the sensor was turned about one axis only; rotate the sensor about a second axis"));
+        add(Level::Poor, format!("{all} lie within {plane_deg:.1}° of one plane: the sensor was turned about one axis only; rotate the sensor about a second axis"));
     } else if n >= 3 && plane_deg < PLANE_WARN_DEG {
-        add(Level::Marginal, format!("all {n} samples lie within {plane_deg:.1}° of one plane: the direction across it is poorly determined; rotate the sensor about a second axis"));
+        add(Level::Marginal, format!("{all} lie within {plane_deg:.1}° of one plane: the direction across it is poorly determined; rotate the sensor about a second axis"));
     }
 
     let start = if n >= 9 && plane_deg >= PLANE_REFUSE_DEG {
@@ -328,7 +372,7 @@ pub fn assess(m: &[[f64; 3]], f: &[f64], spec: ModelSpec) -> Coverage {
         }
         hit[cell_of(*u)] = true;
     }
-    let eigenvalues = eigen3(t).map(|(v, _)| v).unwrap_or([f64::NAN; 3]);
+    let eigenvalues = eigen3(t).map(|(v, _)| v).unwrap_or([f64::NAN; 3]).to_vec();
     let cells_hit = hit.iter().filter(|h| **h).count();
     let mlen = norm(mean);
     let cap_deg = if mlen < 1e-3 {
@@ -346,9 +390,9 @@ pub fn assess(m: &[[f64; 3]], f: &[f64], spec: ModelSpec) -> Coverage {
     };
     if start.is_some() {
         if cap_deg < CAP_REFUSE_DEG {
-            add(Level::Poor, format!("all {n} field directions lie within {cap_deg:.0}° of one direction (a small cap of the sphere): turn the sensor through many more orientations, including upside down"));
+            add(Level::Poor, format!("the field directions of {all} lie within {cap_deg:.0}° of one direction (a small cap of the sphere): turn the sensor through many more orientations, including upside down"));
         } else if cap_deg < CAP_WARN_DEG {
-            add(Level::Marginal, format!("all {n} field directions lie within {cap_deg:.0}° of one direction: offsets and scales are poorly separated; turn the sensor through more orientations, including upside down"));
+            add(Level::Marginal, format!("the field directions of {all} lie within {cap_deg:.0}° of one direction: offsets and scales are poorly separated; turn the sensor through more orientations, including upside down"));
         }
         if (cells_hit as f64) < CELLS_WARN_FRACTION * CELLS as f64 {
             add(Level::Marginal, format!("the field directions hit only {cells_hit} of {CELLS} equal-area cells of the sphere: rotate through more orientations"));
@@ -486,6 +530,40 @@ mod tests {
         assert_eq!(c.level, Level::Poor, "{c:?}");
         assert!(c.cap_deg < 25.0, "{}", c.cap_deg);
         assert!(c.refusal().unwrap().to_string().contains("small cap"));
+    }
+
+    #[test]
+    fn ordinals() {
+        let v: Vec<String> = [1, 2, 3, 4, 11, 12, 13, 21, 22, 50, 101, 111]
+            .map(ordinal)
+            .to_vec();
+        assert_eq!(
+            v,
+            [
+                "1st", "2nd", "3rd", "4th", "11th", "12th", "13th", "21st", "22nd", "50th",
+                "101st", "111th"
+            ]
+        );
+    }
+
+    #[test]
+    fn large_sets_are_measured_on_a_stride() {
+        let mut r = rng(6);
+        let b: Vec<[f64; 3]> = (0..3 * ASSESS_MAX)
+            .map(|k| {
+                let h = 0.3 + k as f64 * 0.001;
+                let f = 49_000.0;
+                [f * 0.5 * h.cos(), f * 0.5 * h.sin(), f * 0.75f64.sqrt()]
+            })
+            .collect();
+        let d = synthesize(&sensor(), &b, 1.0, &mut r);
+        let c = assess(&d.m, &d.f, ModelSpec::LINEAR);
+        assert_eq!(c.n, 3 * ASSESS_MAX);
+        let msg = c.refusal().unwrap().to_string();
+        assert!(
+            msg.contains("the 60000 samples (every 3rd measured) lie within 0.0° of one plane"),
+            "{msg}"
+        );
     }
 
     #[test]

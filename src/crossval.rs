@@ -126,6 +126,45 @@ impl CrossValidation {
     }
 }
 
+/// Serde for figures that can be NaN (too few samples, an empty fold): JSON
+/// has no NaN, so it is written as `null` and read back as NaN, and a
+/// calibration file holding one still reads.
+pub(crate) mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    /// Writes a non-finite value as `null`.
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    /// Reads `null` as NaN.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+
+    /// The same for a vector of values.
+    pub mod vec {
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        /// Writes each non-finite value as `null`.
+        pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+            s.collect_seq(v.iter().map(|x| x.is_finite().then_some(*x)))
+        }
+
+        /// Reads each `null` as NaN.
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+            Ok(Vec::<Option<f64>>::deserialize(d)?
+                .into_iter()
+                .map(|x| x.unwrap_or(f64::NAN))
+                .collect())
+        }
+    }
+}
+
 /// Cross-validation figures of a fit, as stored in the calibration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -135,10 +174,14 @@ pub struct CvSummary {
     /// Seed of the split.
     pub seed: u64,
     /// CV RMS (eq. 8 over out-of-fold residuals), reference units.
+    #[serde(with = "nan_as_null")]
     pub rms: f64,
     /// Standard error of the CV RMS, reference units.
+    #[serde(with = "nan_as_null")]
     pub std_error: f64,
-    /// RMS within each fold, reference units.
+    /// RMS within each fold, reference units (`null` for a fold with no
+    /// kept sample).
+    #[serde(with = "nan_as_null::vec")]
     pub fold_rms: Vec<f64>,
 }
 
@@ -247,6 +290,22 @@ mod tests {
             full.rms_after
         );
         assert!(cv.std_error(None) > 0.0);
+    }
+
+    #[test]
+    fn nan_figures_round_trip_through_json_as_null() {
+        let s = CvSummary {
+            folds: 2,
+            seed: 1,
+            rms: f64::NAN,
+            std_error: 0.5,
+            fold_rms: vec![1.0, f64::NAN],
+        };
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(text.contains("\"rms\":null"), "{text}");
+        let back: CvSummary = serde_json::from_str(&text).unwrap();
+        assert!(back.rms.is_nan() && back.fold_rms[1].is_nan());
+        assert_eq!((back.std_error, back.fold_rms[0]), (0.5, 1.0));
     }
 
     #[test]

@@ -100,7 +100,8 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
     let pick = |v: &[f64]| -> Vec<f64> { v.iter().step_by(step).copied().collect() };
     let title = if step > 1 {
         format!(
-            "Scalar error per measurement (every {step}th of {}; RMS over the shown ones)",
+            "Scalar error per measurement (every {} of {}; RMS over the shown ones)",
+            coverage::ordinal(step),
             m.len()
         )
     } else {

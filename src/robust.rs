@@ -94,6 +94,7 @@ pub struct RobustSummary {
     /// `huber`, `reject` or `huber+reject`.
     pub method: String,
     /// Robust scale `s` of the final residuals (MAD · 1.4826), reference units.
+    #[serde(with = "crate::crossval::nan_as_null")]
     pub scale: f64,
     /// Huber constant, when Huber weights were used.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -217,6 +217,16 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
             f.len()
         )));
     }
+    // The same checks as the fit's, before the coverage figures use the data.
+    if let Some(k) = m.iter().position(|x| x.iter().any(|v| !v.is_finite())) {
+        return Err(Error::InvalidOption(format!("reading {k} is not finite")));
+    }
+    if let Some(k) = f.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+        return Err(Error::InvalidOption(format!(
+            "reference value {k} is {}: the field magnitude must be a positive number",
+            f[k]
+        )));
+    }
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
         ModelChoice::Auto => return calibrate_auto(m, f, options),
