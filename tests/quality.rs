@@ -581,3 +581,37 @@ fn cli_robust_lists_rejected_rows_by_line() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
 }
+
+#[test]
+fn calibration_files_without_the_quality_figures_still_read() {
+    let d0 = dir("quality_oldfile");
+    let mut r = rng(16);
+    let csv = d0.join("d.csv");
+    write_csv(
+        &csv,
+        &synthesize(
+            &linear_sensor(),
+            &random_fields(200, 49_000.0, &mut r),
+            5.0,
+            &mut r,
+        ),
+    );
+    let cal = d0.join("cal.json");
+    ok(bin().arg("fit").arg(&csv).arg("-o").arg(&cal));
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    assert!(v["fit"]["cv"].is_object() && v["fit"]["coverage"].is_object());
+    // A file as the core issue wrote it: no cv, coverage, robust, selection.
+    for k in ["cv", "coverage", "robust", "selection"] {
+        v["fit"].as_object_mut().unwrap().remove(k);
+    }
+    let old = d0.join("old.json");
+    std::fs::write(&old, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    ok(bin().arg("eval").arg(&old).arg(&csv));
+    ok(bin()
+        .arg("report")
+        .arg(&old)
+        .arg(&csv)
+        .arg("--out")
+        .arg(d0.join("rep")));
+}
