@@ -174,8 +174,10 @@ fn eigen3(a: Matrix3<f64>) -> Option<([f64; 3], [[f64; 3]; 3])> {
     Some((vals, vecs))
 }
 
-/// `θ_plane` of the module documentation, degrees.
-fn plane_angle(m: &[[f64; 3]]) -> f64 {
+/// `θ_plane` of the module documentation, degrees, and whether the
+/// readings are identical (a spread at the rounding level of their mean, the
+/// criterion of [`crate::quadric::fit_ellipsoid`]).
+fn plane_angle(m: &[[f64; 3]]) -> (f64, bool) {
     let n = m.len() as f64;
     let mut c = [0.0; 3];
     for x in m {
@@ -183,7 +185,7 @@ fn plane_angle(m: &[[f64; 3]]) -> f64 {
             c[i] += x[i] / n;
         }
     }
-    let mut s = Matrix3::zeros();
+    let mut s = Matrix3::<f64>::zeros();
     for x in m {
         let d = [x[0] - c[0], x[1] - c[1], x[2] - c[2]];
         for i in 0..3 {
@@ -192,19 +194,24 @@ fn plane_angle(m: &[[f64; 3]]) -> f64 {
             }
         }
     }
+    let spread: f64 = (s[(0, 0)] + s[(1, 1)] + s[(2, 2)]).sqrt();
+    let centre = c.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    if spread.is_nan() || spread <= 1e-10 * centre || spread <= 0.0 {
+        return (0.0, true);
+    }
     let Some((vals, vecs)) = eigen3(s) else {
-        return 90.0;
+        return (90.0, false);
     };
     let rho = (vals[0].max(0.0) + vals[1].max(0.0)).sqrt();
     if rho <= 0.0 {
-        return 0.0;
+        return (0.0, false);
     }
     let n3 = vecs[2];
     let dmax = m
         .iter()
         .map(|x| ((x[0] - c[0]) * n3[0] + (x[1] - c[1]) * n3[1] + (x[2] - c[2]) * n3[2]).abs())
         .fold(0.0, f64::max);
-    (dmax / rho).min(1.0).asin().to_degrees()
+    ((dmax / rho).min(1.0).asin().to_degrees(), false)
 }
 
 /// The equal-area cell of a unit direction.
@@ -340,8 +347,13 @@ pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
         );
     }
 
-    let plane_deg = if n >= 3 { plane_angle(m) } else { 0.0 };
-    if n >= 3 && plane_deg < PLANE_REFUSE_DEG {
+    let (plane_deg, identical) = if n >= 3 { plane_angle(m) } else { (0.0, false) };
+    if identical {
+        add(
+            Level::Poor,
+            "all readings are identical: rotate the sensor through many orientations".into(),
+        );
+    } else if n >= 3 && plane_deg < PLANE_REFUSE_DEG {
         add(Level::Poor, format!("{all} lie within {plane_deg:.1}° of one plane: the sensor was turned about one axis only; rotate the sensor about a second axis"));
     } else if n >= 3 && plane_deg < PLANE_WARN_DEG {
         add(Level::Marginal, format!("{all} lie within {plane_deg:.1}° of one plane: the direction across it is poorly determined; rotate the sensor about a second axis"));

@@ -599,3 +599,10 @@ fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Ve
         .collect();
     Some((se, flat))
 }
+
+/// The checks [`fit`] makes on its inputs (model, lengths, sample count,
+/// finite values, magnitude range), for callers that look at the data before
+/// fitting, such as the coverage check of [`crate::select::calibrate`].
+pub fn validate_inputs(m: &[[f64; 3]], f: &[f64], spec: &ModelSpec) -> Result<()> {
+    check_inputs(m, f, spec, None)
+}

@@ -21,7 +21,7 @@
 use crate::coverage::{self, Coverage, Level};
 use crate::crossval::{cross_validate, CrossValidation, CvOptions};
 use crate::error::{Error, Result};
-use crate::fit::{fit, FitOptions, FitReport, LmOptions};
+use crate::fit::{self, fit, FitOptions, FitReport, LmOptions};
 use crate::io::CalibrationFile;
 use crate::model::ModelSpec;
 use crate::robust::{fit_robust, RobustOptions, RobustSummary};
@@ -124,6 +124,9 @@ pub struct Calibration {
     pub coverage: Coverage,
     /// Cross-validation of the fitted model.
     pub cv: Option<CrossValidation>,
+    /// Why there is no cross-validation although it was asked for (too few
+    /// samples per fold, or a fold whose fit failed).
+    pub cv_note: Option<String>,
     /// Which samples cross-validation scores: all, or those not rejected.
     pub kept: Vec<bool>,
     /// Robust fitting summary, when robust fitting was used.
@@ -175,17 +178,42 @@ fn fit_one(
         None => (fit(m, f, &fo)?, None, vec![1.0; m.len()]),
     };
     let kept: Vec<bool> = weights.iter().map(|w| *w > 0.0).collect();
-    let cv = match &options.cv {
-        Some(cvo) => Some(cross_validate(m, f, cvo, |tm, tf| match &options.robust {
-            Some(r) => Ok(fit_robust(tm, tf, None, &fo, r)?.report.params),
-            None => Ok(fit(tm, tf, &fo)?.params),
-        })?),
-        None => None,
+    // Each fold's training set must hold the model's parameters and the 9
+    // samples of the linear start; a fold that fails leaves the fit itself
+    // standing, with the reason in `cv_note`.
+    let (cv, cv_note) = match &options.cv {
+        Some(cvo) => {
+            let smallest = m.len() - m.len().div_ceil(cvo.folds.max(1));
+            let need = spec.n_params().max(9);
+            if cvo.folds >= 2 && m.len() >= cvo.folds && smallest < need {
+                (
+                    None,
+                    Some(format!(
+                        "cross-validation skipped: {}-fold training sets of {smallest} samples cannot fit the {} parameters (and 9-sample linear start) of model '{spec}'",
+                        cvo.folds,
+                        spec.n_params()
+                    )),
+                )
+            } else {
+                match cross_validate(m, f, cvo, |tm, tf| match &options.robust {
+                    Some(r) => Ok(fit_robust(tm, tf, None, &fo, r)?.report.params),
+                    None => Ok(fit(tm, tf, &fo)?.params),
+                }) {
+                    Ok(cv) => (Some(cv), None),
+                    Err(e @ Error::Fold { .. }) => {
+                        (None, Some(format!("cross-validation failed: {e}")))
+                    }
+                    Err(e) => return Err(e),
+                }
+            }
+        }
+        None => (None, None),
     };
     Ok(Calibration {
         report,
         coverage,
         cv,
+        cv_note,
         kept,
         robust,
         weights,
@@ -217,20 +245,17 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
             f.len()
         )));
     }
-    // The same checks as the fit's, before the coverage figures use the data.
-    if let Some(k) = m.iter().position(|x| x.iter().any(|v| !v.is_finite())) {
-        return Err(Error::InvalidOption(format!("reading {k} is not finite")));
-    }
-    if let Some(k) = f.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
-        return Err(Error::InvalidOption(format!(
-            "reference value {k} is {}: the field magnitude must be a positive number",
-            f[k]
-        )));
-    }
+    // The fit's own checks first (sample count, finite values, magnitude
+    // range), before the coverage figures use the data; for auto, against the
+    // smallest candidate (larger ones the data cannot carry are skipped).
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
-        ModelChoice::Auto => return calibrate_auto(m, f, options),
+        ModelChoice::Auto => {
+            fit::validate_inputs(m, f, &CANDIDATES[0].parse()?)?;
+            return calibrate_auto(m, f, options);
+        }
     };
+    fit::validate_inputs(m, f, &spec)?;
     let coverage = coverage::assess(m, f, spec);
     if !options.force {
         if let Some(e) = coverage.refusal() {
@@ -270,6 +295,12 @@ fn calibrate_auto(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resu
             continue;
         }
         match fit_one(m, f, spec, cov, options) {
+            Ok(c) if c.cv.is_none() => {
+                row.rms = Some(c.report.rms_after);
+                row.skipped = c.cv_note.clone();
+                rows.push(row);
+                fits.push(None);
+            }
             Ok(c) => {
                 row.rms = Some(c.report.rms_after);
                 row.cv_rms = c.cv_rms();

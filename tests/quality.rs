@@ -411,7 +411,31 @@ fn cli_refuses_fewer_samples_than_parameters() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("15 samples are fewer than the 18 parameters"),
+        err.contains("15 samples cannot determine the 18 parameters"),
+        "{err}"
+    );
+}
+
+#[test]
+fn cli_skips_cross_validation_when_the_folds_are_too_small() {
+    let d0 = dir("quality_small");
+    let mut r = rng(17);
+    let csv = d0.join("ten.csv");
+    write_csv(
+        &csv,
+        &synthesize(
+            &linear_sensor(),
+            &random_fields(10, 49_000.0, &mut r),
+            1.0,
+            &mut r,
+        ),
+    );
+    let out = ok(bin().arg("fit").arg(&csv).arg("--json"));
+    let v = json(&out);
+    assert!(v["cv_rms"].is_null());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("cross-validation skipped: 5-fold training sets of 8 samples"),
         "{err}"
     );
 }

@@ -203,6 +203,9 @@ pub fn run(args: FitArgs) -> Result<()> {
         }
         print_out(&o)?;
     }
+    if let Some(note) = &cal.cv_note {
+        eprintln!("fluxcal: warning: {note}");
+    }
     for w in cal.coverage.warnings() {
         eprintln!("fluxcal: warning: {w}");
     }
