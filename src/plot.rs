@@ -388,7 +388,8 @@ fn scatter_panel(
     Ok(())
 }
 
-/// Histogram of the residuals after calibration over [`residual_range`],
+/// Histogram of the residuals after calibration over the clipped range of
+/// the residual plots (median ± 8 robust standard deviations when needed),
 /// with the normal density of the robust standard deviation (MAD · 1.4826)
 /// over it: tails above the curve are outliers.
 pub fn plot_histogram(after: &[f64], units: &str) -> Result<String> {
