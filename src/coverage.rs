@@ -174,10 +174,24 @@ fn eigen3(a: Matrix3<f64>) -> Option<([f64; 3], [[f64; 3]; 3])> {
     Some((vals, vecs))
 }
 
-/// `θ_plane` of the module documentation, degrees, and whether the
-/// readings are identical (a spread at the rounding level of their mean, the
-/// criterion of [`crate::quadric::fit_ellipsoid`]).
-fn plane_angle(m: &[[f64; 3]]) -> (f64, bool) {
+/// RMS distance of the readings from their mean, and the mean's magnitude
+/// plus that spread (the scale it is judged against).
+fn spread_and_size(m: &[[f64; 3]]) -> (f64, f64) {
+    let n = m.len().max(1) as f64;
+    let c = m.iter().fold([0.0; 3], |a, x| {
+        [a[0] + x[0] / n, a[1] + x[1] / n, a[2] + x[2] / n]
+    });
+    let ss: f64 = m
+        .iter()
+        .map(|x| (0..3).map(|i| (x[i] - c[i]).powi(2)).sum::<f64>())
+        .sum::<f64>()
+        / n;
+    let spread = ss.sqrt();
+    (spread, crate::model::norm(c) + spread)
+}
+
+/// `θ_plane` of the module documentation, degrees.
+fn plane_angle(m: &[[f64; 3]]) -> f64 {
     let n = m.len() as f64;
     let mut c = [0.0; 3];
     for x in m {
@@ -194,24 +208,19 @@ fn plane_angle(m: &[[f64; 3]]) -> (f64, bool) {
             }
         }
     }
-    let spread: f64 = (s[(0, 0)] + s[(1, 1)] + s[(2, 2)]).sqrt();
-    let centre = c.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    if spread.is_nan() || spread <= 1e-10 * centre || spread <= 0.0 {
-        return (0.0, true);
-    }
     let Some((vals, vecs)) = eigen3(s) else {
-        return (90.0, false);
+        return 90.0;
     };
     let rho = (vals[0].max(0.0) + vals[1].max(0.0)).sqrt();
     if rho <= 0.0 {
-        return (0.0, false);
+        return 0.0;
     }
     let n3 = vecs[2];
     let dmax = m
         .iter()
         .map(|x| ((x[0] - c[0]) * n3[0] + (x[1] - c[1]) * n3[1] + (x[2] - c[2]) * n3[2]).abs())
         .fold(0.0, f64::max);
-    ((dmax / rho).min(1.0).asin().to_degrees(), false)
+    (dmax / rho).min(1.0).asin().to_degrees()
 }
 
 /// The equal-area cell of a unit direction.
@@ -347,11 +356,12 @@ pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
         );
     }
 
-    let (plane_deg, identical) = if n >= 3 { plane_angle(m) } else { (0.0, false) };
-    if identical {
+    let plane_deg = if n >= 3 { plane_angle(m) } else { 0.0 };
+    let (spread, size) = spread_and_size(m);
+    if n >= 2 && spread <= 1e-6 * size {
         add(
             Level::Poor,
-            "all readings are identical: rotate the sensor through many orientations".into(),
+            format!("all readings are identical ({n} samples, spread {spread:.3e} against magnitude {size:.3e}): the sensor was not rotated; turn it through many orientations"),
         );
     } else if n >= 3 && plane_deg < PLANE_REFUSE_DEG {
         add(Level::Poor, format!("{all} lie within {plane_deg:.1}° of one plane: the sensor was turned about one axis only; rotate the sensor about a second axis"));

@@ -37,7 +37,7 @@ pub enum Error {
         message: String,
     },
     /// Fewer samples than the model has parameters.
-    #[error("{samples} samples cannot determine the {params} parameters of model '{model}': at least {params} are needed, and several times as many for a trustworthy fit")]
+    #[error("{samples} samples are fewer than the {params} parameters of model '{model}': record more orientations (several times as many samples as parameters for a trustworthy fit)")]
     TooFewSamples {
         /// Number of samples given.
         samples: usize,
@@ -71,9 +71,14 @@ pub enum Error {
         /// What went wrong (not marked as the source, so that chains print it once).
         error: Box<Error>,
     },
-    /// A figure could not be drawn.
-    #[error("could not draw the figure: {0}")]
-    Plot(String),
+    /// Drawing a plot failed.
+    #[error("drawing the plot '{plot}' failed: {message}")]
+    Plot {
+        /// Which plot.
+        plot: String,
+        /// What went wrong.
+        message: String,
+    },
     /// A numerical failure (singular system, non-finite values).
     #[error("numerical failure: {0}")]
     Numerical(String),

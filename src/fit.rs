@@ -385,6 +385,67 @@ pub struct FitReport {
     pub basis: Basis,
     /// The internal parameters at the optimum (in `basis`).
     pub internal: Vec<f64>,
+    /// Spread of the field directions before and after calibration.
+    pub directions: DirectionSpread,
+}
+
+/// How the field directions spread over the sphere before calibration
+/// (`(m - c)/|m - c|` about the linear start's centre `c`, which a
+/// degenerate fit cannot move) and after (`B/|B|`): the mean
+/// resultant length `R = |mean of the unit vectors|`, 0 for directions all
+/// round the sphere, 1 for a single direction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DirectionSpread {
+    /// `R` of the raw directions about the linear start's centre.
+    pub raw: f64,
+    /// `R` of the calibrated directions.
+    pub calibrated: f64,
+}
+
+impl DirectionSpread {
+    /// Measures `R` of the readings `m` about `center`, and after `params`.
+    pub fn measure(params: &Params, center: [f64; 3], m: &[[f64; 3]]) -> DirectionSpread {
+        let ap = params.applier();
+        let e = center;
+        let unit = |v: [f64; 3]| {
+            let n = crate::model::norm(v);
+            if n > 0.0 {
+                v.map(|x| x / n)
+            } else {
+                [0.0; 3]
+            }
+        };
+        let sums = chunked(
+            m,
+            || [0.0; 6],
+            |acc, _, chunk| {
+                for x in chunk {
+                    let r = unit([x[0] - e[0], x[1] - e[1], x[2] - e[2]]);
+                    let c = unit(ap.apply(*x));
+                    for i in 0..3 {
+                        acc[i] += r[i];
+                        acc[3 + i] += c[i];
+                    }
+                }
+            },
+            |a, b| (0..6).for_each(|i| a[i] += b[i]),
+        );
+        let n = m.len().max(1) as f64;
+        DirectionSpread {
+            raw: crate::model::norm([sums[0], sums[1], sums[2]]) / n,
+            calibrated: crate::model::norm([sums[3], sums[4], sums[5]]) / n,
+        }
+    }
+
+    /// Whether the calibration has collapsed the directions: their
+    /// dispersion `1 - R` shrank more than five-fold. A real calibration
+    /// turns directions by a few degrees at most; a collapse is the
+    /// degenerate optimum of data from few orientations, where polynomial
+    /// scale factors nearly cancel `m - e` and map every reading close to
+    /// one vector of magnitude `F` — a tiny RMS that means nothing.
+    pub fn collapsed(&self) -> bool {
+        1.0 - self.calibrated < 0.2 * (1.0 - self.raw)
+    }
 }
 
 impl FitReport {
@@ -408,8 +469,10 @@ impl FitReport {
     }
 }
 
-/// Checks the inputs of a fit.
-fn check_inputs(
+/// Checks the inputs of a fit: matching lengths, at least as many samples
+/// as parameters, finite readings, positive references, magnitudes in the
+/// supported range.
+pub fn check_inputs(
     m: &[[f64; 3]],
     f: &[f64],
     spec: &ModelSpec,
@@ -573,6 +636,7 @@ pub fn fit_weighted(
         covariance,
         basis,
         internal: p,
+        directions: DirectionSpread::measure(&params, basis.center, m),
         params,
     })
 }
@@ -600,9 +664,23 @@ fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Ve
     Some((se, flat))
 }
 
-/// The checks [`fit`] makes on its inputs (model, lengths, sample count,
-/// finite values, magnitude range), for callers that look at the data before
-/// fitting, such as the coverage check of [`crate::select::calibrate`].
-pub fn validate_inputs(m: &[[f64; 3]], f: &[f64], spec: &ModelSpec) -> Result<()> {
-    check_inputs(m, f, spec, None)
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simulate::{random_fields, rng};
+
+    #[test]
+    fn collapse_of_directions_is_detected() {
+        let mut r = rng(3);
+        let m = random_fields(500, 49_000.0, &mut r);
+        let good = DirectionSpread::measure(&Params::identity(), [0.0; 3], &m);
+        assert!(good.raw < 0.1 && (good.calibrated - good.raw).abs() < 1e-12);
+        assert!(!good.collapsed());
+        // Offsets far outside the readings: every calibrated vector points one way.
+        let mut far = Params::identity();
+        far.offset = [1e9, 0.0, 0.0];
+        let bad = DirectionSpread::measure(&far, [0.0; 3], &m);
+        assert!(bad.calibrated > 0.999, "{bad:?}");
+        assert!(bad.collapsed());
+    }
 }

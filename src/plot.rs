@@ -53,14 +53,20 @@ pub const BEFORE_RGB: (u8, u8, u8) = (200, 40, 40);
 pub const AFTER_RGB: (u8, u8, u8) = (30, 80, 200);
 
 fn plot_err<E: std::fmt::Debug>(e: E) -> Error {
-    Error::Plot(format!("{e:?}"))
+    Error::Plot {
+        plot: "figure".into(),
+        message: format!("{e:?}"),
+    }
 }
 
 /// Draws `figure` as SVG: panels stacked vertically, each with a zero line,
 /// its series as lines with markers, and a legend.
 pub fn figure_svg(figure: &Figure) -> Result<String> {
     if figure.panels.is_empty() {
-        return Err(Error::Plot("a figure needs at least one panel".into()));
+        return Err(Error::Plot {
+            plot: figure.title.to_string(),
+            message: "a figure needs at least one panel".into(),
+        });
     }
     let mut svg = String::new();
     {
@@ -252,7 +258,10 @@ pub const MAX_POINTS: usize = 5000;
 
 /// An error maker naming the plot.
 fn named_err(plot: &str) -> impl Fn(String) -> Error + '_ {
-    move |message| Error::Plot(format!("{plot}: {message}"))
+    move |message| Error::Plot {
+        plot: plot.into(),
+        message,
+    }
 }
 
 /// `(lo, hi)` of finite values, padded by 5 % (and widened when flat).

@@ -21,7 +21,7 @@
 use crate::coverage::{self, Coverage, Level};
 use crate::crossval::{cross_validate, CrossValidation, CvOptions};
 use crate::error::{Error, Result};
-use crate::fit::{self, fit, FitOptions, FitReport, LmOptions};
+use crate::fit::{fit, FitOptions, FitReport, LmOptions};
 use crate::io::CalibrationFile;
 use crate::model::ModelSpec;
 use crate::robust::{fit_robust, RobustOptions, RobustSummary};
@@ -177,6 +177,15 @@ fn fit_one(
         }
         None => (fit(m, f, &fo)?, None, vec![1.0; m.len()]),
     };
+    let d = report.directions;
+    if d.collapsed() && !options.force {
+        return Err(Error::PoorCoverage(format!(
+            "the {spec} fit maps all {} readings onto nearly one direction (mean resultant length {:.3} before calibration, {:.4} after): a degenerate optimum of data that cover too few orientations, whatever its RMS; use a model with fewer parameters (e.g. linear) or record more orientations (use --force to keep it)",
+            m.len(),
+            d.raw,
+            d.calibrated
+        )));
+    }
     let kept: Vec<bool> = weights.iter().map(|w| *w > 0.0).collect();
     // Each fold's training set must hold the model's parameters and the 9
     // samples of the linear start; a fold that fails leaves the fit itself
@@ -238,24 +247,17 @@ pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
 /// [`Level::Poor`] for the model (for `auto`: for every candidate) with
 /// [`Error::PoorCoverage`] unless `force`.
 pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
-    if m.len() != f.len() {
-        return Err(Error::InvalidOption(format!(
-            "{} readings but {} reference values",
-            m.len(),
-            f.len()
-        )));
-    }
-    // The fit's own checks first (sample count, finite values, magnitude
-    // range), before the coverage figures use the data; for auto, against the
-    // smallest candidate (larger ones the data cannot carry are skipped).
+    // Bad numbers first: coverage figures of non-finite or out-of-range data
+    // would only mislead. `auto` needs at least its smallest candidate's count.
+    let smallest = match options.model {
+        ModelChoice::Fixed(spec) => spec,
+        ModelChoice::Auto => ModelSpec::OFFSET,
+    };
+    crate::fit::check_inputs(m, f, &smallest, None)?;
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
-        ModelChoice::Auto => {
-            fit::validate_inputs(m, f, &CANDIDATES[0].parse()?)?;
-            return calibrate_auto(m, f, options);
-        }
+        ModelChoice::Auto => return calibrate_auto(m, f, options),
     };
-    fit::validate_inputs(m, f, &spec)?;
     let coverage = coverage::assess(m, f, spec);
     if !options.force {
         if let Some(e) = coverage.refusal() {

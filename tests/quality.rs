@@ -411,7 +411,7 @@ fn cli_refuses_fewer_samples_than_parameters() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("15 samples cannot determine the 18 parameters"),
+        err.contains("15 samples are fewer than the 18 parameters"),
         "{err}"
     );
 }
@@ -430,7 +430,11 @@ fn cli_skips_cross_validation_when_the_folds_are_too_small() {
             &mut r,
         ),
     );
-    let out = ok(bin().arg("fit").arg(&csv).arg("--json"));
+    // By default there is then no cross-validation; asked for, it is
+    // skipped with the reason and the fit stands.
+    let v = json(&ok(bin().arg("fit").arg(&csv).arg("--json")));
+    assert!(v["cv_rms"].is_null());
+    let out = ok(bin().arg("fit").arg(&csv).args(["--folds", "5", "--json"]));
     let v = json(&out);
     assert!(v["cv_rms"].is_null());
     let err = String::from_utf8_lossy(&out.stderr);

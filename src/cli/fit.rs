@@ -136,8 +136,17 @@ pub fn run(args: FitArgs) -> Result<()> {
     }
     let model = model_choice(&args)?;
     let table = args.input_args.load(&args.input)?;
+    // By default, cross-validate only where every training fold can determine
+    // the model (more samples than parameters).
+    let trainable = match model {
+        ModelChoice::Fixed(spec) => {
+            let d = fluxcal::crossval::DEFAULT_FOLDS;
+            table.m.len() * (d - 1) / d > spec.n_params()
+        }
+        ModelChoice::Auto => true,
+    };
     let folds = args.folds.unwrap_or(
-        if model == ModelChoice::Auto || table.m.len() <= CV_DEFAULT_LIMIT {
+        if model == ModelChoice::Auto || (trainable && table.m.len() <= CV_DEFAULT_LIMIT) {
             fluxcal::crossval::DEFAULT_FOLDS
         } else {
             0
