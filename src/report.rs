@@ -1,7 +1,7 @@
 //! `fluxcal report`: plots and one self-contained HTML page that show how
 //! good a calibration is on a data set.
 //!
-//! The plots are SVG drawn with plotters:
+//! The plots are SVG drawn with plotters ([`crate::plot`]):
 //!
 //! - **Scalar error per sample**, before (`|m_k| - F_k`) and after
 //!   (`|B(m_k)| - F_k`, paper eq. 7) calibration, as the paper's Figs. 4–7.
@@ -20,17 +20,15 @@
 //! stored in the calibration file.
 
 use crate::coverage::{self, Coverage};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::io::CalibrationFile;
 use crate::metrics;
 use crate::model::norm;
-use plotters::coord::Shift;
-use plotters::prelude::*;
+use crate::plot::{
+    plot_directions, plot_histogram, plot_residual_vs_axis, scalar_error_svg, ScalarErrors,
+    MAX_POINTS,
+};
 use std::fmt::Write;
-
-/// Most points drawn per scatter series: above this every k-th sample is drawn
-/// (all samples still enter the histogram and the figures).
-pub const MAX_POINTS: usize = 5000;
 
 /// One plot: a file name and its SVG text.
 #[derive(Debug, Clone, PartialEq)]
@@ -56,395 +54,6 @@ pub struct Report {
     pub rms_after: f64,
     /// Coverage of the data for the calibration's model.
     pub coverage: Coverage,
-}
-
-fn plot_err(plot: &str) -> impl Fn(String) -> Error + '_ {
-    move |message| Error::Plot {
-        plot: plot.into(),
-        message,
-    }
-}
-
-/// `(lo, hi)` of finite values, padded by 5 % (and widened when flat).
-fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = v
-        .filter(|x| x.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
-            (a.min(x), b.max(x))
-        });
-    if !lo.is_finite() {
-        return (-1.0, 1.0);
-    }
-    let pad = ((hi - lo) * 0.05)
-        .max(hi.abs().max(lo.abs()) * 1e-9)
-        .max(1e-12);
-    (lo - pad, hi + pad)
-}
-
-/// Indices of the samples drawn: all, or every k-th up to [`MAX_POINTS`].
-fn drawn(n: usize) -> (Vec<usize>, usize) {
-    let step = n.div_ceil(MAX_POINTS).max(1);
-    ((0..n).step_by(step).collect(), step)
-}
-
-type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
-
-/// Axis label text: no trailing `.0`, at most 4 significant digits.
-fn label(v: &f64) -> String {
-    let a = v.abs();
-    if a == 0.0 {
-        "0".into()
-    } else if a >= 1000.0 || (v.fract() == 0.0 && a < 1e15) {
-        format!("{v:.0}")
-    } else if a >= 0.01 {
-        let digits = (3 - a.log10().floor() as i32).max(0) as usize;
-        let t = format!("{v:.digits$}");
-        if t.contains('.') {
-            t.trim_end_matches('0').trim_end_matches('.').to_string()
-        } else {
-            t
-        }
-    } else {
-        format!("{v:.2e}")
-    }
-}
-
-/// A y range for residuals that keeps the bulk readable: median ± 8 robust
-/// standard deviations when some samples lie beyond it (those are drawn at
-/// the edge, in red), else the full range. Returns the range and the number
-/// of samples outside it.
-fn residual_range(vals: &[f64]) -> ((f64, f64), usize) {
-    let full = range(vals.iter().copied());
-    let s = crate::robust::robust_scale(vals);
-    let mut sorted: Vec<f64> = vals.iter().copied().filter(|x| x.is_finite()).collect();
-    sorted.sort_by(f64::total_cmp);
-    if sorted.is_empty() || s.is_nan() || s <= 0.0 {
-        return (full, 0);
-    }
-    let med = sorted[sorted.len() / 2];
-    let (lo, hi) = (med - 8.0 * s, med + 8.0 * s);
-    let out = vals.iter().filter(|x| **x < lo || **x > hi).count();
-    if out == 0 {
-        (full, 0)
-    } else {
-        ((lo, hi), out)
-    }
-}
-
-/// A scatter panel. With `clip`, the y range is [`residual_range`] and the
-/// samples beyond it are drawn as red triangles at the edge.
-#[allow(clippy::too_many_arguments)]
-fn scatter_panel(
-    area: &Area,
-    caption: &str,
-    x_desc: &str,
-    y_desc: &str,
-    pts: &[(f64, f64)],
-    color: RGBColor,
-    zero_line: bool,
-    clip: bool,
-) -> std::result::Result<(), String> {
-    let (x0, x1) = range(pts.iter().map(|p| p.0));
-    let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
-    let ((y0, y1), outside) = if clip {
-        residual_range(&ys)
-    } else {
-        (range(ys.iter().copied()), 0)
-    };
-    let caption = if outside > 0 {
-        format!("{caption}; {outside} beyond the axis drawn at its edge (red)")
-    } else {
-        caption.to_string()
-    };
-    let mut chart = ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", 15))
-        .margin(8)
-        .x_label_area_size(36)
-        .y_label_area_size(64)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| e.to_string())?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .x_labels(6)
-        .y_labels(8)
-        .x_label_formatter(&label)
-        .y_label_formatter(&label)
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()
-        .map_err(|e| e.to_string())?;
-    if zero_line && y0 < 0.0 && y1 > 0.0 {
-        chart
-            .draw_series(LineSeries::new([(x0, 0.0), (x1, 0.0)], BLACK.mix(0.5)))
-            .map_err(|e| e.to_string())?;
-    }
-    chart
-        .draw_series(
-            pts.iter()
-                .filter(|p| p.1 >= y0 && p.1 <= y1)
-                .map(|p| Circle::new(*p, 2, color.filled())),
-        )
-        .map_err(|e| e.to_string())?;
-    if outside > 0 {
-        chart
-            .draw_series(
-                pts.iter()
-                    .filter(|p| p.1 < y0 || p.1 > y1)
-                    .map(|p| TriangleMarker::new((p.0, p.1.clamp(y0, y1)), 5, RED.filled())),
-            )
-            .map_err(|e| e.to_string())?;
-    }
-    Ok(())
-}
-
-/// Scalar error per sample, before and after, in two panels.
-pub fn plot_error_per_sample(before: &[f64], after: &[f64], units: &str) -> Result<String> {
-    let err = plot_err("scalar error per sample");
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (1000, 640)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let panels = root.split_evenly((2, 1));
-        let (idx, step) = drawn(before.len());
-        let note = if step > 1 {
-            format!(" (every {step}th sample)")
-        } else {
-            String::new()
-        };
-        for (area, vals, what, color, clip) in [
-            (
-                &panels[0],
-                before,
-                "before calibration: |m| - F",
-                RGBColor(200, 60, 40),
-                false,
-            ),
-            (
-                &panels[1],
-                after,
-                "after calibration: |B(m)| - F",
-                RGBColor(30, 90, 200),
-                true,
-            ),
-        ] {
-            let pts: Vec<(f64, f64)> = idx.iter().map(|&i| ((i + 1) as f64, vals[i])).collect();
-            let rms = metrics::rms_eq8(vals.iter().copied());
-            scatter_panel(
-                area,
-                &format!("Scalar error {what}, RMS {rms:.3} {units}{note}"),
-                "sample",
-                &format!("error ({units})"),
-                &pts,
-                color,
-                true,
-                clip,
-            )
-            .map_err(&err)?;
-        }
-        root.present().map_err(|e| err(e.to_string()))?;
-    }
-    Ok(svg)
-}
-
-/// Histogram of the residuals after calibration over [`residual_range`],
-/// with the normal density of the robust standard deviation (MAD · 1.4826)
-/// over it: tails above the curve are outliers.
-pub fn plot_histogram(after: &[f64], units: &str) -> Result<String> {
-    let err = plot_err("residual histogram");
-    let finite: Vec<f64> = after.iter().copied().filter(|x| x.is_finite()).collect();
-    let n = finite.len();
-    let ((lo, hi), outside) = residual_range(&finite);
-    let shown: Vec<f64> = finite
-        .iter()
-        .copied()
-        .filter(|x| *x >= lo && *x <= hi)
-        .collect();
-    let bins = ((2.0 * (shown.len() as f64).sqrt()).ceil() as usize).clamp(10, 80);
-    let width = (hi - lo) / bins as f64;
-    let mut counts = vec![0usize; bins];
-    for x in &shown {
-        counts[(((x - lo) / width) as usize).min(bins - 1)] += 1;
-    }
-    let rms = metrics::rms_eq8(finite.iter().copied());
-    let sigma = crate::robust::robust_scale(&finite);
-    let peak = counts.iter().copied().max().unwrap_or(1) as f64;
-    let gauss_peak = n as f64 * width / (sigma * (std::f64::consts::TAU).sqrt());
-    let top = if gauss_peak.is_finite() {
-        peak.max(gauss_peak)
-    } else {
-        peak
-    } * 1.1;
-    let mut caption = format!(
-        "Residuals after calibration: {n} samples, RMS {rms:.3} {units}, robust σ {sigma:.3} {units} (curve: normal density of σ)"
-    );
-    if outside > 0 {
-        let _ = write!(caption, "; {outside} beyond the axis not shown");
-    }
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (1000, 420)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(caption, ("sans-serif", 15))
-            .margin(8)
-            .x_label_area_size(36)
-            .y_label_area_size(56)
-            .build_cartesian_2d(lo..hi, 0.0..top.max(1.0))
-            .map_err(|e| err(e.to_string()))?;
-        chart
-            .configure_mesh()
-            .x_desc(format!("|B(m)| - F ({units})"))
-            .y_desc("samples")
-            .x_labels(10)
-            .x_label_formatter(&label)
-            .y_label_formatter(&label)
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
-        chart
-            .draw_series(counts.iter().enumerate().map(|(b, &c)| {
-                let x0 = lo + b as f64 * width;
-                Rectangle::new(
-                    [(x0, 0.0), (x0 + width, c as f64)],
-                    RGBColor(30, 90, 200).mix(0.6).filled(),
-                )
-            }))
-            .map_err(|e| err(e.to_string()))?;
-        if sigma > 0.0 && sigma.is_finite() {
-            let curve = (0..=200).map(|k| {
-                let x = lo + (hi - lo) * k as f64 / 200.0;
-                (x, gauss_peak * (-0.5 * (x / sigma).powi(2)).exp())
-            });
-            chart
-                .draw_series(LineSeries::new(
-                    curve,
-                    RGBColor(200, 60, 40).stroke_width(2),
-                ))
-                .map_err(|e| err(e.to_string()))?;
-        }
-        root.present().map_err(|e| err(e.to_string()))?;
-    }
-    Ok(svg)
-}
-
-/// Residual after calibration against each axis's raw reading.
-pub fn plot_residual_vs_axis(m: &[[f64; 3]], after: &[f64], units: &str) -> Result<String> {
-    let err = plot_err("residual against axis reading");
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (1200, 400)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let panels = root.split_evenly((1, 3));
-        let (idx, _) = drawn(m.len());
-        for (axis, area) in panels.iter().enumerate() {
-            let name = ["x", "y", "z"][axis];
-            let pts: Vec<(f64, f64)> = idx.iter().map(|&i| (m[i][axis], after[i])).collect();
-            scatter_panel(
-                area,
-                &format!("Residual against raw m_{name}"),
-                &format!("m_{name} ({units})"),
-                &format!("|B| - F ({units})"),
-                &pts,
-                RGBColor(30, 90, 200),
-                true,
-                true,
-            )
-            .map_err(&err)?;
-        }
-        root.present().map_err(|e| err(e.to_string()))?;
-    }
-    Ok(svg)
-}
-
-/// Lambert azimuthal equal-area projection of a hemisphere's direction:
-/// `r = √(2(1 - |u_z|))` at the direction's azimuth.
-pub fn lambert(u: [f64; 3]) -> (f64, f64) {
-    let r = (2.0 * (1.0 - u[2].abs())).max(0.0).sqrt();
-    let h = (u[0] * u[0] + u[1] * u[1]).sqrt();
-    if h == 0.0 {
-        (0.0, 0.0)
-    } else {
-        (r * u[0] / h, r * u[1] / h)
-    }
-}
-
-/// Calibrated field directions on the two hemispheres (equal-area).
-pub fn plot_directions(dirs: &[[f64; 3]], cov: &Coverage) -> Result<String> {
-    let err = plot_err("directions on the sphere");
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (1000, 540)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let root = root
-            .titled(
-                &format!(
-                    "Field directions in the sensor frame (equal-area): {} of {} cells hit, within {:.1}° of one plane, cap {:.0}°",
-                    cov.cells_hit, cov.cells, cov.plane_deg, cov.cap_deg
-                ),
-                ("sans-serif", 16),
-            )
-            .map_err(|e| err(e.to_string()))?;
-        let panels = root.split_evenly((1, 2));
-        let (idx, _) = drawn(dirs.len());
-        let lim = 1.5;
-        for (k, area) in panels.iter().enumerate() {
-            let upper = k == 0;
-            let mut chart = ChartBuilder::on(area)
-                .caption(
-                    if upper {
-                        "upper hemisphere, u_z ≥ 0 (seen from +z)"
-                    } else {
-                        "lower hemisphere, u_z < 0 (seen from +z)"
-                    },
-                    ("sans-serif", 14),
-                )
-                .margin(10)
-                .build_cartesian_2d(-lim..lim, -lim..lim)
-                .map_err(|e| err(e.to_string()))?;
-            let r = 2f64.sqrt();
-            // Rings at u_z = ±0.5 and 0 (the cells' band edges) and the axes.
-            for z in [0.0f64, 0.5] {
-                let rr = (2.0 * (1.0 - z)).sqrt();
-                let ring = (0..=180).map(|j| {
-                    let a = j as f64 * std::f64::consts::TAU / 180.0;
-                    (rr * a.cos(), rr * a.sin())
-                });
-                let style = if z == 0.0 {
-                    BLACK.stroke_width(1)
-                } else {
-                    RGBColor(190, 190, 190).stroke_width(1)
-                };
-                chart
-                    .draw_series(LineSeries::new(ring, style))
-                    .map_err(|e| err(e.to_string()))?;
-            }
-            for (a, b) in [((-r, 0.0), (r, 0.0)), ((0.0, -r), (0.0, r))] {
-                chart
-                    .draw_series(LineSeries::new([a, b], RGBColor(210, 210, 210)))
-                    .map_err(|e| err(e.to_string()))?;
-            }
-            chart
-                .draw_series(
-                    idx.iter()
-                        .map(|&i| dirs[i])
-                        .filter(|u| (u[2] >= 0.0) == upper)
-                        .map(|u| Circle::new(lambert(u), 3, RGBColor(30, 90, 200).filled())),
-                )
-                .map_err(|e| err(e.to_string()))?;
-            for (label, pos) in [("+x", (r + 0.02, 0.02)), ("+y", (0.02, r + 0.02))] {
-                chart
-                    .draw_series(std::iter::once(Text::new(
-                        label,
-                        pos,
-                        ("sans-serif", 13).into_font(),
-                    )))
-                    .map_err(|e| err(e.to_string()))?;
-            }
-        }
-        root.present().map_err(|e| err(e.to_string()))?;
-    }
-    Ok(svg)
 }
 
 /// Escapes text for HTML.
@@ -486,11 +95,30 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
             (r > 0.0 && r.is_finite()).then(|| b.map(|c| c / r))
         })
         .collect();
+    // Above MAX_POINTS the per-sample figure shows every k-th sample.
+    let step = m.len().div_ceil(MAX_POINTS).max(1);
+    let pick = |v: &[f64]| -> Vec<f64> { v.iter().step_by(step).copied().collect() };
+    let title = if step > 1 {
+        format!(
+            "Scalar error per measurement (every {} of {}; RMS over the shown ones)",
+            coverage::ordinal(step),
+            m.len()
+        )
+    } else {
+        "Scalar error per measurement".to_string()
+    };
+    let after_label = format!("after {} calibration", cal.model);
     let plots = vec![
         Plot {
             file: "error_per_sample.svg".into(),
             title: "Scalar error per sample, before and after calibration".into(),
-            svg: plot_error_per_sample(&before, &after, units)?,
+            svg: scalar_error_svg(&ScalarErrors {
+                title: &title,
+                before: &pick(&before),
+                after: &pick(&after),
+                after_label: &after_label,
+                unit: units,
+            })?,
         },
         Plot {
             file: "residual_histogram.svg".into(),
@@ -506,7 +134,13 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
         Plot {
             file: "directions.svg".into(),
             title: "Sampled field directions on the sphere".into(),
-            svg: plot_directions(&dirs, &cov)?,
+            svg: plot_directions(
+                &dirs,
+                &format!(
+                    "Field directions in the sensor frame (equal-area): {} of {} cells hit, within {:.1}° of one plane, cap {:.0}°",
+                    cov.cells_hit, cov.cells, cov.plane_deg, cov.cap_deg
+                ),
+            )?,
         },
     ];
     let html = html_page(cal, input, m.len(), rms_before, rms_after, &cov, &plots);
@@ -768,53 +402,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn lambert_is_equal_area_at_the_rim_and_centre() {
-        assert_eq!(lambert([0.0, 0.0, 1.0]), (0.0, 0.0));
-        let (x, y) = lambert([1.0, 0.0, 0.0]);
-        assert!((x - 2f64.sqrt()).abs() < 1e-12 && y.abs() < 1e-12);
-        // The area inside u_z > z0 is 2π(1 - z0) on the sphere, π r² in the
-        // projection: r² = 2(1 - z0).
-        let z0: f64 = 0.3;
-        let (x, _) = lambert([(1.0 - z0 * z0).sqrt(), 0.0, z0]);
-        assert!((x * x - 2.0 * (1.0 - z0)).abs() < 1e-12);
-    }
-
-    #[test]
-    fn labels_are_compact() {
-        assert_eq!(label(&-50000.0), "-50000");
-        assert_eq!(label(&2.5), "2.5");
-        assert_eq!(label(&0.125), "0.125");
-        assert_eq!(label(&0.0), "0");
-    }
-
-    #[test]
-    fn residual_range_clips_gross_outliers_only() {
-        let mut v: Vec<f64> = (0..100).map(|i| (i as f64 * 0.37).sin()).collect();
-        assert_eq!(residual_range(&v).1, 0);
-        v[5] = -400.0;
-        let ((lo, hi), out) = residual_range(&v);
-        assert_eq!(out, 1);
-        assert!(lo > -20.0 && hi < 20.0, "{lo} {hi}");
-    }
-
-    #[test]
     fn escape_covers_markup() {
         assert_eq!(
             escape("<a href='x'>&\""),
             "&lt;a href=&#39;x&#39;&gt;&amp;&quot;"
         );
-    }
-
-    #[test]
-    fn plots_are_svg_documents() {
-        let before: Vec<f64> = (0..50).map(|i| (i as f64 * 0.3).sin() * 1000.0).collect();
-        let after: Vec<f64> = (0..50).map(|i| (i as f64 * 0.7).cos() * 10.0).collect();
-        for svg in [
-            plot_error_per_sample(&before, &after, "nT").unwrap(),
-            plot_histogram(&after, "nT").unwrap(),
-        ] {
-            assert!(svg.contains("<svg"), "{}", &svg[..100.min(svg.len())]);
-            assert!(svg.trim_end().ends_with("</svg>"));
-        }
     }
 }

@@ -124,6 +124,9 @@ pub struct Calibration {
     pub coverage: Coverage,
     /// Cross-validation of the fitted model.
     pub cv: Option<CrossValidation>,
+    /// Why there is no cross-validation although it was asked for (too few
+    /// samples per fold, or a fold whose fit failed).
+    pub cv_note: Option<String>,
     /// Which samples cross-validation scores: all, or those not rejected.
     pub kept: Vec<bool>,
     /// Robust fitting summary, when robust fitting was used.
@@ -184,17 +187,42 @@ fn fit_one(
         )));
     }
     let kept: Vec<bool> = weights.iter().map(|w| *w > 0.0).collect();
-    let cv = match &options.cv {
-        Some(cvo) => Some(cross_validate(m, f, cvo, |tm, tf| match &options.robust {
-            Some(r) => Ok(fit_robust(tm, tf, None, &fo, r)?.report.params),
-            None => Ok(fit(tm, tf, &fo)?.params),
-        })?),
-        None => None,
+    // Each fold's training set must hold the model's parameters and the 9
+    // samples of the linear start; a fold that fails leaves the fit itself
+    // standing, with the reason in `cv_note`.
+    let (cv, cv_note) = match &options.cv {
+        Some(cvo) => {
+            let smallest = m.len() - m.len().div_ceil(cvo.folds.max(1));
+            let need = spec.n_params().max(9);
+            if cvo.folds >= 2 && m.len() >= cvo.folds && smallest < need {
+                (
+                    None,
+                    Some(format!(
+                        "cross-validation skipped: {}-fold training sets of {smallest} samples cannot fit the {} parameters (and 9-sample linear start) of model '{spec}'",
+                        cvo.folds,
+                        spec.n_params()
+                    )),
+                )
+            } else {
+                match cross_validate(m, f, cvo, |tm, tf| match &options.robust {
+                    Some(r) => Ok(fit_robust(tm, tf, None, &fo, r)?.report.params),
+                    None => Ok(fit(tm, tf, &fo)?.params),
+                }) {
+                    Ok(cv) => (Some(cv), None),
+                    Err(e @ Error::Fold { .. }) => {
+                        (None, Some(format!("cross-validation failed: {e}")))
+                    }
+                    Err(e) => return Err(e),
+                }
+            }
+        }
+        None => (None, None),
     };
     Ok(Calibration {
         report,
         coverage,
         cv,
+        cv_note,
         kept,
         robust,
         weights,
@@ -269,6 +297,12 @@ fn calibrate_auto(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resu
             continue;
         }
         match fit_one(m, f, spec, cov, options) {
+            Ok(c) if c.cv.is_none() => {
+                row.rms = Some(c.report.rms_after);
+                row.skipped = c.cv_note.clone();
+                rows.push(row);
+                fits.push(None);
+            }
             Ok(c) => {
                 row.rms = Some(c.report.rms_after);
                 row.cv_rms = c.cv_rms();

@@ -180,6 +180,43 @@ fn poly3_cv_rms_is_worse_than_in_sample_on_the_symmetric_36_set() {
     assert_eq!(again.cv_rms(), Some(cv));
 }
 
+/// The done-when run on the simulated paper experiment (`mag3300` bench,
+/// symmetric strategy: 36 averaged positions; random strategy: 500 samples).
+#[test]
+fn paper_sets_report_cv_rms_worse_than_in_sample_for_poly3() {
+    use fluxcal::simulate::{record, Bench, Strategy};
+    for (name, strategy) in [
+        ("symmetric", Strategy::PAPER_SYMMETRIC),
+        ("random", Strategy::PAPER_RANDOM),
+    ] {
+        let d = record(&Bench::mag3300(), &strategy, 1).unwrap().samples();
+        let mut rows = Vec::new();
+        for model in ["linear", "poly3"] {
+            let cal = calibrate(
+                &d.m,
+                &d.f,
+                &CalibrateOptions::new(ModelChoice::Fixed(model.parse().unwrap())),
+            )
+            .unwrap();
+            let cv = cal.cv_rms().unwrap();
+            println!(
+                "{name} ({} samples) {model}: raw {:.3} in-sample {:.3} CV {cv:.3} nT, coverage {:?}",
+                d.m.len(),
+                cal.report.rms_before,
+                cal.report.rms_after,
+                cal.coverage.level
+            );
+            assert!(cv > cal.report.rms_after, "{name} {model}");
+            rows.push((cal.report.rms_after, cv));
+        }
+        if name == "symmetric" {
+            assert_eq!(d.m.len(), 36);
+            // 18 parameters from 36 samples: the flattery is large.
+            assert!(rows[1].1 > 1.2 * rows[1].0, "{rows:?}");
+        }
+    }
+}
+
 #[test]
 fn planar_data_is_refused_and_force_overrides() {
     let mut r = rng(8);
@@ -380,6 +417,34 @@ fn cli_refuses_fewer_samples_than_parameters() {
 }
 
 #[test]
+fn cli_skips_cross_validation_when_the_folds_are_too_small() {
+    let d0 = dir("quality_small");
+    let mut r = rng(17);
+    let csv = d0.join("ten.csv");
+    write_csv(
+        &csv,
+        &synthesize(
+            &linear_sensor(),
+            &random_fields(10, 49_000.0, &mut r),
+            1.0,
+            &mut r,
+        ),
+    );
+    // By default there is then no cross-validation; asked for, it is
+    // skipped with the reason and the fit stands.
+    let v = json(&ok(bin().arg("fit").arg(&csv).arg("--json")));
+    assert!(v["cv_rms"].is_null());
+    let out = ok(bin().arg("fit").arg(&csv).args(["--folds", "5", "--json"]));
+    let v = json(&out);
+    assert!(v["cv_rms"].is_null());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("cross-validation skipped: 5-fold training sets of 8 samples"),
+        "{err}"
+    );
+}
+
+#[test]
 fn cli_fit_reports_cv_coverage_and_uncertainty_and_stores_them() {
     let d0 = dir("quality_fit");
     let mut r = rng(11);
@@ -543,4 +608,38 @@ fn cli_robust_lists_rejected_rows_by_line() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
+}
+
+#[test]
+fn calibration_files_without_the_quality_figures_still_read() {
+    let d0 = dir("quality_oldfile");
+    let mut r = rng(16);
+    let csv = d0.join("d.csv");
+    write_csv(
+        &csv,
+        &synthesize(
+            &linear_sensor(),
+            &random_fields(200, 49_000.0, &mut r),
+            5.0,
+            &mut r,
+        ),
+    );
+    let cal = d0.join("cal.json");
+    ok(bin().arg("fit").arg(&csv).arg("-o").arg(&cal));
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    assert!(v["fit"]["cv"].is_object() && v["fit"]["coverage"].is_object());
+    // A file as the core issue wrote it: no cv, coverage, robust, selection.
+    for k in ["cv", "coverage", "robust", "selection"] {
+        v["fit"].as_object_mut().unwrap().remove(k);
+    }
+    let old = d0.join("old.json");
+    std::fs::write(&old, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    ok(bin().arg("eval").arg(&old).arg(&csv));
+    ok(bin()
+        .arg("report")
+        .arg(&old)
+        .arg(&csv)
+        .arg("--out")
+        .arg(d0.join("rep")));
 }
