@@ -243,6 +243,12 @@ pub fn levenberg_marquardt<P: Problem>(problem: &P, p0: &[f64], options: &LmOpti
                 return finish(p, Termination::StepConverged, iterations, cost, ne);
             }
         } else {
+            // At the optimum to rounding no step can lower the cost; when even
+            // the quadratic model promises less than ftol, that is convergence
+            // (MINPACK's ftol test also reads the predicted reduction).
+            if predicted.is_finite() && predicted <= options.ftol * cost {
+                return finish(p, Termination::CostConverged, iterations, cost, ne);
+            }
             lambda *= nu;
             nu *= 2.0;
             if lambda > 1e30 {

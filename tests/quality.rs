@@ -98,13 +98,10 @@ fn spread_vs_standard_error(
             let mut r = rng(1000 + seed);
             let d = synthesize(truth, &random_fields(n, 49_000.0, &mut r), noise, &mut r);
             let rep = fit(&d.m, &d.f, &FitOptions::new(spec)).unwrap();
-            // NoProgress: no step lowers the cost any more, i.e. at the
-            // optimum to rounding (seen in ~7 % of these linear fits).
-            assert!(
-                rep.termination.converged() || rep.termination == fluxcal::Termination::NoProgress,
-                "{:?}",
-                rep.termination
-            );
+            // Every fit converges (before LM read the predicted reduction on
+            // rejected steps, ~7 % of these linear fits ended NoProgress at
+            // the optimum to rounding).
+            assert!(rep.termination.converged(), "{:?}", rep.termination);
             let p = &rep.params;
             let mut v: Vec<f64> = Vec::new();
             for k in &p.k {
