@@ -55,7 +55,7 @@ row() {
         if ! fit=$("$bin" fit "$file" --cols "$cols" --model "$model" -o "$tmp/cal.json" --json "$@" 2>"$tmp/err"); then
             # A refused fit is a result too: say why (first clause of the message).
             why=$(sed -n 's/.*: \(the [a-z0-9]* fit maps\)/\1/p; s/.*the data cannot determine/the data cannot determine/p' "$tmp/err" | head -n 1 | cut -d: -f1)
-            printf '| %s | %s | %s | refused: %s | | | | | | |\n' "$name" "$n" "$model" "${why:-$(head -c 120 "$tmp/err")}"
+            printf '| %s | %s | %s | refused: %s | | | | | | | |\n' "$name" "$n" "$model" "${why:-$(head -c 120 "$tmp/err")}"
             continue
         fi
         "$bin" apply "$tmp/cal.json" "$file" --cols "$cols" -o "$tmp/applied.csv"  2>/dev/null
@@ -63,18 +63,21 @@ row() {
         ev=$("$bin" eval "$tmp/half.json" "$tmp/second.csv" --cols "$cols" --json "$@" 2>/dev/null)
         chosen=$(echo "$fit" | sed -n 's/.*"model":"\([^"]*\)".*/\1/p')
         cv=$(echo "$fit" | num cv_rms)
-        printf '| %s | %s | %s | %.4g | %.4g | %s | %.4g | %.4g | %s → %s | %s → %s |\n' \
+        # The chosen model again, cross-validated on contiguous blocks of rows.
+        cvb=$("$bin" fit "$file" --cols "$cols" --model "$chosen" --cv-blocks --json "$@" 2>/dev/null | num cv_rms)
+        printf '| %s | %s | %s | %.4g | %.4g | %s | %s | %.4g | %.4g | %s → %s | %s → %s |\n' \
             "$name" "$n" "$([ "$chosen" = "$model" ] && echo "$model" || echo "$model → $chosen")" \
             "$(echo "$fit" | num rms_before)" "$(echo "$fit" | num rms_after)" \
             "$([ -n "$cv" ] && printf '%.4g' "$cv" || echo n/a)" \
+            "$([ -n "$cvb" ] && printf '%.4g' "$cvb" || echo n/a)" \
             "$(echo "$ev" | num rms_before)" "$(echo "$ev" | num rms_after)" \
             "$(relspread "$file" "$cols")" "$(relspread "$tmp/applied.csv" "$cols")" \
             "$(meandir "$file" "$cols")" "$(meandir "$tmp/applied.csv" "$cols")"
     done
 }
 
-echo "| recording | samples | model | RMS before | RMS after (in-sample) | RMS after (5-fold CV) | RMS before (2nd half) | RMS after (held out) | std/mean \|m\| → \|B\| | R raw → calibrated |"
-echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+echo "| recording | samples | model | RMS before | RMS after (in-sample) | RMS after (5-fold CV, shuffled) | RMS after (5-fold CV, blocks) | RMS before (2nd half) | RMS after (held out) | std/mean \|m\| → \|B\| | R raw → calibrated |"
+echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 b=$data/broad_myon_rotation
 row "BROAD 01 slow (myon aktos-t, µT, --field 43.1)" "$b/01_undisturbed_slow_rotation_A_derived.csv" mag_x_uT,mag_y_uT,mag_z_uT --field 43.1 --units uT
 row "BROAD 06 fast (myon aktos-t, µT, --field 43.1)" "$b/06_undisturbed_fast_rotation_A_derived.csv" mag_x_uT,mag_y_uT,mag_z_uT --field 43.1 --units uT

@@ -9,6 +9,13 @@
 //!
 //! The split depends only on `(N, k, seed)`, so every model compared on the
 //! same data sees the same folds, and a run can be repeated exactly.
+//!
+//! A log sampled at 20–300 Hz is a time series: neighbouring samples share
+//! orientation, noise and drift, so a shuffled split puts near-copies of
+//! every held-out sample into the training set and the CV RMS comes out
+//! barely above the in-sample one. [`Split::Blocks`] holds out contiguous
+//! blocks of the file instead (fold j = the j-th k-th of the rows), which
+//! asks the calibration to predict orientations and times it did not see.
 
 use crate::error::{Error, Result};
 use crate::model::Params;
@@ -20,6 +27,18 @@ use serde::{Deserialize, Serialize};
 /// Default number of folds.
 pub const DEFAULT_FOLDS: usize = 5;
 
+/// How samples are dealt into folds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// A seeded shuffle, dealt round-robin (independent samples, e.g. one
+    /// averaged reading per turntable position).
+    #[default]
+    Shuffled,
+    /// Contiguous blocks in file order (time series; the seed is unused).
+    Blocks,
+}
+
 /// How to cross-validate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CvOptions {
@@ -27,6 +46,8 @@ pub struct CvOptions {
     pub folds: usize,
     /// Seed of the shuffle that assigns samples to folds.
     pub seed: u64,
+    /// How samples are dealt into folds.
+    pub split: Split,
 }
 
 impl Default for CvOptions {
@@ -34,6 +55,7 @@ impl Default for CvOptions {
         CvOptions {
             folds: DEFAULT_FOLDS,
             seed: 0,
+            split: Split::Shuffled,
         }
     }
 }
@@ -50,6 +72,12 @@ pub fn assign_folds(n: usize, folds: usize, seed: u64) -> Vec<usize> {
     fold
 }
 
+/// Fold (0-based) of each of `n` samples in contiguous blocks: sample `i` is
+/// in fold `⌊i k / n⌋`, so block sizes differ by at most one.
+pub fn assign_blocks(n: usize, folds: usize) -> Vec<usize> {
+    (0..n).map(|i| i * folds.max(1) / n.max(1)).collect()
+}
+
 /// The result of [`cross_validate`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct CrossValidation {
@@ -57,6 +85,8 @@ pub struct CrossValidation {
     pub folds: usize,
     /// Seed of the split.
     pub seed: u64,
+    /// How samples were dealt into folds.
+    pub split: Split,
     /// Fold of each sample (0-based).
     pub fold_of: Vec<usize>,
     /// Out-of-fold residual `|B(m_k)| - F_k` of each sample, reference units.
@@ -119,6 +149,7 @@ impl CrossValidation {
         CvSummary {
             folds: self.folds,
             seed: self.seed,
+            split: self.split,
             rms: self.rms(keep),
             std_error: self.std_error(keep),
             fold_rms: self.fold_rms(keep),
@@ -173,6 +204,9 @@ pub struct CvSummary {
     pub folds: usize,
     /// Seed of the split.
     pub seed: u64,
+    /// How samples were dealt into folds (`shuffled` when absent).
+    #[serde(default)]
+    pub split: Split,
     /// CV RMS (eq. 8 over out-of-fold residuals), reference units.
     #[serde(with = "nan_as_null")]
     pub rms: f64,
@@ -208,7 +242,10 @@ where
             "{n} samples cannot be split into {k} cross-validation folds"
         )));
     }
-    let fold_of = assign_folds(n, k, options.seed);
+    let fold_of = match options.split {
+        Split::Shuffled => assign_folds(n, k, options.seed),
+        Split::Blocks => assign_blocks(n, k),
+    };
     let per_fold: Vec<Result<Vec<(usize, f64)>>> = (0..k)
         .into_par_iter()
         .map(|j| {
@@ -243,6 +280,7 @@ where
     Ok(CrossValidation {
         folds: k,
         seed: options.seed,
+        split: options.split,
         fold_of,
         residuals,
     })
@@ -256,6 +294,12 @@ mod tests {
 
     #[test]
     fn folds_are_balanced_seeded_and_deterministic() {
+        let b = assign_blocks(103, 5);
+        assert!(b.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
+        let sizes: Vec<usize> = (0..5)
+            .map(|j| b.iter().filter(|&&f| f == j).count())
+            .collect();
+        assert!(sizes.iter().all(|&s| s == 20 || s == 21), "{sizes:?}");
         let a = assign_folds(103, 5, 7);
         assert_eq!(a, assign_folds(103, 5, 7));
         assert_ne!(a, assign_folds(103, 5, 8));
@@ -297,6 +341,7 @@ mod tests {
         let s = CvSummary {
             folds: 2,
             seed: 1,
+            split: Split::Blocks,
             rms: f64::NAN,
             std_error: 0.5,
             fold_rms: vec![1.0, f64::NAN],

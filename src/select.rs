@@ -177,14 +177,8 @@ fn fit_one(
         }
         None => (fit(m, f, &fo)?, None, vec![1.0; m.len()]),
     };
-    let d = report.directions;
-    if d.collapsed() && !options.force {
-        return Err(Error::PoorCoverage(format!(
-            "the {spec} fit maps all {} readings onto nearly one direction (mean resultant length {:.3} before calibration, {:.4} after): a degenerate optimum of data that cover too few orientations, whatever its RMS; use a model with fewer parameters (e.g. linear) or record more orientations (use --force to keep it)",
-            m.len(),
-            d.raw,
-            d.calibrated
-        )));
+    if report.directions.collapsed() && !options.force {
+        return Err(collapse_error(spec, m.len(), report.directions));
     }
     let kept: Vec<bool> = weights.iter().map(|w| *w > 0.0).collect();
     // Each fold's training set must hold the model's parameters and the 9
@@ -204,10 +198,18 @@ fn fit_one(
                     )),
                 )
             } else {
-                match cross_validate(m, f, cvo, |tm, tf| match &options.robust {
-                    Some(r) => Ok(fit_robust(tm, tf, None, &fo, r)?.report.params),
-                    None => Ok(fit(tm, tf, &fo)?.params),
-                }) {
+                let fold_fit = |tm: &[[f64; 3]], tf: &[f64]| {
+                    let report = match &options.robust {
+                        Some(r) => fit_robust(tm, tf, None, &fo, r)?.report,
+                        None => fit(tm, tf, &fo)?,
+                    };
+                    // A fold whose fit collapses would score a meaningless, tiny RMS.
+                    if report.directions.collapsed() && !options.force {
+                        return Err(collapse_error(spec, tm.len(), report.directions));
+                    }
+                    Ok(report.params)
+                };
+                match cross_validate(m, f, cvo, fold_fit) {
                     Ok(cv) => (Some(cv), None),
                     Err(e @ Error::Fold { .. }) => {
                         (None, Some(format!("cross-validation failed: {e}")))
@@ -228,6 +230,14 @@ fn fit_one(
         weights,
         selection: None,
     })
+}
+
+/// The refusal of a fit that maps every reading onto nearly one direction.
+fn collapse_error(spec: ModelSpec, n: usize, d: crate::fit::DirectionSpread) -> Error {
+    Error::PoorCoverage(format!(
+        "the {spec} fit maps all {n} readings onto nearly one direction (mean resultant length {:.3} before calibration, {:.4} after): a degenerate optimum of data that cover too few orientations, whatever its RMS; use a model with fewer parameters (e.g. linear) or record more orientations (use --force to keep it)",
+        d.raw, d.calibrated
+    ))
 }
 
 /// Index of the chosen candidate by the one-standard-error rule, from

@@ -687,3 +687,53 @@ fn simulated_turntable_stream_gives_36_positions_both_ways() {
     );
     assert!((a - b).abs() < 0.05 * a, "labelled {a} vs detected {b}");
 }
+
+/// On a 50 Hz log, a shuffled split puts near-copies of every held-out
+/// sample into the training set; contiguous blocks do not, and give the
+/// larger, more honest CV RMS (measured: poly3 0.0271 shuffled, 0.0283
+/// blocks, 0.0271 in-sample, counts of the unit sphere).
+#[test]
+fn block_cross_validation_is_more_honest_on_a_time_series() {
+    let d = dir("qmc5883l_cv");
+    let text = std::fs::read_to_string(data("qmc5883l_uncuyo/filtered_raw_data.csv")).unwrap();
+    let input = d.join("qmc.csv");
+    std::fs::write(
+        &input,
+        text.lines().skip(2).collect::<Vec<_>>().join("\n") + "\n",
+    )
+    .unwrap();
+    let cv = |extra: &[&str]| -> (f64, f64, String) {
+        let out = Command::new(env!("CARGO_BIN_EXE_fluxcal"))
+            .arg("fit")
+            .arg(&input)
+            .args([
+                "--cols", "mx,my,mz", "--field", "1", "--units", "counts", "--model", "poly3",
+                "--json",
+            ])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        (
+            v["cv_rms"].as_f64().unwrap(),
+            v["rms_after"].as_f64().unwrap(),
+            v["cv"]["split"].to_string(),
+        )
+    };
+    let (shuffled, in_sample, s1) = cv(&[]);
+    let (blocks, _, s2) = cv(&["--cv-blocks"]);
+    assert_eq!((s1.as_str(), s2.as_str()), ("\"shuffled\"", "\"blocks\""));
+    assert!(
+        shuffled < in_sample * 1.01,
+        "shuffled {shuffled} in-sample {in_sample}"
+    );
+    assert!(
+        blocks > shuffled * 1.03,
+        "blocks {blocks} shuffled {shuffled}"
+    );
+}

@@ -3,7 +3,7 @@
 use super::format_params;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use fluxcal::crossval::CvOptions;
+use fluxcal::crossval::{CvOptions, Split};
 use fluxcal::io;
 use fluxcal::model::Structure;
 use fluxcal::robust::RobustOptions;
@@ -53,6 +53,11 @@ pub struct FitArgs {
     /// Seed of the cross-validation split.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Cross-validate on contiguous blocks of rows instead of a shuffle: for
+    /// logs sampled in time, where neighbouring samples are near-copies and a
+    /// shuffled split flatters the model.
+    #[arg(long)]
+    pub cv_blocks: bool,
     /// Robust fitting: Huber weights by iteratively reweighted least squares.
     #[arg(long, value_enum)]
     pub robust: Option<RobustMethod>,
@@ -158,6 +163,11 @@ pub fn run(args: FitArgs) -> Result<()> {
         cv: (folds > 0).then_some(CvOptions {
             folds,
             seed: args.seed,
+            split: if args.cv_blocks {
+                Split::Blocks
+            } else {
+                Split::Shuffled
+            },
         }),
         robust: (args.robust.is_some() || args.reject_sigma.is_some()).then(|| RobustOptions {
             huber: args.robust == Some(RobustMethod::Huber),
@@ -204,7 +214,11 @@ pub fn run(args: FitArgs) -> Result<()> {
         print_out(&format!("{v}\n"))?;
     } else {
         let mut o = print_human(&args, &cal, &file);
-        if cal.cv.is_none() && args.folds.is_none() {
+        if cal.cv.is_none()
+            && cal.cv_note.is_none()
+            && args.folds.is_none()
+            && table.m.len() > CV_DEFAULT_LIMIT
+        {
             let _ = writeln!(
                 o,
                 "  (no cross-validation by default above {CV_DEFAULT_LIMIT} samples; --folds 5 adds it at the cost of 5 more fits)"
@@ -292,11 +306,14 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) ->
     if let (Some(cv), Some(rms)) = (&cal.cv, cal.cv_rms()) {
         let _ = writeln!(
             o,
-            "  RMS after, {}-fold cross-validated: {:.4} ± {:.4} {u} (seed {})",
+            "  RMS after, {}-fold cross-validated: {:.4} ± {:.4} {u} ({})",
             cv.folds,
             rms,
             cv.std_error(Some(&cal.kept)),
-            cv.seed
+            match cv.split {
+                Split::Shuffled => format!("shuffled, seed {}", cv.seed),
+                Split::Blocks => "contiguous blocks".to_string(),
+            }
         );
     }
     let _ = writeln!(
