@@ -234,8 +234,13 @@ fn fit_one(
 
 /// The refusal of a fit that maps every reading onto nearly one direction.
 fn collapse_error(spec: ModelSpec, n: usize, d: crate::fit::DirectionSpread) -> Error {
+    let remedy = if spec.is_polynomial() {
+        "use a model with fewer parameters (e.g. linear) or record more orientations"
+    } else {
+        "record more orientations"
+    };
     Error::PoorCoverage(format!(
-        "the {spec} fit maps all {n} readings onto nearly one direction (mean resultant length {:.3} before calibration, {:.4} after): a degenerate optimum of data that cover too few orientations, whatever its RMS; use a model with fewer parameters (e.g. linear) or record more orientations (use --force to keep it)",
+        "the {spec} fit maps all {n} readings onto nearly one direction (mean resultant length {:.3} before calibration, {:.4} after): a degenerate optimum of data that cover too few orientations, whatever its RMS; {remedy} (use --force to keep it)",
         d.raw, d.calibrated
     ))
 }
