@@ -71,12 +71,12 @@ impl NormalEquations {
     #[inline]
     pub fn add(&mut self, g: &[f64], r: f64, w: f64) {
         let n = self.n;
+        let g = &g[..n];
         for i in 0..n {
             let gi = g[i] * w;
             self.jtr[i] += gi * r;
-            let row = &mut self.jtj[i * n..(i + 1) * n];
-            for j in i..n {
-                row[j] += gi * g[j];
+            for (a, gj) in self.jtj[i * n + i..(i + 1) * n].iter_mut().zip(&g[i..]) {
+                *a += gi * gj;
             }
         }
         self.ssr += w * r * r;
@@ -102,6 +102,241 @@ impl NormalEquations {
             for j in 0..i {
                 self.jtj[i * n + j] = self.jtj[j * n + i];
             }
+        }
+    }
+}
+
+/// Samples processed side by side by [`LaneNormal`]: each lane keeps its own
+/// sums, so the update of one group of samples is one vector operation per
+/// matrix entry and no sum is reassociated.
+pub const LANES: usize = 4;
+
+/// [`NormalEquations`] for a fixed number of parameters `P`, accumulated
+/// [`LANES`] samples at a time in separate per-lane sums (upper triangle
+/// only). The lanes are combined in lane order by [`LaneNormal::reduce`], so
+/// the result depends only on the order of the samples, not on threads.
+#[derive(Debug, Clone)]
+pub struct LaneNormal<const P: usize> {
+    jtj: [[[f64; LANES]; P]; P],
+    jtr: [[f64; LANES]; P],
+    ssr: [f64; LANES],
+    count: usize,
+}
+
+impl<const P: usize> Default for LaneNormal<P> {
+    fn default() -> Self {
+        LaneNormal {
+            jtj: [[[0.0; LANES]; P]; P],
+            jtr: [[0.0; LANES]; P],
+            ssr: [0.0; LANES],
+            count: 0,
+        }
+    }
+}
+
+impl<const P: usize> LaneNormal<P> {
+    /// Adds `used` (at most [`LANES`]) samples: lane `l` holds gradient
+    /// `g[·][l]`, residual `r[l]` and weight `w[l]`. Unused lanes must hold
+    /// zeros (they then add exact zeros).
+    #[inline(always)]
+    pub fn add(&mut self, g: &[[f64; LANES]; P], r: &[f64; LANES], w: &[f64; LANES], used: usize) {
+        for i in 0..P {
+            let gi = mul(&g[i], w);
+            mul_add(&mut self.jtr[i], &gi, r);
+            let row = &mut self.jtj[i];
+            for j in i..P {
+                mul_add(&mut row[j], &gi, &g[j]);
+            }
+        }
+        mul_add(&mut self.ssr, &mul(w, r), r);
+        self.count += used;
+    }
+
+    /// [`LaneNormal::add`] with explicit AVX instructions, one per entry and
+    /// operation. Left alone, the compiler vectorises `add` across matrix
+    /// entries with gathers and shuffles instead of across lanes. Separate
+    /// multiplies and adds round exactly as `add` does, so both give the
+    /// same bits.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline]
+    pub unsafe fn add_avx(
+        &mut self,
+        g: &[[f64; LANES]; P],
+        r: &[f64; LANES],
+        w: &[f64; LANES],
+        used: usize,
+    ) {
+        use std::arch::x86_64::{
+            __m256d, _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_storeu_pd,
+        };
+        // SAFETY (all blocks below): every pointer is to a [f64; LANES]
+        // (4 f64, what a 256-bit load or store reads or writes), and the
+        // caller guarantees AVX.
+        #[inline(always)]
+        unsafe fn acc_mul(acc: &mut [f64; LANES], a: __m256d, b: __m256d) {
+            let p = acc.as_mut_ptr();
+            _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), _mm256_mul_pd(a, b)));
+        }
+        let wv = _mm256_loadu_pd(w.as_ptr());
+        let rv = _mm256_loadu_pd(r.as_ptr());
+        for i in 0..P {
+            let gi = _mm256_mul_pd(_mm256_loadu_pd(g[i].as_ptr()), wv);
+            acc_mul(&mut self.jtr[i], gi, rv);
+            let row = &mut self.jtj[i];
+            for j in i..P {
+                acc_mul(&mut row[j], gi, _mm256_loadu_pd(g[j].as_ptr()));
+            }
+        }
+        acc_mul(&mut self.ssr, _mm256_mul_pd(wv, rv), rv);
+        self.count += used;
+    }
+
+    /// The sums of the first `n` (≤ `P`) parameters as [`NormalEquations`]
+    /// (upper triangle), lanes added in order.
+    pub fn reduce(&self, n: usize) -> NormalEquations {
+        assert!(n <= P, "{n} parameters in sums for {P}");
+        let lanes = |a: &[f64; LANES]| a.iter().fold(0.0, |s, v| s + v);
+        let mut ne = NormalEquations::new(n);
+        for i in 0..n {
+            ne.jtr[i] = lanes(&self.jtr[i]);
+            for j in i..n {
+                ne.jtj[i * n + j] = lanes(&self.jtj[i][j]);
+            }
+        }
+        ne.ssr = lanes(&self.ssr);
+        ne.count = self.count;
+        ne
+    }
+}
+
+/// `a · b` per lane.
+#[inline(always)]
+fn mul(a: &[f64; LANES], b: &[f64; LANES]) -> [f64; LANES] {
+    [a[0] * b[0], a[1] * b[1], a[2] * b[2], a[3] * b[3]]
+}
+
+/// `acc += a · b` per lane (a multiply then an add: no fused rounding, so
+/// every instruction set gives the same bits).
+#[inline(always)]
+fn mul_add(acc: &mut [f64; LANES], a: &[f64; LANES], b: &[f64; LANES]) {
+    acc[0] += a[0] * b[0];
+    acc[1] += a[1] * b[1];
+    acc[2] += a[2] * b[2];
+    acc[3] += a[3] * b[3];
+}
+
+/// Normal equations `Σ w g gᵀ`, `Σ w g r`, `Σ w r²` over `items`, with
+/// `row(k, item) = (g, r, w)` for item `k`: chunked as [`chunked`] and
+/// [`LANES`] items at a time in a [`LaneNormal`] (AVX where the CPU has it,
+/// with the same bits), so the sums are the same for any number of threads.
+pub fn lane_normal<T, const P: usize, R>(items: &[T], row: R) -> NormalEquations
+where
+    T: Sync,
+    R: Fn(usize, &T) -> ([f64; P], f64, f64) + Sync,
+{
+    let avx = has_avx();
+    chunked(
+        items,
+        || NormalEquations::new(P),
+        |ne, start, chunk| {
+            let mut acc = LaneNormal::<P>::default();
+            for (c, group) in chunk.chunks(LANES).enumerate() {
+                let mut g = [[0.0; LANES]; P];
+                let mut r = [0.0; LANES];
+                let mut w = [0.0; LANES];
+                for (l, item) in group.iter().enumerate() {
+                    let (gk, rk, wk) = row(start + c * LANES + l, item);
+                    for j in 0..P {
+                        g[j][l] = gk[j];
+                    }
+                    r[l] = rk;
+                    w[l] = wk;
+                }
+                if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        acc.add_avx(&g, &r, &w, group.len())
+                    }
+                } else {
+                    acc.add(&g, &r, &w, group.len());
+                }
+            }
+            *ne = acc.reduce(P);
+        },
+        NormalEquations::merge,
+    )
+}
+
+/// Whether the CPU runs the AVX versions of the accumulation kernels
+/// ([`LaneNormal::add_avx`]).
+pub fn has_avx() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(n: usize) -> Vec<([f64; 7], f64, f64)> {
+        (0..n)
+            .map(|k| {
+                let x = k as f64 * 0.37;
+                let g = [0, 1, 2, 3, 4, 5, 6].map(|j| (x + j as f64).sin() * (1.0 + j as f64));
+                (g, x.cos() * 3.0, 0.5 + (k % 4) as f64)
+            })
+            .collect()
+    }
+
+    /// The lane sums equal the one-at-a-time sums to rounding, and the AVX
+    /// and portable lane updates give the same bits.
+    #[test]
+    fn lane_sums_match_plain_sums() {
+        let data = rows(CHUNK + 7);
+        let fast = lane_normal::<_, 7, _>(&data, |_, (g, r, w)| (*g, *r, *w));
+        let mut slow = NormalEquations::new(7);
+        for (g, r, w) in &data {
+            slow.add(g, *r, *w);
+        }
+        assert_eq!(fast.count, slow.count);
+        for (a, b) in fast
+            .jtj
+            .iter()
+            .zip(&slow.jtj)
+            .chain(fast.jtr.iter().zip(&slow.jtr))
+        {
+            assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        assert!((fast.ssr - slow.ssr).abs() <= 1e-12 * slow.ssr);
+
+        if has_avx() {
+            let (mut plain, mut avx) = (LaneNormal::<7>::default(), LaneNormal::<7>::default());
+            for group in data.chunks(LANES) {
+                let mut g = [[0.0; LANES]; 7];
+                let (mut r, mut w) = ([0.0; LANES], [0.0; LANES]);
+                for (l, (gk, rk, wk)) in group.iter().enumerate() {
+                    for j in 0..7 {
+                        g[j][l] = gk[j];
+                    }
+                    r[l] = *rk;
+                    w[l] = *wk;
+                }
+                plain.add(&g, &r, &w, group.len());
+                // SAFETY: has_avx() was checked.
+                unsafe { avx.add_avx(&g, &r, &w, group.len()) };
+            }
+            assert_eq!(plain.reduce(7), avx.reduce(7));
         }
     }
 }

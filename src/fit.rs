@@ -10,10 +10,10 @@
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
 //! lower the cost.
 
-use crate::accumulate::{chunked, NormalEquations};
+use crate::accumulate::{chunked, has_avx, LaneNormal, NormalEquations, LANES};
 use crate::error::{Error, Result};
 use crate::metrics;
-use crate::model::{Basis, BasisModel, ModelSpec, Params};
+use crate::model::{Basis, BasisModel, Lanes, ModelSpec, Params, Prepared, MAX_PARAMS};
 use crate::quadric;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -270,11 +270,155 @@ impl ScalarProblem<'_> {
     /// Residuals in input units at internal parameters `p` (`|B| - F`).
     pub fn residuals(&self, p: &[f64]) -> Vec<f64> {
         let fs = self.model.basis.f_scale;
+        let prep = self.model.prepare(p);
         self.m
             .iter()
             .zip(self.f)
-            .map(|(m, f)| self.model.magnitude(p, self.model.to_basis(*m), None) * fs - f)
+            .map(|(m, f)| prep.magnitude(self.model.to_basis(*m), None) * fs - f)
             .collect()
+    }
+
+    /// The normal equations with the gradient held in `P` (≥ the number of
+    /// parameters) slots, [`LANES`] samples at a time: each chunk in a
+    /// [`LaneNormal`] of fixed size, so that the model evaluation and the
+    /// rank-1 updates are unrolled and vectorised.
+    fn normal_equations_fixed<const P: usize>(&self, prep: &Prepared) -> NormalEquations {
+        let n = prep.n_params();
+        let avx = has_avx();
+        chunked(
+            self.m,
+            || NormalEquations::new(n),
+            |ne, start, chunk| {
+                let acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.normal_chunk_avx::<P>(prep, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.normal_chunk::<P, false>(prep, start, chunk)
+                };
+                *ne = acc.reduce(n);
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    /// The sums of one chunk (samples from index `start` on).
+    #[inline(always)]
+    fn normal_chunk<const P: usize, const AVX: bool>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        let mut acc = LaneNormal::<P>::default();
+        let mut g = [[0.0; LANES]; P];
+        // A plain loop, not a closure: the body must inline into the AVX
+        // version.
+        let mut at = 0;
+        while at < chunk.len() {
+            let (readings, used) = group(chunk, at);
+            let t = self.model.to_basis_lanes(&readings);
+            let mag = prep.magnitude_lanes(&t, Some(&mut g));
+            let (r, w) = self.residual_lanes(start + at, &mag, used);
+            if used < LANES {
+                // Unused lanes add exact zeros.
+                for gj in g.iter_mut() {
+                    gj[used..].fill(0.0);
+                }
+            }
+            if AVX {
+                // SAFETY: only `normal_chunk_avx`, which requires AVX, sets AVX.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add_avx(&g, &r, &w, used)
+                }
+            } else {
+                acc.add(&g, &r, &w, used);
+            }
+            at += LANES;
+        }
+        acc
+    }
+
+    /// [`ScalarProblem::normal_chunk`] compiled for AVX: four lanes per
+    /// instruction instead of two. AVX adds no fused multiply-add, so every
+    /// operation rounds as in the portable code and the sums are the same
+    /// bits on every x86_64 CPU.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn normal_chunk_avx<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        self.normal_chunk::<P, true>(prep, start, chunk)
+    }
+
+    /// `Σ w r²` of one chunk (samples from index `start` on).
+    #[inline(always)]
+    fn cost_chunk(&self, prep: &Prepared, start: usize, chunk: &[[f64; 3]]) -> f64 {
+        let mut sums = [0.0; LANES];
+        let mut at = 0;
+        while at < chunk.len() {
+            let (readings, used) = group(chunk, at);
+            let t = self.model.to_basis_lanes(&readings);
+            let mag = prep.magnitude_lanes::<0>(&t, None);
+            let (r, w) = self.residual_lanes(start + at, &mag, used);
+            for l in 0..LANES {
+                sums[l] += w[l] * r[l] * r[l];
+            }
+            at += LANES;
+        }
+        sums.iter().fold(0.0, |s, v| s + v)
+    }
+
+    /// [`ScalarProblem::cost_chunk`] compiled for AVX (same bits, see
+    /// [`ScalarProblem::normal_chunk_avx`]).
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn cost_chunk_avx(&self, prep: &Prepared, start: usize, chunk: &[[f64; 3]]) -> f64 {
+        self.cost_chunk(prep, start, chunk)
+    }
+
+    /// Residuals `|B'| - F_k / f_scale` and weights of the samples from `k`
+    /// on, with zeros in the lanes past `used`.
+    #[inline(always)]
+    fn residual_lanes(&self, k: usize, mag: &Lanes, used: usize) -> (Lanes, Lanes) {
+        let inv_fs = 1.0 / self.model.basis.f_scale;
+        let mut r = [0.0; LANES];
+        let mut w = [0.0; LANES];
+        for l in 0..used {
+            r[l] = mag[l] - self.f[k + l] * inv_fs;
+            w[l] = self.weights.map_or(1.0, |w| w[k + l]);
+        }
+        (r, w)
+    }
+}
+
+/// The [`LANES`] readings of `chunk` from index `at` on and how many of them
+/// are samples: a short last group is padded with copies of its first
+/// reading (finite, so the unused lanes compute harmless values).
+#[inline(always)]
+fn group(chunk: &[[f64; 3]], at: usize) -> ([[f64; 3]; LANES], usize) {
+    match chunk.get(at..at + LANES) {
+        Some(g) => (g.try_into().expect("a group of LANES samples"), LANES),
+        None => {
+            let rest = &chunk[at..];
+            let mut readings = [rest[0]; LANES];
+            readings[..rest.len()].copy_from_slice(rest);
+            (readings, rest.len())
+        }
     }
 }
 
@@ -284,38 +428,38 @@ impl Problem for ScalarProblem<'_> {
     }
 
     fn normal_equations(&self, p: &[f64]) -> NormalEquations {
-        let n = self.n_params();
-        let inv_fs = 1.0 / self.model.basis.f_scale;
-        chunked(
-            self.m,
-            || NormalEquations::new(n),
-            |ne, start, chunk| {
-                let mut g = [0.0; crate::model::MAX_PARAMS];
-                for (j, m) in chunk.iter().enumerate() {
-                    let k = start + j;
-                    let mag = self
-                        .model
-                        .magnitude(p, self.model.to_basis(*m), Some(&mut g[..n]));
-                    let w = self.weights.map_or(1.0, |w| w[k]);
-                    ne.add(&g[..n], mag - self.f[k] * inv_fs, w);
+        let prep = self.model.prepare(p);
+        // One instance per parameter count a model can have (4 to
+        // MAX_PARAMS), so that every count runs the unrolled kernel.
+        macro_rules! by_count {
+            ($($k:literal)*) => {
+                match prep.n_params() {
+                    $($k => self.normal_equations_fixed::<$k>(&prep),)*
+                    _ => self.normal_equations_fixed::<MAX_PARAMS>(&prep),
                 }
-            },
-            NormalEquations::merge,
-        )
+            };
+        }
+        by_count!(4 6 7 8 9 10 11 12 13 14 15 16 17)
     }
 
     fn cost(&self, p: &[f64]) -> f64 {
-        let inv_fs = 1.0 / self.model.basis.f_scale;
+        let prep = self.model.prepare(p);
+        let avx = has_avx();
         chunked(
             self.m,
             || 0.0,
             |acc, start, chunk| {
-                for (j, m) in chunk.iter().enumerate() {
-                    let k = start + j;
-                    let r =
-                        self.model.magnitude(p, self.model.to_basis(*m), None) - self.f[k] * inv_fs;
-                    *acc += self.weights.map_or(1.0, |w| w[k]) * r * r;
-                }
+                *acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.cost_chunk_avx(&prep, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.cost_chunk(&prep, start, chunk)
+                };
             },
             |a, b| *a += b,
         )
@@ -524,9 +668,15 @@ pub fn fit_weighted(
         iterations += report.iterations;
         p = report.params.clone();
         let params = current.to_params(&p);
+        // Unweighted, the LM cost is the stage's Σr² in basis units, so
+        // eq. 8 needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
+        let rms = match weights {
+            None if m.len() > 1 => basis.f_scale * (report.cost / (m.len() - 1) as f64).sqrt(),
+            _ => metrics::rms_after(&params, m, f),
+        };
         stages.push(Stage {
             model: stage_spec.to_string(),
-            rms: metrics::rms_after(&params, m, f),
+            rms,
             iterations: report.iterations,
             termination: Some(report.termination),
         });
@@ -573,4 +723,139 @@ fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Ve
         .map(|(i, j)| cov[(i, j)])
         .collect();
     Some((se, flat))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simulate;
+
+    fn problem_data(n: usize) -> (simulate::Samples, Params) {
+        let truth = Params {
+            k: [
+                vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-18],
+                vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-18],
+                vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-18],
+            ],
+            alpha_deg: -0.06628,
+            beta_deg: -0.01718,
+            gamma_deg: -0.25009,
+            offset: [-1009.3, -799.2, -829.7],
+        };
+        let mut rng = simulate::rng(3);
+        let fields = simulate::random_fields(n, 49_000.0, &mut rng);
+        (simulate::synthesize(&truth, &fields, 1.0, &mut rng), truth)
+    }
+
+    /// The AVX and the portable kernels give the same bits, for every
+    /// structure and a chunk whose length is not a multiple of LANES.
+    #[test]
+    fn avx_and_portable_kernels_agree_exactly() {
+        if !has_avx() {
+            return;
+        }
+        let (s, truth) = problem_data(1003);
+        let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
+        let basis = basis_from_start(&s.m, &s.f, &start);
+        for spec in [
+            "offset",
+            "diag",
+            "linear",
+            "poly3",
+            "poly3,1,2",
+            "diag-poly2",
+        ] {
+            let model = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let problem = ScalarProblem {
+                model,
+                m: &s.m,
+                f: &s.f,
+                weights: None,
+            };
+            let prep = model.prepare(&model.from_params(&truth));
+            let n = prep.n_params();
+            let portable = problem
+                .normal_chunk::<MAX_PARAMS, false>(&prep, 0, &s.m)
+                .reduce(n);
+            // SAFETY: has_avx() was checked above.
+            let avx = unsafe { problem.normal_chunk_avx::<MAX_PARAMS>(&prep, 0, &s.m) }.reduce(n);
+            assert_eq!(portable, avx, "{spec}");
+            let c0 = problem.cost_chunk(&prep, 0, &s.m);
+            // SAFETY: as above.
+            let c1 = unsafe { problem.cost_chunk_avx(&prep, 0, &s.m) };
+            assert_eq!(c0.to_bits(), c1.to_bits(), "{spec}");
+            assert_eq!(c0.to_bits(), portable.ssr.to_bits(), "{spec}");
+        }
+    }
+
+    /// The lane kernels compute the normal equations of the per-sample
+    /// gradient of `BasisModel::magnitude` (to rounding: the sums are
+    /// grouped differently).
+    #[test]
+    fn lane_normal_equations_match_per_sample_sums() {
+        let (s, truth) = problem_data(1001);
+        let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
+        let basis = basis_from_start(&s.m, &s.f, &start);
+        let weights: Vec<f64> = (0..s.m.len()).map(|k| 0.5 + (k % 3) as f64).collect();
+        for spec in ["offset", "linear", "poly3", "poly2,0,3"] {
+            let model = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let p = model.from_params(&truth);
+            let n = p.len();
+            let problem = ScalarProblem {
+                model,
+                m: &s.m,
+                f: &s.f,
+                weights: Some(&weights),
+            };
+            let fast = problem.normal_equations(&p);
+            let mut slow = NormalEquations::new(n);
+            let mut g = vec![0.0; n];
+            for (k, m) in s.m.iter().enumerate() {
+                let mag = model.magnitude(&p, model.to_basis(*m), Some(&mut g));
+                slow.add(&g, mag - s.f[k] / basis.f_scale, weights[k]);
+            }
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-11 * (1.0 + a.abs().max(b.abs()));
+            for i in 0..n {
+                assert!(close(fast.jtr[i], slow.jtr[i]), "{spec} jtr[{i}]");
+                for j in i..n {
+                    assert!(
+                        close(fast.jtj[i * n + j], slow.jtj[i * n + j]),
+                        "{spec} jtj"
+                    );
+                }
+            }
+            assert!(close(fast.ssr, slow.ssr));
+            assert!(close(problem.cost(&p), slow.ssr));
+            assert_eq!(fast.count, s.m.len());
+        }
+    }
+
+    /// A fit gives the same bits with one thread and with two: the chunks
+    /// and the order of the reduction do not depend on the threads.
+    #[test]
+    fn fit_is_bit_identical_for_one_and_two_threads() {
+        let (s, _) = problem_data(3 * crate::accumulate::CHUNK + 123);
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| fit(&s.m, &s.f, &FitOptions::new(ModelSpec::poly(3).unwrap())))
+                .unwrap()
+        };
+        let (a, b) = (run(1), run(2));
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a.internal), bits(&b.internal));
+        assert_eq!(a.params, b.params);
+        assert_eq!(a.rms_after.to_bits(), b.rms_after.to_bits());
+        assert_eq!(a.stages, b.stages);
+        assert_eq!(a.covariance, b.covariance);
+        assert_eq!(a.iterations, b.iterations);
+    }
 }

@@ -23,6 +23,7 @@
 //! `k[i][n]` in (input unit)^-n, a polynomial in the *raw* reading. The fit
 //! works in a better-conditioned basis ([`Basis`]) and converts exactly.
 
+use crate::accumulate::LANES;
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -364,9 +365,17 @@ impl Params {
 
     /// A precomputed form of the calibration for applying it to many readings.
     pub fn applier(&self) -> Applier<'_> {
+        let padded = self.k.iter().all(|k| k.len() <= MAX_ORDER + 1).then(|| {
+            [0, 1, 2].map(|i| {
+                let mut c = [0.0; MAX_ORDER + 1];
+                c[..self.k[i].len()].copy_from_slice(&self.k[i]);
+                c
+            })
+        });
         Applier {
             params: self,
             t: self.angle_matrix(),
+            k: padded,
         }
     }
 }
@@ -376,6 +385,10 @@ impl Params {
 pub struct Applier<'a> {
     params: &'a Params,
     t: [[f64; 3]; 3],
+    /// The scale polynomials zero-padded to `MAX_ORDER + 1` coefficients
+    /// (a fixed-length Horner loop; leading zeros leave the value unchanged),
+    /// when no axis has more.
+    k: Option<[[f64; MAX_ORDER + 1]; 3]>,
 }
 
 impl Applier<'_> {
@@ -383,7 +396,15 @@ impl Applier<'_> {
     #[inline]
     pub fn apply(&self, m: [f64; 3]) -> [f64; 3] {
         let p = self.params;
-        let v: [f64; 3] = [0, 1, 2].map(|i| horner(&p.k[i], m[i]) * (m[i] - p.offset[i]));
+        let s = match &self.k {
+            Some(k) => [
+                horner(&k[0], m[0]),
+                horner(&k[1], m[1]),
+                horner(&k[2], m[2]),
+            ],
+            None => [0, 1, 2].map(|i| horner(&p.k[i], m[i])),
+        };
+        let v: [f64; 3] = [0, 1, 2].map(|i| s[i] * (m[i] - p.offset[i]));
         let t = &self.t;
         [0, 1, 2].map(|r| t[r][0] * v[0] + t[r][1] * v[1] + t[r][2] * v[2])
     }
@@ -441,71 +462,58 @@ pub struct BasisModel {
 impl BasisModel {
     /// Magnitude `|B'|` of the calibrated vector in basis units for a reading
     /// `t` already in basis units; fills `grad` (length
-    /// [`ModelSpec::n_params`]) with `∂|B'|/∂p` when given.
-    ///
-    /// With `v_i = s_i(t_i)(t_i - u_i)`, `B' = T v` and `g = B'/|B'|`:
-    /// `∂|B'|/∂q_in = (Tᵀg)_i t_iⁿ (t_i - u_i)`, `∂|B'|/∂u_i = -(Tᵀg)_i s_i`,
-    /// and the angle derivatives are `g · (∂T/∂angle) v`.
+    /// [`ModelSpec::n_params`]) with `∂|B'|/∂p` when given. The formulas are
+    /// those of [`Prepared::magnitude`]; to evaluate many readings at the
+    /// same `p`, call [`BasisModel::prepare`] once instead.
     #[inline]
     pub fn magnitude(&self, p: &[f64], t: [f64; 3], grad: Option<&mut [f64]>) -> f64 {
+        self.prepare(p).magnitude(t, grad)
+    }
+
+    /// The model at parameters `p` with everything that does not depend on
+    /// the reading computed once: the parameter layout, the scale
+    /// polynomials and the angle matrix with its sines and cosines.
+    pub fn prepare(&self, p: &[f64]) -> Prepared {
         let spec = &self.spec;
+        let n = spec.n_params();
+        assert_eq!(p.len(), n, "parameter vector of the wrong length");
         let o = spec.offsets_start();
-        let d = [t[0] - p[o], t[1] - p[o + 1], t[2] - p[o + 2]];
-        let mut s = [0.0; 3];
-        for (i, si) in s.iter_mut().enumerate() {
-            let start = spec.scale_start(i);
-            let len = if spec.structure == Structure::Offset {
-                1
-            } else {
-                spec.orders[i] + 1
-            };
-            *si = horner(&p[start..start + len], t[i]);
+        let mut q = [[0.0; MAX_ORDER + 1]; 3];
+        let mut scale_start = [0; 3];
+        let mut orders = [0; 3];
+        for i in 0..3 {
+            scale_start[i] = spec.scale_start(i);
+            if spec.structure != Structure::Offset {
+                orders[i] = spec.orders[i];
+            }
+            let s0 = scale_start[i];
+            q[i][..=orders[i]].copy_from_slice(&p[s0..=s0 + orders[i]]);
         }
-        let v = [s[0] * d[0], s[1] * d[1], s[2] * d[2]];
-        let (b, tm, trig) = if spec.structure == Structure::Full {
-            let a0 = spec.angles_start();
+        let a0 = spec.angles_start();
+        let trig = (spec.structure == Structure::Full).then(|| {
             let (sa, ca) = p[a0].sin_cos();
             let (sb, cb) = p[a0 + 1].sin_cos();
             let (sg, cg) = p[a0 + 2].sin_cos();
-            let tm = [[ca, cg * sb, 0.0], [0.0, cg * cb, 0.0], [sa, sg, 1.0]];
-            let b = [
-                tm[0][0] * v[0] + tm[0][1] * v[1],
-                tm[1][1] * v[1],
-                tm[2][0] * v[0] + tm[2][1] * v[1] + v[2],
-            ];
-            (b, tm, Some((sa, ca, sb, cb, sg, cg)))
-        } else {
-            (v, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], None)
-        };
-        let mag = norm(b);
-        let Some(grad) = grad else { return mag };
-        let inv = if mag > 0.0 { 1.0 / mag } else { 0.0 };
-        let g = [b[0] * inv, b[1] * inv, b[2] * inv];
-        // w = Tᵀ g = ∂|B'|/∂v
-        let w = [0, 1, 2].map(|c| tm[0][c] * g[0] + tm[1][c] * g[1] + tm[2][c] * g[2]);
-        match spec.structure {
-            Structure::Offset => grad[0] = w[0] * d[0] + w[1] * d[1] + w[2] * d[2],
-            _ => {
-                for i in 0..3 {
-                    let start = spec.scale_start(i);
-                    let mut tn = d[i];
-                    for gq in &mut grad[start..=start + spec.orders[i]] {
-                        *gq = w[i] * tn;
-                        tn *= t[i];
-                    }
-                }
+            [sa, ca, sb, cb, sg, cg]
+        });
+        let tm = match trig {
+            Some([sa, ca, sb, cb, sg, cg]) => {
+                [[ca, cg * sb, 0.0], [0.0, cg * cb, 0.0], [sa, sg, 1.0]]
             }
+            None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        };
+        Prepared {
+            structure: spec.structure,
+            n,
+            orders,
+            scale_start,
+            q,
+            angles_start: a0,
+            offsets_start: o,
+            u: [p[o], p[o + 1], p[o + 2]],
+            tm,
+            trig,
         }
-        if let Some((sa, ca, sb, cb, sg, cg)) = trig {
-            let a0 = spec.angles_start();
-            grad[a0] = (-g[0] * sa + g[2] * ca) * v[0];
-            grad[a0 + 1] = (g[0] * cg * cb - g[1] * cg * sb) * v[1];
-            grad[a0 + 2] = (-g[0] * sg * sb - g[1] * sg * cb + g[2] * cg) * v[1];
-        }
-        for i in 0..3 {
-            grad[o + i] = -w[i] * s[i];
-        }
-        mag
     }
 
     /// Reading in basis units.
@@ -518,6 +526,14 @@ impl BasisModel {
             (m[1] - b.center[1]) * inv,
             (m[2] - b.center[2]) * inv,
         ]
+    }
+
+    /// [`BasisModel::to_basis`] for [`LANES`] readings, as `t[axis][lane]`.
+    #[inline(always)]
+    pub fn to_basis_lanes(&self, m: &[[f64; 3]; LANES]) -> [Lanes; 3] {
+        let b = &self.basis;
+        let inv = 1.0 / b.radius;
+        axes(|i| lane(|l| (m[l][i] - b.center[i]) * inv))
     }
 
     /// The linear map `G` (row-major, P × P) with `paper = G · internal + const`:
@@ -659,6 +675,173 @@ impl BasisModel {
         }
         p
     }
+}
+
+/// A [`BasisModel`] at fixed internal parameters (from
+/// [`BasisModel::prepare`]): evaluates many readings without recomputing the
+/// layout or the sines and cosines of the angles per reading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prepared {
+    structure: Structure,
+    n: usize,
+    /// Polynomial order per axis (0 for the offset structure's common scale).
+    orders: [usize; 3],
+    scale_start: [usize; 3],
+    /// Scale coefficients `q_in`, zero above the axis's order.
+    q: [[f64; MAX_ORDER + 1]; 3],
+    angles_start: usize,
+    offsets_start: usize,
+    /// Offsets in basis units.
+    u: [f64; 3],
+    /// The angle matrix `T` (identity without angles).
+    tm: [[f64; 3]; 3],
+    /// `sin, cos` of alpha, beta, gamma (full structure only).
+    trig: Option<[f64; 6]>,
+}
+
+impl Prepared {
+    /// Number of parameters (the length `grad` must have).
+    pub fn n_params(&self) -> usize {
+        self.n
+    }
+
+    /// Magnitude `|B'|` of the calibrated vector in basis units for a reading
+    /// `t` already in basis units; fills `grad` (length
+    /// [`ModelSpec::n_params`]) with `∂|B'|/∂p` when given.
+    ///
+    /// With `v_i = s_i(t_i)(t_i - u_i)`, `B' = T v` and `g = B'/|B'|`:
+    /// `∂|B'|/∂q_in = (Tᵀg)_i t_iⁿ (t_i - u_i)`, `∂|B'|/∂u_i = -(Tᵀg)_i s_i`,
+    /// and the angle derivatives are `g · (∂T/∂angle) v`.
+    #[inline(always)]
+    pub fn magnitude(&self, t: [f64; 3], grad: Option<&mut [f64]>) -> f64 {
+        let u = &self.u;
+        let d = [t[0] - u[0], t[1] - u[1], t[2] - u[2]];
+        // Horner over all MAX_ORDER + 1 coefficients: the ones above the
+        // axis's order are zero and leave the value unchanged.
+        let s = [0, 1, 2].map(|i| horner(&self.q[i], t[i]));
+        let v = [s[0] * d[0], s[1] * d[1], s[2] * d[2]];
+        let tm = &self.tm;
+        let b = match self.trig {
+            Some(_) => [
+                tm[0][0] * v[0] + tm[0][1] * v[1],
+                tm[1][1] * v[1],
+                tm[2][0] * v[0] + tm[2][1] * v[1] + v[2],
+            ],
+            None => v,
+        };
+        let mag = norm(b);
+        let Some(grad) = grad else { return mag };
+        let inv = if mag > 0.0 { 1.0 / mag } else { 0.0 };
+        let g = [b[0] * inv, b[1] * inv, b[2] * inv];
+        // w = Tᵀ g = ∂|B'|/∂v
+        let w = [0, 1, 2].map(|c| tm[0][c] * g[0] + tm[1][c] * g[1] + tm[2][c] * g[2]);
+        match self.structure {
+            Structure::Offset => grad[0] = w[0] * d[0] + w[1] * d[1] + w[2] * d[2],
+            _ => {
+                for i in 0..3 {
+                    let start = self.scale_start[i];
+                    let mut tn = d[i];
+                    for gq in &mut grad[start..=start + self.orders[i]] {
+                        *gq = w[i] * tn;
+                        tn *= t[i];
+                    }
+                }
+            }
+        }
+        if let Some([sa, ca, sb, cb, sg, cg]) = self.trig {
+            let a0 = self.angles_start;
+            grad[a0] = (-g[0] * sa + g[2] * ca) * v[0];
+            grad[a0 + 1] = (g[0] * cg * cb - g[1] * cg * sb) * v[1];
+            grad[a0 + 2] = (-g[0] * sg * sb - g[1] * sg * cb + g[2] * cg) * v[1];
+        }
+        let o = self.offsets_start;
+        for i in 0..3 {
+            grad[o + i] = -w[i] * s[i];
+        }
+        mag
+    }
+
+    /// [`Prepared::magnitude`] for [`LANES`] readings at once (`t[axis][lane]`),
+    /// with the gradient written to `grad[param][lane]` (rows from
+    /// [`Prepared::n_params`] on are left as they are). Each lane goes
+    /// through exactly the operations of [`Prepared::magnitude`], in the same
+    /// order, so it gives the same bits; laid out by lane, the compiler turns
+    /// every operation into vector instructions.
+    #[inline(always)]
+    pub fn magnitude_lanes<const P: usize>(
+        &self,
+        t: &[Lanes; 3],
+        grad: Option<&mut [Lanes; P]>,
+    ) -> Lanes {
+        let u = &self.u;
+        let d = axes(|i| lane(|l| t[i][l] - u[i]));
+        let s = axes(|i| {
+            let q = &self.q[i];
+            let mut acc = [0.0; LANES];
+            for &c in q.iter().rev() {
+                acc = lane(|l| acc[l] * t[i][l] + c);
+            }
+            acc
+        });
+        let v = axes(|i| lane(|l| s[i][l] * d[i][l]));
+        let tm = &self.tm;
+        let b = match self.trig {
+            Some(_) => [
+                lane(|l| tm[0][0] * v[0][l] + tm[0][1] * v[1][l]),
+                lane(|l| tm[1][1] * v[1][l]),
+                lane(|l| tm[2][0] * v[0][l] + tm[2][1] * v[1][l] + v[2][l]),
+            ],
+            None => v,
+        };
+        let mag = lane(|l| (b[0][l] * b[0][l] + b[1][l] * b[1][l] + b[2][l] * b[2][l]).sqrt());
+        let Some(grad) = grad else { return mag };
+        let inv = lane(|l| if mag[l] > 0.0 { 1.0 / mag[l] } else { 0.0 });
+        let g = axes(|i| lane(|l| b[i][l] * inv[l]));
+        let w = axes(|c| lane(|l| tm[0][c] * g[0][l] + tm[1][c] * g[1][l] + tm[2][c] * g[2][l]));
+        match self.structure {
+            Structure::Offset => {
+                grad[0] = lane(|l| w[0][l] * d[0][l] + w[1][l] * d[1][l] + w[2][l] * d[2][l])
+            }
+            _ => {
+                for i in 0..3 {
+                    let start = self.scale_start[i];
+                    let mut tn = d[i];
+                    for gq in &mut grad[start..=start + self.orders[i]] {
+                        *gq = lane(|l| w[i][l] * tn[l]);
+                        tn = lane(|l| tn[l] * t[i][l]);
+                    }
+                }
+            }
+        }
+        if let Some([sa, ca, sb, cb, sg, cg]) = self.trig {
+            let a0 = self.angles_start;
+            grad[a0] = lane(|l| (-g[0][l] * sa + g[2][l] * ca) * v[0][l]);
+            grad[a0 + 1] = lane(|l| (g[0][l] * cg * cb - g[1][l] * cg * sb) * v[1][l]);
+            grad[a0 + 2] =
+                lane(|l| (-g[0][l] * sg * sb - g[1][l] * sg * cb + g[2][l] * cg) * v[1][l]);
+        }
+        let o = self.offsets_start;
+        for i in 0..3 {
+            grad[o + i] = lane(|l| -w[i][l] * s[i][l]);
+        }
+        mag
+    }
+}
+
+/// One value per lane of [`Prepared::magnitude_lanes`].
+pub type Lanes = [f64; LANES];
+
+/// The three axes from a per-axis function (unrolled; `array::map` may not
+/// inline into the AVX kernels).
+#[inline(always)]
+fn axes(f: impl Fn(usize) -> Lanes) -> [Lanes; 3] {
+    [f(0), f(1), f(2)]
+}
+
+/// Builds lanes from a per-lane function (unrolled and vectorised).
+#[inline(always)]
+fn lane(f: impl Fn(usize) -> f64) -> Lanes {
+    [f(0), f(1), f(2), f(3)]
 }
 
 #[cfg(test)]
@@ -834,6 +1017,54 @@ mod tests {
                         grad[j],
                         fd
                     );
+                }
+            }
+        }
+    }
+
+    /// The lane evaluation gives, lane by lane, the bits of the scalar one.
+    #[test]
+    fn lanes_equal_scalar_magnitude_exactly() {
+        let params = table1();
+        let ts = [
+            [0.7, -0.4, 0.6],
+            [-0.2, 0.9, -0.3],
+            [0.01, 0.02, -0.99],
+            [-0.5, -0.5, 0.5],
+        ];
+        let mut t = [[0.0; LANES]; 3];
+        for (l, tl) in ts.iter().enumerate() {
+            for i in 0..3 {
+                t[i][l] = tl[i];
+            }
+        }
+        for spec in [
+            "offset",
+            "diag",
+            "linear",
+            "poly3",
+            "poly2,0,3",
+            "diag-poly2",
+        ] {
+            let model = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis: basis(),
+            };
+            let mut p = model.from_params(&params);
+            for (j, pj) in p.iter_mut().enumerate() {
+                *pj += 0.01 * (j as f64 + 1.0).sin();
+            }
+            let prep = model.prepare(&p);
+            let mut grad = [[0.0; LANES]; MAX_PARAMS];
+            let mag = prep.magnitude_lanes(&t, Some(&mut grad));
+            let plain = prep.magnitude_lanes::<0>(&t, None);
+            for (l, tl) in ts.iter().enumerate() {
+                let mut g = vec![0.0; p.len()];
+                let m = model.magnitude(&p, *tl, Some(&mut g));
+                assert_eq!(m.to_bits(), mag[l].to_bits(), "{spec}");
+                assert_eq!(m.to_bits(), plain[l].to_bits(), "{spec}");
+                for j in 0..p.len() {
+                    assert_eq!(g[j].to_bits(), grad[j][l].to_bits(), "{spec} grad {j}");
                 }
             }
         }

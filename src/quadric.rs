@@ -18,7 +18,7 @@
 //! turns `S` into the eq. 2 parameters. The result is only a starting point:
 //! it minimises an algebraic error in `F²`, not the scalar error.
 
-use crate::accumulate::{chunked, NormalEquations};
+use crate::accumulate::{chunked, lane_normal, NormalEquations};
 use crate::error::{Error, Result};
 use crate::model::{norm, Params};
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
@@ -184,23 +184,23 @@ pub fn fit_ellipsoid(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
     };
     let f_scale = (f.iter().map(|v| v * v).sum::<f64>() / f.len() as f64).sqrt();
 
-    // Both systems in one pass: 9 terms against 1, and 10 terms against F².
-    let (mut fixed, mut free) = chunked(
-        m,
-        || (NormalEquations::new(9), NormalEquations::new(10)),
-        |(a, b), start, c| {
-            for (j, x) in c.iter().enumerate() {
-                let t = terms(norm_x(x));
-                a.add(&t[..9], 1.0, 1.0);
-                let fk = f[start + j] / f_scale;
-                b.add(&t, fk * fk, 1.0);
-            }
-        },
-        |(a, b), (c, d)| {
-            a.merge(c);
-            b.merge(d);
-        },
-    );
+    // Both systems in one pass: the 10 terms against F² (the free system),
+    // whose sums also hold the 9 terms against 1 (the fixed system): its
+    // JᵀJ is the leading 9 × 9 block and its Jᵀr the last column (the
+    // constant term is 1).
+    let mut free = lane_normal::<_, 10, _>(m, |k, x| {
+        let fk = f[k] / f_scale;
+        (terms(norm_x(x)), fk * fk, 1.0)
+    });
+    let mut fixed = NormalEquations::new(9);
+    for i in 0..9 {
+        for j in i..9 {
+            fixed.jtj[i * 9 + j] = free.jtj[i * 10 + j];
+        }
+        fixed.jtr[i] = free.jtj[i * 10 + 9];
+    }
+    fixed.ssr = free.count as f64;
+    fixed.count = free.count;
 
     let mean_f2 = f.iter().map(|v| (v / f_scale).powi(2)).sum::<f64>() / f.len() as f64;
     let f_spread = {
