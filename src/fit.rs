@@ -243,6 +243,23 @@ pub fn levenberg_marquardt<P: Problem>(problem: &P, p0: &[f64], options: &LmOpti
                 return finish(p, Termination::StepConverged, iterations, cost, ne);
             }
         } else {
+            // MINPACK's tests also hold for a rejected step: when neither the
+            // actual nor the predicted reduction is above ftol, or the step is
+            // below xtol, `p` is the optimum to rounding. Without them, the
+            // last iterations of a stage are spent rejecting steps whose cost
+            // differs from the current one only by rounding.
+            let actual = (cost - trial_cost) / cost;
+            if trial_cost.is_finite()
+                && actual.abs() <= options.ftol
+                && predicted / cost <= options.ftol
+            {
+                return finish(p, Termination::CostConverged, iterations, cost, ne);
+            }
+            let pnorm = p.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let snorm = step.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if snorm <= options.xtol * (pnorm + options.xtol) {
+                return finish(p, Termination::StepConverged, iterations, cost, ne);
+            }
             lambda *= nu;
             nu *= 2.0;
             if lambda > 1e30 {

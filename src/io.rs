@@ -11,6 +11,7 @@
 use crate::error::{Error, Result};
 use crate::fit::{FitReport, Stage};
 use crate::model::{ModelSpec, Params, Structure};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::io::{self, BufReader, BufWriter, Read, Write};
@@ -204,6 +205,20 @@ impl CsvInput {
 /// Parses one numeric field; the error says what the field holds.
 #[inline]
 pub fn parse_field(bytes: &[u8]) -> Result<f64, String> {
+    // Fast path: ASCII-trimmed bytes that parse. Trimming ASCII whitespace
+    // keeps UTF-8 validity, and a string that parses has no other
+    // whitespace at its ends, so this gives what the full path below gives.
+    if let Ok(Ok(v)) = std::str::from_utf8(bytes.trim_ascii()).map(str::parse::<f64>) {
+        if v.is_finite() {
+            return Ok(v);
+        }
+    }
+    parse_field_slow(bytes)
+}
+
+/// [`parse_field`] with Unicode trimming and the error messages.
+#[cold]
+fn parse_field_slow(bytes: &[u8]) -> Result<f64, String> {
     let text = std::str::from_utf8(bytes).map_err(|_| "not valid UTF-8 text".to_string())?;
     let t = text.trim();
     let v: f64 = t.parse().map_err(|_| {
@@ -222,8 +237,197 @@ pub fn parse_field(bytes: &[u8]) -> Result<f64, String> {
     Ok(v)
 }
 
+/// Size of a regular input file in bytes (`None` for standard input or when
+/// unknown), for progress bars and to size buffers.
+pub fn input_len(path: &Path) -> Option<u64> {
+    if path.as_os_str() == STDIO {
+        return None;
+    }
+    std::fs::metadata(path)
+        .ok()
+        .filter(|m| m.is_file())
+        .map(|m| m.len())
+}
+
+/// Records read per batch of [`pipelined`].
+const BATCH: usize = 16 * 1024;
+/// Records per parallel part of a batch.
+const PART: usize = 2048;
+
+/// 1-based line of a record.
+#[inline]
+fn record_line(rec: &csv::ByteRecord) -> u64 {
+    rec.position().map(|p| p.line()).unwrap_or(0)
+}
+
+/// A batch of records read by [`pipelined`]: the first `len` of `records`
+/// (kept between batches so that their buffers are reused), and the read
+/// errors met, each with the index of the record it came before.
+#[derive(Default)]
+struct Batch {
+    records: Vec<csv::ByteRecord>,
+    len: usize,
+    errors: Vec<(usize, Error)>,
+    /// Input bytes read up to the end of the batch.
+    bytes: u64,
+}
+
+/// Reads `input` in batches on this thread while a second thread runs
+/// `process` (which may use rayon) on the previous batch, then gives each
+/// result, in input order, to `consume` with the batch's read errors and the
+/// bytes read so far. Reading stops at the first read error that is not
+/// [`Error::Data`] (it reaches `consume`, which decides); memory stays at
+/// two batches whatever the input's length. `consume` returning an error
+/// stops everything.
+fn pipelined<T, P, C>(input: &mut CsvInput, process: P, mut consume: C) -> Result<()>
+where
+    T: Send,
+    P: Fn(&[csv::ByteRecord]) -> T + Sync,
+    C: FnMut(T, Vec<(usize, Error)>, u64) -> Result<()>,
+{
+    let (to_worker, worker_in) = std::sync::mpsc::sync_channel::<Batch>(1);
+    let (worker_out, from_worker) = std::sync::mpsc::sync_channel::<(Batch, T)>(1);
+    std::thread::scope(|scope| {
+        // Owned by this closure, so that returning (at the end or on an
+        // error) closes both channels and the worker ends before the scope
+        // joins it.
+        let (to_worker, from_worker) = (to_worker, from_worker);
+        let process = &process;
+        scope.spawn(move || {
+            for batch in worker_in {
+                let out = process(&batch.records[..batch.len]);
+                if worker_out.send((batch, out)).is_err() {
+                    break;
+                }
+            }
+        });
+        // Two batches circulate: one being read here, one being processed.
+        let mut free = vec![Batch::default(), Batch::default()];
+        let mut in_flight = 0;
+        let mut done = false;
+        loop {
+            if !done {
+                if let Some(mut batch) = free.pop() {
+                    done = fill(input, &mut batch);
+                    to_worker
+                        .send(batch)
+                        .expect("the worker runs until its input closes");
+                    in_flight += 1;
+                    continue;
+                }
+            }
+            if in_flight == 0 {
+                return Ok(());
+            }
+            let (mut batch, out) = from_worker
+                .recv()
+                .expect("the worker answers every batch it receives");
+            in_flight -= 1;
+            consume(out, std::mem::take(&mut batch.errors), batch.bytes)?;
+            free.push(batch);
+        }
+    })
+}
+
+/// Reads up to [`BATCH`] records into `batch`; returns whether the input
+/// is finished (its end, or a read error other than [`Error::Data`]).
+fn fill(input: &mut CsvInput, batch: &mut Batch) -> bool {
+    batch.len = 0;
+    batch.errors.clear();
+    let mut finished = false;
+    while batch.len < BATCH {
+        if batch.records.len() == batch.len {
+            batch.records.push(csv::ByteRecord::new());
+        }
+        match input.next_record(&mut batch.records[batch.len]) {
+            Ok(true) => batch.len += 1,
+            Ok(false) => {
+                finished = true;
+                break;
+            }
+            Err(e @ Error::Data { .. }) => {
+                batch.errors.push((batch.len, e));
+                if batch.errors.len() >= BATCH {
+                    // Bounded, even if the reader keeps failing at one place.
+                    break;
+                }
+            }
+            Err(e) => {
+                batch.errors.push((batch.len, e));
+                finished = true;
+                break;
+            }
+        }
+    }
+    batch.bytes = input.reader.position().byte();
+    finished
+}
+
+/// A malformed row found by a parallel part: its index in the batch, line,
+/// column and what is wrong.
+struct RowProblem {
+    index: usize,
+    line: u64,
+    column: String,
+    message: String,
+}
+
+/// The samples parsed from one part of a batch.
+struct ParsedPart {
+    m: Vec<[f64; 3]>,
+    f: Vec<f64>,
+    lines: Vec<u64>,
+    problems: Vec<RowProblem>,
+}
+
+impl ParsedPart {
+    fn with_capacity(n: usize) -> Self {
+        ParsedPart {
+            m: Vec::with_capacity(n),
+            f: Vec::with_capacity(n),
+            lines: Vec::with_capacity(n),
+            problems: Vec::new(),
+        }
+    }
+}
+
+/// A read error or a malformed row, in input order.
+enum Event<'a> {
+    Read(Error),
+    Row(&'a RowProblem),
+}
+
+/// The read errors and row problems of a batch in input order (a read error
+/// at index i came before record i).
+fn in_order<'a>(
+    read: Vec<(usize, Error)>,
+    rows: impl Iterator<Item = &'a RowProblem>,
+) -> Vec<Event<'a>> {
+    let mut rows = rows.peekable();
+    let mut events = Vec::new();
+    for (index, e) in read {
+        while let Some(p) = rows.next_if(|p| p.index < index) {
+            events.push(Event::Row(p));
+        }
+        events.push(Event::Read(e));
+    }
+    events.extend(rows.map(Event::Row));
+    events
+}
+
 /// Reads the samples of a CSV file.
 pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
+    read_samples_with_progress(path, options, &mut |_| {})
+}
+
+/// [`read_samples`], calling `progress(bytes)` with the number of input
+/// bytes read so far after each batch of rows (for a progress bar; see
+/// [`input_len`] for the total).
+pub fn read_samples_with_progress(
+    path: &Path,
+    options: &ReadOptions,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Table> {
     let mut input = CsvInput::open(path)?;
     let cols = &options.columns;
     let idx = [
@@ -254,55 +458,95 @@ pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
         .chain(cols.reference.as_deref())
         .collect();
     let mut table = Table::default();
-    let mut rec = csv::ByteRecord::new();
-    loop {
-        let more = match input.next_record(&mut rec) {
-            Ok(more) => more,
-            Err(e @ Error::Data { .. }) if options.skip_bad => {
-                if let Error::Data { line, message, .. } = &e {
-                    table.skipped.push(SkippedRow {
-                        line: *line,
-                        reason: message.clone(),
-                    });
+    let file_len = input_len(path);
+    let field = options.field.unwrap_or(1.0);
+    // One row: the three readings and the reference, or the column (index
+    // into `names`) and what is wrong.
+    let parse_row = |rec: &csv::ByteRecord| -> Result<([f64; 3], f64), (usize, String)> {
+        let mut m = [0.0; 3];
+        for i in 0..3 {
+            m[i] = parse_field(&rec[idx[i]]).map_err(|e| (i, e))?;
+        }
+        let f = match fidx {
+            Some(j) => {
+                let f = parse_field(&rec[j]).map_err(|e| (3, e))?;
+                if f <= 0.0 {
+                    return Err((3, format!("the reference magnitude {f} is not positive")));
                 }
-                continue;
+                f
             }
-            Err(e) => return Err(e),
+            None => field,
         };
-        if !more {
-            break;
-        }
-        let line = rec.position().map(|p| p.line()).unwrap_or(0);
-        let parsed = (|| -> Result<([f64; 3], f64), (usize, String)> {
-            let mut m = [0.0; 3];
-            for i in 0..3 {
-                m[i] = parse_field(&rec[idx[i]]).map_err(|e| (i, e))?;
-            }
-            let f = match fidx {
-                Some(j) => {
-                    let f = parse_field(&rec[j]).map_err(|e| (3, e))?;
-                    if f <= 0.0 {
-                        return Err((3, format!("the reference magnitude {f} is not positive")));
+        Ok((m, f))
+    };
+    let process = |records: &[csv::ByteRecord]| -> Vec<ParsedPart> {
+        records
+            .par_chunks(PART)
+            .enumerate()
+            .map(|(c, part)| {
+                let mut out = ParsedPart::with_capacity(part.len());
+                for (j, rec) in part.iter().enumerate() {
+                    let line = record_line(rec);
+                    match parse_row(rec) {
+                        Ok((m, f)) => {
+                            out.m.push(m);
+                            out.f.push(f);
+                            out.lines.push(line);
+                        }
+                        Err((col, message)) => out.problems.push(RowProblem {
+                            index: c * PART + j,
+                            line,
+                            column: names[col].to_string(),
+                            message,
+                        }),
                     }
-                    f
                 }
-                None => options.field.unwrap_or(1.0),
-            };
-            Ok((m, f))
-        })();
-        match parsed {
-            Ok((m, f)) => {
-                table.m.push(m);
-                table.f.push(f);
-                table.lines.push(line);
+                out
+            })
+            .collect()
+    };
+    let mut reserved = false;
+    pipelined(&mut input, process, |parts, read_errors, bytes| {
+        if !reserved {
+            // Reserve once, from the file's size and the first batch's bytes
+            // per row, instead of doubling: at 10^7 rows doubling would copy
+            // and, for a moment, hold up to twice the table.
+            reserved = true;
+            let rows: usize = parts.iter().map(|p| p.m.len() + p.problems.len()).sum();
+            if let (Some(len), true) = (file_len, rows > 0 && bytes > 0) {
+                let estimate = (len as f64 / (bytes as f64 / rows as f64) * 1.02) as usize + 1024;
+                table.m.reserve_exact(estimate);
+                table.f.reserve_exact(estimate);
+                table.lines.reserve_exact(estimate);
             }
-            Err((col, message)) if options.skip_bad => table.skipped.push(SkippedRow {
-                line,
-                reason: format!("column '{}': {message}", names[col]),
-            }),
-            Err((col, message)) => return Err(data_err(path, line, Some(names[col]), message)),
         }
-    }
+        let problems = parts.iter().flat_map(|p| p.problems.iter());
+        for event in in_order(read_errors, problems) {
+            match event {
+                Event::Read(Error::Data { line, message, .. }) if options.skip_bad => {
+                    table.skipped.push(SkippedRow {
+                        line,
+                        reason: message,
+                    })
+                }
+                Event::Row(p) if options.skip_bad => table.skipped.push(SkippedRow {
+                    line: p.line,
+                    reason: format!("column '{}': {}", p.column, p.message),
+                }),
+                Event::Read(e) => return Err(e),
+                Event::Row(p) => {
+                    return Err(data_err(path, p.line, Some(&p.column), p.message.clone()))
+                }
+            }
+        }
+        for p in parts {
+            table.m.extend_from_slice(&p.m);
+            table.f.extend_from_slice(&p.f);
+            table.lines.extend_from_slice(&p.lines);
+        }
+        progress(bytes);
+        Ok(())
+    })?;
     if table.m.is_empty() {
         let what = if table.skipped.is_empty() {
             "the file has a header but no data rows".to_string()
@@ -464,6 +708,33 @@ pub fn apply_csv(
     mag_column: &str,
     skip_bad: bool,
 ) -> Result<ApplySummary> {
+    apply_csv_with_progress(
+        params,
+        input,
+        output,
+        vector,
+        mag_column,
+        skip_bad,
+        &mut |_| {},
+    )
+}
+
+/// [`apply_csv`], calling `progress(bytes)` with the number of input bytes
+/// read so far after each batch of rows (for a progress bar; see
+/// [`input_len`] for the total).
+///
+/// Rows are read in batches on the calling thread while the previous batch
+/// is calibrated and formatted in parallel; the output is written in input
+/// order, and at most two batches are held at a time.
+pub fn apply_csv_with_progress(
+    params: &Params,
+    input: &Path,
+    output: &Path,
+    vector: &[String; 3],
+    mag_column: &str,
+    skip_bad: bool,
+    progress: &mut dyn FnMut(u64),
+) -> Result<ApplySummary> {
     ensure_distinct(output, &[input])?;
     let mut reader = CsvInput::open(input)?;
     let idx = [
@@ -479,77 +750,108 @@ pub fn apply_csv(
             "the input already has a column of this name; choose another name for the calibrated magnitude",
         ));
     }
-    let out = AtomicFile::create(output)?;
-    let mut writer = csv::WriterBuilder::new().from_writer(out);
+    let mut out = AtomicFile::create(output)?;
     let werr = |e: csv::Error| Error::Io {
         path: output.into(),
         error: io::Error::other(e.to_string()),
     };
-    let mut header = reader.headers().clone();
-    header.push_field(mag_column.as_bytes());
-    writer.write_byte_record(&header).map_err(werr)?;
+    let ioerr = |e: io::Error| Error::Io {
+        path: output.into(),
+        error: e,
+    };
+    {
+        let mut header = reader.headers().clone();
+        header.push_field(mag_column.as_bytes());
+        let mut w = csv::WriterBuilder::new().from_writer(&mut out);
+        w.write_byte_record(&header).map_err(werr)?;
+        w.flush().map_err(ioerr)?;
+    }
     let ap = params.applier();
-    let mut rec = csv::ByteRecord::new();
-    let mut row = csv::ByteRecord::new();
-    let mut summary = ApplySummary::default();
-    let mut buf = [
-        ryu::Buffer::new(),
-        ryu::Buffer::new(),
-        ryu::Buffer::new(),
-        ryu::Buffer::new(),
-    ];
-    loop {
-        match reader.next_record(&mut rec) {
-            Ok(true) => {}
-            Ok(false) => break,
-            Err(Error::Data { line, message, .. }) if skip_bad => {
-                summary.skipped.push(SkippedRow {
-                    line,
-                    reason: message,
-                });
-                continue;
-            }
-            Err(e) => return Err(e),
-        }
-        let line = rec.position().map(|p| p.line()).unwrap_or(0);
-        let mut m = [0.0; 3];
-        let mut bad = None;
-        for i in 0..3 {
-            match parse_field(&rec[idx[i]]) {
-                Ok(v) => m[i] = v,
-                Err(e) => {
-                    bad = Some((i, e));
-                    break;
+    // One part of a batch: its CSV text and its malformed rows.
+    type Part = (Vec<u8>, Vec<RowProblem>);
+    let process_part = |first: usize, part: &[csv::ByteRecord]| -> Result<Part> {
+        let mut w = csv::WriterBuilder::new().from_writer(Vec::with_capacity(part.len() * 96));
+        let mut problems = Vec::new();
+        let mut row = csv::ByteRecord::new();
+        let mut buf = [
+            ryu::Buffer::new(),
+            ryu::Buffer::new(),
+            ryu::Buffer::new(),
+            ryu::Buffer::new(),
+        ];
+        'rows: for (j, rec) in part.iter().enumerate() {
+            let mut m = [0.0; 3];
+            for i in 0..3 {
+                match parse_field(&rec[idx[i]]) {
+                    Ok(v) => m[i] = v,
+                    Err(message) => {
+                        problems.push(RowProblem {
+                            index: first + j,
+                            line: record_line(rec),
+                            column: vector[i].clone(),
+                            message,
+                        });
+                        continue 'rows;
+                    }
                 }
             }
-        }
-        if let Some((i, message)) = bad {
-            if skip_bad {
-                summary.skipped.push(SkippedRow {
-                    line,
-                    reason: format!("column '{}': {message}", vector[i]),
-                });
-                continue;
+            let b = ap.apply(m);
+            let mag = crate::model::norm(b);
+            row.clear();
+            for (k, field) in rec.iter().enumerate() {
+                match idx.iter().position(|&c| c == k) {
+                    Some(i) => row.push_field(buf[i].format(b[i]).as_bytes()),
+                    None => row.push_field(field),
+                }
             }
-            return Err(data_err(input, line, Some(&vector[i]), message));
+            row.push_field(buf[3].format(mag).as_bytes());
+            w.write_byte_record(&row).map_err(werr)?;
         }
-        let b = ap.apply(m);
-        let mag = crate::model::norm(b);
-        row.clear();
-        for (j, field) in rec.iter().enumerate() {
-            match idx.iter().position(|&c| c == j) {
-                Some(i) => row.push_field(buf[i].format(b[i]).as_bytes()),
-                None => row.push_field(field),
+        let bytes = w.into_inner().map_err(|e| ioerr(e.into_error()))?;
+        Ok((bytes, problems))
+    };
+    let process = |records: &[csv::ByteRecord]| -> (usize, Vec<Result<Part>>) {
+        let parts = records
+            .par_chunks(PART)
+            .enumerate()
+            .map(|(c, part)| process_part(c * PART, part))
+            .collect();
+        (records.len(), parts)
+    };
+    let mut summary = ApplySummary::default();
+    pipelined(
+        &mut reader,
+        process,
+        |(records, parts), read_errors, bytes| {
+            let parts = parts.into_iter().collect::<Result<Vec<_>>>()?;
+            let problems = parts.iter().flat_map(|(_, p)| p.iter());
+            for event in in_order(read_errors, problems) {
+                match event {
+                    Event::Read(Error::Data { line, message, .. }) if skip_bad => {
+                        summary.skipped.push(SkippedRow {
+                            line,
+                            reason: message,
+                        })
+                    }
+                    Event::Row(p) if skip_bad => summary.skipped.push(SkippedRow {
+                        line: p.line,
+                        reason: format!("column '{}': {}", p.column, p.message),
+                    }),
+                    Event::Read(e) => return Err(e),
+                    Event::Row(p) => {
+                        return Err(data_err(input, p.line, Some(&p.column), p.message.clone()))
+                    }
+                }
             }
-        }
-        row.push_field(buf[3].format(mag).as_bytes());
-        writer.write_byte_record(&row).map_err(werr)?;
-        summary.rows += 1;
-    }
-    let out = writer.into_inner().map_err(|e| Error::Io {
-        path: output.into(),
-        error: e.into_error(),
-    })?;
+            let malformed: usize = parts.iter().map(|(_, p)| p.len()).sum();
+            summary.rows += (records - malformed) as u64;
+            for (text, _) in &parts {
+                out.write_all(text).map_err(ioerr)?;
+            }
+            progress(bytes);
+            Ok(())
+        },
+    )?;
     out.commit()?;
     Ok(summary)
 }
@@ -766,6 +1068,97 @@ impl CalibrationFile {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A CSV of `n` good rows with the given bad lines (1-based line →
+    /// text) put in place of rows.
+    fn csv_with(name: &str, n: usize, bad: &[(u64, &str)]) -> PathBuf {
+        let path =
+            std::env::temp_dir().join(format!("fluxcal-io-{}-{name}.csv", std::process::id()));
+        let mut text = String::from("x,y,z,f,id\n");
+        for k in 0..n {
+            let line = k as u64 + 2;
+            match bad.iter().find(|(l, _)| *l == line) {
+                Some((_, row)) => text.push_str(row),
+                None => text.push_str(&format!(
+                    "{}.5,{},-{},{},r{k}",
+                    k,
+                    2 * k + 1,
+                    k + 3,
+                    1000 + k
+                )),
+            }
+            text.push('\n');
+        }
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// Across batch boundaries, the reader keeps every row in order, the
+    /// first error names its line and column, and `skip_bad` lists read
+    /// errors and malformed fields in input order.
+    #[test]
+    fn batched_reading_keeps_order_lines_and_errors() {
+        let n = 3 * BATCH + 77;
+        let good = csv_with("good", n, &[]);
+        let t = read_samples(&good, &ReadOptions::default()).unwrap();
+        assert_eq!(t.m.len(), n);
+        assert!(t.m.iter().enumerate().all(|(k, m)| m[0] == k as f64 + 0.5));
+        assert!(t.lines.iter().enumerate().all(|(k, l)| *l == k as u64 + 2));
+        assert!(t.f.iter().enumerate().all(|(k, f)| *f == 1000.0 + k as f64));
+
+        let late = (BATCH + 5000) as u64;
+        let bad = [
+            (late, "1,2,3"),
+            (late + 1, "1,abc,3,4,x"),
+            (2 * BATCH as u64 + 9, "1,2,3,-4,x"),
+        ];
+        let path = csv_with("bad", n, &bad);
+        let err = read_samples(&path, &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(&format!(":{late}:")), "{err}");
+        assert!(err.contains("3 fields but the header has 5"), "{err}");
+        let t = read_samples(
+            &path,
+            &ReadOptions {
+                skip_bad: true,
+                ..ReadOptions::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(t.m.len(), n - 3);
+        let lines: Vec<u64> = t.skipped.iter().map(|s| s.line).collect();
+        assert_eq!(lines, bad.map(|b| b.0).to_vec());
+        assert!(t.skipped[1]
+            .reason
+            .contains("column 'y': 'abc' is not a number"));
+        assert!(t.skipped[2].reason.contains("not positive"));
+
+        // apply: the same rows, in order, and the same errors.
+        let out = good.with_extension("out.csv");
+        let params = Params::identity();
+        let cols = ["x", "y", "z"].map(String::from);
+        let s = apply_csv(&params, &good, &out, &cols, "b", false).unwrap();
+        assert_eq!(s.rows, n as u64);
+        let text = std::fs::read_to_string(&out).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some("x,y,z,f,id,b"));
+        for (k, row) in lines.enumerate() {
+            assert!(row.starts_with(&format!("{}.5,", k)), "{row}");
+            assert!(row.contains(&format!(",r{k},")), "{row}");
+        }
+        let err = apply_csv(&params, &path, &out, &cols, "b", false)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(&format!(":{late}:")), "{err}");
+        let s = apply_csv(&params, &path, &out, &cols, "b", true).unwrap();
+        assert_eq!(s.rows, n as u64 - 2);
+        let lines: Vec<u64> = s.skipped.iter().map(|s| s.line).collect();
+        assert_eq!(lines, vec![late, late + 1]);
+        for p in [good, path, out] {
+            let _ = std::fs::remove_file(p);
+        }
+    }
 
     #[test]
     fn parse_field_messages() {

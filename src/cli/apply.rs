@@ -4,7 +4,8 @@ use super::VectorColumns;
 use anyhow::Result;
 use clap::Args;
 use fluxcal::io::{self, CalibrationFile};
-use std::path::PathBuf;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
 
 /// Apply a calibration to a CSV file (paper eq. 7): the vector columns are
 /// replaced by the calibrated components, a column with the calibrated
@@ -32,14 +33,24 @@ pub struct ApplyArgs {
 pub fn run(args: ApplyArgs) -> Result<()> {
     io::ensure_distinct(&args.output, &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
-    let summary = io::apply_csv(
+    let bar = progress_bar(&args.input);
+    let summary = io::apply_csv_with_progress(
         &cal.params,
         &args.input,
         &args.output,
         &args.vector.vector,
         &args.mag_column,
         args.skip_bad,
-    )?;
+        &mut |bytes| {
+            if let Some(bar) = &bar {
+                bar.set_position(bytes);
+            }
+        },
+    );
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    let summary = summary?;
     super::report_skipped(&summary.skipped);
     if args.output.as_os_str() != io::STDIO {
         eprintln!(
@@ -50,4 +61,29 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Inputs from this size on get a progress bar (about a second of work).
+const PROGRESS_FROM_BYTES: u64 = 64 << 20;
+
+/// A progress bar over the input's bytes on stderr, for a large regular file
+/// and only when stderr is a terminal (silent in pipes, logs and tests).
+pub fn progress_bar(input: &Path) -> Option<indicatif::ProgressBar> {
+    let len = io::input_len(input)?;
+    if len < PROGRESS_FROM_BYTES || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::with_draw_target(
+        Some(len),
+        indicatif::ProgressDrawTarget::stderr(),
+    );
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
+        )
+        .expect("a valid progress template")
+        .progress_chars("=> "),
+    );
+    bar.set_message(format!("reading {}", input.display()));
+    Some(bar)
 }

@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# fluxcal against numpy + scipy.optimize.least_squares(method="lm") on the
+# same poly3 problem: the same CSV (a simulated poly3 sensor, paper Table I
+# parameters, random orientations, 49,000 nT reference, 1 nT noise), the
+# same 18-parameter model, times and RMS of both.
+#
+#   bench/compare_scipy.sh [N] [REPEATS]     (defaults: 300000, 3)
+#
+# The ratio compares the whole `fluxcal fit` process (start-up, CSV parse,
+# linear start, LM, writing the calibration) with scipy's least_squares call
+# alone (CSV load and start excluded). Each side is run REPEATS times and the
+# best time is kept: the machine may be shared. Installs numpy and scipy with
+# pip if they are missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+N=${1:-300000}
+REPEATS=${2:-3}
+WORK=${TMPDIR:-/tmp}/fluxcal-compare-$$
+mkdir -p "$WORK"
+trap 'rm -rf "$WORK"' EXIT
+
+python3 -c 'import numpy, scipy' 2>/dev/null || python3 -m pip install --quiet numpy scipy
+
+cargo build --release --quiet --bin fluxcal --example gen_samples
+FLUXCAL=target/release/fluxcal
+CSV="$WORK/samples.csv"
+target/release/examples/gen_samples "$N" "$CSV" 1
+
+best_fluxcal=""
+for _ in $(seq "$REPEATS"); do
+  start=$(date +%s.%N)
+  "$FLUXCAL" fit "$CSV" --model poly3 --json -o "$WORK/cal.json" >"$WORK/fluxcal.json"
+  end=$(date +%s.%N)
+  t=$(python3 -c "print($end - $start)")
+  best_fluxcal=$(python3 -c "b='$best_fluxcal'; print(min(float(b), $t) if b else $t)")
+done
+
+best_scipy=""
+for _ in $(seq "$REPEATS"); do
+  # OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE, where set for old OpenBLAS builds,
+  # slow a current numpy: unset for this command only.
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE python3 bench/scipy_fit.py "$CSV" >"$WORK/scipy.json"
+  t=$(python3 -c "import json; print(json.load(open('$WORK/scipy.json'))['fit_s'])")
+  best_scipy=$(python3 -c "b='$best_scipy'; print(min(float(b), $t) if b else $t)")
+done
+
+python3 - "$WORK/fluxcal.json" "$WORK/scipy.json" "$best_fluxcal" "$best_scipy" <<'PY'
+import json, sys
+fx = json.load(open(sys.argv[1])); sp = json.load(open(sys.argv[2]))
+tf, ts = float(sys.argv[3]), float(sys.argv[4])
+print(f"samples:                     {fx['n']}")
+print(f"fluxcal fit (whole process): {tf:8.3f} s   RMS {fx['rms_before']:.3f} -> {fx['rms_after']:.6f} nT  ({fx['iterations']} LM iterations over 4 stages)")
+print(f"scipy least_squares(lm):     {ts:8.3f} s   RMS {sp['rms_before']:.3f} -> {sp['rms_after']:.6f} nT  ({sp['nfev']} evaluations; CSV load {sp['load_s']:.2f} s not counted)")
+print(f"ratio scipy / fluxcal:       {ts / tf:8.1f} x")
+PY
