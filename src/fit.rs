@@ -158,6 +158,18 @@ fn damped_step(ne: &NormalEquations, d: &[f64], lambda: f64) -> Option<Vec<f64>>
 /// Only steps that lower the cost are accepted, so the cost at the end is
 /// never above the cost at `p0`.
 pub fn levenberg_marquardt<P: Problem>(problem: &P, p0: &[f64], options: &LmOptions) -> LmReport {
+    levenberg_marquardt_with_progress(problem, p0, options, &mut |_, _| {})
+}
+
+/// [`levenberg_marquardt`], calling `on_iteration(iteration, cost)` at the
+/// start of every iteration (1-based) with the cost of the current point,
+/// e.g. to drive a progress display on long fits.
+pub fn levenberg_marquardt_with_progress<P: Problem>(
+    problem: &P,
+    p0: &[f64],
+    options: &LmOptions,
+    on_iteration: &mut dyn FnMut(usize, f64),
+) -> LmReport {
     let n = problem.n_params();
     let mut p = p0.to_vec();
     let mut ne = problem.normal_equations(&p);
@@ -199,6 +211,7 @@ pub fn levenberg_marquardt<P: Problem>(problem: &P, p0: &[f64], options: &LmOpti
             return finish(p, Termination::MaxIterations, iterations, cost, ne);
         }
         iterations += 1;
+        on_iteration(iterations, cost);
         for (i, di) in d.iter_mut().enumerate() {
             *di = di.max(ne.jtj[i * n + i]);
         }
@@ -642,6 +655,31 @@ pub fn fit_weighted(
     weights: Option<&[f64]>,
     options: &FitOptions,
 ) -> Result<FitReport> {
+    fit_weighted_with_progress(m, f, weights, options, &mut |_| {})
+}
+
+/// Where a fit is, for a progress display: sent at every LM iteration of
+/// every stage by [`fit_weighted_with_progress`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitProgress {
+    /// The model of the current continuation stage.
+    pub stage: ModelSpec,
+    /// Iteration within the stage (1-based).
+    pub iteration: usize,
+    /// Eq. 8 RMS at the current point, reference units (weighted when the
+    /// fit is).
+    pub rms: f64,
+}
+
+/// [`fit_weighted`], calling `progress` at every LM iteration (see
+/// [`FitProgress`]). The callback only observes: the result is the same.
+pub fn fit_weighted_with_progress(
+    m: &[[f64; 3]],
+    f: &[f64],
+    weights: Option<&[f64]>,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<FitReport> {
     let spec = options.model;
     check_inputs(m, f, &spec, weights)?;
     options.lm.validate()?;
@@ -681,7 +719,15 @@ pub fn fit_weighted(
             f,
             weights,
         };
-        let report = levenberg_marquardt(&problem, &p, &options.lm);
+        let dof = (m.len() - 1) as f64;
+        let report =
+            levenberg_marquardt_with_progress(&problem, &p, &options.lm, &mut |iteration, cost| {
+                progress(&FitProgress {
+                    stage: stage_spec,
+                    iteration,
+                    rms: basis.f_scale * (cost / dof).sqrt(),
+                })
+            });
         iterations += report.iterations;
         p = report.params.clone();
         let params = current.to_params(&p);
