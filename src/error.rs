@@ -17,7 +17,7 @@ pub enum Error {
         error: std::io::Error,
     },
     /// A data file has a problem at a given line (1-based, counting the header as line 1).
-    #[error("{}:{line}{}: {message}", path.display(), column.as_ref().map(|c| format!(": column '{c}'")).unwrap_or_default())]
+    #[error("{}{}{}: {message}", path.display(), if *line > 0 { format!(":{line}") } else { String::new() }, column.as_ref().map(|c| format!(": column '{c}'")).unwrap_or_default())]
     Data {
         /// The file concerned.
         path: PathBuf,
@@ -37,7 +37,7 @@ pub enum Error {
         message: String,
     },
     /// Fewer samples than the model has parameters.
-    #[error("{samples} samples cannot determine the {params} parameters of model '{model}': at least {params} are needed, and several times as many for a trustworthy fit")]
+    #[error("{samples} samples are fewer than the {params} parameters of model '{model}': record more orientations (several times as many samples as parameters for a trustworthy fit)")]
     TooFewSamples {
         /// Number of samples given.
         samples: usize,
@@ -52,9 +52,33 @@ pub enum Error {
     /// The data cannot determine the model's parameters.
     #[error("{0}")]
     PoorCoverage(String),
+    /// Readings or reference magnitudes too large or too small to compute
+    /// with in f64.
+    #[error("{0}")]
+    OutOfRange(String),
     /// An option has an invalid value.
     #[error("invalid option: {0}")]
     InvalidOption(String),
+    /// A fit inside cross-validation failed.
+    #[error("cross-validation fold {fold} of {folds} (fitted without {held_out} of the samples): {error}")]
+    Fold {
+        /// 1-based fold number.
+        fold: usize,
+        /// Number of folds.
+        folds: usize,
+        /// Samples held out in that fold.
+        held_out: usize,
+        /// What went wrong (not marked as the source, so that chains print it once).
+        error: Box<Error>,
+    },
+    /// Drawing a plot failed.
+    #[error("drawing the plot '{plot}' failed: {message}")]
+    Plot {
+        /// Which plot.
+        plot: String,
+        /// What went wrong.
+        message: String,
+    },
     /// A numerical failure (singular system, non-finite values).
     #[error("numerical failure: {0}")]
     Numerical(String),

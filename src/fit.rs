@@ -256,18 +256,15 @@ pub fn levenberg_marquardt_with_progress<P: Problem>(
                 return finish(p, Termination::StepConverged, iterations, cost, ne);
             }
         } else {
-            // MINPACK's tests also hold for a rejected step: when neither the
-            // actual nor the predicted reduction is above ftol, or the step is
-            // below xtol, `p` is the optimum to rounding. Without them, the
-            // last iterations of a stage are spent rejecting steps whose cost
-            // differs from the current one only by rounding.
-            let actual = (cost - trial_cost) / cost;
-            if trial_cost.is_finite()
-                && actual.abs() <= options.ftol
-                && predicted / cost <= options.ftol
-            {
+            // At the optimum to rounding no step can lower the cost; when even
+            // the quadratic model promises less than ftol, that is convergence
+            // (MINPACK's ftol test also reads the predicted reduction).
+            if predicted.is_finite() && predicted <= options.ftol * cost {
                 return finish(p, Termination::CostConverged, iterations, cost, ne);
             }
+            // And MINPACK's xtol test holds for a rejected step too: without
+            // it the last iterations of a stage are spent rejecting steps
+            // that differ from the current point only by rounding.
             let pnorm = p.iter().map(|v| v * v).sum::<f64>().sqrt();
             let snorm = step.iter().map(|v| v * v).sum::<f64>().sqrt();
             if snorm <= options.xtol * (pnorm + options.xtol) {
@@ -559,6 +556,67 @@ pub struct FitReport {
     pub basis: Basis,
     /// The internal parameters at the optimum (in `basis`).
     pub internal: Vec<f64>,
+    /// Spread of the field directions before and after calibration.
+    pub directions: DirectionSpread,
+}
+
+/// How the field directions spread over the sphere before calibration
+/// (`(m - c)/|m - c|` about the linear start's centre `c`, which a
+/// degenerate fit cannot move) and after (`B/|B|`): the mean
+/// resultant length `R = |mean of the unit vectors|`, 0 for directions all
+/// round the sphere, 1 for a single direction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DirectionSpread {
+    /// `R` of the raw directions about the linear start's centre.
+    pub raw: f64,
+    /// `R` of the calibrated directions.
+    pub calibrated: f64,
+}
+
+impl DirectionSpread {
+    /// Measures `R` of the readings `m` about `center`, and after `params`.
+    pub fn measure(params: &Params, center: [f64; 3], m: &[[f64; 3]]) -> DirectionSpread {
+        let ap = params.applier();
+        let e = center;
+        let unit = |v: [f64; 3]| {
+            let n = crate::model::norm(v);
+            if n > 0.0 {
+                v.map(|x| x / n)
+            } else {
+                [0.0; 3]
+            }
+        };
+        let sums = chunked(
+            m,
+            || [0.0; 6],
+            |acc, _, chunk| {
+                for x in chunk {
+                    let r = unit([x[0] - e[0], x[1] - e[1], x[2] - e[2]]);
+                    let c = unit(ap.apply(*x));
+                    for i in 0..3 {
+                        acc[i] += r[i];
+                        acc[3 + i] += c[i];
+                    }
+                }
+            },
+            |a, b| (0..6).for_each(|i| a[i] += b[i]),
+        );
+        let n = m.len().max(1) as f64;
+        DirectionSpread {
+            raw: crate::model::norm([sums[0], sums[1], sums[2]]) / n,
+            calibrated: crate::model::norm([sums[3], sums[4], sums[5]]) / n,
+        }
+    }
+
+    /// Whether the calibration has collapsed the directions: their
+    /// dispersion `1 - R` shrank more than five-fold. A real calibration
+    /// turns directions by a few degrees at most; a collapse is the
+    /// degenerate optimum of data from few orientations, where polynomial
+    /// scale factors nearly cancel `m - e` and map every reading close to
+    /// one vector of magnitude `F` — a tiny RMS that means nothing.
+    pub fn collapsed(&self) -> bool {
+        1.0 - self.calibrated < 0.2 * (1.0 - self.raw)
+    }
 }
 
 impl FitReport {
@@ -582,8 +640,10 @@ impl FitReport {
     }
 }
 
-/// Checks the inputs of a fit.
-fn check_inputs(
+/// Checks the inputs of a fit: matching lengths, at least as many samples
+/// as parameters, finite readings, positive references, magnitudes in the
+/// supported range.
+pub fn check_inputs(
     m: &[[f64; 3]],
     f: &[f64],
     spec: &ModelSpec,
@@ -616,8 +676,29 @@ fn check_inputs(
             f[k]
         )));
     }
+    // Eq. 7's cubic terms, the linear start's sums of squares and the
+    // conversion of k[i][n] to (input unit)^-n raise magnitudes to powers up
+    // to 4: within these bounds they stay far inside f64's 1e±308, outside
+    // them the arithmetic overflows or underflows and the fit is meaningless.
+    let largest = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+    let (f_lo, f_hi) = f.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
+        (lo.min(*v), hi.max(*v))
+    });
+    let out_of_range = |v: f64| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&v);
+    if out_of_range(largest) || out_of_range(f_lo) || out_of_range(f_hi) {
+        return Err(Error::OutOfRange(format!(
+            "the readings reach {largest:e} and the reference lies in [{f_lo:e}, {f_hi:e}]: \
+             fluxcal fits magnitudes between {MIN_MAGNITUDE:e} and {MAX_MAGNITUDE:e}; \
+             express the data in another unit"
+        )));
+    }
     Ok(())
 }
+
+/// Smallest reading or reference magnitude [`fit`] accepts (see `check_inputs`).
+pub const MIN_MAGNITUDE: f64 = 1e-50;
+/// Largest reading or reference magnitude [`fit`] accepts.
+pub const MAX_MAGNITUDE: f64 = 1e50;
 
 /// The basis for a linear start: centre at its offsets, radius the RMS of
 /// `|m - e|`, reference scale the RMS of `F`.
@@ -747,6 +828,10 @@ pub fn fit_weighted_with_progress(
     }
     let last = last.expect("at least one LM stage runs");
     let params = current.to_params(&p);
+    // A result that cannot be written or applied is a failure, not a fit.
+    params
+        .validate()
+        .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
     let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
     Ok(FitReport {
         model: spec,
@@ -761,6 +846,7 @@ pub fn fit_weighted_with_progress(
         covariance,
         basis,
         internal: p,
+        directions: DirectionSpread::measure(&params, basis.center, m),
         params,
     })
 }
@@ -791,7 +877,7 @@ fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Ve
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::simulate;
+    use crate::simulate::{self, random_fields, rng};
 
     fn problem_data(n: usize) -> (simulate::Samples, Params) {
         let truth = Params {
@@ -920,5 +1006,20 @@ mod tests {
         assert_eq!(a.stages, b.stages);
         assert_eq!(a.covariance, b.covariance);
         assert_eq!(a.iterations, b.iterations);
+    }
+
+    #[test]
+    fn collapse_of_directions_is_detected() {
+        let mut r = rng(3);
+        let m = random_fields(500, 49_000.0, &mut r);
+        let good = DirectionSpread::measure(&Params::identity(), [0.0; 3], &m);
+        assert!(good.raw < 0.1 && (good.calibrated - good.raw).abs() < 1e-12);
+        assert!(!good.collapsed());
+        // Offsets far outside the readings: every calibrated vector points one way.
+        let mut far = Params::identity();
+        far.offset = [1e9, 0.0, 0.0];
+        let bad = DirectionSpread::measure(&far, [0.0; 3], &m);
+        assert!(bad.calibrated > 0.999, "{bad:?}");
+        assert!(bad.collapsed());
     }
 }

@@ -13,9 +13,11 @@ use crate::fit::{FitReport, Stage};
 use crate::model::{ModelSpec, Params, Structure};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
 use std::fs::File;
 use std::io::{self, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 /// The path that means standard input or standard output.
 pub const STDIO: &str = "-";
@@ -116,10 +118,17 @@ fn csv_err(path: &Path, e: csv::Error) -> Error {
         } => {
             format!("this row has {len} fields but the header has {expected_len}")
         }
-        csv::ErrorKind::Io(err) => format!("read error: {err}"),
         csv::ErrorKind::Utf8 { .. } => "not valid UTF-8 text".to_string(),
         _ => e.to_string(),
     };
+    // A read error is not a malformed row: it must stop even `skip_bad`
+    // (which skips `Error::Data`), or a failing device would loop forever.
+    if let csv::ErrorKind::Io(err) = e.kind() {
+        return Error::Io {
+            path: display(path),
+            error: io::Error::new(err.kind(), format!("read error at line {line}: {err}")),
+        };
+    }
     data_err(path, line, None, message)
 }
 
@@ -127,14 +136,24 @@ fn csv_err(path: &Path, e: csv::Error) -> Error {
 /// wanted columns.
 pub struct CsvInput {
     path: PathBuf,
-    reader: csv::Reader<Box<dyn Read>>,
+    reader: csv::Reader<LineTracked>,
     headers: csv::ByteRecord,
+    window: Rc<RefCell<ReadWindow>>,
 }
 
 impl CsvInput {
     /// Opens `path` (or stdin for `-`) and reads its header.
     pub fn open(path: &Path) -> Result<CsvInput> {
-        let inner = open_input(path)?;
+        CsvInput::from_reader(open_input(path)?, path)
+    }
+
+    /// Reads the header of an open reader; `path` names it in errors.
+    pub fn from_reader(inner: Box<dyn Read>, path: &Path) -> Result<CsvInput> {
+        let window = Rc::new(RefCell::new(ReadWindow::default()));
+        let inner = LineTracked {
+            inner,
+            window: Rc::clone(&window),
+        };
         let mut reader = csv::ReaderBuilder::new()
             .has_headers(true)
             .buffer_capacity(1 << 16)
@@ -160,6 +179,7 @@ impl CsvInput {
             path: path.to_path_buf(),
             reader,
             headers,
+            window,
         })
     }
 
@@ -179,14 +199,29 @@ impl CsvInput {
     /// Index of the column called `name`, or an error listing the columns.
     pub fn column(&self, name: &str) -> Result<usize> {
         let names = self.header_names();
-        names.iter().position(|h| h == name).ok_or_else(|| {
+        let mut found = names.iter().enumerate().filter(|(_, h)| *h == name);
+        let first = found.next().map(|(i, _)| i).ok_or_else(|| {
             data_err(
                 &self.path,
                 1,
                 Some(name),
                 format!("no such column; the columns are: {}", names.join(", ")),
             )
-        })
+        })?;
+        // Reading the first of two equal names would silently pick one.
+        if let Some((second, _)) = found.next() {
+            return Err(data_err(
+                &self.path,
+                1,
+                Some(name),
+                format!(
+                    "the header names this column twice (fields {} and {}); rename one",
+                    first + 1,
+                    second + 1
+                ),
+            ));
+        }
+        Ok(first)
     }
 
     /// The file's path as given.
@@ -196,9 +231,27 @@ impl CsvInput {
 
     /// Reads the next record into `rec`; `Ok(false)` at the end.
     pub fn next_record(&mut self, rec: &mut csv::ByteRecord) -> Result<bool> {
-        self.reader
-            .read_byte_record(rec)
-            .map_err(|e| csv_err(&self.path, e))
+        let result = self.reader.read_byte_record(rec);
+        // Borrowed only after the read: the reader itself extends the window.
+        let mut window = self.window.borrow_mut();
+        match result {
+            Ok(more) => {
+                if let Some(p) = rec.position() {
+                    let mut p = p.clone();
+                    p.set_line(window.record_line(p.byte(), p.line()));
+                    rec.set_position(Some(p));
+                }
+                Ok(more)
+            }
+            Err(e) => {
+                let fixed = e.position().map(|p| window.record_line(p.byte(), p.line()));
+                let mut err = csv_err(&self.path, e);
+                if let (Error::Data { line, .. }, Some(fixed)) = (&mut err, fixed) {
+                    *line = fixed;
+                }
+                Err(err)
+            }
+        }
     }
 }
 
@@ -368,8 +421,19 @@ fn fill(input: &mut CsvInput, batch: &mut Batch) -> bool {
 struct RowProblem {
     index: usize,
     line: u64,
-    column: String,
+    /// The column, when the problem is in one field.
+    column: Option<String>,
     message: String,
+}
+
+impl RowProblem {
+    /// What a skipped row's entry says.
+    fn reason(&self) -> String {
+        match &self.column {
+            Some(c) => format!("column '{c}': {}", self.message),
+            None => self.message.clone(),
+        }
+    }
 }
 
 /// The samples parsed from one part of a batch.
@@ -415,9 +479,14 @@ fn in_order<'a>(
     events
 }
 
-/// Reads the samples of a CSV file.
-pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
-    read_samples_with_progress(path, options, &mut |_| {})
+/// Reads the samples of CSV text from an open reader (a file, standard input,
+/// bytes in memory); `path` names it in errors.
+pub fn read_samples_from_reader(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+) -> Result<Table> {
+    read_samples_with_progress_from(reader, path, options, None, &mut |_| {})
 }
 
 /// [`read_samples`], calling `progress(bytes)` with the number of input
@@ -428,7 +497,20 @@ pub fn read_samples_with_progress(
     options: &ReadOptions,
     progress: &mut dyn FnMut(u64),
 ) -> Result<Table> {
-    let mut input = CsvInput::open(path)?;
+    read_samples_with_progress_from(open_input(path)?, path, options, input_len(path), progress)
+}
+
+/// The reading of [`read_samples_from_reader`]: rows are read in batches on
+/// this thread while the previous batch is parsed in parallel
+/// ([`pipelined`]); `file_len` (when known) sizes the table once.
+fn read_samples_with_progress_from(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+    file_len: Option<u64>,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Table> {
+    let mut input = CsvInput::from_reader(reader, path)?;
     let cols = &options.columns;
     let idx = [
         input.column(&cols.vector[0])?,
@@ -458,7 +540,6 @@ pub fn read_samples_with_progress(
         .chain(cols.reference.as_deref())
         .collect();
     let mut table = Table::default();
-    let file_len = input_len(path);
     let field = options.field.unwrap_or(1.0);
     // One row: the three readings and the reference, or the column (index
     // into `names`) and what is wrong.
@@ -496,7 +577,7 @@ pub fn read_samples_with_progress(
                         Err((col, message)) => out.problems.push(RowProblem {
                             index: c * PART + j,
                             line,
-                            column: names[col].to_string(),
+                            column: Some(names[col].to_string()),
                             message,
                         }),
                     }
@@ -531,11 +612,16 @@ pub fn read_samples_with_progress(
                 }
                 Event::Row(p) if options.skip_bad => table.skipped.push(SkippedRow {
                     line: p.line,
-                    reason: format!("column '{}': {}", p.column, p.message),
+                    reason: p.reason(),
                 }),
                 Event::Read(e) => return Err(e),
                 Event::Row(p) => {
-                    return Err(data_err(path, p.line, Some(&p.column), p.message.clone()))
+                    return Err(data_err(
+                        path,
+                        p.line,
+                        p.column.as_deref(),
+                        p.message.clone(),
+                    ))
                 }
             }
         }
@@ -788,7 +874,7 @@ pub fn apply_csv_with_progress(
                         problems.push(RowProblem {
                             index: first + j,
                             line: record_line(rec),
-                            column: vector[i].clone(),
+                            column: Some(vector[i].clone()),
                             message,
                         });
                         continue 'rows;
@@ -797,6 +883,16 @@ pub fn apply_csv_with_progress(
             }
             let b = ap.apply(m);
             let mag = crate::model::norm(b);
+            if !mag.is_finite() {
+                // Writing inf or NaN would be silently wrong output.
+                problems.push(RowProblem {
+                    index: first + j,
+                    line: record_line(rec),
+                    column: None,
+                    message: "the calibrated value overflows: the reading is far outside the range this calibration was fitted on".to_string(),
+                });
+                continue 'rows;
+            }
             row.clear();
             for (k, field) in rec.iter().enumerate() {
                 match idx.iter().position(|&c| c == k) {
@@ -835,11 +931,16 @@ pub fn apply_csv_with_progress(
                     }
                     Event::Row(p) if skip_bad => summary.skipped.push(SkippedRow {
                         line: p.line,
-                        reason: format!("column '{}': {}", p.column, p.message),
+                        reason: p.reason(),
                     }),
                     Event::Read(e) => return Err(e),
                     Event::Row(p) => {
-                        return Err(data_err(input, p.line, Some(&p.column), p.message.clone()))
+                        return Err(data_err(
+                            input,
+                            p.line,
+                            p.column.as_deref(),
+                            p.message.clone(),
+                        ))
                     }
                 }
             }
@@ -887,32 +988,15 @@ impl Uncertainty {
     pub fn from_report(report: &FitReport) -> Option<Uncertainty> {
         let se = report.std_errors.as_ref()?;
         let corr = report.correlation()?;
-        let spec = &report.model;
         let n = se.len();
-        let mut pos = 0;
-        let k = match spec.structure {
-            Structure::Offset => {
-                pos = 1;
-                [vec![se[0]], vec![se[0]], vec![se[0]]]
-            }
-            _ => [0, 1, 2].map(|i| {
-                let v = se[pos..pos + spec.orders[i] + 1].to_vec();
-                pos += spec.orders[i] + 1;
-                v
-            }),
-        };
-        let (alpha_deg, beta_deg, gamma_deg) = if spec.structure == Structure::Full {
-            pos += 3;
-            (Some(se[pos - 3]), Some(se[pos - 2]), Some(se[pos - 1]))
-        } else {
-            (None, None, None)
-        };
+        let split = report.model.split(se);
+        let angle = |i: usize| split.angles.map(|a| a[i]);
         Some(Uncertainty {
-            k,
-            alpha_deg,
-            beta_deg,
-            gamma_deg,
-            offset: [se[pos], se[pos + 1], se[pos + 2]],
+            k: split.k,
+            alpha_deg: angle(0),
+            beta_deg: angle(1),
+            gamma_deg: angle(2),
+            offset: split.offset,
             names: report.param_names.clone(),
             correlation: (0..n).map(|i| corr[i * n..(i + 1) * n].to_vec()).collect(),
         })
@@ -940,6 +1024,18 @@ pub struct FitSummary {
     /// The input the calibration was fitted to, as given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input: Option<String>,
+    /// Cross-validated (out-of-sample) RMS, when computed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cv: Option<crate::crossval::CvSummary>,
+    /// Orientation coverage of the samples for the model, when assessed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coverage: Option<crate::coverage::Coverage>,
+    /// Robust fitting: method, scale, down-weighted and rejected samples.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust: Option<crate::robust::RobustSummary>,
+    /// The `--model auto` comparison, when the model was chosen.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<crate::select::Selection>,
 }
 
 /// A calibration file: `{"format": "fluxcal-calibration", "version": 1,
@@ -984,6 +1080,10 @@ impl CalibrationFile {
                 converged: report.termination.converged(),
                 stages: report.stages.clone(),
                 input: input.map(String::from),
+                cv: None,
+                coverage: None,
+                robust: None,
+                selection: None,
             }),
         }
     }
@@ -999,8 +1099,11 @@ impl CalibrationFile {
             path: display(path),
             message,
         };
+        if text.trim().is_empty() {
+            return Err(bad("the file is empty".into()));
+        }
         let value: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| bad(format!("{e}")))?;
+            serde_json::from_str(text).map_err(|e| bad(json_message(&e)))?;
         let format = value.get("format").and_then(|v| v.as_str());
         if format != Some(FORMAT) {
             return Err(bad(match format {
@@ -1017,7 +1120,8 @@ impl CalibrationFile {
             }
             None => return Err(bad("it has no integer \"version\" field".into())),
         }
-        let file: CalibrationFile = serde_json::from_str(text).map_err(|e| bad(format!("{e}")))?;
+        let file: CalibrationFile =
+            serde_json::from_str(text).map_err(|e| bad(json_message(&e)))?;
         let spec = file.spec().map_err(|e| bad(e.to_string()))?;
         file.params.validate().map_err(bad)?;
         let orders = file.params.orders();
@@ -1063,6 +1167,98 @@ impl CalibrationFile {
     pub fn write(&self, path: &Path) -> Result<()> {
         write_atomic(path, self.to_json().as_bytes())
     }
+}
+
+/// Reads the samples of a CSV file (`-` for standard input).
+pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
+    read_samples_with_progress(path, options, &mut |_| {})
+}
+
+/// The bytes the CSV parser has read since the start of the last record, so
+/// that a record's first line can be told exactly. The csv crate gives the
+/// position where its parse began, before it skips the `\n` of a CRLF and any
+/// blank lines, so on a CRLF file every line it reports is one too low
+/// (rust-csv issue #395).
+#[derive(Debug, Default)]
+struct ReadWindow {
+    /// Stream offset of `bytes[0]`.
+    start: u64,
+    bytes: std::collections::VecDeque<u8>,
+}
+
+impl ReadWindow {
+    /// The line of the first byte of the record whose parse began at stream
+    /// offset `byte` on line `line`: `line` plus the line breaks the parser
+    /// skips there. Forgets the bytes before `byte` (offsets only grow).
+    fn record_line(&mut self, byte: u64, line: u64) -> u64 {
+        let drop = usize::try_from(byte.saturating_sub(self.start))
+            .unwrap_or(usize::MAX)
+            .min(self.bytes.len());
+        self.bytes.drain(..drop);
+        self.start += drop as u64;
+        let skipped = self
+            .bytes
+            .iter()
+            .take_while(|b| **b == b'\r' || **b == b'\n')
+            .filter(|b| **b == b'\n')
+            .count();
+        line + skipped as u64
+    }
+}
+
+/// A reader that keeps what it reads in a [`ReadWindow`].
+struct LineTracked {
+    inner: Box<dyn Read>,
+    window: Rc<RefCell<ReadWindow>>,
+}
+
+impl Read for LineTracked {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.window.borrow_mut().bytes.extend(&buf[..n]);
+        Ok(n)
+    }
+}
+
+/// A JSON error in words: an early end of the text says the file is truncated.
+fn json_message(e: &serde_json::Error) -> String {
+    if e.is_eof() {
+        format!(
+            "the text ends unexpectedly at line {} column {}: the file is truncated or incomplete",
+            e.line(),
+            e.column()
+        )
+    } else {
+        e.to_string()
+    }
+}
+
+/// Reads sensor parameters for the simulator: either a calibration file
+/// (its `params`) or a bare object in the calibration file's `params`
+/// schema (`{"k": [[..],[..],[..]], "alpha_deg": .., ..}`).
+pub fn read_params(path: &Path) -> Result<Params> {
+    let mut text = String::new();
+    open_input(path)?
+        .read_to_string(&mut text)
+        .map_err(|error| Error::Io {
+            path: path.into(),
+            error,
+        })?;
+    let bad = |message: String| Error::CalibrationFile {
+        path: display(path),
+        message,
+    };
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(format!("{e}")))?;
+    if value.get("format").is_some() {
+        return Ok(CalibrationFile::from_json(&text, path)?.params);
+    }
+    let params: Params = serde_json::from_value(value).map_err(|e| {
+        bad(format!(
+            "neither a calibration file nor a params object ({{\"k\": [[..], [..], [..]], \"alpha_deg\": .., \"beta_deg\": .., \"gamma_deg\": .., \"offset\": [..]}}): {e}"
+        ))
+    })?;
+    params.validate().map_err(bad)?;
+    Ok(params)
 }
 
 #[cfg(test)]
@@ -1208,7 +1404,7 @@ mod tests {
         assert!(err("{\"format\": \"other\"}").contains("format is 'other'"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 2}").contains("version 2"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"linear\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}, \"extra\": 1}").contains("unknown field"));
-        assert!(err("{\"format\": \"fluxcal-calibration\", \"vers").contains("EOF"));
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"vers").contains("truncated"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"poly3\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}}").contains("orders"));
     }
 }

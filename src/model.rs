@@ -155,6 +155,30 @@ impl ModelSpec {
         names
     }
 
+    /// Splits a vector in parameter order (values, standard errors, ...) into
+    /// the layout of [`Params`]: per-axis scale coefficients (the offset
+    /// structure's common scale repeated on each axis), the angles when the
+    /// structure has them, and the offsets.
+    pub fn split(&self, values: &[f64]) -> ParamLayout {
+        let k = match self.structure {
+            Structure::Offset => [0; 3].map(|_| vec![values[0]]),
+            _ => [0, 1, 2].map(|i| {
+                let s0 = self.scale_start(i);
+                values[s0..=s0 + self.orders[i]].to_vec()
+            }),
+        };
+        let angles = (self.structure == Structure::Full).then(|| {
+            let a0 = self.angles_start();
+            [values[a0], values[a0 + 1], values[a0 + 2]]
+        });
+        let o = self.offsets_start();
+        ParamLayout {
+            k,
+            angles,
+            offset: [values[o], values[o + 1], values[o + 2]],
+        }
+    }
+
     /// Index of the first scale coefficient of `axis` in the parameter vector.
     fn scale_start(&self, axis: usize) -> usize {
         match self.structure {
@@ -226,6 +250,18 @@ impl FromStr for ModelSpec {
         spec.validate()?;
         Ok(spec)
     }
+}
+
+/// A parameter-ordered vector split into the layout of [`Params`]
+/// (see [`ModelSpec::split`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamLayout {
+    /// Per-axis scale-factor entries.
+    pub k: [Vec<f64>; 3],
+    /// `alpha, beta, gamma` entries, for the full structure.
+    pub angles: Option<[f64; 3]>,
+    /// Offset entries.
+    pub offset: [f64; 3],
 }
 
 /// Calibration parameters exactly as paper Table I prints them.
@@ -323,8 +359,10 @@ impl Params {
     ///
     /// `T` is invertible for angles below 90°, and then each axis is the
     /// scalar equation `k_i(m_i)(m_i - e_i) = (T⁻¹B)_i`, solved by Newton's
-    /// method from the linear solution. `None` if it does not converge (a
-    /// scale factor that changes sign within the range).
+    /// method from the linear solution. Convergence is judged against the
+    /// size of the whole reading, `|v_i| + |e_i| + 1`, not of `m_i` alone (a
+    /// reading near zero beside a 1000 nT offset). `None` if it does not
+    /// converge (a scale factor that changes sign within the range).
     pub fn invert(&self, b: [f64; 3]) -> Option<[f64; 3]> {
         let t = self.angle_matrix();
         // T = [[t00, t01, 0], [0, t11, 0], [t20, t21, 1]]: back-substitution.
@@ -336,26 +374,28 @@ impl Params {
         for i in 0..3 {
             let k = &self.k[i];
             let e = self.offset[i];
-            let mut x = e + v[i] / k[0];
-            for _ in 0..50 {
-                let g = horner(k, x) * (x - e) - v[i];
-                let dk: f64 = k
+            let scale = v[i].abs() + e.abs() + 1.0;
+            let mut x = e + v[i] / *k.first()?;
+            let mut done = false;
+            for _ in 0..100 {
+                let kx = horner(k, x);
+                let dk = k
                     .iter()
                     .enumerate()
                     .skip(1)
                     .rev()
                     .fold(0.0, |acc, (n, &c)| acc * x + n as f64 * c);
-                let dx = g / (dk * (x - e) + horner(k, x));
-                x -= dx;
-                if !x.is_finite() {
+                let dx = (kx * (x - e) - v[i]) / (dk * (x - e) + kx);
+                if !dx.is_finite() {
                     return None;
                 }
-                if dx.abs() <= 1e-13 * x.abs().max(1.0) {
+                x -= dx;
+                if dx.abs() <= 1e-13 * scale {
+                    done = true;
                     break;
                 }
             }
-            // Accept only a root: Newton can stall at rounding level.
-            if (horner(k, x) * (x - e) - v[i]).abs() > 1e-9 * v[i].abs().max(1e-300) {
+            if !done {
                 return None;
             }
             m[i] = x;
@@ -582,48 +622,21 @@ impl BasisModel {
     /// Converts internal parameters to [`Params`] (re-expanding each
     /// polynomial in `t = (m - c)/r` into one in `m`).
     pub fn to_params(&self, p: &[f64]) -> Params {
-        let spec = &self.spec;
-        let Basis {
-            center,
-            radius: r,
-            f_scale,
-        } = self.basis;
-        let k: [Vec<f64>; 3] = [0, 1, 2].map(|i| {
-            if spec.structure == Structure::Offset {
-                return vec![p[0] * f_scale / r];
-            }
-            let s0 = spec.scale_start(i);
-            let ord = spec.orders[i];
-            (0..=ord)
-                .map(|kn| {
-                    (kn..=ord)
-                        .map(|j| {
-                            p[s0 + j] * f_scale / r
-                                * binomial(j, kn)
-                                * (-center[i]).powi((j - kn) as i32)
-                                / r.powi(j as i32)
-                        })
-                        .sum()
-                })
-                .collect()
-        });
-        let (alpha, beta, gamma) = if spec.structure == Structure::Full {
-            let a0 = spec.angles_start();
-            (
-                p[a0].to_degrees(),
-                p[a0 + 1].to_degrees(),
-                p[a0 + 2].to_degrees(),
-            )
-        } else {
-            (0.0, 0.0, 0.0)
-        };
-        let o = spec.offsets_start();
+        // The conversion is exactly linear: paper = G p + (centre on the offsets).
+        let n = p.len();
+        let g = self.paper_jacobian();
+        let flat: Vec<f64> = (0..n)
+            .map(|i| (0..n).map(|j| g[i * n + j] * p[j]).sum())
+            .collect();
+        let split = self.spec.split(&flat);
+        let [alpha_deg, beta_deg, gamma_deg] = split.angles.unwrap_or([0.0; 3]);
+        let c = self.basis.center;
         Params {
-            k,
-            alpha_deg: alpha,
-            beta_deg: beta,
-            gamma_deg: gamma,
-            offset: [0, 1, 2].map(|i| center[i] + r * p[o + i]),
+            k: split.k,
+            alpha_deg,
+            beta_deg,
+            gamma_deg,
+            offset: [0, 1, 2].map(|i| c[i] + split.offset[i]),
         }
     }
 
@@ -850,19 +863,7 @@ mod tests {
     use approx::assert_relative_eq;
 
     fn table1() -> Params {
-        // Paper Table I, angles read in degrees and kz1 as 1.5e-8 rather than
-        // the printed 1.5e-6 (DESIGN.md §5).
-        Params {
-            k: [
-                vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
-                vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-23],
-                vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-22],
-            ],
-            alpha_deg: -0.06628,
-            beta_deg: -0.01718,
-            gamma_deg: -0.25009,
-            offset: [-1009.3, -799.2, -829.7],
-        }
+        crate::simulate::mag3300_params()
     }
 
     fn basis() -> Basis {

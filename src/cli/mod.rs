@@ -4,20 +4,31 @@ use clap::{Args, Parser, Subcommand};
 use std::process::ExitCode;
 
 mod apply;
+mod demo;
 mod eval;
+mod export;
 mod fit;
 mod input;
+mod merge;
+mod report;
+mod simulate;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
 
 const AFTER_HELP: &str = "\
-Exit codes: 0 success, 1 failure while running (bad input, failed fit, I/O), 2 usage error.
+Exit codes:
+  0  success
+  1  failure while running: unreadable or malformed input (the message names
+     the file, line and column), a fit that fails, an output that cannot be
+     written; an existing output file is then left as it was
+  2  usage error: unknown subcommand or option, missing or invalid argument
 
 Typical session:
   fluxcal fit rotation.csv --model poly3 -o cal.json    fit a calibration
   fluxcal eval cal.json check.csv                       RMS on another file
-  fluxcal apply cal.json log.csv -o log_cal.csv         calibrate a log";
+  fluxcal apply cal.json log.csv -o log_cal.csv         calibrate a log
+  fluxcal report cal.json rotation.csv --out report/    plots + HTML page";
 
 /// Scalar calibration of three-axis magnetometers (Pang et al., IEEE Trans.
 /// Magn. 2013): fit offsets, scale factors, non-orthogonality angles and
@@ -32,9 +43,14 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    Demo(demo::DemoArgs),
     Fit(fit::FitArgs),
-    Apply(apply::ApplyArgs),
     Eval(eval::EvalArgs),
+    Apply(apply::ApplyArgs),
+    Report(report::ReportArgs),
+    Simulate(simulate::SimulateArgs),
+    Merge(merge::MergeArgs),
+    Export(export::ExportArgs),
 }
 
 /// Column names of the CSV input, shared by the subcommands.
@@ -67,11 +83,17 @@ fn parse_three(s: &str) -> Result<[String; 3], String> {
 /// Runs the program and maps errors to exit codes (clap exits with 2 itself
 /// on usage errors).
 pub fn main() -> ExitCode {
+    restore_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fit(a) => fit::run(a),
         Command::Apply(a) => apply::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Report(a) => report::run(a),
+        Command::Merge(a) => merge::run(a),
+        Command::Export(a) => export::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -79,6 +101,18 @@ pub fn main() -> ExitCode {
             eprintln!("fluxcal: error: {e:#}");
             ExitCode::from(EXIT_FAILURE)
         }
+    }
+}
+
+/// Lets a closed standard output (`fluxcal ... | head`) end the process the
+/// way it ends other Unix filters, by SIGPIPE. Rust ignores SIGPIPE, so every
+/// `println!` after the reader has gone would otherwise panic.
+fn restore_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any thread exists; SIG_DFL
+    // is a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 
