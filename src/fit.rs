@@ -16,6 +16,7 @@ use crate::metrics;
 use crate::model::{Basis, BasisModel, Lanes, ModelSpec, Params, Prepared, MAX_PARAMS};
 use crate::quadric;
 use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// A nonlinear least-squares problem whose normal equations can be streamed.
@@ -667,10 +668,17 @@ pub fn check_inputs(
             model: spec.to_string(),
         });
     }
-    if let Some(k) = m.iter().position(|x| x.iter().any(|v| !v.is_finite())) {
+    // In parallel: at 10^7 samples these scans are a noticeable part of a fit.
+    if let Some(k) = m
+        .par_iter()
+        .position_first(|x| x.iter().any(|v| !v.is_finite()))
+    {
         return Err(Error::InvalidOption(format!("reading {k} is not finite")));
     }
-    if let Some(k) = f.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+    if let Some(k) = f
+        .par_iter()
+        .position_first(|v| !(v.is_finite() && *v > 0.0))
+    {
         return Err(Error::InvalidOption(format!(
             "reference value {k} is {}: the field magnitude must be a positive number",
             f[k]
@@ -680,10 +688,15 @@ pub fn check_inputs(
     // conversion of k[i][n] to (input unit)^-n raise magnitudes to powers up
     // to 4: within these bounds they stay far inside f64's 1e±308, outside
     // them the arithmetic overflows or underflows and the fit is meaningless.
-    let largest = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
-    let (f_lo, f_hi) = f.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
-        (lo.min(*v), hi.max(*v))
-    });
+    // All finite (checked above), so max and min do not depend on the order.
+    let largest = m
+        .par_iter()
+        .map(|x| x[0].abs().max(x[1].abs()).max(x[2].abs()))
+        .reduce(|| 0.0f64, f64::max);
+    let (f_lo, f_hi) = f.par_iter().map(|v| (*v, *v)).reduce(
+        || (f64::INFINITY, 0.0f64),
+        |(a, b), (c, d)| (a.min(c), b.max(d)),
+    );
     let out_of_range = |v: f64| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&v);
     if out_of_range(largest) || out_of_range(f_lo) || out_of_range(f_hi) {
         return Err(Error::OutOfRange(format!(
