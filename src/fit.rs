@@ -668,15 +668,19 @@ pub fn check_inputs(
             model: spec.to_string(),
         });
     }
-    // In parallel: at 10^7 samples these scans are a noticeable part of a fit.
+    // In parallel, in pieces of at least a chunk (small inputs stay on one
+    // thread): at 10^7 samples these scans are a noticeable part of a fit.
+    let min = crate::accumulate::CHUNK;
     if let Some(k) = m
         .par_iter()
+        .with_min_len(min)
         .position_first(|x| x.iter().any(|v| !v.is_finite()))
     {
         return Err(Error::InvalidOption(format!("reading {k} is not finite")));
     }
     if let Some(k) = f
         .par_iter()
+        .with_min_len(min)
         .position_first(|v| !(v.is_finite() && *v > 0.0))
     {
         return Err(Error::InvalidOption(format!(
@@ -691,9 +695,10 @@ pub fn check_inputs(
     // All finite (checked above), so max and min do not depend on the order.
     let largest = m
         .par_iter()
+        .with_min_len(min)
         .map(|x| x[0].abs().max(x[1].abs()).max(x[2].abs()))
         .reduce(|| 0.0f64, f64::max);
-    let (f_lo, f_hi) = f.par_iter().map(|v| (*v, *v)).reduce(
+    let (f_lo, f_hi) = f.par_iter().with_min_len(min).map(|v| (*v, *v)).reduce(
         || (f64::INFINITY, 0.0f64),
         |(a, b), (c, d)| (a.min(c), b.max(d)),
     );
