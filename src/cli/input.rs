@@ -122,7 +122,19 @@ impl InputArgs {
                 let (t, l) = prep::read_labelled(path, &options, col)?;
                 (t, Some(l))
             }
-            None => (io::read_samples(path, &options)?, None),
+            None => {
+                // A bar on stderr for large inputs when it is a terminal.
+                let bar = super::apply::progress_bar(path);
+                let table = io::read_samples_with_progress(path, &options, &mut |bytes| {
+                    if let Some(bar) = &bar {
+                        bar.set_position(bytes)
+                    }
+                });
+                if let Some(bar) = bar {
+                    bar.finish_and_clear();
+                }
+                (table?, None)
+            }
         };
         super::report_skipped(&table.skipped);
         for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
