@@ -140,7 +140,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         io::ensure_distinct(out, &[&args.input])?;
     }
     let model = model_choice(&args)?;
-    let table = args.input_args.load(&args.input)?;
+    let mut table = args.input_args.load(&args.input)?;
     // By default, cross-validate only where every training fold can determine
     // the model (more samples than parameters).
     let trainable = match model {
@@ -175,7 +175,8 @@ pub fn run(args: FitArgs) -> Result<()> {
             ..RobustOptions::default()
         }),
         force: args.force,
-        lines: Some(table.lines.clone()),
+        // Moved, not cloned: at 10^7 samples a copy is 80 MB.
+        lines: Some(std::mem::take(&mut table.lines)),
     };
     let name = match model {
         ModelChoice::Auto => "auto".to_string(),
