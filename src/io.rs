@@ -479,6 +479,38 @@ fn in_order<'a>(
     events
 }
 
+/// Indices of the three vector columns and of the reference column (`None`
+/// when a constant field replaces it) named by `options`, with the checks
+/// of a constant field.
+pub fn sample_columns(
+    input: &CsvInput,
+    options: &ReadOptions,
+) -> Result<([usize; 3], Option<usize>)> {
+    let cols = &options.columns;
+    let idx = [
+        input.column(&cols.vector[0])?,
+        input.column(&cols.vector[1])?,
+        input.column(&cols.vector[2])?,
+    ];
+    let fidx = match (&cols.reference, options.field) {
+        (_, Some(field)) => {
+            if !(field.is_finite() && field > 0.0) {
+                return Err(Error::InvalidOption(format!(
+                    "the field magnitude must be a positive number, got {field}"
+                )));
+            }
+            None
+        }
+        (Some(name), None) => Some(input.column(name)?),
+        (None, None) => {
+            return Err(Error::InvalidOption(
+                "no reference: name a reference column or give a constant field".into(),
+            ))
+        }
+    };
+    Ok((idx, fidx))
+}
+
 /// Reads the samples of CSV text from an open reader (a file, standard input,
 /// bytes in memory); `path` names it in errors.
 pub fn read_samples_from_reader(
@@ -512,27 +544,7 @@ fn read_samples_with_progress_from(
 ) -> Result<Table> {
     let mut input = CsvInput::from_reader(reader, path)?;
     let cols = &options.columns;
-    let idx = [
-        input.column(&cols.vector[0])?,
-        input.column(&cols.vector[1])?,
-        input.column(&cols.vector[2])?,
-    ];
-    let fidx = match (&cols.reference, options.field) {
-        (_, Some(field)) => {
-            if !(field.is_finite() && field > 0.0) {
-                return Err(Error::InvalidOption(format!(
-                    "the field magnitude must be a positive number, got {field}"
-                )));
-            }
-            None
-        }
-        (Some(name), None) => Some(input.column(name)?),
-        (None, None) => {
-            return Err(Error::InvalidOption(
-                "no reference: name a reference column or give a constant field".into(),
-            ))
-        }
-    };
+    let (idx, fidx) = sample_columns(&input, options)?;
     let names: Vec<&str> = cols
         .vector
         .iter()

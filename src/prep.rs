@@ -366,27 +366,7 @@ pub fn read_labelled(
 ) -> Result<(Table, Vec<String>)> {
     let mut input = CsvInput::open(path)?;
     let cols = &options.columns;
-    let idx = [
-        input.column(&cols.vector[0])?,
-        input.column(&cols.vector[1])?,
-        input.column(&cols.vector[2])?,
-    ];
-    let fidx = match (&cols.reference, options.field) {
-        (_, Some(field)) => {
-            if !(field.is_finite() && field > 0.0) {
-                return Err(Error::InvalidOption(format!(
-                    "the field magnitude must be a positive number, got {field}"
-                )));
-            }
-            None
-        }
-        (Some(name), None) => Some(input.column(name)?),
-        (None, None) => {
-            return Err(Error::InvalidOption(
-                "no reference: name a reference column or give a constant field".into(),
-            ))
-        }
-    };
+    let (idx, fidx) = io::sample_columns(&input, options)?;
     let lidx = input.column(label_column)?;
     let names: Vec<&str> = cols
         .vector
