@@ -804,7 +804,7 @@ fn apply_refuses_to_write_overflowing_values() {
         bin().args(["apply", "cal.json", "in.csv", "--skip-bad", "-o", "out.csv"]),
         &d,
     );
-    assert!(stderr(&out).contains("skipped 1 malformed rows (lines 22)"));
+    assert!(stderr(&out).contains("skipped 1 malformed row (line 22)"));
 }
 
 #[test]

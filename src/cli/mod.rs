@@ -166,8 +166,13 @@ pub fn report_skipped(skipped: &[fluxcal::io::SkippedRow]) {
         .take(10)
         .map(|s| s.line.to_string())
         .collect();
+    let (rows, lines) = if skipped.len() == 1 {
+        ("row", "line")
+    } else {
+        ("rows", "lines")
+    };
     eprintln!(
-        "fluxcal: warning: skipped {} malformed rows (lines {}{}); first: line {}: {}",
+        "fluxcal: warning: skipped {} malformed {rows} ({lines} {}{}); first: line {}: {}",
         skipped.len(),
         first.join(", "),
         if skipped.len() > 10 { ", ..." } else { "" },
