@@ -37,7 +37,7 @@ pub enum Error {
         message: String,
     },
     /// Fewer samples than the model has parameters.
-    #[error("{samples} samples cannot determine the {params} parameters of model '{model}': at least {params} are needed, and several times as many for a trustworthy fit")]
+    #[error("{samples} samples are fewer than the {params} parameters of model '{model}': record more orientations (several times as many samples as parameters for a trustworthy fit)")]
     TooFewSamples {
         /// Number of samples given.
         samples: usize,
@@ -59,9 +59,26 @@ pub enum Error {
     /// An option has an invalid value.
     #[error("invalid option: {0}")]
     InvalidOption(String),
-    /// A figure could not be drawn.
-    #[error("could not draw the figure: {0}")]
-    Plot(String),
+    /// A fit inside cross-validation failed.
+    #[error("cross-validation fold {fold} of {folds} (fitted without {held_out} of the samples): {error}")]
+    Fold {
+        /// 1-based fold number.
+        fold: usize,
+        /// Number of folds.
+        folds: usize,
+        /// Samples held out in that fold.
+        held_out: usize,
+        /// What went wrong (not marked as the source, so that chains print it once).
+        error: Box<Error>,
+    },
+    /// Drawing a plot failed.
+    #[error("drawing the plot '{plot}' failed: {message}")]
+    Plot {
+        /// Which plot.
+        plot: String,
+        /// What went wrong.
+        message: String,
+    },
     /// A numerical failure (singular system, non-finite values).
     #[error("numerical failure: {0}")]
     Numerical(String),

@@ -15,14 +15,23 @@
 pub struct ReadmeDoctests;
 
 pub mod accumulate;
+pub mod coverage;
+pub mod crossval;
 pub mod error;
 pub mod experiment;
+pub mod export;
 pub mod fit;
 pub mod io;
+pub mod merge;
 pub mod metrics;
 pub mod model;
 pub mod plot;
+pub mod prep;
 pub mod quadric;
+pub mod reference;
+pub mod report;
+pub mod robust;
+pub mod select;
 pub mod simulate;
 
 pub use error::{Error, Result};

@@ -6,8 +6,11 @@ use std::process::ExitCode;
 mod apply;
 mod demo;
 mod eval;
+mod export;
 mod fit;
 mod input;
+mod merge;
+mod report;
 mod simulate;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
@@ -24,7 +27,8 @@ Exit codes:
 Typical session:
   fluxcal fit rotation.csv --model poly3 -o cal.json    fit a calibration
   fluxcal eval cal.json check.csv                       RMS on another file
-  fluxcal apply cal.json log.csv -o log_cal.csv         calibrate a log";
+  fluxcal apply cal.json log.csv -o log_cal.csv         calibrate a log
+  fluxcal report cal.json rotation.csv --out report/    plots + HTML page";
 
 /// Scalar calibration of three-axis magnetometers (Pang et al., IEEE Trans.
 /// Magn. 2013): fit offsets, scale factors, non-orthogonality angles and
@@ -39,11 +43,14 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    Fit(fit::FitArgs),
-    Apply(apply::ApplyArgs),
-    Eval(eval::EvalArgs),
-    Simulate(simulate::SimulateArgs),
     Demo(demo::DemoArgs),
+    Fit(fit::FitArgs),
+    Eval(eval::EvalArgs),
+    Apply(apply::ApplyArgs),
+    Report(report::ReportArgs),
+    Simulate(simulate::SimulateArgs),
+    Merge(merge::MergeArgs),
+    Export(export::ExportArgs),
 }
 
 /// Column names of the CSV input, shared by the subcommands.
@@ -84,6 +91,9 @@ pub fn main() -> ExitCode {
         Command::Eval(a) => eval::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Report(a) => report::run(a),
+        Command::Merge(a) => merge::run(a),
+        Command::Export(a) => export::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
