@@ -267,6 +267,16 @@ fn median(mut v: Vec<f64>) -> f64 {
     *m
 }
 
+/// A magnitude for a message: fixed point where that reads well, scientific
+/// notation far from it (a 1e300 reading would otherwise print 300 digits).
+fn magnitude(v: f64) -> String {
+    if v == 0.0 || (1e-3..1e7).contains(&v.abs()) {
+        format!("{v:.4}")
+    } else {
+        format!("{v:.4e}")
+    }
+}
+
 fn plausibility(what: &str, median: f64, unit: Unit) -> Option<String> {
     let per = unit.nanotesla_per_unit()?;
     let nt = median * per;
@@ -283,7 +293,9 @@ fn plausibility(what: &str, median: f64, unit: Unit) -> Option<String> {
         })
         .collect();
     Some(format!(
-        "{what} (median {median:.4}) is implausible in {unit}: that is {nt:.4} nT, while the Earth's field is {:.0} to {:.0} nT{}; state the unit with --units (nT, uT, mG, G, counts)",
+        "{what} (median {}) is implausible in {unit}: that is {} nT, while the Earth's field is {:.0} to {:.0} nT{}; state the unit with --units (nT, uT, mG, G, counts)",
+        magnitude(median),
+        magnitude(nt),
         EARTH_FIELD_NT.0,
         EARTH_FIELD_NT.1,
         if fits.is_empty() {
@@ -322,7 +334,10 @@ pub fn check_units(
         let ratio = raw / fm;
         if !(0.2..=5.0).contains(&ratio) {
             warnings.push(format!(
-                "the raw magnitudes (median {raw:.4}) are {ratio:.3} times the reference (median {fm:.4}): give both in the same unit (scale factors far from 1 suggest a unit mismatch), unless the offsets really are that large"
+                "the raw magnitudes (median {}) are {} times the reference (median {}): give both in the same unit (scale factors far from 1 suggest a unit mismatch), unless the offsets really are that large",
+                magnitude(raw),
+                magnitude(ratio),
+                magnitude(fm)
             ));
         }
     }
