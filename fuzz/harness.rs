@@ -60,11 +60,11 @@ fn check_table(options: &ReadOptions, table: &Table) {
         assert!(m.iter().all(|v| v.is_finite()), "non-finite reading {m:?}");
         assert!(f.is_finite() && *f > 0.0, "bad reference {f}");
     }
-    // Lines are counted by '\n', as editors and `grep -n` count them; a lone
-    // '\r' also ends a record, so two records can share a line.
+    // Every record ends with a line break ('\n', "\r\n" or a lone '\r'), so
+    // no two records share a line.
     assert!(
-        table.lines.windows(2).all(|w| w[0] <= w[1]),
-        "line numbers must not decrease: {:?}",
+        table.lines.windows(2).all(|w| w[0] < w[1]),
+        "line numbers must increase: {:?}",
         table.lines
     );
     assert!(table.lines.iter().all(|&l| l >= 2), "data starts at line 2");

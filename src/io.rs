@@ -237,13 +237,13 @@ impl CsvInput {
             Ok(more) => {
                 if let Some(p) = rec.position() {
                     let mut p = p.clone();
-                    p.set_line(window.record_line(p.byte(), p.line()));
+                    p.set_line(window.record_line(p.byte()));
                     rec.set_position(Some(p));
                 }
                 Ok(more)
             }
             Err(e) => {
-                let fixed = e.position().map(|p| window.record_line(p.byte(), p.line()));
+                let fixed = e.position().map(|p| window.record_line(p.byte()));
                 let mut err = csv_err(&self.path, e);
                 if let (Error::Data { line, .. }, Some(fixed)) = (&mut err, fixed) {
                     *line = fixed;
@@ -842,34 +842,46 @@ pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
 }
 
 /// The bytes the CSV parser has read since the start of the last record, so
-/// that a record's first line can be told exactly. The csv crate gives the
-/// position where its parse began, before it skips the `\n` of a CRLF and any
-/// blank lines, so on a CRLF file every line it reports is one too low
-/// (rust-csv issue #395).
+/// that a record's first line can be told exactly. The csv crate's position
+/// is where its parse began, before it skips the `\n` of a CRLF and any blank
+/// lines (on a CRLF file every line it reports is one too low: rust-csv issue
+/// #395), and it counts only `\n`, while a lone `\r` also ends a record.
+/// Here a line break is `\n`, `\r\n` or a lone `\r`.
 #[derive(Debug, Default)]
 struct ReadWindow {
     /// Stream offset of `bytes[0]`.
     start: u64,
+    /// Line breaks before `start`.
+    breaks: u64,
+    /// Whether the byte before `start` is a `\r`.
+    last_cr: bool,
     bytes: std::collections::VecDeque<u8>,
 }
 
 impl ReadWindow {
-    /// The line of the first byte of the record whose parse began at stream
-    /// offset `byte` on line `line`: `line` plus the line breaks the parser
-    /// skips there. Forgets the bytes before `byte` (offsets only grow).
-    fn record_line(&mut self, byte: u64, line: u64) -> u64 {
-        let drop = usize::try_from(byte.saturating_sub(self.start))
+    /// The 1-based line of the first byte of the record whose parse began at
+    /// stream offset `byte` (after the line breaks the parser skips there).
+    /// Forgets the bytes before it: offsets only grow.
+    fn record_line(&mut self, byte: u64) -> u64 {
+        let len = self.bytes.len();
+        let mut end = usize::try_from(byte.saturating_sub(self.start))
             .unwrap_or(usize::MAX)
-            .min(self.bytes.len());
-        self.bytes.drain(..drop);
-        self.start += drop as u64;
-        let skipped = self
-            .bytes
-            .iter()
-            .take_while(|b| **b == b'\r' || **b == b'\n')
-            .filter(|b| **b == b'\n')
-            .count();
-        line + skipped as u64
+            .min(len);
+        while end < len && matches!(self.bytes[end], b'\r' | b'\n') {
+            end += 1;
+        }
+        let (a, b) = self.bytes.as_slices();
+        for &c in a.iter().chain(b).take(end) {
+            // "\r\n" is one break, counted at its '\r' (which may have been
+            // forgotten already: `last_cr`).
+            if c == b'\r' || (c == b'\n' && !self.last_cr) {
+                self.breaks += 1;
+            }
+            self.last_cr = c == b'\r';
+        }
+        self.bytes.drain(..end);
+        self.start += end as u64;
+        self.breaks + 1
     }
 }
 

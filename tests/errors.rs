@@ -932,3 +932,28 @@ fn simulate_refuses_to_overwrite_its_sensor_file() {
         &["--no-such-flag"],
     );
 }
+
+/// Classic Mac files end lines with a lone CR; the csv crate ends records
+/// there but counts lines by LF only. fluxcal counts every line break.
+#[test]
+fn line_numbers_count_lone_cr_as_a_line_break() {
+    let d = dir("lone_cr");
+    std::fs::write(d.join("mac.csv"), b"x,y,z,f\r1,2,3,4\r1,2,3,4\r1,zz,3,4\r").unwrap();
+    fails(
+        bin().args(["fit", "mac.csv"]),
+        &d,
+        1,
+        &["mac.csv:4: column 'y'"],
+    );
+    std::fs::write(
+        d.join("mixed.csv"),
+        b"x,y,z,f\r1,2,3,4\n1,2,3,4\r\n\r\n1,zz,3,4\n",
+    )
+    .unwrap();
+    fails(
+        bin().args(["fit", "mixed.csv"]),
+        &d,
+        1,
+        &["mixed.csv:5: column 'y'"],
+    );
+}
