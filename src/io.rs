@@ -871,18 +871,38 @@ impl ReadWindow {
             end += 1;
         }
         let (a, b) = self.bytes.as_slices();
-        for &c in a.iter().chain(b).take(end) {
-            // "\r\n" is one break, counted at its '\r' (which may have been
-            // forgotten already: `last_cr`).
-            if c == b'\r' || (c == b'\n' && !self.last_cr) {
-                self.breaks += 1;
-            }
-            self.last_cr = c == b'\r';
-        }
+        let split = end.min(a.len());
+        let (breaks, last_cr) = count_breaks(
+            &b[..end - split],
+            count_breaks(&a[..split], (self.breaks, self.last_cr)),
+        );
+        self.breaks = breaks;
+        self.last_cr = last_cr;
         self.bytes.drain(..end);
         self.start += end as u64;
         self.breaks + 1
     }
+}
+
+/// Adds the line breaks of `bytes` to `(breaks, last_cr)`, where `last_cr`
+/// says whether the byte before `bytes` is a `\r` (whose `\n` is the same
+/// break). Files without `\r` take the fast path: a plain count of `\n`.
+fn count_breaks(bytes: &[u8], (mut breaks, mut last_cr): (u64, bool)) -> (u64, bool) {
+    let Some(&first) = bytes.first() else {
+        return (breaks, last_cr);
+    };
+    if !bytes.contains(&b'\r') {
+        let lf = bytes.iter().filter(|&&c| c == b'\n').count() as u64;
+        let same_break = u64::from(last_cr && first == b'\n');
+        return (breaks + lf - same_break, false);
+    }
+    for &c in bytes {
+        if c == b'\r' || (c == b'\n' && !last_cr) {
+            breaks += 1;
+        }
+        last_cr = c == b'\r';
+    }
+    (breaks, last_cr)
 }
 
 /// A reader that keeps what it reads in a [`ReadWindow`].
