@@ -10,12 +10,13 @@
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
 //! lower the cost.
 
-use crate::accumulate::{chunked, NormalEquations};
+use crate::accumulate::{chunked, has_avx, LaneNormal, NormalEquations, LANES};
 use crate::error::{Error, Result};
 use crate::metrics;
-use crate::model::{Basis, BasisModel, ModelSpec, Params};
+use crate::model::{Basis, BasisModel, Lanes, ModelSpec, Params, Prepared, MAX_PARAMS};
 use crate::quadric;
 use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// A nonlinear least-squares problem whose normal equations can be streamed.
@@ -158,6 +159,18 @@ fn damped_step(ne: &NormalEquations, d: &[f64], lambda: f64) -> Option<Vec<f64>>
 /// Only steps that lower the cost are accepted, so the cost at the end is
 /// never above the cost at `p0`.
 pub fn levenberg_marquardt<P: Problem>(problem: &P, p0: &[f64], options: &LmOptions) -> LmReport {
+    levenberg_marquardt_with_progress(problem, p0, options, &mut |_, _| {})
+}
+
+/// [`levenberg_marquardt`], calling `on_iteration(iteration, cost)` at the
+/// start of every iteration (1-based) with the cost of the current point,
+/// e.g. to drive a progress display on long fits.
+pub fn levenberg_marquardt_with_progress<P: Problem>(
+    problem: &P,
+    p0: &[f64],
+    options: &LmOptions,
+    on_iteration: &mut dyn FnMut(usize, f64),
+) -> LmReport {
     let n = problem.n_params();
     let mut p = p0.to_vec();
     let mut ne = problem.normal_equations(&p);
@@ -199,6 +212,7 @@ pub fn levenberg_marquardt<P: Problem>(problem: &P, p0: &[f64], options: &LmOpti
             return finish(p, Termination::MaxIterations, iterations, cost, ne);
         }
         iterations += 1;
+        on_iteration(iterations, cost);
         for (i, di) in d.iter_mut().enumerate() {
             *di = di.max(ne.jtj[i * n + i]);
         }
@@ -243,6 +257,20 @@ pub fn levenberg_marquardt<P: Problem>(problem: &P, p0: &[f64], options: &LmOpti
                 return finish(p, Termination::StepConverged, iterations, cost, ne);
             }
         } else {
+            // At the optimum to rounding no step can lower the cost; when even
+            // the quadratic model promises less than ftol, that is convergence
+            // (MINPACK's ftol test also reads the predicted reduction).
+            if predicted.is_finite() && predicted <= options.ftol * cost {
+                return finish(p, Termination::CostConverged, iterations, cost, ne);
+            }
+            // And MINPACK's xtol test holds for a rejected step too: without
+            // it the last iterations of a stage are spent rejecting steps
+            // that differ from the current point only by rounding.
+            let pnorm = p.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let snorm = step.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if snorm <= options.xtol * (pnorm + options.xtol) {
+                return finish(p, Termination::StepConverged, iterations, cost, ne);
+            }
             lambda *= nu;
             nu *= 2.0;
             if lambda > 1e30 {
@@ -270,11 +298,155 @@ impl ScalarProblem<'_> {
     /// Residuals in input units at internal parameters `p` (`|B| - F`).
     pub fn residuals(&self, p: &[f64]) -> Vec<f64> {
         let fs = self.model.basis.f_scale;
+        let prep = self.model.prepare(p);
         self.m
             .iter()
             .zip(self.f)
-            .map(|(m, f)| self.model.magnitude(p, self.model.to_basis(*m), None) * fs - f)
+            .map(|(m, f)| prep.magnitude(self.model.to_basis(*m), None) * fs - f)
             .collect()
+    }
+
+    /// The normal equations with the gradient held in `P` (≥ the number of
+    /// parameters) slots, [`LANES`] samples at a time: each chunk in a
+    /// [`LaneNormal`] of fixed size, so that the model evaluation and the
+    /// rank-1 updates are unrolled and vectorised.
+    fn normal_equations_fixed<const P: usize>(&self, prep: &Prepared) -> NormalEquations {
+        let n = prep.n_params();
+        let avx = has_avx();
+        chunked(
+            self.m,
+            || NormalEquations::new(n),
+            |ne, start, chunk| {
+                let acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.normal_chunk_avx::<P>(prep, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.normal_chunk::<P, false>(prep, start, chunk)
+                };
+                *ne = acc.reduce(n);
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    /// The sums of one chunk (samples from index `start` on).
+    #[inline(always)]
+    fn normal_chunk<const P: usize, const AVX: bool>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        let mut acc = LaneNormal::<P>::default();
+        let mut g = [[0.0; LANES]; P];
+        // A plain loop, not a closure: the body must inline into the AVX
+        // version.
+        let mut at = 0;
+        while at < chunk.len() {
+            let (readings, used) = group(chunk, at);
+            let t = self.model.to_basis_lanes(&readings);
+            let mag = prep.magnitude_lanes(&t, Some(&mut g));
+            let (r, w) = self.residual_lanes(start + at, &mag, used);
+            if used < LANES {
+                // Unused lanes add exact zeros.
+                for gj in g.iter_mut() {
+                    gj[used..].fill(0.0);
+                }
+            }
+            if AVX {
+                // SAFETY: only `normal_chunk_avx`, which requires AVX, sets AVX.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add_avx(&g, &r, &w, used)
+                }
+            } else {
+                acc.add(&g, &r, &w, used);
+            }
+            at += LANES;
+        }
+        acc
+    }
+
+    /// [`ScalarProblem::normal_chunk`] compiled for AVX: four lanes per
+    /// instruction instead of two. AVX adds no fused multiply-add, so every
+    /// operation rounds as in the portable code and the sums are the same
+    /// bits on every x86_64 CPU.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn normal_chunk_avx<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        self.normal_chunk::<P, true>(prep, start, chunk)
+    }
+
+    /// `Σ w r²` of one chunk (samples from index `start` on).
+    #[inline(always)]
+    fn cost_chunk(&self, prep: &Prepared, start: usize, chunk: &[[f64; 3]]) -> f64 {
+        let mut sums = [0.0; LANES];
+        let mut at = 0;
+        while at < chunk.len() {
+            let (readings, used) = group(chunk, at);
+            let t = self.model.to_basis_lanes(&readings);
+            let mag = prep.magnitude_lanes::<0>(&t, None);
+            let (r, w) = self.residual_lanes(start + at, &mag, used);
+            for l in 0..LANES {
+                sums[l] += w[l] * r[l] * r[l];
+            }
+            at += LANES;
+        }
+        sums.iter().fold(0.0, |s, v| s + v)
+    }
+
+    /// [`ScalarProblem::cost_chunk`] compiled for AVX (same bits, see
+    /// [`ScalarProblem::normal_chunk_avx`]).
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn cost_chunk_avx(&self, prep: &Prepared, start: usize, chunk: &[[f64; 3]]) -> f64 {
+        self.cost_chunk(prep, start, chunk)
+    }
+
+    /// Residuals `|B'| - F_k / f_scale` and weights of the samples from `k`
+    /// on, with zeros in the lanes past `used`.
+    #[inline(always)]
+    fn residual_lanes(&self, k: usize, mag: &Lanes, used: usize) -> (Lanes, Lanes) {
+        let inv_fs = 1.0 / self.model.basis.f_scale;
+        let mut r = [0.0; LANES];
+        let mut w = [0.0; LANES];
+        for l in 0..used {
+            r[l] = mag[l] - self.f[k + l] * inv_fs;
+            w[l] = self.weights.map_or(1.0, |w| w[k + l]);
+        }
+        (r, w)
+    }
+}
+
+/// The [`LANES`] readings of `chunk` from index `at` on and how many of them
+/// are samples: a short last group is padded with copies of its first
+/// reading (finite, so the unused lanes compute harmless values).
+#[inline(always)]
+fn group(chunk: &[[f64; 3]], at: usize) -> ([[f64; 3]; LANES], usize) {
+    match chunk.get(at..at + LANES) {
+        Some(g) => (g.try_into().expect("a group of LANES samples"), LANES),
+        None => {
+            let rest = &chunk[at..];
+            let mut readings = [rest[0]; LANES];
+            readings[..rest.len()].copy_from_slice(rest);
+            (readings, rest.len())
+        }
     }
 }
 
@@ -284,38 +456,38 @@ impl Problem for ScalarProblem<'_> {
     }
 
     fn normal_equations(&self, p: &[f64]) -> NormalEquations {
-        let n = self.n_params();
-        let inv_fs = 1.0 / self.model.basis.f_scale;
-        chunked(
-            self.m,
-            || NormalEquations::new(n),
-            |ne, start, chunk| {
-                let mut g = [0.0; crate::model::MAX_PARAMS];
-                for (j, m) in chunk.iter().enumerate() {
-                    let k = start + j;
-                    let mag = self
-                        .model
-                        .magnitude(p, self.model.to_basis(*m), Some(&mut g[..n]));
-                    let w = self.weights.map_or(1.0, |w| w[k]);
-                    ne.add(&g[..n], mag - self.f[k] * inv_fs, w);
+        let prep = self.model.prepare(p);
+        // One instance per parameter count a model can have (4 to
+        // MAX_PARAMS), so that every count runs the unrolled kernel.
+        macro_rules! by_count {
+            ($($k:literal)*) => {
+                match prep.n_params() {
+                    $($k => self.normal_equations_fixed::<$k>(&prep),)*
+                    _ => self.normal_equations_fixed::<MAX_PARAMS>(&prep),
                 }
-            },
-            NormalEquations::merge,
-        )
+            };
+        }
+        by_count!(4 6 7 8 9 10 11 12 13 14 15 16 17)
     }
 
     fn cost(&self, p: &[f64]) -> f64 {
-        let inv_fs = 1.0 / self.model.basis.f_scale;
+        let prep = self.model.prepare(p);
+        let avx = has_avx();
         chunked(
             self.m,
             || 0.0,
             |acc, start, chunk| {
-                for (j, m) in chunk.iter().enumerate() {
-                    let k = start + j;
-                    let r =
-                        self.model.magnitude(p, self.model.to_basis(*m), None) - self.f[k] * inv_fs;
-                    *acc += self.weights.map_or(1.0, |w| w[k]) * r * r;
-                }
+                *acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.cost_chunk_avx(&prep, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.cost_chunk(&prep, start, chunk)
+                };
             },
             |a, b| *a += b,
         )
@@ -496,10 +668,21 @@ pub fn check_inputs(
             model: spec.to_string(),
         });
     }
-    if let Some(k) = m.iter().position(|x| x.iter().any(|v| !v.is_finite())) {
+    // In parallel, in pieces of at least a chunk (small inputs stay on one
+    // thread): at 10^7 samples these scans are a noticeable part of a fit.
+    let min = crate::accumulate::CHUNK;
+    if let Some(k) = m
+        .par_iter()
+        .with_min_len(min)
+        .position_first(|x| x.iter().any(|v| !v.is_finite()))
+    {
         return Err(Error::InvalidOption(format!("reading {k} is not finite")));
     }
-    if let Some(k) = f.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+    if let Some(k) = f
+        .par_iter()
+        .with_min_len(min)
+        .position_first(|v| !(v.is_finite() && *v > 0.0))
+    {
         return Err(Error::InvalidOption(format!(
             "reference value {k} is {}: the field magnitude must be a positive number",
             f[k]
@@ -509,10 +692,16 @@ pub fn check_inputs(
     // conversion of k[i][n] to (input unit)^-n raise magnitudes to powers up
     // to 4: within these bounds they stay far inside f64's 1e±308, outside
     // them the arithmetic overflows or underflows and the fit is meaningless.
-    let largest = m.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
-    let (f_lo, f_hi) = f.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
-        (lo.min(*v), hi.max(*v))
-    });
+    // All finite (checked above), so max and min do not depend on the order.
+    let largest = m
+        .par_iter()
+        .with_min_len(min)
+        .map(|x| x[0].abs().max(x[1].abs()).max(x[2].abs()))
+        .reduce(|| 0.0f64, f64::max);
+    let (f_lo, f_hi) = f.par_iter().with_min_len(min).map(|v| (*v, *v)).reduce(
+        || (f64::INFINITY, 0.0f64),
+        |(a, b), (c, d)| (a.min(c), b.max(d)),
+    );
     let out_of_range = |v: f64| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&v);
     if out_of_range(largest) || out_of_range(f_lo) || out_of_range(f_hi) {
         return Err(Error::OutOfRange(format!(
@@ -565,6 +754,31 @@ pub fn fit_weighted(
     weights: Option<&[f64]>,
     options: &FitOptions,
 ) -> Result<FitReport> {
+    fit_weighted_with_progress(m, f, weights, options, &mut |_| {})
+}
+
+/// Where a fit is, for a progress display: sent at every LM iteration of
+/// every stage by [`fit_weighted_with_progress`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitProgress {
+    /// The model of the current continuation stage.
+    pub stage: ModelSpec,
+    /// Iteration within the stage (1-based).
+    pub iteration: usize,
+    /// Eq. 8 RMS at the current point, reference units (weighted when the
+    /// fit is).
+    pub rms: f64,
+}
+
+/// [`fit_weighted`], calling `progress` at every LM iteration (see
+/// [`FitProgress`]). The callback only observes: the result is the same.
+pub fn fit_weighted_with_progress(
+    m: &[[f64; 3]],
+    f: &[f64],
+    weights: Option<&[f64]>,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<FitReport> {
     let spec = options.model;
     check_inputs(m, f, &spec, weights)?;
     options.lm.validate()?;
@@ -604,13 +818,27 @@ pub fn fit_weighted(
             f,
             weights,
         };
-        let report = levenberg_marquardt(&problem, &p, &options.lm);
+        let dof = (m.len() - 1) as f64;
+        let report =
+            levenberg_marquardt_with_progress(&problem, &p, &options.lm, &mut |iteration, cost| {
+                progress(&FitProgress {
+                    stage: stage_spec,
+                    iteration,
+                    rms: basis.f_scale * (cost / dof).sqrt(),
+                })
+            });
         iterations += report.iterations;
         p = report.params.clone();
         let params = current.to_params(&p);
+        // Unweighted, the LM cost is the stage's Σr² in basis units, so
+        // eq. 8 needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
+        let rms = match weights {
+            None if m.len() > 1 => basis.f_scale * (report.cost / (m.len() - 1) as f64).sqrt(),
+            _ => metrics::rms_after(&params, m, f),
+        };
         stages.push(Stage {
             model: stage_spec.to_string(),
-            rms: metrics::rms_after(&params, m, f),
+            rms,
             iterations: report.iterations,
             termination: Some(report.termination),
         });
@@ -667,7 +895,136 @@ fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Ve
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::simulate::{random_fields, rng};
+    use crate::simulate::{self, random_fields, rng};
+
+    fn problem_data(n: usize) -> (simulate::Samples, Params) {
+        let truth = Params {
+            k: [
+                vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-18],
+                vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-18],
+                vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-18],
+            ],
+            alpha_deg: -0.06628,
+            beta_deg: -0.01718,
+            gamma_deg: -0.25009,
+            offset: [-1009.3, -799.2, -829.7],
+        };
+        let mut rng = simulate::rng(3);
+        let fields = simulate::random_fields(n, 49_000.0, &mut rng);
+        (simulate::synthesize(&truth, &fields, 1.0, &mut rng), truth)
+    }
+
+    /// The AVX and the portable kernels give the same bits, for every
+    /// structure and a chunk whose length is not a multiple of LANES.
+    #[test]
+    fn avx_and_portable_kernels_agree_exactly() {
+        if !has_avx() {
+            return;
+        }
+        let (s, truth) = problem_data(1003);
+        let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
+        let basis = basis_from_start(&s.m, &s.f, &start);
+        for spec in [
+            "offset",
+            "diag",
+            "linear",
+            "poly3",
+            "poly3,1,2",
+            "diag-poly2",
+        ] {
+            let model = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let problem = ScalarProblem {
+                model,
+                m: &s.m,
+                f: &s.f,
+                weights: None,
+            };
+            let prep = model.prepare(&model.from_params(&truth));
+            let n = prep.n_params();
+            let portable = problem
+                .normal_chunk::<MAX_PARAMS, false>(&prep, 0, &s.m)
+                .reduce(n);
+            // SAFETY: has_avx() was checked above.
+            let avx = unsafe { problem.normal_chunk_avx::<MAX_PARAMS>(&prep, 0, &s.m) }.reduce(n);
+            assert_eq!(portable, avx, "{spec}");
+            let c0 = problem.cost_chunk(&prep, 0, &s.m);
+            // SAFETY: as above.
+            let c1 = unsafe { problem.cost_chunk_avx(&prep, 0, &s.m) };
+            assert_eq!(c0.to_bits(), c1.to_bits(), "{spec}");
+            assert_eq!(c0.to_bits(), portable.ssr.to_bits(), "{spec}");
+        }
+    }
+
+    /// The lane kernels compute the normal equations of the per-sample
+    /// gradient of `BasisModel::magnitude` (to rounding: the sums are
+    /// grouped differently).
+    #[test]
+    fn lane_normal_equations_match_per_sample_sums() {
+        let (s, truth) = problem_data(1001);
+        let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
+        let basis = basis_from_start(&s.m, &s.f, &start);
+        let weights: Vec<f64> = (0..s.m.len()).map(|k| 0.5 + (k % 3) as f64).collect();
+        for spec in ["offset", "linear", "poly3", "poly2,0,3"] {
+            let model = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let p = model.from_params(&truth);
+            let n = p.len();
+            let problem = ScalarProblem {
+                model,
+                m: &s.m,
+                f: &s.f,
+                weights: Some(&weights),
+            };
+            let fast = problem.normal_equations(&p);
+            let mut slow = NormalEquations::new(n);
+            let mut g = vec![0.0; n];
+            for (k, m) in s.m.iter().enumerate() {
+                let mag = model.magnitude(&p, model.to_basis(*m), Some(&mut g));
+                slow.add(&g, mag - s.f[k] / basis.f_scale, weights[k]);
+            }
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-11 * (1.0 + a.abs().max(b.abs()));
+            for i in 0..n {
+                assert!(close(fast.jtr[i], slow.jtr[i]), "{spec} jtr[{i}]");
+                for j in i..n {
+                    assert!(
+                        close(fast.jtj[i * n + j], slow.jtj[i * n + j]),
+                        "{spec} jtj"
+                    );
+                }
+            }
+            assert!(close(fast.ssr, slow.ssr));
+            assert!(close(problem.cost(&p), slow.ssr));
+            assert_eq!(fast.count, s.m.len());
+        }
+    }
+
+    /// A fit gives the same bits with one thread and with two: the chunks
+    /// and the order of the reduction do not depend on the threads.
+    #[test]
+    fn fit_is_bit_identical_for_one_and_two_threads() {
+        let (s, _) = problem_data(3 * crate::accumulate::CHUNK + 123);
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| fit(&s.m, &s.f, &FitOptions::new(ModelSpec::poly(3).unwrap())))
+                .unwrap()
+        };
+        let (a, b) = (run(1), run(2));
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a.internal), bits(&b.internal));
+        assert_eq!(a.params, b.params);
+        assert_eq!(a.rms_after.to_bits(), b.rms_after.to_bits());
+        assert_eq!(a.stages, b.stages);
+        assert_eq!(a.covariance, b.covariance);
+        assert_eq!(a.iterations, b.iterations);
+    }
 
     #[test]
     fn collapse_of_directions_is_detected() {
