@@ -29,8 +29,13 @@ for t in "${targets[@]}"; do
   log="corpus/$t.log"
   echo "== $t: ${secs}s, log $log"
   # -a: debug assertions, so integer overflow panics instead of wrapping.
+  # -detect_leaks=0: LeakSanitizer reports the thread-local channel context
+  # (112 bytes) of the CSV reader's scoped worker thread, whose TLS
+  # destructors can still be running when the scope has joined it; a leak is
+  # not a crash here, and memory growth is caught by -rss_limit_mb.
   if cargo fuzz run -a "$t" "corpus/$t" -- \
       -max_total_time="$secs" -max_len="$maxlen" -timeout=10 -rss_limit_mb=2048 \
+      -detect_leaks=0 \
       -print_final_stats=1 >"$log" 2>&1; then
     result=ok
   else
