@@ -60,6 +60,8 @@ fn check_table(options: &ReadOptions, table: &Table) {
         assert!(m.iter().all(|v| v.is_finite()), "non-finite reading {m:?}");
         assert!(f.is_finite() && *f > 0.0, "bad reference {f}");
     }
+    // Every record ends with a line break ('\n', "\r\n" or a lone '\r'), so
+    // no two records share a line.
     assert!(
         table.lines.windows(2).all(|w| w[0] < w[1]),
         "line numbers must increase: {:?}",
