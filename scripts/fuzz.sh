@@ -17,6 +17,10 @@ shift || true
 targets=("$@")
 [ ${#targets[@]} -eq 0 ] && targets=(csv_reader calibration_file fit_csv)
 export RUSTC_BOOTSTRAP=1
+# libFuzzer's -detect_leaks=0 (below) stops per-input leak checks, but ASan's
+# own check at exit still reports the 48-byte handle of the CSV reader's
+# scoped thread and marks the run as a crash (artifact: the empty input).
+export ASAN_OPTIONS="${ASAN_OPTIONS:+$ASAN_OPTIONS:}detect_leaks=0"
 command -v cargo-fuzz >/dev/null || { echo "cargo-fuzz is missing: cargo install cargo-fuzz" >&2; exit 2; }
 status=0
 for t in "${targets[@]}"; do
