@@ -19,6 +19,8 @@ use std::io::{self, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
+mod fast;
+
 /// The path that means standard input or standard output.
 pub const STDIO: &str = "-";
 
@@ -149,7 +151,17 @@ impl CsvInput {
 
     /// Reads the header of an open reader; `path` names it in errors.
     pub fn from_reader(inner: Box<dyn Read>, path: &Path) -> Result<CsvInput> {
-        let window = Rc::new(RefCell::new(ReadWindow::default()));
+        CsvInput::from_reader_at(inner, path, 0)
+    }
+
+    /// [`CsvInput::from_reader`] for a stream whose first byte is preceded
+    /// by `breaks` line breaks in the file it stands for (a header replayed
+    /// before the rest of a file), so that lines are numbered as in the file.
+    fn from_reader_at(inner: Box<dyn Read>, path: &Path, breaks: u64) -> Result<CsvInput> {
+        let window = Rc::new(RefCell::new(ReadWindow {
+            breaks,
+            ..ReadWindow::default()
+        }));
         let inner = LineTracked {
             inner,
             window: Rc::clone(&window),
@@ -532,9 +544,31 @@ pub fn read_samples_with_progress(
     read_samples_with_progress_from(open_input(path)?, path, options, input_len(path), progress)
 }
 
-/// The reading of [`read_samples_from_reader`]: rows are read in batches on
-/// this thread while the previous batch is parsed in parallel
-/// ([`pipelined`]); `file_len` (when known) sizes the table once.
+/// Which reader [`read_samples_impl`] and [`apply_impl`] use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Route {
+    /// The block-parallel fast path ([`fast`]), falling back to the csv
+    /// crate where it must.
+    Fast(fast::Sizes),
+    /// The csv crate only: the reference the fast path is tested against.
+    Exact,
+}
+
+/// Reads the samples of CSV text from an open reader with the csv-crate
+/// path only (no block-parallel fast path). The results and errors are
+/// those of [`read_samples_from_reader`]; this is the reference that the
+/// tests and the `csv_reader` fuzz target compare the fast path against.
+#[doc(hidden)]
+pub fn read_samples_exact_from_reader(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+) -> Result<Table> {
+    read_samples_impl(reader, path, options, None, &mut |_| {}, Route::Exact)
+}
+
+/// The reading of [`read_samples_from_reader`]; `file_len` (when known)
+/// sizes the table once.
 fn read_samples_with_progress_from(
     reader: Box<dyn Read>,
     path: &Path,
@@ -542,7 +576,84 @@ fn read_samples_with_progress_from(
     file_len: Option<u64>,
     progress: &mut dyn FnMut(u64),
 ) -> Result<Table> {
-    let mut input = CsvInput::from_reader(reader, path)?;
+    read_samples_impl(
+        reader,
+        path,
+        options,
+        file_len,
+        progress,
+        Route::Fast(fast::Sizes::DEFAULT),
+    )
+}
+
+/// What [`read_samples_impl`] fills: the table, and whether its vectors have
+/// been reserved.
+struct Filling<'a> {
+    table: Table,
+    reserved: bool,
+    file_len: Option<u64>,
+    path: &'a Path,
+    skip_bad: bool,
+}
+
+impl Filling<'_> {
+    /// Reserves the table once, from the file's size and the bytes per row
+    /// seen so far, instead of doubling: at 10^7 rows doubling would copy
+    /// and, for a moment, hold up to twice the table.
+    fn reserve(&mut self, rows: usize, bytes: u64) {
+        if self.reserved {
+            return;
+        }
+        self.reserved = true;
+        if let (Some(len), true) = (self.file_len, rows > 0 && bytes > 0) {
+            let estimate = (len as f64 / (bytes as f64 / rows as f64) * 1.02) as usize + 1024;
+            self.table.m.reserve_exact(estimate);
+            self.table.f.reserve_exact(estimate);
+            self.table.lines.reserve_exact(estimate);
+        }
+    }
+
+    /// A malformed row: skipped (recorded) with `skip_bad`, else the error.
+    fn problem(&mut self, line: u64, column: Option<&str>, message: &str) -> Result<()> {
+        if self.skip_bad {
+            self.table.skipped.push(SkippedRow {
+                line,
+                reason: match column {
+                    Some(c) => format!("column '{c}': {message}"),
+                    None => message.to_string(),
+                },
+            });
+            Ok(())
+        } else {
+            Err(data_err(self.path, line, column, message))
+        }
+    }
+}
+
+/// The samples parsed from one piece of a block by the fast path, with
+/// lines counted from the piece's start (line breaks before the row).
+#[derive(Default)]
+struct FastPart {
+    m: Vec<[f64; 3]>,
+    f: Vec<f64>,
+    lines: Vec<u64>,
+    /// Line, index into the column names, message.
+    problems: Vec<(u64, usize, String)>,
+}
+
+/// [`read_samples_with_progress_from`] on either path: the header and
+/// columns first, then the fast path ([`fast::drive`]) until the end or
+/// until a block it does not handle, and from there (or from the start on
+/// the exact path) the csv-crate path ([`read_exact`]).
+fn read_samples_impl(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+    file_len: Option<u64>,
+    progress: &mut dyn FnMut(u64),
+    which: Route,
+) -> Result<Table> {
+    let input = CsvInput::from_reader(reader, path)?;
     let cols = &options.columns;
     let (idx, fidx) = sample_columns(&input, options)?;
     let names: Vec<&str> = cols
@@ -551,8 +662,135 @@ fn read_samples_with_progress_from(
         .map(String::as_str)
         .chain(cols.reference.as_deref())
         .collect();
-    let mut table = Table::default();
+    let mut fill = Filling {
+        table: Table::default(),
+        reserved: false,
+        file_len,
+        path,
+        skip_bad: options.skip_bad,
+    };
     let field = options.field.unwrap_or(1.0);
+    let blocks = match which {
+        Route::Fast(sizes) => fast::Blocks::new(input, sizes),
+        Route::Exact => Err(Box::new(input)),
+    };
+    match blocks {
+        Err(mut input) => read_exact(
+            &mut input,
+            &idx,
+            fidx,
+            field,
+            &names,
+            &mut fill,
+            &|b| b,
+            progress,
+        )?,
+        Ok(blocks) => {
+            let mut wanted = vec![false; blocks.width()];
+            for k in idx.iter().chain(&fidx) {
+                wanted[*k] = true;
+            }
+            // A field's value: the scan's, or (when it is not a plain
+            // decimal) `parse_field`'s with its message.
+            let value = |bytes: &[u8], ends: &[usize], values: &[f64], k: usize| {
+                let v = values[k];
+                if v.is_nan() {
+                    parse_field(fast::field(bytes, ends, k))
+                } else {
+                    Ok(v)
+                }
+            };
+            let part = |piece: &[u8]| {
+                let mut out = FastPart::default();
+                let breaks = fast::scan(piece, &wanted, |line, bytes, ends, values| {
+                    let mut m = [0.0; 3];
+                    for i in 0..3 {
+                        match value(bytes, ends, values, idx[i]) {
+                            Ok(v) => m[i] = v,
+                            Err(e) => return out.problems.push((line, i, e)),
+                        }
+                    }
+                    let f = match fidx {
+                        Some(j) => match value(bytes, ends, values, j) {
+                            Ok(f) if f <= 0.0 => {
+                                let e = format!("the reference magnitude {f} is not positive");
+                                return out.problems.push((line, 3, e));
+                            }
+                            Ok(f) => f,
+                            Err(e) => return out.problems.push((line, 3, e)),
+                        },
+                        None => field,
+                    };
+                    out.m.push(m);
+                    out.f.push(f);
+                    out.lines.push(line);
+                })?;
+                Ok((out, breaks))
+            };
+            let piece = blocks.piece();
+            let process = |block: &[u8]| fast::parse_block(block, piece, part);
+            let consume = |parts: Vec<(u64, FastPart)>, first_line: u64, end: u64| {
+                let rows = parts
+                    .iter()
+                    .map(|(_, p)| p.m.len() + p.problems.len())
+                    .sum();
+                fill.reserve(rows, end);
+                for (before, p) in &parts {
+                    for (line, col, message) in &p.problems {
+                        fill.problem(first_line + before + line, Some(names[*col]), message)?;
+                    }
+                }
+                let t = &mut fill.table;
+                for (before, p) in parts {
+                    t.m.extend_from_slice(&p.m);
+                    t.f.extend_from_slice(&p.f);
+                    let base = first_line + before;
+                    t.lines.extend(p.lines.iter().map(|l| base + l));
+                }
+                progress(end);
+                Ok(())
+            };
+            if let fast::Outcome::Fallback(mut fb) = fast::drive(blocks, process, consume)? {
+                let at = fb.offsets();
+                read_exact(
+                    &mut fb.input,
+                    &idx,
+                    fidx,
+                    field,
+                    &names,
+                    &mut fill,
+                    &at,
+                    progress,
+                )?;
+            }
+        }
+    }
+    let table = fill.table;
+    if table.m.is_empty() {
+        let what = if table.skipped.is_empty() {
+            "the file has a header but no data rows".to_string()
+        } else {
+            format!("all {} data rows are malformed", table.skipped.len())
+        };
+        return Err(data_err(path, 0, None, what));
+    }
+    Ok(table)
+}
+
+/// The csv-crate path of [`read_samples_impl`]: rows are read in batches on
+/// this thread while the previous batch is parsed in parallel
+/// ([`pipelined`]); `at` maps the reader's byte offsets to the file's.
+#[allow(clippy::too_many_arguments)]
+fn read_exact(
+    input: &mut CsvInput,
+    idx: &[usize; 3],
+    fidx: Option<usize>,
+    field: f64,
+    names: &[&str],
+    fill: &mut Filling,
+    at: &dyn Fn(u64) -> u64,
+    progress: &mut dyn FnMut(u64),
+) -> Result<()> {
     // One row: the three readings and the reference, or the column (index
     // into `names`) and what is wrong.
     let parse_row = |rec: &csv::ByteRecord| -> Result<([f64; 3], f64), (usize, String)> {
@@ -598,62 +836,29 @@ fn read_samples_with_progress_from(
             })
             .collect()
     };
-    let mut reserved = false;
-    pipelined(&mut input, process, |parts, read_errors, bytes| {
-        if !reserved {
-            // Reserve once, from the file's size and the first batch's bytes
-            // per row, instead of doubling: at 10^7 rows doubling would copy
-            // and, for a moment, hold up to twice the table.
-            reserved = true;
-            let rows: usize = parts.iter().map(|p| p.m.len() + p.problems.len()).sum();
-            if let (Some(len), true) = (file_len, rows > 0 && bytes > 0) {
-                let estimate = (len as f64 / (bytes as f64 / rows as f64) * 1.02) as usize + 1024;
-                table.m.reserve_exact(estimate);
-                table.f.reserve_exact(estimate);
-                table.lines.reserve_exact(estimate);
-            }
-        }
+    pipelined(input, process, |parts, read_errors, bytes| {
+        let bytes = at(bytes);
+        let rows: usize = parts.iter().map(|p| p.m.len() + p.problems.len()).sum();
+        fill.reserve(rows, bytes);
         let problems = parts.iter().flat_map(|p| p.problems.iter());
         for event in in_order(read_errors, problems) {
             match event {
-                Event::Read(Error::Data { line, message, .. }) if options.skip_bad => {
-                    table.skipped.push(SkippedRow {
-                        line,
-                        reason: message,
-                    })
+                Event::Read(Error::Data { line, message, .. }) if fill.skip_bad => {
+                    fill.problem(line, None, &message)?
                 }
-                Event::Row(p) if options.skip_bad => table.skipped.push(SkippedRow {
-                    line: p.line,
-                    reason: p.reason(),
-                }),
+                Event::Row(p) => fill.problem(p.line, p.column.as_deref(), &p.message)?,
                 Event::Read(e) => return Err(e),
-                Event::Row(p) => {
-                    return Err(data_err(
-                        path,
-                        p.line,
-                        p.column.as_deref(),
-                        p.message.clone(),
-                    ))
-                }
             }
         }
+        let t = &mut fill.table;
         for p in parts {
-            table.m.extend_from_slice(&p.m);
-            table.f.extend_from_slice(&p.f);
-            table.lines.extend_from_slice(&p.lines);
+            t.m.extend_from_slice(&p.m);
+            t.f.extend_from_slice(&p.f);
+            t.lines.extend_from_slice(&p.lines);
         }
         progress(bytes);
         Ok(())
-    })?;
-    if table.m.is_empty() {
-        let what = if table.skipped.is_empty() {
-            "the file has a header but no data rows".to_string()
-        } else {
-            format!("all {} data rows are malformed", table.skipped.len())
-        };
-        return Err(data_err(path, 0, None, what));
-    }
-    Ok(table)
+    })
 }
 
 /// Refuses an output path that is one of the inputs (same file, or same path
@@ -833,8 +1038,66 @@ pub fn apply_csv_with_progress(
     skip_bad: bool,
     progress: &mut dyn FnMut(u64),
 ) -> Result<ApplySummary> {
+    let route = Route::Fast(fast::Sizes::DEFAULT);
+    apply_impl(
+        params, input, output, vector, mag_column, skip_bad, progress, route,
+    )
+}
+
+/// [`apply_csv`] with the csv-crate path only (no block-parallel fast
+/// path): the same output bytes, counts and errors; the reference that the
+/// tests compare the fast path against.
+#[doc(hidden)]
+pub fn apply_csv_exact(
+    params: &Params,
+    input: &Path,
+    output: &Path,
+    vector: &[String; 3],
+    mag_column: &str,
+    skip_bad: bool,
+) -> Result<ApplySummary> {
+    let route = Route::Exact;
+    apply_impl(
+        params,
+        input,
+        output,
+        vector,
+        mag_column,
+        skip_bad,
+        &mut |_| {},
+        route,
+    )
+}
+
+/// A malformed row of `apply`'s fast path: line breaks before it in its
+/// piece, the index of the vector column (`None`: the calibrated value
+/// overflows) and what is wrong.
+type ApplyProblem = (u64, Option<usize>, String);
+
+/// What `apply`'s fast path makes of one piece: the output text, the
+/// malformed rows and the number of rows written.
+type ApplyPart = (Vec<u8>, Vec<ApplyProblem>, u64);
+
+/// What [`apply_csv`] says when the calibrated magnitude is not finite.
+const OVERFLOW: &str = "the calibrated value overflows: the reading is far outside the range this calibration was fitted on";
+
+/// [`apply_csv_with_progress`] on either path: the fast path
+/// ([`fast::drive`]) until the end or a block it does not handle, and from
+/// there (or from the start on the exact path) the csv-crate path
+/// ([`apply_exact`]).
+#[allow(clippy::too_many_arguments)]
+fn apply_impl(
+    params: &Params,
+    input: &Path,
+    output: &Path,
+    vector: &[String; 3],
+    mag_column: &str,
+    skip_bad: bool,
+    progress: &mut dyn FnMut(u64),
+    route: Route,
+) -> Result<ApplySummary> {
     ensure_distinct(output, &[input])?;
-    let mut reader = CsvInput::open(input)?;
+    let reader = CsvInput::open(input)?;
     let idx = [
         reader.column(&vector[0])?,
         reader.column(&vector[1])?,
@@ -865,72 +1128,216 @@ pub fn apply_csv_with_progress(
         w.flush().map_err(ioerr)?;
     }
     let ap = params.applier();
-    // One part of a batch: its CSV text and its malformed rows.
-    type Part = (Vec<u8>, Vec<RowProblem>);
-    let process_part = |first: usize, part: &[csv::ByteRecord]| -> Result<Part> {
-        let mut w = csv::WriterBuilder::new().from_writer(Vec::with_capacity(part.len() * 96));
-        let mut problems = Vec::new();
-        let mut row = csv::ByteRecord::new();
-        let mut buf = [
-            ryu::Buffer::new(),
-            ryu::Buffer::new(),
-            ryu::Buffer::new(),
-            ryu::Buffer::new(),
-        ];
-        'rows: for (j, rec) in part.iter().enumerate() {
-            let mut m = [0.0; 3];
-            for i in 0..3 {
-                match parse_field(&rec[idx[i]]) {
-                    Ok(v) => m[i] = v,
-                    Err(message) => {
-                        problems.push(RowProblem {
-                            index: first + j,
-                            line: record_line(rec),
-                            column: Some(vector[i].clone()),
-                            message,
+    let mut summary = ApplySummary::default();
+    let blocks = match route {
+        Route::Fast(sizes) => fast::Blocks::new(reader, sizes),
+        Route::Exact => Err(Box::new(reader)),
+    };
+    let exact = ApplyExact {
+        ap: &ap,
+        idx,
+        vector,
+        input,
+        output,
+        skip_bad,
+    };
+    match blocks {
+        Err(mut reader) => {
+            exact.run(&mut reader, &mut out, &mut summary, &|b| b, progress)?;
+        }
+        Ok(blocks) => {
+            // The vector component written in place of each field, if any.
+            let mut slot = vec![None; blocks.width()];
+            let mut wanted = vec![false; blocks.width()];
+            for (i, &k) in idx.iter().enumerate().rev() {
+                slot[k] = Some(i);
+                wanted[k] = true;
+            }
+            let part = |piece: &[u8]| {
+                let mut text = Vec::with_capacity(piece.len() + piece.len() / 2);
+                let mut problems: Vec<ApplyProblem> = Vec::new();
+                let mut rows = 0u64;
+                let mut buf = ryu::Buffer::new();
+                let breaks = fast::scan(piece, &wanted, |line, bytes, ends, values| {
+                    let mut m = [0.0; 3];
+                    for i in 0..3 {
+                        let v = values[idx[i]];
+                        let v = if v.is_nan() {
+                            parse_field(fast::field(bytes, ends, idx[i]))
+                        } else {
+                            Ok(v)
+                        };
+                        match v {
+                            Ok(v) => m[i] = v,
+                            Err(e) => return problems.push((line, Some(i), e)),
+                        }
+                    }
+                    let b = ap.apply(m);
+                    let mag = crate::model::norm(b);
+                    if !mag.is_finite() {
+                        // Writing inf or NaN would be silently wrong output.
+                        return problems.push((line, None, OVERFLOW.to_string()));
+                    }
+                    // The csv crate writes these fields unquoted: none holds
+                    // a comma, quote or line break.
+                    for (k, s) in slot.iter().enumerate() {
+                        if k > 0 {
+                            text.push(b',');
+                        }
+                        match s {
+                            Some(i) => text.extend_from_slice(buf.format(b[*i]).as_bytes()),
+                            None => text.extend_from_slice(fast::field(bytes, ends, k)),
+                        }
+                    }
+                    text.push(b',');
+                    text.extend_from_slice(buf.format(mag).as_bytes());
+                    text.push(b'\n');
+                    rows += 1;
+                })?;
+                Ok(((text, problems, rows), breaks))
+            };
+            let piece = blocks.piece();
+            let process = |block: &[u8]| fast::parse_block(block, piece, part);
+            let ioerr = |e: io::Error| Error::Io {
+                path: output.into(),
+                error: e,
+            };
+            let out_ref = &mut out;
+            let summary_ref = &mut summary;
+            let consume = |parts: Vec<(u64, ApplyPart)>, first_line: u64, end: u64| {
+                for (before, (_, problems, _)) in &parts {
+                    for (line, col, message) in problems {
+                        let line = first_line + before + line;
+                        let column = col.map(|i| vector[i].as_str());
+                        if !skip_bad {
+                            return Err(data_err(input, line, column, message.as_str()));
+                        }
+                        summary_ref.skipped.push(SkippedRow {
+                            line,
+                            reason: match column {
+                                Some(c) => format!("column '{c}': {message}"),
+                                None => message.clone(),
+                            },
                         });
-                        continue 'rows;
                     }
                 }
-            }
-            let b = ap.apply(m);
-            let mag = crate::model::norm(b);
-            if !mag.is_finite() {
-                // Writing inf or NaN would be silently wrong output.
-                problems.push(RowProblem {
-                    index: first + j,
-                    line: record_line(rec),
-                    column: None,
-                    message: "the calibrated value overflows: the reading is far outside the range this calibration was fitted on".to_string(),
-                });
-                continue 'rows;
-            }
-            row.clear();
-            for (k, field) in rec.iter().enumerate() {
-                match idx.iter().position(|&c| c == k) {
-                    Some(i) => row.push_field(buf[i].format(b[i]).as_bytes()),
-                    None => row.push_field(field),
+                for (_, (text, _, rows)) in &parts {
+                    summary_ref.rows += rows;
+                    out_ref.write_all(text).map_err(ioerr)?;
                 }
+                progress(end);
+                Ok(())
+            };
+            if let fast::Outcome::Fallback(mut fb) = fast::drive(blocks, process, consume)? {
+                let at = fb.offsets();
+                exact.run(&mut fb.input, &mut out, &mut summary, &at, progress)?;
             }
-            row.push_field(buf[3].format(mag).as_bytes());
-            w.write_byte_record(&row).map_err(werr)?;
         }
-        let bytes = w.into_inner().map_err(|e| ioerr(e.into_error()))?;
-        Ok((bytes, problems))
-    };
-    let process = |records: &[csv::ByteRecord]| -> (usize, Vec<Result<Part>>) {
-        let parts = records
-            .par_chunks(PART)
-            .enumerate()
-            .map(|(c, part)| process_part(c * PART, part))
-            .collect();
-        (records.len(), parts)
-    };
-    let mut summary = ApplySummary::default();
-    pipelined(
-        &mut reader,
-        process,
-        |(records, parts), read_errors, bytes| {
+    }
+    out.commit()?;
+    Ok(summary)
+}
+
+/// The csv-crate path of [`apply_impl`].
+struct ApplyExact<'a> {
+    ap: &'a crate::model::Applier<'a>,
+    idx: [usize; 3],
+    vector: &'a [String; 3],
+    input: &'a Path,
+    output: &'a Path,
+    skip_bad: bool,
+}
+
+impl ApplyExact<'_> {
+    /// Rows are read in batches on the calling thread while the previous
+    /// batch is calibrated and formatted in parallel ([`pipelined`]); `at`
+    /// maps the reader's byte offsets to the file's.
+    fn run(
+        &self,
+        reader: &mut CsvInput,
+        out: &mut AtomicFile,
+        summary: &mut ApplySummary,
+        at: &dyn Fn(u64) -> u64,
+        progress: &mut dyn FnMut(u64),
+    ) -> Result<()> {
+        let (ap, idx, vector, input, output, skip_bad) = (
+            self.ap,
+            self.idx,
+            self.vector,
+            self.input,
+            self.output,
+            self.skip_bad,
+        );
+        let werr = |e: csv::Error| Error::Io {
+            path: output.into(),
+            error: io::Error::other(e.to_string()),
+        };
+        let ioerr = |e: io::Error| Error::Io {
+            path: output.into(),
+            error: e,
+        };
+        // One part of a batch: its CSV text and its malformed rows.
+        type Part = (Vec<u8>, Vec<RowProblem>);
+        let process_part = |first: usize, part: &[csv::ByteRecord]| -> Result<Part> {
+            let mut w = csv::WriterBuilder::new().from_writer(Vec::with_capacity(part.len() * 96));
+            let mut problems = Vec::new();
+            let mut row = csv::ByteRecord::new();
+            let mut buf = [
+                ryu::Buffer::new(),
+                ryu::Buffer::new(),
+                ryu::Buffer::new(),
+                ryu::Buffer::new(),
+            ];
+            'rows: for (j, rec) in part.iter().enumerate() {
+                let mut m = [0.0; 3];
+                for i in 0..3 {
+                    match parse_field(&rec[idx[i]]) {
+                        Ok(v) => m[i] = v,
+                        Err(message) => {
+                            problems.push(RowProblem {
+                                index: first + j,
+                                line: record_line(rec),
+                                column: Some(vector[i].clone()),
+                                message,
+                            });
+                            continue 'rows;
+                        }
+                    }
+                }
+                let b = ap.apply(m);
+                let mag = crate::model::norm(b);
+                if !mag.is_finite() {
+                    // Writing inf or NaN would be silently wrong output.
+                    problems.push(RowProblem {
+                        index: first + j,
+                        line: record_line(rec),
+                        column: None,
+                        message: OVERFLOW.to_string(),
+                    });
+                    continue 'rows;
+                }
+                row.clear();
+                for (k, field) in rec.iter().enumerate() {
+                    match idx.iter().position(|&c| c == k) {
+                        Some(i) => row.push_field(buf[i].format(b[i]).as_bytes()),
+                        None => row.push_field(field),
+                    }
+                }
+                row.push_field(buf[3].format(mag).as_bytes());
+                w.write_byte_record(&row).map_err(werr)?;
+            }
+            let bytes = w.into_inner().map_err(|e| ioerr(e.into_error()))?;
+            Ok((bytes, problems))
+        };
+        let process = |records: &[csv::ByteRecord]| -> (usize, Vec<Result<Part>>) {
+            let parts = records
+                .par_chunks(PART)
+                .enumerate()
+                .map(|(c, part)| process_part(c * PART, part))
+                .collect();
+            (records.len(), parts)
+        };
+        pipelined(reader, process, |(records, parts), read_errors, bytes| {
             let parts = parts.into_iter().collect::<Result<Vec<_>>>()?;
             let problems = parts.iter().flat_map(|(_, p)| p.iter());
             for event in in_order(read_errors, problems) {
@@ -961,12 +1368,11 @@ pub fn apply_csv_with_progress(
             for (text, _) in &parts {
                 out.write_all(text).map_err(ioerr)?;
             }
-            progress(bytes);
+            progress(at(bytes));
             Ok(())
-        },
-    )?;
-    out.commit()?;
-    Ok(summary)
+        })?;
+        Ok(())
+    }
 }
 
 /// The `format` value of a calibration file.
@@ -1450,5 +1856,215 @@ mod tests {
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"linear\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}, \"extra\": 1}").contains("unknown field"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"vers").contains("truncated"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"poly3\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}}").contains("orders"));
+    }
+}
+
+/// The fast path against the csv-crate path: same tables, skipped rows,
+/// errors and `apply` output bytes on generated inputs, with block and
+/// piece sizes small enough that every input crosses many boundaries.
+#[cfg(test)]
+mod fast_equivalence {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A reader giving `data` in chunks of `chunk` bytes, then (when
+    /// `fail_at` is set) an I/O error once that many bytes have been read.
+    struct Chunked {
+        data: Vec<u8>,
+        pos: usize,
+        chunk: usize,
+        fail_at: Option<usize>,
+    }
+
+    impl Read for Chunked {
+        fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+            let end = self.fail_at.unwrap_or(usize::MAX).min(self.data.len());
+            if self.pos >= end {
+                return match self.fail_at {
+                    Some(_) => Err(io::Error::other("device unplugged")),
+                    None => Ok(0),
+                };
+            }
+            let k = buf.len().min(self.chunk).min(end - self.pos);
+            buf[..k].copy_from_slice(&self.data[self.pos..self.pos + k]);
+            self.pos += k;
+            Ok(k)
+        }
+    }
+
+    /// One generated line (without its line break).
+    fn line() -> impl Strategy<Value = Vec<u8>> {
+        let number = prop_oneof![
+            6 => (-60_000.0f64..60_000.0).prop_map(|v| format!("{v:.3}")),
+            2 => (-1e6f64..1e6).prop_map(|v| format!("{v}")),
+            1 => (-1e6f64..1e6).prop_map(|v| format!("{v:e}")),
+            1 => prop_oneof![
+                Just(" 12.5".to_string()),
+                Just("+.5".to_string()),
+                Just("-0".to_string()),
+                Just("7.".to_string()),
+                Just("00000000000000000000012.25".to_string()),
+                Just("9007199254740993".to_string()),
+                Just("0.1234567890123456789012".to_string()),
+                Just("".to_string()),
+                Just("abc".to_string()),
+                Just("1e999".to_string()),
+                Just("-49000".to_string()),
+                Just("inf".to_string()),
+                Just("1.5.2".to_string()),
+                Just("\u{a0}3".to_string()),
+            ],
+        ];
+        let row = prop::collection::vec(number, 4).prop_map(|f| f.join(",").into_bytes());
+        prop_oneof![
+            12 => row,
+            1 => Just(Vec::new()),
+            1 => Just(b"1,2,3".to_vec()),
+            1 => Just(b"1,2,3,4,5".to_vec()),
+            1 => Just(b"\"1.5\",2,3,49000".to_vec()),
+            1 => Just(b"1,\"2\n3\",4,49000".to_vec()),
+            1 => Just(b"1,2\r3,49000".to_vec()),
+            1 => Just(b"1,2,\xff,49000".to_vec()),
+            1 => Just(b"1,2,3,49000 ".to_vec()),
+            1 => Just(b"1.25,-2.5,3.75,1000000.0000000000000000000000001".to_vec()),
+        ]
+    }
+
+    /// A CSV text: header, lines with `\n` or `\r\n`, maybe no final break.
+    fn csv_text() -> impl Strategy<Value = Vec<u8>> {
+        (
+            prop::bool::ANY,
+            prop_oneof![Just("x,y,z,f"), Just("z,f,x,y"), Just("x,y,\"z\",f")],
+            prop::collection::vec((line(), prop::bool::ANY), 0..40),
+            prop::bool::ANY,
+            prop::bool::ANY,
+        )
+            .prop_map(|(bom, header, lines, crlf_header, final_break)| {
+                let mut t = Vec::new();
+                if bom {
+                    t.extend_from_slice("\u{feff}".as_bytes());
+                }
+                t.extend_from_slice(header.as_bytes());
+                t.extend_from_slice(if crlf_header { b"\r\n" } else { b"\n" });
+                let n = lines.len();
+                for (i, (l, crlf)) in lines.into_iter().enumerate() {
+                    t.extend_from_slice(&l);
+                    if i + 1 < n || final_break {
+                        t.extend_from_slice(if crlf { b"\r\n" } else { b"\n" });
+                    }
+                }
+                t
+            })
+    }
+
+    fn sizes() -> impl Strategy<Value = fast::Sizes> {
+        (
+            prop_oneof![Just(8usize), Just(33), Just(100), Just(400), Just(1 << 20)],
+            prop_oneof![Just(1usize), Just(20), Just(64 << 10)],
+        )
+            .prop_map(|(block, piece)| fast::Sizes { block, piece })
+    }
+
+    fn options(selector: u8) -> ReadOptions {
+        ReadOptions {
+            columns: Columns {
+                vector: ["x", "y", "z"].map(String::from),
+                reference: (selector & 1 == 0).then(|| "f".to_string()),
+            },
+            field: (selector & 1 == 1).then_some(49_000.0),
+            skip_bad: selector & 2 != 0,
+        }
+    }
+
+    /// A result as comparable text: the table, or the error's message.
+    fn outcome(r: Result<Table>) -> std::result::Result<Table, String> {
+        r.map_err(|e| e.to_string())
+    }
+
+    /// The table's values to the bit (`PartialEq` on f64 says -0 == 0).
+    fn bits(t: &Table) -> Vec<u64> {
+        t.m.iter()
+            .flatten()
+            .chain(&t.f)
+            .map(|v| v.to_bits())
+            .collect()
+    }
+
+    fn read(
+        text: &[u8],
+        opts: &ReadOptions,
+        route: Route,
+        chunk: usize,
+        fail: Option<usize>,
+    ) -> std::result::Result<Table, String> {
+        let reader = Chunked {
+            data: text.to_vec(),
+            pos: 0,
+            chunk,
+            fail_at: fail,
+        };
+        let path = Path::new("gen.csv");
+        outcome(read_samples_impl(
+            Box::new(reader),
+            path,
+            opts,
+            None,
+            &mut |_| {},
+            route,
+        ))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(600))]
+
+        #[test]
+        fn read_matches_csv_crate(
+            text in csv_text(),
+            sizes in sizes(),
+            selector in 0u8..4,
+            chunk in prop_oneof![Just(1usize), Just(5), Just(4096)],
+            fail in prop::option::weighted(0.15, 0usize..400),
+        ) {
+            let opts = options(selector);
+            let exact = read(&text, &opts, Route::Exact, chunk, fail);
+            let fast = read(&text, &opts, Route::Fast(sizes), chunk, fail);
+            if let (Ok(a), Ok(b)) = (&exact, &fast) {
+                prop_assert_eq!(bits(a), bits(b));
+            }
+            prop_assert_eq!(exact, fast, "{}", String::from_utf8_lossy(&text));
+        }
+
+        #[test]
+        fn apply_matches_csv_crate(
+            text in csv_text(),
+            sizes in sizes(),
+            skip_bad: bool,
+            case in 0u32..1_000_000,
+        ) {
+            let dir = std::env::temp_dir();
+            let stem = format!("fluxcal-fasteq-{}-{case}", std::process::id());
+            let input = dir.join(format!("{stem}.csv"));
+            std::fs::write(&input, &text).unwrap();
+            let params = Params {
+                k: [vec![1.01, 1e-7], vec![0.99], vec![1.0, 0.0, 1e-12]],
+                alpha_deg: 0.1,
+                beta_deg: -0.2,
+                gamma_deg: 0.3,
+                offset: [10.0, -20.0, 30.0],
+            };
+            let vector = ["x", "y", "z"].map(String::from);
+            let run = |route: Route, name: &str| {
+                let out = dir.join(format!("{stem}-{name}.out"));
+                let r = apply_impl(&params, &input, &out, &vector, "b", skip_bad, &mut |_| {}, route)
+                    .map_err(|e| e.to_string());
+                let bytes = std::fs::read(&out).ok();
+                let _ = std::fs::remove_file(&out);
+                (r, bytes)
+            };
+            let exact = run(Route::Exact, "exact");
+            let fast = run(Route::Fast(sizes), "fast");
+            let _ = std::fs::remove_file(&input);
+            prop_assert_eq!(exact, fast, "{}", String::from_utf8_lossy(&text));
+        }
     }
 }
