@@ -85,19 +85,12 @@ fn parse_plain(b: &[u8]) -> Option<f64> {
 /// correctly (Clinger's fast path). `str::parse::<f64>` also returns the
 /// correctly rounded value, so the two agree to the bit, signed zero
 /// included; the property test `plain_parse_matches_std` checks it.
-#[inline]
+#[inline(always)]
 fn parse_prefix(b: &[u8], mut i: usize) -> (Option<f64>, usize) {
-    let neg = match b.get(i) {
-        Some(b'-') => {
-            i += 1;
-            true
-        }
-        Some(b'+') => {
-            i += 1;
-            false
-        }
-        _ => false,
-    };
+    // Without branches: the signs of logged readings are random.
+    let first = b.get(i).copied().unwrap_or(0);
+    let neg = first == b'-';
+    i += usize::from(neg || first == b'+');
     let (mut mant, mut n) = (0u64, 0usize);
     i = digits(b, i, &mut mant, &mut n);
     let mut frac = 0;
