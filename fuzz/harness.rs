@@ -6,7 +6,10 @@
 //! a table with non-finite values, or a calibration file that does not
 //! round-trip exactly.
 
-use fluxcal::io::{read_samples_from_reader, CalibrationFile, Columns, ReadOptions, Table};
+use fluxcal::io::{
+    read_samples_exact_from_reader, read_samples_from_reader, read_samples_sized_from_reader,
+    CalibrationFile, Columns, ReadOptions, Table,
+};
 use fluxcal::{Error, FitOptions, ModelSpec};
 use std::path::Path;
 
@@ -85,12 +88,43 @@ fn check_error(e: &Error, name: &str) {
     }
 }
 
-/// The CSV reader on arbitrary bytes (after a first byte choosing options).
+/// The CSV reader on arbitrary bytes (after a first byte choosing options);
+/// and its block-parallel fast path gives what the csv-crate path gives
+/// (same samples to the bit, same skipped rows, same error text), also
+/// with blocks and pieces of a few bytes (chosen by the first byte's high
+/// bits) so that short inputs cross their boundaries.
 pub fn csv_reader(data: &[u8]) {
-    match read(data) {
-        (options, Ok(table)) => check_table(&options, &table),
-        (_, Err(e)) => check_error(&e, CSV_NAME),
+    let (options, result) = read(data);
+    match &result {
+        Ok(table) => check_table(&options, table),
+        Err(e) => check_error(e, CSV_NAME),
     }
+    let (selector, body) = data.split_first().map_or((0, &[][..]), |(s, b)| (*s, b));
+    let reader = || Box::new(std::io::Cursor::new(body.to_vec()));
+    let path = Path::new(CSV_NAME);
+    let exact = read_samples_exact_from_reader(reader(), path, &options);
+    let block = [7, 64, 1 << 20][usize::from(selector >> 3) % 3];
+    let piece = [1, 16, 1 << 16][usize::from(selector >> 5) % 3];
+    let sized = read_samples_sized_from_reader(reader(), path, &options, block, piece);
+    let text = |r: &fluxcal::Result<Table>| match r {
+        Ok(t) => {
+            let bits: Vec<u64> =
+                t.m.iter()
+                    .flatten()
+                    .chain(&t.f)
+                    .map(|v| v.to_bits())
+                    .collect();
+            format!("{bits:?} {:?} {:?}", t.lines, t.skipped)
+        }
+        Err(e) => e.to_string(),
+    };
+    let want = text(&exact);
+    assert_eq!(text(&result), want, "fast path differs from the csv crate");
+    assert_eq!(
+        text(&sized),
+        want,
+        "fast path with blocks of {block} and pieces of {piece} bytes differs"
+    );
 }
 
 /// Reading, then fitting a small table: no panic and no non-finite result on

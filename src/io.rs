@@ -567,6 +567,25 @@ pub fn read_samples_exact_from_reader(
     read_samples_impl(reader, path, options, None, &mut |_| {}, Route::Exact)
 }
 
+/// [`read_samples_from_reader`] with the fast path's blocks of `block`
+/// bytes split into pieces of about `piece` bytes (1 MiB and 64 KiB
+/// otherwise): for the `csv_reader` fuzz target, so that short inputs cross
+/// block and piece boundaries. Same results as any other sizes.
+#[doc(hidden)]
+pub fn read_samples_sized_from_reader(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+    block: usize,
+    piece: usize,
+) -> Result<Table> {
+    let sizes = fast::Sizes {
+        block: block.max(1),
+        piece,
+    };
+    read_samples_impl(reader, path, options, None, &mut |_| {}, Route::Fast(sizes))
+}
+
 /// The reading of [`read_samples_from_reader`]; `file_len` (when known)
 /// sizes the table once.
 fn read_samples_with_progress_from(
