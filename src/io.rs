@@ -720,7 +720,16 @@ fn read_samples_impl(
                 }
             };
             let part = |piece: &[u8]| {
-                let mut out = FastPart::default();
+                // Sized once for the piece: a row has at least 8 bytes
+                // ("1,2,3,4\n"), and plain logger rows about 40, so this
+                // rarely grows, and then once.
+                let rows = piece.len() / 24 + 16;
+                let mut out = FastPart {
+                    m: Vec::with_capacity(rows),
+                    f: Vec::with_capacity(rows),
+                    lines: Vec::with_capacity(rows),
+                    problems: Vec::new(),
+                };
                 let breaks = fast::scan(piece, &wanted, |line, bytes, ends, values| {
                     let mut m = [0.0; 3];
                     for i in 0..3 {
