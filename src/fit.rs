@@ -8,7 +8,9 @@
 //! polynomial orders start from the next lower order's optimum with the new
 //! coefficients at zero (continuation), so the in-sample RMS can only fall
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
-//! lower the cost.
+//! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
+//! on a subsample and only the linear fit and the requested model are
+//! refined on all samples ([`fit_weighted_with_progress`]).
 
 use crate::accumulate::{chunked, has_avx, LaneNormal, NormalEquations, LANES};
 use crate::error::{Error, Result};
@@ -41,7 +43,21 @@ pub struct LmOptions {
     /// Stop when the scaled gradient (cosine between residual and every
     /// Jacobian column) falls below this.
     pub gtol: f64,
+    /// Initial damping `λ₀`, relative to each diagonal element of `JᵀJ`
+    /// (Marquardt's scaling; Madsen, Nielsen & Tingleff's `τ`): `1e-3` when the start may be far
+    /// from the optimum, much smaller when it is known to be close (the
+    /// all-sample stages of a warm-started fit use [`WARM_DAMPING`]), so
+    /// that the first steps are nearly Gauss–Newton steps.
+    pub initial_damping: f64,
 }
+
+/// Initial damping of the all-sample stages of a warm-started fit: their
+/// start is the optimum of a 20 000-sample subsample, where the quadratic
+/// model is accurate, and the default `1e-3` would shrink every step in
+/// the weakly determined directions of poly3 (convergence by a factor of
+/// about 100 per iteration instead of quadratic). A step that raises the
+/// cost still raises the damping.
+pub const WARM_DAMPING: f64 = 1e-9;
 
 impl Default for LmOptions {
     fn default() -> Self {
@@ -50,6 +66,7 @@ impl Default for LmOptions {
             ftol: 1e-12,
             xtol: 1e-10,
             gtol: 1e-10,
+            initial_damping: 1e-3,
         }
     }
 }
@@ -61,6 +78,7 @@ impl LmOptions {
             ("ftol", self.ftol),
             ("xtol", self.xtol),
             ("gtol", self.gtol),
+            ("initial_damping", self.initial_damping),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(Error::InvalidOption(format!(
@@ -177,7 +195,7 @@ pub fn levenberg_marquardt_with_progress<P: Problem>(
     ne.symmetrize();
     let mut cost = ne.ssr;
     let mut d: Vec<f64> = (0..n).map(|i| ne.jtj[i * n + i].max(1e-300)).collect();
-    let mut lambda = 1e-3;
+    let mut lambda = options.initial_damping;
     let mut nu = 2.0;
     let mut iterations = 0;
     let finish = |p, termination, iterations, cost, normal| LmReport {
@@ -207,6 +225,17 @@ pub fn levenberg_marquardt_with_progress<P: Problem>(
             .fold(0.0, f64::max);
         if gnorm <= options.gtol {
             return finish(p, Termination::GradientConverged, iterations, cost, ne);
+        }
+        // The Gauss–Newton decrement gᵀ(JᵀJ)⁻¹g (g = Jᵀr) is the most any
+        // step can lower the quadratic model. When it is below ftol·cost, the
+        // trial point that MINPACK's ftol test would evaluate can only lower
+        // the cost by less than ftol: stopping here saves that pass over the
+        // data, which is one pass in three of a warm-started stage.
+        if let Some(gn) = damped_step(&ne, &d, 0.0) {
+            let decrement = -gn.iter().zip(&ne.jtr).map(|(a, b)| a * b).sum::<f64>();
+            if decrement.is_finite() && decrement <= options.ftol * cost {
+                return finish(p, Termination::CostConverged, iterations, cost, ne);
+            }
         }
         if iterations >= options.max_iterations {
             return finish(p, Termination::MaxIterations, iterations, cost, ne);
@@ -501,6 +530,10 @@ pub struct FitOptions {
     pub model: ModelSpec,
     /// Levenberg–Marquardt options.
     pub lm: LmOptions,
+    /// Above [`WARM_START_ABOVE`] samples, start from a fit on a
+    /// subsample (see [`fit_weighted_with_progress`]); `false` runs the
+    /// whole continuation on all samples whatever their number.
+    pub warm_start: bool,
 }
 
 impl FitOptions {
@@ -509,6 +542,7 @@ impl FitOptions {
         FitOptions {
             model,
             lm: LmOptions::default(),
+            warm_start: true,
         }
     }
 }
@@ -518,7 +552,12 @@ impl FitOptions {
 pub struct Stage {
     /// Model of the stage (`ellipsoid` for the linear start).
     pub model: String,
-    /// In-sample RMS after the stage (eq. 8), reference units.
+    /// Samples the stage was fitted on: all of them, or the subsample of a
+    /// warm start (see [`fit_weighted_with_progress`]). 0 in files written
+    /// before fluxcal recorded it.
+    #[serde(default)]
+    pub samples: usize,
+    /// In-sample RMS after the stage (eq. 8) on its samples, reference units.
     pub rms: f64,
     /// LM iterations of the stage (0 for the linear start).
     pub iterations: usize,
@@ -577,10 +616,36 @@ pub struct DirectionSpread {
 impl DirectionSpread {
     /// Measures `R` of the readings `m` about `center`, and after `params`.
     pub fn measure(params: &Params, center: [f64; 3], m: &[[f64; 3]]) -> DirectionSpread {
+        Self::sums(params, center, m, None).0
+    }
+
+    /// [`DirectionSpread::measure`] and, in the same pass, the eq. 8 RMS of
+    /// `|B(m_k)| - F_k` (the same bits as [`metrics::rms_after`]).
+    pub fn measure_with_rms(
+        params: &Params,
+        center: [f64; 3],
+        m: &[[f64; 3]],
+        f: &[f64],
+    ) -> (DirectionSpread, f64) {
+        let (spread, ss) = Self::sums(params, center, m, Some(f));
+        let rms = if m.len() < 2 {
+            f64::NAN
+        } else {
+            (ss / (m.len() - 1) as f64).sqrt()
+        };
+        (spread, rms)
+    }
+
+    /// The spread and, with `f`, `Σ(|B| - F)²` summed as `metrics` does.
+    fn sums(
+        params: &Params,
+        center: [f64; 3],
+        m: &[[f64; 3]],
+        f: Option<&[f64]>,
+    ) -> (DirectionSpread, f64) {
         let ap = params.applier();
         let e = center;
-        let unit = |v: [f64; 3]| {
-            let n = crate::model::norm(v);
+        let unit = |v: [f64; 3], n: f64| {
             if n > 0.0 {
                 v.map(|x| x / n)
             } else {
@@ -589,24 +654,31 @@ impl DirectionSpread {
         };
         let sums = chunked(
             m,
-            || [0.0; 6],
-            |acc, _, chunk| {
-                for x in chunk {
-                    let r = unit([x[0] - e[0], x[1] - e[1], x[2] - e[2]]);
-                    let c = unit(ap.apply(*x));
+            || [0.0; 7],
+            |acc, start, chunk| {
+                for (j, x) in chunk.iter().enumerate() {
+                    let d = [x[0] - e[0], x[1] - e[1], x[2] - e[2]];
+                    let r = unit(d, crate::model::norm(d));
+                    let b = ap.apply(*x);
+                    let mag = crate::model::norm(b);
+                    let c = unit(b, mag);
                     for i in 0..3 {
                         acc[i] += r[i];
                         acc[3 + i] += c[i];
                     }
+                    if let Some(f) = f {
+                        acc[6] += (mag - f[start + j]).powi(2);
+                    }
                 }
             },
-            |a, b| (0..6).for_each(|i| a[i] += b[i]),
+            |a, b| (0..7).for_each(|i| a[i] += b[i]),
         );
         let n = m.len().max(1) as f64;
-        DirectionSpread {
+        let spread = DirectionSpread {
             raw: crate::model::norm([sums[0], sums[1], sums[2]]) / n,
             calibrated: crate::model::norm([sums[3], sums[4], sums[5]]) / n,
-        }
+        };
+        (spread, sums[6])
     }
 
     /// Whether the calibration has collapsed the directions: their
@@ -763,6 +835,8 @@ pub fn fit_weighted(
 pub struct FitProgress {
     /// The model of the current continuation stage.
     pub stage: ModelSpec,
+    /// Samples the stage is fitted on (fewer than the fit's in a warm start).
+    pub samples: usize,
     /// Iteration within the stage (1-based).
     pub iteration: usize,
     /// Eq. 8 RMS at the current point, reference units (weighted when the
@@ -770,8 +844,33 @@ pub struct FitProgress {
     pub rms: f64,
 }
 
+/// Fits above this many samples start from a warm start on a subsample
+/// of about [`WARM_START_SAMPLES`] (see [`fit_weighted_with_progress`]).
+pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
+
+/// Size of the subsample of a warm start: enough that its optimum lies
+/// within a fraction of a standard error's worth of cost of the full
+/// optimum (relative excess cost ≈ P / 20 000 ≤ 1e-3), small enough that
+/// the whole continuation on it costs less than one pass over 10^5 samples.
+pub const WARM_START_SAMPLES: usize = 20_000;
+
 /// [`fit_weighted`], calling `progress` at every LM iteration (see
 /// [`FitProgress`]). The callback only observes: the result is the same.
+///
+/// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
+/// module documentation on all samples. Above, the ellipsoid and the whole
+/// continuation run first on every `s`-th sample (`s = ⌈N / 20 000⌉`, about
+/// [`WARM_START_SAMPLES`] samples), and only two LM stages run on all N
+/// samples: the order-0 model of the structure (e.g. `linear`) from the
+/// subsample's, then the requested model from whichever of the subsample's
+/// optimum and the all-sample order-0 optimum has the lower cost on all
+/// samples. LM only accepts steps that lower the cost, so the result's RMS
+/// is never above the all-sample order-0 fit's (the order-0 result is the
+/// one `--model linear` gives), and the subsample's continuation keeps the
+/// path of the nested models. Each all-sample stage starts within a
+/// fraction of a standard error of its optimum and needs two or three
+/// passes, instead of about twelve for the four stages from the ellipsoid.
+/// [`FitReport::stages`] lists the subsample stages with their sample count.
 pub fn fit_weighted_with_progress(
     m: &[[f64; 3]],
     f: &[f64],
@@ -782,25 +881,130 @@ pub fn fit_weighted_with_progress(
     let spec = options.model;
     check_inputs(m, f, &spec, weights)?;
     options.lm.validate()?;
+    let solved = if options.warm_start && m.len() > WARM_START_ABOVE {
+        // A subsample that cannot be fitted (e.g. all of its samples from
+        // few orientations) leaves the exact path to decide.
+        match warm_started(m, f, weights, options, progress) {
+            Ok(s) => s,
+            Err(_) => from_ellipsoid(m, f, weights, options, progress)?,
+        }
+    } else {
+        from_ellipsoid(m, f, weights, options, progress)?
+    };
+    let Solved {
+        basis,
+        order0: _,
+        model: current,
+        p,
+        last,
+        stages,
+    } = solved;
+    let params = current.to_params(&p);
+    // A result that cannot be written or applied is a failure, not a fit.
+    params
+        .validate()
+        .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
+    let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
+    let (directions, rms_after) = DirectionSpread::measure_with_rms(&params, basis.center, m, f);
+    Ok(FitReport {
+        model: spec,
+        n: m.len(),
+        rms_before: metrics::rms_before(m, f),
+        rms_after,
+        termination: last.termination,
+        iterations: stages.iter().map(|s| s.iterations).sum(),
+        stages,
+        param_names: spec.param_names(),
+        std_errors,
+        covariance,
+        basis,
+        internal: p,
+        directions,
+        params,
+    })
+}
+
+/// The optimum of a fit before its report: the basis, the final model, its
+/// internal parameters, the last LM report (for the covariance), the
+/// stages that led there and the optimum of the first (order-0) stage.
+struct Solved {
+    basis: Basis,
+    order0: Params,
+    model: BasisModel,
+    p: Vec<f64>,
+    last: LmReport,
+    stages: Vec<Stage>,
+}
+
+/// One LM stage of `model` on `(m, f, weights)` from `p0`, and its
+/// [`Stage`] entry.
+fn lm_stage(
+    model: BasisModel,
+    (m, f, weights): (&[[f64; 3]], &[f64], Option<&[f64]>),
+    p0: &[f64],
+    lm: &LmOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> (LmReport, Stage) {
+    let problem = ScalarProblem {
+        model,
+        m,
+        f,
+        weights,
+    };
+    let dof = (m.len() - 1) as f64;
+    let basis = model.basis;
+    let report = levenberg_marquardt_with_progress(&problem, p0, lm, &mut |iteration, cost| {
+        progress(&FitProgress {
+            stage: model.spec,
+            samples: m.len(),
+            iteration,
+            rms: basis.f_scale * (cost / dof).sqrt(),
+        })
+    });
+    // Unweighted, the LM cost is the stage's Σr² in basis units, so eq. 8
+    // needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
+    let rms = match weights {
+        None if m.len() > 1 => basis.f_scale * (report.cost / dof).sqrt(),
+        _ => metrics::rms_after(&model.to_params(&report.params), m, f),
+    };
+    let stage = Stage {
+        model: model.spec.to_string(),
+        samples: m.len(),
+        rms,
+        iterations: report.iterations,
+        termination: Some(report.termination),
+    };
+    (report, stage)
+}
+
+/// The fit on all samples: the ellipsoid, then the continuation (order 0
+/// of the structure, then orders 1, 2, 3 with each axis capped at its own
+/// order, each from the previous optimum).
+fn from_ellipsoid(
+    m: &[[f64; 3]],
+    f: &[f64],
+    weights: Option<&[f64]>,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<Solved> {
+    let spec = options.model;
     let (_, start) = quadric::fit_ellipsoid(m, f)?;
     let basis = basis_from_start(m, f, &start);
     let mut stages = vec![Stage {
         model: "ellipsoid".into(),
+        samples: m.len(),
         rms: metrics::rms_after(&start, m, f),
         iterations: 0,
         termination: None,
     }];
-
-    // Continuation: the order-0 model of this structure, then orders 1, 2, 3
-    // (each axis capped at its own order), each from the previous optimum.
     let max_order = spec.orders.iter().copied().max().unwrap_or(0);
     let mut current = BasisModel {
         spec: spec.capped(0),
         basis,
     };
     let mut p = current.from_params(&start);
-    let mut iterations = 0;
     let mut last = None;
+    let mut order0 = None;
     for order in 0..=max_order {
         let stage_spec = spec.capped(order);
         if order > 0 && stage_spec == current.spec {
@@ -812,60 +1016,92 @@ pub fn fit_weighted_with_progress(
         };
         p = next.from_params(&current.to_params(&p));
         current = next;
+        let (report, stage) = lm_stage(current, (m, f, weights), &p, &options.lm, progress);
+        p = report.params.clone();
+        stages.push(stage);
+        last = Some(report);
+        order0.get_or_insert_with(|| current.to_params(&p));
+    }
+    Ok(Solved {
+        basis,
+        order0: order0.expect("at least one LM stage runs"),
+        model: current,
+        p,
+        last: last.expect("at least one LM stage runs"),
+        stages,
+    })
+}
+
+/// The warm-started fit of [`fit_weighted_with_progress`] for large N.
+fn warm_started(
+    m: &[[f64; 3]],
+    f: &[f64],
+    weights: Option<&[f64]>,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<Solved> {
+    let spec = options.model;
+    let step = m.len().div_ceil(WARM_START_SAMPLES);
+    let sub_m: Vec<[f64; 3]> = m.iter().step_by(step).copied().collect();
+    let sub_f: Vec<f64> = f.iter().step_by(step).copied().collect();
+    let sub_w: Option<Vec<f64>> = weights.map(|w| w.iter().step_by(step).copied().collect());
+    let warm = from_ellipsoid(&sub_m, &sub_f, sub_w.as_deref(), options, progress)?;
+    let warm_params = warm.model.to_params(&warm.p);
+    let mut stages = warm.stages;
+
+    // The subsample's ellipsoid sets the centre; radius and reference
+    // scale come from all samples.
+    let basis = basis_from_start(m, f, &warm.order0);
+    let data = (m, f, weights);
+    let lm = LmOptions {
+        initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
+        ..options.lm
+    };
+
+    // Order 0 on all samples, from the subsample's order-0 optimum.
+    let order0 = BasisModel {
+        spec: spec.capped(0),
+        basis,
+    };
+    let (mut last, stage) = lm_stage(
+        order0,
+        data,
+        &order0.from_params(&warm.order0),
+        &lm,
+        progress,
+    );
+    stages.push(stage);
+    let mut model = order0;
+    let mut p = last.params.clone();
+    let p0_order0 = p.clone();
+    if spec != order0.spec {
+        let target = BasisModel { spec, basis };
         let problem = ScalarProblem {
-            model: current,
+            model: target,
             m,
             f,
             weights,
         };
-        let dof = (m.len() - 1) as f64;
-        let report =
-            levenberg_marquardt_with_progress(&problem, &p, &options.lm, &mut |iteration, cost| {
-                progress(&FitProgress {
-                    stage: stage_spec,
-                    iteration,
-                    rms: basis.f_scale * (cost / dof).sqrt(),
-                })
-            });
-        iterations += report.iterations;
-        p = report.params.clone();
-        let params = current.to_params(&p);
-        // Unweighted, the LM cost is the stage's Σr² in basis units, so
-        // eq. 8 needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
-        let rms = match weights {
-            None if m.len() > 1 => basis.f_scale * (report.cost / (m.len() - 1) as f64).sqrt(),
-            _ => metrics::rms_after(&params, m, f),
+        let from_warm = target.from_params(&warm_params);
+        let from_order0 = target.from_params(&order0.to_params(&p));
+        let p0 = if problem.cost(&from_warm) < last.cost {
+            from_warm
+        } else {
+            from_order0
         };
-        stages.push(Stage {
-            model: stage_spec.to_string(),
-            rms,
-            iterations: report.iterations,
-            termination: Some(report.termination),
-        });
-        last = Some(report);
+        let (report, stage) = lm_stage(target, data, &p0, &lm, progress);
+        stages.push(stage);
+        p = report.params.clone();
+        last = report;
+        model = target;
     }
-    let last = last.expect("at least one LM stage runs");
-    let params = current.to_params(&p);
-    // A result that cannot be written or applied is a failure, not a fit.
-    params
-        .validate()
-        .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
-    let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
-    Ok(FitReport {
-        model: spec,
-        n: m.len(),
-        rms_before: metrics::rms_before(m, f),
-        rms_after: metrics::rms_after(&params, m, f),
-        termination: last.termination,
-        iterations,
-        stages,
-        param_names: spec.param_names(),
-        std_errors,
-        covariance,
+    Ok(Solved {
         basis,
-        internal: p,
-        directions: DirectionSpread::measure(&params, basis.center, m),
-        params,
+        order0: order0.to_params(&p0_order0),
+        model,
+        p,
+        last,
+        stages,
     })
 }
 
@@ -1024,6 +1260,77 @@ mod tests {
         assert_eq!(a.stages, b.stages);
         assert_eq!(a.covariance, b.covariance);
         assert_eq!(a.iterations, b.iterations);
+    }
+
+    /// Above `WARM_START_ABOVE` samples the warm-started fit reaches the
+    /// optimum of the continuation on all samples: the same RMS to 1e-10
+    /// and every parameter within 1e-3 of its standard error; its result is
+    /// never above its all-sample linear stage, which is what a linear fit
+    /// gives; and it is the same bits on one thread and on two.
+    #[test]
+    fn warm_start_reaches_the_optimum_of_the_full_continuation() {
+        let n = WARM_START_ABOVE + 20_011;
+        let (s, _) = problem_data(n);
+        let spec = ModelSpec::poly(3).unwrap();
+        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let exact = fit(
+            &s.m,
+            &s.f,
+            &FitOptions {
+                warm_start: false,
+                ..FitOptions::new(spec)
+            },
+        )
+        .unwrap();
+        assert!(exact.stages.iter().all(|st| st.samples == n));
+        let sub = n.div_ceil(n.div_ceil(WARM_START_SAMPLES));
+        let samples: Vec<usize> = warm.stages.iter().map(|st| st.samples).collect();
+        assert_eq!(
+            samples,
+            [sub, sub, sub, sub, sub, n, n],
+            "{:?}",
+            warm.stages
+        );
+        assert!(warm.termination.converged() && exact.termination.converged());
+        let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
+        assert!(rel < 1e-10, "{} vs {}", warm.rms_after, exact.rms_after);
+        let se = exact.std_errors.as_ref().unwrap();
+        // In the order of `param_names` for the full structure.
+        let flat = |p: &Params| {
+            let mut v: Vec<f64> = p.k.concat();
+            v.extend([p.alpha_deg, p.beta_deg, p.gamma_deg]);
+            v.extend(p.offset);
+            v
+        };
+        let (a, b) = (flat(&warm.params), flat(&exact.params));
+        for (i, name) in exact.param_names.iter().enumerate() {
+            assert!(
+                (a[i] - b[i]).abs() <= 1e-3 * se[i],
+                "{name}: {} vs {} (se {})",
+                a[i],
+                b[i],
+                se[i]
+            );
+        }
+        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let linear_stage = &warm.stages[5];
+        assert_eq!(linear_stage.model, "linear");
+        assert_eq!(
+            linear_stage.rms.to_bits(),
+            linear.stages.last().unwrap().rms.to_bits()
+        );
+        assert!(warm.stages[6].rms <= linear_stage.rms);
+
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| fit(&s.m, &s.f, &FitOptions::new(spec)))
+            .unwrap();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&one.internal), bits(&warm.internal));
+        assert_eq!(one.stages, warm.stages);
+        assert_eq!(one.covariance, warm.covariance);
     }
 
     #[test]

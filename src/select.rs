@@ -58,6 +58,8 @@ pub struct CalibrateOptions {
     pub model: ModelChoice,
     /// Levenberg–Marquardt options.
     pub lm: LmOptions,
+    /// Warm start of large fits on a subsample ([`FitOptions::warm_start`]).
+    pub warm_start: bool,
     /// Cross-validation (`None`: none; `auto` requires it).
     pub cv: Option<CvOptions>,
     /// Robust fitting (`None`: plain least squares).
@@ -74,6 +76,7 @@ impl CalibrateOptions {
         CalibrateOptions {
             model,
             lm: LmOptions::default(),
+            warm_start: true,
             cv: Some(CvOptions::default()),
             robust: None,
             force: false,
@@ -168,6 +171,7 @@ fn fit_one(
     let fo = FitOptions {
         model: spec,
         lm: options.lm,
+        warm_start: options.warm_start,
     };
     let lines = options.lines.as_deref();
     let (report, robust, weights) = match &options.robust {

@@ -68,6 +68,13 @@ pub struct FitArgs {
     /// Fit even when the orientation coverage cannot determine the model.
     #[arg(long)]
     pub force: bool,
+    /// Run the whole continuation (ellipsoid, linear, poly1, poly2, poly3)
+    /// on all samples. By default, above 80000 samples it runs on every
+    /// k-th sample (about 20000) and only the linear fit and the requested
+    /// model are then refined on all samples: the same optimum, 2-3 times
+    /// faster.
+    #[arg(long)]
+    pub no_warm_start: bool,
     /// Write the calibration file here (JSON).
     #[arg(long, short)]
     pub output: Option<PathBuf>,
@@ -160,6 +167,7 @@ pub fn run(args: FitArgs) -> Result<()> {
     let options = CalibrateOptions {
         model,
         lm: LmOptions::default(),
+        warm_start: !args.no_warm_start,
         cv: (folds > 0).then_some(CvOptions {
             folds,
             seed: args.seed,
@@ -323,9 +331,14 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) ->
         report.termination, report.iterations
     );
     for s in &report.stages {
+        let on = if s.samples != report.n {
+            format!(" (warm start on {} samples)", s.samples)
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             o,
-            "    stage {:<10} RMS {:.4} {u}, {} iterations",
+            "    stage {:<10} RMS {:.4} {u}, {} iterations{on}",
             s.model, s.rms, s.iterations
         );
     }
