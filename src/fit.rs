@@ -18,7 +18,6 @@ use crate::metrics;
 use crate::model::{Basis, BasisModel, Lanes, ModelSpec, Params, Prepared, MAX_PARAMS};
 use crate::quadric;
 use nalgebra::{DMatrix, DVector};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// A nonlinear least-squares problem whose normal equations can be streamed.
@@ -52,7 +51,7 @@ pub struct LmOptions {
 }
 
 /// Initial damping of the all-sample stages of a warm-started fit: their
-/// start is the optimum of a 20 000-sample subsample, where the quadratic
+/// start is the optimum of a 10 000-sample subsample, where the quadratic
 /// model is accurate, and the default `1e-3` would shrink every step in
 /// the weakly determined directions of poly3 (convergence by a factor of
 /// about 100 per iteration instead of quadratic). A step that raises the
@@ -576,7 +575,8 @@ pub struct FitReport {
     pub n: usize,
     /// RMS of `|m| - F` before calibration (eq. 8), reference units.
     pub rms_before: f64,
-    /// RMS of `|B(m)| - F` after calibration (eq. 8), reference units.
+    /// RMS of `|B(m)| - F` after calibration (eq. 8), reference units: the
+    /// last stage's RMS.
     pub rms_after: f64,
     /// Why the final LM stage stopped.
     pub termination: Termination,
@@ -596,7 +596,8 @@ pub struct FitReport {
     pub basis: Basis,
     /// The internal parameters at the optimum (in `basis`).
     pub internal: Vec<f64>,
-    /// Spread of the field directions before and after calibration.
+    /// Spread of the field directions before and after calibration,
+    /// measured on every k-th sample of at most [`COLLAPSE_SAMPLES`].
     pub directions: DirectionSpread,
 }
 
@@ -616,36 +617,10 @@ pub struct DirectionSpread {
 impl DirectionSpread {
     /// Measures `R` of the readings `m` about `center`, and after `params`.
     pub fn measure(params: &Params, center: [f64; 3], m: &[[f64; 3]]) -> DirectionSpread {
-        Self::sums(params, center, m, None).0
-    }
-
-    /// [`DirectionSpread::measure`] and, in the same pass, the eq. 8 RMS of
-    /// `|B(m_k)| - F_k` (the same bits as [`metrics::rms_after`]).
-    pub fn measure_with_rms(
-        params: &Params,
-        center: [f64; 3],
-        m: &[[f64; 3]],
-        f: &[f64],
-    ) -> (DirectionSpread, f64) {
-        let (spread, ss) = Self::sums(params, center, m, Some(f));
-        let rms = if m.len() < 2 {
-            f64::NAN
-        } else {
-            (ss / (m.len() - 1) as f64).sqrt()
-        };
-        (spread, rms)
-    }
-
-    /// The spread and, with `f`, `Σ(|B| - F)²` summed as `metrics` does.
-    fn sums(
-        params: &Params,
-        center: [f64; 3],
-        m: &[[f64; 3]],
-        f: Option<&[f64]>,
-    ) -> (DirectionSpread, f64) {
         let ap = params.applier();
         let e = center;
-        let unit = |v: [f64; 3], n: f64| {
+        let unit = |v: [f64; 3]| {
+            let n = crate::model::norm(v);
             if n > 0.0 {
                 v.map(|x| x / n)
             } else {
@@ -654,31 +629,24 @@ impl DirectionSpread {
         };
         let sums = chunked(
             m,
-            || [0.0; 7],
-            |acc, start, chunk| {
-                for (j, x) in chunk.iter().enumerate() {
-                    let d = [x[0] - e[0], x[1] - e[1], x[2] - e[2]];
-                    let r = unit(d, crate::model::norm(d));
-                    let b = ap.apply(*x);
-                    let mag = crate::model::norm(b);
-                    let c = unit(b, mag);
+            || [0.0; 6],
+            |acc, _, chunk| {
+                for x in chunk {
+                    let r = unit([x[0] - e[0], x[1] - e[1], x[2] - e[2]]);
+                    let c = unit(ap.apply(*x));
                     for i in 0..3 {
                         acc[i] += r[i];
                         acc[3 + i] += c[i];
                     }
-                    if let Some(f) = f {
-                        acc[6] += (mag - f[start + j]).powi(2);
-                    }
                 }
             },
-            |a, b| (0..7).for_each(|i| a[i] += b[i]),
+            |a, b| (0..6).for_each(|i| a[i] += b[i]),
         );
         let n = m.len().max(1) as f64;
-        let spread = DirectionSpread {
+        DirectionSpread {
             raw: crate::model::norm([sums[0], sums[1], sums[2]]) / n,
             calibrated: crate::model::norm([sums[3], sums[4], sums[5]]) / n,
-        };
-        (spread, sums[6])
+        }
     }
 
     /// Whether the calibration has collapsed the directions: their
@@ -740,21 +708,56 @@ pub fn check_inputs(
             model: spec.to_string(),
         });
     }
-    // In parallel, in pieces of at least a chunk (small inputs stay on one
-    // thread): at 10^7 samples these scans are a noticeable part of a fit.
-    let min = crate::accumulate::CHUNK;
-    if let Some(k) = m
-        .par_iter()
-        .with_min_len(min)
-        .position_first(|x| x.iter().any(|v| !v.is_finite()))
-    {
+    // One parallel pass for every check (at 10^7 samples separate scans are
+    // a noticeable part of a fit): per chunk the first non-finite reading,
+    // the first reference that is not a positive number, the largest
+    // |component| and the range of the reference over the good samples.
+    #[derive(Clone, Copy)]
+    struct Scan {
+        bad_m: Option<usize>,
+        bad_f: Option<usize>,
+        largest: f64,
+        f_lo: f64,
+        f_hi: f64,
+    }
+    let scan = chunked(
+        m,
+        || Scan {
+            bad_m: None,
+            bad_f: None,
+            largest: 0.0,
+            f_lo: f64::INFINITY,
+            f_hi: 0.0,
+        },
+        |s, start, chunk| {
+            for (j, x) in chunk.iter().enumerate() {
+                let k = start + j;
+                if x.iter().all(|v| v.is_finite()) {
+                    s.largest = s.largest.max(x[0].abs().max(x[1].abs()).max(x[2].abs()));
+                } else if s.bad_m.is_none() {
+                    s.bad_m = Some(k);
+                }
+                let v = f[k];
+                if v.is_finite() && v > 0.0 {
+                    s.f_lo = s.f_lo.min(v);
+                    s.f_hi = s.f_hi.max(v);
+                } else if s.bad_f.is_none() {
+                    s.bad_f = Some(k);
+                }
+            }
+        },
+        |a, b| {
+            a.bad_m = a.bad_m.or(b.bad_m);
+            a.bad_f = a.bad_f.or(b.bad_f);
+            a.largest = a.largest.max(b.largest);
+            a.f_lo = a.f_lo.min(b.f_lo);
+            a.f_hi = a.f_hi.max(b.f_hi);
+        },
+    );
+    if let Some(k) = scan.bad_m {
         return Err(Error::InvalidOption(format!("reading {k} is not finite")));
     }
-    if let Some(k) = f
-        .par_iter()
-        .with_min_len(min)
-        .position_first(|v| !(v.is_finite() && *v > 0.0))
-    {
+    if let Some(k) = scan.bad_f {
         return Err(Error::InvalidOption(format!(
             "reference value {k} is {}: the field magnitude must be a positive number",
             f[k]
@@ -764,16 +767,12 @@ pub fn check_inputs(
     // conversion of k[i][n] to (input unit)^-n raise magnitudes to powers up
     // to 4: within these bounds they stay far inside f64's 1e±308, outside
     // them the arithmetic overflows or underflows and the fit is meaningless.
-    // All finite (checked above), so max and min do not depend on the order.
-    let largest = m
-        .par_iter()
-        .with_min_len(min)
-        .map(|x| x[0].abs().max(x[1].abs()).max(x[2].abs()))
-        .reduce(|| 0.0f64, f64::max);
-    let (f_lo, f_hi) = f.par_iter().with_min_len(min).map(|v| (*v, *v)).reduce(
-        || (f64::INFINITY, 0.0f64),
-        |(a, b), (c, d)| (a.min(c), b.max(d)),
-    );
+    let Scan {
+        largest,
+        f_lo,
+        f_hi,
+        ..
+    } = scan;
     let out_of_range = |v: f64| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&v);
     if out_of_range(largest) || out_of_range(f_lo) || out_of_range(f_hi) {
         return Err(Error::OutOfRange(format!(
@@ -844,22 +843,27 @@ pub struct FitProgress {
     pub rms: f64,
 }
 
+/// Samples on which [`FitReport::directions`] is measured, at most (every
+/// k-th sample above).
+pub const COLLAPSE_SAMPLES: usize = 20_000;
+
 /// Fits above this many samples start from a warm start on a subsample
 /// of about [`WARM_START_SAMPLES`] (see [`fit_weighted_with_progress`]).
 pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
 
-/// Size of the subsample of a warm start: enough that its optimum lies
-/// within a fraction of a standard error's worth of cost of the full
-/// optimum (relative excess cost ≈ P / 20 000 ≤ 1e-3), small enough that
-/// the whole continuation on it costs less than one pass over 10^5 samples.
-pub const WARM_START_SAMPLES: usize = 20_000;
+/// Size of the subsample of a warm start. Its optimum lies within about
+/// one of its own standard errors of the all-sample optimum (relative
+/// excess cost on all samples ≈ P / 10 000 ≤ 2e-3), where the quadratic
+/// model of the cost holds and one Gauss–Newton step reaches the optimum;
+/// and the whole continuation on it costs about one pass over 10^5 samples.
+pub const WARM_START_SAMPLES: usize = 10_000;
 
 /// [`fit_weighted`], calling `progress` at every LM iteration (see
 /// [`FitProgress`]). The callback only observes: the result is the same.
 ///
 /// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
 /// module documentation on all samples. Above, the ellipsoid and the whole
-/// continuation run first on every `s`-th sample (`s = ⌈N / 20 000⌉`, about
+/// continuation run first on every `s`-th sample (`s = ⌈N / 10 000⌉`, about
 /// [`WARM_START_SAMPLES`] samples), and only two LM stages run on all N
 /// samples: the order-0 model of the structure (e.g. `linear`) from the
 /// subsample's, then the requested model from whichever of the subsample's
@@ -905,12 +909,19 @@ pub fn fit_weighted_with_progress(
         .validate()
         .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
     let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
-    let (directions, rms_after) = DirectionSpread::measure_with_rms(&params, basis.center, m, f);
+    // The collapse test compares dispersions of a few tenths to a factor
+    // of five: every k-th sample of at most COLLAPSE_SAMPLES spanning the
+    // data measures them to about 1/√20 000 = 0.007.
+    let step = m.len().div_ceil(COLLAPSE_SAMPLES);
+    let spread_of: Vec<[f64; 3]> = m.iter().step_by(step).copied().collect();
+    let directions = DirectionSpread::measure(&params, basis.center, &spread_of);
     Ok(FitReport {
         model: spec,
         n: m.len(),
         rms_before: metrics::rms_before(m, f),
-        rms_after,
+        // The last stage's eq. 8 RMS on all samples: from the LM cost when
+        // unweighted, otherwise computed (see `lm_stage`).
+        rms_after: stages.last().expect("a fit has stages").rms,
         termination: last.termination,
         iterations: stages.iter().map(|s| s.iterations).sum(),
         stages,

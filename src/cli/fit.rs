@@ -69,8 +69,8 @@ pub struct FitArgs {
     #[arg(long)]
     pub force: bool,
     /// Run the whole continuation (ellipsoid, linear, poly1, poly2, poly3)
-    /// on all samples. By default, above 80000 samples it runs on every
-    /// k-th sample (about 20000) and only the linear fit and the requested
+    /// on all samples. By default, above 40000 samples it runs on every
+    /// k-th sample (about 10000) and only the linear fit and the requested
     /// model are then refined on all samples: the same optimum, 2-3 times
     /// faster.
     #[arg(long)]
