@@ -49,7 +49,13 @@ import json, sys
 fx = json.load(open(sys.argv[1])); sp = json.load(open(sys.argv[2]))
 tf, ts = float(sys.argv[3]), float(sys.argv[4])
 print(f"samples:                     {fx['n']}")
-print(f"fluxcal fit (whole process): {tf:8.3f} s   RMS {fx['rms_before']:.3f} -> {fx['rms_after']:.6f} nT  ({fx['iterations']} LM iterations over 4 stages)")
+full = [st for st in fx['stages'] if st['samples'] == fx['n']]
+warm = [st for st in fx['stages'] if st['samples'] != fx['n']]
+passes = ", ".join(f"{st['model']} {st['iterations']}" for st in full if st['model'] != 'ellipsoid')
+how = f"LM iterations on all samples: {passes}"
+if warm:
+    how += f"; warm start on {warm[0]['samples']} samples: {sum(st['iterations'] for st in warm)}"
+print(f"fluxcal fit (whole process): {tf:8.3f} s   RMS {fx['rms_before']:.3f} -> {fx['rms_after']:.6f} nT  ({how})")
 print(f"scipy least_squares(lm):     {ts:8.3f} s   RMS {sp['rms_before']:.3f} -> {sp['rms_after']:.6f} nT  ({sp['nfev']} evaluations; CSV load {sp['load_s']:.2f} s not counted)")
 print(f"ratio scipy / fluxcal:       {ts / tf:8.1f} x")
 PY

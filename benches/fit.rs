@@ -1,5 +1,6 @@
 //! Fit cost against N (linear and poly3, whole `fluxcal::fit` from samples in
-//! memory), and the three passes an LM iteration is made of at 10^6 samples.
+//! memory; poly3 also without the warm start), and the passes an LM
+//! iteration is made of at 10^6 samples.
 
 mod common;
 
@@ -12,10 +13,13 @@ use std::time::Duration;
 
 fn fit_vs_n(c: &mut Criterion) {
     let mut group = c.benchmark_group("fit");
-    for &n in &[36usize, 500, 10_000, 1_000_000] {
+    for &n in &[36usize, 500, 10_000, 100_000, 1_000_000, 10_000_000] {
         let s = common::samples(n, 7);
         group.throughput(Throughput::Elements(n as u64));
-        if n >= 1_000_000 {
+        if n >= 10_000_000 {
+            group.sample_size(10);
+            group.measurement_time(Duration::from_secs(60));
+        } else if n >= 1_000_000 {
             group.sample_size(10);
             group.measurement_time(Duration::from_secs(20));
         } else {
@@ -25,6 +29,17 @@ fn fit_vs_n(c: &mut Criterion) {
         for model in ["linear", "poly3"] {
             let options = FitOptions::new(model.parse().unwrap());
             group.bench_with_input(BenchmarkId::new(model, n), &s, |b, s| {
+                b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+            });
+        }
+        // The continuation on all samples, as before the warm start (the
+        // same below WARM_START_ABOVE samples).
+        if n > fluxcal::fit::WARM_START_ABOVE && n <= 1_000_000 {
+            let options = FitOptions {
+                warm_start: false,
+                ..FitOptions::new(ModelSpec::poly(3).unwrap())
+            };
+            group.bench_with_input(BenchmarkId::new("poly3_no_warm_start", n), &s, |b, s| {
                 b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
             });
         }

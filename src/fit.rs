@@ -888,12 +888,12 @@ pub fn fit_weighted_with_progress(
     let solved = if options.warm_start && m.len() > WARM_START_ABOVE {
         // A subsample that cannot be fitted (e.g. all of its samples from
         // few orientations) leaves the exact path to decide.
-        match warm_started(m, f, weights, options, progress) {
+        match warm_started((m, f, weights), options, progress) {
             Ok(s) => s,
-            Err(_) => from_ellipsoid(m, f, weights, options, progress)?,
+            Err(_) => from_ellipsoid((m, f, weights), options, progress)?,
         }
     } else {
-        from_ellipsoid(m, f, weights, options, progress)?
+        from_ellipsoid((m, f, weights), options, progress)?
     };
     let Solved {
         basis,
@@ -947,11 +947,14 @@ struct Solved {
     stages: Vec<Stage>,
 }
 
+/// Readings, references and optional weights of a fit.
+type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
+
 /// One LM stage of `model` on `(m, f, weights)` from `p0`, and its
 /// [`Stage`] entry.
 fn lm_stage(
     model: BasisModel,
-    (m, f, weights): (&[[f64; 3]], &[f64], Option<&[f64]>),
+    (m, f, weights): Data<'_>,
     p0: &[f64],
     lm: &LmOptions,
     progress: &mut dyn FnMut(&FitProgress),
@@ -992,12 +995,11 @@ fn lm_stage(
 /// of the structure, then orders 1, 2, 3 with each axis capped at its own
 /// order, each from the previous optimum).
 fn from_ellipsoid(
-    m: &[[f64; 3]],
-    f: &[f64],
-    weights: Option<&[f64]>,
+    data: Data<'_>,
     options: &FitOptions,
     progress: &mut dyn FnMut(&FitProgress),
 ) -> Result<Solved> {
+    let (m, f, _) = data;
     let spec = options.model;
     let (_, start) = quadric::fit_ellipsoid(m, f)?;
     let basis = basis_from_start(m, f, &start);
@@ -1027,7 +1029,7 @@ fn from_ellipsoid(
         };
         p = next.from_params(&current.to_params(&p));
         current = next;
-        let (report, stage) = lm_stage(current, (m, f, weights), &p, &options.lm, progress);
+        let (report, stage) = lm_stage(current, data, &p, &options.lm, progress);
         p = report.params.clone();
         stages.push(stage);
         last = Some(report);
@@ -1045,25 +1047,23 @@ fn from_ellipsoid(
 
 /// The warm-started fit of [`fit_weighted_with_progress`] for large N.
 fn warm_started(
-    m: &[[f64; 3]],
-    f: &[f64],
-    weights: Option<&[f64]>,
+    data: Data<'_>,
     options: &FitOptions,
     progress: &mut dyn FnMut(&FitProgress),
 ) -> Result<Solved> {
+    let (m, f, weights) = data;
     let spec = options.model;
     let step = m.len().div_ceil(WARM_START_SAMPLES);
     let sub_m: Vec<[f64; 3]> = m.iter().step_by(step).copied().collect();
     let sub_f: Vec<f64> = f.iter().step_by(step).copied().collect();
     let sub_w: Option<Vec<f64>> = weights.map(|w| w.iter().step_by(step).copied().collect());
-    let warm = from_ellipsoid(&sub_m, &sub_f, sub_w.as_deref(), options, progress)?;
+    let warm = from_ellipsoid((&sub_m, &sub_f, sub_w.as_deref()), options, progress)?;
     let warm_params = warm.model.to_params(&warm.p);
     let mut stages = warm.stages;
 
-    // The subsample's ellipsoid sets the centre; radius and reference
-    // scale come from all samples.
+    // Centred on the subsample's order-0 offsets; radius and reference
+    // scale from all samples.
     let basis = basis_from_start(m, f, &warm.order0);
-    let data = (m, f, weights);
     let lm = LmOptions {
         initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
         ..options.lm
