@@ -195,6 +195,56 @@ impl<const P: usize> LaneNormal<P> {
         self.count += used;
     }
 
+    /// [`LaneNormal::add_avx`] of two groups of samples, `a` then `b`, with
+    /// one load and one store of each sum for both: every sum still adds
+    /// `a`'s product and then `b`'s, so the bits are those of two calls,
+    /// but the loads and stores that bound the one-group update are halved.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline]
+    pub unsafe fn add2_avx(&mut self, a: LaneGroup<'_, P>, b: LaneGroup<'_, P>) {
+        use std::arch::x86_64::{
+            __m256d, _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_storeu_pd,
+        };
+        // SAFETY (all blocks below): every pointer is to a [f64; LANES]
+        // (4 f64, what a 256-bit load or store reads or writes), and the
+        // caller guarantees AVX.
+        #[inline(always)]
+        unsafe fn acc_mul2(acc: &mut [f64; LANES], a: __m256d, b: __m256d, c: __m256d, d: __m256d) {
+            let p = acc.as_mut_ptr();
+            let s = _mm256_add_pd(_mm256_loadu_pd(p), _mm256_mul_pd(a, b));
+            _mm256_storeu_pd(p, _mm256_add_pd(s, _mm256_mul_pd(c, d)));
+        }
+        let (wa, ra) = (_mm256_loadu_pd(a.w.as_ptr()), _mm256_loadu_pd(a.r.as_ptr()));
+        let (wb, rb) = (_mm256_loadu_pd(b.w.as_ptr()), _mm256_loadu_pd(b.r.as_ptr()));
+        for i in 0..P {
+            let gia = _mm256_mul_pd(_mm256_loadu_pd(a.g[i].as_ptr()), wa);
+            let gib = _mm256_mul_pd(_mm256_loadu_pd(b.g[i].as_ptr()), wb);
+            acc_mul2(&mut self.jtr[i], gia, ra, gib, rb);
+            let row = &mut self.jtj[i];
+            for j in i..P {
+                acc_mul2(
+                    &mut row[j],
+                    gia,
+                    _mm256_loadu_pd(a.g[j].as_ptr()),
+                    gib,
+                    _mm256_loadu_pd(b.g[j].as_ptr()),
+                );
+            }
+        }
+        acc_mul2(
+            &mut self.ssr,
+            _mm256_mul_pd(wa, ra),
+            ra,
+            _mm256_mul_pd(wb, rb),
+            rb,
+        );
+        self.count += a.used + b.used;
+    }
+
     /// The sums of the first `n` (≤ `P`) parameters as [`NormalEquations`]
     /// (upper triangle), lanes added in order.
     pub fn reduce(&self, n: usize) -> NormalEquations {
@@ -211,6 +261,21 @@ impl<const P: usize> LaneNormal<P> {
         ne.count = self.count;
         ne
     }
+}
+
+/// One group of [`LANES`] samples for [`LaneNormal::add2_avx`]: gradients
+/// `g[·][l]`, residuals, weights (zeros in unused lanes) and how many lanes
+/// are samples.
+#[derive(Debug, Clone, Copy)]
+pub struct LaneGroup<'a, const P: usize> {
+    /// Gradient of each parameter, per lane.
+    pub g: &'a [[f64; LANES]; P],
+    /// Residual per lane.
+    pub r: &'a [f64; LANES],
+    /// Weight per lane.
+    pub w: &'a [f64; LANES],
+    /// Lanes that hold samples.
+    pub used: usize,
 }
 
 /// `a · b` per lane.

@@ -12,7 +12,7 @@
 //! on a subsample and only the linear fit and the requested model are
 //! refined on all samples ([`fit_weighted_with_progress`]).
 
-use crate::accumulate::{chunked, has_avx, LaneNormal, NormalEquations, LANES};
+use crate::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
 use crate::error::{Error, Result};
 use crate::metrics;
 use crate::model::{Basis, BasisModel, Lanes, ModelSpec, Params, Prepared, MAX_PARAMS};
@@ -371,33 +371,71 @@ impl ScalarProblem<'_> {
         chunk: &[[f64; 3]],
     ) -> LaneNormal<P> {
         let mut acc = LaneNormal::<P>::default();
-        let mut g = [[0.0; LANES]; P];
+        // With AVX, two groups per update (`add2_avx`): the same bits.
+        let step = if AVX { 2 * LANES } else { LANES };
+        let mut ga = [[0.0; LANES]; P];
+        let mut gb = [[0.0; LANES]; P];
         // A plain loop, not a closure: the body must inline into the AVX
         // version.
         let mut at = 0;
         while at < chunk.len() {
-            let (readings, used) = group(chunk, at);
-            let t = self.model.to_basis_lanes(&readings);
-            let mag = prep.magnitude_lanes(&t, Some(&mut g));
-            let (r, w) = self.residual_lanes(start + at, &mag, used);
-            if used < LANES {
-                // Unused lanes add exact zeros.
-                for gj in g.iter_mut() {
-                    gj[used..].fill(0.0);
-                }
-            }
-            if AVX {
+            let (ra, wa, used_a) = self.gradient_lanes(prep, start, chunk, at, &mut ga);
+            if AVX && at + LANES < chunk.len() {
+                let (rb, wb, used_b) = self.gradient_lanes(prep, start, chunk, at + LANES, &mut gb);
+                let a = LaneGroup {
+                    g: &ga,
+                    r: &ra,
+                    w: &wa,
+                    used: used_a,
+                };
+                let b = LaneGroup {
+                    g: &gb,
+                    r: &rb,
+                    w: &wb,
+                    used: used_b,
+                };
                 // SAFETY: only `normal_chunk_avx`, which requires AVX, sets AVX.
                 #[cfg(target_arch = "x86_64")]
                 unsafe {
-                    acc.add_avx(&g, &r, &w, used)
+                    acc.add2_avx(a, b)
+                }
+            } else if AVX {
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add_avx(&ga, &ra, &wa, used_a)
                 }
             } else {
-                acc.add(&g, &r, &w, used);
+                acc.add(&ga, &ra, &wa, used_a);
             }
-            at += LANES;
+            at += step;
         }
         acc
+    }
+
+    /// The gradients (into `g`), residuals and weights of the group of
+    /// samples from `chunk[at]` on, with zeros in the lanes past the
+    /// chunk's end, and how many lanes are samples.
+    #[inline(always)]
+    fn gradient_lanes<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+        at: usize,
+        g: &mut [[f64; LANES]; P],
+    ) -> (Lanes, Lanes, usize) {
+        let (readings, used) = group(chunk, at);
+        let t = self.model.to_basis_lanes(&readings);
+        let mag = prep.magnitude_lanes(&t, Some(g));
+        let (r, w) = self.residual_lanes(start + at, &mag, used);
+        if used < LANES {
+            // Unused lanes add exact zeros.
+            for gj in g.iter_mut() {
+                gj[used..].fill(0.0);
+            }
+        }
+        (r, w, used)
     }
 
     /// [`ScalarProblem::normal_chunk`] compiled for AVX: four lanes per
@@ -1162,13 +1200,13 @@ mod tests {
     }
 
     /// The AVX and the portable kernels give the same bits, for every
-    /// structure and a chunk whose length is not a multiple of LANES.
+    /// structure and chunks whose length is not a multiple of LANES.
     #[test]
     fn avx_and_portable_kernels_agree_exactly() {
         if !has_avx() {
             return;
         }
-        let (s, truth) = problem_data(1003);
+        let (s, truth) = problem_data(1008);
         let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
         let basis = basis_from_start(&s.m, &s.f, &start);
         for spec in [
@@ -1191,12 +1229,20 @@ mod tests {
             };
             let prep = model.prepare(&model.from_params(&truth));
             let n = prep.n_params();
+            // Chunk ends that leave a full pair of groups, a pair whose
+            // second group is short, and a single short group.
+            for len in [1003, 1005, 1007, 4, 3] {
+                let m = &s.m[..len];
+                let portable = problem
+                    .normal_chunk::<MAX_PARAMS, false>(&prep, 0, m)
+                    .reduce(n);
+                // SAFETY: has_avx() was checked above.
+                let avx = unsafe { problem.normal_chunk_avx::<MAX_PARAMS>(&prep, 0, m) }.reduce(n);
+                assert_eq!(portable, avx, "{spec}, {len} samples");
+            }
             let portable = problem
                 .normal_chunk::<MAX_PARAMS, false>(&prep, 0, &s.m)
                 .reduce(n);
-            // SAFETY: has_avx() was checked above.
-            let avx = unsafe { problem.normal_chunk_avx::<MAX_PARAMS>(&prep, 0, &s.m) }.reduce(n);
-            assert_eq!(portable, avx, "{spec}");
             let c0 = problem.cost_chunk(&prep, 0, &s.m);
             // SAFETY: as above.
             let c1 = unsafe { problem.cost_chunk_avx(&prep, 0, &s.m) };
