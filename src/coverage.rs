@@ -42,7 +42,7 @@ use nalgebra::{DMatrix, Matrix3, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
 /// Most samples [`assess`] measures; above, every k-th.
-pub const ASSESS_MAX: usize = 20_000;
+pub const ASSESS_MAX: usize = 10_000;
 
 /// Equal-area bands in `u_z`.
 pub const BANDS: usize = 4;
@@ -583,7 +583,10 @@ mod tests {
         assert_eq!(c.n, 3 * ASSESS_MAX);
         let msg = c.refusal().unwrap().to_string();
         assert!(
-            msg.contains("the 60000 samples (every 3rd measured) lie within 0.0° of one plane"),
+            msg.contains(&format!(
+                "the {} samples (every 3rd measured) lie within 0.0° of one plane",
+                3 * ASSESS_MAX
+            )),
             "{msg}"
         );
     }
