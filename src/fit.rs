@@ -8,15 +8,16 @@
 //! polynomial orders start from the next lower order's optimum with the new
 //! coefficients at zero (continuation), so the in-sample RMS can only fall
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
-//! lower the cost.
+//! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
+//! on a subsample and only the linear fit and the requested model are
+//! refined on all samples ([`fit_weighted_with_progress`]).
 
-use crate::accumulate::{chunked, has_avx, LaneNormal, NormalEquations, LANES};
+use crate::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
 use crate::error::{Error, Result};
 use crate::metrics;
 use crate::model::{Basis, BasisModel, Lanes, ModelSpec, Params, Prepared, MAX_PARAMS};
 use crate::quadric;
 use nalgebra::{DMatrix, DVector};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// A nonlinear least-squares problem whose normal equations can be streamed.
@@ -41,7 +42,21 @@ pub struct LmOptions {
     /// Stop when the scaled gradient (cosine between residual and every
     /// Jacobian column) falls below this.
     pub gtol: f64,
+    /// Initial damping `λ₀`, relative to each diagonal element of `JᵀJ`
+    /// (Marquardt's scaling; Madsen, Nielsen & Tingleff's `τ`): `1e-3` when the start may be far
+    /// from the optimum, much smaller when it is known to be close (the
+    /// all-sample stages of a warm-started fit use [`WARM_DAMPING`]), so
+    /// that the first steps are nearly Gauss–Newton steps.
+    pub initial_damping: f64,
 }
+
+/// Initial damping of the all-sample stages of a warm-started fit: their
+/// start is the optimum of a 10 000-sample subsample, where the quadratic
+/// model is accurate, and the default `1e-3` would shrink every step in
+/// the weakly determined directions of poly3 (convergence by a factor of
+/// about 100 per iteration instead of quadratic). A step that raises the
+/// cost still raises the damping.
+pub const WARM_DAMPING: f64 = 1e-9;
 
 impl Default for LmOptions {
     fn default() -> Self {
@@ -50,6 +65,7 @@ impl Default for LmOptions {
             ftol: 1e-12,
             xtol: 1e-10,
             gtol: 1e-10,
+            initial_damping: 1e-3,
         }
     }
 }
@@ -61,6 +77,7 @@ impl LmOptions {
             ("ftol", self.ftol),
             ("xtol", self.xtol),
             ("gtol", self.gtol),
+            ("initial_damping", self.initial_damping),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(Error::InvalidOption(format!(
@@ -177,7 +194,7 @@ pub fn levenberg_marquardt_with_progress<P: Problem>(
     ne.symmetrize();
     let mut cost = ne.ssr;
     let mut d: Vec<f64> = (0..n).map(|i| ne.jtj[i * n + i].max(1e-300)).collect();
-    let mut lambda = 1e-3;
+    let mut lambda = options.initial_damping;
     let mut nu = 2.0;
     let mut iterations = 0;
     let finish = |p, termination, iterations, cost, normal| LmReport {
@@ -207,6 +224,17 @@ pub fn levenberg_marquardt_with_progress<P: Problem>(
             .fold(0.0, f64::max);
         if gnorm <= options.gtol {
             return finish(p, Termination::GradientConverged, iterations, cost, ne);
+        }
+        // The Gauss–Newton decrement gᵀ(JᵀJ)⁻¹g (g = Jᵀr) is the most any
+        // step can lower the quadratic model. When it is below ftol·cost, the
+        // trial point that MINPACK's ftol test would evaluate can only lower
+        // the cost by less than ftol: stopping here saves that pass over the
+        // data, which is one pass in three of a warm-started stage.
+        if let Some(gn) = damped_step(&ne, &d, 0.0) {
+            let decrement = -gn.iter().zip(&ne.jtr).map(|(a, b)| a * b).sum::<f64>();
+            if decrement.is_finite() && decrement <= options.ftol * cost {
+                return finish(p, Termination::CostConverged, iterations, cost, ne);
+            }
         }
         if iterations >= options.max_iterations {
             return finish(p, Termination::MaxIterations, iterations, cost, ne);
@@ -343,33 +371,71 @@ impl ScalarProblem<'_> {
         chunk: &[[f64; 3]],
     ) -> LaneNormal<P> {
         let mut acc = LaneNormal::<P>::default();
-        let mut g = [[0.0; LANES]; P];
+        // With AVX, two groups per update (`add2_avx`): the same bits.
+        let step = if AVX { 2 * LANES } else { LANES };
+        let mut ga = [[0.0; LANES]; P];
+        let mut gb = [[0.0; LANES]; P];
         // A plain loop, not a closure: the body must inline into the AVX
         // version.
         let mut at = 0;
         while at < chunk.len() {
-            let (readings, used) = group(chunk, at);
-            let t = self.model.to_basis_lanes(&readings);
-            let mag = prep.magnitude_lanes(&t, Some(&mut g));
-            let (r, w) = self.residual_lanes(start + at, &mag, used);
-            if used < LANES {
-                // Unused lanes add exact zeros.
-                for gj in g.iter_mut() {
-                    gj[used..].fill(0.0);
-                }
-            }
-            if AVX {
+            let (ra, wa, used_a) = self.gradient_lanes(prep, start, chunk, at, &mut ga);
+            if AVX && at + LANES < chunk.len() {
+                let (rb, wb, used_b) = self.gradient_lanes(prep, start, chunk, at + LANES, &mut gb);
+                let a = LaneGroup {
+                    g: &ga,
+                    r: &ra,
+                    w: &wa,
+                    used: used_a,
+                };
+                let b = LaneGroup {
+                    g: &gb,
+                    r: &rb,
+                    w: &wb,
+                    used: used_b,
+                };
                 // SAFETY: only `normal_chunk_avx`, which requires AVX, sets AVX.
                 #[cfg(target_arch = "x86_64")]
                 unsafe {
-                    acc.add_avx(&g, &r, &w, used)
+                    acc.add2_avx(a, b)
+                }
+            } else if AVX {
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add_avx(&ga, &ra, &wa, used_a)
                 }
             } else {
-                acc.add(&g, &r, &w, used);
+                acc.add(&ga, &ra, &wa, used_a);
             }
-            at += LANES;
+            at += step;
         }
         acc
+    }
+
+    /// The gradients (into `g`), residuals and weights of the group of
+    /// samples from `chunk[at]` on, with zeros in the lanes past the
+    /// chunk's end, and how many lanes are samples.
+    #[inline(always)]
+    fn gradient_lanes<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+        at: usize,
+        g: &mut [[f64; LANES]; P],
+    ) -> (Lanes, Lanes, usize) {
+        let (readings, used) = group(chunk, at);
+        let t = self.model.to_basis_lanes(&readings);
+        let mag = prep.magnitude_lanes(&t, Some(g));
+        let (r, w) = self.residual_lanes(start + at, &mag, used);
+        if used < LANES {
+            // Unused lanes add exact zeros.
+            for gj in g.iter_mut() {
+                gj[used..].fill(0.0);
+            }
+        }
+        (r, w, used)
     }
 
     /// [`ScalarProblem::normal_chunk`] compiled for AVX: four lanes per
@@ -501,6 +567,10 @@ pub struct FitOptions {
     pub model: ModelSpec,
     /// Levenberg–Marquardt options.
     pub lm: LmOptions,
+    /// Above [`WARM_START_ABOVE`] samples, start from a fit on a
+    /// subsample (see [`fit_weighted_with_progress`]); `false` runs the
+    /// whole continuation on all samples whatever their number.
+    pub warm_start: bool,
 }
 
 impl FitOptions {
@@ -509,6 +579,7 @@ impl FitOptions {
         FitOptions {
             model,
             lm: LmOptions::default(),
+            warm_start: true,
         }
     }
 }
@@ -518,7 +589,12 @@ impl FitOptions {
 pub struct Stage {
     /// Model of the stage (`ellipsoid` for the linear start).
     pub model: String,
-    /// In-sample RMS after the stage (eq. 8), reference units.
+    /// Samples the stage was fitted on: all of them, or the subsample of a
+    /// warm start (see [`fit_weighted_with_progress`]). 0 in files written
+    /// before fluxcal recorded it.
+    #[serde(default)]
+    pub samples: usize,
+    /// In-sample RMS after the stage (eq. 8) on its samples, reference units.
     pub rms: f64,
     /// LM iterations of the stage (0 for the linear start).
     pub iterations: usize,
@@ -537,7 +613,8 @@ pub struct FitReport {
     pub n: usize,
     /// RMS of `|m| - F` before calibration (eq. 8), reference units.
     pub rms_before: f64,
-    /// RMS of `|B(m)| - F` after calibration (eq. 8), reference units.
+    /// RMS of `|B(m)| - F` after calibration (eq. 8), reference units: the
+    /// last stage's RMS.
     pub rms_after: f64,
     /// Why the final LM stage stopped.
     pub termination: Termination,
@@ -557,7 +634,8 @@ pub struct FitReport {
     pub basis: Basis,
     /// The internal parameters at the optimum (in `basis`).
     pub internal: Vec<f64>,
-    /// Spread of the field directions before and after calibration.
+    /// Spread of the field directions before and after calibration,
+    /// measured on every k-th sample of at most [`COLLAPSE_SAMPLES`].
     pub directions: DirectionSpread,
 }
 
@@ -668,21 +746,56 @@ pub fn check_inputs(
             model: spec.to_string(),
         });
     }
-    // In parallel, in pieces of at least a chunk (small inputs stay on one
-    // thread): at 10^7 samples these scans are a noticeable part of a fit.
-    let min = crate::accumulate::CHUNK;
-    if let Some(k) = m
-        .par_iter()
-        .with_min_len(min)
-        .position_first(|x| x.iter().any(|v| !v.is_finite()))
-    {
+    // One parallel pass for every check (at 10^7 samples separate scans are
+    // a noticeable part of a fit): per chunk the first non-finite reading,
+    // the first reference that is not a positive number, the largest
+    // |component| and the range of the reference over the good samples.
+    #[derive(Clone, Copy)]
+    struct Scan {
+        bad_m: Option<usize>,
+        bad_f: Option<usize>,
+        largest: f64,
+        f_lo: f64,
+        f_hi: f64,
+    }
+    let scan = chunked(
+        m,
+        || Scan {
+            bad_m: None,
+            bad_f: None,
+            largest: 0.0,
+            f_lo: f64::INFINITY,
+            f_hi: 0.0,
+        },
+        |s, start, chunk| {
+            for (j, x) in chunk.iter().enumerate() {
+                let k = start + j;
+                if x.iter().all(|v| v.is_finite()) {
+                    s.largest = s.largest.max(x[0].abs().max(x[1].abs()).max(x[2].abs()));
+                } else if s.bad_m.is_none() {
+                    s.bad_m = Some(k);
+                }
+                let v = f[k];
+                if v.is_finite() && v > 0.0 {
+                    s.f_lo = s.f_lo.min(v);
+                    s.f_hi = s.f_hi.max(v);
+                } else if s.bad_f.is_none() {
+                    s.bad_f = Some(k);
+                }
+            }
+        },
+        |a, b| {
+            a.bad_m = a.bad_m.or(b.bad_m);
+            a.bad_f = a.bad_f.or(b.bad_f);
+            a.largest = a.largest.max(b.largest);
+            a.f_lo = a.f_lo.min(b.f_lo);
+            a.f_hi = a.f_hi.max(b.f_hi);
+        },
+    );
+    if let Some(k) = scan.bad_m {
         return Err(Error::InvalidOption(format!("reading {k} is not finite")));
     }
-    if let Some(k) = f
-        .par_iter()
-        .with_min_len(min)
-        .position_first(|v| !(v.is_finite() && *v > 0.0))
-    {
+    if let Some(k) = scan.bad_f {
         return Err(Error::InvalidOption(format!(
             "reference value {k} is {}: the field magnitude must be a positive number",
             f[k]
@@ -692,16 +805,12 @@ pub fn check_inputs(
     // conversion of k[i][n] to (input unit)^-n raise magnitudes to powers up
     // to 4: within these bounds they stay far inside f64's 1e±308, outside
     // them the arithmetic overflows or underflows and the fit is meaningless.
-    // All finite (checked above), so max and min do not depend on the order.
-    let largest = m
-        .par_iter()
-        .with_min_len(min)
-        .map(|x| x[0].abs().max(x[1].abs()).max(x[2].abs()))
-        .reduce(|| 0.0f64, f64::max);
-    let (f_lo, f_hi) = f.par_iter().with_min_len(min).map(|v| (*v, *v)).reduce(
-        || (f64::INFINITY, 0.0f64),
-        |(a, b), (c, d)| (a.min(c), b.max(d)),
-    );
+    let Scan {
+        largest,
+        f_lo,
+        f_hi,
+        ..
+    } = scan;
     let out_of_range = |v: f64| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&v);
     if out_of_range(largest) || out_of_range(f_lo) || out_of_range(f_hi) {
         return Err(Error::OutOfRange(format!(
@@ -763,6 +872,8 @@ pub fn fit_weighted(
 pub struct FitProgress {
     /// The model of the current continuation stage.
     pub stage: ModelSpec,
+    /// Samples the stage is fitted on (fewer than the fit's in a warm start).
+    pub samples: usize,
     /// Iteration within the stage (1-based).
     pub iteration: usize,
     /// Eq. 8 RMS at the current point, reference units (weighted when the
@@ -770,8 +881,38 @@ pub struct FitProgress {
     pub rms: f64,
 }
 
+/// Samples on which [`FitReport::directions`] is measured, at most (every
+/// k-th sample above).
+pub const COLLAPSE_SAMPLES: usize = 20_000;
+
+/// Fits above this many samples start from a warm start on a subsample
+/// of about [`WARM_START_SAMPLES`] (see [`fit_weighted_with_progress`]).
+pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
+
+/// Size of the subsample of a warm start. Its optimum lies within about
+/// one of its own standard errors of the all-sample optimum (relative
+/// excess cost on all samples ≈ P / 10 000 ≤ 2e-3), where the quadratic
+/// model of the cost holds and one Gauss–Newton step reaches the optimum;
+/// and the whole continuation on it costs about one pass over 10^5 samples.
+pub const WARM_START_SAMPLES: usize = 10_000;
+
 /// [`fit_weighted`], calling `progress` at every LM iteration (see
 /// [`FitProgress`]). The callback only observes: the result is the same.
+///
+/// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
+/// module documentation on all samples. Above, the ellipsoid and the whole
+/// continuation run first on every `s`-th sample (`s = ⌈N / 10 000⌉`, about
+/// [`WARM_START_SAMPLES`] samples), and only two LM stages run on all N
+/// samples: the order-0 model of the structure (e.g. `linear`) from the
+/// subsample's, then the requested model from whichever of the subsample's
+/// optimum and the all-sample order-0 optimum has the lower cost on all
+/// samples. LM only accepts steps that lower the cost, so the result's RMS
+/// is never above the all-sample order-0 fit's (the order-0 result is the
+/// one `--model linear` gives), and the subsample's continuation keeps the
+/// path of the nested models. Each all-sample stage starts within a
+/// fraction of a standard error of its optimum and needs two or three
+/// passes, instead of about twelve for the four stages from the ellipsoid.
+/// [`FitReport::stages`] lists the subsample stages with their sample count.
 pub fn fit_weighted_with_progress(
     m: &[[f64; 3]],
     f: &[f64],
@@ -782,25 +923,139 @@ pub fn fit_weighted_with_progress(
     let spec = options.model;
     check_inputs(m, f, &spec, weights)?;
     options.lm.validate()?;
+    let solved = if options.warm_start && m.len() > WARM_START_ABOVE {
+        // A subsample that cannot be fitted (e.g. all of its samples from
+        // few orientations) leaves the exact path to decide.
+        match warm_started((m, f, weights), options, progress) {
+            Ok(s) => s,
+            Err(_) => from_ellipsoid((m, f, weights), options, progress)?,
+        }
+    } else {
+        from_ellipsoid((m, f, weights), options, progress)?
+    };
+    let Solved {
+        basis,
+        order0: _,
+        model: current,
+        p,
+        last,
+        stages,
+    } = solved;
+    let params = current.to_params(&p);
+    // A result that cannot be written or applied is a failure, not a fit.
+    params
+        .validate()
+        .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
+    let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
+    // The collapse test compares dispersions of a few tenths to a factor
+    // of five: every k-th sample of at most COLLAPSE_SAMPLES spanning the
+    // data measures them to about 1/√20 000 = 0.007.
+    let step = m.len().div_ceil(COLLAPSE_SAMPLES);
+    let spread_of: Vec<[f64; 3]> = m.iter().step_by(step).copied().collect();
+    let directions = DirectionSpread::measure(&params, basis.center, &spread_of);
+    Ok(FitReport {
+        model: spec,
+        n: m.len(),
+        rms_before: metrics::rms_before(m, f),
+        // The last stage's eq. 8 RMS on all samples: from the LM cost when
+        // unweighted, otherwise computed (see `lm_stage`).
+        rms_after: stages.last().expect("a fit has stages").rms,
+        termination: last.termination,
+        iterations: stages.iter().map(|s| s.iterations).sum(),
+        stages,
+        param_names: spec.param_names(),
+        std_errors,
+        covariance,
+        basis,
+        internal: p,
+        directions,
+        params,
+    })
+}
+
+/// The optimum of a fit before its report: the basis, the final model, its
+/// internal parameters, the last LM report (for the covariance), the
+/// stages that led there and the optimum of the first (order-0) stage.
+struct Solved {
+    basis: Basis,
+    order0: Params,
+    model: BasisModel,
+    p: Vec<f64>,
+    last: LmReport,
+    stages: Vec<Stage>,
+}
+
+/// Readings, references and optional weights of a fit.
+type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
+
+/// One LM stage of `model` on `(m, f, weights)` from `p0`, and its
+/// [`Stage`] entry.
+fn lm_stage(
+    model: BasisModel,
+    (m, f, weights): Data<'_>,
+    p0: &[f64],
+    lm: &LmOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> (LmReport, Stage) {
+    let problem = ScalarProblem {
+        model,
+        m,
+        f,
+        weights,
+    };
+    let dof = (m.len() - 1) as f64;
+    let basis = model.basis;
+    let report = levenberg_marquardt_with_progress(&problem, p0, lm, &mut |iteration, cost| {
+        progress(&FitProgress {
+            stage: model.spec,
+            samples: m.len(),
+            iteration,
+            rms: basis.f_scale * (cost / dof).sqrt(),
+        })
+    });
+    // Unweighted, the LM cost is the stage's Σr² in basis units, so eq. 8
+    // needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
+    let rms = match weights {
+        None if m.len() > 1 => basis.f_scale * (report.cost / dof).sqrt(),
+        _ => metrics::rms_after(&model.to_params(&report.params), m, f),
+    };
+    let stage = Stage {
+        model: model.spec.to_string(),
+        samples: m.len(),
+        rms,
+        iterations: report.iterations,
+        termination: Some(report.termination),
+    };
+    (report, stage)
+}
+
+/// The fit on all samples: the ellipsoid, then the continuation (order 0
+/// of the structure, then orders 1, 2, 3 with each axis capped at its own
+/// order, each from the previous optimum).
+fn from_ellipsoid(
+    data: Data<'_>,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<Solved> {
+    let (m, f, _) = data;
+    let spec = options.model;
     let (_, start) = quadric::fit_ellipsoid(m, f)?;
     let basis = basis_from_start(m, f, &start);
     let mut stages = vec![Stage {
         model: "ellipsoid".into(),
+        samples: m.len(),
         rms: metrics::rms_after(&start, m, f),
         iterations: 0,
         termination: None,
     }];
-
-    // Continuation: the order-0 model of this structure, then orders 1, 2, 3
-    // (each axis capped at its own order), each from the previous optimum.
     let max_order = spec.orders.iter().copied().max().unwrap_or(0);
     let mut current = BasisModel {
         spec: spec.capped(0),
         basis,
     };
     let mut p = current.from_params(&start);
-    let mut iterations = 0;
     let mut last = None;
+    let mut order0 = None;
     for order in 0..=max_order {
         let stage_spec = spec.capped(order);
         if order > 0 && stage_spec == current.spec {
@@ -812,60 +1067,90 @@ pub fn fit_weighted_with_progress(
         };
         p = next.from_params(&current.to_params(&p));
         current = next;
+        let (report, stage) = lm_stage(current, data, &p, &options.lm, progress);
+        p = report.params.clone();
+        stages.push(stage);
+        last = Some(report);
+        order0.get_or_insert_with(|| current.to_params(&p));
+    }
+    Ok(Solved {
+        basis,
+        order0: order0.expect("at least one LM stage runs"),
+        model: current,
+        p,
+        last: last.expect("at least one LM stage runs"),
+        stages,
+    })
+}
+
+/// The warm-started fit of [`fit_weighted_with_progress`] for large N.
+fn warm_started(
+    data: Data<'_>,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<Solved> {
+    let (m, f, weights) = data;
+    let spec = options.model;
+    let step = m.len().div_ceil(WARM_START_SAMPLES);
+    let sub_m: Vec<[f64; 3]> = m.iter().step_by(step).copied().collect();
+    let sub_f: Vec<f64> = f.iter().step_by(step).copied().collect();
+    let sub_w: Option<Vec<f64>> = weights.map(|w| w.iter().step_by(step).copied().collect());
+    let warm = from_ellipsoid((&sub_m, &sub_f, sub_w.as_deref()), options, progress)?;
+    let warm_params = warm.model.to_params(&warm.p);
+    let mut stages = warm.stages;
+
+    // Centred on the subsample's order-0 offsets; radius and reference
+    // scale from all samples.
+    let basis = basis_from_start(m, f, &warm.order0);
+    let lm = LmOptions {
+        initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
+        ..options.lm
+    };
+
+    // Order 0 on all samples, from the subsample's order-0 optimum.
+    let order0 = BasisModel {
+        spec: spec.capped(0),
+        basis,
+    };
+    let (mut last, stage) = lm_stage(
+        order0,
+        data,
+        &order0.from_params(&warm.order0),
+        &lm,
+        progress,
+    );
+    stages.push(stage);
+    let mut model = order0;
+    let mut p = last.params.clone();
+    let p0_order0 = p.clone();
+    if spec != order0.spec {
+        let target = BasisModel { spec, basis };
         let problem = ScalarProblem {
-            model: current,
+            model: target,
             m,
             f,
             weights,
         };
-        let dof = (m.len() - 1) as f64;
-        let report =
-            levenberg_marquardt_with_progress(&problem, &p, &options.lm, &mut |iteration, cost| {
-                progress(&FitProgress {
-                    stage: stage_spec,
-                    iteration,
-                    rms: basis.f_scale * (cost / dof).sqrt(),
-                })
-            });
-        iterations += report.iterations;
-        p = report.params.clone();
-        let params = current.to_params(&p);
-        // Unweighted, the LM cost is the stage's Σr² in basis units, so
-        // eq. 8 needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
-        let rms = match weights {
-            None if m.len() > 1 => basis.f_scale * (report.cost / (m.len() - 1) as f64).sqrt(),
-            _ => metrics::rms_after(&params, m, f),
+        let from_warm = target.from_params(&warm_params);
+        let from_order0 = target.from_params(&order0.to_params(&p));
+        let p0 = if problem.cost(&from_warm) < last.cost {
+            from_warm
+        } else {
+            from_order0
         };
-        stages.push(Stage {
-            model: stage_spec.to_string(),
-            rms,
-            iterations: report.iterations,
-            termination: Some(report.termination),
-        });
-        last = Some(report);
+        let (report, stage) = lm_stage(target, data, &p0, &lm, progress);
+        stages.push(stage);
+        p = report.params.clone();
+        last = report;
+        model = target;
     }
-    let last = last.expect("at least one LM stage runs");
-    let params = current.to_params(&p);
-    // A result that cannot be written or applied is a failure, not a fit.
-    params
-        .validate()
-        .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
-    let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
-    Ok(FitReport {
-        model: spec,
-        n: m.len(),
-        rms_before: metrics::rms_before(m, f),
-        rms_after: metrics::rms_after(&params, m, f),
-        termination: last.termination,
-        iterations,
-        stages,
-        param_names: spec.param_names(),
-        std_errors,
-        covariance,
+    Ok(Solved {
         basis,
-        internal: p,
-        directions: DirectionSpread::measure(&params, basis.center, m),
-        params,
+        order0: order0.to_params(&p0_order0),
+        model,
+        p,
+        last,
+        stages,
     })
 }
 
@@ -915,13 +1200,13 @@ mod tests {
     }
 
     /// The AVX and the portable kernels give the same bits, for every
-    /// structure and a chunk whose length is not a multiple of LANES.
+    /// structure and chunks whose length is not a multiple of LANES.
     #[test]
     fn avx_and_portable_kernels_agree_exactly() {
         if !has_avx() {
             return;
         }
-        let (s, truth) = problem_data(1003);
+        let (s, truth) = problem_data(1008);
         let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
         let basis = basis_from_start(&s.m, &s.f, &start);
         for spec in [
@@ -944,12 +1229,20 @@ mod tests {
             };
             let prep = model.prepare(&model.from_params(&truth));
             let n = prep.n_params();
+            // Chunk ends that leave a full pair of groups, a pair whose
+            // second group is short, and a single short group.
+            for len in [1003, 1005, 1007, 4, 3] {
+                let m = &s.m[..len];
+                let portable = problem
+                    .normal_chunk::<MAX_PARAMS, false>(&prep, 0, m)
+                    .reduce(n);
+                // SAFETY: has_avx() was checked above.
+                let avx = unsafe { problem.normal_chunk_avx::<MAX_PARAMS>(&prep, 0, m) }.reduce(n);
+                assert_eq!(portable, avx, "{spec}, {len} samples");
+            }
             let portable = problem
                 .normal_chunk::<MAX_PARAMS, false>(&prep, 0, &s.m)
                 .reduce(n);
-            // SAFETY: has_avx() was checked above.
-            let avx = unsafe { problem.normal_chunk_avx::<MAX_PARAMS>(&prep, 0, &s.m) }.reduce(n);
-            assert_eq!(portable, avx, "{spec}");
             let c0 = problem.cost_chunk(&prep, 0, &s.m);
             // SAFETY: as above.
             let c1 = unsafe { problem.cost_chunk_avx(&prep, 0, &s.m) };
@@ -1024,6 +1317,77 @@ mod tests {
         assert_eq!(a.stages, b.stages);
         assert_eq!(a.covariance, b.covariance);
         assert_eq!(a.iterations, b.iterations);
+    }
+
+    /// Above `WARM_START_ABOVE` samples the warm-started fit reaches the
+    /// optimum of the continuation on all samples: the same RMS to 1e-10
+    /// and every parameter within 1e-3 of its standard error; its result is
+    /// never above its all-sample linear stage, which is what a linear fit
+    /// gives; and it is the same bits on one thread and on two.
+    #[test]
+    fn warm_start_reaches_the_optimum_of_the_full_continuation() {
+        let n = WARM_START_ABOVE + 20_011;
+        let (s, _) = problem_data(n);
+        let spec = ModelSpec::poly(3).unwrap();
+        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let exact = fit(
+            &s.m,
+            &s.f,
+            &FitOptions {
+                warm_start: false,
+                ..FitOptions::new(spec)
+            },
+        )
+        .unwrap();
+        assert!(exact.stages.iter().all(|st| st.samples == n));
+        let sub = n.div_ceil(n.div_ceil(WARM_START_SAMPLES));
+        let samples: Vec<usize> = warm.stages.iter().map(|st| st.samples).collect();
+        assert_eq!(
+            samples,
+            [sub, sub, sub, sub, sub, n, n],
+            "{:?}",
+            warm.stages
+        );
+        assert!(warm.termination.converged() && exact.termination.converged());
+        let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
+        assert!(rel < 1e-10, "{} vs {}", warm.rms_after, exact.rms_after);
+        let se = exact.std_errors.as_ref().unwrap();
+        // In the order of `param_names` for the full structure.
+        let flat = |p: &Params| {
+            let mut v: Vec<f64> = p.k.concat();
+            v.extend([p.alpha_deg, p.beta_deg, p.gamma_deg]);
+            v.extend(p.offset);
+            v
+        };
+        let (a, b) = (flat(&warm.params), flat(&exact.params));
+        for (i, name) in exact.param_names.iter().enumerate() {
+            assert!(
+                (a[i] - b[i]).abs() <= 1e-3 * se[i],
+                "{name}: {} vs {} (se {})",
+                a[i],
+                b[i],
+                se[i]
+            );
+        }
+        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let linear_stage = &warm.stages[5];
+        assert_eq!(linear_stage.model, "linear");
+        assert_eq!(
+            linear_stage.rms.to_bits(),
+            linear.stages.last().unwrap().rms.to_bits()
+        );
+        assert!(warm.stages[6].rms <= linear_stage.rms);
+
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| fit(&s.m, &s.f, &FitOptions::new(spec)))
+            .unwrap();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&one.internal), bits(&warm.internal));
+        assert_eq!(one.stages, warm.stages);
+        assert_eq!(one.covariance, warm.covariance);
     }
 
     #[test]
