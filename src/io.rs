@@ -1,8 +1,11 @@
 //! Files: CSV samples in, calibrated CSV out, and the calibration file.
 //!
 //! CSV input has a header row; the vector columns (default `x,y,z`) and the
-//! reference column (default `f`) are found by name. Parsing goes through
-//! `csv::ByteRecord`, with no allocation per field. Every error names the
+//! reference column (default `f`) are found by name. Plain numeric CSV is
+//! read by a block-parallel fast path (`io/fast.rs`); anything else, from
+//! the first block the fast path does not handle, goes through
+//! `csv::ByteRecord`, with the same results and messages either way and no
+//! allocation per field on both. Every error names the
 //! file, the line (1-based, the header is line 1) and, where it applies, the
 //! column. Outputs are written to a temporary file in the destination's
 //! folder and renamed into place on success, so a failed run never leaves a
