@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 /// Samples per chunk. Large enough to amortise the per-chunk work, small
 /// enough to balance two to many cores at 10⁴ samples and above.
-pub const CHUNK: usize = 4096;
+pub const CHUNK: usize = 2048;
 
 /// Folds `items` chunk by chunk with `fold` (starting from `init()` for each
 /// chunk, passing the index of the chunk's first item) and merges the chunk

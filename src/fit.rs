@@ -48,6 +48,12 @@ pub struct LmOptions {
     /// all-sample stages of a warm-started fit use [`WARM_DAMPING`]), so
     /// that the first steps are nearly Gauss–Newton steps.
     pub initial_damping: f64,
+    /// Evaluate the normal equations, not only the cost, at every trial
+    /// point: one pass over the data per accepted step instead of two, and
+    /// a normal-equations pass (instead of a cost pass) wasted per rejected
+    /// step. Worth it where steps are nearly always accepted: starts close
+    /// to the optimum, as in the all-sample stages of a warm-started fit.
+    pub trial_normal_equations: bool,
 }
 
 /// Initial damping of the all-sample stages of a warm-started fit: their
@@ -66,6 +72,7 @@ impl Default for LmOptions {
             xtol: 1e-10,
             gtol: 1e-10,
             initial_damping: 1e-3,
+            trial_normal_equations: false,
         }
     }
 }
@@ -188,9 +195,20 @@ pub fn levenberg_marquardt_with_progress<P: Problem>(
     options: &LmOptions,
     on_iteration: &mut dyn FnMut(usize, f64),
 ) -> LmReport {
+    let ne = problem.normal_equations(p0);
+    lm_from(problem, p0.to_vec(), ne, options, on_iteration)
+}
+
+/// [`levenberg_marquardt_with_progress`] from `p` whose normal equations
+/// `ne` (upper triangle) are already known.
+fn lm_from<P: Problem>(
+    problem: &P,
+    mut p: Vec<f64>,
+    mut ne: NormalEquations,
+    options: &LmOptions,
+    on_iteration: &mut dyn FnMut(usize, f64),
+) -> LmReport {
     let n = problem.n_params();
-    let mut p = p0.to_vec();
-    let mut ne = problem.normal_equations(&p);
     ne.symmetrize();
     let mut cost = ne.ssr;
     let mut d: Vec<f64> = (0..n).map(|i| ne.jtj[i * n + i].max(1e-300)).collect();
@@ -253,7 +271,13 @@ pub fn levenberg_marquardt_with_progress<P: Problem>(
             continue;
         };
         let trial: Vec<f64> = p.iter().zip(&step).map(|(a, b)| a + b).collect();
-        let trial_cost = problem.cost(&trial);
+        let trial_ne = options
+            .trial_normal_equations
+            .then(|| problem.normal_equations(&trial));
+        let trial_cost = match &trial_ne {
+            Some(t) => t.ssr,
+            None => problem.cost(&trial),
+        };
         // Predicted reduction of the quadratic model: -(2 δᵀJᵀr + δᵀJᵀJδ).
         let jtj_step: f64 = (0..n)
             .map(|i| step[i] * (0..n).map(|j| ne.jtj[i * n + j] * step[j]).sum::<f64>())
@@ -272,7 +296,7 @@ pub fn levenberg_marquardt_with_progress<P: Problem>(
             let pnorm = p.iter().map(|v| v * v).sum::<f64>().sqrt();
             let snorm = step.iter().map(|v| v * v).sum::<f64>().sqrt();
             p = trial;
-            ne = problem.normal_equations(&p);
+            ne = trial_ne.unwrap_or_else(|| problem.normal_equations(&p));
             ne.symmetrize();
             cost = ne.ssr;
             if !cost.is_finite() {
@@ -988,12 +1012,19 @@ struct Solved {
 /// Readings, references and optional weights of a fit.
 type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
 
-/// One LM stage of `model` on `(m, f, weights)` from `p0`, and its
+/// Where an LM stage starts: a point, or a point whose normal equations
+/// are already known.
+enum Start {
+    At(Vec<f64>),
+    Known(Vec<f64>, NormalEquations),
+}
+
+/// One LM stage of `model` on `(m, f, weights)` from `start`, and its
 /// [`Stage`] entry.
 fn lm_stage(
     model: BasisModel,
     (m, f, weights): Data<'_>,
-    p0: &[f64],
+    start: Start,
     lm: &LmOptions,
     progress: &mut dyn FnMut(&FitProgress),
 ) -> (LmReport, Stage) {
@@ -1005,14 +1036,18 @@ fn lm_stage(
     };
     let dof = (m.len() - 1) as f64;
     let basis = model.basis;
-    let report = levenberg_marquardt_with_progress(&problem, p0, lm, &mut |iteration, cost| {
+    let mut on_iteration = |iteration, cost: f64| {
         progress(&FitProgress {
             stage: model.spec,
             samples: m.len(),
             iteration,
             rms: basis.f_scale * (cost / dof).sqrt(),
         })
-    });
+    };
+    let report = match start {
+        Start::At(p0) => levenberg_marquardt_with_progress(&problem, &p0, lm, &mut on_iteration),
+        Start::Known(p0, ne) => lm_from(&problem, p0, ne, lm, &mut on_iteration),
+    };
     // Unweighted, the LM cost is the stage's Σr² in basis units, so eq. 8
     // needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
     let rms = match weights {
@@ -1067,7 +1102,7 @@ fn from_ellipsoid(
         };
         p = next.from_params(&current.to_params(&p));
         current = next;
-        let (report, stage) = lm_stage(current, data, &p, &options.lm, progress);
+        let (report, stage) = lm_stage(current, data, Start::At(p.clone()), &options.lm, progress);
         p = report.params.clone();
         stages.push(stage);
         last = Some(report);
@@ -1104,6 +1139,7 @@ fn warm_started(
     let basis = basis_from_start(m, f, &warm.order0);
     let lm = LmOptions {
         initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
+        trial_normal_equations: true,
         ..options.lm
     };
 
@@ -1115,7 +1151,7 @@ fn warm_started(
     let (mut last, stage) = lm_stage(
         order0,
         data,
-        &order0.from_params(&warm.order0),
+        Start::At(order0.from_params(&warm.order0)),
         &lm,
         progress,
     );
@@ -1131,14 +1167,16 @@ fn warm_started(
             f,
             weights,
         };
+        // The warm start's normal equations hold its cost: if it is the
+        // better start, LM begins with them instead of a second pass.
         let from_warm = target.from_params(&warm_params);
-        let from_order0 = target.from_params(&order0.to_params(&p));
-        let p0 = if problem.cost(&from_warm) < last.cost {
-            from_warm
+        let warm_ne = problem.normal_equations(&from_warm);
+        let start = if warm_ne.ssr < last.cost {
+            Start::Known(from_warm, warm_ne)
         } else {
-            from_order0
+            Start::At(target.from_params(&order0.to_params(&p)))
         };
-        let (report, stage) = lm_stage(target, data, &p0, &lm, progress);
+        let (report, stage) = lm_stage(target, data, start, &lm, progress);
         stages.push(stage);
         p = report.params.clone();
         last = report;

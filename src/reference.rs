@@ -306,7 +306,12 @@ fn plausibility(what: &str, median: f64, unit: Unit) -> Option<String> {
     ))
 }
 
+/// Samples whose medians [`check_units`] compares, at most.
+pub const MEDIAN_SAMPLES: usize = 10_000;
+
 /// Warnings about magnitudes that are implausible for the stated unit.
+///
+/// Medians are taken on every k-th sample of at most [`MEDIAN_SAMPLES`].
 ///
 /// - the median raw magnitude `|m|` outside [`PLAUSIBLE_NT`] once converted
 ///   to nanotesla (skipped for counts, whose scale is unknown);
@@ -326,10 +331,19 @@ pub fn check_units(
     if m.is_empty() || unit == Unit::Counts {
         return warnings;
     }
-    let raw = median(m.iter().map(|&v| crate::model::norm(v)).collect());
+    // Medians of every k-th of at most MEDIAN_SAMPLES: the ranges checked
+    // span factors of five and more, and the full sort cost 3 ms at 3e5
+    // samples (more than reading them).
+    let step = m.len().div_ceil(MEDIAN_SAMPLES);
+    let raw = median(
+        m.iter()
+            .step_by(step)
+            .map(|&v| crate::model::norm(v))
+            .collect(),
+    );
     warnings.extend(plausibility("the raw magnitude |m|", raw, unit));
     if reference_from_file && !f.is_empty() {
-        let fm = median(f.to_vec());
+        let fm = median(f.iter().step_by(step).copied().collect());
         warnings.extend(plausibility("the reference magnitude", fm, unit));
         let ratio = raw / fm;
         if !(0.2..=5.0).contains(&ratio) {
