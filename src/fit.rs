@@ -752,6 +752,48 @@ pub fn check_inputs(
     spec: &ModelSpec,
     weights: Option<&[f64]>,
 ) -> Result<()> {
+    scan_inputs(m, f, spec, weights).map(|_| ())
+}
+
+/// Sums over the samples that the checks of [`check_inputs`] pass over
+/// anyway, so that a fit needs no extra pass for them.
+#[derive(Debug, Clone, Copy)]
+struct Sums {
+    /// `Σ m`.
+    m: [f64; 3],
+    /// `Σ |m|²`.
+    m2: f64,
+    /// `Σ F²`.
+    f2: f64,
+    /// `Σ (|m| - F)²`, summed as [`metrics::rms_before`] sums it.
+    before: f64,
+}
+
+impl Sums {
+    /// [`basis_from_start`] from the sums: `Σ|m - e|² = Σ|m|² - 2 e·Σm + N|e|²`.
+    /// `None` where cancellation leaves no positive radius (offsets far
+    /// beyond the spread of the readings), for the caller to take the pass.
+    fn basis(&self, n: usize, start: &Params) -> Option<Basis> {
+        let e = start.offset;
+        let nf = n as f64;
+        let dot = e[0] * self.m[0] + e[1] * self.m[1] + e[2] * self.m[2];
+        let r2 = (self.m2 - 2.0 * dot + nf * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2])) / nf;
+        // Below a millionth of Σ|m|²/N the subtraction has lost the digits.
+        (r2.is_finite() && r2 > 1e-6 * self.m2 / nf).then(|| Basis {
+            center: e,
+            radius: r2.sqrt(),
+            f_scale: (self.f2 / nf).sqrt(),
+        })
+    }
+}
+
+/// [`check_inputs`], returning the [`Sums`] of its pass.
+fn scan_inputs(
+    m: &[[f64; 3]],
+    f: &[f64],
+    spec: &ModelSpec,
+    weights: Option<&[f64]>,
+) -> Result<Sums> {
     spec.validate()?;
     if m.len() != f.len() || weights.is_some_and(|w| w.len() != m.len()) {
         return Err(Error::InvalidOption(format!(
@@ -781,6 +823,7 @@ pub fn check_inputs(
         largest: f64,
         f_lo: f64,
         f_hi: f64,
+        sums: Sums,
     }
     let scan = chunked(
         m,
@@ -790,6 +833,12 @@ pub fn check_inputs(
             largest: 0.0,
             f_lo: f64::INFINITY,
             f_hi: 0.0,
+            sums: Sums {
+                m: [0.0; 3],
+                m2: 0.0,
+                f2: 0.0,
+                before: 0.0,
+            },
         },
         |s, start, chunk| {
             for (j, x) in chunk.iter().enumerate() {
@@ -806,6 +855,13 @@ pub fn check_inputs(
                 } else if s.bad_f.is_none() {
                     s.bad_f = Some(k);
                 }
+                let t = &mut s.sums;
+                for i in 0..3 {
+                    t.m[i] += x[i];
+                }
+                t.m2 += x[0] * x[0] + x[1] * x[1] + x[2] * x[2];
+                t.f2 += v * v;
+                t.before += (crate::model::norm(*x) - v).powi(2);
             }
         },
         |a, b| {
@@ -814,6 +870,12 @@ pub fn check_inputs(
             a.largest = a.largest.max(b.largest);
             a.f_lo = a.f_lo.min(b.f_lo);
             a.f_hi = a.f_hi.max(b.f_hi);
+            for i in 0..3 {
+                a.sums.m[i] += b.sums.m[i];
+            }
+            a.sums.m2 += b.sums.m2;
+            a.sums.f2 += b.sums.f2;
+            a.sums.before += b.sums.before;
         },
     );
     if let Some(k) = scan.bad_m {
@@ -833,6 +895,7 @@ pub fn check_inputs(
         largest,
         f_lo,
         f_hi,
+        sums,
         ..
     } = scan;
     let out_of_range = |v: f64| !(MIN_MAGNITUDE..=MAX_MAGNITUDE).contains(&v);
@@ -843,7 +906,7 @@ pub fn check_inputs(
              express the data in another unit"
         )));
     }
-    Ok(())
+    Ok(sums)
 }
 
 /// Smallest reading or reference magnitude [`fit`] accepts (see `check_inputs`).
@@ -945,12 +1008,12 @@ pub fn fit_weighted_with_progress(
     progress: &mut dyn FnMut(&FitProgress),
 ) -> Result<FitReport> {
     let spec = options.model;
-    check_inputs(m, f, &spec, weights)?;
+    let sums = scan_inputs(m, f, &spec, weights)?;
     options.lm.validate()?;
     let solved = if options.warm_start && m.len() > WARM_START_ABOVE {
         // A subsample that cannot be fitted (e.g. all of its samples from
         // few orientations) leaves the exact path to decide.
-        match warm_started((m, f, weights), options, progress) {
+        match warm_started((m, f, weights), &sums, options, progress) {
             Ok(s) => s,
             Err(_) => from_ellipsoid((m, f, weights), options, progress)?,
         }
@@ -980,7 +1043,12 @@ pub fn fit_weighted_with_progress(
     Ok(FitReport {
         model: spec,
         n: m.len(),
-        rms_before: metrics::rms_before(m, f),
+        // Eq. 8 of the raw magnitudes, from the checks' pass.
+        rms_before: if m.len() < 2 {
+            f64::NAN
+        } else {
+            (sums.before / (m.len() - 1) as f64).sqrt()
+        },
         // The last stage's eq. 8 RMS on all samples: from the LM cost when
         // unweighted, otherwise computed (see `lm_stage`).
         rms_after: stages.last().expect("a fit has stages").rms,
@@ -1121,6 +1189,7 @@ fn from_ellipsoid(
 /// The warm-started fit of [`fit_weighted_with_progress`] for large N.
 fn warm_started(
     data: Data<'_>,
+    sums: &Sums,
     options: &FitOptions,
     progress: &mut dyn FnMut(&FitProgress),
 ) -> Result<Solved> {
@@ -1136,7 +1205,9 @@ fn warm_started(
 
     // Centred on the subsample's order-0 offsets; radius and reference
     // scale from all samples.
-    let basis = basis_from_start(m, f, &warm.order0);
+    let basis = sums
+        .basis(m.len(), &warm.order0)
+        .unwrap_or_else(|| basis_from_start(m, f, &warm.order0));
     let lm = LmOptions {
         initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
         trial_normal_equations: true,
