@@ -26,14 +26,22 @@ FLUXCAL=target/release/fluxcal
 CSV="$WORK/samples.csv"
 target/release/examples/gen_samples "$N" "$CSV" 1
 
-best_fluxcal=""
-for _ in $(seq "$REPEATS"); do
-  start=$(date +%s.%N)
-  "$FLUXCAL" fit "$CSV" --model poly3 --json -o "$WORK/cal.json" >"$WORK/fluxcal.json"
-  end=$(date +%s.%N)
-  t=$(python3 -c "print($end - $start)")
-  best_fluxcal=$(python3 -c "b='$best_fluxcal'; print(min(float(b), $t) if b else $t)")
-done
+# Timed from Python (a monotonic clock around the process, no shell
+# start-up in the figure); the best of REPEATS runs.
+best_fluxcal=$(python3 - "$FLUXCAL" "$CSV" "$WORK" "$REPEATS" <<'PY'
+import subprocess, sys, time
+fluxcal, csv, work, repeats = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+best = None
+for _ in range(repeats):
+    with open(f"{work}/fluxcal.json", "w") as out:
+        t = time.perf_counter()
+        subprocess.run([fluxcal, "fit", csv, "--model", "poly3", "--json", "-o", f"{work}/cal.json"],
+                       stdout=out, check=True)
+        dt = time.perf_counter() - t
+    best = dt if best is None else min(best, dt)
+print(best)
+PY
+)
 
 best_scipy=""
 for _ in $(seq "$REPEATS"); do

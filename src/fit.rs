@@ -42,6 +42,15 @@ pub struct LmOptions {
     /// Stop when the scaled gradient (cosine between residual and every
     /// Jacobian column) falls below this.
     pub gtol: f64,
+    /// Stop when the Gauss–Newton step is shorter than this many standard
+    /// errors: `gᵀ(JᵀJ)⁻¹g ≤ se_tol² σ²` with `σ² = cost / (count - n)`
+    /// (`σ²(JᵀJ)⁻¹` is the covariance, so no combination of the parameters
+    /// would move by more than `se_tol` of its own standard deviation).
+    /// 0 (the default) turns it off; the all-sample stages of a warm start
+    /// use [`WARM_SE_TOL`]. Unlike `ftol`, it means the same at any N: at
+    /// 10^5 samples `ftol = 1e-12` asks for steps below 3e-4 standard
+    /// errors, at 36 samples for steps below 4e-6.
+    pub se_tol: f64,
     /// Initial damping `λ₀`, relative to each diagonal element of `JᵀJ`
     /// (Marquardt's scaling; Madsen, Nielsen & Tingleff's `τ`): `1e-3` when the start may be far
     /// from the optimum, much smaller when it is known to be close (the
@@ -55,6 +64,14 @@ pub struct LmOptions {
     /// to the optimum, as in the all-sample stages of a warm-started fit.
     pub trial_normal_equations: bool,
 }
+
+/// `se_tol` of the all-sample stages of a warm-started fit: they stop when
+/// the remaining step is below half a percent of a standard error, far
+/// inside the uncertainty the fit reports. At 3 × 10^5 samples this saves
+/// the linear stage's last pass: after one step from the warm start the
+/// remaining step is 1.3e-3 standard errors, but its relative decrement,
+/// 5.9e-12, is above `ftol`.
+pub const WARM_SE_TOL: f64 = 5e-3;
 
 /// Initial damping of the all-sample stages of a warm-started fit: their
 /// start is the optimum of a 10 000-sample subsample, where the quadratic
@@ -71,6 +88,7 @@ impl Default for LmOptions {
             ftol: 1e-12,
             xtol: 1e-10,
             gtol: 1e-10,
+            se_tol: 0.0,
             initial_damping: 1e-3,
             trial_normal_equations: false,
         }
@@ -84,6 +102,7 @@ impl LmOptions {
             ("ftol", self.ftol),
             ("xtol", self.xtol),
             ("gtol", self.gtol),
+            ("se_tol", self.se_tol),
             ("initial_damping", self.initial_damping),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
@@ -112,6 +131,8 @@ pub enum Termination {
     StepConverged,
     /// The scaled gradient fell below `gtol`.
     GradientConverged,
+    /// The Gauss–Newton step is shorter than `se_tol` standard errors.
+    StepBelowStdError,
     /// The residuals are zero.
     ZeroResidual,
     /// `max_iterations` was reached before convergence.
@@ -130,6 +151,7 @@ impl Termination {
             Termination::CostConverged
                 | Termination::StepConverged
                 | Termination::GradientConverged
+                | Termination::StepBelowStdError
                 | Termination::ZeroResidual
         )
     }
@@ -141,6 +163,9 @@ impl std::fmt::Display for Termination {
             Termination::CostConverged => "converged: relative cost reduction below ftol",
             Termination::StepConverged => "converged: relative step below xtol",
             Termination::GradientConverged => "converged: gradient below gtol",
+            Termination::StepBelowStdError => {
+                "converged: Gauss-Newton step below se_tol standard errors"
+            }
             Termination::ZeroResidual => "converged: zero residual",
             Termination::MaxIterations => "stopped: maximum number of iterations reached",
             Termination::NoProgress => "stopped: no step lowers the cost",
@@ -252,6 +277,14 @@ fn lm_from<P: Problem>(
             let decrement = -gn.iter().zip(&ne.jtr).map(|(a, b)| a * b).sum::<f64>();
             if decrement.is_finite() && decrement <= options.ftol * cost {
                 return finish(p, Termination::CostConverged, iterations, cost, ne);
+            }
+            // The same decrement in units of σ² is the squared length of
+            // the step in standard errors.
+            if ne.count > n {
+                let sigma2 = cost / (ne.count - n) as f64;
+                if decrement.is_finite() && decrement <= options.se_tol.powi(2) * sigma2 {
+                    return finish(p, Termination::StepBelowStdError, iterations, cost, ne);
+                }
             }
         }
         if iterations >= options.max_iterations {
@@ -758,7 +791,7 @@ pub fn check_inputs(
 /// Sums over the samples that the checks of [`check_inputs`] pass over
 /// anyway, so that a fit needs no extra pass for them.
 #[derive(Debug, Clone, Copy)]
-struct Sums {
+pub(crate) struct Sums {
     /// `Σ m`.
     m: [f64; 3],
     /// `Σ |m|²`.
@@ -788,7 +821,7 @@ impl Sums {
 }
 
 /// [`check_inputs`], returning the [`Sums`] of its pass.
-fn scan_inputs(
+pub(crate) fn scan_inputs(
     m: &[[f64; 3]],
     f: &[f64],
     spec: &ModelSpec,
@@ -1007,13 +1040,25 @@ pub fn fit_weighted_with_progress(
     options: &FitOptions,
     progress: &mut dyn FnMut(&FitProgress),
 ) -> Result<FitReport> {
+    let sums = scan_inputs(m, f, &options.model, weights)?;
+    fit_scanned((m, f, weights), options, &sums, progress)
+}
+
+/// [`fit_weighted_with_progress`] after [`scan_inputs`] (for callers that
+/// must check the inputs before they fit, such as
+/// [`crate::select::calibrate`], without a second pass).
+pub(crate) fn fit_scanned(
+    (m, f, weights): Data<'_>,
+    options: &FitOptions,
+    sums: &Sums,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<FitReport> {
     let spec = options.model;
-    let sums = scan_inputs(m, f, &spec, weights)?;
     options.lm.validate()?;
     let solved = if options.warm_start && m.len() > WARM_START_ABOVE {
         // A subsample that cannot be fitted (e.g. all of its samples from
         // few orientations) leaves the exact path to decide.
-        match warm_started((m, f, weights), &sums, options, progress) {
+        match warm_started((m, f, weights), sums, options, progress) {
             Ok(s) => s,
             Err(_) => from_ellipsoid((m, f, weights), options, progress)?,
         }
@@ -1078,7 +1123,7 @@ struct Solved {
 }
 
 /// Readings, references and optional weights of a fit.
-type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
+pub(crate) type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
 
 /// Where an LM stage starts: a point, or a point whose normal equations
 /// are already known.
@@ -1211,6 +1256,7 @@ fn warm_started(
     let lm = LmOptions {
         initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
         trial_normal_equations: true,
+        se_tol: options.lm.se_tol.max(WARM_SE_TOL),
         ..options.lm
     };
 
@@ -1430,7 +1476,8 @@ mod tests {
 
     /// Above `WARM_START_ABOVE` samples the warm-started fit reaches the
     /// optimum of the continuation on all samples: the same RMS to 1e-10
-    /// and every parameter within 1e-3 of its standard error; its result is
+    /// and every parameter within 1e-2 of its standard error (each of its
+    /// all-sample stages stops within `WARM_SE_TOL` = 5e-3); its result is
     /// never above its all-sample linear stage, which is what a linear fit
     /// gives; and it is the same bits on one thread and on two.
     #[test]
@@ -1471,7 +1518,7 @@ mod tests {
         let (a, b) = (flat(&warm.params), flat(&exact.params));
         for (i, name) in exact.param_names.iter().enumerate() {
             assert!(
-                (a[i] - b[i]).abs() <= 1e-3 * se[i],
+                (a[i] - b[i]).abs() <= 2.0 * WARM_SE_TOL * se[i],
                 "{name}: {} vs {} (se {})",
                 a[i],
                 b[i],

@@ -160,13 +160,15 @@ impl Calibration {
     }
 }
 
-/// One fit of `spec` with its coverage and CV.
+/// One fit of `spec` with its coverage and CV (`sums`: from the caller's
+/// check of the inputs, which the fit then does not repeat).
 fn fit_one(
     m: &[[f64; 3]],
     f: &[f64],
     spec: ModelSpec,
     coverage: Coverage,
     options: &CalibrateOptions,
+    sums: Option<&crate::fit::Sums>,
 ) -> Result<Calibration> {
     let fo = FitOptions {
         model: spec,
@@ -179,7 +181,14 @@ fn fit_one(
             let rf = fit_robust(m, f, lines, &fo, r)?;
             (rf.report, Some(rf.summary), rf.weights)
         }
-        None => (fit(m, f, &fo)?, None, vec![1.0; m.len()]),
+        None => {
+            let report = match sums {
+                // Checked by the caller: no second pass over the inputs.
+                Some(sums) => crate::fit::fit_scanned((m, f, None), &fo, sums, &mut |_| {})?,
+                None => fit(m, f, &fo)?,
+            };
+            (report, None, vec![1.0; m.len()])
+        }
     };
     if report.directions.collapsed() && !options.force {
         return Err(collapse_error(spec, m.len(), report.directions));
@@ -272,7 +281,7 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
         ModelChoice::Fixed(spec) => spec,
         ModelChoice::Auto => ModelSpec::OFFSET,
     };
-    crate::fit::check_inputs(m, f, &smallest, None)?;
+    let sums = crate::fit::scan_inputs(m, f, &smallest, None)?;
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
         ModelChoice::Auto => return calibrate_auto(m, f, options),
@@ -283,7 +292,7 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
             return Err(e);
         }
     }
-    fit_one(m, f, spec, coverage, options)
+    fit_one(m, f, spec, coverage, options, Some(&sums))
 }
 
 fn calibrate_auto(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
@@ -315,7 +324,7 @@ fn calibrate_auto(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resu
             fits.push(None);
             continue;
         }
-        match fit_one(m, f, spec, cov, options) {
+        match fit_one(m, f, spec, cov, options, None) {
             Ok(c) if c.cv.is_none() => {
                 row.rms = Some(c.report.rms_after);
                 row.skipped = c.cv_note.clone();
