@@ -130,12 +130,14 @@ pub struct Calibration {
     /// Why there is no cross-validation although it was asked for (too few
     /// samples per fold, or a fold whose fit failed).
     pub cv_note: Option<String>,
-    /// Which samples cross-validation scores: all, or those not rejected.
-    pub kept: Vec<bool>,
+    /// Which samples cross-validation scores: those not rejected by a
+    /// robust fit; `None` for all (a plain fit).
+    pub kept: Option<Vec<bool>>,
     /// Robust fitting summary, when robust fitting was used.
     pub robust: Option<RobustSummary>,
-    /// Weight of every sample in the final fit (1 for a plain fit).
-    pub weights: Vec<f64>,
+    /// Weight of every sample in the final robust fit; `None` for a plain
+    /// fit, where every weight is 1.
+    pub weights: Option<Vec<f64>>,
     /// The `auto` comparison.
     pub selection: Option<Selection>,
 }
@@ -143,7 +145,7 @@ pub struct Calibration {
 impl Calibration {
     /// CV RMS over the kept samples.
     pub fn cv_rms(&self) -> Option<f64> {
-        self.cv.as_ref().map(|c| c.rms(Some(&self.kept)))
+        self.cv.as_ref().map(|c| c.rms(self.kept.as_deref()))
     }
 
     /// The calibration file, with cross-validation, coverage, robust and
@@ -151,7 +153,7 @@ impl Calibration {
     pub fn to_file(&self, units: &str, input: Option<&str>) -> CalibrationFile {
         let mut file = CalibrationFile::from_report(&self.report, units, input);
         if let Some(fit) = file.fit.as_mut() {
-            fit.cv = self.cv.as_ref().map(|c| c.summary(Some(&self.kept)));
+            fit.cv = self.cv.as_ref().map(|c| c.summary(self.kept.as_deref()));
             fit.coverage = Some(self.coverage.clone());
             fit.robust = self.robust.clone();
             fit.selection = self.selection.clone();
@@ -179,7 +181,7 @@ fn fit_one(
     let (report, robust, weights) = match &options.robust {
         Some(r) => {
             let rf = fit_robust(m, f, lines, &fo, r)?;
-            (rf.report, Some(rf.summary), rf.weights)
+            (rf.report, Some(rf.summary), Some(rf.weights))
         }
         None => {
             let report = match sums {
@@ -187,13 +189,17 @@ fn fit_one(
                 Some(sums) => crate::fit::fit_scanned((m, f, None), &fo, sums, &mut |_| {})?,
                 None => fit(m, f, &fo)?,
             };
-            (report, None, vec![1.0; m.len()])
+            // No per-sample vectors for a plain fit: at 10^6 samples they
+            // are 9 MB of fresh pages, faulted in one by one.
+            (report, None, None)
         }
     };
     if report.directions.collapsed() && !options.force {
         return Err(collapse_error(spec, m.len(), report.directions));
     }
-    let kept: Vec<bool> = weights.iter().map(|w| *w > 0.0).collect();
+    let kept: Option<Vec<bool>> = weights
+        .as_ref()
+        .map(|w| w.iter().map(|w| *w > 0.0).collect());
     // Each fold's training set must hold the model's parameters and the 9
     // samples of the linear start; a fold that fails leaves the fit itself
     // standing, with the reason in `cv_note`.
@@ -334,7 +340,7 @@ fn calibrate_auto(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resu
             Ok(c) => {
                 row.rms = Some(c.report.rms_after);
                 row.cv_rms = c.cv_rms();
-                row.cv_std_error = c.cv.as_ref().map(|x| x.std_error(Some(&c.kept)));
+                row.cv_std_error = c.cv.as_ref().map(|x| x.std_error(c.kept.as_deref()));
                 rows.push(row);
                 fits.push(Some(c));
             }

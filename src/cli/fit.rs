@@ -318,7 +318,7 @@ fn print_human(args: &FitArgs, cal: &Calibration, file: &io::CalibrationFile) ->
             "  RMS after, {}-fold cross-validated: {:.4} ± {:.4} {u} ({})",
             cv.folds,
             rms,
-            cv.std_error(Some(&cal.kept)),
+            cv.std_error(cal.kept.as_deref()),
             match cv.split {
                 Split::Shuffled => format!("shuffled, seed {}", cv.seed),
                 Split::Blocks => "contiguous blocks".to_string(),
