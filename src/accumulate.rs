@@ -11,6 +11,9 @@ use rayon::prelude::*;
 /// enough to balance two to many cores at 10⁴ samples and above.
 pub const CHUNK: usize = 2048;
 
+/// Inputs up to this many items are folded on the calling thread.
+pub const SEQUENTIAL_MAX: usize = 16_384;
+
 /// Folds `items` chunk by chunk with `fold` (starting from `init()` for each
 /// chunk, passing the index of the chunk's first item) and merges the chunk
 /// results in order with `merge`.
@@ -22,15 +25,18 @@ where
     F: Fn(&mut A, usize, &[T]) + Sync,
     M: Fn(&mut A, A),
 {
-    let parts: Vec<A> = items
-        .par_chunks(CHUNK)
-        .enumerate()
-        .map(|(c, chunk)| {
-            let mut acc = init();
-            fold(&mut acc, c * CHUNK, chunk);
-            acc
-        })
-        .collect();
+    let one = |(c, chunk): (usize, &[T])| {
+        let mut acc = init();
+        fold(&mut acc, c * CHUNK, chunk);
+        acc
+    };
+    // Small inputs stay on the calling thread: waking the pool costs more
+    // than the work. The chunks and their order are the same either way.
+    let parts: Vec<A> = if items.len() <= SEQUENTIAL_MAX {
+        items.chunks(CHUNK).enumerate().map(one).collect()
+    } else {
+        items.par_chunks(CHUNK).enumerate().map(one).collect()
+    };
     let mut total = init();
     for part in parts {
         merge(&mut total, part);

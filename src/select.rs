@@ -162,37 +162,36 @@ impl Calibration {
     }
 }
 
-/// One fit of `spec` with its coverage and CV (`sums`: from the caller's
-/// check of the inputs, which the fit then does not repeat).
+/// The fit options of `spec` within `options`.
+fn fit_options(spec: ModelSpec, options: &CalibrateOptions) -> FitOptions {
+    FitOptions {
+        model: spec,
+        lm: options.lm,
+        warm_start: options.warm_start,
+    }
+}
+
+/// One fit of `spec` with its coverage and CV (`plain`: the plain fit,
+/// when the caller has already made it).
 fn fit_one(
     m: &[[f64; 3]],
     f: &[f64],
     spec: ModelSpec,
     coverage: Coverage,
     options: &CalibrateOptions,
-    sums: Option<&crate::fit::Sums>,
+    plain: Option<Result<FitReport>>,
 ) -> Result<Calibration> {
-    let fo = FitOptions {
-        model: spec,
-        lm: options.lm,
-        warm_start: options.warm_start,
-    };
+    let fo = fit_options(spec, options);
     let lines = options.lines.as_deref();
-    let (report, robust, weights) = match &options.robust {
-        Some(r) => {
+    let (report, robust, weights) = match (&options.robust, plain) {
+        (_, Some(report)) => (report?, None, None),
+        (Some(r), None) => {
             let rf = fit_robust(m, f, lines, &fo, r)?;
             (rf.report, Some(rf.summary), Some(rf.weights))
         }
-        None => {
-            let report = match sums {
-                // Checked by the caller: no second pass over the inputs.
-                Some(sums) => crate::fit::fit_scanned((m, f, None), &fo, sums, &mut |_| {})?,
-                None => fit(m, f, &fo)?,
-            };
-            // No per-sample vectors for a plain fit: at 10^6 samples they
-            // are 9 MB of fresh pages, faulted in one by one.
-            (report, None, None)
-        }
+        // No per-sample vectors for a plain fit: at 10^6 samples they
+        // are 9 MB of fresh pages, faulted in one by one.
+        (None, None) => (fit(m, f, &fo)?, None, None),
     };
     if report.directions.collapsed() && !options.force {
         return Err(collapse_error(spec, m.len(), report.directions));
@@ -292,13 +291,26 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
         ModelChoice::Fixed(spec) => spec,
         ModelChoice::Auto => return calibrate_auto(m, f, options),
     };
-    let coverage = coverage::assess(m, f, spec);
+    // A plain fit runs beside the coverage measures, which are serial (and
+    // so is the fit's warm start on 10 000 samples): the refusal, if any,
+    // still comes first, and the fit reuses the input check above.
+    let (coverage, plain) = match options.robust {
+        None => {
+            let fo = fit_options(spec, options);
+            let (c, r) = rayon::join(
+                || coverage::assess(m, f, spec),
+                || crate::fit::fit_scanned((m, f, None), &fo, &sums, &mut |_| {}),
+            );
+            (c, Some(r))
+        }
+        Some(_) => (coverage::assess(m, f, spec), None),
+    };
     if !options.force {
         if let Some(e) = coverage.refusal() {
             return Err(e);
         }
     }
-    fit_one(m, f, spec, coverage, options, Some(&sums))
+    fit_one(m, f, spec, coverage, options, plain)
 }
 
 fn calibrate_auto(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
