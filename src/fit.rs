@@ -9,8 +9,12 @@
 //! coefficients at zero (continuation), so the in-sample RMS can only fall
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
 //! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
-//! on a subsample and only the linear fit and the requested model are
-//! refined on all samples ([`fit_weighted_with_progress`]).
+//! on a subsample and only the order-0 model (`linear`, or `diag` for
+//! `diag-polyN`) and the requested model are refined on all samples
+//! ([`fit_weighted_with_progress`]): the result is then never worse than
+//! the order-0 fit by construction, and nested between orders 1 to 3 when
+//! each reaches its optimum (tested at 60 011 samples, not guaranteed
+//! structurally as on the exact path).
 
 use crate::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
 use crate::error::{Error, Result};
@@ -30,12 +34,17 @@ pub trait Problem: Sync {
     fn cost(&self, p: &[f64]) -> f64;
 }
 
-/// Options of [`levenberg_marquardt`].
+/// Options of [`levenberg_marquardt`]. Fields missing from a serialized
+/// form take their [`Default`] values.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct LmOptions {
     /// Stop after this many iterations (accepted or rejected steps).
     pub max_iterations: usize,
-    /// Stop when an accepted step lowers the cost by less than this fraction.
+    /// Stop when an accepted step lowers the cost by less than this
+    /// fraction, or when the quadratic model promises less (the
+    /// Gauss–Newton decrement before a step, the predicted reduction of a
+    /// rejected one).
     pub ftol: f64,
     /// Stop when a step changes the parameters by less than this, relative.
     pub xtol: f64,
@@ -115,6 +124,14 @@ impl LmOptions {
             return Err(Error::InvalidOption(
                 "max_iterations must be at least 1".into(),
             ));
+        }
+        // Damping grows by multiplication after a rejected step: from 0 it
+        // would stay 0 and repeat the rejected step.
+        if self.initial_damping <= 0.0 {
+            return Err(Error::InvalidOption(format!(
+                "initial_damping must be > 0, got {}",
+                self.initial_damping
+            )));
         }
         Ok(())
     }
@@ -269,10 +286,10 @@ fn lm_from<P: Problem>(
             return finish(p, Termination::GradientConverged, iterations, cost, ne);
         }
         // The Gauss–Newton decrement gᵀ(JᵀJ)⁻¹g (g = Jᵀr) is the most any
-        // step can lower the quadratic model. When it is below ftol·cost, the
-        // trial point that MINPACK's ftol test would evaluate can only lower
-        // the cost by less than ftol: stopping here saves that pass over the
-        // data, which is one pass in three of a warm-started stage.
+        // step can lower the quadratic model of the cost. When it is below
+        // ftol·cost, the model promises less than ftol for the trial point
+        // MINPACK's ftol test would evaluate: stopping here saves that pass
+        // over the data, one pass in three of a warm-started stage.
         if let Some(gn) = damped_step(&ne, &d, 0.0) {
             let decrement = -gn.iter().zip(&ne.jtr).map(|(a, b)| a * b).sum::<f64>();
             if decrement.is_finite() && decrement <= options.ftol * cost {
@@ -671,11 +688,14 @@ pub struct FitReport {
     /// RMS of `|m| - F` before calibration (eq. 8), reference units.
     pub rms_before: f64,
     /// RMS of `|B(m)| - F` after calibration (eq. 8), reference units: the
-    /// last stage's RMS.
+    /// last stage's RMS, from its LM cost in the fit's basis when
+    /// unweighted; [`metrics::rms_after`] of `params` (what `eval` reports)
+    /// agrees to rounding.
     pub rms_after: f64,
     /// Why the final LM stage stopped.
     pub termination: Termination,
-    /// LM iterations over all stages.
+    /// LM iterations over all stages, a warm start's subsample stages
+    /// included.
     pub iterations: usize,
     /// The linear start and each LM stage, in order.
     pub stages: Vec<Stage>,
@@ -1055,18 +1075,20 @@ pub(crate) fn fit_scanned(
 ) -> Result<FitReport> {
     let spec = options.model;
     options.lm.validate()?;
-    let solved = if options.warm_start && m.len() > WARM_START_ABOVE {
-        // A subsample that cannot be fitted (e.g. all of its samples from
-        // few orientations) leaves the exact path to decide.
-        match warm_started((m, f, weights), sums, options, progress) {
-            Ok(s) => s,
-            Err(_) => from_ellipsoid((m, f, weights), options, progress)?,
-        }
-    } else {
-        from_ellipsoid((m, f, weights), options, progress)?
+    // A subsample that cannot be fitted (e.g. all of its samples from few
+    // orientations), or a warm result that is not a usable calibration,
+    // leaves the exact path to decide.
+    let warm = (options.warm_start && m.len() > WARM_START_ABOVE)
+        .then(|| warm_started((m, f, weights), sums, options, progress).ok())
+        .flatten()
+        .filter(|s| s.model.to_params(&s.p).validate().is_ok());
+    let solved = match warm {
+        Some(s) => s,
+        None => from_ellipsoid((m, f, weights), options, progress)?,
     };
     let Solved {
         basis,
+        ellipsoid_center,
         order0: _,
         model: current,
         p,
@@ -1084,7 +1106,7 @@ pub(crate) fn fit_scanned(
     // data measures them to about 1/√20 000 = 0.007.
     let step = m.len().div_ceil(COLLAPSE_SAMPLES);
     let spread_of: Vec<[f64; 3]> = m.iter().step_by(step).copied().collect();
-    let directions = DirectionSpread::measure(&params, basis.center, &spread_of);
+    let directions = DirectionSpread::measure(&params, ellipsoid_center, &spread_of);
     Ok(FitReport {
         model: spec,
         n: m.len(),
@@ -1115,6 +1137,10 @@ pub(crate) fn fit_scanned(
 /// stages that led there and the optimum of the first (order-0) stage.
 struct Solved {
     basis: Basis,
+    /// The ellipsoid's centre (of the subsample in a warm start): the
+    /// centre of the raw directions in [`DirectionSpread`], which LM
+    /// stages cannot drag along a poorly determined direction.
+    ellipsoid_center: [f64; 3],
     order0: Params,
     model: BasisModel,
     p: Vec<f64>,
@@ -1223,6 +1249,7 @@ fn from_ellipsoid(
     }
     Ok(Solved {
         basis,
+        ellipsoid_center: start.offset,
         order0: order0.expect("at least one LM stage runs"),
         model: current,
         p,
@@ -1301,6 +1328,7 @@ fn warm_started(
     }
     Ok(Solved {
         basis,
+        ellipsoid_center: warm.ellipsoid_center,
         order0: order0.to_params(&p0_order0),
         model,
         p,
@@ -1376,11 +1404,16 @@ mod tests {
                 spec: spec.parse().unwrap(),
                 basis,
             };
-            let problem = ScalarProblem {
+            let weights: Vec<f64> = (0..s.m.len()).map(|k| 0.5 + (k % 3) as f64).collect();
+            let weighted = ScalarProblem {
                 model,
                 m: &s.m,
                 f: &s.f,
+                weights: Some(&weights),
+            };
+            let problem = ScalarProblem {
                 weights: None,
+                ..weighted
             };
             let prep = model.prepare(&model.from_params(&truth));
             let n = prep.n_params();
@@ -1533,6 +1566,10 @@ mod tests {
             linear.stages.last().unwrap().rms.to_bits()
         );
         assert!(warm.stages[6].rms <= linear_stage.rms);
+        // The raw directions are measured about the ellipsoid's centre in
+        // both paths (the subsample's in the warm one).
+        assert!((warm.directions.raw - exact.directions.raw).abs() < 0.01);
+        assert!((warm.directions.calibrated - exact.directions.calibrated).abs() < 0.01);
 
         let one = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
@@ -1544,6 +1581,83 @@ mod tests {
         assert_eq!(bits(&one.internal), bits(&warm.internal));
         assert_eq!(one.stages, warm.stages);
         assert_eq!(one.covariance, warm.covariance);
+    }
+
+    /// The parameters of a (non-offset) fit in the order of its
+    /// `param_names`: scale coefficients per axis, the angles when the
+    /// structure has them, the offsets.
+    fn paper_vector(r: &FitReport) -> Vec<f64> {
+        let p = &r.params;
+        let mut v: Vec<f64> = p.k.concat();
+        if r.model.structure == crate::model::Structure::Full {
+            v.extend([p.alpha_deg, p.beta_deg, p.gamma_deg]);
+        }
+        v.extend(p.offset);
+        assert_eq!(v.len(), r.param_names.len());
+        v
+    }
+
+    /// Above `WARM_START_ABOVE`, separate fits stay nested (each reaches its
+    /// optimum), per-axis orders and the diag structure reach the optimum
+    /// of the full continuation, and so does a weighted fit.
+    #[test]
+    fn warm_started_fits_are_nested_and_match_the_exact_path() {
+        let n = WARM_START_ABOVE + 20_011;
+        let (s, _) = problem_data(n);
+        let mut last = f64::INFINITY;
+        for name in ["linear", "poly1", "poly2", "poly3"] {
+            let rep = fit(&s.m, &s.f, &FitOptions::new(name.parse().unwrap())).unwrap();
+            assert_eq!(rep.stages.last().unwrap().samples, n);
+            assert!(
+                rep.rms_after <= last * (1.0 + 1e-12),
+                "{name}: {} after {last}",
+                rep.rms_after
+            );
+            last = rep.rms_after;
+        }
+        let weights: Vec<f64> = (0..n).map(|k| 0.5 + (k % 3) as f64).collect();
+        for (spec, w) in [
+            ("poly3,1,2", None),
+            ("diag-poly2", None),
+            ("poly3", Some(&weights[..])),
+        ] {
+            let options = FitOptions::new(spec.parse().unwrap());
+            let warm = fit_weighted(&s.m, &s.f, w, &options).unwrap();
+            let exact = fit_weighted(
+                &s.m,
+                &s.f,
+                w,
+                &FitOptions {
+                    warm_start: false,
+                    ..options.clone()
+                },
+            )
+            .unwrap();
+            assert_ne!(
+                warm.stages.len(),
+                exact.stages.len(),
+                "{spec}: warm start used"
+            );
+            let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
+            assert!(
+                rel < 1e-9,
+                "{spec}: {} vs {}",
+                warm.rms_after,
+                exact.rms_after
+            );
+            let se = exact.std_errors.as_ref().unwrap();
+            let (a, b) = (paper_vector(&warm), paper_vector(&exact));
+            for i in 0..se.len() {
+                assert!(
+                    (a[i] - b[i]).abs() <= 2.0 * WARM_SE_TOL * se[i],
+                    "{spec} {}: {} vs {} (se {})",
+                    exact.param_names[i],
+                    a[i],
+                    b[i],
+                    se[i]
+                );
+            }
+        }
     }
 
     #[test]

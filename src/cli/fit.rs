@@ -70,9 +70,9 @@ pub struct FitArgs {
     pub force: bool,
     /// Run the whole continuation (ellipsoid, linear, poly1, poly2, poly3)
     /// on all samples. By default, above 40000 samples it runs on every
-    /// k-th sample (about 10000) and only the linear fit and the requested
-    /// model are then refined on all samples: the same optimum, 2-3 times
-    /// faster.
+    /// k-th sample (about 10000) and only the order-0 fit (linear; diag for
+    /// diag-polyN) and the requested model are then refined on all samples:
+    /// the same optimum, 2.7 times faster at 10^5 samples and 5.3 at 10^6.
     #[arg(long)]
     pub no_warm_start: bool,
     /// Write the calibration file here (JSON).
