@@ -44,6 +44,15 @@ where
     total
 }
 
+/// Every `step`-th item of `items` from the first, `step` being the
+/// smallest that keeps at most `at_most` of them: a subsample that spans
+/// the whole recording, for measures that need far fewer samples than a
+/// large input has.
+pub fn every_kth<T: Copy>(items: &[T], at_most: usize) -> Vec<T> {
+    let step = items.len().div_ceil(at_most.max(1)).max(1);
+    items.iter().step_by(step).copied().collect()
+}
+
 /// Normal equations of a weighted least-squares problem, `JᵀWJ`, `JᵀWr` and
 /// `Σ w r²`, accumulated one sample at a time; only the upper triangle of
 /// `JᵀWJ` is formed until [`NormalEquations::symmetrize`].

@@ -34,6 +34,7 @@
 //! samples determine every parameter of the requested model; the parameter
 //! with the largest share of the weakest eigenvector is named.
 
+use crate::accumulate::every_kth;
 use crate::fit::{basis_from_start, Problem, ScalarProblem};
 use crate::model::{norm, BasisModel, ModelSpec, Params};
 use crate::quadric;
@@ -322,19 +323,8 @@ fn conditioning(
 pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
     let n = m_all.len();
     let step = n.div_ceil(ASSESS_MAX).max(1);
-    let (m_sub, f_sub): (Vec<[f64; 3]>, Vec<f64>) = if step > 1 {
-        (
-            m_all.iter().step_by(step).copied().collect(),
-            f_all.iter().step_by(step).copied().collect(),
-        )
-    } else {
-        (Vec::new(), Vec::new())
-    };
-    let (m, f) = if step > 1 {
-        (&m_sub[..], &f_sub[..])
-    } else {
-        (m_all, f_all)
-    };
+    let (m_sub, f_sub) = (every_kth(m_all, ASSESS_MAX), every_kth(f_all, ASSESS_MAX));
+    let (m, f) = (&m_sub[..], &f_sub[..]);
     let all = if step > 1 {
         format!("the {n} samples (every {} measured)", ordinal(step))
     } else {

@@ -16,7 +16,9 @@
 //! each reaches its optimum (tested at 60 011 samples, not guaranteed
 //! structurally as on the exact path).
 
-use crate::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
+use crate::accumulate::{
+    chunked, every_kth, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES,
+};
 use crate::error::{Error, Result};
 use crate::metrics;
 use crate::model::{Basis, BasisModel, Lanes, ModelSpec, Params, Prepared, MAX_PARAMS};
@@ -1104,8 +1106,7 @@ pub(crate) fn fit_scanned(
     // The collapse test compares dispersions of a few tenths to a factor
     // of five: every k-th sample of at most COLLAPSE_SAMPLES spanning the
     // data measures them to about 1/√20 000 = 0.007.
-    let step = m.len().div_ceil(COLLAPSE_SAMPLES);
-    let spread_of: Vec<[f64; 3]> = m.iter().step_by(step).copied().collect();
+    let spread_of = every_kth(m, COLLAPSE_SAMPLES);
     let directions = DirectionSpread::measure(&params, ellipsoid_center, &spread_of);
     Ok(FitReport {
         model: spec,
@@ -1267,10 +1268,9 @@ fn warm_started(
 ) -> Result<Solved> {
     let (m, f, weights) = data;
     let spec = options.model;
-    let step = m.len().div_ceil(WARM_START_SAMPLES);
-    let sub_m: Vec<[f64; 3]> = m.iter().step_by(step).copied().collect();
-    let sub_f: Vec<f64> = f.iter().step_by(step).copied().collect();
-    let sub_w: Option<Vec<f64>> = weights.map(|w| w.iter().step_by(step).copied().collect());
+    let sub_m = every_kth(m, WARM_START_SAMPLES);
+    let sub_f = every_kth(f, WARM_START_SAMPLES);
+    let sub_w = weights.map(|w| every_kth(w, WARM_START_SAMPLES));
     let warm = from_ellipsoid((&sub_m, &sub_f, sub_w.as_deref()), options, progress)?;
     let warm_params = warm.model.to_params(&warm.p);
     let mut stages = warm.stages;

@@ -14,6 +14,7 @@
 //! magnitudes in a file are implausible for the stated unit (readings of 0.5
 //! called nT are gauss, not nanotesla).
 
+use crate::accumulate::every_kth;
 use crate::error::{Error, Result};
 use std::fmt;
 use std::str::FromStr;
@@ -334,16 +335,15 @@ pub fn check_units(
     // Medians of every k-th of at most MEDIAN_SAMPLES: the ranges checked
     // span factors of five and more, and the full sort cost 3 ms at 3e5
     // samples (more than reading them).
-    let step = m.len().div_ceil(MEDIAN_SAMPLES);
     let raw = median(
-        m.iter()
-            .step_by(step)
-            .map(|&v| crate::model::norm(v))
+        every_kth(m, MEDIAN_SAMPLES)
+            .into_iter()
+            .map(crate::model::norm)
             .collect(),
     );
     warnings.extend(plausibility("the raw magnitude |m|", raw, unit));
     if reference_from_file && !f.is_empty() {
-        let fm = median(f.iter().step_by(step).copied().collect());
+        let fm = median(every_kth(f, MEDIAN_SAMPLES));
         warnings.extend(plausibility("the reference magnitude", fm, unit));
         let ratio = raw / fm;
         if !(0.2..=5.0).contains(&ratio) {
