@@ -39,7 +39,7 @@ fn csv(c: &mut Criterion) {
     drop((text, q));
     let output = dir.join("calibrated.csv");
     let params = common::sensor();
-    let vector = ["x", "y", "z"].map(String::from);
+    let apply = io::ApplyOptions::default();
     let options = ReadOptions::default();
 
     let mut group = c.benchmark_group("csv_1e6");
@@ -56,12 +56,10 @@ fn csv(c: &mut Criterion) {
         b.iter(|| io::read_samples(black_box(&quoted), &options).unwrap())
     });
     group.bench_function("apply_csv", |b| {
-        b.iter(|| io::apply_csv(&params, black_box(&input), &output, &vector, "b", false).unwrap())
+        b.iter(|| io::apply_csv(&params, black_box(&input), &output, &apply).unwrap())
     });
     group.bench_function("apply_csv_exact", |b| {
-        b.iter(|| {
-            io::apply_csv_exact(&params, black_box(&input), &output, &vector, "b", false).unwrap()
-        })
+        b.iter(|| io::apply_csv_exact(&params, black_box(&input), &output, &apply).unwrap())
     });
     group.finish();
     let _ = std::fs::remove_dir_all(&dir);

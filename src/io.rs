@@ -1030,6 +1030,30 @@ pub struct ApplySummary {
     pub skipped: Vec<SkippedRow>,
 }
 
+/// What [`apply_csv`] reads besides the calibration, and what it adds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ApplyOptions {
+    /// Names of the three vector columns, replaced by the calibrated
+    /// components.
+    pub vector: [String; 3],
+    /// Name of the appended column with the calibrated magnitude.
+    pub mag_column: String,
+    /// Skip malformed rows (not written; listed in the summary) instead of
+    /// stopping at the first.
+    pub skip_bad: bool,
+}
+
+impl Default for ApplyOptions {
+    /// Columns `x`, `y`, `z`; magnitude column `b`; stop at a bad row.
+    fn default() -> Self {
+        ApplyOptions {
+            vector: ["x", "y", "z"].map(String::from),
+            mag_column: "b".into(),
+            skip_bad: false,
+        }
+    }
+}
+
 /// Streams `input` to `output` in constant memory: the vector columns are
 /// replaced by the calibrated components and a column `mag_column` with the
 /// calibrated magnitude is appended; every other column passes through
@@ -1038,19 +1062,9 @@ pub fn apply_csv(
     params: &Params,
     input: &Path,
     output: &Path,
-    vector: &[String; 3],
-    mag_column: &str,
-    skip_bad: bool,
+    options: &ApplyOptions,
 ) -> Result<ApplySummary> {
-    apply_csv_with_progress(
-        params,
-        input,
-        output,
-        vector,
-        mag_column,
-        skip_bad,
-        &mut |_| {},
-    )
+    apply_csv_with_progress(params, input, output, options, &mut |_| {})
 }
 
 /// [`apply_csv`], calling `progress(bytes)` with the number of input bytes
@@ -1064,15 +1078,11 @@ pub fn apply_csv_with_progress(
     params: &Params,
     input: &Path,
     output: &Path,
-    vector: &[String; 3],
-    mag_column: &str,
-    skip_bad: bool,
+    options: &ApplyOptions,
     progress: &mut dyn FnMut(u64),
 ) -> Result<ApplySummary> {
     let route = Route::Fast(fast::Sizes::DEFAULT);
-    apply_impl(
-        params, input, output, vector, mag_column, skip_bad, progress, route,
-    )
+    apply_impl(params, input, output, options, progress, route)
 }
 
 /// [`apply_csv`] with the csv-crate path only (no block-parallel fast
@@ -1083,21 +1093,9 @@ pub fn apply_csv_exact(
     params: &Params,
     input: &Path,
     output: &Path,
-    vector: &[String; 3],
-    mag_column: &str,
-    skip_bad: bool,
+    options: &ApplyOptions,
 ) -> Result<ApplySummary> {
-    let route = Route::Exact;
-    apply_impl(
-        params,
-        input,
-        output,
-        vector,
-        mag_column,
-        skip_bad,
-        &mut |_| {},
-        route,
-    )
+    apply_impl(params, input, output, options, &mut |_| {}, Route::Exact)
 }
 
 /// A malformed row of `apply`'s fast path: line breaks before it in its
@@ -1116,17 +1114,20 @@ const OVERFLOW: &str = "the calibrated value overflows: the reading is far outsi
 /// ([`fast::drive`]) until the end or a block it does not handle, and from
 /// there (or from the start on the exact path) the csv-crate path
 /// ([`apply_exact`]).
-#[allow(clippy::too_many_arguments)]
 fn apply_impl(
     params: &Params,
     input: &Path,
     output: &Path,
-    vector: &[String; 3],
-    mag_column: &str,
-    skip_bad: bool,
+    options: &ApplyOptions,
     progress: &mut dyn FnMut(u64),
     route: Route,
 ) -> Result<ApplySummary> {
+    let ApplyOptions {
+        vector,
+        mag_column,
+        skip_bad,
+    } = options;
+    let (mag_column, skip_bad) = (mag_column.as_str(), *skip_bad);
     ensure_distinct(output, &[input])?;
     let reader = CsvInput::open(input)?;
     let idx = [
@@ -1814,8 +1815,11 @@ mod tests {
         // apply: the same rows, in order, and the same errors.
         let out = good.with_extension("out.csv");
         let params = Params::identity();
-        let cols = ["x", "y", "z"].map(String::from);
-        let s = apply_csv(&params, &good, &out, &cols, "b", false).unwrap();
+        let opts = |skip_bad| ApplyOptions {
+            skip_bad,
+            ..ApplyOptions::default()
+        };
+        let s = apply_csv(&params, &good, &out, &opts(false)).unwrap();
         assert_eq!(s.rows, n as u64);
         let text = std::fs::read_to_string(&out).unwrap();
         let mut lines = text.lines();
@@ -1824,11 +1828,11 @@ mod tests {
             assert!(row.starts_with(&format!("{}.5,", k)), "{row}");
             assert!(row.contains(&format!(",r{k},")), "{row}");
         }
-        let err = apply_csv(&params, &path, &out, &cols, "b", false)
+        let err = apply_csv(&params, &path, &out, &opts(false))
             .unwrap_err()
             .to_string();
         assert!(err.contains(&format!(":{late}:")), "{err}");
-        let s = apply_csv(&params, &path, &out, &cols, "b", true).unwrap();
+        let s = apply_csv(&params, &path, &out, &opts(true)).unwrap();
         assert_eq!(s.rows, n as u64 - 2);
         let lines: Vec<u64> = s.skipped.iter().map(|s| s.line).collect();
         assert_eq!(lines, vec![late, late + 1]);
@@ -2083,10 +2087,13 @@ mod fast_equivalence {
                 gamma_deg: 0.3,
                 offset: [10.0, -20.0, 30.0],
             };
-            let vector = ["x", "y", "z"].map(String::from);
+            let options = ApplyOptions {
+                skip_bad,
+                ..ApplyOptions::default()
+            };
             let run = |route: Route, name: &str| {
                 let out = dir.join(format!("{stem}-{name}.out"));
-                let r = apply_impl(&params, &input, &out, &vector, "b", skip_bad, &mut |_| {}, route)
+                let r = apply_impl(&params, &input, &out, &options, &mut |_| {}, route)
                     .map_err(|e| e.to_string());
                 let bytes = std::fs::read(&out).ok();
                 let _ = std::fs::remove_file(&out);

@@ -78,15 +78,16 @@ fn both_ways(d: &Path, name: &str, text: &[u8], skip_bad: bool) -> Result<Table,
     }
     assert_eq!(fast, exact, "{name}: read");
 
-    let vector = ["x", "y", "z"].map(String::from);
+    let options = io::ApplyOptions {
+        skip_bad,
+        ..io::ApplyOptions::default()
+    };
     let (out_fast, out_exact) = (
         d.join(format!("{name}.fast")),
         d.join(format!("{name}.exact")),
     );
-    let a = io::apply_csv(&sensor(), &input, &out_fast, &vector, "b", skip_bad)
-        .map_err(|e| e.to_string());
-    let b = io::apply_csv_exact(&sensor(), &input, &out_exact, &vector, "b", skip_bad)
-        .map_err(|e| e.to_string());
+    let a = io::apply_csv(&sensor(), &input, &out_fast, &options).map_err(|e| e.to_string());
+    let b = io::apply_csv_exact(&sensor(), &input, &out_exact, &options).map_err(|e| e.to_string());
     assert_eq!(a, b, "{name}: apply");
     if a.is_ok() {
         let (x, y) = (

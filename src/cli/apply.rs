@@ -34,13 +34,16 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     io::ensure_distinct(&args.output, &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
     let bar = progress_bar(&args.input);
+    let options = io::ApplyOptions {
+        vector: args.vector.vector.clone(),
+        mag_column: args.mag_column.clone(),
+        skip_bad: args.skip_bad,
+    };
     let summary = io::apply_csv_with_progress(
         &cal.params,
         &args.input,
         &args.output,
-        &args.vector.vector,
-        &args.mag_column,
-        args.skip_bad,
+        &options,
         &mut |bytes| {
             if let Some(bar) = &bar {
                 bar.set_position(bytes);
