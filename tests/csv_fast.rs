@@ -5,11 +5,12 @@
 //! hands over to the csv crate in a later block; and standard input streams
 //! through the same path.
 
+mod common;
+use common::with_stdin;
 use fluxcal::io::{self, ReadOptions, Table};
 use fluxcal::model::Params;
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::Command;
 
 fn dir(name: &str) -> PathBuf {
     let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
@@ -168,23 +169,6 @@ fn several_blocks_match_the_csv_crate() {
     both_ways(&d, "final_cr", &text, false).unwrap();
 }
 
-/// Runs `cmd` with `input` on standard input.
-fn with_stdin(cmd: &mut Command, input: Vec<u8>) -> Output {
-    let mut child = cmd
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stdin = child.stdin.take().unwrap();
-    let writer = std::thread::spawn(move || {
-        let _ = stdin.write_all(&input);
-    });
-    let out = child.wait_with_output().unwrap();
-    writer.join().unwrap();
-    out
-}
-
 #[test]
 fn standard_input_streams_through_the_fast_path() {
     let d = dir("stdin");
@@ -205,7 +189,7 @@ fn standard_input_streams_through_the_fast_path() {
     assert!(from_file.status.success());
     let from_stdin = with_stdin(
         Command::new(bin).args(["fit", "-", "--model", "linear", "--json"]),
-        text.clone(),
+        &text,
     );
     assert!(
         from_stdin.status.success(),
@@ -240,7 +224,7 @@ fn standard_input_streams_through_the_fast_path() {
     .unwrap();
     let piped = with_stdin(
         Command::new(bin).args(["apply", cal.to_str().unwrap(), "-", "-o", "-"]),
-        text,
+        &text,
     );
     assert!(
         piped.status.success(),

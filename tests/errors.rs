@@ -4,9 +4,10 @@
 //! run never touches an existing output; `-` is standard input and output;
 //! numerically hostile inputs give a correct result or a clear error.
 
+mod common;
+use common::with_stdin;
 use fluxcal::model::Params;
 use fluxcal::simulate::{random_fields, rng, synthesize, Samples};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
@@ -543,45 +544,34 @@ fn output_equal_to_an_input_is_refused() {
     assert!(temp_files(&d).is_empty());
 }
 
-/// Runs `cmd` with `input` on standard input; returns its output.
-fn with_stdin(cmd: &mut Command, cwd: &Path, input: &[u8]) -> Output {
-    let mut child = cmd
-        .current_dir(cwd)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stdin = child.stdin.take().unwrap();
-    let input = input.to_vec();
-    // Written from a thread so a child that fills its stdout pipe first
-    // cannot deadlock against us.
-    let writer = std::thread::spawn(move || {
-        let _ = stdin.write_all(&input);
-    });
-    let out = child.wait_with_output().unwrap();
-    writer.join().unwrap();
-    out
-}
-
 #[test]
 fn dash_reads_stdin_and_writes_stdout() {
     let d = dir("stdio");
     let cal = calibration(&d);
     let text = std::fs::read(d.join("train.csv")).unwrap();
 
-    let out = with_stdin(bin().args(["fit", "-", "--json"]), &d, &text);
+    let out = with_stdin(bin().args(["fit", "-", "--json"]).current_dir(&d), &text);
     assert!(out.status.success(), "{}", stderr(&out));
     let from_stdin = json(&out);
     let from_file = json(&succeeds(bin().args(["fit", "train.csv", "--json"]), &d));
     assert_eq!(from_stdin["rms_after"], from_file["rms_after"]);
     assert_eq!(from_stdin["n"], 300);
 
-    let out = with_stdin(bin().args(["eval", "cal.json", "-", "--json"]), &d, &text);
+    let out = with_stdin(
+        bin()
+            .args(["eval", "cal.json", "-", "--json"])
+            .current_dir(&d),
+        &text,
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(json(&out)["n"], 300);
 
-    let out = with_stdin(bin().args(["apply", "cal.json", "-", "-o", "-"]), &d, &text);
+    let out = with_stdin(
+        bin()
+            .args(["apply", "cal.json", "-", "-o", "-"])
+            .current_dir(&d),
+        &text,
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     succeeds(
         bin().args(["apply", "cal.json", "train.csv", "-o", "file_out.csv"]),
@@ -590,15 +580,19 @@ fn dash_reads_stdin_and_writes_stdout() {
     assert_eq!(out.stdout, std::fs::read(d.join("file_out.csv")).unwrap());
 
     // Errors on standard input are named as such.
-    let out = with_stdin(bin().args(["fit", "-"]), &d, b"x,y,z,f\n1,2,zz,4\n");
+    let out = with_stdin(
+        bin().args(["fit", "-"]).current_dir(&d),
+        b"x,y,z,f\n1,2,zz,4\n",
+    );
     assert_eq!(out.status.code(), Some(1));
     let err = stderr(&out);
     assert!(err.contains("<stdin>:2: column 'z'"), "{err}");
 
     // The written calibration is read back from standard input too.
     let out = with_stdin(
-        bin().args(["eval", "-", "train.csv", "--json"]),
-        &d,
+        bin()
+            .args(["eval", "-", "train.csv", "--json"])
+            .current_dir(&d),
         &std::fs::read(&cal).unwrap(),
     );
     assert!(out.status.success(), "{}", stderr(&out));

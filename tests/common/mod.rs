@@ -20,3 +20,25 @@ pub fn mems_sensor() -> Params {
         offset: [5400.0, -4800.0, 6100.0],
     }
 }
+
+/// Runs `cmd` with `input` on standard input; returns its output. The input
+/// is written from a thread, so a child that fills its stdout pipe first
+/// cannot deadlock against the test.
+pub fn with_stdin(cmd: &mut std::process::Command, input: &[u8]) -> std::process::Output {
+    use std::io::Write;
+    use std::process::Stdio;
+    let mut child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let input = input.to_vec();
+    let writer = std::thread::spawn(move || {
+        let _ = stdin.write_all(&input);
+    });
+    let out = child.wait_with_output().unwrap();
+    writer.join().unwrap();
+    out
+}
