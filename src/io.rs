@@ -663,6 +663,16 @@ struct FastPart {
     problems: Vec<(u64, usize, String)>,
 }
 
+impl FastPart {
+    /// Empties it for reuse, keeping the buffers.
+    fn clear(&mut self) {
+        self.m.clear();
+        self.f.clear();
+        self.lines.clear();
+        self.problems.clear();
+    }
+}
+
 /// [`read_samples_with_progress_from`] on either path: the header and
 /// columns first, then the fast path ([`fast::drive`]) until the end or
 /// until a block it does not handle, and from there (or from the start on
@@ -722,17 +732,23 @@ fn read_samples_impl(
                     Ok(v)
                 }
             };
+            // Buffers of consumed pieces, reused: fresh ones would be fresh
+            // pages, and page faults taken on several threads at once
+            // serialise in the kernel (at 3 × 10^5 rows they were a quarter
+            // of the read's time).
+            let pool: std::sync::Mutex<Vec<FastPart>> = std::sync::Mutex::default();
             let part = |piece: &[u8]| {
-                // Sized once for the piece: a row has at least 8 bytes
-                // ("1,2,3,4\n"), and plain logger rows about 40, so this
-                // rarely grows, and then once.
+                let mut out = pool
+                    .lock()
+                    .ok()
+                    .and_then(|mut p| p.pop())
+                    .unwrap_or_default();
+                // A row has at least 8 bytes ("1,2,3,4\n"), and plain logger
+                // rows about 40: sized for the piece, so this rarely grows.
                 let rows = piece.len() / 24 + 16;
-                let mut out = FastPart {
-                    m: Vec::with_capacity(rows),
-                    f: Vec::with_capacity(rows),
-                    lines: Vec::with_capacity(rows),
-                    problems: Vec::new(),
-                };
+                out.m.reserve(rows);
+                out.f.reserve(rows);
+                out.lines.reserve(rows);
                 let breaks = fast::scan(piece, &wanted, |line, bytes, ends, values| {
                     let mut m = [0.0; 3];
                     for i in 0..3 {
@@ -772,11 +788,15 @@ fn read_samples_impl(
                     }
                 }
                 let t = &mut fill.table;
-                for (before, p) in parts {
+                for (before, mut p) in parts {
                     t.m.extend_from_slice(&p.m);
                     t.f.extend_from_slice(&p.f);
                     let base = first_line + before;
                     t.lines.extend(p.lines.iter().map(|l| base + l));
+                    p.clear();
+                    if let Ok(mut pool) = pool.lock() {
+                        pool.push(p);
+                    }
                 }
                 progress(end);
                 Ok(())
@@ -1185,8 +1205,16 @@ fn apply_impl(
                 slot[k] = Some(i);
                 wanted[k] = true;
             }
+            // Written pieces' buffers, reused (see `read_samples_impl`).
+            let pool: std::sync::Mutex<Vec<Vec<u8>>> = std::sync::Mutex::default();
             let part = |piece: &[u8]| {
-                let mut text = Vec::with_capacity(piece.len() + piece.len() / 2);
+                let mut text = pool
+                    .lock()
+                    .ok()
+                    .and_then(|mut p| p.pop())
+                    .unwrap_or_default();
+                text.clear();
+                text.reserve(piece.len() + piece.len() / 2);
                 let mut problems: Vec<ApplyProblem> = Vec::new();
                 let mut rows = 0u64;
                 let mut buf = ryu::Buffer::new();
@@ -1253,9 +1281,12 @@ fn apply_impl(
                         });
                     }
                 }
-                for (_, (text, _, rows)) in &parts {
+                for (_, (text, _, rows)) in parts {
                     summary_ref.rows += rows;
-                    out_ref.write_all(text).map_err(ioerr)?;
+                    out_ref.write_all(&text).map_err(ioerr)?;
+                    if let Ok(mut pool) = pool.lock() {
+                        pool.push(text);
+                    }
                 }
                 progress(end);
                 Ok(())
