@@ -9,12 +9,12 @@
 //! coefficients at zero (continuation), so the in-sample RMS can only fall
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
 //! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
-//! on a subsample and only the order-0 model (`linear`, or `diag` for
-//! `diag-polyN`) and the requested model are refined on all samples
-//! ([`fit_weighted_with_progress`]): the result is then never worse than
-//! the order-0 fit by construction, and nested between orders 1 to 3 when
-//! each reaches its optimum (tested at 60 011 samples, not guaranteed
-//! structurally as on the exact path).
+//! on a subsample and only the requested model is refined on all samples
+//! ([`fit_weighted_with_progress`]): the result then fits all samples
+//! better than the subsample's order-0 model (`linear`, or `diag` for
+//! `diag-polyN`) by construction, and the fits of separate orders are
+//! nested when each reaches its optimum (tested at 60 011 samples, not
+//! guaranteed structurally as on the exact path).
 
 use crate::accumulate::{
     chunked, every_kth, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES,
@@ -79,7 +79,7 @@ pub struct LmOptions {
 /// `se_tol` of the all-sample stages of a warm-started fit: they stop when
 /// the remaining step is below half a percent of a standard error, far
 /// inside the uncertainty the fit reports. At 3 × 10^5 samples this saves
-/// the linear stage's last pass: after one step from the warm start the
+/// a linear fit's last pass: after one step from the warm start the
 /// remaining step is 1.3e-3 standard errors, but its relative decrement,
 /// 5.9e-12, is above `ftol`.
 pub const WARM_SE_TOL: f64 = 5e-3;
@@ -1044,16 +1044,18 @@ pub const WARM_START_SAMPLES: usize = 10_000;
 /// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
 /// module documentation on all samples. Above, the ellipsoid and the whole
 /// continuation run first on every `s`-th sample (`s = ⌈N / 10 000⌉`, about
-/// [`WARM_START_SAMPLES`] samples), and only two LM stages run on all N
-/// samples: the order-0 model of the structure (e.g. `linear`) from the
-/// subsample's, then the requested model from whichever of the subsample's
-/// optimum and the all-sample order-0 optimum has the lower cost on all
-/// samples. LM only accepts steps that lower the cost, so the result's RMS
-/// is never above the all-sample order-0 fit's (the order-0 result is the
-/// one `--model linear` gives), and the subsample's continuation keeps the
-/// path of the nested models. Each all-sample stage starts within a
-/// fraction of a standard error of its optimum and needs two or three
-/// passes, instead of about twelve for the four stages from the ellipsoid.
+/// [`WARM_START_SAMPLES`] samples), and one LM stage runs on all N
+/// samples: the requested model from the subsample's optimum, when that
+/// fits all samples better than the subsample's optimum of the order-0
+/// model of the structure (e.g. `linear`; one cost pass tells). LM only
+/// accepts steps that lower the cost, so the result is then better than
+/// that order-0 model on all samples. Otherwise (a subsample unlike the
+/// rest, e.g. aliased with a periodic disturbance) the order-0 model is
+/// refined on all samples first and the requested model starts from the
+/// better of the two, so the result is never worse than the all-sample
+/// order-0 fit. The all-sample stage starts within about one of its
+/// standard errors of the optimum and needs two passes over the data,
+/// instead of about twelve for the four stages from the ellipsoid.
 /// [`FitReport::stages`] lists the subsample stages with their sample count.
 pub fn fit_weighted_with_progress(
     m: &[[f64; 3]],
@@ -1286,23 +1288,26 @@ fn warm_started(
         se_tol: options.lm.se_tol.max(WARM_SE_TOL),
         ..options.lm
     };
-
-    // Order 0 on all samples, from the subsample's order-0 optimum.
     let order0 = BasisModel {
         spec: spec.capped(0),
         basis,
     };
-    let (mut last, stage) = lm_stage(
-        order0,
-        data,
-        Start::At(order0.from_params(&warm.order0)),
-        &lm,
-        progress,
-    );
-    stages.push(stage);
-    let mut model = order0;
-    let mut p = last.params.clone();
-    let p0_order0 = p.clone();
+    let p_order0 = order0.from_params(&warm.order0);
+    let order0_problem = ScalarProblem {
+        model: order0,
+        m,
+        f,
+        weights,
+    };
+    let solved = |model: BasisModel, last: LmReport, stages| Solved {
+        basis,
+        ellipsoid_center: warm.ellipsoid_center,
+        order0: warm.order0.clone(),
+        model,
+        p: last.params.clone(),
+        last,
+        stages,
+    };
     if spec != order0.spec {
         let target = BasisModel { spec, basis };
         let problem = ScalarProblem {
@@ -1311,30 +1316,40 @@ fn warm_started(
             f,
             weights,
         };
-        // The warm start's normal equations hold its cost: if it is the
-        // better start, LM begins with them instead of a second pass.
+        // Usually the subsample's optimum of the requested model fits all
+        // samples better than its order-0 optimum: LM starts there with the
+        // normal equations of that pass, and the order-0 model costs one
+        // cheaper pass, not a stage of its own.
         let from_warm = target.from_params(&warm_params);
         let warm_ne = problem.normal_equations(&from_warm);
-        let start = if warm_ne.ssr < last.cost {
+        if warm_ne.ssr < order0_problem.cost(&p_order0) {
+            let (last, stage) = lm_stage(
+                target,
+                data,
+                Start::Known(from_warm, warm_ne),
+                &lm,
+                progress,
+            );
+            stages.push(stage);
+            return Ok(solved(target, last, stages));
+        }
+        // Otherwise (e.g. a subsample that aliases with a periodic log) the
+        // order-0 model is refined on all samples first, and the requested
+        // model starts from the better of the two.
+        let (base, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress);
+        stages.push(stage);
+        let start = if warm_ne.ssr < base.cost {
             Start::Known(from_warm, warm_ne)
         } else {
-            Start::At(target.from_params(&order0.to_params(&p)))
+            Start::At(target.from_params(&order0.to_params(&base.params)))
         };
-        let (report, stage) = lm_stage(target, data, start, &lm, progress);
+        let (last, stage) = lm_stage(target, data, start, &lm, progress);
         stages.push(stage);
-        p = report.params.clone();
-        last = report;
-        model = target;
+        return Ok(solved(target, last, stages));
     }
-    Ok(Solved {
-        basis,
-        ellipsoid_center: warm.ellipsoid_center,
-        order0: order0.to_params(&p0_order0),
-        model,
-        p,
-        last,
-        stages,
-    })
+    let (last, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress);
+    stages.push(stage);
+    Ok(solved(order0, last, stages))
 }
 
 /// Covariance `G (JᵀJ)⁻¹ Gᵀ σ²` in paper units and its standard errors.
@@ -1509,10 +1524,10 @@ mod tests {
 
     /// Above `WARM_START_ABOVE` samples the warm-started fit reaches the
     /// optimum of the continuation on all samples: the same RMS to 1e-10
-    /// and every parameter within 1e-2 of its standard error (each of its
-    /// all-sample stages stops within `WARM_SE_TOL` = 5e-3); its result is
-    /// never above its all-sample linear stage, which is what a linear fit
-    /// gives; and it is the same bits on one thread and on two.
+    /// and every parameter within 1e-2 of its standard error (its
+    /// all-sample stage stops within `WARM_SE_TOL` = 5e-3); its result is
+    /// below the linear fit's; and it is the same bits on one thread and
+    /// on two.
     #[test]
     fn warm_start_reaches_the_optimum_of_the_full_continuation() {
         let n = WARM_START_ABOVE + 20_011;
@@ -1531,12 +1546,7 @@ mod tests {
         assert!(exact.stages.iter().all(|st| st.samples == n));
         let sub = n.div_ceil(n.div_ceil(WARM_START_SAMPLES));
         let samples: Vec<usize> = warm.stages.iter().map(|st| st.samples).collect();
-        assert_eq!(
-            samples,
-            [sub, sub, sub, sub, sub, n, n],
-            "{:?}",
-            warm.stages
-        );
+        assert_eq!(samples, [sub, sub, sub, sub, sub, n], "{:?}", warm.stages);
         assert!(warm.termination.converged() && exact.termination.converged());
         let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
         assert!(rel < 1e-10, "{} vs {}", warm.rms_after, exact.rms_after);
@@ -1559,13 +1569,8 @@ mod tests {
             );
         }
         let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
-        let linear_stage = &warm.stages[5];
-        assert_eq!(linear_stage.model, "linear");
-        assert_eq!(
-            linear_stage.rms.to_bits(),
-            linear.stages.last().unwrap().rms.to_bits()
-        );
-        assert!(warm.stages[6].rms <= linear_stage.rms);
+        assert_eq!(linear.stages.last().unwrap().samples, n);
+        assert!(warm.rms_after < linear.rms_after);
         // The raw directions are measured about the ellipsoid's centre in
         // both paths (the subsample's in the warm one).
         assert!((warm.directions.raw - exact.directions.raw).abs() < 0.01);
@@ -1581,6 +1586,47 @@ mod tests {
         assert_eq!(bits(&one.internal), bits(&warm.internal));
         assert_eq!(one.stages, warm.stages);
         assert_eq!(one.covariance, warm.covariance);
+    }
+
+    /// A subsample that is not like the rest of the data (every k-th row of
+    /// a log from another sensor state, as a periodic disturbance that the
+    /// stride aliases with would make): its poly3 optimum fits all samples
+    /// worse than its linear one, so linear is refined on all samples
+    /// first, and the fit still reaches the optimum of the exact path.
+    #[test]
+    fn an_unrepresentative_subsample_falls_back_to_the_all_sample_linear_stage() {
+        let n = WARM_START_ABOVE + 20_011;
+        let (mut s, _) = problem_data(n);
+        let step = n.div_ceil(WARM_START_SAMPLES);
+        for k in (0..n).step_by(step) {
+            // A strongly nonlinear x axis (up to 250 nT at 50 000 nT) on
+            // the subsample only.
+            let x = s.m[k][0];
+            s.m[k][0] = x * (1.0 + 1e-7 * x);
+        }
+        let spec = ModelSpec::poly(3).unwrap();
+        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let full: Vec<&str> = warm
+            .stages
+            .iter()
+            .filter(|st| st.samples == n)
+            .map(|st| st.model.as_str())
+            .collect();
+        assert_eq!(full, ["linear", "poly3"], "{:?}", warm.stages);
+        let exact = fit(
+            &s.m,
+            &s.f,
+            &FitOptions {
+                warm_start: false,
+                ..FitOptions::new(spec)
+            },
+        )
+        .unwrap();
+        assert!(warm.termination.converged());
+        let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
+        assert!(rel < 1e-9, "{} vs {}", warm.rms_after, exact.rms_after);
+        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        assert!(warm.rms_after <= linear.rms_after);
     }
 
     /// The parameters of a (non-offset) fit in the order of its
