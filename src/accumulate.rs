@@ -44,13 +44,40 @@ where
     total
 }
 
-/// Every `step`-th item of `items` from the first, `step` being the
-/// smallest that keeps at most `at_most` of them: a subsample that spans
-/// the whole recording, for measures that need far fewer samples than a
-/// large input has.
-pub fn every_kth<T: Copy>(items: &[T], at_most: usize) -> Vec<T> {
-    let step = items.len().div_ceil(at_most.max(1)).max(1);
-    items.iter().step_by(step).copied().collect()
+/// Indices of [`subsample`]: one in each run of `step` consecutive indices
+/// of `0..len`, `step` the smallest that keeps at most `at_most`.
+///
+/// The position within run `b` is `splitmix64(b) mod (run length)`: fixed,
+/// so a subsample is the same on every run and machine, but not periodic,
+/// so it cannot alias with a period of the data the way every `step`-th
+/// sample does (a turntable turning once in `step` samples would give
+/// every `step`-th sample the same orientation).
+pub fn subsample_indices(len: usize, at_most: usize) -> impl Iterator<Item = usize> {
+    let step = len.div_ceil(at_most.max(1)).max(1);
+    (0..len.div_ceil(step)).map(move |b| {
+        let start = b * step;
+        let run = step.min(len - start) as u64;
+        start + (splitmix64(b as u64) % run) as usize
+    })
+}
+
+/// A subsample of at most `at_most` items spanning the whole of `items`
+/// (see [`subsample_indices`]), for measures and starts that need far
+/// fewer samples than a large input has.
+pub fn subsample<T: Copy>(items: &[T], at_most: usize) -> Vec<T> {
+    subsample_indices(items.len(), at_most)
+        .map(|i| items[i])
+        .collect()
+}
+
+/// SplitMix64's output function (Steele, Lea & Flood, OOPSLA 2014): a
+/// bijective 64-bit mix whose outputs look independent for consecutive
+/// inputs.
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// Normal equations of a weighted least-squares problem, `JᵀWJ`, `JᵀWr` and
@@ -367,6 +394,37 @@ pub fn has_avx() -> bool {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn subsample_takes_one_index_per_run_and_does_not_alias() {
+        for (len, at_most) in [
+            (0, 10),
+            (5, 10),
+            (10, 10),
+            (11, 10),
+            (60_011, 10_000),
+            (99, 7),
+        ] {
+            let idx: Vec<usize> = subsample_indices(len, at_most).collect();
+            let step = len.div_ceil(at_most).max(1);
+            assert_eq!(idx.len(), len.div_ceil(step), "{len} / {at_most}");
+            assert!(idx.len() <= at_most);
+            for (b, &i) in idx.iter().enumerate() {
+                assert!(
+                    i >= b * step && i < ((b + 1) * step).min(len),
+                    "{len}: {b} -> {i}"
+                );
+            }
+        }
+        // A period equal to the step: every step-th item would be one value.
+        let step = 16;
+        let items: Vec<usize> = (0..16 * 1000).map(|i| i % step).collect();
+        let sub = subsample(&items, 1000);
+        let mut seen = [false; 16];
+        sub.iter().for_each(|&v| seen[v] = true);
+        assert!(seen.iter().all(|&s| s), "{sub:?}");
+        assert_eq!(sub, subsample(&items, 1000));
+    }
     use super::*;
 
     fn rows(n: usize) -> Vec<([f64; 7], f64, f64)> {

@@ -34,7 +34,7 @@
 //! samples determine every parameter of the requested model; the parameter
 //! with the largest share of the weakest eigenvector is named.
 
-use crate::accumulate::every_kth;
+use crate::accumulate::subsample;
 use crate::fit::{basis_from_start, Problem, ScalarProblem};
 use crate::model::{norm, BasisModel, ModelSpec, Params};
 use crate::quadric;
@@ -42,7 +42,7 @@ use crate::Error;
 use nalgebra::{DMatrix, Matrix3, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
-/// Most samples [`assess`] measures; above, every k-th.
+/// Most samples [`assess`] measures; above, a [`subsample`] of this many.
 pub const ASSESS_MAX: usize = 10_000;
 
 /// Equal-area bands in `u_z`.
@@ -316,14 +316,15 @@ fn conditioning(
 /// Measures the coverage of readings `m` (input units) with reference `f`
 /// for model `spec`. Never fails: what cannot be computed is a finding.
 ///
-/// Above [`ASSESS_MAX`] samples the measures are taken on every k-th sample
-/// (k = ⌈N / ASSESS_MAX⌉, so the whole recording is spanned): the spread of
+/// Above [`ASSESS_MAX`] samples the measures are taken on one sample in
+/// each run of k = ⌈N / ASSESS_MAX⌉ ([`subsample`], so the whole recording
+/// is spanned): the spread of
 /// directions and the scaled condition number do not need a million samples,
 /// and the check then costs milliseconds beside the fit.
 pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
     let n = m_all.len();
     let step = n.div_ceil(ASSESS_MAX).max(1);
-    let (m_sub, f_sub) = (every_kth(m_all, ASSESS_MAX), every_kth(f_all, ASSESS_MAX));
+    let (m_sub, f_sub) = (subsample(m_all, ASSESS_MAX), subsample(f_all, ASSESS_MAX));
     let (m, f) = (&m_sub[..], &f_sub[..]);
     let all = if step > 1 {
         format!("the {n} samples (every {} measured)", ordinal(step))

@@ -17,7 +17,7 @@
 //! guaranteed structurally as on the exact path).
 
 use crate::accumulate::{
-    chunked, every_kth, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES,
+    chunked, has_avx, subsample, LaneGroup, LaneNormal, NormalEquations, LANES,
 };
 use crate::error::{Error, Result};
 use crate::metrics;
@@ -714,7 +714,7 @@ pub struct FitReport {
     /// The internal parameters at the optimum (in `basis`).
     pub internal: Vec<f64>,
     /// Spread of the field directions before and after calibration,
-    /// measured on every k-th sample of at most [`COLLAPSE_SAMPLES`].
+    /// measured on a [`subsample`] of at most [`COLLAPSE_SAMPLES`].
     pub directions: DirectionSpread,
 }
 
@@ -1043,8 +1043,8 @@ pub const WARM_START_SAMPLES: usize = 10_000;
 ///
 /// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
 /// module documentation on all samples. Above, the ellipsoid and the whole
-/// continuation run first on every `s`-th sample (`s = ⌈N / 10 000⌉`, about
-/// [`WARM_START_SAMPLES`] samples), and one LM stage runs on all N
+/// continuation run first on one sample in each run of `s = ⌈N / 10 000⌉`
+/// (a [`subsample`] of about [`WARM_START_SAMPLES`]), and one LM stage runs on all N
 /// samples: the requested model from the subsample's optimum, when that
 /// fits all samples better than the subsample's optimum of the order-0
 /// model of the structure (e.g. `linear`; one cost pass tells). LM only
@@ -1106,9 +1106,9 @@ pub(crate) fn fit_scanned(
         .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
     let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
     // The collapse test compares dispersions of a few tenths to a factor
-    // of five: every k-th sample of at most COLLAPSE_SAMPLES spanning the
-    // data measures them to about 1/√20 000 = 0.007.
-    let spread_of = every_kth(m, COLLAPSE_SAMPLES);
+    // of five: a subsample of at most COLLAPSE_SAMPLES spanning the data
+    // measures them to about 1/√20 000 = 0.007.
+    let spread_of = subsample(m, COLLAPSE_SAMPLES);
     let directions = DirectionSpread::measure(&params, ellipsoid_center, &spread_of);
     Ok(FitReport {
         model: spec,
@@ -1270,9 +1270,9 @@ fn warm_started(
 ) -> Result<Solved> {
     let (m, f, weights) = data;
     let spec = options.model;
-    let sub_m = every_kth(m, WARM_START_SAMPLES);
-    let sub_f = every_kth(f, WARM_START_SAMPLES);
-    let sub_w = weights.map(|w| every_kth(w, WARM_START_SAMPLES));
+    let sub_m = subsample(m, WARM_START_SAMPLES);
+    let sub_f = subsample(f, WARM_START_SAMPLES);
+    let sub_w = weights.map(|w| subsample(w, WARM_START_SAMPLES));
     let warm = from_ellipsoid((&sub_m, &sub_f, sub_w.as_deref()), options, progress)?;
     let warm_params = warm.model.to_params(&warm.p);
     let mut stages = warm.stages;
@@ -1588,17 +1588,15 @@ mod tests {
         assert_eq!(one.covariance, warm.covariance);
     }
 
-    /// A subsample that is not like the rest of the data (every k-th row of
-    /// a log from another sensor state, as a periodic disturbance that the
-    /// stride aliases with would make): its poly3 optimum fits all samples
-    /// worse than its linear one, so linear is refined on all samples
-    /// first, and the fit still reaches the optimum of the exact path.
+    /// A subsample that is not like the rest of the data (its rows from
+    /// another sensor state): its poly3 optimum fits all samples worse than
+    /// its linear one, so linear is refined on all samples first, and the
+    /// fit still reaches the optimum of the exact path.
     #[test]
     fn an_unrepresentative_subsample_falls_back_to_the_all_sample_linear_stage() {
         let n = WARM_START_ABOVE + 20_011;
         let (mut s, _) = problem_data(n);
-        let step = n.div_ceil(WARM_START_SAMPLES);
-        for k in (0..n).step_by(step) {
+        for k in crate::accumulate::subsample_indices(n, WARM_START_SAMPLES) {
             // A strongly nonlinear x axis (up to 250 nT at 50 000 nT) on
             // the subsample only.
             let x = s.m[k][0];
@@ -1684,9 +1682,13 @@ mod tests {
                 exact.stages.len(),
                 "{spec}: warm start used"
             );
+            // Weighted, the unweighted RMS reported is not the objective, so
+            // stopping points within WARM_SE_TOL standard errors of each
+            // other change it to first order, not second.
+            let tol = if w.is_some() { 1e-7 } else { 1e-9 };
             let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
             assert!(
-                rel < 1e-9,
+                rel < tol,
                 "{spec}: {} vs {}",
                 warm.rms_after,
                 exact.rms_after

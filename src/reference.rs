@@ -14,7 +14,7 @@
 //! magnitudes in a file are implausible for the stated unit (readings of 0.5
 //! called nT are gauss, not nanotesla).
 
-use crate::accumulate::every_kth;
+use crate::accumulate::subsample;
 use crate::error::{Error, Result};
 use std::fmt;
 use std::str::FromStr;
@@ -312,7 +312,7 @@ pub const MEDIAN_SAMPLES: usize = 10_000;
 
 /// Warnings about magnitudes that are implausible for the stated unit.
 ///
-/// Medians are taken on every k-th sample of at most [`MEDIAN_SAMPLES`].
+/// Medians are taken on a [`subsample`] of at most [`MEDIAN_SAMPLES`].
 ///
 /// - the median raw magnitude `|m|` outside [`PLAUSIBLE_NT`] once converted
 ///   to nanotesla (skipped for counts, whose scale is unknown);
@@ -332,18 +332,18 @@ pub fn check_units(
     if m.is_empty() || unit == Unit::Counts {
         return warnings;
     }
-    // Medians of every k-th of at most MEDIAN_SAMPLES: the ranges checked
+    // Medians of a subsample of at most MEDIAN_SAMPLES: the ranges checked
     // span factors of five and more, and the full sort cost 3 ms at 3e5
     // samples (more than reading them).
     let raw = median(
-        every_kth(m, MEDIAN_SAMPLES)
+        subsample(m, MEDIAN_SAMPLES)
             .into_iter()
             .map(crate::model::norm)
             .collect(),
     );
     warnings.extend(plausibility("the raw magnitude |m|", raw, unit));
     if reference_from_file && !f.is_empty() {
-        let fm = median(every_kth(f, MEDIAN_SAMPLES));
+        let fm = median(subsample(f, MEDIAN_SAMPLES));
         warnings.extend(plausibility("the reference magnitude", fm, unit));
         let ratio = raw / fm;
         if !(0.2..=5.0).contains(&ratio) {
