@@ -896,20 +896,17 @@ pub(crate) fn scan_inputs(
             },
         },
         |s, start, chunk| {
-            for (j, x) in chunk.iter().enumerate() {
-                let k = start + j;
-                if x.iter().all(|v| v.is_finite()) {
-                    s.largest = s.largest.max(x[0].abs().max(x[1].abs()).max(x[2].abs()));
-                } else if s.bad_m.is_none() {
-                    s.bad_m = Some(k);
-                }
-                let v = f[k];
-                if v.is_finite() && v > 0.0 {
-                    s.f_lo = s.f_lo.min(v);
-                    s.f_hi = s.f_hi.max(v);
-                } else if s.bad_f.is_none() {
-                    s.bad_f = Some(k);
-                }
+            let fc = &f[start..start + chunk.len()];
+            // Without branches (so the loop is straight-line code); the
+            // figures of a chunk with a bad value are not used, only where
+            // its first bad value is, found below.
+            let mut good = true;
+            for (x, &v) in chunk.iter().zip(fc) {
+                good &= x[0].is_finite() & x[1].is_finite() & x[2].is_finite();
+                good &= v.is_finite() & (v > 0.0);
+                s.largest = s.largest.max(x[0].abs().max(x[1].abs()).max(x[2].abs()));
+                s.f_lo = s.f_lo.min(v);
+                s.f_hi = s.f_hi.max(v);
                 let t = &mut s.sums;
                 for i in 0..3 {
                     t.m[i] += x[i];
@@ -917,6 +914,13 @@ pub(crate) fn scan_inputs(
                 t.m2 += x[0] * x[0] + x[1] * x[1] + x[2] * x[2];
                 t.f2 += v * v;
                 t.before += (crate::model::norm(*x) - v).powi(2);
+            }
+            if !good {
+                let first = |bad: &dyn Fn(usize) -> bool| (0..chunk.len()).find(|&j| bad(j));
+                let bad_m = first(&|j| !chunk[j].iter().all(|v| v.is_finite()));
+                let bad_f = first(&|j| !(fc[j].is_finite() && fc[j] > 0.0));
+                s.bad_m = s.bad_m.or(bad_m.map(|j| start + j));
+                s.bad_f = s.bad_f.or(bad_f.map(|j| start + j));
             }
         },
         |a, b| {
