@@ -1,28 +1,12 @@
-//! Writes a CSV of samples from a simulated poly3 sensor (paper Table I-like
-//! parameters, random orientations, constant 49,000 nT reference, 1 nT
-//! noise), for the benchmarks and `bench/compare_scipy.sh`.
+//! Writes a CSV of samples from the benchmarks' simulated poly3 sensor
+//! (`simulate::benchmark_sensor`: paper Table I with kz1 = 1.5e-8, random
+//! orientations, constant 49,000 nT reference, 1 nT noise), for the
+//! benchmarks and `bench/compare_scipy.sh`.
 //!
 //! Usage: `cargo run --release --example gen_samples -- N OUT.csv [SEED]`
 
 use fluxcal::simulate;
-use fluxcal::Params;
 use std::io::Write;
-
-/// The sensor of the benchmarks: paper Table I with the angles read in degrees
-/// and kz1 = 1.5e-8 (DESIGN.md §5).
-fn sensor() -> Params {
-    Params {
-        k: [
-            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
-            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-23],
-            vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-22],
-        ],
-        alpha_deg: -0.06628,
-        beta_deg: -0.01718,
-        gamma_deg: -0.25009,
-        offset: [-1009.3, -799.2, -829.7],
-    }
-}
 
 fn main() -> std::process::ExitCode {
     let args: Vec<String> = std::env::args().collect();
@@ -36,7 +20,7 @@ fn main() -> std::process::ExitCode {
     };
     let seed = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
     let mut rng = simulate::rng(seed);
-    let truth = sensor();
+    let truth = simulate::benchmark_sensor();
     let file = match std::fs::File::create(out) {
         Ok(f) => f,
         Err(e) => {
@@ -51,8 +35,7 @@ fn main() -> std::process::ExitCode {
     while left > 0 && result.is_ok() {
         let block = left.min(1 << 16);
         left -= block;
-        let fields = simulate::random_fields(block, 49_000.0, &mut rng);
-        let s = simulate::synthesize(&truth, &fields, 1.0, &mut rng);
+        let s = simulate::synthesize_random(&truth, block, 49_000.0, 1.0, &mut rng);
         for (m, f) in s.m.iter().zip(&s.f) {
             // Readings to 0.001 nT, reference to 0.01 nT, as a logger writes.
             result = writeln!(w, "{:.3},{:.3},{:.3},{:.2}", m[0], m[1], m[2], f);

@@ -6,7 +6,7 @@
 
 use fluxcal::fit::{basis_from_start, Problem, ScalarProblem};
 use fluxcal::model::BasisModel;
-use fluxcal::{metrics, quadric, simulate, ModelSpec, Params};
+use fluxcal::{metrics, quadric, simulate, ModelSpec};
 use std::hint::black_box;
 
 fn cpu_seconds() -> f64 {
@@ -30,20 +30,8 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(1_000_000);
     let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
-    let truth = Params {
-        k: [
-            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
-            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-23],
-            vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-22],
-        ],
-        alpha_deg: -0.06628,
-        beta_deg: -0.01718,
-        gamma_deg: -0.25009,
-        offset: [-1009.3, -799.2, -829.7],
-    };
-    let mut rng = simulate::rng(7);
-    let fields = simulate::random_fields(n, 49_000.0, &mut rng);
-    let s = simulate::synthesize(&truth, &fields, 1.0, &mut rng);
+    let truth = simulate::benchmark_sensor();
+    let s = simulate::synthesize_random(&truth, n, 49_000.0, 1.0, &mut simulate::rng(7));
     let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
     let basis = basis_from_start(&s.m, &s.f, &start);
     for model in ["linear", "poly3"] {

@@ -451,17 +451,7 @@ pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::simulate::{random_direction, rng, synthesize};
-
-    fn sensor() -> Params {
-        Params {
-            k: [vec![0.97], vec![0.98], vec![1.004]],
-            alpha_deg: 0.3,
-            beta_deg: -0.2,
-            gamma_deg: 0.1,
-            offset: [-1000.0, 800.0, -500.0],
-        }
-    }
+    use crate::simulate::{random_direction, rng, synthesize, unit_test_sensor as sensor};
 
     #[test]
     fn cells_have_equal_area() {

@@ -40,21 +40,9 @@ pub const PAPER_RANDOM: PaperFigures = PaperFigures {
     rms_poly3: 59.846,
 };
 
-/// The parameters of paper Table I exactly as printed (angles as printed,
-/// read in degrees), for printing beside the fits.
-pub fn table1_as_printed() -> Params {
-    Params {
-        k: [
-            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
-            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-23],
-            vec![1.0036, 1.5e-6, 4.5e-14, 2.5e-22],
-        ],
-        alpha_deg: -0.06628,
-        beta_deg: -0.01718,
-        gamma_deg: -0.25009,
-        offset: [-1009.3, -799.2, -829.7],
-    }
-}
+/// Paper Table I as printed, for printing beside the fits (defined with the
+/// other simulated sensors in [`crate::simulate`]).
+pub use crate::simulate::table1_as_printed;
 
 /// What to run.
 #[derive(Debug, Clone, PartialEq)]

@@ -277,18 +277,8 @@ pub fn fit_robust(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::simulate::{random_fields, rng, synthesize};
+    use crate::simulate::{random_fields, rng, synthesize, unit_test_sensor as sensor};
     use crate::{fit, ModelSpec, Params};
-
-    fn sensor() -> Params {
-        Params {
-            k: [vec![0.97], vec![0.98], vec![1.004]],
-            alpha_deg: 0.3,
-            beta_deg: -0.2,
-            gamma_deg: 0.1,
-            offset: [-1000.0, 800.0, -500.0],
-        }
-    }
 
     /// 300 clean samples at 2 nT noise plus 6 with the reference off by
     /// 300–800 nT.

@@ -67,6 +67,66 @@ pub fn random_fields_varying(n: usize, lo: f64, hi: f64, rng: &mut ChaCha8Rng) -
         .collect()
 }
 
+/// Readings of `truth` turned into `n` random orientations in a constant
+/// field of magnitude `field`, with noise `noise` per axis: [`random_fields`]
+/// then [`synthesize`], drawing from `rng` in that order.
+pub fn synthesize_random(
+    truth: &Params,
+    n: usize,
+    field: f64,
+    noise: f64,
+    rng: &mut ChaCha8Rng,
+) -> Samples {
+    let b = random_fields(n, field, rng);
+    synthesize(truth, &b, noise, rng)
+}
+
+// ---------------------------------------------------------------------------
+// Sensors shared by the tests, benchmarks and examples: one definition each,
+// so that a figure changed in one place is changed everywhere it is used.
+// ---------------------------------------------------------------------------
+
+/// The parameters of paper Table I exactly as printed (angles read in
+/// degrees, `kz1 = 1.5e-6` nT⁻¹ as printed; see [`MAG3300_NONLINEARITY_FACTOR`]
+/// for why the simulated sensors read it otherwise).
+pub fn table1_as_printed() -> Params {
+    Params {
+        k: [
+            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
+            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-23],
+            vec![1.0036, 1.5e-6, 4.5e-14, 2.5e-22],
+        ],
+        alpha_deg: -0.06628,
+        beta_deg: -0.01718,
+        gamma_deg: -0.25009,
+        offset: [-1009.3, -799.2, -829.7],
+    }
+}
+
+/// The sensor of the benchmarks, `examples/gen_samples` (whose files
+/// `bench/compare_scipy.sh` fits) and `examples/profile_passes`:
+/// [`table1_as_printed`] with `kz1` read as `1.5e-8` nT⁻¹ (DESIGN.md §5: as
+/// printed it is a 7 % scale change across the range), the other nonlinear
+/// coefficients as printed.
+pub fn benchmark_sensor() -> Params {
+    let mut p = table1_as_printed();
+    p.k[2][1] = 1.5e-8;
+    p
+}
+
+/// A small linear sensor for the library's unit tests (a few per cent of
+/// scale error, sub-degree angles, offsets of ~1000 nT).
+#[cfg(test)]
+pub(crate) fn unit_test_sensor() -> Params {
+    Params {
+        k: [vec![0.97], vec![0.98], vec![1.004]],
+        alpha_deg: 0.3,
+        beta_deg: -0.2,
+        gamma_deg: 0.1,
+        offset: [-1000.0, 800.0, -500.0],
+    }
+}
+
 // ---------------------------------------------------------------------------
 // The paper's experiment: a virtual fluxgate on a 2-axis turntable beside a
 // proton magnetometer (Pang et al. 2013, §III).

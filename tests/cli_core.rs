@@ -1,22 +1,10 @@
 //! End-to-end tests of `fit`, `apply` and `eval`: the built binary on files.
 
 mod common;
-use common::{mems_sensor, poly3_sensor};
+use common::{bin, fresh_dir, json, mems_sensor, ok, poly3_sensor, rotation};
 
-use fluxcal::simulate::{random_fields, rng, synthesize, Samples};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_fluxcal"))
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use fluxcal::simulate::{rng, synthesize_random, Samples};
+use std::path::Path;
 
 fn write_csv(path: &Path, data: &Samples, header: &str) {
     let mut s = format!("{header}\n");
@@ -26,35 +14,19 @@ fn write_csv(path: &Path, data: &Samples, header: &str) {
     std::fs::write(path, s).unwrap();
 }
 
-fn run(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{:?} failed: {}",
-        cmd,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn json(out: &Output) -> serde_json::Value {
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
-}
-
 /// The core issue's acceptance run: poly3 sensor, 2000 random orientations,
 /// 1 nT noise, constant 49 000 nT reference.
 #[test]
 fn fit_eval_apply_poly3_sensor() {
-    let d = dir("poly3");
+    let d = fresh_dir("poly3");
     let truth = poly3_sensor();
     let mut r = rng(7);
-    let train = synthesize(&truth, &random_fields(2000, 49_000.0, &mut r), 1.0, &mut r);
-    let check = synthesize(&truth, &random_fields(2000, 49_000.0, &mut r), 1.0, &mut r);
+    let train = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut r);
+    let check = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut r);
     write_csv(&d.join("train.csv"), &train, "id,x,y,z,f,flag");
     write_csv(&d.join("check.csv"), &check, "id,x,y,z,f,flag");
     let cal = d.join("cal.json");
-    let out = run(bin()
+    let out = ok(bin()
         .args(["fit", "--model", "poly3", "--json", "-o"])
         .arg(&cal)
         .arg(d.join("train.csv")));
@@ -78,7 +50,7 @@ fn fit_eval_apply_poly3_sensor() {
         assert_eq!(p["k"][i].as_array().unwrap().len(), 4);
     }
 
-    let out = run(bin()
+    let out = ok(bin()
         .args(["eval", "--json"])
         .arg(&cal)
         .arg(d.join("check.csv")));
@@ -90,7 +62,7 @@ fn fit_eval_apply_poly3_sensor() {
     );
 
     let applied = d.join("applied.csv");
-    run(bin()
+    ok(bin()
         .arg("apply")
         .arg(&cal)
         .arg(d.join("check.csv"))
@@ -115,16 +87,10 @@ fn fit_eval_apply_poly3_sensor() {
 
 #[test]
 fn human_output_names_the_figures() {
-    let d = dir("human");
-    let mut r = rng(8);
-    let train = synthesize(
-        &poly3_sensor(),
-        &random_fields(300, 49_000.0, &mut r),
-        1.0,
-        &mut r,
-    );
+    let d = fresh_dir("human");
+    let train = rotation(&poly3_sensor(), 300, 1.0, 8);
     write_csv(&d.join("in.csv"), &train, "id,x,y,z,f,flag");
-    let out = run(bin()
+    let out = ok(bin()
         .args(["fit", "--model", "linear"])
         .arg(d.join("in.csv")));
     let s = String::from_utf8_lossy(&out.stdout);
@@ -143,10 +109,9 @@ fn human_output_names_the_figures() {
 /// A MEMS log in raw counts: offsets five times the field radius, F = 1.
 #[test]
 fn mems_counts_with_unit_field() {
-    let d = dir("mems");
+    let d = fresh_dir("mems");
     let truth = mems_sensor();
-    let mut r = rng(9);
-    let data = synthesize(&truth, &random_fields(600, 1.0, &mut r), 2.0, &mut r);
+    let data = synthesize_random(&truth, 600, 1.0, 2.0, &mut rng(9));
     let mut s = String::from("mx,my,mz\n");
     for m in &data.m {
         s.push_str(&format!(
@@ -158,7 +123,7 @@ fn mems_counts_with_unit_field() {
     }
     std::fs::write(d.join("mems.csv"), s).unwrap();
     let cal = d.join("cal.json");
-    let out = run(bin()
+    let out = ok(bin()
         .args([
             "fit", "--cols", "mx,my,mz", "--field", "1", "--units", "counts", "--model", "poly3",
             "--json", "-o",
@@ -174,7 +139,7 @@ fn mems_counts_with_unit_field() {
             "{v}"
         );
     }
-    let out = run(bin()
+    let out = ok(bin()
         .args(["eval", "--json", "--cols", "mx,my,mz", "--field", "1"])
         .arg(&cal)
         .arg(d.join("mems.csv")));

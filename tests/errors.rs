@@ -5,24 +5,15 @@
 //! numerically hostile inputs give a correct result or a clear error.
 
 mod common;
-use common::with_stdin;
+use common::{bin, csv_text, fresh_dir, json, rotation, with_stdin};
 use fluxcal::model::Params;
-use fluxcal::simulate::{random_fields, rng, synthesize, Samples};
+use fluxcal::simulate::{random_fields, rng, table1_as_printed, Samples};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_fluxcal"))
-}
-
 /// A fresh, empty folder for one test.
 fn dir(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join("errors")
-        .join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    fresh_dir(Path::new("errors").join(name))
 }
 
 fn stderr(out: &Output) -> String {
@@ -52,33 +43,19 @@ fn succeeds(cmd: &mut Command, cwd: &Path) -> Output {
     out
 }
 
-fn json(out: &Output) -> serde_json::Value {
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
-}
-
+/// Paper Table I's scale factors, angles and offsets, without its nonlinear
+/// terms: a linear sensor.
 fn sensor() -> Params {
+    let table1 = table1_as_printed();
     Params {
-        k: [vec![0.9668], vec![0.9813], vec![1.0036]],
-        alpha_deg: -0.06628,
-        beta_deg: -0.01718,
-        gamma_deg: -0.25009,
-        offset: [-1009.3, -799.2, -829.7],
+        k: table1.k.map(|k| vec![k[0]]),
+        ..table1
     }
 }
 
+/// `n` samples of [`sensor`] at 1 nT noise.
 fn samples(n: usize, seed: u64) -> Samples {
-    let mut r = rng(seed);
-    synthesize(&sensor(), &random_fields(n, 49_000.0, &mut r), 1.0, &mut r)
-}
-
-/// CSV text `x,y,z,f` of `data`, each row ending in `eol`.
-fn csv_text(data: &Samples, eol: &str) -> String {
-    let mut s = format!("x,y,z,f{eol}");
-    for (m, f) in data.m.iter().zip(&data.f) {
-        s.push_str(&format!("{},{},{},{}{eol}", m[0], m[1], m[2], f));
-    }
-    s
+    rotation(&sensor(), n, 1.0, seed)
 }
 
 /// A good input file of `n` samples in `d`.

@@ -3,29 +3,19 @@
 //! (the `levenberg-marquardt` crate, a MINPACK port).
 
 mod common;
-use common::{mems_sensor, poly3_sensor};
+use common::{linear_sensor, mems_sensor, poly3_sensor, rotation};
 
 use approx::assert_abs_diff_eq;
-use fluxcal::simulate::{random_fields, random_fields_varying, rng, synthesize};
+use fluxcal::simulate::{random_fields_varying, rng, synthesize, synthesize_random};
 use fluxcal::{fit, FitOptions, ModelSpec, Params};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
-
-fn linear_sensor() -> Params {
-    Params {
-        k: [vec![0.9668], vec![0.9813], vec![1.0036]],
-        alpha_deg: 0.4,
-        beta_deg: -0.3,
-        gamma_deg: 0.25,
-        offset: [-1009.3, 799.2, -829.7],
-    }
-}
 
 #[test]
 fn poly3_recovers_simulated_truth_constant_reference() {
     let truth = poly3_sensor();
     let mut r = rng(1);
-    let data = synthesize(&truth, &random_fields(2000, 49_000.0, &mut r), 1.0, &mut r);
+    let data = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut r);
     let report = fit(
         &data.m,
         &data.f,
@@ -45,7 +35,7 @@ fn poly3_recovers_simulated_truth_constant_reference() {
     assert!(report.rms_after < 1.1, "rms_after {}", report.rms_after);
     assert!(report.rms_before > 500.0);
     // A second run of the same sensor: out-of-sample RMS at the noise level.
-    let fresh = synthesize(&truth, &random_fields(2000, 49_000.0, &mut r), 1.0, &mut r);
+    let fresh = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut r);
     let rms_new = fluxcal::metrics::rms_after(p, &fresh.m, &fresh.f);
     assert!(rms_new < 1.15, "out-of-sample rms {rms_new}");
 }
@@ -53,8 +43,7 @@ fn poly3_recovers_simulated_truth_constant_reference() {
 #[test]
 fn nested_models_never_raise_in_sample_rms() {
     let truth = poly3_sensor();
-    let mut r = rng(2);
-    let data = synthesize(&truth, &random_fields(500, 49_000.0, &mut r), 5.0, &mut r);
+    let data = rotation(&truth, 500, 5.0, 2);
     let mut last = f64::INFINITY;
     for name in ["linear", "poly1", "poly2", "poly3"] {
         let rep = fit(&data.m, &data.f, &FitOptions::new(name.parse().unwrap())).unwrap();
@@ -106,8 +95,7 @@ fn linear_recovers_truth_with_varying_reference() {
 fn mems_counts_with_large_offsets_and_unit_field() {
     // Raw counts: field radius ~1090 counts, offsets five times that, F = 1.
     let truth = mems_sensor();
-    let mut r = rng(4);
-    let data = synthesize(&truth, &random_fields(800, 1.0, &mut r), 2.0, &mut r);
+    let data = synthesize_random(&truth, 800, 1.0, 2.0, &mut rng(4));
     for name in ["linear", "poly3"] {
         let rep = fit(&data.m, &data.f, &FitOptions::new(name.parse().unwrap())).unwrap();
         for i in 0..3 {
@@ -205,8 +193,7 @@ fn oracle_start(p: &Params, orders: usize) -> DVector<f64> {
 
 fn same_optimum_as_minpack(model: &str, orders: usize, seed: u64) {
     let truth = poly3_sensor();
-    let mut r = rng(seed);
-    let data = synthesize(&truth, &random_fields(300, 49_000.0, &mut r), 3.0, &mut r);
+    let data = rotation(&truth, 300, 3.0, seed);
     let ours = fit(&data.m, &data.f, &FitOptions::new(model.parse().unwrap())).unwrap();
     // The oracle starts from a perturbation of the truth, not from our answer.
     let mut start = truth.clone();
@@ -253,8 +240,7 @@ fn poly3_reaches_the_minpack_optimum() {
 #[test]
 fn standard_errors_are_reported() {
     let truth = linear_sensor();
-    let mut r = rng(5);
-    let data = synthesize(&truth, &random_fields(400, 49_000.0, &mut r), 1.0, &mut r);
+    let data = rotation(&truth, 400, 1.0, 5);
     let rep = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
     let se = rep.std_errors.as_ref().unwrap();
     assert_eq!(se.len(), 9);

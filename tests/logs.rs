@@ -3,27 +3,24 @@
 //! WMM reference, unit warnings, firmware export (compiled with gcc and
 //! rustc), and calibrations of the real recordings in `tests/data/`.
 
+mod common;
+use common::{bin, fresh_dir, with_stdin};
+
+use fluxcal::simulate::{self, random_direction};
 use fluxcal::Params;
 use rand::rngs::ChaCha8Rng;
-use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-const BIN: &str = env!("CARGO_BIN_EXE_fluxcal");
-
+/// A fresh, empty folder for one test.
 fn dir(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join("logs")
-        .join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    fresh_dir(Path::new("logs").join(name))
 }
 
 fn run(args: &[&str]) -> Output {
-    Command::new(BIN).args(args).output().expect("run fluxcal")
+    bin().args(args).output().expect("run fluxcal")
 }
 
 fn ok(args: &[&str]) -> (String, String) {
@@ -65,17 +62,6 @@ fn sensor(nonlinear: bool) -> Params {
     }
 }
 
-fn unit_vector(rng: &mut ChaCha8Rng) -> [f64; 3] {
-    let n = Normal::new(0.0, 1.0).unwrap();
-    loop {
-        let v = [n.sample(rng), n.sample(rng), n.sample(rng)];
-        let r = fluxcal::model::norm(v);
-        if r > 1e-6 {
-            return v.map(|c| c / r);
-        }
-    }
-}
-
 /// Raw reading of a true field `b`, plus noise of `sigma` per axis.
 fn raw(truth: &Params, b: [f64; 3], sigma: f64, rng: &mut ChaCha8Rng) -> [f64; 3] {
     let n = Normal::new(0.0, sigma).unwrap();
@@ -100,11 +86,11 @@ const F0: f64 = 49_000.0;
 fn average_by_label_averages_positions_and_drops_the_moved_one() {
     let d = dir("average_by");
     let truth = sensor(false);
-    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut rng = simulate::rng(11);
     let mut csv = String::from("pos,x,y,z,f\n");
     for pos in 0..36 {
-        let u = unit_vector(&mut rng);
-        let moved = unit_vector(&mut rng);
+        let u = random_direction(&mut rng);
+        let moved = random_direction(&mut rng);
         for k in 0..60 {
             // Position 17 was bumped halfway through its recording.
             let dir = if pos == 17 && k >= 30 {
@@ -116,7 +102,7 @@ fn average_by_label_averages_positions_and_drops_the_moved_one() {
             writeln!(csv, "P{pos:02},{},{},{},{F0}", m[0], m[1], m[2]).unwrap();
         }
         // The turntable moves on: no position label.
-        let next = unit_vector(&mut rng);
+        let next = random_direction(&mut rng);
         for k in 1..=10 {
             let v = slerp(u, next, k as f64 / 10.0).map(|c| c * F0);
             let m = raw(&truth, v, 20.0, &mut rng);
@@ -173,12 +159,12 @@ fn raw_stream(positions: usize, still: usize, creep: usize, rng: &mut ChaCha8Rng
         writeln!(csv, "{t:.2},{},{},{}", m[0], m[1], m[2]).unwrap();
         t += 0.05;
     };
-    let mut u = unit_vector(rng);
+    let mut u = random_direction(rng);
     for j in 0..positions {
         for k in 0..still {
             let b = if j == creep {
                 // 1 nT per sample: too slow for one window, plain over the segment.
-                let drift = unit_vector(&mut ChaCha8Rng::seed_from_u64(99));
+                let drift = random_direction(&mut simulate::rng(99));
                 [0, 1, 2].map(|i| u[i] * F0 + drift[i] * k as f64)
             } else {
                 u.map(|c| c * F0)
@@ -186,7 +172,7 @@ fn raw_stream(positions: usize, still: usize, creep: usize, rng: &mut ChaCha8Rng
             row(b, rng, &mut csv);
         }
         if j + 1 < positions {
-            let w = unit_vector(rng);
+            let w = random_direction(rng);
             for s in 1..60 {
                 let v = slerp(u, w, s as f64 / 60.0);
                 row(v.map(|c| c * F0), rng, &mut csv);
@@ -200,7 +186,7 @@ fn raw_stream(positions: usize, still: usize, creep: usize, rng: &mut ChaCha8Rng
 #[test]
 fn detect_stationary_finds_the_still_positions_of_a_raw_stream() {
     let d = dir("stationary");
-    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let mut rng = simulate::rng(12);
     let input = d.join("stream.csv");
     std::fs::write(&input, raw_stream(13, 400, 6, &mut rng)).unwrap();
     let (so, se) = ok(&[
@@ -237,15 +223,15 @@ fn detect_stationary_finds_the_still_positions_of_a_raw_stream() {
 fn merge_interpolates_with_lag_and_does_not_bridge_gaps() {
     let d = dir("merge");
     let truth = sensor(false);
-    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let mut rng = simulate::rng(13);
     let field = |t: f64| F0 + 30.0 * (2.0 * std::f64::consts::PI * t / 40.0).sin();
     // Vector log: 20 Hz from -2 s to 102 s, slow rotation.
     let mut vec_csv = String::from("t,x,y,z\n");
-    let mut u = unit_vector(&mut rng);
+    let mut u = random_direction(&mut rng);
     for j in -40i32..=2040 {
         let t = j as f64 / 20.0;
         if j % 20 == 0 {
-            u = slerp(u, unit_vector(&mut rng), 0.5);
+            u = slerp(u, random_direction(&mut rng), 0.5);
         }
         let m = raw(&truth, u.map(|c| c * field(t)), 1.0, &mut rng);
         writeln!(vec_csv, "{t},{},{},{}", m[0], m[1], m[2]).unwrap();
@@ -329,12 +315,12 @@ fn merge_interpolates_with_lag_and_does_not_bridge_gaps() {
 /// Simulated rotation with constant |B| = `field`: 600 random orientations.
 fn rotation_file(path: &Path, field: f64, sigma: f64, nonlinear: bool, seed: u64) {
     let truth = sensor(nonlinear);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut rng = simulate::rng(seed);
     let mut csv = String::from("x,y,z\n");
     for _ in 0..600 {
         let m = raw(
             &truth,
-            unit_vector(&mut rng).map(|c| c * field),
+            random_direction(&mut rng).map(|c| c * field),
             sigma,
             &mut rng,
         );
@@ -435,21 +421,15 @@ fn need(program: &str) {
     );
 }
 
+/// Runs the compiled `program` on `input`; returns its standard output.
 fn run_with_stdin(program: &Path, input: &str) -> String {
-    use std::io::Write;
-    let mut child = Command::new(program)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(input.as_bytes())
-        .unwrap();
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success());
+    let out = with_stdin(&mut Command::new(program), input.as_bytes());
+    assert!(
+        out.status.success(),
+        "{}: {}",
+        program.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).unwrap()
 }
 
@@ -566,6 +546,19 @@ fn data(path: &str) -> PathBuf {
         .join(path)
 }
 
+/// The real QMC5883L recording, copied into `d` without the two preamble
+/// lines (Fs, initialisation time) before its header; returns the copy.
+fn qmc5883l_log(d: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(data("qmc5883l_uncuyo/filtered_raw_data.csv")).unwrap();
+    let input = d.join("qmc.csv");
+    std::fs::write(
+        &input,
+        text.lines().skip(2).collect::<Vec<_>>().join("\n") + "\n",
+    )
+    .unwrap();
+    input
+}
+
 /// Fits `model` to a real recording, applies it to the same file and returns
 /// the factor by which the relative spread of |B| shrank.
 fn spread_factor(input: &Path, cols: &str, reference: &[&str], model: &str, d: &Path) -> f64 {
@@ -598,25 +591,37 @@ fn spread_factor(input: &Path, cols: &str, reference: &[&str], model: &str, d: &
     before / after
 }
 
+/// Fits linear and poly3 to a real recording ([`spread_factor`]): each
+/// shrinks the relative spread of |B| by more than its factor in `more_than`
+/// (linear, poly3), and poly3 (which nests linear) by no less than linear.
+fn assert_linear_and_poly3_shrink_the_spread(
+    input: &Path,
+    cols: &str,
+    reference: &[&str],
+    d: &Path,
+    more_than: (f64, f64),
+) {
+    let lin = spread_factor(input, cols, reference, "linear", d);
+    let poly = spread_factor(input, cols, reference, "poly3", d);
+    assert!(
+        lin > more_than.0,
+        "linear shrank the spread of |B| by {lin}"
+    );
+    assert!(
+        poly > more_than.1,
+        "poly3 shrank the spread of |B| by {poly}"
+    );
+    assert!(poly >= lin * 0.999, "poly3 {poly} vs linear {lin}");
+}
+
 #[test]
 fn real_qmc5883l_log_calibrates() {
     let d = dir("qmc5883l");
-    // Drop the two preamble lines (Fs, initialisation time) before the header.
-    let text = std::fs::read_to_string(data("qmc5883l_uncuyo/filtered_raw_data.csv")).unwrap();
-    let input = d.join("qmc.csv");
-    std::fs::write(
-        &input,
-        text.lines().skip(2).collect::<Vec<_>>().join("\n") + "\n",
-    )
-    .unwrap();
+    let input = qmc5883l_log(&d);
     let reference = ["--field", "1", "--units", "counts"];
     // Measured: std(|B|)/mean(|B|) 9.52 % raw, 2.80 % linear, 2.71 % poly3
     // (factors 3.40 and 3.52); the bounds leave a small margin below those.
-    let lin = spread_factor(&input, "mx,my,mz", &reference, "linear", &d);
-    let poly = spread_factor(&input, "mx,my,mz", &reference, "poly3", &d);
-    assert!(lin > 3.2, "linear shrank the spread of |B| by {lin}");
-    assert!(poly > 3.3, "poly3 shrank the spread of |B| by {poly}");
-    assert!(poly >= lin * 0.999, "poly3 {poly} vs linear {lin}");
+    assert_linear_and_poly3_shrink_the_spread(&input, "mx,my,mz", &reference, &d, (3.2, 3.3));
 }
 
 #[test]
@@ -627,23 +632,8 @@ fn real_broad_log_calibrates() {
     // Measured: std(|B|)/mean(|B|) 3.61 % raw, 2.81 % linear, 2.21 % poly3
     // (factors 1.28 and 1.64): the sensor was close to calibrated already,
     // and the indoor field is not uniform.
-    let lin = spread_factor(
-        &input,
-        "mag_x_uT,mag_y_uT,mag_z_uT",
-        &reference,
-        "linear",
-        &d,
-    );
-    let poly = spread_factor(
-        &input,
-        "mag_x_uT,mag_y_uT,mag_z_uT",
-        &reference,
-        "poly3",
-        &d,
-    );
-    assert!(lin > 1.2, "linear shrank the spread of |B| by {lin}");
-    assert!(poly > 1.5, "poly3 shrank the spread of |B| by {poly}");
-    assert!(poly >= lin * 0.999, "poly3 {poly} vs linear {lin}");
+    let cols = "mag_x_uT,mag_y_uT,mag_z_uT";
+    assert_linear_and_poly3_shrink_the_spread(&input, cols, &reference, &d, (1.2, 1.5));
 }
 
 #[test]
@@ -695,15 +685,9 @@ fn simulated_turntable_stream_gives_36_positions_both_ways() {
 #[test]
 fn block_cross_validation_is_more_honest_on_a_time_series() {
     let d = dir("qmc5883l_cv");
-    let text = std::fs::read_to_string(data("qmc5883l_uncuyo/filtered_raw_data.csv")).unwrap();
-    let input = d.join("qmc.csv");
-    std::fs::write(
-        &input,
-        text.lines().skip(2).collect::<Vec<_>>().join("\n") + "\n",
-    )
-    .unwrap();
+    let input = qmc5883l_log(&d);
     let cv = |extra: &[&str]| -> (f64, f64, String) {
-        let out = Command::new(env!("CARGO_BIN_EXE_fluxcal"))
+        let out = bin()
             .arg("fit")
             .arg(&input)
             .args([

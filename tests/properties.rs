@@ -6,8 +6,8 @@
 use fluxcal::io::{CalibrationFile, Uncertainty, FORMAT, VERSION};
 use fluxcal::model::{norm, ModelSpec, Params, Structure};
 use fluxcal::simulate::{
-    random_fields, random_fields_varying, record, rng, synthesize, Bench, Samples,
-    Strategy as SimStrategy,
+    random_fields, random_fields_varying, record, rng, synthesize, synthesize_random, Bench,
+    Samples, Strategy as SimStrategy,
 };
 use fluxcal::{fit, FitOptions};
 use proptest::prelude::*;
@@ -223,9 +223,8 @@ proptest! {
     /// reduced in a fixed order), so results reproduce on any machine.
     #[test]
     fn fit_is_identical_for_any_thread_count(truth in sensor(true), seed in any::<u64>()) {
-        let mut r = rng(seed);
         // Enough samples for the accumulation to split into several chunks.
-        let data = synthesize(&truth, &random_fields(20_000, 49_000.0, &mut r), 1.0, &mut r);
+        let data = synthesize_random(&truth, 20_000, 49_000.0, 1.0, &mut rng(seed));
         let options = FitOptions::new(ModelSpec::poly(3).unwrap());
         let run = |threads: usize| {
             rayon::ThreadPoolBuilder::new()

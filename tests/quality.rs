@@ -2,39 +2,13 @@
 //! simulated repetitions, cross-validation, coverage refusals, model choice
 //! and robust fitting, in the library and through the `fluxcal` binary.
 
+mod common;
+use common::{bin, fresh_dir, json, linear_sensor, nonlinear_sensor, ok, rotation, write_csv};
+
 use fluxcal::select::{calibrate, CalibrateOptions, ModelChoice};
-use fluxcal::simulate::{random_fields, rng, synthesize, Samples};
+use fluxcal::simulate::{rng, synthesize};
 use fluxcal::{fit, FitOptions, ModelSpec, Params};
 use rayon::prelude::*;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-/// A linear sensor (paper eq. 2), MAG3300-like sizes.
-fn linear_sensor() -> Params {
-    Params {
-        k: [vec![0.9668], vec![0.9813], vec![1.0036]],
-        alpha_deg: 0.4,
-        beta_deg: -0.3,
-        gamma_deg: 0.25,
-        offset: [-1009.3, 799.2, -829.7],
-    }
-}
-
-/// A strongly nonlinear sensor: cubic scale factors changing k by ~1 % over
-/// ±49 µT (kz1 = 1.5e-7 /nT).
-fn nonlinear_sensor() -> Params {
-    Params {
-        k: [
-            vec![0.9668, -4.9e-9, -9.8e-13, 4.1e-17],
-            vec![0.9813, 6.9e-9, 4.1e-13, -1.1e-17],
-            vec![1.0036, 1.5e-7, 4.5e-13, 2.5e-17],
-        ],
-        alpha_deg: -0.066,
-        beta_deg: -0.017,
-        gamma_deg: -0.25,
-        offset: [-1009.3, -799.2, -829.7],
-    }
-}
 
 /// The paper's symmetric strategy: a two-axis turntable, horizontal and
 /// upright angles stepped by `step` degrees (60° → 36 positions), in an
@@ -95,8 +69,7 @@ fn spread_vs_standard_error(
     let fits: Vec<(Vec<f64>, Vec<f64>)> = (0..reps)
         .into_par_iter()
         .map(|seed| {
-            let mut r = rng(1000 + seed);
-            let d = synthesize(truth, &random_fields(n, 49_000.0, &mut r), noise, &mut r);
+            let d = rotation(truth, n, noise, 1000 + seed);
             let rep = fit(&d.m, &d.f, &FitOptions::new(spec)).unwrap();
             // Every fit converges (before LM read the predicted reduction on
             // rejected steps, ~7 % of these linear fits ended NoProgress at
@@ -123,10 +96,10 @@ fn spread_vs_standard_error(
         .collect()
 }
 
-#[test]
-fn linear_standard_errors_match_the_spread_over_200_repetitions() {
-    let rows = spread_vs_standard_error(&linear_sensor(), ModelSpec::LINEAR, 200, 5.0, 200);
-    for (name, spread, se) in &rows {
+/// Every parameter's spread over the repetitions is within 20 % of its mean
+/// reported standard error.
+fn assert_spread_matches_standard_errors(rows: &[(String, f64, f64)]) {
+    for (name, spread, se) in rows {
         let ratio = spread / se;
         println!("{name:<6} spread {spread:.4e} mean SE {se:.4e} ratio {ratio:.3}");
         assert!(
@@ -137,17 +110,16 @@ fn linear_standard_errors_match_the_spread_over_200_repetitions() {
 }
 
 #[test]
+fn linear_standard_errors_match_the_spread_over_200_repetitions() {
+    let rows = spread_vs_standard_error(&linear_sensor(), ModelSpec::LINEAR, 200, 5.0, 200);
+    assert_spread_matches_standard_errors(&rows);
+}
+
+#[test]
 fn poly3_standard_errors_match_the_spread_over_200_repetitions() {
     let spec = ModelSpec::poly(3).unwrap();
     let rows = spread_vs_standard_error(&nonlinear_sensor(), spec, 500, 5.0, 200);
-    for (name, spread, se) in &rows {
-        let ratio = spread / se;
-        println!("{name:<6} spread {spread:.4e} mean SE {se:.4e} ratio {ratio:.3}");
-        assert!(
-            (0.8..1.2).contains(&ratio),
-            "{name}: spread {spread} vs SE {se}"
-        );
-    }
+    assert_spread_matches_standard_errors(&rows);
 }
 
 #[test]
@@ -279,8 +251,7 @@ fn small_cap_is_refused_and_force_fits_it() {
 }
 
 fn auto_choice(truth: &Params, seed: u64) -> (String, Vec<fluxcal::select::Candidate>) {
-    let mut r = rng(seed);
-    let d = synthesize(truth, &random_fields(500, 49_000.0, &mut r), 5.0, &mut r);
+    let d = rotation(truth, 500, 5.0, seed);
     let cal = calibrate(&d.m, &d.f, &CalibrateOptions::new(ModelChoice::Auto)).unwrap();
     let sel = cal.selection.unwrap();
     assert_eq!(sel.chosen, cal.report.model.to_string());
@@ -312,42 +283,9 @@ fn auto_picks_poly3_for_a_strongly_nonlinear_sensor() {
 
 // ---- End to end: the binary on files ----
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_fluxcal"))
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn write_csv(path: &Path, d: &Samples) {
-    let mut s = String::from("x,y,z,f\n");
-    for (m, f) in d.m.iter().zip(&d.f) {
-        s.push_str(&format!("{},{},{},{}\n", m[0], m[1], m[2], f));
-    }
-    std::fs::write(path, s).unwrap();
-}
-
-fn ok(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn json(out: &Output) -> serde_json::Value {
-    serde_json::from_slice(&out.stdout).unwrap()
-}
-
 #[test]
 fn cli_refuses_planar_data_with_the_reason_and_force_fits_a_cap() {
-    let d0 = dir("quality_planar");
+    let d0 = fresh_dir("quality_planar");
     let mut r = rng(9);
     let csv = d0.join("planar.csv");
     write_csv(
@@ -387,18 +325,9 @@ fn cli_refuses_planar_data_with_the_reason_and_force_fits_a_cap() {
 
 #[test]
 fn cli_refuses_fewer_samples_than_parameters() {
-    let d0 = dir("quality_few");
-    let mut r = rng(10);
+    let d0 = fresh_dir("quality_few");
     let csv = d0.join("few.csv");
-    write_csv(
-        &csv,
-        &synthesize(
-            &linear_sensor(),
-            &random_fields(15, 49_000.0, &mut r),
-            1.0,
-            &mut r,
-        ),
-    );
+    write_csv(&csv, &rotation(&linear_sensor(), 15, 1.0, 10));
     let out = bin()
         .arg("fit")
         .arg(&csv)
@@ -415,18 +344,9 @@ fn cli_refuses_fewer_samples_than_parameters() {
 
 #[test]
 fn cli_skips_cross_validation_when_the_folds_are_too_small() {
-    let d0 = dir("quality_small");
-    let mut r = rng(17);
+    let d0 = fresh_dir("quality_small");
     let csv = d0.join("ten.csv");
-    write_csv(
-        &csv,
-        &synthesize(
-            &linear_sensor(),
-            &random_fields(10, 49_000.0, &mut r),
-            1.0,
-            &mut r,
-        ),
-    );
+    write_csv(&csv, &rotation(&linear_sensor(), 10, 1.0, 17));
     // By default there is then no cross-validation; asked for, it is
     // skipped with the reason and the fit stands.
     let v = json(&ok(bin().arg("fit").arg(&csv).arg("--json")));
@@ -443,7 +363,7 @@ fn cli_skips_cross_validation_when_the_folds_are_too_small() {
 
 #[test]
 fn cli_fit_reports_cv_coverage_and_uncertainty_and_stores_them() {
-    let d0 = dir("quality_fit");
+    let d0 = fresh_dir("quality_fit");
     let mut r = rng(11);
     let csv = d0.join("sym.csv");
     write_csv(
@@ -484,18 +404,9 @@ fn cli_fit_reports_cv_coverage_and_uncertainty_and_stores_them() {
 
 #[test]
 fn cli_auto_prints_the_comparison_table() {
-    let d0 = dir("quality_auto");
-    let mut r = rng(12);
+    let d0 = fresh_dir("quality_auto");
     let csv = d0.join("lin.csv");
-    write_csv(
-        &csv,
-        &synthesize(
-            &linear_sensor(),
-            &random_fields(400, 49_000.0, &mut r),
-            5.0,
-            &mut r,
-        ),
-    );
+    write_csv(&csv, &rotation(&linear_sensor(), 400, 5.0, 12));
     let out = ok(bin().arg("fit").arg(&csv).args(["-m", "auto"]));
     let text = String::from_utf8_lossy(&out.stdout);
     for m in [
@@ -527,18 +438,9 @@ fn cli_auto_prints_the_comparison_table() {
 
 #[test]
 fn cli_orders_per_axis() {
-    let d0 = dir("quality_orders");
-    let mut r = rng(13);
+    let d0 = fresh_dir("quality_orders");
     let csv = d0.join("d.csv");
-    write_csv(
-        &csv,
-        &synthesize(
-            &nonlinear_sensor(),
-            &random_fields(300, 49_000.0, &mut r),
-            5.0,
-            &mut r,
-        ),
-    );
+    write_csv(&csv, &rotation(&nonlinear_sensor(), 300, 5.0, 13));
     let v = json(&ok(bin()
         .arg("fit")
         .arg(&csv)
@@ -561,14 +463,8 @@ fn cli_orders_per_axis() {
 
 #[test]
 fn cli_robust_lists_rejected_rows_by_line() {
-    let d0 = dir("quality_robust");
-    let mut r = rng(14);
-    let mut d = synthesize(
-        &linear_sensor(),
-        &random_fields(400, 49_000.0, &mut r),
-        5.0,
-        &mut r,
-    );
+    let d0 = fresh_dir("quality_robust");
+    let mut d = rotation(&linear_sensor(), 400, 5.0, 14);
     let bad = [3usize, 100, 101, 399];
     for &i in &bad {
         d.f[i] += 500.0;
@@ -609,18 +505,9 @@ fn cli_robust_lists_rejected_rows_by_line() {
 
 #[test]
 fn calibration_files_without_the_quality_figures_still_read() {
-    let d0 = dir("quality_oldfile");
-    let mut r = rng(16);
+    let d0 = fresh_dir("quality_oldfile");
     let csv = d0.join("d.csv");
-    write_csv(
-        &csv,
-        &synthesize(
-            &linear_sensor(),
-            &random_fields(200, 49_000.0, &mut r),
-            5.0,
-            &mut r,
-        ),
-    );
+    write_csv(&csv, &rotation(&linear_sensor(), 200, 5.0, 16));
     let cal = d0.join("cal.json");
     ok(bin().arg("fit").arg(&csv).arg("-o").arg(&cal));
     let mut v: serde_json::Value =

@@ -2,58 +2,22 @@
 //! built binary. `report_renders_in_chromium` (ignored by default) loads the
 //! page in headless Chromium: `cargo test --release --test report -- --ignored`.
 
-use fluxcal::simulate::{random_fields, rng, synthesize};
-use fluxcal::Params;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+use common::{bin, fresh_dir, json, nonlinear_sensor, ok, rotation, write_csv};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_fluxcal"))
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn ok(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
+use std::path::PathBuf;
+use std::process::Command;
 
 /// A nonlinear sensor, 400 random orientations, 5 nT noise and three bad
 /// reference values; fitted with auto + Huber + rejection, then reported.
 fn make_report(name: &str) -> PathBuf {
-    let d0 = dir(name);
-    let truth = Params {
-        k: [
-            vec![0.9668, -4.9e-9, -9.8e-13, 4.1e-17],
-            vec![0.9813, 6.9e-9, 4.1e-13, -1.1e-17],
-            vec![1.0036, 1.5e-7, 4.5e-13, 2.5e-17],
-        ],
-        alpha_deg: -0.066,
-        beta_deg: -0.017,
-        gamma_deg: -0.25,
-        offset: [-1009.3, -799.2, -829.7],
-    };
-    let mut r = rng(31);
-    let mut d = synthesize(&truth, &random_fields(400, 49_000.0, &mut r), 5.0, &mut r);
+    let d0 = fresh_dir(name);
+    let mut d = rotation(&nonlinear_sensor(), 400, 5.0, 31);
     for i in [10, 20, 30] {
         d.f[i] += 400.0;
     }
-    let mut s = String::from("x,y,z,f\n");
-    for (m, f) in d.m.iter().zip(&d.f) {
-        s.push_str(&format!("{},{},{},{}\n", m[0], m[1], m[2], f));
-    }
     let csv = d0.join("rotation.csv");
-    std::fs::write(&csv, s).unwrap();
+    write_csv(&csv, &d);
     let cal = d0.join("cal.json");
     ok(bin()
         .arg("fit")
@@ -76,7 +40,7 @@ fn make_report(name: &str) -> PathBuf {
         .arg("--out")
         .arg(&out)
         .arg("--json"));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = json(&o);
     assert_eq!(v["written"].as_array().unwrap().len(), 5);
     assert!(v["rms_after"].as_f64().unwrap() < v["rms_before"].as_f64().unwrap() / 10.0);
     out
@@ -140,7 +104,7 @@ fn report_writes_plots_and_a_self_contained_page() {
 
 #[test]
 fn report_on_a_bad_calibration_file_fails_cleanly() {
-    let d0 = dir("report_bad");
+    let d0 = fresh_dir("report_bad");
     let cal = d0.join("cal.json");
     std::fs::write(&cal, "{\"format\": \"other\"}").unwrap();
     let csv = d0.join("d.csv");

@@ -1,6 +1,7 @@
-//! Data shared by the benchmarks: a simulated poly3 sensor (paper Table I
-//! with the angles in degrees and kz1 = 1.5e-8, DESIGN.md §5) in random
-//! orientations, constant 49,000 nT reference, 1 nT noise.
+//! Data shared by the benchmarks: a simulated poly3 sensor
+//! (`simulate::benchmark_sensor`: paper Table I with the angles in degrees
+//! and kz1 = 1.5e-8, DESIGN.md §5) in random orientations, constant
+//! 49,000 nT reference, 1 nT noise.
 
 #![allow(dead_code)]
 
@@ -10,24 +11,12 @@ use std::path::{Path, PathBuf};
 
 /// The simulated sensor.
 pub fn sensor() -> Params {
-    Params {
-        k: [
-            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
-            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-23],
-            vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-22],
-        ],
-        alpha_deg: -0.06628,
-        beta_deg: -0.01718,
-        gamma_deg: -0.25009,
-        offset: [-1009.3, -799.2, -829.7],
-    }
+    simulate::benchmark_sensor()
 }
 
 /// `n` samples of the sensor, seeded.
 pub fn samples(n: usize, seed: u64) -> simulate::Samples {
-    let mut rng = simulate::rng(seed);
-    let fields = simulate::random_fields(n, 49_000.0, &mut rng);
-    simulate::synthesize(&sensor(), &fields, 1.0, &mut rng)
+    simulate::synthesize_random(&sensor(), n, 49_000.0, 1.0, &mut simulate::rng(seed))
 }
 
 /// A folder for the benchmarks' files.

@@ -1,12 +1,43 @@
-//! Simulated sensors shared by the integration tests.
+//! Simulated sensors, data and helpers shared by the integration tests.
 #![allow(dead_code)] // each test crate uses a subset
 
+use fluxcal::simulate::{self, Samples};
 use fluxcal::Params;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 
 /// The `mag3300` profile's sensor: paper Table I with cubic scale factors
 /// strong enough to matter (~2 % across ±50 µT).
 pub fn poly3_sensor() -> Params {
-    fluxcal::simulate::mag3300_params()
+    simulate::mag3300_params()
+}
+
+/// A linear sensor (paper eq. 2), MAG3300-like sizes: Table I's scale
+/// factors, angles of a few tenths of a degree, offsets of ~1000 nT.
+pub fn linear_sensor() -> Params {
+    Params {
+        k: [vec![0.9668], vec![0.9813], vec![1.0036]],
+        alpha_deg: 0.4,
+        beta_deg: -0.3,
+        gamma_deg: 0.25,
+        offset: [-1009.3, 799.2, -829.7],
+    }
+}
+
+/// A strongly nonlinear sensor: cubic scale factors changing k by ~1 % over
+/// ±49 µT (kz1 = 1.5e-7 /nT), Table I's angles (rounded) and offsets.
+pub fn nonlinear_sensor() -> Params {
+    Params {
+        k: [
+            vec![0.9668, -4.9e-9, -9.8e-13, 4.1e-17],
+            vec![0.9813, 6.9e-9, 4.1e-13, -1.1e-17],
+            vec![1.0036, 1.5e-7, 4.5e-13, 2.5e-17],
+        ],
+        alpha_deg: -0.066,
+        beta_deg: -0.017,
+        gamma_deg: -0.25,
+        offset: [-1009.3, -799.2, -829.7],
+    }
 }
 
 /// A MEMS magnetometer in raw counts: ~1000 counts per field radius, offsets
@@ -19,6 +50,59 @@ pub fn mems_sensor() -> Params {
         gamma_deg: 3.0,
         offset: [5400.0, -4800.0, 6100.0],
     }
+}
+
+/// `n` readings of `truth` in random orientations in a constant 49 000 nT
+/// field with `noise` nT per axis, from a fresh generator seeded `seed`.
+pub fn rotation(truth: &Params, n: usize, noise: f64, seed: u64) -> Samples {
+    simulate::synthesize_random(truth, n, 49_000.0, noise, &mut simulate::rng(seed))
+}
+
+/// The CSV `x,y,z,f` of `data` (full precision), each row ending in `eol`.
+pub fn csv_text(data: &Samples, eol: &str) -> String {
+    let mut s = format!("x,y,z,f{eol}");
+    for (m, f) in data.m.iter().zip(&data.f) {
+        s.push_str(&format!("{},{},{},{}{eol}", m[0], m[1], m[2], f));
+    }
+    s
+}
+
+/// Writes `data` to `path` as [`csv_text`] with `\n` line ends.
+pub fn write_csv(path: &Path, data: &Samples) {
+    std::fs::write(path, csv_text(data, "\n")).unwrap();
+}
+
+/// The built `fluxcal` binary.
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fluxcal"))
+}
+
+/// A fresh, empty folder `name` (which may have several components) under
+/// the target's folder for test files.
+pub fn fresh_dir(name: impl AsRef<Path>) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs `cmd`, asserts that it succeeded (else fails the test with its
+/// standard error) and returns its output.
+pub fn ok(cmd: &mut Command) -> Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Standard output of `out` as JSON (a test failure that shows the text if
+/// it is not).
+pub fn json(out: &Output) -> serde_json::Value {
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 /// Runs `cmd` with `input` on standard input; returns its output. The input
