@@ -1,19 +1,14 @@
 //! End-to-end: `fluxcal demo` reproduces the paper's experiment in size.
 
-use std::process::Command;
+mod common;
+use common::{bin, fresh_dir, json, ok};
 
 #[test]
 fn demo_json_has_both_groups_at_the_papers_sizes_and_writes_figures() {
-    let d = std::env::temp_dir().join(format!("fluxcal-test-demo-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_fluxcal"))
+    let d = fresh_dir("demo");
+    let v = json(&ok(bin()
         .current_dir(&d)
-        .args(["demo", "--json", "--out", "figs"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        .args(["demo", "--json", "--out", "figs"])));
     let groups = v["groups"].as_array().unwrap();
     assert_eq!(groups.len(), 2);
     for (g, name, n) in [(&groups[0], "symmetric", 36), (&groups[1], "random", 500)] {
@@ -42,11 +37,7 @@ fn demo_json_has_both_groups_at_the_papers_sizes_and_writes_figures() {
         assert!(svg.contains("measurement number") && svg.contains("(nT)"));
     }
     // The human-readable form prints the table beside the paper's figures.
-    let o = Command::new(env!("CARGO_BIN_EXE_fluxcal"))
-        .current_dir(&d)
-        .args(["demo", "--out", "figs"])
-        .output()
-        .unwrap();
+    let o = ok(bin().current_dir(&d).args(["demo", "--out", "figs"]));
     let text = String::from_utf8(o.stdout).unwrap();
     for s in [
         "1725.059",

@@ -1,22 +1,22 @@
 //! End-to-end: `fluxcal simulate` writes a CSV that `fluxcal fit` reads,
 //! reproducibly, and `--truth` writes a calibration file of the true sensor.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
+use common::{bin, fresh_dir};
+
+use std::path::{Path, PathBuf};
 
 fn fluxcal(dir: &Path, args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_fluxcal"))
+    bin()
         .current_dir(dir)
         .args(args)
         .output()
         .expect("run fluxcal")
 }
 
-fn tempdir(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("fluxcal-test-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh, empty folder for one test.
+fn tempdir(name: &str) -> PathBuf {
+    fresh_dir(Path::new("simulate").join(name))
 }
 
 #[test]
