@@ -1384,21 +1384,15 @@ mod tests {
     use super::*;
     use crate::simulate::{self, random_fields, rng};
 
+    /// The benchmark sensor with cubic terms 10^5 times larger (so that
+    /// poly3 differs clearly from poly2), 1 nT noise.
     fn problem_data(n: usize) -> (simulate::Samples, Params) {
-        let truth = Params {
-            k: [
-                vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-18],
-                vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-18],
-                vec![1.0036, 1.5e-8, 4.5e-14, 2.5e-18],
-            ],
-            alpha_deg: -0.06628,
-            beta_deg: -0.01718,
-            gamma_deg: -0.25009,
-            offset: [-1009.3, -799.2, -829.7],
-        };
-        let mut rng = simulate::rng(3);
-        let fields = simulate::random_fields(n, 49_000.0, &mut rng);
-        (simulate::synthesize(&truth, &fields, 1.0, &mut rng), truth)
+        let mut truth = simulate::benchmark_sensor();
+        truth.k[0][3] = 4.1e-18;
+        truth.k[1][3] = -1.1e-18;
+        truth.k[2][3] = 2.5e-18;
+        let s = simulate::synthesize_random(&truth, n, 49_000.0, 1.0, &mut simulate::rng(3));
+        (s, truth)
     }
 
     /// The AVX and the portable kernels give the same bits, for every
