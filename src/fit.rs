@@ -1384,6 +1384,15 @@ mod tests {
     use super::*;
     use crate::simulate::{self, random_fields, rng};
 
+    /// `options`' fit without a warm start: the continuation on all samples.
+    fn fit_exact(m: &[[f64; 3]], f: &[f64], w: Option<&[f64]>, options: &FitOptions) -> FitReport {
+        let exact = FitOptions {
+            warm_start: false,
+            ..options.clone()
+        };
+        fit_weighted(m, f, w, &exact).unwrap()
+    }
+
     /// The benchmark sensor with cubic terms 10^5 times larger (so that
     /// poly3 differs clearly from poly2), 1 nT noise.
     fn problem_data(n: usize) -> (simulate::Samples, Params) {
@@ -1532,15 +1541,7 @@ mod tests {
         let (s, _) = problem_data(n);
         let spec = ModelSpec::poly(3).unwrap();
         let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
-        let exact = fit(
-            &s.m,
-            &s.f,
-            &FitOptions {
-                warm_start: false,
-                ..FitOptions::new(spec)
-            },
-        )
-        .unwrap();
+        let exact = fit_exact(&s.m, &s.f, None, &FitOptions::new(spec));
         assert!(exact.stages.iter().all(|st| st.samples == n));
         let sub = n.div_ceil(n.div_ceil(WARM_START_SAMPLES));
         let samples: Vec<usize> = warm.stages.iter().map(|st| st.samples).collect();
@@ -1609,15 +1610,7 @@ mod tests {
             .map(|st| st.model.as_str())
             .collect();
         assert_eq!(full, ["linear", "poly3"], "{:?}", warm.stages);
-        let exact = fit(
-            &s.m,
-            &s.f,
-            &FitOptions {
-                warm_start: false,
-                ..FitOptions::new(spec)
-            },
-        )
-        .unwrap();
+        let exact = fit_exact(&s.m, &s.f, None, &FitOptions::new(spec));
         assert!(warm.termination.converged());
         let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
         assert!(rel < 1e-9, "{} vs {}", warm.rms_after, exact.rms_after);
@@ -1665,16 +1658,7 @@ mod tests {
         ] {
             let options = FitOptions::new(spec.parse().unwrap());
             let warm = fit_weighted(&s.m, &s.f, w, &options).unwrap();
-            let exact = fit_weighted(
-                &s.m,
-                &s.f,
-                w,
-                &FitOptions {
-                    warm_start: false,
-                    ..options.clone()
-                },
-            )
-            .unwrap();
+            let exact = fit_exact(&s.m, &s.f, w, &options);
             assert_ne!(
                 warm.stages.len(),
                 exact.stages.len(),
