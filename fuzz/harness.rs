@@ -42,6 +42,7 @@ fn options(selector: u8) -> ReadOptions {
         },
         field,
         skip_bad: selector & 4 != 0,
+        skip_lines: 0,
     }
 }
 

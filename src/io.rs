@@ -5,9 +5,10 @@
 //! read by a block-parallel fast path (`io/fast.rs`); anything else, from
 //! the first block the fast path does not handle, goes through
 //! `csv::ByteRecord`, with the same results and messages either way and no
-//! allocation per field on both. Every error names the
-//! file, the line (1-based, the header is line 1) and, where it applies, the
-//! column. Outputs are written to a temporary file in the destination's
+//! allocation per field on both. A preamble before the header can be
+//! skipped (`skip_lines`). Every error names the file, the line (1-based,
+//! the file's own numbering: the header is line 1, or the line after a
+//! skipped preamble) and, where it applies, the column. Outputs are written to a temporary file in the destination's
 //! folder and renamed into place on success, so a failed run never leaves a
 //! half-written file or destroys an existing one.
 
@@ -55,6 +56,9 @@ pub struct ReadOptions {
     pub field: Option<f64>,
     /// Skip malformed rows (counting them) instead of failing.
     pub skip_bad: bool,
+    /// Lines before the header to ignore (a logger's preamble); line
+    /// numbers stay the file's. See [`CsvInput::from_reader_skipping`].
+    pub skip_lines: u64,
 }
 
 /// A malformed row that was skipped.
@@ -144,6 +148,11 @@ pub struct CsvInput {
     reader: csv::Reader<LineTracked>,
     headers: csv::ByteRecord,
     window: Rc<RefCell<ReadWindow>>,
+    /// The header's line in the file.
+    header_line: u64,
+    /// Bytes of the file before the reader's first byte (a skipped
+    /// preamble), so that offsets given for progress are the file's.
+    base: u64,
 }
 
 impl CsvInput {
@@ -152,15 +161,38 @@ impl CsvInput {
         CsvInput::from_reader(open_input(path)?, path)
     }
 
+    /// Opens `path` (or stdin for `-`), skips its first `lines` lines and
+    /// reads the header that follows (see [`CsvInput::from_reader_skipping`]).
+    pub fn open_skipping(path: &Path, lines: u64) -> Result<CsvInput> {
+        CsvInput::from_reader_skipping(open_input(path)?, path, lines)
+    }
+
     /// Reads the header of an open reader; `path` names it in errors.
     pub fn from_reader(inner: Box<dyn Read>, path: &Path) -> Result<CsvInput> {
-        CsvInput::from_reader_at(inner, path, 0)
+        CsvInput::from_reader_at(inner, path, 0, 0)
+    }
+
+    /// Ignores the first `lines` lines of an open reader as text, not CSV
+    /// (a quote there opens nothing), and reads the header on the next
+    /// line; `path` names it in errors. Lines end as the csv crate ends
+    /// records: `\n`, `\r\n` or a lone `\r`. Lines keep the file's numbers
+    /// (the header is line `lines + 1`). A file of `lines` lines or fewer
+    /// is an error that says how many it has.
+    pub fn from_reader_skipping(inner: Box<dyn Read>, path: &Path, lines: u64) -> Result<CsvInput> {
+        let (rest, base) = skip_preamble(inner, path, lines)?;
+        CsvInput::from_reader_at(rest, path, lines, base)
     }
 
     /// [`CsvInput::from_reader`] for a stream whose first byte is preceded
-    /// by `breaks` line breaks in the file it stands for (a header replayed
-    /// before the rest of a file), so that lines are numbered as in the file.
-    fn from_reader_at(inner: Box<dyn Read>, path: &Path, breaks: u64) -> Result<CsvInput> {
+    /// by `breaks` line breaks and `base` bytes in the file it stands for (a
+    /// skipped preamble, or a header replayed before the rest of a file), so
+    /// that lines are numbered as in the file.
+    fn from_reader_at(
+        inner: Box<dyn Read>,
+        path: &Path,
+        breaks: u64,
+        base: u64,
+    ) -> Result<CsvInput> {
         let window = Rc::new(RefCell::new(ReadWindow {
             breaks,
             ..ReadWindow::default()
@@ -174,18 +206,22 @@ impl CsvInput {
             .buffer_capacity(1 << 16)
             .from_reader(inner);
         let headers = reader.byte_headers().map_err(|e| csv_err(path, e))?.clone();
+        let header_line = window.borrow().header_line();
         if headers.is_empty() || (headers.len() == 1 && headers[0].is_empty()) {
-            return Err(data_err(
-                path,
-                1,
-                None,
-                "the file is empty: expected a header row such as 'x,y,z,f'",
-            ));
+            let message = if breaks == 0 {
+                "the file is empty: expected a header row such as 'x,y,z,f'".to_string()
+            } else {
+                format!(
+                    "only empty lines follow the {breaks} skipped line{}: expected a header row such as 'x,y,z,f'",
+                    if breaks == 1 { "" } else { "s" }
+                )
+            };
+            return Err(data_err(path, breaks + 1, None, message));
         }
         if let Err(e) = std::str::from_utf8(headers.as_slice()) {
             return Err(data_err(
                 path,
-                1,
+                header_line,
                 None,
                 format!("the header is not valid UTF-8 text ({e})"),
             ));
@@ -195,7 +231,15 @@ impl CsvInput {
             reader,
             headers,
             window,
+            header_line,
+            base,
         })
+    }
+
+    /// The header's line in the file (1 unless lines were skipped before
+    /// it, or empty lines precede it).
+    pub fn header_line(&self) -> u64 {
+        self.header_line
     }
 
     /// The header row.
@@ -218,7 +262,7 @@ impl CsvInput {
         let first = found.next().map(|(i, _)| i).ok_or_else(|| {
             data_err(
                 &self.path,
-                1,
+                self.header_line,
                 Some(name),
                 format!("no such column; the columns are: {}", names.join(", ")),
             )
@@ -227,7 +271,7 @@ impl CsvInput {
         if let Some((second, _)) = found.next() {
             return Err(data_err(
                 &self.path,
-                1,
+                self.header_line,
                 Some(name),
                 format!(
                     "the header names this column twice (fields {} and {}); rename one",
@@ -685,7 +729,8 @@ fn read_samples_impl(
     progress: &mut dyn FnMut(u64),
     which: Route,
 ) -> Result<Table> {
-    let input = CsvInput::from_reader(reader, path)?;
+    let input = CsvInput::from_reader_skipping(reader, path, options.skip_lines)?;
+    let base = input.base;
     let cols = &options.columns;
     let (idx, fidx) = sample_columns(&input, options)?;
     let names: Vec<&str> = cols
@@ -714,7 +759,7 @@ fn read_samples_impl(
             field,
             &names,
             &mut fill,
-            &|b| b,
+            &|b| b + base,
             progress,
         )?,
         Ok(blocks) => {
@@ -1061,15 +1106,20 @@ pub struct ApplyOptions {
     /// Skip malformed rows (not written; listed in the summary) instead of
     /// stopping at the first.
     pub skip_bad: bool,
+    /// Lines before the header to ignore, as [`ReadOptions::skip_lines`];
+    /// they are not copied: the output starts with the header.
+    pub skip_lines: u64,
 }
 
 impl Default for ApplyOptions {
-    /// Columns `x`, `y`, `z`; magnitude column `b`; stop at a bad row.
+    /// Columns `x`, `y`, `z`; magnitude column `b`; stop at a bad row; no
+    /// lines skipped.
     fn default() -> Self {
         ApplyOptions {
             vector: ["x", "y", "z"].map(String::from),
             mag_column: "b".into(),
             skip_bad: false,
+            skip_lines: 0,
         }
     }
 }
@@ -1146,10 +1196,12 @@ fn apply_impl(
         vector,
         mag_column,
         skip_bad,
+        skip_lines,
     } = options;
     let (mag_column, skip_bad) = (mag_column.as_str(), *skip_bad);
     ensure_distinct(output, &[input])?;
-    let reader = CsvInput::open(input)?;
+    let reader = CsvInput::open_skipping(input, *skip_lines)?;
+    let base = reader.base;
     let idx = [
         reader.column(&vector[0])?,
         reader.column(&vector[1])?,
@@ -1158,7 +1210,7 @@ fn apply_impl(
     if reader.header_names().iter().any(|h| h == mag_column) {
         return Err(data_err(
             input,
-            1,
+            reader.header_line(),
             Some(mag_column),
             "the input already has a column of this name; choose another name for the calibrated magnitude",
         ));
@@ -1195,7 +1247,7 @@ fn apply_impl(
     };
     match blocks {
         Err(mut reader) => {
-            exact.run(&mut reader, &mut out, &mut summary, &|b| b, progress)?;
+            exact.run(&mut reader, &mut out, &mut summary, &|b| b + base, progress)?;
         }
         Ok(blocks) => {
             // The vector component written in place of each field, if any.
@@ -1698,6 +1750,94 @@ impl ReadWindow {
     }
 }
 
+impl ReadWindow {
+    /// The 1-based line of the header, read from the start of the stream:
+    /// the csv crate skips a UTF-8 byte order mark and empty lines before
+    /// it. Forgets nothing (the fast path takes the bytes over as read).
+    fn header_line(&self) -> u64 {
+        let bom = self.bytes.iter().take(3).eq(b"\xef\xbb\xbf".iter());
+        let leading: Vec<u8> = self
+            .bytes
+            .iter()
+            .skip(if bom { 3 } else { 0 })
+            .take_while(|&&c| matches!(c, b'\r' | b'\n'))
+            .copied()
+            .collect();
+        count_breaks(&leading, (self.breaks, self.last_cr)).0 + 1
+    }
+}
+
+/// Reads the first `lines` lines of `inner` (line breaks as in
+/// [`count_breaks`], the `\n` of a `\r\n` included) and returns the rest of
+/// the stream with the number of bytes read past. Fewer lines than
+/// `lines + 1` (no header after them) is an error naming the count.
+fn skip_preamble(
+    mut inner: Box<dyn Read>,
+    path: &Path,
+    lines: u64,
+) -> Result<(Box<dyn Read>, u64)> {
+    if lines == 0 {
+        return Ok((inner, 0));
+    }
+    let mut buf = vec![0u8; 1 << 16];
+    let (mut breaks, mut last_cr, mut open_line, mut skipped) = (0u64, false, false, 0u64);
+    let read_err = |e: io::Error, line: u64| Error::Io {
+        path: display(path),
+        error: io::Error::new(e.kind(), format!("read error at line {line}: {e}")),
+    };
+    loop {
+        let k = match inner.read(&mut buf) {
+            Ok(k) => k,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(read_err(e, breaks + 1)),
+        };
+        if k == 0 {
+            break;
+        }
+        for (i, &c) in buf[..k].iter().enumerate() {
+            if breaks == lines {
+                if last_cr && c == b'\n' {
+                    // The '\n' of the '\r\n' that ended the last skipped line.
+                    last_cr = false;
+                    continue;
+                }
+                let mut rest = buf[i..k].to_vec();
+                // The csv crate strips a byte order mark only when its first
+                // read holds all three bytes, and takes a first read of just
+                // those three for the end of the input.
+                while rest.len() < 4 {
+                    let had = rest.len();
+                    match (&mut inner).take(4).read_to_end(&mut rest) {
+                        Ok(_) if rest.len() == had => break,
+                        Ok(_) => {}
+                        Err(e) => return Err(read_err(e, lines + 1)),
+                    }
+                }
+                let rest = io::Cursor::new(rest).chain(inner);
+                return Ok((Box::new(rest), skipped + i as u64));
+            }
+            if c == b'\r' || (c == b'\n' && !last_cr) {
+                breaks += 1;
+            }
+            last_cr = c == b'\r';
+            open_line = !matches!(c, b'\r' | b'\n');
+        }
+        skipped += k as u64;
+    }
+    // The input ended within or right after the skipped lines. A last line
+    // without a line break counts, as in a text editor.
+    let have = breaks + u64::from(open_line);
+    Err(data_err(
+        path,
+        0,
+        None,
+        format!(
+            "the file has only {have} line{}; --skip-lines {lines} leaves no header",
+            if have == 1 { "" } else { "s" }
+        ),
+    ))
+}
+
 /// Adds the line breaks of `bytes` to `(breaks, last_cr)`, where `last_cr`
 /// says whether the byte before `bytes` is a `\r` (whose `\n` is the same
 /// break). Files without `\r` take the fast path: a plain count of `\n`.
@@ -2023,6 +2163,72 @@ mod fast_equivalence {
             })
     }
 
+    /// A preamble of up to four lines of any text (commas, quotes, bytes
+    /// that are not UTF-8) ended by `\n`, `\r\n` or a lone `\r`, and its
+    /// number of lines as a text editor counts them: a lone `\r` followed by
+    /// an empty line ended by `\n` is one `\r\n`.
+    fn preamble() -> impl Strategy<Value = (Vec<u8>, u64)> {
+        let text = prop::collection::vec(
+            prop_oneof![
+                Just(b','),
+                Just(b'"'),
+                Just(b'x'),
+                Just(b'1'),
+                Just(b' '),
+                Just(0xff)
+            ],
+            0..6,
+        );
+        let end = prop_oneof![Just(&b"\n"[..]), Just(&b"\r\n"[..]), Just(&b"\r"[..])];
+        prop::collection::vec((text, end), 0..5).prop_map(|lines| {
+            let merged = lines
+                .windows(2)
+                .filter(|w| w[0].1 == b"\r" && w[1].0.is_empty() && w[1].1 == b"\n")
+                .count();
+            let bytes = lines.iter().flat_map(|(t, e)| t.iter().chain(*e)).copied();
+            (bytes.collect(), (lines.len() - merged) as u64)
+        })
+    }
+
+    /// `r` as read from the same text after a preamble of `k` lines, in the
+    /// file `as_path`: every line number `k` higher.
+    fn shifted<T>(
+        r: Result<T>,
+        k: u64,
+        as_path: &Path,
+        lines: impl Fn(&mut T) -> Vec<&mut u64>,
+    ) -> std::result::Result<T, String> {
+        match r {
+            Ok(mut t) => {
+                for l in lines(&mut t) {
+                    *l += k;
+                }
+                Ok(t)
+            }
+            Err(Error::Data {
+                line,
+                column,
+                message,
+                ..
+            }) => Err(Error::Data {
+                path: as_path.to_path_buf(),
+                line: if line > 0 { line + k } else { 0 },
+                column,
+                message,
+            }
+            .to_string()),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+
+    /// The line numbers of a table.
+    fn table_lines(t: &mut Table) -> Vec<&mut u64> {
+        t.lines
+            .iter_mut()
+            .chain(t.skipped.iter_mut().map(|s| &mut s.line))
+            .collect()
+    }
+
     fn sizes() -> impl Strategy<Value = fast::Sizes> {
         (
             prop_oneof![Just(8usize), Just(33), Just(100), Just(400), Just(1 << 20)],
@@ -2039,6 +2245,7 @@ mod fast_equivalence {
             },
             field: (selector & 1 == 1).then_some(49_000.0),
             skip_bad: selector & 2 != 0,
+            skip_lines: 0,
         }
     }
 
@@ -2056,13 +2263,13 @@ mod fast_equivalence {
             .collect()
     }
 
-    fn read(
+    fn read_raw(
         text: &[u8],
         opts: &ReadOptions,
         route: Route,
         chunk: usize,
         fail: Option<usize>,
-    ) -> std::result::Result<Table, String> {
+    ) -> Result<Table> {
         let reader = Chunked {
             data: text.to_vec(),
             pos: 0,
@@ -2070,14 +2277,156 @@ mod fast_equivalence {
             fail_at: fail,
         };
         let path = Path::new("gen.csv");
-        outcome(read_samples_impl(
-            Box::new(reader),
-            path,
-            opts,
+        read_samples_impl(Box::new(reader), path, opts, None, &mut |_| {}, route)
+    }
+
+    fn read(
+        text: &[u8],
+        opts: &ReadOptions,
+        route: Route,
+        chunk: usize,
+        fail: Option<usize>,
+    ) -> std::result::Result<Table, String> {
+        outcome(read_raw(text, opts, route, chunk, fail))
+    }
+
+    /// Skipped lines are counted as the csv crate ends records (`\n`,
+    /// `\r\n`, a lone `\r`; a CRLF split over reads is one break), as text
+    /// (a quote opens nothing), on both paths and whatever the reads' sizes;
+    /// the header, rows, errors and progress keep the file's numbering.
+    #[test]
+    fn skipped_lines_keep_the_file_numbering() {
+        let opts = |skip_lines, skip_bad| ReadOptions {
+            skip_lines,
+            skip_bad,
+            ..ReadOptions::default()
+        };
+        let routes = [
+            Route::Exact,
+            Route::Fast(fast::Sizes::DEFAULT),
+            Route::Fast(fast::Sizes { block: 8, piece: 1 }),
+        ];
+        let pre = b"Fs,50.00\n\"quoted, never closed\r\n\rInit,60\r";
+        // Lines 1-4 are the preamble (the third is empty), 5 the header.
+        let mut text = pre.to_vec();
+        text.extend_from_slice(b"x,y,z,f\n1,2,3,4\r\n\n5,6,7,8\n9,x,1,2\n3,4,5,6\n");
+        for route in routes {
+            for chunk in [1, 2, 3, 4096] {
+                let t = read(&text, &opts(4, true), route, chunk, None).unwrap();
+                assert_eq!(t.lines, vec![6, 8, 10], "{route:?} {chunk}");
+                assert_eq!(t.skipped[0].line, 9, "{route:?} {chunk}");
+                let err = read(&text, &opts(4, false), route, chunk, None).unwrap_err();
+                assert_eq!(err, "gen.csv:9: column 'y': 'x' is not a number");
+                let err = read(&text, &opts(3, false), route, chunk, None).unwrap_err();
+                assert!(
+                    err.starts_with("gen.csv:4: column 'x': no such column"),
+                    "{err}"
+                );
+                // A read error inside the preamble names its line.
+                let err = read(&text, &opts(4, false), route, chunk, Some(12)).unwrap_err();
+                assert_eq!(err, "gen.csv: read error at line 2: device unplugged");
+            }
+            // Progress ends at the file's length, preamble included.
+            let mut last = 0;
+            let reader = Box::new(io::Cursor::new(text.clone()));
+            read_samples_impl(
+                reader,
+                Path::new("p.csv"),
+                &opts(4, true),
+                None,
+                &mut |b| last = b,
+                route,
+            )
+            .unwrap();
+            assert_eq!(last, text.len() as u64, "{route:?}");
+        }
+        // Too few lines: how many there are (a last line without a break
+        // counts); only empty lines after the preamble: where the header
+        // should be.
+        for (text, skip, want) in [
+            (&b""[..], 1, "gen.csv: the file has only 0 lines; --skip-lines 1 leaves no header"),
+            (b"a\nb", 5, "gen.csv: the file has only 2 lines; --skip-lines 5 leaves no header"),
+            (b"a\nb\n", 2, "gen.csv: the file has only 2 lines; --skip-lines 2 leaves no header"),
+            (b"a\r\n", 1, "gen.csv: the file has only 1 line; --skip-lines 1 leaves no header"),
+            (b"a\r", 1, "gen.csv: the file has only 1 line; --skip-lines 1 leaves no header"),
+            (b"a\r\r", 1, "gen.csv:2: only empty lines follow the 1 skipped line: expected a header row such as 'x,y,z,f'"),
+            (b"a\nb\n\n\r\n", 2, "gen.csv:3: only empty lines follow the 2 skipped lines: expected a header row such as 'x,y,z,f'"),
+        ] {
+            for route in routes {
+                for chunk in [1, 4096] {
+                    let err = read(text, &opts(skip, false), route, chunk, None).unwrap_err();
+                    assert_eq!(err, want, "{:?}", String::from_utf8_lossy(text));
+                }
+            }
+        }
+        // A byte order mark after the preamble is dropped as at the start.
+        let t = read(
+            b"p\n\xef\xbb\xbfx,y,z,f\n1,2,3,4\n",
+            &opts(1, false),
+            Route::Exact,
+            1,
             None,
-            &mut |_| {},
-            route,
-        ))
+        );
+        assert_eq!(t.unwrap().lines, vec![3]);
+    }
+
+    #[test]
+    fn apply_skips_the_preamble_and_keeps_the_file_numbering() {
+        let dir = std::env::temp_dir();
+        let stem = format!("fluxcal-applyskip-{}", std::process::id());
+        let (plain, pre) = (
+            dir.join(format!("{stem}.csv")),
+            dir.join(format!("{stem}-pre.csv")),
+        );
+        let body = b"x,y,z,id\n1,2,3,a\n4,oops,6,b\n7,8,9,c\n";
+        std::fs::write(&plain, body).unwrap();
+        std::fs::write(&pre, [&b"logger v2\r\n\"serial\",\"7\r"[..], body].concat()).unwrap();
+        let params = Params::identity();
+        let options = |skip_lines| ApplyOptions {
+            skip_lines,
+            skip_bad: true,
+            ..ApplyOptions::default()
+        };
+        let run = |input: &Path, skip, route, name: &str| {
+            let out = dir.join(format!("{stem}-{name}.out"));
+            let s = apply_impl(&params, input, &out, &options(skip), &mut |_| {}, route).unwrap();
+            let bytes = std::fs::read(&out).unwrap();
+            let _ = std::fs::remove_file(&out);
+            (s, bytes)
+        };
+        let (want, want_bytes) = run(&plain, 0, Route::Exact, "plain");
+        assert_eq!(want.skipped[0].line, 3);
+        for route in [
+            Route::Exact,
+            Route::Fast(fast::Sizes { block: 8, piece: 1 }),
+        ] {
+            let (s, bytes) = run(&pre, 2, route, "pre");
+            assert_eq!(s.rows, 2);
+            assert_eq!(s.skipped[0].line, 5, "{route:?}");
+            assert_eq!(
+                bytes, want_bytes,
+                "{route:?}: the output starts with the header"
+            );
+            let out = dir.join(format!("{stem}-err.out"));
+            let strict = ApplyOptions {
+                skip_bad: false,
+                ..options(2)
+            };
+            let err = apply_impl(&params, &pre, &out, &strict, &mut |_| {}, route).unwrap_err();
+            assert!(
+                err.to_string()
+                    .ends_with(":5: column 'y': 'oops' is not a number"),
+                "{err}"
+            );
+            let named = ApplyOptions {
+                mag_column: "id".into(),
+                ..options(2)
+            };
+            let err = apply_impl(&params, &pre, &out, &named, &mut |_| {}, route).unwrap_err();
+            assert!(err.to_string().contains(":3: column 'id'"), "{err}");
+        }
+        let _ = std::fs::remove_file(&plain);
+        let _ = std::fs::remove_file(&pre);
     }
 
     proptest! {
@@ -2090,6 +2439,7 @@ mod fast_equivalence {
             selector in 0u8..4,
             chunk in prop_oneof![Just(1usize), Just(5), Just(4096)],
             fail in prop::option::weighted(0.15, 0usize..400),
+            (pre, k) in preamble(),
         ) {
             let opts = options(selector);
             let exact = read(&text, &opts, Route::Exact, chunk, fail);
@@ -2098,6 +2448,21 @@ mod fast_equivalence {
                 prop_assert_eq!(bits(a), bits(b));
             }
             prop_assert_eq!(exact, fast, "{}", String::from_utf8_lossy(&text));
+
+            // After a skipped preamble (the read may fail inside it): the
+            // same on both paths, and what the text alone gives with every
+            // line number k higher.
+            let with = [&pre[..], &text].concat();
+            let skip = ReadOptions { skip_lines: k, ..opts.clone() };
+            let exact = read(&with, &skip, Route::Exact, chunk, fail);
+            let fast = read(&with, &skip, Route::Fast(sizes), chunk, fail);
+            prop_assert_eq!(&exact, &fast, "{}", String::from_utf8_lossy(&with));
+            // (Whole reads: the csv crate keeps a byte order mark split
+            // over reads; after a preamble it is always whole.)
+            let alone = read_raw(&text, &opts, Route::Exact, 4096, None);
+            let chunk = if k == 0 { 4096 } else { chunk };
+            let after = read(&with, &skip, Route::Fast(sizes), chunk, None);
+            prop_assert_eq!(after, shifted(alone, k, Path::new("gen.csv"), table_lines), "{}", String::from_utf8_lossy(&with));
         }
 
         #[test]
@@ -2106,11 +2471,14 @@ mod fast_equivalence {
             sizes in sizes(),
             skip_bad: bool,
             case in 0u32..1_000_000,
+            (pre, k) in preamble(),
         ) {
             let dir = std::env::temp_dir();
             let stem = format!("fluxcal-fasteq-{}-{case}", std::process::id());
             let input = dir.join(format!("{stem}.csv"));
             std::fs::write(&input, &text).unwrap();
+            let with_pre = dir.join(format!("{stem}-pre.csv"));
+            std::fs::write(&with_pre, [&pre[..], &text].concat()).unwrap();
             let params = Params {
                 k: [vec![1.01, 1e-7], vec![0.99], vec![1.0, 0.0, 1e-12]],
                 alpha_deg: 0.1,
@@ -2122,18 +2490,31 @@ mod fast_equivalence {
                 skip_bad,
                 ..ApplyOptions::default()
             };
-            let run = |route: Route, name: &str| {
+            let run = |input: &Path, skip_lines: u64, route: Route, name: &str| {
                 let out = dir.join(format!("{stem}-{name}.out"));
-                let r = apply_impl(&params, &input, &out, &options, &mut |_| {}, route)
-                    .map_err(|e| e.to_string());
+                let options = ApplyOptions { skip_lines, ..options.clone() };
+                let r = apply_impl(&params, input, &out, &options, &mut |_| {}, route);
                 let bytes = std::fs::read(&out).ok();
                 let _ = std::fs::remove_file(&out);
                 (r, bytes)
             };
-            let exact = run(Route::Exact, "exact");
-            let fast = run(Route::Fast(sizes), "fast");
+            let text_of = |(r, bytes): (Result<ApplySummary>, _)| (r.map_err(|e| e.to_string()), bytes);
+            let exact = text_of(run(&input, 0, Route::Exact, "exact"));
+            let fast = text_of(run(&input, 0, Route::Fast(sizes), "fast"));
+            prop_assert_eq!(&exact, &fast, "{}", String::from_utf8_lossy(&text));
+            // After a skipped preamble: the same output (the preamble is not
+            // copied) and summary, with line numbers k higher.
+            let (alone, alone_bytes) = run(&input, 0, Route::Exact, "alone");
+            let alone = shifted(alone, k, &with_pre, |s: &mut ApplySummary| {
+                s.skipped.iter_mut().map(|s| &mut s.line).collect()
+            });
+            for route in [Route::Exact, Route::Fast(sizes)] {
+                let (r, bytes) = run(&with_pre, k, route, "pre");
+                prop_assert_eq!(&r.map_err(|e| e.to_string()), &alone, "{:?}", route);
+                prop_assert_eq!(&bytes, &alone_bytes);
+            }
             let _ = std::fs::remove_file(&input);
-            prop_assert_eq!(exact, fast, "{}", String::from_utf8_lossy(&text));
+            let _ = std::fs::remove_file(&with_pre);
         }
     }
 }

@@ -364,7 +364,7 @@ pub fn read_labelled(
     options: &ReadOptions,
     label_column: &str,
 ) -> Result<(Table, Vec<String>)> {
-    let mut input = CsvInput::open(path)?;
+    let mut input = CsvInput::open_skipping(path, options.skip_lines)?;
     let cols = &options.columns;
     let (idx, fidx) = io::sample_columns(&input, options)?;
     let lidx = input.column(label_column)?;

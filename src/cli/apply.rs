@@ -28,6 +28,11 @@ pub struct ApplyArgs {
     /// Skip malformed rows (they are not written) instead of stopping.
     #[arg(long)]
     pub skip_bad: bool,
+    /// Ignore the first N lines of the input (a logger's preamble): line
+    /// N+1 is the header. They are not copied: the output starts with the
+    /// header. Messages keep the input's line numbers.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub skip_lines: u64,
 }
 
 pub fn run(args: ApplyArgs) -> Result<()> {
@@ -38,6 +43,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         vector: args.vector.vector.clone(),
         mag_column: args.mag_column.clone(),
         skip_bad: args.skip_bad,
+        skip_lines: args.skip_lines,
     };
     let summary = io::apply_csv_with_progress(
         &cal.params,

@@ -35,6 +35,10 @@ pub struct InputArgs {
     /// Skip malformed rows instead of stopping at the first.
     #[arg(long)]
     pub skip_bad: bool,
+    /// Ignore the first N lines of the input (a logger's preamble): line
+    /// N+1 is the header. Messages keep the file's line numbers.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub skip_lines: u64,
     /// Average all samples with the same label in this column (one sample
     /// per position, the paper's symmetric strategy); positions that were not
     /// still are dropped.
@@ -116,6 +120,7 @@ impl InputArgs {
             columns,
             field,
             skip_bad: self.skip_bad,
+            skip_lines: self.skip_lines,
         };
         let (table, labels) = match &self.average_by {
             Some(col) => {

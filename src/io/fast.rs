@@ -320,7 +320,7 @@ pub(super) struct Blocks {
     ended: bool,
     /// The read error that ended the input, given out after the last block.
     error: Option<io::Error>,
-    /// Stream offset of `carry[0]`.
+    /// File offset of `carry[0]` (the stream's plus any skipped preamble).
     offset: u64,
     /// Line of the first byte given out by the next block.
     line: u64,
@@ -339,7 +339,7 @@ pub(super) struct Block {
     pub(super) data: Vec<u8>,
     /// Whether the input ends after it.
     pub(super) last: bool,
-    /// Stream offset of the byte after it (for progress).
+    /// File offset of the byte after it (for progress).
     pub(super) end: u64,
 }
 
@@ -360,6 +360,8 @@ impl Blocks {
             reader,
             headers,
             window,
+            base,
+            ..
         } = input;
         // Where the csv crate's parse of the header ended.
         let header_end = reader.position().byte();
@@ -376,7 +378,8 @@ impl Blocks {
         let split = usize::try_from(header_end)
             .unwrap_or(usize::MAX)
             .min(bytes.len());
-        let (breaks, last_cr) = count_breaks(&bytes[..split], (0, false));
+        // Counted on from the lines skipped before the stream.
+        let (breaks, last_cr) = count_breaks(&bytes[..split], (window.breaks, window.last_cr));
         bytes.drain(..split);
         Ok(Blocks {
             path,
@@ -385,7 +388,7 @@ impl Blocks {
             carry: bytes,
             ended: false,
             error: None,
-            offset: split as u64,
+            offset: base + split as u64,
             skip_lf: last_cr,
             line: breaks + 1,
             spare: Vec::new(),
@@ -511,7 +514,7 @@ impl Blocks {
         // The header line is one line break; the first replayed byte is at
         // `self.line`.
         let input =
-            CsvInput::from_reader_at(Box::new(replay), &self.path, self.line.saturating_sub(2))?;
+            CsvInput::from_reader_at(Box::new(replay), &self.path, self.line.saturating_sub(2), 0)?;
         Ok(Fallback {
             input,
             header_len,
@@ -525,12 +528,12 @@ pub(super) struct Fallback {
     pub(super) input: CsvInput,
     /// Length of the header line replayed before the data.
     pub(super) header_len: u64,
-    /// Stream offset of the first replayed data byte.
+    /// File offset of the first replayed data byte.
     pub(super) start: u64,
 }
 
 impl Fallback {
-    /// Maps a byte offset of the replayed stream to the input's.
+    /// Maps a byte offset of the replayed stream to the file's.
     pub(super) fn offsets(&self) -> impl Fn(u64) -> u64 {
         let (start, header_len) = (self.start, self.header_len);
         move |byte| (byte + start).saturating_sub(header_len)
