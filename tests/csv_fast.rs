@@ -1,9 +1,9 @@
 //! The block-parallel CSV fast path against the csv-crate path on inputs of
 //! several 1 MiB blocks (the unit tests in `io::fast_equivalence` use tiny
 //! blocks): same samples to the bit, same line numbers, skipped rows and
-//! errors, same `apply` bytes, whether the fast path handles everything or
-//! hands over to the csv crate in a later block; and standard input streams
-//! through the same path.
+//! errors (also after a skipped preamble), same `apply` bytes, whether the
+//! fast path handles everything or hands over to the csv crate in a later
+//! block; and standard input streams through the same path.
 
 mod common;
 use common::with_stdin;
@@ -64,10 +64,22 @@ fn bits(t: &Table) -> Vec<u64> {
 /// Reads `text` (written to a file) both ways and applies it both ways;
 /// asserts the same outcome; returns the fast path's table (or error).
 fn both_ways(d: &Path, name: &str, text: &[u8], skip_bad: bool) -> Result<Table, String> {
+    both_ways_skipping(d, name, text, skip_bad, 0)
+}
+
+/// [`both_ways`] with the first `skip_lines` lines skipped.
+fn both_ways_skipping(
+    d: &Path,
+    name: &str,
+    text: &[u8],
+    skip_bad: bool,
+    skip_lines: u64,
+) -> Result<Table, String> {
     let input = d.join(format!("{name}.csv"));
     std::fs::write(&input, text).unwrap();
     let options = ReadOptions {
         skip_bad,
+        skip_lines,
         ..ReadOptions::default()
     };
     let fast = io::read_samples(&input, &options).map_err(|e| e.to_string());
@@ -81,6 +93,7 @@ fn both_ways(d: &Path, name: &str, text: &[u8], skip_bad: bool) -> Result<Table,
 
     let options = io::ApplyOptions {
         skip_bad,
+        skip_lines,
         ..io::ApplyOptions::default()
     };
     let (out_fast, out_exact) = (
@@ -154,6 +167,21 @@ fn several_blocks_match_the_csv_crate() {
     let lines: Vec<u64> = t.skipped.iter().map(|s| s.line).collect();
     assert_eq!(lines, vec![102, 20_002, 30_002, 45_002]);
     assert_eq!(t.m.len(), n - 4);
+
+    // After a preamble of three lines (a quote, a lone CR): the same rows
+    // and problems, three lines later, also where the csv crate has taken
+    // over (from the block of row 30 000's extra field on).
+    let mut pre = b"device,\"QMC\r\nrate 50 Hz\rstart\n".to_vec();
+    pre.extend_from_slice(&text);
+    let alone = both_ways(&d, "alone", &text, true).unwrap();
+    let t = both_ways_skipping(&d, "preamble", &pre, true, 3).unwrap();
+    let shifted: Vec<u64> = alone.lines.iter().map(|l| l + 3).collect();
+    assert_eq!(t.lines, shifted);
+    let lines: Vec<u64> = t.skipped.iter().map(|s| s.line).collect();
+    assert_eq!(lines, vec![105, 20_005, 30_005, 45_005]);
+    assert_eq!(bits(&t), bits(&alone));
+    let err = both_ways_skipping(&d, "preamble_strict", &pre, false, 3).unwrap_err();
+    assert!(err.contains(":105: column 'x'"), "{err}");
 
     // No final line break, and a last line that is a lone CR.
     let mut text = plain.clone();
