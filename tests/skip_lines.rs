@@ -184,6 +184,19 @@ fn messages_keep_the_file_line_numbers_on_every_path() {
             "{variant}: {}",
             stderr(&out)
         );
+        // --average-by reads through its own loop: the same numbers.
+        let out = fluxcal(&["fit", p, "--skip-lines", "4", "--average-by", "t"]);
+        let err = stderr(&out);
+        assert!(
+            err.contains(&format!("{p}:106: column 'y': 'oops' is not a number")),
+            "{variant}: {err}"
+        );
+        let out = fluxcal(&["fit", p, "--skip-lines", "4", "--average-by", "label"]);
+        let err = stderr(&out);
+        assert!(
+            err.contains(&format!("{p}:5: column 'label': no such column")),
+            "{variant}: {err}"
+        );
         // One line fewer: the last preamble line is the header.
         let out = fluxcal(&["fit", p, "--skip-lines", "3"]);
         assert!(
