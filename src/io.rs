@@ -8,9 +8,10 @@
 //! allocation per field on both. A preamble before the header can be
 //! skipped (`skip_lines`). Every error names the file, the line (1-based,
 //! the file's own numbering: the header is line 1, or the line after a
-//! skipped preamble) and, where it applies, the column. Outputs are written to a temporary file in the destination's
-//! folder and renamed into place on success, so a failed run never leaves a
-//! half-written file or destroys an existing one.
+//! skipped preamble) and, where it applies, the column. Outputs are written
+//! to a temporary file in the destination's folder and renamed into place
+//! on success, so a failed run never leaves a half-written file or destroys
+//! an existing one.
 
 use crate::error::{Error, Result};
 use crate::fit::{FitReport, Stage};
@@ -1748,9 +1749,7 @@ impl ReadWindow {
         self.start += end as u64;
         self.breaks + 1
     }
-}
 
-impl ReadWindow {
     /// The 1-based line of the header, read from the start of the stream:
     /// the csv crate skips a UTF-8 byte order mark and empty lines before
     /// it. Forgets nothing (the fast path takes the bytes over as read).
@@ -2357,6 +2356,20 @@ mod fast_equivalence {
                     let err = read(text, &opts(skip, false), route, chunk, None).unwrap_err();
                     assert_eq!(err, want, "{:?}", String::from_utf8_lossy(text));
                 }
+            }
+        }
+        // Empty lines before the header (which the csv crate passes over)
+        // count too, with or without a preamble.
+        for (text, skip) in [
+            (&b"\n\r\nx,y,z\n1,2,3\n"[..], 0),
+            (b"p\r\r\nx,y,z\n1,2,3\n", 1),
+        ] {
+            for route in routes {
+                let err = read(text, &opts(skip, false), route, 4096, None).unwrap_err();
+                assert!(
+                    err.starts_with("gen.csv:3: column 'f': no such column"),
+                    "{err}"
+                );
             }
         }
         // A byte order mark after the preamble is dropped as at the start.
