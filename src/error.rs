@@ -16,7 +16,8 @@ pub enum Error {
         /// error chains print it once).
         error: std::io::Error,
     },
-    /// A data file has a problem at a given line (1-based, counting the header as line 1).
+    /// A data file has a problem at a given line (1-based line of the file,
+    /// skipped preamble lines and the header included).
     #[error("{}{}{}: {message}", path.display(), if *line > 0 { format!(":{line}") } else { String::new() }, column.as_ref().map(|c| format!(": column '{c}'")).unwrap_or_default())]
     Data {
         /// The file concerned.
