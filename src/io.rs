@@ -844,10 +844,11 @@ fn read_samples_impl(
                         pool.push(p);
                     }
                 }
-                progress(end);
                 Ok(())
             };
-            if let fast::Outcome::Fallback(mut fb) = fast::drive(blocks, process, consume)? {
+            if let fast::Outcome::Fallback(mut fb) =
+                fast::drive(blocks, process, consume, progress)?
+            {
                 let at = fb.offsets();
                 read_exact(
                     &mut fb.input,
@@ -990,14 +991,16 @@ pub fn ensure_distinct(output: &Path, inputs: &[&Path]) -> Result<()> {
 pub struct AtomicFile {
     target: PathBuf,
     temp: Option<PathBuf>,
-    writer: Option<BufWriter<Box<dyn Write>>>,
+    writer: Option<BufWriter<Box<dyn Write + Send>>>,
 }
 
 impl AtomicFile {
     /// Starts writing `path` (or standard output for `-`).
     pub fn create(path: &Path) -> Result<AtomicFile> {
         if path.as_os_str() == STDIO {
-            let out: Box<dyn Write> = Box::new(io::stdout().lock());
+            // Unlocked (so the file can be written from rayon's threads):
+            // the buffer takes the lock once per 64 KiB.
+            let out: Box<dyn Write + Send> = Box::new(io::stdout());
             return Ok(AtomicFile {
                 target: path.into(),
                 temp: None,
@@ -1021,7 +1024,7 @@ impl AtomicFile {
             path: path.into(),
             error: source,
         })?;
-        let out: Box<dyn Write> = Box::new(file);
+        let out: Box<dyn Write + Send> = Box::new(file);
         Ok(AtomicFile {
             target: path.into(),
             temp: Some(temp),
@@ -1317,7 +1320,7 @@ fn apply_impl(
             };
             let out_ref = &mut out;
             let summary_ref = &mut summary;
-            let consume = |parts: Vec<(u64, ApplyPart)>, first_line: u64, end: u64| {
+            let consume = |parts: Vec<(u64, ApplyPart)>, first_line: u64, _end: u64| {
                 for (before, (_, problems, _)) in &parts {
                     for (line, col, message) in problems {
                         let line = first_line + before + line;
@@ -1341,10 +1344,11 @@ fn apply_impl(
                         pool.push(text);
                     }
                 }
-                progress(end);
                 Ok(())
             };
-            if let fast::Outcome::Fallback(mut fb) = fast::drive(blocks, process, consume)? {
+            if let fast::Outcome::Fallback(mut fb) =
+                fast::drive(blocks, process, consume, progress)?
+            {
                 let at = fb.offsets();
                 exact.run(&mut fb.input, &mut out, &mut summary, &at, progress)?;
             }

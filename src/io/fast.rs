@@ -577,18 +577,26 @@ pub(super) enum Outcome {
 
 /// Reads `blocks` to the end, running `process` on each block and
 /// `consume` on each result in order with the line of the block's first
-/// byte and the stream offset after it; switches to the csv-crate path at
-/// the first block `process` refuses.
+/// byte and the stream offset after it, then `progress` with that offset;
+/// switches to the csv-crate path at the first block `process` refuses.
 ///
 /// Three stages overlap: while block i is processed (in parallel, on
-/// rayon's threads), this thread consumes the result of block i − 1 (e.g.
-/// writes its output) and reads block i + 1. So at most three blocks are
-/// held at a time, whatever the input's length.
-pub(super) fn drive<T, P, C>(mut blocks: Blocks, process: P, mut consume: C) -> Result<Outcome>
+/// rayon's threads), the result of block i − 1 is consumed (e.g. copied
+/// into the table or written out) as one more task on rayon's threads, and
+/// this thread reads block i + 1. So at most three blocks are held at a
+/// time, whatever the input's length. Consuming on this thread instead
+/// made it the bottleneck: at 3 × 10^5 rows reading took as long on two
+/// threads as on one.
+pub(super) fn drive<T, P, C>(
+    mut blocks: Blocks,
+    process: P,
+    mut consume: C,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Outcome>
 where
     T: Send,
     P: Fn(&[u8]) -> Result<(T, u64), Unsupported> + Sync,
-    C: FnMut(T, u64, u64) -> Result<()>,
+    C: FnMut(T, u64, u64) -> Result<()> + Send,
 {
     let mut current = blocks.next_block();
     // The last processed block, its result and its first line.
@@ -597,6 +605,7 @@ where
         let Some(block) = current.take() else {
             if let Some((block, t, line)) = done.take() {
                 consume(t, line, block.end)?;
+                progress(block.end);
             }
             if blocks.error.is_some() && !blocks.carry.is_empty() {
                 // A read error after an unfinished line: what the csv crate
@@ -610,23 +619,35 @@ where
         if blocks.stuck(&block) {
             if let Some((block, t, line)) = done.take() {
                 consume(t, line, block.end)?;
+                progress(block.end);
             }
             return Ok(Outcome::Fallback(Box::new(blocks.fallback(vec![block])?)));
         }
         let mut result = None;
         let mut consumed = Ok(());
+        let (old, pending) = match done.take() {
+            Some((old, t, line)) => {
+                let end = old.end;
+                (Some(old), Some((t, line, end)))
+            }
+            None => (None, None),
+        };
         rayon::in_place_scope(|s| {
             let (process, result, data) = (&process, &mut result, &block.data);
             s.spawn(move |_| *result = Some(process(data)));
-            if let Some((old, t, line)) = done.take() {
-                consumed = consume(t, line, old.end);
-                blocks.recycle(old);
+            if let Some((t, line, end)) = pending {
+                let (consume, consumed) = (&mut consume, &mut consumed);
+                s.spawn(move |_| *consumed = consume(t, line, end));
             }
-            if consumed.is_ok() && !block.last {
+            if !block.last {
                 current = blocks.next_block();
             }
         });
         consumed?;
+        if let Some(old) = old {
+            progress(old.end);
+            blocks.recycle(old);
+        }
         match result.expect("the scope ran the parse") {
             Ok((t, breaks)) => {
                 done = Some((block, t, blocks.line));
