@@ -18,12 +18,7 @@ const QMC_ARGS: [&str; 7] = [
 ];
 
 fn dir(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join("skip_lines")
-        .join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::fresh_dir(Path::new("skip_lines").join(name))
 }
 
 fn fluxcal(args: &[&str]) -> Output {
@@ -31,6 +26,31 @@ fn fluxcal(args: &[&str]) -> Output {
         .args(args)
         .output()
         .unwrap()
+}
+
+/// `fluxcal fit PATH --skip-lines SKIP --model offset --skip-bad -o CAL`: a
+/// calibration to apply, from a file with bad rows.
+fn fit_offset(path: &str, skip: &str, cal: &Path) -> Output {
+    let c = cal.to_str().unwrap();
+    fluxcal(&[
+        "fit",
+        path,
+        "--skip-lines",
+        skip,
+        "--model",
+        "offset",
+        "--skip-bad",
+        "-o",
+        c,
+    ])
+}
+
+/// `fluxcal apply CAL PATH --skip-lines SKIP [EXTRA] -o OUT`.
+fn apply_skipping(cal: &Path, path: &str, skip: &str, extra: &[&str], out: &Path) -> Output {
+    let mut args = vec!["apply", cal.to_str().unwrap(), path, "--skip-lines", skip];
+    args.extend(extra);
+    args.extend(["-o", out.to_str().unwrap()]);
+    fluxcal(&args)
 }
 
 fn stderr(out: &Output) -> String {
@@ -207,44 +227,17 @@ fn messages_keep_the_file_line_numbers_on_every_path() {
 
         // apply: the same numbers.
         let cal = d.join("cal.json");
-        let out = fluxcal(&[
-            "fit",
-            p,
-            "--skip-lines",
-            "4",
-            "--model",
-            "offset",
-            "--skip-bad",
-            "-o",
-            cal.to_str().unwrap(),
-        ]);
+        let out = fit_offset(p, "4", &cal);
         assert!(out.status.success(), "{}", stderr(&out));
         let o = d.join(format!("{variant}.out.csv"));
-        let out = fluxcal(&[
-            "apply",
-            cal.to_str().unwrap(),
-            p,
-            "--skip-lines",
-            "4",
-            "-o",
-            o.to_str().unwrap(),
-        ]);
+        let out = apply_skipping(&cal, p, "4", &[], &o);
         assert!(
             stderr(&out).contains(&format!("{p}:106: column 'y': 'oops' is not a number")),
             "{variant}: {}",
             stderr(&out)
         );
         assert!(!o.exists());
-        let out = fluxcal(&[
-            "apply",
-            cal.to_str().unwrap(),
-            p,
-            "--skip-lines",
-            "4",
-            "--skip-bad",
-            "-o",
-            o.to_str().unwrap(),
-        ]);
+        let out = apply_skipping(&cal, p, "4", &["--skip-bad"], &o);
         assert!(
             stderr(&out).contains("skipped 2 malformed rows (lines 106, 46006)"),
             "{variant}: {}",
@@ -272,27 +265,9 @@ fn too_few_lines_is_an_error_naming_the_count() {
     let (cal, o) = (d.join("cal.json"), d.join("out.csv"));
     let good = d.join("good.csv");
     std::fs::write(&good, log(50_000, "fast")).unwrap();
-    let out = fluxcal(&[
-        "fit",
-        good.to_str().unwrap(),
-        "--skip-lines",
-        "4",
-        "--skip-bad",
-        "--model",
-        "offset",
-        "-o",
-        cal.to_str().unwrap(),
-    ]);
+    let out = fit_offset(good.to_str().unwrap(), "4", &cal);
     assert!(out.status.success(), "{}", stderr(&out));
-    let out = fluxcal(&[
-        "apply",
-        cal.to_str().unwrap(),
-        p,
-        "--skip-lines",
-        "3",
-        "-o",
-        o.to_str().unwrap(),
-    ]);
+    let out = apply_skipping(&cal, p, "3", &[], &o);
     assert!(
         stderr(&out).contains(&format!(
             "{p}: the file has only 3 lines; --skip-lines 3 leaves no header"
