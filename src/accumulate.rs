@@ -73,7 +73,7 @@ pub fn subsample<T: Copy>(items: &[T], at_most: usize) -> Vec<T> {
 /// SplitMix64's output function (Steele, Lea & Flood, OOPSLA 2014): a
 /// bijective 64-bit mix whose outputs look independent for consecutive
 /// inputs.
-fn splitmix64(x: u64) -> u64 {
+pub(crate) fn splitmix64(x: u64) -> u64 {
     let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -394,6 +394,7 @@ pub fn has_avx() -> bool {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
 
     #[test]
     fn subsample_takes_one_index_per_run_and_does_not_alias() {
@@ -425,7 +426,6 @@ mod tests {
         assert!(seen.iter().all(|&s| s), "{sub:?}");
         assert_eq!(sub, subsample(&items, 1000));
     }
-    use super::*;
 
     fn rows(n: usize) -> Vec<([f64; 7], f64, f64)> {
         (0..n)

@@ -327,7 +327,7 @@ pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
     let (m_sub, f_sub) = (subsample(m_all, ASSESS_MAX), subsample(f_all, ASSESS_MAX));
     let (m, f) = (&m_sub[..], &f_sub[..]);
     let all = if step > 1 {
-        format!("the {n} samples (every {} measured)", ordinal(step))
+        format!("the {n} samples (one in every {step} measured)")
     } else {
         format!("all {n} samples")
     };
@@ -565,7 +565,7 @@ mod tests {
         let msg = c.refusal().unwrap().to_string();
         assert!(
             msg.contains(&format!(
-                "the {} samples (every 3rd measured) lie within 0.0° of one plane",
+                "the {} samples (one in every 3 measured) lie within 0.0° of one plane",
                 3 * ASSESS_MAX
             )),
             "{msg}"

@@ -125,10 +125,8 @@ pub struct Experiment {
 /// A seed for run `index` derived from `seed` (SplitMix64), so runs are
 /// independent yet reproducible.
 pub fn derive_seed(seed: u64, index: u64) -> u64 {
-    let mut z = seed.wrapping_add(index.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    // SplitMix64's (index + 1)-th output from state `seed`.
+    crate::accumulate::splitmix64(seed.wrapping_add(index.wrapping_mul(0x9E37_79B9_7F4A_7C15)))
 }
 
 fn run_group(

@@ -9,15 +9,15 @@
 //! coefficients at zero (continuation), so the in-sample RMS can only fall
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
 //! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
-//! on a subsample and only the requested model is refined on all samples
-//! ([`fit_weighted_with_progress`]): the result then fits all samples
+//! on a subsample and usually only the requested model is refined on all
+//! samples (see [`fit_weighted_with_progress`]): the result then fits all samples
 //! better than the subsample's order-0 model (`linear`, or `diag` for
 //! `diag-polyN`) by construction, and the fits of separate orders are
 //! nested when each reaches its optimum (tested at 60 011 samples, not
 //! guaranteed structurally as on the exact path).
 
 use crate::accumulate::{
-    chunked, has_avx, subsample, LaneGroup, LaneNormal, NormalEquations, LANES,
+    chunked, has_avx, subsample, subsample_indices, LaneGroup, LaneNormal, NormalEquations, LANES,
 };
 use crate::error::{Error, Result};
 use crate::metrics;
@@ -870,7 +870,10 @@ pub(crate) fn scan_inputs(
     // One parallel pass for every check (at 10^7 samples separate scans are
     // a noticeable part of a fit): per chunk the first non-finite reading,
     // the first reference that is not a positive number, the largest
-    // |component| and the range of the reference over the good samples.
+    // |component| and the range of the reference (used only when every
+    // sample is good).
+    let good_m = |x: &[f64; 3]| x[0].is_finite() & x[1].is_finite() & x[2].is_finite();
+    let good_f = |v: f64| v.is_finite() & (v > 0.0);
     #[derive(Clone, Copy)]
     struct Scan {
         bad_m: Option<usize>,
@@ -902,8 +905,7 @@ pub(crate) fn scan_inputs(
             // its first bad value is, found below.
             let mut good = true;
             for (x, &v) in chunk.iter().zip(fc) {
-                good &= x[0].is_finite() & x[1].is_finite() & x[2].is_finite();
-                good &= v.is_finite() & (v > 0.0);
+                good &= good_m(x) & good_f(v);
                 s.largest = s.largest.max(x[0].abs().max(x[1].abs()).max(x[2].abs()));
                 s.f_lo = s.f_lo.min(v);
                 s.f_hi = s.f_hi.max(v);
@@ -916,9 +918,8 @@ pub(crate) fn scan_inputs(
                 t.before += (crate::model::norm(*x) - v).powi(2);
             }
             if !good {
-                let first = |bad: &dyn Fn(usize) -> bool| (0..chunk.len()).find(|&j| bad(j));
-                let bad_m = first(&|j| !chunk[j].iter().all(|v| v.is_finite()));
-                let bad_f = first(&|j| !(fc[j].is_finite() && fc[j] > 0.0));
+                let bad_m = chunk.iter().position(|x| !good_m(x));
+                let bad_f = fc.iter().position(|&v| !good_f(v));
                 s.bad_m = s.bad_m.or(bad_m.map(|j| start + j));
                 s.bad_f = s.bad_f.or(bad_f.map(|j| start + j));
             }
@@ -1054,12 +1055,12 @@ pub const WARM_START_SAMPLES: usize = 10_000;
 /// model of the structure (e.g. `linear`; one cost pass tells). LM only
 /// accepts steps that lower the cost, so the result is then better than
 /// that order-0 model on all samples. Otherwise (a subsample unlike the
-/// rest, e.g. aliased with a periodic disturbance) the order-0 model is
-/// refined on all samples first and the requested model starts from the
-/// better of the two, so the result is never worse than the all-sample
-/// order-0 fit. The all-sample stage starts within about one of its
-/// standard errors of the optimum and needs two passes over the data,
-/// instead of about twelve for the four stages from the ellipsoid.
+/// rest) the order-0 model is refined on all samples first and the
+/// requested model starts from its optimum, so the result is never worse
+/// than the all-sample order-0 fit. The all-sample stage starts within
+/// about 10–20 of its standard errors of the optimum and needs two
+/// normal-equations passes over the data (plus the cost pass), instead of
+/// about twelve for the four stages from the ellipsoid.
 /// [`FitReport::stages`] lists the subsample stages with their sample count.
 pub fn fit_weighted_with_progress(
     m: &[[f64; 3]],
@@ -1141,7 +1142,9 @@ pub(crate) fn fit_scanned(
 
 /// The optimum of a fit before its report: the basis, the final model, its
 /// internal parameters, the last LM report (for the covariance), the
-/// stages that led there and the optimum of the first (order-0) stage.
+/// stages that led there and the optimum of the continuation's order-0
+/// stage (in a warm start, the subsample's: the centre of the all-sample
+/// basis).
 struct Solved {
     basis: Basis,
     /// The ellipsoid's centre (of the subsample in a warm start): the
@@ -1274,9 +1277,10 @@ fn warm_started(
 ) -> Result<Solved> {
     let (m, f, weights) = data;
     let spec = options.model;
-    let sub_m = subsample(m, WARM_START_SAMPLES);
-    let sub_f = subsample(f, WARM_START_SAMPLES);
-    let sub_w = weights.map(|w| subsample(w, WARM_START_SAMPLES));
+    let idx: Vec<usize> = subsample_indices(m.len(), WARM_START_SAMPLES).collect();
+    let sub_m: Vec<[f64; 3]> = idx.iter().map(|&i| m[i]).collect();
+    let sub_f: Vec<f64> = idx.iter().map(|&i| f[i]).collect();
+    let sub_w = weights.map(|w| idx.iter().map(|&i| w[i]).collect::<Vec<f64>>());
     let warm = from_ellipsoid((&sub_m, &sub_f, sub_w.as_deref()), options, progress)?;
     let warm_params = warm.model.to_params(&warm.p);
     let mut stages = warm.stages;
@@ -1337,16 +1341,14 @@ fn warm_started(
             stages.push(stage);
             return Ok(solved(target, last, stages));
         }
-        // Otherwise (e.g. a subsample that aliases with a periodic log) the
-        // order-0 model is refined on all samples first, and the requested
-        // model starts from the better of the two.
+        // Otherwise (a subsample unlike the rest of the data) the order-0
+        // model is refined on all samples first, and the requested model
+        // starts from its optimum: LM never raises the cost, so that
+        // optimum is below the subsample's order-0 cost, itself at most the
+        // warm start's.
         let (base, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress);
         stages.push(stage);
-        let start = if warm_ne.ssr < base.cost {
-            Start::Known(from_warm, warm_ne)
-        } else {
-            Start::At(target.from_params(&order0.to_params(&base.params)))
-        };
+        let start = Start::At(target.from_params(&order0.to_params(&base.params)));
         let (last, stage) = lm_stage(target, data, start, &lm, progress);
         stages.push(stage);
         return Ok(solved(target, last, stages));
@@ -1667,7 +1669,8 @@ mod tests {
             // Weighted, the unweighted RMS reported is not the objective, so
             // stopping points within WARM_SE_TOL standard errors of each
             // other change it to first order, not second.
-            let tol = if w.is_some() { 1e-7 } else { 1e-9 };
+            // (3.0e-9 measured for the weighted case.)
+            let tol = if w.is_some() { 1e-8 } else { 1e-9 };
             let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
             assert!(
                 rel < tol,

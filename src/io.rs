@@ -778,17 +778,9 @@ fn read_samples_impl(
                     Ok(v)
                 }
             };
-            // Buffers of consumed pieces, reused: fresh ones would be fresh
-            // pages, and page faults taken on several threads at once
-            // serialise in the kernel (at 3 × 10^5 rows they were a quarter
-            // of the read's time).
-            let pool: std::sync::Mutex<Vec<FastPart>> = std::sync::Mutex::default();
+            let pool = fast::Pool::<FastPart>::default();
             let part = |piece: &[u8]| {
-                let mut out = pool
-                    .lock()
-                    .ok()
-                    .and_then(|mut p| p.pop())
-                    .unwrap_or_default();
+                let mut out = pool.take();
                 // A row has at least 8 bytes ("1,2,3,4\n"), and plain logger
                 // rows about 40: sized for the piece, so this rarely grows.
                 let rows = piece.len() / 24 + 16;
@@ -840,9 +832,7 @@ fn read_samples_impl(
                     let base = first_line + before;
                     t.lines.extend(p.lines.iter().map(|l| base + l));
                     p.clear();
-                    if let Ok(mut pool) = pool.lock() {
-                        pool.push(p);
-                    }
+                    pool.give(p);
                 }
                 Ok(())
             };
@@ -1261,14 +1251,9 @@ fn apply_impl(
                 slot[k] = Some(i);
                 wanted[k] = true;
             }
-            // Written pieces' buffers, reused (see `read_samples_impl`).
-            let pool: std::sync::Mutex<Vec<Vec<u8>>> = std::sync::Mutex::default();
+            let pool = fast::Pool::<Vec<u8>>::default();
             let part = |piece: &[u8]| {
-                let mut text = pool
-                    .lock()
-                    .ok()
-                    .and_then(|mut p| p.pop())
-                    .unwrap_or_default();
+                let mut text = pool.take();
                 text.clear();
                 text.reserve(piece.len() + piece.len() / 2);
                 let mut problems: Vec<ApplyProblem> = Vec::new();
@@ -1340,9 +1325,7 @@ fn apply_impl(
                 for (_, (text, _, rows)) in parts {
                     summary_ref.rows += rows;
                     out_ref.write_all(&text).map_err(ioerr)?;
-                    if let Ok(mut pool) = pool.lock() {
-                        pool.push(text);
-                    }
+                    pool.give(text);
                 }
                 Ok(())
             };

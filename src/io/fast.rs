@@ -567,6 +567,35 @@ impl Read for Replay {
     }
 }
 
+/// Buffers given back after use, for the next piece: fresh buffers would be
+/// fresh pages, and page faults taken on several threads at once serialise
+/// in the kernel (at 3 × 10^5 rows they were a quarter of the read's time).
+pub(super) struct Pool<T>(std::sync::Mutex<Vec<T>>);
+
+impl<T> Default for Pool<T> {
+    fn default() -> Self {
+        Pool(std::sync::Mutex::new(Vec::new()))
+    }
+}
+
+impl<T: Default> Pool<T> {
+    /// A buffer given back earlier, or a new one.
+    pub(super) fn take(&self) -> T {
+        self.0
+            .lock()
+            .ok()
+            .and_then(|mut p| p.pop())
+            .unwrap_or_default()
+    }
+
+    /// Gives a buffer back (dropped if the pool is poisoned).
+    pub(super) fn give(&self, t: T) {
+        if let Ok(mut p) = self.0.lock() {
+            p.push(t);
+        }
+    }
+}
+
 /// What the fast path did with an input.
 pub(super) enum Outcome {
     /// It read everything.
@@ -577,7 +606,7 @@ pub(super) enum Outcome {
 
 /// Reads `blocks` to the end, running `process` on each block and
 /// `consume` on each result in order with the line of the block's first
-/// byte and the stream offset after it, then `progress` with that offset;
+/// byte and the file offset after it, then `progress` with that offset;
 /// switches to the csv-crate path at the first block `process` refuses.
 ///
 /// Three stages overlap: while block i is processed (in parallel, on
