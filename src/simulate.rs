@@ -250,18 +250,14 @@ pub struct Bench {
 /// are Table I's, with `kz1` read as `1.5e-9` (not the printed `1.5e-6`) and
 /// every nonlinear coefficient multiplied by [`MAG3300_NONLINEARITY_FACTOR`].
 pub fn mag3300_params() -> Params {
-    let s = MAG3300_NONLINEARITY_FACTOR;
-    Params {
-        k: [
-            vec![0.9668, -4.9e-9 * s, -9.8e-14 * s, 4.1e-23 * s],
-            vec![0.9813, 6.9e-9 * s, 4.1e-14 * s, -1.1e-23 * s],
-            vec![1.0036, 1.5e-9 * s, 4.5e-14 * s, 2.5e-22 * s],
-        ],
-        alpha_deg: -0.06628,
-        beta_deg: -0.01718,
-        gamma_deg: -0.25009,
-        offset: [-1009.3, -799.2, -829.7],
+    let mut p = table1_as_printed();
+    p.k[2][1] = 1.5e-9;
+    for k in &mut p.k {
+        for c in &mut k[1..] {
+            *c *= MAG3300_NONLINEARITY_FACTOR;
+        }
     }
+    p
 }
 
 /// Factor applied to Table I's nonlinear coefficients in the `mag3300`
