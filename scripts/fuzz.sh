@@ -11,7 +11,7 @@
 # csv_reader and fit_csv, calibration_file/ for calibration_file) so that
 # `cargo test` replays it. Exits non-zero if any target found a crash.
 set -euo pipefail
-cd "$(dirname "$0")/../fuzz"
+cd "$(dirname "$0")/../crates/fluxcal/fuzz"
 secs=${1:-600}
 shift || true
 targets=("$@")

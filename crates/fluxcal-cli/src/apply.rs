@@ -1,0 +1,99 @@
+//! `fluxcal apply`: calibrate every row of a CSV file.
+
+use crate::VectorColumns;
+use anyhow::Result;
+use clap::Args;
+use fluxcal::csv;
+use fluxcal::format::CalibrationFile;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+/// Apply a calibration to a CSV file (paper eq. 7): the vector columns are
+/// replaced by the calibrated components, a column with the calibrated
+/// magnitude is appended, and every other column passes through unchanged.
+/// Streams in constant memory; the output appears only when complete.
+#[derive(Debug, Args)]
+pub struct ApplyArgs {
+    /// Calibration file written by `fluxcal fit`.
+    pub calibration: PathBuf,
+    /// CSV file with a header row (`-` for standard input).
+    pub input: PathBuf,
+    /// Output CSV (`-` for standard output); must not be the input.
+    #[arg(long, short)]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub vector: VectorColumns,
+    /// Name of the appended calibrated-magnitude column.
+    #[arg(long = "mag-col", value_name = "NAME", default_value = "b")]
+    pub mag_column: String,
+    /// Skip malformed rows (they are not written) instead of stopping.
+    #[arg(long)]
+    pub skip_bad: bool,
+    /// Ignore the first N lines of the input (a logger's preamble): line
+    /// N+1 is the header. They are not copied: the output starts with the
+    /// header. Messages keep the input's line numbers.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub skip_lines: u64,
+}
+
+pub fn run(args: ApplyArgs) -> Result<()> {
+    csv::ensure_distinct(&args.output, &[&args.input, &args.calibration])?;
+    let cal = CalibrationFile::read(&args.calibration)?;
+    let bar = progress_bar(&args.input);
+    let options = csv::ApplyOptions {
+        vector: args.vector.vector.clone(),
+        mag_column: args.mag_column.clone(),
+        skip_bad: args.skip_bad,
+        skip_lines: args.skip_lines,
+    };
+    let summary = csv::apply_csv_with_progress(
+        &cal.params,
+        &args.input,
+        &args.output,
+        &options,
+        &mut |bytes| {
+            if let Some(bar) = &bar {
+                bar.set_position(bytes);
+            }
+        },
+    );
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    let summary = summary?;
+    crate::report_skipped(&summary.skipped);
+    if args.output.as_os_str() != csv::STDIO {
+        eprintln!(
+            "fluxcal apply: {} rows calibrated with model {} -> {}",
+            summary.rows,
+            cal.model,
+            args.output.display()
+        );
+    }
+    Ok(())
+}
+
+/// Inputs from this size on get a progress bar (about a second of work).
+const PROGRESS_FROM_BYTES: u64 = 64 << 20;
+
+/// A progress bar over the input's bytes on stderr, for a large regular file
+/// and only when stderr is a terminal (silent in pipes, logs and tests).
+pub fn progress_bar(input: &Path) -> Option<indicatif::ProgressBar> {
+    let len = csv::input_len(input)?;
+    if len < PROGRESS_FROM_BYTES || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::with_draw_target(
+        Some(len),
+        indicatif::ProgressDrawTarget::stderr(),
+    );
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
+        )
+        .expect("a valid progress template")
+        .progress_chars("=> "),
+    );
+    bar.set_message(format!("reading {}", input.display()));
+    Some(bar)
+}

@@ -1,0 +1,60 @@
+//! `fluxcal demo`: the paper's experiment on the simulated bench, with the
+//! paper's figures beside ours.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use fluxcal::csv;
+use fluxcal::sim::experiment::{self, ExperimentOptions};
+use std::path::PathBuf;
+
+/// Run the paper's experiment (Pang et al. 2013) on a simulated MAG3300 on a
+/// 2-axis turntable beside a proton magnetometer: both measurement
+/// strategies, linear and nonlinear (poly3) fits, an out-of-sample check on
+/// a fresh run, and the paper's figures beside ours. Writes Figs. 4–7 as SVG.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Folder for the figures (created if missing).
+    #[arg(long, default_value = "fluxcal-demo", value_name = "DIR")]
+    pub out: PathBuf,
+    /// Print one JSON object on stdout instead of the tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Master seed of the simulated runs.
+    #[arg(long, default_value_t = experiment::DEFAULT_SEED)]
+    pub seed: u64,
+}
+
+pub fn run(args: DemoArgs) -> Result<()> {
+    let options = ExperimentOptions {
+        seed: args.seed,
+        ..ExperimentOptions::default()
+    };
+    let e = experiment::run(&options).context("running the simulated experiment")?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating the folder {}", args.out.display()))?;
+    let mut paths = Vec::new();
+    for (name, svg) in e.figures()? {
+        let path = args.out.join(name);
+        csv::write_atomic(&path, svg.as_bytes())?;
+        paths.push(path);
+    }
+    if args.json {
+        let mut v = serde_json::to_value(e.summary())?;
+        v["figures"] = paths.iter().map(|p| p.display().to_string()).collect();
+        println!("{v}");
+        return Ok(());
+    }
+    println!(
+        "fluxcal demo: the experiment of Pang et al., IEEE Trans. Magn. 49(9) 2013, on a\nsimulated MAG3300 fluxgate (profile mag3300), CZM-3 proton magnetometer and\n2-axis turntable; Earth's field 49000 nT, inclination 45°; seed {}.\n",
+        e.seed
+    );
+    println!("{}", e.results_table());
+    println!("{}", e.params_table());
+    println!(
+        "Figures (scalar error per measurement before/after calibration, as paper Figs. 4-7):"
+    );
+    for p in &paths {
+        println!("  {}", p.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,429 @@
+//! `fluxcal fit`: fit a calibration to a CSV of raw readings and a reference.
+
+use crate::format_params;
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use fluxcal::calibrate::crossval::{CvOptions, Split};
+use fluxcal::calibrate::robust::RobustOptions;
+use fluxcal::calibrate::select::{
+    calibrate, CalibrateOptions, Calibration, CvPolicy, ModelChoice, DEFAULT_CV_LIMIT,
+};
+use fluxcal::csv;
+use fluxcal::model::Structure;
+use fluxcal::{LmOptions, ModelSpec};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// Fit a calibration: raw vector readings plus the true field magnitude in,
+/// calibration parameters (paper Table I units) and quality figures out.
+#[derive(Debug, Args)]
+#[command(after_help = "\
+Models (paper eq. 2, 6, 7):
+  offset   offsets + one common scale (4 parameters)
+  diag     offsets + three scale factors (6)
+  linear   offsets, scale factors, 3 non-orthogonality angles (9; paper eq. 2)
+  poly1..3 each scale factor a polynomial of its axis reading (poly3 = the paper's 18)
+  polyA,B,C  one order per axis, e.g. poly3,3,1 (or --model linear --orders 3,3,1)
+  auto     fit offset, diag, linear, poly1..3 and keep the fewest parameters whose
+           cross-validated RMS is within one standard error of the best
+
+Quality figures: in-sample RMS (eq. 8) beside the k-fold cross-validated RMS,
+standard errors and correlations of the parameters, orientation coverage.
+Data that cannot determine the model (one plane, a small cap, fewer samples
+than parameters) is refused unless --force.
+
+Examples:
+  fluxcal fit rotation.csv --model poly3 -o cal.json
+  fluxcal fit rotation.csv --model auto --folds 10 --seed 1
+  fluxcal fit rotation.csv --model linear --robust huber --reject-sigma 4")]
+pub struct FitArgs {
+    /// CSV file with a header row (`-` for standard input).
+    pub input: PathBuf,
+    /// Calibration model, or `auto`.
+    #[arg(long, short, default_value = "linear", value_parser = parse_model)]
+    pub model: ModelChoice,
+    /// Polynomial order of each axis's scale factor, e.g. 3,3,1 (applies to
+    /// the structure of --model: diag or linear/polyN).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_orders)]
+    pub orders: Option<[usize; 3]>,
+    /// Number of cross-validation folds (0: none). Default: 5 up to 100000
+    /// samples; above, none (each fold costs a full fit, and with that many
+    /// samples the in-sample RMS is within P/N of the out-of-sample one),
+    /// except for --model auto, which always cross-validates.
+    #[arg(long)]
+    pub folds: Option<usize>,
+    /// Seed of the cross-validation split.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Cross-validate on contiguous blocks of rows instead of a shuffle: for
+    /// logs sampled in time, where neighbouring samples are near-copies and a
+    /// shuffled split flatters the model.
+    #[arg(long)]
+    pub cv_blocks: bool,
+    /// Robust fitting: Huber weights by iteratively reweighted least squares.
+    #[arg(long, value_enum)]
+    pub robust: Option<RobustMethod>,
+    /// Reject samples whose residual exceeds S robust standard deviations,
+    /// and refit without them.
+    #[arg(long, value_name = "S")]
+    pub reject_sigma: Option<f64>,
+    /// Fit even when the orientation coverage cannot determine the model.
+    #[arg(long)]
+    pub force: bool,
+    /// Run the whole continuation (ellipsoid, linear, poly1, poly2, poly3)
+    /// on all samples. By default, above 40000 samples it runs on every
+    /// k-th sample (about 10000) and only the order-0 fit (linear; diag for
+    /// diag-polyN) and the requested model are then refined on all samples:
+    /// the same optimum, 2.7 times faster at 10^5 samples and 5.3 at 10^6.
+    #[arg(long)]
+    pub no_warm_start: bool,
+    /// Write the calibration file here (JSON).
+    #[arg(long, short)]
+    pub output: Option<PathBuf>,
+    /// Print one JSON object on stdout instead of the human-readable report.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub input_args: crate::input::InputArgs,
+}
+
+/// Robust fitting methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RobustMethod {
+    /// Huber weights (c = 1.345 robust standard deviations).
+    Huber,
+}
+
+fn parse_model(s: &str) -> Result<ModelChoice, String> {
+    s.parse().map_err(|e: fluxcal::Error| e.to_string())
+}
+
+fn parse_orders(s: &str) -> Result<[usize; 3], String> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|t| t.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected three orders such as 3,3,1, got '{s}'"))?;
+    <[usize; 3]>::try_from(v).map_err(|_| format!("expected three orders such as 3,3,1, got '{s}'"))
+}
+
+/// The model choice with `--orders` applied.
+fn model_choice(args: &FitArgs) -> Result<ModelChoice> {
+    let Some(orders) = args.orders else {
+        return Ok(args.model);
+    };
+    match args.model {
+        ModelChoice::Auto => bail!("--orders cannot be combined with --model auto"),
+        ModelChoice::Fixed(spec) if spec.structure == Structure::Offset => {
+            bail!("the 'offset' model has one constant scale factor; use --model diag or linear with --orders")
+        }
+        ModelChoice::Fixed(spec) => {
+            let spec = ModelSpec {
+                structure: spec.structure,
+                orders,
+            };
+            spec.validate()?;
+            Ok(ModelChoice::Fixed(spec))
+        }
+    }
+}
+
+/// Writes `text` to standard output; a closed pipe (`fluxcal fit ... | head`)
+/// ends the output quietly instead of panicking like `println!`.
+pub fn print_out(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::new(e).context("writing to standard output"))
+        }
+        _ => Ok(()),
+    }
+}
+
+pub fn run(args: FitArgs) -> Result<()> {
+    if let Some(out) = &args.output {
+        csv::ensure_distinct(out, &[&args.input])?;
+    }
+    let model = model_choice(&args)?;
+    let mut table = args.input_args.load(&args.input)?;
+    let split = if args.cv_blocks {
+        Split::Blocks
+    } else {
+        Split::Shuffled
+    };
+    let cv = match args.folds {
+        None => CvPolicy::Default {
+            seed: args.seed,
+            split,
+        },
+        Some(0) => CvPolicy::Off,
+        Some(folds) => CvPolicy::Folds(CvOptions {
+            folds,
+            seed: args.seed,
+            split,
+        }),
+    };
+    let options = CalibrateOptions {
+        model,
+        lm: LmOptions::default(),
+        warm_start: !args.no_warm_start,
+        cv,
+        robust: (args.robust.is_some() || args.reject_sigma.is_some()).then(|| RobustOptions {
+            huber: args.robust == Some(RobustMethod::Huber),
+            reject_sigma: args.reject_sigma,
+            ..RobustOptions::default()
+        }),
+        force: args.force,
+        // Moved, not cloned: at 10^7 samples a copy is 80 MB.
+        lines: Some(std::mem::take(&mut table.lines)),
+    };
+    let name = match model {
+        ModelChoice::Auto => "auto".to_string(),
+        ModelChoice::Fixed(s) => s.to_string(),
+    };
+    let cal = calibrate(&table.m, &table.f, &options)
+        .with_context(|| format!("fitting model '{name}' to {}", args.input.display()))?;
+    let file = fluxcal::format::CalibrationFile::from_calibration(
+        &cal,
+        &args.input_args.units,
+        args.input.to_str(),
+    );
+    if let Some(out) = &args.output {
+        file.write(out)?;
+    }
+    let report = &cal.report;
+    if args.json {
+        let fit = file.fit.as_ref();
+        let v = serde_json::json!({
+            "n": table.m.len(),
+            "n_fitted": report.n,
+            "model": report.model.to_string(),
+            "n_params": report.model.n_params(),
+            "rms_before": report.rms_before,
+            "rms_after": report.rms_after,
+            "cv_rms": cal.cv_rms(),
+            "cv": fit.and_then(|f| f.cv.as_ref()),
+            "iterations": report.iterations,
+            "termination": report.termination,
+            "converged": report.termination.converged(),
+            "params": file.params,
+            "uncertainty": file.uncertainty,
+            "coverage": cal.coverage,
+            "robust": cal.robust,
+            "selection": cal.selection,
+            "stages": report.stages,
+            "skipped_rows": table.skipped.len(),
+            "output": args.output,
+        });
+        print_out(&format!("{v}\n"))?;
+    } else {
+        let mut o = print_human(&args, &cal, &file);
+        if cal.cv.is_none()
+            && cal.cv_note.is_none()
+            && args.folds.is_none()
+            && table.m.len() > DEFAULT_CV_LIMIT
+        {
+            let _ = writeln!(
+                o,
+                "  (no cross-validation by default above {DEFAULT_CV_LIMIT} samples; --folds 5 adds it at the cost of 5 more fits)"
+            );
+        }
+        print_out(&o)?;
+    }
+    if let Some(note) = &cal.cv_note {
+        eprintln!("fluxcal: warning: {note}");
+    }
+    for w in cal.coverage.warnings() {
+        eprintln!("fluxcal: warning: {w}");
+    }
+    if args.force {
+        if let Some(e) = cal.coverage.refusal() {
+            eprintln!("fluxcal: warning: fitted anyway (--force): {e}");
+        }
+    }
+    if !report.termination.converged() {
+        eprintln!(
+            "fluxcal: warning: the fit did not converge ({}); the parameters are the best found",
+            report.termination
+        );
+    }
+    Ok(())
+}
+
+fn print_human(
+    args: &FitArgs,
+    cal: &Calibration,
+    file: &fluxcal::format::CalibrationFile,
+) -> String {
+    let mut o = String::new();
+    let report = &cal.report;
+    let u = &args.input_args.units;
+    if let Some(sel) = &cal.selection {
+        let _ = writeln!(
+            o,
+            "Model choice (--model auto; {} folds, seed {}): {}",
+            cal.cv.as_ref().map_or(0, |c| c.folds),
+            args.seed,
+            sel.rule
+        );
+        let _ = writeln!(
+            o,
+            "  {:<8} {:>6} {:>14} {:>14} {:>10}",
+            "model", "params", "in-sample RMS", "CV RMS", "CV SE"
+        );
+        let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
+        for c in &sel.candidates {
+            let mark = if c.model == sel.chosen {
+                " <- chosen"
+            } else {
+                ""
+            };
+            let _ = writeln!(
+                o,
+                "  {:<8} {:>6} {:>14} {:>14} {:>10}{mark}{}",
+                c.model,
+                c.n_params,
+                f(c.rms),
+                f(c.cv_rms),
+                f(c.cv_std_error),
+                c.skipped
+                    .as_ref()
+                    .map(|s| format!(" skipped: {s}"))
+                    .unwrap_or_default()
+            );
+        }
+    }
+    let _ = writeln!(
+        o,
+        "fluxcal fit: model {} ({} parameters), {} samples from {}",
+        report.model,
+        report.model.n_params(),
+        report.n,
+        args.input.display()
+    );
+    let _ = writeln!(
+        o,
+        "  RMS before (raw |m| - F, eq. 8):   {:.4} {u}",
+        report.rms_before
+    );
+    let _ = writeln!(
+        o,
+        "  RMS after, in-sample (eq. 8):      {:.4} {u}",
+        report.rms_after
+    );
+    if let (Some(cv), Some(rms)) = (&cal.cv, cal.cv_rms()) {
+        let _ = writeln!(
+            o,
+            "  RMS after, {}-fold cross-validated: {:.4} ± {:.4} {u} ({})",
+            cv.folds,
+            rms,
+            cv.std_error(cal.kept.as_deref()),
+            match cv.split {
+                Split::Shuffled => format!("shuffled, seed {}", cv.seed),
+                Split::Blocks => "contiguous blocks".to_string(),
+            }
+        );
+    }
+    let _ = writeln!(
+        o,
+        "  {} after {} iterations",
+        report.termination, report.iterations
+    );
+    for s in &report.stages {
+        let on = if s.samples != report.n {
+            format!(" (warm start on {} samples)", s.samples)
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            o,
+            "    stage {:<10} RMS {:.4} {u}, {} iterations{on}",
+            s.model, s.rms, s.iterations
+        );
+    }
+    let c = &cal.coverage;
+    let _ = writeln!(o,
+        "Coverage: within {:.1}° of one plane (90 = full sphere), directions' scatter eigenvalues {:.3} {:.3} {:.3} (1/3 each = uniform), cap {:.0}°, {} of {} equal-area cells hit, scaled Jacobian condition {}",
+        c.plane_deg,
+        c.eigenvalues[0],
+        c.eigenvalues[1],
+        c.eigenvalues[2],
+        c.cap_deg,
+        c.cells_hit,
+        c.cells,
+        c.condition
+            .map(|x| format!("{x:.3e} (weakest {})", c.weakest.as_deref().unwrap_or("?")))
+            .unwrap_or_else(|| "not computed".into())
+    );
+    if let Some(r) = &cal.robust {
+        let _ = writeln!(o,
+            "Robust fit ({}): robust scale {:.4} {u}, {} fits, {} samples down-weighted, {} rejected",
+            r.method,
+            r.scale,
+            r.fits,
+            r.downweighted.len(),
+            r.rejected.len()
+        );
+        for (what, list) in [
+            ("rejected", &r.rejected),
+            ("down-weighted", &r.downweighted),
+        ] {
+            for x in list.iter().take(10) {
+                let _ = writeln!(
+                    o,
+                    "  {what:<13} line {:>7}: residual {:>12.4} {u}, weight {:.3}",
+                    x.line.map_or("?".to_string(), |l| l.to_string()),
+                    x.residual,
+                    x.weight
+                );
+            }
+            if list.len() > 10 {
+                let _ = writeln!(o, "  ... {} more {what} (all in --json)", list.len() - 10);
+            }
+        }
+    }
+    let _ = writeln!(
+        o,
+        "Parameters (paper Table I layout; ± one standard error):"
+    );
+    let _ = write!(
+        o,
+        "{}",
+        format_params(&file.params, file.uncertainty.as_ref(), u)
+    );
+    if let Some(unc) = &file.uncertainty {
+        let n = unc.names.len();
+        let mut strong = Vec::new();
+        for i in 0..n {
+            for j in i + 1..n {
+                let r = unc.correlation[i][j];
+                if r.abs() >= 0.5 {
+                    strong.push((r, &unc.names[i], &unc.names[j]));
+                }
+            }
+        }
+        strong.sort_by(|a, b| b.0.abs().total_cmp(&a.0.abs()));
+        if strong.is_empty() {
+            let _ = writeln!(
+                o,
+                "Correlations: none with |r| >= 0.5 (full matrix in the file and --json)"
+            );
+        } else {
+            let _ = writeln!(
+                o,
+                "Correlations with |r| >= 0.5 (full matrix in the file and --json):"
+            );
+            for (r, a, b) in strong.iter().take(12) {
+                let _ = writeln!(o, "  {a:<6} {b:<6} {r:+.3}");
+            }
+            if strong.len() > 12 {
+                let _ = writeln!(o, "  ... {} more", strong.len() - 12);
+            }
+        }
+    }
+    if let Some(out) = &args.output {
+        let _ = writeln!(o, "wrote {}", out.display());
+    }
+    o
+}

@@ -1,0 +1,238 @@
+//! How the samples of `fit` and `eval` are read: columns, reference (a
+//! column, a constant or the World Magnetic Model), units, and the optional
+//! averaging of still positions.
+
+use crate::{ReferenceColumn, VectorColumns};
+use anyhow::{Context, Result};
+use clap::Args;
+use fluxcal::csv::prep::{self, Prepared, StationaryOptions};
+use fluxcal::csv::{self, Columns, ReadOptions, Table};
+use fluxcal::reference::{self, Site, Unit};
+use std::path::Path;
+
+/// Options that say how to read the samples.
+#[derive(Debug, Clone, Args)]
+pub struct InputArgs {
+    #[command(flatten)]
+    pub vector: VectorColumns,
+    #[command(flatten)]
+    pub reference: ReferenceColumn,
+    /// A constant field magnitude instead of a reference column (e.g. 1 for
+    /// a unit sphere when the magnitude is unknown, or a value measured on
+    /// site).
+    #[arg(long, value_name = "VALUE", conflicts_with = "wmm")]
+    pub field: Option<f64>,
+    /// Reference magnitude from the World Magnetic Model at a site and date
+    /// (WGS 84 degrees, metres above the ellipsoid), e.g.
+    /// 52.51,13.32,50,2026-06-01. It is in --units when that is a physical
+    /// unit, in nT for counts.
+    #[arg(long, value_name = "LAT,LON,ALT_M,DATE", value_parser = parse_site)]
+    pub wmm: Option<Site>,
+    /// Unit of the raw readings (nT, uT, mG, G, counts): stored in the
+    /// calibration file, and magnitudes implausible for it are warned about.
+    #[arg(long, default_value = "nT", value_parser = parse_units)]
+    pub units: String,
+    /// Skip malformed rows instead of stopping at the first.
+    #[arg(long)]
+    pub skip_bad: bool,
+    /// Ignore the first N lines of the input (a logger's preamble): line
+    /// N+1 is the header. Messages keep the file's line numbers.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub skip_lines: u64,
+    /// Average all samples with the same label in this column (one sample
+    /// per position, the paper's symmetric strategy); positions that were not
+    /// still are dropped.
+    #[arg(long, value_name = "COLUMN", conflicts_with = "detect_stationary")]
+    pub average_by: Option<String>,
+    /// Find the still segments of a raw stream (rotation stops between
+    /// positions) and average each; segments that were not still are dropped.
+    #[arg(long)]
+    pub detect_stationary: bool,
+    /// Window of --detect-stationary, in samples (20 = 1 s at 20 Hz).
+    #[arg(long, value_name = "SAMPLES", default_value_t = 20)]
+    pub still_window: usize,
+    /// Largest spread (RMS distance from the mean, input units) of a still
+    /// window or position; default: from the data (3 × the lower quartile of
+    /// the windows' spreads, or 5 × the median spread of the labelled positions).
+    #[arg(long, value_name = "VALUE")]
+    pub still_threshold: Option<f64>,
+    /// Shortest still segment kept by --detect-stationary, in samples.
+    #[arg(long, value_name = "SAMPLES", default_value_t = 40)]
+    pub min_still: usize,
+}
+
+fn parse_units(s: &str) -> Result<String, String> {
+    s.parse::<Unit>()
+        .map(|u| u.name().to_string())
+        .map_err(|e| e.to_string())
+}
+
+fn parse_site(s: &str) -> Result<Site, String> {
+    s.parse::<Site>().map_err(|e| e.to_string())
+}
+
+impl InputArgs {
+    /// The stated unit of the raw readings.
+    pub fn unit(&self) -> Unit {
+        // `units` went through `parse_units`, so it always parses.
+        self.units.parse().unwrap_or(Unit::Counts)
+    }
+
+    /// The constant reference, from --field or --wmm (printing the model).
+    fn constant_field(&self) -> Result<Option<f64>> {
+        let Some(site) = &self.wmm else {
+            return Ok(self.field);
+        };
+        let w = reference::wmm_field(site)?;
+        let ru = self.unit().reference_unit();
+        let per = ru.nanotesla_per_unit().unwrap_or(1.0);
+        let f = w.f_nt / per;
+        eprintln!(
+            "fluxcal: reference {} (epoch {}.0) at {:.4}°, {:.4}°, {} m on {}: F = {:.1} nT ± {:.0} nT (1σ, the model's stated uncertainty of F); inclination {:.2}°, declination {:.2}°",
+            w.model,
+            w.epoch,
+            site.latitude_deg,
+            site.longitude_deg,
+            site.altitude_m,
+            w.date,
+            w.f_nt,
+            w.f_sigma_nt,
+            w.inclination_deg,
+            w.declination_deg
+        );
+        if ru != Unit::Nanotesla {
+            eprintln!("fluxcal: reference in {ru}: F = {f}");
+        } else if self.unit() == Unit::Counts {
+            eprintln!("fluxcal: raw readings in counts: the calibrated output will be in nT");
+        }
+        Ok(Some(f))
+    }
+
+    /// Reads the samples of `path`, warns about skipped rows and implausible
+    /// units, and averages positions when asked.
+    pub fn load(&self, path: &Path) -> Result<Table> {
+        let field = self.constant_field()?;
+        let columns = Columns {
+            vector: self.vector.vector.clone(),
+            reference: field.is_none().then(|| self.reference.reference.clone()),
+        };
+        let options = ReadOptions {
+            columns,
+            field,
+            skip_bad: self.skip_bad,
+            skip_lines: self.skip_lines,
+        };
+        let (table, labels) = match &self.average_by {
+            Some(col) => {
+                let (t, l) = prep::read_labelled(path, &options, col)?;
+                (t, Some(l))
+            }
+            None => {
+                // A bar on stderr for large inputs when it is a terminal.
+                let bar = crate::apply::progress_bar(path);
+                let table = csv::read_samples_with_progress(path, &options, &mut |bytes| {
+                    if let Some(bar) = &bar {
+                        bar.set_position(bytes)
+                    }
+                });
+                if let Some(bar) = bar {
+                    bar.finish_and_clear();
+                }
+                (table?, None)
+            }
+        };
+        crate::report_skipped(&table.skipped);
+        for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
+            eprintln!("fluxcal: warning: {w}");
+        }
+        let prepared = if let Some(labels) = labels {
+            let p = prep::average_by_label(&table, &labels, self.still_threshold)
+                .with_context(|| format!("averaging {} by its labels", path.display()))?;
+            Some(p)
+        } else if self.detect_stationary {
+            let p = prep::detect_stationary(
+                &table,
+                &StationaryOptions {
+                    window: self.still_window,
+                    threshold: self.still_threshold,
+                    min_samples: self.min_still,
+                },
+            )
+            .with_context(|| format!("finding the still segments of {}", path.display()))?;
+            Some(p)
+        } else {
+            None
+        };
+        match prepared {
+            Some(p) => {
+                self.print_segments(&p, table.m.len());
+                Ok(p.table)
+            }
+            None => Ok(table),
+        }
+    }
+
+    /// The segment report, on standard error (standard output may be JSON).
+    fn print_segments(&self, p: &Prepared, raw: usize) {
+        const MAX_ROWS: usize = 100;
+        let u = &self.units;
+        let what = match &self.average_by {
+            Some(col) => format!("positions labelled by column '{col}'"),
+            None => format!("still segments (window {} samples)", self.still_window),
+        };
+        let how = if p.threshold_auto {
+            match &self.average_by {
+                Some(_) => format!("{} × the median spread", prep::LABEL_THRESHOLD_FACTOR),
+                None => format!(
+                    "{} × the lower quartile of the windows' spreads",
+                    prep::STILL_THRESHOLD_FACTOR
+                ),
+            }
+        } else {
+            "--still-threshold".to_string()
+        };
+        eprintln!(
+            "fluxcal: {} {what} in {raw} samples; stillness threshold {:.6} {u} ({how}): {} kept, {} dropped",
+            p.segments.len(),
+            p.threshold,
+            p.kept(),
+            p.segments.len() - p.kept()
+        );
+        if p.unlabelled > 0 {
+            eprintln!(
+                "fluxcal: {} samples with an empty label belong to no position and were left out",
+                p.unlabelled
+            );
+        }
+        let share = p.kept_samples() as f64 / raw.max(1) as f64;
+        if self.average_by.is_none() && share < 0.25 {
+            eprintln!(
+                "fluxcal: warning: only {:.1} % of the samples lie in kept still segments: --detect-stationary expects a stop-and-go log (the sensor held still at each position); for continuous rotation fit the raw samples instead",
+                100.0 * share
+            );
+        }
+        eprintln!(
+            "  {:>4}  {:<12} {:>17}  {:>8}  {:>14}  status",
+            "#", "label", "lines", "samples", "spread"
+        );
+        for (i, s) in p.segments.iter().enumerate() {
+            if i == MAX_ROWS {
+                eprintln!(
+                    "  ... {} more segments ({} of them dropped)",
+                    p.segments.len() - MAX_ROWS,
+                    p.segments[MAX_ROWS..].iter().filter(|s| !s.kept).count()
+                );
+                break;
+            }
+            eprintln!(
+                "  {:>4}  {:<12} {:>17}  {:>8}  {:>14}  {}",
+                i + 1,
+                s.label.as_deref().unwrap_or("-"),
+                format!("{}-{}", s.first_line, s.last_line),
+                s.n,
+                format!("{:.4} {u}", s.spread),
+                s.reason.as_deref().unwrap_or("kept")
+            );
+        }
+    }
+}

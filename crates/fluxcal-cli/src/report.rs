@@ -1,0 +1,81 @@
+//! `fluxcal report`: SVG plots and a self-contained HTML page of a
+//! calibration on a data set.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use fluxcal::csv;
+use fluxcal::format::CalibrationFile;
+use std::path::PathBuf;
+
+/// Write plots (scalar error per sample before/after, residual histogram,
+/// residual against each axis's reading, directions on the sphere) and one
+/// self-contained HTML page with them and the tables (parameters, standard
+/// errors, correlations, coverage, model choice, flagged samples).
+#[derive(Debug, Args)]
+#[command(after_help = "\
+Example:
+  fluxcal fit rotation.csv --model auto -o cal.json
+  fluxcal report cal.json rotation.csv --out report/    then open report/index.html")]
+pub struct ReportArgs {
+    /// Calibration file written by `fluxcal fit`.
+    pub calibration: PathBuf,
+    /// CSV file with a header row (`-` for standard input).
+    pub input: PathBuf,
+    /// Folder for index.html and the SVG files (created if missing).
+    #[arg(long, default_value = "fluxcal-report")]
+    pub out: PathBuf,
+    /// Print one JSON object on stdout (figures and written paths).
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub input_args: crate::input::InputArgs,
+}
+
+pub fn run(args: ReportArgs) -> Result<()> {
+    let cal = CalibrationFile::read(&args.calibration)?;
+    let table = args.input_args.load(&args.input)?;
+    let report =
+        fluxcal::report::build(&cal, &table.m, &table.f, &args.input.display().to_string())?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating the folder {}", args.out.display()))?;
+    let mut written = Vec::new();
+    let outputs = report
+        .plots
+        .iter()
+        .map(|p| (args.out.join(&p.file), p.svg.as_str()))
+        .chain(std::iter::once((
+            args.out.join("index.html"),
+            report.html.as_str(),
+        )));
+    for (path, text) in outputs {
+        csv::ensure_distinct(&path, &[&args.input, &args.calibration])?;
+        csv::write_atomic(&path, text.as_bytes())?;
+        written.push(path);
+    }
+    if args.json {
+        let v = serde_json::json!({
+            "n": table.m.len(),
+            "model": cal.model,
+            "rms_before": report.rms_before,
+            "rms_after": report.rms_after,
+            "coverage": report.coverage,
+            "written": written,
+        });
+        crate::fit::print_out(&format!("{v}\n"))?;
+    } else {
+        let u = &cal.units;
+        let mut o = format!(
+            "fluxcal report: model {} on {} samples from {}: RMS {:.4} -> {:.4} {u}\n",
+            cal.model,
+            table.m.len(),
+            args.input.display(),
+            report.rms_before,
+            report.rms_after
+        );
+        for p in &written {
+            o.push_str(&format!("wrote {}\n", p.display()));
+        }
+        crate::fit::print_out(&o)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,83 @@
+//! Fit cost against N (linear and poly3, whole `fluxcal::fit` from samples in
+//! memory; poly3 also without the warm start), and the passes an LM
+//! iteration is made of at 10^6 samples.
+
+mod common;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use fluxcal::calibrate::fit::{basis_from_start, Problem, ScalarProblem};
+use fluxcal::model::metrics;
+use fluxcal::model::BasisModel;
+use fluxcal::solve::quadric;
+use fluxcal::{fit, FitOptions, ModelSpec};
+use std::hint::black_box;
+use std::time::Duration;
+
+fn fit_vs_n(c: &mut Criterion) {
+    let mut group = c.benchmark_group("fit");
+    for &n in &[36usize, 500, 10_000, 100_000, 1_000_000, 10_000_000] {
+        let s = common::samples(n, 7);
+        group.throughput(Throughput::Elements(n as u64));
+        if n >= 10_000_000 {
+            group.sample_size(10);
+            group.measurement_time(Duration::from_secs(60));
+        } else if n >= 1_000_000 {
+            group.sample_size(10);
+            group.measurement_time(Duration::from_secs(20));
+        } else {
+            group.sample_size(20);
+            group.measurement_time(Duration::from_secs(5));
+        }
+        for model in ["linear", "poly3"] {
+            let options = FitOptions::new(model.parse().unwrap());
+            group.bench_with_input(BenchmarkId::new(model, n), &s, |b, s| {
+                b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+            });
+        }
+        // The continuation on all samples, as before the warm start (the
+        // same below WARM_START_ABOVE samples).
+        if n > fluxcal::calibrate::fit::WARM_START_ABOVE && n <= 1_000_000 {
+            let options = FitOptions {
+                warm_start: false,
+                ..FitOptions::new(ModelSpec::poly(3).unwrap())
+            };
+            group.bench_with_input(BenchmarkId::new("poly3_no_warm_start", n), &s, |b, s| {
+                b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+            });
+        }
+    }
+    group.finish();
+}
+
+fn passes(c: &mut Criterion) {
+    let n = 1_000_000;
+    let s = common::samples(n, 7);
+    let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
+    let basis = basis_from_start(&s.m, &s.f, &start);
+    let spec = ModelSpec::poly(3).unwrap();
+    let model = BasisModel { spec, basis };
+    let p = model.from_params(&common::sensor());
+    let problem = ScalarProblem {
+        model,
+        m: &s.m,
+        f: &s.f,
+        weights: None,
+    };
+    let mut group = c.benchmark_group("pass_poly3");
+    group.throughput(Throughput::Elements(n as u64));
+    group.sample_size(20);
+    group.bench_function("normal_equations", |b| {
+        b.iter(|| problem.normal_equations(black_box(&p)))
+    });
+    group.bench_function("cost", |b| b.iter(|| problem.cost(black_box(&p))));
+    group.bench_function("rms_after", |b| {
+        b.iter(|| metrics::rms_after(black_box(&start), &s.m, &s.f))
+    });
+    group.bench_function("ellipsoid_start", |b| {
+        b.iter(|| quadric::fit_ellipsoid(black_box(&s.m), &s.f).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, fit_vs_n, passes);
+criterion_main!(benches);

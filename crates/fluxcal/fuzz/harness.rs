@@ -1,0 +1,188 @@
+//! What the fuzz targets check, shared with `tests/fuzz_regressions.rs`,
+//! which replays every saved crashing input through the same functions.
+//!
+//! Each function takes arbitrary bytes and panics only when fluxcal breaks a
+//! promise: a panic inside the library, an error that does not name the file,
+//! a table with non-finite values, or a calibration file that does not
+//! round-trip exactly.
+
+use fluxcal::csv::{
+    read_samples_exact_from_reader, read_samples_from_reader, read_samples_sized_from_reader,
+    Columns, ReadOptions, Table,
+};
+use fluxcal::format::CalibrationFile;
+use fluxcal::{Error, FitOptions, ModelSpec};
+use std::path::Path;
+
+/// The name the inputs are given in error messages.
+pub const CSV_NAME: &str = "fuzz.csv";
+/// The name of a fuzzed calibration file in error messages.
+pub const JSON_NAME: &str = "fuzz.json";
+
+/// Options chosen by the first byte, so one corpus covers the reader's
+/// branches: named or default columns, reference column or constant field,
+/// strict or `skip_bad`.
+fn options(selector: u8) -> ReadOptions {
+    let columns = if selector & 1 == 0 {
+        Columns::default()
+    } else {
+        Columns {
+            vector: ["a", "b", "c"].map(String::from),
+            reference: Some("x".into()),
+        }
+    };
+    let field = (selector & 2 != 0).then_some(49_000.0);
+    ReadOptions {
+        columns: Columns {
+            reference: if field.is_some() {
+                None
+            } else {
+                columns.reference
+            },
+            ..columns
+        },
+        field,
+        skip_bad: selector & 4 != 0,
+        skip_lines: 0,
+    }
+}
+
+fn read(data: &[u8]) -> (ReadOptions, fluxcal::Result<Table>) {
+    let (selector, body) = data.split_first().map_or((0, &[][..]), |(s, b)| (*s, b));
+    let options = options(selector);
+    let reader = Box::new(std::io::Cursor::new(body.to_vec()));
+    let result = read_samples_from_reader(reader, Path::new(CSV_NAME), &options);
+    (options, result)
+}
+
+/// Checks the invariants of a successfully read table.
+fn check_table(options: &ReadOptions, table: &Table) {
+    let n = table.m.len();
+    assert!(n > 0, "a table without samples must be an error");
+    assert_eq!(table.f.len(), n);
+    assert_eq!(table.lines.len(), n);
+    for (m, f) in table.m.iter().zip(&table.f) {
+        assert!(m.iter().all(|v| v.is_finite()), "non-finite reading {m:?}");
+        assert!(f.is_finite() && *f > 0.0, "bad reference {f}");
+    }
+    // Every record ends with a line break ('\n', "\r\n" or a lone '\r'), so
+    // no two records share a line.
+    assert!(
+        table.lines.windows(2).all(|w| w[0] < w[1]),
+        "line numbers must increase: {:?}",
+        table.lines
+    );
+    assert!(table.lines.iter().all(|&l| l >= 2), "data starts at line 2");
+    if !options.skip_bad {
+        assert!(table.skipped.is_empty());
+    }
+}
+
+/// Every error about the data names the file it came from.
+fn check_error(e: &Error, name: &str) {
+    let text = e.to_string();
+    assert!(!text.is_empty());
+    match e {
+        Error::Io { .. } | Error::Data { .. } | Error::CalibrationFile { .. } => {
+            assert!(text.contains(name), "error does not name the file: {text}")
+        }
+        _ => {}
+    }
+}
+
+/// The CSV reader on arbitrary bytes (after a first byte choosing options);
+/// and its block-parallel fast path gives what the csv-crate path gives
+/// (same samples to the bit, same skipped rows, same error text), also
+/// with blocks and pieces of a few bytes (chosen by the first byte's high
+/// bits) so that short inputs cross their boundaries.
+pub fn csv_reader(data: &[u8]) {
+    let (options, result) = read(data);
+    match &result {
+        Ok(table) => check_table(&options, table),
+        Err(e) => check_error(e, CSV_NAME),
+    }
+    let (selector, body) = data.split_first().map_or((0, &[][..]), |(s, b)| (*s, b));
+    let reader = || Box::new(std::io::Cursor::new(body.to_vec()));
+    let path = Path::new(CSV_NAME);
+    let exact = read_samples_exact_from_reader(reader(), path, &options);
+    let block = [7, 64, 1 << 20][usize::from(selector >> 3) % 3];
+    let piece = [1, 16, 1 << 16][usize::from(selector >> 5) % 3];
+    let sized = read_samples_sized_from_reader(reader(), path, &options, block, piece);
+    let text = |r: &fluxcal::Result<Table>| match r {
+        Ok(t) => {
+            let bits: Vec<u64> =
+                t.m.iter()
+                    .flatten()
+                    .chain(&t.f)
+                    .map(|v| v.to_bits())
+                    .collect();
+            format!("{bits:?} {:?} {:?}", t.lines, t.skipped)
+        }
+        Err(e) => e.to_string(),
+    };
+    let want = text(&exact);
+    assert_eq!(text(&result), want, "fast path differs from the csv crate");
+    assert_eq!(
+        text(&sized),
+        want,
+        "fast path with blocks of {block} and pieces of {piece} bytes differs"
+    );
+}
+
+/// Reading, then fitting a small table: no panic and no non-finite result on
+/// numerically hostile readings (identical, collinear, huge, tiny).
+pub fn fit_csv(data: &[u8]) {
+    let (options, result) = read(data);
+    let table = match result {
+        Ok(t) => t,
+        Err(e) => return check_error(&e, CSV_NAME),
+    };
+    check_table(&options, &table);
+    // Larger tables only make the run slower, not the input more hostile.
+    if table.m.len() > 300 {
+        return;
+    }
+    let model = [
+        ModelSpec::OFFSET,
+        ModelSpec::DIAG,
+        ModelSpec::LINEAR,
+        ModelSpec::poly(3).expect("poly3 is a model"),
+    ][usize::from(data[0] >> 3) % 4];
+    if let Ok(report) = fluxcal::fit(&table.m, &table.f, &FitOptions::new(model)) {
+        report
+            .params
+            .validate()
+            .unwrap_or_else(|e| panic!("fit returned invalid parameters: {e}"));
+        assert!(
+            report.rms_before.is_finite(),
+            "rms_before {}",
+            report.rms_before
+        );
+        assert!(
+            report.rms_after.is_finite(),
+            "rms_after {}",
+            report.rms_after
+        );
+    }
+}
+
+/// The calibration-file reader on arbitrary text: an error naming the file,
+/// or a file that writes back and reads back identically.
+pub fn calibration_file(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let path = Path::new(JSON_NAME);
+    match CalibrationFile::from_json(text, path) {
+        Ok(file) => {
+            let again = CalibrationFile::from_json(&file.to_json(), path)
+                .unwrap_or_else(|e| panic!("a file fluxcal wrote does not read back: {e}"));
+            assert_eq!(again, file, "the calibration file does not round-trip");
+            // A valid file must be usable.
+            let ap = file.params.applier();
+            let _ = ap.apply([1.0, -2.0, 3.0]);
+            let _ = file.params.invert([1.0, -2.0, 3.0]);
+        }
+        Err(e) => check_error(&e, JSON_NAME),
+    }
+}

@@ -1,0 +1,368 @@
+//! Out-of-sample error by k-fold cross-validation.
+//!
+//! In-sample RMS flatters a richer model: 18 parameters fitted to 36 samples
+//! also fit part of the noise. k-fold cross-validation splits the samples
+//! into `k` folds of (almost) equal size by a seeded shuffle, fits to all
+//! folds but one and evaluates the residual `|B(m_k)| - F_k` (paper eq. 7) on
+//! the fold left out. Every sample is predicted exactly once by a calibration
+//! that never saw it; the CV RMS is eq. 8 over these out-of-fold residuals.
+//!
+//! The split depends only on `(N, k, seed)`, so every model compared on the
+//! same data sees the same folds, and a run can be repeated exactly.
+//!
+//! A log sampled at 20–300 Hz is a time series: neighbouring samples share
+//! orientation, noise and drift, so a shuffled split puts near-copies of
+//! every held-out sample into the training set and the CV RMS comes out
+//! barely above the in-sample one. [`Split::Blocks`] holds out contiguous
+//! blocks of the file instead (fold j = the j-th k-th of the rows), which
+//! asks the calibration to predict orientations and times it did not see.
+
+use crate::error::{Error, Result};
+use crate::model::metrics;
+use crate::model::Params;
+use rand::seq::SliceRandom;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Default number of folds.
+pub const DEFAULT_FOLDS: usize = 5;
+
+/// How samples are dealt into folds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// A seeded shuffle, dealt round-robin (independent samples, e.g. one
+    /// averaged reading per turntable position).
+    #[default]
+    Shuffled,
+    /// Contiguous blocks in file order (time series; the seed is unused).
+    Blocks,
+}
+
+/// How to cross-validate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CvOptions {
+    /// Number of folds, at least 2.
+    pub folds: usize,
+    /// Seed of the shuffle that assigns samples to folds.
+    pub seed: u64,
+    /// How samples are dealt into folds.
+    pub split: Split,
+}
+
+impl Default for CvOptions {
+    fn default() -> Self {
+        CvOptions {
+            folds: DEFAULT_FOLDS,
+            seed: 0,
+            split: Split::Shuffled,
+        }
+    }
+}
+
+/// Fold (0-based) of each of `n` samples: a seeded shuffle of the indices,
+/// dealt round-robin, so fold sizes differ by at most one.
+pub fn assign_folds(n: usize, folds: usize, seed: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut crate::numeric::rng(seed));
+    let mut fold = vec![0; n];
+    for (pos, &i) in order.iter().enumerate() {
+        fold[i] = pos % folds.max(1);
+    }
+    fold
+}
+
+/// Fold (0-based) of each of `n` samples in contiguous blocks: sample `i` is
+/// in fold `⌊i k / n⌋`, so block sizes differ by at most one.
+pub fn assign_blocks(n: usize, folds: usize) -> Vec<usize> {
+    (0..n).map(|i| i * folds.max(1) / n.max(1)).collect()
+}
+
+/// The result of [`cross_validate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CrossValidation {
+    /// Number of folds.
+    pub folds: usize,
+    /// Seed of the split.
+    pub seed: u64,
+    /// How samples were dealt into folds.
+    pub split: Split,
+    /// Fold of each sample (0-based).
+    pub fold_of: Vec<usize>,
+    /// Out-of-fold residual `|B(m_k)| - F_k` of each sample, reference units.
+    pub residuals: Vec<f64>,
+}
+
+impl CrossValidation {
+    /// CV RMS: eq. 8 over the out-of-fold residuals of the samples where
+    /// `keep` is true (all when `None`).
+    pub fn rms(&self, keep: Option<&[bool]>) -> f64 {
+        metrics::rms_eq8(
+            self.residuals
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| keep.is_none_or(|k| k[*i]))
+                .map(|(_, r)| *r),
+        )
+    }
+
+    /// RMS of the out-of-fold residuals within each fold, `√(Σ r²/n_j)`,
+    /// over the samples where `keep` is true (all when `None`).
+    pub fn fold_rms(&self, keep: Option<&[bool]>) -> Vec<f64> {
+        let mut ss = vec![0.0; self.folds];
+        let mut n = vec![0usize; self.folds];
+        for (i, r) in self.residuals.iter().enumerate() {
+            if keep.is_none_or(|k| k[i]) {
+                ss[self.fold_of[i]] += r * r;
+                n[self.fold_of[i]] += 1;
+            }
+        }
+        ss.iter()
+            .zip(&n)
+            .map(|(s, &c)| {
+                if c > 0 {
+                    (s / c as f64).sqrt()
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect()
+    }
+
+    /// Standard error of the CV RMS: the spread of the fold RMS values over
+    /// `√k` (used by the one-standard-error rule of [`crate::calibrate::select`]), over
+    /// the samples where `keep` is true.
+    pub fn std_error(&self, keep: Option<&[bool]>) -> f64 {
+        let v: Vec<f64> = self
+            .fold_rms(keep)
+            .into_iter()
+            .filter(|x| x.is_finite())
+            .collect();
+        let k = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / k;
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (k - 1.0);
+        (var / k).sqrt()
+    }
+
+    /// The figures stored in a calibration file.
+    pub fn summary(&self, keep: Option<&[bool]>) -> CvSummary {
+        CvSummary {
+            folds: self.folds,
+            seed: self.seed,
+            split: self.split,
+            rms: self.rms(keep),
+            std_error: self.std_error(keep),
+            fold_rms: self.fold_rms(keep),
+        }
+    }
+}
+
+/// Serde for figures that can be NaN (too few samples, an empty fold): JSON
+/// has no NaN, so it is written as `null` and read back as NaN, and a
+/// calibration file holding one still reads.
+pub(crate) mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    /// Writes a non-finite value as `null`.
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    /// Reads `null` as NaN.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+
+    /// The same for a vector of values.
+    pub mod vec {
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        /// Writes each non-finite value as `null`.
+        pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+            s.collect_seq(v.iter().map(|x| x.is_finite().then_some(*x)))
+        }
+
+        /// Reads each `null` as NaN.
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+            Ok(Vec::<Option<f64>>::deserialize(d)?
+                .into_iter()
+                .map(|x| x.unwrap_or(f64::NAN))
+                .collect())
+        }
+    }
+}
+
+/// Cross-validation figures of a fit, as stored in the calibration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CvSummary {
+    /// Number of folds.
+    pub folds: usize,
+    /// Seed of the split.
+    pub seed: u64,
+    /// How samples were dealt into folds (`shuffled` when absent).
+    #[serde(default)]
+    pub split: Split,
+    /// CV RMS (eq. 8 over out-of-fold residuals), reference units.
+    #[serde(with = "nan_as_null")]
+    pub rms: f64,
+    /// Standard error of the CV RMS, reference units.
+    #[serde(with = "nan_as_null")]
+    pub std_error: f64,
+    /// RMS within each fold, reference units (`null` for a fold with no
+    /// kept sample).
+    #[serde(with = "nan_as_null::vec")]
+    pub fold_rms: Vec<f64>,
+}
+
+/// k-fold cross-validation of the calibration that `fit` produces from a
+/// training set. The folds are fitted in parallel; results do not depend on
+/// the number of threads.
+pub fn cross_validate<F>(
+    m: &[[f64; 3]],
+    f: &[f64],
+    options: &CvOptions,
+    fit: F,
+) -> Result<CrossValidation>
+where
+    F: Fn(&[[f64; 3]], &[f64]) -> Result<Params> + Sync,
+{
+    let (n, k) = (m.len(), options.folds);
+    if k < 2 {
+        return Err(Error::InvalidOption(format!(
+            "cross-validation needs at least 2 folds, got {k}"
+        )));
+    }
+    if n < k {
+        return Err(Error::InvalidOption(format!(
+            "{n} samples cannot be split into {k} cross-validation folds"
+        )));
+    }
+    let fold_of = match options.split {
+        Split::Shuffled => assign_folds(n, k, options.seed),
+        Split::Blocks => assign_blocks(n, k),
+    };
+    let per_fold: Vec<Result<Vec<(usize, f64)>>> = (0..k)
+        .into_par_iter()
+        .map(|j| {
+            let (mut tm, mut tf, mut held) = (Vec::new(), Vec::new(), Vec::new());
+            for i in 0..n {
+                if fold_of[i] == j {
+                    held.push(i);
+                } else {
+                    tm.push(m[i]);
+                    tf.push(f[i]);
+                }
+            }
+            let params = fit(&tm, &tf).map_err(|e| Error::Fold {
+                fold: j + 1,
+                folds: k,
+                held_out: held.len(),
+                error: Box::new(e),
+            })?;
+            let ap = params.applier();
+            Ok(held
+                .into_iter()
+                .map(|i| (i, ap.magnitude(m[i]) - f[i]))
+                .collect())
+        })
+        .collect();
+    let mut residuals = vec![f64::NAN; n];
+    for part in per_fold {
+        for (i, r) in part? {
+            residuals[i] = r;
+        }
+    }
+    Ok(CrossValidation {
+        folds: k,
+        seed: options.seed,
+        split: options.split,
+        fold_of,
+        residuals,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::simulate::{random_fields, rng, synthesize};
+    use crate::{fit, FitOptions, ModelSpec};
+
+    #[test]
+    fn folds_are_balanced_seeded_and_deterministic() {
+        let b = assign_blocks(103, 5);
+        assert!(b.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
+        let sizes: Vec<usize> = (0..5)
+            .map(|j| b.iter().filter(|&&f| f == j).count())
+            .collect();
+        assert!(sizes.iter().all(|&s| s == 20 || s == 21), "{sizes:?}");
+        let a = assign_folds(103, 5, 7);
+        assert_eq!(a, assign_folds(103, 5, 7));
+        assert_ne!(a, assign_folds(103, 5, 8));
+        for j in 0..5 {
+            let c = a.iter().filter(|&&x| x == j).count();
+            assert!(c == 20 || c == 21, "fold {j}: {c}");
+        }
+    }
+
+    #[test]
+    fn cv_rms_exceeds_in_sample_rms_when_overfitting() {
+        let truth = Params {
+            k: [vec![0.97], vec![0.98], vec![1.004]],
+            alpha_deg: 0.3,
+            beta_deg: -0.2,
+            gamma_deg: 0.1,
+            offset: [-1000.0, 800.0, -500.0],
+        };
+        let mut r = rng(11);
+        let d = synthesize(&truth, &random_fields(40, 49_000.0, &mut r), 5.0, &mut r);
+        let spec = ModelSpec::poly(3).unwrap();
+        let full = fit(&d.m, &d.f, &FitOptions::new(spec)).unwrap();
+        let cv = cross_validate(&d.m, &d.f, &CvOptions::default(), |m, f| {
+            Ok(fit(m, f, &FitOptions::new(spec))?.params)
+        })
+        .unwrap();
+        assert!(cv.residuals.iter().all(|r| r.is_finite()));
+        assert!(
+            cv.rms(None) > full.rms_after,
+            "cv {} in-sample {}",
+            cv.rms(None),
+            full.rms_after
+        );
+        assert!(cv.std_error(None) > 0.0);
+    }
+
+    #[test]
+    fn nan_figures_round_trip_through_json_as_null() {
+        let s = CvSummary {
+            folds: 2,
+            seed: 1,
+            split: Split::Blocks,
+            rms: f64::NAN,
+            std_error: 0.5,
+            fold_rms: vec![1.0, f64::NAN],
+        };
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(text.contains("\"rms\":null"), "{text}");
+        let back: CvSummary = serde_json::from_str(&text).unwrap();
+        assert!(back.rms.is_nan() && back.fold_rms[1].is_nan());
+        assert_eq!((back.std_error, back.fold_rms[0]), (0.5, 1.0));
+    }
+
+    #[test]
+    fn a_failing_fold_is_named() {
+        let m = vec![[1.0, 0.0, 0.0]; 10];
+        let f = vec![1.0; 10];
+        let err = cross_validate(&m, &f, &CvOptions::default(), |m, f| {
+            Ok(fit(m, f, &FitOptions::new(ModelSpec::LINEAR))?.params)
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(err.starts_with("cross-validation fold"), "{err}");
+        assert!(err.contains("samples"), "{err}");
+    }
+}

@@ -1,0 +1,816 @@
+//! The scalar calibration: minimise `Σ w_k r_k²` with `r_k = |B(m_k)| - F_k`
+//! (paper eq. 7) by [`crate::solve::lm`] over [`ScalarProblem`], starting
+//! from the ellipsoid of [`crate::solve::quadric`]. It works
+//! in the basis of [`crate::model::Basis`]: centre = the linear start's
+//! offsets, radius = RMS of `|m - e|`, reference scale = RMS of `F`. Higher
+//! polynomial orders start from the next lower order's optimum with the new
+//! coefficients at zero (continuation), so the in-sample RMS can only fall
+//! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
+//! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
+//! on a subsample and usually only the requested model is refined on all
+//! samples (see [`fit_weighted_with_progress`]): the result then fits all samples
+//! better than the subsample's order-0 model (`linear`, or `diag` for
+//! `diag-polyN`) by construction, and the fits of separate orders are
+//! nested when each reaches its optimum (tested at 60 011 samples, not
+//! guaranteed structurally as on the exact path).
+
+pub use super::checks::{check_inputs, MAX_MAGNITUDE, MIN_MAGNITUDE};
+pub(crate) use super::checks::{scan_inputs, Sums};
+pub use super::problem::ScalarProblem;
+use crate::error::{Error, Result};
+use crate::model::metrics;
+use crate::model::{Basis, BasisModel, ModelSpec, Params};
+use crate::numeric::accumulate::{chunked, subsample, subsample_indices, NormalEquations};
+use crate::solve::lm::lm_from;
+pub use crate::solve::lm::{
+    levenberg_marquardt, levenberg_marquardt_with_progress, LmOptions, LmReport, Problem,
+    Termination, WARM_DAMPING, WARM_SE_TOL,
+};
+use crate::solve::quadric;
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+/// Options of [`fit`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitOptions {
+    /// The model to fit.
+    pub model: ModelSpec,
+    /// Levenberg–Marquardt options.
+    pub lm: LmOptions,
+    /// Above [`WARM_START_ABOVE`] samples, start from a fit on a
+    /// subsample (see [`fit_weighted_with_progress`]); `false` runs the
+    /// whole continuation on all samples whatever their number.
+    pub warm_start: bool,
+}
+
+impl FitOptions {
+    /// Default LM options for `model`.
+    pub fn new(model: ModelSpec) -> Self {
+        FitOptions {
+            model,
+            lm: LmOptions::default(),
+            warm_start: true,
+        }
+    }
+}
+
+/// One stage of a fit: the linear start or one LM refinement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stage {
+    /// Model of the stage (`ellipsoid` for the linear start).
+    pub model: String,
+    /// Samples the stage was fitted on: all of them, or the subsample of a
+    /// warm start (see [`fit_weighted_with_progress`]). 0 in files written
+    /// before fluxcal recorded it.
+    #[serde(default)]
+    pub samples: usize,
+    /// In-sample RMS after the stage (eq. 8) on its samples, reference units.
+    pub rms: f64,
+    /// LM iterations of the stage (0 for the linear start).
+    pub iterations: usize,
+    /// Why the stage stopped.
+    pub termination: Option<Termination>,
+}
+
+/// The result of [`fit`], returned whether or not LM converged.
+#[derive(Debug, Clone)]
+pub struct FitReport {
+    /// The fitted model.
+    pub model: ModelSpec,
+    /// Fitted parameters, paper units (Table I layout).
+    pub params: Params,
+    /// Number of samples.
+    pub n: usize,
+    /// RMS of `|m| - F` before calibration (eq. 8), reference units.
+    pub rms_before: f64,
+    /// RMS of `|B(m)| - F` after calibration (eq. 8), reference units: the
+    /// last stage's RMS, from its LM cost in the fit's basis when
+    /// unweighted; [`metrics::rms_after`] of `params` (what `eval` reports)
+    /// agrees to rounding.
+    pub rms_after: f64,
+    /// Why the final LM stage stopped.
+    pub termination: Termination,
+    /// LM iterations over all stages, a warm start's subsample stages
+    /// included.
+    pub iterations: usize,
+    /// The linear start and each LM stage, in order.
+    pub stages: Vec<Stage>,
+    /// Parameter names, in the order of `std_errors` and `covariance`.
+    pub param_names: Vec<String>,
+    /// Standard errors in paper units (k in (input unit)^-n, angles in
+    /// degrees, offsets in input units): `√diag(G (JᵀJ)⁻¹ Gᵀ σ²)` with
+    /// `σ² = Σr²/(N - P)`. `None` when N = P or `JᵀJ` is singular.
+    pub std_errors: Option<Vec<f64>>,
+    /// Covariance in paper units, row-major P × P (see `std_errors`).
+    pub covariance: Option<Vec<f64>>,
+    /// The basis the fit worked in.
+    pub basis: Basis,
+    /// The internal parameters at the optimum (in `basis`).
+    pub internal: Vec<f64>,
+    /// Spread of the field directions before and after calibration,
+    /// measured on a [`subsample`] of at most [`COLLAPSE_SAMPLES`].
+    pub directions: DirectionSpread,
+}
+
+/// How the field directions spread over the sphere before calibration
+/// (`(m - c)/|m - c|` about the linear start's centre `c`, which a
+/// degenerate fit cannot move) and after (`B/|B|`): the mean
+/// resultant length `R = |mean of the unit vectors|`, 0 for directions all
+/// round the sphere, 1 for a single direction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DirectionSpread {
+    /// `R` of the raw directions about the linear start's centre.
+    pub raw: f64,
+    /// `R` of the calibrated directions.
+    pub calibrated: f64,
+}
+
+impl DirectionSpread {
+    /// Measures `R` of the readings `m` about `center`, and after `params`.
+    pub fn measure(params: &Params, center: [f64; 3], m: &[[f64; 3]]) -> DirectionSpread {
+        let ap = params.applier();
+        let e = center;
+        let unit = |v: [f64; 3]| {
+            let n = crate::model::norm(v);
+            if n > 0.0 {
+                v.map(|x| x / n)
+            } else {
+                [0.0; 3]
+            }
+        };
+        let sums = chunked(
+            m,
+            || [0.0; 6],
+            |acc, _, chunk| {
+                for x in chunk {
+                    let r = unit([x[0] - e[0], x[1] - e[1], x[2] - e[2]]);
+                    let c = unit(ap.apply(*x));
+                    for i in 0..3 {
+                        acc[i] += r[i];
+                        acc[3 + i] += c[i];
+                    }
+                }
+            },
+            |a, b| (0..6).for_each(|i| a[i] += b[i]),
+        );
+        let n = m.len().max(1) as f64;
+        DirectionSpread {
+            raw: crate::model::norm([sums[0], sums[1], sums[2]]) / n,
+            calibrated: crate::model::norm([sums[3], sums[4], sums[5]]) / n,
+        }
+    }
+
+    /// Whether the calibration has collapsed the directions: their
+    /// dispersion `1 - R` shrank more than five-fold. A real calibration
+    /// turns directions by a few degrees at most; a collapse is the
+    /// degenerate optimum of data from few orientations, where polynomial
+    /// scale factors nearly cancel `m - e` and map every reading close to
+    /// one vector of magnitude `F` — a tiny RMS that means nothing.
+    pub fn collapsed(&self) -> bool {
+        1.0 - self.calibrated < 0.2 * (1.0 - self.raw)
+    }
+}
+
+impl FitReport {
+    /// Correlation matrix (row-major), from the covariance.
+    pub fn correlation(&self) -> Option<Vec<f64>> {
+        let c = self.covariance.as_ref()?;
+        let n = self.param_names.len();
+        Some(
+            (0..n * n)
+                .map(|ij| {
+                    let (i, j) = (ij / n, ij % n);
+                    let d = (c[i * n + i] * c[j * n + j]).sqrt();
+                    if d > 0.0 {
+                        c[ij] / d
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        )
+    }
+}
+
+/// The basis for a linear start: centre at its offsets, radius the RMS of
+/// `|m - e|`, reference scale the RMS of `F`.
+pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
+    let e = start.offset;
+    let n = m.len() as f64;
+    let r2 = chunked(
+        m,
+        || 0.0,
+        |acc, _, c| {
+            for x in c {
+                *acc += (x[0] - e[0]).powi(2) + (x[1] - e[1]).powi(2) + (x[2] - e[2]).powi(2);
+            }
+        },
+        |a, b| *a += b,
+    );
+    let f2: f64 = f.iter().map(|v| v * v).sum();
+    Basis {
+        center: e,
+        radius: (r2 / n).sqrt(),
+        f_scale: (f2 / n).sqrt(),
+    }
+}
+
+/// Fits a calibration to readings `m` (input units) and reference magnitudes
+/// `f` (reference units).
+pub fn fit(m: &[[f64; 3]], f: &[f64], options: &FitOptions) -> Result<FitReport> {
+    fit_weighted(m, f, None, options)
+}
+
+/// [`fit`] with per-sample weights (e.g. from a robust reweighting).
+pub fn fit_weighted(
+    m: &[[f64; 3]],
+    f: &[f64],
+    weights: Option<&[f64]>,
+    options: &FitOptions,
+) -> Result<FitReport> {
+    fit_weighted_with_progress(m, f, weights, options, &mut |_| {})
+}
+
+/// Where a fit is, for a progress display: sent at every LM iteration of
+/// every stage by [`fit_weighted_with_progress`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitProgress {
+    /// The model of the current continuation stage.
+    pub stage: ModelSpec,
+    /// Samples the stage is fitted on (fewer than the fit's in a warm start).
+    pub samples: usize,
+    /// Iteration within the stage (1-based).
+    pub iteration: usize,
+    /// Eq. 8 RMS at the current point, reference units (weighted when the
+    /// fit is).
+    pub rms: f64,
+}
+
+/// Samples on which [`FitReport::directions`] is measured, at most (every
+/// k-th sample above).
+pub const COLLAPSE_SAMPLES: usize = 20_000;
+
+/// Fits above this many samples start from a warm start on a subsample
+/// of about [`WARM_START_SAMPLES`] (see [`fit_weighted_with_progress`]).
+pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
+
+/// Size of the subsample of a warm start. Its optimum lies within about
+/// one of its own standard errors of the all-sample optimum (relative
+/// excess cost on all samples ≈ P / 10 000 ≤ 2e-3), where the quadratic
+/// model of the cost holds and one Gauss–Newton step reaches the optimum;
+/// and the whole continuation on it costs about one pass over 10^5 samples.
+pub const WARM_START_SAMPLES: usize = 10_000;
+
+/// [`fit_weighted`], calling `progress` at every LM iteration (see
+/// [`FitProgress`]). The callback only observes: the result is the same.
+///
+/// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
+/// module documentation on all samples. Above, the ellipsoid and the whole
+/// continuation run first on one sample in each run of `s = ⌈N / 10 000⌉`
+/// (a [`subsample`] of about [`WARM_START_SAMPLES`]), and one LM stage runs on all N
+/// samples: the requested model from the subsample's optimum, when that
+/// fits all samples better than the subsample's optimum of the order-0
+/// model of the structure (e.g. `linear`; one cost pass tells). LM only
+/// accepts steps that lower the cost, so the result is then better than
+/// that order-0 model on all samples. Otherwise (a subsample unlike the
+/// rest) the order-0 model is refined on all samples first and the
+/// requested model starts from its optimum, so the result is never worse
+/// than the all-sample order-0 fit. The all-sample stage starts within
+/// about 10–20 of its standard errors of the optimum and needs two
+/// normal-equations passes over the data (plus the cost pass), instead of
+/// about twelve for the four stages from the ellipsoid.
+/// [`FitReport::stages`] lists the subsample stages with their sample count.
+pub fn fit_weighted_with_progress(
+    m: &[[f64; 3]],
+    f: &[f64],
+    weights: Option<&[f64]>,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<FitReport> {
+    let sums = scan_inputs(m, f, &options.model, weights)?;
+    fit_scanned((m, f, weights), options, &sums, progress)
+}
+
+/// [`fit_weighted_with_progress`] after [`scan_inputs`] (for callers that
+/// must check the inputs before they fit, such as
+/// [`crate::calibrate::select::calibrate`], without a second pass).
+pub(crate) fn fit_scanned(
+    (m, f, weights): Data<'_>,
+    options: &FitOptions,
+    sums: &Sums,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<FitReport> {
+    let spec = options.model;
+    options.lm.validate()?;
+    // A subsample that cannot be fitted (e.g. all of its samples from few
+    // orientations), or a warm result that is not a usable calibration,
+    // leaves the exact path to decide.
+    let warm = (options.warm_start && m.len() > WARM_START_ABOVE)
+        .then(|| warm_started((m, f, weights), sums, options, progress).ok())
+        .flatten()
+        .filter(|s| s.model.to_params(&s.p).validate().is_ok());
+    let solved = match warm {
+        Some(s) => s,
+        None => from_ellipsoid((m, f, weights), options, progress)?,
+    };
+    let Solved {
+        basis,
+        ellipsoid_center,
+        order0: _,
+        model: current,
+        p,
+        last,
+        stages,
+    } = solved;
+    let params = current.to_params(&p);
+    // A result that cannot be written or applied is a failure, not a fit.
+    params
+        .validate()
+        .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
+    let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
+    // The collapse test compares dispersions of a few tenths to a factor
+    // of five: a subsample of at most COLLAPSE_SAMPLES spanning the data
+    // measures them to about 1/√20 000 = 0.007.
+    let spread_of = subsample(m, COLLAPSE_SAMPLES);
+    let directions = DirectionSpread::measure(&params, ellipsoid_center, &spread_of);
+    Ok(FitReport {
+        model: spec,
+        n: m.len(),
+        // Eq. 8 of the raw magnitudes, from the checks' pass.
+        rms_before: if m.len() < 2 {
+            f64::NAN
+        } else {
+            (sums.before / (m.len() - 1) as f64).sqrt()
+        },
+        // The last stage's eq. 8 RMS on all samples: from the LM cost when
+        // unweighted, otherwise computed (see `lm_stage`).
+        rms_after: stages.last().expect("a fit has stages").rms,
+        termination: last.termination,
+        iterations: stages.iter().map(|s| s.iterations).sum(),
+        stages,
+        param_names: spec.param_names(),
+        std_errors,
+        covariance,
+        basis,
+        internal: p,
+        directions,
+        params,
+    })
+}
+
+/// The optimum of a fit before its report: the basis, the final model, its
+/// internal parameters, the last LM report (for the covariance), the
+/// stages that led there and the optimum of the continuation's order-0
+/// stage (in a warm start, the subsample's: the centre of the all-sample
+/// basis).
+struct Solved {
+    basis: Basis,
+    /// The ellipsoid's centre (of the subsample in a warm start): the
+    /// centre of the raw directions in [`DirectionSpread`], which LM
+    /// stages cannot drag along a poorly determined direction.
+    ellipsoid_center: [f64; 3],
+    order0: Params,
+    model: BasisModel,
+    p: Vec<f64>,
+    last: LmReport,
+    stages: Vec<Stage>,
+}
+
+/// Readings, references and optional weights of a fit.
+pub(crate) type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
+
+/// Where an LM stage starts: a point, or a point whose normal equations
+/// are already known.
+enum Start {
+    At(Vec<f64>),
+    Known(Vec<f64>, NormalEquations),
+}
+
+/// One LM stage of `model` on `(m, f, weights)` from `start`, and its
+/// [`Stage`] entry.
+fn lm_stage(
+    model: BasisModel,
+    (m, f, weights): Data<'_>,
+    start: Start,
+    lm: &LmOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> (LmReport, Stage) {
+    let problem = ScalarProblem {
+        model,
+        m,
+        f,
+        weights,
+    };
+    let dof = (m.len() - 1) as f64;
+    let basis = model.basis;
+    let mut on_iteration = |iteration, cost: f64| {
+        progress(&FitProgress {
+            stage: model.spec,
+            samples: m.len(),
+            iteration,
+            rms: basis.f_scale * (cost / dof).sqrt(),
+        })
+    };
+    let report = match start {
+        Start::At(p0) => levenberg_marquardt_with_progress(&problem, &p0, lm, &mut on_iteration),
+        Start::Known(p0, ne) => lm_from(&problem, p0, ne, lm, &mut on_iteration),
+    };
+    // Unweighted, the LM cost is the stage's Σr² in basis units, so eq. 8
+    // needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
+    let rms = match weights {
+        None if m.len() > 1 => basis.f_scale * (report.cost / dof).sqrt(),
+        _ => metrics::rms_after(&model.to_params(&report.params), m, f),
+    };
+    let stage = Stage {
+        model: model.spec.to_string(),
+        samples: m.len(),
+        rms,
+        iterations: report.iterations,
+        termination: Some(report.termination),
+    };
+    (report, stage)
+}
+
+/// The fit on all samples: the ellipsoid, then the continuation (order 0
+/// of the structure, then orders 1, 2, 3 with each axis capped at its own
+/// order, each from the previous optimum).
+fn from_ellipsoid(
+    data: Data<'_>,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<Solved> {
+    let (m, f, _) = data;
+    let spec = options.model;
+    let (_, start) = quadric::fit_ellipsoid(m, f)?;
+    let basis = basis_from_start(m, f, &start);
+    let mut stages = vec![Stage {
+        model: "ellipsoid".into(),
+        samples: m.len(),
+        rms: metrics::rms_after(&start, m, f),
+        iterations: 0,
+        termination: None,
+    }];
+    let max_order = spec.orders.iter().copied().max().unwrap_or(0);
+    let mut current = BasisModel {
+        spec: spec.capped(0),
+        basis,
+    };
+    let mut p = current.from_params(&start);
+    let mut last = None;
+    let mut order0 = None;
+    for order in 0..=max_order {
+        let stage_spec = spec.capped(order);
+        if order > 0 && stage_spec == current.spec {
+            continue;
+        }
+        let next = BasisModel {
+            spec: stage_spec,
+            basis,
+        };
+        p = next.from_params(&current.to_params(&p));
+        current = next;
+        let (report, stage) = lm_stage(current, data, Start::At(p.clone()), &options.lm, progress);
+        p = report.params.clone();
+        stages.push(stage);
+        last = Some(report);
+        order0.get_or_insert_with(|| current.to_params(&p));
+    }
+    Ok(Solved {
+        basis,
+        ellipsoid_center: start.offset,
+        order0: order0.expect("at least one LM stage runs"),
+        model: current,
+        p,
+        last: last.expect("at least one LM stage runs"),
+        stages,
+    })
+}
+
+/// The warm-started fit of [`fit_weighted_with_progress`] for large N.
+fn warm_started(
+    data: Data<'_>,
+    sums: &Sums,
+    options: &FitOptions,
+    progress: &mut dyn FnMut(&FitProgress),
+) -> Result<Solved> {
+    let (m, f, weights) = data;
+    let spec = options.model;
+    let idx: Vec<usize> = subsample_indices(m.len(), WARM_START_SAMPLES).collect();
+    let sub_m: Vec<[f64; 3]> = idx.iter().map(|&i| m[i]).collect();
+    let sub_f: Vec<f64> = idx.iter().map(|&i| f[i]).collect();
+    let sub_w = weights.map(|w| idx.iter().map(|&i| w[i]).collect::<Vec<f64>>());
+    let warm = from_ellipsoid((&sub_m, &sub_f, sub_w.as_deref()), options, progress)?;
+    let warm_params = warm.model.to_params(&warm.p);
+    let mut stages = warm.stages;
+
+    // Centred on the subsample's order-0 offsets; radius and reference
+    // scale from all samples.
+    let basis = sums
+        .basis(m.len(), &warm.order0)
+        .unwrap_or_else(|| basis_from_start(m, f, &warm.order0));
+    let lm = LmOptions {
+        initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
+        trial_normal_equations: true,
+        se_tol: options.lm.se_tol.max(WARM_SE_TOL),
+        ..options.lm
+    };
+    let order0 = BasisModel {
+        spec: spec.capped(0),
+        basis,
+    };
+    let p_order0 = order0.from_params(&warm.order0);
+    let order0_problem = ScalarProblem {
+        model: order0,
+        m,
+        f,
+        weights,
+    };
+    let solved = |model: BasisModel, last: LmReport, stages| Solved {
+        basis,
+        ellipsoid_center: warm.ellipsoid_center,
+        order0: warm.order0.clone(),
+        model,
+        p: last.params.clone(),
+        last,
+        stages,
+    };
+    if spec != order0.spec {
+        let target = BasisModel { spec, basis };
+        let problem = ScalarProblem {
+            model: target,
+            m,
+            f,
+            weights,
+        };
+        // Usually the subsample's optimum of the requested model fits all
+        // samples better than its order-0 optimum: LM starts there with the
+        // normal equations of that pass, and the order-0 model costs one
+        // cheaper pass, not a stage of its own.
+        let from_warm = target.from_params(&warm_params);
+        let warm_ne = problem.normal_equations(&from_warm);
+        if warm_ne.ssr < order0_problem.cost(&p_order0) {
+            let (last, stage) = lm_stage(
+                target,
+                data,
+                Start::Known(from_warm, warm_ne),
+                &lm,
+                progress,
+            );
+            stages.push(stage);
+            return Ok(solved(target, last, stages));
+        }
+        // Otherwise (a subsample unlike the rest of the data) the order-0
+        // model is refined on all samples first, and the requested model
+        // starts from its optimum: LM never raises the cost, so that
+        // optimum is below the subsample's order-0 cost, itself at most the
+        // warm start's.
+        let (base, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress);
+        stages.push(stage);
+        let start = Start::At(target.from_params(&order0.to_params(&base.params)));
+        let (last, stage) = lm_stage(target, data, start, &lm, progress);
+        stages.push(stage);
+        return Ok(solved(target, last, stages));
+    }
+    let (last, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress);
+    stages.push(stage);
+    Ok(solved(order0, last, stages))
+}
+
+/// Covariance `G (JᵀJ)⁻¹ Gᵀ σ²` in paper units and its standard errors.
+fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Vec<f64>, Vec<f64>)> {
+    let n = lm.normal.n;
+    if n_samples <= n {
+        return None;
+    }
+    let sigma2 = lm.cost / (n_samples - n) as f64;
+    let jtj = DMatrix::from_row_slice(n, n, &lm.normal.jtj);
+    // Equilibrate before inverting: the columns differ in size.
+    let d = DVector::from_fn(n, |i, _| 1.0 / jtj[(i, i)].max(f64::MIN_POSITIVE).sqrt());
+    let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] * d[i] * d[j]);
+    let inv = nalgebra::linalg::Cholesky::new(scaled)?.inverse();
+    let cov_int = DMatrix::from_fn(n, n, |i, j| inv[(i, j)] * d[i] * d[j] * sigma2);
+    let g = DMatrix::from_row_slice(n, n, &model.paper_jacobian());
+    let cov = &g * cov_int * g.transpose();
+    let se: Vec<f64> = (0..n).map(|i| cov[(i, i)].max(0.0).sqrt()).collect();
+    let flat: Vec<f64> = (0..n)
+        .flat_map(|i| (0..n).map(move |j| (i, j)))
+        .map(|(i, j)| cov[(i, j)])
+        .collect();
+    Some((se, flat))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibrate::problem::tests::problem_data;
+    use crate::sim::simulate::{random_fields, rng};
+
+    /// `options`' fit without a warm start: the continuation on all samples.
+    fn fit_exact(m: &[[f64; 3]], f: &[f64], w: Option<&[f64]>, options: &FitOptions) -> FitReport {
+        let exact = FitOptions {
+            warm_start: false,
+            ..options.clone()
+        };
+        fit_weighted(m, f, w, &exact).unwrap()
+    }
+
+    /// A fit gives the same bits with one thread and with two: the chunks
+    /// and the order of the reduction do not depend on the threads.
+    #[test]
+    fn fit_is_bit_identical_for_one_and_two_threads() {
+        let (s, _) = problem_data(3 * crate::numeric::accumulate::CHUNK + 123);
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| fit(&s.m, &s.f, &FitOptions::new(ModelSpec::poly(3).unwrap())))
+                .unwrap()
+        };
+        let (a, b) = (run(1), run(2));
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a.internal), bits(&b.internal));
+        assert_eq!(a.params, b.params);
+        assert_eq!(a.rms_after.to_bits(), b.rms_after.to_bits());
+        assert_eq!(a.stages, b.stages);
+        assert_eq!(a.covariance, b.covariance);
+        assert_eq!(a.iterations, b.iterations);
+    }
+
+    /// Above `WARM_START_ABOVE` samples the warm-started fit reaches the
+    /// optimum of the continuation on all samples: the same RMS to 1e-10
+    /// and every parameter within 1e-2 of its standard error (its
+    /// all-sample stage stops within `WARM_SE_TOL` = 5e-3); its result is
+    /// below the linear fit's; and it is the same bits on one thread and
+    /// on two.
+    #[test]
+    fn warm_start_reaches_the_optimum_of_the_full_continuation() {
+        let n = WARM_START_ABOVE + 20_011;
+        let (s, _) = problem_data(n);
+        let spec = ModelSpec::poly(3).unwrap();
+        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let exact = fit_exact(&s.m, &s.f, None, &FitOptions::new(spec));
+        assert!(exact.stages.iter().all(|st| st.samples == n));
+        let sub = n.div_ceil(n.div_ceil(WARM_START_SAMPLES));
+        let samples: Vec<usize> = warm.stages.iter().map(|st| st.samples).collect();
+        assert_eq!(samples, [sub, sub, sub, sub, sub, n], "{:?}", warm.stages);
+        assert!(warm.termination.converged() && exact.termination.converged());
+        let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
+        assert!(rel < 1e-10, "{} vs {}", warm.rms_after, exact.rms_after);
+        let se = exact.std_errors.as_ref().unwrap();
+        // In the order of `param_names` for the full structure.
+        let flat = |p: &Params| {
+            let mut v: Vec<f64> = p.k.concat();
+            v.extend([p.alpha_deg, p.beta_deg, p.gamma_deg]);
+            v.extend(p.offset);
+            v
+        };
+        let (a, b) = (flat(&warm.params), flat(&exact.params));
+        for (i, name) in exact.param_names.iter().enumerate() {
+            assert!(
+                (a[i] - b[i]).abs() <= 2.0 * WARM_SE_TOL * se[i],
+                "{name}: {} vs {} (se {})",
+                a[i],
+                b[i],
+                se[i]
+            );
+        }
+        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        assert_eq!(linear.stages.last().unwrap().samples, n);
+        assert!(warm.rms_after < linear.rms_after);
+        // The raw directions are measured about the ellipsoid's centre in
+        // both paths (the subsample's in the warm one).
+        assert!((warm.directions.raw - exact.directions.raw).abs() < 0.01);
+        assert!((warm.directions.calibrated - exact.directions.calibrated).abs() < 0.01);
+
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| fit(&s.m, &s.f, &FitOptions::new(spec)))
+            .unwrap();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&one.internal), bits(&warm.internal));
+        assert_eq!(one.stages, warm.stages);
+        assert_eq!(one.covariance, warm.covariance);
+    }
+
+    /// A subsample that is not like the rest of the data (its rows from
+    /// another sensor state): its poly3 optimum fits all samples worse than
+    /// its linear one, so linear is refined on all samples first, and the
+    /// fit still reaches the optimum of the exact path.
+    #[test]
+    fn an_unrepresentative_subsample_falls_back_to_the_all_sample_linear_stage() {
+        let n = WARM_START_ABOVE + 20_011;
+        let (mut s, _) = problem_data(n);
+        for k in crate::numeric::accumulate::subsample_indices(n, WARM_START_SAMPLES) {
+            // A strongly nonlinear x axis (up to 250 nT at 50 000 nT) on
+            // the subsample only.
+            let x = s.m[k][0];
+            s.m[k][0] = x * (1.0 + 1e-7 * x);
+        }
+        let spec = ModelSpec::poly(3).unwrap();
+        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let full: Vec<&str> = warm
+            .stages
+            .iter()
+            .filter(|st| st.samples == n)
+            .map(|st| st.model.as_str())
+            .collect();
+        assert_eq!(full, ["linear", "poly3"], "{:?}", warm.stages);
+        let exact = fit_exact(&s.m, &s.f, None, &FitOptions::new(spec));
+        assert!(warm.termination.converged());
+        let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
+        assert!(rel < 1e-9, "{} vs {}", warm.rms_after, exact.rms_after);
+        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        assert!(warm.rms_after <= linear.rms_after);
+    }
+
+    /// The parameters of a (non-offset) fit in the order of its
+    /// `param_names`: scale coefficients per axis, the angles when the
+    /// structure has them, the offsets.
+    fn paper_vector(r: &FitReport) -> Vec<f64> {
+        let p = &r.params;
+        let mut v: Vec<f64> = p.k.concat();
+        if r.model.structure == crate::model::Structure::Full {
+            v.extend([p.alpha_deg, p.beta_deg, p.gamma_deg]);
+        }
+        v.extend(p.offset);
+        assert_eq!(v.len(), r.param_names.len());
+        v
+    }
+
+    /// Above `WARM_START_ABOVE`, separate fits stay nested (each reaches its
+    /// optimum), per-axis orders and the diag structure reach the optimum
+    /// of the full continuation, and so does a weighted fit.
+    #[test]
+    fn warm_started_fits_are_nested_and_match_the_exact_path() {
+        let n = WARM_START_ABOVE + 20_011;
+        let (s, _) = problem_data(n);
+        let mut last = f64::INFINITY;
+        for name in ["linear", "poly1", "poly2", "poly3"] {
+            let rep = fit(&s.m, &s.f, &FitOptions::new(name.parse().unwrap())).unwrap();
+            assert_eq!(rep.stages.last().unwrap().samples, n);
+            assert!(
+                rep.rms_after <= last * (1.0 + 1e-12),
+                "{name}: {} after {last}",
+                rep.rms_after
+            );
+            last = rep.rms_after;
+        }
+        let weights: Vec<f64> = (0..n).map(|k| 0.5 + (k % 3) as f64).collect();
+        for (spec, w) in [
+            ("poly3,1,2", None),
+            ("diag-poly2", None),
+            ("poly3", Some(&weights[..])),
+        ] {
+            let options = FitOptions::new(spec.parse().unwrap());
+            let warm = fit_weighted(&s.m, &s.f, w, &options).unwrap();
+            let exact = fit_exact(&s.m, &s.f, w, &options);
+            assert_ne!(
+                warm.stages.len(),
+                exact.stages.len(),
+                "{spec}: warm start used"
+            );
+            // Weighted, the unweighted RMS reported is not the objective, so
+            // stopping points within WARM_SE_TOL standard errors of each
+            // other change it to first order, not second.
+            // (3.0e-9 measured for the weighted case.)
+            let tol = if w.is_some() { 1e-8 } else { 1e-9 };
+            let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
+            assert!(
+                rel < tol,
+                "{spec}: {} vs {}",
+                warm.rms_after,
+                exact.rms_after
+            );
+            let se = exact.std_errors.as_ref().unwrap();
+            let (a, b) = (paper_vector(&warm), paper_vector(&exact));
+            for i in 0..se.len() {
+                assert!(
+                    (a[i] - b[i]).abs() <= 2.0 * WARM_SE_TOL * se[i],
+                    "{spec} {}: {} vs {} (se {})",
+                    exact.param_names[i],
+                    a[i],
+                    b[i],
+                    se[i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn collapse_of_directions_is_detected() {
+        let mut r = rng(3);
+        let m = random_fields(500, 49_000.0, &mut r);
+        let good = DirectionSpread::measure(&Params::identity(), [0.0; 3], &m);
+        assert!(good.raw < 0.1 && (good.calibrated - good.raw).abs() < 1e-12);
+        assert!(!good.collapsed());
+        // Offsets far outside the readings: every calibrated vector points one way.
+        let mut far = Params::identity();
+        far.offset = [1e9, 0.0, 0.0];
+        let bad = DirectionSpread::measure(&far, [0.0; 3], &m);
+        assert!(bad.calibrated > 0.999, "{bad:?}");
+        assert!(bad.collapsed());
+    }
+}

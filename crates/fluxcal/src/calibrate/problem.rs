@@ -1,0 +1,379 @@
+//! The scalar-calibration problem of paper eq. 7 for the generic solver:
+//! residuals, the analytic Jacobian and the streamed normal equations, with
+//! AVX kernels over lanes of samples where the CPU has them.
+
+use crate::model::{BasisModel, Lanes, Prepared, MAX_PARAMS};
+use crate::numeric::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
+use crate::solve::lm::Problem;
+
+/// The scalar-calibration problem: residuals `|B'(t_k)| - F_k / f_scale` in
+/// the basis of `model`, optionally weighted.
+#[derive(Debug, Clone, Copy)]
+pub struct ScalarProblem<'a> {
+    /// Model and basis.
+    pub model: BasisModel,
+    /// Raw readings, input units.
+    pub m: &'a [[f64; 3]],
+    /// Reference magnitudes, reference units.
+    pub f: &'a [f64],
+    /// Per-sample weights (all 1 when `None`).
+    pub weights: Option<&'a [f64]>,
+}
+
+impl ScalarProblem<'_> {
+    /// Residuals in input units at internal parameters `p` (`|B| - F`).
+    pub fn residuals(&self, p: &[f64]) -> Vec<f64> {
+        let fs = self.model.basis.f_scale;
+        let prep = self.model.prepare(p);
+        self.m
+            .iter()
+            .zip(self.f)
+            .map(|(m, f)| prep.magnitude(self.model.to_basis(*m), None) * fs - f)
+            .collect()
+    }
+
+    /// The normal equations with the gradient held in `P` (≥ the number of
+    /// parameters) slots, [`LANES`] samples at a time: each chunk in a
+    /// [`LaneNormal`] of fixed size, so that the model evaluation and the
+    /// rank-1 updates are unrolled and vectorised.
+    fn normal_equations_fixed<const P: usize>(&self, prep: &Prepared) -> NormalEquations {
+        let n = prep.n_params();
+        let avx = has_avx();
+        chunked(
+            self.m,
+            || NormalEquations::new(n),
+            |ne, start, chunk| {
+                let acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.normal_chunk_avx::<P>(prep, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.normal_chunk::<P, false>(prep, start, chunk)
+                };
+                *ne = acc.reduce(n);
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    /// The sums of one chunk (samples from index `start` on).
+    #[inline(always)]
+    fn normal_chunk<const P: usize, const AVX: bool>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        let mut acc = LaneNormal::<P>::default();
+        // With AVX, two groups per update (`add2_avx`): the same bits.
+        let step = if AVX { 2 * LANES } else { LANES };
+        let mut ga = [[0.0; LANES]; P];
+        let mut gb = [[0.0; LANES]; P];
+        // A plain loop, not a closure: the body must inline into the AVX
+        // version.
+        let mut at = 0;
+        while at < chunk.len() {
+            let (ra, wa, used_a) = self.gradient_lanes(prep, start, chunk, at, &mut ga);
+            if AVX && at + LANES < chunk.len() {
+                let (rb, wb, used_b) = self.gradient_lanes(prep, start, chunk, at + LANES, &mut gb);
+                let a = LaneGroup {
+                    g: &ga,
+                    r: &ra,
+                    w: &wa,
+                    used: used_a,
+                };
+                let b = LaneGroup {
+                    g: &gb,
+                    r: &rb,
+                    w: &wb,
+                    used: used_b,
+                };
+                // SAFETY: only `normal_chunk_avx`, which requires AVX, sets AVX.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add2_avx(a, b)
+                }
+            } else if AVX {
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add_avx(&ga, &ra, &wa, used_a)
+                }
+            } else {
+                acc.add(&ga, &ra, &wa, used_a);
+            }
+            at += step;
+        }
+        acc
+    }
+
+    /// The gradients (into `g`), residuals and weights of the group of
+    /// samples from `chunk[at]` on, with zeros in the lanes past the
+    /// chunk's end, and how many lanes are samples.
+    #[inline(always)]
+    fn gradient_lanes<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+        at: usize,
+        g: &mut [[f64; LANES]; P],
+    ) -> (Lanes, Lanes, usize) {
+        let (readings, used) = group(chunk, at);
+        let t = self.model.to_basis_lanes(&readings);
+        let mag = prep.magnitude_lanes(&t, Some(g));
+        let (r, w) = self.residual_lanes(start + at, &mag, used);
+        if used < LANES {
+            // Unused lanes add exact zeros.
+            for gj in g.iter_mut() {
+                gj[used..].fill(0.0);
+            }
+        }
+        (r, w, used)
+    }
+
+    /// [`ScalarProblem::normal_chunk`] compiled for AVX: four lanes per
+    /// instruction instead of two. AVX adds no fused multiply-add, so every
+    /// operation rounds as in the portable code and the sums are the same
+    /// bits on every x86_64 CPU.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn normal_chunk_avx<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        self.normal_chunk::<P, true>(prep, start, chunk)
+    }
+
+    /// `Σ w r²` of one chunk (samples from index `start` on).
+    #[inline(always)]
+    fn cost_chunk(&self, prep: &Prepared, start: usize, chunk: &[[f64; 3]]) -> f64 {
+        let mut sums = [0.0; LANES];
+        let mut at = 0;
+        while at < chunk.len() {
+            let (readings, used) = group(chunk, at);
+            let t = self.model.to_basis_lanes(&readings);
+            let mag = prep.magnitude_lanes::<0>(&t, None);
+            let (r, w) = self.residual_lanes(start + at, &mag, used);
+            for l in 0..LANES {
+                sums[l] += w[l] * r[l] * r[l];
+            }
+            at += LANES;
+        }
+        sums.iter().fold(0.0, |s, v| s + v)
+    }
+
+    /// [`ScalarProblem::cost_chunk`] compiled for AVX (same bits, see
+    /// [`ScalarProblem::normal_chunk_avx`]).
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn cost_chunk_avx(&self, prep: &Prepared, start: usize, chunk: &[[f64; 3]]) -> f64 {
+        self.cost_chunk(prep, start, chunk)
+    }
+
+    /// Residuals `|B'| - F_k / f_scale` and weights of the samples from `k`
+    /// on, with zeros in the lanes past `used`.
+    #[inline(always)]
+    fn residual_lanes(&self, k: usize, mag: &Lanes, used: usize) -> (Lanes, Lanes) {
+        let inv_fs = 1.0 / self.model.basis.f_scale;
+        let mut r = [0.0; LANES];
+        let mut w = [0.0; LANES];
+        for l in 0..used {
+            r[l] = mag[l] - self.f[k + l] * inv_fs;
+            w[l] = self.weights.map_or(1.0, |w| w[k + l]);
+        }
+        (r, w)
+    }
+}
+
+/// The [`LANES`] readings of `chunk` from index `at` on and how many of them
+/// are samples: a short last group is padded with copies of its first
+/// reading (finite, so the unused lanes compute harmless values).
+#[inline(always)]
+fn group(chunk: &[[f64; 3]], at: usize) -> ([[f64; 3]; LANES], usize) {
+    match chunk.get(at..at + LANES) {
+        Some(g) => (g.try_into().expect("a group of LANES samples"), LANES),
+        None => {
+            let rest = &chunk[at..];
+            let mut readings = [rest[0]; LANES];
+            readings[..rest.len()].copy_from_slice(rest);
+            (readings, rest.len())
+        }
+    }
+}
+
+impl Problem for ScalarProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.model.spec.n_params()
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        let prep = self.model.prepare(p);
+        // One instance per parameter count a model can have (4 to
+        // MAX_PARAMS), so that every count runs the unrolled kernel.
+        macro_rules! by_count {
+            ($($k:literal)*) => {
+                match prep.n_params() {
+                    $($k => self.normal_equations_fixed::<$k>(&prep),)*
+                    _ => self.normal_equations_fixed::<MAX_PARAMS>(&prep),
+                }
+            };
+        }
+        by_count!(4 6 7 8 9 10 11 12 13 14 15 16 17)
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        let prep = self.model.prepare(p);
+        let avx = has_avx();
+        chunked(
+            self.m,
+            || 0.0,
+            |acc, start, chunk| {
+                *acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.cost_chunk_avx(&prep, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.cost_chunk(&prep, start, chunk)
+                };
+            },
+            |a, b| *a += b,
+        )
+    }
+}
+
+#[cfg(test)]
+pub(super) mod tests {
+    use super::*;
+    use crate::calibrate::fit::basis_from_start;
+    use crate::model::Params;
+    use crate::sim::simulate;
+    use crate::solve::quadric;
+
+    pub(crate) fn problem_data(n: usize) -> (simulate::Samples, Params) {
+        let mut truth = simulate::benchmark_sensor();
+        truth.k[0][3] = 4.1e-18;
+        truth.k[1][3] = -1.1e-18;
+        truth.k[2][3] = 2.5e-18;
+        let s = simulate::synthesize_random(&truth, n, 49_000.0, 1.0, &mut simulate::rng(3));
+        (s, truth)
+    }
+
+    /// The AVX and the portable kernels give the same bits, for every
+    /// structure and chunks whose length is not a multiple of LANES.
+    #[test]
+    fn avx_and_portable_kernels_agree_exactly() {
+        if !has_avx() {
+            return;
+        }
+        let (s, truth) = problem_data(1008);
+        let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
+        let basis = basis_from_start(&s.m, &s.f, &start);
+        for spec in [
+            "offset",
+            "diag",
+            "linear",
+            "poly3",
+            "poly3,1,2",
+            "diag-poly2",
+        ] {
+            let model = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let weights: Vec<f64> = (0..s.m.len()).map(|k| 0.5 + (k % 3) as f64).collect();
+            let weighted = ScalarProblem {
+                model,
+                m: &s.m,
+                f: &s.f,
+                weights: Some(&weights),
+            };
+            let problem = ScalarProblem {
+                weights: None,
+                ..weighted
+            };
+            let prep = model.prepare(&model.from_params(&truth));
+            let n = prep.n_params();
+            // Chunk ends that leave a full pair of groups, a pair whose
+            // second group is short, and a single short group.
+            for len in [1003, 1005, 1007, 4, 3] {
+                let m = &s.m[..len];
+                let portable = problem
+                    .normal_chunk::<MAX_PARAMS, false>(&prep, 0, m)
+                    .reduce(n);
+                // SAFETY: has_avx() was checked above.
+                let avx = unsafe { problem.normal_chunk_avx::<MAX_PARAMS>(&prep, 0, m) }.reduce(n);
+                assert_eq!(portable, avx, "{spec}, {len} samples");
+            }
+            let portable = problem
+                .normal_chunk::<MAX_PARAMS, false>(&prep, 0, &s.m)
+                .reduce(n);
+            let c0 = problem.cost_chunk(&prep, 0, &s.m);
+            // SAFETY: as above.
+            let c1 = unsafe { problem.cost_chunk_avx(&prep, 0, &s.m) };
+            assert_eq!(c0.to_bits(), c1.to_bits(), "{spec}");
+            assert_eq!(c0.to_bits(), portable.ssr.to_bits(), "{spec}");
+        }
+    }
+
+    /// The lane kernels compute the normal equations of the per-sample
+    /// gradient of `BasisModel::magnitude` (to rounding: the sums are
+    /// grouped differently).
+    #[test]
+    fn lane_normal_equations_match_per_sample_sums() {
+        let (s, truth) = problem_data(1001);
+        let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
+        let basis = basis_from_start(&s.m, &s.f, &start);
+        let weights: Vec<f64> = (0..s.m.len()).map(|k| 0.5 + (k % 3) as f64).collect();
+        for spec in ["offset", "linear", "poly3", "poly2,0,3"] {
+            let model = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let p = model.from_params(&truth);
+            let n = p.len();
+            let problem = ScalarProblem {
+                model,
+                m: &s.m,
+                f: &s.f,
+                weights: Some(&weights),
+            };
+            let fast = problem.normal_equations(&p);
+            let mut slow = NormalEquations::new(n);
+            let mut g = vec![0.0; n];
+            for (k, m) in s.m.iter().enumerate() {
+                let mag = model.magnitude(&p, model.to_basis(*m), Some(&mut g));
+                slow.add(&g, mag - s.f[k] / basis.f_scale, weights[k]);
+            }
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-11 * (1.0 + a.abs().max(b.abs()));
+            for i in 0..n {
+                assert!(close(fast.jtr[i], slow.jtr[i]), "{spec} jtr[{i}]");
+                for j in i..n {
+                    assert!(
+                        close(fast.jtj[i * n + j], slow.jtj[i * n + j]),
+                        "{spec} jtj"
+                    );
+                }
+            }
+            assert!(close(fast.ssr, slow.ssr));
+            assert!(close(problem.cost(&p), slow.ssr));
+            assert_eq!(fast.count, s.m.len());
+        }
+    }
+}

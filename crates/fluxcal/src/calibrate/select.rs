@@ -1,0 +1,480 @@
+//! Model choice and the checked calibration that `fluxcal fit` runs.
+//!
+//! [`calibrate`] is the one entry point a program needs: it checks the
+//! orientation coverage ([`crate::calibrate::coverage`]) and refuses data that cannot
+//! determine the model, fits (robustly if asked, [`crate::calibrate::robust`]),
+//! cross-validates ([`crate::calibrate::crossval`]) and, for `--model auto`, chooses
+//! the model.
+//!
+//! **The choice rule** (`auto`): every candidate of [`CANDIDATES`] (offset,
+//! diag, linear, poly1, poly2, poly3: 4 to 18 parameters) is fitted and
+//! cross-validated on the same folds. Let `b` be the candidate with the
+//! lowest CV RMS and `SE_b` the standard error of its CV RMS (spread of the
+//! fold RMS values over `√k`). The chosen model is the one with the fewest
+//! parameters whose CV RMS is at most `CV_b + SE_b` — the one-standard-error
+//! rule (Hastie, Tibshirani & Friedman, *The Elements of Statistical
+//! Learning*, §7.10): an extra parameter must lower the out-of-sample error
+//! by more than the noise in its estimate. Candidates whose parameters the
+//! data cannot determine (coverage [`Level::Poor`]) are skipped with the
+//! reason.
+
+use crate::calibrate::coverage::{self, Coverage, Level};
+use crate::calibrate::crossval::{
+    cross_validate, CrossValidation, CvOptions, Split, DEFAULT_FOLDS,
+};
+use crate::calibrate::fit::{fit, FitOptions, FitReport, LmOptions};
+use crate::calibrate::robust::{fit_robust, RobustOptions, RobustSummary};
+use crate::error::{Error, Result};
+use crate::model::ModelSpec;
+use serde::{Deserialize, Serialize};
+
+/// The candidates of `--model auto`, in order of increasing parameter count.
+pub const CANDIDATES: [&str; 6] = ["offset", "diag", "linear", "poly1", "poly2", "poly3"];
+
+/// Which model to fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelChoice {
+    /// This model.
+    Fixed(ModelSpec),
+    /// Choose among [`CANDIDATES`] by cross-validated RMS.
+    Auto,
+}
+
+impl std::str::FromStr for ModelChoice {
+    type Err = Error;
+    /// `auto` or any model name [`ModelSpec`] parses.
+    fn from_str(s: &str) -> Result<Self> {
+        if s == "auto" {
+            Ok(ModelChoice::Auto)
+        } else {
+            s.parse().map(ModelChoice::Fixed)
+        }
+    }
+}
+
+/// Up to this many samples [`calibrate`] cross-validates by default: each
+/// fold is a full fit, so above it CV costs more than the fit it checks.
+pub const DEFAULT_CV_LIMIT: usize = 100_000;
+
+/// Whether and how [`calibrate`] cross-validates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CvPolicy {
+    /// [`DEFAULT_FOLDS`] folds where every training fold can determine the
+    /// model (more samples than parameters) and there are at most
+    /// [`DEFAULT_CV_LIMIT`] samples; always for `auto`, which needs CV.
+    Default {
+        /// Seed of the shuffled split.
+        seed: u64,
+        /// How the samples are split into folds.
+        split: Split,
+    },
+    /// Exactly these folds.
+    Folds(CvOptions),
+    /// No cross-validation.
+    Off,
+}
+
+impl Default for CvPolicy {
+    fn default() -> Self {
+        let d = CvOptions::default();
+        CvPolicy::Default {
+            seed: d.seed,
+            split: d.split,
+        }
+    }
+}
+
+impl CvPolicy {
+    /// The folds this policy gives `model` on `n` samples (`None`: no CV).
+    pub fn resolve(&self, model: ModelChoice, n: usize) -> Option<CvOptions> {
+        match *self {
+            CvPolicy::Off => None,
+            CvPolicy::Folds(cv) => (cv.folds > 0).then_some(cv),
+            CvPolicy::Default { seed, split } => {
+                let folds = DEFAULT_FOLDS;
+                let wanted = match model {
+                    ModelChoice::Auto => true,
+                    ModelChoice::Fixed(spec) => {
+                        n * (folds - 1) / folds > spec.n_params() && n <= DEFAULT_CV_LIMIT
+                    }
+                };
+                wanted.then_some(CvOptions { folds, seed, split })
+            }
+        }
+    }
+}
+
+/// Options of [`calibrate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrateOptions {
+    /// The model, or `auto`.
+    pub model: ModelChoice,
+    /// Levenberg–Marquardt options.
+    pub lm: LmOptions,
+    /// Warm start of large fits on a subsample ([`FitOptions::warm_start`]).
+    pub warm_start: bool,
+    /// Cross-validation (`auto` requires it).
+    pub cv: CvPolicy,
+    /// Robust fitting (`None`: plain least squares).
+    pub robust: Option<RobustOptions>,
+    /// Fit even when the coverage check refuses the data.
+    pub force: bool,
+    /// 1-based file lines of the samples, to name flagged samples.
+    pub lines: Option<Vec<u64>>,
+}
+
+impl CalibrateOptions {
+    /// Plain fit of `model` with the default cross-validation
+    /// ([`CvPolicy::Default`], seed 0, shuffled), no robust weighting.
+    pub fn new(model: ModelChoice) -> Self {
+        CalibrateOptions {
+            model,
+            lm: LmOptions::default(),
+            warm_start: true,
+            cv: CvPolicy::default(),
+            robust: None,
+            force: false,
+            lines: None,
+        }
+    }
+}
+
+/// One row of the `auto` comparison table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Candidate {
+    /// Model name.
+    pub model: String,
+    /// Number of parameters.
+    pub n_params: usize,
+    /// In-sample RMS (eq. 8), reference units; `None` when skipped.
+    pub rms: Option<f64>,
+    /// CV RMS, reference units.
+    pub cv_rms: Option<f64>,
+    /// Standard error of the CV RMS.
+    pub cv_std_error: Option<f64>,
+    /// Why the candidate was skipped, if it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub skipped: Option<String>,
+}
+
+/// The `auto` comparison and its outcome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Selection {
+    /// All candidates, in order of increasing parameter count.
+    pub candidates: Vec<Candidate>,
+    /// The chosen model.
+    pub chosen: String,
+    /// The model with the lowest CV RMS.
+    pub best_cv: String,
+    /// The rule, in words.
+    pub rule: String,
+}
+
+/// Everything [`calibrate`] found.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    /// The final fit.
+    pub report: FitReport,
+    /// Coverage for the fitted model.
+    pub coverage: Coverage,
+    /// Cross-validation of the fitted model.
+    pub cv: Option<CrossValidation>,
+    /// Why there is no cross-validation although it was asked for (too few
+    /// samples per fold, or a fold whose fit failed).
+    pub cv_note: Option<String>,
+    /// Which samples cross-validation scores: those not rejected by a
+    /// robust fit; `None` for all (a plain fit).
+    pub kept: Option<Vec<bool>>,
+    /// Robust fitting summary, when robust fitting was used.
+    pub robust: Option<RobustSummary>,
+    /// Weight of every sample in the final robust fit; `None` for a plain
+    /// fit, where every weight is 1.
+    pub weights: Option<Vec<f64>>,
+    /// The `auto` comparison.
+    pub selection: Option<Selection>,
+}
+
+impl Calibration {
+    /// CV RMS over the kept samples.
+    pub fn cv_rms(&self) -> Option<f64> {
+        self.cv.as_ref().map(|c| c.rms(self.kept.as_deref()))
+    }
+}
+
+/// The fit options of `spec` within `options`.
+fn fit_options(spec: ModelSpec, options: &CalibrateOptions) -> FitOptions {
+    FitOptions {
+        model: spec,
+        lm: options.lm,
+        warm_start: options.warm_start,
+    }
+}
+
+/// One fit of `spec` with its coverage and CV (`plain`: the plain fit,
+/// when the caller has already made it).
+fn fit_one(
+    m: &[[f64; 3]],
+    f: &[f64],
+    spec: ModelSpec,
+    coverage: Coverage,
+    options: &CalibrateOptions,
+    cv: Option<&CvOptions>,
+    plain: Option<Result<FitReport>>,
+) -> Result<Calibration> {
+    let fo = fit_options(spec, options);
+    let lines = options.lines.as_deref();
+    let (report, robust, weights) = match (&options.robust, plain) {
+        (_, Some(report)) => (report?, None, None),
+        (Some(r), None) => {
+            let rf = fit_robust(m, f, lines, &fo, r)?;
+            (rf.report, Some(rf.summary), Some(rf.weights))
+        }
+        // No per-sample vectors for a plain fit: at 10^6 samples they
+        // are 9 MB of fresh pages, faulted in one by one.
+        (None, None) => (fit(m, f, &fo)?, None, None),
+    };
+    if report.directions.collapsed() && !options.force {
+        return Err(collapse_error(spec, m.len(), report.directions));
+    }
+    let kept: Option<Vec<bool>> = weights
+        .as_ref()
+        .map(|w| w.iter().map(|w| *w > 0.0).collect());
+    // Each fold's training set must hold the model's parameters and the 9
+    // samples of the linear start; a fold that fails leaves the fit itself
+    // standing, with the reason in `cv_note`.
+    let (cv, cv_note) = match cv {
+        Some(cvo) => {
+            let smallest = m.len() - m.len().div_ceil(cvo.folds.max(1));
+            let need = spec.n_params().max(9);
+            if cvo.folds >= 2 && m.len() >= cvo.folds && smallest < need {
+                (
+                    None,
+                    Some(format!(
+                        "cross-validation skipped: {}-fold training sets of {smallest} samples cannot fit the {} parameters (and 9-sample linear start) of model '{spec}'",
+                        cvo.folds,
+                        spec.n_params()
+                    )),
+                )
+            } else {
+                let fold_fit = |tm: &[[f64; 3]], tf: &[f64]| {
+                    let report = match &options.robust {
+                        Some(r) => fit_robust(tm, tf, None, &fo, r)?.report,
+                        None => fit(tm, tf, &fo)?,
+                    };
+                    // A fold whose fit collapses would score a meaningless, tiny RMS.
+                    if report.directions.collapsed() && !options.force {
+                        return Err(collapse_error(spec, tm.len(), report.directions));
+                    }
+                    Ok(report.params)
+                };
+                match cross_validate(m, f, cvo, fold_fit) {
+                    Ok(cv) => (Some(cv), None),
+                    Err(e @ Error::Fold { .. }) => {
+                        (None, Some(format!("cross-validation failed: {e}")))
+                    }
+                    Err(e) => return Err(e),
+                }
+            }
+        }
+        None => (None, None),
+    };
+    Ok(Calibration {
+        report,
+        coverage,
+        cv,
+        cv_note,
+        kept,
+        robust,
+        weights,
+        selection: None,
+    })
+}
+
+/// The refusal of a fit that maps every reading onto nearly one direction.
+fn collapse_error(spec: ModelSpec, n: usize, d: crate::calibrate::fit::DirectionSpread) -> Error {
+    let remedy = if spec.is_polynomial() {
+        "use a model with fewer parameters (e.g. linear) or record more orientations"
+    } else {
+        "record more orientations"
+    };
+    Error::PoorCoverage(format!(
+        "the {spec} fit maps all {n} readings onto nearly one direction (mean resultant length {:.3} before calibration, {:.4} after): a degenerate optimum of data that cover too few orientations, whatever its RMS; {remedy} (use --force to keep it)",
+        d.raw, d.calibrated
+    ))
+}
+
+/// Index of the chosen candidate by the one-standard-error rule, from
+/// `(n_params, cv_rms, cv_se)` of the candidates that ran; `None` if none did.
+pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
+    let best = (0..rows.len())
+        .filter(|&i| rows[i].1.is_finite())
+        .min_by(|&a, &b| rows[a].1.total_cmp(&rows[b].1))?;
+    let limit = rows[best].1 + rows[best].2;
+    (0..rows.len())
+        .filter(|&i| rows[i].1 <= limit)
+        .min_by_key(|&i| rows[i].0)
+}
+
+/// Checks coverage, fits, cross-validates and (for `auto`) chooses the
+/// model; see the module documentation. Refuses data whose coverage is
+/// [`Level::Poor`] for the model (for `auto`: for every candidate) with
+/// [`Error::PoorCoverage`] unless `force`.
+pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+    // Bad numbers first: coverage figures of non-finite or out-of-range data
+    // would only mislead. `auto` needs at least its smallest candidate's count.
+    let smallest = match options.model {
+        ModelChoice::Fixed(spec) => spec,
+        ModelChoice::Auto => ModelSpec::OFFSET,
+    };
+    let sums = crate::calibrate::fit::scan_inputs(m, f, &smallest, None)?;
+    let cv = options.cv.resolve(options.model, m.len());
+    let spec = match options.model {
+        ModelChoice::Fixed(spec) => spec,
+        ModelChoice::Auto => return calibrate_auto(m, f, options, cv.as_ref()),
+    };
+    // A plain fit runs beside the coverage measures, which are serial (and
+    // so is the fit's warm start on 10 000 samples): the refusal, if any,
+    // still comes first, and the fit reuses the input check above.
+    let (coverage, plain) = match options.robust {
+        None => {
+            let fo = fit_options(spec, options);
+            let (c, r) = rayon::join(
+                || coverage::assess(m, f, spec),
+                || crate::calibrate::fit::fit_scanned((m, f, None), &fo, &sums, &mut |_| {}),
+            );
+            (c, Some(r))
+        }
+        Some(_) => (coverage::assess(m, f, spec), None),
+    };
+    if !options.force {
+        if let Some(e) = coverage.refusal() {
+            return Err(e);
+        }
+    }
+    fit_one(m, f, spec, coverage, options, cv.as_ref(), plain)
+}
+
+fn calibrate_auto(
+    m: &[[f64; 3]],
+    f: &[f64],
+    options: &CalibrateOptions,
+    cv: Option<&CvOptions>,
+) -> Result<Calibration> {
+    if cv.is_none() {
+        return Err(Error::InvalidOption(
+            "--model auto chooses by cross-validated RMS and needs at least 2 folds".into(),
+        ));
+    }
+    let mut rows = Vec::new();
+    let mut fits: Vec<Option<Calibration>> = Vec::new();
+    let mut first_refusal = None;
+    for name in CANDIDATES {
+        let spec: ModelSpec = name.parse()?;
+        let cov = coverage::assess(m, f, spec);
+        let refused = (cov.level == Level::Poor && !options.force).then(|| cov.refusal());
+        let refused = refused.flatten();
+        let mut row = Candidate {
+            model: name.into(),
+            n_params: spec.n_params(),
+            rms: None,
+            cv_rms: None,
+            cv_std_error: None,
+            skipped: None,
+        };
+        if let Some(e) = refused {
+            row.skipped = Some(e.to_string());
+            first_refusal.get_or_insert(e);
+            rows.push(row);
+            fits.push(None);
+            continue;
+        }
+        match fit_one(m, f, spec, cov, options, cv, None) {
+            Ok(c) if c.cv.is_none() => {
+                row.rms = Some(c.report.rms_after);
+                row.skipped = c.cv_note.clone();
+                rows.push(row);
+                fits.push(None);
+            }
+            Ok(c) => {
+                row.rms = Some(c.report.rms_after);
+                row.cv_rms = c.cv_rms();
+                row.cv_std_error = c.cv.as_ref().map(|x| x.std_error(c.kept.as_deref()));
+                rows.push(row);
+                fits.push(Some(c));
+            }
+            Err(e) => {
+                row.skipped = Some(e.to_string());
+                rows.push(row);
+                fits.push(None);
+            }
+        }
+    }
+    let ran: Vec<usize> = (0..rows.len()).filter(|&i| fits[i].is_some()).collect();
+    let table: Vec<(usize, f64, f64)> = ran
+        .iter()
+        .map(|&i| {
+            (
+                rows[i].n_params,
+                rows[i].cv_rms.unwrap_or(f64::INFINITY),
+                rows[i].cv_std_error.unwrap_or(0.0),
+            )
+        })
+        .collect();
+    let Some(pick) = one_se_rule(&table) else {
+        return Err(first_refusal.unwrap_or_else(|| {
+            Error::Numerical(format!(
+                "no candidate model could be fitted: {}",
+                rows.iter()
+                    .filter_map(|r| r.skipped.as_ref().map(|s| format!("{}: {s}", r.model)))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ))
+        }));
+    };
+    let best = (0..table.len())
+        .min_by(|&a, &b| table[a].1.total_cmp(&table[b].1))
+        .expect("pick exists, so some candidate ran");
+    let chosen = ran[pick];
+    let selection = Selection {
+        chosen: rows[chosen].model.clone(),
+        best_cv: rows[ran[best]].model.clone(),
+        rule: "fewest parameters with CV RMS within one standard error of the lowest".into(),
+        candidates: rows,
+    };
+    let mut cal = fits[chosen].take().expect("chosen candidate ran");
+    cal.selection = Some(selection);
+    Ok(cal)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_se_rule_prefers_fewer_parameters_within_the_noise() {
+        // poly3 is best, but linear is within its standard error.
+        let rows = [
+            (6, 50.0, 2.0),
+            (9, 10.3, 0.5),
+            (12, 10.2, 0.5),
+            (18, 10.0, 0.4),
+        ];
+        assert_eq!(one_se_rule(&rows), Some(1));
+        // poly3 clearly better.
+        let rows = [(9, 12.0, 0.5), (18, 10.0, 0.4)];
+        assert_eq!(one_se_rule(&rows), Some(1));
+        assert_eq!(one_se_rule(&[]), None);
+    }
+
+    #[test]
+    fn model_choice_parses() {
+        assert_eq!("auto".parse::<ModelChoice>().unwrap(), ModelChoice::Auto);
+        assert_eq!(
+            "linear".parse::<ModelChoice>().unwrap(),
+            ModelChoice::Fixed(ModelSpec::LINEAR)
+        );
+        assert!("cubic".parse::<ModelChoice>().is_err());
+    }
+}

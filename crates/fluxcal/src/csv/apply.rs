@@ -1,0 +1,410 @@
+//! Streaming apply: calibrated CSV out, row by row, on the fast path or the
+//! csv-crate path, with the same bytes either way.
+
+use super::fast;
+use super::input::*;
+use super::output::*;
+use super::read::*;
+use crate::error::{Error, Result};
+use crate::model::Params;
+use rayon::prelude::*;
+use std::io::{self, Write};
+use std::path::Path;
+
+/// Counts of an [`apply_csv`] run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ApplySummary {
+    /// Rows written.
+    pub rows: u64,
+    /// Rows skipped with `skip_bad`.
+    pub skipped: Vec<SkippedRow>,
+}
+
+/// What [`apply_csv`] reads besides the calibration, and what it adds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ApplyOptions {
+    /// Names of the three vector columns, replaced by the calibrated
+    /// components.
+    pub vector: [String; 3],
+    /// Name of the appended column with the calibrated magnitude.
+    pub mag_column: String,
+    /// Skip malformed rows (not written; listed in the summary) instead of
+    /// stopping at the first.
+    pub skip_bad: bool,
+    /// Lines before the header to ignore, as [`ReadOptions::skip_lines`];
+    /// they are not copied: the output starts with the header.
+    pub skip_lines: u64,
+}
+
+impl Default for ApplyOptions {
+    /// Columns `x`, `y`, `z`; magnitude column `b`; stop at a bad row; no
+    /// lines skipped.
+    fn default() -> Self {
+        ApplyOptions {
+            vector: ["x", "y", "z"].map(String::from),
+            mag_column: "b".into(),
+            skip_bad: false,
+            skip_lines: 0,
+        }
+    }
+}
+
+/// Streams `input` to `output` in constant memory: the vector columns are
+/// replaced by the calibrated components and a column `mag_column` with the
+/// calibrated magnitude is appended; every other column passes through
+/// unchanged.
+pub fn apply_csv(
+    params: &Params,
+    input: &Path,
+    output: &Path,
+    options: &ApplyOptions,
+) -> Result<ApplySummary> {
+    apply_csv_with_progress(params, input, output, options, &mut |_| {})
+}
+
+/// [`apply_csv`], calling `progress(bytes)` with the number of input bytes
+/// read so far after each batch of rows (for a progress bar; see
+/// [`input_len`] for the total).
+///
+/// Rows are read in batches on the calling thread while the previous batch
+/// is calibrated and formatted in parallel; the output is written in input
+/// order, and at most two batches are held at a time.
+pub fn apply_csv_with_progress(
+    params: &Params,
+    input: &Path,
+    output: &Path,
+    options: &ApplyOptions,
+    progress: &mut dyn FnMut(u64),
+) -> Result<ApplySummary> {
+    let route = Route::Fast(fast::Sizes::DEFAULT);
+    apply_impl(params, input, output, options, progress, route)
+}
+
+/// [`apply_csv`] with the csv-crate path only (no block-parallel fast
+/// path): the same output bytes, counts and errors; the reference that the
+/// tests compare the fast path against.
+#[doc(hidden)]
+pub fn apply_csv_exact(
+    params: &Params,
+    input: &Path,
+    output: &Path,
+    options: &ApplyOptions,
+) -> Result<ApplySummary> {
+    apply_impl(params, input, output, options, &mut |_| {}, Route::Exact)
+}
+
+/// A malformed row of `apply`'s fast path: line breaks before it in its
+/// piece, the index of the vector column (`None`: the calibrated value
+/// overflows) and what is wrong.
+pub(super) type ApplyProblem = (u64, Option<usize>, String);
+
+/// What `apply`'s fast path makes of one piece: the output text, the
+/// malformed rows and the number of rows written.
+pub(super) type ApplyPart = (Vec<u8>, Vec<ApplyProblem>, u64);
+
+/// What [`apply_csv`] says when the calibrated magnitude is not finite.
+pub(super) const OVERFLOW: &str = "the calibrated value overflows: the reading is far outside the range this calibration was fitted on";
+
+/// [`apply_csv_with_progress`] on either path: the fast path
+/// ([`fast::drive`]) until the end or a block it does not handle, and from
+/// there (or from the start on the exact path) the csv-crate path
+/// ([`apply_exact`]).
+pub(super) fn apply_impl(
+    params: &Params,
+    input: &Path,
+    output: &Path,
+    options: &ApplyOptions,
+    progress: &mut dyn FnMut(u64),
+    route: Route,
+) -> Result<ApplySummary> {
+    let ApplyOptions {
+        vector,
+        mag_column,
+        skip_bad,
+        skip_lines,
+    } = options;
+    let (mag_column, skip_bad) = (mag_column.as_str(), *skip_bad);
+    ensure_distinct(output, &[input])?;
+    let reader = CsvInput::open_skipping(input, *skip_lines)?;
+    let base = reader.base;
+    let idx = [
+        reader.column(&vector[0])?,
+        reader.column(&vector[1])?,
+        reader.column(&vector[2])?,
+    ];
+    if reader.header_names().iter().any(|h| h == mag_column) {
+        return Err(data_err(
+            input,
+            reader.header_line(),
+            Some(mag_column),
+            "the input already has a column of this name; choose another name for the calibrated magnitude",
+        ));
+    }
+    let mut out = AtomicFile::create(output)?;
+    let werr = |e: csv::Error| Error::Io {
+        path: output.into(),
+        error: io::Error::other(e.to_string()),
+    };
+    let ioerr = |e: io::Error| Error::Io {
+        path: output.into(),
+        error: e,
+    };
+    {
+        let mut header = reader.headers().clone();
+        header.push_field(mag_column.as_bytes());
+        let mut w = csv::WriterBuilder::new().from_writer(&mut out);
+        w.write_byte_record(&header).map_err(werr)?;
+        w.flush().map_err(ioerr)?;
+    }
+    let ap = params.applier();
+    let mut summary = ApplySummary::default();
+    let blocks = match route {
+        Route::Fast(sizes) => fast::Blocks::new(reader, sizes),
+        Route::Exact => Err(Box::new(reader)),
+    };
+    let exact = ApplyExact {
+        ap: &ap,
+        idx,
+        vector,
+        input,
+        output,
+        skip_bad,
+    };
+    match blocks {
+        Err(mut reader) => {
+            exact.run(&mut reader, &mut out, &mut summary, &|b| b + base, progress)?;
+        }
+        Ok(blocks) => {
+            // The vector component written in place of each field, if any.
+            let mut slot = vec![None; blocks.width()];
+            let mut wanted = vec![false; blocks.width()];
+            for (i, &k) in idx.iter().enumerate().rev() {
+                slot[k] = Some(i);
+                wanted[k] = true;
+            }
+            let pool = fast::Pool::<Vec<u8>>::default();
+            let part = |piece: &[u8]| {
+                let mut text = pool.take();
+                text.clear();
+                text.reserve(piece.len() + piece.len() / 2);
+                let mut problems: Vec<ApplyProblem> = Vec::new();
+                let mut rows = 0u64;
+                let mut buf = ryu::Buffer::new();
+                let breaks = fast::scan(piece, &wanted, |line, bytes, ends, values| {
+                    let mut m = [0.0; 3];
+                    for i in 0..3 {
+                        let v = values[idx[i]];
+                        let v = if v.is_nan() {
+                            parse_field(fast::field(bytes, ends, idx[i]))
+                        } else {
+                            Ok(v)
+                        };
+                        match v {
+                            Ok(v) => m[i] = v,
+                            Err(e) => return problems.push((line, Some(i), e)),
+                        }
+                    }
+                    let b = ap.apply(m);
+                    let mag = crate::model::norm(b);
+                    if !mag.is_finite() {
+                        // Writing inf or NaN would be silently wrong output.
+                        return problems.push((line, None, OVERFLOW.to_string()));
+                    }
+                    // The csv crate writes these fields unquoted: none holds
+                    // a comma, quote or line break.
+                    for (k, s) in slot.iter().enumerate() {
+                        if k > 0 {
+                            text.push(b',');
+                        }
+                        match s {
+                            Some(i) => text.extend_from_slice(buf.format(b[*i]).as_bytes()),
+                            None => text.extend_from_slice(fast::field(bytes, ends, k)),
+                        }
+                    }
+                    text.push(b',');
+                    text.extend_from_slice(buf.format(mag).as_bytes());
+                    text.push(b'\n');
+                    rows += 1;
+                })?;
+                Ok(((text, problems, rows), breaks))
+            };
+            let piece = blocks.piece();
+            let process = |block: &[u8]| fast::parse_block(block, piece, part);
+            let ioerr = |e: io::Error| Error::Io {
+                path: output.into(),
+                error: e,
+            };
+            let out_ref = &mut out;
+            let summary_ref = &mut summary;
+            let consume = |parts: Vec<(u64, ApplyPart)>, first_line: u64, _end: u64| {
+                for (before, (_, problems, _)) in &parts {
+                    for (line, col, message) in problems {
+                        let line = first_line + before + line;
+                        let column = col.map(|i| vector[i].as_str());
+                        if !skip_bad {
+                            return Err(data_err(input, line, column, message.as_str()));
+                        }
+                        summary_ref.skipped.push(SkippedRow {
+                            line,
+                            reason: match column {
+                                Some(c) => format!("column '{c}': {message}"),
+                                None => message.clone(),
+                            },
+                        });
+                    }
+                }
+                for (_, (text, _, rows)) in parts {
+                    summary_ref.rows += rows;
+                    out_ref.write_all(&text).map_err(ioerr)?;
+                    pool.give(text);
+                }
+                Ok(())
+            };
+            if let fast::Outcome::Fallback(mut fb) =
+                fast::drive(blocks, process, consume, progress)?
+            {
+                let at = fb.offsets();
+                exact.run(&mut fb.input, &mut out, &mut summary, &at, progress)?;
+            }
+        }
+    }
+    out.commit()?;
+    Ok(summary)
+}
+
+/// The csv-crate path of [`apply_impl`].
+pub(super) struct ApplyExact<'a> {
+    ap: &'a crate::model::Applier<'a>,
+    idx: [usize; 3],
+    vector: &'a [String; 3],
+    input: &'a Path,
+    output: &'a Path,
+    skip_bad: bool,
+}
+
+impl ApplyExact<'_> {
+    /// Rows are read in batches on the calling thread while the previous
+    /// batch is calibrated and formatted in parallel ([`pipelined`]); `at`
+    /// maps the reader's byte offsets to the file's.
+    fn run(
+        &self,
+        reader: &mut CsvInput,
+        out: &mut AtomicFile,
+        summary: &mut ApplySummary,
+        at: &dyn Fn(u64) -> u64,
+        progress: &mut dyn FnMut(u64),
+    ) -> Result<()> {
+        let (ap, idx, vector, input, output, skip_bad) = (
+            self.ap,
+            self.idx,
+            self.vector,
+            self.input,
+            self.output,
+            self.skip_bad,
+        );
+        let werr = |e: csv::Error| Error::Io {
+            path: output.into(),
+            error: io::Error::other(e.to_string()),
+        };
+        let ioerr = |e: io::Error| Error::Io {
+            path: output.into(),
+            error: e,
+        };
+        // One part of a batch: its CSV text and its malformed rows.
+        type Part = (Vec<u8>, Vec<RowProblem>);
+        let process_part = |first: usize, part: &[csv::ByteRecord]| -> Result<Part> {
+            let mut w = csv::WriterBuilder::new().from_writer(Vec::with_capacity(part.len() * 96));
+            let mut problems = Vec::new();
+            let mut row = csv::ByteRecord::new();
+            let mut buf = [
+                ryu::Buffer::new(),
+                ryu::Buffer::new(),
+                ryu::Buffer::new(),
+                ryu::Buffer::new(),
+            ];
+            'rows: for (j, rec) in part.iter().enumerate() {
+                let mut m = [0.0; 3];
+                for i in 0..3 {
+                    match parse_field(&rec[idx[i]]) {
+                        Ok(v) => m[i] = v,
+                        Err(message) => {
+                            problems.push(RowProblem {
+                                index: first + j,
+                                line: record_line(rec),
+                                column: Some(vector[i].clone()),
+                                message,
+                            });
+                            continue 'rows;
+                        }
+                    }
+                }
+                let b = ap.apply(m);
+                let mag = crate::model::norm(b);
+                if !mag.is_finite() {
+                    // Writing inf or NaN would be silently wrong output.
+                    problems.push(RowProblem {
+                        index: first + j,
+                        line: record_line(rec),
+                        column: None,
+                        message: OVERFLOW.to_string(),
+                    });
+                    continue 'rows;
+                }
+                row.clear();
+                for (k, field) in rec.iter().enumerate() {
+                    match idx.iter().position(|&c| c == k) {
+                        Some(i) => row.push_field(buf[i].format(b[i]).as_bytes()),
+                        None => row.push_field(field),
+                    }
+                }
+                row.push_field(buf[3].format(mag).as_bytes());
+                w.write_byte_record(&row).map_err(werr)?;
+            }
+            let bytes = w.into_inner().map_err(|e| ioerr(e.into_error()))?;
+            Ok((bytes, problems))
+        };
+        let process = |records: &[csv::ByteRecord]| -> (usize, Vec<Result<Part>>) {
+            let parts = records
+                .par_chunks(PART)
+                .enumerate()
+                .map(|(c, part)| process_part(c * PART, part))
+                .collect();
+            (records.len(), parts)
+        };
+        pipelined(reader, process, |(records, parts), read_errors, bytes| {
+            let parts = parts.into_iter().collect::<Result<Vec<_>>>()?;
+            let problems = parts.iter().flat_map(|(_, p)| p.iter());
+            for event in in_order(read_errors, problems) {
+                match event {
+                    Event::Read(Error::Data { line, message, .. }) if skip_bad => {
+                        summary.skipped.push(SkippedRow {
+                            line,
+                            reason: message,
+                        })
+                    }
+                    Event::Row(p) if skip_bad => summary.skipped.push(SkippedRow {
+                        line: p.line,
+                        reason: p.reason(),
+                    }),
+                    Event::Read(e) => return Err(e),
+                    Event::Row(p) => {
+                        return Err(data_err(
+                            input,
+                            p.line,
+                            p.column.as_deref(),
+                            p.message.clone(),
+                        ))
+                    }
+                }
+            }
+            let malformed: usize = parts.iter().map(|(_, p)| p.len()).sum();
+            summary.rows += (records - malformed) as u64;
+            for (text, _) in &parts {
+                out.write_all(text).map_err(ioerr)?;
+            }
+            progress(at(bytes));
+            Ok(())
+        })?;
+        Ok(())
+    }
+}

@@ -1,0 +1,602 @@
+//! Reading samples: the batched, pipelined csv-crate path, the
+//! block-parallel fast path for plain numeric CSV (`fast.rs`) and the
+//! switch between them at the first block the fast path does not handle.
+
+use super::fast;
+use super::input::*;
+use crate::error::{Error, Result};
+use rayon::prelude::*;
+use std::io::Read;
+use std::path::Path;
+
+/// Records read per batch of [`pipelined`].
+pub(super) const BATCH: usize = 16 * 1024;
+/// Records per parallel part of a batch.
+pub(super) const PART: usize = 2048;
+
+/// 1-based line of a record.
+#[inline]
+pub(super) fn record_line(rec: &csv::ByteRecord) -> u64 {
+    rec.position().map(|p| p.line()).unwrap_or(0)
+}
+
+/// A batch of records read by [`pipelined`]: the first `len` of `records`
+/// (kept between batches so that their buffers are reused), and the read
+/// errors met, each with the index of the record it came before.
+#[derive(Default)]
+pub(super) struct Batch {
+    pub(super) records: Vec<csv::ByteRecord>,
+    pub(super) len: usize,
+    pub(super) errors: Vec<(usize, Error)>,
+    /// Input bytes read up to the end of the batch.
+    pub(super) bytes: u64,
+}
+
+/// Reads `input` in batches on this thread while a second thread runs
+/// `process` (which may use rayon) on the previous batch, then gives each
+/// result, in input order, to `consume` with the batch's read errors and the
+/// bytes read so far. Reading stops at the first read error that is not
+/// [`Error::Data`] (it reaches `consume`, which decides); memory stays at
+/// two batches whatever the input's length. `consume` returning an error
+/// stops everything.
+pub(super) fn pipelined<T, P, C>(input: &mut CsvInput, process: P, mut consume: C) -> Result<()>
+where
+    T: Send,
+    P: Fn(&[csv::ByteRecord]) -> T + Sync,
+    C: FnMut(T, Vec<(usize, Error)>, u64) -> Result<()>,
+{
+    let (to_worker, worker_in) = std::sync::mpsc::sync_channel::<Batch>(1);
+    let (worker_out, from_worker) = std::sync::mpsc::sync_channel::<(Batch, T)>(1);
+    std::thread::scope(|scope| {
+        // Owned by this closure, so that returning (at the end or on an
+        // error) closes both channels and the worker ends before the scope
+        // joins it.
+        let (to_worker, from_worker) = (to_worker, from_worker);
+        let process = &process;
+        scope.spawn(move || {
+            for batch in worker_in {
+                let out = process(&batch.records[..batch.len]);
+                if worker_out.send((batch, out)).is_err() {
+                    break;
+                }
+            }
+        });
+        // Two batches circulate: one being read here, one being processed.
+        let mut free = vec![Batch::default(), Batch::default()];
+        let mut in_flight = 0;
+        let mut done = false;
+        loop {
+            if !done {
+                if let Some(mut batch) = free.pop() {
+                    done = fill(input, &mut batch);
+                    to_worker
+                        .send(batch)
+                        .expect("the worker runs until its input closes");
+                    in_flight += 1;
+                    continue;
+                }
+            }
+            if in_flight == 0 {
+                return Ok(());
+            }
+            let (mut batch, out) = from_worker
+                .recv()
+                .expect("the worker answers every batch it receives");
+            in_flight -= 1;
+            consume(out, std::mem::take(&mut batch.errors), batch.bytes)?;
+            free.push(batch);
+        }
+    })
+}
+
+/// Reads up to [`BATCH`] records into `batch`; returns whether the input
+/// is finished (its end, or a read error other than [`Error::Data`]).
+pub(super) fn fill(input: &mut CsvInput, batch: &mut Batch) -> bool {
+    batch.len = 0;
+    batch.errors.clear();
+    let mut finished = false;
+    while batch.len < BATCH {
+        if batch.records.len() == batch.len {
+            batch.records.push(csv::ByteRecord::new());
+        }
+        match input.next_record(&mut batch.records[batch.len]) {
+            Ok(true) => batch.len += 1,
+            Ok(false) => {
+                finished = true;
+                break;
+            }
+            Err(e @ Error::Data { .. }) => {
+                batch.errors.push((batch.len, e));
+                if batch.errors.len() >= BATCH {
+                    // Bounded, even if the reader keeps failing at one place.
+                    break;
+                }
+            }
+            Err(e) => {
+                batch.errors.push((batch.len, e));
+                finished = true;
+                break;
+            }
+        }
+    }
+    batch.bytes = input.reader.position().byte();
+    finished
+}
+
+/// A malformed row found by a parallel part: its index in the batch, line,
+/// column and what is wrong.
+pub(super) struct RowProblem {
+    pub(super) index: usize,
+    pub(super) line: u64,
+    /// The column, when the problem is in one field.
+    pub(super) column: Option<String>,
+    pub(super) message: String,
+}
+
+impl RowProblem {
+    /// What a skipped row's entry says.
+    pub(super) fn reason(&self) -> String {
+        match &self.column {
+            Some(c) => format!("column '{c}': {}", self.message),
+            None => self.message.clone(),
+        }
+    }
+}
+
+/// The samples parsed from one part of a batch.
+pub(super) struct ParsedPart {
+    pub(super) m: Vec<[f64; 3]>,
+    pub(super) f: Vec<f64>,
+    pub(super) lines: Vec<u64>,
+    pub(super) problems: Vec<RowProblem>,
+}
+
+impl ParsedPart {
+    fn with_capacity(n: usize) -> Self {
+        ParsedPart {
+            m: Vec::with_capacity(n),
+            f: Vec::with_capacity(n),
+            lines: Vec::with_capacity(n),
+            problems: Vec::new(),
+        }
+    }
+}
+
+/// A read error or a malformed row, in input order.
+pub(super) enum Event<'a> {
+    Read(Error),
+    Row(&'a RowProblem),
+}
+
+/// The read errors and row problems of a batch in input order (a read error
+/// at index i came before record i).
+pub(super) fn in_order<'a>(
+    read: Vec<(usize, Error)>,
+    rows: impl Iterator<Item = &'a RowProblem>,
+) -> Vec<Event<'a>> {
+    let mut rows = rows.peekable();
+    let mut events = Vec::new();
+    for (index, e) in read {
+        while let Some(p) = rows.next_if(|p| p.index < index) {
+            events.push(Event::Row(p));
+        }
+        events.push(Event::Read(e));
+    }
+    events.extend(rows.map(Event::Row));
+    events
+}
+
+/// Indices of the three vector columns and of the reference column (`None`
+/// when a constant field replaces it) named by `options`, with the checks
+/// of a constant field.
+pub fn sample_columns(
+    input: &CsvInput,
+    options: &ReadOptions,
+) -> Result<([usize; 3], Option<usize>)> {
+    let cols = &options.columns;
+    let idx = [
+        input.column(&cols.vector[0])?,
+        input.column(&cols.vector[1])?,
+        input.column(&cols.vector[2])?,
+    ];
+    let fidx = match (&cols.reference, options.field) {
+        (_, Some(field)) => {
+            if !(field.is_finite() && field > 0.0) {
+                return Err(Error::InvalidOption(format!(
+                    "the field magnitude must be a positive number, got {field}"
+                )));
+            }
+            None
+        }
+        (Some(name), None) => Some(input.column(name)?),
+        (None, None) => {
+            return Err(Error::InvalidOption(
+                "no reference: name a reference column or give a constant field".into(),
+            ))
+        }
+    };
+    Ok((idx, fidx))
+}
+
+/// Reads the samples of CSV text from an open reader (a file, standard input,
+/// bytes in memory); `path` names it in errors.
+pub fn read_samples_from_reader(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+) -> Result<Table> {
+    read_samples_with_progress_from(reader, path, options, None, &mut |_| {})
+}
+
+/// [`read_samples`], calling `progress(bytes)` with the number of input
+/// bytes read so far after each batch of rows (for a progress bar; see
+/// [`input_len`] for the total).
+pub fn read_samples_with_progress(
+    path: &Path,
+    options: &ReadOptions,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Table> {
+    read_samples_with_progress_from(open_input(path)?, path, options, input_len(path), progress)
+}
+
+/// Which reader [`read_samples_impl`] and [`apply_impl`] use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Route {
+    /// The block-parallel fast path ([`fast`]), falling back to the csv
+    /// crate where it must.
+    Fast(fast::Sizes),
+    /// The csv crate only: the reference the fast path is tested against.
+    Exact,
+}
+
+/// Reads the samples of CSV text from an open reader with the csv-crate
+/// path only (no block-parallel fast path). The results and errors are
+/// those of [`read_samples_from_reader`]; this is the reference that the
+/// tests and the `csv_reader` fuzz target compare the fast path against.
+#[doc(hidden)]
+pub fn read_samples_exact_from_reader(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+) -> Result<Table> {
+    read_samples_impl(reader, path, options, None, &mut |_| {}, Route::Exact)
+}
+
+/// [`read_samples_from_reader`] with the fast path's blocks of `block`
+/// bytes split into pieces of about `piece` bytes (1 MiB and 64 KiB
+/// otherwise): for the `csv_reader` fuzz target, so that short inputs cross
+/// block and piece boundaries. Same results as any other sizes.
+#[doc(hidden)]
+pub fn read_samples_sized_from_reader(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+    block: usize,
+    piece: usize,
+) -> Result<Table> {
+    let sizes = fast::Sizes {
+        block: block.max(1),
+        piece,
+    };
+    read_samples_impl(reader, path, options, None, &mut |_| {}, Route::Fast(sizes))
+}
+
+/// The reading of [`read_samples_from_reader`]; `file_len` (when known)
+/// sizes the table once.
+pub(super) fn read_samples_with_progress_from(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+    file_len: Option<u64>,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Table> {
+    read_samples_impl(
+        reader,
+        path,
+        options,
+        file_len,
+        progress,
+        Route::Fast(fast::Sizes::DEFAULT),
+    )
+}
+
+/// What [`read_samples_impl`] fills: the table, and whether its vectors have
+/// been reserved.
+pub(super) struct Filling<'a> {
+    pub(super) table: Table,
+    pub(super) reserved: bool,
+    pub(super) file_len: Option<u64>,
+    pub(super) path: &'a Path,
+    pub(super) skip_bad: bool,
+}
+
+impl Filling<'_> {
+    /// Reserves the table once, from the file's size and the bytes per row
+    /// seen so far, instead of doubling: at 10^7 rows doubling would copy
+    /// and, for a moment, hold up to twice the table.
+    fn reserve(&mut self, rows: usize, bytes: u64) {
+        if self.reserved {
+            return;
+        }
+        self.reserved = true;
+        if let (Some(len), true) = (self.file_len, rows > 0 && bytes > 0) {
+            let estimate = (len as f64 / (bytes as f64 / rows as f64) * 1.02) as usize + 1024;
+            self.table.m.reserve_exact(estimate);
+            self.table.f.reserve_exact(estimate);
+            self.table.lines.reserve_exact(estimate);
+        }
+    }
+
+    /// A malformed row: skipped (recorded) with `skip_bad`, else the error.
+    fn problem(&mut self, line: u64, column: Option<&str>, message: &str) -> Result<()> {
+        if self.skip_bad {
+            self.table.skipped.push(SkippedRow {
+                line,
+                reason: match column {
+                    Some(c) => format!("column '{c}': {message}"),
+                    None => message.to_string(),
+                },
+            });
+            Ok(())
+        } else {
+            Err(data_err(self.path, line, column, message))
+        }
+    }
+}
+
+/// The samples parsed from one piece of a block by the fast path, with
+/// lines counted from the piece's start (line breaks before the row).
+#[derive(Default)]
+pub(super) struct FastPart {
+    pub(super) m: Vec<[f64; 3]>,
+    pub(super) f: Vec<f64>,
+    pub(super) lines: Vec<u64>,
+    /// Line, index into the column names, message.
+    pub(super) problems: Vec<(u64, usize, String)>,
+}
+
+impl FastPart {
+    /// Empties it for reuse, keeping the buffers.
+    fn clear(&mut self) {
+        self.m.clear();
+        self.f.clear();
+        self.lines.clear();
+        self.problems.clear();
+    }
+}
+
+/// [`read_samples_with_progress_from`] on either path: the header and
+/// columns first, then the fast path ([`fast::drive`]) until the end or
+/// until a block it does not handle, and from there (or from the start on
+/// the exact path) the csv-crate path ([`read_exact`]).
+pub(super) fn read_samples_impl(
+    reader: Box<dyn Read>,
+    path: &Path,
+    options: &ReadOptions,
+    file_len: Option<u64>,
+    progress: &mut dyn FnMut(u64),
+    which: Route,
+) -> Result<Table> {
+    let input = CsvInput::from_reader_skipping(reader, path, options.skip_lines)?;
+    let base = input.base;
+    let cols = &options.columns;
+    let (idx, fidx) = sample_columns(&input, options)?;
+    let names: Vec<&str> = cols
+        .vector
+        .iter()
+        .map(String::as_str)
+        .chain(cols.reference.as_deref())
+        .collect();
+    let mut fill = Filling {
+        table: Table::default(),
+        reserved: false,
+        file_len,
+        path,
+        skip_bad: options.skip_bad,
+    };
+    let field = options.field.unwrap_or(1.0);
+    let blocks = match which {
+        Route::Fast(sizes) => fast::Blocks::new(input, sizes),
+        Route::Exact => Err(Box::new(input)),
+    };
+    match blocks {
+        Err(mut input) => read_exact(
+            &mut input,
+            &idx,
+            fidx,
+            field,
+            &names,
+            &mut fill,
+            &|b| b + base,
+            progress,
+        )?,
+        Ok(blocks) => {
+            let mut wanted = vec![false; blocks.width()];
+            for k in idx.iter().chain(&fidx) {
+                wanted[*k] = true;
+            }
+            // A field's value: the scan's, or (when it is not a plain
+            // decimal) `parse_field`'s with its message.
+            let value = |bytes: &[u8], ends: &[usize], values: &[f64], k: usize| {
+                let v = values[k];
+                if v.is_nan() {
+                    parse_field(fast::field(bytes, ends, k))
+                } else {
+                    Ok(v)
+                }
+            };
+            let pool = fast::Pool::<FastPart>::default();
+            let part = |piece: &[u8]| {
+                let mut out = pool.take();
+                // A row has at least 8 bytes ("1,2,3,4\n"), and plain logger
+                // rows about 40: sized for the piece, so this rarely grows.
+                let rows = piece.len() / 24 + 16;
+                out.m.reserve(rows);
+                out.f.reserve(rows);
+                out.lines.reserve(rows);
+                let breaks = fast::scan(piece, &wanted, |line, bytes, ends, values| {
+                    let mut m = [0.0; 3];
+                    for i in 0..3 {
+                        match value(bytes, ends, values, idx[i]) {
+                            Ok(v) => m[i] = v,
+                            Err(e) => return out.problems.push((line, i, e)),
+                        }
+                    }
+                    let f = match fidx {
+                        Some(j) => match value(bytes, ends, values, j) {
+                            Ok(f) if f <= 0.0 => {
+                                let e = format!("the reference magnitude {f} is not positive");
+                                return out.problems.push((line, 3, e));
+                            }
+                            Ok(f) => f,
+                            Err(e) => return out.problems.push((line, 3, e)),
+                        },
+                        None => field,
+                    };
+                    out.m.push(m);
+                    out.f.push(f);
+                    out.lines.push(line);
+                })?;
+                Ok((out, breaks))
+            };
+            let piece = blocks.piece();
+            let process = |block: &[u8]| fast::parse_block(block, piece, part);
+            let consume = |parts: Vec<(u64, FastPart)>, first_line: u64, end: u64| {
+                let rows = parts
+                    .iter()
+                    .map(|(_, p)| p.m.len() + p.problems.len())
+                    .sum();
+                fill.reserve(rows, end);
+                for (before, p) in &parts {
+                    for (line, col, message) in &p.problems {
+                        fill.problem(first_line + before + line, Some(names[*col]), message)?;
+                    }
+                }
+                let t = &mut fill.table;
+                for (before, mut p) in parts {
+                    t.m.extend_from_slice(&p.m);
+                    t.f.extend_from_slice(&p.f);
+                    let base = first_line + before;
+                    t.lines.extend(p.lines.iter().map(|l| base + l));
+                    p.clear();
+                    pool.give(p);
+                }
+                Ok(())
+            };
+            if let fast::Outcome::Fallback(mut fb) =
+                fast::drive(blocks, process, consume, progress)?
+            {
+                let at = fb.offsets();
+                read_exact(
+                    &mut fb.input,
+                    &idx,
+                    fidx,
+                    field,
+                    &names,
+                    &mut fill,
+                    &at,
+                    progress,
+                )?;
+            }
+        }
+    }
+    let table = fill.table;
+    if table.m.is_empty() {
+        let what = if table.skipped.is_empty() {
+            "the file has a header but no data rows".to_string()
+        } else {
+            format!("all {} data rows are malformed", table.skipped.len())
+        };
+        return Err(data_err(path, 0, None, what));
+    }
+    Ok(table)
+}
+
+/// The csv-crate path of [`read_samples_impl`]: rows are read in batches on
+/// this thread while the previous batch is parsed in parallel
+/// ([`pipelined`]); `at` maps the reader's byte offsets to the file's.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn read_exact(
+    input: &mut CsvInput,
+    idx: &[usize; 3],
+    fidx: Option<usize>,
+    field: f64,
+    names: &[&str],
+    fill: &mut Filling,
+    at: &dyn Fn(u64) -> u64,
+    progress: &mut dyn FnMut(u64),
+) -> Result<()> {
+    // One row: the three readings and the reference, or the column (index
+    // into `names`) and what is wrong.
+    let parse_row = |rec: &csv::ByteRecord| -> Result<([f64; 3], f64), (usize, String)> {
+        let mut m = [0.0; 3];
+        for i in 0..3 {
+            m[i] = parse_field(&rec[idx[i]]).map_err(|e| (i, e))?;
+        }
+        let f = match fidx {
+            Some(j) => {
+                let f = parse_field(&rec[j]).map_err(|e| (3, e))?;
+                if f <= 0.0 {
+                    return Err((3, format!("the reference magnitude {f} is not positive")));
+                }
+                f
+            }
+            None => field,
+        };
+        Ok((m, f))
+    };
+    let process = |records: &[csv::ByteRecord]| -> Vec<ParsedPart> {
+        records
+            .par_chunks(PART)
+            .enumerate()
+            .map(|(c, part)| {
+                let mut out = ParsedPart::with_capacity(part.len());
+                for (j, rec) in part.iter().enumerate() {
+                    let line = record_line(rec);
+                    match parse_row(rec) {
+                        Ok((m, f)) => {
+                            out.m.push(m);
+                            out.f.push(f);
+                            out.lines.push(line);
+                        }
+                        Err((col, message)) => out.problems.push(RowProblem {
+                            index: c * PART + j,
+                            line,
+                            column: Some(names[col].to_string()),
+                            message,
+                        }),
+                    }
+                }
+                out
+            })
+            .collect()
+    };
+    pipelined(input, process, |parts, read_errors, bytes| {
+        let bytes = at(bytes);
+        let rows: usize = parts.iter().map(|p| p.m.len() + p.problems.len()).sum();
+        fill.reserve(rows, bytes);
+        let problems = parts.iter().flat_map(|p| p.problems.iter());
+        for event in in_order(read_errors, problems) {
+            match event {
+                Event::Read(Error::Data { line, message, .. }) if fill.skip_bad => {
+                    fill.problem(line, None, &message)?
+                }
+                Event::Row(p) => fill.problem(p.line, p.column.as_deref(), &p.message)?,
+                Event::Read(e) => return Err(e),
+            }
+        }
+        let t = &mut fill.table;
+        for p in parts {
+            t.m.extend_from_slice(&p.m);
+            t.f.extend_from_slice(&p.f);
+            t.lines.extend_from_slice(&p.lines);
+        }
+        progress(bytes);
+        Ok(())
+    })
+}
+
+/// Reads the samples of a CSV file (`-` for standard input).
+pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
+    read_samples_with_progress(path, options, &mut |_| {})
+}

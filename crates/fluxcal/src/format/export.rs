@@ -1,0 +1,294 @@
+//! Export of a calibration as source code for firmware.
+//!
+//! [`export`] prints a self-contained C or Rust source that applies a
+//! calibration (paper eq. 7) with no headers, crates or libraries: the
+//! parameters as constants and one function. Each scale factor (eq. 6) is
+//! evaluated in Horner form, `((k3 m + k2) m + k1) m + k0`, and the angle
+//! matrix `T` of eq. 1 is precomputed from the angles, so the function is
+//! only multiplications and additions. The operations are those of
+//! [`crate::Params::apply`] in the same order, and every constant is printed
+//! with the shortest decimal form that reads back to the same `f64`, so the
+//! exported code gives the same numbers as `fluxcal apply` to rounding.
+
+use crate::error::{Error, Result};
+use crate::format::CalibrationFile;
+use crate::model::angle_matrix;
+use std::fmt::Write;
+use std::str::FromStr;
+
+/// Target language of [`export`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lang {
+    /// C99 (also valid C++).
+    C,
+    /// Rust (no `std` needed: usable in `no_std` firmware).
+    Rust,
+}
+
+impl FromStr for Lang {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Lang> {
+        match s.to_ascii_lowercase().as_str() {
+            "c" => Ok(Lang::C),
+            "rust" | "rs" => Ok(Lang::Rust),
+            other => Err(Error::InvalidOption(format!(
+                "unknown language '{other}': use c or rust"
+            ))),
+        }
+    }
+}
+
+/// A literal that reads back to exactly `x` in C and in Rust.
+fn lit(x: f64) -> String {
+    // Debug prints the shortest round-trip form and always marks a float
+    // ("1.0", "1e-23"), which both languages parse as a double.
+    format!("{x:?}")
+}
+
+/// Checks that `name` is an identifier usable as a prefix in C and Rust.
+fn check_name(name: &str) -> Result<()> {
+    let ok = name
+        .chars()
+        .next()
+        .is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::InvalidOption(format!(
+            "'{name}' is not a valid identifier prefix (letters, digits, '_', not starting with a digit)"
+        )))
+    }
+}
+
+/// Horner expression of `c[0] + c[1] x + ...` with `c[n]` written as
+/// `coef(n)`, in the order of the model's own Horner evaluation.
+fn horner_expr(order: usize, x: &str, coef: impl Fn(usize) -> String) -> String {
+    let mut e = coef(order);
+    for n in (0..order).rev() {
+        e = format!("({e} * {x} + {})", coef(n));
+    }
+    e
+}
+
+/// Source code applying the calibration in `cal`; `name` prefixes every
+/// identifier (`{name}_apply`, `{NAME}_OFFSET`, ...); `source` (e.g. the
+/// calibration file's path) is named in the header comment.
+pub fn export(
+    cal: &CalibrationFile,
+    lang: Lang,
+    name: &str,
+    source: Option<&str>,
+) -> Result<String> {
+    check_name(name)?;
+    cal.params
+        .validate()
+        .map_err(|m| Error::InvalidOption(format!("the calibration cannot be exported: {m}")))?;
+    let p = &cal.params;
+    let upper = name.to_ascii_uppercase();
+    let t = angle_matrix(
+        p.alpha_deg.to_radians(),
+        p.beta_deg.to_radians(),
+        p.gamma_deg.to_radians(),
+    );
+    let mut s = String::new();
+    let (c0, c1, cl) = match lang {
+        Lang::C => ("/*", " *", " */"),
+        Lang::Rust => ("//", "//", "//"),
+    };
+    let _ = writeln!(
+        s,
+        "{c0} Magnetometer calibration exported by fluxcal {}{}.",
+        env!("CARGO_PKG_VERSION"),
+        source.map(|p| format!(" from {p}")).unwrap_or_default()
+    );
+    let _ = writeln!(
+        s,
+        "{c1} Model {}; raw readings in {}; the output is in the reference's unit.",
+        cal.model, cal.units
+    );
+    if let Some(fit) = &cal.fit {
+        let _ = writeln!(
+            s,
+            "{c1} Fitted to {} samples: RMS |m|-F {} before, |B|-F {} after (eq. 8).",
+            fit.n, fit.rms_before, fit.rms_after
+        );
+    }
+    let _ = writeln!(
+        s,
+        "{c1} B = T diag(kx(mx), ky(my), kz(mz)) (m - offset)   (Pang et al., IEEE Trans. Magn. 2013, eq. 7)"
+    );
+    let _ = writeln!(
+        s,
+        "{c1} k_i(m_i) = k_i[0] + k_i[1] m_i + k_i[2] m_i^2 + ...   (eq. 6), in Horner form"
+    );
+    let _ = writeln!(
+        s,
+        "{c1} T (eq. 1) from alpha = {} deg, beta = {} deg, gamma = {} deg.",
+        lit(p.alpha_deg),
+        lit(p.beta_deg),
+        lit(p.gamma_deg)
+    );
+    let _ = writeln!(s, "{c1} Self-contained: no headers, crates or libraries.");
+    if lang == Lang::C {
+        let _ = writeln!(s, "{cl}");
+    }
+    let axes = ["X", "Y", "Z"];
+    let list = |v: &[f64]| v.iter().map(|&x| lit(x)).collect::<Vec<_>>().join(", ");
+    let tnames = [
+        ("T00", t[0][0]),
+        ("T01", t[0][1]),
+        ("T11", t[1][1]),
+        ("T20", t[2][0]),
+        ("T21", t[2][1]),
+    ];
+    let x = ["x", "y", "z"];
+    match lang {
+        Lang::C => {
+            let _ = writeln!(s, "\n/* Offsets Er1..Er3, raw units. */");
+            let _ = writeln!(
+                s,
+                "static const double {upper}_OFFSET[3] = {{{}}};",
+                list(&p.offset)
+            );
+            let _ = writeln!(
+                s,
+                "/* Scale-factor polynomials k[n] in (raw unit)^-n, paper Table I. */"
+            );
+            for (i, a) in axes.iter().enumerate() {
+                let _ = writeln!(
+                    s,
+                    "static const double {upper}_K{a}[{}] = {{{}}};",
+                    p.k[i].len(),
+                    list(&p.k[i])
+                );
+            }
+            let _ = writeln!(
+                s,
+                "/* Non-zero entries of T: T02 = T10 = T12 = 0, T22 = 1. */"
+            );
+            for (n, v) in tnames {
+                let _ = writeln!(s, "static const double {upper}_{n} = {};", lit(v));
+            }
+            let _ = writeln!(s, "\n/* Calibrated vector b of one raw reading m. */");
+            let _ = writeln!(s, "void {name}_apply(const double m[3], double b[3])\n{{");
+            let _ = writeln!(s, "    const double x = m[0], y = m[1], z = m[2];");
+            for (i, a) in axes.iter().enumerate() {
+                let e = horner_expr(p.k[i].len() - 1, x[i], |n| format!("{upper}_K{a}[{n}]"));
+                let _ = writeln!(
+                    s,
+                    "    const double v{} = {e} * ({} - {upper}_OFFSET[{i}]);",
+                    x[i], x[i]
+                );
+            }
+            let _ = writeln!(s, "    b[0] = {upper}_T00 * vx + {upper}_T01 * vy;");
+            let _ = writeln!(s, "    b[1] = {upper}_T11 * vy;");
+            let _ = writeln!(s, "    b[2] = {upper}_T20 * vx + {upper}_T21 * vy + vz;");
+            let _ = writeln!(s, "}}");
+        }
+        Lang::Rust => {
+            let _ = writeln!(s, "\n/// Offsets Er1..Er3, raw units.");
+            let _ = writeln!(
+                s,
+                "pub const {upper}_OFFSET: [f64; 3] = [{}];",
+                list(&p.offset)
+            );
+            for (i, a) in axes.iter().enumerate() {
+                let _ = writeln!(
+                    s,
+                    "/// Scale-factor polynomial of the {} axis, k[n] in (raw unit)^-n.",
+                    x[i]
+                );
+                let _ = writeln!(
+                    s,
+                    "pub const {upper}_K{a}: [f64; {}] = [{}];",
+                    p.k[i].len(),
+                    list(&p.k[i])
+                );
+            }
+            for (n, v) in tnames {
+                let _ = writeln!(
+                    s,
+                    "/// Entry {} of the angle matrix T of eq. 1 (T02 = T10 = T12 = 0, T22 = 1).",
+                    &n[1..]
+                );
+                let _ = writeln!(s, "pub const {upper}_{n}: f64 = {};", lit(v));
+            }
+            let _ = writeln!(s, "\n/// Calibrated vector of one raw reading `m`.");
+            let _ = writeln!(s, "pub fn {name}_apply(m: [f64; 3]) -> [f64; 3] {{");
+            let _ = writeln!(s, "    let [x, y, z] = m;");
+            for (i, a) in axes.iter().enumerate() {
+                let e = horner_expr(p.k[i].len() - 1, x[i], |n| format!("{upper}_K{a}[{n}]"));
+                let _ = writeln!(
+                    s,
+                    "    let v{} = {e} * ({} - {upper}_OFFSET[{i}]);",
+                    x[i], x[i]
+                );
+            }
+            let _ = writeln!(s, "    [");
+            let _ = writeln!(s, "        {upper}_T00 * vx + {upper}_T01 * vy,");
+            let _ = writeln!(s, "        {upper}_T11 * vy,");
+            let _ = writeln!(s, "        {upper}_T20 * vx + {upper}_T21 * vy + vz,");
+            let _ = writeln!(s, "    ]");
+            let _ = writeln!(s, "}}");
+        }
+    }
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::format::{FORMAT, VERSION};
+    use crate::Params;
+
+    fn cal() -> CalibrationFile {
+        CalibrationFile {
+            format: FORMAT.into(),
+            version: VERSION,
+            model: "poly3,2,0".into(),
+            units: "nT".into(),
+            params: Params {
+                k: [
+                    vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
+                    vec![1.01, 6.9e-9, 4.1e-14],
+                    vec![1.0036],
+                ],
+                alpha_deg: -0.06628,
+                beta_deg: 0.01718,
+                gamma_deg: -0.25009,
+                offset: [-1009.3, -799.2, 1.0 / 3.0],
+            },
+            uncertainty: None,
+            fit: None,
+        }
+    }
+
+    #[test]
+    fn horner_nests_like_the_model() {
+        let e = horner_expr(3, "x", |n| format!("k{n}"));
+        assert_eq!(e, "(((k3 * x + k2) * x + k1) * x + k0)");
+        assert_eq!(horner_expr(0, "x", |n| format!("k{n}")), "k0");
+    }
+
+    #[test]
+    fn literals_round_trip() {
+        for v in [0.1 + 0.2, 1e-23, -4.1e-23, 1.0, 1e16, 1.0 / 3.0, -0.0] {
+            assert_eq!(lit(v).parse::<f64>().unwrap().to_bits(), v.to_bits());
+        }
+    }
+
+    #[test]
+    fn code_names_every_constant() {
+        let c = export(&cal(), Lang::C, "mag", Some("cal.json")).unwrap();
+        assert!(c.contains("void mag_apply(const double m[3], double b[3])"));
+        assert!(c.contains("static const double MAG_KX[4] = {0.9668, -4.9e-9, -9.8e-14, 4.1e-23};"));
+        assert!(c.contains("MAG_KZ[1] = {1.0036}"));
+        assert!(!c.contains("#include"));
+        let r = export(&cal(), Lang::Rust, "mag", None).unwrap();
+        assert!(r.contains("pub fn mag_apply(m: [f64; 3]) -> [f64; 3]"));
+        assert!(r.contains("(MAG_KY[2] * y + MAG_KY[1]) * y + MAG_KY[0]"));
+        assert!(export(&cal(), Lang::C, "9x", None).is_err());
+        assert!("fortran".parse::<Lang>().is_err());
+    }
+}

@@ -1,0 +1,6 @@
+//! The calibration file and the code exported from it.
+
+pub mod export;
+mod file;
+
+pub use file::{read_params, CalibrationFile, FitSummary, Uncertainty, FORMAT, VERSION};

@@ -1,0 +1,66 @@
+//! fluxcal: scalar calibration of three-axis magnetometers.
+//!
+//! Implements the linear (9-parameter) and nonlinear (18-parameter, cubic
+//! scale factors) calibration of Pang et al., "A New Calibration Method of
+//! Three Axis Magnetometer With Nonlinearity Suppression", IEEE Trans. Magn.
+//! 49(9), 2013. See [`model`] for the equations, [`solve::quadric`] for the
+//! linear start and [`calibrate::fit`] for the refinement.
+//!
+//! ```
+//! use fluxcal::sim::simulate::{rng, synthesize_random};
+//! use fluxcal::{calibrate, CalibrateOptions, ModelChoice, ModelSpec};
+//!
+//! // A simulated sensor rotated through 2000 orientations in 49 000 nT.
+//! let truth = fluxcal::sim::simulate::mag3300_params();
+//! let data = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut rng(7));
+//! let options = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3)?));
+//! let cal = calibrate(&data.m, &data.f, &options)?;
+//! assert!(cal.report.rms_after < 2.0); // nT, paper eq. 8
+//! # Ok::<(), fluxcal::Error>(())
+//! ```
+//!
+//! The modules are layers, each using only those above it in this list
+//! (a test checks it):
+//!
+//! - [`error`], [`numeric`]: the error type; chunked parallel sums, lanes
+//!   for the vectorised kernels, seeded random numbers.
+//! - [`model`]: the models of the paper, their parameters and how they apply
+//!   themselves; the RMS of eq. 8.
+//! - [`solve`]: Levenberg–Marquardt over streamed normal equations; the
+//!   algebraic quadric start.
+//! - [`calibrate`]: the scalar problem and its fit, robust fitting,
+//!   cross-validation, coverage and model choice ([`calibrate()`] is the
+//!   checked entry point a program needs).
+//! - [`csv`]: CSV input, the fast path, streaming apply, atomic outputs,
+//!   merging a scalar log into a vector log, averaging positions.
+//! - [`format`]: the calibration file and the code exported from it.
+//! - [`reference`]: units and the World Magnetic Model (feature `wmm`).
+//! - [`report`]: plots and the HTML page (feature `report`).
+//! - [`sim`]: simulated sensors and the paper's experiment (feature `sim`).
+#![warn(missing_docs)]
+// Loops over the three axes index several per-axis arrays at once.
+#![allow(clippy::needless_range_loop)]
+
+/// The README's examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../../../README.md")]
+pub struct ReadmeDoctests;
+
+pub mod calibrate;
+pub mod csv;
+pub mod error;
+pub mod format;
+pub mod model;
+pub mod numeric;
+pub mod reference;
+#[cfg(feature = "report")]
+pub mod report;
+#[cfg(feature = "sim")]
+pub mod sim;
+pub mod solve;
+
+pub use calibrate::fit::{fit, FitOptions, FitReport, LmOptions, Termination};
+pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, ModelChoice};
+pub use error::{Error, Result};
+pub use format::CalibrationFile;
+pub use model::{ModelSpec, Params, Structure};

@@ -1,0 +1,1053 @@
+//! Simulated sensors: readings synthesised from known parameters, for tests,
+//! benchmarks and the demo.
+
+use crate::error::{Error, Result};
+use crate::model::Params;
+use rand::rngs::ChaCha8Rng;
+use rand::RngExt;
+use rand_distr::{Distribution, Normal, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+pub use crate::numeric::rng;
+
+/// A direction drawn uniformly on the unit sphere (normalised Gaussian).
+pub fn random_direction(rng: &mut ChaCha8Rng) -> [f64; 3] {
+    loop {
+        let v: [f64; 3] = [0; 3].map(|_| StandardNormal.sample(rng));
+        let n = crate::model::norm(v);
+        if n > 1e-9 {
+            return v.map(|x| x / n);
+        }
+    }
+}
+
+/// Samples of a simulated sensor: raw readings and reference magnitudes.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Samples {
+    /// Raw readings, input units.
+    pub m: Vec<[f64; 3]>,
+    /// Reference magnitudes, reference units.
+    pub f: Vec<f64>,
+}
+
+/// Readings of a sensor with parameters `truth` in true fields `b` (the
+/// inverse of eq. 7), with Gaussian noise of `noise` (input units, per axis)
+/// added to the readings. The reference is `|b|` exactly.
+pub fn synthesize(truth: &Params, b: &[[f64; 3]], noise: f64, rng: &mut ChaCha8Rng) -> Samples {
+    let normal = Normal::new(0.0, noise.max(0.0)).expect("finite standard deviation");
+    let mut out = Samples::default();
+    for bk in b {
+        let Some(m) = truth.invert(*bk) else {
+            continue;
+        };
+        out.m.push(m.map(|x| x + normal.sample(rng)));
+        out.f.push(crate::model::norm(*bk));
+    }
+    out
+}
+
+/// `n` fields of magnitude `field` in uniformly random directions.
+pub fn random_fields(n: usize, field: f64, rng: &mut ChaCha8Rng) -> Vec<[f64; 3]> {
+    (0..n)
+        .map(|_| random_direction(rng).map(|x| x * field))
+        .collect()
+}
+
+/// `n` fields in random directions with magnitudes uniform in `[lo, hi]`
+/// (a coil system).
+pub fn random_fields_varying(n: usize, lo: f64, hi: f64, rng: &mut ChaCha8Rng) -> Vec<[f64; 3]> {
+    (0..n)
+        .map(|_| {
+            let f = rng.random_range(lo..=hi);
+            random_direction(rng).map(|x| x * f)
+        })
+        .collect()
+}
+
+/// Readings of `truth` turned into `n` random orientations in a constant
+/// field of magnitude `field`, with noise `noise` per axis: [`random_fields`]
+/// then [`synthesize`], drawing from `rng` in that order.
+pub fn synthesize_random(
+    truth: &Params,
+    n: usize,
+    field: f64,
+    noise: f64,
+    rng: &mut ChaCha8Rng,
+) -> Samples {
+    let b = random_fields(n, field, rng);
+    synthesize(truth, &b, noise, rng)
+}
+
+// ---------------------------------------------------------------------------
+// Sensors shared by the tests, benchmarks and examples: one definition each,
+// so that a figure changed in one place is changed everywhere it is used.
+// ---------------------------------------------------------------------------
+
+/// The parameters of paper Table I exactly as printed (angles read in
+/// degrees, `kz1 = 1.5e-6` nT⁻¹ as printed; see [`MAG3300_NONLINEARITY_FACTOR`]
+/// for why the simulated sensors read it otherwise).
+pub fn table1_as_printed() -> Params {
+    Params {
+        k: [
+            vec![0.9668, -4.9e-9, -9.8e-14, 4.1e-23],
+            vec![0.9813, 6.9e-9, 4.1e-14, -1.1e-23],
+            vec![1.0036, 1.5e-6, 4.5e-14, 2.5e-22],
+        ],
+        alpha_deg: -0.06628,
+        beta_deg: -0.01718,
+        gamma_deg: -0.25009,
+        offset: [-1009.3, -799.2, -829.7],
+    }
+}
+
+/// The sensor of the benchmarks, `examples/gen_samples` (whose files
+/// `bench/compare_scipy.sh` fits) and `examples/profile_passes`:
+/// [`table1_as_printed`] with `kz1` read as `1.5e-8` nT⁻¹ (DESIGN.md §5: as
+/// printed it is a 7 % scale change across the range), the other nonlinear
+/// coefficients as printed.
+pub fn benchmark_sensor() -> Params {
+    let mut p = table1_as_printed();
+    p.k[2][1] = 1.5e-8;
+    p
+}
+
+/// A small linear sensor for the library's unit tests (a few per cent of
+/// scale error, sub-degree angles, offsets of ~1000 nT).
+#[cfg(test)]
+pub(crate) fn unit_test_sensor() -> Params {
+    Params {
+        k: [vec![0.97], vec![0.98], vec![1.004]],
+        alpha_deg: 0.3,
+        beta_deg: -0.2,
+        gamma_deg: 0.1,
+        offset: [-1000.0, 800.0, -500.0],
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The paper's experiment: a virtual fluxgate on a 2-axis turntable beside a
+// proton magnetometer (Pang et al. 2013, §III).
+// ---------------------------------------------------------------------------
+
+/// Sampling rate of the fluxgate logger, Hz (paper §III-B 1: "The sampling
+/// rate is 20 Hz").
+pub const SAMPLE_RATE_HZ: f64 = 20.0;
+
+/// Names of the built-in sensor profiles accepted by [`Bench::profile`].
+pub const PROFILES: &[&str] = &["mag3300", "ideal"];
+
+/// A virtual three-axis fluxgate: the paper's model (eq. 7) plus the effects
+/// that model does not hold.
+///
+/// A reading is produced from the field `b` in the sensor frame as follows:
+/// 1. the raw reading the model maps to `b`, `Params::invert(b)` (so the
+///    paper's model with [`Fluxgate::params`] is exactly the truth for a
+///    noise-free, hysteresis-free, drift-free sensor);
+/// 2. hysteresis: each axis's reading passes through a play (backlash)
+///    operator of half-width `hysteresis_nt[i]`, so while the field along the
+///    axis rises the reading lags below it, while it falls the reading lags
+///    above it, and at rest it keeps the lag of its last approach;
+/// 3. offset drift with temperature: `offset_tempco_nt_per_k[i] · ΔT(t)`;
+/// 4. white noise of `noise_nt` (standard deviation, per axis and sample);
+/// 5. clipping to `±range_nt` and quantisation to `resolution_nt`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fluxgate {
+    /// The true calibration (the map from raw reading to field, paper eq. 7).
+    pub params: Params,
+    /// Full-scale range of each axis, nT.
+    pub range_nt: f64,
+    /// Resolution (quantisation step) of a reading, nT.
+    pub resolution_nt: f64,
+    /// Standard deviation of the white noise of one 20 Hz sample, nT.
+    pub noise_nt: f64,
+    /// Half-width of the play operator modelling hysteresis, per axis, nT.
+    pub hysteresis_nt: [f64; 3],
+    /// Change of each axis's offset per kelvin of sensor warming, nT/K.
+    pub offset_tempco_nt_per_k: [f64; 3],
+}
+
+/// A virtual proton (Overhauser-free, CZM-3-like) magnetometer: the scalar
+/// reference.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtonMagnetometer {
+    /// Resolution of a reading, nT (CZM-3: 0.1 nT, paper §III-A).
+    pub resolution_nt: f64,
+    /// Accuracy, nT (CZM-3: ±1 nT, paper §III-A): each run draws one fixed
+    /// bias uniformly in `±accuracy_nt`.
+    pub accuracy_nt: f64,
+}
+
+/// The field at the calibration site and the thermal history of the sensor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Environment {
+    /// Magnitude of the Earth's field, nT.
+    pub field_nt: f64,
+    /// Inclination of the Earth's field (positive downwards), degrees.
+    pub inclination_deg: f64,
+    /// Amplitude of the slow (geomagnetic daily) variation of the magnitude, nT.
+    pub variation_nt: f64,
+    /// Period of that variation, s.
+    pub variation_period_s: f64,
+    /// Sensor warming after power-on: `ΔT(t) = warmup_k · (1 - exp(-t/τ))`, K.
+    pub warmup_k: f64,
+    /// Time constant τ of the warming, s.
+    pub warmup_time_constant_s: f64,
+    /// RMS of the random fluctuation of the sensor temperature about that
+    /// warm-up curve (sun, cloud and wind at an outdoor site), K.
+    pub temperature_fluctuation_k: f64,
+    /// Correlation time of that fluctuation, s.
+    pub temperature_correlation_s: f64,
+}
+
+/// The 2-axis non-magnetic turntable.
+///
+/// The horizontal stage turns about the vertical by the horizontal angle `h`;
+/// the upright stage, carried by it, turns about a horizontal axis by the
+/// upright angle `v`. The sensor sits on the upright stage with its X axis
+/// along the upright axis, so the field in the sensor frame is
+/// `Rx(v)ᵀ Rz(h + heading)ᵀ b_earth`. The heading of the turntable's zero
+/// relative to magnetic north is drawn anew for every run (the turntable is
+/// set up again).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Turntable {
+    /// Standard deviation of the error of setting an angle on a dial, degrees.
+    pub dial_error_deg: f64,
+    /// Speed of a move between two positions of the symmetric strategy, °/s.
+    pub slew_rate_deg_s: f64,
+    /// Typical rotation rate of each stage in the random strategy, °/s
+    /// (each reversal draws a speed uniformly in 0.5–1.5 × this).
+    pub random_rate_deg_s: f64,
+    /// Mean time between reversals of a stage's rotation in the random
+    /// strategy, s.
+    pub random_correlation_s: f64,
+}
+
+/// Everything the simulated experiment needs: sensor, reference, site and
+/// turntable.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bench {
+    /// The three-axis fluxgate under calibration.
+    pub fluxgate: Fluxgate,
+    /// The scalar reference.
+    pub proton: ProtonMagnetometer,
+    /// The site.
+    pub environment: Environment,
+    /// The turntable.
+    pub turntable: Turntable,
+}
+
+/// The true parameters of the `mag3300` profile (see [`Bench::mag3300`]).
+///
+/// Paper Table I with the angles read in degrees; the nonlinear coefficients
+/// are Table I's, with `kz1` read as `1.5e-9` (not the printed `1.5e-6`) and
+/// every nonlinear coefficient multiplied by [`MAG3300_NONLINEARITY_FACTOR`].
+pub fn mag3300_params() -> Params {
+    let mut p = table1_as_printed();
+    p.k[2][1] = 1.5e-9;
+    for k in &mut p.k {
+        for c in &mut k[1..] {
+            *c *= MAG3300_NONLINEARITY_FACTOR;
+        }
+    }
+    p
+}
+
+/// Factor applied to Table I's nonlinear coefficients in the `mag3300`
+/// profile.
+///
+/// As printed, Table I's `kx1, kx2, ky1, ky2` change the scale factors by
+/// only ~2.5e-4 across ±50 000 nT (~12 nT), far too little to explain the
+/// paper's fall from ~190 nT (linear) to ~65 nT (nonlinear); its
+/// `kz1 = 1.5e-6` nT⁻¹ would be a 7 % change (~3600 nT), far too much, and
+/// contradicts the text ("the nonlinearity coefficients of X-, Y- and Z-axis
+/// are similar"), so we read it as `1.5e-9`. Keeping the printed pattern
+/// (signs and relative sizes) and scaling all of them by this one factor
+/// gives the nonlinear part of the error the size the paper's RMS figures
+/// imply (linear − nonlinear, ~180 nT); the factor was tuned by running the
+/// demo over many seeds.
+pub const MAG3300_NONLINEARITY_FACTOR: f64 = 62.0;
+
+impl Bench {
+    /// The `mag3300` profile: a MAG3300-like fluxgate, a CZM-3-like proton
+    /// magnetometer, the Earth's field at a mid-latitude site and a manual
+    /// 2-axis turntable, sized so that the paper's experiment gives the
+    /// paper's RMS figures (raw ~1300–1800 nT, linear ~170–200 nT,
+    /// nonlinear ~60–70 nT).
+    ///
+    /// - Model parameters: [`mag3300_params`] (Table I; see
+    ///   [`MAG3300_NONLINEARITY_FACTOR`]).
+    /// - Range ±100 000 nT, resolution 1 nT (paper §III-A).
+    /// - Noise 5 nT per 20 Hz sample: instrument plus site ("ambient noise",
+    ///   which the paper averages away in the symmetric strategy).
+    /// - Hysteresis: play operator of half-width 110 nT per axis. The paper
+    ///   attributes its remaining ~60 nT to "hysteresis, temperature error,
+    ///   and noise"; this width makes hysteresis the main part, as it must be
+    ///   for the random strategy (25 s of data see almost no thermal drift).
+    ///   Part of it is absorbed by the fits (the lag's sign follows the
+    ///   direction of rotation, which correlates with orientation), so the
+    ///   width is about twice the residual it leaves. A modern fluxgate's
+    ///   perming is far smaller; the paper's instrument "has been used for
+    ///   several years".
+    /// - Offset temperature coefficients (15, −12, 18) nT/K; the sensor warms
+    ///   by 4 K after power-on (time constant 15 min) and its temperature
+    ///   fluctuates by 3 K RMS about that (correlation time 5 min: sun, cloud
+    ///   and wind outdoors). This matters for the ~45 min symmetric run only;
+    ///   the slow part is absorbed by the fitted offsets and scale factors
+    ///   (time order follows the horizontal angle).
+    /// - Nonlinearity: Table I's coefficients × [`MAG3300_NONLINEARITY_FACTOR`]
+    ///   (62), `kz1` read as 1.5e-9: scale factors change by up to ~2 % across
+    ///   ±50 000 nT.
+    /// - Proton reference: 0.1 nT resolution, ±1 nT accuracy (paper §III-A).
+    /// - Site: 49 000 nT, inclination 45° (roughly central China, where the
+    ///   authors' partner laboratory is; approximate, not from a field
+    ///   model), with a 3 nT slow variation (period 6 h).
+    /// - Turntable: dial error 0.1°, moves at 10°/s; random strategy: each
+    ///   stage turns at 45–135°/s and reverses on average every 6 s.
+    ///
+    /// Measured with the demo (seeds 1–20): symmetric raw 1387–1448 nT,
+    /// linear 186–212 nT, poly3 49–78 nT (median ratio 0.31); random raw
+    /// 1102–1620 nT, linear 142–185 nT, poly3 56–64 nT (median ratio 0.36).
+    pub fn mag3300() -> Bench {
+        Bench {
+            fluxgate: Fluxgate {
+                params: mag3300_params(),
+                range_nt: 100_000.0,
+                resolution_nt: 1.0,
+                noise_nt: 5.0,
+                hysteresis_nt: [110.0; 3],
+                offset_tempco_nt_per_k: [15.0, -12.0, 18.0],
+            },
+            proton: ProtonMagnetometer {
+                resolution_nt: 0.1,
+                accuracy_nt: 1.0,
+            },
+            environment: Environment {
+                field_nt: 49_000.0,
+                inclination_deg: 45.0,
+                variation_nt: 3.0,
+                variation_period_s: 6.0 * 3600.0,
+                warmup_k: 4.0,
+                warmup_time_constant_s: 900.0,
+                temperature_fluctuation_k: 3.0,
+                temperature_correlation_s: 300.0,
+            },
+            turntable: Turntable {
+                dial_error_deg: 0.1,
+                slew_rate_deg_s: 10.0,
+                random_rate_deg_s: 90.0,
+                random_correlation_s: 6.0,
+            },
+        }
+    }
+
+    /// The `ideal` profile: `mag3300`'s model parameters with none of the
+    /// unmodelled effects (no hysteresis, drift, noise or variation, exact
+    /// reference; quantisation stays). poly3 fits it to the quantisation
+    /// level.
+    pub fn ideal() -> Bench {
+        let mut b = Bench::mag3300();
+        b.fluxgate.noise_nt = 0.0;
+        b.fluxgate.hysteresis_nt = [0.0; 3];
+        b.fluxgate.offset_tempco_nt_per_k = [0.0; 3];
+        b.proton.accuracy_nt = 0.0;
+        b.environment.variation_nt = 0.0;
+        b.environment.temperature_fluctuation_k = 0.0;
+        b.turntable.dial_error_deg = 0.0;
+        b
+    }
+
+    /// A built-in profile by name (one of [`PROFILES`]).
+    pub fn profile(name: &str) -> Result<Bench> {
+        match name {
+            "mag3300" => Ok(Bench::mag3300()),
+            "ideal" => Ok(Bench::ideal()),
+            _ => Err(Error::InvalidOption(format!(
+                "unknown sensor profile '{name}': expected one of {}",
+                PROFILES.join(", ")
+            ))),
+        }
+    }
+
+    /// Checks that every number is usable; the message names the field.
+    pub fn validate(&self) -> Result<()> {
+        self.fluxgate
+            .params
+            .validate()
+            .map_err(|m| Error::InvalidOption(format!("sensor parameters: {m}")))?;
+        let fg = &self.fluxgate;
+        let env = &self.environment;
+        let tt = &self.turntable;
+        let checks: [(&str, f64, bool); 18] = [
+            ("fluxgate.range_nt", fg.range_nt, fg.range_nt > 0.0),
+            (
+                "fluxgate.resolution_nt",
+                fg.resolution_nt,
+                fg.resolution_nt > 0.0,
+            ),
+            ("fluxgate.noise_nt", fg.noise_nt, fg.noise_nt >= 0.0),
+            (
+                "fluxgate.hysteresis_nt",
+                fg.hysteresis_nt.iter().cloned().fold(0.0, f64::min),
+                fg.hysteresis_nt.iter().all(|h| *h >= 0.0 && h.is_finite()),
+            ),
+            (
+                "fluxgate.offset_tempco_nt_per_k",
+                fg.offset_tempco_nt_per_k.iter().sum(),
+                fg.offset_tempco_nt_per_k.iter().all(|c| c.is_finite()),
+            ),
+            (
+                "proton.resolution_nt",
+                self.proton.resolution_nt,
+                self.proton.resolution_nt > 0.0,
+            ),
+            (
+                "proton.accuracy_nt",
+                self.proton.accuracy_nt,
+                self.proton.accuracy_nt >= 0.0,
+            ),
+            ("environment.field_nt", env.field_nt, env.field_nt > 0.0),
+            (
+                "environment.inclination_deg",
+                env.inclination_deg,
+                env.inclination_deg.abs() <= 90.0,
+            ),
+            (
+                "environment.variation_nt",
+                env.variation_nt,
+                env.variation_nt >= 0.0 && env.variation_nt < env.field_nt,
+            ),
+            (
+                "environment.variation_period_s",
+                env.variation_period_s,
+                env.variation_period_s > 0.0,
+            ),
+            (
+                "environment.warmup_time_constant_s",
+                env.warmup_time_constant_s,
+                env.warmup_time_constant_s > 0.0 && env.warmup_k.is_finite(),
+            ),
+            (
+                "environment.temperature_fluctuation_k",
+                env.temperature_fluctuation_k,
+                env.temperature_fluctuation_k >= 0.0,
+            ),
+            (
+                "environment.temperature_correlation_s",
+                env.temperature_correlation_s,
+                env.temperature_correlation_s > 0.0,
+            ),
+            (
+                "turntable.dial_error_deg",
+                tt.dial_error_deg,
+                tt.dial_error_deg >= 0.0,
+            ),
+            (
+                "turntable.slew_rate_deg_s",
+                tt.slew_rate_deg_s,
+                tt.slew_rate_deg_s > 0.0,
+            ),
+            (
+                "turntable.random_rate_deg_s",
+                tt.random_rate_deg_s,
+                tt.random_rate_deg_s > 0.0,
+            ),
+            (
+                "turntable.random_correlation_s",
+                tt.random_correlation_s,
+                tt.random_correlation_s > 0.0,
+            ),
+        ];
+        for (name, value, ok) in checks {
+            if !(ok && value.is_finite()) {
+                return Err(Error::InvalidOption(format!(
+                    "{name} = {value} is out of range"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Sensor temperature rise above ambient at `t` seconds after power-on, K.
+    fn warming(&self, t: f64) -> f64 {
+        let e = &self.environment;
+        e.warmup_k * (1.0 - (-t / e.warmup_time_constant_s).exp())
+    }
+}
+
+/// How the turntable moves the sensor (paper §III-B 2 and 3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Strategy {
+    /// Horizontal and upright angles stepped by `step_deg` (the paper: 60°,
+    /// 6 × 6 = 36 positions); at each position the sensor rests `dwell_s`
+    /// seconds (the paper: about one minute). The upright angle is stepped
+    /// through a full turn for each horizontal angle, as in the paper.
+    Symmetric {
+        /// Step of both angles, degrees; must divide 360.
+        step_deg: f64,
+        /// Time at rest at each position, s.
+        dwell_s: f64,
+        /// `true`: every 20 Hz sample (moves included, with an empty position
+        /// label); `false`: one averaged reading per position, as the paper.
+        raw: bool,
+    },
+    /// Continuous rotation of both stages in random directions, recording
+    /// `n` consecutive 20 Hz samples (the paper: 500).
+    Random {
+        /// Number of samples.
+        n: usize,
+    },
+}
+
+impl Strategy {
+    /// The paper's symmetric strategy: 60° steps, one minute per position,
+    /// averaged.
+    pub const PAPER_SYMMETRIC: Strategy = Strategy::Symmetric {
+        step_deg: 60.0,
+        dwell_s: 60.0,
+        raw: false,
+    };
+    /// The paper's random strategy: 500 samples.
+    pub const PAPER_RANDOM: Strategy = Strategy::Random { n: 500 };
+
+    /// Checks the options.
+    pub fn validate(&self) -> Result<()> {
+        match *self {
+            Strategy::Symmetric {
+                step_deg, dwell_s, ..
+            } => {
+                let steps = 360.0 / step_deg;
+                if !(step_deg > 0.0 && step_deg <= 180.0) || (steps - steps.round()).abs() > 1e-9 {
+                    return Err(Error::InvalidOption(format!(
+                        "step {step_deg}° must divide 360° into at least 2 steps (e.g. 60, 45, 30)"
+                    )));
+                }
+                if !(dwell_s * SAMPLE_RATE_HZ >= 1.0 && dwell_s.is_finite()) {
+                    return Err(Error::InvalidOption(format!(
+                        "dwell time {dwell_s} s must hold at least one 20 Hz sample"
+                    )));
+                }
+                if steps.round() * steps.round() * dwell_s * SAMPLE_RATE_HZ > 5e7 {
+                    return Err(Error::InvalidOption(format!(
+                        "{step_deg}° steps with {dwell_s} s per position would simulate more than 5e7 samples"
+                    )));
+                }
+                Ok(())
+            }
+            Strategy::Random { n } => {
+                if n < 2 {
+                    return Err(Error::InvalidOption(format!(
+                        "the random strategy needs at least 2 samples, got {n}"
+                    )));
+                }
+                if n > 50_000_000 {
+                    return Err(Error::InvalidOption(format!(
+                        "{n} samples is more than the simulator's limit of 5e7"
+                    )));
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+/// A simulated recording: what the logger wrote.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Recording {
+    /// Time since power-on of each row, s (for averaged rows: the middle of
+    /// the averaging window).
+    pub t: Vec<f64>,
+    /// Position label of each row (symmetric strategy), `None` while moving.
+    /// Empty for the random strategy.
+    pub position: Vec<Option<usize>>,
+    /// Fluxgate readings, nT.
+    pub m: Vec<[f64; 3]>,
+    /// Proton readings, nT.
+    pub f: Vec<f64>,
+    /// Decimals the readings are written with.
+    pub decimals_m: usize,
+    /// Decimals the reference is written with.
+    pub decimals_f: usize,
+    /// The proton magnetometer's bias drawn for this run, nT.
+    pub proton_bias_nt: f64,
+    /// Heading of the turntable's zero drawn for this run, degrees.
+    pub heading_deg: f64,
+}
+
+impl Recording {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.m.len()
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.m.is_empty()
+    }
+
+    /// The readings and reference as [`Samples`].
+    pub fn samples(&self) -> Samples {
+        Samples {
+            m: self.m.clone(),
+            f: self.f.clone(),
+        }
+    }
+
+    /// Writes the recording as CSV with a header: `t,x,y,z,f`, and for a
+    /// position-labelled (raw symmetric) recording `t,position,x,y,z,f`
+    /// (position empty while the turntable moves). Fixed decimals, so the
+    /// same recording always gives the same bytes.
+    pub fn write_csv<W: std::io::Write>(&self, mut w: W) -> std::io::Result<()> {
+        let labelled = !self.position.is_empty();
+        if labelled {
+            writeln!(w, "t,position,x,y,z,f")?;
+        } else {
+            writeln!(w, "t,x,y,z,f")?;
+        }
+        let (dm, df) = (self.decimals_m, self.decimals_f);
+        for k in 0..self.m.len() {
+            write!(w, "{:.2},", self.t[k])?;
+            if labelled {
+                if let Some(p) = self.position[k] {
+                    write!(w, "{p}")?;
+                }
+                write!(w, ",")?;
+            }
+            let [x, y, z] = self.m[k];
+            writeln!(w, "{x:.dm$},{y:.dm$},{z:.dm$},{:.df$}", self.f[k])?;
+        }
+        Ok(())
+    }
+
+    /// [`Recording::write_csv`] into a string.
+    pub fn to_csv_string(&self) -> String {
+        let mut buf = Vec::new();
+        self.write_csv(&mut buf).expect("writing to memory");
+        String::from_utf8(buf).expect("CSV is ASCII")
+    }
+}
+
+/// Decimals needed to print multiples of `step` exactly (for steps like 1,
+/// 0.1, 0.01).
+fn decimals_for(step: f64) -> usize {
+    let mut d = 0;
+    while d < 9
+        && ((step * 10f64.powi(d as i32)).round() - step * 10f64.powi(d as i32)).abs() > 1e-9
+    {
+        d += 1;
+    }
+    d
+}
+
+/// Rounds `x` to a multiple of `step`.
+fn quantise(x: f64, step: f64) -> f64 {
+    (x / step).round() * step
+}
+
+/// The state of a run: the sensor's hysteresis memory, time, noise source.
+struct Run<'a> {
+    bench: &'a Bench,
+    rng: ChaCha8Rng,
+    noise: Normal<f64>,
+    /// Play-operator outputs (hysteresis memory), one per axis.
+    play: [f64; 3],
+    /// Earth's field in the lab frame (x north of the turntable's zero, z up).
+    b_lab: [f64; 3],
+    /// Phase of the slow field variation, radians.
+    variation_phase: f64,
+    proton_bias: f64,
+    heading: f64,
+    /// Current time since power-on, s.
+    t: f64,
+    /// Current temperature fluctuation (an Ornstein–Uhlenbeck process), K.
+    temperature: f64,
+}
+
+/// `Rz(a)ᵀ v`.
+fn rotate_z_t(a: f64, v: [f64; 3]) -> [f64; 3] {
+    let (s, c) = a.sin_cos();
+    [c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]]
+}
+
+/// `Rx(a)ᵀ v`.
+fn rotate_x_t(a: f64, v: [f64; 3]) -> [f64; 3] {
+    let (s, c) = a.sin_cos();
+    [v[0], c * v[1] + s * v[2], -s * v[1] + c * v[2]]
+}
+
+impl<'a> Run<'a> {
+    fn new(bench: &'a Bench, seed: u64) -> Result<Run<'a>> {
+        bench.validate()?;
+        let mut rng = rng(seed);
+        let env = &bench.environment;
+        let inc = env.inclination_deg.to_radians();
+        let heading = rng.random_range(0.0..360.0);
+        let proton_bias = if bench.proton.accuracy_nt > 0.0 {
+            rng.random_range(-bench.proton.accuracy_nt..=bench.proton.accuracy_nt)
+        } else {
+            0.0
+        };
+        let variation_phase = rng.random_range(0.0..std::f64::consts::TAU);
+        let temperature0: f64 = StandardNormal.sample(&mut rng);
+        let noise = Normal::new(0.0, bench.fluxgate.noise_nt)
+            .map_err(|e| Error::InvalidOption(format!("fluxgate.noise_nt: {e}")))?;
+        Ok(Run {
+            bench,
+            rng,
+            noise,
+            play: [f64::NAN; 3],
+            b_lab: [inc.cos(), 0.0, -inc.sin()],
+            variation_phase,
+            proton_bias,
+            heading,
+            t: 0.0,
+            temperature: env.temperature_fluctuation_k * temperature0,
+        })
+    }
+
+    /// Magnitude of the Earth's field at the current time, nT.
+    fn field(&self) -> f64 {
+        let env = &self.bench.environment;
+        env.field_nt
+            + env.variation_nt
+                * (std::f64::consts::TAU * self.t / env.variation_period_s + self.variation_phase)
+                    .sin()
+    }
+
+    /// The field in the sensor frame for turntable angles `h`, `v` (degrees).
+    fn sensor_field(&self, h: f64, v: f64) -> [f64; 3] {
+        let f = self.field();
+        let b = self.b_lab.map(|x| x * f);
+        rotate_x_t(
+            v.to_radians(),
+            rotate_z_t((h + self.heading).to_radians(), b),
+        )
+    }
+
+    /// One 20 Hz sample at turntable angles `h`, `v`: the fluxgate reading
+    /// (unquantised when `quantised` is false is never used: always
+    /// quantised) and the proton reading. Advances time by one sample.
+    fn sample(&mut self, h: f64, v: f64) -> Result<([f64; 3], f64)> {
+        let fg = &self.bench.fluxgate;
+        let b = self.sensor_field(h, v);
+        let ideal = fg.params.invert(b).ok_or_else(|| {
+            Error::InvalidOption(format!(
+                "the sensor parameters cannot produce the field ({:.0}, {:.0}, {:.0}) nT: a scale factor changes sign within the range",
+                b[0], b[1], b[2]
+            ))
+        })?;
+        let dt = self.bench.warming(self.t) + self.temperature;
+        let mut m = [0.0; 3];
+        for i in 0..3 {
+            let w = fg.hysteresis_nt[i];
+            let p = if self.play[i].is_nan() {
+                ideal[i]
+                    + if w > 0.0 {
+                        self.rng.random_range(-w..=w)
+                    } else {
+                        0.0
+                    }
+            } else {
+                self.play[i].clamp(ideal[i] - w, ideal[i] + w)
+            };
+            self.play[i] = p;
+            let drift = fg.offset_tempco_nt_per_k[i] * dt;
+            let x = p + drift + self.noise.sample(&mut self.rng);
+            m[i] = quantise(x.clamp(-fg.range_nt, fg.range_nt), fg.resolution_nt);
+        }
+        let f = quantise(
+            self.field() + self.proton_bias,
+            self.bench.proton.resolution_nt,
+        );
+        self.t += 1.0 / SAMPLE_RATE_HZ;
+        let env = &self.bench.environment;
+        let a = (-1.0 / SAMPLE_RATE_HZ / env.temperature_correlation_s).exp();
+        let z: f64 = StandardNormal.sample(&mut self.rng);
+        self.temperature =
+            a * self.temperature + env.temperature_fluctuation_k * (1.0 - a * a).sqrt() * z;
+        Ok((m, f))
+    }
+}
+
+/// Simulates one run of `strategy` on `bench`. The same bench, strategy and
+/// seed always give the same recording.
+pub fn record(bench: &Bench, strategy: &Strategy, seed: u64) -> Result<Recording> {
+    strategy.validate()?;
+    let mut run = Run::new(bench, seed)?;
+    let fg = &bench.fluxgate;
+    let mut out = Recording {
+        decimals_m: decimals_for(fg.resolution_nt),
+        decimals_f: decimals_for(bench.proton.resolution_nt),
+        proton_bias_nt: run.proton_bias,
+        heading_deg: run.heading,
+        ..Recording::default()
+    };
+    match *strategy {
+        Strategy::Symmetric {
+            step_deg,
+            dwell_s,
+            raw,
+        } => symmetric(&mut run, &mut out, step_deg, dwell_s, raw)?,
+        Strategy::Random { n } => random(&mut run, &mut out, n)?,
+    }
+    Ok(out)
+}
+
+fn symmetric(run: &mut Run, out: &mut Recording, step: f64, dwell_s: f64, raw: bool) -> Result<()> {
+    let steps = (360.0 / step).round() as usize;
+    let dwell = ((dwell_s * SAMPLE_RATE_HZ).round() as usize).max(1);
+    let tt = run.bench.turntable;
+    let dial = Normal::new(0.0, tt.dial_error_deg)
+        .map_err(|e| Error::InvalidOption(format!("turntable.dial_error_deg: {e}")))?;
+    if !raw {
+        // Averaged readings carry three more decimals than one sample.
+        out.decimals_m += 3;
+        out.decimals_f += 3;
+    }
+    // The upright angle only ever increases (0, 60, ..., 300, 360 ≡ 0), as
+    // in the paper; `v` is kept unwrapped.
+    let (mut h, mut v) = (0.0, 0.0);
+    let per_sample = tt.slew_rate_deg_s / SAMPLE_RATE_HZ;
+    for ih in 0..steps {
+        for iv in 0..steps {
+            let position = ih * steps + iv;
+            // Move to the nominal angles plus the dial error of this setting.
+            let target_v = (ih * steps + iv) as f64 * step + dial.sample(&mut run.rng);
+            let target_h = ih as f64 * step + dial.sample(&mut run.rng);
+            for (from, to, is_h) in [(v, target_v, false), (h, target_h, true)] {
+                let n = ((to - from).abs() / per_sample).ceil() as usize;
+                for s in 1..=n {
+                    let a = from + (to - from) * s as f64 / n as f64;
+                    let (hh, vv) = if is_h { (a, target_v) } else { (h, a) };
+                    let t = run.t;
+                    let (m, f) = run.sample(hh, vv)?;
+                    if raw {
+                        push(out, t, Some(None), m, f);
+                    }
+                }
+            }
+            h = target_h;
+            v = target_v;
+            // Rest and record.
+            let t0 = run.t;
+            let mut sum = [0.0; 4];
+            for _ in 0..dwell {
+                let t = run.t;
+                let (m, f) = run.sample(h, v)?;
+                if raw {
+                    push(out, t, Some(Some(position)), m, f);
+                }
+                for i in 0..3 {
+                    sum[i] += m[i];
+                }
+                sum[3] += f;
+            }
+            if !raw {
+                let n = dwell as f64;
+                let t_mid = t0 + (dwell - 1) as f64 / SAMPLE_RATE_HZ / 2.0;
+                push(
+                    out,
+                    t_mid,
+                    None,
+                    [sum[0] / n, sum[1] / n, sum[2] / n],
+                    sum[3] / n,
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+fn push(out: &mut Recording, t: f64, position: Option<Option<usize>>, m: [f64; 3], f: f64) {
+    out.t.push(t);
+    if let Some(p) = position {
+        out.position.push(p);
+    }
+    out.m.push(m);
+    out.f.push(f);
+}
+
+fn random(run: &mut Run, out: &mut Recording, n: usize) -> Result<()> {
+    let tt = run.bench.turntable;
+    let dt = 1.0 / SAMPLE_RATE_HZ;
+    // Each stage turns at a speed drawn uniformly in 0.5–1.5 × the nominal
+    // rate; its direction reverses at random (Poisson, mean interval
+    // `random_correlation_s`), when a new speed is drawn. The actual rate
+    // follows that target with a 0.5 s lag, so the motion is smooth.
+    let flip_p = dt / tt.random_correlation_s;
+    let lag = 1.0 - (-dt / 0.5f64).exp();
+    let mut angle = [
+        run.rng.random_range(0.0..360.0),
+        run.rng.random_range(0.0..360.0),
+    ];
+    let mut target = [0.0f64; 2];
+    for tg in &mut target {
+        let sign = if run.rng.random::<bool>() { 1.0 } else { -1.0 };
+        *tg = sign * tt.random_rate_deg_s * run.rng.random_range(0.5..1.5);
+    }
+    let mut rate = target;
+    // A lead-in of 5 s, not recorded, so the hysteresis memory reflects the
+    // motion when recording starts.
+    let lead_in = (5.0 * SAMPLE_RATE_HZ) as usize;
+    for k in 0..lead_in + n {
+        let t = run.t;
+        let (m, f) = run.sample(angle[0], angle[1])?;
+        if k >= lead_in {
+            push(out, t, None, m, f);
+        }
+        for s in 0..2 {
+            if run.rng.random::<f64>() < flip_p {
+                target[s] =
+                    -target[s].signum() * tt.random_rate_deg_s * run.rng.random_range(0.5..1.5);
+            }
+            rate[s] += (target[s] - rate[s]) * lag;
+            angle[s] = (angle[s] + rate[s] * dt).rem_euclid(360.0);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::norm;
+
+    #[test]
+    fn same_seed_same_bytes_other_seed_other_bytes() {
+        let b = Bench::mag3300();
+        let s = Strategy::Random { n: 200 };
+        let a = record(&b, &s, 7).unwrap().to_csv_string();
+        assert_eq!(a, record(&b, &s, 7).unwrap().to_csv_string());
+        assert_ne!(a, record(&b, &s, 8).unwrap().to_csv_string());
+        assert!(a.starts_with("t,x,y,z,f\n"));
+        assert_eq!(a.lines().count(), 201);
+    }
+
+    #[test]
+    fn readings_are_quantised_to_the_resolutions() {
+        let b = Bench::mag3300();
+        let r = record(&b, &Strategy::Random { n: 300 }, 1).unwrap();
+        for (m, f) in r.m.iter().zip(&r.f) {
+            for x in m {
+                assert_eq!(*x, x.round(), "fluxgate reading {x} not a whole nT");
+                assert!(x.abs() <= 100_000.0);
+            }
+            let tenths = f * 10.0;
+            assert!((tenths - tenths.round()).abs() < 1e-6, "proton {f}");
+            assert!((f - 49_000.0).abs() <= 1.0 + 3.0 + 0.05, "proton {f}");
+        }
+        // The CSV carries whole nT for the fluxgate and 0.1 nT for the proton.
+        let line = r.to_csv_string().lines().nth(1).unwrap().to_string();
+        let fields: Vec<&str> = line.split(',').collect();
+        assert!(!fields[1].contains('.'), "{line}");
+        assert_eq!(fields[4].split('.').nth(1).map(str::len), Some(1), "{line}");
+        // A coarser resolution quantises coarser.
+        let mut coarse = Bench::mag3300();
+        coarse.fluxgate.resolution_nt = 10.0;
+        let r = record(&coarse, &Strategy::Random { n: 50 }, 1).unwrap();
+        assert!(r.m.iter().flatten().all(|x| (x / 10.0).fract() == 0.0));
+    }
+
+    #[test]
+    fn symmetric_strategy_has_36_positions_and_raw_labels() {
+        let b = Bench::mag3300();
+        let avg = record(&b, &Strategy::PAPER_SYMMETRIC, 3).unwrap();
+        assert_eq!(avg.len(), 36);
+        assert!(avg.position.is_empty());
+        let raw = record(
+            &b,
+            &Strategy::Symmetric {
+                step_deg: 60.0,
+                dwell_s: 2.0,
+                raw: true,
+            },
+            3,
+        )
+        .unwrap();
+        let still: Vec<usize> = raw.position.iter().flatten().copied().collect();
+        assert_eq!(still.len(), 36 * 40);
+        assert_eq!(still.iter().max(), Some(&35));
+        // Moves between positions are in the stream, unlabelled.
+        assert!(raw.position.iter().any(|p| p.is_none()));
+        let csv = raw.to_csv_string();
+        assert!(csv.starts_with("t,position,x,y,z,f\n"));
+        // 45° steps: 8 x 8 positions.
+        let s45 = Strategy::Symmetric {
+            step_deg: 45.0,
+            dwell_s: 1.0,
+            raw: false,
+        };
+        assert_eq!(record(&b, &s45, 3).unwrap().len(), 64);
+        let bad = Strategy::Symmetric {
+            step_deg: 50.0,
+            dwell_s: 1.0,
+            raw: false,
+        };
+        assert!(record(&b, &bad, 3).is_err());
+    }
+
+    #[test]
+    fn ideal_profile_follows_the_model_to_quantisation() {
+        let b = Bench::ideal();
+        let r = record(&b, &Strategy::Random { n: 400 }, 5).unwrap();
+        let ap = b.fluxgate.params.applier();
+        for (m, f) in r.m.iter().zip(&r.f) {
+            // 1 nT quantisation per axis moves |B| by at most ~0.9 nT.
+            assert!((ap.magnitude(*m) - f).abs() < 1.0, "{m:?} {f}");
+        }
+        // ...and the raw magnitudes are far off: the sensor needs calibrating.
+        let raw = crate::model::metrics::rms_before(&r.m, &r.f);
+        assert!(raw > 500.0, "raw rms {raw}");
+    }
+
+    #[test]
+    fn hysteresis_makes_the_reading_lag() {
+        // One axis, field rising then falling through the same value: the
+        // reading lags by the play half-width in each direction.
+        let mut b = Bench::ideal();
+        b.fluxgate.params = Params::identity();
+        b.fluxgate.hysteresis_nt = [100.0; 3];
+        b.fluxgate.resolution_nt = 0.001;
+        let mut run = Run::new(&b, 1).unwrap();
+        run.play = [0.0; 3];
+        let mut at = |h: f64| run.sample(h, 0.0).unwrap().0;
+        // Sweep the horizontal angle up and back; x = F cos I cos(h + heading).
+        let up: Vec<[f64; 3]> = (0..=90).map(|d| at(d as f64)).collect();
+        let down: Vec<[f64; 3]> = (0..=90).rev().map(|d| at(d as f64)).collect();
+        let (u, d) = (up[45], down[45]);
+        let gap = (u[0] - d[0]).abs();
+        assert!((gap - 200.0).abs() < 1.0, "up {u:?} down {d:?}");
+    }
+
+    #[test]
+    fn invert_handles_small_readings_beside_large_offsets() {
+        let p = mag3300_params();
+        for b in [
+            [-25805.0, 871.0, -41647.0],
+            [1.0, 2.0, 3.0],
+            [0.0, -49_000.0, 0.0],
+        ] {
+            let m = p.invert(b).unwrap();
+            let back = p.apply(m);
+            for i in 0..3 {
+                assert!((back[i] - b[i]).abs() < 1e-6, "{b:?} -> {m:?} -> {back:?}");
+            }
+        }
+        assert!(norm(p.apply(p.invert([3e4, 3e4, 2e4]).unwrap())) > 4e4);
+    }
+
+    #[test]
+    fn profiles_by_name() {
+        assert_eq!(Bench::profile("mag3300").unwrap(), Bench::mag3300());
+        let e = Bench::profile("hmc5883").unwrap_err().to_string();
+        assert!(e.contains("mag3300"), "{e}");
+        let mut b = Bench::mag3300();
+        b.fluxgate.noise_nt = -1.0;
+        let e = b.validate().unwrap_err().to_string();
+        assert!(e.contains("noise_nt"), "{e}");
+    }
+}
