@@ -4,7 +4,8 @@
 #
 # For each recording and model: samples, RMS of |m| - F before and |B| - F
 # after calibration (paper eq. 8, in the reference's unit), in-sample,
-# cross-validated (when this fluxcal reports cv_rms) and held out (fit on the first half of the log in time, evaluate on the second
+# cross-validated with the default split (blocks for these time series) and
+# with --cv-shuffle, and held out (fit on the first half of the log in time, evaluate on the second
 # half), and the scale-free relative spread std/mean of |m| before and of |B|
 # after (in-sample), which is the meaningful figure when the field is only
 # known up to scale (--field 1), and the length R of the mean direction
@@ -69,8 +70,8 @@ row() {
         ev=$("$bin" eval "$tmp/half.json" "$tmp/second.csv" --skip-lines "$skip" --cols "$cols" --json "$@" 2>/dev/null)
         chosen=$(echo "$fit" | sed -n 's/.*"model":"\([^"]*\)".*/\1/p')
         cv=$(echo "$fit" | num cv_rms)
-        # The chosen model again, cross-validated on contiguous blocks of rows.
-        cvb=$("$bin" fit "$file" --skip-lines "$skip" --cols "$cols" --model "$chosen" --cv-blocks --json "$@" 2>/dev/null | num cv_rms)
+        # The chosen model again, cross-validated on a shuffle of the rows.
+        cvb=$("$bin" fit "$file" --skip-lines "$skip" --cols "$cols" --model "$chosen" --cv-shuffle --json "$@" 2>/dev/null | num cv_rms)
         printf '| %s | %s | %s | %.4g | %.4g | %s | %s | %.4g | %.4g | %s → %s | %s → %s |\n' \
             "$name" "$n" "$([ "$chosen" = "$model" ] && echo "$model" || echo "$model → $chosen")" \
             "$(echo "$fit" | num rms_before)" "$(echo "$fit" | num rms_after)" \
@@ -82,7 +83,7 @@ row() {
     done
 }
 
-echo "| recording | samples | model | RMS before | RMS after (in-sample) | RMS after (5-fold CV, shuffled) | RMS after (5-fold CV, blocks) | RMS before (2nd half) | RMS after (held out) | std/mean \|m\| → \|B\| | R raw → calibrated |"
+echo "| recording | samples | model | RMS before | RMS after (in-sample) | RMS after (5-fold CV, default split: blocks here) | RMS after (5-fold CV, --cv-shuffle) | RMS before (2nd half) | RMS after (held out) | std/mean \|m\| → \|B\| | R raw → calibrated |"
 echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 b=$data/broad_myon_rotation
 row "BROAD 01 slow (myon aktos-t, µT, --field 43.1)" "$b/01_undisturbed_slow_rotation_A_derived.csv" mag_x_uT,mag_y_uT,mag_z_uT 0 --field 43.1 --units uT

@@ -55,11 +55,16 @@ pub struct FitArgs {
     /// Seed of the cross-validation split.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Cross-validate on contiguous blocks of rows instead of a shuffle: for
-    /// logs sampled in time, where neighbouring samples are near-copies and a
-    /// shuffled split flatters the model.
-    #[arg(long)]
+    /// Cross-validate on contiguous blocks of rows. The default chooses:
+    /// blocks when neighbouring readings correlate above 0.9 (a log sampled
+    /// in time, where a shuffled split puts near-copies of each held-out
+    /// sample into training and flatters the model), a shuffle otherwise.
+    #[arg(long, conflicts_with = "cv_shuffle")]
     pub cv_blocks: bool,
+    /// Cross-validate on a seeded shuffle of the rows, whatever their order
+    /// (for independent samples, e.g. one averaged reading per position).
+    #[arg(long)]
+    pub cv_shuffle: bool,
     /// Robust fitting: Huber weights by iteratively reweighted least squares.
     #[arg(long, value_enum)]
     pub robust: Option<RobustMethod>,
@@ -149,8 +154,10 @@ pub fn run(args: FitArgs) -> Result<()> {
     let mut table = args.input_args.load(&args.input)?;
     let split = if args.cv_blocks {
         Split::Blocks
-    } else {
+    } else if args.cv_shuffle {
         Split::Shuffled
+    } else {
+        Split::Auto
     };
     let cv = match args.folds {
         None => CvPolicy::Default {
@@ -262,9 +269,15 @@ fn print_human(
     if let Some(sel) = &cal.selection {
         let _ = writeln!(
             o,
-            "Model choice (--model auto; {} folds, seed {}): {}",
+            "Model choice (--model auto; {} folds, {}): {}",
             cal.cv.as_ref().map_or(0, |c| c.folds),
-            args.seed,
+            cal.cv
+                .as_ref()
+                .map_or(format!("seed {}", args.seed), |c| split_words(
+                    c.split,
+                    c.seed,
+                    c.neighbour_correlation
+                )),
             sel.rule
         );
         let _ = writeln!(
@@ -319,10 +332,7 @@ fn print_human(
             cv.folds,
             rms,
             cv.std_error(cal.kept.as_deref()),
-            match cv.split {
-                Split::Shuffled => format!("shuffled, seed {}", cv.seed),
-                Split::Blocks => "contiguous blocks".to_string(),
-            }
+            split_words(cv.split, cv.seed, cv.neighbour_correlation)
         );
     }
     let _ = writeln!(
@@ -426,4 +436,20 @@ fn print_human(
         let _ = writeln!(o, "wrote {}", out.display());
     }
     o
+}
+
+/// How the folds were split, in words: which split and, when fluxcal chose
+/// it, why.
+fn split_words(split: Split, seed: u64, rho: Option<f64>) -> String {
+    let what = match split {
+        Split::Blocks => "contiguous blocks".to_string(),
+        _ => format!("shuffled, seed {seed}"),
+    };
+    match rho {
+        Some(r) if split == Split::Blocks => format!(
+            "{what}: a time series, neighbouring readings correlate at {r:.4}; --cv-shuffle for independent samples"
+        ),
+        Some(r) => format!("{what}; neighbouring readings correlate at {r:.4}"),
+        None => what,
+    }
 }

@@ -681,7 +681,8 @@ fn simulated_turntable_stream_gives_36_positions_both_ways() {
 /// On a 50 Hz log, a shuffled split puts near-copies of every held-out
 /// sample into the training set; contiguous blocks do not, and give the
 /// larger, more honest CV RMS (measured: poly3 0.0271 shuffled, 0.0283
-/// blocks, 0.0271 in-sample, counts of the unit sphere).
+/// blocks, 0.0271 in-sample, counts of the unit sphere). By default fluxcal
+/// sees that the log is a time series and uses blocks.
 #[test]
 fn block_cross_validation_is_more_honest_on_a_time_series() {
     let d = dir("qmc5883l_cv");
@@ -709,9 +710,14 @@ fn block_cross_validation_is_more_honest_on_a_time_series() {
             v["cv"]["split"].to_string(),
         )
     };
-    let (shuffled, in_sample, s1) = cv(&[]);
+    let (shuffled, in_sample, s1) = cv(&["--cv-shuffle"]);
     let (blocks, _, s2) = cv(&["--cv-blocks"]);
-    assert_eq!((s1.as_str(), s2.as_str()), ("\"shuffled\"", "\"blocks\""));
+    let (default, _, s3) = cv(&[]);
+    assert_eq!(
+        (s1.as_str(), s2.as_str(), s3.as_str()),
+        ("\"shuffled\"", "\"blocks\"", "\"blocks\"")
+    );
+    assert_eq!(default, blocks);
     assert!(
         shuffled < in_sample * 1.01,
         "shuffled {shuffled} in-sample {in_sample}"

@@ -16,6 +16,10 @@
 //! barely above the in-sample one. [`Split::Blocks`] holds out contiguous
 //! blocks of the file instead (fold j = the j-th k-th of the rows), which
 //! asks the calibration to predict orientations and times it did not see.
+//! By default ([`Split::Auto`]) the split is chosen from the data: blocks
+//! when neighbouring readings are strongly correlated
+//! ([`neighbour_correlation`] above [`TIME_SERIES_CORRELATION`]), a shuffle
+//! otherwise (e.g. one averaged reading per turntable position).
 
 use crate::error::{Error, Result};
 use crate::model::metrics;
@@ -27,16 +31,82 @@ use serde::{Deserialize, Serialize};
 /// Default number of folds.
 pub const DEFAULT_FOLDS: usize = 5;
 
+/// Lag-1 correlation of the readings ([`neighbour_correlation`]) above
+/// which [`Split::Auto`] treats the samples as a time series. A log sampled
+/// while the sensor turns is near 1 (0.9967 for 2000 samples of simulated
+/// continuous rotation, 0.9999 for the GyroLib IMU log); the paper's 36
+/// turntable positions in 60° steps give 0.60, independent samples 0.
+pub const TIME_SERIES_CORRELATION: f64 = 0.9;
+
 /// How samples are dealt into folds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
+    /// [`Split::Blocks`] for a time series, [`Split::Shuffled`] otherwise,
+    /// decided by [`neighbour_correlation`] (a [`CrossValidation`] always
+    /// records the split it used, never `Auto`).
+    #[default]
+    Auto,
     /// A seeded shuffle, dealt round-robin (independent samples, e.g. one
     /// averaged reading per turntable position).
-    #[default]
     Shuffled,
     /// Contiguous blocks in file order (time series; the seed is unused).
     Blocks,
+}
+
+impl Split {
+    /// The split of files written before fluxcal chose it from the data.
+    fn legacy() -> Split {
+        Split::Shuffled
+    }
+}
+
+/// Lag-1 correlation of the readings, from the von Neumann ratio:
+/// `ρ₁ = 1 - mean|m_{k+1} - m_k|² / (2 mean|m_k - m̄|²)`. Near 1 when each
+/// sample is close to the one before (a log of a turning sensor), near 0
+/// for samples in independent orientations; NaN for fewer than 3 samples
+/// or readings that do not vary.
+pub fn neighbour_correlation(m: &[[f64; 3]]) -> f64 {
+    let n = m.len();
+    if n < 3 {
+        return f64::NAN;
+    }
+    let mut mean = [0.0; 3];
+    for v in m {
+        for i in 0..3 {
+            mean[i] += v[i];
+        }
+    }
+    mean = mean.map(|x| x / n as f64);
+    let spread: f64 = m
+        .iter()
+        .map(|v| (0..3).map(|i| (v[i] - mean[i]).powi(2)).sum::<f64>())
+        .sum();
+    let steps: f64 = m
+        .windows(2)
+        .map(|w| (0..3).map(|i| (w[1][i] - w[0][i]).powi(2)).sum::<f64>())
+        .sum();
+    if spread <= 0.0 {
+        return f64::NAN;
+    }
+    1.0 - (steps / (n - 1) as f64) / (2.0 * spread / n as f64)
+}
+
+/// The split `split` stands for on readings `m`, and the neighbour
+/// correlation it was decided by (`None` when it was given).
+pub fn resolve_split(split: Split, m: &[[f64; 3]]) -> (Split, Option<f64>) {
+    match split {
+        Split::Auto => {
+            let rho = neighbour_correlation(m);
+            let s = if rho > TIME_SERIES_CORRELATION {
+                Split::Blocks
+            } else {
+                Split::Shuffled
+            };
+            (s, Some(rho))
+        }
+        s => (s, None),
+    }
 }
 
 /// How to cross-validate.
@@ -55,7 +125,7 @@ impl Default for CvOptions {
         CvOptions {
             folds: DEFAULT_FOLDS,
             seed: 0,
-            split: Split::Shuffled,
+            split: Split::Auto,
         }
     }
 }
@@ -85,8 +155,11 @@ pub struct CrossValidation {
     pub folds: usize,
     /// Seed of the split.
     pub seed: u64,
-    /// How samples were dealt into folds.
+    /// How samples were dealt into folds (never [`Split::Auto`]).
     pub split: Split,
+    /// The neighbour correlation [`Split::Auto`] chose the split by (`None`
+    /// when the split was given).
+    pub neighbour_correlation: Option<f64>,
     /// Fold of each sample (0-based).
     pub fold_of: Vec<usize>,
     /// Out-of-fold residual `|B(m_k)| - F_k` of each sample, reference units.
@@ -150,6 +223,7 @@ impl CrossValidation {
             folds: self.folds,
             seed: self.seed,
             split: self.split,
+            neighbour_correlation: self.neighbour_correlation,
             rms: self.rms(keep),
             std_error: self.std_error(keep),
             fold_rms: self.fold_rms(keep),
@@ -205,8 +279,12 @@ pub struct CvSummary {
     /// Seed of the split.
     pub seed: u64,
     /// How samples were dealt into folds (`shuffled` when absent).
-    #[serde(default)]
+    #[serde(default = "Split::legacy")]
     pub split: Split,
+    /// The neighbour correlation the split was chosen by, when it was
+    /// chosen from the data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub neighbour_correlation: Option<f64>,
     /// CV RMS (eq. 8 over out-of-fold residuals), reference units.
     #[serde(with = "nan_as_null")]
     pub rms: f64,
@@ -242,9 +320,10 @@ where
             "{n} samples cannot be split into {k} cross-validation folds"
         )));
     }
-    let fold_of = match options.split {
-        Split::Shuffled => assign_folds(n, k, options.seed),
+    let (split, neighbour_correlation) = resolve_split(options.split, m);
+    let fold_of = match split {
         Split::Blocks => assign_blocks(n, k),
+        _ => assign_folds(n, k, options.seed),
     };
     let per_fold: Vec<Result<Vec<(usize, f64)>>> = (0..k)
         .into_par_iter()
@@ -280,7 +359,8 @@ where
     Ok(CrossValidation {
         folds: k,
         seed: options.seed,
-        split: options.split,
+        split,
+        neighbour_correlation,
         fold_of,
         residuals,
     })
@@ -336,12 +416,53 @@ mod tests {
         assert!(cv.std_error(None) > 0.0);
     }
 
+    /// A turning sensor's log is a time series and gets blocks; the same
+    /// samples in shuffled order are independent and get a shuffle; a file
+    /// written before the split was chosen reads as shuffled.
+    #[test]
+    fn auto_split_is_blocks_for_a_time_series_only() {
+        // A slow rotation: 2000 samples along a great circle and back.
+        let walk: Vec<[f64; 3]> = (0..2000)
+            .map(|i| {
+                let t = i as f64 * 0.01;
+                [
+                    49_000.0 * t.cos(),
+                    49_000.0 * t.sin() * 0.6,
+                    49_000.0 * t.sin() * 0.8,
+                ]
+            })
+            .collect();
+        let rho = neighbour_correlation(&walk);
+        assert!(rho > 0.999, "{rho}");
+        assert_eq!(
+            resolve_split(Split::Auto, &walk),
+            (Split::Blocks, Some(rho))
+        );
+        let mut shuffled = walk.clone();
+        shuffled.shuffle(&mut rng(4));
+        let (split, r) = resolve_split(Split::Auto, &shuffled);
+        assert_eq!(split, Split::Shuffled);
+        assert!(r.unwrap().abs() < 0.1, "{r:?}");
+        assert_eq!(
+            resolve_split(Split::Shuffled, &walk),
+            (Split::Shuffled, None)
+        );
+        assert!(neighbour_correlation(&walk[..2]).is_nan());
+        let old = r#"{"folds":5,"seed":0,"rms":1.0,"std_error":0.1,"fold_rms":[1,1,1,1,1]}"#;
+        let back: CvSummary = serde_json::from_str(old).unwrap();
+        assert_eq!(
+            (back.split, back.neighbour_correlation),
+            (Split::Shuffled, None)
+        );
+    }
+
     #[test]
     fn nan_figures_round_trip_through_json_as_null() {
         let s = CvSummary {
             folds: 2,
             seed: 1,
             split: Split::Blocks,
+            neighbour_correlation: Some(0.99),
             rms: f64::NAN,
             std_error: 0.5,
             fold_rms: vec![1.0, f64::NAN],

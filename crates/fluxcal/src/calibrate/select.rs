@@ -125,7 +125,8 @@ pub struct CalibrateOptions {
 
 impl CalibrateOptions {
     /// Plain fit of `model` with the default cross-validation
-    /// ([`CvPolicy::Default`], seed 0, shuffled), no robust weighting.
+    /// ([`CvPolicy::Default`], seed 0, split chosen from the data), no
+    /// robust weighting.
     pub fn new(model: ModelChoice) -> Self {
         CalibrateOptions {
             model,
