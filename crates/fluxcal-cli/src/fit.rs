@@ -99,8 +99,13 @@ pub enum RobustMethod {
     Huber,
 }
 
+/// The model named by `--model` (clap names the flag in its message, so
+/// only the library's reason follows).
 fn parse_model(s: &str) -> Result<ModelChoice, String> {
-    s.parse().map_err(|e: fluxcal::Error| e.to_string())
+    s.parse().map_err(|e: fluxcal::Error| match e {
+        fluxcal::Error::InvalidOption { message, .. } => message,
+        other => other.to_string(),
+    })
 }
 
 fn parse_orders(s: &str) -> Result<[usize; 3], String> {

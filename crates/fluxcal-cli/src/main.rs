@@ -17,6 +17,9 @@ mod simulate;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
+/// Exit code of a usage error: clap's own, and an option value the library
+/// rejects ([`fluxcal::Error::InvalidOption`]).
+pub const EXIT_USAGE: u8 = 2;
 
 const AFTER_HELP: &str = "\
 Exit codes:
@@ -100,9 +103,81 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("fluxcal: error: {e:#}");
-            ExitCode::from(EXIT_FAILURE)
+            eprintln!("fluxcal: error: {}", in_cli_words(&e));
+            let usage = e.chain().any(|c| {
+                matches!(
+                    c.downcast_ref::<fluxcal::Error>(),
+                    Some(fluxcal::Error::InvalidOption { .. })
+                )
+            });
+            ExitCode::from(if usage { EXIT_USAGE } else { EXIT_FAILURE })
         }
+    }
+}
+
+/// An error chain as `outer: inner` (as anyhow's `{:#}` prints it), with the
+/// library's errors in the words of this program: option fields become
+/// their flags, and refusals say which flag overrides them.
+fn in_cli_words(e: &anyhow::Error) -> String {
+    e.chain()
+        .map(|c| match c.downcast_ref::<fluxcal::Error>() {
+            Some(fe) => library_error(fe),
+            None => c.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join(": ")
+}
+
+/// One library error in the program's words.
+fn library_error(e: &fluxcal::Error) -> String {
+    use fluxcal::Error;
+    match e {
+        Error::InvalidOption { field, message } => {
+            format!("invalid option {}: {message}", flag_of(field))
+        }
+        Error::PoorCoverage { model: Some(_), .. } => {
+            format!("{e} (use --force to fit anyway)")
+        }
+        Error::Collapsed { .. } => format!("{e} (use --force to keep it)"),
+        Error::Fold {
+            fold,
+            folds,
+            held_out,
+            error,
+        } => format!(
+            "cross-validation fold {fold} of {folds} (fitted without {held_out} of the samples): {}",
+            library_error(error)
+        ),
+        _ => e.to_string(),
+    }
+}
+
+/// The flag that sets a library option field.
+fn flag_of(field: &str) -> String {
+    match field {
+        "orders" => "--orders".into(),
+        "model" => "--model".into(),
+        "units" => "--units".into(),
+        "wmm" => "--wmm".into(),
+        "lang" => "--lang".into(),
+        "name" => "--name".into(),
+        "folds" => "--folds".into(),
+        "reject_sigma" => "--reject-sigma".into(),
+        "lag_s" => "--lag".into(),
+        "max_gap_s" => "--max-gap".into(),
+        "threshold" => "--still-threshold".into(),
+        "window" => "--still-window".into(),
+        "profile" => "--sensor".into(),
+        "params" => "--params".into(),
+        "step_deg" => "--step".into(),
+        "dwell_s" => "--dwell".into(),
+        "n" => "-n".into(),
+        "field" => "--field".into(),
+        "columns" => "--ref-col/--field".into(),
+        "scalar" => "input".into(),
+        // Options without a flag of their own (LM settings, simulator
+        // parameters from a file) keep the library's name.
+        other => other.into(),
     }
 }
 

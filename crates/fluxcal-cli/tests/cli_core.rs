@@ -1,7 +1,7 @@
 //! End-to-end tests of `fit`, `apply` and `eval`: the built binary on files.
 
 mod common;
-use common::{bin, fresh_dir, json, mems_sensor, ok, poly3_sensor, rotation};
+use common::{bin, fresh_dir, json, linear_sensor, mems_sensor, ok, poly3_sensor, rotation};
 
 use fluxcal::sim::simulate::{rng, synthesize_random, Samples};
 use std::path::Path;
@@ -144,4 +144,46 @@ fn mems_counts_with_unit_field() {
         .arg(&cal)
         .arg(d.join("mems.csv")));
     assert!(json(&out)["rms_after"].as_f64().unwrap() < 3e-3);
+}
+
+/// An option value the library rejects is a usage error (exit 2) that names
+/// the flag; a refusal for poor coverage says which flag overrides it.
+#[test]
+fn library_errors_come_out_in_the_words_of_the_command_line() {
+    let d = fresh_dir("cli_core/words");
+    let input = d.join("rnd.csv");
+    common::write_csv(&input, &rotation(&linear_sensor(), 200, 1.0, 3));
+    let out = bin()
+        .args(["fit", input.to_str().unwrap(), "--reject-sigma=-1"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("invalid option --reject-sigma: must be a positive number"),
+        "{err}"
+    );
+    // Readings in one plane: refused, with the override named.
+    let plane = d.join("plane.csv");
+    let mut text = String::from("x,y,z,f\n");
+    for i in 0..300 {
+        let t = i as f64 * 0.05;
+        text.push_str(&format!(
+            "{},{},0,49000\n",
+            49_000.0 * t.cos(),
+            49_000.0 * t.sin()
+        ));
+    }
+    std::fs::write(&plane, text).unwrap();
+    let out = bin()
+        .args(["fit", plane.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("the data cannot determine model 'linear'"),
+        "{err}"
+    );
+    assert!(err.contains("(use --force to fit anyway)"), "{err}");
 }

@@ -367,9 +367,10 @@ fn field_and_wmm_references_set_the_calibrated_magnitude() {
     // The WMM in µT when the readings are in µT.
     let (_, se) = ok(&["fit", p(&input), "--wmm", site, "--units", "uT", "--json"]);
     assert!(se.contains("reference in uT: F = 50.0"), "{se}");
-    // Bad site or date: a usage error naming the option.
+    // Bad site or date: a usage error (exit 2) naming the option.
     let bad = run(&["fit", p(&input), "--wmm", "52,13,50,2010-01-01"]);
-    assert_eq!(bad.status.code(), Some(1));
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("invalid option --wmm"));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("validity range"));
     let bad = run(&["fit", p(&input), "--wmm", "52,13"]);
     assert_eq!(bad.status.code(), Some(2));

@@ -193,7 +193,7 @@ fn planar_data_is_refused_and_force_overrides() {
     let opts = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR));
     let err = calibrate(&d.m, &d.f, &opts).unwrap_err();
     let msg = err.to_string();
-    assert!(matches!(err, fluxcal::Error::PoorCoverage(_)), "{msg}");
+    assert!(matches!(err, fluxcal::Error::PoorCoverage { .. }), "{msg}");
     assert!(
         msg.contains("all 400 samples lie within 0.0° of one plane"),
         "{msg}"
@@ -211,7 +211,7 @@ fn planar_data_is_refused_and_force_overrides() {
         ..opts.clone()
     };
     let err = calibrate(&d.m, &d.f, &forced).unwrap_err();
-    assert!(!matches!(err, fluxcal::Error::PoorCoverage(_)), "{err}");
+    assert!(!matches!(err, fluxcal::Error::PoorCoverage { .. }), "{err}");
 }
 
 /// Fields whose directions stay within `cap` degrees of the vertical.

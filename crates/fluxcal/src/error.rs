@@ -50,16 +50,57 @@ pub enum Error {
     /// The data do not describe an ellipsoid (the linear start failed).
     #[error("the readings do not describe an ellipsoid ({0}); check that the columns are the three vector components and that the sensor was rotated through many orientations")]
     NotEllipsoid(String),
-    /// The data cannot determine the model's parameters.
-    #[error("{0}")]
-    PoorCoverage(String),
+    /// The data cannot determine the model's parameters: each finding is
+    /// one measure that says so (orientation coverage, conditioning).
+    #[error("{}{}", model.as_ref().map(|m| format!("the data cannot determine model '{m}': ")).unwrap_or_default(), findings.join("; "))]
+    PoorCoverage {
+        /// The model concerned (`None` when no model can be fitted at all,
+        /// e.g. identical readings).
+        model: Option<String>,
+        /// What the measures found, in words.
+        findings: Vec<String>,
+    },
+    /// The fit maps every reading onto nearly one direction: a degenerate
+    /// optimum of data that cover too few orientations, whatever its RMS.
+    #[error("the {model} fit maps all {samples} readings onto nearly one direction (mean resultant length {raw:.3} before calibration, {calibrated:.4} after): a degenerate optimum of data that cover too few orientations, whatever its RMS; {}", if *polynomial { "use a model with fewer parameters (e.g. linear) or record more orientations" } else { "record more orientations" })]
+    Collapsed {
+        /// The model fitted.
+        model: String,
+        /// Number of samples fitted.
+        samples: usize,
+        /// Mean resultant length of the raw readings' directions.
+        raw: f64,
+        /// Mean resultant length of the calibrated directions.
+        calibrated: f64,
+        /// Whether the model has polynomial scale factors (a simpler model
+        /// may then be determined).
+        polynomial: bool,
+    },
     /// Readings or reference magnitudes too large or too small to compute
     /// with in f64.
     #[error("{0}")]
     OutOfRange(String),
-    /// An option has an invalid value.
-    #[error("invalid option: {0}")]
-    InvalidOption(String),
+    /// An option of the library's API has an invalid value. `field` names
+    /// the option's field (e.g. `reject_sigma` of
+    /// [`RobustOptions`](crate::calibrate::robust::RobustOptions)).
+    #[error("invalid option {field}: {message}")]
+    InvalidOption {
+        /// The field of the options (API name, not a command-line flag).
+        field: String,
+        /// What is wrong with its value.
+        message: String,
+    },
+    /// An output is one of the inputs (same file under another name):
+    /// writing it would destroy the data.
+    #[error("the output {} is also an input: refusing to overwrite the data; choose another output path", output.display())]
+    OutputIsInput {
+        /// The output as given.
+        output: PathBuf,
+    },
+    /// Data given in memory cannot be used as given (mismatched lengths,
+    /// non-finite readings, references that are not positive).
+    #[error("{0}")]
+    InvalidData(String),
     /// A fit inside cross-validation failed.
     #[error("cross-validation fold {fold} of {folds} (fitted without {held_out} of the samples): {error}")]
     Fold {
@@ -87,3 +128,13 @@ pub enum Error {
 
 /// Result type of the library.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// An [`Error::InvalidOption`] for `field`.
+    pub fn option(field: &str, message: impl Into<String>) -> Error {
+        Error::InvalidOption {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}

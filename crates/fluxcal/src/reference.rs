@@ -94,9 +94,10 @@ impl FromStr for Unit {
             "G" | "g" | "Gs" | "gauss" => Unit::Gauss,
             "counts" | "count" | "LSB" | "lsb" | "raw" => Unit::Counts,
             other => {
-                return Err(Error::InvalidOption(format!(
-                    "unknown unit '{other}': use one of nT, uT, mG, G, counts"
-                )))
+                return Err(Error::option(
+                    "units",
+                    format!("unknown unit '{other}': use one of nT, uT, mG, G, counts"),
+                ))
             }
         })
     }
@@ -126,8 +127,9 @@ impl FromStr for Site {
     /// Parses `LAT,LON,ALT_M,YYYY-MM-DD`, e.g. `52.51,13.32,50,2026-06-01`.
     fn from_str(s: &str) -> Result<Site> {
         let bad = |what: String| {
-            Error::InvalidOption(format!(
-                "--wmm expects LAT,LON,ALT_M,YYYY-MM-DD (e.g. 52.51,13.32,50,2026-06-01), got '{s}': {what}"
+            Error::option(
+"wmm", format!(
+                "expects LAT,LON,ALT_M,YYYY-MM-DD (e.g. 52.51,13.32,50,2026-06-01), got '{s}': {what}"
             ))
         };
         let parts: Vec<&str> = s.split(',').map(str::trim).collect();
@@ -220,7 +222,7 @@ pub fn wmm_field(site: &Site) -> Result<WmmField> {
     use world_magnetic_model::uom::si::magnetic_flux_density::nanotesla;
     use world_magnetic_model::GeomagneticField;
 
-    let bad = |m: String| Error::InvalidOption(format!("--wmm: {m}"));
+    let bad = |m: String| Error::option("wmm", m);
     let month = Month::try_from(site.month)
         .map_err(|_| bad(format!("month {} is not 1..12", site.month)))?;
     let date = Date::from_calendar_date(site.year, month, site.day).map_err(|_| {

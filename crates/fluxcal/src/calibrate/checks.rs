@@ -58,7 +58,7 @@ pub(crate) fn scan_inputs(
 ) -> Result<Sums> {
     spec.validate()?;
     if m.len() != f.len() || weights.is_some_and(|w| w.len() != m.len()) {
-        return Err(Error::InvalidOption(format!(
+        return Err(Error::InvalidData(format!(
             "{} readings but {} reference values{}",
             m.len(),
             f.len(),
@@ -146,10 +146,10 @@ pub(crate) fn scan_inputs(
         },
     );
     if let Some(k) = scan.bad_m {
-        return Err(Error::InvalidOption(format!("reading {k} is not finite")));
+        return Err(Error::InvalidData(format!("reading {k} is not finite")));
     }
     if let Some(k) = scan.bad_f {
-        return Err(Error::InvalidOption(format!(
+        return Err(Error::InvalidData(format!(
             "reference value {k} is {}: the field magnitude must be a positive number",
             f[k]
         )));

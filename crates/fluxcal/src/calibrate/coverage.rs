@@ -139,18 +139,15 @@ impl Coverage {
     /// The refusal, when the level is [`Level::Poor`]: an
     /// [`Error::PoorCoverage`] whose message lists every poor finding.
     pub fn refusal(&self) -> Option<Error> {
-        let poor: Vec<&str> = self
+        let poor: Vec<String> = self
             .findings
             .iter()
             .filter(|f| f.level == Level::Poor)
-            .map(|f| f.message.as_str())
+            .map(|f| f.message.clone())
             .collect();
-        (!poor.is_empty()).then(|| {
-            Error::PoorCoverage(format!(
-                "the data cannot determine model '{}': {} (use --force to fit anyway)",
-                self.model,
-                poor.join("; ")
-            ))
+        (!poor.is_empty()).then(|| Error::PoorCoverage {
+            model: Some(self.model.clone()),
+            findings: poor,
         })
     }
 

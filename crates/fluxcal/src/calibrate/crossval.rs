@@ -311,14 +311,16 @@ where
 {
     let (n, k) = (m.len(), options.folds);
     if k < 2 {
-        return Err(Error::InvalidOption(format!(
-            "cross-validation needs at least 2 folds, got {k}"
-        )));
+        return Err(Error::option(
+            "folds",
+            format!("cross-validation needs at least 2 folds, got {k}"),
+        ));
     }
     if n < k {
-        return Err(Error::InvalidOption(format!(
-            "{n} samples cannot be split into {k} cross-validation folds"
-        )));
+        return Err(Error::option(
+            "folds",
+            format!("{n} samples cannot be split into {k} cross-validation folds"),
+        ));
     }
     let (split, neighbour_correlation) = resolve_split(options.split, m);
     let fold_of = match split {

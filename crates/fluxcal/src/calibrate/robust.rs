@@ -56,16 +56,20 @@ impl RobustOptions {
     /// Checks the constants are positive and finite.
     pub fn validate(&self) -> Result<()> {
         if !(self.huber_c > 0.0 && self.huber_c.is_finite()) {
-            return Err(Error::InvalidOption(format!(
-                "the Huber constant must be a positive number, got {}",
-                self.huber_c
-            )));
+            return Err(Error::option(
+                "huber_c",
+                format!(
+                    "the Huber constant must be a positive number, got {}",
+                    self.huber_c
+                ),
+            ));
         }
         if let Some(s) = self.reject_sigma {
             if !(s > 0.0 && s.is_finite()) {
-                return Err(Error::InvalidOption(format!(
-                    "--reject-sigma must be a positive number, got {s}"
-                )));
+                return Err(Error::option(
+                    "reject_sigma",
+                    format!("must be a positive number, got {s}"),
+                ));
             }
         }
         Ok(())

@@ -295,15 +295,13 @@ fn fit_one(
 
 /// The refusal of a fit that maps every reading onto nearly one direction.
 fn collapse_error(spec: ModelSpec, n: usize, d: crate::calibrate::fit::DirectionSpread) -> Error {
-    let remedy = if spec.is_polynomial() {
-        "use a model with fewer parameters (e.g. linear) or record more orientations"
-    } else {
-        "record more orientations"
-    };
-    Error::PoorCoverage(format!(
-        "the {spec} fit maps all {n} readings onto nearly one direction (mean resultant length {:.3} before calibration, {:.4} after): a degenerate optimum of data that cover too few orientations, whatever its RMS; {remedy} (use --force to keep it)",
-        d.raw, d.calibrated
-    ))
+    Error::Collapsed {
+        model: spec.to_string(),
+        samples: n,
+        raw: d.raw,
+        calibrated: d.calibrated,
+        polynomial: spec.is_polynomial(),
+    }
 }
 
 /// Index of the chosen candidate by the one-standard-error rule, from
@@ -364,8 +362,9 @@ fn calibrate_auto(
     cv: Option<&CvOptions>,
 ) -> Result<Calibration> {
     if cv.is_none() {
-        return Err(Error::InvalidOption(
-            "--model auto chooses by cross-validated RMS and needs at least 2 folds".into(),
+        return Err(Error::option(
+            "folds",
+            "model choice (auto) compares cross-validated RMS and needs at least 2 folds",
         ));
     }
     let mut rows = Vec::new();

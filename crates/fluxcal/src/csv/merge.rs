@@ -205,21 +205,26 @@ pub fn merge_csv(
 ) -> Result<MergeSummary> {
     super::ensure_distinct(output, &[vector, scalar])?;
     if vector.as_os_str() == super::STDIO && scalar.as_os_str() == super::STDIO {
-        return Err(Error::InvalidOption(
-            "the vector and the scalar log cannot both be read from standard input".into(),
+        return Err(Error::option(
+            "scalar",
+            "the vector and the scalar log cannot both be read from standard input",
         ));
     }
     if !options.lag_s.is_finite() {
-        return Err(Error::InvalidOption(format!(
-            "the lag must be a finite number of seconds, got {}",
-            options.lag_s
-        )));
+        return Err(Error::option(
+            "lag_s",
+            format!(
+                "the lag must be a finite number of seconds, got {}",
+                options.lag_s
+            ),
+        ));
     }
     if let Some(g) = options.max_gap_s {
         if !(g.is_finite() && g > 0.0) {
-            return Err(Error::InvalidOption(format!(
-                "the gap limit must be a positive number of seconds, got {g}"
-            )));
+            return Err(Error::option(
+                "max_gap_s",
+                format!("the gap limit must be a positive number of seconds, got {g}"),
+            ));
         }
     }
     let log = ScalarLog::read(scalar, &options.scalar_time, &options.scalar_column)?;

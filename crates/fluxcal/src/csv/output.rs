@@ -23,10 +23,9 @@ pub fn ensure_distinct(output: &Path, inputs: &[&Path]) -> Result<()> {
             _ => output == *input,
         };
         if same {
-            return Err(Error::InvalidOption(format!(
-                "the output {} is also an input: refusing to overwrite the data; choose another output path",
-                output.display()
-            )));
+            return Err(Error::OutputIsInput {
+                output: output.to_path_buf(),
+            });
         }
     }
     Ok(())

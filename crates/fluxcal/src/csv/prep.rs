@@ -112,9 +112,10 @@ fn quantile(values: &[f64], q: f64) -> f64 {
 
 fn check_threshold(threshold: Option<f64>) -> Result<()> {
     match threshold {
-        Some(t) if !(t.is_finite() && t > 0.0) => Err(Error::InvalidOption(format!(
-            "the stillness threshold must be a positive number, got {t}"
-        ))),
+        Some(t) if !(t.is_finite() && t > 0.0) => Err(Error::option(
+            "threshold",
+            format!("the stillness threshold must be a positive number, got {t}"),
+        )),
         _ => Ok(()),
     }
 }
@@ -139,7 +140,7 @@ pub fn average_by_label(
 ) -> Result<Prepared> {
     check_threshold(threshold)?;
     if labels.len() != table.m.len() {
-        return Err(Error::InvalidOption(format!(
+        return Err(Error::InvalidData(format!(
             "{} labels for {} samples",
             labels.len(),
             table.m.len()
@@ -213,13 +214,13 @@ fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> 
         out.lines.push(s.first_line);
     }
     if segments.is_empty() {
-        return Err(Error::InvalidOption(
+        return Err(Error::InvalidData(
             "no sample has a position label: every label is empty".into(),
         ));
     }
     if out.m.is_empty() {
-        return Err(Error::PoorCoverage(format!(
-            "no still segment: all {} segments were dropped (threshold {threshold:.4}); give a larger --still-threshold or check the log",
+        return Err(Error::InvalidData(format!(
+            "no still segment: all {} segments were dropped (threshold {threshold:.4}); give a larger stillness threshold or check the log",
             segments.len()
         )));
     }
@@ -280,12 +281,13 @@ pub fn detect_stationary(table: &Table, options: &StationaryOptions) -> Result<P
     let n = table.m.len();
     let w = options.window;
     if w < 3 {
-        return Err(Error::InvalidOption(format!(
-            "the stillness window must be at least 3 samples, got {w}"
-        )));
+        return Err(Error::option(
+            "window",
+            format!("the stillness window must be at least 3 samples, got {w}"),
+        ));
     }
     if n < w {
-        return Err(Error::InvalidOption(format!(
+        return Err(Error::InvalidData(format!(
             "{n} samples are fewer than one stillness window of {w}"
         )));
     }
@@ -348,7 +350,7 @@ pub fn detect_stationary(table: &Table, options: &StationaryOptions) -> Result<P
         });
     }
     if segments.is_empty() {
-        return Err(Error::PoorCoverage(format!(
+        return Err(Error::InvalidData(format!(
             "no still segment: every window's spread exceeds the threshold {threshold:.4}"
         )));
     }

@@ -202,16 +202,18 @@ pub fn sample_columns(
     let fidx = match (&cols.reference, options.field) {
         (_, Some(field)) => {
             if !(field.is_finite() && field > 0.0) {
-                return Err(Error::InvalidOption(format!(
-                    "the field magnitude must be a positive number, got {field}"
-                )));
+                return Err(Error::option(
+                    "field",
+                    format!("the field magnitude must be a positive number, got {field}"),
+                ));
             }
             None
         }
         (Some(name), None) => Some(input.column(name)?),
         (None, None) => {
-            return Err(Error::InvalidOption(
-                "no reference: name a reference column or give a constant field".into(),
+            return Err(Error::option(
+                "columns",
+                "no reference: name a reference column or give a constant field",
             ))
         }
     };

@@ -31,9 +31,10 @@ impl FromStr for Lang {
         match s.to_ascii_lowercase().as_str() {
             "c" => Ok(Lang::C),
             "rust" | "rs" => Ok(Lang::Rust),
-            other => Err(Error::InvalidOption(format!(
-                "unknown language '{other}': use c or rust"
-            ))),
+            other => Err(Error::option(
+                "lang",
+                format!("unknown language '{other}': use c or rust"),
+            )),
         }
     }
 }
@@ -55,7 +56,8 @@ fn check_name(name: &str) -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(Error::InvalidOption(format!(
+        Err(Error::option(
+"name", format!(
             "'{name}' is not a valid identifier prefix (letters, digits, '_', not starting with a digit)"
         )))
     }
@@ -83,7 +85,7 @@ pub fn export(
     check_name(name)?;
     cal.params
         .validate()
-        .map_err(|m| Error::InvalidOption(format!("the calibration cannot be exported: {m}")))?;
+        .map_err(|m| Error::InvalidData(format!("the calibration cannot be exported: {m}")))?;
     let p = &cal.params;
     let upper = name.to_ascii_uppercase();
     let t = angle_matrix(

@@ -96,14 +96,13 @@ impl ModelSpec {
     /// Checks the orders are in range and fit the structure.
     pub fn validate(&self) -> Result<()> {
         if let Some(o) = self.orders.iter().find(|&&o| o > MAX_ORDER) {
-            return Err(Error::InvalidOption(format!(
-                "polynomial order {o} is above the highest supported order {MAX_ORDER}"
-            )));
+            return Err(Error::option(
+                "orders",
+                format!("polynomial order {o} is above the highest supported order {MAX_ORDER}"),
+            ));
         }
         if self.structure == Structure::Offset && self.orders != [0; 3] {
-            return Err(Error::InvalidOption(
-                "the 'offset' model has one common constant scale factor; use 'diag' or 'linear' with --orders for polynomial scale factors".into(),
-            ));
+            return Err(Error::option("orders", "the 'offset' model has one common constant scale factor; use 'diag' or 'linear' with per-axis orders for polynomial scale factors"));
         }
         Ok(())
     }
@@ -225,7 +224,8 @@ impl FromStr for ModelSpec {
     /// (orders per axis) and `diag-poly3` / `diag-poly3,3,1`.
     fn from_str(s: &str) -> Result<ModelSpec> {
         let bad = || {
-            Error::InvalidOption(format!(
+            Error::option(
+"model", format!(
                 "unknown model '{s}': expected offset, diag, linear, poly1, poly2, poly3, or polyA,B,C with one order per axis (e.g. poly3,3,1)"
             ))
         };

@@ -366,10 +366,13 @@ impl Bench {
         match name {
             "mag3300" => Ok(Bench::mag3300()),
             "ideal" => Ok(Bench::ideal()),
-            _ => Err(Error::InvalidOption(format!(
-                "unknown sensor profile '{name}': expected one of {}",
-                PROFILES.join(", ")
-            ))),
+            _ => Err(Error::option(
+                "profile",
+                format!(
+                    "unknown sensor profile '{name}': expected one of {}",
+                    PROFILES.join(", ")
+                ),
+            )),
         }
     }
 
@@ -378,7 +381,7 @@ impl Bench {
         self.fluxgate
             .params
             .validate()
-            .map_err(|m| Error::InvalidOption(format!("sensor parameters: {m}")))?;
+            .map_err(|m| Error::option("params", format!("sensor parameters: {m}")))?;
         let fg = &self.fluxgate;
         let env = &self.environment;
         let tt = &self.turntable;
@@ -464,9 +467,10 @@ impl Bench {
         ];
         for (name, value, ok) in checks {
             if !(ok && value.is_finite()) {
-                return Err(Error::InvalidOption(format!(
-                    "{name} = {value} is out of range"
-                )));
+                return Err(Error::option(
+                    name,
+                    format!("{name} = {value} is out of range"),
+                ));
             }
         }
         Ok(())
@@ -522,17 +526,22 @@ impl Strategy {
             } => {
                 let steps = 360.0 / step_deg;
                 if !(step_deg > 0.0 && step_deg <= 180.0) || (steps - steps.round()).abs() > 1e-9 {
-                    return Err(Error::InvalidOption(format!(
+                    return Err(Error::option(
+                        "step_deg",
+                        format!(
                         "step {step_deg}° must divide 360° into at least 2 steps (e.g. 60, 45, 30)"
-                    )));
+                    ),
+                    ));
                 }
                 if !(dwell_s * SAMPLE_RATE_HZ >= 1.0 && dwell_s.is_finite()) {
-                    return Err(Error::InvalidOption(format!(
-                        "dwell time {dwell_s} s must hold at least one 20 Hz sample"
-                    )));
+                    return Err(Error::option(
+                        "dwell_s",
+                        format!("dwell time {dwell_s} s must hold at least one 20 Hz sample"),
+                    ));
                 }
                 if steps.round() * steps.round() * dwell_s * SAMPLE_RATE_HZ > 5e7 {
-                    return Err(Error::InvalidOption(format!(
+                    return Err(Error::option(
+"dwell_s", format!(
                         "{step_deg}° steps with {dwell_s} s per position would simulate more than 5e7 samples"
                     )));
                 }
@@ -540,14 +549,16 @@ impl Strategy {
             }
             Strategy::Random { n } => {
                 if n < 2 {
-                    return Err(Error::InvalidOption(format!(
-                        "the random strategy needs at least 2 samples, got {n}"
-                    )));
+                    return Err(Error::option(
+                        "n",
+                        format!("the random strategy needs at least 2 samples, got {n}"),
+                    ));
                 }
                 if n > 50_000_000 {
-                    return Err(Error::InvalidOption(format!(
-                        "{n} samples is more than the simulator's limit of 5e7"
-                    )));
+                    return Err(Error::option(
+                        "n",
+                        format!("{n} samples is more than the simulator's limit of 5e7"),
+                    ));
                 }
                 Ok(())
             }
@@ -694,7 +705,7 @@ impl<'a> Run<'a> {
         let variation_phase = rng.random_range(0.0..std::f64::consts::TAU);
         let temperature0: f64 = StandardNormal.sample(&mut rng);
         let noise = Normal::new(0.0, bench.fluxgate.noise_nt)
-            .map_err(|e| Error::InvalidOption(format!("fluxgate.noise_nt: {e}")))?;
+            .map_err(|e| Error::option("noise_nt", format!("{e}")))?;
         Ok(Run {
             bench,
             rng,
@@ -735,7 +746,8 @@ impl<'a> Run<'a> {
         let fg = &self.bench.fluxgate;
         let b = self.sensor_field(h, v);
         let ideal = fg.params.invert(b).ok_or_else(|| {
-            Error::InvalidOption(format!(
+            Error::option(
+"params", format!(
                 "the sensor parameters cannot produce the field ({:.0}, {:.0}, {:.0}) nT: a scale factor changes sign within the range",
                 b[0], b[1], b[2]
             ))
@@ -802,7 +814,7 @@ fn symmetric(run: &mut Run, out: &mut Recording, step: f64, dwell_s: f64, raw: b
     let dwell = ((dwell_s * SAMPLE_RATE_HZ).round() as usize).max(1);
     let tt = run.bench.turntable;
     let dial = Normal::new(0.0, tt.dial_error_deg)
-        .map_err(|e| Error::InvalidOption(format!("turntable.dial_error_deg: {e}")))?;
+        .map_err(|e| Error::option("dial_error_deg", format!("{e}")))?;
     if !raw {
         // Averaged readings carry three more decimals than one sample.
         out.decimals_m += 3;

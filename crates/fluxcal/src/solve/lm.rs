@@ -103,23 +103,25 @@ impl LmOptions {
             ("initial_damping", self.initial_damping),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
-                return Err(Error::InvalidOption(format!(
-                    "{name} must be a finite number >= 0, got {v}"
-                )));
+                return Err(Error::option(
+                    name,
+                    format!("{name} must be a finite number >= 0, got {v}"),
+                ));
             }
         }
         if self.max_iterations == 0 {
-            return Err(Error::InvalidOption(
-                "max_iterations must be at least 1".into(),
+            return Err(Error::option(
+                "max_iterations",
+                "max_iterations must be at least 1",
             ));
         }
         // Damping grows by multiplication after a rejected step: from 0 it
         // would stay 0 and repeat the rejected step.
         if self.initial_damping <= 0.0 {
-            return Err(Error::InvalidOption(format!(
-                "initial_damping must be > 0, got {}",
-                self.initial_damping
-            )));
+            return Err(Error::option(
+                "initial_damping",
+                format!("initial_damping must be > 0, got {}", self.initial_damping),
+            ));
         }
         Ok(())
     }

@@ -174,9 +174,12 @@ pub fn fit_ellipsoid(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
     // identical but for the last digits.
     let centre = mu.iter().fold(0.0f64, |a, v| a.max(v.abs()));
     if sigma.is_nan() || sigma <= 1e-10 * centre || sigma <= 0.0 || sigma.is_infinite() {
-        return Err(Error::PoorCoverage(
-            "all readings are identical: rotate the sensor through many orientations".into(),
-        ));
+        return Err(Error::PoorCoverage {
+            model: None,
+            findings: vec![
+                "all readings are identical: rotate the sensor through many orientations".into(),
+            ],
+        });
     }
     let norm_x = |x: &[f64; 3]| {
         [
@@ -267,10 +270,13 @@ pub fn fit_ellipsoid(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
     }
     if candidates.is_empty() {
         if singular {
-            return Err(Error::PoorCoverage(format!(
+            return Err(Error::PoorCoverage {
+                model: None,
+                findings: vec![format!(
                 "the {} readings do not determine an ellipsoid (they lie on a plane, a line or too few directions): rotate the sensor about at least two axes",
                 m.len()
-            )));
+            ),],
+            });
         }
         return Err(first_error.unwrap_or_else(|| Error::NotEllipsoid("no candidate".into())));
     }
