@@ -433,7 +433,8 @@ fn cli_auto_prints_the_comparison_table() {
         .args(["-m", "auto", "--folds", "0"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    // A usage error: auto needs cross-validation.
+    assert_eq!(out.status.code(), Some(2));
 }
 
 #[test]
@@ -500,7 +501,8 @@ fn cli_robust_lists_rejected_rows_by_line() {
         .args(["--reject-sigma=-1"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    // An option value the library rejects is a usage error.
+    assert_eq!(out.status.code(), Some(2));
 }
 
 #[test]

@@ -122,11 +122,13 @@ fn raw_symmetric_stream_has_position_labels() {
 #[test]
 fn bad_options_fail_with_a_message() {
     let d = tempdir("bad");
+    // Option values the simulator rejects are usage errors.
     let o = fluxcal(&d, &["simulate", "--step", "50"]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("must divide 360"));
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr)
+        .contains("invalid option --step: step 50° must divide 360"));
     let o = fluxcal(&d, &["simulate", "--sensor", "nope"]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("mag3300"));
     std::fs::write(d.join("bad.json"), "{\"k\": 3}").unwrap();
     let o = fluxcal(&d, &["simulate", "--params", "bad.json"]);
