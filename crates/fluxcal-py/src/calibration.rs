@@ -1,0 +1,333 @@
+//! The `Calibration` class: a calibration file's contents (what `fluxcal fit
+//! -o` writes) plus, for a fresh fit, the report `fluxcal fit --json` prints.
+
+use crate::convert::{self, Scalars};
+use crate::errors::{self, guarded, InputError};
+use fluxcal::calibrate::select::Calibration as LibCalibration;
+use fluxcal::format::CalibrationFile;
+use fluxcal::model::metrics;
+use numpy::{PyArray1, PyArray2};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use rayon::prelude::*;
+use std::path::PathBuf;
+
+/// Samples per parallel task of `apply` (as the library's chunked passes).
+const CHUNK: usize = 4096;
+
+/// The JSON object `fluxcal fit --json` prints for `cal`, field for field
+/// (crates/fluxcal-cli/src/fit.rs); `n` samples were given, `skipped` rows
+/// skipped by the reader.
+pub fn report_json(
+    cal: &LibCalibration,
+    file: &CalibrationFile,
+    n: usize,
+    skipped: usize,
+) -> String {
+    let report = &cal.report;
+    let fit = file.fit.as_ref();
+    serde_json::json!({
+        "n": n,
+        "n_fitted": report.n,
+        "model": report.model.to_string(),
+        "n_params": report.model.n_params(),
+        "rms_before": report.rms_before,
+        "rms_after": report.rms_after,
+        "cv_rms": cal.cv_rms(),
+        "cv": fit.and_then(|f| f.cv.as_ref()),
+        "iterations": report.iterations,
+        "termination": report.termination,
+        "converged": report.termination.converged(),
+        "params": file.params,
+        "uncertainty": file.uncertainty,
+        "coverage": cal.coverage,
+        "robust": cal.robust,
+        "selection": cal.selection,
+        "stages": report.stages,
+        "skipped_rows": skipped,
+        "output": serde_json::Value::Null,
+    })
+    .to_string()
+}
+
+/// A fitted or loaded calibration.
+///
+/// Attributes: `model`, `units`, `params` (paper Table I layout: `k[i][n]`
+/// in (input unit)^-n, `alpha_deg`, `beta_deg`, `gamma_deg`, `offset` in
+/// input units), `uncertainty` (standard errors in the same layout, the
+/// parameter names and their correlation matrix), `coverage`, `cv`,
+/// `report`. Methods: `apply`, `magnitude`, `eval`, `save`, `to_json`.
+#[pyclass(module = "fluxcal", frozen)]
+pub struct Calibration {
+    file: CalibrationFile,
+    /// `fit --json`'s object, for a calibration fitted in this process.
+    report: Option<String>,
+}
+
+impl Calibration {
+    /// A calibration from its file contents and, for a fresh fit, its report.
+    pub fn new(file: CalibrationFile, report: Option<String>) -> Self {
+        Calibration { file, report }
+    }
+}
+
+/// A Python object from JSON text (floats round-trip exactly both ways).
+fn from_json_text<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
+    py.import("json")?.call_method1("loads", (text,))
+}
+
+/// A Python object from a serialisable value.
+fn to_py<'py>(py: Python<'py>, v: &impl serde::Serialize) -> PyResult<Bound<'py, PyAny>> {
+    let text = serde_json::to_string(v).map_err(|e| errors::Error::new_err(e.to_string()))?;
+    from_json_text(py, &text)
+}
+
+/// Rebuilds a pickled Calibration (see `__reduce__`).
+#[pyfunction]
+pub fn _from_state(file_json: &str, report: Option<String>) -> PyResult<Calibration> {
+    let file = guarded(|| {
+        Ok(CalibrationFile::from_json(
+            file_json,
+            std::path::Path::new("<pickle>"),
+        )?)
+    })?;
+    Ok(Calibration { file, report })
+}
+
+#[pymethods]
+impl Calibration {
+    /// The model name ("linear", "poly3", ...).
+    #[getter]
+    fn model(&self) -> &str {
+        &self.file.model
+    }
+
+    /// Unit of the raw readings ("nT", "uT", "mG", "G", "counts").
+    #[getter]
+    fn units(&self) -> &str {
+        &self.file.units
+    }
+
+    /// Parameters in paper Table I layout: {"k": [[k_x0, k_x1, ...], [...],
+    /// [...]], "alpha_deg", "beta_deg", "gamma_deg", "offset": [ex, ey, ez]};
+    /// k[i][n] in (input unit)^-n, angles in degrees, offsets in input units.
+    #[getter]
+    fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py(py, &self.file.params)
+    }
+
+    /// Standard errors in the layout of `params`, plus "names" and the
+    /// "correlation" matrix; None when they could not be computed (N = P).
+    #[getter]
+    fn uncertainty<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py(py, &self.file.uncertainty)
+    }
+
+    /// Orientation coverage of the fitted samples (planarity, cap, cells,
+    /// condition, "level" and findings); None for a file without it.
+    #[getter]
+    fn coverage<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py(
+            py,
+            &self.file.fit.as_ref().and_then(|f| f.coverage.as_ref()),
+        )
+    }
+
+    /// Cross-validation summary (folds, seed, split, rms, std_error,
+    /// fold_rms), or None when the fit was not cross-validated.
+    #[getter]
+    fn cv<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py(py, &self.file.fit.as_ref().and_then(|f| f.cv.as_ref()))
+    }
+
+    /// For a fit: the object `fluxcal fit --json` prints (n, n_fitted,
+    /// model, n_params, rms_before, rms_after, cv_rms, cv, iterations,
+    /// termination, converged, params, uncertainty, coverage, robust,
+    /// selection, stages, skipped_rows, output). For a loaded file: the
+    /// file's "fit" section (None if it has none).
+    #[getter]
+    fn report<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        match &self.report {
+            Some(text) => from_json_text(py, text),
+            None => to_py(py, &self.file.fit),
+        }
+    }
+
+    /// apply(m)
+    ///
+    /// Calibrated vectors B (paper eq. 7) of raw readings m, an (N, 3)
+    /// array in the calibration's `units`: an (N, 3) float64 array in the
+    /// unit of the reference it was fitted to. Non-finite readings give
+    /// non-finite rows. The GIL is released while it runs.
+    fn apply<'py>(
+        &self,
+        py: Python<'py>,
+        m: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let v = convert::vectors(m, "m")?;
+        let m = v.as_slice();
+        let mut out = vec![0.0f64; 3 * m.len()];
+        let params = &self.file.params;
+        py.detach(|| {
+            guarded(|| {
+                let a = params.applier();
+                out.par_chunks_mut(3 * CHUNK)
+                    .zip(m.par_chunks(CHUNK))
+                    .for_each(|(o, m)| {
+                        for (o, x) in o.chunks_exact_mut(3).zip(m) {
+                            o.copy_from_slice(&a.apply(*x));
+                        }
+                    });
+                Ok(())
+            })
+        })?;
+        let n = m.len();
+        let arr = numpy::ndarray::Array2::from_shape_vec((n, 3), out)
+            .map_err(|e| errors::Error::new_err(e.to_string()))?;
+        Ok(PyArray2::from_owned_array(py, arr))
+    }
+
+    /// magnitude(m)
+    ///
+    /// |B| of raw readings m, (N, 3): an (N,) float64 array.
+    fn magnitude<'py>(
+        &self,
+        py: Python<'py>,
+        m: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let v = convert::vectors(m, "m")?;
+        let m = v.as_slice();
+        let mut out = vec![0.0f64; m.len()];
+        let params = &self.file.params;
+        py.detach(|| {
+            guarded(|| {
+                let a = params.applier();
+                out.par_chunks_mut(CHUNK)
+                    .zip(m.par_chunks(CHUNK))
+                    .for_each(|(o, m)| {
+                        for (o, x) in o.iter_mut().zip(m) {
+                            *o = a.magnitude(*x);
+                        }
+                    });
+                Ok(())
+            })
+        })?;
+        Ok(PyArray1::from_vec(py, out))
+    }
+
+    /// eval(m, f=None, *, field=None)
+    ///
+    /// RMS of |m| - F before and |B| - F after calibration (paper eq. 8)
+    /// on samples m (N, 3) with reference f (N,) or a constant `field`:
+    /// {"n", "model", "units", "rms_before", "rms_after"}, as `fluxcal
+    /// eval --json`. Use samples the calibration was not fitted to for an
+    /// out-of-sample figure.
+    #[pyo3(signature = (m, f=None, *, field=None))]
+    fn eval<'py>(
+        &self,
+        py: Python<'py>,
+        m: &Bound<'py, PyAny>,
+        f: Option<&Bound<'py, PyAny>>,
+        field: Option<f64>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let v = convert::vectors(m, "m")?;
+        let n = v.len();
+        let s = match (f, field) {
+            (Some(_), Some(_)) => {
+                return Err(InputError::new_err(
+                    "give either f (one reference magnitude per sample) or field (a constant magnitude), not both",
+                ))
+            }
+            (Some(f), None) => convert::scalars(f, "f", n)?,
+            (None, Some(x)) => Scalars::Owned(vec![x; n]),
+            (None, None) => {
+                return Err(InputError::new_err(
+                    "no reference: give f, an (N,) array of the true field magnitude per sample, or field=VALUE",
+                ))
+            }
+        };
+        let (m, f) = (v.as_slice(), s.as_slice());
+        let params = &self.file.params;
+        let (before, after) = py.detach(|| {
+            guarded(|| Ok((metrics::rms_before(m, f), metrics::rms_after(params, m, f))))
+        })?;
+        if !(before.is_finite() && after.is_finite()) {
+            return Err(InputError::new_err(format!(
+                "the RMS is not finite (before {before:e}, after {after:e}): the samples hold non-finite values, or lie far outside the range the calibration was fitted on"
+            )));
+        }
+        let d = PyDict::new(py);
+        d.set_item("n", n)?;
+        d.set_item("model", &self.file.model)?;
+        d.set_item("units", &self.file.units)?;
+        d.set_item("rms_before", before)?;
+        d.set_item("rms_after", after)?;
+        Ok(d)
+    }
+
+    /// save(path)
+    ///
+    /// Write the calibration file (the format `fluxcal fit -o` writes and
+    /// `fluxcal apply`, `eval`, `export` and `fluxcal.load` read),
+    /// atomically: an existing file is replaced only when the new one is
+    /// complete.
+    fn save(&self, path: PathBuf) -> PyResult<()> {
+        guarded(|| Ok(self.file.write(&path)?))?;
+        Ok(())
+    }
+
+    /// to_json()
+    ///
+    /// The calibration file's text (every number round-trips exactly).
+    fn to_json(&self) -> String {
+        self.file.to_json()
+    }
+
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        // Pickled as the file's text (and the report), so a Calibration
+        // crosses process boundaries (Dask, multiprocessing) exactly.
+        let rebuild = py.import("fluxcal._fluxcal")?.getattr("_from_state")?;
+        (rebuild, (self.file.to_json(), self.report.clone()))
+            .into_pyobject(py)
+            .map(|t| t.into_any())
+    }
+
+    fn __repr__(&self) -> String {
+        let u = &self.file.units;
+        let mut s = format!("<fluxcal.Calibration model={}", self.file.model);
+        if let Some(fit) = &self.file.fit {
+            s += &format!(
+                ", n={}, rms {:.4} -> {:.4} {u}",
+                fit.n, fit.rms_before, fit.rms_after
+            );
+            if let Some(cv) = &fit.cv {
+                s += &format!(
+                    ", {}-fold cv {:.4} ± {:.4} {u}",
+                    cv.folds, cv.rms, cv.std_error
+                );
+            }
+            if let Some(c) = &fit.coverage {
+                s += &format!(", coverage {}", to_text(&c.level));
+            }
+            if !fit.converged {
+                s += &format!(", NOT converged ({})", to_text(&fit.termination));
+            }
+        }
+        let p = &self.file.params;
+        s += &format!(
+            ", offset [{:.4}, {:.4}, {:.4}] {u}, scale [{:.6}, {:.6}, {:.6}], angles [{:.5}, {:.5}, {:.5}] deg>",
+            p.offset[0], p.offset[1], p.offset[2], p.k[0][0], p.k[1][0], p.k[2][0],
+            p.alpha_deg, p.beta_deg, p.gamma_deg
+        );
+        s
+    }
+}
+
+/// A serialisable enum's name as its JSON string ("ok", "cost_converged").
+fn to_text(v: &impl serde::Serialize) -> String {
+    match serde_json::to_value(v) {
+        Ok(serde_json::Value::String(s)) => s,
+        Ok(other) => other.to_string(),
+        Err(_) => "?".into(),
+    }
+}

@@ -1,0 +1,483 @@
+//! Python bindings of fluxcal: the extension module `fluxcal._fluxcal`,
+//! re-exported by the Python package `fluxcal`.
+//!
+//! Thin, like the CLI: parse the arguments, convert the arrays, call the
+//! library, return its results. Every default, check and message is the
+//! library's; the GIL is released while the library works.
+#![warn(missing_docs)]
+
+mod calibration;
+mod convert;
+mod errors;
+
+use calibration::{report_json, Calibration};
+use convert::{Scalars, Vectors};
+use errors::{guarded, Failure, InputError};
+use fluxcal::calibrate::crossval::{CvOptions, Split};
+use fluxcal::calibrate::robust::RobustOptions;
+use fluxcal::calibrate::select::{CalibrateOptions, CvPolicy, ModelChoice};
+use fluxcal::csv::{Columns, ReadOptions};
+use fluxcal::format::CalibrationFile;
+use fluxcal::LmOptions;
+use pyo3::prelude::*;
+use rayon::prelude::*;
+use std::path::PathBuf;
+
+/// The fit options of `fit` and `fit_many`, as the CLI's `fit` maps its
+/// flags; the library's defaults where an argument is `None`.
+#[allow(clippy::too_many_arguments)]
+fn calibrate_options(
+    model: &str,
+    robust: Option<&str>,
+    reject_sigma: Option<f64>,
+    folds: Option<usize>,
+    cv_blocks: bool,
+    seed: u64,
+    force: bool,
+    warm_start: bool,
+) -> PyResult<CalibrateOptions> {
+    let model: ModelChoice = model.parse().map_err(|e| errors::to_py(&e))?;
+    let huber = match robust {
+        None => false,
+        Some("huber") => true,
+        Some(other) => {
+            return Err(InputError::new_err(format!(
+                "invalid option: robust='{other}': the robust method is 'huber' (or None for plain least squares)"
+            )))
+        }
+    };
+    let split = if cv_blocks {
+        Split::Blocks
+    } else {
+        Split::Shuffled
+    };
+    let cv = match folds {
+        None => CvPolicy::Default { seed, split },
+        Some(0) => CvPolicy::Off,
+        Some(folds) => CvPolicy::Folds(CvOptions { folds, seed, split }),
+    };
+    Ok(CalibrateOptions {
+        model,
+        lm: LmOptions::default(),
+        warm_start,
+        cv,
+        robust: (huber || reject_sigma.is_some()).then(|| RobustOptions {
+            huber,
+            reject_sigma,
+            ..RobustOptions::default()
+        }),
+        force,
+        lines: None,
+    })
+}
+
+/// The canonical unit name (`nT`, `uT`, `mG`, `G`, `counts`).
+fn unit_name(units: &str) -> PyResult<String> {
+    units
+        .parse::<fluxcal::reference::Unit>()
+        .map(|u| u.name().to_string())
+        .map_err(|e| errors::to_py(&e))
+}
+
+/// Column names of a data frame or CSV file.
+fn columns(cols: Option<(String, String, String)>) -> [String; 3] {
+    match cols {
+        Some((x, y, z)) => [x, y, z],
+        None => Columns::default().vector,
+    }
+}
+
+/// Readings and reference of one sensor, from arrays or a data frame.
+struct Samples<'py> {
+    m: Vectors<'py>,
+    f: Scalars<'py>,
+}
+
+/// The samples of `fit(m, f, field=..., cols=..., ref_col=...)`.
+fn samples<'py>(
+    m: &Bound<'py, PyAny>,
+    f: Option<&Bound<'py, PyAny>>,
+    field: Option<f64>,
+    cols: &[String; 3],
+    ref_col: &str,
+) -> PyResult<Samples<'py>> {
+    if f.is_some() && field.is_some() {
+        return Err(InputError::new_err(
+            "give either f (one reference magnitude per sample) or field (a constant magnitude), not both",
+        ));
+    }
+    let frame = convert::is_frame(m);
+    let v = if frame {
+        Vectors::Owned(convert::frame_vectors(m, cols)?)
+    } else {
+        convert::vectors(m, "m")?
+    };
+    let n = v.len();
+    let s = match (f, field) {
+        (Some(f), _) if frame && f.is_instance_of::<pyo3::types::PyString>() => {
+            convert::frame_column(m, &f.extract::<String>()?, Some(n))?
+        }
+        (Some(f), _) => convert::scalars(f, "f", n)?,
+        (None, Some(v)) => Scalars::Owned(vec![v; n]),
+        (None, None) if frame => convert::frame_column(m, ref_col, Some(n))?,
+        (None, None) => {
+            return Err(InputError::new_err(
+                "no reference: give f, an (N,) array of the true field magnitude per sample, or field=VALUE for a constant magnitude (e.g. field=1 for a unit sphere)",
+            ))
+        }
+    };
+    Ok(Samples { m: v, f: s })
+}
+
+/// Fit a calibration to raw vector readings and the true field magnitude.
+///
+/// Parameters
+/// ----------
+/// m : array_like, shape (N, 3), float64 or float32
+///     Raw readings x, y, z, one row per sample, in the sensor's unit
+///     (`units`). A C-contiguous float64 array is read in place (no copy);
+///     other layouts and float32 are converted. A pandas or polars
+///     DataFrame is read by column name (`cols`, `ref_col`).
+/// f : array_like, shape (N,), optional
+///     The true field magnitude at each sample (a proton or Overhauser
+///     magnetometer), in the unit the calibrated output should have.
+///     With a DataFrame, a column name.
+/// field : float, optional
+///     A constant magnitude instead of `f` (e.g. 1 for a unit sphere: hard
+///     and soft iron only; or the local field from a model).
+/// model : str, default "linear"
+///     "offset" (4 parameters), "diag" (6), "linear" (9, paper eq. 2),
+///     "poly1", "poly2", "poly3" (12, 15, 18: each scale factor a
+///     polynomial of its axis's reading, paper eq. 6-7; "poly3" is the
+///     paper's), "polyA,B,C" (one order per axis), or "auto" (the fewest
+///     parameters whose cross-validated RMS is within one standard error
+///     of the best).
+/// robust : {"huber", None}, default None
+///     Huber weights by iteratively reweighted least squares.
+/// reject_sigma : float, optional
+///     Remove samples beyond this many robust standard deviations and refit.
+/// folds : int, optional
+///     Cross-validation folds; 0 for none. Default: 5 up to 100000 samples,
+///     none above (always for "auto").
+/// cv_blocks : bool, default False
+///     Folds of contiguous rows instead of a shuffle (logs sampled in time).
+/// seed : int, default 0
+///     Seed of the shuffled cross-validation split.
+/// force : bool, default False
+///     Fit even when the orientation coverage cannot determine the model.
+/// warm_start : bool, default True
+///     Above 40000 samples, run the model continuation on a subsample of
+///     about 10000 and refine only the requested model on all samples.
+/// units : str, default "nT"
+///     Unit of the raw readings ("nT", "uT", "mG", "G", "counts"), stored
+///     in the calibration file.
+/// cols : tuple of 3 str, optional
+///     DataFrame columns of x, y, z (default "x", "y", "z").
+/// ref_col : str, default "f"
+///     DataFrame column of the reference magnitude.
+///
+/// Returns
+/// -------
+/// Calibration
+///     `.params` (paper Table I layout: k[i][n] in (input unit)^-n, angles
+///     in degrees, offsets in input units), `.uncertainty`, `.coverage`,
+///     `.cv`, `.report` (the fields of `fluxcal fit --json`), `.apply(m)`,
+///     `.eval(m, f)`, `.save(path)`.
+///
+/// Raises
+/// ------
+/// InputError
+///     Wrong shape or dtype, non-finite readings, a reference that is not a
+///     positive number, magnitudes outside 1e-50..1e50, an invalid option.
+/// TooFewSamplesError
+///     Fewer samples than the model's parameters.
+/// CoverageError
+///     Orientations that cannot determine the model (force=True fits anyway).
+/// FitError
+///     The readings are not an ellipsoid, or a numerical failure.
+///
+/// The GIL is released during the fit, which runs on rayon's threads
+/// (RAYON_NUM_THREADS sets their number; results are identical for any).
+/// Do not modify `m` or `f` from another thread while it runs.
+///
+/// Examples
+/// --------
+/// >>> cal = fluxcal.fit(m, f, model="poly3")
+/// >>> cal.report["rms_after"], cal.params["offset"]
+/// >>> b = cal.apply(m)            # calibrated x, y, z in the unit of f
+#[pyfunction]
+#[pyo3(signature = (m, f=None, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f"))]
+#[allow(clippy::too_many_arguments)]
+fn fit<'py>(
+    py: Python<'py>,
+    m: &Bound<'py, PyAny>,
+    f: Option<&Bound<'py, PyAny>>,
+    field: Option<f64>,
+    model: &str,
+    robust: Option<&str>,
+    reject_sigma: Option<f64>,
+    folds: Option<usize>,
+    cv_blocks: bool,
+    seed: u64,
+    force: bool,
+    warm_start: bool,
+    units: &str,
+    cols: Option<(String, String, String)>,
+    ref_col: &str,
+) -> PyResult<Calibration> {
+    let options = calibrate_options(
+        model,
+        robust,
+        reject_sigma,
+        folds,
+        cv_blocks,
+        seed,
+        force,
+        warm_start,
+    )?;
+    let units = unit_name(units)?;
+    let s = samples(m, f, field, &columns(cols), ref_col)?;
+    let (m, f) = (s.m.as_slice(), s.f.as_slice());
+    let result = py.detach(|| {
+        guarded(|| {
+            let cal = fluxcal::calibrate(m, f, &options)?;
+            let file = CalibrationFile::from_calibration(&cal, &units, None);
+            let report = report_json(&cal, &file, m.len(), 0);
+            Ok((file, report))
+        })
+    });
+    let (file, report) = result?;
+    Ok(Calibration::new(file, Some(report)))
+}
+
+/// One sensor of `fit_many`.
+enum Job<'py> {
+    /// A CSV file, read by the library's reader.
+    File(PathBuf),
+    /// Arrays converted under the GIL.
+    Arrays(Samples<'py>),
+    /// The input could not be converted: its exception.
+    Bad(PyErr),
+}
+
+/// Fit many sensors in parallel on this machine; one result per input.
+///
+/// Parameters
+/// ----------
+/// inputs : iterable
+///     Each item is one sensor: a CSV path (str or os.PathLike, read by
+///     fluxcal's own reader, as `fluxcal fit FILE` reads it), a pair
+///     (m, f) of arrays, an (N, 3) array with `field=`, or a DataFrame.
+/// skip_lines : int, default 0
+///     CSV files: lines before the header to ignore.
+/// skip_bad : bool, default False
+///     CSV files: skip malformed rows instead of failing the sensor.
+/// Other arguments are those of `fit`, the same for every sensor.
+///
+/// Returns
+/// -------
+/// list
+///     In the order of `inputs`: a Calibration for each sensor that was
+///     fitted, or the exception (a fluxcal.Error subclass, not raised) for
+///     each that failed. One failure never stops the others.
+///
+/// The GIL is released while the fits run, on rayon's threads: sensors in
+/// parallel, and each fit's own passes in parallel too.
+///
+/// Examples
+/// --------
+/// >>> results = fluxcal.fit_many(sorted(glob.glob("fleet/*.csv")), model="poly3")
+/// >>> failed = [r for r in results if isinstance(r, fluxcal.Error)]
+#[pyfunction]
+#[pyo3(signature = (inputs, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", skip_lines=0, skip_bad=false))]
+#[allow(clippy::too_many_arguments)]
+fn fit_many<'py>(
+    py: Python<'py>,
+    inputs: &Bound<'py, PyAny>,
+    field: Option<f64>,
+    model: &str,
+    robust: Option<&str>,
+    reject_sigma: Option<f64>,
+    folds: Option<usize>,
+    cv_blocks: bool,
+    seed: u64,
+    force: bool,
+    warm_start: bool,
+    units: &str,
+    cols: Option<(String, String, String)>,
+    ref_col: &str,
+    skip_lines: u64,
+    skip_bad: bool,
+) -> PyResult<Vec<Py<PyAny>>> {
+    let options = calibrate_options(
+        model,
+        robust,
+        reject_sigma,
+        folds,
+        cv_blocks,
+        seed,
+        force,
+        warm_start,
+    )?;
+    let units = unit_name(units)?;
+    let cols = columns(cols);
+    let os_pathlike = py.import("os")?.getattr("PathLike")?;
+    let mut jobs = Vec::new();
+    for item in inputs.try_iter()? {
+        let item = item?;
+        let job =
+            if item.is_instance_of::<pyo3::types::PyString>() || item.is_instance(&os_pathlike)? {
+                Job::File(item.extract::<PathBuf>()?)
+            } else if item.is_instance_of::<pyo3::types::PyTuple>() {
+                match item.extract::<(Bound<'py, PyAny>, Bound<'py, PyAny>)>() {
+                    Ok((m, f)) => match samples(&m, Some(&f), None, &cols, ref_col) {
+                        Ok(s) => Job::Arrays(s),
+                        Err(e) => Job::Bad(e),
+                    },
+                    Err(_) => Job::Bad(InputError::new_err(
+                        "a tuple input must be a pair (m, f): readings (N, 3) and reference (N,)",
+                    )),
+                }
+            } else {
+                match samples(&item, None, field, &cols, ref_col) {
+                    Ok(s) => Job::Arrays(s),
+                    Err(e) => Job::Bad(e),
+                }
+            };
+        jobs.push(job);
+    }
+    /// What a worker thread sees of a job: only `Sync` borrows.
+    enum Work<'a> {
+        File(&'a PathBuf),
+        Arrays(&'a [[f64; 3]], &'a [f64]),
+        Bad,
+    }
+    let work: Vec<Work<'_>> = jobs
+        .iter()
+        .map(|j| match j {
+            Job::File(p) => Work::File(p),
+            Job::Arrays(s) => Work::Arrays(s.m.as_slice(), s.f.as_slice()),
+            Job::Bad(_) => Work::Bad,
+        })
+        .collect();
+    let read = ReadOptions {
+        columns: Columns {
+            vector: cols.clone(),
+            reference: field.is_none().then(|| ref_col.to_string()),
+        },
+        field,
+        skip_bad,
+        skip_lines,
+    };
+    let results: Vec<Option<Result<(CalibrationFile, String), Failure>>> = py.detach(|| {
+        work.par_iter()
+            .map(|w| match w {
+                Work::Bad => None,
+                Work::Arrays(m, f) => Some(guarded(|| {
+                    let cal = fluxcal::calibrate(m, f, &options)?;
+                    let file = CalibrationFile::from_calibration(&cal, &units, None);
+                    let report = report_json(&cal, &file, m.len(), 0);
+                    Ok((file, report))
+                })),
+                Work::File(path) => Some(guarded(|| {
+                    let mut table = fluxcal::csv::read_samples(path, &read)?;
+                    let mut o = options.clone();
+                    o.lines = Some(std::mem::take(&mut table.lines));
+                    let cal = fluxcal::calibrate(&table.m, &table.f, &o)?;
+                    let file = CalibrationFile::from_calibration(&cal, &units, path.to_str());
+                    let report = report_json(&cal, &file, table.m.len(), table.skipped.len());
+                    Ok((file, report))
+                })),
+            })
+            .collect()
+    });
+    drop(work);
+    let mut out = Vec::with_capacity(results.len());
+    for (job, r) in jobs.into_iter().zip(results) {
+        let obj = match (job, r) {
+            (Job::Bad(e), _) => e.into_value(py).into_any(),
+            (_, Some(Ok((file, report)))) => {
+                Py::new(py, Calibration::new(file, Some(report)))?.into_any()
+            }
+            (_, Some(Err(f))) => f.to_py().into_value(py).into_any(),
+            (_, None) => unreachable!("only Bad jobs have no result"),
+        };
+        out.push(obj);
+    }
+    Ok(out)
+}
+
+/// Read the samples of a CSV file with fluxcal's reader (the one
+/// `fluxcal fit` uses): returns (m, f), an (N, 3) and an (N,) float64 array.
+/// With `field`, f is that constant and no reference column is read.
+/// Errors name the file, line and column (InputError, FileError).
+#[pyfunction]
+#[pyo3(signature = (path, *, cols=None, ref_col="f", field=None, skip_lines=0, skip_bad=false))]
+fn read_csv<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    cols: Option<(String, String, String)>,
+    ref_col: &str,
+    field: Option<f64>,
+    skip_lines: u64,
+    skip_bad: bool,
+) -> PyResult<(
+    Bound<'py, numpy::PyArray2<f64>>,
+    Bound<'py, numpy::PyArray1<f64>>,
+)> {
+    let read = ReadOptions {
+        columns: Columns {
+            vector: columns(cols),
+            reference: field.is_none().then(|| ref_col.to_string()),
+        },
+        field,
+        skip_bad,
+        skip_lines,
+    };
+    let table = py.detach(|| guarded(|| Ok(fluxcal::csv::read_samples(&path, &read)?)))?;
+    let n = table.m.len();
+    let flat: Vec<f64> = table.m.iter().flatten().copied().collect();
+    let m = numpy::ndarray::Array2::from_shape_vec((n, 3), flat)
+        .map_err(|e| errors::Error::new_err(e.to_string()))?;
+    Ok((
+        numpy::PyArray2::from_owned_array(py, m),
+        numpy::PyArray1::from_vec(py, table.f),
+    ))
+}
+
+/// Read a calibration file written by `fluxcal fit -o` or `Calibration.save`
+/// (the same format). Raises CalibrationFileError for an invalid file,
+/// FileError for one that cannot be read.
+#[pyfunction]
+fn load(path: PathBuf) -> PyResult<Calibration> {
+    let file = guarded(|| Ok(CalibrationFile::read(&path)?))?;
+    Ok(Calibration::new(file, None))
+}
+
+/// A calibration from the text of a calibration file (`Calibration.to_json()`).
+#[pyfunction]
+fn from_json(text: &str) -> PyResult<Calibration> {
+    let file = guarded(|| {
+        Ok(CalibrationFile::from_json(
+            text,
+            std::path::Path::new("<text>"),
+        )?)
+    })?;
+    Ok(Calibration::new(file, None))
+}
+
+/// Scalar calibration of three-axis magnetometers (Pang et al., IEEE Trans.
+/// Magn. 49(9), 2013): `fit`, `fit_many`, `load`, `read_csv`, `Calibration`.
+#[pymodule]
+fn _fluxcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(fit, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_many, m)?)?;
+    m.add_function(wrap_pyfunction!(read_csv, m)?)?;
+    m.add_function(wrap_pyfunction!(load, m)?)?;
+    m.add_function(wrap_pyfunction!(from_json, m)?)?;
+    m.add_function(wrap_pyfunction!(calibration::_from_state, m)?)?;
+    m.add_class::<Calibration>()?;
+    errors::register(m)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
