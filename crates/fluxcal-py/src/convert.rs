@@ -81,17 +81,16 @@ fn as_float_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Bound<'p
         })
 }
 
-/// The dtype rule for arrays: float64 and float32 only, so that integer
-/// codes or strings are not silently taken for readings.
+/// The dtype rule for arrays: floats and integers (raw counts) are
+/// numbers; booleans, complex numbers, strings, objects and dates are not
+/// readings, and are refused rather than guessed at.
 fn check_dtype(a: &Bound<'_, PyUntypedArray>, name: &str) -> PyResult<()> {
     let dt = a.dtype();
-    let kind = dt.kind();
-    let size = dt.itemsize();
-    if kind == b'f' && (size == 8 || size == 4) {
+    if matches!(dt.kind(), b'f' | b'i' | b'u') {
         return Ok(());
     }
     Err(InputError::new_err(format!(
-        "{name} has dtype {}; fluxcal takes float64 or float32 (convert with {name}.astype('float64'))",
+        "{name} has dtype {}; fluxcal takes float64 or float32 readings (integers are converted)",
         dt.str()?
     )))
 }
@@ -134,7 +133,7 @@ pub fn vectors<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Vectors<'py
                 .collect(),
         ));
     }
-    // A float array of the other byte order: numpy converts it.
+    // Integers, other float sizes, the other byte order: numpy converts.
     let a = as_float_array(obj, name)?;
     let a = a
         .cast::<PyArray2<f64>>()

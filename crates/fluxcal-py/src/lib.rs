@@ -133,10 +133,10 @@ fn samples<'py>(
 ///
 /// Parameters
 /// ----------
-/// m : array_like, shape (N, 3), float64 or float32
+/// m : array_like, shape (N, 3), float64 or float32 (integers are converted)
 ///     Raw readings x, y, z, one row per sample, in the sensor's unit
 ///     (`units`). A C-contiguous float64 array is read in place (no copy);
-///     other layouts and float32 are converted. A pandas or polars
+///     other layouts and dtypes are converted. A pandas or polars
 ///     DataFrame is read by column name (`cols`, `ref_col`).
 /// f : array_like, shape (N,), optional
 ///     The true field magnitude at each sample (a proton or Overhauser
@@ -187,7 +187,7 @@ fn samples<'py>(
 /// Raises
 /// ------
 /// InputError
-///     Wrong shape or dtype, non-finite readings, a reference that is not a
+///     Wrong shape or dtype (bool, complex, str, object), non-finite readings, a reference that is not a
 ///     positive number, magnitudes outside 1e-50..1e50, an invalid option.
 /// TooFewSamplesError
 ///     Fewer samples than the model's parameters.
