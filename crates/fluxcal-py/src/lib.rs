@@ -407,6 +407,12 @@ fn fit_many<'py>(
     Ok(out)
 }
 
+/// Readings (N, 3) and reference (N,) as numpy arrays.
+type ArrayPair<'py> = (
+    Bound<'py, numpy::PyArray2<f64>>,
+    Bound<'py, numpy::PyArray1<f64>>,
+);
+
 /// Read the samples of a CSV file with fluxcal's reader (the one
 /// `fluxcal fit` uses): returns (m, f), an (N, 3) and an (N,) float64 array.
 /// With `field`, f is that constant and no reference column is read.
@@ -421,10 +427,7 @@ fn read_csv<'py>(
     field: Option<f64>,
     skip_lines: u64,
     skip_bad: bool,
-) -> PyResult<(
-    Bound<'py, numpy::PyArray2<f64>>,
-    Bound<'py, numpy::PyArray1<f64>>,
-)> {
+) -> PyResult<ArrayPair<'py>> {
     let read = ReadOptions {
         columns: Columns {
             vector: columns(cols),
