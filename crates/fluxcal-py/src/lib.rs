@@ -469,6 +469,37 @@ fn from_json(text: &str) -> PyResult<Calibration> {
     Ok(Calibration::new(file, None))
 }
 
+/// Seconds of each of `repeats` calls of the library's `calibrate` on these
+/// samples, timed in Rust with the GIL released: the in-memory reference
+/// that bench/python_fit.py compares `fit` (conversion and result objects
+/// included) against, in the same process. Not part of the API.
+#[pyfunction]
+#[pyo3(signature = (m, f, *, model="poly3", repeats=5))]
+fn _time_calibrate<'py>(
+    py: Python<'py>,
+    m: &Bound<'py, PyAny>,
+    f: &Bound<'py, PyAny>,
+    model: &str,
+    repeats: usize,
+) -> PyResult<Vec<f64>> {
+    let options = calibrate_options(model, None, None, None, false, 0, false, true)?;
+    let s = samples(m, Some(f), None, &columns(None), "f")?;
+    let (m, f) = (s.m.as_slice(), s.f.as_slice());
+    let times = py.detach(|| {
+        guarded(|| {
+            let mut out = Vec::with_capacity(repeats);
+            for _ in 0..repeats {
+                let t = std::time::Instant::now();
+                let cal = fluxcal::calibrate(m, f, &options)?;
+                out.push(t.elapsed().as_secs_f64());
+                drop(std::hint::black_box(cal));
+            }
+            Ok(out)
+        })
+    })?;
+    Ok(times)
+}
+
 /// Scalar calibration of three-axis magnetometers (Pang et al., IEEE Trans.
 /// Magn. 49(9), 2013): `fit`, `fit_many`, `load`, `read_csv`, `Calibration`.
 #[pymodule]
@@ -479,6 +510,7 @@ fn _fluxcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(load, m)?)?;
     m.add_function(wrap_pyfunction!(from_json, m)?)?;
     m.add_function(wrap_pyfunction!(calibration::_from_state, m)?)?;
+    m.add_function(wrap_pyfunction!(_time_calibrate, m)?)?;
     m.add_class::<Calibration>()?;
     errors::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
