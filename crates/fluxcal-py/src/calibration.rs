@@ -153,8 +153,6 @@ impl Calibration {
         }
     }
 
-    /// apply(m)
-    ///
     /// Calibrated vectors B (paper eq. 7) of raw readings m, an (N, 3)
     /// array in the calibration's `units`: an (N, 3) float64 array in the
     /// unit of the reference it was fitted to. Non-finite readings give
@@ -187,8 +185,6 @@ impl Calibration {
         Ok(PyArray2::from_owned_array(py, arr))
     }
 
-    /// magnitude(m)
-    ///
     /// |B| of raw readings m, (N, 3): an (N,) float64 array.
     fn magnitude<'py>(
         &self,
@@ -215,8 +211,6 @@ impl Calibration {
         Ok(PyArray1::from_vec(py, out))
     }
 
-    /// eval(m, f=None, *, field=None)
-    ///
     /// RMS of |m| - F before and |B| - F after calibration (paper eq. 8)
     /// on samples m (N, 3) with reference f (N,) or a constant `field`:
     /// {"n", "model", "units", "rms_before", "rms_after"}, as `fluxcal
@@ -265,8 +259,6 @@ impl Calibration {
         Ok(d)
     }
 
-    /// save(path)
-    ///
     /// Write the calibration file (the format `fluxcal fit -o` writes and
     /// `fluxcal apply`, `eval`, `export` and `fluxcal.load` read),
     /// atomically: an existing file is replaced only when the new one is
@@ -276,8 +268,6 @@ impl Calibration {
         Ok(())
     }
 
-    /// to_json()
-    ///
     /// The calibration file's text (every number round-trips exactly).
     fn to_json(&self) -> String {
         self.file.to_json()
