@@ -54,8 +54,12 @@ pub fn to_py(e: &fluxcal::Error) -> PyErr {
     let msg = e.to_string();
     match e {
         E::TooFewSamples { .. } => TooFewSamplesError::new_err(msg),
-        E::Data { .. } | E::OutOfRange(_) | E::InvalidOption(_) => InputError::new_err(msg),
-        E::PoorCoverage(_) => CoverageError::new_err(msg),
+        E::Data { .. }
+        | E::OutOfRange(_)
+        | E::InvalidOption { .. }
+        | E::InvalidData(_)
+        | E::OutputIsInput { .. } => InputError::new_err(msg),
+        E::PoorCoverage { .. } | E::Collapsed { .. } => CoverageError::new_err(msg),
         E::NotEllipsoid(_) | E::Numerical(_) | E::Fold { .. } => FitError::new_err(msg),
         E::CalibrationFile { .. } => CalibrationFileError::new_err(msg),
         E::Io { .. } => FileError::new_err(msg),
