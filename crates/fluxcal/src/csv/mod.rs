@@ -26,7 +26,10 @@ pub(crate) use input::display;
 pub use input::{
     input_len, open_input, parse_field, Columns, CsvInput, ReadOptions, SkippedRow, Table, STDIO,
 };
-pub use output::{ensure_distinct, write_atomic, AtomicFile};
+pub use output::{
+    ensure_distinct, ensure_distinct_all, remove_temporary_files, write_atomic, AtomicFile,
+    OutputSet,
+};
 pub use read::{
     read_samples, read_samples_exact_from_reader, read_samples_from_reader,
     read_samples_sized_from_reader, read_samples_with_progress, sample_columns,
