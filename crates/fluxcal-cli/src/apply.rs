@@ -37,7 +37,7 @@ pub struct ApplyArgs {
 }
 
 pub fn run(args: ApplyArgs) -> Result<()> {
-    csv::ensure_distinct(&args.output, &[&args.input, &args.calibration])?;
+    csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
     let bar = progress_bar(&args.input);
     let options = csv::ApplyOptions {

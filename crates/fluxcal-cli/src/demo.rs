@@ -32,29 +32,30 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let e = experiment::run(&options).context("running the simulated experiment")?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the folder {}", args.out.display()))?;
-    let mut paths = Vec::new();
-    for (name, svg) in e.figures()? {
-        let path = args.out.join(name);
-        csv::write_atomic(&path, svg.as_bytes())?;
-        paths.push(path);
+    let figures = e.figures()?;
+    let paths: Vec<_> = figures.iter().map(|(name, _)| args.out.join(name)).collect();
+    // All figures are replaced together, or none.
+    let mut set = csv::OutputSet::new(&paths.iter().map(|p| p.as_path()).collect::<Vec<_>>(), &[])?;
+    for (path, (_, svg)) in paths.iter().zip(&figures) {
+        set.write(path, svg.as_bytes())?;
     }
+    set.commit()?;
     if args.json {
         let mut v = serde_json::to_value(e.summary())?;
         v["figures"] = paths.iter().map(|p| p.display().to_string()).collect();
-        println!("{v}");
-        return Ok(());
+        return crate::fit::print_out(&format!("{v}\n"));
     }
-    println!(
-        "fluxcal demo: the experiment of Pang et al., IEEE Trans. Magn. 49(9) 2013, on a\nsimulated MAG3300 fluxgate (profile mag3300), CZM-3 proton magnetometer and\n2-axis turntable; Earth's field 49000 nT, inclination 45°; seed {}.\n",
+    let mut o = format!(
+        "fluxcal demo: the experiment of Pang et al., IEEE Trans. Magn. 49(9) 2013, on a\nsimulated MAG3300 fluxgate (profile mag3300), CZM-3 proton magnetometer and\n2-axis turntable; Earth's field 49000 nT, inclination 45°; seed {}.\n\n",
         e.seed
     );
-    println!("{}", e.results_table());
-    println!("{}", e.params_table());
-    println!(
-        "Figures (scalar error per measurement before/after calibration, as paper Figs. 4-7):"
+    o.push_str(&format!("{}\n", e.results_table()));
+    o.push_str(&format!("{}\n", e.params_table()));
+    o.push_str(
+        "Figures (scalar error per measurement before/after calibration, as paper Figs. 4-7):\n",
     );
     for p in &paths {
-        println!("  {}", p.display());
+        o.push_str(&format!("  {}\n", p.display()));
     }
-    Ok(())
+    crate::fit::print_out(&o)
 }

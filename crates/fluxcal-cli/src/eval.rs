@@ -42,17 +42,15 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "rms_after": after,
             "skipped_rows": table.skipped.len(),
         });
-        println!("{v}");
+        crate::fit::print_out(&format!("{v}\n"))?;
     } else {
         let u = &cal.units;
-        println!(
-            "fluxcal eval: model {} on {} samples from {}",
+        crate::fit::print_out(&format!(
+            "fluxcal eval: model {} on {} samples from {}\n  RMS before (raw |m| - F, eq. 8): {before:.4} {u}\n  RMS after  (|B| - F, eq. 8):     {after:.4} {u}\n",
             cal.model,
             table.m.len(),
             args.input.display()
-        );
-        println!("  RMS before (raw |m| - F, eq. 8): {before:.4} {u}");
-        println!("  RMS after  (|B| - F, eq. 8):     {after:.4} {u}");
+        ))?;
     }
     Ok(())
 }

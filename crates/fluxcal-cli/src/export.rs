@@ -4,7 +4,6 @@ use anyhow::Result;
 use clap::Args;
 use fluxcal::format::export::{self, Lang};
 use fluxcal::format::CalibrationFile;
-use std::io::Write;
 use std::path::PathBuf;
 
 /// Print self-contained, dependency-free code that applies a calibration
@@ -33,8 +32,5 @@ fn parse_lang(s: &str) -> Result<Lang, String> {
 pub fn run(args: ExportArgs) -> Result<()> {
     let cal = CalibrationFile::read(&args.calibration)?;
     let code = export::export(&cal, args.lang, &args.name, args.calibration.to_str())?;
-    let mut out = std::io::stdout().lock();
-    out.write_all(code.as_bytes())?;
-    out.flush()?;
-    Ok(())
+    crate::fit::print_out(&code)
 }

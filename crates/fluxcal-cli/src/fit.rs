@@ -189,8 +189,13 @@ pub fn run(args: FitArgs) -> Result<()> {
         &args.input_args.units,
         args.input.to_str(),
     );
+    // Written now, renamed into place only after the report is printed: a
+    // failed print (a full disk behind stdout) leaves an existing file as it was.
+    let mut staged = None;
     if let Some(out) = &args.output {
-        file.write(out)?;
+        let mut set = csv::OutputSet::new(&[out], &[&args.input])?;
+        set.write(out, file.to_json().as_bytes())?;
+        staged = Some(set);
     }
     let report = &cal.report;
     if args.json {
@@ -230,6 +235,9 @@ pub fn run(args: FitArgs) -> Result<()> {
             );
         }
         print_out(&o)?;
+    }
+    if let Some(set) = staged {
+        set.commit()?;
     }
     if let Some(note) = &cal.cv_note {
         eprintln!("fluxcal: warning: {note}");

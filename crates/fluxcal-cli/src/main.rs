@@ -41,6 +41,11 @@ Typical session:
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Longest line of a CSV input, in bytes (default 1 MiB): a longer line
+    /// (a binary file, a line that never ends) stops the read with an error
+    /// instead of filling memory.
+    #[arg(long, global = true, hide = true, value_name = "BYTES")]
+    max_line_bytes: Option<usize>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -86,7 +91,28 @@ fn parse_three(s: &str) -> Result<[String; 3], String> {
 /// on usage errors).
 fn main() -> ExitCode {
     restore_sigpipe();
-    let cli = Cli::parse();
+    remove_temporaries_on_signals();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // Help and version go to stdout, usage errors to stderr; a
+            // failed write (`--help > /dev/full`) is a failure, not success.
+            let code = e.exit_code();
+            return match e.print() {
+                Ok(()) => ExitCode::from(code as u8),
+                Err(err) if err.kind() == std::io::ErrorKind::BrokenPipe => {
+                    ExitCode::from(code as u8)
+                }
+                Err(err) => {
+                    eprintln!("fluxcal: error: writing to standard output: {err}");
+                    ExitCode::from(EXIT_FAILURE)
+                }
+            };
+        }
+    };
+    if let Some(bytes) = cli.max_line_bytes {
+        fluxcal::csv::set_max_line_bytes(bytes);
+    }
     let result = match cli.command {
         Command::Fit(a) => fit::run(a),
         Command::Apply(a) => apply::run(a),
@@ -115,6 +141,39 @@ fn restore_sigpipe() {
     // is a valid disposition for SIGPIPE.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+/// On SIGINT, SIGTERM or SIGHUP, removes the temporary files of outputs not
+/// yet in place (a signal runs no destructors, so an interrupted `apply`
+/// would leave a hidden file as large as its output), then exits with 128 +
+/// the signal's number, as a shell reports a killed process. The signals are
+/// blocked in every thread and taken by one thread with `sigwait`, so the
+/// clean-up runs as ordinary code, not in a signal handler.
+fn remove_temporaries_on_signals() {
+    #[cfg(unix)]
+    // SAFETY: called in main before any other thread exists, so the mask is
+    // inherited by every thread started later (rayon's included); the
+    // sigset is initialised by sigemptyset before use.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+            libc::sigaddset(&mut set, sig);
+        }
+        if libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut()) != 0 {
+            return;
+        }
+        let _ = std::thread::Builder::new()
+            .name("signals".into())
+            .spawn(move || {
+                let mut sig: libc::c_int = 0;
+                // SAFETY: `set` is a valid, initialised signal set.
+                if libc::sigwait(&set, &mut sig) == 0 {
+                    fluxcal::csv::remove_temporary_files();
+                    std::process::exit(128 + sig);
+                }
+            });
     }
 }
 

@@ -38,20 +38,26 @@ pub fn run(args: ReportArgs) -> Result<()> {
         fluxcal::report::build(&cal, &table.m, &table.f, &args.input.display().to_string())?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the folder {}", args.out.display()))?;
-    let mut written = Vec::new();
-    let outputs = report
+    let outputs: Vec<_> = report
         .plots
         .iter()
         .map(|p| (args.out.join(&p.file), p.svg.as_str()))
         .chain(std::iter::once((
             args.out.join("index.html"),
             report.html.as_str(),
-        )));
-    for (path, text) in outputs {
-        csv::ensure_distinct(&path, &[&args.input, &args.calibration])?;
-        csv::write_atomic(&path, text.as_bytes())?;
-        written.push(path);
+        )))
+        .collect();
+    let written: Vec<PathBuf> = outputs.iter().map(|(p, _)| p.clone()).collect();
+    // The figures and the page are replaced together: a failure part-way
+    // leaves the old report whole.
+    let mut set = csv::OutputSet::new(
+        &written.iter().map(|p| p.as_path()).collect::<Vec<_>>(),
+        &[&args.input, &args.calibration],
+    )?;
+    for (path, text) in &outputs {
+        set.write(path, text.as_bytes())?;
     }
+    set.commit()?;
     if args.json {
         let v = serde_json::json!({
             "n": table.m.len(),

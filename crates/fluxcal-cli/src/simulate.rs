@@ -8,7 +8,7 @@ use fluxcal::csv;
 use fluxcal::format::CalibrationFile;
 use fluxcal::sim::simulate::{record, Bench, Strategy};
 use fluxcal::ModelSpec;
-use std::io::Write;
+use std::io::Write as _;
 use std::path::PathBuf;
 
 /// Simulate a calibration run and write it as a CSV that `fluxcal fit`
@@ -77,15 +77,13 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     let mut bench = Bench::profile(&args.sensor)?;
     // Neither output may overwrite the sensor file it is simulated from.
     let inputs: Vec<&std::path::Path> = args.params.iter().map(PathBuf::as_path).collect();
-    csv::ensure_distinct(&args.output, &inputs)?;
-    if let Some(t) = &args.truth {
-        csv::ensure_distinct(t, &inputs)?;
-    }
+    // Nor may the two outputs be one file; they are replaced together or not at all.
+    let outputs: Vec<&std::path::Path> = std::iter::once(args.output.as_path())
+        .chain(args.truth.as_deref())
+        .collect();
+    let mut set = csv::OutputSet::new(&outputs, &inputs)?;
     if let Some(path) = &args.params {
         bench.fluxgate.params = fluxcal::format::read_params(path)?;
-    }
-    if let (Some(t), false) = (&args.truth, args.output.as_os_str() == "-") {
-        csv::ensure_distinct(t, &[&args.output])?;
     }
     let strategy = match args.strategy {
         StrategyName::Symmetric => Strategy::Symmetric {
@@ -100,7 +98,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     rec.write_csv(&mut out)
         .and_then(|_| out.flush())
         .with_context(|| format!("writing {}", args.output.display()))?;
-    out.commit()?;
+    set.add(out)?;
     if let Some(path) = &args.truth {
         let p = &bench.fluxgate.params;
         let model = ModelSpec::full_with_orders(p.orders())?;
@@ -113,8 +111,9 @@ pub fn run(args: SimulateArgs) -> Result<()> {
             uncertainty: None,
             fit: None,
         };
-        file.write(path)?;
+        set.write(path, file.to_json().as_bytes())?;
     }
+    set.commit()?;
     if args.output.as_os_str() != "-" {
         eprintln!(
             "fluxcal simulate: {} rows ({} strategy, sensor {}, seed {}) -> {}{}",

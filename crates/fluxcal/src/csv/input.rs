@@ -122,6 +122,12 @@ pub(super) fn csv_err(path: &Path, e: csv::Error) -> Error {
     // A read error is not a malformed row: it must stop even `skip_bad`
     // (which skips `Error::Data`), or a failing device would loop forever.
     if let csv::ErrorKind::Io(err) = e.kind() {
+        if let Some(long) = err.get_ref().and_then(|e| e.downcast_ref::<LineTooLong>()) {
+            return Error::Io {
+                path: display(path),
+                error: io::Error::new(err.kind(), long.to_string()),
+            };
+        }
         return Error::Io {
             path: display(path),
             error: io::Error::new(err.kind(), format!("read error at line {line}: {err}")),
@@ -509,7 +515,117 @@ pub(super) struct LineTracked {
 impl Read for LineTracked {
     fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
         let n = self.inner.read(buf)?;
-        self.window.borrow_mut().bytes.extend(&buf[..n]);
+        let mut window = self.window.borrow_mut();
+        window.bytes.extend(&buf[..n]);
+        // The window holds the bytes since the start of the record being
+        // parsed (plus at most one buffer of read-ahead), so its length
+        // bounds the record's: checked once per read, not per byte.
+        let limit = max_line_bytes();
+        if window.bytes.len() > limit.saturating_add(READ_AHEAD) {
+            let line = long_line(&window, limit);
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                LineTooLong { line, limit },
+            ));
+        }
         Ok(n)
     }
+}
+
+/// The 1-based line of the first line in `window` longer than `limit`, or
+/// of the window's first line when none is (a quoted field spreading one
+/// record over many lines). Run once, on the error.
+fn long_line(window: &ReadWindow, limit: usize) -> u64 {
+    let (mut breaks, mut last_cr, mut len) = (window.breaks, window.last_cr, 0usize);
+    for &c in &window.bytes {
+        if c == b'\r' || (c == b'\n' && !last_cr) {
+            breaks += 1;
+            len = 0;
+        } else if c != b'\n' {
+            len += 1;
+            if len > limit {
+                return breaks + 1;
+            }
+        }
+        last_cr = c == b'\r';
+    }
+    window.breaks + 1
+}
+
+/// The csv parser's read-ahead beyond the record it parses (its buffer).
+const READ_AHEAD: usize = 1 << 17;
+
+/// The default longest line of a CSV input, in bytes (1 MiB): a line of a
+/// few hundred numeric fields is a few kB, and a longer one (a binary file,
+/// `/dev/zero`, a line that never ends) would otherwise be held in memory
+/// whole.
+pub const DEFAULT_MAX_LINE_BYTES: usize = 1 << 20;
+
+static MAX_LINE_BYTES: std::sync::atomic::AtomicUsize =
+    std::sync::atomic::AtomicUsize::new(DEFAULT_MAX_LINE_BYTES);
+
+/// The longest line (header or record) any CSV reader of this process
+/// accepts, in bytes; see [`set_max_line_bytes`].
+pub fn max_line_bytes() -> usize {
+    MAX_LINE_BYTES.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Sets the longest line (header or record) every CSV reader of this
+/// process accepts, in bytes (default [`DEFAULT_MAX_LINE_BYTES`]). A longer
+/// line stops the read with an error naming the file, the line and the
+/// limit; memory use stays bounded by about this much per reader.
+pub fn set_max_line_bytes(bytes: usize) {
+    MAX_LINE_BYTES.store(bytes.max(1), std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The read error of a line longer than [`max_line_bytes`].
+#[derive(Debug)]
+pub(super) struct LineTooLong {
+    line: u64,
+    limit: usize,
+}
+
+impl std::fmt::Display for LineTooLong {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "line {} is longer than {} bytes, the limit for one line of a CSV file (is this a CSV file? the limit can be raised)",
+            self.line, self.limit
+        )
+    }
+}
+
+impl std::error::Error for LineTooLong {}
+
+/// The largest calibration or parameter file read, in bytes (16 MiB): a
+/// calibration is a few kB, and a larger file would be held in memory and
+/// parsed whole before it could be refused.
+pub const MAX_JSON_BYTES: u64 = 16 << 20;
+
+/// Reads a whole JSON input (a calibration or parameter file, or standard
+/// input for `-`) of at most [`MAX_JSON_BYTES`]; a larger one is refused
+/// with an error naming the file and the limit, after reading only the
+/// limit.
+pub fn read_json_text(path: &Path) -> Result<String> {
+    let mut bytes = Vec::new();
+    open_input(path)?
+        .take(MAX_JSON_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|error| Error::Io {
+            path: display(path),
+            error,
+        })?;
+    if bytes.len() as u64 > MAX_JSON_BYTES {
+        return Err(Error::CalibrationFile {
+            path: display(path),
+            message: format!(
+                "the file is larger than {} MiB, the limit for a calibration or parameter file (a calibration is a few kB)",
+                MAX_JSON_BYTES >> 20
+            ),
+        });
+    }
+    String::from_utf8(bytes).map_err(|_| Error::CalibrationFile {
+        path: display(path),
+        message: "it is not UTF-8 text".into(),
+    })
 }

@@ -24,7 +24,9 @@ mod read;
 pub use apply::{apply_csv, apply_csv_exact, apply_csv_with_progress, ApplyOptions, ApplySummary};
 pub(crate) use input::display;
 pub use input::{
-    input_len, open_input, parse_field, Columns, CsvInput, ReadOptions, SkippedRow, Table, STDIO,
+    input_len, max_line_bytes, open_input, parse_field, read_json_text, set_max_line_bytes,
+    Columns, CsvInput, ReadOptions, SkippedRow, Table, DEFAULT_MAX_LINE_BYTES, MAX_JSON_BYTES,
+    STDIO,
 };
 pub use output::{
     ensure_distinct, ensure_distinct_all, remove_temporary_files, write_atomic, AtomicFile,

@@ -300,7 +300,18 @@ impl AtomicFile {
             use std::os::unix::fs::PermissionsExt;
             builder.permissions(std::fs::Permissions::from_mode(0o666));
         }
-        let temp = builder.tempfile_in(dir).map_err(|e| io_error(path, e))?;
+        let temp = builder.tempfile_in(dir).map_err(|e| {
+            // tempfile names its random file; say which folder failed.
+            let text = e.to_string();
+            let why = text.split(" at path ").next().unwrap_or(&text);
+            io_error(
+                path,
+                io::Error::new(
+                    e.kind(),
+                    format!("cannot create a file in the folder {}: {why}", dir.display()),
+                ),
+            )
+        })?;
         let (file, temp) = temp.into_parts();
         pending().push(temp.to_path_buf());
         Ok(buffered(Box::new(file), Sink::Temp { temp, dest, mode }))

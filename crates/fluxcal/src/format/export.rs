@@ -45,6 +45,29 @@ fn lit(x: f64) -> String {
     format!("{x:?}")
 }
 
+/// `text` made safe inside a generated comment (C `/* */` or Rust `//`):
+/// line breaks and other control characters become `?` (a line break would
+/// end a `//` comment), and the comment delimiters `*/` and `/*`, and C's
+/// `??` trigraph start, are split by a space, so that no string from a
+/// calibration file or its path can close the comment and become code.
+fn comment_text(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        let c = if c.is_control() || matches!(c, '\u{2028}' | '\u{2029}' | '\u{85}') {
+            '?'
+        } else {
+            c
+        };
+        if let (Some(prev), true) = (out.chars().last(), matches!(c, '/' | '*' | '?')) {
+            if matches!((prev, c), ('*', '/') | ('/', '*') | ('?', '?')) {
+                out.push(' ');
+            }
+        }
+        out.push(c);
+    }
+    out
+}
+
 /// Checks that `name` is an identifier usable as a prefix in C and Rust.
 fn check_name(name: &str) -> Result<()> {
     let ok = name
@@ -100,12 +123,15 @@ pub fn export(
         s,
         "{c0} Magnetometer calibration exported by fluxcal {}{}.",
         env!("CARGO_PKG_VERSION"),
-        source.map(|p| format!(" from {p}")).unwrap_or_default()
+        source
+            .map(|p| format!(" from {}", comment_text(p)))
+            .unwrap_or_default()
     );
     let _ = writeln!(
         s,
         "{c1} Model {}; raw readings in {}; the output is in the reference's unit.",
-        cal.model, cal.units
+        comment_text(&cal.model),
+        comment_text(&cal.units)
     );
     if let Some(fit) = &cal.fit {
         let _ = writeln!(
@@ -261,6 +287,27 @@ mod tests {
             },
             uncertainty: None,
             fit: None,
+        }
+    }
+
+    #[test]
+    fn hostile_strings_stay_inside_the_comments() {
+        let mut c = cal();
+        c.units = "nT */ int injected = 1; /*\n</script>\"'".into();
+        let source = "dir*/x/*y\nfn injected() {}\r??/\u{2028}.json";
+        for lang in [Lang::C, Lang::Rust] {
+            let code = export(&c, lang, "m", Some(source)).unwrap();
+            let header: Vec<&str> = code.lines().take_while(|l| !l.is_empty()).collect();
+            let comment = if lang == Lang::C { " *" } else { "//" };
+            for line in &header[1..] {
+                assert!(line.starts_with(comment) || *line == " */", "{line}");
+            }
+            let body = code.split_once('\n').unwrap().1;
+            assert!(!body.contains("injected() {}\n"), "{code}");
+            assert!(!code.contains("*/x"), "{code}");
+            assert!(!code.contains("*/ int"), "{code}");
+            assert!(!code.contains("??/"), "{code}");
+            assert_eq!(code.matches("*/").count(), usize::from(lang == Lang::C));
         }
     }
 

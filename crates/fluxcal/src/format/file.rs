@@ -3,11 +3,10 @@
 
 use crate::calibrate::fit::{FitReport, Stage};
 use crate::calibrate::select::Calibration;
-use crate::csv::{display, open_input, write_atomic};
+use crate::csv::{display, read_json_text, write_atomic};
 use crate::error::{Error, Result};
 use crate::model::{ModelSpec, Params, Structure};
 use serde::{Deserialize, Serialize};
-use std::io::{self, Read};
 use std::path::Path;
 
 /// The `format` value of a calibration file.
@@ -201,27 +200,17 @@ impl CalibrationFile {
                 file.model, spec.orders, orders
             )));
         }
+        check_units(&file.units).map_err(bad)?;
+        check_structure(&file.params, spec, &file.model).map_err(bad)?;
+        if let Some(u) = &file.uncertainty {
+            check_uncertainty(u, &file.params, spec.n_params()).map_err(bad)?;
+        }
         Ok(file)
     }
 
     /// Reads and validates a calibration file.
     pub fn read(path: &Path) -> Result<CalibrationFile> {
-        let mut text = String::new();
-        open_input(path)?
-            .read_to_string(&mut text)
-            .map_err(|source| {
-                if source.kind() == io::ErrorKind::InvalidData {
-                    Error::CalibrationFile {
-                        path: display(path),
-                        message: "it is not UTF-8 text".into(),
-                    }
-                } else {
-                    Error::Io {
-                        path: path.into(),
-                        error: source,
-                    }
-                }
-            })?;
+        let text = read_json_text(path)?;
         CalibrationFile::from_json(&text, path)
     }
 
@@ -237,6 +226,126 @@ impl CalibrationFile {
     pub fn write(&self, path: &Path) -> Result<()> {
         write_atomic(path, self.to_json().as_bytes())
     }
+}
+
+/// The longest `units` value of a calibration file.
+const MAX_UNITS_CHARS: usize = 32;
+
+/// Checks a calibration file's `units`: a short unit name (`nT`, `µT`,
+/// `counts`, ...) of letters, digits and `_ - ^ . /` only, since it is
+/// printed into generated code and the HTML report. Quotes, comment
+/// markers, markup and line breaks are refused.
+pub(crate) fn check_units(units: &str) -> std::result::Result<(), String> {
+    let ok = !units.trim().is_empty()
+        && units.chars().count() <= MAX_UNITS_CHARS
+        && units
+            .chars()
+            .all(|c| c.is_alphanumeric() || matches!(c, '_' | '-' | '^' | '.' | ' '))
+        && !units.contains("..");
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "units '{}' is not a unit name: use letters and digits (nT, uT, mG, G, counts), at most {MAX_UNITS_CHARS} characters",
+            units.chars().take(MAX_UNITS_CHARS).flat_map(char::escape_default).collect::<String>()
+        ))
+    }
+}
+
+/// The largest condition number of the calibration matrix `T diag(k0)`
+/// accepted: beyond it the calibration maps distinct fields to nearly the
+/// same output (a scale factor of 0, an angle near 90°), which no fit
+/// produces.
+const MAX_CONDITION: f64 = 1e8;
+
+/// Checks parameters against the model's structure (no angles for `diag`
+/// and `offset`, one common scale factor for `offset`), the angles against
+/// their range (non-orthogonality angles are small; beyond ±90° they
+/// alias), and the calibration matrix against invertibility.
+fn check_structure(p: &Params, spec: ModelSpec, model: &str) -> std::result::Result<(), String> {
+    let angles = [
+        ("alpha_deg", p.alpha_deg),
+        ("beta_deg", p.beta_deg),
+        ("gamma_deg", p.gamma_deg),
+    ];
+    if spec.structure != Structure::Full {
+        if let Some((n, v)) = angles.iter().find(|(_, v)| *v != 0.0) {
+            return Err(format!(
+                "model '{model}' has orthogonal axes, but params.{n} is {v}, not 0"
+            ));
+        }
+    }
+    if spec.structure == Structure::Offset && (p.k[0] != p.k[1] || p.k[0] != p.k[2]) {
+        return Err(format!(
+            "model '{model}' has one common scale factor, but params.k differs between the axes"
+        ));
+    }
+    if let Some((n, v)) = angles.iter().find(|(_, v)| v.abs() >= 90.0) {
+        return Err(format!(
+            "params.{n} is {v} degrees: a non-orthogonality angle lies between -90 and 90 degrees"
+        ));
+    }
+    let t = crate::model::angle_matrix(
+        p.alpha_deg.to_radians(),
+        p.beta_deg.to_radians(),
+        p.gamma_deg.to_radians(),
+    );
+    let m = nalgebra::Matrix3::from_fn(|i, j| t[i][j] * p.k[j][0]);
+    let sv = m.singular_values();
+    let (max, min) = (sv.max(), sv.min());
+    let cond = max / min;
+    if !(cond.is_finite() && cond <= MAX_CONDITION) {
+        return Err(format!(
+            "the calibration matrix T diag(k0) is singular or nearly so (condition number {cond:.3e}, limit {MAX_CONDITION:.0e}): a scale factor params.k[i][0] is 0 or an angle is near 90 degrees"
+        ));
+    }
+    Ok(())
+}
+
+/// Checks that an `uncertainty` section has the parameters' layout: one
+/// name per parameter of the model, a square correlation matrix of that
+/// size with finite entries, and standard errors shaped like `params`.
+fn check_uncertainty(u: &Uncertainty, p: &Params, n: usize) -> std::result::Result<(), String> {
+    if u.names.len() != n {
+        return Err(format!(
+            "uncertainty.names has {} names, but the model has {n} parameters",
+            u.names.len()
+        ));
+    }
+    if u.correlation.len() != n {
+        return Err(format!(
+            "uncertainty.correlation has {} rows, but uncertainty.names has {n} names",
+            u.correlation.len()
+        ));
+    }
+    if let Some((i, r)) = u.correlation.iter().enumerate().find(|(_, r)| r.len() != n) {
+        return Err(format!(
+            "uncertainty.correlation row {} has {} entries, expected {n}",
+            i + 1,
+            r.len()
+        ));
+    }
+    for i in 0..3 {
+        if u.k[i].len() != p.k[i].len() {
+            return Err(format!(
+                "uncertainty.k[{i}] has {} entries, but params.k[{i}] has {}",
+                u.k[i].len(),
+                p.k[i].len()
+            ));
+        }
+    }
+    let angles = [u.alpha_deg, u.beta_deg, u.gamma_deg];
+    let all = u
+        .correlation
+        .iter()
+        .flatten()
+        .chain(u.k.iter().flatten())
+        .chain(&u.offset)
+        .chain(angles.iter().flatten());
+    if all.into_iter().any(|v| !v.is_finite()) {
+        return Err("an uncertainty entry is not a finite number".into());
+    }
+    Ok(())
 }
 
 /// A JSON error in words: an early end of the text says the file is truncated.
@@ -256,13 +365,7 @@ pub(super) fn json_message(e: &serde_json::Error) -> String {
 /// (its `params`) or a bare object in the calibration file's `params`
 /// schema (`{"k": [[..],[..],[..]], "alpha_deg": .., ..}`).
 pub fn read_params(path: &Path) -> Result<Params> {
-    let mut text = String::new();
-    open_input(path)?
-        .read_to_string(&mut text)
-        .map_err(|error| Error::Io {
-            path: path.into(),
-            error,
-        })?;
+    let text = read_json_text(path)?;
     let bad = |message: String| Error::CalibrationFile {
         path: display(path),
         message,
