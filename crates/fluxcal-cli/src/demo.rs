@@ -33,7 +33,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the folder {}", args.out.display()))?;
     let figures = e.figures()?;
-    let paths: Vec<_> = figures.iter().map(|(name, _)| args.out.join(name)).collect();
+    let paths: Vec<_> = figures
+        .iter()
+        .map(|(name, _)| args.out.join(name))
+        .collect();
     // All figures are replaced together, or none.
     let mut set = csv::OutputSet::new(&paths.iter().map(|p| p.as_path()).collect::<Vec<_>>(), &[])?;
     for (path, (_, svg)) in paths.iter().zip(&figures) {

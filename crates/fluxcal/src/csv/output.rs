@@ -51,9 +51,16 @@ pub fn remove_temporary_files() {
 #[derive(Debug, Clone, PartialEq, Eq)]
 enum Identity {
     /// An existing file.
-    File { dev: u64, ino: u64, char_device: bool },
+    File {
+        dev: u64,
+        ino: u64,
+        char_device: bool,
+    },
     /// A file to be created in an existing folder.
-    New { dir: Box<Identity>, name: std::ffi::OsString },
+    New {
+        dir: Box<Identity>,
+        name: std::ffi::OsString,
+    },
     /// Neither the file nor its folder exists (or the platform has no
     /// inodes): the path as written, canonicalised where possible.
     Path(PathBuf),
@@ -123,8 +130,18 @@ impl Identity {
     /// (`/dev/null`) is read and written independently, so it never clashes.
     fn clashes(&self, other: &Identity) -> bool {
         match (self, other) {
-            (Identity::File { char_device: true, .. }, _)
-            | (_, Identity::File { char_device: true, .. }) => false,
+            (
+                Identity::File {
+                    char_device: true, ..
+                },
+                _,
+            )
+            | (
+                _,
+                Identity::File {
+                    char_device: true, ..
+                },
+            ) => false,
             _ => self == other,
         }
     }
@@ -308,7 +325,10 @@ impl AtomicFile {
                 path,
                 io::Error::new(
                     e.kind(),
-                    format!("cannot create a file in the folder {}: {why}", dir.display()),
+                    format!(
+                        "cannot create a file in the folder {}: {why}",
+                        dir.display()
+                    ),
                 ),
             )
         })?;
@@ -481,10 +501,16 @@ mod tests {
         let d = dir("same");
         let a = d.join("a.csv");
         let dot = d.join(".").join("a.csv");
-        assert!(ensure_distinct_all(&[&a, &dot], &[]).is_err(), "new file twice");
+        assert!(
+            ensure_distinct_all(&[&a, &dot], &[]).is_err(),
+            "new file twice"
+        );
         std::fs::write(&a, "x").unwrap();
         std::fs::hard_link(&a, d.join("h.csv")).unwrap();
-        assert!(ensure_distinct(&d.join("h.csv"), &[&a]).is_err(), "hard link");
+        assert!(
+            ensure_distinct(&d.join("h.csv"), &[&a]).is_err(),
+            "hard link"
+        );
         assert!(ensure_distinct(&d.join("b.csv"), &[&a]).is_ok());
         assert!(ensure_distinct_all(&[Path::new("-"), Path::new("-")], &[]).is_err());
         assert!(ensure_distinct_all(&[], &[Path::new("-"), Path::new("-")]).is_err());

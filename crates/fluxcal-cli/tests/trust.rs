@@ -1,0 +1,448 @@
+//! End-to-end tests of the guarantees against hostile use (issue 15), one
+//! test per class: outputs that are devices, planted temporary names,
+//! outputs equal to inputs or to each other, partial failures, modes and
+//! symlinks, interrupted runs, code generated from hostile strings, nonsense
+//! calibration files, checked writes to standard output, and inputs that
+//! would take unbounded memory.
+
+mod common;
+use common::{bin, fresh_dir};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+fn dir(name: &str) -> PathBuf {
+    fresh_dir(Path::new("trust").join(name))
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Runs `cmd` in `cwd`; expects exit code `code` and each of `words` in
+/// standard error, and no panic.
+fn expect(cmd: &mut Command, cwd: &Path, code: i32, words: &[&str]) -> Output {
+    let out = cmd.current_dir(cwd).output().unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(code), "{cmd:?}: stderr:\n{err}");
+    for w in words {
+        assert!(err.contains(w), "{cmd:?}: missing '{w}' in:\n{err}");
+    }
+    assert!(!err.contains("panicked"), "{cmd:?} panicked:\n{err}");
+    out
+}
+
+/// A simulated run `rnd.csv` and its linear calibration `cal.json` in `d`.
+fn setup(d: &Path) {
+    expect(
+        bin().args([
+            "simulate",
+            "--strategy",
+            "random",
+            "-n",
+            "400",
+            "-o",
+            "rnd.csv",
+        ]),
+        d,
+        0,
+        &[],
+    );
+    expect(
+        bin().args(["fit", "rnd.csv", "--model", "linear", "-o", "cal.json"]),
+        d,
+        0,
+        &[],
+    );
+}
+
+/// Names in `d` that look like temporary files (any hidden file).
+fn hidden(d: &Path) -> Vec<String> {
+    std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect()
+}
+
+fn is_char_device(p: &str) -> bool {
+    use std::os::unix::fs::FileTypeExt;
+    std::fs::metadata(p).unwrap().file_type().is_char_device()
+}
+
+#[test]
+fn devices_and_stdout_are_written_in_place() {
+    let d = dir("devices");
+    setup(&d);
+    expect(
+        bin().args(["apply", "cal.json", "rnd.csv", "-o", "/dev/full"]),
+        &d,
+        1,
+        &["/dev/full", "No space left on device"],
+    );
+    assert!(is_char_device("/dev/full"));
+    expect(
+        bin().args(["apply", "cal.json", "rnd.csv", "-o", "/dev/null"]),
+        &d,
+        0,
+        &[],
+    );
+    assert!(is_char_device("/dev/null"));
+    let out = expect(bin().args(["simulate", "-o", "/dev/stdout"]), &d, 0, &[]);
+    assert!(out.stdout.starts_with(b"t,x,y,z,f\n"), "nothing on stdout");
+    assert!(hidden(&d).is_empty(), "{:?}", hidden(&d));
+}
+
+#[test]
+fn a_symlink_planted_at_a_temporary_name_is_not_followed() {
+    let d = dir("planted");
+    setup(&d);
+    std::fs::write(d.join("victim.txt"), "victim\n").unwrap();
+    // The process ids the next processes are likely to get: earlier
+    // versions named the temporary file `.out.csv.PID.tmp`.
+    let next = Command::new("true").spawn().unwrap();
+    let pid = next.id();
+    for p in pid..pid + 400 {
+        std::os::unix::fs::symlink("victim.txt", d.join(format!(".out.csv.{p}.tmp"))).unwrap();
+    }
+    expect(
+        bin().args(["apply", "cal.json", "rnd.csv", "-o", "out.csv"]),
+        &d,
+        0,
+        &[],
+    );
+    assert_eq!(
+        std::fs::read_to_string(d.join("victim.txt")).unwrap(),
+        "victim\n"
+    );
+    let meta = std::fs::symlink_metadata(d.join("out.csv")).unwrap();
+    assert!(meta.file_type().is_file(), "out.csv is not a regular file");
+}
+
+#[test]
+fn an_output_equal_to_an_input_or_another_output_is_refused() {
+    let d = dir("same");
+    setup(&d);
+    let raw = std::fs::read(d.join("rnd.csv")).unwrap();
+    // Standard input redirected from the output file.
+    let out = bin()
+        .args(["apply", "cal.json", "-", "-o", "rnd.csv"])
+        .current_dir(&d)
+        .stdin(std::fs::File::open(d.join("rnd.csv")).unwrap())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("standard input"), "{}", stderr(&out));
+    // A hard link to the input.
+    std::fs::hard_link(d.join("rnd.csv"), d.join("link.csv")).unwrap();
+    expect(
+        bin().args(["apply", "cal.json", "link.csv", "-o", "rnd.csv"]),
+        &d,
+        1,
+        &["also an input"],
+    );
+    // Two outputs that are one file, spelled differently.
+    expect(
+        bin().args(["simulate", "-o", "a.csv", "--truth", "./a.csv"]),
+        &d,
+        1,
+        &["same file"],
+    );
+    assert!(!d.join("a.csv").exists());
+    expect(
+        bin().args(["apply", "-", "-", "-o", "x.csv"]),
+        &d,
+        1,
+        &["standard input is named twice"],
+    );
+    assert_eq!(std::fs::read(d.join("rnd.csv")).unwrap(), raw);
+}
+
+#[test]
+fn the_outputs_of_one_run_are_replaced_together_or_not_at_all() {
+    let d = dir("together");
+    setup(&d);
+    std::fs::write(d.join("a.csv"), "keep\n").unwrap();
+    expect(
+        bin().args(["simulate", "-o", "a.csv", "--truth", "nodir/t.json"]),
+        &d,
+        1,
+        &["nodir"],
+    );
+    assert_eq!(std::fs::read_to_string(d.join("a.csv")).unwrap(), "keep\n");
+    // A report that fails at its last file leaves the old figures.
+    expect(
+        bin().args(["report", "cal.json", "rnd.csv", "--out", "rep"]),
+        &d,
+        0,
+        &[],
+    );
+    let svgs: Vec<PathBuf> = std::fs::read_dir(d.join("rep"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "svg"))
+        .collect();
+    assert!(!svgs.is_empty());
+    for p in &svgs {
+        std::fs::write(p, "old figure").unwrap();
+    }
+    std::fs::remove_file(d.join("rep/index.html")).unwrap();
+    std::fs::create_dir(d.join("rep/index.html")).unwrap();
+    expect(
+        bin().args(["report", "cal.json", "rnd.csv", "--out", "rep"]),
+        &d,
+        1,
+        &["index.html"],
+    );
+    for p in &svgs {
+        assert_eq!(std::fs::read_to_string(p).unwrap(), "old figure", "{p:?}");
+    }
+    assert!(hidden(&d.join("rep")).is_empty());
+    // A calibration file is replaced only once the report is printed.
+    std::fs::write(d.join("c.json"), "old\n").unwrap();
+    let out = bin()
+        .args(["fit", "rnd.csv", "--model", "linear", "-o", "c.json"])
+        .current_dir(&d)
+        .stdout(std::fs::File::create("/dev/full").unwrap())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert_eq!(std::fs::read_to_string(d.join("c.json")).unwrap(), "old\n");
+}
+
+#[test]
+fn a_replaced_output_keeps_its_mode_and_its_symlink() {
+    use std::os::unix::fs::PermissionsExt;
+    let d = dir("mode");
+    setup(&d);
+    std::fs::write(d.join("m.csv"), "old\n").unwrap();
+    std::fs::set_permissions(d.join("m.csv"), std::fs::Permissions::from_mode(0o600)).unwrap();
+    std::os::unix::fs::symlink("m.csv", d.join("l.csv")).unwrap();
+    expect(
+        bin().args(["apply", "cal.json", "rnd.csv", "-o", "l.csv"]),
+        &d,
+        0,
+        &[],
+    );
+    let link = std::fs::symlink_metadata(d.join("l.csv")).unwrap();
+    assert!(link.file_type().is_symlink(), "the symlink was replaced");
+    let meta = std::fs::metadata(d.join("m.csv")).unwrap();
+    assert_eq!(meta.permissions().mode() & 0o7777, 0o600);
+    assert!(std::fs::read_to_string(d.join("m.csv"))
+        .unwrap()
+        .starts_with("t,x,y,z,f,b"));
+}
+
+#[test]
+fn an_interrupted_run_leaves_no_temporary_file() {
+    let d = dir("signal");
+    setup(&d);
+    let rows = std::fs::read_to_string(d.join("rnd.csv")).unwrap();
+    for sig in ["TERM", "INT"] {
+        let mut child = bin()
+            .args(["apply", "cal.json", "-", "-o", "out.csv"])
+            .current_dir(&d)
+            .stdin(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        // Enough rows to be written to the temporary file; the input stays
+        // open, so the run is still going when the signal comes.
+        for _ in 0..20 {
+            stdin.write_all(rows.as_bytes()).unwrap();
+            stdin
+                .write_all(rows.split_once('\n').unwrap().1.as_bytes())
+                .unwrap();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        assert!(!hidden(&d).is_empty(), "no temporary file while running");
+        let kill = Command::new("kill")
+            .args([format!("-{sig}"), child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(kill.success());
+        // Bounded wait: a signal ignored by the test's parent stays ignored.
+        let start = std::time::Instant::now();
+        let status = loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                break status;
+            }
+            if start.elapsed() > std::time::Duration::from_secs(20) {
+                let _ = child.kill();
+                panic!("SIG{sig} did not end the run");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        };
+        drop(stdin);
+        assert!(!status.success());
+        assert!(hidden(&d).is_empty(), "SIG{sig} left {:?}", hidden(&d));
+        assert!(!d.join("out.csv").exists());
+    }
+}
+
+/// `cal.json` of `d` with `edit` applied, written as `name`.
+fn edited(d: &Path, name: &str, edit: impl Fn(&mut serde_json::Value)) -> String {
+    let mut v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("cal.json")).unwrap()).unwrap();
+    edit(&mut v);
+    std::fs::write(d.join(name), serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    name.to_string()
+}
+
+#[test]
+fn hostile_strings_never_become_code() {
+    let d = dir("export");
+    setup(&d);
+    let units = edited(&d, "units.json", |v| {
+        v["units"] = "nT */ int injected = 1; /*".into()
+    });
+    expect(
+        bin().args(["export", &units, "--lang", "c"]),
+        &d,
+        1,
+        &["units"],
+    );
+    let newline = edited(&d, "nl.json", |v| {
+        v["units"] = "nT\nfn injected() {}".into()
+    });
+    expect(
+        bin().args(["export", &newline, "--lang", "rust"]),
+        &d,
+        1,
+        &["units"],
+    );
+    let script = edited(&d, "script.json", |v| v["units"] = "</script>".into());
+    expect(
+        bin().args(["report", &script, "rnd.csv", "--out", "rep"]),
+        &d,
+        1,
+        &["units"],
+    );
+    // A path that closes a C comment or ends a Rust line comment.
+    for (sub, lang) in [("a*", "c"), ("b\nfn injected() {}\n//", "rust")] {
+        std::fs::create_dir_all(d.join(sub)).unwrap();
+        std::fs::copy(d.join("cal.json"), d.join(sub).join("x.json")).unwrap();
+        let path = format!("{sub}/x.json");
+        let out = expect(bin().args(["export", &path, "--lang", lang]), &d, 0, &[]);
+        let code = String::from_utf8(out.stdout).unwrap();
+        assert!(!code.contains("*/x.json"), "{code}");
+        assert!(!code.contains("\nfn injected"), "{code}");
+    }
+}
+
+#[test]
+fn nonsense_calibration_files_are_refused() {
+    let d = dir("nonsense");
+    setup(&d);
+    let cases: Vec<(String, &str)> = vec![
+        (
+            edited(&d, "k0.json", |v| v["params"]["k"][0][0] = 0.0.into()),
+            "singular",
+        ),
+        (
+            edited(&d, "g90.json", |v| v["params"]["gamma_deg"] = 90.0.into()),
+            "gamma_deg",
+        ),
+        (
+            edited(&d, "big.json", |v| v["params"]["alpha_deg"] = 1e6.into()),
+            "alpha_deg",
+        ),
+        (
+            edited(&d, "offset.json", |v| {
+                v["model"] = "offset".into();
+                v["params"]["alpha_deg"] = 10.0.into();
+                v["uncertainty"] = serde_json::Value::Null;
+            }),
+            "orthogonal",
+        ),
+        (
+            edited(&d, "corr.json", |v| {
+                v["uncertainty"]["correlation"]
+                    .as_array_mut()
+                    .unwrap()
+                    .pop();
+            }),
+            "correlation",
+        ),
+    ];
+    for (file, word) in &cases {
+        for cmd in [
+            vec!["apply", file.as_str(), "rnd.csv", "-o", "o.csv"],
+            vec!["report", file.as_str(), "rnd.csv", "--out", "rep"],
+        ] {
+            expect(bin().args(&cmd), &d, 1, &[file.as_str(), word]);
+        }
+    }
+    assert!(!d.join("o.csv").exists());
+}
+
+#[test]
+fn every_write_to_standard_output_is_checked() {
+    let d = dir("stdout");
+    setup(&d);
+    let full = || std::fs::File::create("/dev/full").unwrap();
+    for args in [
+        vec!["eval", "cal.json", "rnd.csv"],
+        vec!["export", "cal.json", "--lang", "c"],
+        vec!["demo", "--out", "demo"],
+        vec!["--help"],
+        vec!["fit", "--help"],
+    ] {
+        let out = bin()
+            .args(&args)
+            .current_dir(&d)
+            .stdout(full())
+            .output()
+            .unwrap();
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains("No space left"), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn inputs_are_read_within_limits() {
+    let d = dir("limits");
+    setup(&d);
+    expect(
+        bin().args(["fit", "/dev/zero"]),
+        &d,
+        1,
+        &["/dev/zero", "line 1", "longer than 1048576 bytes"],
+    );
+    let mut long = b"x,y,z,f\n1,2,3,4\n".to_vec();
+    long.resize(long.len() + (3 << 20), b'1');
+    std::fs::write(d.join("long.csv"), &long).unwrap();
+    for cmd in [
+        vec!["fit", "long.csv"],
+        vec!["apply", "cal.json", "long.csv", "-o", "o.csv"],
+        vec!["eval", "cal.json", "long.csv", "--skip-bad"],
+    ] {
+        expect(
+            bin().args(&cmd),
+            &d,
+            1,
+            &["long.csv", "line 3", "longer than"],
+        );
+    }
+    // The limit can be raised.
+    expect(
+        bin().args(["--max-line-bytes", "8000000", "fit", "long.csv"]),
+        &d,
+        1,
+        &["long.csv:3"],
+    );
+    // A calibration file far larger than any calibration.
+    let mut big = std::fs::read(d.join("cal.json")).unwrap();
+    big.resize(17 << 20, b' ');
+    std::fs::write(d.join("big.json"), &big).unwrap();
+    expect(
+        bin().args(["apply", "big.json", "rnd.csv", "-o", "o.csv"]),
+        &d,
+        1,
+        &["big.json", "larger than 16 MiB"],
+    );
+    assert!(!d.join("o.csv").exists());
+}
