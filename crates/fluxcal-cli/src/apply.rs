@@ -37,6 +37,9 @@ pub struct ApplyArgs {
 }
 
 pub fn run(args: ApplyArgs) -> Result<()> {
+    if args.mag_column.trim().is_empty() {
+        return Err(crate::Usage("--mag-col needs a column name, not an empty one".into()).into());
+    }
     csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
     let bar = progress_bar(&args.input);
@@ -61,7 +64,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         bar.finish_and_clear();
     }
     let summary = summary?;
-    crate::report_skipped(&summary.skipped);
+    crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
     if args.output.as_os_str() != csv::STDIO {
         eprintln!(
             "fluxcal apply: {} rows calibrated with model {} -> {}",

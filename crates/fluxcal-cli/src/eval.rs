@@ -23,6 +23,7 @@ pub struct EvalArgs {
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
+    fluxcal::csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
     let table = args.input_args.load(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);

@@ -142,6 +142,12 @@ pub fn print_out(text: &str) -> Result<()> {
 }
 
 pub fn run(args: FitArgs) -> Result<()> {
+    if args.cv_blocks && args.folds == Some(0) {
+        return Err(crate::Usage(
+            "--cv-blocks has no effect with --folds 0 (no cross-validation)".into(),
+        )
+        .into());
+    }
     if let Some(out) = &args.output {
         csv::ensure_distinct(out, &[&args.input])?;
     }

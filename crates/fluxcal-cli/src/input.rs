@@ -26,7 +26,7 @@ pub struct InputArgs {
     /// (WGS 84 degrees, metres above the ellipsoid), e.g.
     /// 52.51,13.32,50,2026-06-01. It is in --units when that is a physical
     /// unit, in nT for counts.
-    #[arg(long, value_name = "LAT,LON,ALT_M,DATE", value_parser = parse_site)]
+    #[arg(long, value_name = "LAT,LON,ALT_M,DATE", value_parser = parse_site, allow_hyphen_values = true)]
     pub wmm: Option<Site>,
     /// Unit of the raw readings (nT, uT, mG, G, counts): stored in the
     /// calibration file, and magnitudes implausible for it are warned about.
@@ -111,6 +111,26 @@ impl InputArgs {
     /// Reads the samples of `path`, warns about skipped rows and implausible
     /// units, and averages positions when asked.
     pub fn load(&self, path: &Path) -> Result<Table> {
+        if self.still_threshold.is_some() && !self.detect_stationary && self.average_by.is_none() {
+            return Err(crate::Usage(
+                "--still-threshold has no effect without --detect-stationary or --average-by"
+                    .into(),
+            )
+            .into());
+        }
+        if let Some(c) = self
+            .vector
+            .vector
+            .iter()
+            .find(|c| **c == self.reference.reference)
+        {
+            if self.field.is_none() && self.wmm.is_none() {
+                return Err(crate::Usage(format!(
+                    "column '{c}' is named both as a vector component (--cols) and as the reference (--ref-col)"
+                ))
+                .into());
+            }
+        }
         let field = self.constant_field()?;
         let columns = Columns {
             vector: self.vector.vector.clone(),

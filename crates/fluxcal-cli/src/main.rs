@@ -2,7 +2,7 @@
 //! parses arguments, reads and writes files, and prints. One module per
 //! subcommand.
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
 use std::process::ExitCode;
 
 mod apply;
@@ -17,6 +17,21 @@ mod simulate;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
+/// Exit code of a usage error (as clap's own).
+pub const EXIT_USAGE: u8 = 2;
+
+/// A usage error found after parsing: options that contradict each other or
+/// one that would have no effect. Exits with [`EXIT_USAGE`].
+#[derive(Debug)]
+pub struct Usage(pub String);
+
+impl std::fmt::Display for Usage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Usage {}
 
 const AFTER_HELP: &str = "\
 Exit codes:
@@ -73,13 +88,19 @@ pub struct VectorColumns {
 pub struct ReferenceColumn {
     /// Name of the scalar reference column (true field magnitude, e.g. from a
     /// proton magnetometer), in the unit the calibrated output should have.
-    #[arg(long = "ref-col", value_name = "NAME", default_value = "f")]
+    // Refused with --field or --wmm, where it would be silently ignored.
+    #[arg(long = "ref-col", value_name = "NAME", default_value = "f", conflicts_with_all = ["field", "wmm"])]
     pub reference: String,
 }
 
 fn parse_three(s: &str) -> Result<[String; 3], String> {
     let parts: Vec<String> = s.split(',').map(|p| p.trim().to_string()).collect();
     match <[String; 3]>::try_from(parts) {
+        // The same column twice would calibrate one axis from another's
+        // reading and pass the third through raw.
+        Ok(p) if p[0] == p[1] || p[0] == p[2] || p[1] == p[2] => {
+            Err(format!("the three columns must be different, got '{s}'"))
+        }
         Ok(p) if p.iter().all(|c| !c.is_empty()) => Ok(p),
         _ => Err(format!(
             "expected three comma-separated column names such as x,y,z, got '{s}'"
@@ -92,7 +113,13 @@ fn parse_three(s: &str) -> Result<[String; 3], String> {
 fn main() -> ExitCode {
     restore_sigpipe();
     remove_temporaries_on_signals();
-    let cli = match Cli::try_parse() {
+    // Negative numbers are values, not options: `--lag -1`, `--field -5`
+    // (refused as a value, with a message saying why, not as an option).
+    let parsed = Cli::command()
+        .mut_subcommands(|s| s.allow_negative_numbers(true))
+        .try_get_matches()
+        .and_then(|m| Cli::from_arg_matches(&m));
+    let cli = match parsed {
         Ok(cli) => cli,
         Err(e) => {
             // Help and version go to stdout, usage errors to stderr; a
@@ -125,6 +152,10 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<Usage>().is_some() => {
+            eprintln!("fluxcal: error: {e:#}");
+            ExitCode::from(EXIT_USAGE)
+        }
         Err(e) => {
             eprintln!("fluxcal: error: {e:#}");
             ExitCode::from(EXIT_FAILURE)
@@ -229,6 +260,11 @@ pub fn format_params(
 
 /// Prints the number of skipped rows and the first ten line numbers.
 pub fn report_skipped(skipped: &[fluxcal::csv::SkippedRow]) {
+    report_skipped_of(skipped, skipped.len() as u64);
+}
+
+/// [`report_skipped`] for `count` skipped rows of which `skipped` are the first.
+pub fn report_skipped_of(skipped: &[fluxcal::csv::SkippedRow], count: u64) {
     if skipped.is_empty() {
         return;
     }
@@ -237,16 +273,16 @@ pub fn report_skipped(skipped: &[fluxcal::csv::SkippedRow]) {
         .take(10)
         .map(|s| s.line.to_string())
         .collect();
-    let (rows, lines) = if skipped.len() == 1 {
+    let (rows, lines) = if count == 1 {
         ("row", "line")
     } else {
         ("rows", "lines")
     };
     eprintln!(
         "fluxcal: warning: skipped {} malformed {rows} ({lines} {}{}); first: line {}: {}",
-        skipped.len(),
+        count,
         first.join(", "),
-        if skipped.len() > 10 { ", ..." } else { "" },
+        if count > 10 { ", ..." } else { "" },
         skipped[0].line,
         skipped[0].reason
     );

@@ -32,6 +32,7 @@ pub struct ReportArgs {
 }
 
 pub fn run(args: ReportArgs) -> Result<()> {
+    csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
     let table = args.input_args.load(&args.input)?;
     let report =

@@ -16,8 +16,24 @@ use std::path::Path;
 pub struct ApplySummary {
     /// Rows written.
     pub rows: u64,
-    /// Rows skipped with `skip_bad`.
+    /// The first [`SKIPPED_KEPT`] rows skipped with `skip_bad` (memory stays
+    /// constant however many rows are malformed).
     pub skipped: Vec<SkippedRow>,
+    /// How many rows were skipped with `skip_bad`, in all.
+    pub skipped_rows: u64,
+}
+
+/// How many skipped rows an [`ApplySummary`] keeps (the rest are counted).
+pub const SKIPPED_KEPT: usize = 10;
+
+impl ApplySummary {
+    /// Counts a skipped row, keeping it if it is among the first.
+    fn skip(&mut self, row: SkippedRow) {
+        self.skipped_rows += 1;
+        if self.skipped.len() < SKIPPED_KEPT {
+            self.skipped.push(row);
+        }
+    }
 }
 
 /// What [`apply_csv`] reads besides the calibration, and what it adds.
@@ -244,7 +260,7 @@ pub(super) fn apply_impl(
                         if !skip_bad {
                             return Err(data_err(input, line, column, message.as_str()));
                         }
-                        summary_ref.skipped.push(SkippedRow {
+                        summary_ref.skip(SkippedRow {
                             line,
                             reason: match column {
                                 Some(c) => format!("column '{c}': {message}"),
@@ -267,6 +283,19 @@ pub(super) fn apply_impl(
                 exact.run(&mut fb.input, &mut out, &mut summary, &at, progress)?;
             }
         }
+    }
+    if summary.rows == 0 && summary.skipped_rows > 0 {
+        // An output of only a header would pass for a calibrated log.
+        let first = &summary.skipped[0];
+        return Err(data_err(
+            input,
+            0,
+            None,
+            format!(
+                "no row could be calibrated: all {} data rows are malformed (first: line {}: {})",
+                summary.skipped_rows, first.line, first.reason
+            ),
+        ));
     }
     out.commit()?;
     Ok(summary)
@@ -377,12 +406,12 @@ impl ApplyExact<'_> {
             for event in in_order(read_errors, problems) {
                 match event {
                     Event::Read(Error::Data { line, message, .. }) if skip_bad => {
-                        summary.skipped.push(SkippedRow {
+                        summary.skip(SkippedRow {
                             line,
                             reason: message,
                         })
                     }
-                    Event::Row(p) if skip_bad => summary.skipped.push(SkippedRow {
+                    Event::Row(p) if skip_bad => summary.skip(SkippedRow {
                         line: p.line,
                         reason: p.reason(),
                     }),

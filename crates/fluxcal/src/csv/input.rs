@@ -255,12 +255,12 @@ impl CsvInput {
         let names = self.header_names();
         let mut found = names.iter().enumerate().filter(|(_, h)| *h == name);
         let first = found.next().map(|(i, _)| i).ok_or_else(|| {
-            data_err(
-                &self.path,
-                self.header_line,
-                Some(name),
-                format!("no such column; the columns are: {}", names.join(", ")),
-            )
+            let message = if names.iter().all(|n| n.is_empty()) {
+                "no such column; the header names no columns (it is blank)".to_string()
+            } else {
+                format!("no such column; the columns are: {}", names.join(", "))
+            };
+            data_err(&self.path, self.header_line, Some(name), message)
         })?;
         // Reading the first of two equal names would silently pick one.
         if let Some((second, _)) = found.next() {
@@ -339,7 +339,10 @@ pub(super) fn parse_field_slow(bytes: &[u8]) -> Result<f64, String> {
         }
     })?;
     if !v.is_finite() {
-        return Err(format!("'{t}' is not a finite number"));
+        // Echoed shortened: a field of a million digits is not a message.
+        let short: String = t.chars().take(40).collect();
+        let more = if short.len() < t.len() { "..." } else { "" };
+        return Err(format!("'{short}{more}' is not a finite number"));
     }
     Ok(v)
 }

@@ -21,7 +21,9 @@ mod output;
 pub mod prep;
 mod read;
 
-pub use apply::{apply_csv, apply_csv_exact, apply_csv_with_progress, ApplyOptions, ApplySummary};
+pub use apply::{
+    apply_csv, apply_csv_exact, apply_csv_with_progress, ApplyOptions, ApplySummary, SKIPPED_KEPT,
+};
 pub(crate) use input::display;
 pub use input::{
     input_len, max_line_bytes, open_input, parse_field, read_json_text, set_max_line_bytes,
