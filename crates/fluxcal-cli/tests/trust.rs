@@ -446,3 +446,169 @@ fn inputs_are_read_within_limits() {
     );
     assert!(!d.join("o.csv").exists());
 }
+
+#[test]
+fn overlapping_and_inert_options_are_usage_errors() {
+    let d = dir("options");
+    setup(&d);
+    for (args, word) in [
+        (
+            vec![
+                "apply", "cal.json", "rnd.csv", "--cols", "x,y,x", "-o", "o.csv",
+            ],
+            "different",
+        ),
+        (
+            vec!["fit", "rnd.csv", "--cols", "x,y,f", "--ref-col", "f"],
+            "both",
+        ),
+        (
+            vec!["fit", "rnd.csv", "--field", "48997", "--ref-col", "nope"],
+            "--ref-col",
+        ),
+        (
+            vec!["fit", "rnd.csv", "--still-threshold", "3"],
+            "--still-threshold",
+        ),
+        (
+            vec!["fit", "rnd.csv", "--cv-blocks", "--folds", "0"],
+            "--cv-blocks",
+        ),
+        (
+            vec![
+                "apply",
+                "cal.json",
+                "rnd.csv",
+                "--mag-col",
+                "",
+                "-o",
+                "o.csv",
+            ],
+            "--mag-col",
+        ),
+    ] {
+        expect(bin().args(&args), &d, 2, &[word]);
+    }
+    assert!(!d.join("o.csv").exists());
+}
+
+#[test]
+fn negative_numbers_are_values() {
+    let d = dir("negative");
+    setup(&d);
+    // A southern site: the value starts with '-'.
+    let out = expect(
+        bin().args([
+            "fit",
+            "rnd.csv",
+            "--wmm",
+            "-32.89,-68.84,750,2025-08-17",
+            "--json",
+        ]),
+        &d,
+        0,
+        &[],
+    );
+    assert!(!out.stdout.is_empty());
+    for (args, word) in [
+        (vec!["fit", "rnd.csv", "--field", "-5"], "positive"),
+        (
+            vec![
+                "merge",
+                "rnd.csv",
+                "rnd.csv",
+                "-o",
+                "m.csv",
+                "--max-gap",
+                "-1",
+            ],
+            "positive",
+        ),
+    ] {
+        let out = bin().args(&args).current_dir(&d).output().unwrap();
+        let err = stderr(&out);
+        assert!(err.contains(word), "{args:?}: {err}");
+        assert!(!err.contains("tip: to pass '-"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn skipped_rows_are_counted_not_kept_and_none_calibrated_is_an_error() {
+    let d = dir("skipbad");
+    setup(&d);
+    let mut text = String::from("x,y,z,f\n");
+    for _ in 0..5000 {
+        text.push_str("a,1,1,1\n");
+    }
+    std::fs::write(d.join("bad.csv"), &text).unwrap();
+    expect(
+        bin().args(["apply", "cal.json", "bad.csv", "--skip-bad", "-o", "o.csv"]),
+        &d,
+        1,
+        &["bad.csv", "no row could be calibrated", "5000"],
+    );
+    assert!(!d.join("o.csv").exists());
+    // With good rows too: the count is of all, the list of the first ten.
+    let good = std::fs::read_to_string(d.join("rnd.csv")).unwrap();
+    std::fs::write(
+        d.join("mixed.csv"),
+        format!("{good}{}", text.split_once('\n').unwrap().1),
+    )
+    .unwrap();
+    let out = expect(
+        bin().args([
+            "apply",
+            "cal.json",
+            "mixed.csv",
+            "--skip-bad",
+            "-o",
+            "o.csv",
+        ]),
+        &d,
+        0,
+        &["skipped 5000 malformed rows", ", ..."],
+    );
+    drop(out);
+}
+
+#[test]
+fn messages_stay_short_and_say_what_is_wrong() {
+    let d = dir("messages");
+    setup(&d);
+    let digits = "9".repeat(100_000);
+    std::fs::write(d.join("inf.csv"), format!("x,y,z,f\n1,2,{digits}e999,4\n")).unwrap();
+    let out = expect(
+        bin().args(["fit", "inf.csv"]),
+        &d,
+        1,
+        &["inf.csv:2", "not a finite number"],
+    );
+    assert!(stderr(&out).len() < 500, "{}", stderr(&out).len());
+    let out = bin()
+        .args(["eval", "-", "-"])
+        .current_dir(&d)
+        .stdin(std::fs::File::open(d.join("rnd.csv")).unwrap())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains("standard input is named twice"),
+        "{}",
+        stderr(&out)
+    );
+    std::fs::write(d.join("blank.csv"), ",,,\n1,2,3,4\n").unwrap();
+    expect(
+        bin().args(["fit", "blank.csv"]),
+        &d,
+        1,
+        &["blank.csv:1", "blank"],
+    );
+    let long = "n".repeat(255);
+    expect(
+        bin().args(["apply", "cal.json", "rnd.csv", "-o", &long]),
+        &d,
+        0,
+        &[],
+    );
+    assert!(d.join(&long).is_file());
+}

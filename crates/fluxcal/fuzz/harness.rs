@@ -10,6 +10,7 @@ use fluxcal::csv::{
     read_samples_exact_from_reader, read_samples_from_reader, read_samples_sized_from_reader,
     Columns, ReadOptions, Table,
 };
+use fluxcal::format::export::{self, Lang};
 use fluxcal::format::CalibrationFile;
 use fluxcal::{Error, FitOptions, ModelSpec};
 use std::path::Path;
@@ -182,6 +183,40 @@ pub fn calibration_file(data: &[u8]) {
             let ap = file.params.applier();
             let _ = ap.apply([1.0, -2.0, 3.0]);
             let _ = file.params.invert([1.0, -2.0, 3.0]);
+            // The validator's promises: an uncertainty section in the
+            // parameters' layout (the report indexes it), and strings that
+            // cannot leave the comments of exported code.
+            if let Some(u) = &file.uncertainty {
+                let n = file.spec().expect("a valid file names a model").n_params();
+                assert_eq!(u.names.len(), n, "uncertainty names");
+                assert!(
+                    u.correlation.iter().all(|r| r.len() == n),
+                    "correlation rows"
+                );
+                assert_eq!(u.correlation.len(), n, "correlation size");
+            }
+            for lang in [Lang::C, Lang::Rust] {
+                let code = export::export(&file, lang, "f", Some(JSON_NAME))
+                    .unwrap_or_else(|e| panic!("a valid file does not export: {e}"));
+                let header: Vec<&str> = code.lines().take_while(|l| !l.is_empty()).collect();
+                let (first, rest) = if lang == Lang::C {
+                    ("/*", " *")
+                } else {
+                    ("//", "//")
+                };
+                assert!(header[0].starts_with(first));
+                assert!(
+                    header[1..]
+                        .iter()
+                        .all(|l| l.starts_with(rest) || *l == " */"),
+                    "a string left the comment: {code}"
+                );
+                let closes = header
+                    .iter()
+                    .map(|l| l.matches("*/").count())
+                    .sum::<usize>();
+                assert_eq!(closes, usize::from(lang == Lang::C), "{code}");
+            }
         }
         Err(e) => check_error(&e, JSON_NAME),
     }

@@ -307,7 +307,11 @@ mod tests {
             assert!(!code.contains("*/x"), "{code}");
             assert!(!code.contains("*/ int"), "{code}");
             assert!(!code.contains("??/"), "{code}");
-            assert_eq!(code.matches("*/").count(), usize::from(lang == Lang::C));
+            let closes = header
+                .iter()
+                .map(|l| l.matches("*/").count())
+                .sum::<usize>();
+            assert_eq!(closes, usize::from(lang == Lang::C), "{code}");
         }
     }
 
