@@ -100,8 +100,9 @@ fn a_symlink_planted_at_a_temporary_name_is_not_followed() {
     std::fs::write(d.join("victim.txt"), "victim\n").unwrap();
     // The process ids the next processes are likely to get: earlier
     // versions named the temporary file `.out.csv.PID.tmp`.
-    let next = Command::new("true").spawn().unwrap();
+    let mut next = Command::new("true").spawn().unwrap();
     let pid = next.id();
+    next.wait().unwrap();
     for p in pid..pid + 400 {
         std::os::unix::fs::symlink("victim.txt", d.join(format!(".out.csv.{p}.tmp"))).unwrap();
     }
