@@ -28,13 +28,13 @@
 //!   themselves; the RMS of eq. 8.
 //! - [`solve`]: Levenberg–Marquardt over streamed normal equations; the
 //!   algebraic quadric start.
-//! - [`calibrate`]: the scalar problem and its fit, robust fitting,
+//! - [`calibrate`](mod@calibrate): the scalar problem and its fit, robust fitting,
 //!   cross-validation, coverage and model choice ([`calibrate()`] is the
 //!   checked entry point a program needs).
 //! - [`csv`]: CSV input, the fast path, streaming apply, atomic outputs,
 //!   merging a scalar log into a vector log, averaging positions.
-//! - [`format`]: the calibration file and the code exported from it.
-//! - [`reference`]: units and the World Magnetic Model (feature `wmm`).
+//! - [`format`](mod@format): the calibration file and the code exported from it.
+//! - [`reference`](mod@reference): units and the World Magnetic Model (feature `wmm`).
 //! - [`report`]: plots and the HTML page (feature `report`).
 //! - [`sim`]: simulated sensors and the paper's experiment (feature `sim`).
 #![warn(missing_docs)]
