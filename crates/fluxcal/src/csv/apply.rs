@@ -289,11 +289,11 @@ pub(super) fn apply_impl(
         let first = &summary.skipped[0];
         return Err(data_err(
             input,
-            0,
+            first.line,
             None,
             format!(
-                "no row could be calibrated: all {} data rows are malformed (first: line {}: {})",
-                summary.skipped_rows, first.line, first.reason
+                "no row could be calibrated: all {} data rows are malformed, this one first: {}",
+                summary.skipped_rows, first.reason
             ),
         ));
     }

@@ -212,6 +212,25 @@ pub fn ensure_distinct_all(outputs: &[&Path], inputs: &[&Path]) -> Result<()> {
     Ok(())
 }
 
+/// Whether `path`, or a symlink on the way from it, names an open file
+/// descriptor (`/dev/stdout`, `/dev/fd/N`, `/proc/self/fd/N`).
+fn through_fd(path: &Path) -> bool {
+    let is_fd = |p: &Path| p.starts_with("/proc") || p.starts_with("/dev/fd");
+    let mut p = path.to_path_buf();
+    // A bounded walk: a loop of links ends it.
+    for _ in 0..40 {
+        if is_fd(&p) {
+            return true;
+        }
+        match std::fs::read_link(&p) {
+            Ok(next) if next.is_absolute() => p = next,
+            Ok(next) => p = p.parent().unwrap_or(Path::new(".")).join(next),
+            Err(_) => return false,
+        }
+    }
+    false
+}
+
 /// Where an output's bytes go.
 enum Sink {
     /// A temporary file renamed over `dest` at commit; `mode` the permission
@@ -255,7 +274,10 @@ impl AtomicFile {
             sink,
             writer: Some(BufWriter::with_capacity(1 << 16, out)),
         };
-        if path.as_os_str() == STDIO {
+        // Standard output by name is standard output itself, so that the
+        // shell's redirection (`>>` appends) holds.
+        let stdout_names = ["/dev/stdout", "/dev/fd/1", "/proc/self/fd/1"];
+        if path.as_os_str() == STDIO || stdout_names.iter().any(|n| path == Path::new(n)) {
             // Unlocked (so the file can be written from rayon's threads):
             // the buffer takes the lock once per 64 KiB.
             return Ok(buffered(Box::new(io::stdout()), Sink::Direct));
@@ -287,19 +309,20 @@ impl AtomicFile {
                     .map_err(|e| io_error(path, e))?;
                 return Ok(buffered(Box::new(file), Sink::Direct));
             }
+            // An open file descriptor (`/dev/stdout` redirected to a file,
+            // `/dev/fd/3`): write the open file, as the shell arranged it
+            // (appending with `>>`), instead of replacing it.
+            Some(_) if through_fd(path) => {
+                let file = OpenOptions::new()
+                    .write(true)
+                    .open(path)
+                    .map_err(|e| io_error(path, e))?;
+                return Ok(buffered(Box::new(file), Sink::Direct));
+            }
             // A symlink to a regular file: replace the file it points to,
             // keeping the link.
             Some(_) if link.as_ref().is_some_and(|l| l.file_type().is_symlink()) => {
-                let real = std::fs::canonicalize(path).map_err(|e| io_error(path, e))?;
-                if real.starts_with("/proc") {
-                    // `/dev/stdout` redirected to a file: write the open file.
-                    let file = OpenOptions::new()
-                        .write(true)
-                        .open(path)
-                        .map_err(|e| io_error(path, e))?;
-                    return Ok(buffered(Box::new(file), Sink::Direct));
-                }
-                real
+                std::fs::canonicalize(path).map_err(|e| io_error(path, e))?
             }
             _ => path.to_path_buf(),
         };
