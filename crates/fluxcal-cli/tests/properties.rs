@@ -113,16 +113,40 @@ fn finite() -> impl Strategy<Value = f64> {
     ]
 }
 
+/// A non-orthogonality angle, degrees: zeros of both signs, tiny and
+/// arbitrary values within ±45°.
+fn angle() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        Just(0.0),
+        Just(-0.0),
+        Just(5e-324),
+        Just(0.1 + 0.2),
+        -45.0..45.0f64
+    ]
+}
+
+/// A scale factor k0 that keeps the calibration matrix well conditioned.
+fn scale() -> impl Strategy<Value = f64> {
+    prop_oneof![Just(1.0), Just(0.1 + 0.2 + 0.7), 0.5..2.0f64, -2.0..-0.5f64]
+}
+
 fn calibration_file() -> impl Strategy<Value = CalibrationFile> {
     let k = || prop::collection::vec(finite(), 1..=4);
     (
         [k(), k(), k()],
-        [finite(), finite(), finite()],
+        // Angles and scale factors k0 within what a calibration file may
+        // hold (the reader refuses a singular calibration matrix), extremes
+        // everywhere else.
+        [angle(), angle(), angle()],
         [finite(), finite(), finite()],
         prop::option::of([finite(), finite(), finite()]),
-        "[a-zA-Zµ/^0-9 ]{0,12}",
+        "[a-zA-Zµ^0-9][a-zA-Zµ^0-9 ]{0,11}",
+        [scale(), scale(), scale()],
     )
-        .prop_map(|(k, angles, offset, se, units)| {
+        .prop_map(|(mut k, angles, offset, se, units, k0)| {
+            for i in 0..3 {
+                k[i][0] = k0[i];
+            }
             let orders = k.clone().map(|k| k.len() - 1);
             let model = ModelSpec {
                 structure: Structure::Full,
@@ -134,8 +158,14 @@ fn calibration_file() -> impl Strategy<Value = CalibrationFile> {
                 beta_deg: Some(se[1]),
                 gamma_deg: None,
                 offset: se,
-                names: vec!["a".into(), "b".into()],
-                correlation: vec![vec![1.0, se[2]], vec![se[2], 1.0]],
+                names: (0..model.n_params()).map(|i| format!("p{i}")).collect(),
+                correlation: (0..model.n_params())
+                    .map(|i| {
+                        (0..model.n_params())
+                            .map(|j| if i == j { 1.0 } else { se[2] })
+                            .collect()
+                    })
+                    .collect(),
             });
             CalibrationFile {
                 format: FORMAT.into(),
