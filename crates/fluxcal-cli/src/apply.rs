@@ -37,7 +37,10 @@ pub struct ApplyArgs {
 }
 
 pub fn run(args: ApplyArgs) -> Result<()> {
-    csv::ensure_distinct(&args.output, &[&args.input, &args.calibration])?;
+    if args.mag_column.trim().is_empty() {
+        return Err(crate::Usage("--mag-col needs a column name, not an empty one".into()).into());
+    }
+    csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
     let bar = progress_bar(&args.input);
     let options = csv::ApplyOptions {
@@ -61,7 +64,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         bar.finish_and_clear();
     }
     let summary = summary?;
-    crate::report_skipped(&summary.skipped);
+    crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
     if args.output.as_os_str() != csv::STDIO {
         eprintln!(
             "fluxcal apply: {} rows calibrated with model {} -> {}",

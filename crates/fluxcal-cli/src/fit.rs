@@ -152,6 +152,12 @@ pub fn print_out(text: &str) -> Result<()> {
 }
 
 pub fn run(args: FitArgs) -> Result<()> {
+    if args.cv_blocks && args.folds == Some(0) {
+        return Err(crate::Usage(
+            "--cv-blocks has no effect with --folds 0 (no cross-validation)".into(),
+        )
+        .into());
+    }
     if let Some(out) = &args.output {
         csv::ensure_distinct(out, &[&args.input])?;
     }
@@ -201,8 +207,13 @@ pub fn run(args: FitArgs) -> Result<()> {
         &args.input_args.units,
         args.input.to_str(),
     );
+    // Written now, renamed into place only after the report is printed: a
+    // failed print (a full disk behind stdout) leaves an existing file as it was.
+    let mut staged = None;
     if let Some(out) = &args.output {
-        file.write(out)?;
+        let mut set = csv::OutputSet::new(&[out], &[&args.input])?;
+        set.write(out, file.to_json().as_bytes())?;
+        staged = Some(set);
     }
     let report = &cal.report;
     if args.json {
@@ -242,6 +253,9 @@ pub fn run(args: FitArgs) -> Result<()> {
             );
         }
         print_out(&o)?;
+    }
+    if let Some(set) = staged {
+        set.commit()?;
     }
     if let Some(note) = &cal.cv_note {
         eprintln!("fluxcal: warning: {note}");

@@ -2,7 +2,7 @@
 //! parses arguments, reads and writes files, and prints. One module per
 //! subcommand.
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
 use std::process::ExitCode;
 
 mod apply;
@@ -17,9 +17,23 @@ mod simulate;
 
 /// Exit code of a failure while running (bad data, failed fit, I/O error).
 pub const EXIT_FAILURE: u8 = 1;
-/// Exit code of a usage error: clap's own, and an option value the library
-/// rejects ([`fluxcal::Error::InvalidOption`]).
+/// Exit code of a usage error: clap's own, one found after parsing
+/// ([`Usage`]), and an option value the library rejects
+/// ([`fluxcal::Error::InvalidOption`]).
 pub const EXIT_USAGE: u8 = 2;
+
+/// A usage error found after parsing: options that contradict each other or
+/// one that would have no effect. Exits with [`EXIT_USAGE`].
+#[derive(Debug)]
+pub struct Usage(pub String);
+
+impl std::fmt::Display for Usage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Usage {}
 
 const AFTER_HELP: &str = "\
 Exit codes:
@@ -44,6 +58,11 @@ Typical session:
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Longest line of a CSV input, in bytes (default 1 MiB): a longer line
+    /// (a binary file, a line that never ends) stops the read with an error
+    /// instead of filling memory.
+    #[arg(long, global = true, hide = true, value_name = "BYTES")]
+    max_line_bytes: Option<usize>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -71,13 +90,19 @@ pub struct VectorColumns {
 pub struct ReferenceColumn {
     /// Name of the scalar reference column (true field magnitude, e.g. from a
     /// proton magnetometer), in the unit the calibrated output should have.
-    #[arg(long = "ref-col", value_name = "NAME", default_value = "f")]
+    // Refused with --field or --wmm, where it would be silently ignored.
+    #[arg(long = "ref-col", value_name = "NAME", default_value = "f", conflicts_with_all = ["field", "wmm"])]
     pub reference: String,
 }
 
 fn parse_three(s: &str) -> Result<[String; 3], String> {
     let parts: Vec<String> = s.split(',').map(|p| p.trim().to_string()).collect();
     match <[String; 3]>::try_from(parts) {
+        // The same column twice would calibrate one axis from another's
+        // reading and pass the third through raw.
+        Ok(p) if p[0] == p[1] || p[0] == p[2] || p[1] == p[2] => {
+            Err(format!("the three columns must be different, got '{s}'"))
+        }
         Ok(p) if p.iter().all(|c| !c.is_empty()) => Ok(p),
         _ => Err(format!(
             "expected three comma-separated column names such as x,y,z, got '{s}'"
@@ -89,7 +114,34 @@ fn parse_three(s: &str) -> Result<[String; 3], String> {
 /// on usage errors).
 fn main() -> ExitCode {
     restore_sigpipe();
-    let cli = Cli::parse();
+    remove_temporaries_on_signals();
+    // Negative numbers are values, not options: `--lag -1`, `--field -5`
+    // (refused as a value, with a message saying why, not as an option).
+    let parsed = Cli::command()
+        .mut_subcommands(|s| s.allow_negative_numbers(true))
+        .try_get_matches()
+        .and_then(|m| Cli::from_arg_matches(&m));
+    let cli = match parsed {
+        Ok(cli) => cli,
+        Err(e) => {
+            // Help and version go to stdout, usage errors to stderr; a
+            // failed write (`--help > /dev/full`) is a failure, not success.
+            let code = e.exit_code();
+            return match e.print() {
+                Ok(()) => ExitCode::from(code as u8),
+                Err(err) if err.kind() == std::io::ErrorKind::BrokenPipe => {
+                    ExitCode::from(code as u8)
+                }
+                Err(err) => {
+                    eprintln!("fluxcal: error: writing to standard output: {err}");
+                    ExitCode::from(EXIT_FAILURE)
+                }
+            };
+        }
+    };
+    if let Some(bytes) = cli.max_line_bytes {
+        fluxcal::csv::set_max_line_bytes(bytes);
+    }
     let result = match cli.command {
         Command::Fit(a) => fit::run(a),
         Command::Apply(a) => apply::run(a),
@@ -102,6 +154,10 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<Usage>().is_some() => {
+            eprintln!("fluxcal: error: {e:#}");
+            ExitCode::from(EXIT_USAGE)
+        }
         Err(e) => {
             eprintln!("fluxcal: error: {}", in_cli_words(&e));
             let usage = e.chain().any(|c| {
@@ -193,6 +249,39 @@ fn restore_sigpipe() {
     }
 }
 
+/// On SIGINT, SIGTERM or SIGHUP, removes the temporary files of outputs not
+/// yet in place (a signal runs no destructors, so an interrupted `apply`
+/// would leave a hidden file as large as its output), then exits with 128 +
+/// the signal's number, as a shell reports a killed process. The signals are
+/// blocked in every thread and taken by one thread with `sigwait`, so the
+/// clean-up runs as ordinary code, not in a signal handler.
+fn remove_temporaries_on_signals() {
+    #[cfg(unix)]
+    // SAFETY: called in main before any other thread exists, so the mask is
+    // inherited by every thread started later (rayon's included); the
+    // sigset is initialised by sigemptyset before use.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+            libc::sigaddset(&mut set, sig);
+        }
+        if libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut()) != 0 {
+            return;
+        }
+        let _ = std::thread::Builder::new()
+            .name("signals".into())
+            .spawn(move || {
+                let mut sig: libc::c_int = 0;
+                // SAFETY: `set` is a valid, initialised signal set.
+                if libc::sigwait(&set, &mut sig) == 0 {
+                    fluxcal::csv::remove_temporary_files();
+                    std::process::exit(128 + sig);
+                }
+            });
+    }
+}
+
 /// Parameters (and standard errors when known) in paper Table I's layout.
 pub fn format_params(
     p: &fluxcal::Params,
@@ -245,6 +334,11 @@ pub fn format_params(
 
 /// Prints the number of skipped rows and the first ten line numbers.
 pub fn report_skipped(skipped: &[fluxcal::csv::SkippedRow]) {
+    report_skipped_of(skipped, skipped.len() as u64);
+}
+
+/// [`report_skipped`] for `count` skipped rows of which `skipped` are the first.
+pub fn report_skipped_of(skipped: &[fluxcal::csv::SkippedRow], count: u64) {
     if skipped.is_empty() {
         return;
     }
@@ -253,16 +347,16 @@ pub fn report_skipped(skipped: &[fluxcal::csv::SkippedRow]) {
         .take(10)
         .map(|s| s.line.to_string())
         .collect();
-    let (rows, lines) = if skipped.len() == 1 {
+    let (rows, lines) = if count == 1 {
         ("row", "line")
     } else {
         ("rows", "lines")
     };
     eprintln!(
         "fluxcal: warning: skipped {} malformed {rows} ({lines} {}{}); first: line {}: {}",
-        skipped.len(),
+        count,
         first.join(", "),
-        if skipped.len() > 10 { ", ..." } else { "" },
+        if count > 10 { ", ..." } else { "" },
         skipped[0].line,
         skipped[0].reason
     );

@@ -90,12 +90,30 @@ pub enum Error {
         /// What is wrong with its value.
         message: String,
     },
-    /// An output is one of the inputs (same file under another name):
-    /// writing it would destroy the data.
-    #[error("the output {} is also an input: refusing to overwrite the data; choose another output path", output.display())]
+    /// An output is one of the inputs (the same file under any name, a
+    /// hard link, standard input redirected from it): writing it would
+    /// destroy the data.
+    #[error("the output {output} is also an input{}: refusing to overwrite the data; choose another output path", if input == output { String::new() } else { format!(" ({input})") })]
     OutputIsInput {
         /// The output as given.
-        output: PathBuf,
+        output: String,
+        /// The input it is, as given.
+        input: String,
+    },
+    /// Two outputs of one command are the same file.
+    #[error("the outputs {first} and {second} are the same file: one would overwrite the other; choose two different paths")]
+    OutputsCollide {
+        /// The first output as given.
+        first: String,
+        /// The second output as given.
+        second: String,
+    },
+    /// Standard input (or output) is named twice (`-`): it can give only
+    /// one input (receive only one output).
+    #[error("{} is named twice (`-`); it can {} only one {}", if *output { "standard output" } else { "standard input" }, if *output { "receive" } else { "give" }, if *output { "output" } else { "input" })]
+    StdioTwice {
+        /// Whether it is standard output.
+        output: bool,
     },
     /// Data given in memory cannot be used as given (mismatched lengths,
     /// non-finite readings, references that are not positive).

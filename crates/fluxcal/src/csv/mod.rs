@@ -21,12 +21,19 @@ mod output;
 pub mod prep;
 mod read;
 
-pub use apply::{apply_csv, apply_csv_exact, apply_csv_with_progress, ApplyOptions, ApplySummary};
+pub use apply::{
+    apply_csv, apply_csv_exact, apply_csv_with_progress, ApplyOptions, ApplySummary, SKIPPED_KEPT,
+};
 pub(crate) use input::display;
 pub use input::{
-    input_len, open_input, parse_field, Columns, CsvInput, ReadOptions, SkippedRow, Table, STDIO,
+    input_len, max_line_bytes, open_input, parse_field, read_json_text, set_max_line_bytes,
+    Columns, CsvInput, ReadOptions, SkippedRow, Table, DEFAULT_MAX_LINE_BYTES, MAX_JSON_BYTES,
+    STDIO,
 };
-pub use output::{ensure_distinct, write_atomic, AtomicFile};
+pub use output::{
+    ensure_distinct, ensure_distinct_all, remove_temporary_files, write_atomic, AtomicFile,
+    OutputSet,
+};
 pub use read::{
     read_samples, read_samples_exact_from_reader, read_samples_from_reader,
     read_samples_sized_from_reader, read_samples_with_progress, sample_columns,
