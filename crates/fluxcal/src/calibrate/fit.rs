@@ -1,6 +1,8 @@
 //! The scalar calibration: minimise `Σ w_k r_k²` with `r_k = |B(m_k)| - F_k`
 //! (paper eq. 7) by [`crate::solve::lm`] over [`ScalarProblem`], starting
-//! from the ellipsoid of [`crate::solve::quadric`]. It works
+//! from the ellipsoid of [`crate::solve::quadric`], or when that is not an
+//! ellipsoid from the best of the further starts of
+//! [`crate::calibrate::starts`]. It works
 //! in the basis of [`crate::model::Basis`]: centre = the linear start's
 //! offsets, radius = RMS of `|m - e|`, reference scale = RMS of `F`. Higher
 //! polynomial orders start from the next lower order's optimum with the new
@@ -17,6 +19,7 @@
 pub use super::checks::{check_inputs, MAX_MAGNITUDE, MIN_MAGNITUDE};
 pub(crate) use super::checks::{scan_inputs, Sums};
 pub use super::problem::ScalarProblem;
+use super::starts::{self, StartKind};
 use crate::error::{Error, Result};
 use crate::model::metrics;
 use crate::model::{Basis, BasisModel, ModelSpec, Params};
@@ -26,7 +29,6 @@ pub use crate::solve::lm::{
     levenberg_marquardt, levenberg_marquardt_with_progress, LmOptions, LmReport, Problem,
     Termination, WARM_DAMPING, WARM_SE_TOL,
 };
-use crate::solve::quadric;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -57,7 +59,11 @@ impl FitOptions {
 /// One stage of a fit: the linear start or one LM refinement.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Stage {
-    /// Model of the stage (`ellipsoid` for the linear start).
+    /// Model of the stage: `ellipsoid` for the linear start of the quadric,
+    /// `start:NAME` when the quadric was not an ellipsoid and the further
+    /// start NAME won (`start:ellipsoid-pd`, `start:diagonal`,
+    /// `start:unit-axes`, see [`crate::calibrate::starts`]; its RMS and
+    /// iterations are those of its short LM).
     pub model: String,
     /// Samples the stage was fitted on: all of them, or the subsample of a
     /// warm start (see [`fit_weighted_with_progress`]). 0 in files written
@@ -439,15 +445,22 @@ fn from_ellipsoid(
     options: &FitOptions,
     progress: &mut dyn FnMut(&FitProgress),
 ) -> Result<Solved> {
-    let (m, f, _) = data;
+    let (m, f, weights) = data;
     let spec = options.model;
-    let (_, start) = quadric::fit_ellipsoid(m, f)?;
+    // The quadric when it is an ellipsoid, otherwise the best of the
+    // further starts after a short LM of the order-0 model (see
+    // `starts`): its stage is named after the start that won.
+    let chosen = starts::choose(m, f, weights, spec.capped(0))?;
+    let start = chosen.params;
     let basis = basis_from_start(m, f, &start);
     let mut stages = vec![Stage {
-        model: "ellipsoid".into(),
+        model: match chosen.kind {
+            StartKind::Quadric => "ellipsoid".into(),
+            kind => format!("start:{}", kind.name()),
+        },
         samples: m.len(),
-        rms: metrics::rms_after(&start, m, f),
-        iterations: 0,
+        rms: chosen.rms,
+        iterations: chosen.iterations,
         termination: None,
     }];
     let max_order = spec.orders.iter().copied().max().unwrap_or(0);

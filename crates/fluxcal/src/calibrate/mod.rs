@@ -8,3 +8,4 @@ pub mod fit;
 mod problem;
 pub mod robust;
 pub mod select;
+pub mod starts;

@@ -911,6 +911,432 @@ fn random(run: &mut Run, out: &mut Recording, n: usize) -> Result<()> {
     Ok(())
 }
 
+// ---------------------------------------------------------------------------
+// A coil facility: the sensor fixed, the field stepped by the coils.
+// ---------------------------------------------------------------------------
+
+/// The thermal segment of a coil run: a test at the end of the run during
+/// which the sensor warms and its offsets drift.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Thermal {
+    /// Rows of the segment as a fraction of the whole run (the grid's rows
+    /// are `1 - fraction` of it).
+    pub fraction: f64,
+    /// Warming over the segment, K (linear ramp from
+    /// [`CoilOptions::temperature_c`]).
+    pub rise_k: f64,
+    /// Change of each axis's offset per kelvin, nT/K.
+    pub offset_tempco_nt_per_k: [f64; 3],
+}
+
+impl Default for Thermal {
+    /// A fifth of the rows, 30 K of warming, offsets drifting by tens of
+    /// nT/K (an AMR sensor's order of size).
+    fn default() -> Self {
+        Thermal {
+            fraction: 0.2,
+            rise_k: 30.0,
+            offset_tempco_nt_per_k: [40.0, -30.0, 25.0],
+        }
+    }
+}
+
+/// Options of [`record_coil`]: a coil facility (Helmholtz or Braunbek
+/// coils) stepping the field through `directions × magnitudes` fields while
+/// the sensor stays fixed, with a reference vector magnetometer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CoilOptions {
+    /// Field directions `N`, spread evenly over the sphere (a Fibonacci
+    /// lattice turned by a rotation drawn from the seed).
+    pub directions: usize,
+    /// Field magnitudes `M`, evenly spaced from `min_field_nt` to
+    /// `max_field_nt` (only `max_field_nt` when 1).
+    pub magnitudes: usize,
+    /// Smallest magnitude, nT.
+    pub min_field_nt: f64,
+    /// Largest magnitude, nT (±65 µT: the range of a typical facility).
+    pub max_field_nt: f64,
+    /// Time at each step, s (one row per step).
+    pub dwell_s: f64,
+    /// White noise of the sensor under calibration, nT per axis.
+    pub noise_nt: f64,
+    /// White noise of the reference vector magnetometer, nT per component.
+    pub reference_noise_nt: f64,
+    /// Misalignment of the reference's frame to the coil (and sensor)
+    /// frame: rotations about x, y, z, degrees.
+    pub reference_misalignment_deg: [f64; 3],
+    /// Sensor temperature outside the thermal segment, °C.
+    pub temperature_c: f64,
+    /// The optional thermal segment.
+    pub thermal: Option<Thermal>,
+}
+
+impl Default for CoilOptions {
+    /// 50 directions × 13 magnitudes (5 to 65 µT in 5 µT steps), 1 nT
+    /// sensor noise, 0.1 nT reference noise, a few hundredths of a degree
+    /// of reference misalignment, no thermal segment.
+    fn default() -> Self {
+        CoilOptions {
+            directions: 50,
+            magnitudes: 13,
+            min_field_nt: 5_000.0,
+            max_field_nt: 65_000.0,
+            dwell_s: 1.0,
+            noise_nt: 1.0,
+            reference_noise_nt: 0.1,
+            reference_misalignment_deg: [0.05, -0.03, 0.04],
+            temperature_c: 20.0,
+            thermal: None,
+        }
+    }
+}
+
+impl CoilOptions {
+    /// Checks the options.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::InvalidOption(m));
+        if self.directions < 1 || self.magnitudes < 1 {
+            return bad(format!(
+                "a coil run needs at least one direction and one magnitude, got {} and {}",
+                self.directions, self.magnitudes
+            ));
+        }
+        if self.directions.saturating_mul(self.magnitudes) > 50_000_000 {
+            return bad(format!(
+                "{} directions × {} magnitudes is more than the simulator's limit of 5e7 rows",
+                self.directions, self.magnitudes
+            ));
+        }
+        if !(self.min_field_nt > 0.0
+            && self.max_field_nt >= self.min_field_nt
+            && self.max_field_nt.is_finite())
+        {
+            return bad(format!(
+                "the field magnitudes must satisfy 0 < min ({}) ≤ max ({}) nT",
+                self.min_field_nt, self.max_field_nt
+            ));
+        }
+        for (what, v) in [
+            ("dwell time", self.dwell_s),
+            ("sensor noise", self.noise_nt),
+            ("reference noise", self.reference_noise_nt),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(format!(
+                    "the {what} must be finite and not negative, got {v}"
+                ));
+            }
+        }
+        if self
+            .reference_misalignment_deg
+            .iter()
+            .chain(std::iter::once(&self.temperature_c))
+            .any(|v| !v.is_finite())
+        {
+            return bad("the misalignment and temperature must be finite".into());
+        }
+        if let Some(th) = &self.thermal {
+            if !(th.fraction > 0.0 && th.fraction < 1.0) {
+                return bad(format!(
+                    "the thermal segment's fraction of the rows must be between 0 and 1, got {}",
+                    th.fraction
+                ));
+            }
+            if !th.rise_k.is_finite() || th.offset_tempco_nt_per_k.iter().any(|v| !v.is_finite()) {
+                return bad("the thermal rise and temperature coefficients must be finite".into());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A simulated coil-facility run: what the logger wrote, and the truth of
+/// the reference's alignment.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CoilRecording {
+    /// Time of each row, s.
+    pub t: Vec<f64>,
+    /// Readings of the sensor under calibration, nT.
+    pub m: Vec<[f64; 3]>,
+    /// Field magnitude from the reference, `|b_ref|`, nT.
+    pub f: Vec<f64>,
+    /// Field vector from the reference, in the reference's frame, nT.
+    pub b_ref: Vec<[f64; 3]>,
+    /// Sensor temperature, °C.
+    pub temperature: Vec<f64>,
+    /// Rows of the thermal segment (the last ones); 0 without one.
+    pub thermal_rows: usize,
+    /// The rotation `R` from the sensor's orthogonalised frame (the frame of
+    /// `B` in eq. 2) to the reference's frame, row-major: `b_ref = R B`.
+    pub alignment: [[f64; 3]; 3],
+}
+
+impl CoilRecording {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.m.len()
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.m.is_empty()
+    }
+
+    /// The readings and reference magnitudes as [`Samples`].
+    pub fn samples(&self) -> Samples {
+        Samples {
+            m: self.m.clone(),
+            f: self.f.clone(),
+        }
+    }
+
+    /// Writes the run as CSV: `t,x,y,z,f,bx,by,bz,T` with fixed decimals (nT
+    /// to 1e-3, °C to 1e-3), so the same run always gives the same bytes.
+    pub fn write_csv<W: std::io::Write>(&self, mut w: W) -> std::io::Result<()> {
+        writeln!(w, "t,x,y,z,f,bx,by,bz,T")?;
+        for k in 0..self.m.len() {
+            let [x, y, z] = self.m[k];
+            let [bx, by, bz] = self.b_ref[k];
+            writeln!(
+                w,
+                "{:.2},{x:.3},{y:.3},{z:.3},{:.3},{bx:.3},{by:.3},{bz:.3},{:.3}",
+                self.t[k], self.f[k], self.temperature[k]
+            )?;
+        }
+        Ok(())
+    }
+
+    /// [`CoilRecording::write_csv`] into a string.
+    pub fn to_csv_string(&self) -> String {
+        let mut buf = Vec::new();
+        self.write_csv(&mut buf).expect("writing to memory");
+        String::from_utf8(buf).expect("CSV is ASCII")
+    }
+}
+
+/// `n` directions spread evenly over the unit sphere: the Fibonacci
+/// lattice, `z_j = 1 - (2j + 1)/n`, azimuth `j` times the golden angle.
+pub fn fibonacci_directions(n: usize) -> Vec<[f64; 3]> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|j| {
+            let z = 1.0 - (2 * j + 1) as f64 / n as f64;
+            let r = (1.0 - z * z).max(0.0).sqrt();
+            let (s, c) = (golden * j as f64).sin_cos();
+            [r * c, r * s, z]
+        })
+        .collect()
+}
+
+/// The rotation `Rz(c) Ry(b) Rx(a)` (radians), row-major.
+fn rotation_xyz([a, b, c]: [f64; 3]) -> [[f64; 3]; 3] {
+    let (sa, ca) = a.sin_cos();
+    let (sb, cb) = b.sin_cos();
+    let (sc, cc) = c.sin_cos();
+    [
+        [cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa],
+        [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa],
+        [-sb, cb * sa, cb * ca],
+    ]
+}
+
+fn mat_vec(r: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    r.map(|row| row[0] * v[0] + row[1] * v[1] + row[2] * v[2])
+}
+
+/// Simulates a coil-facility run of a sensor with parameters `sensor`
+/// (paper eq. 7, nT).
+///
+/// The sensor is fixed in the coils with its orthogonalised frame along the
+/// coil axes. The coils step the field `b` through the
+/// [`CoilOptions::directions`] directions (the [`fibonacci_directions`]
+/// turned by a rotation drawn from `seed`) and, for each direction, through
+/// the [`CoilOptions::magnitudes`] magnitudes; one row per step. The sensor
+/// reads `m = B⁻¹(b) + e(T) + noise` (the inverse of eq. 7, offsets
+/// drifting by the thermal tempco in the thermal segment); the reference
+/// vector magnetometer, misaligned by the rotation `R` of
+/// [`CoilOptions::reference_misalignment_deg`], reads
+/// `b_ref = R b + noise` and gives `f = |b_ref|`. The thermal segment, when
+/// asked for, is appended: it steps through the grid again (every
+/// `p`-th step, `p` coprime with the grid's size, so it visits directions
+/// and magnitudes alike) while the temperature ramps linearly by
+/// [`Thermal::rise_k`]. The same options and seed give the same run.
+pub fn record_coil(sensor: &Params, options: &CoilOptions, seed: u64) -> Result<CoilRecording> {
+    options.validate()?;
+    sensor
+        .validate()
+        .map_err(|e| Error::InvalidOption(format!("sensor parameters: {e}")))?;
+    let mut rng = rng(seed);
+    let turn = [0; 3].map(|_| rng.random_range(0.0..std::f64::consts::TAU));
+    let turn = rotation_xyz(turn);
+    let dirs: Vec<[f64; 3]> = fibonacci_directions(options.directions)
+        .into_iter()
+        .map(|u| mat_vec(&turn, u))
+        .collect();
+    let mags: Vec<f64> = (0..options.magnitudes)
+        .map(|j| {
+            if options.magnitudes == 1 {
+                options.max_field_nt
+            } else {
+                options.min_field_nt
+                    + (options.max_field_nt - options.min_field_nt) * j as f64
+                        / (options.magnitudes - 1) as f64
+            }
+        })
+        .collect();
+    let grid: Vec<[f64; 3]> = dirs
+        .iter()
+        .flat_map(|u| mags.iter().map(move |&f| u.map(|x| x * f)))
+        .collect();
+    let thermal_rows = options.thermal.map_or(0, |th| {
+        (grid.len() as f64 * th.fraction / (1.0 - th.fraction)).round() as usize
+    });
+    let stride = (1..)
+        .map(|p: usize| p + grid.len() / 7)
+        .find(|p| gcd(*p, grid.len()) == 1)
+        .expect("some stride is coprime");
+    let alignment = rotation_xyz(options.reference_misalignment_deg.map(f64::to_radians));
+    let noise = Normal::new(0.0, options.noise_nt)
+        .map_err(|e| Error::InvalidOption(format!("sensor noise: {e}")))?;
+    let ref_noise = Normal::new(0.0, options.reference_noise_nt)
+        .map_err(|e| Error::InvalidOption(format!("reference noise: {e}")))?;
+    let mut out = CoilRecording {
+        thermal_rows,
+        alignment,
+        ..CoilRecording::default()
+    };
+    for k in 0..grid.len() + thermal_rows {
+        let (b, temperature, drift) = if k < grid.len() {
+            (grid[k], options.temperature_c, [0.0; 3])
+        } else {
+            let th = options.thermal.expect("thermal rows only with a segment");
+            let j = k - grid.len();
+            let dt = th.rise_k * (j + 1) as f64 / thermal_rows as f64;
+            (
+                grid[(j * stride) % grid.len()],
+                options.temperature_c + dt,
+                th.offset_tempco_nt_per_k.map(|c| c * dt),
+            )
+        };
+        let ideal = sensor.invert(b).ok_or_else(|| {
+            Error::InvalidOption(format!(
+                "the sensor parameters cannot produce the field ({:.0}, {:.0}, {:.0}) nT: a scale factor changes sign within the range",
+                b[0], b[1], b[2]
+            ))
+        })?;
+        let m = [0, 1, 2].map(|i| ideal[i] + drift[i] + noise.sample(&mut rng));
+        let b_ref = mat_vec(&alignment, b).map(|x| x + ref_noise.sample(&mut rng));
+        out.t.push(k as f64 * options.dwell_s);
+        out.m.push(m);
+        out.f.push(crate::model::norm(b_ref));
+        out.b_ref.push(b_ref);
+        out.temperature.push(temperature);
+    }
+    Ok(out)
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
+}
+
+#[cfg(test)]
+mod coil_tests {
+    use super::*;
+    use crate::model::norm;
+
+    /// The grid's rows are the `N × M` fields; the thermal segment is the
+    /// asked-for fraction, warms, drifts the offsets; the reference is the
+    /// field turned by the misalignment; the same seed gives the same bytes.
+    #[test]
+    fn coil_run_has_the_grid_the_reference_and_the_thermal_segment() {
+        let sensor = Params::identity();
+        let options = CoilOptions {
+            directions: 20,
+            magnitudes: 4,
+            noise_nt: 0.0,
+            reference_noise_nt: 0.0,
+            thermal: Some(Thermal::default()),
+            ..CoilOptions::default()
+        };
+        let run = record_coil(&sensor, &options, 3).unwrap();
+        assert_eq!(run.len(), 100);
+        assert_eq!(run.thermal_rows, 20);
+        let mut mags: Vec<f64> = run.f[..80]
+            .iter()
+            .map(|f| (f / 5.0).round() * 5.0)
+            .collect();
+        mags.sort_by(f64::total_cmp);
+        mags.dedup();
+        assert_eq!(mags, [5_000.0, 25_000.0, 45_000.0, 65_000.0]);
+        for k in 0..80 {
+            assert_eq!(run.temperature[k], 20.0);
+            // Identity sensor, no noise: the reading is the field, and the
+            // reference is it turned by R.
+            let rb = mat_vec(&run.alignment, run.m[k]);
+            assert!(norm([0, 1, 2].map(|i| rb[i] - run.b_ref[k][i])) < 1e-9);
+            assert!((norm(run.m[k]) - run.f[k]).abs() < 1e-9);
+        }
+        // The misalignment is the small rotation asked for: R's angle.
+        let tr = run.alignment[0][0] + run.alignment[1][1] + run.alignment[2][2];
+        let angle = ((tr - 1.0) / 2.0).acos().to_degrees();
+        assert!(angle > 0.05 && angle < 0.08, "{angle}");
+        // In the thermal segment the readings drift with T.
+        let last = run.len() - 1;
+        assert!((run.temperature[last] - 50.0).abs() < 1e-12);
+        let rb = mat_vec(&run.alignment, run.m[last]);
+        let d: Vec<f64> = (0..3).map(|i| rb[i] - run.b_ref[last][i]).collect();
+        assert!(norm([d[0], d[1], d[2]]) > 1_000.0, "{d:?}");
+        let csv = run.to_csv_string();
+        assert!(csv.starts_with("t,x,y,z,f,bx,by,bz,T\n"));
+        assert_eq!(csv.lines().count(), 101);
+        assert_eq!(
+            csv,
+            record_coil(&sensor, &options, 3).unwrap().to_csv_string()
+        );
+        assert_ne!(
+            csv,
+            record_coil(&sensor, &options, 4).unwrap().to_csv_string()
+        );
+    }
+
+    #[test]
+    fn coil_options_are_checked() {
+        let p = Params::identity();
+        for bad in [
+            CoilOptions {
+                directions: 0,
+                ..CoilOptions::default()
+            },
+            CoilOptions {
+                min_field_nt: 70_000.0,
+                ..CoilOptions::default()
+            },
+            CoilOptions {
+                noise_nt: f64::NAN,
+                ..CoilOptions::default()
+            },
+            CoilOptions {
+                thermal: Some(Thermal {
+                    fraction: 1.0,
+                    ..Thermal::default()
+                }),
+                ..CoilOptions::default()
+            },
+        ] {
+            assert!(matches!(
+                record_coil(&p, &bad, 1),
+                Err(Error::InvalidOption(_))
+            ));
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

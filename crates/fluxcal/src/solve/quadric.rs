@@ -293,6 +293,254 @@ pub fn fit_ellipsoid(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
     Ok(best)
 }
 
+/// Readings normalised by their mean and RMS spread, the reference by its
+/// RMS, and the scalings to undo it; `None` for readings without spread.
+struct Normalised {
+    mu: [f64; 3],
+    sigma: f64,
+    f_scale: f64,
+    x: Vec<[f64; 3]>,
+    /// `(F / f_scale)²` per sample.
+    f2: Vec<f64>,
+}
+
+impl Normalised {
+    fn new(m: &[[f64; 3]], f: &[f64]) -> Result<Normalised> {
+        if m.len() < 9 || m.len() != f.len() {
+            return Err(Error::TooFewSamples {
+                samples: m.len(),
+                params: 9,
+                model: "linear start".into(),
+            });
+        }
+        let (mu, sigma) = normalisation(m);
+        let size = mu.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        if !(sigma.is_finite() && sigma > 1e-10 * size && sigma > 0.0) {
+            return Err(Error::PoorCoverage(
+                "all readings are identical: rotate the sensor through many orientations".into(),
+            ));
+        }
+        let f_scale = (f.iter().map(|v| v * v).sum::<f64>() / f.len() as f64).sqrt();
+        if !(f_scale.is_finite() && f_scale > 0.0) {
+            return Err(Error::OutOfRange(
+                "the reference magnitudes are all zero or not finite".into(),
+            ));
+        }
+        let x = m
+            .iter()
+            .map(|v| [0, 1, 2].map(|i| (v[i] - mu[i]) / sigma))
+            .collect();
+        let f2 = f.iter().map(|v| (v / f_scale).powi(2)).collect();
+        Ok(Normalised {
+            mu,
+            sigma,
+            f_scale,
+            x,
+            f2,
+        })
+    }
+
+    /// Mean of `F'²` and its relative spread (standard deviation over mean).
+    fn f2_mean_spread(&self) -> (f64, f64) {
+        let n = self.f2.len() as f64;
+        let mean = self.f2.iter().sum::<f64>() / n;
+        let var = self.f2.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+        (mean, var.sqrt() / mean)
+    }
+
+    /// The ellipsoid in input units from a centre `xc` and shape `s` in
+    /// normalised units (`m - e = σ (x - x_c)`, `F = f_scale · F'`).
+    fn ellipsoid(&self, xc: Vector3<f64>, s: Matrix3<f64>) -> Result<(Ellipsoid, Params)> {
+        let shape_m = s * (self.f_scale * self.f_scale / (self.sigma * self.sigma));
+        let center = [0, 1, 2].map(|i| self.mu[i] + self.sigma * xc[i]);
+        let shape = [0, 1, 2].map(|r| [0, 1, 2].map(|c| shape_m[(r, c)]));
+        if center
+            .iter()
+            .chain(shape.iter().flatten())
+            .any(|v| !v.is_finite())
+        {
+            return Err(Error::NotEllipsoid("the fit is not finite".into()));
+        }
+        let ell = Ellipsoid { center, shape };
+        let params = ell.to_params()?;
+        Ok((ell, params))
+    }
+
+    /// `M` scaled so that the mean of `(x - x_c)ᵀM(x - x_c)` is the mean
+    /// `F'²` (DESIGN.md §2), or an error when that mean is not positive.
+    fn mean_scaled(&self, xc: Vector3<f64>, mm: Matrix3<f64>) -> Result<Matrix3<f64>> {
+        let q = self
+            .x
+            .iter()
+            .map(|x| {
+                let d = Vector3::from(*x) - xc;
+                d.dot(&(mm * d))
+            })
+            .sum::<f64>()
+            / self.x.len() as f64;
+        if !(q > 0.0 && q.is_finite()) {
+            return Err(Error::NotEllipsoid(
+                "the fitted quadric is not an ellipsoid".into(),
+            ));
+        }
+        Ok(mm * (self.f2_mean_spread().0 / q))
+    }
+}
+
+/// Dense `DᵀD` of the design rows `row(x_k, F'²_k)`, `n` columns.
+fn gram(norm: &Normalised, n: usize, row: impl Fn([f64; 3], f64, &mut [f64])) -> DMatrix<f64> {
+    let mut g = DMatrix::zeros(n, n);
+    let mut r = vec![0.0; n];
+    for (x, f2) in norm.x.iter().zip(&norm.f2) {
+        row(*x, *f2, &mut r);
+        for i in 0..n {
+            for j in i..n {
+                g[(i, j)] += r[i] * r[j];
+            }
+        }
+    }
+    g.fill_lower_triangle_with_upper_triangle();
+    g
+}
+
+/// An ellipsoid-specific fit: the quadric constrained to be an ellipsoid
+/// (Li & Griffiths 2004), for the data where the free fit of
+/// [`fit_ellipsoid`] is indefinite (a coil run with a segment that
+/// disagrees with the rest).
+///
+/// In normalised readings `x`, the quadric `xᵀMx + nᵀx + c + w F'² = 0`
+/// (the `F'²` column only when `F` varies; otherwise it is the constant
+/// column again) has coefficients `v = (v₁, v₂)` with `v₁` the six terms of
+/// `M` (`M11, M22, M33, M12, M23, M13`) and `v₂` the rest. Li & Griffiths
+/// minimise the algebraic error `vᵀDᵀDv` subject to `4J - I² = 1`
+/// (`I = tr M`, `J` the sum of the principal 2 × 2 minors), a quadratic
+/// form `v₁ᵀC v₁` with `C = [[-1, 1, 1], [1, -1, 1], [1, 1, -1]] ⊕ -4·I₃`
+/// that is positive only for ellipsoids whose shortest semi-axis is at
+/// least half the longest (every magnetometer's). With
+/// `DᵀD = [[S11, S12], [S21, S22]]`, `v₂ = -S22⁻¹S21 v₁` and `v₁` solves
+/// the generalised eigenproblem `A v₁ = λ C v₁`, `A = S11 - S12 S22⁻¹ S21`,
+/// for its one positive eigenvalue. Written with the Cholesky factor
+/// `A = LLᵀ` it is the symmetric problem `L⁻¹CL⁻ᵀ u = (1/λ) u`,
+/// `v₁ = L⁻ᵀu`, whose largest eigenvalue is the one wanted (Sylvester's law
+/// of inertia: `L⁻¹CL⁻ᵀ` has `C`'s one positive eigenvalue).
+///
+/// The shape is `S = M / (-w)` when the `F'²` column is fitted with `w < 0`,
+/// otherwise `M` scaled to the mean `F²` as in [`fit_ellipsoid`].
+pub fn fit_ellipsoid_pd(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
+    let norm = Normalised::new(m, f)?;
+    let varying = norm.f2_mean_spread().1 > 1e-4;
+    let n = if varying { 11 } else { 10 };
+    let g = gram(&norm, n, |x, f2, r| {
+        r[..10].copy_from_slice(&terms(x));
+        if varying {
+            r[10] = f2;
+        }
+    });
+    let s11 = g.view((0, 0), (6, 6)).into_owned();
+    let s12 = g.view((0, 6), (6, n - 6)).into_owned();
+    let s22 = g.view((6, 6), (n - 6, n - 6)).into_owned();
+    let singular = || {
+        Error::PoorCoverage(format!(
+            "the {} readings do not determine an ellipsoid (they lie on a plane, a line or too few directions)",
+            m.len()
+        ))
+    };
+    let s22_inv = nalgebra::linalg::Cholesky::new(s22)
+        .ok_or_else(singular)?
+        .inverse();
+    let a = &s11 - &s12 * &s22_inv * s12.transpose();
+    let l = nalgebra::linalg::Cholesky::new(a).ok_or_else(singular)?.l();
+    let mut c = DMatrix::zeros(6, 6);
+    for i in 0..3 {
+        for j in 0..3 {
+            c[(i, j)] = if i == j { -1.0 } else { 1.0 };
+        }
+        c[(3 + i, 3 + i)] = -4.0;
+    }
+    let l_inv = l.try_inverse().ok_or_else(singular)?;
+    let k = &l_inv * c * l_inv.transpose();
+    let eig = nalgebra::linalg::SymmetricEigen::new(k);
+    let top = eig.eigenvalues.imax();
+    if eig.eigenvalues[top] <= 0.0 {
+        return Err(Error::NotEllipsoid(
+            "the ellipsoid-specific fit found no ellipsoid".into(),
+        ));
+    }
+    let mut v1 = l_inv.transpose() * eig.eigenvectors.column(top);
+    // The eigenvector's sign is arbitrary: take M positive definite.
+    if v1[0] + v1[1] + v1[2] < 0.0 {
+        v1 = -v1;
+    }
+    let v2 = -(&s22_inv * s12.transpose() * &v1);
+    let mut coef = DVector::zeros(10);
+    coef.rows_mut(0, 6).copy_from(&v1);
+    coef.rows_mut(6, 3).copy_from(&v2.rows(0, 3));
+    let (xc, mm) = centre_and_matrix(&coef)?;
+    let s = match varying.then(|| v2[4]) {
+        Some(w) if w < 0.0 => mm / -w,
+        _ => norm.mean_scaled(xc, mm)?,
+    };
+    norm.ellipsoid(xc, s)
+}
+
+/// An axis-aligned ellipsoid by least squares: `F'² = Σ_i (a_i x_i² + b_i
+/// x_i) + c` in normalised readings (seven unknowns), each axis's scale
+/// `√a_i` and centre `-b_i / (2 a_i)`; no angles. Fails when an `a_i` is not
+/// positive.
+pub fn fit_diagonal(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
+    let norm = Normalised::new(m, f)?;
+    let row = |x: [f64; 3]| [x[0] * x[0], x[1] * x[1], x[2] * x[2], x[0], x[1], x[2], 1.0];
+    let g = gram(&norm, 7, |x, _, r| r.copy_from_slice(&row(x)));
+    let b = norm
+        .x
+        .iter()
+        .zip(&norm.f2)
+        .fold(DVector::zeros(7), |acc, (x, f2)| {
+            acc + DVector::from_row_slice(&row(*x)) * *f2
+        });
+    let sol = nalgebra::linalg::Cholesky::new(g)
+        .ok_or_else(|| {
+            Error::PoorCoverage(format!(
+                "the {} readings do not determine an axis-aligned ellipsoid",
+                m.len()
+            ))
+        })?
+        .solve(&b);
+    if let Some(i) = (0..3).find(|&i| !(sol[i] > 0.0)) {
+        return Err(Error::NotEllipsoid(format!(
+            "the axis-aligned fit has a non-positive scale on axis {}: {:.3e}",
+            i + 1,
+            sol[i]
+        )));
+    }
+    let xc = Vector3::from_fn(|i, _| -sol[3 + i] / (2.0 * sol[i]));
+    let s = Matrix3::from_diagonal(&Vector3::new(sol[0], sol[1], sol[2]));
+    norm.ellipsoid(xc, s)
+}
+
+/// The start that assumes nothing of the sensor: orthogonal unit axes
+/// centred on the mean reading, one scale `mean F / mean |m - m̄|`. It
+/// exists whenever the readings have any spread; on data from a sphere of
+/// directions the mean reading is near the offsets.
+pub fn unit_axes(m: &[[f64; 3]], f: &[f64]) -> Result<Params> {
+    let norm = Normalised::new(m, f)?;
+    let mean_r = norm.x.iter().map(|x| crate::model::norm(*x)).sum::<f64>() / m.len() as f64;
+    let mean_f = f.iter().sum::<f64>() / f.len() as f64;
+    let k = mean_f / (mean_r * norm.sigma);
+    if !(k > 0.0 && k.is_finite()) {
+        return Err(Error::NotEllipsoid(format!(
+            "the mean scale {k:.3e} is not positive"
+        )));
+    }
+    Ok(Params {
+        k: [vec![k], vec![k], vec![k]],
+        alpha_deg: 0.0,
+        beta_deg: 0.0,
+        gamma_deg: 0.0,
+        offset: norm.mu,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

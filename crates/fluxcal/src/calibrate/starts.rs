@@ -1,0 +1,287 @@
+//! Where the scalar fit starts: the algebraic quadric of eq. 5 when it is an
+//! ellipsoid, otherwise the best of several starts (DESIGN.md §6 "Starts").
+//!
+//! The quadric minimises an algebraic error in `F²`. With a varying `F` and
+//! a segment of the recording that disagrees with the rest (a thermal test
+//! whose offsets drift), it can be indefinite although the scalar problem
+//! `min Σ (|B(m_k)| - F_k)²` is well posed. A start is not a gate: when the
+//! quadric is not positive definite (or cannot be solved), [`choose`] tries
+//!
+//! - [`StartKind::Constrained`]: the ellipsoid-specific fit of
+//!   [`quadric::fit_ellipsoid_pd`] (Li & Griffiths 2004),
+//! - [`StartKind::Diagonal`]: the axis-aligned least-squares ellipsoid of
+//!   [`quadric::fit_diagonal`],
+//! - [`StartKind::UnitAxes`]: unit axes about the mean reading with the mean
+//!   scale ([`quadric::unit_axes`]),
+//!
+//! runs a short LM ([`SHORT_LM_ITERATIONS`]) of the order-0 model from each,
+//! and keeps the one with the lowest scalar cost. Refusing the data is left
+//! to their own measures (coverage, conditioning, collapse); a start fails
+//! only when none of them exists (readings without spread).
+//!
+//! When the quadric is positive definite it is the start, as before, with
+//! no extra pass over the data.
+
+use crate::calibrate::fit::{basis_from_start, LmOptions, ScalarProblem};
+use crate::error::{Error, Result};
+use crate::model::{metrics, BasisModel, ModelSpec, Params};
+use crate::solve::lm::levenberg_marquardt;
+use crate::solve::quadric;
+
+/// LM iterations from each further start before they are compared: enough
+/// for any of them to reach the basin of its optimum (the continuation
+/// then finishes the job from the winner), few enough that three of them
+/// cost little beside the fit.
+pub const SHORT_LM_ITERATIONS: usize = 30;
+
+/// Which start a fit began from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartKind {
+    /// The algebraic quadric of eq. 5 ([`quadric::fit_ellipsoid`]).
+    Quadric,
+    /// The ellipsoid-specific fit ([`quadric::fit_ellipsoid_pd`]).
+    Constrained,
+    /// The axis-aligned least-squares ellipsoid ([`quadric::fit_diagonal`]).
+    Diagonal,
+    /// Unit axes with the mean scale ([`quadric::unit_axes`]).
+    UnitAxes,
+}
+
+impl StartKind {
+    /// The further starts, in the order [`choose`] tries them (ties go to
+    /// the first).
+    pub const FALLBACKS: [StartKind; 3] = [
+        StartKind::Constrained,
+        StartKind::Diagonal,
+        StartKind::UnitAxes,
+    ];
+
+    /// The name in the fit's stages (`ellipsoid` for the quadric, as fluxcal
+    /// has always written it).
+    pub fn name(self) -> &'static str {
+        match self {
+            StartKind::Quadric => "ellipsoid",
+            StartKind::Constrained => "ellipsoid-pd",
+            StartKind::Diagonal => "diagonal",
+            StartKind::UnitAxes => "unit-axes",
+        }
+    }
+
+    /// The start of this kind for readings `m` and reference `f`, before any
+    /// refinement (linear-model parameters).
+    pub fn start(self, m: &[[f64; 3]], f: &[f64]) -> Result<Params> {
+        match self {
+            StartKind::Quadric => quadric::fit_ellipsoid(m, f).map(|(_, p)| p),
+            StartKind::Constrained => quadric::fit_ellipsoid_pd(m, f).map(|(_, p)| p),
+            StartKind::Diagonal => quadric::fit_diagonal(m, f).map(|(_, p)| p),
+            StartKind::UnitAxes => quadric::unit_axes(m, f),
+        }
+    }
+}
+
+/// One further start that [`choose`] tried.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trial {
+    /// Which start.
+    pub kind: StartKind,
+    /// Its eq. 8 RMS after the short LM (reference units), or why it does
+    /// not exist.
+    pub rms: std::result::Result<f64, String>,
+}
+
+/// The start [`choose`] picked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chosen {
+    /// Which start won.
+    pub kind: StartKind,
+    /// The winner before refinement.
+    pub initial: Params,
+    /// Where the fit goes on from: the quadric itself, or the winner after
+    /// its short LM of the order-0 model.
+    pub params: Params,
+    /// Eq. 8 RMS of `params` (reference units).
+    pub rms: f64,
+    /// LM iterations spent on the winner (0 for the quadric).
+    pub iterations: usize,
+    /// Every further start tried, in [`StartKind::FALLBACKS`] order (empty
+    /// when the quadric was an ellipsoid).
+    pub trials: Vec<Trial>,
+}
+
+/// Picks the start of a fit of `order0` (the order-0 model of the fit's
+/// structure) to readings `m`, reference `f` and optional weights (see the
+/// module documentation).
+///
+/// Fails with the quadric's error only when no further start exists either,
+/// or when there are too few samples for any start.
+pub fn choose(
+    m: &[[f64; 3]],
+    f: &[f64],
+    weights: Option<&[f64]>,
+    order0: ModelSpec,
+) -> Result<Chosen> {
+    let quadric_error = match quadric::fit_ellipsoid(m, f) {
+        Ok((_, p)) => {
+            return Ok(Chosen {
+                kind: StartKind::Quadric,
+                rms: metrics::rms_after(&p, m, f),
+                initial: p.clone(),
+                params: p,
+                iterations: 0,
+                trials: Vec::new(),
+            })
+        }
+        Err(e @ Error::TooFewSamples { .. }) => return Err(e),
+        Err(e) => e,
+    };
+    let lm = LmOptions {
+        max_iterations: SHORT_LM_ITERATIONS,
+        ..LmOptions::default()
+    };
+    let mut trials = Vec::new();
+    // (cost, kind, initial, refined, iterations) of the best so far.
+    let mut best: Option<(f64, StartKind, Params, Params, usize)> = None;
+    for kind in StartKind::FALLBACKS {
+        let initial = match kind.start(m, f) {
+            Ok(p) => p,
+            Err(e) => {
+                trials.push(Trial {
+                    kind,
+                    rms: Err(e.to_string()),
+                });
+                continue;
+            }
+        };
+        let model = BasisModel {
+            spec: order0,
+            basis: basis_from_start(m, f, &initial),
+        };
+        let problem = ScalarProblem {
+            model,
+            m,
+            f,
+            weights,
+        };
+        let report = levenberg_marquardt(&problem, &model.from_params(&initial), &lm);
+        let refined = model.to_params(&report.params);
+        // The costs are comparable: every basis divides F by the same RMS.
+        let cost = report.cost;
+        if !cost.is_finite() || refined.validate().is_err() {
+            trials.push(Trial {
+                kind,
+                rms: Err("its refinement did not give usable parameters".into()),
+            });
+            continue;
+        }
+        trials.push(Trial {
+            kind,
+            rms: Ok(metrics::rms_after(&refined, m, f)),
+        });
+        if best.as_ref().is_none_or(|b| cost < b.0) {
+            best = Some((cost, kind, initial, refined, report.iterations));
+        }
+    }
+    let Some((_, kind, initial, params, iterations)) = best else {
+        return Err(quadric_error);
+    };
+    Ok(Chosen {
+        kind,
+        rms: metrics::rms_after(&params, m, f),
+        initial,
+        params,
+        iterations,
+        trials,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::norm;
+    use crate::sim::simulate::{random_fields, random_fields_varying, rng, synthesize};
+
+    fn sensor() -> Params {
+        Params {
+            k: [vec![1.02], vec![0.97], vec![1.01]],
+            alpha_deg: 0.3,
+            beta_deg: -0.2,
+            gamma_deg: 0.4,
+            offset: [800.0, -500.0, 300.0],
+        }
+    }
+
+    /// Each start recovers a clean coil run's sensor to within what it
+    /// models: the constrained and the quadric fits the whole sensor, the
+    /// diagonal fit the offsets and scales, unit axes the mean scale.
+    #[test]
+    fn each_start_recovers_what_it_models() {
+        let truth = sensor();
+        let mut r = rng(11);
+        let b = random_fields_varying(600, 5_000.0, 65_000.0, &mut r);
+        let d = synthesize(&truth, &b, 1.0, &mut r);
+        for kind in [StartKind::Quadric, StartKind::Constrained] {
+            let p = kind.start(&d.m, &d.f).unwrap();
+            for i in 0..3 {
+                assert!(
+                    (p.offset[i] - truth.offset[i]).abs() < 5.0,
+                    "{kind:?} {p:?}"
+                );
+                assert!((p.k[i][0] - truth.k[i][0]).abs() < 1e-3, "{kind:?} {p:?}");
+            }
+            assert!(
+                (p.gamma_deg - truth.gamma_deg).abs() < 0.02,
+                "{kind:?} {p:?}"
+            );
+        }
+        let p = StartKind::Diagonal.start(&d.m, &d.f).unwrap();
+        for i in 0..3 {
+            // The angles it leaves out move the centre and scales a little.
+            assert!((p.offset[i] - truth.offset[i]).abs() < 200.0, "{p:?}");
+            assert!((p.k[i][0] - truth.k[i][0]).abs() < 0.01, "{p:?}");
+        }
+        assert_eq!((p.alpha_deg, p.beta_deg, p.gamma_deg), (0.0, 0.0, 0.0));
+        let p = StartKind::UnitAxes.start(&d.m, &d.f).unwrap();
+        let k = p.k[0][0];
+        assert!(p.k.iter().all(|ki| ki == &[k]));
+        let mean_k = truth.k.iter().map(|ki| ki[0]).sum::<f64>() / 3.0;
+        assert!((k - mean_k).abs() < 0.02, "{k}");
+        // The centre is the mean reading: near the offsets for a sphere.
+        assert!(norm([0, 1, 2].map(|i| p.offset[i] - truth.offset[i])) < 5_000.0);
+    }
+
+    /// On a constant field the constrained fit scales to the mean `F²`
+    /// (there is no `F²` column to fit) and still recovers the sensor.
+    #[test]
+    fn constrained_start_on_a_constant_field() {
+        let truth = sensor();
+        let mut r = rng(12);
+        let b = random_fields(400, 49_000.0, &mut r);
+        let d = synthesize(&truth, &b, 1.0, &mut r);
+        let p = StartKind::Constrained.start(&d.m, &d.f).unwrap();
+        for i in 0..3 {
+            assert!((p.offset[i] - truth.offset[i]).abs() < 5.0, "{p:?}");
+            assert!((p.k[i][0] - truth.k[i][0]).abs() < 1e-3, "{p:?}");
+        }
+    }
+
+    /// A positive definite quadric is the start, untouched.
+    #[test]
+    fn a_positive_definite_quadric_is_kept() {
+        let mut r = rng(13);
+        let b = random_fields(300, 49_000.0, &mut r);
+        let d = synthesize(&sensor(), &b, 1.0, &mut r);
+        let c = choose(&d.m, &d.f, None, ModelSpec::LINEAR).unwrap();
+        assert_eq!(c.kind, StartKind::Quadric);
+        assert_eq!(c.params, quadric::fit_ellipsoid(&d.m, &d.f).unwrap().1);
+        assert!(c.trials.is_empty());
+    }
+
+    /// Readings without spread have no start at all: the quadric's reason.
+    #[test]
+    fn no_start_for_identical_readings() {
+        let m = vec![[1.0, 2.0, 3.0]; 20];
+        let f = vec![50.0; 20];
+        let e = choose(&m, &f, None, ModelSpec::LINEAR).unwrap_err();
+        assert!(e.to_string().contains("identical"), "{e}");
+    }
+}
