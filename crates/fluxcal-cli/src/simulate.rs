@@ -1,12 +1,12 @@
 //! `fluxcal simulate`: a recording of the paper's experiment on a simulated
 //! bench (MAG3300-like fluxgate, CZM-3-like proton magnetometer, 2-axis
-//! turntable).
+//! turntable), or of a coil facility (`--strategy coil`).
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use fluxcal::csv;
 use fluxcal::format::CalibrationFile;
-use fluxcal::sim::simulate::{record, Bench, Strategy};
+use fluxcal::sim::simulate::{record, record_coil, Bench, CoilOptions, Strategy, Thermal};
 use fluxcal::ModelSpec;
 use std::io::Write;
 use std::path::PathBuf;
@@ -22,10 +22,17 @@ Strategies (paper §III-B):
              with an empty position label)
   random     continuous rotation of both stages, reversing at random;
              -n consecutive 20 Hz samples
+  coil       the sensor fixed in a coil facility; the field stepped through
+             --directions x --magnitudes fields (--min-field to --max-field
+             nT), one row per step; a reference vector magnetometer
+             (--ref-noise, --misalignment) gives f and bx,by,bz in its own
+             frame; --thermal appends a segment where the sensor warms and
+             its offsets drift. Columns t,x,y,z,f,bx,by,bz,T
 
 Examples:
   fluxcal simulate -o sym.csv --truth truth.json
   fluxcal simulate --strategy random -n 2000 --seed 7 -o rnd.csv
+  fluxcal simulate --strategy coil --thermal -o coil.csv
   fluxcal simulate --params cal.json -o again.csv    (simulate a fitted sensor)")]
 pub struct SimulateArgs {
     /// Measurement strategy.
@@ -44,6 +51,45 @@ pub struct SimulateArgs {
     /// Random: number of 20 Hz samples.
     #[arg(short = 'n', long = "samples", default_value_t = 500)]
     pub samples: usize,
+    /// Coil: field directions (evenly spread over the sphere).
+    #[arg(long, default_value_t = CoilOptions::default().directions, value_name = "N")]
+    pub directions: usize,
+    /// Coil: field magnitudes per direction (evenly spaced).
+    #[arg(long, default_value_t = CoilOptions::default().magnitudes, value_name = "M")]
+    pub magnitudes: usize,
+    /// Coil: smallest field magnitude, nT.
+    #[arg(long, default_value_t = CoilOptions::default().min_field_nt, value_name = "NT")]
+    pub min_field: f64,
+    /// Coil: largest field magnitude, nT.
+    #[arg(long, default_value_t = CoilOptions::default().max_field_nt, value_name = "NT")]
+    pub max_field: f64,
+    /// Coil: noise of the sensor under calibration, nT per axis.
+    #[arg(long, default_value_t = CoilOptions::default().noise_nt, value_name = "NT")]
+    pub noise: f64,
+    /// Coil: noise of the reference vector magnetometer, nT per component.
+    #[arg(long, default_value_t = CoilOptions::default().reference_noise_nt, value_name = "NT")]
+    pub ref_noise: f64,
+    /// Coil: misalignment of the reference's frame, rotations about x,y,z in
+    /// degrees.
+    #[arg(long, value_name = "AX,AY,AZ", value_delimiter = ',',
+          default_values_t = CoilOptions::default().reference_misalignment_deg)]
+    pub misalignment: Vec<f64>,
+    /// Coil: append a thermal segment (a fifth of the rows; the sensor warms
+    /// by --thermal-rise K and its offsets drift by --tempco nT/K).
+    #[arg(long)]
+    pub thermal: bool,
+    /// Coil: warming over the thermal segment, K.
+    #[arg(long, default_value_t = Thermal::default().rise_k, value_name = "K")]
+    pub thermal_rise: f64,
+    /// Coil: offset drift per kelvin of each axis in the thermal segment, nT/K.
+    #[arg(long, value_name = "X,Y,Z", value_delimiter = ',',
+          default_values_t = Thermal::default().offset_tempco_nt_per_k)]
+    pub tempco: Vec<f64>,
+    /// Coil: hold one field of this magnitude (nT, along the run's first
+    /// direction) during the thermal segment, as a thermal test in a chamber
+    /// does; without it the segment steps through the grid again.
+    #[arg(long, value_name = "NT")]
+    pub thermal_field: Option<f64>,
     /// Built-in bench profile: mag3300 (the paper's instrument, with
     /// hysteresis, drift and noise) or ideal (the same parameters, no
     /// unmodelled effects).
@@ -71,6 +117,8 @@ pub enum StrategyName {
     Symmetric,
     /// Continuous rotation in random directions.
     Random,
+    /// A coil facility stepping the field, with a reference vector.
+    Coil,
 }
 
 pub fn run(args: SimulateArgs) -> Result<()> {
@@ -87,19 +135,58 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     if let (Some(t), false) = (&args.truth, args.output.as_os_str() == "-") {
         csv::ensure_distinct(t, &[&args.output])?;
     }
-    let strategy = match args.strategy {
-        StrategyName::Symmetric => Strategy::Symmetric {
-            step_deg: args.step,
-            dwell_s: args.dwell,
-            raw: args.raw,
-        },
-        StrategyName::Random => Strategy::Random { n: args.samples },
-    };
-    let rec = record(&bench, &strategy, args.seed).context("simulating the recording")?;
     let mut out = csv::AtomicFile::create(&args.output)?;
-    rec.write_csv(&mut out)
-        .and_then(|_| out.flush())
-        .with_context(|| format!("writing {}", args.output.display()))?;
+    let rows = match args.strategy {
+        StrategyName::Coil => {
+            let three = |v: &[f64], flag: &str| match v {
+                [a, b, c] => Ok([*a, *b, *c]),
+                _ => Err(anyhow::anyhow!(
+                    "--{flag} takes three comma-separated numbers, got {}",
+                    v.len()
+                )),
+            };
+            let options = CoilOptions {
+                directions: args.directions,
+                magnitudes: args.magnitudes,
+                min_field_nt: args.min_field,
+                max_field_nt: args.max_field,
+                noise_nt: args.noise,
+                reference_noise_nt: args.ref_noise,
+                reference_misalignment_deg: three(&args.misalignment, "misalignment")?,
+                thermal: match args.thermal {
+                    true => Some(Thermal {
+                        rise_k: args.thermal_rise,
+                        offset_tempco_nt_per_k: three(&args.tempco, "tempco")?,
+                        field_nt: args.thermal_field,
+                        ..Thermal::default()
+                    }),
+                    false => None,
+                },
+                ..CoilOptions::default()
+            };
+            let rec = record_coil(&bench.fluxgate.params, &options, args.seed)
+                .context("simulating the coil run")?;
+            rec.write_csv(&mut out)
+                .and_then(|_| out.flush())
+                .with_context(|| format!("writing {}", args.output.display()))?;
+            rec.len()
+        }
+        StrategyName::Symmetric | StrategyName::Random => {
+            let strategy = match args.strategy {
+                StrategyName::Symmetric => Strategy::Symmetric {
+                    step_deg: args.step,
+                    dwell_s: args.dwell,
+                    raw: args.raw,
+                },
+                _ => Strategy::Random { n: args.samples },
+            };
+            let rec = record(&bench, &strategy, args.seed).context("simulating the recording")?;
+            rec.write_csv(&mut out)
+                .and_then(|_| out.flush())
+                .with_context(|| format!("writing {}", args.output.display()))?;
+            rec.len()
+        }
+    };
     out.commit()?;
     if let Some(path) = &args.truth {
         let p = &bench.fluxgate.params;
@@ -118,10 +205,11 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     if args.output.as_os_str() != "-" {
         eprintln!(
             "fluxcal simulate: {} rows ({} strategy, sensor {}, seed {}) -> {}{}",
-            rec.len(),
+            rows,
             match args.strategy {
                 StrategyName::Symmetric => "symmetric",
                 StrategyName::Random => "random",
+                StrategyName::Coil => "coil",
             },
             args.params
                 .as_ref()

@@ -27,6 +27,11 @@
 //!   by a direction (bands of equal height in `u_z`, which have equal area by
 //!   Archimedes' theorem, times equal sectors in azimuth).
 //!
+//! - **Lines and levels** (for stepped runs, a coil facility): the lines
+//!   through the centre the field takes and the distinct values of each
+//!   axis's reading: too few lines cannot
+//!   determine the angles, too few levels a polynomial scale factor.
+//!
 //! and one measure of the model itself: the **condition number** of the
 //! Jacobian of the scalar residuals (eq. 7) at the linear start, columns
 //! scaled to unit norm, `√(λmax/λmin)` of the equilibrated `JᵀJ`, in the
@@ -35,9 +40,10 @@
 //! with the largest share of the weakest eigenvector is named.
 
 use crate::calibrate::fit::{basis_from_start, Problem, ScalarProblem};
+use crate::calibrate::starts;
+use crate::model::Structure;
 use crate::model::{norm, BasisModel, ModelSpec, Params};
 use crate::numeric::accumulate::subsample;
-use crate::solve::quadric;
 use crate::Error;
 use nalgebra::{DMatrix, Matrix3, SymmetricEigen};
 use serde::{Deserialize, Serialize};
@@ -313,6 +319,114 @@ fn conditioning(
     Some((cond, weakest))
 }
 
+/// Directions closer than this to one line through the centre (degrees)
+/// count as one line in [`lines`].
+pub const LINE_TOLERANCE_DEG: f64 = 2.0;
+
+/// Distinct lines through the centre (a direction and its opposite are one
+/// line) among unit directions, counted up to `cap`: greedy clustering
+/// within [`LINE_TOLERANCE_DEG`].
+pub fn lines(dirs: &[[f64; 3]], cap: usize) -> usize {
+    let cos = LINE_TOLERANCE_DEG.to_radians().cos();
+    let mut reps: Vec<[f64; 3]> = Vec::new();
+    for u in dirs {
+        if reps.len() >= cap {
+            break;
+        }
+        if !reps
+            .iter()
+            .any(|r| (u[0] * r[0] + u[1] * r[1] + u[2] * r[2]).abs() > cos)
+        {
+            reps.push(*u);
+        }
+    }
+    reps.len()
+}
+
+/// Values of one axis's readings closer than this fraction of the axis's
+/// range count as one level in [`levels`].
+pub const LEVEL_TOLERANCE: f64 = 0.01;
+
+/// Distinct values of each axis's readings: the sorted values split where
+/// two neighbours are more than [`LEVEL_TOLERANCE`] of the range apart, and
+/// a cluster wider than that counts as `⌈width / tolerance⌉` levels (a
+/// continuum of readings, as a rotation gives, is many levels, not one).
+pub fn levels(m: &[[f64; 3]]) -> [usize; 3] {
+    [0, 1, 2].map(|i| {
+        let mut v: Vec<f64> = m.iter().map(|x| x[i]).filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        let (Some(&lo), Some(&hi)) = (v.first(), v.last()) else {
+            return 0;
+        };
+        let tol = LEVEL_TOLERANCE * (hi - lo);
+        if !(tol > 0.0) {
+            return 1;
+        }
+        let (mut count, mut start) = (0, lo);
+        for w in v.windows(2) {
+            if w[1] - w[0] > tol {
+                count += ((w[0] - start) / tol).ceil().max(1.0) as usize;
+                start = w[1];
+            }
+        }
+        count + ((hi - start) / tol).ceil().max(1.0) as usize
+    })
+}
+
+/// What a stepped run (a coil facility: few directions, few magnitudes)
+/// cannot determine, as findings.
+///
+/// - **Lines**: the scalar data see the shape matrix `S = AᵀA` of eq. 3
+///   only through `uᵀSu` for the lines `u` the field takes through the
+///   centre, one number per line. `S` has 6 terms (3 on the diagonal for
+///   `diag`, 1 for `offset`), so fewer lines than that leave the angles
+///   (or scales) undetermined: a run along the three coil axes only gives
+///   3 lines, which determine `diag` but not the angles of `linear`.
+/// - **Levels**: axis `i`'s scale factor of order `n` makes its term
+///   `k_i(m_i)(m_i - e_i)` a polynomial of degree `n + 1` in the reading
+///   `m_i` (eq. 6), which needs at least `n + 2` distinct values of `m_i`.
+///   The values come from directions and magnitudes together: a rotation
+///   or a coil run through many directions gives each axis a continuum, but
+///   a coil run at one magnitude along the three axes gives each axis three
+///   (`-F, 0, F`), enough for `linear` and `poly1` but not a cubic.
+///
+/// A rotation through many orientations never meets either limit.
+fn stepped_findings(
+    m: &[[f64; 3]],
+    dirs: &[[f64; 3]],
+    spec: ModelSpec,
+    all: &str,
+) -> Vec<(Level, String)> {
+    let mut out = Vec::new();
+    let need_lines = match spec.structure {
+        Structure::Full => 6,
+        Structure::Diag => 3,
+        Structure::Offset => 1,
+    };
+    let found = lines(dirs, need_lines);
+    if found < need_lines {
+        let what = match spec.structure {
+            Structure::Full => "the angles α, β, γ",
+            _ => "the scale factors",
+        };
+        out.push((
+            Level::Poor,
+            format!("the field directions of {all} lie along only {found} lines through the centre (within {LINE_TOLERANCE_DEG}°), and model '{spec}' needs {need_lines}: {what} are not determined; step the field along more directions, including diagonals between the axes"),
+        ));
+    }
+    let lv = levels(m);
+    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+        let need = spec.orders[i] + 2;
+        if lv[i] < need {
+            out.push((
+                Level::Poor,
+                format!("the {axis} readings take only {} distinct values (the run's directions × magnitudes): a scale factor of order {} on that axis needs at least {need}; step the field through more magnitudes or directions, or use a lower order", lv[i], spec.orders[i]),
+            ));
+        }
+    }
+    out
+}
+
 /// Measures the coverage of readings `m` (input units) with reference `f`
 /// for model `spec`. Never fails: what cannot be computed is a finding.
 ///
@@ -361,8 +475,11 @@ pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
     }
 
     let start = if n >= 9 && plane_deg >= PLANE_REFUSE_DEG {
-        match quadric::fit_ellipsoid(m, f) {
-            Ok((_, p)) => Some(p),
+        // The fit's own start (the quadric, or the best further start when
+        // the quadric is not an ellipsoid), so that coverage judges the
+        // data, not the algebraic fit.
+        match starts::choose(m, f, None, spec.capped(0)) {
+            Ok(c) => Some(c.params),
             Err(e) => {
                 add(Level::Poor, format!("no ellipsoid fits the readings ({e})"));
                 None
@@ -409,6 +526,12 @@ pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
         }
         if (cells_hit as f64) < CELLS_WARN_FRACTION * CELLS as f64 {
             add(Level::Marginal, format!("the field directions hit only {cells_hit} of {CELLS} equal-area cells of the sphere: rotate through more orientations"));
+        }
+    }
+
+    if start.is_some() {
+        for (level, message) in stepped_findings(m, &dirs, spec, &all) {
+            add(level, message);
         }
     }
 

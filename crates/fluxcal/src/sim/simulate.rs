@@ -928,6 +928,10 @@ pub struct Thermal {
     pub rise_k: f64,
     /// Change of each axis's offset per kelvin, nT/K.
     pub offset_tempco_nt_per_k: [f64; 3],
+    /// `Some(F)`: the segment holds one field of magnitude `F` nT along the
+    /// run's first direction (a thermal test in a chamber); `None`: it steps
+    /// through the grid again.
+    pub field_nt: Option<f64>,
 }
 
 impl Default for Thermal {
@@ -938,6 +942,7 @@ impl Default for Thermal {
             fraction: 0.2,
             rise_k: 30.0,
             offset_tempco_nt_per_k: [40.0, -30.0, 25.0],
+            field_nt: None,
         }
     }
 }
@@ -1045,7 +1050,7 @@ impl CoilOptions {
                 ));
             }
             if !th.rise_k.is_finite() || th.offset_tempco_nt_per_k.iter().any(|v| !v.is_finite()) {
-                return bad("the thermal rise and temperature coefficients must be finite".into());
+                return bad("the thermal rise, temperature coefficients and field must be finite (the field not negative)".into());
             }
         }
         Ok(())
@@ -1214,8 +1219,14 @@ pub fn record_coil(sensor: &Params, options: &CoilOptions, seed: u64) -> Result<
             let th = options.thermal.expect("thermal rows only with a segment");
             let j = k - grid.len();
             let dt = th.rise_k * (j + 1) as f64 / thermal_rows as f64;
+            // A fixed field along the first direction (a thermal test in a
+            // chamber), or the grid stepped again.
+            let b = match th.field_nt {
+                Some(f) => dirs[0].map(|x| x * f),
+                None => grid[(j * stride) % grid.len()],
+            };
             (
-                grid[(j * stride) % grid.len()],
+                b,
                 options.temperature_c + dt,
                 th.offset_tempco_nt_per_k.map(|c| c * dt),
             )
