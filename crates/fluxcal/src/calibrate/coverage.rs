@@ -359,7 +359,7 @@ pub fn levels(m: &[[f64; 3]]) -> [usize; 3] {
             return 0;
         };
         let tol = LEVEL_TOLERANCE * (hi - lo);
-        if !(tol > 0.0) {
+        if tol.is_nan() || tol <= 0.0 {
             return 1;
         }
         let (mut count, mut start) = (0, lo);

@@ -506,7 +506,7 @@ pub fn fit_diagonal(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
             ))
         })?
         .solve(&b);
-    if let Some(i) = (0..3).find(|&i| !(sol[i] > 0.0)) {
+    if let Some(i) = (0..3).find(|&i| sol[i].is_nan() || sol[i] <= 0.0) {
         return Err(Error::NotEllipsoid(format!(
             "the axis-aligned fit has a non-positive scale on axis {}: {:.3e}",
             i + 1,
