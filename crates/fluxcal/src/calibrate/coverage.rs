@@ -198,7 +198,7 @@ fn spread_and_size(m: &[[f64; 3]]) -> (f64, f64) {
 }
 
 /// `θ_plane` of the module documentation, degrees.
-fn plane_angle(m: &[[f64; 3]]) -> f64 {
+pub(crate) fn plane_angle(m: &[[f64; 3]]) -> f64 {
     let n = m.len() as f64;
     let mut c = [0.0; 3];
     for x in m {

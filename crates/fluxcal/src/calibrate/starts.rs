@@ -17,14 +17,16 @@
 //! runs a short LM ([`SHORT_LM_ITERATIONS`]) of the order-0 model from each,
 //! and keeps the one with the lowest scalar cost. Refusing the data is left
 //! to their own measures (coverage, conditioning, collapse); a start fails
-//! only when none of them exists (readings without spread).
+//! only when none of them exists (readings without spread), or when the
+//! quadric's system is singular (readings on a plane, a line, too few
+//! directions) for a model with angles.
 //!
 //! When the quadric is positive definite it is the start, as before, with
 //! no extra pass over the data.
 
 use crate::calibrate::fit::{basis_from_start, LmOptions, ScalarProblem};
 use crate::error::{Error, Result};
-use crate::model::{metrics, BasisModel, ModelSpec, Params};
+use crate::model::{metrics, BasisModel, ModelSpec, Params, Structure};
 use crate::solve::lm::levenberg_marquardt;
 use crate::solve::quadric;
 
@@ -132,8 +134,20 @@ pub fn choose(
             })
         }
         Err(e @ Error::TooFewSamples { .. }) => return Err(e),
+        // A singular quadric system (readings on a plane, a line or along
+        // too few directions) cannot determine the angles of the full
+        // structure: that is the data's own measure, not a bad start. The
+        // diag and offset structures need less and go on to the further
+        // starts (a run along the three coil axes determines them).
+        Err(e @ Error::PoorCoverage(_)) if order0.structure == Structure::Full => return Err(e),
         Err(e) => e,
     };
+    // Readings within a few degrees of one plane (one circle: a sensor
+    // turned about one axis) determine no ellipsoid whatever the start:
+    // the quadric's reason stands, even with `--force`.
+    if crate::calibrate::coverage::plane_angle(m) < crate::calibrate::coverage::PLANE_REFUSE_DEG {
+        return Err(quadric_error);
+    }
     let lm = LmOptions {
         max_iterations: SHORT_LM_ITERATIONS,
         ..LmOptions::default()
