@@ -23,6 +23,7 @@
 //! `k[i][n]` in (input unit)^-n, a polynomial in the *raw* reading. The fit
 //! works in a better-conditioned basis ([`Basis`]) and converts exactly.
 
+pub mod covariate;
 pub mod metrics;
 
 use crate::error::{Error, Result};
@@ -538,11 +539,10 @@ impl BasisModel {
             let (sg, cg) = p[a0 + 2].sin_cos();
             [sa, ca, sb, cb, sg, cg]
         });
-        let tm = match trig {
-            Some([sa, ca, sb, cb, sg, cg]) => {
-                [[ca, cg * sb, 0.0], [0.0, cg * cb, 0.0], [sa, sg, 1.0]]
-            }
-            None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        let tm = trig_matrix(trig);
+        let angles = match spec.structure {
+            Structure::Full => [p[a0], p[a0 + 1], p[a0 + 2]],
+            _ => [0.0; 3],
         };
         Prepared {
             structure: spec.structure,
@@ -555,6 +555,7 @@ impl BasisModel {
             u: [p[o], p[o + 1], p[o + 2]],
             tm,
             trig,
+            angles,
         }
     }
 
@@ -712,9 +713,46 @@ pub struct Prepared {
     tm: [[f64; 3]; 3],
     /// `sin, cos` of alpha, beta, gamma (full structure only).
     trig: Option<[f64; 6]>,
+    /// alpha, beta, gamma in radians (zero without angles).
+    angles: [f64; 3],
+}
+
+/// The angle matrix `T` from the sines and cosines of alpha, beta, gamma
+/// (the identity without angles).
+#[inline]
+fn trig_matrix(trig: Option<[f64; 6]>) -> [[f64; 3]; 3] {
+    match trig {
+        Some([sa, ca, sb, cb, sg, cg]) => [[ca, cg * sb, 0.0], [0.0, cg * cb, 0.0], [sa, sg, 1.0]],
+        None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+    }
 }
 
 impl Prepared {
+    /// The model at the internal parameters plus `shift` (indexed like
+    /// them), for the parameters a drift can move
+    /// ([`covariate::DriftModel`]): the constant scale coefficients, the
+    /// offsets and, when `angles`, the angles (their sines and cosines are
+    /// then recomputed).
+    #[inline]
+    pub fn shifted(&self, shift: &[f64; MAX_PARAMS], angles: bool) -> Prepared {
+        let mut out = *self;
+        for i in 0..3 {
+            out.q[i][0] += shift[self.scale_start[i]];
+            out.u[i] += shift[self.offsets_start + i];
+        }
+        if angles && self.trig.is_some() {
+            let a0 = self.angles_start;
+            let a = [0, 1, 2].map(|j| self.angles[j] + shift[a0 + j]);
+            let (sa, ca) = a[0].sin_cos();
+            let (sb, cb) = a[1].sin_cos();
+            let (sg, cg) = a[2].sin_cos();
+            out.trig = Some([sa, ca, sb, cb, sg, cg]);
+            out.tm = trig_matrix(out.trig);
+            out.angles = a;
+        }
+        out
+    }
+
     /// Number of parameters (the length `grad` must have).
     pub fn n_params(&self) -> usize {
         self.n
