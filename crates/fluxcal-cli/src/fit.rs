@@ -6,9 +6,11 @@ use clap::{Args, ValueEnum};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
 use fluxcal::calibrate::select::{
-    calibrate, CalibrateOptions, Calibration, CvPolicy, ModelChoice, DEFAULT_CV_LIMIT,
+    calibrate, CalibrateOptions, Calibration, CovariateColumn, CvPolicy, ModelChoice,
+    DEFAULT_CV_LIMIT,
 };
 use fluxcal::csv;
+use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::model::Structure;
 use fluxcal::{LmOptions, ModelSpec};
 use std::fmt::Write as _;
@@ -85,6 +87,104 @@ pub struct FitArgs {
     pub json: bool,
     #[command(flatten)]
     pub input_args: crate::input::InputArgs,
+    #[command(flatten)]
+    pub covariates: CovariateArgs,
+}
+
+/// The covariate columns of a fit (DESIGN.md §6).
+#[derive(Debug, Args)]
+pub struct CovariateArgs {
+    /// Fit offsets and scale factors that drift with the sensor
+    /// temperature in this column (polynomials in T - T0, T0 the median).
+    #[arg(long, value_name = "NAME")]
+    pub temp_col: Option<String>,
+    /// Polynomial order of the temperature drifts (1 to 3).
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "temp_col")]
+    pub temp_order: usize,
+    /// Which groups drift with temperature: offset, scale, angles.
+    #[arg(long, value_name = "LIST", default_value = "offset,scale", value_parser = parse_terms, requires = "temp_col")]
+    pub temp_terms: DriftTerms,
+    /// Unit of the temperature column, stored in the file.
+    #[arg(long, value_name = "UNIT", default_value = "K", requires = "temp_col")]
+    pub temp_unit: String,
+    /// Fit drifts in time from this column (e.g. seconds).
+    #[arg(long, value_name = "NAME")]
+    pub time_col: Option<String>,
+    /// Polynomial order of the time drifts (1 to 3).
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "time_col")]
+    pub time_order: usize,
+    /// Which groups drift with time: offset, scale, angles.
+    #[arg(long, value_name = "LIST", default_value = "offset,scale", value_parser = parse_terms, requires = "time_col")]
+    pub time_terms: DriftTerms,
+    /// Unit of the time column, stored in the file.
+    #[arg(long, value_name = "UNIT", default_value = "s", requires = "time_col")]
+    pub time_unit: String,
+}
+
+fn parse_terms(s: &str) -> Result<DriftTerms, String> {
+    s.parse().map_err(|e: fluxcal::Error| e.to_string())
+}
+
+impl CovariateArgs {
+    /// The covariates asked for, as (spec, column, unit).
+    fn wanted(&self) -> Vec<(CovariateSpec, String, String)> {
+        let mut out = Vec::new();
+        if let Some(col) = &self.temp_col {
+            out.push((
+                CovariateSpec {
+                    kind: CovariateKind::Temperature,
+                    order: self.temp_order,
+                    terms: self.temp_terms,
+                },
+                col.clone(),
+                self.temp_unit.clone(),
+            ));
+        }
+        if let Some(col) = &self.time_col {
+            out.push((
+                CovariateSpec {
+                    kind: CovariateKind::Time,
+                    order: self.time_order,
+                    terms: self.time_terms,
+                },
+                col.clone(),
+                self.time_unit.clone(),
+            ));
+        }
+        out
+    }
+
+    /// Reads the covariate columns on the lines of the samples in `table`.
+    fn read(
+        &self,
+        path: &std::path::Path,
+        input: &crate::input::InputArgs,
+        table: &csv::Table,
+    ) -> Result<Vec<CovariateColumn>> {
+        let wanted = self.wanted();
+        if wanted.is_empty() {
+            return Ok(Vec::new());
+        }
+        if input.average_by.is_some() || input.detect_stationary {
+            bail!("--temp-col/--time-col cannot be combined with --average-by or --detect-stationary yet");
+        }
+        if path == std::path::Path::new(csv::STDIO) {
+            bail!("--temp-col/--time-col read the covariate in a second pass and need a file, not standard input");
+        }
+        wanted
+            .into_iter()
+            .map(|(spec, column, unit)| {
+                let values =
+                    csv::read_column_at_lines(path, input.skip_lines, &column, &table.lines)?;
+                Ok(CovariateColumn {
+                    spec,
+                    column,
+                    unit,
+                    values,
+                })
+            })
+            .collect()
+    }
 }
 
 /// Robust fitting methods.
@@ -147,6 +247,9 @@ pub fn run(args: FitArgs) -> Result<()> {
     }
     let model = model_choice(&args)?;
     let mut table = args.input_args.load(&args.input)?;
+    let covariates = args
+        .covariates
+        .read(&args.input, &args.input_args, &table)?;
     let split = if args.cv_blocks {
         Split::Blocks
     } else {
@@ -177,6 +280,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         force: args.force,
         // Moved, not cloned: at 10^7 samples a copy is 80 MB.
         lines: Some(std::mem::take(&mut table.lines)),
+        covariates,
     };
     let name = match model {
         ModelChoice::Auto => "auto".to_string(),
@@ -195,7 +299,7 @@ pub fn run(args: FitArgs) -> Result<()> {
     let report = &cal.report;
     if args.json {
         let fit = file.fit.as_ref();
-        let v = serde_json::json!({
+        let mut v = serde_json::json!({
             "n": table.m.len(),
             "n_fitted": report.n,
             "model": report.model.to_string(),
@@ -216,6 +320,10 @@ pub fn run(args: FitArgs) -> Result<()> {
             "skipped_rows": table.skipped.len(),
             "output": args.output,
         });
+        // Only fits with covariates gain the key: static output is unchanged.
+        if let Some(c) = &file.covariates {
+            v["covariates"] = serde_json::json!(c);
+        }
         print_out(&format!("{v}\n"))?;
     } else {
         let mut o = print_human(&args, &cal, &file);
@@ -392,6 +500,14 @@ fn print_human(
         "{}",
         format_params(&file.params, file.uncertainty.as_ref(), u)
     );
+    if let Some(d) = &report.drift {
+        let _ = writeln!(
+            o,
+            "Covariate drifts (static fit RMS {:.4} {u} -> {:.4} {u} with drifts; ± one standard error):",
+            d.static_rms, report.rms_after
+        );
+        let _ = write!(o, "{}", crate::format_covariates(&d.covariates, u));
+    }
     if let Some(unc) = &file.uncertainty {
         let n = unc.names.len();
         let mut strong = Vec::new();

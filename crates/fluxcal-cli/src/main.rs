@@ -168,6 +168,68 @@ pub fn format_params(
     s
 }
 
+/// The covariate blocks of a calibration: reference, range and each drift
+/// coefficient with its standard error, in plain units.
+pub fn format_covariates(covs: &[fluxcal::model::covariate::Covariate], units: &str) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    for c in covs {
+        let cu = &c.unit;
+        let _ = writeln!(
+            s,
+            "  {} column '{}': reference {} {cu}, fitted range {} to {} {cu}",
+            c.kind, c.column, c.reference, c.range[0], c.range[1]
+        );
+        let sym = c.kind.symbol();
+        let groups = [
+            (
+                "dEr",
+                c.coefficients.offset.as_ref(),
+                c.std_errors.as_ref().and_then(|e| e.offset.as_ref()),
+                units.to_string(),
+            ),
+            (
+                "s",
+                c.coefficients.scale.as_ref(),
+                c.std_errors.as_ref().and_then(|e| e.scale.as_ref()),
+                "1".to_string(),
+            ),
+            (
+                "d",
+                c.coefficients.angles_deg.as_ref(),
+                c.std_errors.as_ref().and_then(|e| e.angles_deg.as_ref()),
+                "deg".to_string(),
+            ),
+        ];
+        for (prefix, values, errors, unit) in groups {
+            let Some(values) = values else { continue };
+            for (i, axis) in values.iter().enumerate() {
+                let name = match prefix {
+                    "dEr" => format!("dEr{}", i + 1),
+                    "s" => format!("s{}", ["x", "y", "z"][i]),
+                    _ => format!("d{}", ["alpha", "beta", "gamma"][i]),
+                };
+                for (p, v) in axis.iter().enumerate() {
+                    let pow = if p == 0 {
+                        String::new()
+                    } else {
+                        format!("^{}", p + 1)
+                    };
+                    let e = errors
+                        .map(|e| format!(" ± {:.3e}", e[i][p]))
+                        .unwrap_or_default();
+                    let _ = writeln!(
+                        s,
+                        "  {:<12} = {v:>12.4e}{e} {unit}/{cu}{pow}",
+                        format!("{name}/d{sym}{pow}")
+                    );
+                }
+            }
+        }
+    }
+    s
+}
+
 /// Prints the number of skipped rows and the first ten line numbers.
 pub fn report_skipped(skipped: &[fluxcal::csv::SkippedRow]) {
     if skipped.is_empty() {

@@ -107,6 +107,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
         let file = CalibrationFile {
             format: fluxcal::format::FORMAT.into(),
             version: fluxcal::format::VERSION,
+            covariates: None,
             model: model.to_string(),
             units: "nT".into(),
             params: p.clone(),

@@ -231,6 +231,7 @@ fn standard_input_streams_through_the_fast_path() {
     fluxcal::format::CalibrationFile {
         format: fluxcal::format::FORMAT.into(),
         version: fluxcal::format::VERSION,
+        covariates: None,
         model: "poly3".into(),
         units: "nT".into(),
         params: Params {

@@ -140,6 +140,7 @@ fn calibration_file() -> impl Strategy<Value = CalibrationFile> {
             CalibrationFile {
                 format: FORMAT.into(),
                 version: VERSION,
+                covariates: None,
                 model: model.to_string(),
                 units,
                 params: Params {

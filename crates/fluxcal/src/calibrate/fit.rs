@@ -16,8 +16,11 @@
 
 pub use super::checks::{check_inputs, MAX_MAGNITUDE, MIN_MAGNITUDE};
 pub(crate) use super::checks::{scan_inputs, Sums};
-pub use super::problem::ScalarProblem;
+pub use super::problem::{DriftProblem, ScalarProblem};
 use crate::error::{Error, Result};
+use crate::model::covariate::{
+    Covariate, CovariateBasis, CovariateKind, CovariateSpec, DriftModel, MAX_COVARIATES,
+};
 use crate::model::metrics;
 use crate::model::{Basis, BasisModel, ModelSpec, Params};
 use crate::numeric::accumulate::{chunked, subsample, subsample_indices, NormalEquations};
@@ -110,7 +113,51 @@ pub struct FitReport {
     /// Spread of the field directions before and after calibration,
     /// measured on a [`subsample`] of at most [`COLLAPSE_SAMPLES`].
     pub directions: DirectionSpread,
+    /// The covariate drifts of a fit with covariates ([`fit_drift`]):
+    /// then `params` are the static parameters at the covariates'
+    /// reference values, and `param_names`, `std_errors`, `covariance` and
+    /// `internal` cover the drift terms after the static ones.
+    pub drift: Option<DriftFit>,
 }
+
+/// The drift part of a fit with covariates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriftFit {
+    /// The fitted covariates in plain units, with standard errors.
+    pub covariates: Vec<Covariate>,
+    /// In-sample RMS (eq. 8) of the static fit the drift stage started
+    /// from, reference units.
+    pub static_rms: f64,
+    /// Variance inflation of each drift term (`1 / (1 - R²)` of its
+    /// Jacobian column regressed on all the others), in term order: how
+    /// nearly the data make it collinear with other parameters.
+    pub inflation: Vec<f64>,
+}
+
+/// One covariate column for [`fit_drift`].
+#[derive(Debug, Clone, Copy)]
+pub struct CovariateInput<'a> {
+    /// Kind, order and drifting groups.
+    pub spec: CovariateSpec,
+    /// The column it was read from (stored in the file).
+    pub column: &'a str,
+    /// Its unit as stated (stored in the file).
+    pub unit: &'a str,
+    /// One value per sample, covariate units.
+    pub values: &'a [f64],
+}
+
+/// Smallest span (largest minus smallest value) of a temperature column
+/// whose drift [`fit_drift`] fits without `force`, in its unit (1 K or
+/// 1 °C): below it a drift of tens of nT/K moves the readings less than
+/// their noise, and the coefficients only fit noise.
+pub const MIN_TEMPERATURE_SPAN: f64 = 1.0;
+
+/// Largest variance inflation of a drift term [`fit_drift`] accepts
+/// without `force`: above, its column is within 1/√10⁴ = 1 % of a
+/// combination of the others (temperature that changed only while the
+/// sensor pointed one way, or in step with a rotation).
+pub const MAX_DRIFT_INFLATION: f64 = 1e4;
 
 /// How the field directions spread over the sphere before calibration
 /// (`(m - c)/|m - c|` about the linear start's centre `c`, which a
@@ -355,7 +402,212 @@ pub(crate) fn fit_scanned(
         internal: p,
         directions,
         params,
+        drift: None,
     })
+}
+
+/// Adds the drift terms of `covariates` to the static fit `fit` of
+/// `(m, f, weights)` as a further continuation stage on all samples: LM
+/// starts at the static optimum with every drift coefficient at 0 and only
+/// accepts steps that lower the cost, so the in-sample RMS cannot rise
+/// above the static fit's. The covariates are centred on their medians and
+/// scaled by their standard deviations ([`crate::model::covariate`]).
+///
+/// Refuses, unless `force`, a temperature span below
+/// [`MIN_TEMPERATURE_SPAN`], a covariate with fewer distinct values than
+/// its order + 1, and a drift term whose variance inflation exceeds
+/// [`MAX_DRIFT_INFLATION`] ([`Error::PoorCoverage`], with the reason).
+pub fn fit_drift(
+    (m, f, weights): Data<'_>,
+    covariates: &[CovariateInput<'_>],
+    fit: FitReport,
+    options: &FitOptions,
+    force: bool,
+) -> Result<FitReport> {
+    let mut bases = Vec::new();
+    let mut columns = [None; MAX_COVARIATES];
+    for (k, c) in covariates.iter().enumerate() {
+        if c.values.len() != m.len() {
+            return Err(Error::InvalidOption(format!(
+                "the {} column '{}' has {} values for {} samples",
+                c.spec.kind,
+                c.column,
+                c.values.len(),
+                m.len()
+            )));
+        }
+        let (reference, spread, [lo, hi], distinct) = describe(c.values);
+        if !force {
+            let refuse = |why: String| {
+                Err(Error::PoorCoverage(format!(
+                    "the {} column '{}' cannot determine its drift terms: {why} (use --force to fit them anyway)",
+                    c.spec.kind, c.column
+                )))
+            };
+            if c.spec.kind == CovariateKind::Temperature && hi - lo < MIN_TEMPERATURE_SPAN {
+                return refuse(format!(
+                    "it spans only {} {} ({lo} to {hi}); a temperature fit needs at least {MIN_TEMPERATURE_SPAN} (a thermal ramp or a warm-up)",
+                    hi - lo,
+                    c.unit
+                ));
+            }
+            if distinct <= c.spec.order {
+                return refuse(format!(
+                    "it takes {distinct} distinct value(s); order {} needs at least {}",
+                    c.spec.order,
+                    c.spec.order + 1
+                ));
+            }
+        }
+        bases.push((
+            c.spec,
+            CovariateBasis {
+                reference,
+                spread: if spread > 0.0 { spread } else { 1.0 },
+            },
+        ));
+        columns[k] = Some(c.values);
+    }
+    let model = DriftModel::new(
+        BasisModel {
+            spec: fit.model,
+            basis: fit.basis,
+        },
+        &bases,
+    )?;
+    let problem = DriftProblem {
+        model,
+        m,
+        f,
+        covariates: columns,
+        weights,
+    };
+    let mut p0 = fit.internal.clone();
+    p0.resize(model.n_params(), 0.0);
+    let dof = (m.len().max(2) - 1) as f64;
+    let fs = fit.basis.f_scale;
+    let report = levenberg_marquardt(&problem, &p0, &options.lm);
+    let rms = match weights {
+        None => fs * (report.cost / dof).sqrt(),
+        Some(_) => {
+            let r = problem.residuals(&report.params);
+            (r.iter().map(|v| v * v).sum::<f64>() / dof).sqrt()
+        }
+    };
+    let g = model.paper_jacobian(&report.params);
+    let cov = covariance_of(&g, &report, m.len());
+    let ns = model.n_static();
+    let inflation: Vec<f64> = match &cov {
+        Some((_, _, vif)) => vif[ns..].to_vec(),
+        None => vec![f64::INFINITY; model.n_params() - ns],
+    };
+    let names = model.param_names();
+    if !force {
+        if let Some((k, v)) = inflation
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .filter(|(_, v)| !(**v <= MAX_DRIFT_INFLATION))
+        {
+            let t = model.terms()[k];
+            let c = &covariates[t.cov as usize];
+            return Err(Error::PoorCoverage(format!(
+                "the {} column '{}' cannot determine its drift terms: {} is {} with the other parameters (variance inflation {v:.3e}, limit {MAX_DRIFT_INFLATION:.0e}): the {} changed while the field direction in the sensor frame hardly did (e.g. a thermal test at one orientation), or in step with it; record the covariate changing over many orientations, drop that term (--temp-terms), or use --force",
+                c.spec.kind,
+                c.column,
+                names[ns + k],
+                if v.is_finite() { "nearly collinear" } else { "collinear" },
+                c.spec.kind,
+            )));
+        }
+    }
+    let (params, groups) = model.to_plain(&report.params);
+    params.validate().map_err(|e| {
+        Error::Numerical(format!("the drift fit did not give usable parameters: {e}"))
+    })?;
+    let se_groups = cov.as_ref().map(|(se, _, _)| model.group_values(&se[ns..]));
+    let plain_covariates = covariates
+        .iter()
+        .zip(groups)
+        .enumerate()
+        .map(|(k, (c, coefficients))| {
+            let (reference, _, range, _) = describe(c.values);
+            Covariate {
+                kind: c.spec.kind,
+                column: c.column.to_string(),
+                unit: c.unit.to_string(),
+                reference,
+                range,
+                coefficients,
+                std_errors: se_groups.as_ref().map(|s| s[k].clone()),
+            }
+        })
+        .collect();
+    let mut stages = fit.stages;
+    stages.push(Stage {
+        model: format!(
+            "{}+{}",
+            fit.model,
+            covariates
+                .iter()
+                .map(|c| format!("{}{}", c.spec.kind.symbol(), c.spec.order))
+                .collect::<Vec<_>>()
+                .join("+")
+        ),
+        samples: m.len(),
+        rms,
+        iterations: report.iterations,
+        termination: Some(report.termination),
+    });
+    let (std_errors, covariance) = match cov {
+        Some((se, flat, _)) => (Some(se), Some(flat)),
+        None => (None, None),
+    };
+    Ok(FitReport {
+        params,
+        rms_after: rms,
+        termination: report.termination,
+        iterations: stages.iter().map(|s| s.iterations).sum(),
+        stages,
+        param_names: names,
+        std_errors,
+        covariance,
+        internal: report.params,
+        drift: Some(DriftFit {
+            covariates: plain_covariates,
+            static_rms: fit.rms_after,
+            inflation,
+        }),
+        ..fit
+    })
+}
+
+/// Median, standard deviation, `[min, max]` and the number of distinct
+/// values (counted up to 10) of a covariate column.
+fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    if n == 0 {
+        return (0.0, 0.0, [0.0, 0.0], 0);
+    }
+    let median = if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+    };
+    let mean = sorted.iter().sum::<f64>() / n as f64;
+    let var = sorted.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+    let mut distinct = 1;
+    for w in sorted.windows(2) {
+        if w[1] != w[0] {
+            distinct += 1;
+            if distinct >= 10 {
+                break;
+            }
+        }
+    }
+    (median, var.sqrt(), [sorted[0], sorted[n - 1]], distinct)
 }
 
 /// The optimum of a fit before its report: the basis, the final model, its
@@ -578,6 +830,20 @@ fn warm_started(
 
 /// Covariance `G (JᵀJ)⁻¹ Gᵀ σ²` in paper units and its standard errors.
 fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Vec<f64>, Vec<f64>)> {
+    covariance_of(&model.paper_jacobian(), lm, n_samples).map(|(se, flat, _)| (se, flat))
+}
+
+/// Covariance `G (JᵀJ)⁻¹ Gᵀ σ²` with `σ² = Σr²/(N - P)` for the
+/// derivative `G` (row-major P × P) of the reported parameters with
+/// respect to the internal ones, its standard errors, and the variance
+/// inflation of each internal parameter: the diagonal of the inverse of
+/// `JᵀJ` scaled to unit diagonal (`1 / (1 - R²)` of its column regressed on
+/// the others).
+fn covariance_of(
+    g: &[f64],
+    lm: &LmReport,
+    n_samples: usize,
+) -> Option<(Vec<f64>, Vec<f64>, Vec<f64>)> {
     let n = lm.normal.n;
     if n_samples <= n {
         return None;
@@ -588,15 +854,16 @@ fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Ve
     let d = DVector::from_fn(n, |i, _| 1.0 / jtj[(i, i)].max(f64::MIN_POSITIVE).sqrt());
     let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] * d[i] * d[j]);
     let inv = nalgebra::linalg::Cholesky::new(scaled)?.inverse();
+    let vif: Vec<f64> = (0..n).map(|i| inv[(i, i)]).collect();
     let cov_int = DMatrix::from_fn(n, n, |i, j| inv[(i, j)] * d[i] * d[j] * sigma2);
-    let g = DMatrix::from_row_slice(n, n, &model.paper_jacobian());
+    let g = DMatrix::from_row_slice(n, n, g);
     let cov = &g * cov_int * g.transpose();
     let se: Vec<f64> = (0..n).map(|i| cov[(i, i)].max(0.0).sqrt()).collect();
     let flat: Vec<f64> = (0..n)
         .flat_map(|i| (0..n).map(move |j| (i, j)))
         .map(|(i, j)| cov[(i, j)])
         .collect();
-    Some((se, flat))
+    Some((se, flat, vif))
 }
 
 #[cfg(test)]

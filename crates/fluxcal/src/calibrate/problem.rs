@@ -2,6 +2,7 @@
 //! residuals, the analytic Jacobian and the streamed normal equations, with
 //! AVX kernels over lanes of samples where the CPU has them.
 
+use crate::model::covariate::{DriftModel, MAX_COVARIATES};
 use crate::model::{BasisModel, Lanes, Prepared, MAX_PARAMS};
 use crate::numeric::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
 use crate::solve::lm::Problem;
@@ -253,6 +254,116 @@ impl Problem for ScalarProblem<'_> {
                     self.cost_chunk(&prep, start, chunk)
                 };
             },
+            |a, b| *a += b,
+        )
+    }
+}
+
+/// The scalar problem with drift terms ([`DriftModel`]): residuals
+/// `|B'(t_k, w_k)| - F_k / f_scale` with the covariates `w_k` of each
+/// sample. The normal equations are streamed over chunks like
+/// [`ScalarProblem`]'s, sample by sample (a portable kernel: each sample
+/// has its own shifted parameters).
+#[derive(Debug, Clone, Copy)]
+pub struct DriftProblem<'a> {
+    /// Model, basis and covariate scaling.
+    pub model: DriftModel,
+    /// Raw readings, input units.
+    pub m: &'a [[f64; 3]],
+    /// Reference magnitudes, reference units.
+    pub f: &'a [f64],
+    /// Covariate values per sample, covariate units, in the model's
+    /// covariate order (`None` past the last).
+    pub covariates: [Option<&'a [f64]>; MAX_COVARIATES],
+    /// Per-sample weights (all 1 when `None`).
+    pub weights: Option<&'a [f64]>,
+}
+
+impl DriftProblem<'_> {
+    /// The covariate values of sample `k`.
+    #[inline]
+    fn values(&self, k: usize) -> [f64; MAX_COVARIATES] {
+        let mut c = [0.0; MAX_COVARIATES];
+        for (j, col) in self.covariates.iter().enumerate() {
+            if let Some(col) = col {
+                c[j] = col[k];
+            }
+        }
+        c
+    }
+
+    /// Residuals in reference units at internal parameters `p` (`|B| - F`).
+    pub fn residuals(&self, p: &[f64]) -> Vec<f64> {
+        let fs = self.model.base.basis.f_scale;
+        let prep = self.model.base.prepare(&p[..self.model.n_static()]);
+        (0..self.m.len())
+            .map(|k| {
+                let w = self.model.scaled(self.values(k));
+                let t = self.model.base.to_basis(self.m[k]);
+                self.model.magnitude(&prep, p, t, w, None) * fs - self.f[k]
+            })
+            .collect()
+    }
+
+    /// `(JᵀWJ, JᵀWr, Σwr²)` of the samples `start..start + len` (`grad`
+    /// when given) or only `Σwr²`.
+    fn sums(
+        &self,
+        p: &[f64],
+        prep: &Prepared,
+        start: usize,
+        len: usize,
+        ne: Option<&mut NormalEquations>,
+    ) -> f64 {
+        let inv_fs = 1.0 / self.model.base.basis.f_scale;
+        let mut ssr = 0.0;
+        match ne {
+            None => {
+                for k in start..start + len {
+                    let w = self.model.scaled(self.values(k));
+                    let t = self.model.base.to_basis(self.m[k]);
+                    let r = self.model.magnitude(prep, p, t, w, None) - self.f[k] * inv_fs;
+                    ssr += self.weights.map_or(1.0, |wt| wt[k]) * r * r;
+                }
+            }
+            Some(ne) => {
+                let mut g = vec![0.0; self.model.n_params()];
+                for k in start..start + len {
+                    let w = self.model.scaled(self.values(k));
+                    let t = self.model.base.to_basis(self.m[k]);
+                    let r = self.model.magnitude(prep, p, t, w, Some(&mut g)) - self.f[k] * inv_fs;
+                    ne.add(&g, r, self.weights.map_or(1.0, |wt| wt[k]));
+                }
+            }
+        }
+        ssr
+    }
+}
+
+impl Problem for DriftProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.model.n_params()
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        let prep = self.model.base.prepare(&p[..self.model.n_static()]);
+        let n = self.model.n_params();
+        chunked(
+            self.m,
+            || NormalEquations::new(n),
+            |ne, start, chunk| {
+                self.sums(p, &prep, start, chunk.len(), Some(ne));
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        let prep = self.model.base.prepare(&p[..self.model.n_static()]);
+        chunked(
+            self.m,
+            || 0.0,
+            |acc, start, chunk| *acc += self.sums(p, &prep, start, chunk.len(), None),
             |a, b| *a += b,
         )
     }

@@ -25,6 +25,7 @@ use crate::calibrate::crossval::{
 use crate::calibrate::fit::{fit, FitOptions, FitReport, LmOptions};
 use crate::calibrate::robust::{fit_robust, RobustOptions, RobustSummary};
 use crate::error::{Error, Result};
+use crate::model::covariate::CovariateSpec;
 use crate::model::ModelSpec;
 use serde::{Deserialize, Serialize};
 
@@ -121,6 +122,22 @@ pub struct CalibrateOptions {
     pub force: bool,
     /// 1-based file lines of the samples, to name flagged samples.
     pub lines: Option<Vec<u64>>,
+    /// Covariates whose drifts are fitted after the static model
+    /// ([`crate::calibrate::fit::fit_drift`]); empty for a static fit.
+    pub covariates: Vec<CovariateColumn>,
+}
+
+/// One covariate column of [`CalibrateOptions::covariates`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CovariateColumn {
+    /// Kind, order and drifting groups.
+    pub spec: CovariateSpec,
+    /// The column's name (stored in the file).
+    pub column: String,
+    /// Its unit as stated (stored in the file).
+    pub unit: String,
+    /// One value per sample, covariate units.
+    pub values: Vec<f64>,
 }
 
 impl CalibrateOptions {
@@ -135,6 +152,7 @@ impl CalibrateOptions {
             robust: None,
             force: false,
             lines: None,
+            covariates: Vec::new(),
         }
     }
 }
@@ -322,6 +340,9 @@ pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
 /// [`Level::Poor`] for the model (for `auto`: for every candidate) with
 /// [`Error::PoorCoverage`] unless `force`.
 pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+    if !options.covariates.is_empty() {
+        return calibrate_drift(m, f, options);
+    }
     // Bad numbers first: coverage figures of non-finite or out-of-range data
     // would only mislead. `auto` needs at least its smallest candidate's count.
     let smallest = match options.model {
@@ -354,6 +375,58 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
         }
     }
     fit_one(m, f, spec, coverage, options, cv.as_ref(), plain)
+}
+
+/// [`calibrate`] with covariates: the static model is checked and fitted
+/// as without them, then its drift terms are added as a further stage
+/// ([`crate::calibrate::fit::fit_drift`]), which refuses covariates that
+/// cannot determine them unless `force`.
+fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+    let spec = match options.model {
+        ModelChoice::Fixed(spec) => spec,
+        ModelChoice::Auto => {
+            return Err(Error::InvalidOption(
+                "--model auto does not choose covariate orders yet: name a model (e.g. --model linear) with --temp-col/--time-col".into(),
+            ))
+        }
+    };
+    if options.robust.is_some() {
+        return Err(Error::InvalidOption(
+            "robust fitting (--robust, --reject-sigma) is not implemented for fits with covariates yet".into(),
+        ));
+    }
+    for c in &options.covariates {
+        c.spec.validate(&spec)?;
+    }
+    let static_options = CalibrateOptions {
+        covariates: Vec::new(),
+        cv: CvPolicy::Off,
+        ..options.clone()
+    };
+    let mut cal = calibrate(m, f, &static_options)?;
+    let inputs: Vec<crate::calibrate::fit::CovariateInput<'_>> = options
+        .covariates
+        .iter()
+        .map(|c| crate::calibrate::fit::CovariateInput {
+            spec: c.spec,
+            column: &c.column,
+            unit: &c.unit,
+            values: &c.values,
+        })
+        .collect();
+    cal.report = crate::calibrate::fit::fit_drift(
+        (m, f, None),
+        &inputs,
+        cal.report,
+        &fit_options(spec, options),
+        options.force,
+    )?;
+    if options.cv.resolve(options.model, m.len()).is_some() {
+        cal.cv_note = Some(
+            "cross-validation of fits with covariates is not implemented yet: check on a held-out file with `fluxcal eval`".into(),
+        );
+    }
+    Ok(cal)
 }
 
 fn calibrate_auto(

@@ -28,7 +28,7 @@ pub use input::{
 };
 pub use output::{ensure_distinct, write_atomic, AtomicFile};
 pub use read::{
-    read_samples, read_samples_exact_from_reader, read_samples_from_reader,
+    read_column_at_lines, read_samples, read_samples_exact_from_reader, read_samples_from_reader,
     read_samples_sized_from_reader, read_samples_with_progress, sample_columns,
 };
 
@@ -156,6 +156,7 @@ mod tests {
         let file = CalibrationFile {
             format: FORMAT.into(),
             version: VERSION,
+            covariates: None,
             model: "poly3".into(),
             units: "nT".into(),
             params: Params {

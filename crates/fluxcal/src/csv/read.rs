@@ -600,3 +600,56 @@ pub(super) fn read_exact(
 pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
     read_samples_with_progress(path, options, &mut |_| {})
 }
+
+/// The numbers of column `name` on the given file lines of `path` (the
+/// `lines` of a [`Table`] read from it, ascending), for a covariate
+/// column read beside the samples: a second pass over the file, so that
+/// the samples' reader stays as it is. A missing column, a line the file
+/// does not have, or a field that is not a finite number is an error naming
+/// the file, line and column.
+pub fn read_column_at_lines(
+    path: &Path,
+    skip_lines: u64,
+    name: &str,
+    lines: &[u64],
+) -> Result<Vec<f64>> {
+    let mut input = CsvInput::open_skipping(path, skip_lines)?;
+    let col = input.column(name)?;
+    let mut out = Vec::with_capacity(lines.len());
+    let mut rec = csv::ByteRecord::new();
+    let mut want = lines.iter().copied().peekable();
+    while let Some(&next) = want.peek() {
+        if !input.next_record(&mut rec)? {
+            return Err(data_err(
+                path,
+                next,
+                Some(name),
+                "the file ended before this line (did it change since it was read?)",
+            ));
+        }
+        let line = record_line(&rec);
+        if line < next {
+            continue;
+        }
+        if line > next {
+            return Err(data_err(
+                path,
+                next,
+                Some(name),
+                "no record starts on this line (did the file change since it was read?)",
+            ));
+        }
+        let field = rec.get(col).ok_or_else(|| {
+            data_err(
+                path,
+                line,
+                Some(name),
+                "the row has no field in this column",
+            )
+        })?;
+        let v = parse_field(field).map_err(|m| data_err(path, line, Some(name), m))?;
+        out.push(v);
+        want.next();
+    }
+    Ok(out)
+}

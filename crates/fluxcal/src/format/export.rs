@@ -246,6 +246,7 @@ mod tests {
         CalibrationFile {
             format: FORMAT.into(),
             version: VERSION,
+            covariates: None,
             model: "poly3,2,0".into(),
             units: "nT".into(),
             params: Params {

@@ -5,6 +5,7 @@ use crate::calibrate::fit::{FitReport, Stage};
 use crate::calibrate::select::Calibration;
 use crate::csv::{display, open_input, write_atomic};
 use crate::error::{Error, Result};
+use crate::model::covariate::Covariate;
 use crate::model::{ModelSpec, Params, Structure};
 use serde::{Deserialize, Serialize};
 use std::io::{self, Read};
@@ -12,8 +13,11 @@ use std::path::Path;
 
 /// The `format` value of a calibration file.
 pub const FORMAT: &str = "fluxcal-calibration";
-/// The calibration-file version this build reads and writes.
+/// The calibration-file version of a calibration without covariates.
 pub const VERSION: u32 = 1;
+/// The version of a file with a `covariates` block: fluxcal builds that
+/// read only [`VERSION`] refuse it ("version 2 is not supported").
+pub const VERSION_COVARIATES: u32 = 2;
 
 /// Standard errors in paper units, in the layout of [`Params`], with the
 /// correlation matrix.
@@ -98,7 +102,7 @@ pub struct FitSummary {
 pub struct CalibrationFile {
     /// Always [`FORMAT`].
     pub format: String,
-    /// Always [`VERSION`].
+    /// [`VERSION`], or [`VERSION_COVARIATES`] with covariates.
     pub version: u32,
     /// Model name (`linear`, `poly3`, ...).
     pub model: String,
@@ -112,6 +116,11 @@ pub struct CalibrationFile {
     /// How it was fitted, when it was.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fit: Option<FitSummary>,
+    /// One block per covariate whose drifts were fitted (version 2 only):
+    /// `params` then hold the parameters at the covariates' reference
+    /// values ([`crate::model::covariate`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariates: Option<Vec<Covariate>>,
 }
 
 impl CalibrationFile {
@@ -134,9 +143,15 @@ impl CalibrationFile {
 
     /// A calibration file for a fit.
     pub fn from_report(report: &FitReport, units: &str, input: Option<&str>) -> CalibrationFile {
+        let covariates = report.drift.as_ref().map(|d| d.covariates.clone());
         CalibrationFile {
             format: FORMAT.into(),
-            version: VERSION,
+            version: if covariates.is_some() {
+                VERSION_COVARIATES
+            } else {
+                VERSION
+            },
+            covariates,
             model: report.model.to_string(),
             units: units.into(),
             params: report.params.clone(),
@@ -182,10 +197,10 @@ impl CalibrationFile {
             }));
         }
         match value.get("version").and_then(|v| v.as_u64()) {
-            Some(v) if v == VERSION as u64 => {}
+            Some(v) if v == VERSION as u64 || v == VERSION_COVARIATES as u64 => {}
             Some(v) => {
                 return Err(bad(format!(
-                    "version {v} is not supported; this fluxcal reads version {VERSION}"
+                    "version {v} is not supported; this fluxcal reads versions {VERSION} and {VERSION_COVARIATES} (with covariates)"
                 )))
             }
             None => return Err(bad("it has no integer \"version\" field".into())),
@@ -194,6 +209,30 @@ impl CalibrationFile {
             serde_json::from_str(text).map_err(|e| bad(json_message(&e)))?;
         let spec = file.spec().map_err(|e| bad(e.to_string()))?;
         file.params.validate().map_err(bad)?;
+        match (&file.covariates, file.version) {
+            (Some(_), VERSION) => {
+                return Err(bad(format!(
+                    "it has a \"covariates\" block, which needs version {VERSION_COVARIATES}"
+                )))
+            }
+            (None, VERSION_COVARIATES) => {
+                return Err(bad(format!(
+                    "version {VERSION_COVARIATES} needs a \"covariates\" block"
+                )))
+            }
+            _ => {}
+        }
+        for c in file.covariates.iter().flatten() {
+            c.coefficients
+                .validate()
+                .map_err(|e| bad(format!("covariate '{}': {e}", c.column)))?;
+            if !(c.reference.is_finite() && c.range[0] <= c.range[1]) {
+                return Err(bad(format!(
+                    "covariate '{}': the reference and range must be finite with range[0] <= range[1]",
+                    c.column
+                )));
+            }
+        }
         let orders = file.params.orders();
         if spec.structure != Structure::Offset && orders != spec.orders {
             return Err(bad(format!(

@@ -391,7 +391,8 @@ impl DriftModel {
             Some(g) => {
                 let mag = at.magnitude(t, Some(&mut g[..ns]));
                 for (k, term) in self.terms().iter().enumerate() {
-                    g[ns + k] = g[term.target as usize] * w[term.cov as usize].powi(term.power as i32);
+                    g[ns + k] =
+                        g[term.target as usize] * w[term.cov as usize].powi(term.power as i32);
                 }
                 mag
             }
@@ -730,7 +731,10 @@ mod tests {
             let p = point(&m);
             let n = m.n_params();
             assert_eq!(m.param_names().len(), n);
-            for (t, c) in [([0.7, -0.4, 0.6], [31.0, 80.0]), ([-0.2, 0.9, -0.3], [12.0, 170.0])] {
+            for (t, c) in [
+                ([0.7, -0.4, 0.6], [31.0, 80.0]),
+                ([-0.2, 0.9, -0.3], [12.0, 170.0]),
+            ] {
                 let w = m.scaled(c);
                 let prep = m.base.prepare(&p[..m.n_static()]);
                 let mut grad = vec![0.0; n];
@@ -805,7 +809,10 @@ mod tests {
 
     #[test]
     fn terms_parse_and_validate() {
-        assert_eq!("offset,scale".parse::<DriftTerms>().unwrap(), DriftTerms::default());
+        assert_eq!(
+            "offset,scale".parse::<DriftTerms>().unwrap(),
+            DriftTerms::default()
+        );
         assert!("offset,drift".parse::<DriftTerms>().is_err());
         let cs = CovariateSpec {
             kind: CovariateKind::Temperature,
