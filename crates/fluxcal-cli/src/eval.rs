@@ -3,6 +3,9 @@
 use anyhow::Result;
 use clap::Args;
 use fluxcal::format::CalibrationFile;
+use fluxcal::model::covariate::{
+    rms_after_drift, Covariate, CovariateKind, Outside, OutsideCounts,
+};
 use fluxcal::model::metrics;
 use std::path::PathBuf;
 
@@ -20,13 +23,116 @@ pub struct EvalArgs {
     pub json: bool,
     #[command(flatten)]
     pub input_args: crate::input::InputArgs,
+    #[command(flatten)]
+    pub covariates: CovariateColumns,
+}
+
+/// Where a calibration with covariates reads them.
+#[derive(Debug, Args)]
+pub struct CovariateColumns {
+    /// The temperature column (default: the column named in the calibration file).
+    #[arg(long, value_name = "NAME")]
+    pub temp_col: Option<String>,
+    /// The time column (default: the column named in the calibration file).
+    #[arg(long, value_name = "NAME")]
+    pub time_col: Option<String>,
+    /// Covariate values outside the fitted range: clamp to its ends (as
+    /// PX4), extrapolate the drift polynomials, or error.
+    #[arg(long, value_name = "HOW", default_value = "clamp", value_parser = parse_outside)]
+    pub outside: Outside,
+}
+
+fn parse_outside(s: &str) -> Result<Outside, String> {
+    s.parse().map_err(|e: fluxcal::Error| e.to_string())
+}
+
+impl CovariateColumns {
+    /// The column of each covariate of `covs`: the override or the file's.
+    pub fn names(&self, covs: &[Covariate]) -> Vec<String> {
+        covs.iter()
+            .map(|c| {
+                match c.kind {
+                    CovariateKind::Temperature => self.temp_col.clone(),
+                    CovariateKind::Time => self.time_col.clone(),
+                }
+                .unwrap_or_else(|| c.column.clone())
+            })
+            .collect()
+    }
+
+    /// Warns about (or, with `--outside error`, refuses) covariate values
+    /// outside the fitted range.
+    pub fn check_outside(
+        &self,
+        covs: &[Covariate],
+        names: &[String],
+        counts: &OutsideCounts,
+        line_of: impl Fn(usize) -> u64,
+        input: &std::path::Path,
+    ) -> Result<()> {
+        for (i, c) in covs.iter().enumerate() {
+            if counts.counts[i] == 0 {
+                continue;
+            }
+            let what = format!(
+                "{} of the samples have {} column '{}' outside the fitted range {} to {} {}",
+                counts.counts[i], c.kind, names[i], c.range[0], c.range[1], c.unit
+            );
+            match self.outside {
+                Outside::Error => anyhow::bail!(
+                    "{}: line {}: {what} (--outside error; clamp or extrapolate to calibrate them anyway)",
+                    input.display(),
+                    counts.first.map_or(0, &line_of)
+                ),
+                Outside::Clamp => eprintln!("fluxcal: warning: {what}: clamped to the range (--outside clamp)"),
+                Outside::Extrapolate => eprintln!("fluxcal: warning: {what}: drift polynomials extrapolated (--outside extrapolate)"),
+            }
+        }
+        Ok(())
+    }
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let cal = CalibrationFile::read(&args.calibration)?;
     let table = args.input_args.load(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);
-    let after = metrics::rms_after(&cal.params, &table.m, &table.f);
+    let after = match &cal.covariates {
+        None => metrics::rms_after(&cal.params, &table.m, &table.f),
+        Some(covs) => {
+            if args.input_args.average_by.is_some() || args.input_args.detect_stationary {
+                anyhow::bail!("a calibration with covariates cannot be evaluated with --average-by or --detect-stationary yet");
+            }
+            let names = args.covariates.names(covs);
+            let values = names
+                .iter()
+                .map(|n| {
+                    fluxcal::csv::read_column_at_lines(
+                        &args.input,
+                        args.input_args.skip_lines,
+                        n,
+                        &table.lines,
+                    )
+                })
+                .collect::<fluxcal::Result<Vec<_>>>()?;
+            let refs: Vec<&[f64]> = values.iter().map(|v| v.as_slice()).collect();
+            let (rms, counts) = rms_after_drift(
+                &cal.params,
+                covs,
+                &table.m,
+                &table.f,
+                &refs,
+                args.covariates.outside,
+            );
+            args.covariates.check_outside(
+                covs,
+                &names,
+                &counts,
+                |k| table.lines[k],
+                &args.input,
+            )?;
+            rms.unwrap_or(f64::NAN)
+        }
+    };
     if !(before.is_finite() && after.is_finite()) {
         anyhow::bail!(
             "{}: the RMS overflows (before {before:e}, after {after:e}): the readings are far outside the range the calibration was fitted on",

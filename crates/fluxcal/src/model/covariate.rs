@@ -661,6 +661,54 @@ pub fn params_at(params: &Params, covariates: &[Covariate], u: &[f64]) -> Params
     out
 }
 
+/// How many covariate values of a run lay outside their fitted range, per
+/// covariate, and the index of the first such sample.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct OutsideCounts {
+    /// Samples outside the range, per covariate.
+    pub counts: Vec<u64>,
+    /// Index of the first sample outside any range.
+    pub first: Option<usize>,
+}
+
+/// Eq. 8 RMS of `|B| - F` of a calibration with covariates on samples
+/// `(m, f)` whose covariate values are `values[c][k]` (in the order of
+/// `covariates`), handling values outside the fitted range as `outside`
+/// says (under [`Outside::Error`] the RMS is `None` when any is outside),
+/// with the counts of those values.
+pub fn rms_after_drift(
+    params: &Params,
+    covariates: &[Covariate],
+    m: &[[f64; 3]],
+    f: &[f64],
+    values: &[&[f64]],
+    outside: Outside,
+) -> (Option<f64>, OutsideCounts) {
+    let mut out = OutsideCounts {
+        counts: vec![0; covariates.len()],
+        first: None,
+    };
+    let mut ss = 0.0;
+    let mut u = vec![0.0; covariates.len()];
+    for k in 0..m.len() {
+        for (c, cov) in covariates.iter().enumerate() {
+            let (uc, off) = cov.offset_of(values[c][k], outside);
+            u[c] = uc;
+            if off {
+                out.counts[c] += 1;
+                out.first.get_or_insert(k);
+            }
+        }
+        let b = params_at(params, covariates, &u).apply(m[k]);
+        ss += (super::norm(b) - f[k]).powi(2);
+    }
+    if outside == Outside::Error && out.first.is_some() {
+        return (None, out);
+    }
+    let dof = m.len().max(2) - 1;
+    (Some((ss / dof as f64).sqrt()), out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
