@@ -34,18 +34,49 @@ pub struct ApplyArgs {
     /// header. Messages keep the input's line numbers.
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub skip_lines: u64,
+    #[command(flatten)]
+    pub covariates: crate::eval::CovariateColumns,
 }
 
 pub fn run(args: ApplyArgs) -> Result<()> {
     csv::ensure_distinct(&args.output, &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
-    let bar = progress_bar(&args.input);
     let options = csv::ApplyOptions {
         vector: args.vector.vector.clone(),
         mag_column: args.mag_column.clone(),
         skip_bad: args.skip_bad,
         skip_lines: args.skip_lines,
     };
+    if let Some(covs) = &cal.covariates {
+        let names = args.covariates.names(covs);
+        let (summary, counts) = csv::apply_csv_drift(
+            &cal.params,
+            covs,
+            &names,
+            args.covariates.outside,
+            &args.input,
+            &args.output,
+            &options,
+        )?;
+        crate::report_skipped(&summary.skipped);
+        let counts = fluxcal::model::covariate::OutsideCounts {
+            counts,
+            first: None,
+        };
+        args.covariates
+            .check_outside(covs, &names, &counts, |_| 0, &args.input)?;
+        if args.output.as_os_str() != csv::STDIO {
+            eprintln!(
+                "fluxcal apply: {} rows calibrated with model {} and its {} drift(s) -> {}",
+                summary.rows,
+                cal.model,
+                covs.len(),
+                args.output.display()
+            );
+        }
+        return Ok(());
+    }
+    let bar = progress_bar(&args.input);
     let summary = csv::apply_csv_with_progress(
         &cal.params,
         &args.input,

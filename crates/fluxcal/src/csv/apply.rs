@@ -408,3 +408,135 @@ impl ApplyExact<'_> {
         Ok(())
     }
 }
+
+/// [`apply_csv`] for a calibration with covariates: each row is calibrated
+/// with the parameters at its covariate values
+/// ([`crate::model::covariate::params_at`]), read from `columns` (one per
+/// covariate, in the order of `covariates`), with values outside the fitted
+/// range handled as `outside` says. A serial csv-crate pass (no fast path
+/// yet); the output has the layout of [`apply_csv`]'s. Returns the summary
+/// and the counts of values outside the range (under
+/// [`crate::model::covariate::Outside::Error`] the first one is an error
+/// naming its line).
+pub fn apply_csv_drift(
+    params: &Params,
+    covariates: &[crate::model::covariate::Covariate],
+    columns: &[String],
+    outside: crate::model::covariate::Outside,
+    input: &Path,
+    output: &Path,
+    options: &ApplyOptions,
+) -> Result<(ApplySummary, Vec<u64>)> {
+    use crate::model::covariate::{params_at, Outside};
+    ensure_distinct(output, &[input])?;
+    let mut reader = CsvInput::open_skipping(input, options.skip_lines)?;
+    let idx = [
+        reader.column(&options.vector[0])?,
+        reader.column(&options.vector[1])?,
+        reader.column(&options.vector[2])?,
+    ];
+    let cidx = columns
+        .iter()
+        .map(|c| reader.column(c))
+        .collect::<Result<Vec<usize>>>()?;
+    let mag_column = options.mag_column.as_str();
+    if reader.header_names().iter().any(|h| h == mag_column) {
+        return Err(data_err(
+            input,
+            reader.header_line(),
+            Some(mag_column),
+            "the input already has a column of this name; choose another name for the calibrated magnitude",
+        ));
+    }
+    let mut out = AtomicFile::create(output)?;
+    let werr = |e: csv::Error| Error::Io {
+        path: output.into(),
+        error: io::Error::other(e.to_string()),
+    };
+    let mut summary = ApplySummary::default();
+    let mut counts = vec![0u64; covariates.len()];
+    {
+        let mut w = csv::WriterBuilder::new().from_writer(&mut out);
+        let mut header = reader.headers().clone();
+        header.push_field(mag_column.as_bytes());
+        w.write_byte_record(&header).map_err(werr)?;
+        let mut rec = csv::ByteRecord::new();
+        let mut row = csv::ByteRecord::new();
+        let mut buf = ryu::Buffer::new();
+        let mut u = vec![0.0; covariates.len()];
+        while reader.next_record(&mut rec)? {
+            let line = record_line(&rec);
+            let field = |k: usize, name: &str| -> std::result::Result<f64, (String, String)> {
+                let bytes = rec.get(k).ok_or_else(|| {
+                    (name.to_string(), "the row has no field in this column".to_string())
+                })?;
+                parse_field(bytes).map_err(|e| (name.to_string(), e))
+            };
+            let parsed = (|| {
+                let mut m = [0.0; 3];
+                for i in 0..3 {
+                    m[i] = field(idx[i], &options.vector[i])?;
+                }
+                for (c, cov) in covariates.iter().enumerate() {
+                    let v = field(cidx[c], &columns[c])?;
+                    let (uc, off) = cov.offset_of(v, outside);
+                    if off {
+                        if outside == Outside::Error {
+                            return Err((
+                                columns[c].clone(),
+                                format!(
+                                    "{} {v} is outside the fitted range {} to {} {} (--outside error)",
+                                    cov.kind, cov.range[0], cov.range[1], cov.unit
+                                ),
+                            ));
+                        }
+                        counts[c] += 1;
+                    }
+                    u[c] = uc;
+                }
+                Ok(m)
+            })();
+            let m = match parsed {
+                Ok(m) => m,
+                Err((column, message)) => {
+                    if !options.skip_bad {
+                        return Err(data_err(input, line, Some(&column), message));
+                    }
+                    summary.skipped.push(SkippedRow {
+                        line,
+                        reason: format!("column '{column}': {message}"),
+                    });
+                    continue;
+                }
+            };
+            let b = params_at(params, covariates, &u).apply(m);
+            let mag = crate::model::norm(b);
+            if !mag.is_finite() {
+                if !options.skip_bad {
+                    return Err(data_err(input, line, None, OVERFLOW));
+                }
+                summary.skipped.push(SkippedRow {
+                    line,
+                    reason: OVERFLOW.to_string(),
+                });
+                continue;
+            }
+            row.clear();
+            for (k, f) in rec.iter().enumerate() {
+                match idx.iter().position(|&i| i == k) {
+                    Some(i) => row.push_field(buf.format(b[i]).as_bytes()),
+                    None => row.push_field(f),
+                }
+            }
+            row.push_field(buf.format(mag).as_bytes());
+            w.write_byte_record(&row).map_err(werr)?;
+            summary.rows += 1;
+        }
+        w.flush().map_err(|e| Error::Io {
+            path: output.into(),
+            error: e,
+        })?;
+    }
+    out.commit()?;
+    Ok((summary, counts))
+}
