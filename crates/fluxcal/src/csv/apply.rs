@@ -468,7 +468,10 @@ pub fn apply_csv_drift(
             let line = record_line(&rec);
             let field = |k: usize, name: &str| -> std::result::Result<f64, (String, String)> {
                 let bytes = rec.get(k).ok_or_else(|| {
-                    (name.to_string(), "the row has no field in this column".to_string())
+                    (
+                        name.to_string(),
+                        "the row has no field in this column".to_string(),
+                    )
                 })?;
                 parse_field(bytes).map_err(|e| (name.to_string(), e))
             };

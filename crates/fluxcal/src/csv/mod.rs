@@ -21,7 +21,10 @@ mod output;
 pub mod prep;
 mod read;
 
-pub use apply::{apply_csv, apply_csv_drift, apply_csv_exact, apply_csv_with_progress, ApplyOptions, ApplySummary};
+pub use apply::{
+    apply_csv, apply_csv_drift, apply_csv_exact, apply_csv_with_progress, ApplyOptions,
+    ApplySummary,
+};
 pub(crate) use input::display;
 pub use input::{
     input_len, open_input, parse_field, Columns, CsvInput, ReadOptions, SkippedRow, Table, STDIO,
