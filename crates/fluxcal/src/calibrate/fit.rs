@@ -507,7 +507,7 @@ pub fn fit_drift(
             .iter()
             .enumerate()
             .max_by(|a, b| a.1.total_cmp(b.1))
-            .filter(|(_, v)| !(**v <= MAX_DRIFT_INFLATION))
+            .filter(|(_, v)| v.is_nan() || **v > MAX_DRIFT_INFLATION)
         {
             let t = model.terms()[k];
             let c = &covariates[t.cov as usize];

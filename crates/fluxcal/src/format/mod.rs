@@ -3,4 +3,6 @@
 pub mod export;
 mod file;
 
-pub use file::{read_params, CalibrationFile, FitSummary, Uncertainty, FORMAT, VERSION};
+pub use file::{
+    read_params, CalibrationFile, FitSummary, Uncertainty, FORMAT, VERSION, VERSION_COVARIATES,
+};
