@@ -313,7 +313,7 @@ fn bad_calibration_files() {
         (
             "version.json",
             text.replacen("\"version\": 1", "\"version\": 7", 1),
-            vec!["version 7 is not supported", "reads version 1"],
+            vec!["version 7 is not supported", "reads versions 1 and 2"],
         ),
         (
             "unknown.json",

@@ -185,7 +185,10 @@ mod tests {
         let p = Path::new("c.json");
         let err = |s: &str| CalibrationFile::from_json(s, p).unwrap_err().to_string();
         assert!(err("{\"format\": \"other\"}").contains("format is 'other'"));
-        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 2}").contains("version 2"));
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 3}")
+            .contains("version 3 is not supported"));
+        // Version 2 is the file with covariates: without them it is refused.
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 2, \"model\": \"linear\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}}").contains("needs a \"covariates\" block"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"linear\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}, \"extra\": 1}").contains("unknown field"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"vers").contains("truncated"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"poly3\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}}").contains("orders"));
