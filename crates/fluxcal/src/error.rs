@@ -80,6 +80,18 @@ pub enum Error {
     /// with in f64.
     #[error("{0}")]
     OutOfRange(String),
+    /// A covariate's values cannot determine its drift terms (too small a
+    /// span, too few distinct values, or changing only in step with the
+    /// field direction, so the terms are collinear with others).
+    #[error("the {covariate} column '{column}' cannot determine its drift terms: {reason}")]
+    UndeterminedDrift {
+        /// Which covariate (`temperature`, `time`).
+        covariate: String,
+        /// Its column in the input.
+        column: String,
+        /// Why, in words.
+        reason: String,
+    },
     /// An option of the library's API has an invalid value. `field` names
     /// the option's field (e.g. `reject_sigma` of
     /// [`RobustOptions`](crate::calibrate::robust::RobustOptions)).

@@ -22,7 +22,8 @@ pub mod prep;
 mod read;
 
 pub use apply::{
-    apply_csv, apply_csv_exact, apply_csv_with_progress, ApplyOptions, ApplySummary, SKIPPED_KEPT,
+    apply_csv, apply_csv_drift, apply_csv_exact, apply_csv_with_progress, ApplyOptions,
+    ApplySummary, SKIPPED_KEPT,
 };
 pub(crate) use input::display;
 pub use input::{
@@ -35,7 +36,7 @@ pub use output::{
     OutputSet,
 };
 pub use read::{
-    read_samples, read_samples_exact_from_reader, read_samples_from_reader,
+    read_column_at_lines, read_samples, read_samples_exact_from_reader, read_samples_from_reader,
     read_samples_sized_from_reader, read_samples_with_progress, sample_columns,
 };
 
@@ -163,6 +164,7 @@ mod tests {
         let file = CalibrationFile {
             format: FORMAT.into(),
             version: VERSION,
+            covariates: None,
             model: "poly3".into(),
             units: "nT".into(),
             params: Params {
@@ -188,7 +190,10 @@ mod tests {
         let p = Path::new("c.json");
         let err = |s: &str| CalibrationFile::from_json(s, p).unwrap_err().to_string();
         assert!(err("{\"format\": \"other\"}").contains("format is 'other'"));
-        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 2}").contains("version 2"));
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 3}")
+            .contains("version 3 is not supported"));
+        // Version 2 is the file with covariates: without them it is refused.
+        assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 2, \"model\": \"linear\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}}").contains("needs a \"covariates\" block"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"linear\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}, \"extra\": 1}").contains("unknown field"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"vers").contains("truncated"));
         assert!(err("{\"format\": \"fluxcal-calibration\", \"version\": 1, \"model\": \"poly3\", \"units\": \"nT\", \"params\": {\"k\": [[1],[1],[1]], \"alpha_deg\": 0, \"beta_deg\": 0, \"gamma_deg\": 0, \"offset\": [0,0,0]}}").contains("orders"));

@@ -5,14 +5,18 @@ use crate::calibrate::fit::{FitReport, Stage};
 use crate::calibrate::select::Calibration;
 use crate::csv::{display, read_json_text, write_atomic};
 use crate::error::{Error, Result};
+use crate::model::covariate::Covariate;
 use crate::model::{ModelSpec, Params, Structure};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The `format` value of a calibration file.
 pub const FORMAT: &str = "fluxcal-calibration";
-/// The calibration-file version this build reads and writes.
+/// The calibration-file version of a calibration without covariates.
 pub const VERSION: u32 = 1;
+/// The version of a file with a `covariates` block: fluxcal builds that
+/// read only [`VERSION`] refuse it ("version 2 is not supported").
+pub const VERSION_COVARIATES: u32 = 2;
 
 /// Standard errors in paper units, in the layout of [`Params`], with the
 /// correlation matrix.
@@ -97,7 +101,7 @@ pub struct FitSummary {
 pub struct CalibrationFile {
     /// Always [`FORMAT`].
     pub format: String,
-    /// Always [`VERSION`].
+    /// [`VERSION`], or [`VERSION_COVARIATES`] with covariates.
     pub version: u32,
     /// Model name (`linear`, `poly3`, ...).
     pub model: String,
@@ -111,6 +115,11 @@ pub struct CalibrationFile {
     /// How it was fitted, when it was.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fit: Option<FitSummary>,
+    /// One block per covariate whose drifts were fitted (version 2 only):
+    /// `params` then hold the parameters at the covariates' reference
+    /// values ([`crate::model::covariate`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariates: Option<Vec<Covariate>>,
 }
 
 impl CalibrationFile {
@@ -133,9 +142,15 @@ impl CalibrationFile {
 
     /// A calibration file for a fit.
     pub fn from_report(report: &FitReport, units: &str, input: Option<&str>) -> CalibrationFile {
+        let covariates = report.drift.as_ref().map(|d| d.covariates.clone());
         CalibrationFile {
             format: FORMAT.into(),
-            version: VERSION,
+            version: if covariates.is_some() {
+                VERSION_COVARIATES
+            } else {
+                VERSION
+            },
+            covariates,
             model: report.model.to_string(),
             units: units.into(),
             params: report.params.clone(),
@@ -181,10 +196,10 @@ impl CalibrationFile {
             }));
         }
         match value.get("version").and_then(|v| v.as_u64()) {
-            Some(v) if v == VERSION as u64 => {}
+            Some(v) if v == VERSION as u64 || v == VERSION_COVARIATES as u64 => {}
             Some(v) => {
                 return Err(bad(format!(
-                    "version {v} is not supported; this fluxcal reads version {VERSION}"
+                    "version {v} is not supported; this fluxcal reads versions {VERSION} and {VERSION_COVARIATES} (with covariates)"
                 )))
             }
             None => return Err(bad("it has no integer \"version\" field".into())),
@@ -193,6 +208,30 @@ impl CalibrationFile {
             serde_json::from_str(text).map_err(|e| bad(json_message(&e)))?;
         let spec = file.spec().map_err(|e| bad(e.to_string()))?;
         file.params.validate().map_err(bad)?;
+        match (&file.covariates, file.version) {
+            (Some(_), VERSION) => {
+                return Err(bad(format!(
+                    "it has a \"covariates\" block, which needs version {VERSION_COVARIATES}"
+                )))
+            }
+            (None, VERSION_COVARIATES) => {
+                return Err(bad(format!(
+                    "version {VERSION_COVARIATES} needs a \"covariates\" block"
+                )))
+            }
+            _ => {}
+        }
+        for c in file.covariates.iter().flatten() {
+            c.coefficients
+                .validate()
+                .map_err(|e| bad(format!("covariate '{}': {e}", c.column)))?;
+            if !(c.reference.is_finite() && c.range[0] <= c.range[1]) {
+                return Err(bad(format!(
+                    "covariate '{}': the reference and range must be finite with range[0] <= range[1]",
+                    c.column
+                )));
+            }
+        }
         let orders = file.params.orders();
         if spec.structure != Structure::Offset && orders != spec.orders {
             return Err(bad(format!(
@@ -203,7 +242,13 @@ impl CalibrationFile {
         check_units(&file.units).map_err(bad)?;
         check_structure(&file.params, spec, &file.model).map_err(bad)?;
         if let Some(u) = &file.uncertainty {
-            check_uncertainty(u, &file.params, spec.n_params()).map_err(bad)?;
+            let drift: usize = file
+                .covariates
+                .iter()
+                .flatten()
+                .map(|c| drift_terms(&c.coefficients, spec.structure))
+                .sum();
+            check_uncertainty(u, &file.params, spec.n_params() + drift).map_err(bad)?;
         }
         Ok(file)
     }
@@ -300,6 +345,17 @@ fn check_structure(p: &Params, spec: ModelSpec, model: &str) -> std::result::Res
         ));
     }
     Ok(())
+}
+
+/// Number of fitted drift terms of one covariate: its order times three
+/// offsets, the scale factors (one common factor for the offset structure)
+/// and three angles, for the groups it drifts.
+fn drift_terms(g: &crate::model::covariate::DriftGroups, structure: Structure) -> usize {
+    let scales = if structure == Structure::Offset { 1 } else { 3 };
+    g.order()
+        * (3 * usize::from(g.offset.is_some())
+            + scales * usize::from(g.scale.is_some())
+            + 3 * usize::from(g.angles_deg.is_some()))
 }
 
 /// Checks that an `uncertainty` section has the parameters' layout: one
