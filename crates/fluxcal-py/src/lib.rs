@@ -46,11 +46,8 @@ fn calibrate_options(
             )))
         }
     };
-    let split = if cv_blocks {
-        Split::Blocks
-    } else {
-        Split::Shuffled
-    };
+    // As the CLI: blocks when asked, else chosen from the data.
+    let split = if cv_blocks { Split::Blocks } else { Split::Auto };
     let cv = match folds {
         None => CvPolicy::Default { seed, split },
         Some(0) => CvPolicy::Off,
@@ -68,6 +65,8 @@ fn calibrate_options(
         }),
         force,
         lines: None,
+        // Temperature and time arrays are not taken from Python yet.
+        covariates: Vec::new(),
     })
 }
 
@@ -160,7 +159,10 @@ fn samples<'py>(
 ///     Cross-validation folds; 0 for none. Default: 5 up to 100000 samples,
 ///     none above (always for "auto").
 /// cv_blocks : bool, default False
-///     Folds of contiguous rows instead of a shuffle (logs sampled in time).
+///     Folds of contiguous rows whatever the data. By default the split is
+///     chosen from the data, as by `fluxcal fit`: contiguous blocks when
+///     neighbouring readings correlate above 0.9 (a time series), a seeded
+///     shuffle otherwise.
 /// seed : int, default 0
 ///     Seed of the shuffled cross-validation split.
 /// force : bool, default False

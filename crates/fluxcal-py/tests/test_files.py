@@ -48,8 +48,8 @@ def test_bad_files(sim_files, tmp_path):
     with pytest.raises(fluxcal.FileError, match="nope.json"):
         fluxcal.load(tmp_path / "nope.json")
     bad = tmp_path / "bad.json"
-    bad.write_text('{"format": "fluxcal-calibration", "version": 2}')
-    with pytest.raises(fluxcal.CalibrationFileError, match="version 2 is not supported"):
+    bad.write_text('{"format": "fluxcal-calibration", "version": 99}')
+    with pytest.raises(fluxcal.CalibrationFileError, match="version 99 is not supported"):
         fluxcal.load(bad)
     bad.write_text('{"format": "fluxcal-calibration", "version": 1, "model": "linear",')
     with pytest.raises(fluxcal.CalibrationFileError, match="truncated"):
