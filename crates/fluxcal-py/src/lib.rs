@@ -47,7 +47,11 @@ fn calibrate_options(
         }
     };
     // As the CLI: blocks when asked, else chosen from the data.
-    let split = if cv_blocks { Split::Blocks } else { Split::Auto };
+    let split = if cv_blocks {
+        Split::Blocks
+    } else {
+        Split::Auto
+    };
     let cv = match folds {
         None => CvPolicy::Default { seed, split },
         Some(0) => CvPolicy::Off,
