@@ -252,7 +252,7 @@ pub fn print_out(text: &str) -> Result<()> {
 }
 
 pub fn run(args: FitArgs) -> Result<()> {
-    if args.cv_blocks && args.folds == Some(0) {
+    if (args.cv_blocks || args.cv_shuffle) && args.folds == Some(0) {
         return Err(crate::Usage(
             "--cv-blocks has no effect with --folds 0 (no cross-validation)".into(),
         )

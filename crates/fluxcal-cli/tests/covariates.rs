@@ -162,3 +162,48 @@ fn unknown_versions_are_refused_with_the_versions_read() {
         "{err}"
     );
 }
+
+/// A calibration file whose drift groups the model cannot hold (angle drift
+/// on `diag`) is refused on reading, as the fit refuses to make one.
+#[test]
+fn drift_groups_the_model_cannot_hold_are_refused() {
+    let d = common::fresh_dir("covariates_groups");
+    let run = |args: &[&str]| common::bin().args(args).current_dir(&d).output().unwrap();
+    assert!(run(&[
+        "simulate",
+        "--strategy",
+        "coil",
+        "--thermal",
+        "-o",
+        "th.csv"
+    ])
+    .status
+    .success());
+    let fit = run(&[
+        "fit",
+        "th.csv",
+        "--model",
+        "diag",
+        "--temp-col",
+        "T",
+        "-o",
+        "d.json",
+    ]);
+    assert!(
+        fit.status.success(),
+        "{}",
+        String::from_utf8_lossy(&fit.stderr)
+    );
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("d.json")).unwrap()).unwrap();
+    v["covariates"][0]["coefficients"]["angles_deg"] = serde_json::json!([[5.0], [0.0], [0.0]]);
+    v.as_object_mut().unwrap().remove("uncertainty");
+    std::fs::write(d.join("bad.json"), v.to_string()).unwrap();
+    let out = run(&["eval", "bad.json", "th.csv"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("has no angles, but the file drifts them"),
+        "{err}"
+    );
+}

@@ -58,8 +58,12 @@ pub fn to_py(e: &fluxcal::Error) -> PyErr {
         | E::OutOfRange(_)
         | E::InvalidOption { .. }
         | E::InvalidData(_)
-        | E::OutputIsInput { .. } => InputError::new_err(msg),
-        E::PoorCoverage { .. } | E::Collapsed { .. } => CoverageError::new_err(msg),
+        | E::OutputIsInput { .. }
+        | E::OutputsCollide { .. }
+        | E::StdioTwice { .. } => InputError::new_err(msg),
+        E::PoorCoverage { .. } | E::Collapsed { .. } | E::UndeterminedDrift { .. } => {
+            CoverageError::new_err(msg)
+        }
         E::NotEllipsoid(_) | E::Numerical(_) | E::Fold { .. } => FitError::new_err(msg),
         E::CalibrationFile { .. } => CalibrationFileError::new_err(msg),
         E::Io { .. } => FileError::new_err(msg),

@@ -225,6 +225,23 @@ impl CalibrationFile {
             c.coefficients
                 .validate()
                 .map_err(|e| bad(format!("covariate '{}': {e}", c.column)))?;
+            // The drift groups the model's structure can hold (as the fit
+            // refuses them): no angle drift without angles, one common
+            // scale drift for the offset structure.
+            if spec.structure != Structure::Full && c.coefficients.angles_deg.is_some() {
+                return Err(bad(format!(
+                    "covariate '{}': model '{}' has no angles, but the file drifts them",
+                    c.column, file.model
+                )));
+            }
+            if let (Structure::Offset, Some(s)) = (spec.structure, &c.coefficients.scale) {
+                if s[0] != s[1] || s[1] != s[2] {
+                    return Err(bad(format!(
+                        "covariate '{}': the offset model has one common scale factor, but its scale drifts differ between axes",
+                        c.column
+                    )));
+                }
+            }
             if !(c.reference.is_finite() && c.range[0] <= c.range[1]) {
                 return Err(bad(format!(
                     "covariate '{}': the reference and range must be finite with range[0] <= range[1]",

@@ -1016,7 +1016,11 @@ impl CoilOptions {
         let bad = |field: &str, m: String| Err(Error::option(field, m));
         if self.directions < 1 || self.magnitudes < 1 {
             return bad(
-                "directions",
+                if self.directions < 1 {
+                    "directions"
+                } else {
+                    "magnitudes"
+                },
                 format!(
                     "a coil run needs at least one direction and one magnitude, got {} and {}",
                     self.directions, self.magnitudes
@@ -1044,14 +1048,18 @@ impl CoilOptions {
                 ),
             );
         }
-        for (what, v) in [
-            ("dwell time", self.dwell_s),
-            ("sensor noise", self.noise_nt),
-            ("reference noise", self.reference_noise_nt),
+        for (field, what, v) in [
+            ("coil_dwell_s", "dwell time", self.dwell_s),
+            ("noise_nt", "sensor noise", self.noise_nt),
+            (
+                "reference_noise_nt",
+                "reference noise",
+                self.reference_noise_nt,
+            ),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return bad(
-                    "noise_nt",
+                    field,
                     format!("the {what} must be finite and not negative, got {v}"),
                 );
             }
