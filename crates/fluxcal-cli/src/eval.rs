@@ -140,8 +140,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
             args.input.display()
         );
     }
+    let outside = warn_outside(&cal, &table.m, &args.input);
     if args.json {
-        let v = serde_json::json!({
+        let mut v = serde_json::json!({
             "n": table.m.len(),
             "model": cal.model,
             "units": cal.units,
@@ -149,6 +150,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "rms_after": after,
             "skipped_rows": table.skipped.len(),
         });
+        // Only files that record what their fit saw gain the keys.
+        if let Some((cells, field)) = outside {
+            v["outside_directions"] = cells.into();
+            v["outside_field"] = field.into();
+        }
         crate::fit::print_out(&format!("{v}\n"))?;
     } else {
         let u = &cal.units;
@@ -160,4 +166,43 @@ pub fn run(args: EvalArgs) -> Result<()> {
         ))?;
     }
     Ok(())
+}
+
+/// Warns when readings point in directions, or have magnitudes, the fit
+/// did not see (as the calibration file records them): their calibrated
+/// values are extrapolated. Returns the counts `(directions, magnitudes)`
+/// when the file records the fit's coverage.
+fn warn_outside(
+    cal: &CalibrationFile,
+    m: &[[f64; 3]],
+    input: &std::path::Path,
+) -> Option<(usize, usize)> {
+    use fluxcal::calibrate::extrapolation::{outside, FIELD_MARGIN};
+    let x = cal.fit.as_ref()?.extrapolation.as_ref()?;
+    let applier = cal.params.applier();
+    let b: Vec<[f64; 3]> = m.iter().map(|&v| applier.apply(v)).collect();
+    let (cells, field) = outside(x, &b, FIELD_MARGIN);
+    let u = &cal.units;
+    let pct = |k: usize| 100.0 * k as f64 / m.len().max(1) as f64;
+    if cells > 0 {
+        eprintln!(
+            "fluxcal: warning: {cells} of the {} samples of {} ({:.1} %) point in directions the fit never saw: their calibration is extrapolated (predicted error over all directions {:.4} {u} RMS)",
+            m.len(),
+            input.display(),
+            pct(cells),
+            x.predicted_rms_sphere
+        );
+    }
+    if field > 0 {
+        eprintln!(
+            "fluxcal: warning: {field} of the {} samples of {} ({:.1} %) have a calibrated magnitude outside the fit's {:.4} to {:.4} {u} (± {:.0} %): their calibration is extrapolated",
+            m.len(),
+            input.display(),
+            pct(field),
+            x.field_range[0],
+            x.field_range[1],
+            100.0 * FIELD_MARGIN
+        );
+    }
+    Some((cells, field))
 }

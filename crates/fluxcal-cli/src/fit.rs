@@ -337,6 +337,7 @@ pub fn run(args: FitArgs) -> Result<()> {
             "params": file.params,
             "uncertainty": file.uncertainty,
             "coverage": cal.coverage,
+            "extrapolation": cal.extrapolation,
             "robust": cal.robust,
             "selection": cal.selection,
             "stages": report.stages,
@@ -493,6 +494,15 @@ fn print_human(
             .map(|x| format!("{x:.3e} (weakest {})", c.weakest.as_deref().unwrap_or("?")))
             .unwrap_or_else(|| "not computed".into())
     );
+    if let Some(x) = &cal.extrapolation {
+        let _ = writeln!(o,
+            "Extrapolation: the parameters' uncertainty predicts an error of |B| of {:.4} {u} where the data are, {:.4} {u} over all directions ({:.1}x; flagged above {})",
+            x.se_data,
+            x.se_sphere,
+            x.ratio,
+            fluxcal::calibrate::extrapolation::EXTRAPOLATION_WARN_RATIO
+        );
+    }
     if let Some(r) = &cal.robust {
         let _ = writeln!(o,
             "Robust fit ({}): robust scale {:.4} {u}, {} fits, {} samples down-weighted, {} rejected",

@@ -4,6 +4,7 @@
 mod checks;
 pub mod coverage;
 pub mod crossval;
+pub mod extrapolation;
 pub mod fit;
 mod problem;
 pub mod robust;

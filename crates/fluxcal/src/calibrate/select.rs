@@ -22,6 +22,7 @@ use crate::calibrate::coverage::{self, Coverage, Level};
 use crate::calibrate::crossval::{
     cross_validate, CrossValidation, CvOptions, Split, DEFAULT_FOLDS,
 };
+use crate::calibrate::extrapolation::{self, Extrapolation};
 use crate::calibrate::fit::{fit, FitOptions, FitReport, LmOptions};
 use crate::calibrate::robust::{fit_robust, RobustOptions, RobustSummary};
 use crate::error::{Error, Result};
@@ -213,6 +214,9 @@ pub struct Calibration {
     pub weights: Option<Vec<f64>>,
     /// The `auto` comparison.
     pub selection: Option<Selection>,
+    /// What the parameter covariance predicts away from the data (`None`
+    /// without a covariance).
+    pub extrapolation: Option<Extrapolation>,
 }
 
 impl Calibration {
@@ -308,6 +312,7 @@ fn fit_one(
         robust,
         weights,
         selection: None,
+        extrapolation: None,
     })
 }
 
@@ -338,10 +343,25 @@ pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
 /// model; see the module documentation. Refuses data whose coverage is
 /// [`Level::Poor`] for the model (for `auto`: for every candidate) with
 /// [`Error::PoorCoverage`] unless `force`.
+///
+/// The result also carries what the parameter covariance predicts away
+/// from the data ([`crate::calibrate::extrapolation`]): a calibration
+/// extrapolated to directions the data did not see gets a marginal
+/// coverage finding.
 pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
-    if !options.covariates.is_empty() {
-        return calibrate_drift(m, f, options);
+    let mut cal = match options.covariates.is_empty() {
+        true => calibrate_static(m, f, options)?,
+        false => calibrate_drift(m, f, options)?,
+    };
+    cal.extrapolation = extrapolation::assess(&cal.report, m, f);
+    if let Some(x) = &cal.extrapolation {
+        extrapolation::annotate(&mut cal.coverage, x);
     }
+    Ok(cal)
+}
+
+/// [`calibrate`] without covariates.
+fn calibrate_static(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
     // Bad numbers first: coverage figures of non-finite or out-of-range data
     // would only mislead. `auto` needs at least its smallest candidate's count.
     let smallest = match options.model {
@@ -404,7 +424,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         cv: CvPolicy::Off,
         ..options.clone()
     };
-    let mut cal = calibrate(m, f, &static_options)?;
+    let mut cal = calibrate_static(m, f, &static_options)?;
     let inputs: Vec<crate::calibrate::fit::CovariateInput<'_>> = options
         .covariates
         .iter()

@@ -92,6 +92,9 @@ pub struct FitSummary {
     /// The `--model auto` comparison, when the model was chosen.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selection: Option<crate::calibrate::select::Selection>,
+    /// What the parameter covariance predicts away from the data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extrapolation: Option<crate::calibrate::extrapolation::Extrapolation>,
 }
 
 /// A calibration file: `{"format": "fluxcal-calibration", "version": 1,
@@ -136,6 +139,7 @@ impl CalibrationFile {
             fit.coverage = Some(cal.coverage.clone());
             fit.robust = cal.robust.clone();
             fit.selection = cal.selection.clone();
+            fit.extrapolation = cal.extrapolation.clone();
         }
         file
     }
@@ -168,6 +172,7 @@ impl CalibrationFile {
                 coverage: None,
                 robust: None,
                 selection: None,
+                extrapolation: None,
             }),
         }
     }

@@ -181,6 +181,41 @@ impl ModelSpec {
         }
     }
 
+    /// The inverse of [`ModelSpec::split`]: `params` as a vector in
+    /// [`ModelSpec::param_names`] order (paper units; coefficients above
+    /// the model's orders and angles it does not hold are dropped, missing
+    /// ones are zero; the offset structure's common scale is `k[0][0]`).
+    pub fn values(&self, params: &Params) -> Vec<f64> {
+        let coef = |i: usize, n: usize| params.k[i].get(n).copied().unwrap_or(0.0);
+        let mut v = Vec::with_capacity(self.n_params());
+        match self.structure {
+            Structure::Offset => v.push(coef(0, 0)),
+            _ => {
+                for i in 0..3 {
+                    v.extend((0..=self.orders[i]).map(|n| coef(i, n)));
+                }
+            }
+        }
+        if self.structure == Structure::Full {
+            v.extend([params.alpha_deg, params.beta_deg, params.gamma_deg]);
+        }
+        v.extend(params.offset);
+        v
+    }
+
+    /// The [`Params`] of a vector in [`ModelSpec::param_names`] order.
+    pub fn params_of(&self, values: &[f64]) -> Params {
+        let l = self.split(values);
+        let [alpha_deg, beta_deg, gamma_deg] = l.angles.unwrap_or([0.0; 3]);
+        Params {
+            k: l.k,
+            alpha_deg,
+            beta_deg,
+            gamma_deg,
+            offset: l.offset,
+        }
+    }
+
     /// Index of the first scale coefficient of `axis` in the parameter vector.
     fn scale_start(&self, axis: usize) -> usize {
         match self.structure {
