@@ -163,7 +163,7 @@ fn main() -> ExitCode {
             let usage = e.chain().any(|c| {
                 matches!(
                     c.downcast_ref::<fluxcal::Error>(),
-                    Some(fluxcal::Error::InvalidOption { .. })
+                    Some(fluxcal::Error::InvalidOption { .. } | fluxcal::Error::StdioTwice { .. })
                 )
             });
             ExitCode::from(if usage { EXIT_USAGE } else { EXIT_FAILURE })

@@ -153,7 +153,7 @@ fn an_output_equal_to_an_input_or_another_output_is_refused() {
     expect(
         bin().args(["apply", "-", "-", "-o", "x.csv"]),
         &d,
-        1,
+        2,
         &["standard input is named twice"],
     );
     assert_eq!(std::fs::read(d.join("rnd.csv")).unwrap(), raw);
@@ -591,7 +591,7 @@ fn messages_stay_short_and_say_what_is_wrong() {
         .stdin(std::fs::File::open(d.join("rnd.csv")).unwrap())
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     assert!(
         stderr(&out).contains("standard input is named twice"),
         "{}",

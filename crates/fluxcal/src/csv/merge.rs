@@ -203,13 +203,8 @@ pub fn merge_csv(
     output: &Path,
     options: &MergeOptions,
 ) -> Result<MergeSummary> {
+    // Also refuses both logs on standard input (Error::StdioTwice).
     super::ensure_distinct(output, &[vector, scalar])?;
-    if vector.as_os_str() == super::STDIO && scalar.as_os_str() == super::STDIO {
-        return Err(Error::option(
-            "scalar",
-            "the vector and the scalar log cannot both be read from standard input",
-        ));
-    }
     if !options.lag_s.is_finite() {
         return Err(Error::option(
             "lag_s",
