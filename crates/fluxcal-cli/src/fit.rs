@@ -258,6 +258,18 @@ pub fn run(args: FitArgs) -> Result<()> {
         )
         .into());
     }
+    // `-o -` puts the calibration file on standard output: the report then
+    // goes to standard error, and a JSON report would mix with the file.
+    let file_on_stdout = args
+        .output
+        .as_ref()
+        .is_some_and(|o| o.as_os_str() == csv::STDIO);
+    if file_on_stdout && args.json {
+        return Err(crate::Usage(
+            "-o - writes the calibration file to standard output, where --json would print its report too: write the calibration to a file, or drop --json".into(),
+        )
+        .into());
+    }
     if let Some(out) = &args.output {
         csv::ensure_distinct(out, &[&args.input])?;
     }
@@ -361,7 +373,11 @@ pub fn run(args: FitArgs) -> Result<()> {
                 "  (no cross-validation by default above {DEFAULT_CV_LIMIT} samples; --folds 5 adds it at the cost of 5 more fits)"
             );
         }
-        print_out(&o)?;
+        if file_on_stdout {
+            eprint!("{o}");
+        } else {
+            print_out(&o)?;
+        }
     }
     if let Some(set) = staged {
         set.commit()?;

@@ -187,3 +187,23 @@ fn library_errors_come_out_in_the_words_of_the_command_line() {
     );
     assert!(err.contains("(use --force to fit anyway)"), "{err}");
 }
+
+/// `fit -o -` puts the calibration file alone on standard output (the
+/// report goes to standard error); `--json` beside it is a usage error.
+#[test]
+fn fit_to_standard_output_keeps_the_file_clean() {
+    let d = fresh_dir("fit_stdout");
+    let data = synthesize_random(&linear_sensor(), 500, 49_000.0, 1.0, &mut rng(3));
+    write_csv(&d.join("in.csv"), &data, "id,x,y,z,f,flag");
+    let out = ok(bin().current_dir(&d).args(["fit", "in.csv", "-o", "-"]));
+    let file: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(file["format"], "fluxcal-calibration");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("RMS after"));
+    let out = bin()
+        .current_dir(&d)
+        .args(["fit", "in.csv", "-o", "-", "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(out.stdout.is_empty());
+}
