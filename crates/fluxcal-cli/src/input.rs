@@ -108,6 +108,29 @@ impl InputArgs {
         Ok(Some(f))
     }
 
+    /// Says which reference wins when a constant field (--field, --wmm) is
+    /// given for a file that also has the reference column (a file on
+    /// standard input is not reopened to look).
+    fn note_constant_field(&self, path: &Path, field: Option<f64>) {
+        let Some(f) = field else { return };
+        if path.as_os_str() == csv::STDIO {
+            return;
+        }
+        let col = &self.reference.reference;
+        let has = csv::CsvInput::open_skipping(path, self.skip_lines)
+            .is_ok_and(|input| input.header_names().iter().any(|h| h == col));
+        if has {
+            let from = if self.field.is_some() {
+                "--field"
+            } else {
+                "--wmm"
+            };
+            eprintln!(
+                "fluxcal: note: the reference is the constant {f} from {from}; the file's column '{col}' is ignored (--ref-col NAME without {from} uses a column)"
+            );
+        }
+    }
+
     /// Reads the samples of `path`, warns about skipped rows and implausible
     /// units, and averages positions when asked.
     pub fn load(&self, path: &Path) -> Result<Table> {
@@ -162,6 +185,7 @@ impl InputArgs {
             }
         };
         crate::report_skipped(&table.skipped);
+        self.note_constant_field(path, field);
         for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
             eprintln!("fluxcal: warning: {w}");
         }

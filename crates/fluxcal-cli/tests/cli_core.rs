@@ -207,3 +207,21 @@ fn fit_to_standard_output_keeps_the_file_clean() {
     assert_eq!(out.status.code(), Some(2));
     assert!(out.stdout.is_empty());
 }
+
+/// A constant `--field` beside the file's own reference column says which
+/// one the fit uses.
+#[test]
+fn a_constant_field_beside_a_reference_column_says_which_wins() {
+    let d = fresh_dir("field_wins");
+    let data = synthesize_random(&linear_sensor(), 300, 49_000.0, 1.0, &mut rng(4));
+    write_csv(&d.join("in.csv"), &data, "id,x,y,z,f,flag");
+    let out = ok(bin()
+        .current_dir(&d)
+        .args(["fit", "in.csv", "--field", "49000", "-o", "cal.json"]));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("column 'f' is ignored"), "{err}");
+    let out = ok(bin()
+        .current_dir(&d)
+        .args(["fit", "in.csv", "-o", "cal.json"]));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("ignored"));
+}
