@@ -44,7 +44,8 @@ pub struct MergeArgs {
     /// three times the scalar log's median interval).
     #[arg(long, value_name = "SECONDS")]
     pub max_gap: Option<f64>,
-    /// Print one JSON object with the counts on standard error.
+    /// Print one JSON object with the counts on standard output (on
+    /// standard error when the merged log goes to standard output, `-o -`).
     #[arg(long)]
     pub json: bool,
 }
@@ -75,7 +76,11 @@ pub fn run(args: MergeArgs) -> Result<()> {
             "scalar_median_interval_s": s.scalar_median_interval_s,
             "lag_s": args.lag,
         });
-        eprintln!("{v}");
+        if args.output.as_os_str() == fluxcal::csv::STDIO {
+            eprintln!("{v}");
+        } else {
+            crate::fit::print_out(&format!("{v}\n"))?;
+        }
     } else {
         eprintln!(
             "fluxcal merge: {} of {} vector rows used, {} dropped ({} before the scalar log, {} after it, {} in {} gaps longer than {} s); scalar log {} rows, median interval {} s, lag {} s -> {}",

@@ -265,8 +265,8 @@ fn merge_interpolates_with_lag_and_does_not_bridge_gaps() {
         "2",
         "--json",
     ];
-    let (_, se) = ok(&args);
-    let c = json(&se);
+    let (so, _) = ok(&args);
+    let c = json(&so);
     assert_eq!(c["vector_rows"], 2081);
     assert_eq!(c["dropped_before"], 40);
     assert_eq!(c["dropped_after"], 40);
