@@ -262,6 +262,12 @@ impl Default for StationaryOptions {
 /// times it leaves room for the window-to-window scatter of that noise.
 pub const STILL_THRESHOLD_FACTOR: f64 = 3.0;
 
+/// An automatic stillness threshold above this fraction of the readings'
+/// spread about their mean means the log has no still segments (a
+/// continuous rotation: 500 simulated samples give 82 %; still positions
+/// spread by their noise, well under 1 %).
+pub const MOVING_FRACTION: f64 = 0.05;
+
 /// Finds the still segments of a raw stream and averages each.
 ///
 /// For every sample the spread of the `window` samples centred on it is
@@ -311,6 +317,19 @@ pub fn detect_stationary(table: &Table, options: &StationaryOptions) -> Result<P
             }
         }
     };
+    // The quietest windows of a log that never stops spread by the rotation,
+    // not the noise: every window would pass the automatic threshold and the
+    // whole log would become one "still" position.
+    if auto {
+        let overall = summarize(table, 0..n).2;
+        if overall > 0.0 && threshold > MOVING_FRACTION * overall {
+            return Err(Error::InvalidData(format!(
+                "no still segments: the sensor moves throughout the log (the quietest quarter of {w}-sample windows spreads {:.4}, {:.0} % of the readings' spread {overall:.4}; still readings spread by their noise only): a continuous rotation is calibrated from its samples directly, without stationary detection",
+                threshold / STILL_THRESHOLD_FACTOR,
+                100.0 * threshold / STILL_THRESHOLD_FACTOR / overall
+            )));
+        }
+    }
     let mut segments = Vec::new();
     let mut i = 0;
     while i < n {
@@ -535,5 +554,29 @@ mod tests {
         // Fewer samples than one window cannot be judged.
         let e = detect_stationary(&table(vec![[1.0, 2.0, 3.0]; 5]), &Default::default());
         assert!(e.unwrap_err().to_string().contains("fewer than one"));
+    }
+
+    /// A log that never stops has no still segment, rather than one
+    /// "still" segment as long as the log.
+    #[test]
+    fn a_continuous_rotation_has_no_still_segments() {
+        let m: Vec<[f64; 3]> = (0..600)
+            .map(|k| {
+                let (s, c) = (k as f64 * 0.05).sin_cos();
+                let (s2, c2) = (k as f64 * 0.013).sin_cos();
+                [1000.0 * c * c2, 1000.0 * s * c2, 1000.0 * s2]
+            })
+            .collect();
+        let e = detect_stationary(&table(m.clone()), &StationaryOptions::default()).unwrap_err();
+        assert!(e.to_string().contains("moves throughout the log"), "{e}");
+        // An explicit threshold is the user's call.
+        let opts = StationaryOptions {
+            threshold: Some(1e6),
+            ..Default::default()
+        };
+        assert_eq!(
+            detect_stationary(&table(m), &opts).unwrap().segments.len(),
+            1
+        );
     }
 }
