@@ -165,6 +165,19 @@ fn missing_column_names_it_and_the_columns_there_are() {
         1,
         &["column 'a'", "x, y, z"],
     );
+    // A header in one field: another delimiter, named in the message.
+    for (name, text, what) in [
+        ("semi.csv", "x;y;z;f\n1;2;3;4\n", "separated by semicolons"),
+        ("tab.csv", "x\ty\tz\tf\n1\t2\t3\t4\n", "separated by tabs"),
+    ] {
+        std::fs::write(d.join(name), text).unwrap();
+        fails(
+            bin().args(["fit", name]),
+            &d,
+            1,
+            &[&format!("{name}:1"), what, "comma-separated"],
+        );
+    }
 }
 
 /// A file of good rows with one bad row at line `line` (1 = header).

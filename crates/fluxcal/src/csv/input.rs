@@ -258,7 +258,19 @@ impl CsvInput {
             let message = if names.iter().all(|n| n.is_empty()) {
                 "no such column; the header names no columns (it is blank)".to_string()
             } else {
-                format!("no such column; the columns are: {}", names.join(", "))
+                let mut m = format!("no such column; the columns are: {}", names.join(", "));
+                // One field holding a whole header: another delimiter.
+                if let [only] = names.as_slice() {
+                    if let Some((_, what)) = [(';', "semicolons"), ('\t', "tabs"), ('|', "bars")]
+                        .into_iter()
+                        .find(|(d, _)| only.contains(*d))
+                    {
+                        m.push_str(&format!(
+                            "; the header is one field separated by {what}: fluxcal reads comma-separated files (convert it, e.g. with tr)"
+                        ));
+                    }
+                }
+                m
             };
             data_err(&self.path, self.header_line, Some(name), message)
         })?;
