@@ -5,6 +5,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
+use fluxcal::calibrate::uncertainty::SeMethod;
 use fluxcal::calibrate::select::{
     calibrate, CalibrateOptions, Calibration, CovariateColumn, CvPolicy, ModelChoice,
     DEFAULT_CV_LIMIT,
@@ -84,6 +85,13 @@ pub struct FitArgs {
     /// the same optimum, 2.7 times faster at 10^5 samples and 5.3 at 10^6.
     #[arg(long)]
     pub no_warm_start: bool,
+    /// Standard errors: auto (the block jackknife for a time series, i.e.
+    /// neighbouring readings correlating above 0.9 or a --time-col; iid
+    /// otherwise), iid (independent residuals), hac (Newey-West sandwich,
+    /// Andrews bandwidth), jackknife (delete-one-block over 20 contiguous
+    /// blocks). The iid figures stay in the file and --json.
+    #[arg(long, default_value = "auto", value_parser = parse_se)]
+    pub se: SeMethod,
     /// Write the calibration file here (JSON).
     #[arg(long, short)]
     pub output: Option<PathBuf>,
@@ -201,6 +209,10 @@ pub enum RobustMethod {
 
 /// The model named by `--model` (clap names the flag in its message, so
 /// only the library's reason follows).
+fn parse_se(s: &str) -> std::result::Result<SeMethod, String> {
+    s.parse().map_err(|e: fluxcal::Error| e.to_string())
+}
+
 fn parse_model(s: &str) -> Result<ModelChoice, String> {
     s.parse().map_err(|e: fluxcal::Error| match e {
         fluxcal::Error::InvalidOption { message, .. } => message,
@@ -299,6 +311,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         // Moved, not cloned: at 10^7 samples a copy is 80 MB.
         lines: Some(std::mem::take(&mut table.lines)),
         covariates,
+        se: args.se,
     };
     let name = match model {
         ModelChoice::Auto => "auto".to_string(),
@@ -524,6 +537,15 @@ fn print_human(
         o,
         "Parameters (paper Table I layout; ± one standard error):"
     );
+    // The iid figures are named only when asked for (otherwise they are
+    // the long-standing default of independent samples).
+    if let Some(se) = report
+        .se
+        .as_ref()
+        .filter(|s| s.method != SeMethod::Iid || args.se == SeMethod::Iid)
+    {
+        let _ = writeln!(o, "  ({})", se_words(se, report.n));
+    }
     let _ = write!(
         o,
         "{}",
@@ -571,6 +593,26 @@ fn print_human(
         let _ = writeln!(o, "wrote {}", out.display());
     }
     o
+}
+
+/// Which standard errors a report carries, in words.
+fn se_words(se: &fluxcal::calibrate::uncertainty::SeSummary, n: usize) -> String {
+    let rho = se.residual_correlation;
+    match se.method {
+        SeMethod::Hac => format!(
+            "standard errors: HAC sandwich (Newey-West, {} lags): residuals correlate at {rho:.4} between neighbours, worth {:.0} independent samples of {n}; --se iid for the independent-noise figures",
+            se.lags.unwrap_or(1),
+            se.effective_samples
+        ),
+        SeMethod::Jackknife => format!(
+            "standard errors: delete-one-block jackknife over {} contiguous blocks: residuals correlate at {rho:.4} between neighbours, worth {:.0} independent samples of {n}; --se iid for the independent-noise figures",
+            se.blocks.unwrap_or(0),
+            se.effective_samples
+        ),
+        _ => format!(
+            "standard errors: independent residuals (iid); residuals correlate at {rho:.4} between neighbours"
+        ),
+    }
 }
 
 /// How the folds were split, in words: which split and, when fluxcal chose

@@ -71,6 +71,8 @@ fn calibrate_options(
         lines: None,
         // Temperature and time arrays are not taken from Python yet.
         covariates: Vec::new(),
+        // The CLI's default: HAC standard errors for a time series.
+        se: fluxcal::calibrate::uncertainty::SeMethod::Auto,
     })
 }
 

@@ -124,6 +124,12 @@ pub struct FitReport {
     /// reference values, and `param_names`, `std_errors`, `covariance` and
     /// `internal` cover the drift terms after the static ones.
     pub drift: Option<DriftFit>,
+    /// How `std_errors` and `covariance` were computed, with the
+    /// independent-residual figures beside them, when
+    /// [`crate::calibrate::select::calibrate`] chose the method
+    /// ([`crate::calibrate::uncertainty`]); `None` for a bare [`fit`], whose
+    /// covariance is the iid one.
+    pub se: Option<super::uncertainty::SeSummary>,
 }
 
 /// The drift part of a fit with covariates.
@@ -409,6 +415,7 @@ pub(crate) fn fit_scanned(
         directions,
         params,
         drift: None,
+        se: None,
     })
 }
 
@@ -587,13 +594,14 @@ pub fn fit_drift(
             static_rms: fit.rms_after,
             inflation,
         }),
+        se: None,
         ..fit
     })
 }
 
 /// Median, standard deviation, `[min, max]` and the number of distinct
 /// values (counted up to 10) of a covariate column.
-fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
+pub(crate) fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
     let n = sorted.len();

@@ -1,5 +1,5 @@
 //! The calibration: the scalar problem and its fit, robust fitting,
-//! cross-validation, orientation coverage and model choice.
+//! cross-validation, orientation coverage, model choice and standard errors.
 
 mod checks;
 pub mod coverage;
@@ -9,3 +9,4 @@ mod problem;
 pub mod robust;
 pub mod select;
 pub mod starts;
+pub mod uncertainty;

@@ -24,6 +24,7 @@ use crate::calibrate::crossval::{
 };
 use crate::calibrate::fit::{fit, FitOptions, FitReport, LmOptions};
 use crate::calibrate::robust::{fit_robust, RobustOptions, RobustSummary};
+use crate::calibrate::uncertainty::{self, SeMethod};
 use crate::error::{Error, Result};
 use crate::model::covariate::CovariateSpec;
 use crate::model::ModelSpec;
@@ -125,6 +126,10 @@ pub struct CalibrateOptions {
     /// Covariates whose drifts are fitted after the static model
     /// ([`crate::calibrate::fit::fit_drift`]); empty for a static fit.
     pub covariates: Vec<CovariateColumn>,
+    /// Which standard errors the report carries
+    /// ([`crate::calibrate::uncertainty`]): by default the block jackknife
+    /// for a time series and the iid formula otherwise.
+    pub se: SeMethod,
 }
 
 /// One covariate column of [`CalibrateOptions::covariates`].
@@ -154,6 +159,7 @@ impl CalibrateOptions {
             force: false,
             lines: None,
             covariates: Vec::new(),
+            se: SeMethod::Auto,
         }
     }
 }
@@ -256,6 +262,15 @@ fn fit_one(
     };
     if report.directions.collapsed() && !options.force {
         return Err(collapse_error(spec, m.len(), report.directions));
+    }
+    let mut report = report;
+    if options.covariates.is_empty() {
+        uncertainty::attach_static(
+            &mut report,
+            (m, f, weights.as_deref()),
+            options.se,
+            uncertainty::is_time_series(m, false),
+        );
     }
     let kept: Option<Vec<bool>> = weights
         .as_ref()
@@ -402,6 +417,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
     let static_options = CalibrateOptions {
         covariates: Vec::new(),
         cv: CvPolicy::Off,
+        se: SeMethod::Iid,
         ..options.clone()
     };
     let mut cal = calibrate(m, f, &static_options)?;
@@ -422,6 +438,22 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         &fit_options(spec, options),
         options.force,
     )?;
+    let columns: Vec<(CovariateSpec, &[f64])> = options
+        .covariates
+        .iter()
+        .map(|c| (c.spec, &c.values[..]))
+        .collect();
+    let has_time = options
+        .covariates
+        .iter()
+        .any(|c| c.spec.kind == crate::model::covariate::CovariateKind::Time);
+    uncertainty::attach_drift(
+        &mut cal.report,
+        (m, f, None),
+        &columns,
+        options.se,
+        uncertainty::is_time_series(m, has_time),
+    );
     if options.cv.resolve(options.model, m.len()).is_some() {
         cal.cv_note = Some(
             "cross-validation of fits with covariates is not implemented yet: check on a held-out file with `fluxcal eval`".into(),

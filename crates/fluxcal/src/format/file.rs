@@ -37,6 +37,34 @@ pub struct Uncertainty {
     pub names: Vec<String>,
     /// Correlation matrix, rows in the order of `names`.
     pub correlation: Vec<Vec<f64>>,
+    /// How the standard errors and correlations above allow for dependent
+    /// residuals ([`crate::calibrate::uncertainty`]); absent when they are
+    /// the independent-residual (iid) figures, as in files written before
+    /// fluxcal recorded the method.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dependence: Option<Dependence>,
+}
+
+/// The dependent-residual method of an [`Uncertainty`], with the iid
+/// standard errors beside it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dependence {
+    /// `hac` or `jackknife`.
+    pub method: crate::calibrate::uncertainty::SeMethod,
+    /// Lag-1 correlation of the residuals.
+    pub residual_correlation: f64,
+    /// HAC bandwidth (Bartlett weights `1 − l/lags`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lags: Option<usize>,
+    /// Jackknife blocks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blocks: Option<usize>,
+    /// Effective number of independent samples (see
+    /// [`crate::calibrate::uncertainty::SeSummary::effective_samples`]).
+    pub effective_samples: f64,
+    /// The independent-residual standard errors, in the order of `names`.
+    pub iid_std_errors: Vec<f64>,
 }
 
 impl Uncertainty {
@@ -55,6 +83,18 @@ impl Uncertainty {
             offset: split.offset,
             names: report.param_names.clone(),
             correlation: (0..n).map(|i| corr[i * n..(i + 1) * n].to_vec()).collect(),
+            dependence: report
+                .se
+                .as_ref()
+                .filter(|s| s.method != crate::calibrate::uncertainty::SeMethod::Iid)
+                .map(|s| Dependence {
+                    method: s.method,
+                    residual_correlation: s.residual_correlation,
+                    lags: s.lags,
+                    blocks: s.blocks,
+                    effective_samples: s.effective_samples,
+                    iid_std_errors: s.iid_std_errors.clone(),
+                }),
         })
     }
 }

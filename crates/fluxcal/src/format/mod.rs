@@ -4,5 +4,5 @@ pub mod export;
 mod file;
 
 pub use file::{
-    read_params, CalibrationFile, FitSummary, Uncertainty, FORMAT, VERSION, VERSION_COVARIATES,
+    read_params, CalibrationFile, Dependence, FitSummary, Uncertainty, FORMAT, VERSION, VERSION_COVARIATES,
 };

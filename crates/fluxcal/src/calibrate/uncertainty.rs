@@ -1,0 +1,751 @@
+//! Standard errors that allow for dependent residuals.
+//!
+//! The covariance of [`crate::calibrate::fit`], `(JᵀWJ)⁻¹ σ²` with
+//! `σ² = Σwr²/(N − P)`, assumes independent residuals. A log of a turning
+//! sensor is a time series: neighbouring samples share the same unmodelled
+//! error (hysteresis, drift, interference) and nearly the same Jacobian row,
+//! so the scores `s_k = w_k r_k J_k` are positively correlated and that
+//! formula is too small by up to `√((1 + ρ)/(1 − ρ))` (4.4× for an AR(1)
+//! correlation ρ = 0.9 between neighbours).
+//!
+//! **HAC sandwich** ([`SeMethod::Hac`]), the heteroscedasticity and
+//! autocorrelation consistent covariance of Newey & West, "A simple,
+//! positive semi-definite, heteroskedasticity and autocorrelation
+//! consistent covariance matrix", *Econometrica* 55(3), 1987:
+//!
+//! `C = (JᵀWJ)⁻¹ Ω (JᵀWJ)⁻¹ · N/(N − P)`,
+//! `Ω = Σ_{|l|<M} (1 − |l|/M) Σ_k s_k s_{k+l}ᵀ` (Bartlett weights),
+//!
+//! with the bandwidth from Andrews' AR(1) plug-in rule (Andrews,
+//! "Heteroskedasticity and autocorrelation consistent covariance matrix
+//! estimation", *Econometrica* 59(3), 1991, eq. 6.2 and 6.4 for the
+//! Bartlett kernel): `ρ` is the lag-1 correlation of the residuals
+//! `√w_k r_k` (least-squares AR(1) coefficient `Σ u_k u_{k+1} / Σ u_k²`),
+//! `α = 4ρ² / ((1 − ρ)²(1 + ρ)²)` and `M = ⌈1.1447 (α N)^{1/3}⌉`, at least 1
+//! and at most `N/2`. `N/(N − P)` is the usual small-sample factor (so that
+//! `M = 1`, White's heteroscedasticity-consistent sandwich, matches the
+//! iid figure on iid data).
+//!
+//! `Ω` is computed in one streamed pass without any lag loop: with the
+//! window sums `W_t = Σ_{j=t}^{t+M−1} s_j` (scores outside `0..N` zero),
+//! each pair `(j, j + l)`, `|l| < M`, lies in exactly `M − |l|` of the
+//! windows `t = −(M−1) .. N−1`, so `Ω = (1/M) Σ_t W_t W_tᵀ` exactly (the
+//! overlapping-batch-means form of the Bartlett kernel). The pass is split
+//! into blocks of at least `4M` samples; each block also evaluates the
+//! `M − 1` scores after its end, so the windows (the lagged products) that
+//! cross block boundaries are all counted, and the result does not depend
+//! on the number of threads. When `M ≥ 32` the sum runs over every
+//! `q = ⌊M/16⌋`-th window, times `q`: neighbouring windows share all but
+//! `q` of their `M` samples, so this changes the estimate by far less than
+//! its own sampling error and cuts the `P²` work by `q` (the estimate of a
+//! stationary series is unbiased either way).
+//!
+//! **Block jackknife** ([`SeMethod::Jackknife`]): the samples are cut into
+//! `G` contiguous blocks ([`JACKKNIFE_BLOCKS`], more for models with more
+//! parameters); each is left out in turn and the model refitted from the
+//! full fit; with `θ_g` the internal parameters without block `g`,
+//! `C = (G − 1)/G Σ_g (θ_g − θ̄)(θ_g − θ̄)ᵀ`, the delete-a-group jackknife
+//! for dependent data (Künsch, "The jackknife and the bootstrap for general
+//! stationary observations", *Ann. Statist.* 17(3), 1989; Carlstein, "The
+//! use of subseries values for estimating the variance of a general
+//! statistic from a stationary sequence", *Ann. Statist.* 14(3), 1986,
+//! with non-overlapping blocks). The refit is the Gauss–Newton step from
+//! the full fit (see [`jackknife_internal`]), so the whole jackknife is one
+//! pass of the normal equations, block by block.
+//!
+//! **Which is reported** ([`SeMethod::Auto`]): for a time series — the
+//! test of the CV split, [`crate::calibrate::crossval::neighbour_correlation`]
+//! above [`crate::calibrate::crossval::TIME_SERIES_CORRELATION`], or a
+//! fit with a time covariate — the block jackknife; otherwise the iid
+//! formula. Chosen by measurement (README "Standard errors",
+//! `scripts/se_check.py`, linear model): on the four public recordings the
+//! jackknife's half-split z-scores are all within ±2.2 and the moving-block
+//! bootstrap spread is 0.62–1.21 of its standard errors, while the HAC
+//! sandwich with Andrews' AR(1) bandwidth misses on 5 of those 48 figures
+//! (z to −4.5, spread to 2.4×): the residuals of a real sensor are white
+//! noise plus a slowly varying error (e.g. a lag-1 correlation of 0.65 that
+//! stays near 0.6 out to 20 lags on the HMC5883L log), which an AR(1)
+//! fitted at lag 1 mistakes for short memory, so its bandwidth is too
+//! short. Blocks of N/20 samples need no bandwidth. Both covariances in
+//! paper units are `G_p C G_pᵀ` with `G_p` the derivative of the paper
+//! parameters with respect to the internal ones.
+
+use crate::calibrate::crossval::{resolve_split, Split};
+use crate::calibrate::fit::FitReport;
+#[cfg(test)]
+use crate::calibrate::fit::{LmOptions, WARM_DAMPING};
+use crate::calibrate::problem::{DriftProblem, ScalarProblem};
+use crate::error::{Error, Result};
+use crate::model::covariate::{CovariateBasis, CovariateSpec, DriftModel, MAX_COVARIATES};
+use crate::model::BasisModel;
+use crate::numeric::accumulate::{NormalEquations, CHUNK};
+#[cfg(test)]
+use crate::solve::lm::levenberg_marquardt;
+use crate::solve::lm::Problem;
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Number of contiguous blocks of [`SeMethod::Jackknife`] (at least; a
+/// model with P parameters gets P + 2, so that the covariance has full
+/// rank).
+pub const JACKKNIFE_BLOCKS: usize = 20;
+
+/// Andrews' (1991) constant of the Bartlett kernel's plug-in bandwidth.
+const ANDREWS_BARTLETT: f64 = 1.1447;
+
+/// Which standard errors a calibration reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SeMethod {
+    /// [`SeMethod::Jackknife`] for a time series, [`SeMethod::Iid`] otherwise
+    /// (see the module documentation). A report always records the method
+    /// it used, never `Auto`.
+    #[default]
+    Auto,
+    /// Independent residuals: `(JᵀWJ)⁻¹ σ²`.
+    Iid,
+    /// The Newey–West sandwich with Andrews' bandwidth.
+    Hac,
+    /// The delete-one-block jackknife over [`JACKKNIFE_BLOCKS`] blocks.
+    Jackknife,
+}
+
+impl SeMethod {
+    /// Its name: `auto`, `iid`, `hac` or `jackknife`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SeMethod::Auto => "auto",
+            SeMethod::Iid => "iid",
+            SeMethod::Hac => "hac",
+            SeMethod::Jackknife => "jackknife",
+        }
+    }
+}
+
+impl std::fmt::Display for SeMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for SeMethod {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(SeMethod::Auto),
+            "iid" => Ok(SeMethod::Iid),
+            "hac" => Ok(SeMethod::Hac),
+            "jackknife" => Ok(SeMethod::Jackknife),
+            _ => Err(Error::option(
+                "se",
+                format!("unknown value '{s}': expected auto, iid, hac or jackknife"),
+            )),
+        }
+    }
+}
+
+/// How a report's standard errors were computed ([`FitReport::se`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeSummary {
+    /// The method of `std_errors` and `covariance` (never `Auto`).
+    pub method: SeMethod,
+    /// Lag-1 correlation of the residuals `√w r` (NaN for fewer than 2
+    /// samples).
+    pub residual_correlation: f64,
+    /// HAC bandwidth `M` (Bartlett weights `1 − l/M`); `None` otherwise.
+    pub lags: Option<usize>,
+    /// Jackknife blocks; `None` otherwise.
+    pub blocks: Option<usize>,
+    /// Effective number of independent samples: `N` times the median over
+    /// the parameters of `var_iid / var_reported` (`N` for iid).
+    pub effective_samples: f64,
+    /// The independent-residual standard errors (`(JᵀWJ)⁻¹ σ²`), paper
+    /// units, in the order of `param_names`.
+    pub iid_std_errors: Vec<f64>,
+    /// The independent-residual covariance, paper units, row-major.
+    pub iid_covariance: Vec<f64>,
+}
+
+/// Per-sample scores of a least-squares problem, for the dependent-residual
+/// covariances.
+pub(crate) trait Scores: Problem + Sync {
+    /// Number of samples.
+    fn samples(&self) -> usize;
+    /// For the samples `start..end`: appends the score `w_k r_k ∂r_k/∂p`
+    /// (`n_params` values each) to `scores` and `√w_k r_k` to `resid`
+    /// (basis units; `scores` may be `None` for residuals only).
+    fn rows(
+        &self,
+        p: &[f64],
+        start: usize,
+        end: usize,
+        scores: Option<&mut Vec<f64>>,
+        resid: &mut Vec<f64>,
+    );
+    /// The normal equations of the samples `start..end` alone at `p`.
+    fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations;
+    /// The same problem with these per-sample weights.
+    #[cfg(test)]
+    fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
+    where
+        Self: 'w;
+}
+
+impl Scores for ScalarProblem<'_> {
+    fn samples(&self) -> usize {
+        self.m.len()
+    }
+
+    fn rows(
+        &self,
+        p: &[f64],
+        start: usize,
+        end: usize,
+        mut scores: Option<&mut Vec<f64>>,
+        resid: &mut Vec<f64>,
+    ) {
+        let prep = self.model.prepare(p);
+        let n = p.len();
+        let inv_fs = 1.0 / self.model.basis.f_scale;
+        let mut g = vec![0.0; n];
+        for k in start..end {
+            let t = self.model.to_basis(self.m[k]);
+            let w = self.weights.map_or(1.0, |w| w[k]);
+            let r = match scores.as_deref_mut() {
+                Some(s) => {
+                    let r = prep.magnitude(t, Some(&mut g)) - self.f[k] * inv_fs;
+                    s.extend(g.iter().map(|gj| w * r * gj));
+                    r
+                }
+                None => prep.magnitude(t, None) - self.f[k] * inv_fs,
+            };
+            resid.push(w.sqrt() * r);
+        }
+    }
+
+    fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations {
+        ScalarProblem {
+            model: self.model,
+            m: &self.m[start..end],
+            f: &self.f[start..end],
+            weights: self.weights.map(|w| &w[start..end]),
+        }
+        .normal_equations(p)
+    }
+
+    #[cfg(test)]
+    fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
+    where
+        Self: 'w,
+    {
+        Box::new(ScalarProblem {
+            weights: Some(w),
+            ..*self
+        })
+    }
+}
+
+impl Scores for DriftProblem<'_> {
+    fn samples(&self) -> usize {
+        self.m.len()
+    }
+
+    fn rows(
+        &self,
+        p: &[f64],
+        start: usize,
+        end: usize,
+        mut scores: Option<&mut Vec<f64>>,
+        resid: &mut Vec<f64>,
+    ) {
+        let ns = self.model.n_static();
+        let prep = self.model.base.prepare(&p[..ns]);
+        let inv_fs = 1.0 / self.model.base.basis.f_scale;
+        let mut g = vec![0.0; self.model.n_params()];
+        for k in start..end {
+            let mut c = [0.0; MAX_COVARIATES];
+            for (j, col) in self.covariates.iter().enumerate() {
+                if let Some(col) = col {
+                    c[j] = col[k];
+                }
+            }
+            let cw = self.model.scaled(c);
+            let t = self.model.base.to_basis(self.m[k]);
+            let w = self.weights.map_or(1.0, |w| w[k]);
+            let r = match scores.as_deref_mut() {
+                Some(s) => {
+                    let r = self.model.magnitude(&prep, p, t, cw, Some(&mut g)) - self.f[k] * inv_fs;
+                    s.extend(g.iter().map(|gj| w * r * gj));
+                    r
+                }
+                None => self.model.magnitude(&prep, p, t, cw, None) - self.f[k] * inv_fs,
+            };
+            resid.push(w.sqrt() * r);
+        }
+    }
+
+    fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations {
+        DriftProblem {
+            model: self.model,
+            m: &self.m[start..end],
+            f: &self.f[start..end],
+            covariates: self.covariates.map(|c| c.map(|c| &c[start..end])),
+            weights: self.weights.map(|w| &w[start..end]),
+        }
+        .normal_equations(p)
+    }
+
+    #[cfg(test)]
+    fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
+    where
+        Self: 'w,
+    {
+        Box::new(DriftProblem {
+            weights: Some(w),
+            ..*self
+        })
+    }
+}
+
+/// A [`Scores`] trait object as a [`Problem`] for the solver.
+#[cfg(test)]
+struct Dyn<'a>(&'a dyn Scores);
+
+#[cfg(test)]
+impl Problem for Dyn<'_> {
+    fn n_params(&self) -> usize {
+        self.0.n_params()
+    }
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        self.0.normal_equations(p)
+    }
+    fn cost(&self, p: &[f64]) -> f64 {
+        self.0.cost(p)
+    }
+}
+
+/// Lag-1 correlation `Σ u_k u_{k+1} / Σ u_k²` of the residuals `u = √w r`
+/// at `p`, streamed over chunks (each chunk also evaluates the sample
+/// after its end, so the pairs across chunk boundaries are counted).
+pub(crate) fn residual_correlation(problem: &dyn Scores, p: &[f64]) -> f64 {
+    let n = problem.samples();
+    if n < 2 {
+        return f64::NAN;
+    }
+    let chunks = n.div_ceil(CHUNK);
+    let parts: Vec<(f64, f64)> = (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
+            let mut u = Vec::with_capacity(e - s + 1);
+            problem.rows(p, s, (e + 1).min(n), None, &mut u);
+            let len = e - s;
+            let sq: f64 = u[..len].iter().map(|v| v * v).sum();
+            let lag: f64 = u.windows(2).map(|w| w[0] * w[1]).sum();
+            (sq, lag)
+        })
+        .collect();
+    let (sq, lag) = parts
+        .iter()
+        .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    if sq > 0.0 {
+        lag / sq
+    } else {
+        0.0
+    }
+}
+
+/// Andrews' (1991) AR(1) plug-in bandwidth of the Bartlett kernel for `n`
+/// samples whose residuals have lag-1 correlation `rho`:
+/// `⌈1.1447 (α n)^{1/3}⌉`, `α = 4ρ²/((1 − ρ)²(1 + ρ)²)`, within `1..=n/2`.
+pub fn andrews_bandwidth(rho: f64, n: usize) -> usize {
+    let cap = (n / 2).max(1);
+    if !rho.is_finite() {
+        return 1;
+    }
+    let rho = rho.clamp(-0.999_999, 0.999_999);
+    let alpha = 4.0 * rho * rho / ((1.0 - rho).powi(2) * (1.0 + rho).powi(2));
+    let s = ANDREWS_BARTLETT * (alpha * n as f64).cbrt();
+    (s.ceil() as usize).clamp(1, cap)
+}
+
+/// The Bartlett long-run sum `Ω = Σ_{|l|<M} (1 − |l|/M) Σ_k s_k s_{k+l}ᵀ`
+/// of the scores at `p` (row-major P × P), by the window sums of the module
+/// documentation, over every `stride`-th window (times `stride`).
+pub(crate) fn long_run_scores(problem: &dyn Scores, p: &[f64], lags: usize, stride: usize) -> Vec<f64> {
+    let n = problem.samples();
+    let np = p.len();
+    let m = lags.max(1);
+    let q = stride.max(1);
+    // Blocks of windows t in [s, e); window u = t + M - 1 ≥ 0 is taken
+    // when u % q == 0. Block 0 also holds the windows t < 0.
+    let block = (4 * m).max(CHUNK);
+    let blocks = n.div_ceil(block).max(1);
+    let parts: Vec<Vec<f64>> = (0..blocks)
+        .into_par_iter()
+        .map(|b| {
+            let (s, e) = (b * block, ((b + 1) * block).min(n));
+            let end = (e + m - 1).min(n);
+            let mut sc = Vec::with_capacity((end - s) * np);
+            let mut u = Vec::with_capacity(end - s);
+            problem.rows(p, s, end, Some(&mut sc), &mut u);
+            // d[i] = Σ_{j < i} s_{s+j}, i = 0..=end-s.
+            let len = end - s;
+            let mut d = vec![0.0; (len + 1) * np];
+            for i in 0..len {
+                for j in 0..np {
+                    d[(i + 1) * np + j] = d[i * np + j] + sc[i * np + j];
+                }
+            }
+            let mut acc = vec![0.0; np * np];
+            let mut w = vec![0.0; np];
+            let mut add = |w: &[f64]| {
+                for i in 0..np {
+                    let wi = w[i];
+                    let row = &mut acc[i * np..(i + 1) * np];
+                    for j in i..np {
+                        row[j] += wi * w[j];
+                    }
+                }
+            };
+            if b == 0 {
+                // Windows t = -(M-1)..-1: W_t = d[t + M], t + M ≤ len.
+                for t in -(m as isize - 1)..0 {
+                    let uidx = (t + m as isize - 1) as usize;
+                    if uidx % q != 0 {
+                        continue;
+                    }
+                    let hi = ((t + m as isize) as usize).min(len);
+                    w.copy_from_slice(&d[hi * np..(hi + 1) * np]);
+                    add(&w);
+                }
+            }
+            for t in s..e {
+                if (t + m - 1) % q != 0 {
+                    continue;
+                }
+                let hi = (t + m).min(n) - s;
+                let lo = t - s;
+                for j in 0..np {
+                    w[j] = d[hi * np + j] - d[lo * np + j];
+                }
+                add(&w);
+            }
+            acc
+        })
+        .collect();
+    let mut omega = vec![0.0; np * np];
+    for part in parts {
+        for (a, b) in omega.iter_mut().zip(part) {
+            *a += b;
+        }
+    }
+    let scale = q as f64 / m as f64;
+    for i in 0..np {
+        for j in i..np {
+            let v = omega[i * np + j] * scale;
+            omega[i * np + j] = v;
+            omega[j * np + i] = v;
+        }
+    }
+    omega
+}
+
+/// `(JᵀWJ)⁻¹` of the problem at `p`; `None` when singular.
+fn bread(problem: &dyn Scores, p: &[f64]) -> Option<DMatrix<f64>> {
+    let mut ne = problem.normal_equations(p);
+    ne.symmetrize();
+    let n = ne.n;
+    inverse(&DMatrix::from_row_slice(n, n, &ne.jtj))
+}
+
+/// The inverse of a symmetric positive definite `jtj`, equilibrated before
+/// the Cholesky inversion as in the iid covariance; `None` when singular.
+fn inverse(jtj: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let n = jtj.nrows();
+    let d = DVector::from_fn(n, |i, _| 1.0 / jtj[(i, i)].max(f64::MIN_POSITIVE).sqrt());
+    let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] * d[i] * d[j]);
+    let inv = nalgebra::linalg::Cholesky::new(scaled)?.inverse();
+    Some(DMatrix::from_fn(n, n, |i, j| inv[(i, j)] * d[i] * d[j]))
+}
+
+/// The HAC covariance of the module documentation in internal units, the
+/// bandwidth and the residual correlation it was chosen from.
+pub(crate) fn hac_internal(problem: &dyn Scores, p: &[f64]) -> Option<(DMatrix<f64>, usize, f64)> {
+    let n = problem.samples();
+    let np = p.len();
+    if n <= np {
+        return None;
+    }
+    let rho = residual_correlation(problem, p);
+    let lags = andrews_bandwidth(rho, n);
+    let stride = if lags >= 32 { lags / 16 } else { 1 };
+    let omega = long_run_scores(problem, p, lags, stride);
+    let b = bread(problem, p)?;
+    let o = DMatrix::from_row_slice(np, np, &omega);
+    let c = &b * o * &b * (n as f64 / (n - np) as f64);
+    Some((c, lags, rho))
+}
+
+/// The `g` contiguous blocks `[b·N/g, (b+1)·N/g)` of `n` samples.
+fn block_bounds(n: usize, g: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..g).map(move |b| (b * n / g, (b + 1) * n / g))
+}
+
+/// Blocks of the jackknife for `n` samples and `np` parameters:
+/// [`JACKKNIFE_BLOCKS`] or `np + 2` if more, fewer when needed for every
+/// block to hold at least `2(np + 1)` samples, at least 2.
+fn jackknife_blocks(n: usize, np: usize) -> usize {
+    JACKKNIFE_BLOCKS.max(np + 2).min(n / (2 * (np + 1))).max(2)
+}
+
+/// The delete-one-block jackknife covariance in internal units over
+/// `blocks` contiguous blocks. Each leave-one-block-out fit is the
+/// Gauss–Newton step from the full fit `p` (the first LM step of a refit
+/// warm-started there, at zero damping): with `B_g = J_gᵀW_gJ_g` and
+/// `b_g = J_gᵀW_g r_g` of block `g` at `p`, `B = Σ B_g`, `b = Σ b_g`,
+/// `θ_g = p − (B − B_g)⁻¹ (b − b_g)`. One pass of the normal equations
+/// (block by block) gives every `B_g` and `b_g`; the step reaches the
+/// refit's optimum to second order in `θ_g − p` (tested against LM
+/// refits).
+pub(crate) fn jackknife_internal(problem: &dyn Scores, p: &[f64], blocks: usize) -> Option<DMatrix<f64>> {
+    let n = problem.samples();
+    let np = p.len();
+    if blocks < 2 || n < blocks * (np + 1) {
+        return None;
+    }
+    let parts: Vec<NormalEquations> = block_bounds(n, blocks)
+        .map(|(s, e)| {
+            let mut ne = problem.block_normal_equations(p, s, e);
+            ne.symmetrize();
+            ne
+        })
+        .collect();
+    let mut total = NormalEquations::new(np);
+    for part in &parts {
+        total.merge(part.clone());
+    }
+    let full = DMatrix::from_row_slice(np, np, &total.jtj);
+    let steps: Vec<DVector<f64>> = parts
+        .iter()
+        .map(|part| {
+            let b = &full - DMatrix::from_row_slice(np, np, &part.jtj);
+            let rhs = DVector::from_fn(np, |i, _| total.jtr[i] - part.jtr[i]);
+            inverse(&b).map(|inv| -(inv * rhs))
+        })
+        .collect::<Option<_>>()?;
+    Some(jackknife_spread(&steps))
+}
+
+/// `(G − 1)/G Σ_g (θ_g − θ̄)(θ_g − θ̄)ᵀ` of the leave-one-block-out
+/// estimates (or their steps from a common point).
+fn jackknife_spread(fits: &[DVector<f64>]) -> DMatrix<f64> {
+    let g = fits.len();
+    let np = fits[0].len();
+    let mean = fits.iter().fold(DVector::zeros(np), |a, f| a + f) / g as f64;
+    let scale = (g - 1) as f64 / g as f64;
+    fits.iter().fold(DMatrix::zeros(np, np), |acc, f| {
+        let d = f - &mean;
+        acc + &d * d.transpose() * scale
+    })
+}
+
+/// [`jackknife_internal`] with each block refitted by LM from `p` to
+/// convergence: the oracle of the one-step jackknife in tests.
+#[cfg(test)]
+pub(crate) fn jackknife_refit(
+    problem: &dyn Scores,
+    base_weights: Option<&[f64]>,
+    p: &[f64],
+    blocks: usize,
+    lm: &LmOptions,
+) -> DMatrix<f64> {
+    let n = problem.samples();
+    let lm = LmOptions {
+        initial_damping: lm.initial_damping.min(WARM_DAMPING),
+        ..*lm
+    };
+    let fits: Vec<DVector<f64>> = block_bounds(n, blocks)
+        .map(|(s, e)| {
+            let w: Vec<f64> = (0..n)
+                .map(|k| {
+                    if (s..e).contains(&k) {
+                        0.0
+                    } else {
+                        base_weights.map_or(1.0, |w| w[k])
+                    }
+                })
+                .collect();
+            let sub = problem.with_weights(&w);
+            DVector::from_vec(levenberg_marquardt(&Dyn(&*sub), p, &lm).params)
+        })
+        .collect();
+    jackknife_spread(&fits)
+}
+
+/// Whether [`SeMethod::Auto`] treats the samples as a time series: the CV
+/// split's test on the readings, or a time covariate.
+pub fn is_time_series(m: &[[f64; 3]], has_time_column: bool) -> bool {
+    has_time_column || resolve_split(Split::Auto, m).0 == Split::Blocks
+}
+
+/// Replaces the standard errors and covariance of `report` by those of
+/// `method` (`Auto` resolved with `time_series`), keeping the iid ones in
+/// [`FitReport::se`]. `problem` is the fit's problem (with its weights),
+/// `g` the derivative of the paper parameters with respect to the internal
+/// ones (row-major). A dependent-residual covariance that cannot be formed
+/// (a singular `JᵀWJ`) leaves the iid one in place, recorded as such.
+pub(crate) fn attach(
+    report: &mut FitReport,
+    problem: &dyn Scores,
+    g: &[f64],
+    method: SeMethod,
+    time_series: bool,
+) {
+    let n = report.n;
+    let (Some(iid_se), Some(iid_cov)) = (report.std_errors.clone(), report.covariance.clone())
+    else {
+        report.se = None;
+        return;
+    };
+    let method = match method {
+        SeMethod::Auto if time_series => SeMethod::Jackknife,
+        SeMethod::Auto => SeMethod::Iid,
+        m => m,
+    };
+    let p = report.internal.clone();
+    let np = p.len();
+    let mut summary = SeSummary {
+        method: SeMethod::Iid,
+        residual_correlation: f64::NAN,
+        lags: None,
+        blocks: None,
+        effective_samples: n as f64,
+        iid_std_errors: iid_se.clone(),
+        iid_covariance: iid_cov.clone(),
+    };
+    let internal = match method {
+        SeMethod::Iid | SeMethod::Auto => None,
+        SeMethod::Hac => hac_internal(problem, &p).map(|(c, lags, rho)| {
+            summary.lags = Some(lags);
+            summary.residual_correlation = rho;
+            c
+        }),
+        SeMethod::Jackknife => {
+            summary.residual_correlation = residual_correlation(problem, &p);
+            let g = jackknife_blocks(n, np);
+            jackknife_internal(problem, &p, g).map(|c| {
+                summary.blocks = Some(g);
+                c
+            })
+        }
+    };
+    if method == SeMethod::Iid {
+        summary.residual_correlation = residual_correlation(problem, &p);
+    }
+    if let Some(c) = internal {
+        let gm = DMatrix::from_row_slice(np, np, g);
+        let cov = &gm * c * gm.transpose();
+        let se: Vec<f64> = (0..np).map(|i| cov[(i, i)].max(0.0).sqrt()).collect();
+        if se.iter().all(|v| v.is_finite()) {
+            let mut ratios: Vec<f64> = (0..np)
+                .filter(|&i| se[i] > 0.0)
+                .map(|i| (iid_se[i] / se[i]).powi(2))
+                .collect();
+            ratios.sort_by(f64::total_cmp);
+            if !ratios.is_empty() {
+                let mid = ratios.len() / 2;
+                let median = if ratios.len() % 2 == 1 {
+                    ratios[mid]
+                } else {
+                    0.5 * (ratios[mid - 1] + ratios[mid])
+                };
+                summary.effective_samples = n as f64 * median;
+            }
+            summary.method = method;
+            report.covariance = Some(cov.iter().copied().collect::<Vec<f64>>());
+            // nalgebra is column-major; the covariance is symmetric.
+            report.std_errors = Some(se);
+        }
+    }
+    report.se = Some(summary);
+}
+
+/// [`attach`] for a static fit of `(m, f, weights)`.
+pub(crate) fn attach_static(
+    report: &mut FitReport,
+    (m, f, weights): crate::calibrate::fit::Data<'_>,
+    method: SeMethod,
+    time_series: bool,
+) {
+    let model = BasisModel {
+        spec: report.model,
+        basis: report.basis,
+    };
+    let problem = ScalarProblem {
+        model,
+        m,
+        f,
+        weights,
+    };
+    let g = model.paper_jacobian();
+    attach(report, &problem, &g, method, time_series);
+}
+
+/// [`attach`] for a fit with covariates (their columns in model order,
+/// with their specs), updating the covariates' standard errors too. The
+/// drift model is rebuilt as [`crate::calibrate::fit::fit_drift`] builds
+/// it: each covariate centred on its median and scaled by its standard
+/// deviation (1 when that is 0).
+pub(crate) fn attach_drift(
+    report: &mut FitReport,
+    (m, f, weights): crate::calibrate::fit::Data<'_>,
+    columns: &[(CovariateSpec, &[f64])],
+    method: SeMethod,
+    time_series: bool,
+) {
+    let bases: Vec<(CovariateSpec, CovariateBasis)> = columns
+        .iter()
+        .map(|(spec, values)| {
+            let (reference, spread, _, _) = crate::calibrate::fit::describe(values);
+            (
+                *spec,
+                CovariateBasis {
+                    reference,
+                    spread: if spread > 0.0 { spread } else { 1.0 },
+                },
+            )
+        })
+        .collect();
+    let base = BasisModel {
+        spec: report.model,
+        basis: report.basis,
+    };
+    let Ok(model) = DriftModel::new(base, &bases) else {
+        return;
+    };
+    if model.n_params() != report.internal.len() {
+        return;
+    }
+    let mut covariates = [None; MAX_COVARIATES];
+    for (k, (_, v)) in columns.iter().enumerate() {
+        covariates[k] = Some(*v);
+    }
+    let problem = DriftProblem {
+        model,
+        m,
+        f,
+        covariates,
+        weights,
+    };
+    let g = model.paper_jacobian(&report.internal);
+    attach(report, &problem, &g, method, time_series);
+    let ns = model.n_static();
+    if let (Some(se), Some(d)) = (report.std_errors.as_ref(), report.drift.as_mut()) {
+        let groups = model.group_values(&se[ns..]);
+        for (c, s) in d.covariates.iter_mut().zip(groups) {
+            c.std_errors = Some(s);
+        }
+    }
+}
