@@ -166,6 +166,7 @@ fn calibration_file() -> impl Strategy<Value = CalibrationFile> {
                             .collect()
                     })
                     .collect(),
+                dependence: None,
             });
             CalibrationFile {
                 format: FORMAT.into(),

@@ -115,5 +115,41 @@ fn fit_temperature(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, fit_vs_n, passes, fit_temperature);
+/// The cost of the dependent-residual standard errors beside the plain fit
+/// they follow: the whole fit, then the fit and the HAC sandwich, the fit
+/// and the one-step block jackknife.
+fn standard_errors(c: &mut Criterion) {
+    use fluxcal::calibrate::uncertainty::{attach_static, SeMethod};
+    let mut group = c.benchmark_group("standard_errors");
+    for &n in &[100_000usize, 1_000_000] {
+        let s = common::samples(n, 7);
+        group.throughput(Throughput::Elements(n as u64));
+        group.sample_size(10);
+        for model in ["linear", "poly3"] {
+            let options = FitOptions::new(model.parse().unwrap());
+            group.bench_with_input(BenchmarkId::new(format!("{model}_fit"), n), &s, |b, s| {
+                b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+            });
+            for method in [SeMethod::Hac, SeMethod::Jackknife] {
+                let id = BenchmarkId::new(format!("{model}_fit_{method}"), n);
+                group.bench_with_input(id, &s, |b, s| {
+                    b.iter(|| {
+                        let mut r = fit(black_box(&s.m), black_box(&s.f), &options).unwrap();
+                        attach_static(&mut r, (&s.m, &s.f, None), method, true);
+                        r
+                    })
+                });
+            }
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    fit_vs_n,
+    passes,
+    fit_temperature,
+    standard_errors
+);
 criterion_main!(benches);

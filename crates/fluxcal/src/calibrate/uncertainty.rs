@@ -34,8 +34,8 @@
 //! into blocks of at least `4M` samples; each block also evaluates the
 //! `M − 1` scores after its end, so the windows (the lagged products) that
 //! cross block boundaries are all counted, and the result does not depend
-//! on the number of threads. When `M ≥ 32` the sum runs over every
-//! `q = ⌊M/16⌋`-th window, times `q`: neighbouring windows share all but
+//! on the number of threads. When `M ≥ 128` the sum runs over every
+//! `q = ⌊M/64⌋`-th window, times `q`: neighbouring windows share all but
 //! `q` of their `M` samples, so this changes the estimate by far less than
 //! its own sampling error and cuts the `P²` work by `q` (the estimate of a
 //! stationary series is unbiased either way).
@@ -470,6 +470,16 @@ fn inverse(jtj: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     Some(DMatrix::from_fn(n, n, |i, j| inv[(i, j)] * d[i] * d[j]))
 }
 
+/// The window stride of the HAC sum for bandwidth `lags`: 1 below 128,
+/// `⌊lags/64⌋` above (at least 64 windows start within each bandwidth).
+fn stride_of(lags: usize) -> usize {
+    if lags >= 128 {
+        lags / 64
+    } else {
+        1
+    }
+}
+
 /// The HAC covariance of the module documentation in internal units, the
 /// bandwidth and the residual correlation it was chosen from.
 pub(crate) fn hac_internal(problem: &dyn Scores, p: &[f64]) -> Option<(DMatrix<f64>, usize, f64)> {
@@ -480,7 +490,7 @@ pub(crate) fn hac_internal(problem: &dyn Scores, p: &[f64]) -> Option<(DMatrix<f
     }
     let rho = residual_correlation(problem, p);
     let lags = andrews_bandwidth(rho, n);
-    let stride = if lags >= 32 { lags / 16 } else { 1 };
+    let stride = stride_of(lags);
     let omega = long_run_scores(problem, p, lags, stride);
     let b = bread(problem, p)?;
     let o = DMatrix::from_row_slice(np, np, &omega);
@@ -672,10 +682,14 @@ pub(crate) fn attach(
     report.se = Some(summary);
 }
 
-/// [`attach`] for a static fit of `(m, f, weights)`.
-pub(crate) fn attach_static(
+/// Gives the static fit `report` of `(m, f, weights)` the standard errors
+/// of `method` (`Auto`: the jackknife when `time_series`, else iid), as
+/// [`crate::calibrate::select::calibrate`] does: `std_errors` and
+/// `covariance` become that method's, [`FitReport::se`] records it with
+/// the iid figures.
+pub fn attach_static(
     report: &mut FitReport,
-    (m, f, weights): crate::calibrate::fit::Data<'_>,
+    (m, f, weights): (&[[f64; 3]], &[f64], Option<&[f64]>),
     method: SeMethod,
     time_series: bool,
 ) {
@@ -746,6 +760,250 @@ pub(crate) fn attach_drift(
         let groups = model.group_values(&se[ns..]);
         for (c, s) in d.covariates.iter_mut().zip(groups) {
             c.std_errors = Some(s);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibrate::fit::{fit, FitOptions};
+    use crate::model::{ModelSpec, Params};
+    use crate::sim::simulate::{rng, synthesize, synthesize_random};
+    use rand::RngExt;
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// A linear sensor (Table I's scale factors, angles and offsets).
+    fn linear_truth() -> Params {
+        Params {
+            k: [vec![0.9668], vec![0.9813], vec![1.0036]],
+            alpha_deg: -0.06628,
+            beta_deg: -0.01718,
+            gamma_deg: -0.25009,
+            offset: [-1009.3, -799.2, -829.7],
+        }
+    }
+
+    /// The linear parameters in the order of `param_names`.
+    fn linear_vector(p: &Params) -> Vec<f64> {
+        let mut v: Vec<f64> = p.k.iter().map(|k| k[0]).collect();
+        v.extend([p.alpha_deg, p.beta_deg, p.gamma_deg]);
+        v.extend(p.offset);
+        v
+    }
+
+    /// The problem of a linear fit to `(m, f)` at its optimum.
+    fn fitted(m: &[[f64; 3]], f: &[f64]) -> (FitReport, BasisModel) {
+        let rep = fit(m, f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let model = BasisModel {
+            spec: rep.model,
+            basis: rep.basis,
+        };
+        (rep, model)
+    }
+
+    /// The Bartlett sum by its definition, `Σ_{|l|<M} (1 − |l|/M) Σ_k s_k
+    /// s_{k+l}ᵀ`, from all the scores at once.
+    fn naive_long_run(problem: &dyn Scores, p: &[f64], lags: usize) -> Vec<f64> {
+        let n = problem.samples();
+        let np = p.len();
+        let mut s = Vec::new();
+        let mut u = Vec::new();
+        problem.rows(p, 0, n, Some(&mut s), &mut u);
+        let mut o = vec![0.0; np * np];
+        for l in 0..lags.min(n) {
+            let w = 1.0 - l as f64 / lags as f64;
+            for k in 0..n - l {
+                for i in 0..np {
+                    for j in 0..np {
+                        let v = s[k * np + i] * s[(k + l) * np + j];
+                        o[i * np + j] += w * v;
+                        if l > 0 {
+                            o[j * np + i] += w * v;
+                        }
+                    }
+                }
+            }
+        }
+        o
+    }
+
+    /// The window sums, streamed in blocks whose windows cross the block
+    /// boundaries, give the lagged sums of the definition: for a bandwidth
+    /// below the chunk size (blocks of CHUNK), above it (blocks of 4M),
+    /// and M = 1; every `stride_of(M)`-th window is within 3 % on the
+    /// diagonal at M = 700 (N = 7378).
+    #[test]
+    fn window_sums_match_the_lagged_sums_across_block_boundaries() {
+        let truth = linear_truth();
+        let n = 3 * CHUNK + 1234;
+        let s = synthesize_random(&truth, n, 49_000.0, 5.0, &mut rng(4));
+        let (rep, model) = fitted(&s.m, &s.f);
+        // Correlated residuals, so that the lagged sums are not all noise.
+        let mut f = s.f.clone();
+        let mut e = 0.0;
+        let mut r = rng(5);
+        for v in f.iter_mut() {
+            e = 0.95 * e + r.random_range(-3.0..3.0);
+            *v += e;
+        }
+        let problem = ScalarProblem {
+            model,
+            m: &s.m,
+            f: &f,
+            weights: None,
+        };
+        let p = &rep.internal;
+        for lags in [1, 7, 700, 2 * CHUNK + 5] {
+            let fast = long_run_scores(&problem, p, lags, 1);
+            let slow = naive_long_run(&problem, p, lags);
+            for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                let scale = (slow[(i / 9) * 10] * slow[(i % 9) * 10]).sqrt();
+                assert!((a - b).abs() <= 1e-9 * scale, "M = {lags}, entry {i}: {a} vs {b}");
+            }
+            if lags == 700 {
+                let strided = long_run_scores(&problem, p, lags, stride_of(lags));
+                for i in 0..9 {
+                    let (a, b) = (strided[i * 10], slow[i * 10]);
+                    assert!((a - b).abs() <= 0.03 * b, "M = {lags}, diagonal {i}: {a} vs {b}");
+                }
+            }
+        }
+        // The lag-1 correlation, with pairs across chunk boundaries.
+        let mut u = Vec::new();
+        problem.rows(p, 0, n, None, &mut u);
+        let naive = u.windows(2).map(|w| w[0] * w[1]).sum::<f64>()
+            / u.iter().map(|v| v * v).sum::<f64>();
+        let streamed = residual_correlation(&problem, p);
+        assert!((naive - streamed).abs() < 1e-12, "{naive} vs {streamed}");
+        assert!(naive > 0.3, "{naive}");
+    }
+
+    /// The ratio, per parameter, of the mean reported standard error to the
+    /// spread of the estimates over repetitions, for each method.
+    fn se_over_spread(
+        reps: usize,
+        data: &dyn Fn(u64) -> (Vec<[f64; 3]>, Vec<f64>),
+        methods: &[SeMethod],
+    ) -> Vec<Vec<f64>> {
+        let truth = linear_vector(&linear_truth());
+        let mut est: Vec<Vec<f64>> = Vec::new();
+        let mut se_sum = vec![vec![0.0; truth.len()]; methods.len()];
+        for seed in 0..reps as u64 {
+            let (m, f) = data(seed);
+            let (rep, _) = fitted(&m, &f);
+            est.push(linear_vector(&rep.params));
+            for (k, &method) in methods.iter().enumerate() {
+                let mut r = rep.clone();
+                attach_static(&mut r, (&m, &f, None), method, false);
+                assert_eq!(r.se.as_ref().unwrap().method, method);
+                for (a, b) in se_sum[k].iter_mut().zip(r.std_errors.as_ref().unwrap()) {
+                    *a += b;
+                }
+            }
+        }
+        let spread: Vec<f64> = (0..truth.len())
+            .map(|j| {
+                let mean = est.iter().map(|e| e[j]).sum::<f64>() / reps as f64;
+                (est.iter().map(|e| (e[j] - mean).powi(2)).sum::<f64>() / (reps - 1) as f64).sqrt()
+            })
+            .collect();
+        se_sum
+            .iter()
+            .map(|s| (0..truth.len()).map(|j| s[j] / reps as f64 / spread[j]).collect())
+            .collect()
+    }
+
+    /// Independent noise: all three methods match the spread of the
+    /// estimates over 300 repetitions (ratio 0.85-1.15 for every parameter).
+    #[test]
+    fn all_methods_match_the_spread_on_independent_noise() {
+        let truth = linear_truth();
+        let data = |seed: u64| {
+            let s = synthesize_random(&truth, 400, 49_000.0, 5.0, &mut rng(1000 + seed));
+            (s.m, s.f)
+        };
+        let methods = [SeMethod::Iid, SeMethod::Hac, SeMethod::Jackknife];
+        let ratios = se_over_spread(300, &data, &methods);
+        for (method, r) in methods.iter().zip(&ratios) {
+            eprintln!("iid noise, {method}: {r:.3?}");
+            assert!(r.iter().all(|x| (0.85..=1.15).contains(x)), "{method}: {r:?}");
+        }
+    }
+
+    /// A slow turn over the sphere (a spiral of 12 turns from pole to pole)
+    /// in a 49 000 nT field, `n` samples, readings without noise and the
+    /// reference with AR(1) noise of correlation `rho` between neighbours
+    /// (marginal standard deviation 5 nT).
+    fn ar1_log(n: usize, rho: f64, seed: u64) -> (Vec<[f64; 3]>, Vec<f64>) {
+        let b: Vec<[f64; 3]> = (0..n)
+            .map(|k| {
+                let t = (k as f64 + 0.5) / n as f64;
+                let z = 1.0 - 2.0 * t;
+                let a = 12.0 * std::f64::consts::TAU * t;
+                let r = (1.0 - z * z).sqrt();
+                [r * a.cos(), r * a.sin(), z].map(|x| x * 49_000.0)
+            })
+            .collect();
+        let mut g = rng(seed);
+        let s = synthesize(&linear_truth(), &b, 0.0, &mut g);
+        let sd = 5.0 * (1.0 - rho * rho).sqrt();
+        let e0: f64 = StandardNormal.sample(&mut g);
+        let mut e = 5.0 * e0;
+        let f = s
+            .f
+            .iter()
+            .map(|f| {
+                let z: f64 = StandardNormal.sample(&mut g);
+                e = rho * e + sd * z;
+                f + e
+            })
+            .collect();
+        (s.m, f)
+    }
+
+    /// AR(1) residuals with correlation 0.9 along a slowly turning log of
+    /// 8000 samples: the iid formula is about √((1 + ρ)/(1 − ρ)) = 4.4
+    /// times too small (measured 0.22-0.23 of the spread over 400
+    /// repetitions), the block jackknife matches the spread (0.85-1.15;
+    /// measured 0.96-1.13), the HAC sandwich is within 0.80-1.15.
+    #[test]
+    fn hac_and_jackknife_match_the_spread_on_ar1_residuals() {
+        let data = |seed: u64| ar1_log(8000, 0.9, 5000 + seed);
+        let (m, f) = data(0);
+        assert!(is_time_series(&m, false));
+        let methods = [SeMethod::Iid, SeMethod::Hac, SeMethod::Jackknife];
+        let ratios = se_over_spread(400, &data, &methods);
+        for (method, r) in methods.iter().zip(&ratios) {
+            eprintln!("AR(1) 0.9, {method}: {r:.3?}");
+        }
+        assert!(ratios[0].iter().all(|x| (0.15..=0.35).contains(x)), "iid: {:?}", ratios[0]);
+        // The Bartlett kernel's weights 1 - l/M shrink the lagged sums:
+        // with M = 103 the variance is short by about Σ|l|ρ^l / Σρ^|l| / M
+        // ≈ 9 % for ρ = 0.9 (measured 0.84-0.91 of the spread here).
+        assert!(ratios[1].iter().all(|x| (0.80..=1.15).contains(x)), "hac: {:?}", ratios[1]);
+        assert!(ratios[2].iter().all(|x| (0.85..=1.15).contains(x)), "jackknife: {:?}", ratios[2]);
+        let _ = f;
+    }
+
+    /// The one-step jackknife reaches the LM refits' estimates: its
+    /// standard errors are within 1 % of the refits'.
+    #[test]
+    fn one_step_jackknife_matches_lm_refits() {
+        let (m, f) = ar1_log(3000, 0.9, 77);
+        let (rep, model) = fitted(&m, &f);
+        let problem = ScalarProblem {
+            model,
+            m: &m,
+            f: &f,
+            weights: None,
+        };
+        let p = &rep.internal;
+        let one = jackknife_internal(&problem, p, 20).unwrap();
+        let refit = jackknife_refit(&problem, None, p, 20, &LmOptions::default());
+        for i in 0..p.len() {
+            let (a, b) = (one[(i, i)].sqrt(), refit[(i, i)].sqrt());
+            assert!((a - b).abs() <= 0.01 * b, "parameter {i}: {a} vs {b}");
         }
     }
 }

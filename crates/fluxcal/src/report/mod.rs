@@ -258,9 +258,23 @@ fn html_page(
     // Parameters.
     let p = &cal.params;
     let unc = cal.uncertainty.as_ref();
+    let _ = write!(h, "<h2>Parameters (paper Table I layout)</h2>\n");
+    // Which standard errors (absent: the iid ones).
+    if let Some(d) = unc.and_then(|u| u.dependence.as_ref()) {
+        let how = match (d.lags, d.blocks) {
+            (Some(l), _) => format!("HAC sandwich (Newey–West, {l} lags)"),
+            (_, Some(b)) => format!("delete-one-block jackknife over {b} contiguous blocks"),
+            _ => d.method.to_string(),
+        };
+        let _ = writeln!(
+            h,
+            "<p>Standard errors and correlations: {how}; the residuals correlate at {:.4} between neighbours, worth {:.0} independent samples (the independent-noise figures are in the file's <code>uncertainty.dependence.iid_std_errors</code>).</p>",
+            d.residual_correlation, d.effective_samples
+        );
+    }
     let _ = write!(
         h,
-        "<h2>Parameters (paper Table I layout)</h2>\n<table>\n<tr><th class=\"l\">parameter</th><th>value</th><th>standard error</th><th class=\"l\">unit</th></tr>\n"
+        "<table>\n<tr><th class=\"l\">parameter</th><th>value</th><th>standard error</th><th class=\"l\">unit</th></tr>\n"
     );
     let mut row = |name: String, v: f64, se: Option<f64>, unit: String| {
         let _ = writeln!(
