@@ -78,7 +78,7 @@ use crate::calibrate::problem::{DriftProblem, ScalarProblem};
 use crate::error::{Error, Result};
 use crate::model::covariate::{CovariateBasis, CovariateSpec, DriftModel, MAX_COVARIATES};
 use crate::model::BasisModel;
-use crate::numeric::accumulate::{NormalEquations, CHUNK};
+use crate::numeric::accumulate::{subsample_indices, NormalEquations, CHUNK};
 #[cfg(test)]
 use crate::solve::lm::levenberg_marquardt;
 use crate::solve::lm::Problem;
@@ -325,30 +325,47 @@ impl Problem for Dyn<'_> {
     }
 }
 
+/// Most neighbour pairs [`residual_correlation`] sums: above, a
+/// [`subsample_indices`] of this many pairs spread over the data (the ratio
+/// is then known to about `1/√RHO_PAIRS` = 0.006, far below what changes
+/// the bandwidth noticeably), so that the figure costs no full pass.
+pub const RHO_PAIRS: usize = 1 << 15;
+
 /// Lag-1 correlation `Σ u_k u_{k+1} / Σ u_k²` of the residuals `u = √w r`
-/// at `p`, streamed over chunks (each chunk also evaluates the sample
-/// after its end, so the pairs across chunk boundaries are counted).
+/// at `p`: over all pairs, streamed over chunks (each chunk also evaluates
+/// the sample after its end, so the pairs across chunk boundaries are
+/// counted), up to [`RHO_PAIRS`] pairs; over that many spread over the
+/// data above.
 pub(crate) fn residual_correlation(problem: &dyn Scores, p: &[f64]) -> f64 {
     let n = problem.samples();
     if n < 2 {
         return f64::NAN;
     }
-    let chunks = n.div_ceil(CHUNK);
-    let parts: Vec<(f64, f64)> = (0..chunks)
-        .into_par_iter()
-        .map(|c| {
-            let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
-            let mut u = Vec::with_capacity(e - s + 1);
-            problem.rows(p, s, (e + 1).min(n), None, &mut u);
-            let len = e - s;
-            let sq: f64 = u[..len].iter().map(|v| v * v).sum();
-            let lag: f64 = u.windows(2).map(|w| w[0] * w[1]).sum();
-            (sq, lag)
+    let (sq, lag) = if n - 1 > RHO_PAIRS {
+        let mut u = Vec::with_capacity(2);
+        subsample_indices(n - 1, RHO_PAIRS).fold((0.0, 0.0), |(sq, lag), k| {
+            u.clear();
+            problem.rows(p, k, k + 2, None, &mut u);
+            (sq + u[0] * u[0], lag + u[0] * u[1])
         })
-        .collect();
-    let (sq, lag) = parts
-        .iter()
-        .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    } else {
+        let chunks = n.div_ceil(CHUNK);
+        let parts: Vec<(f64, f64)> = (0..chunks)
+            .into_par_iter()
+            .map(|c| {
+                let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
+                let mut u = Vec::with_capacity(e - s + 1);
+                problem.rows(p, s, (e + 1).min(n), None, &mut u);
+                let len = e - s;
+                let sq: f64 = u[..len].iter().map(|v| v * v).sum();
+                let lag: f64 = u.windows(2).map(|w| w[0] * w[1]).sum();
+                (sq, lag)
+            })
+            .collect();
+        parts
+            .iter()
+            .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+    };
     if sq > 0.0 {
         lag / sq
     } else {
