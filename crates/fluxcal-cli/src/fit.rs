@@ -5,11 +5,11 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
-use fluxcal::calibrate::uncertainty::SeMethod;
 use fluxcal::calibrate::select::{
     calibrate, CalibrateOptions, Calibration, CovariateColumn, CvPolicy, ModelChoice,
     DEFAULT_CV_LIMIT,
 };
+use fluxcal::calibrate::uncertainty::SeMethod;
 use fluxcal::csv;
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::model::Structure;

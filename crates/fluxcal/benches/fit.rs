@@ -145,11 +145,5 @@ fn standard_errors(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(
-    benches,
-    fit_vs_n,
-    passes,
-    fit_temperature,
-    standard_errors
-);
+criterion_group!(benches, fit_vs_n, passes, fit_temperature, standard_errors);
 criterion_main!(benches);

@@ -50,8 +50,11 @@
 //! use of subseries values for estimating the variance of a general
 //! statistic from a stationary sequence", *Ann. Statist.* 14(3), 1986,
 //! with non-overlapping blocks). The refit is the Gauss–Newton step from
-//! the full fit (see [`jackknife_internal`]), so the whole jackknife is one
-//! pass of the normal equations, block by block.
+//! the full fit `p̂`, the first step of an LM refit warm-started there:
+//! with `B_g = J_gᵀW_gJ_g`, `b_g = J_gᵀW_g r_g` of block `g` at `p̂`,
+//! `B = Σ B_g`, `b = Σ b_g`, `θ_g = p̂ − (B − B_g)⁻¹ (b − b_g)`. So the whole
+//! jackknife is one pass of the normal equations, block by block (tested
+//! against LM refits to convergence: standard errors within 1 %).
 //!
 //! **Which is reported** ([`SeMethod::Auto`]): for a time series — the
 //! test of the CV split, [`crate::calibrate::crossval::neighbour_correlation`]
@@ -275,7 +278,8 @@ impl Scores for DriftProblem<'_> {
             let w = self.weights.map_or(1.0, |w| w[k]);
             let r = match scores.as_deref_mut() {
                 Some(s) => {
-                    let r = self.model.magnitude(&prep, p, t, cw, Some(&mut g)) - self.f[k] * inv_fs;
+                    let r =
+                        self.model.magnitude(&prep, p, t, cw, Some(&mut g)) - self.f[k] * inv_fs;
                     s.extend(g.iter().map(|gj| w * r * gj));
                     r
                 }
@@ -325,7 +329,8 @@ impl Problem for Dyn<'_> {
     }
 }
 
-/// Most neighbour pairs [`residual_correlation`] sums: above, a
+/// Most neighbour pairs the lag-1 residual correlation
+/// ([`SeSummary::residual_correlation`]) sums: above, a
 /// [`subsample_indices`] of this many pairs spread over the data (the ratio
 /// is then known to about `1/√RHO_PAIRS` = 0.006, far below what changes
 /// the bandwidth noticeably), so that the figure costs no full pass.
@@ -362,9 +367,7 @@ pub(crate) fn residual_correlation(problem: &dyn Scores, p: &[f64]) -> f64 {
                 (sq, lag)
             })
             .collect();
-        parts
-            .iter()
-            .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+        parts.iter().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
     };
     if sq > 0.0 {
         lag / sq
@@ -390,7 +393,12 @@ pub fn andrews_bandwidth(rho: f64, n: usize) -> usize {
 /// The Bartlett long-run sum `Ω = Σ_{|l|<M} (1 − |l|/M) Σ_k s_k s_{k+l}ᵀ`
 /// of the scores at `p` (row-major P × P), by the window sums of the module
 /// documentation, over every `stride`-th window (times `stride`).
-pub(crate) fn long_run_scores(problem: &dyn Scores, p: &[f64], lags: usize, stride: usize) -> Vec<f64> {
+pub(crate) fn long_run_scores(
+    problem: &dyn Scores,
+    p: &[f64],
+    lags: usize,
+    stride: usize,
+) -> Vec<f64> {
     let n = problem.samples();
     let np = p.len();
     let m = lags.max(1);
@@ -536,7 +544,11 @@ fn jackknife_blocks(n: usize, np: usize) -> usize {
 /// (block by block) gives every `B_g` and `b_g`; the step reaches the
 /// refit's optimum to second order in `θ_g − p` (tested against LM
 /// refits).
-pub(crate) fn jackknife_internal(problem: &dyn Scores, p: &[f64], blocks: usize) -> Option<DMatrix<f64>> {
+pub(crate) fn jackknife_internal(
+    problem: &dyn Scores,
+    p: &[f64],
+    blocks: usize,
+) -> Option<DMatrix<f64>> {
     let n = problem.samples();
     let np = p.len();
     if blocks < 2 || n < blocks * (np + 1) {
@@ -662,10 +674,11 @@ pub(crate) fn attach(
         SeMethod::Jackknife => {
             summary.residual_correlation = residual_correlation(problem, &p);
             let g = jackknife_blocks(n, np);
-            jackknife_internal(problem, &p, g).map(|c| {
+            let c = jackknife_internal(problem, &p, g);
+            if c.is_some() {
                 summary.blocks = Some(g);
-                c
-            })
+            }
+            c
         }
     };
     if method == SeMethod::Iid {
@@ -876,21 +889,27 @@ mod tests {
             let slow = naive_long_run(&problem, p, lags);
             for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
                 let scale = (slow[(i / 9) * 10] * slow[(i % 9) * 10]).sqrt();
-                assert!((a - b).abs() <= 1e-9 * scale, "M = {lags}, entry {i}: {a} vs {b}");
+                assert!(
+                    (a - b).abs() <= 1e-9 * scale,
+                    "M = {lags}, entry {i}: {a} vs {b}"
+                );
             }
             if lags == 700 {
                 let strided = long_run_scores(&problem, p, lags, stride_of(lags));
                 for i in 0..9 {
                     let (a, b) = (strided[i * 10], slow[i * 10]);
-                    assert!((a - b).abs() <= 0.03 * b, "M = {lags}, diagonal {i}: {a} vs {b}");
+                    assert!(
+                        (a - b).abs() <= 0.03 * b,
+                        "M = {lags}, diagonal {i}: {a} vs {b}"
+                    );
                 }
             }
         }
         // The lag-1 correlation, with pairs across chunk boundaries.
         let mut u = Vec::new();
         problem.rows(p, 0, n, None, &mut u);
-        let naive = u.windows(2).map(|w| w[0] * w[1]).sum::<f64>()
-            / u.iter().map(|v| v * v).sum::<f64>();
+        let naive =
+            u.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / u.iter().map(|v| v * v).sum::<f64>();
         let streamed = residual_correlation(&problem, p);
         assert!((naive - streamed).abs() < 1e-12, "{naive} vs {streamed}");
         assert!(naive > 0.3, "{naive}");
@@ -927,7 +946,11 @@ mod tests {
             .collect();
         se_sum
             .iter()
-            .map(|s| (0..truth.len()).map(|j| s[j] / reps as f64 / spread[j]).collect())
+            .map(|s| {
+                (0..truth.len())
+                    .map(|j| s[j] / reps as f64 / spread[j])
+                    .collect()
+            })
             .collect()
     }
 
@@ -944,7 +967,10 @@ mod tests {
         let ratios = se_over_spread(300, &data, &methods);
         for (method, r) in methods.iter().zip(&ratios) {
             eprintln!("iid noise, {method}: {r:.3?}");
-            assert!(r.iter().all(|x| (0.85..=1.15).contains(x)), "{method}: {r:?}");
+            assert!(
+                r.iter().all(|x| (0.85..=1.15).contains(x)),
+                "{method}: {r:?}"
+            );
         }
     }
 
@@ -967,15 +993,14 @@ mod tests {
         let sd = 5.0 * (1.0 - rho * rho).sqrt();
         let e0: f64 = StandardNormal.sample(&mut g);
         let mut e = 5.0 * e0;
-        let f = s
-            .f
-            .iter()
-            .map(|f| {
-                let z: f64 = StandardNormal.sample(&mut g);
-                e = rho * e + sd * z;
-                f + e
-            })
-            .collect();
+        let f =
+            s.f.iter()
+                .map(|f| {
+                    let z: f64 = StandardNormal.sample(&mut g);
+                    e = rho * e + sd * z;
+                    f + e
+                })
+                .collect();
         (s.m, f)
     }
 
@@ -994,12 +1019,24 @@ mod tests {
         for (method, r) in methods.iter().zip(&ratios) {
             eprintln!("AR(1) 0.9, {method}: {r:.3?}");
         }
-        assert!(ratios[0].iter().all(|x| (0.15..=0.35).contains(x)), "iid: {:?}", ratios[0]);
+        assert!(
+            ratios[0].iter().all(|x| (0.15..=0.35).contains(x)),
+            "iid: {:?}",
+            ratios[0]
+        );
         // The Bartlett kernel's weights 1 - l/M shrink the lagged sums:
         // with M = 103 the variance is short by about Σ|l|ρ^l / Σρ^|l| / M
         // ≈ 9 % for ρ = 0.9 (measured 0.84-0.91 of the spread here).
-        assert!(ratios[1].iter().all(|x| (0.80..=1.15).contains(x)), "hac: {:?}", ratios[1]);
-        assert!(ratios[2].iter().all(|x| (0.85..=1.15).contains(x)), "jackknife: {:?}", ratios[2]);
+        assert!(
+            ratios[1].iter().all(|x| (0.80..=1.15).contains(x)),
+            "hac: {:?}",
+            ratios[1]
+        );
+        assert!(
+            ratios[2].iter().all(|x| (0.85..=1.15).contains(x)),
+            "jackknife: {:?}",
+            ratios[2]
+        );
         let _ = f;
     }
 

@@ -447,6 +447,29 @@ fn check_uncertainty(u: &Uncertainty, p: &Params, n: usize) -> std::result::Resu
             ));
         }
     }
+    if let Some(d) = &u.dependence {
+        use crate::calibrate::uncertainty::SeMethod;
+        if matches!(d.method, SeMethod::Auto | SeMethod::Iid) {
+            return Err(format!(
+                "uncertainty.dependence.method is '{}', expected hac or jackknife (iid figures have no dependence block)",
+                d.method
+            ));
+        }
+        if d.iid_std_errors.len() != n {
+            return Err(format!(
+                "uncertainty.dependence.iid_std_errors has {} entries, but uncertainty.names has {n} names",
+                d.iid_std_errors.len()
+            ));
+        }
+        let figures = [d.residual_correlation, d.effective_samples];
+        if d.iid_std_errors
+            .iter()
+            .chain(&figures)
+            .any(|v| !v.is_finite())
+        {
+            return Err("an uncertainty.dependence entry is not a finite number".into());
+        }
+    }
     let angles = [u.alpha_deg, u.beta_deg, u.gamma_deg];
     let all = u
         .correlation

@@ -258,7 +258,7 @@ fn html_page(
     // Parameters.
     let p = &cal.params;
     let unc = cal.uncertainty.as_ref();
-    let _ = write!(h, "<h2>Parameters (paper Table I layout)</h2>\n");
+    let _ = writeln!(h, "<h2>Parameters (paper Table I layout)</h2>");
     // Which standard errors (absent: the iid ones).
     if let Some(d) = unc.and_then(|u| u.dependence.as_ref()) {
         let how = match (d.lags, d.blocks) {
