@@ -25,6 +25,7 @@ use crate::calibrate::crossval::{
 use crate::calibrate::extrapolation::{self, Extrapolation};
 use crate::calibrate::fit::{fit, FitOptions, FitReport, LmOptions};
 use crate::calibrate::robust::{fit_robust, RobustOptions, RobustSummary};
+use crate::calibrate::uncertainty::{self, SeMethod};
 use crate::error::{Error, Result};
 use crate::model::covariate::CovariateSpec;
 use crate::model::ModelSpec;
@@ -126,6 +127,10 @@ pub struct CalibrateOptions {
     /// Covariates whose drifts are fitted after the static model
     /// ([`crate::calibrate::fit::fit_drift`]); empty for a static fit.
     pub covariates: Vec<CovariateColumn>,
+    /// Which standard errors the report carries
+    /// ([`crate::calibrate::uncertainty`]): by default the block jackknife
+    /// for a time series and the iid formula otherwise.
+    pub se: SeMethod,
 }
 
 /// One covariate column of [`CalibrateOptions::covariates`].
@@ -155,6 +160,7 @@ impl CalibrateOptions {
             force: false,
             lines: None,
             covariates: Vec::new(),
+            se: SeMethod::Auto,
         }
     }
 }
@@ -260,6 +266,15 @@ fn fit_one(
     };
     if report.directions.collapsed() && !options.force {
         return Err(collapse_error(spec, m.len(), report.directions));
+    }
+    let mut report = report;
+    if options.covariates.is_empty() {
+        uncertainty::attach_static(
+            &mut report,
+            (m, f, weights.as_deref()),
+            options.se,
+            uncertainty::is_time_series(m, false),
+        );
     }
     let kept: Option<Vec<bool>> = weights
         .as_ref()
@@ -422,6 +437,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
     let static_options = CalibrateOptions {
         covariates: Vec::new(),
         cv: CvPolicy::Off,
+        se: SeMethod::Iid,
         ..options.clone()
     };
     let mut cal = calibrate_static(m, f, &static_options)?;
@@ -442,6 +458,22 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         &fit_options(spec, options),
         options.force,
     )?;
+    let columns: Vec<(CovariateSpec, &[f64])> = options
+        .covariates
+        .iter()
+        .map(|c| (c.spec, &c.values[..]))
+        .collect();
+    let has_time = options
+        .covariates
+        .iter()
+        .any(|c| c.spec.kind == crate::model::covariate::CovariateKind::Time);
+    uncertainty::attach_drift(
+        &mut cal.report,
+        (m, f, None),
+        &columns,
+        options.se,
+        uncertainty::is_time_series(m, has_time),
+    );
     if options.cv.resolve(options.model, m.len()).is_some() {
         cal.cv_note = Some(
             "cross-validation of fits with covariates is not implemented yet: check on a held-out file with `fluxcal eval`".into(),
