@@ -240,6 +240,54 @@ fn model_choice(args: &FitArgs) -> Result<ModelChoice> {
 
 /// Writes `text` to standard output; a closed pipe (`fluxcal fit ... | head`)
 /// ends the output quietly instead of panicking like `println!`.
+/// Stands for the robust summary in the `--json` value until it is
+/// spliced in as text.
+const ROBUST_MARK: &str = "\u{0}robust-summary\u{0}";
+
+/// [`fluxcal::calibrate::robust::RobustSummary`] with its keys in the
+/// sorted order a `serde_json::Value` prints them in (the `--json` output
+/// as before), serialised without building a value tree.
+#[derive(serde::Serialize)]
+struct SortedRobust<'a> {
+    downweighted: &'a [fluxcal::calibrate::robust::Flagged],
+    fits: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    huber_c: Option<f64>,
+    method: &'a str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reject_sigma: Option<f64>,
+    rejected: &'a [fluxcal::calibrate::robust::Flagged],
+    scale: Option<f64>,
+}
+
+impl<'a> SortedRobust<'a> {
+    fn of(r: &'a fluxcal::calibrate::robust::RobustSummary) -> Self {
+        SortedRobust {
+            downweighted: &r.downweighted,
+            fits: r.fits,
+            huber_c: r.huber_c,
+            method: &r.method,
+            reject_sigma: r.reject_sigma,
+            rejected: &r.rejected,
+            scale: r.scale.is_finite().then_some(r.scale),
+        }
+    }
+}
+
+/// [`print_out`] of what `write` writes, through a buffer.
+fn write_out(
+    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
+) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    match write(&mut out).and_then(|_| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::new(e).context("writing to standard output"))
+        }
+        _ => Ok(()),
+    }
+}
+
 pub fn print_out(text: &str) -> Result<()> {
     use std::io::Write;
     let mut out = std::io::stdout().lock();
@@ -337,7 +385,9 @@ pub fn run(args: FitArgs) -> Result<()> {
             "params": file.params,
             "uncertainty": file.uncertainty,
             "coverage": cal.coverage,
-            "robust": cal.robust,
+            // Spliced in below: the lists of flagged samples can hold 10^6
+            // entries, and a JSON value tree of them takes gigabytes.
+            "robust": cal.robust.as_ref().map(|_| ROBUST_MARK),
             "selection": cal.selection,
             "stages": report.stages,
             "skipped_rows": table.skipped.len(),
@@ -347,7 +397,20 @@ pub fn run(args: FitArgs) -> Result<()> {
         if let Some(c) = &file.covariates {
             v["covariates"] = serde_json::json!(c);
         }
-        print_out(&format!("{v}\n"))?;
+        let text = format!("{v}\n");
+        match &cal.robust {
+            None => print_out(&text)?,
+            Some(r) => {
+                // Streamed: the summary is not held as text.
+                let mark = serde_json::to_string(ROBUST_MARK).expect("a string serialises");
+                let (head, tail) = text.split_once(&mark).expect("the mark is in the text");
+                write_out(|out| {
+                    out.write_all(head.as_bytes())?;
+                    serde_json::to_writer(&mut *out, &SortedRobust::of(r))?;
+                    out.write_all(tail.as_bytes())
+                })?;
+            }
+        }
     } else {
         let mut o = print_human(&args, &cal, &file);
         if cal.cv.is_none()
@@ -458,7 +521,7 @@ fn print_human(
             "  RMS after, {}-fold cross-validated: {:.4} ± {:.4} {u} ({})",
             cv.folds,
             rms,
-            cv.std_error(cal.kept.as_deref()),
+            cv.std_error(),
             split_words(cv.split, cv.seed, cv.neighbour_correlation)
         );
     }

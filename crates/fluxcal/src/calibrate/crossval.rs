@@ -22,7 +22,6 @@
 //! otherwise (e.g. one averaged reading per turntable position).
 
 use crate::error::{Error, Result};
-use crate::model::metrics;
 use crate::model::Params;
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
@@ -133,19 +132,102 @@ impl Default for CvOptions {
 /// Fold (0-based) of each of `n` samples: a seeded shuffle of the indices,
 /// dealt round-robin, so fold sizes differ by at most one.
 pub fn assign_folds(n: usize, folds: usize, seed: u64) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..n).collect();
+    fold_of_shuffled(n, folds, seed)
+        .into_iter()
+        .map(|j| j as usize)
+        .collect()
+}
+
+/// [`assign_folds`] in 4 bytes a sample: the permutation is shuffled in
+/// `u32` (the same draws as in `usize`: a shuffle's draws depend only on
+/// the length) and inverted in place by following its cycles, so at 10^7
+/// samples it takes 40 MB, not 160.
+fn fold_of_shuffled(n: usize, folds: usize, seed: u64) -> Vec<u32> {
+    assert!(n < (1 << 31), "at most 2^31 samples");
+    let mut order: Vec<u32> = (0..n as u32).collect();
     order.shuffle(&mut crate::numeric::rng(seed));
-    let mut fold = vec![0; n];
-    for (pos, &i) in order.iter().enumerate() {
-        fold[i] = pos % folds.max(1);
+    // order[p] = i; wanted: the position p of each i. Invert cycle by
+    // cycle (p -> order[p] -> ...), marking the entries done with the top
+    // bit: inv[i] = p is stored in order[i] once its old value is read.
+    const DONE: u32 = 1 << 31;
+    for s in 0..n {
+        if order[s] & DONE != 0 {
+            continue;
+        }
+        let (mut p, mut i) = (s as u32, order[s]);
+        loop {
+            let next = order[i as usize];
+            order[i as usize] = p | DONE;
+            if i as usize == s {
+                break;
+            }
+            (p, i) = (i, next);
+        }
     }
-    fold
+    let k = folds.max(1) as u32;
+    for v in &mut order {
+        *v = (*v & !DONE) % k;
+    }
+    order
 }
 
 /// Fold (0-based) of each of `n` samples in contiguous blocks: sample `i` is
 /// in fold `⌊i k / n⌋`, so block sizes differ by at most one.
 pub fn assign_blocks(n: usize, folds: usize) -> Vec<usize> {
     (0..n).map(|i| i * folds.max(1) / n.max(1)).collect()
+}
+
+/// One fold of [`cross_validate`]: a view of the sample table, not a copy.
+/// Its training rows are those of the other folds.
+#[derive(Debug, Clone, Copy)]
+pub struct Fold<'a> {
+    /// 0-based fold number.
+    pub index: usize,
+    /// Number of folds.
+    pub folds: usize,
+    fold_of: &'a [u32],
+}
+
+impl Fold<'_> {
+    /// Whether sample `i` is in the training set of this fold.
+    #[inline]
+    pub fn is_training(&self, i: usize) -> bool {
+        self.fold_of[i] as usize != self.index
+    }
+
+    /// Samples held out (scored) in this fold.
+    pub fn held_out(&self) -> usize {
+        self.fold_of
+            .iter()
+            .filter(|&&j| j as usize == self.index)
+            .count()
+    }
+
+    /// The training rows' readings and references, copied (for fits of
+    /// small data from scratch).
+    pub fn training_copy(&self, m: &[[f64; 3]], f: &[f64]) -> (Vec<[f64; 3]>, Vec<f64>) {
+        (0..m.len())
+            .filter(|&i| self.is_training(i))
+            .map(|i| (m[i], f[i]))
+            .unzip()
+    }
+
+    /// Whether each sample is a training row.
+    pub fn training_mask(&self) -> Vec<bool> {
+        self.fold_of
+            .par_iter()
+            .map(|&j| j as usize != self.index)
+            .collect()
+    }
+
+    /// Weight 1 on the training rows, 0 on the held-out ones: the table
+    /// as the training set of this fold.
+    pub fn training_weights(&self) -> Vec<f64> {
+        self.fold_of
+            .par_iter()
+            .map(|&j| if j as usize != self.index { 1.0 } else { 0.0 })
+            .collect()
+    }
 }
 
 /// The result of [`cross_validate`].
@@ -160,38 +242,32 @@ pub struct CrossValidation {
     /// The neighbour correlation [`Split::Auto`] chose the split by (`None`
     /// when the split was given).
     pub neighbour_correlation: Option<f64>,
-    /// Fold of each sample (0-based).
-    pub fold_of: Vec<usize>,
-    /// Out-of-fold residual `|B(m_k)| - F_k` of each sample, reference units.
-    pub residuals: Vec<f64>,
+    /// `Σ r²` of the out-of-fold residuals `|B(m_k)| - F_k` of the scored
+    /// samples, summed in sample order, reference units squared.
+    pub sum_squares: f64,
+    /// Number of scored samples.
+    pub scored: usize,
+    /// `Σ r²` of the scored samples within each fold.
+    pub fold_sum_squares: Vec<f64>,
+    /// Scored samples within each fold.
+    pub fold_scored: Vec<usize>,
 }
 
 impl CrossValidation {
-    /// CV RMS: eq. 8 over the out-of-fold residuals of the samples where
-    /// `keep` is true (all when `None`).
-    pub fn rms(&self, keep: Option<&[bool]>) -> f64 {
-        metrics::rms_eq8(
-            self.residuals
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| keep.is_none_or(|k| k[*i]))
-                .map(|(_, r)| *r),
-        )
+    /// CV RMS: eq. 8 over the out-of-fold residuals of the scored samples.
+    pub fn rms(&self) -> f64 {
+        if self.scored < 2 {
+            return f64::NAN;
+        }
+        (self.sum_squares / (self.scored - 1) as f64).sqrt()
     }
 
     /// RMS of the out-of-fold residuals within each fold, `√(Σ r²/n_j)`,
-    /// over the samples where `keep` is true (all when `None`).
-    pub fn fold_rms(&self, keep: Option<&[bool]>) -> Vec<f64> {
-        let mut ss = vec![0.0; self.folds];
-        let mut n = vec![0usize; self.folds];
-        for (i, r) in self.residuals.iter().enumerate() {
-            if keep.is_none_or(|k| k[i]) {
-                ss[self.fold_of[i]] += r * r;
-                n[self.fold_of[i]] += 1;
-            }
-        }
-        ss.iter()
-            .zip(&n)
+    /// over the scored samples (NaN for a fold with none).
+    pub fn fold_rms(&self) -> Vec<f64> {
+        self.fold_sum_squares
+            .iter()
+            .zip(&self.fold_scored)
             .map(|(s, &c)| {
                 if c > 0 {
                     (s / c as f64).sqrt()
@@ -203,11 +279,10 @@ impl CrossValidation {
     }
 
     /// Standard error of the CV RMS: the spread of the fold RMS values over
-    /// `√k` (used by the one-standard-error rule of [`crate::calibrate::select`]), over
-    /// the samples where `keep` is true.
-    pub fn std_error(&self, keep: Option<&[bool]>) -> f64 {
+    /// `√k` (used by the one-standard-error rule of [`crate::calibrate::select`]).
+    pub fn std_error(&self) -> f64 {
         let v: Vec<f64> = self
-            .fold_rms(keep)
+            .fold_rms()
             .into_iter()
             .filter(|x| x.is_finite())
             .collect();
@@ -218,15 +293,15 @@ impl CrossValidation {
     }
 
     /// The figures stored in a calibration file.
-    pub fn summary(&self, keep: Option<&[bool]>) -> CvSummary {
+    pub fn summary(&self) -> CvSummary {
         CvSummary {
             folds: self.folds,
             seed: self.seed,
             split: self.split,
             neighbour_correlation: self.neighbour_correlation,
-            rms: self.rms(keep),
-            std_error: self.std_error(keep),
-            fold_rms: self.fold_rms(keep),
+            rms: self.rms(),
+            std_error: self.std_error(),
+            fold_rms: self.fold_rms(),
         }
     }
 }
@@ -297,17 +372,39 @@ pub struct CvSummary {
     pub fold_rms: Vec<f64>,
 }
 
-/// k-fold cross-validation of the calibration that `fit` produces from a
-/// training set. The folds are fitted in parallel; results do not depend on
-/// the number of threads.
-pub fn cross_validate<F>(
+/// Fits of more than this many samples refine a full fit per fold
+/// (see [`cross_validate`]); up to it each fold is fitted from scratch.
+pub use crate::calibrate::fit::WARM_START_ABOVE as FOLD_VIEW_ABOVE;
+
+/// The residual function a fold's fit hands to [`cross_validate`]:
+/// sample index to `|B(m_i)| - F_i`.
+pub type ResidualFn<'r> = &'r (dyn Fn(usize) -> f64 + Sync);
+
+/// k-fold cross-validation of the calibration that `fit` produces for a
+/// [`Fold`] (its training rows: a view of the table through
+/// [`Fold::training_weights`] or [`Fold::training_mask`], or for small
+/// data [`Fold::training_copy`]). `score(fit, k)` calls `k` with the
+/// residual function of a fold's fit. Only the samples where `keep` is
+/// true (all when `None`) are scored.
+///
+/// Up to [`FOLD_VIEW_ABOVE`] samples the folds are fitted in parallel and
+/// the out-of-fold residuals summed in sample order. Above, the folds are
+/// fitted one after another (each fit is parallel inside), so that at
+/// most one fold's weights exist at a time, and each fold's residuals are
+/// summed as soon as it is fitted, in parallel chunks merged in order: no
+/// per-sample residual is stored. Results do not depend on the number of
+/// threads.
+pub fn cross_validate<T, F, S>(
     m: &[[f64; 3]],
-    f: &[f64],
     options: &CvOptions,
+    keep: Option<&[bool]>,
     fit: F,
+    score: S,
 ) -> Result<CrossValidation>
 where
-    F: Fn(&[[f64; 3]], &[f64]) -> Result<Params> + Sync,
+    T: Send,
+    F: Fn(&Fold<'_>) -> Result<T> + Sync,
+    S: Fn(&T, &mut dyn FnMut(ResidualFn<'_>)) -> Result<()>,
 {
     let (n, k) = (m.len(), options.folds);
     if k < 2 {
@@ -323,39 +420,73 @@ where
         ));
     }
     let (split, neighbour_correlation) = resolve_split(options.split, m);
-    let fold_of = match split {
-        Split::Blocks => assign_blocks(n, k),
-        _ => assign_folds(n, k, options.seed),
+    let fold_of: Vec<u32> = match split {
+        Split::Blocks => (0..n).map(|i| (i * k / n) as u32).collect(),
+        _ => fold_of_shuffled(n, k, options.seed),
     };
-    let per_fold: Vec<Result<Vec<(usize, f64)>>> = (0..k)
-        .into_par_iter()
-        .map(|j| {
-            let (mut tm, mut tf, mut held) = (Vec::new(), Vec::new(), Vec::new());
-            for i in 0..n {
-                if fold_of[i] == j {
-                    held.push(i);
-                } else {
-                    tm.push(m[i]);
-                    tf.push(f[i]);
-                }
-            }
-            let params = fit(&tm, &tf).map_err(|e| Error::Fold {
-                fold: j + 1,
-                folds: k,
-                held_out: held.len(),
-                error: Box::new(e),
-            })?;
-            let ap = params.applier();
-            Ok(held
-                .into_iter()
-                .map(|i| (i, ap.magnitude(m[i]) - f[i]))
-                .collect())
+    let fold = |j: usize| Fold {
+        index: j,
+        folds: k,
+        fold_of: &fold_of,
+    };
+    let one = |j: usize| {
+        let fold = fold(j);
+        fit(&fold).map_err(|e| Error::Fold {
+            fold: j + 1,
+            folds: k,
+            held_out: fold.held_out(),
+            error: Box::new(e),
         })
-        .collect();
-    let mut residuals = vec![f64::NAN; n];
-    for part in per_fold {
-        for (i, r) in part? {
-            residuals[i] = r;
+    };
+    let scored = |i: usize| keep.is_none_or(|kk| kk[i]);
+    let mut fold_ss = vec![0.0; k];
+    let mut fold_n = vec![0usize; k];
+    let (mut ss, mut count) = (0.0, 0usize);
+    if n > FOLD_VIEW_ABOVE {
+        for j in 0..k {
+            let t = one(j)?;
+            score(&t, &mut |res| {
+                let (s, c) = crate::numeric::accumulate::chunked(
+                    m,
+                    || (0.0, 0usize),
+                    |a, start, chunk| {
+                        for i in start..start + chunk.len() {
+                            if fold_of[i] as usize == j && scored(i) {
+                                let r = res(i);
+                                a.0 += r * r;
+                                a.1 += 1;
+                            }
+                        }
+                    },
+                    |a, b| {
+                        a.0 += b.0;
+                        a.1 += b.1;
+                    },
+                );
+                fold_ss[j] = s;
+                fold_n[j] = c;
+            })?;
+        }
+        ss = fold_ss.iter().sum();
+        count = fold_n.iter().sum();
+    } else {
+        let fitted: Vec<Result<T>> = (0..k).into_par_iter().map(one).collect();
+        let mut residuals = vec![f64::NAN; n];
+        for (j, t) in fitted.into_iter().enumerate() {
+            score(&t?, &mut |res| {
+                for i in (0..n).filter(|&i| fold_of[i] as usize == j) {
+                    residuals[i] = res(i);
+                }
+            })?;
+        }
+        for (i, r) in residuals.iter().enumerate() {
+            if scored(i) {
+                let j = fold_of[i] as usize;
+                ss += r * r;
+                count += 1;
+                fold_ss[j] += r * r;
+                fold_n[j] += 1;
+            }
         }
     }
     Ok(CrossValidation {
@@ -363,9 +494,24 @@ where
         seed: options.seed,
         split,
         neighbour_correlation,
-        fold_of,
-        residuals,
+        sum_squares: ss,
+        scored: count,
+        fold_sum_squares: fold_ss,
+        fold_scored: fold_n,
     })
+}
+
+/// The `score` argument of [`cross_validate`] for folds fitted to static
+/// [`Params`]: `|B(m_i)| - F_i` under the fold's parameters.
+pub fn static_score<'a>(
+    m: &'a [[f64; 3]],
+    f: &'a [f64],
+) -> impl Fn(&Params, &mut dyn FnMut(ResidualFn<'_>)) -> Result<()> + 'a {
+    move |params, k| {
+        let ap = params.applier();
+        k(&|i| ap.magnitude(m[i]) - f[i]);
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -373,6 +519,21 @@ mod tests {
     use super::*;
     use crate::sim::simulate::{random_fields, rng, synthesize};
     use crate::{fit, FitOptions, ModelSpec};
+
+    /// The in-place inversion gives the fold of each sample that the
+    /// position of the sample in the seeded shuffle gives.
+    #[test]
+    fn shuffled_folds_invert_the_shuffle() {
+        for (n, k, seed) in [(1, 2, 0), (103, 5, 7), (10_007, 3, 11)] {
+            let mut order: Vec<usize> = (0..n).collect();
+            order.shuffle(&mut crate::numeric::rng(seed));
+            let mut want = vec![0; n];
+            for (pos, &i) in order.iter().enumerate() {
+                want[i] = pos % k;
+            }
+            assert_eq!(assign_folds(n, k, seed), want, "n {n}");
+        }
+    }
 
     #[test]
     fn folds_are_balanced_seeded_and_deterministic() {
@@ -404,18 +565,26 @@ mod tests {
         let d = synthesize(&truth, &random_fields(40, 49_000.0, &mut r), 5.0, &mut r);
         let spec = ModelSpec::poly(3).unwrap();
         let full = fit(&d.m, &d.f, &FitOptions::new(spec)).unwrap();
-        let cv = cross_validate(&d.m, &d.f, &CvOptions::default(), |m, f| {
-            Ok(fit(m, f, &FitOptions::new(spec))?.params)
-        })
+        let cv = cross_validate(
+            &d.m,
+            &CvOptions::default(),
+            None,
+            |fold| {
+                let (m, f) = fold.training_copy(&d.m, &d.f);
+                Ok(fit(&m, &f, &FitOptions::new(spec))?.params)
+            },
+            static_score(&d.m, &d.f),
+        )
         .unwrap();
-        assert!(cv.residuals.iter().all(|r| r.is_finite()));
+        assert_eq!(cv.scored, 40);
+        assert!(cv.fold_rms().iter().all(|r| r.is_finite()));
         assert!(
-            cv.rms(None) > full.rms_after,
+            cv.rms() > full.rms_after,
             "cv {} in-sample {}",
-            cv.rms(None),
+            cv.rms(),
             full.rms_after
         );
-        assert!(cv.std_error(None) > 0.0);
+        assert!(cv.std_error() > 0.0);
     }
 
     /// A turning sensor's log is a time series and gets blocks; the same
@@ -480,9 +649,16 @@ mod tests {
     fn a_failing_fold_is_named() {
         let m = vec![[1.0, 0.0, 0.0]; 10];
         let f = vec![1.0; 10];
-        let err = cross_validate(&m, &f, &CvOptions::default(), |m, f| {
-            Ok(fit(m, f, &FitOptions::new(ModelSpec::LINEAR))?.params)
-        })
+        let err = cross_validate(
+            &m,
+            &CvOptions::default(),
+            None,
+            |fold| {
+                let (tm, tf) = fold.training_copy(&m, &f);
+                Ok(fit(&tm, &tf, &FitOptions::new(ModelSpec::LINEAR))?.params)
+            },
+            static_score(&m, &f),
+        )
         .unwrap_err()
         .to_string();
         assert!(err.starts_with("cross-validation fold"), "{err}");

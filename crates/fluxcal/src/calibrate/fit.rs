@@ -380,7 +380,7 @@ pub(crate) fn fit_scanned(
     params
         .validate()
         .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
-    let (std_errors, covariance) = covariance(&current, &last, m.len()).unzip();
+    let (std_errors, covariance) = covariance(&current, &last, used(m.len(), weights)).unzip();
     // The collapse test compares dispersions of a few tenths to a factor
     // of five: a subsample of at most COLLAPSE_SAMPLES spanning the data
     // measures them to about 1/√20 000 = 0.007.
@@ -502,7 +502,7 @@ pub fn fit_drift(
         }
     };
     let g = model.paper_jacobian(&report.params);
-    let cov = covariance_of(&g, &report, m.len());
+    let cov = covariance_of(&g, &report, used(m.len(), weights));
     let ns = model.n_static();
     let inflation: Vec<f64> = match &cov {
         Some((_, _, vif)) => vif[ns..].to_vec(),
@@ -589,6 +589,104 @@ pub fn fit_drift(
         }),
         ..fit
     })
+}
+
+/// Samples a fit uses: those of positive weight (a cross-validation fold
+/// or a robust fit gives the rows it leaves out weight 0), all when
+/// unweighted. The covariance's `σ² = Σwr²/(N - P)` counts these.
+fn used(n: usize, weights: Option<&[f64]>) -> usize {
+    weights.map_or(n, |w| w.iter().filter(|&&x| x > 0.0).count())
+}
+
+/// `se_tol` of [`refine`]: it stops when the remaining step is below
+/// 1e-4 of a standard error, so that a chain of refinements (robust
+/// reweighting, cross-validation folds) ends at the weighted optimum to
+/// far better than the 1e-3 standard errors they are checked against.
+pub(crate) const REFINE_SE_TOL: f64 = 1e-4;
+
+/// Refits the static fit `prev` of the same samples under new `weights`
+/// (e.g. a robust reweighting, or a cross-validation fold: the table with
+/// weight 0 on the rows left out): one LM stage of `prev`'s model in
+/// `prev`'s basis from `prev`'s optimum, on all rows of the table (no
+/// copy), with the small initial damping of a warm start. LM only accepts
+/// steps that lower the weighted cost, and from a nearby optimum it needs
+/// two or three normal-equations passes instead of a whole fit. The
+/// report's `stages` are `prev`'s with this stage appended, its `n` the
+/// samples of positive weight and its `rms_after` that of all rows
+/// (callers that leave rows out recompute it over theirs).
+pub(crate) fn refine(
+    data: Data<'_>,
+    prev: &FitReport,
+    options: &FitOptions,
+) -> Result<FitReport> {
+    let (m, _, weights) = data;
+    let model = BasisModel {
+        spec: prev.model,
+        basis: prev.basis,
+    };
+    let lm = LmOptions {
+        initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
+        trial_normal_equations: true,
+        se_tol: options.lm.se_tol.max(REFINE_SE_TOL),
+        ..options.lm
+    };
+    let (last, stage) = lm_stage(model, data, Start::At(prev.internal.clone()), &lm, &mut |_| {});
+    let params = model.to_params(&last.params);
+    params
+        .validate()
+        .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
+    let n = used(m.len(), weights);
+    let (std_errors, covariance) = covariance(&model, &last, n).unzip();
+    let spread_of = subsample(m, COLLAPSE_SAMPLES);
+    let directions = DirectionSpread {
+        raw: prev.directions.raw,
+        calibrated: DirectionSpread::measure(&params, [0.0; 3], &spread_of).calibrated,
+    };
+    let mut stages = prev.stages.clone();
+    stages.push(stage);
+    Ok(FitReport {
+        model: prev.model,
+        params,
+        n,
+        rms_before: prev.rms_before,
+        rms_after: stages.last().expect("a stage was pushed").rms,
+        termination: last.termination,
+        iterations: stages.iter().map(|s| s.iterations).sum(),
+        stages,
+        param_names: prev.param_names.clone(),
+        std_errors,
+        covariance,
+        basis: prev.basis,
+        internal: last.params,
+        directions,
+        drift: None,
+    })
+}
+
+/// The drift model of a fit with covariates `covariates` made by
+/// [`fit_drift`] (the same centring and scaling of each covariate), to
+/// evaluate its residuals sample by sample.
+pub(crate) fn drift_model(covariates: &[CovariateInput<'_>], fit: &FitReport) -> Result<DriftModel> {
+    let bases: Vec<(CovariateSpec, CovariateBasis)> = covariates
+        .iter()
+        .map(|c| {
+            let (reference, spread, _, _) = describe(c.values);
+            (
+                c.spec,
+                CovariateBasis {
+                    reference,
+                    spread: if spread > 0.0 { spread } else { 1.0 },
+                },
+            )
+        })
+        .collect();
+    DriftModel::new(
+        BasisModel {
+            spec: fit.model,
+            basis: fit.basis,
+        },
+        &bases,
+    )
 }
 
 /// Median, standard deviation, `[min, max]` and the number of distinct

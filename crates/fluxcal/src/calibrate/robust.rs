@@ -17,10 +17,27 @@
 //!
 //! Either way the samples that were down-weighted or rejected are listed
 //! (index, residual, weight) so that the user can look at them.
+//!
+//! **At scale** (above [`WARM_START_ABOVE`] samples, or with covariates)
+//! no subset is copied and no reweighted fit starts from scratch: the
+//! weights live in one vector over the sample table (0 for a rejected
+//! sample, or for a row a cross-validation fold leaves out) and each
+//! reweighting refines the previous optimum ([`crate::calibrate::fit`]'s
+//! `refine`, two or three normal-equations passes). The robust scale is
+//! the median of the residuals (and of their deviations) found by
+//! selection in one `f32` buffer, filled in parallel: its rounding
+//! (6e-8 relative) moves the weights far less than the `1e-4` the
+//! reweighting stops at. The fixed point is the same as that of the exact
+//! path below the threshold, which refits every subset from its
+//! ellipsoid; a test checks the two agree.
 
-use crate::calibrate::fit::{fit_weighted, FitOptions, FitReport};
+use crate::calibrate::fit::{
+    drift_model, fit_drift, fit_weighted, refine, CovariateInput, FitOptions, FitReport,
+    WARM_START_ABOVE,
+};
 use crate::error::{Error, Result};
 use crate::model::metrics;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Huber's tuning constant (95 % efficiency for Gaussian noise).
@@ -122,8 +139,6 @@ pub struct RobustFit {
     pub report: FitReport,
     /// Final weight of every input sample (0 when rejected).
     pub weights: Vec<f64>,
-    /// Residual of every input sample under the final calibration.
-    pub residuals: Vec<f64>,
     /// What was done and which samples it concerned.
     pub summary: RobustSummary,
 }
@@ -215,6 +230,28 @@ pub fn fit_robust(
     robust: &RobustOptions,
 ) -> Result<RobustFit> {
     robust.validate()?;
+    if options.warm_start && m.len() > WARM_START_ABOVE {
+        let fitter = Fitter {
+            m,
+            f,
+            options,
+            covariates: &[],
+            force: false,
+        };
+        let start = fit_weighted(m, f, None, options)?;
+        return fit_robust_masked(&fitter, start, None, lines, robust);
+    }
+    fit_robust_exact(m, f, lines, options, robust)
+}
+
+/// The exact path of [`fit_robust`]: every fit of a subset from scratch.
+fn fit_robust_exact(
+    m: &[[f64; 3]],
+    f: &[f64],
+    lines: Option<&[u64]>,
+    options: &FitOptions,
+    robust: &RobustOptions,
+) -> Result<RobustFit> {
     let n = m.len();
     let mut kept: Vec<bool> = vec![true; n];
     let mut fits = 0;
@@ -274,7 +311,276 @@ pub fn fit_robust(
         },
         report,
         weights,
-        residuals,
+    })
+}
+
+/// What a fit over the whole sample table needs to refit under new weights
+/// and to evaluate residuals: the static model, or the model with
+/// covariates ([`fit_drift`]).
+pub(crate) struct Fitter<'a> {
+    /// Raw readings, input units.
+    pub(crate) m: &'a [[f64; 3]],
+    /// Reference magnitudes.
+    pub(crate) f: &'a [f64],
+    /// Options of the static fit.
+    pub(crate) options: &'a FitOptions,
+    /// Covariate columns (empty for a static fit).
+    pub(crate) covariates: &'a [CovariateInput<'a>],
+    /// Passed on to [`fit_drift`]'s refusals.
+    pub(crate) force: bool,
+}
+
+impl Fitter<'_> {
+    /// The fit `prev` refined under `weights` (one per row of the table).
+    pub(crate) fn refit(&self, prev: &FitReport, weights: &[f64]) -> Result<FitReport> {
+        let data = (self.m, self.f, Some(weights));
+        if self.covariates.is_empty() {
+            refine(data, prev, self.options)
+        } else {
+            // `prev` holds the drift terms: LM starts from the joint optimum.
+            fit_drift(data, self.covariates, prev.clone(), self.options, self.force)
+        }
+    }
+
+    /// Calls `k` with the residual `|B(m_i)| - F_i` of sample `i` under
+    /// `report` (the drift applied at the sample's covariate values).
+    pub(crate) fn with_residuals<R>(
+        &self,
+        report: &FitReport,
+        k: impl FnOnce(&(dyn Fn(usize) -> f64 + Sync)) -> R,
+    ) -> Result<R> {
+        let (m, f) = (self.m, self.f);
+        if report.drift.is_none() {
+            let ap = report.params.applier();
+            return Ok(k(&|i| ap.magnitude(m[i]) - f[i]));
+        }
+        let model = drift_model(self.covariates, report)?;
+        let p = &report.internal;
+        let prep = model.base.prepare(&p[..model.n_static()]);
+        let fs = model.base.basis.f_scale;
+        let cols = self.covariates;
+        Ok(k(&|i| {
+            let mut c = [0.0; crate::model::covariate::MAX_COVARIATES];
+            for (j, col) in cols.iter().enumerate() {
+                c[j] = col.values[i];
+            }
+            let w = model.scaled(c);
+            let t = model.base.to_basis(m[i]);
+            model.magnitude(&prep, p, t, w, None) * fs - f[i]
+        }))
+    }
+}
+
+/// Median of the first `count` values of `buf` when every value after
+/// them sorts last (`+∞`); reorders `buf`.
+fn median_of_first(buf: &mut [f32], count: usize) -> f64 {
+    if count == 0 {
+        return f64::NAN;
+    }
+    let h = count / 2;
+    let (left, mid, _) = buf.select_nth_unstable_by(h, f32::total_cmp);
+    let upper = *mid as f64;
+    if count % 2 == 1 {
+        upper
+    } else {
+        let lower = left.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
+        0.5 * (lower + upper)
+    }
+}
+
+/// [`robust_scale`] of the residuals `res(i)` of the samples where `kept`
+/// is true, by selection in `buf` (one `f32` per sample).
+fn masked_scale(res: &(dyn Fn(usize) -> f64 + Sync), kept: &[bool], buf: &mut [f32]) -> f64 {
+    buf.par_iter_mut().enumerate().for_each(|(i, b)| {
+        *b = if kept[i] {
+            res(i) as f32
+        } else {
+            f32::INFINITY
+        }
+    });
+    let count = kept.par_iter().filter(|&&k| k).count();
+    let med = median_of_first(buf, count);
+    buf.par_iter_mut().for_each(|b| {
+        if b.is_finite() {
+            *b = (*b as f64 - med).abs() as f32;
+        }
+    });
+    MAD_TO_SIGMA * median_of_first(buf, count)
+}
+
+/// Huber IRLS and rejection over the whole table with weights (see the
+/// module documentation), from `start`: a fit of the rows `allowed`
+/// admits (all when `None`) with unit weights. `lines` name the flagged
+/// samples. The summary's lists are only built when `summarize`.
+pub(crate) fn fit_robust_masked(
+    fitter: &Fitter<'_>,
+    start: FitReport,
+    allowed: Option<&[bool]>,
+    lines: Option<&[u64]>,
+    robust: &RobustOptions,
+) -> Result<RobustFit> {
+    robust.validate()?;
+    fit_masked(fitter, start, allowed, lines, robust, true)
+}
+
+/// [`fit_robust_masked`], with the lists of flagged samples only when
+/// `summarize` (a cross-validation fold needs only the fit).
+pub(crate) fn fit_masked(
+    fitter: &Fitter<'_>,
+    start: FitReport,
+    allowed: Option<&[bool]>,
+    lines: Option<&[u64]>,
+    robust: &RobustOptions,
+    summarize: bool,
+) -> Result<RobustFit> {
+    let n = fitter.m.len();
+    let admits = |i: usize| allowed.is_none_or(|a| a[i]);
+    let mut kept: Vec<bool> = (0..n).into_par_iter().map(admits).collect();
+    let mut weights: Vec<f64> = kept.par_iter().map(|&k| f64::from(u8::from(k))).collect();
+    let mut buf = vec![0.0f32; n];
+    let first_stages = start.stages.clone();
+    let first_iterations = start.iterations;
+    let static_rms = start.drift.as_ref().map(|d| d.static_rms);
+    let mut report = start;
+    let mut fits = 1;
+    loop {
+        if robust.huber {
+            for _ in 0..robust.max_iterations {
+                let (s, change) = fitter.with_residuals(&report, |res| {
+                    let s = masked_scale(res, &kept, &mut buf);
+                    if !(s > 0.0 && s.is_finite()) {
+                        return (s, None);
+                    }
+                    let change = weights
+                        .par_iter_mut()
+                        .enumerate()
+                        .map(|(i, w)| {
+                            let new = if kept[i] {
+                                huber_weight(res(i), s, robust.huber_c)
+                            } else {
+                                0.0
+                            };
+                            let d = (new - *w).abs();
+                            *w = new;
+                            d
+                        })
+                        .reduce(|| 0.0, f64::max);
+                    (s, Some(change))
+                })?;
+                let Some(change) = change else {
+                    let _ = s;
+                    break;
+                };
+                report = fitter.refit(&report, &weights)?;
+                fits += 1;
+                if change < 1e-4 {
+                    break;
+                }
+            }
+        }
+        let Some(sigma) = robust.reject_sigma else {
+            break;
+        };
+        let next: Vec<bool> = fitter.with_residuals(&report, |res| {
+            let s = masked_scale(res, &kept, &mut buf);
+            (0..n)
+                .into_par_iter()
+                .map(|i| admits(i) && res(i).abs() <= sigma * s)
+                .collect()
+        })?;
+        if next == kept || fits >= robust.max_iterations * robust.max_iterations {
+            break;
+        }
+        kept = next;
+        weights
+            .par_iter_mut()
+            .zip(&kept)
+            .for_each(|(w, &k)| *w = f64::from(u8::from(k)));
+        report = fitter.refit(&report, &weights)?;
+        fits += 1;
+    }
+    // The figures of the kept samples, unweighted, as the exact path's fit
+    // of the kept subset reports them.
+    let n_kept = kept.iter().filter(|&&k| k).count();
+    let (ss_after, ss_before, scale) = fitter.with_residuals(&report, |res| {
+        // In fixed chunks merged in order: the same bits on any number of
+        // threads.
+        let (a, b) = crate::numeric::accumulate::chunked(
+            fitter.m,
+            || (0.0, 0.0),
+            |acc, start, chunk| {
+                for (j, x) in chunk.iter().enumerate() {
+                    let i = start + j;
+                    if kept[i] {
+                        let raw = crate::model::norm(*x) - fitter.f[i];
+                        acc.0 += res(i).powi(2);
+                        acc.1 += raw * raw;
+                    }
+                }
+            },
+            |x, y| {
+                x.0 += y.0;
+                x.1 += y.1;
+            },
+        );
+        (a, b, masked_scale(res, &kept, &mut buf))
+    })?;
+    drop(buf);
+    let dof = n_kept.max(2) - 1;
+    report.n = n_kept;
+    report.rms_after = (ss_after / dof as f64).sqrt();
+    report.rms_before = (ss_before / dof as f64).sqrt();
+    // The stages of the start, then the last refinement carrying the
+    // iterations of all refinements.
+    if let Some(mut last) = report.stages.last().cloned() {
+        last.iterations = report.iterations - first_iterations;
+        last.samples = n_kept;
+        last.rms = report.rms_after;
+        report.stages = first_stages;
+        report.stages.push(last);
+    }
+    if let (Some(d), Some(rms)) = (report.drift.as_mut(), static_rms) {
+        d.static_rms = rms;
+    }
+    let (downweighted, rejected) = if summarize {
+        fitter.with_residuals(&report, |res| {
+            let flag = |i: usize| Flagged {
+                index: i,
+                line: lines.and_then(|l| l.get(i).copied()),
+                residual: res(i),
+                weight: weights[i],
+            };
+            let by_size = |a: &Flagged, b: &Flagged| b.residual.abs().total_cmp(&a.residual.abs());
+            let mut down: Vec<Flagged> = (0..n)
+                .filter(|&i| kept[i] && weights[i] < 1.0)
+                .map(flag)
+                .collect();
+            down.sort_by(by_size);
+            let mut rej: Vec<Flagged> = (0..n).filter(|&i| admits(i) && !kept[i]).map(flag).collect();
+            rej.sort_by(by_size);
+            (down, rej)
+        })?
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let method = match (robust.huber, robust.reject_sigma.is_some()) {
+        (true, true) => "huber+reject",
+        (true, false) => "huber",
+        (false, true) => "reject",
+        (false, false) => "none",
+    };
+    Ok(RobustFit {
+        summary: RobustSummary {
+            method: method.into(),
+            scale,
+            huber_c: robust.huber.then_some(robust.huber_c),
+            reject_sigma: robust.reject_sigma,
+            fits,
+            downweighted,
+            rejected,
+        },
+        report,
+        weights,
     })
 }
 

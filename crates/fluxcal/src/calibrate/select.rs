@@ -20,10 +20,13 @@
 
 use crate::calibrate::coverage::{self, Coverage, Level};
 use crate::calibrate::crossval::{
-    cross_validate, CrossValidation, CvOptions, Split, DEFAULT_FOLDS,
+    cross_validate, static_score, CrossValidation, CvOptions, Fold, Split, DEFAULT_FOLDS,
+    FOLD_VIEW_ABOVE,
 };
-use crate::calibrate::fit::{fit, FitOptions, FitReport, LmOptions};
-use crate::calibrate::robust::{fit_robust, RobustOptions, RobustSummary};
+use crate::calibrate::fit::{fit, refine, CovariateInput, FitOptions, FitReport, LmOptions};
+use crate::calibrate::robust::{
+    fit_masked, fit_robust, fit_robust_masked, Fitter, RobustOptions, RobustSummary,
+};
 use crate::error::{Error, Result};
 use crate::model::covariate::CovariateSpec;
 use crate::model::ModelSpec;
@@ -216,9 +219,9 @@ pub struct Calibration {
 }
 
 impl Calibration {
-    /// CV RMS over the kept samples.
+    /// CV RMS over the kept samples (cross-validation scores only those).
     pub fn cv_rms(&self) -> Option<f64> {
-        self.cv.as_ref().map(|c| c.rms(self.kept.as_deref()))
+        self.cv.as_ref().map(|c| c.rms())
     }
 }
 
@@ -277,18 +280,39 @@ fn fit_one(
                     )),
                 )
             } else {
-                let fold_fit = |tm: &[[f64; 3]], tf: &[f64]| {
-                    let report = match &options.robust {
-                        Some(r) => fit_robust(tm, tf, None, &fo, r)?.report,
-                        None => fit(tm, tf, &fo)?,
+                let fitter = Fitter {
+                    m,
+                    f,
+                    options: &fo,
+                    covariates: &[],
+                    force: options.force,
+                };
+                // Small data: each fold fitted from scratch on a copy of its
+                // training rows (at most a megabyte), as a fit of them alone
+                // would be. Large data: the table itself with weight 0 on
+                // the held-out rows, refined from the full fit (the
+                // all-sample stage of a warm start, from a closer point).
+                let views = options.warm_start && m.len() > FOLD_VIEW_ABOVE;
+                let fold_fit = |fold: &Fold<'_>| {
+                    let (report, n) = if views {
+                        let r = fold_view_fit(&fitter, &report, fold, options.robust.as_ref())?;
+                        let n = r.n;
+                        (r, n)
+                    } else {
+                        let (tm, tf) = fold.training_copy(m, f);
+                        let r = match &options.robust {
+                            Some(r) => fit_robust(&tm, &tf, None, &fo, r)?.report,
+                            None => fit(&tm, &tf, &fo)?,
+                        };
+                        (r, tm.len())
                     };
                     // A fold whose fit collapses would score a meaningless, tiny RMS.
                     if report.directions.collapsed() && !options.force {
-                        return Err(collapse_error(spec, tm.len(), report.directions));
+                        return Err(collapse_error(spec, n, report.directions));
                     }
                     Ok(report.params)
                 };
-                match cross_validate(m, f, cvo, fold_fit) {
+                match cross_validate(m, cvo, kept.as_deref(), fold_fit, static_score(m, f)) {
                     Ok(cv) => (Some(cv), None),
                     Err(e @ Error::Fold { .. }) => {
                         (None, Some(format!("cross-validation failed: {e}")))
@@ -309,6 +333,68 @@ fn fit_one(
         weights,
         selection: None,
     })
+}
+
+/// The fit of a cross-validation fold as a view of the table: the full
+/// fit `full` refined under weight 1 on the training rows and 0 on the
+/// held-out ones (for a fit with covariates the static part first, then
+/// the drift stage from it), then, when robust, reweighted and rejected
+/// over the training rows only.
+fn fold_view_fit(
+    fitter: &Fitter<'_>,
+    full: &FitReport,
+    fold: &Fold<'_>,
+    robust: Option<&RobustOptions>,
+) -> Result<FitReport> {
+    let start = {
+        let w = fold.training_weights();
+        let data = (fitter.m, fitter.f, Some(&w[..]));
+        if fitter.covariates.is_empty() {
+            refine(data, full, fitter.options)?
+        } else {
+            // Back to the static model at the full fit's static optimum.
+            let base = if full.drift.is_some() {
+                static_of(full)
+            } else {
+                full.clone()
+            };
+            let stat = refine(data, &base, fitter.options)?;
+            crate::calibrate::fit::fit_drift(
+                data,
+                fitter.covariates,
+                stat,
+                fitter.options,
+                fitter.force,
+            )?
+        }
+    };
+    match robust {
+        None => Ok(start),
+        Some(r) => {
+            let mask = fold.training_mask();
+            Ok(fit_masked(fitter, start, Some(&mask), None, r, false)?.report)
+        }
+    }
+}
+
+/// The static fit inside a fit with covariates: its static parameters
+/// (the first of `internal`) without the drift terms.
+fn static_of(fit: &FitReport) -> FitReport {
+    let ns = fit.model.n_params();
+    let model = crate::model::BasisModel {
+        spec: fit.model,
+        basis: fit.basis,
+    };
+    let internal = fit.internal[..ns].to_vec();
+    FitReport {
+        params: model.to_params(&internal),
+        internal,
+        param_names: fit.model.param_names(),
+        std_errors: None,
+        covariance: None,
+        drift: None,
+        ..fit.clone()
+    }
 }
 
 /// The refusal of a fit that maps every reading onto nearly one direction.
@@ -380,6 +466,14 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
 /// as without them, then its drift terms are added as a further stage
 /// ([`crate::calibrate::fit::fit_drift`]), which refuses covariates that
 /// cannot determine them unless `force`.
+///
+/// Robust fitting reweights (and rejects) with the drift applied: each
+/// reweighting refines the joint optimum of static and drift terms over
+/// the whole table ([`crate::calibrate::robust`]). Cross-validation fits
+/// each fold as a view of the table (weight 0 on its held-out rows): the
+/// static model refined from the full fit, then the drift stage from it,
+/// robustly when asked; it scores the held-out rows with the drift
+/// applied at their covariate values.
 fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
@@ -390,42 +484,76 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
             ))
         }
     };
-    if options.robust.is_some() {
-        return Err(Error::option(
-            "robust",
-            "robust fitting (Huber weights, rejection) is not implemented for fits with covariates yet",
-        ));
-    }
     for c in &options.covariates {
         c.spec.validate(&spec)?;
     }
     let static_options = CalibrateOptions {
         covariates: Vec::new(),
         cv: CvPolicy::Off,
+        robust: None,
         ..options.clone()
     };
     let mut cal = calibrate(m, f, &static_options)?;
-    let inputs: Vec<crate::calibrate::fit::CovariateInput<'_>> = options
+    let inputs: Vec<CovariateInput<'_>> = options
         .covariates
         .iter()
-        .map(|c| crate::calibrate::fit::CovariateInput {
+        .map(|c| CovariateInput {
             spec: c.spec,
             column: &c.column,
             unit: &c.unit,
             values: &c.values,
         })
         .collect();
+    let fo = fit_options(spec, options);
     cal.report = crate::calibrate::fit::fit_drift(
         (m, f, None),
         &inputs,
         cal.report,
-        &fit_options(spec, options),
+        &fo,
         options.force,
     )?;
-    if options.cv.resolve(options.model, m.len()).is_some() {
-        cal.cv_note = Some(
-            "cross-validation of fits with covariates is not implemented yet: check on a held-out file with `fluxcal eval`".into(),
-        );
+    let fitter = Fitter {
+        m,
+        f,
+        options: &fo,
+        covariates: &inputs,
+        force: options.force,
+    };
+    if let Some(r) = &options.robust {
+        let rf = fit_robust_masked(&fitter, cal.report, None, options.lines.as_deref(), r)?;
+        cal.report = rf.report;
+        cal.kept = Some(rf.weights.iter().map(|w| *w > 0.0).collect());
+        cal.robust = Some(rf.summary);
+        cal.weights = Some(rf.weights);
+    }
+    let Some(cvo) = options.cv.resolve(options.model, m.len()) else {
+        return Ok(cal);
+    };
+    let smallest = m.len() - m.len().div_ceil(cvo.folds.max(1));
+    let need = cal.report.param_names.len().max(9);
+    if cvo.folds >= 2 && m.len() >= cvo.folds && smallest < need {
+        cal.cv_note = Some(format!(
+            "cross-validation skipped: {}-fold training sets of {smallest} samples cannot fit the {} parameters (and 9-sample linear start) of model '{spec}' with its drift terms",
+            cvo.folds,
+            cal.report.param_names.len()
+        ));
+        return Ok(cal);
+    }
+    let full = &cal.report;
+    let fold_fit = |fold: &Fold<'_>| {
+        let report = fold_view_fit(&fitter, full, fold, options.robust.as_ref())?;
+        if report.directions.collapsed() && !options.force {
+            return Err(collapse_error(spec, report.n, report.directions));
+        }
+        Ok(report)
+    };
+    let score = |report: &FitReport, k: &mut dyn FnMut(crate::calibrate::crossval::ResidualFn<'_>)| {
+        fitter.with_residuals(report, |res| k(res))
+    };
+    match cross_validate(m, &cvo, cal.kept.as_deref(), fold_fit, score) {
+        Ok(cv) => cal.cv = Some(cv),
+        Err(e @ Error::Fold { .. }) => cal.cv_note = Some(format!("cross-validation failed: {e}")),
+        Err(e) => return Err(e),
     }
     Ok(cal)
 }
@@ -475,7 +603,7 @@ fn calibrate_auto(
             Ok(c) => {
                 row.rms = Some(c.report.rms_after);
                 row.cv_rms = c.cv_rms();
-                row.cv_std_error = c.cv.as_ref().map(|x| x.std_error(c.kept.as_deref()));
+                row.cv_std_error = c.cv.as_ref().map(|x| x.std_error());
                 rows.push(row);
                 fits.push(Some(c));
             }

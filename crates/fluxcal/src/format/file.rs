@@ -132,7 +132,7 @@ impl CalibrationFile {
     ) -> CalibrationFile {
         let mut file = CalibrationFile::from_report(&cal.report, units, input);
         if let Some(fit) = file.fit.as_mut() {
-            fit.cv = cal.cv.as_ref().map(|c| c.summary(cal.kept.as_deref()));
+            fit.cv = cal.cv.as_ref().map(|c| c.summary());
             fit.coverage = Some(cal.coverage.clone());
             fit.robust = cal.robust.clone();
             fit.selection = cal.selection.clone();
