@@ -140,35 +140,18 @@ pub fn assign_folds(n: usize, folds: usize, seed: u64) -> Vec<usize> {
 
 /// [`assign_folds`] in 4 bytes a sample: the permutation is shuffled in
 /// `u32` (the same draws as in `usize`: a shuffle's draws depend only on
-/// the length) and inverted in place by following its cycles, so at 10^7
-/// samples it takes 40 MB, not 160.
+/// the length) and scattered into the folds, so at 10^7 samples it takes
+/// 40 MB (80 MB while the permutation exists), not 160.
 fn fold_of_shuffled(n: usize, folds: usize, seed: u64) -> Vec<u32> {
-    assert!(n < (1 << 31), "at most 2^31 samples");
+    assert!(n <= u32::MAX as usize, "at most 2^32 - 1 samples");
     let mut order: Vec<u32> = (0..n as u32).collect();
     order.shuffle(&mut crate::numeric::rng(seed));
-    // order[p] = i; wanted: the position p of each i. Invert cycle by
-    // cycle (p -> order[p] -> ...), marking the entries done with the top
-    // bit: inv[i] = p is stored in order[i] once its old value is read.
-    const DONE: u32 = 1 << 31;
-    for s in 0..n {
-        if order[s] & DONE != 0 {
-            continue;
-        }
-        let (mut p, mut i) = (s as u32, order[s]);
-        loop {
-            let next = order[i as usize];
-            order[i as usize] = p | DONE;
-            if i as usize == s {
-                break;
-            }
-            (p, i) = (i, next);
-        }
+    let k = folds.max(1);
+    let mut fold = vec![0u32; n];
+    for (pos, &i) in order.iter().enumerate() {
+        fold[i as usize] = (pos % k) as u32;
     }
-    let k = folds.max(1) as u32;
-    for v in &mut order {
-        *v = (*v & !DONE) % k;
-    }
-    order
+    fold
 }
 
 /// Fold (0-based) of each of `n` samples in contiguous blocks: sample `i` is

@@ -27,7 +27,7 @@ use crate::format::CalibrationFile;
 use crate::model::metrics;
 use crate::model::norm;
 use crate::report::plot::{
-    plot_directions, plot_histogram, plot_residual_vs_axis, scalar_error_svg, ScalarErrors,
+    plot_directions, plot_histogram_noted, plot_residual_vs_axis, scalar_error_svg, ScalarErrors,
     MAX_POINTS,
 };
 use std::fmt::Write;
@@ -84,12 +84,18 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
     let spec = cal.spec()?;
     let units = cal.units.as_str();
     let ap = cal.params.applier();
-    let before: Vec<f64> = m.iter().zip(f).map(|(x, fk)| norm(*x) - fk).collect();
-    let after = metrics::residuals(&cal.params, m, f);
-    let rms_before = metrics::rms_eq8(before.iter().copied());
-    let rms_after = metrics::rms_eq8(after.iter().copied());
+    // The RMS figures stream over all samples; the plots use the thinned
+    // series (above MAX_POINTS every k-th sample): no per-sample vector of
+    // the whole table is made.
+    let rms_before = metrics::rms_before(m, f);
+    let rms_after = metrics::rms_after(&cal.params, m, f);
     let cov = coverage::assess(m, f, spec);
-    let dirs: Vec<[f64; 3]> = m
+    let step = m.len().div_ceil(MAX_POINTS).max(1);
+    let shown: Vec<usize> = (0..m.len()).step_by(step).collect();
+    let before: Vec<f64> = shown.iter().map(|&i| norm(m[i]) - f[i]).collect();
+    let after: Vec<f64> = shown.iter().map(|&i| ap.magnitude(m[i]) - f[i]).collect();
+    let m_shown: Vec<[f64; 3]> = shown.iter().map(|&i| m[i]).collect();
+    let dirs: Vec<[f64; 3]> = m_shown
         .iter()
         .filter_map(|x| {
             let b = ap.apply(*x);
@@ -97,9 +103,6 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
             (r > 0.0 && r.is_finite()).then(|| b.map(|c| c / r))
         })
         .collect();
-    // Above MAX_POINTS the per-sample figure shows every k-th sample.
-    let step = m.len().div_ceil(MAX_POINTS).max(1);
-    let pick = |v: &[f64]| -> Vec<f64> { v.iter().step_by(step).copied().collect() };
     let title = if step > 1 {
         format!(
             "Scalar error per measurement (every {} of {}; RMS over the shown ones)",
@@ -109,6 +112,11 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
     } else {
         "Scalar error per measurement".to_string()
     };
+    let histogram_note = if step > 1 {
+        format!(" (every {} of {})", coverage::ordinal(step), m.len())
+    } else {
+        String::new()
+    };
     let after_label = format!("after {} calibration", cal.model);
     let plots = vec![
         Plot {
@@ -116,8 +124,8 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
             title: "Scalar error per sample, before and after calibration".into(),
             svg: scalar_error_svg(&ScalarErrors {
                 title: &title,
-                before: &pick(&before),
-                after: &pick(&after),
+                before: &before,
+                after: &after,
                 after_label: &after_label,
                 unit: units,
             })?,
@@ -125,13 +133,13 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
         Plot {
             file: "residual_histogram.svg".into(),
             title: "Residual histogram".into(),
-            svg: plot_histogram(&after, units)?,
+            svg: plot_histogram_noted(&after, units, &histogram_note)?,
         },
         Plot {
             file: "residual_vs_axis.svg".into(),
             title: "Residual against each axis's reading (a curve = unmodelled nonlinearity)"
                 .into(),
-            svg: plot_residual_vs_axis(m, &after, units)?,
+            svg: plot_residual_vs_axis(&m_shown, &after, units)?,
         },
         Plot {
             file: "directions.svg".into(),

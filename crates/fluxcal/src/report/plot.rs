@@ -402,6 +402,12 @@ fn scatter_panel(
 /// with the normal density of the robust standard deviation (MAD · 1.4826)
 /// over it: tails above the curve are outliers.
 pub fn plot_histogram(after: &[f64], units: &str) -> Result<String> {
+    plot_histogram_noted(after, units, "")
+}
+
+/// [`plot_histogram`] with `note` after the sample count in the caption
+/// (e.g. which samples of a larger set `after` holds).
+pub fn plot_histogram_noted(after: &[f64], units: &str, note: &str) -> Result<String> {
     let err = named_err("residual histogram");
     let finite: Vec<f64> = after.iter().copied().filter(|x| x.is_finite()).collect();
     let n = finite.len();
@@ -427,7 +433,7 @@ pub fn plot_histogram(after: &[f64], units: &str) -> Result<String> {
         peak
     } * 1.1;
     let mut caption = format!(
-        "Residuals after calibration: {n} samples, RMS {rms:.3} {units}, robust σ {sigma:.3} {units} (curve: normal density of σ)"
+        "Residuals after calibration: {n} samples{note}, RMS {rms:.3} {units}, robust σ {sigma:.3} {units} (curve: normal density of σ)"
     );
     if outside > 0 {
         let _ = write!(caption, "; {outside} beyond the axis not shown");
