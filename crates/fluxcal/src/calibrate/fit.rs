@@ -612,8 +612,9 @@ pub(crate) const REFINE_SE_TOL: f64 = 1e-4;
 /// steps that lower the weighted cost, and from a nearby optimum it needs
 /// two or three normal-equations passes instead of a whole fit. The
 /// report's `stages` are `prev`'s with this stage appended, its `n` the
-/// samples of positive weight and its `rms_after` that of all rows
-/// (callers that leave rows out recompute it over theirs).
+/// samples of positive weight and its `rms_after` eq. 8 of the weighted
+/// cost over them (the RMS of the used rows for 0/1 weights; callers with
+/// other weights compute their own).
 pub(crate) fn refine(
     data: Data<'_>,
     prev: &FitReport,
@@ -630,12 +631,28 @@ pub(crate) fn refine(
         se_tol: options.lm.se_tol.max(REFINE_SE_TOL),
         ..options.lm
     };
-    let (last, stage) = lm_stage(model, data, Start::At(prev.internal.clone()), &lm, &mut |_| {});
+    let problem = ScalarProblem {
+        model,
+        m,
+        f: data.1,
+        weights,
+    };
+    let last = levenberg_marquardt(&problem, &prev.internal, &lm);
+    let n = used(m.len(), weights);
+    // From the weighted cost, without a further pass: eq. 8 over the used
+    // samples when the weights are 0 or 1 (a fold); callers with other
+    // weights compute their own figure.
+    let stage = Stage {
+        model: model.spec.to_string(),
+        samples: n,
+        rms: model.basis.f_scale * (last.cost / (n.max(2) - 1) as f64).sqrt(),
+        iterations: last.iterations,
+        termination: Some(last.termination),
+    };
     let params = model.to_params(&last.params);
     params
         .validate()
         .map_err(|e| Error::Numerical(format!("the fit did not give usable parameters: {e}")))?;
-    let n = used(m.len(), weights);
     let (std_errors, covariance) = covariance(&model, &last, n).unzip();
     let spread_of = subsample(m, COLLAPSE_SAMPLES);
     let directions = DirectionSpread {

@@ -492,12 +492,18 @@ pub(crate) fn fit_masked(
             break;
         }
         kept = next;
-        weights
-            .par_iter_mut()
-            .zip(&kept)
-            .for_each(|(w, &k)| *w = f64::from(u8::from(k)));
-        report = fitter.refit(&report, &weights)?;
-        fits += 1;
+        if !robust.huber {
+            weights
+                .par_iter_mut()
+                .zip(&kept)
+                .for_each(|(w, &k)| *w = f64::from(u8::from(k)));
+            report = fitter.refit(&report, &weights)?;
+            fits += 1;
+        }
+        // With Huber weights the next reweighting weighs the new kept set
+        // from the current optimum: the fixed point for that set is the
+        // same as from unit weights (the exact path's restart), reached
+        // in fewer fits.
     }
     // The figures of the kept samples, unweighted, as the exact path's fit
     // of the kept subset reports them.
