@@ -275,9 +275,7 @@ impl<'a> SortedRobust<'a> {
 }
 
 /// [`print_out`] of what `write` writes, through a buffer.
-fn write_out(
-    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
-) -> Result<()> {
+fn write_out(write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>) -> Result<()> {
     use std::io::Write;
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     match write(&mut out).and_then(|_| out.flush()) {
@@ -531,7 +529,7 @@ fn print_human(
         report.termination, report.iterations
     );
     for s in &report.stages {
-        let on = if s.samples != report.n {
+        let on = if s.samples < report.n {
             format!(" (warm start on {} samples)", s.samples)
         } else {
             String::new()

@@ -99,7 +99,10 @@ fn robust_fit_at_scale_reaches_the_exact_irls_optimum() {
         assert!(dp < 1e-3, "{}: {dp} se", reference.summary.method);
         assert!(drms < 1e-9, "{}: rms {drms}", reference.summary.method);
         assert_eq!(fast.report.n, reference.report.n);
-        assert_eq!(fast.summary.rejected.len(), reference.summary.rejected.len());
+        assert_eq!(
+            fast.summary.rejected.len(),
+            reference.summary.rejected.len()
+        );
         let idx = |s: &fluxcal::calibrate::robust::RobustSummary| {
             let mut v: Vec<usize> = s.rejected.iter().map(|x| x.index).collect();
             v.sort();
@@ -240,7 +243,11 @@ fn assert_drift_recovered(rep: &FitReport, truth: &Covariate) {
     let c = &rep.drift.as_ref().expect("a drift fit").covariates[0];
     let se = c.std_errors.as_ref().expect("standard errors");
     for (got, want, se) in [
-        (&c.coefficients.offset, &truth.coefficients.offset, &se.offset),
+        (
+            &c.coefficients.offset,
+            &truth.coefficients.offset,
+            &se.offset,
+        ),
         (&c.coefficients.scale, &truth.coefficients.scale, &se.scale),
     ] {
         let (got, want, se) = (
@@ -250,7 +257,12 @@ fn assert_drift_recovered(rep: &FitReport, truth: &Covariate) {
         );
         for i in 0..3 {
             let z = (got[i][0] - want[i][0]) / se[i][0];
-            assert!(z.abs() < 3.0, "axis {i}: {} vs {} (z {z})", got[i][0], want[i][0]);
+            assert!(
+                z.abs() < 3.0,
+                "axis {i}: {} vs {} (z {z})",
+                got[i][0],
+                want[i][0]
+            );
         }
     }
 }
@@ -269,7 +281,12 @@ fn cv_with_covariates_recovers_the_drift_at_the_noise() {
             seed: 1,
             split,
         };
-        let cal = calibrate(&m, &f, &with_temperature(t.clone(), CvPolicy::Folds(cvo), None)).unwrap();
+        let cal = calibrate(
+            &m,
+            &f,
+            &with_temperature(t.clone(), CvPolicy::Folds(cvo), None),
+        )
+        .unwrap();
         assert!(cal.cv_note.is_none(), "{:?}", cal.cv_note);
         let cv = cal.cv_rms().expect("cross-validated");
         assert_drift_recovered(&cal.report, &truth);
@@ -309,7 +326,12 @@ fn robust_fit_with_covariates_down_weights_injected_outliers() {
         reject_sigma: Some(5.0),
         ..RobustOptions::default()
     };
-    let cal = calibrate(&m, &f, &with_temperature(t.clone(), CvPolicy::Off, Some(both))).unwrap();
+    let cal = calibrate(
+        &m,
+        &f,
+        &with_temperature(t.clone(), CvPolicy::Off, Some(both)),
+    )
+    .unwrap();
     let summary = cal.robust.as_ref().expect("robust summary");
     let mut rejected: Vec<usize> = summary.rejected.iter().map(|x| x.index).collect();
     rejected.sort();
@@ -317,7 +339,11 @@ fn robust_fit_with_covariates_down_weights_injected_outliers() {
     assert_eq!(cal.report.n, 4000 - bad.len());
     assert_drift_recovered(&cal.report, &truth);
     assert!(cal.report.rms_after < 1.1, "{}", cal.report.rms_after);
-    assert!((summary.scale - 1.0).abs() < 0.15, "scale {}", summary.scale);
+    assert!(
+        (summary.scale - 1.0).abs() < 0.15,
+        "scale {}",
+        summary.scale
+    );
 
     let huber = calibrate(
         &m,
@@ -347,7 +373,12 @@ fn robust_fit_with_covariates_down_weights_injected_outliers() {
         seed: 2,
         split: Split::Shuffled,
     };
-    let cal = calibrate(&m2, &f2, &with_temperature(t2, CvPolicy::Folds(cvo), Some(both))).unwrap();
+    let cal = calibrate(
+        &m2,
+        &f2,
+        &with_temperature(t2, CvPolicy::Folds(cvo), Some(both)),
+    )
+    .unwrap();
     let cv = cal.cv.as_ref().expect("cross-validated");
     assert_eq!(cv.scored, 4000 - bad.len());
     assert!(cal.cv_rms().unwrap() < 1.1, "{:?}", cal.cv_rms());

@@ -615,11 +615,7 @@ pub(crate) const REFINE_SE_TOL: f64 = 1e-4;
 /// samples of positive weight and its `rms_after` eq. 8 of the weighted
 /// cost over them (the RMS of the used rows for 0/1 weights; callers with
 /// other weights compute their own).
-pub(crate) fn refine(
-    data: Data<'_>,
-    prev: &FitReport,
-    options: &FitOptions,
-) -> Result<FitReport> {
+pub(crate) fn refine(data: Data<'_>, prev: &FitReport, options: &FitOptions) -> Result<FitReport> {
     let (m, _, weights) = data;
     let model = BasisModel {
         spec: prev.model,
@@ -683,7 +679,10 @@ pub(crate) fn refine(
 /// The drift model of a fit with covariates `covariates` made by
 /// [`fit_drift`] (the same centring and scaling of each covariate), to
 /// evaluate its residuals sample by sample.
-pub(crate) fn drift_model(covariates: &[CovariateInput<'_>], fit: &FitReport) -> Result<DriftModel> {
+pub(crate) fn drift_model(
+    covariates: &[CovariateInput<'_>],
+    fit: &FitReport,
+) -> Result<DriftModel> {
     let bases: Vec<(CovariateSpec, CovariateBasis)> = covariates
         .iter()
         .map(|c| {

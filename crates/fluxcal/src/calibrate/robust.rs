@@ -338,7 +338,13 @@ impl Fitter<'_> {
             refine(data, prev, self.options)
         } else {
             // `prev` holds the drift terms: LM starts from the joint optimum.
-            fit_drift(data, self.covariates, prev.clone(), self.options, self.force)
+            fit_drift(
+                data,
+                self.covariates,
+                prev.clone(),
+                self.options,
+                self.force,
+            )
         }
     }
 
@@ -562,7 +568,10 @@ pub(crate) fn fit_masked(
                 .map(flag)
                 .collect();
             down.sort_by(by_size);
-            let mut rej: Vec<Flagged> = (0..n).filter(|&i| admits(i) && !kept[i]).map(flag).collect();
+            let mut rej: Vec<Flagged> = (0..n)
+                .filter(|&i| admits(i) && !kept[i])
+                .map(flag)
+                .collect();
             rej.sort_by(by_size);
             (down, rej)
         })?

@@ -505,13 +505,8 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         })
         .collect();
     let fo = fit_options(spec, options);
-    cal.report = crate::calibrate::fit::fit_drift(
-        (m, f, None),
-        &inputs,
-        cal.report,
-        &fo,
-        options.force,
-    )?;
+    cal.report =
+        crate::calibrate::fit::fit_drift((m, f, None), &inputs, cal.report, &fo, options.force)?;
     let fitter = Fitter {
         m,
         f,
@@ -547,7 +542,8 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         }
         Ok(report)
     };
-    let score = |report: &FitReport, k: &mut dyn FnMut(crate::calibrate::crossval::ResidualFn<'_>)| {
+    let score = |report: &FitReport,
+                 k: &mut dyn FnMut(crate::calibrate::crossval::ResidualFn<'_>)| {
         fitter.with_residuals(report, |res| k(res))
     };
     match cross_validate(m, &cvo, cal.kept.as_deref(), fold_fit, score) {
