@@ -363,6 +363,10 @@ pub use crate::calibrate::fit::WARM_START_ABOVE as FOLD_VIEW_ABOVE;
 /// sample index to `|B(m_i)| - F_i`.
 pub type ResidualFn<'r> = &'r (dyn Fn(usize) -> f64 + Sync);
 
+/// What the `score` argument of [`cross_validate`] calls with a fold's
+/// [`ResidualFn`].
+pub type ScoreSink<'s> = &'s mut dyn FnMut(ResidualFn<'_>);
+
 /// k-fold cross-validation of the calibration that `fit` produces for a
 /// [`Fold`] (its training rows: a view of the table through
 /// [`Fold::training_weights`] or [`Fold::training_mask`], or for small
@@ -387,7 +391,7 @@ pub fn cross_validate<T, F, S>(
 where
     T: Send,
     F: Fn(&Fold<'_>) -> Result<T> + Sync,
-    S: Fn(&T, &mut dyn FnMut(ResidualFn<'_>)) -> Result<()>,
+    S: Fn(&T, ScoreSink<'_>) -> Result<()>,
 {
     let (n, k) = (m.len(), options.folds);
     if k < 2 {
@@ -489,7 +493,7 @@ where
 pub fn static_score<'a>(
     m: &'a [[f64; 3]],
     f: &'a [f64],
-) -> impl Fn(&Params, &mut dyn FnMut(ResidualFn<'_>)) -> Result<()> + 'a {
+) -> impl Fn(&Params, ScoreSink<'_>) -> Result<()> + 'a {
     move |params, k| {
         let ap = params.applier();
         k(&|i| ap.magnitude(m[i]) - f[i]);
