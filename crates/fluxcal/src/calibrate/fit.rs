@@ -412,34 +412,30 @@ pub(crate) fn fit_scanned(
     })
 }
 
-/// Adds the drift terms of `covariates` to the static fit `fit` of
-/// `(m, f, weights)` as a further continuation stage on all samples: LM
-/// starts at the static optimum with every drift coefficient at 0 and only
-/// accepts steps that lower the cost, so the in-sample RMS cannot rise
-/// above the static fit's. The covariates are centred on their medians and
-/// scaled by their standard deviations ([`crate::model::covariate`]).
-///
-/// Refuses, unless `force`, a temperature span below
-/// [`MIN_TEMPERATURE_SPAN`], a covariate with fewer distinct values than
-/// its order + 1, and a drift term whose variance inflation exceeds
-/// [`MAX_DRIFT_INFLATION`] ([`Error::PoorCoverage`], with the reason).
-pub fn fit_drift(
-    (m, f, weights): Data<'_>,
-    covariates: &[CovariateInput<'_>],
-    fit: FitReport,
-    options: &FitOptions,
+/// The covariates' bases (reference = median, spread = standard
+/// deviation) and value columns for a drift model, after the checks of
+/// [`fit_drift`] (a column of the wrong length; unless `force`, a
+/// temperature span below [`MIN_TEMPERATURE_SPAN`] or too few distinct
+/// values for the order).
+#[allow(clippy::type_complexity)]
+pub(crate) fn drift_columns<'a>(
+    n: usize,
+    covariates: &[CovariateInput<'a>],
     force: bool,
-) -> Result<FitReport> {
+) -> Result<(
+    Vec<(CovariateSpec, CovariateBasis)>,
+    [Option<&'a [f64]>; MAX_COVARIATES],
+)> {
     let mut bases = Vec::new();
     let mut columns = [None; MAX_COVARIATES];
     for (k, c) in covariates.iter().enumerate() {
-        if c.values.len() != m.len() {
+        if c.values.len() != n {
             return Err(Error::InvalidData(format!(
                 "the {} column '{}' has {} values for {} samples",
                 c.spec.kind,
                 c.column,
                 c.values.len(),
-                m.len()
+                n
             )));
         }
         let (reference, spread, [lo, hi], distinct) = describe(c.values);
@@ -475,6 +471,88 @@ pub fn fit_drift(
         ));
         columns[k] = Some(c.values);
     }
+    Ok((bases, columns))
+}
+
+/// Refuses, unless `force`, the drift term of `model` with the largest
+/// variance inflation when it is above [`MAX_DRIFT_INFLATION`] (or NaN).
+pub(crate) fn check_inflation(
+    model: &DriftModel,
+    inflation: &[f64],
+    covariates: &[CovariateInput<'_>],
+    force: bool,
+) -> Result<()> {
+    let names = model.param_names();
+    let ns = model.n_static();
+    if !force {
+        if let Some((k, v)) = inflation
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .filter(|(_, v)| v.is_nan() || **v > MAX_DRIFT_INFLATION)
+        {
+            let t = model.terms()[k];
+            let c = &covariates[t.cov as usize];
+            return Err(Error::UndeterminedDrift {
+                covariate: c.spec.kind.to_string(),
+                column: c.column.to_string(),
+                reason: format!(
+                    "{} is {} with the other parameters (variance inflation {v:.3e}, limit {MAX_DRIFT_INFLATION:.0e}): the {} changed while the field direction in the sensor frame hardly did (e.g. a thermal test at one orientation), or in step with it; record the covariate changing over many orientations or drop that term",
+                    names[ns + k],
+                    if v.is_finite() { "nearly collinear" } else { "collinear" },
+                    c.spec.kind,
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The fitted covariates in plain units: each input column with its
+/// median, range, drift coefficients and (when known) their standard errors.
+pub(crate) fn plain_covariates(
+    covariates: &[CovariateInput<'_>],
+    groups: Vec<crate::model::covariate::DriftGroups>,
+    se_groups: Option<Vec<crate::model::covariate::DriftGroups>>,
+) -> Vec<Covariate> {
+    covariates
+        .iter()
+        .zip(groups)
+        .enumerate()
+        .map(|(k, (c, coefficients))| {
+            let (reference, _, range, _) = describe(c.values);
+            Covariate {
+                kind: c.spec.kind,
+                column: c.column.to_string(),
+                unit: c.unit.to_string(),
+                reference,
+                range,
+                coefficients,
+                std_errors: se_groups.as_ref().map(|s| s[k].clone()),
+            }
+        })
+        .collect()
+}
+
+/// Adds the drift terms of `covariates` to the static fit `fit` of
+/// `(m, f, weights)` as a further continuation stage on all samples: LM
+/// starts at the static optimum with every drift coefficient at 0 and only
+/// accepts steps that lower the cost, so the in-sample RMS cannot rise
+/// above the static fit's. The covariates are centred on their medians and
+/// scaled by their standard deviations ([`crate::model::covariate`]).
+///
+/// Refuses, unless `force`, a temperature span below
+/// [`MIN_TEMPERATURE_SPAN`], a covariate with fewer distinct values than
+/// its order + 1, and a drift term whose variance inflation exceeds
+/// [`MAX_DRIFT_INFLATION`] ([`Error::PoorCoverage`], with the reason).
+pub fn fit_drift(
+    (m, f, weights): Data<'_>,
+    covariates: &[CovariateInput<'_>],
+    fit: FitReport,
+    options: &FitOptions,
+    force: bool,
+) -> Result<FitReport> {
+    let (bases, columns) = drift_columns(m.len(), covariates, force)?;
     let model = DriftModel::new(
         BasisModel {
             spec: fit.model,
@@ -509,49 +587,13 @@ pub fn fit_drift(
         None => vec![f64::INFINITY; model.n_params() - ns],
     };
     let names = model.param_names();
-    if !force {
-        if let Some((k, v)) = inflation
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .filter(|(_, v)| v.is_nan() || **v > MAX_DRIFT_INFLATION)
-        {
-            let t = model.terms()[k];
-            let c = &covariates[t.cov as usize];
-            return Err(Error::UndeterminedDrift {
-                covariate: c.spec.kind.to_string(),
-                column: c.column.to_string(),
-                reason: format!(
-                    "{} is {} with the other parameters (variance inflation {v:.3e}, limit {MAX_DRIFT_INFLATION:.0e}): the {} changed while the field direction in the sensor frame hardly did (e.g. a thermal test at one orientation), or in step with it; record the covariate changing over many orientations or drop that term",
-                    names[ns + k],
-                    if v.is_finite() { "nearly collinear" } else { "collinear" },
-                    c.spec.kind,
-                ),
-            });
-        }
-    }
+    check_inflation(&model, &inflation, covariates, force)?;
     let (params, groups) = model.to_plain(&report.params);
     params.validate().map_err(|e| {
         Error::Numerical(format!("the drift fit did not give usable parameters: {e}"))
     })?;
     let se_groups = cov.as_ref().map(|(se, _, _)| model.group_values(&se[ns..]));
-    let plain_covariates = covariates
-        .iter()
-        .zip(groups)
-        .enumerate()
-        .map(|(k, (c, coefficients))| {
-            let (reference, _, range, _) = describe(c.values);
-            Covariate {
-                kind: c.spec.kind,
-                column: c.column.to_string(),
-                unit: c.unit.to_string(),
-                reference,
-                range,
-                coefficients,
-                std_errors: se_groups.as_ref().map(|s| s[k].clone()),
-            }
-        })
-        .collect();
+    let plain_covariates = plain_covariates(covariates, groups, se_groups);
     let mut stages = fit.stages;
     stages.push(Stage {
         model: format!(
@@ -593,7 +635,7 @@ pub fn fit_drift(
 
 /// Median, standard deviation, `[min, max]` and the number of distinct
 /// values (counted up to 10) of a covariate column.
-fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
+pub(crate) fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
     let n = sorted.len();
@@ -855,7 +897,7 @@ fn covariance(model: &BasisModel, lm: &LmReport, n_samples: usize) -> Option<(Ve
 /// inflation of each internal parameter: the diagonal of the inverse of
 /// `JᵀJ` scaled to unit diagonal (`1 / (1 - R²)` of its column regressed on
 /// the others).
-fn covariance_of(
+pub(crate) fn covariance_of(
     g: &[f64],
     lm: &LmReport,
     n_samples: usize,

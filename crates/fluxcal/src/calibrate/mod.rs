@@ -9,3 +9,4 @@ mod problem;
 pub mod robust;
 pub mod select;
 pub mod starts;
+pub mod vector;

@@ -23,6 +23,7 @@
 //! `k[i][n]` in (input unit)^-n, a polynomial in the *raw* reading. The fit
 //! works in a better-conditioned basis ([`Basis`]) and converts exactly.
 
+pub mod alignment;
 pub mod covariate;
 pub mod metrics;
 
@@ -758,6 +759,56 @@ impl Prepared {
         self.n
     }
 
+    /// The calibrated vector `B' = T v` in basis units for a reading `t`
+    /// already in basis units (`v_i = s_i(t_i)(t_i - u_i)`); fills `jac`
+    /// (at least [`ModelSpec::n_params`] rows) with `∂B'/∂p`, one 3-vector
+    /// per parameter, when given: `∂B'/∂q_in = T e_i t_iⁿ (t_i - u_i)`,
+    /// `∂B'/∂u_i = -T e_i s_i`, `∂B'/∂alpha = (-sin a, 0, cos a) v_1`,
+    /// `∂B'/∂beta = (cos g cos b, -cos g sin b, 0) v_2`,
+    /// `∂B'/∂gamma = (-sin g sin b, -sin g cos b, cos g) v_2` (axes
+    /// numbered from 1). [`Prepared::magnitude`]'s gradient is `gᵀ` times
+    /// this one, `g = B'/|B'|`.
+    #[inline(always)]
+    pub fn vector(&self, t: [f64; 3], jac: Option<&mut [[f64; 3]]>) -> [f64; 3] {
+        let u = &self.u;
+        let d = [t[0] - u[0], t[1] - u[1], t[2] - u[2]];
+        let s = [0, 1, 2].map(|i| horner(&self.q[i], t[i]));
+        let v = [s[0] * d[0], s[1] * d[1], s[2] * d[2]];
+        let tm = &self.tm;
+        let b = [
+            tm[0][0] * v[0] + tm[0][1] * v[1],
+            tm[1][1] * v[1],
+            tm[2][0] * v[0] + tm[2][1] * v[1] + v[2],
+        ];
+        let Some(jac) = jac else { return b };
+        let col = |i: usize| [tm[0][i], tm[1][i], tm[2][i]];
+        match self.structure {
+            Structure::Offset => jac[0] = d,
+            _ => {
+                for i in 0..3 {
+                    let c = col(i);
+                    let start = self.scale_start[i];
+                    let mut tn = d[i];
+                    for j in &mut jac[start..=start + self.orders[i]] {
+                        *j = c.map(|x| x * tn);
+                        tn *= t[i];
+                    }
+                }
+            }
+        }
+        if let Some([sa, ca, sb, cb, sg, cg]) = self.trig {
+            let a0 = self.angles_start;
+            jac[a0] = [-sa * v[0], 0.0, ca * v[0]];
+            jac[a0 + 1] = [cg * cb * v[1], -cg * sb * v[1], 0.0];
+            jac[a0 + 2] = [-sg * sb * v[1], -sg * cb * v[1], cg * v[1]];
+        }
+        let o = self.offsets_start;
+        for i in 0..3 {
+            jac[o + i] = col(i).map(|x| -x * s[i]);
+        }
+        b
+    }
+
     /// Magnitude `|B'|` of the calibrated vector in basis units for a reading
     /// `t` already in basis units; fills `grad` (length
     /// [`ModelSpec::n_params`]) with `∂|B'|/∂p` when given.
@@ -1058,6 +1109,56 @@ mod tests {
                         grad[j],
                         fd
                     );
+                }
+            }
+        }
+    }
+
+    /// The vector Jacobian of `B'` against central finite differences, and
+    /// `gᵀ` times it is the magnitude's gradient.
+    #[test]
+    fn vector_jacobian_matches_finite_differences() {
+        let params = table1();
+        for spec in [
+            "offset",
+            "diag",
+            "linear",
+            "poly3",
+            "poly2,0,3",
+            "diag-poly2",
+        ] {
+            let model = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis: basis(),
+            };
+            let mut p = model.from_params(&params);
+            for (j, pj) in p.iter_mut().enumerate() {
+                *pj += 0.01 * (j as f64 + 1.0).sin();
+            }
+            let n = p.len();
+            for t in [[0.7, -0.4, 0.6], [-0.2, 0.9, -0.3]] {
+                let mut jac = vec![[0.0; 3]; n];
+                let b = model.prepare(&p).vector(t, Some(&mut jac));
+                let mut grad = vec![0.0; n];
+                let mag = model.magnitude(&p, t, Some(&mut grad));
+                assert_relative_eq!(norm(b), mag, max_relative = 1e-14);
+                for j in 0..n {
+                    let h = 1e-6;
+                    let mut pp = p.clone();
+                    pp[j] += h;
+                    let bp = model.prepare(&pp).vector(t, None);
+                    pp[j] -= 2.0 * h;
+                    let bm = model.prepare(&pp).vector(t, None);
+                    for a in 0..3 {
+                        let fd = (bp[a] - bm[a]) / (2.0 * h);
+                        assert!(
+                            (jac[j][a] - fd).abs() < 1e-8,
+                            "{spec} p{j}[{a}]: {} vs {fd}",
+                            jac[j][a]
+                        );
+                    }
+                    let g: f64 = (0..3).map(|a| b[a] / mag * jac[j][a]).sum();
+                    assert!((g - grad[j]).abs() < 1e-12, "{spec} p{j}");
                 }
             }
         }

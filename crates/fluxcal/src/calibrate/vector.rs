@@ -1,0 +1,856 @@
+//! Calibration against a vector reference (DESIGN.md §6): a coil facility
+//! or a reference vector magnetometer gives the field vector `B_ref,k` of
+//! every sample in the reference's frame. Then the rotation `R` from the
+//! sensor's orthogonalised frame (the frame of `B` in paper eq. 2) to the
+//! reference frame is observable too, and the fit minimises
+//!
+//! ```text
+//! Σ_k |R B(m_k) - B_ref,k|²,    R = Rz(yaw) Ry(pitch) Rx(roll)
+//! ```
+//!
+//! over the calibration (any [`ModelSpec`], with the covariate terms of
+//! [`crate::model::covariate`]) and the three alignment angles
+//! ([`crate::model::alignment`]).
+//!
+//! **Start.** In the linear case `R T diag(k)` is a general 3×3 matrix `M`,
+//! so the start is the affine least-squares fit `B_ref ≈ M (m - e)`
+//! (readings and reference centred on their means, then
+//! `e = mean(m) - M⁻¹ mean(B_ref)`); `S = MᵀM` gives `T diag(k)` through
+//! the decomposition of section 2 ([`crate::solve::quadric::decompose`]),
+//! and `R` is the rotation nearest to `M (T diag(k))⁻¹` (`U Vᵀ` of its
+//! SVD; a reflection, `det < 0`, means the two frames have opposite
+//! handedness and is refused). The order-0 model of the structure starts
+//! there, higher orders continue from the previous optimum (as the scalar
+//! fit), and the covariate terms start at zero from the static optimum.
+//!
+//! **Residuals and Jacobian.** In the basis of [`crate::model::Basis`]
+//! (`f_scale` = RMS of `|B_ref|`) the residual of sample `k` is
+//! `r_k = R B'(t_k) - B_ref,k / f_scale`. Since `R` is orthogonal, the
+//! normal equations are those of the residual in the sensor frame,
+//! `ρ_k = Rᵀ r_k = B' - Rᵀ B_ref,k / f_scale`, with the Jacobian
+//! `J̃ = [∂B'/∂p | a_j × B']` ([`crate::model::Prepared::vector`] and the
+//! axes `a_j` of `∂R/∂θ_j = R [a_j]×`): three rows per sample.
+//!
+//! **Figures.** The vector RMS `√(Σ|ΔB_k|²/(N - 1))` (eq. 8 applied to the
+//! vector residual), per component, and the scalar RMS, before (raw `m`
+//! against `B_ref`) and after ([`VectorRms`]).
+
+use super::fit::{
+    check_inflation, covariance_of, drift_columns, plain_covariates, CovariateInput,
+    DirectionSpread, DriftFit, FitOptions, FitReport, Stage, COLLAPSE_SAMPLES, WARM_START_ABOVE,
+    WARM_START_SAMPLES,
+};
+use crate::error::{Error, Result};
+use crate::model::alignment::{
+    angles_of, cross, derivative_axes, rotate, rotate_back, rotation, Alignment,
+};
+use crate::model::covariate::{DriftModel, MAX_COVARIATES};
+use crate::model::{norm, Basis, BasisModel, ModelSpec, Params, Prepared};
+use crate::numeric::accumulate::{chunked, subsample, subsample_indices, NormalEquations};
+use crate::solve::lm::{
+    levenberg_marquardt, LmOptions, LmReport, Problem, Termination, WARM_DAMPING, WARM_SE_TOL,
+};
+use crate::solve::quadric::decompose;
+use nalgebra::Matrix3;
+use serde::{Deserialize, Serialize};
+
+/// The vector reference of a fit: one field vector per sample in the
+/// reference's frame (same unit as the scalar reference), and the names of
+/// its three columns (stored in the calibration file as the frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VectorReference {
+    /// `B_ref,k`, reference units.
+    pub values: Vec<[f64; 3]>,
+    /// The columns it was read from, e.g. `["bx", "by", "bz"]`.
+    pub columns: [String; 3],
+}
+
+/// Vector and scalar RMS figures of a vector-reference fit, reference
+/// units, eq. 8 style (`N - 1` in the denominator).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VectorRms {
+    /// `√(Σ|m_k - B_ref,k|²/(N - 1))`: the raw readings against the
+    /// reference.
+    pub rms_vector_before: f64,
+    /// `√(Σ|R B(m_k) - B_ref,k|²/(N - 1))` after calibration and alignment.
+    pub rms_vector_after: f64,
+    /// Per component (x, y, z of the reference frame), before.
+    pub rms_components_before: [f64; 3],
+    /// Per component, after.
+    pub rms_components_after: [f64; 3],
+    /// Scalar RMS `|m| - F` before (eq. 8).
+    pub rms_scalar_before: f64,
+    /// Scalar RMS `|B(m)| - F` after (eq. 8).
+    pub rms_scalar_after: f64,
+}
+
+/// What a vector-reference fit adds to a [`FitReport`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct VectorSummary {
+    /// The fitted rotation to the reference frame, with standard errors.
+    pub alignment: Alignment,
+    /// The RMS figures.
+    pub rms: VectorRms,
+}
+
+/// The result of [`fit_vector`].
+#[derive(Debug, Clone)]
+pub struct VectorFit {
+    /// The calibration: as a scalar fit's report (its `rms_before` and
+    /// `rms_after` are the scalar eq. 8 figures against `f`; its stages'
+    /// RMS are vector RMS values; `param_names`, `std_errors` and
+    /// `covariance` cover the calibration and drift terms, the alignment's
+    /// are in `summary`).
+    pub report: FitReport,
+    /// Alignment and RMS figures.
+    pub summary: VectorSummary,
+}
+
+/// The vector-reference problem for [`crate::solve::lm`]: parameters are
+/// those of `model` ([`DriftModel::param_names`]) followed by roll, pitch
+/// and yaw in radians; three residuals per sample (see the module
+/// documentation).
+#[derive(Debug, Clone, Copy)]
+pub struct VectorProblem<'a> {
+    /// Model, basis and covariate scaling (no drift terms for a static fit).
+    pub model: DriftModel,
+    /// Raw readings, input units.
+    pub m: &'a [[f64; 3]],
+    /// Reference vectors, reference units.
+    pub b_ref: &'a [[f64; 3]],
+    /// Covariate values per sample, in the model's covariate order.
+    pub covariates: [Option<&'a [f64]>; MAX_COVARIATES],
+}
+
+/// The point of a [`VectorProblem`] prepared for many samples.
+struct At<'p> {
+    prep: Prepared,
+    p: &'p [f64],
+    rot: [[f64; 3]; 3],
+    axes: [[f64; 3]; 3],
+}
+
+impl VectorProblem<'_> {
+    /// Number of calibration (static and drift) parameters; the alignment
+    /// angles follow them.
+    pub fn n_calibration(&self) -> usize {
+        self.model.n_params()
+    }
+
+    fn at<'p>(&self, p: &'p [f64]) -> At<'p> {
+        let nd = self.n_calibration();
+        let th = [p[nd], p[nd + 1], p[nd + 2]];
+        At {
+            prep: self.model.base.prepare(&p[..self.model.n_static()]),
+            p,
+            rot: rotation(th),
+            axes: derivative_axes(th),
+        }
+    }
+
+    /// The covariate values of sample `k`.
+    #[inline]
+    fn values(&self, k: usize) -> [f64; MAX_COVARIATES] {
+        let mut c = [0.0; MAX_COVARIATES];
+        for (j, col) in self.covariates.iter().enumerate() {
+            if let Some(col) = col {
+                c[j] = col[k];
+            }
+        }
+        c
+    }
+
+    /// The calibrated vector `B'` of sample `k` in basis units (sensor
+    /// frame) and the residual `ρ_k = B' - Rᵀ B_ref,k / f_scale`; fills
+    /// `jac` (one 3-vector per parameter) with `J̃` when given.
+    #[inline]
+    fn sample(&self, at: &At<'_>, k: usize, jac: Option<&mut [[f64; 3]]>) -> ([f64; 3], [f64; 3]) {
+        let model = &self.model;
+        let t = model.base.to_basis(self.m[k]);
+        let ns = model.n_static();
+        let nd = model.n_params();
+        let w = if nd > ns {
+            model.scaled(self.values(k))
+        } else {
+            [0.0; MAX_COVARIATES]
+        };
+        let shifted;
+        let prep = if nd > ns {
+            shifted = at
+                .prep
+                .shifted(&model.shifts(at.p, w), model.drifts_angles());
+            &shifted
+        } else {
+            &at.prep
+        };
+        let inv_fs = 1.0 / model.base.basis.f_scale;
+        let target = rotate_back(&at.rot, self.b_ref[k]);
+        let b = match jac {
+            None => prep.vector(t, None),
+            Some(j) => {
+                let b = prep.vector(t, Some(&mut j[..ns]));
+                for (i, term) in model.terms().iter().enumerate() {
+                    let f = w[term.cov as usize].powi(term.power as i32);
+                    j[ns + i] = j[term.target as usize].map(|x| x * f);
+                }
+                for r in 0..3 {
+                    j[nd + r] = cross(at.axes[r], b);
+                }
+                b
+            }
+        };
+        (b, [0, 1, 2].map(|a| b[a] - target[a] * inv_fs))
+    }
+
+    /// Residuals `R B(m_k) - B_ref,k` in reference units and the reference
+    /// frame, three per sample, at parameters `p`.
+    pub fn residuals(&self, p: &[f64]) -> Vec<[f64; 3]> {
+        let at = self.at(p);
+        let fs = self.model.base.basis.f_scale;
+        (0..self.m.len())
+            .map(|k| rotate(&at.rot, self.sample(&at, k, None).1).map(|x| x * fs))
+            .collect()
+    }
+
+    /// Sums of squares of sample residuals in reference units: before
+    /// (`m - B_ref` per component, `|m| - F`) and after (`R B - B_ref` per
+    /// component, `|B| - F`), in that order.
+    fn figures(&self, p: &[f64], f: &[f64]) -> [f64; 8] {
+        let at = self.at(p);
+        let fs = self.model.base.basis.f_scale;
+        chunked(
+            self.m,
+            || [0.0; 8],
+            |acc, start, chunk| {
+                for k in start..start + chunk.len() {
+                    let (b, rho) = self.sample(&at, k, None);
+                    let r = rotate(&at.rot, rho);
+                    let (m, br) = (self.m[k], self.b_ref[k]);
+                    for a in 0..3 {
+                        acc[a] += (m[a] - br[a]).powi(2);
+                        acc[4 + a] += (r[a] * fs).powi(2);
+                    }
+                    acc[3] += (norm(m) - f[k]).powi(2);
+                    acc[7] += (norm(b) * fs - f[k]).powi(2);
+                }
+            },
+            |a, b| (0..8).for_each(|i| a[i] += b[i]),
+        )
+    }
+}
+
+impl Problem for VectorProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.model.n_params() + 3
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        let n = self.n_params();
+        let at = self.at(p);
+        chunked(
+            self.m,
+            || NormalEquations::new(n),
+            |ne, start, chunk| {
+                let mut jac = vec![[0.0; 3]; n];
+                let mut g = vec![0.0; n];
+                for k in start..start + chunk.len() {
+                    let (_, rho) = self.sample(&at, k, Some(&mut jac));
+                    for a in 0..3 {
+                        for (gc, jc) in g.iter_mut().zip(&jac) {
+                            *gc = jc[a];
+                        }
+                        ne.add(&g, rho[a], 1.0);
+                    }
+                }
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        let at = self.at(p);
+        chunked(
+            self.m,
+            || 0.0,
+            |acc, start, chunk| {
+                for k in start..start + chunk.len() {
+                    let (_, r) = self.sample(&at, k, None);
+                    *acc += r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                }
+            },
+            |a, b| *a += b,
+        )
+    }
+}
+
+/// The affine least-squares fit `B_ref ≈ M (m - e)`: `M` (row-major) and
+/// `e`, from the readings and the reference centred on their means.
+pub fn affine_fit(m: &[[f64; 3]], b_ref: &[[f64; 3]]) -> Result<([[f64; 3]; 3], [f64; 3])> {
+    let n = m.len() as f64;
+    let sums = chunked(
+        m,
+        || [0.0; 6],
+        |acc, start, chunk| {
+            for (j, x) in chunk.iter().enumerate() {
+                let b = b_ref[start + j];
+                for a in 0..3 {
+                    acc[a] += x[a];
+                    acc[3 + a] += b[a];
+                }
+            }
+        },
+        |a, b| (0..6).for_each(|i| a[i] += b[i]),
+    );
+    let mm = [sums[0] / n, sums[1] / n, sums[2] / n];
+    let mb = [sums[3] / n, sums[4] / n, sums[5] / n];
+    // Σ x xᵀ and Σ x bᵀ of the centred values.
+    let moments = chunked(
+        m,
+        || [0.0; 18],
+        |acc, start, chunk| {
+            for (j, x) in chunk.iter().enumerate() {
+                let b = b_ref[start + j];
+                let xc = [x[0] - mm[0], x[1] - mm[1], x[2] - mm[2]];
+                let bc = [b[0] - mb[0], b[1] - mb[1], b[2] - mb[2]];
+                for i in 0..3 {
+                    for l in 0..3 {
+                        acc[3 * i + l] += xc[i] * xc[l];
+                        acc[9 + 3 * i + l] += xc[i] * bc[l];
+                    }
+                }
+            }
+        },
+        |a, b| (0..18).for_each(|i| a[i] += b[i]),
+    );
+    let xx = Matrix3::from_fn(|i, l| moments[3 * i + l]);
+    let xb = Matrix3::from_fn(|i, l| moments[9 + 3 * i + l]);
+    let singular = || {
+        Error::InvalidData(
+            "the readings do not span three dimensions: an affine map to the reference vectors is not determined (the field was stepped along too few directions)".into(),
+        )
+    };
+    // xx Mᵀ = xb.
+    let mt = xx.cholesky().ok_or_else(singular)?.solve(&xb);
+    let mat = mt.transpose();
+    let inv = mat.try_inverse().ok_or_else(singular)?;
+    let off = inv * nalgebra::Vector3::new(mb[0], mb[1], mb[2]);
+    let e = [mm[0] - off[0], mm[1] - off[1], mm[2] - off[2]];
+    Ok(([0, 1, 2].map(|i| [0, 1, 2].map(|l| mat[(i, l)])), e))
+}
+
+/// The start of [`fit_vector`] for `spec`'s order-0 model: the linear
+/// parameters of the affine fit (see the module documentation) projected
+/// on the structure, and the rotation nearest to `M (T diag(k))⁻¹`.
+pub fn vector_start(
+    m: &[[f64; 3]],
+    b_ref: &[[f64; 3]],
+    spec: ModelSpec,
+) -> Result<(Params, [f64; 3])> {
+    let (mat, e) = affine_fit(m, b_ref)?;
+    let mm = Matrix3::from_fn(|i, l| mat[i][l]);
+    if mm.determinant() <= 0.0 {
+        return Err(Error::InvalidData(format!(
+            "the affine map from the readings to the reference vectors has determinant {:.3e} <= 0: the sensor's and the reference's axes form frames of opposite handedness (an axis flipped or two swapped); check the order and signs of the columns",
+            mm.determinant()
+        )));
+    }
+    let s = mm.transpose() * mm;
+    let (k, [a, b, g]) = decompose([0, 1, 2].map(|i| [0, 1, 2].map(|l| s[(i, l)])))?;
+    let linear = Params {
+        k: k.map(|ki| vec![ki]),
+        alpha_deg: a.to_degrees(),
+        beta_deg: b.to_degrees(),
+        gamma_deg: g.to_degrees(),
+        offset: e,
+    };
+    // Project on the structure (angles dropped, a common scale for `offset`).
+    let unit = Basis {
+        center: [0.0; 3],
+        radius: 1.0,
+        f_scale: 1.0,
+    };
+    let order0 = BasisModel {
+        spec: spec.capped(0),
+        basis: unit,
+    };
+    let start = order0.to_params(&order0.from_params(&linear));
+    // T diag(k) of the projected parameters: its columns are the images of
+    // unit steps of (m - e) on each axis.
+    let ap = start.applier();
+    let cols = [0, 1, 2].map(|i| {
+        let mut x = start.offset;
+        x[i] += 1.0;
+        ap.apply(x)
+    });
+    let a_mat = Matrix3::from_fn(|r, c| cols[c][r]);
+    let a_inv = a_mat
+        .try_inverse()
+        .ok_or_else(|| Error::Numerical("the start's scale factors are singular".into()))?;
+    let svd = (mm * a_inv).svd(true, true);
+    let (u, vt) = (svd.u.expect("u asked"), svd.v_t.expect("v asked"));
+    let rot = u * vt;
+    let r = [0, 1, 2].map(|i| [0, 1, 2].map(|l| rot[(i, l)]));
+    Ok((start, angles_of(&r)))
+}
+
+/// Checks the inputs of a vector fit.
+fn check(m: &[[f64; 3]], f: &[f64], b_ref: &[[f64; 3]], n_params: usize) -> Result<()> {
+    if b_ref.len() != m.len() || f.len() != m.len() {
+        return Err(Error::InvalidData(format!(
+            "{} readings, {} reference vectors and {} reference magnitudes: one of each per sample",
+            m.len(),
+            b_ref.len(),
+            f.len()
+        )));
+    }
+    if let Some(k) = b_ref.iter().position(|b| b.iter().any(|v| !v.is_finite())) {
+        return Err(Error::InvalidData(format!(
+            "reference vector {} (sample {}) is not finite: {:?}",
+            k + 1,
+            k + 1,
+            b_ref[k]
+        )));
+    }
+    if let Some(k) = m.iter().position(|b| b.iter().any(|v| !v.is_finite())) {
+        return Err(Error::InvalidData(format!(
+            "reading {} (sample {}) is not finite: {:?}",
+            k + 1,
+            k + 1,
+            m[k]
+        )));
+    }
+    // Three residuals per sample, but the affine start needs 4 samples and
+    // at least as many residuals as parameters plus one for the figures.
+    if m.len() < 4 || 3 * m.len() <= n_params {
+        return Err(Error::InvalidData(format!(
+            "{} samples cannot determine the {n_params} parameters of a vector-reference fit (3 residuals per sample, at least 4 samples)",
+            m.len()
+        )));
+    }
+    Ok(())
+}
+
+/// One LM stage of `problem` from `p0`, and its [`Stage`] entry (vector RMS).
+fn stage(
+    problem: &VectorProblem<'_>,
+    p0: &[f64],
+    lm: &LmOptions,
+    name: String,
+) -> (LmReport, Stage) {
+    let report = levenberg_marquardt(problem, p0, lm);
+    let dof = (problem.m.len().max(2) - 1) as f64;
+    let stage = Stage {
+        model: name,
+        samples: problem.m.len(),
+        rms: problem.model.base.basis.f_scale * (report.cost / dof).sqrt(),
+        iterations: report.iterations,
+        termination: Some(report.termination),
+    };
+    (report, stage)
+}
+
+/// The static fit: the affine start, then the continuation of orders on
+/// `(m, b_ref)`; returns the basis, the model, its parameters (calibration
+/// then angles), the last LM report and the stages.
+fn continuation(
+    m: &[[f64; 3]],
+    b_ref: &[[f64; 3]],
+    spec: ModelSpec,
+    lm: &LmOptions,
+) -> Result<(Basis, BasisModel, Vec<f64>, LmReport, Vec<Stage>, [f64; 3])> {
+    let (start, angles) = vector_start(m, b_ref, spec)?;
+    let basis = {
+        let n = m.len() as f64;
+        let e = start.offset;
+        let r2: f64 = m
+            .iter()
+            .map(|x| (0..3).map(|i| (x[i] - e[i]).powi(2)).sum::<f64>())
+            .sum();
+        let b2: f64 = b_ref
+            .iter()
+            .map(|b| b.iter().map(|v| v * v).sum::<f64>())
+            .sum();
+        Basis {
+            center: e,
+            radius: (r2 / n).sqrt(),
+            f_scale: (b2 / n).sqrt(),
+        }
+    };
+    let none = [None; MAX_COVARIATES];
+    let problem_of = |model: BasisModel| -> Result<VectorProblem<'_>> {
+        Ok(VectorProblem {
+            model: DriftModel::new(model, &[])?,
+            m,
+            b_ref,
+            covariates: none,
+        })
+    };
+    let mut current = BasisModel {
+        spec: spec.capped(0),
+        basis,
+    };
+    let mut p = current.from_params(&start);
+    p.extend(angles);
+    let dof = (m.len() - 1) as f64;
+    let start_cost = problem_of(current)?.cost(&p);
+    let mut stages = vec![Stage {
+        model: "vector-affine".into(),
+        samples: m.len(),
+        rms: basis.f_scale * (start_cost / dof).sqrt(),
+        iterations: 0,
+        termination: None,
+    }];
+    let max_order = spec.orders.iter().copied().max().unwrap_or(0);
+    let mut last = None;
+    for order in 0..=max_order {
+        let stage_spec = spec.capped(order);
+        if order > 0 && stage_spec == current.spec {
+            continue;
+        }
+        let next = BasisModel {
+            spec: stage_spec,
+            basis,
+        };
+        let ns = current.spec.n_params();
+        let th = [p[ns], p[ns + 1], p[ns + 2]];
+        p = next.from_params(&current.to_params(&p[..ns]));
+        p.extend(th);
+        current = next;
+        let problem = problem_of(current)?;
+        let (report, st) = stage(&problem, &p, lm, format!("vector:{stage_spec}"));
+        p = report.params.clone();
+        stages.push(st);
+        last = Some(report);
+    }
+    Ok((
+        basis,
+        current,
+        p,
+        last.expect("at least one stage"),
+        stages,
+        start.offset,
+    ))
+}
+
+/// Fits a calibration and its alignment to the vector reference `b_ref`
+/// (see the module documentation); `f` is the scalar reference the scalar
+/// RMS figures are measured against (e.g. `|B_ref|`), `frame` names the
+/// reference columns. With `covariates`, their drift terms are added as a
+/// last stage on all samples, with the checks of
+/// [`crate::calibrate::fit::fit_drift`] (refused unless `force`).
+///
+/// Above [`WARM_START_ABOVE`] samples (and `options.warm_start`) the start
+/// and the continuation run on a [`subsample`] of about
+/// [`WARM_START_SAMPLES`], and one LM stage of the requested model refines
+/// the result on all samples, as in the scalar fit.
+pub fn fit_vector(
+    (m, f): (&[[f64; 3]], &[f64]),
+    b_ref: &[[f64; 3]],
+    frame: &[String; 3],
+    covariates: &[CovariateInput<'_>],
+    options: &FitOptions,
+    force: bool,
+) -> Result<VectorFit> {
+    let spec = options.model;
+    spec.validate()?;
+    options.lm.validate()?;
+    check(m, f, b_ref, spec.n_params() + 3)?;
+    let none = [None; MAX_COVARIATES];
+    let (basis, model, mut p, mut last, mut stages, center) =
+        if options.warm_start && m.len() > WARM_START_ABOVE {
+            let idx: Vec<usize> = subsample_indices(m.len(), WARM_START_SAMPLES).collect();
+            let sm: Vec<[f64; 3]> = idx.iter().map(|&i| m[i]).collect();
+            let sb: Vec<[f64; 3]> = idx.iter().map(|&i| b_ref[i]).collect();
+            let (basis, model, p, _, stages, center) = continuation(&sm, &sb, spec, &options.lm)?;
+            let lm = LmOptions {
+                initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
+                trial_normal_equations: true,
+                se_tol: options.lm.se_tol.max(WARM_SE_TOL),
+                ..options.lm
+            };
+            let problem = VectorProblem {
+                model: DriftModel::new(model, &[])?,
+                m,
+                b_ref,
+                covariates: none,
+            };
+            let (last, st) = stage(&problem, &p, &lm, format!("vector:{spec}"));
+            let mut stages = stages;
+            stages.push(st);
+            let p = last.params.clone();
+            (basis, model, p, last, stages, center)
+        } else {
+            continuation(m, b_ref, spec, &options.lm)?
+        };
+    let static_rms = stages.last().expect("stages").rms;
+    let mut drift = DriftModel::new(model, &[])?;
+    let mut columns = none;
+    if !covariates.is_empty() {
+        let (bases, cols) = drift_columns(m.len(), covariates, force)?;
+        columns = cols;
+        drift = DriftModel::new(model, &bases)?;
+        let ns = model.spec.n_params();
+        let mut p0 = p[..ns].to_vec();
+        p0.resize(drift.n_params(), 0.0);
+        p0.extend_from_slice(&p[ns..ns + 3]);
+        let problem = VectorProblem {
+            model: drift,
+            m,
+            b_ref,
+            covariates: columns,
+        };
+        let name = format!(
+            "vector:{}+{}",
+            spec,
+            covariates
+                .iter()
+                .map(|c| format!("{}{}", c.spec.kind.symbol(), c.spec.order))
+                .collect::<Vec<_>>()
+                .join("+")
+        );
+        let (report, st) = stage(&problem, &p0, &options.lm, name);
+        stages.push(st);
+        p = report.params.clone();
+        last = report;
+    }
+    let problem = VectorProblem {
+        model: drift,
+        m,
+        b_ref,
+        covariates: columns,
+    };
+    let nd = drift.n_params();
+    let n = nd + 3;
+    // Covariance of all parameters: the calibration block in plain units,
+    // the angles in degrees; 3N residuals.
+    let gd = drift.paper_jacobian(&p[..nd]);
+    let mut g = vec![0.0; n * n];
+    for i in 0..nd {
+        g[i * n..i * n + nd].copy_from_slice(&gd[i * nd..(i + 1) * nd]);
+    }
+    for a in nd..n {
+        g[a * n + a] = 180.0 / std::f64::consts::PI;
+    }
+    let cov = covariance_of(&g, &last, 3 * m.len());
+    let ns = model.spec.n_params();
+    let drift_fit = if covariates.is_empty() {
+        None
+    } else {
+        let inflation: Vec<f64> = match &cov {
+            Some((_, _, vif)) => vif[ns..nd].to_vec(),
+            None => vec![f64::INFINITY; nd - ns],
+        };
+        check_inflation(&drift, &inflation, covariates, force)?;
+        let (_, groups) = drift.to_plain(&p[..nd]);
+        let se_groups = cov
+            .as_ref()
+            .map(|(se, _, _)| drift.group_values(&se[ns..nd]));
+        Some(DriftFit {
+            covariates: plain_covariates(covariates, groups, se_groups),
+            static_rms,
+            inflation,
+        })
+    };
+    let params = model.to_params(&p[..ns]);
+    params.validate().map_err(|e| {
+        Error::Numerical(format!(
+            "the vector fit did not give usable parameters: {e}"
+        ))
+    })?;
+    let sums = problem.figures(&p, f);
+    let dof = (m.len() - 1) as f64;
+    let rms = |s: f64| (s / dof).sqrt();
+    let figures = VectorRms {
+        rms_vector_before: rms(sums[0] + sums[1] + sums[2]),
+        rms_vector_after: rms(sums[4] + sums[5] + sums[6]),
+        rms_components_before: [0, 1, 2].map(|a| rms(sums[a])),
+        rms_components_after: [0, 1, 2].map(|a| rms(sums[4 + a])),
+        rms_scalar_before: rms(sums[3]),
+        rms_scalar_after: rms(sums[7]),
+    };
+    let angles = [p[nd], p[nd + 1], p[nd + 2]].map(f64::to_degrees);
+    let (std_errors, covariance, angle_se) = match &cov {
+        Some((se, flat, _)) => (
+            Some(se[..nd].to_vec()),
+            Some(
+                (0..nd)
+                    .flat_map(|i| (0..nd).map(move |j| flat[i * n + j]))
+                    .collect::<Vec<f64>>(),
+            ),
+            Some([se[nd], se[nd + 1], se[nd + 2]]),
+        ),
+        None => (None, None, None),
+    };
+    let directions = DirectionSpread::measure(&params, center, &subsample(m, COLLAPSE_SAMPLES));
+    let termination: Termination = last.termination;
+    let report = FitReport {
+        model: spec,
+        params,
+        n: m.len(),
+        rms_before: figures.rms_scalar_before,
+        rms_after: figures.rms_scalar_after,
+        termination,
+        iterations: stages.iter().map(|s| s.iterations).sum(),
+        stages,
+        param_names: drift.param_names(),
+        std_errors,
+        covariance,
+        basis,
+        internal: p[..nd].to_vec(),
+        directions,
+        drift: drift_fit,
+    };
+    Ok(VectorFit {
+        report,
+        summary: VectorSummary {
+            alignment: Alignment {
+                angles_deg: angles,
+                std_errors_deg: angle_se,
+                frame: frame.clone(),
+            },
+            rms: figures,
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::covariate::{CovariateBasis, CovariateKind, CovariateSpec, DriftTerms};
+    use crate::sim::simulate::{mag3300_params, record_coil, CoilOptions};
+
+    /// The analytic Jacobian `J̃` of every residual against central finite
+    /// differences, for static and drifting models (angles drifting too),
+    /// with the alignment angles away from zero.
+    #[test]
+    fn vector_jacobian_matches_finite_differences() {
+        let run = record_coil(&mag3300_params(), &CoilOptions::default(), 5).unwrap();
+        let m = &run.m[..40];
+        let b_ref = &run.b_ref[..40];
+        let temps: Vec<f64> = (0..40).map(|k| 20.0 + 0.3 * k as f64).collect();
+        let basis = Basis {
+            center: [-1000.0, -800.0, -820.0],
+            radius: 40_000.0,
+            f_scale: 40_000.0,
+        };
+        for (spec, drift) in [
+            ("offset", false),
+            ("diag", true),
+            ("linear", false),
+            ("poly3", false),
+            ("poly2,0,3", true),
+            ("poly1", true),
+        ] {
+            let base = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let covs = if drift {
+                let terms = if base.spec.structure == crate::model::Structure::Full {
+                    "offset,scale,angles"
+                } else {
+                    "offset,scale"
+                };
+                vec![(
+                    CovariateSpec {
+                        kind: CovariateKind::Temperature,
+                        order: 2,
+                        terms: terms.parse::<DriftTerms>().unwrap(),
+                    },
+                    CovariateBasis {
+                        reference: 25.0,
+                        spread: 3.0,
+                    },
+                )]
+            } else {
+                vec![]
+            };
+            let model = DriftModel::new(base, &covs).unwrap();
+            let mut columns = [None; MAX_COVARIATES];
+            if drift {
+                columns[0] = Some(&temps[..]);
+            }
+            let problem = VectorProblem {
+                model,
+                m,
+                b_ref,
+                covariates: columns,
+            };
+            let mut p = base.from_params(&mag3300_params());
+            p.resize(model.n_params(), 0.0);
+            p.extend([0.2, -0.1, 0.3]);
+            for (j, pj) in p.iter_mut().enumerate() {
+                *pj += 0.01 * (j as f64 + 1.0).sin();
+            }
+            let n = p.len();
+            let at = problem.at(&p);
+            for k in [0, 7, 31] {
+                let mut jac = vec![[0.0; 3]; n];
+                problem.sample(&at, k, Some(&mut jac));
+                for j in 0..n {
+                    let h = 1e-6;
+                    let mut pp = p.clone();
+                    pp[j] += h;
+                    let rp = problem.residuals(&pp)[k];
+                    pp[j] -= 2.0 * h;
+                    let rm = problem.residuals(&pp)[k];
+                    // Residuals are in reference units and frame; J̃ is in
+                    // basis units and the sensor frame.
+                    let fd = [0, 1, 2].map(|a| (rp[a] - rm[a]) / (2.0 * h) / basis.f_scale);
+                    let analytic = rotate(&at.rot, jac[j]);
+                    for a in 0..3 {
+                        assert!(
+                            (analytic[a] - fd[a]).abs() < 1e-7,
+                            "{spec}: d r{a}/d {} analytic {} fd {}",
+                            j,
+                            analytic[a],
+                            fd[a]
+                        );
+                    }
+                }
+            }
+            // The normal equations are those of the reference-frame residuals.
+            let ne = problem.normal_equations(&p);
+            let r = problem.residuals(&p);
+            let ssr: f64 = r
+                .iter()
+                .flatten()
+                .map(|v| (v / basis.f_scale).powi(2))
+                .sum();
+            assert!((ne.ssr - ssr).abs() <= 1e-12 * ssr, "{spec}");
+            assert!((problem.cost(&p) - ssr).abs() <= 1e-12 * ssr, "{spec}");
+            assert_eq!(ne.count, 3 * m.len());
+        }
+    }
+
+    /// The start recovers a linear sensor and the misalignment closely
+    /// from noiseless data.
+    #[test]
+    fn affine_start_recovers_a_linear_sensor() {
+        let sensor = Params {
+            k: [vec![1.02], vec![0.97], vec![1.01]],
+            alpha_deg: 0.3,
+            beta_deg: -0.2,
+            gamma_deg: 0.4,
+            offset: [800.0, -500.0, 300.0],
+        };
+        let options = CoilOptions {
+            noise_nt: 0.0,
+            reference_noise_nt: 0.0,
+            reference_misalignment_deg: [0.5, -0.3, 0.4],
+            ..CoilOptions::default()
+        };
+        let run = record_coil(&sensor, &options, 2).unwrap();
+        let (start, angles) = vector_start(&run.m, &run.b_ref, ModelSpec::LINEAR).unwrap();
+        for i in 0..3 {
+            assert!((start.k[i][0] - sensor.k[i][0]).abs() < 1e-9, "{start:?}");
+            assert!(
+                (start.offset[i] - sensor.offset[i]).abs() < 1e-6,
+                "{start:?}"
+            );
+            assert!((angles[i].to_degrees() - options.reference_misalignment_deg[i]).abs() < 1e-9);
+        }
+        assert!((start.gamma_deg - sensor.gamma_deg).abs() < 1e-9);
+    }
+}
