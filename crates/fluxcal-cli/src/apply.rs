@@ -36,6 +36,21 @@ pub struct ApplyArgs {
     pub skip_lines: u64,
     #[command(flatten)]
     pub covariates: crate::eval::CovariateColumns,
+    /// Frame of the written components: `reference` (the frame of the
+    /// vector reference the calibration was fitted to; the default when the
+    /// file has an alignment) or `sensor` (the sensor's orthogonalised
+    /// frame of paper eq. 2; the only frame of a scalar calibration).
+    #[arg(long, value_enum)]
+    pub frame: Option<Frame>,
+}
+
+/// The frame `apply` writes components in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Frame {
+    /// The sensor's orthogonalised frame (eq. 2).
+    Sensor,
+    /// The vector reference's frame (needs a file with an alignment).
+    Reference,
 }
 
 pub fn run(args: ApplyArgs) -> Result<()> {
@@ -44,11 +59,23 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     }
     csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    let rotation = match (args.frame, &cal.alignment) {
+        (Some(Frame::Reference), None) => {
+            return Err(crate::Usage(format!(
+                "--frame reference: {} has no alignment (it was fitted to a scalar reference); fit with --ref-cols for one, or leave --frame out",
+                args.calibration.display()
+            ))
+            .into())
+        }
+        (Some(Frame::Sensor), _) | (None, None) => None,
+        (_, Some(a)) => Some(a.matrix()),
+    };
     let options = csv::ApplyOptions {
         vector: args.vector.vector.clone(),
         mag_column: args.mag_column.clone(),
         skip_bad: args.skip_bad,
         skip_lines: args.skip_lines,
+        rotation,
     };
     if let Some(covs) = &cal.covariates {
         let names = args.covariates.names(covs);

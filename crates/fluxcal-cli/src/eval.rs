@@ -95,8 +95,18 @@ impl CovariateColumns {
 pub fn run(args: EvalArgs) -> Result<()> {
     fluxcal::csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
-    let table = args.input_args.load(&args.input)?;
+    let (table, b_ref) = args.input_args.load_with_reference(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);
+    let rotation = cal.alignment.as_ref().map(|a| a.matrix());
+    // Vector RMS before and after (the calibration, then its alignment
+    // when the file has one), with drifts handled below.
+    let mut vector = b_ref.as_ref().map(|b| {
+        let ap = cal.params.applier().rotated(rotation);
+        (
+            metrics::vector_rms(&table.m, b, |_, x| x),
+            metrics::vector_rms(&table.m, b, |_, x| ap.apply(x)),
+        )
+    });
     let after = match &cal.covariates {
         None => metrics::rms_after(&cal.params, &table.m, &table.f),
         Some(covs) => {
@@ -131,6 +141,20 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 |k| table.lines[k],
                 &args.input,
             )?;
+            if let (Some(b), Some(v)) = (&b_ref, vector.as_mut()) {
+                let outside = args.covariates.outside;
+                v.1 = metrics::vector_rms(&table.m, b, |k, x| {
+                    let u: Vec<f64> = covs
+                        .iter()
+                        .zip(&refs)
+                        .map(|(c, vals)| c.offset_of(vals[k], outside).0)
+                        .collect();
+                    fluxcal::model::covariate::params_at(&cal.params, covs, &u)
+                        .applier()
+                        .rotated(rotation)
+                        .apply(x)
+                });
+            }
             rms.unwrap_or(f64::NAN)
         }
     };
@@ -141,7 +165,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         );
     }
     if args.json {
-        let v = serde_json::json!({
+        let mut v = serde_json::json!({
             "n": table.m.len(),
             "model": cal.model,
             "units": cal.units,
@@ -149,15 +173,41 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "rms_after": after,
             "skipped_rows": table.skipped.len(),
         });
+        // Only with --ref-cols: scalar evaluations are unchanged.
+        if let Some(((vb, cb), (va, ca))) = vector {
+            v["rms_vector_before"] = serde_json::json!(vb);
+            v["rms_vector_after"] = serde_json::json!(va);
+            v["rms_components_before"] = serde_json::json!(cb);
+            v["rms_components_after"] = serde_json::json!(ca);
+            v["frame"] = serde_json::json!(if rotation.is_some() {
+                "reference"
+            } else {
+                "sensor"
+            });
+        }
         crate::fit::print_out(&format!("{v}\n"))?;
     } else {
         let u = &cal.units;
-        crate::fit::print_out(&format!(
+        let mut text = format!(
             "fluxcal eval: model {} on {} samples from {}\n  RMS before (raw |m| - F, eq. 8): {before:.4} {u}\n  RMS after  (|B| - F, eq. 8):     {after:.4} {u}\n",
             cal.model,
             table.m.len(),
             args.input.display()
-        ))?;
+        );
+        if let Some(((vb, cb), (va, ca))) = vector {
+            let c = |v: [f64; 3]| format!("{:.4} {:.4} {:.4}", v[0], v[1], v[2]);
+            text.push_str(&format!(
+                "  vector RMS before (m - B_ref):   {vb:.4} {u} (per component {} {u})\n  vector RMS after  (R B - B_ref): {va:.4} {u} (per component {} {u}){}\n",
+                c(cb),
+                c(ca),
+                if rotation.is_some() {
+                    ""
+                } else {
+                    "; the file has no alignment: compared in the sensor frame"
+                }
+            ));
+        }
+        crate::fit::print_out(&text)?;
     }
     Ok(())
 }

@@ -34,8 +34,18 @@ standard errors and correlations of the parameters, orientation coverage.
 Data that cannot determine the model (one plane, a small cap, fewer samples
 than parameters) is refused unless --force.
 
+Vector reference (--ref-cols BX,BY,BZ): with the true field vector of every
+row (a coil facility, or a reference vector magnetometer), the fit minimises
+|R B(m) - B_ref| and also determines the rotation R from the sensor's
+orthogonalised frame to the reference's (roll, pitch, yaw with standard
+errors, stored in the calibration file; `apply` then writes components in the
+reference frame). B_ref is in the unit the calibrated output should have, the
+same unit as a scalar reference; |B_ref| serves as the scalar reference, so
+no F column is needed. Works with every fixed model and --temp-col/--time-col.
+
 Examples:
   fluxcal fit rotation.csv --model poly3 -o cal.json
+  fluxcal fit coil.csv --ref-cols bx,by,bz --model linear --temp-col T -o cal.json
   fluxcal fit rotation.csv --model auto --folds 10 --seed 1
   fluxcal fit rotation.csv --model linear --robust huber --reject-sigma 4")]
 pub struct FitArgs {
@@ -262,7 +272,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         csv::ensure_distinct(out, &[&args.input])?;
     }
     let model = model_choice(&args)?;
-    let mut table = args.input_args.load(&args.input)?;
+    let (mut table, b_ref) = args.input_args.load_with_reference(&args.input)?;
     let covariates = args
         .covariates
         .read(&args.input, &args.input_args, &table)?;
@@ -299,6 +309,14 @@ pub fn run(args: FitArgs) -> Result<()> {
         // Moved, not cloned: at 10^7 samples a copy is 80 MB.
         lines: Some(std::mem::take(&mut table.lines)),
         covariates,
+        reference: b_ref.map(|values| fluxcal::calibrate::vector::VectorReference {
+            values,
+            columns: args
+                .input_args
+                .ref_cols
+                .clone()
+                .expect("reference vectors come from --ref-cols"),
+        }),
     };
     let name = match model {
         ModelChoice::Auto => "auto".to_string(),
@@ -346,6 +364,15 @@ pub fn run(args: FitArgs) -> Result<()> {
         // Only fits with covariates gain the key: static output is unchanged.
         if let Some(c) = &file.covariates {
             v["covariates"] = serde_json::json!(c);
+        }
+        // Only vector-reference fits gain these keys.
+        if let Some(vec) = &cal.vector {
+            let r = &vec.rms;
+            v["rms_vector_before"] = serde_json::json!(r.rms_vector_before);
+            v["rms_vector_after"] = serde_json::json!(r.rms_vector_after);
+            v["rms_components_before"] = serde_json::json!(r.rms_components_before);
+            v["rms_components_after"] = serde_json::json!(r.rms_components_after);
+            v["alignment"] = serde_json::json!(vec.alignment);
         }
         print_out(&format!("{v}\n"))?;
     } else {
@@ -452,6 +479,38 @@ fn print_human(
         "  RMS after, in-sample (eq. 8):      {:.4} {u}",
         report.rms_after
     );
+    if let Some(vec) = &cal.vector {
+        let r = &vec.rms;
+        let c = |v: [f64; 3]| format!("{:.4} {:.4} {:.4}", v[0], v[1], v[2]);
+        let frame = vec.alignment.frame.join(",");
+        let _ = writeln!(
+            o,
+            "  vector RMS before (raw m - B_ref):  {:.4} {u} (per component {} {u})",
+            r.rms_vector_before,
+            c(r.rms_components_before)
+        );
+        let _ = writeln!(
+            o,
+            "  vector RMS after (R B - B_ref):    {:.4} {u} (per component {} {u}, frame {frame})",
+            r.rms_vector_after,
+            c(r.rms_components_after)
+        );
+        let a = &vec.alignment;
+        let se = |i: usize| {
+            a.std_errors_deg
+                .map_or(String::new(), |s| format!(" ± {:.5}", s[i]))
+        };
+        let _ = writeln!(
+            o,
+            "  alignment to the reference frame (R = Rz Ry Rx): roll {:.5}{}°, pitch {:.5}{}°, yaw {:.5}{}°",
+            a.angles_deg[0],
+            se(0),
+            a.angles_deg[1],
+            se(1),
+            a.angles_deg[2],
+            se(2)
+        );
+    }
     if let (Some(cv), Some(rms)) = (&cal.cv, cal.cv_rms()) {
         let _ = writeln!(
             o,

@@ -59,6 +59,16 @@ pub struct InputArgs {
     /// Shortest still segment kept by --detect-stationary, in samples.
     #[arg(long, value_name = "SAMPLES", default_value_t = 40)]
     pub min_still: usize,
+    /// A vector reference: the true field vector of every row in these
+    /// three columns (a coil facility's field or a reference vector
+    /// magnetometer), in the reference's own frame and in the unit the
+    /// calibrated output should have (the same unit as a scalar reference).
+    /// `fit` then also fits the rotation from the sensor's orthogonalised
+    /// frame to that frame (roll, pitch, yaw) by minimising |R B - B_ref|,
+    /// and reports the vector RMS; the scalar reference is |B_ref|, so no
+    /// --ref-col is needed. `eval` reports the vector RMS too.
+    #[arg(long = "ref-cols", value_name = "BX,BY,BZ", value_parser = crate::parse_three, conflicts_with_all = ["field", "wmm", "reference", "average_by", "detect_stationary"])]
+    pub ref_cols: Option<[String; 3]>,
 }
 
 fn parse_units(s: &str) -> Result<String, String> {
@@ -106,6 +116,65 @@ impl InputArgs {
             eprintln!("fluxcal: raw readings in counts: the calibrated output will be in nT");
         }
         Ok(Some(f))
+    }
+
+    /// [`InputArgs::load`], and with `--ref-cols` the reference vectors of
+    /// the rows read (the scalar reference `f` is then `|B_ref|`).
+    pub fn load_with_reference(&self, path: &Path) -> Result<(Table, Option<Vec<[f64; 3]>>)> {
+        let Some(cols) = &self.ref_cols else {
+            return Ok((self.load(path)?, None));
+        };
+        if let Some(c) = cols.iter().find(|c| self.vector.vector.contains(c)) {
+            return Err(crate::Usage(format!(
+                "column '{c}' is named both as a vector component (--cols) and as a reference component (--ref-cols)"
+            ))
+            .into());
+        }
+        if path == Path::new(csv::STDIO) {
+            return Err(crate::Usage(
+                "--ref-cols reads the reference columns in a second pass and needs a file, not standard input".into(),
+            )
+            .into());
+        }
+        // The readings first (no scalar column: a placeholder magnitude),
+        // then the three reference columns on the same lines.
+        let options = ReadOptions {
+            columns: Columns {
+                vector: self.vector.vector.clone(),
+                reference: None,
+            },
+            field: Some(1.0),
+            skip_bad: self.skip_bad,
+            skip_lines: self.skip_lines,
+        };
+        let mut table = csv::read_samples(path, &options)?;
+        crate::report_skipped(&table.skipped);
+        let columns = cols
+            .iter()
+            .map(|c| csv::read_column_at_lines(path, self.skip_lines, c, &table.lines))
+            .collect::<fluxcal::Result<Vec<Vec<f64>>>>()?;
+        let b: Vec<[f64; 3]> = (0..table.m.len())
+            .map(|k| [columns[0][k], columns[1][k], columns[2][k]])
+            .collect();
+        for (k, v) in b.iter().enumerate() {
+            let f = fluxcal::model::norm(*v);
+            if !(f > 0.0 && f.is_finite()) {
+                anyhow::bail!(
+                    "{}: line {}: the reference vector ({}, {}, {}) in columns {} has no usable magnitude ({f})",
+                    path.display(),
+                    table.lines[k],
+                    v[0],
+                    v[1],
+                    v[2],
+                    cols.join(",")
+                );
+            }
+            table.f[k] = f;
+        }
+        for w in reference::check_units(self.unit(), &table.m, &table.f, true) {
+            eprintln!("fluxcal: warning: {w}");
+        }
+        Ok((table, Some(b)))
     }
 
     /// Reads the samples of `path`, warns about skipped rows and implausible

@@ -246,6 +246,7 @@ fn flag_of(field: &str) -> String {
         "robust" => "--robust/--reject-sigma".into(),
         "covariates" => "--temp-col/--time-col".into(),
         "scalar" => "input".into(),
+        "reference" => "--ref-cols".into(),
         // Options without a flag of their own (LM settings, simulator
         // parameters from a file) keep the library's name.
         other => other.into(),

@@ -193,6 +193,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
             format: fluxcal::format::FORMAT.into(),
             version: fluxcal::format::VERSION,
             covariates: None,
+            alignment: None,
             model: model.to_string(),
             units: "nT".into(),
             params: p.clone(),

@@ -232,6 +232,7 @@ fn standard_input_streams_through_the_fast_path() {
         format: fluxcal::format::FORMAT.into(),
         version: fluxcal::format::VERSION,
         covariates: None,
+        alignment: None,
         model: "poly3".into(),
         units: "nT".into(),
         params: Params {

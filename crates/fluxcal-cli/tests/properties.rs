@@ -171,6 +171,7 @@ fn calibration_file() -> impl Strategy<Value = CalibrationFile> {
                 format: FORMAT.into(),
                 version: VERSION,
                 covariates: None,
+                alignment: None,
                 model: model.to_string(),
                 units,
                 params: Params {

@@ -71,6 +71,7 @@ fn calibrate_options(
         lines: None,
         // Temperature and time arrays are not taken from Python yet.
         covariates: Vec::new(),
+        reference: None,
     })
 }
 

@@ -24,6 +24,7 @@ use crate::calibrate::crossval::{
 };
 use crate::calibrate::fit::{fit, FitOptions, FitReport, LmOptions};
 use crate::calibrate::robust::{fit_robust, RobustOptions, RobustSummary};
+use crate::calibrate::vector::{fit_vector, VectorReference, VectorSummary};
 use crate::error::{Error, Result};
 use crate::model::covariate::CovariateSpec;
 use crate::model::ModelSpec;
@@ -125,6 +126,11 @@ pub struct CalibrateOptions {
     /// Covariates whose drifts are fitted after the static model
     /// ([`crate::calibrate::fit::fit_drift`]); empty for a static fit.
     pub covariates: Vec<CovariateColumn>,
+    /// A vector reference (one field vector per sample, in the
+    /// reference's frame): the fit then also determines the rotation to
+    /// that frame by minimising the vector residual
+    /// ([`crate::calibrate::vector`]); `None` for a scalar fit.
+    pub reference: Option<VectorReference>,
 }
 
 /// One covariate column of [`CalibrateOptions::covariates`].
@@ -154,6 +160,7 @@ impl CalibrateOptions {
             force: false,
             lines: None,
             covariates: Vec::new(),
+            reference: None,
         }
     }
 }
@@ -213,6 +220,8 @@ pub struct Calibration {
     pub weights: Option<Vec<f64>>,
     /// The `auto` comparison.
     pub selection: Option<Selection>,
+    /// The alignment and vector RMS figures of a vector-reference fit.
+    pub vector: Option<VectorSummary>,
 }
 
 impl Calibration {
@@ -308,6 +317,7 @@ fn fit_one(
         robust,
         weights,
         selection: None,
+        vector: None,
     })
 }
 
@@ -339,6 +349,9 @@ pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
 /// [`Level::Poor`] for the model (for `auto`: for every candidate) with
 /// [`Error::PoorCoverage`] unless `force`.
 pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+    if options.reference.is_some() {
+        return calibrate_vector(m, f, options);
+    }
     if !options.covariates.is_empty() {
         return calibrate_drift(m, f, options);
     }
@@ -374,6 +387,84 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
         }
     }
     fit_one(m, f, spec, coverage, options, cv.as_ref(), plain)
+}
+
+/// [`calibrate`] with a vector reference ([`crate::calibrate::vector`]):
+/// the coverage of the scalar problem (field directions and magnitudes in
+/// the sensor frame, against `f`) is checked as without it, then the
+/// calibration, its alignment and the covariate terms are fitted to the
+/// vector residual. Model choice, robust fitting and cross-validation are
+/// not implemented for it yet: `auto` and robust options are refused, and
+/// asked-for cross-validation leaves a note.
+fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+    let reference = options.reference.as_ref().expect("called with a reference");
+    let spec = match options.model {
+        ModelChoice::Fixed(spec) => spec,
+        ModelChoice::Auto => {
+            return Err(Error::option(
+                "model",
+                "model choice (auto) is not implemented for a vector reference yet: name a model (offset, diag, linear, poly1, poly2, poly3)",
+            ))
+        }
+    };
+    if options.robust.is_some() {
+        return Err(Error::option(
+            "robust",
+            "robust fitting (Huber weights, rejection) is not implemented for a vector reference yet",
+        ));
+    }
+    if reference.values.len() != m.len() {
+        return Err(Error::option(
+            "reference",
+            format!(
+                "{} reference vectors for {} readings: one per sample",
+                reference.values.len(),
+                m.len()
+            ),
+        ));
+    }
+    for c in &options.covariates {
+        c.spec.validate(&spec)?;
+    }
+    crate::calibrate::fit::scan_inputs(m, f, &spec, None)?;
+    let coverage = coverage::assess(m, f, spec);
+    if !options.force {
+        if let Some(e) = coverage.refusal() {
+            return Err(e);
+        }
+    }
+    let inputs: Vec<crate::calibrate::fit::CovariateInput<'_>> = options
+        .covariates
+        .iter()
+        .map(|c| crate::calibrate::fit::CovariateInput {
+            spec: c.spec,
+            column: &c.column,
+            unit: &c.unit,
+            values: &c.values,
+        })
+        .collect();
+    let fitted = fit_vector(
+        (m, f),
+        &reference.values,
+        &reference.columns,
+        &inputs,
+        &fit_options(spec, options),
+        options.force,
+    )?;
+    let cv_note = options.cv.resolve(options.model, m.len()).map(|_| {
+        "cross-validation of vector-reference fits is not implemented yet: check on a held-out file with `fluxcal eval --ref-cols`".to_string()
+    });
+    Ok(Calibration {
+        report: fitted.report,
+        coverage,
+        cv: None,
+        cv_note,
+        kept: None,
+        robust: None,
+        weights: None,
+        selection: None,
+        vector: Some(fitted.summary),
+    })
 }
 
 /// [`calibrate`] with covariates: the static model is checked and fitted

@@ -50,6 +50,11 @@ pub struct ApplyOptions {
     /// Lines before the header to ignore, as [`ReadOptions::skip_lines`];
     /// they are not copied: the output starts with the header.
     pub skip_lines: u64,
+    /// A rotation applied after the calibration (row-major; e.g. a
+    /// calibration file's [`crate::model::alignment::Alignment::matrix`]),
+    /// so that the components are written in the reference's frame;
+    /// `None`: the sensor's orthogonalised frame.
+    pub rotation: Option<[[f64; 3]; 3]>,
 }
 
 impl Default for ApplyOptions {
@@ -61,6 +66,7 @@ impl Default for ApplyOptions {
             mag_column: "b".into(),
             skip_bad: false,
             skip_lines: 0,
+            rotation: None,
         }
     }
 }
@@ -138,6 +144,7 @@ pub(super) fn apply_impl(
         mag_column,
         skip_bad,
         skip_lines,
+        rotation,
     } = options;
     let (mag_column, skip_bad) = (mag_column.as_str(), *skip_bad);
     ensure_distinct(output, &[input])?;
@@ -172,7 +179,7 @@ pub(super) fn apply_impl(
         w.write_byte_record(&header).map_err(werr)?;
         w.flush().map_err(ioerr)?;
     }
-    let ap = params.applier();
+    let ap = params.applier().rotated(*rotation);
     let mut summary = ApplySummary::default();
     let blocks = match route {
         Route::Fast(sizes) => fast::Blocks::new(reader, sizes),
@@ -542,6 +549,10 @@ pub fn apply_csv_drift(
                 }
             };
             let b = params_at(params, covariates, &u).apply(m);
+            let b = match &options.rotation {
+                Some(r) => crate::model::alignment::rotate(r, b),
+                None => b,
+            };
             let mag = crate::model::norm(b);
             if !mag.is_finite() {
                 if !options.skip_bad {

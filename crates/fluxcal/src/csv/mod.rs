@@ -165,6 +165,7 @@ mod tests {
             format: FORMAT.into(),
             version: VERSION,
             covariates: None,
+            alignment: None,
             model: "poly3".into(),
             units: "nT".into(),
             params: Params {

@@ -261,7 +261,75 @@ pub fn export(
             let _ = writeln!(s, "}}");
         }
     }
+    if let Some(a) = &cal.alignment {
+        alignment_block(&mut s, a, lang, name);
+    }
     Ok(s)
+}
+
+/// The rotation of a vector-reference calibration
+/// ([`crate::model::alignment`]) as a constant, and `{name}_apply_reference`,
+/// which applies the calibration and then the rotation (the components
+/// `fluxcal apply` writes for such a file).
+fn alignment_block(s: &mut String, a: &crate::model::alignment::Alignment, lang: Lang, name: &str) {
+    let upper = name.to_ascii_uppercase();
+    let r = a.matrix();
+    let rows = r.map(|row| row.map(lit).join(", "));
+    let why = format!(
+        "Rotation R to the frame of the reference {} (B_ref = R B), roll {} deg, pitch {} deg, yaw {} deg, R = Rz(yaw) Ry(pitch) Rx(roll).",
+        comment_text(&a.frame.join(",")),
+        lit(a.angles_deg[0]),
+        lit(a.angles_deg[1]),
+        lit(a.angles_deg[2])
+    );
+    let rb = |i: usize, b: &str| {
+        format!(
+            "{upper}_R[{i}][0] * {b}[0] + {upper}_R[{i}][1] * {b}[1] + {upper}_R[{i}][2] * {b}[2]"
+        )
+    };
+    match lang {
+        Lang::C => {
+            let _ = writeln!(s, "\n/* {why} */");
+            let _ = writeln!(
+                s,
+                "static const double {upper}_R[3][3] = {{{{{}}}, {{{}}}, {{{}}}}};",
+                rows[0], rows[1], rows[2]
+            );
+            let _ = writeln!(
+                s,
+                "\n/* Calibrated vector of one raw reading m in the reference's frame. */"
+            );
+            let _ = writeln!(
+                s,
+                "void {name}_apply_reference(const double m[3], double out[3])\n{{"
+            );
+            let _ = writeln!(s, "    double b[3];");
+            let _ = writeln!(s, "    {name}_apply(m, b);");
+            for i in 0..3 {
+                let _ = writeln!(s, "    out[{i}] = {};", rb(i, "b"));
+            }
+            let _ = writeln!(s, "}}");
+        }
+        Lang::Rust => {
+            let _ = writeln!(s, "\n/// {why}");
+            let _ = writeln!(
+                s,
+                "pub const {upper}_R: [[f64; 3]; 3] = [[{}], [{}], [{}]];",
+                rows[0], rows[1], rows[2]
+            );
+            let _ = writeln!(
+                s,
+                "\n/// Calibrated vector of one raw reading `m` in the reference's frame."
+            );
+            let _ = writeln!(
+                s,
+                "pub fn {name}_apply_reference(m: [f64; 3]) -> [f64; 3] {{"
+            );
+            let _ = writeln!(s, "    let b = {name}_apply(m);");
+            let _ = writeln!(s, "    [{}, {}, {}]", rb(0, "b"), rb(1, "b"), rb(2, "b"));
+            let _ = writeln!(s, "}}");
+        }
+    }
 }
 
 #[cfg(test)]
@@ -275,6 +343,7 @@ mod tests {
             format: FORMAT.into(),
             version: VERSION,
             covariates: None,
+            alignment: None,
             model: "poly3,2,0".into(),
             units: "nT".into(),
             params: Params {

@@ -5,6 +5,7 @@ use crate::calibrate::fit::{FitReport, Stage};
 use crate::calibrate::select::Calibration;
 use crate::csv::{display, read_json_text, write_atomic};
 use crate::error::{Error, Result};
+use crate::model::alignment::Alignment;
 use crate::model::covariate::Covariate;
 use crate::model::{ModelSpec, Params, Structure};
 use serde::{Deserialize, Serialize};
@@ -92,6 +93,10 @@ pub struct FitSummary {
     /// The `--model auto` comparison, when the model was chosen.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selection: Option<crate::calibrate::select::Selection>,
+    /// Vector and scalar RMS figures of a vector-reference fit (the
+    /// stages' RMS are then vector RMS values).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vector: Option<crate::calibrate::vector::VectorRms>,
 }
 
 /// A calibration file: `{"format": "fluxcal-calibration", "version": 1,
@@ -120,6 +125,12 @@ pub struct CalibrationFile {
     /// values ([`crate::model::covariate`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub covariates: Option<Vec<Covariate>>,
+    /// The rotation from the sensor's orthogonalised frame to the frame of
+    /// the vector reference the calibration was fitted to
+    /// ([`crate::model::alignment`]); absent for a scalar fit. `apply`
+    /// outputs components in that frame when it is present.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alignment: Option<Alignment>,
 }
 
 impl CalibrationFile {
@@ -136,7 +147,9 @@ impl CalibrationFile {
             fit.coverage = Some(cal.coverage.clone());
             fit.robust = cal.robust.clone();
             fit.selection = cal.selection.clone();
+            fit.vector = cal.vector.as_ref().map(|v| v.rms);
         }
+        file.alignment = cal.vector.as_ref().map(|v| v.alignment.clone());
         file
     }
 
@@ -168,7 +181,9 @@ impl CalibrationFile {
                 coverage: None,
                 robust: None,
                 selection: None,
+                vector: None,
             }),
+            alignment: None,
         }
     }
 
@@ -255,6 +270,9 @@ impl CalibrationFile {
                 "model '{}' has scale-factor orders {:?} but params.k has orders {:?}",
                 file.model, spec.orders, orders
             )));
+        }
+        if let Some(a) = &file.alignment {
+            a.validate().map_err(bad)?;
         }
         check_units(&file.units).map_err(bad)?;
         check_structure(&file.params, spec, &file.model).map_err(bad)?;

@@ -420,6 +420,7 @@ impl Params {
             params: self,
             t: self.angle_matrix(),
             k: padded,
+            rotation: None,
         }
     }
 }
@@ -433,9 +434,19 @@ pub struct Applier<'a> {
     /// (a fixed-length Horner loop; leading zeros leave the value unchanged),
     /// when no axis has more.
     k: Option<[[f64; MAX_ORDER + 1]; 3]>,
+    /// A rotation applied after eq. 7 (to a reference's frame).
+    rotation: Option<[[f64; 3]; 3]>,
 }
 
 impl Applier<'_> {
+    /// The same calibration followed by the rotation `r` (row-major; e.g.
+    /// [`alignment::Alignment::matrix`]): [`Applier::apply`] then gives the
+    /// components in the rotated frame. `None` leaves it as it is.
+    pub fn rotated(mut self, r: Option<[[f64; 3]; 3]>) -> Self {
+        self.rotation = r;
+        self
+    }
+
     /// Calibrated vector of one raw reading (paper eq. 7).
     #[inline]
     pub fn apply(&self, m: [f64; 3]) -> [f64; 3] {
@@ -450,7 +461,11 @@ impl Applier<'_> {
         };
         let v: [f64; 3] = [0, 1, 2].map(|i| s[i] * (m[i] - p.offset[i]));
         let t = &self.t;
-        [0, 1, 2].map(|r| t[r][0] * v[0] + t[r][1] * v[1] + t[r][2] * v[2])
+        let b = [0, 1, 2].map(|r| t[r][0] * v[0] + t[r][1] * v[1] + t[r][2] * v[2]);
+        match &self.rotation {
+            None => b,
+            Some(r) => alignment::rotate(r, b),
+        }
     }
 
     /// Magnitude of the calibrated vector.
