@@ -450,15 +450,29 @@ fn stage(
     (report, stage)
 }
 
+/// The outcome of [`continuation`].
+struct Continued {
+    basis: Basis,
+    /// The requested model.
+    model: BasisModel,
+    /// Its parameters at the optimum: calibration, then the angles.
+    p: Vec<f64>,
+    last: LmReport,
+    stages: Vec<Stage>,
+    /// The affine start's offsets (the centre of the raw directions).
+    center: [f64; 3],
+    /// The order-0 model's optimum (parameters, then the angles).
+    order0: (BasisModel, Vec<f64>),
+}
+
 /// The static fit: the affine start, then the continuation of orders on
-/// `(m, b_ref)`; returns the basis, the model, its parameters (calibration
-/// then angles), the last LM report and the stages.
+/// `(m, b_ref)`.
 fn continuation(
     m: &[[f64; 3]],
     b_ref: &[[f64; 3]],
     spec: ModelSpec,
     lm: &LmOptions,
-) -> Result<(Basis, BasisModel, Vec<f64>, LmReport, Vec<Stage>, [f64; 3])> {
+) -> Result<Continued> {
     let (start, angles) = vector_start(m, b_ref, spec)?;
     let basis = {
         let n = m.len() as f64;
@@ -503,6 +517,7 @@ fn continuation(
     }];
     let max_order = spec.orders.iter().copied().max().unwrap_or(0);
     let mut last = None;
+    let mut order0 = None;
     for order in 0..=max_order {
         let stage_spec = spec.capped(order);
         if order > 0 && stage_spec == current.spec {
@@ -512,25 +527,35 @@ fn continuation(
             spec: stage_spec,
             basis,
         };
-        let ns = current.spec.n_params();
-        let th = [p[ns], p[ns + 1], p[ns + 2]];
-        p = next.from_params(&current.to_params(&p[..ns]));
-        p.extend(th);
+        p = promote(current, next, &p, 0);
         current = next;
         let problem = problem_of(current)?;
         let (report, st) = stage(&problem, &p, lm, format!("vector:{stage_spec}"));
         p = report.params.clone();
         stages.push(st);
         last = Some(report);
+        order0.get_or_insert_with(|| (current, p.clone()));
     }
-    Ok((
+    Ok(Continued {
         basis,
-        current,
+        model: current,
         p,
-        last.expect("at least one stage"),
+        last: last.expect("at least one stage"),
         stages,
-        start.offset,
-    ))
+        center: start.offset,
+        order0: order0.expect("at least one stage"),
+    })
+}
+
+/// Parameters `p` of `from` (static, then `n_drift` drift terms, then the
+/// angles) as parameters of `to`, a model of the same structure and basis
+/// with orders at least as high: the new coefficients at zero, the drift
+/// terms and angles kept.
+fn promote(from: BasisModel, to: BasisModel, p: &[f64], n_drift: usize) -> Vec<f64> {
+    let ns = from.spec.n_params();
+    let mut out = to.from_params(&from.to_params(&p[..ns]));
+    out.extend_from_slice(&p[ns..ns + n_drift + 3]);
+    out
 }
 
 /// Fits a calibration and its alignment to the vector reference `b_ref`
@@ -557,12 +582,20 @@ pub fn fit_vector(
     options.lm.validate()?;
     check(m, f, b_ref, spec.n_params() + 3)?;
     let none = [None; MAX_COVARIATES];
-    let (basis, model, mut p, mut last, mut stages, center) =
+    let (basis, model, mut p, mut last, mut stages, center, order0) =
         if options.warm_start && m.len() > WARM_START_ABOVE {
             let idx: Vec<usize> = subsample_indices(m.len(), WARM_START_SAMPLES).collect();
             let sm: Vec<[f64; 3]> = idx.iter().map(|&i| m[i]).collect();
             let sb: Vec<[f64; 3]> = idx.iter().map(|&i| b_ref[i]).collect();
-            let (basis, model, p, _, stages, center) = continuation(&sm, &sb, spec, &options.lm)?;
+            let Continued {
+                basis,
+                model,
+                p,
+                stages,
+                center,
+                order0,
+                ..
+            } = continuation(&sm, &sb, spec, &options.lm)?;
             let lm = LmOptions {
                 initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
                 trial_normal_equations: true,
@@ -579,9 +612,10 @@ pub fn fit_vector(
             let mut stages = stages;
             stages.push(st);
             let p = last.params.clone();
-            (basis, model, p, last, stages, center)
+            (basis, model, p, last, stages, center, order0)
         } else {
-            continuation(m, b_ref, spec, &options.lm)?
+            let c = continuation(m, b_ref, spec, &options.lm)?;
+            (c.basis, c.model, c.p, c.last, c.stages, c.center, c.order0)
         };
     let static_rms = stages.last().expect("stages").rms;
     let mut drift = DriftModel::new(model, &[])?;
@@ -590,29 +624,49 @@ pub fn fit_vector(
         let (bases, cols) = drift_columns(m.len(), covariates, force)?;
         columns = cols;
         drift = DriftModel::new(model, &bases)?;
-        let ns = model.spec.n_params();
-        let mut p0 = p[..ns].to_vec();
-        p0.resize(drift.n_params(), 0.0);
-        p0.extend_from_slice(&p[ns..ns + 3]);
-        let problem = VectorProblem {
-            model: drift,
-            m,
-            b_ref,
-            covariates: columns,
-        };
-        let name = format!(
-            "vector:{}+{}",
-            spec,
-            covariates
-                .iter()
-                .map(|c| format!("{}{}", c.spec.kind.symbol(), c.spec.order))
-                .collect::<Vec<_>>()
-                .join("+")
-        );
-        let (report, st) = stage(&problem, &p0, &options.lm, name);
-        stages.push(st);
-        p = report.params.clone();
-        last = report;
+        // A continuation of its own: the drift terms start at zero on the
+        // order-0 optimum, and the orders rise with them (a static optimum
+        // of a high order, distorted by the drift, is a poor start).
+        let (base0, p_order0) = order0;
+        let terms = drift.n_params() - drift.n_static();
+        let mut current = base0;
+        let mut q = p_order0[..base0.spec.n_params()].to_vec();
+        q.resize(base0.spec.n_params() + terms, 0.0);
+        q.extend_from_slice(&p_order0[base0.spec.n_params()..]);
+        let suffix = covariates
+            .iter()
+            .map(|c| format!("{}{}", c.spec.kind.symbol(), c.spec.order))
+            .collect::<Vec<_>>()
+            .join("+");
+        let max_order = spec.orders.iter().copied().max().unwrap_or(0);
+        for order in 0..=max_order {
+            let stage_spec = spec.capped(order);
+            if order > 0 && stage_spec == current.spec {
+                continue;
+            }
+            let next = BasisModel {
+                spec: stage_spec,
+                basis,
+            };
+            q = promote(current, next, &q, terms);
+            current = next;
+            let problem = VectorProblem {
+                model: DriftModel::new(current, &bases)?,
+                m,
+                b_ref,
+                covariates: columns,
+            };
+            let (report, st) = stage(
+                &problem,
+                &q,
+                &options.lm,
+                format!("vector:{stage_spec}+{suffix}"),
+            );
+            stages.push(st);
+            q = report.params.clone();
+            last = report;
+        }
+        p = q;
     }
     let problem = VectorProblem {
         model: drift,
