@@ -115,5 +115,44 @@ fn fit_temperature(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, fit_vs_n, passes, fit_temperature);
+/// The vector-reference fit (`fit_vector`: calibration and alignment to
+/// `B_ref`) beside the static scalar fit of the same order, on a coil run
+/// of 10^6 rows (1000 directions × 1000 magnitudes, 5–65 µT).
+fn fit_vector(c: &mut Criterion) {
+    use fluxcal::calibrate::vector::fit_vector;
+    use fluxcal::sim::simulate::{mag3300_params, record_coil, CoilOptions};
+    let options = CoilOptions {
+        directions: 1000,
+        magnitudes: 1000,
+        ..CoilOptions::default()
+    };
+    let run = record_coil(&mag3300_params(), &options, 7).unwrap();
+    let frame = ["bx", "by", "bz"].map(String::from);
+    let mut group = c.benchmark_group("fit_vector");
+    group.throughput(Throughput::Elements(run.len() as u64));
+    group.sample_size(10);
+    group.measurement_time(Duration::from_secs(20));
+    for model in ["linear", "poly3"] {
+        let options = FitOptions::new(model.parse().unwrap());
+        group.bench_function(format!("{model}_scalar"), |b| {
+            b.iter(|| fit(black_box(&run.m), black_box(&run.f), &options).unwrap())
+        });
+        group.bench_function(format!("{model}_vector"), |b| {
+            b.iter(|| {
+                fit_vector(
+                    (black_box(&run.m), black_box(&run.f)),
+                    &run.b_ref,
+                    &frame,
+                    &[],
+                    &options,
+                    false,
+                )
+                .unwrap()
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, fit_vs_n, passes, fit_temperature, fit_vector);
 criterion_main!(benches);

@@ -46,7 +46,9 @@ use crate::model::alignment::{
 };
 use crate::model::covariate::{DriftModel, MAX_COVARIATES};
 use crate::model::{norm, Basis, BasisModel, ModelSpec, Params, Prepared};
-use crate::numeric::accumulate::{chunked, subsample, subsample_indices, NormalEquations};
+use crate::numeric::accumulate::{
+    chunked, lane_normal, subsample, subsample_indices, NormalEquations,
+};
 use crate::solve::lm::{
     levenberg_marquardt, LmOptions, LmReport, Problem, Termination, WARM_DAMPING, WARM_SE_TOL,
 };
@@ -240,12 +242,239 @@ impl VectorProblem<'_> {
     }
 }
 
-impl Problem for VectorProblem<'_> {
-    fn n_params(&self) -> usize {
-        self.model.n_params() + 3
+/// The static model's layout for the moment form of the normal equations
+/// ([`VectorProblem::moment_normal_equations`]): every column of `J̃` and
+/// the residual `ρ` is `Σ_l H[c][l] φ_l` with fixed 3-vectors `H` and the
+/// per-sample features `φ = (t_iⁿ d_i for n = 0..o_i, s_i per axis i;
+/// Rᵀ B_ref / f_scale)`, `d_i = t_i - u_i`, `s_i = Σ_n q_in t_iⁿ`.
+struct Moments {
+    /// Scale coefficients per axis (the offset structure's common one on
+    /// every axis), offsets `u`, orders.
+    q: [[f64; 4]; 3],
+    u: [f64; 3],
+    orders: [usize; 3],
+    /// First feature of each axis.
+    base: [usize; 3],
+    /// Number of features of the readings (`Σ (o_i + 2)`).
+    l: usize,
+    /// The angle matrix `T`.
+    tm: [[f64; 3]; 3],
+    /// `H[c][l]`, columns `0..n` then the residual.
+    h: Vec<Vec<[f64; 3]>>,
+}
+
+impl Moments {
+    fn new(model: &BasisModel, p: &[f64], axes: &[[f64; 3]; 3]) -> Moments {
+        let spec = model.spec;
+        let ns = spec.n_params();
+        let layout = spec.split(&p[..ns]);
+        let offset_structure = spec.structure == crate::model::Structure::Offset;
+        let orders = if offset_structure {
+            [0; 3]
+        } else {
+            spec.orders
+        };
+        let mut q = [[0.0; 4]; 3];
+        for i in 0..3 {
+            q[i][..=orders[i]].copy_from_slice(&layout.k[i][..=orders[i]]);
+        }
+        let [a, b, g] = layout.angles.unwrap_or([0.0; 3]);
+        let tm = crate::model::angle_matrix(a, b, g);
+        let tcol = |i: usize| [tm[0][i], tm[1][i], tm[2][i]];
+        let mut base = [0; 3];
+        for i in 1..3 {
+            base[i] = base[i - 1] + orders[i - 1] + 2;
+        }
+        let l = base[2] + orders[2] + 2;
+        let n = ns + 3;
+        let width = l + 3;
+        let mut h = vec![vec![[0.0; 3]; width]; n + 1];
+        let mut c = 0;
+        // Scale coefficients.
+        if offset_structure {
+            for i in 0..3 {
+                h[0][base[i]] = tcol(i);
+            }
+            c = 1;
+        } else {
+            for i in 0..3 {
+                for nn in 0..=orders[i] {
+                    h[c][base[i] + nn] = tcol(i);
+                    c += 1;
+                }
+            }
+        }
+        // Angles alpha, beta, gamma: fixed vectors times v_1 or v_2.
+        if let Some(ang) = layout.angles {
+            let (sa, ca) = ang[0].sin_cos();
+            let (sb, cb) = ang[1].sin_cos();
+            let (sg, cg) = ang[2].sin_cos();
+            let dirs = [
+                (0, [-sa, 0.0, ca]),
+                (1, [cg * cb, -cg * sb, 0.0]),
+                (1, [-sg * sb, -sg * cb, cg]),
+            ];
+            for (axis, dir) in dirs {
+                for nn in 0..=orders[axis] {
+                    h[c][base[axis] + nn] = dir.map(|x| x * q[axis][nn]);
+                }
+                c += 1;
+            }
+        }
+        // Offsets.
+        for i in 0..3 {
+            h[c][base[i] + orders[i] + 1] = tcol(i).map(|x| -x);
+            c += 1;
+        }
+        // Rotation angles: a_j × B' = Σ_i (a_j × T e_i) v_i.
+        for axis in axes {
+            for i in 0..3 {
+                let dir = cross(*axis, tcol(i));
+                for nn in 0..=orders[i] {
+                    h[c][base[i] + nn] = dir.map(|x| x * q[i][nn]);
+                }
+            }
+            c += 1;
+        }
+        debug_assert_eq!(c, n);
+        // The residual: B' - Rᵀ B_ref / f_scale.
+        for i in 0..3 {
+            for nn in 0..=orders[i] {
+                h[n][base[i] + nn] = tcol(i).map(|x| x * q[i][nn]);
+            }
+        }
+        for a in 0..3 {
+            h[n][l + a][a] = -1.0;
+        }
+        Moments {
+            q,
+            u: layout.offset,
+            orders,
+            base,
+            l,
+            tm,
+            h,
+        }
     }
 
-    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+    /// The features of one sample (reading `t` in basis units, target
+    /// `Rᵀ B_ref / f_scale`) and `|ρ|`.
+    #[inline(always)]
+    fn features<const P: usize>(&self, t: [f64; 3], target: [f64; 3]) -> ([f64; P], f64) {
+        let mut phi = [0.0; P];
+        let mut v = [0.0; 3];
+        for i in 0..3 {
+            let d = t[i] - self.u[i];
+            let mut tn = d;
+            let b = self.base[i];
+            let mut s = 0.0;
+            let mut pow = 1.0;
+            for nn in 0..=self.orders[i] {
+                phi[b + nn] = tn;
+                s += self.q[i][nn] * pow;
+                pow *= t[i];
+                tn *= t[i];
+            }
+            phi[b + self.orders[i] + 1] = s;
+            v[i] = s * d;
+        }
+        for a in 0..3 {
+            phi[self.l + a] = target[a];
+        }
+        // ρ = T v - target.
+        let tm = &self.tm;
+        let rho =
+            [0, 1, 2].map(|a| tm[a][0] * v[0] + tm[a][1] * v[1] + tm[a][2] * v[2] - target[a]);
+        (
+            phi,
+            (rho[0] * rho[0] + rho[1] * rho[1] + rho[2] * rho[2]).sqrt(),
+        )
+    }
+
+    /// `JᵀJ`, `Jᵀρ` from the features' Gram matrix `m` (width × width,
+    /// symmetric) and `Σ|ρ|²`.
+    fn assemble(&self, m: &NormalEquations, ssr: f64, count: usize) -> NormalEquations {
+        let w = m.n;
+        let n = self.h.len() - 1;
+        // G[c][l'] = Σ_l M[l'][l] H[c][l].
+        let g: Vec<Vec<[f64; 3]>> = self
+            .h
+            .iter()
+            .map(|hc| {
+                (0..w)
+                    .map(|l2| {
+                        let mut acc = [0.0; 3];
+                        for (l1, hv) in hc.iter().enumerate() {
+                            let mv = m.jtj[l2 * w + l1];
+                            if hv != &[0.0; 3] {
+                                for a in 0..3 {
+                                    acc[a] += mv * hv[a];
+                                }
+                            }
+                        }
+                        acc
+                    })
+                    .collect()
+            })
+            .collect();
+        let dot = |x: &[[f64; 3]], y: &[[f64; 3]]| -> f64 {
+            x.iter()
+                .zip(y)
+                .map(|(a, b)| a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+                .sum()
+        };
+        let mut ne = NormalEquations::new(n);
+        for c in 0..n {
+            for c2 in c..n {
+                ne.jtj[c * n + c2] = dot(&self.h[c2], &g[c]);
+            }
+            ne.jtr[c] = dot(&self.h[n], &g[c]);
+        }
+        ne.ssr = ssr;
+        ne.count = count;
+        ne
+    }
+}
+
+impl VectorProblem<'_> {
+    /// The normal equations of a static model from the Gram matrix of the
+    /// per-sample features ([`Moments`]): one pass of `(L + 3)²/2`
+    /// multiply-adds per sample (`L ≤ 15`) in the vectorised kernel of
+    /// [`lane_normal`], instead of three rank-1 updates of `P + 3` each;
+    /// `Σ|ρ|²` is summed directly, not from the moments (which would cancel
+    /// near the optimum).
+    fn moment_normal_equations(&self, p: &[f64]) -> NormalEquations {
+        let nd = self.n_calibration();
+        let th = [p[nd], p[nd + 1], p[nd + 2]];
+        let moments = Moments::new(&self.model.base, p, &derivative_axes(th));
+        let rot = rotation(th);
+        let inv_fs = 1.0 / self.model.base.basis.f_scale;
+        let base = self.model.base;
+        macro_rules! by_width {
+            ($($k:literal)*) => {
+                match moments.l + 3 {
+                    $($k => {
+                        let m = lane_normal::<_, $k, _>(self.m, |k, x| {
+                            let target = rotate_back(&rot, self.b_ref[k]).map(|v| v * inv_fs);
+                            let (phi, r) = moments.features::<$k>(base.to_basis(*x), target);
+                            (phi, r, 1.0)
+                        });
+                        let mut m = m;
+                        let ssr = m.ssr;
+                        m.symmetrize();
+                        moments.assemble(&m, ssr, 3 * self.m.len())
+                    })*
+                    w => unreachable!("{w} features: a model has 6 to 15 plus 3"),
+                }
+            };
+        }
+        by_width!(9 10 11 12 13 14 15 16 17 18)
+    }
+
+    /// The normal equations from the explicit per-sample Jacobian (three
+    /// rank-1 updates per sample): the path of models with drift terms,
+    /// and the reference the moment form is tested against.
+    fn explicit_normal_equations(&self, p: &[f64]) -> NormalEquations {
         let n = self.n_params();
         let at = self.at(p);
         chunked(
@@ -266,6 +495,20 @@ impl Problem for VectorProblem<'_> {
             },
             NormalEquations::merge,
         )
+    }
+}
+
+impl Problem for VectorProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.model.n_params() + 3
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        if self.model.n_params() == self.model.n_static() {
+            self.moment_normal_equations(p)
+        } else {
+            self.explicit_normal_equations(p)
+        }
     }
 
     fn cost(&self, p: &[f64]) -> f64 {
@@ -864,8 +1107,20 @@ mod tests {
                     }
                 }
             }
-            // The normal equations are those of the reference-frame residuals.
+            // The normal equations are those of the reference-frame
+            // residuals, and the moment form (static models) gives the
+            // explicit Jacobian's sums to rounding.
             let ne = problem.normal_equations(&p);
+            let explicit = problem.explicit_normal_equations(&p);
+            let scale = explicit.jtj.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for (a, b) in ne.jtj.iter().zip(&explicit.jtj) {
+                assert!((a - b).abs() <= 1e-11 * scale, "{spec}: jtj {a} vs {b}");
+            }
+            let gscale = explicit.jtr.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for (a, b) in ne.jtr.iter().zip(&explicit.jtr) {
+                assert!((a - b).abs() <= 1e-10 * gscale, "{spec}: jtr {a} vs {b}");
+            }
+            assert_eq!(ne.count, explicit.count);
             let r = problem.residuals(&p);
             let ssr: f64 = r
                 .iter()
