@@ -589,10 +589,15 @@ fn print_human(
         format_params(&file.params, file.uncertainty.as_ref(), u)
     );
     if let Some(d) = &report.drift {
+        // A vector fit's stages (and so its static RMS) are vector RMS values.
+        let (what, after) = match &cal.vector {
+            Some(v) => ("vector RMS", v.rms.rms_vector_after),
+            None => ("RMS", report.rms_after),
+        };
         let _ = writeln!(
             o,
-            "Covariate drifts (static fit RMS {:.4} {u} -> {:.4} {u} with drifts; ± one standard error):",
-            d.static_rms, report.rms_after
+            "Covariate drifts (static fit {what} {:.4} {u} -> {:.4} {u} with drifts; ± one standard error):",
+            d.static_rms, after
         );
         let _ = write!(o, "{}", crate::format_covariates(&d.covariates, u));
     }
