@@ -26,7 +26,7 @@ pub fn report_json(
 ) -> String {
     let report = &cal.report;
     let fit = file.fit.as_ref();
-    serde_json::json!({
+    let mut v = serde_json::json!({
         "n": n,
         "n_fitted": report.n,
         "model": report.model.to_string(),
@@ -46,8 +46,17 @@ pub fn report_json(
         "stages": report.stages,
         "skipped_rows": skipped,
         "output": serde_json::Value::Null,
-    })
-    .to_string()
+    });
+    // As the CLI: only fits with a vector reference gain these keys.
+    if let Some(vec) = &cal.vector {
+        let r = &vec.rms;
+        v["rms_vector_before"] = serde_json::json!(r.rms_vector_before);
+        v["rms_vector_after"] = serde_json::json!(r.rms_vector_after);
+        v["rms_components_before"] = serde_json::json!(r.rms_components_before);
+        v["rms_components_after"] = serde_json::json!(r.rms_components_after);
+        v["alignment"] = serde_json::json!(vec.alignment);
+    }
+    v.to_string()
 }
 
 /// A fitted or loaded calibration.
@@ -166,9 +175,12 @@ impl Calibration {
         let m = v.as_slice();
         let mut out = vec![0.0f64; 3 * m.len()];
         let params = &self.file.params;
+        // Components in the reference's frame when the file has an
+        // alignment (as `fluxcal apply`).
+        let rotation = self.file.alignment.as_ref().map(|a| a.matrix());
         py.detach(|| {
             guarded(|| {
-                let a = params.applier();
+                let a = params.applier().rotated(rotation);
                 out.par_chunks_mut(3 * CHUNK)
                     .zip(m.par_chunks(CHUNK))
                     .for_each(|(o, m)| {

@@ -182,6 +182,14 @@ fn samples<'py>(
 ///     DataFrame columns of x, y, z (default "x", "y", "z").
 /// ref_col : str, default "f"
 ///     DataFrame column of the reference magnitude.
+/// ref_vector : array_like, shape (N, 3), optional
+///     The true field vector of every sample in the reference's frame (a
+///     coil facility, a reference vector magnetometer), in the unit of the
+///     calibrated output: the fit then also determines the rotation to that
+///     frame (`fluxcal fit --ref-cols`; the file's frame is named
+///     bx, by, bz), `.report` gains `rms_vector_before`, `rms_vector_after`
+///     and `alignment`, and `.apply` returns components in that frame. f
+///     is then optional (default: |ref_vector|). Fixed models only.
 ///
 /// Returns
 /// -------
@@ -213,7 +221,7 @@ fn samples<'py>(
 /// >>> cal.report["rms_after"], cal.params["offset"]
 /// >>> b = cal.apply(m)            # calibrated x, y, z in the unit of f
 #[pyfunction]
-#[pyo3(signature = (m, f=None, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f"))]
+#[pyo3(signature = (m, f=None, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", ref_vector=None))]
 #[allow(clippy::too_many_arguments)]
 fn fit<'py>(
     py: Python<'py>,
@@ -231,8 +239,9 @@ fn fit<'py>(
     units: &str,
     cols: Option<(String, String, String)>,
     ref_col: &str,
+    ref_vector: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Calibration> {
-    let options = calibrate_options(
+    let mut options = calibrate_options(
         model,
         robust,
         reject_sigma,
@@ -243,8 +252,34 @@ fn fit<'py>(
         warm_start,
     )?;
     let units = unit_name(units)?;
-    let s = samples(m, f, field, &columns(cols), ref_col)?;
-    let (m, f) = (s.m.as_slice(), s.f.as_slice());
+    // A vector reference: (N, 3) in the reference's frame; |B_ref| is the
+    // scalar reference unless f or field is given (as `fit --ref-cols`).
+    let b_ref = ref_vector
+        .map(|r| convert::vectors(r, "ref_vector").map(|v| v.as_slice().to_vec()))
+        .transpose()?;
+    let from_vector = b_ref.is_some() && f.is_none() && field.is_none();
+    let placeholder = from_vector.then_some(1.0).or(field);
+    let s = samples(m, f, placeholder, &columns(cols), ref_col)?;
+    let m = s.m.as_slice();
+    let magnitudes: Vec<f64>;
+    let f = match &b_ref {
+        Some(b) if b.len() != m.len() => {
+            return Err(InputError::new_err(format!(
+                "ref_vector has {} rows for {} readings: one reference vector per sample",
+                b.len(),
+                m.len()
+            )))
+        }
+        Some(b) if from_vector => {
+            magnitudes = b.iter().map(|v| fluxcal::model::norm(*v)).collect();
+            &magnitudes[..]
+        }
+        _ => s.f.as_slice(),
+    };
+    options.reference = b_ref.map(|values| fluxcal::calibrate::vector::VectorReference {
+        values,
+        columns: ["bx", "by", "bz"].map(String::from),
+    });
     let result = py.detach(|| {
         guarded(|| {
             let cal = fluxcal::calibrate(m, f, &options)?;
