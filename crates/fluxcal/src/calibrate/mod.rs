@@ -11,3 +11,4 @@ pub mod robust;
 pub mod select;
 pub mod starts;
 pub mod uncertainty;
+pub mod vector;

@@ -23,12 +23,13 @@ use crate::calibrate::crossval::{
     cross_validate, static_score, CrossValidation, CvOptions, Fold, Split, DEFAULT_FOLDS,
     FOLD_VIEW_ABOVE,
 };
+use crate::calibrate::extrapolation::{self, Extrapolation};
 use crate::calibrate::fit::{fit, refine, CovariateInput, FitOptions, FitReport, LmOptions};
 use crate::calibrate::robust::{
     fit_masked, fit_robust, fit_robust_masked, Fitter, RobustOptions, RobustSummary,
 };
-use crate::calibrate::extrapolation::{self, Extrapolation};
 use crate::calibrate::uncertainty::{self, SeMethod};
+use crate::calibrate::vector::{fit_vector, VectorReference, VectorSummary};
 use crate::error::{Error, Result};
 use crate::model::covariate::CovariateSpec;
 use crate::model::ModelSpec;
@@ -134,6 +135,11 @@ pub struct CalibrateOptions {
     /// ([`crate::calibrate::uncertainty`]): by default the block jackknife
     /// for a time series and the iid formula otherwise.
     pub se: SeMethod,
+    /// A vector reference (one field vector per sample, in the
+    /// reference's frame): the fit then also determines the rotation to
+    /// that frame by minimising the vector residual
+    /// ([`crate::calibrate::vector`]); `None` for a scalar fit.
+    pub reference: Option<VectorReference>,
 }
 
 /// One covariate column of [`CalibrateOptions::covariates`].
@@ -164,6 +170,7 @@ impl CalibrateOptions {
             lines: None,
             covariates: Vec::new(),
             se: SeMethod::Auto,
+            reference: None,
         }
     }
 }
@@ -226,6 +233,8 @@ pub struct Calibration {
     /// What the parameter covariance predicts away from the data (`None`
     /// without a covariance).
     pub extrapolation: Option<Extrapolation>,
+    /// The alignment and vector RMS figures of a vector-reference fit.
+    pub vector: Option<VectorSummary>,
 }
 
 impl Calibration {
@@ -352,6 +361,7 @@ fn fit_one(
         weights,
         selection: None,
         extrapolation: None,
+        vector: None,
     })
 }
 
@@ -450,9 +460,12 @@ pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
 /// extrapolated to directions the data did not see gets a marginal
 /// coverage finding.
 pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
-    let mut cal = match options.covariates.is_empty() {
-        true => calibrate_static(m, f, options)?,
-        false => calibrate_drift(m, f, options)?,
+    let mut cal = if options.reference.is_some() {
+        calibrate_vector(m, f, options)?
+    } else if options.covariates.is_empty() {
+        calibrate_static(m, f, options)?
+    } else {
+        calibrate_drift(m, f, options)?
     };
     cal.extrapolation = extrapolation::assess(&cal.report, m, f);
     if let Some(x) = &cal.extrapolation {
@@ -495,6 +508,85 @@ fn calibrate_static(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Re
         }
     }
     fit_one(m, f, spec, coverage, options, cv.as_ref(), plain)
+}
+
+/// [`calibrate`] with a vector reference ([`crate::calibrate::vector`]):
+/// the coverage of the scalar problem (field directions and magnitudes in
+/// the sensor frame, against `f`) is checked as without it, then the
+/// calibration, its alignment and the covariate terms are fitted to the
+/// vector residual. Model choice, robust fitting and cross-validation are
+/// not implemented for it yet: `auto` and robust options are refused, and
+/// asked-for cross-validation leaves a note.
+fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+    let reference = options.reference.as_ref().expect("called with a reference");
+    let spec = match options.model {
+        ModelChoice::Fixed(spec) => spec,
+        ModelChoice::Auto => {
+            return Err(Error::option(
+                "model",
+                "model choice (auto) is not implemented for a vector reference yet: name a model (offset, diag, linear, poly1, poly2, poly3)",
+            ))
+        }
+    };
+    if options.robust.is_some() {
+        return Err(Error::option(
+            "robust",
+            "robust fitting (Huber weights, rejection) is not implemented for a vector reference yet",
+        ));
+    }
+    if reference.values.len() != m.len() {
+        return Err(Error::option(
+            "reference",
+            format!(
+                "{} reference vectors for {} readings: one per sample",
+                reference.values.len(),
+                m.len()
+            ),
+        ));
+    }
+    for c in &options.covariates {
+        c.spec.validate(&spec)?;
+    }
+    crate::calibrate::fit::scan_inputs(m, f, &spec, None)?;
+    let coverage = coverage::assess(m, f, spec);
+    if !options.force {
+        if let Some(e) = coverage.refusal() {
+            return Err(e);
+        }
+    }
+    let inputs: Vec<crate::calibrate::fit::CovariateInput<'_>> = options
+        .covariates
+        .iter()
+        .map(|c| crate::calibrate::fit::CovariateInput {
+            spec: c.spec,
+            column: &c.column,
+            unit: &c.unit,
+            values: &c.values,
+        })
+        .collect();
+    let fitted = fit_vector(
+        (m, f),
+        &reference.values,
+        &reference.columns,
+        &inputs,
+        &fit_options(spec, options),
+        options.force,
+    )?;
+    let cv_note = options.cv.resolve(options.model, m.len()).map(|_| {
+        "cross-validation of vector-reference fits is not implemented yet: check on a held-out file with `fluxcal eval --ref-cols`".to_string()
+    });
+    Ok(Calibration {
+        report: fitted.report,
+        coverage,
+        cv: None,
+        cv_note,
+        kept: None,
+        robust: None,
+        weights: None,
+        selection: None,
+        vector: Some(fitted.summary),
+        extrapolation: None,
+    })
 }
 
 /// [`calibrate`] with covariates: the static model is checked and fitted

@@ -5,6 +5,7 @@ use crate::calibrate::fit::{FitReport, Stage};
 use crate::calibrate::select::Calibration;
 use crate::csv::{display, read_json_text, write_atomic};
 use crate::error::{Error, Result};
+use crate::model::alignment::Alignment;
 use crate::model::covariate::Covariate;
 use crate::model::{ModelSpec, Params, Structure};
 use serde::{Deserialize, Serialize};
@@ -135,6 +136,10 @@ pub struct FitSummary {
     /// What the parameter covariance predicts away from the data.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub extrapolation: Option<crate::calibrate::extrapolation::Extrapolation>,
+    /// Vector and scalar RMS figures of a vector-reference fit (the
+    /// stages' RMS are then vector RMS values).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vector: Option<crate::calibrate::vector::VectorRms>,
 }
 
 /// A calibration file: `{"format": "fluxcal-calibration", "version": 1,
@@ -163,6 +168,12 @@ pub struct CalibrationFile {
     /// values ([`crate::model::covariate`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub covariates: Option<Vec<Covariate>>,
+    /// The rotation from the sensor's orthogonalised frame to the frame of
+    /// the vector reference the calibration was fitted to
+    /// ([`crate::model::alignment`]); absent for a scalar fit. `apply`
+    /// outputs components in that frame when it is present.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alignment: Option<Alignment>,
 }
 
 impl CalibrationFile {
@@ -180,7 +191,9 @@ impl CalibrationFile {
             fit.robust = cal.robust.clone();
             fit.selection = cal.selection.clone();
             fit.extrapolation = cal.extrapolation.clone();
+            fit.vector = cal.vector.as_ref().map(|v| v.rms);
         }
+        file.alignment = cal.vector.as_ref().map(|v| v.alignment.clone());
         file
     }
 
@@ -213,7 +226,9 @@ impl CalibrationFile {
                 robust: None,
                 selection: None,
                 extrapolation: None,
+                vector: None,
             }),
+            alignment: None,
         }
     }
 
@@ -300,6 +315,9 @@ impl CalibrationFile {
                 "model '{}' has scale-factor orders {:?} but params.k has orders {:?}",
                 file.model, spec.orders, orders
             )));
+        }
+        if let Some(a) = &file.alignment {
+            a.validate().map_err(bad)?;
         }
         check_units(&file.units).map_err(bad)?;
         check_structure(&file.params, spec, &file.model).map_err(bad)?;
