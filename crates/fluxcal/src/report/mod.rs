@@ -87,8 +87,9 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
     // The RMS figures stream over all samples; the plots use the thinned
     // series (above MAX_POINTS every k-th sample): no per-sample vector of
     // the whole table is made.
-    let rms_before = metrics::rms_before(m, f);
-    let rms_after = metrics::rms_after(&cal.params, m, f);
+    // Summed in sample order (the same bits as over a vector of them).
+    let rms_before = metrics::rms_eq8(m.iter().zip(f).map(|(x, fk)| norm(*x) - fk));
+    let rms_after = metrics::rms_eq8(m.iter().zip(f).map(|(x, fk)| ap.magnitude(*x) - fk));
     let cov = coverage::assess(m, f, spec);
     let step = m.len().div_ceil(MAX_POINTS).max(1);
     let shown: Vec<usize> = (0..m.len()).step_by(step).collect();
