@@ -80,38 +80,37 @@ fn passes(c: &mut Criterion) {
 }
 
 /// A poly3 fit with linear temperature drifts of offsets and scale
-/// factors (the static fit, then the drift stage) beside the static poly3
-/// fit, at 10^6 samples with a temperature ramp of 40 K.
+/// factors (`fit_covariates`: the static model and the drift stage) beside
+/// the static poly3 fit, at 10^6 and 10^7 samples with a temperature ramp
+/// of 40 K.
 fn fit_temperature(c: &mut Criterion) {
-    use fluxcal::calibrate::fit::{fit_drift, CovariateInput};
+    use fluxcal::calibrate::fit::{fit_covariates, CovariateInput};
     use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
-    let n = 1_000_000;
-    let s = common::samples(n, 7);
-    let temp: Vec<f64> = (0..n).map(|k| 40.0 * k as f64 / (n - 1) as f64).collect();
     let options = FitOptions::new(ModelSpec::poly(3).unwrap());
-    let input = [CovariateInput {
-        spec: CovariateSpec {
-            kind: CovariateKind::Temperature,
-            order: 1,
-            terms: DriftTerms::default(),
-        },
-        column: "temperature",
-        unit: "K",
-        values: &temp,
-    }];
     let mut group = c.benchmark_group("fit_temperature");
-    group.throughput(Throughput::Elements(n as u64));
-    group.sample_size(10);
-    group.measurement_time(Duration::from_secs(20));
-    group.bench_function("poly3_static", |b| {
-        b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
-    });
-    group.bench_function("poly3_temp1", |b| {
-        b.iter(|| {
-            let r = fit(black_box(&s.m), black_box(&s.f), &options).unwrap();
-            fit_drift((&s.m, &s.f, None), &input, r, &options, true).unwrap()
-        })
-    });
+    for &n in &[1_000_000usize, 10_000_000] {
+        let s = common::samples(n, 7);
+        let temp: Vec<f64> = (0..n).map(|k| 40.0 * k as f64 / (n - 1) as f64).collect();
+        let input = [CovariateInput {
+            spec: CovariateSpec {
+                kind: CovariateKind::Temperature,
+                order: 1,
+                terms: DriftTerms::default(),
+            },
+            column: "temperature",
+            unit: "K",
+            values: &temp,
+        }];
+        group.throughput(Throughput::Elements(n as u64));
+        group.sample_size(10);
+        group.measurement_time(Duration::from_secs(if n > 1_000_000 { 60 } else { 20 }));
+        group.bench_with_input(BenchmarkId::new("poly3_static", n), &s, |b, s| {
+            b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+        });
+        group.bench_with_input(BenchmarkId::new("poly3_temp1", n), &s, |b, s| {
+            b.iter(|| fit_covariates((&s.m, &s.f, None), &input, &options, true).unwrap())
+        });
+    }
     group.finish();
 }
 

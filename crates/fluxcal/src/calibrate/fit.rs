@@ -418,6 +418,8 @@ pub(crate) fn fit_scanned(
 /// accepts steps that lower the cost, so the in-sample RMS cannot rise
 /// above the static fit's. The covariates are centred on their medians and
 /// scaled by their standard deviations ([`crate::model::covariate`]).
+/// [`fit_covariates`] fits the static model and the drifts together, with
+/// a warm start on a subsample for large inputs.
 ///
 /// Refuses, unless `force`, a temperature span below
 /// [`MIN_TEMPERATURE_SPAN`], a covariate with fewer distinct values than
@@ -430,16 +432,34 @@ pub fn fit_drift(
     options: &FitOptions,
     force: bool,
 ) -> Result<FitReport> {
+    let described = describe_covariates(m.len(), covariates, force)?;
+    drift_from_static((m, f, weights), covariates, &described, fit, options, force)
+}
+
+/// The covariates' description and fitting basis, after the span and
+/// distinct-value checks of [`fit_drift`].
+struct Described {
+    bases: Vec<(CovariateSpec, CovariateBasis)>,
+    ranges: Vec<[f64; 2]>,
+}
+
+/// Checks the covariate columns (length; unless `force`, span and
+/// distinct values) and describes them.
+fn describe_covariates(
+    n: usize,
+    covariates: &[CovariateInput<'_>],
+    force: bool,
+) -> Result<Described> {
     let mut bases = Vec::new();
-    let mut columns = [None; MAX_COVARIATES];
-    for (k, c) in covariates.iter().enumerate() {
-        if c.values.len() != m.len() {
+    let mut ranges = Vec::new();
+    for c in covariates {
+        if c.values.len() != n {
             return Err(Error::InvalidData(format!(
                 "the {} column '{}' has {} values for {} samples",
                 c.spec.kind,
                 c.column,
                 c.values.len(),
-                m.len()
+                n
             )));
         }
         let (reference, spread, [lo, hi], distinct) = describe(c.values);
@@ -473,28 +493,75 @@ pub fn fit_drift(
                 spread: if spread > 0.0 { spread } else { 1.0 },
             },
         ));
+        ranges.push([lo, hi]);
+    }
+    Ok(Described { bases, ranges })
+}
+
+/// The covariate columns in the model's order.
+fn columns<'a>(covariates: &[CovariateInput<'a>]) -> [Option<&'a [f64]>; MAX_COVARIATES] {
+    let mut columns = [None; MAX_COVARIATES];
+    for (k, c) in covariates.iter().enumerate() {
         columns[k] = Some(c.values);
     }
+    columns
+}
+
+/// [`fit_drift`] after [`describe_covariates`]: LM on all samples from the
+/// static optimum.
+fn drift_from_static(
+    (m, f, weights): Data<'_>,
+    covariates: &[CovariateInput<'_>],
+    described: &Described,
+    fit: FitReport,
+    options: &FitOptions,
+    force: bool,
+) -> Result<FitReport> {
     let model = DriftModel::new(
         BasisModel {
             spec: fit.model,
             basis: fit.basis,
         },
-        &bases,
+        &described.bases,
     )?;
     let problem = DriftProblem {
         model,
         m,
         f,
-        covariates: columns,
+        covariates: columns(covariates),
         weights,
     };
     let mut p0 = fit.internal.clone();
     p0.resize(model.n_params(), 0.0);
-    let dof = (m.len().max(2) - 1) as f64;
-    let fs = fit.basis.f_scale;
     let report = levenberg_marquardt(&problem, &p0, &options.lm);
-    let rms = match weights {
+    drift_report(
+        &problem,
+        covariates,
+        described,
+        report,
+        fit,
+        Vec::new(),
+        force,
+    )
+}
+
+/// The report of a drift fit whose last (all-sample) LM stage is
+/// `report`, after the static fit `fit` (whose `stages` and `rms_after`
+/// it extends) and the subsample stages `extra`: the covariance, the
+/// collinearity refusal (unless `force`) and the plain-unit covariates.
+fn drift_report(
+    problem: &DriftProblem<'_>,
+    covariates: &[CovariateInput<'_>],
+    described: &Described,
+    report: LmReport,
+    fit: FitReport,
+    extra: Vec<Stage>,
+    force: bool,
+) -> Result<FitReport> {
+    let (m, model) = (problem.m, problem.model);
+    let dof = (m.len().max(2) - 1) as f64;
+    let fs = model.base.basis.f_scale;
+    let rms = match problem.weights {
         None => fs * (report.cost / dof).sqrt(),
         Some(_) => {
             let r = problem.residuals(&report.params);
@@ -539,30 +606,32 @@ pub fn fit_drift(
         .iter()
         .zip(groups)
         .enumerate()
-        .map(|(k, (c, coefficients))| {
-            let (reference, _, range, _) = describe(c.values);
-            Covariate {
-                kind: c.spec.kind,
-                column: c.column.to_string(),
-                unit: c.unit.to_string(),
-                reference,
-                range,
-                coefficients,
-                std_errors: se_groups.as_ref().map(|s| s[k].clone()),
-            }
+        .map(|(k, (c, coefficients))| Covariate {
+            kind: c.spec.kind,
+            column: c.column.to_string(),
+            unit: c.unit.to_string(),
+            reference: described.bases[k].1.reference,
+            range: described.ranges[k],
+            coefficients,
+            std_errors: se_groups.as_ref().map(|s| s[k].clone()),
         })
         .collect();
     let mut stages = fit.stages;
+    let name = format!(
+        "{}+{}",
+        fit.model,
+        covariates
+            .iter()
+            .map(|c| format!("{}{}", c.spec.kind.symbol(), c.spec.order))
+            .collect::<Vec<_>>()
+            .join("+")
+    );
+    for mut st in extra {
+        st.model = name.clone();
+        stages.push(st);
+    }
     stages.push(Stage {
-        model: format!(
-            "{}+{}",
-            fit.model,
-            covariates
-                .iter()
-                .map(|c| format!("{}{}", c.spec.kind.symbol(), c.spec.order))
-                .collect::<Vec<_>>()
-                .join("+")
-        ),
+        model: name,
         samples: m.len(),
         rms,
         iterations: report.iterations,
@@ -591,32 +660,322 @@ pub fn fit_drift(
     })
 }
 
+/// `se_tol` of the all-sample drift stage of [`fit_covariates`]: it stops
+/// when the remaining Gauss–Newton step is below 1e-4 of a standard error
+/// (tighter than [`WARM_SE_TOL`]: its steps after the first cost a
+/// gradient pass, a tenth of a normal-equations pass).
+pub const DRIFT_SE_TOL: f64 = 1e-4;
+
+/// Most chord steps of the all-sample drift stage of [`fit_covariates`]
+/// before it hands over to LM.
+const MAX_CHORD_STEPS: usize = 6;
+
+/// Fits the static model of `options` and the drift terms of `covariates`
+/// to `(m, f, weights)`: the result of [`fit_drift`] after
+/// [`fit_weighted`], with the same checks and refusals.
+///
+/// Up to [`WARM_START_ABOVE`] samples (or without `options.warm_start`)
+/// it is exactly that. Above, as the static fit
+/// ([`fit_weighted_with_progress`]), the ellipsoid and the static
+/// continuation run on a [`subsample`] of about [`WARM_START_SAMPLES`],
+/// and so does the drift stage, from the static optimum with the drift
+/// coefficients at 0 (the covariates scaled as on all samples). One
+/// normal-equations pass on all samples at the subsample's drift optimum
+/// (about 10–20 standard errors from the all-sample optimum) gives `JᵀJ`;
+/// then chord steps `δ = -(JᵀJ)⁻¹ Jᵀr`, each verified by a gradient pass
+/// ([`DriftProblem::gradient`]: `Jᵀr` and `Σr²` without `JᵀJ`) and
+/// accepted only when it lowers the cost, until the remaining step is
+/// below [`DRIFT_SE_TOL`] standard errors. `JᵀJ` changes by a relative
+/// ~1e-4 over such a distance, so each chord step gains about four digits
+/// after the first, Gauss–Newton, step: one normal-equations pass and two
+/// gradient passes in all, where LM from the static optimum on all
+/// samples needs about ten passes (and the static fit's own all-sample
+/// stage, two more, is not run). The standard errors come from that
+/// `JᵀJ` and the final cost.
+///
+/// The result is at most the static model's cost at the subsample's
+/// static optimum on all samples (one cost pass), which
+/// [`DriftFit::static_rms`] then reports: the all-sample static optimum,
+/// which is not computed, is below it by about `P_static / 20 000` of the
+/// RMS. When the subsample's drift optimum is not below it (a subsample
+/// unlike the rest of the data), or a chord step does not lower the cost,
+/// the fit falls back to [`fit_weighted`] and [`fit_drift`], or to LM from
+/// the current point.
+pub fn fit_covariates(
+    (m, f, weights): Data<'_>,
+    covariates: &[CovariateInput<'_>],
+    options: &FitOptions,
+    force: bool,
+) -> Result<FitReport> {
+    let sums = scan_inputs(m, f, &options.model, weights)?;
+    fit_covariates_scanned((m, f, weights), covariates, options, &sums, force)
+}
+
+/// [`fit_covariates`] after [`scan_inputs`].
+pub(crate) fn fit_covariates_scanned(
+    data: Data<'_>,
+    covariates: &[CovariateInput<'_>],
+    options: &FitOptions,
+    sums: &Sums,
+    force: bool,
+) -> Result<FitReport> {
+    options.lm.validate()?;
+    let described = describe_covariates(data.0.len(), covariates, force)?;
+    if options.warm_start && data.0.len() > WARM_START_ABOVE {
+        if let Some(r) = warm_drift(data, covariates, &described, options, sums, force)? {
+            return Ok(r);
+        }
+    }
+    let fit = fit_scanned(data, options, sums, &mut |_| {})?;
+    drift_from_static(data, covariates, &described, fit, options, force)
+}
+
+/// The warm-started path of [`fit_covariates`]; `None` when it falls back.
+fn warm_drift(
+    data: Data<'_>,
+    covariates: &[CovariateInput<'_>],
+    described: &Described,
+    options: &FitOptions,
+    sums: &Sums,
+    force: bool,
+) -> Result<Option<FitReport>> {
+    let (m, f, weights) = data;
+    let n = m.len();
+    let spec = options.model;
+    let idx: Vec<usize> = subsample_indices(n, WARM_START_SAMPLES).collect();
+    let sub_m: Vec<[f64; 3]> = idx.iter().map(|&i| m[i]).collect();
+    let sub_f: Vec<f64> = idx.iter().map(|&i| f[i]).collect();
+    let sub_w = weights.map(|w| idx.iter().map(|&i| w[i]).collect::<Vec<f64>>());
+    let sub_c: Vec<Vec<f64>> = covariates
+        .iter()
+        .map(|c| idx.iter().map(|&i| c.values[i]).collect())
+        .collect();
+    let Ok(warm) = from_ellipsoid((&sub_m, &sub_f, sub_w.as_deref()), options, &mut |_| {}) else {
+        return Ok(None);
+    };
+    let warm_params = warm.model.to_params(&warm.p);
+    if warm_params.validate().is_err() {
+        return Ok(None);
+    }
+    let basis = sums
+        .basis(n, &warm.order0)
+        .unwrap_or_else(|| basis_from_start(m, f, &warm.order0));
+    let target = BasisModel { spec, basis };
+    let p_static = target.from_params(&warm_params);
+    let guard = ScalarProblem {
+        model: target,
+        m,
+        f,
+        weights,
+    }
+    .cost(&p_static);
+    let model = DriftModel::new(target, &described.bases)?;
+    let mut sub_cols = [None; MAX_COVARIATES];
+    for (k, c) in sub_c.iter().enumerate() {
+        sub_cols[k] = Some(&c[..]);
+    }
+    let sub_problem = DriftProblem {
+        model,
+        m: &sub_m,
+        f: &sub_f,
+        covariates: sub_cols,
+        weights: sub_w.as_deref(),
+    };
+    let mut p0 = p_static.clone();
+    p0.resize(model.n_params(), 0.0);
+    let sub = levenberg_marquardt(&sub_problem, &p0, &options.lm);
+    let sub_dof = (sub_m.len().max(2) - 1) as f64;
+    let sub_stage = Stage {
+        model: String::new(),
+        samples: sub_m.len(),
+        rms: match sub_w {
+            None => basis.f_scale * (sub.cost / sub_dof).sqrt(),
+            Some(_) => {
+                let r = sub_problem.residuals(&sub.params);
+                (r.iter().map(|v| v * v).sum::<f64>() / sub_dof).sqrt()
+            }
+        },
+        iterations: sub.iterations,
+        termination: Some(sub.termination),
+    };
+    let problem = DriftProblem {
+        model,
+        m,
+        f,
+        covariates: columns(covariates),
+        weights,
+    };
+    let ne0 = problem.normal_equations(&sub.params);
+    if !(ne0.ssr < guard) {
+        return Ok(None);
+    }
+    let report = chord_stage(&problem, sub.params, ne0, options);
+    // The static part of the report: the subsample's static optimum in
+    // the all-sample basis, and its RMS on all samples (the guard).
+    let params = target.to_params(&p_static);
+    let dof = (n - 1) as f64;
+    let static_rms = match weights {
+        None => basis.f_scale * (guard / dof).sqrt(),
+        Some(_) => metrics::rms_after(&params, m, f),
+    };
+    let directions = DirectionSpread::measure(
+        &params,
+        warm.ellipsoid_center,
+        &subsample(m, COLLAPSE_SAMPLES),
+    );
+    let fit = FitReport {
+        model: spec,
+        params,
+        n,
+        rms_before: (sums.before / dof).sqrt(),
+        rms_after: static_rms,
+        termination: warm.last.termination,
+        iterations: warm.stages.iter().map(|s| s.iterations).sum(),
+        stages: warm.stages,
+        param_names: spec.param_names(),
+        std_errors: None,
+        covariance: None,
+        basis,
+        internal: p_static,
+        directions,
+        drift: None,
+    };
+    drift_report(
+        &problem,
+        covariates,
+        described,
+        report,
+        fit,
+        vec![sub_stage],
+        force,
+    )
+    .map(Some)
+}
+
+/// The all-sample stage of [`fit_covariates`]: chord steps with the `JᵀJ`
+/// of `ne0` (at `p0`), each verified by a gradient pass, until the
+/// remaining step is below [`DRIFT_SE_TOL`] standard errors (and
+/// `options.lm.se_tol`); LM from the current point when a step does not
+/// lower the cost or the steps do not converge.
+fn chord_stage(
+    problem: &DriftProblem<'_>,
+    p0: Vec<f64>,
+    mut ne0: NormalEquations,
+    options: &FitOptions,
+) -> LmReport {
+    ne0.symmetrize();
+    let n = ne0.n;
+    let count = ne0.count;
+    let lm = LmOptions {
+        initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
+        trial_normal_equations: true,
+        se_tol: options.lm.se_tol.max(WARM_SE_TOL),
+        ..options.lm
+    };
+    let tol = if options.lm.se_tol > 0.0 {
+        options.lm.se_tol.min(DRIFT_SE_TOL)
+    } else {
+        DRIFT_SE_TOL
+    };
+    // Equilibrated Cholesky factor of JᵀJ, reused by every step.
+    let d: Vec<f64> = (0..n)
+        .map(|i| 1.0 / ne0.jtj[i * n + i].max(f64::MIN_POSITIVE).sqrt())
+        .collect();
+    let scaled = DMatrix::from_fn(n, n, |i, j| ne0.jtj[i * n + j] * d[i] * d[j]);
+    let Some(chol) = nalgebra::linalg::Cholesky::new(scaled) else {
+        return lm_from(problem, p0, ne0, &lm, &mut |_, _| {});
+    };
+    let (mut p, mut jtr, mut cost) = (p0.clone(), ne0.jtr.clone(), ne0.ssr);
+    let mut iterations = 0;
+    let fallback = |p: Vec<f64>, iterations: usize| {
+        let ne = if p == p0 {
+            ne0.clone()
+        } else {
+            problem.normal_equations(&p)
+        };
+        let mut r = lm_from(problem, p, ne, &lm, &mut |_, _| {});
+        r.iterations += iterations;
+        r
+    };
+    loop {
+        let rhs = DVector::from_fn(n, |i, _| -jtr[i] * d[i]);
+        let x = chol.solve(&rhs);
+        let step: Vec<f64> = (0..n).map(|i| x[i] * d[i]).collect();
+        let decrement = -step.iter().zip(&jtr).map(|(a, b)| a * b).sum::<f64>();
+        if !(decrement.is_finite() && step.iter().all(|v| v.is_finite())) {
+            return fallback(p, iterations);
+        }
+        let sigma2 = cost / (count.max(n + 1) - n) as f64;
+        if decrement <= tol * tol * sigma2 {
+            return LmReport {
+                params: p,
+                termination: Termination::StepBelowStdError,
+                iterations,
+                cost,
+                normal: NormalEquations {
+                    n,
+                    jtj: ne0.jtj,
+                    jtr,
+                    ssr: cost,
+                    count,
+                },
+            };
+        }
+        if iterations >= MAX_CHORD_STEPS {
+            return fallback(p, iterations);
+        }
+        let trial: Vec<f64> = p.iter().zip(&step).map(|(a, b)| a + b).collect();
+        let (trial_jtr, trial_cost) = problem.gradient(&trial);
+        iterations += 1;
+        if !(trial_cost.is_finite() && trial_cost < cost) {
+            return fallback(p, iterations);
+        }
+        (p, jtr, cost) = (trial, trial_jtr, trial_cost);
+    }
+}
+
 /// Median, standard deviation, `[min, max]` and the number of distinct
-/// values (counted up to 10) of a covariate column.
+/// values (counted up to 10) of a covariate column, in O(N) (the median by
+/// selection, not a sort).
 fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
-    let mut sorted = values.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let n = sorted.len();
+    let n = values.len();
     if n == 0 {
         return (0.0, 0.0, [0.0, 0.0], 0);
     }
+    let mut work = values.to_vec();
+    let (below, mid, _) = work.select_nth_unstable_by(n / 2, f64::total_cmp);
+    let upper = *mid;
     let median = if n % 2 == 1 {
-        sorted[n / 2]
+        upper
     } else {
-        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+        let lower = below
+            .iter()
+            .copied()
+            .max_by(f64::total_cmp)
+            .unwrap_or(upper);
+        0.5 * (lower + upper)
     };
-    let mean = sorted.iter().sum::<f64>() / n as f64;
-    let var = sorted.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
-    let mut distinct = 1;
-    for w in sorted.windows(2) {
-        if w[1] != w[0] {
-            distinct += 1;
-            if distinct >= 10 {
+    let mean = values.iter().sum::<f64>() / n as f64;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+    let (mut lo, mut hi) = (values[0], values[0]);
+    for &v in values {
+        if v.total_cmp(&lo).is_lt() {
+            lo = v;
+        }
+        if v.total_cmp(&hi).is_gt() {
+            hi = v;
+        }
+    }
+    let mut seen: Vec<f64> = Vec::with_capacity(10);
+    for &v in values {
+        if !seen.iter().any(|s| *s == v) {
+            seen.push(v);
+            if seen.len() >= 10 {
                 break;
             }
         }
     }
-    (median, var.sqrt(), [sorted[0], sorted[n - 1]], distinct)
+    (median, var.sqrt(), [lo, hi], seen.len())
 }
 
 /// The optimum of a fit before its report: the basis, the final model, its

@@ -262,8 +262,11 @@ impl Problem for ScalarProblem<'_> {
 /// The scalar problem with drift terms ([`DriftModel`]): residuals
 /// `|B'(t_k, w_k)| - F_k / f_scale` with the covariates `w_k` of each
 /// sample. The normal equations are streamed over chunks like
-/// [`ScalarProblem`]'s, sample by sample (a portable kernel: each sample
-/// has its own shifted parameters).
+/// [`ScalarProblem`]'s, [`LANES`] samples at a time in the same AVX
+/// [`LaneNormal`] kernels, each lane with its own shifted offsets and
+/// scale factors ([`DriftModel::magnitude_lanes`]); angle drifts (whose
+/// sines and cosines differ per sample) take a portable per-sample
+/// kernel.
 #[derive(Debug, Clone, Copy)]
 pub struct DriftProblem<'a> {
     /// Model, basis and covariate scaling.
@@ -340,6 +343,304 @@ impl DriftProblem<'_> {
     }
 }
 
+/// Largest parameter count of the lane kernels of [`DriftProblem`]:
+/// larger models (two covariates of order 3 with every group) take the
+/// per-sample path.
+pub(crate) const DRIFT_LANE_MAX: usize = 48;
+
+impl DriftProblem<'_> {
+    /// Whether the lane kernels apply: no angle drift (its sines and
+    /// cosines differ per sample) and at most [`DRIFT_LANE_MAX`]
+    /// parameters.
+    pub(crate) fn lanes_apply(&self) -> bool {
+        !self.model.drifts_angles() && self.model.n_params() <= DRIFT_LANE_MAX
+    }
+
+    /// The scaled covariates of the group of samples from index `k` on,
+    /// `used` of them real (the others copy the first, finite).
+    #[inline(always)]
+    fn scaled_lanes(&self, k: usize, used: usize) -> [Lanes; MAX_COVARIATES] {
+        let mut w = [[0.0; LANES]; MAX_COVARIATES];
+        for (c, cov) in self.model.covariates.iter().enumerate() {
+            if let (Some((_, b)), Some(col)) = (cov, self.covariates[c]) {
+                let inv = 1.0 / b.spread;
+                for l in 0..LANES {
+                    let v = col[k + if l < used { l } else { 0 }];
+                    w[c][l] = (v - b.reference) * inv;
+                }
+            }
+        }
+        w
+    }
+
+    /// Gradients (into `g` when given), residuals and weights of the group
+    /// of samples from `chunk[at]` on (chunk starting at sample `start`),
+    /// zeros in the lanes past the chunk's end, and how many lanes are
+    /// samples.
+    #[inline(always)]
+    fn lanes_at<const P: usize>(
+        &self,
+        prep: &Prepared,
+        p: &[f64],
+        start: usize,
+        chunk: &[[f64; 3]],
+        at: usize,
+        g: Option<&mut [Lanes; P]>,
+    ) -> (Lanes, Lanes, usize) {
+        let (readings, used) = group(chunk, at);
+        let k = start + at;
+        let t = self.model.base.to_basis_lanes(&readings);
+        let w = self.scaled_lanes(k, used);
+        let inv_fs = 1.0 / self.model.base.basis.f_scale;
+        let (mag, g) = match g {
+            Some(g) => (
+                self.model.magnitude_lanes(prep, p, &t, &w, Some(&mut *g)),
+                Some(g),
+            ),
+            None => (self.model.magnitude_lanes::<0>(prep, p, &t, &w, None), None),
+        };
+        let mut r = [0.0; LANES];
+        let mut wt = [0.0; LANES];
+        for l in 0..used {
+            r[l] = mag[l] - self.f[k + l] * inv_fs;
+            wt[l] = self.weights.map_or(1.0, |w| w[k + l]);
+        }
+        if let Some(g) = g {
+            if used < LANES {
+                for gj in g.iter_mut() {
+                    gj[used..].fill(0.0);
+                }
+            }
+        }
+        (r, wt, used)
+    }
+
+    /// The normal equations of one chunk in a [`LaneNormal`] (two groups
+    /// per update with AVX, as [`ScalarProblem`]'s kernel).
+    #[inline(always)]
+    fn normal_chunk<const P: usize, const AVX: bool>(
+        &self,
+        prep: &Prepared,
+        p: &[f64],
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        let mut acc = LaneNormal::<P>::default();
+        let step = if AVX { 2 * LANES } else { LANES };
+        let mut ga = [[0.0; LANES]; P];
+        let mut gb = [[0.0; LANES]; P];
+        let mut at = 0;
+        while at < chunk.len() {
+            let (ra, wa, used_a) = self.lanes_at(prep, p, start, chunk, at, Some(&mut ga));
+            if AVX && at + LANES < chunk.len() {
+                let (rb, wb, used_b) =
+                    self.lanes_at(prep, p, start, chunk, at + LANES, Some(&mut gb));
+                let a = LaneGroup {
+                    g: &ga,
+                    r: &ra,
+                    w: &wa,
+                    used: used_a,
+                };
+                let b = LaneGroup {
+                    g: &gb,
+                    r: &rb,
+                    w: &wb,
+                    used: used_b,
+                };
+                // SAFETY: only `normal_chunk_avx`, which requires AVX, sets AVX.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add2_avx(a, b)
+                }
+            } else if AVX {
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add_avx(&ga, &ra, &wa, used_a)
+                }
+            } else {
+                acc.add(&ga, &ra, &wa, used_a);
+            }
+            at += step;
+        }
+        acc
+    }
+
+    /// [`DriftProblem::normal_chunk`] compiled for AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn normal_chunk_avx<const P: usize>(
+        &self,
+        prep: &Prepared,
+        p: &[f64],
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        self.normal_chunk::<P, true>(prep, p, start, chunk)
+    }
+
+    /// `(Jᵀ W r, Σ w r²)` of one chunk, per lane (`ssr` in the last row).
+    #[inline(always)]
+    fn gradient_chunk<const P: usize>(
+        &self,
+        prep: &Prepared,
+        p: &[f64],
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> ([Lanes; P], Lanes) {
+        let mut jtr = [[0.0; LANES]; P];
+        let mut ssr = [0.0; LANES];
+        let mut g = [[0.0; LANES]; P];
+        let mut at = 0;
+        while at < chunk.len() {
+            let (r, w, _) = self.lanes_at(prep, p, start, chunk, at, Some(&mut g));
+            let wr = [w[0] * r[0], w[1] * r[1], w[2] * r[2], w[3] * r[3]];
+            for j in 0..P {
+                for l in 0..LANES {
+                    jtr[j][l] += g[j][l] * wr[l];
+                }
+            }
+            for l in 0..LANES {
+                ssr[l] += wr[l] * r[l];
+            }
+            at += LANES;
+        }
+        (jtr, ssr)
+    }
+
+    /// [`DriftProblem::gradient_chunk`] compiled for AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn gradient_chunk_avx<const P: usize>(
+        &self,
+        prep: &Prepared,
+        p: &[f64],
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> ([Lanes; P], Lanes) {
+        self.gradient_chunk::<P>(prep, p, start, chunk)
+    }
+
+    /// `Σ w r²` of one chunk by lanes.
+    #[inline(always)]
+    fn cost_chunk(&self, prep: &Prepared, p: &[f64], start: usize, chunk: &[[f64; 3]]) -> f64 {
+        let mut sums = [0.0; LANES];
+        let mut at = 0;
+        while at < chunk.len() {
+            let (r, w, _) = self.lanes_at::<0>(prep, p, start, chunk, at, None);
+            for l in 0..LANES {
+                sums[l] += w[l] * r[l] * r[l];
+            }
+            at += LANES;
+        }
+        sums.iter().fold(0.0, |s, v| s + v)
+    }
+
+    /// [`DriftProblem::cost_chunk`] compiled for AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn cost_chunk_avx(
+        &self,
+        prep: &Prepared,
+        p: &[f64],
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> f64 {
+        self.cost_chunk(prep, p, start, chunk)
+    }
+
+    fn normal_equations_fixed<const P: usize>(
+        &self,
+        p: &[f64],
+        prep: &Prepared,
+    ) -> NormalEquations {
+        let n = self.model.n_params();
+        let avx = has_avx();
+        chunked(
+            self.m,
+            || NormalEquations::new(n),
+            |ne, start, chunk| {
+                let acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.normal_chunk_avx::<P>(prep, p, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.normal_chunk::<P, false>(prep, p, start, chunk)
+                };
+                *ne = acc.reduce(n);
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    fn gradient_fixed<const P: usize>(&self, p: &[f64], prep: &Prepared) -> (Vec<f64>, f64) {
+        let n = self.model.n_params();
+        let avx = has_avx();
+        let lanes = |a: &Lanes| a.iter().fold(0.0, |s, v| s + v);
+        chunked(
+            self.m,
+            || (vec![0.0; n], 0.0),
+            |acc, start, chunk| {
+                let (jtr, ssr) = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.gradient_chunk_avx::<P>(prep, p, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.gradient_chunk::<P>(prep, p, start, chunk)
+                };
+                for j in 0..n {
+                    acc.0[j] = lanes(&jtr[j]);
+                }
+                acc.1 = lanes(&ssr);
+            },
+            |a, b| {
+                for (x, y) in a.0.iter_mut().zip(b.0) {
+                    *x += y;
+                }
+                a.1 += b.1;
+            },
+        )
+    }
+
+    /// `Jᵀ W r` and `Σ w r²` at `p` in one pass, without `JᵀWJ`: what a
+    /// step with known `JᵀWJ` needs (the chord steps of the warm-started
+    /// drift fit, [`crate::calibrate::fit::fit_covariates`]), at about a
+    /// tenth of the cost of the normal equations' rank-1 updates.
+    pub fn gradient(&self, p: &[f64]) -> (Vec<f64>, f64) {
+        let prep = self.model.base.prepare(&p[..self.model.n_static()]);
+        if !self.lanes_apply() {
+            let ne = self.normal_equations(p);
+            return (ne.jtr, ne.ssr);
+        }
+        macro_rules! by_count {
+            ($($k:literal)*) => {
+                match self.model.n_params() {
+                    $(n if n <= $k => self.gradient_fixed::<$k>(p, &prep),)*
+                    _ => unreachable!("lanes_apply bounds the count"),
+                }
+            };
+        }
+        by_count!(12 16 20 24 32 48)
+    }
+}
+
 impl Problem for DriftProblem<'_> {
     fn n_params(&self) -> usize {
         self.model.n_params()
@@ -348,6 +649,18 @@ impl Problem for DriftProblem<'_> {
     fn normal_equations(&self, p: &[f64]) -> NormalEquations {
         let prep = self.model.base.prepare(&p[..self.model.n_static()]);
         let n = self.model.n_params();
+        if self.lanes_apply() {
+            // One instance per size class (unused rows hold zeros).
+            macro_rules! by_count {
+                ($($k:literal)*) => {
+                    match n {
+                        $(n if n <= $k => return self.normal_equations_fixed::<$k>(p, &prep),)*
+                        _ => unreachable!("lanes_apply bounds the count"),
+                    }
+                };
+            }
+            by_count!(12 16 20 24 32 48)
+        }
         chunked(
             self.m,
             || NormalEquations::new(n),
@@ -360,6 +673,27 @@ impl Problem for DriftProblem<'_> {
 
     fn cost(&self, p: &[f64]) -> f64 {
         let prep = self.model.base.prepare(&p[..self.model.n_static()]);
+        if self.lanes_apply() {
+            let avx = has_avx();
+            return chunked(
+                self.m,
+                || 0.0,
+                |acc, start, chunk| {
+                    *acc = if avx {
+                        // SAFETY: the CPU has AVX (`has_avx`).
+                        #[cfg(target_arch = "x86_64")]
+                        unsafe {
+                            self.cost_chunk_avx(&prep, p, start, chunk)
+                        }
+                        #[cfg(not(target_arch = "x86_64"))]
+                        unreachable!("AVX is only detected on x86_64")
+                    } else {
+                        self.cost_chunk(&prep, p, start, chunk)
+                    };
+                },
+                |a, b| *a += b,
+            );
+        }
         chunked(
             self.m,
             || 0.0,
@@ -485,6 +819,116 @@ pub(super) mod tests {
             assert!(close(fast.ssr, slow.ssr));
             assert!(close(problem.cost(&p), slow.ssr));
             assert_eq!(fast.count, s.m.len());
+        }
+    }
+
+    /// The lane kernels of the drift problem compute the normal equations,
+    /// gradient and cost of the per-sample `DriftModel::magnitude` (to
+    /// rounding), for every structure, one and two covariates, orders 1
+    /// to 3, weighted, at a point with non-zero drifts, on a length that
+    /// leaves a short last group; the angle drift takes the per-sample
+    /// path.
+    #[test]
+    fn drift_lane_kernels_match_per_sample_sums() {
+        use crate::model::covariate::{CovariateBasis, CovariateKind, CovariateSpec, DriftTerms};
+        let (s, truth) = problem_data(2 * crate::numeric::accumulate::CHUNK + 1001);
+        let n = s.m.len();
+        let (_, start) = quadric::fit_ellipsoid(&s.m, &s.f).unwrap();
+        let basis = basis_from_start(&s.m, &s.f, &start);
+        let temp: Vec<f64> = (0..n).map(|k| 15.0 + 30.0 * k as f64 / n as f64).collect();
+        let time: Vec<f64> = (0..n).map(|k| (k as f64 * 0.37).sin() * 100.0).collect();
+        let weights: Vec<f64> = (0..n).map(|k| 0.5 + (k % 3) as f64).collect();
+        let spec = |kind, order, terms: &str| CovariateSpec {
+            kind,
+            order,
+            terms: terms.parse().unwrap(),
+        };
+        let tb = CovariateBasis {
+            reference: 30.0,
+            spread: 8.0,
+        };
+        let sb = CovariateBasis {
+            reference: 0.0,
+            spread: 70.0,
+        };
+        let cases: Vec<(&str, Vec<(CovariateSpec, CovariateBasis)>)> = vec![
+            (
+                "offset",
+                vec![(spec(CovariateKind::Temperature, 2, "offset,scale"), tb)],
+            ),
+            (
+                "diag",
+                vec![(spec(CovariateKind::Temperature, 1, "scale"), tb)],
+            ),
+            (
+                "linear",
+                vec![(spec(CovariateKind::Temperature, 1, "offset,scale"), tb)],
+            ),
+            (
+                "poly3",
+                vec![
+                    (spec(CovariateKind::Temperature, 3, "offset,scale"), tb),
+                    (spec(CovariateKind::Time, 1, "offset"), sb),
+                ],
+            ),
+            (
+                "poly2,0,3",
+                vec![(spec(CovariateKind::Temperature, 1, "offset,scale"), tb)],
+            ),
+            (
+                "linear",
+                vec![(
+                    spec(CovariateKind::Temperature, 1, "offset,scale,angles"),
+                    tb,
+                )],
+            ),
+        ];
+        let _ = DriftTerms::default();
+        for (name, covs) in cases {
+            let base = BasisModel {
+                spec: name.parse().unwrap(),
+                basis,
+            };
+            let model = DriftModel::new(base, &covs).unwrap();
+            let np = model.n_params();
+            let mut p = base.from_params(&truth);
+            // Non-zero drifts of about 1e-3 of the static parameters.
+            p.extend((0..np - p.len()).map(|k| 1e-3 * (k as f64 * 0.7 + 0.3).cos()));
+            let problem = DriftProblem {
+                model,
+                m: &s.m,
+                f: &s.f,
+                covariates: [Some(&temp[..]), (covs.len() > 1).then_some(&time[..])],
+                weights: Some(&weights),
+            };
+            assert_eq!(problem.lanes_apply(), !model.drifts_angles(), "{name}");
+            let fast = problem.normal_equations(&p);
+            let (jtr, ssr) = problem.gradient(&p);
+            let cost = problem.cost(&p);
+            let prep = base.prepare(&p[..model.n_static()]);
+            let mut slow = NormalEquations::new(np);
+            let mut g = vec![0.0; np];
+            for k in 0..n {
+                let w = model.scaled([temp[k], time[k]]);
+                let mag = model.magnitude(&prep, &p, base.to_basis(s.m[k]), w, Some(&mut g));
+                slow.add(&g, mag - s.f[k] / basis.f_scale, weights[k]);
+            }
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-10 * (1.0 + a.abs().max(b.abs()));
+            for i in 0..np {
+                assert!(close(fast.jtr[i], slow.jtr[i]), "{name} jtr[{i}]");
+                assert!(close(jtr[i], slow.jtr[i]), "{name} gradient[{i}]");
+                for j in i..np {
+                    assert!(
+                        close(fast.jtj[i * np + j], slow.jtj[i * np + j]),
+                        "{name} jtj[{i},{j}]: {} vs {}",
+                        fast.jtj[i * np + j],
+                        slow.jtj[i * np + j]
+                    );
+                }
+            }
+            assert!(close(fast.ssr, slow.ssr), "{name} ssr");
+            assert!(close(ssr, slow.ssr) && close(cost, slow.ssr), "{name} cost");
+            assert_eq!(fast.count, n);
         }
     }
 }

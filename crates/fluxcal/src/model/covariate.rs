@@ -35,8 +35,9 @@
 //! `s_ip` divides by the fitted `k_i0`, so its standard error takes the
 //! derivative of that quotient ([`DriftModel::paper_jacobian`]).
 
-use super::{BasisModel, ModelSpec, Params, Structure, MAX_PARAMS};
+use super::{axes, lane, BasisModel, Lanes, ModelSpec, Params, Structure, MAX_PARAMS};
 use crate::error::{Error, Result};
+use crate::numeric::accumulate::LANES;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -404,6 +405,120 @@ impl DriftModel {
                 mag
             }
         }
+    }
+
+    /// [`DriftModel::magnitude`] for [`LANES`] readings at once
+    /// (`t[axis][lane]`, scaled covariates `w[covariate][lane]`), with the
+    /// gradient written to `grad[param][lane]` (rows from
+    /// [`DriftModel::n_params`] on are left as they are), for models whose
+    /// drifts move only offsets and scale factors (not
+    /// [`DriftModel::drifts_angles`]). Per lane, the offsets `u_i` and the
+    /// constant scale coefficients `q_i0` carry their shifts `Σ D w^p`, and
+    /// the formulas are those of [`super::Prepared::magnitude`]; a drift
+    /// column is its target's column times `w^p`. Laid out by lane, every
+    /// operation becomes a vector instruction (the AVX kernels of
+    /// [`crate::calibrate::problem::DriftProblem`]). Agrees with
+    /// [`DriftModel::magnitude`] to rounding (`w^p` is formed by products,
+    /// not `powi`).
+    #[inline(always)]
+    pub fn magnitude_lanes<const P: usize>(
+        &self,
+        prep: &super::Prepared,
+        p: &[f64],
+        t: &[Lanes; 3],
+        w: &[Lanes; MAX_COVARIATES],
+        grad: Option<&mut [Lanes; P]>,
+    ) -> Lanes {
+        debug_assert!(
+            !self.drifts_angles(),
+            "angle drifts take the per-sample path"
+        );
+        let ns = self.n_static();
+        // w^p per covariate, p = 1..MAX_COVARIATE_ORDER.
+        let mut pw = [[[0.0; LANES]; MAX_COVARIATE_ORDER]; MAX_COVARIATES];
+        for c in 0..MAX_COVARIATES {
+            pw[c][0] = w[c];
+            for k in 1..MAX_COVARIATE_ORDER {
+                pw[c][k] = lane(|l| pw[c][k - 1][l] * w[c][l]);
+            }
+        }
+        let mut du = [[0.0; LANES]; 3];
+        let mut dq = [[0.0; LANES]; 3];
+        for (k, term) in self.terms().iter().enumerate() {
+            let d = p[ns + k];
+            let x = &pw[term.cov as usize][term.power as usize - 1];
+            match term.group() {
+                Group::Offset => {
+                    let a = term.axis as usize;
+                    du[a] = lane(|l| du[a][l] + d * x[l]);
+                }
+                _ => {
+                    // The offset structure's common scale shifts every axis.
+                    for i in 0..3 {
+                        if prep.scale_start[i] == term.target as usize {
+                            dq[i] = lane(|l| dq[i][l] + d * x[l]);
+                        }
+                    }
+                }
+            }
+        }
+        let u = axes(|i| lane(|l| prep.u[i] + du[i][l]));
+        let d = axes(|i| lane(|l| t[i][l] - u[i][l]));
+        let s = axes(|i| {
+            let q = &prep.q[i];
+            let mut acc = [0.0; LANES];
+            for &c in q[1..].iter().rev() {
+                acc = lane(|l| acc[l] * t[i][l] + c);
+            }
+            lane(|l| acc[l] * t[i][l] + (q[0] + dq[i][l]))
+        });
+        let v = axes(|i| lane(|l| s[i][l] * d[i][l]));
+        let tm = &prep.tm;
+        let b = match prep.trig {
+            Some(_) => [
+                lane(|l| tm[0][0] * v[0][l] + tm[0][1] * v[1][l]),
+                lane(|l| tm[1][1] * v[1][l]),
+                lane(|l| tm[2][0] * v[0][l] + tm[2][1] * v[1][l] + v[2][l]),
+            ],
+            None => v,
+        };
+        let mag = lane(|l| (b[0][l] * b[0][l] + b[1][l] * b[1][l] + b[2][l] * b[2][l]).sqrt());
+        let Some(grad) = grad else { return mag };
+        let inv = lane(|l| if mag[l] > 0.0 { 1.0 / mag[l] } else { 0.0 });
+        let g = axes(|i| lane(|l| b[i][l] * inv[l]));
+        let wt = axes(|c| lane(|l| tm[0][c] * g[0][l] + tm[1][c] * g[1][l] + tm[2][c] * g[2][l]));
+        match prep.structure {
+            Structure::Offset => {
+                grad[0] = lane(|l| wt[0][l] * d[0][l] + wt[1][l] * d[1][l] + wt[2][l] * d[2][l])
+            }
+            _ => {
+                for i in 0..3 {
+                    let start = prep.scale_start[i];
+                    let mut tn = d[i];
+                    for gq in &mut grad[start..=start + prep.orders[i]] {
+                        *gq = lane(|l| wt[i][l] * tn[l]);
+                        tn = lane(|l| tn[l] * t[i][l]);
+                    }
+                }
+            }
+        }
+        if let Some([sa, ca, sb, cb, sg, cg]) = prep.trig {
+            let a0 = prep.angles_start;
+            grad[a0] = lane(|l| (-g[0][l] * sa + g[2][l] * ca) * v[0][l]);
+            grad[a0 + 1] = lane(|l| (g[0][l] * cg * cb - g[1][l] * cg * sb) * v[1][l]);
+            grad[a0 + 2] =
+                lane(|l| (-g[0][l] * sg * sb - g[1][l] * sg * cb + g[2][l] * cg) * v[1][l]);
+        }
+        let o = prep.offsets_start;
+        for i in 0..3 {
+            grad[o + i] = lane(|l| -wt[i][l] * s[i][l]);
+        }
+        for (k, term) in self.terms().iter().enumerate() {
+            let x = &pw[term.cov as usize][term.power as usize - 1];
+            let gt = grad[term.target as usize];
+            grad[ns + k] = lane(|l| gt[l] * x[l]);
+        }
+        mag
     }
 
     /// The static model's parameters at the reference (the drift terms
