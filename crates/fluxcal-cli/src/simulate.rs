@@ -6,7 +6,9 @@ use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use fluxcal::csv;
 use fluxcal::format::CalibrationFile;
-use fluxcal::sim::simulate::{record, record_coil, Bench, CoilOptions, Strategy, Thermal};
+use fluxcal::sim::simulate::{
+    record, record_coil, record_with_temperature, Bench, CoilOptions, Strategy, Thermal,
+};
 use fluxcal::ModelSpec;
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -33,6 +35,8 @@ Examples:
   fluxcal simulate -o sym.csv --truth truth.json
   fluxcal simulate --strategy random -n 2000 --seed 7 -o rnd.csv
   fluxcal simulate --strategy coil --thermal -o coil.csv
+  fluxcal simulate --strategy random -n 20000 --temp-range 20,40 -o warm.csv
+                                      (then: fluxcal fit warm.csv --temp-col T)
   fluxcal simulate --params cal.json -o again.csv    (simulate a fitted sensor)")]
 pub struct SimulateArgs {
     /// Measurement strategy.
@@ -90,6 +94,13 @@ pub struct SimulateArgs {
     /// does; without it the segment steps through the grid again.
     #[arg(long, value_name = "NT")]
     pub thermal_field: Option<f64>,
+    /// Symmetric and random: ramp the ambient temperature linearly from LO
+    /// to HI °C over the run and write the sensor temperature (ramp plus the
+    /// profile's warm-up and fluctuation) as a last column T; the offsets
+    /// drift by the profile's temperature coefficients (mag3300: 15, -12,
+    /// 18 nT/K), so `fit --temp-col T` has a drift to find.
+    #[arg(long, value_name = "LO,HI", value_delimiter = ',')]
+    pub temp_range: Option<Vec<f64>>,
     /// Built-in bench profile: mag3300 (the paper's instrument, with
     /// hysteresis, drift and noise) or ideal (the same parameters, no
     /// unmodelled effects).
@@ -136,6 +147,11 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     let mut out = csv::AtomicFile::create(&args.output)?;
     let rows = match args.strategy {
         StrategyName::Coil => {
+            if args.temp_range.is_some() {
+                anyhow::bail!(
+                    "--temp-range is for the symmetric and random strategies: a coil run's temperature column comes with --thermal (--thermal-rise, --tempco)"
+                );
+            }
             let three = |v: &[f64], flag: &str| match v {
                 [a, b, c] => Ok([*a, *b, *c]),
                 _ => Err(anyhow::anyhow!(
@@ -178,7 +194,17 @@ pub fn run(args: SimulateArgs) -> Result<()> {
                 },
                 _ => Strategy::Random { n: args.samples },
             };
-            let rec = record(&bench, &strategy, args.seed).context("simulating the recording")?;
+            let rec = match &args.temp_range {
+                None => record(&bench, &strategy, args.seed),
+                Some(r) => match r[..] {
+                    [lo, hi] => record_with_temperature(&bench, &strategy, args.seed, [lo, hi]),
+                    _ => anyhow::bail!(
+                        "--temp-range takes two comma-separated temperatures in °C (e.g. 20,40), got {}",
+                        r.len()
+                    ),
+                },
+            }
+            .context("simulating the recording")?;
             rec.write_csv(&mut out)
                 .and_then(|_| out.flush())
                 .with_context(|| format!("writing {}", args.output.display()))?;

@@ -693,14 +693,14 @@ const MAX_CHORD_STEPS: usize = 6;
 /// stage, two more, is not run). The standard errors come from that
 /// `JᵀJ` and the final cost.
 ///
-/// The result is at most the static model's cost at the subsample's
+/// The result must lie below the static model's cost at the subsample's
 /// static optimum on all samples (one cost pass), which
 /// [`DriftFit::static_rms`] then reports: the all-sample static optimum,
 /// which is not computed, is below it by about `P_static / 20 000` of the
-/// RMS. When the subsample's drift optimum is not below it (a subsample
-/// unlike the rest of the data), or a chord step does not lower the cost,
-/// the fit falls back to [`fit_weighted`] and [`fit_drift`], or to LM from
-/// the current point.
+/// RMS, and the drift optimum below that. When the result is not below it
+/// (a subsample unlike the rest of the data), the fit falls back to
+/// [`fit_weighted`] and [`fit_drift`]; when a chord step does not lower the
+/// cost, to LM from the current point.
 pub fn fit_covariates(
     (m, f, weights): Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -806,10 +806,15 @@ fn warm_drift(
         weights,
     };
     let ne0 = problem.normal_equations(&sub.params);
-    if !(ne0.ssr < guard) {
+    let report = chord_stage(&problem, sub.params, ne0, options);
+    // The drift model's all-sample optimum is below the static one, itself
+    // below the guard: a result above it means the subsample misled.
+    // (The start may be above it: without a real drift, the subsample's
+    // drift terms fit its noise and cost more on all samples than they
+    // gain.)
+    if !(report.cost < guard) {
         return Ok(None);
     }
-    let report = chord_stage(&problem, sub.params, ne0, options);
     // The static part of the report: the subsample's static optimum in
     // the all-sample basis, and its RMS on all samples (the guard).
     let params = target.to_params(&p_static);

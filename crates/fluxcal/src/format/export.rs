@@ -13,6 +13,7 @@
 use crate::error::{Error, Result};
 use crate::format::CalibrationFile;
 use crate::model::angle_matrix;
+use crate::model::covariate::{Covariate, CovariateKind};
 use std::fmt::Write;
 use std::str::FromStr;
 
@@ -96,6 +97,67 @@ fn horner_expr(order: usize, x: &str, coef: impl Fn(usize) -> String) -> String 
     e
 }
 
+/// The argument of the generated function for one covariate: `temperature`
+/// or `time` (a second covariate of the same kind gets its index appended),
+/// and the prefix of its constants, `{NAME}_TEMPERATURE`.
+fn covariate_args(covs: &[Covariate], upper: &str) -> Vec<(String, String)> {
+    covs.iter()
+        .enumerate()
+        .map(|(k, c)| {
+            let base = match c.kind {
+                CovariateKind::Temperature => "temperature",
+                CovariateKind::Time => "time",
+            };
+            let dup = covs[..k].iter().any(|o| o.kind == c.kind);
+            let arg = if dup {
+                format!("{base}{k}")
+            } else {
+                base.to_string()
+            };
+            let konst = format!("{upper}_{}", arg.to_ascii_uppercase());
+            (arg, konst)
+        })
+        .collect()
+}
+
+/// `Σ_p c[p-1] u^p` as [`crate::model::covariate::params_at`] evaluates
+/// it, `((c[P-1] u + c[P-2]) u + ...) u`, with `c[n]` written `coef(n)`.
+fn drift_poly_expr(order: usize, u: &str, coef: impl Fn(usize) -> String) -> String {
+    let mut e = format!("{} * {u}", coef(order - 1));
+    for n in (0..order - 1).rev() {
+        e = format!("({e} + {}) * {u}", coef(n));
+    }
+    e
+}
+
+/// The covariates of `cal` that the export can write: offset and scale
+/// drifts (an angle drift would need sines and cosines per reading, which
+/// the self-contained code does not have).
+fn exportable_covariates(cal: &CalibrationFile) -> Result<&[Covariate]> {
+    let covs = cal.covariates.as_deref().unwrap_or(&[]);
+    for c in covs {
+        c.coefficients
+            .validate()
+            .map_err(|m| Error::InvalidData(format!("the calibration cannot be exported: {m}")))?;
+        if c.coefficients.angles_deg.is_some() {
+            return Err(Error::InvalidData(format!(
+                "the calibration's angles drift with {} (column '{}'): the export writes offset and scale drifts only; refit with --temp-terms offset,scale (or --time-terms) to export it",
+                c.kind, c.column
+            )));
+        }
+        if !(c.reference.is_finite()
+            && c.range.iter().all(|v| v.is_finite())
+            && c.range[0] <= c.range[1])
+        {
+            return Err(Error::InvalidData(format!(
+                "the calibration cannot be exported: the {} reference or range is not finite",
+                c.kind
+            )));
+        }
+    }
+    Ok(covs)
+}
+
 /// Source code applying the calibration in `cal`; `name` prefixes every
 /// identifier (`{name}_apply`, `{NAME}_OFFSET`, ...); `source` (e.g. the
 /// calibration file's path) is named in the header comment.
@@ -109,8 +171,10 @@ pub fn export(
     cal.params
         .validate()
         .map_err(|m| Error::InvalidData(format!("the calibration cannot be exported: {m}")))?;
+    let covs = exportable_covariates(cal)?;
     let p = &cal.params;
     let upper = name.to_ascii_uppercase();
+    let args = covariate_args(covs, &upper);
     let t = angle_matrix(
         p.alpha_deg.to_radians(),
         p.beta_deg.to_radians(),
@@ -157,6 +221,26 @@ pub fn export(
         lit(p.beta_deg),
         lit(p.gamma_deg)
     );
+    for (c, (arg, _)) in covs.iter().zip(&args) {
+        let _ = writeln!(
+            s,
+            "{c1} Drift with {} (argument `{arg}`, column '{}', unit '{}'): u = {arg} - {}, the",
+            c.kind,
+            comment_text(&c.column),
+            comment_text(&c.unit),
+            lit(c.reference)
+        );
+        let _ = writeln!(
+            s,
+            "{c1}   {arg} clamped to the fitted range {} to {} first (as fluxcal apply's default",
+            lit(c.range[0]),
+            lit(c.range[1])
+        );
+        let _ = writeln!(
+            s,
+            "{c1}   --outside clamp); offset_i += sum_p d_i[p-1] u^p; k_i[0] *= 1 + sum_p s_i[p-1] u^p."
+        );
+    }
     let _ = writeln!(s, "{c1} Self-contained: no headers, crates or libraries.");
     if lang == Lang::C {
         let _ = writeln!(s, "{cl}");
@@ -198,15 +282,53 @@ pub fn export(
             for (n, v) in tnames {
                 let _ = writeln!(s, "static const double {upper}_{n} = {};", lit(v));
             }
-            let _ = writeln!(s, "\n/* Calibrated vector b of one raw reading m. */");
-            let _ = writeln!(s, "void {name}_apply(const double m[3], double b[3])\n{{");
-            let _ = writeln!(s, "    const double x = m[0], y = m[1], z = m[2];");
-            for (i, a) in axes.iter().enumerate() {
-                let e = horner_expr(p.k[i].len() - 1, x[i], |n| format!("{upper}_K{a}[{n}]"));
+            for (c, (_, konst)) in covs.iter().zip(&args) {
+                let order = c.coefficients.order();
                 let _ = writeln!(
                     s,
-                    "    const double v{} = {e} * ({} - {upper}_OFFSET[{i}]);",
-                    x[i], x[i]
+                    "/* {} drift: reference, fitted range, coefficients [axis][p - 1]. */",
+                    c.kind
+                );
+                let _ = writeln!(s, "static const double {konst}_REF = {};", lit(c.reference));
+                let _ = writeln!(s, "static const double {konst}_MIN = {};", lit(c.range[0]));
+                let _ = writeln!(s, "static const double {konst}_MAX = {};", lit(c.range[1]));
+                for (group, g) in [
+                    ("DOFFSET", &c.coefficients.offset),
+                    ("DSCALE", &c.coefficients.scale),
+                ] {
+                    if let Some(g) = g {
+                        let rows: Vec<String> =
+                            g.iter().map(|r| format!("{{{}}}", list(r))).collect();
+                        let _ = writeln!(
+                            s,
+                            "static const double {konst}_{group}[3][{order}] = {{{}}};",
+                            rows.join(", ")
+                        );
+                    }
+                }
+            }
+            let extra: String = args.iter().map(|(a, _)| format!(", double {a}")).collect();
+            let what = if covs.is_empty() {
+                ""
+            } else {
+                " at the given covariates"
+            };
+            let _ = writeln!(s, "\n/* Calibrated vector b of one raw reading m{what}. */");
+            let _ = writeln!(
+                s,
+                "void {name}_apply(const double m[3]{extra}, double b[3])\n{{"
+            );
+            let _ = writeln!(s, "    const double x = m[0], y = m[1], z = m[2];");
+            let (e_of, k0_of) = drift_lines(&mut s, lang, covs, &args, &upper);
+            for (i, a) in axes.iter().enumerate() {
+                let e = horner_expr(p.k[i].len() - 1, x[i], |n| match (n, &k0_of) {
+                    (0, Some(k0)) => k0[i].clone(),
+                    _ => format!("{upper}_K{a}[{n}]"),
+                });
+                let _ = writeln!(
+                    s,
+                    "    const double v{} = {e} * ({} - {});",
+                    x[i], x[i], e_of[i]
                 );
             }
             let _ = writeln!(s, "    b[0] = {upper}_T00 * vx + {upper}_T01 * vy;");
@@ -242,16 +364,55 @@ pub fn export(
                 );
                 let _ = writeln!(s, "pub const {upper}_{n}: f64 = {};", lit(v));
             }
-            let _ = writeln!(s, "\n/// Calibrated vector of one raw reading `m`.");
-            let _ = writeln!(s, "pub fn {name}_apply(m: [f64; 3]) -> [f64; 3] {{");
-            let _ = writeln!(s, "    let [x, y, z] = m;");
-            for (i, a) in axes.iter().enumerate() {
-                let e = horner_expr(p.k[i].len() - 1, x[i], |n| format!("{upper}_K{a}[{n}]"));
+            for c in covs.iter().zip(&args) {
+                let (c, (_, konst)) = c;
+                let order = c.coefficients.order();
+                let _ = writeln!(s, "/// Reference of the {} drift.", c.kind);
+                let _ = writeln!(s, "pub const {konst}_REF: f64 = {};", lit(c.reference));
                 let _ = writeln!(
                     s,
-                    "    let v{} = {e} * ({} - {upper}_OFFSET[{i}]);",
-                    x[i], x[i]
+                    "/// Fitted range of the {} (values outside are clamped).",
+                    c.kind
                 );
+                let _ = writeln!(s, "pub const {konst}_MIN: f64 = {};", lit(c.range[0]));
+                let _ = writeln!(
+                    s,
+                    "/// Fitted range of the {} (values outside are clamped).",
+                    c.kind
+                );
+                let _ = writeln!(s, "pub const {konst}_MAX: f64 = {};", lit(c.range[1]));
+                for (group, what, g) in [
+                    ("DOFFSET", "Offset drift", &c.coefficients.offset),
+                    ("DSCALE", "Relative scale drift", &c.coefficients.scale),
+                ] {
+                    if let Some(g) = g {
+                        let rows: Vec<String> =
+                            g.iter().map(|r| format!("[{}]", list(r))).collect();
+                        let _ = writeln!(s, "/// {what} with the {}, `[axis][p - 1]`.", c.kind);
+                        let _ = writeln!(
+                            s,
+                            "pub const {konst}_{group}: [[f64; {order}]; 3] = [{}];",
+                            rows.join(", ")
+                        );
+                    }
+                }
+            }
+            let extra: String = args.iter().map(|(a, _)| format!(", {a}: f64")).collect();
+            let what = if covs.is_empty() {
+                ""
+            } else {
+                " at the given covariates"
+            };
+            let _ = writeln!(s, "\n/// Calibrated vector of one raw reading `m`{what}.");
+            let _ = writeln!(s, "pub fn {name}_apply(m: [f64; 3]{extra}) -> [f64; 3] {{");
+            let _ = writeln!(s, "    let [x, y, z] = m;");
+            let (e_of, k0_of) = drift_lines(&mut s, lang, covs, &args, &upper);
+            for (i, a) in axes.iter().enumerate() {
+                let e = horner_expr(p.k[i].len() - 1, x[i], |n| match (n, &k0_of) {
+                    (0, Some(k0)) => k0[i].clone(),
+                    _ => format!("{upper}_K{a}[{n}]"),
+                });
+                let _ = writeln!(s, "    let v{} = {e} * ({} - {});", x[i], x[i], e_of[i]);
             }
             let _ = writeln!(s, "    [");
             let _ = writeln!(s, "        {upper}_T00 * vx + {upper}_T01 * vy,");
@@ -262,6 +423,81 @@ pub fn export(
         }
     }
     Ok(s)
+}
+
+/// Writes the lines of the apply function that move the offsets and
+/// `k_i[0]` to the covariates (the operations of
+/// [`crate::model::covariate::params_at`] in its order: per covariate,
+/// clamp, `u`, the offsets' polynomials added in turn; the relative scale
+/// drifts summed, then `k_i[0] (1 + rel_i)`), and returns the expressions
+/// of the offsets and (when a scale drifts) of the `k_i[0]`.
+fn drift_lines(
+    s: &mut String,
+    lang: Lang,
+    covs: &[Covariate],
+    args: &[(String, String)],
+    upper: &str,
+) -> ([String; 3], Option<[String; 3]>) {
+    let axes = ["X", "Y", "Z"];
+    let x = ["x", "y", "z"];
+    let offsets = [0, 1, 2].map(|i| format!("{upper}_OFFSET[{i}]"));
+    if covs.is_empty() {
+        return (offsets, None);
+    }
+    let decl = match lang {
+        Lang::C => "const double",
+        Lang::Rust => "let",
+    };
+    let mut e = offsets;
+    let mut rel: [Option<String>; 3] = [None, None, None];
+    for (k, (c, (arg, konst))) in covs.iter().zip(args).enumerate() {
+        let order = c.coefficients.order();
+        let u = format!("u{k}");
+        match lang {
+            Lang::C => {
+                let _ = writeln!(
+                    s,
+                    "    const double {u} = ({arg} < {konst}_MIN ? {konst}_MIN : ({arg} > {konst}_MAX ? {konst}_MAX : {arg})) - {konst}_REF;"
+                );
+            }
+            Lang::Rust => {
+                let _ = writeln!(
+                    s,
+                    "    let {u} = {arg}.clamp({konst}_MIN, {konst}_MAX) - {konst}_REF;"
+                );
+            }
+        }
+        if c.coefficients.offset.is_some() {
+            for i in 0..3 {
+                let poly = drift_poly_expr(order, &u, |n| format!("{konst}_DOFFSET[{i}][{n}]"));
+                let name = format!("e{}{k}", x[i]);
+                let _ = writeln!(s, "    {decl} {name} = {} + {poly};", e[i]);
+                e[i] = name;
+            }
+        }
+        if c.coefficients.scale.is_some() {
+            for i in 0..3 {
+                let poly = drift_poly_expr(order, &u, |n| format!("{konst}_DSCALE[{i}][{n}]"));
+                rel[i] = Some(match rel[i].take() {
+                    None => poly,
+                    Some(prev) => format!("{prev} + {poly}"),
+                });
+            }
+        }
+    }
+    let k0 = rel.iter().all(Option::is_some).then(|| {
+        [0, 1, 2].map(|i| {
+            let name = format!("k{}0", x[i]);
+            let _ = writeln!(
+                s,
+                "    {decl} {name} = {upper}_K{}[0] * (1.0 + {});",
+                axes[i],
+                rel[i].as_deref().expect("checked")
+            );
+            name
+        })
+    });
+    (e, k0)
 }
 
 #[cfg(test)]

@@ -587,6 +587,10 @@ pub struct Recording {
     pub proton_bias_nt: f64,
     /// Heading of the turntable's zero drawn for this run, degrees.
     pub heading_deg: f64,
+    /// Sensor temperature of each row, °C (averaged like the readings),
+    /// when recorded with an ambient ramp ([`record_with_temperature`]);
+    /// empty otherwise, and then not written.
+    pub temperature: Vec<f64>,
 }
 
 impl Recording {
@@ -610,14 +614,18 @@ impl Recording {
 
     /// Writes the recording as CSV with a header: `t,x,y,z,f`, and for a
     /// position-labelled (raw symmetric) recording `t,position,x,y,z,f`
-    /// (position empty while the turntable moves). Fixed decimals, so the
-    /// same recording always gives the same bytes.
+    /// (position empty while the turntable moves), with a last column `T`
+    /// (sensor temperature, °C, 3 decimals) when the recording has
+    /// temperatures. Fixed decimals, so the same recording always gives the
+    /// same bytes.
     pub fn write_csv<W: std::io::Write>(&self, mut w: W) -> std::io::Result<()> {
         let labelled = !self.position.is_empty();
+        let temps = !self.temperature.is_empty();
+        let t_col = if temps { ",T" } else { "" };
         if labelled {
-            writeln!(w, "t,position,x,y,z,f")?;
+            writeln!(w, "t,position,x,y,z,f{t_col}")?;
         } else {
-            writeln!(w, "t,x,y,z,f")?;
+            writeln!(w, "t,x,y,z,f{t_col}")?;
         }
         let (dm, df) = (self.decimals_m, self.decimals_f);
         for k in 0..self.m.len() {
@@ -629,7 +637,11 @@ impl Recording {
                 write!(w, ",")?;
             }
             let [x, y, z] = self.m[k];
-            writeln!(w, "{x:.dm$},{y:.dm$},{z:.dm$},{:.df$}", self.f[k])?;
+            write!(w, "{x:.dm$},{y:.dm$},{z:.dm$},{:.df$}", self.f[k])?;
+            if temps {
+                write!(w, ",{:.3}", self.temperature[k])?;
+            }
+            writeln!(w)?;
         }
         Ok(())
     }
@@ -676,6 +688,11 @@ struct Run<'a> {
     t: f64,
     /// Current temperature fluctuation (an Ornstein–Uhlenbeck process), K.
     temperature: f64,
+    /// The ambient ramp `(start °C, end °C, t0 s, t1 s)` of
+    /// [`record_with_temperature`].
+    ambient: Option<(f64, f64, f64, f64)>,
+    /// Sensor temperature of the last sample, °C (with `ambient`).
+    last_temperature: f64,
 }
 
 /// `Rz(a)ᵀ v`.
@@ -717,6 +734,8 @@ impl<'a> Run<'a> {
             heading,
             t: 0.0,
             temperature: env.temperature_fluctuation_k * temperature0,
+            ambient: None,
+            last_temperature: f64::NAN,
         })
     }
 
@@ -752,7 +771,16 @@ impl<'a> Run<'a> {
                 b[0], b[1], b[2]
             ))
         })?;
-        let dt = self.bench.warming(self.t) + self.temperature;
+        let mut dt = self.bench.warming(self.t) + self.temperature;
+        if let Some((start, end, t0, t1)) = self.ambient {
+            let x = if t1 > t0 {
+                ((self.t - t0) / (t1 - t0)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            dt += (end - start) * x;
+            self.last_temperature = start + dt;
+        }
         let mut m = [0.0; 3];
         for i in 0..3 {
             let w = fg.hysteresis_nt[i];
@@ -788,8 +816,59 @@ impl<'a> Run<'a> {
 /// Simulates one run of `strategy` on `bench`. The same bench, strategy and
 /// seed always give the same recording.
 pub fn record(bench: &Bench, strategy: &Strategy, seed: u64) -> Result<Recording> {
+    record_in(bench, strategy, seed, None)
+}
+
+/// [`record`] with the ambient temperature ramping linearly from
+/// `ambient_c[0]` to `ambient_c[1]` °C between the first and the last
+/// recorded row (a thermal ramp during the rotation), and the sensor
+/// temperature written as column `T`: the ambient plus the profile's
+/// warm-up and fluctuation, `T(t) = start + ramp(t) + ΔT(t)`. The offsets
+/// drift by the profile's `offset_tempco_nt_per_k` times `T(t) - start`
+/// (without a ramp, [`record`] applies the same drift to the warm-up and
+/// fluctuation alone), so `fit --temp-col T` has a drift to find: 15, −12,
+/// 18 nT/K for `mag3300`. The random draws are those of [`record`] with the
+/// same seed (the temperature does not draw), so only the drift and the
+/// column differ.
+pub fn record_with_temperature(
+    bench: &Bench,
+    strategy: &Strategy,
+    seed: u64,
+    ambient_c: [f64; 2],
+) -> Result<Recording> {
+    if !ambient_c.iter().all(|v| v.is_finite() && v.abs() < 1e4) {
+        return Err(Error::option(
+            "temperature_range",
+            format!(
+                "the ambient temperature range {} to {} must be finite numbers (°C)",
+                ambient_c[0], ambient_c[1]
+            ),
+        ));
+    }
+    // The times of the first and last rows: the same draws without the
+    // ramp give the same rows at the same times.
+    let dry = record(bench, strategy, seed)?;
+    let (t0, t1) = match (dry.t.first(), dry.t.last()) {
+        (Some(a), Some(b)) => (*a, *b),
+        _ => (0.0, 0.0),
+    };
+    record_in(
+        bench,
+        strategy,
+        seed,
+        Some((ambient_c[0], ambient_c[1], t0, t1)),
+    )
+}
+
+fn record_in(
+    bench: &Bench,
+    strategy: &Strategy,
+    seed: u64,
+    ambient: Option<(f64, f64, f64, f64)>,
+) -> Result<Recording> {
     strategy.validate()?;
     let mut run = Run::new(bench, seed)?;
+    run.ambient = ambient;
     let fg = &bench.fluxgate;
     let mut out = Recording {
         decimals_m: decimals_for(fg.resolution_nt),
@@ -839,6 +918,7 @@ fn symmetric(run: &mut Run, out: &mut Recording, step: f64, dwell_s: f64, raw: b
                     let (m, f) = run.sample(hh, vv)?;
                     if raw {
                         push(out, t, Some(None), m, f);
+                        push_temperature(run, out, run.last_temperature);
                     }
                 }
             }
@@ -847,16 +927,19 @@ fn symmetric(run: &mut Run, out: &mut Recording, step: f64, dwell_s: f64, raw: b
             // Rest and record.
             let t0 = run.t;
             let mut sum = [0.0; 4];
+            let mut temp_sum = 0.0;
             for _ in 0..dwell {
                 let t = run.t;
                 let (m, f) = run.sample(h, v)?;
                 if raw {
                     push(out, t, Some(Some(position)), m, f);
+                    push_temperature(run, out, run.last_temperature);
                 }
                 for i in 0..3 {
                     sum[i] += m[i];
                 }
                 sum[3] += f;
+                temp_sum += run.last_temperature;
             }
             if !raw {
                 let n = dwell as f64;
@@ -868,10 +951,18 @@ fn symmetric(run: &mut Run, out: &mut Recording, step: f64, dwell_s: f64, raw: b
                     [sum[0] / n, sum[1] / n, sum[2] / n],
                     sum[3] / n,
                 );
+                push_temperature(run, out, temp_sum / n);
             }
         }
     }
     Ok(())
+}
+
+/// Appends a row's sensor temperature when the run records it.
+fn push_temperature(run: &Run, out: &mut Recording, temperature: f64) {
+    if run.ambient.is_some() {
+        out.temperature.push(temperature);
+    }
 }
 
 fn push(out: &mut Recording, t: f64, position: Option<Option<usize>>, m: [f64; 3], f: f64) {
@@ -910,6 +1001,7 @@ fn random(run: &mut Run, out: &mut Recording, n: usize) -> Result<()> {
         let (m, f) = run.sample(angle[0], angle[1])?;
         if k >= lead_in {
             push(out, t, None, m, f);
+            push_temperature(run, out, run.last_temperature);
         }
         for s in 0..2 {
             if run.rng.random::<f64>() < flip_p {
@@ -1522,5 +1614,65 @@ mod tests {
         b.fluxgate.noise_nt = -1.0;
         let e = b.validate().unwrap_err().to_string();
         assert!(e.contains("noise_nt"), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod temperature_tests {
+    use super::*;
+    use crate::calibrate::fit::{fit_covariates, CovariateInput};
+    use crate::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
+    use crate::{FitOptions, ModelSpec};
+
+    /// A random run with the ambient ramping 20 → 40 °C: the default
+    /// recording is unchanged (no `T` column, the same draws), the column
+    /// follows the ramp, and a poly3 fit with linear temperature terms
+    /// recovers the MAG3300's offset drift of 15, −12, 18 nT/K.
+    #[test]
+    fn temperature_ramp_is_written_and_its_drift_recovered() {
+        let bench = Bench::mag3300();
+        let strategy = Strategy::Random { n: 24_000 };
+        let plain = record(&bench, &strategy, 5).unwrap();
+        let warm = record_with_temperature(&bench, &strategy, 5, [20.0, 40.0]).unwrap();
+        assert!(plain.temperature.is_empty());
+        assert!(plain.to_csv_string().starts_with("t,x,y,z,f\n"));
+        assert!(warm.to_csv_string().starts_with("t,x,y,z,f,T\n"));
+        assert_eq!(plain.t, warm.t);
+        assert_eq!(plain.f, warm.f);
+        assert_eq!(warm.temperature.len(), warm.len());
+        let (first, last) = (warm.temperature[0], *warm.temperature.last().unwrap());
+        // The ramp plus the warm-up (4 K, τ = 15 min) and a 3 K fluctuation.
+        assert!(first > 10.0 && first < 30.0, "{first}");
+        assert!(last - first > 12.0, "{first} -> {last}");
+        let input = [CovariateInput {
+            spec: CovariateSpec {
+                kind: CovariateKind::Temperature,
+                order: 1,
+                terms: DriftTerms::default(),
+            },
+            column: "T",
+            unit: "degC",
+            values: &warm.temperature,
+        }];
+        let options = FitOptions::new(ModelSpec::poly(3).unwrap());
+        let rep = fit_covariates((&warm.m, &warm.f, None), &input, &options, false).unwrap();
+        let drift = rep.drift.as_ref().unwrap();
+        let c = &drift.covariates[0];
+        let d = c.coefficients.offset.as_ref().unwrap();
+        let se = c.std_errors.as_ref().unwrap().offset.as_ref().unwrap();
+        eprintln!(
+            "static {} -> {} nT; offset drift {:?} ± {:?}",
+            drift.static_rms, rep.rms_after, d, se
+        );
+        let truth = bench.fluxgate.offset_tempco_nt_per_k;
+        for i in 0..3 {
+            assert!(
+                (d[i][0] - truth[i]).abs() < 1.0,
+                "axis {i}: {} vs {}",
+                d[i][0],
+                truth[i]
+            );
+        }
+        assert!(rep.rms_after < 0.8 * drift.static_rms);
     }
 }
