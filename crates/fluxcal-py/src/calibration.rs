@@ -5,6 +5,7 @@ use crate::convert::{self, Scalars};
 use crate::errors::{self, guarded, InputError};
 use fluxcal::calibrate::select::Calibration as LibCalibration;
 use fluxcal::format::CalibrationFile;
+use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, Outside};
 use fluxcal::model::metrics;
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
@@ -153,17 +154,36 @@ impl Calibration {
         }
     }
 
+    /// The drifts of a calibration fitted with covariates (a list of
+    /// dicts: kind, column, unit, reference, range, coefficients,
+    /// std_errors, as the file's "covariates" block), or None.
+    #[getter]
+    fn covariates<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py(py, &self.file.covariates)
+    }
+
     /// Calibrated vectors B (paper eq. 7) of raw readings m, an (N, 3)
     /// array in the calibration's `units`: an (N, 3) float64 array in the
     /// unit of the reference it was fitted to. Non-finite readings give
     /// non-finite rows. The GIL is released while it runs.
+    ///
+    /// A calibration with covariates needs their values per sample:
+    /// `temperature` and/or `time`, (N,) arrays in the units it was fitted
+    /// with. Values outside the fitted range are clamped to it
+    /// (`outside="clamp"`, as `fluxcal apply`), used as they are
+    /// (`"extrapolate"`), or refused (`"error"`, InputError).
+    #[pyo3(signature = (m, *, temperature=None, time=None, outside="clamp"))]
     fn apply<'py>(
         &self,
         py: Python<'py>,
         m: &Bound<'py, PyAny>,
+        temperature: Option<&Bound<'py, PyAny>>,
+        time: Option<&Bound<'py, PyAny>>,
+        outside: &str,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let v = convert::vectors(m, "m")?;
         let m = v.as_slice();
+        let drift = self.drift_inputs(m.len(), temperature, time, outside)?;
         let mut out = vec![0.0f64; 3 * m.len()];
         let params = &self.file.params;
         py.detach(|| {
@@ -171,9 +191,14 @@ impl Calibration {
                 let a = params.applier();
                 out.par_chunks_mut(3 * CHUNK)
                     .zip(m.par_chunks(CHUNK))
-                    .for_each(|(o, m)| {
-                        for (o, x) in o.chunks_exact_mut(3).zip(m) {
-                            o.copy_from_slice(&a.apply(*x));
+                    .enumerate()
+                    .for_each(|(c, (o, m))| {
+                        for (j, (o, x)) in o.chunks_exact_mut(3).zip(m).enumerate() {
+                            let b = match &drift {
+                                None => a.apply(*x),
+                                Some(d) => d.params_at(params, c * CHUNK + j).apply(*x),
+                            };
+                            o.copy_from_slice(&b);
                         }
                     });
                 Ok(())
@@ -185,14 +210,20 @@ impl Calibration {
         Ok(PyArray2::from_owned_array(py, arr))
     }
 
-    /// |B| of raw readings m, (N, 3): an (N,) float64 array.
+    /// |B| of raw readings m, (N, 3): an (N,) float64 array
+    /// (`temperature`, `time`, `outside` as for `apply`).
+    #[pyo3(signature = (m, *, temperature=None, time=None, outside="clamp"))]
     fn magnitude<'py>(
         &self,
         py: Python<'py>,
         m: &Bound<'py, PyAny>,
+        temperature: Option<&Bound<'py, PyAny>>,
+        time: Option<&Bound<'py, PyAny>>,
+        outside: &str,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let v = convert::vectors(m, "m")?;
         let m = v.as_slice();
+        let drift = self.drift_inputs(m.len(), temperature, time, outside)?;
         let mut out = vec![0.0f64; m.len()];
         let params = &self.file.params;
         py.detach(|| {
@@ -200,9 +231,15 @@ impl Calibration {
                 let a = params.applier();
                 out.par_chunks_mut(CHUNK)
                     .zip(m.par_chunks(CHUNK))
-                    .for_each(|(o, m)| {
-                        for (o, x) in o.iter_mut().zip(m) {
-                            *o = a.magnitude(*x);
+                    .enumerate()
+                    .for_each(|(c, (o, m))| {
+                        for (j, (o, x)) in o.iter_mut().zip(m).enumerate() {
+                            *o = match &drift {
+                                None => a.magnitude(*x),
+                                Some(d) => fluxcal::model::norm(
+                                    d.params_at(params, c * CHUNK + j).apply(*x),
+                                ),
+                            };
                         }
                     });
                 Ok(())
@@ -216,13 +253,20 @@ impl Calibration {
     /// {"n", "model", "units", "rms_before", "rms_after"}, as `fluxcal
     /// eval --json`. Use samples the calibration was not fitted to for an
     /// out-of-sample figure.
-    #[pyo3(signature = (m, f=None, *, field=None))]
+    ///
+    /// A calibration with covariates takes `temperature` and/or `time` and
+    /// `outside` as `apply` does.
+    #[pyo3(signature = (m, f=None, *, field=None, temperature=None, time=None, outside="clamp"))]
+    #[allow(clippy::too_many_arguments)]
     fn eval<'py>(
         &self,
         py: Python<'py>,
         m: &Bound<'py, PyAny>,
         f: Option<&Bound<'py, PyAny>>,
         field: Option<f64>,
+        temperature: Option<&Bound<'py, PyAny>>,
+        time: Option<&Bound<'py, PyAny>>,
+        outside: &str,
     ) -> PyResult<Bound<'py, PyDict>> {
         let v = convert::vectors(m, "m")?;
         let n = v.len();
@@ -241,9 +285,22 @@ impl Calibration {
             }
         };
         let (m, f) = (v.as_slice(), s.as_slice());
+        let drift = self.drift_inputs(n, temperature, time, outside)?;
         let params = &self.file.params;
         let (before, after) = py.detach(|| {
-            guarded(|| Ok((metrics::rms_before(m, f), metrics::rms_after(params, m, f))))
+            guarded(|| {
+                let after = match &drift {
+                    None => metrics::rms_after(params, m, f),
+                    Some(d) => {
+                        let cols: Vec<&[f64]> = d.values.iter().map(|v| &v[..]).collect();
+                        let (rms, _) = fluxcal::model::covariate::rms_after_drift(
+                            params, d.covs, m, f, &cols, d.outside,
+                        );
+                        rms.unwrap_or(f64::NAN)
+                    }
+                };
+                Ok((metrics::rms_before(m, f), after))
+            })
         })?;
         if !(before.is_finite() && after.is_finite()) {
             return Err(InputError::new_err(format!(
@@ -310,6 +367,94 @@ impl Calibration {
             p.alpha_deg, p.beta_deg, p.gamma_deg
         );
         s
+    }
+}
+
+/// The covariate values of one call of `apply`, `magnitude` or `eval`, in
+/// the order of the calibration's covariates.
+struct DriftInputs<'a> {
+    covs: &'a [Covariate],
+    values: Vec<Vec<f64>>,
+    outside: Outside,
+}
+
+impl DriftInputs<'_> {
+    /// The parameters at sample `k` (`params_at` of its covariates,
+    /// handled as `outside` says; "error" was checked before).
+    fn params_at(&self, params: &fluxcal::Params, k: usize) -> fluxcal::Params {
+        let u: Vec<f64> = self
+            .covs
+            .iter()
+            .zip(&self.values)
+            .map(|(c, v)| c.offset_of(v[k], self.outside).0)
+            .collect();
+        params_at(params, self.covs, &u)
+    }
+}
+
+impl Calibration {
+    /// The covariate values `apply` and `eval` need: None for a static
+    /// calibration (given values are then refused); for one with
+    /// covariates, each one's (N,) array, checked.
+    fn drift_inputs<'a>(
+        &'a self,
+        n: usize,
+        temperature: Option<&Bound<'_, PyAny>>,
+        time: Option<&Bound<'_, PyAny>>,
+        outside: &str,
+    ) -> PyResult<Option<DriftInputs<'a>>> {
+        let outside: Outside = outside.parse().map_err(|e| errors::to_py(&e))?;
+        let covs = self.file.covariates.as_deref().unwrap_or(&[]);
+        let given = [
+            (CovariateKind::Temperature, temperature),
+            (CovariateKind::Time, time),
+        ];
+        for (kind, v) in &given {
+            if v.is_some() && !covs.iter().any(|c| c.kind == *kind) {
+                return Err(InputError::new_err(format!(
+                    "{kind}= was given, but the calibration has no {kind} drift (fitted without {kind})"
+                )));
+            }
+        }
+        if covs.is_empty() {
+            return Ok(None);
+        }
+        let mut values = Vec::new();
+        for c in covs {
+            let Some(obj) = given
+                .iter()
+                .find(|(k, _)| *k == c.kind)
+                .and_then(|(_, v)| *v)
+            else {
+                return Err(InputError::new_err(format!(
+                    "the calibration drifts with {} (column '{}', {}): give {}=, an (N,) array of its value per sample",
+                    c.kind, c.column, c.unit, c.kind
+                )));
+            };
+            let v = convert::scalars(obj, &c.kind.to_string(), n)?;
+            let v = v.as_slice().to_vec();
+            if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+                return Err(InputError::new_err(format!(
+                    "{}[{k}] is {}: covariate values must be finite",
+                    c.kind, v[k]
+                )));
+            }
+            if outside == Outside::Error {
+                let [lo, hi] = c.range;
+                if let Some(k) = v.iter().position(|x| *x < lo || *x > hi) {
+                    return Err(InputError::new_err(format!(
+                        "{}[{k}] = {} is outside the fitted range {lo} to {hi} {} (outside=\"error\"; \"clamp\" or \"extrapolate\" apply it anyway)",
+                        c.kind, v[k], c.unit
+                    )));
+                }
+            }
+            values.push(v);
+        }
+        Ok(Some(DriftInputs {
+            covs,
+            values,
+            outside,
+        }))
     }
 }
 

@@ -15,9 +15,10 @@ use convert::{Scalars, Vectors};
 use errors::{guarded, Failure, InputError};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
-use fluxcal::calibrate::select::{CalibrateOptions, CvPolicy, ModelChoice};
+use fluxcal::calibrate::select::{CalibrateOptions, CovariateColumn, CvPolicy, ModelChoice};
 use fluxcal::csv::{Columns, ReadOptions};
 use fluxcal::format::CalibrationFile;
+use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::LmOptions;
 use pyo3::prelude::*;
 use rayon::prelude::*;
@@ -31,7 +32,7 @@ fn calibrate_options(
     robust: Option<&str>,
     reject_sigma: Option<f64>,
     folds: Option<usize>,
-    cv_blocks: bool,
+    (cv_blocks, cv_shuffle): (bool, bool),
     seed: u64,
     force: bool,
     warm_start: bool,
@@ -46,9 +47,22 @@ fn calibrate_options(
             )))
         }
     };
-    // As the CLI: blocks when asked, else chosen from the data.
+    // As the CLI: blocks or a shuffle when asked, else chosen from the data.
+    if cv_blocks && cv_shuffle {
+        return Err(InputError::new_err(
+            "give cv_blocks=True or cv_shuffle=True, not both (as fluxcal fit's --cv-blocks and --cv-shuffle)",
+        ));
+    }
+    if (cv_blocks || cv_shuffle) && folds == Some(0) {
+        return Err(InputError::new_err(format!(
+            "{}=True chooses the cross-validation split, but folds=0 turns cross-validation off",
+            if cv_blocks { "cv_blocks" } else { "cv_shuffle" }
+        )));
+    }
     let split = if cv_blocks {
         Split::Blocks
+    } else if cv_shuffle {
+        Split::Shuffled
     } else {
         Split::Auto
     };
@@ -69,9 +83,59 @@ fn calibrate_options(
         }),
         force,
         lines: None,
-        // Temperature and time arrays are not taken from Python yet.
         covariates: Vec::new(),
     })
+}
+
+/// One covariate argument of `fit` (`temperature=`, `time=`).
+struct CovariateArg<'a, 'py> {
+    kind: CovariateKind,
+    values: Option<&'a Bound<'py, PyAny>>,
+    order: usize,
+    terms: &'a str,
+    unit: &'a str,
+}
+
+/// The covariate columns of `fit`: each an (N,) array (stored under the
+/// column name `temperature` or `time`) or, with a DataFrame `m`, a
+/// column name.
+fn covariate_columns(
+    m: &Bound<'_, PyAny>,
+    n: usize,
+    args: &[CovariateArg<'_, '_>],
+) -> PyResult<Vec<CovariateColumn>> {
+    let mut out = Vec::new();
+    for a in args {
+        let Some(obj) = a.values else { continue };
+        let terms: DriftTerms = a.terms.parse().map_err(|e| errors::to_py(&e))?;
+        let (column, values) = if obj.is_instance_of::<pyo3::types::PyString>() {
+            if !convert::is_frame(m) {
+                return Err(InputError::new_err(format!(
+                    "{}='{}' names a column, but m is not a DataFrame: give an (N,) array",
+                    a.kind,
+                    obj.extract::<String>()?
+                )));
+            }
+            let name: String = obj.extract()?;
+            let v = convert::frame_column(m, &name, Some(n))?;
+            (name, v.as_slice().to_vec())
+        } else {
+            let name = a.kind.to_string();
+            let v = convert::scalars(obj, &name, n)?;
+            (name, v.as_slice().to_vec())
+        };
+        out.push(CovariateColumn {
+            spec: CovariateSpec {
+                kind: a.kind,
+                order: a.order,
+                terms,
+            },
+            column,
+            unit: a.unit.to_string(),
+            values,
+        });
+    }
+    Ok(out)
 }
 
 /// The canonical unit name (`nT`, `uT`, `mG`, `G`, `counts`).
@@ -163,14 +227,37 @@ fn samples<'py>(
 ///     Cross-validation folds; 0 for none. Default: 5 up to 100000 samples,
 ///     none above (always for "auto").
 /// cv_blocks : bool, default False
-///     Folds of contiguous rows whatever the data. By default the split is
-///     chosen from the data, as by `fluxcal fit`: contiguous blocks when
-///     neighbouring readings correlate above 0.9 (a time series), a seeded
-///     shuffle otherwise.
+///     Folds of contiguous rows whatever the data (`fluxcal fit
+///     --cv-blocks`). By default the split is chosen from the data, as by
+///     `fluxcal fit`: contiguous blocks when neighbouring readings
+///     correlate above 0.9 (a time series), a seeded shuffle otherwise.
+/// cv_shuffle : bool, default False
+///     Folds of a seeded shuffle of the rows whatever their order (`fluxcal
+///     fit --cv-shuffle`; for independent samples such as one averaged
+///     reading per position). Not with cv_blocks, nor with folds=0.
 /// seed : int, default 0
 ///     Seed of the shuffled cross-validation split.
+/// temperature : array_like, shape (N,), or str, optional
+///     The sensor temperature at each sample (with a DataFrame, a column
+///     name): offsets and scale factors are fitted as polynomials in
+///     T - T0 (T0 the median), as `fluxcal fit --temp-col`. Needs a named
+///     model (not "auto"); not with robust or reject_sigma. An array is
+///     stored under the column name "temperature", which `fluxcal apply`
+///     then reads (or give `--temp-col`).
+/// temp_order : int, default 1
+///     Polynomial order of the temperature drifts (1 to 3).
+/// temp_terms : str, default "offset,scale"
+///     Which groups drift with temperature: offset, scale, angles.
+/// temp_unit : str, default "K"
+///     Unit of the temperature, stored in the file.
+/// time : array_like, shape (N,), or str, optional
+///     Time of each sample (e.g. seconds; with a DataFrame, a column name)
+///     for drifts in time, as `fluxcal fit --time-col`; stored as "time".
+/// time_order, time_terms, time_unit
+///     As for temperature (defaults 1, "offset,scale", "s").
 /// force : bool, default False
-///     Fit even when the orientation coverage cannot determine the model.
+///     Fit even when the orientation coverage cannot determine the model,
+///     or a covariate cannot determine its drifts.
 /// warm_start : bool, default True
 ///     Above 40000 samples, run the model continuation on a subsample of
 ///     about 10000 and refine only the requested model on all samples.
@@ -185,7 +272,10 @@ fn samples<'py>(
 /// Returns
 /// -------
 /// Calibration
-///     `.params` (paper Table I layout: k[i][n] in (input unit)^-n, angles
+///     With covariates, `.params` are the values at the references and
+///     `.covariates` the drifts (per covariate: kind, column, unit,
+///     reference, range, coefficients, std_errors); `.apply(m,
+///     temperature=..., time=...)` applies them. `.params` (paper Table I layout: k[i][n] in (input unit)^-n, angles
 ///     in degrees, offsets in input units), `.uncertainty`, `.coverage`,
 ///     `.cv`, `.report` (the fields of `fluxcal fit --json`), `.apply(m)`,
 ///     `.eval(m, f)`, `.save(path)`.
@@ -211,8 +301,10 @@ fn samples<'py>(
 /// >>> cal = fluxcal.fit(m, f, model="poly3")
 /// >>> cal.report["rms_after"], cal.params["offset"]
 /// >>> b = cal.apply(m)            # calibrated x, y, z in the unit of f
+/// >>> cal = fluxcal.fit(m, f, model="poly3", temperature=t)
+/// >>> b = cal.apply(m, temperature=t)
 #[pyfunction]
-#[pyo3(signature = (m, f=None, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f"))]
+#[pyo3(signature = (m, f=None, *, field=None, model="linear", temperature=None, time=None, robust=None, reject_sigma=None, folds=None, cv_blocks=false, cv_shuffle=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", temp_order=1, temp_terms="offset,scale", temp_unit="K", time_order=1, time_terms="offset,scale", time_unit="s"))]
 #[allow(clippy::too_many_arguments)]
 fn fit<'py>(
     py: Python<'py>,
@@ -220,29 +312,58 @@ fn fit<'py>(
     f: Option<&Bound<'py, PyAny>>,
     field: Option<f64>,
     model: &str,
+    temperature: Option<&Bound<'py, PyAny>>,
+    time: Option<&Bound<'py, PyAny>>,
     robust: Option<&str>,
     reject_sigma: Option<f64>,
     folds: Option<usize>,
     cv_blocks: bool,
+    cv_shuffle: bool,
     seed: u64,
     force: bool,
     warm_start: bool,
     units: &str,
     cols: Option<(String, String, String)>,
     ref_col: &str,
+    temp_order: usize,
+    temp_terms: &str,
+    temp_unit: &str,
+    time_order: usize,
+    time_terms: &str,
+    time_unit: &str,
 ) -> PyResult<Calibration> {
-    let options = calibrate_options(
+    let mut options = calibrate_options(
         model,
         robust,
         reject_sigma,
         folds,
-        cv_blocks,
+        (cv_blocks, cv_shuffle),
         seed,
         force,
         warm_start,
     )?;
     let units = unit_name(units)?;
     let s = samples(m, f, field, &columns(cols), ref_col)?;
+    options.covariates = covariate_columns(
+        m,
+        s.m.len(),
+        &[
+            CovariateArg {
+                kind: CovariateKind::Temperature,
+                values: temperature,
+                order: temp_order,
+                terms: temp_terms,
+                unit: temp_unit,
+            },
+            CovariateArg {
+                kind: CovariateKind::Time,
+                values: time,
+                order: time_order,
+                terms: time_terms,
+                unit: time_unit,
+            },
+        ],
+    )?;
     let (m, f) = (s.m.as_slice(), s.f.as_slice());
     let result = py.detach(|| {
         guarded(|| {
@@ -278,7 +399,8 @@ enum Job<'py> {
 ///     CSV files: lines before the header to ignore.
 /// skip_bad : bool, default False
 ///     CSV files: skip malformed rows instead of failing the sensor.
-/// Other arguments are those of `fit`, the same for every sensor.
+/// Other arguments are those of `fit`, the same for every sensor
+/// (temperature and time drifts are fitted by `fit` only).
 ///
 /// Returns
 /// -------
@@ -295,7 +417,7 @@ enum Job<'py> {
 /// >>> results = fluxcal.fit_many(sorted(glob.glob("fleet/*.csv")), model="poly3")
 /// >>> failed = [r for r in results if isinstance(r, fluxcal.Error)]
 #[pyfunction]
-#[pyo3(signature = (inputs, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", skip_lines=0, skip_bad=false))]
+#[pyo3(signature = (inputs, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, cv_shuffle=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", skip_lines=0, skip_bad=false))]
 #[allow(clippy::too_many_arguments)]
 fn fit_many<'py>(
     py: Python<'py>,
@@ -306,6 +428,7 @@ fn fit_many<'py>(
     reject_sigma: Option<f64>,
     folds: Option<usize>,
     cv_blocks: bool,
+    cv_shuffle: bool,
     seed: u64,
     force: bool,
     warm_start: bool,
@@ -320,7 +443,7 @@ fn fit_many<'py>(
         robust,
         reject_sigma,
         folds,
-        cv_blocks,
+        (cv_blocks, cv_shuffle),
         seed,
         force,
         warm_start,
@@ -488,7 +611,7 @@ fn _time_calibrate<'py>(
     model: &str,
     repeats: usize,
 ) -> PyResult<Vec<f64>> {
-    let options = calibrate_options(model, None, None, None, false, 0, false, true)?;
+    let options = calibrate_options(model, None, None, None, (false, false), 0, false, true)?;
     let s = samples(m, Some(f), None, &columns(None), "f")?;
     let (m, f) = (s.m.as_slice(), s.f.as_slice());
     let times = py.detach(|| {

@@ -51,12 +51,37 @@ class Calibration:
     @property
     def report(self) -> Optional[dict[str, Any]]:
         """The fields of `fluxcal fit --json` (a loaded file: its "fit" section)."""
-    def apply(self, m: _Vectors) -> npt.NDArray[np.float64]:
-        """Calibrated (N, 3) vectors of raw (N, 3) readings."""
-    def magnitude(self, m: _Vectors) -> npt.NDArray[np.float64]:
+    @property
+    def covariates(self) -> Optional[list[dict[str, Any]]]:
+        """The drifts of a fit with temperature/time (the file's "covariates" block), or None."""
+    def apply(
+        self,
+        m: _Vectors,
+        *,
+        temperature: Optional[npt.ArrayLike] = None,
+        time: Optional[npt.ArrayLike] = None,
+        outside: Literal["clamp", "extrapolate", "error"] = "clamp",
+    ) -> npt.NDArray[np.float64]:
+        """Calibrated (N, 3) vectors of raw (N, 3) readings (at each sample's temperature/time
+        when the calibration has drifts)."""
+    def magnitude(
+        self,
+        m: _Vectors,
+        *,
+        temperature: Optional[npt.ArrayLike] = None,
+        time: Optional[npt.ArrayLike] = None,
+        outside: Literal["clamp", "extrapolate", "error"] = "clamp",
+    ) -> npt.NDArray[np.float64]:
         """|B| (N,) of raw (N, 3) readings."""
     def eval(
-        self, m: _Vectors, f: Optional[npt.ArrayLike] = None, *, field: Optional[float] = None
+        self,
+        m: _Vectors,
+        f: Optional[npt.ArrayLike] = None,
+        *,
+        field: Optional[float] = None,
+        temperature: Optional[npt.ArrayLike] = None,
+        time: Optional[npt.ArrayLike] = None,
+        outside: Literal["clamp", "extrapolate", "error"] = "clamp",
     ) -> dict[str, Any]:
         """{"n", "model", "units", "rms_before", "rms_after"} (paper eq. 8)."""
     def save(self, path: _Path) -> None: ...
@@ -68,16 +93,25 @@ def fit(
     *,
     field: Optional[float] = None,
     model: str = "linear",
+    temperature: Optional[Union[npt.ArrayLike, str]] = None,
+    time: Optional[Union[npt.ArrayLike, str]] = None,
     robust: Optional[Literal["huber"]] = None,
     reject_sigma: Optional[float] = None,
     folds: Optional[int] = None,
     cv_blocks: bool = False,
+    cv_shuffle: bool = False,
     seed: int = 0,
     force: bool = False,
     warm_start: bool = True,
     units: str = "nT",
     cols: Optional[Tuple[str, str, str]] = None,
     ref_col: str = "f",
+    temp_order: int = 1,
+    temp_terms: str = "offset,scale",
+    temp_unit: str = "K",
+    time_order: int = 1,
+    time_terms: str = "offset,scale",
+    time_unit: str = "s",
 ) -> Calibration:
     """Fit a calibration to raw readings m (N, 3) and the true magnitude f (N,) or field."""
 
@@ -90,6 +124,7 @@ def fit_many(
     reject_sigma: Optional[float] = None,
     folds: Optional[int] = None,
     cv_blocks: bool = False,
+    cv_shuffle: bool = False,
     seed: int = 0,
     force: bool = False,
     warm_start: bool = True,

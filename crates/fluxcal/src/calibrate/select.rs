@@ -376,10 +376,12 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
     fit_one(m, f, spec, coverage, options, cv.as_ref(), plain)
 }
 
-/// [`calibrate`] with covariates: the static model is checked and fitted
-/// as without them, then its drift terms are added as a further stage
-/// ([`crate::calibrate::fit::fit_drift`]), which refuses covariates that
-/// cannot determine them unless `force`.
+/// [`calibrate`] with covariates: the static model is checked as without
+/// them, then the static model and its drift terms are fitted by
+/// [`crate::calibrate::fit::fit_covariates`] (the static fit, then the
+/// drift stage; warm-started together above
+/// [`crate::calibrate::fit::WARM_START_ABOVE`] samples), which refuses
+/// covariates that cannot determine them unless `force`.
 fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
@@ -404,7 +406,16 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         cv: CvPolicy::Off,
         ..options.clone()
     };
-    let mut cal = calibrate(m, f, &static_options)?;
+    // The static model's checks and coverage refusal as without
+    // covariates; the fit itself is `fit_covariates` (static and drift
+    // stages, warm-started together on large inputs).
+    let sums = crate::calibrate::fit::scan_inputs(m, f, &spec, None)?;
+    let coverage = coverage::assess(m, f, spec);
+    if !options.force {
+        if let Some(e) = coverage.refusal() {
+            return Err(e);
+        }
+    }
     let inputs: Vec<crate::calibrate::fit::CovariateInput<'_>> = options
         .covariates
         .iter()
@@ -415,13 +426,14 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
             values: &c.values,
         })
         .collect();
-    cal.report = crate::calibrate::fit::fit_drift(
+    let report = crate::calibrate::fit::fit_covariates_scanned(
         (m, f, None),
         &inputs,
-        cal.report,
         &fit_options(spec, options),
+        &sums,
         options.force,
-    )?;
+    );
+    let mut cal = fit_one(m, f, spec, coverage, &static_options, None, Some(report))?;
     if options.cv.resolve(options.model, m.len()).is_some() {
         cal.cv_note = Some(
             "cross-validation of fits with covariates is not implemented yet: check on a held-out file with `fluxcal eval`".into(),
