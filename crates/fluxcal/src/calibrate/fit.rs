@@ -812,7 +812,7 @@ fn warm_drift(
     // (The start may be above it: without a real drift, the subsample's
     // drift terms fit its noise and cost more on all samples than they
     // gain.)
-    if !(report.cost < guard) {
+    if report.cost.partial_cmp(&guard) != Some(std::cmp::Ordering::Less) {
         return Ok(None);
     }
     // The static part of the report: the subsample's static optimum in
@@ -973,7 +973,7 @@ fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
     }
     let mut seen: Vec<f64> = Vec::with_capacity(10);
     for &v in values {
-        if !seen.iter().any(|s| *s == v) {
+        if !seen.contains(&v) {
             seen.push(v);
             if seen.len() >= 10 {
                 break;
