@@ -178,3 +178,53 @@ fn warm_drift_fit_reaches_the_all_sample_optimum() {
     }
     assert!(warm.rms_after < 1.1, "{}", warm.rms_after);
 }
+
+/// Without a real drift the subsample's drift terms fit its noise, so the
+/// start of the all-sample stage costs more than the subsample's static
+/// optimum; the warm path still runs (no all-sample static stage) and
+/// reaches the optimum of the path without a warm start.
+#[test]
+fn warm_drift_fit_without_a_real_drift_stays_warm() {
+    use fluxcal::sim::simulate::synthesize_random;
+    let n = WARM_START_ABOVE + 20_011;
+    let s = synthesize_random(&benchmark_sensor(), n, 49_000.0, 1.0, &mut rng(31));
+    let t: Vec<f64> = (0..n).map(|k| 40.0 * k as f64 / (n - 1) as f64).collect();
+    let options = FitOptions::new(ModelSpec::poly(3).unwrap());
+    let input = [CovariateInput {
+        spec: CovariateSpec {
+            kind: CovariateKind::Temperature,
+            order: 1,
+            terms: DriftTerms::default(),
+        },
+        column: "temperature",
+        unit: "K",
+        values: &t,
+    }];
+    let warm = fit_covariates((&s.m, &s.f, None), &input, &options, true).unwrap();
+    let full: Vec<&str> = warm
+        .stages
+        .iter()
+        .filter(|st| st.samples == n)
+        .map(|st| st.model.as_str())
+        .collect();
+    assert_eq!(full, ["poly3+T1"], "{:?}", warm.stages);
+    let exact_options = FitOptions {
+        warm_start: false,
+        ..options.clone()
+    };
+    let exact = fit_covariates((&s.m, &s.f, None), &input, &exact_options, true).unwrap();
+    let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
+    assert!(rel < 1e-9, "{} vs {}", warm.rms_after, exact.rms_after);
+    let se = exact.std_errors.as_ref().unwrap();
+    let (a, b) = (flat(&warm), flat(&exact));
+    for (i, name) in exact.param_names.iter().enumerate() {
+        assert!(
+            (a[i] - b[i]).abs() <= 1e-3 * se[i],
+            "{name}: {} vs {} (se {})",
+            a[i],
+            b[i],
+            se[i]
+        );
+    }
+    assert!(warm.rms_after < warm.drift.as_ref().unwrap().static_rms);
+}
