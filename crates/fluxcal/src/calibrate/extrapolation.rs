@@ -49,10 +49,11 @@ pub const MAX_DATA_SAMPLES: usize = 4096;
 pub const MAX_DIRECTION_SAMPLES: usize = 65_536;
 
 /// A ratio of the predicted error over the sphere to that at the data
-/// above this is a [`Level::Marginal`] finding: measured on simulated
-/// random rotations, full-sphere runs give 1.1–1.3, the first 199 of 500
-/// samples (21 of 48 cells) 3.7 and the first 61 (13 cells) 20.
-pub const EXTRAPOLATION_WARN_RATIO: f64 = 3.0;
+/// above this is a [`Level::Marginal`] finding: measured on 500 simulated
+/// samples of random rotation with the default standard errors, the whole
+/// run gives 1.3, its first 199 samples (21 of 48 cells) 2.6 and its first
+/// 61 (13 cells) 26.
+pub const EXTRAPOLATION_WARN_RATIO: f64 = 2.0;
 
 /// Calibrated magnitudes within this fraction beyond the fit's range
 /// count as inside it ([`outside`]).

@@ -589,10 +589,12 @@ fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Re
     })
 }
 
-/// [`calibrate`] with covariates: the static model is checked and fitted
-/// as without them, then its drift terms are added as a further stage
-/// ([`crate::calibrate::fit::fit_drift`]), which refuses covariates that
-/// cannot determine them unless `force`.
+/// [`calibrate`] with covariates: the static model is checked as without
+/// them, then the static model and its drift terms are fitted by
+/// [`crate::calibrate::fit::fit_covariates`] (the static fit, then the
+/// drift stage; warm-started together above
+/// [`crate::calibrate::fit::WARM_START_ABOVE`] samples), which refuses
+/// covariates that cannot determine them unless `force`.
 ///
 /// Robust fitting reweights (and rejects) with the drift applied: each
 /// reweighting refines the joint optimum of static and drift terms over
@@ -621,7 +623,16 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         robust: None,
         ..options.clone()
     };
-    let mut cal = calibrate_static(m, f, &static_options)?;
+    // The static model's checks and coverage refusal as without
+    // covariates; the fit itself is `fit_covariates` (static and drift
+    // stages, warm-started together on large inputs).
+    let sums = crate::calibrate::fit::scan_inputs(m, f, &spec, None)?;
+    let coverage = coverage::assess(m, f, spec);
+    if !options.force {
+        if let Some(e) = coverage.refusal() {
+            return Err(e);
+        }
+    }
     let inputs: Vec<CovariateInput<'_>> = options
         .covariates
         .iter()
@@ -633,8 +644,14 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         })
         .collect();
     let fo = fit_options(spec, options);
-    cal.report =
-        crate::calibrate::fit::fit_drift((m, f, None), &inputs, cal.report, &fo, options.force)?;
+    let report = crate::calibrate::fit::fit_covariates_scanned(
+        (m, f, None),
+        &inputs,
+        &fo,
+        &sums,
+        options.force,
+    );
+    let mut cal = fit_one(m, f, spec, coverage, &static_options, None, Some(report))?;
     let fitter = Fitter {
         m,
         f,

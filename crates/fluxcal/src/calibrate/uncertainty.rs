@@ -59,8 +59,9 @@
 //! **Which is reported** ([`SeMethod::Auto`]): for a time series — the
 //! test of the CV split, [`crate::calibrate::crossval::neighbour_correlation`]
 //! above [`crate::calibrate::crossval::TIME_SERIES_CORRELATION`], or a
-//! fit with a time covariate — the block jackknife; otherwise the iid
-//! formula. Chosen by measurement (README "Standard errors",
+//! fit with a time covariate — the block jackknife (the HAC sandwich when
+//! the series is too short for [`MIN_AUTO_BLOCKS`] blocks); otherwise the
+//! iid formula. Chosen by measurement (README "Standard errors",
 //! `scripts/se_check.py`, linear model): on the four public recordings the
 //! jackknife's half-split z-scores are all within ±2.2 and the moving-block
 //! bootstrap spread is 0.62–1.21 of its standard errors, while the HAC
@@ -93,6 +94,11 @@ use serde::{Deserialize, Serialize};
 /// model with P parameters gets P + 2, so that the covariance has full
 /// rank).
 pub const JACKKNIFE_BLOCKS: usize = 20;
+
+/// Below this many jackknife blocks (short time series: fewer than
+/// `2 (P + 1)` samples per block otherwise) [`SeMethod::Auto`] reports the
+/// HAC sandwich instead of the jackknife.
+pub const MIN_AUTO_BLOCKS: usize = 8;
 
 /// Andrews' (1991) constant of the Bartlett kernel's plug-in bandwidth.
 const ANDREWS_BARTLETT: f64 = 1.1447;
@@ -648,13 +654,18 @@ pub(crate) fn attach(
         report.se = None;
         return;
     };
+    let p = report.internal.clone();
+    let np = p.len();
     let method = match method {
+        // A jackknife over a handful of blocks has as few degrees of
+        // freedom, and its one-step refits leave the linear regime: the
+        // first 61 samples of a simulated rotation (3 blocks) give 13 133 nT
+        // predicted over the sphere for 1 025 nT measured there, HAC 1 297.
+        SeMethod::Auto if time_series && jackknife_blocks(n, np) < MIN_AUTO_BLOCKS => SeMethod::Hac,
         SeMethod::Auto if time_series => SeMethod::Jackknife,
         SeMethod::Auto => SeMethod::Iid,
         m => m,
     };
-    let p = report.internal.clone();
-    let np = p.len();
     let mut summary = SeSummary {
         method: SeMethod::Iid,
         residual_correlation: f64::NAN,
@@ -713,7 +724,8 @@ pub(crate) fn attach(
 }
 
 /// Gives the static fit `report` of `(m, f, weights)` the standard errors
-/// of `method` (`Auto`: the jackknife when `time_series`, else iid), as
+/// of `method` (`Auto`: the jackknife, or HAC on a short series, when
+/// `time_series`, else iid), as
 /// [`crate::calibrate::select::calibrate`] does: `std_errors` and
 /// `covariance` become that method's, [`FitReport::se`] records it with
 /// the iid figures.
