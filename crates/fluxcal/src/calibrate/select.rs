@@ -280,7 +280,8 @@ fn fit_one(
         return Err(collapse_error(spec, m.len(), report.directions));
     }
     let mut report = report;
-    if options.covariates.is_empty() {
+    // A drift fit (calibrate_drift's) gets its errors from attach_drift.
+    if report.drift.is_none() {
         uncertainty::attach_static(
             &mut report,
             (m, f, weights.as_deref()),
