@@ -42,6 +42,7 @@ pub fn report_json(
         "params": file.params,
         "uncertainty": file.uncertainty,
         "coverage": cal.coverage,
+        "extrapolation": cal.extrapolation,
         "robust": cal.robust,
         "selection": cal.selection,
         "stages": report.stages,

@@ -30,7 +30,9 @@ def test_fleet_on_local_cluster(tmp_path, cli):
     ok = table[table.error.isna()]
     assert len(ok) == 6
     assert (ok.rms_after < ok.rms_before / 5).all() and ok.converged.all()
-    assert set(ok.coverage) <= {"good", "warning"}
+    # Not refused; poly3 on 1500 samples of random rotation may be flagged
+    # as extrapolated (marginal).
+    assert set(ok.coverage) <= {"good", "marginal"}
     assert all(not math.isnan(x) for x in ok.cv_rms)
     bad = table.set_index("sensor")
     assert bad.loc["sensor_bad", "error"].startswith("InputError: ") and "sensor_bad.csv:3" in bad.loc["sensor_bad", "error"]

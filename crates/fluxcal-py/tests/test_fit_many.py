@@ -58,8 +58,8 @@ def test_fit_releases_the_gil(sim_files):
     # A fit on another thread must leave this thread running: while it
     # holds the GIL this loop would stall for the whole fit.
     m, f = fluxcal.read_csv(sim_files["other"])
-    big_m = np.tile(m, (200, 1))  # 600 000 samples
-    big_f = np.tile(f, 200)
+    big_m = np.tile(m, (600, 1))  # 1 800 000 samples
+    big_f = np.tile(f, 600)
     spans = {}
 
     def work():

@@ -22,6 +22,8 @@ def test_readme_example_reproduces(cli, tmp_path):
     want = " ".join(line[2:].strip() for line in shown.splitlines())
     cli("simulate", "--strategy", "random", "-n", 2000, "--seed", 7, "-o", tmp_path / "rnd.csv")
     cli("simulate", "-o", tmp_path / "sym.csv")
+    cli("simulate", "--strategy", "random", "-n", 20000, "--seed", 3, "--temp-range", "20,40",
+        "-o", tmp_path / "warm.csv")
     out = io.StringIO()
     cwd = os.getcwd()
     os.chdir(tmp_path)
