@@ -27,6 +27,24 @@ fn split_run(dir: &std::path::Path, k: usize) -> (String, String, String) {
     )
 }
 
+/// The first 199 rows too: flagged, and the prediction (with the
+/// dependent-residual errors of a time series) near the held-out RMS.
+#[test]
+fn a_longer_partial_rotation_is_flagged_too() {
+    let dir = fresh_dir("extrapolation_199");
+    let (head, rest, _) = split_run(&dir, 199);
+    let cal = dir.join("head.json");
+    let v = json(&ok(bin().args(["fit", &head, "--json", "-o"]).arg(&cal)));
+    assert_eq!(v["coverage"]["level"], "marginal", "{v}");
+    let predicted = v["extrapolation"]["predicted_rms_sphere"].as_f64().unwrap();
+    let e = json(&ok(bin().args(["eval", "--json"]).arg(&cal).arg(&rest)));
+    let held_out = e["rms_after"].as_f64().unwrap();
+    assert!(
+        predicted > held_out / 2.0 && predicted < held_out * 2.0,
+        "predicted {predicted}, held out {held_out}"
+    );
+}
+
 #[test]
 fn a_partial_rotation_is_flagged_and_eval_warns_outside_it() {
     let dir = fresh_dir("extrapolation_partial");
