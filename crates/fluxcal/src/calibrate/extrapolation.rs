@@ -38,15 +38,15 @@ use crate::numeric::fibonacci_directions;
 use crate::solve::quadric::{fit_ellipsoid, fit_ellipsoid_pd};
 
 /// Directions on the sphere at which the predicted error is evaluated.
-pub const SPHERE_DIRECTIONS: usize = 2000;
+pub const SPHERE_DIRECTIONS: usize = 1000;
 
 /// At most this many of the fit's readings (an even stride) are used for
 /// the predicted error where the data are.
-pub const MAX_DATA_SAMPLES: usize = 4096;
+pub const MAX_DATA_SAMPLES: usize = 1024;
 
 /// At most this many readings (an even stride) give the cells and the
 /// range of magnitudes the fit saw.
-pub const MAX_DIRECTION_SAMPLES: usize = 65_536;
+pub const MAX_DIRECTION_SAMPLES: usize = 8192;
 
 /// A ratio of the predicted error over the sphere to that at the data
 /// above this is a [`Level::Marginal`] finding: measured on 500 simulated
@@ -210,9 +210,18 @@ pub fn assess(report: &FitReport, m: &[[f64; 3]], f: &[f64]) -> Option<Extrapola
 }
 
 /// The magnitudes at which the sphere is evaluated: the median of a
-/// constant reference, else its minimum, quartiles, median and maximum.
+/// constant reference, else its minimum, quartiles, median and maximum
+/// (of an even stride of at most [`MAX_DIRECTION_SAMPLES`] values).
 fn sphere_fields(f: &[f64]) -> Option<Vec<f64>> {
-    let mut sorted: Vec<f64> = f.iter().copied().filter(|v| v.is_finite()).collect();
+    // Quantiles of at most MAX_DIRECTION_SAMPLES values: sorting 10^7 would
+    // cost more than the rest of the assessment.
+    let stride = f.len().div_ceil(MAX_DIRECTION_SAMPLES).max(1);
+    let mut sorted: Vec<f64> = f
+        .iter()
+        .step_by(stride)
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
     if sorted.is_empty() {
         return None;
     }

@@ -631,8 +631,36 @@ pub(crate) fn jackknife_refit(
 
 /// Whether [`SeMethod::Auto`] treats the samples as a time series: the CV
 /// split's test on the readings, or a time covariate.
+///
+/// Above `2 RHO_PAIRS` samples the readings' lag-1 correlation is measured on
+/// [`RHO_PAIRS`] neighbour pairs spread evenly over the log (the whole-log
+/// passes were 4 % of a plain 10^6-sample fit, serial): the decision is
+/// against [`crate::calibrate::crossval::TIME_SERIES_CORRELATION`] = 0.9,
+/// far from both the 0.6 of independent orientations and the 0.99+ of logs.
 pub fn is_time_series(m: &[[f64; 3]], has_time_column: bool) -> bool {
-    has_time_column || resolve_split(Split::Auto, m).0 == Split::Blocks
+    if has_time_column {
+        return true;
+    }
+    if m.len() <= 2 * RHO_PAIRS {
+        return resolve_split(Split::Auto, m).0 == Split::Blocks;
+    }
+    let stride = (m.len() - 1) / RHO_PAIRS;
+    let pairs = || (0..RHO_PAIRS).map(|j| (m[j * stride], m[j * stride + 1]));
+    let mut mean = [0.0; 3];
+    for (a, _) in pairs() {
+        for i in 0..3 {
+            mean[i] += a[i] / RHO_PAIRS as f64;
+        }
+    }
+    let (mut spread, mut steps) = (0.0, 0.0);
+    for (a, b) in pairs() {
+        for i in 0..3 {
+            spread += (a[i] - mean[i]).powi(2);
+            steps += (b[i] - a[i]).powi(2);
+        }
+    }
+    spread > 0.0
+        && 1.0 - steps / (2.0 * spread) > crate::calibrate::crossval::TIME_SERIES_CORRELATION
 }
 
 /// Replaces the standard errors and covariance of `report` by those of
@@ -656,6 +684,7 @@ pub(crate) fn attach(
     };
     let p = report.internal.clone();
     let np = p.len();
+    let asked_iid = method == SeMethod::Iid;
     let method = match method {
         // A jackknife over a handful of blocks has as few degrees of
         // freedom, and its one-step refits leave the linear regime: the
@@ -692,7 +721,9 @@ pub(crate) fn attach(
             c
         }
     };
-    if method == SeMethod::Iid {
+    // Shown only beside iid errors asked for by name (a serial pass: 3 % of
+    // a plain 10^6-sample fit); NaN when `Auto` chose iid.
+    if asked_iid {
         summary.residual_correlation = residual_correlation(problem, &p);
     }
     if let Some(c) = internal {
