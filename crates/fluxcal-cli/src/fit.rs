@@ -645,11 +645,13 @@ fn print_human(
     );
     if let Some(x) = &cal.extrapolation {
         let _ = writeln!(o,
-            "Extrapolation: the parameters' uncertainty predicts an error of |B| of {:.4} {u} where the data are, {:.4} {u} over all directions ({:.1}x; flagged above {})",
+            "Extrapolation: the parameters' uncertainty predicts an error of |B| of {:.4} {u} where the data are, {:.4} {u} over all directions ({:.1}x), so about {:.4} {u} RMS elsewhere (flagged above {}x and {}x the in-sample RMS)",
             x.se_data,
             x.se_sphere,
             x.ratio,
-            fluxcal::calibrate::extrapolation::EXTRAPOLATION_WARN_RATIO
+            x.predicted_rms_sphere,
+            fluxcal::calibrate::extrapolation::EXTRAPOLATION_WARN_RATIO,
+            fluxcal::calibrate::extrapolation::EXTRAPOLATION_WARN_DEGRADATION
         );
     }
     if let Some(r) = &cal.robust {

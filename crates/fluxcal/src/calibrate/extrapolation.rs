@@ -55,6 +55,14 @@ pub const MAX_DIRECTION_SAMPLES: usize = 8192;
 /// 61 (13 cells) 26.
 pub const EXTRAPOLATION_WARN_RATIO: f64 = 2.0;
 
+/// ... and when the predicted RMS over all directions is at least this
+/// many times the in-sample RMS: a calibration whose parameters are less
+/// certain away from the data but whose error there stays near the
+/// in-sample one is not flagged (poly3 on 2000 samples of simulated random
+/// rotation, 40 of 48 cells: ratio 3–6, but about 80 nT predicted against
+/// 63 nT in-sample, 1.27×; the first 199 samples of a run: 5.9×).
+pub const EXTRAPOLATION_WARN_DEGRADATION: f64 = 1.5;
+
 /// Calibrated magnitudes within this fraction beyond the fit's range
 /// count as inside it ([`outside`]).
 pub const FIELD_MARGIN: f64 = 0.1;
@@ -236,17 +244,25 @@ fn sphere_fields(f: &[f64]) -> Option<Vec<f64>> {
 
 /// Adds the finding of an extrapolated calibration to `coverage` (and
 /// raises its level to [`Level::Marginal`]) when the ratio exceeds
-/// [`EXTRAPOLATION_WARN_RATIO`]. The figures are in the reference's unit.
+/// [`EXTRAPOLATION_WARN_RATIO`] and the predicted RMS over all directions
+/// is at least [`EXTRAPOLATION_WARN_DEGRADATION`] times the in-sample RMS.
+/// The figures are in the reference's unit.
 pub fn annotate(coverage: &mut Coverage, x: &Extrapolation) {
     // A NaN ratio (no spread at the data) is no finding.
     if x.ratio.is_nan() || x.ratio <= EXTRAPOLATION_WARN_RATIO {
         return;
     }
+    let in_sample = (x.predicted_rms_sphere.powi(2) - x.se_sphere.powi(2))
+        .max(0.0)
+        .sqrt();
+    if x.predicted_rms_sphere < EXTRAPOLATION_WARN_DEGRADATION * in_sample {
+        return;
+    }
     coverage.findings.push(Finding {
         level: Level::Marginal,
         message: format!(
-            "the calibration is extrapolated: its parameters' uncertainty predicts an error of |B| of {:.4} over all directions but {:.4} where the data are ({:.1}x, reference units); readings in directions the fit did not see may be off by about {:.4} RMS; record more orientations",
-            x.se_sphere, x.se_data, x.ratio, x.predicted_rms_sphere
+            "the calibration is extrapolated: its parameters' uncertainty predicts an error of |B| of {:.4} over all directions but {:.4} where the data are ({:.1}x, reference units); readings in directions the fit did not see may be off by about {:.4} RMS, {:.1} times the in-sample {:.4}; record more orientations",
+            x.se_sphere, x.se_data, x.ratio, x.predicted_rms_sphere, x.predicted_rms_sphere / in_sample, in_sample
         ),
     });
     coverage
