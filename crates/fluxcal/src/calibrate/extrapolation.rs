@@ -25,7 +25,7 @@
 //! RMS of eq. 8. The error is propagated for the static parameters (at
 //! the covariates' reference values for a fit with covariates).
 //!
-//! The gradient is taken by central differences of [`Params::magnitude`]
+//! The gradient is taken by central differences of [`crate::model::Applier::magnitude`]
 //! in paper units with a step of 10⁻³ standard errors: the magnitude is
 //! smooth, and one code path then serves every model.
 
