@@ -275,7 +275,23 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 }
 
 /// Fits a calibration to readings `m` (input units) and reference magnitudes
-/// `f` (reference units).
+/// `f` (reference units). This is the bare fit; [`crate::calibrate()`] adds
+/// the coverage checks, cross-validation and model choice a program needs.
+///
+/// ```
+/// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
+/// use fluxcal::{fit, FitOptions, ModelSpec};
+///
+/// let truth = mag3300_params();
+/// let data = synthesize_random(&truth, 3000, 49_000.0, 1.0, &mut rng(3));
+/// let report = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::poly(3)?))?;
+/// assert!(report.termination.converged());
+/// // The simulated sensor's offsets, recovered to a few nT.
+/// for i in 0..3 {
+///     assert!((report.params.offset[i] - truth.offset[i]).abs() < 5.0);
+/// }
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn fit(m: &[[f64; 3]], f: &[f64], options: &FitOptions) -> Result<FitReport> {
     fit_weighted(m, f, None, options)
 }

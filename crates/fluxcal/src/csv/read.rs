@@ -599,6 +599,19 @@ pub(super) fn read_exact(
 }
 
 /// Reads the samples of a CSV file (`-` for standard input).
+///
+/// ```
+/// use fluxcal::csv::{read_samples, ReadOptions};
+///
+/// let path = std::env::temp_dir().join(format!("fluxcal-doc-{}.csv", std::process::id()));
+/// std::fs::write(&path, "t,x,y,z,f\n0,1.5,2,3,49000\n1,4,5,6,49001\n")?;
+/// let table = read_samples(&path, &ReadOptions::default())?;
+/// assert_eq!(table.m, vec![[1.5, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+/// assert_eq!(table.f, vec![49000.0, 49001.0]);
+/// assert_eq!(table.lines, vec![2, 3]); // file line numbers, header = 1
+/// std::fs::remove_file(&path)?;
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
     read_samples_with_progress(path, options, &mut |_| {})
 }

@@ -334,6 +334,22 @@ impl CalibrationFile {
     }
 
     /// Reads and validates a calibration file.
+    ///
+    /// ```
+    /// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
+    /// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
+    ///
+    /// let data = synthesize_random(&mag3300_params(), 2000, 49_000.0, 1.0, &mut rng(5));
+    /// let options = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR));
+    /// let cal = calibrate(&data.m, &data.f, &options)?;
+    /// let file = CalibrationFile::from_calibration(&cal, "nT", None);
+    /// let path = std::env::temp_dir().join(format!("fluxcal-doc-{}.json", std::process::id()));
+    /// std::fs::write(&path, file.to_json())?;
+    /// // Every number reads back exactly.
+    /// assert_eq!(CalibrationFile::read(&path)?, file);
+    /// std::fs::remove_file(&path)?;
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn read(path: &Path) -> Result<CalibrationFile> {
         let text = read_json_text(path)?;
         CalibrationFile::from_json(&text, path)
