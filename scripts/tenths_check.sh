@@ -30,7 +30,6 @@ row() {
     name=$1; file=$2; cols=$3; skip=$4; shift 4
     split_tenths "$file" "$skip"
     for dir in "a b" "b a"; do
-        set -- "$@"
         train=$(echo "$dir" | cut -d' ' -f1); test=$(echo "$dir" | cut -d' ' -f2)
         best=""; bestm=""; line=""
         for model in $models; do
@@ -45,8 +44,8 @@ row() {
         "$bin" fit "$tmp/$train.csv" --skip-lines "$skip" --cols "$cols" --model auto -o "$tmp/c.json" "$@" > /dev/null 2>&1
         chosen=$(sed -n 's/.*"model": *"\([^"]*\)".*/\1/p' "$tmp/c.json" | head -n 1)
         r=$("$bin" eval "$tmp/c.json" "$tmp/$test.csv" --skip-lines "$skip" --cols "$cols" --json "$@" 2>/dev/null | num rms_after)
-        printf '| %s | %s→%s |%s | %s (%.5g) | %s (%.5g) | %+.1f %% |\n' "$name" "$train" "$test" \
-            "$(echo "$line" | sed 's/ / | /g')" "$chosen" "$r" "$bestm" "$best" \
+        printf '| %s | %s→%s | %s | %s (%.5g) | %s (%.5g) | %+.1f %% |\n' "$name" "$train" "$test" \
+            "$(echo "$line" | sed 's/^ //; s/ / | /g')" "$chosen" "$r" "$bestm" "$best" \
             "$(awk -v r="$r" -v b="$best" 'BEGIN { print 100 * (r / b - 1) }')"
     done
 }

@@ -525,9 +525,11 @@ fn print_human(
                 )),
             sel.rule
         );
+        // Candidates with covariates are named e.g. poly3+T1+t1.
+        let w = sel.candidates.iter().map(|c| c.model.len()).fold(8, usize::max);
         let _ = writeln!(
             o,
-            "  {:<8} {:>6} {:>14} {:>14} {:>10}",
+            "  {:<w$} {:>6} {:>14} {:>14} {:>10}",
             "model", "params", "in-sample RMS", "CV RMS", "CV SE"
         );
         let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
@@ -539,7 +541,7 @@ fn print_human(
             };
             let _ = writeln!(
                 o,
-                "  {:<8} {:>6} {:>14} {:>14} {:>10}{mark}{}",
+                "  {:<w$} {:>6} {:>14} {:>14} {:>10}{mark}{}",
                 c.model,
                 c.n_params,
                 f(c.rms),

@@ -27,6 +27,10 @@ fn demo_json_has_both_groups_at_the_papers_sizes_and_writes_figures() {
         assert!((135.0..225.0).contains(&f("rms_linear")), "{g}");
         assert!(f("rms_poly3_holdout") > f("rms_poly3"), "{g}");
         assert!(f("rms_linear_holdout") > f("rms_poly3_holdout"), "{g}");
+        // Temperature terms cannot raise the in-sample RMS; the holdout is
+        // scored at its own temperatures.
+        assert!(f("rms_poly3_temp") <= f("rms_poly3") * (1.0 + 1e-9), "{g}");
+        assert!(f("rms_poly3_temp_holdout").is_finite(), "{g}");
     }
     assert_eq!(groups[0]["paper"]["rms_raw"], 1725.059);
     assert_eq!(groups[1]["paper"]["rms_linear"], 171.814);
@@ -44,6 +48,8 @@ fn demo_json_has_both_groups_at_the_papers_sizes_and_writes_figures() {
         "198.855",
         "68.152",
         "holdout",
+        "poly3+T",
+        "temperature terms, random",
         "Table I",
         "fig7_random_poly3.svg",
     ] {

@@ -299,3 +299,44 @@ fn drift_fit_reaches_the_optimum_of_an_independent_solver() {
         assert!((rep.params.offset[i] - 1e3 * oracle.x[6 + i]).abs() < 1e-4);
     }
 }
+
+/// `auto` with a temperature column chooses the covariate order with the
+/// model: first-order drifts on the linear model for a drifting sensor,
+/// the static linear model for one that does not drift.
+#[test]
+fn auto_chooses_the_covariate_order() {
+    let (m, f, t) = ramp(3000, 41);
+    let o = CalibrateOptions {
+        model: ModelChoice::Auto,
+        cv: CvPolicy::default(),
+        ..options(t)
+    };
+    let cal = calibrate(&m, &f, &o).unwrap();
+    let sel = cal.selection.as_ref().unwrap();
+    assert_eq!(sel.chosen, "linear+T1", "{sel:#?}");
+    assert_eq!(cal.report.model, ModelSpec::LINEAR);
+    assert!(cal.report.drift.is_some());
+    assert!(cal.report.rms_after < 1.2, "{}", cal.report.rms_after);
+    // Static and drift candidates, in order of parameter count.
+    let names: Vec<&str> = sel.candidates.iter().map(|c| c.model.as_str()).collect();
+    assert!(names.contains(&"poly3") && names.contains(&"poly3+T1"), "{names:?}");
+    assert!(sel.candidates.windows(2).all(|w| w[0].n_params <= w[1].n_params));
+    let lin_t1 = sel.candidates.iter().find(|c| c.model == "linear+T1").unwrap();
+    assert_eq!(lin_t1.n_params, 9 + 6);
+
+    // The same sensor without drift: the static model is enough.
+    let (params, _) = truth();
+    let mut r = rng(42);
+    let b = random_fields(3000, 49_000.0, &mut r);
+    let s = synthesize(&params, &b, 1.0, &mut r);
+    let t: Vec<f64> = (0..3000).map(|k| 40.0 * k as f64 / 2999.0).collect();
+    let o = CalibrateOptions {
+        model: ModelChoice::Auto,
+        cv: CvPolicy::default(),
+        ..options(t)
+    };
+    let cal = calibrate(&s.m, &s.f, &o).unwrap();
+    let sel = cal.selection.as_ref().unwrap();
+    assert_eq!(sel.chosen, "linear", "{sel:#?}");
+    assert!(cal.report.drift.is_none());
+}

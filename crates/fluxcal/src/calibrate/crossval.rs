@@ -14,8 +14,15 @@
 //! orientation, noise and drift, so a shuffled split puts near-copies of
 //! every held-out sample into the training set and the CV RMS comes out
 //! barely above the in-sample one. [`Split::Blocks`] holds out contiguous
-//! blocks of the file instead (fold j = the j-th k-th of the rows), which
-//! asks the calibration to predict orientations and times it did not see.
+//! blocks of the file instead, which asks the calibration to predict times
+//! it did not see: the rows are cut into [`BLOCKS_PER_FOLD`]` · k` blocks
+//! and block b goes to fold `b mod k`, so each fold's held-out rows come
+//! from two separate stretches of the log. With one block a fold, a slow
+//! rotation's fold is one whole region of orientations that training never
+//! saw, and the CV RMS measures extrapolation rather than the error on more
+//! data of the same kind: on the HMC5883L sphere log split into alternate
+//! tenths, `auto` then chose linear, 21 % worse on the held-out tenths than
+//! poly2, which it chooses with two blocks a fold (`scripts/tenths_check.sh`).
 //! By default ([`Split::Auto`]) the split is chosen from the data: blocks
 //! when neighbouring readings are strongly correlated
 //! ([`neighbour_correlation`] above [`TIME_SERIES_CORRELATION`]), a shuffle
@@ -29,6 +36,9 @@ use serde::{Deserialize, Serialize};
 
 /// Default number of folds.
 pub const DEFAULT_FOLDS: usize = 5;
+
+/// Contiguous blocks of rows in each fold of [`Split::Blocks`].
+pub const BLOCKS_PER_FOLD: usize = 2;
 
 /// Lag-1 correlation of the readings ([`neighbour_correlation`]) above
 /// which [`Split::Auto`] treats the samples as a time series. A log sampled
@@ -155,9 +165,16 @@ fn fold_of_shuffled(n: usize, folds: usize, seed: u64) -> Vec<u32> {
 }
 
 /// Fold (0-based) of each of `n` samples in contiguous blocks: sample `i` is
-/// in fold `⌊i k / n⌋`, so block sizes differ by at most one.
+/// in block `b = ⌊i B k / n⌋` ([`BLOCKS_PER_FOLD`] `B`) and in fold `b mod k`,
+/// so block sizes differ by at most one.
 pub fn assign_blocks(n: usize, folds: usize) -> Vec<usize> {
-    (0..n).map(|i| i * folds.max(1) / n.max(1)).collect()
+    (0..n).map(|i| block_fold(i, n, folds)).collect()
+}
+
+/// The fold of sample `i` of `n` under [`assign_blocks`].
+fn block_fold(i: usize, n: usize, folds: usize) -> usize {
+    let k = folds.max(1);
+    (i * BLOCKS_PER_FOLD * k / n.max(1)) % k
 }
 
 /// One fold of [`cross_validate`]: a view of the sample table, not a copy.
@@ -408,7 +425,7 @@ where
     }
     let (split, neighbour_correlation) = resolve_split(options.split, m);
     let fold_of: Vec<u32> = match split {
-        Split::Blocks => (0..n).map(|i| (i * k / n) as u32).collect(),
+        Split::Blocks => (0..n).map(|i| block_fold(i, n, k) as u32).collect(),
         _ => fold_of_shuffled(n, k, options.seed),
     };
     let fold = |j: usize| Fold {
@@ -525,7 +542,10 @@ mod tests {
     #[test]
     fn folds_are_balanced_seeded_and_deterministic() {
         let b = assign_blocks(103, 5);
-        assert!(b.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
+        // Ten contiguous runs, dealt to the folds in turn.
+        let starts: Vec<usize> = (0..103).filter(|&i| i == 0 || b[i] != b[i - 1]).collect();
+        assert_eq!(starts.len(), 5 * BLOCKS_PER_FOLD, "{b:?}");
+        assert!(starts.iter().enumerate().all(|(r, &i)| b[i] == r % 5), "{b:?}");
         let sizes: Vec<usize> = (0..5)
             .map(|j| b.iter().filter(|&&f| f == j).count())
             .collect();

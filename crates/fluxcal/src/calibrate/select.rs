@@ -607,12 +607,7 @@ fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Re
 fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
-        ModelChoice::Auto => {
-            return Err(Error::option(
-                "model",
-                "model choice (auto) does not choose covariate orders yet: name a model (e.g. linear) for a fit with covariates",
-            ))
-        }
+        ModelChoice::Auto => return calibrate_auto_drift(m, f, options),
     };
     for c in &options.covariates {
         c.spec.validate(&spec)?;
@@ -806,6 +801,159 @@ fn calibrate_auto(
     };
     let mut cal = fits[chosen].take().expect("chosen candidate ran");
     cal.selection = Some(selection);
+    Ok(cal)
+}
+
+/// The name of an `auto` candidate with covariate order `order` (0: the
+/// static model): `linear+T1` for linear with first-order temperature
+/// drifts, `linear+T2+t1` when the time drift's own order caps it at 1.
+fn drift_candidate_name(model: &str, covariates: &[CovariateColumn], order: usize) -> String {
+    let mut name = model.to_string();
+    if order > 0 {
+        for c in covariates {
+            name.push_str(&format!("+{}{}", c.spec.kind.symbol(), order.min(c.spec.order)));
+        }
+    }
+    name
+}
+
+/// `auto` with covariates: every static candidate of [`CANDIDATES`] at
+/// every covariate order from 0 (static) to the order asked for (each
+/// covariate capped at its own order), cross-validated on the same folds,
+/// and the fewest parameters within one standard error of the lowest CV
+/// RMS chosen ([`one_se_rule`]), as without covariates. Candidates whose
+/// coverage is poor or whose drifts the covariates cannot determine are
+/// skipped with the reason. The candidates carry independent-noise
+/// standard errors; the chosen one is fitted again with the method asked
+/// for.
+fn calibrate_auto_drift(
+    m: &[[f64; 3]],
+    f: &[f64],
+    options: &CalibrateOptions,
+) -> Result<Calibration> {
+    let Some(cvo) = options.cv.resolve(ModelChoice::Auto, m.len()) else {
+        return Err(Error::option(
+            "folds",
+            "model choice (auto) compares cross-validated RMS and needs at least 2 folds",
+        ));
+    };
+    crate::calibrate::fit::scan_inputs(m, f, &ModelSpec::OFFSET, None)?;
+    let max_order = options.covariates.iter().map(|c| c.spec.order).max().unwrap_or(0);
+    let mut rows = Vec::new();
+    let mut tried: Vec<Option<CalibrateOptions>> = Vec::new();
+    let mut first_refusal = None;
+    for order in 0..=max_order {
+        for name in CANDIDATES {
+            let spec: ModelSpec = name.parse()?;
+            let covariates: Vec<CovariateColumn> = if order == 0 {
+                Vec::new()
+            } else {
+                options
+                    .covariates
+                    .iter()
+                    .map(|c| CovariateColumn {
+                        spec: CovariateSpec {
+                            order: order.min(c.spec.order),
+                            ..c.spec
+                        },
+                        ..c.clone()
+                    })
+                    .collect()
+            };
+            let candidate = CalibrateOptions {
+                model: ModelChoice::Fixed(spec),
+                cv: CvPolicy::Folds(cvo),
+                se: SeMethod::Iid,
+                covariates,
+                ..options.clone()
+            };
+            let mut row = Candidate {
+                model: drift_candidate_name(name, &options.covariates, order),
+                n_params: spec.n_params(),
+                rms: None,
+                cv_rms: None,
+                cv_std_error: None,
+                skipped: None,
+            };
+            let result = if order > 0 && candidate.covariates.iter().any(|c| c.spec.validate(&spec).is_err()) {
+                Err(Error::option("terms", "the drifting groups do not exist in this model"))
+            } else if order == 0 {
+                calibrate_static(m, f, &candidate)
+            } else {
+                calibrate_drift(m, f, &candidate)
+            };
+            match result {
+                Ok(c) => {
+                    row.n_params = c.report.param_names.len();
+                    row.rms = Some(c.report.rms_after);
+                    row.cv_rms = c.cv_rms();
+                    row.cv_std_error = c.cv.as_ref().map(|x| x.std_error());
+                    if c.cv.is_none() {
+                        row.skipped = c.cv_note.clone();
+                    }
+                    let ran = c.cv.is_some();
+                    rows.push(row);
+                    tried.push(ran.then_some(candidate));
+                }
+                Err(e) => {
+                    row.skipped = Some(e.to_string());
+                    if matches!(e, Error::PoorCoverage { .. } | Error::UndeterminedDrift { .. }) {
+                        first_refusal.get_or_insert(e);
+                    }
+                    rows.push(row);
+                    tried.push(None);
+                }
+            }
+        }
+    }
+    let ran: Vec<usize> = (0..rows.len()).filter(|&i| tried[i].is_some()).collect();
+    let table: Vec<(usize, f64, f64)> = ran
+        .iter()
+        .map(|&i| {
+            (
+                rows[i].n_params,
+                rows[i].cv_rms.unwrap_or(f64::INFINITY),
+                rows[i].cv_std_error.unwrap_or(0.0),
+            )
+        })
+        .collect();
+    let Some(pick) = one_se_rule(&table) else {
+        return Err(first_refusal.unwrap_or_else(|| {
+            Error::Numerical(format!(
+                "no candidate model could be fitted: {}",
+                rows.iter()
+                    .filter_map(|r| r.skipped.as_ref().map(|s| format!("{}: {s}", r.model)))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ))
+        }));
+    };
+    let best = (0..table.len())
+        .min_by(|&a, &b| table[a].1.total_cmp(&table[b].1))
+        .expect("pick exists, so some candidate ran");
+    let chosen = ran[pick];
+    let refit = CalibrateOptions {
+        se: options.se,
+        ..tried[chosen].take().expect("chosen candidate ran")
+    };
+    let mut cal = if refit.covariates.is_empty() {
+        calibrate_static(m, f, &refit)?
+    } else {
+        calibrate_drift(m, f, &refit)?
+    };
+    // Candidates are ordered by covariate order, then parameters; the
+    // table reads best in order of increasing parameter count.
+    let mut order: Vec<usize> = (0..rows.len()).collect();
+    order.sort_by_key(|&i| rows[i].n_params);
+    let chosen_name = rows[chosen].model.clone();
+    let best_name = rows[ran[best]].model.clone();
+    let candidates = order.into_iter().map(|i| rows[i].clone()).collect();
+    cal.selection = Some(Selection {
+        chosen: chosen_name,
+        best_cv: best_name,
+        rule: "fewest parameters with CV RMS within one standard error of the lowest".into(),
+        candidates,
+    });
     Ok(cal)
 }
 

@@ -5,11 +5,12 @@
 //! This is the logic of `fluxcal demo`; the command only prints and writes
 //! what [`run`] returns.
 
-use crate::calibrate::fit::{fit, FitOptions, FitReport};
+use crate::calibrate::fit::{fit, fit_covariates, CovariateInput, FitOptions, FitReport};
 use crate::error::Result;
+use crate::model::covariate::{rms_after_drift, CovariateKind, CovariateSpec, DriftTerms, Outside};
 use crate::model::metrics;
 use crate::model::{norm, ModelSpec, Params};
-use crate::sim::simulate::{record, Bench, Recording, Strategy};
+use crate::sim::simulate::{record_with_temperature, Bench, Recording, Strategy};
 use serde::Serialize;
 use std::fmt::Write as _;
 
@@ -88,6 +89,10 @@ pub struct Group {
     pub linear: FitReport,
     /// The nonlinear fit (eq. 6–7, 18 parameters).
     pub poly3: FitReport,
+    /// The nonlinear fit with offsets and scale factors linear in the
+    /// sensor temperature (`fit --model poly3 --temp-col T`, 24
+    /// parameters), or why the drift was refused.
+    pub poly3_temp: std::result::Result<FitReport, String>,
     /// Scalar errors `|m| - F` before calibration, nT, per measurement.
     pub residuals_raw: Vec<f64>,
     /// Scalar errors after the linear calibration, nT.
@@ -100,9 +105,19 @@ pub struct Group {
     pub rms_linear_holdout: f64,
     /// RMS of the nonlinear fit on the holdout run, nT.
     pub rms_poly3_holdout: f64,
+    /// RMS of the fit with temperature terms, in-sample and on the holdout
+    /// run (at the holdout's temperatures, clamped to the fitted range),
+    /// nT; `None` when the drift was refused.
+    pub rms_poly3_temp: Option<[f64; 2]>,
     /// The paper's figures for this group.
     pub paper: PaperFigures,
 }
+
+/// Ambient temperature of the demo's runs, °C. The sensor temperature
+/// (column `T`) is the ambient plus the profile's warm-up and fluctuation,
+/// which also drive the simulated offset drift; a constant ambient gives
+/// the same readings as [`crate::sim::simulate::record`].
+pub const DEMO_AMBIENT_C: f64 = 20.0;
 
 impl Group {
     /// Number of measurements fitted.
@@ -138,11 +153,41 @@ fn run_group(
     seeds: (u64, u64),
     paper: PaperFigures,
 ) -> Result<Group> {
-    let recording = record(bench, &strategy, seeds.0)?;
-    let holdout = record(bench, &strategy, seeds.1)?;
+    let ambient = [DEMO_AMBIENT_C; 2];
+    let recording = record_with_temperature(bench, &strategy, seeds.0, ambient)?;
+    let holdout = record_with_temperature(bench, &strategy, seeds.1, ambient)?;
     let (m, f) = (&recording.m, &recording.f);
     let linear = fit(m, f, &FitOptions::new(ModelSpec::LINEAR))?;
     let poly3 = fit(m, f, &FitOptions::new(ModelSpec::poly(3)?))?;
+    let temperature = CovariateInput {
+        spec: CovariateSpec {
+            kind: CovariateKind::Temperature,
+            order: 1,
+            terms: DriftTerms::default(),
+        },
+        column: "T",
+        unit: "degC",
+        values: &recording.temperature,
+    };
+    let poly3_temp = fit_covariates(
+        (m, f, None),
+        &[temperature],
+        &FitOptions::new(ModelSpec::poly(3)?),
+        false,
+    )
+    .map_err(|e| e.to_string());
+    let rms_poly3_temp = poly3_temp.as_ref().ok().and_then(|r| {
+        let d = r.drift.as_ref()?;
+        let holdout_rms = rms_after_drift(
+            &r.params,
+            &d.covariates,
+            &holdout.m,
+            &holdout.f,
+            &[&holdout.temperature],
+            Outside::Clamp,
+        );
+        Some([r.rms_after, holdout_rms.0?])
+    });
     let residuals_raw: Vec<f64> = m.iter().zip(f).map(|(x, fk)| norm(*x) - fk).collect();
     let residuals_linear = metrics::residuals(&linear.params, m, f);
     let residuals_poly3 = metrics::residuals(&poly3.params, m, f);
@@ -166,7 +211,9 @@ fn run_group(
         rms,
         rms_linear_holdout,
         rms_poly3_holdout,
+        rms_poly3_temp,
         paper,
+        poly3_temp,
     })
 }
 
@@ -220,6 +267,13 @@ pub struct GroupSummary {
     pub rms_linear_holdout: f64,
     /// RMS of the poly3 calibration on a fresh run, nT.
     pub rms_poly3_holdout: f64,
+    /// RMS of poly3 with temperature terms (in-sample), nT; absent when
+    /// the drift was refused.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rms_poly3_temp: Option<f64>,
+    /// RMS of poly3 with temperature terms on a fresh run, nT.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rms_poly3_temp_holdout: Option<f64>,
     /// The paper's figures for this group.
     pub paper: PaperFigures,
 }
@@ -250,6 +304,8 @@ impl Experiment {
                     ratio: g.rms.rms_poly3 / g.rms.rms_linear,
                     rms_linear_holdout: g.rms_linear_holdout,
                     rms_poly3_holdout: g.rms_poly3_holdout,
+                    rms_poly3_temp: g.rms_poly3_temp.map(|r| r[0]),
+                    rms_poly3_temp_holdout: g.rms_poly3_temp.map(|r| r[1]),
                     paper: g.paper,
                 })
                 .collect(),
@@ -262,12 +318,12 @@ impl Experiment {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "Scalar error RMS, paper eq. 8 (nT): raw |m| - F, then after the linear (eq. 2)\nand nonlinear (eq. 6-7, poly3) calibrations"
+            "Scalar error RMS, paper eq. 8 (nT): raw |m| - F, then after the linear (eq. 2)\nand nonlinear (eq. 6-7, poly3) calibrations, and poly3 with offsets and scale\nfactors linear in the sensor temperature (poly3+T, fit --temp-col T)"
         );
         let _ = writeln!(
             s,
-            "{:<10} {:<17} {:>4} {:>10} {:>10} {:>10} {:>13}",
-            "group", "", "n", "raw", "linear", "poly3", "poly3/linear"
+            "{:<10} {:<17} {:>4} {:>10} {:>10} {:>10} {:>13} {:>10}",
+            "group", "", "n", "raw", "linear", "poly3", "poly3/linear", "poly3+T"
         );
         let row = |s: &mut String,
                    group: &str,
@@ -275,15 +331,18 @@ impl Experiment {
                    n: usize,
                    raw: Option<f64>,
                    lin: f64,
-                   p3: f64| {
+                   p3: f64,
+                   p3t: Option<f64>| {
             let raw = raw.map_or("-".to_string(), |r| format!("{r:.3}"));
+            let p3t = p3t.map_or("-".to_string(), |r| format!("{r:.3}"));
             let _ = writeln!(
                 s,
-                "{group:<10} {what:<17} {n:>4} {raw:>10} {lin:>10.3} {p3:>10.3} {:>11.1} %",
+                "{group:<10} {what:<17} {n:>4} {raw:>10} {lin:>10.3} {p3:>10.3} {:>11.1} % {p3t:>10}",
                 100.0 * p3 / lin
             );
         };
         for g in &self.groups {
+            let t = g.rms_poly3_temp;
             row(
                 &mut s,
                 &g.name,
@@ -292,6 +351,7 @@ impl Experiment {
                 Some(g.rms.rms_raw),
                 g.rms.rms_linear,
                 g.rms.rms_poly3,
+                t.map(|r| r[0]),
             );
             row(
                 &mut s,
@@ -301,6 +361,7 @@ impl Experiment {
                 Some(g.paper.rms_raw),
                 g.paper.rms_linear,
                 g.paper.rms_poly3,
+                None,
             );
             row(
                 &mut s,
@@ -310,11 +371,36 @@ impl Experiment {
                 None,
                 g.rms_linear_holdout,
                 g.rms_poly3_holdout,
+                t.map(|r| r[1]),
             );
         }
         let _ = writeln!(
             s,
-            "holdout: both fits applied to a fresh run of the same sensor (new heading,\nnoise, hysteresis history and proton bias); in-sample RMS flatters poly3's\n18 parameters, most of all on 36 measurements."
+            "holdout: the fits applied to a fresh run of the same sensor (new heading,\nnoise, hysteresis history and proton bias); in-sample RMS flatters poly3's\n18 parameters, most of all on 36 measurements."
+        );
+        for g in &self.groups {
+            let span = g
+                .recording
+                .temperature
+                .iter()
+                .fold([f64::INFINITY, f64::NEG_INFINITY], |a, &t| [a[0].min(t), a[1].max(t)]);
+            let _ = match (&g.poly3_temp, g.rms_poly3_temp) {
+                (Ok(_), Some([fit_rms, holdout_rms])) => writeln!(
+                    s,
+                    "temperature terms, {} (T {:.1} to {:.1} degC): {:+.1} % of poly3's RMS in-sample, {:+.1} % on the holdout",
+                    g.name,
+                    span[0],
+                    span[1],
+                    100.0 * (fit_rms / g.rms.rms_poly3 - 1.0),
+                    100.0 * (holdout_rms / g.rms_poly3_holdout - 1.0)
+                ),
+                (Err(why), _) => writeln!(s, "temperature terms, {}: refused ({why})", g.name),
+                _ => Ok(()),
+            };
+        }
+        let _ = writeln!(
+            s,
+            "Temperature terms cannot raise the in-sample RMS; the holdout says whether they\nhold. Over the few kelvin of these short runs the simulated offset drift (15, -12,\n18 nT/K) moves the readings by tens of nT: the paper's remaining ~60 nT is mostly\nthe simulated hysteresis, which no model here holds."
         );
         s
     }
