@@ -526,7 +526,11 @@ fn print_human(
             sel.rule
         );
         // Candidates with covariates are named e.g. poly3+T1+t1.
-        let w = sel.candidates.iter().map(|c| c.model.len()).fold(8, usize::max);
+        let w = sel
+            .candidates
+            .iter()
+            .map(|c| c.model.len())
+            .fold(8, usize::max);
         let _ = writeln!(
             o,
             "  {:<w$} {:>6} {:>14} {:>14} {:>10}",

@@ -319,9 +319,19 @@ fn auto_chooses_the_covariate_order() {
     assert!(cal.report.rms_after < 1.2, "{}", cal.report.rms_after);
     // Static and drift candidates, in order of parameter count.
     let names: Vec<&str> = sel.candidates.iter().map(|c| c.model.as_str()).collect();
-    assert!(names.contains(&"poly3") && names.contains(&"poly3+T1"), "{names:?}");
-    assert!(sel.candidates.windows(2).all(|w| w[0].n_params <= w[1].n_params));
-    let lin_t1 = sel.candidates.iter().find(|c| c.model == "linear+T1").unwrap();
+    assert!(
+        names.contains(&"poly3") && names.contains(&"poly3+T1"),
+        "{names:?}"
+    );
+    assert!(sel
+        .candidates
+        .windows(2)
+        .all(|w| w[0].n_params <= w[1].n_params));
+    let lin_t1 = sel
+        .candidates
+        .iter()
+        .find(|c| c.model == "linear+T1")
+        .unwrap();
     assert_eq!(lin_t1.n_params, 9 + 6);
 
     // The same sensor without drift: the static model is enough.

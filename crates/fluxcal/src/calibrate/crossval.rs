@@ -545,7 +545,10 @@ mod tests {
         // Ten contiguous runs, dealt to the folds in turn.
         let starts: Vec<usize> = (0..103).filter(|&i| i == 0 || b[i] != b[i - 1]).collect();
         assert_eq!(starts.len(), 5 * BLOCKS_PER_FOLD, "{b:?}");
-        assert!(starts.iter().enumerate().all(|(r, &i)| b[i] == r % 5), "{b:?}");
+        assert!(
+            starts.iter().enumerate().all(|(r, &i)| b[i] == r % 5),
+            "{b:?}"
+        );
         let sizes: Vec<usize> = (0..5)
             .map(|j| b.iter().filter(|&&f| f == j).count())
             .collect();

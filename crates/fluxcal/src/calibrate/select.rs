@@ -811,7 +811,11 @@ fn drift_candidate_name(model: &str, covariates: &[CovariateColumn], order: usiz
     let mut name = model.to_string();
     if order > 0 {
         for c in covariates {
-            name.push_str(&format!("+{}{}", c.spec.kind.symbol(), order.min(c.spec.order)));
+            name.push_str(&format!(
+                "+{}{}",
+                c.spec.kind.symbol(),
+                order.min(c.spec.order)
+            ));
         }
     }
     name
@@ -838,7 +842,12 @@ fn calibrate_auto_drift(
         ));
     };
     crate::calibrate::fit::scan_inputs(m, f, &ModelSpec::OFFSET, None)?;
-    let max_order = options.covariates.iter().map(|c| c.spec.order).max().unwrap_or(0);
+    let max_order = options
+        .covariates
+        .iter()
+        .map(|c| c.spec.order)
+        .max()
+        .unwrap_or(0);
     let mut rows = Vec::new();
     let mut tried: Vec<Option<CalibrateOptions>> = Vec::new();
     let mut first_refusal = None;
@@ -875,8 +884,16 @@ fn calibrate_auto_drift(
                 cv_std_error: None,
                 skipped: None,
             };
-            let result = if order > 0 && candidate.covariates.iter().any(|c| c.spec.validate(&spec).is_err()) {
-                Err(Error::option("terms", "the drifting groups do not exist in this model"))
+            let result = if order > 0
+                && candidate
+                    .covariates
+                    .iter()
+                    .any(|c| c.spec.validate(&spec).is_err())
+            {
+                Err(Error::option(
+                    "terms",
+                    "the drifting groups do not exist in this model",
+                ))
             } else if order == 0 {
                 calibrate_static(m, f, &candidate)
             } else {
@@ -897,7 +914,10 @@ fn calibrate_auto_drift(
                 }
                 Err(e) => {
                     row.skipped = Some(e.to_string());
-                    if matches!(e, Error::PoorCoverage { .. } | Error::UndeterminedDrift { .. }) {
+                    if matches!(
+                        e,
+                        Error::PoorCoverage { .. } | Error::UndeterminedDrift { .. }
+                    ) {
                         first_refusal.get_or_insert(e);
                     }
                     rows.push(row);

@@ -383,7 +383,9 @@ impl Experiment {
                 .recording
                 .temperature
                 .iter()
-                .fold([f64::INFINITY, f64::NEG_INFINITY], |a, &t| [a[0].min(t), a[1].max(t)]);
+                .fold([f64::INFINITY, f64::NEG_INFINITY], |a, &t| {
+                    [a[0].min(t), a[1].max(t)]
+                });
             let _ = match (&g.poly3_temp, g.rms_poly3_temp) {
                 (Ok(_), Some([fit_rms, holdout_rms])) => writeln!(
                     s,
