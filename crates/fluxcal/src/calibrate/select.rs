@@ -29,7 +29,7 @@ use crate::calibrate::robust::{
     fit_masked, fit_robust, fit_robust_masked, Fitter, RobustOptions, RobustSummary,
 };
 use crate::calibrate::uncertainty::{self, SeMethod};
-use crate::calibrate::vector::{fit_vector, VectorReference, VectorSummary};
+use crate::calibrate::vector::{fit_vector_se, VectorReference, VectorSummary};
 use crate::error::{Error, Result};
 use crate::model::covariate::CovariateSpec;
 use crate::model::ModelSpec;
@@ -565,13 +565,18 @@ fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Re
             values: &c.values,
         })
         .collect();
-    let fitted = fit_vector(
+    let has_time = options
+        .covariates
+        .iter()
+        .any(|c| c.spec.kind == crate::model::covariate::CovariateKind::Time);
+    let fitted = fit_vector_se(
         (m, f),
         &reference.values,
         &reference.columns,
         &inputs,
         &fit_options(spec, options),
         options.force,
+        Some((options.se, uncertainty::is_time_series(m, has_time))),
     )?;
     let cv_note = options.cv.resolve(options.model, m.len()).map(|_| {
         "cross-validation of vector-reference fits is not implemented yet: check on a held-out file with `fluxcal eval --ref-cols`".to_string()

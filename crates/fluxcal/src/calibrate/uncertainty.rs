@@ -194,8 +194,18 @@ pub(crate) trait Scores: Problem + Sync {
     );
     /// The normal equations of the samples `start..end` alone at `p`.
     fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations;
+    /// Residuals per sample that [`Scores::rows`] appends to `resid`: 1 for
+    /// a scalar reference, 3 for a vector one (the components of `ρ_k`).
+    fn components(&self) -> usize {
+        1
+    }
+}
+
+/// A [`Scores`] problem that can be reweighted: the LM-refit oracle of the
+/// one-step jackknife in tests.
+#[cfg(test)]
+pub(crate) trait Reweight: Scores {
     /// The same problem with these per-sample weights.
-    #[cfg(test)]
     fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
     where
         Self: 'w;
@@ -242,8 +252,10 @@ impl Scores for ScalarProblem<'_> {
         }
         .normal_equations(p)
     }
+}
 
-    #[cfg(test)]
+#[cfg(test)]
+impl Reweight for ScalarProblem<'_> {
     fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
     where
         Self: 'w,
@@ -305,8 +317,10 @@ impl Scores for DriftProblem<'_> {
         }
         .normal_equations(p)
     }
+}
 
-    #[cfg(test)]
+#[cfg(test)]
+impl Reweight for DriftProblem<'_> {
     fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
     where
         Self: 'w,
@@ -342,34 +356,38 @@ impl Problem for Dyn<'_> {
 /// the bandwidth noticeably), so that the figure costs no full pass.
 pub const RHO_PAIRS: usize = 1 << 15;
 
-/// Lag-1 correlation `Σ u_k u_{k+1} / Σ u_k²` of the residuals `u = √w r`
-/// at `p`: over all pairs, streamed over chunks (each chunk also evaluates
-/// the sample after its end, so the pairs across chunk boundaries are
-/// counted), up to [`RHO_PAIRS`] pairs; over that many spread over the
-/// data above.
+/// Lag-1 correlation `Σ u_k·u_{k+1} / Σ |u_k|²` of the residuals `u = √w r`
+/// at `p` (for a vector reference `u_k` is the 3-vector `ρ_k`, so the
+/// correlation is pooled over its components): over all pairs, streamed
+/// over chunks (each chunk also evaluates the sample after its end, so the
+/// pairs across chunk boundaries are counted), up to [`RHO_PAIRS`] pairs;
+/// over that many spread over the data above.
 pub(crate) fn residual_correlation(problem: &dyn Scores, p: &[f64]) -> f64 {
     let n = problem.samples();
+    let c = problem.components();
     if n < 2 {
         return f64::NAN;
     }
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     let (sq, lag) = if n - 1 > RHO_PAIRS {
-        let mut u = Vec::with_capacity(2);
+        let mut u = Vec::with_capacity(2 * c);
         subsample_indices(n - 1, RHO_PAIRS).fold((0.0, 0.0), |(sq, lag), k| {
             u.clear();
             problem.rows(p, k, k + 2, None, &mut u);
-            (sq + u[0] * u[0], lag + u[0] * u[1])
+            let (a, b) = u.split_at(c);
+            (sq + dot(a, a), lag + dot(a, b))
         })
     } else {
         let chunks = n.div_ceil(CHUNK);
         let parts: Vec<(f64, f64)> = (0..chunks)
             .into_par_iter()
-            .map(|c| {
-                let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
-                let mut u = Vec::with_capacity(e - s + 1);
+            .map(|ch| {
+                let (s, e) = (ch * CHUNK, ((ch + 1) * CHUNK).min(n));
+                let mut u = Vec::with_capacity((e - s + 1) * c);
                 problem.rows(p, s, (e + 1).min(n), None, &mut u);
-                let len = e - s;
-                let sq: f64 = u[..len].iter().map(|v| v * v).sum();
-                let lag: f64 = u.windows(2).map(|w| w[0] * w[1]).sum();
+                let len = (e - s) * c;
+                let sq = dot(&u[..len], &u[..len]);
+                let lag = dot(&u[..u.len() - c], &u[c..]);
                 (sq, lag)
             })
             .collect();
@@ -513,7 +531,11 @@ fn stride_of(lags: usize) -> usize {
 
 /// The HAC covariance of the module documentation in internal units, the
 /// bandwidth and the residual correlation it was chosen from.
-pub(crate) fn hac_internal(problem: &dyn Scores, p: &[f64]) -> Option<(DMatrix<f64>, usize, f64)> {
+pub(crate) fn hac_internal(
+    problem: &dyn Scores,
+    p: &[f64],
+    jtj: Option<&[f64]>,
+) -> Option<(DMatrix<f64>, usize, f64)> {
     let n = problem.samples();
     let np = p.len();
     if n <= np {
@@ -523,7 +545,10 @@ pub(crate) fn hac_internal(problem: &dyn Scores, p: &[f64]) -> Option<(DMatrix<f
     let lags = andrews_bandwidth(rho, n);
     let stride = stride_of(lags);
     let omega = long_run_scores(problem, p, lags, stride);
-    let b = bread(problem, p)?;
+    let b = match jtj {
+        Some(jtj) if jtj.len() == np * np => inverse(&DMatrix::from_row_slice(np, np, jtj))?,
+        _ => bread(problem, p)?,
+    };
     let o = DMatrix::from_row_slice(np, np, &omega);
     let c = &b * o * &b * (n as f64 / (n - np) as f64);
     Some((c, lags, rho))
@@ -537,7 +562,7 @@ fn block_bounds(n: usize, g: usize) -> impl Iterator<Item = (usize, usize)> {
 /// Blocks of the jackknife for `n` samples and `np` parameters:
 /// [`JACKKNIFE_BLOCKS`] or `np + 2` if more, fewer when needed for every
 /// block to hold at least `2(np + 1)` samples, at least 2.
-fn jackknife_blocks(n: usize, np: usize) -> usize {
+pub(crate) fn jackknife_blocks(n: usize, np: usize) -> usize {
     JACKKNIFE_BLOCKS.max(np + 2).min(n / (2 * (np + 1))).max(2)
 }
 
@@ -585,7 +610,7 @@ pub(crate) fn jackknife_internal(
 
 /// `(G − 1)/G Σ_g (θ_g − θ̄)(θ_g − θ̄)ᵀ` of the leave-one-block-out
 /// estimates (or their steps from a common point).
-fn jackknife_spread(fits: &[DVector<f64>]) -> DMatrix<f64> {
+pub(crate) fn jackknife_spread(fits: &[DVector<f64>]) -> DMatrix<f64> {
     let g = fits.len();
     let np = fits[0].len();
     let mean = fits.iter().fold(DVector::zeros(np), |a, f| a + f) / g as f64;
@@ -600,7 +625,7 @@ fn jackknife_spread(fits: &[DVector<f64>]) -> DMatrix<f64> {
 /// convergence: the oracle of the one-step jackknife in tests.
 #[cfg(test)]
 pub(crate) fn jackknife_refit(
-    problem: &dyn Scores,
+    problem: &dyn Reweight,
     base_weights: Option<&[f64]>,
     p: &[f64],
     blocks: usize,
@@ -676,13 +701,41 @@ pub(crate) fn attach(
     method: SeMethod,
     time_series: bool,
 ) {
-    let n = report.n;
-    let (Some(iid_se), Some(iid_cov)) = (report.std_errors.clone(), report.covariance.clone())
+    let (Some(iid_se), Some(iid_cov)) = (report.std_errors.as_ref(), report.covariance.as_ref())
     else {
         report.se = None;
         return;
     };
     let p = report.internal.clone();
+    let (reported, summary) =
+        dependent(problem, &p, g, None, (iid_se, iid_cov), method, time_series);
+    if let Some((se, cov)) = reported {
+        report.covariance = Some(cov);
+        report.std_errors = Some(se);
+    }
+    report.se = Some(summary);
+}
+
+/// The standard errors and covariance (paper units, row-major) of `method`
+/// (`Auto` resolved with `time_series`) for the parameters `p` of
+/// `problem`, and the summary that records them with the iid figures
+/// `iid` (standard errors, covariance) beside them. `g` is the derivative
+/// of the paper parameters with respect to the internal ones (row-major),
+/// `jtj` the fit's own `JᵀWJ` at `p` when it has it (the HAC sandwich's
+/// bread; otherwise one pass computes it). `None` (the summary then
+/// records iid) when `method` is iid or the dependent-residual covariance
+/// cannot be formed.
+#[allow(clippy::type_complexity)]
+pub(crate) fn dependent(
+    problem: &dyn Scores,
+    p: &[f64],
+    g: &[f64],
+    jtj: Option<&[f64]>,
+    (iid_se, iid_cov): (&[f64], &[f64]),
+    method: SeMethod,
+    time_series: bool,
+) -> (Option<(Vec<f64>, Vec<f64>)>, SeSummary) {
+    let n = problem.samples();
     let np = p.len();
     let asked_iid = method == SeMethod::Iid;
     let method = match method {
@@ -701,20 +754,20 @@ pub(crate) fn attach(
         lags: None,
         blocks: None,
         effective_samples: n as f64,
-        iid_std_errors: iid_se.clone(),
-        iid_covariance: iid_cov.clone(),
+        iid_std_errors: iid_se.to_vec(),
+        iid_covariance: iid_cov.to_vec(),
     };
     let internal = match method {
         SeMethod::Iid | SeMethod::Auto => None,
-        SeMethod::Hac => hac_internal(problem, &p).map(|(c, lags, rho)| {
+        SeMethod::Hac => hac_internal(problem, p, jtj).map(|(c, lags, rho)| {
             summary.lags = Some(lags);
             summary.residual_correlation = rho;
             c
         }),
         SeMethod::Jackknife => {
-            summary.residual_correlation = residual_correlation(problem, &p);
+            summary.residual_correlation = residual_correlation(problem, p);
             let g = jackknife_blocks(n, np);
-            let c = jackknife_internal(problem, &p, g);
+            let c = jackknife_internal(problem, p, g);
             if c.is_some() {
                 summary.blocks = Some(g);
             }
@@ -724,8 +777,9 @@ pub(crate) fn attach(
     // Shown only beside iid errors asked for by name (a serial pass: 3 % of
     // a plain 10^6-sample fit); NaN when `Auto` chose iid.
     if asked_iid {
-        summary.residual_correlation = residual_correlation(problem, &p);
+        summary.residual_correlation = residual_correlation(problem, p);
     }
+    let mut reported = None;
     if let Some(c) = internal {
         let gm = DMatrix::from_row_slice(np, np, g);
         let cov = &gm * c * gm.transpose();
@@ -746,12 +800,11 @@ pub(crate) fn attach(
                 summary.effective_samples = n as f64 * median;
             }
             summary.method = method;
-            report.covariance = Some(cov.iter().copied().collect::<Vec<f64>>());
             // nalgebra is column-major; the covariance is symmetric.
-            report.std_errors = Some(se);
+            reported = Some((se, cov.iter().copied().collect::<Vec<f64>>()));
         }
     }
-    report.se = Some(summary);
+    (reported, summary)
 }
 
 /// Gives the static fit `report` of `(m, f, weights)` the standard errors

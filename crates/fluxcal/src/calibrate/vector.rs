@@ -40,6 +40,7 @@ use super::fit::{
     DirectionSpread, DriftFit, FitOptions, FitReport, Stage, COLLAPSE_SAMPLES, WARM_START_ABOVE,
     WARM_START_SAMPLES,
 };
+use super::uncertainty::{self, Scores, SeMethod};
 use crate::error::{Error, Result};
 use crate::model::alignment::{
     angles_of, cross, derivative_axes, rotate, rotate_back, rotation, Alignment,
@@ -527,6 +528,57 @@ impl Problem for VectorProblem<'_> {
     }
 }
 
+/// The per-sample scores of the dependent-residual standard errors
+/// ([`crate::calibrate::uncertainty`]): the score of sample `k` is
+/// `J̃_kᵀ ρ_k` (its three residuals times its 3 × P Jacobian rows; equal to
+/// `J_kᵀ r_k` in the reference frame since `R` is orthogonal), and its
+/// residuals are the three components of `ρ_k`.
+impl Scores for VectorProblem<'_> {
+    fn samples(&self) -> usize {
+        self.m.len()
+    }
+
+    fn rows(
+        &self,
+        p: &[f64],
+        start: usize,
+        end: usize,
+        mut scores: Option<&mut Vec<f64>>,
+        resid: &mut Vec<f64>,
+    ) {
+        let at = self.at(p);
+        let mut jac = vec![[0.0; 3]; self.n_params()];
+        for k in start..end {
+            let rho = match scores.as_deref_mut() {
+                Some(s) => {
+                    let (_, rho) = self.sample(&at, k, Some(&mut jac));
+                    s.extend(
+                        jac.iter()
+                            .map(|j| j[0] * rho[0] + j[1] * rho[1] + j[2] * rho[2]),
+                    );
+                    rho
+                }
+                None => self.sample(&at, k, None).1,
+            };
+            resid.extend(rho);
+        }
+    }
+
+    fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations {
+        VectorProblem {
+            model: self.model,
+            m: &self.m[start..end],
+            b_ref: &self.b_ref[start..end],
+            covariates: self.covariates.map(|c| c.map(|c| &c[start..end])),
+        }
+        .normal_equations(p)
+    }
+
+    fn components(&self) -> usize {
+        3
+    }
+}
+
 /// The affine least-squares fit `B_ref ≈ M (m - e)`: `M` (row-major) and
 /// `e`, from the readings and the reference centred on their means.
 pub fn affine_fit(m: &[[f64; 3]], b_ref: &[[f64; 3]]) -> Result<([[f64; 3]; 3], [f64; 3])> {
@@ -812,13 +864,40 @@ fn promote(from: BasisModel, to: BasisModel, p: &[f64], n_drift: usize) -> Vec<f
 /// and the continuation run on a [`subsample`] of about
 /// [`WARM_START_SAMPLES`], and one LM stage of the requested model refines
 /// the result on all samples, as in the scalar fit.
+///
+/// Its standard errors are the independent-residual (iid) ones, as
+/// [`crate::calibrate::fit::fit`]'s; [`crate::calibrate::select::calibrate`]
+/// reports those of its [`SeMethod`] ([`crate::calibrate::uncertainty`]).
 pub fn fit_vector(
+    data: (&[[f64; 3]], &[f64]),
+    b_ref: &[[f64; 3]],
+    frame: &[String; 3],
+    covariates: &[CovariateInput<'_>],
+    options: &FitOptions,
+    force: bool,
+) -> Result<VectorFit> {
+    fit_vector_se(data, b_ref, frame, covariates, options, force, None)
+}
+
+/// [`fit_vector`] with the standard errors of `se = (method, time_series)`
+/// (`Auto` resolved with `time_series`, as
+/// [`crate::calibrate::uncertainty`] does for a scalar fit): the
+/// covariance of all parameters, alignment angles included, is that
+/// method's, from the per-sample scores `J̃_kᵀ ρ_k` (the 3 × P Jacobian of
+/// sample `k` times its 3 residuals) for the HAC sandwich, with the last
+/// LM stage's `J̃ᵀJ̃` as its bread, or from the delete-one-block jackknife
+/// of the vector problem (each block's one-step refit from the full fit,
+/// the three residuals of a sample staying together); the report's
+/// [`FitReport::se`] records it with the iid figures of the calibration
+/// parameters, [`Alignment::iid_std_errors_deg`] those of the angles.
+pub(crate) fn fit_vector_se(
     (m, f): (&[[f64; 3]], &[f64]),
     b_ref: &[[f64; 3]],
     frame: &[String; 3],
     covariates: &[CovariateInput<'_>],
     options: &FitOptions,
     force: bool,
+    se: Option<(SeMethod, bool)>,
 ) -> Result<VectorFit> {
     let spec = options.model;
     spec.validate()?;
@@ -930,6 +1009,36 @@ pub fn fit_vector(
         g[a * n + a] = 180.0 / std::f64::consts::PI;
     }
     let cov = covariance_of(&g, &last, 3 * m.len());
+    // The reported covariance: `se`'s method, the iid one beside it.
+    let mut se_summary = None;
+    let mut iid_angle_se = None;
+    let cov = match (cov, se) {
+        (Some((iid_se, iid_flat, vif)), Some((method, time_series))) => {
+            let (reported, mut summary) = uncertainty::dependent(
+                &problem,
+                &p,
+                &g,
+                Some(&last.normal.jtj),
+                (&iid_se, &iid_flat),
+                method,
+                time_series,
+            );
+            summary.iid_std_errors.truncate(nd);
+            summary.iid_covariance = (0..nd)
+                .flat_map(|i| (0..nd).map(move |j| (i, j)))
+                .map(|(i, j)| iid_flat[i * n + j])
+                .collect();
+            se_summary = Some(summary);
+            match reported {
+                Some((se, flat)) => {
+                    iid_angle_se = Some([iid_se[nd], iid_se[nd + 1], iid_se[nd + 2]]);
+                    Some((se, flat, vif))
+                }
+                None => Some((iid_se, iid_flat, vif)),
+            }
+        }
+        (cov, _) => cov,
+    };
     let ns = model.spec.n_params();
     let drift_fit = if covariates.is_empty() {
         None
@@ -997,7 +1106,7 @@ pub fn fit_vector(
         internal: p[..nd].to_vec(),
         directions,
         drift: drift_fit,
-        se: None,
+        se: se_summary,
     };
     Ok(VectorFit {
         report,
@@ -1005,6 +1114,7 @@ pub fn fit_vector(
             alignment: Alignment {
                 angles_deg: angles,
                 std_errors_deg: angle_se,
+                iid_std_errors_deg: iid_angle_se,
                 frame: frame.clone(),
             },
             rms: figures,
@@ -1016,7 +1126,7 @@ pub fn fit_vector(
 mod tests {
     use super::*;
     use crate::model::covariate::{CovariateBasis, CovariateKind, CovariateSpec, DriftTerms};
-    use crate::sim::simulate::{mag3300_params, record_coil, CoilOptions};
+    use crate::sim::simulate::{mag3300_params, record_coil, CoilOptions, CoilRecording};
 
     /// The analytic Jacobian `J̃` of every residual against central finite
     /// differences, for static and drifting models (angles drifting too),
@@ -1132,6 +1242,258 @@ mod tests {
             assert!((problem.cost(&p) - ssr).abs() <= 1e-12 * ssr, "{spec}");
             assert_eq!(ne.count, 3 * m.len());
         }
+    }
+
+    /// A coil run of a linear sensor, `directions` × 13 magnitudes (5–65
+    /// µT) with noiseless readings and reference, then AR(1) noise of correlation `rho`
+    /// between neighbouring rows (marginal standard deviation 5 nT, one
+    /// independent series per axis) added to the readings. The same grid
+    /// for every seed; `seed` draws the noise.
+    fn ar1_coil(directions: usize, rho: f64, seed: u64) -> CoilRecording {
+        use rand_distr::{Distribution, StandardNormal};
+        let options = CoilOptions {
+            directions,
+            noise_nt: 0.0,
+            reference_noise_nt: 0.0,
+            reference_misalignment_deg: [0.5, -0.3, 0.4],
+            ..CoilOptions::default()
+        };
+        // A linear sensor: the linear model then leaves only the noise.
+        let sensor = Params {
+            k: [vec![1.02], vec![0.97], vec![1.01]],
+            alpha_deg: 0.3,
+            beta_deg: -0.2,
+            gamma_deg: 0.4,
+            offset: [800.0, -500.0, 300.0],
+        };
+        let mut run = record_coil(&sensor, &options, 11).unwrap();
+        let mut g = crate::sim::simulate::rng(seed);
+        let sd = 5.0 * (1.0 - rho * rho).sqrt();
+        let mut e = [0.0; 3].map(|_: f64| {
+            let z: f64 = StandardNormal.sample(&mut g);
+            5.0 * z
+        });
+        for m in run.m.iter_mut() {
+            for a in 0..3 {
+                let z: f64 = StandardNormal.sample(&mut g);
+                e[a] = rho * e[a] + sd * z;
+                m[a] += e[a];
+            }
+        }
+        run
+    }
+
+    /// The calibration (paper units, `param_names` order) and alignment
+    /// (degrees) of a vector fit, and their standard errors.
+    fn estimates(fit: &VectorFit) -> (Vec<f64>, Vec<f64>) {
+        let r = &fit.report;
+        let mut v = r.model.values(&r.params);
+        v.extend(fit.summary.alignment.angles_deg);
+        let mut se = r.std_errors.clone().unwrap();
+        se.extend(fit.summary.alignment.std_errors_deg.unwrap());
+        (v, se)
+    }
+
+    /// Per method, the ratio of the mean reported standard error to the
+    /// spread of the estimates over `reps` coil runs of `ar1_coil(_, rho,
+    /// _)`, for the 9 linear parameters and the 3 alignment angles.
+    fn vector_se_over_spread(reps: usize, rho: f64, methods: &[SeMethod]) -> Vec<Vec<f64>> {
+        let frame = ["bx", "by", "bz"].map(String::from);
+        let options = FitOptions::new(ModelSpec::LINEAR);
+        let mut est: Vec<Vec<Vec<f64>>> = vec![Vec::new(); methods.len()];
+        let mut se_sum = vec![vec![0.0; 12]; methods.len()];
+        for seed in 0..reps as u64 {
+            let run = ar1_coil(300, rho, 900 + seed);
+            for (k, &method) in methods.iter().enumerate() {
+                let fit = fit_vector_se(
+                    (&run.m, &run.f),
+                    &run.b_ref,
+                    &frame,
+                    &[],
+                    &options,
+                    false,
+                    Some((method, true)),
+                )
+                .unwrap();
+                let summary = fit.report.se.as_ref().unwrap();
+                assert_eq!(summary.method, method);
+                assert_eq!(summary.iid_std_errors.len(), 9);
+                assert_eq!(
+                    fit.summary.alignment.iid_std_errors_deg.is_some(),
+                    method != SeMethod::Iid
+                );
+                let (v, se) = estimates(&fit);
+                for (a, b) in se_sum[k].iter_mut().zip(&se) {
+                    *a += b;
+                }
+                est[k].push(v);
+            }
+        }
+        (0..methods.len())
+            .map(|k| {
+                (0..12)
+                    .map(|j| {
+                        let e = &est[k];
+                        let mean = e.iter().map(|x| x[j]).sum::<f64>() / reps as f64;
+                        let var = e.iter().map(|x| (x[j] - mean).powi(2)).sum::<f64>()
+                            / (reps - 1) as f64;
+                        se_sum[k][j] / reps as f64 / var.sqrt()
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// AR(1) noise (ρ = 0.9) on the readings of a coil run (3900 rows, 13
+    /// magnitudes per direction), 200 repetitions: the iid formula is far
+    /// too small (measured in the README's "Standard errors"), the block
+    /// jackknife and the HAC sandwich with the 3 × P per-sample Jacobian
+    /// match the spread of the 9 calibration parameters and 3 alignment
+    /// angles within 0.85–1.15.
+    #[test]
+    fn vector_standard_errors_match_the_spread_on_ar1_noise() {
+        let methods = [SeMethod::Iid, SeMethod::Hac, SeMethod::Jackknife];
+        let ratios = vector_se_over_spread(200, 0.9, &methods);
+        for (method, r) in methods.iter().zip(&ratios) {
+            eprintln!("vector, AR(1) 0.9, {method}: {r:.3?}");
+        }
+        assert!(ratios[0].iter().all(|x| *x < 0.5), "iid: {:?}", ratios[0]);
+        for k in 1..3 {
+            assert!(
+                ratios[k].iter().all(|x| (0.85..=1.15).contains(x)),
+                "{}: {:?}",
+                methods[k],
+                ratios[k]
+            );
+        }
+    }
+
+    /// Independent noise on the same coil runs: all three methods match the
+    /// spread (0.85–1.15, 200 repetitions).
+    #[test]
+    fn vector_standard_errors_match_the_spread_on_independent_noise() {
+        let methods = [SeMethod::Iid, SeMethod::Hac, SeMethod::Jackknife];
+        let ratios = vector_se_over_spread(200, 0.0, &methods);
+        for (method, r) in methods.iter().zip(&ratios) {
+            eprintln!("vector, independent noise, {method}: {r:.3?}");
+            assert!(
+                r.iter().all(|x| (0.85..=1.15).contains(x)),
+                "{method}: {r:?}"
+            );
+        }
+    }
+
+    /// The one-step jackknife of a vector fit (three residuals per sample
+    /// left out together) reaches LM refits without each block: standard
+    /// errors within 1 %; and `calibrate` reports the dependent-residual
+    /// figures for a vector reference (jackknife for this time series),
+    /// in the file's uncertainty block and the extrapolation too.
+    #[test]
+    fn vector_jackknife_matches_lm_refits_and_calibrate_reports_it() {
+        let run = ar1_coil(150, 0.9, 3);
+        let frame = ["bx", "by", "bz"].map(String::from);
+        let options = FitOptions::new(ModelSpec::LINEAR);
+        let fit = fit_vector((&run.m, &run.f), &run.b_ref, &frame, &[], &options, false).unwrap();
+        assert!(fit.report.se.is_none());
+        let model = DriftModel::new(
+            BasisModel {
+                spec: fit.report.model,
+                basis: fit.report.basis,
+            },
+            &[],
+        )
+        .unwrap();
+        let mut p = fit.report.internal.clone();
+        p.extend(fit.summary.alignment.angles_deg.map(f64::to_radians));
+        let none = [None; MAX_COVARIATES];
+        let problem = VectorProblem {
+            model,
+            m: &run.m,
+            b_ref: &run.b_ref,
+            covariates: none,
+        };
+        let blocks = 20;
+        let one = uncertainty::jackknife_internal(&problem, &p, blocks).unwrap();
+        let n = run.len();
+        let lm = LmOptions {
+            initial_damping: WARM_DAMPING,
+            ..LmOptions::default()
+        };
+        let refits: Vec<nalgebra::DVector<f64>> = (0..blocks)
+            .map(|b| {
+                let (s, e) = (b * n / blocks, (b + 1) * n / blocks);
+                let keep = |v: &[[f64; 3]]| -> Vec<[f64; 3]> {
+                    v[..s].iter().chain(&v[e..]).copied().collect()
+                };
+                let (m, b_ref) = (keep(&run.m), keep(&run.b_ref));
+                let sub = VectorProblem {
+                    model,
+                    m: &m,
+                    b_ref: &b_ref,
+                    covariates: none,
+                };
+                nalgebra::DVector::from_vec(levenberg_marquardt(&sub, &p, &lm).params)
+            })
+            .collect();
+        let refit = uncertainty::jackknife_spread(&refits);
+        for i in 0..p.len() {
+            let (a, b) = (one[(i, i)].sqrt(), refit[(i, i)].sqrt());
+            assert!((a - b).abs() <= 0.01 * b, "parameter {i}: {a} vs {b}");
+        }
+
+        // Through `calibrate`: `auto` follows the time-series test of the
+        // readings, as for a scalar reference; then the jackknife by name.
+        let mut co = crate::calibrate::select::CalibrateOptions::new(
+            crate::calibrate::select::ModelChoice::Fixed(ModelSpec::LINEAR),
+        );
+        co.reference = Some(VectorReference {
+            values: run.b_ref.clone(),
+            columns: frame.clone(),
+        });
+        let cal = crate::calibrate::select::calibrate(&run.m, &run.f, &co).unwrap();
+        let expected = if uncertainty::is_time_series(&run.m, false) {
+            SeMethod::Jackknife
+        } else {
+            SeMethod::Iid
+        };
+        assert_eq!(cal.report.se.as_ref().unwrap().method, expected);
+        co.se = SeMethod::Jackknife;
+        let cal = crate::calibrate::select::calibrate(&run.m, &run.f, &co).unwrap();
+        let summary = cal.report.se.as_ref().unwrap();
+        assert_eq!(summary.method, SeMethod::Jackknife);
+        assert_eq!(summary.blocks, Some(20));
+        let alignment = &cal.vector.as_ref().unwrap().alignment;
+        let (se, iid) = (
+            alignment.std_errors_deg.unwrap(),
+            alignment.iid_std_errors_deg.unwrap(),
+        );
+        let se_cal = cal.report.std_errors.as_ref().unwrap();
+        // The offsets' scores follow the AR(1) noise: the iid figures are
+        // several times too small; the alignment's are too.
+        for i in 6..9 {
+            assert!(
+                se_cal[i] > 2.5 * summary.iid_std_errors[i],
+                "{i}: {se_cal:?}"
+            );
+        }
+        assert!((0..3).any(|i| se[i] > 1.5 * iid[i]), "{se:?} vs {iid:?}");
+        // The file records the method and the reported figures.
+        let u = crate::format::Uncertainty::from_report(&cal.report).unwrap();
+        let d = u.dependence.as_ref().unwrap();
+        assert_eq!(d.method, SeMethod::Jackknife);
+        assert_eq!(u.offset[0], se_cal[6]);
+        // The extrapolation propagates the reported covariance: against
+        // the iid one, its predicted error scales like the errors.
+        let x = cal.extrapolation.as_ref().unwrap();
+        let mut iid_report = cal.report.clone();
+        iid_report.covariance = Some(summary.iid_covariance.clone());
+        let xi = crate::calibrate::extrapolation::assess(&iid_report, &run.m, &run.f).unwrap();
+        assert!(
+            x.se_data > 2.0 * xi.se_data,
+            "{} vs {}",
+            x.se_data,
+            xi.se_data
+        );
     }
 
     /// The start recovers a linear sensor and the misalignment closely

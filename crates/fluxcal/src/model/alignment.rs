@@ -29,6 +29,11 @@ pub struct Alignment {
     /// Their standard errors, degrees, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub std_errors_deg: Option<[f64; 3]>,
+    /// The independent-residual (iid) standard errors of the angles,
+    /// degrees, when `std_errors_deg` are dependent-residual ones (the
+    /// method is in the file's `uncertainty.dependence`); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub iid_std_errors_deg: Option<[f64; 3]>,
     /// The reference frame: the names of the three reference columns the
     /// fit used (e.g. `bx`, `by`, `bz`).
     pub frame: [String; 3],
@@ -42,7 +47,11 @@ impl Alignment {
 
     /// Checks the angles are finite and the frame names non-empty.
     pub fn validate(&self) -> Result<(), String> {
-        let se = self.std_errors_deg.iter().flatten();
+        let se = self
+            .std_errors_deg
+            .iter()
+            .chain(&self.iid_std_errors_deg)
+            .flatten();
         if self.angles_deg.iter().chain(se).any(|v| !v.is_finite()) {
             return Err("alignment: an angle or standard error is not a finite number".into());
         }
