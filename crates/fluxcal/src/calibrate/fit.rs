@@ -130,6 +130,11 @@ pub struct FitReport {
     /// ([`crate::calibrate::uncertainty`]); `None` for a bare [`fit`], whose
     /// covariance is the iid one.
     pub se: Option<super::uncertainty::SeSummary>,
+    /// `JᵀWJ` in internal units at `internal` (row-major, symmetric): the
+    /// last LM stage's normal equations, the bread of the HAC sandwich
+    /// ([`crate::calibrate::uncertainty`]) without another pass; `None`
+    /// where a report was assembled otherwise.
+    pub(crate) jtj: Option<Vec<f64>>,
 }
 
 /// The drift part of a fit with covariates.
@@ -432,6 +437,7 @@ pub(crate) fn fit_scanned(
         params,
         drift: None,
         se: None,
+        jtj: Some(last.normal.jtj.clone()),
     })
 }
 
@@ -738,6 +744,7 @@ fn drift_report(
             inflation,
         }),
         se: None,
+        jtj: Some(report.normal.jtj.clone()),
         ..fit
     })
 }
@@ -821,6 +828,7 @@ pub(crate) fn refine(data: Data<'_>, prev: &FitReport, options: &FitOptions) -> 
         std_errors,
         covariance,
         basis: prev.basis,
+        jtj: Some(last.normal.jtj.clone()),
         internal: last.params,
         directions,
         drift: None,
@@ -1042,6 +1050,7 @@ fn warm_drift(
         directions,
         drift: None,
         se: None,
+        jtj: None,
     };
     drift_report(
         &problem,

@@ -424,6 +424,7 @@ fn static_of(fit: &FitReport) -> FitReport {
         std_errors: None,
         covariance: None,
         drift: None,
+        jtj: None,
         ..fit.clone()
     }
 }

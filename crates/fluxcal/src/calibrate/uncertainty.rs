@@ -427,6 +427,9 @@ pub(crate) fn long_run_scores(
     let np = p.len();
     let m = lags.max(1);
     let q = stride.max(1);
+    if q > m {
+        return sparse_long_run_scores(problem, p, m, q);
+    }
     // Blocks of windows t in [s, e); window u = t + M - 1 ≥ 0 is taken
     // when u % q == 0. Block 0 also holds the windows t < 0.
     let block = (4 * m).max(CHUNK);
@@ -501,6 +504,64 @@ pub(crate) fn long_run_scores(
     omega
 }
 
+/// [`long_run_scores`] when the taken windows do not overlap (`stride >
+/// lags`): only the samples inside them are evaluated, window by window
+/// (in fixed groups, summed in order, so the result does not depend on the
+/// number of threads). The windows are those of the dense pass, so is the
+/// estimate.
+fn sparse_long_run_scores(problem: &dyn Scores, p: &[f64], m: usize, q: usize) -> Vec<f64> {
+    const GROUP: usize = 64;
+    let n = problem.samples();
+    let np = p.len();
+    // Windows u = t + M − 1 = 0, q, 2q, … < N + M − 1.
+    let count = (n + m - 1).div_ceil(q);
+    let parts: Vec<Vec<f64>> = (0..count.div_ceil(GROUP))
+        .into_par_iter()
+        .map(|grp| {
+            let mut acc = vec![0.0; np * np];
+            let mut sc = Vec::with_capacity(m * np);
+            let mut u = Vec::new();
+            let mut w = vec![0.0; np];
+            for i in grp * GROUP..((grp + 1) * GROUP).min(count) {
+                let end = (i * q + 1).min(n);
+                let start = (i * q + 1).saturating_sub(m);
+                sc.clear();
+                u.clear();
+                problem.rows(p, start, end, Some(&mut sc), &mut u);
+                w.fill(0.0);
+                for row in sc.chunks_exact(np) {
+                    for (a, b) in w.iter_mut().zip(row) {
+                        *a += b;
+                    }
+                }
+                for i in 0..np {
+                    let wi = w[i];
+                    let row = &mut acc[i * np..(i + 1) * np];
+                    for j in i..np {
+                        row[j] += wi * w[j];
+                    }
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut omega = vec![0.0; np * np];
+    for part in parts {
+        for (a, b) in omega.iter_mut().zip(part) {
+            *a += b;
+        }
+    }
+    let scale = q as f64 / m as f64;
+    for i in 0..np {
+        for j in i..np {
+            let v = omega[i * np + j] * scale;
+            omega[i * np + j] = v;
+            omega[j * np + i] = v;
+        }
+    }
+    omega
+}
+
 /// `(JᵀWJ)⁻¹` of the problem at `p`; `None` when singular.
 fn bread(problem: &dyn Scores, p: &[f64]) -> Option<DMatrix<f64>> {
     let mut ne = problem.normal_equations(p);
@@ -519,14 +580,21 @@ fn inverse(jtj: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     Some(DMatrix::from_fn(n, n, |i, j| inv[(i, j)] * d[i] * d[j]))
 }
 
-/// The window stride of the HAC sum for bandwidth `lags`: 1 below 128,
-/// `⌊lags/64⌋` above (at least 64 windows start within each bandwidth).
-fn stride_of(lags: usize) -> usize {
-    if lags >= 128 {
-        lags / 64
-    } else {
-        1
-    }
+/// Most windows the HAC sum takes: above, every `q`-th window (`q` the
+/// least stride that keeps the count within this), times `q`. With `2^16`
+/// windows the sum's own sampling error adds about `√(2/2^16)` = 0.6 % to
+/// each variance (0.3 % to a standard error); see the module
+/// documentation.
+pub const HAC_WINDOWS: usize = 1 << 16;
+
+/// The window stride of the HAC sum for bandwidth `lags` on `n` samples:
+/// 1 below 128 lags, `⌊lags/64⌋` above (at least 64 windows start within
+/// each bandwidth), and at least `⌈(n + lags − 1)/HAC_WINDOWS⌉`, so that at
+/// most [`HAC_WINDOWS`] windows are summed.
+fn stride_of(lags: usize, n: usize) -> usize {
+    let cap = (n + lags.max(1) - 1).div_ceil(HAC_WINDOWS).max(1);
+    let by_lags = if lags >= 128 { lags / 64 } else { 1 };
+    by_lags.max(cap)
 }
 
 /// The HAC covariance of the module documentation in internal units, the
@@ -543,7 +611,7 @@ pub(crate) fn hac_internal(
     }
     let rho = residual_correlation(problem, p);
     let lags = andrews_bandwidth(rho, n);
-    let stride = stride_of(lags);
+    let stride = stride_of(lags, n);
     let omega = long_run_scores(problem, p, lags, stride);
     let b = match jtj {
         Some(jtj) if jtj.len() == np * np => inverse(&DMatrix::from_row_slice(np, np, jtj))?,
@@ -700,6 +768,7 @@ pub(crate) fn attach(
     g: &[f64],
     method: SeMethod,
     time_series: bool,
+    weighted: bool,
 ) {
     let (Some(iid_se), Some(iid_cov)) = (report.std_errors.as_ref(), report.covariance.as_ref())
     else {
@@ -707,8 +776,18 @@ pub(crate) fn attach(
         return;
     };
     let p = report.internal.clone();
-    let (reported, summary) =
-        dependent(problem, &p, g, None, (iid_se, iid_cov), method, time_series);
+    // The fit's own JᵀJ is the bread when the fit ran with these weights:
+    // unweighted (a robust fit's last reweighting may follow its last LM).
+    let jtj = report.jtj.clone().filter(|_| !weighted);
+    let (reported, summary) = dependent(
+        problem,
+        &p,
+        g,
+        jtj.as_deref(),
+        (iid_se, iid_cov),
+        method,
+        time_series,
+    );
     if let Some((se, cov)) = reported {
         report.covariance = Some(cov);
         report.std_errors = Some(se);
@@ -830,7 +909,7 @@ pub fn attach_static(
         weights,
     };
     let g = model.paper_jacobian();
-    attach(report, &problem, &g, method, time_series);
+    attach(report, &problem, &g, method, time_series, weights.is_some());
 }
 
 /// [`attach`] for a fit with covariates (their columns in model order,
@@ -880,7 +959,7 @@ pub(crate) fn attach_drift(
         weights,
     };
     let g = model.paper_jacobian(&report.internal);
-    attach(report, &problem, &g, method, time_series);
+    attach(report, &problem, &g, method, time_series, weights.is_some());
     let ns = model.n_static();
     if let (Some(se), Some(d)) = (report.std_errors.as_ref(), report.drift.as_mut()) {
         let groups = model.group_values(&se[ns..]);
@@ -991,7 +1070,7 @@ mod tests {
                 );
             }
             if lags == 700 {
-                let strided = long_run_scores(&problem, p, lags, stride_of(lags));
+                let strided = long_run_scores(&problem, p, lags, stride_of(lags, n));
                 for i in 0..9 {
                     let (a, b) = (strided[i * 10], slow[i * 10]);
                     assert!(
@@ -999,6 +1078,36 @@ mod tests {
                         "M = {lags}, diagonal {i}: {a} vs {b}"
                     );
                 }
+            }
+        }
+        // Windows that do not overlap (stride above the bandwidth): only
+        // their samples are evaluated, with the same sum as the definition
+        // restricted to every q-th window.
+        let mut sc = Vec::new();
+        let mut uu = Vec::new();
+        problem.rows(p, 0, n, Some(&mut sc), &mut uu);
+        for (lags, q) in [(1, 3), (3, 10), (40, 97)] {
+            let sparse = long_run_scores(&problem, p, lags, q);
+            let mut naive = vec![0.0; 81];
+            let mut u = 0;
+            while u < n + lags - 1 {
+                let (lo, hi) = ((u + 1).saturating_sub(lags), (u + 1).min(n));
+                let w: Vec<f64> = (0..9)
+                    .map(|j| (lo..hi).map(|k| sc[k * 9 + j]).sum())
+                    .collect();
+                for i in 0..9 {
+                    for j in 0..9 {
+                        naive[i * 9 + j] += w[i] * w[j] * q as f64 / lags as f64;
+                    }
+                }
+                u += q;
+            }
+            for (i, (a, b)) in sparse.iter().zip(&naive).enumerate() {
+                let scale = (naive[(i / 9) * 10] * naive[(i % 9) * 10]).sqrt();
+                assert!(
+                    (a - b).abs() <= 1e-9 * scale,
+                    "M = {lags}, q = {q}, entry {i}: {a} vs {b}"
+                );
             }
         }
         // The lag-1 correlation, with pairs across chunk boundaries.
@@ -1134,6 +1243,44 @@ mod tests {
             ratios[2]
         );
         let _ = f;
+    }
+
+    /// The HAC sandwich with the fit's own `JᵀJ` as its bread gives the
+    /// figures of the bread recomputed at the optimum; on 2^17 samples
+    /// with independent noise (bandwidth 1 or 2) it sums every second
+    /// window or more, within 2 % of all windows.
+    #[test]
+    fn hac_reuses_the_fits_bread_and_caps_the_windows() {
+        let truth = linear_truth();
+        let n = 1 << 17;
+        let s = synthesize_random(&truth, n, 49_000.0, 5.0, &mut rng(21));
+        let (rep, model) = fitted(&s.m, &s.f);
+        assert!(rep.jtj.is_some());
+        let mut reused = rep.clone();
+        attach_static(&mut reused, (&s.m, &s.f, None), SeMethod::Hac, false);
+        let mut fresh = rep.clone();
+        fresh.jtj = None;
+        attach_static(&mut fresh, (&s.m, &s.f, None), SeMethod::Hac, false);
+        let (a, b) = (reused.std_errors.unwrap(), fresh.std_errors.unwrap());
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() <= 1e-9 * y, "{x} vs {y}");
+        }
+        let problem = ScalarProblem {
+            model,
+            m: &s.m,
+            f: &s.f,
+            weights: None,
+        };
+        let p = &rep.internal;
+        let lags = reused.se.as_ref().unwrap().lags.unwrap();
+        let q = stride_of(lags, n);
+        assert!(q >= 2, "lags {lags}, stride {q}");
+        let all = long_run_scores(&problem, p, lags, 1);
+        let capped = long_run_scores(&problem, p, lags, q);
+        for i in 0..9 {
+            let (x, y) = (capped[i * 10], all[i * 10]);
+            assert!((x - y).abs() <= 0.02 * y, "diagonal {i}: {x} vs {y}");
+        }
     }
 
     /// The one-step jackknife reaches the LM refits' estimates: its

@@ -1107,6 +1107,8 @@ pub(crate) fn fit_vector_se(
         directions,
         drift: drift_fit,
         se: se_summary,
+        // The bread of all parameters, alignment included, was used above.
+        jtj: None,
     };
     Ok(VectorFit {
         report,
