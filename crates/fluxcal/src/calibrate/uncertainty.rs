@@ -38,7 +38,22 @@
 //! `q = ⌊M/64⌋`-th window, times `q`: neighbouring windows share all but
 //! `q` of their `M` samples, so this changes the estimate by far less than
 //! its own sampling error and cuts the `P²` work by `q` (the estimate of a
-//! stationary series is unbiased either way).
+//! stationary series is unbiased either way). At most [`HAC_WINDOWS`]
+//! = 2^16 windows are summed (`q ≥ ⌈(N + M − 1)/2^16⌉`): each window's
+//! `W_t W_tᵀ / M` is an unbiased estimate of the same long-run covariance,
+//! and 2^16 of them leave a relative sampling error of about `√(2/2^16)`
+//! = 0.6 % in a variance (0.3 % in a standard error), far below the
+//! differences between the methods below; when the taken windows do not
+//! overlap (`q > M`, short memory on a long log) only their samples are
+//! evaluated. The bread `(JᵀWJ)⁻¹` is the fit's own: the last LM stage's
+//! normal equations at the optimum, kept in the report, so the sandwich
+//! adds no pass of the normal equations.
+//!
+//! **Vector reference** ([`crate::calibrate::vector`]): three residuals
+//! `ρ_k` per sample and a 3 × P Jacobian `J̃_k`; the score of sample `k` is
+//! `J̃_kᵀ ρ_k`, the residual correlation is `Σ ρ_k·ρ_{k+1} / Σ |ρ_k|²`, the
+//! jackknife leaves out blocks of whole samples, and the covariance covers
+//! the alignment angles too; `N` in `N/(N − P)` counts samples.
 //!
 //! **Block jackknife** ([`SeMethod::Jackknife`]): the samples are cut into
 //! `G` contiguous blocks ([`JACKKNIFE_BLOCKS`], more for models with more
