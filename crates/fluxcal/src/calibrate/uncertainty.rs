@@ -196,14 +196,14 @@ pub struct SeSummary {
 pub(crate) trait Scores: Problem + Sync {
     /// Number of samples.
     fn samples(&self) -> usize;
-    /// For the samples `start..end`: appends the score `w_k r_k ∂r_k/∂p`
-    /// (`n_params` values each) to `scores` and `√w_k r_k` to `resid`
-    /// (basis units; `scores` may be `None` for residuals only).
+    /// For the samples of the ranges `start..end`, in order: appends the
+    /// score `w_k r_k ∂r_k/∂p` (`n_params` values each) to `scores` and
+    /// `√w_k r_k` to `resid` (basis units; `scores` may be `None` for
+    /// residuals only). The model is prepared once for all the ranges.
     fn rows(
         &self,
         p: &[f64],
-        start: usize,
-        end: usize,
+        ranges: &[(usize, usize)],
         scores: Option<&mut Vec<f64>>,
         resid: &mut Vec<f64>,
     );
@@ -234,8 +234,7 @@ impl Scores for ScalarProblem<'_> {
     fn rows(
         &self,
         p: &[f64],
-        start: usize,
-        end: usize,
+        ranges: &[(usize, usize)],
         mut scores: Option<&mut Vec<f64>>,
         resid: &mut Vec<f64>,
     ) {
@@ -243,7 +242,7 @@ impl Scores for ScalarProblem<'_> {
         let n = p.len();
         let inv_fs = 1.0 / self.model.basis.f_scale;
         let mut g = vec![0.0; n];
-        for k in start..end {
+        for k in ranges.iter().flat_map(|&(s, e)| s..e) {
             let t = self.model.to_basis(self.m[k]);
             let w = self.weights.map_or(1.0, |w| w[k]);
             let r = match scores.as_deref_mut() {
@@ -290,8 +289,7 @@ impl Scores for DriftProblem<'_> {
     fn rows(
         &self,
         p: &[f64],
-        start: usize,
-        end: usize,
+        ranges: &[(usize, usize)],
         mut scores: Option<&mut Vec<f64>>,
         resid: &mut Vec<f64>,
     ) {
@@ -299,7 +297,7 @@ impl Scores for DriftProblem<'_> {
         let prep = self.model.base.prepare(&p[..ns]);
         let inv_fs = 1.0 / self.model.base.basis.f_scale;
         let mut g = vec![0.0; self.model.n_params()];
-        for k in start..end {
+        for k in ranges.iter().flat_map(|&(s, e)| s..e) {
             let mut c = [0.0; MAX_COVARIATES];
             for (j, col) in self.covariates.iter().enumerate() {
                 if let Some(col) = col {
@@ -385,11 +383,13 @@ pub(crate) fn residual_correlation(problem: &dyn Scores, p: &[f64]) -> f64 {
     }
     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     let (sq, lag) = if n - 1 > RHO_PAIRS {
-        let mut u = Vec::with_capacity(2 * c);
-        subsample_indices(n - 1, RHO_PAIRS).fold((0.0, 0.0), |(sq, lag), k| {
-            u.clear();
-            problem.rows(p, k, k + 2, None, &mut u);
-            let (a, b) = u.split_at(c);
+        let pairs: Vec<(usize, usize)> = subsample_indices(n - 1, RHO_PAIRS)
+            .map(|k| (k, k + 2))
+            .collect();
+        let mut u = Vec::with_capacity(2 * c * pairs.len());
+        problem.rows(p, &pairs, None, &mut u);
+        u.chunks_exact(2 * c).fold((0.0, 0.0), |(sq, lag), pair| {
+            let (a, b) = pair.split_at(c);
             (sq + dot(a, a), lag + dot(a, b))
         })
     } else {
@@ -399,7 +399,7 @@ pub(crate) fn residual_correlation(problem: &dyn Scores, p: &[f64]) -> f64 {
             .map(|ch| {
                 let (s, e) = (ch * CHUNK, ((ch + 1) * CHUNK).min(n));
                 let mut u = Vec::with_capacity((e - s + 1) * c);
-                problem.rows(p, s, (e + 1).min(n), None, &mut u);
+                problem.rows(p, &[(s, (e + 1).min(n))], None, &mut u);
                 let len = (e - s) * c;
                 let sq = dot(&u[..len], &u[..len]);
                 let lag = dot(&u[..u.len() - c], &u[c..]);
@@ -456,7 +456,7 @@ pub(crate) fn long_run_scores(
             let end = (e + m - 1).min(n);
             let mut sc = Vec::with_capacity((end - s) * np);
             let mut u = Vec::with_capacity(end - s);
-            problem.rows(p, s, end, Some(&mut sc), &mut u);
+            problem.rows(p, &[(s, end)], Some(&mut sc), &mut u);
             // d[i] = Σ_{j < i} s_{s+j}, i = 0..=end-s.
             let len = end - s;
             let mut d = vec![0.0; (len + 1) * np];
@@ -525,7 +525,7 @@ pub(crate) fn long_run_scores(
 /// number of threads). The windows are those of the dense pass, so is the
 /// estimate.
 fn sparse_long_run_scores(problem: &dyn Scores, p: &[f64], m: usize, q: usize) -> Vec<f64> {
-    const GROUP: usize = 64;
+    const GROUP: usize = 512;
     let n = problem.samples();
     let np = p.len();
     // Windows u = t + M − 1 = 0, q, 2q, … < N + M − 1.
@@ -534,21 +534,24 @@ fn sparse_long_run_scores(problem: &dyn Scores, p: &[f64], m: usize, q: usize) -
         .into_par_iter()
         .map(|grp| {
             let mut acc = vec![0.0; np * np];
-            let mut sc = Vec::with_capacity(m * np);
-            let mut u = Vec::new();
+            // The group's windows in one call: one preparation of the model.
+            let ranges: Vec<(usize, usize)> = (grp * GROUP..((grp + 1) * GROUP).min(count))
+                .map(|i| ((i * q + 1).saturating_sub(m), (i * q + 1).min(n)))
+                .collect();
+            let len: usize = ranges.iter().map(|(s, e)| e - s).sum();
+            let mut sc = Vec::with_capacity(len * np);
+            let mut u = Vec::with_capacity(len);
+            problem.rows(p, &ranges, Some(&mut sc), &mut u);
             let mut w = vec![0.0; np];
-            for i in grp * GROUP..((grp + 1) * GROUP).min(count) {
-                let end = (i * q + 1).min(n);
-                let start = (i * q + 1).saturating_sub(m);
-                sc.clear();
-                u.clear();
-                problem.rows(p, start, end, Some(&mut sc), &mut u);
+            let mut at = 0;
+            for &(start, end) in &ranges {
                 w.fill(0.0);
-                for row in sc.chunks_exact(np) {
+                for row in sc[at * np..(at + end - start) * np].chunks_exact(np) {
                     for (a, b) in w.iter_mut().zip(row) {
                         *a += b;
                     }
                 }
+                at += end - start;
                 for i in 0..np {
                     let wi = w[i];
                     let row = &mut acc[i * np..(i + 1) * np];
@@ -1029,7 +1032,7 @@ mod tests {
         let np = p.len();
         let mut s = Vec::new();
         let mut u = Vec::new();
-        problem.rows(p, 0, n, Some(&mut s), &mut u);
+        problem.rows(p, &[(0, n)], Some(&mut s), &mut u);
         let mut o = vec![0.0; np * np];
         for l in 0..lags.min(n) {
             let w = 1.0 - l as f64 / lags as f64;
@@ -1100,7 +1103,7 @@ mod tests {
         // restricted to every q-th window.
         let mut sc = Vec::new();
         let mut uu = Vec::new();
-        problem.rows(p, 0, n, Some(&mut sc), &mut uu);
+        problem.rows(p, &[(0, n)], Some(&mut sc), &mut uu);
         for (lags, q) in [(1, 3), (3, 10), (40, 97)] {
             let sparse = long_run_scores(&problem, p, lags, q);
             let mut naive = vec![0.0; 81];
@@ -1127,7 +1130,7 @@ mod tests {
         }
         // The lag-1 correlation, with pairs across chunk boundaries.
         let mut u = Vec::new();
-        problem.rows(p, 0, n, None, &mut u);
+        problem.rows(p, &[(0, n)], None, &mut u);
         let naive =
             u.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / u.iter().map(|v| v * v).sum::<f64>();
         let streamed = residual_correlation(&problem, p);

@@ -541,14 +541,13 @@ impl Scores for VectorProblem<'_> {
     fn rows(
         &self,
         p: &[f64],
-        start: usize,
-        end: usize,
+        ranges: &[(usize, usize)],
         mut scores: Option<&mut Vec<f64>>,
         resid: &mut Vec<f64>,
     ) {
         let at = self.at(p);
         let mut jac = vec![[0.0; 3]; self.n_params()];
-        for k in start..end {
+        for k in ranges.iter().flat_map(|&(s, e)| s..e) {
             let rho = match scores.as_deref_mut() {
                 Some(s) => {
                     let (_, rho) = self.sample(&at, k, Some(&mut jac));
