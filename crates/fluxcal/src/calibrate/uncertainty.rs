@@ -38,7 +38,22 @@
 //! `q = ⌊M/64⌋`-th window, times `q`: neighbouring windows share all but
 //! `q` of their `M` samples, so this changes the estimate by far less than
 //! its own sampling error and cuts the `P²` work by `q` (the estimate of a
-//! stationary series is unbiased either way).
+//! stationary series is unbiased either way). At most [`HAC_WINDOWS`]
+//! = 2^16 windows are summed (`q ≥ ⌈(N + M − 1)/2^16⌉`): each window's
+//! `W_t W_tᵀ / M` is an unbiased estimate of the same long-run covariance,
+//! and 2^16 of them leave a relative sampling error of about `√(2/2^16)`
+//! = 0.6 % in a variance (0.3 % in a standard error), far below the
+//! differences between the methods below; when the taken windows do not
+//! overlap (`q > M`, short memory on a long log) only their samples are
+//! evaluated. The bread `(JᵀWJ)⁻¹` is the fit's own: the last LM stage's
+//! normal equations at the optimum, kept in the report, so the sandwich
+//! adds no pass of the normal equations.
+//!
+//! **Vector reference** ([`crate::calibrate::vector`]): three residuals
+//! `ρ_k` per sample and a 3 × P Jacobian `J̃_k`; the score of sample `k` is
+//! `J̃_kᵀ ρ_k`, the residual correlation is `Σ ρ_k·ρ_{k+1} / Σ |ρ_k|²`, the
+//! jackknife leaves out blocks of whole samples, and the covariance covers
+//! the alignment angles too; `N` in `N/(N − P)` counts samples.
 //!
 //! **Block jackknife** ([`SeMethod::Jackknife`]): the samples are cut into
 //! `G` contiguous blocks ([`JACKKNIFE_BLOCKS`], more for models with more
@@ -181,21 +196,31 @@ pub struct SeSummary {
 pub(crate) trait Scores: Problem + Sync {
     /// Number of samples.
     fn samples(&self) -> usize;
-    /// For the samples `start..end`: appends the score `w_k r_k ∂r_k/∂p`
-    /// (`n_params` values each) to `scores` and `√w_k r_k` to `resid`
-    /// (basis units; `scores` may be `None` for residuals only).
+    /// For the samples of the ranges `start..end`, in order: appends the
+    /// score `w_k r_k ∂r_k/∂p` (`n_params` values each) to `scores` and
+    /// `√w_k r_k` to `resid` (basis units; `scores` may be `None` for
+    /// residuals only). The model is prepared once for all the ranges.
     fn rows(
         &self,
         p: &[f64],
-        start: usize,
-        end: usize,
+        ranges: &[(usize, usize)],
         scores: Option<&mut Vec<f64>>,
         resid: &mut Vec<f64>,
     );
     /// The normal equations of the samples `start..end` alone at `p`.
     fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations;
+    /// Residuals per sample that [`Scores::rows`] appends to `resid`: 1 for
+    /// a scalar reference, 3 for a vector one (the components of `ρ_k`).
+    fn components(&self) -> usize {
+        1
+    }
+}
+
+/// A [`Scores`] problem that can be reweighted: the LM-refit oracle of the
+/// one-step jackknife in tests.
+#[cfg(test)]
+pub(crate) trait Reweight: Scores {
     /// The same problem with these per-sample weights.
-    #[cfg(test)]
     fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
     where
         Self: 'w;
@@ -209,8 +234,7 @@ impl Scores for ScalarProblem<'_> {
     fn rows(
         &self,
         p: &[f64],
-        start: usize,
-        end: usize,
+        ranges: &[(usize, usize)],
         mut scores: Option<&mut Vec<f64>>,
         resid: &mut Vec<f64>,
     ) {
@@ -218,7 +242,7 @@ impl Scores for ScalarProblem<'_> {
         let n = p.len();
         let inv_fs = 1.0 / self.model.basis.f_scale;
         let mut g = vec![0.0; n];
-        for k in start..end {
+        for k in ranges.iter().flat_map(|&(s, e)| s..e) {
             let t = self.model.to_basis(self.m[k]);
             let w = self.weights.map_or(1.0, |w| w[k]);
             let r = match scores.as_deref_mut() {
@@ -242,8 +266,10 @@ impl Scores for ScalarProblem<'_> {
         }
         .normal_equations(p)
     }
+}
 
-    #[cfg(test)]
+#[cfg(test)]
+impl Reweight for ScalarProblem<'_> {
     fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
     where
         Self: 'w,
@@ -263,8 +289,7 @@ impl Scores for DriftProblem<'_> {
     fn rows(
         &self,
         p: &[f64],
-        start: usize,
-        end: usize,
+        ranges: &[(usize, usize)],
         mut scores: Option<&mut Vec<f64>>,
         resid: &mut Vec<f64>,
     ) {
@@ -272,7 +297,7 @@ impl Scores for DriftProblem<'_> {
         let prep = self.model.base.prepare(&p[..ns]);
         let inv_fs = 1.0 / self.model.base.basis.f_scale;
         let mut g = vec![0.0; self.model.n_params()];
-        for k in start..end {
+        for k in ranges.iter().flat_map(|&(s, e)| s..e) {
             let mut c = [0.0; MAX_COVARIATES];
             for (j, col) in self.covariates.iter().enumerate() {
                 if let Some(col) = col {
@@ -305,8 +330,10 @@ impl Scores for DriftProblem<'_> {
         }
         .normal_equations(p)
     }
+}
 
-    #[cfg(test)]
+#[cfg(test)]
+impl Reweight for DriftProblem<'_> {
     fn with_weights<'w>(&self, w: &'w [f64]) -> Box<dyn Scores + 'w>
     where
         Self: 'w,
@@ -342,34 +369,40 @@ impl Problem for Dyn<'_> {
 /// the bandwidth noticeably), so that the figure costs no full pass.
 pub const RHO_PAIRS: usize = 1 << 15;
 
-/// Lag-1 correlation `Σ u_k u_{k+1} / Σ u_k²` of the residuals `u = √w r`
-/// at `p`: over all pairs, streamed over chunks (each chunk also evaluates
-/// the sample after its end, so the pairs across chunk boundaries are
-/// counted), up to [`RHO_PAIRS`] pairs; over that many spread over the
-/// data above.
+/// Lag-1 correlation `Σ u_k·u_{k+1} / Σ |u_k|²` of the residuals `u = √w r`
+/// at `p` (for a vector reference `u_k` is the 3-vector `ρ_k`, so the
+/// correlation is pooled over its components): over all pairs, streamed
+/// over chunks (each chunk also evaluates the sample after its end, so the
+/// pairs across chunk boundaries are counted), up to [`RHO_PAIRS`] pairs;
+/// over that many spread over the data above.
 pub(crate) fn residual_correlation(problem: &dyn Scores, p: &[f64]) -> f64 {
     let n = problem.samples();
+    let c = problem.components();
     if n < 2 {
         return f64::NAN;
     }
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     let (sq, lag) = if n - 1 > RHO_PAIRS {
-        let mut u = Vec::with_capacity(2);
-        subsample_indices(n - 1, RHO_PAIRS).fold((0.0, 0.0), |(sq, lag), k| {
-            u.clear();
-            problem.rows(p, k, k + 2, None, &mut u);
-            (sq + u[0] * u[0], lag + u[0] * u[1])
+        let pairs: Vec<(usize, usize)> = subsample_indices(n - 1, RHO_PAIRS)
+            .map(|k| (k, k + 2))
+            .collect();
+        let mut u = Vec::with_capacity(2 * c * pairs.len());
+        problem.rows(p, &pairs, None, &mut u);
+        u.chunks_exact(2 * c).fold((0.0, 0.0), |(sq, lag), pair| {
+            let (a, b) = pair.split_at(c);
+            (sq + dot(a, a), lag + dot(a, b))
         })
     } else {
         let chunks = n.div_ceil(CHUNK);
         let parts: Vec<(f64, f64)> = (0..chunks)
             .into_par_iter()
-            .map(|c| {
-                let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
-                let mut u = Vec::with_capacity(e - s + 1);
-                problem.rows(p, s, (e + 1).min(n), None, &mut u);
-                let len = e - s;
-                let sq: f64 = u[..len].iter().map(|v| v * v).sum();
-                let lag: f64 = u.windows(2).map(|w| w[0] * w[1]).sum();
+            .map(|ch| {
+                let (s, e) = (ch * CHUNK, ((ch + 1) * CHUNK).min(n));
+                let mut u = Vec::with_capacity((e - s + 1) * c);
+                problem.rows(p, &[(s, (e + 1).min(n))], None, &mut u);
+                let len = (e - s) * c;
+                let sq = dot(&u[..len], &u[..len]);
+                let lag = dot(&u[..u.len() - c], &u[c..]);
                 (sq, lag)
             })
             .collect();
@@ -409,6 +442,9 @@ pub(crate) fn long_run_scores(
     let np = p.len();
     let m = lags.max(1);
     let q = stride.max(1);
+    if q > m {
+        return sparse_long_run_scores(problem, p, m, q);
+    }
     // Blocks of windows t in [s, e); window u = t + M - 1 ≥ 0 is taken
     // when u % q == 0. Block 0 also holds the windows t < 0.
     let block = (4 * m).max(CHUNK);
@@ -420,7 +456,7 @@ pub(crate) fn long_run_scores(
             let end = (e + m - 1).min(n);
             let mut sc = Vec::with_capacity((end - s) * np);
             let mut u = Vec::with_capacity(end - s);
-            problem.rows(p, s, end, Some(&mut sc), &mut u);
+            problem.rows(p, &[(s, end)], Some(&mut sc), &mut u);
             // d[i] = Σ_{j < i} s_{s+j}, i = 0..=end-s.
             let len = end - s;
             let mut d = vec![0.0; (len + 1) * np];
@@ -483,6 +519,67 @@ pub(crate) fn long_run_scores(
     omega
 }
 
+/// [`long_run_scores`] when the taken windows do not overlap (`stride >
+/// lags`): only the samples inside them are evaluated, window by window
+/// (in fixed groups, summed in order, so the result does not depend on the
+/// number of threads). The windows are those of the dense pass, so is the
+/// estimate.
+fn sparse_long_run_scores(problem: &dyn Scores, p: &[f64], m: usize, q: usize) -> Vec<f64> {
+    const GROUP: usize = 512;
+    let n = problem.samples();
+    let np = p.len();
+    // Windows u = t + M − 1 = 0, q, 2q, … < N + M − 1.
+    let count = (n + m - 1).div_ceil(q);
+    let parts: Vec<Vec<f64>> = (0..count.div_ceil(GROUP))
+        .into_par_iter()
+        .map(|grp| {
+            let mut acc = vec![0.0; np * np];
+            // The group's windows in one call: one preparation of the model.
+            let ranges: Vec<(usize, usize)> = (grp * GROUP..((grp + 1) * GROUP).min(count))
+                .map(|i| ((i * q + 1).saturating_sub(m), (i * q + 1).min(n)))
+                .collect();
+            let len: usize = ranges.iter().map(|(s, e)| e - s).sum();
+            let mut sc = Vec::with_capacity(len * np);
+            let mut u = Vec::with_capacity(len);
+            problem.rows(p, &ranges, Some(&mut sc), &mut u);
+            let mut w = vec![0.0; np];
+            let mut at = 0;
+            for &(start, end) in &ranges {
+                w.fill(0.0);
+                for row in sc[at * np..(at + end - start) * np].chunks_exact(np) {
+                    for (a, b) in w.iter_mut().zip(row) {
+                        *a += b;
+                    }
+                }
+                at += end - start;
+                for i in 0..np {
+                    let wi = w[i];
+                    let row = &mut acc[i * np..(i + 1) * np];
+                    for j in i..np {
+                        row[j] += wi * w[j];
+                    }
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut omega = vec![0.0; np * np];
+    for part in parts {
+        for (a, b) in omega.iter_mut().zip(part) {
+            *a += b;
+        }
+    }
+    let scale = q as f64 / m as f64;
+    for i in 0..np {
+        for j in i..np {
+            let v = omega[i * np + j] * scale;
+            omega[i * np + j] = v;
+            omega[j * np + i] = v;
+        }
+    }
+    omega
+}
+
 /// `(JᵀWJ)⁻¹` of the problem at `p`; `None` when singular.
 fn bread(problem: &dyn Scores, p: &[f64]) -> Option<DMatrix<f64>> {
     let mut ne = problem.normal_equations(p);
@@ -501,19 +598,30 @@ fn inverse(jtj: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     Some(DMatrix::from_fn(n, n, |i, j| inv[(i, j)] * d[i] * d[j]))
 }
 
-/// The window stride of the HAC sum for bandwidth `lags`: 1 below 128,
-/// `⌊lags/64⌋` above (at least 64 windows start within each bandwidth).
-fn stride_of(lags: usize) -> usize {
-    if lags >= 128 {
-        lags / 64
-    } else {
-        1
-    }
+/// Most windows the HAC sum takes: above, every `q`-th window (`q` the
+/// least stride that keeps the count within this), times `q`. With `2^16`
+/// windows the sum's own sampling error adds about `√(2/2^16)` = 0.6 % to
+/// each variance (0.3 % to a standard error); see the module
+/// documentation.
+pub const HAC_WINDOWS: usize = 1 << 16;
+
+/// The window stride of the HAC sum for bandwidth `lags` on `n` samples:
+/// 1 below 128 lags, `⌊lags/64⌋` above (at least 64 windows start within
+/// each bandwidth), and at least `⌈(n + lags − 1)/HAC_WINDOWS⌉`, so that at
+/// most [`HAC_WINDOWS`] windows are summed.
+fn stride_of(lags: usize, n: usize) -> usize {
+    let cap = (n + lags.max(1) - 1).div_ceil(HAC_WINDOWS).max(1);
+    let by_lags = if lags >= 128 { lags / 64 } else { 1 };
+    by_lags.max(cap)
 }
 
 /// The HAC covariance of the module documentation in internal units, the
 /// bandwidth and the residual correlation it was chosen from.
-pub(crate) fn hac_internal(problem: &dyn Scores, p: &[f64]) -> Option<(DMatrix<f64>, usize, f64)> {
+pub(crate) fn hac_internal(
+    problem: &dyn Scores,
+    p: &[f64],
+    jtj: Option<&[f64]>,
+) -> Option<(DMatrix<f64>, usize, f64)> {
     let n = problem.samples();
     let np = p.len();
     if n <= np {
@@ -521,9 +629,12 @@ pub(crate) fn hac_internal(problem: &dyn Scores, p: &[f64]) -> Option<(DMatrix<f
     }
     let rho = residual_correlation(problem, p);
     let lags = andrews_bandwidth(rho, n);
-    let stride = stride_of(lags);
+    let stride = stride_of(lags, n);
     let omega = long_run_scores(problem, p, lags, stride);
-    let b = bread(problem, p)?;
+    let b = match jtj {
+        Some(jtj) if jtj.len() == np * np => inverse(&DMatrix::from_row_slice(np, np, jtj))?,
+        _ => bread(problem, p)?,
+    };
     let o = DMatrix::from_row_slice(np, np, &omega);
     let c = &b * o * &b * (n as f64 / (n - np) as f64);
     Some((c, lags, rho))
@@ -537,7 +648,7 @@ fn block_bounds(n: usize, g: usize) -> impl Iterator<Item = (usize, usize)> {
 /// Blocks of the jackknife for `n` samples and `np` parameters:
 /// [`JACKKNIFE_BLOCKS`] or `np + 2` if more, fewer when needed for every
 /// block to hold at least `2(np + 1)` samples, at least 2.
-fn jackknife_blocks(n: usize, np: usize) -> usize {
+pub(crate) fn jackknife_blocks(n: usize, np: usize) -> usize {
     JACKKNIFE_BLOCKS.max(np + 2).min(n / (2 * (np + 1))).max(2)
 }
 
@@ -585,7 +696,7 @@ pub(crate) fn jackknife_internal(
 
 /// `(G − 1)/G Σ_g (θ_g − θ̄)(θ_g − θ̄)ᵀ` of the leave-one-block-out
 /// estimates (or their steps from a common point).
-fn jackknife_spread(fits: &[DVector<f64>]) -> DMatrix<f64> {
+pub(crate) fn jackknife_spread(fits: &[DVector<f64>]) -> DMatrix<f64> {
     let g = fits.len();
     let np = fits[0].len();
     let mean = fits.iter().fold(DVector::zeros(np), |a, f| a + f) / g as f64;
@@ -600,7 +711,7 @@ fn jackknife_spread(fits: &[DVector<f64>]) -> DMatrix<f64> {
 /// convergence: the oracle of the one-step jackknife in tests.
 #[cfg(test)]
 pub(crate) fn jackknife_refit(
-    problem: &dyn Scores,
+    problem: &dyn Reweight,
     base_weights: Option<&[f64]>,
     p: &[f64],
     blocks: usize,
@@ -675,14 +786,53 @@ pub(crate) fn attach(
     g: &[f64],
     method: SeMethod,
     time_series: bool,
+    weighted: bool,
 ) {
-    let n = report.n;
-    let (Some(iid_se), Some(iid_cov)) = (report.std_errors.clone(), report.covariance.clone())
+    let (Some(iid_se), Some(iid_cov)) = (report.std_errors.as_ref(), report.covariance.as_ref())
     else {
         report.se = None;
         return;
     };
     let p = report.internal.clone();
+    // The fit's own JᵀJ is the bread when the fit ran with these weights:
+    // unweighted (a robust fit's last reweighting may follow its last LM).
+    let jtj = report.jtj.clone().filter(|_| !weighted);
+    let (reported, summary) = dependent(
+        problem,
+        &p,
+        g,
+        jtj.as_deref(),
+        (iid_se, iid_cov),
+        method,
+        time_series,
+    );
+    if let Some((se, cov)) = reported {
+        report.covariance = Some(cov);
+        report.std_errors = Some(se);
+    }
+    report.se = Some(summary);
+}
+
+/// The standard errors and covariance (paper units, row-major) of `method`
+/// (`Auto` resolved with `time_series`) for the parameters `p` of
+/// `problem`, and the summary that records them with the iid figures
+/// `iid` (standard errors, covariance) beside them. `g` is the derivative
+/// of the paper parameters with respect to the internal ones (row-major),
+/// `jtj` the fit's own `JᵀWJ` at `p` when it has it (the HAC sandwich's
+/// bread; otherwise one pass computes it). `None` (the summary then
+/// records iid) when `method` is iid or the dependent-residual covariance
+/// cannot be formed.
+#[allow(clippy::type_complexity)]
+pub(crate) fn dependent(
+    problem: &dyn Scores,
+    p: &[f64],
+    g: &[f64],
+    jtj: Option<&[f64]>,
+    (iid_se, iid_cov): (&[f64], &[f64]),
+    method: SeMethod,
+    time_series: bool,
+) -> (Option<(Vec<f64>, Vec<f64>)>, SeSummary) {
+    let n = problem.samples();
     let np = p.len();
     let asked_iid = method == SeMethod::Iid;
     let method = match method {
@@ -701,20 +851,20 @@ pub(crate) fn attach(
         lags: None,
         blocks: None,
         effective_samples: n as f64,
-        iid_std_errors: iid_se.clone(),
-        iid_covariance: iid_cov.clone(),
+        iid_std_errors: iid_se.to_vec(),
+        iid_covariance: iid_cov.to_vec(),
     };
     let internal = match method {
         SeMethod::Iid | SeMethod::Auto => None,
-        SeMethod::Hac => hac_internal(problem, &p).map(|(c, lags, rho)| {
+        SeMethod::Hac => hac_internal(problem, p, jtj).map(|(c, lags, rho)| {
             summary.lags = Some(lags);
             summary.residual_correlation = rho;
             c
         }),
         SeMethod::Jackknife => {
-            summary.residual_correlation = residual_correlation(problem, &p);
+            summary.residual_correlation = residual_correlation(problem, p);
             let g = jackknife_blocks(n, np);
-            let c = jackknife_internal(problem, &p, g);
+            let c = jackknife_internal(problem, p, g);
             if c.is_some() {
                 summary.blocks = Some(g);
             }
@@ -724,8 +874,9 @@ pub(crate) fn attach(
     // Shown only beside iid errors asked for by name (a serial pass: 3 % of
     // a plain 10^6-sample fit); NaN when `Auto` chose iid.
     if asked_iid {
-        summary.residual_correlation = residual_correlation(problem, &p);
+        summary.residual_correlation = residual_correlation(problem, p);
     }
+    let mut reported = None;
     if let Some(c) = internal {
         let gm = DMatrix::from_row_slice(np, np, g);
         let cov = &gm * c * gm.transpose();
@@ -746,12 +897,11 @@ pub(crate) fn attach(
                 summary.effective_samples = n as f64 * median;
             }
             summary.method = method;
-            report.covariance = Some(cov.iter().copied().collect::<Vec<f64>>());
             // nalgebra is column-major; the covariance is symmetric.
-            report.std_errors = Some(se);
+            reported = Some((se, cov.iter().copied().collect::<Vec<f64>>()));
         }
     }
-    report.se = Some(summary);
+    (reported, summary)
 }
 
 /// Gives the static fit `report` of `(m, f, weights)` the standard errors
@@ -777,7 +927,7 @@ pub fn attach_static(
         weights,
     };
     let g = model.paper_jacobian();
-    attach(report, &problem, &g, method, time_series);
+    attach(report, &problem, &g, method, time_series, weights.is_some());
 }
 
 /// [`attach`] for a fit with covariates (their columns in model order,
@@ -827,7 +977,7 @@ pub(crate) fn attach_drift(
         weights,
     };
     let g = model.paper_jacobian(&report.internal);
-    attach(report, &problem, &g, method, time_series);
+    attach(report, &problem, &g, method, time_series, weights.is_some());
     let ns = model.n_static();
     if let (Some(se), Some(d)) = (report.std_errors.as_ref(), report.drift.as_mut()) {
         let groups = model.group_values(&se[ns..]);
@@ -882,7 +1032,7 @@ mod tests {
         let np = p.len();
         let mut s = Vec::new();
         let mut u = Vec::new();
-        problem.rows(p, 0, n, Some(&mut s), &mut u);
+        problem.rows(p, &[(0, n)], Some(&mut s), &mut u);
         let mut o = vec![0.0; np * np];
         for l in 0..lags.min(n) {
             let w = 1.0 - l as f64 / lags as f64;
@@ -938,7 +1088,7 @@ mod tests {
                 );
             }
             if lags == 700 {
-                let strided = long_run_scores(&problem, p, lags, stride_of(lags));
+                let strided = long_run_scores(&problem, p, lags, stride_of(lags, n));
                 for i in 0..9 {
                     let (a, b) = (strided[i * 10], slow[i * 10]);
                     assert!(
@@ -948,9 +1098,39 @@ mod tests {
                 }
             }
         }
+        // Windows that do not overlap (stride above the bandwidth): only
+        // their samples are evaluated, with the same sum as the definition
+        // restricted to every q-th window.
+        let mut sc = Vec::new();
+        let mut uu = Vec::new();
+        problem.rows(p, &[(0, n)], Some(&mut sc), &mut uu);
+        for (lags, q) in [(1, 3), (3, 10), (40, 97)] {
+            let sparse = long_run_scores(&problem, p, lags, q);
+            let mut naive = vec![0.0; 81];
+            let mut u = 0;
+            while u < n + lags - 1 {
+                let (lo, hi) = ((u + 1).saturating_sub(lags), (u + 1).min(n));
+                let w: Vec<f64> = (0..9)
+                    .map(|j| (lo..hi).map(|k| sc[k * 9 + j]).sum())
+                    .collect();
+                for i in 0..9 {
+                    for j in 0..9 {
+                        naive[i * 9 + j] += w[i] * w[j] * q as f64 / lags as f64;
+                    }
+                }
+                u += q;
+            }
+            for (i, (a, b)) in sparse.iter().zip(&naive).enumerate() {
+                let scale = (naive[(i / 9) * 10] * naive[(i % 9) * 10]).sqrt();
+                assert!(
+                    (a - b).abs() <= 1e-9 * scale,
+                    "M = {lags}, q = {q}, entry {i}: {a} vs {b}"
+                );
+            }
+        }
         // The lag-1 correlation, with pairs across chunk boundaries.
         let mut u = Vec::new();
-        problem.rows(p, 0, n, None, &mut u);
+        problem.rows(p, &[(0, n)], None, &mut u);
         let naive =
             u.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / u.iter().map(|v| v * v).sum::<f64>();
         let streamed = residual_correlation(&problem, p);
@@ -1081,6 +1261,44 @@ mod tests {
             ratios[2]
         );
         let _ = f;
+    }
+
+    /// The HAC sandwich with the fit's own `JᵀJ` as its bread gives the
+    /// figures of the bread recomputed at the optimum; on 2^17 samples
+    /// with independent noise (bandwidth 1 or 2) it sums every second
+    /// window or more, within 2 % of all windows.
+    #[test]
+    fn hac_reuses_the_fits_bread_and_caps_the_windows() {
+        let truth = linear_truth();
+        let n = 1 << 17;
+        let s = synthesize_random(&truth, n, 49_000.0, 5.0, &mut rng(21));
+        let (rep, model) = fitted(&s.m, &s.f);
+        assert!(rep.jtj.is_some());
+        let mut reused = rep.clone();
+        attach_static(&mut reused, (&s.m, &s.f, None), SeMethod::Hac, false);
+        let mut fresh = rep.clone();
+        fresh.jtj = None;
+        attach_static(&mut fresh, (&s.m, &s.f, None), SeMethod::Hac, false);
+        let (a, b) = (reused.std_errors.unwrap(), fresh.std_errors.unwrap());
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() <= 1e-9 * y, "{x} vs {y}");
+        }
+        let problem = ScalarProblem {
+            model,
+            m: &s.m,
+            f: &s.f,
+            weights: None,
+        };
+        let p = &rep.internal;
+        let lags = reused.se.as_ref().unwrap().lags.unwrap();
+        let q = stride_of(lags, n);
+        assert!(q >= 2, "lags {lags}, stride {q}");
+        let all = long_run_scores(&problem, p, lags, 1);
+        let capped = long_run_scores(&problem, p, lags, q);
+        for i in 0..9 {
+            let (x, y) = (capped[i * 10], all[i * 10]);
+            assert!((x - y).abs() <= 0.02 * y, "diagonal {i}: {x} vs {y}");
+        }
     }
 
     /// The one-step jackknife reaches the LM refits' estimates: its
