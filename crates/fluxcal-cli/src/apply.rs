@@ -32,7 +32,7 @@ pub struct ApplyArgs {
     /// Ignore the first N lines of the input (a logger's preamble): line
     /// N+1 is the header. They are not copied: the output starts with the
     /// header. Messages keep the input's line numbers.
-    #[arg(long, value_name = "N", default_value_t = 0)]
+    #[arg(long, value_name = "N", default_value_t = 0, value_parser = crate::parse_u64)]
     pub skip_lines: u64,
     #[command(flatten)]
     pub covariates: crate::eval::CovariateColumns,
@@ -57,12 +57,30 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     if args.mag_column.trim().is_empty() {
         return Err(crate::Usage("--mag-col needs a column name, not an empty one".into()).into());
     }
+    let mut named: Vec<(&'static str, &str)> = args
+        .vector
+        .vector
+        .iter()
+        .map(|c| ("--cols", c.as_str()))
+        .collect();
+    named.push(("--mag-col", &args.mag_column));
+    named.extend(args.covariates.named());
+    crate::distinct_columns(&named)?;
     csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    args.covariates
+        .check_used(cal.covariates.as_deref(), &args.calibration)?;
     let rotation = match (args.frame, &cal.alignment) {
         (Some(Frame::Reference), None) => {
             return Err(crate::Usage(format!(
                 "--frame reference: {} has no alignment (it was fitted to a scalar reference); fit with --ref-cols for one, or leave --frame out",
+                args.calibration.display()
+            ))
+            .into())
+        }
+        (Some(Frame::Sensor), None) => {
+            return Err(crate::Usage(format!(
+                "--frame sensor has no effect: {} has no alignment, so its components are in the sensor frame already",
                 args.calibration.display()
             ))
             .into())
@@ -83,12 +101,12 @@ pub fn run(args: ApplyArgs) -> Result<()> {
             &cal.params,
             covs,
             &names,
-            args.covariates.outside,
+            args.covariates.outside(),
             &args.input,
             &args.output,
             &options,
         )?;
-        crate::report_skipped(&summary.skipped);
+        crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
         let counts = fluxcal::model::covariate::OutsideCounts {
             counts,
             first: None,

@@ -37,9 +37,11 @@ pub struct CovariateColumns {
     #[arg(long, value_name = "NAME")]
     pub time_col: Option<String>,
     /// Covariate values outside the fitted range: clamp to its ends (as
-    /// PX4), extrapolate the drift polynomials, or error.
-    #[arg(long, value_name = "HOW", default_value = "clamp", value_parser = parse_outside)]
-    pub outside: Outside,
+    /// PX4), extrapolate the drift polynomials, or error [default: clamp].
+    // An Option, so that it is refused for a calibration without
+    // covariates (where it would do nothing) even when it is the default.
+    #[arg(long, value_name = "HOW", value_parser = parse_outside)]
+    pub outside: Option<Outside>,
 }
 
 fn parse_outside(s: &str) -> Result<Outside, String> {
@@ -47,6 +49,58 @@ fn parse_outside(s: &str) -> Result<Outside, String> {
 }
 
 impl CovariateColumns {
+    /// What to do with covariate values outside the fitted range.
+    pub fn outside(&self) -> Outside {
+        self.outside.unwrap_or(Outside::Clamp)
+    }
+
+    /// The columns named by these options, with their flags.
+    pub fn named(&self) -> Vec<(&'static str, &str)> {
+        let mut named = Vec::new();
+        if let Some(t) = &self.temp_col {
+            named.push(("--temp-col", t.as_str()));
+        }
+        if let Some(t) = &self.time_col {
+            named.push(("--time-col", t.as_str()));
+        }
+        named
+    }
+
+    /// Refuses the options that have no effect on `covs`, the covariates
+    /// of the calibration file `calibration`: a column for a covariate it
+    /// does not have, or --outside for one without any.
+    pub fn check_used(
+        &self,
+        covs: Option<&[Covariate]>,
+        calibration: &std::path::Path,
+    ) -> Result<()> {
+        let has = |kind: CovariateKind| covs.is_some_and(|c| c.iter().any(|c| c.kind == kind));
+        for (flag, given, kind) in [
+            (
+                "--temp-col",
+                self.temp_col.is_some(),
+                CovariateKind::Temperature,
+            ),
+            ("--time-col", self.time_col.is_some(), CovariateKind::Time),
+        ] {
+            if given && !has(kind) {
+                return Err(crate::Usage(format!(
+                    "{flag} has no effect: the calibration {} has no {kind} drift",
+                    calibration.display()
+                ))
+                .into());
+            }
+        }
+        if self.outside.is_some() && covs.is_none_or(|c| c.is_empty()) {
+            return Err(crate::Usage(format!(
+                "--outside has no effect: the calibration {} has no covariates (temperature or time drifts)",
+                calibration.display()
+            ))
+            .into());
+        }
+        Ok(())
+    }
+
     /// The column of each covariate of `covs`: the override or the file's.
     pub fn names(&self, covs: &[Covariate]) -> Vec<String> {
         covs.iter()
@@ -78,7 +132,7 @@ impl CovariateColumns {
                 "{} of the samples have {} column '{}' outside the fitted range {} to {} {}",
                 counts.counts[i], c.kind, names[i], c.range[0], c.range[1], c.unit
             );
-            match self.outside {
+            match self.outside() {
                 Outside::Error => anyhow::bail!(
                     "{}: line {}: {what} (--outside error; clamp or extrapolate to calibrate them anyway)",
                     input.display(),
@@ -93,8 +147,11 @@ impl CovariateColumns {
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
+    args.input_args.validate(&args.covariates.named())?;
     fluxcal::csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    args.covariates
+        .check_used(cal.covariates.as_deref(), &args.calibration)?;
     let (table, b_ref) = args.input_args.load_with_reference(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);
     let rotation = cal.alignment.as_ref().map(|a| a.matrix());
@@ -132,7 +189,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 &table.m,
                 &table.f,
                 &refs,
-                args.covariates.outside,
+                args.covariates.outside(),
             );
             args.covariates.check_outside(
                 covs,
@@ -142,7 +199,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 &args.input,
             )?;
             if let (Some(b), Some(v)) = (&b_ref, vector.as_mut()) {
-                let outside = args.covariates.outside;
+                let outside = args.covariates.outside();
                 v.1 = metrics::vector_rms(&table.m, b, |k, x| {
                     let u: Vec<f64> = covs
                         .iter()
@@ -172,7 +229,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "units": cal.units,
             "rms_before": before,
             "rms_after": after,
-            "skipped_rows": table.skipped.len(),
+            "skipped_rows": table.skipped_rows,
         });
         // Only files that record what their fit saw gain the keys.
         if let Some((cells, field)) = outside {

@@ -1,7 +1,7 @@
 //! `fluxcal fit`: fit a calibration to a CSV of raw readings and a reference.
 
 use crate::format_params;
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
@@ -63,11 +63,13 @@ pub struct FitArgs {
     /// samples; above, none (each fold costs a full fit, and with that many
     /// samples the in-sample RMS is within P/N of the out-of-sample one),
     /// except for --model auto, which always cross-validates.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::parse_count)]
     pub folds: Option<usize>,
-    /// Seed of the cross-validation split.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Seed of the cross-validation split [default: 0].
+    // An Option, so that a seed that would do nothing (--folds 0,
+    // --cv-blocks) is refused even when it equals the default.
+    #[arg(long, value_parser = crate::parse_u64)]
+    pub seed: Option<u64>,
     /// Cross-validate on contiguous blocks of rows. The default chooses:
     /// blocks when neighbouring readings correlate above 0.9 (a log sampled
     /// in time, where a shuffled split puts near-copies of each held-out
@@ -122,7 +124,7 @@ pub struct CovariateArgs {
     #[arg(long, value_name = "NAME")]
     pub temp_col: Option<String>,
     /// Polynomial order of the temperature drifts (1 to 3).
-    #[arg(long, value_name = "N", default_value_t = 1, requires = "temp_col")]
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "temp_col", value_parser = crate::parse_count)]
     pub temp_order: usize,
     /// Which groups drift with temperature: offset, scale, angles.
     #[arg(long, value_name = "LIST", default_value = "offset,scale", value_parser = parse_terms, requires = "temp_col")]
@@ -134,7 +136,7 @@ pub struct CovariateArgs {
     #[arg(long, value_name = "NAME")]
     pub time_col: Option<String>,
     /// Polynomial order of the time drifts (1 to 3).
-    #[arg(long, value_name = "N", default_value_t = 1, requires = "time_col")]
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "time_col", value_parser = crate::parse_count)]
     pub time_order: usize,
     /// Which groups drift with time: offset, scale, angles.
     #[arg(long, value_name = "LIST", default_value = "offset,scale", value_parser = parse_terms, requires = "time_col")]
@@ -189,10 +191,10 @@ impl CovariateArgs {
             return Ok(Vec::new());
         }
         if input.average_by.is_some() || input.detect_stationary {
-            bail!("--temp-col/--time-col cannot be combined with --average-by or --detect-stationary yet");
+            return Err(crate::Usage("--temp-col/--time-col cannot be combined with --average-by or --detect-stationary yet".into()).into());
         }
         if path == std::path::Path::new(csv::STDIO) {
-            bail!("--temp-col/--time-col read the covariate in a second pass and need a file, not standard input");
+            return Err(crate::Usage("--temp-col/--time-col read the covariate in a second pass and need a file, not standard input".into()).into());
         }
         wanted
             .into_iter()
@@ -244,11 +246,17 @@ fn model_choice(args: &FitArgs) -> Result<ModelChoice> {
     let Some(orders) = args.orders else {
         return Ok(args.model);
     };
+    let usage = |m: String| Err(crate::Usage(m).into());
     match args.model {
-        ModelChoice::Auto => bail!("--orders cannot be combined with --model auto"),
+        ModelChoice::Auto => usage("--orders cannot be combined with --model auto".into()),
         ModelChoice::Fixed(spec) if spec.structure == Structure::Offset => {
-            bail!("the 'offset' model has one constant scale factor; use --model diag or linear with --orders")
+            usage("the 'offset' model has one constant scale factor; use --model diag or linear with --orders".into())
         }
+        // --model poly3 --orders 3,3,1: two orders for the same axes.
+        ModelChoice::Fixed(spec) if spec.orders != [0; 3] => usage(format!(
+            "--model {spec} already sets the scale factors' orders; give --orders with --model linear or diag (e.g. --model linear --orders {},{},{})",
+            orders[0], orders[1], orders[2]
+        )),
         ModelChoice::Fixed(spec) => {
             let spec = ModelSpec {
                 structure: spec.structure,
@@ -319,13 +327,54 @@ pub fn print_out(text: &str) -> Result<()> {
     }
 }
 
-pub fn run(args: FitArgs) -> Result<()> {
-    if (args.cv_blocks || args.cv_shuffle) && args.folds == Some(0) {
-        return Err(crate::Usage(
-            "--cv-blocks has no effect with --folds 0 (no cross-validation)".into(),
-        )
-        .into());
+/// Refuses options that contradict each other or would have no effect,
+/// and a column named twice, before anything is read.
+fn validate(args: &FitArgs) -> Result<()> {
+    let usage = |m: String| Err(crate::Usage(m).into());
+    let split_flag = if args.cv_blocks {
+        Some("--cv-blocks")
+    } else if args.cv_shuffle {
+        Some("--cv-shuffle")
+    } else {
+        None
+    };
+    if args.folds == Some(0) {
+        if let Some(flag) = split_flag {
+            return usage(format!(
+                "{flag} has no effect with --folds 0 (no cross-validation)"
+            ));
+        }
+        if args.seed.is_some() {
+            return usage(
+                "--seed has no effect with --folds 0 (it seeds the cross-validation split)".into(),
+            );
+        }
     }
+    if args.cv_blocks && args.seed.is_some() {
+        return usage(
+            "--seed has no effect with --cv-blocks (contiguous blocks are not shuffled)".into(),
+        );
+    }
+    if let Some(s) = args.reject_sigma {
+        if !(s > 0.0 && s.is_finite()) {
+            return usage(format!(
+                "invalid option --reject-sigma: must be a positive number, got {s}"
+            ));
+        }
+    }
+    let c = &args.covariates;
+    let mut more: Vec<(&'static str, &str)> = Vec::new();
+    if let Some(t) = &c.temp_col {
+        more.push(("--temp-col", t));
+    }
+    if let Some(t) = &c.time_col {
+        more.push(("--time-col", t));
+    }
+    args.input_args.validate(&more)
+}
+
+pub fn run(args: FitArgs) -> Result<()> {
+    validate(&args)?;
     // `-o -` puts the calibration file on standard output: the report then
     // goes to standard error, and a JSON report would mix with the file.
     let file_on_stdout = args
@@ -355,13 +404,13 @@ pub fn run(args: FitArgs) -> Result<()> {
     };
     let cv = match args.folds {
         None => CvPolicy::Default {
-            seed: args.seed,
+            seed: args.seed.unwrap_or(0),
             split,
         },
         Some(0) => CvPolicy::Off,
         Some(folds) => CvPolicy::Folds(CvOptions {
             folds,
-            seed: args.seed,
+            seed: args.seed.unwrap_or(0),
             split,
         }),
     };
@@ -432,7 +481,7 @@ pub fn run(args: FitArgs) -> Result<()> {
             "robust": cal.robust.as_ref().map(|_| ROBUST_MARK),
             "selection": cal.selection,
             "stages": report.stages,
-            "skipped_rows": table.skipped.len(),
+            "skipped_rows": table.skipped_rows,
             "output": args.output,
         });
         // Only fits with covariates gain the key: static output is unchanged.
@@ -512,19 +561,17 @@ fn print_human(
     let report = &cal.report;
     let u = &args.input_args.units;
     if let Some(sel) = &cal.selection {
-        let _ = writeln!(
-            o,
-            "Model choice (--model auto; {} folds, {}): {}",
-            cal.cv.as_ref().map_or(0, |c| c.folds),
-            cal.cv
-                .as_ref()
-                .map_or(format!("seed {}", args.seed), |c| split_words(
-                    c.split,
-                    c.seed,
-                    c.neighbour_correlation
-                )),
-            sel.rule
-        );
+        let _ =
+            writeln!(
+                o,
+                "Model choice (--model auto; {} folds, {}): {}",
+                cal.cv.as_ref().map_or(0, |c| c.folds),
+                cal.cv.as_ref().map_or(
+                    format!("seed {}", args.seed.unwrap_or(0)),
+                    |c| split_words(c.split, c.seed, c.neighbour_correlation)
+                ),
+                sel.rule
+            );
         let _ = writeln!(
             o,
             "  {:<8} {:>6} {:>14} {:>14} {:>10}",

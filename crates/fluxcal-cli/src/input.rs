@@ -37,7 +37,7 @@ pub struct InputArgs {
     pub skip_bad: bool,
     /// Ignore the first N lines of the input (a logger's preamble): line
     /// N+1 is the header. Messages keep the file's line numbers.
-    #[arg(long, value_name = "N", default_value_t = 0)]
+    #[arg(long, value_name = "N", default_value_t = 0, value_parser = crate::parse_u64)]
     pub skip_lines: u64,
     /// Average all samples with the same label in this column (one sample
     /// per position, the paper's symmetric strategy); positions that were not
@@ -48,17 +48,21 @@ pub struct InputArgs {
     /// positions) and average each; segments that were not still are dropped.
     #[arg(long)]
     pub detect_stationary: bool,
-    /// Window of --detect-stationary, in samples (20 = 1 s at 20 Hz).
-    #[arg(long, value_name = "SAMPLES", default_value_t = 20)]
-    pub still_window: usize,
+    /// Window of --detect-stationary, in samples (20 = 1 s at 20 Hz)
+    /// [default: 20].
+    // An Option, so that a window given without --detect-stationary (where
+    // it would do nothing) is refused even when it equals the default.
+    #[arg(long, value_name = "SAMPLES", value_parser = crate::parse_positive_count)]
+    pub still_window: Option<usize>,
     /// Largest spread (RMS distance from the mean, input units) of a still
     /// window or position; default: from the data (3 × the lower quartile of
     /// the windows' spreads, or 5 × the median spread of the labelled positions).
     #[arg(long, value_name = "VALUE")]
     pub still_threshold: Option<f64>,
-    /// Shortest still segment kept by --detect-stationary, in samples.
-    #[arg(long, value_name = "SAMPLES", default_value_t = 40)]
-    pub min_still: usize,
+    /// Shortest still segment kept by --detect-stationary, in samples
+    /// [default: 40].
+    #[arg(long, value_name = "SAMPLES", value_parser = crate::parse_positive_count)]
+    pub min_still: Option<usize>,
     /// A vector reference: the true field vector of every row in these
     /// three columns (a coil facility's field or a reference vector
     /// magnetometer), in the reference's own frame and in the unit the
@@ -171,7 +175,7 @@ impl InputArgs {
             skip_lines: self.skip_lines,
         };
         let mut table = csv::read_samples(path, &options)?;
-        crate::report_skipped(&table.skipped);
+        crate::report_skipped_of(&table.skipped, table.skipped_rows);
         let columns = cols
             .iter()
             .map(|c| csv::read_column_at_lines(path, self.skip_lines, c, &table.lines))
@@ -200,16 +204,90 @@ impl InputArgs {
         Ok((table, Some(b)))
     }
 
+    /// The window of --detect-stationary.
+    fn window(&self) -> usize {
+        self.still_window
+            .unwrap_or(StationaryOptions::default().window)
+    }
+
+    /// The columns these options read, each with the flag that names it
+    /// (the reference column only when it is read: not with --field,
+    /// --wmm or --ref-cols).
+    pub fn named_columns(&self) -> Vec<(&'static str, &str)> {
+        let mut named: Vec<(&'static str, &str)> = self
+            .vector
+            .vector
+            .iter()
+            .map(|c| ("--cols", c.as_str()))
+            .collect();
+        match &self.ref_cols {
+            Some(cols) => named.extend(cols.iter().map(|c| ("--ref-cols", c.as_str()))),
+            None if self.field.is_none() && self.wmm.is_none() => {
+                named.push(("--ref-col", self.reference.reference.as_str()))
+            }
+            None => {}
+        }
+        if let Some(label) = &self.average_by {
+            named.push(("--average-by", label.as_str()));
+        }
+        named
+    }
+
+    /// Refuses, before anything is read, options that contradict each
+    /// other or would have no effect, and a column named twice among these
+    /// options and `more` (the caller's other columns, e.g. covariates).
+    pub fn validate(&self, more: &[(&'static str, &str)]) -> Result<()> {
+        let usage = |m: String| Err(crate::Usage(m).into());
+        let prepares = self.detect_stationary || self.average_by.is_some();
+        if self.still_threshold.is_some() && !prepares {
+            return usage(
+                "--still-threshold has no effect without --detect-stationary or --average-by"
+                    .into(),
+            );
+        }
+        for (flag, given) in [
+            ("--still-window", self.still_window.is_some()),
+            ("--min-still", self.min_still.is_some()),
+        ] {
+            if given && !self.detect_stationary {
+                let why = if self.average_by.is_some() {
+                    " (--average-by averages whole labelled positions)"
+                } else {
+                    ""
+                };
+                return usage(format!(
+                    "{flag} has no effect without --detect-stationary{why}"
+                ));
+            }
+        }
+        if let Some(t) = self.still_threshold {
+            if !(t > 0.0 && t.is_finite()) {
+                return usage(format!(
+                    "--still-threshold must be a positive number, got {t}"
+                ));
+            }
+        }
+        for (flag, name) in [
+            ("--ref-col", Some(&self.reference.reference)),
+            ("--average-by", self.average_by.as_ref()),
+        ] {
+            if name.is_some_and(|n| n.trim().is_empty()) {
+                return usage(format!("{flag} needs a column name, not an empty one"));
+            }
+        }
+        let mut named = self.named_columns();
+        named.extend_from_slice(more);
+        if let Some((flag, _)) = named.iter().find(|(_, c)| c.trim().is_empty()) {
+            return usage(format!("{flag} needs a column name, not an empty one"));
+        }
+        crate::distinct_columns(&named)?;
+        Ok(())
+    }
+
     /// Reads the samples of `path`, warns about skipped rows and implausible
     /// units, and averages positions when asked.
     pub fn load(&self, path: &Path) -> Result<Table> {
-        if self.still_threshold.is_some() && !self.detect_stationary && self.average_by.is_none() {
-            return Err(crate::Usage(
-                "--still-threshold has no effect without --detect-stationary or --average-by"
-                    .into(),
-            )
-            .into());
-        }
+        self.validate(&[])?;
         if let Some(c) = self
             .vector
             .vector
@@ -253,7 +331,7 @@ impl InputArgs {
                 (table?, None)
             }
         };
-        crate::report_skipped(&table.skipped);
+        crate::report_skipped_of(&table.skipped, table.skipped_rows);
         self.note_constant_field(path, field);
         for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
             eprintln!("fluxcal: warning: {w}");
@@ -266,9 +344,11 @@ impl InputArgs {
             let p = prep::detect_stationary(
                 &table,
                 &StationaryOptions {
-                    window: self.still_window,
+                    window: self.window(),
                     threshold: self.still_threshold,
-                    min_samples: self.min_still,
+                    min_samples: self
+                        .min_still
+                        .unwrap_or(StationaryOptions::default().min_samples),
                 },
             )
             .with_context(|| format!("finding the still segments of {}", path.display()))?;
@@ -291,7 +371,7 @@ impl InputArgs {
         let u = &self.units;
         let what = match &self.average_by {
             Some(col) => format!("positions labelled by column '{col}'"),
-            None => format!("still segments (window {} samples)", self.still_window),
+            None => format!("still segments (window {} samples)", self.window()),
         };
         let how = if p.threshold_auto {
             match &self.average_by {

@@ -95,17 +95,94 @@ pub struct ReferenceColumn {
     pub reference: String,
 }
 
+/// A whole number of at least `min` (a count or a seed), for clap: `-1`
+/// is a value here, and the message says what the option takes instead of
+/// clap's "invalid digit found in string".
+fn whole_at_least(s: &str, min: u64) -> Result<u64, String> {
+    let t = s.trim();
+    let what = match min {
+        0 => "a whole number, 0 or more".to_string(),
+        1 => "a positive whole number".to_string(),
+        m => format!("a whole number of at least {m}"),
+    };
+    match t.parse::<u64>() {
+        Ok(v) if v >= min => Ok(v),
+        Ok(v) => Err(format!("must be at least {min}, got {v}")),
+        Err(_) if t.starts_with('-') && t[1..].parse::<f64>().is_ok() => {
+            Err(format!("must be {what}; got the negative value '{t}'"))
+        }
+        Err(_) => Err(format!("expected {what}, got '{}'", short(t))),
+    }
+}
+
+/// `s` cut to 40 characters for a message (a value of a million digits is
+/// not a message).
+pub fn short(s: &str) -> String {
+    let head: String = s.chars().take(40).collect();
+    if head.len() < s.len() {
+        format!("{head}...")
+    } else {
+        head
+    }
+}
+
+/// [`whole_at_least`] 0, as `u64`.
+pub fn parse_u64(s: &str) -> Result<u64, String> {
+    whole_at_least(s, 0)
+}
+
+/// [`whole_at_least`] 0, as `usize`.
+pub fn parse_count(s: &str) -> Result<usize, String> {
+    whole_at_least(s, 0).and_then(|v| usize::try_from(v).map_err(|_| format!("{v} is too large")))
+}
+
+/// [`whole_at_least`] 1, as `usize`.
+pub fn parse_positive_count(s: &str) -> Result<usize, String> {
+    whole_at_least(s, 1).and_then(|v| usize::try_from(v).map_err(|_| format!("{v} is too large")))
+}
+
+/// Refuses a column named twice, by one option or by two (`--cols x,y,x`,
+/// `--ref-col` equal to a `--cols` entry, `--temp-col` equal to
+/// `--time-col`...): each pair is (flag, column name). One column cannot
+/// be two quantities, and reading it as both gives a result that looks
+/// right and is not.
+pub fn distinct_columns(named: &[(&str, &str)]) -> Result<(), Usage> {
+    for (i, (flag_a, a)) in named.iter().enumerate() {
+        if let Some((flag_b, _)) = named[i + 1..].iter().find(|(_, b)| b == a) {
+            let by = if flag_a == flag_b {
+                format!("twice by {flag_a}")
+            } else {
+                format!("by both {flag_a} and {flag_b}")
+            };
+            return Err(Usage(format!(
+                "column '{a}' is named {by}: each option needs a column of its own"
+            )));
+        }
+    }
+    Ok(())
+}
+
 fn parse_three(s: &str) -> Result<[String; 3], String> {
     let parts: Vec<String> = s.split(',').map(|p| p.trim().to_string()).collect();
     match <[String; 3]>::try_from(parts) {
         // The same column twice would calibrate one axis from another's
         // reading and pass the third through raw.
         Ok(p) if p[0] == p[1] || p[0] == p[2] || p[1] == p[2] => {
-            Err(format!("the three columns must be different, got '{s}'"))
+            let twice = if p[0] == p[1] || p[0] == p[2] {
+                &p[0]
+            } else {
+                &p[1]
+            };
+            Err(format!(
+                "column '{}' is named twice: the three columns must be different, got '{}'",
+                short(twice),
+                short(s)
+            ))
         }
         Ok(p) if p.iter().all(|c| !c.is_empty()) => Ok(p),
         _ => Err(format!(
-            "expected three comma-separated column names such as x,y,z, got '{s}'"
+            "expected three comma-separated column names such as x,y,z, got '{}'",
+            short(s)
         )),
     }
 }
@@ -411,12 +488,8 @@ pub fn format_covariates(covs: &[fluxcal::model::covariate::Covariate], units: &
     s
 }
 
-/// Prints the number of skipped rows and the first ten line numbers.
-pub fn report_skipped(skipped: &[fluxcal::csv::SkippedRow]) {
-    report_skipped_of(skipped, skipped.len() as u64);
-}
-
-/// [`report_skipped`] for `count` skipped rows of which `skipped` are the first.
+/// Prints the number of skipped rows (`count`, of which `skipped` are the
+/// first) and the first ten line numbers.
 pub fn report_skipped_of(skipped: &[fluxcal::csv::SkippedRow], count: u64) {
     if skipped.is_empty() {
         return;

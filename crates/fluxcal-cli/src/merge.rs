@@ -51,6 +51,26 @@ pub struct MergeArgs {
 }
 
 pub fn run(args: MergeArgs) -> Result<()> {
+    // The scalar log's time and magnitude columns, and the vector log's
+    // time column and the appended magnitude column, must differ.
+    let scalar_time = match &args.scalar_time {
+        Some(t) => ("--scalar-time", t.as_str()),
+        None => ("--time", args.time.as_str()),
+    };
+    for pair in [
+        [scalar_time, ("--scalar-col", args.scalar_col.as_str())],
+        [
+            ("--time", args.time.as_str()),
+            ("--scalar-col", args.scalar_col.as_str()),
+        ],
+    ] {
+        if let Some((flag, _)) = pair.iter().find(|(_, c)| c.trim().is_empty()) {
+            return Err(
+                crate::Usage(format!("{flag} needs a column name, not an empty one")).into(),
+            );
+        }
+        crate::distinct_columns(&pair)?;
+    }
     let options = MergeOptions {
         vector_time: args.time.clone(),
         scalar_time: args

@@ -552,7 +552,8 @@ fn fit_many<'py>(
                     o.lines = Some(std::mem::take(&mut table.lines));
                     let cal = fluxcal::calibrate(&table.m, &table.f, &o)?;
                     let file = CalibrationFile::from_calibration(&cal, &units, path.to_str());
-                    let report = report_json(&cal, &file, table.m.len(), table.skipped.len());
+                    let report =
+                        report_json(&cal, &file, table.m.len(), table.skipped_rows as usize);
                     Ok((file, report))
                 })),
             })

@@ -93,6 +93,23 @@ impl RobustOptions {
     }
 }
 
+/// Refuses a rejection that keeps fewer samples than the model has
+/// parameters (a `reject_sigma` far below the residuals' spread), naming
+/// the option rather than the sample count the fit would then fail on.
+fn too_few_kept(kept: &[bool], sigma: f64, n_params: usize) -> Result<()> {
+    let k = kept.iter().filter(|&&k| k).count();
+    if k >= n_params {
+        return Ok(());
+    }
+    Err(Error::option(
+        "reject_sigma",
+        format!(
+            "rejecting residuals beyond {sigma} robust standard deviations keeps {k} of the {} samples, fewer than the model's {n_params} parameters; use a larger value (3 to 5 is usual)",
+            kept.len()
+        ),
+    ))
+}
+
 /// A sample that was down-weighted or rejected.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -268,6 +285,7 @@ fn fit_robust_exact(
         let kept_r: Vec<f64> = idx.iter().map(|&i| r[i]).collect();
         let s = robust_scale(&kept_r);
         let next: Vec<bool> = r.iter().map(|x| x.abs() <= sigma * s).collect();
+        too_few_kept(&next, sigma, report.model.n_params())?;
         if next == kept || fits >= robust.max_iterations * robust.max_iterations {
             break (report, w);
         }
@@ -494,6 +512,7 @@ pub(crate) fn fit_masked(
                 .map(|i| admits(i) && res(i).abs() <= sigma * s)
                 .collect()
         })?;
+        too_few_kept(&next, sigma, report.model.n_params())?;
         if next == kept || fits >= robust.max_iterations * robust.max_iterations {
             break;
         }

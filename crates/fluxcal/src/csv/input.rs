@@ -63,8 +63,23 @@ pub struct Table {
     pub f: Vec<f64>,
     /// 1-based line number of each sample in the file.
     pub lines: Vec<u64>,
-    /// Rows skipped with `skip_bad`.
+    /// The first [`SKIPPED_KEPT`](crate::csv::SKIPPED_KEPT) rows skipped
+    /// with `skip_bad` (memory stays constant however many rows are
+    /// malformed; [`Table::skipped_rows`] counts them all).
     pub skipped: Vec<SkippedRow>,
+    /// How many rows were skipped with `skip_bad`, in all.
+    pub skipped_rows: u64,
+}
+
+impl Table {
+    /// Counts a row skipped with `skip_bad`, keeping it if it is among the
+    /// first [`SKIPPED_KEPT`](crate::csv::SKIPPED_KEPT).
+    pub fn skip(&mut self, row: SkippedRow) {
+        self.skipped_rows += 1;
+        if self.skipped.len() < crate::csv::SKIPPED_KEPT {
+            self.skipped.push(row);
+        }
+    }
 }
 
 pub(crate) fn display(path: &Path) -> PathBuf {

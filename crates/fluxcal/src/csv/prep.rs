@@ -206,6 +206,7 @@ pub fn average_by_label(
 fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> Result<Prepared> {
     let mut out = Table {
         skipped: table.skipped.clone(),
+        skipped_rows: table.skipped_rows,
         ..Table::default()
     };
     for s in segments.iter().filter(|s| s.kept) {
@@ -217,6 +218,18 @@ fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> 
         return Err(Error::InvalidData(
             "no sample has a position label: every label is empty".into(),
         ));
+    }
+    let too_short = |s: &Segment| {
+        s.reason
+            .as_deref()
+            .is_some_and(|r| r.starts_with("too short"))
+    };
+    if out.m.is_empty() && segments.iter().all(too_short) {
+        return Err(Error::InvalidData(format!(
+            "no still segment: all {} segments are shorter than the shortest segment kept (the longest has {} samples); give a smaller --min-still",
+            segments.len(),
+            segments.iter().map(|s| s.n).max().unwrap_or(0)
+        )));
     }
     if out.m.is_empty() {
         return Err(Error::InvalidData(format!(
@@ -413,7 +426,7 @@ pub fn read_labelled(
             Ok(true) => {}
             Ok(false) => break,
             Err(Error::Data { line, message, .. }) if options.skip_bad => {
-                table.skipped.push(SkippedRow {
+                table.skip(SkippedRow {
                     line,
                     reason: message,
                 });
@@ -446,7 +459,7 @@ pub fn read_labelled(
                 table.lines.push(line);
                 labels.push(String::from_utf8_lossy(&rec[lidx]).trim().to_string());
             }
-            Err((col, message)) if options.skip_bad => table.skipped.push(SkippedRow {
+            Err((col, message)) if options.skip_bad => table.skip(SkippedRow {
                 line,
                 reason: format!("column '{}': {message}", names[col]),
             }),
@@ -457,10 +470,10 @@ pub fn read_labelled(
         return Err(data_err(
             0,
             None,
-            if table.skipped.is_empty() {
+            if table.skipped_rows == 0 {
                 "the file has a header but no data rows".into()
             } else {
-                format!("all {} data rows are malformed", table.skipped.len())
+                format!("all {} data rows are malformed", table.skipped_rows)
             },
         ));
     }
@@ -481,6 +494,7 @@ mod tests {
             f: vec![1.0; n],
             lines: (2..n as u64 + 2).collect(),
             skipped: vec![],
+            skipped_rows: 0,
         }
     }
 

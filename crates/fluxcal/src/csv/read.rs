@@ -332,7 +332,7 @@ impl Filling<'_> {
     /// A malformed row: skipped (recorded) with `skip_bad`, else the error.
     fn problem(&mut self, line: u64, column: Option<&str>, message: &str) -> Result<()> {
         if self.skip_bad {
-            self.table.skipped.push(SkippedRow {
+            self.table.skip(SkippedRow {
                 line,
                 reason: match column {
                     Some(c) => format!("column '{c}': {message}"),
@@ -504,10 +504,10 @@ pub(super) fn read_samples_impl(
     }
     let table = fill.table;
     if table.m.is_empty() {
-        let what = if table.skipped.is_empty() {
+        let what = if table.skipped_rows == 0 {
             "the file has a header but no data rows".to_string()
         } else {
-            format!("all {} data rows are malformed", table.skipped.len())
+            format!("all {} data rows are malformed", table.skipped_rows)
         };
         return Err(data_err(path, 0, None, what));
     }
