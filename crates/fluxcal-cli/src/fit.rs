@@ -57,7 +57,7 @@ pub struct FitArgs {
     pub model: ModelChoice,
     /// Polynomial order of each axis's scale factor, e.g. 3,3,1 (applies to
     /// the structure of --model: diag or linear/polyN).
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse_orders)]
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_orders, allow_hyphen_values = true)]
     pub orders: Option<[usize; 3]>,
     /// Number of cross-validation folds (0: none). Default: 5 up to 100000
     /// samples; above, none (each fold costs a full fit, and with that many
@@ -233,12 +233,28 @@ fn parse_model(s: &str) -> Result<ModelChoice, String> {
 }
 
 fn parse_orders(s: &str) -> Result<[usize; 3], String> {
+    if s.split(',').any(|t| t.trim().starts_with('-')) {
+        return Err(format!(
+            "the orders must be whole numbers, 0 or more (0: a constant scale factor), got '{}'",
+            crate::short(s)
+        ));
+    }
     let v: Vec<usize> = s
         .split(',')
         .map(|t| t.trim().parse::<usize>())
         .collect::<Result<_, _>>()
-        .map_err(|_| format!("expected three orders such as 3,3,1, got '{s}'"))?;
-    <[usize; 3]>::try_from(v).map_err(|_| format!("expected three orders such as 3,3,1, got '{s}'"))
+        .map_err(|_| {
+            format!(
+                "expected three orders such as 3,3,1, got '{}'",
+                crate::short(s)
+            )
+        })?;
+    <[usize; 3]>::try_from(v).map_err(|_| {
+        format!(
+            "expected three orders such as 3,3,1, got '{}'",
+            crate::short(s)
+        )
+    })
 }
 
 /// The model choice with `--orders` applied.
@@ -363,6 +379,15 @@ fn validate(args: &FitArgs) -> Result<()> {
         }
     }
     let c = &args.covariates;
+    let input = &args.input_args;
+    if (c.temp_col.is_some() || c.time_col.is_some())
+        && (input.average_by.is_some() || input.detect_stationary)
+    {
+        return usage(
+            "--temp-col/--time-col cannot be combined with --average-by or --detect-stationary yet"
+                .into(),
+        );
+    }
     let mut more: Vec<(&'static str, &str)> = Vec::new();
     if let Some(t) = &c.temp_col {
         more.push(("--temp-col", t));

@@ -187,6 +187,98 @@ fn parse_three(s: &str) -> Result<[String; 3], String> {
     }
 }
 
+/// The command line's definition, with what the derive cannot say: negative
+/// numbers are values, not options (`--lag -1`, `--field -5`, refused as a
+/// value with a message saying why), lists may start with a minus
+/// (`--misalignment -0.5,0,0`), and counts say what they take.
+fn command() -> clap::Command {
+    let counts = [
+        ("simulate", "samples"),
+        ("simulate", "directions"),
+        ("simulate", "magnitudes"),
+    ];
+    let seeds = [("simulate", "seed"), ("demo", "seed")];
+    let lists = [
+        ("simulate", "misalignment"),
+        ("simulate", "tempco"),
+        ("simulate", "temp_range"),
+    ];
+    let mut cmd = Cli::command()
+        .allow_negative_numbers(true)
+        .mut_arg("max_line_bytes", |a| a.value_parser(parse_positive_count))
+        .mut_subcommands(|s| s.allow_negative_numbers(true));
+    for (sub, arg) in counts {
+        cmd = cmd.mut_subcommand(sub, |s| s.mut_arg(arg, |a| a.value_parser(parse_count)));
+    }
+    for (sub, arg) in seeds {
+        cmd = cmd.mut_subcommand(sub, |s| s.mut_arg(arg, |a| a.value_parser(parse_u64)));
+    }
+    for (sub, arg) in lists {
+        cmd = cmd.mut_subcommand(sub, |s| s.mut_arg(arg, |a| a.allow_hyphen_values(true)));
+    }
+    cmd
+}
+
+/// Refuses `simulate` options given on the command line that the chosen
+/// strategy does not use (`-n` with the symmetric strategy, `--step` with
+/// the coil...), and the thermal segment's options without `--thermal`:
+/// each would be silently ignored.
+fn simulate_flags_used(a: &simulate::SimulateArgs, m: &clap::ArgMatches) -> Result<(), Usage> {
+    use simulate::StrategyName::*;
+    let given = |id: &str| m.value_source(id) == Some(clap::parser::ValueSource::CommandLine);
+    let strategy = match a.strategy {
+        Symmetric => "symmetric",
+        Random => "random",
+        Coil => "coil",
+    };
+    let only: [(&str, &str, &[simulate::StrategyName]); 15] = [
+        ("step", "--step", &[Symmetric]),
+        ("dwell", "--dwell", &[Symmetric]),
+        ("raw", "--raw", &[Symmetric]),
+        ("samples", "-n", &[Random]),
+        ("directions", "--directions", &[Coil]),
+        ("magnitudes", "--magnitudes", &[Coil]),
+        ("min_field", "--min-field", &[Coil]),
+        ("max_field", "--max-field", &[Coil]),
+        ("noise", "--noise", &[Coil]),
+        ("ref_noise", "--ref-noise", &[Coil]),
+        ("misalignment", "--misalignment", &[Coil]),
+        ("thermal", "--thermal", &[Coil]),
+        ("thermal_rise", "--thermal-rise", &[Coil]),
+        ("tempco", "--tempco", &[Coil]),
+        ("temp_range", "--temp-range", &[Symmetric, Random]),
+    ];
+    for (id, flag, strategies) in only {
+        if given(id) && !strategies.contains(&a.strategy) {
+            let names: Vec<String> = strategies
+                .iter()
+                .map(|s| format!("{s:?}").to_lowercase())
+                .collect();
+            let hint = if id == "temp_range" {
+                "; a coil run's temperature column comes with --thermal (--thermal-rise, --tempco)"
+            } else {
+                ""
+            };
+            return Err(Usage(format!(
+                "{flag} has no effect with --strategy {strategy} (it applies to --strategy {}){hint}",
+                names.join(" and ")
+            )));
+        }
+    }
+    for (id, flag) in [
+        ("thermal_rise", "--thermal-rise"),
+        ("tempco", "--tempco"),
+        ("thermal_field", "--thermal-field"),
+    ] {
+        if given(id) && !a.thermal {
+            return Err(Usage(format!(
+                "{flag} has no effect without --thermal (it shapes the thermal segment)"
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Runs the program and maps errors to exit codes (clap exits with 2 itself
 /// on usage errors).
 fn main() -> ExitCode {
@@ -194,11 +286,10 @@ fn main() -> ExitCode {
     remove_temporaries_on_signals();
     // Negative numbers are values, not options: `--lag -1`, `--field -5`
     // (refused as a value, with a message saying why, not as an option).
-    let parsed = Cli::command()
-        .mut_subcommands(|s| s.allow_negative_numbers(true))
+    let parsed = command()
         .try_get_matches()
-        .and_then(|m| Cli::from_arg_matches(&m));
-    let cli = match parsed {
+        .and_then(|m| Cli::from_arg_matches(&m).map(|cli| (cli, m)));
+    let (cli, matches) = match parsed {
         Ok(cli) => cli,
         Err(e) => {
             // Help and version go to stdout, usage errors to stderr; a
@@ -216,6 +307,12 @@ fn main() -> ExitCode {
             };
         }
     };
+    if let (Command::Simulate(a), Some(("simulate", m))) = (&cli.command, matches.subcommand()) {
+        if let Err(e) = simulate_flags_used(a, m) {
+            eprintln!("fluxcal: error: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    }
     if let Some(bytes) = cli.max_line_bytes {
         fluxcal::csv::set_max_line_bytes(bytes);
     }

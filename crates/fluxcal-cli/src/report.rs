@@ -32,6 +32,12 @@ pub struct ReportArgs {
 }
 
 pub fn run(args: ReportArgs) -> Result<()> {
+    if args.input_args.ref_cols.is_some() {
+        return Err(crate::Usage(
+            "--ref-cols has no effect in report, which plots the scalar error (fluxcal eval --ref-cols gives the vector RMS)".into(),
+        )
+        .into());
+    }
     csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
     let table = args.input_args.load(&args.input)?;

@@ -140,7 +140,8 @@ fn calibration_file() -> impl Strategy<Value = CalibrationFile> {
         [angle(), angle(), angle()],
         [finite(), finite(), finite()],
         prop::option::of([finite(), finite(), finite()]),
-        "[a-zA-Zµ^0-9][a-zA-Zµ^0-9 ]{0,11}",
+        // A calibration file's units are one of the known names.
+        prop::sample::select(fluxcal::format::KNOWN_UNITS).prop_map(String::from),
         [scale(), scale(), scale()],
     )
         .prop_map(|(mut k, angles, offset, se, units, k0)| {

@@ -493,6 +493,327 @@ fn overlapping_and_inert_options_are_usage_errors() {
     assert!(!d.join("o.csv").exists());
 }
 
+/// Every way of naming one column for two quantities, in every command,
+/// is a usage error that names the column and both flags, before anything
+/// is read or written.
+#[test]
+fn a_column_named_twice_is_refused_everywhere() {
+    let d = dir("columns");
+    setup(&d);
+    let cases: Vec<(Vec<&str>, &[&str])> = vec![
+        (vec!["fit", "rnd.csv", "--cols", "x,y,x"], &["'x'", "twice"]),
+        (
+            vec!["fit", "rnd.csv", "--ref-col", "x"],
+            &["'x'", "--cols", "--ref-col"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--temp-col", "y"],
+            &["'y'", "--cols", "--temp-col"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--time-col", "f"],
+            &["'f'", "--ref-col", "--time-col"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--temp-col", "t", "--time-col", "t"],
+            &["'t'", "--temp-col", "--time-col"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--average-by", "z"],
+            &["'z'", "--cols", "--average-by"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--average-by", "f"],
+            &["'f'", "--ref-col", "--average-by"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--ref-cols", "t,y,f"],
+            &["'y'", "--cols", "--ref-cols"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--ref-cols", "a,a,b"],
+            &["'a'", "twice"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--ref-cols", "a,b,c", "--temp-col", "b"],
+            &["'b'", "--ref-cols", "--temp-col"],
+        ),
+        (
+            vec!["eval", "cal.json", "rnd.csv", "--ref-col", "z"],
+            &["'z'", "--cols", "--ref-col"],
+        ),
+        (
+            vec!["eval", "cal.json", "rnd.csv", "--temp-col", "x"],
+            &["'x'", "--cols", "--temp-col"],
+        ),
+        (
+            vec![
+                "report",
+                "cal.json",
+                "rnd.csv",
+                "--ref-col",
+                "y",
+                "--out",
+                "r",
+            ],
+            &["'y'", "--cols", "--ref-col"],
+        ),
+        (
+            vec![
+                "apply",
+                "cal.json",
+                "rnd.csv",
+                "--mag-col",
+                "x",
+                "-o",
+                "o.csv",
+            ],
+            &["'x'", "--cols", "--mag-col"],
+        ),
+        (
+            vec![
+                "apply",
+                "cal.json",
+                "rnd.csv",
+                "--temp-col",
+                "z",
+                "-o",
+                "o.csv",
+            ],
+            &["'z'", "--cols", "--temp-col"],
+        ),
+        (
+            vec![
+                "apply",
+                "cal.json",
+                "rnd.csv",
+                "--time-col",
+                "b",
+                "-o",
+                "o.csv",
+            ],
+            &["'b'", "--mag-col", "--time-col"],
+        ),
+        (
+            vec!["merge", "rnd.csv", "rnd.csv", "-o", "m.csv", "--time", "f"],
+            &["'f'", "--time", "--scalar-col"],
+        ),
+        (
+            vec![
+                "merge",
+                "rnd.csv",
+                "rnd.csv",
+                "-o",
+                "m.csv",
+                "--scalar-time",
+                "x",
+                "--scalar-col",
+                "x",
+            ],
+            &["'x'", "--scalar-time", "--scalar-col"],
+        ),
+    ];
+    for (args, words) in cases {
+        expect(bin().args(&args), &d, 2, words);
+    }
+    for f in ["o.csv", "m.csv", "r"] {
+        assert!(!d.join(f).exists(), "{f}");
+    }
+    // A column that is not read (the reference with --field) is free.
+    expect(
+        bin().args(["fit", "rnd.csv", "--field", "48997", "--ref-col", "x"]),
+        &d,
+        2,
+        &["--field", "--ref-col"],
+    );
+}
+
+/// Options that would do nothing, or contradict another, are usage errors
+/// even at their default values.
+#[test]
+fn inert_options_are_refused_even_at_their_defaults() {
+    let d = dir("inert");
+    setup(&d);
+    let cases: Vec<(Vec<&str>, &[&str])> = vec![
+        (
+            vec!["fit", "rnd.csv", "--still-window", "20"],
+            &["--still-window", "--detect-stationary"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--min-still", "40"],
+            &["--min-still", "--detect-stationary"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--min-still", "40", "--average-by", "t"],
+            &["--min-still", "--average-by"],
+        ),
+        (
+            vec!["eval", "cal.json", "rnd.csv", "--still-threshold", "3"],
+            &["--still-threshold"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--cv-shuffle", "--folds", "0"],
+            &["--cv-shuffle", "--folds 0"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--seed", "0", "--folds", "0"],
+            &["--seed", "--folds 0"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--seed", "3", "--cv-blocks"],
+            &["--seed", "--cv-blocks"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--model", "poly3", "--orders", "3,3,1"],
+            &["--orders", "poly3"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--model", "auto", "--orders", "3,3,1"],
+            &["--orders", "auto"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--model", "offset", "--orders", "1,1,1"],
+            &["offset", "--orders"],
+        ),
+        (vec!["fit", "rnd.csv", "--temp-order", "2"], &["--temp-col"]),
+        (vec!["fit", "rnd.csv", "--time-unit", "h"], &["--time-col"]),
+        (
+            vec!["fit", "rnd.csv", "--temp-col", "t", "--detect-stationary"],
+            &["--temp-col", "--detect-stationary"],
+        ),
+        (
+            vec!["eval", "cal.json", "rnd.csv", "--outside", "clamp"],
+            &["--outside", "no covariates"],
+        ),
+        (
+            vec!["eval", "cal.json", "rnd.csv", "--time-col", "t"],
+            &["--time-col", "no time drift"],
+        ),
+        (
+            vec![
+                "apply",
+                "cal.json",
+                "rnd.csv",
+                "--outside",
+                "error",
+                "-o",
+                "o.csv",
+            ],
+            &["--outside"],
+        ),
+        (
+            vec![
+                "apply",
+                "cal.json",
+                "rnd.csv",
+                "--temp-col",
+                "t",
+                "-o",
+                "o.csv",
+            ],
+            &["--temp-col", "no temperature drift"],
+        ),
+        (
+            vec![
+                "apply", "cal.json", "rnd.csv", "--frame", "sensor", "-o", "o.csv",
+            ],
+            &["--frame", "no alignment"],
+        ),
+        (
+            vec![
+                "apply",
+                "cal.json",
+                "rnd.csv",
+                "--frame",
+                "reference",
+                "-o",
+                "o.csv",
+            ],
+            &["--frame", "no alignment"],
+        ),
+        (
+            vec![
+                "report",
+                "cal.json",
+                "rnd.csv",
+                "--ref-cols",
+                "a,b,c",
+                "--out",
+                "r",
+            ],
+            &["--ref-cols", "report"],
+        ),
+        (
+            vec!["simulate", "-n", "100", "-o", "o.csv"],
+            &["-n", "--strategy symmetric"],
+        ),
+        (
+            vec![
+                "simulate",
+                "--strategy",
+                "random",
+                "--step",
+                "30",
+                "-o",
+                "o.csv",
+            ],
+            &["--step", "symmetric"],
+        ),
+        (
+            vec![
+                "simulate",
+                "--strategy",
+                "coil",
+                "--tempco",
+                "1,2,3",
+                "-o",
+                "o.csv",
+            ],
+            &["--tempco", "--thermal"],
+        ),
+        (
+            vec![
+                "simulate",
+                "--strategy",
+                "coil",
+                "--temp-range",
+                "10,30",
+                "-o",
+                "o.csv",
+            ],
+            &["--temp-range", "coil"],
+        ),
+    ];
+    for (args, words) in cases {
+        expect(bin().args(&args), &d, 2, words);
+    }
+    assert!(!d.join("o.csv").exists());
+    assert!(!d.join("r").exists());
+    // The same options where they do something are accepted.
+    expect(
+        bin().args([
+            "fit",
+            "rnd.csv",
+            "--seed",
+            "3",
+            "--cv-shuffle",
+            "--folds",
+            "4",
+        ]),
+        &d,
+        0,
+        &[],
+    );
+    expect(
+        bin().args([
+            "fit", "rnd.csv", "--model", "linear", "--orders", "1,0,0", "--folds", "0",
+        ]),
+        &d,
+        0,
+        &[],
+    );
+}
+
 #[test]
 fn negative_numbers_are_values() {
     let d = dir("negative");
@@ -511,6 +832,31 @@ fn negative_numbers_are_values() {
         &[],
     );
     assert!(!out.stdout.is_empty());
+    // Lists that start with a minus.
+    for args in [
+        vec![
+            "simulate",
+            "--strategy",
+            "coil",
+            "--misalignment",
+            "-0.5,0.1,0",
+            "-o",
+            "c.csv",
+        ],
+        vec![
+            "simulate",
+            "--strategy",
+            "random",
+            "-n",
+            "100",
+            "--temp-range",
+            "-10,30",
+            "-o",
+            "w.csv",
+        ],
+    ] {
+        expect(bin().args(&args), &d, 0, &[]);
+    }
     for (args, word) in [
         (vec!["fit", "rnd.csv", "--field", "-5"], "positive"),
         (
@@ -531,6 +877,88 @@ fn negative_numbers_are_values() {
         assert!(err.contains(word), "{args:?}: {err}");
         assert!(!err.contains("tip: to pass '-"), "{args:?}: {err}");
     }
+    // Counts refuse a negative value by saying what they take, exit 2.
+    for (args, words) in [
+        (
+            vec!["fit", "rnd.csv", "--folds", "-1"],
+            ["--folds", "0 or more"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--skip-lines", "-1"],
+            ["--skip-lines", "0 or more"],
+        ),
+        (
+            vec![
+                "apply",
+                "cal.json",
+                "rnd.csv",
+                "-o",
+                "o.csv",
+                "--skip-lines",
+                "-2",
+            ],
+            ["--skip-lines", "0 or more"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--seed", "-7"],
+            ["--seed", "0 or more"],
+        ),
+        (
+            vec![
+                "fit",
+                "rnd.csv",
+                "--detect-stationary",
+                "--min-still",
+                "-40",
+            ],
+            ["--min-still", "positive"],
+        ),
+        (
+            vec![
+                "fit",
+                "rnd.csv",
+                "--detect-stationary",
+                "--still-window",
+                "0",
+            ],
+            ["--still-window", "at least 1"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--temp-col", "t", "--temp-order", "-1"],
+            ["--temp-order", "0 or more"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--reject-sigma", "-3"],
+            ["--reject-sigma", "positive"],
+        ),
+        (
+            vec![
+                "fit",
+                "rnd.csv",
+                "--detect-stationary",
+                "--still-threshold",
+                "-1",
+            ],
+            ["--still-threshold", "positive"],
+        ),
+        (
+            vec!["fit", "rnd.csv", "--orders", "-1,0,0"],
+            ["--orders", "0 or more"],
+        ),
+        (
+            vec!["simulate", "--strategy", "random", "-n", "-5"],
+            ["--samples", "0 or more"],
+        ),
+        (vec!["simulate", "--seed", "-1"], ["--seed", "0 or more"]),
+        (
+            vec!["--max-line-bytes", "-1", "fit", "rnd.csv"],
+            ["--max-line-bytes", "positive"],
+        ),
+    ] {
+        let out = expect(bin().args(&args), &d, 2, &words);
+        assert!(!stderr(&out).contains("tip:"), "{args:?}: {}", stderr(&out));
+    }
+    assert!(!d.join("o.csv").exists());
 }
 
 #[test]
@@ -570,6 +998,32 @@ fn skipped_rows_are_counted_not_kept_and_none_calibrated_is_an_error() {
         &["skipped 5000 malformed rows", ", ..."],
     );
     drop(out);
+    // fit and eval count the same way, and none usable is an error.
+    for cmd in [
+        vec!["fit", "mixed.csv", "--skip-bad", "--json"],
+        vec!["eval", "cal.json", "mixed.csv", "--skip-bad", "--json"],
+    ] {
+        let out = expect(
+            bin().args(&cmd),
+            &d,
+            0,
+            &["skipped 5000 malformed rows", ", ..."],
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["skipped_rows"], 5000, "{cmd:?}");
+        assert_eq!(v["n"], 400, "{cmd:?}");
+    }
+    for cmd in [
+        vec!["fit", "bad.csv", "--skip-bad"],
+        vec!["eval", "cal.json", "bad.csv", "--skip-bad"],
+    ] {
+        expect(
+            bin().args(&cmd),
+            &d,
+            1,
+            &["bad.csv", "all 5000 data rows are malformed"],
+        );
+    }
 }
 
 #[test]
@@ -604,6 +1058,46 @@ fn messages_stay_short_and_say_what_is_wrong() {
         1,
         &["blank.csv:1", "blank"],
     );
+    // A rejection that keeps nothing names the option, not a sample count.
+    expect(
+        bin().args(["fit", "rnd.csv", "--reject-sigma", "0.0001"]),
+        &d,
+        2,
+        &[
+            "--reject-sigma",
+            "keeps 0 of the 400 samples",
+            "larger value",
+        ],
+    );
+    // A minimum segment longer than every still segment names --min-still.
+    expect(
+        bin().args([
+            "simulate",
+            "--strategy",
+            "symmetric",
+            "--raw",
+            "--step",
+            "90",
+            "-o",
+            "raw.csv",
+        ]),
+        &d,
+        0,
+        &[],
+    );
+    let out = expect(
+        bin().args([
+            "fit",
+            "raw.csv",
+            "--detect-stationary",
+            "--min-still",
+            "100000000",
+        ]),
+        &d,
+        1,
+        &["shorter than", "smaller --min-still"],
+    );
+    assert!(!stderr(&out).contains("larger stillness threshold"));
     let long = "n".repeat(255);
     expect(
         bin().args(["apply", "cal.json", "rnd.csv", "-o", &long]),

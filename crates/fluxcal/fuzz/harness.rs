@@ -179,6 +179,12 @@ pub fn calibration_file(data: &[u8]) {
             let again = CalibrationFile::from_json(&file.to_json(), path)
                 .unwrap_or_else(|e| panic!("a file fluxcal wrote does not read back: {e}"));
             assert_eq!(again, file, "the calibration file does not round-trip");
+            // Only known unit names pass (they reach generated code).
+            assert!(
+                fluxcal::format::KNOWN_UNITS.contains(&file.units.as_str()),
+                "units {:?} accepted",
+                file.units
+            );
             // A valid file must be usable.
             let ap = file.params.applier();
             let _ = ap.apply([1.0, -2.0, 3.0]);

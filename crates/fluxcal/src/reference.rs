@@ -366,6 +366,19 @@ pub fn check_units(
 mod tests {
     use super::*;
 
+    /// A calibration file accepts exactly the unit spellings `--units` does.
+    #[test]
+    fn calibration_files_know_every_unit_spelling() {
+        for s in crate::format::KNOWN_UNITS {
+            assert!(s.parse::<Unit>().is_ok(), "{s}");
+        }
+        for u in Unit::ALL {
+            assert!(crate::format::KNOWN_UNITS.contains(&u.name()), "{u:?}");
+        }
+        assert!("furlong".parse::<Unit>().is_err());
+        assert!(!crate::format::KNOWN_UNITS.contains(&"furlong"));
+    }
+
     #[test]
     fn units_parse_and_print() {
         for u in Unit::ALL {

@@ -654,6 +654,10 @@ pub fn read_json_text(path: &Path) -> Result<String> {
             ),
         });
     }
+    // A byte-order mark (some editors save JSON with one) is not JSON text.
+    if bytes.starts_with(b"\xef\xbb\xbf") {
+        bytes.drain(..3);
+    }
     String::from_utf8(bytes).map_err(|_| Error::CalibrationFile {
         path: display(path),
         message: "it is not UTF-8 text".into(),

@@ -529,8 +529,9 @@ mod fast_equivalence {
 
     #[test]
     fn apply_skips_the_preamble_and_keeps_the_file_numbering() {
-        let dir = std::env::temp_dir();
-        let stem = format!("fluxcal-applyskip-{}", std::process::id());
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
+        let stem = "fluxcal-applyskip";
         let (plain, pre) = (
             dir.join(format!("{stem}.csv")),
             dir.join(format!("{stem}-pre.csv")),
@@ -630,8 +631,10 @@ mod fast_equivalence {
             case in 0u32..1_000_000,
             (pre, k) in preamble(),
         ) {
-            let dir = std::env::temp_dir();
-            let stem = format!("fluxcal-fasteq-{}-{case}", std::process::id());
+            // Removed with its files when dropped, also when a case fails.
+            let tmp = tempfile::Builder::new().prefix("fluxcal-fasteq-").tempdir().unwrap();
+            let dir = tmp.path();
+            let stem = format!("case-{case}");
             let input = dir.join(format!("{stem}.csv"));
             std::fs::write(&input, &text).unwrap();
             let with_pre = dir.join(format!("{stem}-pre.csv"));

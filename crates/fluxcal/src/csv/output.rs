@@ -472,11 +472,13 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("fluxcal-out-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
+    /// A fresh folder, removed with everything in it when the value is
+    /// dropped (also when the test fails).
+    fn dir(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new()
+            .prefix(&format!("fluxcal-out-{name}-"))
+            .tempdir()
+            .unwrap()
     }
 
     fn only_file(d: &Path) -> Vec<String> {
@@ -490,7 +492,8 @@ mod tests {
 
     #[test]
     fn a_dropped_set_leaves_existing_outputs_and_no_temporaries() {
-        let d = dir("set");
+        let tmp = dir("set");
+        let d = tmp.path();
         let a = d.join("a.csv");
         std::fs::write(&a, "old").unwrap();
         {
@@ -511,7 +514,8 @@ mod tests {
 
     #[test]
     fn same_file_under_other_spellings_is_refused() {
-        let d = dir("same");
+        let tmp = dir("same");
+        let d = tmp.path();
         let a = d.join("a.csv");
         let dot = d.join(".").join("a.csv");
         assert!(
@@ -536,7 +540,8 @@ mod tests {
     #[test]
     fn mode_and_symlinks_are_kept() {
         use std::os::unix::fs::PermissionsExt;
-        let d = dir("mode");
+        let tmp = dir("mode");
+        let d = tmp.path();
         let a = d.join("a.csv");
         std::fs::write(&a, "old").unwrap();
         std::fs::set_permissions(&a, std::fs::Permissions::from_mode(0o600)).unwrap();
@@ -566,7 +571,8 @@ mod tests {
 
     #[test]
     fn a_long_name_is_accepted() {
-        let d = dir("long");
+        let tmp = dir("long");
+        let d = tmp.path();
         let name = "n".repeat(255);
         write_atomic(&d.join(&name), b"x").unwrap();
         assert_eq!(only_file(&d), [name]);

@@ -176,6 +176,53 @@ pub struct CalibrationFile {
     pub alignment: Option<Alignment>,
 }
 
+/// The most values (counted as the `,` outside strings) a calibration or
+/// parameter file may hold. A calibration has a few hundred; a file of 16
+/// MiB written by fluxcal, the largest read, a few hundred thousand (the
+/// robust fit's flagged samples, four fields of about 40 bytes each). The
+/// typed parse takes up to 32 bytes per value, so the cap bounds it at
+/// about 64 MB whatever the file's shape (2 million `[]` or `0` would
+/// otherwise take 8 to 24 bytes of memory per 2 or 3 bytes of text).
+const MAX_JSON_VALUES: usize = 2_000_000;
+
+/// Refuses a text with more than [`MAX_JSON_VALUES`] values, in one pass
+/// over its bytes that stores nothing.
+fn check_size_of_values(text: &str) -> std::result::Result<(), String> {
+    let (mut values, mut in_string, mut escaped) = (0usize, false, false);
+    for &b in text.as_bytes() {
+        if in_string {
+            if escaped {
+                escaped = false;
+            } else if b == b'\\' {
+                escaped = true;
+            } else if b == b'"' {
+                in_string = false;
+            }
+        } else if b == b'"' {
+            in_string = true;
+        } else if b == b',' {
+            values += 1;
+            if values > MAX_JSON_VALUES {
+                return Err(format!(
+                    "it holds more than {MAX_JSON_VALUES} values (a calibration holds a few hundred)"
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The fields of a calibration file read before the rest: serde skips
+/// every other field without storing it, and these two stay unparsed
+/// slices of the text.
+#[derive(Default, Deserialize)]
+struct Header<'a> {
+    #[serde(borrow, default)]
+    format: Option<&'a serde_json::value::RawValue>,
+    #[serde(borrow, default)]
+    version: Option<&'a serde_json::value::RawValue>,
+}
+
 impl CalibrationFile {
     /// The calibration file of a checked calibration, with cross-validation,
     /// coverage, robust and selection figures in its `fit` section.
@@ -246,16 +293,28 @@ impl CalibrationFile {
         if text.trim().is_empty() {
             return Err(bad("the file is empty".into()));
         }
-        let value: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| bad(json_message(&e)))?;
-        let format = value.get("format").and_then(|v| v.as_str());
-        if format != Some(FORMAT) {
+        check_size_of_values(text).map_err(bad)?;
+        // Format and version first, from a pass that stores nothing else:
+        // a JSON value tree of a hostile 16 MiB file (an array of 8 million
+        // zeros) takes 20 times its size, the typed parse below a few.
+        let header = match serde_json::from_str::<Header>(text) {
+            Ok(h) => h,
+            Err(e) if e.classify() == serde_json::error::Category::Data => Header::default(),
+            Err(e) => return Err(bad(json_message(&e))),
+        };
+        let format = header
+            .format
+            .and_then(|r| serde_json::from_str::<String>(r.get()).ok());
+        if format.as_deref() != Some(FORMAT) {
             return Err(bad(match format {
-                Some(other) => format!("its format is '{other}', expected '{FORMAT}'"),
+                Some(other) => format!(
+                    "its format is '{}', expected '{FORMAT}'",
+                    other.chars().take(40).collect::<String>()
+                ),
                 None => format!("it has no \"format\": \"{FORMAT}\" field"),
             }));
         }
-        match value.get("version").and_then(|v| v.as_u64()) {
+        match header.version.and_then(|r| r.get().parse::<u64>().ok()) {
             Some(v) if v == VERSION as u64 || v == VERSION_COVARIATES as u64 => {}
             Some(v) => {
                 return Err(bad(format!(
@@ -369,28 +428,47 @@ impl CalibrationFile {
     }
 }
 
-/// The longest `units` value of a calibration file.
-const MAX_UNITS_CHARS: usize = 32;
+/// The unit names a calibration file may carry: the spellings `--units`
+/// (`reference::Unit`) accepts; fluxcal writes nT, uT, mG, G or counts.
+/// Only these, since the value is printed into generated code and the
+/// HTML report, and a calibration in an unknown unit cannot be checked.
+pub const KNOWN_UNITS: &[&str] = &[
+    "nT",
+    "nt",
+    "nanotesla",
+    "uT",
+    "ut",
+    "µT",
+    "μT",
+    "microtesla",
+    "mG",
+    "mg",
+    "milligauss",
+    "G",
+    "g",
+    "Gs",
+    "gauss",
+    "counts",
+    "count",
+    "LSB",
+    "lsb",
+    "raw",
+];
 
-/// Checks a calibration file's `units`: a short unit name (`nT`, `µT`,
-/// `counts`, ...) of letters, digits and `_ - ^ . /` only, since it is
-/// printed into generated code and the HTML report. Quotes, comment
-/// markers, markup and line breaks are refused.
+/// Checks a calibration file's `units`: one of [`KNOWN_UNITS`]. Quotes,
+/// comment markers, markup, line breaks and unknown names are refused.
 pub(crate) fn check_units(units: &str) -> std::result::Result<(), String> {
-    let ok = !units.trim().is_empty()
-        && units.chars().count() <= MAX_UNITS_CHARS
-        && units
-            .chars()
-            .all(|c| c.is_alphanumeric() || matches!(c, '_' | '-' | '^' | '.' | ' '))
-        && !units.contains("..");
-    if ok {
-        Ok(())
-    } else {
-        Err(format!(
-            "units '{}' is not a unit name: use letters and digits (nT, uT, mG, G, counts), at most {MAX_UNITS_CHARS} characters",
-            units.chars().take(MAX_UNITS_CHARS).flat_map(char::escape_default).collect::<String>()
-        ))
+    if KNOWN_UNITS.contains(&units) {
+        return Ok(());
     }
+    Err(format!(
+        "units '{}' is not a known unit: use one of nT, uT, mG, G, counts",
+        units
+            .chars()
+            .take(32)
+            .flat_map(char::escape_default)
+            .collect::<String>()
+    ))
 }
 
 /// The largest condition number of the calibration matrix `T diag(k0)`
@@ -545,11 +623,17 @@ pub fn read_params(path: &Path) -> Result<Params> {
         path: display(path),
         message,
     };
-    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(format!("{e}")))?;
-    if value.get("format").is_some() {
-        return Ok(CalibrationFile::from_json(&text, path)?.params);
+    // As in `from_json`, no JSON value tree: a pass that stores nothing
+    // says whether it is a calibration file, then one typed parse.
+    check_size_of_values(&text).map_err(bad)?;
+    match serde_json::from_str::<Header>(&text) {
+        Ok(h) if h.format.is_some() => return Ok(CalibrationFile::from_json(&text, path)?.params),
+        Err(e) if e.classify() != serde_json::error::Category::Data => {
+            return Err(bad(format!("{e}")))
+        }
+        _ => {}
     }
-    let params: Params = serde_json::from_value(value).map_err(|e| {
+    let params: Params = serde_json::from_str(&text).map_err(|e| {
         bad(format!(
             "neither a calibration file nor a params object ({{\"k\": [[..], [..], [..]], \"alpha_deg\": .., \"beta_deg\": .., \"gamma_deg\": .., \"offset\": [..]}}): {e}"
         ))
