@@ -37,7 +37,9 @@ pub struct CovariateColumns {
     #[arg(long, value_name = "NAME")]
     pub time_col: Option<String>,
     /// Covariate values outside the fitted range: clamp to its ends (as
-    /// PX4), extrapolate the drift polynomials, or error [default: clamp].
+    /// PX4), extrapolate the drift polynomials, or error
+    ///
+    /// [default: clamp]
     // An Option, so that it is refused for a calibration without
     // covariates (where it would do nothing) even when it is the default.
     #[arg(long, value_name = "HOW", value_parser = parse_outside)]

@@ -65,7 +65,9 @@ pub struct FitArgs {
     /// except for --model auto, which always cross-validates.
     #[arg(long, value_parser = crate::parse_count)]
     pub folds: Option<usize>,
-    /// Seed of the cross-validation split [default: 0].
+    /// Seed of the cross-validation split
+    ///
+    /// [default: 0]
     // An Option, so that a seed that would do nothing (--folds 0,
     // --cv-blocks) is refused even when it equals the default.
     #[arg(long, value_parser = crate::parse_u64)]

@@ -49,7 +49,8 @@ pub struct InputArgs {
     #[arg(long)]
     pub detect_stationary: bool,
     /// Window of --detect-stationary, in samples (20 = 1 s at 20 Hz)
-    /// [default: 20].
+    ///
+    /// [default: 20]
     // An Option, so that a window given without --detect-stationary (where
     // it would do nothing) is refused even when it equals the default.
     #[arg(long, value_name = "SAMPLES", value_parser = crate::parse_positive_count)]
@@ -60,7 +61,8 @@ pub struct InputArgs {
     #[arg(long, value_name = "VALUE")]
     pub still_threshold: Option<f64>,
     /// Shortest still segment kept by --detect-stationary, in samples
-    /// [default: 40].
+    ///
+    /// [default: 40]
     #[arg(long, value_name = "SAMPLES", value_parser = crate::parse_positive_count)]
     pub min_still: Option<usize>,
     /// A vector reference: the true field vector of every row in these

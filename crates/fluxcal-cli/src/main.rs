@@ -108,7 +108,10 @@ fn whole_at_least(s: &str, min: u64) -> Result<u64, String> {
     match t.parse::<u64>() {
         Ok(v) if v >= min => Ok(v),
         Ok(v) => Err(format!("must be at least {min}, got {v}")),
-        Err(_) if t.starts_with('-') && t[1..].parse::<f64>().is_ok() => {
+        Err(_)
+            if t.strip_prefix('-')
+                .is_some_and(|r| r.parse::<f64>().is_ok()) =>
+        {
             Err(format!("must be {what}; got the negative value '{t}'"))
         }
         Err(_) => Err(format!("expected {what}, got '{}'", short(t))),

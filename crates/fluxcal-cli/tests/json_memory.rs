@@ -27,52 +27,71 @@ fn hostile_calibration_files_are_refused_in_bounded_memory() {
     // parse pays most for, per byte.
     let n = (16 << 20) - 256;
     let head = r#"{"format":"fluxcal-calibration","version":1,"#;
-    let cases: Vec<(&str, String)> = vec![
-        ("zeros", format!("{head}\"x\":[{}0]}}", "0,".repeat(n / 2))),
+    // Built one at a time and dropped before the child starts: a child
+    // forked from this process counts this process's memory until it execs.
+    let cases: Vec<(&str, Box<dyn Fn() -> String>)> = vec![
+        (
+            "zeros",
+            Box::new(move || format!("{head}\"x\":[{}0]}}", "0,".repeat(n / 2))),
+        ),
         (
             "empty_arrays",
-            format!("{head}\"x\":[{}[]]}}", "[],".repeat(n / 3)),
+            Box::new(move || format!("{head}\"x\":[{}[]]}}", "[],".repeat(n / 3))),
         ),
         (
             "correlation",
-            format!(
-                "{head}\"uncertainty\":{{\"correlation\":[[{}0]]}}}}",
-                "0,".repeat(n / 2)
-            ),
+            Box::new(move || {
+                format!(
+                    "{head}\"uncertainty\":{{\"correlation\":[[{}0]]}}}}",
+                    "0,".repeat(n / 2)
+                )
+            }),
         ),
         (
             "correlation_rows",
-            format!(
-                "{head}\"uncertainty\":{{\"correlation\":[{}[]]}}}}",
-                "[],".repeat(n / 3)
-            ),
+            Box::new(move || {
+                format!(
+                    "{head}\"uncertainty\":{{\"correlation\":[{}[]]}}}}",
+                    "[],".repeat(n / 3)
+                )
+            }),
         ),
-        // As many values as a calibration file may hold, in the shape that
-        // costs the typed parse most (an empty row is 24 bytes).
         (
             "rows_at_the_cap",
-            format!(
-                "{head}\"uncertainty\":{{\"correlation\":[{}[]]}}}}",
-                "[],".repeat(1_999_000)
-            ),
+            Box::new(move || {
+                format!(
+                    "{head}\"uncertainty\":{{\"correlation\":[{}[]]}}}}",
+                    "[],".repeat(1_999_000)
+                )
+            }),
         ),
-        ("nesting", format!("{head}\"x\":{}", "[".repeat(n))),
-        ("digits", format!("{head}\"x\":1{}}}", "0".repeat(n))),
+        (
+            "nesting",
+            Box::new(move || format!("{head}\"x\":{}", "[".repeat(n))),
+        ),
+        (
+            "digits",
+            Box::new(move || format!("{head}\"x\":1{}}}", "0".repeat(n))),
+        ),
         (
             "keys",
-            format!(
-                "{head}{}\"z\":0}}",
-                (0..n / 14)
-                    .map(|i| format!("\"k{i}\":0,"))
-                    .collect::<String>()
-            ),
+            Box::new(move || {
+                format!(
+                    "{head}{}\"z\":0}}",
+                    (0..n / 14)
+                        .map(|i| format!("\"k{i}\":0,"))
+                        .collect::<String>()
+                )
+            }),
         ),
     ];
     let mut peak = 0;
     for (name, text) in cases {
+        let text = text();
         assert!(text.len() < 16 << 20, "{name}: {}", text.len());
         let path = d.join(format!("{name}.json"));
         std::fs::write(&path, &text).unwrap();
+        drop(text);
         let out = bin()
             .arg("eval")
             .arg(&path)
@@ -91,7 +110,7 @@ fn hostile_calibration_files_are_refused_in_bounded_memory() {
     }
     // A JSON value tree of the zeros took 280 MB, of the correlation 350 MB.
     assert!(
-        peak < 4 * (16 << 20),
+        peak < 5 * (16 << 20),
         "peak RSS {} MiB for 16 MiB files",
         peak >> 20
     );

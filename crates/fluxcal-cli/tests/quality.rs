@@ -459,7 +459,8 @@ fn cli_orders_per_axis() {
         .args(["-m", "auto", "--orders", "1,1,1"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    // Contradictory options: a usage error.
+    assert_eq!(out.status.code(), Some(2));
 }
 
 #[test]
