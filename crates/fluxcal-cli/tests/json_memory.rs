@@ -29,7 +29,8 @@ fn hostile_calibration_files_are_refused_in_bounded_memory() {
     let head = r#"{"format":"fluxcal-calibration","version":1,"#;
     // Built one at a time and dropped before the child starts: a child
     // forked from this process counts this process's memory until it execs.
-    let cases: Vec<(&str, Box<dyn Fn() -> String>)> = vec![
+    type Text = Box<dyn Fn() -> String>;
+    let cases: Vec<(&str, Text)> = vec![
         (
             "zeros",
             Box::new(move || format!("{head}\"x\":[{}0]}}", "0,".repeat(n / 2))),

@@ -502,14 +502,14 @@ mod tests {
             assert!(set.write(&d.join("nodir/t.json"), b"x").is_err());
         }
         assert_eq!(std::fs::read_to_string(&a).unwrap(), "old");
-        assert_eq!(only_file(&d), ["a.csv"]);
+        assert_eq!(only_file(d), ["a.csv"]);
         let mut set = OutputSet::new(&[&a, &d.join("b")], &[]).unwrap();
         set.write(&a, b"new").unwrap();
         set.write(&d.join("b"), b"b").unwrap();
         set.commit().unwrap();
         assert_eq!(std::fs::read_to_string(&a).unwrap(), "new");
-        assert_eq!(only_file(&d), ["a.csv", "b"]);
-        assert!(pending().iter().all(|p| !p.starts_with(&d)));
+        assert_eq!(only_file(d), ["a.csv", "b"]);
+        assert!(pending().iter().all(|p| !p.starts_with(d)));
     }
 
     #[test]
@@ -575,6 +575,6 @@ mod tests {
         let d = tmp.path();
         let name = "n".repeat(255);
         write_atomic(&d.join(&name), b"x").unwrap();
-        assert_eq!(only_file(&d), [name]);
+        assert_eq!(only_file(d), [name]);
     }
 }
