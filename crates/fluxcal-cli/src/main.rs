@@ -95,19 +95,191 @@ pub struct ReferenceColumn {
     pub reference: String,
 }
 
+/// A whole number of at least `min` (a count or a seed), for clap: `-1`
+/// is a value here, and the message says what the option takes instead of
+/// clap's "invalid digit found in string".
+fn whole_at_least(s: &str, min: u64) -> Result<u64, String> {
+    let t = s.trim();
+    let what = match min {
+        0 => "a whole number, 0 or more".to_string(),
+        1 => "a positive whole number".to_string(),
+        m => format!("a whole number of at least {m}"),
+    };
+    match t.parse::<u64>() {
+        Ok(v) if v >= min => Ok(v),
+        Ok(v) => Err(format!("must be at least {min}, got {v}")),
+        Err(_)
+            if t.strip_prefix('-')
+                .is_some_and(|r| r.parse::<f64>().is_ok()) =>
+        {
+            Err(format!("must be {what}; got the negative value '{t}'"))
+        }
+        Err(_) => Err(format!("expected {what}, got '{}'", short(t))),
+    }
+}
+
+/// `s` cut to 40 characters for a message (a value of a million digits is
+/// not a message).
+pub fn short(s: &str) -> String {
+    let head: String = s.chars().take(40).collect();
+    if head.len() < s.len() {
+        format!("{head}...")
+    } else {
+        head
+    }
+}
+
+/// [`whole_at_least`] 0, as `u64`.
+pub fn parse_u64(s: &str) -> Result<u64, String> {
+    whole_at_least(s, 0)
+}
+
+/// [`whole_at_least`] 0, as `usize`.
+pub fn parse_count(s: &str) -> Result<usize, String> {
+    whole_at_least(s, 0).and_then(|v| usize::try_from(v).map_err(|_| format!("{v} is too large")))
+}
+
+/// [`whole_at_least`] 1, as `usize`.
+pub fn parse_positive_count(s: &str) -> Result<usize, String> {
+    whole_at_least(s, 1).and_then(|v| usize::try_from(v).map_err(|_| format!("{v} is too large")))
+}
+
+/// Refuses a column named twice, by one option or by two (`--cols x,y,x`,
+/// `--ref-col` equal to a `--cols` entry, `--temp-col` equal to
+/// `--time-col`...): each pair is (flag, column name). One column cannot
+/// be two quantities, and reading it as both gives a result that looks
+/// right and is not.
+pub fn distinct_columns(named: &[(&str, &str)]) -> Result<(), Usage> {
+    for (i, (flag_a, a)) in named.iter().enumerate() {
+        if let Some((flag_b, _)) = named[i + 1..].iter().find(|(_, b)| b == a) {
+            let by = if flag_a == flag_b {
+                format!("twice by {flag_a}")
+            } else {
+                format!("by both {flag_a} and {flag_b}")
+            };
+            return Err(Usage(format!(
+                "column '{a}' is named {by}: each option needs a column of its own"
+            )));
+        }
+    }
+    Ok(())
+}
+
 fn parse_three(s: &str) -> Result<[String; 3], String> {
     let parts: Vec<String> = s.split(',').map(|p| p.trim().to_string()).collect();
     match <[String; 3]>::try_from(parts) {
         // The same column twice would calibrate one axis from another's
         // reading and pass the third through raw.
         Ok(p) if p[0] == p[1] || p[0] == p[2] || p[1] == p[2] => {
-            Err(format!("the three columns must be different, got '{s}'"))
+            let twice = if p[0] == p[1] || p[0] == p[2] {
+                &p[0]
+            } else {
+                &p[1]
+            };
+            Err(format!(
+                "column '{}' is named twice: the three columns must be different, got '{}'",
+                short(twice),
+                short(s)
+            ))
         }
         Ok(p) if p.iter().all(|c| !c.is_empty()) => Ok(p),
         _ => Err(format!(
-            "expected three comma-separated column names such as x,y,z, got '{s}'"
+            "expected three comma-separated column names such as x,y,z, got '{}'",
+            short(s)
         )),
     }
+}
+
+/// The command line's definition, with what the derive cannot say: negative
+/// numbers are values, not options (`--lag -1`, `--field -5`, refused as a
+/// value with a message saying why), lists may start with a minus
+/// (`--misalignment -0.5,0,0`), and counts say what they take.
+fn command() -> clap::Command {
+    let counts = [
+        ("simulate", "samples"),
+        ("simulate", "directions"),
+        ("simulate", "magnitudes"),
+    ];
+    let seeds = [("simulate", "seed"), ("demo", "seed")];
+    let lists = [
+        ("simulate", "misalignment"),
+        ("simulate", "tempco"),
+        ("simulate", "temp_range"),
+    ];
+    let mut cmd = Cli::command()
+        .allow_negative_numbers(true)
+        .mut_arg("max_line_bytes", |a| a.value_parser(parse_positive_count))
+        .mut_subcommands(|s| s.allow_negative_numbers(true));
+    for (sub, arg) in counts {
+        cmd = cmd.mut_subcommand(sub, |s| s.mut_arg(arg, |a| a.value_parser(parse_count)));
+    }
+    for (sub, arg) in seeds {
+        cmd = cmd.mut_subcommand(sub, |s| s.mut_arg(arg, |a| a.value_parser(parse_u64)));
+    }
+    for (sub, arg) in lists {
+        cmd = cmd.mut_subcommand(sub, |s| s.mut_arg(arg, |a| a.allow_hyphen_values(true)));
+    }
+    cmd
+}
+
+/// Refuses `simulate` options given on the command line that the chosen
+/// strategy does not use (`-n` with the symmetric strategy, `--step` with
+/// the coil...), and the thermal segment's options without `--thermal`:
+/// each would be silently ignored.
+fn simulate_flags_used(a: &simulate::SimulateArgs, m: &clap::ArgMatches) -> Result<(), Usage> {
+    use simulate::StrategyName::*;
+    let given = |id: &str| m.value_source(id) == Some(clap::parser::ValueSource::CommandLine);
+    let strategy = match a.strategy {
+        Symmetric => "symmetric",
+        Random => "random",
+        Coil => "coil",
+    };
+    let only: [(&str, &str, &[simulate::StrategyName]); 15] = [
+        ("step", "--step", &[Symmetric]),
+        ("dwell", "--dwell", &[Symmetric]),
+        ("raw", "--raw", &[Symmetric]),
+        ("samples", "-n", &[Random]),
+        ("directions", "--directions", &[Coil]),
+        ("magnitudes", "--magnitudes", &[Coil]),
+        ("min_field", "--min-field", &[Coil]),
+        ("max_field", "--max-field", &[Coil]),
+        ("noise", "--noise", &[Coil]),
+        ("ref_noise", "--ref-noise", &[Coil]),
+        ("misalignment", "--misalignment", &[Coil]),
+        ("thermal", "--thermal", &[Coil]),
+        ("thermal_rise", "--thermal-rise", &[Coil]),
+        ("tempco", "--tempco", &[Coil]),
+        ("temp_range", "--temp-range", &[Symmetric, Random]),
+    ];
+    for (id, flag, strategies) in only {
+        if given(id) && !strategies.contains(&a.strategy) {
+            let names: Vec<String> = strategies
+                .iter()
+                .map(|s| format!("{s:?}").to_lowercase())
+                .collect();
+            let hint = if id == "temp_range" {
+                "; a coil run's temperature column comes with --thermal (--thermal-rise, --tempco)"
+            } else {
+                ""
+            };
+            return Err(Usage(format!(
+                "{flag} has no effect with --strategy {strategy} (it applies to --strategy {}){hint}",
+                names.join(" and ")
+            )));
+        }
+    }
+    for (id, flag) in [
+        ("thermal_rise", "--thermal-rise"),
+        ("tempco", "--tempco"),
+        ("thermal_field", "--thermal-field"),
+    ] {
+        if given(id) && !a.thermal {
+            return Err(Usage(format!(
+                "{flag} has no effect without --thermal (it shapes the thermal segment)"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Runs the program and maps errors to exit codes (clap exits with 2 itself
@@ -117,11 +289,10 @@ fn main() -> ExitCode {
     remove_temporaries_on_signals();
     // Negative numbers are values, not options: `--lag -1`, `--field -5`
     // (refused as a value, with a message saying why, not as an option).
-    let parsed = Cli::command()
-        .mut_subcommands(|s| s.allow_negative_numbers(true))
+    let parsed = command()
         .try_get_matches()
-        .and_then(|m| Cli::from_arg_matches(&m));
-    let cli = match parsed {
+        .and_then(|m| Cli::from_arg_matches(&m).map(|cli| (cli, m)));
+    let (cli, matches) = match parsed {
         Ok(cli) => cli,
         Err(e) => {
             // Help and version go to stdout, usage errors to stderr; a
@@ -139,6 +310,12 @@ fn main() -> ExitCode {
             };
         }
     };
+    if let (Command::Simulate(a), Some(("simulate", m))) = (&cli.command, matches.subcommand()) {
+        if let Err(e) = simulate_flags_used(a, m) {
+            eprintln!("fluxcal: error: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    }
     if let Some(bytes) = cli.max_line_bytes {
         fluxcal::csv::set_max_line_bytes(bytes);
     }
@@ -411,12 +588,8 @@ pub fn format_covariates(covs: &[fluxcal::model::covariate::Covariate], units: &
     s
 }
 
-/// Prints the number of skipped rows and the first ten line numbers.
-pub fn report_skipped(skipped: &[fluxcal::csv::SkippedRow]) {
-    report_skipped_of(skipped, skipped.len() as u64);
-}
-
-/// [`report_skipped`] for `count` skipped rows of which `skipped` are the first.
+/// Prints the number of skipped rows (`count`, of which `skipped` are the
+/// first) and the first ten line numbers.
 pub fn report_skipped_of(skipped: &[fluxcal::csv::SkippedRow], count: u64) {
     if skipped.is_empty() {
         return;
