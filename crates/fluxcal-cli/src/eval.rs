@@ -92,9 +92,12 @@ impl CovariateColumns {
     }
 }
 
-pub fn run(args: EvalArgs) -> Result<()> {
+pub fn run(mut args: EvalArgs) -> Result<()> {
     fluxcal::csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    // The readings' unit the file records, unless --units says otherwise.
+    args.input_args.default_units(&cal.units);
+    let ru = reference_unit_checked(&cal, &args.input_args);
     let (table, b_ref) = args.input_args.load_with_reference(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);
     let rotation = cal.alignment.as_ref().map(|a| a.matrix());
@@ -174,6 +177,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "rms_after": after,
             "skipped_rows": table.skipped.len(),
         });
+        v["reference_units"] = serde_json::json!(ru);
         // Only files that record what their fit saw gain the keys.
         if let Some((cells, field)) = outside {
             v["outside_directions"] = cells.into();
@@ -193,7 +197,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         crate::fit::print_out(&format!("{v}\n"))?;
     } else {
-        let u = &cal.units;
+        let u = &ru;
         let mut text = format!(
             "fluxcal eval: model {} on {} samples from {}\n  RMS before (raw |m| - F, eq. 8): {before:.4} {u}\n  RMS after  (|B| - F, eq. 8):     {after:.4} {u}\n",
             cal.model,
@@ -218,6 +222,20 @@ pub fn run(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// The unit of the RMS figures of a calibration on data read with `input`:
+/// the data's reference unit, with a warning when it is not the one the
+/// calibration was fitted to (its output is in that unit).
+pub fn reference_unit_checked(cal: &CalibrationFile, input: &crate::input::InputArgs) -> String {
+    let ru = input.reference_unit();
+    if ru != cal.reference_units() {
+        eprintln!(
+            "fluxcal: warning: the calibration was fitted to a reference in {}, this data's reference is in {ru}: |B| - F compares the two (state the same reference, e.g. --field or --units)",
+            cal.reference_units()
+        );
+    }
+    ru
+}
+
 /// Warns when readings point in directions, or have magnitudes, the fit
 /// did not see (as the calibration file records them): their calibrated
 /// values are extrapolated. Returns the counts `(directions, magnitudes)`
@@ -232,7 +250,7 @@ fn warn_outside(
     let applier = cal.params.applier();
     let b: Vec<[f64; 3]> = m.iter().map(|&v| applier.apply(v)).collect();
     let (cells, field) = outside(x, &b, FIELD_MARGIN);
-    let u = &cal.units;
+    let u = cal.reference_units();
     let pct = |k: usize| 100.0 * k as f64 / m.len().max(1) as f64;
     if cells > 0 {
         eprintln!(

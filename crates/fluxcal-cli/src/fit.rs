@@ -395,11 +395,12 @@ pub fn run(args: FitArgs) -> Result<()> {
     };
     let cal = calibrate(&table.m, &table.f, &options)
         .with_context(|| format!("fitting model '{name}' to {}", args.input.display()))?;
-    let file = fluxcal::format::CalibrationFile::from_calibration(
+    let mut file = fluxcal::format::CalibrationFile::from_calibration(
         &cal,
-        &args.input_args.units,
+        &args.input_args.units_name(),
         args.input.to_str(),
     );
+    file.set_reference_units(&args.input_args.reference_unit());
     // Written now, renamed into place only after the report is printed: a
     // failed print (a full disk behind stdout) leaves an existing file as it was.
     let mut staged = None;
@@ -435,6 +436,10 @@ pub fn run(args: FitArgs) -> Result<()> {
             "skipped_rows": table.skipped.len(),
             "output": args.output,
         });
+        // The units: of the readings (and offsets), and of the reference
+        // (and every RMS, the calibrated output).
+        v["units"] = serde_json::json!(file.units);
+        v["reference_units"] = serde_json::json!(file.reference_units());
         // Only fits with covariates gain the key: static output is unchanged.
         if let Some(c) = &file.covariates {
             v["covariates"] = serde_json::json!(c);
@@ -510,7 +515,9 @@ fn print_human(
 ) -> String {
     let mut o = String::new();
     let report = &cal.report;
-    let u = &args.input_args.units;
+    // RMS figures in the reference's unit; offsets in the readings'.
+    let u = &file.reference_units().to_string();
+    let readings = &file.units;
     if let Some(sel) = &cal.selection {
         let _ = writeln!(
             o,
@@ -560,6 +567,9 @@ fn print_human(
         report.n,
         args.input.display()
     );
+    if u != readings {
+        let _ = writeln!(o, "  {}", crate::units_line(readings, u));
+    }
     let _ = writeln!(
         o,
         "  RMS before (raw |m| - F, eq. 8):   {:.4} {u}",
@@ -697,7 +707,7 @@ fn print_human(
     let _ = write!(
         o,
         "{}",
-        format_params(&file.params, file.uncertainty.as_ref(), u)
+        format_params(&file.params, file.uncertainty.as_ref(), readings)
     );
     if let Some(d) = &report.drift {
         // A vector fit's stages (and so its static RMS) are vector RMS values.
@@ -710,7 +720,7 @@ fn print_human(
             "Covariate drifts (static fit {what} {:.4} {u} -> {:.4} {u} with drifts; ± one standard error):",
             d.static_rms, after
         );
-        let _ = write!(o, "{}", crate::format_covariates(&d.covariates, u));
+        let _ = write!(o, "{}", crate::format_covariates(&d.covariates, readings));
     }
     if let Some(unc) = &file.uncertainty {
         let n = unc.names.len();

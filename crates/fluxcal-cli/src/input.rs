@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use fluxcal::csv::prep::{self, Prepared, StationaryOptions};
 use fluxcal::csv::{self, Columns, ReadOptions, Table};
-use fluxcal::reference::{self, Site, Unit};
+use fluxcal::reference::{self, FieldValue, ReferenceSource, Site, Unit};
 use std::path::Path;
 
 /// Options that say how to read the samples.
@@ -17,21 +17,24 @@ pub struct InputArgs {
     pub vector: VectorColumns,
     #[command(flatten)]
     pub reference: ReferenceColumn,
-    /// A constant field magnitude instead of a reference column (e.g. 1 for
-    /// a unit sphere when the magnitude is unknown, or a value measured on
-    /// site).
-    #[arg(long, value_name = "VALUE", conflicts_with = "wmm")]
-    pub field: Option<f64>,
+    /// A constant field magnitude instead of a reference column: 1 for a
+    /// unit sphere when the magnitude is unknown (the RMS figures are then
+    /// fractions of the field, unit F), or a value measured on site, in
+    /// --units or with its unit (48500, 48.5uT).
+    #[arg(long, value_name = "VALUE[UNIT]", conflicts_with = "wmm", value_parser = parse_field, allow_hyphen_values = true)]
+    pub field: Option<FieldValue>,
     /// Reference magnitude from the World Magnetic Model at a site and date
     /// (WGS 84 degrees, metres above the ellipsoid), e.g.
     /// 52.51,13.32,50,2026-06-01. It is in --units when that is a physical
     /// unit, in nT for counts.
     #[arg(long, value_name = "LAT,LON,ALT_M,DATE", value_parser = parse_site, allow_hyphen_values = true)]
     pub wmm: Option<Site>,
-    /// Unit of the raw readings (nT, uT, mG, G, counts): stored in the
+    /// Unit of the raw readings (nT, uT, mG, G, counts; default nT, or for
+    /// eval and report the unit the calibration file records): stored in the
     /// calibration file, and magnitudes implausible for it are warned about.
-    #[arg(long, default_value = "nT", value_parser = parse_units)]
-    pub units: String,
+    /// The RMS figures are in the reference's unit (see --field, --wmm).
+    #[arg(long, value_parser = parse_units)]
+    pub units: Option<String>,
     /// Skip malformed rows instead of stopping at the first.
     #[arg(long)]
     pub skip_bad: bool,
@@ -77,6 +80,10 @@ fn parse_units(s: &str) -> Result<String, String> {
         .map_err(|e| e.to_string())
 }
 
+fn parse_field(s: &str) -> Result<FieldValue, String> {
+    s.parse::<FieldValue>().map_err(|e| e.to_string())
+}
+
 fn parse_site(s: &str) -> Result<Site, String> {
     s.parse::<Site>().map_err(|e| e.to_string())
 }
@@ -85,13 +92,42 @@ impl InputArgs {
     /// The stated unit of the raw readings.
     pub fn unit(&self) -> Unit {
         // `units` went through `parse_units`, so it always parses.
-        self.units.parse().unwrap_or(Unit::Counts)
+        self.units
+            .as_deref()
+            .map_or(Unit::Nanotesla, |u| u.parse().unwrap_or(Unit::Counts))
+    }
+
+    /// The name of the readings' unit (`nT` unless --units says otherwise).
+    pub fn units_name(&self) -> String {
+        self.unit().name().to_string()
+    }
+
+    /// Uses `units` (the calibration file's) when --units was not given.
+    pub fn default_units(&mut self, units: &str) {
+        if self.units.is_none() && units.parse::<Unit>().is_ok() {
+            self.units = Some(units.to_string());
+        }
+    }
+
+    /// Where the reference magnitude comes from.
+    pub fn reference_source(&self) -> ReferenceSource {
+        match (&self.field, &self.wmm) {
+            (Some(f), _) => ReferenceSource::Field(*f),
+            (None, Some(_)) => ReferenceSource::Wmm,
+            _ => ReferenceSource::Column,
+        }
+    }
+
+    /// The unit of the reference, the calibrated output and every RMS
+    /// (`fluxcal::reference` documents the rule).
+    pub fn reference_unit(&self) -> String {
+        self.reference_source().unit(self.unit())
     }
 
     /// The constant reference, from --field or --wmm (printing the model).
     fn constant_field(&self) -> Result<Option<f64>> {
         let Some(site) = &self.wmm else {
-            return Ok(self.field);
+            return Ok(self.reference_source().resolve(self.unit()).0);
         };
         let w = reference::wmm_field(site)?;
         let ru = self.unit().reference_unit();
@@ -288,7 +324,7 @@ impl InputArgs {
     /// The segment report, on standard error (standard output may be JSON).
     fn print_segments(&self, p: &Prepared, raw: usize) {
         const MAX_ROWS: usize = 100;
-        let u = &self.units;
+        let u = self.units_name();
         let what = match &self.average_by {
             Some(col) => format!("positions labelled by column '{col}'"),
             None => format!("still segments (window {} samples)", self.still_window),

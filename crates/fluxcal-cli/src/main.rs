@@ -299,6 +299,17 @@ fn remove_temporaries_on_signals() {
     }
 }
 
+/// The line that says which figures are in which unit, when the reference's
+/// unit differs from the readings' (`fluxcal::reference` has the rule).
+pub fn units_line(readings: &str, reference: &str) -> String {
+    let what = if reference == fluxcal::reference::UNIT_SPHERE {
+        " (the unit sphere of a bare --field 1: fractions of the field magnitude, 0.01 F = 1 %)"
+    } else {
+        ""
+    };
+    format!("units: readings and offsets in {readings}; reference, calibrated output and RMS in {reference}{what}")
+}
+
 /// Parameters (and standard errors when known) in paper Table I's layout.
 pub fn format_params(
     p: &fluxcal::Params,

@@ -13,6 +13,24 @@
 //! [`Unit`] names the unit of the raw readings; [`check_units`] warns when the
 //! magnitudes in a file are implausible for the stated unit (readings of 0.5
 //! called nT are gauss, not nanotesla).
+//!
+//! # Which unit each figure is in
+//!
+//! The calibration maps readings onto the reference: `B = T K (m - e)` with
+//! `|B| ≈ F`. So the readings `m` and the offsets `e` are in the readings'
+//! unit (`--units`), while `B`, every scalar error `|B| - F` (and `|m| - F`
+//! before calibration), every RMS and robust scale are in the **reference's
+//! unit** ([`ReferenceSource::unit`]):
+//!
+//! - a reference column or vector reference: the readings' unit (the two
+//!   should share a unit, which [`check_units`] checks);
+//! - the WMM: the readings' unit when it is physical, nanotesla for counts
+//!   ([`Unit::reference_unit`]);
+//! - a constant field ([`FieldValue`]): its stated unit (`--field 48.5uT`),
+//!   converted to the readings' unit when both are physical; with no unit,
+//!   the readings' unit, except that a bare `1` is the unit sphere
+//!   ([`UNIT_SPHERE`]): the figures are then fractions of the field
+//!   magnitude, whatever the readings' unit.
 
 use crate::error::{Error, Result};
 use crate::numeric::accumulate::subsample;
@@ -100,6 +118,100 @@ impl FromStr for Unit {
                 ))
             }
         })
+    }
+}
+
+/// Name of the reference unit of a unit-sphere reference (`--field 1` with no
+/// unit): `|B| = 1`, so an RMS of `0.028 F` is 2.8 % of the field magnitude.
+pub const UNIT_SPHERE: &str = "F";
+
+/// A constant field magnitude as given on the command line: a number with an
+/// optional unit, e.g. `1`, `48500`, `48.5uT`, `0.485 G`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FieldValue {
+    /// The number as given.
+    pub value: f64,
+    /// The unit written after it, if any.
+    pub unit: Option<Unit>,
+}
+
+impl FromStr for FieldValue {
+    type Err = Error;
+    /// Parses a number followed by an optional unit name of [`Unit`].
+    fn from_str(s: &str) -> Result<FieldValue> {
+        let t = s.trim();
+        // The number ends where a letter (or µ/μ) starts; `1e5nT` keeps its
+        // exponent because `e` followed by a digit or sign is part of it.
+        let b = t.as_bytes();
+        let mut end = t.len();
+        for (i, c) in t.char_indices() {
+            let exp = (c == 'e' || c == 'E')
+                && b.get(i + 1)
+                    .is_some_and(|n| n.is_ascii_digit() || *n == b'-' || *n == b'+');
+            if c.is_alphabetic() && !exp {
+                end = i;
+                break;
+            }
+        }
+        let (num, unit) = t.split_at(end);
+        let value: f64 = num.trim().parse().map_err(|_| {
+            Error::option(
+                "field",
+                format!("'{s}' is not a number with an optional unit (e.g. 1, 48500, 48.5uT)"),
+            )
+        })?;
+        let unit = match unit.trim() {
+            "" => None,
+            u => Some(u.parse::<Unit>().map_err(|e| match e {
+                Error::InvalidOption { message, .. } => Error::option("field", message),
+                e => e,
+            })?),
+        };
+        Ok(FieldValue { value, unit })
+    }
+}
+
+/// Where the reference magnitude `F` comes from, for [`ReferenceSource::unit`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ReferenceSource {
+    /// A scalar reference column, or a vector reference's magnitude.
+    Column,
+    /// The World Magnetic Model (nanotesla).
+    Wmm,
+    /// A constant field.
+    Field(FieldValue),
+}
+
+impl ReferenceSource {
+    /// The unit of the reference, and so of the calibrated output, of every
+    /// scalar error and RMS, for readings in `readings` (the rule of the
+    /// module documentation): a [`Unit`] name or [`UNIT_SPHERE`].
+    pub fn unit(&self, readings: Unit) -> String {
+        self.resolve(readings).1
+    }
+
+    /// The reference magnitude in [`ReferenceSource::unit`] for a constant
+    /// field (a stated physical unit converted to physical readings' unit),
+    /// `None` for the other sources; and the unit's name.
+    pub fn resolve(&self, readings: Unit) -> (Option<f64>, String) {
+        match *self {
+            ReferenceSource::Column => (None, readings.name().to_string()),
+            ReferenceSource::Wmm => (None, readings.reference_unit().name().to_string()),
+            ReferenceSource::Field(FieldValue { value, unit: None }) => {
+                if value == 1.0 {
+                    (Some(value), UNIT_SPHERE.to_string())
+                } else {
+                    (Some(value), readings.name().to_string())
+                }
+            }
+            ReferenceSource::Field(FieldValue {
+                value,
+                unit: Some(u),
+            }) => match (u.nanotesla_per_unit(), readings.nanotesla_per_unit()) {
+                (Some(a), Some(b)) => (Some(value * a / b), readings.name().to_string()),
+                _ => (Some(value), u.name().to_string()),
+            },
+        }
     }
 }
 
@@ -374,6 +486,30 @@ mod tests {
         assert_eq!("µT".parse::<Unit>().unwrap(), Unit::Microtesla);
         let e = "tesla".parse::<Unit>().unwrap_err().to_string();
         assert!(e.contains("unknown unit 'tesla'"), "{e}");
+    }
+
+    #[test]
+    fn reference_units_follow_the_rule() {
+        let fv = |s: &str| ReferenceSource::Field(s.parse().unwrap());
+        // The unit sphere, whatever the readings' unit.
+        assert_eq!(fv("1").resolve(Unit::Counts), (Some(1.0), "F".into()));
+        assert_eq!(fv("1").unit(Unit::Nanotesla), "F");
+        // A bare value is in the readings' unit.
+        assert_eq!(fv("1000").resolve(Unit::Counts), (Some(1000.0), "counts".into()));
+        assert_eq!(fv("48500").unit(Unit::Nanotesla), "nT");
+        // A stated unit: converted to physical readings, kept for counts.
+        assert_eq!(fv("48.5uT").resolve(Unit::Nanotesla), (Some(48_500.0), "nT".into()));
+        assert_eq!(fv("48.5 uT").resolve(Unit::Counts), (Some(48.5), "uT".into()));
+        assert_eq!(fv("1G").resolve(Unit::Microtesla), (Some(100.0), "uT".into()));
+        assert_eq!(fv("1e5nT").resolve(Unit::Gauss), (Some(1.0), "G".into()));
+        // The WMM gives nT for counts, the readings' unit otherwise.
+        assert_eq!(ReferenceSource::Wmm.unit(Unit::Counts), "nT");
+        assert_eq!(ReferenceSource::Wmm.unit(Unit::Microtesla), "uT");
+        assert_eq!(ReferenceSource::Column.unit(Unit::Counts), "counts");
+        for bad in ["", "x", "1 tesla", "nT"] {
+            let e = bad.parse::<FieldValue>().unwrap_err();
+            assert!(matches!(e, Error::InvalidOption { ref field, .. } if field == "field"), "{bad}: {e}");
+        }
     }
 
     #[test]

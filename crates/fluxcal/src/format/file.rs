@@ -140,6 +140,12 @@ pub struct FitSummary {
     /// stages' RMS are then vector RMS values).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vector: Option<crate::calibrate::vector::VectorRms>,
+    /// Unit of the reference the fit used, and so of the calibrated output
+    /// and every RMS ([`crate::reference::ReferenceSource::unit`]); absent
+    /// when it is the readings' unit `units` (files written before fluxcal
+    /// recorded it assumed so).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_units: Option<String>,
 }
 
 /// A calibration file: `{"format": "fluxcal-calibration", "version": 1,
@@ -227,8 +233,26 @@ impl CalibrationFile {
                 selection: None,
                 extrapolation: None,
                 vector: None,
+                reference_units: None,
             }),
             alignment: None,
+        }
+    }
+
+    /// Unit of the reference, the calibrated output and every RMS: the
+    /// fit's `reference_units` when recorded, else the readings' `units`.
+    pub fn reference_units(&self) -> &str {
+        self.fit
+            .as_ref()
+            .and_then(|f| f.reference_units.as_deref())
+            .unwrap_or(&self.units)
+    }
+
+    /// Records `reference` as the reference unit (kept out of the file when
+    /// it equals the readings' unit, so that such files do not change).
+    pub fn set_reference_units(&mut self, reference: &str) {
+        if let Some(fit) = self.fit.as_mut() {
+            fit.reference_units = (reference != self.units).then(|| reference.to_string());
         }
     }
 
