@@ -29,14 +29,49 @@ pub struct ReportArgs {
     pub json: bool,
     #[command(flatten)]
     pub input_args: crate::input::InputArgs,
+    #[command(flatten)]
+    pub covariates: crate::eval::CovariateColumns,
 }
 
-pub fn run(args: ReportArgs) -> Result<()> {
+pub fn run(mut args: ReportArgs) -> Result<()> {
     csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    // The readings' unit the file records, unless --units says otherwise.
+    args.input_args.default_units(&cal.units);
+    let ru = crate::eval::reference_unit_checked(&cal, &args.input_args);
     let table = args.input_args.load(&args.input)?;
-    let report =
-        fluxcal::report::build(&cal, &table.m, &table.f, &args.input.display().to_string())?;
+    // The covariate columns the file names (or --temp-col/--time-col), on
+    // the lines read.
+    let covs = cal.covariates.as_deref().unwrap_or(&[]);
+    if !covs.is_empty()
+        && (args.input_args.average_by.is_some() || args.input_args.detect_stationary)
+    {
+        anyhow::bail!("a calibration with covariates cannot be reported with --average-by or --detect-stationary yet");
+    }
+    let names = args.covariates.names(covs);
+    let values = names
+        .iter()
+        .map(|n| {
+            csv::read_column_at_lines(&args.input, args.input_args.skip_lines, n, &table.lines)
+        })
+        .collect::<fluxcal::Result<Vec<_>>>()?;
+    let input_name = args.input.display().to_string();
+    let report = fluxcal::report::build_with(
+        &cal,
+        &fluxcal::report::ReportInput {
+            m: &table.m,
+            f: &table.f,
+            input: &input_name,
+            lines: (table.lines.len() == table.m.len()).then_some(table.lines.as_slice()),
+            covariates: values.iter().map(|v| v.as_slice()).collect(),
+            outside: args.covariates.outside,
+            reference_units: Some(&ru),
+        },
+    )?;
+    if let Some(counts) = &report.outside {
+        args.covariates
+            .check_outside(covs, &names, counts, |k| table.lines[k], &args.input)?;
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the folder {}", args.out.display()))?;
     let outputs: Vec<_> = report
@@ -60,7 +95,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
     }
     set.commit()?;
     if args.json {
-        let v = serde_json::json!({
+        let mut v = serde_json::json!({
             "n": table.m.len(),
             "model": cal.model,
             "rms_before": report.rms_before,
@@ -68,9 +103,17 @@ pub fn run(args: ReportArgs) -> Result<()> {
             "coverage": report.coverage,
             "written": written,
         });
+        // The units: of the readings, and of the reference and every RMS.
+        v["units"] = serde_json::json!(report.units);
+        v["reference_units"] = serde_json::json!(report.reference_units);
+        // Only when the samples the fit rejected were found in the data.
+        if let Some(k) = report.rms_after_kept {
+            v["rms_after_kept"] = serde_json::json!(k);
+            v["rejected"] = serde_json::json!(report.rejected);
+        }
         crate::fit::print_out(&format!("{v}\n"))?;
     } else {
-        let u = &cal.units;
+        let u = &report.reference_units;
         let mut o = format!(
             "fluxcal report: model {} on {} samples from {}: RMS {:.4} -> {:.4} {u}\n",
             cal.model,
@@ -79,6 +122,16 @@ pub fn run(args: ReportArgs) -> Result<()> {
             report.rms_before,
             report.rms_after
         );
+        if let Some(k) = report.rms_after_kept {
+            o.push_str(&format!(
+                "  RMS after on the {} samples the fit kept: {k:.4} {u} ({} rejected, marked in the plots)\n",
+                table.m.len() - report.rejected,
+                report.rejected
+            ));
+        }
+        if *u != report.units {
+            o.push_str(&format!("  {}\n", crate::units_line(&report.units, u)));
+        }
         for p in &written {
             o.push_str(&format!("wrote {}\n", p.display()));
         }

@@ -26,9 +26,11 @@ use crate::error::Result;
 use crate::format::CalibrationFile;
 use crate::model::metrics;
 use crate::model::norm;
+use crate::calibrate::fit::FitOptions;
+use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, OutsideCounts};
 use crate::report::plot::{
-    plot_directions, plot_histogram_noted, plot_residual_vs_axis, scalar_error_svg, ScalarErrors,
-    MAX_POINTS,
+    models_svg, plot_against_covariate, plot_directions, plot_histogram_noted,
+    plot_residual_vs_axis_units, scalar_error_svg, ScalarErrors, MAX_POINTS,
 };
 use std::fmt::Write;
 
@@ -56,6 +58,18 @@ pub struct Report {
     pub rms_after: f64,
     /// Coverage of the data for the calibration's model.
     pub coverage: Coverage,
+    /// Eq. 8 RMS after calibration over the samples the fit kept, when the
+    /// samples it rejected were found in the data.
+    pub rms_after_kept: Option<f64>,
+    /// Samples of the data the fit rejected (marked in the plots).
+    pub rejected: usize,
+    /// Unit of the readings (and offsets).
+    pub units: String,
+    /// Unit of the reference, and so of the RMS figures and the plots.
+    pub reference_units: String,
+    /// Covariate values outside the fitted range, per covariate, for a
+    /// calibration with covariates.
+    pub outside: Option<OutsideCounts>,
 }
 
 /// Escapes text for HTML.
@@ -78,23 +92,155 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("–".into(), |x| format!("{x:.digits$}"))
 }
 
+/// What a report is built on: the samples and what the CLI read beside
+/// them.
+#[derive(Debug, Clone, Default)]
+pub struct ReportInput<'a> {
+    /// Raw readings.
+    pub m: &'a [[f64; 3]],
+    /// Reference magnitudes.
+    pub f: &'a [f64],
+    /// The input's name in the page.
+    pub input: &'a str,
+    /// 1-based file line of each sample, when known: the samples the fit
+    /// rejected are found by their lines (and index) in the fit's input.
+    pub lines: Option<&'a [u64]>,
+    /// One value per sample of each covariate of the calibration, in the
+    /// file's order (empty for a static calibration).
+    pub covariates: Vec<&'a [f64]>,
+    /// Covariate values outside the fitted range.
+    pub outside: Outside,
+    /// Unit of this data's reference; `None`: the calibration's.
+    pub reference_units: Option<&'a str>,
+}
+
 /// Builds the report of calibration `cal` on samples `m`, `f` (named `input`
-/// in the page).
+/// in the page); [`build_with`] for covariates and rejected samples.
 pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> Result<Report> {
+    build_with(
+        cal,
+        &ReportInput {
+            m,
+            f,
+            input,
+            ..Default::default()
+        },
+    )
+}
+
+/// The positions in `0..n` of the samples the fit of `cal` rejected, when
+/// `inp` is the data it was fitted to: the same name, `n = kept + rejected`
+/// samples and, when both are known, the same file lines.
+fn rejected_positions(cal: &CalibrationFile, inp: &ReportInput) -> Vec<usize> {
+    let Some(fs) = cal.fit.as_ref() else {
+        return vec![];
+    };
+    let Some(rb) = fs.robust.as_ref() else {
+        return vec![];
+    };
+    let n = inp.m.len();
+    let same_name = fs.input.as_deref().is_none_or(|i| {
+        std::path::Path::new(i).file_name() == std::path::Path::new(inp.input).file_name()
+    });
+    if rb.rejected.is_empty() || !same_name || fs.n + rb.rejected.len() != n {
+        return vec![];
+    }
+    let mut out: Vec<usize> = rb.rejected.iter().map(|x| x.index).collect();
+    let lines_agree = rb.rejected.iter().all(|x| {
+        x.index < n
+            && match (x.line, inp.lines) {
+                (Some(l), Some(ls)) => ls[x.index] == l,
+                _ => true,
+            }
+    });
+    if !lines_agree {
+        return vec![];
+    }
+    out.sort_unstable();
+    out
+}
+
+/// Builds the report of calibration `cal` on `inp`: the scalar RMS before
+/// and after over all samples (with covariate drifts when the file has
+/// them), the plots from the thinned series (above [`MAX_POINTS`] every
+/// k-th sample, plus every rejected one), and the page.
+pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
+    let (m, f) = (inp.m, inp.f);
     let spec = cal.spec()?;
-    let units = cal.units.as_str();
+    let units = inp.reference_units.unwrap_or(cal.reference_units());
+    let readings = cal.units.as_str();
     let ap = cal.params.applier();
+    let covs: &[Covariate] = cal.covariates.as_deref().unwrap_or(&[]);
+    if covs.len() != inp.covariates.len() {
+        return Err(crate::error::Error::option(
+            "covariates",
+            format!(
+                "the calibration has {} covariates, {} columns of values were given",
+                covs.len(),
+                inp.covariates.len()
+            ),
+        ));
+    }
+    // |B| - F of sample k: with the drifts at its covariate values.
+    let after_at = |k: usize| -> f64 {
+        if covs.is_empty() {
+            ap.magnitude(m[k]) - f[k]
+        } else {
+            let u: Vec<f64> = covs
+                .iter()
+                .zip(&inp.covariates)
+                .map(|(c, v)| c.offset_of(v[k], inp.outside).0)
+                .collect();
+            params_at(&cal.params, covs, &u).applier().magnitude(m[k]) - f[k]
+        }
+    };
     // The RMS figures stream over all samples; the plots use the thinned
-    // series (above MAX_POINTS every k-th sample): no per-sample vector of
-    // the whole table is made.
+    // series: no per-sample vector of the whole table is made.
     // Summed in sample order (the same bits as over a vector of them).
     let rms_before = metrics::rms_eq8(m.iter().zip(f).map(|(x, fk)| norm(*x) - fk));
-    let rms_after = metrics::rms_eq8(m.iter().zip(f).map(|(x, fk)| ap.magnitude(*x) - fk));
+    let (rms_after, outside) = if covs.is_empty() {
+        (
+            metrics::rms_eq8(m.iter().zip(f).map(|(x, fk)| ap.magnitude(*x) - fk)),
+            None,
+        )
+    } else {
+        let (r, counts) = rms_after_drift(&cal.params, covs, m, f, &inp.covariates, inp.outside);
+        (r.unwrap_or(f64::NAN), Some(counts))
+    };
+    let rejected = rejected_positions(cal, inp);
+    let rms_after_kept = (!rejected.is_empty()).then(|| {
+        let mut r = rejected.iter().peekable();
+        metrics::rms_eq8((0..m.len()).filter_map(|k| {
+            if r.peek() == Some(&&k) {
+                r.next();
+                None
+            } else {
+                Some(after_at(k))
+            }
+        }))
+    });
     let cov = coverage::assess(m, f, spec);
     let step = m.len().div_ceil(MAX_POINTS).max(1);
-    let shown: Vec<usize> = (0..m.len()).step_by(step).collect();
+    // Every step-th sample and every rejected one, in sample order.
+    let mut shown: Vec<usize> = (0..m.len()).step_by(step).chain(rejected.iter().copied()).collect();
+    shown.sort_unstable();
+    shown.dedup();
+    let rejected_shown: Vec<usize> = {
+        let mut r = rejected.iter().peekable();
+        shown
+            .iter()
+            .enumerate()
+            .filter_map(|(pos, k)| {
+                while r.peek().is_some_and(|x| **x < *k) {
+                    r.next();
+                }
+                (r.peek() == Some(&k)).then_some(pos)
+            })
+            .collect()
+    };
+    let sample: Vec<f64> = shown.iter().map(|&i| (i + 1) as f64).collect();
     let before: Vec<f64> = shown.iter().map(|&i| norm(m[i]) - f[i]).collect();
-    let after: Vec<f64> = shown.iter().map(|&i| ap.magnitude(m[i]) - f[i]).collect();
+    let after: Vec<f64> = shown.iter().map(|&i| after_at(i)).collect();
     let m_shown: Vec<[f64; 3]> = shown.iter().map(|&i| m[i]).collect();
     let dirs: Vec<[f64; 3]> = m_shown
         .iter()
@@ -104,64 +250,275 @@ pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> R
             (r > 0.0 && r.is_finite()).then(|| b.map(|c| c / r))
         })
         .collect();
-    let title = if step > 1 {
+    // Which samples the figures cover.
+    let covers = if step > 1 {
         format!(
-            "Scalar error per measurement (every {} of {}; RMS over the shown ones)",
+            "every {} of {} samples ({} drawn{})",
             coverage::ordinal(step),
-            m.len()
+            m.len(),
+            shown.len(),
+            if rejected.is_empty() {
+                String::new()
+            } else {
+                ", with every rejected one".into()
+            }
         )
     } else {
-        "Scalar error per measurement".to_string()
+        format!("all {} samples", m.len())
+    };
+    let rejected_note = if rejected.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; the {} the fit rejected (--reject-sigma) marked ×, left out of the scale and the legend RMS",
+            rejected.len()
+        )
+    };
+    let title = format!("Scalar error per sample: {covers}{rejected_note}");
+    let x_label = if step > 1 {
+        format!("sample number (every {} drawn)", coverage::ordinal(step))
+    } else {
+        "sample number".to_string()
     };
     let histogram_note = if step > 1 {
         format!(" (every {} of {})", coverage::ordinal(step), m.len())
     } else {
         String::new()
     };
+    let kept_after: Vec<f64> = {
+        let mut r = rejected_shown.iter().peekable();
+        after
+            .iter()
+            .enumerate()
+            .filter_map(|(pos, v)| {
+                if r.peek() == Some(&&pos) {
+                    r.next();
+                    None
+                } else {
+                    Some(*v)
+                }
+            })
+            .collect()
+    };
+    let histogram_note = if rejected.is_empty() {
+        histogram_note
+    } else {
+        format!("{histogram_note}, the {} rejected left out", rejected_shown.len())
+    };
     let after_label = format!("after {} calibration", cal.model);
-    let plots = vec![
+    let mut plots = vec![
         Plot {
             file: "error_per_sample.svg".into(),
-            title: "Scalar error per sample, before and after calibration".into(),
+            title: "Scalar error per sample, before (|m| − F) and after (|B| − F) calibration"
+                .into(),
             svg: scalar_error_svg(&ScalarErrors {
                 title: &title,
                 before: &before,
                 after: &after,
                 after_label: &after_label,
                 unit: units,
+                sample: &sample,
+                rejected: &rejected_shown,
+                after_limit: None,
+                x_label: &x_label,
             })?,
         },
         Plot {
             file: "residual_histogram.svg".into(),
             title: "Residual histogram".into(),
-            svg: plot_histogram_noted(&after, units, &histogram_note)?,
+            svg: plot_histogram_noted(&kept_after, units, &histogram_note)?,
         },
         Plot {
             file: "residual_vs_axis.svg".into(),
-            title: "Residual against each axis's reading (a curve = unmodelled nonlinearity)"
-                .into(),
-            svg: plot_residual_vs_axis(&m_shown, &after, units)?,
-        },
-        Plot {
-            file: "directions.svg".into(),
-            title: "Sampled field directions on the sphere".into(),
-            svg: plot_directions(
-                &dirs,
-                &format!(
-                    "Field directions in the sensor frame (equal-area): {} of {} cells hit, within {:.1}° of one plane, cap {:.0}°",
-                    cov.cells_hit, cov.cells, cov.plane_deg, cov.cap_deg
-                ),
-            )?,
+            title: format!(
+                "Residual against each axis's reading (a curve = unmodelled nonlinearity): {covers}"
+            ),
+            svg: plot_residual_vs_axis_units(&m_shown, &after, readings, units)?,
         },
     ];
-    let html = html_page(cal, input, m.len(), rms_before, rms_after, &cov, &plots);
+    if let Some(p) = models_plot(cal, &shown, &rejected_shown, m, f, &after, units, &covers, &x_label)? {
+        plots.push(p);
+    }
+    for (c, cov_values) in covs.iter().zip(&inp.covariates) {
+        let x: Vec<f64> = shown.iter().map(|&i| cov_values[i]).collect();
+        let static_after: Vec<f64> = shown.iter().map(|&i| ap.magnitude(m[i]) - f[i]).collect();
+        let what = c.kind.to_string();
+        plots.push(Plot {
+            file: format!("error_vs_{}.svg", c.column.replace(|ch: char| !ch.is_ascii_alphanumeric(), "_")),
+            title: format!(
+                "Scalar error against {what} (column '{}'), before and after: {covers}",
+                c.column
+            ),
+            svg: plot_against_covariate(
+                &format!("{what} {} ({})", c.column, c.unit),
+                c.range,
+                &x,
+                &[
+                    ("before calibration: |m| - F", &before),
+                    ("static part only (drifts at the reference): |B| - F", &static_after),
+                    ("after, with the drifts: |B| - F", &after),
+                ],
+                units,
+            )?,
+        });
+    }
+    plots.push(Plot {
+        file: "directions.svg".into(),
+        title: format!("Sampled field directions on the sphere: {covers}"),
+        svg: plot_directions(
+            &dirs,
+            &format!(
+                "Field directions in the sensor frame (equal-area): {} of {} cells hit, within {:.1}° of one plane, cap {:.0}°",
+                cov.cells_hit, cov.cells, cov.plane_deg, cov.cap_deg
+            ),
+        )?,
+    });
+    let figures = Figures {
+        rms_before,
+        rms_after,
+        rms_after_kept,
+        rejected: rejected.len(),
+        outside: outside.clone(),
+        units,
+    };
+    let html = html_page(cal, inp.input, m.len(), &figures, &cov, &plots);
     Ok(Report {
         plots,
         html,
         rms_before,
         rms_after,
         coverage: cov,
+        rms_after_kept,
+        rejected: rejected.len(),
+        units: readings.to_string(),
+        reference_units: units.to_string(),
+        outside,
     })
+}
+
+/// The scalar figures of a report, for its page.
+struct Figures<'a> {
+    rms_before: f64,
+    rms_after: f64,
+    rms_after_kept: Option<f64>,
+    rejected: usize,
+    outside: Option<OutsideCounts>,
+    units: &'a str,
+}
+
+/// Linear and poly3 refitted on the drawn (not rejected) samples beside the
+/// calibration's own model, on one y scale; `None` when they could not be
+/// fitted (too few samples, poor coverage).
+#[allow(clippy::too_many_arguments)]
+fn models_plot(
+    cal: &CalibrationFile,
+    shown: &[usize],
+    rejected_shown: &[usize],
+    m: &[[f64; 3]],
+    f: &[f64],
+    after: &[f64],
+    units: &str,
+    covers: &str,
+    x_label: &str,
+) -> Result<Option<Plot>> {
+    let keep: Vec<usize> = (0..shown.len())
+        .filter(|p| rejected_shown.binary_search(p).is_err())
+        .collect();
+    if keep.len() < 60 {
+        return Ok(None);
+    }
+    let mk: Vec<[f64; 3]> = keep.iter().map(|&p| m[shown[p]]).collect();
+    let fk: Vec<f64> = keep.iter().map(|&p| f[shown[p]]).collect();
+    let sample: Vec<f64> = keep.iter().map(|&p| (shown[p] + 1) as f64).collect();
+    let mut rows: Vec<(String, Vec<f64>)> = Vec::new();
+    for name in ["linear", "poly3"] {
+        let spec: crate::model::ModelSpec = name.parse()?;
+        let Ok(r) = crate::calibrate::fit::fit(&mk, &fk, &FitOptions::new(spec)) else {
+            return Ok(None);
+        };
+        let a = r.params.applier();
+        rows.push((
+            format!("{name}, refitted on these {} samples", mk.len()),
+            mk.iter().zip(&fk).map(|(x, fv)| a.magnitude(*x) - fv).collect(),
+        ));
+    }
+    rows.push((
+        format!(
+            "the calibration's {}{} (from the file)",
+            cal.model,
+            if cal.covariates.is_some() {
+                " with its drifts"
+            } else {
+                ""
+            }
+        ),
+        keep.iter().map(|&p| after[p]).collect(),
+    ));
+    Ok(Some(Plot {
+        file: "models_compared.svg".into(),
+        title: format!("Linear, poly3 and the calibration's model on one scale: {covers}"),
+        svg: models_svg(
+            "Scalar error |B| - F of each model, one y scale",
+            &sample,
+            &rows,
+            units,
+            x_label,
+        )?,
+    }))
+}
+
+/// `v` with `decimals` decimals, digits grouped in threes by a narrow space
+/// on both sides of the point and a real minus sign: `0.969 369 2`,
+/// `−1 082.438`.
+pub fn grouped(v: f64, decimals: usize) -> String {
+    if !v.is_finite() {
+        return v.to_string();
+    }
+    let t = format!("{:.decimals$}", v.abs());
+    let (int, frac) = t.split_once('.').unwrap_or((&t, ""));
+    let sep = '\u{202F}';
+    let mut out = String::new();
+    if v < 0.0 && t.chars().any(|c| c.is_ascii_digit() && c != '0') {
+        out.push('−');
+    }
+    for (i, c) in int.chars().enumerate() {
+        if i > 0 && (int.len() - i) % 3 == 0 && int.len() > 3 {
+            out.push(sep);
+        }
+        out.push(c);
+    }
+    if !frac.is_empty() {
+        out.push('.');
+        for (i, c) in frac.chars().enumerate() {
+            if i > 0 && i % 3 == 0 && frac.len() > 4 {
+                out.push(sep);
+            }
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// `v` in scientific notation for the page: `−4.913 × 10<sup>−9</sup>`,
+/// `digits` significant digits (fixed point between 10⁻³ and 10⁶).
+pub fn scientific_html(v: f64, digits: usize) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return grouped(v, 0);
+    }
+    let e = v.abs().log10().floor() as i32;
+    if (-3..6).contains(&e) {
+        return grouped(v, (digits as i32 - 1 - e).max(0) as usize);
+    }
+    let mant = v / 10f64.powi(e);
+    let exp = if e < 0 {
+        format!("−{}", -e)
+    } else {
+        e.to_string()
+    };
+    format!(
+        "{} × 10<sup>{exp}</sup>",
+        grouped(mant, digits.saturating_sub(1))
+    )
 }
 
 const STYLE: &str = "body{font-family:sans-serif;margin:24px;max-width:1240px;color:#222}\
@@ -175,12 +532,14 @@ fn html_page(
     cal: &CalibrationFile,
     input: &str,
     n: usize,
-    rms_before: f64,
-    rms_after: f64,
+    fig: &Figures,
     cov: &Coverage,
     plots: &[Plot],
 ) -> String {
-    let u = escape(&cal.units);
+    // RMS figures in the reference's unit, offsets in the readings'.
+    let u = escape(fig.units);
+    let ru = escape(&cal.units);
+    let (rms_before, rms_after) = (fig.rms_before, fig.rms_after);
     let mut h = String::new();
     let _ = write!(
         h,
@@ -195,6 +554,40 @@ fn html_page(
         cal.spec().map(|s| s.n_params()).unwrap_or(0),
         escape(input),
     );
+    if let Some(k) = fig.rms_after_kept {
+        let _ = writeln!(
+            h,
+            "<tr><th class=\"l\">RMS after on the {} samples the fit kept ({} rejected, --reject-sigma)</th><td>{k:.4} {u}</td></tr>",
+            n - fig.rejected,
+            fig.rejected
+        );
+    }
+    if fig.units != cal.units {
+        let _ = writeln!(
+            h,
+            "<tr><th class=\"l\">units</th><td class=\"l\">readings and offsets in {ru}; reference, calibrated output and RMS in {u}{}</td></tr>",
+            if fig.units == crate::reference::UNIT_SPHERE {
+                " (the unit sphere: fractions of the field magnitude)"
+            } else {
+                ""
+            }
+        );
+    }
+    if let (Some(o), Some(covs)) = (&fig.outside, cal.covariates.as_ref()) {
+        for (c, k) in covs.iter().zip(&o.counts) {
+            if *k > 0 {
+                let _ = writeln!(
+                    h,
+                    "<tr><th class=\"l\">{} column '{}' outside the fitted range {} to {} {}</th><td>{k} samples</td></tr>",
+                    c.kind,
+                    escape(&c.column),
+                    c.range[0],
+                    c.range[1],
+                    escape(&c.unit)
+                );
+            }
+        }
+    }
     if let Some(fs) = fit {
         let _ = write!(
             h,
@@ -285,23 +678,31 @@ fn html_page(
         h,
         "<table>\n<tr><th class=\"l\">parameter</th><th>value</th><th>standard error</th><th class=\"l\">unit</th></tr>\n"
     );
-    let mut row = |name: String, v: f64, se: Option<f64>, unit: String| {
+    // Readable numbers: k0 to 7 decimals, angles to 6, offsets to 3,
+    // digits grouped in threes; higher k in scientific notation; standard
+    // errors to 2 significant digits.
+    let mut row = |name: String, v: String, se: Option<f64>, unit: String| {
         let _ = writeln!(
             h,
-            "<tr><td class=\"l\">{name}</td><td>{v:.6e}</td><td>{}</td><td class=\"l\">{unit}</td></tr>",
-            se.map_or("–".into(), |e| format!("{e:.3e}"))
+            "<tr><td class=\"l\">{name}</td><td>{v}</td><td>{}</td><td class=\"l\">{unit}</td></tr>",
+            se.map_or("–".into(), |e| scientific_html(e, 2))
         );
     };
     for (i, axis) in ["x", "y", "z"].iter().enumerate() {
         for (k, v) in p.k[i].iter().enumerate() {
-            let unit = if k == 0 {
-                "1".to_string()
+            let (unit, text) = if k == 0 {
+                let unit = if fig.units == cal.units {
+                    "1".to_string()
+                } else {
+                    format!("{u}/{ru}")
+                };
+                (unit, grouped(*v, 7))
             } else {
-                format!("{u}<sup>−{k}</sup>")
+                (format!("{ru}<sup>−{k}</sup>"), scientific_html(*v, 5))
             };
             row(
                 format!("k{axis}{k}"),
-                *v,
+                text,
                 unc.and_then(|x| x.k[i].get(k).copied()),
                 unit,
             );
@@ -312,14 +713,14 @@ fn html_page(
         ("β", p.beta_deg, unc.and_then(|x| x.beta_deg)),
         ("γ", p.gamma_deg, unc.and_then(|x| x.gamma_deg)),
     ] {
-        row(name.into(), v, se, "degrees".into());
+        row(name.into(), grouped(v, 6), se, "degrees".into());
     }
     for i in 0..3 {
         row(
             format!("Er{}", i + 1),
-            p.offset[i],
+            grouped(p.offset[i], 3),
             unc.map(|x| x.offset[i]),
-            u.clone(),
+            ru.clone(),
         );
     }
     h.push_str("</table>\n");
@@ -425,6 +826,20 @@ fn html_page(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn parameters_read_in_groups_of_three() {
+        let n = '\u{202F}';
+        assert_eq!(grouped(0.9693692, 7), format!("0.969{n}369{n}2"));
+        assert_eq!(grouped(-1082.4381, 3), format!("−1{n}082.438"));
+        assert_eq!(grouped(56.5, 3), "56.500");
+        assert_eq!(grouped(-0.0000001, 3), "0.000");
+        assert_eq!(
+            scientific_html(-4.9137e-9, 4),
+            "−4.914 × 10<sup>−9</sup>"
+        );
+        assert_eq!(scientific_html(6.461, 2), "6.5");
+    }
 
     #[test]
     fn escape_covers_markup() {

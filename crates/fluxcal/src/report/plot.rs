@@ -17,8 +17,10 @@ use std::fmt::Write;
 pub struct Series<'a> {
     /// Legend text.
     pub label: &'a str,
-    /// The values, one per measurement (x = 1, 2, ...).
+    /// The values, one per measurement.
     pub values: &'a [f64],
+    /// The x of each value (sample numbers); `None`: 1, 2, ...
+    pub x: Option<&'a [f64]>,
     /// Colour as RGB.
     pub rgb: (u8, u8, u8),
 }
@@ -32,6 +34,11 @@ pub struct Panel<'a> {
     pub y_label: String,
     /// The series.
     pub series: Vec<Series<'a>>,
+    /// Half-height of the symmetric y axis; `None`: from the series.
+    pub y_limit: Option<f64>,
+    /// Points `(x, y)` marked as rejected (red crosses, drawn at the axis
+    /// edge when beyond it): they do not set the scale.
+    pub marks: Vec<(f64, f64)>,
 }
 
 /// Size of a figure and the label of its shared x axis.
@@ -73,7 +80,7 @@ pub fn figure_svg(figure: &Figure) -> Result<String> {
         let root = SVGBackend::with_string(&mut svg, figure.size).into_drawing_area();
         root.fill(&WHITE).map_err(plot_err)?;
         let root = root
-            .titled(&figure.title, ("sans-serif", 22))
+            .titled(&figure.title, ("sans-serif", 20))
             .map_err(plot_err)?;
         let areas = root.split_evenly((figure.panels.len(), 1));
         for (area, panel) in areas.iter().zip(&figure.panels) {
@@ -84,6 +91,22 @@ pub fn figure_svg(figure: &Figure) -> Result<String> {
     Ok(svg)
 }
 
+/// Y labels per panel axis (plotters' largest number of key points).
+const Y_LABELS: usize = 10;
+
+/// The symmetric y limit of a panel: the tidy value above its largest
+/// finite |value| (with room for the legend).
+fn panel_limit(values: impl Iterator<Item = f64>) -> f64 {
+    let peak = values
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, |a, v| a.max(v.abs()));
+    if peak > 0.0 {
+        nice_ceil(peak * 1.15)
+    } else {
+        1.0
+    }
+}
+
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     panel: &Panel,
@@ -92,38 +115,46 @@ fn draw_panel<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
+    let xs = |s: &Series, i: usize| s.x.map_or((i + 1) as f64, |x| x[i]);
+    let x_max = panel
+        .series
+        .iter()
+        .filter(|s| !s.values.is_empty())
+        .map(|s| xs(s, s.values.len() - 1))
+        .fold(1.0f64, f64::max)
+        + 0.5;
+    let x_min = panel
+        .series
+        .iter()
+        .filter(|s| !s.values.is_empty())
+        .map(|s| xs(s, 0))
+        .fold(f64::INFINITY, f64::min)
+        .min(x_max - 1.0)
+        - 0.5;
     let n = panel
         .series
         .iter()
         .map(|s| s.values.len())
         .max()
-        .unwrap_or(0)
-        .max(1);
-    let peak = panel
-        .series
-        .iter()
-        .flat_map(|s| s.values.iter())
-        .filter(|v| v.is_finite())
-        .fold(0.0f64, |a, v| a.max(v.abs()));
-    let y = if peak > 0.0 {
-        nice_ceil(peak * 1.15)
-    } else {
-        1.0
-    };
-    let x_max = n as f64 + 0.5;
+        .unwrap_or(0);
+    let y = panel.y_limit.unwrap_or_else(|| {
+        panel_limit(panel.series.iter().flat_map(|s| s.values.iter().copied()))
+    });
+    let y_fmt = tick_labeler(-y, y, Y_LABELS);
     let mut chart = ChartBuilder::on(area)
-        .caption(&panel.caption, ("sans-serif", 17))
+        .caption(&panel.caption, ("sans-serif", 16))
         .margin(12)
         .x_label_area_size(42)
-        .y_label_area_size(70)
-        .build_cartesian_2d(0.5f64..x_max, -y..y)
+        .y_label_area_size(78)
+        .build_cartesian_2d(x_min..x_max, -y..y)
         .map_err(plot_err)?;
     chart
         .configure_mesh()
         .x_desc(x_label)
         .y_desc(&panel.y_label)
         .x_label_formatter(&|v| format!("{v:.0}"))
-        .y_label_formatter(&|v| format!("{v:.0}"))
+        .y_labels(Y_LABELS)
+        .y_label_formatter(&y_fmt)
         .light_line_style(RGBColor(235, 235, 235))
         .label_style(("sans-serif", 13))
         .axis_desc_style(("sans-serif", 15))
@@ -131,7 +162,7 @@ where
         .map_err(plot_err)?;
     chart
         .draw_series(LineSeries::new(
-            [(0.5, 0.0), (x_max, 0.0)],
+            [(x_min, 0.0), (x_max, 0.0)],
             BLACK.mix(0.5).stroke_width(1),
         ))
         .map_err(plot_err)?;
@@ -139,12 +170,13 @@ where
     let marker = if n <= 120 { 3 } else { 0 };
     for s in &panel.series {
         let color = RGBColor(s.rgb.0, s.rgb.1, s.rgb.2);
+        // Values beyond the axis (a shared scale) are drawn at its edge.
         let pts: Vec<(f64, f64)> = s
             .values
             .iter()
             .enumerate()
             .filter(|(_, v)| v.is_finite())
-            .map(|(i, v)| ((i + 1) as f64, *v))
+            .map(|(i, v)| (xs(s, i), v.clamp(-y, y)))
             .collect();
         chart
             .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(1)))
@@ -162,6 +194,16 @@ where
                 .map_err(plot_err)?;
         }
     }
+    if !panel.marks.is_empty() {
+        let red = RGBColor(220, 0, 0);
+        chart
+            .draw_series(panel.marks.iter().map(|&(x, v)| {
+                Cross::new((x, v.clamp(-y, y)), 5, red.stroke_width(2))
+            }))
+            .map_err(plot_err)?
+            .label("rejected (--reject-sigma), at the edge when beyond")
+            .legend(move |(x, y)| Cross::new((x + 10, y), 4, red.stroke_width(2)));
+    }
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
@@ -174,7 +216,7 @@ where
 }
 
 /// The smallest of 1, 2, 2.5, 5, 7.5 × 10ⁿ at or above `x` (a tidy axis limit).
-fn nice_ceil(x: f64) -> f64 {
+pub(crate) fn nice_ceil(x: f64) -> f64 {
     let p = 10f64.powf(x.log10().floor());
     [1.0, 2.0, 2.5, 5.0, 7.5, 10.0]
         .iter()
@@ -183,8 +225,71 @@ fn nice_ceil(x: f64) -> f64 {
         .unwrap_or(10.0 * p)
 }
 
+/// A formatter of tick labels for an axis over `lo..hi` with at most
+/// `labels` ticks, its precision chosen from the span.
+///
+/// plotters puts ticks at steps of 1, 2 or 5 × 10ⁿ no finer than
+/// `(hi - lo) / (labels - 1)`, so `d = max(0, 1 - ⌊log₁₀ step⌋)` decimals
+/// (one more than that step needs) show every tick distinctly; trailing zeros
+/// are dropped. A value within 10⁻⁶ steps of zero (rounding residue such as
+/// −1.39e-17) reads `0`, never `-0`. Axes whose values are all below 10⁻⁴
+/// or reach 10⁷ share one power of ten in scientific notation.
+pub fn tick_labeler(lo: f64, hi: f64, labels: usize) -> impl Fn(&f64) -> String {
+    let span = (hi - lo).abs();
+    let step = span / (labels.max(2) - 1) as f64;
+    let e_step = if step > 0.0 && step.is_finite() {
+        step.log10().floor() as i32
+    } else {
+        0
+    };
+    let big = lo.abs().max(hi.abs());
+    let sci = big.is_finite() && big > 0.0 && (big < 1e-4 || big >= 1e7);
+    let e_big = if sci { big.log10().floor() as i32 } else { 0 };
+    move |v: &f64| {
+        let v = if v.abs() <= step * 1e-6 { 0.0 } else { *v };
+        if v == 0.0 {
+            return "0".into();
+        }
+        let text = if sci {
+            let d = (e_big - e_step + 1).max(0) as usize;
+            let m = trim_zeros(format!("{:.d$}", v / 10f64.powi(e_big)));
+            format!("{m}e{e_big}")
+        } else {
+            let d = (1 - e_step).max(0) as usize;
+            trim_zeros(format!("{v:.d$}"))
+        };
+        if text.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+            "0".into()
+        } else {
+            text
+        }
+    }
+}
+
+fn trim_zeros(t: String) -> String {
+    if t.contains('.') {
+        t.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        t
+    }
+}
+
+/// `v` with `digits` significant digits (at least 1 decimal dropped only
+/// when the value is large), for legends: 0.01357, 56.34, 2196.
+pub fn significant(v: f64, digits: usize) -> String {
+    if !v.is_finite() || v == 0.0 {
+        return format!("{v}");
+    }
+    let e = v.abs().log10().floor() as i32;
+    if !(-4..7).contains(&e) {
+        return format!("{v:.prec$e}", prec = digits.saturating_sub(1));
+    }
+    let d = (digits as i32 - 1 - e).max(0) as usize;
+    format!("{v:.d$}")
+}
+
 /// What [`scalar_error_svg`] draws.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 pub struct ScalarErrors<'a> {
     /// Figure title.
     pub title: &'a str,
@@ -196,50 +301,152 @@ pub struct ScalarErrors<'a> {
     pub after_label: &'a str,
     /// Unit of the errors, e.g. `nT`.
     pub unit: &'a str,
+    /// 1-based sample number of each value (a thinned series is numbered
+    /// by the samples it shows); empty: 1, 2, ...
+    pub sample: &'a [f64],
+    /// Positions (into `before`/`after`) of samples the fit rejected: marked,
+    /// and left out of the axis scale and of the legend's RMS.
+    pub rejected: &'a [usize],
+    /// Half-height of the "after" axis, to share one scale between figures
+    /// (linear and poly3); `None`: from `after`.
+    pub after_limit: Option<f64>,
+    /// Label of the x axis; empty: `measurement number`.
+    pub x_label: &'a str,
 }
 
 /// The figure of paper Figs. 4–7: scalar error per measurement before
-/// calibration (top) and after it (bottom), each with its eq. 8 RMS in the
-/// legend. Two panels, because the errors after are an order of magnitude
-/// smaller than before.
+/// calibration (top, `|m| - F`) and after it (bottom, `|B| - F`), each with
+/// its eq. 8 RMS in the legend. Two panels, because the errors after are an
+/// order of magnitude smaller than before. Rejected samples are marked and
+/// do not set the scale; the legend's RMS is over the other samples.
 pub fn scalar_error_svg(e: &ScalarErrors) -> Result<String> {
+    let mut is_rejected = vec![false; e.after.len()];
+    for &k in e.rejected {
+        if let Some(r) = is_rejected.get_mut(k) {
+            *r = true;
+        }
+    }
+    let kept = |v: &'_ [f64]| -> Vec<f64> {
+        v.iter()
+            .zip(&is_rejected)
+            .filter(|(_, r)| !**r)
+            .map(|(x, _)| *x)
+            .collect()
+    };
+    let (kb, ka) = (kept(e.before), kept(e.after));
+    let over = if e.rejected.is_empty() {
+        String::new()
+    } else {
+        format!(" over {} kept", ka.len())
+    };
     let before_label = format!(
-        "raw |m| - F: RMS {:.1} {}",
-        rms_eq8(e.before.iter().copied()),
+        "raw |m| - F: RMS {} {}{over}",
+        significant(rms_eq8(kb.iter().copied()), 4),
         e.unit
     );
     let after_label = format!(
-        "calibrated |B| - F: RMS {:.1} {}",
-        rms_eq8(e.after.iter().copied()),
+        "calibrated |B| - F: RMS {} {}{over}",
+        significant(rms_eq8(ka.iter().copied()), 4),
         e.unit
     );
-    let y_label = format!("scalar error |B| - F ({})", e.unit);
+    let x = |k: usize| e.sample.get(k).copied().unwrap_or((k + 1) as f64);
+    let marks = |v: &[f64]| -> Vec<(f64, f64)> {
+        e.rejected
+            .iter()
+            .filter_map(|&k| v.get(k).map(|y| (x(k), *y)))
+            .collect()
+    };
+    // Rejected values are drawn as marks only, not in the line.
+    let masked = |v: &[f64]| -> Vec<f64> {
+        v.iter()
+            .zip(&is_rejected)
+            .map(|(x, r)| if *r { f64::NAN } else { *x })
+            .collect()
+    };
+    let (mb, ma) = (masked(e.before), masked(e.after));
+    let xs = (!e.sample.is_empty()).then_some(e.sample);
     let figure = Figure {
         title: e.title.to_string(),
-        x_label: "measurement number".into(),
+        x_label: if e.x_label.is_empty() {
+            "measurement number".into()
+        } else {
+            e.x_label.into()
+        },
         panels: vec![
             Panel {
-                caption: "Before calibration".into(),
-                y_label: y_label.clone(),
+                caption: "Before calibration: |m| - F".into(),
+                y_label: format!("scalar error |m| - F ({})", e.unit),
                 series: vec![Series {
                     label: &before_label,
-                    values: e.before,
+                    values: &mb,
+                    x: xs,
                     rgb: BEFORE_RGB,
                 }],
+                y_limit: Some(panel_limit(kb.iter().copied())),
+                marks: marks(e.before),
             },
             Panel {
-                caption: capitalise(e.after_label),
-                y_label,
+                caption: format!("{}: |B| - F", capitalise(e.after_label)),
+                y_label: format!("scalar error |B| - F ({})", e.unit),
                 series: vec![Series {
                     label: &after_label,
-                    values: e.after,
+                    values: &ma,
+                    x: xs,
                     rgb: AFTER_RGB,
                 }],
+                y_limit: Some(e.after_limit.unwrap_or_else(|| panel_limit(ka.iter().copied()))),
+                marks: marks(e.after),
             },
         ],
         size: (900, 700),
     };
     figure_svg(&figure)
+}
+
+/// Scalar errors of several calibrations of the same samples stacked on
+/// one y scale (e.g. linear, poly3 and the chosen model), so that their
+/// sizes compare at a glance; each legend holds its eq. 8 RMS.
+pub fn models_svg(
+    title: &str,
+    sample: &[f64],
+    rows: &[(String, Vec<f64>)],
+    unit: &str,
+    x_label: &str,
+) -> Result<String> {
+    let limit = panel_limit(rows.iter().flat_map(|(_, v)| v.iter().copied()));
+    let labels: Vec<String> = rows
+        .iter()
+        .map(|(name, v)| {
+            format!(
+                "{name}: RMS {} {unit}",
+                significant(rms_eq8(v.iter().copied().filter(|x| x.is_finite())), 4)
+            )
+        })
+        .collect();
+    let colours = [(30, 80, 200), (20, 140, 60), (140, 60, 170), (200, 120, 0)];
+    let panels = rows
+        .iter()
+        .zip(&labels)
+        .enumerate()
+        .map(|(i, ((name, v), label))| Panel {
+            caption: name.clone(),
+            y_label: format!("|B| - F ({unit})"),
+            series: vec![Series {
+                label,
+                values: v,
+                x: (!sample.is_empty()).then_some(sample),
+                rgb: colours[i % colours.len()],
+            }],
+            y_limit: Some(limit),
+            marks: vec![],
+        })
+        .collect();
+    figure_svg(&Figure {
+        title: title.into(),
+        x_label: x_label.into(),
+        panels,
+        size: (900, 260 * rows.len().max(1) as u32 + 40),
+    })
 }
 
 fn capitalise(s: &str) -> String {
@@ -287,26 +494,6 @@ fn drawn(n: usize) -> (Vec<usize>, usize) {
 }
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
-
-/// Axis label text: no trailing `.0`, at most 4 significant digits.
-fn label(v: &f64) -> String {
-    let a = v.abs();
-    if a == 0.0 {
-        "0".into()
-    } else if a >= 1000.0 || (v.fract() == 0.0 && a < 1e15) {
-        format!("{v:.0}")
-    } else if a >= 0.01 {
-        let digits = (3 - a.log10().floor() as i32).max(0) as usize;
-        let t = format!("{v:.digits$}");
-        if t.contains('.') {
-            t.trim_end_matches('0').trim_end_matches('.').to_string()
-        } else {
-            t
-        }
-    } else {
-        format!("{v:.2e}")
-    }
-}
 
 /// A y range for residuals that keeps the bulk readable: median ± 8 robust
 /// standard deviations when some samples lie beyond it (those are drawn at
@@ -368,8 +555,8 @@ fn scatter_panel(
         .y_desc(y_desc)
         .x_labels(6)
         .y_labels(8)
-        .x_label_formatter(&label)
-        .y_label_formatter(&label)
+        .x_label_formatter(&tick_labeler(x0, x1, 6))
+        .y_label_formatter(&tick_labeler(y0, y1, 8))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
         .map_err(|e| e.to_string())?;
@@ -433,7 +620,9 @@ pub fn plot_histogram_noted(after: &[f64], units: &str, note: &str) -> Result<St
         peak
     } * 1.1;
     let mut caption = format!(
-        "Residuals after calibration: {n} samples{note}, RMS {rms:.3} {units}, robust σ {sigma:.3} {units} (curve: normal density of σ)"
+        "Residuals after calibration: {n} samples{note}, RMS {} {units}, robust σ {} {units} (curve: normal density of σ)",
+        significant(rms, 4),
+        significant(sigma, 4)
     );
     if outside > 0 {
         let _ = write!(caption, "; {outside} beyond the axis not shown");
@@ -454,8 +643,9 @@ pub fn plot_histogram_noted(after: &[f64], units: &str, note: &str) -> Result<St
             .x_desc(format!("|B(m)| - F ({units})"))
             .y_desc("samples")
             .x_labels(10)
-            .x_label_formatter(&label)
-            .y_label_formatter(&label)
+            .x_label_formatter(&tick_labeler(lo, hi, 10))
+            .y_labels(10)
+            .y_label_formatter(&tick_labeler(0.0, top.max(1.0), 10))
             .light_line_style(RGBColor(235, 235, 235))
             .draw()
             .map_err(|e| err(e.to_string()))?;
@@ -485,8 +675,130 @@ pub fn plot_histogram_noted(after: &[f64], units: &str, note: &str) -> Result<St
     Ok(svg)
 }
 
-/// Residual after calibration against each axis's raw reading.
+/// Residual after calibration against each axis's raw reading (readings
+/// and residuals in the same unit `units`).
 pub fn plot_residual_vs_axis(m: &[[f64; 3]], after: &[f64], units: &str) -> Result<String> {
+    plot_residual_vs_axis_units(m, after, units, units)
+}
+
+/// Scalar errors against a covariate (temperature, time): one panel per
+/// row of `rows` (e.g. before calibration, the static part, with the
+/// drifts), each on its own y scale with gross outliers drawn at the edge;
+/// the fitted range `range` of the covariate is shaded.
+pub fn plot_against_covariate(
+    x_desc: &str,
+    range: [f64; 2],
+    x: &[f64],
+    rows: &[(&str, &[f64])],
+    units: &str,
+) -> Result<String> {
+    let err = named_err("error against a covariate");
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (1200, 420)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+        let panels = root.split_evenly((1, rows.len().max(1)));
+        for ((caption, v), area) in rows.iter().zip(panels.iter()) {
+            let pts: Vec<(f64, f64)> = x.iter().copied().zip(v.iter().copied()).collect();
+            let caption = format!(
+                "{caption}, RMS {} {units}",
+                significant(rms_eq8(v.iter().copied()), 4)
+            );
+            scatter_panel_shaded(
+                area,
+                &caption,
+                x_desc,
+                &format!("scalar error ({units})"),
+                &pts,
+                RGBColor(30, 90, 200),
+                Some(range),
+            )
+            .map_err(&err)?;
+        }
+        root.present().map_err(|e| err(e.to_string()))?;
+    }
+    Ok(svg)
+}
+
+/// [`scatter_panel`] clipped, with a zero line and the x interval `shade`
+/// (a fitted range) shaded when it is narrower than the data.
+fn scatter_panel_shaded(
+    area: &Area,
+    caption: &str,
+    x_desc: &str,
+    y_desc: &str,
+    pts: &[(f64, f64)],
+    color: RGBColor,
+    shade: Option<[f64; 2]>,
+) -> std::result::Result<(), String> {
+    let (x0, x1) = range(pts.iter().map(|p| p.0));
+    let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
+    let ((y0, y1), outside) = residual_range(&ys);
+    let caption = if outside > 0 {
+        format!("{caption}; {outside} beyond the axis at its edge (red)")
+    } else {
+        caption.to_string()
+    };
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 13))
+        .margin(8)
+        .x_label_area_size(36)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .x_labels(6)
+        .y_labels(8)
+        .x_label_formatter(&tick_labeler(x0, x1, 6))
+        .y_label_formatter(&tick_labeler(y0, y1, 8))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    if let Some([a, b]) = shade {
+        if a > x0 || b < x1 {
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(a.max(x0), y0), (b.min(x1), y1)],
+                    RGBColor(120, 200, 120).mix(0.15).filled(),
+                )))
+                .map_err(|e| e.to_string())?;
+        }
+    }
+    if y0 < 0.0 && y1 > 0.0 {
+        chart
+            .draw_series(LineSeries::new([(x0, 0.0), (x1, 0.0)], BLACK.mix(0.5)))
+            .map_err(|e| e.to_string())?;
+    }
+    chart
+        .draw_series(
+            pts.iter()
+                .filter(|p| p.1 >= y0 && p.1 <= y1)
+                .map(|p| Circle::new(*p, 2, color.filled())),
+        )
+        .map_err(|e| e.to_string())?;
+    if outside > 0 {
+        chart
+            .draw_series(
+                pts.iter()
+                    .filter(|p| p.1 < y0 || p.1 > y1)
+                    .map(|p| TriangleMarker::new((p.0, p.1.clamp(y0, y1)), 5, RED.filled())),
+            )
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// Residual after calibration (in `units`, the reference's) against each
+/// axis's raw reading (in `readings`).
+pub fn plot_residual_vs_axis_units(
+    m: &[[f64; 3]],
+    after: &[f64],
+    readings: &str,
+    units: &str,
+) -> Result<String> {
     let err = named_err("residual against axis reading");
     let mut svg = String::new();
     {
@@ -500,7 +812,7 @@ pub fn plot_residual_vs_axis(m: &[[f64; 3]], after: &[f64], units: &str) -> Resu
             scatter_panel(
                 area,
                 &format!("Residual against raw m_{name}"),
-                &format!("m_{name} ({units})"),
+                &format!("m_{name} ({readings})"),
                 &format!("|B| - F ({units})"),
                 &pts,
                 RGBColor(30, 90, 200),
@@ -526,8 +838,19 @@ pub fn lambert(u: [f64; 3]) -> (f64, f64) {
     }
 }
 
-/// Calibrated field directions on the two hemispheres (equal-area).
+/// Calibrated field directions on the two hemispheres (equal-area), over
+/// the equal-area cells of [`crate::calibrate::coverage::cell_of`]: bands of
+/// `u_z` at ±0.5 and 0 (the rings) times 30° sectors in azimuth (the
+/// spokes). Each cell is labelled with the number of directions in it;
+/// cells no direction hit are shaded red.
 pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
+    use crate::calibrate::coverage::{cell_of, BANDS, CELLS, SECTORS};
+    let mut counts = vec![0usize; CELLS];
+    for u in dirs {
+        if u.iter().all(|c| c.is_finite()) {
+            counts[cell_of(*u)] += 1;
+        }
+    }
     let err = named_err("directions on the sphere");
     let mut svg = String::new();
     {
@@ -541,12 +864,25 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
         let lim = 1.5;
         for (k, area) in panels.iter().enumerate() {
             let upper = k == 0;
+            let bands: Vec<usize> = if upper {
+                (BANDS / 2..BANDS).collect()
+            } else {
+                (0..BANDS / 2).collect()
+            };
             let mut chart = ChartBuilder::on(area)
                 .caption(
                     if upper {
-                        "upper hemisphere, u_z ≥ 0 (seen from +z)"
+                        format!(
+                            "upper hemisphere, u_z ≥ 0 (seen from +z): {} of {} cells hit",
+                            bands.iter().flat_map(|b| &counts[b * SECTORS..(b + 1) * SECTORS]).filter(|c| **c > 0).count(),
+                            CELLS / 2
+                        )
                     } else {
-                        "lower hemisphere, u_z < 0 (seen from +z)"
+                        format!(
+                            "lower hemisphere, u_z < 0 (seen from +z): {} of {} cells hit",
+                            bands.iter().flat_map(|b| &counts[b * SECTORS..(b + 1) * SECTORS]).filter(|c| **c > 0).count(),
+                            CELLS / 2
+                        )
                     },
                     ("sans-serif", 14),
                 )
@@ -554,6 +890,56 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
                 .build_cartesian_2d(-lim..lim, -lim..lim)
                 .map_err(|e| err(e.to_string()))?;
             let r = 2f64.sqrt();
+            // The cells of this hemisphere: bands 2, 3 (u_z ≥ 0) or 0, 1;
+            // band b spans u_z in [-1 + 2b/B, -1 + 2(b+1)/B], sector j the
+            // azimuth [-180° + 30° j, -180° + 30° (j + 1)].
+            let ring_r = |z: f64| (2.0 * (1.0 - z.abs())).max(0.0).sqrt();
+            let sector_az =
+                |j: f64| -std::f64::consts::PI + j * std::f64::consts::TAU / SECTORS as f64;
+            for &b in &bands {
+                let z0 = -1.0 + 2.0 * b as f64 / BANDS as f64;
+                let z1 = z0 + 2.0 / BANDS as f64;
+                let (ra, rb) = (ring_r(z0), ring_r(z1));
+                for j in 0..SECTORS {
+                    let c = counts[b * SECTORS + j];
+                    let (a0, a1) = (sector_az(j as f64), sector_az(j as f64 + 1.0));
+                    if c == 0 {
+                        let mut poly: Vec<(f64, f64)> = (0..=12)
+                            .map(|t| {
+                                let a = a0 + (a1 - a0) * t as f64 / 12.0;
+                                (ra * a.cos(), ra * a.sin())
+                            })
+                            .collect();
+                        poly.extend((0..=12).rev().map(|t| {
+                            let a = a0 + (a1 - a0) * t as f64 / 12.0;
+                            (rb * a.cos(), rb * a.sin())
+                        }));
+                        chart
+                            .draw_series(std::iter::once(Polygon::new(
+                                poly,
+                                RGBColor(230, 60, 60).mix(0.18).filled(),
+                            )))
+                            .map_err(|e| err(e.to_string()))?;
+                    }
+                    let (rm, am) = (0.5 * (ra + rb), 0.5 * (a0 + a1));
+                    chart
+                        .draw_series(std::iter::once(Text::new(
+                            c.to_string(),
+                            (rm * am.cos() - 0.04, rm * am.sin() + 0.03),
+                            ("sans-serif", 11).into_font().color(&RGBColor(90, 90, 90)),
+                        )))
+                        .map_err(|e| err(e.to_string()))?;
+                }
+            }
+            for j in 0..SECTORS {
+                let a = sector_az(j as f64);
+                chart
+                    .draw_series(LineSeries::new(
+                        [(0.0, 0.0), (r * a.cos(), r * a.sin())],
+                        RGBColor(200, 200, 200),
+                    ))
+                    .map_err(|e| err(e.to_string()))?;
+            }
             // Rings at u_z = ±0.5 and 0 (the cells' band edges) and the axes.
             for z in [0.0f64, 0.5] {
                 let rr = (2.0 * (1.0 - z)).sqrt();
@@ -570,17 +956,12 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
                     .draw_series(LineSeries::new(ring, style))
                     .map_err(|e| err(e.to_string()))?;
             }
-            for (a, b) in [((-r, 0.0), (r, 0.0)), ((0.0, -r), (0.0, r))] {
-                chart
-                    .draw_series(LineSeries::new([a, b], RGBColor(210, 210, 210)))
-                    .map_err(|e| err(e.to_string()))?;
-            }
             chart
                 .draw_series(
                     idx.iter()
                         .map(|&i| dirs[i])
                         .filter(|u| (u[2] >= 0.0) == upper)
-                        .map(|u| Circle::new(lambert(u), 3, RGBColor(30, 90, 200).filled())),
+                        .map(|u| Circle::new(lambert(u), 2, RGBColor(30, 90, 200).mix(0.7).filled())),
                 )
                 .map_err(|e| err(e.to_string()))?;
             for (label, pos) in [("+x", (r + 0.02, 0.02)), ("+y", (0.02, r + 0.02))] {
@@ -612,6 +993,7 @@ mod tests {
             after: &after,
             after_label: "after linear calibration",
             unit: "nT",
+            ..Default::default()
         })
         .unwrap();
         assert!(svg.starts_with("<svg"), "{}", &svg[..80]);
@@ -620,7 +1002,9 @@ mod tests {
             "measurement number",
             "scalar error |B| - F (nT)",
             "After linear calibration",
-            &format!("RMS {:.1} nT", rms_eq8(before.iter().copied())),
+            "Before calibration: |m| - F",
+            "scalar error |m| - F (nT)",
+            &format!("RMS {} nT", significant(rms_eq8(before.iter().copied()), 4)),
         ] {
             assert!(svg.contains(text), "missing '{text}'");
         }
@@ -660,11 +1044,36 @@ mod quality_tests {
     }
 
     #[test]
-    fn labels_are_compact() {
-        assert_eq!(label(&-50000.0), "-50000");
-        assert_eq!(label(&2.5), "2.5");
-        assert_eq!(label(&0.125), "0.125");
-        assert_eq!(label(&0.0), "0");
+    fn tick_labels_follow_the_span() {
+        // A 1e-3 span (unit-sphere residuals): every plotters tick distinct,
+        // none reads -0, the rounding residue at zero reads 0.
+        let (lo, hi) = (-0.0005, 0.0005);
+        let f = tick_labeler(lo, hi, 10);
+        let ticks: Vec<f64> = (-5..=5).map(|k| k as f64 * 1e-4).collect();
+        let texts: Vec<String> = ticks.iter().map(&f).collect();
+        let mut uniq = texts.clone();
+        uniq.sort();
+        uniq.dedup();
+        assert_eq!(uniq.len(), texts.len(), "{texts:?}");
+        assert!(texts.iter().all(|t| t != "-0" && !t.starts_with("-0e")), "{texts:?}");
+        assert_eq!(f(&-1.39e-17), "0");
+        assert_eq!(f(&0.0002), "0.0002");
+        assert_eq!(f(&-0.0005), "-0.0005");
+        // The same labels the old fixed format gave "0" and "-0" for.
+        let old: Vec<String> = ticks.iter().map(|v| format!("{v:.0}")).collect();
+        assert!(old.contains(&"-0".to_string()));
+        // nT spans keep integers; tiny and huge values share an exponent.
+        let g = tick_labeler(-5000.0, 5000.0, 10);
+        assert_eq!(g(&-4000.0), "-4000");
+        assert_eq!(g(&2000.0), "2000");
+        let h = tick_labeler(-2e-6, 2e-6, 10);
+        assert_eq!(h(&1e-6), "1e-6");
+        assert_eq!(h(&-1.5e-6), "-1.5e-6");
+        let big = tick_labeler(0.0, 5e7, 6);
+        assert_eq!(big(&2e7), "2e7");
+        assert_eq!(significant(0.013572, 4), "0.01357");
+        assert_eq!(significant(56.3449, 4), "56.34");
+        assert_eq!(significant(2195.555, 4), "2196");
     }
 
     #[test]

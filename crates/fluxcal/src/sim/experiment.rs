@@ -374,6 +374,16 @@ impl Experiment {
         let mut out = Vec::new();
         let mut fig = 4;
         for g in &self.groups {
+            // Linear and poly3 after panels on one scale, so that the
+            // reduction reads off the figures.
+            let after_limit = crate::report::plot::nice_ceil(
+                1.15 * g
+                    .residuals_linear
+                    .iter()
+                    .chain(&g.residuals_poly3)
+                    .filter(|v| v.is_finite())
+                    .fold(0.0f64, |a, v| a.max(v.abs())),
+            );
             for (model, after, label) in [
                 (
                     "linear",
@@ -403,6 +413,8 @@ impl Experiment {
                         after,
                         after_label: label,
                         unit: "nT",
+                        after_limit: (after_limit > 0.0).then_some(after_limit),
+                        ..Default::default()
                     })?;
                 out.push((format!("fig{fig}_{}_{model}.svg", g.name), svg));
                 fig += 1;
