@@ -41,7 +41,12 @@ fn make_report(name: &str) -> PathBuf {
         .arg(&out)
         .arg("--json"));
     let v = json(&o);
-    assert_eq!(v["written"].as_array().unwrap().len(), 5);
+    assert_eq!(v["written"].as_array().unwrap().len(), 6);
+    // The units, and the three bad samples found again and marked.
+    assert_eq!(v["units"], "nT");
+    assert_eq!(v["reference_units"], "nT");
+    assert_eq!(v["rejected"], 3, "{v}");
+    assert!(v["rms_after_kept"].as_f64().unwrap() < v["rms_after"].as_f64().unwrap());
     assert!(v["rms_after"].as_f64().unwrap() < v["rms_before"].as_f64().unwrap() / 10.0);
     out
 }
@@ -53,6 +58,7 @@ fn report_writes_plots_and_a_self_contained_page() {
         "error_per_sample.svg",
         "residual_histogram.svg",
         "residual_vs_axis.svg",
+        "models_compared.svg",
         "directions.svg",
     ] {
         let svg = std::fs::read_to_string(out.join(f)).unwrap();
@@ -61,15 +67,15 @@ fn report_writes_plots_and_a_self_contained_page() {
         let mark = match f {
             "residual_histogram.svg" => "<rect",
             // Lines without markers above 120 measurements (plot.rs).
-            "error_per_sample.svg" => "<polyline",
+            "error_per_sample.svg" | "models_compared.svg" => "<polyline",
             _ => "<circle",
         };
         assert!(svg.matches(mark).count() > 5, "{f} has no data drawn");
     }
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
     assert!(html.starts_with("<!DOCTYPE html>"));
-    assert_eq!(html.matches("<svg").count(), 4);
-    assert_eq!(html.matches("</svg>").count(), 4);
+    assert_eq!(html.matches("<svg").count(), 5);
+    assert_eq!(html.matches("</svg>").count(), 5);
     // Self-contained: nothing loaded from elsewhere, no script.
     for bad in ["<script", "src=", "<link", "url(", "http://", "https://"] {
         let n = html.matches(bad).count();
@@ -89,13 +95,20 @@ fn report_writes_plots_and_a_self_contained_page() {
         "poly3 ←",
         "Robust fit (huber+reject)",
         "rejected",
-        "Scalar error per measurement",
+        "Scalar error per sample",
+        "the 3 the fit rejected marked ×",
+        "RMS after on the 397 samples the fit kept (3 rejected",
+        "Linear, poly3 and the calibration",
         "Residual histogram",
         "Residual against each axis",
         "directions on the sphere",
     ] {
         assert!(html.contains(want), "page lacks '{want}'");
     }
+    // ... and marked in the time series (crosses, a legend entry).
+    let svg = std::fs::read_to_string(out.join("error_per_sample.svg")).unwrap();
+    assert!(svg.contains("rejected (--reject-sigma)"), "no rejected marks");
+    assert!(svg.contains("over 397 kept"), "legend RMS not over the kept samples");
     // The three bad samples are listed by line (index + 2).
     for line in [12, 22, 32] {
         assert!(html.contains(&format!("<td>{line}</td>")), "line {line}");
@@ -119,6 +132,116 @@ fn report_on_a_bad_calibration_file_fails_cleanly() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("not a valid fluxcal calibration file"));
+}
+
+/// A calibration with temperature terms: the report applies the drifts
+/// (its RMS after is the fit's in-sample figure, not the static part's) and
+/// adds the scalar error against temperature before and after.
+#[test]
+fn report_with_covariates_plots_the_error_against_temperature() {
+    let d0 = fresh_dir("report_temperature");
+    let csv = d0.join("warm.csv");
+    ok(bin().args(["simulate", "--strategy", "random", "-n", "3000", "--temp-range", "20,40", "--seed", "5", "-o"]).arg(&csv));
+    let cal = d0.join("cal.json");
+    let fit = json(&ok(bin()
+        .arg("fit")
+        .arg(&csv)
+        .args(["--temp-col", "T", "--json", "-o"])
+        .arg(&cal)));
+    let out = d0.join("rep");
+    let v = json(&ok(bin()
+        .arg("report")
+        .arg(&cal)
+        .arg(&csv)
+        .arg("--out")
+        .arg(&out)
+        .arg("--json")));
+    let (a, b) = (
+        v["rms_after"].as_f64().unwrap(),
+        fit["rms_after"].as_f64().unwrap(),
+    );
+    assert!((a - b).abs() < 1e-9 * b, "report {a} vs fit {b}");
+    let svg = std::fs::read_to_string(out.join("error_vs_T.svg")).unwrap();
+    for want in [
+        "before calibration: |m| - F",
+        "static part only",
+        "after, with the drifts",
+        "temperature T",
+    ] {
+        assert!(svg.contains(want), "error_vs_T.svg lacks '{want}'");
+    }
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("Scalar error against temperature (column &#39;T&#39;)"));
+    // A static calibration of the same data has no such figure.
+    let stat = d0.join("static.json");
+    ok(bin().arg("fit").arg(&csv).arg("-o").arg(&stat));
+    ok(bin()
+        .arg("report")
+        .arg(&stat)
+        .arg(&csv)
+        .arg("--out")
+        .arg(d0.join("rep_static")));
+    assert!(!d0.join("rep_static/error_vs_T.svg").exists());
+}
+
+/// Unit-sphere data in counts (`--field 1 --units counts`): every RMS is a
+/// fraction of the field (unit F), in fit, eval, report and the plots, and
+/// the JSON says so; eval and report take the file's units.
+#[test]
+fn unit_sphere_figures_are_labelled_in_f_not_counts() {
+    let d0 = fresh_dir("report_unit_sphere");
+    let mut d = rotation(&nonlinear_sensor(), 600, 5.0, 8);
+    // Raw counts of a sensor whose field is about 2000 counts: no f column
+    // is needed, the reference is --field 1.
+    for m in d.m.iter_mut() {
+        for c in m.iter_mut() {
+            *c *= 0.04;
+        }
+    }
+    let csv = d0.join("counts.csv");
+    write_csv(&csv, &d);
+    let cal = d0.join("cal.json");
+    let text = String::from_utf8(
+        ok(bin()
+            .arg("fit")
+            .arg(&csv)
+            .args(["--field", "1", "--units", "counts", "-o"])
+            .arg(&cal))
+        .stdout,
+    )
+    .unwrap();
+    let after = text.lines().find(|l| l.contains("RMS after, in-sample")).unwrap();
+    assert!(after.trim_end().ends_with(" F"), "{after}");
+    assert!(!text.contains(" counts (") && text.contains("readings and offsets in counts"), "{text}");
+    assert!(text.contains("Er1") && text.contains(" counts"), "{text}");
+    let v = json(&ok(bin()
+        .arg("fit")
+        .arg(&csv)
+        .args(["--field", "1", "--units", "counts", "--json"])));
+    assert_eq!((v["units"].as_str(), v["reference_units"].as_str()), (Some("counts"), Some("F")));
+    // eval without --units: the file's counts, no "implausible in nT".
+    let e = ok(bin().arg("eval").arg(&cal).arg(&csv).args(["--field", "1"]));
+    let (out, err) = (String::from_utf8_lossy(&e.stdout), String::from_utf8_lossy(&e.stderr));
+    assert!(!err.contains("implausible"), "{err}");
+    assert!(out.lines().all(|l| !l.contains("RMS") || l.trim_end().ends_with(" F")), "{out}");
+    let r = ok(bin()
+        .arg("report")
+        .arg(&cal)
+        .arg(&csv)
+        .args(["--field", "1", "--out"])
+        .arg(d0.join("rep")));
+    assert!(String::from_utf8_lossy(&r.stdout).contains(" F\n"));
+    let svg = std::fs::read_to_string(d0.join("rep/error_per_sample.svg")).unwrap();
+    assert!(svg.contains("scalar error |B| - F (F)") && !svg.contains("(counts)"), "labels");
+    // No tick of the after panel reads -0, and they are not all alike.
+    let ticks: Vec<&str> = svg
+        .split("<text")
+        .filter_map(|t| t.split('>').nth(1))
+        .map(|t| t.trim_end_matches("</text").trim())
+        .filter(|t| t.parse::<f64>().is_ok())
+        .collect();
+    assert!(!ticks.contains(&"-0"), "{ticks:?}");
+    assert!(ticks.iter().any(|t| t.starts_with("0.0") || t.starts_with("-0.0")), "{ticks:?}");
 }
 
 /// Loads the page in headless Chromium (Debian's `chromium`; path in
@@ -160,7 +283,7 @@ fn report_renders_in_chromium() {
     let text = String::from_utf8_lossy(&dom.stdout);
     assert_eq!(
         text.matches("<svg").count(),
-        4,
+        5,
         "DOM: {}",
         &text[..text.len().min(500)]
     );

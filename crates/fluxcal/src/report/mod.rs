@@ -269,10 +269,7 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     let rejected_note = if rejected.is_empty() {
         String::new()
     } else {
-        format!(
-            "; the {} the fit rejected (--reject-sigma) marked ×, left out of the scale and the legend RMS",
-            rejected.len()
-        )
+        format!("; the {} the fit rejected marked ×", rejected.len())
     };
     let title = format!("Scalar error per sample: {covers}{rejected_note}");
     let x_label = if step > 1 {
