@@ -107,8 +107,14 @@ fn report_writes_plots_and_a_self_contained_page() {
     }
     // ... and marked in the time series (crosses, a legend entry).
     let svg = std::fs::read_to_string(out.join("error_per_sample.svg")).unwrap();
-    assert!(svg.contains("rejected (--reject-sigma)"), "no rejected marks");
-    assert!(svg.contains("over 397 kept"), "legend RMS not over the kept samples");
+    assert!(
+        svg.contains("rejected (--reject-sigma)"),
+        "no rejected marks"
+    );
+    assert!(
+        svg.contains("over 397 kept"),
+        "legend RMS not over the kept samples"
+    );
     // The three bad samples are listed by line (index + 2).
     for line in [12, 22, 32] {
         assert!(html.contains(&format!("<td>{line}</td>")), "line {line}");
@@ -141,7 +147,20 @@ fn report_on_a_bad_calibration_file_fails_cleanly() {
 fn report_with_covariates_plots_the_error_against_temperature() {
     let d0 = fresh_dir("report_temperature");
     let csv = d0.join("warm.csv");
-    ok(bin().args(["simulate", "--strategy", "random", "-n", "3000", "--temp-range", "20,40", "--seed", "5", "-o"]).arg(&csv));
+    ok(bin()
+        .args([
+            "simulate",
+            "--strategy",
+            "random",
+            "-n",
+            "3000",
+            "--temp-range",
+            "20,40",
+            "--seed",
+            "5",
+            "-o",
+        ])
+        .arg(&csv));
     let cal = d0.join("cal.json");
     let fit = json(&ok(bin()
         .arg("fit")
@@ -210,20 +229,36 @@ fn unit_sphere_figures_are_labelled_in_f_not_counts() {
         .stdout,
     )
     .unwrap();
-    let after = text.lines().find(|l| l.contains("RMS after, in-sample")).unwrap();
+    let after = text
+        .lines()
+        .find(|l| l.contains("RMS after, in-sample"))
+        .unwrap();
     assert!(after.trim_end().ends_with(" F"), "{after}");
-    assert!(!text.contains(" counts (") && text.contains("readings and offsets in counts"), "{text}");
+    assert!(
+        !text.contains(" counts (") && text.contains("readings and offsets in counts"),
+        "{text}"
+    );
     assert!(text.contains("Er1") && text.contains(" counts"), "{text}");
     let v = json(&ok(bin()
         .arg("fit")
         .arg(&csv)
         .args(["--field", "1", "--units", "counts", "--json"])));
-    assert_eq!((v["units"].as_str(), v["reference_units"].as_str()), (Some("counts"), Some("F")));
+    assert_eq!(
+        (v["units"].as_str(), v["reference_units"].as_str()),
+        (Some("counts"), Some("F"))
+    );
     // eval without --units: the file's counts, no "implausible in nT".
     let e = ok(bin().arg("eval").arg(&cal).arg(&csv).args(["--field", "1"]));
-    let (out, err) = (String::from_utf8_lossy(&e.stdout), String::from_utf8_lossy(&e.stderr));
+    let (out, err) = (
+        String::from_utf8_lossy(&e.stdout),
+        String::from_utf8_lossy(&e.stderr),
+    );
     assert!(!err.contains("implausible"), "{err}");
-    assert!(out.lines().all(|l| !l.contains("RMS") || l.trim_end().ends_with(" F")), "{out}");
+    assert!(
+        out.lines()
+            .all(|l| !l.contains("RMS") || l.trim_end().ends_with(" F")),
+        "{out}"
+    );
     let r = ok(bin()
         .arg("report")
         .arg(&cal)
@@ -232,7 +267,10 @@ fn unit_sphere_figures_are_labelled_in_f_not_counts() {
         .arg(d0.join("rep")));
     assert!(String::from_utf8_lossy(&r.stdout).contains(" F\n"));
     let svg = std::fs::read_to_string(d0.join("rep/error_per_sample.svg")).unwrap();
-    assert!(svg.contains("scalar error |B| - F (F)") && !svg.contains("(counts)"), "labels");
+    assert!(
+        svg.contains("scalar error |B| - F (F)") && !svg.contains("(counts)"),
+        "labels"
+    );
     // No tick of the after panel reads -0, and they are not all alike.
     let ticks: Vec<&str> = svg
         .split("<text")
@@ -241,7 +279,12 @@ fn unit_sphere_figures_are_labelled_in_f_not_counts() {
         .filter(|t| t.parse::<f64>().is_ok())
         .collect();
     assert!(!ticks.contains(&"-0"), "{ticks:?}");
-    assert!(ticks.iter().any(|t| t.starts_with("0.0") || t.starts_with("-0.0")), "{ticks:?}");
+    assert!(
+        ticks
+            .iter()
+            .any(|t| t.starts_with("0.0") || t.starts_with("-0.0")),
+        "{ticks:?}"
+    );
 }
 
 /// Loads the page in headless Chromium (Debian's `chromium`; path in

@@ -495,12 +495,24 @@ mod tests {
         assert_eq!(fv("1").resolve(Unit::Counts), (Some(1.0), "F".into()));
         assert_eq!(fv("1").unit(Unit::Nanotesla), "F");
         // A bare value is in the readings' unit.
-        assert_eq!(fv("1000").resolve(Unit::Counts), (Some(1000.0), "counts".into()));
+        assert_eq!(
+            fv("1000").resolve(Unit::Counts),
+            (Some(1000.0), "counts".into())
+        );
         assert_eq!(fv("48500").unit(Unit::Nanotesla), "nT");
         // A stated unit: converted to physical readings, kept for counts.
-        assert_eq!(fv("48.5uT").resolve(Unit::Nanotesla), (Some(48_500.0), "nT".into()));
-        assert_eq!(fv("48.5 uT").resolve(Unit::Counts), (Some(48.5), "uT".into()));
-        assert_eq!(fv("1G").resolve(Unit::Microtesla), (Some(100.0), "uT".into()));
+        assert_eq!(
+            fv("48.5uT").resolve(Unit::Nanotesla),
+            (Some(48_500.0), "nT".into())
+        );
+        assert_eq!(
+            fv("48.5 uT").resolve(Unit::Counts),
+            (Some(48.5), "uT".into())
+        );
+        assert_eq!(
+            fv("1G").resolve(Unit::Microtesla),
+            (Some(100.0), "uT".into())
+        );
         assert_eq!(fv("1e5nT").resolve(Unit::Gauss), (Some(1.0), "G".into()));
         // The WMM gives nT for counts, the readings' unit otherwise.
         assert_eq!(ReferenceSource::Wmm.unit(Unit::Counts), "nT");
@@ -508,7 +520,10 @@ mod tests {
         assert_eq!(ReferenceSource::Column.unit(Unit::Counts), "counts");
         for bad in ["", "x", "1 tesla", "nT"] {
             let e = bad.parse::<FieldValue>().unwrap_err();
-            assert!(matches!(e, Error::InvalidOption { ref field, .. } if field == "field"), "{bad}: {e}");
+            assert!(
+                matches!(e, Error::InvalidOption { ref field, .. } if field == "field"),
+                "{bad}: {e}"
+            );
         }
     }
 

@@ -22,12 +22,12 @@
 pub mod plot;
 
 use crate::calibrate::coverage::{self, Coverage};
+use crate::calibrate::fit::FitOptions;
 use crate::error::Result;
 use crate::format::CalibrationFile;
+use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, OutsideCounts};
 use crate::model::metrics;
 use crate::model::norm;
-use crate::calibrate::fit::FitOptions;
-use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, OutsideCounts};
 use crate::report::plot::{
     models_svg, plot_against_covariate, plot_directions, plot_histogram_noted,
     plot_residual_vs_axis_units, scalar_error_svg, ScalarErrors, MAX_POINTS,
@@ -222,7 +222,10 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     let cov = coverage::assess(m, f, spec);
     let step = m.len().div_ceil(MAX_POINTS).max(1);
     // Every step-th sample and every rejected one, in sample order.
-    let mut shown: Vec<usize> = (0..m.len()).step_by(step).chain(rejected.iter().copied()).collect();
+    let mut shown: Vec<usize> = (0..m.len())
+        .step_by(step)
+        .chain(rejected.iter().copied())
+        .collect();
     shown.sort_unstable();
     shown.dedup();
     let rejected_shown: Vec<usize> = {
@@ -300,7 +303,10 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     let histogram_note = if rejected.is_empty() {
         histogram_note
     } else {
-        format!("{histogram_note}, the {} rejected left out", rejected_shown.len())
+        format!(
+            "{histogram_note}, the {} rejected left out",
+            rejected_shown.len()
+        )
     };
     let after_label = format!("after {} calibration", cal.model);
     let mut plots = vec![
@@ -333,7 +339,17 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
             svg: plot_residual_vs_axis_units(&m_shown, &after, readings, units)?,
         },
     ];
-    if let Some(p) = models_plot(cal, &shown, &rejected_shown, m, f, &after, units, &covers, &x_label)? {
+    if let Some(p) = models_plot(
+        cal,
+        &shown,
+        &rejected_shown,
+        m,
+        f,
+        &after,
+        units,
+        &covers,
+        &x_label,
+    )? {
         plots.push(p);
     }
     for (c, cov_values) in covs.iter().zip(&inp.covariates) {
@@ -341,7 +357,11 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
         let static_after: Vec<f64> = shown.iter().map(|&i| ap.magnitude(m[i]) - f[i]).collect();
         let what = c.kind.to_string();
         plots.push(Plot {
-            file: format!("error_vs_{}.svg", c.column.replace(|ch: char| !ch.is_ascii_alphanumeric(), "_")),
+            file: format!(
+                "error_vs_{}.svg",
+                c.column
+                    .replace(|ch: char| !ch.is_ascii_alphanumeric(), "_")
+            ),
             title: format!(
                 "Scalar error against {what} (column '{}'), before and after: {covers}",
                 c.column
@@ -352,7 +372,10 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
                 &x,
                 &[
                     ("before calibration: |m| - F", &before),
-                    ("static part only (drifts at the reference): |B| - F", &static_after),
+                    (
+                        "static part only (drifts at the reference): |B| - F",
+                        &static_after,
+                    ),
                     ("after, with the drifts: |B| - F", &after),
                 ],
                 units,
@@ -436,7 +459,10 @@ fn models_plot(
         let a = r.params.applier();
         rows.push((
             format!("{name}, refitted on these {} samples", mk.len()),
-            mk.iter().zip(&fk).map(|(x, fv)| a.magnitude(*x) - fv).collect(),
+            mk.iter()
+                .zip(&fk)
+                .map(|(x, fv)| a.magnitude(*x) - fv)
+                .collect(),
         ));
     }
     rows.push((
@@ -693,7 +719,14 @@ fn html_page(
                 } else {
                     format!("{u}/{ru}")
                 };
-                (unit, grouped(*v, 7))
+                // 7 decimals near 1; 7 significant digits otherwise (a
+                // unit-sphere scale factor is 4.6e-4 F per count).
+                let text = if (0.1..1e4).contains(&v.abs()) {
+                    grouped(*v, 7)
+                } else {
+                    scientific_html(*v, 7)
+                };
+                (unit, text)
             } else {
                 (format!("{ru}<sup>−{k}</sup>"), scientific_html(*v, 5))
             };
@@ -831,10 +864,7 @@ mod tests {
         assert_eq!(grouped(-1082.4381, 3), format!("−1{n}082.438"));
         assert_eq!(grouped(56.5, 3), "56.500");
         assert_eq!(grouped(-0.0000001, 3), "0.000");
-        assert_eq!(
-            scientific_html(-4.9137e-9, 4),
-            "−4.914 × 10<sup>−9</sup>"
-        );
+        assert_eq!(scientific_html(-4.9137e-9, 4), "−4.914 × 10<sup>−9</sup>");
         assert_eq!(scientific_html(6.461, 2), "6.5");
     }
 

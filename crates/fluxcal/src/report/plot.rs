@@ -137,9 +137,9 @@ where
         .map(|s| s.values.len())
         .max()
         .unwrap_or(0);
-    let y = panel.y_limit.unwrap_or_else(|| {
-        panel_limit(panel.series.iter().flat_map(|s| s.values.iter().copied()))
-    });
+    let y = panel
+        .y_limit
+        .unwrap_or_else(|| panel_limit(panel.series.iter().flat_map(|s| s.values.iter().copied())));
     let y_fmt = tick_labeler(-y, y, Y_LABELS);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.caption, ("sans-serif", 16))
@@ -197,9 +197,12 @@ where
     if !panel.marks.is_empty() {
         let red = RGBColor(220, 0, 0);
         chart
-            .draw_series(panel.marks.iter().map(|&(x, v)| {
-                Cross::new((x, v.clamp(-y, y)), 5, red.stroke_width(2))
-            }))
+            .draw_series(
+                panel
+                    .marks
+                    .iter()
+                    .map(|&(x, v)| Cross::new((x, v.clamp(-y, y)), 5, red.stroke_width(2))),
+            )
             .map_err(plot_err)?
             .label("rejected (--reject-sigma), at the edge when beyond")
             .legend(move |(x, y)| Cross::new((x + 10, y), 4, red.stroke_width(2)));
@@ -258,7 +261,11 @@ pub fn tick_labeler(lo: f64, hi: f64, labels: usize) -> impl Fn(&f64) -> String 
             let d = (1 - e_step).max(0) as usize;
             trim_zeros(format!("{v:.d$}"))
         };
-        if text.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        if text
+            .trim_start_matches('-')
+            .chars()
+            .all(|c| c == '0' || c == '.')
+        {
             "0".into()
         } else {
             text
@@ -394,7 +401,10 @@ pub fn scalar_error_svg(e: &ScalarErrors) -> Result<String> {
                     x: xs,
                     rgb: AFTER_RGB,
                 }],
-                y_limit: Some(e.after_limit.unwrap_or_else(|| panel_limit(ka.iter().copied()))),
+                y_limit: Some(
+                    e.after_limit
+                        .unwrap_or_else(|| panel_limit(ka.iter().copied())),
+                ),
                 marks: marks(e.after),
             },
         ],
@@ -874,13 +884,21 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
                     if upper {
                         format!(
                             "upper hemisphere, u_z ≥ 0 (seen from +z): {} of {} cells hit",
-                            bands.iter().flat_map(|b| &counts[b * SECTORS..(b + 1) * SECTORS]).filter(|c| **c > 0).count(),
+                            bands
+                                .iter()
+                                .flat_map(|b| &counts[b * SECTORS..(b + 1) * SECTORS])
+                                .filter(|c| **c > 0)
+                                .count(),
                             CELLS / 2
                         )
                     } else {
                         format!(
                             "lower hemisphere, u_z < 0 (seen from +z): {} of {} cells hit",
-                            bands.iter().flat_map(|b| &counts[b * SECTORS..(b + 1) * SECTORS]).filter(|c| **c > 0).count(),
+                            bands
+                                .iter()
+                                .flat_map(|b| &counts[b * SECTORS..(b + 1) * SECTORS])
+                                .filter(|c| **c > 0)
+                                .count(),
                             CELLS / 2
                         )
                     },
@@ -961,7 +979,9 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
                     idx.iter()
                         .map(|&i| dirs[i])
                         .filter(|u| (u[2] >= 0.0) == upper)
-                        .map(|u| Circle::new(lambert(u), 2, RGBColor(30, 90, 200).mix(0.7).filled())),
+                        .map(|u| {
+                            Circle::new(lambert(u), 2, RGBColor(30, 90, 200).mix(0.7).filled())
+                        }),
                 )
                 .map_err(|e| err(e.to_string()))?;
             for (label, pos) in [("+x", (r + 0.02, 0.02)), ("+y", (0.02, r + 0.02))] {
@@ -1055,7 +1075,10 @@ mod quality_tests {
         uniq.sort();
         uniq.dedup();
         assert_eq!(uniq.len(), texts.len(), "{texts:?}");
-        assert!(texts.iter().all(|t| t != "-0" && !t.starts_with("-0e")), "{texts:?}");
+        assert!(
+            texts.iter().all(|t| t != "-0" && !t.starts_with("-0e")),
+            "{texts:?}"
+        );
         assert_eq!(f(&-1.39e-17), "0");
         assert_eq!(f(&0.0002), "0.0002");
         assert_eq!(f(&-0.0005), "-0.0005");
