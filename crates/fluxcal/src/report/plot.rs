@@ -246,7 +246,7 @@ pub fn tick_labeler(lo: f64, hi: f64, labels: usize) -> impl Fn(&f64) -> String 
         0
     };
     let big = lo.abs().max(hi.abs());
-    let sci = big.is_finite() && big > 0.0 && (big < 1e-4 || big >= 1e7);
+    let sci = big.is_finite() && big > 0.0 && !(1e-4..1e7).contains(&big);
     let e_big = if sci { big.log10().floor() as i32 } else { 0 };
     move |v: &f64| {
         let v = if v.abs() <= step * 1e-6 { 0.0 } else { *v };
