@@ -31,9 +31,10 @@ pub struct ApplyArgs {
     pub skip_bad: bool,
     /// Ignore the first N lines of the input (a logger's preamble): line
     /// N+1 is the header. They are not copied: the output starts with the
-    /// header. Messages keep the input's line numbers.
-    #[arg(long, value_name = "N", default_value_t = 0)]
-    pub skip_lines: u64,
+    /// header. Messages keep the input's line numbers [default: the
+    /// calibration file's, else 0].
+    #[arg(long, value_name = "N")]
+    pub skip_lines: Option<u64>,
     #[command(flatten)]
     pub covariates: crate::eval::CovariateColumns,
     /// Frame of the written components: `reference` (the frame of the
@@ -59,6 +60,17 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     }
     csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    // What the options leave unsaid, from the layout the fit recorded.
+    let layout = cal.layout.as_ref();
+    let vector = match (&args.vector.vector, layout) {
+        (Some(v), _) => v.clone(),
+        (None, Some(l)) => l.columns.clone(),
+        (None, None) => args.vector.get(),
+    };
+    let skip_lines = args
+        .skip_lines
+        .or(layout.map(|l| l.skip_lines))
+        .unwrap_or(0);
     let rotation = match (args.frame, &cal.alignment) {
         (Some(Frame::Reference), None) => {
             return Err(crate::Usage(format!(
@@ -71,10 +83,10 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         (_, Some(a)) => Some(a.matrix()),
     };
     let options = csv::ApplyOptions {
-        vector: args.vector.vector.clone(),
+        vector,
         mag_column: args.mag_column.clone(),
         skip_bad: args.skip_bad,
-        skip_lines: args.skip_lines,
+        skip_lines,
         rotation,
     };
     if let Some(covs) = &cal.covariates {

@@ -92,9 +92,10 @@ impl CovariateColumns {
     }
 }
 
-pub fn run(args: EvalArgs) -> Result<()> {
+pub fn run(mut args: EvalArgs) -> Result<()> {
     fluxcal::csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    args.input_args.adopt(&cal)?;
     let (table, b_ref) = args.input_args.load_with_reference(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);
     let rotation = cal.alignment.as_ref().map(|a| a.matrix());
@@ -119,7 +120,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 .map(|n| {
                     fluxcal::csv::read_column_at_lines(
                         &args.input,
-                        args.input_args.skip_lines,
+                        args.input_args.skip_lines(),
                         n,
                         &table.lines,
                     )

@@ -198,7 +198,7 @@ impl CovariateArgs {
             .into_iter()
             .map(|(spec, column, unit)| {
                 let values =
-                    csv::read_column_at_lines(path, input.skip_lines, &column, &table.lines)?;
+                    csv::read_column_at_lines(path, input.skip_lines(), &column, &table.lines)?;
                 Ok(CovariateColumn {
                     spec,
                     column,
@@ -395,11 +395,12 @@ pub fn run(args: FitArgs) -> Result<()> {
     };
     let cal = calibrate(&table.m, &table.f, &options)
         .with_context(|| format!("fitting model '{name}' to {}", args.input.display()))?;
-    let file = fluxcal::format::CalibrationFile::from_calibration(
+    let mut file = fluxcal::format::CalibrationFile::from_calibration(
         &cal,
-        &args.input_args.units,
+        args.input_args.units(),
         args.input.to_str(),
     );
+    file.layout = Some(args.input_args.layout());
     // Written now, renamed into place only after the report is printed: a
     // failed print (a full disk behind stdout) leaves an existing file as it was.
     let mut staged = None;
@@ -510,7 +511,7 @@ fn print_human(
 ) -> String {
     let mut o = String::new();
     let report = &cal.report;
-    let u = &args.input_args.units;
+    let u = args.input_args.units();
     if let Some(sel) = &cal.selection {
         let _ = writeln!(
             o,

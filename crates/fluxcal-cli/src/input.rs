@@ -29,16 +29,18 @@ pub struct InputArgs {
     #[arg(long, value_name = "LAT,LON,ALT_M,DATE", value_parser = parse_site, allow_hyphen_values = true)]
     pub wmm: Option<Site>,
     /// Unit of the raw readings (nT, uT, mG, G, counts): stored in the
-    /// calibration file, and magnitudes implausible for it are warned about.
-    #[arg(long, default_value = "nT", value_parser = parse_units)]
-    pub units: String,
+    /// calibration file, and magnitudes implausible for it are warned about
+    /// [default: the calibration file's for eval/report, else nT].
+    #[arg(long, value_parser = parse_units)]
+    pub units: Option<String>,
     /// Skip malformed rows instead of stopping at the first.
     #[arg(long)]
     pub skip_bad: bool,
     /// Ignore the first N lines of the input (a logger's preamble): line
-    /// N+1 is the header. Messages keep the file's line numbers.
-    #[arg(long, value_name = "N", default_value_t = 0)]
-    pub skip_lines: u64,
+    /// N+1 is the header. Messages keep the file's line numbers [default:
+    /// the calibration file's for eval/report, else 0].
+    #[arg(long, value_name = "N")]
+    pub skip_lines: Option<u64>,
     /// Average all samples with the same label in this column (one sample
     /// per position, the paper's symmetric strategy); positions that were not
     /// still are dropped.
@@ -82,10 +84,80 @@ fn parse_site(s: &str) -> Result<Site, String> {
 }
 
 impl InputArgs {
+    /// The stated unit of the raw readings (`nT` unless given).
+    pub fn units(&self) -> &str {
+        self.units.as_deref().unwrap_or("nT")
+    }
+
     /// The stated unit of the raw readings.
     pub fn unit(&self) -> Unit {
         // `units` went through `parse_units`, so it always parses.
-        self.units.parse().unwrap_or(Unit::Counts)
+        self.units().parse().unwrap_or(Unit::Counts)
+    }
+
+    /// Lines before the header to ignore (0 unless given).
+    pub fn skip_lines(&self) -> u64 {
+        self.skip_lines.unwrap_or(0)
+    }
+
+    /// Takes what the options leave unsaid from a calibration file: its
+    /// recorded input layout (vector columns, reference, preamble lines)
+    /// and the unit of its readings. Options given on the command line
+    /// win; the reference is taken only when none of --ref-col, --field,
+    /// --wmm and --ref-cols is given (and a vector reference only without
+    /// --average-by/--detect-stationary, which it cannot be combined with).
+    pub fn adopt(&mut self, cal: &fluxcal::CalibrationFile) -> Result<()> {
+        if self.units.is_none() {
+            self.units = Some(cal.units.clone());
+        }
+        let Some(layout) = &cal.layout else {
+            return Ok(());
+        };
+        if self.vector.vector.is_none() {
+            self.vector.vector = Some(layout.columns.clone());
+        }
+        if self.skip_lines.is_none() {
+            self.skip_lines = Some(layout.skip_lines);
+        }
+        let given = self.reference.reference.is_some()
+            || self.field.is_some()
+            || self.wmm.is_some()
+            || self.ref_cols.is_some();
+        if !given {
+            if let Some(c) = &layout.reference_column {
+                self.reference.reference = Some(c.clone());
+            } else if let Some(f) = layout.field {
+                self.field = Some(f);
+            } else if let Some(w) = &layout.wmm {
+                self.wmm = Some(w.parse::<Site>().with_context(|| {
+                    "the calibration file's layout.wmm: give the reference with --ref-col, --field or --wmm"
+                })?);
+            } else if let Some(r) = &layout.reference_columns {
+                if self.average_by.is_none() && !self.detect_stationary {
+                    self.ref_cols = Some(r.clone());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The input layout these options read (recorded in a calibration
+    /// file by `fit`).
+    pub fn layout(&self) -> fluxcal::format::InputLayout {
+        let constant = self.field.is_some() || self.wmm.is_some() || self.ref_cols.is_some();
+        fluxcal::format::InputLayout {
+            columns: self.vector.get(),
+            reference_column: (!constant).then(|| self.reference.get()),
+            field: self.field,
+            wmm: self.wmm.map(|s| {
+                format!(
+                    "{},{},{},{:04}-{:02}-{:02}",
+                    s.latitude_deg, s.longitude_deg, s.altitude_m, s.year, s.month, s.day
+                )
+            }),
+            reference_columns: self.ref_cols.clone(),
+            skip_lines: self.skip_lines(),
+        }
     }
 
     /// The constant reference, from --field or --wmm (printing the model).
@@ -126,8 +198,8 @@ impl InputArgs {
         if path.as_os_str() == csv::STDIO {
             return;
         }
-        let col = &self.reference.reference;
-        let has = csv::CsvInput::open_skipping(path, self.skip_lines)
+        let col = &self.reference.get();
+        let has = csv::CsvInput::open_skipping(path, self.skip_lines())
             .is_ok_and(|input| input.header_names().iter().any(|h| h == col));
         if has {
             let from = if self.field.is_some() {
@@ -147,7 +219,7 @@ impl InputArgs {
         let Some(cols) = &self.ref_cols else {
             return Ok((self.load(path)?, None));
         };
-        if let Some(c) = cols.iter().find(|c| self.vector.vector.contains(c)) {
+        if let Some(c) = cols.iter().find(|c| self.vector.get().contains(c)) {
             return Err(crate::Usage(format!(
                 "column '{c}' is named both as a vector component (--cols) and as a reference component (--ref-cols)"
             ))
@@ -163,18 +235,18 @@ impl InputArgs {
         // then the three reference columns on the same lines.
         let options = ReadOptions {
             columns: Columns {
-                vector: self.vector.vector.clone(),
+                vector: self.vector.get(),
                 reference: None,
             },
             field: Some(1.0),
             skip_bad: self.skip_bad,
-            skip_lines: self.skip_lines,
+            skip_lines: self.skip_lines(),
         };
         let mut table = csv::read_samples(path, &options)?;
         crate::report_skipped(&table.skipped);
         let columns = cols
             .iter()
-            .map(|c| csv::read_column_at_lines(path, self.skip_lines, c, &table.lines))
+            .map(|c| csv::read_column_at_lines(path, self.skip_lines(), c, &table.lines))
             .collect::<fluxcal::Result<Vec<Vec<f64>>>>()?;
         let b: Vec<[f64; 3]> = (0..table.m.len())
             .map(|k| [columns[0][k], columns[1][k], columns[2][k]])
@@ -210,11 +282,12 @@ impl InputArgs {
             )
             .into());
         }
+        let reference_column = self.reference.get();
         if let Some(c) = self
             .vector
-            .vector
+            .get()
             .iter()
-            .find(|c| **c == self.reference.reference)
+            .find(|c| **c == reference_column)
         {
             if self.field.is_none() && self.wmm.is_none() {
                 return Err(crate::Usage(format!(
@@ -225,14 +298,14 @@ impl InputArgs {
         }
         let field = self.constant_field()?;
         let columns = Columns {
-            vector: self.vector.vector.clone(),
-            reference: field.is_none().then(|| self.reference.reference.clone()),
+            vector: self.vector.get(),
+            reference: field.is_none().then_some(reference_column),
         };
         let options = ReadOptions {
             columns,
             field,
             skip_bad: self.skip_bad,
-            skip_lines: self.skip_lines,
+            skip_lines: self.skip_lines(),
         };
         let (table, labels) = match &self.average_by {
             Some(col) => {
@@ -288,7 +361,7 @@ impl InputArgs {
     /// The segment report, on standard error (standard output may be JSON).
     fn print_segments(&self, p: &Prepared, raw: usize) {
         const MAX_ROWS: usize = 100;
-        let u = &self.units;
+        let u = self.units();
         let what = match &self.average_by {
             Some(col) => format!("positions labelled by column '{col}'"),
             None => format!("still segments (window {} samples)", self.still_window),

@@ -80,19 +80,37 @@ enum Command {
 /// Column names of the CSV input, shared by the subcommands.
 #[derive(Debug, Clone, Args)]
 pub struct VectorColumns {
-    /// Names of the three raw vector columns, comma separated.
-    #[arg(long = "cols", value_name = "X,Y,Z", default_value = "x,y,z", value_parser = parse_three)]
-    pub vector: [String; 3],
+    /// Names of the three raw vector columns, comma separated [default:
+    /// the calibration file's columns for apply/eval/report, else x,y,z].
+    #[arg(long = "cols", value_name = "X,Y,Z", value_parser = parse_three)]
+    pub vector: Option<[String; 3]>,
+}
+
+impl VectorColumns {
+    /// The columns given, or `x,y,z`.
+    pub fn get(&self) -> [String; 3] {
+        self.vector
+            .clone()
+            .unwrap_or_else(|| ["x", "y", "z"].map(String::from))
+    }
 }
 
 /// The reference-magnitude column.
 #[derive(Debug, Clone, Args)]
 pub struct ReferenceColumn {
     /// Name of the scalar reference column (true field magnitude, e.g. from a
-    /// proton magnetometer), in the unit the calibrated output should have.
+    /// proton magnetometer), in the unit the calibrated output should have
+    /// [default: the calibration file's reference for eval/report, else f].
     // Refused with --field or --wmm, where it would be silently ignored.
-    #[arg(long = "ref-col", value_name = "NAME", default_value = "f", conflicts_with_all = ["field", "wmm"])]
-    pub reference: String,
+    #[arg(long = "ref-col", value_name = "NAME", conflicts_with_all = ["field", "wmm"])]
+    pub reference: Option<String>,
+}
+
+impl ReferenceColumn {
+    /// The column given, or `f`.
+    pub fn get(&self) -> String {
+        self.reference.clone().unwrap_or_else(|| "f".into())
+    }
 }
 
 fn parse_three(s: &str) -> Result<[String; 3], String> {

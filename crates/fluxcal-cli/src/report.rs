@@ -31,9 +31,10 @@ pub struct ReportArgs {
     pub input_args: crate::input::InputArgs,
 }
 
-pub fn run(args: ReportArgs) -> Result<()> {
+pub fn run(mut args: ReportArgs) -> Result<()> {
     csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    args.input_args.adopt(&cal)?;
     let table = args.input_args.load(&args.input)?;
     let report =
         fluxcal::report::build(&cal, &table.m, &table.f, &args.input.display().to_string())?;

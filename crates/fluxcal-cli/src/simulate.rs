@@ -220,6 +220,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
             version: fluxcal::format::VERSION,
             covariates: None,
             alignment: None,
+            layout: None,
             model: model.to_string(),
             units: "nT".into(),
             params: p.clone(),

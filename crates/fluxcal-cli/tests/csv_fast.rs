@@ -233,6 +233,7 @@ fn standard_input_streams_through_the_fast_path() {
         version: fluxcal::format::VERSION,
         covariates: None,
         alignment: None,
+        layout: None,
         model: "poly3".into(),
         units: "nT".into(),
         params: Params {

@@ -173,6 +173,7 @@ fn calibration_file() -> impl Strategy<Value = CalibrationFile> {
                 version: VERSION,
                 covariates: None,
                 alignment: None,
+                layout: None,
                 model: model.to_string(),
                 units,
                 params: Params {

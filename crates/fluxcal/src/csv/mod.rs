@@ -166,6 +166,7 @@ mod tests {
             version: VERSION,
             covariates: None,
             alignment: None,
+            layout: None,
             model: "poly3".into(),
             units: "nT".into(),
             params: Params {

@@ -585,6 +585,7 @@ mod tests {
             version: VERSION,
             covariates: None,
             alignment: None,
+            layout: None,
             model: "poly3,2,0".into(),
             units: "nT".into(),
             params: Params {

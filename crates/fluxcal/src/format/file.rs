@@ -174,6 +174,93 @@ pub struct CalibrationFile {
     /// outputs components in that frame when it is present.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub alignment: Option<Alignment>,
+    /// How the samples were read from the file the calibration was fitted
+    /// to (columns, reference, preamble lines): `apply`, `eval` and
+    /// `report` read their input the same way unless told otherwise.
+    /// Absent in files written before fluxcal recorded it (the readers'
+    /// defaults then apply).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout: Option<InputLayout>,
+}
+
+/// The input layout of a calibration file (its `layout` block): how the
+/// CSV the calibration was fitted to was read. The unit of the readings is
+/// the file's `units` and the covariate columns are the `covariates`
+/// blocks' `column`s, so neither is repeated here.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputLayout {
+    /// The three raw vector columns (`--cols`).
+    pub columns: [String; 3],
+    /// The scalar reference column (`--ref-col`), when the reference was
+    /// a column.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_column: Option<String>,
+    /// The constant field magnitude (`--field`), in the reference's unit,
+    /// when the reference was a constant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<f64>,
+    /// The World Magnetic Model site and date (`--wmm`,
+    /// `LAT,LON,ALT_M,YYYY-MM-DD`), when the reference was the model's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wmm: Option<String>,
+    /// The three vector-reference columns (`--ref-cols`), when the
+    /// reference was a vector.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_columns: Option<[String; 3]>,
+    /// Lines before the header that were ignored (`--skip-lines`);
+    /// absent when 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub skip_lines: u64,
+}
+
+/// Whether a count is 0 (serde's `skip_serializing_if`).
+fn is_zero(n: &u64) -> bool {
+    *n == 0
+}
+
+impl InputLayout {
+    /// Checks the block: three different non-empty vector columns, at
+    /// most one reference, a positive finite constant field.
+    pub(crate) fn validate(&self) -> std::result::Result<(), String> {
+        let c = &self.columns;
+        if c.iter().any(|s| s.trim().is_empty()) || c[0] == c[1] || c[0] == c[2] || c[1] == c[2]
+        {
+            return Err(format!(
+                "layout.columns must be three different column names, got {c:?}"
+            ));
+        }
+        let references = usize::from(self.reference_column.is_some())
+            + usize::from(self.field.is_some())
+            + usize::from(self.wmm.is_some())
+            + usize::from(self.reference_columns.is_some());
+        if references > 1 {
+            return Err(
+                "layout names more than one reference (reference_column, field, wmm, reference_columns): keep one".into(),
+            );
+        }
+        if let Some(f) = self.field {
+            if !(f.is_finite() && f > 0.0) {
+                return Err(format!(
+                    "layout.field is {f}: a constant field magnitude is a positive finite number"
+                ));
+            }
+        }
+        if let Some(r) = &self.reference_column {
+            if r.trim().is_empty() {
+                return Err("layout.reference_column is empty".into());
+            }
+        }
+        if let Some(r) = &self.reference_columns {
+            if r.iter().any(|s| s.trim().is_empty()) || r[0] == r[1] || r[0] == r[2] || r[1] == r[2]
+            {
+                return Err(format!(
+                    "layout.reference_columns must be three different column names, got {r:?}"
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl CalibrationFile {
@@ -229,6 +316,7 @@ impl CalibrationFile {
                 vector: None,
             }),
             alignment: None,
+            layout: None,
         }
     }
 
@@ -318,6 +406,9 @@ impl CalibrationFile {
         }
         if let Some(a) = &file.alignment {
             a.validate().map_err(bad)?;
+        }
+        if let Some(l) = &file.layout {
+            l.validate().map_err(bad)?;
         }
         check_units(&file.units).map_err(bad)?;
         check_structure(&file.params, spec, &file.model).map_err(bad)?;
