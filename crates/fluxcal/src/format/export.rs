@@ -163,14 +163,245 @@ fn exportable_covariates(cal: &CalibrationFile) -> Result<&[Covariate]> {
     Ok(covs)
 }
 
-/// Source code applying the calibration in `cal`; `name` prefixes every
-/// identifier (`{name}_apply`, `{NAME}_OFFSET`, ...); `source` (e.g. the
-/// calibration file's path) is named in the header comment.
+/// The floating-point type of the exported code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// `double` / `f64`: the numbers of `fluxcal apply` to rounding.
+    #[default]
+    F64,
+    /// `float` / `f32`, for microcontrollers without a double-precision
+    /// FPU: the constants are rounded to the nearest `f32` and the
+    /// arithmetic is single precision; the generated file states the error
+    /// this makes against the f64 calibration ([`f32_error`]).
+    F32,
+}
+
+impl FromStr for Precision {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Precision> {
+        match s.to_ascii_lowercase().as_str() {
+            "f64" | "double" => Ok(Precision::F64),
+            "f32" | "float" => Ok(Precision::F32),
+            other => Err(Error::option(
+                "precision",
+                format!("unknown precision '{other}': use f32 or f64"),
+            )),
+        }
+    }
+}
+
+/// The type names of a [`Precision`] in generated code.
+struct Types {
+    /// The C type.
+    dt: &'static str,
+    /// The Rust type.
+    rt: &'static str,
+    /// The literal 1 of the type (C: `1.0f` for float, so that the
+    /// expression stays single precision).
+    one: &'static str,
+}
+
+impl Precision {
+    fn types(self, lang: Lang) -> Types {
+        match (self, lang) {
+            (Precision::F64, _) => Types {
+                dt: "double",
+                rt: "f64",
+                one: "1.0",
+            },
+            (Precision::F32, Lang::C) => Types {
+                dt: "float",
+                rt: "f32",
+                one: "1.0f",
+            },
+            (Precision::F32, Lang::Rust) => Types {
+                dt: "float",
+                rt: "f32",
+                one: "1.0",
+            },
+        }
+    }
+
+    /// A literal of `x` in the type: the shortest form that reads back to
+    /// `x` (f64), or to `x` rounded to the nearest f32 (with C's `f`
+    /// suffix; Rust takes the type from the constant's).
+    fn literal(self, x: f64, lang: Lang) -> String {
+        match (self, lang) {
+            (Precision::F64, _) => lit(x),
+            (Precision::F32, Lang::C) => format!("{:?}f", x as f32),
+            (Precision::F32, Lang::Rust) => format!("{:?}", x as f32),
+        }
+    }
+}
+
+/// The scalar parts of a calibration in f32, in the layout of the
+/// generated code.
+struct Single {
+    offset: [f32; 3],
+    k: [Vec<f32>; 3],
+    /// T00, T01, T11, T20, T21.
+    t: [f32; 5],
+}
+
+/// One reading through the generated f32 code, operation for operation
+/// (offsets and `k_i[0]` moved to the covariates `values` as
+/// [`drift_lines`] writes it, Horner scale factors, then `T`).
+fn apply_single(c: &Single, covs: &[Covariate], values: &[f64], m: [f32; 3]) -> [f32; 3] {
+    let mut e = c.offset;
+    let mut rel: [Option<f32>; 3] = [None; 3];
+    for (cov, &v) in covs.iter().zip(values) {
+        let (lo, hi, r) = (cov.range[0] as f32, cov.range[1] as f32, cov.reference as f32);
+        let v = v as f32;
+        let u = (if v < lo { lo } else if v > hi { hi } else { v }) - r;
+        let order = cov.coefficients.order();
+        let poly = |g: &[Vec<f64>], i: usize| {
+            let mut p = g[i][order - 1] as f32 * u;
+            for n in (0..order - 1).rev() {
+                p = (p + g[i][n] as f32) * u;
+            }
+            p
+        };
+        if let Some(g) = &cov.coefficients.offset {
+            for i in 0..3 {
+                e[i] += poly(g, i);
+            }
+        }
+        if let Some(g) = &cov.coefficients.scale {
+            for i in 0..3 {
+                let p = poly(g, i);
+                rel[i] = Some(rel[i].map_or(p, |prev| prev + p));
+            }
+        }
+    }
+    let v: [f32; 3] = std::array::from_fn(|i| {
+        let k = &c.k[i];
+        let k0 = match (rel.iter().all(Option::is_some), rel[i]) {
+            (true, Some(r)) => k[0] * (1.0 + r),
+            _ => k[0],
+        };
+        let order = k.len() - 1;
+        let coef = |n: usize| if n == 0 { k0 } else { k[n] };
+        let mut h = coef(order);
+        for n in (0..order).rev() {
+            h = h * m[i] + coef(n);
+        }
+        h * (m[i] - e[i])
+    });
+    [
+        c.t[0] * v[0] + c.t[1] * v[1],
+        c.t[2] * v[1],
+        c.t[3] * v[0] + c.t[4] * v[1] + v[2],
+    ]
+}
+
+/// The error of the f32 export of `cal` against its f64 calibration (the
+/// numbers of `fluxcal apply`): `(max |ΔB|, RMS |ΔB|, max |ΔB| / |B|,
+/// readings)` over raw readings whose calibrated field covers the
+/// sphere of directions (500 Fibonacci directions) at each end of the
+/// fit's field range (`fit.extrapolation.field_range`, else the
+/// layout's constant field), mapped back through the linear part
+/// `offset + (T diag(k0))^-1 B`, and, with covariates, at each
+/// covariate's reference and at both ends of its fitted range. `None`
+/// when the file records no field magnitude.
+pub fn f32_error(cal: &CalibrationFile) -> Option<(f64, f64, f64, usize)> {
+    let covs = cal.covariates.as_deref().unwrap_or(&[]);
+    let fields: Vec<f64> = match (
+        cal.fit.as_ref().and_then(|f| f.extrapolation.as_ref()),
+        cal.layout.as_ref().and_then(|l| l.field),
+    ) {
+        (Some(x), _) if x.field_range[0] < x.field_range[1] => x.field_range.to_vec(),
+        (Some(x), _) => vec![x.field_range[0]],
+        (None, Some(f)) => vec![f],
+        (None, None) => return None,
+    };
+    if !fields.iter().all(|f| f.is_finite() && *f > 0.0) {
+        return None;
+    }
+    let p = &cal.params;
+    let t = angle_matrix(
+        p.alpha_deg.to_radians(),
+        p.beta_deg.to_radians(),
+        p.gamma_deg.to_radians(),
+    );
+    let single = Single {
+        offset: p.offset.map(|v| v as f32),
+        k: p.k.clone().map(|k| k.iter().map(|&v| v as f32).collect()),
+        t: [t[0][0], t[0][1], t[1][1], t[2][0], t[2][1]].map(|v| v as f32),
+    };
+    let linear = nalgebra::Matrix3::from_fn(|i, j| t[i][j] * p.k[j][0]);
+    let inv = linear.try_inverse()?;
+    // The covariate settings: each covariate at its reference and at the
+    // ends of its range, the others at their references.
+    let mut settings: Vec<Vec<f64>> = vec![covs.iter().map(|c| c.reference).collect()];
+    for (j, c) in covs.iter().enumerate() {
+        for end in c.range {
+            let mut v: Vec<f64> = covs.iter().map(|c| c.reference).collect();
+            v[j] = end;
+            settings.push(v);
+        }
+    }
+    const DIRECTIONS: usize = 500;
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let (mut worst, mut sum2, mut worst_rel, mut n) = (0.0f64, 0.0, 0.0f64, 0usize);
+    for values in &settings {
+        let u: Vec<f64> = covs
+            .iter()
+            .zip(values)
+            .map(|(c, &v)| c.offset_of(v, crate::model::covariate::Outside::Clamp).0)
+            .collect();
+        let at = crate::model::covariate::params_at(p, covs, &u);
+        let ap = at.applier();
+        for &f in &fields {
+            for d in 0..DIRECTIONS {
+                let z = 1.0 - 2.0 * (d as f64 + 0.5) / DIRECTIONS as f64;
+                let r = (1.0 - z * z).sqrt();
+                let phi = golden * d as f64;
+                let b = nalgebra::Vector3::new(f * r * phi.cos(), f * r * phi.sin(), f * z);
+                let m0 = inv * b;
+                let m = [0, 1, 2].map(|i| m0[i] + p.offset[i]);
+                let want = ap.apply(m);
+                let got = apply_single(&single, covs, values, m.map(|v| v as f32));
+                let err = crate::model::norm([0, 1, 2].map(|i| got[i] as f64 - want[i]));
+                let mag = crate::model::norm(want);
+                if !(err.is_finite() && mag > 0.0) {
+                    return Some((f64::INFINITY, f64::INFINITY, f64::INFINITY, n + 1));
+                }
+                worst = worst.max(err);
+                worst_rel = worst_rel.max(err / mag);
+                sum2 += err * err;
+                n += 1;
+            }
+        }
+    }
+    Some((worst, (sum2 / n as f64).sqrt(), worst_rel, n))
+}
+
+/// Source code applying the calibration in `cal` in double precision
+/// ([`export_with`] with [`Precision::F64`]).
 pub fn export(
     cal: &CalibrationFile,
     lang: Lang,
     name: &str,
     source: Option<&str>,
+) -> Result<String> {
+    export_with(cal, lang, name, source, Precision::F64)
+}
+
+/// Source code applying the calibration in `cal`; `name` prefixes every
+/// identifier (`{name}_apply`, `{NAME}_OFFSET`, ...); `source` (e.g. the
+/// calibration file's path) is named in the header comment; `prec` is the
+/// floating-point type of the constants and the arithmetic.
+///
+/// C is a header: an include guard `{NAME}_CALIBRATION_H`, `static const`
+/// constants and `static inline` functions, so that several translation
+/// units can include it (C99; clean under `-Wall -Wextra
+/// -Wmissing-prototypes`). Rust is a module of `pub const`s and `pub fn`s.
+pub fn export_with(
+    cal: &CalibrationFile,
+    lang: Lang,
+    name: &str,
+    source: Option<&str>,
+    prec: Precision,
 ) -> Result<String> {
     check_name(name)?;
     cal.params
@@ -185,6 +416,32 @@ pub fn export(
         p.beta_deg.to_radians(),
         p.gamma_deg.to_radians(),
     );
+    let Types { dt, rt, .. } = prec.types(lang);
+    let lv = |x: f64| prec.literal(x, lang);
+    if prec == Precision::F32 {
+        let all = p
+            .k
+            .iter()
+            .flatten()
+            .chain(&p.offset)
+            .copied()
+            .chain(covs.iter().flat_map(|c| {
+                let groups = [&c.coefficients.offset, &c.coefficients.scale];
+                groups
+                    .into_iter()
+                    .flatten()
+                    .flatten()
+                    .flatten()
+                    .copied()
+                    .chain([c.reference, c.range[0], c.range[1]])
+                    .collect::<Vec<_>>()
+            }));
+        if let Some(v) = all.into_iter().find(|v| !(*v as f32).is_finite()) {
+            return Err(Error::InvalidData(format!(
+                "the calibration cannot be exported in f32: the constant {v:e} is outside the f32 range; use --precision f64"
+            )));
+        }
+    }
     let mut s = String::new();
     let (c0, c1, cl) = match lang {
         Lang::C => ("/*", " *", " */"),
@@ -207,9 +464,48 @@ pub fn export(
     if let Some(fit) = &cal.fit {
         let _ = writeln!(
             s,
-            "{c1} Fitted to {} samples: RMS |m|-F {} before, |B|-F {} after (eq. 8).",
+            "{c1} Fitted to {} samples: RMS |m|-F {} before, |B|-F {} after (eq. 8), in the reference's unit.",
             fit.n, fit.rms_before, fit.rms_after
         );
+    }
+    if let Some(l) = &cal.layout {
+        let reference = match (&l.reference_column, l.field, &l.wmm, &l.reference_columns) {
+            (Some(c), ..) => format!("column '{}'", comment_text(c)),
+            (_, Some(f), ..) => format!("the constant field {}", lit(f)),
+            (_, _, Some(w), _) => format!("the World Magnetic Model at {}", comment_text(w)),
+            (.., Some(r)) => format!("the vector columns {}", comment_text(&r.join(","))),
+            _ => "unknown".into(),
+        };
+        let _ = writeln!(
+            s,
+            "{c1} Reference: {reference}; readings from columns {}.",
+            comment_text(&l.columns.join(","))
+        );
+    }
+    match prec {
+        Precision::F64 => {}
+        Precision::F32 => match f32_error(cal) {
+            Some((worst, rms, rel, n)) => {
+                let _ = writeln!(
+                    s,
+                    "{c1} Single precision: against fluxcal apply (f64), |B_f32 - B| is at most {worst:.3e}"
+                );
+                let _ = writeln!(
+                    s,
+                    "{c1}   (RMS {rms:.3e}, reference's unit; at most {rel:.2e} of |B|) on {n} readings over all"
+                );
+                let _ = writeln!(
+                    s,
+                    "{c1}   directions at the fitted field (measured with IEEE f32 arithmetic in this order)."
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    s,
+                    "{c1} Single precision: the error against fluxcal apply (f64) was not measured: the file records no field magnitude."
+                );
+            }
+        },
     }
     let _ = writeln!(
         s,
@@ -247,11 +543,13 @@ pub fn export(
         );
     }
     let _ = writeln!(s, "{c1} Self-contained: no headers, crates or libraries.");
+    let guard = format!("{upper}_CALIBRATION_H");
     if lang == Lang::C {
         let _ = writeln!(s, "{cl}");
+        let _ = writeln!(s, "\n#ifndef {guard}\n#define {guard}");
     }
     let axes = ["X", "Y", "Z"];
-    let list = |v: &[f64]| v.iter().map(|&x| lit(x)).collect::<Vec<_>>().join(", ");
+    let list = |v: &[f64]| v.iter().map(|&x| lv(x)).collect::<Vec<_>>().join(", ");
     let tnames = [
         ("T00", t[0][0]),
         ("T01", t[0][1]),
@@ -265,7 +563,7 @@ pub fn export(
             let _ = writeln!(s, "\n/* Offsets Er1..Er3, raw units. */");
             let _ = writeln!(
                 s,
-                "static const double {upper}_OFFSET[3] = {{{}}};",
+                "static const {dt} {upper}_OFFSET[3] = {{{}}};",
                 list(&p.offset)
             );
             let _ = writeln!(
@@ -275,7 +573,7 @@ pub fn export(
             for (i, a) in axes.iter().enumerate() {
                 let _ = writeln!(
                     s,
-                    "static const double {upper}_K{a}[{}] = {{{}}};",
+                    "static const {dt} {upper}_K{a}[{}] = {{{}}};",
                     p.k[i].len(),
                     list(&p.k[i])
                 );
@@ -285,7 +583,7 @@ pub fn export(
                 "/* Non-zero entries of T: T02 = T10 = T12 = 0, T22 = 1. */"
             );
             for (n, v) in tnames {
-                let _ = writeln!(s, "static const double {upper}_{n} = {};", lit(v));
+                let _ = writeln!(s, "static const {dt} {upper}_{n} = {};", lv(v));
             }
             for (c, (_, konst)) in covs.iter().zip(&args) {
                 let order = c.coefficients.order();
@@ -294,9 +592,9 @@ pub fn export(
                     "/* {} drift: reference, fitted range, coefficients [axis][p - 1]. */",
                     c.kind
                 );
-                let _ = writeln!(s, "static const double {konst}_REF = {};", lit(c.reference));
-                let _ = writeln!(s, "static const double {konst}_MIN = {};", lit(c.range[0]));
-                let _ = writeln!(s, "static const double {konst}_MAX = {};", lit(c.range[1]));
+                let _ = writeln!(s, "static const {dt} {konst}_REF = {};", lv(c.reference));
+                let _ = writeln!(s, "static const {dt} {konst}_MIN = {};", lv(c.range[0]));
+                let _ = writeln!(s, "static const {dt} {konst}_MAX = {};", lv(c.range[1]));
                 for (group, g) in [
                     ("DOFFSET", &c.coefficients.offset),
                     ("DSCALE", &c.coefficients.scale),
@@ -306,13 +604,13 @@ pub fn export(
                             g.iter().map(|r| format!("{{{}}}", list(r))).collect();
                         let _ = writeln!(
                             s,
-                            "static const double {konst}_{group}[3][{order}] = {{{}}};",
+                            "static const {dt} {konst}_{group}[3][{order}] = {{{}}};",
                             rows.join(", ")
                         );
                     }
                 }
             }
-            let extra: String = args.iter().map(|(a, _)| format!(", double {a}")).collect();
+            let extra: String = args.iter().map(|(a, _)| format!(", {dt} {a}")).collect();
             let what = if covs.is_empty() {
                 ""
             } else {
@@ -321,10 +619,10 @@ pub fn export(
             let _ = writeln!(s, "\n/* Calibrated vector b of one raw reading m{what}. */");
             let _ = writeln!(
                 s,
-                "void {name}_apply(const double m[3]{extra}, double b[3])\n{{"
+                "static inline void {name}_apply(const {dt} m[3]{extra}, {dt} b[3])\n{{"
             );
-            let _ = writeln!(s, "    const double x = m[0], y = m[1], z = m[2];");
-            let (e_of, k0_of) = drift_lines(&mut s, lang, covs, &args, &upper);
+            let _ = writeln!(s, "    const {dt} x = m[0], y = m[1], z = m[2];");
+            let (e_of, k0_of) = drift_lines(&mut s, lang, prec, covs, &args, &upper);
             for (i, a) in axes.iter().enumerate() {
                 let e = horner_expr(p.k[i].len() - 1, x[i], |n| match (n, &k0_of) {
                     (0, Some(k0)) => k0[i].clone(),
@@ -332,7 +630,7 @@ pub fn export(
                 });
                 let _ = writeln!(
                     s,
-                    "    const double v{} = {e} * ({} - {});",
+                    "    const {dt} v{} = {e} * ({} - {});",
                     x[i], x[i], e_of[i]
                 );
             }
@@ -345,7 +643,7 @@ pub fn export(
             let _ = writeln!(s, "\n/// Offsets Er1..Er3, raw units.");
             let _ = writeln!(
                 s,
-                "pub const {upper}_OFFSET: [f64; 3] = [{}];",
+                "pub const {upper}_OFFSET: [{rt}; 3] = [{}];",
                 list(&p.offset)
             );
             for (i, a) in axes.iter().enumerate() {
@@ -356,7 +654,7 @@ pub fn export(
                 );
                 let _ = writeln!(
                     s,
-                    "pub const {upper}_K{a}: [f64; {}] = [{}];",
+                    "pub const {upper}_K{a}: [{rt}; {}] = [{}];",
                     p.k[i].len(),
                     list(&p.k[i])
                 );
@@ -367,25 +665,25 @@ pub fn export(
                     "/// Entry {} of the angle matrix T of eq. 1 (T02 = T10 = T12 = 0, T22 = 1).",
                     &n[1..]
                 );
-                let _ = writeln!(s, "pub const {upper}_{n}: f64 = {};", lit(v));
+                let _ = writeln!(s, "pub const {upper}_{n}: {rt} = {};", lv(v));
             }
             for c in covs.iter().zip(&args) {
                 let (c, (_, konst)) = c;
                 let order = c.coefficients.order();
                 let _ = writeln!(s, "/// Reference of the {} drift.", c.kind);
-                let _ = writeln!(s, "pub const {konst}_REF: f64 = {};", lit(c.reference));
+                let _ = writeln!(s, "pub const {konst}_REF: {rt} = {};", lv(c.reference));
                 let _ = writeln!(
                     s,
                     "/// Fitted range of the {} (values outside are clamped).",
                     c.kind
                 );
-                let _ = writeln!(s, "pub const {konst}_MIN: f64 = {};", lit(c.range[0]));
+                let _ = writeln!(s, "pub const {konst}_MIN: {rt} = {};", lv(c.range[0]));
                 let _ = writeln!(
                     s,
                     "/// Fitted range of the {} (values outside are clamped).",
                     c.kind
                 );
-                let _ = writeln!(s, "pub const {konst}_MAX: f64 = {};", lit(c.range[1]));
+                let _ = writeln!(s, "pub const {konst}_MAX: {rt} = {};", lv(c.range[1]));
                 for (group, what, g) in [
                     ("DOFFSET", "Offset drift", &c.coefficients.offset),
                     ("DSCALE", "Relative scale drift", &c.coefficients.scale),
@@ -396,22 +694,22 @@ pub fn export(
                         let _ = writeln!(s, "/// {what} with the {}, `[axis][p - 1]`.", c.kind);
                         let _ = writeln!(
                             s,
-                            "pub const {konst}_{group}: [[f64; {order}]; 3] = [{}];",
+                            "pub const {konst}_{group}: [[{rt}; {order}]; 3] = [{}];",
                             rows.join(", ")
                         );
                     }
                 }
             }
-            let extra: String = args.iter().map(|(a, _)| format!(", {a}: f64")).collect();
+            let extra: String = args.iter().map(|(a, _)| format!(", {a}: {rt}")).collect();
             let what = if covs.is_empty() {
                 ""
             } else {
                 " at the given covariates"
             };
             let _ = writeln!(s, "\n/// Calibrated vector of one raw reading `m`{what}.");
-            let _ = writeln!(s, "pub fn {name}_apply(m: [f64; 3]{extra}) -> [f64; 3] {{");
+            let _ = writeln!(s, "pub fn {name}_apply(m: [{rt}; 3]{extra}) -> [{rt}; 3] {{");
             let _ = writeln!(s, "    let [x, y, z] = m;");
-            let (e_of, k0_of) = drift_lines(&mut s, lang, covs, &args, &upper);
+            let (e_of, k0_of) = drift_lines(&mut s, lang, prec, covs, &args, &upper);
             for (i, a) in axes.iter().enumerate() {
                 let e = horner_expr(p.k[i].len() - 1, x[i], |n| match (n, &k0_of) {
                     (0, Some(k0)) => k0[i].clone(),
@@ -428,7 +726,10 @@ pub fn export(
         }
     }
     if let Some(a) = &cal.alignment {
-        alignment_block(&mut s, a, lang, name);
+        alignment_block(&mut s, a, lang, name, prec);
+    }
+    if lang == Lang::C {
+        let _ = writeln!(s, "\n#endif /* {guard} */");
     }
     Ok(s)
 }
@@ -437,10 +738,18 @@ pub fn export(
 /// ([`crate::model::alignment`]) as a constant, and `{name}_apply_reference`,
 /// which applies the calibration and then the rotation (the components
 /// `fluxcal apply` writes for such a file).
-fn alignment_block(s: &mut String, a: &crate::model::alignment::Alignment, lang: Lang, name: &str) {
+fn alignment_block(
+    s: &mut String,
+    a: &crate::model::alignment::Alignment,
+    lang: Lang,
+    name: &str,
+    prec: Precision,
+) {
     let upper = name.to_ascii_uppercase();
+    let Types { dt, rt, .. } = prec.types(lang);
+    let lv = |x: f64| prec.literal(x, lang);
     let r = a.matrix();
-    let rows = r.map(|row| row.map(lit).join(", "));
+    let rows = r.map(|row| row.map(lv).join(", "));
     let why = format!(
         "Rotation R to the frame of the reference {} (B_ref = R B), roll {} deg, pitch {} deg, yaw {} deg, R = Rz(yaw) Ry(pitch) Rx(roll).",
         comment_text(&a.frame.join(",")),
@@ -458,7 +767,7 @@ fn alignment_block(s: &mut String, a: &crate::model::alignment::Alignment, lang:
             let _ = writeln!(s, "\n/* {why} */");
             let _ = writeln!(
                 s,
-                "static const double {upper}_R[3][3] = {{{{{}}}, {{{}}}, {{{}}}}};",
+                "static const {dt} {upper}_R[3][3] = {{{{{}}}, {{{}}}, {{{}}}}};",
                 rows[0], rows[1], rows[2]
             );
             let _ = writeln!(
@@ -467,9 +776,9 @@ fn alignment_block(s: &mut String, a: &crate::model::alignment::Alignment, lang:
             );
             let _ = writeln!(
                 s,
-                "void {name}_apply_reference(const double m[3], double out[3])\n{{"
+                "static inline void {name}_apply_reference(const {dt} m[3], {dt} out[3])\n{{"
             );
-            let _ = writeln!(s, "    double b[3];");
+            let _ = writeln!(s, "    {dt} b[3];");
             let _ = writeln!(s, "    {name}_apply(m, b);");
             for i in 0..3 {
                 let _ = writeln!(s, "    out[{i}] = {};", rb(i, "b"));
@@ -480,7 +789,7 @@ fn alignment_block(s: &mut String, a: &crate::model::alignment::Alignment, lang:
             let _ = writeln!(s, "\n/// {why}");
             let _ = writeln!(
                 s,
-                "pub const {upper}_R: [[f64; 3]; 3] = [[{}], [{}], [{}]];",
+                "pub const {upper}_R: [[{rt}; 3]; 3] = [[{}], [{}], [{}]];",
                 rows[0], rows[1], rows[2]
             );
             let _ = writeln!(
@@ -489,7 +798,7 @@ fn alignment_block(s: &mut String, a: &crate::model::alignment::Alignment, lang:
             );
             let _ = writeln!(
                 s,
-                "pub fn {name}_apply_reference(m: [f64; 3]) -> [f64; 3] {{"
+                "pub fn {name}_apply_reference(m: [{rt}; 3]) -> [{rt}; 3] {{"
             );
             let _ = writeln!(s, "    let b = {name}_apply(m);");
             let _ = writeln!(s, "    [{}, {}, {}]", rb(0, "b"), rb(1, "b"), rb(2, "b"));
@@ -507,10 +816,13 @@ fn alignment_block(s: &mut String, a: &crate::model::alignment::Alignment, lang:
 fn drift_lines(
     s: &mut String,
     lang: Lang,
+    prec: Precision,
     covs: &[Covariate],
     args: &[(String, String)],
     upper: &str,
 ) -> ([String; 3], Option<[String; 3]>) {
+    let Types { dt, one, .. } = prec.types(lang);
+    let c_decl = format!("const {dt}");
     let axes = ["X", "Y", "Z"];
     let x = ["x", "y", "z"];
     let offsets = [0, 1, 2].map(|i| format!("{upper}_OFFSET[{i}]"));
@@ -518,7 +830,7 @@ fn drift_lines(
         return (offsets, None);
     }
     let decl = match lang {
-        Lang::C => "const double",
+        Lang::C => c_decl.as_str(),
         Lang::Rust => "let",
     };
     let mut e = offsets;
@@ -530,7 +842,7 @@ fn drift_lines(
             Lang::C => {
                 let _ = writeln!(
                     s,
-                    "    const double {u} = ({arg} < {konst}_MIN ? {konst}_MIN : ({arg} > {konst}_MAX ? {konst}_MAX : {arg})) - {konst}_REF;"
+                    "    const {dt} {u} = ({arg} < {konst}_MIN ? {konst}_MIN : ({arg} > {konst}_MAX ? {konst}_MAX : {arg})) - {konst}_REF;"
                 );
             }
             Lang::Rust => {
@@ -563,7 +875,7 @@ fn drift_lines(
             let name = format!("k{}0", x[i]);
             let _ = writeln!(
                 s,
-                "    {decl} {name} = {upper}_K{}[0] * (1.0 + {});",
+                "    {decl} {name} = {upper}_K{}[0] * ({one} + {});",
                 axes[i],
                 rel[i].as_deref().expect("checked")
             );
