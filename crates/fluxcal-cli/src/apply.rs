@@ -88,6 +88,8 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         skip_bad: args.skip_bad,
         skip_lines,
         rotation,
+        // Rows outside what the fit saw are counted during the pass.
+        extrapolation: cal.fit.as_ref().and_then(|f| f.extrapolation.clone()),
     };
     if let Some(covs) = &cal.covariates {
         let names = args.covariates.names(covs);
@@ -101,6 +103,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
             &options,
         )?;
         crate::report_skipped(&summary.skipped);
+        warn_outside(&cal, &options, &summary, &args.input);
         let counts = fluxcal::model::covariate::OutsideCounts {
             counts,
             first: None,
@@ -135,6 +138,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     }
     let summary = summary?;
     crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
+    warn_outside(&cal, &options, &summary, &args.input);
     if args.output.as_os_str() != csv::STDIO {
         eprintln!(
             "fluxcal apply: {} rows calibrated with model {} -> {}",
@@ -144,6 +148,26 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Warns about the rows the pass counted outside what the fit saw (as
+/// `eval` does).
+fn warn_outside(
+    cal: &CalibrationFile,
+    options: &csv::ApplyOptions,
+    summary: &csv::ApplySummary,
+    input: &Path,
+) {
+    if let Some(x) = &options.extrapolation {
+        crate::eval::print_outside(
+            cal,
+            x,
+            summary.rows,
+            summary.outside_directions,
+            summary.outside_field,
+            input,
+        );
+    }
 }
 
 /// Inputs from this size on get a progress bar (about a second of work).

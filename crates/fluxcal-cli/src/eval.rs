@@ -233,12 +233,28 @@ fn warn_outside(
     let applier = cal.params.applier();
     let b: Vec<[f64; 3]> = m.iter().map(|&v| applier.apply(v)).collect();
     let (cells, field) = outside(x, &b, FIELD_MARGIN);
+    print_outside(cal, x, m.len() as u64, cells as u64, field as u64, input);
+    Some((cells, field))
+}
+
+/// The warnings of [`warn_outside`] for counts made elsewhere (`apply`
+/// counts during its streamed pass): `cells` of the `n` samples of `input`
+/// point in directions the fit never saw, `field` have a calibrated
+/// magnitude outside its range.
+pub fn print_outside(
+    cal: &CalibrationFile,
+    x: &fluxcal::calibrate::extrapolation::Extrapolation,
+    n: u64,
+    cells: u64,
+    field: u64,
+    input: &std::path::Path,
+) {
+    use fluxcal::calibrate::extrapolation::FIELD_MARGIN;
     let u = &cal.units;
-    let pct = |k: usize| 100.0 * k as f64 / m.len().max(1) as f64;
+    let pct = |k: u64| 100.0 * k as f64 / n.max(1) as f64;
     if cells > 0 {
         eprintln!(
-            "fluxcal: warning: {cells} of the {} samples of {} ({:.1} %) point in directions the fit never saw: their calibration is extrapolated (predicted error over all directions {:.4} {u} RMS)",
-            m.len(),
+            "fluxcal: warning: {cells} of the {n} samples of {} ({:.1} %) point in directions the fit never saw: their calibration is extrapolated (predicted error over all directions {:.4} {u} RMS)",
             input.display(),
             pct(cells),
             x.predicted_rms_sphere
@@ -246,8 +262,7 @@ fn warn_outside(
     }
     if field > 0 {
         eprintln!(
-            "fluxcal: warning: {field} of the {} samples of {} ({:.1} %) have a calibrated magnitude outside the fit's {:.4} to {:.4} {u} (± {:.0} %): their calibration is extrapolated",
-            m.len(),
+            "fluxcal: warning: {field} of the {n} samples of {} ({:.1} %) have a calibrated magnitude outside the fit's {:.4} to {:.4} {u} (± {:.0} %): their calibration is extrapolated",
             input.display(),
             pct(field),
             x.field_range[0],
@@ -255,5 +270,4 @@ fn warn_outside(
             100.0 * FIELD_MARGIN
         );
     }
-    Some((cells, field))
 }

@@ -283,12 +283,7 @@ impl InputArgs {
             .into());
         }
         let reference_column = self.reference.get();
-        if let Some(c) = self
-            .vector
-            .get()
-            .iter()
-            .find(|c| **c == reference_column)
-        {
+        if let Some(c) = self.vector.get().iter().find(|c| **c == reference_column) {
             if self.field.is_none() && self.wmm.is_none() {
                 return Err(crate::Usage(format!(
                     "column '{c}' is named both as a vector component (--cols) and as the reference (--ref-col)"

@@ -92,7 +92,10 @@ fn broad_calibration_is_applied_evaluated_and_reported_without_repeating_its_lay
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
     // eval: the file's columns and constant field reproduce the fit's RMS.
     let (ev, se) = ok(&["eval", p(&cal), p(&input), "--json"]);
-    assert!(!se.contains("implausible"), "the file's unit (uT) is used: {se}");
+    assert!(
+        !se.contains("implausible"),
+        "the file's unit (uT) is used: {se}"
+    );
     let (ev, fit_out) = (json(&ev), json(&fit_out));
     close(&ev["rms_after"], &fit_out["rms_after"]);
     close(&ev["rms_before"], &fit_out["rms_before"]);
@@ -175,10 +178,21 @@ fn reference_column_and_preamble_are_remembered() {
     let out = d.join("out.csv");
     ok(&["apply", p(&cal), p(&input), "-o", p(&out)]);
     let applied = std::fs::read_to_string(&out).unwrap();
-    assert!(applied.starts_with("time,bx,by,bz,proton,b\n"), "{applied:.80}");
+    assert!(
+        applied.starts_with("time,bx,by,bz,proton,b\n"),
+        "{applied:.80}"
+    );
     assert_eq!(applied.lines().count(), 801);
     // --skip-lines 0 given: the preamble's first line is the header.
-    let se = fails(&["apply", p(&cal), p(&input), "--skip-lines", "0", "-o", p(&out)]);
+    let se = fails(&[
+        "apply",
+        p(&cal),
+        p(&input),
+        "--skip-lines",
+        "0",
+        "-o",
+        p(&out),
+    ]);
     assert!(se.contains("column 'bx'"), "{se}");
 }
 
@@ -374,7 +388,10 @@ fn c_header_is_included_by_two_units_and_f32_error_is_as_stated() {
     // Rust f32 compiles without warnings and gives the C f32 numbers' size
     // of error.
     let (rs, _) = ok(&["export", p(&cal), "--lang", "rust", "--precision", "f32"]);
-    assert!(rs.contains("pub fn fluxcal_apply(m: [f32; 3]) -> [f32; 3]"), "{rs}");
+    assert!(
+        rs.contains("pub fn fluxcal_apply(m: [f32; 3]) -> [f32; 3]"),
+        "{rs}"
+    );
     let main = format!(
         "{rs}\nfn main() {{\n    use std::io::BufRead;\n    for line in std::io::stdin().lock().lines() {{\n        let v: Vec<f32> = line.unwrap().split_whitespace().map(|x| x.parse().unwrap()).collect();\n        let b = fluxcal_apply([v[0], v[1], v[2]]);\n        println!(\"{{}} {{}} {{}}\", b[0] as f64, b[1] as f64, b[2] as f64);\n    }}\n}}\n"
     );
@@ -390,4 +407,76 @@ fn c_header_is_included_by_two_units_and_f32_error_is_as_stated() {
     assert!(out.status.success());
     let worst = worst_relative(&String::from_utf8(out.stdout).unwrap(), &applied);
     assert!(worst <= 1e-6 && worst > 1e-9, "{worst}");
+}
+
+/// The count in `fluxcal: warning: N of the ...` lines about directions.
+fn directions_warned(stderr: &str) -> Option<u64> {
+    stderr
+        .lines()
+        .find(|l| l.contains("point in directions the fit never saw"))
+        .map(|l| {
+            l.trim_start_matches("fluxcal: warning: ")
+                .split(' ')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap()
+        })
+}
+
+#[test]
+fn apply_warns_about_directions_the_fit_never_saw_as_eval_does() {
+    let d = fresh_dir("layout/outside");
+    let all = d.join("all.csv");
+    ok(&[
+        "simulate",
+        "--strategy",
+        "random",
+        "-n",
+        "2000",
+        "--seed",
+        "7",
+        "-o",
+        p(&all),
+    ]);
+    // The first 200 samples of a random rotation: part of the sphere.
+    let text = std::fs::read_to_string(&all).unwrap();
+    let part = d.join("part.csv");
+    std::fs::write(
+        &part,
+        text.lines().take(201).collect::<Vec<_>>().join("\n") + "\n",
+    )
+    .unwrap();
+    let (cal, full) = (d.join("part.json"), d.join("full.json"));
+    ok(&["fit", p(&part), "--model", "linear", "-o", p(&cal)]);
+    ok(&["fit", p(&all), "--model", "linear", "-o", p(&full)]);
+    let out = d.join("out.csv");
+    let (_, apply_err) = ok(&["apply", p(&cal), p(&all), "-o", p(&out)]);
+    let (ev, eval_err) = ok(&["eval", p(&cal), p(&all), "--json"]);
+    let counted = json(&ev)["outside_directions"].as_u64().unwrap();
+    assert!(counted > 100, "{counted}");
+    assert_eq!(directions_warned(&apply_err), Some(counted), "{apply_err}");
+    assert_eq!(directions_warned(&eval_err), Some(counted), "{eval_err}");
+    // The same count on the csv-crate path (a quoted field sends the
+    // rows after it there) and on standard output.
+    let quoted = d.join("quoted.csv");
+    let mut q = String::new();
+    for (i, l) in text.lines().enumerate() {
+        q.push_str(&if i == 1 {
+            format!("\"{l}").replacen(',', "\",", 1)
+        } else {
+            l.to_string()
+        });
+        q.push('\n');
+    }
+    std::fs::write(&quoted, q).unwrap();
+    let (_, quoted_err) = ok(&["apply", p(&cal), p(&quoted), "-o", "-"]);
+    assert_eq!(
+        directions_warned(&quoted_err),
+        Some(counted),
+        "{quoted_err}"
+    );
+    // The samples' own fit saw every direction: no warning.
+    let (_, se) = ok(&["apply", p(&full), p(&all), "-o", p(&out)]);
+    assert!(!se.contains("warning"), "{se}");
 }

@@ -275,29 +275,72 @@ pub fn annotate(coverage: &mut Coverage, x: &Extrapolation) {
 /// saw, and how many have a magnitude outside its range widened by
 /// `margin` (a fraction, e.g. 0.1): `(outside_cells, outside_field)`.
 pub fn outside(x: &Extrapolation, b: &[[f64; 3]], margin: f64) -> (usize, usize) {
-    let mut seen = [false; CELLS];
-    for &c in &x.cells_seen {
-        if c < CELLS {
-            seen[c] = true;
-        }
-    }
-    let [lo, hi] = x.field_range;
-    let (lo, hi) = (lo * (1.0 - margin), hi * (1.0 + margin));
+    let counter = OutsideCounter::new(x, margin, None);
     let mut cells = 0;
     let mut field = 0;
     for v in b {
-        let r = norm(*v);
-        if !(r > 0.0 && r.is_finite()) {
-            continue;
-        }
-        if !seen[cell_of(v.map(|c| c / r))] {
-            cells += 1;
-        }
-        if r < lo || r > hi {
-            field += 1;
-        }
+        let (c, f) = counter.check(*v, norm(*v));
+        cells += usize::from(c);
+        field += usize::from(f);
     }
     (cells, field)
+}
+
+/// [`outside`] one reading at a time, for a streamed pass: the cells the
+/// fit saw as a table, the widened field range, and (for readings written
+/// in a vector reference's frame) the rotation back to the sensor frame in
+/// which the cells are defined. When the fit saw every cell only the
+/// magnitude is checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutsideCounter {
+    seen: [bool; CELLS],
+    all_seen: bool,
+    lo: f64,
+    hi: f64,
+    /// A rotation applied after the calibration (undone before the cell
+    /// lookup).
+    rotation: Option<[[f64; 3]; 3]>,
+}
+
+impl OutsideCounter {
+    /// The counter of the fit summarised in `x`, with the field range
+    /// widened by `margin`; `rotation` is the rotation (orthonormal,
+    /// row-major) the checked vectors were rotated by after the calibration.
+    pub fn new(x: &Extrapolation, margin: f64, rotation: Option<[[f64; 3]; 3]>) -> OutsideCounter {
+        let mut seen = [false; CELLS];
+        for &c in &x.cells_seen {
+            if c < CELLS {
+                seen[c] = true;
+            }
+        }
+        let [lo, hi] = x.field_range;
+        OutsideCounter {
+            all_seen: seen.iter().all(|&s| s),
+            seen,
+            lo: lo * (1.0 - margin),
+            hi: hi * (1.0 + margin),
+            rotation,
+        }
+    }
+
+    /// Whether the calibrated vector `b` of magnitude `r` points into a
+    /// cell the fit never saw, and whether `r` lies outside the field
+    /// range: `(direction, field)`. A zero or non-finite `r` is neither.
+    #[inline]
+    pub fn check(&self, b: [f64; 3], r: f64) -> (bool, bool) {
+        if !(r > 0.0 && r.is_finite()) {
+            return (false, false);
+        }
+        let field = r < self.lo || r > self.hi;
+        if self.all_seen {
+            return (false, field);
+        }
+        let v = match &self.rotation {
+            Some(t) => crate::model::alignment::rotate_back(t, b),
+            None => b,
+        };
+        (!self.seen[cell_of(v.map(|c| c / r))], field)
+    }
 }
 
 #[cfg(test)]

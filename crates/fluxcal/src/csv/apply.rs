@@ -5,6 +5,7 @@ use super::fast;
 use super::input::*;
 use super::output::*;
 use super::read::*;
+use crate::calibrate::extrapolation::{OutsideCounter, FIELD_MARGIN};
 use crate::error::{Error, Result};
 use crate::model::Params;
 use rayon::prelude::*;
@@ -21,6 +22,14 @@ pub struct ApplySummary {
     pub skipped: Vec<SkippedRow>,
     /// How many rows were skipped with `skip_bad`, in all.
     pub skipped_rows: u64,
+    /// Rows written whose calibrated vector points in a direction the fit
+    /// never saw (counted with [`ApplyOptions::extrapolation`]; else 0).
+    pub outside_directions: u64,
+    /// Rows written whose calibrated magnitude lies outside the fit's
+    /// field range widened by
+    /// [`crate::calibrate::extrapolation::FIELD_MARGIN`] (counted with
+    /// [`ApplyOptions::extrapolation`]; else 0).
+    pub outside_field: u64,
 }
 
 /// How many skipped rows an [`ApplySummary`] keeps (the rest are counted).
@@ -55,6 +64,11 @@ pub struct ApplyOptions {
     /// so that the components are written in the reference's frame;
     /// `None`: the sensor's orthogonalised frame.
     pub rotation: Option<[[f64; 3]; 3]>,
+    /// What the fit saw (a calibration file's `fit.extrapolation`): when
+    /// given, the rows outside it are counted during the pass
+    /// ([`ApplySummary::outside_directions`], [`ApplySummary::outside_field`]),
+    /// as [`crate::calibrate::extrapolation::outside`] counts them.
+    pub extrapolation: Option<crate::calibrate::extrapolation::Extrapolation>,
 }
 
 impl Default for ApplyOptions {
@@ -67,6 +81,7 @@ impl Default for ApplyOptions {
             skip_bad: false,
             skip_lines: 0,
             rotation: None,
+            extrapolation: None,
         }
     }
 }
@@ -121,8 +136,9 @@ pub fn apply_csv_exact(
 pub(super) type ApplyProblem = (u64, Option<usize>, String);
 
 /// What `apply`'s fast path makes of one piece: the output text, the
-/// malformed rows and the number of rows written.
-pub(super) type ApplyPart = (Vec<u8>, Vec<ApplyProblem>, u64);
+/// malformed rows, the number of rows written and of those outside what
+/// the fit saw (directions, magnitudes).
+pub(super) type ApplyPart = (Vec<u8>, Vec<ApplyProblem>, u64, [u64; 2]);
 
 /// What [`apply_csv`] says when the calibrated magnitude is not finite.
 pub(super) const OVERFLOW: &str = "the calibrated value overflows: the reading is far outside the range this calibration was fitted on";
@@ -145,7 +161,12 @@ pub(super) fn apply_impl(
         skip_bad,
         skip_lines,
         rotation,
+        extrapolation,
     } = options;
+    let counter = extrapolation
+        .as_ref()
+        .map(|x| OutsideCounter::new(x, FIELD_MARGIN, *rotation));
+    let counter = counter.as_ref();
     let (mag_column, skip_bad) = (mag_column.as_str(), *skip_bad);
     ensure_distinct(output, &[input])?;
     let reader = CsvInput::open_skipping(input, *skip_lines)?;
@@ -192,6 +213,7 @@ pub(super) fn apply_impl(
         input,
         output,
         skip_bad,
+        counter,
     };
     match blocks {
         Err(mut reader) => {
@@ -212,6 +234,7 @@ pub(super) fn apply_impl(
                 text.reserve(piece.len() + piece.len() / 2);
                 let mut problems: Vec<ApplyProblem> = Vec::new();
                 let mut rows = 0u64;
+                let mut outside = [0u64; 2];
                 let mut buf = ryu::Buffer::new();
                 let breaks = fast::scan(piece, &wanted, |line, bytes, ends, values| {
                     let mut m = [0.0; 3];
@@ -233,6 +256,11 @@ pub(super) fn apply_impl(
                         // Writing inf or NaN would be silently wrong output.
                         return problems.push((line, None, OVERFLOW.to_string()));
                     }
+                    if let Some(c) = counter {
+                        let (d, f) = c.check(b, mag);
+                        outside[0] += u64::from(d);
+                        outside[1] += u64::from(f);
+                    }
                     // The csv crate writes these fields unquoted: none holds
                     // a comma, quote or line break.
                     for (k, s) in slot.iter().enumerate() {
@@ -249,7 +277,7 @@ pub(super) fn apply_impl(
                     text.push(b'\n');
                     rows += 1;
                 })?;
-                Ok(((text, problems, rows), breaks))
+                Ok(((text, problems, rows, outside), breaks))
             };
             let piece = blocks.piece();
             let process = |block: &[u8]| fast::parse_block(block, piece, part);
@@ -260,7 +288,7 @@ pub(super) fn apply_impl(
             let out_ref = &mut out;
             let summary_ref = &mut summary;
             let consume = |parts: Vec<(u64, ApplyPart)>, first_line: u64, _end: u64| {
-                for (before, (_, problems, _)) in &parts {
+                for (before, (_, problems, _, _)) in &parts {
                     for (line, col, message) in problems {
                         let line = first_line + before + line;
                         let column = col.map(|i| vector[i].as_str());
@@ -276,8 +304,10 @@ pub(super) fn apply_impl(
                         });
                     }
                 }
-                for (_, (text, _, rows)) in parts {
+                for (_, (text, _, rows, outside)) in parts {
                     summary_ref.rows += rows;
+                    summary_ref.outside_directions += outside[0];
+                    summary_ref.outside_field += outside[1];
                     out_ref.write_all(&text).map_err(ioerr)?;
                     pool.give(text);
                 }
@@ -316,6 +346,7 @@ pub(super) struct ApplyExact<'a> {
     input: &'a Path,
     output: &'a Path,
     skip_bad: bool,
+    counter: Option<&'a OutsideCounter>,
 }
 
 impl ApplyExact<'_> {
@@ -330,13 +361,14 @@ impl ApplyExact<'_> {
         at: &dyn Fn(u64) -> u64,
         progress: &mut dyn FnMut(u64),
     ) -> Result<()> {
-        let (ap, idx, vector, input, output, skip_bad) = (
+        let (ap, idx, vector, input, output, skip_bad, counter) = (
             self.ap,
             self.idx,
             self.vector,
             self.input,
             self.output,
             self.skip_bad,
+            self.counter,
         );
         let werr = |e: csv::Error| Error::Io {
             path: output.into(),
@@ -346,11 +378,13 @@ impl ApplyExact<'_> {
             path: output.into(),
             error: e,
         };
-        // One part of a batch: its CSV text and its malformed rows.
-        type Part = (Vec<u8>, Vec<RowProblem>);
+        // One part of a batch: its CSV text, its malformed rows and the
+        // rows outside what the fit saw.
+        type Part = (Vec<u8>, Vec<RowProblem>, [u64; 2]);
         let process_part = |first: usize, part: &[csv::ByteRecord]| -> Result<Part> {
             let mut w = csv::WriterBuilder::new().from_writer(Vec::with_capacity(part.len() * 96));
             let mut problems = Vec::new();
+            let mut outside = [0u64; 2];
             let mut row = csv::ByteRecord::new();
             let mut buf = [
                 ryu::Buffer::new(),
@@ -386,6 +420,11 @@ impl ApplyExact<'_> {
                     });
                     continue 'rows;
                 }
+                if let Some(c) = counter {
+                    let (d, f) = c.check(b, mag);
+                    outside[0] += u64::from(d);
+                    outside[1] += u64::from(f);
+                }
                 row.clear();
                 for (k, field) in rec.iter().enumerate() {
                     match idx.iter().position(|&c| c == k) {
@@ -397,7 +436,7 @@ impl ApplyExact<'_> {
                 w.write_byte_record(&row).map_err(werr)?;
             }
             let bytes = w.into_inner().map_err(|e| ioerr(e.into_error()))?;
-            Ok((bytes, problems))
+            Ok((bytes, problems, outside))
         };
         let process = |records: &[csv::ByteRecord]| -> (usize, Vec<Result<Part>>) {
             let parts = records
@@ -409,7 +448,7 @@ impl ApplyExact<'_> {
         };
         pipelined(reader, process, |(records, parts), read_errors, bytes| {
             let parts = parts.into_iter().collect::<Result<Vec<_>>>()?;
-            let problems = parts.iter().flat_map(|(_, p)| p.iter());
+            let problems = parts.iter().flat_map(|(_, p, _)| p.iter());
             for event in in_order(read_errors, problems) {
                 match event {
                     Event::Read(Error::Data { line, message, .. }) if skip_bad => {
@@ -433,9 +472,11 @@ impl ApplyExact<'_> {
                     }
                 }
             }
-            let malformed: usize = parts.iter().map(|(_, p)| p.len()).sum();
+            let malformed: usize = parts.iter().map(|(_, p, _)| p.len()).sum();
             summary.rows += (records - malformed) as u64;
-            for (text, _) in &parts {
+            for (text, _, outside) in &parts {
+                summary.outside_directions += outside[0];
+                summary.outside_field += outside[1];
                 out.write_all(text).map_err(ioerr)?;
             }
             progress(at(bytes));
@@ -465,6 +506,10 @@ pub fn apply_csv_drift(
 ) -> Result<(ApplySummary, Vec<u64>)> {
     use crate::model::covariate::{params_at, Outside};
     ensure_distinct(output, &[input])?;
+    let counter = options
+        .extrapolation
+        .as_ref()
+        .map(|x| OutsideCounter::new(x, FIELD_MARGIN, options.rotation));
     let mut reader = CsvInput::open_skipping(input, options.skip_lines)?;
     let idx = [
         reader.column(&options.vector[0])?,
@@ -563,6 +608,11 @@ pub fn apply_csv_drift(
                     reason: OVERFLOW.to_string(),
                 });
                 continue;
+            }
+            if let Some(c) = &counter {
+                let (d, f) = c.check(b, mag);
+                summary.outside_directions += u64::from(d);
+                summary.outside_field += u64::from(f);
             }
             row.clear();
             for (k, f) in rec.iter().enumerate() {

@@ -250,9 +250,19 @@ fn apply_single(c: &Single, covs: &[Covariate], values: &[f64], m: [f32; 3]) -> 
     let mut e = c.offset;
     let mut rel: [Option<f32>; 3] = [None; 3];
     for (cov, &v) in covs.iter().zip(values) {
-        let (lo, hi, r) = (cov.range[0] as f32, cov.range[1] as f32, cov.reference as f32);
+        let (lo, hi, r) = (
+            cov.range[0] as f32,
+            cov.range[1] as f32,
+            cov.reference as f32,
+        );
         let v = v as f32;
-        let u = (if v < lo { lo } else if v > hi { hi } else { v }) - r;
+        let u = (if v < lo {
+            lo
+        } else if v > hi {
+            hi
+        } else {
+            v
+        }) - r;
         let order = cov.coefficients.order();
         let poly = |g: &[Vec<f64>], i: usize| {
             let mut p = g[i][order - 1] as f32 * u;
@@ -419,23 +429,22 @@ pub fn export_with(
     let Types { dt, rt, .. } = prec.types(lang);
     let lv = |x: f64| prec.literal(x, lang);
     if prec == Precision::F32 {
-        let all = p
-            .k
-            .iter()
-            .flatten()
-            .chain(&p.offset)
-            .copied()
-            .chain(covs.iter().flat_map(|c| {
-                let groups = [&c.coefficients.offset, &c.coefficients.scale];
-                groups
-                    .into_iter()
-                    .flatten()
-                    .flatten()
-                    .flatten()
-                    .copied()
-                    .chain([c.reference, c.range[0], c.range[1]])
-                    .collect::<Vec<_>>()
-            }));
+        let all =
+            p.k.iter()
+                .flatten()
+                .chain(&p.offset)
+                .copied()
+                .chain(covs.iter().flat_map(|c| {
+                    let groups = [&c.coefficients.offset, &c.coefficients.scale];
+                    groups
+                        .into_iter()
+                        .flatten()
+                        .flatten()
+                        .flatten()
+                        .copied()
+                        .chain([c.reference, c.range[0], c.range[1]])
+                        .collect::<Vec<_>>()
+                }));
         if let Some(v) = all.into_iter().find(|v| !(*v as f32).is_finite()) {
             return Err(Error::InvalidData(format!(
                 "the calibration cannot be exported in f32: the constant {v:e} is outside the f32 range; use --precision f64"
@@ -707,7 +716,10 @@ pub fn export_with(
                 " at the given covariates"
             };
             let _ = writeln!(s, "\n/// Calibrated vector of one raw reading `m`{what}.");
-            let _ = writeln!(s, "pub fn {name}_apply(m: [{rt}; 3]{extra}) -> [{rt}; 3] {{");
+            let _ = writeln!(
+                s,
+                "pub fn {name}_apply(m: [{rt}; 3]{extra}) -> [{rt}; 3] {{"
+            );
             let _ = writeln!(s, "    let [x, y, z] = m;");
             let (e_of, k0_of) = drift_lines(&mut s, lang, prec, covs, &args, &upper);
             for (i, a) in axes.iter().enumerate() {

@@ -224,8 +224,7 @@ impl InputLayout {
     /// most one reference, a positive finite constant field.
     pub(crate) fn validate(&self) -> std::result::Result<(), String> {
         let c = &self.columns;
-        if c.iter().any(|s| s.trim().is_empty()) || c[0] == c[1] || c[0] == c[2] || c[1] == c[2]
-        {
+        if c.iter().any(|s| s.trim().is_empty()) || c[0] == c[1] || c[0] == c[2] || c[1] == c[2] {
             return Err(format!(
                 "layout.columns must be three different column names, got {c:?}"
             ));

@@ -4,6 +4,6 @@ pub mod export;
 mod file;
 
 pub use file::{
-    read_params, CalibrationFile, Dependence, FitSummary, InputLayout, Uncertainty, FORMAT, VERSION,
-    VERSION_COVARIATES,
+    read_params, CalibrationFile, Dependence, FitSummary, InputLayout, Uncertainty, FORMAT,
+    VERSION, VERSION_COVARIATES,
 };
