@@ -43,6 +43,11 @@ pub struct ApplyArgs {
     /// frame of paper eq. 2; the only frame of a scalar calibration).
     #[arg(long, value_enum)]
     pub frame: Option<Frame>,
+    /// Decimal places of the calibrated components and magnitude (0 to
+    /// 17), for smaller files; default: the shortest text that reads back
+    /// to the same f64 (up to 17 significant digits).
+    #[arg(long, value_name = "N")]
+    pub digits: Option<usize>,
 }
 
 /// The frame `apply` writes components in.
@@ -90,6 +95,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         rotation,
         // Rows outside what the fit saw are counted during the pass.
         extrapolation: cal.fit.as_ref().and_then(|f| f.extrapolation.clone()),
+        digits: args.digits,
     };
     if let Some(covs) = &cal.covariates {
         let names = args.covariates.names(covs);

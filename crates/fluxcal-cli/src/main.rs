@@ -261,6 +261,8 @@ fn flag_of(field: &str) -> String {
         "thermal" => "--thermal-rise/--tempco/--thermal-field".into(),
         "order" => "--temp-order/--time-order".into(),
         "outside" => "--outside".into(),
+        "digits" => "--digits".into(),
+        "precision" => "--precision".into(),
         "temperature_range" => "--temp-range".into(),
         "robust" => "--robust/--reject-sigma".into(),
         "covariates" => "--temp-col/--time-col".into(),

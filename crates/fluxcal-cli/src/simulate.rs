@@ -42,9 +42,11 @@ pub struct SimulateArgs {
     /// Measurement strategy.
     #[arg(long, value_enum, default_value_t = StrategyName::Symmetric)]
     pub strategy: StrategyName,
-    /// Symmetric: step of both turntable angles, degrees (must divide 360).
-    #[arg(long, default_value_t = 60.0, value_name = "DEG")]
-    pub step: f64,
+    /// Symmetric: step of both turntable angles, degrees (must divide 360)
+    /// [default: 60]; refused with the other strategies, which have no
+    /// turntable steps.
+    #[arg(long, value_name = "DEG")]
+    pub step: Option<f64>,
     /// Symmetric: time at rest at each position, seconds.
     #[arg(long, default_value_t = 60.0, value_name = "S")]
     pub dwell: f64,
@@ -133,6 +135,16 @@ pub enum StrategyName {
 }
 
 pub fn run(args: SimulateArgs) -> Result<()> {
+    if args.step.is_some() && args.strategy != StrategyName::Symmetric {
+        return Err(crate::Usage(format!(
+            "--step sets the turntable step of --strategy symmetric and has no effect with --strategy {}",
+            match args.strategy {
+                StrategyName::Random => "random (use -n for its length)",
+                _ => "coil (use --directions and --magnitudes)",
+            }
+        ))
+        .into());
+    }
     let mut bench = Bench::profile(&args.sensor)?;
     // Neither output may overwrite the sensor file it is simulated from.
     let inputs: Vec<&std::path::Path> = args.params.iter().map(PathBuf::as_path).collect();
@@ -188,7 +200,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
         StrategyName::Symmetric | StrategyName::Random => {
             let strategy = match args.strategy {
                 StrategyName::Symmetric => Strategy::Symmetric {
-                    step_deg: args.step,
+                    step_deg: args.step.unwrap_or(60.0),
                     dwell_s: args.dwell,
                     raw: args.raw,
                 },

@@ -480,3 +480,75 @@ fn apply_warns_about_directions_the_fit_never_saw_as_eval_does() {
     let (_, se) = ok(&["apply", p(&full), p(&all), "-o", p(&out)]);
     assert!(!se.contains("warning"), "{se}");
 }
+
+#[test]
+fn apply_digits_rounds_the_calibrated_columns_only() {
+    let d = fresh_dir("layout/digits");
+    let input = d.join("rnd.csv");
+    ok(&[
+        "simulate",
+        "--strategy",
+        "random",
+        "-n",
+        "300",
+        "--seed",
+        "3",
+        "-o",
+        p(&input),
+    ]);
+    let cal = d.join("cal.json");
+    ok(&["fit", p(&input), "--model", "linear", "-o", p(&cal)]);
+    let (full, short) = (d.join("full.csv"), d.join("short.csv"));
+    ok(&["apply", p(&cal), p(&input), "-o", p(&full)]);
+    ok(&[
+        "apply",
+        p(&cal),
+        p(&input),
+        "-o",
+        p(&short),
+        "--digits",
+        "3",
+    ]);
+    let (a, b) = (
+        std::fs::read_to_string(&full).unwrap(),
+        std::fs::read_to_string(&short).unwrap(),
+    );
+    assert!(b.len() < a.len());
+    for (la, lb) in a.lines().zip(b.lines()).skip(1) {
+        let (fa, fb): (Vec<&str>, Vec<&str>) = (la.split(',').collect(), lb.split(',').collect());
+        assert_eq!(fa[0], fb[0], "the time column passes through");
+        assert_eq!(fa[4], fb[4], "the reference column passes through");
+        for k in [1, 2, 3, 5] {
+            let (x, y): (f64, f64) = (fa[k].parse().unwrap(), fb[k].parse().unwrap());
+            assert_eq!(fb[k].split('.').nth(1).map(str::len), Some(3), "{lb}");
+            assert!((x - y).abs() <= 0.0005 + 1e-9, "{x} vs {y}");
+        }
+    }
+    let out = run(&[
+        "apply",
+        p(&cal),
+        p(&input),
+        "-o",
+        p(&short),
+        "--digits",
+        "18",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn simulate_refuses_step_without_a_turntable() {
+    let d = fresh_dir("layout/step");
+    let out = run(&[
+        "simulate",
+        "--strategy",
+        "random",
+        "--step",
+        "30",
+        "-o",
+        p(&d.join("x.csv")),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--step"));
+    ok(&["simulate", "--step", "30", "-o", p(&d.join("y.csv"))]);
+}

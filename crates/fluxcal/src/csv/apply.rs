@@ -69,6 +69,43 @@ pub struct ApplyOptions {
     /// ([`ApplySummary::outside_directions`], [`ApplySummary::outside_field`]),
     /// as [`crate::calibrate::extrapolation::outside`] counts them.
     pub extrapolation: Option<crate::calibrate::extrapolation::Extrapolation>,
+    /// Decimal places of the calibrated components and magnitude (at most
+    /// [`MAX_DIGITS`]; rounded half to even as Rust's `{:.N}` formats);
+    /// `None`: the shortest text that reads back to the same `f64`.
+    pub digits: Option<usize>,
+}
+
+/// The most decimal places [`ApplyOptions::digits`] accepts.
+pub const MAX_DIGITS: usize = 17;
+
+/// Appends `v` to `out`: the shortest round-trip text, or `digits` decimal
+/// places.
+#[inline]
+fn push_number(out: &mut Vec<u8>, buf: &mut ryu::Buffer, v: f64, digits: Option<usize>) {
+    match digits {
+        None => out.extend_from_slice(buf.format(v).as_bytes()),
+        Some(d) => {
+            let _ = write!(out, "{v:.d$}");
+        }
+    }
+}
+
+/// `v` as [`push_number`] writes it, in `scratch` (for a csv-crate field).
+#[inline]
+fn number<'a>(
+    scratch: &'a mut Vec<u8>,
+    buf: &'a mut ryu::Buffer,
+    v: f64,
+    digits: Option<usize>,
+) -> &'a [u8] {
+    match digits {
+        None => buf.format(v).as_bytes(),
+        Some(d) => {
+            scratch.clear();
+            let _ = write!(scratch, "{v:.d$}");
+            scratch
+        }
+    }
 }
 
 impl Default for ApplyOptions {
@@ -82,6 +119,7 @@ impl Default for ApplyOptions {
             skip_lines: 0,
             rotation: None,
             extrapolation: None,
+            digits: None,
         }
     }
 }
@@ -162,7 +200,10 @@ pub(super) fn apply_impl(
         skip_lines,
         rotation,
         extrapolation,
+        digits,
     } = options;
+    let digits = *digits;
+    check_digits(digits)?;
     let counter = extrapolation
         .as_ref()
         .map(|x| OutsideCounter::new(x, FIELD_MARGIN, *rotation));
@@ -214,6 +255,7 @@ pub(super) fn apply_impl(
         output,
         skip_bad,
         counter,
+        digits,
     };
     match blocks {
         Err(mut reader) => {
@@ -268,12 +310,12 @@ pub(super) fn apply_impl(
                             text.push(b',');
                         }
                         match s {
-                            Some(i) => text.extend_from_slice(buf.format(b[*i]).as_bytes()),
+                            Some(i) => push_number(&mut text, &mut buf, b[*i], digits),
                             None => text.extend_from_slice(fast::field(bytes, ends, k)),
                         }
                     }
                     text.push(b',');
-                    text.extend_from_slice(buf.format(mag).as_bytes());
+                    push_number(&mut text, &mut buf, mag, digits);
                     text.push(b'\n');
                     rows += 1;
                 })?;
@@ -338,6 +380,17 @@ pub(super) fn apply_impl(
     Ok(summary)
 }
 
+/// Refuses more decimal places than [`MAX_DIGITS`].
+fn check_digits(digits: Option<usize>) -> Result<()> {
+    match digits {
+        Some(d) if d > MAX_DIGITS => Err(Error::option(
+            "digits",
+            format!("{d} decimal places: at most {MAX_DIGITS} (an f64 holds about 16 significant digits)"),
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// The csv-crate path of [`apply_impl`].
 pub(super) struct ApplyExact<'a> {
     ap: &'a crate::model::Applier<'a>,
@@ -347,6 +400,7 @@ pub(super) struct ApplyExact<'a> {
     output: &'a Path,
     skip_bad: bool,
     counter: Option<&'a OutsideCounter>,
+    digits: Option<usize>,
 }
 
 impl ApplyExact<'_> {
@@ -370,6 +424,7 @@ impl ApplyExact<'_> {
             self.skip_bad,
             self.counter,
         );
+        let digits = self.digits;
         let werr = |e: csv::Error| Error::Io {
             path: output.into(),
             error: io::Error::other(e.to_string()),
@@ -385,6 +440,7 @@ impl ApplyExact<'_> {
             let mut w = csv::WriterBuilder::new().from_writer(Vec::with_capacity(part.len() * 96));
             let mut problems = Vec::new();
             let mut outside = [0u64; 2];
+            let mut scratch = Vec::new();
             let mut row = csv::ByteRecord::new();
             let mut buf = [
                 ryu::Buffer::new(),
@@ -428,11 +484,11 @@ impl ApplyExact<'_> {
                 row.clear();
                 for (k, field) in rec.iter().enumerate() {
                     match idx.iter().position(|&c| c == k) {
-                        Some(i) => row.push_field(buf[i].format(b[i]).as_bytes()),
+                        Some(i) => row.push_field(number(&mut scratch, &mut buf[i], b[i], digits)),
                         None => row.push_field(field),
                     }
                 }
-                row.push_field(buf[3].format(mag).as_bytes());
+                row.push_field(number(&mut scratch, &mut buf[3], mag, digits));
                 w.write_byte_record(&row).map_err(werr)?;
             }
             let bytes = w.into_inner().map_err(|e| ioerr(e.into_error()))?;
@@ -505,6 +561,7 @@ pub fn apply_csv_drift(
     options: &ApplyOptions,
 ) -> Result<(ApplySummary, Vec<u64>)> {
     use crate::model::covariate::{params_at, Outside};
+    check_digits(options.digits)?;
     ensure_distinct(output, &[input])?;
     let counter = options
         .extrapolation
@@ -544,6 +601,7 @@ pub fn apply_csv_drift(
         let mut rec = csv::ByteRecord::new();
         let mut row = csv::ByteRecord::new();
         let mut buf = ryu::Buffer::new();
+        let mut scratch = Vec::new();
         let mut u = vec![0.0; covariates.len()];
         while reader.next_record(&mut rec)? {
             let line = record_line(&rec);
@@ -617,11 +675,11 @@ pub fn apply_csv_drift(
             row.clear();
             for (k, f) in rec.iter().enumerate() {
                 match idx.iter().position(|&i| i == k) {
-                    Some(i) => row.push_field(buf.format(b[i]).as_bytes()),
+                    Some(i) => row.push_field(number(&mut scratch, &mut buf, b[i], options.digits)),
                     None => row.push_field(f),
                 }
             }
-            row.push_field(buf.format(mag).as_bytes());
+            row.push_field(number(&mut scratch, &mut buf, mag, options.digits));
             w.write_byte_record(&row).map_err(werr)?;
             summary.rows += 1;
         }

@@ -23,7 +23,7 @@ mod read;
 
 pub use apply::{
     apply_csv, apply_csv_drift, apply_csv_exact, apply_csv_with_progress, ApplyOptions,
-    ApplySummary, SKIPPED_KEPT,
+    ApplySummary, MAX_DIGITS, SKIPPED_KEPT,
 };
 pub(crate) use input::display;
 pub use input::{
