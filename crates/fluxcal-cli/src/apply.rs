@@ -31,9 +31,10 @@ pub struct ApplyArgs {
     pub skip_bad: bool,
     /// Ignore the first N lines of the input (a logger's preamble): line
     /// N+1 is the header. They are not copied: the output starts with the
-    /// header. Messages keep the input's line numbers.
-    #[arg(long, value_name = "N", default_value_t = 0, value_parser = crate::parse_u64)]
-    pub skip_lines: u64,
+    /// header. Messages keep the input's line numbers [default: the
+    /// calibration file's, else 0].
+    #[arg(long, value_name = "N", value_parser = crate::parse_u64)]
+    pub skip_lines: Option<u64>,
     #[command(flatten)]
     pub covariates: crate::eval::CovariateColumns,
     /// Frame of the written components: `reference` (the frame of the
@@ -42,6 +43,11 @@ pub struct ApplyArgs {
     /// frame of paper eq. 2; the only frame of a scalar calibration).
     #[arg(long, value_enum)]
     pub frame: Option<Frame>,
+    /// Decimal places of the calibrated components and magnitude (0 to
+    /// 17), for smaller files; default: the shortest text that reads back
+    /// to the same f64 (up to 17 significant digits).
+    #[arg(long, value_name = "N")]
+    pub digits: Option<usize>,
 }
 
 /// The frame `apply` writes components in.
@@ -57,19 +63,27 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     if args.mag_column.trim().is_empty() {
         return Err(crate::Usage("--mag-col needs a column name, not an empty one".into()).into());
     }
-    let mut named: Vec<(&'static str, &str)> = args
-        .vector
-        .vector
-        .iter()
-        .map(|c| ("--cols", c.as_str()))
-        .collect();
-    named.push(("--mag-col", &args.mag_column));
-    named.extend(args.covariates.named());
-    crate::distinct_columns(&named)?;
     csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
     args.covariates
         .check_used(cal.covariates.as_deref(), &args.calibration)?;
+    // What the options leave unsaid, from the layout the fit recorded.
+    let layout = cal.layout.as_ref();
+    let vector = match (&args.vector.vector, layout) {
+        (Some(v), _) => v.clone(),
+        (None, Some(l)) => l.columns.clone(),
+        (None, None) => args.vector.get(),
+    };
+    let skip_lines = args
+        .skip_lines
+        .or(layout.map(|l| l.skip_lines))
+        .unwrap_or(0);
+    // Columns the file's layout supplies are checked like given ones.
+    let mut named: Vec<(&'static str, &str)> =
+        vector.iter().map(|c| ("--cols", c.as_str())).collect();
+    named.push(("--mag-col", &args.mag_column));
+    named.extend(args.covariates.named());
+    crate::distinct_columns(&named)?;
     let rotation = match (args.frame, &cal.alignment) {
         (Some(Frame::Reference), None) => {
             return Err(crate::Usage(format!(
@@ -89,11 +103,14 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         (_, Some(a)) => Some(a.matrix()),
     };
     let options = csv::ApplyOptions {
-        vector: args.vector.vector.clone(),
+        vector,
         mag_column: args.mag_column.clone(),
         skip_bad: args.skip_bad,
-        skip_lines: args.skip_lines,
+        skip_lines,
         rotation,
+        // Rows outside what the fit saw are counted during the pass.
+        extrapolation: cal.fit.as_ref().and_then(|f| f.extrapolation.clone()),
+        digits: args.digits,
     };
     if let Some(covs) = &cal.covariates {
         let names = args.covariates.names(covs);
@@ -107,6 +124,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
             &options,
         )?;
         crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
+        warn_outside(&cal, &options, &summary, &args.input);
         let counts = fluxcal::model::covariate::OutsideCounts {
             counts,
             first: None,
@@ -141,6 +159,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     }
     let summary = summary?;
     crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
+    warn_outside(&cal, &options, &summary, &args.input);
     if args.output.as_os_str() != csv::STDIO {
         eprintln!(
             "fluxcal apply: {} rows calibrated with model {} -> {}",
@@ -150,6 +169,26 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Warns about the rows the pass counted outside what the fit saw (as
+/// `eval` does).
+fn warn_outside(
+    cal: &CalibrationFile,
+    options: &csv::ApplyOptions,
+    summary: &csv::ApplySummary,
+    input: &Path,
+) {
+    if let Some(x) = &options.extrapolation {
+        crate::eval::print_outside(
+            cal,
+            x,
+            summary.rows,
+            summary.outside_directions,
+            summary.outside_field,
+            input,
+        );
+    }
 }
 
 /// Inputs from this size on get a progress bar (about a second of work).

@@ -202,7 +202,7 @@ impl CovariateArgs {
             .into_iter()
             .map(|(spec, column, unit)| {
                 let values =
-                    csv::read_column_at_lines(path, input.skip_lines, &column, &table.lines)?;
+                    csv::read_column_at_lines(path, input.skip_lines(), &column, &table.lines)?;
                 Ok(CovariateColumn {
                     spec,
                     column,
@@ -477,6 +477,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         args.input.to_str(),
     );
     file.set_reference_units(&args.input_args.reference_unit());
+    file.layout = Some(args.input_args.layout());
     // Written now, renamed into place only after the report is printed: a
     // failed print (a full disk behind stdout) leaves an existing file as it was.
     let mut staged = None;

@@ -40,13 +40,14 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
         )
         .into());
     }
-    args.input_args.validate(&args.covariates.named())?;
     csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
     let cal = CalibrationFile::read(&args.calibration)?;
+    // What the options leave unsaid (columns, reference, preamble, the
+    // readings' unit), from the file.
+    args.input_args.adopt(&cal)?;
+    args.input_args.validate(&args.covariates.named())?;
     args.covariates
         .check_used(cal.covariates.as_deref(), &args.calibration)?;
-    // The readings' unit the file records, unless --units says otherwise.
-    args.input_args.default_units(&cal.units);
     let ru = crate::eval::reference_unit_checked(&cal, &args.input_args);
     let table = args.input_args.load(&args.input)?;
     // The covariate columns the file names (or --temp-col/--time-col), on
@@ -61,7 +62,7 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
     let values = names
         .iter()
         .map(|n| {
-            csv::read_column_at_lines(&args.input, args.input_args.skip_lines, n, &table.lines)
+            csv::read_column_at_lines(&args.input, args.input_args.skip_lines(), n, &table.lines)
         })
         .collect::<fluxcal::Result<Vec<_>>>()?;
     let input_name = args.input.display().to_string();
@@ -73,7 +74,7 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
             input: &input_name,
             lines: (table.lines.len() == table.m.len()).then_some(table.lines.as_slice()),
             covariates: values.iter().map(|v| v.as_slice()).collect(),
-            outside: args.covariates.outside,
+            outside: args.covariates.outside(),
             reference_units: Some(&ru),
         },
     )?;

@@ -5,6 +5,7 @@ use super::fast;
 use super::input::*;
 use super::output::*;
 use super::read::*;
+use crate::calibrate::extrapolation::{OutsideCounter, FIELD_MARGIN};
 use crate::error::{Error, Result};
 use crate::model::Params;
 use rayon::prelude::*;
@@ -21,6 +22,14 @@ pub struct ApplySummary {
     pub skipped: Vec<SkippedRow>,
     /// How many rows were skipped with `skip_bad`, in all.
     pub skipped_rows: u64,
+    /// Rows written whose calibrated vector points in a direction the fit
+    /// never saw (counted with [`ApplyOptions::extrapolation`]; else 0).
+    pub outside_directions: u64,
+    /// Rows written whose calibrated magnitude lies outside the fit's
+    /// field range widened by
+    /// [`crate::calibrate::extrapolation::FIELD_MARGIN`] (counted with
+    /// [`ApplyOptions::extrapolation`]; else 0).
+    pub outside_field: u64,
 }
 
 /// How many skipped rows an [`ApplySummary`] keeps (the rest are counted).
@@ -55,6 +64,48 @@ pub struct ApplyOptions {
     /// so that the components are written in the reference's frame;
     /// `None`: the sensor's orthogonalised frame.
     pub rotation: Option<[[f64; 3]; 3]>,
+    /// What the fit saw (a calibration file's `fit.extrapolation`): when
+    /// given, the rows outside it are counted during the pass
+    /// ([`ApplySummary::outside_directions`], [`ApplySummary::outside_field`]),
+    /// as [`crate::calibrate::extrapolation::outside`] counts them.
+    pub extrapolation: Option<crate::calibrate::extrapolation::Extrapolation>,
+    /// Decimal places of the calibrated components and magnitude (at most
+    /// [`MAX_DIGITS`]; rounded half to even as Rust's `{:.N}` formats);
+    /// `None`: the shortest text that reads back to the same `f64`.
+    pub digits: Option<usize>,
+}
+
+/// The most decimal places [`ApplyOptions::digits`] accepts.
+pub const MAX_DIGITS: usize = 17;
+
+/// Appends `v` to `out`: the shortest round-trip text, or `digits` decimal
+/// places.
+#[inline]
+fn push_number(out: &mut Vec<u8>, buf: &mut ryu::Buffer, v: f64, digits: Option<usize>) {
+    match digits {
+        None => out.extend_from_slice(buf.format(v).as_bytes()),
+        Some(d) => {
+            let _ = write!(out, "{v:.d$}");
+        }
+    }
+}
+
+/// `v` as [`push_number`] writes it, in `scratch` (for a csv-crate field).
+#[inline]
+fn number<'a>(
+    scratch: &'a mut Vec<u8>,
+    buf: &'a mut ryu::Buffer,
+    v: f64,
+    digits: Option<usize>,
+) -> &'a [u8] {
+    match digits {
+        None => buf.format(v).as_bytes(),
+        Some(d) => {
+            scratch.clear();
+            let _ = write!(scratch, "{v:.d$}");
+            scratch
+        }
+    }
 }
 
 impl Default for ApplyOptions {
@@ -67,6 +118,8 @@ impl Default for ApplyOptions {
             skip_bad: false,
             skip_lines: 0,
             rotation: None,
+            extrapolation: None,
+            digits: None,
         }
     }
 }
@@ -121,8 +174,9 @@ pub fn apply_csv_exact(
 pub(super) type ApplyProblem = (u64, Option<usize>, String);
 
 /// What `apply`'s fast path makes of one piece: the output text, the
-/// malformed rows and the number of rows written.
-pub(super) type ApplyPart = (Vec<u8>, Vec<ApplyProblem>, u64);
+/// malformed rows, the number of rows written and of those outside what
+/// the fit saw (directions, magnitudes).
+pub(super) type ApplyPart = (Vec<u8>, Vec<ApplyProblem>, u64, [u64; 2]);
 
 /// What [`apply_csv`] says when the calibrated magnitude is not finite.
 pub(super) const OVERFLOW: &str = "the calibrated value overflows: the reading is far outside the range this calibration was fitted on";
@@ -145,7 +199,15 @@ pub(super) fn apply_impl(
         skip_bad,
         skip_lines,
         rotation,
+        extrapolation,
+        digits,
     } = options;
+    let digits = *digits;
+    check_digits(digits)?;
+    let counter = extrapolation
+        .as_ref()
+        .map(|x| OutsideCounter::new(x, FIELD_MARGIN, *rotation));
+    let counter = counter.as_ref();
     let (mag_column, skip_bad) = (mag_column.as_str(), *skip_bad);
     ensure_distinct(output, &[input])?;
     let reader = CsvInput::open_skipping(input, *skip_lines)?;
@@ -192,6 +254,8 @@ pub(super) fn apply_impl(
         input,
         output,
         skip_bad,
+        counter,
+        digits,
     };
     match blocks {
         Err(mut reader) => {
@@ -212,6 +276,7 @@ pub(super) fn apply_impl(
                 text.reserve(piece.len() + piece.len() / 2);
                 let mut problems: Vec<ApplyProblem> = Vec::new();
                 let mut rows = 0u64;
+                let mut outside = [0u64; 2];
                 let mut buf = ryu::Buffer::new();
                 let breaks = fast::scan(piece, &wanted, |line, bytes, ends, values| {
                     let mut m = [0.0; 3];
@@ -233,6 +298,11 @@ pub(super) fn apply_impl(
                         // Writing inf or NaN would be silently wrong output.
                         return problems.push((line, None, OVERFLOW.to_string()));
                     }
+                    if let Some(c) = counter {
+                        let (d, f) = c.check(b, mag);
+                        outside[0] += u64::from(d);
+                        outside[1] += u64::from(f);
+                    }
                     // The csv crate writes these fields unquoted: none holds
                     // a comma, quote or line break.
                     for (k, s) in slot.iter().enumerate() {
@@ -240,16 +310,16 @@ pub(super) fn apply_impl(
                             text.push(b',');
                         }
                         match s {
-                            Some(i) => text.extend_from_slice(buf.format(b[*i]).as_bytes()),
+                            Some(i) => push_number(&mut text, &mut buf, b[*i], digits),
                             None => text.extend_from_slice(fast::field(bytes, ends, k)),
                         }
                     }
                     text.push(b',');
-                    text.extend_from_slice(buf.format(mag).as_bytes());
+                    push_number(&mut text, &mut buf, mag, digits);
                     text.push(b'\n');
                     rows += 1;
                 })?;
-                Ok(((text, problems, rows), breaks))
+                Ok(((text, problems, rows, outside), breaks))
             };
             let piece = blocks.piece();
             let process = |block: &[u8]| fast::parse_block(block, piece, part);
@@ -260,7 +330,7 @@ pub(super) fn apply_impl(
             let out_ref = &mut out;
             let summary_ref = &mut summary;
             let consume = |parts: Vec<(u64, ApplyPart)>, first_line: u64, _end: u64| {
-                for (before, (_, problems, _)) in &parts {
+                for (before, (_, problems, _, _)) in &parts {
                     for (line, col, message) in problems {
                         let line = first_line + before + line;
                         let column = col.map(|i| vector[i].as_str());
@@ -276,8 +346,10 @@ pub(super) fn apply_impl(
                         });
                     }
                 }
-                for (_, (text, _, rows)) in parts {
+                for (_, (text, _, rows, outside)) in parts {
                     summary_ref.rows += rows;
+                    summary_ref.outside_directions += outside[0];
+                    summary_ref.outside_field += outside[1];
                     out_ref.write_all(&text).map_err(ioerr)?;
                     pool.give(text);
                 }
@@ -308,6 +380,17 @@ pub(super) fn apply_impl(
     Ok(summary)
 }
 
+/// Refuses more decimal places than [`MAX_DIGITS`].
+fn check_digits(digits: Option<usize>) -> Result<()> {
+    match digits {
+        Some(d) if d > MAX_DIGITS => Err(Error::option(
+            "digits",
+            format!("{d} decimal places: at most {MAX_DIGITS} (an f64 holds about 16 significant digits)"),
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// The csv-crate path of [`apply_impl`].
 pub(super) struct ApplyExact<'a> {
     ap: &'a crate::model::Applier<'a>,
@@ -316,6 +399,8 @@ pub(super) struct ApplyExact<'a> {
     input: &'a Path,
     output: &'a Path,
     skip_bad: bool,
+    counter: Option<&'a OutsideCounter>,
+    digits: Option<usize>,
 }
 
 impl ApplyExact<'_> {
@@ -330,14 +415,16 @@ impl ApplyExact<'_> {
         at: &dyn Fn(u64) -> u64,
         progress: &mut dyn FnMut(u64),
     ) -> Result<()> {
-        let (ap, idx, vector, input, output, skip_bad) = (
+        let (ap, idx, vector, input, output, skip_bad, counter) = (
             self.ap,
             self.idx,
             self.vector,
             self.input,
             self.output,
             self.skip_bad,
+            self.counter,
         );
+        let digits = self.digits;
         let werr = |e: csv::Error| Error::Io {
             path: output.into(),
             error: io::Error::other(e.to_string()),
@@ -346,11 +433,14 @@ impl ApplyExact<'_> {
             path: output.into(),
             error: e,
         };
-        // One part of a batch: its CSV text and its malformed rows.
-        type Part = (Vec<u8>, Vec<RowProblem>);
+        // One part of a batch: its CSV text, its malformed rows and the
+        // rows outside what the fit saw.
+        type Part = (Vec<u8>, Vec<RowProblem>, [u64; 2]);
         let process_part = |first: usize, part: &[csv::ByteRecord]| -> Result<Part> {
             let mut w = csv::WriterBuilder::new().from_writer(Vec::with_capacity(part.len() * 96));
             let mut problems = Vec::new();
+            let mut outside = [0u64; 2];
+            let mut scratch = Vec::new();
             let mut row = csv::ByteRecord::new();
             let mut buf = [
                 ryu::Buffer::new(),
@@ -386,18 +476,23 @@ impl ApplyExact<'_> {
                     });
                     continue 'rows;
                 }
+                if let Some(c) = counter {
+                    let (d, f) = c.check(b, mag);
+                    outside[0] += u64::from(d);
+                    outside[1] += u64::from(f);
+                }
                 row.clear();
                 for (k, field) in rec.iter().enumerate() {
                     match idx.iter().position(|&c| c == k) {
-                        Some(i) => row.push_field(buf[i].format(b[i]).as_bytes()),
+                        Some(i) => row.push_field(number(&mut scratch, &mut buf[i], b[i], digits)),
                         None => row.push_field(field),
                     }
                 }
-                row.push_field(buf[3].format(mag).as_bytes());
+                row.push_field(number(&mut scratch, &mut buf[3], mag, digits));
                 w.write_byte_record(&row).map_err(werr)?;
             }
             let bytes = w.into_inner().map_err(|e| ioerr(e.into_error()))?;
-            Ok((bytes, problems))
+            Ok((bytes, problems, outside))
         };
         let process = |records: &[csv::ByteRecord]| -> (usize, Vec<Result<Part>>) {
             let parts = records
@@ -409,7 +504,7 @@ impl ApplyExact<'_> {
         };
         pipelined(reader, process, |(records, parts), read_errors, bytes| {
             let parts = parts.into_iter().collect::<Result<Vec<_>>>()?;
-            let problems = parts.iter().flat_map(|(_, p)| p.iter());
+            let problems = parts.iter().flat_map(|(_, p, _)| p.iter());
             for event in in_order(read_errors, problems) {
                 match event {
                     Event::Read(Error::Data { line, message, .. }) if skip_bad => {
@@ -433,9 +528,11 @@ impl ApplyExact<'_> {
                     }
                 }
             }
-            let malformed: usize = parts.iter().map(|(_, p)| p.len()).sum();
+            let malformed: usize = parts.iter().map(|(_, p, _)| p.len()).sum();
             summary.rows += (records - malformed) as u64;
-            for (text, _) in &parts {
+            for (text, _, outside) in &parts {
+                summary.outside_directions += outside[0];
+                summary.outside_field += outside[1];
                 out.write_all(text).map_err(ioerr)?;
             }
             progress(at(bytes));
@@ -464,7 +561,12 @@ pub fn apply_csv_drift(
     options: &ApplyOptions,
 ) -> Result<(ApplySummary, Vec<u64>)> {
     use crate::model::covariate::{params_at, Outside};
+    check_digits(options.digits)?;
     ensure_distinct(output, &[input])?;
+    let counter = options
+        .extrapolation
+        .as_ref()
+        .map(|x| OutsideCounter::new(x, FIELD_MARGIN, options.rotation));
     let mut reader = CsvInput::open_skipping(input, options.skip_lines)?;
     let idx = [
         reader.column(&options.vector[0])?,
@@ -499,6 +601,7 @@ pub fn apply_csv_drift(
         let mut rec = csv::ByteRecord::new();
         let mut row = csv::ByteRecord::new();
         let mut buf = ryu::Buffer::new();
+        let mut scratch = Vec::new();
         let mut u = vec![0.0; covariates.len()];
         while reader.next_record(&mut rec)? {
             let line = record_line(&rec);
@@ -564,14 +667,19 @@ pub fn apply_csv_drift(
                 });
                 continue;
             }
+            if let Some(c) = &counter {
+                let (d, f) = c.check(b, mag);
+                summary.outside_directions += u64::from(d);
+                summary.outside_field += u64::from(f);
+            }
             row.clear();
             for (k, f) in rec.iter().enumerate() {
                 match idx.iter().position(|&i| i == k) {
-                    Some(i) => row.push_field(buf.format(b[i]).as_bytes()),
+                    Some(i) => row.push_field(number(&mut scratch, &mut buf, b[i], options.digits)),
                     None => row.push_field(f),
                 }
             }
-            row.push_field(buf.format(mag).as_bytes());
+            row.push_field(number(&mut scratch, &mut buf, mag, options.digits));
             w.write_byte_record(&row).map_err(werr)?;
             summary.rows += 1;
         }

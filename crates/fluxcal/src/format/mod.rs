@@ -4,6 +4,7 @@ pub mod export;
 mod file;
 
 pub use file::{
-    read_params, CalibrationFile, Dependence, FitSummary, Uncertainty, FORMAT, KNOWN_UNITS,
+    read_params, CalibrationFile, Dependence, FitSummary, InputLayout, Uncertainty, FORMAT,
+    KNOWN_UNITS,
     VERSION, VERSION_COVARIATES,
 };
