@@ -19,6 +19,7 @@
 pub use super::checks::{check_inputs, MAX_MAGNITUDE, MIN_MAGNITUDE};
 pub(crate) use super::checks::{scan_inputs, Sums};
 pub use super::problem::{DriftProblem, ScalarProblem};
+pub(crate) use super::problem::{WeighedProblem, Weighing};
 use super::starts::{self, StartKind};
 use crate::error::{Error, Result};
 use crate::model::covariate::{
@@ -772,20 +773,79 @@ pub(crate) fn refine(data: Data<'_>, prev: &FitReport, options: &FitOptions) -> 
         spec: prev.model,
         basis: prev.basis,
     };
-    let lm = LmOptions {
-        initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
-        trial_normal_equations: true,
-        se_tol: options.lm.se_tol.max(REFINE_SE_TOL),
-        ..options.lm
-    };
     let problem = ScalarProblem {
         model,
         m,
         f: data.1,
         weights,
     };
-    let last = levenberg_marquardt(&problem, &prev.internal, &lm);
+    let last = levenberg_marquardt(&problem, &prev.internal, &refine_lm(options));
     let n = used(m.len(), weights);
+    refined(m, prev, model, last, n)
+}
+
+/// The LM options of [`refine`]: small initial damping, the normal
+/// equations at every trial point, `se_tol` at least [`REFINE_SE_TOL`].
+fn refine_lm(options: &FitOptions) -> LmOptions {
+    LmOptions {
+        initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
+        trial_normal_equations: true,
+        se_tol: options.lm.se_tol.max(REFINE_SE_TOL),
+        ..options.lm
+    }
+}
+
+/// [`refine`] under a [`Weighing`] (a mask of used rows instead of a weight
+/// vector, Huber's weights computed inside each pass from the residuals at
+/// the current parameters with threshold `weighing.huber`): one LM stage
+/// of the Huber cost `Σρ` (least squares without a threshold) from `prev`.
+/// Each normal-equations pass is one reweighting, so a Huber fit at a
+/// fixed robust scale takes the passes of one refinement instead of a
+/// refinement per reweighting. The covariance is that of the weighted
+/// least-squares problem at the optimum (`σ² = Σwr²/(N − P)` with the
+/// weights there, one cost pass), as for a refinement under those weights.
+pub(crate) fn refine_weighed(
+    (m, f): (&[[f64; 3]], &[f64]),
+    prev: &FitReport,
+    options: &FitOptions,
+    weighing: Weighing<'_>,
+) -> Result<FitReport> {
+    let model = BasisModel {
+        spec: prev.model,
+        basis: prev.basis,
+    };
+    let problem = WeighedProblem {
+        base: ScalarProblem {
+            model,
+            m,
+            f,
+            weights: None,
+        },
+        weighing,
+    };
+    let mut last = levenberg_marquardt(&problem, &prev.internal, &refine_lm(options));
+    let n = if weighing.huber.is_finite() {
+        let (ssr, n) = problem.weighted_ssr(&last.params);
+        last.cost = ssr;
+        n
+    } else {
+        // 0/1 weights: the LM cost is already Σwr² (the same bits as
+        // `refine` under those weights).
+        weighing
+            .mask
+            .map_or(m.len(), |k| k.iter().filter(|&&x| x).count())
+    };
+    refined(m, prev, model, last, n)
+}
+
+/// The report of a refinement of `prev` ending at `last`, `n` rows used.
+fn refined(
+    m: &[[f64; 3]],
+    prev: &FitReport,
+    model: BasisModel,
+    last: LmReport,
+    n: usize,
+) -> Result<FitReport> {
     // From the weighted cost, without a further pass: eq. 8 over the used
     // samples when the weights are 0 or 1 (a fold); callers with other
     // weights compute their own figure.
@@ -1140,24 +1200,78 @@ fn chord_stage(
 /// Median, standard deviation, `[min, max]` and the number of distinct
 /// values (counted up to 10) of a covariate column, in O(N) (the median by
 /// selection, not a sort).
+/// The median of `values` (the mean of the two middle values for an even
+/// count), exactly as a sort gives it. Above 2^17 values without a copy of
+/// them: a pilot of about 2^16 evenly spaced values brackets the middle
+/// ranks (±5 binomial standard deviations), one parallel pass counts the
+/// values below the bracket and collects those inside (about 2 %), and
+/// the middle is selected there; when the bracket misses (values unlike
+/// their pilot) all values are copied and selected, as below 2^17.
+fn median_of(values: &[f64]) -> f64 {
+    use rayon::prelude::*;
+    let n = values.len();
+    let (lo_rank, hi_rank) = ((n - 1) / 2, n / 2);
+    let middle = |work: &mut [f64], offset: usize| {
+        let (below, mid, _) = work.select_nth_unstable_by(hi_rank - offset, f64::total_cmp);
+        let upper = *mid;
+        if lo_rank == hi_rank {
+            upper
+        } else {
+            let lower = below
+                .iter()
+                .copied()
+                .max_by(f64::total_cmp)
+                .unwrap_or(upper);
+            0.5 * (lower + upper)
+        }
+    };
+    if n >= 1 << 17 {
+        let step = n >> 16;
+        let mut pilot: Vec<f64> = values.iter().step_by(step).copied().collect();
+        pilot.sort_unstable_by(f64::total_cmp);
+        let m = pilot.len();
+        let d = 2.5 / (m as f64).sqrt();
+        let at = |q: f64| pilot[((q * m as f64) as usize).min(m - 1)];
+        let (lo, hi) = (at(0.5 - d), at(0.5 + d));
+        let (below, mut inside) = values
+            .par_chunks(1 << 14)
+            .fold(
+                || (0usize, Vec::new()),
+                |(mut below, mut inside), chunk| {
+                    for &v in chunk {
+                        if v.total_cmp(&lo).is_lt() {
+                            below += 1;
+                        } else if v.total_cmp(&hi).is_le() {
+                            inside.push(v);
+                        }
+                    }
+                    (below, inside)
+                },
+            )
+            .reduce(
+                || (0, Vec::new()),
+                |(b1, mut w1), (b2, w2)| {
+                    w1.extend(w2);
+                    (b1 + b2, w1)
+                },
+            );
+        // The lower middle value must be in the bracket too when it is
+        // the largest value below the upper one.
+        if below <= lo_rank && hi_rank < below + inside.len() {
+            if lo_rank == hi_rank || lo_rank >= below {
+                return middle(&mut inside, below);
+            }
+        }
+    }
+    middle(&mut values.to_vec(), 0)
+}
+
 pub(crate) fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
     let n = values.len();
     if n == 0 {
         return (0.0, 0.0, [0.0, 0.0], 0);
     }
-    let mut work = values.to_vec();
-    let (below, mid, _) = work.select_nth_unstable_by(n / 2, f64::total_cmp);
-    let upper = *mid;
-    let median = if n % 2 == 1 {
-        upper
-    } else {
-        let lower = below
-            .iter()
-            .copied()
-            .max_by(f64::total_cmp)
-            .unwrap_or(upper);
-        0.5 * (lower + upper)
-    };
+    let median = median_of(values);
     let mean = values.iter().sum::<f64>() / n as f64;
     let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
     let (mut lo, mut hi) = (values[0], values[0]);
@@ -1461,6 +1575,42 @@ mod tests {
 
     /// A fit gives the same bits with one thread and with two: the chunks
     /// and the order of the reduction do not depend on the threads.
+    /// The bracketed median is the sorted one, for odd and even counts,
+    /// ties, and values whose pilot misleads (every pilot value huge).
+    #[test]
+    fn median_of_matches_a_sort() {
+        use rand::RngExt;
+        let mut r = rng(4);
+        let sorted_median = |v: &[f64]| {
+            let mut w = v.to_vec();
+            w.sort_by(f64::total_cmp);
+            let n = w.len();
+            if n % 2 == 1 {
+                w[n / 2]
+            } else {
+                0.5 * (w[n / 2 - 1] + w[n / 2])
+            }
+        };
+        for n in [1, 2, 7, 1 << 17, (1 << 17) + 1, 300_000, 300_001] {
+            let v: Vec<f64> = (0..n).map(|_| r.random::<f64>() * 40.0 + 280.0).collect();
+            assert_eq!(median_of(&v).to_bits(), sorted_median(&v).to_bits(), "{n}");
+            let ties: Vec<f64> = v.iter().map(|x| (x * 2.0).round()).collect();
+            assert_eq!(median_of(&ties), sorted_median(&ties), "{n} with ties");
+        }
+        let n = 400_000;
+        let step = n >> 16;
+        let odd: Vec<f64> = (0..n)
+            .map(|i| {
+                if i % step == 0 {
+                    1e9 + i as f64
+                } else {
+                    i as f64
+                }
+            })
+            .collect();
+        assert_eq!(median_of(&odd), sorted_median(&odd));
+    }
+
     #[test]
     fn fit_is_bit_identical_for_one_and_two_threads() {
         let (s, _) = problem_data(3 * crate::numeric::accumulate::CHUNK + 123);

@@ -21,7 +21,114 @@ pub struct ScalarProblem<'a> {
     pub weights: Option<&'a [f64]>,
 }
 
+/// How [`ScalarProblem`]'s kernels weigh each sample beyond its
+/// `weights`: a 0/1 mask (a robust fit's kept rows, a fold's training
+/// rows) instead of a weight vector, and Huber's weights computed from
+/// the residual inside the pass. With a threshold `t` (basis units), the
+/// sample's weight is `w_k = min(1, t/|r_k|)` at the current parameters and
+/// its cost Huber's `ρ(r) = r²` for `|r| ≤ t`, `2t|r| − t²` beyond (so that
+/// `∂ρ/∂r = 2 w r`, the gradient of the weighted sums): the normal
+/// equations `(JᵀWJ, JᵀWr)` of one pass are one step of iteratively
+/// reweighted least squares, which never raises `Σρ` (the quadratic
+/// `Σ w (r + Jδ)²` lies above it), and LM's accepted steps lower `Σρ`
+/// itself. The fixed point, `Σ ψ(r_k) ∂r_k/∂p = 0` with `ψ(r) = w r`, is the
+/// fixed point of reweighting between whole fits.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Weighing<'a> {
+    /// Rows used (the others weigh 0); all when `None`.
+    pub(crate) mask: Option<&'a [bool]>,
+    /// Huber threshold in basis units; `f64::INFINITY` for least squares.
+    pub(crate) huber: f64,
+}
+
+/// A [`ScalarProblem`] with a [`Weighing`]: the robust fits' problem.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct WeighedProblem<'a> {
+    /// The problem (its `weights` multiply the mask's).
+    pub(crate) base: ScalarProblem<'a>,
+    /// Mask and Huber threshold.
+    pub(crate) weighing: Weighing<'a>,
+}
+
+impl WeighedProblem<'_> {
+    /// `Σ w r²` at `p` with the Huber weights at `p` (the cost of the
+    /// weighted least-squares problem whose optimum `p` is, for the
+    /// covariance `σ² = Σwr²/(N − P)`), and the number of used rows.
+    pub(crate) fn weighted_ssr(&self, p: &[f64]) -> (f64, usize) {
+        let prep = self.base.model.prepare(p);
+        let w = &self.weighing;
+        chunked(
+            self.base.m,
+            || (0.0, 0),
+            |acc, start, chunk| {
+                let mut at = 0;
+                while at < chunk.len() {
+                    let (readings, used) = group(chunk, at);
+                    let t = self.base.model.to_basis_lanes(&readings);
+                    let mag = prep.magnitude_lanes::<0>(&t, None);
+                    let (r, wt, _) = self.base.residual_lanes::<true>(start + at, &mag, used, w);
+                    for l in 0..used {
+                        acc.0 += wt[l] * r[l] * r[l];
+                        acc.1 += usize::from(wt[l] > 0.0);
+                    }
+                    at += LANES;
+                }
+            },
+            |a, b| {
+                a.0 += b.0;
+                a.1 += b.1;
+            },
+        )
+    }
+}
+
+/// The plain weighing of [`ScalarProblem`]'s own [`Problem`] impl.
+const PLAIN: Weighing<'static> = Weighing {
+    mask: None,
+    huber: f64::INFINITY,
+};
+
+/// Rows per block of [`ScalarProblem::fold_residuals`].
+pub(crate) const RESIDUAL_BLOCK: usize = 4096;
+
 impl ScalarProblem<'_> {
+    /// Folds the residuals `|B| - F` (reference units) at internal
+    /// parameters `p` block by block, in parallel: `k(acc, start, r)` gets
+    /// the residuals `r` of rows `start..start + r.len()` (blocks of
+    /// [`RESIDUAL_BLOCK`] rows, computed by the lane kernel of the cost
+    /// pass), and `merge` joins the accumulators.
+    pub(crate) fn fold_residuals<T: Send>(
+        &self,
+        p: &[f64],
+        init: impl Fn() -> T + Sync + Send,
+        k: impl Fn(&mut T, usize, &[f64]) + Sync + Send,
+        merge: impl Fn(T, T) -> T + Sync + Send,
+    ) -> T {
+        use rayon::prelude::*;
+        let prep = self.model.prepare(p);
+        let fs = self.model.basis.f_scale;
+        self.m
+            .par_chunks(RESIDUAL_BLOCK)
+            .enumerate()
+            .fold(&init, |mut acc, (b, chunk)| {
+                let start = b * RESIDUAL_BLOCK;
+                let mut r = [0.0; RESIDUAL_BLOCK];
+                let mut at = 0;
+                while at < chunk.len() {
+                    let (readings, used) = group(chunk, at);
+                    let t = self.model.to_basis_lanes(&readings);
+                    let mag = prep.magnitude_lanes::<0>(&t, None);
+                    for l in 0..used {
+                        r[at + l] = mag[l] * fs - self.f[start + at + l];
+                    }
+                    at += LANES;
+                }
+                k(&mut acc, start, &r[..chunk.len()]);
+                acc
+            })
+            .reduce(&init, &merge)
+    }
+
     /// Residuals in input units at internal parameters `p` (`|B| - F`).
     pub fn residuals(&self, p: &[f64]) -> Vec<f64> {
         let fs = self.model.basis.f_scale;
@@ -37,39 +144,89 @@ impl ScalarProblem<'_> {
     /// parameters) slots, [`LANES`] samples at a time: each chunk in a
     /// [`LaneNormal`] of fixed size, so that the model evaluation and the
     /// rank-1 updates are unrolled and vectorised.
-    fn normal_equations_fixed<const P: usize>(&self, prep: &Prepared) -> NormalEquations {
+    fn normal_equations_fixed<const P: usize, const H: bool>(
+        &self,
+        prep: &Prepared,
+        wt: &Weighing,
+    ) -> NormalEquations {
         let n = prep.n_params();
         let avx = has_avx();
         chunked(
             self.m,
             || NormalEquations::new(n),
             |ne, start, chunk| {
-                let acc = if avx {
+                let (acc, extra) = if avx {
                     // SAFETY: the CPU has AVX (`has_avx`).
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
-                        self.normal_chunk_avx::<P>(prep, start, chunk)
+                        self.normal_chunk_avx::<P, H>(prep, start, chunk, wt)
                     }
                     #[cfg(not(target_arch = "x86_64"))]
                     unreachable!("AVX is only detected on x86_64")
                 } else {
-                    self.normal_chunk::<P, false>(prep, start, chunk)
+                    self.normal_chunk::<P, false, H>(prep, start, chunk, wt)
                 };
                 *ne = acc.reduce(n);
+                if H {
+                    // Huber's cost beyond the threshold: ρ − w r².
+                    ne.ssr += extra.iter().fold(0.0, |s, v| s + v);
+                }
             },
             NormalEquations::merge,
         )
     }
 
+    /// The normal equations at `p` under `wt`.
+    fn normal_equations_with<const H: bool>(&self, p: &[f64], wt: &Weighing) -> NormalEquations {
+        let prep = self.model.prepare(p);
+        // One instance per parameter count a model can have (4 to
+        // MAX_PARAMS), so that every count runs the unrolled kernel.
+        macro_rules! by_count {
+            ($($k:literal)*) => {
+                match prep.n_params() {
+                    $($k => self.normal_equations_fixed::<$k, H>(&prep, wt),)*
+                    _ => self.normal_equations_fixed::<MAX_PARAMS, H>(&prep, wt),
+                }
+            };
+        }
+        by_count!(4 6 7 8 9 10 11 12 13 14 15 16 17)
+    }
+
+    /// The cost at `p` under `wt`.
+    fn cost_with<const H: bool>(&self, p: &[f64], wt: &Weighing) -> f64 {
+        let prep = self.model.prepare(p);
+        let avx = has_avx();
+        chunked(
+            self.m,
+            || 0.0,
+            |acc, start, chunk| {
+                *acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.cost_chunk_avx::<H>(&prep, start, chunk, wt)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.cost_chunk::<H>(&prep, start, chunk, wt)
+                };
+            },
+            |a, b| *a += b,
+        )
+    }
+
     /// The sums of one chunk (samples from index `start` on).
     #[inline(always)]
-    fn normal_chunk<const P: usize, const AVX: bool>(
+    fn normal_chunk<const P: usize, const AVX: bool, const H: bool>(
         &self,
         prep: &Prepared,
         start: usize,
         chunk: &[[f64; 3]],
-    ) -> LaneNormal<P> {
+        wt: &Weighing,
+    ) -> (LaneNormal<P>, Lanes) {
         let mut acc = LaneNormal::<P>::default();
+        let mut extra = [0.0; LANES];
         // With AVX, two groups per update (`add2_avx`): the same bits.
         let step = if AVX { 2 * LANES } else { LANES };
         let mut ga = [[0.0; LANES]; P];
@@ -78,9 +235,18 @@ impl ScalarProblem<'_> {
         // version.
         let mut at = 0;
         while at < chunk.len() {
-            let (ra, wa, used_a) = self.gradient_lanes(prep, start, chunk, at, &mut ga);
+            let (ra, wa, used_a) =
+                self.gradient_lanes::<P, H>(prep, start, chunk, at, &mut ga, wt, &mut extra);
             if AVX && at + LANES < chunk.len() {
-                let (rb, wb, used_b) = self.gradient_lanes(prep, start, chunk, at + LANES, &mut gb);
+                let (rb, wb, used_b) = self.gradient_lanes::<P, H>(
+                    prep,
+                    start,
+                    chunk,
+                    at + LANES,
+                    &mut gb,
+                    wt,
+                    &mut extra,
+                );
                 let a = LaneGroup {
                     g: &ga,
                     r: &ra,
@@ -109,25 +275,34 @@ impl ScalarProblem<'_> {
             }
             at += step;
         }
-        acc
+        (acc, extra)
     }
 
     /// The gradients (into `g`), residuals and weights of the group of
     /// samples from `chunk[at]` on, with zeros in the lanes past the
-    /// chunk's end, and how many lanes are samples.
+    /// chunk's end, and how many lanes are samples; with `H`, Huber's
+    /// `ρ − w r²` added to `extra`.
     #[inline(always)]
-    fn gradient_lanes<const P: usize>(
+    #[allow(clippy::too_many_arguments)]
+    fn gradient_lanes<const P: usize, const H: bool>(
         &self,
         prep: &Prepared,
         start: usize,
         chunk: &[[f64; 3]],
         at: usize,
         g: &mut [[f64; LANES]; P],
+        wt: &Weighing,
+        extra: &mut Lanes,
     ) -> (Lanes, Lanes, usize) {
         let (readings, used) = group(chunk, at);
         let t = self.model.to_basis_lanes(&readings);
         let mag = prep.magnitude_lanes(&t, Some(g));
-        let (r, w) = self.residual_lanes(start + at, &mag, used);
+        let (r, w, x) = self.residual_lanes::<H>(start + at, &mag, used, wt);
+        if H {
+            for l in 0..LANES {
+                extra[l] += x[l];
+            }
+        }
         if used < LANES {
             // Unused lanes add exact zeros.
             for gj in g.iter_mut() {
@@ -146,27 +321,38 @@ impl ScalarProblem<'_> {
     /// The CPU must support AVX.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn normal_chunk_avx<const P: usize>(
+    unsafe fn normal_chunk_avx<const P: usize, const H: bool>(
         &self,
         prep: &Prepared,
         start: usize,
         chunk: &[[f64; 3]],
-    ) -> LaneNormal<P> {
-        self.normal_chunk::<P, true>(prep, start, chunk)
+        wt: &Weighing,
+    ) -> (LaneNormal<P>, Lanes) {
+        self.normal_chunk::<P, true, H>(prep, start, chunk, wt)
     }
 
-    /// `Σ w r²` of one chunk (samples from index `start` on).
+    /// `Σ w r²` (with `H`, `Σ ρ`) of one chunk (samples from index `start`
+    /// on).
     #[inline(always)]
-    fn cost_chunk(&self, prep: &Prepared, start: usize, chunk: &[[f64; 3]]) -> f64 {
+    fn cost_chunk<const H: bool>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+        wt: &Weighing,
+    ) -> f64 {
         let mut sums = [0.0; LANES];
         let mut at = 0;
         while at < chunk.len() {
             let (readings, used) = group(chunk, at);
             let t = self.model.to_basis_lanes(&readings);
             let mag = prep.magnitude_lanes::<0>(&t, None);
-            let (r, w) = self.residual_lanes(start + at, &mag, used);
+            let (r, w, x) = self.residual_lanes::<H>(start + at, &mag, used, wt);
             for l in 0..LANES {
                 sums[l] += w[l] * r[l] * r[l];
+                if H {
+                    sums[l] += x[l];
+                }
             }
             at += LANES;
         }
@@ -180,22 +366,49 @@ impl ScalarProblem<'_> {
     /// The CPU must support AVX.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn cost_chunk_avx(&self, prep: &Prepared, start: usize, chunk: &[[f64; 3]]) -> f64 {
-        self.cost_chunk(prep, start, chunk)
+    unsafe fn cost_chunk_avx<const H: bool>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+        wt: &Weighing,
+    ) -> f64 {
+        self.cost_chunk::<H>(prep, start, chunk, wt)
     }
 
     /// Residuals `|B'| - F_k / f_scale` and weights of the samples from `k`
-    /// on, with zeros in the lanes past `used`.
+    /// on, with zeros in the lanes past `used`; with `H`, the weights of
+    /// `wt` (mask, Huber) and Huber's `ρ − w r²` per lane.
     #[inline(always)]
-    fn residual_lanes(&self, k: usize, mag: &Lanes, used: usize) -> (Lanes, Lanes) {
+    fn residual_lanes<const H: bool>(
+        &self,
+        k: usize,
+        mag: &Lanes,
+        used: usize,
+        wt: &Weighing,
+    ) -> (Lanes, Lanes, Lanes) {
         let inv_fs = 1.0 / self.model.basis.f_scale;
         let mut r = [0.0; LANES];
         let mut w = [0.0; LANES];
+        let mut extra = [0.0; LANES];
         for l in 0..used {
             r[l] = mag[l] - self.f[k + l] * inv_fs;
             w[l] = self.weights.map_or(1.0, |w| w[k + l]);
+            if H {
+                if let Some(mask) = wt.mask {
+                    if !mask[k + l] {
+                        w[l] = 0.0;
+                    }
+                }
+                let a = r[l].abs();
+                let t = wt.huber;
+                if a > t {
+                    extra[l] = w[l] * (t * a - t * t);
+                    w[l] *= t / a;
+                }
+            }
         }
-        (r, w)
+        (r, w, extra)
     }
 }
 
@@ -221,41 +434,25 @@ impl Problem for ScalarProblem<'_> {
     }
 
     fn normal_equations(&self, p: &[f64]) -> NormalEquations {
-        let prep = self.model.prepare(p);
-        // One instance per parameter count a model can have (4 to
-        // MAX_PARAMS), so that every count runs the unrolled kernel.
-        macro_rules! by_count {
-            ($($k:literal)*) => {
-                match prep.n_params() {
-                    $($k => self.normal_equations_fixed::<$k>(&prep),)*
-                    _ => self.normal_equations_fixed::<MAX_PARAMS>(&prep),
-                }
-            };
-        }
-        by_count!(4 6 7 8 9 10 11 12 13 14 15 16 17)
+        self.normal_equations_with::<false>(p, &PLAIN)
     }
 
     fn cost(&self, p: &[f64]) -> f64 {
-        let prep = self.model.prepare(p);
-        let avx = has_avx();
-        chunked(
-            self.m,
-            || 0.0,
-            |acc, start, chunk| {
-                *acc = if avx {
-                    // SAFETY: the CPU has AVX (`has_avx`).
-                    #[cfg(target_arch = "x86_64")]
-                    unsafe {
-                        self.cost_chunk_avx(&prep, start, chunk)
-                    }
-                    #[cfg(not(target_arch = "x86_64"))]
-                    unreachable!("AVX is only detected on x86_64")
-                } else {
-                    self.cost_chunk(&prep, start, chunk)
-                };
-            },
-            |a, b| *a += b,
-        )
+        self.cost_with::<false>(p, &PLAIN)
+    }
+}
+
+impl Problem for WeighedProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.base.n_params()
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        self.base.normal_equations_with::<true>(p, &self.weighing)
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        self.base.cost_with::<true>(p, &self.weighing)
     }
 }
 
@@ -760,18 +957,23 @@ pub(super) mod tests {
             for len in [1003, 1005, 1007, 4, 3] {
                 let m = &s.m[..len];
                 let portable = problem
-                    .normal_chunk::<MAX_PARAMS, false>(&prep, 0, m)
+                    .normal_chunk::<MAX_PARAMS, false, false>(&prep, 0, m, &PLAIN)
+                    .0
                     .reduce(n);
                 // SAFETY: has_avx() was checked above.
-                let avx = unsafe { problem.normal_chunk_avx::<MAX_PARAMS>(&prep, 0, m) }.reduce(n);
+                let avx =
+                    unsafe { problem.normal_chunk_avx::<MAX_PARAMS, false>(&prep, 0, m, &PLAIN) }
+                        .0
+                        .reduce(n);
                 assert_eq!(portable, avx, "{spec}, {len} samples");
             }
             let portable = problem
-                .normal_chunk::<MAX_PARAMS, false>(&prep, 0, &s.m)
+                .normal_chunk::<MAX_PARAMS, false, false>(&prep, 0, &s.m, &PLAIN)
+                .0
                 .reduce(n);
-            let c0 = problem.cost_chunk(&prep, 0, &s.m);
+            let c0 = problem.cost_chunk::<false>(&prep, 0, &s.m, &PLAIN);
             // SAFETY: as above.
-            let c1 = unsafe { problem.cost_chunk_avx(&prep, 0, &s.m) };
+            let c1 = unsafe { problem.cost_chunk_avx::<false>(&prep, 0, &s.m, &PLAIN) };
             assert_eq!(c0.to_bits(), c1.to_bits(), "{spec}");
             assert_eq!(c0.to_bits(), portable.ssr.to_bits(), "{spec}");
         }

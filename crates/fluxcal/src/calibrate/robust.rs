@@ -24,19 +24,23 @@
 //! sample, or for a row a cross-validation fold leaves out) and each
 //! reweighting refines the previous optimum ([`crate::calibrate::fit`]'s
 //! `refine`, two or three normal-equations passes). The robust scale is
-//! the median of the residuals (and of their deviations) found by
-//! selection in one `f32` buffer, filled in parallel: its rounding
-//! (6e-8 relative) moves the weights far less than the `1e-4` the
-//! reweighting stops at. The fixed point is the same as that of the exact
+//! the median of the residuals (and of their deviations), found without a
+//! copy of them (a pilot sample brackets it, one pass collects the values
+//! in the bracket). For a static fit the Huber weights are not even
+//! stored: each pass of the refinement computes them from the residuals
+//! at the current parameters, so one refinement per robust scale replaces
+//! one refinement per reweighting. The fixed point is the same as that of the exact
 //! path below the threshold, which refits every subset from its
 //! ellipsoid; a test checks the two agree.
 
 use crate::calibrate::fit::{
-    drift_model, fit_drift, fit_weighted, refine, CovariateInput, FitOptions, FitReport,
-    WARM_START_ABOVE,
+    drift_model, fit_drift, fit_weighted, refine, refine_weighed, CovariateInput, FitOptions,
+    FitReport, Weighing, WARM_START_ABOVE,
 };
+use crate::calibrate::problem::{ScalarProblem, RESIDUAL_BLOCK};
 use crate::error::{Error, Result};
 use crate::model::metrics;
+use crate::model::BasisModel;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -348,6 +352,70 @@ impl Fitter<'_> {
         }
     }
 
+    /// [`masked_scale`] of the residuals of `report` over the `kept` rows
+    /// (a static fit's residuals by the lane kernel, in blocks).
+    pub(crate) fn scale(&self, report: &FitReport, kept: &[bool]) -> Result<f64> {
+        let n = self.m.len();
+        let merge = |mut a: Window, b: Window| {
+            a.0 += b.0;
+            a.1.extend(b.1);
+            a
+        };
+        self.with_residuals(report, |row| {
+            if report.drift.is_none() {
+                let problem = ScalarProblem {
+                    model: BasisModel {
+                        spec: report.model,
+                        basis: report.basis,
+                    },
+                    m: self.m,
+                    f: self.f,
+                    weights: None,
+                };
+                let pass = |block: &Block<'_>| {
+                    problem.fold_residuals(
+                        &report.internal,
+                        || (0, Vec::new()),
+                        |acc, start, r| block(acc, start, r),
+                        merge,
+                    )
+                };
+                masked_scale(
+                    &Residuals {
+                        row,
+                        n,
+                        pass: &pass,
+                    },
+                    kept,
+                )
+            } else {
+                let pass = |block: &Block<'_>| {
+                    (0..n.div_ceil(RESIDUAL_BLOCK))
+                        .into_par_iter()
+                        .fold(
+                            || (0, Vec::new()),
+                            |mut acc, b| {
+                                let start = b * RESIDUAL_BLOCK;
+                                let r: Vec<f64> =
+                                    (start..(start + RESIDUAL_BLOCK).min(n)).map(row).collect();
+                                block(&mut acc, start, &r);
+                                acc
+                            },
+                        )
+                        .reduce(|| (0, Vec::new()), merge)
+                };
+                masked_scale(
+                    &Residuals {
+                        row,
+                        n,
+                        pass: &pass,
+                    },
+                    kept,
+                )
+            }
+        })
+    }
+
     /// Calls `k` with the residual `|B(m_i)| - F_i` of sample `i` under
     /// `report` (the drift applied at the sample's covariate values).
     pub(crate) fn with_residuals<R>(
@@ -377,41 +445,113 @@ impl Fitter<'_> {
     }
 }
 
-/// Median of the first `count` values of `buf` when every value after
-/// them sorts last (`+∞`); reorders `buf`.
-fn median_of_first(buf: &mut [f32], count: usize) -> f64 {
+/// Below this many kept rows [`masked_median`] selects among all of them.
+const MEDIAN_DIRECT_BELOW: usize = 1 << 17;
+
+/// Rows of the pilot sample of [`masked_median`].
+const MEDIAN_PILOT: usize = 1 << 16;
+
+/// The residuals of a fit for [`masked_median`]: row by row, and a
+/// parallel pass over blocks of rows.
+pub(crate) struct Residuals<'a> {
+    /// The residual of row `i`.
+    row: &'a (dyn Fn(usize) -> f64 + Sync),
+    /// Rows in the table.
+    n: usize,
+    /// Folds `(count, values)` over blocks: `block(acc, start, r)` with
+    /// the residuals `r` of rows from `start` on.
+    pass: &'a (dyn Fn(&Block<'_>) -> Window + Sync),
+}
+
+/// A count of values below a window and the values inside it.
+type Window = (usize, Vec<f64>);
+
+/// What [`Residuals::pass`] calls for each block.
+type Block<'a> = dyn Fn(&mut Window, usize, &[f64]) + Sync + 'a;
+
+/// Median of `map(r_i)` over the `count` rows where `kept` is true: the
+/// value a sort of them would give (the mean of the two middle values for
+/// an even count). Above [`MEDIAN_DIRECT_BELOW`] rows without a copy of
+/// them: a pilot sample of about [`MEDIAN_PILOT`] evenly spaced rows gives
+/// a window of values whose ranks lie within ±5 binomial standard
+/// deviations of the middle; one parallel pass counts the kept values
+/// below it and collects those inside (about 2 % of the rows), and the
+/// median is selected there. When the middle ranks fall outside the
+/// window (data unlike their pilot), all kept values are collected.
+fn masked_median(
+    res: &Residuals<'_>,
+    kept: &[bool],
+    count: usize,
+    map: &(dyn Fn(f64) -> f64 + Sync),
+) -> f64 {
+    let n = res.n;
     if count == 0 {
         return f64::NAN;
     }
-    let h = count / 2;
-    let (left, mid, _) = buf.select_nth_unstable_by(h, f32::total_cmp);
-    let upper = *mid as f64;
-    if count % 2 == 1 {
-        upper
-    } else {
-        let lower = left.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
-        0.5 * (lower + upper)
+    let (lo_rank, hi_rank) = ((count - 1) / 2, count / 2);
+    let middle = |vals: &mut [f64], offset: usize| {
+        if vals.len() + offset <= hi_rank {
+            // Values that are not numbers fell outside every window.
+            return f64::NAN;
+        }
+        let (_, a, _) = vals.select_nth_unstable_by(lo_rank - offset, f64::total_cmp);
+        let a = *a;
+        if hi_rank == lo_rank {
+            a
+        } else {
+            let (_, b, _) = vals.select_nth_unstable_by(hi_rank - offset, f64::total_cmp);
+            0.5 * (a + *b)
+        }
+    };
+    let window = |lo: f64, hi: f64| {
+        (res.pass)(&|acc: &mut Window, start: usize, r: &[f64]| {
+            for (j, x) in r.iter().enumerate() {
+                if kept[start + j] {
+                    let y = map(*x);
+                    if y < lo {
+                        acc.0 += 1;
+                    } else if y <= hi {
+                        acc.1.push(y);
+                    }
+                }
+            }
+        })
+    };
+    if count < MEDIAN_DIRECT_BELOW {
+        let (_, mut all) = window(f64::NEG_INFINITY, f64::INFINITY);
+        return middle(&mut all, 0);
+    }
+    let step = (n / MEDIAN_PILOT).max(1);
+    let mut pilot: Vec<f64> = (0..n)
+        .into_par_iter()
+        .step_by(step)
+        .filter(|&i| kept[i])
+        .map(|i| map((res.row)(i)))
+        .collect();
+    pilot.sort_unstable_by(f64::total_cmp);
+    let m = pilot.len();
+    let found = (m >= 1024).then(|| {
+        let d = 2.5 / (m as f64).sqrt();
+        let at = |q: f64| pilot[((q * m as f64) as usize).min(m - 1)];
+        let (below, mut inside) = window(at(0.5 - d), at(0.5 + d));
+        (below <= lo_rank && hi_rank < below + inside.len()).then(|| middle(&mut inside, below))
+    });
+    match found.flatten() {
+        Some(med) => med,
+        None => {
+            let (_, mut all) = window(f64::NEG_INFINITY, f64::INFINITY);
+            middle(&mut all, 0)
+        }
     }
 }
 
-/// [`robust_scale`] of the residuals `res(i)` of the samples where `kept`
-/// is true, by selection in `buf` (one `f32` per sample).
-fn masked_scale(res: &(dyn Fn(usize) -> f64 + Sync), kept: &[bool], buf: &mut [f32]) -> f64 {
-    buf.par_iter_mut().enumerate().for_each(|(i, b)| {
-        *b = if kept[i] {
-            res(i) as f32
-        } else {
-            f32::INFINITY
-        }
-    });
+/// [`robust_scale`] of the residuals of the samples where `kept` is true
+/// (their median, then the median of their absolute deviations from it,
+/// each by [`masked_median`]: two passes, no copy of the rows).
+fn masked_scale(res: &Residuals<'_>, kept: &[bool]) -> f64 {
     let count = kept.par_iter().filter(|&&k| k).count();
-    let med = median_of_first(buf, count);
-    buf.par_iter_mut().for_each(|b| {
-        if b.is_finite() {
-            *b = (*b as f64 - med).abs() as f32;
-        }
-    });
-    MAD_TO_SIGMA * median_of_first(buf, count)
+    let med = masked_median(res, kept, count, &|x| x);
+    MAD_TO_SIGMA * masked_median(res, kept, count, &|x| (x - med).abs())
 }
 
 /// Huber IRLS and rejection over the whole table with weights (see the
@@ -442,18 +582,179 @@ pub(crate) fn fit_masked(
     let n = fitter.m.len();
     let admits = |i: usize| allowed.is_none_or(|a| a[i]);
     let mut kept: Vec<bool> = (0..n).into_par_iter().map(admits).collect();
-    let mut weights: Vec<f64> = kept.par_iter().map(|&k| f64::from(u8::from(k))).collect();
-    let mut buf = vec![0.0f32; n];
     let first_stages = start.stages.clone();
     let first_iterations = start.iterations;
     let static_rms = start.drift.as_ref().map(|d| d.static_rms);
+    let (mut report, fits, weights, known_scale) = if fitter.covariates.is_empty() {
+        let (report, fits, huber_scale, known) =
+            reweigh_static(fitter, start, &mut kept, allowed, robust)?;
+        // The weights of the last fit's passes: Huber's at its optimum
+        // under the scale it was fitted with, 0 off the kept rows.
+        let weights = fitter.with_residuals(&report, |res| {
+            (0..n)
+                .into_par_iter()
+                .map(|i| match (kept[i], huber_scale) {
+                    (false, _) => 0.0,
+                    (true, None) => 1.0,
+                    (true, Some(s)) => huber_weight(res(i), s, robust.huber_c),
+                })
+                .collect::<Vec<f64>>()
+        })?;
+        (report, fits, weights, known)
+    } else {
+        let (report, fits, weights) = reweigh_general(fitter, start, &mut kept, allowed, robust)?;
+        (report, fits, weights, None)
+    };
+    // The figures of the kept samples, unweighted, as the exact path's fit
+    // of the kept subset reports them.
+    let n_kept = kept.iter().filter(|&&k| k).count();
+    let scale = match known_scale {
+        Some(s) => s,
+        None => fitter.scale(&report, &kept)?,
+    };
+    let (ss_after, ss_before) = fitter.with_residuals(&report, |res| {
+        // In fixed chunks merged in order: the same bits on any number of
+        // threads.
+        let (a, b) = crate::numeric::accumulate::chunked(
+            fitter.m,
+            || (0.0, 0.0),
+            |acc, start, chunk| {
+                for (j, x) in chunk.iter().enumerate() {
+                    let i = start + j;
+                    if kept[i] {
+                        let raw = crate::model::norm(*x) - fitter.f[i];
+                        acc.0 += res(i).powi(2);
+                        acc.1 += raw * raw;
+                    }
+                }
+            },
+            |x, y| {
+                x.0 += y.0;
+                x.1 += y.1;
+            },
+        );
+        (a, b)
+    })?;
+    finish(FitParts {
+        report: &mut report,
+        first_stages,
+        first_iterations,
+        static_rms,
+        n_kept,
+        ss_after,
+        ss_before,
+    });
+    summary(
+        fitter, report, weights, &kept, allowed, lines, robust, summarize, fits, scale,
+    )
+}
+
+/// Relative change of the robust scale between two Huber refinements below
+/// which the reweighting of [`reweigh_static`] stops: the optimum moves by
+/// about `0.3 Δs/s` standard errors for symmetric residuals (and by at
+/// most `√N Δs/s` for one-sided ones), far below the `1e-3` standard
+/// errors the fit is checked against.
+const SCALE_TOL: f64 = 1e-7;
+
+/// Huber reweighting and rejection of a static fit ([`fit_masked`]):
+/// for each robust scale `s` (the MAD of the kept rows' residuals), one
+/// refinement of the Huber cost with threshold `c s` whose passes weigh
+/// each sample from its current residual ([`refine_weighed`]), repeated
+/// until `s` changes by less than [`SCALE_TOL`]; then rejection as in the
+/// general loop. No weight vector exists during the fit: the kept rows
+/// are a mask. Returns the fit, the fits run, the scale its Huber weights
+/// were computed with (`None` without them) and the robust scale at the
+/// final fit when already known.
+fn reweigh_static(
+    fitter: &Fitter<'_>,
+    start: FitReport,
+    kept: &mut Vec<bool>,
+    allowed: Option<&[bool]>,
+    robust: &RobustOptions,
+) -> Result<(FitReport, usize, Option<f64>, Option<f64>)> {
+    let n = fitter.m.len();
+    let admits = |i: usize| allowed.is_none_or(|a| a[i]);
+    let data = (fitter.m, fitter.f);
+    let mut report = start;
+    let mut fits = 1;
+    // The scale the current fit's Huber weights use, and the robust scale
+    // at the current fit when computed.
+    let mut fitted_at: Option<f64> = None;
+    let mut scale_here: Option<f64> = None;
+    loop {
+        if robust.huber {
+            for _ in 0..robust.max_iterations {
+                let s = fitter.scale(&report, kept)?;
+                scale_here = Some(s);
+                if !(s > 0.0 && s.is_finite()) {
+                    break;
+                }
+                if fitted_at.is_some_and(|prev| (s - prev).abs() <= SCALE_TOL * prev) {
+                    break;
+                }
+                let weighing = Weighing {
+                    mask: Some(kept),
+                    huber: robust.huber_c * s / report.basis.f_scale,
+                };
+                report = refine_weighed(data, &report, fitter.options, weighing)?;
+                fits += 1;
+                fitted_at = Some(s);
+                scale_here = None;
+            }
+        }
+        let Some(sigma) = robust.reject_sigma else {
+            break;
+        };
+        let s = match scale_here {
+            Some(s) => s,
+            None => fitter.scale(&report, kept)?,
+        };
+        scale_here = Some(s);
+        let next: Vec<bool> = fitter.with_residuals(&report, |res| {
+            (0..n)
+                .into_par_iter()
+                .map(|i| admits(i) && res(i).abs() <= sigma * s)
+                .collect()
+        })?;
+        if next == *kept || fits >= robust.max_iterations * robust.max_iterations {
+            break;
+        }
+        *kept = next;
+        scale_here = None;
+        // A new kept set: the Huber weights are refitted on it (from the
+        // current optimum, the fixed point of the exact path's restart).
+        fitted_at = None;
+        if !robust.huber {
+            let weighing = Weighing {
+                mask: Some(kept),
+                huber: f64::INFINITY,
+            };
+            report = refine_weighed(data, &report, fitter.options, weighing)?;
+            fits += 1;
+        }
+    }
+    Ok((report, fits, fitted_at, scale_here))
+}
+
+/// Huber reweighting and rejection with covariates: each reweighting a
+/// refit ([`Fitter::refit`]) under a weight vector.
+fn reweigh_general(
+    fitter: &Fitter<'_>,
+    start: FitReport,
+    kept: &mut Vec<bool>,
+    allowed: Option<&[bool]>,
+    robust: &RobustOptions,
+) -> Result<(FitReport, usize, Vec<f64>)> {
+    let n = fitter.m.len();
+    let admits = |i: usize| allowed.is_none_or(|a| a[i]);
+    let mut weights: Vec<f64> = kept.par_iter().map(|&k| f64::from(u8::from(k))).collect();
     let mut report = start;
     let mut fits = 1;
     loop {
         if robust.huber {
             for _ in 0..robust.max_iterations {
+                let s = fitter.scale(&report, kept)?;
                 let (s, change) = fitter.with_residuals(&report, |res| {
-                    let s = masked_scale(res, &kept, &mut buf);
                     if !(s > 0.0 && s.is_finite()) {
                         return (s, None);
                     }
@@ -487,21 +788,21 @@ pub(crate) fn fit_masked(
         let Some(sigma) = robust.reject_sigma else {
             break;
         };
+        let s = fitter.scale(&report, kept)?;
         let next: Vec<bool> = fitter.with_residuals(&report, |res| {
-            let s = masked_scale(res, &kept, &mut buf);
             (0..n)
                 .into_par_iter()
                 .map(|i| admits(i) && res(i).abs() <= sigma * s)
                 .collect()
         })?;
-        if next == kept || fits >= robust.max_iterations * robust.max_iterations {
+        if next == *kept || fits >= robust.max_iterations * robust.max_iterations {
             break;
         }
-        kept = next;
+        *kept = next;
         if !robust.huber {
             weights
                 .par_iter_mut()
-                .zip(&kept)
+                .zip(&kept[..])
                 .for_each(|(w, &k)| *w = f64::from(u8::from(k)));
             report = fitter.refit(&report, &weights)?;
             fits += 1;
@@ -511,49 +812,58 @@ pub(crate) fn fit_masked(
         // same as from unit weights (the exact path's restart), reached
         // in fewer fits.
     }
-    // The figures of the kept samples, unweighted, as the exact path's fit
-    // of the kept subset reports them.
-    let n_kept = kept.iter().filter(|&&k| k).count();
-    let (ss_after, ss_before, scale) = fitter.with_residuals(&report, |res| {
-        // In fixed chunks merged in order: the same bits on any number of
-        // threads.
-        let (a, b) = crate::numeric::accumulate::chunked(
-            fitter.m,
-            || (0.0, 0.0),
-            |acc, start, chunk| {
-                for (j, x) in chunk.iter().enumerate() {
-                    let i = start + j;
-                    if kept[i] {
-                        let raw = crate::model::norm(*x) - fitter.f[i];
-                        acc.0 += res(i).powi(2);
-                        acc.1 += raw * raw;
-                    }
-                }
-            },
-            |x, y| {
-                x.0 += y.0;
-                x.1 += y.1;
-            },
-        );
-        (a, b, masked_scale(res, &kept, &mut buf))
-    })?;
-    drop(buf);
-    let dof = n_kept.max(2) - 1;
-    report.n = n_kept;
-    report.rms_after = (ss_after / dof as f64).sqrt();
-    report.rms_before = (ss_before / dof as f64).sqrt();
+    Ok((report, fits, weights))
+}
+
+/// The parts of a reweighted fit that [`finish`] puts into its report.
+struct FitParts<'r> {
+    report: &'r mut FitReport,
+    first_stages: Vec<crate::calibrate::fit::Stage>,
+    first_iterations: usize,
+    static_rms: Option<f64>,
+    n_kept: usize,
+    ss_after: f64,
+    ss_before: f64,
+}
+
+/// The kept samples' figures and the stages of a reweighted fit.
+fn finish(parts: FitParts<'_>) {
+    let report = parts.report;
+    let dof = parts.n_kept.max(2) - 1;
+    report.n = parts.n_kept;
+    report.rms_after = (parts.ss_after / dof as f64).sqrt();
+    report.rms_before = (parts.ss_before / dof as f64).sqrt();
     // The stages of the start, then the last refinement carrying the
     // iterations of all refinements.
     if let Some(mut last) = report.stages.last().cloned() {
-        last.iterations = report.iterations - first_iterations;
-        last.samples = n_kept;
+        last.iterations = report.iterations - parts.first_iterations;
+        last.samples = parts.n_kept;
         last.rms = report.rms_after;
-        report.stages = first_stages;
+        report.stages = parts.first_stages;
         report.stages.push(last);
     }
-    if let (Some(d), Some(rms)) = (report.drift.as_mut(), static_rms) {
+    if let (Some(d), Some(rms)) = (report.drift.as_mut(), parts.static_rms) {
         d.static_rms = rms;
     }
+}
+
+/// The [`RobustFit`] of a reweighted fit, with the lists of flagged
+/// samples when `summarize`.
+#[allow(clippy::too_many_arguments)]
+fn summary(
+    fitter: &Fitter<'_>,
+    report: FitReport,
+    weights: Vec<f64>,
+    kept: &[bool],
+    allowed: Option<&[bool]>,
+    lines: Option<&[u64]>,
+    robust: &RobustOptions,
+    summarize: bool,
+    fits: usize,
+    scale: f64,
+) -> Result<RobustFit> {
+    let n = fitter.m.len();
+    let admits = |i: usize| allowed.is_none_or(|a| a[i]);
     let (downweighted, rejected) = if summarize {
         fitter.with_residuals(&report, |res| {
             let flag = |i: usize| Flagged {
@@ -562,17 +872,27 @@ pub(crate) fn fit_masked(
                 residual: res(i),
                 weight: weights[i],
             };
-            let by_size = |a: &Flagged, b: &Flagged| b.residual.abs().total_cmp(&a.residual.abs());
-            let mut down: Vec<Flagged> = (0..n)
-                .filter(|&i| kept[i] && weights[i] < 1.0)
-                .map(flag)
-                .collect();
-            down.sort_by(by_size);
-            let mut rej: Vec<Flagged> = (0..n)
-                .filter(|&i| admits(i) && !kept[i])
-                .map(flag)
-                .collect();
-            rej.sort_by(by_size);
+            // Largest residual first, ties in input order (the order of a
+            // stable sort), without a stable sort's buffer of half the list.
+            let by_size = |a: &Flagged, b: &Flagged| {
+                b.residual
+                    .abs()
+                    .total_cmp(&a.residual.abs())
+                    .then(a.index.cmp(&b.index))
+            };
+            // Collected into lists of their exact length (a list grown by
+            // doubling holds up to twice its rows, three times while it
+            // moves; a parallel collection, twice while it is joined).
+            let down_at = |i: usize| kept[i] && weights[i] < 1.0;
+            let rej_at = |i: usize| admits(i) && !kept[i];
+            let mut down: Vec<Flagged> =
+                Vec::with_capacity((0..n).into_par_iter().filter(|&i| down_at(i)).count());
+            down.extend((0..n).filter(|&i| down_at(i)).map(flag));
+            down.par_sort_unstable_by(by_size);
+            let mut rej: Vec<Flagged> =
+                Vec::with_capacity((0..n).into_par_iter().filter(|&i| rej_at(i)).count());
+            rej.extend((0..n).filter(|&i| rej_at(i)).map(flag));
+            rej.par_sort_unstable_by(by_size);
             (down, rej)
         })?
     } else {
@@ -684,6 +1004,42 @@ mod tests {
             assert!(rob.weights[*i] < 0.05, "weight {}", rob.weights[*i]);
         }
         assert!(rob.summary.fits > 2);
+    }
+
+    /// The robust scale of a large table (bracketed medians over the
+    /// lane kernel's residuals) is the sorted one of the Applier's
+    /// residuals, with and without a mask.
+    #[test]
+    fn masked_scale_at_scale_matches_a_sort() {
+        let mut r = rng(8);
+        let d = synthesize(
+            &sensor(),
+            &random_fields(300_001, 49_000.0, &mut r),
+            2.0,
+            &mut r,
+        );
+        let opts = FitOptions::new(ModelSpec::LINEAR);
+        let report = fit(&d.m, &d.f, &opts).unwrap();
+        let fitter = Fitter {
+            m: &d.m,
+            f: &d.f,
+            options: &opts,
+            covariates: &[],
+            force: false,
+        };
+        let res = metrics::residuals(&report.params, &d.m, &d.f);
+        for kept in [
+            vec![true; d.m.len()],
+            (0..d.m.len()).map(|i| i % 3 != 1).collect::<Vec<bool>>(),
+        ] {
+            let got = fitter.scale(&report, &kept).unwrap();
+            let r: Vec<f64> = (0..res.len())
+                .filter(|&i| kept[i])
+                .map(|i| res[i])
+                .collect();
+            let want = robust_scale(&r);
+            assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
+        }
     }
 
     #[test]

@@ -377,12 +377,18 @@ fn fold_view_fit(
     fold: &Fold<'_>,
     robust: Option<&RobustOptions>,
 ) -> Result<FitReport> {
-    let start = {
+    let start = if fitter.covariates.is_empty() {
+        // The training rows as a mask (a byte a row, not an f64 weight).
+        let mask = fold.training_mask();
+        let weighing = crate::calibrate::fit::Weighing {
+            mask: Some(&mask),
+            huber: f64::INFINITY,
+        };
+        crate::calibrate::fit::refine_weighed((fitter.m, fitter.f), full, fitter.options, weighing)?
+    } else {
         let w = fold.training_weights();
         let data = (fitter.m, fitter.f, Some(&w[..]));
-        if fitter.covariates.is_empty() {
-            refine(data, full, fitter.options)?
-        } else {
+        {
             // Back to the static model at the full fit's static optimum.
             let base = if full.drift.is_some() {
                 static_of(full)
