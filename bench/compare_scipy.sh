@@ -6,6 +6,10 @@
 #
 #   bench/compare_scipy.sh [N] [REPEATS]     (defaults: 300000, 3)
 #
+# Then the same for a robust fit: `fluxcal fit --robust huber` against
+# scipy's least_squares(loss="huber") after its least-squares fit (see
+# bench/scipy_fit.py --huber), on the same samples.
+#
 # The ratio compares the whole `fluxcal fit` process (start-up, CSV parse,
 # linear start, LM, writing the calibration) with scipy's least_squares call
 # alone (CSV load and start excluded). Each side is run REPEATS times and the
@@ -28,20 +32,23 @@ target/release/examples/gen_samples "$N" "$CSV" 1
 
 # Timed from Python (a monotonic clock around the process, no shell
 # start-up in the figure); the best of REPEATS runs.
-best_fluxcal=$(python3 - "$FLUXCAL" "$CSV" "$WORK" "$REPEATS" <<'PY'
+time_fluxcal() {
+python3 - "$FLUXCAL" "$CSV" "$WORK" "$REPEATS" "$@" <<'PY'
 import subprocess, sys, time
 fluxcal, csv, work, repeats = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+extra, name = sys.argv[5:], "fluxcal_robust" if sys.argv[5:] else "fluxcal"
 best = None
 for _ in range(repeats):
-    with open(f"{work}/fluxcal.json", "w") as out:
+    with open(f"{work}/{name}.json", "w") as out:
         t = time.perf_counter()
-        subprocess.run([fluxcal, "fit", csv, "--model", "poly3", "--json", "-o", f"{work}/cal.json"],
+        subprocess.run([fluxcal, "fit", csv, "--model", "poly3", "--json", "-o", f"{work}/cal.json"] + extra,
                        stdout=out, check=True)
         dt = time.perf_counter() - t
     best = dt if best is None else min(best, dt)
 print(best)
 PY
-)
+}
+best_fluxcal=$(time_fluxcal)
 
 best_scipy=""
 for _ in $(seq "$REPEATS"); do
@@ -65,5 +72,23 @@ if warm:
     how += f"; warm start on {warm[0]['samples']} samples: {sum(st['iterations'] for st in warm)}"
 print(f"fluxcal fit (whole process): {tf:8.3f} s   RMS {fx['rms_before']:.3f} -> {fx['rms_after']:.6f} nT  ({how})")
 print(f"scipy least_squares(lm):     {ts:8.3f} s   RMS {sp['rms_before']:.3f} -> {sp['rms_after']:.6f} nT  ({sp['nfev']} evaluations; CSV load {sp['load_s']:.2f} s not counted)")
+print(f"ratio scipy / fluxcal:       {ts / tf:8.1f} x")
+PY
+
+# The robust fit: Huber weights on both sides.
+best_robust=$(time_fluxcal --robust huber)
+best_scipy_robust=""
+for _ in $(seq "$REPEATS"); do
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE python3 bench/scipy_fit.py "$CSV" --huber >"$WORK/scipy_robust.json"
+  t=$(python3 -c "import json; print(json.load(open('$WORK/scipy_robust.json'))['fit_s'])")
+  best_scipy_robust=$(python3 -c "b='$best_scipy_robust'; print(min(float(b), $t) if b else $t)")
+done
+python3 - "$WORK/fluxcal_robust.json" "$WORK/scipy_robust.json" "$best_robust" "$best_scipy_robust" <<'PY'
+import json, sys
+fx = json.load(open(sys.argv[1])); sp = json.load(open(sys.argv[2]))
+tf, ts = float(sys.argv[3]), float(sys.argv[4])
+rb = fx["robust"]
+print(f"fluxcal fit --robust huber:  {tf:8.3f} s   RMS {fx['rms_after']:.6f} nT, robust scale {rb['scale']:.6f} nT ({rb['fits']} fits, {len(rb['downweighted'])} down-weighted)")
+print(f"scipy lm + huber (trf):      {ts:8.3f} s   RMS {sp['rms_after']:.6f} nT, robust scale {sp['scale']:.6f} nT (huber call {sp['huber_s']:.3f} s, {sp['nfev']} evaluations)")
 print(f"ratio scipy / fluxcal:       {ts / tf:8.1f} x")
 PY

@@ -7,9 +7,17 @@ the polynomial terms at zero), in the same well-conditioned basis
 (t = (m - c) / r, F / f_scale), so that both programs solve the same
 problem from comparable starts.
 
-Usage: scipy_fit.py INPUT.csv  -> prints one JSON line:
+Usage: scipy_fit.py INPUT.csv [--huber]  -> prints one JSON line:
   {"n", "load_s", "fit_s", "rms_before", "rms_after", "nfev", "status"}
 where fit_s times the least_squares call alone.
+
+With --huber, the robust fit as a scipy user writes it after that: the
+robust scale s = 1.4826 MAD of the least-squares residuals, then
+least_squares(loss="huber", f_scale=1.345 s) (method "trf", the only one
+with a robust loss) from the least-squares optimum, with the same
+Jacobian; fit_s is then the time of both calls (fluxcal's `--robust huber`
+also fits by least squares first), huber_s that of the second, and
+"scale" the robust scale of the final residuals in reference units.
 """
 import json
 import sys
@@ -99,7 +107,17 @@ def main():
     sol = least_squares(residuals, p0, jac=jacobian, method="lm")
     fit_s = time.perf_counter() - t0
     eq8 = lambda res: float(np.sqrt((res ** 2).sum() / (n - 1)))
-    print(json.dumps({
+    mad = lambda res: 1.482602218505602 * float(np.median(np.abs(res - np.median(res))))
+    extra = {}
+    if "--huber" in sys.argv[2:]:
+        t1 = time.perf_counter()
+        scale = mad(residuals(sol.x))
+        sol = least_squares(residuals, sol.x, jac=jacobian, method="trf",
+                            loss="huber", f_scale=1.345 * scale)
+        huber_s = time.perf_counter() - t1
+        fit_s += huber_s
+        extra = {"huber_s": huber_s, "scale": mad(residuals(sol.x) * fs)}
+    print(json.dumps({**extra,
         "n": n,
         "load_s": load_s,
         "fit_s": fit_s,
