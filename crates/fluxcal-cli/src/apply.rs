@@ -76,21 +76,22 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         skip_bad: args.skip_bad,
         skip_lines: args.skip_lines,
         rotation,
+        ..csv::ApplyOptions::default()
     };
     if let Some(covs) = &cal.covariates {
         let names = args.covariates.names(covs);
-        let (summary, counts) = csv::apply_csv_drift(
-            &cal.params,
-            covs,
-            &names,
-            args.covariates.outside,
-            &args.input,
-            &args.output,
-            &options,
-        )?;
+        let options = csv::ApplyOptions {
+            drift: Some(csv::ApplyDrift {
+                covariates: covs.clone(),
+                columns: names.clone(),
+                outside: args.covariates.outside,
+            }),
+            ..options
+        };
+        let summary = csv::apply(&cal.params, &args.input, &args.output, &options)?;
         crate::report_skipped(&summary.skipped);
         let counts = fluxcal::model::covariate::OutsideCounts {
-            counts,
+            counts: summary.outside.clone(),
             first: None,
         };
         args.covariates
@@ -107,17 +108,13 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         return Ok(());
     }
     let bar = progress_bar(&args.input);
-    let summary = csv::apply_csv_with_progress(
-        &cal.params,
-        &args.input,
-        &args.output,
-        &options,
-        &mut |bytes| {
-            if let Some(bar) = &bar {
-                bar.set_position(bytes);
-            }
-        },
-    );
+    let options = csv::ApplyOptions {
+        progress: bar
+            .clone()
+            .map(|bar| fluxcal::Observer::new(move |bytes: &u64| bar.set_position(*bytes))),
+        ..options
+    };
+    let summary = csv::apply(&cal.params, &args.input, &args.output, &options);
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }

@@ -6,14 +6,14 @@ use clap::{Args, ValueEnum};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
 use fluxcal::calibrate::select::{
-    calibrate, CalibrateOptions, Calibration, CovariateColumn, CvPolicy, ModelChoice,
-    DEFAULT_CV_LIMIT,
+    calibrate, CalibrateOptions, Calibration, CvPolicy, ModelChoice, DEFAULT_CV_LIMIT,
 };
 use fluxcal::calibrate::uncertainty::SeMethod;
 use fluxcal::csv;
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::model::Structure;
-use fluxcal::{LmOptions, ModelSpec};
+use fluxcal::samples::{Column, VectorReference};
+use fluxcal::{LmOptions, ModelSpec, Samples};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -177,13 +177,14 @@ impl CovariateArgs {
         out
     }
 
-    /// Reads the covariate columns on the lines of the samples in `table`.
+    /// Reads the covariate columns on the lines of the samples in `table`
+    /// into it, and returns their specifications.
     fn read(
         &self,
         path: &std::path::Path,
         input: &crate::input::InputArgs,
-        table: &csv::Table,
-    ) -> Result<Vec<CovariateColumn>> {
+        table: &mut Samples,
+    ) -> Result<Vec<CovariateSpec>> {
         let wanted = self.wanted();
         if wanted.is_empty() {
             return Ok(Vec::new());
@@ -194,19 +195,17 @@ impl CovariateArgs {
         if path == std::path::Path::new(csv::STDIO) {
             bail!("--temp-col/--time-col read the covariate in a second pass and need a file, not standard input");
         }
-        wanted
-            .into_iter()
-            .map(|(spec, column, unit)| {
-                let values =
-                    csv::read_column_at_lines(path, input.skip_lines, &column, &table.lines)?;
-                Ok(CovariateColumn {
-                    spec,
-                    column,
-                    unit,
-                    values,
-                })
-            })
-            .collect()
+        let mut specs = Vec::new();
+        for (spec, name, unit) in wanted {
+            let values = csv::read_column_at_lines(path, input.skip_lines, &name, &table.lines)?;
+            let column = Some(Column { name, unit, values });
+            match spec.kind {
+                CovariateKind::Temperature => table.temperature = column,
+                CovariateKind::Time => table.time = column,
+            }
+            specs.push(spec);
+        }
+        Ok(specs)
     }
 }
 
@@ -345,7 +344,15 @@ pub fn run(args: FitArgs) -> Result<()> {
     let (mut table, b_ref) = args.input_args.load_with_reference(&args.input)?;
     let covariates = args
         .covariates
-        .read(&args.input, &args.input_args, &table)?;
+        .read(&args.input, &args.input_args, &mut table)?;
+    table.reference = b_ref.map(|values| VectorReference {
+        values,
+        columns: args
+            .input_args
+            .ref_cols
+            .clone()
+            .expect("reference vectors come from --ref-cols"),
+    });
     let split = if args.cv_blocks {
         Split::Blocks
     } else if args.cv_shuffle {
@@ -376,24 +383,14 @@ pub fn run(args: FitArgs) -> Result<()> {
             ..RobustOptions::default()
         }),
         force: args.force,
-        // Moved, not cloned: at 10^7 samples a copy is 80 MB.
-        lines: Some(std::mem::take(&mut table.lines)),
         covariates,
         se: args.se,
-        reference: b_ref.map(|values| fluxcal::calibrate::vector::VectorReference {
-            values,
-            columns: args
-                .input_args
-                .ref_cols
-                .clone()
-                .expect("reference vectors come from --ref-cols"),
-        }),
     };
     let name = match model {
         ModelChoice::Auto => "auto".to_string(),
         ModelChoice::Fixed(s) => s.to_string(),
     };
-    let cal = calibrate(&table.m, &table.f, &options)
+    let cal = calibrate(&table, &options)
         .with_context(|| format!("fitting model '{name}' to {}", args.input.display()))?;
     let file = fluxcal::format::CalibrationFile::from_calibration(
         &cal,

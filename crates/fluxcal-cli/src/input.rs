@@ -6,8 +6,9 @@ use crate::{ReferenceColumn, VectorColumns};
 use anyhow::{Context, Result};
 use clap::Args;
 use fluxcal::csv::prep::{self, Prepared, StationaryOptions};
-use fluxcal::csv::{self, Columns, ReadOptions, Table};
+use fluxcal::csv::{self, Columns, ReadOptions};
 use fluxcal::reference::{self, Site, Unit};
+use fluxcal::{Observer, Samples};
 use std::path::Path;
 
 /// Options that say how to read the samples.
@@ -143,7 +144,7 @@ impl InputArgs {
 
     /// [`InputArgs::load`], and with `--ref-cols` the reference vectors of
     /// the rows read (the scalar reference `f` is then `|B_ref|`).
-    pub fn load_with_reference(&self, path: &Path) -> Result<(Table, Option<Vec<[f64; 3]>>)> {
+    pub fn load_with_reference(&self, path: &Path) -> Result<(Samples, Option<Vec<[f64; 3]>>)> {
         let Some(cols) = &self.ref_cols else {
             return Ok((self.load(path)?, None));
         };
@@ -169,6 +170,7 @@ impl InputArgs {
             field: Some(1.0),
             skip_bad: self.skip_bad,
             skip_lines: self.skip_lines,
+            ..ReadOptions::default()
         };
         let mut table = csv::read_samples(path, &options)?;
         crate::report_skipped(&table.skipped);
@@ -202,7 +204,7 @@ impl InputArgs {
 
     /// Reads the samples of `path`, warns about skipped rows and implausible
     /// units, and averages positions when asked.
-    pub fn load(&self, path: &Path) -> Result<Table> {
+    pub fn load(&self, path: &Path) -> Result<Samples> {
         if self.still_threshold.is_some() && !self.detect_stationary && self.average_by.is_none() {
             return Err(crate::Usage(
                 "--still-threshold has no effect without --detect-stationary or --average-by"
@@ -233,6 +235,7 @@ impl InputArgs {
             field,
             skip_bad: self.skip_bad,
             skip_lines: self.skip_lines,
+            ..ReadOptions::default()
         };
         let (table, labels) = match &self.average_by {
             Some(col) => {
@@ -242,11 +245,13 @@ impl InputArgs {
             None => {
                 // A bar on stderr for large inputs when it is a terminal.
                 let bar = crate::apply::progress_bar(path);
-                let table = csv::read_samples_with_progress(path, &options, &mut |bytes| {
-                    if let Some(bar) = &bar {
-                        bar.set_position(bytes)
-                    }
-                });
+                let options = ReadOptions {
+                    progress: bar
+                        .clone()
+                        .map(|bar| Observer::new(move |bytes: &u64| bar.set_position(*bytes))),
+                    ..options
+                };
+                let table = csv::read_samples(path, &options);
                 if let Some(bar) = bar {
                     bar.finish_and_clear();
                 }

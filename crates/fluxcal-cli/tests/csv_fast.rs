@@ -7,8 +7,9 @@
 
 mod common;
 use common::with_stdin;
-use fluxcal::csv::{self, ReadOptions, Table};
+use fluxcal::csv::{self, ReadOptions};
 use fluxcal::model::Params;
+use fluxcal::Samples as Table;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -78,9 +79,13 @@ fn both_ways_skipping(
         ..ReadOptions::default()
     };
     let fast = csv::read_samples(&input, &options).map_err(|e| e.to_string());
-    let file = Box::new(std::fs::File::open(&input).unwrap());
-    let exact =
-        csv::read_samples_exact_from_reader(file, &input, &options).map_err(|e| e.to_string());
+    let file = std::fs::File::open(&input).unwrap();
+    let exact_options = ReadOptions {
+        exact: true,
+        ..options.clone()
+    };
+    let exact = csv::read_samples(csv::Source::reader(file, &input), &exact_options)
+        .map_err(|e| e.to_string());
     if let (Ok(a), Ok(b)) = (&fast, &exact) {
         assert_eq!(bits(a), bits(b), "{name}: values differ");
     }
@@ -95,9 +100,12 @@ fn both_ways_skipping(
         d.join(format!("{name}.fast")),
         d.join(format!("{name}.exact")),
     );
-    let a = csv::apply_csv(&sensor(), &input, &out_fast, &options).map_err(|e| e.to_string());
-    let b =
-        csv::apply_csv_exact(&sensor(), &input, &out_exact, &options).map_err(|e| e.to_string());
+    let a = csv::apply(&sensor(), &input, &out_fast, &options).map_err(|e| e.to_string());
+    let exact_options = csv::ApplyOptions {
+        exact: true,
+        ..options.clone()
+    };
+    let b = csv::apply(&sensor(), &input, &out_exact, &exact_options).map_err(|e| e.to_string());
     assert_eq!(a, b, "{name}: apply");
     if a.is_ok() {
         let (x, y) = (

@@ -87,7 +87,7 @@ proptest! {
         let check = synthesize(&truth, &check_fields, noise, &mut r);
         prop_assert_eq!(train.m.len(), 600);
         let model = if poly { ModelSpec::poly(3).unwrap() } else { ModelSpec::LINEAR };
-        let report = fit(&train.m, &train.f, &FitOptions::new(model)).unwrap();
+        let report = fit(&train, &FitOptions::new(model)).unwrap();
         let raw = rms_applied(&Params::identity(), &check);
         let after = rms_applied(&report.params, &check);
         prop_assert!(raw > 50.0, "the sensor is not off calibration: raw RMS {}", raw);
@@ -264,7 +264,7 @@ proptest! {
                 .num_threads(threads)
                 .build()
                 .unwrap()
-                .install(|| fit(&data.m, &data.f, &options).unwrap())
+                .install(|| fit(&data, &options).unwrap())
         };
         let one = run(1);
         let three = run(3);

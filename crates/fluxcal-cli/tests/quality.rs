@@ -70,7 +70,7 @@ fn spread_vs_standard_error(
         .into_par_iter()
         .map(|seed| {
             let d = rotation(truth, n, noise, 1000 + seed);
-            let rep = fit(&d.m, &d.f, &FitOptions::new(spec)).unwrap();
+            let rep = fit(&d, &FitOptions::new(spec)).unwrap();
             // Every fit converges (before LM read the predicted reduction on
             // rejected steps, ~7 % of these linear fits ended NoProgress at
             // the optimum to rounding).
@@ -128,8 +128,7 @@ fn poly3_cv_rms_is_worse_than_in_sample_on_the_symmetric_36_set() {
     let d = synthesize(&nonlinear_sensor(), &turntable(60.0), 30.0, &mut r);
     assert_eq!(d.m.len(), 36);
     let cal = calibrate(
-        &d.m,
-        &d.f,
+        &d,
         &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3).unwrap())),
     )
     .unwrap();
@@ -141,8 +140,7 @@ fn poly3_cv_rms_is_worse_than_in_sample_on_the_symmetric_36_set() {
     assert!(cv > 1.2 * cal.report.rms_after);
     // The same split for the same seed, another for another seed.
     let again = calibrate(
-        &d.m,
-        &d.f,
+        &d,
         &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3).unwrap())),
     )
     .unwrap();
@@ -162,8 +160,7 @@ fn paper_sets_report_cv_rms_worse_than_in_sample_for_poly3() {
         let mut rows = Vec::new();
         for model in ["linear", "poly3"] {
             let cal = calibrate(
-                &d.m,
-                &d.f,
+                &d,
                 &CalibrateOptions::new(ModelChoice::Fixed(model.parse().unwrap())),
             )
             .unwrap();
@@ -191,7 +188,7 @@ fn planar_data_is_refused_and_force_overrides() {
     let mut r = rng(8);
     let d = synthesize(&linear_sensor(), &planar_fields(400), 1.0, &mut r);
     let opts = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR));
-    let err = calibrate(&d.m, &d.f, &opts).unwrap_err();
+    let err = calibrate(&d, &opts).unwrap_err();
     let msg = err.to_string();
     assert!(matches!(err, fluxcal::Error::PoorCoverage { .. }), "{msg}");
     assert!(
@@ -203,14 +200,14 @@ fn planar_data_is_refused_and_force_overrides() {
         "{msg}"
     );
     // auto refuses too: every candidate has the same plane.
-    let err = calibrate(&d.m, &d.f, &CalibrateOptions::new(ModelChoice::Auto)).unwrap_err();
+    let err = calibrate(&d, &CalibrateOptions::new(ModelChoice::Auto)).unwrap_err();
     assert!(err.to_string().contains("of one plane"), "{err}");
     // Forced, the fit runs and fails on its own terms: one circle is no ellipsoid.
     let forced = CalibrateOptions {
         force: true,
         ..opts.clone()
     };
-    let err = calibrate(&d.m, &d.f, &forced).unwrap_err();
+    let err = calibrate(&d, &forced).unwrap_err();
     assert!(!matches!(err, fluxcal::Error::PoorCoverage { .. }), "{err}");
 }
 
@@ -232,11 +229,10 @@ fn small_cap_is_refused_and_force_fits_it() {
     let b = cap_fields(300, 20.0, &mut r);
     let d = synthesize(&linear_sensor(), &b, 1.0, &mut r);
     let opts = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR));
-    let msg = calibrate(&d.m, &d.f, &opts).unwrap_err().to_string();
+    let msg = calibrate(&d, &opts).unwrap_err().to_string();
     assert!(msg.contains("small cap"), "{msg}");
     let cal = calibrate(
-        &d.m,
-        &d.f,
+        &d,
         &CalibrateOptions {
             force: true,
             ..opts
@@ -252,7 +248,7 @@ fn small_cap_is_refused_and_force_fits_it() {
 
 fn auto_choice(truth: &Params, seed: u64) -> (String, Vec<fluxcal::calibrate::select::Candidate>) {
     let d = rotation(truth, 500, 5.0, seed);
-    let cal = calibrate(&d.m, &d.f, &CalibrateOptions::new(ModelChoice::Auto)).unwrap();
+    let cal = calibrate(&d, &CalibrateOptions::new(ModelChoice::Auto)).unwrap();
     let sel = cal.selection.unwrap();
     assert_eq!(sel.chosen, cal.report.model.to_string());
     (sel.chosen, sel.candidates)

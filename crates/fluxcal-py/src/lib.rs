@@ -15,10 +15,11 @@ use convert::{Scalars, Vectors};
 use errors::{guarded, Failure, InputError};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
-use fluxcal::calibrate::select::{CalibrateOptions, CovariateColumn, CvPolicy, ModelChoice};
+use fluxcal::calibrate::select::{CalibrateOptions, CvPolicy, ModelChoice};
 use fluxcal::csv::{Columns, ReadOptions};
 use fluxcal::format::CalibrationFile;
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
+use fluxcal::samples::{Column, SampleView, VectorReference};
 use fluxcal::LmOptions;
 use pyo3::prelude::*;
 use rayon::prelude::*;
@@ -82,11 +83,9 @@ fn calibrate_options(
             ..RobustOptions::default()
         }),
         force,
-        lines: None,
         covariates: Vec::new(),
         // The CLI's default: HAC standard errors for a time series.
         se: fluxcal::calibrate::uncertainty::SeMethod::Auto,
-        reference: None,
     })
 }
 
@@ -106,7 +105,7 @@ fn covariate_columns(
     m: &Bound<'_, PyAny>,
     n: usize,
     args: &[CovariateArg<'_, '_>],
-) -> PyResult<Vec<CovariateColumn>> {
+) -> PyResult<Vec<(CovariateSpec, Column)>> {
     let mut out = Vec::new();
     for a in args {
         let Some(obj) = a.values else { continue };
@@ -127,16 +126,18 @@ fn covariate_columns(
             let v = convert::scalars(obj, &name, n)?;
             (name, v.as_slice().to_vec())
         };
-        out.push(CovariateColumn {
-            spec: CovariateSpec {
+        out.push((
+            CovariateSpec {
                 kind: a.kind,
                 order: a.order,
                 terms,
             },
-            column,
-            unit: a.unit.to_string(),
-            values,
-        });
+            Column {
+                name: column,
+                unit: a.unit.to_string(),
+                values,
+            },
+        ));
     }
     Ok(out)
 }
@@ -363,7 +364,7 @@ fn fit<'py>(
     let from_vector = b_ref.is_some() && f.is_none() && field.is_none();
     let placeholder = from_vector.then_some(1.0).or(field);
     let s = samples(m, f, placeholder, &columns(cols), ref_col)?;
-    options.covariates = covariate_columns(
+    let covariates = covariate_columns(
         m,
         s.m.len(),
         &[
@@ -399,13 +400,26 @@ fn fit<'py>(
         }
         _ => s.f.as_slice(),
     };
-    options.reference = b_ref.map(|values| fluxcal::calibrate::vector::VectorReference {
+    let reference = b_ref.map(|values| VectorReference {
         values,
         columns: ["bx", "by", "bz"].map(String::from),
     });
+    let column = |kind: CovariateKind| {
+        covariates
+            .iter()
+            .find(|(spec, _)| spec.kind == kind)
+            .map(|(_, c)| c)
+    };
+    options.covariates = covariates.iter().map(|(spec, _)| *spec).collect();
+    let view = SampleView {
+        temperature: column(CovariateKind::Temperature),
+        time: column(CovariateKind::Time),
+        reference: reference.as_ref(),
+        ..SampleView::new(m, f)
+    };
     let result = py.detach(|| {
         guarded(|| {
-            let cal = fluxcal::calibrate(m, f, &options)?;
+            let cal = fluxcal::calibrate(view, &options)?;
             let file = CalibrationFile::from_calibration(&cal, &units, None);
             let report = report_json(&cal, &file, m.len(), 0);
             Ok((file, report))
@@ -535,22 +549,21 @@ fn fit_many<'py>(
         field,
         skip_bad,
         skip_lines,
+        ..ReadOptions::default()
     };
     let results: Vec<Option<Result<(CalibrationFile, String), Failure>>> = py.detach(|| {
         work.par_iter()
             .map(|w| match w {
                 Work::Bad => None,
                 Work::Arrays(m, f) => Some(guarded(|| {
-                    let cal = fluxcal::calibrate(m, f, &options)?;
+                    let cal = fluxcal::calibrate(SampleView::new(m, f), &options)?;
                     let file = CalibrationFile::from_calibration(&cal, &units, None);
                     let report = report_json(&cal, &file, m.len(), 0);
                     Ok((file, report))
                 })),
                 Work::File(path) => Some(guarded(|| {
-                    let mut table = fluxcal::csv::read_samples(path, &read)?;
-                    let mut o = options.clone();
-                    o.lines = Some(std::mem::take(&mut table.lines));
-                    let cal = fluxcal::calibrate(&table.m, &table.f, &o)?;
+                    let table = fluxcal::csv::read_samples(*path, &read)?;
+                    let cal = fluxcal::calibrate(&table, &options)?;
                     let file = CalibrationFile::from_calibration(&cal, &units, path.to_str());
                     let report = report_json(&cal, &file, table.m.len(), table.skipped.len());
                     Ok((file, report))
@@ -603,6 +616,7 @@ fn read_csv<'py>(
         field,
         skip_bad,
         skip_lines,
+        ..ReadOptions::default()
     };
     let table = py.detach(|| guarded(|| Ok(fluxcal::csv::read_samples(&path, &read)?)))?;
     let n = table.m.len();
@@ -657,7 +671,7 @@ fn _time_calibrate<'py>(
             let mut out = Vec::with_capacity(repeats);
             for _ in 0..repeats {
                 let t = std::time::Instant::now();
-                let cal = fluxcal::calibrate(m, f, &options)?;
+                let cal = fluxcal::calibrate(SampleView::new(m, f), &options)?;
                 out.push(t.elapsed().as_secs_f64());
                 drop(std::hint::black_box(cal));
             }

@@ -31,7 +31,7 @@ fn fit_vs_n(c: &mut Criterion) {
         for model in ["linear", "poly3"] {
             let options = FitOptions::new(model.parse().unwrap());
             group.bench_with_input(BenchmarkId::new(model, n), &s, |b, s| {
-                b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+                b.iter(|| fit(black_box(&s), &options).unwrap())
             });
         }
         // The continuation on all samples, as before the warm start (the
@@ -42,7 +42,7 @@ fn fit_vs_n(c: &mut Criterion) {
                 ..FitOptions::new(ModelSpec::poly(3).unwrap())
             };
             group.bench_with_input(BenchmarkId::new("poly3_no_warm_start", n), &s, |b, s| {
-                b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+                b.iter(|| fit(black_box(&s), &options).unwrap())
             });
         }
     }
@@ -84,7 +84,8 @@ fn passes(c: &mut Criterion) {
 /// the static poly3 fit, at 10^6 and 10^7 samples with a temperature ramp
 /// of 40 K.
 fn fit_temperature(c: &mut Criterion) {
-    use fluxcal::calibrate::fit::{fit_covariates, CovariateInput};
+    use fluxcal::calibrate::fit::CovariateInput;
+    use fluxcal::internals::fit_covariates;
     use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
     let options = FitOptions::new(ModelSpec::poly(3).unwrap());
     let mut group = c.benchmark_group("fit_temperature");
@@ -105,7 +106,7 @@ fn fit_temperature(c: &mut Criterion) {
         group.sample_size(10);
         group.measurement_time(Duration::from_secs(if n > 1_000_000 { 60 } else { 20 }));
         group.bench_with_input(BenchmarkId::new("poly3_static", n), &s, |b, s| {
-            b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+            b.iter(|| fit(black_box(&s), &options).unwrap())
         });
         group.bench_with_input(BenchmarkId::new("poly3_temp1", n), &s, |b, s| {
             b.iter(|| fit_covariates((&s.m, &s.f, None), &input, &options, true).unwrap())
@@ -127,13 +128,13 @@ fn standard_errors(c: &mut Criterion) {
         for model in ["linear", "poly3"] {
             let options = FitOptions::new(model.parse().unwrap());
             group.bench_with_input(BenchmarkId::new(format!("{model}_fit"), n), &s, |b, s| {
-                b.iter(|| fit(black_box(&s.m), black_box(&s.f), &options).unwrap())
+                b.iter(|| fit(black_box(&s), &options).unwrap())
             });
             for method in [SeMethod::Hac, SeMethod::Jackknife] {
                 let id = BenchmarkId::new(format!("{model}_fit_{method}"), n);
                 group.bench_with_input(id, &s, |b, s| {
                     b.iter(|| {
-                        let mut r = fit(black_box(&s.m), black_box(&s.f), &options).unwrap();
+                        let mut r = fit(black_box(&s), &options).unwrap();
                         attach_static(&mut r, (&s.m, &s.f, None), method, true);
                         r
                     })
@@ -157,6 +158,7 @@ fn fit_vector(c: &mut Criterion) {
     };
     let run = record_coil(&mag3300_params(), &options, 7).unwrap();
     let frame = ["bx", "by", "bz"].map(String::from);
+    let samples = run.samples();
     let mut group = c.benchmark_group("fit_vector");
     group.throughput(Throughput::Elements(run.len() as u64));
     group.sample_size(10);
@@ -164,7 +166,7 @@ fn fit_vector(c: &mut Criterion) {
     for model in ["linear", "poly3"] {
         let options = FitOptions::new(model.parse().unwrap());
         group.bench_function(format!("{model}_scalar"), |b| {
-            b.iter(|| fit(black_box(&run.m), black_box(&run.f), &options).unwrap())
+            b.iter(|| fit(black_box(&samples), &options).unwrap())
         });
         group.bench_function(format!("{model}_vector"), |b| {
             b.iter(|| {

@@ -41,6 +41,14 @@ fn csv(c: &mut Criterion) {
     let params = common::sensor();
     let apply = csv::ApplyOptions::default();
     let options = ReadOptions::default();
+    let exact = ReadOptions {
+        exact: true,
+        ..ReadOptions::default()
+    };
+    let apply_exact = csv::ApplyOptions {
+        exact: true,
+        ..csv::ApplyOptions::default()
+    };
 
     let mut group = c.benchmark_group("csv_1e6");
     group.throughput(Throughput::Bytes(bytes));
@@ -50,16 +58,16 @@ fn csv(c: &mut Criterion) {
         b.iter(|| csv::read_samples(black_box(&input), &options).unwrap())
     });
     group.bench_function("read_samples_exact", |b| {
-        b.iter(|| csv::read_samples_exact_from_reader(open(&input), &input, &options).unwrap())
+        b.iter(|| csv::read_samples(csv::Source::reader(open(&input), &input), &exact).unwrap())
     });
     group.bench_function("read_samples_quoted_fallback", |b| {
         b.iter(|| csv::read_samples(black_box(&quoted), &options).unwrap())
     });
     group.bench_function("apply_csv", |b| {
-        b.iter(|| csv::apply_csv(&params, black_box(&input), &output, &apply).unwrap())
+        b.iter(|| csv::apply(&params, black_box(&input), &output, &apply).unwrap())
     });
     group.bench_function("apply_csv_exact", |b| {
-        b.iter(|| csv::apply_csv_exact(&params, black_box(&input), &output, &apply).unwrap())
+        b.iter(|| csv::apply(&params, black_box(&input), &output, &apply_exact).unwrap())
     });
     group.finish();
     let _ = std::fs::remove_dir_all(&dir);

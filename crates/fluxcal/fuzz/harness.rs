@@ -6,12 +6,10 @@
 //! a table with non-finite values, or a calibration file that does not
 //! round-trip exactly.
 
-use fluxcal::csv::{
-    read_samples_exact_from_reader, read_samples_from_reader, read_samples_sized_from_reader,
-    Columns, ReadOptions, Table,
-};
+use fluxcal::csv::{read_samples, Columns, ReadOptions, Source};
 use fluxcal::format::export::{self, Lang};
 use fluxcal::format::CalibrationFile;
+use fluxcal::Samples as Table;
 use fluxcal::{Error, FitOptions, ModelSpec};
 use std::path::Path;
 
@@ -45,14 +43,15 @@ fn options(selector: u8) -> ReadOptions {
         field,
         skip_bad: selector & 4 != 0,
         skip_lines: 0,
+        ..ReadOptions::default()
     }
 }
 
 fn read(data: &[u8]) -> (ReadOptions, fluxcal::Result<Table>) {
     let (selector, body) = data.split_first().map_or((0, &[][..]), |(s, b)| (*s, b));
     let options = options(selector);
-    let reader = Box::new(std::io::Cursor::new(body.to_vec()));
-    let result = read_samples_from_reader(reader, Path::new(CSV_NAME), &options);
+    let reader = std::io::Cursor::new(body.to_vec());
+    let result = read_samples(Source::reader(reader, CSV_NAME), &options);
     (options, result)
 }
 
@@ -103,12 +102,19 @@ pub fn csv_reader(data: &[u8]) {
         Err(e) => check_error(e, CSV_NAME),
     }
     let (selector, body) = data.split_first().map_or((0, &[][..]), |(s, b)| (*s, b));
-    let reader = || Box::new(std::io::Cursor::new(body.to_vec()));
-    let path = Path::new(CSV_NAME);
-    let exact = read_samples_exact_from_reader(reader(), path, &options);
+    let reader = || Source::reader(std::io::Cursor::new(body.to_vec()), CSV_NAME);
+    let exact = ReadOptions {
+        exact: true,
+        ..options.clone()
+    };
+    let exact = read_samples(reader(), &exact);
     let block = [7, 64, 1 << 20][usize::from(selector >> 3) % 3];
     let piece = [1, 16, 1 << 16][usize::from(selector >> 5) % 3];
-    let sized = read_samples_sized_from_reader(reader(), path, &options, block, piece);
+    let sized = ReadOptions {
+        block_sizes: Some((block, piece)),
+        ..options.clone()
+    };
+    let sized = read_samples(reader(), &sized);
     let text = |r: &fluxcal::Result<Table>| match r {
         Ok(t) => {
             let bits: Vec<u64> =
@@ -149,7 +155,7 @@ pub fn fit_csv(data: &[u8]) {
         ModelSpec::LINEAR,
         ModelSpec::poly(3).expect("poly3 is a model"),
     ][usize::from(data[0] >> 3) % 4];
-    if let Ok(report) = fluxcal::fit(&table.m, &table.f, &FitOptions::new(model)) {
+    if let Ok(report) = fluxcal::fit(&table, &FitOptions::new(model)) {
         report
             .params
             .validate()

@@ -41,6 +41,23 @@
 // Loops over the three axes index several per-axis arrays at once.
 #![allow(clippy::needless_range_loop)]
 
+/// Declares an item `pub` (and hidden from the documentation) with the
+/// `internals` feature, for the benches, fuzz targets and tests that reach
+/// it through [`internals`], and `pub(crate)` without it.
+macro_rules! internal {
+    ($(#[$meta:meta])* pub $($rest:tt)*) => {
+        #[cfg(feature = "internals")]
+        $(#[$meta])*
+        #[doc(hidden)]
+        pub $($rest)*
+        #[cfg(not(feature = "internals"))]
+        $(#[$meta])*
+        #[allow(dead_code)]
+        pub(crate) $($rest)*
+    };
+}
+pub(crate) use internal;
+
 /// The README's examples, compiled and run as doctests.
 #[cfg(doctest)]
 #[doc = include_str!("../../../README.md")]
@@ -55,12 +72,22 @@ pub mod numeric;
 pub mod reference;
 #[cfg(feature = "report")]
 pub mod report;
+pub mod samples;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod solve;
+
+/// Internals for the benches, fuzz targets and tests (feature
+/// `internals`): not part of the library's interface, and may change.
+#[cfg(feature = "internals")]
+#[doc(hidden)]
+pub mod internals {
+    pub use crate::calibrate::fit::{fit_covariates, fit_drift, fit_weighted, Data};
+}
 
 pub use calibrate::fit::{fit, FitOptions, FitReport, LmOptions, Termination};
 pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, ModelChoice};
 pub use error::{Error, Result};
 pub use format::CalibrationFile;
 pub use model::{ModelSpec, Params, Structure};
+pub use samples::{Observer, Samples};

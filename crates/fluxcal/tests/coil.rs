@@ -8,7 +8,7 @@
 use fluxcal::calibrate::coverage::{assess, Level};
 use fluxcal::calibrate::starts::StartKind;
 use fluxcal::sim::simulate::{mag3300_params, record_coil, rng, synthesize, CoilOptions, Thermal};
-use fluxcal::{calibrate, CalibrateOptions, ModelSpec, Params, Structure};
+use fluxcal::{calibrate, CalibrateOptions, ModelSpec, Params, Samples, Structure};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
 
@@ -196,7 +196,8 @@ fn every_model_fits_a_drifting_coil_run_to_the_independent_optimum() {
         // than the default 200 iterations to reach the optimum on it.
         let mut options = CalibrateOptions::new(name.parse().unwrap());
         options.lm.max_iterations = 5_000;
-        let cal = calibrate(&m, &f, &options).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let cal = calibrate(&Samples::new(m.clone(), f.clone()), &options)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
         let rep = &cal.report;
         let first = &rep.stages[0].model;
         let kind = StartKind::FALLBACKS
@@ -241,7 +242,11 @@ fn every_model_fits_a_drifting_coil_run_to_the_independent_optimum() {
         );
         assert!(rep.rms_after < rms_raw);
     }
-    let auto = calibrate(&m, &f, &CalibrateOptions::new("auto".parse().unwrap())).unwrap();
+    let auto = calibrate(
+        &Samples::new(m.clone(), f.clone()),
+        &CalibrateOptions::new("auto".parse().unwrap()),
+    )
+    .unwrap();
     assert!(auto.report.stages[0].model.starts_with("start:"));
 }
 
@@ -258,7 +263,11 @@ fn a_large_drifting_run_fits_through_the_warm_start() {
         .collect();
     let f: Vec<f64> = (0..reps).flat_map(|_| f0.iter().copied()).collect();
     assert!(m.len() > fluxcal::calibrate::fit::WARM_START_ABOVE);
-    let cal = calibrate(&m, &f, &CalibrateOptions::new("poly3".parse().unwrap())).unwrap();
+    let cal = calibrate(
+        &Samples::new(m.clone(), f.clone()),
+        &CalibrateOptions::new("poly3".parse().unwrap()),
+    )
+    .unwrap();
     let rep = &cal.report;
     assert!(
         rep.stages[0].model.starts_with("start:"),
@@ -280,8 +289,7 @@ fn clean_coil_runs_recover_the_sensor() {
     for (truth, model) in [(linear_sensor(), "linear"), (mag3300_params(), "poly3")] {
         let run = record_coil(&truth, &CoilOptions::default(), 2).unwrap();
         let cal = calibrate(
-            &run.m,
-            &run.f,
+            &run.samples(),
             &CalibrateOptions::new(model.parse().unwrap()),
         )
         .unwrap();
@@ -353,8 +361,16 @@ fn three_axes_cannot_determine_the_angles() {
         "{:?}",
         d.findings
     );
-    assert!(calibrate(&m, &f, &CalibrateOptions::new("linear".parse().unwrap())).is_err());
-    let diag = calibrate(&m, &f, &CalibrateOptions::new("diag".parse().unwrap())).unwrap();
+    assert!(calibrate(
+        &Samples::new(m.clone(), f.clone()),
+        &CalibrateOptions::new("linear".parse().unwrap())
+    )
+    .is_err());
+    let diag = calibrate(
+        &Samples::new(m.clone(), f.clone()),
+        &CalibrateOptions::new("diag".parse().unwrap()),
+    )
+    .unwrap();
     let truth = linear_sensor();
     for i in 0..3 {
         // The angles it cannot see are small: the diag fit is close.

@@ -1,10 +1,10 @@
 //! Covariate drifts: recovery of known temperature coefficients on
 //! simulated data, and the same optimum as an independent solver.
 
-use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CovariateColumn, CvPolicy};
-use fluxcal::model::covariate::{
-    params_at, Covariate, CovariateKind, CovariateSpec, DriftGroups, DriftTerms, Outside,
-};
+mod common;
+
+use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy};
+use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, DriftGroups, Outside};
 use fluxcal::sim::simulate::{random_fields, rng, synthesize};
 use fluxcal::{ModelChoice, ModelSpec, Params};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
@@ -54,19 +54,10 @@ fn ramp(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<f64>, Vec<f64>) {
     (m, f, t)
 }
 
-fn options(t: Vec<f64>) -> CalibrateOptions {
+fn options() -> CalibrateOptions {
     CalibrateOptions {
         cv: CvPolicy::Off,
-        covariates: vec![CovariateColumn {
-            spec: CovariateSpec {
-                kind: CovariateKind::Temperature,
-                order: 1,
-                terms: DriftTerms::default(),
-            },
-            column: "temperature".into(),
-            unit: "K".into(),
-            values: t,
-        }],
+        covariates: vec![common::temperature_spec()],
         ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR))
     }
 }
@@ -86,7 +77,7 @@ fn rms_with(params: &Params, covs: &[Covariate], m: &[[f64; 3]], f: &[f64], t: &
 #[test]
 fn temperature_coefficients_are_recovered_within_three_standard_errors() {
     let (m, f, t) = ramp(4000, 11);
-    let cal = calibrate(&m, &f, &options(t)).unwrap();
+    let cal = calibrate(&common::with_temperature(&m, &f, &t), &options()).unwrap();
     let rep = &cal.report;
     let drift = rep.drift.as_ref().expect("a drift fit");
     let c = &drift.covariates[0];
@@ -152,15 +143,15 @@ fn covariates_that_cannot_determine_their_terms_are_refused() {
     let (m, f, t) = ramp(2000, 13);
     // A 0.1 K span.
     let narrow: Vec<f64> = t.iter().map(|x| 20.0 + x / 400.0).collect();
-    let err = calibrate(&m, &f, &options(narrow.clone()))
+    let err = calibrate(&common::with_temperature(&m, &f, &narrow), &options())
         .unwrap_err()
         .to_string();
     assert!(err.contains("spans only"), "{err}");
     let forced = CalibrateOptions {
         force: true,
-        ..options(narrow)
+        ..options()
     };
-    assert!(calibrate(&m, &f, &forced).is_ok());
+    assert!(calibrate(&common::with_temperature(&m, &f, &narrow), &forced).is_ok());
     // Temperature changing only while the sensor points one way: constant
     // except for samples of a single orientation.
     let (params, cov) = truth();
@@ -177,7 +168,9 @@ fn covariates_that_cannot_determine_their_terms_are_refused() {
         f.push(s.f[0]);
         temp.push(tk);
     }
-    let err = calibrate(&m, &f, &options(temp)).unwrap_err().to_string();
+    let err = calibrate(&common::with_temperature(&m, &f, &temp), &options())
+        .unwrap_err()
+        .to_string();
     assert!(
         err.contains("collinear") && err.contains("variance inflation"),
         "{err}"
@@ -251,7 +244,7 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Oracle<'_> {
 #[test]
 fn drift_fit_reaches_the_optimum_of_an_independent_solver() {
     let (m, f, t) = ramp(600, 15);
-    let cal = calibrate(&m, &f, &options(t.clone())).unwrap();
+    let cal = calibrate(&common::with_temperature(&m, &f, &t), &options()).unwrap();
     let rep = &cal.report;
     let c = &rep.drift.as_ref().unwrap().covariates[0];
     // The oracle starts from a perturbation of the truth, not from our answer.

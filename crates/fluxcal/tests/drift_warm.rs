@@ -4,10 +4,8 @@
 //! the all-sample static fit (`fit` then `fit_drift`, the path without a
 //! warm start), and recovers the drift the sensor was built with.
 
-use fluxcal::calibrate::fit::{
-    fit_covariates, fit_drift, fit_weighted, CovariateInput, FitReport, WARM_START_ABOVE,
-    WARM_START_SAMPLES,
-};
+use fluxcal::calibrate::fit::{CovariateInput, FitReport, WARM_START_ABOVE, WARM_START_SAMPLES};
+use fluxcal::internals::{fit_covariates, fit_drift, fit_weighted};
 use fluxcal::model::covariate::{
     params_at, Covariate, CovariateKind, CovariateSpec, DriftGroups, DriftTerms,
 };

@@ -16,12 +16,7 @@ fn poly3_recovers_simulated_truth_constant_reference() {
     let truth = poly3_sensor();
     let mut r = rng(1);
     let data = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut r);
-    let report = fit(
-        &data.m,
-        &data.f,
-        &FitOptions::new(ModelSpec::poly(3).unwrap()),
-    )
-    .unwrap();
+    let report = fit(&data, &FitOptions::new(ModelSpec::poly(3).unwrap())).unwrap();
     let p = &report.params;
     assert!(report.termination.converged(), "{:?}", report.termination);
     assert_abs_diff_eq!(p.alpha_deg, truth.alpha_deg, epsilon = 0.01);
@@ -46,7 +41,7 @@ fn nested_models_never_raise_in_sample_rms() {
     let data = rotation(&truth, 500, 5.0, 2);
     let mut last = f64::INFINITY;
     for name in ["linear", "poly1", "poly2", "poly3"] {
-        let rep = fit(&data.m, &data.f, &FitOptions::new(name.parse().unwrap())).unwrap();
+        let rep = fit(&data, &FitOptions::new(name.parse().unwrap())).unwrap();
         assert!(
             rep.rms_after <= last * (1.0 + 1e-12),
             "{name}: {} after {}",
@@ -56,12 +51,7 @@ fn nested_models_never_raise_in_sample_rms() {
         last = rep.rms_after;
     }
     // The continuation's stages are themselves non-increasing.
-    let rep = fit(
-        &data.m,
-        &data.f,
-        &FitOptions::new(ModelSpec::poly(3).unwrap()),
-    )
-    .unwrap();
+    let rep = fit(&data, &FitOptions::new(ModelSpec::poly(3).unwrap())).unwrap();
     let rms: Vec<f64> = rep.stages.iter().skip(1).map(|s| s.rms).collect();
     assert!(
         rms.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-12)),
@@ -80,7 +70,7 @@ fn linear_recovers_truth_with_varying_reference() {
         1.0,
         &mut r,
     );
-    let rep = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+    let rep = fit(&data, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
     let p = &rep.params;
     for i in 0..3 {
         assert_abs_diff_eq!(p.k[i][0], truth.k[i][0], epsilon = 1e-5);
@@ -97,7 +87,7 @@ fn mems_counts_with_large_offsets_and_unit_field() {
     let truth = mems_sensor();
     let data = synthesize_random(&truth, 800, 1.0, 2.0, &mut rng(4));
     for name in ["linear", "poly3"] {
-        let rep = fit(&data.m, &data.f, &FitOptions::new(name.parse().unwrap())).unwrap();
+        let rep = fit(&data, &FitOptions::new(name.parse().unwrap())).unwrap();
         for i in 0..3 {
             assert_abs_diff_eq!(rep.params.offset[i], truth.offset[i], epsilon = 1.0);
         }
@@ -194,7 +184,7 @@ fn oracle_start(p: &Params, orders: usize) -> DVector<f64> {
 fn same_optimum_as_minpack(model: &str, orders: usize, seed: u64) {
     let truth = poly3_sensor();
     let data = rotation(&truth, 300, 3.0, seed);
-    let ours = fit(&data.m, &data.f, &FitOptions::new(model.parse().unwrap())).unwrap();
+    let ours = fit(&data, &FitOptions::new(model.parse().unwrap())).unwrap();
     // The oracle starts from a perturbation of the truth, not from our answer.
     let mut start = truth.clone();
     start.offset = start.offset.map(|e| e + 150.0);
@@ -241,7 +231,7 @@ fn poly3_reaches_the_minpack_optimum() {
 fn standard_errors_are_reported() {
     let truth = linear_sensor();
     let data = rotation(&truth, 400, 1.0, 5);
-    let rep = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+    let rep = fit(&data, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
     let se = rep.std_errors.as_ref().unwrap();
     assert_eq!(se.len(), 9);
     assert!(se.iter().all(|s| s.is_finite() && *s > 0.0));

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 /// The layers from the bottom, and the top-level modules in each.
 const LAYERS: &[&[&str]] = &[
     &["error", "numeric"],
+    &["samples"],
     &["model"],
     &["solve"],
     &["calibrate"],

@@ -4,14 +4,15 @@
 //! with covariates.
 
 use fluxcal::calibrate::crossval::{cross_validate, static_score, CvOptions, Split};
-use fluxcal::calibrate::fit::{fit_weighted, FitOptions, FitReport, WARM_START_ABOVE};
+use fluxcal::calibrate::fit::{FitOptions, FitReport, WARM_START_ABOVE};
 use fluxcal::calibrate::robust::{fit_robust, RobustOptions};
-use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CovariateColumn, CvPolicy};
-use fluxcal::model::covariate::{
-    params_at, Covariate, CovariateKind, CovariateSpec, DriftGroups, DriftTerms,
-};
+use fluxcal::internals::fit_weighted;
+mod common;
+
+use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy};
+use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, DriftGroups};
 use fluxcal::sim::simulate::{random_fields, rng, synthesize};
-use fluxcal::{ModelChoice, ModelSpec, Params};
+use fluxcal::{ModelChoice, ModelSpec, Params, Samples};
 
 /// A MAG3300-like poly3 sensor: `n` samples in random directions of a
 /// 49 000 nT field at 1 nT noise, one in 100 with the reference off by
@@ -149,7 +150,7 @@ fn cv_folds_at_scale_match_fresh_fits_of_each_fold() {
             robust,
             ..CalibrateOptions::new(ModelChoice::Fixed(spec))
         };
-        let cal = calibrate(&m, &f, &options).unwrap();
+        let cal = calibrate(&Samples::new(m.clone(), f.clone()), &options).unwrap();
         let cv = cal.cv.as_ref().expect("cross-validated");
         let reference = cross_validate(
             &m,
@@ -219,20 +220,11 @@ fn ramp(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<f64>, Vec<f64>, Params, Cova
     (m, f, t, params, cov)
 }
 
-fn with_temperature(t: Vec<f64>, cv: CvPolicy, robust: Option<RobustOptions>) -> CalibrateOptions {
+fn with_temperature(cv: CvPolicy, robust: Option<RobustOptions>) -> CalibrateOptions {
     CalibrateOptions {
         cv,
         robust,
-        covariates: vec![CovariateColumn {
-            spec: CovariateSpec {
-                kind: CovariateKind::Temperature,
-                order: 1,
-                terms: DriftTerms::default(),
-            },
-            column: "temperature".into(),
-            unit: "K".into(),
-            values: t,
-        }],
+        covariates: vec![common::temperature_spec()],
         ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR))
     }
 }
@@ -282,17 +274,15 @@ fn cv_with_covariates_recovers_the_drift_at_the_noise() {
             split,
         };
         let cal = calibrate(
-            &m,
-            &f,
-            &with_temperature(t.clone(), CvPolicy::Folds(cvo), None),
+            &common::with_temperature(&m, &f, &t),
+            &with_temperature(CvPolicy::Folds(cvo), None),
         )
         .unwrap();
         assert!(cal.cv_note.is_none(), "{:?}", cal.cv_note);
         let cv = cal.cv_rms().expect("cross-validated");
         assert_drift_recovered(&cal.report, &truth);
         let static_cv = calibrate(
-            &m,
-            &f,
+            &Samples::new(m.clone(), f.clone()),
             &CalibrateOptions {
                 cv: CvPolicy::Folds(cvo),
                 ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR))
@@ -327,9 +317,8 @@ fn robust_fit_with_covariates_down_weights_injected_outliers() {
         ..RobustOptions::default()
     };
     let cal = calibrate(
-        &m,
-        &f,
-        &with_temperature(t.clone(), CvPolicy::Off, Some(both)),
+        &common::with_temperature(&m, &f, &t),
+        &with_temperature(CvPolicy::Off, Some(both)),
     )
     .unwrap();
     let summary = cal.robust.as_ref().expect("robust summary");
@@ -346,9 +335,8 @@ fn robust_fit_with_covariates_down_weights_injected_outliers() {
     );
 
     let huber = calibrate(
-        &m,
-        &f,
-        &with_temperature(t.clone(), CvPolicy::Off, Some(RobustOptions::default())),
+        &common::with_temperature(&m, &f, &t),
+        &with_temperature(CvPolicy::Off, Some(RobustOptions::default())),
     )
     .unwrap();
     let w = huber.weights.as_ref().unwrap();
@@ -359,7 +347,11 @@ fn robust_fit_with_covariates_down_weights_injected_outliers() {
 
     // The plain drift fit is pulled by the outliers: its in-sample RMS is
     // far above the noise.
-    let plain = calibrate(&m, &f, &with_temperature(t, CvPolicy::Off, None)).unwrap();
+    let plain = calibrate(
+        &common::with_temperature(&m, &f, &t),
+        &with_temperature(CvPolicy::Off, None),
+    )
+    .unwrap();
     assert!(plain.report.rms_after > 10.0, "{}", plain.report.rms_after);
 
     // Robust and cross-validated together: the folds reweight their
@@ -374,9 +366,8 @@ fn robust_fit_with_covariates_down_weights_injected_outliers() {
         split: Split::Shuffled,
     };
     let cal = calibrate(
-        &m2,
-        &f2,
-        &with_temperature(t2, CvPolicy::Folds(cvo), Some(both)),
+        &common::with_temperature(&m2, &f2, &t2),
+        &with_temperature(CvPolicy::Folds(cvo), Some(both)),
     )
     .unwrap();
     let cv = cal.cv.as_ref().expect("cross-validated");

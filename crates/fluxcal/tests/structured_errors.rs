@@ -41,7 +41,7 @@ fn poor_coverage_lists_its_findings_for_the_model() {
         .collect();
     let s = synthesize(&linear_sensor(), &b, 1.0, &mut rng(1));
     let options = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR));
-    match calibrate(&s.m, &s.f, &options) {
+    match calibrate(&s, &options) {
         Err(e @ Error::PoorCoverage { .. }) => {
             let Error::PoorCoverage { model, findings } = &e else {
                 unreachable!()

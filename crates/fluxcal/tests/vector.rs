@@ -4,12 +4,13 @@
 //! solver (the `levenberg-marquardt` crate) from the same start, and with a
 //! thermal segment fits the offsets' temperature drift.
 
-use fluxcal::calibrate::select::{CovariateColumn, CvPolicy};
+use fluxcal::calibrate::select::CvPolicy;
 use fluxcal::calibrate::vector::{vector_start, VectorReference};
 use fluxcal::model::alignment::rotation;
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
+use fluxcal::samples::Column;
 use fluxcal::sim::simulate::{mag3300_params, record_coil, CoilOptions, CoilRecording, Thermal};
-use fluxcal::{calibrate, CalibrateOptions, Calibration, ModelChoice, ModelSpec, Params};
+use fluxcal::{calibrate, CalibrateOptions, Calibration, ModelChoice, ModelSpec, Params, Samples};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
 
@@ -39,17 +40,31 @@ fn run(sensor: &Params, thermal: Option<Thermal>, seed: u64) -> CoilRecording {
     record_coil(sensor, &options, seed).unwrap()
 }
 
-fn fit(run: &CoilRecording, model: &str, covariates: Vec<CovariateColumn>) -> Calibration {
-    let options = CalibrateOptions {
-        cv: CvPolicy::Off,
-        covariates,
+/// The run's samples with its vector reference (columns `bx, by, bz`) and,
+/// when `temperature`, its temperature column `T` in degC.
+fn samples(run: &CoilRecording, temperature: bool) -> Samples {
+    Samples {
         reference: Some(VectorReference {
             values: run.b_ref.clone(),
             columns: frame(),
         }),
+        temperature: temperature.then(|| Column {
+            name: "T".into(),
+            unit: "degC".into(),
+            values: run.temperature.clone(),
+        }),
+        ..run.samples()
+    }
+}
+
+fn fit(run: &CoilRecording, model: &str, covariates: Vec<CovariateSpec>) -> Calibration {
+    let options = CalibrateOptions {
+        cv: CvPolicy::Off,
+        covariates,
         ..CalibrateOptions::new(ModelChoice::Fixed(model.parse().unwrap()))
     };
-    calibrate(&run.m, &run.f, &options).unwrap_or_else(|e| panic!("{model}: {e}"))
+    calibrate(&samples(run, !options.covariates.is_empty()), &options)
+        .unwrap_or_else(|e| panic!("{model}: {e}"))
 }
 
 /// Largest relative difference of two scale-factor polynomials over the
@@ -310,15 +325,10 @@ fn vector_fit_with_a_thermal_segment_fits_the_offset_drift() {
     let truth = linear_sensor();
     let run = run(&truth, Some(Thermal::default()), 14);
     let stat = fit(&run, "poly3", Vec::new());
-    let temperature = CovariateColumn {
-        spec: CovariateSpec {
-            kind: CovariateKind::Temperature,
-            order: 1,
-            terms: "offset".parse::<DriftTerms>().unwrap(),
-        },
-        column: "T".into(),
-        unit: "degC".into(),
-        values: run.temperature.clone(),
+    let temperature = CovariateSpec {
+        kind: CovariateKind::Temperature,
+        order: 1,
+        terms: "offset".parse::<DriftTerms>().unwrap(),
     };
     let drift = fit(&run, "poly3", vec![temperature]);
     let (vs, vd) = (stat.vector.unwrap(), drift.vector.unwrap());
@@ -386,8 +396,7 @@ fn aligned_calibration_maps_readings_to_the_reference() {
     );
 
     let scalar = calibrate(
-        &run.m,
-        &run.f,
+        &run.samples(),
         &CalibrateOptions {
             cv: CvPolicy::Off,
             ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR))
@@ -403,20 +412,18 @@ fn vector_fit_refuses_what_it_cannot_do() {
     let run = run(&linear_sensor(), None, 16);
     let mut options = CalibrateOptions {
         cv: CvPolicy::Off,
-        reference: Some(VectorReference {
-            values: run.b_ref[..10].to_vec(),
-            columns: frame(),
-        }),
         ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR))
     };
-    let e = calibrate(&run.m, &run.f, &options).unwrap_err();
+    let mut data = samples(&run, false);
+    data.reference.as_mut().unwrap().values = run.b_ref[..10].to_vec();
+    let e = calibrate(&data, &options).unwrap_err();
     assert!(
         matches!(&e, fluxcal::Error::InvalidOption { field, .. } if field == "reference"),
         "{e}"
     );
-    options.reference.as_mut().unwrap().values = run.b_ref.clone();
+    data.reference.as_mut().unwrap().values = run.b_ref.clone();
     options.model = ModelChoice::Auto;
-    let e = calibrate(&run.m, &run.f, &options).unwrap_err();
+    let e = calibrate(&data, &options).unwrap_err();
     assert!(
         matches!(&e, fluxcal::Error::InvalidOption { field, .. } if field == "model"),
         "{e}"
@@ -424,7 +431,7 @@ fn vector_fit_refuses_what_it_cannot_do() {
     // A flipped reference axis: opposite handedness.
     options.model = ModelChoice::Fixed(ModelSpec::LINEAR);
     let flipped: Vec<[f64; 3]> = run.b_ref.iter().map(|b| [b[0], b[1], -b[2]]).collect();
-    options.reference.as_mut().unwrap().values = flipped;
-    let e = calibrate(&run.m, &run.f, &options).unwrap_err();
+    data.reference.as_mut().unwrap().values = flipped;
+    let e = calibrate(&data, &options).unwrap_err();
     assert!(e.to_string().contains("handedness"), "{e}");
 }

@@ -504,6 +504,7 @@ pub fn static_score<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::calibrate::fit::fit_weighted;
     use crate::sim::simulate::{random_fields, rng, synthesize};
     use crate::{fit, FitOptions, ModelSpec};
 
@@ -551,14 +552,14 @@ mod tests {
         let mut r = rng(11);
         let d = synthesize(&truth, &random_fields(40, 49_000.0, &mut r), 5.0, &mut r);
         let spec = ModelSpec::poly(3).unwrap();
-        let full = fit(&d.m, &d.f, &FitOptions::new(spec)).unwrap();
+        let full = fit(&d, &FitOptions::new(spec)).unwrap();
         let cv = cross_validate(
             &d.m,
             &CvOptions::default(),
             None,
             |fold| {
                 let (m, f) = fold.training_copy(&d.m, &d.f);
-                Ok(fit(&m, &f, &FitOptions::new(spec))?.params)
+                Ok(fit_weighted(&m, &f, None, &FitOptions::new(spec))?.params)
             },
             static_score(&d.m, &d.f),
         )
@@ -642,7 +643,7 @@ mod tests {
             None,
             |fold| {
                 let (tm, tf) = fold.training_copy(&m, &f);
-                Ok(fit(&tm, &tf, &FitOptions::new(ModelSpec::LINEAR))?.params)
+                Ok(fit_weighted(&tm, &tf, None, &FitOptions::new(ModelSpec::LINEAR))?.params)
             },
             static_score(&m, &f),
         )

@@ -326,7 +326,7 @@ mod tests {
     #[test]
     fn full_sphere_is_not_extrapolated() {
         let data = synthesize_random(&mag3300_params(), 3000, 49_000.0, 2.0, &mut rng(3));
-        let r = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let r = fit(&data, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         let x = assess(&r, &data.m, &data.f).unwrap();
         assert!(x.ratio < 1.5, "{x:?}");
         assert_eq!(x.cells_seen.len(), CELLS);
@@ -352,7 +352,7 @@ mod tests {
         let mut predicted = Vec::new();
         for seed in 0..200 {
             let data = synthesize(&truth, &b, 20.0, &mut rng(100 + seed));
-            let r = fit(&data.m, &data.f, &opts).unwrap();
+            let r = fit(&data, &opts).unwrap();
             values.push(r.params.applier().magnitude(probe));
             let x = assess(&r, &data.m, &data.f).unwrap();
             assert!(x.ratio > EXTRAPOLATION_WARN_RATIO, "{x:?}");
@@ -383,7 +383,7 @@ mod tests {
             2.0,
             &mut rng(6),
         );
-        let r = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let r = fit(&data, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         let x = assess(&r, &data.m, &data.f).unwrap();
         assert!(x.ratio > EXTRAPOLATION_WARN_RATIO, "{x:?}");
         let mut cov = crate::calibrate::coverage::assess(&data.m, &data.f, ModelSpec::LINEAR);

@@ -27,6 +27,7 @@ use crate::model::covariate::{
 use crate::model::metrics;
 use crate::model::{Basis, BasisModel, ModelSpec, Params};
 use crate::numeric::accumulate::{chunked, subsample, subsample_indices, NormalEquations};
+use crate::samples::{Observer, SampleView};
 use crate::solve::lm::lm_from;
 pub use crate::solve::lm::{
     levenberg_marquardt, levenberg_marquardt_with_progress, LmOptions, LmReport, Problem,
@@ -43,18 +44,35 @@ pub struct FitOptions {
     /// Levenberg–Marquardt options.
     pub lm: LmOptions,
     /// Above [`WARM_START_ABOVE`] samples, start from a fit on a
-    /// subsample (see [`fit_weighted_with_progress`]); `false` runs the
-    /// whole continuation on all samples whatever their number.
+    /// subsample (see [`fit`]); `false` runs the whole continuation on all
+    /// samples whatever their number.
     pub warm_start: bool,
+    /// Per-sample weights `w_k` of the cost `Σ w_k r_k²` (e.g. from a
+    /// robust reweighting), one per sample; `None`: all 1.
+    pub weights: Option<Vec<f64>>,
+    /// Called at every LM iteration of every stage ([`FitProgress`]).
+    pub progress: Option<Observer<FitProgress>>,
+    /// Covariates whose drift terms are fitted with the static model
+    /// (each reads its column of the samples, [`Samples::temperature`](crate::Samples::temperature),
+    /// [`Samples::time`](crate::Samples::time)); empty for a static fit. See
+    /// [`fit_covariates`](crate::internals) for the stages.
+    pub covariates: Vec<CovariateSpec>,
+    /// Fit the drift terms even when the covariates cannot determine them
+    /// (see [`MIN_TEMPERATURE_SPAN`], [`MAX_DRIFT_INFLATION`]).
+    pub force: bool,
 }
 
 impl FitOptions {
-    /// Default LM options for `model`.
+    /// Default LM options for `model`, unweighted, static, no progress.
     pub fn new(model: ModelSpec) -> Self {
         FitOptions {
             model,
             lm: LmOptions::default(),
             warm_start: true,
+            weights: None,
+            progress: None,
+            covariates: Vec::new(),
+            force: false,
         }
     }
 }
@@ -284,7 +302,7 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 ///
 /// let truth = mag3300_params();
 /// let data = synthesize_random(&truth, 3000, 49_000.0, 1.0, &mut rng(3));
-/// let report = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::poly(3)?))?;
+/// let report = fit(&data, &FitOptions::new(ModelSpec::poly(3)?))?;
 /// assert!(report.termination.converged());
 /// // The simulated sensor's offsets, recovered to a few nT.
 /// for i in 0..3 {
@@ -292,11 +310,38 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 /// }
 /// # Ok::<(), fluxcal::Error>(())
 /// ```
-pub fn fit(m: &[[f64; 3]], f: &[f64], options: &FitOptions) -> Result<FitReport> {
-    fit_weighted(m, f, None, options)
+pub fn fit<'a>(samples: impl Into<SampleView<'a>>, options: &FitOptions) -> Result<FitReport> {
+    let samples = samples.into();
+    let (m, f) = (samples.m, samples.f);
+    let weights = options.weights.as_deref();
+    if let Some(w) = weights {
+        if w.len() != m.len() {
+            return Err(Error::option(
+                "weights",
+                format!(
+                    "{} weights for {} samples: one per sample",
+                    w.len(),
+                    m.len()
+                ),
+            ));
+        }
+    }
+    if !options.covariates.is_empty() {
+        let inputs = crate::calibrate::select::covariate_inputs(&samples, &options.covariates)?;
+        for c in &inputs {
+            c.spec.validate(&options.model)?;
+        }
+        return fit_covariates((m, f, weights), &inputs, options, options.force);
+    }
+    match &options.progress {
+        None => fit_weighted_with_progress(m, f, weights, options, &mut |_| {}),
+        Some(o) => fit_weighted_with_progress(m, f, weights, options, &mut |p| o.notify(p)),
+    }
 }
 
-/// [`fit`] with per-sample weights (e.g. from a robust reweighting).
+crate::internal! {
+/// [`fit`] of slices with per-sample weights (e.g. from a robust
+/// reweighting); the weights and progress of `options` are not read.
 pub fn fit_weighted(
     m: &[[f64; 3]],
     f: &[f64],
@@ -304,6 +349,7 @@ pub fn fit_weighted(
     options: &FitOptions,
 ) -> Result<FitReport> {
     fit_weighted_with_progress(m, f, weights, options, &mut |_| {})
+}
 }
 
 /// Where a fit is, for a progress display: sent at every LM iteration of
@@ -355,7 +401,7 @@ pub const WARM_START_SAMPLES: usize = 10_000;
 /// normal-equations passes over the data (plus the cost pass), instead of
 /// about twelve for the four stages from the ellipsoid.
 /// [`FitReport::stages`] lists the subsample stages with their sample count.
-pub fn fit_weighted_with_progress(
+pub(crate) fn fit_weighted_with_progress(
     m: &[[f64; 3]],
     f: &[f64],
     weights: Option<&[f64]>,
@@ -435,6 +481,7 @@ pub(crate) fn fit_scanned(
     })
 }
 
+crate::internal! {
 /// Adds the drift terms of `covariates` to the static fit `fit` of
 /// `(m, f, weights)` as a further continuation stage on all samples: LM
 /// starts at the static optimum with every drift coefficient at 0 and only
@@ -457,6 +504,7 @@ pub fn fit_drift(
 ) -> Result<FitReport> {
     let described = describe_covariates(m.len(), covariates, force)?;
     drift_from_static((m, f, weights), covariates, &described, fit, options, force)
+}
 }
 
 /// The covariates' description and fitting basis, after the span and
@@ -867,6 +915,7 @@ pub const DRIFT_SE_TOL: f64 = 1e-4;
 /// before it hands over to LM.
 const MAX_CHORD_STEPS: usize = 6;
 
+crate::internal! {
 /// Fits the static model of `options` and the drift terms of `covariates`
 /// to `(m, f, weights)`: the result of [`fit_drift`] after
 /// [`fit_weighted`], with the same checks and refusals.
@@ -906,6 +955,7 @@ pub fn fit_covariates(
 ) -> Result<FitReport> {
     let sums = scan_inputs(m, f, &options.model, weights)?;
     fit_covariates_scanned((m, f, weights), covariates, options, &sums, force)
+}
 }
 
 /// [`fit_covariates`] after [`scan_inputs`].
@@ -1199,8 +1249,10 @@ struct Solved {
     stages: Vec<Stage>,
 }
 
+crate::internal! {
 /// Readings, references and optional weights of a fit.
-pub(crate) type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
+pub type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
+}
 
 /// Where an LM stage starts: a point, or a point whose normal equations
 /// are already known.
@@ -1469,7 +1521,7 @@ mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap()
-                .install(|| fit(&s.m, &s.f, &FitOptions::new(ModelSpec::poly(3).unwrap())))
+                .install(|| fit(&s, &FitOptions::new(ModelSpec::poly(3).unwrap())))
                 .unwrap()
         };
         let (a, b) = (run(1), run(2));
@@ -1493,7 +1545,7 @@ mod tests {
         let n = WARM_START_ABOVE + 20_011;
         let (s, _) = problem_data(n);
         let spec = ModelSpec::poly(3).unwrap();
-        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let warm = fit(&s, &FitOptions::new(spec)).unwrap();
         let exact = fit_exact(&s.m, &s.f, None, &FitOptions::new(spec));
         assert!(exact.stages.iter().all(|st| st.samples == n));
         let sub = n.div_ceil(n.div_ceil(WARM_START_SAMPLES));
@@ -1520,7 +1572,7 @@ mod tests {
                 se[i]
             );
         }
-        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let linear = fit(&s, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         assert_eq!(linear.stages.last().unwrap().samples, n);
         assert!(warm.rms_after < linear.rms_after);
         // The raw directions are measured about the ellipsoid's centre in
@@ -1532,7 +1584,7 @@ mod tests {
             .num_threads(1)
             .build()
             .unwrap()
-            .install(|| fit(&s.m, &s.f, &FitOptions::new(spec)))
+            .install(|| fit(&s, &FitOptions::new(spec)))
             .unwrap();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&one.internal), bits(&warm.internal));
@@ -1555,7 +1607,7 @@ mod tests {
             s.m[k][0] = x * (1.0 + 1e-7 * x);
         }
         let spec = ModelSpec::poly(3).unwrap();
-        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let warm = fit(&s, &FitOptions::new(spec)).unwrap();
         let full: Vec<&str> = warm
             .stages
             .iter()
@@ -1567,7 +1619,7 @@ mod tests {
         assert!(warm.termination.converged());
         let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
         assert!(rel < 1e-9, "{} vs {}", warm.rms_after, exact.rms_after);
-        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let linear = fit(&s, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         assert!(warm.rms_after <= linear.rms_after);
     }
 
@@ -1594,7 +1646,7 @@ mod tests {
         let (s, _) = problem_data(n);
         let mut last = f64::INFINITY;
         for name in ["linear", "poly1", "poly2", "poly3"] {
-            let rep = fit(&s.m, &s.f, &FitOptions::new(name.parse().unwrap())).unwrap();
+            let rep = fit(&s, &FitOptions::new(name.parse().unwrap())).unwrap();
             assert_eq!(rep.stages.last().unwrap().samples, n);
             assert!(
                 rep.rms_after <= last * (1.0 + 1e-12),

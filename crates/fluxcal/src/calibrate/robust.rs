@@ -603,7 +603,7 @@ pub(crate) fn fit_masked(
 mod tests {
     use super::*;
     use crate::sim::simulate::{random_fields, rng, synthesize, unit_test_sensor as sensor};
-    use crate::{fit, ModelSpec, Params};
+    use crate::{ModelSpec, Params};
 
     /// 300 clean samples at 2 nT noise plus 6 with the reference off by
     /// 300–800 nT.
@@ -626,7 +626,7 @@ mod tests {
     fn rejection_finds_the_outliers_and_recovers_the_offsets() {
         let (m, f, bad) = data();
         let opts = FitOptions::new(ModelSpec::LINEAR);
-        let plain = fit(&m, &f, &opts).unwrap();
+        let plain = fit_weighted(&m, &f, None, &opts).unwrap();
         let lines: Vec<u64> = (0..m.len() as u64).map(|i| i + 2).collect();
         let rob = fit_robust(
             &m,

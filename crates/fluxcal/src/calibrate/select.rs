@@ -24,15 +24,18 @@ use crate::calibrate::crossval::{
     FOLD_VIEW_ABOVE,
 };
 use crate::calibrate::extrapolation::{self, Extrapolation};
-use crate::calibrate::fit::{fit, refine, CovariateInput, FitOptions, FitReport, LmOptions};
+use crate::calibrate::fit::{
+    fit_weighted, refine, CovariateInput, FitOptions, FitReport, LmOptions,
+};
 use crate::calibrate::robust::{
     fit_masked, fit_robust, fit_robust_masked, Fitter, RobustOptions, RobustSummary,
 };
 use crate::calibrate::uncertainty::{self, SeMethod};
 use crate::calibrate::vector::{fit_vector, VectorReference, VectorSummary};
 use crate::error::{Error, Result};
-use crate::model::covariate::CovariateSpec;
+use crate::model::covariate::{CovariateKind, CovariateSpec};
 use crate::model::ModelSpec;
+use crate::samples::{Column, SampleView};
 use serde::{Deserialize, Serialize};
 
 /// The candidates of `--model auto`, in order of increasing parameter count.
@@ -111,7 +114,9 @@ impl CvPolicy {
     }
 }
 
-/// Options of [`calibrate`].
+/// Options of [`calibrate`]: what to fit and how; the data (readings,
+/// reference, file lines, covariate columns, a vector reference) are in the
+/// [`Samples`](crate::Samples).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrateOptions {
     /// The model, or `auto`.
@@ -126,33 +131,96 @@ pub struct CalibrateOptions {
     pub robust: Option<RobustOptions>,
     /// Fit even when the coverage check refuses the data.
     pub force: bool,
-    /// 1-based file lines of the samples, to name flagged samples.
-    pub lines: Option<Vec<u64>>,
     /// Covariates whose drifts are fitted after the static model
-    /// ([`crate::calibrate::fit::fit_drift`]); empty for a static fit.
-    pub covariates: Vec<CovariateColumn>,
+    /// ([`crate::calibrate::fit::fit_drift`]), each with its column in the
+    /// samples ([`Samples::temperature`](crate::Samples::temperature), [`Samples::time`](crate::Samples::time)); empty for a
+    /// static fit.
+    pub covariates: Vec<CovariateSpec>,
     /// Which standard errors the report carries
     /// ([`crate::calibrate::uncertainty`]): by default the block jackknife
     /// for a time series and the iid formula otherwise.
     pub se: SeMethod,
-    /// A vector reference (one field vector per sample, in the
-    /// reference's frame): the fit then also determines the rotation to
-    /// that frame by minimising the vector residual
-    /// ([`crate::calibrate::vector`]); `None` for a scalar fit.
-    pub reference: Option<VectorReference>,
 }
 
-/// One covariate column of [`CalibrateOptions::covariates`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct CovariateColumn {
-    /// Kind, order and drifting groups.
-    pub spec: CovariateSpec,
-    /// The column's name (stored in the file).
-    pub column: String,
-    /// Its unit as stated (stored in the file).
-    pub unit: String,
-    /// One value per sample, covariate units.
-    pub values: Vec<f64>,
+/// [`CalibrateOptions`] with the data of the samples beside them (lines,
+/// covariate columns, vector reference), borrowed: what the steps of
+/// [`calibrate`] read.
+#[derive(Debug, Clone)]
+struct Job<'a> {
+    model: ModelChoice,
+    lm: LmOptions,
+    warm_start: bool,
+    cv: CvPolicy,
+    robust: Option<RobustOptions>,
+    force: bool,
+    lines: Option<&'a [u64]>,
+    covariates: Vec<CovariateInput<'a>>,
+    se: SeMethod,
+    reference: Option<&'a VectorReference>,
+}
+
+/// The column of `samples` a covariate of `kind` reads.
+pub(crate) fn covariate_column<'a>(
+    samples: &SampleView<'a>,
+    kind: CovariateKind,
+) -> Result<&'a Column> {
+    let (column, name) = match kind {
+        CovariateKind::Temperature => (samples.temperature, "temperature"),
+        CovariateKind::Time => (samples.time, "time"),
+    };
+    let column = column.ok_or_else(|| {
+        Error::option(
+            "covariates",
+            format!("a {kind} drift needs the samples' {name} column, which they do not have"),
+        )
+    })?;
+    if column.values.len() != samples.len() {
+        return Err(Error::option(
+            "covariates",
+            format!(
+                "{} {name} values for {} readings: one per sample",
+                column.values.len(),
+                samples.len()
+            ),
+        ));
+    }
+    Ok(column)
+}
+
+/// The covariate inputs of `specs`, each with its column of `samples`.
+pub(crate) fn covariate_inputs<'a>(
+    samples: &SampleView<'a>,
+    specs: &[CovariateSpec],
+) -> Result<Vec<CovariateInput<'a>>> {
+    specs
+        .iter()
+        .map(|spec| {
+            let c = covariate_column(samples, spec.kind)?;
+            Ok(CovariateInput {
+                spec: *spec,
+                column: &c.name,
+                unit: &c.unit,
+                values: &c.values,
+            })
+        })
+        .collect()
+}
+
+impl<'a> Job<'a> {
+    fn new(samples: &SampleView<'a>, options: &CalibrateOptions) -> Result<Self> {
+        Ok(Job {
+            model: options.model,
+            lm: options.lm,
+            warm_start: options.warm_start,
+            cv: options.cv,
+            robust: options.robust.clone(),
+            force: options.force,
+            lines: samples.lines(),
+            covariates: covariate_inputs(samples, &options.covariates)?,
+            se: options.se,
+            reference: samples.reference,
+        })
+    }
 }
 
 impl CalibrateOptions {
@@ -167,10 +235,8 @@ impl CalibrateOptions {
             cv: CvPolicy::default(),
             robust: None,
             force: false,
-            lines: None,
             covariates: Vec::new(),
             se: SeMethod::Auto,
-            reference: None,
         }
     }
 }
@@ -245,11 +311,11 @@ impl Calibration {
 }
 
 /// The fit options of `spec` within `options`.
-fn fit_options(spec: ModelSpec, options: &CalibrateOptions) -> FitOptions {
+fn fit_options(spec: ModelSpec, options: &Job<'_>) -> FitOptions {
     FitOptions {
-        model: spec,
         lm: options.lm,
         warm_start: options.warm_start,
+        ..FitOptions::new(spec)
     }
 }
 
@@ -260,12 +326,12 @@ fn fit_one(
     f: &[f64],
     spec: ModelSpec,
     coverage: Coverage,
-    options: &CalibrateOptions,
+    options: &Job<'_>,
     cv: Option<&CvOptions>,
     plain: Option<Result<FitReport>>,
 ) -> Result<Calibration> {
     let fo = fit_options(spec, options);
-    let lines = options.lines.as_deref();
+    let lines = options.lines;
     let (report, robust, weights) = match (&options.robust, plain) {
         (_, Some(report)) => (report?, None, None),
         (Some(r), None) => {
@@ -274,7 +340,7 @@ fn fit_one(
         }
         // No per-sample vectors for a plain fit: at 10^6 samples they
         // are 9 MB of fresh pages, faulted in one by one.
-        (None, None) => (fit(m, f, &fo)?, None, None),
+        (None, None) => (fit_weighted(m, f, None, &fo)?, None, None),
     };
     if report.directions.collapsed() && !options.force {
         return Err(collapse_error(spec, m.len(), report.directions));
@@ -331,7 +397,7 @@ fn fit_one(
                         let (tm, tf) = fold.training_copy(m, f);
                         let r = match &options.robust {
                             Some(r) => fit_robust(&tm, &tf, None, &fo, r)?.report,
-                            None => fit(&tm, &tf, &fo)?,
+                            None => fit_weighted(&tm, &tf, None, &fo)?,
                         };
                         (r, tm.len())
                     };
@@ -460,7 +526,23 @@ pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
 /// from the data ([`crate::calibrate::extrapolation`]): a calibration
 /// extrapolated to directions the data did not see gets a marginal
 /// coverage finding.
-pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+pub fn calibrate<'a>(
+    samples: impl Into<SampleView<'a>>,
+    options: &CalibrateOptions,
+) -> Result<Calibration> {
+    let samples = samples.into();
+    let (m, f) = (samples.m, samples.f);
+    if f.len() != m.len() {
+        return Err(Error::option(
+            "samples",
+            format!(
+                "{} reference magnitudes for {} readings: one per sample",
+                f.len(),
+                m.len()
+            ),
+        ));
+    }
+    let options = &Job::new(&samples, options)?;
     let mut cal = if options.reference.is_some() {
         calibrate_vector(m, f, options)?
     } else if options.covariates.is_empty() {
@@ -476,7 +558,7 @@ pub fn calibrate(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Resul
 }
 
 /// [`calibrate`] without covariates.
-fn calibrate_static(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+fn calibrate_static(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Calibration> {
     // Bad numbers first: coverage figures of non-finite or out-of-range data
     // would only mislead. `auto` needs at least its smallest candidate's count.
     let smallest = match options.model {
@@ -518,7 +600,7 @@ fn calibrate_static(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Re
 /// vector residual. Model choice, robust fitting and cross-validation are
 /// not implemented for it yet: `auto` and robust options are refused, and
 /// asked-for cross-validation leaves a note.
-fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Calibration> {
     let reference = options.reference.as_ref().expect("called with a reference");
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
@@ -555,21 +637,11 @@ fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Re
             return Err(e);
         }
     }
-    let inputs: Vec<crate::calibrate::fit::CovariateInput<'_>> = options
-        .covariates
-        .iter()
-        .map(|c| crate::calibrate::fit::CovariateInput {
-            spec: c.spec,
-            column: &c.column,
-            unit: &c.unit,
-            values: &c.values,
-        })
-        .collect();
     let fitted = fit_vector(
         (m, f),
         &reference.values,
         &reference.columns,
-        &inputs,
+        &options.covariates,
         &fit_options(spec, options),
         options.force,
     )?;
@@ -604,7 +676,7 @@ fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Re
 /// static model refined from the full fit, then the drift stage from it,
 /// robustly when asked; it scores the held-out rows with the drift
 /// applied at their covariate values.
-fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Result<Calibration> {
+fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Calibration> {
     let spec = match options.model {
         ModelChoice::Fixed(spec) => spec,
         ModelChoice::Auto => {
@@ -617,7 +689,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
     for c in &options.covariates {
         c.spec.validate(&spec)?;
     }
-    let static_options = CalibrateOptions {
+    let static_options = Job {
         covariates: Vec::new(),
         cv: CvPolicy::Off,
         se: SeMethod::Iid,
@@ -634,16 +706,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
             return Err(e);
         }
     }
-    let inputs: Vec<CovariateInput<'_>> = options
-        .covariates
-        .iter()
-        .map(|c| CovariateInput {
-            spec: c.spec,
-            column: &c.column,
-            unit: &c.unit,
-            values: &c.values,
-        })
-        .collect();
+    let inputs = options.covariates.clone();
     let fo = fit_options(spec, options);
     let report = crate::calibrate::fit::fit_covariates_scanned(
         (m, f, None),
@@ -661,7 +724,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
         force: options.force,
     };
     if let Some(r) = &options.robust {
-        let rf = fit_robust_masked(&fitter, cal.report, None, options.lines.as_deref(), r)?;
+        let rf = fit_robust_masked(&fitter, cal.report, None, options.lines, r)?;
         cal.report = rf.report;
         cal.kept = Some(rf.weights.iter().map(|w| *w > 0.0).collect());
         cal.robust = Some(rf.summary);
@@ -670,7 +733,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
     let columns: Vec<(CovariateSpec, &[f64])> = options
         .covariates
         .iter()
-        .map(|c| (c.spec, &c.values[..]))
+        .map(|c| (c.spec, c.values))
         .collect();
     let has_time = options
         .covariates
@@ -719,7 +782,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &CalibrateOptions) -> Res
 fn calibrate_auto(
     m: &[[f64; 3]],
     f: &[f64],
-    options: &CalibrateOptions,
+    options: &Job<'_>,
     cv: Option<&CvOptions>,
 ) -> Result<Calibration> {
     if cv.is_none() {

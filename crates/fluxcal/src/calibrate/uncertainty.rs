@@ -840,7 +840,7 @@ pub(crate) fn attach_drift(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calibrate::fit::{fit, FitOptions};
+    use crate::calibrate::fit::{fit_weighted, FitOptions};
     use crate::model::{ModelSpec, Params};
     use crate::sim::simulate::{rng, synthesize, synthesize_random};
     use rand::RngExt;
@@ -867,7 +867,7 @@ mod tests {
 
     /// The problem of a linear fit to `(m, f)` at its optimum.
     fn fitted(m: &[[f64; 3]], f: &[f64]) -> (FitReport, BasisModel) {
-        let rep = fit(m, f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let rep = fit_weighted(m, f, None, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         let model = BasisModel {
             spec: rep.model,
             basis: rep.basis,

@@ -56,16 +56,7 @@ use crate::solve::quadric::decompose;
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 
-/// The vector reference of a fit: one field vector per sample in the
-/// reference's frame (same unit as the scalar reference), and the names of
-/// its three columns (stored in the calibration file as the frame).
-#[derive(Debug, Clone, PartialEq)]
-pub struct VectorReference {
-    /// `B_ref,k`, reference units.
-    pub values: Vec<[f64; 3]>,
-    /// The columns it was read from, e.g. `["bx", "by", "bz"]`.
-    pub columns: [String; 3],
-}
+pub use crate::samples::VectorReference;
 
 /// Vector and scalar RMS figures of a vector-reference fit, reference
 /// units, eq. 8 style (`N - 1` in the denominator).

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use std::io::{self, Write};
 use std::path::Path;
 
-/// Counts of an [`apply_csv`] run.
+/// Counts of an [`apply`] run.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ApplySummary {
     /// Rows written.
@@ -21,6 +21,9 @@ pub struct ApplySummary {
     pub skipped: Vec<SkippedRow>,
     /// How many rows were skipped with `skip_bad`, in all.
     pub skipped_rows: u64,
+    /// With [`ApplyOptions::drift`]: per covariate, how many values lay
+    /// outside the fitted range; empty otherwise.
+    pub outside: Vec<u64>,
 }
 
 /// How many skipped rows an [`ApplySummary`] keeps (the rest are counted).
@@ -36,7 +39,7 @@ impl ApplySummary {
     }
 }
 
-/// What [`apply_csv`] reads besides the calibration, and what it adds.
+/// What [`apply`] reads besides the calibration, and what it adds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ApplyOptions {
     /// Names of the three vector columns, replaced by the calibrated
@@ -55,6 +58,32 @@ pub struct ApplyOptions {
     /// so that the components are written in the reference's frame;
     /// `None`: the sensor's orthogonalised frame.
     pub rotation: Option<[[f64; 3]; 3]>,
+    /// For a calibration with covariates: the parameters at each row's
+    /// covariate values ([`ApplyDrift`]); `None`: the same parameters for
+    /// every row.
+    pub drift: Option<ApplyDrift>,
+    /// Use the csv crate only, without the block-parallel fast path: the
+    /// same output bytes, counts and errors; the reference that the tests
+    /// compare the fast path against.
+    pub exact: bool,
+    /// Told the number of input bytes read after each batch of rows (see
+    /// [`input_len`] for the total).
+    pub progress: Option<crate::samples::Observer<u64>>,
+}
+
+/// The covariates of [`ApplyOptions::drift`]: each row is calibrated with
+/// the parameters at its covariate values
+/// ([`crate::model::covariate::params_at`]), read from `columns` (one per
+/// covariate, in the order of `covariates`), with values outside the
+/// fitted range handled as `outside` says.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ApplyDrift {
+    /// The calibration's covariates (its file's covariate block).
+    pub covariates: Vec<crate::model::covariate::Covariate>,
+    /// The input's column of each covariate.
+    pub columns: Vec<String>,
+    /// What to do with a value outside the fitted range.
+    pub outside: crate::model::covariate::Outside,
 }
 
 impl Default for ApplyOptions {
@@ -67,6 +96,9 @@ impl Default for ApplyOptions {
             skip_bad: false,
             skip_lines: 0,
             rotation: None,
+            drift: None,
+            exact: false,
+            progress: None,
         }
     }
 }
@@ -75,44 +107,54 @@ impl Default for ApplyOptions {
 /// replaced by the calibrated components and a column `mag_column` with the
 /// calibrated magnitude is appended; every other column passes through
 /// unchanged.
-pub fn apply_csv(
-    params: &Params,
-    input: &Path,
-    output: &Path,
-    options: &ApplyOptions,
-) -> Result<ApplySummary> {
-    apply_csv_with_progress(params, input, output, options, &mut |_| {})
-}
-
-/// [`apply_csv`], calling `progress(bytes)` with the number of input bytes
-/// read so far after each batch of rows (for a progress bar; see
-/// [`input_len`] for the total).
 ///
 /// Rows are read in batches on the calling thread while the previous batch
 /// is calibrated and formatted in parallel; the output is written in input
-/// order, and at most two batches are held at a time.
-pub fn apply_csv_with_progress(
+/// order, and at most two batches are held at a time. With
+/// [`ApplyOptions::drift`] the pass is serial on the csv crate (no fast
+/// path yet), with the same layout.
+///
+/// ```
+/// use fluxcal::csv::{apply, ApplyOptions};
+/// use fluxcal::Params;
+///
+/// let dir = std::env::temp_dir().join(format!("fluxcal-apply-doc-{}", std::process::id()));
+/// std::fs::create_dir_all(&dir)?;
+/// let (input, output) = (dir.join("raw.csv"), dir.join("cal.csv"));
+/// std::fs::write(&input, "t,x,y,z\n0,3,4,0\n")?;
+/// // The identity calibration: components unchanged, magnitude appended.
+/// let summary = apply(&Params::identity(), &input, &output, &ApplyOptions::default())?;
+/// assert_eq!(summary.rows, 1);
+/// assert_eq!(std::fs::read_to_string(&output)?, "t,x,y,z,b\n0,3,4,0,5\n");
+/// std::fs::remove_dir_all(&dir)?;
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn apply(
     params: &Params,
     input: &Path,
     output: &Path,
     options: &ApplyOptions,
-    progress: &mut dyn FnMut(u64),
 ) -> Result<ApplySummary> {
-    let route = Route::Fast(fast::Sizes::DEFAULT);
-    apply_impl(params, input, output, options, progress, route)
-}
-
-/// [`apply_csv`] with the csv-crate path only (no block-parallel fast
-/// path): the same output bytes, counts and errors; the reference that the
-/// tests compare the fast path against.
-#[doc(hidden)]
-pub fn apply_csv_exact(
-    params: &Params,
-    input: &Path,
-    output: &Path,
-    options: &ApplyOptions,
-) -> Result<ApplySummary> {
-    apply_impl(params, input, output, options, &mut |_| {}, Route::Exact)
+    if let Some(d) = &options.drift {
+        let (mut summary, counts) = apply_drift(
+            params,
+            &d.covariates,
+            &d.columns,
+            d.outside,
+            input,
+            output,
+            options,
+        )?;
+        summary.outside = counts;
+        return Ok(summary);
+    }
+    let route = if options.exact {
+        Route::Exact
+    } else {
+        Route::Fast(fast::Sizes::DEFAULT)
+    };
+    let mut progress = |b: u64| crate::samples::notify(&options.progress, &b);
+    apply_impl(params, input, output, options, &mut progress, route)
 }
 
 /// A malformed row of `apply`'s fast path: line breaks before it in its
@@ -124,10 +166,10 @@ pub(super) type ApplyProblem = (u64, Option<usize>, String);
 /// malformed rows and the number of rows written.
 pub(super) type ApplyPart = (Vec<u8>, Vec<ApplyProblem>, u64);
 
-/// What [`apply_csv`] says when the calibrated magnitude is not finite.
+/// What [`apply`] says when the calibrated magnitude is not finite.
 pub(super) const OVERFLOW: &str = "the calibrated value overflows: the reading is far outside the range this calibration was fitted on";
 
-/// [`apply_csv_with_progress`] on either path: the fast path
+/// [`apply`] on either path: the fast path
 /// ([`fast::drive`]) until the end or a block it does not handle, and from
 /// there (or from the start on the exact path) the csv-crate path
 /// ([`apply_exact`]).
@@ -145,6 +187,7 @@ pub(super) fn apply_impl(
         skip_bad,
         skip_lines,
         rotation,
+        ..
     } = options;
     let (mag_column, skip_bad) = (mag_column.as_str(), *skip_bad);
     ensure_distinct(output, &[input])?;
@@ -445,16 +488,12 @@ impl ApplyExact<'_> {
     }
 }
 
-/// [`apply_csv`] for a calibration with covariates: each row is calibrated
-/// with the parameters at its covariate values
-/// ([`crate::model::covariate::params_at`]), read from `columns` (one per
-/// covariate, in the order of `covariates`), with values outside the fitted
-/// range handled as `outside` says. A serial csv-crate pass (no fast path
-/// yet); the output has the layout of [`apply_csv`]'s. Returns the summary
-/// and the counts of values outside the range (under
-/// [`crate::model::covariate::Outside::Error`] the first one is an error
-/// naming its line).
-pub fn apply_csv_drift(
+/// [`apply`] for a calibration with covariates ([`ApplyDrift`]). A serial
+/// csv-crate pass (no fast path yet); the output has the layout of
+/// [`apply`]'s. Returns the summary and the counts of values outside the
+/// range (under [`crate::model::covariate::Outside::Error`] the first one
+/// is an error naming its line).
+fn apply_drift(
     params: &Params,
     covariates: &[crate::model::covariate::Covariate],
     columns: &[String],

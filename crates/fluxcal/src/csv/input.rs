@@ -43,29 +43,23 @@ pub struct ReadOptions {
     /// Lines before the header to ignore (a logger's preamble); line
     /// numbers stay the file's. See [`CsvInput::from_reader_skipping`].
     pub skip_lines: u64,
+    /// Read with the csv crate only, without the block-parallel fast path:
+    /// the same samples and errors, slower; the reference the fast path is
+    /// tested against.
+    pub exact: bool,
+    /// The input's length in bytes, to size the samples once (for a path
+    /// the file's size is used when `None`).
+    pub size_hint: Option<u64>,
+    /// Told the number of input bytes read after each batch of rows.
+    pub progress: Option<crate::samples::Observer<u64>>,
+    /// The fast path's block and piece sizes in bytes (1 MiB and 64 KiB
+    /// when `None`): for the fuzz targets, so that short inputs cross
+    /// block and piece boundaries. Same results with any sizes.
+    #[doc(hidden)]
+    pub block_sizes: Option<(usize, usize)>,
 }
 
-/// A malformed row that was skipped.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SkippedRow {
-    /// 1-based line number.
-    pub line: u64,
-    /// What was wrong.
-    pub reason: String,
-}
-
-/// Samples read from a CSV file.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Table {
-    /// Raw readings, input units.
-    pub m: Vec<[f64; 3]>,
-    /// Reference magnitudes.
-    pub f: Vec<f64>,
-    /// 1-based line number of each sample in the file.
-    pub lines: Vec<u64>,
-    /// Rows skipped with `skip_bad`.
-    pub skipped: Vec<SkippedRow>,
-}
+pub use crate::samples::{Samples, SkippedRow};
 
 pub(crate) fn display(path: &Path) -> PathBuf {
     if path.as_os_str() == STDIO {

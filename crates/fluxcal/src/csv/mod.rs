@@ -21,24 +21,18 @@ mod output;
 pub mod prep;
 mod read;
 
-pub use apply::{
-    apply_csv, apply_csv_drift, apply_csv_exact, apply_csv_with_progress, ApplyOptions,
-    ApplySummary, SKIPPED_KEPT,
-};
+pub use apply::{apply, ApplyDrift, ApplyOptions, ApplySummary, SKIPPED_KEPT};
 pub(crate) use input::display;
 pub use input::{
     input_len, max_line_bytes, open_input, parse_field, read_json_text, set_max_line_bytes,
-    Columns, CsvInput, ReadOptions, SkippedRow, Table, DEFAULT_MAX_LINE_BYTES, MAX_JSON_BYTES,
+    Columns, CsvInput, ReadOptions, Samples, SkippedRow, DEFAULT_MAX_LINE_BYTES, MAX_JSON_BYTES,
     STDIO,
 };
 pub use output::{
     ensure_distinct, ensure_distinct_all, remove_temporary_files, write_atomic, AtomicFile,
     OutputSet,
 };
-pub use read::{
-    read_column_at_lines, read_samples, read_samples_exact_from_reader, read_samples_from_reader,
-    read_samples_sized_from_reader, read_samples_with_progress, sample_columns,
-};
+pub use read::{read_column_at_lines, read_samples, sample_columns, Source};
 
 #[cfg(test)]
 mod tests {
@@ -121,7 +115,7 @@ mod tests {
             skip_bad,
             ..ApplyOptions::default()
         };
-        let s = apply_csv(&params, &good, &out, &opts(false)).unwrap();
+        let s = apply(&params, &good, &out, &opts(false)).unwrap();
         assert_eq!(s.rows, n as u64);
         let text = std::fs::read_to_string(&out).unwrap();
         let mut lines = text.lines();
@@ -130,11 +124,11 @@ mod tests {
             assert!(row.starts_with(&format!("{}.5,", k)), "{row}");
             assert!(row.contains(&format!(",r{k},")), "{row}");
         }
-        let err = apply_csv(&params, &path, &out, &opts(false))
+        let err = apply(&params, &path, &out, &opts(false))
             .unwrap_err()
             .to_string();
         assert!(err.contains(&format!(":{late}:")), "{err}");
-        let s = apply_csv(&params, &path, &out, &opts(true)).unwrap();
+        let s = apply(&params, &path, &out, &opts(true)).unwrap();
         assert_eq!(s.rows, n as u64 - 2);
         let lines: Vec<u64> = s.skipped.iter().map(|s| s.line).collect();
         assert_eq!(lines, vec![late, late + 1]);
@@ -365,7 +359,7 @@ mod fast_equivalence {
     }
 
     /// The line numbers of a table.
-    fn table_lines(t: &mut Table) -> Vec<&mut u64> {
+    fn table_lines(t: &mut Samples) -> Vec<&mut u64> {
         t.lines
             .iter_mut()
             .chain(t.skipped.iter_mut().map(|s| &mut s.line))
@@ -389,16 +383,17 @@ mod fast_equivalence {
             field: (selector & 1 == 1).then_some(49_000.0),
             skip_bad: selector & 2 != 0,
             skip_lines: 0,
+            ..ReadOptions::default()
         }
     }
 
     /// A result as comparable text: the table, or the error's message.
-    fn outcome(r: Result<Table>) -> std::result::Result<Table, String> {
+    fn outcome(r: Result<Samples>) -> std::result::Result<Samples, String> {
         r.map_err(|e| e.to_string())
     }
 
     /// The table's values to the bit (`PartialEq` on f64 says -0 == 0).
-    fn bits(t: &Table) -> Vec<u64> {
+    fn bits(t: &Samples) -> Vec<u64> {
         t.m.iter()
             .flatten()
             .chain(&t.f)
@@ -412,7 +407,7 @@ mod fast_equivalence {
         route: Route,
         chunk: usize,
         fail: Option<usize>,
-    ) -> Result<Table> {
+    ) -> Result<Samples> {
         let reader = Chunked {
             data: text.to_vec(),
             pos: 0,
@@ -429,7 +424,7 @@ mod fast_equivalence {
         route: Route,
         chunk: usize,
         fail: Option<usize>,
-    ) -> std::result::Result<Table, String> {
+    ) -> std::result::Result<Samples, String> {
         outcome(read_raw(text, opts, route, chunk, fail))
     }
 

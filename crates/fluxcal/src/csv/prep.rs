@@ -17,7 +17,7 @@
 //! `s = sqrt(Σ_i var_i)` over the three axes, in input units (for white noise
 //! of standard deviation σ per axis, `s ≈ √3 σ`).
 
-use super::{CsvInput, ReadOptions, SkippedRow, Table};
+use super::{CsvInput, ReadOptions, Samples, SkippedRow};
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 use std::path::Path;
@@ -49,7 +49,7 @@ pub struct Segment {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prepared {
     /// One sample per kept segment (`lines` holds each one's first line).
-    pub table: Table,
+    pub table: Samples,
     /// Every segment, kept or not, in file order.
     pub segments: Vec<Segment>,
     /// The spread above which a segment counts as not still, input units.
@@ -74,7 +74,7 @@ impl Prepared {
 }
 
 /// Mean and spread of the samples `idx` of a table.
-fn summarize(table: &Table, idx: impl Iterator<Item = usize> + Clone) -> ([f64; 3], f64, f64) {
+fn summarize(table: &Samples, idx: impl Iterator<Item = usize> + Clone) -> ([f64; 3], f64, f64) {
     let mut n = 0usize;
     let mut sum = [0.0; 3];
     let mut sf = 0.0;
@@ -134,7 +134,7 @@ pub const LABEL_THRESHOLD_FACTOR: f64 = 5.0;
 /// without a threshold, it is [`LABEL_THRESHOLD_FACTOR`] times the median
 /// spread of the groups of two or more samples.
 pub fn average_by_label(
-    table: &Table,
+    table: &Samples,
     labels: &[String],
     threshold: Option<f64>,
 ) -> Result<Prepared> {
@@ -203,10 +203,10 @@ pub fn average_by_label(
     Ok(p)
 }
 
-fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> Result<Prepared> {
-    let mut out = Table {
+fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Samples) -> Result<Prepared> {
+    let mut out = Samples {
         skipped: table.skipped.clone(),
-        ..Table::default()
+        ..Samples::default()
     };
     for s in segments.iter().filter(|s| s.kept) {
         out.m.push(s.mean);
@@ -282,7 +282,7 @@ pub const MOVING_FRACTION: f64 = 0.05;
 /// Without a threshold it is [`STILL_THRESHOLD_FACTOR`] times the lower
 /// quartile of the windowed spreads; this assumes the sensor was still for
 /// at least a quarter of the log.
-pub fn detect_stationary(table: &Table, options: &StationaryOptions) -> Result<Prepared> {
+pub fn detect_stationary(table: &Samples, options: &StationaryOptions) -> Result<Prepared> {
     check_threshold(options.threshold)?;
     let n = table.m.len();
     let w = options.window;
@@ -384,7 +384,7 @@ pub fn read_labelled(
     path: &Path,
     options: &ReadOptions,
     label_column: &str,
-) -> Result<(Table, Vec<String>)> {
+) -> Result<(Samples, Vec<String>)> {
     let mut input = CsvInput::open_skipping(path, options.skip_lines)?;
     let cols = &options.columns;
     let (idx, fidx) = super::sample_columns(&input, options)?;
@@ -395,7 +395,7 @@ pub fn read_labelled(
         .map(String::as_str)
         .chain(cols.reference.as_deref())
         .collect();
-    let mut table = Table::default();
+    let mut table = Samples::default();
     let mut labels = Vec::new();
     let mut rec = ::csv::ByteRecord::new();
     let data_err = |line: u64, column: Option<&str>, message: String| Error::Data {
@@ -474,13 +474,13 @@ mod tests {
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
 
-    fn table(m: Vec<[f64; 3]>) -> Table {
+    fn table(m: Vec<[f64; 3]>) -> Samples {
         let n = m.len();
-        Table {
+        Samples {
             m,
             f: vec![1.0; n],
             lines: (2..n as u64 + 2).collect(),
-            skipped: vec![],
+            ..Samples::default()
         }
     }
 

@@ -7,7 +7,7 @@ use super::input::*;
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 use std::io::Read;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Records read per batch of [`pipelined`].
 pub(super) const BATCH: usize = 16 * 1024;
@@ -220,27 +220,6 @@ pub fn sample_columns(
     Ok((idx, fidx))
 }
 
-/// Reads the samples of CSV text from an open reader (a file, standard input,
-/// bytes in memory); `path` names it in errors.
-pub fn read_samples_from_reader(
-    reader: Box<dyn Read>,
-    path: &Path,
-    options: &ReadOptions,
-) -> Result<Table> {
-    read_samples_with_progress_from(reader, path, options, None, &mut |_| {})
-}
-
-/// [`read_samples`], calling `progress(bytes)` with the number of input
-/// bytes read so far after each batch of rows (for a progress bar; see
-/// [`input_len`] for the total).
-pub fn read_samples_with_progress(
-    path: &Path,
-    options: &ReadOptions,
-    progress: &mut dyn FnMut(u64),
-) -> Result<Table> {
-    read_samples_with_progress_from(open_input(path)?, path, options, input_len(path), progress)
-}
-
 /// Which reader [`read_samples_impl`] and [`apply_impl`] use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Route {
@@ -251,61 +230,33 @@ pub(super) enum Route {
     Exact,
 }
 
-/// Reads the samples of CSV text from an open reader with the csv-crate
-/// path only (no block-parallel fast path). The results and errors are
-/// those of [`read_samples_from_reader`]; this is the reference that the
-/// tests and the `csv_reader` fuzz target compare the fast path against.
-#[doc(hidden)]
-pub fn read_samples_exact_from_reader(
-    reader: Box<dyn Read>,
-    path: &Path,
-    options: &ReadOptions,
-) -> Result<Table> {
-    read_samples_impl(reader, path, options, None, &mut |_| {}, Route::Exact)
-}
-
-/// [`read_samples_from_reader`] with the fast path's blocks of `block`
-/// bytes split into pieces of about `piece` bytes (1 MiB and 64 KiB
-/// otherwise): for the `csv_reader` fuzz target, so that short inputs cross
-/// block and piece boundaries. Same results as any other sizes.
-#[doc(hidden)]
-pub fn read_samples_sized_from_reader(
-    reader: Box<dyn Read>,
-    path: &Path,
-    options: &ReadOptions,
-    block: usize,
-    piece: usize,
-) -> Result<Table> {
-    let sizes = fast::Sizes {
-        block: block.max(1),
-        piece,
-    };
-    read_samples_impl(reader, path, options, None, &mut |_| {}, Route::Fast(sizes))
-}
-
-/// The reading of [`read_samples_from_reader`]; `file_len` (when known)
-/// sizes the table once.
+/// The reading of [`read_samples`] from an open reader; `file_len` (when
+/// known) sizes the table once.
 pub(super) fn read_samples_with_progress_from(
     reader: Box<dyn Read>,
     path: &Path,
     options: &ReadOptions,
     file_len: Option<u64>,
     progress: &mut dyn FnMut(u64),
-) -> Result<Table> {
-    read_samples_impl(
-        reader,
-        path,
-        options,
-        file_len,
-        progress,
-        Route::Fast(fast::Sizes::DEFAULT),
-    )
+) -> Result<Samples> {
+    let route = if options.exact {
+        Route::Exact
+    } else {
+        Route::Fast(match options.block_sizes {
+            Some((block, piece)) => fast::Sizes {
+                block: block.max(1),
+                piece,
+            },
+            None => fast::Sizes::DEFAULT,
+        })
+    };
+    read_samples_impl(reader, path, options, file_len, progress, route)
 }
 
 /// What [`read_samples_impl`] fills: the table, and whether its vectors have
 /// been reserved.
 pub(super) struct Filling<'a> {
-    pub(super) table: Table,
+    pub(super) table: Samples,
     pub(super) reserved: bool,
     pub(super) file_len: Option<u64>,
     pub(super) path: &'a Path,
@@ -378,7 +329,7 @@ pub(super) fn read_samples_impl(
     file_len: Option<u64>,
     progress: &mut dyn FnMut(u64),
     which: Route,
-) -> Result<Table> {
+) -> Result<Samples> {
     let input = CsvInput::from_reader_skipping(reader, path, options.skip_lines)?;
     let base = input.base;
     let cols = &options.columns;
@@ -390,7 +341,7 @@ pub(super) fn read_samples_impl(
         .chain(cols.reference.as_deref())
         .collect();
     let mut fill = Filling {
-        table: Table::default(),
+        table: Samples::default(),
         reserved: false,
         file_len,
         path,
@@ -598,26 +549,100 @@ pub(super) fn read_exact(
     })
 }
 
-/// Reads the samples of a CSV file (`-` for standard input).
+/// Where [`read_samples`] reads: a file (`-` for standard input), or an
+/// open reader (a file, standard input, bytes in memory) with the name it
+/// goes by in errors.
+pub enum Source {
+    /// A file's path; `-` is standard input.
+    Path(PathBuf),
+    /// An open reader and the name errors give it.
+    Reader {
+        /// The CSV text.
+        reader: Box<dyn Read>,
+        /// Its name in errors (e.g. the file's path).
+        name: PathBuf,
+    },
+}
+
+impl Source {
+    /// An open reader named `name` in errors.
+    pub fn reader(reader: impl Read + 'static, name: impl Into<PathBuf>) -> Self {
+        Source::Reader {
+            reader: Box::new(reader),
+            name: name.into(),
+        }
+    }
+}
+
+impl From<&Path> for Source {
+    fn from(p: &Path) -> Self {
+        Source::Path(p.to_path_buf())
+    }
+}
+
+impl From<&PathBuf> for Source {
+    fn from(p: &PathBuf) -> Self {
+        Source::Path(p.clone())
+    }
+}
+
+impl From<PathBuf> for Source {
+    fn from(p: PathBuf) -> Self {
+        Source::Path(p)
+    }
+}
+
+impl From<&str> for Source {
+    fn from(p: &str) -> Self {
+        Source::Path(PathBuf::from(p))
+    }
+}
+
+/// Reads the samples of CSV text: the columns of [`ReadOptions::columns`]
+/// (or a constant field), each sample with its file line. Large files go
+/// through the block-parallel fast path for plain numeric CSV, switching
+/// to the csv crate at the first block it does not handle (same samples,
+/// same errors; [`ReadOptions::exact`] reads with the csv crate only).
+/// [`ReadOptions::progress`] is told the input bytes read after each batch
+/// of rows (see [`input_len`] for the total).
 ///
 /// ```
-/// use fluxcal::csv::{read_samples, ReadOptions};
+/// use fluxcal::csv::{read_samples, ReadOptions, Source};
 ///
 /// let path = std::env::temp_dir().join(format!("fluxcal-doc-{}.csv", std::process::id()));
 /// std::fs::write(&path, "t,x,y,z,f\n0,1.5,2,3,49000\n1,4,5,6,49001\n")?;
-/// let table = read_samples(&path, &ReadOptions::default())?;
-/// assert_eq!(table.m, vec![[1.5, 2.0, 3.0], [4.0, 5.0, 6.0]]);
-/// assert_eq!(table.f, vec![49000.0, 49001.0]);
-/// assert_eq!(table.lines, vec![2, 3]); // file line numbers, header = 1
+/// let samples = read_samples(&path, &ReadOptions::default())?;
+/// assert_eq!(samples.m, vec![[1.5, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+/// assert_eq!(samples.f, vec![49000.0, 49001.0]);
+/// assert_eq!(samples.lines, vec![2, 3]); // file line numbers, header = 1
 /// std::fs::remove_file(&path)?;
+///
+/// // The same text from memory, read with the csv crate only.
+/// let text = b"x,y,z,f\n1,2,3,4\n".to_vec();
+/// let exact = ReadOptions { exact: true, ..ReadOptions::default() };
+/// let samples = read_samples(Source::reader(std::io::Cursor::new(text), "memory"), &exact)?;
+/// assert_eq!(samples.f, vec![4.0]);
 /// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
-pub fn read_samples(path: &Path, options: &ReadOptions) -> Result<Table> {
-    read_samples_with_progress(path, options, &mut |_| {})
+pub fn read_samples(source: impl Into<Source>, options: &ReadOptions) -> Result<Samples> {
+    let mut progress = |b: u64| crate::samples::notify(&options.progress, &b);
+    match source.into() {
+        Source::Path(path) => {
+            let len = options.size_hint.or_else(|| input_len(&path));
+            read_samples_with_progress_from(open_input(&path)?, &path, options, len, &mut progress)
+        }
+        Source::Reader { reader, name } => read_samples_with_progress_from(
+            reader,
+            &name,
+            options,
+            options.size_hint,
+            &mut progress,
+        ),
+    }
 }
 
 /// The numbers of column `name` on the given file lines of `path` (the
-/// `lines` of a [`Table`] read from it, ascending), for a covariate
+/// `lines` of a [`Samples`] read from it, ascending), for a covariate
 /// column read beside the samples: a second pass over the file, so that
 /// the samples' reader stays as it is. A missing column, a line the file
 /// does not have, or a field that is not a finite number is an error naming

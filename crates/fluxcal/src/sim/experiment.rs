@@ -5,7 +5,7 @@
 //! This is the logic of `fluxcal demo`; the command only prints and writes
 //! what [`run`] returns.
 
-use crate::calibrate::fit::{fit, FitOptions, FitReport};
+use crate::calibrate::fit::{fit_weighted, FitOptions, FitReport};
 use crate::error::Result;
 use crate::model::metrics;
 use crate::model::{norm, ModelSpec, Params};
@@ -141,8 +141,8 @@ fn run_group(
     let recording = record(bench, &strategy, seeds.0)?;
     let holdout = record(bench, &strategy, seeds.1)?;
     let (m, f) = (&recording.m, &recording.f);
-    let linear = fit(m, f, &FitOptions::new(ModelSpec::LINEAR))?;
-    let poly3 = fit(m, f, &FitOptions::new(ModelSpec::poly(3)?))?;
+    let linear = fit_weighted(m, f, None, &FitOptions::new(ModelSpec::LINEAR))?;
+    let poly3 = fit_weighted(m, f, None, &FitOptions::new(ModelSpec::poly(3)?))?;
     let residuals_raw: Vec<f64> = m.iter().zip(f).map(|(x, fk)| norm(*x) - fk).collect();
     let residuals_linear = metrics::residuals(&linear.params, m, f);
     let residuals_poly3 = metrics::residuals(&poly3.params, m, f);

@@ -21,14 +21,7 @@ pub fn random_direction(rng: &mut ChaCha8Rng) -> [f64; 3] {
     }
 }
 
-/// Samples of a simulated sensor: raw readings and reference magnitudes.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Samples {
-    /// Raw readings, input units.
-    pub m: Vec<[f64; 3]>,
-    /// Reference magnitudes, reference units.
-    pub f: Vec<f64>,
-}
+pub use crate::samples::Samples;
 
 /// Readings of a sensor with parameters `truth` in true fields `b` (the
 /// inverse of eq. 7), with Gaussian noise of `noise` (input units, per axis)
@@ -606,10 +599,7 @@ impl Recording {
 
     /// The readings and reference as [`Samples`].
     pub fn samples(&self) -> Samples {
-        Samples {
-            m: self.m.clone(),
-            f: self.f.clone(),
-        }
+        Samples::new(self.m.clone(), self.f.clone())
     }
 
     /// Writes the recording as CSV with a header: `t,x,y,z,f`, and for a
@@ -1219,10 +1209,7 @@ impl CoilRecording {
 
     /// The readings and reference magnitudes as [`Samples`].
     pub fn samples(&self) -> Samples {
-        Samples {
-            m: self.m.clone(),
-            f: self.f.clone(),
-        }
+        Samples::new(self.m.clone(), self.f.clone())
     }
 
     /// Writes the run as CSV: `t,x,y,z,f,bx,by,bz,T` with fixed decimals (nT

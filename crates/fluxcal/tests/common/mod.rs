@@ -71,3 +71,24 @@ pub fn csv_text(data: &Samples, eol: &str) -> String {
 pub fn write_csv(path: &Path, data: &Samples) {
     std::fs::write(path, csv_text(data, "\n")).unwrap();
 }
+
+/// A first-order temperature drift of every group (the default terms).
+pub fn temperature_spec() -> fluxcal::model::covariate::CovariateSpec {
+    fluxcal::model::covariate::CovariateSpec {
+        kind: fluxcal::model::covariate::CovariateKind::Temperature,
+        order: 1,
+        terms: fluxcal::model::covariate::DriftTerms::default(),
+    }
+}
+
+/// Samples with a temperature column `temperature` in K.
+pub fn with_temperature(m: &[[f64; 3]], f: &[f64], t: &[f64]) -> Samples {
+    Samples {
+        temperature: Some(fluxcal::samples::Column {
+            name: "temperature".into(),
+            unit: "K".into(),
+            values: t.to_vec(),
+        }),
+        ..Samples::new(m.to_vec(), f.to_vec())
+    }
+}
