@@ -129,8 +129,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             let (rms, counts) = rms_after_drift(
                 &cal.params,
                 covs,
-                &table.m,
-                &table.f,
+                (&table.m, &table.f),
                 &refs,
                 args.covariates.outside,
             );

@@ -197,7 +197,7 @@ impl InputArgs {
             table.f[k] = f;
         }
         for w in reference::check_units(self.unit(), &table.m, &table.f, true) {
-            eprintln!("fluxcal: warning: {w}");
+            eprintln!("fluxcal: warning: {}", crate::in_flag_words(&w));
         }
         Ok((table, Some(b)))
     }
@@ -261,7 +261,7 @@ impl InputArgs {
         crate::report_skipped(&table.skipped);
         self.note_constant_field(path, field);
         for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
-            eprintln!("fluxcal: warning: {w}");
+            eprintln!("fluxcal: warning: {}", crate::in_flag_words(&w));
         }
         let prepared = if let Some(labels) = labels {
             let p = prep::average_by_label(&table, &labels, self.still_threshold)
@@ -284,7 +284,7 @@ impl InputArgs {
         match prepared {
             Some(p) => {
                 self.print_segments(&p, table.m.len());
-                Ok(p.table)
+                Ok(p.samples)
             }
             None => Ok(table),
         }
@@ -349,7 +349,7 @@ impl InputArgs {
                 format!("{}-{}", s.first_line, s.last_line),
                 s.n,
                 format!("{:.4} {u}", s.spread),
-                s.reason.as_deref().unwrap_or("kept")
+                crate::in_flag_words(s.reason.as_deref().unwrap_or("kept"))
             );
         }
     }

@@ -207,8 +207,36 @@ fn library_error(e: &fluxcal::Error) -> String {
             "cross-validation fold {fold} of {folds} (fitted without {held_out} of the samples): {}",
             library_error(error)
         ),
-        _ => e.to_string(),
+        Error::Data {
+            option: Some(field),
+            ..
+        } => {
+            let text = e.to_string();
+            let token = format!("`{field}`");
+            match text.rfind(&token) {
+                Some(i) => format!("{}{}{}", &text[..i], flag_of(field), &text[i + token.len()..]),
+                None => text,
+            }
+        }
+        _ => in_flag_words(&e.to_string()),
     }
+}
+
+/// The library options that its data messages and warnings name in
+/// backticks (e.g. `` `skip_lines` ``), which this program shows as flags.
+const NAMED_OPTIONS: [&str; 5] = ["skip_lines", "lag_s", "outside", "min_samples", "units"];
+
+/// `text` (a library message, warning or reason) with the options it
+/// names in backticks written as this program's flags.
+pub fn in_flag_words(text: &str) -> String {
+    let mut out = text.to_string();
+    for field in NAMED_OPTIONS {
+        let token = format!("`{field}`");
+        if out.contains(&token) {
+            out = out.replace(&token, &flag_of(field));
+        }
+    }
+    out
 }
 
 /// The flag that sets a library option field.
@@ -243,6 +271,8 @@ fn flag_of(field: &str) -> String {
         "thermal" => "--thermal-rise/--tempco/--thermal-field".into(),
         "order" => "--temp-order/--time-order".into(),
         "outside" => "--outside".into(),
+        "skip_lines" => "--skip-lines".into(),
+        "min_samples" => "--min-still".into(),
         "temperature_range" => "--temp-range".into(),
         "robust" => "--robust/--reject-sigma".into(),
         "covariates" => "--temp-col/--time-col".into(),
@@ -437,6 +467,6 @@ pub fn report_skipped_of(skipped: &[fluxcal::csv::SkippedRow], count: u64) {
         first.join(", "),
         if count > 10 { ", ..." } else { "" },
         skipped[0].line,
-        skipped[0].reason
+        in_flag_words(&skipped[0].reason)
     );
 }

@@ -307,7 +307,11 @@ impl Calibration {
                     Some(d) => {
                         let cols: Vec<&[f64]> = d.values.iter().map(|v| &v[..]).collect();
                         let (rms, _) = fluxcal::model::covariate::rms_after_drift(
-                            params, d.covs, m, f, &cols, d.outside,
+                            params,
+                            d.covs,
+                            (m, f),
+                            &cols,
+                            d.outside,
                         );
                         rms.unwrap_or(f64::NAN)
                     }

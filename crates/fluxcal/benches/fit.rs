@@ -159,6 +159,13 @@ fn fit_vector(c: &mut Criterion) {
     let run = record_coil(&mag3300_params(), &options, 7).unwrap();
     let frame = ["bx", "by", "bz"].map(String::from);
     let samples = run.samples();
+    let vector = fluxcal::Samples {
+        reference: Some(fluxcal::samples::VectorReference {
+            values: run.b_ref.clone(),
+            columns: frame.clone(),
+        }),
+        ..run.samples()
+    };
     let mut group = c.benchmark_group("fit_vector");
     group.throughput(Throughput::Elements(run.len() as u64));
     group.sample_size(10);
@@ -169,17 +176,7 @@ fn fit_vector(c: &mut Criterion) {
             b.iter(|| fit(black_box(&samples), &options).unwrap())
         });
         group.bench_function(format!("{model}_vector"), |b| {
-            b.iter(|| {
-                fit_vector(
-                    (black_box(&run.m), black_box(&run.f)),
-                    &run.b_ref,
-                    &frame,
-                    &[],
-                    &options,
-                    false,
-                )
-                .unwrap()
-            })
+            b.iter(|| fit_vector(black_box((&vector).into()), &[], &options).unwrap())
         });
     }
     group.finish();

@@ -28,6 +28,9 @@ pub enum Error {
         column: Option<String>,
         /// What is wrong.
         message: String,
+        /// The option (API field) the message names, in backticks (e.g.
+        /// `` `skip_lines` ``): a program shows its own name for it.
+        option: Option<String>,
     },
     /// A calibration file is not valid.
     #[error("{}: not a valid fluxcal calibration file: {message}", path.display())]

@@ -298,7 +298,7 @@ fn plausibility(what: &str, median: f64, unit: Unit) -> Option<String> {
         })
         .collect();
     Some(format!(
-        "{what} (median {}) is implausible in {unit}: that is {} nT, while the Earth's field is {:.0} to {:.0} nT{}; state the unit with --units (nT, uT, mG, G, counts)",
+        "{what} (median {}) is implausible in {unit}: that is {} nT, while the Earth's field is {:.0} to {:.0} nT{}; state the unit with `units` (nT, uT, mG, G, counts)",
         magnitude(median),
         magnitude(nt),
         EARTH_FIELD_NT.0,

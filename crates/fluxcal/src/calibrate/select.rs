@@ -638,12 +638,15 @@ fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Cali
         }
     }
     let fitted = fit_vector(
-        (m, f),
-        &reference.values,
-        &reference.columns,
+        SampleView {
+            reference: Some(reference),
+            ..SampleView::new(m, f)
+        },
         &options.covariates,
-        &fit_options(spec, options),
-        options.force,
+        &FitOptions {
+            force: options.force,
+            ..fit_options(spec, options)
+        },
     )?;
     let cv_note = options.cv.resolve(options.model, m.len()).map(|_| {
         "cross-validation of vector-reference fits is not implemented yet: check on a held-out file with `fluxcal eval --ref-cols`".to_string()

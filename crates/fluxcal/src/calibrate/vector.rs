@@ -56,6 +56,7 @@ use crate::solve::quadric::decompose;
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 
+use crate::samples::SampleView;
 pub use crate::samples::VectorReference;
 
 /// Vector and scalar RMS figures of a vector-reference fit, reference
@@ -804,13 +805,18 @@ fn promote(from: BasisModel, to: BasisModel, p: &[f64], n_drift: usize) -> Vec<f
 /// [`WARM_START_SAMPLES`], and one LM stage of the requested model refines
 /// the result on all samples, as in the scalar fit.
 pub fn fit_vector(
-    (m, f): (&[[f64; 3]], &[f64]),
-    b_ref: &[[f64; 3]],
-    frame: &[String; 3],
+    samples: SampleView<'_>,
     covariates: &[CovariateInput<'_>],
     options: &FitOptions,
-    force: bool,
 ) -> Result<VectorFit> {
+    let (m, f, force) = (samples.m, samples.f, options.force);
+    let reference = samples.reference.ok_or_else(|| {
+        Error::option(
+            "reference",
+            "a vector fit needs the samples' vector reference",
+        )
+    })?;
+    let (b_ref, frame) = (&reference.values[..], &reference.columns);
     let spec = options.model;
     spec.validate()?;
     options.lm.validate()?;

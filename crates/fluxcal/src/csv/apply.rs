@@ -563,7 +563,7 @@ fn apply_drift(
                             return Err((
                                 columns[c].clone(),
                                 format!(
-                                    "{} {v} is outside the fitted range {} to {} {} (--outside error)",
+                                    "{} {v} is outside the fitted range {} to {} {} (`outside` error)",
                                     cov.kind, cov.range[0], cov.range[1], cov.unit
                                 ),
                             ));

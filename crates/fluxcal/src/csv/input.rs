@@ -98,6 +98,33 @@ pub(super) fn data_err(
         line,
         column: column.map(String::from),
         message: message.into(),
+        option: None,
+    }
+}
+
+/// [`data_err`] whose message names the option `option` in backticks.
+pub(super) fn data_err_option(
+    path: &Path,
+    line: u64,
+    column: Option<&str>,
+    option: &str,
+    message: impl Into<String>,
+) -> Error {
+    match data_err(path, line, column, message) {
+        Error::Data {
+            path,
+            line,
+            column,
+            message,
+            ..
+        } => Error::Data {
+            path,
+            line,
+            column,
+            message,
+            option: Some(option.into()),
+        },
+        other => other,
     }
 }
 
@@ -483,12 +510,13 @@ pub(super) fn skip_preamble(
     // The input ended within or right after the skipped lines. A last line
     // without a line break counts, as in a text editor.
     let have = breaks + u64::from(open_line);
-    Err(data_err(
+    Err(data_err_option(
         path,
         0,
         None,
+        "skip_lines",
         format!(
-            "the file has only {have} line{}; --skip-lines {lines} leaves no header",
+            "the file has only {have} line{}; `skip_lines` {lines} leaves no header",
             if have == 1 { "" } else { "s" }
         ),
     ))

@@ -85,6 +85,24 @@ fn data_err(path: &Path, line: u64, column: Option<&str>, message: String) -> Er
         line,
         column: column.map(String::from),
         message,
+        option: None,
+    }
+}
+
+/// [`data_err`] whose message names the option `option` in backticks.
+fn data_err_option(
+    path: &Path,
+    line: u64,
+    column: Option<&str>,
+    option: &str,
+    message: String,
+) -> Error {
+    Error::Data {
+        path: shown(path),
+        line,
+        column: column.map(String::from),
+        message,
+        option: Some(option.into()),
     }
 }
 
@@ -197,6 +215,29 @@ impl ScalarLog {
 /// Writes the rows of `vector` that fall within the scalar log to `output`,
 /// with a column `options.scalar_column` holding the interpolated magnitude
 /// appended; every other column passes through unchanged.
+///
+/// ```
+/// use fluxcal::csv::merge::{merge_csv, MergeOptions};
+///
+/// let dir = std::env::temp_dir().join(format!("fluxcal-merge-doc-{}", std::process::id()));
+/// std::fs::create_dir_all(&dir)?;
+/// let (vector, scalar, out) = (dir.join("v.csv"), dir.join("s.csv"), dir.join("m.csv"));
+/// std::fs::write(&vector, "t,x,y,z\n0.5,1,2,3\n5,1,2,3\n")?;
+/// std::fs::write(&scalar, "t,f\n0,49000\n1,49002\n")?;
+/// let options = MergeOptions {
+///     vector_time: "t".into(),
+///     scalar_time: "t".into(),
+///     scalar_column: "f".into(),
+///     lag_s: 0.0,
+///     max_gap_s: None,
+/// };
+/// let summary = merge_csv(&vector, &scalar, &out, &options)?;
+/// // The row at t = 5 s lies after the scalar log and is dropped.
+/// assert_eq!((summary.used, summary.dropped_after), (1, 1));
+/// assert_eq!(std::fs::read_to_string(&out)?, "t,x,y,z,f\n0.5,1,2,3,49001\n");
+/// std::fs::remove_dir_all(&dir)?;
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn merge_csv(
     vector: &Path,
     scalar: &Path,
@@ -272,12 +313,13 @@ pub fn merge_csv(
         }
     }
     if summary.used == 0 {
-        return Err(data_err(
+        return Err(data_err_option(
             vector,
             0,
             None,
+            "lag_s",
             format!(
-                "no vector row falls within the scalar log ({} before, {} after, {} in gaps): check the time columns, their clocks and --lag",
+                "no vector row falls within the scalar log ({} before, {} after, {} in gaps): check the time columns, their clocks and `lag_s`",
                 summary.dropped_before, summary.dropped_after, summary.dropped_gap
             ),
         ));

@@ -346,12 +346,14 @@ mod fast_equivalence {
                 line,
                 column,
                 message,
+                option,
                 ..
             }) => Err(Error::Data {
                 path: as_path.to_path_buf(),
                 line: if line > 0 { line + k } else { 0 },
                 column,
                 message,
+                option,
             }
             .to_string()),
             Err(e) => Err(e.to_string()),
@@ -482,11 +484,11 @@ mod fast_equivalence {
         // counts); only empty lines after the preamble: where the header
         // should be.
         for (text, skip, want) in [
-            (&b""[..], 1, "gen.csv: the file has only 0 lines; --skip-lines 1 leaves no header"),
-            (b"a\nb", 5, "gen.csv: the file has only 2 lines; --skip-lines 5 leaves no header"),
-            (b"a\nb\n", 2, "gen.csv: the file has only 2 lines; --skip-lines 2 leaves no header"),
-            (b"a\r\n", 1, "gen.csv: the file has only 1 line; --skip-lines 1 leaves no header"),
-            (b"a\r", 1, "gen.csv: the file has only 1 line; --skip-lines 1 leaves no header"),
+            (&b""[..], 1, "gen.csv: the file has only 0 lines; `skip_lines` 1 leaves no header"),
+            (b"a\nb", 5, "gen.csv: the file has only 2 lines; `skip_lines` 5 leaves no header"),
+            (b"a\nb\n", 2, "gen.csv: the file has only 2 lines; `skip_lines` 2 leaves no header"),
+            (b"a\r\n", 1, "gen.csv: the file has only 1 line; `skip_lines` 1 leaves no header"),
+            (b"a\r", 1, "gen.csv: the file has only 1 line; `skip_lines` 1 leaves no header"),
             (b"a\r\r", 1, "gen.csv:2: only empty lines follow the 1 skipped line: expected a header row such as 'x,y,z,f'"),
             (b"a\nb\n\n\r\n", 2, "gen.csv:3: only empty lines follow the 2 skipped lines: expected a header row such as 'x,y,z,f'"),
         ] {

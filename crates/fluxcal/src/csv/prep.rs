@@ -49,7 +49,7 @@ pub struct Segment {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prepared {
     /// One sample per kept segment (`lines` holds each one's first line).
-    pub table: Samples,
+    pub samples: Samples,
     /// Every segment, kept or not, in file order.
     pub segments: Vec<Segment>,
     /// The spread above which a segment counts as not still, input units.
@@ -133,6 +133,26 @@ pub const LABEL_THRESHOLD_FACTOR: f64 = 5.0;
 /// sample. A group whose spread exceeds `threshold` is dropped;
 /// without a threshold, it is [`LABEL_THRESHOLD_FACTOR`] times the median
 /// spread of the groups of two or more samples.
+///
+/// ```
+/// use fluxcal::csv::prep::average_by_label;
+/// use fluxcal::Samples;
+///
+/// let samples = Samples {
+///     lines: vec![2, 3, 4, 5],
+///     ..Samples::new(
+///         vec![[1.0, 0.0, 0.0], [1.2, 0.0, 0.0], [0.0, 5.0, 0.0], [0.0, 5.0, 0.0]],
+///         vec![1.0; 4],
+///     )
+/// };
+/// let labels = ["a", "a", "", "b"].map(String::from);
+/// let p = average_by_label(&samples, &labels, Some(1.0))?;
+/// // One averaged sample per position; the unlabelled row belongs to none.
+/// assert_eq!(p.samples.m, vec![[1.1, 0.0, 0.0], [0.0, 5.0, 0.0]]);
+/// assert_eq!(p.samples.lines, vec![2, 5]);
+/// assert_eq!(p.unlabelled, 1);
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn average_by_label(
     table: &Samples,
     labels: &[String],
@@ -225,7 +245,7 @@ fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Samples) -
         )));
     }
     Ok(Prepared {
-        table: out,
+        samples: out,
         segments,
         threshold,
         threshold_auto: auto,
@@ -345,7 +365,7 @@ pub fn detect_stationary(table: &Samples, options: &StationaryOptions) -> Result
         let len = i - start;
         let reason = if len < options.min_samples {
             Some(format!(
-                "too short: {len} samples < {} (--min-still)",
+                "too short: {len} samples < {} (`min_samples`)",
                 options.min_samples
             ))
         } else if spread > 2.0 * threshold {
@@ -407,6 +427,7 @@ pub fn read_labelled(
         line,
         column: column.map(String::from),
         message,
+        option: None,
     };
     loop {
         match input.next_record(&mut rec) {
@@ -519,9 +540,9 @@ mod tests {
             assert!((1.2..2.4).contains(&s.spread), "{}", s.spread);
             assert_eq!(s.n, 30);
         }
-        let g2 = &p.table.m[2];
+        let g2 = &p.samples.m[2];
         assert!((g2[0] - 200.0).abs() < 1.0 && (g2[1] + 50.0).abs() < 1.0);
-        assert_eq!(p.table.lines[1], 37);
+        assert_eq!(p.samples.lines[1], 37);
     }
 
     #[test]

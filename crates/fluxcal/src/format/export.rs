@@ -166,6 +166,19 @@ fn exportable_covariates(cal: &CalibrationFile) -> Result<&[Covariate]> {
 /// Source code applying the calibration in `cal`; `name` prefixes every
 /// identifier (`{name}_apply`, `{NAME}_OFFSET`, ...); `source` (e.g. the
 /// calibration file's path) is named in the header comment.
+///
+/// ```
+/// use fluxcal::format::export::{export, Lang};
+/// use fluxcal::sim::simulate::{rng, synthesize_random, unit_test_sensor};
+/// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
+///
+/// let data = synthesize_random(&unit_test_sensor(), 500, 49_000.0, 1.0, &mut rng(1));
+/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
+/// let file = CalibrationFile::from_calibration(&cal, "nT", None);
+/// let c = export(&file, Lang::C, "mag", Some("cal.json"))?;
+/// assert!(c.contains("mag_apply"));
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn export(
     cal: &CalibrationFile,
     lang: Lang,

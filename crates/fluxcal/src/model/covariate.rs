@@ -802,8 +802,7 @@ pub struct OutsideCounts {
 pub fn rms_after_drift(
     params: &Params,
     covariates: &[Covariate],
-    m: &[[f64; 3]],
-    f: &[f64],
+    (m, f): (&[[f64; 3]], &[f64]),
     values: &[&[f64]],
     outside: Outside,
 ) -> (Option<f64>, OutsideCounts) {

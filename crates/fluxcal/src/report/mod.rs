@@ -80,6 +80,18 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
 
 /// Builds the report of calibration `cal` on samples `m`, `f` (named `input`
 /// in the page).
+///
+/// ```
+/// use fluxcal::sim::simulate::{rng, synthesize_random, unit_test_sensor};
+/// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
+///
+/// let data = synthesize_random(&unit_test_sensor(), 500, 49_000.0, 1.0, &mut rng(2));
+/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
+/// let file = CalibrationFile::from_calibration(&cal, "nT", None);
+/// let report = fluxcal::report::build(&file, &data.m, &data.f, "simulated")?;
+/// assert!(report.html.contains("<svg") && report.rms_after < report.rms_before);
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> Result<Report> {
     let spec = cal.spec()?;
     let units = cal.units.as_str();

@@ -805,6 +805,19 @@ impl<'a> Run<'a> {
 
 /// Simulates one run of `strategy` on `bench`. The same bench, strategy and
 /// seed always give the same recording.
+///
+/// ```
+/// use fluxcal::sim::simulate::{record, Bench, Strategy};
+/// use fluxcal::{calibrate, CalibrateOptions, ModelChoice, ModelSpec};
+///
+/// // The paper's random strategy: 500 samples of continuous rotation.
+/// let run = record(&Bench::mag3300(), &Strategy::PAPER_RANDOM, 7)?;
+/// assert_eq!(run.len(), 500);
+/// let options = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR));
+/// let cal = calibrate(&run.samples(), &options)?;
+/// assert!(cal.report.rms_after < cal.report.rms_before);
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn record(bench: &Bench, strategy: &Strategy, seed: u64) -> Result<Recording> {
     record_in(bench, strategy, seed, None)
 }
