@@ -5,7 +5,7 @@
 mod common;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use fluxcal::calibrate::fit::{basis_from_start, Problem, ScalarProblem};
+use fluxcal::internals::{basis_from_start, Problem, ScalarProblem};
 use fluxcal::model::metrics;
 use fluxcal::model::BasisModel;
 use fluxcal::solve::quadric;

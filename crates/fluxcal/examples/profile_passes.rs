@@ -4,7 +4,7 @@
 //!
 //! Usage: `cargo run --release --example profile_passes -- [N] [REPEATS]`
 
-use fluxcal::calibrate::fit::{basis_from_start, Problem, ScalarProblem};
+use fluxcal::internals::{basis_from_start, Problem, ScalarProblem};
 use fluxcal::model::metrics;
 use fluxcal::model::BasisModel;
 use fluxcal::sim::simulate;

@@ -52,7 +52,7 @@ macro_rules! internal {
         pub $($rest)*
         #[cfg(not(feature = "internals"))]
         $(#[$meta])*
-        #[allow(dead_code)]
+        #[allow(dead_code, unused_imports)]
         pub(crate) $($rest)*
     };
 }
@@ -82,12 +82,28 @@ pub mod solve;
 #[cfg(feature = "internals")]
 #[doc(hidden)]
 pub mod internals {
-    pub use crate::calibrate::fit::{fit_covariates, fit_drift, fit_weighted, Data};
+    pub use crate::calibrate::fit::{
+        basis_from_start, fit_covariates, fit_drift, fit_weighted, Data, DriftProblem,
+        ScalarProblem,
+    };
+    pub use crate::solve::lm::Problem;
 }
 
-pub use calibrate::fit::{fit, FitOptions, FitReport, LmOptions, Termination};
-pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, ModelChoice};
+// What a program needs, at the root: the samples, the checked calibration
+// and its options, the fit, the calibration file, reading, applying,
+// exporting, reporting and simulating.
+pub use calibrate::fit::{fit, FitOptions, FitProgress, FitReport, LmOptions, Termination};
+pub use calibrate::robust::RobustOptions;
+pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, CvPolicy, ModelChoice};
+pub use calibrate::uncertainty::SeMethod;
+pub use csv::{apply, read_samples, ApplyOptions, ApplySummary, Columns, ReadOptions, Source};
 pub use error::{Error, Result};
+pub use format::export::{export, Lang};
 pub use format::CalibrationFile;
+pub use model::covariate::{CovariateKind, CovariateSpec};
 pub use model::{ModelSpec, Params, Structure};
-pub use samples::{Observer, Samples};
+#[cfg(feature = "report")]
+pub use report::{build as build_report, Report};
+pub use samples::{Column, Observer, SampleView, Samples, VectorReference};
+#[cfg(feature = "sim")]
+pub use sim::simulate::{record, record_coil, Bench, Strategy};

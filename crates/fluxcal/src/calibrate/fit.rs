@@ -18,7 +18,9 @@
 
 pub use super::checks::{check_inputs, MAX_MAGNITUDE, MIN_MAGNITUDE};
 pub(crate) use super::checks::{scan_inputs, Sums};
+crate::internal! {
 pub use super::problem::{DriftProblem, ScalarProblem};
+}
 use super::starts::{self, StartKind};
 use crate::error::{Error, Result};
 use crate::model::covariate::{
@@ -269,6 +271,7 @@ impl FitReport {
     }
 }
 
+crate::internal! {
 /// The basis for a linear start: centre at its offsets, radius the RMS of
 /// `|m - e|`, reference scale the RMS of `F`.
 pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
@@ -290,6 +293,7 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
         radius: (r2 / n).sqrt(),
         f_scale: (f2 / n).sqrt(),
     }
+}
 }
 
 /// Fits a calibration to readings `m` (input units) and reference magnitudes

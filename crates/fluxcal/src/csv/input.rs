@@ -259,7 +259,7 @@ impl CsvInput {
     }
 
     /// The header row.
-    pub fn headers(&self) -> &csv::ByteRecord {
+    pub(crate) fn headers(&self) -> &csv::ByteRecord {
         &self.headers
     }
 
@@ -317,7 +317,7 @@ impl CsvInput {
     }
 
     /// Reads the next record into `rec`; `Ok(false)` at the end.
-    pub fn next_record(&mut self, rec: &mut csv::ByteRecord) -> Result<bool> {
+    pub(crate) fn next_record(&mut self, rec: &mut csv::ByteRecord) -> Result<bool> {
         let result = self.reader.read_byte_record(rec);
         // Borrowed only after the read: the reader itself extends the window.
         let mut window = self.window.borrow_mut();
