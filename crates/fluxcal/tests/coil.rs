@@ -5,12 +5,16 @@
 //! same start. Clean coil runs must recover the sensor, and coverage must
 //! say what stepped runs cannot determine.
 
+#[macro_use]
+#[path = "common/oracle.rs"]
+mod oracle;
+
 use fluxcal::calibrate::coverage::{assess, Level};
 use fluxcal::calibrate::starts::StartKind;
 use fluxcal::sim::simulate::{mag3300_params, record_coil, rng, synthesize, CoilOptions, Thermal};
 use fluxcal::{calibrate, CalibrateOptions, ModelSpec, Params, Samples, Structure};
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
+use levenberg_marquardt::LevenbergMarquardt;
+use nalgebra::DVector;
 
 fn linear_sensor() -> Params {
     Params {
@@ -115,34 +119,7 @@ impl Oracle<'_> {
     }
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Oracle<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
-    }
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
-    }
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.residuals_at(&self.x))
-    }
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let n = self.x.len();
-        let mut j = DMatrix::zeros(self.m.len(), n);
-        for c in 0..n {
-            let h = 1e-7 * self.x[c].abs().max(1e-3);
-            let mut xp = self.x.clone();
-            xp[c] += h;
-            let rp = self.residuals_at(&xp);
-            xp[c] -= 2.0 * h;
-            let rm = self.residuals_at(&xp);
-            j.set_column(c, &((rp - rm) / (2.0 * h)));
-        }
-        Some(j)
-    }
-}
+least_squares_oracle!(Oracle<'_>, 1e-7);
 
 /// The oracle's optimum of `structure` at orders `from..=order` from
 /// `start`, each order from the previous one's optimum (the same

@@ -3,55 +3,28 @@
 
 mod common;
 
+#[macro_use]
+#[path = "common/oracle.rs"]
+mod oracle;
+
 use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy};
-use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, DriftGroups, Outside};
-use fluxcal::sim::simulate::{random_fields, rng, synthesize};
+use fluxcal::model::covariate::{params_at, Covariate, Outside};
+use fluxcal::sim::simulate::{rng, synthesize};
 use fluxcal::{ModelChoice, ModelSpec, Params};
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
+use levenberg_marquardt::LevenbergMarquardt;
+use nalgebra::DVector;
 
 /// A linear MAG3300-like sensor with offsets drifting ±20 nT/K and scale
 /// factors ±50 ppm/K about 20 °C.
 fn truth() -> (Params, Covariate) {
-    let params = Params {
-        k: [vec![0.9668], vec![0.9813], vec![1.0036]],
-        alpha_deg: 0.4,
-        beta_deg: -0.3,
-        gamma_deg: 0.25,
-        offset: [-1009.3, 799.2, -829.7],
-    };
-    let cov = Covariate {
-        kind: CovariateKind::Temperature,
-        column: "temperature".into(),
-        unit: "K".into(),
-        reference: 20.0,
-        range: [f64::MIN, f64::MAX],
-        coefficients: DriftGroups {
-            offset: Some([vec![20.0], vec![-20.0], vec![15.0]]),
-            scale: Some([vec![50e-6], vec![-50e-6], vec![30e-6]]),
-            angles_deg: None,
-        },
-        std_errors: None,
-    };
-    (params, cov)
+    common::drifting_linear_sensor()
 }
 
 /// `n` readings in random directions of a 49 000 nT field while the
 /// temperature ramps over 40 K (0 to 40 °C), with 1 nT noise per axis.
 fn ramp(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<f64>, Vec<f64>) {
     let (params, cov) = truth();
-    let mut r = rng(seed);
-    let b = random_fields(n, 49_000.0, &mut r);
-    let (mut m, mut f, mut t) = (Vec::new(), Vec::new(), Vec::new());
-    for (k, bk) in b.iter().enumerate() {
-        let temp = 40.0 * k as f64 / (n - 1) as f64;
-        let at = params_at(&params, std::slice::from_ref(&cov), &[temp - cov.reference]);
-        let s = synthesize(&at, &[*bk], 1.0, &mut r);
-        m.push(s.m[0]);
-        f.push(s.f[0]);
-        t.push(temp);
-    }
-    (m, f, t)
+    common::temperature_ramp(&params, &cov, n, seed)
 }
 
 fn options() -> CalibrateOptions {
@@ -212,34 +185,7 @@ impl Oracle<'_> {
     }
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Oracle<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
-    }
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
-    }
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.residuals_at(&self.x))
-    }
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let n = self.x.len();
-        let mut j = DMatrix::zeros(self.m.len(), n);
-        for c in 0..n {
-            let h = 1e-6 * self.x[c].abs().max(1e-3);
-            let mut xp = self.x.clone();
-            xp[c] += h;
-            let rp = self.residuals_at(&xp);
-            xp[c] -= 2.0 * h;
-            let rm = self.residuals_at(&xp);
-            j.set_column(c, &((rp - rm) / (2.0 * h)));
-        }
-        Some(j)
-    }
-}
+least_squares_oracle!(Oracle<'_>, 1e-6);
 
 #[test]
 fn drift_fit_reaches_the_optimum_of_an_independent_solver() {

@@ -4,30 +4,18 @@
 //! the all-sample static fit (`fit` then `fit_drift`, the path without a
 //! warm start), and recovers the drift the sensor was built with.
 
+mod common;
+
 use fluxcal::calibrate::fit::{CovariateInput, FitReport, WARM_START_ABOVE, WARM_START_SAMPLES};
 use fluxcal::internals::{fit_covariates, fit_drift, fit_weighted};
-use fluxcal::model::covariate::{
-    params_at, Covariate, CovariateKind, CovariateSpec, DriftGroups, DriftTerms,
-};
-use fluxcal::sim::simulate::{benchmark_sensor, random_fields, rng, synthesize};
+use fluxcal::model::covariate::{Covariate, CovariateKind, CovariateSpec, DriftTerms};
+use fluxcal::sim::simulate::{benchmark_sensor, rng};
 use fluxcal::{FitOptions, ModelSpec, Params};
 
 /// The benchmark's poly3 sensor with offsets drifting 15, -12, 18 nT/K and
 /// scale factors 40, -30, 20 ppm/K about 20 °C.
 fn drifting() -> (Params, Covariate) {
-    let cov = Covariate {
-        kind: CovariateKind::Temperature,
-        column: "temperature".into(),
-        unit: "K".into(),
-        reference: 20.0,
-        range: [f64::MIN, f64::MAX],
-        coefficients: DriftGroups {
-            offset: Some([vec![15.0], vec![-12.0], vec![18.0]]),
-            scale: Some([vec![40e-6], vec![-30e-6], vec![20e-6]]),
-            angles_deg: None,
-        },
-        std_errors: None,
-    };
+    let cov = common::temperature_drift([15.0, -12.0, 18.0], [40e-6, -30e-6, 20e-6]);
     (benchmark_sensor(), cov)
 }
 
@@ -35,18 +23,7 @@ fn drifting() -> (Params, Covariate) {
 /// to 40 °C, 1 nT noise per axis.
 fn ramp(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<f64>, Vec<f64>) {
     let (params, cov) = drifting();
-    let mut r = rng(seed);
-    let b = random_fields(n, 49_000.0, &mut r);
-    let (mut m, mut f, mut t) = (Vec::new(), Vec::new(), Vec::new());
-    for (k, bk) in b.iter().enumerate() {
-        let temp = 40.0 * k as f64 / (n - 1) as f64;
-        let at = params_at(&params, std::slice::from_ref(&cov), &[temp - cov.reference]);
-        let s = synthesize(&at, &[*bk], 1.0, &mut r);
-        m.push(s.m[0]);
-        f.push(s.f[0]);
-        t.push(temp);
-    }
-    (m, f, t)
+    common::temperature_ramp(&params, &cov, n, seed)
 }
 
 /// All parameters in the order of `param_names`: the static ones (Table I
@@ -150,30 +127,7 @@ fn warm_drift_fit_reaches_the_all_sample_optimum() {
     // truth, and the fit at the noise level (1 nT per axis).
     let (_, truth) = drifting();
     let c = &warm.drift.as_ref().unwrap().covariates[0];
-    let s = c.std_errors.as_ref().unwrap();
-    for (got, want, se) in [
-        (
-            &c.coefficients.offset,
-            &truth.coefficients.offset,
-            &s.offset,
-        ),
-        (&c.coefficients.scale, &truth.coefficients.scale, &s.scale),
-    ] {
-        let (got, want, se) = (
-            got.as_ref().unwrap(),
-            want.as_ref().unwrap(),
-            se.as_ref().unwrap(),
-        );
-        for i in 0..3 {
-            let z = (got[i][0] - want[i][0]) / se[i][0];
-            assert!(
-                z.abs() < 3.0,
-                "axis {i}: {} vs {} (z {z})",
-                got[i][0],
-                want[i][0]
-            );
-        }
-    }
+    common::assert_drift_recovered(c, &truth, 3.0);
     assert!(warm.rms_after < 1.1, "{}", warm.rms_after);
 }
 

@@ -3,13 +3,17 @@
 //! (the `levenberg-marquardt` crate, a MINPACK port).
 
 mod common;
+#[macro_use]
+#[path = "common/oracle.rs"]
+mod oracle;
+
 use common::{linear_sensor, mems_sensor, poly3_sensor, rotation};
 
 use approx::assert_abs_diff_eq;
 use fluxcal::sim::simulate::{random_fields_varying, rng, synthesize, synthesize_random};
 use fluxcal::{fit, FitOptions, ModelSpec, Params};
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
+use levenberg_marquardt::LevenbergMarquardt;
+use nalgebra::DVector;
 
 #[test]
 fn poly3_recovers_simulated_truth_constant_reference() {
@@ -135,34 +139,7 @@ impl Oracle<'_> {
     }
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Oracle<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
-    }
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
-    }
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.residuals_at(&self.x))
-    }
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let n = self.x.len();
-        let mut j = DMatrix::zeros(self.m.len(), n);
-        for c in 0..n {
-            let h = 1e-6 * self.x[c].abs().max(1e-3);
-            let mut xp = self.x.clone();
-            xp[c] += h;
-            let rp = self.residuals_at(&xp);
-            xp[c] -= 2.0 * h;
-            let rm = self.residuals_at(&xp);
-            j.set_column(c, &((rp - rm) / (2.0 * h)));
-        }
-        Some(j)
-    }
-}
+least_squares_oracle!(Oracle<'_>, 1e-6);
 
 fn oracle_start(p: &Params, orders: usize) -> DVector<f64> {
     let o = orders + 1;

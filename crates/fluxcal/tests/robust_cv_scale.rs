@@ -10,7 +10,7 @@ use fluxcal::internals::fit_weighted;
 mod common;
 
 use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy};
-use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, DriftGroups};
+use fluxcal::model::covariate::Covariate;
 use fluxcal::sim::simulate::{random_fields, rng, synthesize};
 use fluxcal::{ModelChoice, ModelSpec, Params, Samples};
 
@@ -186,37 +186,8 @@ fn cv_folds_at_scale_match_fresh_fits_of_each_fold() {
 /// A linear sensor with offsets drifting ±20 nT/K and scale factors ±50
 /// ppm/K, `n` readings while the temperature ramps over 40 K, 1 nT noise.
 fn ramp(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<f64>, Vec<f64>, Params, Covariate) {
-    let params = Params {
-        k: [vec![0.9668], vec![0.9813], vec![1.0036]],
-        alpha_deg: 0.4,
-        beta_deg: -0.3,
-        gamma_deg: 0.25,
-        offset: [-1009.3, 799.2, -829.7],
-    };
-    let cov = Covariate {
-        kind: CovariateKind::Temperature,
-        column: "temperature".into(),
-        unit: "K".into(),
-        reference: 20.0,
-        range: [f64::MIN, f64::MAX],
-        coefficients: DriftGroups {
-            offset: Some([vec![20.0], vec![-20.0], vec![15.0]]),
-            scale: Some([vec![50e-6], vec![-50e-6], vec![30e-6]]),
-            angles_deg: None,
-        },
-        std_errors: None,
-    };
-    let mut r = rng(seed);
-    let b = random_fields(n, 49_000.0, &mut r);
-    let (mut m, mut f, mut t) = (Vec::new(), Vec::new(), Vec::new());
-    for (k, bk) in b.iter().enumerate() {
-        let temp = 40.0 * k as f64 / (n - 1) as f64;
-        let at = params_at(&params, std::slice::from_ref(&cov), &[temp - cov.reference]);
-        let s = synthesize(&at, &[*bk], 1.0, &mut r);
-        m.push(s.m[0]);
-        f.push(s.f[0]);
-        t.push(temp);
-    }
+    let (params, cov) = common::drifting_linear_sensor();
+    let (m, f, t) = common::temperature_ramp(&params, &cov, n, seed);
     (m, f, t, params, cov)
 }
 
@@ -233,30 +204,7 @@ fn with_temperature(cv: CvPolicy, robust: Option<RobustOptions>) -> CalibrateOpt
 /// truth.
 fn assert_drift_recovered(rep: &FitReport, truth: &Covariate) {
     let c = &rep.drift.as_ref().expect("a drift fit").covariates[0];
-    let se = c.std_errors.as_ref().expect("standard errors");
-    for (got, want, se) in [
-        (
-            &c.coefficients.offset,
-            &truth.coefficients.offset,
-            &se.offset,
-        ),
-        (&c.coefficients.scale, &truth.coefficients.scale, &se.scale),
-    ] {
-        let (got, want, se) = (
-            got.as_ref().unwrap(),
-            want.as_ref().unwrap(),
-            se.as_ref().unwrap(),
-        );
-        for i in 0..3 {
-            let z = (got[i][0] - want[i][0]) / se[i][0];
-            assert!(
-                z.abs() < 3.0,
-                "axis {i}: {} vs {} (z {z})",
-                got[i][0],
-                want[i][0]
-            );
-        }
-    }
+    common::assert_drift_recovered(c, &truth, 3.0);
 }
 
 /// Cross-validation of a fit with covariates: each fold fits the static

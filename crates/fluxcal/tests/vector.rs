@@ -4,6 +4,10 @@
 //! solver (the `levenberg-marquardt` crate) from the same start, and with a
 //! thermal segment fits the offsets' temperature drift.
 
+#[macro_use]
+#[path = "common/oracle.rs"]
+mod oracle;
+
 use fluxcal::calibrate::select::CvPolicy;
 use fluxcal::calibrate::vector::{vector_start, VectorReference};
 use fluxcal::model::alignment::rotation;
@@ -11,8 +15,8 @@ use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::samples::Column;
 use fluxcal::sim::simulate::{mag3300_params, record_coil, CoilOptions, CoilRecording, Thermal};
 use fluxcal::{calibrate, CalibrateOptions, Calibration, ModelChoice, ModelSpec, Params, Samples};
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
+use levenberg_marquardt::LevenbergMarquardt;
+use nalgebra::DVector;
 
 fn linear_sensor() -> Params {
     Params {
@@ -235,34 +239,7 @@ impl Oracle<'_> {
     }
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Oracle<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
-    }
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
-    }
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.residuals_at(&self.x))
-    }
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let n = self.x.len();
-        let mut j = DMatrix::zeros(3 * self.m.len(), n);
-        for c in 0..n {
-            let h = 1e-7 * self.x[c].abs().max(1e-3);
-            let mut xp = self.x.clone();
-            xp[c] += h;
-            let rp = self.residuals_at(&xp);
-            xp[c] -= 2.0 * h;
-            let rm = self.residuals_at(&xp);
-            j.set_column(c, &((rp - rm) / (2.0 * h)));
-        }
-        Some(j)
-    }
-}
+least_squares_oracle!(Oracle<'_>, 1e-7);
 
 /// From fluxcal's own start (the affine fit and its nearest rotation), the
 /// oracle's continuation linear → poly1 → poly2 → poly3 reaches the vector

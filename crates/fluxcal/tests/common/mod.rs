@@ -92,3 +92,90 @@ pub fn with_temperature(m: &[[f64; 3]], f: &[f64], t: &[f64]) -> Samples {
         ..Samples::new(m.to_vec(), f.to_vec())
     }
 }
+
+/// A first-order temperature drift about 20 °C of the offsets (nT/K) and
+/// scale factors (1/K), column `temperature` in K.
+pub fn temperature_drift(
+    offset: [f64; 3],
+    scale: [f64; 3],
+) -> fluxcal::model::covariate::Covariate {
+    use fluxcal::model::covariate::{Covariate, CovariateKind, DriftGroups};
+    Covariate {
+        kind: CovariateKind::Temperature,
+        column: "temperature".into(),
+        unit: "K".into(),
+        reference: 20.0,
+        range: [f64::MIN, f64::MAX],
+        coefficients: DriftGroups {
+            offset: Some(offset.map(|v| vec![v])),
+            scale: Some(scale.map(|v| vec![v])),
+            angles_deg: None,
+        },
+        std_errors: None,
+    }
+}
+
+/// A linear sensor ([`linear_sensor`]) whose offsets drift 20, -20, 15 nT/K
+/// and scale factors 50, -50, 30 ppm/K about 20 °C.
+pub fn drifting_linear_sensor() -> (Params, fluxcal::model::covariate::Covariate) {
+    let cov = temperature_drift([20.0, -20.0, 15.0], [50e-6, -50e-6, 30e-6]);
+    (linear_sensor(), cov)
+}
+
+/// `n` readings of the sensor `params` with drift `cov` in random
+/// directions of a 49 000 nT field while the temperature ramps over 40 K
+/// (0 to 40 °C), with 1 nT noise per axis: readings, reference and
+/// temperatures.
+pub fn temperature_ramp(
+    params: &Params,
+    cov: &fluxcal::model::covariate::Covariate,
+    n: usize,
+    seed: u64,
+) -> (Vec<[f64; 3]>, Vec<f64>, Vec<f64>) {
+    use fluxcal::model::covariate::params_at;
+    let mut r = simulate::rng(seed);
+    let b = simulate::random_fields(n, 49_000.0, &mut r);
+    let (mut m, mut f, mut t) = (Vec::new(), Vec::new(), Vec::new());
+    for (k, bk) in b.iter().enumerate() {
+        let temp = 40.0 * k as f64 / (n - 1) as f64;
+        let at = params_at(params, std::slice::from_ref(cov), &[temp - cov.reference]);
+        let s = simulate::synthesize(&at, &[*bk], 1.0, &mut r);
+        m.push(s.m[0]);
+        f.push(s.f[0]);
+        t.push(temp);
+    }
+    (m, f, t)
+}
+
+/// Checks that the first-order offset and scale drifts of `got` lie within
+/// `z_max` of their standard errors of those of `truth`.
+pub fn assert_drift_recovered(
+    got: &fluxcal::model::covariate::Covariate,
+    truth: &fluxcal::model::covariate::Covariate,
+    z_max: f64,
+) {
+    let s = got.std_errors.as_ref().expect("standard errors");
+    for (got, want, se) in [
+        (
+            &got.coefficients.offset,
+            &truth.coefficients.offset,
+            &s.offset,
+        ),
+        (&got.coefficients.scale, &truth.coefficients.scale, &s.scale),
+    ] {
+        let (got, want, se) = (
+            got.as_ref().unwrap(),
+            want.as_ref().unwrap(),
+            se.as_ref().unwrap(),
+        );
+        for i in 0..3 {
+            let z = (got[i][0] - want[i][0]) / se[i][0];
+            assert!(
+                z.abs() < z_max,
+                "axis {i}: {} vs {} (z {z})",
+                got[i][0],
+                want[i][0]
+            );
+        }
+    }
+}
