@@ -5,6 +5,7 @@
 //! same start. Clean coil runs must recover the sensor, and coverage must
 //! say what stepped runs cannot determine.
 
+mod common;
 #[macro_use]
 #[path = "common/oracle.rs"]
 mod oracle;
@@ -17,13 +18,7 @@ use levenberg_marquardt::LevenbergMarquardt;
 use nalgebra::DVector;
 
 fn linear_sensor() -> Params {
-    Params {
-        k: [vec![1.02], vec![0.97], vec![1.01]],
-        alpha_deg: 0.3,
-        beta_deg: -0.2,
-        gamma_deg: 0.4,
-        offset: [800.0, -500.0, 300.0],
-    }
+    common::coil_linear_sensor()
 }
 
 /// A coil run of 8 directions × 13 magnitudes (5–65 µT) whose last fifth

@@ -4,6 +4,7 @@
 //! solver (the `levenberg-marquardt` crate) from the same start, and with a
 //! thermal segment fits the offsets' temperature drift.
 
+mod common;
 #[macro_use]
 #[path = "common/oracle.rs"]
 mod oracle;
@@ -19,13 +20,7 @@ use levenberg_marquardt::LevenbergMarquardt;
 use nalgebra::DVector;
 
 fn linear_sensor() -> Params {
-    Params {
-        k: [vec![1.02], vec![0.97], vec![1.01]],
-        alpha_deg: 0.3,
-        beta_deg: -0.2,
-        gamma_deg: 0.4,
-        offset: [800.0, -500.0, 300.0],
-    }
+    common::coil_linear_sensor()
 }
 
 fn frame() -> [String; 3] {

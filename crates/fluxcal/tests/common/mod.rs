@@ -24,6 +24,18 @@ pub fn linear_sensor() -> Params {
     }
 }
 
+/// The linear sensor of the coil-facility tests: scale factors 1.02, 0.97,
+/// 1.01, angles of a few tenths of a degree, offsets of hundreds of nT.
+pub fn coil_linear_sensor() -> Params {
+    Params {
+        k: [vec![1.02], vec![0.97], vec![1.01]],
+        alpha_deg: 0.3,
+        beta_deg: -0.2,
+        gamma_deg: 0.4,
+        offset: [800.0, -500.0, 300.0],
+    }
+}
+
 /// A strongly nonlinear sensor: cubic scale factors changing k by ~1 % over
 /// ±49 µT (kz1 = 1.5e-7 /nT), Table I's angles (rounded) and offsets.
 pub fn nonlinear_sensor() -> Params {
