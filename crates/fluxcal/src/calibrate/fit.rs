@@ -1,5 +1,5 @@
 //! The scalar calibration: minimise `Σ w_k r_k²` with `r_k = |B(m_k)| - F_k`
-//! (paper eq. 7) by [`crate::solve::lm`] over [`ScalarProblem`], starting
+//! (paper eq. 7) by [`crate::solve::lm`] over `ScalarProblem`, starting
 //! from the ellipsoid of [`crate::solve::quadric`], or when that is not an
 //! ellipsoid from the best of the further starts of
 //! [`crate::calibrate::starts`]. It works
@@ -10,7 +10,7 @@
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
 //! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
 //! on a subsample and usually only the requested model is refined on all
-//! samples (see [`fit_weighted_with_progress`]): the result then fits all samples
+//! samples (see [`fit`]): the result then fits all samples
 //! better than the subsample's order-0 model (`linear`, or `diag` for
 //! `diag-polyN`) by construction, and the fits of separate orders are
 //! nested when each reaches its optimum (tested at 60 011 samples, not
@@ -57,7 +57,7 @@ pub struct FitOptions {
     /// Covariates whose drift terms are fitted with the static model
     /// (each reads its column of the samples, [`Samples::temperature`](crate::Samples::temperature),
     /// [`Samples::time`](crate::Samples::time)); empty for a static fit. See
-    /// [`fit_covariates`](crate::internals) for the stages.
+    /// [`fit`] for the stages.
     pub covariates: Vec<CovariateSpec>,
     /// Fit the drift terms even when the covariates cannot determine them
     /// (see [`MIN_TEMPERATURE_SPAN`], [`MAX_DRIFT_INFLATION`]).
@@ -89,7 +89,7 @@ pub struct Stage {
     /// iterations are those of its short LM).
     pub model: String,
     /// Samples the stage was fitted on: all of them, or the subsample of a
-    /// warm start (see [`fit_weighted_with_progress`]). 0 in files written
+    /// warm start (see [`fit`]). 0 in files written
     /// before fluxcal recorded it.
     #[serde(default)]
     pub samples: usize,
@@ -139,7 +139,7 @@ pub struct FitReport {
     /// Spread of the field directions before and after calibration,
     /// measured on a [`subsample`] of at most [`COLLAPSE_SAMPLES`].
     pub directions: DirectionSpread,
-    /// The covariate drifts of a fit with covariates ([`fit_drift`]):
+    /// The covariate drifts of a fit with covariates ([`fit`]):
     /// then `params` are the static parameters at the covariates'
     /// reference values, and `param_names`, `std_errors`, `covariance` and
     /// `internal` cover the drift terms after the static ones.
@@ -166,7 +166,7 @@ pub struct DriftFit {
     pub inflation: Vec<f64>,
 }
 
-/// One covariate column for [`fit_drift`].
+/// One covariate column for [`fit`].
 #[derive(Debug, Clone, Copy)]
 pub struct CovariateInput<'a> {
     /// Kind, order and drifting groups.
@@ -180,12 +180,12 @@ pub struct CovariateInput<'a> {
 }
 
 /// Smallest span (largest minus smallest value) of a temperature column
-/// whose drift [`fit_drift`] fits without `force`, in its unit (1 K or
+/// whose drift [`fit`] fits without `force`, in its unit (1 K or
 /// 1 °C): below it a drift of tens of nT/K moves the readings less than
 /// their noise, and the coefficients only fit noise.
 pub const MIN_TEMPERATURE_SPAN: f64 = 1.0;
 
-/// Largest variance inflation of a drift term [`fit_drift`] accepts
+/// Largest variance inflation of a drift term [`fit`] accepts
 /// without `force`: above, its column is within 1/√10⁴ = 1 % of a
 /// combination of the others (temperature that changed only while the
 /// sensor pointed one way, or in step with a rotation).
@@ -300,6 +300,72 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 /// `f` (reference units). This is the bare fit; [`crate::calibrate()`] adds
 /// the coverage checks, cross-validation and model choice a program needs.
 ///
+/// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
+/// module documentation on all samples. Above, the ellipsoid and the whole
+/// continuation run first on one sample in each run of `s = ⌈N / 10 000⌉`
+/// (a [`subsample`] of about [`WARM_START_SAMPLES`]), and one LM stage runs on all N
+/// samples: the requested model from the subsample's optimum, when that
+/// fits all samples better than the subsample's optimum of the order-0
+/// model of the structure (e.g. `linear`; one cost pass tells). LM only
+/// accepts steps that lower the cost, so the result is then better than
+/// that order-0 model on all samples. Otherwise (a subsample unlike the
+/// rest) the order-0 model is refined on all samples first and the
+/// requested model starts from its optimum, so the result is never worse
+/// than the all-sample order-0 fit. The all-sample stage starts within
+/// about 10–20 of its standard errors of the optimum and needs two
+/// normal-equations passes over the data (plus the cost pass), instead of
+/// about twelve for the four stages from the ellipsoid.
+/// [`FitReport::stages`] lists the subsample stages with their sample count.
+///
+/// **With covariates** ([`FitOptions::covariates`]): the static fit, then
+/// the drift stage.
+///
+/// The drift stage adds the drift terms of the covariates to the static
+/// fit as a further continuation stage on all samples: LM
+/// starts at the static optimum with every drift coefficient at 0 and only
+/// accepts steps that lower the cost, so the in-sample RMS cannot rise
+/// above the static fit's. The covariates are centred on their medians and
+/// scaled by their standard deviations ([`crate::model::covariate`]).
+/// Large inputs fit the static model and the drifts together, warm-started
+/// on a subsample:
+///
+/// Refuses, unless `force`, a temperature span below
+/// [`MIN_TEMPERATURE_SPAN`], a covariate with fewer distinct values than
+/// its order + 1, and a drift term whose variance inflation exceeds
+/// [`MAX_DRIFT_INFLATION`] ([`Error::PoorCoverage`], with the reason).
+///
+/// Fits the static model of `options` and the drift terms of `covariates`
+/// to `(m, f, weights)`: the result of [`fit`] after
+/// [`fit`], with the same checks and refusals.
+///
+/// Up to [`WARM_START_ABOVE`] samples (or without `options.warm_start`)
+/// it is exactly that. Above, as the static fit
+/// ([`fit`]), the ellipsoid and the static
+/// continuation run on a [`subsample`] of about [`WARM_START_SAMPLES`],
+/// and so does the drift stage, from the static optimum with the drift
+/// coefficients at 0 (the covariates scaled as on all samples). One
+/// normal-equations pass on all samples at the subsample's drift optimum
+/// (about 10–20 standard errors from the all-sample optimum) gives `JᵀJ`;
+/// then chord steps `δ = -(JᵀJ)⁻¹ Jᵀr`, each verified by a gradient pass
+/// (`DriftProblem::gradient`: `Jᵀr` and `Σr²` without `JᵀJ`) and
+/// accepted only when it lowers the cost, until the remaining step is
+/// below [`DRIFT_SE_TOL`] standard errors. `JᵀJ` changes by a relative
+/// ~1e-4 over such a distance, so each chord step gains about four digits
+/// after the first, Gauss–Newton, step: one normal-equations pass and two
+/// gradient passes in all, where LM from the static optimum on all
+/// samples needs about ten passes (and the static fit's own all-sample
+/// stage, two more, is not run). The standard errors come from that
+/// `JᵀJ` and the final cost.
+///
+/// The result must lie below the static model's cost at the subsample's
+/// static optimum on all samples (one cost pass), which
+/// [`DriftFit::static_rms`] then reports: the all-sample static optimum,
+/// which is not computed, is below it by about `P_static / 20 000` of the
+/// RMS, and the drift optimum below that. When the result is not below it
+/// (a subsample unlike the rest of the data), the fit falls back to
+/// [`fit`] and [`fit`]; when a chord step does not lower the
+/// cost, to LM from the current point.
+///
 /// ```
 /// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
 /// use fluxcal::{fit, FitOptions, ModelSpec};
@@ -357,7 +423,7 @@ pub fn fit_weighted(
 }
 
 /// Where a fit is, for a progress display: sent at every LM iteration of
-/// every stage by [`fit_weighted_with_progress`].
+/// every stage by [`fit`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitProgress {
     /// The model of the current continuation stage.
@@ -376,7 +442,7 @@ pub struct FitProgress {
 pub const COLLAPSE_SAMPLES: usize = 20_000;
 
 /// Fits above this many samples start from a warm start on a subsample
-/// of about [`WARM_START_SAMPLES`] (see [`fit_weighted_with_progress`]).
+/// of about [`WARM_START_SAMPLES`] (see [`fit`]).
 pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
 
 /// Size of the subsample of a warm start. Its optimum lies within about
@@ -386,25 +452,8 @@ pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
 /// and the whole continuation on it costs about one pass over 10^5 samples.
 pub const WARM_START_SAMPLES: usize = 10_000;
 
-/// [`fit_weighted`], calling `progress` at every LM iteration (see
-/// [`FitProgress`]). The callback only observes: the result is the same.
-///
-/// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
-/// module documentation on all samples. Above, the ellipsoid and the whole
-/// continuation run first on one sample in each run of `s = ⌈N / 10 000⌉`
-/// (a [`subsample`] of about [`WARM_START_SAMPLES`]), and one LM stage runs on all N
-/// samples: the requested model from the subsample's optimum, when that
-/// fits all samples better than the subsample's optimum of the order-0
-/// model of the structure (e.g. `linear`; one cost pass tells). LM only
-/// accepts steps that lower the cost, so the result is then better than
-/// that order-0 model on all samples. Otherwise (a subsample unlike the
-/// rest) the order-0 model is refined on all samples first and the
-/// requested model starts from its optimum, so the result is never worse
-/// than the all-sample order-0 fit. The all-sample stage starts within
-/// about 10–20 of its standard errors of the optimum and needs two
-/// normal-equations passes over the data (plus the cost pass), instead of
-/// about twelve for the four stages from the ellipsoid.
-/// [`FitReport::stages`] lists the subsample stages with their sample count.
+/// [`fit`] of slices with per-sample weights, calling `progress` at every
+/// LM iteration.
 pub(crate) fn fit_weighted_with_progress(
     m: &[[f64; 3]],
     f: &[f64],
@@ -416,7 +465,7 @@ pub(crate) fn fit_weighted_with_progress(
     fit_scanned((m, f, weights), options, &sums, progress)
 }
 
-/// [`fit_weighted_with_progress`] after [`scan_inputs`] (for callers that
+/// [`fit`] after [`scan_inputs`] (for callers that
 /// must check the inputs before they fit, such as
 /// [`crate::calibrate::select::calibrate`], without a second pass).
 pub(crate) fn fit_scanned(
@@ -486,19 +535,8 @@ pub(crate) fn fit_scanned(
 }
 
 crate::internal! {
-/// Adds the drift terms of `covariates` to the static fit `fit` of
-/// `(m, f, weights)` as a further continuation stage on all samples: LM
-/// starts at the static optimum with every drift coefficient at 0 and only
-/// accepts steps that lower the cost, so the in-sample RMS cannot rise
-/// above the static fit's. The covariates are centred on their medians and
-/// scaled by their standard deviations ([`crate::model::covariate`]).
-/// [`fit_covariates`] fits the static model and the drifts together, with
-/// a warm start on a subsample for large inputs.
-///
-/// Refuses, unless `force`, a temperature span below
-/// [`MIN_TEMPERATURE_SPAN`], a covariate with fewer distinct values than
-/// its order + 1, and a drift term whose variance inflation exceeds
-/// [`MAX_DRIFT_INFLATION`] ([`Error::PoorCoverage`], with the reason).
+/// Adds the drift stage to the static fit `fit` (see [`fit`], with
+/// covariates).
 pub fn fit_drift(
     (m, f, weights): Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -512,7 +550,7 @@ pub fn fit_drift(
 }
 
 /// The covariates' description and fitting basis, after the span and
-/// distinct-value checks of [`fit_drift`].
+/// distinct-value checks of [`fit`].
 struct Described {
     bases: Vec<(CovariateSpec, CovariateBasis)>,
     ranges: Vec<[f64; 2]>,
@@ -584,7 +622,7 @@ fn columns<'a>(covariates: &[CovariateInput<'a>]) -> [Option<&'a [f64]>; MAX_COV
 
 /// The covariates' bases (reference = median, spread = standard
 /// deviation) and value columns for a drift model, after the checks of
-/// [`fit_drift`] (a column of the wrong length; unless `force`, a
+/// [`fit`] (a column of the wrong length; unless `force`, a
 /// temperature span below [`MIN_TEMPERATURE_SPAN`] or too few distinct
 /// values for the order).
 #[allow(clippy::type_complexity)]
@@ -660,7 +698,7 @@ pub(crate) fn plain_covariates(
         .collect()
 }
 
-/// [`fit_drift`] after [`describe_covariates`]: LM on all samples from the
+/// [`fit`] after [`describe_covariates`]: LM on all samples from the
 /// static optimum.
 fn drift_from_static(
     (m, f, weights): Data<'_>,
@@ -881,7 +919,7 @@ pub(crate) fn refine(data: Data<'_>, prev: &FitReport, options: &FitOptions) -> 
 }
 
 /// The drift model of a fit with covariates `covariates` made by
-/// [`fit_drift`] (the same centring and scaling of each covariate), to
+/// [`fit`] (the same centring and scaling of each covariate), to
 /// evaluate its residuals sample by sample.
 pub(crate) fn drift_model(
     covariates: &[CovariateInput<'_>],
@@ -909,48 +947,18 @@ pub(crate) fn drift_model(
     )
 }
 
-/// `se_tol` of the all-sample drift stage of [`fit_covariates`]: it stops
+/// `se_tol` of the all-sample drift stage of [`fit`]: it stops
 /// when the remaining Gauss–Newton step is below 1e-4 of a standard error
 /// (tighter than [`WARM_SE_TOL`]: its steps after the first cost a
 /// gradient pass, a tenth of a normal-equations pass).
 pub const DRIFT_SE_TOL: f64 = 1e-4;
 
-/// Most chord steps of the all-sample drift stage of [`fit_covariates`]
+/// Most chord steps of the all-sample drift stage of [`fit`]
 /// before it hands over to LM.
 const MAX_CHORD_STEPS: usize = 6;
 
 crate::internal! {
-/// Fits the static model of `options` and the drift terms of `covariates`
-/// to `(m, f, weights)`: the result of [`fit_drift`] after
-/// [`fit_weighted`], with the same checks and refusals.
-///
-/// Up to [`WARM_START_ABOVE`] samples (or without `options.warm_start`)
-/// it is exactly that. Above, as the static fit
-/// ([`fit_weighted_with_progress`]), the ellipsoid and the static
-/// continuation run on a [`subsample`] of about [`WARM_START_SAMPLES`],
-/// and so does the drift stage, from the static optimum with the drift
-/// coefficients at 0 (the covariates scaled as on all samples). One
-/// normal-equations pass on all samples at the subsample's drift optimum
-/// (about 10–20 standard errors from the all-sample optimum) gives `JᵀJ`;
-/// then chord steps `δ = -(JᵀJ)⁻¹ Jᵀr`, each verified by a gradient pass
-/// ([`DriftProblem::gradient`]: `Jᵀr` and `Σr²` without `JᵀJ`) and
-/// accepted only when it lowers the cost, until the remaining step is
-/// below [`DRIFT_SE_TOL`] standard errors. `JᵀJ` changes by a relative
-/// ~1e-4 over such a distance, so each chord step gains about four digits
-/// after the first, Gauss–Newton, step: one normal-equations pass and two
-/// gradient passes in all, where LM from the static optimum on all
-/// samples needs about ten passes (and the static fit's own all-sample
-/// stage, two more, is not run). The standard errors come from that
-/// `JᵀJ` and the final cost.
-///
-/// The result must lie below the static model's cost at the subsample's
-/// static optimum on all samples (one cost pass), which
-/// [`DriftFit::static_rms`] then reports: the all-sample static optimum,
-/// which is not computed, is below it by about `P_static / 20 000` of the
-/// RMS, and the drift optimum below that. When the result is not below it
-/// (a subsample unlike the rest of the data), the fit falls back to
-/// [`fit_weighted`] and [`fit_drift`]; when a chord step does not lower the
-/// cost, to LM from the current point.
+/// [`fit`] with covariates, on slices (see [`fit`]).
 pub fn fit_covariates(
     (m, f, weights): Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -962,7 +970,7 @@ pub fn fit_covariates(
 }
 }
 
-/// [`fit_covariates`] after [`scan_inputs`].
+/// [`fit`] after [`scan_inputs`].
 pub(crate) fn fit_covariates_scanned(
     data: Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -981,7 +989,7 @@ pub(crate) fn fit_covariates_scanned(
     drift_from_static(data, covariates, &described, fit, options, force)
 }
 
-/// The warm-started path of [`fit_covariates`]; `None` when it falls back.
+/// The warm-started path of [`fit`]; `None` when it falls back.
 fn warm_drift(
     data: Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -1109,7 +1117,7 @@ fn warm_drift(
     .map(Some)
 }
 
-/// The all-sample stage of [`fit_covariates`]: chord steps with the `JᵀJ`
+/// The all-sample stage of [`fit`]: chord steps with the `JᵀJ`
 /// of `ne0` (at `p0`), each verified by a gradient pass, until the
 /// remaining step is below [`DRIFT_SE_TOL`] standard errors (and
 /// `options.lm.se_tol`); LM from the current point when a step does not
@@ -1372,7 +1380,7 @@ fn from_ellipsoid(
     })
 }
 
-/// The warm-started fit of [`fit_weighted_with_progress`] for large N.
+/// The warm-started fit of [`fit`] for large N.
 fn warm_started(
     data: Data<'_>,
     sums: &Sums,

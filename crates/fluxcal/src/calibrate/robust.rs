@@ -5,7 +5,7 @@
 //! pull every parameter. Two remedies, usable together:
 //!
 //! - **Huber IRLS** (`--robust huber`): iteratively reweighted least squares
-//!   on top of [`crate::calibrate::fit::fit_weighted`]. With residuals `r_k = |B(m_k)| -
+//!   on top of [`crate::fit()`]. With residuals `r_k = |B(m_k)| -
 //!   F_k` (paper eq. 7) and the robust scale `s = 1.4826 · median|r_k -
 //!   median r|` (the MAD, equal to σ for Gaussian noise), each sample gets the
 //!   Huber weight `w_k = min(1, c s / |r_k|)` with `c = 1.345` (95 %
@@ -316,7 +316,7 @@ fn fit_robust_exact(
 
 /// What a fit over the whole sample table needs to refit under new weights
 /// and to evaluate residuals: the static model, or the model with
-/// covariates ([`fit_drift`]).
+/// covariates ([`crate::fit()`]).
 pub(crate) struct Fitter<'a> {
     /// Raw readings, input units.
     pub(crate) m: &'a [[f64; 3]],
@@ -326,7 +326,7 @@ pub(crate) struct Fitter<'a> {
     pub(crate) options: &'a FitOptions,
     /// Covariate columns (empty for a static fit).
     pub(crate) covariates: &'a [CovariateInput<'a>],
-    /// Passed on to [`fit_drift`]'s refusals.
+    /// Passed on to [`crate::fit()`]'s refusals.
     pub(crate) force: bool,
 }
 

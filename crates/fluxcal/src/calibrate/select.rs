@@ -132,7 +132,7 @@ pub struct CalibrateOptions {
     /// Fit even when the coverage check refuses the data.
     pub force: bool,
     /// Covariates whose drifts are fitted after the static model
-    /// ([`crate::calibrate::fit::fit_drift`]), each with its column in the
+    /// ([`crate::fit()`]), each with its column in the
     /// samples ([`Samples::temperature`](crate::Samples::temperature), [`Samples::time`](crate::Samples::time)); empty for a
     /// static fit.
     pub covariates: Vec<CovariateSpec>,

@@ -798,7 +798,7 @@ fn promote(from: BasisModel, to: BasisModel, p: &[f64], n_drift: usize) -> Vec<f
 /// RMS figures are measured against (e.g. `|B_ref|`), `frame` names the
 /// reference columns. With `covariates`, their drift terms are added as a
 /// last stage on all samples, with the checks of
-/// [`crate::calibrate::fit::fit_drift`] (refused unless `force`).
+/// [`crate::fit()`] (refused unless `force`).
 ///
 /// Above [`WARM_START_ABOVE`] samples (and `options.warm_start`) the start
 /// and the continuation run on a [`subsample`] of about

@@ -417,7 +417,7 @@ impl DriftModel {
     /// the formulas are those of [`super::Prepared::magnitude`]; a drift
     /// column is its target's column times `w^p`. Laid out by lane, every
     /// operation becomes a vector instruction (the AVX kernels of
-    /// [`crate::calibrate::fit::DriftProblem`]). Agrees with
+    /// `DriftProblem`). Agrees with
     /// [`DriftModel::magnitude`] to rounding (`w^p` is formed by products,
     /// not `powi`).
     #[inline(always)]
