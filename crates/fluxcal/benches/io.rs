@@ -1,4 +1,4 @@
-//! CSV parse (`csv::read_samples`) and streaming apply (`csv::apply_csv`) at
+//! CSV parse (`csv::read_samples`) and streaming apply (`csv::apply`) at
 //! 10^6 rows, in bytes per second of input: the block-parallel fast path
 //! (what `fluxcal fit` and `fluxcal apply` use) beside the csv-crate path
 //! it falls back to (`*_exact`, the code of the previous release), and the

@@ -22,6 +22,9 @@ const LAYERS: &[&[&str]] = &[
     &["sim"],
 ];
 
+/// Names defined in `lib.rs` itself that any layer may use.
+const ROOT_HELPERS: &[&str] = &["internal"];
+
 fn layer_of(module: &str) -> Option<usize> {
     LAYERS.iter().position(|l| l.contains(&module))
 }
@@ -128,6 +131,11 @@ fn modules_use_only_their_own_layer_and_those_below() {
             // Re-exports at the crate root (`crate::Error`, `crate::Params`)
             // are names, not modules: they are checked where they are defined.
             if used.chars().next().is_some_and(|c| c.is_uppercase()) {
+                continue;
+            }
+            // The crate root's own helper `crate::internal!` (the
+            // visibility of the items reached through `fluxcal::internals`).
+            if ROOT_HELPERS.contains(&used.as_str()) {
                 continue;
             }
             match layer_of(&used) {

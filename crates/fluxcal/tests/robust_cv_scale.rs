@@ -204,7 +204,7 @@ fn with_temperature(cv: CvPolicy, robust: Option<RobustOptions>) -> CalibrateOpt
 /// truth.
 fn assert_drift_recovered(rep: &FitReport, truth: &Covariate) {
     let c = &rep.drift.as_ref().expect("a drift fit").covariates[0];
-    common::assert_drift_recovered(c, &truth, 3.0);
+    common::assert_drift_recovered(c, truth, 3.0);
 }
 
 /// Cross-validation of a fit with covariates: each fold fits the static

@@ -52,7 +52,8 @@ pub struct FitOptions {
     /// Per-sample weights `w_k` of the cost `Σ w_k r_k²` (e.g. from a
     /// robust reweighting), one per sample; `None`: all 1.
     pub weights: Option<Vec<f64>>,
-    /// Called at every LM iteration of every stage ([`FitProgress`]).
+    /// Called at every LM iteration of every stage of a static fit
+    /// ([`FitProgress`]; a fit with covariates does not report progress yet).
     pub progress: Option<Observer<FitProgress>>,
     /// Covariates whose drift terms are fitted with the static model
     /// (each reads its column of the samples, [`Samples::temperature`](crate::Samples::temperature),

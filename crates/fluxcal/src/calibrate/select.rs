@@ -213,7 +213,7 @@ impl<'a> Job<'a> {
             lm: options.lm,
             warm_start: options.warm_start,
             cv: options.cv,
-            robust: options.robust.clone(),
+            robust: options.robust,
             force: options.force,
             lines: samples.lines(),
             covariates: covariate_inputs(samples, &options.covariates)?,
@@ -532,16 +532,6 @@ pub fn calibrate<'a>(
 ) -> Result<Calibration> {
     let samples = samples.into();
     let (m, f) = (samples.m, samples.f);
-    if f.len() != m.len() {
-        return Err(Error::option(
-            "samples",
-            format!(
-                "{} reference magnitudes for {} readings: one per sample",
-                f.len(),
-                m.len()
-            ),
-        ));
-    }
     let options = &Job::new(&samples, options)?;
     let mut cal = if options.reference.is_some() {
         calibrate_vector(m, f, options)?
