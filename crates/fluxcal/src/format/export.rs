@@ -169,10 +169,10 @@ fn exportable_covariates(cal: &CalibrationFile) -> Result<&[Covariate]> {
 ///
 /// ```
 /// use fluxcal::format::export::{export, Lang};
-/// use fluxcal::sim::simulate::{rng, synthesize_random, unit_test_sensor};
+/// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
 /// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
 ///
-/// let data = synthesize_random(&unit_test_sensor(), 500, 49_000.0, 1.0, &mut rng(1));
+/// let data = synthesize_random(&mag3300_params(), 500, 49_000.0, 1.0, &mut rng(1));
 /// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
 /// let file = CalibrationFile::from_calibration(&cal, "nT", None);
 /// let c = export(&file, Lang::C, "mag", Some("cal.json"))?;

@@ -82,10 +82,10 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
 /// in the page).
 ///
 /// ```
-/// use fluxcal::sim::simulate::{rng, synthesize_random, unit_test_sensor};
+/// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
 /// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
 ///
-/// let data = synthesize_random(&unit_test_sensor(), 500, 49_000.0, 1.0, &mut rng(2));
+/// let data = synthesize_random(&mag3300_params(), 500, 49_000.0, 1.0, &mut rng(2));
 /// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
 /// let file = CalibrationFile::from_calibration(&cal, "nT", None);
 /// let report = fluxcal::report::build(&file, &data.m, &data.f, "simulated")?;
