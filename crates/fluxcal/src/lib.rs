@@ -14,7 +14,7 @@
 //! let truth = fluxcal::sim::simulate::mag3300_params();
 //! let data = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut rng(7));
 //! let options = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3)?));
-//! let cal = calibrate(&data.m, &data.f, &options)?;
+//! let cal = calibrate(&data, &options)?;
 //! assert!(cal.report.rms_after < 2.0); // nT, paper eq. 8
 //! # Ok::<(), fluxcal::Error>(())
 //! ```

@@ -108,7 +108,7 @@ pub struct Extrapolation {
 /// use fluxcal::{calibrate, CalibrateOptions, ModelChoice, ModelSpec};
 ///
 /// let data = synthesize_random(&mag3300_params(), 2000, 49_000.0, 1.0, &mut rng(7));
-/// let cal = calibrate(&data.m, &data.f, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
+/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
 /// let x = assess(&cal.report, &data.m, &data.f).unwrap();
 /// assert!(x.ratio < 2.0); // readings all round the sphere
 /// # Ok::<(), fluxcal::Error>(())

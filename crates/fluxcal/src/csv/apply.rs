@@ -125,7 +125,7 @@ impl Default for ApplyOptions {
 /// // The identity calibration: components unchanged, magnitude appended.
 /// let summary = apply(&Params::identity(), &input, &output, &ApplyOptions::default())?;
 /// assert_eq!(summary.rows, 1);
-/// assert_eq!(std::fs::read_to_string(&output)?, "t,x,y,z,b\n0,3,4,0,5\n");
+/// assert_eq!(std::fs::read_to_string(&output)?, "t,x,y,z,b\n0,3.0,4.0,0.0,5.0\n");
 /// std::fs::remove_dir_all(&dir)?;
 /// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```

@@ -234,7 +234,7 @@ impl ScalarLog {
 /// let summary = merge_csv(&vector, &scalar, &out, &options)?;
 /// // The row at t = 5 s lies after the scalar log and is dropped.
 /// assert_eq!((summary.used, summary.dropped_after), (1, 1));
-/// assert_eq!(std::fs::read_to_string(&out)?, "t,x,y,z,f\n0.5,1,2,3,49001\n");
+/// assert_eq!(std::fs::read_to_string(&out)?, "t,x,y,z,f\n0.5,1,2,3,49001.0\n");
 /// std::fs::remove_dir_all(&dir)?;
 /// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```

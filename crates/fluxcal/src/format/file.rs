@@ -341,7 +341,7 @@ impl CalibrationFile {
     ///
     /// let data = synthesize_random(&mag3300_params(), 2000, 49_000.0, 1.0, &mut rng(5));
     /// let options = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR));
-    /// let cal = calibrate(&data.m, &data.f, &options)?;
+    /// let cal = calibrate(&data, &options)?;
     /// let file = CalibrationFile::from_calibration(&cal, "nT", None);
     /// let path = std::env::temp_dir().join(format!("fluxcal-doc-{}.json", std::process::id()));
     /// std::fs::write(&path, file.to_json())?;
