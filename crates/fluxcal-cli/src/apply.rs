@@ -111,22 +111,23 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         // Rows outside what the fit saw are counted during the pass.
         extrapolation: cal.fit.as_ref().and_then(|f| f.extrapolation.clone()),
         digits: args.digits,
+        ..csv::ApplyOptions::default()
     };
     if let Some(covs) = &cal.covariates {
         let names = args.covariates.names(covs);
-        let (summary, counts) = csv::apply_csv_drift(
-            &cal.params,
-            covs,
-            &names,
-            args.covariates.outside(),
-            &args.input,
-            &args.output,
-            &options,
-        )?;
+        let options = csv::ApplyOptions {
+            drift: Some(csv::ApplyDrift {
+                covariates: covs.clone(),
+                columns: names.clone(),
+                outside: args.covariates.outside(),
+            }),
+            ..options
+        };
+        let summary = csv::apply(&cal.params, &args.input, &args.output, &options)?;
         crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
         warn_outside(&cal, &options, &summary, &args.input);
         let counts = fluxcal::model::covariate::OutsideCounts {
-            counts,
+            counts: summary.outside.clone(),
             first: None,
         };
         args.covariates
@@ -143,17 +144,13 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         return Ok(());
     }
     let bar = progress_bar(&args.input);
-    let summary = csv::apply_csv_with_progress(
-        &cal.params,
-        &args.input,
-        &args.output,
-        &options,
-        &mut |bytes| {
-            if let Some(bar) = &bar {
-                bar.set_position(bytes);
-            }
-        },
-    );
+    let options = csv::ApplyOptions {
+        progress: bar
+            .clone()
+            .map(|bar| fluxcal::Observer::new(move |bytes: &u64| bar.set_position(*bytes))),
+        ..options
+    };
+    let summary = csv::apply(&cal.params, &args.input, &args.output, &options);
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }

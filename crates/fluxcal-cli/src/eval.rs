@@ -192,8 +192,7 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
             let (rms, counts) = rms_after_drift(
                 &cal.params,
                 covs,
-                &table.m,
-                &table.f,
+                (&table.m, &table.f),
                 &refs,
                 args.covariates.outside(),
             );

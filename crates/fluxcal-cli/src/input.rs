@@ -6,8 +6,9 @@ use crate::{ReferenceColumn, VectorColumns};
 use anyhow::{Context, Result};
 use clap::Args;
 use fluxcal::csv::prep::{self, Prepared, StationaryOptions};
-use fluxcal::csv::{self, Columns, ReadOptions, Table};
+use fluxcal::csv::{self, Columns, ReadOptions};
 use fluxcal::reference::{self, FieldValue, ReferenceSource, Site, Unit};
+use fluxcal::{Observer, Samples};
 use std::path::Path;
 
 /// Options that say how to read the samples.
@@ -255,7 +256,7 @@ impl InputArgs {
 
     /// [`InputArgs::load`], and with `--ref-cols` the reference vectors of
     /// the rows read (the scalar reference `f` is then `|B_ref|`).
-    pub fn load_with_reference(&self, path: &Path) -> Result<(Table, Option<Vec<[f64; 3]>>)> {
+    pub fn load_with_reference(&self, path: &Path) -> Result<(Samples, Option<Vec<[f64; 3]>>)> {
         let Some(cols) = &self.ref_cols else {
             return Ok((self.load(path)?, None));
         };
@@ -281,6 +282,7 @@ impl InputArgs {
             field: Some(1.0),
             skip_bad: self.skip_bad,
             skip_lines: self.skip_lines(),
+            ..ReadOptions::default()
         };
         let mut table = csv::read_samples(path, &options)?;
         crate::report_skipped_of(&table.skipped, table.skipped_rows);
@@ -307,7 +309,7 @@ impl InputArgs {
             table.f[k] = f;
         }
         for w in reference::check_units(self.unit(), &table.m, &table.f, true) {
-            eprintln!("fluxcal: warning: {w}");
+            eprintln!("fluxcal: warning: {}", crate::in_flag_words(&w));
         }
         Ok((table, Some(b)))
     }
@@ -394,7 +396,7 @@ impl InputArgs {
 
     /// Reads the samples of `path`, warns about skipped rows and implausible
     /// units, and averages positions when asked.
-    pub fn load(&self, path: &Path) -> Result<Table> {
+    pub fn load(&self, path: &Path) -> Result<Samples> {
         self.validate(&[])?;
         let reference_column = self.reference.get();
         if let Some(c) = self.vector.get().iter().find(|c| **c == reference_column) {
@@ -415,6 +417,7 @@ impl InputArgs {
             field,
             skip_bad: self.skip_bad,
             skip_lines: self.skip_lines(),
+            ..ReadOptions::default()
         };
         let (table, labels) = match &self.average_by {
             Some(col) => {
@@ -424,11 +427,13 @@ impl InputArgs {
             None => {
                 // A bar on stderr for large inputs when it is a terminal.
                 let bar = crate::apply::progress_bar(path);
-                let table = csv::read_samples_with_progress(path, &options, &mut |bytes| {
-                    if let Some(bar) = &bar {
-                        bar.set_position(bytes)
-                    }
-                });
+                let options = ReadOptions {
+                    progress: bar
+                        .clone()
+                        .map(|bar| Observer::new(move |bytes: &u64| bar.set_position(*bytes))),
+                    ..options
+                };
+                let table = csv::read_samples(path, &options);
                 if let Some(bar) = bar {
                     bar.finish_and_clear();
                 }
@@ -438,7 +443,7 @@ impl InputArgs {
         crate::report_skipped_of(&table.skipped, table.skipped_rows);
         self.note_constant_field(path, field);
         for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
-            eprintln!("fluxcal: warning: {w}");
+            eprintln!("fluxcal: warning: {}", crate::in_flag_words(&w));
         }
         let prepared = if let Some(labels) = labels {
             let p = prep::average_by_label(&table, &labels, self.still_threshold)
@@ -463,7 +468,7 @@ impl InputArgs {
         match prepared {
             Some(p) => {
                 self.print_segments(&p, table.m.len());
-                Ok(p.table)
+                Ok(p.samples)
             }
             None => Ok(table),
         }
@@ -528,7 +533,7 @@ impl InputArgs {
                 format!("{}-{}", s.first_line, s.last_line),
                 s.n,
                 format!("{:.4} {u}", s.spread),
-                s.reason.as_deref().unwrap_or("kept")
+                crate::in_flag_words(s.reason.as_deref().unwrap_or("kept"))
             );
         }
     }

@@ -72,11 +72,11 @@ fn options(c: &mut Criterion) {
         group.measurement_time(Duration::from_secs(if n > 1_000_000 { 60 } else { 20 }));
         for (name, opts) in rows() {
             group.bench_with_input(BenchmarkId::new(name, n), &s, |b, s| {
-                b.iter(|| calibrate(black_box(&s.m), black_box(&s.f), &opts).unwrap())
+                b.iter(|| calibrate(black_box(s), &opts).unwrap())
             });
         }
         let plain = &rows()[0].1;
-        let cal = calibrate(&s.m, &s.f, plain).unwrap();
+        let cal = calibrate(&s, plain).unwrap();
         let file = CalibrationFile::from_calibration(&cal, "nT", None);
         group.bench_with_input(BenchmarkId::new("report", n), &s, |b, s| {
             b.iter(|| {

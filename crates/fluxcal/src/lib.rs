@@ -14,7 +14,7 @@
 //! let truth = fluxcal::sim::simulate::mag3300_params();
 //! let data = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut rng(7));
 //! let options = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3)?));
-//! let cal = calibrate(&data.m, &data.f, &options)?;
+//! let cal = calibrate(&data, &options)?;
 //! assert!(cal.report.rms_after < 2.0); // nT, paper eq. 8
 //! # Ok::<(), fluxcal::Error>(())
 //! ```
@@ -41,6 +41,23 @@
 // Loops over the three axes index several per-axis arrays at once.
 #![allow(clippy::needless_range_loop)]
 
+/// Declares an item `pub` (and hidden from the documentation) with the
+/// `internals` feature, for the benches, fuzz targets and tests that reach
+/// it through [`internals`], and `pub(crate)` without it.
+macro_rules! internal {
+    ($(#[$meta:meta])* pub $($rest:tt)*) => {
+        #[cfg(feature = "internals")]
+        $(#[$meta])*
+        #[doc(hidden)]
+        pub $($rest)*
+        #[cfg(not(feature = "internals"))]
+        $(#[$meta])*
+        #[allow(dead_code, unused_imports)]
+        pub(crate) $($rest)*
+    };
+}
+pub(crate) use internal;
+
 /// The README's examples, compiled and run as doctests.
 #[cfg(doctest)]
 #[doc = include_str!("../../../README.md")]
@@ -55,12 +72,38 @@ pub mod numeric;
 pub mod reference;
 #[cfg(feature = "report")]
 pub mod report;
+pub mod samples;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod solve;
 
-pub use calibrate::fit::{fit, FitOptions, FitReport, LmOptions, Termination};
-pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, ModelChoice};
+/// Internals for the benches, fuzz targets and tests (feature
+/// `internals`): not part of the library's interface, and may change.
+#[cfg(feature = "internals")]
+#[doc(hidden)]
+pub mod internals {
+    pub use crate::calibrate::fit::{
+        basis_from_start, fit_covariates, fit_drift, fit_weighted, Data, DriftProblem,
+        ScalarProblem,
+    };
+    pub use crate::solve::lm::Problem;
+}
+
+// What a program needs, at the root: the samples, the checked calibration
+// and its options, the fit, the calibration file, reading, applying,
+// exporting, reporting and simulating.
+pub use calibrate::fit::{fit, FitOptions, FitProgress, FitReport, LmOptions, Termination};
+pub use calibrate::robust::RobustOptions;
+pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, CvPolicy, ModelChoice};
+pub use calibrate::uncertainty::SeMethod;
+pub use csv::{apply, read_samples, ApplyOptions, ApplySummary, Columns, ReadOptions, Source};
 pub use error::{Error, Result};
+pub use format::export::{export, Lang};
 pub use format::CalibrationFile;
+pub use model::covariate::{CovariateKind, CovariateSpec};
 pub use model::{ModelSpec, Params, Structure};
+#[cfg(feature = "report")]
+pub use report::{build as build_report, Report};
+pub use samples::{Column, Observer, SampleView, Samples, VectorReference};
+#[cfg(feature = "sim")]
+pub use sim::simulate::{record, record_coil, Bench, Strategy};

@@ -5,21 +5,20 @@
 //! same start. Clean coil runs must recover the sensor, and coverage must
 //! say what stepped runs cannot determine.
 
+mod common;
+#[macro_use]
+#[path = "common/oracle.rs"]
+mod oracle;
+
 use fluxcal::calibrate::coverage::{assess, Level};
 use fluxcal::calibrate::starts::StartKind;
 use fluxcal::sim::simulate::{mag3300_params, record_coil, rng, synthesize, CoilOptions, Thermal};
-use fluxcal::{calibrate, CalibrateOptions, ModelSpec, Params, Structure};
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
+use fluxcal::{calibrate, CalibrateOptions, ModelSpec, Params, Samples, Structure};
+use levenberg_marquardt::LevenbergMarquardt;
+use nalgebra::DVector;
 
 fn linear_sensor() -> Params {
-    Params {
-        k: [vec![1.02], vec![0.97], vec![1.01]],
-        alpha_deg: 0.3,
-        beta_deg: -0.2,
-        gamma_deg: 0.4,
-        offset: [800.0, -500.0, 300.0],
-    }
+    common::coil_linear_sensor()
 }
 
 /// A coil run of 8 directions × 13 magnitudes (5–65 µT) whose last fifth
@@ -115,34 +114,7 @@ impl Oracle<'_> {
     }
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Oracle<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
-    }
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
-    }
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.residuals_at(&self.x))
-    }
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let n = self.x.len();
-        let mut j = DMatrix::zeros(self.m.len(), n);
-        for c in 0..n {
-            let h = 1e-7 * self.x[c].abs().max(1e-3);
-            let mut xp = self.x.clone();
-            xp[c] += h;
-            let rp = self.residuals_at(&xp);
-            xp[c] -= 2.0 * h;
-            let rm = self.residuals_at(&xp);
-            j.set_column(c, &((rp - rm) / (2.0 * h)));
-        }
-        Some(j)
-    }
-}
+least_squares_oracle!(Oracle<'_>, 1e-7);
 
 /// The oracle's optimum of `structure` at orders `from..=order` from
 /// `start`, each order from the previous one's optimum (the same
@@ -196,7 +168,8 @@ fn every_model_fits_a_drifting_coil_run_to_the_independent_optimum() {
         // than the default 200 iterations to reach the optimum on it.
         let mut options = CalibrateOptions::new(name.parse().unwrap());
         options.lm.max_iterations = 5_000;
-        let cal = calibrate(&m, &f, &options).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let cal = calibrate(&Samples::new(m.clone(), f.clone()), &options)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
         let rep = &cal.report;
         let first = &rep.stages[0].model;
         let kind = StartKind::FALLBACKS
@@ -241,7 +214,11 @@ fn every_model_fits_a_drifting_coil_run_to_the_independent_optimum() {
         );
         assert!(rep.rms_after < rms_raw);
     }
-    let auto = calibrate(&m, &f, &CalibrateOptions::new("auto".parse().unwrap())).unwrap();
+    let auto = calibrate(
+        &Samples::new(m.clone(), f.clone()),
+        &CalibrateOptions::new("auto".parse().unwrap()),
+    )
+    .unwrap();
     assert!(auto.report.stages[0].model.starts_with("start:"));
 }
 
@@ -258,7 +235,11 @@ fn a_large_drifting_run_fits_through_the_warm_start() {
         .collect();
     let f: Vec<f64> = (0..reps).flat_map(|_| f0.iter().copied()).collect();
     assert!(m.len() > fluxcal::calibrate::fit::WARM_START_ABOVE);
-    let cal = calibrate(&m, &f, &CalibrateOptions::new("poly3".parse().unwrap())).unwrap();
+    let cal = calibrate(
+        &Samples::new(m.clone(), f.clone()),
+        &CalibrateOptions::new("poly3".parse().unwrap()),
+    )
+    .unwrap();
     let rep = &cal.report;
     assert!(
         rep.stages[0].model.starts_with("start:"),
@@ -280,8 +261,7 @@ fn clean_coil_runs_recover_the_sensor() {
     for (truth, model) in [(linear_sensor(), "linear"), (mag3300_params(), "poly3")] {
         let run = record_coil(&truth, &CoilOptions::default(), 2).unwrap();
         let cal = calibrate(
-            &run.m,
-            &run.f,
+            &run.samples(),
             &CalibrateOptions::new(model.parse().unwrap()),
         )
         .unwrap();
@@ -353,8 +333,16 @@ fn three_axes_cannot_determine_the_angles() {
         "{:?}",
         d.findings
     );
-    assert!(calibrate(&m, &f, &CalibrateOptions::new("linear".parse().unwrap())).is_err());
-    let diag = calibrate(&m, &f, &CalibrateOptions::new("diag".parse().unwrap())).unwrap();
+    assert!(calibrate(
+        &Samples::new(m.clone(), f.clone()),
+        &CalibrateOptions::new("linear".parse().unwrap())
+    )
+    .is_err());
+    let diag = calibrate(
+        &Samples::new(m.clone(), f.clone()),
+        &CalibrateOptions::new("diag".parse().unwrap()),
+    )
+    .unwrap();
     let truth = linear_sensor();
     for i in 0..3 {
         // The angles it cannot see are small: the diag fit is close.

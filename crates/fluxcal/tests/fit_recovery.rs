@@ -3,25 +3,24 @@
 //! (the `levenberg-marquardt` crate, a MINPACK port).
 
 mod common;
+#[macro_use]
+#[path = "common/oracle.rs"]
+mod oracle;
+
 use common::{linear_sensor, mems_sensor, poly3_sensor, rotation};
 
 use approx::assert_abs_diff_eq;
 use fluxcal::sim::simulate::{random_fields_varying, rng, synthesize, synthesize_random};
 use fluxcal::{fit, FitOptions, ModelSpec, Params};
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{storage::Owned, DMatrix, DVector, Dyn};
+use levenberg_marquardt::LevenbergMarquardt;
+use nalgebra::DVector;
 
 #[test]
 fn poly3_recovers_simulated_truth_constant_reference() {
     let truth = poly3_sensor();
     let mut r = rng(1);
     let data = synthesize_random(&truth, 2000, 49_000.0, 1.0, &mut r);
-    let report = fit(
-        &data.m,
-        &data.f,
-        &FitOptions::new(ModelSpec::poly(3).unwrap()),
-    )
-    .unwrap();
+    let report = fit(&data, &FitOptions::new(ModelSpec::poly(3).unwrap())).unwrap();
     let p = &report.params;
     assert!(report.termination.converged(), "{:?}", report.termination);
     assert_abs_diff_eq!(p.alpha_deg, truth.alpha_deg, epsilon = 0.01);
@@ -46,7 +45,7 @@ fn nested_models_never_raise_in_sample_rms() {
     let data = rotation(&truth, 500, 5.0, 2);
     let mut last = f64::INFINITY;
     for name in ["linear", "poly1", "poly2", "poly3"] {
-        let rep = fit(&data.m, &data.f, &FitOptions::new(name.parse().unwrap())).unwrap();
+        let rep = fit(&data, &FitOptions::new(name.parse().unwrap())).unwrap();
         assert!(
             rep.rms_after <= last * (1.0 + 1e-12),
             "{name}: {} after {}",
@@ -56,12 +55,7 @@ fn nested_models_never_raise_in_sample_rms() {
         last = rep.rms_after;
     }
     // The continuation's stages are themselves non-increasing.
-    let rep = fit(
-        &data.m,
-        &data.f,
-        &FitOptions::new(ModelSpec::poly(3).unwrap()),
-    )
-    .unwrap();
+    let rep = fit(&data, &FitOptions::new(ModelSpec::poly(3).unwrap())).unwrap();
     let rms: Vec<f64> = rep.stages.iter().skip(1).map(|s| s.rms).collect();
     assert!(
         rms.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-12)),
@@ -80,7 +74,7 @@ fn linear_recovers_truth_with_varying_reference() {
         1.0,
         &mut r,
     );
-    let rep = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+    let rep = fit(&data, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
     let p = &rep.params;
     for i in 0..3 {
         assert_abs_diff_eq!(p.k[i][0], truth.k[i][0], epsilon = 1e-5);
@@ -97,7 +91,7 @@ fn mems_counts_with_large_offsets_and_unit_field() {
     let truth = mems_sensor();
     let data = synthesize_random(&truth, 800, 1.0, 2.0, &mut rng(4));
     for name in ["linear", "poly3"] {
-        let rep = fit(&data.m, &data.f, &FitOptions::new(name.parse().unwrap())).unwrap();
+        let rep = fit(&data, &FitOptions::new(name.parse().unwrap())).unwrap();
         for i in 0..3 {
             assert_abs_diff_eq!(rep.params.offset[i], truth.offset[i], epsilon = 1.0);
         }
@@ -145,34 +139,7 @@ impl Oracle<'_> {
     }
 }
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Oracle<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
-    }
-    fn params(&self) -> DVector<f64> {
-        self.x.clone()
-    }
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.residuals_at(&self.x))
-    }
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let n = self.x.len();
-        let mut j = DMatrix::zeros(self.m.len(), n);
-        for c in 0..n {
-            let h = 1e-6 * self.x[c].abs().max(1e-3);
-            let mut xp = self.x.clone();
-            xp[c] += h;
-            let rp = self.residuals_at(&xp);
-            xp[c] -= 2.0 * h;
-            let rm = self.residuals_at(&xp);
-            j.set_column(c, &((rp - rm) / (2.0 * h)));
-        }
-        Some(j)
-    }
-}
+least_squares_oracle!(Oracle<'_>, 1e-6);
 
 fn oracle_start(p: &Params, orders: usize) -> DVector<f64> {
     let o = orders + 1;
@@ -194,7 +161,7 @@ fn oracle_start(p: &Params, orders: usize) -> DVector<f64> {
 fn same_optimum_as_minpack(model: &str, orders: usize, seed: u64) {
     let truth = poly3_sensor();
     let data = rotation(&truth, 300, 3.0, seed);
-    let ours = fit(&data.m, &data.f, &FitOptions::new(model.parse().unwrap())).unwrap();
+    let ours = fit(&data, &FitOptions::new(model.parse().unwrap())).unwrap();
     // The oracle starts from a perturbation of the truth, not from our answer.
     let mut start = truth.clone();
     start.offset = start.offset.map(|e| e + 150.0);
@@ -241,7 +208,7 @@ fn poly3_reaches_the_minpack_optimum() {
 fn standard_errors_are_reported() {
     let truth = linear_sensor();
     let data = rotation(&truth, 400, 1.0, 5);
-    let rep = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+    let rep = fit(&data, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
     let se = rep.std_errors.as_ref().unwrap();
     assert_eq!(se.len(), 9);
     assert!(se.iter().all(|s| s.is_finite() && *s > 0.0));

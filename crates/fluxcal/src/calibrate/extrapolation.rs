@@ -108,7 +108,7 @@ pub struct Extrapolation {
 /// use fluxcal::{calibrate, CalibrateOptions, ModelChoice, ModelSpec};
 ///
 /// let data = synthesize_random(&mag3300_params(), 2000, 49_000.0, 1.0, &mut rng(7));
-/// let cal = calibrate(&data.m, &data.f, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
+/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
 /// let x = assess(&cal.report, &data.m, &data.f).unwrap();
 /// assert!(x.ratio < 2.0); // readings all round the sphere
 /// # Ok::<(), fluxcal::Error>(())
@@ -369,7 +369,7 @@ mod tests {
     #[test]
     fn full_sphere_is_not_extrapolated() {
         let data = synthesize_random(&mag3300_params(), 3000, 49_000.0, 2.0, &mut rng(3));
-        let r = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let r = fit(&data, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         let x = assess(&r, &data.m, &data.f).unwrap();
         assert!(x.ratio < 1.5, "{x:?}");
         assert_eq!(x.cells_seen.len(), CELLS);
@@ -395,7 +395,7 @@ mod tests {
         let mut predicted = Vec::new();
         for seed in 0..200 {
             let data = synthesize(&truth, &b, 20.0, &mut rng(100 + seed));
-            let r = fit(&data.m, &data.f, &opts).unwrap();
+            let r = fit(&data, &opts).unwrap();
             values.push(r.params.applier().magnitude(probe));
             let x = assess(&r, &data.m, &data.f).unwrap();
             assert!(x.ratio > EXTRAPOLATION_WARN_RATIO, "{x:?}");
@@ -426,7 +426,7 @@ mod tests {
             2.0,
             &mut rng(6),
         );
-        let r = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let r = fit(&data, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         let x = assess(&r, &data.m, &data.f).unwrap();
         assert!(x.ratio > EXTRAPOLATION_WARN_RATIO, "{x:?}");
         let mut cov = crate::calibrate::coverage::assess(&data.m, &data.f, ModelSpec::LINEAR);

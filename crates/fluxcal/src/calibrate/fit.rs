@@ -1,5 +1,5 @@
 //! The scalar calibration: minimise `Σ w_k r_k²` with `r_k = |B(m_k)| - F_k`
-//! (paper eq. 7) by [`crate::solve::lm`] over [`ScalarProblem`], starting
+//! (paper eq. 7) by [`crate::solve::lm`] over `ScalarProblem`, starting
 //! from the ellipsoid of [`crate::solve::quadric`], or when that is not an
 //! ellipsoid from the best of the further starts of
 //! [`crate::calibrate::starts`]. It works
@@ -10,7 +10,7 @@
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
 //! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
 //! on a subsample and usually only the requested model is refined on all
-//! samples (see [`fit_weighted_with_progress`]): the result then fits all samples
+//! samples (see [`fit`]): the result then fits all samples
 //! better than the subsample's order-0 model (`linear`, or `diag` for
 //! `diag-polyN`) by construction, and the fits of separate orders are
 //! nested when each reaches its optimum (tested at 60 011 samples, not
@@ -18,7 +18,9 @@
 
 pub use super::checks::{check_inputs, MAX_MAGNITUDE, MIN_MAGNITUDE};
 pub(crate) use super::checks::{scan_inputs, Sums};
+crate::internal! {
 pub use super::problem::{DriftProblem, ScalarProblem};
+}
 pub(crate) use super::problem::{WeighedProblem, Weighing};
 use super::starts::{self, StartKind};
 use crate::error::{Error, Result};
@@ -28,6 +30,7 @@ use crate::model::covariate::{
 use crate::model::metrics;
 use crate::model::{Basis, BasisModel, ModelSpec, Params};
 use crate::numeric::accumulate::{chunked, subsample, subsample_indices, NormalEquations};
+use crate::samples::{Observer, SampleView};
 use crate::solve::lm::lm_from;
 pub use crate::solve::lm::{
     levenberg_marquardt, levenberg_marquardt_with_progress, LmOptions, LmReport, Problem,
@@ -44,18 +47,36 @@ pub struct FitOptions {
     /// Levenberg–Marquardt options.
     pub lm: LmOptions,
     /// Above [`WARM_START_ABOVE`] samples, start from a fit on a
-    /// subsample (see [`fit_weighted_with_progress`]); `false` runs the
-    /// whole continuation on all samples whatever their number.
+    /// subsample (see [`fit`]); `false` runs the whole continuation on all
+    /// samples whatever their number.
     pub warm_start: bool,
+    /// Per-sample weights `w_k` of the cost `Σ w_k r_k²` (e.g. from a
+    /// robust reweighting), one per sample; `None`: all 1.
+    pub weights: Option<Vec<f64>>,
+    /// Called at every LM iteration of every stage of a static fit
+    /// ([`FitProgress`]; a fit with covariates does not report progress yet).
+    pub progress: Option<Observer<FitProgress>>,
+    /// Covariates whose drift terms are fitted with the static model
+    /// (each reads its column of the samples, [`Samples::temperature`](crate::Samples::temperature),
+    /// [`Samples::time`](crate::Samples::time)); empty for a static fit. See
+    /// [`fit`] for the stages.
+    pub covariates: Vec<CovariateSpec>,
+    /// Fit the drift terms even when the covariates cannot determine them
+    /// (see [`MIN_TEMPERATURE_SPAN`], [`MAX_DRIFT_INFLATION`]).
+    pub force: bool,
 }
 
 impl FitOptions {
-    /// Default LM options for `model`.
+    /// Default LM options for `model`, unweighted, static, no progress.
     pub fn new(model: ModelSpec) -> Self {
         FitOptions {
             model,
             lm: LmOptions::default(),
             warm_start: true,
+            weights: None,
+            progress: None,
+            covariates: Vec::new(),
+            force: false,
         }
     }
 }
@@ -70,7 +91,7 @@ pub struct Stage {
     /// iterations are those of its short LM).
     pub model: String,
     /// Samples the stage was fitted on: all of them, or the subsample of a
-    /// warm start (see [`fit_weighted_with_progress`]). 0 in files written
+    /// warm start (see [`fit`]). 0 in files written
     /// before fluxcal recorded it.
     #[serde(default)]
     pub samples: usize,
@@ -120,7 +141,7 @@ pub struct FitReport {
     /// Spread of the field directions before and after calibration,
     /// measured on a [`subsample`] of at most [`COLLAPSE_SAMPLES`].
     pub directions: DirectionSpread,
-    /// The covariate drifts of a fit with covariates ([`fit_drift`]):
+    /// The covariate drifts of a fit with covariates ([`fit`]):
     /// then `params` are the static parameters at the covariates'
     /// reference values, and `param_names`, `std_errors`, `covariance` and
     /// `internal` cover the drift terms after the static ones.
@@ -152,7 +173,7 @@ pub struct DriftFit {
     pub inflation: Vec<f64>,
 }
 
-/// One covariate column for [`fit_drift`].
+/// One covariate column for [`fit`].
 #[derive(Debug, Clone, Copy)]
 pub struct CovariateInput<'a> {
     /// Kind, order and drifting groups.
@@ -166,12 +187,12 @@ pub struct CovariateInput<'a> {
 }
 
 /// Smallest span (largest minus smallest value) of a temperature column
-/// whose drift [`fit_drift`] fits without `force`, in its unit (1 K or
+/// whose drift [`fit`] fits without `force`, in its unit (1 K or
 /// 1 °C): below it a drift of tens of nT/K moves the readings less than
 /// their noise, and the coefficients only fit noise.
 pub const MIN_TEMPERATURE_SPAN: f64 = 1.0;
 
-/// Largest variance inflation of a drift term [`fit_drift`] accepts
+/// Largest variance inflation of a drift term [`fit`] accepts
 /// without `force`: above, its column is within 1/√10⁴ = 1 % of a
 /// combination of the others (temperature that changed only while the
 /// sensor pointed one way, or in step with a rotation).
@@ -257,6 +278,7 @@ impl FitReport {
     }
 }
 
+crate::internal! {
 /// The basis for a linear start: centre at its offsets, radius the RMS of
 /// `|m - e|`, reference scale the RMS of `F`.
 pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
@@ -279,10 +301,77 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
         f_scale: (f2 / n).sqrt(),
     }
 }
+}
 
 /// Fits a calibration to readings `m` (input units) and reference magnitudes
 /// `f` (reference units). This is the bare fit; [`crate::calibrate()`] adds
 /// the coverage checks, cross-validation and model choice a program needs.
+///
+/// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
+/// module documentation on all samples. Above, the ellipsoid and the whole
+/// continuation run first on one sample in each run of `s = ⌈N / 10 000⌉`
+/// (a [`subsample`] of about [`WARM_START_SAMPLES`]), and one LM stage runs on all N
+/// samples: the requested model from the subsample's optimum, when that
+/// fits all samples better than the subsample's optimum of the order-0
+/// model of the structure (e.g. `linear`; one cost pass tells). LM only
+/// accepts steps that lower the cost, so the result is then better than
+/// that order-0 model on all samples. Otherwise (a subsample unlike the
+/// rest) the order-0 model is refined on all samples first and the
+/// requested model starts from its optimum, so the result is never worse
+/// than the all-sample order-0 fit. The all-sample stage starts within
+/// about 10–20 of its standard errors of the optimum and needs two
+/// normal-equations passes over the data (plus the cost pass), instead of
+/// about twelve for the four stages from the ellipsoid.
+/// [`FitReport::stages`] lists the subsample stages with their sample count.
+///
+/// **With covariates** ([`FitOptions::covariates`]): the static fit, then
+/// the drift stage.
+///
+/// The drift stage adds the drift terms of the covariates to the static
+/// fit as a further continuation stage on all samples: LM
+/// starts at the static optimum with every drift coefficient at 0 and only
+/// accepts steps that lower the cost, so the in-sample RMS cannot rise
+/// above the static fit's. The covariates are centred on their medians and
+/// scaled by their standard deviations ([`crate::model::covariate`]).
+/// Large inputs fit the static model and the drifts together, warm-started
+/// on a subsample:
+///
+/// Refuses, unless `force`, a temperature span below
+/// [`MIN_TEMPERATURE_SPAN`], a covariate with fewer distinct values than
+/// its order + 1, and a drift term whose variance inflation exceeds
+/// [`MAX_DRIFT_INFLATION`] ([`Error::PoorCoverage`], with the reason).
+///
+/// Fits the static model of `options` and the drift terms of `covariates`
+/// to `(m, f, weights)`: the result of [`fit`] after
+/// [`fit`], with the same checks and refusals.
+///
+/// Up to [`WARM_START_ABOVE`] samples (or without `options.warm_start`)
+/// it is exactly that. Above, as the static fit
+/// ([`fit`]), the ellipsoid and the static
+/// continuation run on a [`subsample`] of about [`WARM_START_SAMPLES`],
+/// and so does the drift stage, from the static optimum with the drift
+/// coefficients at 0 (the covariates scaled as on all samples). One
+/// normal-equations pass on all samples at the subsample's drift optimum
+/// (about 10–20 standard errors from the all-sample optimum) gives `JᵀJ`;
+/// then chord steps `δ = -(JᵀJ)⁻¹ Jᵀr`, each verified by a gradient pass
+/// (`DriftProblem::gradient`: `Jᵀr` and `Σr²` without `JᵀJ`) and
+/// accepted only when it lowers the cost, until the remaining step is
+/// below [`DRIFT_SE_TOL`] standard errors. `JᵀJ` changes by a relative
+/// ~1e-4 over such a distance, so each chord step gains about four digits
+/// after the first, Gauss–Newton, step: one normal-equations pass and two
+/// gradient passes in all, where LM from the static optimum on all
+/// samples needs about ten passes (and the static fit's own all-sample
+/// stage, two more, is not run). The standard errors come from that
+/// `JᵀJ` and the final cost.
+///
+/// The result must lie below the static model's cost at the subsample's
+/// static optimum on all samples (one cost pass), which
+/// [`DriftFit::static_rms`] then reports: the all-sample static optimum,
+/// which is not computed, is below it by about `P_static / 20 000` of the
+/// RMS, and the drift optimum below that. When the result is not below it
+/// (a subsample unlike the rest of the data), the fit falls back to
+/// [`fit`] and [`fit`]; when a chord step does not lower the
+/// cost, to LM from the current point.
 ///
 /// ```
 /// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
@@ -290,7 +379,7 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 ///
 /// let truth = mag3300_params();
 /// let data = synthesize_random(&truth, 3000, 49_000.0, 1.0, &mut rng(3));
-/// let report = fit(&data.m, &data.f, &FitOptions::new(ModelSpec::poly(3)?))?;
+/// let report = fit(&data, &FitOptions::new(ModelSpec::poly(3)?))?;
 /// assert!(report.termination.converged());
 /// // The simulated sensor's offsets, recovered to a few nT.
 /// for i in 0..3 {
@@ -298,11 +387,38 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 /// }
 /// # Ok::<(), fluxcal::Error>(())
 /// ```
-pub fn fit(m: &[[f64; 3]], f: &[f64], options: &FitOptions) -> Result<FitReport> {
-    fit_weighted(m, f, None, options)
+pub fn fit<'a>(samples: impl Into<SampleView<'a>>, options: &FitOptions) -> Result<FitReport> {
+    let samples = samples.into();
+    let (m, f) = (samples.m, samples.f);
+    let weights = options.weights.as_deref();
+    if let Some(w) = weights {
+        if w.len() != m.len() {
+            return Err(Error::option(
+                "weights",
+                format!(
+                    "{} weights for {} samples: one per sample",
+                    w.len(),
+                    m.len()
+                ),
+            ));
+        }
+    }
+    if !options.covariates.is_empty() {
+        let inputs = crate::calibrate::select::covariate_inputs(&samples, &options.covariates)?;
+        for c in &inputs {
+            c.spec.validate(&options.model)?;
+        }
+        return fit_covariates((m, f, weights), &inputs, options, options.force);
+    }
+    match &options.progress {
+        None => fit_weighted_with_progress(m, f, weights, options, &mut |_| {}),
+        Some(o) => fit_weighted_with_progress(m, f, weights, options, &mut |p| o.notify(p)),
+    }
 }
 
-/// [`fit`] with per-sample weights (e.g. from a robust reweighting).
+crate::internal! {
+/// [`fit`] of slices with per-sample weights (e.g. from a robust
+/// reweighting); the weights and progress of `options` are not read.
 pub fn fit_weighted(
     m: &[[f64; 3]],
     f: &[f64],
@@ -311,9 +427,10 @@ pub fn fit_weighted(
 ) -> Result<FitReport> {
     fit_weighted_with_progress(m, f, weights, options, &mut |_| {})
 }
+}
 
 /// Where a fit is, for a progress display: sent at every LM iteration of
-/// every stage by [`fit_weighted_with_progress`].
+/// every stage by [`fit`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitProgress {
     /// The model of the current continuation stage.
@@ -332,7 +449,7 @@ pub struct FitProgress {
 pub const COLLAPSE_SAMPLES: usize = 20_000;
 
 /// Fits above this many samples start from a warm start on a subsample
-/// of about [`WARM_START_SAMPLES`] (see [`fit_weighted_with_progress`]).
+/// of about [`WARM_START_SAMPLES`] (see [`fit`]).
 pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
 
 /// Size of the subsample of a warm start. Its optimum lies within about
@@ -342,26 +459,9 @@ pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
 /// and the whole continuation on it costs about one pass over 10^5 samples.
 pub const WARM_START_SAMPLES: usize = 10_000;
 
-/// [`fit_weighted`], calling `progress` at every LM iteration (see
-/// [`FitProgress`]). The callback only observes: the result is the same.
-///
-/// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
-/// module documentation on all samples. Above, the ellipsoid and the whole
-/// continuation run first on one sample in each run of `s = ⌈N / 10 000⌉`
-/// (a [`subsample`] of about [`WARM_START_SAMPLES`]), and one LM stage runs on all N
-/// samples: the requested model from the subsample's optimum, when that
-/// fits all samples better than the subsample's optimum of the order-0
-/// model of the structure (e.g. `linear`; one cost pass tells). LM only
-/// accepts steps that lower the cost, so the result is then better than
-/// that order-0 model on all samples. Otherwise (a subsample unlike the
-/// rest) the order-0 model is refined on all samples first and the
-/// requested model starts from its optimum, so the result is never worse
-/// than the all-sample order-0 fit. The all-sample stage starts within
-/// about 10–20 of its standard errors of the optimum and needs two
-/// normal-equations passes over the data (plus the cost pass), instead of
-/// about twelve for the four stages from the ellipsoid.
-/// [`FitReport::stages`] lists the subsample stages with their sample count.
-pub fn fit_weighted_with_progress(
+/// [`fit`] of slices with per-sample weights, calling `progress` at every
+/// LM iteration.
+pub(crate) fn fit_weighted_with_progress(
     m: &[[f64; 3]],
     f: &[f64],
     weights: Option<&[f64]>,
@@ -372,7 +472,7 @@ pub fn fit_weighted_with_progress(
     fit_scanned((m, f, weights), options, &sums, progress)
 }
 
-/// [`fit_weighted_with_progress`] after [`scan_inputs`] (for callers that
+/// [`fit`] after [`scan_inputs`] (for callers that
 /// must check the inputs before they fit, such as
 /// [`crate::calibrate::select::calibrate`], without a second pass).
 pub(crate) fn fit_scanned(
@@ -442,19 +542,9 @@ pub(crate) fn fit_scanned(
     })
 }
 
-/// Adds the drift terms of `covariates` to the static fit `fit` of
-/// `(m, f, weights)` as a further continuation stage on all samples: LM
-/// starts at the static optimum with every drift coefficient at 0 and only
-/// accepts steps that lower the cost, so the in-sample RMS cannot rise
-/// above the static fit's. The covariates are centred on their medians and
-/// scaled by their standard deviations ([`crate::model::covariate`]).
-/// [`fit_covariates`] fits the static model and the drifts together, with
-/// a warm start on a subsample for large inputs.
-///
-/// Refuses, unless `force`, a temperature span below
-/// [`MIN_TEMPERATURE_SPAN`], a covariate with fewer distinct values than
-/// its order + 1, and a drift term whose variance inflation exceeds
-/// [`MAX_DRIFT_INFLATION`] ([`Error::PoorCoverage`], with the reason).
+crate::internal! {
+/// Adds the drift stage to the static fit `fit` (see [`fit`], with
+/// covariates).
 pub fn fit_drift(
     (m, f, weights): Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -465,9 +555,10 @@ pub fn fit_drift(
     let described = describe_covariates(m.len(), covariates, force)?;
     drift_from_static((m, f, weights), covariates, &described, fit, options, force)
 }
+}
 
 /// The covariates' description and fitting basis, after the span and
-/// distinct-value checks of [`fit_drift`].
+/// distinct-value checks of [`fit`].
 struct Described {
     bases: Vec<(CovariateSpec, CovariateBasis)>,
     ranges: Vec<[f64; 2]>,
@@ -539,7 +630,7 @@ fn columns<'a>(covariates: &[CovariateInput<'a>]) -> [Option<&'a [f64]>; MAX_COV
 
 /// The covariates' bases (reference = median, spread = standard
 /// deviation) and value columns for a drift model, after the checks of
-/// [`fit_drift`] (a column of the wrong length; unless `force`, a
+/// [`fit`] (a column of the wrong length; unless `force`, a
 /// temperature span below [`MIN_TEMPERATURE_SPAN`] or too few distinct
 /// values for the order).
 #[allow(clippy::type_complexity)]
@@ -615,7 +706,7 @@ pub(crate) fn plain_covariates(
         .collect()
 }
 
-/// [`fit_drift`] after [`describe_covariates`]: LM on all samples from the
+/// [`fit`] after [`describe_covariates`]: LM on all samples from the
 /// static optimum.
 fn drift_from_static(
     (m, f, weights): Data<'_>,
@@ -897,7 +988,7 @@ fn refined(
 }
 
 /// The drift model of a fit with covariates `covariates` made by
-/// [`fit_drift`] (the same centring and scaling of each covariate), to
+/// [`fit`] (the same centring and scaling of each covariate), to
 /// evaluate its residuals sample by sample.
 pub(crate) fn drift_model(
     covariates: &[CovariateInput<'_>],
@@ -925,47 +1016,18 @@ pub(crate) fn drift_model(
     )
 }
 
-/// `se_tol` of the all-sample drift stage of [`fit_covariates`]: it stops
+/// `se_tol` of the all-sample drift stage of [`fit`]: it stops
 /// when the remaining Gauss–Newton step is below 1e-4 of a standard error
 /// (tighter than [`WARM_SE_TOL`]: its steps after the first cost a
 /// gradient pass, a tenth of a normal-equations pass).
 pub const DRIFT_SE_TOL: f64 = 1e-4;
 
-/// Most chord steps of the all-sample drift stage of [`fit_covariates`]
+/// Most chord steps of the all-sample drift stage of [`fit`]
 /// before it hands over to LM.
 const MAX_CHORD_STEPS: usize = 6;
 
-/// Fits the static model of `options` and the drift terms of `covariates`
-/// to `(m, f, weights)`: the result of [`fit_drift`] after
-/// [`fit_weighted`], with the same checks and refusals.
-///
-/// Up to [`WARM_START_ABOVE`] samples (or without `options.warm_start`)
-/// it is exactly that. Above, as the static fit
-/// ([`fit_weighted_with_progress`]), the ellipsoid and the static
-/// continuation run on a [`subsample`] of about [`WARM_START_SAMPLES`],
-/// and so does the drift stage, from the static optimum with the drift
-/// coefficients at 0 (the covariates scaled as on all samples). One
-/// normal-equations pass on all samples at the subsample's drift optimum
-/// (about 10–20 standard errors from the all-sample optimum) gives `JᵀJ`;
-/// then chord steps `δ = -(JᵀJ)⁻¹ Jᵀr`, each verified by a gradient pass
-/// ([`DriftProblem::gradient`]: `Jᵀr` and `Σr²` without `JᵀJ`) and
-/// accepted only when it lowers the cost, until the remaining step is
-/// below [`DRIFT_SE_TOL`] standard errors. `JᵀJ` changes by a relative
-/// ~1e-4 over such a distance, so each chord step gains about four digits
-/// after the first, Gauss–Newton, step: one normal-equations pass and two
-/// gradient passes in all, where LM from the static optimum on all
-/// samples needs about ten passes (and the static fit's own all-sample
-/// stage, two more, is not run). The standard errors come from that
-/// `JᵀJ` and the final cost.
-///
-/// The result must lie below the static model's cost at the subsample's
-/// static optimum on all samples (one cost pass), which
-/// [`DriftFit::static_rms`] then reports: the all-sample static optimum,
-/// which is not computed, is below it by about `P_static / 20 000` of the
-/// RMS, and the drift optimum below that. When the result is not below it
-/// (a subsample unlike the rest of the data), the fit falls back to
-/// [`fit_weighted`] and [`fit_drift`]; when a chord step does not lower the
-/// cost, to LM from the current point.
+crate::internal! {
+/// [`fit`] with covariates, on slices (see [`fit`]).
 pub fn fit_covariates(
     (m, f, weights): Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -975,8 +1037,9 @@ pub fn fit_covariates(
     let sums = scan_inputs(m, f, &options.model, weights)?;
     fit_covariates_scanned((m, f, weights), covariates, options, &sums, force)
 }
+}
 
-/// [`fit_covariates`] after [`scan_inputs`].
+/// [`fit`] after [`scan_inputs`].
 pub(crate) fn fit_covariates_scanned(
     data: Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -995,7 +1058,7 @@ pub(crate) fn fit_covariates_scanned(
     drift_from_static(data, covariates, &described, fit, options, force)
 }
 
-/// The warm-started path of [`fit_covariates`]; `None` when it falls back.
+/// The warm-started path of [`fit`]; `None` when it falls back.
 fn warm_drift(
     data: Data<'_>,
     covariates: &[CovariateInput<'_>],
@@ -1124,7 +1187,7 @@ fn warm_drift(
     .map(Some)
 }
 
-/// The all-sample stage of [`fit_covariates`]: chord steps with the `JᵀJ`
+/// The all-sample stage of [`fit`]: chord steps with the `JᵀJ`
 /// of `ne0` (at `p0`), each verified by a gradient pass, until the
 /// remaining step is below [`DRIFT_SE_TOL`] standard errors (and
 /// `options.lm.se_tol`); LM from the current point when a step does not
@@ -1322,8 +1385,10 @@ struct Solved {
     stages: Vec<Stage>,
 }
 
+crate::internal! {
 /// Readings, references and optional weights of a fit.
-pub(crate) type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
+pub type Data<'a> = (&'a [[f64; 3]], &'a [f64], Option<&'a [f64]>);
+}
 
 /// Where an LM stage starts: a point, or a point whose normal equations
 /// are already known.
@@ -1439,7 +1504,7 @@ fn from_ellipsoid(
     })
 }
 
-/// The warm-started fit of [`fit_weighted_with_progress`] for large N.
+/// The warm-started fit of [`fit`] for large N.
 fn warm_started(
     data: Data<'_>,
     sums: &Sums,
@@ -1628,7 +1693,7 @@ mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap()
-                .install(|| fit(&s.m, &s.f, &FitOptions::new(ModelSpec::poly(3).unwrap())))
+                .install(|| fit(&s, &FitOptions::new(ModelSpec::poly(3).unwrap())))
                 .unwrap()
         };
         let (a, b) = (run(1), run(2));
@@ -1652,7 +1717,7 @@ mod tests {
         let n = WARM_START_ABOVE + 20_011;
         let (s, _) = problem_data(n);
         let spec = ModelSpec::poly(3).unwrap();
-        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let warm = fit(&s, &FitOptions::new(spec)).unwrap();
         let exact = fit_exact(&s.m, &s.f, None, &FitOptions::new(spec));
         assert!(exact.stages.iter().all(|st| st.samples == n));
         let sub = n.div_ceil(n.div_ceil(WARM_START_SAMPLES));
@@ -1679,7 +1744,7 @@ mod tests {
                 se[i]
             );
         }
-        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let linear = fit(&s, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         assert_eq!(linear.stages.last().unwrap().samples, n);
         assert!(warm.rms_after < linear.rms_after);
         // The raw directions are measured about the ellipsoid's centre in
@@ -1691,7 +1756,7 @@ mod tests {
             .num_threads(1)
             .build()
             .unwrap()
-            .install(|| fit(&s.m, &s.f, &FitOptions::new(spec)))
+            .install(|| fit(&s, &FitOptions::new(spec)))
             .unwrap();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&one.internal), bits(&warm.internal));
@@ -1714,7 +1779,7 @@ mod tests {
             s.m[k][0] = x * (1.0 + 1e-7 * x);
         }
         let spec = ModelSpec::poly(3).unwrap();
-        let warm = fit(&s.m, &s.f, &FitOptions::new(spec)).unwrap();
+        let warm = fit(&s, &FitOptions::new(spec)).unwrap();
         let full: Vec<&str> = warm
             .stages
             .iter()
@@ -1726,7 +1791,7 @@ mod tests {
         assert!(warm.termination.converged());
         let rel = (warm.rms_after - exact.rms_after).abs() / exact.rms_after;
         assert!(rel < 1e-9, "{} vs {}", warm.rms_after, exact.rms_after);
-        let linear = fit(&s.m, &s.f, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
+        let linear = fit(&s, &FitOptions::new(ModelSpec::LINEAR)).unwrap();
         assert!(warm.rms_after <= linear.rms_after);
     }
 
@@ -1753,7 +1818,7 @@ mod tests {
         let (s, _) = problem_data(n);
         let mut last = f64::INFINITY;
         for name in ["linear", "poly1", "poly2", "poly3"] {
-            let rep = fit(&s.m, &s.f, &FitOptions::new(name.parse().unwrap())).unwrap();
+            let rep = fit(&s, &FitOptions::new(name.parse().unwrap())).unwrap();
             assert_eq!(rep.stages.last().unwrap().samples, n);
             assert!(
                 rep.rms_after <= last * (1.0 + 1e-12),

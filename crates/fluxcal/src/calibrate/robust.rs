@@ -5,7 +5,7 @@
 //! pull every parameter. Two remedies, usable together:
 //!
 //! - **Huber IRLS** (`--robust huber`): iteratively reweighted least squares
-//!   on top of [`crate::calibrate::fit::fit_weighted`]. With residuals `r_k = |B(m_k)| -
+//!   on top of [`crate::fit()`]. With residuals `r_k = |B(m_k)| -
 //!   F_k` (paper eq. 7) and the robust scale `s = 1.4826 · median|r_k -
 //!   median r|` (the MAD, equal to σ for Gaussian noise), each sample gets the
 //!   Huber weight `w_k = min(1, c s / |r_k|)` with `c = 1.345` (95 %
@@ -338,7 +338,7 @@ fn fit_robust_exact(
 
 /// What a fit over the whole sample table needs to refit under new weights
 /// and to evaluate residuals: the static model, or the model with
-/// covariates ([`fit_drift`]).
+/// covariates ([`crate::fit()`]).
 pub(crate) struct Fitter<'a> {
     /// Raw readings, input units.
     pub(crate) m: &'a [[f64; 3]],
@@ -348,7 +348,7 @@ pub(crate) struct Fitter<'a> {
     pub(crate) options: &'a FitOptions,
     /// Covariate columns (empty for a static fit).
     pub(crate) covariates: &'a [CovariateInput<'a>],
-    /// Passed on to [`fit_drift`]'s refusals.
+    /// Passed on to [`crate::fit()`]'s refusals.
     pub(crate) force: bool,
 }
 
@@ -942,7 +942,7 @@ fn summary(
 mod tests {
     use super::*;
     use crate::sim::simulate::{random_fields, rng, synthesize, unit_test_sensor as sensor};
-    use crate::{fit, ModelSpec, Params};
+    use crate::{ModelSpec, Params};
 
     /// 300 clean samples at 2 nT noise plus 6 with the reference off by
     /// 300–800 nT.
@@ -965,7 +965,7 @@ mod tests {
     fn rejection_finds_the_outliers_and_recovers_the_offsets() {
         let (m, f, bad) = data();
         let opts = FitOptions::new(ModelSpec::LINEAR);
-        let plain = fit(&m, &f, &opts).unwrap();
+        let plain = fit_weighted(&m, &f, None, &opts).unwrap();
         let lines: Vec<u64> = (0..m.len() as u64).map(|i| i + 2).collect();
         let rob = fit_robust(
             &m,
@@ -1038,7 +1038,7 @@ mod tests {
             &mut r,
         );
         let opts = FitOptions::new(ModelSpec::LINEAR);
-        let report = fit(&d.m, &d.f, &opts).unwrap();
+        let report = crate::calibrate::fit::fit(&d, &opts).unwrap();
         let fitter = Fitter {
             m: &d.m,
             f: &d.f,

@@ -57,16 +57,8 @@ use crate::solve::quadric::decompose;
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 
-/// The vector reference of a fit: one field vector per sample in the
-/// reference's frame (same unit as the scalar reference), and the names of
-/// its three columns (stored in the calibration file as the frame).
-#[derive(Debug, Clone, PartialEq)]
-pub struct VectorReference {
-    /// `B_ref,k`, reference units.
-    pub values: Vec<[f64; 3]>,
-    /// The columns it was read from, e.g. `["bx", "by", "bz"]`.
-    pub columns: [String; 3],
-}
+use crate::samples::SampleView;
+pub use crate::samples::VectorReference;
 
 /// Vector and scalar RMS figures of a vector-reference fit, reference
 /// units, eq. 8 style (`N - 1` in the denominator).
@@ -857,7 +849,7 @@ fn promote(from: BasisModel, to: BasisModel, p: &[f64], n_drift: usize) -> Vec<f
 /// RMS figures are measured against (e.g. `|B_ref|`), `frame` names the
 /// reference columns. With `covariates`, their drift terms are added as a
 /// last stage on all samples, with the checks of
-/// [`crate::calibrate::fit::fit_drift`] (refused unless `force`).
+/// [`crate::fit()`] (refused unless `force`).
 ///
 /// Above [`WARM_START_ABOVE`] samples (and `options.warm_start`) the start
 /// and the continuation run on a [`subsample`] of about
@@ -868,14 +860,11 @@ fn promote(from: BasisModel, to: BasisModel, p: &[f64], n_drift: usize) -> Vec<f
 /// [`crate::calibrate::fit::fit`]'s; [`crate::calibrate::select::calibrate`]
 /// reports those of its [`SeMethod`] ([`crate::calibrate::uncertainty`]).
 pub fn fit_vector(
-    data: (&[[f64; 3]], &[f64]),
-    b_ref: &[[f64; 3]],
-    frame: &[String; 3],
+    samples: SampleView<'_>,
     covariates: &[CovariateInput<'_>],
     options: &FitOptions,
-    force: bool,
 ) -> Result<VectorFit> {
-    fit_vector_se(data, b_ref, frame, covariates, options, force, None)
+    fit_vector_se(samples, covariates, options, None)
 }
 
 /// [`fit_vector`] with the standard errors of `se = (method, time_series)`
@@ -890,14 +879,19 @@ pub fn fit_vector(
 /// [`FitReport::se`] records it with the iid figures of the calibration
 /// parameters, [`Alignment::iid_std_errors_deg`] those of the angles.
 pub(crate) fn fit_vector_se(
-    (m, f): (&[[f64; 3]], &[f64]),
-    b_ref: &[[f64; 3]],
-    frame: &[String; 3],
+    samples: SampleView<'_>,
     covariates: &[CovariateInput<'_>],
     options: &FitOptions,
-    force: bool,
     se: Option<(SeMethod, bool)>,
 ) -> Result<VectorFit> {
+    let (m, f, force) = (samples.m, samples.f, options.force);
+    let reference = samples.reference.ok_or_else(|| {
+        Error::option(
+            "reference",
+            "a vector fit needs the samples' vector reference",
+        )
+    })?;
+    let (b_ref, frame) = (&reference.values[..], &reference.columns);
     let spec = options.model;
     spec.validate()?;
     options.lm.validate()?;
@@ -1306,15 +1300,15 @@ mod tests {
         for seed in 0..reps as u64 {
             let run = ar1_coil(300, rho, 900 + seed);
             for (k, &method) in methods.iter().enumerate() {
-                let fit = fit_vector_se(
-                    (&run.m, &run.f),
-                    &run.b_ref,
-                    &frame,
-                    &[],
-                    &options,
-                    false,
-                    Some((method, true)),
-                )
+                let reference = VectorReference {
+                    values: run.b_ref.clone(),
+                    columns: frame.clone(),
+                };
+                let view = SampleView {
+                    reference: Some(&reference),
+                    ..SampleView::new(&run.m, &run.f)
+                };
+                let fit = fit_vector_se(view, &[], &options, Some((method, true)))
                 .unwrap();
                 let summary = fit.report.se.as_ref().unwrap();
                 assert_eq!(summary.method, method);
@@ -1394,7 +1388,15 @@ mod tests {
         let run = ar1_coil(150, 0.9, 3);
         let frame = ["bx", "by", "bz"].map(String::from);
         let options = FitOptions::new(ModelSpec::LINEAR);
-        let fit = fit_vector((&run.m, &run.f), &run.b_ref, &frame, &[], &options, false).unwrap();
+        let reference = VectorReference {
+            values: run.b_ref.clone(),
+            columns: frame.clone(),
+        };
+        let view = SampleView {
+            reference: Some(&reference),
+            ..SampleView::new(&run.m, &run.f)
+        };
+        let fit = fit_vector(view, &[], &options).unwrap();
         assert!(fit.report.se.is_none());
         let model = DriftModel::new(
             BasisModel {
@@ -1447,11 +1449,11 @@ mod tests {
         let mut co = crate::calibrate::select::CalibrateOptions::new(
             crate::calibrate::select::ModelChoice::Fixed(ModelSpec::LINEAR),
         );
-        co.reference = Some(VectorReference {
-            values: run.b_ref.clone(),
-            columns: frame.clone(),
-        });
-        let cal = crate::calibrate::select::calibrate(&run.m, &run.f, &co).unwrap();
+        let samples = crate::samples::Samples {
+            reference: Some(reference.clone()),
+            ..crate::samples::Samples::new(run.m.clone(), run.f.clone())
+        };
+        let cal = crate::calibrate::select::calibrate(&samples, &co).unwrap();
         let expected = if uncertainty::is_time_series(&run.m, false) {
             SeMethod::Jackknife
         } else {
@@ -1459,7 +1461,7 @@ mod tests {
         };
         assert_eq!(cal.report.se.as_ref().unwrap().method, expected);
         co.se = SeMethod::Jackknife;
-        let cal = crate::calibrate::select::calibrate(&run.m, &run.f, &co).unwrap();
+        let cal = crate::calibrate::select::calibrate(&samples, &co).unwrap();
         let summary = cal.report.se.as_ref().unwrap();
         assert_eq!(summary.method, SeMethod::Jackknife);
         assert_eq!(summary.blocks, Some(20));

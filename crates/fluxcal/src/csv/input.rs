@@ -43,44 +43,23 @@ pub struct ReadOptions {
     /// Lines before the header to ignore (a logger's preamble); line
     /// numbers stay the file's. See [`CsvInput::from_reader_skipping`].
     pub skip_lines: u64,
+    /// Read with the csv crate only, without the block-parallel fast path:
+    /// the same samples and errors, slower; the reference the fast path is
+    /// tested against.
+    pub exact: bool,
+    /// The input's length in bytes, to size the samples once (for a path
+    /// the file's size is used when `None`).
+    pub size_hint: Option<u64>,
+    /// Told the number of input bytes read after each batch of rows.
+    pub progress: Option<crate::samples::Observer<u64>>,
+    /// The fast path's block and piece sizes in bytes (1 MiB and 64 KiB
+    /// when `None`): for the fuzz targets, so that short inputs cross
+    /// block and piece boundaries. Same results with any sizes.
+    #[doc(hidden)]
+    pub block_sizes: Option<(usize, usize)>,
 }
 
-/// A malformed row that was skipped.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SkippedRow {
-    /// 1-based line number.
-    pub line: u64,
-    /// What was wrong.
-    pub reason: String,
-}
-
-/// Samples read from a CSV file.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Table {
-    /// Raw readings, input units.
-    pub m: Vec<[f64; 3]>,
-    /// Reference magnitudes.
-    pub f: Vec<f64>,
-    /// 1-based line number of each sample in the file.
-    pub lines: Vec<u64>,
-    /// The first [`SKIPPED_KEPT`](crate::csv::SKIPPED_KEPT) rows skipped
-    /// with `skip_bad` (memory stays constant however many rows are
-    /// malformed; [`Table::skipped_rows`] counts them all).
-    pub skipped: Vec<SkippedRow>,
-    /// How many rows were skipped with `skip_bad`, in all.
-    pub skipped_rows: u64,
-}
-
-impl Table {
-    /// Counts a row skipped with `skip_bad`, keeping it if it is among the
-    /// first [`SKIPPED_KEPT`](crate::csv::SKIPPED_KEPT).
-    pub fn skip(&mut self, row: SkippedRow) {
-        self.skipped_rows += 1;
-        if self.skipped.len() < crate::csv::SKIPPED_KEPT {
-            self.skipped.push(row);
-        }
-    }
-}
+pub use crate::samples::{Samples, SkippedRow};
 
 pub(crate) fn display(path: &Path) -> PathBuf {
     if path.as_os_str() == STDIO {
@@ -119,6 +98,33 @@ pub(super) fn data_err(
         line,
         column: column.map(String::from),
         message: message.into(),
+        option: None,
+    }
+}
+
+/// [`data_err`] whose message names the option `option` in backticks.
+pub(super) fn data_err_option(
+    path: &Path,
+    line: u64,
+    column: Option<&str>,
+    option: &str,
+    message: impl Into<String>,
+) -> Error {
+    match data_err(path, line, column, message) {
+        Error::Data {
+            path,
+            line,
+            column,
+            message,
+            ..
+        } => Error::Data {
+            path,
+            line,
+            column,
+            message,
+            option: Some(option.into()),
+        },
+        other => other,
     }
 }
 
@@ -253,7 +259,7 @@ impl CsvInput {
     }
 
     /// The header row.
-    pub fn headers(&self) -> &csv::ByteRecord {
+    pub(crate) fn headers(&self) -> &csv::ByteRecord {
         &self.headers
     }
 
@@ -311,7 +317,7 @@ impl CsvInput {
     }
 
     /// Reads the next record into `rec`; `Ok(false)` at the end.
-    pub fn next_record(&mut self, rec: &mut csv::ByteRecord) -> Result<bool> {
+    pub(crate) fn next_record(&mut self, rec: &mut csv::ByteRecord) -> Result<bool> {
         let result = self.reader.read_byte_record(rec);
         // Borrowed only after the read: the reader itself extends the window.
         let mut window = self.window.borrow_mut();
@@ -504,12 +510,13 @@ pub(super) fn skip_preamble(
     // The input ended within or right after the skipped lines. A last line
     // without a line break counts, as in a text editor.
     let have = breaks + u64::from(open_line);
-    Err(data_err(
+    Err(data_err_option(
         path,
         0,
         None,
+        "skip_lines",
         format!(
-            "the file has only {have} line{}; --skip-lines {lines} leaves no header",
+            "the file has only {have} line{}; `skip_lines` {lines} leaves no header",
             if have == 1 { "" } else { "s" }
         ),
     ))

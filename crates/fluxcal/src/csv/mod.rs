@@ -21,24 +21,18 @@ mod output;
 pub mod prep;
 mod read;
 
-pub use apply::{
-    apply_csv, apply_csv_drift, apply_csv_exact, apply_csv_with_progress, ApplyOptions,
-    ApplySummary, MAX_DIGITS, SKIPPED_KEPT,
-};
+pub use apply::{apply, ApplyDrift, ApplyOptions, ApplySummary, MAX_DIGITS, SKIPPED_KEPT};
 pub(crate) use input::display;
 pub use input::{
     input_len, max_line_bytes, open_input, parse_field, read_json_text, set_max_line_bytes,
-    Columns, CsvInput, ReadOptions, SkippedRow, Table, DEFAULT_MAX_LINE_BYTES, MAX_JSON_BYTES,
+    Columns, CsvInput, ReadOptions, Samples, SkippedRow, DEFAULT_MAX_LINE_BYTES, MAX_JSON_BYTES,
     STDIO,
 };
 pub use output::{
     ensure_distinct, ensure_distinct_all, remove_temporary_files, write_atomic, AtomicFile,
     OutputSet,
 };
-pub use read::{
-    read_column_at_lines, read_samples, read_samples_exact_from_reader, read_samples_from_reader,
-    read_samples_sized_from_reader, read_samples_with_progress, sample_columns,
-};
+pub use read::{read_column_at_lines, read_samples, sample_columns, Source};
 
 #[cfg(test)]
 mod tests {
@@ -121,7 +115,7 @@ mod tests {
             skip_bad,
             ..ApplyOptions::default()
         };
-        let s = apply_csv(&params, &good, &out, &opts(false)).unwrap();
+        let s = apply(&params, &good, &out, &opts(false)).unwrap();
         assert_eq!(s.rows, n as u64);
         let text = std::fs::read_to_string(&out).unwrap();
         let mut lines = text.lines();
@@ -130,11 +124,11 @@ mod tests {
             assert!(row.starts_with(&format!("{}.5,", k)), "{row}");
             assert!(row.contains(&format!(",r{k},")), "{row}");
         }
-        let err = apply_csv(&params, &path, &out, &opts(false))
+        let err = apply(&params, &path, &out, &opts(false))
             .unwrap_err()
             .to_string();
         assert!(err.contains(&format!(":{late}:")), "{err}");
-        let s = apply_csv(&params, &path, &out, &opts(true)).unwrap();
+        let s = apply(&params, &path, &out, &opts(true)).unwrap();
         assert_eq!(s.rows, n as u64 - 2);
         let lines: Vec<u64> = s.skipped.iter().map(|s| s.line).collect();
         assert_eq!(lines, vec![late, late + 1]);
@@ -353,12 +347,14 @@ mod fast_equivalence {
                 line,
                 column,
                 message,
+                option,
                 ..
             }) => Err(Error::Data {
                 path: as_path.to_path_buf(),
                 line: if line > 0 { line + k } else { 0 },
                 column,
                 message,
+                option,
             }
             .to_string()),
             Err(e) => Err(e.to_string()),
@@ -366,7 +362,7 @@ mod fast_equivalence {
     }
 
     /// The line numbers of a table.
-    fn table_lines(t: &mut Table) -> Vec<&mut u64> {
+    fn table_lines(t: &mut Samples) -> Vec<&mut u64> {
         t.lines
             .iter_mut()
             .chain(t.skipped.iter_mut().map(|s| &mut s.line))
@@ -390,16 +386,17 @@ mod fast_equivalence {
             field: (selector & 1 == 1).then_some(49_000.0),
             skip_bad: selector & 2 != 0,
             skip_lines: 0,
+            ..ReadOptions::default()
         }
     }
 
     /// A result as comparable text: the table, or the error's message.
-    fn outcome(r: Result<Table>) -> std::result::Result<Table, String> {
+    fn outcome(r: Result<Samples>) -> std::result::Result<Samples, String> {
         r.map_err(|e| e.to_string())
     }
 
     /// The table's values to the bit (`PartialEq` on f64 says -0 == 0).
-    fn bits(t: &Table) -> Vec<u64> {
+    fn bits(t: &Samples) -> Vec<u64> {
         t.m.iter()
             .flatten()
             .chain(&t.f)
@@ -413,7 +410,7 @@ mod fast_equivalence {
         route: Route,
         chunk: usize,
         fail: Option<usize>,
-    ) -> Result<Table> {
+    ) -> Result<Samples> {
         let reader = Chunked {
             data: text.to_vec(),
             pos: 0,
@@ -430,7 +427,7 @@ mod fast_equivalence {
         route: Route,
         chunk: usize,
         fail: Option<usize>,
-    ) -> std::result::Result<Table, String> {
+    ) -> std::result::Result<Samples, String> {
         outcome(read_raw(text, opts, route, chunk, fail))
     }
 
@@ -488,11 +485,11 @@ mod fast_equivalence {
         // counts); only empty lines after the preamble: where the header
         // should be.
         for (text, skip, want) in [
-            (&b""[..], 1, "gen.csv: the file has only 0 lines; --skip-lines 1 leaves no header"),
-            (b"a\nb", 5, "gen.csv: the file has only 2 lines; --skip-lines 5 leaves no header"),
-            (b"a\nb\n", 2, "gen.csv: the file has only 2 lines; --skip-lines 2 leaves no header"),
-            (b"a\r\n", 1, "gen.csv: the file has only 1 line; --skip-lines 1 leaves no header"),
-            (b"a\r", 1, "gen.csv: the file has only 1 line; --skip-lines 1 leaves no header"),
+            (&b""[..], 1, "gen.csv: the file has only 0 lines; `skip_lines` 1 leaves no header"),
+            (b"a\nb", 5, "gen.csv: the file has only 2 lines; `skip_lines` 5 leaves no header"),
+            (b"a\nb\n", 2, "gen.csv: the file has only 2 lines; `skip_lines` 2 leaves no header"),
+            (b"a\r\n", 1, "gen.csv: the file has only 1 line; `skip_lines` 1 leaves no header"),
+            (b"a\r", 1, "gen.csv: the file has only 1 line; `skip_lines` 1 leaves no header"),
             (b"a\r\r", 1, "gen.csv:2: only empty lines follow the 1 skipped line: expected a header row such as 'x,y,z,f'"),
             (b"a\nb\n\n\r\n", 2, "gen.csv:3: only empty lines follow the 2 skipped lines: expected a header row such as 'x,y,z,f'"),
         ] {

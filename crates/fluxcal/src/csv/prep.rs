@@ -17,7 +17,7 @@
 //! `s = sqrt(Σ_i var_i)` over the three axes, in input units (for white noise
 //! of standard deviation σ per axis, `s ≈ √3 σ`).
 
-use super::{CsvInput, ReadOptions, SkippedRow, Table};
+use super::{CsvInput, ReadOptions, Samples, SkippedRow};
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 use std::path::Path;
@@ -49,7 +49,7 @@ pub struct Segment {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prepared {
     /// One sample per kept segment (`lines` holds each one's first line).
-    pub table: Table,
+    pub samples: Samples,
     /// Every segment, kept or not, in file order.
     pub segments: Vec<Segment>,
     /// The spread above which a segment counts as not still, input units.
@@ -74,7 +74,7 @@ impl Prepared {
 }
 
 /// Mean and spread of the samples `idx` of a table.
-fn summarize(table: &Table, idx: impl Iterator<Item = usize> + Clone) -> ([f64; 3], f64, f64) {
+fn summarize(table: &Samples, idx: impl Iterator<Item = usize> + Clone) -> ([f64; 3], f64, f64) {
     let mut n = 0usize;
     let mut sum = [0.0; 3];
     let mut sf = 0.0;
@@ -133,8 +133,28 @@ pub const LABEL_THRESHOLD_FACTOR: f64 = 5.0;
 /// sample. A group whose spread exceeds `threshold` is dropped;
 /// without a threshold, it is [`LABEL_THRESHOLD_FACTOR`] times the median
 /// spread of the groups of two or more samples.
+///
+/// ```
+/// use fluxcal::csv::prep::average_by_label;
+/// use fluxcal::Samples;
+///
+/// let samples = Samples {
+///     lines: vec![2, 3, 4, 5],
+///     ..Samples::new(
+///         vec![[1.0, 0.0, 0.0], [1.2, 0.0, 0.0], [0.0, 5.0, 0.0], [0.0, 5.0, 0.0]],
+///         vec![1.0; 4],
+///     )
+/// };
+/// let labels = ["a", "a", "", "b"].map(String::from);
+/// let p = average_by_label(&samples, &labels, Some(1.0))?;
+/// // One averaged sample per position; the unlabelled row belongs to none.
+/// assert_eq!(p.samples.m, vec![[1.1, 0.0, 0.0], [0.0, 5.0, 0.0]]);
+/// assert_eq!(p.samples.lines, vec![2, 5]);
+/// assert_eq!(p.unlabelled, 1);
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn average_by_label(
-    table: &Table,
+    table: &Samples,
     labels: &[String],
     threshold: Option<f64>,
 ) -> Result<Prepared> {
@@ -203,11 +223,11 @@ pub fn average_by_label(
     Ok(p)
 }
 
-fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> Result<Prepared> {
-    let mut out = Table {
+fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Samples) -> Result<Prepared> {
+    let mut out = Samples {
         skipped: table.skipped.clone(),
         skipped_rows: table.skipped_rows,
-        ..Table::default()
+        ..Samples::default()
     };
     for s in segments.iter().filter(|s| s.kept) {
         out.m.push(s.mean);
@@ -238,7 +258,7 @@ fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Table) -> 
         )));
     }
     Ok(Prepared {
-        table: out,
+        samples: out,
         segments,
         threshold,
         threshold_auto: auto,
@@ -295,7 +315,7 @@ pub const MOVING_FRACTION: f64 = 0.05;
 /// Without a threshold it is [`STILL_THRESHOLD_FACTOR`] times the lower
 /// quartile of the windowed spreads; this assumes the sensor was still for
 /// at least a quarter of the log.
-pub fn detect_stationary(table: &Table, options: &StationaryOptions) -> Result<Prepared> {
+pub fn detect_stationary(table: &Samples, options: &StationaryOptions) -> Result<Prepared> {
     check_threshold(options.threshold)?;
     let n = table.m.len();
     let w = options.window;
@@ -358,7 +378,7 @@ pub fn detect_stationary(table: &Table, options: &StationaryOptions) -> Result<P
         let len = i - start;
         let reason = if len < options.min_samples {
             Some(format!(
-                "too short: {len} samples < {} (--min-still)",
+                "too short: {len} samples < {} (`min_samples`)",
                 options.min_samples
             ))
         } else if spread > 2.0 * threshold {
@@ -397,7 +417,7 @@ pub fn read_labelled(
     path: &Path,
     options: &ReadOptions,
     label_column: &str,
-) -> Result<(Table, Vec<String>)> {
+) -> Result<(Samples, Vec<String>)> {
     let mut input = CsvInput::open_skipping(path, options.skip_lines)?;
     let cols = &options.columns;
     let (idx, fidx) = super::sample_columns(&input, options)?;
@@ -408,7 +428,7 @@ pub fn read_labelled(
         .map(String::as_str)
         .chain(cols.reference.as_deref())
         .collect();
-    let mut table = Table::default();
+    let mut table = Samples::default();
     let mut labels = Vec::new();
     let mut rec = ::csv::ByteRecord::new();
     let data_err = |line: u64, column: Option<&str>, message: String| Error::Data {
@@ -420,6 +440,7 @@ pub fn read_labelled(
         line,
         column: column.map(String::from),
         message,
+        option: None,
     };
     loop {
         match input.next_record(&mut rec) {
@@ -487,14 +508,13 @@ mod tests {
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
 
-    fn table(m: Vec<[f64; 3]>) -> Table {
+    fn table(m: Vec<[f64; 3]>) -> Samples {
         let n = m.len();
-        Table {
+        Samples {
             m,
             f: vec![1.0; n],
             lines: (2..n as u64 + 2).collect(),
-            skipped: vec![],
-            skipped_rows: 0,
+            ..Samples::default()
         }
     }
 
@@ -533,9 +553,9 @@ mod tests {
             assert!((1.2..2.4).contains(&s.spread), "{}", s.spread);
             assert_eq!(s.n, 30);
         }
-        let g2 = &p.table.m[2];
+        let g2 = &p.samples.m[2];
         assert!((g2[0] - 200.0).abs() < 1.0 && (g2[1] + 50.0).abs() < 1.0);
-        assert_eq!(p.table.lines[1], 37);
+        assert_eq!(p.samples.lines[1], 37);
     }
 
     #[test]

@@ -388,6 +388,19 @@ pub fn f32_error(cal: &CalibrationFile) -> Option<(f64, f64, f64, usize)> {
 
 /// Source code applying the calibration in `cal` in double precision
 /// ([`export_with`] with [`Precision::F64`]).
+///
+/// ```
+/// use fluxcal::format::export::{export, Lang};
+/// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
+/// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
+///
+/// let data = synthesize_random(&mag3300_params(), 500, 49_000.0, 1.0, &mut rng(1));
+/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
+/// let file = CalibrationFile::from_calibration(&cal, "nT", None);
+/// let c = export(&file, Lang::C, "mag", Some("cal.json"))?;
+/// assert!(c.contains("mag_apply"));
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn export(
     cal: &CalibrationFile,
     lang: Lang,

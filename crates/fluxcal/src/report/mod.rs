@@ -23,6 +23,7 @@ pub mod plot;
 
 use crate::calibrate::coverage::{self, Coverage};
 use crate::calibrate::fit::FitOptions;
+use crate::samples::SampleView;
 use crate::error::Result;
 use crate::format::CalibrationFile;
 use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, OutsideCounts};
@@ -116,6 +117,18 @@ pub struct ReportInput<'a> {
 
 /// Builds the report of calibration `cal` on samples `m`, `f` (named `input`
 /// in the page); [`build_with`] for covariates and rejected samples.
+///
+/// ```
+/// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
+/// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
+///
+/// let data = synthesize_random(&mag3300_params(), 500, 49_000.0, 1.0, &mut rng(2));
+/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
+/// let file = CalibrationFile::from_calibration(&cal, "nT", None);
+/// let report = fluxcal::report::build(&file, &data.m, &data.f, "simulated")?;
+/// assert!(report.html.contains("<svg") && report.rms_after < report.rms_before);
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> Result<Report> {
     build_with(
         cal,
@@ -204,7 +217,7 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
             None,
         )
     } else {
-        let (r, counts) = rms_after_drift(&cal.params, covs, m, f, &inp.covariates, inp.outside);
+        let (r, counts) = rms_after_drift(&cal.params, covs, (m, f), &inp.covariates, inp.outside);
         (r.unwrap_or(f64::NAN), Some(counts))
     };
     let rejected = rejected_positions(cal, inp);
@@ -453,7 +466,7 @@ fn models_plot(
     let mut rows: Vec<(String, Vec<f64>)> = Vec::new();
     for name in ["linear", "poly3"] {
         let spec: crate::model::ModelSpec = name.parse()?;
-        let Ok(r) = crate::calibrate::fit::fit(&mk, &fk, &FitOptions::new(spec)) else {
+        let Ok(r) = crate::calibrate::fit::fit(SampleView::new(&mk, &fk), &FitOptions::new(spec)) else {
             return Ok(None);
         };
         let a = r.params.applier();

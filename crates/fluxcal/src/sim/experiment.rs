@@ -5,7 +5,7 @@
 //! This is the logic of `fluxcal demo`; the command only prints and writes
 //! what [`run`] returns.
 
-use crate::calibrate::fit::{fit, fit_covariates, CovariateInput, FitOptions, FitReport};
+use crate::calibrate::fit::{fit_covariates, fit_weighted, CovariateInput, FitOptions, FitReport};
 use crate::error::Result;
 use crate::model::covariate::{rms_after_drift, CovariateKind, CovariateSpec, DriftTerms, Outside};
 use crate::model::metrics;
@@ -157,8 +157,8 @@ fn run_group(
     let recording = record_with_temperature(bench, &strategy, seeds.0, ambient)?;
     let holdout = record_with_temperature(bench, &strategy, seeds.1, ambient)?;
     let (m, f) = (&recording.m, &recording.f);
-    let linear = fit(m, f, &FitOptions::new(ModelSpec::LINEAR))?;
-    let poly3 = fit(m, f, &FitOptions::new(ModelSpec::poly(3)?))?;
+    let linear = fit_weighted(m, f, None, &FitOptions::new(ModelSpec::LINEAR))?;
+    let poly3 = fit_weighted(m, f, None, &FitOptions::new(ModelSpec::poly(3)?))?;
     let temperature = CovariateInput {
         spec: CovariateSpec {
             kind: CovariateKind::Temperature,
@@ -181,8 +181,7 @@ fn run_group(
         let holdout_rms = rms_after_drift(
             &r.params,
             &d.covariates,
-            &holdout.m,
-            &holdout.f,
+            (&holdout.m, &holdout.f),
             &[&holdout.temperature],
             Outside::Clamp,
         );
