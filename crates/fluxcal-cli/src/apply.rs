@@ -65,8 +65,6 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     }
     csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
-    args.covariates
-        .check_used(cal.covariates.as_deref(), &args.calibration)?;
     // What the options leave unsaid, from the layout the fit recorded.
     let layout = cal.layout.as_ref();
     let vector = match (&args.vector.vector, layout) {
@@ -84,6 +82,8 @@ pub fn run(args: ApplyArgs) -> Result<()> {
     named.push(("--mag-col", &args.mag_column));
     named.extend(args.covariates.named());
     crate::distinct_columns(&named)?;
+    args.covariates
+        .check_used(cal.covariates.as_deref(), &args.calibration)?;
     let rotation = match (args.frame, &cal.alignment) {
         (Some(Frame::Reference), None) => {
             return Err(crate::Usage(format!(

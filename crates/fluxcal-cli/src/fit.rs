@@ -593,19 +593,17 @@ fn print_human(
     let u = &file.reference_units().to_string();
     let readings = &file.units;
     if let Some(sel) = &cal.selection {
-        let _ = writeln!(
-            o,
-            "Model choice (--model auto; {} folds, {}): {}",
-            cal.cv.as_ref().map_or(0, |c| c.folds),
-            cal.cv
-                .as_ref()
-                .map_or(format!("seed {}", args.seed.unwrap_or(0)), |c| split_words(
-                    c.split,
-                    c.seed,
-                    c.neighbour_correlation
-                )),
-            sel.rule
-        );
+        let _ =
+            writeln!(
+                o,
+                "Model choice (--model auto; {} folds, {}): {}",
+                cal.cv.as_ref().map_or(0, |c| c.folds),
+                cal.cv.as_ref().map_or(
+                    format!("seed {}", args.seed.unwrap_or(0)),
+                    |c| split_words(c.split, c.seed, c.neighbour_correlation)
+                ),
+                sel.rule
+            );
         // Candidates with covariates are named e.g. poly3+T1+t1.
         let w = sel
             .candidates

@@ -105,10 +105,12 @@ fn the_qmc_log_fits_directly_as_its_tailed_copy() {
     let via_tail = fit_json(&run(copy.to_str().unwrap(), "", &b));
     assert_eq!(direct, via_tail);
     assert_eq!(direct["n"], 22745);
-    // The calibration files differ only in the input's name.
+    // The calibration files differ only in the input's name and the
+    // preamble their layout records.
     let cal = |p: &Path| {
         let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();
         v["fit"].as_object_mut().unwrap().remove("input");
+        v["layout"].as_object_mut().unwrap().remove("skip_lines");
         v
     };
     assert_eq!(cal(&a), cal(&b));
@@ -323,9 +325,8 @@ fn apply_writes_a_clean_csv_without_the_preamble() {
             "-o",
             out.to_str().unwrap(),
         ];
-        if skip {
-            args.extend(["--skip-lines", "2"]);
-        }
+        // The file records --skip-lines 2: the tailed copy says 0.
+        args.extend(["--skip-lines", if skip { "2" } else { "0" }]);
         let o = fluxcal(&args);
         assert!(o.status.success(), "{}", stderr(&o));
         std::fs::read(out).unwrap()

@@ -48,6 +48,8 @@ pub fn report_json(
         "stages": report.stages,
         "skipped_rows": skipped,
         "output": serde_json::Value::Null,
+        "units": file.units,
+        "reference_units": file.reference_units(),
     });
     // As the CLI: only fits with a vector reference gain these keys.
     if let Some(vec) = &cal.vector {

@@ -19,6 +19,7 @@ use fluxcal::calibrate::select::{CalibrateOptions, CvPolicy, ModelChoice};
 use fluxcal::csv::{Columns, ReadOptions};
 use fluxcal::format::CalibrationFile;
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
+use fluxcal::reference::{FieldValue, ReferenceSource};
 use fluxcal::samples::{Column, SampleView, VectorReference};
 use fluxcal::LmOptions;
 use pyo3::prelude::*;
@@ -148,6 +149,17 @@ fn unit_name(units: &str) -> PyResult<String> {
         .parse::<fluxcal::reference::Unit>()
         .map(|u| u.name().to_string())
         .map_err(|e| errors::to_py(&e))
+}
+
+/// The unit of the reference and of every RMS, by the library's rule
+/// (`fluxcal::reference`): a constant `field` of 1 is the unit sphere,
+/// otherwise the readings' unit `units` (a name `unit_name` returned).
+fn reference_unit(units: &str, field: Option<f64>) -> String {
+    let source = match field {
+        Some(value) => ReferenceSource::Field(FieldValue { value, unit: None }),
+        None => ReferenceSource::Column,
+    };
+    source.unit(units.parse().unwrap_or(fluxcal::reference::Unit::Counts))
 }
 
 /// Column names of a data frame or CSV file.
@@ -420,7 +432,8 @@ fn fit<'py>(
     let result = py.detach(|| {
         guarded(|| {
             let cal = fluxcal::calibrate(view, &options)?;
-            let file = CalibrationFile::from_calibration(&cal, &units, None);
+            let mut file = CalibrationFile::from_calibration(&cal, &units, None);
+            file.set_reference_units(&reference_unit(&units, field));
             let report = report_json(&cal, &file, m.len(), 0);
             Ok((file, report))
         })
@@ -433,8 +446,9 @@ fn fit<'py>(
 enum Job<'py> {
     /// A CSV file, read by the library's reader.
     File(PathBuf),
-    /// Arrays converted under the GIL.
-    Arrays(Samples<'py>),
+    /// Arrays converted under the GIL, and the constant field that is
+    /// their reference (`None`: a reference per sample).
+    Arrays(Samples<'py>, Option<f64>),
     /// The input could not be converted: its exception.
     Bad(PyErr),
 }
@@ -512,7 +526,7 @@ fn fit_many<'py>(
             } else if item.is_instance_of::<pyo3::types::PyTuple>() {
                 match item.extract::<(Bound<'py, PyAny>, Bound<'py, PyAny>)>() {
                     Ok((m, f)) => match samples(&m, Some(&f), None, &cols, ref_col) {
-                        Ok(s) => Job::Arrays(s),
+                        Ok(s) => Job::Arrays(s, None),
                         Err(e) => Job::Bad(e),
                     },
                     Err(_) => Job::Bad(InputError::new_err(
@@ -521,7 +535,7 @@ fn fit_many<'py>(
                 }
             } else {
                 match samples(&item, None, field, &cols, ref_col) {
-                    Ok(s) => Job::Arrays(s),
+                    Ok(s) => Job::Arrays(s, field),
                     Err(e) => Job::Bad(e),
                 }
             };
@@ -530,14 +544,14 @@ fn fit_many<'py>(
     /// What a worker thread sees of a job: only `Sync` borrows.
     enum Work<'a> {
         File(&'a PathBuf),
-        Arrays(&'a [[f64; 3]], &'a [f64]),
+        Arrays(&'a [[f64; 3]], &'a [f64], Option<f64>),
         Bad,
     }
     let work: Vec<Work<'_>> = jobs
         .iter()
         .map(|j| match j {
             Job::File(p) => Work::File(p),
-            Job::Arrays(s) => Work::Arrays(s.m.as_slice(), s.f.as_slice()),
+            Job::Arrays(s, field) => Work::Arrays(s.m.as_slice(), s.f.as_slice(), *field),
             Job::Bad(_) => Work::Bad,
         })
         .collect();
@@ -555,16 +569,18 @@ fn fit_many<'py>(
         work.par_iter()
             .map(|w| match w {
                 Work::Bad => None,
-                Work::Arrays(m, f) => Some(guarded(|| {
+                Work::Arrays(m, f, field) => Some(guarded(|| {
                     let cal = fluxcal::calibrate(SampleView::new(m, f), &options)?;
-                    let file = CalibrationFile::from_calibration(&cal, &units, None);
+                    let mut file = CalibrationFile::from_calibration(&cal, &units, None);
+                    file.set_reference_units(&reference_unit(&units, *field));
                     let report = report_json(&cal, &file, m.len(), 0);
                     Ok((file, report))
                 })),
                 Work::File(path) => Some(guarded(|| {
                     let table = fluxcal::csv::read_samples(*path, &read)?;
                     let cal = fluxcal::calibrate(&table, &options)?;
-                    let file = CalibrationFile::from_calibration(&cal, &units, path.to_str());
+                    let mut file = CalibrationFile::from_calibration(&cal, &units, path.to_str());
+                    file.set_reference_units(&reference_unit(&units, field));
                     let report =
                         report_json(&cal, &file, table.m.len(), table.skipped_rows as usize);
                     Ok((file, report))

@@ -33,7 +33,7 @@ pub struct Samples {
     /// 1-based line number of each sample in the file it was read from;
     /// empty when the samples did not come from a file.
     pub lines: Vec<u64>,
-    /// The first [`SKIPPED_KEPT`](crate::csv::SKIPPED_KEPT) rows a reader
+    /// The first [`SKIPPED_KEPT`] rows a reader
     /// skipped as malformed (when asked to skip them): memory stays
     /// constant however many rows are malformed;
     /// [`Samples::skipped_rows`] counts them all.
@@ -81,14 +81,18 @@ impl Samples {
     }
 
     /// Counts a row skipped as malformed, keeping it if it is among the
-    /// first [`SKIPPED_KEPT`](crate::csv::SKIPPED_KEPT).
+    /// first [`SKIPPED_KEPT`].
     pub fn skip(&mut self, row: SkippedRow) {
         self.skipped_rows += 1;
-        if self.skipped.len() < crate::csv::SKIPPED_KEPT {
+        if self.skipped.len() < SKIPPED_KEPT {
             self.skipped.push(row);
         }
     }
 }
+
+/// How many skipped rows a [`Samples`] or an apply summary keeps (the
+/// rest are counted).
+pub const SKIPPED_KEPT: usize = 10;
 
 /// Samples borrowed: the readings and reference of a [`Samples`] or of
 /// slices held elsewhere (e.g. arrays of another language, read in place),

@@ -1327,12 +1327,9 @@ fn median_of(values: &[f64]) -> f64 {
                     (b1 + b2, w1)
                 },
             );
-        // The lower middle value must be in the bracket too when it is
-        // the largest value below the upper one.
+        // Both middle ranks (one for an odd count) must be in the bracket.
         if below <= lo_rank && hi_rank < below + inside.len() {
-            if lo_rank == hi_rank || lo_rank >= below {
-                return middle(&mut inside, below);
-            }
+            return middle(&mut inside, below);
         }
     }
     middle(&mut values.to_vec(), 0)

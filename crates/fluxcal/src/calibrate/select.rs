@@ -898,11 +898,7 @@ fn drift_candidate_name(model: &str, covariates: &[CovariateInput<'_>], order: u
 /// skipped with the reason. The candidates carry independent-noise
 /// standard errors; the chosen one is fitted again with the method asked
 /// for.
-fn calibrate_auto_drift(
-    m: &[[f64; 3]],
-    f: &[f64],
-    options: &Job<'_>,
-) -> Result<Calibration> {
+fn calibrate_auto_drift(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Calibration> {
     let Some(cvo) = options.cv.resolve(ModelChoice::Auto, m.len()) else {
         return Err(Error::option(
             "folds",

@@ -1308,8 +1308,7 @@ mod tests {
                     reference: Some(&reference),
                     ..SampleView::new(&run.m, &run.f)
                 };
-                let fit = fit_vector_se(view, &[], &options, Some((method, true)))
-                .unwrap();
+                let fit = fit_vector_se(view, &[], &options, Some((method, true))).unwrap();
                 let summary = fit.report.se.as_ref().unwrap();
                 assert_eq!(summary.method, method);
                 assert_eq!(summary.iid_std_errors.len(), 9);

@@ -35,8 +35,7 @@ pub struct ApplySummary {
     pub outside: Vec<u64>,
 }
 
-/// How many skipped rows an [`ApplySummary`] keeps (the rest are counted).
-pub const SKIPPED_KEPT: usize = 10;
+pub use crate::samples::SKIPPED_KEPT;
 
 impl ApplySummary {
     /// Counts a skipped row, keeping it if it is among the first.

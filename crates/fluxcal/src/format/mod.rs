@@ -5,6 +5,5 @@ mod file;
 
 pub use file::{
     read_params, CalibrationFile, Dependence, FitSummary, InputLayout, Uncertainty, FORMAT,
-    KNOWN_UNITS,
-    VERSION, VERSION_COVARIATES,
+    KNOWN_UNITS, VERSION, VERSION_COVARIATES,
 };

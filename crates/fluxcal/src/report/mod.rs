@@ -23,7 +23,6 @@ pub mod plot;
 
 use crate::calibrate::coverage::{self, Coverage};
 use crate::calibrate::fit::FitOptions;
-use crate::samples::SampleView;
 use crate::error::Result;
 use crate::format::CalibrationFile;
 use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, OutsideCounts};
@@ -33,6 +32,7 @@ use crate::report::plot::{
     models_svg, plot_against_covariate, plot_directions, plot_histogram_noted,
     plot_residual_vs_axis_units, scalar_error_svg, ScalarErrors, MAX_POINTS,
 };
+use crate::samples::SampleView;
 use std::fmt::Write;
 
 /// One plot: a file name and its SVG text.
@@ -466,7 +466,8 @@ fn models_plot(
     let mut rows: Vec<(String, Vec<f64>)> = Vec::new();
     for name in ["linear", "poly3"] {
         let spec: crate::model::ModelSpec = name.parse()?;
-        let Ok(r) = crate::calibrate::fit::fit(SampleView::new(&mk, &fk), &FitOptions::new(spec)) else {
+        let Ok(r) = crate::calibrate::fit::fit(SampleView::new(&mk, &fk), &FitOptions::new(spec))
+        else {
             return Ok(None);
         };
         let a = r.params.applier();
