@@ -4,6 +4,7 @@
 
 mod common;
 use common::{bin, fresh_dir};
+use std::io::Write;
 use std::path::Path;
 
 /// Peak resident size of any waited-for child so far, bytes.
@@ -27,72 +28,65 @@ fn hostile_calibration_files_are_refused_in_bounded_memory() {
     // parse pays most for, per byte.
     let n = (16 << 20) - 256;
     let head = r#"{"format":"fluxcal-calibration","version":1,"#;
-    // Built one at a time and dropped before the child starts: a child
-    // forked from this process counts this process's memory until it execs.
-    type Text = Box<dyn Fn() -> String>;
-    let cases: Vec<(&str, Text)> = vec![
-        (
-            "zeros",
-            Box::new(move || format!("{head}\"x\":[{}0]}}", "0,".repeat(n / 2))),
-        ),
+    // Each file is streamed to disk in small writes: this process never
+    // holds its text. A child is spawned sharing this process's memory
+    // until it execs (vfork), and its peak resident size counts that.
+    type Unit = Box<dyn Fn(&mut dyn Write, usize) -> std::io::Result<()>>;
+    let unit = |s: &'static str| -> Unit { Box::new(move |w, _| w.write_all(s.as_bytes())) };
+    // (name, text before, repeated unit, repetitions, text after)
+    let cases: Vec<(&str, String, Unit, usize, &str)> = vec![
+        ("zeros", format!("{head}\"x\":["), unit("0,"), n / 2, "0]}"),
         (
             "empty_arrays",
-            Box::new(move || format!("{head}\"x\":[{}[]]}}", "[],".repeat(n / 3))),
+            format!("{head}\"x\":["),
+            unit("[],"),
+            n / 3,
+            "[]]}",
         ),
         (
             "correlation",
-            Box::new(move || {
-                format!(
-                    "{head}\"uncertainty\":{{\"correlation\":[[{}0]]}}}}",
-                    "0,".repeat(n / 2)
-                )
-            }),
+            format!("{head}\"uncertainty\":{{\"correlation\":[["),
+            unit("0,"),
+            n / 2,
+            "0]]}}",
         ),
         (
             "correlation_rows",
-            Box::new(move || {
-                format!(
-                    "{head}\"uncertainty\":{{\"correlation\":[{}[]]}}}}",
-                    "[],".repeat(n / 3)
-                )
-            }),
+            format!("{head}\"uncertainty\":{{\"correlation\":["),
+            unit("[],"),
+            n / 3,
+            "[]]}}",
         ),
         (
             "rows_at_the_cap",
-            Box::new(move || {
-                format!(
-                    "{head}\"uncertainty\":{{\"correlation\":[{}[]]}}}}",
-                    "[],".repeat(1_999_000)
-                )
-            }),
+            format!("{head}\"uncertainty\":{{\"correlation\":["),
+            unit("[],"),
+            1_999_000,
+            "[]]}}",
         ),
-        (
-            "nesting",
-            Box::new(move || format!("{head}\"x\":{}", "[".repeat(n))),
-        ),
-        (
-            "digits",
-            Box::new(move || format!("{head}\"x\":1{}}}", "0".repeat(n))),
-        ),
+        ("nesting", format!("{head}\"x\":"), unit("["), n, ""),
+        ("digits", format!("{head}\"x\":1"), unit("0"), n, "}"),
         (
             "keys",
-            Box::new(move || {
-                format!(
-                    "{head}{}\"z\":0}}",
-                    (0..n / 14)
-                        .map(|i| format!("\"k{i}\":0,"))
-                        .collect::<String>()
-                )
-            }),
+            head.to_string(),
+            Box::new(|w, i| write!(w, "\"k{i}\":0,")),
+            n / 14,
+            "\"z\":0}",
         ),
     ];
     let mut peak = 0;
-    for (name, text) in cases {
-        let text = text();
-        assert!(text.len() < 16 << 20, "{name}: {}", text.len());
+    for (name, before, repeated, count, after) in cases {
         let path = d.join(format!("{name}.json"));
-        std::fs::write(&path, &text).unwrap();
-        drop(text);
+        let mut w = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        w.write_all(before.as_bytes()).unwrap();
+        for i in 0..count {
+            repeated(&mut w, i).unwrap();
+        }
+        w.write_all(after.as_bytes()).unwrap();
+        w.flush().unwrap();
+        drop(w);
+        let len = std::fs::metadata(&path).unwrap().len();
+        assert!(len < 16 << 20, "{name}: {len}");
         let out = bin()
             .arg("eval")
             .arg(&path)
