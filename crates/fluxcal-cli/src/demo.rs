@@ -52,6 +52,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "fluxcal demo: the experiment of Pang et al., IEEE Trans. Magn. 49(9) 2013, on a\nsimulated MAG3300 fluxgate (profile mag3300), CZM-3 proton magnetometer and\n2-axis turntable; Earth's field 49000 nT, inclination 45°; seed {}.\n\n",
         e.seed
     );
+    o.push_str(
+        "Scalar error RMS, paper eq. 8 (nT): raw |m| - F, then after the linear (eq. 2)\nand nonlinear (eq. 6-7, poly3) calibrations, and poly3 with offsets and scale\nfactors linear in the sensor temperature (poly3+T, fit --temp-col T)\n",
+    );
     o.push_str(&format!("{}\n", e.results_table()));
     o.push_str(&format!("{}\n", e.params_table()));
     o.push_str(

@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 use clap::Args;
-use fluxcal::format::export::{self, Lang, Precision};
+use fluxcal::format::export::{self, ExportOptions, Lang, Precision};
 use fluxcal::format::CalibrationFile;
 use std::path::PathBuf;
 
@@ -42,12 +42,14 @@ fn parse_lang(s: &str) -> Result<Lang, String> {
 
 pub fn run(args: ExportArgs) -> Result<()> {
     let cal = CalibrationFile::read(&args.calibration)?;
-    let code = export::export_with(
+    let code = export::export(
         &cal,
-        args.lang,
-        &args.name,
-        args.calibration.to_str(),
-        args.precision,
+        &ExportOptions {
+            lang: args.lang,
+            name: args.name,
+            source: args.calibration.to_str().map(String::from),
+            precision: args.precision,
+        },
     )?;
     crate::fit::print_out(&code)
 }

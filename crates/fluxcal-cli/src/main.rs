@@ -432,7 +432,16 @@ fn library_error(e: &fluxcal::Error) -> String {
 
 /// The library options that its data messages and warnings name in
 /// backticks (e.g. `` `skip_lines` ``), which this program shows as flags.
-const NAMED_OPTIONS: [&str; 5] = ["skip_lines", "lag_s", "outside", "min_samples", "units"];
+const NAMED_OPTIONS: [&str; 8] = [
+    "skip_lines",
+    "lag_s",
+    "outside",
+    "min_samples",
+    "units",
+    "precision",
+    "temp_terms",
+    "time_terms",
+];
 
 /// `text` (a library message, warning or reason) with the options it
 /// names in backticks written as this program's flags.
@@ -470,6 +479,8 @@ fn flag_of(field: &str) -> String {
         "field" => "--field".into(),
         "columns" => "--ref-col/--field".into(),
         "terms" => "--temp-terms/--time-terms".into(),
+        "temp_terms" => "--temp-terms".into(),
+        "time_terms" => "--time-terms".into(),
         "directions" => "--directions".into(),
         "magnitudes" => "--magnitudes".into(),
         "min_field_nt" => "--min-field/--max-field".into(),
@@ -550,52 +561,55 @@ pub fn units_line(readings: &str, reference: &str) -> String {
     format!("units: readings and offsets in {readings}; reference, calibrated output and RMS in {reference}{what}")
 }
 
-/// Parameters (and standard errors when known) in paper Table I's layout.
+/// Parameters (and standard errors when known) in paper Table I's layout
+/// ([`fluxcal::Params::entries`]).
 pub fn format_params(
     p: &fluxcal::Params,
     se: Option<&fluxcal::format::Uncertainty>,
     units: &str,
 ) -> String {
+    use fluxcal::model::ParamKind;
     use std::fmt::Write;
     let mut s = String::new();
     let pm = |v: Option<f64>| v.map(|e| format!(" ± {e:.2e}")).unwrap_or_default();
-    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-        for (n, k) in p.k[i].iter().enumerate() {
-            let unit = match n {
-                0 => String::new(),
-                1 => format!(" {units}^-1"),
-                _ => format!(" {units}^-{n}"),
-            };
-            let e = se.map(|u| u.k[i][n]);
-            let value = if n == 0 {
-                format!("{k:>14.7}")
-            } else {
-                format!("{k:>14.4e}")
-            };
-            let _ = writeln!(s, "  k{axis}{n:<2} = {value}{}{unit}", pm(e));
+    for entry in p.entries() {
+        let (name, v) = (entry.kind.name(), entry.value);
+        match entry.kind {
+            ParamKind::Scale { axis, power: n } => {
+                let unit = match n {
+                    0 => String::new(),
+                    1 => format!(" {units}^-1"),
+                    _ => format!(" {units}^-{n}"),
+                };
+                let e = se.map(|u| u.k[axis][n]);
+                let value = if n == 0 {
+                    format!("{v:>14.7}")
+                } else {
+                    format!("{v:>14.4e}")
+                };
+                let _ = writeln!(s, "  {name:<4} = {value}{}{unit}", pm(e));
+            }
+            ParamKind::Angle(i) => {
+                let e = se.and_then(|u| [u.alpha_deg, u.beta_deg, u.gamma_deg][i]);
+                let _ = writeln!(
+                    s,
+                    "  {name:<5} = {v:>14.6} deg{}",
+                    e.map(|e| format!(" ± {e:.6} deg ({:.2}\")", e * 3600.0))
+                        .unwrap_or_default()
+                );
+            }
+            ParamKind::Offset(i) => {
+                let e = se.map(|u| u.offset[i]);
+                let _ = writeln!(
+                    s,
+                    "  {name:<5} = {v:>14.3} {units}{}",
+                    e.map(|e| format!(" ± {e:.3} {units}")).unwrap_or_default()
+                );
+            }
+            // Params hold the offset structure's common scale on every
+            // axis: entries() lists it as each axis's Scale.
+            ParamKind::CommonScale => {}
         }
-    }
-    for (name, v, e) in [
-        ("alpha", p.alpha_deg, se.and_then(|u| u.alpha_deg)),
-        ("beta", p.beta_deg, se.and_then(|u| u.beta_deg)),
-        ("gamma", p.gamma_deg, se.and_then(|u| u.gamma_deg)),
-    ] {
-        let _ = writeln!(
-            s,
-            "  {name:<5} = {v:>14.6} deg{}",
-            e.map(|e| format!(" ± {e:.6} deg ({:.2}\")", e * 3600.0))
-                .unwrap_or_default()
-        );
-    }
-    for i in 0..3 {
-        let e = se.map(|u| u.offset[i]);
-        let _ = writeln!(
-            s,
-            "  Er{}   = {:>14.3} {units}{}",
-            i + 1,
-            p.offset[i],
-            e.map(|e| format!(" ± {e:.3} {units}")).unwrap_or_default()
-        );
     }
     s
 }

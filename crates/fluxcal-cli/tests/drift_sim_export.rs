@@ -218,3 +218,67 @@ fn drift_fit_on_simulated_ramp_and_its_exports_match_apply() {
         "C {c_worst}, Rust {r_worst}"
     );
 }
+
+/// The library names its options in the export's refusals (`precision`,
+/// `temp_terms`); the program shows them as its flags, in the words it
+/// has always printed.
+#[test]
+fn export_refusals_name_the_flags() {
+    let d = fresh_dir("drift_sim_export/refusals");
+    let input = d.join("warm.csv");
+    ok(bin().args([
+        "simulate",
+        "--strategy",
+        "random",
+        "-n",
+        "3000",
+        "--seed",
+        "3",
+        "--temp-range",
+        "20,40",
+        "-o",
+        p(&input),
+    ]));
+    let angles = d.join("angles.json");
+    ok(bin().args([
+        "fit",
+        p(&input),
+        "--model",
+        "linear",
+        "--temp-col",
+        "T",
+        "--temp-terms",
+        "offset,scale,angles",
+        "-o",
+        p(&angles),
+    ]));
+    let refused = |args: &[&str]| {
+        let out = bin().args(args).output().unwrap();
+        assert_eq!(out.status.code(), Some(1), "{out:?}");
+        assert!(out.stdout.is_empty());
+        String::from_utf8(out.stderr).unwrap()
+    };
+    let e = refused(&["export", p(&angles), "--lang", "c"]);
+    assert!(
+        e.contains("the export writes offset and scale drifts only; refit with --temp-terms offset,scale (or --time-terms) to export it"),
+        "{e}"
+    );
+    assert!(!e.contains('`'), "{e}");
+
+    let plain = d.join("plain.json");
+    ok(bin().args(["fit", p(&input), "--model", "linear", "-o", p(&plain)]));
+    let mut file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&plain).unwrap()).unwrap();
+    file["params"]["offset"][0] = serde_json::json!(1e39);
+    let big = d.join("big.json");
+    std::fs::write(&big, serde_json::to_string(&file).unwrap()).unwrap();
+    let e = refused(&["export", p(&big), "--lang", "rust", "--precision", "f32"]);
+    assert!(
+        e.contains("the constant 1e39 is outside the f32 range; use --precision f64"),
+        "{e}"
+    );
+    assert!(!e.contains('`'), "{e}");
+    // In double precision the same file exports.
+    let code = run(&["export", p(&big), "--lang", "rust"]);
+    assert!(code.contains("1e39"), "{code}");
+}

@@ -7,7 +7,7 @@
 //! round-trip exactly.
 
 use fluxcal::csv::{read_samples, Columns, ReadOptions, Source};
-use fluxcal::format::export::{self, Lang};
+use fluxcal::format::export::{self, ExportOptions, Lang};
 use fluxcal::format::CalibrationFile;
 use fluxcal::Samples as Table;
 use fluxcal::{Error, FitOptions, ModelSpec};
@@ -208,7 +208,12 @@ pub fn calibration_file(data: &[u8]) {
                 assert_eq!(u.correlation.len(), n, "correlation size");
             }
             for lang in [Lang::C, Lang::Rust] {
-                let code = export::export(&file, lang, "f", Some(JSON_NAME))
+                let options = ExportOptions {
+                    name: "f".into(),
+                    source: Some(JSON_NAME.into()),
+                    ..ExportOptions::new(lang)
+                };
+                let code = export::export(&file, &options)
                     .unwrap_or_else(|e| panic!("a valid file does not export: {e}"));
                 let header: Vec<&str> = code.lines().take_while(|l| !l.is_empty()).collect();
                 let (first, rest) = if lang == Lang::C {

@@ -98,7 +98,7 @@ pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, CvPolicy, 
 pub use calibrate::uncertainty::SeMethod;
 pub use csv::{apply, read_samples, ApplyOptions, ApplySummary, Columns, ReadOptions, Source};
 pub use error::{Error, Result};
-pub use format::export::{export, Lang};
+pub use format::export::{export, ExportOptions, Lang, Precision};
 pub use format::CalibrationFile;
 pub use model::covariate::{CovariateKind, CovariateSpec};
 pub use model::{ModelSpec, Params, Structure};

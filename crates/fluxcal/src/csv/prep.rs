@@ -246,7 +246,7 @@ fn finish(segments: Vec<Segment>, threshold: f64, auto: bool, table: &Samples) -
     };
     if out.m.is_empty() && segments.iter().all(too_short) {
         return Err(Error::InvalidData(format!(
-            "no still segment: all {} segments are shorter than the shortest segment kept (the longest has {} samples); give a smaller --min-still",
+            "no still segment: all {} segments are shorter than the shortest segment kept (the longest has {} samples); give a smaller `min_samples`",
             segments.len(),
             segments.iter().map(|s| s.n).max().unwrap_or(0)
         )));

@@ -146,7 +146,7 @@ fn exportable_covariates(cal: &CalibrationFile) -> Result<&[Covariate]> {
             .map_err(|m| Error::InvalidData(format!("the calibration cannot be exported: {m}")))?;
         if c.coefficients.angles_deg.is_some() {
             return Err(Error::InvalidData(format!(
-                "the calibration's angles drift with {} (column '{}'): the export writes offset and scale drifts only; refit with --temp-terms offset,scale (or --time-terms) to export it",
+                "the calibration's angles drift with {} (column '{}'): the export writes offset and scale drifts only; refit with `temp_terms` offset,scale (or `time_terms`) to export it",
                 c.kind, c.column
             )));
         }
@@ -386,46 +386,74 @@ pub fn f32_error(cal: &CalibrationFile) -> Option<(f64, f64, f64, usize)> {
     Some((worst, (sum2 / n as f64).sqrt(), worst_rel, n))
 }
 
-/// Source code applying the calibration in `cal` in double precision
-/// ([`export_with`] with [`Precision::F64`]).
+/// Options of [`export`]: the language, the prefix of the names, the
+/// source named in the header comment and the floating-point type.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExportOptions {
+    /// Language of the code.
+    pub lang: Lang,
+    /// Prefix of every identifier (`{name}_apply`, `{NAME}_OFFSET`, ...):
+    /// an identifier in C and Rust.
+    pub name: String,
+    /// Where the calibration came from (e.g. the calibration file's path),
+    /// named in the header comment; `None` names nothing.
+    pub source: Option<String>,
+    /// Floating-point type of the constants and the arithmetic.
+    pub precision: Precision,
+}
+
+impl ExportOptions {
+    /// The options for `lang` with the names prefixed `fluxcal`, no source
+    /// and double precision.
+    pub fn new(lang: Lang) -> ExportOptions {
+        ExportOptions {
+            lang,
+            name: "fluxcal".into(),
+            source: None,
+            precision: Precision::F64,
+        }
+    }
+}
+
+/// Source code applying the calibration in `cal` as `options` say:
+/// constants named with `options.name` and one function `{name}_apply`,
+/// in `options.precision`.
+///
+/// C is a header: an include guard `{NAME}_CALIBRATION_H`, `static const`
+/// constants and `static inline` functions, so that several translation
+/// units can include it (C99; clean under `-Wall -Wextra
+/// -Wmissing-prototypes`). Rust is a module of `pub const`s and `pub fn`s.
 ///
 /// ```
-/// use fluxcal::format::export::{export, Lang};
+/// use fluxcal::format::export::{export, ExportOptions, Lang, Precision};
 /// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
 /// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
 ///
 /// let data = synthesize_random(&mag3300_params(), 500, 49_000.0, 1.0, &mut rng(1));
 /// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
 /// let file = CalibrationFile::from_calibration(&cal, "nT", None);
-/// let c = export(&file, Lang::C, "mag", Some("cal.json"))?;
-/// assert!(c.contains("mag_apply"));
+/// let c = export(&file, &ExportOptions {
+///     name: "mag".into(),
+///     source: Some("cal.json".into()),
+///     ..ExportOptions::new(Lang::C)
+/// })?;
+/// assert!(c.contains("mag_apply(const double m[3], double b[3])"));
+/// let f = export(&file, &ExportOptions {
+///     precision: Precision::F32,
+///     ..ExportOptions::new(Lang::Rust)
+/// })?;
+/// assert!(f.contains("pub fn fluxcal_apply(m: [f32; 3]) -> [f32; 3]"));
 /// # Ok::<(), fluxcal::Error>(())
 /// ```
-pub fn export(
-    cal: &CalibrationFile,
-    lang: Lang,
-    name: &str,
-    source: Option<&str>,
-) -> Result<String> {
-    export_with(cal, lang, name, source, Precision::F64)
-}
-
-/// Source code applying the calibration in `cal`; `name` prefixes every
-/// identifier (`{name}_apply`, `{NAME}_OFFSET`, ...); `source` (e.g. the
-/// calibration file's path) is named in the header comment; `prec` is the
-/// floating-point type of the constants and the arithmetic.
-///
-/// C is a header: an include guard `{NAME}_CALIBRATION_H`, `static const`
-/// constants and `static inline` functions, so that several translation
-/// units can include it (C99; clean under `-Wall -Wextra
-/// -Wmissing-prototypes`). Rust is a module of `pub const`s and `pub fn`s.
-pub fn export_with(
-    cal: &CalibrationFile,
-    lang: Lang,
-    name: &str,
-    source: Option<&str>,
-    prec: Precision,
-) -> Result<String> {
+pub fn export(cal: &CalibrationFile, options: &ExportOptions) -> Result<String> {
+    let ExportOptions {
+        lang,
+        ref name,
+        ref source,
+        precision: prec,
+    } = *options;
+    let name = name.as_str();
+    let source = source.as_deref();
     check_name(name)?;
     cal.params
         .validate()
@@ -460,7 +488,7 @@ pub fn export_with(
                 }));
         if let Some(v) = all.into_iter().find(|v| !(*v as f32).is_finite()) {
             return Err(Error::InvalidData(format!(
-                "the calibration cannot be exported in f32: the constant {v:e} is outside the f32 range; use --precision f64"
+                "the calibration cannot be exported in f32: the constant {v:e} is outside the f32 range; use `precision` f64"
             )));
         }
     }
@@ -941,13 +969,90 @@ mod tests {
         }
     }
 
+    fn options(lang: Lang, name: &str, source: Option<&str>) -> ExportOptions {
+        ExportOptions {
+            name: name.into(),
+            source: source.map(String::from),
+            ..ExportOptions::new(lang)
+        }
+    }
+
+    #[test]
+    fn options_default_to_double_precision_and_the_fluxcal_prefix() {
+        let o = ExportOptions::new(Lang::Rust);
+        assert_eq!(
+            (o.name.as_str(), o.source, o.precision),
+            ("fluxcal", None, Precision::F64)
+        );
+        let code = export(&cal(), &ExportOptions::new(Lang::C)).unwrap();
+        assert!(
+            code.contains("static const double FLUXCAL_OFFSET[3]"),
+            "{code}"
+        );
+        let f = export(
+            &cal(),
+            &ExportOptions {
+                precision: Precision::F32,
+                ..ExportOptions::new(Lang::C)
+            },
+        )
+        .unwrap();
+        assert!(f.contains("static const float FLUXCAL_OFFSET[3]"), "{f}");
+    }
+
+    /// The refusals name the options of this API (in backticks, which a
+    /// program may show as its own flags), not a command line's flags.
+    #[test]
+    fn refusals_name_the_api_options() {
+        let mut c = cal();
+        c.params.offset[0] = 1e39;
+        let e = export(
+            &c,
+            &ExportOptions {
+                precision: Precision::F32,
+                ..ExportOptions::new(Lang::C)
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("outside the f32 range; use `precision` f64"),
+            "{e}"
+        );
+        assert!(!e.contains("--"), "{e}");
+        assert!(export(&c, &ExportOptions::new(Lang::C)).is_ok());
+
+        let mut c = cal();
+        c.covariates = Some(vec![Covariate {
+            kind: CovariateKind::Temperature,
+            column: "T".into(),
+            unit: "K".into(),
+            reference: 300.0,
+            range: [290.0, 310.0],
+            coefficients: crate::model::covariate::DriftGroups {
+                offset: None,
+                scale: None,
+                angles_deg: Some([vec![1e-3], vec![0.0], vec![0.0]]),
+            },
+            std_errors: None,
+        }]);
+        let e = export(&c, &ExportOptions::new(Lang::Rust))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("refit with `temp_terms` offset,scale (or `time_terms`) to export it"),
+            "{e}"
+        );
+        assert!(!e.contains("--"), "{e}");
+    }
+
     #[test]
     fn hostile_strings_stay_inside_the_comments() {
         let mut c = cal();
         c.units = "nT */ int injected = 1; /*\n</script>\"'".into();
         let source = "dir*/x/*y\nfn injected() {}\r??/\u{2028}.json";
         for lang in [Lang::C, Lang::Rust] {
-            let code = export(&c, lang, "m", Some(source)).unwrap();
+            let code = export(&c, &options(lang, "m", Some(source))).unwrap();
             let header: Vec<&str> = code.lines().take_while(|l| !l.is_empty()).collect();
             let comment = if lang == Lang::C { " *" } else { "//" };
             for line in &header[1..] {
@@ -982,15 +1087,15 @@ mod tests {
 
     #[test]
     fn code_names_every_constant() {
-        let c = export(&cal(), Lang::C, "mag", Some("cal.json")).unwrap();
+        let c = export(&cal(), &options(Lang::C, "mag", Some("cal.json"))).unwrap();
         assert!(c.contains("void mag_apply(const double m[3], double b[3])"));
         assert!(c.contains("static const double MAG_KX[4] = {0.9668, -4.9e-9, -9.8e-14, 4.1e-23};"));
         assert!(c.contains("MAG_KZ[1] = {1.0036}"));
         assert!(!c.contains("#include"));
-        let r = export(&cal(), Lang::Rust, "mag", None).unwrap();
+        let r = export(&cal(), &options(Lang::Rust, "mag", None)).unwrap();
         assert!(r.contains("pub fn mag_apply(m: [f64; 3]) -> [f64; 3]"));
         assert!(r.contains("(MAG_KY[2] * y + MAG_KY[1]) * y + MAG_KY[0]"));
-        assert!(export(&cal(), Lang::C, "9x", None).is_err());
+        assert!(export(&cal(), &options(Lang::C, "9x", None)).is_err());
         assert!("fortran".parse::<Lang>().is_err());
     }
 }

@@ -137,25 +137,41 @@ impl ModelSpec {
         }
     }
 
-    /// Names of the parameters in the order of the parameter vector, e.g.
-    /// `kx0, kx1, ky0, ..., alpha, beta, gamma, Er1, Er2, Er3`.
-    pub fn param_names(&self) -> Vec<String> {
-        let mut names = Vec::with_capacity(self.n_params());
+    /// The parameters in the order of the parameter vector: the scale
+    /// coefficients axis by axis (the offset structure's one common scale),
+    /// the angles for the full structure, then the offsets.
+    ///
+    /// ```
+    /// use fluxcal::model::ParamKind;
+    /// use fluxcal::ModelSpec;
+    ///
+    /// let kinds = ModelSpec::DIAG.param_kinds();
+    /// assert_eq!(kinds[0], ParamKind::Scale { axis: 0, power: 0 });
+    /// assert_eq!(kinds[3], ParamKind::Offset(0));
+    /// assert_eq!(ModelSpec::OFFSET.param_kinds()[0], ParamKind::CommonScale);
+    /// ```
+    pub fn param_kinds(&self) -> Vec<ParamKind> {
+        let mut kinds = Vec::with_capacity(self.n_params());
         match self.structure {
-            Structure::Offset => names.push("k0".to_string()),
+            Structure::Offset => kinds.push(ParamKind::CommonScale),
             _ => {
-                for (axis, o) in ["x", "y", "z"].iter().zip(self.orders) {
-                    for n in 0..=o {
-                        names.push(format!("k{axis}{n}"));
-                    }
+                for (axis, o) in self.orders.into_iter().enumerate() {
+                    kinds.extend((0..=o).map(|power| ParamKind::Scale { axis, power }));
                 }
             }
         }
         if self.structure == Structure::Full {
-            names.extend(["alpha", "beta", "gamma"].map(String::from));
+            kinds.extend((0..3).map(ParamKind::Angle));
         }
-        names.extend(["Er1", "Er2", "Er3"].map(String::from));
-        names
+        kinds.extend((0..3).map(ParamKind::Offset));
+        kinds
+    }
+
+    /// Names of the parameters in the order of the parameter vector
+    /// ([`ModelSpec::param_kinds`]), e.g.
+    /// `kx0, kx1, ky0, ..., alpha, beta, gamma, Er1, Er2, Er3`.
+    pub fn param_names(&self) -> Vec<String> {
+        self.param_kinds().iter().map(ParamKind::name).collect()
     }
 
     /// Splits a vector in parameter order (values, standard errors, ...) into
@@ -187,21 +203,10 @@ impl ModelSpec {
     /// the model's orders and angles it does not hold are dropped, missing
     /// ones are zero; the offset structure's common scale is `k[0][0]`).
     pub fn values(&self, params: &Params) -> Vec<f64> {
-        let coef = |i: usize, n: usize| params.k[i].get(n).copied().unwrap_or(0.0);
-        let mut v = Vec::with_capacity(self.n_params());
-        match self.structure {
-            Structure::Offset => v.push(coef(0, 0)),
-            _ => {
-                for i in 0..3 {
-                    v.extend((0..=self.orders[i]).map(|n| coef(i, n)));
-                }
-            }
-        }
-        if self.structure == Structure::Full {
-            v.extend([params.alpha_deg, params.beta_deg, params.gamma_deg]);
-        }
-        v.extend(params.offset);
-        v
+        self.param_kinds()
+            .iter()
+            .map(|kind| kind.value_in(params))
+            .collect()
     }
 
     /// The [`Params`] of a vector in [`ModelSpec::param_names`] order.
@@ -303,6 +308,62 @@ pub struct ParamLayout {
     pub offset: [f64; 3],
 }
 
+/// Which parameter of a calibration an entry is: the one layout of the
+/// parameters that the parameter vector ([`ModelSpec::param_kinds`]), the
+/// tables of parameters ([`Params::entries`]) and their names share.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ParamKind {
+    /// Coefficient `power` of the scale-factor polynomial of `axis` (0 = x,
+    /// 1 = y, 2 = z), in (input unit)^-power: `kx0`, `ky2`, ...
+    Scale {
+        /// The axis, 0 to 2.
+        axis: usize,
+        /// The power of the raw reading it multiplies.
+        power: usize,
+    },
+    /// The one scale factor of the offset structure, common to the axes
+    /// (`k0`; [`Params`] holds it as `k[i][0]` on every axis).
+    CommonScale,
+    /// Angle alpha (0), beta (1) or gamma (2) of paper Fig. 1, degrees.
+    Angle(usize),
+    /// Offset Er1 (0), Er2 (1) or Er3 (2), input units.
+    Offset(usize),
+}
+
+impl ParamKind {
+    /// The parameter's name: `kx0`, `k0`, `alpha`, `Er1`, ...
+    pub fn name(&self) -> String {
+        match *self {
+            ParamKind::Scale { axis, power } => format!("k{}{power}", ["x", "y", "z"][axis]),
+            ParamKind::CommonScale => "k0".into(),
+            ParamKind::Angle(i) => ["alpha", "beta", "gamma"][i].into(),
+            ParamKind::Offset(i) => format!("Er{}", i + 1),
+        }
+    }
+
+    /// The parameter's value in `params` (a scale coefficient above the
+    /// axis's order is zero; the common scale is `k[0][0]`).
+    pub fn value_in(&self, params: &Params) -> f64 {
+        match *self {
+            ParamKind::Scale { axis, power } => params.k[axis].get(power).copied().unwrap_or(0.0),
+            ParamKind::CommonScale => params.k[0].first().copied().unwrap_or(0.0),
+            ParamKind::Angle(0) => params.alpha_deg,
+            ParamKind::Angle(1) => params.beta_deg,
+            ParamKind::Angle(_) => params.gamma_deg,
+            ParamKind::Offset(i) => params.offset[i],
+        }
+    }
+}
+
+/// One parameter of a [`Params`] with its value (see [`Params::entries`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParamEntry {
+    /// Which parameter.
+    pub kind: ParamKind,
+    /// Its value (paper units: degrees, input units, (input unit)^-n).
+    pub value: f64,
+}
+
 /// Calibration parameters exactly as paper Table I prints them.
 ///
 /// `k[i][n]` is the n-th coefficient of axis i's scale factor, in
@@ -347,6 +408,37 @@ impl Params {
             gamma_deg: 0.0,
             offset: [0.0; 3],
         }
+    }
+
+    /// The parameters in paper Table I's layout, the one order every table
+    /// of parameters uses: each axis's scale coefficients (`kx0`, `kx1`,
+    /// ..., `kz0`, ... as long as `k[i]`), then `alpha`, `beta`, `gamma`
+    /// and `Er1`..`Er3`.
+    ///
+    /// ```
+    /// use fluxcal::model::ParamKind;
+    /// use fluxcal::Params;
+    ///
+    /// let p = Params { k: [vec![1.0, 2e-9], vec![1.01], vec![0.99]], ..Params::identity() };
+    /// let e = p.entries();
+    /// let names: Vec<String> = e.iter().map(|e| e.kind.name()).collect();
+    /// assert_eq!(names, ["kx0", "kx1", "ky0", "kz0", "alpha", "beta", "gamma", "Er1", "Er2", "Er3"]);
+    /// assert_eq!(e[1].kind, ParamKind::Scale { axis: 0, power: 1 });
+    /// assert_eq!(e[1].value, 2e-9);
+    /// ```
+    pub fn entries(&self) -> Vec<ParamEntry> {
+        let scales = (0..3).flat_map(|axis| {
+            (0..self.k[axis].len()).map(move |power| ParamKind::Scale { axis, power })
+        });
+        let kinds = scales
+            .chain((0..3).map(ParamKind::Angle))
+            .chain((0..3).map(ParamKind::Offset));
+        kinds
+            .map(|kind| ParamEntry {
+                kind,
+                value: kind.value_in(self),
+            })
+            .collect()
     }
 
     /// Polynomial order of each axis's scale factor (length of `k[i]` minus 1).

@@ -9,7 +9,7 @@ use crate::calibrate::fit::{fit_covariates, fit_weighted, CovariateInput, FitOpt
 use crate::error::Result;
 use crate::model::covariate::{rms_after_drift, CovariateKind, CovariateSpec, DriftTerms, Outside};
 use crate::model::metrics;
-use crate::model::{norm, ModelSpec, Params};
+use crate::model::{norm, ModelSpec, ParamEntry, ParamKind, Params};
 use crate::sim::simulate::{record_with_temperature, Bench, Recording, Strategy};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -311,14 +311,15 @@ impl Experiment {
         }
     }
 
-    /// The paper-like table of RMS figures: for each group the simulated
-    /// run, the paper, and the fits' RMS on a fresh run.
+    /// The paper-like table of RMS figures (paper eq. 8, nT): for each
+    /// group the simulated run, the paper, and the fits' RMS on a fresh run.
+    /// Columns: `raw` (`|m| - F`), `linear` (eq. 2), `poly3` (eq. 6-7),
+    /// their ratio and `poly3+T` (poly3 with offsets and scale factors
+    /// linear in the sensor temperature). The table starts with its column
+    /// header; the caption is the caller's (a program names its own way of
+    /// fitting the temperature terms).
     pub fn results_table(&self) -> String {
         let mut s = String::new();
-        let _ = writeln!(
-            s,
-            "Scalar error RMS, paper eq. 8 (nT): raw |m| - F, then after the linear (eq. 2)\nand nonlinear (eq. 6-7, poly3) calibrations, and poly3 with offsets and scale\nfactors linear in the sensor temperature (poly3+T, fit --temp-col T)"
-        );
         let _ = writeln!(
             s,
             "{:<10} {:<17} {:>4} {:>10} {:>10} {:>10} {:>13} {:>10}",
@@ -407,46 +408,44 @@ impl Experiment {
     }
 
     /// The true parameters beside each group's poly3 fit and paper Table I,
-    /// in Table I's layout (three blocks of six).
+    /// in Table I's layout ([`Params::entries`] of order-3 polynomials, in
+    /// three blocks of six).
     pub fn params_table(&self) -> String {
-        let mut rows: Vec<(String, [f64; 18])> = vec![("truth".into(), flat(&self.truth))];
+        let mut rows: Vec<(String, Vec<ParamEntry>)> =
+            vec![("truth".into(), cubic(&self.truth).entries())];
         for g in &self.groups {
-            rows.push((format!("{} poly3", g.name), flat(&g.poly3.params)));
+            rows.push((
+                format!("{} poly3", g.name),
+                cubic(&g.poly3.params).entries(),
+            ));
         }
-        rows.push(("Table I (printed)".into(), flat(&table1_as_printed())));
-        let names = [
-            "kx0",
-            "kx1",
-            "kx2",
-            "kx3",
-            "ky0",
-            "ky1",
-            "ky2",
-            "ky3",
-            "kz0",
-            "kz1",
-            "kz2",
-            "kz3",
-            "alpha (deg)",
-            "beta (deg)",
-            "gamma (deg)",
-            "Er1 (nT)",
-            "Er2 (nT)",
-            "Er3 (nT)",
-        ];
+        rows.push((
+            "Table I (printed)".into(),
+            cubic(&table1_as_printed()).entries(),
+        ));
+        let names: Vec<String> = rows[0]
+            .1
+            .iter()
+            .map(|e| match e.kind {
+                ParamKind::Angle(_) => format!("{} (deg)", e.kind.name()),
+                ParamKind::Offset(_) => format!("{} (nT)", e.kind.name()),
+                _ => e.kind.name(),
+            })
+            .collect();
         let mut s = String::from(
             "Parameters (Table I layout; k_in in nT^-n, polynomial in the raw reading)\n",
         );
-        for block in 0..3 {
+        for block in 0..names.len().div_ceil(6) {
+            let cols = block * 6..(block * 6 + 6).min(names.len());
             let _ = write!(s, "{:<18}", "");
-            for name in &names[block * 6..block * 6 + 6] {
+            for name in &names[cols.clone()] {
                 let _ = write!(s, "{name:>12}");
             }
             s.push('\n');
             for (label, v) in &rows {
                 let _ = write!(s, "{label:<18}");
-                for (j, x) in v[block * 6..block * 6 + 6].iter().enumerate() {
-                    let _ = write!(s, "{:>12}", format_param(block * 6 + j, *x));
+                for e in &v[cols.clone()] {
+                    let _ = write!(s, "{:>12}", format_param(e));
                 }
                 s.push('\n');
             }
@@ -522,27 +521,26 @@ impl Group {
     }
 }
 
-/// Parameters in Table I order (order-3 polynomials padded with zeros).
-fn flat(p: &Params) -> [f64; 18] {
-    let mut v = [0.0; 18];
-    for i in 0..3 {
-        for n in 0..4 {
-            v[i * 4 + n] = p.k[i].get(n).copied().unwrap_or(0.0);
-        }
+/// `p` with every scale factor an order-3 polynomial (padded with zeros),
+/// as Table I prints them.
+fn cubic(p: &Params) -> Params {
+    let mut p = p.clone();
+    for k in &mut p.k {
+        k.resize(k.len().max(4), 0.0);
     }
-    v[12] = p.alpha_deg;
-    v[13] = p.beta_deg;
-    v[14] = p.gamma_deg;
-    v[15..18].copy_from_slice(&p.offset);
-    v
+    p
 }
 
-fn format_param(index: usize, x: f64) -> String {
-    match index {
-        0 | 4 | 8 => format!("{x:.5}"),
-        12..=14 => format!("{x:.5}"),
-        15..=17 => format!("{x:.1}"),
-        _ => format!("{x:.2e}"),
+/// A value of the parameters table: scale factors and angles to five
+/// decimals, offsets to one, the nonlinear coefficients in scientific form.
+fn format_param(e: &ParamEntry) -> String {
+    let x = e.value;
+    match e.kind {
+        ParamKind::Scale { power: 0, .. } | ParamKind::CommonScale | ParamKind::Angle(_) => {
+            format!("{x:.5}")
+        }
+        ParamKind::Offset(_) => format!("{x:.1}"),
+        ParamKind::Scale { .. } => format!("{x:.2e}"),
     }
 }
 
@@ -594,6 +592,8 @@ mod tests {
         assert_eq!(g["paper"]["rms_linear"], 198.855);
         assert_eq!(json["groups"][1]["paper"]["rms_poly3"], 59.846);
         let t = e.results_table();
+        assert!(t.starts_with("group "), "{t}");
+        assert!(!t.contains("--temp-col"), "{t}");
         assert!(t.contains("1725.059") && t.contains("59.846"), "{t}");
         assert!(
             t.contains(&format!("{:.3}", e.groups[1].rms.rms_poly3)),
