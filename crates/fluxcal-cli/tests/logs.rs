@@ -6,9 +6,9 @@
 mod common;
 use common::{bin, fresh_dir, with_stdin};
 
+use fluxcal::numeric::SeededRng;
 use fluxcal::sim::simulate::{self, random_direction};
 use fluxcal::Params;
-use rand::rngs::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -63,7 +63,7 @@ fn sensor(nonlinear: bool) -> Params {
 }
 
 /// Raw reading of a true field `b`, plus noise of `sigma` per axis.
-fn raw(truth: &Params, b: [f64; 3], sigma: f64, rng: &mut ChaCha8Rng) -> [f64; 3] {
+fn raw(truth: &Params, b: [f64; 3], sigma: f64, rng: &mut SeededRng) -> [f64; 3] {
     let n = Normal::new(0.0, sigma).unwrap();
     let m = truth.invert(b).expect("invertible sensor");
     m.map(|c| c + n.sample(rng))
@@ -150,11 +150,11 @@ fn average_by_label_averages_positions_and_drops_the_moved_one() {
 
 /// A raw 20 Hz stream: `still` samples at each of `positions` directions,
 /// 3 s of rotation between them; the position `creep` drifts slowly.
-fn raw_stream(positions: usize, still: usize, creep: usize, rng: &mut ChaCha8Rng) -> String {
+fn raw_stream(positions: usize, still: usize, creep: usize, rng: &mut SeededRng) -> String {
     let truth = sensor(false);
     let mut csv = String::from("t,x,y,z\n");
     let mut t = 0.0;
-    let mut row = |b: [f64; 3], rng: &mut ChaCha8Rng, csv: &mut String| {
+    let mut row = |b: [f64; 3], rng: &mut SeededRng, csv: &mut String| {
         let m = raw(&truth, b, 2.0, rng);
         writeln!(csv, "{t:.2},{},{},{}", m[0], m[1], m[2]).unwrap();
         t += 0.05;

@@ -212,7 +212,7 @@ fn planar_data_is_refused_and_force_overrides() {
 }
 
 /// Fields whose directions stay within `cap` degrees of the vertical.
-fn cap_fields(n: usize, cap: f64, r: &mut rand::rngs::ChaCha8Rng) -> Vec<[f64; 3]> {
+fn cap_fields(n: usize, cap: f64, r: &mut fluxcal::numeric::SeededRng) -> Vec<[f64; 3]> {
     let mut b = Vec::new();
     while b.len() < n {
         let u = fluxcal::sim::simulate::random_direction(r);

@@ -24,6 +24,7 @@
 //!
 //! - [`error`], [`numeric`]: the error type; chunked parallel sums, lanes
 //!   for the vectorised kernels, seeded random numbers.
+//! - [`samples`]: the one sample container and its borrowed view.
 //! - [`model`]: the models of the paper, their parameters and how they apply
 //!   themselves; the RMS of eq. 8.
 //! - [`solve`]: Levenberg–Marquardt over streamed normal equations; the

@@ -164,3 +164,70 @@ fn the_checker_sees_upward_paths() {
     let found = crate_paths(&production_code(code));
     assert_eq!(found, ["model", "sim", "csv", "report"]);
 }
+
+/// The modules in a README "Code map" row's first cell: the backticked
+/// names before the `|` that ends it.
+fn row_modules(row: &str) -> Vec<String> {
+    let cell = row.trim_start_matches('|').split('|').next().unwrap_or("");
+    cell.split('`')
+        .skip(1)
+        .step_by(2)
+        .map(String::from)
+        .collect()
+}
+
+/// The README's "Code map" names every top-level module of the library,
+/// one per line, in the order of the layers (bottom first), and the tree
+/// holds exactly those modules.
+#[test]
+fn readme_code_map_matches_the_layers_and_the_tree() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = fs::read_to_string(root.join("../../README.md")).unwrap();
+    let map = readme
+        .split("\n## Code map\n")
+        .nth(1)
+        .expect("README has a Code map section");
+    let rows: Vec<&str> = map
+        .lines()
+        .skip_while(|l| !l.starts_with("| module"))
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .collect();
+    let listed: Vec<String> = rows.iter().flat_map(|r| row_modules(r)).collect();
+    let per_row: Vec<usize> = rows.iter().map(|r| row_modules(r).len()).collect();
+    let layered: Vec<String> = LAYERS
+        .iter()
+        .flat_map(|l| l.iter().map(|m| m.to_string()))
+        .collect();
+    assert_eq!(listed, layered, "README Code map rows: {rows:#?}");
+    assert!(
+        per_row.iter().all(|&n| n == 1),
+        "one module per line: {rows:#?}"
+    );
+
+    let mut tree: Vec<String> = fs::read_dir(root.join("src"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter_map(|p| {
+            let name = p.file_stem()?.to_str()?.to_string();
+            (p.is_dir() || p.extension().is_some_and(|e| e == "rs")).then_some(name)
+        })
+        .filter(|n| n != "lib")
+        .collect();
+    tree.sort();
+    let mut sorted = layered.clone();
+    sorted.sort();
+    assert_eq!(tree, sorted, "the modules in src/ and in the layers");
+}
+
+#[test]
+fn a_code_map_row_names_its_modules() {
+    assert_eq!(
+        row_modules("| `error` | the error type, `Error` |"),
+        ["error"]
+    );
+    assert_eq!(
+        row_modules("| `error`, `numeric` | sums |"),
+        ["error", "numeric"]
+    );
+}

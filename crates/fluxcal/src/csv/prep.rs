@@ -315,6 +315,31 @@ pub const MOVING_FRACTION: f64 = 0.05;
 /// Without a threshold it is [`STILL_THRESHOLD_FACTOR`] times the lower
 /// quartile of the windowed spreads; this assumes the sensor was still for
 /// at least a quarter of the log.
+///
+/// ```
+/// use fluxcal::csv::prep::{detect_stationary, StationaryOptions};
+/// use fluxcal::Samples;
+///
+/// // Three still positions of 100 readings (a small ripple), a rotation
+/// // of 30 readings between each.
+/// let stops = [[1000.0, 0.0, 0.0], [0.0, 1000.0, 0.0], [0.0, 0.0, 1000.0]];
+/// let mut m = Vec::new();
+/// for (j, p) in stops.iter().enumerate() {
+///     m.extend((0..100).map(|i| p.map(|c| c + (i as f64 * 1.7).sin())));
+///     if let Some(q) = stops.get(j + 1) {
+///         m.extend((1..30).map(|k| {
+///             let t = k as f64 / 30.0;
+///             [0, 1, 2].map(|a| p[a] * (1.0 - t) + q[a] * t)
+///         }));
+///     }
+/// }
+/// let n = m.len();
+/// let log = Samples { m, f: vec![1000.0; n], lines: (2..n as u64 + 2).collect(), ..Samples::default() };
+/// let still = detect_stationary(&log, &StationaryOptions::default())?;
+/// assert_eq!(still.samples.m.len(), 3);
+/// assert!((still.samples.m[1][1] - 1000.0).abs() < 0.1);
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn detect_stationary(table: &Samples, options: &StationaryOptions) -> Result<Prepared> {
     check_threshold(options.threshold)?;
     let n = table.m.len();

@@ -4,12 +4,43 @@
 pub mod accumulate;
 
 use rand::rngs::ChaCha8Rng;
-use rand::SeedableRng;
+use rand::{SeedableRng, TryRng};
+use std::convert::Infallible;
 
-/// A seeded random number generator (ChaCha8, reproducible across platforms):
-/// every random choice fluxcal makes (CV folds, simulations) starts from one.
-pub fn rng(seed: u64) -> ChaCha8Rng {
-    ChaCha8Rng::seed_from_u64(seed)
+/// A seeded random number generator (ChaCha8, reproducible across
+/// platforms): every random choice fluxcal makes (CV folds, simulations)
+/// starts from one. It is a [`rand::Rng`], so `rand`'s and `rand_distr`'s
+/// methods draw from it; the generator inside is not part of the API.
+#[derive(Debug)]
+pub struct SeededRng(ChaCha8Rng);
+
+impl TryRng for SeededRng {
+    type Error = Infallible;
+    #[inline]
+    fn try_next_u32(&mut self) -> Result<u32, Infallible> {
+        self.0.try_next_u32()
+    }
+    #[inline]
+    fn try_next_u64(&mut self) -> Result<u64, Infallible> {
+        self.0.try_next_u64()
+    }
+    #[inline]
+    fn try_fill_bytes(&mut self, dst: &mut [u8]) -> Result<(), Infallible> {
+        self.0.try_fill_bytes(dst)
+    }
+}
+
+/// The generator of `seed`: the same seed gives the same numbers.
+///
+/// ```
+/// use rand::RngExt;
+///
+/// let (mut a, mut b) = (fluxcal::numeric::rng(3), fluxcal::numeric::rng(3));
+/// let x: f64 = a.random();
+/// assert_eq!(x, b.random::<f64>());
+/// ```
+pub fn rng(seed: u64) -> SeededRng {
+    SeededRng(ChaCha8Rng::seed_from_u64(seed))
 }
 
 /// `n` directions spread evenly over the unit sphere: the Fibonacci

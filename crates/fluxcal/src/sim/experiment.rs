@@ -218,6 +218,17 @@ fn run_group(
 
 /// Runs the experiment: for each strategy a recording, a linear and a poly3
 /// fit, and the RMS of both fits on a fresh recording.
+///
+/// ```
+/// use fluxcal::sim::experiment::{run, ExperimentOptions};
+///
+/// let e = run(&ExperimentOptions::default())?;
+/// let names: Vec<&str> = e.groups.iter().map(|g| g.name.as_str()).collect();
+/// assert_eq!(names, ["symmetric", "random"]);
+/// // The nonlinear fit leaves less than the linear one (paper Figs. 4-7).
+/// assert!(e.groups.iter().all(|g| g.rms.rms_poly3 < g.rms.rms_linear));
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn run(options: &ExperimentOptions) -> Result<Experiment> {
     let s = options.seed;
     let (sym, rnd) = rayon::join(

@@ -3,7 +3,7 @@
 
 use crate::error::{Error, Result};
 use crate::model::Params;
-use rand::rngs::ChaCha8Rng;
+use crate::numeric::SeededRng;
 use rand::RngExt;
 use rand_distr::{Distribution, Normal, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 pub use crate::numeric::rng;
 
 /// A direction drawn uniformly on the unit sphere (normalised Gaussian).
-pub fn random_direction(rng: &mut ChaCha8Rng) -> [f64; 3] {
+pub fn random_direction(rng: &mut SeededRng) -> [f64; 3] {
     loop {
         let v: [f64; 3] = [0; 3].map(|_| StandardNormal.sample(rng));
         let n = crate::model::norm(v);
@@ -26,7 +26,7 @@ pub use crate::samples::Samples;
 /// Readings of a sensor with parameters `truth` in true fields `b` (the
 /// inverse of eq. 7), with Gaussian noise of `noise` (input units, per axis)
 /// added to the readings. The reference is `|b|` exactly.
-pub fn synthesize(truth: &Params, b: &[[f64; 3]], noise: f64, rng: &mut ChaCha8Rng) -> Samples {
+pub fn synthesize(truth: &Params, b: &[[f64; 3]], noise: f64, rng: &mut SeededRng) -> Samples {
     let normal = Normal::new(0.0, noise.max(0.0)).expect("finite standard deviation");
     let mut out = Samples::default();
     for bk in b {
@@ -40,7 +40,7 @@ pub fn synthesize(truth: &Params, b: &[[f64; 3]], noise: f64, rng: &mut ChaCha8R
 }
 
 /// `n` fields of magnitude `field` in uniformly random directions.
-pub fn random_fields(n: usize, field: f64, rng: &mut ChaCha8Rng) -> Vec<[f64; 3]> {
+pub fn random_fields(n: usize, field: f64, rng: &mut SeededRng) -> Vec<[f64; 3]> {
     (0..n)
         .map(|_| random_direction(rng).map(|x| x * field))
         .collect()
@@ -48,7 +48,7 @@ pub fn random_fields(n: usize, field: f64, rng: &mut ChaCha8Rng) -> Vec<[f64; 3]
 
 /// `n` fields in random directions with magnitudes uniform in `[lo, hi]`
 /// (a coil system).
-pub fn random_fields_varying(n: usize, lo: f64, hi: f64, rng: &mut ChaCha8Rng) -> Vec<[f64; 3]> {
+pub fn random_fields_varying(n: usize, lo: f64, hi: f64, rng: &mut SeededRng) -> Vec<[f64; 3]> {
     (0..n)
         .map(|_| {
             let f = rng.random_range(lo..=hi);
@@ -65,7 +65,7 @@ pub fn synthesize_random(
     n: usize,
     field: f64,
     noise: f64,
-    rng: &mut ChaCha8Rng,
+    rng: &mut SeededRng,
 ) -> Samples {
     let b = random_fields(n, field, rng);
     synthesize(truth, &b, noise, rng)
@@ -664,7 +664,7 @@ fn quantise(x: f64, step: f64) -> f64 {
 /// The state of a run: the sensor's hysteresis memory, time, noise source.
 struct Run<'a> {
     bench: &'a Bench,
-    rng: ChaCha8Rng,
+    rng: SeededRng,
     noise: Normal<f64>,
     /// Play-operator outputs (hysteresis memory), one per axis.
     play: [f64; 3],
@@ -1284,6 +1284,17 @@ fn mat_vec(r: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
 /// `p`-th step, `p` coprime with the grid's size, so it visits directions
 /// and magnitudes alike) while the temperature ramps linearly by
 /// [`Thermal::rise_k`]. The same options and seed give the same run.
+///
+/// ```
+/// use fluxcal::sim::simulate::{mag3300_params, record_coil, CoilOptions};
+///
+/// let run = record_coil(&mag3300_params(), &CoilOptions::default(), 7)?;
+/// assert_eq!(run.m.len(), run.f.len());
+/// assert_eq!(run.b_ref.len(), run.m.len());
+/// let again = record_coil(&mag3300_params(), &CoilOptions::default(), 7)?;
+/// assert_eq!(run.m, again.m);
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn record_coil(sensor: &Params, options: &CoilOptions, seed: u64) -> Result<CoilRecording> {
     options.validate()?;
     sensor
