@@ -24,6 +24,7 @@
 //!
 //! - [`error`], [`numeric`]: the error type; chunked parallel sums, lanes
 //!   for the vectorised kernels, seeded random numbers.
+//! - [`samples`]: the one sample container and its borrowed view.
 //! - [`model`]: the models of the paper, their parameters and how they apply
 //!   themselves; the RMS of eq. 8.
 //! - [`solve`]: Levenberg–Marquardt over streamed normal equations; the
@@ -98,7 +99,7 @@ pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, CvPolicy, 
 pub use calibrate::uncertainty::SeMethod;
 pub use csv::{apply, read_samples, ApplyOptions, ApplySummary, Columns, ReadOptions, Source};
 pub use error::{Error, Result};
-pub use format::export::{export, Lang};
+pub use format::export::{export, ExportOptions, Lang, Precision};
 pub use format::CalibrationFile;
 pub use model::covariate::{CovariateKind, CovariateSpec};
 pub use model::{ModelSpec, Params, Structure};
