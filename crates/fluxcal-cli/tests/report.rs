@@ -11,6 +11,11 @@ use std::process::Command;
 /// A nonlinear sensor, 400 random orientations, 5 nT noise and three bad
 /// reference values; fitted with auto + Huber + rejection, then reported.
 fn make_report(name: &str) -> PathBuf {
+    make_report_json(name).0
+}
+
+/// [`make_report`] and the report's `--json`.
+fn make_report_json(name: &str) -> (PathBuf, serde_json::Value) {
     let d0 = fresh_dir(name);
     let mut d = rotation(&nonlinear_sensor(), 400, 5.0, 31);
     for i in [10, 20, 30] {
@@ -48,12 +53,22 @@ fn make_report(name: &str) -> PathBuf {
     assert_eq!(v["rejected"], 3, "{v}");
     assert!(v["rms_after_kept"].as_f64().unwrap() < v["rms_after"].as_f64().unwrap());
     assert!(v["rms_after"].as_f64().unwrap() < v["rms_before"].as_f64().unwrap() / 10.0);
-    out
+    (out, v)
+}
+
+/// The numbers of an SVG's text elements (tick labels, mark values), with
+/// the real minus sign read as `-`.
+fn svg_numbers(svg: &str) -> Vec<f64> {
+    svg.split("<text")
+        .filter_map(|t| t.split('>').nth(1))
+        .map(|t| t.trim_end_matches("</text").trim().replace('−', "-"))
+        .filter_map(|t| t.parse::<f64>().ok())
+        .collect()
 }
 
 #[test]
 fn report_writes_plots_and_a_self_contained_page() {
-    let out = make_report("report_files");
+    let (out, v) = make_report_json("report_files");
     for f in [
         "error_per_sample.svg",
         "residual_histogram.svg",
@@ -108,12 +123,31 @@ fn report_writes_plots_and_a_self_contained_page() {
     // ... and marked in the time series (crosses, a legend entry).
     let svg = std::fs::read_to_string(out.join("error_per_sample.svg")).unwrap();
     assert!(
-        svg.contains("rejected (--reject-sigma)"),
+        svg.contains("red × rejected, at the edge with its value when beyond"),
         "no rejected marks"
     );
+    // The After legend quotes the report's RMS over the kept samples.
+    let kept = v["rms_after_kept"].as_f64().unwrap();
+    let legend = format!(
+        "RMS {} nT over the kept samples",
+        fluxcal::report::plot::significant(kept, 4)
+    );
+    assert!(svg.contains(&legend), "no '{legend}' in the legend");
+    // The three bad samples (about -400 nT after) sit beyond the axis the
+    // kept ones set, at its edge, each with its value beside it.
+    let after_panel = &svg[svg.find("|B| - F — RMS").expect("After caption")..];
+    let nums = svg_numbers(after_panel);
+    let beyond: Vec<f64> = nums.iter().copied().filter(|x| *x < -300.0).collect();
+    assert_eq!(beyond.len(), 3, "{nums:?}");
+    // The lowest y tick (the x ticks are positive sample numbers).
+    let edge = nums
+        .iter()
+        .copied()
+        .filter(|x| *x < 0.0 && *x > -300.0)
+        .fold(0.0f64, |a, x| a.max(x.abs()));
     assert!(
-        svg.contains("over 397 kept"),
-        "legend RMS not over the kept samples"
+        edge < 100.0,
+        "after axis reaches {edge}: set by the rejected samples"
     );
     // The three bad samples are listed by line (index + 2).
     for line in [12, 22, 32] {
@@ -185,7 +219,7 @@ fn report_with_covariates_plots_the_error_against_temperature() {
         "before calibration: |m| - F",
         "static part only",
         "after, with the drifts",
-        "temperature T",
+        "temperature, column T (K)",
     ] {
         assert!(svg.contains(want), "error_vs_T.svg lacks '{want}'");
     }
@@ -270,6 +304,13 @@ fn unit_sphere_figures_are_labelled_in_f_not_counts() {
     assert!(
         svg.contains("scalar error |B| - F (F)") && !svg.contains("(counts)"),
         "labels"
+    );
+    // The Before panel is raw counts against F = 1: it says so, and its
+    // axis spans the counts (about 2000) instead of ±2500 about zero.
+    assert!(
+        svg.contains("scalar error |m| - F (counts − F)")
+            && svg.contains("not comparable with After"),
+        "Before panel units"
     );
     // No tick of the after panel reads -0, and they are not all alike.
     let ticks: Vec<&str> = svg

@@ -29,8 +29,8 @@ use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, Ou
 use crate::model::metrics;
 use crate::model::norm;
 use crate::report::plot::{
-    models_svg, plot_against_covariate, plot_directions, plot_histogram_noted,
-    plot_residual_vs_axis_units, scalar_error_svg, ScalarErrors, MAX_POINTS,
+    cell_counts, models_svg, plot_against_covariate, plot_directions_counted, plot_histogram_noted,
+    plot_residual_vs_axis_units, scalar_error_svg, CovariateRow, ScalarErrors, MAX_POINTS,
 };
 use crate::samples::SampleView;
 use std::fmt::Write;
@@ -221,17 +221,26 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
         (r.unwrap_or(f64::NAN), Some(counts))
     };
     let rejected = rejected_positions(cal, inp);
-    let rms_after_kept = (!rejected.is_empty()).then(|| {
+    // The samples the fit kept, in order.
+    let kept = || {
         let mut r = rejected.iter().peekable();
-        metrics::rms_eq8((0..m.len()).filter_map(|k| {
-            if r.peek() == Some(&&k) {
+        (0..m.len()).filter(move |k| {
+            if r.peek() == Some(&k) {
                 r.next();
-                None
+                false
             } else {
-                Some(after_at(k))
+                true
             }
-        }))
-    });
+        })
+    };
+    let rms_after_kept =
+        (!rejected.is_empty()).then(|| metrics::rms_eq8(kept().map(|k| after_at(k))));
+    // The legends of the thinned figure quote the figures of all (kept)
+    // samples, the report's own.
+    let legend_rms = match rms_after_kept {
+        Some(a) => [metrics::rms_eq8(kept().map(|k| norm(m[k]) - f[k])), a],
+        None => [rms_before, rms_after],
+    };
     let cov = coverage::assess(m, f, spec);
     let step = m.len().div_ceil(MAX_POINTS).max(1);
     // Every step-th sample and every rejected one, in sample order.
@@ -287,7 +296,11 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     } else {
         format!("; the {} the fit rejected marked ×", rejected.len())
     };
-    let title = format!("Scalar error per sample: {covers}{rejected_note}");
+    let title = if step > 1 {
+        format!("Scalar error per sample: {covers}{rejected_note}; RMS over all")
+    } else {
+        format!("Scalar error per sample: {covers}{rejected_note}")
+    };
     let x_label = if step > 1 {
         format!("sample number (every {} drawn)", coverage::ordinal(step))
     } else {
@@ -337,6 +350,8 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
                 rejected: &rejected_shown,
                 after_limit: None,
                 x_label: &x_label,
+                rms: Some(legend_rms),
+                readings_unit: readings,
             })?,
         },
         Plot {
@@ -365,10 +380,23 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     )? {
         plots.push(p);
     }
+    // RMS of the static part alone over all samples (the covariate plots).
+    let rms_static = (!covs.is_empty())
+        .then(|| metrics::rms_eq8(m.iter().zip(f).map(|(x, fk)| ap.magnitude(*x) - fk)));
+    let before_unit = if readings != units {
+        format!("{readings} − {units}")
+    } else {
+        units.to_string()
+    };
     for (c, cov_values) in covs.iter().zip(&inp.covariates) {
         let x: Vec<f64> = shown.iter().map(|&i| cov_values[i]).collect();
         let static_after: Vec<f64> = shown.iter().map(|&i| ap.magnitude(m[i]) - f[i]).collect();
         let what = c.kind.to_string();
+        let x_desc = if c.column == what {
+            format!("{what} ({})", c.unit)
+        } else {
+            format!("{what}, column {} ({})", c.column, c.unit)
+        };
         plots.push(Plot {
             file: format!(
                 "error_vs_{}.svg",
@@ -380,30 +408,60 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
                 c.column
             ),
             svg: plot_against_covariate(
-                &format!("{what} {} ({})", c.column, c.unit),
+                &x_desc,
                 c.range,
                 &x,
                 &[
-                    ("before calibration: |m| - F", &before),
-                    (
-                        "static part only (drifts at the reference): |B| - F",
-                        &static_after,
-                    ),
-                    ("after, with the drifts: |B| - F", &after),
+                    CovariateRow {
+                        caption: "before calibration: |m| - F",
+                        values: &before,
+                        rms: Some(rms_before),
+                        unit: &before_unit,
+                    },
+                    CovariateRow {
+                        caption: "static part only (drifts at the reference): |B| - F",
+                        values: &static_after,
+                        rms: rms_static,
+                        unit: units,
+                    },
+                    CovariateRow {
+                        caption: "after, with the drifts: |B| - F",
+                        values: &after,
+                        rms: Some(rms_after),
+                        unit: units,
+                    },
                 ],
-                units,
             )?,
         });
     }
+    // Cells counted over all samples, calibrated by the file (the dots are
+    // the drawn ones).
+    let counts = cell_counts(m.iter().filter_map(|x| {
+        let b = ap.apply(*x);
+        let r = norm(b);
+        (r > 0.0 && r.is_finite()).then(|| b.map(|c| c / r))
+    }));
+    let hit = counts.iter().filter(|c| **c > 0).count();
+    let table_note = if hit == cov.cells_hit {
+        String::new()
+    } else {
+        format!(
+            "The coverage table's {} of {} cells are counted on the directions of the fit's starting ellipsoid, not of this calibration.",
+            cov.cells_hit, cov.cells
+        )
+    };
     plots.push(Plot {
         file: "directions.svg".into(),
         title: format!("Sampled field directions on the sphere: {covers}"),
-        svg: plot_directions(
+        svg: plot_directions_counted(
             &dirs,
+            &counts,
             &format!(
-                "Field directions in the sensor frame (equal-area): {} of {} cells hit, within {:.1}° of one plane, cap {:.0}°",
-                cov.cells_hit, cov.cells, cov.plane_deg, cov.cap_deg
+                "Calibrated field directions (equal-area): {hit} of {} cells hit; numbers: samples per cell, of all {}",
+                counts.len(),
+                m.len()
             ),
+            &table_note,
         )?,
     });
     let figures = Figures {
@@ -472,7 +530,11 @@ fn models_plot(
         };
         let a = r.params.applier();
         rows.push((
-            format!("{name}, refitted on these {} samples", mk.len()),
+            format!(
+                "{name} refitted on these {} samples (in-sample, {} parameters)",
+                mk.len(),
+                spec.n_params()
+            ),
             mk.iter()
                 .zip(&fk)
                 .map(|(x, fv)| a.magnitude(*x) - fv)
@@ -481,7 +543,7 @@ fn models_plot(
     }
     rows.push((
         format!(
-            "the calibration's {}{} (from the file)",
+            "the calibration's {}{} (from the file), on the same samples",
             cal.model,
             if cal.covariates.is_some() {
                 " with its drifts"
@@ -495,7 +557,7 @@ fn models_plot(
         file: "models_compared.svg".into(),
         title: format!("Linear, poly3 and the calibration's model on one scale: {covers}"),
         svg: models_svg(
-            "Scalar error |B| - F of each model, one y scale",
+            "Scalar error |B| - F of each model, one y scale (in-sample: the CV RMS says which generalises)",
             &sample,
             &rows,
             units,

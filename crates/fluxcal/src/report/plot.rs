@@ -37,8 +37,12 @@ pub struct Panel<'a> {
     /// Half-height of the symmetric y axis; `None`: from the series.
     pub y_limit: Option<f64>,
     /// Points `(x, y)` marked as rejected (red crosses, drawn at the axis
-    /// edge when beyond it): they do not set the scale.
+    /// edge when beyond it, with their value beside): they do not set the
+    /// scale.
     pub marks: Vec<(f64, f64)>,
+    /// An explicit y range `(lo, hi)`, overriding `y_limit` (e.g. values of
+    /// one sign far from zero, see [`panel_range`]).
+    pub y_range: Option<(f64, f64)>,
 }
 
 /// Size of a figure and the label of its shared x axis.
@@ -96,7 +100,7 @@ const Y_LABELS: usize = 10;
 
 /// The symmetric y limit of a panel: the tidy value above its largest
 /// finite |value| (with room for the legend).
-fn panel_limit(values: impl Iterator<Item = f64>) -> f64 {
+pub(crate) fn panel_limit(values: impl Iterator<Item = f64>) -> f64 {
     let peak = values
         .filter(|v| v.is_finite())
         .fold(0.0f64, |a, v| a.max(v.abs()));
@@ -104,6 +108,28 @@ fn panel_limit(values: impl Iterator<Item = f64>) -> f64 {
         nice_ceil(peak * 1.15)
     } else {
         1.0
+    }
+}
+
+/// The y range of a panel of `values`: symmetric about zero
+/// ([`panel_limit`]) unless the values all have one sign and lie far from
+/// zero (the smallest |value| above a third of the largest, e.g. raw counts
+/// against a unit-sphere reference), then their own range padded by a tenth
+/// so that their variation is not squeezed into a line.
+pub fn panel_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(*x), b.max(*x))
+        });
+    let one_sign = !v.is_empty() && (lo > 0.0 || hi < 0.0);
+    if one_sign && lo.abs().min(hi.abs()) > lo.abs().max(hi.abs()) / 3.0 {
+        let pad = ((hi - lo) * 0.1).max(hi.abs().max(lo.abs()) * 1e-6);
+        (lo - pad, hi + pad)
+    } else {
+        let y = panel_limit(v.into_iter());
+        (-y, y)
     }
 }
 
@@ -137,16 +163,31 @@ where
         .map(|s| s.values.len())
         .max()
         .unwrap_or(0);
-    let y = panel
-        .y_limit
-        .unwrap_or_else(|| panel_limit(panel.series.iter().flat_map(|s| s.values.iter().copied())));
-    let y_fmt = tick_labeler(-y, y, Y_LABELS);
+    let (y_lo, y_hi) = panel.y_range.unwrap_or_else(|| {
+        let y = panel.y_limit.unwrap_or_else(|| {
+            panel_limit(panel.series.iter().flat_map(|s| s.values.iter().copied()))
+        });
+        (-y, y)
+    });
+    let y_fmt = tick_labeler(y_lo, y_hi, Y_LABELS);
+    // One series: its label (with the RMS) goes in the caption, so that no
+    // legend box hides the data; the key of the marks too.
+    let in_caption = panel.series.len() == 1;
+    let caption = if in_caption {
+        let mut c = format!("{} — {}", panel.caption, panel.series[0].label);
+        if !panel.marks.is_empty() {
+            c.push_str("; red × rejected, at the edge with its value when beyond");
+        }
+        c
+    } else {
+        panel.caption.clone()
+    };
     let mut chart = ChartBuilder::on(area)
-        .caption(&panel.caption, ("sans-serif", 16))
+        .caption(&caption, ("sans-serif", 15))
         .margin(12)
         .x_label_area_size(42)
         .y_label_area_size(78)
-        .build_cartesian_2d(x_min..x_max, -y..y)
+        .build_cartesian_2d(x_min..x_max, y_lo..y_hi)
         .map_err(plot_err)?;
     chart
         .configure_mesh()
@@ -160,12 +201,14 @@ where
         .axis_desc_style(("sans-serif", 15))
         .draw()
         .map_err(plot_err)?;
-    chart
-        .draw_series(LineSeries::new(
-            [(x_min, 0.0), (x_max, 0.0)],
-            BLACK.mix(0.5).stroke_width(1),
-        ))
-        .map_err(plot_err)?;
+    if y_lo < 0.0 && y_hi > 0.0 {
+        chart
+            .draw_series(LineSeries::new(
+                [(x_min, 0.0), (x_max, 0.0)],
+                BLACK.mix(0.5).stroke_width(1),
+            ))
+            .map_err(plot_err)?;
+    }
     // Markers only when they stay readable.
     let marker = if n <= 120 { 3 } else { 0 };
     for s in &panel.series {
@@ -176,7 +219,7 @@ where
             .iter()
             .enumerate()
             .filter(|(_, v)| v.is_finite())
-            .map(|(i, v)| (xs(s, i), v.clamp(-y, y)))
+            .map(|(i, v)| (xs(s, i), v.clamp(y_lo, y_hi)))
             .collect();
         chart
             .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(1)))
@@ -196,32 +239,60 @@ where
     }
     if !panel.marks.is_empty() {
         let red = RGBColor(220, 0, 0);
-        chart
+        let series = chart
             .draw_series(
                 panel
                     .marks
                     .iter()
-                    .map(|&(x, v)| Cross::new((x, v.clamp(-y, y)), 5, red.stroke_width(2))),
+                    .map(|&(x, v)| Cross::new((x, v.clamp(y_lo, y_hi)), 5, red.stroke_width(2))),
             )
-            .map_err(plot_err)?
-            .label("rejected (--reject-sigma), at the edge when beyond")
-            .legend(move |(x, y)| Cross::new((x + 10, y), 4, red.stroke_width(2)));
+            .map_err(plot_err)?;
+        if !in_caption {
+            series
+                .label("rejected (--reject-sigma), at the edge when beyond")
+                .legend(move |(x, y)| Cross::new((x + 10, y), 4, red.stroke_width(2)));
+        }
+        // A mark drawn at the edge says how far beyond it is.
+        let dx = (x_max - x_min) * 0.008;
+        let dy = (y_hi - y_lo) * 0.06;
+        let beyond: Vec<(f64, f64)> = panel
+            .marks
+            .iter()
+            .filter(|(_, v)| *v > y_hi || *v < y_lo)
+            .copied()
+            .collect();
+        if beyond.len() <= 20 {
+            let font = ("sans-serif", 12).into_font().color(&red);
+            chart
+                .draw_series(beyond.iter().map(|&(x, v)| {
+                    let y = if v > y_hi {
+                        y_hi - dy * 0.3
+                    } else {
+                        y_lo + dy * 1.2
+                    };
+                    Text::new(mark_value(v), (x + dx, y), font.clone())
+                }))
+                .map_err(plot_err)?;
+        }
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.4))
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(plot_err)?;
+    if !in_caption {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.4))
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(plot_err)?;
+    }
     Ok(())
 }
 
-/// The smallest of 1, 2, 2.5, 5, 7.5 × 10ⁿ at or above `x` (a tidy axis limit).
+/// The smallest of 1, 1.5, 2, 2.5, 3, 4, 5, 6, 7.5 × 10ⁿ at or above `x` (a
+/// tidy axis limit that wastes at most a third of the axis).
 pub(crate) fn nice_ceil(x: f64) -> f64 {
     let p = 10f64.powf(x.log10().floor());
-    [1.0, 2.0, 2.5, 5.0, 7.5, 10.0]
+    [1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 7.5, 10.0]
         .iter()
         .map(|m| m * p)
         .find(|v| *v >= x)
@@ -273,6 +344,12 @@ pub fn tick_labeler(lo: f64, hi: f64, labels: usize) -> impl Fn(&f64) -> String 
     }
 }
 
+/// The value of a mark drawn at the axis edge: 4 significant digits, a
+/// real minus sign.
+fn mark_value(v: f64) -> String {
+    significant(v, 4).replace('-', "−")
+}
+
 fn trim_zeros(t: String) -> String {
     if t.contains('.') {
         t.trim_end_matches('0').trim_end_matches('.').to_string()
@@ -319,6 +396,15 @@ pub struct ScalarErrors<'a> {
     pub after_limit: Option<f64>,
     /// Label of the x axis; empty: `measurement number`.
     pub x_label: &'a str,
+    /// The eq. 8 RMS before and after over all the (kept) samples of the
+    /// data, when `before`/`after` are a thinned series of them: the
+    /// legends quote these (the report's figures), not the RMS of the
+    /// values drawn. `None`: the RMS of the values.
+    pub rms: Option<[f64; 2]>,
+    /// Unit of the raw readings when it differs from `unit` (counts against
+    /// a unit-sphere reference): the *Before* panel then says that `|m|`
+    /// and `F` are in different units. Empty: the same unit.
+    pub readings_unit: &'a str,
 }
 
 /// The figure of paper Figs. 4–7: scalar error per measurement before
@@ -346,16 +432,22 @@ pub fn scalar_error_svg(e: &ScalarErrors) -> Result<String> {
     } else {
         format!(" over {} kept", ka.len())
     };
-    let before_label = format!(
-        "raw |m| - F: RMS {} {}{over}",
-        significant(rms_eq8(kb.iter().copied()), 4),
-        e.unit
-    );
-    let after_label = format!(
-        "calibrated |B| - F: RMS {} {}{over}",
-        significant(rms_eq8(ka.iter().copied()), 4),
-        e.unit
-    );
+    let [rb, ra] = e
+        .rms
+        .unwrap_or([rms_eq8(kb.iter().copied()), rms_eq8(ka.iter().copied())]);
+    let over = if e.rms.is_some() && !e.rejected.is_empty() {
+        " over the kept samples".to_string()
+    } else {
+        over
+    };
+    let mixed = !e.readings_unit.is_empty() && e.readings_unit != e.unit;
+    let before_unit = if mixed {
+        format!("{} − {}", e.readings_unit, e.unit)
+    } else {
+        e.unit.to_string()
+    };
+    let before_label = format!("RMS {} {before_unit}{over}", significant(rb, 4));
+    let after_label = format!("RMS {} {}{over}", significant(ra, 4), e.unit);
     let x = |k: usize| e.sample.get(k).copied().unwrap_or((k + 1) as f64);
     let marks = |v: &[f64]| -> Vec<(f64, f64)> {
         e.rejected
@@ -381,16 +473,24 @@ pub fn scalar_error_svg(e: &ScalarErrors) -> Result<String> {
         },
         panels: vec![
             Panel {
-                caption: "Before calibration: |m| - F".into(),
-                y_label: format!("scalar error |m| - F ({})", e.unit),
+                caption: if mixed {
+                    format!(
+                        "Before calibration: |m| in {} - F in {}, not comparable with After",
+                        e.readings_unit, e.unit
+                    )
+                } else {
+                    "Before calibration: |m| - F".into()
+                },
+                y_label: format!("scalar error |m| - F ({before_unit})"),
                 series: vec![Series {
                     label: &before_label,
                     values: &mb,
                     x: xs,
                     rgb: BEFORE_RGB,
                 }],
-                y_limit: Some(panel_limit(kb.iter().copied())),
+                y_limit: None,
                 marks: marks(e.before),
+                y_range: Some(panel_range(kb.iter().copied())),
             },
             Panel {
                 caption: format!("{}: |B| - F", capitalise(e.after_label)),
@@ -406,6 +506,7 @@ pub fn scalar_error_svg(e: &ScalarErrors) -> Result<String> {
                         .unwrap_or_else(|| panel_limit(ka.iter().copied())),
                 ),
                 marks: marks(e.after),
+                y_range: None,
             },
         ],
         size: (900, 700),
@@ -415,7 +516,8 @@ pub fn scalar_error_svg(e: &ScalarErrors) -> Result<String> {
 
 /// Scalar errors of several calibrations of the same samples stacked on
 /// one y scale (e.g. linear, poly3 and the chosen model), so that their
-/// sizes compare at a glance; each legend holds its eq. 8 RMS.
+/// sizes compare at a glance; each caption holds its eq. 8 RMS and its
+/// largest |error| (a flat line at the shared scale still says how flat).
 pub fn models_svg(
     title: &str,
     sample: &[f64],
@@ -426,10 +528,12 @@ pub fn models_svg(
     let limit = panel_limit(rows.iter().flat_map(|(_, v)| v.iter().copied()));
     let labels: Vec<String> = rows
         .iter()
-        .map(|(name, v)| {
+        .map(|(_, v)| {
+            let finite = || v.iter().copied().filter(|x| x.is_finite());
             format!(
-                "{name}: RMS {} {unit}",
-                significant(rms_eq8(v.iter().copied().filter(|x| x.is_finite())), 4)
+                "RMS {} {unit}, largest |error| {} {unit}",
+                significant(rms_eq8(finite()), 4),
+                significant(finite().fold(0.0f64, |a, x| a.max(x.abs())), 4)
             )
         })
         .collect();
@@ -449,6 +553,7 @@ pub fn models_svg(
             }],
             y_limit: Some(limit),
             marks: vec![],
+            y_range: None,
         })
         .collect();
     figure_svg(&Figure {
@@ -548,12 +653,12 @@ fn scatter_panel(
         (range(ys.iter().copied()), 0)
     };
     let caption = if outside > 0 {
-        format!("{caption}; {outside} beyond the axis drawn at its edge (red)")
+        format!("{caption} ({outside} beyond: red ▲ at the edge)")
     } else {
         caption.to_string()
     };
     let mut chart = ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", 15))
+        .caption(caption, ("sans-serif", 14))
         .margin(8)
         .x_label_area_size(36)
         .y_label_area_size(64)
@@ -691,37 +796,60 @@ pub fn plot_residual_vs_axis(m: &[[f64; 3]], after: &[f64], units: &str) -> Resu
     plot_residual_vs_axis_units(m, after, units, units)
 }
 
+/// One panel of [`plot_against_covariate`].
+#[derive(Debug, Clone, Copy)]
+pub struct CovariateRow<'a> {
+    /// Caption, e.g. `before calibration: |m| - F`.
+    pub caption: &'a str,
+    /// One scalar error per drawn sample.
+    pub values: &'a [f64],
+    /// The eq. 8 RMS quoted in the caption (over all samples when `values`
+    /// are a thinned series); `None`: the RMS of `values`.
+    pub rms: Option<f64>,
+    /// Unit of the values.
+    pub unit: &'a str,
+}
+
 /// Scalar errors against a covariate (temperature, time): one panel per
 /// row of `rows` (e.g. before calibration, the static part, with the
-/// drifts), each on its own y scale with gross outliers drawn at the edge;
-/// the fitted range `range` of the covariate is shaded.
+/// drifts) with gross outliers drawn at the edge; the first panel (before
+/// calibration) on its own y scale, the others on one shared scale so that
+/// the drifts' effect reads at a glance; the fitted range `range` of the
+/// covariate is shaded.
 pub fn plot_against_covariate(
     x_desc: &str,
     range: [f64; 2],
     x: &[f64],
-    rows: &[(&str, &[f64])],
-    units: &str,
+    rows: &[CovariateRow],
 ) -> Result<String> {
     let err = named_err("error against a covariate");
+    let shared = shared_range(rows.iter().skip(1).map(|r| r.values));
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (1200, 420)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
         let panels = root.split_evenly((1, rows.len().max(1)));
-        for ((caption, v), area) in rows.iter().zip(panels.iter()) {
-            let pts: Vec<(f64, f64)> = x.iter().copied().zip(v.iter().copied()).collect();
+        for (k, (row, area)) in rows.iter().zip(panels.iter()).enumerate() {
+            let pts: Vec<(f64, f64)> = x.iter().copied().zip(row.values.iter().copied()).collect();
             let caption = format!(
-                "{caption}, RMS {} {units}",
-                significant(rms_eq8(v.iter().copied()), 4)
+                "{}, RMS {} {}",
+                row.caption,
+                significant(
+                    row.rms
+                        .unwrap_or_else(|| rms_eq8(row.values.iter().copied())),
+                    4
+                ),
+                row.unit
             );
             scatter_panel_shaded(
                 area,
                 &caption,
                 x_desc,
-                &format!("scalar error ({units})"),
+                &format!("scalar error ({})", row.unit),
                 &pts,
                 RGBColor(30, 90, 200),
                 Some(range),
+                if k > 0 { shared } else { None },
             )
             .map_err(&err)?;
         }
@@ -730,8 +858,21 @@ pub fn plot_against_covariate(
     Ok(svg)
 }
 
+/// One y range for several residual series: [`residual_range`] of them all
+/// together (`None` without values).
+pub(crate) fn shared_range<'a>(series: impl Iterator<Item = &'a [f64]>) -> Option<(f64, f64)> {
+    let all: Vec<f64> = series
+        .flatten()
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
+    (!all.is_empty()).then(|| residual_range(&all).0)
+}
+
 /// [`scatter_panel`] clipped, with a zero line and the x interval `shade`
-/// (a fitted range) shaded when it is narrower than the data.
+/// (a fitted range) shaded when it is narrower than the data; on `y_range`
+/// when given (a scale shared between panels).
+#[allow(clippy::too_many_arguments)]
 fn scatter_panel_shaded(
     area: &Area,
     caption: &str,
@@ -740,12 +881,16 @@ fn scatter_panel_shaded(
     pts: &[(f64, f64)],
     color: RGBColor,
     shade: Option<[f64; 2]>,
+    y_range: Option<(f64, f64)>,
 ) -> std::result::Result<(), String> {
     let (x0, x1) = range(pts.iter().map(|p| p.0));
     let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
-    let ((y0, y1), outside) = residual_range(&ys);
+    let ((y0, y1), outside) = match y_range {
+        Some((a, b)) => ((a, b), ys.iter().filter(|v| **v < a || **v > b).count()),
+        None => residual_range(&ys),
+    };
     let caption = if outside > 0 {
-        format!("{caption}; {outside} beyond the axis at its edge (red)")
+        format!("{caption}; {outside} beyond: red ▲ at the edge")
     } else {
         caption.to_string()
     };
@@ -821,7 +966,7 @@ pub fn plot_residual_vs_axis_units(
             let pts: Vec<(f64, f64)> = idx.iter().map(|&i| (m[i][axis], after[i])).collect();
             scatter_panel(
                 area,
-                &format!("Residual against raw m_{name}"),
+                &format!("|B| - F against raw m_{name}"),
                 &format!("m_{name} ({readings})"),
                 &format!("|B| - F ({units})"),
                 &pts,
@@ -854,12 +999,38 @@ pub fn lambert(u: [f64; 3]) -> (f64, f64) {
 /// spokes). Each cell is labelled with the number of directions in it;
 /// cells no direction hit are shaded red.
 pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
-    use crate::calibrate::coverage::{cell_of, BANDS, CELLS, SECTORS};
+    plot_directions_counted(dirs, &cell_counts(dirs.iter().copied()), title, "")
+}
+
+/// Directions per equal-area cell of [`crate::calibrate::coverage::cell_of`]
+/// (non-finite directions are left out).
+pub fn cell_counts(dirs: impl Iterator<Item = [f64; 3]>) -> Vec<usize> {
+    use crate::calibrate::coverage::{cell_of, CELLS};
     let mut counts = vec![0usize; CELLS];
     for u in dirs {
         if u.iter().all(|c| c.is_finite()) {
-            counts[cell_of(*u)] += 1;
+            counts[cell_of(u)] += 1;
         }
+    }
+    counts
+}
+
+/// [`plot_directions`] with the cells labelled by `counts` (one per cell,
+/// e.g. over all samples when `dirs` are the drawn ones); the labels are
+/// drawn over the points, on a white ground. A non-empty `note` is a line
+/// under the two maps.
+pub fn plot_directions_counted(
+    dirs: &[[f64; 3]],
+    counts: &[usize],
+    title: &str,
+    note: &str,
+) -> Result<String> {
+    use crate::calibrate::coverage::{BANDS, CELLS, SECTORS};
+    if counts.len() != CELLS {
+        return Err(Error::Plot {
+            plot: "directions on the sphere".into(),
+            message: format!("{} cell counts for {CELLS} cells", counts.len()),
+        });
     }
     let err = named_err("directions on the sphere");
     let mut svg = String::new();
@@ -869,9 +1040,19 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
         let root = root
             .titled(title, ("sans-serif", 16))
             .map_err(|e| err(e.to_string()))?;
+        let h = root.dim_in_pixel().1;
+        let (root, foot) = root.split_vertically(h.saturating_sub(22));
+        if !note.is_empty() {
+            foot.draw_text(
+                note,
+                &("sans-serif", 13).into_font().color(&RGBColor(60, 60, 60)),
+                (20, 2),
+            )
+            .map_err(|e| err(e.to_string()))?;
+        }
         let panels = root.split_evenly((1, 2));
         let (idx, _) = drawn(dirs.len());
-        let lim = 1.5;
+        let lim = 1.62;
         for (k, area) in panels.iter().enumerate() {
             let upper = k == 0;
             let bands: Vec<usize> = if upper {
@@ -883,7 +1064,7 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
                 .caption(
                     if upper {
                         format!(
-                            "upper hemisphere, u_z ≥ 0 (seen from +z): {} of {} cells hit",
+                            "upper hemisphere, u_z ≥ 0, seen from +z: {} of {} cells hit",
                             bands
                                 .iter()
                                 .flat_map(|b| &counts[b * SECTORS..(b + 1) * SECTORS])
@@ -893,7 +1074,7 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
                         )
                     } else {
                         format!(
-                            "lower hemisphere, u_z < 0 (seen from +z): {} of {} cells hit",
+                            "lower hemisphere, u_z < 0, seen from +z: {} of {} cells hit",
                             bands
                                 .iter()
                                 .flat_map(|b| &counts[b * SECTORS..(b + 1) * SECTORS])
@@ -914,6 +1095,7 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
             let ring_r = |z: f64| (2.0 * (1.0 - z.abs())).max(0.0).sqrt();
             let sector_az =
                 |j: f64| -std::f64::consts::PI + j * std::f64::consts::TAU / SECTORS as f64;
+            let mut labels: Vec<(String, (f64, f64))> = Vec::new();
             for &b in &bands {
                 let z0 = -1.0 + 2.0 * b as f64 / BANDS as f64;
                 let z1 = z0 + 2.0 / BANDS as f64;
@@ -940,13 +1122,7 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
                             .map_err(|e| err(e.to_string()))?;
                     }
                     let (rm, am) = (0.5 * (ra + rb), 0.5 * (a0 + a1));
-                    chart
-                        .draw_series(std::iter::once(Text::new(
-                            c.to_string(),
-                            (rm * am.cos() - 0.04, rm * am.sin() + 0.03),
-                            ("sans-serif", 11).into_font().color(&RGBColor(90, 90, 90)),
-                        )))
-                        .map_err(|e| err(e.to_string()))?;
+                    labels.push((c.to_string(), (rm * am.cos(), rm * am.sin())));
                 }
             }
             for j in 0..SECTORS {
@@ -984,7 +1160,26 @@ pub fn plot_directions(dirs: &[[f64; 3]], title: &str) -> Result<String> {
                         }),
                 )
                 .map_err(|e| err(e.to_string()))?;
-            for (label, pos) in [("+x", (r + 0.02, 0.02)), ("+y", (0.02, r + 0.02))] {
+            // The counts over the points, each on a white ground (about
+            // 0.05 of the axis per digit, 0.08 high at this size).
+            for (text, (cx, cy)) in &labels {
+                let w = 0.05 * text.len() as f64;
+                let (tx, ty) = (cx - w / 2.0, cy + 0.045);
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(tx - 0.015, ty + 0.01), (tx + w + 0.015, ty - 0.095)],
+                        WHITE.mix(0.85).filled(),
+                    )))
+                    .map_err(|e| err(e.to_string()))?;
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        text.clone(),
+                        (tx, ty),
+                        ("sans-serif", 13).into_font().color(&RGBColor(40, 40, 40)),
+                    )))
+                    .map_err(|e| err(e.to_string()))?;
+            }
+            for (label, pos) in [("+x", (r + 0.03, 0.1)), ("+y", (0.05, r + 0.12))] {
                 chart
                     .draw_series(std::iter::once(Text::new(
                         label,
@@ -1044,6 +1239,171 @@ mod tests {
         assert_eq!(nice_ceil(1724.0), 2000.0);
         assert_eq!(nice_ceil(230.0), 250.0);
         assert_eq!(nice_ceil(61.0), 75.0);
+        // A 2866 nT peak (the 61-sample rotation's Before panel, 1.15 ×
+        // 2866 = 3296) gets ±4000, not ±5000; 4600 gets ±6000, not ±7500.
+        assert_eq!(panel_limit([2866.0].into_iter()), 4000.0);
+        assert_eq!(panel_limit([-4600.0].into_iter()), 6000.0);
+    }
+
+    #[test]
+    fn one_signed_values_far_from_zero_get_their_own_range() {
+        // Raw counts against a unit-sphere reference: 1900..2494, no zero;
+        // padded by a tenth of the span (59.4).
+        let v: Vec<f64> = (0..100).map(|i| 1900.0 + 6.0 * i as f64).collect();
+        let (lo, hi) = panel_range(v.iter().copied());
+        assert!(
+            (lo - 1840.6).abs() < 1e-9 && (hi - 2553.4).abs() < 1e-9,
+            "{lo} {hi}"
+        );
+        // Residuals about zero keep the symmetric tidy axis.
+        let r: Vec<f64> = (0..100).map(|i| 300.0 * (i as f64).sin()).collect();
+        assert_eq!(panel_range(r.iter().copied()), (-400.0, 400.0));
+        // One sign but reaching near zero: symmetric too.
+        assert_eq!(panel_range([10.0, 200.0].into_iter()), (-250.0, 250.0));
+    }
+
+    /// The trimmed contents of an SVG's text elements.
+    fn texts(svg: &str) -> Vec<String> {
+        svg.split("<text")
+            .skip(1)
+            .filter_map(|t| t.split_once('>'))
+            .map(|(_, t)| t.split("</text>").next().unwrap_or("").trim().to_string())
+            .collect()
+    }
+
+    fn has(svg: &str, text: &str) -> bool {
+        texts(svg).iter().any(|t| t == text)
+    }
+
+    /// The figure of the spikes example: three rejected samples far beyond
+    /// the kept ones are marked at the edge with their values, do not set
+    /// the scale, and the legend (in the caption, no box over the data)
+    /// quotes the RMS it is given.
+    #[test]
+    fn rejected_marks_state_their_values_and_legends_sit_in_the_captions() {
+        let mut after: Vec<f64> = (0..40).map(|i| 100.0 * (i as f64 * 0.9).sin()).collect();
+        let before: Vec<f64> = (0..40).map(|i| 1500.0 * (i as f64 * 0.3).cos()).collect();
+        after[5] = 3003.9;
+        after[25] = -2888.8;
+        let svg = scalar_error_svg(&ScalarErrors {
+            title: "spikes",
+            before: &before,
+            after: &after,
+            after_label: "after linear calibration",
+            unit: "nT",
+            rejected: &[5, 25],
+            rms: Some([1428.0, 175.1]),
+            ..Default::default()
+        })
+        .unwrap();
+        assert!(has(&svg, "3004"), "no value beside the top mark");
+        assert!(has(&svg, "−2889"), "no value beside the bottom mark");
+        assert!(
+            svg.contains("After linear calibration: |B| - F — RMS 175.1 nT over the kept samples")
+        );
+        assert!(svg.contains("Before calibration: |m| - F — RMS 1428 nT over the kept samples"));
+        // The after axis is set by the kept ±100 nT (tidy ±150), not by 3004.
+        assert!(
+            has(&svg, "150") && !has(&svg, "3000"),
+            "scale set by a rejected sample: {:?}",
+            texts(&svg)
+        );
+        // No legend box: the only labels are the captions.
+        assert!(!svg.contains("rejected (--reject-sigma)"));
+        // Without a given RMS the legend says the RMS of the kept values.
+        let own = scalar_error_svg(&ScalarErrors {
+            before: &before,
+            after: &after,
+            unit: "nT",
+            rejected: &[5, 25],
+            ..Default::default()
+        })
+        .unwrap();
+        let kept: Vec<f64> = after
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| *i != 5 && *i != 25)
+            .map(|(_, v)| *v)
+            .collect();
+        assert!(own.contains(&format!(
+            "RMS {} nT over 38 kept",
+            significant(rms_eq8(kept.into_iter()), 4)
+        )));
+    }
+
+    #[test]
+    fn before_panel_in_other_units_says_so() {
+        let before: Vec<f64> = (0..50)
+            .map(|i| 2100.0 + 300.0 * (i as f64 * 0.2).sin())
+            .collect();
+        let after: Vec<f64> = (0..50).map(|i| 0.02 * (i as f64 * 0.5).cos()).collect();
+        let svg = scalar_error_svg(&ScalarErrors {
+            before: &before,
+            after: &after,
+            after_label: "after linear calibration",
+            unit: "F",
+            readings_unit: "counts",
+            ..Default::default()
+        })
+        .unwrap();
+        assert!(svg.contains("scalar error |m| - F (counts − F)"));
+        assert!(svg.contains("|m| in counts - F in F, not comparable with After"));
+        // The Before axis spans the counts, not ±2500 about zero.
+        assert!(
+            has(&svg, "2400") && !has(&svg, "-2000"),
+            "{:?}",
+            texts(&svg)
+        );
+        assert!(svg.contains("scalar error |B| - F (F)"));
+    }
+
+    #[test]
+    fn the_after_panels_against_a_covariate_share_one_scale() {
+        let wide: Vec<f64> = (0..200).map(|i| 500.0 * (i as f64 * 0.1).sin()).collect();
+        let narrow: Vec<f64> = (0..200).map(|i| 150.0 * (i as f64 * 0.7).sin()).collect();
+        let (lo, hi) = shared_range([&wide[..], &narrow[..]].into_iter()).unwrap();
+        assert!(lo <= -499.0 && hi >= 499.0, "{lo} {hi}");
+        assert_eq!(shared_range(std::iter::empty()), None);
+        let x: Vec<f64> = (0..200).map(|i| 20.0 + 0.1 * i as f64).collect();
+        let row = |caption, values, rms| CovariateRow {
+            caption,
+            values,
+            rms,
+            unit: "nT",
+        };
+        let svg = plot_against_covariate(
+            "temperature (degC)",
+            [20.0, 40.0],
+            &x,
+            &[
+                row("before", &wide, None),
+                row("static part", &wide, Some(157.0)),
+                row("after", &narrow, Some(62.02)),
+            ],
+        )
+        .unwrap();
+        assert!(svg.contains("static part, RMS 157.0 nT") && svg.contains("after, RMS 62.02 nT"));
+        // The narrow panel is drawn on the wide one's ±500 scale: its
+        // ±400 tick exists although its own values stay within ±150.
+        let n400 = texts(&svg).iter().filter(|t| *t == "400").count();
+        assert!(
+            n400 >= 3,
+            "after panel not on the shared scale: {:?}",
+            texts(&svg)
+        );
+    }
+
+    #[test]
+    fn direction_cells_are_labelled_with_the_counts_given() {
+        use crate::calibrate::coverage::CELLS;
+        let dirs = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
+        assert!(plot_directions_counted(&dirs, &[1, 2], "t", "").is_err());
+        let mut counts = cell_counts(dirs.iter().copied());
+        assert_eq!(counts.iter().sum::<usize>(), 2);
+        counts[0] = 987;
+        let svg = plot_directions_counted(&dirs, &counts, "t", "a note").unwrap();
+        assert!(has(&svg, "987") && has(&svg, "a note"), "{:?}", texts(&svg));
+        assert_eq!(counts.len(), CELLS);
     }
 }
 
@@ -1112,7 +1472,7 @@ mod quality_tests {
             .map(|i| [i as f64, -(i as f64), 0.5 * i as f64])
             .collect();
         let svg = plot_residual_vs_axis(&m, &v, "nT").unwrap();
-        assert!(svg.contains("1 beyond the axis drawn at its edge"));
+        assert!(svg.contains("1 beyond: red ▲ at the edge"));
         let svg = plot_histogram(&v, "nT").unwrap();
         assert!(svg.contains("1 beyond the axis not shown"));
         assert!(svg.trim_end().ends_with("</svg>"));
