@@ -233,8 +233,7 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
             }
         })
     };
-    let rms_after_kept =
-        (!rejected.is_empty()).then(|| metrics::rms_eq8(kept().map(|k| after_at(k))));
+    let rms_after_kept = (!rejected.is_empty()).then(|| metrics::rms_eq8(kept().map(&after_at)));
     // The legends of the thinned figure quote the figures of all (kept)
     // samples, the report's own.
     let legend_rms = match rms_after_kept {

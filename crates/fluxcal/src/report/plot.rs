@@ -100,7 +100,7 @@ const Y_LABELS: usize = 10;
 
 /// The symmetric y limit of a panel: the tidy value above its largest
 /// finite |value| (with room for the legend).
-pub(crate) fn panel_limit(values: impl Iterator<Item = f64>) -> f64 {
+pub fn panel_limit(values: impl Iterator<Item = f64>) -> f64 {
     let peak = values
         .filter(|v| v.is_finite())
         .fold(0.0f64, |a, v| a.max(v.abs()));
