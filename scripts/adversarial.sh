@@ -2,7 +2,8 @@
 # Adversarial sweep of the fluxcal command line (issue 15): hostile paths,
 # devices, FIFOs, symlinks, hard links, standard input named twice, odd and
 # huge numbers, duplicated flags, negative/zero/NaN option values, malformed
-# calibration files, truncated CSVs, BOMs, CRLF, NUL bytes, 1 MiB+ lines.
+# calibration files (their layout block included), truncated CSVs, BOMs,
+# CRLF, NUL bytes, 1 MiB+ lines, apply --digits, export --precision, fit --se.
 #
 # Every case checks: no panic (no "panicked" on stderr, no exit code 101 or
 # 134, no crash by a signal), no time-out, the expected exit code (0 success,
@@ -121,8 +122,44 @@ py "open('cal_deep.json','w').write('{\"format\":\"fluxcal-calibration\",\"versi
 py "open('cal_array.json','w').write('{\"format\":\"fluxcal-calibration\",\"version\":1,\"x\":['+'0,'*4000000+'0]}')"
 py "open('cal_big.json','w').write(open('cal.json').read()+' '*(17<<20))"
 py "open('cal_dupkey.json','w').write(open('cal.json').read().replace('\"model\": \"linear\",','\"model\": \"linear\", \"model\": \"poly3\",',1))"
+# The layout block (columns, reference, preamble the fit read) and the
+# covariates: contradictions inside the file are refused on read.
+L="c['layout']"
+edit l_ref_is_col.json "$L['reference_column']='x'"
+edit l_cols_ref.json "$L['columns']=['x','y','f']"
+edit l_refcols_col.json "del $L['reference_column']; $L['reference_columns']=['f','t','x']"
+edit l_two_refs.json "$L['field']=48000"
+edit l_dup_cols.json "$L['columns']=['x','y','x']"
+edit l_empty_col.json "$L['columns']=['x','','z']"
+edit l_wmm_bad.json "del $L['reference_column']; $L['wmm']='garbage'"
+edit l_wmm_lat.json "del $L['reference_column']; $L['wmm']='91,0,0,2025-01-01'"
+edit l_wmm_date.json "del $L['reference_column']; $L['wmm']='0,0,0,2099-01-01'"
+edit l_wmm_long.json "del $L['reference_column']; $L['wmm']='1,'*100000"
+edit l_wmm_inject.json "del $L['reference_column']; $L['wmm']='0,0,0,2025-01-01 */ int injected = 1; /*'"
+edit l_wmm_south.json "del $L['reference_column']; $L['wmm']='-32.89,-68.84,750,2025-08-17'"
+edit l_field_neg.json "del $L['reference_column']; $L['field']=-5"
+edit l_field_huge.json "del $L['reference_column']; $L['field']=1e308"
+edit l_skip_huge.json "$L['skip_lines']=18446744073709551615"
+edit l_skip_over.json "$L['skip_lines']=18446744073709551616"
+edit l_skip_neg.json "$L['skip_lines']=-1"
+edit l_unknown.json "$L['bogus']=1"
+edit l_long_name.json "$L['columns']=['a'*(2<<20),'y','z']"
+edit l_nul_name.json "$L['columns']=['x\\u0000\\u001b[31m','y','z']"
+edit l_inject_name.json "$L['columns']=['x\\nfn injected() {}','y','z */ int injected = 1; /*']"
+editT() { py "import json; c=json.load(open('calT.json')); $2; open('$1','w').write(json.dumps(c))"; }
+editT lT_col_is_cov.json "c['layout']['columns']=['x','y','T']"
+editT lT_ref_is_cov.json "c['layout']['reference_column']='T'"
+editT lT_inject_cov.json "c['covariates'][0]['column']='T */ int injected = 1; /*\\nfn injected() {}'"
+"$BIN" simulate --strategy random -n 300 --temp-range 60,70 -o hot.csv 2>/dev/null
+"$BIN" fit coil.csv --ref-cols bx,by,bz -o calV.json >/dev/null 2>&1 || echo "fixture calV.json failed"
+cut -d, -f1-4,6-9 coil.csv >coil_nof.csv
+hdr_wide=$(seq -s, 1 100000)
+{ echo "$hdr_wide"; echo "$body" | head -3; } >wide_names.csv
+{ echo "$hdr"; echo "$body" | head -60; echo "5.0,1e300,1,2,48000"; } >one_huge.csv
+"$BIN" simulate --strategy random -n 15 -o tiny15.csv 2>/dev/null
+"$BIN" simulate --strategy random -n 30 -o tiny30.csv 2>/dev/null
 
-protected=(vec.csv scal.csv rnd.csv cal.json cal3.json raw.csv coil.csv warm.csv calT.json keep.json victim.txt hard.csv old.csv)
+protected=(vec.csv scal.csv rnd.csv cal.json cal3.json raw.csv coil.csv warm.csv calT.json calV.json hot.csv coil_nof.csv keep.json victim.txt hard.csv old.csv)
 sums() { sha256sum "${protected[@]}" 2>&1; stat -c '%n %a %h %F' "${protected[@]}" soft.csv /dev/null /dev/full 2>&1; }
 baseline=$(sums)
 
@@ -139,7 +176,7 @@ c() {
     ) >"$W/.out" 2>"$W/.err"
     local rc=$?
     local err
-    err=$(head -c 20000 "$W/.err")
+    err=$(head -c 20000 "$W/.err" | tr -d '\0')
     local bad=""
     if grep -q panicked "$W/.err" || [ $rc -eq 101 ] || [ $rc -eq 134 ] || { [ $rc -gt 128 ] && [ $rc -ne 141 ]; }; then
         bad="panic/crash rc=$rc"
@@ -430,6 +467,76 @@ c 0 "" '$F apply calT.json warm.csv -o o.csv'
 c 2 "--outside" '$F apply calT.json warm.csv --outside bogus -o o.csv'
 c 1 "" '$F apply calT.json rnd.csv -o o.csv'
 c 2 "" '$F apply calT.json warm.csv --temp-col T --time-col T -o o.csv'
+
+# ------------------------------------ layout, covariates, digits, export, se
+# A calibration file whose layout contradicts itself or its covariates, or
+# names a site the model does not cover, is refused on read (exit 1,
+# naming the file), by every command that reads it.
+for f in l_ref_is_col l_cols_ref l_refcols_col l_two_refs l_dup_cols l_empty_col l_wmm_bad \
+    l_wmm_lat l_wmm_date l_wmm_long l_wmm_inject l_field_neg l_skip_over l_skip_neg l_unknown \
+    lT_col_is_cov lT_ref_is_cov; do
+    c 1 "$f.json" "\$F apply $f.json rnd.csv -o o.csv"
+done
+for f in l_ref_is_col l_wmm_date lT_ref_is_cov; do
+    c 1 "$f.json" "\$F eval $f.json warm.csv"
+    c 1 "$f.json" "\$F report $f.json warm.csv --out rep"
+    c 1 "$f.json" "\$F export $f.json --lang c"
+done
+c 0 "" '$F eval l_wmm_south.json rnd.csv'
+c 1 "leaves no header" '$F apply l_skip_huge.json rnd.csv -o o.csv'
+c 1 "leaves no header" '$F eval l_skip_huge.json rnd.csv'
+# Every echoed name is short and inert: no megabyte, no NUL or escape.
+c 1 "no such column" '$F eval l_long_name.json rnd.csv 2>e; rc=$?; cat e >&2; test $(wc -c <e) -lt 400 && exit $rc'
+c 1 "no such column" '$F apply l_nul_name.json rnd.csv -o o.csv 2>e; rc=$?; cat e >&2; test "$(tr -d "\000\033" <e)" = "$(cat e)" && exit $rc'
+c 1 "99980 more" '$F fit wide_names.csv 2>e; rc=$?; cat e >&2; test $(wc -c <e) -lt 1000 && exit $rc'
+c 1 "wmm" '$F apply l_wmm_long.json rnd.csv -o o.csv 2>e; rc=$?; cat e >&2; test $(wc -c <e) -lt 400 && exit $rc'
+# Names from the file stay inside the comments of exported code.
+c 0 "" '$F export l_inject_name.json --lang c --precision f32 >o.h && ! grep -n "^[^ /].*injected\|^ [^*].*injected" o.h; rm -f o.h'
+c 0 "" '$F export lT_inject_cov.json --lang rust --precision f32 >o.rs && ! grep -n "^[^/].*injected" o.rs; rm -f o.rs'
+c 0 "" '$F export lT_inject_cov.json --lang c --precision f32 >o.h && ! grep -n "^[^ /].*injected\|^ [^*].*injected" o.h; rm -f o.h'
+c 2 "--precision" '$F export cal.json --lang c --precision f16'
+c 2 "" '$F export cal.json --lang c --precision f32 --precision f64'
+c 2 "--name" '$F export cal.json --lang c --precision f32 --name "x;y"'
+# A huge reference or reading: refused with the line, not a hung plot.
+c 1 "far outside" '$F eval l_field_huge.json rnd.csv'
+c 1 "far outside" '$F report l_field_huge.json rnd.csv --out rep'
+c 1 "far outside" '$F report cal.json rnd.csv --field 1e308 --out rep'
+c 1 "one_huge.csv:62" '$F report cal.json one_huge.csv --out rep'
+c 1 "one_huge.csv:62" '$F eval cal.json one_huge.csv'
+# Covariate columns are columns too: no option may read one as another thing.
+c 2 "covariate column" '$F apply calT.json warm.csv --cols x,y,T -o o.csv'
+c 2 "covariate column" '$F eval calT.json warm.csv --cols x,y,T'
+c 2 "covariate column" '$F report calT.json warm.csv --ref-col T --out rep'
+c 2 "covariate column" '$F apply calT.json warm.csv --mag-col T -o o.csv'
+c 2 "layout.columns" '$F eval calT.json warm.csv --temp-col x'
+c 2 "layout.columns" '$F apply calT.json warm.csv --time-col x -o o.csv; test $? = 2 && $F apply calT.json warm.csv --temp-col x -o o.csv'
+c 0 "" '$F report calT.json warm.csv --out rep'
+c 1 "--outside error" '$F report calT.json hot.csv --outside error --out rep'
+c 1 "--outside error" '$F eval calT.json hot.csv --outside error'
+c 1 "--outside error" '$F apply calT.json hot.csv --outside error -o o.csv'
+c 0 "clamped" '$F report calT.json hot.csv --out rep'
+c 1 "'T'" '$F report calT.json rnd.csv --out rep'
+c 2 "--outside" '$F report cal.json rnd.csv --outside error --out rep'
+# A vector calibration is reported against |B_ref| of its layout's columns.
+c 0 "" '$F report calV.json coil_nof.csv --out rep'
+c 2 "standard input" '$F report calV.json - --out rep < coil.csv'
+c 0 "" '$F eval calV.json coil_nof.csv'
+# apply --digits
+c 2 "--digits" '$F apply cal.json rnd.csv --digits -1 -o o.csv'
+c 2 "--digits" '$F apply cal.json rnd.csv --digits 18 -o o.csv'
+c 2 "--digits" '$F apply cal.json rnd.csv --digits nan -o o.csv'
+c 2 "--digits" '$F apply cal.json rnd.csv --digits 99999999999999999999999 -o o.csv'
+c 2 "" '$F apply cal.json rnd.csv --digits 3 --digits 4 -o o.csv'
+c 0 "" '$F apply cal.json rnd.csv --digits 0 -o o.csv && test "$(sed -n 2p o.csv | cut -d, -f6)" = "$(sed -n 2p o.csv | cut -d, -f6 | tr -d .)"'
+c 1 "huge_values.csv:2" '$F apply cal.json huge_values.csv --digits 17 -o o.csv'
+# fit --se hac|jackknife on few samples: figures or a clear refusal, and
+# never iid figures passed off as the method asked for.
+c 1 "fewer than" '$F fit one_row.csv --se hac'
+c 1 "fewer than" '$F fit one_row.csv --se jackknife'
+c 0 "could not be computed" '$F fit tiny15.csv --se jackknife --folds 0 --force'
+c A "" '$F fit tiny15.csv --se hac --folds 0 --force'
+c A "" '$F fit tiny30.csv --se jackknife --model poly3 --folds 0 --force'
+c A "" '$F fit tiny30.csv --se hac --model poly3 --folds 0 --force'
 
 echo "adversarial: $total cases, $((total - failed)) passed, $failed failed"
 [ $failed -eq 0 ]

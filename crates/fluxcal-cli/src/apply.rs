@@ -46,7 +46,7 @@ pub struct ApplyArgs {
     /// Decimal places of the calibrated components and magnitude (0 to
     /// 17), for smaller files; default: the shortest text that reads back
     /// to the same f64 (up to 17 significant digits).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::parse_count)]
     pub digits: Option<usize>,
 }
 
@@ -76,11 +76,18 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         .skip_lines
         .or(layout.map(|l| l.skip_lines))
         .unwrap_or(0);
-    // Columns the file's layout supplies are checked like given ones.
+    // Columns the file's layout supplies are checked like given ones, and
+    // so are the file's covariate columns.
+    let cols_flag = if args.vector.vector.is_none() && layout.is_some() {
+        "the calibration file's layout.columns (--cols)"
+    } else {
+        "--cols"
+    };
+    let covariate_columns = args.covariates.named_with(cal.covariates.as_deref());
     let mut named: Vec<(&'static str, &str)> =
-        vector.iter().map(|c| ("--cols", c.as_str())).collect();
+        vector.iter().map(|c| (cols_flag, c.as_str())).collect();
     named.push(("--mag-col", &args.mag_column));
-    named.extend(args.covariates.named());
+    named.extend(covariate_columns.iter().map(|(f, c)| (*f, c.as_str())));
     crate::distinct_columns(&named)?;
     args.covariates
         .check_used(cal.covariates.as_deref(), &args.calibration)?;

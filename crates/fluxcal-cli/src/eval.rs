@@ -68,6 +68,27 @@ impl CovariateColumns {
         named
     }
 
+    /// [`CovariateColumns::named`] and the columns of the covariates of
+    /// `covs` that no option overrides (named as the calibration file's),
+    /// for the check that no column is read as two things.
+    pub fn named_with(&self, covs: Option<&[Covariate]>) -> Vec<(&'static str, String)> {
+        let mut named: Vec<(&'static str, String)> = self
+            .named()
+            .into_iter()
+            .map(|(flag, c)| (flag, c.to_string()))
+            .collect();
+        for c in covs.unwrap_or(&[]) {
+            let overridden = match c.kind {
+                CovariateKind::Temperature => self.temp_col.is_some(),
+                CovariateKind::Time => self.time_col.is_some(),
+            };
+            if !overridden {
+                named.push(("the calibration file's covariate column", c.column.clone()));
+            }
+        }
+        named
+    }
+
     /// Refuses the options that have no effect on `covs`, the covariates
     /// of the calibration file `calibration`: a column for a covariate it
     /// does not have, or --outside for one without any.
@@ -154,7 +175,13 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
     // What the options leave unsaid (columns, reference, preamble, the
     // readings' unit), from the file.
     args.input_args.adopt(&cal)?;
-    args.input_args.validate(&args.covariates.named())?;
+    let covariate_columns = args.covariates.named_with(cal.covariates.as_deref());
+    args.input_args.validate(
+        &covariate_columns
+            .iter()
+            .map(|(f, c)| (*f, c.as_str()))
+            .collect::<Vec<_>>(),
+    )?;
     args.covariates
         .check_used(cal.covariates.as_deref(), &args.calibration)?;
     let ru = reference_unit_checked(&cal, &args.input_args);
@@ -221,6 +248,7 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         }
     };
     if !(before.is_finite() && after.is_finite()) {
+        check_finite(&cal, &table, &args.input)?;
         anyhow::bail!(
             "{}: the RMS overflows (before {before:e}, after {after:e}): the readings are far outside the range the calibration was fitted on",
             args.input.display()
@@ -279,6 +307,43 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         crate::fit::print_out(&text)?;
     }
     Ok(())
+}
+
+/// Refuses samples whose scalar error before or after the calibration
+/// (its parameters at the covariates' reference values) squares to
+/// infinity, naming the first one's line: their RMS would be infinite, and
+/// a plot of them has no finite axis.
+pub fn check_finite(
+    cal: &CalibrationFile,
+    table: &fluxcal::Samples,
+    input: &std::path::Path,
+) -> Result<()> {
+    let ap = cal.params.applier();
+    let finite = |k: usize| {
+        let f = table.f[k];
+        let before = fluxcal::model::norm(table.m[k]) - f;
+        let after = ap.magnitude(table.m[k]) - f;
+        (before * before).is_finite() && (after * after).is_finite()
+    };
+    let Some(k) = (0..table.m.len()).find(|&k| !finite(k)) else {
+        return Ok(());
+    };
+    let line = table
+        .lines
+        .get(k)
+        .filter(|_| table.lines.len() == table.m.len())
+        .map_or(String::new(), |l| format!(":{l}"));
+    let [x, y, z] = table.m[k];
+    anyhow::bail!(
+        "{}{line}: the reading ({}, {}, {}) with reference {} is far outside the range the calibration was fitted on: its scalar error overflows (|m| - F {:e}, |B| - F {:e})",
+        input.display(),
+        crate::short_number(x),
+        crate::short_number(y),
+        crate::short_number(z),
+        crate::short_number(table.f[k]),
+        fluxcal::model::norm(table.m[k]) - table.f[k],
+        ap.magnitude(table.m[k]) - table.f[k]
+    )
 }
 
 /// The unit of the RMS figures of a calibration on data read with `input`:

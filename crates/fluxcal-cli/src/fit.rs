@@ -579,7 +579,24 @@ pub fn run(args: FitArgs) -> Result<()> {
             report.termination
         );
     }
+    if let Some(why) = se_not_computed(args.se, report) {
+        eprintln!("fluxcal: warning: {why}");
+    }
     Ok(())
+}
+
+/// Says so when the standard errors asked for by name (`--se hac`,
+/// `--se jackknife`) could not be computed on these samples (too few for
+/// the jackknife's blocks, or a singular sandwich), so that the iid
+/// figures the file then holds are not taken for them.
+fn se_not_computed(asked: SeMethod, report: &fluxcal::FitReport) -> Option<String> {
+    let se = report.se.as_ref()?;
+    (matches!(asked, SeMethod::Hac | SeMethod::Jackknife) && se.method == SeMethod::Iid).then(|| {
+        format!(
+            "--se {asked} could not be computed on these {} samples (too few for it): the standard errors are the iid ones (independent residuals)",
+            report.n
+        )
+    })
 }
 
 fn print_human(
@@ -775,7 +792,9 @@ fn print_human(
     );
     // The iid figures are named only when asked for (otherwise they are
     // the long-standing default of independent samples).
-    if let Some(se) = report
+    if let Some(why) = se_not_computed(args.se, report) {
+        let _ = writeln!(o, "  (standard errors: {why})");
+    } else if let Some(se) = report
         .se
         .as_ref()
         .filter(|s| s.method != SeMethod::Iid || args.se == SeMethod::Iid)

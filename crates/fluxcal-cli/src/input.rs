@@ -79,6 +79,22 @@ pub struct InputArgs {
     /// --ref-col is needed. `eval` reports the vector RMS too.
     #[arg(long = "ref-cols", value_name = "BX,BY,BZ", value_parser = crate::parse_three, conflicts_with_all = ["field", "wmm", "reference", "average_by", "detect_stationary"])]
     pub ref_cols: Option<[String; 3]>,
+    /// The options [`InputArgs::adopt`] took from a calibration file's
+    /// layout (`--cols`, `--ref-col`, `--ref-cols`), so that messages name
+    /// the file's layout, not a flag the user did not give.
+    #[arg(skip)]
+    pub adopted: Vec<&'static str>,
+}
+
+/// How messages name a column that came from a calibration file's layout
+/// instead of the flag `flag`.
+fn from_layout(flag: &'static str) -> &'static str {
+    match flag {
+        "--cols" => "the calibration file's layout.columns (--cols)",
+        "--ref-col" => "the calibration file's layout.reference_column (--ref-col)",
+        "--ref-cols" => "the calibration file's layout.reference_columns (--ref-cols)",
+        other => other,
+    }
 }
 
 fn parse_units(s: &str) -> Result<String, String> {
@@ -149,6 +165,7 @@ impl InputArgs {
         };
         if self.vector.vector.is_none() {
             self.vector.vector = Some(layout.columns.clone());
+            self.adopted.push("--cols");
         }
         if self.skip_lines.is_none() {
             self.skip_lines = Some(layout.skip_lines);
@@ -160,6 +177,7 @@ impl InputArgs {
         if !given {
             if let Some(c) = &layout.reference_column {
                 self.reference.reference = Some(c.clone());
+                self.adopted.push("--ref-col");
             } else if let Some(f) = layout.field {
                 // Recorded in the reference's unit (the unit sphere is no
                 // unit name: a bare value).
@@ -174,6 +192,7 @@ impl InputArgs {
             } else if let Some(r) = &layout.reference_columns {
                 if self.average_by.is_none() && !self.detect_stationary {
                     self.ref_cols = Some(r.clone());
+                    self.adopted.push("--ref-cols");
                 }
             }
         }
@@ -249,7 +268,9 @@ impl InputArgs {
                 "--wmm"
             };
             eprintln!(
-                "fluxcal: note: the reference is the constant {f} from {from}; the file's column '{col}' is ignored (--ref-col NAME without {from} uses a column)"
+                "fluxcal: note: the reference is the constant {} from {from}; the file's column '{}' is ignored (--ref-col NAME without {from} uses a column)",
+                crate::short_number(f),
+                crate::short(col)
             );
         }
     }
@@ -262,14 +283,20 @@ impl InputArgs {
         };
         if let Some(c) = cols.iter().find(|c| self.vector.get().contains(c)) {
             return Err(crate::Usage(format!(
-                "column '{c}' is named both as a vector component (--cols) and as a reference component (--ref-cols)"
+                "column '{}' is named both as a vector component (--cols) and as a reference component (--ref-cols)",
+                crate::short(c)
             ))
             .into());
         }
         if path == Path::new(csv::STDIO) {
-            return Err(crate::Usage(
-                "--ref-cols reads the reference columns in a second pass and needs a file, not standard input".into(),
-            )
+            let what = if self.adopted.contains(&"--ref-cols") {
+                "the calibration file's vector reference (layout.reference_columns; --field or --ref-col give another)"
+            } else {
+                "--ref-cols"
+            };
+            return Err(crate::Usage(format!(
+                "{what} reads the reference columns in a second pass and needs a file, not standard input"
+            ))
             .into());
         }
         // The readings first (no scalar column: a placeholder magnitude),
@@ -324,16 +351,23 @@ impl InputArgs {
     /// (the reference column only when it is read: not with --field,
     /// --wmm or --ref-cols).
     pub fn named_columns(&self) -> Vec<(&'static str, &str)> {
+        let label = |flag: &'static str| {
+            if self.adopted.contains(&flag) {
+                from_layout(flag)
+            } else {
+                flag
+            }
+        };
         let mut named: Vec<(&'static str, &str)> = self
             .vector
             .names()
             .into_iter()
-            .map(|c| ("--cols", c))
+            .map(|c| (label("--cols"), c))
             .collect();
         match &self.ref_cols {
-            Some(cols) => named.extend(cols.iter().map(|c| ("--ref-cols", c.as_str()))),
+            Some(cols) => named.extend(cols.iter().map(|c| (label("--ref-cols"), c.as_str()))),
             None if self.field.is_none() && self.wmm.is_none() => {
-                named.push(("--ref-col", self.reference.name()))
+                named.push((label("--ref-col"), self.reference.name()))
             }
             None => {}
         }

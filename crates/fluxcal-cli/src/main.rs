@@ -153,11 +153,66 @@ fn whole_at_least(s: &str, min: u64) -> Result<u64, String> {
 /// not a message).
 pub fn short(s: &str) -> String {
     let head: String = s.chars().take(40).collect();
-    if head.len() < s.len() {
-        format!("{head}...")
-    } else {
-        head
+    let more = if head.len() < s.len() { "..." } else { "" };
+    format!("{}{more}", inert(&head))
+}
+
+/// `s` with its control characters (NUL, escape sequences, carriage
+/// returns; not newlines and tabs) written as escapes, so that a name from
+/// a hostile file cannot drive the terminal a message is printed on.
+pub fn inert(s: &str) -> String {
+    if !s.chars().any(|c| c.is_control() && c != '\n' && c != '\t') {
+        return s.to_string();
     }
+    s.chars()
+        .map(|c| {
+            if c.is_control() && c != '\n' && c != '\t' {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}
+
+/// A number as echoed in a message: as written when it is short, else in
+/// scientific notation (`1e308`, not 309 digits).
+pub fn short_number(v: f64) -> String {
+    let plain = v.to_string();
+    if plain.len() <= 20 {
+        plain
+    } else {
+        format!("{v:e}")
+    }
+}
+
+/// The most bytes of one error message: a message is a few lines, and one
+/// longer than this echoes a hostile input (a megabyte of header, of
+/// digits) that every field's own shortening missed.
+const MAX_MESSAGE_BYTES: usize = 4096;
+
+/// An error message as printed: control characters made inert, and a
+/// message longer than [`MAX_MESSAGE_BYTES`] cut in its middle (its start
+/// names the file and line, its end says what to do).
+pub fn printable(message: &str) -> String {
+    let m = inert(message);
+    if m.len() <= MAX_MESSAGE_BYTES {
+        return m;
+    }
+    let mut head = MAX_MESSAGE_BYTES / 2;
+    while !m.is_char_boundary(head) {
+        head -= 1;
+    }
+    let mut tail = m.len() - MAX_MESSAGE_BYTES / 4;
+    while !m.is_char_boundary(tail) {
+        tail += 1;
+    }
+    format!(
+        "{} [... {} bytes left out ...] {}",
+        &m[..head],
+        tail - head,
+        &m[tail..]
+    )
 }
 
 /// [`whole_at_least`] 0, as `u64`.
@@ -189,7 +244,8 @@ pub fn distinct_columns(named: &[(&str, &str)]) -> Result<(), Usage> {
                 format!("by both {flag_a} and {flag_b}")
             };
             return Err(Usage(format!(
-                "column '{a}' is named {by}: each option needs a column of its own"
+                "column '{}' is named {by}: each option needs a column of its own",
+                short(a)
             )));
         }
     }
@@ -363,11 +419,11 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if e.downcast_ref::<Usage>().is_some() => {
-            eprintln!("fluxcal: error: {e:#}");
+            eprintln!("fluxcal: error: {}", printable(&format!("{e:#}")));
             ExitCode::from(EXIT_USAGE)
         }
         Err(e) => {
-            eprintln!("fluxcal: error: {}", in_cli_words(&e));
+            eprintln!("fluxcal: error: {}", printable(&in_cli_words(&e)));
             let usage = e.chain().any(|c| {
                 matches!(
                     c.downcast_ref::<fluxcal::Error>(),
@@ -686,4 +742,28 @@ pub fn report_skipped_of(skipped: &[fluxcal::csv::SkippedRow], count: u64) {
         skipped[0].line,
         in_flag_words(&skipped[0].reason)
     );
+}
+
+#[cfg(test)]
+mod message_tests {
+    use super::*;
+
+    #[test]
+    fn messages_are_bounded_and_inert() {
+        assert_eq!(short_number(48997.4), "48997.4");
+        assert_eq!(short_number(1e308), "1e308");
+        assert_eq!(inert("a\u{0}b\u{1b}[31m\nc"), "a\\u{0}b\\u{1b}[31m\nc");
+        let m = printable(&format!("f.csv:2: {} end", "x".repeat(1 << 20)));
+        assert!(m.len() < MAX_MESSAGE_BYTES + 100, "{}", m.len());
+        assert!(m.starts_with("f.csv:2: xxx") && m.ends_with("x end"), "{m}");
+        assert!(m.contains("bytes left out"));
+        assert_eq!(printable("short"), "short");
+        // A cut never splits a character.
+        let m = printable(&"é".repeat(10_000));
+        assert!(m.contains("bytes left out"));
+        assert_eq!(
+            short(&format!("{}\u{7}", "q".repeat(39))),
+            format!("{}\\u{{7}}", "q".repeat(39))
+        );
+    }
 }

@@ -45,11 +45,21 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
     // What the options leave unsaid (columns, reference, preamble, the
     // readings' unit), from the file.
     args.input_args.adopt(&cal)?;
-    args.input_args.validate(&args.covariates.named())?;
+    let covariate_columns = args.covariates.named_with(cal.covariates.as_deref());
+    args.input_args.validate(
+        &covariate_columns
+            .iter()
+            .map(|(f, c)| (*f, c.as_str()))
+            .collect::<Vec<_>>(),
+    )?;
     args.covariates
         .check_used(cal.covariates.as_deref(), &args.calibration)?;
     let ru = crate::eval::reference_unit_checked(&cal, &args.input_args);
-    let table = args.input_args.load(&args.input)?;
+    // A vector reference comes only from the file's layout (--ref-cols is
+    // refused above): the scalar reference is then |B_ref|, as in the fit.
+    let table = args.input_args.load_with_reference(&args.input)?.0;
+    // Errors that square to infinity have no RMS and no plot axis.
+    crate::eval::check_finite(&cal, &table, &args.input)?;
     // The covariate columns the file names (or --temp-col/--time-col), on
     // the lines read.
     let covs = cal.covariates.as_deref().unwrap_or(&[]);

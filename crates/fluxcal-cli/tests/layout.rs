@@ -552,3 +552,219 @@ fn simulate_refuses_step_without_a_turntable() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--step"));
     ok(&["simulate", "--step", "30", "-o", p(&d.join("y.csv"))]);
 }
+
+/// A layout that reads one column as two things (a vector column as the
+/// reference, a covariate as an axis), or names a site the World Magnetic
+/// Model does not cover, is refused on read by every command, naming the
+/// file and exiting 1 (not 2: the user named no option), before anything
+/// is read or written.
+#[test]
+fn contradictory_layouts_are_refused_on_read_by_every_command() {
+    let d = fresh_dir("layout/contradictory");
+    let warm = d.join("warm.csv");
+    let cal = d.join("cal.json");
+    ok(&[
+        "simulate",
+        "--strategy",
+        "random",
+        "-n",
+        "600",
+        "--temp-range",
+        "20,40",
+        "-o",
+        p(&warm),
+    ]);
+    ok(&[
+        "fit",
+        p(&warm),
+        "--model",
+        "linear",
+        "--temp-col",
+        "T",
+        "-o",
+        p(&cal),
+    ]);
+    let bad = d.join("bad.json");
+    let cases: [(&str, serde_json::Value, &str); 6] = [
+        (
+            "reference_column",
+            serde_json::json!("x"),
+            "layout.reference_column",
+        ),
+        (
+            "columns",
+            serde_json::json!(["x", "y", "f"]),
+            "layout.reference_column",
+        ),
+        (
+            "columns",
+            serde_json::json!(["x", "y", "T"]),
+            "covariates[].column",
+        ),
+        (
+            "reference_column",
+            serde_json::json!("T"),
+            "covariates[].column",
+        ),
+        ("wmm", serde_json::json!("garbage"), "layout.wmm"),
+        (
+            "wmm",
+            serde_json::json!("0,0,0,2099-01-01"),
+            "model validity",
+        ),
+    ];
+    for (key, value, word) in cases {
+        let mut f = json(&std::fs::read_to_string(&cal).unwrap());
+        if key == "wmm" {
+            f["layout"]
+                .as_object_mut()
+                .unwrap()
+                .remove("reference_column");
+        }
+        f["layout"][key] = value;
+        std::fs::write(&bad, serde_json::to_string_pretty(&f).unwrap()).unwrap();
+        let out_csv = d.join("o.csv");
+        for args in [
+            vec!["apply", p(&bad), p(&warm), "-o", p(&out_csv)],
+            vec!["eval", p(&bad), p(&warm)],
+            vec!["report", p(&bad), p(&warm), "--out", p(&d.join("rep"))],
+        ] {
+            let out = run(&args);
+            let se = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{args:?}: {se}");
+            assert!(
+                se.contains("bad.json") && se.contains(word),
+                "{args:?}: {se}"
+            );
+            assert!(!out_csv.exists() && !d.join("rep").exists());
+        }
+    }
+    // A valid southern site (negative latitude) is adopted.
+    let mut f = json(&std::fs::read_to_string(&cal).unwrap());
+    f["layout"]
+        .as_object_mut()
+        .unwrap()
+        .remove("reference_column");
+    f["layout"]["wmm"] = serde_json::json!("-32.89,-68.84,750,2025-08-17");
+    std::fs::write(&bad, serde_json::to_string_pretty(&f).unwrap()).unwrap();
+    let (_, se) = ok(&["eval", p(&bad), p(&warm)]);
+    assert!(
+        se.contains("-32.8900°") && se.contains("from --wmm"),
+        "{se}"
+    );
+}
+
+/// A column the layout supplies that collides with an option names the
+/// layout, not a flag the user did not give; and the file's covariate
+/// columns collide with options like given ones (no `--cols x,y,T` that
+/// reads the temperature as an axis).
+#[test]
+fn layout_and_covariate_columns_collide_with_options_by_name() {
+    let d = fresh_dir("layout/collide");
+    let warm = d.join("warm.csv");
+    let cal = d.join("cal.json");
+    ok(&[
+        "simulate",
+        "--strategy",
+        "random",
+        "-n",
+        "600",
+        "--temp-range",
+        "20,40",
+        "-o",
+        p(&warm),
+    ]);
+    ok(&[
+        "fit",
+        p(&warm),
+        "--model",
+        "linear",
+        "--temp-col",
+        "T",
+        "-o",
+        p(&cal),
+    ]);
+    let o = d.join("o.csv");
+    for (args, words) in [
+        (
+            vec!["eval", p(&cal), p(&warm), "--temp-col", "x"],
+            vec!["layout.columns", "--temp-col"],
+        ),
+        (
+            vec!["apply", p(&cal), p(&warm), "--temp-col", "y", "-o", p(&o)],
+            vec!["layout.columns", "--temp-col"],
+        ),
+        (
+            vec!["apply", p(&cal), p(&warm), "--cols", "x,y,T", "-o", p(&o)],
+            vec!["--cols", "covariate column"],
+        ),
+        (
+            vec!["eval", p(&cal), p(&warm), "--ref-col", "T"],
+            vec!["--ref-col", "covariate column"],
+        ),
+        (
+            vec![
+                "report",
+                p(&cal),
+                p(&warm),
+                "--cols",
+                "T,y,z",
+                "--out",
+                p(&d.join("rep")),
+            ],
+            vec!["--cols", "covariate column"],
+        ),
+        (
+            vec!["apply", p(&cal), p(&warm), "--mag-col", "T", "-o", p(&o)],
+            vec!["--mag-col", "covariate column"],
+        ),
+    ] {
+        let out = run(&args);
+        let se = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {se}");
+        assert!(se.contains("column '"), "{args:?}: {se}");
+        for w in words {
+            assert!(se.contains(w), "{args:?}: no '{w}' in {se}");
+        }
+        assert!(!se.contains("by both --cols and --temp-col"), "{se}");
+        assert!(!o.exists());
+    }
+}
+
+/// The report of a calibration fitted to a vector reference reads that
+/// reference from the layout (its magnitude is the scalar reference), as
+/// eval does: no column `f` the user never named is needed.
+#[test]
+fn report_of_a_vector_calibration_uses_the_layouts_reference_columns() {
+    let d = fresh_dir("layout/vector_report");
+    let coil = d.join("coil.csv");
+    let cal = d.join("cal.json");
+    ok(&["simulate", "--strategy", "coil", "-o", p(&coil)]);
+    ok(&["fit", p(&coil), "--ref-cols", "bx,by,bz", "-o", p(&cal)]);
+    // The coil log without its scalar column f.
+    let text = std::fs::read_to_string(&coil).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let f = header.iter().position(|h| *h == "f").unwrap();
+    let nof: String = text
+        .lines()
+        .map(|l| {
+            let mut v: Vec<&str> = l.split(',').collect();
+            v.remove(f);
+            v.join(",") + "\n"
+        })
+        .collect();
+    let input = d.join("nof.csv");
+    std::fs::write(&input, nof).unwrap();
+    let (ev, _) = ok(&["eval", p(&cal), p(&input), "--json"]);
+    let (rep, _) = ok(&[
+        "report",
+        p(&cal),
+        p(&input),
+        "--out",
+        p(&d.join("rep")),
+        "--json",
+    ]);
+    let (ev, rep) = (json(&ev), json(&rep));
+    close(&ev["rms_after"], &rep["rms_after"]);
+    close(&ev["rms_before"], &rep["rms_before"]);
+}

@@ -1107,3 +1107,166 @@ fn messages_stay_short_and_say_what_is_wrong() {
     );
     assert!(d.join(&long).is_file());
 }
+
+/// Names a hostile file puts into messages (a layout's column names, a
+/// header of 100 000 fields) are echoed short and inert: no megabyte, no
+/// NUL or terminal escape; and a huge number is echoed in scientific
+/// notation, not in 309 digits.
+#[test]
+fn echoed_names_and_numbers_stay_short_and_inert() {
+    let d = dir("echoed");
+    setup(&d);
+    let long = edited(&d, "long.json", |v| {
+        v["layout"]["columns"][0] = "a".repeat(2 << 20).into()
+    });
+    let out = expect(
+        bin().args(["eval", &long, "rnd.csv"]),
+        &d,
+        1,
+        &["rnd.csv:1", "no such column", "aaaa..."],
+    );
+    assert!(stderr(&out).len() < 400, "{}", stderr(&out).len());
+    let escape = edited(&d, "escape.json", |v| {
+        v["layout"]["columns"][0] = "x\u{0}\u{1b}[31m".into()
+    });
+    let out = expect(
+        bin().args(["apply", &escape, "rnd.csv", "-o", "o.csv"]),
+        &d,
+        1,
+        &["no such column", "\\u{0}\\u{1b}[31m"],
+    );
+    assert!(
+        !out.stderr.iter().any(|&b| b == 0 || b == 0x1b),
+        "{}",
+        stderr(&out)
+    );
+    let wide: Vec<String> = (1..=100_000).map(|i| i.to_string()).collect();
+    std::fs::write(d.join("wide.csv"), wide.join(",") + "\n1,2,3\n").unwrap();
+    let out = expect(
+        bin().args(["fit", "wide.csv"]),
+        &d,
+        1,
+        &["wide.csv:1", "the columns are: 1, 2, 3", "(99980 more)"],
+    );
+    assert!(stderr(&out).len() < 400, "{}", stderr(&out).len());
+    let site = edited(&d, "site.json", |v| {
+        v["layout"]
+            .as_object_mut()
+            .unwrap()
+            .remove("reference_column");
+        v["layout"]["wmm"] = "1,".repeat(100_000).into();
+    });
+    let out = expect(
+        bin().args(["eval", &site, "rnd.csv"]),
+        &d,
+        1,
+        &["site.json", "layout.wmm"],
+    );
+    assert!(stderr(&out).len() < 400, "{}", stderr(&out).len());
+    let out = expect(
+        bin().args(["eval", "cal.json", "rnd.csv", "--field", "1e308"]),
+        &d,
+        1,
+        &["constant 1e308 from --field", "rnd.csv:2", "far outside"],
+    );
+    assert!(stderr(&out).len() < 700, "{}", stderr(&out));
+}
+
+/// Errors whose square overflows (a reference of 1e308, one reading of
+/// 1e300) have no RMS and no plot axis: eval and report refuse them naming
+/// the line, where report used to write "inf nT" or hang in the plot.
+#[test]
+fn scalar_errors_that_overflow_are_refused_with_their_line() {
+    let d = dir("overflow");
+    setup(&d);
+    let text = std::fs::read_to_string(d.join("rnd.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let row: Vec<&str> = lines[50].split(',').collect();
+    lines[50] = format!("{},1e300,{},{},{}", row[0], row[2], row[3], row[4]);
+    std::fs::write(d.join("huge.csv"), lines.join("\n") + "\n").unwrap();
+    for cmd in [
+        vec!["eval", "cal.json", "huge.csv"],
+        vec!["report", "cal.json", "huge.csv", "--out", "rep"],
+    ] {
+        expect(bin().args(&cmd), &d, 1, &["huge.csv:51", "far outside"]);
+    }
+    let huge = edited(&d, "huge.json", |v| {
+        v["layout"]
+            .as_object_mut()
+            .unwrap()
+            .remove("reference_column");
+        v["layout"]["field"] = 1e308.into();
+    });
+    // The child is killed if it hangs, so that the test fails, not waits.
+    let mut child = bin()
+        .args(["report", &huge, "rnd.csv", "--out", "rep"])
+        .current_dir(&d)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > std::time::Duration::from_secs(120) {
+            child.kill().unwrap();
+            panic!("report of a 1e308 reference did not finish");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("far outside"), "{err}");
+    assert!(!d.join("rep").exists());
+}
+
+/// `--se hac|jackknife` that cannot be computed on a few samples says so
+/// (on stdout beside the figures and as a warning), instead of printing
+/// the iid standard errors as if they were the method asked for.
+#[test]
+fn standard_errors_asked_for_but_not_computable_are_not_passed_off() {
+    let d = dir("se_small");
+    expect(
+        bin().args([
+            "simulate",
+            "--strategy",
+            "random",
+            "-n",
+            "15",
+            "-o",
+            "s.csv",
+        ]),
+        &d,
+        0,
+        &[],
+    );
+    let fit = |se: &str| {
+        let out = expect(
+            bin().args(["fit", "s.csv", "--se", se, "--folds", "0", "--force"]),
+            &d,
+            0,
+            &[],
+        );
+        let text = String::from_utf8(out.stdout.clone()).unwrap();
+        let kx0 = text
+            .lines()
+            .find(|l| l.trim_start().starts_with("kx0"))
+            .unwrap()
+            .to_string();
+        (text, kx0, stderr(&out))
+    };
+    let (_, iid, _) = fit("iid");
+    let (text, jack, err) = fit("jackknife");
+    // The figures are the iid ones, and both outputs say so.
+    assert_eq!(iid, jack);
+    assert!(
+        text.contains("--se jackknife could not be computed on these 15 samples"),
+        "{text}"
+    );
+    assert!(
+        err.contains("warning: --se jackknife could not be computed"),
+        "{err}"
+    );
+}

@@ -199,13 +199,31 @@ pub fn calibration_file(data: &[u8]) {
             // parameters' layout (the report indexes it), and strings that
             // cannot leave the comments of exported code.
             if let Some(u) = &file.uncertainty {
-                let n = file.spec().expect("a valid file names a model").n_params();
-                assert_eq!(u.names.len(), n, "uncertainty names");
+                // The model's parameters, then one per fitted drift term
+                // of the covariates.
+                let np = file.spec().expect("a valid file names a model").n_params();
+                let n = u.names.len();
+                assert!(
+                    n == np || (file.covariates.is_some() && n > np),
+                    "uncertainty names: {n} for {np} parameters"
+                );
                 assert!(
                     u.correlation.iter().all(|r| r.len() == n),
                     "correlation rows"
                 );
                 assert_eq!(u.correlation.len(), n, "correlation size");
+            }
+            // A layout the validator passed reads no column as two things
+            // (vector axis, reference, covariate).
+            if let Some(l) = &file.layout {
+                let mut names: Vec<&str> = l.columns.iter().map(String::as_str).collect();
+                names.extend(l.reference_column.as_deref());
+                names.extend(l.reference_columns.iter().flatten().map(String::as_str));
+                names.extend(file.covariates.iter().flatten().map(|c| c.column.as_str()));
+                let mut sorted = names.clone();
+                sorted.sort_unstable();
+                sorted.dedup();
+                assert_eq!(sorted.len(), names.len(), "a column read twice: {names:?}");
             }
             for lang in [Lang::C, Lang::Rust] {
                 let code = export::export(&file, lang, "f", Some(JSON_NAME))

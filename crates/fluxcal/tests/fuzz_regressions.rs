@@ -4,7 +4,10 @@
 //!
 //! `tests/fuzz_regressions/csv/` holds inputs of the `csv_reader` and
 //! `fit_csv` targets (both are run on each), `calibration_file/` those of the
-//! `calibration_file` target.
+//! `calibration_file` target (the
+//! adversarial sweep's hostile files among them: a short correlation matrix,
+//! k0 = 0, code in units, names and a site in the layout, a layout column
+//! that is a covariate).
 
 #[path = "../fuzz/harness.rs"]
 mod harness;
@@ -43,7 +46,9 @@ fn csv_inputs_found_by_fuzzing() {
 
 #[test]
 fn calibration_files_found_by_fuzzing() {
-    for (name, data) in inputs("calibration_file") {
+    let all = inputs("calibration_file");
+    assert!(!all.is_empty());
+    for (name, data) in all {
         eprintln!("replaying calibration_file/{name}");
         harness::calibration_file(&data);
     }

@@ -87,6 +87,39 @@ pub fn open_input(path: &Path) -> Result<Box<dyn Read>> {
     Ok(Box::new(BufReader::with_capacity(1 << 16, file)))
 }
 
+/// Most header names a message lists ([`listed`]).
+const MAX_LISTED: usize = 20;
+
+/// A name as echoed in a message: its first 40 characters (`...` when
+/// there are more) with control characters escaped, so that a hostile
+/// header or option of a megabyte, or with terminal escapes, stays a
+/// short, inert message.
+pub(crate) fn shown(s: &str) -> String {
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if i == 40 {
+            out.push_str("...");
+            break;
+        }
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// The header names for a message: the first [`MAX_LISTED`], each
+/// [`shown`], and how many more there are.
+fn listed(names: &[String]) -> String {
+    let mut out: Vec<String> = names.iter().take(MAX_LISTED).map(|n| shown(n)).collect();
+    if names.len() > MAX_LISTED {
+        out.push(format!("... ({} more)", names.len() - MAX_LISTED));
+    }
+    out.join(", ")
+}
+
 pub(super) fn data_err(
     path: &Path,
     line: u64,
@@ -279,7 +312,7 @@ impl CsvInput {
             let message = if names.iter().all(|n| n.is_empty()) {
                 "no such column; the header names no columns (it is blank)".to_string()
             } else {
-                let mut m = format!("no such column; the columns are: {}", names.join(", "));
+                let mut m = format!("no such column; the columns are: {}", listed(&names));
                 // One field holding a whole header: another delimiter.
                 if let [only] = names.as_slice() {
                     if let Some((_, what)) = [(';', "semicolons"), ('\t', "tabs"), ('|', "bars")]
@@ -293,14 +326,14 @@ impl CsvInput {
                 }
                 m
             };
-            data_err(&self.path, self.header_line, Some(name), message)
+            data_err(&self.path, self.header_line, Some(&shown(name)), message)
         })?;
         // Reading the first of two equal names would silently pick one.
         if let Some((second, _)) = found.next() {
             return Err(data_err(
                 &self.path,
                 self.header_line,
-                Some(name),
+                Some(&shown(name)),
                 format!(
                     "the header names this column twice (fields {} and {}); rename one",
                     first + 1,
@@ -669,4 +702,21 @@ pub fn read_json_text(path: &Path) -> Result<String> {
         path: display(path),
         message: "it is not UTF-8 text".into(),
     })
+}
+
+#[cfg(test)]
+mod echo_tests {
+    use super::*;
+
+    #[test]
+    fn header_names_are_listed_short_and_inert() {
+        let names: Vec<String> = (1..=25).map(|i| i.to_string()).collect();
+        let l = listed(&names);
+        assert!(
+            l.starts_with("1, 2, 3") && l.ends_with("20, ... (5 more)"),
+            "{l}"
+        );
+        assert_eq!(listed(&["a\u{1b}[2J".to_string()]), "a\\u{1b}[2J");
+        assert_eq!(shown(&"b".repeat(100)), format!("{}...", "b".repeat(40)));
+    }
 }

@@ -227,12 +227,17 @@ fn is_zero(n: &u64) -> bool {
 
 impl InputLayout {
     /// Checks the block: three different non-empty vector columns, at
-    /// most one reference, a positive finite constant field.
-    pub(crate) fn validate(&self) -> std::result::Result<(), String> {
+    /// most one reference, which names none of the vector columns, a
+    /// positive finite constant field, a World Magnetic Model site and
+    /// date the model covers, and no vector or reference column that is
+    /// also one of `covariates` (the file's covariate columns): one column
+    /// read as two things would calibrate with the wrong numbers.
+    pub(crate) fn validate(&self, covariates: &[&str]) -> std::result::Result<(), String> {
         let c = &self.columns;
         if c.iter().any(|s| s.trim().is_empty()) || c[0] == c[1] || c[0] == c[2] || c[1] == c[2] {
             return Err(format!(
-                "layout.columns must be three different column names, got {c:?}"
+                "layout.columns must be three different column names, got {}",
+                shown_names(c)
             ));
         }
         let references = usize::from(self.reference_column.is_some())
@@ -247,25 +252,87 @@ impl InputLayout {
         if let Some(f) = self.field {
             if !(f.is_finite() && f > 0.0) {
                 return Err(format!(
-                    "layout.field is {f}: a constant field magnitude is a positive finite number"
+                    "layout.field is {f:e}: a constant field magnitude is a positive finite number"
                 ));
             }
         }
+        if let Some(w) = &self.wmm {
+            let site = w.parse::<crate::reference::Site>().map_err(|_| {
+                format!(
+                    "layout.wmm is '{}', not LAT,LON,ALT_M,YYYY-MM-DD (e.g. 52.51,13.32,50,2026-06-01)",
+                    shown(w)
+                )
+            })?;
+            crate::reference::wmm_field(&site).map_err(|e| {
+                let why = match e {
+                    Error::InvalidOption { message, .. } => message,
+                    other => other.to_string(),
+                };
+                format!("layout.wmm '{}': {why}", shown(w))
+            })?;
+        }
+        let mut named: Vec<(&str, &str)> =
+            c.iter().map(|s| ("layout.columns", s.as_str())).collect();
         if let Some(r) = &self.reference_column {
             if r.trim().is_empty() {
                 return Err("layout.reference_column is empty".into());
             }
+            named.push(("layout.reference_column", r));
         }
         if let Some(r) = &self.reference_columns {
             if r.iter().any(|s| s.trim().is_empty()) || r[0] == r[1] || r[0] == r[2] || r[1] == r[2]
             {
                 return Err(format!(
-                    "layout.reference_columns must be three different column names, got {r:?}"
+                    "layout.reference_columns must be three different column names, got {}",
+                    shown_names(r)
+                ));
+            }
+            named.extend(r.iter().map(|s| ("layout.reference_columns", s.as_str())));
+        }
+        named.extend(covariates.iter().map(|s| ("covariates[].column", *s)));
+        for (i, (a, name)) in named.iter().enumerate() {
+            if let Some((b, _)) = named[i + 1..].iter().find(|(_, n)| n == name) {
+                let by = if a == b {
+                    format!("twice in {a}")
+                } else {
+                    format!("both in {a} and in {b}")
+                };
+                return Err(format!(
+                    "column '{}' is named {by}: one column cannot be read as two things",
+                    shown(name)
                 ));
             }
         }
         Ok(())
     }
+}
+
+/// `s` as echoed in a message: its first 40 characters (with `...` when
+/// there are more), control characters escaped, so that a hostile name
+/// of a megabyte or with terminal escapes stays a short, inert message.
+fn shown(s: &str) -> String {
+    let head: String = s
+        .chars()
+        .take(40)
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect();
+    if s.chars().nth(40).is_some() {
+        format!("{head}...")
+    } else {
+        head
+    }
+}
+
+/// Three column names as echoed in a message (each [`shown`]).
+fn shown_names(names: &[String; 3]) -> String {
+    let quoted: Vec<String> = names.iter().map(|n| format!("'{}'", shown(n))).collect();
+    format!("[{}]", quoted.join(", "))
 }
 
 /// The most values (counted as the `,` outside strings) a calibration or
@@ -490,7 +557,13 @@ impl CalibrationFile {
             a.validate().map_err(bad)?;
         }
         if let Some(l) = &file.layout {
-            l.validate().map_err(bad)?;
+            let covariates: Vec<&str> = file
+                .covariates
+                .iter()
+                .flatten()
+                .map(|c| c.column.as_str())
+                .collect();
+            l.validate(&covariates).map_err(bad)?;
         }
         check_units(&file.units).map_err(bad)?;
         check_structure(&file.params, spec, &file.model).map_err(bad)?;
@@ -754,4 +827,80 @@ pub fn read_params(path: &Path) -> Result<Params> {
     })?;
     params.validate().map_err(bad)?;
     Ok(params)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layout() -> InputLayout {
+        InputLayout {
+            columns: ["x", "y", "z"].map(String::from),
+            reference_column: Some("f".into()),
+            field: None,
+            wmm: None,
+            reference_columns: None,
+            skip_lines: 0,
+        }
+    }
+
+    #[test]
+    fn a_layout_reads_no_column_as_two_things() {
+        assert_eq!(layout().validate(&["T"]), Ok(()));
+        let mut l = layout();
+        l.reference_column = Some("y".into());
+        let e = l.validate(&[]).unwrap_err();
+        assert!(
+            e.contains("'y'") && e.contains("layout.reference_column"),
+            "{e}"
+        );
+        let e = layout().validate(&["z"]).unwrap_err();
+        assert!(
+            e.contains("'z'") && e.contains("covariates[].column"),
+            "{e}"
+        );
+        let e = layout().validate(&["T", "T"]).unwrap_err();
+        assert!(e.contains("twice in covariates[].column"), "{e}");
+        let mut l = layout();
+        l.reference_column = None;
+        l.reference_columns = Some(["bx", "by", "x"].map(String::from));
+        let e = l.validate(&[]).unwrap_err();
+        assert!(
+            e.contains("'x'") && e.contains("layout.reference_columns"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_layout_site_must_parse_and_be_covered_by_the_model() {
+        let with = |w: &str| {
+            let mut l = layout();
+            l.reference_column = None;
+            l.wmm = Some(w.into());
+            l.validate(&[])
+        };
+        assert_eq!(with("-32.89,-68.84,750,2025-08-17"), Ok(()));
+        assert!(with("garbage")
+            .unwrap_err()
+            .contains("LAT,LON,ALT_M,YYYY-MM-DD"));
+        assert!(with("0,0,0,2099-01-01").unwrap_err().contains("validity"));
+        assert!(with("91,0,0,2025-01-01").is_err());
+        // Echoed shortened and inert.
+        let e = with(&"1,\u{1b}".repeat(10_000)).unwrap_err();
+        assert!(e.len() < 200 && !e.contains('\u{1b}'), "{e}");
+    }
+
+    #[test]
+    fn echoed_names_are_short_and_inert() {
+        assert_eq!(shown("x"), "x");
+        assert_eq!(shown("a\u{0}\n"), "a\\u{0}\\n");
+        assert_eq!(shown(&"a".repeat(41)), format!("{}...", "a".repeat(40)));
+        let e = InputLayout {
+            columns: ["a".repeat(1 << 20), String::new(), "z".into()],
+            ..layout()
+        }
+        .validate(&[])
+        .unwrap_err();
+        assert!(e.len() < 200, "{}", e.len());
+    }
 }
