@@ -482,6 +482,9 @@ fn library_error(e: &fluxcal::Error) -> String {
                 None => text,
             }
         }
+        // Its field names are the file's (serde's "expected one of
+        // `format`, ..., `units`"), not options.
+        Error::CalibrationFile { .. } => e.to_string(),
         _ => in_flag_words(&e.to_string()),
     }
 }

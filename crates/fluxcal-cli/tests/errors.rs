@@ -331,7 +331,12 @@ fn bad_calibration_files() {
         (
             "unknown.json",
             text.replacen("\"units\"", "\"colour\": \"red\", \"units\"", 1),
-            vec!["unknown field `colour`", "line"],
+            // The file's field names as they are, not rewritten as flags.
+            vec![
+                "unknown field `colour`",
+                "`model`, `units`, `params`",
+                "line",
+            ],
         ),
         ("empty.json", String::new(), vec!["empty"]),
         (
