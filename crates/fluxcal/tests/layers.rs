@@ -13,11 +13,11 @@ const LAYERS: &[&[&str]] = &[
     &["error", "numeric"],
     &["samples"],
     &["model"],
-    &["reference"],
     &["solve"],
     &["calibrate"],
     &["csv"],
     &["format"],
+    &["reference"],
     &["report"],
     &["sim"],
 ];
