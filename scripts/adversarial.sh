@@ -473,11 +473,14 @@ c 2 "" '$F apply calT.json warm.csv --temp-col T --time-col T -o o.csv'
 # names a site the model does not cover, is refused on read (exit 1,
 # naming the file), by every command that reads it.
 for f in l_ref_is_col l_cols_ref l_refcols_col l_two_refs l_dup_cols l_empty_col l_wmm_bad \
-    l_wmm_lat l_wmm_date l_wmm_long l_wmm_inject l_field_neg l_skip_over l_skip_neg l_unknown \
+    l_wmm_lat l_wmm_long l_wmm_inject l_field_neg l_skip_over l_skip_neg l_unknown \
     lT_col_is_cov lT_ref_is_cov; do
     c 1 "$f.json" "\$F apply $f.json rnd.csv -o o.csv"
 done
-for f in l_ref_is_col l_wmm_date lT_ref_is_cov; do
+# A site outside the model's dates: refused (exit 1) where the reference is used.
+c 1 "layout.wmm" '$F eval l_wmm_date.json rnd.csv'
+c 1 "layout.wmm" '$F report l_wmm_date.json rnd.csv --out rep'
+for f in l_ref_is_col l_wmm_bad lT_ref_is_cov; do
     c 1 "$f.json" "\$F eval $f.json warm.csv"
     c 1 "$f.json" "\$F report $f.json warm.csv --out rep"
     c 1 "$f.json" "\$F export $f.json --lang c"

@@ -186,9 +186,22 @@ impl InputArgs {
                     unit: cal.reference_units().parse().ok(),
                 });
             } else if let Some(w) = &layout.wmm {
-                self.wmm = Some(w.parse::<Site>().with_context(|| {
-                    "the calibration file's layout.wmm: give the reference with --ref-col, --field or --wmm"
-                })?);
+                // A bad site in the file is the file's fault (exit 1), not
+                // an option's: the message names neither --wmm nor a usage.
+                let bad = |e: fluxcal::Error| {
+                    let why = match e {
+                        fluxcal::Error::InvalidOption { message, .. } => message,
+                        other => other.to_string(),
+                    };
+                    anyhow::anyhow!(
+                        "the calibration file's layout.wmm '{}': {}; give the reference with --ref-col, --field or --wmm",
+                        crate::short(w),
+                        crate::short(&why)
+                    )
+                };
+                let site = w.parse::<Site>().map_err(bad)?;
+                reference::wmm_field(&site).map_err(bad)?;
+                self.wmm = Some(site);
             } else if let Some(r) = &layout.reference_columns {
                 if self.average_by.is_none() && !self.detect_stationary {
                     self.ref_cols = Some(r.clone());

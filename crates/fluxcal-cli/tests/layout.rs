@@ -624,18 +624,26 @@ fn contradictory_layouts_are_refused_on_read_by_every_command() {
         f["layout"][key] = value;
         std::fs::write(&bad, serde_json::to_string_pretty(&f).unwrap()).unwrap();
         let out_csv = d.join("o.csv");
-        for args in [
-            vec!["apply", p(&bad), p(&warm), "-o", p(&out_csv)],
+        // A site outside the model's dates is found by the readers that
+        // use the reference (apply does not).
+        let rep = d.join("rep");
+        let mut commands = vec![
             vec!["eval", p(&bad), p(&warm)],
-            vec!["report", p(&bad), p(&warm), "--out", p(&d.join("rep"))],
-        ] {
+            vec!["report", p(&bad), p(&warm), "--out", p(&rep)],
+        ];
+        if word != "model validity" {
+            commands.push(vec!["apply", p(&bad), p(&warm), "-o", p(&out_csv)]);
+        }
+        for args in commands {
             let out = run(&args);
             let se = String::from_utf8_lossy(&out.stderr);
             assert_eq!(out.status.code(), Some(1), "{args:?}: {se}");
-            assert!(
-                se.contains("bad.json") && se.contains(word),
-                "{args:?}: {se}"
-            );
+            let file = if word == "model validity" {
+                "the calibration file's layout.wmm"
+            } else {
+                "bad.json"
+            };
+            assert!(se.contains(file) && se.contains(word), "{args:?}: {se}");
             assert!(!out_csv.exists() && !d.join("rep").exists());
         }
     }

@@ -257,19 +257,14 @@ impl InputLayout {
             }
         }
         if let Some(w) = &self.wmm {
-            let site = w.parse::<crate::reference::Site>().map_err(|_| {
-                format!(
+            // The form only (this layer is below the model): the reader
+            // that adopts the site checks the model's validity.
+            if !site_form(w) {
+                return Err(format!(
                     "layout.wmm is '{}', not LAT,LON,ALT_M,YYYY-MM-DD (e.g. 52.51,13.32,50,2026-06-01)",
                     shown(w)
-                )
-            })?;
-            crate::reference::wmm_field(&site).map_err(|e| {
-                let why = match e {
-                    Error::InvalidOption { message, .. } => message,
-                    other => other.to_string(),
-                };
-                format!("layout.wmm '{}': {why}", shown(w))
-            })?;
+                ));
+            }
         }
         let mut named: Vec<(&str, &str)> =
             c.iter().map(|s| ("layout.columns", s.as_str())).collect();
@@ -305,6 +300,29 @@ impl InputLayout {
         }
         Ok(())
     }
+}
+
+/// Whether `w` has the form of a World Magnetic Model site and date,
+/// `LAT,LON,ALT_M,YYYY-MM-DD`: three finite numbers, a latitude within
+/// ±90°, and a date of digits.
+fn site_form(w: &str) -> bool {
+    let parts: Vec<&str> = w.split(',').map(str::trim).collect();
+    let [lat, lon, alt, date] = parts.as_slice() else {
+        return false;
+    };
+    let number = |t: &str| t.parse::<f64>().ok().filter(|v| v.is_finite());
+    let date_ok = {
+        let d: Vec<&str> = date.split('-').collect();
+        d.len() == 3
+            && [4, 2, 2]
+                .iter()
+                .zip(&d)
+                .all(|(n, p)| p.len() == *n && p.bytes().all(|b| b.is_ascii_digit()))
+    };
+    number(lat).is_some_and(|v| v.abs() <= 90.0)
+        && number(lon).is_some()
+        && number(alt).is_some()
+        && date_ok
 }
 
 /// `s` as echoed in a message: its first 40 characters (with `...` when
@@ -872,7 +890,7 @@ mod tests {
     }
 
     #[test]
-    fn a_layout_site_must_parse_and_be_covered_by_the_model() {
+    fn a_layout_site_must_have_the_form_of_a_site_and_date() {
         let with = |w: &str| {
             let mut l = layout();
             l.reference_column = None;
