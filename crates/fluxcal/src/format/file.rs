@@ -901,7 +901,9 @@ mod tests {
         assert!(with("garbage")
             .unwrap_err()
             .contains("LAT,LON,ALT_M,YYYY-MM-DD"));
-        assert!(with("0,0,0,2099-01-01").unwrap_err().contains("validity"));
+        // Only the form is checked here: the model's validity where the
+        // site is used (eval and report adopting the layout).
+        assert_eq!(with("0,0,0,2099-01-01"), Ok(()));
         assert!(with("91,0,0,2025-01-01").is_err());
         // Echoed shortened and inert.
         let e = with(&"1,\u{1b}".repeat(10_000)).unwrap_err();
