@@ -169,22 +169,38 @@ impl CovariateColumns {
     }
 }
 
-pub fn run(mut args: EvalArgs) -> Result<()> {
-    fluxcal::csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
-    let cal = CalibrationFile::read(&args.calibration)?;
-    // What the options leave unsaid (columns, reference, preamble, the
-    // readings' unit), from the file.
-    args.input_args.adopt(&cal)?;
-    let covariate_columns = args.covariates.named_with(cal.covariates.as_deref());
-    args.input_args.validate(
+/// Reads the calibration file of `eval`/`report` (refused when it is the
+/// input file), takes from it what the options leave unsaid (columns,
+/// reference, preamble, the readings' unit), checks the options against
+/// it, and returns it with the unit of its RMS figures.
+pub fn open_calibration(
+    calibration: &std::path::Path,
+    input: &std::path::Path,
+    input_args: &mut crate::input::InputArgs,
+    covariates: &CovariateColumns,
+) -> Result<(CalibrationFile, String)> {
+    fluxcal::csv::ensure_distinct_all(&[], &[calibration, input])?;
+    let cal = CalibrationFile::read(calibration)?;
+    input_args.adopt(&cal)?;
+    let covariate_columns = covariates.named_with(cal.covariates.as_deref());
+    input_args.validate(
         &covariate_columns
             .iter()
             .map(|(f, c)| (*f, c.as_str()))
             .collect::<Vec<_>>(),
     )?;
-    args.covariates
-        .check_used(cal.covariates.as_deref(), &args.calibration)?;
-    let ru = reference_unit_checked(&cal, &args.input_args);
+    covariates.check_used(cal.covariates.as_deref(), calibration)?;
+    let ru = reference_unit_checked(&cal, input_args);
+    Ok((cal, ru))
+}
+
+pub fn run(mut args: EvalArgs) -> Result<()> {
+    let (cal, ru) = open_calibration(
+        &args.calibration,
+        &args.input,
+        &mut args.input_args,
+        &args.covariates,
+    )?;
     let (table, b_ref) = args.input_args.load_with_reference(&args.input)?;
     let before = metrics::rms_before(&table.m, &table.f);
     let rotation = cal.alignment.as_ref().map(|a| a.matrix());

@@ -4,7 +4,6 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use fluxcal::csv;
-use fluxcal::format::CalibrationFile;
 use std::path::PathBuf;
 
 /// Write plots (scalar error per sample before/after, residual histogram,
@@ -40,21 +39,12 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
         )
         .into());
     }
-    csv::ensure_distinct_all(&[], &[&args.calibration, &args.input])?;
-    let cal = CalibrationFile::read(&args.calibration)?;
-    // What the options leave unsaid (columns, reference, preamble, the
-    // readings' unit), from the file.
-    args.input_args.adopt(&cal)?;
-    let covariate_columns = args.covariates.named_with(cal.covariates.as_deref());
-    args.input_args.validate(
-        &covariate_columns
-            .iter()
-            .map(|(f, c)| (*f, c.as_str()))
-            .collect::<Vec<_>>(),
+    let (cal, ru) = crate::eval::open_calibration(
+        &args.calibration,
+        &args.input,
+        &mut args.input_args,
+        &args.covariates,
     )?;
-    args.covariates
-        .check_used(cal.covariates.as_deref(), &args.calibration)?;
-    let ru = crate::eval::reference_unit_checked(&cal, &args.input_args);
     // A vector reference comes only from the file's layout (--ref-cols is
     // refused above): the scalar reference is then |B_ref|, as in the fit.
     let table = args.input_args.load_with_reference(&args.input)?.0;

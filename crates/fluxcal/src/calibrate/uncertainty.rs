@@ -502,21 +502,7 @@ pub(crate) fn long_run_scores(
             acc
         })
         .collect();
-    let mut omega = vec![0.0; np * np];
-    for part in parts {
-        for (a, b) in omega.iter_mut().zip(part) {
-            *a += b;
-        }
-    }
-    let scale = q as f64 / m as f64;
-    for i in 0..np {
-        for j in i..np {
-            let v = omega[i * np + j] * scale;
-            omega[i * np + j] = v;
-            omega[j * np + i] = v;
-        }
-    }
-    omega
+    window_sum(parts, np, q as f64 / m as f64)
 }
 
 /// [`long_run_scores`] when the taken windows do not overlap (`stride >
@@ -563,13 +549,19 @@ fn sparse_long_run_scores(problem: &dyn Scores, p: &[f64], m: usize, q: usize) -
             acc
         })
         .collect();
+    window_sum(parts, np, q as f64 / m as f64)
+}
+
+/// The sum of the parts' upper triangles of `Σ W Wᵀ` (P × P row-major,
+/// P = `np`), times `scale` (the stride over the bandwidth, `q/M`),
+/// mirrored to the full symmetric matrix.
+fn window_sum(parts: Vec<Vec<f64>>, np: usize, scale: f64) -> Vec<f64> {
     let mut omega = vec![0.0; np * np];
     for part in parts {
         for (a, b) in omega.iter_mut().zip(part) {
             *a += b;
         }
     }
-    let scale = q as f64 / m as f64;
     for i in 0..np {
         for j in i..np {
             let v = omega[i * np + j] * scale;
