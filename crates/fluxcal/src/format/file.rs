@@ -901,8 +901,11 @@ mod tests {
         assert!(with("garbage")
             .unwrap_err()
             .contains("LAT,LON,ALT_M,YYYY-MM-DD"));
-        assert!(with("0,0,0,2099-01-01").unwrap_err().contains("validity"));
+        // The form only: the model's dates are checked where it is used.
+        assert_eq!(with("0,0,0,2099-01-01"), Ok(()));
         assert!(with("91,0,0,2025-01-01").is_err());
+        assert!(with("0,0,nan,2025-01-01").is_err());
+        assert!(with("0,0,0,2025-1-01").is_err());
         // Echoed shortened and inert.
         let e = with(&"1,\u{1b}".repeat(10_000)).unwrap_err();
         assert!(e.len() < 200 && !e.contains('\u{1b}'), "{e}");
