@@ -563,7 +563,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         set.commit()?;
     }
     if let Some(note) = &cal.cv_note {
-        eprintln!("fluxcal: warning: {note}");
+        eprintln!("fluxcal: warning: {}", crate::in_flag_words(note));
     }
     for w in cal.coverage.warnings() {
         eprintln!("fluxcal: warning: {w}");

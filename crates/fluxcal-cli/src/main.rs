@@ -491,7 +491,7 @@ fn library_error(e: &fluxcal::Error) -> String {
 
 /// The library options that its data messages and warnings name in
 /// backticks (e.g. `` `skip_lines` ``), which this program shows as flags.
-const NAMED_OPTIONS: [&str; 8] = [
+const NAMED_OPTIONS: [&str; 9] = [
     "skip_lines",
     "lag_s",
     "outside",
@@ -500,6 +500,7 @@ const NAMED_OPTIONS: [&str; 8] = [
     "precision",
     "temp_terms",
     "time_terms",
+    "reference",
 ];
 
 /// `text` (a library message, warning or reason) with the options it

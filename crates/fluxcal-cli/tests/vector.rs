@@ -58,6 +58,13 @@ fn coil_run_fits_with_a_vector_reference_and_applies_in_its_frame() {
         "cal.json",
     ]));
     let v = json(&out);
+    // Not cross-validated: the note names this program's flag for the
+    // reference vector (the library's message names its option field).
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("not implemented yet: evaluate the calibration on a held-out file with its --ref-cols vector"),
+        "{err}"
+    );
     let before = v["rms_vector_before"].as_f64().unwrap();
     let after = v["rms_vector_after"].as_f64().unwrap();
     assert!(before > 1000.0 && after < 1.9, "{v}");

@@ -651,7 +651,7 @@ fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Cali
         Some((options.se, uncertainty::is_time_series(m, has_time))),
     )?;
     let cv_note = options.cv.resolve(options.model, m.len()).map(|_| {
-        "cross-validation of vector-reference fits is not implemented yet: check on a held-out file with `fluxcal eval --ref-cols`".to_string()
+        "cross-validation of vector-reference fits is not implemented yet: evaluate the calibration on a held-out file with its `reference` vector".to_string()
     });
     Ok(Calibration {
         report: fitted.report,
