@@ -301,8 +301,9 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         crate::fit::print_out(&format!("{v}\n"))?;
     } else {
         let u = &ru;
+        let bu = crate::before_unit(&cal.units, u);
         let mut text = format!(
-            "fluxcal eval: model {} on {} samples from {}\n  RMS before (raw |m| - F, eq. 8): {before:.4} {u}\n  RMS after  (|B| - F, eq. 8):     {after:.4} {u}\n",
+            "fluxcal eval: model {} on {} samples from {}\n  RMS before (raw |m| - F, eq. 8): {before:.4} {bu}\n  RMS after  (|B| - F, eq. 8):     {after:.4} {u}\n",
             cal.model,
             table.m.len(),
             args.input.display()
@@ -310,8 +311,9 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         if let Some(((vb, cb), (va, ca))) = vector {
             let c = |v: [f64; 3]| format!("{:.4} {:.4} {:.4}", v[0], v[1], v[2]);
             text.push_str(&format!(
-                "  vector RMS before (m - B_ref):   {vb:.4} {u} (per component {} {u})\n  vector RMS after  (R B - B_ref): {va:.4} {u} (per component {} {u}){}\n",
+                "  vector RMS before (m - B_ref):   {vb:.4} {bu} (per component {}{})\n  vector RMS after  (R B - B_ref): {va:.4} {u} (per component {} {u}){}\n",
                 c(cb),
+                if cal.units == *u { format!(" {u}") } else { String::new() },
                 c(ca),
                 if rotation.is_some() {
                     ""

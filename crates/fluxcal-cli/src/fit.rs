@@ -665,9 +665,10 @@ fn print_human(
     if u != readings {
         let _ = writeln!(o, "  {}", crate::units_line(readings, u));
     }
+    let before_u = crate::before_unit(readings, u);
     let _ = writeln!(
         o,
-        "  RMS before (raw |m| - F, eq. 8):   {:.4} {u}",
+        "  RMS before (raw |m| - F, eq. 8):   {:.4} {before_u}",
         report.rms_before
     );
     let _ = writeln!(
@@ -681,9 +682,14 @@ fn print_human(
         let frame = vec.alignment.frame.join(",");
         let _ = writeln!(
             o,
-            "  vector RMS before (raw m - B_ref):  {:.4} {u} (per component {} {u})",
+            "  vector RMS before (raw m - B_ref):  {:.4} {before_u} (per component {}{})",
             r.rms_vector_before,
-            c(r.rms_components_before)
+            c(r.rms_components_before),
+            if readings == u {
+                format!(" {u}")
+            } else {
+                String::new()
+            }
         );
         let _ = writeln!(
             o,

@@ -621,6 +621,18 @@ pub fn units_line(readings: &str, reference: &str) -> String {
     format!("units: readings and offsets in {readings}; reference, calibrated output and RMS in {reference}{what}")
 }
 
+/// The unit beside an RMS "before" (`|m| - F`, `m - B_ref`): the reference
+/// unit when the readings share it, else both units, so that the raw
+/// readings' figure (e.g. counts against a unit-sphere `F`) is not read as
+/// an error in the reference unit.
+pub fn before_unit(readings: &str, reference: &str) -> String {
+    if readings == reference {
+        reference.to_string()
+    } else {
+        format!("({readings} against {reference}: the raw readings are in another unit)")
+    }
+}
+
 /// Parameters (and standard errors when known) in paper Table I's layout
 /// ([`fluxcal::Params::entries`]).
 pub fn format_params(

@@ -268,6 +268,12 @@ fn unit_sphere_figures_are_labelled_in_f_not_counts() {
         .find(|l| l.contains("RMS after, in-sample"))
         .unwrap();
     assert!(after.trim_end().ends_with(" F"), "{after}");
+    // |m| - F subtracts a unit-sphere F from counts: both units are named.
+    let before = text.lines().find(|l| l.contains("RMS before")).unwrap();
+    assert!(
+        before.ends_with("(counts against F: the raw readings are in another unit)"),
+        "{before}"
+    );
     assert!(
         !text.contains(" counts (") && text.contains("readings and offsets in counts"),
         "{text}"
@@ -290,7 +296,8 @@ fn unit_sphere_figures_are_labelled_in_f_not_counts() {
     assert!(!err.contains("implausible"), "{err}");
     assert!(
         out.lines()
-            .all(|l| !l.contains("RMS") || l.trim_end().ends_with(" F")),
+            .all(|l| !l.contains("RMS after") || l.trim_end().ends_with(" F"))
+            && out.contains("(counts against F: the raw readings are in another unit)"),
         "{out}"
     );
     let r = ok(bin()
