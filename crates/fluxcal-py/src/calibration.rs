@@ -3,6 +3,7 @@
 
 use crate::convert::{self, Scalars};
 use crate::errors::{self, guarded, InputError};
+use fluxcal::calibrate::extrapolation::{OutsideCounter, FIELD_MARGIN};
 use fluxcal::calibrate::select::Calibration as LibCalibration;
 use fluxcal::format::CalibrationFile;
 use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, Outside};
@@ -265,8 +266,12 @@ impl Calibration {
 
     /// RMS of |m| - F before and |B| - F after calibration (paper eq. 8)
     /// on samples m (N, 3) with reference f (N,) or a constant `field`:
-    /// {"n", "model", "units", "rms_before", "rms_after"}, as `fluxcal
-    /// eval --json`. Use samples the calibration was not fitted to for an
+    /// {"n", "model", "units", "reference_units", "rms_before",
+    /// "rms_after"}, as `fluxcal eval --json`, and, when the calibration
+    /// records what its fit saw, "outside_directions" and "outside_field":
+    /// the samples in directions or at calibrated magnitudes (beyond the
+    /// fit's range ± 10 %) the fit never saw, whose calibration is
+    /// extrapolated. Use samples the calibration was not fitted to for an
     /// out-of-sample figure.
     ///
     /// A calibration with covariates takes `temperature` and/or `time` and
@@ -302,8 +307,24 @@ impl Calibration {
         let (m, f) = (v.as_slice(), s.as_slice());
         let drift = self.drift_inputs(n, temperature, time, outside)?;
         let params = &self.file.params;
-        let (before, after) = py.detach(|| {
+        let extrapolation = self
+            .file
+            .fit
+            .as_ref()
+            .and_then(|s| s.extrapolation.as_ref());
+        let (before, after, outside) = py.detach(|| {
             guarded(|| {
+                // As `fluxcal eval`: the readings (calibrated without
+                // drifts) in directions or at magnitudes the fit never saw.
+                let outside = extrapolation.map(|x| {
+                    let counter = OutsideCounter::new(x, FIELD_MARGIN, None);
+                    let ap = params.applier();
+                    m.iter().fold((0usize, 0usize), |(c, f), &v| {
+                        let b = ap.apply(v);
+                        let (oc, of) = counter.check(b, fluxcal::model::norm(b));
+                        (c + usize::from(oc), f + usize::from(of))
+                    })
+                });
                 let after = match &drift {
                     None => metrics::rms_after(params, m, f),
                     Some(d) => {
@@ -318,7 +339,7 @@ impl Calibration {
                         rms.unwrap_or(f64::NAN)
                     }
                 };
-                Ok((metrics::rms_before(m, f), after))
+                Ok((metrics::rms_before(m, f), after, outside))
             })
         })?;
         if !(before.is_finite() && after.is_finite()) {
@@ -330,8 +351,13 @@ impl Calibration {
         d.set_item("n", n)?;
         d.set_item("model", &self.file.model)?;
         d.set_item("units", &self.file.units)?;
+        d.set_item("reference_units", self.file.reference_units())?;
         d.set_item("rms_before", before)?;
         d.set_item("rms_after", after)?;
+        if let Some((cells, field)) = outside {
+            d.set_item("outside_directions", cells)?;
+            d.set_item("outside_field", field)?;
+        }
         Ok(d)
     }
 

@@ -122,6 +122,16 @@ def test_apply_magnitude_eval(sim_files, cli, tmp_path):
     # And its eval gives the same RMS.
     want = cli("eval", tmp_path / "cal.json", path, "--json", json_out=True)
     assert (want["rms_before"], want["rms_after"]) == (e["rms_before"], e["rms_after"])
+    for key in ("n", "model", "units", "reference_units", "outside_directions", "outside_field"):
+        assert e[key] == want[key], key
+    # Half a sphere of directions: the other half is extrapolated, as the
+    # CLI counts it.
+    half = m[:, 2] > m[:, 2].mean()
+    cal_half = fluxcal.fit(m[half], f[half], model="linear")
+    cal_half.save(tmp_path / "half.json")
+    e_half = cal_half.eval(m, f)
+    want_half = cli("eval", tmp_path / "half.json", path, "--json", json_out=True)
+    assert e_half["outside_directions"] == want_half["outside_directions"] > 0
     assert "poly3" in repr(cal) and "rms" in repr(cal)
 
 

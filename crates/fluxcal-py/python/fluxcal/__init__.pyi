@@ -83,7 +83,10 @@ class Calibration:
         time: Optional[npt.ArrayLike] = None,
         outside: Literal["clamp", "extrapolate", "error"] = "clamp",
     ) -> dict[str, Any]:
-        """{"n", "model", "units", "rms_before", "rms_after"} (paper eq. 8)."""
+        """{"n", "model", "units", "reference_units", "rms_before", "rms_after"}
+        (paper eq. 8), and "outside_directions", "outside_field" (samples
+        whose calibration is extrapolated) when the file records its fit's
+        coverage; as ``fluxcal eval --json``."""
     def save(self, path: _Path) -> None: ...
     def to_json(self) -> str: ...
 
