@@ -78,6 +78,18 @@ fn coil_run_fits_with_a_vector_reference_and_applies_in_its_frame() {
     assert!(v["rms_after"].as_f64().unwrap() < 1.5, "{v}");
     let file = std::fs::read_to_string(d.join("cal.json")).unwrap();
     assert!(file.contains("\"alignment\"") && file.contains("\"rms_vector_after\""));
+    // The coverage counts the cells the calibrated directions hit, as the
+    // extrapolation check (and the report) do, not those of the fit's start.
+    let fv: serde_json::Value = serde_json::from_str(&file).unwrap();
+    let seen = fv["fit"]["extrapolation"]["cells_seen"]
+        .as_array()
+        .unwrap()
+        .len();
+    assert_eq!(
+        fv["fit"]["coverage"]["cells_hit"], seen,
+        "{}",
+        fv["fit"]["coverage"]
+    );
 
     // apply: reference frame by default, the sensor frame on request.
     ok(bin()

@@ -157,6 +157,31 @@ impl Coverage {
         })
     }
 
+    /// Counts the cells again as `hit`, the cells the fitted calibration's
+    /// directions hit: [`assess`] runs before the fit and counts its
+    /// start's, which on a coil run whose quadric is no ellipsoid scatter
+    /// over more of the sphere (46 of 48 cells, 43 calibrated). The cells'
+    /// finding and the level follow the new count; the other findings (the
+    /// refusals among them) stay as assessed.
+    pub(crate) fn recount_cells(&mut self, hit: usize) {
+        if hit == self.cells_hit || self.cells != CELLS {
+            return;
+        }
+        let old = cells_finding(self.cells_hit);
+        self.findings.retain(|f| Some(f) != old.as_ref());
+        if let Some(f) = cells_finding(hit) {
+            self.findings.push(f);
+            self.findings.sort_by_key(|f| std::cmp::Reverse(f.level));
+        }
+        self.cells_hit = hit;
+        self.level = self
+            .findings
+            .iter()
+            .map(|f| f.level)
+            .max()
+            .unwrap_or(Level::Good);
+    }
+
     /// The messages of the marginal findings.
     pub fn warnings(&self) -> Vec<&str> {
         self.findings
@@ -165,6 +190,15 @@ impl Coverage {
             .map(|f| f.message.as_str())
             .collect()
     }
+}
+
+/// The finding for directions that hit only `hit` of the [`CELLS`] cells,
+/// when that is fewer than [`CELLS_WARN_FRACTION`] of them.
+fn cells_finding(hit: usize) -> Option<Finding> {
+    ((hit as f64) < CELLS_WARN_FRACTION * CELLS as f64).then(|| Finding {
+        level: Level::Marginal,
+        message: format!("the field directions hit only {hit} of {CELLS} equal-area cells of the sphere: rotate through more orientations"),
+    })
 }
 
 /// Eigenvalues (descending) and eigenvectors (columns, same order) of a
@@ -521,8 +555,8 @@ pub fn assess(m_all: &[[f64; 3]], f_all: &[f64], spec: ModelSpec) -> Coverage {
         } else if cap_deg < CAP_WARN_DEG {
             add(Level::Marginal, format!("the field directions of {all} lie within {cap_deg:.0}° of one direction: offsets and scales are poorly separated; turn the sensor through more orientations, including upside down"));
         }
-        if (cells_hit as f64) < CELLS_WARN_FRACTION * CELLS as f64 {
-            add(Level::Marginal, format!("the field directions hit only {cells_hit} of {CELLS} equal-area cells of the sphere: rotate through more orientations"));
+        if let Some(f) = cells_finding(cells_hit) {
+            add(f.level, f.message);
         }
     }
 
@@ -606,6 +640,29 @@ mod tests {
         assert!(c.cells_hit >= 46, "{}", c.cells_hit);
         assert!(c.condition.unwrap() < CONDITION_WARN);
         assert!(c.refusal().is_none());
+    }
+
+    /// The count after the fit replaces the start's: too few cells (10 of
+    /// 48, under a quarter) add the cells' finding (and the level), enough
+    /// remove it again.
+    #[test]
+    fn recounted_cells_move_their_finding_and_the_level() {
+        let mut r = rng(1);
+        let b: Vec<[f64; 3]> = (0..400)
+            .map(|_| random_direction(&mut r).map(|x| x * 49_000.0))
+            .collect();
+        let d = synthesize(&sensor(), &b, 1.0, &mut r);
+        let mut c = assess(&d.m, &d.f, ModelSpec::LINEAR);
+        assert_eq!((c.level, c.findings.len()), (Level::Good, 0));
+        c.recount_cells(10);
+        assert_eq!((c.cells_hit, c.level), (10, Level::Marginal));
+        assert_eq!(
+            c.warnings(),
+            vec![cells_finding(10).unwrap().message.as_str()]
+        );
+        c.recount_cells(40);
+        assert_eq!((c.cells_hit, c.level), (40, Level::Good));
+        assert!(c.findings.is_empty(), "{:?}", c.findings);
     }
 
     #[test]

@@ -549,6 +549,7 @@ pub fn calibrate<'a>(
     };
     cal.extrapolation = extrapolation::assess(&cal.report, m, f);
     if let Some(x) = &cal.extrapolation {
+        cal.coverage.recount_cells(x.cells_seen.len());
         extrapolation::annotate(&mut cal.coverage, x);
     }
     Ok(cal)
