@@ -445,7 +445,7 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
         String::new()
     } else {
         format!(
-            "The coverage table's {} of {} cells are counted on the directions of the fit's starting ellipsoid, not of this calibration.",
+            "The coverage table's {} of {} cells are counted on the fit's data (at most 8192 of its samples; in files written before this version, on the directions of the fit's starting ellipsoid), not on these samples.",
             cov.cells_hit, cov.cells
         )
     };
