@@ -466,8 +466,16 @@ pub fn run(args: FitArgs) -> Result<()> {
         ModelChoice::Auto => "auto".to_string(),
         ModelChoice::Fixed(s) => s.to_string(),
     };
-    let cal = calibrate(&table, &options)
-        .with_context(|| format!("fitting model '{name}' to {}", args.input.display()))?;
+    // An invalid option is about the command line, not the data: no
+    // "fitting model ... to FILE" in front (as for the options refused
+    // before the fit).
+    let cal = calibrate(&table, &options).map_err(|e| match e {
+        e @ fluxcal::Error::InvalidOption { .. } => anyhow::Error::new(e),
+        e => anyhow::Error::new(e).context(format!(
+            "fitting model '{name}' to {}",
+            args.input.display()
+        )),
+    })?;
     let mut file = fluxcal::format::CalibrationFile::from_calibration(
         &cal,
         &args.input_args.units_name(),

@@ -922,6 +922,29 @@ fn simulate_refuses_to_overwrite_its_sensor_file() {
     );
 }
 
+/// An option the library refuses is a usage error (exit 2) that names the
+/// flag, worded alike whether the CLI or the library checks it: no "fitting
+/// model ... to FILE" in front of it.
+#[test]
+fn options_refused_by_the_library_read_as_usage_errors() {
+    let d = dir("library_options");
+    let text = csv_text(&rotation(&Params::identity(), 40, 1.0, 3), "\n");
+    std::fs::write(d.join("r.csv"), text).unwrap();
+    for (args, flag) in [
+        (
+            vec!["--folds", "1"],
+            "invalid option --folds: cross-validation needs at least 2 folds, got 1",
+        ),
+        (
+            vec!["--reject-sigma=-1"],
+            "invalid option --reject-sigma: must be a positive number",
+        ),
+    ] {
+        let err = fails(bin().arg("fit").arg("r.csv").args(&args), &d, 2, &[flag]);
+        assert!(err.starts_with(&format!("fluxcal: error: {flag}")), "{err}");
+    }
+}
+
 /// Classic Mac files end lines with a lone CR; the csv crate ends records
 /// there but counts lines by LF only. fluxcal counts every line break.
 #[test]
