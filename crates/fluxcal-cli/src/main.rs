@@ -553,7 +553,7 @@ fn flag_of(field: &str) -> String {
         "precision" => "--precision".into(),
         "skip_lines" => "--skip-lines".into(),
         "min_samples" => "--min-still".into(),
-        "temperature_range" => "--temp-range".into(),
+        "ambient_ramp_c" => "--temp-range".into(),
         "robust" => "--robust/--reject-sigma".into(),
         "covariates" => "--temp-col/--time-col".into(),
         "scalar" => "input".into(),

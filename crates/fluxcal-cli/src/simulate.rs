@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use fluxcal::csv;
 use fluxcal::format::CalibrationFile;
 use fluxcal::sim::simulate::{
-    record, record_coil, record_with_temperature, Bench, CoilOptions, Strategy, Thermal,
+    record, record_coil, Bench, CoilOptions, RecordOptions, Strategy, Thermal,
 };
 use fluxcal::ModelSpec;
 use std::io::Write as _;
@@ -206,17 +206,19 @@ pub fn run(args: SimulateArgs) -> Result<()> {
                 },
                 _ => Strategy::Random { n: args.samples },
             };
-            let rec = match &args.temp_range {
-                None => record(&bench, &strategy, args.seed),
-                Some(r) => match r[..] {
-                    [lo, hi] => record_with_temperature(&bench, &strategy, args.seed, [lo, hi]),
-                    _ => anyhow::bail!(
-                        "--temp-range takes two comma-separated temperatures in °C (e.g. 20,40), got {}",
-                        r.len()
-                    ),
-                },
-            }
-            .context("simulating the recording")?;
+            let ambient_ramp_c = match args.temp_range.as_deref() {
+                None => None,
+                Some(&[lo, hi]) => Some([lo, hi]),
+                Some(r) => anyhow::bail!(
+                    "--temp-range takes two comma-separated temperatures in °C (e.g. 20,40), got {}",
+                    r.len()
+                ),
+            };
+            let options = RecordOptions {
+                strategy,
+                ambient_ramp_c,
+            };
+            let rec = record(&bench, &options, args.seed).context("simulating the recording")?;
             rec.write_csv(&mut out)
                 .and_then(|_| out.flush())
                 .with_context(|| format!("writing {}", args.output.display()))?;

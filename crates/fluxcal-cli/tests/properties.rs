@@ -7,7 +7,7 @@ use fluxcal::format::{CalibrationFile, Uncertainty, FORMAT, VERSION};
 use fluxcal::model::{norm, ModelSpec, Params, Structure};
 use fluxcal::sim::simulate::{
     random_fields, random_fields_varying, record, rng, synthesize, synthesize_random, Bench,
-    Samples, Strategy as SimStrategy,
+    RecordOptions, Samples, Strategy as SimStrategy,
 };
 use fluxcal::{fit, FitOptions};
 use proptest::prelude::*;
@@ -227,7 +227,9 @@ proptest! {
 fn simulate(truth: &Params, strategy: &SimStrategy, seed: u64) -> String {
     let mut bench = Bench::mag3300();
     bench.fluxgate.params = truth.clone();
-    record(&bench, strategy, seed).unwrap().to_csv_string()
+    record(&bench, &RecordOptions::new(*strategy), seed)
+        .unwrap()
+        .to_csv_string()
 }
 
 fn strategy() -> impl Strategy<Value = SimStrategy> {

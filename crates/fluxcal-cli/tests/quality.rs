@@ -151,12 +151,14 @@ fn poly3_cv_rms_is_worse_than_in_sample_on_the_symmetric_36_set() {
 /// symmetric strategy: 36 averaged positions; random strategy: 500 samples).
 #[test]
 fn paper_sets_report_cv_rms_worse_than_in_sample_for_poly3() {
-    use fluxcal::sim::simulate::{record, Bench, Strategy};
+    use fluxcal::sim::simulate::{record, Bench, RecordOptions, Strategy};
     for (name, strategy) in [
         ("symmetric", Strategy::PAPER_SYMMETRIC),
         ("random", Strategy::PAPER_RANDOM),
     ] {
-        let d = record(&Bench::mag3300(), &strategy, 1).unwrap().samples();
+        let d = record(&Bench::mag3300(), &RecordOptions::new(strategy), 1)
+            .unwrap()
+            .samples();
         let mut rows = Vec::new();
         for model in ["linear", "poly3"] {
             let cal = calibrate(

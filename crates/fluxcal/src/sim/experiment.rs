@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::model::covariate::{rms_after_drift, CovariateKind, CovariateSpec, DriftTerms, Outside};
 use crate::model::metrics;
 use crate::model::{norm, ModelSpec, ParamEntry, ParamKind, Params};
-use crate::sim::simulate::{record_with_temperature, Bench, Recording, Strategy};
+use crate::sim::simulate::{record, Bench, RecordOptions, Recording, Strategy};
 use serde::Serialize;
 use std::fmt::Write as _;
 
@@ -153,9 +153,12 @@ fn run_group(
     seeds: (u64, u64),
     paper: PaperFigures,
 ) -> Result<Group> {
-    let ambient = [DEMO_AMBIENT_C; 2];
-    let recording = record_with_temperature(bench, &strategy, seeds.0, ambient)?;
-    let holdout = record_with_temperature(bench, &strategy, seeds.1, ambient)?;
+    let options = RecordOptions {
+        strategy,
+        ambient_ramp_c: Some([DEMO_AMBIENT_C; 2]),
+    };
+    let recording = record(bench, &options, seeds.0)?;
+    let holdout = record(bench, &options, seeds.1)?;
     let (m, f) = (&recording.m, &recording.f);
     let linear = fit_weighted(m, f, None, &FitOptions::new(ModelSpec::LINEAR))?;
     let poly3 = fit_weighted(m, f, None, &FitOptions::new(ModelSpec::poly(3)?))?;

@@ -581,7 +581,7 @@ pub struct Recording {
     /// Heading of the turntable's zero drawn for this run, degrees.
     pub heading_deg: f64,
     /// Sensor temperature of each row, °C (averaged like the readings),
-    /// when recorded with an ambient ramp ([`record_with_temperature`]);
+    /// when recorded with an ambient ramp ([`RecordOptions::ambient_ramp_c`]);
     /// empty otherwise, and then not written.
     pub temperature: Vec<f64>,
 }
@@ -597,9 +597,19 @@ impl Recording {
         self.m.is_empty()
     }
 
-    /// The readings and reference as [`Samples`].
+    /// The readings and reference as [`Samples`], with the sensor
+    /// temperature as their temperature column (named `T`, unit `degC`, as
+    /// in the CSV) when the recording has one.
     pub fn samples(&self) -> Samples {
-        Samples::new(self.m.clone(), self.f.clone())
+        let mut s = Samples::new(self.m.clone(), self.f.clone());
+        if !self.temperature.is_empty() {
+            s.temperature = Some(crate::samples::Column {
+                name: "T".into(),
+                unit: "degC".into(),
+                values: self.temperature.clone(),
+            });
+        }
+        s
     }
 
     /// Writes the recording as CSV with a header: `t,x,y,z,f`, and for a
@@ -679,7 +689,7 @@ struct Run<'a> {
     /// Current temperature fluctuation (an Ornstein–Uhlenbeck process), K.
     temperature: f64,
     /// The ambient ramp `(start °C, end °C, t0 s, t1 s)` of
-    /// [`record_with_temperature`].
+    /// [`RecordOptions::ambient_ramp_c`].
     ambient: Option<(f64, f64, f64, f64)>,
     /// Sensor temperature of the last sample, °C (with `ambient`).
     last_temperature: f64,
@@ -803,45 +813,74 @@ impl<'a> Run<'a> {
     }
 }
 
-/// Simulates one run of `strategy` on `bench`. The same bench, strategy and
-/// seed always give the same recording.
+/// How [`record`] runs the bench: the turntable strategy and, optionally,
+/// an ambient temperature ramp.
 ///
 /// ```
-/// use fluxcal::sim::simulate::{record, Bench, Strategy};
+/// use fluxcal::sim::simulate::{RecordOptions, Strategy};
+///
+/// let plain = RecordOptions::new(Strategy::PAPER_RANDOM);
+/// assert_eq!(plain.ambient_ramp_c, None);
+/// let warm = RecordOptions { ambient_ramp_c: Some([20.0, 40.0]), ..plain };
+/// assert_eq!(warm.strategy, Strategy::PAPER_RANDOM);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RecordOptions {
+    /// How the turntable moves the sensor.
+    pub strategy: Strategy,
+    /// The ambient temperature ramping linearly from `[0]` to `[1]` °C
+    /// between the first and the last recorded row (a thermal ramp during
+    /// the rotation), and the sensor temperature recorded
+    /// ([`Recording::temperature`], CSV column `T`): the ambient plus the
+    /// profile's warm-up and fluctuation, `T(t) = start + ramp(t) + ΔT(t)`.
+    /// The offsets drift by the profile's `offset_tempco_nt_per_k` times
+    /// `T(t) - start` (without a ramp the same drift follows the warm-up
+    /// and fluctuation alone), so a drift fit has a drift to find: 15,
+    /// −12, 18 nT/K for `mag3300`. The random draws are those of the same
+    /// seed without a ramp (the temperature does not draw), so only the
+    /// drift and the column differ. `None`: no ramp, no column.
+    pub ambient_ramp_c: Option<[f64; 2]>,
+}
+
+impl RecordOptions {
+    /// `strategy` without an ambient ramp.
+    pub fn new(strategy: Strategy) -> Self {
+        RecordOptions {
+            strategy,
+            ambient_ramp_c: None,
+        }
+    }
+}
+
+/// Simulates one run on `bench` as `options` say. The same bench, options
+/// and seed always give the same recording.
+///
+/// ```
+/// use fluxcal::sim::simulate::{record, Bench, RecordOptions, Strategy};
 /// use fluxcal::{calibrate, CalibrateOptions, ModelChoice, ModelSpec};
 ///
 /// // The paper's random strategy: 500 samples of continuous rotation.
-/// let run = record(&Bench::mag3300(), &Strategy::PAPER_RANDOM, 7)?;
+/// let run = record(&Bench::mag3300(), &RecordOptions::new(Strategy::PAPER_RANDOM), 7)?;
 /// assert_eq!(run.len(), 500);
 /// let options = CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR));
 /// let cal = calibrate(&run.samples(), &options)?;
 /// assert!(cal.report.rms_after < cal.report.rms_before);
+///
+/// // The same run with the ambient ramping from 20 to 40 °C: the same
+/// // draws and times, a temperature per row.
+/// let ramp = RecordOptions { ambient_ramp_c: Some([20.0, 40.0]), ..RecordOptions::new(Strategy::PAPER_RANDOM) };
+/// let warm = record(&Bench::mag3300(), &ramp, 7)?;
+/// assert_eq!((warm.t.clone(), warm.temperature.len()), (run.t, 500));
 /// # Ok::<(), fluxcal::Error>(())
 /// ```
-pub fn record(bench: &Bench, strategy: &Strategy, seed: u64) -> Result<Recording> {
-    record_in(bench, strategy, seed, None)
-}
-
-/// [`record`] with the ambient temperature ramping linearly from
-/// `ambient_c[0]` to `ambient_c[1]` °C between the first and the last
-/// recorded row (a thermal ramp during the rotation), and the sensor
-/// temperature written as column `T`: the ambient plus the profile's
-/// warm-up and fluctuation, `T(t) = start + ramp(t) + ΔT(t)`. The offsets
-/// drift by the profile's `offset_tempco_nt_per_k` times `T(t) - start`
-/// (without a ramp, [`record`] applies the same drift to the warm-up and
-/// fluctuation alone), so `fit --temp-col T` has a drift to find: 15, −12,
-/// 18 nT/K for `mag3300`. The random draws are those of [`record`] with the
-/// same seed (the temperature does not draw), so only the drift and the
-/// column differ.
-pub fn record_with_temperature(
-    bench: &Bench,
-    strategy: &Strategy,
-    seed: u64,
-    ambient_c: [f64; 2],
-) -> Result<Recording> {
+pub fn record(bench: &Bench, options: &RecordOptions, seed: u64) -> Result<Recording> {
+    let strategy = &options.strategy;
+    let Some(ambient_c) = options.ambient_ramp_c else {
+        return record_in(bench, strategy, seed, None);
+    };
     if !ambient_c.iter().all(|v| v.is_finite() && v.abs() < 1e4) {
         return Err(Error::option(
-            "temperature_range",
+            "ambient_ramp_c",
             format!(
                 "the ambient temperature range {} to {} must be finite numbers (°C)",
                 ambient_c[0], ambient_c[1]
@@ -850,7 +889,7 @@ pub fn record_with_temperature(
     }
     // The times of the first and last rows: the same draws without the
     // ramp give the same rows at the same times.
-    let dry = record(bench, strategy, seed)?;
+    let dry = record_in(bench, strategy, seed, None)?;
     let (t0, t1) = match (dry.t.first(), dry.t.last()) {
         (Some(a), Some(b)) => (*a, *b),
         _ => (0.0, 0.0),
@@ -1484,9 +1523,21 @@ mod tests {
     fn same_seed_same_bytes_other_seed_other_bytes() {
         let b = Bench::mag3300();
         let s = Strategy::Random { n: 200 };
-        let a = record(&b, &s, 7).unwrap().to_csv_string();
-        assert_eq!(a, record(&b, &s, 7).unwrap().to_csv_string());
-        assert_ne!(a, record(&b, &s, 8).unwrap().to_csv_string());
+        let a = record(&b, &RecordOptions::new(s), 7)
+            .unwrap()
+            .to_csv_string();
+        assert_eq!(
+            a,
+            record(&b, &RecordOptions::new(s), 7)
+                .unwrap()
+                .to_csv_string()
+        );
+        assert_ne!(
+            a,
+            record(&b, &RecordOptions::new(s), 8)
+                .unwrap()
+                .to_csv_string()
+        );
         assert!(a.starts_with("t,x,y,z,f\n"));
         assert_eq!(a.lines().count(), 201);
     }
@@ -1494,7 +1545,7 @@ mod tests {
     #[test]
     fn readings_are_quantised_to_the_resolutions() {
         let b = Bench::mag3300();
-        let r = record(&b, &Strategy::Random { n: 300 }, 1).unwrap();
+        let r = record(&b, &RecordOptions::new(Strategy::Random { n: 300 }), 1).unwrap();
         for (m, f) in r.m.iter().zip(&r.f) {
             for x in m {
                 assert_eq!(*x, x.round(), "fluxgate reading {x} not a whole nT");
@@ -1512,23 +1563,23 @@ mod tests {
         // A coarser resolution quantises coarser.
         let mut coarse = Bench::mag3300();
         coarse.fluxgate.resolution_nt = 10.0;
-        let r = record(&coarse, &Strategy::Random { n: 50 }, 1).unwrap();
+        let r = record(&coarse, &RecordOptions::new(Strategy::Random { n: 50 }), 1).unwrap();
         assert!(r.m.iter().flatten().all(|x| (x / 10.0).fract() == 0.0));
     }
 
     #[test]
     fn symmetric_strategy_has_36_positions_and_raw_labels() {
         let b = Bench::mag3300();
-        let avg = record(&b, &Strategy::PAPER_SYMMETRIC, 3).unwrap();
+        let avg = record(&b, &RecordOptions::new(Strategy::PAPER_SYMMETRIC), 3).unwrap();
         assert_eq!(avg.len(), 36);
         assert!(avg.position.is_empty());
         let raw = record(
             &b,
-            &Strategy::Symmetric {
+            &RecordOptions::new(Strategy::Symmetric {
                 step_deg: 60.0,
                 dwell_s: 2.0,
                 raw: true,
-            },
+            }),
             3,
         )
         .unwrap();
@@ -1545,19 +1596,19 @@ mod tests {
             dwell_s: 1.0,
             raw: false,
         };
-        assert_eq!(record(&b, &s45, 3).unwrap().len(), 64);
+        assert_eq!(record(&b, &RecordOptions::new(s45), 3).unwrap().len(), 64);
         let bad = Strategy::Symmetric {
             step_deg: 50.0,
             dwell_s: 1.0,
             raw: false,
         };
-        assert!(record(&b, &bad, 3).is_err());
+        assert!(record(&b, &RecordOptions::new(bad), 3).is_err());
     }
 
     #[test]
     fn ideal_profile_follows_the_model_to_quantisation() {
         let b = Bench::ideal();
-        let r = record(&b, &Strategy::Random { n: 400 }, 5).unwrap();
+        let r = record(&b, &RecordOptions::new(Strategy::Random { n: 400 }), 5).unwrap();
         let ap = b.fluxgate.params.applier();
         for (m, f) in r.m.iter().zip(&r.f) {
             // 1 nT quantisation per axis moves |B| by at most ~0.9 nT.
@@ -1631,8 +1682,25 @@ mod temperature_tests {
     fn temperature_ramp_is_written_and_its_drift_recovered() {
         let bench = Bench::mag3300();
         let strategy = Strategy::Random { n: 24_000 };
-        let plain = record(&bench, &strategy, 5).unwrap();
-        let warm = record_with_temperature(&bench, &strategy, 5, [20.0, 40.0]).unwrap();
+        let plain = record(&bench, &RecordOptions::new(strategy), 5).unwrap();
+        let ramp = RecordOptions {
+            ambient_ramp_c: Some([20.0, 40.0]),
+            ..RecordOptions::new(strategy)
+        };
+        let warm = record(&bench, &ramp, 5).unwrap();
+        assert!(plain.samples().temperature.is_none());
+        assert_eq!(
+            warm.samples()
+                .temperature
+                .map(|c| (c.name, c.unit, c.values)),
+            Some(("T".into(), "degC".into(), warm.temperature.clone()))
+        );
+        let bad = RecordOptions {
+            ambient_ramp_c: Some([20.0, f64::NAN]),
+            ..ramp
+        };
+        let e = record(&bench, &bad, 5).unwrap_err();
+        assert!(e.to_string().contains("must be finite"), "{e}");
         assert!(plain.temperature.is_empty());
         assert!(plain.to_csv_string().starts_with("t,x,y,z,f\n"));
         assert!(warm.to_csv_string().starts_with("t,x,y,z,f,T\n"));
