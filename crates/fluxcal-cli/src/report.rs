@@ -4,6 +4,8 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use fluxcal::csv;
+use fluxcal::model::covariate::CovariateKind;
+use fluxcal::samples::{Column, VectorReference};
 use std::path::PathBuf;
 
 /// Write plots (scalar error per sample before/after, residual histogram,
@@ -35,7 +37,7 @@ pub struct ReportArgs {
 pub fn run(mut args: ReportArgs) -> Result<()> {
     if args.input_args.ref_cols.is_some() {
         return Err(crate::Usage(
-            "--ref-cols has no effect in report, which plots the scalar error (fluxcal eval --ref-cols gives the vector RMS)".into(),
+            "--ref-cols has no effect in report, whose vector RMS reads the reference columns the calibration file records (layout.reference_columns; fluxcal eval --ref-cols gives the vector RMS on other columns)".into(),
         )
         .into());
     }
@@ -46,8 +48,9 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
         &args.covariates,
     )?;
     // A vector reference comes only from the file's layout (--ref-cols is
-    // refused above): the scalar reference is then |B_ref|, as in the fit.
-    let table = args.input_args.load_with_reference(&args.input)?.0;
+    // refused above): the scalar reference is then |B_ref|, as in the fit,
+    // and the page shows the vector RMS.
+    let (mut table, b_ref) = args.input_args.load_with_reference(&args.input)?;
     // Errors that square to infinity have no RMS and no plot axis.
     crate::eval::check_finite(&cal, &table, &args.input)?;
     // The covariate columns the file names (or --temp-col/--time-col), on
@@ -59,23 +62,32 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
         anyhow::bail!("a calibration with covariates cannot be reported with --average-by or --detect-stationary yet");
     }
     let names = args.covariates.names(covs);
-    let values = names
-        .iter()
-        .map(|n| {
-            csv::read_column_at_lines(&args.input, args.input_args.skip_lines(), n, &table.lines)
-        })
-        .collect::<fluxcal::Result<Vec<_>>>()?;
+    for (c, name) in covs.iter().zip(&names) {
+        let column = Column {
+            values: csv::read_column_at_lines(
+                &args.input,
+                args.input_args.skip_lines(),
+                name,
+                &table.lines,
+            )?,
+            name: name.clone(),
+            unit: c.unit.clone(),
+        };
+        match c.kind {
+            CovariateKind::Temperature => table.temperature = Some(column),
+            CovariateKind::Time => table.time = Some(column),
+        }
+    }
+    if let (Some(values), Some(columns)) = (b_ref, args.input_args.ref_cols.clone()) {
+        table.reference = Some(VectorReference { values, columns });
+    }
     let input_name = args.input.display().to_string();
-    let report = fluxcal::report::build_with(
+    let report = fluxcal::report::build(
         &cal,
         &fluxcal::report::ReportInput {
-            m: &table.m,
-            f: &table.f,
-            input: &input_name,
-            lines: (table.lines.len() == table.m.len()).then_some(table.lines.as_slice()),
-            covariates: values.iter().map(|v| v.as_slice()).collect(),
             outside: args.covariates.outside(),
             reference_units: Some(&ru),
+            ..fluxcal::report::ReportInput::new(&table, &input_name)
         },
     )?;
     if let Some(counts) = &report.outside {
@@ -121,6 +133,14 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
             v["rms_after_kept"] = serde_json::json!(k);
             v["rejected"] = serde_json::json!(report.rejected);
         }
+        // Only with a vector reference, as eval --ref-cols prints them.
+        if let Some(vf) = &report.vector {
+            v["rms_vector_before"] = serde_json::json!(vf.rms_before);
+            v["rms_vector_after"] = serde_json::json!(vf.rms_after);
+            v["rms_components_before"] = serde_json::json!(vf.components_before);
+            v["rms_components_after"] = serde_json::json!(vf.components_after);
+            v["frame"] = serde_json::json!(if vf.aligned { "reference" } else { "sensor" });
+        }
         crate::fit::print_out(&format!("{v}\n"))?;
     } else {
         let u = &report.reference_units;
@@ -137,6 +157,21 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
                 "  RMS after on the {} samples the fit kept: {k:.4} {u} ({} rejected, marked in the plots)\n",
                 table.m.len() - report.rejected,
                 report.rejected
+            ));
+        }
+        if let Some(vf) = &report.vector {
+            let c = |v: [f64; 3]| format!("{:.4} {:.4} {:.4}", v[0], v[1], v[2]);
+            o.push_str(&format!(
+                "  vector RMS before (m - B_ref):   {:.4} {u} (per component {} {u})\n  vector RMS after  (R B - B_ref): {:.4} {u} (per component {} {u}){}\n",
+                vf.rms_before,
+                c(vf.components_before),
+                vf.rms_after,
+                c(vf.components_after),
+                if vf.aligned {
+                    ""
+                } else {
+                    "; the file has no alignment: compared in the sensor frame"
+                }
             ));
         }
         if *u != report.units {

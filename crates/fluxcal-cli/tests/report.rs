@@ -225,6 +225,21 @@ fn report_with_covariates_plots_the_error_against_temperature() {
     }
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
     assert!(html.contains("Scalar error against temperature (column &#39;T&#39;)"));
+    // The model comparison refits linear and poly3 with the same
+    // temperature terms, and says so.
+    assert!(html.contains(
+        "Linear and poly3 with the calibration&#39;s temperature (column &#39;T&#39;) drift terms, and the calibration&#39;s model, on one scale"
+    ));
+    let models = std::fs::read_to_string(out.join("models_compared.svg"))
+        .unwrap()
+        .replace("&#39;", "'")
+        .replace("&apos;", "'");
+    for name in ["linear", "poly3"] {
+        let want = format!(
+            "{name} + the file's temperature (column 'T') drift, refitted on these 3000 samples"
+        );
+        assert!(models.contains(&want), "models_compared.svg lacks '{want}'");
+    }
     // A static calibration of the same data has no such figure.
     let stat = d0.join("static.json");
     ok(bin().arg("fit").arg(&csv).arg("-o").arg(&stat));
@@ -235,6 +250,96 @@ fn report_with_covariates_plots_the_error_against_temperature() {
         .arg("--out")
         .arg(d0.join("rep_static")));
     assert!(!d0.join("rep_static/error_vs_T.svg").exists());
+}
+
+/// The report of a vector-reference calibration (`fit --ref-cols` on a
+/// simulated coil run) shows the vector RMS in all and per component, as
+/// `eval` prints it on the same data, and the fitted alignment as `fit`
+/// stored it; `--json` carries eval's keys.
+#[test]
+fn report_of_a_vector_calibration_shows_the_vector_rms_and_the_alignment() {
+    let d0 = fresh_dir("report_vector");
+    let csv = d0.join("coil.csv");
+    ok(bin()
+        .args(["simulate", "--strategy", "coil", "-o"])
+        .arg(&csv));
+    let cal = d0.join("v3.json");
+    ok(bin()
+        .arg("fit")
+        .arg(&csv)
+        .args(["--ref-cols", "bx,by,bz", "--model", "poly3", "-o"])
+        .arg(&cal));
+    let eval = ok(bin().arg("eval").arg(&cal).arg(&csv));
+    let eval = String::from_utf8(eval.stdout).unwrap();
+    let out = d0.join("rep");
+    let rep = ok(bin()
+        .arg("report")
+        .arg(&cal)
+        .arg(&csv)
+        .arg("--out")
+        .arg(&out));
+    let rep = String::from_utf8(rep.stdout).unwrap();
+    let vector_lines = |t: &str| -> Vec<String> {
+        t.lines()
+            .filter(|l| l.contains("vector RMS"))
+            .map(String::from)
+            .collect()
+    };
+    assert_eq!(vector_lines(&eval).len(), 2, "{eval}");
+    assert_eq!(vector_lines(&rep), vector_lines(&eval), "{rep}");
+    // The JSON figures are eval's.
+    let ej = json(&ok(bin().arg("eval").arg(&cal).arg(&csv).arg("--json")));
+    let rj = json(&ok(bin()
+        .arg("report")
+        .arg(&cal)
+        .arg(&csv)
+        .arg("--out")
+        .arg(&out)
+        .arg("--json")));
+    for key in [
+        "rms_vector_before",
+        "rms_vector_after",
+        "rms_components_before",
+        "rms_components_after",
+        "frame",
+    ] {
+        assert!(!ej[key].is_null(), "eval lacks {key}");
+        assert_eq!(rj[key], ej[key], "{key}");
+    }
+    assert_eq!(rj["frame"], "reference");
+    // The page: the figures (to 4 decimals, nT) and the file's alignment.
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("<h2>Vector reference (columns bx, by, bz)</h2>"));
+    let after = rj["rms_vector_after"].as_f64().unwrap();
+    assert!(after < 2.0, "{after}");
+    let mut want = vec![format!("<td>{after:.4} nT</td>")];
+    for c in rj["rms_components_after"].as_array().unwrap() {
+        want.push(format!("<td>{:.4} nT</td>", c.as_f64().unwrap()));
+    }
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    for a in file["alignment"]["angles_deg"].as_array().unwrap() {
+        want.push(format!("<td>{:.5}</td>", a.as_f64().unwrap()));
+    }
+    for w in want {
+        assert!(html.contains(&w), "page lacks '{w}'");
+    }
+    // A scalar calibration of the same run has no vector section.
+    let scalar = d0.join("p3.json");
+    ok(bin()
+        .arg("fit")
+        .arg(&csv)
+        .args(["--model", "poly3", "-o"])
+        .arg(&scalar));
+    let s = ok(bin()
+        .arg("report")
+        .arg(&scalar)
+        .arg(&csv)
+        .arg("--out")
+        .arg(d0.join("rep_scalar")));
+    assert!(vector_lines(&String::from_utf8(s.stdout).unwrap()).is_empty());
+    let html = std::fs::read_to_string(d0.join("rep_scalar/index.html")).unwrap();
+    assert!(!html.contains("Vector reference"));
 }
 
 /// Unit-sphere data in counts (`--field 1 --units counts`): every RMS is a

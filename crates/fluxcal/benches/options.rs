@@ -80,7 +80,8 @@ fn options(c: &mut Criterion) {
         let file = CalibrationFile::from_calibration(&cal, "nT", None);
         group.bench_with_input(BenchmarkId::new("report", n), &s, |b, s| {
             b.iter(|| {
-                fluxcal::report::build(&file, black_box(&s.m), black_box(&s.f), "bench").unwrap()
+                let input = fluxcal::report::ReportInput::new(black_box(s), "bench");
+                fluxcal::report::build(&file, &input).unwrap()
             })
         });
     }

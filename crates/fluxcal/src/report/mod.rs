@@ -15,19 +15,24 @@
 //!   the sphere look equal: gaps are orientations the data never visited.
 //!
 //! The HTML page holds the SVG inline (no external file, script or font) and
-//! the tables: summary, parameters with standard errors, correlations,
+//! the tables: summary, the vector RMS and the alignment (for samples with a
+//! vector reference), parameters with standard errors, correlations,
 //! coverage, the `auto` comparison and the down-weighted/rejected samples
 //! stored in the calibration file.
 
 pub mod plot;
 
 use crate::calibrate::coverage::{self, Coverage};
-use crate::calibrate::fit::FitOptions;
+use crate::calibrate::fit::{CovariateInput, FitOptions};
+use crate::calibrate::select::covariate_column;
 use crate::error::Result;
 use crate::format::CalibrationFile;
-use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, OutsideCounts};
+use crate::model::covariate::{
+    params_at, rms_after_drift, Covariate, CovariateSpec, Outside, OutsideCounts,
+};
 use crate::model::metrics;
 use crate::model::norm;
+use crate::model::ParamKind;
 use crate::report::plot::{
     cell_counts, models_svg, plot_against_covariate, plot_directions_counted, plot_histogram_noted,
     plot_residual_vs_axis_units, scalar_error_svg, CovariateRow, ScalarErrors, MAX_POINTS,
@@ -71,6 +76,28 @@ pub struct Report {
     /// Covariate values outside the fitted range, per covariate, for a
     /// calibration with covariates.
     pub outside: Option<OutsideCounts>,
+    /// The vector RMS before and after calibration, when the samples have
+    /// a vector reference.
+    pub vector: Option<VectorFigures>,
+}
+
+/// The vector RMS of a report on samples with a vector reference `B_ref`
+/// (paper eq. 8 of the vector residual, `n − 1` degrees of freedom), in the
+/// reference's unit, as `fluxcal eval --ref-cols` prints it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VectorFigures {
+    /// RMS of `|m − B_ref|` (raw readings against the reference vector).
+    pub rms_before: f64,
+    /// Per reference component of the same.
+    pub components_before: [f64; 3],
+    /// RMS of `|R B − B_ref|`: the calibration (with its drifts), then its
+    /// alignment `R` to the reference frame when the file has one.
+    pub rms_after: f64,
+    /// Per reference component of the same.
+    pub components_after: [f64; 3],
+    /// Whether the after figures are in the reference frame (the file has
+    /// an alignment); `false`: compared in the sensor frame.
+    pub aligned: bool,
 }
 
 /// Escapes text for HTML.
@@ -93,52 +120,34 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("–".into(), |x| format!("{x:.digits$}"))
 }
 
-/// What a report is built on: the samples and what the CLI read beside
-/// them.
-#[derive(Debug, Clone, Default)]
+/// What a report is built on: the samples and how to read them.
+#[derive(Debug, Clone, Copy, Default)]
 pub struct ReportInput<'a> {
-    /// Raw readings.
-    pub m: &'a [[f64; 3]],
-    /// Reference magnitudes.
-    pub f: &'a [f64],
+    /// The samples: readings and reference magnitudes; their 1-based file
+    /// lines when known (the samples the fit rejected are found by their
+    /// lines and index in the fit's input); the temperature and time
+    /// columns the calibration's drifts read (required when it has
+    /// covariates); a vector reference (the page then shows the vector RMS
+    /// and the alignment).
+    pub samples: SampleView<'a>,
     /// The input's name in the page.
     pub input: &'a str,
-    /// 1-based file line of each sample, when known: the samples the fit
-    /// rejected are found by their lines (and index) in the fit's input.
-    pub lines: Option<&'a [u64]>,
-    /// One value per sample of each covariate of the calibration, in the
-    /// file's order (empty for a static calibration).
-    pub covariates: Vec<&'a [f64]>,
-    /// Covariate values outside the fitted range.
+    /// What to do with covariate values outside the fitted range.
     pub outside: Outside,
     /// Unit of this data's reference; `None`: the calibration's.
     pub reference_units: Option<&'a str>,
 }
 
-/// Builds the report of calibration `cal` on samples `m`, `f` (named `input`
-/// in the page); [`build_with`] for covariates and rejected samples.
-///
-/// ```
-/// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
-/// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
-///
-/// let data = synthesize_random(&mag3300_params(), 500, 49_000.0, 1.0, &mut rng(2));
-/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
-/// let file = CalibrationFile::from_calibration(&cal, "nT", None);
-/// let report = fluxcal::report::build(&file, &data.m, &data.f, "simulated")?;
-/// assert!(report.html.contains("<svg") && report.rms_after < report.rms_before);
-/// # Ok::<(), fluxcal::Error>(())
-/// ```
-pub fn build(cal: &CalibrationFile, m: &[[f64; 3]], f: &[f64], input: &str) -> Result<Report> {
-    build_with(
-        cal,
-        &ReportInput {
-            m,
-            f,
+impl<'a> ReportInput<'a> {
+    /// `samples` named `input`, covariates clamped to the fitted range,
+    /// the calibration's reference unit.
+    pub fn new(samples: impl Into<SampleView<'a>>, input: &'a str) -> Self {
+        ReportInput {
+            samples: samples.into(),
             input,
-            ..Default::default()
-        },
-    )
+            ..ReportInput::default()
+        }
+    }
 }
 
 /// The positions in `0..n` of the samples the fit of `cal` rejected, when
@@ -151,7 +160,7 @@ fn rejected_positions(cal: &CalibrationFile, inp: &ReportInput) -> Vec<usize> {
     let Some(rb) = fs.robust.as_ref() else {
         return vec![];
     };
-    let n = inp.m.len();
+    let n = inp.samples.len();
     let same_name = fs.input.as_deref().is_none_or(|i| {
         std::path::Path::new(i).file_name() == std::path::Path::new(inp.input).file_name()
     });
@@ -161,7 +170,7 @@ fn rejected_positions(cal: &CalibrationFile, inp: &ReportInput) -> Vec<usize> {
     let mut out: Vec<usize> = rb.rejected.iter().map(|x| x.index).collect();
     let lines_agree = rb.rejected.iter().all(|x| {
         x.index < n
-            && match (x.line, inp.lines) {
+            && match (x.line, inp.samples.lines().filter(|l| l.len() == n)) {
                 (Some(l), Some(ls)) => ls[x.index] == l,
                 _ => true,
             }
@@ -175,36 +184,61 @@ fn rejected_positions(cal: &CalibrationFile, inp: &ReportInput) -> Vec<usize> {
 
 /// Builds the report of calibration `cal` on `inp`: the scalar RMS before
 /// and after over all samples (with covariate drifts when the file has
-/// them), the plots from the thinned series (above [`MAX_POINTS`] every
-/// k-th sample, plus every rejected one), and the page.
-pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
-    let (m, f) = (inp.m, inp.f);
+/// them, read from the samples' temperature and time columns), the vector
+/// RMS when the samples have a vector reference, the plots from the
+/// thinned series (above [`MAX_POINTS`] every k-th sample, plus every
+/// rejected one), and the page.
+///
+/// ```
+/// use fluxcal::report::{build, ReportInput};
+/// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
+/// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
+///
+/// let data = synthesize_random(&mag3300_params(), 500, 49_000.0, 1.0, &mut rng(2));
+/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
+/// let file = CalibrationFile::from_calibration(&cal, "nT", None);
+/// let report = build(&file, &ReportInput::new(&data, "simulated"))?;
+/// assert!(report.html.contains("<svg") && report.rms_after < report.rms_before);
+/// assert!(report.vector.is_none()); // no vector reference in the samples
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
+pub fn build(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
+    let (m, f) = (inp.samples.m, inp.samples.f);
+    if f.len() != m.len() {
+        return Err(crate::error::Error::option(
+            "samples",
+            format!(
+                "{} reference magnitudes for {} readings: one per sample",
+                f.len(),
+                m.len()
+            ),
+        ));
+    }
     let spec = cal.spec()?;
     let units = inp.reference_units.unwrap_or(cal.reference_units());
     let readings = cal.units.as_str();
     let ap = cal.params.applier();
     let covs: &[Covariate] = cal.covariates.as_deref().unwrap_or(&[]);
-    if covs.len() != inp.covariates.len() {
-        return Err(crate::error::Error::option(
-            "covariates",
-            format!(
-                "the calibration has {} covariates, {} columns of values were given",
-                covs.len(),
-                inp.covariates.len()
-            ),
-        ));
-    }
+    // The samples' column of each covariate of the file, in its order.
+    let cov_values: Vec<&[f64]> = covs
+        .iter()
+        .map(|c| covariate_column(&inp.samples, c.kind).map(|col| col.values.as_slice()))
+        .collect::<Result<_>>()?;
+    // The calibration at sample k's covariate values.
+    let params_of = |k: usize| {
+        let u: Vec<f64> = covs
+            .iter()
+            .zip(&cov_values)
+            .map(|(c, v)| c.offset_of(v[k], inp.outside).0)
+            .collect();
+        params_at(&cal.params, covs, &u)
+    };
     // |B| - F of sample k: with the drifts at its covariate values.
     let after_at = |k: usize| -> f64 {
         if covs.is_empty() {
             ap.magnitude(m[k]) - f[k]
         } else {
-            let u: Vec<f64> = covs
-                .iter()
-                .zip(&inp.covariates)
-                .map(|(c, v)| c.offset_of(v[k], inp.outside).0)
-                .collect();
-            params_at(&cal.params, covs, &u).applier().magnitude(m[k]) - f[k]
+            params_of(k).applier().magnitude(m[k]) - f[k]
         }
     };
     // The RMS figures stream over all samples; the plots use the thinned
@@ -217,7 +251,7 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
             None,
         )
     } else {
-        let (r, counts) = rms_after_drift(&cal.params, covs, (m, f), &inp.covariates, inp.outside);
+        let (r, counts) = rms_after_drift(&cal.params, covs, (m, f), &cov_values, inp.outside);
         (r.unwrap_or(f64::NAN), Some(counts))
     };
     let rejected = rejected_positions(cal, inp);
@@ -368,14 +402,16 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     ];
     if let Some(p) = models_plot(
         cal,
-        &shown,
-        &rejected_shown,
-        m,
-        f,
-        &after,
+        &Drawn {
+            shown: &shown,
+            rejected_shown: &rejected_shown,
+            after: &after,
+            covers: &covers,
+            x_label: &x_label,
+        },
+        inp,
+        &cov_values,
         units,
-        &covers,
-        &x_label,
     )? {
         plots.push(p);
     }
@@ -387,7 +423,7 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     } else {
         units.to_string()
     };
-    for (c, cov_values) in covs.iter().zip(&inp.covariates) {
+    for (c, cov_values) in covs.iter().zip(&cov_values) {
         let x: Vec<f64> = shown.iter().map(|&i| cov_values[i]).collect();
         let static_after: Vec<f64> = shown.iter().map(|&i| ap.magnitude(m[i]) - f[i]).collect();
         let what = c.kind.to_string();
@@ -463,6 +499,27 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
             &table_note,
         )?,
     });
+    // The vector RMS (eval's figures), the drifts at each sample's values.
+    let rotation = cal.alignment.as_ref().map(|a| a.matrix());
+    let vector = inp.samples.reference.map(|r| {
+        let b = &r.values;
+        let (rms_before, components_before) = metrics::vector_rms(m, b, |_, x| x);
+        let (rms_after, components_after) = if covs.is_empty() {
+            let ap = cal.params.applier().rotated(rotation);
+            metrics::vector_rms(m, b, |_, x| ap.apply(x))
+        } else {
+            metrics::vector_rms(m, b, |k, x| {
+                params_of(k).applier().rotated(rotation).apply(x)
+            })
+        };
+        VectorFigures {
+            rms_before,
+            components_before,
+            rms_after,
+            components_after,
+            aligned: rotation.is_some(),
+        }
+    });
     let figures = Figures {
         rms_before,
         rms_after,
@@ -470,6 +527,8 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
         rejected: rejected.len(),
         outside: outside.clone(),
         units,
+        vector: vector.as_ref(),
+        frame: inp.samples.reference.map(|r| &r.columns),
     };
     let html = html_page(cal, inp.input, m.len(), &figures, &cov, &plots);
     Ok(Report {
@@ -483,6 +542,7 @@ pub fn build_with(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
         units: readings.to_string(),
         reference_units: units.to_string(),
         outside,
+        vector,
     })
 }
 
@@ -494,25 +554,88 @@ struct Figures<'a> {
     rejected: usize,
     outside: Option<OutsideCounts>,
     units: &'a str,
+    vector: Option<&'a VectorFigures>,
+    /// The vector reference's columns.
+    frame: Option<&'a [String; 3]>,
+}
+
+/// The thinned series of a report's figures.
+struct Drawn<'a> {
+    /// Positions of the drawn samples.
+    shown: &'a [usize],
+    /// Positions in `shown` of the samples the fit rejected.
+    rejected_shown: &'a [usize],
+    /// `|B| − F` of the calibration (with its drifts) at each drawn sample.
+    after: &'a [f64],
+    /// Which samples the figures cover, for the titles.
+    covers: &'a str,
+    x_label: &'a str,
 }
 
 /// Linear and poly3 refitted on the drawn (not rejected) samples beside the
-/// calibration's own model, on one y scale; `None` when they could not be
-/// fitted (too few samples, poor coverage).
-#[allow(clippy::too_many_arguments)]
+/// calibration's own model, on one y scale: with the calibration's drift
+/// terms (the same covariates, orders and groups) when it has covariates,
+/// scalar fits to `|B_ref|` when the samples have a vector reference.
+/// `None` when they could not be fitted (too few samples, poor coverage,
+/// a drift the drawn samples cannot determine).
 fn models_plot(
     cal: &CalibrationFile,
-    shown: &[usize],
-    rejected_shown: &[usize],
-    m: &[[f64; 3]],
-    f: &[f64],
-    after: &[f64],
+    drawn: &Drawn,
+    inp: &ReportInput,
+    cov_values: &[&[f64]],
     units: &str,
-    covers: &str,
-    x_label: &str,
 ) -> Result<Option<Plot>> {
+    let Some((sample, rows)) = model_rows(cal, drawn, inp, cov_values)? else {
+        return Ok(None);
+    };
+    let covs: &[Covariate] = cal.covariates.as_deref().unwrap_or(&[]);
+    let title = if covs.is_empty() {
+        format!(
+            "Linear, poly3 and the calibration's model on one scale: {}",
+            drawn.covers
+        )
+    } else {
+        format!(
+            "Linear and poly3 with the calibration's {} drift terms, and the calibration's model, on one scale: {}",
+            drift_names(covs),
+            drawn.covers
+        )
+    };
+    Ok(Some(Plot {
+        file: "models_compared.svg".into(),
+        title,
+        svg: models_svg(
+            "Scalar error |B| - F of each model, one y scale (in-sample: the CV RMS says which generalises)",
+            &sample,
+            &rows,
+            units,
+            drawn.x_label,
+        )?,
+    }))
+}
+
+/// `temperature (column 'T') and time (column 't')`.
+fn drift_names(covs: &[Covariate]) -> String {
+    covs.iter()
+        .map(|c| format!("{} (column '{}')", c.kind, c.column))
+        .collect::<Vec<_>>()
+        .join(" and ")
+}
+
+/// The rows of [`models_plot`]: the sample numbers and, per model, its
+/// label and `|B| − F` at each kept drawn sample (linear, poly3, the
+/// calibration's).
+#[allow(clippy::type_complexity)]
+fn model_rows(
+    cal: &CalibrationFile,
+    drawn: &Drawn,
+    inp: &ReportInput,
+    cov_values: &[&[f64]],
+) -> Result<Option<(Vec<f64>, Vec<(String, Vec<f64>)>)>> {
+    let (m, f) = (inp.samples.m, inp.samples.f);
+    let (shown, after) = (drawn.shown, drawn.after);
     let keep: Vec<usize> = (0..shown.len())
-        .filter(|p| rejected_shown.binary_search(p).is_err())
+        .filter(|p| drawn.rejected_shown.binary_search(p).is_err())
         .collect();
     if keep.len() < 60 {
         return Ok(None);
@@ -520,25 +643,92 @@ fn models_plot(
     let mk: Vec<[f64; 3]> = keep.iter().map(|&p| m[shown[p]]).collect();
     let fk: Vec<f64> = keep.iter().map(|&p| f[shown[p]]).collect();
     let sample: Vec<f64> = keep.iter().map(|&p| (shown[p] + 1) as f64).collect();
+    let covs: &[Covariate] = cal.covariates.as_deref().unwrap_or(&[]);
+    // The covariates' values at the kept drawn samples, and the drift
+    // terms of the file (order and groups per covariate).
+    let vk: Vec<Vec<f64>> = cov_values
+        .iter()
+        .map(|v| keep.iter().map(|&p| v[shown[p]]).collect())
+        .collect();
+    let inputs: Vec<CovariateInput> = covs
+        .iter()
+        .zip(&vk)
+        .map(|(c, values)| CovariateInput {
+            spec: CovariateSpec {
+                kind: c.kind,
+                order: c.coefficients.order(),
+                terms: c.coefficients.terms(),
+            },
+            column: &c.column,
+            unit: &c.unit,
+            values,
+        })
+        .collect();
+    let drifts = drift_names(covs);
     let mut rows: Vec<(String, Vec<f64>)> = Vec::new();
     for name in ["linear", "poly3"] {
         let spec: crate::model::ModelSpec = name.parse()?;
-        let Ok(r) = crate::calibrate::fit::fit(SampleView::new(&mk, &fk), &FitOptions::new(spec))
-        else {
+        let options = FitOptions::new(spec);
+        let fitted = if inputs.is_empty() {
+            crate::calibrate::fit::fit(SampleView::new(&mk, &fk), &options)
+        } else {
+            inputs
+                .iter()
+                .try_for_each(|c| c.spec.validate(&spec))
+                .and_then(|_| {
+                    crate::calibrate::fit::fit_covariates(
+                        (&mk, &fk, None),
+                        &inputs,
+                        &options,
+                        false,
+                    )
+                })
+        };
+        let Ok(r) = fitted else {
             return Ok(None);
         };
-        let a = r.params.applier();
-        rows.push((
-            format!(
-                "{name} refitted on these {} samples (in-sample, {} parameters)",
-                mk.len(),
-                spec.n_params()
-            ),
-            mk.iter()
-                .zip(&fk)
-                .map(|(x, fv)| a.magnitude(*x) - fv)
+        let residuals: Vec<f64> = match r.drift.as_ref() {
+            None => {
+                let a = r.params.applier();
+                mk.iter()
+                    .zip(&fk)
+                    .map(|(x, fv)| a.magnitude(*x) - fv)
+                    .collect()
+            }
+            Some(d) => (0..mk.len())
+                .map(|j| {
+                    let u: Vec<f64> = d
+                        .covariates
+                        .iter()
+                        .zip(&vk)
+                        .map(|(c, v)| c.offset_of(v[j], Outside::Extrapolate).0)
+                        .collect();
+                    params_at(&r.params, &d.covariates, &u)
+                        .applier()
+                        .magnitude(mk[j])
+                        - fk[j]
+                })
                 .collect(),
-        ));
+        };
+        let label = if inputs.is_empty() {
+            format!(
+                "{name} refitted on these {} samples (in-sample, {} parameters{})",
+                mk.len(),
+                spec.n_params(),
+                if inp.samples.reference.is_some() {
+                    ", a scalar fit to |B_ref|"
+                } else {
+                    ""
+                }
+            )
+        } else {
+            format!(
+                "{name} + the file's {drifts} drift, refitted on these {} samples (in-sample, {} parameters)",
+                mk.len(),
+                r.param_names.len()
+            )
+        };
+        rows.push((label, residuals));
     }
     rows.push((
         format!(
@@ -552,17 +742,7 @@ fn models_plot(
         ),
         keep.iter().map(|&p| after[p]).collect(),
     ));
-    Ok(Some(Plot {
-        file: "models_compared.svg".into(),
-        title: format!("Linear, poly3 and the calibration's model on one scale: {covers}"),
-        svg: models_svg(
-            "Scalar error |B| - F of each model, one y scale (in-sample: the CV RMS says which generalises)",
-            &sample,
-            &rows,
-            units,
-            x_label,
-        )?,
-    }))
+    Ok(Some((sample, rows)))
 }
 
 /// `v` with `decimals` decimals, digits grouped in threes by a narrow space
@@ -709,6 +889,9 @@ fn html_page(
         );
     }
     h.push_str("</table>\n");
+    if let Some(v) = fig.vector {
+        vector_section(&mut h, cal, v, fig.frame, &u);
+    }
 
     h.push_str("<h2>Plots</h2>\n");
     for pl in plots {
@@ -786,47 +969,51 @@ fn html_page(
             se.map_or("–".into(), |e| scientific_html(e, 2))
         );
     };
-    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-        for (k, v) in p.k[i].iter().enumerate() {
-            let (unit, text) = if k == 0 {
-                let unit = if fig.units == cal.units {
-                    "1".to_string()
+    // The rows in the one layout of the parameters (Params::entries).
+    for entry in p.entries() {
+        let v = entry.value;
+        match entry.kind {
+            ParamKind::Scale { axis, power: k } => {
+                let (unit, text) = if k == 0 {
+                    let unit = if fig.units == cal.units {
+                        "1".to_string()
+                    } else {
+                        format!("{u}/{ru}")
+                    };
+                    // 7 decimals near 1; 7 significant digits otherwise (a
+                    // unit-sphere scale factor is 4.6e-4 F per count).
+                    let text = if (0.1..1e4).contains(&v.abs()) {
+                        grouped(v, 7)
+                    } else {
+                        scientific_html(v, 7)
+                    };
+                    (unit, text)
                 } else {
-                    format!("{u}/{ru}")
+                    (format!("{ru}<sup>−{k}</sup>"), scientific_html(v, 5))
                 };
-                // 7 decimals near 1; 7 significant digits otherwise (a
-                // unit-sphere scale factor is 4.6e-4 F per count).
-                let text = if (0.1..1e4).contains(&v.abs()) {
-                    grouped(*v, 7)
-                } else {
-                    scientific_html(*v, 7)
-                };
-                (unit, text)
-            } else {
-                (format!("{ru}<sup>−{k}</sup>"), scientific_html(*v, 5))
-            };
-            row(
-                format!("k{axis}{k}"),
-                text,
-                unc.and_then(|x| x.k[i].get(k).copied()),
-                unit,
-            );
+                row(
+                    entry.kind.name(),
+                    text,
+                    unc.and_then(|x| x.k[axis].get(k).copied()),
+                    unit,
+                );
+            }
+            ParamKind::Angle(i) => row(
+                ["α", "β", "γ"][i].into(),
+                grouped(v, 6),
+                unc.and_then(|x| [x.alpha_deg, x.beta_deg, x.gamma_deg][i]),
+                "degrees".into(),
+            ),
+            ParamKind::Offset(i) => row(
+                entry.kind.name(),
+                grouped(v, 3),
+                unc.map(|x| x.offset[i]),
+                ru.clone(),
+            ),
+            // Params hold the offset structure's common scale on every
+            // axis: entries() lists it as each axis's Scale.
+            ParamKind::CommonScale => {}
         }
-    }
-    for (name, v, se) in [
-        ("α", p.alpha_deg, unc.and_then(|x| x.alpha_deg)),
-        ("β", p.beta_deg, unc.and_then(|x| x.beta_deg)),
-        ("γ", p.gamma_deg, unc.and_then(|x| x.gamma_deg)),
-    ] {
-        row(name.into(), grouped(v, 6), se, "degrees".into());
-    }
-    for i in 0..3 {
-        row(
-            format!("Er{}", i + 1),
-            grouped(p.offset[i], 3),
-            unc.map(|x| x.offset[i]),
-            ru.clone(),
-        );
     }
     h.push_str("</table>\n");
 
@@ -928,6 +1115,67 @@ fn html_page(
     h
 }
 
+/// The vector RMS per reference component and in all, before and after,
+/// and the alignment to the reference frame with its standard errors (as
+/// `fit` and `eval` print them).
+fn vector_section(
+    h: &mut String,
+    cal: &CalibrationFile,
+    v: &VectorFigures,
+    frame: Option<&[String; 3]>,
+    u: &str,
+) {
+    let names = frame.map_or(["x".into(), "y".into(), "z".into()], |f| {
+        f.clone().map(|c| escape(&c))
+    });
+    let _ = write!(
+        h,
+        "<h2>Vector reference (columns {})</h2>\n<p>Vector RMS (eq. 8 of the vector residual) in {u}, in all and per component of the reference.</p>\n<table>\n<tr><th class=\"l\"></th><th>in all</th><th>{}</th><th>{}</th><th>{}</th></tr>\n",
+        names.join(", "),
+        names[0],
+        names[1],
+        names[2]
+    );
+    let after = if v.aligned {
+        "after calibration and alignment (R B − B_ref)"
+    } else {
+        "after calibration (B − B_ref; the file has no alignment: compared in the sensor frame)"
+    };
+    for (what, total, c) in [
+        (
+            "before calibration (m − B_ref)",
+            v.rms_before,
+            v.components_before,
+        ),
+        (after, v.rms_after, v.components_after),
+    ] {
+        let _ = writeln!(
+            h,
+            "<tr><th class=\"l\">{what}</th><td>{total:.4} {u}</td><td>{:.4} {u}</td><td>{:.4} {u}</td><td>{:.4} {u}</td></tr>",
+            c[0], c[1], c[2]
+        );
+    }
+    h.push_str("</table>\n");
+    if let Some(a) = &cal.alignment {
+        let _ = write!(
+            h,
+            "<p>Alignment of the calibrated sensor to the reference frame (R = Rz Ry Rx, <code>B_ref = R B</code>).</p>\n<table>\n<tr><th class=\"l\">angle</th><th>value</th><th>standard error</th><th class=\"l\">unit</th></tr>\n"
+        );
+        for (i, name) in ["roll (about x)", "pitch (about y)", "yaw (about z)"]
+            .iter()
+            .enumerate()
+        {
+            let _ = writeln!(
+                h,
+                "<tr><td class=\"l\">{name}</td><td>{:.5}</td><td>{}</td><td class=\"l\">degrees</td></tr>",
+                a.angles_deg[i],
+                a.std_errors_deg.map_or("–".into(), |s| format!("{:.5}", s[i]))
+            );
+        }
+        h.push_str("</table>\n");
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -941,6 +1189,212 @@ mod tests {
         assert_eq!(grouped(-0.0000001, 3), "0.000");
         assert_eq!(scientific_html(-4.9137e-9, 4), "−4.914 × 10<sup>−9</sup>");
         assert_eq!(scientific_html(6.461, 2), "6.5");
+    }
+
+    use crate::model::covariate::{CovariateKind, DriftTerms};
+    use crate::samples::VectorReference;
+    use crate::sim::simulate::{
+        mag3300_params, record, record_coil, Bench, CoilOptions, RecordOptions, Strategy,
+    };
+    use crate::{calibrate, CalibrateOptions, CvPolicy, ModelChoice, ModelSpec};
+
+    fn rms(v: &[f64]) -> f64 {
+        metrics::rms_eq8(v.iter().copied())
+    }
+
+    /// A drift calibration's comparison refits linear and poly3 with the
+    /// same temperature terms: the poly3 refit on all the samples reaches
+    /// the calibration's own optimum, far below a static poly3 (what the
+    /// figure compared before: a static refit beside a drift model).
+    #[test]
+    fn models_are_refitted_with_the_calibrations_covariates() {
+        let ramp = RecordOptions {
+            strategy: Strategy::Random { n: 4000 },
+            ambient_ramp_c: Some([20.0, 40.0]),
+        };
+        let run = record(&Bench::mag3300(), &ramp, 3).unwrap();
+        let samples = run.samples();
+        let options = CalibrateOptions {
+            cv: CvPolicy::Off,
+            covariates: vec![CovariateSpec {
+                kind: CovariateKind::Temperature,
+                order: 1,
+                terms: DriftTerms::default(),
+            }],
+            ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3).unwrap()))
+        };
+        let file =
+            CalibrationFile::from_calibration(&calibrate(&samples, &options).unwrap(), "nT", None);
+        let covs = file.covariates.as_deref().unwrap();
+        let t = &run.temperature;
+        let after: Vec<f64> = (0..run.len())
+            .map(|k| {
+                let u = [covs[0].offset_of(t[k], Outside::Clamp).0];
+                params_at(&file.params, covs, &u)
+                    .applier()
+                    .magnitude(run.m[k])
+                    - run.f[k]
+            })
+            .collect();
+        let shown: Vec<usize> = (0..run.len()).collect();
+        let drawn = Drawn {
+            shown: &shown,
+            rejected_shown: &[],
+            after: &after,
+            covers: "all",
+            x_label: "sample number",
+        };
+        let (sample, rows) = model_rows(&file, &drawn, &ReportInput::new(&samples, "warm"), &[t])
+            .unwrap()
+            .unwrap();
+        assert_eq!(sample.len(), run.len());
+        for (label, _) in &rows[..2] {
+            assert!(
+                label.contains(
+                    "+ the file's temperature (column 'T') drift, refitted on these 4000"
+                ),
+                "{label}"
+            );
+        }
+        // poly3: 18 static + 6 drift parameters (offsets and scales, order 1).
+        assert!(rows[1].0.contains("24 parameters"), "{}", rows[1].0);
+        let (linear, poly3, own) = (rms(&rows[0].1), rms(&rows[1].1), rms(&rows[2].1));
+        assert!(
+            (poly3 - own).abs() < 1e-6 * own,
+            "poly3 + T refit {poly3} vs the calibration {own}"
+        );
+        assert!(linear > poly3, "linear {linear} poly3 {poly3}");
+        let plain =
+            crate::calibrate::fit::fit(&samples, &FitOptions::new(ModelSpec::poly(3).unwrap()))
+                .unwrap();
+        assert!(
+            poly3 < 0.7 * plain.rms_after,
+            "poly3 + T {poly3} vs static poly3 {}",
+            plain.rms_after
+        );
+        // The page's figure says what it compares.
+        let report = build(&file, &ReportInput::new(&samples, "warm")).unwrap();
+        let fig = report
+            .plots
+            .iter()
+            .find(|p| p.file == "models_compared.svg")
+            .unwrap();
+        assert!(
+            fig.title.starts_with(
+                "Linear and poly3 with the calibration's temperature (column 'T') drift terms"
+            ),
+            "{}",
+            fig.title
+        );
+        // Without the temperature column the report is refused, naming it.
+        let bare = crate::Samples::new(run.m.clone(), run.f.clone());
+        let e = build(&file, &ReportInput::new(&bare, "warm")).unwrap_err();
+        assert!(e.to_string().contains("temperature column"), "{e}");
+    }
+
+    /// A vector-reference calibration's report has the fit's vector RMS
+    /// (in all and per component) and its alignment, in its page; a scalar
+    /// report of the same readings has neither.
+    #[test]
+    fn vector_reference_report_shows_the_vector_rms_and_the_alignment() {
+        let run = record_coil(&mag3300_params(), &CoilOptions::default(), 5).unwrap();
+        let samples = crate::Samples {
+            reference: Some(VectorReference {
+                values: run.b_ref.clone(),
+                columns: ["bx", "by", "bz"].map(String::from),
+            }),
+            ..run.samples()
+        };
+        let options = CalibrateOptions {
+            cv: CvPolicy::Off,
+            ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3).unwrap()))
+        };
+        let cal = calibrate(&samples, &options).unwrap();
+        let fitted = cal.vector.clone().unwrap();
+        let file = CalibrationFile::from_calibration(&cal, "nT", None);
+        let report = build(&file, &ReportInput::new(&samples, "coil")).unwrap();
+        let v = report.vector.as_ref().unwrap();
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs();
+        assert!(v.aligned);
+        assert!(close(v.rms_before, fitted.rms.rms_vector_before));
+        assert!(
+            close(v.rms_after, fitted.rms.rms_vector_after),
+            "{} vs {}",
+            v.rms_after,
+            fitted.rms.rms_vector_after
+        );
+        for i in 0..3 {
+            assert!(close(
+                v.components_before[i],
+                fitted.rms.rms_components_before[i]
+            ));
+            assert!(close(
+                v.components_after[i],
+                fitted.rms.rms_components_after[i]
+            ));
+        }
+        // The simulated coil's 1 nT noise per axis, and the misalignment.
+        assert!(
+            v.components_after.iter().all(|c| (0.9..1.1).contains(c)),
+            "{v:?}"
+        );
+        let h = &report.html;
+        assert!(h.contains("<h2>Vector reference (columns bx, by, bz)</h2>"));
+        assert!(
+            h.contains(&format!("<td>{:.4} nT</td>", v.rms_after)),
+            "{h}"
+        );
+        for (i, a) in fitted.alignment.angles_deg.iter().enumerate() {
+            assert!(h.contains(&format!("<td>{a:.5}</td>")), "angle {i} {a}");
+            let truth = CoilOptions::default().reference_misalignment_deg[i];
+            assert!((a - truth).abs() < 0.005, "angle {i}: {a} vs {truth}");
+        }
+        let scalar = build(&file, &ReportInput::new(&run.samples(), "coil")).unwrap();
+        assert!(scalar.vector.is_none() && !scalar.html.contains("Vector reference"));
+    }
+
+    /// The parameter table lists Params::entries in its order, the angles
+    /// by their Greek letters.
+    #[test]
+    fn parameter_table_follows_the_one_layout() {
+        let run = record(
+            &Bench::mag3300(),
+            &RecordOptions::new(Strategy::PAPER_RANDOM),
+            2,
+        )
+        .unwrap();
+        let options = CalibrateOptions::new(ModelChoice::Fixed("poly2,1,3".parse().unwrap()));
+        let file = CalibrationFile::from_calibration(
+            &calibrate(&run.samples(), &options).unwrap(),
+            "nT",
+            None,
+        );
+        let html = build(&file, &ReportInput::new(&run.samples(), "r"))
+            .unwrap()
+            .html;
+        let table = html
+            .split("<h2>Parameters")
+            .nth(1)
+            .unwrap()
+            .split("</table>")
+            .next()
+            .unwrap();
+        let names: Vec<&str> = table
+            .lines()
+            .filter_map(|l| l.strip_prefix("<tr><td class=\"l\">"))
+            .map(|l| l.split('<').next().unwrap())
+            .collect();
+        let want: Vec<String> = file
+            .params
+            .entries()
+            .iter()
+            .map(|e| match e.kind {
+                ParamKind::Angle(i) => ["α", "β", "γ"][i].to_string(),
+                k => k.name(),
+            })
+            .collect();
+        assert_eq!(names, want);
+        assert_eq!(names.len(), 3 + 2 + 4 + 3 + 3);
     }
 
     #[test]
