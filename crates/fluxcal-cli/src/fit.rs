@@ -1,7 +1,7 @@
 //! `fluxcal fit`: fit a calibration to a CSV of raw readings and a reference.
 
 use crate::format_params;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Args, ValueEnum};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
