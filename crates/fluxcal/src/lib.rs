@@ -104,7 +104,7 @@ pub use format::CalibrationFile;
 pub use model::covariate::{CovariateKind, CovariateSpec};
 pub use model::{ModelSpec, Params, Structure};
 #[cfg(feature = "report")]
-pub use report::{build as build_report, Report};
+pub use report::{build as build_report, Report, ReportInput};
 pub use samples::{Column, Observer, SampleView, Samples, VectorReference};
 #[cfg(feature = "sim")]
-pub use sim::simulate::{record, record_coil, Bench, Strategy};
+pub use sim::simulate::{record, record_coil, Bench, CoilOptions, RecordOptions, Strategy};
