@@ -9,7 +9,6 @@ use fluxcal::format::CalibrationFile;
 use fluxcal::sim::simulate::{
     record, record_coil, Bench, CoilOptions, RecordOptions, Strategy, Thermal,
 };
-use fluxcal::ModelSpec;
 use std::io::Write as _;
 use std::path::PathBuf;
 
@@ -227,20 +226,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     };
     set.add(out)?;
     if let Some(path) = &args.truth {
-        let p = &bench.fluxgate.params;
-        let model = ModelSpec::full_with_orders(p.orders())?;
-        let file = CalibrationFile {
-            format: fluxcal::format::FORMAT.into(),
-            version: fluxcal::format::VERSION,
-            covariates: None,
-            alignment: None,
-            layout: None,
-            model: model.to_string(),
-            units: "nT".into(),
-            params: p.clone(),
-            uncertainty: None,
-            fit: None,
-        };
+        let file = CalibrationFile::from_params(&bench.fluxgate.params, "nT")?;
         set.write(path, file.to_json().as_bytes())?;
     }
     set.commit()?;

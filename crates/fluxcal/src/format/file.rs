@@ -458,6 +458,34 @@ impl CalibrationFile {
         }
     }
 
+    /// A calibration file of `params` alone (readings in `units`), without
+    /// a fit summary or uncertainty: e.g. a simulated sensor's truth, which
+    /// `eval`, `apply` and `export` read as they read a fitted file. The
+    /// model is named from the parameters' scale-factor orders.
+    ///
+    /// ```
+    /// use fluxcal::{CalibrationFile, Params};
+    ///
+    /// let file = CalibrationFile::from_params(&Params::identity(), "nT")?;
+    /// let back = CalibrationFile::from_json(&file.to_json(), "truth.json".as_ref())?;
+    /// assert_eq!((back.params, back.fit), (Params::identity(), None));
+    /// # Ok::<(), fluxcal::Error>(())
+    /// ```
+    pub fn from_params(params: &Params, units: &str) -> Result<CalibrationFile> {
+        Ok(CalibrationFile {
+            format: FORMAT.into(),
+            version: VERSION,
+            covariates: None,
+            alignment: None,
+            layout: None,
+            model: ModelSpec::full_with_orders(params.orders())?.to_string(),
+            units: units.into(),
+            params: params.clone(),
+            uncertainty: None,
+            fit: None,
+        })
+    }
+
     /// Unit of the reference, the calibrated output and every RMS: the
     /// fit's `reference_units` when recorded, else the readings' `units`.
     pub fn reference_units(&self) -> &str {
