@@ -117,9 +117,17 @@ fn fit_temperature(c: &mut Criterion) {
 
 /// The cost of the dependent-residual standard errors beside the plain fit
 /// they follow: the whole fit, then the fit and the HAC sandwich, the fit
-/// and the one-step block jackknife.
+/// and the one-step block jackknife; at 10^6 also the HAC sandwich and the
+/// jackknife alone on a fitted report (`*_only`). Then the same through
+/// [`fluxcal::calibrate`] (no CV) for a poly3 fit with a linear
+/// temperature drift (`drift_*`, a 40 K ramp) and for a vector-reference
+/// fit (`vector_*`, a coil run of 1000 directions × 1000 magnitudes),
+/// `--se iid` against `--se hac`.
 fn standard_errors(c: &mut Criterion) {
     use fluxcal::calibrate::uncertainty::{attach_static, SeMethod};
+    use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
+    use fluxcal::sim::simulate::{mag3300_params, record_coil, CoilOptions};
+    use fluxcal::{calibrate, CalibrateOptions, Column, CvPolicy, ModelChoice};
     let mut group = c.benchmark_group("standard_errors");
     for &n in &[100_000usize, 1_000_000] {
         let s = common::samples(n, 7);
@@ -140,6 +148,74 @@ fn standard_errors(c: &mut Criterion) {
                     })
                 });
             }
+            if n == 1_000_000 {
+                let fitted = fit(&s, &options).unwrap();
+                for method in [SeMethod::Hac, SeMethod::Jackknife] {
+                    let id = BenchmarkId::new(format!("{model}_{method}_only"), n);
+                    group.bench_with_input(id, &s, |b, s| {
+                        b.iter(|| {
+                            let mut r = fitted.clone();
+                            attach_static(&mut r, (black_box(&s.m), &s.f, None), method, true);
+                            r
+                        })
+                    });
+                }
+            }
+        }
+    }
+    let n = 1_000_000;
+    let temperature: Vec<f64> = (0..n).map(|k| 40.0 * k as f64 / (n - 1) as f64).collect();
+    let drift = fluxcal::Samples {
+        temperature: Some(Column {
+            name: "temperature".into(),
+            unit: "K".into(),
+            values: temperature,
+        }),
+        ..common::samples(n, 7)
+    };
+    let run = record_coil(
+        &mag3300_params(),
+        &CoilOptions {
+            directions: 1000,
+            magnitudes: 1000,
+            ..CoilOptions::default()
+        },
+        7,
+    )
+    .unwrap();
+    let vector = fluxcal::Samples {
+        reference: Some(fluxcal::samples::VectorReference {
+            values: run.b_ref.clone(),
+            columns: ["bx", "by", "bz"].map(String::from),
+        }),
+        ..run.samples()
+    };
+    let covariates = vec![CovariateSpec {
+        kind: CovariateKind::Temperature,
+        order: 1,
+        terms: DriftTerms::default(),
+    }];
+    let cases = [
+        ("drift_poly3", &drift, covariates),
+        ("vector_linear", &vector, Vec::new()),
+    ];
+    for (name, samples, covariates) in cases {
+        let model = if name.ends_with("poly3") {
+            "poly3"
+        } else {
+            "linear"
+        };
+        for se in [SeMethod::Iid, SeMethod::Hac] {
+            let options = CalibrateOptions {
+                cv: CvPolicy::Off,
+                covariates: covariates.clone(),
+                se,
+                ..CalibrateOptions::new(ModelChoice::Fixed(model.parse().unwrap()))
+            };
+            let id = BenchmarkId::new(format!("{name}_{se}"), samples.len());
+            group.bench_with_input(id, samples, |b, s| {
+                b.iter(|| calibrate(black_box(s), &options).unwrap())
+            });
         }
     }
     group.finish();
