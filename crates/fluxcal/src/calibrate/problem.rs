@@ -2,6 +2,7 @@
 //! residuals, the analytic Jacobian and the streamed normal equations, with
 //! AVX kernels over lanes of samples where the CPU has them.
 
+use crate::calibrate::uncertainty::ScoreBlocks;
 use crate::model::covariate::{DriftModel, MAX_COVARIATES};
 use crate::model::{BasisModel, Lanes, Prepared, MAX_PARAMS};
 use crate::numeric::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
@@ -898,6 +899,307 @@ impl Problem for DriftProblem<'_> {
             |acc, start, chunk| *acc += self.sums(p, &prep, start, chunk.len(), None),
             |a, b| *a += b,
         )
+    }
+}
+
+// ---------------------------------------------------------------------
+// The HAC sandwich's pass (crate::calibrate::uncertainty): block sums of
+// the scores `w r ∂r/∂p` and lag-1 sums of `u = √w r` in the lane kernels
+// of the normal equations, without their rank-1 updates.
+
+/// The runs of samples a HAC pass over `len` samples evaluates (offsets
+/// in the span): all of them in one run when `take ≥ block`, otherwise the
+/// first `take` of each block of `block`.
+pub(crate) fn runs(len: usize, block: usize, take: usize) -> Vec<(usize, usize)> {
+    if take >= block {
+        vec![(0, len)]
+    } else {
+        (0..len)
+            .step_by(block)
+            .map(|s| (s, (s + take).min(len)))
+            .collect()
+    }
+}
+
+/// [`ScoreBlocks`] of a span of samples, fed one group of [`LANES`]
+/// samples at a time (in order, from the span's first sample).
+struct BlockSums<const P: usize> {
+    /// Parameters (the rows of the lanes that are summed).
+    n: usize,
+    block: usize,
+    out: ScoreBlocks,
+    /// Per-lane score sums of the current block, `cur`, which ends at
+    /// span offset `end`.
+    acc: [Lanes; P],
+    cur: usize,
+    end: usize,
+    sq: Lanes,
+    lag: Lanes,
+    /// `u` of the sample before the current group (0 before the first).
+    prev: f64,
+}
+
+impl<const P: usize> BlockSums<P> {
+    fn new(n: usize, len: usize, block: usize) -> Self {
+        BlockSums {
+            n,
+            block,
+            out: ScoreBlocks {
+                sums: vec![0.0; len.div_ceil(block) * n],
+                ..ScoreBlocks::default()
+            },
+            acc: [[0.0; LANES]; P],
+            cur: 0,
+            end: block,
+            sq: [0.0; LANES],
+            lag: [0.0; LANES],
+            prev: 0.0,
+        }
+    }
+
+    /// Starts a run of samples that does not follow the previous one (no
+    /// neighbour pair across).
+    #[inline(always)]
+    fn restart(&mut self) {
+        self.prev = 0.0;
+    }
+
+    /// Moves the current block's sums to its slot and starts the next.
+    #[inline(always)]
+    fn flush(&mut self) {
+        let row = &mut self.out.sums[self.cur * self.n..(self.cur + 1) * self.n];
+        for (s, a) in row.iter_mut().zip(self.acc.iter_mut()) {
+            *s += (a[0] + a[1]) + (a[2] + a[3]);
+            *a = [0.0; LANES];
+        }
+        self.cur += 1;
+        self.end += self.block;
+    }
+
+    /// The group of samples from span offset `at` on: gradients `g`,
+    /// residuals `r` and weights `w` (zeros past `used`).
+    #[inline(always)]
+    fn add(&mut self, at: usize, g: &[Lanes; P], r: &Lanes, w: &Lanes, used: usize) {
+        let mut wr = [0.0; LANES];
+        let mut u = [0.0; LANES];
+        for l in 0..LANES {
+            wr[l] = w[l] * r[l];
+            u[l] = w[l].sqrt() * r[l];
+        }
+        let before = [self.prev, u[0], u[1], u[2]];
+        for l in 0..LANES {
+            self.sq[l] += u[l] * u[l];
+            self.lag[l] += before[l] * u[l];
+        }
+        if at == 0 {
+            self.out.first[0] = u[0];
+        }
+        // (`first` and `last` join contiguous spans; sparse runs are not.)
+        self.prev = u[used - 1];
+        while at >= self.end {
+            self.flush();
+        }
+        if at + used <= self.end {
+            for j in 0..P {
+                for l in 0..LANES {
+                    self.acc[j][l] += g[j][l] * wr[l];
+                }
+            }
+        } else {
+            // The group crosses block boundaries: lane by lane.
+            for l in 0..used {
+                while at + l >= self.end {
+                    self.flush();
+                }
+                for j in 0..P {
+                    self.acc[j][l] += g[j][l] * wr[l];
+                }
+            }
+        }
+    }
+
+    fn finish(mut self) -> ScoreBlocks {
+        if !self.out.sums.is_empty() {
+            self.flush();
+        }
+        let sum = |a: &Lanes| (a[0] + a[1]) + (a[2] + a[3]);
+        self.out.sq = sum(&self.sq);
+        self.out.lag = sum(&self.lag);
+        self.out.last[0] = self.prev;
+        self.out
+    }
+}
+
+impl ScalarProblem<'_> {
+    /// [`ScoreBlocks`] of the samples `start..end` at `p` (`start` a
+    /// multiple of `block`; the first `take` samples of each block), in the
+    /// lane kernel of the normal equations.
+    pub(crate) fn score_blocks(
+        &self,
+        p: &[f64],
+        start: usize,
+        end: usize,
+        (block, take): (usize, usize),
+    ) -> ScoreBlocks {
+        let prep = self.model.prepare(p);
+        macro_rules! by_count {
+            ($($k:literal)*) => {
+                match prep.n_params() {
+                    $($k => self.score_blocks_fixed::<$k>(&prep, start, end, (block, take)),)*
+                    _ => self.score_blocks_fixed::<MAX_PARAMS>(&prep, start, end, (block, take)),
+                }
+            };
+        }
+        by_count!(4 6 7 8 9 10 11 12 13 14 15 16 17)
+    }
+
+    fn score_blocks_fixed<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> ScoreBlocks {
+        if has_avx() {
+            // SAFETY: the CPU has AVX (`has_avx`).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                return self.score_span_avx::<P>(prep, start, end, bt);
+            }
+        }
+        self.score_span::<P>(prep, start, end, bt)
+    }
+
+    #[inline(always)]
+    fn score_span<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> ScoreBlocks {
+        let (block, take) = bt;
+        let all = &self.m[start..end];
+        let mut acc = BlockSums::<P>::new(prep.n_params(), all.len(), block);
+        let mut g = [[0.0; LANES]; P];
+        let mut extra = [0.0; LANES];
+        for (s, e) in runs(all.len(), block, take) {
+            acc.restart();
+            let chunk = &all[..e];
+            let mut at = s;
+            while at < e {
+                let (r, w, used) = self
+                    .gradient_lanes::<P, false>(prep, start, chunk, at, &mut g, &PLAIN, &mut extra);
+                acc.add(at, &g, &r, &w, used);
+                at += LANES;
+            }
+        }
+        acc.finish()
+    }
+
+    /// [`ScalarProblem::score_span`] compiled for AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn score_span_avx<const P: usize>(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> ScoreBlocks {
+        self.score_span::<P>(prep, start, end, bt)
+    }
+}
+
+impl DriftProblem<'_> {
+    /// [`ScoreBlocks`] of the samples `start..end` at `p` (`start` a
+    /// multiple of `block`; the first `take` samples of each block) in the
+    /// lane kernels; `None` when they do not apply
+    /// ([`DriftProblem::lanes_apply`]).
+    pub(crate) fn score_blocks(
+        &self,
+        p: &[f64],
+        start: usize,
+        end: usize,
+        (block, take): (usize, usize),
+    ) -> Option<ScoreBlocks> {
+        if !self.lanes_apply() {
+            return None;
+        }
+        let prep = self.model.base.prepare(&p[..self.model.n_static()]);
+        macro_rules! by_count {
+            ($($k:literal)*) => {
+                match self.model.n_params() {
+                    $(n if n <= $k => self.score_blocks_fixed::<$k>(p, &prep, start, end, (block, take)),)*
+                    _ => unreachable!("lanes_apply bounds the count"),
+                }
+            };
+        }
+        Some(by_count!(12 16 20 24 32 48))
+    }
+
+    fn score_blocks_fixed<const P: usize>(
+        &self,
+        p: &[f64],
+        prep: &Prepared,
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> ScoreBlocks {
+        if has_avx() {
+            // SAFETY: the CPU has AVX (`has_avx`).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                return self.score_span_avx::<P>(p, prep, start, end, bt);
+            }
+        }
+        self.score_span::<P>(p, prep, start, end, bt)
+    }
+
+    #[inline(always)]
+    fn score_span<const P: usize>(
+        &self,
+        p: &[f64],
+        prep: &Prepared,
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> ScoreBlocks {
+        let (block, take) = bt;
+        let all = &self.m[start..end];
+        let mut acc = BlockSums::<P>::new(self.model.n_params(), all.len(), block);
+        let mut g = [[0.0; LANES]; P];
+        for (s, e) in runs(all.len(), block, take) {
+            acc.restart();
+            let chunk = &all[..e];
+            let mut at = s;
+            while at < e {
+                let (r, w, used) = self.lanes_at(prep, p, start, chunk, at, Some(&mut g));
+                acc.add(at, &g, &r, &w, used);
+                at += LANES;
+            }
+        }
+        acc.finish()
+    }
+
+    /// [`DriftProblem::score_span`] compiled for AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn score_span_avx<const P: usize>(
+        &self,
+        p: &[f64],
+        prep: &Prepared,
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> ScoreBlocks {
+        self.score_span::<P>(p, prep, start, end, bt)
     }
 }
 

@@ -20,32 +20,41 @@
 //! "Heteroskedasticity and autocorrelation consistent covariance matrix
 //! estimation", *Econometrica* 59(3), 1991, eq. 6.2 and 6.4 for the
 //! Bartlett kernel): `ρ` is the lag-1 correlation of the residuals
-//! `√w_k r_k` (least-squares AR(1) coefficient `Σ u_k u_{k+1} / Σ u_k²`),
-//! `α = 4ρ² / ((1 − ρ)²(1 + ρ)²)` and `M = ⌈1.1447 (α N)^{1/3}⌉`, at least 1
+//! `√w_k r_k` (least-squares AR(1) coefficient `Σ u_k u_{k+1} / Σ u_k²`
+//! over all neighbour pairs, or over those within the first stage's runs
+//! on a long log, below), `α = 4ρ² / ((1 − ρ)²(1 + ρ)²)` and `M = ⌈1.1447 (α N)^{1/3}⌉`, at least 1
 //! and at most `N/2`. `N/(N − P)` is the usual small-sample factor (so that
 //! `M = 1`, White's heteroscedasticity-consistent sandwich, matches the
 //! iid figure on iid data).
 //!
-//! `Ω` is computed in one streamed pass without any lag loop: with the
+//! `Ω` is computed from one streamed pass without any lag loop: with the
 //! window sums `W_t = Σ_{j=t}^{t+M−1} s_j` (scores outside `0..N` zero),
 //! each pair `(j, j + l)`, `|l| < M`, lies in exactly `M − |l|` of the
 //! windows `t = −(M−1) .. N−1`, so `Ω = (1/M) Σ_t W_t W_tᵀ` exactly (the
-//! overlapping-batch-means form of the Bartlett kernel). The pass is split
-//! into blocks of at least `4M` samples; each block also evaluates the
-//! `M − 1` scores after its end, so the windows (the lagged products) that
-//! cross block boundaries are all counted, and the result does not depend
-//! on the number of threads. When `M ≥ 128` the sum runs over every
-//! `q = ⌊M/64⌋`-th window, times `q`: neighbouring windows share all but
-//! `q` of their `M` samples, so this changes the estimate by far less than
-//! its own sampling error and cuts the `P²` work by `q` (the estimate of a
-//! stationary series is unbiased either way). At most [`HAC_WINDOWS`]
-//! = 2^16 windows are summed (`q ≥ ⌈(N + M − 1)/2^16⌉`): each window's
-//! `W_t W_tᵀ / M` is an unbiased estimate of the same long-run covariance,
-//! and 2^16 of them leave a relative sampling error of about `√(2/2^16)`
-//! = 0.6 % in a variance (0.3 % in a standard error), far below the
-//! differences between the methods below; when the taken windows do not
-//! overlap (`q > M`, short memory on a long log) only their samples are
-//! evaluated. The bread `(JᵀWJ)⁻¹` is the fit's own: the last LM stage's
+//! overlapping-batch-means form of the Bartlett kernel; Meketon &
+//! Schmeiser, "Overlapping batch means: something for nothing?", *Proc.
+//! Winter Simulation Conf.*, 1984). The pass sums the scores over blocks
+//! of `b = ⌈N/2^16⌉` samples ([`HAC_WINDOWS`]; `b = 1` up to 2^16 samples)
+//! — `O(P)` work per sample in the lane kernels of the normal equations,
+//! without their `P²` rank-1 updates — and sums the residuals' lag-1
+//! products `Σ u_k u_{k+1}` and `Σ u_k²` in the same pass; the windows
+//! are then runs of `L = ⌈M/b⌉` consecutive blocks, `M` rounded up to
+//! `L b`, one starting at every block (every `⌊L/64⌋`-th above 128
+//! blocks): `Ω = (1/L) Σ_e W_e W_eᵀ`, `O(P²)` per block. With `b = 1`
+//! this is the Bartlett sum exactly; with `L = 1` (a bandwidth within one
+//! block) it is non-overlapping batch means with batches of `b`, whose
+//! expectation is the Bartlett sum with bandwidth `b ≥ M` (less bias,
+//! the same 2^16 batches). 2^16 batch sums leave a relative sampling error
+//! of about `√(2/2^16)` = 0.6 % in a variance (0.3 % in a standard
+//! error), far below the differences between the methods below. The
+//! pieces of the pass (whole blocks) are joined in order with the pairs
+//! across them, so the result does not depend on the number of threads.
+//! On a long log (`b ≥ 8`) the pass first evaluates only the first 4
+//! samples of every block: their lag-1 pairs give `ρ`, and when Andrews'
+//! bandwidth is at most 4 (short memory) those 2^16 windows of 4 samples,
+//! one every `b`, give `Ω = (b/4) Σ W Wᵀ` (Bartlett with `M = 4`) from
+//! `4/b` of the samples (a quarter at 10^6); otherwise the full pass
+//! follows. The bread `(JᵀWJ)⁻¹` is the fit's own: the last LM stage's
 //! normal equations at the optimum, kept in the report, so the sandwich
 //! adds no pass of the normal equations.
 //!
@@ -97,7 +106,7 @@ use crate::calibrate::problem::{DriftProblem, ScalarProblem};
 use crate::error::{Error, Result};
 use crate::model::covariate::{CovariateBasis, CovariateSpec, DriftModel, MAX_COVARIATES};
 use crate::model::BasisModel;
-use crate::numeric::accumulate::{subsample_indices, NormalEquations, CHUNK};
+use crate::numeric::accumulate::{subsample_indices, NormalEquations, CHUNK, SEQUENTIAL_MAX};
 #[cfg(test)]
 use crate::solve::lm::levenberg_marquardt;
 use crate::solve::lm::Problem;
@@ -177,7 +186,9 @@ pub struct SeSummary {
     /// Lag-1 correlation of the residuals `√w r` (NaN for fewer than 2
     /// samples).
     pub residual_correlation: f64,
-    /// HAC bandwidth `M` (Bartlett weights `1 − l/M`); `None` otherwise.
+    /// HAC bandwidth `M` (Bartlett weights `1 − l/M`) as used: Andrews'
+    /// rounded up to whole blocks of the pass, or 4 on a long log with
+    /// short memory (module documentation); `None` otherwise.
     pub lags: Option<usize>,
     /// Jackknife blocks; `None` otherwise.
     pub blocks: Option<usize>,
@@ -214,6 +225,99 @@ pub(crate) trait Scores: Problem + Sync {
     fn components(&self) -> usize {
         1
     }
+    /// The HAC pass over the samples `start..end` at `p` (`start` a
+    /// multiple of `block`): the scores summed over each `block` samples
+    /// and the lag-1 sums of the residuals ([`ScoreBlocks`]), over only
+    /// the first `take` samples of each block when `take < block` (the
+    /// neighbour pairs then within those runs). By default from
+    /// [`Scores::rows`]; the scalar problems run the lane kernels of their
+    /// normal equations.
+    fn score_blocks(&self, p: &[f64], start: usize, end: usize, bt: (usize, usize)) -> ScoreBlocks {
+        score_blocks_by_rows(self, p, start, end, bt)
+    }
+}
+
+/// What the HAC sandwich takes from one pass over a span of samples.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct ScoreBlocks {
+    /// The scores summed over each run of `block` samples from the span's
+    /// start (the last run may be shorter), P values per run.
+    pub(crate) sums: Vec<f64>,
+    /// `Σ |u_k|²` of the residuals `u_k = √w_k r_k` (3-vectors `ρ_k` for a
+    /// vector reference).
+    pub(crate) sq: f64,
+    /// `Σ u_k·u_{k+1}` over the span's neighbour pairs.
+    pub(crate) lag: f64,
+    /// `u` of the span's first sample (the components in use; zeros past
+    /// them).
+    pub(crate) first: [f64; 3],
+    /// `u` of the span's last sample, likewise.
+    pub(crate) last: [f64; 3],
+}
+
+/// [`Scores::score_blocks`] from [`Scores::rows`], [`CHUNK`] samples at a
+/// time.
+fn score_blocks_by_rows<S: Scores + ?Sized>(
+    problem: &S,
+    p: &[f64],
+    start: usize,
+    end: usize,
+    (block, take): (usize, usize),
+) -> ScoreBlocks {
+    let np = p.len();
+    let c = problem.components();
+    let mut out = ScoreBlocks {
+        sums: vec![0.0; (end - start).div_ceil(block) * np],
+        ..ScoreBlocks::default()
+    };
+    let (mut sc, mut u) = (Vec::new(), Vec::new());
+    let mut prev = [0.0; 3];
+    // Runs of samples, cut to at most CHUNK samples per call.
+    let mut calls: Vec<Vec<(usize, usize)>> = vec![Vec::new()];
+    let mut count = 0;
+    for (s, e) in crate::calibrate::problem::runs(end - start, block, take) {
+        for sub in (s..e).step_by(CHUNK) {
+            let se = (sub + CHUNK).min(e);
+            if count + se - sub > CHUNK {
+                calls.push(Vec::new());
+                count = 0;
+            }
+            calls
+                .last_mut()
+                .expect("a call")
+                .push((start + sub, start + se));
+            count += se - sub;
+        }
+    }
+    for ranges in calls {
+        sc.clear();
+        u.clear();
+        problem.rows(p, &ranges, Some(&mut sc), &mut u);
+        let samples = ranges.iter().flat_map(|&(s, e)| s..e);
+        for (i, k) in samples.enumerate() {
+            if take < block && (k - start) % block == 0 {
+                prev = [0.0; 3];
+            }
+            let b = (k - start) / block;
+            for (s, v) in out.sums[b * np..(b + 1) * np]
+                .iter_mut()
+                .zip(&sc[i * np..(i + 1) * np])
+            {
+                *s += v;
+            }
+            let uk = &u[i * c..(i + 1) * c];
+            for a in 0..c {
+                out.sq += uk[a] * uk[a];
+                out.lag += prev[a] * uk[a];
+            }
+            if k == start {
+                out.first[..c].copy_from_slice(uk);
+            }
+            prev[..c].copy_from_slice(uk);
+        }
+    }
+    out.last = prev;
+    out
 }
 
 /// A [`Scores`] problem that can be reweighted: the LM-refit oracle of the
@@ -255,6 +359,10 @@ impl Scores for ScalarProblem<'_> {
             };
             resid.push(w.sqrt() * r);
         }
+    }
+
+    fn score_blocks(&self, p: &[f64], start: usize, end: usize, bt: (usize, usize)) -> ScoreBlocks {
+        ScalarProblem::score_blocks(self, p, start, end, bt)
     }
 
     fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations {
@@ -318,6 +426,11 @@ impl Scores for DriftProblem<'_> {
             };
             resid.push(w.sqrt() * r);
         }
+    }
+
+    fn score_blocks(&self, p: &[f64], start: usize, end: usize, bt: (usize, usize)) -> ScoreBlocks {
+        DriftProblem::score_blocks(self, p, start, end, bt)
+            .unwrap_or_else(|| score_blocks_by_rows(self, p, start, end, bt))
     }
 
     fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations {
@@ -429,127 +542,113 @@ pub fn andrews_bandwidth(rho: f64, n: usize) -> usize {
     (s.ceil() as usize).clamp(1, cap)
 }
 
-/// The Bartlett long-run sum `Ω = Σ_{|l|<M} (1 − |l|/M) Σ_k s_k s_{k+l}ᵀ`
-/// of the scores at `p` (row-major P × P), by the window sums of the module
-/// documentation, over every `stride`-th window (times `stride`).
-pub(crate) fn long_run_scores(
-    problem: &dyn Scores,
-    p: &[f64],
-    lags: usize,
-    stride: usize,
-) -> Vec<f64> {
-    let n = problem.samples();
-    let np = p.len();
-    let m = lags.max(1);
-    let q = stride.max(1);
-    if q > m {
-        return sparse_long_run_scores(problem, p, m, q);
-    }
-    // Blocks of windows t in [s, e); window u = t + M - 1 ≥ 0 is taken
-    // when u % q == 0. Block 0 also holds the windows t < 0.
-    let block = (4 * m).max(CHUNK);
-    let blocks = n.div_ceil(block).max(1);
-    let parts: Vec<Vec<f64>> = (0..blocks)
-        .into_par_iter()
-        .map(|b| {
-            let (s, e) = (b * block, ((b + 1) * block).min(n));
-            let end = (e + m - 1).min(n);
-            let mut sc = Vec::with_capacity((end - s) * np);
-            let mut u = Vec::with_capacity(end - s);
-            problem.rows(p, &[(s, end)], Some(&mut sc), &mut u);
-            // d[i] = Σ_{j < i} s_{s+j}, i = 0..=end-s.
-            let len = end - s;
-            let mut d = vec![0.0; (len + 1) * np];
-            for i in 0..len {
-                for j in 0..np {
-                    d[(i + 1) * np + j] = d[i * np + j] + sc[i * np + j];
-                }
-            }
-            let mut acc = vec![0.0; np * np];
-            let mut w = vec![0.0; np];
-            let mut add = |w: &[f64]| {
-                for i in 0..np {
-                    let wi = w[i];
-                    let row = &mut acc[i * np..(i + 1) * np];
-                    for j in i..np {
-                        row[j] += wi * w[j];
-                    }
-                }
-            };
-            if b == 0 {
-                // Windows t = -(M-1)..-1: W_t = d[t + M], t + M ≤ len.
-                for t in -(m as isize - 1)..0 {
-                    let uidx = (t + m as isize - 1) as usize;
-                    if uidx % q != 0 {
-                        continue;
-                    }
-                    let hi = ((t + m as isize) as usize).min(len);
-                    w.copy_from_slice(&d[hi * np..(hi + 1) * np]);
-                    add(&w);
-                }
-            }
-            for t in s..e {
-                if (t + m - 1) % q != 0 {
-                    continue;
-                }
-                let hi = (t + m).min(n) - s;
-                let lo = t - s;
-                for j in 0..np {
-                    w[j] = d[hi * np + j] - d[lo * np + j];
-                }
-                add(&w);
-            }
-            acc
-        })
-        .collect();
-    window_sum(parts, np, q as f64 / m as f64)
+/// Samples per block of the HAC pass for `n` samples: `⌈n/HAC_WINDOWS⌉`,
+/// so that at most [`HAC_WINDOWS`] blocks are summed (1 up to 2^16
+/// samples: every window of the definition).
+pub(crate) fn hac_block(n: usize) -> usize {
+    n.div_ceil(HAC_WINDOWS).max(1)
 }
 
-/// [`long_run_scores`] when the taken windows do not overlap (`stride >
-/// lags`): only the samples inside them are evaluated, window by window
-/// (in fixed groups, summed in order, so the result does not depend on the
-/// number of threads). The windows are those of the dense pass, so is the
-/// estimate.
-fn sparse_long_run_scores(problem: &dyn Scores, p: &[f64], m: usize, q: usize) -> Vec<f64> {
-    const GROUP: usize = 512;
+/// The HAC pass over all samples at `p` (`take < block`: the first `take`
+/// of each block): [`Scores::score_blocks`] over pieces of whole blocks
+/// (at least [`CHUNK`] samples evaluated in each) in parallel, joined in
+/// order (with the neighbour pairs across the pieces when every sample is
+/// taken), so that the result does not depend on the number of threads.
+pub(crate) fn score_pass(
+    problem: &dyn Scores,
+    p: &[f64],
+    block: usize,
+    take: usize,
+) -> ScoreBlocks {
     let n = problem.samples();
-    let np = p.len();
-    // Windows u = t + M − 1 = 0, q, 2q, … < N + M − 1.
-    let count = (n + m - 1).div_ceil(q);
-    let parts: Vec<Vec<f64>> = (0..count.div_ceil(GROUP))
-        .into_par_iter()
-        .map(|grp| {
-            let mut acc = vec![0.0; np * np];
-            // The group's windows in one call: one preparation of the model.
-            let ranges: Vec<(usize, usize)> = (grp * GROUP..((grp + 1) * GROUP).min(count))
-                .map(|i| ((i * q + 1).saturating_sub(m), (i * q + 1).min(n)))
-                .collect();
-            let len: usize = ranges.iter().map(|(s, e)| e - s).sum();
-            let mut sc = Vec::with_capacity(len * np);
-            let mut u = Vec::with_capacity(len);
-            problem.rows(p, &ranges, Some(&mut sc), &mut u);
-            let mut w = vec![0.0; np];
-            let mut at = 0;
-            for &(start, end) in &ranges {
-                w.fill(0.0);
-                for row in sc[at * np..(at + end - start) * np].chunks_exact(np) {
-                    for (a, b) in w.iter_mut().zip(row) {
-                        *a += b;
-                    }
-                }
-                at += end - start;
-                for i in 0..np {
-                    let wi = w[i];
-                    let row = &mut acc[i * np..(i + 1) * np];
-                    for j in i..np {
-                        row[j] += wi * w[j];
-                    }
+    let c = if take >= block {
+        problem.components()
+    } else {
+        0
+    };
+    let piece = block * CHUNK.div_ceil(take.min(block).max(1));
+    let bt = (block, take);
+    let one = |i: usize| problem.score_blocks(p, i * piece, ((i + 1) * piece).min(n), bt);
+    let pieces = n.div_ceil(piece);
+    let parts: Vec<ScoreBlocks> = if n <= SEQUENTIAL_MAX {
+        (0..pieces).map(one).collect()
+    } else {
+        (0..pieces).into_par_iter().map(one).collect()
+    };
+    let mut total = ScoreBlocks {
+        sums: Vec::with_capacity(n.div_ceil(block) * p.len()),
+        ..ScoreBlocks::default()
+    };
+    for (i, part) in parts.into_iter().enumerate() {
+        if i == 0 {
+            total.first = part.first;
+        } else {
+            total.lag += (0..c).map(|a| total.last[a] * part.first[a]).sum::<f64>();
+        }
+        total.sq += part.sq;
+        total.lag += part.lag;
+        total.last = part.last;
+        total.sums.extend_from_slice(&part.sums);
+    }
+    total
+}
+
+/// The window stride (in blocks) of [`batch_long_run`] for windows of
+/// `len` blocks: 1 below 128, `⌊len/64⌋` above (at least 64 windows start
+/// within each window).
+fn window_stride(len: usize) -> usize {
+    if len >= 128 {
+        len / 64
+    } else {
+        1
+    }
+}
+
+/// The long-run sum `Ω = (q/L) Σ_e W_e W_eᵀ` (row-major P × P, P = `np`)
+/// from the score sums of consecutive blocks (`sums`, P values per block):
+/// `W_e` is the sum of the `L` = `len` blocks up to block `e` (blocks
+/// outside the data zero), for every `q` = `stride`-th `e`. With blocks of
+/// one sample and `q = 1` it is the Bartlett sum with bandwidth `L`
+/// exactly (module documentation).
+pub(crate) fn batch_long_run(sums: &[f64], np: usize, len: usize, stride: usize) -> Vec<f64> {
+    const GROUP: usize = 4096;
+    let nb = sums.len() / np;
+    let (len, q) = (len.max(1), stride.max(1));
+    // d[i] = Σ_{j < i} B_j.
+    let mut d = vec![0.0; (nb + 1) * np];
+    for i in 0..nb {
+        for j in 0..np {
+            d[(i + 1) * np + j] = d[i * np + j] + sums[i * np + j];
+        }
+    }
+    // Windows ending at blocks e = 0, q, 2q, … < nb + len − 1.
+    let count = (nb + len - 1).div_ceil(q);
+    let group = |g: usize| {
+        let mut acc = vec![0.0; np * np];
+        let mut w = vec![0.0; np];
+        for i in g * GROUP..((g + 1) * GROUP).min(count) {
+            let e = i * q;
+            let (lo, hi) = ((e + 1).saturating_sub(len), (e + 1).min(nb));
+            for j in 0..np {
+                w[j] = d[hi * np + j] - d[lo * np + j];
+            }
+            for a in 0..np {
+                let wa = w[a];
+                let row = &mut acc[a * np..(a + 1) * np];
+                for b in a..np {
+                    row[b] += wa * w[b];
                 }
             }
-            acc
-        })
-        .collect();
-    window_sum(parts, np, q as f64 / m as f64)
+        }
+        acc
+    };
+    let groups = count.div_ceil(GROUP);
+    let parts: Vec<Vec<f64>> = if groups <= 2 {
+        (0..groups).map(group).collect()
+    } else {
+        (0..groups).into_par_iter().map(group).collect()
+    };
+    window_sum(parts, np, q as f64 / len as f64)
 }
 
 /// The sum of the parts' upper triangles of `Σ W Wᵀ` (P × P row-major,
@@ -590,25 +689,20 @@ fn inverse(jtj: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     Some(DMatrix::from_fn(n, n, |i, j| inv[(i, j)] * d[i] * d[j]))
 }
 
-/// Most windows the HAC sum takes: above, every `q`-th window (`q` the
-/// least stride that keeps the count within this), times `q`. With `2^16`
-/// windows the sum's own sampling error adds about `√(2/2^16)` = 0.6 % to
-/// each variance (0.3 % to a standard error); see the module
+/// Most blocks the HAC pass sums its scores into (blocks of
+/// `⌈N/HAC_WINDOWS⌉` samples): `2^16` batch sums leave a relative sampling error of about `√(2/2^16)`
+/// = 0.6 % in a variance (0.3 % in a standard error); see the module
 /// documentation.
 pub const HAC_WINDOWS: usize = 1 << 16;
 
-/// The window stride of the HAC sum for bandwidth `lags` on `n` samples:
-/// 1 below 128 lags, `⌊lags/64⌋` above (at least 64 windows start within
-/// each bandwidth), and at least `⌈(n + lags − 1)/HAC_WINDOWS⌉`, so that at
-/// most [`HAC_WINDOWS`] windows are summed.
-fn stride_of(lags: usize, n: usize) -> usize {
-    let cap = (n + lags.max(1) - 1).div_ceil(HAC_WINDOWS).max(1);
-    let by_lags = if lags >= 128 { lags / 64 } else { 1 };
-    by_lags.max(cap)
-}
+/// Samples per block the HAC pass evaluates first on a long log (blocks of
+/// at least twice as many): all of them only when Andrews' bandwidth is
+/// longer.
+const SPARSE_RUN: usize = 4;
 
 /// The HAC covariance of the module documentation in internal units, the
-/// bandwidth and the residual correlation it was chosen from.
+/// bandwidth it used (Andrews' rounded up to whole blocks) and the
+/// residual correlation it was chosen from.
 pub(crate) fn hac_internal(
     problem: &dyn Scores,
     p: &[f64],
@@ -619,10 +713,36 @@ pub(crate) fn hac_internal(
     if n <= np {
         return None;
     }
-    let rho = residual_correlation(problem, p);
-    let lags = andrews_bandwidth(rho, n);
-    let stride = stride_of(lags, n);
-    let omega = long_run_scores(problem, p, lags, stride);
+    let block = hac_block(n);
+    let ratio = |pass: &ScoreBlocks| {
+        if pass.sq > 0.0 {
+            pass.lag / pass.sq
+        } else {
+            0.0
+        }
+    };
+    // Long logs: first the first SPARSE_RUN samples of each block, enough
+    // for short memory; all samples when the bandwidth is longer.
+    let sparse = block >= 2 * SPARSE_RUN;
+    let first = score_pass(problem, p, block, if sparse { SPARSE_RUN } else { block });
+    let rho = ratio(&first);
+    let (omega, lags, rho) = if sparse && andrews_bandwidth(rho, n) <= SPARSE_RUN {
+        // Windows of SPARSE_RUN samples, one in every `block`.
+        let mut omega = batch_long_run(&first.sums, np, 1, 1);
+        let scale = block as f64 / SPARSE_RUN as f64;
+        omega.iter_mut().for_each(|v| *v *= scale);
+        (omega, SPARSE_RUN, rho)
+    } else {
+        let all = if sparse {
+            score_pass(problem, p, block, block)
+        } else {
+            first
+        };
+        let rho = ratio(&all);
+        let len = andrews_bandwidth(rho, n).div_ceil(block);
+        let omega = batch_long_run(&all.sums, np, len, window_stride(len));
+        (omega, len * block, rho)
+    };
     let b = match jtj {
         Some(jtj) if jtj.len() == np * np => inverse(&DMatrix::from_row_slice(np, np, jtj))?,
         _ => bread(problem, p)?,
@@ -1043,18 +1163,52 @@ mod tests {
         o
     }
 
-    /// The window sums, streamed in blocks whose windows cross the block
-    /// boundaries, give the lagged sums of the definition: for a bandwidth
-    /// below the chunk size (blocks of CHUNK), above it (blocks of 4M),
-    /// and M = 1; every `stride_of(M)`-th window is within 3 % on the
-    /// diagonal at M = 700 (N = 7378).
-    #[test]
-    fn window_sums_match_the_lagged_sums_across_block_boundaries() {
+    /// The batch sums of every `L` consecutive blocks of `block` samples,
+    /// from the scores one by one (`rows`): `(1/L) Σ_e W_e W_eᵀ` over every
+    /// window end `e` (blocks outside the data zero).
+    fn naive_batches(problem: &dyn Scores, p: &[f64], block: usize, len: usize) -> Vec<f64> {
+        let n = problem.samples();
+        let np = p.len();
+        let mut sc = Vec::new();
+        let mut u = Vec::new();
+        problem.rows(p, &[(0, n)], Some(&mut sc), &mut u);
+        let nb = n.div_ceil(block);
+        let mut o = vec![0.0; np * np];
+        for e in 0..nb + len - 1 {
+            let lo = (e + 1).saturating_sub(len) * block;
+            let hi = ((e + 1) * block).min(n);
+            let w: Vec<f64> = (0..np)
+                .map(|j| (lo..hi).map(|k| sc[k * np + j]).sum())
+                .collect();
+            for i in 0..np {
+                for j in 0..np {
+                    o[i * np + j] += w[i] * w[j] / len as f64;
+                }
+            }
+        }
+        o
+    }
+
+    /// `a` and `b` agree to `tol` relative to the geometric mean of their
+    /// diagonals (P × P).
+    fn assert_close(a: &[f64], b: &[f64], np: usize, tol: f64, what: &str) {
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            let scale = (b[(i / np) * (np + 1)] * b[(i % np) * (np + 1)]).sqrt();
+            assert!(
+                (x - y).abs() <= tol * scale,
+                "{what}, entry {i}: {x} vs {y}"
+            );
+        }
+    }
+
+    /// A linear fit to a log with correlated residuals (AR(1), 0.95) of
+    /// `n` samples, weighted or not, and the drift problem of the same
+    /// samples with a temperature ramp.
+    #[allow(clippy::type_complexity)]
+    fn correlated(n: usize) -> (Vec<[f64; 3]>, Vec<f64>, Vec<f64>, Vec<f64>, FitReport) {
         let truth = linear_truth();
-        let n = 3 * CHUNK + 1234;
         let s = synthesize_random(&truth, n, 49_000.0, 5.0, &mut rng(4));
-        let (rep, model) = fitted(&s.m, &s.f);
-        // Correlated residuals, so that the lagged sums are not all noise.
+        let (rep, _) = fitted(&s.m, &s.f);
         let mut f = s.f.clone();
         let mut e = 0.0;
         let mut r = rng(5);
@@ -1062,25 +1216,47 @@ mod tests {
             e = 0.95 * e + r.random_range(-3.0..3.0);
             *v += e;
         }
+        let w: Vec<f64> = (0..n)
+            .map(|k| {
+                if k % 13 == 5 {
+                    0.0
+                } else {
+                    r.random_range(0.5..2.0)
+                }
+            })
+            .collect();
+        let temp: Vec<f64> = (0..n).map(|k| 20.0 + 10.0 * k as f64 / n as f64).collect();
+        (s.m, f, w, temp, rep)
+    }
+
+    /// The HAC pass (lane kernels, pieces joined across their boundaries)
+    /// gives the Bartlett sum of the definition with blocks of one sample,
+    /// for bandwidths below the piece size, above it and M = 1; every
+    /// `window_stride(M)`-th window is within 3 % on the diagonal at
+    /// M = 700 (N = 7378); with larger blocks, the batch sums of the scores
+    /// one by one; and the lag-1 residual correlation of all pairs.
+    #[test]
+    fn hac_pass_matches_the_definition() {
+        let n = 3 * CHUNK + 1234;
+        let (m, f, _, _, rep) = correlated(n);
+        let model = BasisModel {
+            spec: rep.model,
+            basis: rep.basis,
+        };
         let problem = ScalarProblem {
             model,
-            m: &s.m,
+            m: &m,
             f: &f,
             weights: None,
         };
         let p = &rep.internal;
+        let pass = score_pass(&problem, p, 1, 1);
         for lags in [1, 7, 700, 2 * CHUNK + 5] {
-            let fast = long_run_scores(&problem, p, lags, 1);
+            let fast = batch_long_run(&pass.sums, 9, lags, 1);
             let slow = naive_long_run(&problem, p, lags);
-            for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
-                let scale = (slow[(i / 9) * 10] * slow[(i % 9) * 10]).sqrt();
-                assert!(
-                    (a - b).abs() <= 1e-9 * scale,
-                    "M = {lags}, entry {i}: {a} vs {b}"
-                );
-            }
+            assert_close(&fast, &slow, 9, 1e-9, &format!("M = {lags}"));
             if lags == 700 {
-                let strided = long_run_scores(&problem, p, lags, stride_of(lags, n));
+                let strided = batch_long_run(&pass.sums, 9, lags, window_stride(lags));
                 for i in 0..9 {
                     let (a, b) = (strided[i * 10], slow[i * 10]);
                     assert!(
@@ -1090,44 +1266,103 @@ mod tests {
                 }
             }
         }
-        // Windows that do not overlap (stride above the bandwidth): only
-        // their samples are evaluated, with the same sum as the definition
-        // restricted to every q-th window.
-        let mut sc = Vec::new();
-        let mut uu = Vec::new();
-        problem.rows(p, &[(0, n)], Some(&mut sc), &mut uu);
-        for (lags, q) in [(1, 3), (3, 10), (40, 97)] {
-            let sparse = long_run_scores(&problem, p, lags, q);
-            let mut naive = vec![0.0; 81];
-            let mut u = 0;
-            while u < n + lags - 1 {
-                let (lo, hi) = ((u + 1).saturating_sub(lags), (u + 1).min(n));
-                let w: Vec<f64> = (0..9)
-                    .map(|j| (lo..hi).map(|k| sc[k * 9 + j]).sum())
-                    .collect();
-                for i in 0..9 {
-                    for j in 0..9 {
-                        naive[i * 9 + j] += w[i] * w[j] * q as f64 / lags as f64;
-                    }
-                }
-                u += q;
-            }
-            for (i, (a, b)) in sparse.iter().zip(&naive).enumerate() {
-                let scale = (naive[(i / 9) * 10] * naive[(i % 9) * 10]).sqrt();
-                assert!(
-                    (a - b).abs() <= 1e-9 * scale,
-                    "M = {lags}, q = {q}, entry {i}: {a} vs {b}"
-                );
+        for block in [2, 3, 4, 10, 97] {
+            let pass = score_pass(&problem, p, block, block);
+            assert_eq!(pass.sums.len(), n.div_ceil(block) * 9);
+            for len in [1, 4] {
+                let fast = batch_long_run(&pass.sums, 9, len, 1);
+                let slow = naive_batches(&problem, p, block, len);
+                assert_close(&fast, &slow, 9, 1e-9, &format!("block {block}, L = {len}"));
             }
         }
-        // The lag-1 correlation, with pairs across chunk boundaries.
         let mut u = Vec::new();
         problem.rows(p, &[(0, n)], None, &mut u);
         let naive =
             u.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / u.iter().map(|v| v * v).sum::<f64>();
-        let streamed = residual_correlation(&problem, p);
-        assert!((naive - streamed).abs() < 1e-12, "{naive} vs {streamed}");
+        for block in [1, 97] {
+            let pass = score_pass(&problem, p, block, block);
+            let streamed = pass.lag / pass.sq;
+            assert!((naive - streamed).abs() < 1e-12, "{naive} vs {streamed}");
+        }
         assert!(naive > 0.3, "{naive}");
+    }
+
+    /// The lane kernels of the HAC pass give the sums of the per-sample
+    /// path (`rows`), weighted (with zero weights) or not, for the scalar
+    /// and the drift problem, blocks of 1 to 97 samples (all of them, or
+    /// the first 4 or 5 of each), spans that start inside the data and end
+    /// mid-group.
+    #[test]
+    fn hac_lane_kernels_match_the_per_sample_path() {
+        use crate::model::covariate::{CovariateKind, DriftTerms};
+        let n = 2 * CHUNK + 777;
+        let (m, f, w, temp, rep) = correlated(n);
+        let base = BasisModel {
+            spec: rep.model,
+            basis: rep.basis,
+        };
+        let spec = CovariateSpec {
+            kind: CovariateKind::Temperature,
+            order: 1,
+            terms: DriftTerms::default(),
+        };
+        let drift = DriftModel::new(
+            base,
+            &[(
+                spec,
+                CovariateBasis {
+                    reference: 25.0,
+                    spread: 3.0,
+                },
+            )],
+        )
+        .unwrap();
+        let mut pd = rep.internal.clone();
+        pd.extend((0..drift.n_params() - pd.len()).map(|j| 1e-3 * (j as f64 + 1.0)));
+        let mut covariates = [None; MAX_COVARIATES];
+        covariates[0] = Some(&temp[..]);
+        for weights in [None, Some(&w[..])] {
+            let scalar = ScalarProblem {
+                model: base,
+                m: &m,
+                f: &f,
+                weights,
+            };
+            let drifting = DriftProblem {
+                model: drift,
+                m: &m,
+                f: &f,
+                covariates,
+                weights,
+            };
+            let cases: [(&dyn Scores, &[f64]); 2] = [(&scalar, &rep.internal), (&drifting, &pd)];
+            for (problem, p) in cases {
+                let np = p.len();
+                for (block, take) in [(1, 1), (3, 3), (4, 4), (16, 16), (97, 97), (16, 4), (97, 5)]
+                {
+                    for (s, e) in [(0, n), (block * 7, n - 2), (block * 11, block * 11 + 5)] {
+                        let fast = problem.score_blocks(p, s, e, (block, take));
+                        let slow = score_blocks_by_rows(problem, p, s, e, (block, take));
+                        assert_eq!(fast.sums.len(), slow.sums.len());
+                        let scale = slow.sums.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                        for (a, b) in fast.sums.iter().zip(&slow.sums) {
+                            assert!(
+                                (a - b).abs() <= 1e-12 * scale,
+                                "P = {np}, block {block}, {s}..{e}: {a} vs {b}"
+                            );
+                        }
+                        for (a, b) in [
+                            (fast.sq, slow.sq),
+                            (fast.lag, slow.lag),
+                            (fast.first[0], slow.first[0]),
+                            (fast.last[0], slow.last[0]),
+                        ] {
+                            assert!((a - b).abs() <= 1e-12 * slow.sq.max(1e-300), "{a} vs {b}");
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// The ratio, per parameter, of the mean reported standard error to the
@@ -1257,8 +1492,9 @@ mod tests {
 
     /// The HAC sandwich with the fit's own `JᵀJ` as its bread gives the
     /// figures of the bread recomputed at the optimum; on 2^17 samples
-    /// with independent noise (bandwidth 1 or 2) it sums every second
-    /// window or more, within 2 % of all windows.
+    /// with independent noise it sums the scores in blocks of 2 (batch
+    /// means with at least that bandwidth), within 2 % of the Bartlett sum
+    /// over every window with blocks of one sample.
     #[test]
     fn hac_reuses_the_fits_bread_and_caps_the_windows() {
         let truth = linear_truth();
@@ -1283,14 +1519,52 @@ mod tests {
         };
         let p = &rep.internal;
         let lags = reused.se.as_ref().unwrap().lags.unwrap();
-        let q = stride_of(lags, n);
-        assert!(q >= 2, "lags {lags}, stride {q}");
-        let all = long_run_scores(&problem, p, lags, 1);
-        let capped = long_run_scores(&problem, p, lags, q);
+        let block = hac_block(n);
+        assert_eq!(block, 2);
+        assert!(lags >= block && lags % block == 0, "lags {lags}");
+        let every = score_pass(&problem, p, 1, 1);
+        let all = batch_long_run(&every.sums, 9, lags, 1);
+        let blocks = score_pass(&problem, p, block, block);
+        let capped = batch_long_run(&blocks.sums, 9, lags / block, 1);
+        assert_eq!(blocks.sums.len(), HAC_WINDOWS * 9);
         for i in 0..9 {
             let (x, y) = (capped[i * 10], all[i * 10]);
             assert!((x - y).abs() <= 0.02 * y, "diagonal {i}: {x} vs {y}");
         }
+    }
+
+    /// On a long log with independent noise (2^19 samples, blocks of 8)
+    /// the HAC pass stops after the first 4 samples of every block
+    /// (bandwidth 4): its covariance is within 3 % on the diagonal of the
+    /// batch means over every sample, and its residual correlation within
+    /// 0.01 of the one over all pairs.
+    #[test]
+    fn hac_on_a_long_log_with_short_memory_evaluates_a_fraction() {
+        let truth = linear_truth();
+        let n = 1 << 19;
+        let s = synthesize_random(&truth, n, 49_000.0, 5.0, &mut rng(22));
+        let (rep, model) = fitted(&s.m, &s.f);
+        let problem = ScalarProblem {
+            model,
+            m: &s.m,
+            f: &s.f,
+            weights: None,
+        };
+        let p = &rep.internal;
+        let block = hac_block(n);
+        assert_eq!(block, 8);
+        let (c, lags, rho) = hac_internal(&problem, p, rep.jtj.as_deref()).unwrap();
+        assert_eq!(lags, SPARSE_RUN);
+        let all = score_pass(&problem, p, block, block);
+        let dense = batch_long_run(&all.sums, 9, 1, 1);
+        let b = inverse(&DMatrix::from_row_slice(9, 9, rep.jtj.as_ref().unwrap())).unwrap();
+        let o = DMatrix::from_row_slice(9, 9, &dense);
+        let d = &b * o * &b * (n as f64 / (n - 9) as f64);
+        for i in 0..9 {
+            let (x, y) = (c[(i, i)], d[(i, i)]);
+            assert!((x - y).abs() <= 0.03 * y, "diagonal {i}: {x} vs {y}");
+        }
+        assert!((rho - all.lag / all.sq).abs() < 0.01, "{rho}");
     }
 
     /// The one-step jackknife reaches the LM refits' estimates: its
