@@ -297,6 +297,10 @@ const ROBUST_MARK: &str = "\u{0}robust-summary\u{0}";
 #[derive(serde::Serialize)]
 struct SortedRobust<'a> {
     downweighted: &'a [fluxcal::calibrate::robust::Flagged],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    downweighted_by_weight: Option<[usize; 10]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    downweighted_total: Option<usize>,
     fits: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     huber_c: Option<f64>,
@@ -304,6 +308,8 @@ struct SortedRobust<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     reject_sigma: Option<f64>,
     rejected: &'a [fluxcal::calibrate::robust::Flagged],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rejected_total: Option<usize>,
     scale: Option<f64>,
 }
 
@@ -311,11 +317,14 @@ impl<'a> SortedRobust<'a> {
     fn of(r: &'a fluxcal::calibrate::robust::RobustSummary) -> Self {
         SortedRobust {
             downweighted: &r.downweighted,
+            downweighted_by_weight: r.downweighted_by_weight,
+            downweighted_total: r.downweighted_total,
             fits: r.fits,
             huber_c: r.huber_c,
             method: &r.method,
             reject_sigma: r.reject_sigma,
             rejected: &r.rejected,
+            rejected_total: r.rejected_total,
             scale: r.scale.is_finite().then_some(r.scale),
         }
     }
@@ -765,12 +774,12 @@ fn print_human(
             r.method,
             r.scale,
             r.fits,
-            r.downweighted.len(),
-            r.rejected.len()
+            r.downweighted_count(),
+            r.rejected_count()
         );
-        for (what, list) in [
-            ("rejected", &r.rejected),
-            ("down-weighted", &r.downweighted),
+        for (what, list, total) in [
+            ("rejected", &r.rejected, r.rejected_count()),
+            ("down-weighted", &r.downweighted, r.downweighted_count()),
         ] {
             for x in list.iter().take(10) {
                 let _ = writeln!(
@@ -781,9 +790,25 @@ fn print_human(
                     x.weight
                 );
             }
-            if list.len() > 10 {
+            if list.len() < total {
+                let _ = writeln!(
+                    o,
+                    "  ... {} more {what} ({} listed in --json, the largest residuals)",
+                    total - list.len().min(10),
+                    list.len()
+                );
+            } else if list.len() > 10 {
                 let _ = writeln!(o, "  ... {} more {what} (all in --json)", list.len() - 10);
             }
+        }
+        if let Some(h) = &r.downweighted_by_weight {
+            let bins: Vec<String> = h
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| **c > 0)
+                .map(|(j, c)| format!("{:.1}-{:.1}: {c}", j as f64 / 10.0, (j + 1) as f64 / 10.0))
+                .collect();
+            let _ = writeln!(o, "  down-weighted by weight: {}", bins.join(", "));
         }
     }
     let _ = writeln!(

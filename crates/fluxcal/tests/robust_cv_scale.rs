@@ -115,11 +115,8 @@ fn robust_fit_at_scale_reaches_the_exact_irls_optimum() {
             // 40 nT, is 40 sigma).
             assert_eq!(idx(&fast.summary), bad);
         }
-        let dw = fast
-            .weights
-            .iter()
-            .zip(&reference.weights)
-            .map(|(a, b)| (a - b).abs())
+        let dw = (0..n)
+            .map(|i| (fast.weight(i) - reference.weight(i)).abs())
             .fold(0.0, f64::max);
         assert!(dw < 1e-3, "weights differ by {dw}");
         // The MAD moves with the optimum (and is selected in f32).
@@ -287,9 +284,13 @@ fn robust_fit_with_covariates_down_weights_injected_outliers() {
         &with_temperature(CvPolicy::Off, Some(RobustOptions::default())),
     )
     .unwrap();
-    let w = huber.weights.as_ref().unwrap();
+    assert!(huber.weights.is_some());
     for &i in &bad {
-        assert!(w[i] < 0.01, "sample {i}: weight {}", w[i]);
+        assert!(
+            huber.weight(i) < 0.01,
+            "sample {i}: weight {}",
+            huber.weight(i)
+        );
     }
     assert_drift_recovered(&huber.report, &truth);
 

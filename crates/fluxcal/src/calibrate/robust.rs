@@ -129,7 +129,39 @@ pub struct Flagged {
     pub weight: f64,
 }
 
+/// Most down-weighted samples a [`RobustSummary`] lists (the most
+/// down-weighted first); beyond, it gives their count and their weights'
+/// distribution. A Huber fit down-weights about 18 % of Gaussian samples
+/// (`|r| > 1.345 σ`): 1.8 million at 10^7, whose list (72 MB, 160 MB of
+/// JSON) told no one more than its head and its count.
+pub const MAX_LISTED_DOWNWEIGHTED: usize = 1000;
+
+/// Most rejected samples a [`RobustSummary`] lists (the largest residuals
+/// first). Rejection at 3–5 σ removes few (630 of 10^7 Gaussian samples at
+/// 4 σ); the report marks every listed one in its plots when the list is
+/// complete.
+pub const MAX_LISTED_REJECTED: usize = 100_000;
+
 /// What a robust fit did, as stored in the calibration file.
+///
+/// The lists are bounded: `downweighted` holds the
+/// [`MAX_LISTED_DOWNWEIGHTED`] most down-weighted samples, `rejected` the
+/// first [`MAX_LISTED_REJECTED`] rejected ones, each largest residual
+/// first (ties in input order). When a list is cut, `downweighted_total`
+/// or `rejected_total` says how many there were (and
+/// `downweighted_by_weight` how their weights spread); these fields are
+/// absent when the lists are complete, so such a file reads as before.
+///
+/// ```
+/// use fluxcal::calibrate::robust::RobustSummary;
+/// let json = r#"{"method": "huber", "scale": 2.0, "huber_c": 1.345, "fits": 3,
+///   "downweighted": [{"index": 4, "line": 6, "residual": 9.5, "weight": 0.28}],
+///   "downweighted_total": 1790000, "rejected": []}"#;
+/// let s: RobustSummary = serde_json::from_str(json).unwrap();
+/// assert_eq!(s.downweighted_count(), 1_790_000);
+/// assert_eq!(s.rejected_count(), 0);
+/// assert!(s.truncated());
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobustSummary {
@@ -146,10 +178,43 @@ pub struct RobustSummary {
     pub reject_sigma: Option<f64>,
     /// Weighted fits run in all.
     pub fits: usize,
-    /// Samples with a Huber weight below 1, largest residual first.
+    /// Samples with a Huber weight below 1, largest residual (smallest
+    /// weight) first: all of them, or the [`MAX_LISTED_DOWNWEIGHTED`] most
+    /// down-weighted when `downweighted_total` is given.
     pub downweighted: Vec<Flagged>,
-    /// Rejected samples, largest residual first.
+    /// How many samples were down-weighted, when `downweighted` lists only
+    /// some of them; absent when it lists all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub downweighted_total: Option<usize>,
+    /// Down-weighted samples counted by weight in `[0, 0.1)`, `[0.1, 0.2)`,
+    /// …, `[0.9, 1)`, when `downweighted` lists only some of them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub downweighted_by_weight: Option<[usize; 10]>,
+    /// Rejected samples, largest residual first: all of them, or the
+    /// [`MAX_LISTED_REJECTED`] largest when `rejected_total` is given.
     pub rejected: Vec<Flagged>,
+    /// How many samples were rejected, when `rejected` lists only some of
+    /// them; absent when it lists all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rejected_total: Option<usize>,
+}
+
+impl RobustSummary {
+    /// Number of down-weighted samples (listed or not).
+    pub fn downweighted_count(&self) -> usize {
+        self.downweighted_total.unwrap_or(self.downweighted.len())
+    }
+
+    /// Number of rejected samples (listed or not).
+    pub fn rejected_count(&self) -> usize {
+        self.rejected_total.unwrap_or(self.rejected.len())
+    }
+
+    /// Whether a list holds fewer samples than were flagged.
+    pub fn truncated(&self) -> bool {
+        self.downweighted_count() > self.downweighted.len()
+            || self.rejected_count() > self.rejected.len()
+    }
 }
 
 /// The result of [`fit_robust`].
@@ -158,17 +223,177 @@ pub struct RobustFit {
     /// The final fit (on the kept samples, with their final weights). Its
     /// `n` counts the kept samples.
     pub report: FitReport,
-    /// Final weight of every input sample (0 when rejected).
-    pub weights: Vec<f64>,
+    /// Whether each input sample was kept (not rejected).
+    pub kept: Vec<bool>,
+    /// Final Huber weight of every input sample (0 when rejected), in
+    /// single precision (4 bytes a sample); `None` without Huber weights,
+    /// where a sample's weight is 1 when kept and 0 when rejected
+    /// ([`RobustFit::weight`] gives either).
+    pub weights: Option<Vec<f32>>,
     /// What was done and which samples it concerned.
     pub summary: RobustSummary,
+    /// The final weights at full precision, for the standard errors.
+    pub(crate) exact: ExactWeights,
 }
 
 impl RobustFit {
-    /// Whether each input sample was kept (not rejected).
-    pub fn kept(&self) -> Vec<bool> {
-        self.weights.iter().map(|w| *w > 0.0).collect()
+    /// Final weight of input sample `i`: its Huber weight (0 when
+    /// rejected), or 1 or 0 for kept or rejected without Huber weights.
+    ///
+    /// ```
+    /// use fluxcal::calibrate::fit::FitOptions;
+    /// use fluxcal::calibrate::robust::{fit_robust, RobustOptions};
+    /// use fluxcal::sim::simulate::{random_fields, rng, synthesize, unit_test_sensor};
+    /// use fluxcal::ModelSpec;
+    /// let mut r = rng(1);
+    /// let mut d = synthesize(&unit_test_sensor(), &random_fields(300, 49_000.0, &mut r), 2.0, &mut r);
+    /// d.f[10] += 500.0;
+    /// let opts = FitOptions::new(ModelSpec::LINEAR);
+    /// let rob = fit_robust(&d.m, &d.f, None, &opts, &RobustOptions::default())?;
+    /// assert!(rob.weight(10) < 0.05);
+    /// assert_eq!(rob.summary.downweighted[0].index, 10);
+    /// # Ok::<(), fluxcal::Error>(())
+    /// ```
+    pub fn weight(&self, i: usize) -> f64 {
+        match &self.weights {
+            Some(w) => f64::from(w[i]),
+            None => f64::from(u8::from(self.kept[i])),
+        }
     }
+
+    /// The final weights at full precision (the standard errors' own):
+    /// Huber's at the final parameters, or the weights of the last
+    /// reweighting for a fit with covariates (moved out: a second call
+    /// gives an empty vector). `m`, `f` are the samples the fit was made
+    /// on (read only for a static fit's Huber weights).
+    pub(crate) fn take_exact_weights(&mut self, m: &[[f64; 3]], f: &[f64]) -> Vec<f64> {
+        match &mut self.exact {
+            ExactWeights::Vector(w) => std::mem::take(w),
+            ExactWeights::Threshold { scale, c } => {
+                let ap = self.report.params.applier();
+                let (scale, c) = (*scale, *c);
+                (0..m.len())
+                    .into_par_iter()
+                    .map(|i| match (self.kept[i], scale) {
+                        (false, _) => 0.0,
+                        (true, None) => 1.0,
+                        (true, Some(s)) => huber_weight(ap.magnitude(m[i]) - f[i], s, c),
+                    })
+                    .collect()
+            }
+        }
+    }
+}
+
+/// Where [`RobustFit::exact_weights`] finds the weights.
+#[derive(Debug, Clone)]
+pub(crate) enum ExactWeights {
+    /// A static fit's: on the kept rows Huber's `min(1, c s/|r|)` at the
+    /// final parameters with the robust scale `s` of the last reweighting
+    /// (1 without Huber, `scale` `None`), 0 elsewhere.
+    Threshold {
+        /// The scale the last fit's Huber weights used.
+        scale: Option<f64>,
+        /// Huber's constant.
+        c: f64,
+    },
+    /// Stored: the weights of the last reweighting.
+    Vector(Vec<f64>),
+}
+
+/// The bounded lists of flagged samples: the `cap` largest residuals
+/// among the rows where `flagged` holds (largest first, ties in input
+/// order: the head of a stable sort of all of them), their count, and
+/// their count by weight tenths. One parallel pass; no list longer than
+/// twice `cap` per task exists.
+fn flagged_list(
+    n: usize,
+    flagged: &(dyn Fn(usize) -> bool + Sync),
+    flag: &(dyn Fn(usize) -> Flagged + Sync),
+    cap: usize,
+) -> (Vec<Flagged>, usize, [usize; 10]) {
+    let by_size = |a: &Flagged, b: &Flagged| {
+        b.residual
+            .abs()
+            .total_cmp(&a.residual.abs())
+            .then(a.index.cmp(&b.index))
+    };
+    let trim = |v: &mut Vec<Flagged>| {
+        if v.len() > cap {
+            if cap > 0 {
+                v.select_nth_unstable_by(cap - 1, by_size);
+            }
+            v.truncate(cap);
+        }
+    };
+    type Acc = (Vec<Flagged>, usize, [usize; 10]);
+    let (mut list, count, hist) = (0..n)
+        .into_par_iter()
+        .fold(
+            || (Vec::new(), 0, [0; 10]),
+            |mut acc: Acc, i| {
+                if flagged(i) {
+                    let x = flag(i);
+                    acc.1 += 1;
+                    acc.2[((x.weight * 10.0) as usize).min(9)] += 1;
+                    acc.0.push(x);
+                    if acc.0.len() >= 2 * cap.max(1) {
+                        trim(&mut acc.0);
+                    }
+                }
+                acc
+            },
+        )
+        .reduce(
+            || (Vec::new(), 0, [0; 10]),
+            |mut a: Acc, b: Acc| {
+                a.0.extend(b.0);
+                trim(&mut a.0);
+                a.1 += b.1;
+                for (x, y) in a.2.iter_mut().zip(b.2) {
+                    *x += y;
+                }
+                a
+            },
+        );
+    trim(&mut list);
+    list.sort_unstable_by(by_size);
+    (list, count, hist)
+}
+
+/// The summary's lists of a fit: the down-weighted kept rows (weight
+/// below 1) and the rejected ones (the rows `admits` admits that were not
+/// kept), bounded as [`RobustSummary`] says.
+#[allow(clippy::type_complexity)]
+fn flagged_lists(
+    n: usize,
+    kept: &[bool],
+    admits: &(dyn Fn(usize) -> bool + Sync),
+    flag: &(dyn Fn(usize) -> Flagged + Sync),
+    weight: &(dyn Fn(usize) -> f64 + Sync),
+) -> (
+    Vec<Flagged>,
+    Option<usize>,
+    Option<[usize; 10]>,
+    Vec<Flagged>,
+    Option<usize>,
+) {
+    let (down, down_n, hist) = flagged_list(
+        n,
+        &|i| kept[i] && weight(i) < 1.0,
+        flag,
+        MAX_LISTED_DOWNWEIGHTED,
+    );
+    let (rej, rej_n, _) = flagged_list(n, &|i| admits(i) && !kept[i], flag, MAX_LISTED_REJECTED);
+    let cut = down_n > down.len();
+    let rej_cut = rej_n > rej.len();
+    (
+        down,
+        cut.then_some(down_n),
+        cut.then_some(hist),
+        rej,
+        rej_cut.then_some(rej_n),
+    )
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -307,33 +532,38 @@ fn fit_robust_exact(
         residual: residuals[i],
         weight: weights[i],
     };
-    let by_size = |a: &Flagged, b: &Flagged| b.residual.abs().total_cmp(&a.residual.abs());
-    let mut downweighted: Vec<Flagged> = (0..n)
-        .filter(|&i| kept[i] && weights[i] < 1.0)
-        .map(flag)
-        .collect();
-    downweighted.sort_by(by_size);
-    let mut rejected: Vec<Flagged> = (0..n).filter(|&i| !kept[i]).map(flag).collect();
-    rejected.sort_by(by_size);
-    let method = match (robust.huber, robust.reject_sigma.is_some()) {
-        (true, true) => "huber+reject",
-        (true, false) => "huber",
-        (false, true) => "reject",
-        (false, false) => "none",
-    };
+    let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
+        flagged_lists(n, &kept, &|_| true, &flag, &|i| weights[i]);
     Ok(RobustFit {
         summary: RobustSummary {
-            method: method.into(),
+            method: method_name(robust).into(),
             scale: robust_scale(&kept_r),
             huber_c: robust.huber.then_some(robust.huber_c),
             reject_sigma: robust.reject_sigma,
             fits,
             downweighted,
+            downweighted_total,
+            downweighted_by_weight,
             rejected,
+            rejected_total,
         },
         report,
-        weights,
+        weights: robust
+            .huber
+            .then(|| weights.iter().map(|&w| w as f32).collect()),
+        kept,
+        exact: ExactWeights::Vector(weights),
     })
+}
+
+/// The summary's name of the methods of `robust`.
+fn method_name(robust: &RobustOptions) -> &'static str {
+    match (robust.huber, robust.reject_sigma.is_some()) {
+        (true, true) => "huber+reject",
+        (true, false) => "huber",
+        (false, true) => "reject",
+        (false, false) => "none",
+    }
 }
 
 /// What a fit over the whole sample table needs to refit under new weights
@@ -603,25 +833,20 @@ pub(crate) fn fit_masked(
     let first_stages = start.stages.clone();
     let first_iterations = start.iterations;
     let static_rms = start.drift.as_ref().map(|d| d.static_rms);
-    let (mut report, fits, weights, known_scale) = if fitter.covariates.is_empty() {
+    let (mut report, fits, exact, known_scale) = if fitter.covariates.is_empty() {
         let (report, fits, huber_scale, known) =
             reweigh_static(fitter, start, &mut kept, allowed, robust)?;
         // The weights of the last fit's passes: Huber's at its optimum
-        // under the scale it was fitted with, 0 off the kept rows.
-        let weights = fitter.with_residuals(&report, |res| {
-            (0..n)
-                .into_par_iter()
-                .map(|i| match (kept[i], huber_scale) {
-                    (false, _) => 0.0,
-                    (true, None) => 1.0,
-                    (true, Some(s)) => huber_weight(res(i), s, robust.huber_c),
-                })
-                .collect::<Vec<f64>>()
-        })?;
-        (report, fits, weights, known)
+        // under the scale it was fitted with, 0 off the kept rows; not
+        // stored, computed from the residuals where needed.
+        let exact = ExactWeights::Threshold {
+            scale: huber_scale,
+            c: robust.huber_c,
+        };
+        (report, fits, exact, known)
     } else {
         let (report, fits, weights) = reweigh_general(fitter, start, &mut kept, allowed, robust)?;
-        (report, fits, weights, None)
+        (report, fits, ExactWeights::Vector(weights), None)
     };
     // The figures of the kept samples, unweighted, as the exact path's fit
     // of the kept subset reports them.
@@ -663,7 +888,7 @@ pub(crate) fn fit_masked(
         ss_before,
     });
     summary(
-        fitter, report, weights, &kept, allowed, lines, robust, summarize, fits, scale,
+        fitter, report, exact, kept, allowed, lines, robust, summarize, fits, scale,
     )
 }
 
@@ -867,13 +1092,15 @@ fn finish(parts: FitParts<'_>) {
 }
 
 /// The [`RobustFit`] of a reweighted fit, with the lists of flagged
-/// samples when `summarize`.
+/// samples and the single-precision weights when `summarize` (a
+/// cross-validation fold needs neither: its `weights` are `None` and its
+/// lists empty).
 #[allow(clippy::too_many_arguments)]
 fn summary(
     fitter: &Fitter<'_>,
     report: FitReport,
-    weights: Vec<f64>,
-    kept: &[bool],
+    exact: ExactWeights,
+    kept: Vec<bool>,
     allowed: Option<&[bool]>,
     lines: Option<&[u64]>,
     robust: &RobustOptions,
@@ -883,58 +1110,58 @@ fn summary(
 ) -> Result<RobustFit> {
     let n = fitter.m.len();
     let admits = |i: usize| allowed.is_none_or(|a| a[i]);
-    let (downweighted, rejected) = if summarize {
+    // The final weight of row `i` whose residual is `r`.
+    let weight_at = |i: usize, r: f64| match &exact {
+        ExactWeights::Vector(w) => w[i],
+        ExactWeights::Threshold { scale, c } => match (kept[i], scale) {
+            (false, _) => 0.0,
+            (true, None) => 1.0,
+            (true, Some(s)) => huber_weight(r, *s, *c),
+        },
+    };
+    let mut lists = Default::default();
+    let mut weights = None;
+    if summarize {
         fitter.with_residuals(&report, |res| {
-            let flag = |i: usize| Flagged {
-                index: i,
-                line: lines.and_then(|l| l.get(i).copied()),
-                residual: res(i),
-                weight: weights[i],
+            let flag = |i: usize| {
+                let r = res(i);
+                Flagged {
+                    index: i,
+                    line: lines.and_then(|l| l.get(i).copied()),
+                    residual: r,
+                    weight: weight_at(i, r),
+                }
             };
-            // Largest residual first, ties in input order (the order of a
-            // stable sort), without a stable sort's buffer of half the list.
-            let by_size = |a: &Flagged, b: &Flagged| {
-                b.residual
-                    .abs()
-                    .total_cmp(&a.residual.abs())
-                    .then(a.index.cmp(&b.index))
-            };
-            // Collected into lists of their exact length (a list grown by
-            // doubling holds up to twice its rows, three times while it
-            // moves; a parallel collection, twice while it is joined).
-            let down_at = |i: usize| kept[i] && weights[i] < 1.0;
-            let rej_at = |i: usize| admits(i) && !kept[i];
-            let mut down: Vec<Flagged> =
-                Vec::with_capacity((0..n).into_par_iter().filter(|&i| down_at(i)).count());
-            down.extend((0..n).filter(|&i| down_at(i)).map(flag));
-            down.par_sort_unstable_by(by_size);
-            let mut rej: Vec<Flagged> =
-                Vec::with_capacity((0..n).into_par_iter().filter(|&i| rej_at(i)).count());
-            rej.extend((0..n).filter(|&i| rej_at(i)).map(flag));
-            rej.par_sort_unstable_by(by_size);
-            (down, rej)
-        })?
-    } else {
-        (Vec::new(), Vec::new())
-    };
-    let method = match (robust.huber, robust.reject_sigma.is_some()) {
-        (true, true) => "huber+reject",
-        (true, false) => "huber",
-        (false, true) => "reject",
-        (false, false) => "none",
-    };
+            lists = flagged_lists(n, &kept, &admits, &flag, &|i| weight_at(i, res(i)));
+            if robust.huber {
+                weights = Some(
+                    (0..n)
+                        .into_par_iter()
+                        .map(|i| weight_at(i, res(i)) as f32)
+                        .collect::<Vec<f32>>(),
+                );
+            }
+        })?;
+    }
+    let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
+        lists;
     Ok(RobustFit {
         summary: RobustSummary {
-            method: method.into(),
+            method: method_name(robust).into(),
             scale,
             huber_c: robust.huber.then_some(robust.huber_c),
             reject_sigma: robust.reject_sigma,
             fits,
             downweighted,
+            downweighted_total,
+            downweighted_by_weight,
             rejected,
+            rejected_total,
         },
         report,
+        kept,
         weights,
+        exact,
     })
 }
 
@@ -1020,7 +1247,7 @@ mod tests {
                 top.contains(i),
                 "{i} not among the most down-weighted {top:?}"
             );
-            assert!(rob.weights[*i] < 0.05, "weight {}", rob.weights[*i]);
+            assert!(rob.weight(*i) < 0.05, "weight {}", rob.weight(*i));
         }
         assert!(rob.summary.fits > 2);
     }

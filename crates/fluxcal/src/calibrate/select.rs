@@ -286,14 +286,17 @@ pub struct Calibration {
     /// Why there is no cross-validation although it was asked for (too few
     /// samples per fold, or a fold whose fit failed).
     pub cv_note: Option<String>,
-    /// Which samples cross-validation scores: those not rejected by a
-    /// robust fit; `None` for all (a plain fit).
+    /// Which samples the fit kept (not rejected by a robust fit), which
+    /// cross-validation scores; `None` for all (a plain fit).
     pub kept: Option<Vec<bool>>,
     /// Robust fitting summary, when robust fitting was used.
     pub robust: Option<RobustSummary>,
-    /// Weight of every sample in the final robust fit; `None` for a plain
-    /// fit, where every weight is 1.
-    pub weights: Option<Vec<f64>>,
+    /// Huber weight of every sample in the final robust fit (0 when
+    /// rejected), in single precision; `None` without Huber weights: a
+    /// plain fit, where every weight is 1, or rejection alone, where a
+    /// sample weighs 1 when `kept` and 0 otherwise ([`Calibration::weight`]
+    /// gives any sample's).
+    pub weights: Option<Vec<f32>>,
     /// The `auto` comparison.
     pub selection: Option<Selection>,
     /// What the parameter covariance predicts away from the data (`None`
@@ -308,6 +311,49 @@ impl Calibration {
     pub fn cv_rms(&self) -> Option<f64> {
         self.cv.as_ref().map(|c| c.rms())
     }
+
+    /// Weight of sample `i` in the final fit: its Huber weight, else 1
+    /// when kept and 0 when rejected (1 for every sample of a plain fit).
+    ///
+    /// ```
+    /// use fluxcal::calibrate::robust::RobustOptions;
+    /// use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy, ModelChoice};
+    /// use fluxcal::sim::simulate::{random_fields, rng, synthesize, unit_test_sensor};
+    /// use fluxcal::ModelSpec;
+    /// let mut r = rng(2);
+    /// let mut d = synthesize(&unit_test_sensor(), &random_fields(400, 49_000.0, &mut r), 2.0, &mut r);
+    /// d.f[7] += 800.0;
+    /// let options = CalibrateOptions {
+    ///     model: ModelChoice::Fixed(ModelSpec::LINEAR),
+    ///     cv: CvPolicy::Off,
+    ///     robust: Some(RobustOptions { huber: false, reject_sigma: Some(5.0), ..Default::default() }),
+    ///     ..Default::default()
+    /// };
+    /// let cal = calibrate(&d, &options)?;
+    /// assert_eq!(cal.weight(7), 0.0);
+    /// assert_eq!(cal.weight(8), 1.0);
+    /// assert!(cal.weights.is_none());
+    /// # Ok::<(), fluxcal::Error>(())
+    /// ```
+    pub fn weight(&self, i: usize) -> f64 {
+        match (&self.weights, &self.kept) {
+            (Some(w), _) => f64::from(w[i]),
+            (None, Some(k)) => f64::from(u8::from(k[i])),
+            (None, None) => 1.0,
+        }
+    }
+}
+
+/// Whether [`uncertainty::attach_static`] or
+/// [`uncertainty::attach_drift`] with `method` reads the fit's per-sample
+/// weights: only for dependent-residual errors (the jackknife, HAC, or
+/// `Auto` on a time series) and for the residual correlation printed
+/// beside iid errors asked for by name. `Auto` on independent samples
+/// takes the fit's own iid errors, which the fit computed with its
+/// weights: the full-precision weights (8 bytes a sample) are then not
+/// built at all (a test checks the errors are the same either way).
+fn se_reads_weights(method: SeMethod, time_series: bool) -> bool {
+    method != SeMethod::Auto || time_series
 }
 
 /// The fit options of `spec` within `options`.
@@ -332,15 +378,24 @@ fn fit_one(
 ) -> Result<Calibration> {
     let fo = fit_options(spec, options);
     let lines = options.lines;
-    let (report, robust, weights) = match (&options.robust, plain) {
-        (_, Some(report)) => (report?, None, None),
+    let time_series = uncertainty::is_time_series(m, false);
+    let (report, robust, kept, weights, se_weights) = match (&options.robust, plain) {
+        (_, Some(report)) => (report?, None, None, None, None),
         (Some(r), None) => {
-            let rf = fit_robust(m, f, lines, &fo, r)?;
-            (rf.report, Some(rf.summary), Some(rf.weights))
+            let mut rf = fit_robust(m, f, lines, &fo, r)?;
+            let se_weights =
+                se_reads_weights(options.se, time_series).then(|| rf.take_exact_weights(m, f));
+            (
+                rf.report,
+                Some(rf.summary),
+                Some(rf.kept),
+                rf.weights,
+                se_weights,
+            )
         }
         // No per-sample vectors for a plain fit: at 10^6 samples they
         // are 9 MB of fresh pages, faulted in one by one.
-        (None, None) => (fit_weighted(m, f, None, &fo)?, None, None),
+        (None, None) => (fit_weighted(m, f, None, &fo)?, None, None, None, None),
     };
     if report.directions.collapsed() && !options.force {
         return Err(collapse_error(spec, m.len(), report.directions));
@@ -350,14 +405,12 @@ fn fit_one(
     if report.drift.is_none() {
         uncertainty::attach_static(
             &mut report,
-            (m, f, weights.as_deref()),
+            (m, f, se_weights.as_deref()),
             options.se,
-            uncertainty::is_time_series(m, false),
+            time_series,
         );
     }
-    let kept: Option<Vec<bool>> = weights
-        .as_ref()
-        .map(|w| w.iter().map(|w| *w > 0.0).collect());
+    drop(se_weights);
     // Each fold's training set must hold the model's parameters and the 9
     // samples of the linear start; a fold that fails leaves the fit itself
     // standing, with the reason in `cv_note`.
@@ -723,12 +776,15 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Calib
         covariates: &inputs,
         force: options.force,
     };
+    // The robust fit's weights at full precision, for the standard errors.
+    let mut se_weights: Option<Vec<f64>> = None;
     if let Some(r) = &options.robust {
-        let rf = fit_robust_masked(&fitter, cal.report, None, options.lines, r)?;
+        let mut rf = fit_robust_masked(&fitter, cal.report, None, options.lines, r)?;
+        se_weights = Some(rf.take_exact_weights(m, f));
         cal.report = rf.report;
-        cal.kept = Some(rf.weights.iter().map(|w| *w > 0.0).collect());
+        cal.kept = Some(rf.kept);
         cal.robust = Some(rf.summary);
-        cal.weights = Some(rf.weights);
+        cal.weights = rf.weights;
     }
     let columns: Vec<(CovariateSpec, &[f64])> = options
         .covariates
@@ -741,7 +797,7 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Calib
         .any(|c| c.spec.kind == crate::model::covariate::CovariateKind::Time);
     uncertainty::attach_drift(
         &mut cal.report,
-        (m, f, cal.weights.as_deref()),
+        (m, f, se_weights.as_deref()),
         &columns,
         options.se,
         uncertainty::is_time_series(m, has_time),
@@ -1044,6 +1100,56 @@ fn calibrate_auto_drift(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `fit_one` builds no full-precision weights when the standard
+    /// errors do not read them: for `Auto` on independent samples the
+    /// errors are the same with the weights as without, while the
+    /// jackknife (which `se_reads_weights` admits) does read them.
+    #[test]
+    fn standard_errors_read_the_weights_only_where_se_reads_weights_says() {
+        use crate::sim::simulate::{random_fields, rng, synthesize, unit_test_sensor};
+        let mut r = rng(5);
+        let mut d = synthesize(
+            &unit_test_sensor(),
+            &random_fields(3000, 49_000.0, &mut r),
+            2.0,
+            &mut r,
+        );
+        for i in (0..3000).step_by(97) {
+            d.f[i] += 400.0;
+        }
+        let fo = FitOptions::new(ModelSpec::LINEAR);
+        let robust = RobustOptions {
+            reject_sigma: Some(5.0),
+            ..RobustOptions::default()
+        };
+        let mut rf = fit_robust(&d.m, &d.f, None, &fo, &robust).unwrap();
+        let w = rf.take_exact_weights(&d.m, &d.f);
+        assert!(w.iter().any(|&x| x == 0.0) && w.iter().any(|&x| x > 0.0 && x < 1.0));
+        assert!(!uncertainty::is_time_series(&d.m, false));
+        let with = |method: SeMethod, weights: Option<&[f64]>| {
+            let mut report = rf.report.clone();
+            uncertainty::attach_static(&mut report, (&d.m, &d.f, weights), method, false);
+            report
+        };
+        assert!(!se_reads_weights(SeMethod::Auto, false));
+        let (a, b) = (with(SeMethod::Auto, Some(&w)), with(SeMethod::Auto, None));
+        assert_eq!(a.std_errors, b.std_errors);
+        assert_eq!(a.covariance, b.covariance);
+        let (sa, sb) = (a.se.unwrap(), b.se.unwrap());
+        assert_eq!(sa.method, sb.method);
+        assert_eq!(sa.effective_samples, sb.effective_samples);
+        assert!(sa.residual_correlation.is_nan() && sb.residual_correlation.is_nan());
+        for m in [SeMethod::Iid, SeMethod::Hac, SeMethod::Jackknife] {
+            assert!(se_reads_weights(m, false));
+        }
+        assert!(se_reads_weights(SeMethod::Auto, true));
+        let (a, b) = (
+            with(SeMethod::Jackknife, Some(&w)),
+            with(SeMethod::Jackknife, None),
+        );
+        assert_ne!(a.std_errors, b.std_errors);
+    }
 
     #[test]
     fn one_se_rule_prefers_fewer_parameters_within_the_noise() {

@@ -889,8 +889,8 @@ fn html_page(
             "<h2>Robust fit ({})</h2>\n<p>Robust scale {:.4} {u}; {} samples down-weighted, {} rejected (at fit time, on {}).</p>\n",
             escape(&rb.method),
             rb.scale,
-            rb.downweighted.len(),
-            rb.rejected.len(),
+            rb.downweighted_count(),
+            rb.rejected_count(),
             escape(fit.and_then(|f| f.input.as_deref()).unwrap_or("the fitted data"))
         );
         for (what, list) in [
