@@ -226,7 +226,7 @@ pub struct RobustFit {
     /// Whether each input sample was kept (not rejected).
     pub kept: Vec<bool>,
     /// Final Huber weight of every input sample (0 when rejected), in
-    /// single precision (4 bytes a sample); `None` without Huber weights,
+    /// single precision rounded toward zero (4 bytes a sample); `None` without Huber weights,
     /// where a sample's weight is 1 when kept and 0 when rejected
     /// ([`RobustFit::weight`] gives either).
     pub weights: Option<Vec<f32>>,
@@ -550,7 +550,7 @@ fn fit_robust_exact(
         report,
         weights: robust
             .huber
-            .then(|| weights.iter().map(|&w| w as f32).collect()),
+            .then(|| weights.iter().map(|&w| f32_down(w)).collect()),
         kept,
         exact: ExactWeights::Vector(weights),
     })
@@ -605,8 +605,10 @@ impl Fitter<'_> {
     pub(crate) fn scale(&self, report: &FitReport, kept: &[bool]) -> Result<f64> {
         let n = self.m.len();
         let merge = |mut a: Window, b: Window| {
-            a.0 += b.0;
-            a.1.extend(b.1);
+            a.below += b.below;
+            a.inside.extend(b.inside);
+            a.core += b.core;
+            a.band.extend(b.band);
             a
         };
         self.with_residuals(report, |row| {
@@ -623,7 +625,7 @@ impl Fitter<'_> {
                 let pass = |block: &Block<'_>| {
                     problem.fold_residuals(
                         &report.internal,
-                        || (0, Vec::new()),
+                        Window::default,
                         |acc, start, r| block(acc, start, r),
                         merge,
                     )
@@ -640,17 +642,14 @@ impl Fitter<'_> {
                 let pass = |block: &Block<'_>| {
                     (0..n.div_ceil(RESIDUAL_BLOCK))
                         .into_par_iter()
-                        .fold(
-                            || (0, Vec::new()),
-                            |mut acc, b| {
-                                let start = b * RESIDUAL_BLOCK;
-                                let r: Vec<f64> =
-                                    (start..(start + RESIDUAL_BLOCK).min(n)).map(row).collect();
-                                block(&mut acc, start, &r);
-                                acc
-                            },
-                        )
-                        .reduce(|| (0, Vec::new()), merge)
+                        .fold(Window::default, |mut acc, b| {
+                            let start = b * RESIDUAL_BLOCK;
+                            let r: Vec<f64> =
+                                (start..(start + RESIDUAL_BLOCK).min(n)).map(row).collect();
+                            block(&mut acc, start, &r);
+                            acc
+                        })
+                        .reduce(Window::default, merge)
                 };
                 masked_scale(
                     &Residuals {
@@ -711,8 +710,17 @@ pub(crate) struct Residuals<'a> {
     pass: &'a (dyn Fn(&Block<'_>) -> Window + Sync),
 }
 
-/// A count of values below a window and the values inside it.
-type Window = (usize, Vec<f64>);
+/// What one pass of [`masked_median`] or [`masked_scale`] collects: a
+/// count of values below a window and the values inside it; for the
+/// fused median and MAD also a count of values surely near the median
+/// (`core`) and the values of the bands where the MAD's ranks may lie.
+#[derive(Default)]
+struct Window {
+    below: usize,
+    inside: Vec<f64>,
+    core: usize,
+    band: Vec<f64>,
+}
 
 /// What [`Residuals::pass`] calls for each block.
 type Block<'a> = dyn Fn(&mut Window, usize, &[f64]) + Sync + 'a;
@@ -757,16 +765,16 @@ fn masked_median(
                 if kept[start + j] {
                     let y = map(*x);
                     if y < lo {
-                        acc.0 += 1;
+                        acc.below += 1;
                     } else if y <= hi {
-                        acc.1.push(y);
+                        acc.inside.push(y);
                     }
                 }
             }
         })
     };
     if count < MEDIAN_DIRECT_BELOW {
-        let (_, mut all) = window(f64::NEG_INFINITY, f64::INFINITY);
+        let mut all = window(f64::NEG_INFINITY, f64::INFINITY).inside;
         return middle(&mut all, 0);
     }
     let step = (n / MEDIAN_PILOT).max(1);
@@ -781,16 +789,111 @@ fn masked_median(
     let found = (m >= 1024).then(|| {
         let d = 2.5 / (m as f64).sqrt();
         let at = |q: f64| pilot[((q * m as f64) as usize).min(m - 1)];
-        let (below, mut inside) = window(at(0.5 - d), at(0.5 + d));
+        let Window {
+            below, mut inside, ..
+        } = window(at(0.5 - d), at(0.5 + d));
         (below <= lo_rank && hi_rank < below + inside.len()).then(|| middle(&mut inside, below))
     });
     match found.flatten() {
         Some(med) => med,
         None => {
-            let (_, mut all) = window(f64::NEG_INFINITY, f64::INFINITY);
+            let mut all = window(f64::NEG_INFINITY, f64::INFINITY).inside;
             middle(&mut all, 0)
         }
     }
+}
+
+/// The value of ranks `lo_rank`, `hi_rank` (their mean when they differ)
+/// among values of which `offset` lie below `vals` (selected in place),
+/// when both ranks fall inside `vals`.
+fn middle_of(vals: &mut [f64], offset: usize, lo_rank: usize, hi_rank: usize) -> Option<f64> {
+    if offset > lo_rank || hi_rank >= offset + vals.len() {
+        return None;
+    }
+    let (_, a, _) = vals.select_nth_unstable_by(lo_rank - offset, f64::total_cmp);
+    let a = *a;
+    Some(if hi_rank == lo_rank {
+        a
+    } else {
+        let (_, b, _) = vals.select_nth_unstable_by(hi_rank - offset, f64::total_cmp);
+        0.5 * (a + *b)
+    })
+}
+
+/// [`masked_scale`]'s median and MAD in one pass over the residuals
+/// instead of two: the same values (the same selections among the same
+/// numbers), or `None` when the pilot's windows miss the middle ranks
+/// (then the two passes of [`masked_median`] decide).
+///
+/// A pilot of about [`MEDIAN_PILOT`] kept rows gives, as in
+/// [`masked_median`], a window `[a, b]` that holds the median `med`, and
+/// a window `[d_lo, d_hi]` of the deviations `|r − med_p|` from the
+/// pilot's median, widened by `b − a` so that it bounds `|r − med|`
+/// whatever `med` in `[a, b]` is. One pass then counts the values below
+/// `a` and collects those in `[a, b]` (the median), and counts the values
+/// in `(b − d_lo, a + d_lo)`, whose deviation from any `med` in `[a, b]`
+/// is below `d_lo`, and collects the others within `[a − d_hi, b + d_hi]`:
+/// every value whose deviation can be below `d_hi` and is not surely
+/// below `d_lo`. With `med` known, the deviations of the collected band
+/// give the MAD's ranks.
+fn fused_scale(res: &Residuals<'_>, kept: &[bool], count: usize) -> Option<f64> {
+    let n = res.n;
+    let (lo_rank, hi_rank) = ((count.max(1) - 1) / 2, count / 2);
+    let step = (n / MEDIAN_PILOT).max(1);
+    let mut pilot: Vec<f64> = (0..n)
+        .into_par_iter()
+        .step_by(step)
+        .filter(|&i| kept[i])
+        .map(|i| (res.row)(i))
+        .collect();
+    pilot.sort_unstable_by(f64::total_cmp);
+    let m = pilot.len();
+    if m < 1024 || !pilot.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let d = 2.5 / (m as f64).sqrt();
+    let q = |v: &[f64], p: f64| v[((p * m as f64) as usize).min(m - 1)];
+    let (a, b) = (q(&pilot, 0.5 - d), q(&pilot, 0.5 + d));
+    let med_p = q(&pilot, 0.5);
+    let mut dev: Vec<f64> = pilot.iter().map(|x| (x - med_p).abs()).collect();
+    dev.sort_unstable_by(f64::total_cmp);
+    let w = b - a;
+    let (d_lo, d_hi) = (q(&dev, 0.5 - d) - w, q(&dev, 0.5 + d) + w);
+    // The core must lie between the bands: its bounds in order.
+    if !(d_lo > 0.0 && b - d_lo < a + d_lo) {
+        return None;
+    }
+    let (core_lo, core_hi) = (b - d_lo, a + d_lo);
+    let (band_lo, band_hi) = (a - d_hi, b + d_hi);
+    let mut win = (res.pass)(&|acc: &mut Window, start: usize, r: &[f64]| {
+        for (j, &x) in r.iter().enumerate() {
+            if kept[start + j] {
+                if x < a {
+                    acc.below += 1;
+                } else if x <= b {
+                    acc.inside.push(x);
+                }
+                if x > core_lo && x < core_hi {
+                    acc.core += 1;
+                } else if x >= band_lo && x <= band_hi {
+                    acc.band.push(x);
+                }
+            }
+        }
+    });
+    let med = middle_of(&mut win.inside, win.below, lo_rank, hi_rank)?;
+    let mut below = win.core;
+    let mut near: Vec<f64> = Vec::with_capacity(win.band.len());
+    for x in win.band {
+        let y = (x - med).abs();
+        if y < d_lo {
+            below += 1;
+        } else if y <= d_hi {
+            near.push(y);
+        }
+    }
+    let mad = middle_of(&mut near, below, lo_rank, hi_rank)?;
+    Some(MAD_TO_SIGMA * mad)
 }
 
 /// [`robust_scale`] of the residuals of the samples where `kept` is true
@@ -798,6 +901,11 @@ fn masked_median(
 /// each by [`masked_median`]: two passes, no copy of the rows).
 fn masked_scale(res: &Residuals<'_>, kept: &[bool]) -> f64 {
     let count = kept.par_iter().filter(|&&k| k).count();
+    if count >= MEDIAN_DIRECT_BELOW {
+        if let Some(s) = fused_scale(res, kept, count) {
+            return s;
+        }
+    }
     let med = masked_median(res, kept, count, &|x| x);
     MAD_TO_SIGMA * masked_median(res, kept, count, &|x| (x - med).abs())
 }
@@ -855,28 +963,55 @@ pub(crate) fn fit_masked(
         Some(s) => s,
         None => fitter.scale(&report, &kept)?,
     };
-    let (ss_after, ss_before) = fitter.with_residuals(&report, |res| {
-        // In fixed chunks merged in order: the same bits on any number of
-        // threads.
-        let (a, b) = crate::numeric::accumulate::chunked(
-            fitter.m,
-            || (0.0, 0.0),
-            |acc, start, chunk| {
-                for (j, x) in chunk.iter().enumerate() {
-                    let i = start + j;
-                    if kept[i] {
-                        let raw = crate::model::norm(*x) - fitter.f[i];
-                        acc.0 += res(i).powi(2);
-                        acc.1 += raw * raw;
+    // The kept samples' sums of squares and, for the summary of a Huber
+    // fit, the single-precision weights, in one pass over the residuals.
+    let huber_weights = summarize && robust.huber;
+    let (ss_after, ss_before, weights) = fitter.with_residuals(&report, |res| {
+        use crate::numeric::accumulate::CHUNK;
+        let (m, f) = (fitter.m, fitter.f);
+        // The sums of `chunk` (rows from `start`), writing the weights of
+        // its rows into `w` when given.
+        let sums = |start: usize, chunk: &[[f64; 3]], mut w: Option<&mut [f32]>| {
+            let mut acc = (0.0, 0.0);
+            for (j, x) in chunk.iter().enumerate() {
+                let i = start + j;
+                if kept[i] {
+                    let r = res(i);
+                    let raw = crate::model::norm(*x) - f[i];
+                    acc.0 += r * r;
+                    acc.1 += raw * raw;
+                    if let Some(w) = w.as_deref_mut() {
+                        w[j] = f32_down(final_weight(&exact, &kept, i, &|| r));
                     }
                 }
-            },
-            |x, y| {
-                x.0 += y.0;
-                x.1 += y.1;
-            },
-        );
-        (a, b)
+            }
+            acc
+        };
+        // In the fixed chunks of `accumulate::chunked`, merged in order:
+        // the same bits on any number of threads (and as that function).
+        let mut w32: Vec<f32> = if huber_weights {
+            vec![0.0; n]
+        } else {
+            Vec::new()
+        };
+        let parts: Vec<(f64, f64)> = if huber_weights {
+            w32.par_chunks_mut(CHUNK)
+                .zip(m.par_chunks(CHUNK))
+                .enumerate()
+                .map(|(c, (w, chunk))| sums(c * CHUNK, chunk, Some(w)))
+                .collect()
+        } else {
+            m.par_chunks(CHUNK)
+                .enumerate()
+                .map(|(c, chunk)| sums(c * CHUNK, chunk, None))
+                .collect()
+        };
+        let (mut a, mut b) = (0.0, 0.0);
+        for (x, y) in parts {
+            a += x;
+            b += y;
+        }
+        (a, b, huber_weights.then_some(w32))
     })?;
     finish(FitParts {
         report: &mut report,
@@ -888,8 +1023,34 @@ pub(crate) fn fit_masked(
         ss_before,
     });
     summary(
-        fitter, report, exact, kept, allowed, lines, robust, summarize, fits, scale,
+        fitter, report, exact, kept, weights, allowed, lines, robust, summarize, fits, scale,
     )
+}
+
+/// The final weight of row `i` (kept or not by `kept`) by `exact`; `r`
+/// gives its residual, called only for a Huber weight.
+fn final_weight(exact: &ExactWeights, kept: &[bool], i: usize, r: &dyn Fn() -> f64) -> f64 {
+    match exact {
+        ExactWeights::Vector(w) => w[i],
+        ExactWeights::Threshold { scale, c } => match (kept[i], scale) {
+            (false, _) => 0.0,
+            (true, None) => 1.0,
+            (true, Some(s)) => huber_weight(r(), *s, *c),
+        },
+    }
+}
+
+/// `w` in single precision, rounded toward zero: a weight below 1 stays
+/// below 1 (the summary's test for a down-weighted sample), 0 and 1 stay
+/// exact.
+fn f32_down(w: f64) -> f32 {
+    let x = w as f32;
+    if f64::from(x) > w {
+        // x > w >= 0: the next f32 toward zero.
+        f32::from_bits(x.to_bits() - 1)
+    } else {
+        x
+    }
 }
 
 /// Relative change of the robust scale between two Huber refinements below
@@ -1101,6 +1262,7 @@ fn summary(
     report: FitReport,
     exact: ExactWeights,
     kept: Vec<bool>,
+    weights: Option<Vec<f32>>,
     allowed: Option<&[bool]>,
     lines: Option<&[u64]>,
     robust: &RobustOptions,
@@ -1110,17 +1272,7 @@ fn summary(
 ) -> Result<RobustFit> {
     let n = fitter.m.len();
     let admits = |i: usize| allowed.is_none_or(|a| a[i]);
-    // The final weight of row `i` whose residual is `r`.
-    let weight_at = |i: usize, r: f64| match &exact {
-        ExactWeights::Vector(w) => w[i],
-        ExactWeights::Threshold { scale, c } => match (kept[i], scale) {
-            (false, _) => 0.0,
-            (true, None) => 1.0,
-            (true, Some(s)) => huber_weight(r, *s, *c),
-        },
-    };
     let mut lists = Default::default();
-    let mut weights = None;
     if summarize {
         fitter.with_residuals(&report, |res| {
             let flag = |i: usize| {
@@ -1129,18 +1281,16 @@ fn summary(
                     index: i,
                     line: lines.and_then(|l| l.get(i).copied()),
                     residual: r,
-                    weight: weight_at(i, r),
+                    weight: final_weight(&exact, &kept, i, &|| r),
                 }
             };
-            lists = flagged_lists(n, &kept, &admits, &flag, &|i| weight_at(i, res(i)));
-            if robust.huber {
-                weights = Some(
-                    (0..n)
-                        .into_par_iter()
-                        .map(|i| weight_at(i, res(i)) as f32)
-                        .collect::<Vec<f32>>(),
-                );
-            }
+            // Below 1 in single precision (rounded toward zero) exactly
+            // when below 1: no residual is computed but the flagged rows'.
+            let weight = |i: usize| match &weights {
+                Some(w) => f64::from(w[i]),
+                None => final_weight(&exact, &kept, i, &|| res(i)),
+            };
+            lists = flagged_lists(n, &kept, &admits, &flag, &weight);
         })?;
     }
     let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
@@ -1274,9 +1424,14 @@ mod tests {
             force: false,
         };
         let res = metrics::residuals(&report.params, &d.m, &d.f);
+        let n = d.m.len();
         for kept in [
-            vec![true; d.m.len()],
-            (0..d.m.len()).map(|i| i % 3 != 1).collect::<Vec<bool>>(),
+            vec![true; n],
+            (0..n).map(|i| i % 3 != 1).collect::<Vec<bool>>(),
+            // Skewed: the kept rows are mostly those with positive residuals.
+            (0..n).map(|i| res[i] > 0.0 || i % 7 == 1).collect(),
+            // An even count.
+            (0..n).map(|i| i != 17).collect(),
         ] {
             let got = fitter.scale(&report, &kept).unwrap();
             let r: Vec<f64> = (0..res.len())
@@ -1285,7 +1440,93 @@ mod tests {
                 .collect();
             let want = robust_scale(&r);
             assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
+            // The one-pass median and MAD: the same selections, the same
+            // value as the two passes and as the sort of the same residuals.
+            let count = kept.iter().filter(|&&k| k).count();
+            let row = |i: usize| res[i];
+            let pass = |block: &Block<'_>| {
+                res.par_chunks(RESIDUAL_BLOCK)
+                    .enumerate()
+                    .fold(Window::default, |mut acc, (b, r)| {
+                        block(&mut acc, b * RESIDUAL_BLOCK, r);
+                        acc
+                    })
+                    .reduce(Window::default, |mut a, b| {
+                        a.below += b.below;
+                        a.inside.extend(b.inside);
+                        a.core += b.core;
+                        a.band.extend(b.band);
+                        a
+                    })
+            };
+            let residuals = Residuals {
+                row: &row,
+                n,
+                pass: &pass,
+            };
+            let fused = fused_scale(&residuals, &kept, count).expect("the pilot's windows hold");
+            let med = masked_median(&residuals, &kept, count, &|x| x);
+            let two = MAD_TO_SIGMA * masked_median(&residuals, &kept, count, &|x| (x - med).abs());
+            assert_eq!(fused, two);
+            assert_eq!(fused, want);
         }
+        // A pilot unlike the kept rows (every pilot row kept, three in four
+        // of the others only with a positive residual): no value from the
+        // pilot's windows, and the two-pass fallback's value.
+        let kept: Vec<bool> = (0..n).map(|i| res[i] > 0.0 || i % 4 == 0).collect();
+        let got = fitter.scale(&report, &kept).unwrap();
+        let r: Vec<f64> = (0..n).filter(|&i| kept[i]).map(|i| res[i]).collect();
+        let want = robust_scale(&r);
+        assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
+    }
+
+    /// The bounded list is the head of the full list sorted largest
+    /// residual first (ties in input order), with the full count and a
+    /// histogram of all flagged rows' weights.
+    #[test]
+    fn flagged_list_is_the_head_of_the_sorted_list() {
+        let n = 200_003;
+        // Residuals with many ties (a few distinct magnitudes, both signs).
+        let res = |i: usize| ((i * 7919) % 613) as f64 * if i % 2 == 0 { 1.0 } else { -0.5 };
+        let flag = |i: usize| Flagged {
+            index: i,
+            line: Some(i as u64 + 2),
+            residual: res(i),
+            weight: 1.0 / (1.0 + res(i).abs()),
+        };
+        let flagged = |i: usize| i % 5 != 3 && res(i) != 0.0;
+        let mut all: Vec<Flagged> = (0..n).filter(|&i| flagged(i)).map(flag).collect();
+        all.sort_by(|a, b| b.residual.abs().total_cmp(&a.residual.abs()));
+        for cap in [0, 1, 1000, 50_000, n] {
+            let (list, count, hist) = flagged_list(n, &flagged, &flag, cap);
+            assert_eq!(count, all.len());
+            assert_eq!(list.len(), cap.min(all.len()));
+            assert_eq!(list[..], all[..list.len()], "cap {cap}");
+            assert_eq!(hist.iter().sum::<usize>(), count);
+            let below = all.iter().filter(|x| x.weight < 0.1).count();
+            assert_eq!(hist[0], below);
+        }
+    }
+
+    #[test]
+    fn single_precision_weights_stay_below_one() {
+        for w in [
+            0.0,
+            1.0,
+            0.5,
+            1.0 - 1e-9,
+            1.0 - 1e-12,
+            0.3,
+            1e-30,
+            0.999_999_97,
+        ] {
+            let x = f32_down(w);
+            assert!(f64::from(x) <= w, "{w}");
+            assert_eq!(f64::from(x) < 1.0, w < 1.0, "{w}");
+            assert!((f64::from(x) - w).abs() <= 1.2e-7 * w, "{w}");
+        }
+        assert_eq!(f32_down(0.0), 0.0);
+        assert_eq!(f32_down(1.0), 1.0);
     }
 
     #[test]
