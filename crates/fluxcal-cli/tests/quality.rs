@@ -502,6 +502,69 @@ fn cli_robust_lists_rejected_rows_by_line() {
     assert_eq!(out.status.code(), Some(2));
 }
 
+/// Above 1000 down-weighted samples the list holds the 1000 largest
+/// residuals, with the total and the count by weight tenths beside it;
+/// the file with these fields reads back (`eval`), and so does one
+/// without them (as files were before the cap).
+#[test]
+fn cli_robust_summary_is_bounded_and_its_files_read() {
+    let d0 = fresh_dir("quality_robust_cap");
+    let d = rotation(&linear_sensor(), 12_000, 5.0, 15);
+    let csv = d0.join("many.csv");
+    write_csv(&csv, &d);
+    let cal = d0.join("cal.json");
+    let v = json(&ok(bin()
+        .arg("fit")
+        .arg(&csv)
+        .args(["--robust", "huber", "--json", "-o"])
+        .arg(&cal)));
+    let r = &v["robust"];
+    let listed = r["downweighted"].as_array().unwrap();
+    let total = r["downweighted_total"]
+        .as_u64()
+        .expect("a total beside a cut list");
+    // Huber down-weights about 18 % of Gaussian residuals.
+    assert!(total > 1500 && total < 3000, "{total}");
+    assert_eq!(listed.len(), 1000);
+    let hist: Vec<u64> = r["downweighted_by_weight"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .collect();
+    assert_eq!(hist.len(), 10);
+    assert_eq!(hist.iter().sum::<u64>(), total);
+    let res: Vec<f64> = listed
+        .iter()
+        .map(|x| x["residual"].as_f64().unwrap().abs())
+        .collect();
+    assert!(
+        res.windows(2).all(|w| w[0] >= w[1]),
+        "largest residual first"
+    );
+    // The rejected list is complete: no total.
+    assert!(r.get("rejected_total").is_none());
+    let text =
+        String::from_utf8_lossy(&ok(bin().arg("fit").arg(&csv).args(["--robust", "huber"])).stdout)
+            .to_string();
+    assert!(
+        text.contains(&format!("{total} samples down-weighted")),
+        "{text}"
+    );
+    assert!(text.contains("1000 listed in --json"), "{text}");
+    // The file reads back, and so does one without the new fields (the
+    // format before the cap).
+    ok(bin().arg("eval").arg(&cal).arg(&csv));
+    let mut file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    let rb = file["fit"]["robust"].as_object_mut().unwrap();
+    rb.remove("downweighted_total");
+    rb.remove("downweighted_by_weight");
+    let old = d0.join("old.json");
+    std::fs::write(&old, serde_json::to_string(&file).unwrap()).unwrap();
+    ok(bin().arg("eval").arg(&old).arg(&csv));
+}
+
 #[test]
 fn calibration_files_without_the_quality_figures_still_read() {
     let d0 = fresh_dir("quality_oldfile");

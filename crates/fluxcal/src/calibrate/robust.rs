@@ -243,12 +243,11 @@ impl RobustFit {
     /// ```
     /// use fluxcal::calibrate::fit::FitOptions;
     /// use fluxcal::calibrate::robust::{fit_robust, RobustOptions};
-    /// use fluxcal::sim::simulate::{random_fields, rng, synthesize, unit_test_sensor};
+    /// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
     /// use fluxcal::ModelSpec;
-    /// let mut r = rng(1);
-    /// let mut d = synthesize(&unit_test_sensor(), &random_fields(300, 49_000.0, &mut r), 2.0, &mut r);
+    /// let mut d = synthesize_random(&mag3300_params(), 300, 49_000.0, 2.0, &mut rng(1));
     /// d.f[10] += 500.0;
-    /// let opts = FitOptions::new(ModelSpec::LINEAR);
+    /// let opts = FitOptions::new(ModelSpec::poly(3)?);
     /// let rob = fit_robust(&d.m, &d.f, None, &opts, &RobustOptions::default())?;
     /// assert!(rob.weight(10) < 0.05);
     /// assert_eq!(rob.summary.downweighted[0].index, 10);

@@ -318,16 +318,14 @@ impl Calibration {
     /// ```
     /// use fluxcal::calibrate::robust::RobustOptions;
     /// use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy, ModelChoice};
-    /// use fluxcal::sim::simulate::{random_fields, rng, synthesize, unit_test_sensor};
+    /// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
     /// use fluxcal::ModelSpec;
-    /// let mut r = rng(2);
-    /// let mut d = synthesize(&unit_test_sensor(), &random_fields(400, 49_000.0, &mut r), 2.0, &mut r);
+    /// let mut d = synthesize_random(&mag3300_params(), 400, 49_000.0, 2.0, &mut rng(2));
     /// d.f[7] += 800.0;
     /// let options = CalibrateOptions {
-    ///     model: ModelChoice::Fixed(ModelSpec::LINEAR),
     ///     cv: CvPolicy::Off,
     ///     robust: Some(RobustOptions { huber: false, reject_sigma: Some(5.0), ..Default::default() }),
-    ///     ..Default::default()
+    ///     ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3)?))
     /// };
     /// let cal = calibrate(&d, &options)?;
     /// assert_eq!(cal.weight(7), 0.0);
@@ -1125,7 +1123,7 @@ mod tests {
         };
         let mut rf = fit_robust(&d.m, &d.f, None, &fo, &robust).unwrap();
         let w = rf.take_exact_weights(&d.m, &d.f);
-        assert!(w.iter().any(|&x| x == 0.0) && w.iter().any(|&x| x > 0.0 && x < 1.0));
+        assert!(w.contains(&0.0) && w.iter().any(|&x| x > 0.0 && x < 1.0));
         assert!(!uncertainty::is_time_series(&d.m, false));
         let with = |method: SeMethod, weights: Option<&[f64]>| {
             let mut report = rf.report.clone();
