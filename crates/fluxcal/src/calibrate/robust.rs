@@ -129,7 +129,39 @@ pub struct Flagged {
     pub weight: f64,
 }
 
+/// Most down-weighted samples a [`RobustSummary`] lists (the most
+/// down-weighted first); beyond, it gives their count and their weights'
+/// distribution. A Huber fit down-weights about 18 % of Gaussian samples
+/// (`|r| > 1.345 σ`): 1.8 million at 10^7, whose list (72 MB, 160 MB of
+/// JSON) told no one more than its head and its count.
+pub const MAX_LISTED_DOWNWEIGHTED: usize = 1000;
+
+/// Most rejected samples a [`RobustSummary`] lists (the largest residuals
+/// first). Rejection at 3–5 σ removes few (630 of 10^7 Gaussian samples at
+/// 4 σ); the report marks every listed one in its plots when the list is
+/// complete.
+pub const MAX_LISTED_REJECTED: usize = 100_000;
+
 /// What a robust fit did, as stored in the calibration file.
+///
+/// The lists are bounded: `downweighted` holds the
+/// [`MAX_LISTED_DOWNWEIGHTED`] most down-weighted samples, `rejected` the
+/// first [`MAX_LISTED_REJECTED`] rejected ones, each largest residual
+/// first (ties in input order). When a list is cut, `downweighted_total`
+/// or `rejected_total` says how many there were (and
+/// `downweighted_by_weight` how their weights spread); these fields are
+/// absent when the lists are complete, so such a file reads as before.
+///
+/// ```
+/// use fluxcal::calibrate::robust::RobustSummary;
+/// let json = r#"{"method": "huber", "scale": 2.0, "huber_c": 1.345, "fits": 3,
+///   "downweighted": [{"index": 4, "line": 6, "residual": 9.5, "weight": 0.28}],
+///   "downweighted_total": 1790000, "rejected": []}"#;
+/// let s: RobustSummary = serde_json::from_str(json).unwrap();
+/// assert_eq!(s.downweighted_count(), 1_790_000);
+/// assert_eq!(s.rejected_count(), 0);
+/// assert!(s.truncated());
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobustSummary {
@@ -146,10 +178,43 @@ pub struct RobustSummary {
     pub reject_sigma: Option<f64>,
     /// Weighted fits run in all.
     pub fits: usize,
-    /// Samples with a Huber weight below 1, largest residual first.
+    /// Samples with a Huber weight below 1, largest residual (smallest
+    /// weight) first: all of them, or the [`MAX_LISTED_DOWNWEIGHTED`] most
+    /// down-weighted when `downweighted_total` is given.
     pub downweighted: Vec<Flagged>,
-    /// Rejected samples, largest residual first.
+    /// How many samples were down-weighted, when `downweighted` lists only
+    /// some of them; absent when it lists all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub downweighted_total: Option<usize>,
+    /// Down-weighted samples counted by weight in `[0, 0.1)`, `[0.1, 0.2)`,
+    /// …, `[0.9, 1)`, when `downweighted` lists only some of them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub downweighted_by_weight: Option<[usize; 10]>,
+    /// Rejected samples, largest residual first: all of them, or the
+    /// [`MAX_LISTED_REJECTED`] largest when `rejected_total` is given.
     pub rejected: Vec<Flagged>,
+    /// How many samples were rejected, when `rejected` lists only some of
+    /// them; absent when it lists all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rejected_total: Option<usize>,
+}
+
+impl RobustSummary {
+    /// Number of down-weighted samples (listed or not).
+    pub fn downweighted_count(&self) -> usize {
+        self.downweighted_total.unwrap_or(self.downweighted.len())
+    }
+
+    /// Number of rejected samples (listed or not).
+    pub fn rejected_count(&self) -> usize {
+        self.rejected_total.unwrap_or(self.rejected.len())
+    }
+
+    /// Whether a list holds fewer samples than were flagged.
+    pub fn truncated(&self) -> bool {
+        self.downweighted_count() > self.downweighted.len()
+            || self.rejected_count() > self.rejected.len()
+    }
 }
 
 /// The result of [`fit_robust`].
@@ -158,17 +223,176 @@ pub struct RobustFit {
     /// The final fit (on the kept samples, with their final weights). Its
     /// `n` counts the kept samples.
     pub report: FitReport,
-    /// Final weight of every input sample (0 when rejected).
-    pub weights: Vec<f64>,
+    /// Whether each input sample was kept (not rejected).
+    pub kept: Vec<bool>,
+    /// Final Huber weight of every input sample (0 when rejected), in
+    /// single precision rounded toward zero (4 bytes a sample); `None` without Huber weights,
+    /// where a sample's weight is 1 when kept and 0 when rejected
+    /// ([`RobustFit::weight`] gives either).
+    pub weights: Option<Vec<f32>>,
     /// What was done and which samples it concerned.
     pub summary: RobustSummary,
+    /// The final weights at full precision, for the standard errors.
+    pub(crate) exact: ExactWeights,
 }
 
 impl RobustFit {
-    /// Whether each input sample was kept (not rejected).
-    pub fn kept(&self) -> Vec<bool> {
-        self.weights.iter().map(|w| *w > 0.0).collect()
+    /// Final weight of input sample `i`: its Huber weight (0 when
+    /// rejected), or 1 or 0 for kept or rejected without Huber weights.
+    ///
+    /// ```
+    /// use fluxcal::calibrate::fit::FitOptions;
+    /// use fluxcal::calibrate::robust::{fit_robust, RobustOptions};
+    /// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
+    /// use fluxcal::ModelSpec;
+    /// let mut d = synthesize_random(&mag3300_params(), 300, 49_000.0, 2.0, &mut rng(1));
+    /// d.f[10] += 500.0;
+    /// let opts = FitOptions::new(ModelSpec::poly(3)?);
+    /// let rob = fit_robust(&d.m, &d.f, None, &opts, &RobustOptions::default())?;
+    /// assert!(rob.weight(10) < 0.05);
+    /// assert_eq!(rob.summary.downweighted[0].index, 10);
+    /// # Ok::<(), fluxcal::Error>(())
+    /// ```
+    pub fn weight(&self, i: usize) -> f64 {
+        match &self.weights {
+            Some(w) => f64::from(w[i]),
+            None => f64::from(u8::from(self.kept[i])),
+        }
     }
+
+    /// The final weights at full precision (the standard errors' own):
+    /// Huber's at the final parameters, or the weights of the last
+    /// reweighting for a fit with covariates (moved out: a second call
+    /// gives an empty vector). `m`, `f` are the samples the fit was made
+    /// on (read only for a static fit's Huber weights).
+    pub(crate) fn take_exact_weights(&mut self, m: &[[f64; 3]], f: &[f64]) -> Vec<f64> {
+        match &mut self.exact {
+            ExactWeights::Vector(w) => std::mem::take(w),
+            ExactWeights::Threshold { scale, c } => {
+                let ap = self.report.params.applier();
+                let (scale, c) = (*scale, *c);
+                (0..m.len())
+                    .into_par_iter()
+                    .map(|i| match (self.kept[i], scale) {
+                        (false, _) => 0.0,
+                        (true, None) => 1.0,
+                        (true, Some(s)) => huber_weight(ap.magnitude(m[i]) - f[i], s, c),
+                    })
+                    .collect()
+            }
+        }
+    }
+}
+
+/// Where [`RobustFit::exact_weights`] finds the weights.
+#[derive(Debug, Clone)]
+pub(crate) enum ExactWeights {
+    /// A static fit's: on the kept rows Huber's `min(1, c s/|r|)` at the
+    /// final parameters with the robust scale `s` of the last reweighting
+    /// (1 without Huber, `scale` `None`), 0 elsewhere.
+    Threshold {
+        /// The scale the last fit's Huber weights used.
+        scale: Option<f64>,
+        /// Huber's constant.
+        c: f64,
+    },
+    /// Stored: the weights of the last reweighting.
+    Vector(Vec<f64>),
+}
+
+/// The bounded lists of flagged samples: the `cap` largest residuals
+/// among the rows where `flagged` holds (largest first, ties in input
+/// order: the head of a stable sort of all of them), their count, and
+/// their count by weight tenths. One parallel pass; no list longer than
+/// twice `cap` per task exists.
+fn flagged_list(
+    n: usize,
+    flagged: &(dyn Fn(usize) -> bool + Sync),
+    flag: &(dyn Fn(usize) -> Flagged + Sync),
+    cap: usize,
+) -> (Vec<Flagged>, usize, [usize; 10]) {
+    let by_size = |a: &Flagged, b: &Flagged| {
+        b.residual
+            .abs()
+            .total_cmp(&a.residual.abs())
+            .then(a.index.cmp(&b.index))
+    };
+    let trim = |v: &mut Vec<Flagged>| {
+        if v.len() > cap {
+            if cap > 0 {
+                v.select_nth_unstable_by(cap - 1, by_size);
+            }
+            v.truncate(cap);
+        }
+    };
+    type Acc = (Vec<Flagged>, usize, [usize; 10]);
+    let (mut list, count, hist) = (0..n)
+        .into_par_iter()
+        .fold(
+            || (Vec::new(), 0, [0; 10]),
+            |mut acc: Acc, i| {
+                if flagged(i) {
+                    let x = flag(i);
+                    acc.1 += 1;
+                    acc.2[((x.weight * 10.0) as usize).min(9)] += 1;
+                    acc.0.push(x);
+                    if acc.0.len() >= 2 * cap.max(1) {
+                        trim(&mut acc.0);
+                    }
+                }
+                acc
+            },
+        )
+        .reduce(
+            || (Vec::new(), 0, [0; 10]),
+            |mut a: Acc, b: Acc| {
+                a.0.extend(b.0);
+                trim(&mut a.0);
+                a.1 += b.1;
+                for (x, y) in a.2.iter_mut().zip(b.2) {
+                    *x += y;
+                }
+                a
+            },
+        );
+    trim(&mut list);
+    list.sort_unstable_by(by_size);
+    (list, count, hist)
+}
+
+/// The summary's lists of a fit: the down-weighted kept rows (weight
+/// below 1) and the rejected ones (the rows `admits` admits that were not
+/// kept), bounded as [`RobustSummary`] says.
+#[allow(clippy::type_complexity)]
+fn flagged_lists(
+    n: usize,
+    kept: &[bool],
+    admits: &(dyn Fn(usize) -> bool + Sync),
+    flag: &(dyn Fn(usize) -> Flagged + Sync),
+    weight: &(dyn Fn(usize) -> f64 + Sync),
+) -> (
+    Vec<Flagged>,
+    Option<usize>,
+    Option<[usize; 10]>,
+    Vec<Flagged>,
+    Option<usize>,
+) {
+    let (down, down_n, hist) = flagged_list(
+        n,
+        &|i| kept[i] && weight(i) < 1.0,
+        flag,
+        MAX_LISTED_DOWNWEIGHTED,
+    );
+    let (rej, rej_n, _) = flagged_list(n, &|i| admits(i) && !kept[i], flag, MAX_LISTED_REJECTED);
+    let cut = down_n > down.len();
+    let rej_cut = rej_n > rej.len();
+    (
+        down,
+        cut.then_some(down_n),
+        cut.then_some(hist),
+        rej,
+        rej_cut.then_some(rej_n),
+    )
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -307,33 +531,38 @@ fn fit_robust_exact(
         residual: residuals[i],
         weight: weights[i],
     };
-    let by_size = |a: &Flagged, b: &Flagged| b.residual.abs().total_cmp(&a.residual.abs());
-    let mut downweighted: Vec<Flagged> = (0..n)
-        .filter(|&i| kept[i] && weights[i] < 1.0)
-        .map(flag)
-        .collect();
-    downweighted.sort_by(by_size);
-    let mut rejected: Vec<Flagged> = (0..n).filter(|&i| !kept[i]).map(flag).collect();
-    rejected.sort_by(by_size);
-    let method = match (robust.huber, robust.reject_sigma.is_some()) {
-        (true, true) => "huber+reject",
-        (true, false) => "huber",
-        (false, true) => "reject",
-        (false, false) => "none",
-    };
+    let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
+        flagged_lists(n, &kept, &|_| true, &flag, &|i| weights[i]);
     Ok(RobustFit {
         summary: RobustSummary {
-            method: method.into(),
+            method: method_name(robust).into(),
             scale: robust_scale(&kept_r),
             huber_c: robust.huber.then_some(robust.huber_c),
             reject_sigma: robust.reject_sigma,
             fits,
             downweighted,
+            downweighted_total,
+            downweighted_by_weight,
             rejected,
+            rejected_total,
         },
         report,
-        weights,
+        weights: robust
+            .huber
+            .then(|| weights.iter().map(|&w| f32_down(w)).collect()),
+        kept,
+        exact: ExactWeights::Vector(weights),
     })
+}
+
+/// The summary's name of the methods of `robust`.
+fn method_name(robust: &RobustOptions) -> &'static str {
+    match (robust.huber, robust.reject_sigma.is_some()) {
+        (true, true) => "huber+reject",
+        (true, false) => "huber",
+        (false, true) => "reject",
+        (false, false) => "none",
+    }
 }
 
 /// What a fit over the whole sample table needs to refit under new weights
@@ -375,8 +604,10 @@ impl Fitter<'_> {
     pub(crate) fn scale(&self, report: &FitReport, kept: &[bool]) -> Result<f64> {
         let n = self.m.len();
         let merge = |mut a: Window, b: Window| {
-            a.0 += b.0;
-            a.1.extend(b.1);
+            a.below += b.below;
+            a.inside.extend(b.inside);
+            a.core += b.core;
+            a.band.extend(b.band);
             a
         };
         self.with_residuals(report, |row| {
@@ -393,7 +624,7 @@ impl Fitter<'_> {
                 let pass = |block: &Block<'_>| {
                     problem.fold_residuals(
                         &report.internal,
-                        || (0, Vec::new()),
+                        Window::default,
                         |acc, start, r| block(acc, start, r),
                         merge,
                     )
@@ -410,17 +641,14 @@ impl Fitter<'_> {
                 let pass = |block: &Block<'_>| {
                     (0..n.div_ceil(RESIDUAL_BLOCK))
                         .into_par_iter()
-                        .fold(
-                            || (0, Vec::new()),
-                            |mut acc, b| {
-                                let start = b * RESIDUAL_BLOCK;
-                                let r: Vec<f64> =
-                                    (start..(start + RESIDUAL_BLOCK).min(n)).map(row).collect();
-                                block(&mut acc, start, &r);
-                                acc
-                            },
-                        )
-                        .reduce(|| (0, Vec::new()), merge)
+                        .fold(Window::default, |mut acc, b| {
+                            let start = b * RESIDUAL_BLOCK;
+                            let r: Vec<f64> =
+                                (start..(start + RESIDUAL_BLOCK).min(n)).map(row).collect();
+                            block(&mut acc, start, &r);
+                            acc
+                        })
+                        .reduce(Window::default, merge)
                 };
                 masked_scale(
                     &Residuals {
@@ -481,8 +709,17 @@ pub(crate) struct Residuals<'a> {
     pass: &'a (dyn Fn(&Block<'_>) -> Window + Sync),
 }
 
-/// A count of values below a window and the values inside it.
-type Window = (usize, Vec<f64>);
+/// What one pass of [`masked_median`] or [`masked_scale`] collects: a
+/// count of values below a window and the values inside it; for the
+/// fused median and MAD also a count of values surely near the median
+/// (`core`) and the values of the bands where the MAD's ranks may lie.
+#[derive(Default)]
+struct Window {
+    below: usize,
+    inside: Vec<f64>,
+    core: usize,
+    band: Vec<f64>,
+}
 
 /// What [`Residuals::pass`] calls for each block.
 type Block<'a> = dyn Fn(&mut Window, usize, &[f64]) + Sync + 'a;
@@ -527,16 +764,16 @@ fn masked_median(
                 if kept[start + j] {
                     let y = map(*x);
                     if y < lo {
-                        acc.0 += 1;
+                        acc.below += 1;
                     } else if y <= hi {
-                        acc.1.push(y);
+                        acc.inside.push(y);
                     }
                 }
             }
         })
     };
     if count < MEDIAN_DIRECT_BELOW {
-        let (_, mut all) = window(f64::NEG_INFINITY, f64::INFINITY);
+        let mut all = window(f64::NEG_INFINITY, f64::INFINITY).inside;
         return middle(&mut all, 0);
     }
     let step = (n / MEDIAN_PILOT).max(1);
@@ -551,16 +788,111 @@ fn masked_median(
     let found = (m >= 1024).then(|| {
         let d = 2.5 / (m as f64).sqrt();
         let at = |q: f64| pilot[((q * m as f64) as usize).min(m - 1)];
-        let (below, mut inside) = window(at(0.5 - d), at(0.5 + d));
+        let Window {
+            below, mut inside, ..
+        } = window(at(0.5 - d), at(0.5 + d));
         (below <= lo_rank && hi_rank < below + inside.len()).then(|| middle(&mut inside, below))
     });
     match found.flatten() {
         Some(med) => med,
         None => {
-            let (_, mut all) = window(f64::NEG_INFINITY, f64::INFINITY);
+            let mut all = window(f64::NEG_INFINITY, f64::INFINITY).inside;
             middle(&mut all, 0)
         }
     }
+}
+
+/// The value of ranks `lo_rank`, `hi_rank` (their mean when they differ)
+/// among values of which `offset` lie below `vals` (selected in place),
+/// when both ranks fall inside `vals`.
+fn middle_of(vals: &mut [f64], offset: usize, lo_rank: usize, hi_rank: usize) -> Option<f64> {
+    if offset > lo_rank || hi_rank >= offset + vals.len() {
+        return None;
+    }
+    let (_, a, _) = vals.select_nth_unstable_by(lo_rank - offset, f64::total_cmp);
+    let a = *a;
+    Some(if hi_rank == lo_rank {
+        a
+    } else {
+        let (_, b, _) = vals.select_nth_unstable_by(hi_rank - offset, f64::total_cmp);
+        0.5 * (a + *b)
+    })
+}
+
+/// [`masked_scale`]'s median and MAD in one pass over the residuals
+/// instead of two: the same values (the same selections among the same
+/// numbers), or `None` when the pilot's windows miss the middle ranks
+/// (then the two passes of [`masked_median`] decide).
+///
+/// A pilot of about [`MEDIAN_PILOT`] kept rows gives, as in
+/// [`masked_median`], a window `[a, b]` that holds the median `med`, and
+/// a window `[d_lo, d_hi]` of the deviations `|r − med_p|` from the
+/// pilot's median, widened by `b − a` so that it bounds `|r − med|`
+/// whatever `med` in `[a, b]` is. One pass then counts the values below
+/// `a` and collects those in `[a, b]` (the median), and counts the values
+/// in `(b − d_lo, a + d_lo)`, whose deviation from any `med` in `[a, b]`
+/// is below `d_lo`, and collects the others within `[a − d_hi, b + d_hi]`:
+/// every value whose deviation can be below `d_hi` and is not surely
+/// below `d_lo`. With `med` known, the deviations of the collected band
+/// give the MAD's ranks.
+fn fused_scale(res: &Residuals<'_>, kept: &[bool], count: usize) -> Option<f64> {
+    let n = res.n;
+    let (lo_rank, hi_rank) = ((count.max(1) - 1) / 2, count / 2);
+    let step = (n / MEDIAN_PILOT).max(1);
+    let mut pilot: Vec<f64> = (0..n)
+        .into_par_iter()
+        .step_by(step)
+        .filter(|&i| kept[i])
+        .map(|i| (res.row)(i))
+        .collect();
+    pilot.sort_unstable_by(f64::total_cmp);
+    let m = pilot.len();
+    if m < 1024 || !pilot.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let d = 2.5 / (m as f64).sqrt();
+    let q = |v: &[f64], p: f64| v[((p * m as f64) as usize).min(m - 1)];
+    let (a, b) = (q(&pilot, 0.5 - d), q(&pilot, 0.5 + d));
+    let med_p = q(&pilot, 0.5);
+    let mut dev: Vec<f64> = pilot.iter().map(|x| (x - med_p).abs()).collect();
+    dev.sort_unstable_by(f64::total_cmp);
+    let w = b - a;
+    let (d_lo, d_hi) = (q(&dev, 0.5 - d) - w, q(&dev, 0.5 + d) + w);
+    // The core must lie between the bands: its bounds in order.
+    if !(d_lo > 0.0 && b - d_lo < a + d_lo) {
+        return None;
+    }
+    let (core_lo, core_hi) = (b - d_lo, a + d_lo);
+    let (band_lo, band_hi) = (a - d_hi, b + d_hi);
+    let mut win = (res.pass)(&|acc: &mut Window, start: usize, r: &[f64]| {
+        for (j, &x) in r.iter().enumerate() {
+            if kept[start + j] {
+                if x < a {
+                    acc.below += 1;
+                } else if x <= b {
+                    acc.inside.push(x);
+                }
+                if x > core_lo && x < core_hi {
+                    acc.core += 1;
+                } else if x >= band_lo && x <= band_hi {
+                    acc.band.push(x);
+                }
+            }
+        }
+    });
+    let med = middle_of(&mut win.inside, win.below, lo_rank, hi_rank)?;
+    let mut below = win.core;
+    let mut near: Vec<f64> = Vec::with_capacity(win.band.len());
+    for x in win.band {
+        let y = (x - med).abs();
+        if y < d_lo {
+            below += 1;
+        } else if y <= d_hi {
+            near.push(y);
+        }
+    }
+    let mad = middle_of(&mut near, below, lo_rank, hi_rank)?;
+    Some(MAD_TO_SIGMA * mad)
 }
 
 /// [`robust_scale`] of the residuals of the samples where `kept` is true
@@ -568,6 +900,11 @@ fn masked_median(
 /// each by [`masked_median`]: two passes, no copy of the rows).
 fn masked_scale(res: &Residuals<'_>, kept: &[bool]) -> f64 {
     let count = kept.par_iter().filter(|&&k| k).count();
+    if count >= MEDIAN_DIRECT_BELOW {
+        if let Some(s) = fused_scale(res, kept, count) {
+            return s;
+        }
+    }
     let med = masked_median(res, kept, count, &|x| x);
     MAD_TO_SIGMA * masked_median(res, kept, count, &|x| (x - med).abs())
 }
@@ -603,25 +940,20 @@ pub(crate) fn fit_masked(
     let first_stages = start.stages.clone();
     let first_iterations = start.iterations;
     let static_rms = start.drift.as_ref().map(|d| d.static_rms);
-    let (mut report, fits, weights, known_scale) = if fitter.covariates.is_empty() {
+    let (mut report, fits, exact, known_scale) = if fitter.covariates.is_empty() {
         let (report, fits, huber_scale, known) =
             reweigh_static(fitter, start, &mut kept, allowed, robust)?;
         // The weights of the last fit's passes: Huber's at its optimum
-        // under the scale it was fitted with, 0 off the kept rows.
-        let weights = fitter.with_residuals(&report, |res| {
-            (0..n)
-                .into_par_iter()
-                .map(|i| match (kept[i], huber_scale) {
-                    (false, _) => 0.0,
-                    (true, None) => 1.0,
-                    (true, Some(s)) => huber_weight(res(i), s, robust.huber_c),
-                })
-                .collect::<Vec<f64>>()
-        })?;
-        (report, fits, weights, known)
+        // under the scale it was fitted with, 0 off the kept rows; not
+        // stored, computed from the residuals where needed.
+        let exact = ExactWeights::Threshold {
+            scale: huber_scale,
+            c: robust.huber_c,
+        };
+        (report, fits, exact, known)
     } else {
         let (report, fits, weights) = reweigh_general(fitter, start, &mut kept, allowed, robust)?;
-        (report, fits, weights, None)
+        (report, fits, ExactWeights::Vector(weights), None)
     };
     // The figures of the kept samples, unweighted, as the exact path's fit
     // of the kept subset reports them.
@@ -630,28 +962,55 @@ pub(crate) fn fit_masked(
         Some(s) => s,
         None => fitter.scale(&report, &kept)?,
     };
-    let (ss_after, ss_before) = fitter.with_residuals(&report, |res| {
-        // In fixed chunks merged in order: the same bits on any number of
-        // threads.
-        let (a, b) = crate::numeric::accumulate::chunked(
-            fitter.m,
-            || (0.0, 0.0),
-            |acc, start, chunk| {
-                for (j, x) in chunk.iter().enumerate() {
-                    let i = start + j;
-                    if kept[i] {
-                        let raw = crate::model::norm(*x) - fitter.f[i];
-                        acc.0 += res(i).powi(2);
-                        acc.1 += raw * raw;
+    // The kept samples' sums of squares and, for the summary of a Huber
+    // fit, the single-precision weights, in one pass over the residuals.
+    let huber_weights = summarize && robust.huber;
+    let (ss_after, ss_before, weights) = fitter.with_residuals(&report, |res| {
+        use crate::numeric::accumulate::CHUNK;
+        let (m, f) = (fitter.m, fitter.f);
+        // The sums of `chunk` (rows from `start`), writing the weights of
+        // its rows into `w` when given.
+        let sums = |start: usize, chunk: &[[f64; 3]], mut w: Option<&mut [f32]>| {
+            let mut acc = (0.0, 0.0);
+            for (j, x) in chunk.iter().enumerate() {
+                let i = start + j;
+                if kept[i] {
+                    let r = res(i);
+                    let raw = crate::model::norm(*x) - f[i];
+                    acc.0 += r * r;
+                    acc.1 += raw * raw;
+                    if let Some(w) = w.as_deref_mut() {
+                        w[j] = f32_down(final_weight(&exact, &kept, i, &|| r));
                     }
                 }
-            },
-            |x, y| {
-                x.0 += y.0;
-                x.1 += y.1;
-            },
-        );
-        (a, b)
+            }
+            acc
+        };
+        // In the fixed chunks of `accumulate::chunked`, merged in order:
+        // the same bits on any number of threads (and as that function).
+        let mut w32: Vec<f32> = if huber_weights {
+            vec![0.0; n]
+        } else {
+            Vec::new()
+        };
+        let parts: Vec<(f64, f64)> = if huber_weights {
+            w32.par_chunks_mut(CHUNK)
+                .zip(m.par_chunks(CHUNK))
+                .enumerate()
+                .map(|(c, (w, chunk))| sums(c * CHUNK, chunk, Some(w)))
+                .collect()
+        } else {
+            m.par_chunks(CHUNK)
+                .enumerate()
+                .map(|(c, chunk)| sums(c * CHUNK, chunk, None))
+                .collect()
+        };
+        let (mut a, mut b) = (0.0, 0.0);
+        for (x, y) in parts {
+            a += x;
+            b += y;
+        }
+        (a, b, huber_weights.then_some(w32))
     })?;
     finish(FitParts {
         report: &mut report,
@@ -663,8 +1022,34 @@ pub(crate) fn fit_masked(
         ss_before,
     });
     summary(
-        fitter, report, weights, &kept, allowed, lines, robust, summarize, fits, scale,
+        fitter, report, exact, kept, weights, allowed, lines, robust, summarize, fits, scale,
     )
+}
+
+/// The final weight of row `i` (kept or not by `kept`) by `exact`; `r`
+/// gives its residual, called only for a Huber weight.
+fn final_weight(exact: &ExactWeights, kept: &[bool], i: usize, r: &dyn Fn() -> f64) -> f64 {
+    match exact {
+        ExactWeights::Vector(w) => w[i],
+        ExactWeights::Threshold { scale, c } => match (kept[i], scale) {
+            (false, _) => 0.0,
+            (true, None) => 1.0,
+            (true, Some(s)) => huber_weight(r(), *s, *c),
+        },
+    }
+}
+
+/// `w` in single precision, rounded toward zero: a weight below 1 stays
+/// below 1 (the summary's test for a down-weighted sample), 0 and 1 stay
+/// exact.
+fn f32_down(w: f64) -> f32 {
+    let x = w as f32;
+    if f64::from(x) > w {
+        // x > w >= 0: the next f32 toward zero.
+        f32::from_bits(x.to_bits() - 1)
+    } else {
+        x
+    }
 }
 
 /// Relative change of the robust scale between two Huber refinements below
@@ -867,13 +1252,16 @@ fn finish(parts: FitParts<'_>) {
 }
 
 /// The [`RobustFit`] of a reweighted fit, with the lists of flagged
-/// samples when `summarize`.
+/// samples and the single-precision weights when `summarize` (a
+/// cross-validation fold needs neither: its `weights` are `None` and its
+/// lists empty).
 #[allow(clippy::too_many_arguments)]
 fn summary(
     fitter: &Fitter<'_>,
     report: FitReport,
-    weights: Vec<f64>,
-    kept: &[bool],
+    exact: ExactWeights,
+    kept: Vec<bool>,
+    weights: Option<Vec<f32>>,
     allowed: Option<&[bool]>,
     lines: Option<&[u64]>,
     robust: &RobustOptions,
@@ -883,58 +1271,46 @@ fn summary(
 ) -> Result<RobustFit> {
     let n = fitter.m.len();
     let admits = |i: usize| allowed.is_none_or(|a| a[i]);
-    let (downweighted, rejected) = if summarize {
+    let mut lists = Default::default();
+    if summarize {
         fitter.with_residuals(&report, |res| {
-            let flag = |i: usize| Flagged {
-                index: i,
-                line: lines.and_then(|l| l.get(i).copied()),
-                residual: res(i),
-                weight: weights[i],
+            let flag = |i: usize| {
+                let r = res(i);
+                Flagged {
+                    index: i,
+                    line: lines.and_then(|l| l.get(i).copied()),
+                    residual: r,
+                    weight: final_weight(&exact, &kept, i, &|| r),
+                }
             };
-            // Largest residual first, ties in input order (the order of a
-            // stable sort), without a stable sort's buffer of half the list.
-            let by_size = |a: &Flagged, b: &Flagged| {
-                b.residual
-                    .abs()
-                    .total_cmp(&a.residual.abs())
-                    .then(a.index.cmp(&b.index))
+            // Below 1 in single precision (rounded toward zero) exactly
+            // when below 1: no residual is computed but the flagged rows'.
+            let weight = |i: usize| match &weights {
+                Some(w) => f64::from(w[i]),
+                None => final_weight(&exact, &kept, i, &|| res(i)),
             };
-            // Collected into lists of their exact length (a list grown by
-            // doubling holds up to twice its rows, three times while it
-            // moves; a parallel collection, twice while it is joined).
-            let down_at = |i: usize| kept[i] && weights[i] < 1.0;
-            let rej_at = |i: usize| admits(i) && !kept[i];
-            let mut down: Vec<Flagged> =
-                Vec::with_capacity((0..n).into_par_iter().filter(|&i| down_at(i)).count());
-            down.extend((0..n).filter(|&i| down_at(i)).map(flag));
-            down.par_sort_unstable_by(by_size);
-            let mut rej: Vec<Flagged> =
-                Vec::with_capacity((0..n).into_par_iter().filter(|&i| rej_at(i)).count());
-            rej.extend((0..n).filter(|&i| rej_at(i)).map(flag));
-            rej.par_sort_unstable_by(by_size);
-            (down, rej)
-        })?
-    } else {
-        (Vec::new(), Vec::new())
-    };
-    let method = match (robust.huber, robust.reject_sigma.is_some()) {
-        (true, true) => "huber+reject",
-        (true, false) => "huber",
-        (false, true) => "reject",
-        (false, false) => "none",
-    };
+            lists = flagged_lists(n, &kept, &admits, &flag, &weight);
+        })?;
+    }
+    let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
+        lists;
     Ok(RobustFit {
         summary: RobustSummary {
-            method: method.into(),
+            method: method_name(robust).into(),
             scale,
             huber_c: robust.huber.then_some(robust.huber_c),
             reject_sigma: robust.reject_sigma,
             fits,
             downweighted,
+            downweighted_total,
+            downweighted_by_weight,
             rejected,
+            rejected_total,
         },
         report,
+        kept,
         weights,
+        exact,
     })
 }
 
@@ -1020,7 +1396,7 @@ mod tests {
                 top.contains(i),
                 "{i} not among the most down-weighted {top:?}"
             );
-            assert!(rob.weights[*i] < 0.05, "weight {}", rob.weights[*i]);
+            assert!(rob.weight(*i) < 0.05, "weight {}", rob.weight(*i));
         }
         assert!(rob.summary.fits > 2);
     }
@@ -1047,9 +1423,14 @@ mod tests {
             force: false,
         };
         let res = metrics::residuals(&report.params, &d.m, &d.f);
+        let n = d.m.len();
         for kept in [
-            vec![true; d.m.len()],
-            (0..d.m.len()).map(|i| i % 3 != 1).collect::<Vec<bool>>(),
+            vec![true; n],
+            (0..n).map(|i| i % 3 != 1).collect::<Vec<bool>>(),
+            // Skewed: the kept rows are mostly those with positive residuals.
+            (0..n).map(|i| res[i] > 0.0 || i % 7 == 1).collect(),
+            // An even count.
+            (0..n).map(|i| i != 17).collect(),
         ] {
             let got = fitter.scale(&report, &kept).unwrap();
             let r: Vec<f64> = (0..res.len())
@@ -1058,7 +1439,93 @@ mod tests {
                 .collect();
             let want = robust_scale(&r);
             assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
+            // The one-pass median and MAD: the same selections, the same
+            // value as the two passes and as the sort of the same residuals.
+            let count = kept.iter().filter(|&&k| k).count();
+            let row = |i: usize| res[i];
+            let pass = |block: &Block<'_>| {
+                res.par_chunks(RESIDUAL_BLOCK)
+                    .enumerate()
+                    .fold(Window::default, |mut acc, (b, r)| {
+                        block(&mut acc, b * RESIDUAL_BLOCK, r);
+                        acc
+                    })
+                    .reduce(Window::default, |mut a, b| {
+                        a.below += b.below;
+                        a.inside.extend(b.inside);
+                        a.core += b.core;
+                        a.band.extend(b.band);
+                        a
+                    })
+            };
+            let residuals = Residuals {
+                row: &row,
+                n,
+                pass: &pass,
+            };
+            let fused = fused_scale(&residuals, &kept, count).expect("the pilot's windows hold");
+            let med = masked_median(&residuals, &kept, count, &|x| x);
+            let two = MAD_TO_SIGMA * masked_median(&residuals, &kept, count, &|x| (x - med).abs());
+            assert_eq!(fused, two);
+            assert_eq!(fused, want);
         }
+        // A pilot unlike the kept rows (every pilot row kept, three in four
+        // of the others only with a positive residual): no value from the
+        // pilot's windows, and the two-pass fallback's value.
+        let kept: Vec<bool> = (0..n).map(|i| res[i] > 0.0 || i % 4 == 0).collect();
+        let got = fitter.scale(&report, &kept).unwrap();
+        let r: Vec<f64> = (0..n).filter(|&i| kept[i]).map(|i| res[i]).collect();
+        let want = robust_scale(&r);
+        assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
+    }
+
+    /// The bounded list is the head of the full list sorted largest
+    /// residual first (ties in input order), with the full count and a
+    /// histogram of all flagged rows' weights.
+    #[test]
+    fn flagged_list_is_the_head_of_the_sorted_list() {
+        let n = 200_003;
+        // Residuals with many ties (a few distinct magnitudes, both signs).
+        let res = |i: usize| ((i * 7919) % 613) as f64 * if i % 2 == 0 { 1.0 } else { -0.5 };
+        let flag = |i: usize| Flagged {
+            index: i,
+            line: Some(i as u64 + 2),
+            residual: res(i),
+            weight: 1.0 / (1.0 + res(i).abs()),
+        };
+        let flagged = |i: usize| i % 5 != 3 && res(i) != 0.0;
+        let mut all: Vec<Flagged> = (0..n).filter(|&i| flagged(i)).map(flag).collect();
+        all.sort_by(|a, b| b.residual.abs().total_cmp(&a.residual.abs()));
+        for cap in [0, 1, 1000, 50_000, n] {
+            let (list, count, hist) = flagged_list(n, &flagged, &flag, cap);
+            assert_eq!(count, all.len());
+            assert_eq!(list.len(), cap.min(all.len()));
+            assert_eq!(list[..], all[..list.len()], "cap {cap}");
+            assert_eq!(hist.iter().sum::<usize>(), count);
+            let below = all.iter().filter(|x| x.weight < 0.1).count();
+            assert_eq!(hist[0], below);
+        }
+    }
+
+    #[test]
+    fn single_precision_weights_stay_below_one() {
+        for w in [
+            0.0,
+            1.0,
+            0.5,
+            1.0 - 1e-9,
+            1.0 - 1e-12,
+            0.3,
+            1e-30,
+            0.999_999_97,
+        ] {
+            let x = f32_down(w);
+            assert!(f64::from(x) <= w, "{w}");
+            assert_eq!(f64::from(x) < 1.0, w < 1.0, "{w}");
+            assert!((f64::from(x) - w).abs() <= 1.2e-7 * w, "{w}");
+        }
+        assert_eq!(f32_down(0.0), 0.0);
+        assert_eq!(f32_down(1.0), 1.0);
     }
 
     #[test]
