@@ -563,6 +563,42 @@ fn collapse_error(spec: ModelSpec, n: usize, d: crate::calibrate::fit::Direction
     }
 }
 
+/// `auto`'s choice among the candidates whose rows `ran` lists (those
+/// cross-validated): the row of the one chosen by [`one_se_rule`] and the
+/// row of the lowest CV RMS. When none ran, the first refusal (poor
+/// coverage, undetermined drift), else every candidate's reason.
+fn pick_candidate(
+    rows: &[Candidate],
+    ran: &[usize],
+    first_refusal: Option<Error>,
+) -> Result<(usize, usize)> {
+    let table: Vec<(usize, f64, f64)> = ran
+        .iter()
+        .map(|&i| {
+            (
+                rows[i].n_params,
+                rows[i].cv_rms.unwrap_or(f64::INFINITY),
+                rows[i].cv_std_error.unwrap_or(0.0),
+            )
+        })
+        .collect();
+    let Some(pick) = one_se_rule(&table) else {
+        return Err(first_refusal.unwrap_or_else(|| {
+            Error::Numerical(format!(
+                "no candidate model could be fitted: {}",
+                rows.iter()
+                    .filter_map(|r| r.skipped.as_ref().map(|s| format!("{}: {s}", r.model)))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ))
+        }));
+    };
+    let best = (0..table.len())
+        .min_by(|&a, &b| table[a].1.total_cmp(&table[b].1))
+        .expect("pick exists, so some candidate ran");
+    Ok((ran[pick], ran[best]))
+}
+
 /// Index of the chosen candidate by the one-standard-error rule, from
 /// `(n_params, cv_rms, cv_se)` of the candidates that ran; `None` if none did.
 pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
@@ -891,34 +927,10 @@ fn calibrate_auto(
         }
     }
     let ran: Vec<usize> = (0..rows.len()).filter(|&i| fits[i].is_some()).collect();
-    let table: Vec<(usize, f64, f64)> = ran
-        .iter()
-        .map(|&i| {
-            (
-                rows[i].n_params,
-                rows[i].cv_rms.unwrap_or(f64::INFINITY),
-                rows[i].cv_std_error.unwrap_or(0.0),
-            )
-        })
-        .collect();
-    let Some(pick) = one_se_rule(&table) else {
-        return Err(first_refusal.unwrap_or_else(|| {
-            Error::Numerical(format!(
-                "no candidate model could be fitted: {}",
-                rows.iter()
-                    .filter_map(|r| r.skipped.as_ref().map(|s| format!("{}: {s}", r.model)))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            ))
-        }));
-    };
-    let best = (0..table.len())
-        .min_by(|&a, &b| table[a].1.total_cmp(&table[b].1))
-        .expect("pick exists, so some candidate ran");
-    let chosen = ran[pick];
+    let (chosen, best) = pick_candidate(&rows, &ran, first_refusal)?;
     let selection = Selection {
         chosen: rows[chosen].model.clone(),
-        best_cv: rows[ran[best]].model.clone(),
+        best_cv: rows[best].model.clone(),
         rule: "fewest parameters with CV RMS within one standard error of the lowest".into(),
         candidates: rows,
     };
@@ -1046,31 +1058,7 @@ fn calibrate_auto_drift(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<
         }
     }
     let ran: Vec<usize> = (0..rows.len()).filter(|&i| tried[i].is_some()).collect();
-    let table: Vec<(usize, f64, f64)> = ran
-        .iter()
-        .map(|&i| {
-            (
-                rows[i].n_params,
-                rows[i].cv_rms.unwrap_or(f64::INFINITY),
-                rows[i].cv_std_error.unwrap_or(0.0),
-            )
-        })
-        .collect();
-    let Some(pick) = one_se_rule(&table) else {
-        return Err(first_refusal.unwrap_or_else(|| {
-            Error::Numerical(format!(
-                "no candidate model could be fitted: {}",
-                rows.iter()
-                    .filter_map(|r| r.skipped.as_ref().map(|s| format!("{}: {s}", r.model)))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            ))
-        }));
-    };
-    let best = (0..table.len())
-        .min_by(|&a, &b| table[a].1.total_cmp(&table[b].1))
-        .expect("pick exists, so some candidate ran");
-    let chosen = ran[pick];
+    let (chosen, best) = pick_candidate(&rows, &ran, first_refusal)?;
     let refit = Job {
         se: options.se,
         ..tried[chosen].take().expect("chosen candidate ran")
@@ -1085,7 +1073,7 @@ fn calibrate_auto_drift(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<
     let mut order: Vec<usize> = (0..rows.len()).collect();
     order.sort_by_key(|&i| rows[i].n_params);
     let chosen_name = rows[chosen].model.clone();
-    let best_name = rows[ran[best]].model.clone();
+    let best_name = rows[best].model.clone();
     let candidates = order.into_iter().map(|i| rows[i].clone()).collect();
     cal.selection = Some(Selection {
         chosen: chosen_name,
