@@ -620,6 +620,20 @@ pub fn one_se_rule(rows: &[(usize, f64, f64)]) -> Option<usize> {
 /// from the data ([`crate::calibrate::extrapolation`]): a calibration
 /// extrapolated to directions the data did not see gets a marginal
 /// coverage finding.
+///
+/// ```
+/// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
+/// use fluxcal::{calibrate, CalibrateOptions, ModelChoice};
+///
+/// // 2000 readings of a simulated sensor in random orientations, 1 nT noise.
+/// let data = synthesize_random(&mag3300_params(), 2000, 49_000.0, 1.0, &mut rng(5));
+/// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Auto))?;
+/// let chosen = cal.selection.as_ref().expect("auto records its choice");
+/// assert_eq!(chosen.chosen, cal.report.model.to_string());
+/// assert!(cal.cv.is_some() && cal.report.rms_after < 2.0, "{}", cal.report.rms_after);
+/// assert!(cal.coverage.refusal().is_none());
+/// # Ok::<(), fluxcal::Error>(())
+/// ```
 pub fn calibrate<'a>(
     samples: impl Into<SampleView<'a>>,
     options: &CalibrateOptions,

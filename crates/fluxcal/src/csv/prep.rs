@@ -438,6 +438,18 @@ pub fn detect_stationary(table: &Samples, options: &StationaryOptions) -> Result
 ///
 /// `options.skip_bad` skips malformed rows (a row with a bad label cannot
 /// occur: any text is a label).
+///
+/// ```
+/// use fluxcal::csv::{prep::read_labelled, ReadOptions};
+///
+/// let path = std::env::temp_dir().join(format!("fluxcal-doc-labelled-{}.csv", std::process::id()));
+/// std::fs::write(&path, "position,x,y,z,f\nA,1,2,3,4\n,1,2,3,4\nB,5,6,7,8\n")?;
+/// let (samples, labels) = read_labelled(&path, &ReadOptions::default(), "position")?;
+/// assert_eq!(labels, ["A", "", "B"]);
+/// assert_eq!((samples.m[2], samples.lines[2]), ([5.0, 6.0, 7.0], 4));
+/// std::fs::remove_file(&path)?;
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn read_labelled(
     path: &Path,
     options: &ReadOptions,

@@ -403,6 +403,19 @@ struct Header<'a> {
 impl CalibrationFile {
     /// The calibration file of a checked calibration, with cross-validation,
     /// coverage, robust and selection figures in its `fit` section.
+    ///
+    /// ```
+    /// use fluxcal::sim::simulate::{mag3300_params, rng, synthesize_random};
+    /// use fluxcal::{calibrate, CalibrateOptions, CalibrationFile, ModelChoice, ModelSpec};
+    ///
+    /// let data = synthesize_random(&mag3300_params(), 500, 49_000.0, 1.0, &mut rng(2));
+    /// let cal = calibrate(&data, &CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR)))?;
+    /// let file = CalibrationFile::from_calibration(&cal, "nT", Some("run.csv"));
+    /// let fit = file.fit.as_ref().expect("a fitted file has its summary");
+    /// assert_eq!((fit.n, fit.input.as_deref()), (500, Some("run.csv")));
+    /// assert!(fit.cv.is_some() && fit.coverage.is_some());
+    /// # Ok::<(), fluxcal::Error>(())
+    /// ```
     pub fn from_calibration(
         cal: &Calibration,
         units: &str,
