@@ -2,11 +2,13 @@
 
 use anyhow::Result;
 use clap::Args;
+use fluxcal::csv::NamedColumn;
 use fluxcal::format::CalibrationFile;
 use fluxcal::model::covariate::{
     rms_after_drift, Covariate, CovariateKind, Outside, OutsideCounts,
 };
 use fluxcal::model::metrics;
+use fluxcal::Samples;
 use std::path::PathBuf;
 
 /// Evaluate a calibration on a CSV with a reference: RMS of |m| - F before
@@ -124,6 +126,19 @@ impl CovariateColumns {
         Ok(())
     }
 
+    /// The columns to read beside the samples for the covariates of `covs`
+    /// (none without covariates), in the units the file records.
+    pub fn columns(&self, covs: Option<&[Covariate]>) -> Vec<(CovariateKind, NamedColumn)> {
+        let covs = covs.unwrap_or(&[]);
+        covs.iter()
+            .zip(self.names(covs))
+            .map(|(c, name)| {
+                let unit = c.unit.clone();
+                (c.kind, NamedColumn { name, unit })
+            })
+            .collect()
+    }
+
     /// The column of each covariate of `covs`: the override or the file's.
     pub fn names(&self, covs: &[Covariate]) -> Vec<String> {
         covs.iter()
@@ -169,6 +184,20 @@ impl CovariateColumns {
     }
 }
 
+/// The values of each covariate of `covs`, read beside the samples of
+/// `table` ([`CovariateColumns::columns`]).
+pub fn covariate_values<'a>(covs: &[Covariate], table: &'a Samples) -> Vec<&'a [f64]> {
+    covs.iter()
+        .map(|c| {
+            let column = match c.kind {
+                CovariateKind::Temperature => &table.temperature,
+                CovariateKind::Time => &table.time,
+            };
+            column.as_ref().map_or(&[][..], |c| c.values.as_slice())
+        })
+        .collect()
+}
+
 /// Reads the calibration file of `eval`/`report` (refused when it is the
 /// input file), takes from it what the options leave unsaid (columns,
 /// reference, preamble, the readings' unit), checks the options against
@@ -201,7 +230,16 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         &mut args.input_args,
         &args.covariates,
     )?;
-    let (table, b_ref) = args.input_args.load_with_reference(&args.input)?;
+    let covs = cal.covariates.as_deref();
+    if covs.is_some_and(|c| !c.is_empty())
+        && (args.input_args.average_by.is_some() || args.input_args.detect_stationary)
+    {
+        anyhow::bail!("a calibration with covariates cannot be evaluated with --average-by or --detect-stationary yet");
+    }
+    let table = args
+        .input_args
+        .load(&args.input, &args.covariates.columns(covs))?;
+    let b_ref = table.reference.as_ref().map(|r| &r.values);
     let before = metrics::rms_before(&table.m, &table.f);
     let rotation = cal.alignment.as_ref().map(|a| a.matrix());
     // Vector RMS before and after (the calibration, then its alignment
@@ -216,22 +254,8 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
     let after = match &cal.covariates {
         None => metrics::rms_after(&cal.params, &table.m, &table.f),
         Some(covs) => {
-            if args.input_args.average_by.is_some() || args.input_args.detect_stationary {
-                anyhow::bail!("a calibration with covariates cannot be evaluated with --average-by or --detect-stationary yet");
-            }
             let names = args.covariates.names(covs);
-            let values = names
-                .iter()
-                .map(|n| {
-                    fluxcal::csv::read_column_at_lines(
-                        &args.input,
-                        args.input_args.skip_lines(),
-                        n,
-                        &table.lines,
-                    )
-                })
-                .collect::<fluxcal::Result<Vec<_>>>()?;
-            let refs: Vec<&[f64]> = values.iter().map(|v| v.as_slice()).collect();
+            let refs = covariate_values(covs, &table);
             let (rms, counts) = rms_after_drift(
                 &cal.params,
                 covs,

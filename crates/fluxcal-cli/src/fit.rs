@@ -9,11 +9,10 @@ use fluxcal::calibrate::select::{
     calibrate, CalibrateOptions, Calibration, CvPolicy, ModelChoice, DEFAULT_CV_LIMIT,
 };
 use fluxcal::calibrate::uncertainty::SeMethod;
-use fluxcal::csv;
+use fluxcal::csv::{self, NamedColumn};
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::model::Structure;
-use fluxcal::samples::{Column, VectorReference};
-use fluxcal::{LmOptions, ModelSpec, Samples};
+use fluxcal::{LmOptions, ModelSpec};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -181,35 +180,13 @@ impl CovariateArgs {
         out
     }
 
-    /// Reads the covariate columns on the lines of the samples in `table`
-    /// into it, and returns their specifications.
-    fn read(
-        &self,
-        path: &std::path::Path,
-        input: &crate::input::InputArgs,
-        table: &mut Samples,
-    ) -> Result<Vec<CovariateSpec>> {
-        let wanted = self.wanted();
-        if wanted.is_empty() {
-            return Ok(Vec::new());
-        }
-        if input.average_by.is_some() || input.detect_stationary {
-            return Err(crate::Usage("--temp-col/--time-col cannot be combined with --average-by or --detect-stationary yet".into()).into());
-        }
-        if path == std::path::Path::new(csv::STDIO) {
-            return Err(crate::Usage("--temp-col/--time-col read the covariate in a second pass and need a file, not standard input".into()).into());
-        }
-        let mut specs = Vec::new();
-        for (spec, name, unit) in wanted {
-            let values = csv::read_column_at_lines(path, input.skip_lines(), &name, &table.lines)?;
-            let column = Some(Column { name, unit, values });
-            match spec.kind {
-                CovariateKind::Temperature => table.temperature = column,
-                CovariateKind::Time => table.time = column,
-            }
-            specs.push(spec);
-        }
-        Ok(specs)
+    /// The covariate columns to read beside the samples, and their
+    /// specifications.
+    fn columns(&self) -> (Vec<(CovariateKind, NamedColumn)>, Vec<CovariateSpec>) {
+        self.wanted()
+            .into_iter()
+            .map(|(spec, name, unit)| ((spec.kind, NamedColumn { name, unit }), spec))
+            .unzip()
     }
 }
 
@@ -426,18 +403,8 @@ pub fn run(args: FitArgs) -> Result<()> {
         csv::ensure_distinct(out, &[&args.input])?;
     }
     let model = model_choice(&args)?;
-    let (mut table, b_ref) = args.input_args.load_with_reference(&args.input)?;
-    let covariates = args
-        .covariates
-        .read(&args.input, &args.input_args, &mut table)?;
-    table.reference = b_ref.map(|values| VectorReference {
-        values,
-        columns: args
-            .input_args
-            .ref_cols
-            .clone()
-            .expect("reference vectors come from --ref-cols"),
-    });
+    let (columns, covariates) = args.covariates.columns();
+    let table = args.input_args.load(&args.input, &columns)?;
     let split = if args.cv_blocks {
         Split::Blocks
     } else if args.cv_shuffle {

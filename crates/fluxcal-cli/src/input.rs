@@ -6,7 +6,8 @@ use crate::{ReferenceColumn, VectorColumns};
 use anyhow::{Context, Result};
 use clap::Args;
 use fluxcal::csv::prep::{self, Prepared, StationaryOptions};
-use fluxcal::csv::{self, Columns, ReadOptions};
+use fluxcal::csv::{self, Columns, NamedColumn, ReadOptions};
+use fluxcal::model::covariate::CovariateKind;
 use fluxcal::reference::{self, FieldValue, ReferenceSource, Site, Unit};
 use fluxcal::{Observer, Samples};
 use std::path::Path;
@@ -288,52 +289,13 @@ impl InputArgs {
         }
     }
 
-    /// [`InputArgs::load`], and with `--ref-cols` the reference vectors of
-    /// the rows read (the scalar reference `f` is then `|B_ref|`).
-    pub fn load_with_reference(&self, path: &Path) -> Result<(Samples, Option<Vec<[f64; 3]>>)> {
-        let Some(cols) = &self.ref_cols else {
-            return Ok((self.load(path)?, None));
+    /// With `--ref-cols`, the checks of the reference vectors read beside
+    /// the samples, whose magnitudes become the scalar reference `f`.
+    fn adopt_reference_vector(&self, path: &Path, table: &mut Samples) -> Result<()> {
+        let Some(r) = &table.reference else {
+            return Ok(());
         };
-        if let Some(c) = cols.iter().find(|c| self.vector.get().contains(c)) {
-            return Err(crate::Usage(format!(
-                "column '{}' is named both as a vector component (--cols) and as a reference component (--ref-cols)",
-                crate::short(c)
-            ))
-            .into());
-        }
-        if path == Path::new(csv::STDIO) {
-            let what = if self.adopted.contains(&"--ref-cols") {
-                "the calibration file's vector reference (layout.reference_columns; --field or --ref-col give another)"
-            } else {
-                "--ref-cols"
-            };
-            return Err(crate::Usage(format!(
-                "{what} reads the reference columns in a second pass and needs a file, not standard input"
-            ))
-            .into());
-        }
-        // The readings first (no scalar column: a placeholder magnitude),
-        // then the three reference columns on the same lines.
-        let options = ReadOptions {
-            columns: Columns {
-                vector: self.vector.get(),
-                reference: None,
-            },
-            field: Some(1.0),
-            skip_bad: self.skip_bad,
-            skip_lines: self.skip_lines(),
-            ..ReadOptions::default()
-        };
-        let mut table = csv::read_samples(path, &options)?;
-        crate::report_skipped_of(&table.skipped, table.skipped_rows);
-        let columns = cols
-            .iter()
-            .map(|c| csv::read_column_at_lines(path, self.skip_lines(), c, &table.lines))
-            .collect::<fluxcal::Result<Vec<Vec<f64>>>>()?;
-        let b: Vec<[f64; 3]> = (0..table.m.len())
-            .map(|k| [columns[0][k], columns[1][k], columns[2][k]])
-            .collect();
-        for (k, v) in b.iter().enumerate() {
+        for (k, v) in r.values.iter().enumerate() {
             let f = fluxcal::model::norm(*v);
             if !(f > 0.0 && f.is_finite()) {
                 anyhow::bail!(
@@ -343,15 +305,12 @@ impl InputArgs {
                     v[0],
                     v[1],
                     v[2],
-                    cols.join(",")
+                    r.columns.join(",")
                 );
             }
             table.f[k] = f;
         }
-        for w in reference::check_units(self.unit(), &table.m, &table.f, true) {
-            eprintln!("fluxcal: warning: {}", crate::in_flag_words(&w));
-        }
-        Ok((table, Some(b)))
+        Ok(())
     }
 
     /// The window of --detect-stationary.
@@ -441,23 +400,59 @@ impl InputArgs {
         Ok(())
     }
 
-    /// Reads the samples of `path`, warns about skipped rows and implausible
-    /// units, and averages positions when asked.
-    pub fn load(&self, path: &Path) -> Result<Samples> {
+    /// Reads the samples of `path` in one pass, with the covariate columns
+    /// `covariates` names and, with `--ref-cols`, the reference vectors
+    /// (whose magnitudes are then the scalar reference); warns about
+    /// skipped rows and implausible units, and averages positions when
+    /// asked (not with covariates or reference vectors).
+    pub fn load(
+        &self,
+        path: &Path,
+        covariates: &[(CovariateKind, NamedColumn)],
+    ) -> Result<Samples> {
         self.validate(&[])?;
         let reference_column = self.reference.get();
         if let Some(c) = self.vector.get().iter().find(|c| **c == reference_column) {
-            if self.field.is_none() && self.wmm.is_none() {
+            if self.field.is_none() && self.wmm.is_none() && self.ref_cols.is_none() {
                 return Err(crate::Usage(format!(
                     "column '{c}' is named both as a vector component (--cols) and as the reference (--ref-col)"
                 ))
                 .into());
             }
         }
-        let field = self.constant_field()?;
+        if let Some(c) = self
+            .ref_cols
+            .iter()
+            .flatten()
+            .find(|c| self.vector.get().contains(c))
+        {
+            return Err(crate::Usage(format!(
+                "column '{}' is named both as a vector component (--cols) and as a reference component (--ref-cols)",
+                crate::short(c)
+            ))
+            .into());
+        }
+        if !covariates.is_empty() && (self.average_by.is_some() || self.detect_stationary) {
+            return Err(crate::Usage("covariate columns (--temp-col/--time-col or the calibration file's) cannot be combined with --average-by or --detect-stationary yet".into()).into());
+        }
+        // With reference vectors the scalar reference is their magnitude: a
+        // placeholder until they are read.
+        let field = match self.ref_cols {
+            Some(_) => Some(1.0),
+            None => self.constant_field()?,
+        };
+        let covariate = |kind| {
+            covariates
+                .iter()
+                .find(|(k, _)| *k == kind)
+                .map(|(_, c)| c.clone())
+        };
         let columns = Columns {
             vector: self.vector.get(),
             reference: field.is_none().then_some(reference_column),
+            temperature: covariate(CovariateKind::Temperature),
+            time: covariate(CovariateKind::Time),
+            reference_vector: self.ref_cols.clone(),
         };
         let options = ReadOptions {
             columns,
@@ -487,9 +482,14 @@ impl InputArgs {
                 (table?, None)
             }
         };
+        let mut table = table;
         crate::report_skipped_of(&table.skipped, table.skipped_rows);
-        self.note_constant_field(path, field);
-        for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
+        self.adopt_reference_vector(path, &mut table)?;
+        let constant = field.is_some() && self.ref_cols.is_none();
+        if constant {
+            self.note_constant_field(path, field);
+        }
+        for w in reference::check_units(self.unit(), &table.m, &table.f, !constant) {
             eprintln!("fluxcal: warning: {}", crate::in_flag_words(&w));
         }
         let prepared = if let Some(labels) = labels {

@@ -4,8 +4,6 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use fluxcal::csv;
-use fluxcal::model::covariate::CovariateKind;
-use fluxcal::samples::{Column, VectorReference};
 use std::path::PathBuf;
 
 /// Write plots (scalar error per sample before/after, residual histogram,
@@ -49,38 +47,20 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
     )?;
     // A vector reference comes only from the file's layout (--ref-cols is
     // refused above): the scalar reference is then |B_ref|, as in the fit,
-    // and the page shows the vector RMS.
-    let (mut table, b_ref) = args.input_args.load_with_reference(&args.input)?;
-    // Errors that square to infinity have no RMS and no plot axis.
-    crate::eval::check_finite(&cal, &table, &args.input)?;
-    // The covariate columns the file names (or --temp-col/--time-col), on
-    // the lines read.
+    // and the page shows the vector RMS. The covariate columns the file
+    // names (or --temp-col/--time-col) are read beside the samples.
     let covs = cal.covariates.as_deref().unwrap_or(&[]);
     if !covs.is_empty()
         && (args.input_args.average_by.is_some() || args.input_args.detect_stationary)
     {
         anyhow::bail!("a calibration with covariates cannot be reported with --average-by or --detect-stationary yet");
     }
+    let table = args
+        .input_args
+        .load(&args.input, &args.covariates.columns(Some(covs)))?;
+    // Errors that square to infinity have no RMS and no plot axis.
+    crate::eval::check_finite(&cal, &table, &args.input)?;
     let names = args.covariates.names(covs);
-    for (c, name) in covs.iter().zip(&names) {
-        let column = Column {
-            values: csv::read_column_at_lines(
-                &args.input,
-                args.input_args.skip_lines(),
-                name,
-                &table.lines,
-            )?,
-            name: name.clone(),
-            unit: c.unit.clone(),
-        };
-        match c.kind {
-            CovariateKind::Temperature => table.temperature = Some(column),
-            CovariateKind::Time => table.time = Some(column),
-        }
-    }
-    if let (Some(values), Some(columns)) = (b_ref, args.input_args.ref_cols.clone()) {
-        table.reference = Some(VectorReference { values, columns });
-    }
     let input_name = args.input.display().to_string();
     let report = fluxcal::report::build(
         &cal,

@@ -134,6 +134,29 @@ fn fit_eval_apply_with_a_temperature_column() {
         err.contains("bad.csv:3: column 'temp': 'warm' is not a number"),
         "{err}"
     );
+    // The covariate is read in the readings' pass: with --skip-bad that row
+    // is skipped and counted like any malformed row, and standard input
+    // gives the file's fit.
+    let out = ok(bin()
+        .arg("fit")
+        .arg(&bad)
+        .args(["--temp-col", "temp", "--skip-bad", "--json"]));
+    let v = json(&out);
+    assert_eq!(
+        (v["n"].as_u64(), v["skipped_rows"].as_u64()),
+        (Some(1499), Some(1)),
+        "{v}"
+    );
+    let piped = common::with_stdin(
+        bin().args(["fit", "-", "--temp-col", "temp", "--json"]),
+        &std::fs::read(&fit_csv).unwrap(),
+    );
+    assert!(
+        piped.status.success(),
+        "{}",
+        String::from_utf8_lossy(&piped.stderr)
+    );
+    assert_eq!(json(&piped)["rms_after"].as_f64(), Some(rms));
     // Usage errors exit with 2.
     let out = bin()
         .arg("fit")

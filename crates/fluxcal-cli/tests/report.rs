@@ -112,7 +112,7 @@ fn report_writes_plots_and_a_self_contained_page() {
         "rejected",
         "Scalar error per sample",
         "the 3 the fit rejected marked ×",
-        "RMS after on the 397 samples the fit kept (3 rejected",
+        "RMS after on the 397 samples the fit kept (3 rejected beyond 5 robust σ)",
         "Linear, poly3 and the calibration",
         "Residual histogram",
         "Residual against each axis",

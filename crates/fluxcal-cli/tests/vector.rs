@@ -183,6 +183,31 @@ fn vector_reference_with_temperature_terms() {
     );
     assert!(t < 0.2 * s, "{s} -> {t}");
     assert!(drift["covariates"].is_array(), "{drift}");
+    // The reference vectors and the temperature are read in the readings'
+    // pass, so standard input gives the file's fit.
+    let text = std::fs::read(d.join("coil.csv")).unwrap();
+    let args = [
+        "fit",
+        "-",
+        "--ref-cols",
+        "bx,by,bz",
+        "--model",
+        "poly3",
+        "--json",
+        "--temp-col",
+        "T",
+        "--temp-terms",
+        "offset",
+        "--temp-unit",
+        "degC",
+    ];
+    let piped = common::with_stdin(bin().args(args), &text);
+    assert!(
+        piped.status.success(),
+        "{}",
+        String::from_utf8_lossy(&piped.stderr)
+    );
+    assert_eq!(json(&piped)["rms_vector_after"].as_f64(), Some(t));
 }
 
 #[test]

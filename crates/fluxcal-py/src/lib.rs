@@ -559,6 +559,7 @@ fn fit_many<'py>(
         columns: Columns {
             vector: cols.clone(),
             reference: field.is_none().then(|| ref_col.to_string()),
+            ..Columns::default()
         },
         field,
         skip_bad,
@@ -629,6 +630,7 @@ fn read_csv<'py>(
         columns: Columns {
             vector: columns(cols),
             reference: field.is_none().then(|| ref_col.to_string()),
+            ..Columns::default()
         },
         field,
         skip_bad,

@@ -20,16 +20,27 @@ pub const JSON_NAME: &str = "fuzz.json";
 
 /// Options chosen by the first byte, so one corpus covers the reader's
 /// branches: named or default columns, reference column or constant field,
-/// strict or `skip_bad`.
+/// strict or `skip_bad`, with or without a temperature column and a
+/// reference vector read beside the samples.
 fn options(selector: u8) -> ReadOptions {
-    let columns = if selector & 1 == 0 {
+    let mut columns = if selector & 1 == 0 {
         Columns::default()
     } else {
         Columns {
             vector: ["a", "b", "c"].map(String::from),
             reference: Some("x".into()),
+            ..Columns::default()
         }
     };
+    // Columns of the samples again: the corpus's headers have no others.
+    if selector & 8 != 0 {
+        columns.temperature = Some(fluxcal::csv::NamedColumn {
+            name: columns.reference.clone().unwrap_or_default(),
+            unit: "K".into(),
+        });
+        let [a, b, c] = columns.vector.clone();
+        columns.reference_vector = Some([c, b, a]);
+    }
     let field = (selector & 2 != 0).then_some(49_000.0);
     ReadOptions {
         columns: Columns {
@@ -73,6 +84,22 @@ fn check_table(options: &ReadOptions, table: &Table) {
         table.lines
     );
     assert!(table.lines.iter().all(|&l| l >= 2), "data starts at line 2");
+    // Columns read beside the samples: one finite value per sample.
+    let c = &options.columns;
+    assert_eq!(
+        table.temperature.as_ref().map(|t| t.values.len()),
+        c.temperature.as_ref().map(|_| n)
+    );
+    assert_eq!(
+        table.reference.as_ref().map(|r| r.values.len()),
+        c.reference_vector.as_ref().map(|_| n)
+    );
+    let temperature = table.temperature.iter().flat_map(|t| &t.values);
+    let reference = table
+        .reference
+        .iter()
+        .flat_map(|r| r.values.iter().flatten());
+    assert!(temperature.chain(reference).all(|v| v.is_finite()));
     if !options.skip_bad {
         assert!(table.skipped.is_empty());
     }

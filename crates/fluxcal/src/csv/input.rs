@@ -20,6 +20,15 @@ pub struct Columns {
     /// The reference magnitude; `None` when the reference is not in the file
     /// (a constant `--field` instead).
     pub reference: Option<String>,
+    /// A temperature column read on the same rows into
+    /// [`Samples::temperature`] (for a drift fit).
+    pub temperature: Option<NamedColumn>,
+    /// A time column read on the same rows into [`Samples::time`].
+    pub time: Option<NamedColumn>,
+    /// The three components of a vector reference, read on the same rows
+    /// into [`Samples::reference`]; each must be a finite number, as the
+    /// readings must.
+    pub reference_vector: Option<[String; 3]>,
 }
 
 impl Default for Columns {
@@ -27,8 +36,21 @@ impl Default for Columns {
         Columns {
             vector: ["x", "y", "z"].map(String::from),
             reference: Some("f".into()),
+            temperature: None,
+            time: None,
+            reference_vector: None,
         }
     }
+}
+
+/// A covariate column to read beside the samples: its header name and the
+/// unit its values are in (recorded with the fit, e.g. `"degC"`, `"s"`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NamedColumn {
+    /// The column's name in the header.
+    pub name: String,
+    /// The unit of its values.
+    pub unit: String,
 }
 
 /// How to read samples.

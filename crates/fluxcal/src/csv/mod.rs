@@ -25,14 +25,14 @@ pub use apply::{apply, ApplyDrift, ApplyOptions, ApplySummary, MAX_DIGITS, SKIPP
 pub(crate) use input::display;
 pub use input::{
     input_len, max_line_bytes, open_input, parse_field, read_json_text, set_max_line_bytes,
-    Columns, CsvInput, ReadOptions, Samples, SkippedRow, DEFAULT_MAX_LINE_BYTES, MAX_JSON_BYTES,
-    STDIO,
+    Columns, CsvInput, NamedColumn, ReadOptions, Samples, SkippedRow, DEFAULT_MAX_LINE_BYTES,
+    MAX_JSON_BYTES, STDIO,
 };
 pub use output::{
     ensure_distinct, ensure_distinct_all, remove_temporary_files, write_atomic, AtomicFile,
     OutputSet,
 };
-pub use read::{read_column_at_lines, read_samples, sample_columns, Source};
+pub use read::{read_samples, sample_columns, Source};
 
 #[cfg(test)]
 mod tests {
@@ -377,11 +377,22 @@ mod fast_equivalence {
             .prop_map(|(block, piece)| fast::Sizes { block, piece })
     }
 
+    /// Options by `selector`: reference column or constant field (bit 0),
+    /// `skip_bad` (bit 1), a temperature column and a reference vector read
+    /// beside the samples (bit 2; columns of the samples again, which only
+    /// needs both paths to read them alike).
     fn options(selector: u8) -> ReadOptions {
+        let beside = selector & 4 != 0;
         ReadOptions {
             columns: Columns {
                 vector: ["x", "y", "z"].map(String::from),
                 reference: (selector & 1 == 0).then(|| "f".to_string()),
+                temperature: beside.then(|| NamedColumn {
+                    name: "f".into(),
+                    unit: "K".into(),
+                }),
+                time: None,
+                reference_vector: beside.then(|| ["z", "x", "y"].map(String::from)),
             },
             field: (selector & 1 == 1).then_some(49_000.0),
             skip_bad: selector & 2 != 0,
@@ -397,9 +408,13 @@ mod fast_equivalence {
 
     /// The table's values to the bit (`PartialEq` on f64 says -0 == 0).
     fn bits(t: &Samples) -> Vec<u64> {
+        let temperature = t.temperature.iter().flat_map(|c| &c.values);
+        let reference = t.reference.iter().flat_map(|r| r.values.iter().flatten());
         t.m.iter()
             .flatten()
             .chain(&t.f)
+            .chain(temperature)
+            .chain(reference)
             .map(|v| v.to_bits())
             .collect()
     }
@@ -592,7 +607,7 @@ mod fast_equivalence {
         fn read_matches_csv_crate(
             text in csv_text(),
             sizes in sizes(),
-            selector in 0u8..4,
+            selector in 0u8..8,
             chunk in prop_oneof![Just(1usize), Just(5), Just(4096)],
             fail in prop::option::weighted(0.15, 0usize..400),
             (pre, k) in preamble(),

@@ -455,8 +455,15 @@ pub fn read_labelled(
     options: &ReadOptions,
     label_column: &str,
 ) -> Result<(Samples, Vec<String>)> {
-    let mut input = CsvInput::open_skipping(path, options.skip_lines)?;
     let cols = &options.columns;
+    // Averaging has no rule for covariates or a reference vector yet.
+    if cols.temperature.is_some() || cols.time.is_some() || cols.reference_vector.is_some() {
+        return Err(Error::option(
+            "columns",
+            "averaged positions cannot carry temperature, time or reference-vector columns yet",
+        ));
+    }
+    let mut input = CsvInput::open_skipping(path, options.skip_lines)?;
     let (idx, fidx) = super::sample_columns(&input, options)?;
     let lidx = input.column(label_column)?;
     let names: Vec<&str> = cols

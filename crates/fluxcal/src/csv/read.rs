@@ -5,6 +5,7 @@
 use super::fast;
 use super::input::*;
 use crate::error::{Error, Result};
+use crate::samples::{Column, VectorReference};
 use rayon::prelude::*;
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -148,6 +149,8 @@ pub(super) struct ParsedPart {
     pub(super) m: Vec<[f64; 3]>,
     pub(super) f: Vec<f64>,
     pub(super) lines: Vec<u64>,
+    /// The [`Beside`] columns' values, row after row.
+    pub(super) beside: Vec<f64>,
     pub(super) problems: Vec<RowProblem>,
 }
 
@@ -157,7 +160,110 @@ impl ParsedPart {
             m: Vec::with_capacity(n),
             f: Vec::with_capacity(n),
             lines: Vec::with_capacity(n),
+            beside: Vec::new(),
             problems: Vec::new(),
+        }
+    }
+}
+
+/// The columns read on the same rows as the samples
+/// ([`Columns::temperature`], [`Columns::time`],
+/// [`Columns::reference_vector`], in that order): their indices in the
+/// record, and the values kept so far, one vector per column kind.
+#[derive(Default)]
+pub(super) struct Beside {
+    pub(super) idx: Vec<usize>,
+    temperature: Option<Vec<f64>>,
+    time: Option<Vec<f64>>,
+    reference: Option<Vec<[f64; 3]>>,
+}
+
+/// At most five columns are read beside the samples (temperature, time,
+/// three reference components).
+pub(super) const MAX_BESIDE: usize = 5;
+
+impl Beside {
+    /// The columns `cols` names beside the samples, found in `input`'s
+    /// header, with their names appended to `names` (for messages).
+    pub(super) fn new<'a>(
+        input: &CsvInput,
+        cols: &'a Columns,
+        names: &mut Vec<&'a str>,
+    ) -> Result<Beside> {
+        let mut b = Beside::default();
+        let mut add = |name: &'a str| -> Result<()> {
+            b.idx.push(input.column(name)?);
+            names.push(name);
+            Ok(())
+        };
+        if let Some(c) = &cols.temperature {
+            add(&c.name)?;
+        }
+        if let Some(c) = &cols.time {
+            add(&c.name)?;
+        }
+        if let Some(r) = &cols.reference_vector {
+            for c in r {
+                add(c)?;
+            }
+        }
+        b.temperature = cols.temperature.as_ref().map(|_| Vec::new());
+        b.time = cols.time.as_ref().map(|_| Vec::new());
+        b.reference = cols.reference_vector.as_ref().map(|_| Vec::new());
+        Ok(b)
+    }
+
+    /// Keeps the values of the rows in `flat` (row after row, in the order
+    /// of `idx`).
+    fn extend(&mut self, flat: &[f64]) {
+        let w = self.idx.len();
+        if w == 0 {
+            return;
+        }
+        for row in flat.chunks_exact(w) {
+            let mut k = 0;
+            if let Some(t) = &mut self.temperature {
+                t.push(row[k]);
+                k += 1;
+            }
+            if let Some(t) = &mut self.time {
+                t.push(row[k]);
+                k += 1;
+            }
+            if let Some(r) = &mut self.reference {
+                r.push([row[k], row[k + 1], row[k + 2]]);
+            }
+        }
+    }
+
+    fn reserve_exact(&mut self, n: usize) {
+        for v in [&mut self.temperature, &mut self.time]
+            .into_iter()
+            .flatten()
+        {
+            v.reserve_exact(n);
+        }
+        if let Some(r) = &mut self.reference {
+            r.reserve_exact(n);
+        }
+    }
+
+    /// Moves the values into `table`'s columns.
+    fn finish(self, cols: &Columns, table: &mut Samples) {
+        let column = |c: &Option<NamedColumn>, values: Option<Vec<f64>>| {
+            Some(Column {
+                name: c.as_ref()?.name.clone(),
+                unit: c.as_ref()?.unit.clone(),
+                values: values?,
+            })
+        };
+        table.temperature = column(&cols.temperature, self.temperature);
+        table.time = column(&cols.time, self.time);
+        if let (Some(columns), Some(values)) = (&cols.reference_vector, self.reference) {
+            table.reference = Some(VectorReference {
+                values,
+                columns: columns.clone(),
+            });
         }
     }
 }
@@ -257,6 +363,7 @@ pub(super) fn read_samples_with_progress_from(
 /// been reserved.
 pub(super) struct Filling<'a> {
     pub(super) table: Samples,
+    pub(super) beside: Beside,
     pub(super) reserved: bool,
     pub(super) file_len: Option<u64>,
     pub(super) path: &'a Path,
@@ -277,6 +384,7 @@ impl Filling<'_> {
             self.table.m.reserve_exact(estimate);
             self.table.f.reserve_exact(estimate);
             self.table.lines.reserve_exact(estimate);
+            self.beside.reserve_exact(estimate);
         }
     }
 
@@ -304,6 +412,8 @@ pub(super) struct FastPart {
     pub(super) m: Vec<[f64; 3]>,
     pub(super) f: Vec<f64>,
     pub(super) lines: Vec<u64>,
+    /// The [`Beside`] columns' values, row after row.
+    pub(super) beside: Vec<f64>,
     /// Line, index into the column names, message.
     pub(super) problems: Vec<(u64, usize, String)>,
 }
@@ -314,6 +424,7 @@ impl FastPart {
         self.m.clear();
         self.f.clear();
         self.lines.clear();
+        self.beside.clear();
         self.problems.clear();
     }
 }
@@ -334,14 +445,19 @@ pub(super) fn read_samples_impl(
     let base = input.base;
     let cols = &options.columns;
     let (idx, fidx) = sample_columns(&input, options)?;
-    let names: Vec<&str> = cols
+    let mut names: Vec<&str> = cols
         .vector
         .iter()
         .map(String::as_str)
         .chain(cols.reference.as_deref())
         .collect();
+    // The beside columns' names follow in `names`, from index `first`.
+    let first = names.len();
+    let beside = Beside::new(&input, cols, &mut names)?;
+    let bidx = beside.idx.clone();
     let mut fill = Filling {
         table: Samples::default(),
+        beside,
         reserved: false,
         file_len,
         path,
@@ -358,6 +474,7 @@ pub(super) fn read_samples_impl(
             &idx,
             fidx,
             field,
+            (&bidx, first),
             &names,
             &mut fill,
             &|b| b + base,
@@ -365,7 +482,7 @@ pub(super) fn read_samples_impl(
         )?,
         Ok(blocks) => {
             let mut wanted = vec![false; blocks.width()];
-            for k in idx.iter().chain(&fidx) {
+            for k in idx.iter().chain(&fidx).chain(&bidx) {
                 wanted[*k] = true;
             }
             // A field's value: the scan's, or (when it is not a plain
@@ -406,9 +523,17 @@ pub(super) fn read_samples_impl(
                         },
                         None => field,
                     };
+                    let mut extra = [0.0; MAX_BESIDE];
+                    for (i, &j) in bidx.iter().enumerate() {
+                        match value(bytes, ends, values, j) {
+                            Ok(v) => extra[i] = v,
+                            Err(e) => return out.problems.push((line, first + i, e)),
+                        }
+                    }
                     out.m.push(m);
                     out.f.push(f);
                     out.lines.push(line);
+                    out.beside.extend_from_slice(&extra[..bidx.len()]);
                 })?;
                 Ok((out, breaks))
             };
@@ -431,6 +556,7 @@ pub(super) fn read_samples_impl(
                     t.f.extend_from_slice(&p.f);
                     let base = first_line + before;
                     t.lines.extend(p.lines.iter().map(|l| base + l));
+                    fill.beside.extend(&p.beside);
                     p.clear();
                     pool.give(p);
                 }
@@ -445,6 +571,7 @@ pub(super) fn read_samples_impl(
                     &idx,
                     fidx,
                     field,
+                    (&bidx, first),
                     &names,
                     &mut fill,
                     &at,
@@ -453,7 +580,8 @@ pub(super) fn read_samples_impl(
             }
         }
     }
-    let table = fill.table;
+    let mut table = fill.table;
+    fill.beside.finish(cols, &mut table);
     if table.m.is_empty() {
         let what = if table.skipped_rows == 0 {
             "the file has a header but no data rows".to_string()
@@ -474,14 +602,16 @@ pub(super) fn read_exact(
     idx: &[usize; 3],
     fidx: Option<usize>,
     field: f64,
+    (bidx, first): (&[usize], usize),
     names: &[&str],
     fill: &mut Filling,
     at: &dyn Fn(u64) -> u64,
     progress: &mut dyn FnMut(u64),
 ) -> Result<()> {
-    // One row: the three readings and the reference, or the column (index
-    // into `names`) and what is wrong.
-    let parse_row = |rec: &csv::ByteRecord| -> Result<([f64; 3], f64), (usize, String)> {
+    // One row: the three readings, the reference and the beside columns'
+    // values, or the column (index into `names`) and what is wrong.
+    type Row = ([f64; 3], f64, [f64; MAX_BESIDE]);
+    let parse_row = |rec: &csv::ByteRecord| -> Result<Row, (usize, String)> {
         let mut m = [0.0; 3];
         for i in 0..3 {
             m[i] = parse_field(&rec[idx[i]]).map_err(|e| (i, e))?;
@@ -496,7 +626,11 @@ pub(super) fn read_exact(
             }
             None => field,
         };
-        Ok((m, f))
+        let mut extra = [0.0; MAX_BESIDE];
+        for (i, &j) in bidx.iter().enumerate() {
+            extra[i] = parse_field(&rec[j]).map_err(|e| (first + i, e))?;
+        }
+        Ok((m, f, extra))
     };
     let process = |records: &[csv::ByteRecord]| -> Vec<ParsedPart> {
         records
@@ -507,10 +641,11 @@ pub(super) fn read_exact(
                 for (j, rec) in part.iter().enumerate() {
                     let line = record_line(rec);
                     match parse_row(rec) {
-                        Ok((m, f)) => {
+                        Ok((m, f, extra)) => {
                             out.m.push(m);
                             out.f.push(f);
                             out.lines.push(line);
+                            out.beside.extend_from_slice(&extra[..bidx.len()]);
                         }
                         Err((col, message)) => out.problems.push(RowProblem {
                             index: c * PART + j,
@@ -543,6 +678,7 @@ pub(super) fn read_exact(
             t.m.extend_from_slice(&p.m);
             t.f.extend_from_slice(&p.f);
             t.lines.extend_from_slice(&p.lines);
+            fill.beside.extend(&p.beside);
         }
         progress(bytes);
         Ok(())
@@ -639,57 +775,4 @@ pub fn read_samples(source: impl Into<Source>, options: &ReadOptions) -> Result<
             &mut progress,
         ),
     }
-}
-
-/// The numbers of column `name` on the given file lines of `path` (the
-/// `lines` of a [`Samples`] read from it, ascending), for a covariate
-/// column read beside the samples: a second pass over the file, so that
-/// the samples' reader stays as it is. A missing column, a line the file
-/// does not have, or a field that is not a finite number is an error naming
-/// the file, line and column.
-pub fn read_column_at_lines(
-    path: &Path,
-    skip_lines: u64,
-    name: &str,
-    lines: &[u64],
-) -> Result<Vec<f64>> {
-    let mut input = CsvInput::open_skipping(path, skip_lines)?;
-    let col = input.column(name)?;
-    let mut out = Vec::with_capacity(lines.len());
-    let mut rec = csv::ByteRecord::new();
-    let mut want = lines.iter().copied().peekable();
-    while let Some(&next) = want.peek() {
-        if !input.next_record(&mut rec)? {
-            return Err(data_err(
-                path,
-                next,
-                Some(name),
-                "the file ended before this line (did it change since it was read?)",
-            ));
-        }
-        let line = record_line(&rec);
-        if line < next {
-            continue;
-        }
-        if line > next {
-            return Err(data_err(
-                path,
-                next,
-                Some(name),
-                "no record starts on this line (did the file change since it was read?)",
-            ));
-        }
-        let field = rec.get(col).ok_or_else(|| {
-            data_err(
-                path,
-                line,
-                Some(name),
-                "the row has no field in this column",
-            )
-        })?;
-        let v = parse_field(field).map_err(|m| data_err(path, line, Some(name), m))?;
-        out.push(v);
-        want.next();
-    }
-    Ok(out)
 }

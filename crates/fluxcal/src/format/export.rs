@@ -583,13 +583,13 @@ pub fn export(cal: &CalibrationFile, options: &ExportOptions) -> Result<String> 
         );
         let _ = writeln!(
             s,
-            "{c1}   {arg} clamped to the fitted range {} to {} first (as fluxcal apply's default",
+            "{c1}   {arg} clamped to the fitted range {} to {} first (as fluxcal apply does by",
             lit(c.range[0]),
             lit(c.range[1])
         );
         let _ = writeln!(
             s,
-            "{c1}   --outside clamp); offset_i += sum_p d_i[p-1] u^p; k_i[0] *= 1 + sum_p s_i[p-1] u^p."
+            "{c1}   default); offset_i += sum_p d_i[p-1] u^p; k_i[0] *= 1 + sum_p s_i[p-1] u^p."
         );
     }
     let _ = writeln!(s, "{c1} Self-contained: no headers, crates or libraries.");

@@ -833,9 +833,16 @@ fn html_page(
         escape(input),
     );
     if let Some(k) = fig.rms_after_kept {
+        // The threshold the file records, in the library's words (the
+        // report is read by users of every front end).
+        let beyond = fit
+            .and_then(|f| f.robust.as_ref())
+            .and_then(|r| r.reject_sigma)
+            .map(|k| format!(" beyond {k} robust σ"))
+            .unwrap_or_default();
         let _ = writeln!(
             h,
-            "<tr><th class=\"l\">RMS after on the {} samples the fit kept ({} rejected, --reject-sigma)</th><td>{k:.4} {u}</td></tr>",
+            "<tr><th class=\"l\">RMS after on the {} samples the fit kept ({} rejected{beyond})</th><td>{k:.4} {u}</td></tr>",
             n - fig.rejected,
             fig.rejected
         );

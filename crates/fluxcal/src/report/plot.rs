@@ -249,7 +249,7 @@ where
             .map_err(plot_err)?;
         if !in_caption {
             series
-                .label("rejected (--reject-sigma), at the edge when beyond")
+                .label("rejected by the fit, at the edge when beyond")
                 .legend(move |(x, y)| Cross::new((x + 10, y), 4, red.stroke_width(2)));
         }
         // A mark drawn at the edge says how far beyond it is.
@@ -1309,7 +1309,7 @@ mod tests {
             texts(&svg)
         );
         // No legend box: the only labels are the captions.
-        assert!(!svg.contains("rejected (--reject-sigma)"));
+        assert!(!svg.contains("rejected by the fit"));
         // Without a given RMS the legend says the RMS of the kept values.
         let own = scalar_error_svg(&ScalarErrors {
             before: &before,
