@@ -289,30 +289,6 @@ impl InputArgs {
         }
     }
 
-    /// With `--ref-cols`, the checks of the reference vectors read beside
-    /// the samples, whose magnitudes become the scalar reference `f`.
-    fn adopt_reference_vector(&self, path: &Path, table: &mut Samples) -> Result<()> {
-        let Some(r) = &table.reference else {
-            return Ok(());
-        };
-        for (k, v) in r.values.iter().enumerate() {
-            let f = fluxcal::model::norm(*v);
-            if !(f > 0.0 && f.is_finite()) {
-                anyhow::bail!(
-                    "{}: line {}: the reference vector ({}, {}, {}) in columns {} has no usable magnitude ({f})",
-                    path.display(),
-                    table.lines[k],
-                    v[0],
-                    v[1],
-                    v[2],
-                    r.columns.join(",")
-                );
-            }
-            table.f[k] = f;
-        }
-        Ok(())
-    }
-
     /// The window of --detect-stationary.
     fn window(&self) -> usize {
         self.still_window
@@ -435,10 +411,10 @@ impl InputArgs {
         if !covariates.is_empty() && (self.average_by.is_some() || self.detect_stationary) {
             return Err(crate::Usage("covariate columns (--temp-col/--time-col or the calibration file's) cannot be combined with --average-by or --detect-stationary yet".into()).into());
         }
-        // With reference vectors the scalar reference is their magnitude: a
-        // placeholder until they are read.
+        // With reference vectors the scalar reference is their magnitude
+        // (the reader's rule when no column or constant is named).
         let field = match self.ref_cols {
-            Some(_) => Some(1.0),
+            Some(_) => None,
             None => self.constant_field()?,
         };
         let covariate = |kind| {
@@ -449,7 +425,7 @@ impl InputArgs {
         };
         let columns = Columns {
             vector: self.vector.get(),
-            reference: field.is_none().then_some(reference_column),
+            reference: (field.is_none() && self.ref_cols.is_none()).then_some(reference_column),
             temperature: covariate(CovariateKind::Temperature),
             time: covariate(CovariateKind::Time),
             reference_vector: self.ref_cols.clone(),
@@ -482,14 +458,9 @@ impl InputArgs {
                 (table?, None)
             }
         };
-        let mut table = table;
         crate::report_skipped_of(&table.skipped, table.skipped_rows);
-        self.adopt_reference_vector(path, &mut table)?;
-        let constant = field.is_some() && self.ref_cols.is_none();
-        if constant {
-            self.note_constant_field(path, field);
-        }
-        for w in reference::check_units(self.unit(), &table.m, &table.f, !constant) {
+        self.note_constant_field(path, field);
+        for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
             eprintln!("fluxcal: warning: {}", crate::in_flag_words(&w));
         }
         let prepared = if let Some(labels) = labels {

@@ -16,7 +16,7 @@ use errors::{guarded, Failure, InputError};
 use fluxcal::calibrate::crossval::{CvOptions, Split};
 use fluxcal::calibrate::robust::RobustOptions;
 use fluxcal::calibrate::select::{CalibrateOptions, CvPolicy, ModelChoice};
-use fluxcal::csv::{Columns, ReadOptions};
+use fluxcal::csv::{Columns, NamedColumn, ReadOptions};
 use fluxcal::format::CalibrationFile;
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::reference::{FieldValue, ReferenceSource};
@@ -465,8 +465,17 @@ enum Job<'py> {
 ///     CSV files: lines before the header to ignore.
 /// skip_bad : bool, default False
 ///     CSV files: skip malformed rows instead of failing the sensor.
-/// Other arguments are those of `fit`, the same for every sensor
-/// (temperature and time drifts are fitted by `fit` only).
+/// temperature, time : str, optional
+///     CSV files: the column of a temperature or time covariate, read in
+///     the same pass as the readings, fitted with `temp_order`,
+///     `temp_terms`, `temp_unit` (`time_*`) as `fit` and `fluxcal fit
+///     --temp-col` do. Array inputs with a covariate are an InputError
+///     (fit them one at a time with `fit`).
+/// ref_vector : (str, str, str), optional
+///     CSV files: the three columns of a vector reference, as `fluxcal fit
+///     --ref-cols`; its magnitude is the scalar reference unless `field` is
+///     given.
+/// Other arguments are those of `fit`, the same for every sensor.
 ///
 /// Returns
 /// -------
@@ -482,8 +491,9 @@ enum Job<'py> {
 /// --------
 /// >>> results = fluxcal.fit_many(sorted(glob.glob("fleet/*.csv")), model="poly3")
 /// >>> failed = [r for r in results if isinstance(r, fluxcal.Error)]
+/// >>> warm = fluxcal.fit_many(paths, model="poly3", temperature="T", temp_unit="degC")
 #[pyfunction]
-#[pyo3(signature = (inputs, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, cv_shuffle=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", skip_lines=0, skip_bad=false))]
+#[pyo3(signature = (inputs, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, cv_shuffle=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", skip_lines=0, skip_bad=false, temperature=None, time=None, ref_vector=None, temp_order=1, temp_terms="offset,scale", temp_unit="K", time_order=1, time_terms="offset,scale", time_unit="s"))]
 #[allow(clippy::too_many_arguments)]
 fn fit_many<'py>(
     py: Python<'py>,
@@ -503,8 +513,17 @@ fn fit_many<'py>(
     ref_col: &str,
     skip_lines: u64,
     skip_bad: bool,
+    temperature: Option<String>,
+    time: Option<String>,
+    ref_vector: Option<(String, String, String)>,
+    temp_order: usize,
+    temp_terms: &str,
+    temp_unit: &str,
+    time_order: usize,
+    time_terms: &str,
+    time_unit: &str,
 ) -> PyResult<Vec<Py<PyAny>>> {
-    let options = calibrate_options(
+    let mut options = calibrate_options(
         model,
         robust,
         reject_sigma,
@@ -516,6 +535,46 @@ fn fit_many<'py>(
     )?;
     let units = unit_name(units)?;
     let cols = columns(cols);
+    // The covariates and the reference vector come from CSV columns, read
+    // beside the readings.
+    let mut beside = Columns::default();
+    for (kind, name, order, terms, unit) in [
+        (
+            CovariateKind::Temperature,
+            &temperature,
+            temp_order,
+            temp_terms,
+            temp_unit,
+        ),
+        (
+            CovariateKind::Time,
+            &time,
+            time_order,
+            time_terms,
+            time_unit,
+        ),
+    ] {
+        let Some(name) = name else { continue };
+        let terms: DriftTerms = terms.parse().map_err(|e| errors::to_py(&e))?;
+        options
+            .covariates
+            .push(CovariateSpec { kind, order, terms });
+        let column = Some(NamedColumn {
+            name: name.clone(),
+            unit: unit.to_string(),
+        });
+        match kind {
+            CovariateKind::Temperature => beside.temperature = column,
+            CovariateKind::Time => beside.time = column,
+        }
+    }
+    beside.reference_vector = ref_vector.map(|(x, y, z)| [x, y, z]);
+    let columns_only = (!options.covariates.is_empty() || beside.reference_vector.is_some())
+        .then(|| {
+            InputError::new_err(
+                "temperature=, time= and ref_vector= name columns of CSV files: fit arrays with drifts or a vector reference one at a time with fluxcal.fit",
+            )
+        });
     let os_pathlike = py.import("os")?.getattr("PathLike")?;
     let mut jobs = Vec::new();
     for item in inputs.try_iter()? {
@@ -523,6 +582,8 @@ fn fit_many<'py>(
         let job =
             if item.is_instance_of::<pyo3::types::PyString>() || item.is_instance(&os_pathlike)? {
                 Job::File(item.extract::<PathBuf>()?)
+            } else if let Some(e) = &columns_only {
+                Job::Bad(e.clone_ref(py))
             } else if item.is_instance_of::<pyo3::types::PyTuple>() {
                 match item.extract::<(Bound<'py, PyAny>, Bound<'py, PyAny>)>() {
                     Ok((m, f)) => match samples(&m, Some(&f), None, &cols, ref_col) {
@@ -555,11 +616,14 @@ fn fit_many<'py>(
             Job::Bad(_) => Work::Bad,
         })
         .collect();
+    // With a vector reference and no field its magnitude is the scalar
+    // reference (the reader's rule when no column is named).
+    let reference = field.is_none() && beside.reference_vector.is_none();
     let read = ReadOptions {
         columns: Columns {
             vector: cols.clone(),
-            reference: field.is_none().then(|| ref_col.to_string()),
-            ..Columns::default()
+            reference: reference.then(|| ref_col.to_string()),
+            ..beside
         },
         field,
         skip_bad,

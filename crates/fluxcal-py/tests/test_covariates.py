@@ -92,3 +92,30 @@ def test_cv_shuffle_matches_cli(sim_files, cli):
         fluxcal.fit(m, d["f"], cv_shuffle=True, cv_blocks=True)
     with pytest.raises(fluxcal.InputError, match="folds=0"):
         fluxcal.fit(m, d["f"], cv_shuffle=True, folds=0)
+
+
+def test_fit_many_reads_covariate_and_reference_columns_of_files(warm_file, cli, tmp_path):
+    # A fleet of logs with a temperature column: the covariate is read
+    # beside the readings, and each result is `fluxcal fit --temp-col`.
+    want = cli("fit", warm_file, "--model", "poly3", "--temp-col", "T", "--temp-unit", "degC",
+               "--json", json_out=True)
+    got = fluxcal.fit_many([warm_file, str(warm_file)], model="poly3", temperature="T",
+                           temp_unit="degC")
+    for cal in got:
+        assert isinstance(cal, fluxcal.Calibration), cal
+        for key in SAME:
+            assert cal.report[key] == want[key], key
+        assert cal.covariates[0]["column"] == "T" and cal.covariates[0]["unit"] == "degC"
+    # A vector reference from three columns: `fluxcal fit --ref-cols`.
+    coil = tmp_path / "coil.csv"
+    cli("simulate", "--strategy", "coil", "--seed", 5, "-o", coil)
+    ref = cli("fit", coil, "--ref-cols", "bx,by,bz", "--model", "linear", "--folds", "0",
+              "--json", json_out=True)
+    [vec] = fluxcal.fit_many([coil], model="linear", folds=0, ref_vector=("bx", "by", "bz"))
+    assert vec.report["rms_vector_after"] == ref["rms_vector_after"]
+    assert vec.report["alignment"] == ref["alignment"]
+    # Missing columns fail that sensor only; arrays cannot name columns.
+    m, f, t = columns(warm_file)
+    bad = fluxcal.fit_many([coil, (m, f)], model="linear", temperature="temp")
+    assert isinstance(bad[0], fluxcal.InputError) and "'temp'" in str(bad[0]), bad[0]
+    assert isinstance(bad[1], fluxcal.InputError) and "columns of CSV files" in str(bad[1])

@@ -27,7 +27,9 @@ pub struct Columns {
     pub time: Option<NamedColumn>,
     /// The three components of a vector reference, read on the same rows
     /// into [`Samples::reference`]; each must be a finite number, as the
-    /// readings must.
+    /// readings must. Without a `reference` column or a constant field its
+    /// magnitude `|B_ref|` is the scalar reference `f`, and a row where it
+    /// is not a positive finite number is malformed.
     pub reference_vector: Option<[String; 3]>,
 }
 

@@ -380,9 +380,11 @@ mod fast_equivalence {
     /// Options by `selector`: reference column or constant field (bit 0),
     /// `skip_bad` (bit 1), a temperature column and a reference vector read
     /// beside the samples (bit 2; columns of the samples again, which only
-    /// needs both paths to read them alike).
+    /// needs both paths to read them alike; with bit 0 the vector's
+    /// magnitude is the reference instead of a constant field).
     fn options(selector: u8) -> ReadOptions {
         let beside = selector & 4 != 0;
+        let constant = selector & 1 == 1 && !beside;
         ReadOptions {
             columns: Columns {
                 vector: ["x", "y", "z"].map(String::from),
@@ -394,7 +396,7 @@ mod fast_equivalence {
                 time: None,
                 reference_vector: beside.then(|| ["z", "x", "y"].map(String::from)),
             },
-            field: (selector & 1 == 1).then_some(49_000.0),
+            field: constant.then_some(49_000.0),
             skip_bad: selector & 2 != 0,
             skip_lines: 0,
             ..ReadOptions::default()
@@ -444,6 +446,54 @@ mod fast_equivalence {
         fail: Option<usize>,
     ) -> std::result::Result<Samples, String> {
         outcome(read_raw(text, opts, route, chunk, fail))
+    }
+
+    /// Covariate and reference-vector columns are read with the readings,
+    /// on both paths: a field that is not a number, or a reference vector
+    /// without a magnitude (its magnitude is then the reference), is a
+    /// malformed row naming its column.
+    #[test]
+    fn beside_columns_are_read_with_the_readings() {
+        let text = b"x,y,z,T,bx,by,bz\n1,2,3,20.5,3,4,0\n4,5,6,warm,0,0,1\n7,8,9,21,0,0,0\n1,1,1,22,0,2,0\n";
+        let opts = |skip_bad| ReadOptions {
+            columns: Columns {
+                reference: None,
+                temperature: Some(NamedColumn {
+                    name: "T".into(),
+                    unit: "degC".into(),
+                }),
+                reference_vector: Some(["bx", "by", "bz"].map(String::from)),
+                ..Columns::default()
+            },
+            skip_bad,
+            ..ReadOptions::default()
+        };
+        for route in [Route::Exact, Route::Fast(fast::Sizes { block: 8, piece: 1 })] {
+            let err = read(text, &opts(false), route, 4096, None).unwrap_err();
+            assert_eq!(err, "gen.csv:3: column 'T': 'warm' is not a number", "{route:?}");
+            let t = read(text, &opts(true), route, 4096, None).unwrap();
+            assert_eq!((t.lines.clone(), t.f.clone()), (vec![2, 5], vec![5.0, 2.0]));
+            let r = t.reference.as_ref().unwrap();
+            assert_eq!(r.values, vec![[3.0, 4.0, 0.0], [0.0, 2.0, 0.0]]);
+            assert_eq!(r.columns, ["bx", "by", "bz"]);
+            let temp = t.temperature.as_ref().unwrap();
+            assert_eq!((temp.values.clone(), temp.unit.as_str()), (vec![20.5, 22.0], "degC"));
+            let why: Vec<&str> = t.skipped.iter().map(|s| s.reason.as_str()).collect();
+            assert_eq!(
+                why,
+                [
+                    "column 'T': 'warm' is not a number",
+                    "column 'bx': the reference vector (0, 0, 0) has no usable magnitude (0)"
+                ],
+                "{route:?}"
+            );
+        }
+        // Averaged positions have no rule for them yet: refused.
+        let path = std::env::temp_dir().join(format!("fluxcal-beside-{}.csv", std::process::id()));
+        std::fs::write(&path, "p,x,y,z,T,bx,by,bz\nA,1,2,3,4,5,6,7\n").unwrap();
+        let err = prep::read_labelled(&path, &opts(false), "p").unwrap_err().to_string();
+        let _ = std::fs::remove_file(&path);
+        assert!(err.contains("cannot carry temperature"), "{err}");
     }
 
     /// Skipped lines are counted as the csv crate ends records (`\n`,

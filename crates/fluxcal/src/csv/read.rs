@@ -248,6 +248,16 @@ impl Beside {
         }
     }
 
+    /// Where the reference vector's components start in a row of values,
+    /// when it is read and its magnitude is the scalar reference (no
+    /// reference column, no constant field).
+    fn magnitude_at(&self, options: &ReadOptions) -> Option<usize> {
+        let c = &options.columns;
+        let from_vector = c.reference.is_none() && options.field.is_none();
+        (from_vector && self.reference.is_some())
+            .then(|| self.temperature.is_some() as usize + self.time.is_some() as usize)
+    }
+
     /// Moves the values into `table`'s columns.
     fn finish(self, cols: &Columns, table: &mut Samples) {
         let column = |c: &Option<NamedColumn>, values: Option<Vec<f64>>| {
@@ -316,6 +326,7 @@ pub fn sample_columns(
             None
         }
         (Some(name), None) => Some(input.column(name)?),
+        (None, None) if cols.reference_vector.is_some() => None,
         (None, None) => {
             return Err(Error::option(
                 "columns",
@@ -324,6 +335,21 @@ pub fn sample_columns(
         }
     };
     Ok((idx, fidx))
+}
+
+/// The magnitude of the reference vector at `values[k..k + 3]`, the scalar
+/// reference of its row: a positive finite number, or what is wrong.
+fn vector_magnitude(values: &[f64], k: usize) -> std::result::Result<f64, String> {
+    let v = [values[k], values[k + 1], values[k + 2]];
+    let f = crate::model::norm(v);
+    if f > 0.0 && f.is_finite() {
+        Ok(f)
+    } else {
+        Err(format!(
+            "the reference vector ({}, {}, {}) has no usable magnitude ({f})",
+            v[0], v[1], v[2]
+        ))
+    }
 }
 
 /// Which reader [`read_samples_impl`] and [`apply_impl`] use.
@@ -455,6 +481,7 @@ pub(super) fn read_samples_impl(
     let first = names.len();
     let beside = Beside::new(&input, cols, &mut names)?;
     let bidx = beside.idx.clone();
+    let magnitude_at = beside.magnitude_at(options);
     let mut fill = Filling {
         table: Samples::default(),
         beside,
@@ -474,7 +501,7 @@ pub(super) fn read_samples_impl(
             &idx,
             fidx,
             field,
-            (&bidx, first),
+            (&bidx, first, magnitude_at),
             &names,
             &mut fill,
             &|b| b + base,
@@ -530,6 +557,15 @@ pub(super) fn read_samples_impl(
                             Err(e) => return out.problems.push((line, first + i, e)),
                         }
                     }
+                    let f = match magnitude_at.map(|k| vector_magnitude(&extra, k)) {
+                        Some(Ok(f)) => f,
+                        Some(Err(e)) => {
+                            return out
+                                .problems
+                                .push((line, first + magnitude_at.unwrap_or(0), e))
+                        }
+                        None => f,
+                    };
                     out.m.push(m);
                     out.f.push(f);
                     out.lines.push(line);
@@ -571,7 +607,7 @@ pub(super) fn read_samples_impl(
                     &idx,
                     fidx,
                     field,
-                    (&bidx, first),
+                    (&bidx, first, magnitude_at),
                     &names,
                     &mut fill,
                     &at,
@@ -602,7 +638,7 @@ pub(super) fn read_exact(
     idx: &[usize; 3],
     fidx: Option<usize>,
     field: f64,
-    (bidx, first): (&[usize], usize),
+    (bidx, first, magnitude_at): (&[usize], usize, Option<usize>),
     names: &[&str],
     fill: &mut Filling,
     at: &dyn Fn(u64) -> u64,
@@ -630,6 +666,10 @@ pub(super) fn read_exact(
         for (i, &j) in bidx.iter().enumerate() {
             extra[i] = parse_field(&rec[j]).map_err(|e| (first + i, e))?;
         }
+        let f = match magnitude_at {
+            Some(k) => vector_magnitude(&extra, k).map_err(|e| (first + k, e))?,
+            None => f,
+        };
         Ok((m, f, extra))
     };
     let process = |records: &[csv::ByteRecord]| -> Vec<ParsedPart> {
