@@ -29,7 +29,10 @@
 //! in the bracket). For a static fit the Huber weights are not even
 //! stored: each pass of the refinement computes them from the residuals
 //! at the current parameters, so one refinement per robust scale replaces
-//! one refinement per reweighting. The fixed point is the same as that of the exact
+//! one refinement per reweighting; rejection happens inside the same loop
+//! (the pass that finds the scale also finds the rows whose rejection
+//! changes), so a rejection round costs no refinement of its own, and one
+//! last pass gives the summary's sums and lists. The fixed point is the same as that of the exact
 //! path below the threshold, which refits every subset from its
 //! ellipsoid; a test checks the two agree.
 
@@ -41,6 +44,7 @@ use crate::calibrate::problem::{ScalarProblem, RESIDUAL_BLOCK};
 use crate::error::{Error, Result};
 use crate::model::metrics;
 use crate::model::BasisModel;
+use crate::solve::lm::LmOptions;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -100,18 +104,22 @@ impl RobustOptions {
 /// Refuses a rejection that keeps fewer samples than the model has
 /// parameters (a `reject_sigma` far below the residuals' spread), naming
 /// the option rather than the sample count the fit would then fail on.
-fn too_few_kept(kept: &[bool], sigma: f64, n_params: usize) -> Result<()> {
-    let k = kept.iter().filter(|&&k| k).count();
+fn too_few_kept(k: usize, of: usize, sigma: f64, n_params: usize) -> Result<()> {
     if k >= n_params {
         return Ok(());
     }
     Err(Error::option(
         "reject_sigma",
         format!(
-            "rejecting residuals beyond {sigma} robust standard deviations keeps {k} of the {} samples, fewer than the model's {n_params} parameters; use a larger value (3 to 5 is usual)",
-            kept.len()
+            "rejecting residuals beyond {sigma} robust standard deviations keeps {k} of the {of} samples, fewer than the model's {n_params} parameters; use a larger value (3 to 5 is usual)"
         ),
     ))
+}
+
+/// [`too_few_kept`] of a kept mask.
+fn too_few_in(kept: &[bool], sigma: f64, n_params: usize) -> Result<()> {
+    let k = kept.iter().filter(|&&k| k).count();
+    too_few_kept(k, kept.len(), sigma, n_params)
 }
 
 /// A sample that was down-weighted or rejected.
@@ -300,99 +308,137 @@ pub(crate) enum ExactWeights {
     Vector(Vec<f64>),
 }
 
-/// The bounded lists of flagged samples: the `cap` largest residuals
-/// among the rows where `flagged` holds (largest first, ties in input
-/// order: the head of a stable sort of all of them), their count, and
-/// their count by weight tenths. One parallel pass; no list longer than
-/// twice `cap` per task exists.
-fn flagged_list(
-    n: usize,
-    flagged: &(dyn Fn(usize) -> bool + Sync),
-    flag: &(dyn Fn(usize) -> Flagged + Sync),
-    cap: usize,
-) -> (Vec<Flagged>, usize, [usize; 10]) {
-    let by_size = |a: &Flagged, b: &Flagged| {
-        b.residual
-            .abs()
-            .total_cmp(&a.residual.abs())
-            .then(a.index.cmp(&b.index))
-    };
-    let trim = |v: &mut Vec<Flagged>| {
-        if v.len() > cap {
+/// Largest residual first, ties in input order: the order of the
+/// summary's lists (a total order, so any split of the rows selects and
+/// sorts the same list).
+fn by_size(a: &Flagged, b: &Flagged) -> std::cmp::Ordering {
+    b.residual
+        .abs()
+        .total_cmp(&a.residual.abs())
+        .then(a.index.cmp(&b.index))
+}
+
+/// One bounded list of flagged samples being collected: at most twice
+/// `cap` candidates (cut back to the `cap` largest residuals whenever
+/// that many are held), the count of all pushed and their count by
+/// weight tenths.
+#[derive(Debug, Default)]
+struct TopList {
+    list: Vec<Flagged>,
+    count: usize,
+    hist: [usize; 10],
+}
+
+impl TopList {
+    /// Cuts the list to the `cap` largest residuals.
+    fn trim(&mut self, cap: usize) {
+        if self.list.len() > cap {
             if cap > 0 {
-                v.select_nth_unstable_by(cap - 1, by_size);
+                self.list.select_nth_unstable_by(cap - 1, by_size);
             }
-            v.truncate(cap);
+            self.list.truncate(cap);
         }
-    };
-    type Acc = (Vec<Flagged>, usize, [usize; 10]);
-    let (mut list, count, hist) = (0..n)
-        .into_par_iter()
-        .fold(
-            || (Vec::new(), 0, [0; 10]),
-            |mut acc: Acc, i| {
-                if flagged(i) {
-                    let x = flag(i);
-                    acc.1 += 1;
-                    acc.2[((x.weight * 10.0) as usize).min(9)] += 1;
-                    acc.0.push(x);
-                    if acc.0.len() >= 2 * cap.max(1) {
-                        trim(&mut acc.0);
-                    }
-                }
-                acc
-            },
+    }
+
+    /// Counts `x` and keeps it if it may be among the `cap` largest.
+    fn push(&mut self, x: Flagged, cap: usize) {
+        self.count += 1;
+        self.hist[((x.weight * 10.0) as usize).min(9)] += 1;
+        self.list.push(x);
+        if self.list.len() >= 2 * cap.max(1) {
+            self.trim(cap);
+        }
+    }
+
+    /// The two collections as one.
+    fn merge(mut self, other: TopList, cap: usize) -> TopList {
+        self.list.extend(other.list);
+        self.trim(cap);
+        self.count += other.count;
+        for (x, y) in self.hist.iter_mut().zip(other.hist) {
+            *x += y;
+        }
+        self
+    }
+
+    /// The `cap` largest residuals, largest first (ties in input order:
+    /// the head of a stable sort of all pushed), their count and
+    /// histogram.
+    fn finish(mut self, cap: usize) -> (Vec<Flagged>, usize, [usize; 10]) {
+        self.trim(cap);
+        self.list.sort_unstable_by(by_size);
+        (self.list, self.count, self.hist)
+    }
+}
+
+/// The summary's two lists being collected: the down-weighted kept rows
+/// and the rejected ones.
+#[derive(Debug, Default)]
+struct Flags {
+    down: TopList,
+    rejected: TopList,
+}
+
+/// The summary's lists: the down-weighted samples, their total and
+/// weight histogram when the list is cut, the rejected ones and their
+/// total when cut.
+type Lists = (
+    Vec<Flagged>,
+    Option<usize>,
+    Option<[usize; 10]>,
+    Vec<Flagged>,
+    Option<usize>,
+);
+
+impl Flags {
+    /// The two collections as one.
+    fn merge(self, other: Flags) -> Flags {
+        Flags {
+            down: self.down.merge(other.down, MAX_LISTED_DOWNWEIGHTED),
+            rejected: self.rejected.merge(other.rejected, MAX_LISTED_REJECTED),
+        }
+    }
+
+    /// The bounded lists, as [`RobustSummary`] holds them.
+    fn lists(self) -> Lists {
+        let (down, down_n, hist) = self.down.finish(MAX_LISTED_DOWNWEIGHTED);
+        let (rej, rej_n, _) = self.rejected.finish(MAX_LISTED_REJECTED);
+        let cut = down_n > down.len();
+        let rej_cut = rej_n > rej.len();
+        (
+            down,
+            cut.then_some(down_n),
+            cut.then_some(hist),
+            rej,
+            rej_cut.then_some(rej_n),
         )
-        .reduce(
-            || (Vec::new(), 0, [0; 10]),
-            |mut a: Acc, b: Acc| {
-                a.0.extend(b.0);
-                trim(&mut a.0);
-                a.1 += b.1;
-                for (x, y) in a.2.iter_mut().zip(b.2) {
-                    *x += y;
-                }
-                a
-            },
-        );
-    trim(&mut list);
-    list.sort_unstable_by(by_size);
-    (list, count, hist)
+    }
 }
 
 /// The summary's lists of a fit: the down-weighted kept rows (weight
 /// below 1) and the rejected ones (the rows `admits` admits that were not
-/// kept), bounded as [`RobustSummary`] says.
-#[allow(clippy::type_complexity)]
+/// kept), bounded as [`RobustSummary`] says; one parallel pass.
 fn flagged_lists(
     n: usize,
     kept: &[bool],
     admits: &(dyn Fn(usize) -> bool + Sync),
     flag: &(dyn Fn(usize) -> Flagged + Sync),
     weight: &(dyn Fn(usize) -> f64 + Sync),
-) -> (
-    Vec<Flagged>,
-    Option<usize>,
-    Option<[usize; 10]>,
-    Vec<Flagged>,
-    Option<usize>,
-) {
-    let (down, down_n, hist) = flagged_list(
-        n,
-        &|i| kept[i] && weight(i) < 1.0,
-        flag,
-        MAX_LISTED_DOWNWEIGHTED,
-    );
-    let (rej, rej_n, _) = flagged_list(n, &|i| admits(i) && !kept[i], flag, MAX_LISTED_REJECTED);
-    let cut = down_n > down.len();
-    let rej_cut = rej_n > rej.len();
-    (
-        down,
-        cut.then_some(down_n),
-        cut.then_some(hist),
-        rej,
-        rej_cut.then_some(rej_n),
-    )
+) -> Lists {
+    (0..n)
+        .into_par_iter()
+        .fold(Flags::default, |mut acc, i| {
+            if kept[i] {
+                if weight(i) < 1.0 {
+                    acc.down.push(flag(i), MAX_LISTED_DOWNWEIGHTED);
+                }
+            } else if admits(i) {
+                acc.rejected.push(flag(i), MAX_LISTED_REJECTED);
+            }
+            acc
+        })
+        .reduce(Flags::default, Flags::merge)
+        .lists()
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -513,7 +559,7 @@ fn fit_robust_exact(
         let kept_r: Vec<f64> = idx.iter().map(|&i| r[i]).collect();
         let s = robust_scale(&kept_r);
         let next: Vec<bool> = r.iter().map(|x| x.abs() <= sigma * s).collect();
-        too_few_kept(&next, sigma, report.model.n_params())?;
+        too_few_in(&next, sigma, report.model.n_params())?;
         if next == kept || fits >= robust.max_iterations * robust.max_iterations {
             break (report, w);
         }
@@ -602,14 +648,19 @@ impl Fitter<'_> {
     /// [`masked_scale`] of the residuals of `report` over the `kept` rows
     /// (a static fit's residuals by the lane kernel, in blocks).
     pub(crate) fn scale(&self, report: &FitReport, kept: &[bool]) -> Result<f64> {
+        Ok(self.scale_and_flips(report, kept, None)?.0)
+    }
+
+    /// [`Fitter::scale`], and with `reject` the rows whose rejection
+    /// changes at that scale (see [`masked_scale`]): one pass over the
+    /// residuals in most cases.
+    fn scale_and_flips(
+        &self,
+        report: &FitReport,
+        kept: &[bool],
+        reject: Option<&Rejection<'_>>,
+    ) -> Result<(f64, Vec<usize>)> {
         let n = self.m.len();
-        let merge = |mut a: Window, b: Window| {
-            a.below += b.below;
-            a.inside.extend(b.inside);
-            a.core += b.core;
-            a.band.extend(b.band);
-            a
-        };
         self.with_residuals(report, |row| {
             if report.drift.is_none() {
                 let problem = ScalarProblem {
@@ -626,7 +677,7 @@ impl Fitter<'_> {
                         &report.internal,
                         Window::default,
                         |acc, start, r| block(acc, start, r),
-                        merge,
+                        Window::merge,
                     )
                 };
                 masked_scale(
@@ -636,6 +687,7 @@ impl Fitter<'_> {
                         pass: &pass,
                     },
                     kept,
+                    reject,
                 )
             } else {
                 let pass = |block: &Block<'_>| {
@@ -648,7 +700,7 @@ impl Fitter<'_> {
                             block(&mut acc, start, &r);
                             acc
                         })
-                        .reduce(Window::default, merge)
+                        .reduce(Window::default, Window::merge)
                 };
                 masked_scale(
                     &Residuals {
@@ -657,6 +709,7 @@ impl Fitter<'_> {
                         pass: &pass,
                     },
                     kept,
+                    reject,
                 )
             }
         })
@@ -713,12 +766,82 @@ pub(crate) struct Residuals<'a> {
 /// count of values below a window and the values inside it; for the
 /// fused median and MAD also a count of values surely near the median
 /// (`core`) and the values of the bands where the MAD's ranks may lie.
+/// With a [`Rejection`], also the rows whose kept state changes at any
+/// threshold within the window's bounds (`flips`) and the rows whose
+/// residual lies between those bounds, with its size (`unsure`).
 #[derive(Default)]
 struct Window {
     below: usize,
     inside: Vec<f64>,
     core: usize,
     band: Vec<f64>,
+    flips: Vec<usize>,
+    unsure: Vec<(usize, f64)>,
+}
+
+impl Window {
+    /// The collections of two parts of the rows as one.
+    fn merge(mut self, b: Window) -> Window {
+        self.below += b.below;
+        self.inside.extend(b.inside);
+        self.core += b.core;
+        self.band.extend(b.band);
+        self.flips.extend(b.flips);
+        self.unsure.extend(b.unsure);
+        self
+    }
+}
+
+/// Rejection at `sigma` robust standard deviations among the rows
+/// `admits` admits: such a row is kept when `|r| <= sigma * s`.
+pub(crate) struct Rejection<'a> {
+    /// The threshold in units of the robust scale.
+    sigma: f64,
+    /// The rows that may be kept (a fold's training rows; all).
+    admits: &'a (dyn Fn(usize) -> bool + Sync),
+}
+
+impl Rejection<'_> {
+    /// Records in `acc` whether row `i` (residual `x`, kept or not by
+    /// `kept`) changes state at every threshold in `[lo, hi]` (a flip) or
+    /// may (its residual lies between them: unsure).
+    #[inline]
+    fn sort(&self, acc: &mut Window, kept: &[bool], i: usize, x: f64, (lo, hi): (f64, f64)) {
+        if !(self.admits)(i) {
+            return;
+        }
+        let a = x.abs();
+        if a <= lo {
+            if !kept[i] {
+                acc.flips.push(i);
+            }
+        } else if a > hi {
+            if kept[i] {
+                acc.flips.push(i);
+            }
+        } else {
+            acc.unsure.push((i, a));
+        }
+    }
+
+    /// `flips` and those of the `unsure` rows that change state at
+    /// threshold `sigma * s`.
+    fn decide(
+        &self,
+        mut flips: Vec<usize>,
+        unsure: &[(usize, f64)],
+        kept: &[bool],
+        s: f64,
+    ) -> Vec<usize> {
+        let t = self.sigma * s;
+        flips.extend(
+            unsure
+                .iter()
+                .filter(|&&(i, a)| (a <= t) != kept[i])
+                .map(|&(i, _)| i),
+        );
+        flips
+    }
 }
 
 /// What [`Residuals::pass`] calls for each block.
@@ -835,7 +958,19 @@ fn middle_of(vals: &mut [f64], offset: usize, lo_rank: usize, hi_rank: usize) ->
 /// every value whose deviation can be below `d_hi` and is not surely
 /// below `d_lo`. With `med` known, the deviations of the collected band
 /// give the MAD's ranks.
-fn fused_scale(res: &Residuals<'_>, kept: &[bool], count: usize) -> Option<f64> {
+///
+/// With `reject`, the same pass sorts the admitted rows by the bounds
+/// `σ·1.4826·d_lo ≤ σ s ≤ σ·1.4826·d_hi` the windows put on the rejection
+/// threshold: the rows surely kept or surely rejected at it whose state
+/// changes, and the few between the bounds, decided once `s` is known.
+/// Returns the scale and the rows whose rejection changes (empty without
+/// `reject`).
+fn fused_scale(
+    res: &Residuals<'_>,
+    kept: &[bool],
+    count: usize,
+    reject: Option<&Rejection<'_>>,
+) -> Option<(f64, Vec<usize>)> {
     let n = res.n;
     let (lo_rank, hi_rank) = ((count.max(1) - 1) / 2, count / 2);
     let step = (n / MEDIAN_PILOT).max(1);
@@ -864,8 +999,18 @@ fn fused_scale(res: &Residuals<'_>, kept: &[bool], count: usize) -> Option<f64> 
     }
     let (core_lo, core_hi) = (b - d_lo, a + d_lo);
     let (band_lo, band_hi) = (a - d_hi, b + d_hi);
+    // The threshold's bounds, rounded as `σ s` is (rounding is monotone).
+    let bounds = reject.map_or((0.0, 0.0), |rj| {
+        (
+            rj.sigma * (MAD_TO_SIGMA * d_lo),
+            rj.sigma * (MAD_TO_SIGMA * d_hi),
+        )
+    });
     let mut win = (res.pass)(&|acc: &mut Window, start: usize, r: &[f64]| {
         for (j, &x) in r.iter().enumerate() {
+            if let Some(rj) = reject {
+                rj.sort(acc, kept, start + j, x, bounds);
+            }
             if kept[start + j] {
                 if x < a {
                     acc.below += 1;
@@ -892,21 +1037,47 @@ fn fused_scale(res: &Residuals<'_>, kept: &[bool], count: usize) -> Option<f64> 
         }
     }
     let mad = middle_of(&mut near, below, lo_rank, hi_rank)?;
-    Some(MAD_TO_SIGMA * mad)
+    let s = MAD_TO_SIGMA * mad;
+    let flips = match reject {
+        Some(rj) => rj.decide(win.flips, &win.unsure, kept, s),
+        None => Vec::new(),
+    };
+    Some((s, flips))
 }
 
 /// [`robust_scale`] of the residuals of the samples where `kept` is true
-/// (their median, then the median of their absolute deviations from it,
-/// each by [`masked_median`]: two passes, no copy of the rows).
-fn masked_scale(res: &Residuals<'_>, kept: &[bool]) -> f64 {
+/// (their median, then the median of their absolute deviations from it:
+/// one pass by [`fused_scale`], or two by [`masked_median`]; no copy of
+/// the rows), and with `reject` the rows whose kept state changes at the
+/// threshold `σ s` (a kept row beyond it, an admitted row not kept within
+/// it), found in the same pass, or in one more after the two.
+fn masked_scale(
+    res: &Residuals<'_>,
+    kept: &[bool],
+    reject: Option<&Rejection<'_>>,
+) -> (f64, Vec<usize>) {
     let count = kept.par_iter().filter(|&&k| k).count();
     if count >= MEDIAN_DIRECT_BELOW {
-        if let Some(s) = fused_scale(res, kept, count) {
-            return s;
+        if let Some(found) = fused_scale(res, kept, count, reject) {
+            return found;
         }
     }
     let med = masked_median(res, kept, count, &|x| x);
-    MAD_TO_SIGMA * masked_median(res, kept, count, &|x| (x - med).abs())
+    let s = MAD_TO_SIGMA * masked_median(res, kept, count, &|x| (x - med).abs());
+    let Some(rj) = reject else {
+        return (s, Vec::new());
+    };
+    // A threshold that is not a number keeps no row, as `|r| <= σ s` does.
+    let t = match rj.sigma * s {
+        t if t.is_nan() => f64::NEG_INFINITY,
+        t => t,
+    };
+    let win = (res.pass)(&|acc: &mut Window, start: usize, r: &[f64]| {
+        for (j, &x) in r.iter().enumerate() {
+            rj.sort(acc, kept, start + j, x, (t, t));
+        }
+    });
+    (s, rj.decide(win.flips, &win.unsure, kept, s))
 }
 
 /// Huber IRLS and rejection over the whole table with weights (see the
@@ -940,8 +1111,8 @@ pub(crate) fn fit_masked(
     let first_stages = start.stages.clone();
     let first_iterations = start.iterations;
     let static_rms = start.drift.as_ref().map(|d| d.static_rms);
-    let (mut report, fits, exact, known_scale) = if fitter.covariates.is_empty() {
-        let (report, fits, huber_scale, known) =
+    let (mut report, fits, exact, scale) = if fitter.covariates.is_empty() {
+        let (report, fits, huber_scale, scale) =
             reweigh_static(fitter, start, &mut kept, allowed, robust)?;
         // The weights of the last fit's passes: Huber's at its optimum
         // under the scale it was fitted with, 0 off the kept rows; not
@@ -950,68 +1121,18 @@ pub(crate) fn fit_masked(
             scale: huber_scale,
             c: robust.huber_c,
         };
-        (report, fits, exact, known)
+        (report, fits, exact, scale)
     } else {
         let (report, fits, weights) = reweigh_general(fitter, start, &mut kept, allowed, robust)?;
-        (report, fits, ExactWeights::Vector(weights), None)
+        let scale = fitter.scale(&report, &kept)?;
+        (report, fits, ExactWeights::Vector(weights), scale)
     };
     // The figures of the kept samples, unweighted, as the exact path's fit
     // of the kept subset reports them.
-    let n_kept = kept.iter().filter(|&&k| k).count();
-    let scale = match known_scale {
-        Some(s) => s,
-        None => fitter.scale(&report, &kept)?,
-    };
-    // The kept samples' sums of squares and, for the summary of a Huber
-    // fit, the single-precision weights, in one pass over the residuals.
-    let huber_weights = summarize && robust.huber;
-    let (ss_after, ss_before, weights) = fitter.with_residuals(&report, |res| {
-        use crate::numeric::accumulate::CHUNK;
-        let (m, f) = (fitter.m, fitter.f);
-        // The sums of `chunk` (rows from `start`), writing the weights of
-        // its rows into `w` when given.
-        let sums = |start: usize, chunk: &[[f64; 3]], mut w: Option<&mut [f32]>| {
-            let mut acc = (0.0, 0.0);
-            for (j, x) in chunk.iter().enumerate() {
-                let i = start + j;
-                if kept[i] {
-                    let r = res(i);
-                    let raw = crate::model::norm(*x) - f[i];
-                    acc.0 += r * r;
-                    acc.1 += raw * raw;
-                    if let Some(w) = w.as_deref_mut() {
-                        w[j] = f32_down(final_weight(&exact, &kept, i, &|| r));
-                    }
-                }
-            }
-            acc
-        };
-        // In the fixed chunks of `accumulate::chunked`, merged in order:
-        // the same bits on any number of threads (and as that function).
-        let mut w32: Vec<f32> = if huber_weights {
-            vec![0.0; n]
-        } else {
-            Vec::new()
-        };
-        let parts: Vec<(f64, f64)> = if huber_weights {
-            w32.par_chunks_mut(CHUNK)
-                .zip(m.par_chunks(CHUNK))
-                .enumerate()
-                .map(|(c, (w, chunk))| sums(c * CHUNK, chunk, Some(w)))
-                .collect()
-        } else {
-            m.par_chunks(CHUNK)
-                .enumerate()
-                .map(|(c, chunk)| sums(c * CHUNK, chunk, None))
-                .collect()
-        };
-        let (mut a, mut b) = (0.0, 0.0);
-        for (x, y) in parts {
-            a += x;
-            b += y;
-        }
-        (a, b, huber_weights.then_some(w32))
-    })?;
+    let n_kept = kept.par_iter().filter(|&&k| k).count();
+    let (ss_after, ss_before, weights, lists) = final_pass(
+        fitter, &report, &exact, &kept, &admits, lines, robust, summarize,
+    )?;
     finish(FitParts {
         report: &mut report,
         first_stages,
@@ -1021,9 +1142,136 @@ pub(crate) fn fit_masked(
         ss_after,
         ss_before,
     });
-    summary(
-        fitter, report, exact, kept, weights, allowed, lines, robust, summarize, fits, scale,
-    )
+    let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
+        lists;
+    Ok(RobustFit {
+        summary: RobustSummary {
+            method: method_name(robust).into(),
+            scale,
+            huber_c: robust.huber.then_some(robust.huber_c),
+            reject_sigma: robust.reject_sigma,
+            fits,
+            downweighted,
+            downweighted_total,
+            downweighted_by_weight,
+            rejected,
+            rejected_total,
+        },
+        report,
+        kept,
+        weights,
+        exact,
+    })
+}
+
+/// What [`final_pass`] collects over the rows: the sums of squares of
+/// each chunk (by its index) and the flagged samples.
+#[derive(Default)]
+struct Tally {
+    sums: Vec<(usize, f64, f64)>,
+    flags: Flags,
+}
+
+impl Tally {
+    /// The collections of two parts of the rows as one.
+    fn merge(mut self, b: Tally) -> Tally {
+        self.sums.extend(b.sums);
+        Tally {
+            sums: self.sums,
+            flags: self.flags.merge(b.flags),
+        }
+    }
+}
+
+/// One pass over the residuals of the final fit: the kept samples' sums
+/// of squares after and before calibration, and when `summarize` the
+/// summary's lists (the down-weighted kept rows, the rejected admitted
+/// ones) and, for a Huber fit, the single-precision weights of all rows.
+/// The sums are those of the fixed chunks of `accumulate::chunked`,
+/// added in order: the same bits on any number of threads.
+#[allow(clippy::too_many_arguments)]
+fn final_pass(
+    fitter: &Fitter<'_>,
+    report: &FitReport,
+    exact: &ExactWeights,
+    kept: &[bool],
+    admits: &(dyn Fn(usize) -> bool + Sync),
+    lines: Option<&[u64]>,
+    robust: &RobustOptions,
+    summarize: bool,
+) -> Result<(f64, f64, Option<Vec<f32>>, Lists)> {
+    use crate::numeric::accumulate::CHUNK;
+    let (m, f) = (fitter.m, fitter.f);
+    let huber_weights = summarize && robust.huber;
+    fitter.with_residuals(report, |res| {
+        let flag = |i: usize, residual: f64, weight: f64| Flagged {
+            index: i,
+            line: lines.and_then(|l| l.get(i).copied()),
+            residual,
+            weight,
+        };
+        // The sums of `chunk` (rows from `start`), writing the weights of
+        // its rows into `w` when given and the flagged rows into `flags`
+        // when summarizing.
+        let rows =
+            |start: usize, chunk: &[[f64; 3]], mut w: Option<&mut [f32]>, flags: &mut Flags| {
+                let mut acc = (0.0, 0.0);
+                for (j, x) in chunk.iter().enumerate() {
+                    let i = start + j;
+                    if kept[i] {
+                        let r = res(i);
+                        let raw = crate::model::norm(*x) - f[i];
+                        acc.0 += r * r;
+                        acc.1 += raw * raw;
+                        if summarize {
+                            let wt = final_weight(exact, kept, i, &|| r);
+                            if let Some(w) = w.as_deref_mut() {
+                                w[j] = f32_down(wt);
+                            }
+                            if wt < 1.0 {
+                                flags.down.push(flag(i, r, wt), MAX_LISTED_DOWNWEIGHTED);
+                            }
+                        }
+                    } else if summarize && admits(i) {
+                        let r = res(i);
+                        let wt = final_weight(exact, kept, i, &|| r);
+                        flags.rejected.push(flag(i, r, wt), MAX_LISTED_REJECTED);
+                    }
+                }
+                acc
+            };
+        let mut w32: Vec<f32> = if huber_weights {
+            vec![0.0; m.len()]
+        } else {
+            Vec::new()
+        };
+        let tally = |mut acc: Tally, c: usize, chunk: &[[f64; 3]], w: Option<&mut [f32]>| {
+            let (a, b) = rows(c * CHUNK, chunk, w, &mut acc.flags);
+            acc.sums.push((c, a, b));
+            acc
+        };
+        let Tally { mut sums, flags } = if huber_weights {
+            w32.par_chunks_mut(CHUNK)
+                .zip(m.par_chunks(CHUNK))
+                .enumerate()
+                .fold(Tally::default, |acc, (c, (w, chunk))| {
+                    tally(acc, c, chunk, Some(w))
+                })
+                .reduce(Tally::default, Tally::merge)
+        } else {
+            m.par_chunks(CHUNK)
+                .enumerate()
+                .fold(Tally::default, |acc, (c, chunk)| tally(acc, c, chunk, None))
+                .reduce(Tally::default, Tally::merge)
+        };
+        sums.sort_unstable_by_key(|x| x.0);
+        let (mut a, mut b) = (0.0, 0.0);
+        for (_, x, y) in sums {
+            a += x;
+            b += y;
+        }
+        (a, b, huber_weights.then_some(w32), flags.lists())
+    })
 }
 
 /// The final weight of row `i` (kept or not by `kept`) by `exact`; `r`
@@ -1059,84 +1307,115 @@ fn f32_down(w: f64) -> f32 {
 /// errors the fit is checked against.
 const SCALE_TOL: f64 = 1e-7;
 
-/// Huber reweighting and rejection of a static fit ([`fit_masked`]):
-/// for each robust scale `s` (the MAD of the kept rows' residuals), one
-/// refinement of the Huber cost with threshold `c s` whose passes weigh
-/// each sample from its current residual ([`refine_weighed`]), repeated
-/// until `s` changes by less than [`SCALE_TOL`]; then rejection as in the
-/// general loop. No weight vector exists during the fit: the kept rows
-/// are a mask. Returns the fit, the fits run, the scale its Huber weights
-/// were computed with (`None` without them) and the robust scale at the
-/// final fit when already known.
+/// `se_tol` of the Huber refinements of [`reweigh_static`], which stop
+/// on it (not on the relative cost reduction): the remaining step, and
+/// so the distance to the Huber optimum, is below 5e-4 standard errors at
+/// any N (measured at 10^7: 1.7e-4 from a fit converged to 2e-5).
+const HUBER_SE_TOL: f64 = 5e-4;
+
+/// Huber reweighting and rejection of a static fit ([`fit_masked`]), one
+/// loop: at the current fit, one pass gives the robust scale `s` (the MAD
+/// of the kept rows' residuals) and, with rejection, the rows whose kept
+/// state changes at `σ s` ([`Fitter::scale_and_flips`]); the new kept set
+/// is then refined, warm from the current fit, under the Huber cost with
+/// threshold `c s` ([`refine_weighed`], whose passes weigh each sample
+/// from its current residual) or by least squares without Huber. It stops
+/// when the kept set did not change and `s` moved by less than
+/// [`SCALE_TOL`] since the fit was made (without Huber: when the kept set
+/// did not change), or when a refinement left the parameters where they
+/// were and the kept set unchanged (the next pass would give the same `s`
+/// and no change). That is the fixed point of the exact path (a Huber
+/// IRLS to convergence on every rejection subset, restarted until the
+/// subset is stable): the kept rows are those within `σ s` at the fit,
+/// `s` their MAD and the fit the Huber optimum at `c s` on them; a
+/// rejection round costs no refinement of its own. No weight vector
+/// exists during the fit: the kept rows are a mask. Returns the fit, the
+/// fits run, the scale its Huber weights were computed with (`None`
+/// without them) and the robust scale at the final fit.
 fn reweigh_static(
     fitter: &Fitter<'_>,
     start: FitReport,
-    kept: &mut Vec<bool>,
+    kept: &mut [bool],
     allowed: Option<&[bool]>,
     robust: &RobustOptions,
-) -> Result<(FitReport, usize, Option<f64>, Option<f64>)> {
-    let n = fitter.m.len();
+) -> Result<(FitReport, usize, Option<f64>, f64)> {
     let admits = |i: usize| allowed.is_none_or(|a| a[i]);
+    let reject = robust.reject_sigma.map(|sigma| Rejection {
+        sigma,
+        admits: &admits,
+    });
     let data = (fitter.m, fitter.f);
+    let mut n_kept = kept.par_iter().filter(|&&k| k).count();
+    // Refinements at most: Huber's reweightings, times the rejection rounds.
+    let most = robust.max_iterations
+        * if reject.is_some() {
+            robust.max_iterations
+        } else {
+            1
+        };
+    // Huber refinements stop on the step in standard errors alone: they
+    // converge linearly (about 7x per pass), and LM's relative-cost test
+    // (ftol 1e-12, a step of sqrt(1e-12 N) standard errors: 3e-3 at 10^7)
+    // would stop them that far from the optimum.
+    let huber_options = FitOptions {
+        lm: LmOptions {
+            ftol: 0.0,
+            se_tol: fitter.options.lm.se_tol.max(HUBER_SE_TOL),
+            ..fitter.options.lm
+        },
+        ..fitter.options.clone()
+    };
     let mut report = start;
     let mut fits = 1;
-    // The scale the current fit's Huber weights use, and the robust scale
-    // at the current fit when computed.
+    // The scale the current fit's Huber weights use (`None`: a least
+    // squares fit).
     let mut fitted_at: Option<f64> = None;
-    let mut scale_here: Option<f64> = None;
     loop {
-        if robust.huber {
-            for _ in 0..robust.max_iterations {
-                let s = fitter.scale(&report, kept)?;
-                scale_here = Some(s);
-                if !(s > 0.0 && s.is_finite()) {
-                    break;
-                }
-                if fitted_at.is_some_and(|prev| (s - prev).abs() <= SCALE_TOL * prev) {
-                    break;
-                }
-                let weighing = Weighing {
-                    mask: Some(kept),
-                    huber: robust.huber_c * s / report.basis.f_scale,
-                };
-                report = refine_weighed(data, &report, fitter.options, weighing)?;
-                fits += 1;
-                fitted_at = Some(s);
-                scale_here = None;
+        let (s, flips) = fitter.scale_and_flips(&report, kept, reject.as_ref())?;
+        for &i in &flips {
+            kept[i] = !kept[i];
+            if kept[i] {
+                n_kept += 1;
+            } else {
+                n_kept -= 1;
             }
         }
-        let Some(sigma) = robust.reject_sigma else {
-            break;
-        };
-        let s = match scale_here {
-            Some(s) => s,
-            None => fitter.scale(&report, kept)?,
-        };
-        scale_here = Some(s);
-        let next: Vec<bool> = fitter.with_residuals(&report, |res| {
-            (0..n)
-                .into_par_iter()
-                .map(|i| admits(i) && res(i).abs() <= sigma * s)
-                .collect()
-        })?;
-        if next == *kept || fits >= robust.max_iterations * robust.max_iterations {
-            break;
+        if let Some(rj) = &reject {
+            too_few_kept(n_kept, kept.len(), rj.sigma, report.model.n_params())?;
         }
-        *kept = next;
-        scale_here = None;
-        // A new kept set: the Huber weights are refitted on it (from the
-        // current optimum, the fixed point of the exact path's restart).
-        fitted_at = None;
-        if !robust.huber {
-            let weighing = Weighing {
-                mask: Some(kept),
-                huber: f64::INFINITY,
-            };
-            report = refine_weighed(data, &report, fitter.options, weighing)?;
-            fits += 1;
+        let usable = s > 0.0 && s.is_finite();
+        let settled = !robust.huber
+            || !usable
+            || fitted_at.is_some_and(|prev| (s - prev).abs() <= SCALE_TOL * prev);
+        if (flips.is_empty() && settled) || fits > most {
+            return Ok((report, fits, fitted_at, s));
+        }
+        let huber = robust.huber && usable;
+        let weighing = Weighing {
+            mask: Some(kept),
+            huber: if huber {
+                robust.huber_c * s / report.basis.f_scale
+            } else {
+                f64::INFINITY
+            },
+        };
+        let options = if huber {
+            &huber_options
+        } else {
+            fitter.options
+        };
+        let next = refine_weighed(data, &report, options, weighing)?;
+        fits += 1;
+        let unmoved = next.internal == report.internal;
+        report = next;
+        if huber {
+            fitted_at = Some(s);
+        }
+        if unmoved && flips.is_empty() {
+            // The same residuals over the same rows: the same `s`, no flip.
+            return Ok((report, fits, fitted_at, s));
         }
     }
-    Ok((report, fits, fitted_at, scale_here))
 }
 
 /// Huber reweighting and rejection with covariates: each reweighting a
@@ -1198,7 +1477,7 @@ fn reweigh_general(
                 .map(|i| admits(i) && res(i).abs() <= sigma * s)
                 .collect()
         })?;
-        too_few_kept(&next, sigma, report.model.n_params())?;
+        too_few_in(&next, sigma, report.model.n_params())?;
         if next == *kept || fits >= robust.max_iterations * robust.max_iterations {
             break;
         }
@@ -1249,69 +1528,6 @@ fn finish(parts: FitParts<'_>) {
     if let (Some(d), Some(rms)) = (report.drift.as_mut(), parts.static_rms) {
         d.static_rms = rms;
     }
-}
-
-/// The [`RobustFit`] of a reweighted fit, with the lists of flagged
-/// samples and the single-precision weights when `summarize` (a
-/// cross-validation fold needs neither: its `weights` are `None` and its
-/// lists empty).
-#[allow(clippy::too_many_arguments)]
-fn summary(
-    fitter: &Fitter<'_>,
-    report: FitReport,
-    exact: ExactWeights,
-    kept: Vec<bool>,
-    weights: Option<Vec<f32>>,
-    allowed: Option<&[bool]>,
-    lines: Option<&[u64]>,
-    robust: &RobustOptions,
-    summarize: bool,
-    fits: usize,
-    scale: f64,
-) -> Result<RobustFit> {
-    let n = fitter.m.len();
-    let admits = |i: usize| allowed.is_none_or(|a| a[i]);
-    let mut lists = Default::default();
-    if summarize {
-        fitter.with_residuals(&report, |res| {
-            let flag = |i: usize| {
-                let r = res(i);
-                Flagged {
-                    index: i,
-                    line: lines.and_then(|l| l.get(i).copied()),
-                    residual: r,
-                    weight: final_weight(&exact, &kept, i, &|| r),
-                }
-            };
-            // Below 1 in single precision (rounded toward zero) exactly
-            // when below 1: no residual is computed but the flagged rows'.
-            let weight = |i: usize| match &weights {
-                Some(w) => f64::from(w[i]),
-                None => final_weight(&exact, &kept, i, &|| res(i)),
-            };
-            lists = flagged_lists(n, &kept, &admits, &flag, &weight);
-        })?;
-    }
-    let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
-        lists;
-    Ok(RobustFit {
-        summary: RobustSummary {
-            method: method_name(robust).into(),
-            scale,
-            huber_c: robust.huber.then_some(robust.huber_c),
-            reject_sigma: robust.reject_sigma,
-            fits,
-            downweighted,
-            downweighted_total,
-            downweighted_by_weight,
-            rejected,
-            rejected_total,
-        },
-        report,
-        kept,
-        weights,
-        exact,
-    })
 }
 
 #[cfg(test)]
@@ -1450,24 +1666,49 @@ mod tests {
                         block(&mut acc, b * RESIDUAL_BLOCK, r);
                         acc
                     })
-                    .reduce(Window::default, |mut a, b| {
-                        a.below += b.below;
-                        a.inside.extend(b.inside);
-                        a.core += b.core;
-                        a.band.extend(b.band);
-                        a
-                    })
+                    .reduce(Window::default, Window::merge)
             };
             let residuals = Residuals {
                 row: &row,
                 n,
                 pass: &pass,
             };
-            let fused = fused_scale(&residuals, &kept, count).expect("the pilot's windows hold");
+            let (fused, none) =
+                fused_scale(&residuals, &kept, count, None).expect("the pilot's windows hold");
+            assert!(none.is_empty());
             let med = masked_median(&residuals, &kept, count, &|x| x);
             let two = MAD_TO_SIGMA * masked_median(&residuals, &kept, count, &|x| (x - med).abs());
             assert_eq!(fused, two);
             assert_eq!(fused, want);
+            // The rejection sorted in the same pass: the rows whose state
+            // at `σ s` differs from `kept`, as a direct test of every row
+            // finds them (thresholds where many rows lie near the bounds,
+            // and an `allowed` mask that admits two rows in three).
+            // (a robust fit keeps only admitted rows).
+            let admits = |i: usize| i % 3 != 2;
+            let within: Vec<bool> = (0..n).map(|i| kept[i] && admits(i)).collect();
+            let count = within.iter().filter(|&&k| k).count();
+            for sigma in [0.5, 1.0, 3.0] {
+                let rj = Rejection {
+                    sigma,
+                    admits: &admits,
+                };
+                let (s, mut flips) =
+                    fused_scale(&residuals, &within, count, Some(&rj)).expect("windows hold");
+                flips.sort_unstable();
+                let direct: Vec<usize> = (0..n)
+                    .filter(|&i| (admits(i) && res[i].abs() <= sigma * s) != within[i])
+                    .collect();
+                assert!(
+                    flips == direct,
+                    "sigma {sigma}: {} vs {} flips",
+                    flips.len(),
+                    direct.len()
+                );
+                let (s2, mut flips2) = masked_scale(&residuals, &within, Some(&rj));
+                flips2.sort_unstable();
+                assert!(s2 == s && flips2 == direct, "sigma {sigma}");
+            }
         }
         // A pilot unlike the kept rows (every pilot row kept, three in four
         // of the others only with a positive residual): no value from the
@@ -1477,6 +1718,48 @@ mod tests {
         let r: Vec<f64> = (0..n).filter(|&i| kept[i]).map(|i| res[i]).collect();
         let want = robust_scale(&r);
         assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
+        // The fallback's own pass for the rejection: the same rows as a
+        // direct test (the residuals here are the Applier's, as `res`).
+        let all = |_: usize| true;
+        let rj = Rejection {
+            sigma: 2.0,
+            admits: &all,
+        };
+        let (s, mut flips) = fitter.scale_and_flips(&report, &kept, Some(&rj)).unwrap();
+        assert_eq!(s, got);
+        flips.sort_unstable();
+        let direct: Vec<usize> = (0..n)
+            .filter(|&i| (res[i].abs() <= 2.0 * s) != kept[i])
+            .collect();
+        assert!(
+            flips.len().abs_diff(direct.len()) <= 2,
+            "{} vs {}",
+            flips.len(),
+            direct.len()
+        );
+    }
+
+    /// The bounded list of flagged samples (as [`Flags`] collects each): the `cap` largest residuals
+    /// among the rows where `flagged` holds (largest first, ties in input
+    /// order: the head of a stable sort of all of them), their count, and
+    /// their count by weight tenths. One parallel pass; no list longer than
+    /// twice `cap` per task exists.
+    fn flagged_list(
+        n: usize,
+        flagged: &(dyn Fn(usize) -> bool + Sync),
+        flag: &(dyn Fn(usize) -> Flagged + Sync),
+        cap: usize,
+    ) -> (Vec<Flagged>, usize, [usize; 10]) {
+        (0..n)
+            .into_par_iter()
+            .fold(TopList::default, |mut acc, i| {
+                if flagged(i) {
+                    acc.push(flag(i), cap);
+                }
+                acc
+            })
+            .reduce(TopList::default, |a, b| a.merge(b, cap))
+            .finish(cap)
     }
 
     /// The bounded list is the head of the full list sorted largest
