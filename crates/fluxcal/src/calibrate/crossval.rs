@@ -142,26 +142,78 @@ impl Default for CvOptions {
 /// Fold (0-based) of each of `n` samples: a seeded shuffle of the indices,
 /// dealt round-robin, so fold sizes differ by at most one.
 pub fn assign_folds(n: usize, folds: usize, seed: u64) -> Vec<usize> {
-    fold_of_shuffled(n, folds, seed)
-        .into_iter()
-        .map(|j| j as usize)
-        .collect()
+    let ids = fold_of_shuffled(n, folds, seed);
+    (0..n).map(|i| ids.get(i)).collect()
 }
 
-/// [`assign_folds`] in 4 bytes a sample: the permutation is shuffled in
-/// `u32` (the same draws as in `usize`: a shuffle's draws depend only on
-/// the length) and scattered into the folds, so at 10^7 samples it takes
-/// 40 MB (80 MB while the permutation exists), not 160.
-fn fold_of_shuffled(n: usize, folds: usize, seed: u64) -> Vec<u32> {
+/// The fold of each sample: one byte a sample for up to 256 folds (10 MB
+/// at 10^7 samples instead of 40), four beyond.
+#[derive(Debug)]
+enum FoldIds {
+    /// Up to 256 folds.
+    Narrow(Vec<u8>),
+    /// More folds.
+    Wide(Vec<u32>),
+}
+
+impl FoldIds {
+    /// The fold of sample `i`.
+    #[inline]
+    fn get(&self, i: usize) -> usize {
+        match self {
+            FoldIds::Narrow(v) => usize::from(v[i]),
+            FoldIds::Wide(v) => v[i] as usize,
+        }
+    }
+
+    /// Samples.
+    fn len(&self) -> usize {
+        match self {
+            FoldIds::Narrow(v) => v.len(),
+            FoldIds::Wide(v) => v.len(),
+        }
+    }
+
+    /// `g(fold of i)` for every sample, in parallel.
+    fn par_map<T: Send>(&self, g: impl Fn(usize) -> T + Sync + Send) -> Vec<T> {
+        match self {
+            FoldIds::Narrow(v) => v.par_iter().map(|&j| g(usize::from(j))).collect(),
+            FoldIds::Wide(v) => v.par_iter().map(|&j| g(j as usize)).collect(),
+        }
+    }
+
+    /// The folds `fold(i)` of `n` samples, in the narrowest width that
+    /// holds `folds`.
+    fn build(n: usize, folds: usize, fold: impl Fn(usize) -> usize + Sync + Send) -> FoldIds {
+        if folds <= 256 {
+            FoldIds::Narrow((0..n).into_par_iter().map(|i| fold(i) as u8).collect())
+        } else {
+            FoldIds::Wide((0..n).into_par_iter().map(|i| fold(i) as u32).collect())
+        }
+    }
+}
+
+/// [`assign_folds`] as [`FoldIds`]: the permutation is shuffled in `u32`
+/// (the same draws as in `usize`: a shuffle's draws depend only on the
+/// length) and scattered into the folds, so at 10^7 samples they take 10
+/// MB (50 MB while the permutation exists), not 160.
+fn fold_of_shuffled(n: usize, folds: usize, seed: u64) -> FoldIds {
     assert!(n <= u32::MAX as usize, "at most 2^32 - 1 samples");
     let mut order: Vec<u32> = (0..n as u32).collect();
     order.shuffle(&mut crate::numeric::rng(seed));
     let k = folds.max(1);
-    let mut fold = vec![0u32; n];
-    for (pos, &i) in order.iter().enumerate() {
-        fold[i as usize] = (pos % k) as u32;
+    fn scatter<T: Copy + Default>(order: &[u32], k: usize, of: impl Fn(usize) -> T) -> Vec<T> {
+        let mut fold = vec![T::default(); order.len()];
+        for (pos, &i) in order.iter().enumerate() {
+            fold[i as usize] = of(pos % k);
+        }
+        fold
     }
-    fold
+    if k <= 256 {
+        FoldIds::Narrow(scatter(&order, k, |j| j as u8))
+    } else {
+        FoldIds::Wide(scatter(&order, k, |j| j as u32))
+    }
 }
 
 /// Fold (0-based) of each of `n` samples in contiguous blocks: sample `i` is
@@ -185,21 +237,20 @@ pub struct Fold<'a> {
     pub index: usize,
     /// Number of folds.
     pub folds: usize,
-    fold_of: &'a [u32],
+    fold_of: &'a FoldIds,
 }
 
 impl Fold<'_> {
     /// Whether sample `i` is in the training set of this fold.
     #[inline]
     pub fn is_training(&self, i: usize) -> bool {
-        self.fold_of[i] as usize != self.index
+        self.fold_of.get(i) != self.index
     }
 
     /// Samples held out (scored) in this fold.
     pub fn held_out(&self) -> usize {
-        self.fold_of
-            .iter()
-            .filter(|&&j| j as usize == self.index)
+        (0..self.fold_of.len())
+            .filter(|&i| self.fold_of.get(i) == self.index)
             .count()
     }
 
@@ -214,19 +265,14 @@ impl Fold<'_> {
 
     /// Whether each sample is a training row.
     pub fn training_mask(&self) -> Vec<bool> {
-        self.fold_of
-            .par_iter()
-            .map(|&j| j as usize != self.index)
-            .collect()
+        self.fold_of.par_map(|j| j != self.index)
     }
 
     /// Weight 1 on the training rows, 0 on the held-out ones: the table
     /// as the training set of this fold.
     pub fn training_weights(&self) -> Vec<f64> {
         self.fold_of
-            .par_iter()
-            .map(|&j| if j as usize != self.index { 1.0 } else { 0.0 })
-            .collect()
+            .par_map(|j| if j != self.index { 1.0 } else { 0.0 })
     }
 }
 
@@ -424,8 +470,8 @@ where
         ));
     }
     let (split, neighbour_correlation) = resolve_split(options.split, m);
-    let fold_of: Vec<u32> = match split {
-        Split::Blocks => (0..n).map(|i| block_fold(i, n, k) as u32).collect(),
+    let fold_of: FoldIds = match split {
+        Split::Blocks => FoldIds::build(n, k, |i| block_fold(i, n, k)),
         _ => fold_of_shuffled(n, k, options.seed),
     };
     let fold = |j: usize| Fold {
@@ -455,7 +501,7 @@ where
                     || (0.0, 0usize),
                     |a, start, chunk| {
                         for i in start..start + chunk.len() {
-                            if fold_of[i] as usize == j && scored(i) {
+                            if fold_of.get(i) == j && scored(i) {
                                 let r = res(i);
                                 a.0 += r * r;
                                 a.1 += 1;
@@ -478,14 +524,14 @@ where
         let mut residuals = vec![f64::NAN; n];
         for (j, t) in fitted.into_iter().enumerate() {
             score(&t?, &mut |res| {
-                for i in (0..n).filter(|&i| fold_of[i] as usize == j) {
+                for i in (0..n).filter(|&i| fold_of.get(i) == j) {
                     residuals[i] = res(i);
                 }
             })?;
         }
         for (i, r) in residuals.iter().enumerate() {
             if scored(i) {
-                let j = fold_of[i] as usize;
+                let j = fold_of.get(i);
                 ss += r * r;
                 count += 1;
                 fold_ss[j] += r * r;
