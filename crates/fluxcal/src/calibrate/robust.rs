@@ -208,6 +208,25 @@ pub struct RobustSummary {
 }
 
 impl RobustSummary {
+    /// The summary of a fit by `robust` with robust scale `scale`, `fits`
+    /// fits and the flagged samples' `lists`.
+    fn of(robust: &RobustOptions, scale: f64, fits: usize, lists: Lists) -> RobustSummary {
+        let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
+            lists;
+        RobustSummary {
+            method: method_name(robust).into(),
+            scale,
+            huber_c: robust.huber.then_some(robust.huber_c),
+            reject_sigma: robust.reject_sigma,
+            fits,
+            downweighted,
+            downweighted_total,
+            downweighted_by_weight,
+            rejected,
+            rejected_total,
+        }
+    }
+
     /// Number of down-weighted samples (listed or not).
     pub fn downweighted_count(&self) -> usize {
         self.downweighted_total.unwrap_or(self.downweighted.len())
@@ -577,21 +596,9 @@ fn fit_robust_exact(
         residual: residuals[i],
         weight: weights[i],
     };
-    let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
-        flagged_lists(n, &kept, &|_| true, &flag, &|i| weights[i]);
+    let lists = flagged_lists(n, &kept, &|_| true, &flag, &|i| weights[i]);
     Ok(RobustFit {
-        summary: RobustSummary {
-            method: method_name(robust).into(),
-            scale: robust_scale(&kept_r),
-            huber_c: robust.huber.then_some(robust.huber_c),
-            reject_sigma: robust.reject_sigma,
-            fits,
-            downweighted,
-            downweighted_total,
-            downweighted_by_weight,
-            rejected,
-            rejected_total,
-        },
+        summary: RobustSummary::of(robust, robust_scale(&kept_r), fits, lists),
         report,
         weights: robust
             .huber
@@ -1142,21 +1149,8 @@ pub(crate) fn fit_masked(
         ss_after,
         ss_before,
     });
-    let (downweighted, downweighted_total, downweighted_by_weight, rejected, rejected_total) =
-        lists;
     Ok(RobustFit {
-        summary: RobustSummary {
-            method: method_name(robust).into(),
-            scale,
-            huber_c: robust.huber.then_some(robust.huber_c),
-            reject_sigma: robust.reject_sigma,
-            fits,
-            downweighted,
-            downweighted_total,
-            downweighted_by_weight,
-            rejected,
-            rejected_total,
-        },
+        summary: RobustSummary::of(robust, scale, fits, lists),
         report,
         kept,
         weights,
