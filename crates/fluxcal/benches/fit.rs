@@ -116,8 +116,9 @@ fn fit_temperature(c: &mut Criterion) {
 }
 
 /// The cost of the dependent-residual standard errors beside the plain fit
-/// they follow: the whole fit, then the fit and the HAC sandwich, the fit
-/// and the one-step block jackknife; at 10^6 also the HAC sandwich and the
+/// they follow: the whole fit, then the fit with the HAC sandwich, with
+/// the one-step block jackknife (one call, `FitOptions::se`: the HAC sums
+/// formed in the fit's last passes); at 10^6 also the HAC sandwich and the
 /// jackknife alone on a fitted report (`*_only`). Then the same through
 /// [`fluxcal::calibrate`] (no CV) for a poly3 fit with a linear
 /// temperature drift (`drift_*`, a 40 K ramp) and for a vector-reference
@@ -140,13 +141,12 @@ fn standard_errors(c: &mut Criterion) {
             });
             for method in [SeMethod::Hac, SeMethod::Jackknife] {
                 let id = BenchmarkId::new(format!("{model}_fit_{method}"), n);
-                group.bench_with_input(id, &s, |b, s| {
-                    b.iter(|| {
-                        let mut r = fit(black_box(&s), &options).unwrap();
-                        attach_static(&mut r, (&s.m, &s.f, None), method, true);
-                        r
-                    })
-                });
+                let with = FitOptions {
+                    se: Some(method),
+                    ..options.clone()
+                };
+                group
+                    .bench_with_input(id, &s, |b, s| b.iter(|| fit(black_box(&s), &with).unwrap()));
             }
             if n == 1_000_000 {
                 let fitted = fit(&s, &options).unwrap();

@@ -64,6 +64,14 @@ pub struct FitOptions {
     /// Fit the drift terms even when the covariates cannot determine them
     /// (see [`MIN_TEMPERATURE_SPAN`], [`MAX_DRIFT_INFLATION`]).
     pub force: bool,
+    /// The standard errors of [`fit`]'s report: `None` (the default), the
+    /// iid covariance with [`FitReport::se`] unset; a method, those of
+    /// [`crate::calibrate::uncertainty::attach_static`] (`Auto` deciding
+    /// with [`crate::calibrate::uncertainty::is_time_series`]). With
+    /// [`SeMethod::Hac`](crate::calibrate::uncertainty::SeMethod::Hac) and no weights, the last
+    /// stage of a warm-started fit sums the sandwich's scores in its own
+    /// normal-equations passes instead of a pass of their own.
+    pub se: Option<super::uncertainty::SeMethod>,
 }
 
 impl FitOptions {
@@ -77,6 +85,7 @@ impl FitOptions {
             progress: None,
             covariates: Vec::new(),
             force: false,
+            se: None,
         }
     }
 }
@@ -157,6 +166,10 @@ pub struct FitReport {
     /// ([`crate::calibrate::uncertainty`]) without another pass; `None`
     /// where a report was assembled otherwise.
     pub(crate) jtj: Option<Vec<f64>>,
+    /// The HAC sums at `internal` from the last LM stage's passes when
+    /// [`FitOptions::se`] asked for the sandwich (taken by
+    /// [`crate::calibrate::uncertainty`]); `None` otherwise.
+    pub(crate) scores: Option<super::uncertainty::ScoreBlocks>,
 }
 
 /// The drift part of a fit with covariates.
@@ -408,17 +421,39 @@ pub fn fit<'a>(samples: impl Into<SampleView<'a>>, options: &FitOptions) -> Resu
         for c in &inputs {
             c.spec.validate(&options.model)?;
         }
-        return fit_covariates((m, f, weights), &inputs, options, options.force);
+        let mut report = fit_covariates((m, f, weights), &inputs, options, options.force)?;
+        if let Some(method) = options.se {
+            let columns: Vec<(CovariateSpec, &[f64])> =
+                inputs.iter().map(|c| (c.spec, c.values)).collect();
+            let has_time = inputs.iter().any(|c| c.spec.kind == CovariateKind::Time);
+            let time_series = super::uncertainty::is_time_series(m, has_time);
+            super::uncertainty::attach_drift(
+                &mut report,
+                (m, f, weights),
+                &columns,
+                method,
+                time_series,
+            );
+        }
+        return Ok(report);
     }
-    match &options.progress {
+    let mut report = match &options.progress {
         None => fit_weighted_with_progress(m, f, weights, options, &mut |_| {}),
         Some(o) => fit_weighted_with_progress(m, f, weights, options, &mut |p| o.notify(p)),
+    }?;
+    if let Some(method) = options.se {
+        let time_series = method == super::uncertainty::SeMethod::Auto
+            && super::uncertainty::is_time_series(m, false);
+        super::uncertainty::attach_static(&mut report, (m, f, weights), method, time_series);
     }
+    Ok(report)
 }
 
 crate::internal! {
 /// [`fit`] of slices with per-sample weights (e.g. from a robust
-/// reweighting); the weights and progress of `options` are not read.
+/// reweighting); the weights and progress of `options` are not read, and
+/// its `se` only forms the HAC sums ([`FitOptions::se`]): the report keeps
+/// the iid covariance.
 pub fn fit_weighted(
     m: &[[f64; 3]],
     f: &[f64],
@@ -486,8 +521,14 @@ pub(crate) fn fit_scanned(
     // A subsample that cannot be fitted (e.g. all of its samples from few
     // orientations), or a warm result that is not a usable calibration,
     // leaves the exact path to decide.
+    // The HAC sums in the last stage's passes (see `FitOptions::se`).
+    let mut hac = (options.se == Some(super::uncertainty::SeMethod::Hac) && weights.is_none())
+        .then(|| FusedScores {
+            bt: super::uncertainty::hac_runs(m.len()),
+            kept: None,
+        });
     let warm = (options.warm_start && m.len() > WARM_START_ABOVE)
-        .then(|| warm_started((m, f, weights), sums, options, progress).ok())
+        .then(|| warm_started((m, f, weights), sums, options, progress, hac.as_mut()).ok())
         .flatten()
         .filter(|s| s.model.to_params(&s.p).validate().is_ok());
     let solved = match warm {
@@ -514,6 +555,9 @@ pub(crate) fn fit_scanned(
     // measures them to about 1/√20 000 = 0.007.
     let spread_of = subsample(m, COLLAPSE_SAMPLES);
     let directions = DirectionSpread::measure(&params, ellipsoid_center, &spread_of);
+    let scores = hac
+        .and_then(|h| h.kept)
+        .and_then(|(at, s)| (at == p).then_some(s));
     Ok(FitReport {
         model: spec,
         n: m.len(),
@@ -539,6 +583,7 @@ pub(crate) fn fit_scanned(
         drift: None,
         se: None,
         jtj: Some(last.normal.jtj.clone()),
+        scores,
     })
 }
 
@@ -837,6 +882,7 @@ fn drift_report(
         }),
         se: None,
         jtj: Some(report.normal.jtj.clone()),
+        scores: None,
         ..fit
     })
 }
@@ -980,6 +1026,7 @@ fn refined(
         covariance,
         basis: prev.basis,
         jtj: Some(last.normal.jtj.clone()),
+        scores: None,
         internal: last.params,
         directions,
         drift: None,
@@ -1174,6 +1221,7 @@ fn warm_drift(
         drift: None,
         se: None,
         jtj: None,
+        scores: None,
     };
     drift_report(
         &problem,
@@ -1394,14 +1442,24 @@ enum Start {
     Known(Vec<f64>, NormalEquations),
 }
 
+/// The HAC sums of blocks `bt` asked of a fit's last stage
+/// ([`FitOptions::se`]) and, once it ran, the point and sums it kept.
+struct FusedScores {
+    bt: (usize, usize),
+    kept: Option<(Vec<f64>, super::uncertainty::ScoreBlocks)>,
+}
+
 /// One LM stage of `model` on `(m, f, weights)` from `start`, and its
-/// [`Stage`] entry.
+/// [`Stage`] entry; with `hac`, its passes after the start's also form the
+/// HAC sums, kept in `hac` when they are those at the stage's optimum
+/// ([`super::problem::ScoredProblem`]).
 fn lm_stage(
     model: BasisModel,
     (m, f, weights): Data<'_>,
     start: Start,
     lm: &LmOptions,
     progress: &mut dyn FnMut(&FitProgress),
+    hac: Option<&mut FusedScores>,
 ) -> (LmReport, Stage) {
     let problem = ScalarProblem {
         model,
@@ -1419,9 +1477,26 @@ fn lm_stage(
             rms: basis.f_scale * (cost / dof).sqrt(),
         })
     };
-    let report = match start {
-        Start::At(p0) => levenberg_marquardt_with_progress(&problem, &p0, lm, &mut on_iteration),
-        Start::Known(p0, ne) => lm_from(&problem, p0, ne, lm, &mut on_iteration),
+    let report = match (start, hac) {
+        (Start::At(p0), None) => {
+            levenberg_marquardt_with_progress(&problem, &p0, lm, &mut on_iteration)
+        }
+        (Start::Known(p0, ne), None) => lm_from(&problem, p0, ne, lm, &mut on_iteration),
+        (start, Some(hac)) => {
+            let (p0, ne) = match start {
+                Start::At(p0) => {
+                    let ne = problem.normal_equations(&p0);
+                    (p0, ne)
+                }
+                Start::Known(p0, ne) => (p0, ne),
+            };
+            let scored = super::problem::ScoredProblem::new(problem, hac.bt);
+            let report = lm_from(&scored, p0, ne, lm, &mut on_iteration);
+            hac.kept = scored
+                .into_sums_at(&report.params)
+                .map(|s| (report.params.clone(), s));
+            report
+        }
     };
     // Unweighted, the LM cost is the stage's Σr² in basis units, so eq. 8
     // needs no extra pass: Σ(|B| - F)² = f_scale² Σ(|B'| - F/f_scale)².
@@ -1484,7 +1559,14 @@ fn from_ellipsoid(
         };
         p = next.from_params(&current.to_params(&p));
         current = next;
-        let (report, stage) = lm_stage(current, data, Start::At(p.clone()), &options.lm, progress);
+        let (report, stage) = lm_stage(
+            current,
+            data,
+            Start::At(p.clone()),
+            &options.lm,
+            progress,
+            None,
+        );
         p = report.params.clone();
         stages.push(stage);
         last = Some(report);
@@ -1501,12 +1583,14 @@ fn from_ellipsoid(
     })
 }
 
-/// The warm-started fit of [`fit`] for large N.
+/// The warm-started fit of [`fit`] for large N (with `hac`, its last
+/// stage forms the HAC sums, see [`lm_stage`]).
 fn warm_started(
     data: Data<'_>,
     sums: &Sums,
     options: &FitOptions,
     progress: &mut dyn FnMut(&FitProgress),
+    hac: Option<&mut FusedScores>,
 ) -> Result<Solved> {
     let (m, f, weights) = data;
     let spec = options.model;
@@ -1570,6 +1654,7 @@ fn warm_started(
                 Start::Known(from_warm, warm_ne),
                 &lm,
                 progress,
+                hac,
             );
             stages.push(stage);
             return Ok(solved(target, last, stages));
@@ -1579,14 +1664,14 @@ fn warm_started(
         // starts from its optimum: LM never raises the cost, so that
         // optimum is below the subsample's order-0 cost, itself at most the
         // warm start's.
-        let (base, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress);
+        let (base, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress, None);
         stages.push(stage);
         let start = Start::At(target.from_params(&order0.to_params(&base.params)));
-        let (last, stage) = lm_stage(target, data, start, &lm, progress);
+        let (last, stage) = lm_stage(target, data, start, &lm, progress, hac);
         stages.push(stage);
         return Ok(solved(target, last, stages));
     }
-    let (last, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress);
+    let (last, stage) = lm_stage(order0, data, Start::At(p_order0), &lm, progress, hac);
     stages.push(stage);
     Ok(solved(order0, last, stages))
 }

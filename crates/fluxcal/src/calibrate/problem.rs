@@ -8,6 +8,27 @@ use crate::model::{BasisModel, Lanes, Prepared, MAX_PARAMS};
 use crate::numeric::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
 use crate::solve::lm::Problem;
 
+/// One `match` arm per parameter count a scalar model can have (4 to
+/// [`MAX_PARAMS`]), so that every count runs its unrolled kernel: `$e`
+/// with the constant `$k` set to the count.
+macro_rules! by_param_count {
+    ($n:expr, $k:ident => $e:expr) => {
+        by_param_count!(@ $n, $k => $e; 4 6 7 8 9 10 11 12 13 14 15 16 17)
+    };
+    (@ $n:expr, $k:ident => $e:expr; $($c:literal)*) => {
+        match $n {
+            $($c => {
+                const $k: usize = $c;
+                $e
+            })*
+            _ => {
+                const $k: usize = MAX_PARAMS;
+                $e
+            }
+        }
+    };
+}
+
 /// The scalar-calibration problem: residuals `|B'(t_k)| - F_k / f_scale` in
 /// the basis of `model`, optionally weighted.
 #[derive(Debug, Clone, Copy)]
@@ -145,53 +166,53 @@ impl ScalarProblem<'_> {
     /// The normal equations with the gradient held in `P` (≥ the number of
     /// parameters) slots, [`LANES`] samples at a time: each chunk in a
     /// [`LaneNormal`] of fixed size, so that the model evaluation and the
-    /// rank-1 updates are unrolled and vectorised.
-    fn normal_equations_fixed<const P: usize, const H: bool>(
+    /// rank-1 updates are unrolled and vectorised; every group of samples
+    /// also goes to a sink `S` (of blocks `bt`), whose sums come back
+    /// beside them.
+    fn normal_equations_fixed<const P: usize, const H: bool, S: GroupSink<P>>(
         &self,
         prep: &Prepared,
         wt: &Weighing,
-    ) -> NormalEquations {
+        bt: (usize, usize),
+    ) -> (NormalEquations, S::Out) {
         let n = prep.n_params();
         let avx = has_avx();
         chunked(
             self.m,
-            || NormalEquations::new(n),
-            |ne, start, chunk| {
+            || (NormalEquations::new(n), S::Out::default()),
+            |(ne, out), start, chunk| {
+                let mut sink = S::span(n, start, start + chunk.len(), bt);
                 let (acc, extra) = if avx {
                     // SAFETY: the CPU has AVX (`has_avx`).
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
-                        self.normal_chunk_avx::<P, H>(prep, start, chunk, wt)
+                        self.normal_chunk_avx::<P, H, S>(prep, start, chunk, wt, &mut sink)
                     }
                     #[cfg(not(target_arch = "x86_64"))]
                     unreachable!("AVX is only detected on x86_64")
                 } else {
-                    self.normal_chunk::<P, false, H>(prep, start, chunk, wt)
+                    self.normal_chunk::<P, false, H, S>(prep, start, chunk, wt, &mut sink)
                 };
                 *ne = acc.reduce(n);
                 if H {
                     // Huber's cost beyond the threshold: ρ − w r².
                     ne.ssr += extra.iter().fold(0.0, |s, v| s + v);
                 }
+                *out = sink.finish();
             },
-            NormalEquations::merge,
+            |(ne, out), (part, part_out)| {
+                ne.merge(part);
+                S::join(out, part_out, n, bt);
+            },
         )
     }
 
     /// The normal equations at `p` under `wt`.
     fn normal_equations_with<const H: bool>(&self, p: &[f64], wt: &Weighing) -> NormalEquations {
         let prep = self.model.prepare(p);
-        // One instance per parameter count a model can have (4 to
-        // MAX_PARAMS), so that every count runs the unrolled kernel.
-        macro_rules! by_count {
-            ($($k:literal)*) => {
-                match prep.n_params() {
-                    $($k => self.normal_equations_fixed::<$k, H>(&prep, wt),)*
-                    _ => self.normal_equations_fixed::<MAX_PARAMS, H>(&prep, wt),
-                }
-            };
-        }
-        by_count!(4 6 7 8 9 10 11 12 13 14 15 16 17)
+        by_param_count!(prep.n_params(), K => {
+            self.normal_equations_fixed::<K, H, ()>(&prep, wt, (1, 1)).0
+        })
     }
 
     /// The cost at `p` under `wt`.
@@ -218,14 +239,16 @@ impl ScalarProblem<'_> {
         )
     }
 
-    /// The sums of one chunk (samples from index `start` on).
+    /// The sums of one chunk (samples from index `start` on); each group
+    /// of samples also goes to `sink`.
     #[inline(always)]
-    fn normal_chunk<const P: usize, const AVX: bool, const H: bool>(
+    fn normal_chunk<const P: usize, const AVX: bool, const H: bool, S: GroupSink<P>>(
         &self,
         prep: &Prepared,
         start: usize,
         chunk: &[[f64; 3]],
         wt: &Weighing,
+        sink: &mut S,
     ) -> (LaneNormal<P>, Lanes) {
         let mut acc = LaneNormal::<P>::default();
         let mut extra = [0.0; LANES];
@@ -239,6 +262,7 @@ impl ScalarProblem<'_> {
         while at < chunk.len() {
             let (ra, wa, used_a) =
                 self.gradient_lanes::<P, H>(prep, start, chunk, at, &mut ga, wt, &mut extra);
+            sink.add(start + at, &ga, &ra, &wa, used_a);
             if AVX && at + LANES < chunk.len() {
                 let (rb, wb, used_b) = self.gradient_lanes::<P, H>(
                     prep,
@@ -249,6 +273,7 @@ impl ScalarProblem<'_> {
                     wt,
                     &mut extra,
                 );
+                sink.add(start + at + LANES, &gb, &rb, &wb, used_b);
                 let a = LaneGroup {
                     g: &ga,
                     r: &ra,
@@ -323,14 +348,15 @@ impl ScalarProblem<'_> {
     /// The CPU must support AVX.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn normal_chunk_avx<const P: usize, const H: bool>(
+    unsafe fn normal_chunk_avx<const P: usize, const H: bool, S: GroupSink<P>>(
         &self,
         prep: &Prepared,
         start: usize,
         chunk: &[[f64; 3]],
         wt: &Weighing,
+        sink: &mut S,
     ) -> (LaneNormal<P>, Lanes) {
-        self.normal_chunk::<P, true, H>(prep, start, chunk, wt)
+        self.normal_chunk::<P, true, H, S>(prep, start, chunk, wt, sink)
     }
 
     /// `Σ w r²` (with `H`, `Σ ρ`) of one chunk (samples from index `start`
@@ -903,154 +929,253 @@ impl Problem for DriftProblem<'_> {
 }
 
 // ---------------------------------------------------------------------
-// The HAC sandwich's pass (crate::calibrate::uncertainty): block sums of
-// the scores `w r ∂r/∂p` and lag-1 sums of `u = √w r` in the lane kernels
-// of the normal equations, without their rank-1 updates.
+// The HAC sandwich's sums (crate::calibrate::uncertainty): block sums of
+// the scores `w r ∂r/∂p` and lag-1 sums of `u = √w r` in the lane
+// kernels, inside a normal-equations pass ([`ScoredProblem`]) or in a
+// pass of their own without its rank-1 updates (`score_blocks`).
 
-/// The runs of samples a HAC pass over `len` samples evaluates (offsets
-/// in the span): all of them in one run when `take ≥ block`, otherwise the
-/// first `take` of each block of `block`.
-pub(crate) fn runs(len: usize, block: usize, take: usize) -> Vec<(usize, usize)> {
+/// The runs of samples of `start..end` that a HAC pass of blocks `bt =
+/// (block, take)` sums (sample indices): all of them when `take ≥ block`,
+/// otherwise the first `take` of each block of `block` samples (blocks
+/// counted from sample 0).
+pub(crate) fn runs(start: usize, end: usize, (block, take): (usize, usize)) -> Vec<(usize, usize)> {
     if take >= block {
-        vec![(0, len)]
-    } else {
-        (0..len)
-            .step_by(block)
-            .map(|s| (s, (s + take).min(len)))
-            .collect()
+        return if start < end {
+            vec![(start, end)]
+        } else {
+            Vec::new()
+        };
     }
+    (start / block..end.div_ceil(block))
+        .map(|j| ((j * block).max(start), (j * block + take).min(end)))
+        .filter(|(s, e)| s < e)
+        .collect()
 }
 
-/// [`ScoreBlocks`] of a span of samples, fed one group of [`LANES`]
-/// samples at a time (in order, from the span's first sample).
-struct BlockSums<const P: usize> {
+/// Whether the neighbour pair `(k − 1, k)`, `k > 0`, lies within one run
+/// of a HAC pass of blocks `(block, take)` ([`runs`]).
+pub(crate) fn pairs_back(k: usize, (block, take): (usize, usize)) -> bool {
+    take >= block || (k % block != 0 && k % block < take)
+}
+
+/// What a normal-equations pass hands each group of [`LANES`] samples to
+/// besides its own sums: nothing (`()`, the plain pass), or the HAC sums
+/// ([`BlockSums`]).
+pub(crate) trait GroupSink<const P: usize>: Sized {
+    /// The sums of a span of samples.
+    type Out: Send + Default;
+    /// The sink of the samples `start..end` (`n` parameters, blocks `bt`).
+    fn span(n: usize, start: usize, end: usize, bt: (usize, usize)) -> Self;
+    /// The group of samples from index `k` on: gradients `g`, residuals
+    /// `r`, weights `w` (zeros past `used`).
+    fn add(&mut self, k: usize, g: &[Lanes; P], r: &Lanes, w: &Lanes, used: usize);
+    /// The sums of the span.
+    fn finish(self) -> Self::Out;
+    /// Appends the sums of the span that follows `total`'s.
+    fn join(total: &mut Self::Out, part: Self::Out, n: usize, bt: (usize, usize));
+}
+
+impl<const P: usize> GroupSink<P> for () {
+    type Out = ();
+    #[inline(always)]
+    fn span(_: usize, _: usize, _: usize, _: (usize, usize)) -> Self {}
+    #[inline(always)]
+    fn add(&mut self, _: usize, _: &[Lanes; P], _: &Lanes, _: &Lanes, _: usize) {}
+    #[inline(always)]
+    fn finish(self) -> Self::Out {}
+    #[inline(always)]
+    fn join(_: &mut (), _: (), _: usize, _: (usize, usize)) {}
+}
+
+/// [`ScoreBlocks`] of the samples `start..end` for blocks `(block, take)`,
+/// fed groups of [`LANES`] samples in order (any groups that cover the
+/// runs; lanes outside the runs or the span are skipped). Each lane keeps
+/// its own sums, added in lane order when a block is complete, so the
+/// sums depend only on the samples' positions, not on which pass feeds
+/// them.
+pub(crate) struct BlockSums<const P: usize> {
     /// Parameters (the rows of the lanes that are summed).
     n: usize,
-    block: usize,
+    bt: (usize, usize),
     out: ScoreBlocks,
-    /// Per-lane score sums of the current block, `cur`, which ends at
-    /// span offset `end`.
+    /// Per-lane score sums of block `cur`, which ends before sample `next`.
     acc: [Lanes; P],
     cur: usize,
-    end: usize,
+    next: usize,
     sq: Lanes,
     lag: Lanes,
-    /// `u` of the sample before the current group (0 before the first).
+    /// `u` of the previous sample when the next one pairs with it (else
+    /// 0), and the sample after the last one summed.
     prev: f64,
+    after: usize,
 }
 
 impl<const P: usize> BlockSums<P> {
-    fn new(n: usize, len: usize, block: usize) -> Self {
-        BlockSums {
-            n,
-            block,
-            out: ScoreBlocks {
-                sums: vec![0.0; len.div_ceil(block) * n],
-                ..ScoreBlocks::default()
-            },
-            acc: [[0.0; LANES]; P],
-            cur: 0,
-            end: block,
-            sq: [0.0; LANES],
-            lag: [0.0; LANES],
-            prev: 0.0,
-        }
-    }
-
-    /// Starts a run of samples that does not follow the previous one (no
-    /// neighbour pair across).
-    #[inline(always)]
-    fn restart(&mut self) {
-        self.prev = 0.0;
-    }
-
-    /// Moves the current block's sums to its slot and starts the next.
+    /// Moves the current block's sums to its row and starts the next block.
     #[inline(always)]
     fn flush(&mut self) {
-        let row = &mut self.out.sums[self.cur * self.n..(self.cur + 1) * self.n];
+        let i = self.cur - self.out.base;
+        let row = &mut self.out.sums[i * self.n..(i + 1) * self.n];
         for (s, a) in row.iter_mut().zip(self.acc.iter_mut()) {
             *s += (a[0] + a[1]) + (a[2] + a[3]);
             *a = [0.0; LANES];
         }
         self.cur += 1;
-        self.end += self.block;
+        self.next += self.bt.0;
+    }
+}
+
+impl<const P: usize> GroupSink<P> for BlockSums<P> {
+    type Out = ScoreBlocks;
+
+    fn span(n: usize, start: usize, end: usize, bt: (usize, usize)) -> Self {
+        let block = bt.0;
+        let base = start / block;
+        let rows = if end > start {
+            (end - 1) / block + 1 - base
+        } else {
+            0
+        };
+        BlockSums {
+            n,
+            bt,
+            out: ScoreBlocks {
+                sums: vec![0.0; rows * n],
+                start,
+                end,
+                base,
+                ..ScoreBlocks::default()
+            },
+            acc: [[0.0; LANES]; P],
+            cur: base,
+            next: (base + 1) * block,
+            sq: [0.0; LANES],
+            lag: [0.0; LANES],
+            prev: 0.0,
+            after: start,
+        }
     }
 
-    /// The group of samples from span offset `at` on: gradients `g`,
-    /// residuals `r` and weights `w` (zeros past `used`).
     #[inline(always)]
-    fn add(&mut self, at: usize, g: &[Lanes; P], r: &Lanes, w: &Lanes, used: usize) {
+    fn add(&mut self, k: usize, g: &[Lanes; P], r: &Lanes, w: &Lanes, used: usize) {
+        let (block, take) = self.bt;
+        let all = take >= block;
+        let start = self.out.start;
+        if k >= start {
+            while k >= self.next {
+                self.flush();
+            }
+        }
+        // Position of lane 0 in block `cur` (when k ≥ start).
+        let pos = (k + block).wrapping_sub(self.next);
+        if !all && k >= start && pos >= take && k + used <= self.next {
+            // The whole group lies past the block's run.
+            self.prev = 0.0;
+            return;
+        }
         let mut wr = [0.0; LANES];
         let mut u = [0.0; LANES];
         for l in 0..LANES {
             wr[l] = w[l] * r[l];
             u[l] = w[l].sqrt() * r[l];
         }
-        let before = [self.prev, u[0], u[1], u[2]];
-        for l in 0..LANES {
-            self.sq[l] += u[l] * u[l];
-            self.lag[l] += before[l] * u[l];
-        }
-        if at == 0 {
-            self.out.first[0] = u[0];
-        }
-        // (`first` and `last` join contiguous spans; sparse runs are not.)
-        self.prev = u[used - 1];
-        while at >= self.end {
-            self.flush();
-        }
-        if at + used <= self.end {
+        if k >= start && k + used <= self.next && (all || pos + used <= take) {
+            // The whole group in one run of one block.
+            if !all && pos == 0 {
+                self.prev = 0.0;
+            }
+            if k == start {
+                self.out.first[0] = u[0];
+            }
+            let before = [self.prev, u[0], u[1], u[2]];
+            for l in 0..LANES {
+                self.sq[l] += u[l] * u[l];
+                self.lag[l] += before[l] * u[l];
+            }
             for j in 0..P {
                 for l in 0..LANES {
                     self.acc[j][l] += g[j][l] * wr[l];
                 }
             }
-        } else {
-            // The group crosses block boundaries: lane by lane.
-            for l in 0..used {
-                while at + l >= self.end {
-                    self.flush();
-                }
-                for j in 0..P {
-                    self.acc[j][l] += g[j][l] * wr[l];
-                }
+            self.prev = u[used - 1];
+            self.after = k + used;
+            return;
+        }
+        // Lane by lane: the group crosses a block or run boundary.
+        for l in 0..used {
+            let kk = k + l;
+            if kk < start {
+                continue;
             }
+            while kk >= self.next {
+                self.flush();
+            }
+            let pos = kk + block - self.next;
+            if !all && pos >= take {
+                self.prev = 0.0;
+                continue;
+            }
+            if !all && pos == 0 {
+                self.prev = 0.0;
+            }
+            if kk == start {
+                self.out.first[0] = u[l];
+            }
+            self.sq[l] += u[l] * u[l];
+            self.lag[l] += self.prev * u[l];
+            for j in 0..P {
+                self.acc[j][l] += g[j][l] * wr[l];
+            }
+            self.prev = u[l];
+            self.after = kk + 1;
         }
     }
 
     fn finish(mut self) -> ScoreBlocks {
-        if !self.out.sums.is_empty() {
+        if self.cur - self.out.base < self.out.sums.len() / self.n {
             self.flush();
         }
         let sum = |a: &Lanes| (a[0] + a[1]) + (a[2] + a[3]);
         self.out.sq = sum(&self.sq);
         self.out.lag = sum(&self.lag);
-        self.out.last[0] = self.prev;
+        if self.after == self.out.end {
+            self.out.last[0] = self.prev;
+        }
         self.out
+    }
+
+    fn join(total: &mut ScoreBlocks, part: ScoreBlocks, n: usize, bt: (usize, usize)) {
+        total.append(part, n, 1, bt);
     }
 }
 
 impl ScalarProblem<'_> {
-    /// [`ScoreBlocks`] of the samples `start..end` at `p` (`start` a
-    /// multiple of `block`; the first `take` samples of each block), in the
-    /// lane kernel of the normal equations.
+    /// The normal equations at `p` and, in the same pass, the HAC sums of
+    /// blocks `bt` ([`ScoreBlocks`]): the same normal equations, bit for
+    /// bit, as [`Problem::normal_equations`].
+    pub(crate) fn normal_equations_scored(
+        &self,
+        p: &[f64],
+        bt: (usize, usize),
+    ) -> (NormalEquations, ScoreBlocks) {
+        let prep = self.model.prepare(p);
+        by_param_count!(prep.n_params(), K => {
+            self.normal_equations_fixed::<K, false, BlockSums<K>>(&prep, &PLAIN, bt)
+        })
+    }
+
+    /// [`ScoreBlocks`] of the samples `start..end` at `p` for blocks `bt`,
+    /// in the lane kernel of the normal equations without its rank-1
+    /// updates.
     pub(crate) fn score_blocks(
         &self,
         p: &[f64],
         start: usize,
         end: usize,
-        (block, take): (usize, usize),
+        bt: (usize, usize),
     ) -> ScoreBlocks {
         let prep = self.model.prepare(p);
-        macro_rules! by_count {
-            ($($k:literal)*) => {
-                match prep.n_params() {
-                    $($k => self.score_blocks_fixed::<$k>(&prep, start, end, (block, take)),)*
-                    _ => self.score_blocks_fixed::<MAX_PARAMS>(&prep, start, end, (block, take)),
-                }
-            };
-        }
-        by_count!(4 6 7 8 9 10 11 12 13 14 15 16 17)
+        by_param_count!(prep.n_params(), K => self.score_blocks_fixed::<K>(&prep, start, end, bt))
     }
 
     fn score_blocks_fixed<const P: usize>(
@@ -1078,18 +1203,17 @@ impl ScalarProblem<'_> {
         end: usize,
         bt: (usize, usize),
     ) -> ScoreBlocks {
-        let (block, take) = bt;
-        let all = &self.m[start..end];
-        let mut acc = BlockSums::<P>::new(prep.n_params(), all.len(), block);
+        let mut acc = BlockSums::<P>::span(prep.n_params(), start, end, bt);
         let mut g = [[0.0; LANES]; P];
         let mut extra = [0.0; LANES];
-        for (s, e) in runs(all.len(), block, take) {
-            acc.restart();
-            let chunk = &all[..e];
-            let mut at = s;
+        let chunk = &self.m[..end];
+        let mut at = 0;
+        for (s, e) in runs(start, end, bt) {
+            // Lane-aligned groups, each fed once.
+            at = at.max(s - s % LANES);
             while at < e {
-                let (r, w, used) = self
-                    .gradient_lanes::<P, false>(prep, start, chunk, at, &mut g, &PLAIN, &mut extra);
+                let (r, w, used) =
+                    self.gradient_lanes::<P, false>(prep, 0, chunk, at, &mut g, &PLAIN, &mut extra);
                 acc.add(at, &g, &r, &w, used);
                 at += LANES;
             }
@@ -1114,17 +1238,66 @@ impl ScalarProblem<'_> {
     }
 }
 
+/// A [`ScalarProblem`] for LM whose normal-equations passes also form the
+/// HAC sums of blocks `bt` at their point
+/// ([`ScalarProblem::normal_equations_scored`]). It keeps those of the
+/// pass with the lowest cost, which is LM's current point (LM accepts only
+/// steps that lower the cost), so that after the fit they are the sums at
+/// the optimum without a pass of their own.
+pub(crate) struct ScoredProblem<'a> {
+    /// The problem.
+    pub(crate) base: ScalarProblem<'a>,
+    bt: (usize, usize),
+    /// Cost, point and sums of the cheapest pass so far.
+    kept: std::sync::Mutex<Option<(f64, Vec<f64>, ScoreBlocks)>>,
+}
+
+impl<'a> ScoredProblem<'a> {
+    /// `base` with the HAC sums of blocks `bt` in its passes.
+    pub(crate) fn new(base: ScalarProblem<'a>, bt: (usize, usize)) -> Self {
+        ScoredProblem {
+            base,
+            bt,
+            kept: std::sync::Mutex::new(None),
+        }
+    }
+
+    /// The sums kept, if they are those at `p`.
+    pub(crate) fn into_sums_at(self, p: &[f64]) -> Option<ScoreBlocks> {
+        let kept = self.kept.into_inner().unwrap_or_else(|e| e.into_inner());
+        kept.and_then(|(_, at, sums)| (at == p).then_some(sums))
+    }
+}
+
+impl Problem for ScoredProblem<'_> {
+    fn n_params(&self) -> usize {
+        self.base.n_params()
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        let (ne, sums) = self.base.normal_equations_scored(p, self.bt);
+        let mut kept = self.kept.lock().unwrap_or_else(|e| e.into_inner());
+        if kept.as_ref().is_none_or(|k| ne.ssr < k.0) {
+            *kept = Some((ne.ssr, p.to_vec(), sums));
+        }
+        ne
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        self.base.cost(p)
+    }
+}
+
 impl DriftProblem<'_> {
-    /// [`ScoreBlocks`] of the samples `start..end` at `p` (`start` a
-    /// multiple of `block`; the first `take` samples of each block) in the
-    /// lane kernels; `None` when they do not apply
+    /// [`ScoreBlocks`] of the samples `start..end` at `p` for blocks `bt`
+    /// in the lane kernels; `None` when they do not apply
     /// ([`DriftProblem::lanes_apply`]).
     pub(crate) fn score_blocks(
         &self,
         p: &[f64],
         start: usize,
         end: usize,
-        (block, take): (usize, usize),
+        bt: (usize, usize),
     ) -> Option<ScoreBlocks> {
         if !self.lanes_apply() {
             return None;
@@ -1133,7 +1306,7 @@ impl DriftProblem<'_> {
         macro_rules! by_count {
             ($($k:literal)*) => {
                 match self.model.n_params() {
-                    $(n if n <= $k => self.score_blocks_fixed::<$k>(p, &prep, start, end, (block, take)),)*
+                    $(n if n <= $k => self.score_blocks_fixed::<$k>(p, &prep, start, end, bt),)*
                     _ => unreachable!("lanes_apply bounds the count"),
                 }
             };
@@ -1168,16 +1341,14 @@ impl DriftProblem<'_> {
         end: usize,
         bt: (usize, usize),
     ) -> ScoreBlocks {
-        let (block, take) = bt;
-        let all = &self.m[start..end];
-        let mut acc = BlockSums::<P>::new(self.model.n_params(), all.len(), block);
+        let mut acc = BlockSums::<P>::span(self.model.n_params(), start, end, bt);
         let mut g = [[0.0; LANES]; P];
-        for (s, e) in runs(all.len(), block, take) {
-            acc.restart();
-            let chunk = &all[..e];
-            let mut at = s;
+        let chunk = &self.m[..end];
+        let mut at = 0;
+        for (s, e) in runs(start, end, bt) {
+            at = at.max(s - s % LANES);
             while at < e {
-                let (r, w, used) = self.lanes_at(prep, p, start, chunk, at, Some(&mut g));
+                let (r, w, used) = self.lanes_at(prep, p, 0, chunk, at, Some(&mut g));
                 acc.add(at, &g, &r, &w, used);
                 at += LANES;
             }
@@ -1260,18 +1431,19 @@ pub(super) mod tests {
             for len in [1003, 1005, 1007, 4, 3] {
                 let m = &s.m[..len];
                 let portable = problem
-                    .normal_chunk::<MAX_PARAMS, false, false>(&prep, 0, m, &PLAIN)
+                    .normal_chunk::<MAX_PARAMS, false, false, ()>(&prep, 0, m, &PLAIN, &mut ())
                     .0
                     .reduce(n);
                 // SAFETY: has_avx() was checked above.
-                let avx =
-                    unsafe { problem.normal_chunk_avx::<MAX_PARAMS, false>(&prep, 0, m, &PLAIN) }
-                        .0
-                        .reduce(n);
+                let avx = unsafe {
+                    problem.normal_chunk_avx::<MAX_PARAMS, false, ()>(&prep, 0, m, &PLAIN, &mut ())
+                }
+                .0
+                .reduce(n);
                 assert_eq!(portable, avx, "{spec}, {len} samples");
             }
             let portable = problem
-                .normal_chunk::<MAX_PARAMS, false, false>(&prep, 0, &s.m, &PLAIN)
+                .normal_chunk::<MAX_PARAMS, false, false, ()>(&prep, 0, &s.m, &PLAIN, &mut ())
                 .0
                 .reduce(n);
             let c0 = problem.cost_chunk::<false>(&prep, 0, &s.m, &PLAIN);

@@ -393,7 +393,14 @@ fn fit_one(
         }
         // No per-sample vectors for a plain fit: at 10^6 samples they
         // are 9 MB of fresh pages, faulted in one by one.
-        (None, None) => (fit_weighted(m, f, None, &fo)?, None, None, None, None),
+        // `se` lets the fit form the HAC sums in its last passes.
+        (None, None) => {
+            let fo = FitOptions {
+                se: Some(options.se),
+                ..fo.clone()
+            };
+            (fit_weighted(m, f, None, &fo)?, None, None, None, None)
+        }
     };
     if report.directions.collapsed() && !options.force {
         return Err(collapse_error(spec, m.len(), report.directions));
@@ -548,6 +555,7 @@ fn static_of(fit: &FitReport) -> FitReport {
         covariance: None,
         drift: None,
         jtj: None,
+        scores: None,
         ..fit.clone()
     }
 }
@@ -675,7 +683,11 @@ fn calibrate_static(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Cali
     // still comes first, and the fit reuses the input check above.
     let (coverage, plain) = match options.robust {
         None => {
-            let fo = fit_options(spec, options);
+            // `se` lets the fit form the HAC sums in its last passes.
+            let fo = FitOptions {
+                se: Some(options.se),
+                ..fit_options(spec, options)
+            };
             let (c, r) = rayon::join(
                 || coverage::assess(m, f, spec),
                 || crate::calibrate::fit::fit_scanned((m, f, None), &fo, &sums, &mut |_| {}),

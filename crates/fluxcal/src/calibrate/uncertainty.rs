@@ -47,8 +47,9 @@
 //! the same 2^16 batches). 2^16 batch sums leave a relative sampling error
 //! of about `√(2/2^16)` = 0.6 % in a variance (0.3 % in a standard
 //! error), far below the differences between the methods below. The
-//! pieces of the pass (whole blocks) are joined in order with the pairs
-//! across them, so the result does not depend on the number of threads.
+//! pieces of the pass (multiples of 2048 samples) are joined in order,
+//! a block split between two summed and the pairs across them counted, so
+//! the result does not depend on the number of threads.
 //! On a long log (`b ≥ 8`) the pass first evaluates only the first 4
 //! samples of every block: their lag-1 pairs give `ρ`, and when Andrews'
 //! bandwidth is at most 4 (short memory) those 2^16 windows of 4 samples,
@@ -56,7 +57,13 @@
 //! `4/b` of the samples (a quarter at 10^6); otherwise the full pass
 //! follows. The bread `(JᵀWJ)⁻¹` is the fit's own: the last LM stage's
 //! normal equations at the optimum, kept in the report, so the sandwich
-//! adds no pass of the normal equations.
+//! adds no pass of the normal equations. A warm-started fit asked for the
+//! sandwich ([`crate::calibrate::fit::FitOptions::se`], as `calibrate`
+//! asks for `--se hac`) forms that first pass's sums inside its last LM
+//! stage's normal-equations passes, the same lanes feeding both, and keeps
+//! those of the pass with the lowest cost, LM's optimum; then the sandwich
+//! evaluates no sample of its own unless the bandwidth is too long for the
+//! first 4 samples of each block.
 //!
 //! **Vector reference** ([`crate::calibrate::vector`]): three residuals
 //! `ρ_k` per sample and a 3 × P Jacobian `J̃_k`; the score of sample `k` is
@@ -225,49 +232,109 @@ pub(crate) trait Scores: Problem + Sync {
     fn components(&self) -> usize {
         1
     }
-    /// The HAC pass over the samples `start..end` at `p` (`start` a
-    /// multiple of `block`): the scores summed over each `block` samples
-    /// and the lag-1 sums of the residuals ([`ScoreBlocks`]), over only
-    /// the first `take` samples of each block when `take < block` (the
-    /// neighbour pairs then within those runs). By default from
-    /// [`Scores::rows`]; the scalar problems run the lane kernels of their
-    /// normal equations.
+    /// The HAC pass over the samples `start..end` at `p`: the scores
+    /// summed over each block of `block` samples and the lag-1 sums of the
+    /// residuals ([`ScoreBlocks`]), over only the first `take` samples of
+    /// each block when `take < block` (the neighbour pairs then within
+    /// those runs). By default from [`Scores::rows`]; the scalar problems
+    /// run the lane kernels of their normal equations.
     fn score_blocks(&self, p: &[f64], start: usize, end: usize, bt: (usize, usize)) -> ScoreBlocks {
         score_blocks_by_rows(self, p, start, end, bt)
     }
 }
 
-/// What the HAC sandwich takes from one pass over a span of samples.
+/// What the HAC sandwich takes from one pass over a span of samples for
+/// blocks `(block, take)`: the sums over the runs of
+/// [`crate::calibrate::problem::runs`].
 #[derive(Debug, Clone, Default, PartialEq)]
 pub(crate) struct ScoreBlocks {
-    /// The scores summed over each run of `block` samples from the span's
-    /// start (the last run may be shorter), P values per run.
+    /// The scores summed over each block the span reaches, from block
+    /// `base` on (the first and last may be partly outside the span), P
+    /// values per block.
     pub(crate) sums: Vec<f64>,
+    /// The span's samples `start..end`.
+    pub(crate) start: usize,
+    pub(crate) end: usize,
+    /// The block of the first row of `sums`: `start / block`.
+    pub(crate) base: usize,
     /// `Σ |u_k|²` of the residuals `u_k = √w_k r_k` (3-vectors `ρ_k` for a
     /// vector reference).
     pub(crate) sq: f64,
-    /// `Σ u_k·u_{k+1}` over the span's neighbour pairs.
+    /// `Σ u_k·u_{k+1}` over the span's neighbour pairs within runs.
     pub(crate) lag: f64,
     /// `u` of the span's first sample (the components in use; zeros past
-    /// them).
+    /// them, and when the sample is outside the runs).
     pub(crate) first: [f64; 3],
     /// `u` of the span's last sample, likewise.
     pub(crate) last: [f64; 3],
 }
 
-/// [`Scores::score_blocks`] from [`Scores::rows`], [`CHUNK`] samples at a
-/// time.
+impl ScoreBlocks {
+    /// Appends the sums of the span that starts where this one ends
+    /// (`np` parameters, `components` residuals per sample, blocks `bt`):
+    /// a block split between the spans is summed, and the neighbour pair
+    /// across them counted when it lies within a run. Appending to the
+    /// default (empty) sums gives `part`.
+    pub(crate) fn append(
+        &mut self,
+        part: ScoreBlocks,
+        np: usize,
+        components: usize,
+        bt: (usize, usize),
+    ) {
+        if self.start == self.end {
+            let mut sums = std::mem::take(&mut self.sums);
+            sums.extend_from_slice(&part.sums);
+            *self = ScoreBlocks { sums, ..part };
+            return;
+        }
+        let rows = self.sums.len() / np;
+        let mut rest = &part.sums[..];
+        if rows > 0 && part.sums.len() >= np && part.base + 1 == self.base + rows {
+            for (a, b) in self.sums[(rows - 1) * np..]
+                .iter_mut()
+                .zip(&part.sums[..np])
+            {
+                *a += b;
+            }
+            rest = &part.sums[np..];
+        }
+        self.sums.extend_from_slice(rest);
+        if crate::calibrate::problem::pairs_back(part.start, bt) {
+            self.lag += (0..components)
+                .map(|a| self.last[a] * part.first[a])
+                .sum::<f64>();
+        }
+        self.sq += part.sq;
+        self.lag += part.lag;
+        self.last = part.last;
+        self.end = part.end;
+    }
+}
+
+/// [`Scores::score_blocks`] from [`Scores::rows`], at most [`CHUNK`]
+/// samples per call.
 fn score_blocks_by_rows<S: Scores + ?Sized>(
     problem: &S,
     p: &[f64],
     start: usize,
     end: usize,
-    (block, take): (usize, usize),
+    bt: (usize, usize),
 ) -> ScoreBlocks {
     let np = p.len();
     let c = problem.components();
+    let block = bt.0;
+    let base = start / block;
+    let rows = if end > start {
+        (end - 1) / block + 1 - base
+    } else {
+        0
+    };
     let mut out = ScoreBlocks {
-        sums: vec![0.0; (end - start).div_ceil(block) * np],
+        sums: vec![0.0; rows * np],
+        start,
+        end,
+        base,
         ..ScoreBlocks::default()
     };
     let (mut sc, mut u) = (Vec::new(), Vec::new());
@@ -275,30 +342,29 @@ fn score_blocks_by_rows<S: Scores + ?Sized>(
     // Runs of samples, cut to at most CHUNK samples per call.
     let mut calls: Vec<Vec<(usize, usize)>> = vec![Vec::new()];
     let mut count = 0;
-    for (s, e) in crate::calibrate::problem::runs(end - start, block, take) {
+    for (s, e) in crate::calibrate::problem::runs(start, end, bt) {
         for sub in (s..e).step_by(CHUNK) {
             let se = (sub + CHUNK).min(e);
             if count + se - sub > CHUNK {
                 calls.push(Vec::new());
                 count = 0;
             }
-            calls
-                .last_mut()
-                .expect("a call")
-                .push((start + sub, start + se));
+            calls.last_mut().expect("a call").push((sub, se));
             count += se - sub;
         }
     }
+    let mut last = start;
     for ranges in calls {
         sc.clear();
         u.clear();
         problem.rows(p, &ranges, Some(&mut sc), &mut u);
         let samples = ranges.iter().flat_map(|&(s, e)| s..e);
         for (i, k) in samples.enumerate() {
-            if take < block && (k - start) % block == 0 {
+            if k != last + 1 || !crate::calibrate::problem::pairs_back(k, bt) {
                 prev = [0.0; 3];
             }
-            let b = (k - start) / block;
+            last = k;
+            let b = k / block - base;
             for (s, v) in out.sums[b * np..(b + 1) * np]
                 .iter_mut()
                 .zip(&sc[i * np..(i + 1) * np])
@@ -313,10 +379,13 @@ fn score_blocks_by_rows<S: Scores + ?Sized>(
             if k == start {
                 out.first[..c].copy_from_slice(uk);
             }
+            prev = [0.0; 3];
             prev[..c].copy_from_slice(uk);
         }
     }
-    out.last = prev;
+    if last + 1 == end {
+        out.last = prev;
+    }
     out
 }
 
@@ -550,10 +619,10 @@ pub(crate) fn hac_block(n: usize) -> usize {
 }
 
 /// The HAC pass over all samples at `p` (`take < block`: the first `take`
-/// of each block): [`Scores::score_blocks`] over pieces of whole blocks
-/// (at least [`CHUNK`] samples evaluated in each) in parallel, joined in
-/// order (with the neighbour pairs across the pieces when every sample is
-/// taken), so that the result does not depend on the number of threads.
+/// of each block): [`Scores::score_blocks`] over pieces of a multiple of
+/// [`CHUNK`] samples (about [`CHUNK`] of them evaluated in each) in
+/// parallel, joined in order ([`ScoreBlocks::append`]), so that the result
+/// does not depend on the number of threads.
 pub(crate) fn score_pass(
     problem: &dyn Scores,
     p: &[f64],
@@ -561,13 +630,9 @@ pub(crate) fn score_pass(
     take: usize,
 ) -> ScoreBlocks {
     let n = problem.samples();
-    let c = if take >= block {
-        problem.components()
-    } else {
-        0
-    };
-    let piece = block * CHUNK.div_ceil(take.min(block).max(1));
+    let c = problem.components();
     let bt = (block, take);
+    let piece = CHUNK * block.div_ceil(take.min(block).max(1));
     let one = |i: usize| problem.score_blocks(p, i * piece, ((i + 1) * piece).min(n), bt);
     let pieces = n.div_ceil(piece);
     let parts: Vec<ScoreBlocks> = if n <= SEQUENTIAL_MAX {
@@ -579,16 +644,8 @@ pub(crate) fn score_pass(
         sums: Vec::with_capacity(n.div_ceil(block) * p.len()),
         ..ScoreBlocks::default()
     };
-    for (i, part) in parts.into_iter().enumerate() {
-        if i == 0 {
-            total.first = part.first;
-        } else {
-            total.lag += (0..c).map(|a| total.last[a] * part.first[a]).sum::<f64>();
-        }
-        total.sq += part.sq;
-        total.lag += part.lag;
-        total.last = part.last;
-        total.sums.extend_from_slice(&part.sums);
+    for part in parts {
+        total.append(part, p.len(), c, bt);
     }
     total
 }
@@ -700,20 +757,35 @@ pub const HAC_WINDOWS: usize = 1 << 16;
 /// longer.
 const SPARSE_RUN: usize = 4;
 
+/// The blocks `(block, take)` of the first HAC pass over `n` samples:
+/// blocks of [`hac_block`] samples, of which the first [`SPARSE_RUN`] on a
+/// long log (blocks of at least twice as many), all of them otherwise.
+pub(crate) fn hac_runs(n: usize) -> (usize, usize) {
+    let block = hac_block(n);
+    if block >= 2 * SPARSE_RUN {
+        (block, SPARSE_RUN)
+    } else {
+        (block, block)
+    }
+}
+
 /// The HAC covariance of the module documentation in internal units, the
 /// bandwidth it used (Andrews' rounded up to whole blocks) and the
-/// residual correlation it was chosen from.
+/// residual correlation it was chosen from. `fused` are the sums of the
+/// first pass ([`hac_runs`]) when the fit formed them at `p` in its own
+/// last pass; otherwise that pass runs here.
 pub(crate) fn hac_internal(
     problem: &dyn Scores,
     p: &[f64],
     jtj: Option<&[f64]>,
+    fused: Option<ScoreBlocks>,
 ) -> Option<(DMatrix<f64>, usize, f64)> {
     let n = problem.samples();
     let np = p.len();
     if n <= np {
         return None;
     }
-    let block = hac_block(n);
+    let (block, take) = hac_runs(n);
     let ratio = |pass: &ScoreBlocks| {
         if pass.sq > 0.0 {
             pass.lag / pass.sq
@@ -723,8 +795,10 @@ pub(crate) fn hac_internal(
     };
     // Long logs: first the first SPARSE_RUN samples of each block, enough
     // for short memory; all samples when the bandwidth is longer.
-    let sparse = block >= 2 * SPARSE_RUN;
-    let first = score_pass(problem, p, block, if sparse { SPARSE_RUN } else { block });
+    let sparse = take < block;
+    let first = fused
+        .filter(|f| f.sums.len() == n.div_ceil(block) * np && f.start == 0 && f.end == n)
+        .unwrap_or_else(|| score_pass(problem, p, block, take));
     let rho = ratio(&first);
     let (omega, lags, rho) = if sparse && andrews_bandwidth(rho, n) <= SPARSE_RUN {
         // Windows of SPARSE_RUN samples, one in every `block`.
@@ -909,11 +983,13 @@ pub(crate) fn attach(
     // The fit's own JᵀJ is the bread when the fit ran with these weights:
     // unweighted (a robust fit's last reweighting may follow its last LM).
     let jtj = report.jtj.clone().filter(|_| !weighted);
+    // Likewise the HAC sums of its last pass ([`FitReport::scores`]).
+    let fused = report.scores.take().filter(|_| !weighted);
     let (reported, summary) = dependent(
         problem,
         &p,
         g,
-        jtj.as_deref(),
+        (jtj.as_deref(), fused),
         (iid_se, iid_cov),
         method,
         time_series,
@@ -931,7 +1007,9 @@ pub(crate) fn attach(
 /// `iid` (standard errors, covariance) beside them. `g` is the derivative
 /// of the paper parameters with respect to the internal ones (row-major),
 /// `jtj` the fit's own `JᵀWJ` at `p` when it has it (the HAC sandwich's
-/// bread; otherwise one pass computes it). `None` (the summary then
+/// bread; otherwise one pass computes it) and `fused` the HAC sums the fit
+/// formed at `p` in its last pass (otherwise [`hac_internal`] makes that
+/// pass). `None` (the summary then
 /// records iid) when `method` is iid or the dependent-residual covariance
 /// cannot be formed.
 #[allow(clippy::type_complexity)]
@@ -939,7 +1017,7 @@ pub(crate) fn dependent(
     problem: &dyn Scores,
     p: &[f64],
     g: &[f64],
-    jtj: Option<&[f64]>,
+    (jtj, fused): (Option<&[f64]>, Option<ScoreBlocks>),
     (iid_se, iid_cov): (&[f64], &[f64]),
     method: SeMethod,
     time_series: bool,
@@ -968,7 +1046,7 @@ pub(crate) fn dependent(
     };
     let internal = match method {
         SeMethod::Iid | SeMethod::Auto => None,
-        SeMethod::Hac => hac_internal(problem, p, jtj).map(|(c, lags, rho)| {
+        SeMethod::Hac => hac_internal(problem, p, jtj, fused).map(|(c, lags, rho)| {
             summary.lags = Some(lags);
             summary.residual_correlation = rho;
             c
@@ -1365,6 +1443,68 @@ mod tests {
         }
     }
 
+    /// The HAC sums formed inside the normal-equations pass are those of
+    /// the pass of their own (to rounding: chunks of CHUNK samples join
+    /// where the pieces did), for blocks of 1, 2, 3 (split between
+    /// chunks) and the first 4 of 16, correlated and weighted samples; and
+    /// a warm-started fit asked for the sandwich (`FitOptions::se`) keeps
+    /// the sums at its optimum and reports the standard errors of the
+    /// sandwich attached to the plain fit.
+    #[test]
+    fn fused_hac_sums_match_the_separate_pass() {
+        let n = 9 * CHUNK + 333;
+        let (m, f, w, _, rep) = correlated(n);
+        let model = BasisModel {
+            spec: rep.model,
+            basis: rep.basis,
+        };
+        let p = &rep.internal;
+        for weights in [None, Some(&w[..])] {
+            let problem = ScalarProblem {
+                model,
+                m: &m,
+                f: &f,
+                weights,
+            };
+            for bt in [(1, 1), (2, 2), (3, 3), (16, 4)] {
+                let (ne, fused) = problem.normal_equations_scored(p, bt);
+                assert_eq!(ne, problem.normal_equations(p), "{bt:?}");
+                let alone = score_pass(&problem, p, bt.0, bt.1);
+                assert_eq!(fused.sums.len(), alone.sums.len(), "{bt:?}");
+                assert_eq!((fused.start, fused.end, fused.base), (0, n, 0));
+                let scale = alone.sums.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for (a, b) in fused.sums.iter().zip(&alone.sums) {
+                    assert!((a - b).abs() <= 1e-13 * scale, "{bt:?}: {a} vs {b}");
+                }
+                for (a, b) in [(fused.sq, alone.sq), (fused.lag, alone.lag)] {
+                    assert!((a - b).abs() <= 1e-12 * alone.sq, "{bt:?}: {a} vs {b}");
+                }
+            }
+        }
+        let truth = linear_truth();
+        let s = synthesize_random(&truth, 50_000, 49_000.0, 5.0, &mut rng(23));
+        let options = FitOptions {
+            se: Some(SeMethod::Hac),
+            ..FitOptions::new(ModelSpec::LINEAR)
+        };
+        let fused = fit_weighted(&s.m, &s.f, None, &options).unwrap();
+        let kept = fused.scores.as_ref().expect("the sums of the last stage");
+        assert_eq!(
+            kept.sums.len(),
+            s.m.len().div_ceil(hac_block(s.m.len())) * 9
+        );
+        let with = crate::calibrate::fit::fit(&s, &options).unwrap();
+        assert_eq!(with.se.as_ref().unwrap().method, SeMethod::Hac);
+        let (mut plain, _) = fitted(&s.m, &s.f);
+        assert!(plain.scores.is_none());
+        attach_static(&mut plain, (&s.m, &s.f, None), SeMethod::Hac, false);
+        assert_eq!(with.internal, plain.internal);
+        let (a, b) = (with.std_errors.unwrap(), plain.std_errors.unwrap());
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() <= 1e-12 * y, "{x} vs {y}");
+        }
+    }
+
     /// The ratio, per parameter, of the mean reported standard error to the
     /// spread of the estimates over repetitions, for each method.
     fn se_over_spread(
@@ -1553,7 +1693,7 @@ mod tests {
         let p = &rep.internal;
         let block = hac_block(n);
         assert_eq!(block, 8);
-        let (c, lags, rho) = hac_internal(&problem, p, rep.jtj.as_deref()).unwrap();
+        let (c, lags, rho) = hac_internal(&problem, p, rep.jtj.as_deref(), None).unwrap();
         assert_eq!(lags, SPARSE_RUN);
         let all = score_pass(&problem, p, block, block);
         let dense = batch_long_run(&all.sums, 9, 1, 1);

@@ -1011,7 +1011,7 @@ pub(crate) fn fit_vector_se(
                 &problem,
                 &p,
                 &g,
-                Some(&last.normal.jtj),
+                (Some(&last.normal.jtj), None),
                 (&iid_se, &iid_flat),
                 method,
                 time_series,
@@ -1102,6 +1102,7 @@ pub(crate) fn fit_vector_se(
         se: se_summary,
         // The bread of all parameters, alignment included, was used above.
         jtj: None,
+        scores: None,
     };
     Ok(VectorFit {
         report,
