@@ -468,16 +468,25 @@ mod fast_equivalence {
             skip_bad,
             ..ReadOptions::default()
         };
-        for route in [Route::Exact, Route::Fast(fast::Sizes { block: 8, piece: 1 })] {
+        for route in [
+            Route::Exact,
+            Route::Fast(fast::Sizes { block: 8, piece: 1 }),
+        ] {
             let err = read(text, &opts(false), route, 4096, None).unwrap_err();
-            assert_eq!(err, "gen.csv:3: column 'T': 'warm' is not a number", "{route:?}");
+            assert_eq!(
+                err, "gen.csv:3: column 'T': 'warm' is not a number",
+                "{route:?}"
+            );
             let t = read(text, &opts(true), route, 4096, None).unwrap();
             assert_eq!((t.lines.clone(), t.f.clone()), (vec![2, 5], vec![5.0, 2.0]));
             let r = t.reference.as_ref().unwrap();
             assert_eq!(r.values, vec![[3.0, 4.0, 0.0], [0.0, 2.0, 0.0]]);
             assert_eq!(r.columns, ["bx", "by", "bz"]);
             let temp = t.temperature.as_ref().unwrap();
-            assert_eq!((temp.values.clone(), temp.unit.as_str()), (vec![20.5, 22.0], "degC"));
+            assert_eq!(
+                (temp.values.clone(), temp.unit.as_str()),
+                (vec![20.5, 22.0], "degC")
+            );
             let why: Vec<&str> = t.skipped.iter().map(|s| s.reason.as_str()).collect();
             assert_eq!(
                 why,
@@ -491,7 +500,9 @@ mod fast_equivalence {
         // Averaged positions have no rule for them yet: refused.
         let path = std::env::temp_dir().join(format!("fluxcal-beside-{}.csv", std::process::id()));
         std::fs::write(&path, "p,x,y,z,T,bx,by,bz\nA,1,2,3,4,5,6,7\n").unwrap();
-        let err = prep::read_labelled(&path, &opts(false), "p").unwrap_err().to_string();
+        let err = prep::read_labelled(&path, &opts(false), "p")
+            .unwrap_err()
+            .to_string();
         let _ = std::fs::remove_file(&path);
         assert!(err.contains("cannot carry temperature"), "{err}");
     }
