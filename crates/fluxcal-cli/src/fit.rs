@@ -262,51 +262,6 @@ fn model_choice(args: &FitArgs) -> Result<ModelChoice> {
     }
 }
 
-/// Writes `text` to standard output; a closed pipe (`fluxcal fit ... | head`)
-/// ends the output quietly instead of panicking like `println!`.
-/// Stands for the robust summary in the `--json` value until it is
-/// spliced in as text.
-const ROBUST_MARK: &str = "\u{0}robust-summary\u{0}";
-
-/// [`fluxcal::calibrate::robust::RobustSummary`] with its keys in the
-/// sorted order a `serde_json::Value` prints them in (the `--json` output
-/// as before), serialised without building a value tree.
-#[derive(serde::Serialize)]
-struct SortedRobust<'a> {
-    downweighted: &'a [fluxcal::calibrate::robust::Flagged],
-    #[serde(skip_serializing_if = "Option::is_none")]
-    downweighted_by_weight: Option<[usize; 10]>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    downweighted_total: Option<usize>,
-    fits: usize,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    huber_c: Option<f64>,
-    method: &'a str,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    reject_sigma: Option<f64>,
-    rejected: &'a [fluxcal::calibrate::robust::Flagged],
-    #[serde(skip_serializing_if = "Option::is_none")]
-    rejected_total: Option<usize>,
-    scale: Option<f64>,
-}
-
-impl<'a> SortedRobust<'a> {
-    fn of(r: &'a fluxcal::calibrate::robust::RobustSummary) -> Self {
-        SortedRobust {
-            downweighted: &r.downweighted,
-            downweighted_by_weight: r.downweighted_by_weight,
-            downweighted_total: r.downweighted_total,
-            fits: r.fits,
-            huber_c: r.huber_c,
-            method: &r.method,
-            reject_sigma: r.reject_sigma,
-            rejected: &r.rejected,
-            rejected_total: r.rejected_total,
-            scale: r.scale.is_finite().then_some(r.scale),
-        }
-    }
-}
-
 /// [`print_out`] of what `write` writes, through a buffer.
 fn write_out(write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>) -> Result<()> {
     use std::io::Write;
@@ -319,6 +274,8 @@ fn write_out(write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>)
     }
 }
 
+/// Writes `text` to standard output; a closed pipe (`fluxcal fit ... | head`)
+/// ends the output quietly instead of panicking like `println!`.
 pub fn print_out(text: &str) -> Result<()> {
     use std::io::Write;
     let mut out = std::io::stdout().lock();
@@ -469,62 +426,15 @@ pub fn run(args: FitArgs) -> Result<()> {
     }
     let report = &cal.report;
     if args.json {
-        let fit = file.fit.as_ref();
-        let mut v = serde_json::json!({
-            "n": table.m.len(),
-            "n_fitted": report.n,
-            "model": report.model.to_string(),
-            "n_params": report.model.n_params(),
-            "rms_before": report.rms_before,
-            "rms_after": report.rms_after,
-            "cv_rms": cal.cv_rms(),
-            "cv": fit.and_then(|f| f.cv.as_ref()),
-            "iterations": report.iterations,
-            "termination": report.termination,
-            "converged": report.termination.converged(),
-            "params": file.params,
-            "uncertainty": file.uncertainty,
-            "coverage": cal.coverage,
-            "extrapolation": cal.extrapolation,
-            // Spliced in below: the lists of flagged samples can hold 10^6
-            // entries, and a JSON value tree of them takes gigabytes.
-            "robust": cal.robust.as_ref().map(|_| ROBUST_MARK),
-            "selection": cal.selection,
-            "stages": report.stages,
-            "skipped_rows": table.skipped_rows,
-            "output": args.output,
-        });
-        // The units: of the readings (and offsets), and of the reference
-        // (and every RMS, the calibrated output).
-        v["units"] = serde_json::json!(file.units);
-        v["reference_units"] = serde_json::json!(file.reference_units());
-        // Only fits with covariates gain the key: static output is unchanged.
-        if let Some(c) = &file.covariates {
-            v["covariates"] = serde_json::json!(c);
-        }
-        // Only vector-reference fits gain these keys.
-        if let Some(vec) = &cal.vector {
-            let r = &vec.rms;
-            v["rms_vector_before"] = serde_json::json!(r.rms_vector_before);
-            v["rms_vector_after"] = serde_json::json!(r.rms_vector_after);
-            v["rms_components_before"] = serde_json::json!(r.rms_components_before);
-            v["rms_components_after"] = serde_json::json!(r.rms_components_after);
-            v["alignment"] = serde_json::json!(vec.alignment);
-        }
-        let text = format!("{v}\n");
-        match &cal.robust {
-            None => print_out(&text)?,
-            Some(r) => {
-                // Streamed: the summary is not held as text.
-                let mark = serde_json::to_string(ROBUST_MARK).expect("a string serialises");
-                let (head, tail) = text.split_once(&mark).expect("the mark is in the text");
-                write_out(|out| {
-                    out.write_all(head.as_bytes())?;
-                    serde_json::to_writer(&mut *out, &SortedRobust::of(r))?;
-                    out.write_all(tail.as_bytes())
-                })?;
-            }
-        }
+        let output = args.output.as_ref().map(|p| p.to_string_lossy());
+        let json = fluxcal::format::FitJson {
+            calibration: &cal,
+            file: &file,
+            samples: table.m.len(),
+            skipped_rows: table.skipped_rows,
+            output: output.as_deref(),
+        };
+        write_out(|out| json.write(out))?;
     } else {
         let mut o = print_human(&args, &cal, &file);
         if cal.cv.is_none()

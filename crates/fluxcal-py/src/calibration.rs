@@ -5,7 +5,7 @@ use crate::convert::{self, Scalars};
 use crate::errors::{self, guarded, InputError};
 use fluxcal::calibrate::extrapolation::{OutsideCounter, FIELD_MARGIN};
 use fluxcal::calibrate::select::Calibration as LibCalibration;
-use fluxcal::format::CalibrationFile;
+use fluxcal::format::{CalibrationFile, FitJson};
 use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, Outside};
 use fluxcal::model::metrics;
 use numpy::{PyArray1, PyArray2};
@@ -17,51 +17,17 @@ use std::path::PathBuf;
 /// Samples per parallel task of `apply` (as the library's chunked passes).
 const CHUNK: usize = 4096;
 
-/// The JSON object `fluxcal fit --json` prints for `cal`, field for field
-/// (crates/fluxcal-cli/src/fit.rs); `n` samples were given, `skipped` rows
-/// skipped by the reader.
-pub fn report_json(
-    cal: &LibCalibration,
-    file: &CalibrationFile,
-    n: usize,
-    skipped: usize,
-) -> String {
-    let report = &cal.report;
-    let fit = file.fit.as_ref();
-    let mut v = serde_json::json!({
-        "n": n,
-        "n_fitted": report.n,
-        "model": report.model.to_string(),
-        "n_params": report.model.n_params(),
-        "rms_before": report.rms_before,
-        "rms_after": report.rms_after,
-        "cv_rms": cal.cv_rms(),
-        "cv": fit.and_then(|f| f.cv.as_ref()),
-        "iterations": report.iterations,
-        "termination": report.termination,
-        "converged": report.termination.converged(),
-        "params": file.params,
-        "uncertainty": file.uncertainty,
-        "coverage": cal.coverage,
-        "extrapolation": cal.extrapolation,
-        "robust": cal.robust,
-        "selection": cal.selection,
-        "stages": report.stages,
-        "skipped_rows": skipped,
-        "output": serde_json::Value::Null,
-        "units": file.units,
-        "reference_units": file.reference_units(),
-    });
-    // As the CLI: only fits with a vector reference gain these keys.
-    if let Some(vec) = &cal.vector {
-        let r = &vec.rms;
-        v["rms_vector_before"] = serde_json::json!(r.rms_vector_before);
-        v["rms_vector_after"] = serde_json::json!(r.rms_vector_after);
-        v["rms_components_before"] = serde_json::json!(r.rms_components_before);
-        v["rms_components_after"] = serde_json::json!(r.rms_components_after);
-        v["alignment"] = serde_json::json!(vec.alignment);
+/// The JSON object `fluxcal fit --json` prints for `cal` ([`FitJson`]);
+/// `n` samples were given, `skipped` rows skipped by the reader.
+pub fn report_json(cal: &LibCalibration, file: &CalibrationFile, n: usize, skipped: u64) -> String {
+    FitJson {
+        calibration: cal,
+        file,
+        samples: n,
+        skipped_rows: skipped,
+        output: None,
     }
-    v.to_string()
+    .to_text()
 }
 
 /// A fitted or loaded calibration.

@@ -646,8 +646,7 @@ fn fit_many<'py>(
                     let cal = fluxcal::calibrate(&table, &options)?;
                     let mut file = CalibrationFile::from_calibration(&cal, &units, path.to_str());
                     file.set_reference_units(&reference_unit(&units, field));
-                    let report =
-                        report_json(&cal, &file, table.m.len(), table.skipped_rows as usize);
+                    let report = report_json(&cal, &file, table.m.len(), table.skipped_rows);
                     Ok((file, report))
                 })),
             })

@@ -37,6 +37,9 @@ def test_temperature_fit_matches_cli_and_recovers_the_drift(warm_file, cli, tmp_
     got = cal.report
     for key in SAME:
         assert got[key] == want[key], key
+    # Every key the CLI prints, "covariates" included (output: the CLI's -o).
+    assert set(got) == set(want), set(got) ^ set(want)
+    assert got["covariates"] == want["covariates"]
     cov = cal.covariates
     assert len(cov) == 1 and cov[0]["column"] == "T" and cov[0]["unit"] == "degC"
     # The simulated MAG3300's offset drift: 15, -12, 18 nT/K.
