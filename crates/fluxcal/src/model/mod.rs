@@ -1210,28 +1210,38 @@ mod tests {
         }
     }
 
-    /// The analytic Jacobian of `|B'|` against central finite differences,
-    /// for every structure.
-    #[test]
-    fn jacobian_matches_finite_differences() {
+    /// One model of each structure, at Table I's parameters moved away from
+    /// zeros so that every term is exercised: spec, model, internal point.
+    fn structures() -> Vec<(&'static str, BasisModel, Vec<f64>)> {
         let params = table1();
-        for spec in [
+        [
             "offset",
             "diag",
             "linear",
             "poly3",
             "poly2,0,3",
             "diag-poly2",
-        ] {
+        ]
+        .into_iter()
+        .map(|spec| {
             let model = BasisModel {
                 spec: spec.parse().unwrap(),
                 basis: basis(),
             };
             let mut p = model.from_params(&params);
-            // Move the internal point away from zeros so every term is exercised.
             for (j, pj) in p.iter_mut().enumerate() {
                 *pj += 0.01 * (j as f64 + 1.0).sin();
             }
+            (spec, model, p)
+        })
+        .collect()
+    }
+
+    /// The analytic Jacobian of `|B'|` against central finite differences,
+    /// for every structure.
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        for (spec, model, p) in structures() {
             let n = p.len();
             for t in [[0.7, -0.4, 0.6], [-0.2, 0.9, -0.3]] {
                 let mut grad = vec![0.0; n];
@@ -1260,23 +1270,7 @@ mod tests {
     /// `gᵀ` times it is the magnitude's gradient.
     #[test]
     fn vector_jacobian_matches_finite_differences() {
-        let params = table1();
-        for spec in [
-            "offset",
-            "diag",
-            "linear",
-            "poly3",
-            "poly2,0,3",
-            "diag-poly2",
-        ] {
-            let model = BasisModel {
-                spec: spec.parse().unwrap(),
-                basis: basis(),
-            };
-            let mut p = model.from_params(&params);
-            for (j, pj) in p.iter_mut().enumerate() {
-                *pj += 0.01 * (j as f64 + 1.0).sin();
-            }
+        for (spec, model, p) in structures() {
             let n = p.len();
             for t in [[0.7, -0.4, 0.6], [-0.2, 0.9, -0.3]] {
                 let mut jac = vec![[0.0; 3]; n];
@@ -1309,7 +1303,6 @@ mod tests {
     /// The lane evaluation gives, lane by lane, the bits of the scalar one.
     #[test]
     fn lanes_equal_scalar_magnitude_exactly() {
-        let params = table1();
         let ts = [
             [0.7, -0.4, 0.6],
             [-0.2, 0.9, -0.3],
@@ -1322,22 +1315,7 @@ mod tests {
                 t[i][l] = tl[i];
             }
         }
-        for spec in [
-            "offset",
-            "diag",
-            "linear",
-            "poly3",
-            "poly2,0,3",
-            "diag-poly2",
-        ] {
-            let model = BasisModel {
-                spec: spec.parse().unwrap(),
-                basis: basis(),
-            };
-            let mut p = model.from_params(&params);
-            for (j, pj) in p.iter_mut().enumerate() {
-                *pj += 0.01 * (j as f64 + 1.0).sin();
-            }
+        for (spec, model, p) in structures() {
             let prep = model.prepare(&p);
             let mut grad = [[0.0; LANES]; MAX_PARAMS];
             let mag = prep.magnitude_lanes(&t, Some(&mut grad));
