@@ -28,6 +28,7 @@ macro_rules! by_param_count {
         }
     };
 }
+pub(crate) use by_param_count;
 
 /// The scalar-calibration problem: residuals `|B'(t_k)| - F_k / f_scale` in
 /// the basis of `model`, optionally weighted.
@@ -1012,16 +1013,42 @@ pub(crate) struct BlockSums<const P: usize> {
 
 impl<const P: usize> BlockSums<P> {
     /// Moves the current block's sums to its row and starts the next block.
+    /// Each row is written once, never read first: the pages of a fresh
+    /// array are then mapped by their first write, not as the shared zero
+    /// page and copied again on the write (whose TLB flush interrupts
+    /// every other thread of the pass).
     #[inline(always)]
     fn flush(&mut self) {
         let i = self.cur - self.out.base;
         let row = &mut self.out.sums[i * self.n..(i + 1) * self.n];
         for (s, a) in row.iter_mut().zip(self.acc.iter_mut()) {
-            *s += (a[0] + a[1]) + (a[2] + a[3]);
+            *s = (a[0] + a[1]) + (a[2] + a[3]);
             *a = [0.0; LANES];
         }
         self.cur += 1;
         self.next += self.bt.0;
+    }
+
+    /// The rows of the `LANES / B` blocks of `B` samples that a whole group
+    /// starting block `cur` fills, from the scores `g · wr` per lane; the
+    /// bits of adding the lanes one by one and [`BlockSums::flush`]ing
+    /// (a lane's own sum plus zeros).
+    #[inline(always)]
+    fn small_blocks<const B: usize>(&mut self, g: &[Lanes; P], wr: &Lanes) {
+        let n = self.n;
+        let at = (self.cur - self.out.base) * n;
+        let rows = &mut self.out.sums[at..at + (LANES / B) * n];
+        for (i, row) in rows.chunks_exact_mut(n).enumerate() {
+            for (s, gj) in row.iter_mut().zip(g) {
+                let mut v = 0.0;
+                for l in i * B..(i + 1) * B {
+                    v += gj[l] * wr[l];
+                }
+                *s = v;
+            }
+        }
+        self.cur += LANES / B;
+        self.next += LANES;
     }
 }
 
@@ -1078,6 +1105,25 @@ impl<const P: usize> GroupSink<P> for BlockSums<P> {
         for l in 0..LANES {
             wr[l] = w[l] * r[l];
             u[l] = w[l].sqrt() * r[l];
+        }
+        if all && block < LANES && LANES % block == 0 && used == LANES && pos == 0 && k >= start {
+            // A whole group of whole blocks (of 1 or 2 samples: N ≤ 2^17).
+            if k == start {
+                self.out.first[0] = u[0];
+            }
+            let before = [self.prev, u[0], u[1], u[2]];
+            for l in 0..LANES {
+                self.sq[l] += u[l] * u[l];
+                self.lag[l] += before[l] * u[l];
+            }
+            if block == 1 {
+                self.small_blocks::<1>(g, &wr);
+            } else {
+                self.small_blocks::<2>(g, &wr);
+            }
+            self.prev = u[LANES - 1];
+            self.after = k + LANES;
+            return;
         }
         if k >= start && k + used <= self.next && (all || pos + used <= take) {
             // The whole group in one run of one block.

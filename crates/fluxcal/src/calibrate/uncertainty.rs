@@ -109,11 +109,15 @@ use crate::calibrate::crossval::{resolve_split, Split};
 use crate::calibrate::fit::FitReport;
 #[cfg(test)]
 use crate::calibrate::fit::{LmOptions, WARM_DAMPING};
+use crate::calibrate::problem::by_param_count;
 use crate::calibrate::problem::{DriftProblem, ScalarProblem};
 use crate::error::{Error, Result};
 use crate::model::covariate::{CovariateBasis, CovariateSpec, DriftModel, MAX_COVARIATES};
 use crate::model::BasisModel;
-use crate::numeric::accumulate::{subsample_indices, NormalEquations, CHUNK, SEQUENTIAL_MAX};
+use crate::model::MAX_PARAMS;
+use crate::numeric::accumulate::{
+    has_avx, subsample_indices, LaneNormal, NormalEquations, CHUNK, LANES, SEQUENTIAL_MAX,
+};
 #[cfg(test)]
 use crate::solve::lm::levenberg_marquardt;
 use crate::solve::lm::Problem;
@@ -250,12 +254,16 @@ pub(crate) trait Scores: Problem + Sync {
 pub(crate) struct ScoreBlocks {
     /// The scores summed over each block the span reaches, from block
     /// `base` on (the first and last may be partly outside the span), P
-    /// values per block.
+    /// values per block, in pieces of whole blocks: those of the spans
+    /// appended before the last ([`ScoreBlocks::append`] moves them here,
+    /// it does not copy them into one array), then `sums`.
+    pub(crate) earlier: Vec<Vec<f64>>,
+    /// The last piece of the block sums.
     pub(crate) sums: Vec<f64>,
     /// The span's samples `start..end`.
     pub(crate) start: usize,
     pub(crate) end: usize,
-    /// The block of the first row of `sums`: `start / block`.
+    /// The block of the first row of the sums: `start / block`.
     pub(crate) base: usize,
     /// `Σ |u_k|²` of the residuals `u_k = √w_k r_k` (3-vectors `ρ_k` for a
     /// vector reference).
@@ -270,36 +278,61 @@ pub(crate) struct ScoreBlocks {
 }
 
 impl ScoreBlocks {
-    /// Appends the sums of the span that starts where this one ends
-    /// (`np` parameters, `components` residuals per sample, blocks `bt`):
-    /// a block split between the spans is summed, and the neighbour pair
-    /// across them counted when it lies within a run. Appending to the
-    /// default (empty) sums gives `part`.
+    /// The pieces of the block sums in order (P values per block).
+    pub(crate) fn pieces(&self) -> Vec<&[f64]> {
+        self.earlier
+            .iter()
+            .chain(std::iter::once(&self.sums))
+            .map(|v| &v[..])
+            .filter(|v| !v.is_empty())
+            .collect()
+    }
+
+    /// Number of values of the block sums (P per block).
+    pub(crate) fn len(&self) -> usize {
+        self.earlier.iter().map(Vec::len).sum::<usize>() + self.sums.len()
+    }
+
+    /// The block sums in one array.
+    #[cfg(test)]
+    pub(crate) fn flat(&self) -> Vec<f64> {
+        self.pieces().concat()
+    }
+
+    /// Appends the sums of the span that starts where this one ends (a
+    /// single span, without `earlier` pieces; `np` parameters,
+    /// `components` residuals per sample, blocks `bt`): a block split
+    /// between the spans is summed, and the neighbour pair across them
+    /// counted when it lies within a run. Appending to the default
+    /// (empty) sums gives `part`.
     pub(crate) fn append(
         &mut self,
-        part: ScoreBlocks,
+        mut part: ScoreBlocks,
         np: usize,
         components: usize,
         bt: (usize, usize),
     ) {
+        debug_assert!(part.earlier.is_empty(), "a single span");
         if self.start == self.end {
-            let mut sums = std::mem::take(&mut self.sums);
-            sums.extend_from_slice(&part.sums);
-            *self = ScoreBlocks { sums, ..part };
+            *self = part;
             return;
         }
-        let rows = self.sums.len() / np;
-        let mut rest = &part.sums[..];
+        let rows = self.len() / np;
         if rows > 0 && part.sums.len() >= np && part.base + 1 == self.base + rows {
-            for (a, b) in self.sums[(rows - 1) * np..]
-                .iter_mut()
-                .zip(&part.sums[..np])
-            {
+            let last = match self.sums.is_empty() {
+                true => self.earlier.last_mut().expect("rows"),
+                false => &mut self.sums,
+            };
+            let at = last.len() - np;
+            for (a, b) in last[at..].iter_mut().zip(&part.sums[..np]) {
                 *a += b;
             }
-            rest = &part.sums[np..];
+            part.sums.drain(..np);
         }
-        self.sums.extend_from_slice(rest);
+        if !self.sums.is_empty() {
+            self.earlier.push(std::mem::take(&mut self.sums));
+        }
+        self.sums = std::mem::take(&mut part.sums);
         if crate::calibrate::problem::pairs_back(part.start, bt) {
             self.lag += (0..components)
                 .map(|a| self.last[a] * part.first[a])
@@ -640,10 +673,7 @@ pub(crate) fn score_pass(
     } else {
         (0..pieces).into_par_iter().map(one).collect()
     };
-    let mut total = ScoreBlocks {
-        sums: Vec::with_capacity(n.div_ceil(block) * p.len()),
-        ..ScoreBlocks::default()
-    };
+    let mut total = ScoreBlocks::default();
     for part in parts {
         total.append(part, p.len(), c, bt);
     }
@@ -662,50 +692,132 @@ fn window_stride(len: usize) -> usize {
 }
 
 /// The long-run sum `Ω = (q/L) Σ_e W_e W_eᵀ` (row-major P × P, P = `np`)
-/// from the score sums of consecutive blocks (`sums`, P values per block):
-/// `W_e` is the sum of the `L` = `len` blocks up to block `e` (blocks
-/// outside the data zero), for every `q` = `stride`-th `e`. With blocks of
-/// one sample and `q = 1` it is the Bartlett sum with bandwidth `L`
-/// exactly (module documentation).
-pub(crate) fn batch_long_run(sums: &[f64], np: usize, len: usize, stride: usize) -> Vec<f64> {
-    const GROUP: usize = 4096;
-    let nb = sums.len() / np;
+/// from the score sums of consecutive blocks (`pieces` of whole blocks in
+/// order, P values per block, [`ScoreBlocks::pieces`]): `W_e` is the sum of
+/// the `L` = `len` blocks up to block `e` (blocks outside the data zero),
+/// for every `q` = `stride`-th `e`. With blocks of one sample and `q = 1`
+/// it is the Bartlett sum with bandwidth `L` exactly (module
+/// documentation). A window of one block is that block's row, summed
+/// piece by piece; longer ones are differences of the prefix sums
+/// `d_i = Σ_{j<i} B_j`. The products are summed four windows at a time in
+/// the lane kernel of the normal equations ([`window_products`]).
+pub(crate) fn batch_long_run(pieces: &[&[f64]], np: usize, len: usize, stride: usize) -> Vec<f64> {
+    let nb = pieces.iter().map(|p| p.len()).sum::<usize>() / np;
     let (len, q) = (len.max(1), stride.max(1));
-    // d[i] = Σ_{j < i} B_j.
+    if len == 1 && q == 1 {
+        let piece = |piece: &&[f64]| {
+            window_products(piece.len() / np, np, &|i, w| {
+                w.copy_from_slice(&piece[i * np..(i + 1) * np])
+            })
+        };
+        let parts: Vec<Vec<f64>> = if nb <= SEQUENTIAL_MAX {
+            pieces.iter().flat_map(piece).collect()
+        } else {
+            pieces.par_iter().flat_map_iter(piece).collect()
+        };
+        return window_sum(parts, np, 1.0);
+    }
     let mut d = vec![0.0; (nb + 1) * np];
-    for i in 0..nb {
+    let rows = pieces.iter().flat_map(|p| p.chunks_exact(np));
+    for (i, row) in rows.enumerate() {
         for j in 0..np {
-            d[(i + 1) * np + j] = d[i * np + j] + sums[i * np + j];
+            d[(i + 1) * np + j] = d[i * np + j] + row[j];
         }
     }
     // Windows ending at blocks e = 0, q, 2q, … < nb + len − 1.
     let count = (nb + len - 1).div_ceil(q);
-    let group = |g: usize| {
-        let mut acc = vec![0.0; np * np];
-        let mut w = vec![0.0; np];
-        for i in g * GROUP..((g + 1) * GROUP).min(count) {
-            let e = i * q;
-            let (lo, hi) = ((e + 1).saturating_sub(len), (e + 1).min(nb));
-            for j in 0..np {
-                w[j] = d[hi * np + j] - d[lo * np + j];
-            }
-            for a in 0..np {
-                let wa = w[a];
-                let row = &mut acc[a * np..(a + 1) * np];
-                for b in a..np {
-                    row[b] += wa * w[b];
-                }
-            }
+    let window = |i: usize, w: &mut [f64]| {
+        let e = i * q;
+        let (lo, hi) = ((e + 1).saturating_sub(len), (e + 1).min(nb));
+        for (j, wj) in w.iter_mut().enumerate() {
+            *wj = d[hi * np + j] - d[lo * np + j];
         }
-        acc
+    };
+    window_sum(
+        window_products(count, np, &window),
+        np,
+        q as f64 / len as f64,
+    )
+}
+
+/// `Σ_i W_i W_iᵀ` (upper triangle, row-major P × P, P = `np`) of the
+/// windows `i = 0..count` (`window(i, w)` writes `W_i` into `w`), one sum
+/// per group of 4096 consecutive windows, the groups in parallel. Each
+/// group runs [`LaneNormal`] with the windows as the gradients of unit
+/// weight and zero residual, four windows per update, in its AVX version
+/// where the CPU has it (P rounded up to a size the kernels are compiled
+/// for; the slots past `np` hold zeros and add exact zeros); above 48
+/// parameters, [`NormalEquations::add`] one window at a time.
+fn window_products(
+    count: usize,
+    np: usize,
+    window: &(dyn Fn(usize, &mut [f64]) + Sync),
+) -> Vec<Vec<f64>> {
+    const GROUP: usize = 4096;
+    let group = |g: usize| {
+        let range = g * GROUP..((g + 1) * GROUP).min(count);
+        let ne = if np <= MAX_PARAMS {
+            by_param_count!(np, K => lane_products::<K>(range, np, window))
+        } else if np <= 24 {
+            lane_products::<24>(range, np, window)
+        } else if np <= 32 {
+            lane_products::<32>(range, np, window)
+        } else if np <= 48 {
+            lane_products::<48>(range, np, window)
+        } else {
+            let mut ne = NormalEquations::new(np);
+            let mut w = vec![0.0; np];
+            for i in range {
+                window(i, &mut w);
+                ne.add(&w, 0.0, 1.0);
+            }
+            ne
+        };
+        ne.jtj
     };
     let groups = count.div_ceil(GROUP);
-    let parts: Vec<Vec<f64>> = if groups <= 2 {
+    if groups <= 2 {
         (0..groups).map(group).collect()
     } else {
         (0..groups).into_par_iter().map(group).collect()
-    };
-    window_sum(parts, np, q as f64 / len as f64)
+    }
+}
+
+/// [`window_products`] of the windows `range` with `P ≥ np` slots.
+fn lane_products<const P: usize>(
+    range: std::ops::Range<usize>,
+    np: usize,
+    window: &(dyn Fn(usize, &mut [f64]) + Sync),
+) -> NormalEquations {
+    let avx = has_avx();
+    let (zero, one) = ([0.0; LANES], [1.0; LANES]);
+    let mut acc = LaneNormal::<P>::default();
+    let mut g = [[0.0; LANES]; P];
+    let mut w = vec![0.0; np];
+    let end = range.end;
+    for at in range.step_by(LANES) {
+        let used = LANES.min(end - at);
+        for l in 0..LANES {
+            if l < used {
+                window(at + l, &mut w);
+            } else {
+                w.fill(0.0);
+            }
+            for (gj, wj) in g.iter_mut().zip(&w) {
+                gj[l] = *wj;
+            }
+        }
+        if avx {
+            // SAFETY: the CPU has AVX (`has_avx`).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                acc.add_avx(&g, &zero, &one, used)
+            }
+        } else {
+            acc.add(&g, &zero, &one, used);
+        }
+    }
+    acc.reduce(np)
 }
 
 /// The sum of the parts' upper triangles of `Σ W Wᵀ` (P × P row-major,
@@ -797,12 +909,12 @@ pub(crate) fn hac_internal(
     // for short memory; all samples when the bandwidth is longer.
     let sparse = take < block;
     let first = fused
-        .filter(|f| f.sums.len() == n.div_ceil(block) * np && f.start == 0 && f.end == n)
+        .filter(|f| f.len() == n.div_ceil(block) * np && f.start == 0 && f.end == n)
         .unwrap_or_else(|| score_pass(problem, p, block, take));
     let rho = ratio(&first);
     let (omega, lags, rho) = if sparse && andrews_bandwidth(rho, n) <= SPARSE_RUN {
         // Windows of SPARSE_RUN samples, one in every `block`.
-        let mut omega = batch_long_run(&first.sums, np, 1, 1);
+        let mut omega = batch_long_run(&first.pieces(), np, 1, 1);
         let scale = block as f64 / SPARSE_RUN as f64;
         omega.iter_mut().for_each(|v| *v *= scale);
         (omega, SPARSE_RUN, rho)
@@ -814,7 +926,7 @@ pub(crate) fn hac_internal(
         };
         let rho = ratio(&all);
         let len = andrews_bandwidth(rho, n).div_ceil(block);
-        let omega = batch_long_run(&all.sums, np, len, window_stride(len));
+        let omega = batch_long_run(&all.pieces(), np, len, window_stride(len));
         (omega, len * block, rho)
     };
     let b = match jtj {
@@ -1330,11 +1442,11 @@ mod tests {
         let p = &rep.internal;
         let pass = score_pass(&problem, p, 1, 1);
         for lags in [1, 7, 700, 2 * CHUNK + 5] {
-            let fast = batch_long_run(&pass.sums, 9, lags, 1);
+            let fast = batch_long_run(&pass.pieces(), 9, lags, 1);
             let slow = naive_long_run(&problem, p, lags);
             assert_close(&fast, &slow, 9, 1e-9, &format!("M = {lags}"));
             if lags == 700 {
-                let strided = batch_long_run(&pass.sums, 9, lags, window_stride(lags));
+                let strided = batch_long_run(&pass.pieces(), 9, lags, window_stride(lags));
                 for i in 0..9 {
                     let (a, b) = (strided[i * 10], slow[i * 10]);
                     assert!(
@@ -1346,9 +1458,9 @@ mod tests {
         }
         for block in [2, 3, 4, 10, 97] {
             let pass = score_pass(&problem, p, block, block);
-            assert_eq!(pass.sums.len(), n.div_ceil(block) * 9);
+            assert_eq!(pass.len(), n.div_ceil(block) * 9);
             for len in [1, 4] {
-                let fast = batch_long_run(&pass.sums, 9, len, 1);
+                let fast = batch_long_run(&pass.pieces(), 9, len, 1);
                 let slow = naive_batches(&problem, p, block, len);
                 assert_close(&fast, &slow, 9, 1e-9, &format!("block {block}, L = {len}"));
             }
@@ -1363,6 +1475,37 @@ mod tests {
             assert!((naive - streamed).abs() < 1e-12, "{naive} vs {streamed}");
         }
         assert!(naive > 0.3, "{naive}");
+    }
+
+    /// The window products of [`batch_long_run`] (lane kernels with the
+    /// parameter count rounded up to a compiled size, or one window at a
+    /// time above 48) are `(q/L) Σ_e W_e W_eᵀ` of the definition, for block
+    /// sums in uneven pieces, windows of one block and of several, strided.
+    #[test]
+    fn window_products_match_the_definition() {
+        let mut r = rng(31);
+        for np in [5, 9, 15, 20, 40, 60] {
+            let nb = 9001;
+            let flat: Vec<f64> = (0..nb * np).map(|_| r.random_range(-1.0..1.0)).collect();
+            let cut = [0, 17, 4096, 4100, nb].map(|b| b * np);
+            let pieces: Vec<&[f64]> = cut.windows(2).map(|w| &flat[w[0]..w[1]]).collect();
+            for (len, q) in [(1, 1), (3, 1), (200, 3)] {
+                let fast = batch_long_run(&pieces, np, len, q);
+                let mut slow = vec![0.0; np * np];
+                for e in (0..nb + len - 1).step_by(q) {
+                    let (lo, hi) = ((e + 1).saturating_sub(len), (e + 1).min(nb));
+                    let w: Vec<f64> = (0..np)
+                        .map(|j| (lo..hi).map(|b| flat[b * np + j]).sum())
+                        .collect();
+                    for i in 0..np {
+                        for j in 0..np {
+                            slow[i * np + j] += w[i] * w[j] * q as f64 / len as f64;
+                        }
+                    }
+                }
+                assert_close(&fast, &slow, np, 1e-10, &format!("P = {np}, L = {len}"));
+            }
+        }
     }
 
     /// The lane kernels of the HAC pass give the sums of the per-sample
@@ -1416,14 +1559,23 @@ mod tests {
             let cases: [(&dyn Scores, &[f64]); 2] = [(&scalar, &rep.internal), (&drifting, &pd)];
             for (problem, p) in cases {
                 let np = p.len();
-                for (block, take) in [(1, 1), (3, 3), (4, 4), (16, 16), (97, 97), (16, 4), (97, 5)]
-                {
+                for (block, take) in [
+                    (1, 1),
+                    (2, 2),
+                    (3, 3),
+                    (4, 4),
+                    (16, 16),
+                    (97, 97),
+                    (16, 4),
+                    (97, 5),
+                ] {
                     for (s, e) in [(0, n), (block * 7, n - 2), (block * 11, block * 11 + 5)] {
                         let fast = problem.score_blocks(p, s, e, (block, take));
                         let slow = score_blocks_by_rows(problem, p, s, e, (block, take));
-                        assert_eq!(fast.sums.len(), slow.sums.len());
-                        let scale = slow.sums.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-                        for (a, b) in fast.sums.iter().zip(&slow.sums) {
+                        let (fast_sums, slow_sums) = (fast.flat(), slow.flat());
+                        assert_eq!(fast_sums.len(), slow_sums.len());
+                        let scale = slow_sums.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                        for (a, b) in fast_sums.iter().zip(&slow_sums) {
                             assert!(
                                 (a - b).abs() <= 1e-12 * scale,
                                 "P = {np}, block {block}, {s}..{e}: {a} vs {b}"
@@ -1470,10 +1622,11 @@ mod tests {
                 let (ne, fused) = problem.normal_equations_scored(p, bt);
                 assert_eq!(ne, problem.normal_equations(p), "{bt:?}");
                 let alone = score_pass(&problem, p, bt.0, bt.1);
-                assert_eq!(fused.sums.len(), alone.sums.len(), "{bt:?}");
+                let (fused_sums, alone_sums) = (fused.flat(), alone.flat());
+                assert_eq!(fused_sums.len(), alone_sums.len(), "{bt:?}");
                 assert_eq!((fused.start, fused.end, fused.base), (0, n, 0));
-                let scale = alone.sums.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-                for (a, b) in fused.sums.iter().zip(&alone.sums) {
+                let scale = alone_sums.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for (a, b) in fused_sums.iter().zip(&alone_sums) {
                     assert!((a - b).abs() <= 1e-13 * scale, "{bt:?}: {a} vs {b}");
                 }
                 for (a, b) in [(fused.sq, alone.sq), (fused.lag, alone.lag)] {
@@ -1489,10 +1642,7 @@ mod tests {
         };
         let fused = fit_weighted(&s.m, &s.f, None, &options).unwrap();
         let kept = fused.scores.as_ref().expect("the sums of the last stage");
-        assert_eq!(
-            kept.sums.len(),
-            s.m.len().div_ceil(hac_block(s.m.len())) * 9
-        );
+        assert_eq!(kept.len(), s.m.len().div_ceil(hac_block(s.m.len())) * 9);
         let with = crate::calibrate::fit::fit(&s, &options).unwrap();
         assert_eq!(with.se.as_ref().unwrap().method, SeMethod::Hac);
         let (mut plain, _) = fitted(&s.m, &s.f);
@@ -1663,10 +1813,10 @@ mod tests {
         assert_eq!(block, 2);
         assert!(lags >= block && lags % block == 0, "lags {lags}");
         let every = score_pass(&problem, p, 1, 1);
-        let all = batch_long_run(&every.sums, 9, lags, 1);
+        let all = batch_long_run(&every.pieces(), 9, lags, 1);
         let blocks = score_pass(&problem, p, block, block);
-        let capped = batch_long_run(&blocks.sums, 9, lags / block, 1);
-        assert_eq!(blocks.sums.len(), HAC_WINDOWS * 9);
+        let capped = batch_long_run(&blocks.pieces(), 9, lags / block, 1);
+        assert_eq!(blocks.len(), HAC_WINDOWS * 9);
         for i in 0..9 {
             let (x, y) = (capped[i * 10], all[i * 10]);
             assert!((x - y).abs() <= 0.02 * y, "diagonal {i}: {x} vs {y}");
@@ -1696,7 +1846,7 @@ mod tests {
         let (c, lags, rho) = hac_internal(&problem, p, rep.jtj.as_deref(), None).unwrap();
         assert_eq!(lags, SPARSE_RUN);
         let all = score_pass(&problem, p, block, block);
-        let dense = batch_long_run(&all.sums, 9, 1, 1);
+        let dense = batch_long_run(&all.pieces(), 9, 1, 1);
         let b = inverse(&DMatrix::from_row_slice(9, 9, rep.jtj.as_ref().unwrap())).unwrap();
         let o = DMatrix::from_row_slice(9, 9, &dense);
         let d = &b * o * &b * (n as f64 / (n - 9) as f64);
