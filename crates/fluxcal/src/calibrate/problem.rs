@@ -1106,27 +1106,10 @@ impl<const P: usize> GroupSink<P> for BlockSums<P> {
             wr[l] = w[l] * r[l];
             u[l] = w[l].sqrt() * r[l];
         }
-        if all && block < LANES && LANES % block == 0 && used == LANES && pos == 0 && k >= start {
-            // A whole group of whole blocks (of 1 or 2 samples: N ≤ 2^17).
-            if k == start {
-                self.out.first[0] = u[0];
-            }
-            let before = [self.prev, u[0], u[1], u[2]];
-            for l in 0..LANES {
-                self.sq[l] += u[l] * u[l];
-                self.lag[l] += before[l] * u[l];
-            }
-            if block == 1 {
-                self.small_blocks::<1>(g, &wr);
-            } else {
-                self.small_blocks::<2>(g, &wr);
-            }
-            self.prev = u[LANES - 1];
-            self.after = k + LANES;
-            return;
-        }
-        if k >= start && k + used <= self.next && (all || pos + used <= take) {
-            // The whole group in one run of one block.
+        // A whole group of whole blocks of 1 or 2 samples (N ≤ 2^17).
+        let small = all && block < LANES && LANES % block == 0 && used == LANES && pos == 0;
+        if k >= start && (small || (k + used <= self.next && (all || pos + used <= take))) {
+            // The whole group in one run: of one block, or filling blocks.
             if !all && pos == 0 {
                 self.prev = 0.0;
             }
@@ -1138,9 +1121,15 @@ impl<const P: usize> GroupSink<P> for BlockSums<P> {
                 self.sq[l] += u[l] * u[l];
                 self.lag[l] += before[l] * u[l];
             }
-            for j in 0..P {
-                for l in 0..LANES {
-                    self.acc[j][l] += g[j][l] * wr[l];
+            if small && block == 1 {
+                self.small_blocks::<1>(g, &wr);
+            } else if small {
+                self.small_blocks::<2>(g, &wr);
+            } else {
+                for j in 0..P {
+                    for l in 0..LANES {
+                        self.acc[j][l] += g[j][l] * wr[l];
+                    }
                 }
             }
             self.prev = u[used - 1];
