@@ -1270,6 +1270,7 @@ fn chord_stage(
     };
     let (mut p, mut jtr, mut cost) = (p0.clone(), ne0.jtr.clone(), ne0.ssr);
     let mut iterations = 0;
+    let mut last_decrement: Option<f64> = None;
     let fallback = |p: Vec<f64>, iterations: usize| {
         let ne = if p == p0 {
             ne0.clone()
@@ -1308,6 +1309,36 @@ fn chord_stage(
             return fallback(p, iterations);
         }
         let trial: Vec<f64> = p.iter().zip(&step).map(|(a, b)| a + b).collect();
+        // The chord steps contract linearly: when the decrement after this
+        // step, predicted from the last two as δ_k²/δ_{k-1}, is below
+        // CHORD_PREDICTED of the tolerance, the step ends the stage without
+        // the gradient pass that would only confirm it (the same point as
+        // with that pass). Its cost and gradient are the quadratic model's,
+        // `Σr² − δ_k` and `Jᵀr + JᵀJ s`, off by the cube of a step of a
+        // hundredth of a standard error.
+        if let Some(before) = last_decrement {
+            let predicted = decrement * decrement / before;
+            if decrement < before && predicted <= CHORD_PREDICTED * tol * tol * sigma2 {
+                let cost = cost - decrement;
+                let jtr: Vec<f64> = (0..n)
+                    .map(|i| jtr[i] + (0..n).map(|j| ne0.jtj[i * n + j] * step[j]).sum::<f64>())
+                    .collect();
+                return LmReport {
+                    params: trial,
+                    termination: Termination::StepBelowStdError,
+                    iterations: iterations + 1,
+                    cost,
+                    normal: NormalEquations {
+                        n,
+                        jtj: ne0.jtj,
+                        jtr,
+                        ssr: cost,
+                        count,
+                    },
+                };
+            }
+        }
+        last_decrement = Some(decrement);
         let (trial_jtr, trial_cost) = problem.gradient(&trial);
         iterations += 1;
         if !(trial_cost.is_finite() && trial_cost < cost) {
@@ -1316,6 +1347,11 @@ fn chord_stage(
         (p, jtr, cost) = (trial, trial_jtr, trial_cost);
     }
 }
+
+/// Below this fraction of the squared tolerance, the predicted decrement
+/// after a chord step of [`chord_stage`] ends the stage without a further
+/// gradient pass (the step it predicts is a tenth of the tolerance).
+const CHORD_PREDICTED: f64 = 1e-2;
 
 /// Median, standard deviation, `[min, max]` and the number of distinct
 /// values (counted up to 10) of a covariate column, in O(N) (the median by

@@ -48,7 +48,7 @@ use crate::model::alignment::{
 use crate::model::covariate::{DriftModel, MAX_COVARIATES};
 use crate::model::{norm, Basis, BasisModel, ModelSpec, Params, Prepared};
 use crate::numeric::accumulate::{
-    chunked, lane_normal, subsample, subsample_indices, NormalEquations,
+    chunked, has_avx, subsample, subsample_indices, LaneGroup, LaneNormal, NormalEquations, LANES,
 };
 use crate::solve::lm::{
     levenberg_marquardt, LmOptions, LmReport, Problem, Termination, WARM_DAMPING, WARM_SE_TOL,
@@ -433,7 +433,7 @@ impl VectorProblem<'_> {
     /// The normal equations of a static model from the Gram matrix of the
     /// per-sample features ([`Moments`]): one pass of `(L + 3)²/2`
     /// multiply-adds per sample (`L ≤ 15`) in the vectorised kernel of
-    /// [`lane_normal`], instead of three rank-1 updates of `P + 3` each;
+    /// [`VectorProblem::moment_gram`], instead of three rank-1 updates of `P + 3` each;
     /// `Σ|ρ|²` is summed directly, not from the moments (which would cancel
     /// near the optimum).
     fn moment_normal_equations(&self, p: &[f64]) -> NormalEquations {
@@ -442,17 +442,11 @@ impl VectorProblem<'_> {
         let moments = Moments::new(&self.model.base, p, &derivative_axes(th));
         let rot = rotation(th);
         let inv_fs = 1.0 / self.model.base.basis.f_scale;
-        let base = self.model.base;
         macro_rules! by_width {
             ($($k:literal)*) => {
                 match moments.l + 3 {
                     $($k => {
-                        let m = lane_normal::<_, $k, _>(self.m, |k, x| {
-                            let target = rotate_back(&rot, self.b_ref[k]).map(|v| v * inv_fs);
-                            let (phi, r) = moments.features::<$k>(base.to_basis(*x), target);
-                            (phi, r, 1.0)
-                        });
-                        let mut m = m;
+                        let mut m = self.moment_gram::<$k>(&moments, &rot, inv_fs);
                         let ssr = m.ssr;
                         m.symmetrize();
                         moments.assemble(&m, ssr, 3 * self.m.len())
@@ -462,6 +456,139 @@ impl VectorProblem<'_> {
             };
         }
         by_width!(9 10 11 12 13 14 15 16 17 18)
+    }
+
+    /// The Gram matrix of the features ([`Moments::features`]) of all
+    /// samples, with `Σ|ρ|²`: [`LANES`] samples a lane group and two groups
+    /// per [`LaneNormal::add2_avx`] update where the CPU has AVX (the
+    /// loads and stores of the sums halved; the same bits as one group at
+    /// a time, each sum adding its groups in sample order).
+    fn moment_gram<const P: usize>(
+        &self,
+        moments: &Moments,
+        rot: &[[f64; 3]; 3],
+        inv_fs: f64,
+    ) -> NormalEquations {
+        let avx = has_avx();
+        chunked(
+            self.m,
+            || NormalEquations::new(P),
+            |ne, start, chunk| {
+                let acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.moment_chunk_avx::<P>(moments, rot, inv_fs, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.moment_chunk::<P, false>(moments, rot, inv_fs, start, chunk)
+                };
+                *ne = acc.reduce(P);
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    /// The features of the lane group of samples `start + at ..` of
+    /// `chunk` (zeros in the lanes past its end), their `|ρ|` and weights
+    /// (1), and how many lanes are samples.
+    #[inline(always)]
+    fn moment_lanes<const P: usize>(
+        &self,
+        moments: &Moments,
+        rot: &[[f64; 3]; 3],
+        inv_fs: f64,
+        (start, chunk, at): (usize, &[[f64; 3]], usize),
+        g: &mut [[f64; LANES]; P],
+    ) -> ([f64; LANES], [f64; LANES], usize) {
+        let base = self.model.base;
+        let used = (chunk.len() - at).min(LANES);
+        let (mut r, mut w) = ([0.0; LANES], [0.0; LANES]);
+        if used < LANES {
+            *g = [[0.0; LANES]; P];
+        }
+        for l in 0..used {
+            let k = start + at + l;
+            let target = rotate_back(rot, self.b_ref[k]).map(|v| v * inv_fs);
+            let (phi, rk) = moments.features::<P>(base.to_basis(chunk[at + l]), target);
+            for j in 0..P {
+                g[j][l] = phi[j];
+            }
+            r[l] = rk;
+            w[l] = 1.0;
+        }
+        (r, w, used)
+    }
+
+    /// The feature sums of one chunk (see [`VectorProblem::moment_gram`]).
+    #[inline(always)]
+    fn moment_chunk<const P: usize, const AVX: bool>(
+        &self,
+        moments: &Moments,
+        rot: &[[f64; 3]; 3],
+        inv_fs: f64,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        let mut acc = LaneNormal::<P>::default();
+        let step = if AVX { 2 * LANES } else { LANES };
+        let mut ga = [[0.0; LANES]; P];
+        let mut gb = [[0.0; LANES]; P];
+        let mut at = 0;
+        while at < chunk.len() {
+            let (ra, wa, used_a) =
+                self.moment_lanes(moments, rot, inv_fs, (start, chunk, at), &mut ga);
+            if AVX && at + LANES < chunk.len() {
+                let (rb, wb, used_b) =
+                    self.moment_lanes(moments, rot, inv_fs, (start, chunk, at + LANES), &mut gb);
+                let a = LaneGroup {
+                    g: &ga,
+                    r: &ra,
+                    w: &wa,
+                    used: used_a,
+                };
+                let b = LaneGroup {
+                    g: &gb,
+                    r: &rb,
+                    w: &wb,
+                    used: used_b,
+                };
+                // SAFETY: only `moment_chunk_avx`, which requires AVX, sets AVX.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add2_avx(a, b)
+                }
+            } else if AVX {
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add_avx(&ga, &ra, &wa, used_a)
+                }
+            } else {
+                acc.add(&ga, &ra, &wa, used_a);
+            }
+            at += step;
+        }
+        acc
+    }
+
+    /// [`VectorProblem::moment_chunk`] compiled for AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn moment_chunk_avx<const P: usize>(
+        &self,
+        moments: &Moments,
+        rot: &[[f64; 3]; 3],
+        inv_fs: f64,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        self.moment_chunk::<P, true>(moments, rot, inv_fs, start, chunk)
     }
 
     /// The normal equations from the explicit per-sample Jacobian (three
