@@ -1384,11 +1384,21 @@ fn median_of(values: &[f64]) -> f64 {
     if n >= 1 << 17 {
         let step = n >> 16;
         let mut pilot: Vec<f64> = values.iter().step_by(step).copied().collect();
-        pilot.sort_unstable_by(f64::total_cmp);
         let m = pilot.len();
         let d = 2.5 / (m as f64).sqrt();
-        let at = |q: f64| pilot[((q * m as f64) as usize).min(m - 1)];
-        let (lo, hi) = (at(0.5 - d), at(0.5 + d));
+        let rank = |q: f64| ((q * m as f64) as usize).min(m - 1);
+        // The two ranks of the sorted pilot by selection (the same values
+        // as a sort gives; a sort of 2^16 values was most of the median).
+        let (lo_at, hi_at) = (rank(0.5 - d), rank(0.5 + d));
+        let (_, lo, above) = pilot.select_nth_unstable_by(lo_at, f64::total_cmp);
+        let lo = *lo;
+        let hi = if hi_at > lo_at {
+            *above
+                .select_nth_unstable_by(hi_at - lo_at - 1, f64::total_cmp)
+                .1
+        } else {
+            lo
+        };
         let (below, mut inside) = values
             .par_chunks(1 << 14)
             .fold(
@@ -1425,10 +1435,10 @@ pub(crate) fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
         return (0.0, 0.0, [0.0, 0.0], 0);
     }
     let median = median_of(values);
-    let mean = values.iter().sum::<f64>() / n as f64;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
-    let (mut lo, mut hi) = (values[0], values[0]);
+    // The sum (in sample order, as `Iterator::sum`) and the range in one pass.
+    let (mut sum, mut lo, mut hi) = (0.0, values[0], values[0]);
     for &v in values {
+        sum += v;
         if v.total_cmp(&lo).is_lt() {
             lo = v;
         }
@@ -1436,6 +1446,8 @@ pub(crate) fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
             hi = v;
         }
     }
+    let mean = sum / n as f64;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
     let mut seen: Vec<f64> = Vec::with_capacity(10);
     for &v in values {
         if !seen.contains(&v) {

@@ -862,7 +862,7 @@ impl DriftProblem<'_> {
                 }
             };
         }
-        by_count!(12 16 20 24 32 48)
+        by_count!(12 16 18 20 24 32 48)
     }
 }
 
@@ -884,7 +884,7 @@ impl Problem for DriftProblem<'_> {
                     }
                 };
             }
-            by_count!(12 16 20 24 32 48)
+            by_count!(12 16 18 20 24 32 48)
         }
         chunked(
             self.m,

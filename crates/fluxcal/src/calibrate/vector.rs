@@ -351,8 +351,9 @@ impl Moments {
     }
 
     /// The features of one sample (reading `t` in basis units, target
-    /// `Rᵀ B_ref / f_scale`) and `|ρ|`.
-    #[inline(always)]
+    /// `Rᵀ B_ref / f_scale`) and `|ρ|`: the reference of
+    /// [`Moments::features_lanes`] in tests.
+    #[cfg(test)]
     fn features<const P: usize>(&self, t: [f64; 3], target: [f64; 3]) -> ([f64; P], f64) {
         let mut phi = [0.0; P];
         let mut v = [0.0; 3];
@@ -382,6 +383,50 @@ impl Moments {
             phi,
             (rho[0] * rho[0] + rho[1] * rho[1] + rho[2] * rho[2]).sqrt(),
         )
+    }
+
+    /// [`Moments::features`] of [`LANES`] samples at once, lane `l` in
+    /// `phi[·][l]` (readings `t` and targets in lanes, `|ρ|` returned): the
+    /// same operations in the same order per lane, so the same bits, with
+    /// the features written where the lane kernel reads them.
+    #[inline(always)]
+    fn features_lanes<const P: usize>(
+        &self,
+        t: &[[f64; LANES]; 3],
+        target: &[[f64; LANES]; 3],
+        phi: &mut [[f64; LANES]; P],
+    ) -> [f64; LANES] {
+        #[inline(always)]
+        fn lane(f: impl Fn(usize) -> f64) -> [f64; LANES] {
+            [f(0), f(1), f(2), f(3)]
+        }
+        let mut v = [[0.0; LANES]; 3];
+        for i in 0..3 {
+            let ti = t[i];
+            let d = lane(|l| ti[l] - self.u[i]);
+            let mut tn = d;
+            let b = self.base[i];
+            let mut s = [0.0; LANES];
+            let mut pow = [1.0; LANES];
+            for nn in 0..=self.orders[i] {
+                phi[b + nn] = tn;
+                let q = self.q[i][nn];
+                s = lane(|l| s[l] + q * pow[l]);
+                pow = lane(|l| pow[l] * ti[l]);
+                tn = lane(|l| tn[l] * ti[l]);
+            }
+            phi[b + self.orders[i] + 1] = s;
+            v[i] = lane(|l| s[l] * d[l]);
+        }
+        for a in 0..3 {
+            phi[self.l + a] = target[a];
+        }
+        // ρ = T v - target.
+        let tm = &self.tm;
+        let rho = [0, 1, 2].map(|a| {
+            lane(|l| tm[a][0] * v[0][l] + tm[a][1] * v[1][l] + tm[a][2] * v[2][l] - target[a][l])
+        });
+        lane(|l| (rho[0][l] * rho[0][l] + rho[1][l] * rho[1][l] + rho[2][l] * rho[2][l]).sqrt())
     }
 
     /// `JᵀJ`, `Jᵀρ` from the features' Gram matrix `m` (width × width,
@@ -505,19 +550,26 @@ impl VectorProblem<'_> {
     ) -> ([f64; LANES], [f64; LANES], usize) {
         let base = self.model.base;
         let used = (chunk.len() - at).min(LANES);
-        let (mut r, mut w) = ([0.0; LANES], [0.0; LANES]);
-        if used < LANES {
-            *g = [[0.0; LANES]; P];
-        }
+        let mut t = [[0.0; LANES]; 3];
+        let mut target = [[0.0; LANES]; 3];
+        let mut w = [0.0; LANES];
         for l in 0..used {
             let k = start + at + l;
-            let target = rotate_back(rot, self.b_ref[k]).map(|v| v * inv_fs);
-            let (phi, rk) = moments.features::<P>(base.to_basis(chunk[at + l]), target);
-            for j in 0..P {
-                g[j][l] = phi[j];
+            let tl = base.to_basis(chunk[at + l]);
+            let bl = rotate_back(rot, self.b_ref[k]).map(|v| v * inv_fs);
+            for a in 0..3 {
+                t[a][l] = tl[a];
+                target[a][l] = bl[a];
             }
-            r[l] = rk;
             w[l] = 1.0;
+        }
+        let mut r = moments.features_lanes::<P>(&t, &target, g);
+        if used < LANES {
+            // Lanes past the chunk's end add exact zeros.
+            for gj in g.iter_mut() {
+                gj[used..].fill(0.0);
+            }
+            r[used..].fill(0.0);
         }
         (r, w, used)
     }
@@ -1250,6 +1302,85 @@ mod tests {
     use super::*;
     use crate::model::covariate::{CovariateBasis, CovariateKind, CovariateSpec, DriftTerms};
     use crate::sim::simulate::{mag3300_params, record_coil, CoilOptions, CoilRecording};
+
+    /// The lane form of the moment features gives each lane the bits of the
+    /// one-sample form, and the moment normal equations (two lane groups
+    /// per update, a partial group at each chunk's end) those of one group
+    /// at a time through `lane_normal`, for every static structure.
+    #[test]
+    fn moment_lanes_match_the_one_sample_features() {
+        let run = record_coil(&mag3300_params(), &CoilOptions::default(), 5).unwrap();
+        let basis = Basis {
+            center: [-1000.0, -800.0, -820.0],
+            radius: 40_000.0,
+            f_scale: 40_000.0,
+        };
+        for spec in ["offset", "diag", "linear", "poly1", "poly2,0,3", "poly3"] {
+            let base = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let mut p = base.from_params(&mag3300_params());
+            p.extend([0.2, -0.1, 0.3]);
+            let nd = base.spec.n_params();
+            let th = [p[nd], p[nd + 1], p[nd + 2]];
+            let moments = Moments::new(&base, &p, &derivative_axes(th));
+            let rot = rotation(th);
+            let inv_fs = 1.0 / basis.f_scale;
+            macro_rules! check {
+                ($($k:literal)*) => {
+                    match moments.l + 3 {
+                        $($k => {
+                            for at in (0..40).step_by(LANES) {
+                                let mut t = [[0.0; LANES]; 3];
+                                let mut target = [[0.0; LANES]; 3];
+                                for l in 0..LANES {
+                                    let tl = base.to_basis(run.m[at + l]);
+                                    let bl = rotate_back(&rot, run.b_ref[at + l]).map(|v| v * inv_fs);
+                                    for a in 0..3 {
+                                        t[a][l] = tl[a];
+                                        target[a][l] = bl[a];
+                                    }
+                                }
+                                let mut phi = [[0.0; LANES]; $k];
+                                let r = moments.features_lanes::<$k>(&t, &target, &mut phi);
+                                for l in 0..LANES {
+                                    let (one, rl) = moments.features::<$k>(
+                                        [t[0][l], t[1][l], t[2][l]],
+                                        [target[0][l], target[1][l], target[2][l]],
+                                    );
+                                    assert_eq!(r[l].to_bits(), rl.to_bits(), "{spec}");
+                                    for j in 0..$k {
+                                        assert_eq!(phi[j][l].to_bits(), one[j].to_bits(), "{spec} {j}");
+                                    }
+                                }
+                            }
+                            // 2 chunks, the last one ending in a partial group.
+                            let n = crate::numeric::accumulate::CHUNK + 4 * LANES + 3;
+                            let m: Vec<[f64; 3]> = (0..n).map(|k| run.m[k % run.m.len()]).collect();
+                            let b_ref: Vec<[f64; 3]> =
+                                (0..n).map(|k| run.b_ref[k % run.b_ref.len()]).collect();
+                            let problem = VectorProblem {
+                                model: DriftModel::new(base, &[]).unwrap(),
+                                m: &m,
+                                b_ref: &b_ref,
+                                covariates: [None; MAX_COVARIATES],
+                            };
+                            let fast = problem.moment_gram::<$k>(&moments, &rot, inv_fs);
+                            let slow = crate::numeric::accumulate::lane_normal::<_, $k, _>(&m, |k, x| {
+                                let target = rotate_back(&rot, b_ref[k]).map(|v| v * inv_fs);
+                                let (phi, r) = moments.features::<$k>(base.to_basis(*x), target);
+                                (phi, r, 1.0)
+                            });
+                            assert_eq!(fast, slow, "{spec}");
+                        })*
+                        w => unreachable!("{w} features"),
+                    }
+                };
+            }
+            check!(9 10 11 12 13 14 15 16 17 18)
+        }
+    }
 
     /// The analytic Jacobian `J̃` of every residual against central finite
     /// differences, for static and drifting models (angles drifting too),
