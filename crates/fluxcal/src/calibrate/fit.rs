@@ -369,10 +369,12 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 /// then chord steps `δ = -(JᵀJ)⁻¹ Jᵀr`, each verified by a gradient pass
 /// (`DriftProblem::gradient`: `Jᵀr` and `Σr²` without `JᵀJ`) and
 /// accepted only when it lowers the cost, until the remaining step is
-/// below [`DRIFT_SE_TOL`] standard errors. `JᵀJ` changes by a relative
+/// below [`DRIFT_SE_TOL`] standard errors, or predicted from the last two
+/// decrements below twice that after a step (which then ends the stage
+/// without its gradient pass). `JᵀJ` changes by a relative
 /// ~1e-4 over such a distance, so each chord step gains about four digits
-/// after the first, Gauss–Newton, step: one normal-equations pass and two
-/// gradient passes in all, where LM from the static optimum on all
+/// after the first, Gauss–Newton, step: one normal-equations pass and one
+/// or two gradient passes in all, where LM from the static optimum on all
 /// samples needs about ten passes (and the static fit's own all-sample
 /// stage, two more, is not run). The standard errors come from that
 /// `JᵀJ` and the final cost.
@@ -1065,8 +1067,9 @@ pub(crate) fn drift_model(
 
 /// `se_tol` of the all-sample drift stage of [`fit`]: it stops
 /// when the remaining Gauss–Newton step is below 1e-4 of a standard error
-/// (tighter than [`WARM_SE_TOL`]: its steps after the first cost a
-/// gradient pass, a tenth of a normal-equations pass).
+/// (or predicted below twice that after a step, without the gradient pass
+/// that would confirm it); tighter than [`WARM_SE_TOL`]: its steps after
+/// the first cost a gradient pass, about half a normal-equations pass.
 pub const DRIFT_SE_TOL: f64 = 1e-4;
 
 /// Most chord steps of the all-sample drift stage of [`fit`]
@@ -1238,7 +1241,8 @@ fn warm_drift(
 /// The all-sample stage of [`fit`]: chord steps with the `JᵀJ`
 /// of `ne0` (at `p0`), each verified by a gradient pass, until the
 /// remaining step is below [`DRIFT_SE_TOL`] standard errors (and
-/// `options.lm.se_tol`); LM from the current point when a step does not
+/// `options.lm.se_tol`), or predicted below [`CHORD_PREDICTED`] times
+/// that after a step (the last step, unverified); LM from the current point when a step does not
 /// lower the cost or the steps do not converge.
 fn chord_stage(
     problem: &DriftProblem<'_>,
@@ -1309,16 +1313,20 @@ fn chord_stage(
             return fallback(p, iterations);
         }
         let trial: Vec<f64> = p.iter().zip(&step).map(|(a, b)| a + b).collect();
-        // The chord steps contract linearly: when the decrement after this
-        // step, predicted from the last two as δ_k²/δ_{k-1}, is below
-        // CHORD_PREDICTED of the tolerance, the step ends the stage without
-        // the gradient pass that would only confirm it (the same point as
-        // with that pass). Its cost and gradient are the quadratic model's,
-        // `Σr² − δ_k` and `Jᵀr + JᵀJ s`, off by the cube of a step of a
-        // hundredth of a standard error.
+        // After the first (Gauss–Newton) step the error shrinks about as
+        // fast as the decrements did: when the decrement after this step,
+        // predicted from the last two as δ_k²/δ_{k-1}, is below
+        // (CHORD_PREDICTED · tol)² σ², the step ends the stage without
+        // the gradient pass that would only confirm it. Its cost and
+        // gradient are the quadratic model's, `Σr² − δ_k` and
+        // `Jᵀr + JᵀJ s` (off by the cube of the remaining step). At 10^6
+        // and 10^7 samples the prediction was within a factor 2 of the
+        // decrement measured there (a step of 1.5e-4 predicted, 2.0e-4
+        // measured).
         if let Some(before) = last_decrement {
             let predicted = decrement * decrement / before;
-            if decrement < before && predicted <= CHORD_PREDICTED * tol * tol * sigma2 {
+            let limit = CHORD_PREDICTED * tol;
+            if decrement < before && predicted <= limit * limit * sigma2 {
                 let cost = cost - decrement;
                 let jtr: Vec<f64> = (0..n)
                     .map(|i| jtr[i] + (0..n).map(|j| ne0.jtj[i * n + j] * step[j]).sum::<f64>())
@@ -1348,10 +1356,14 @@ fn chord_stage(
     }
 }
 
-/// Below this fraction of the squared tolerance, the predicted decrement
-/// after a chord step of [`chord_stage`] ends the stage without a further
-/// gradient pass (the step it predicts is a tenth of the tolerance).
-const CHORD_PREDICTED: f64 = 1e-2;
+/// A chord step of [`chord_stage`] after which the remaining step is
+/// predicted below this multiple of the tolerance ([`DRIFT_SE_TOL`]: 2e-4
+/// standard errors) ends the stage without a further gradient pass. The
+/// stage then stops within about 2e-4 standard errors of the optimum
+/// where a confirmed stop would be within 1e-4: far below the 1e-3
+/// standard errors that results are compared at, for one gradient pass
+/// less (of two or three) at 10^6 samples.
+const CHORD_PREDICTED: f64 = 2.0;
 
 /// Median, standard deviation, `[min, max]` and the number of distinct
 /// values (counted up to 10) of a covariate column, in O(N) (the median by
