@@ -369,10 +369,12 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 /// then chord steps `δ = -(JᵀJ)⁻¹ Jᵀr`, each verified by a gradient pass
 /// (`DriftProblem::gradient`: `Jᵀr` and `Σr²` without `JᵀJ`) and
 /// accepted only when it lowers the cost, until the remaining step is
-/// below [`DRIFT_SE_TOL`] standard errors. `JᵀJ` changes by a relative
+/// below [`DRIFT_SE_TOL`] standard errors, or predicted from the last two
+/// decrements below twice that after a step (which then ends the stage
+/// without its gradient pass). `JᵀJ` changes by a relative
 /// ~1e-4 over such a distance, so each chord step gains about four digits
-/// after the first, Gauss–Newton, step: one normal-equations pass and two
-/// gradient passes in all, where LM from the static optimum on all
+/// after the first, Gauss–Newton, step: one normal-equations pass and one
+/// or two gradient passes in all, where LM from the static optimum on all
 /// samples needs about ten passes (and the static fit's own all-sample
 /// stage, two more, is not run). The standard errors come from that
 /// `JᵀJ` and the final cost.
@@ -1065,8 +1067,9 @@ pub(crate) fn drift_model(
 
 /// `se_tol` of the all-sample drift stage of [`fit`]: it stops
 /// when the remaining Gauss–Newton step is below 1e-4 of a standard error
-/// (tighter than [`WARM_SE_TOL`]: its steps after the first cost a
-/// gradient pass, a tenth of a normal-equations pass).
+/// (or predicted below twice that after a step, without the gradient pass
+/// that would confirm it); tighter than [`WARM_SE_TOL`]: its steps after
+/// the first cost a gradient pass, about half a normal-equations pass.
 pub const DRIFT_SE_TOL: f64 = 1e-4;
 
 /// Most chord steps of the all-sample drift stage of [`fit`]
@@ -1238,7 +1241,8 @@ fn warm_drift(
 /// The all-sample stage of [`fit`]: chord steps with the `JᵀJ`
 /// of `ne0` (at `p0`), each verified by a gradient pass, until the
 /// remaining step is below [`DRIFT_SE_TOL`] standard errors (and
-/// `options.lm.se_tol`); LM from the current point when a step does not
+/// `options.lm.se_tol`), or predicted below [`CHORD_PREDICTED`] times
+/// that after a step (the last step, unverified); LM from the current point when a step does not
 /// lower the cost or the steps do not converge.
 fn chord_stage(
     problem: &DriftProblem<'_>,
@@ -1270,6 +1274,7 @@ fn chord_stage(
     };
     let (mut p, mut jtr, mut cost) = (p0.clone(), ne0.jtr.clone(), ne0.ssr);
     let mut iterations = 0;
+    let mut last_decrement: Option<f64> = None;
     let fallback = |p: Vec<f64>, iterations: usize| {
         let ne = if p == p0 {
             ne0.clone()
@@ -1308,6 +1313,40 @@ fn chord_stage(
             return fallback(p, iterations);
         }
         let trial: Vec<f64> = p.iter().zip(&step).map(|(a, b)| a + b).collect();
+        // After the first (Gauss–Newton) step the error shrinks about as
+        // fast as the decrements did: when the decrement after this step,
+        // predicted from the last two as δ_k²/δ_{k-1}, is below
+        // (CHORD_PREDICTED · tol)² σ², the step ends the stage without
+        // the gradient pass that would only confirm it. Its cost and
+        // gradient are the quadratic model's, `Σr² − δ_k` and
+        // `Jᵀr + JᵀJ s` (off by the cube of the remaining step). At 10^6
+        // and 10^7 samples the prediction was within a factor 2 of the
+        // decrement measured there (a step of 1.5e-4 predicted, 2.0e-4
+        // measured).
+        if let Some(before) = last_decrement {
+            let predicted = decrement * decrement / before;
+            let limit = CHORD_PREDICTED * tol;
+            if decrement < before && predicted <= limit * limit * sigma2 {
+                let cost = cost - decrement;
+                let jtr: Vec<f64> = (0..n)
+                    .map(|i| jtr[i] + (0..n).map(|j| ne0.jtj[i * n + j] * step[j]).sum::<f64>())
+                    .collect();
+                return LmReport {
+                    params: trial,
+                    termination: Termination::StepBelowStdError,
+                    iterations: iterations + 1,
+                    cost,
+                    normal: NormalEquations {
+                        n,
+                        jtj: ne0.jtj,
+                        jtr,
+                        ssr: cost,
+                        count,
+                    },
+                };
+            }
+        }
+        last_decrement = Some(decrement);
         let (trial_jtr, trial_cost) = problem.gradient(&trial);
         iterations += 1;
         if !(trial_cost.is_finite() && trial_cost < cost) {
@@ -1316,6 +1355,15 @@ fn chord_stage(
         (p, jtr, cost) = (trial, trial_jtr, trial_cost);
     }
 }
+
+/// A chord step of [`chord_stage`] after which the remaining step is
+/// predicted below this multiple of the tolerance ([`DRIFT_SE_TOL`]: 2e-4
+/// standard errors) ends the stage without a further gradient pass. The
+/// stage then stops within about 2e-4 standard errors of the optimum
+/// where a confirmed stop would be within 1e-4: far below the 1e-3
+/// standard errors that results are compared at, for one gradient pass
+/// less (of two or three) at 10^6 samples.
+const CHORD_PREDICTED: f64 = 2.0;
 
 /// Median, standard deviation, `[min, max]` and the number of distinct
 /// values (counted up to 10) of a covariate column, in O(N) (the median by
@@ -1348,11 +1396,21 @@ fn median_of(values: &[f64]) -> f64 {
     if n >= 1 << 17 {
         let step = n >> 16;
         let mut pilot: Vec<f64> = values.iter().step_by(step).copied().collect();
-        pilot.sort_unstable_by(f64::total_cmp);
         let m = pilot.len();
         let d = 2.5 / (m as f64).sqrt();
-        let at = |q: f64| pilot[((q * m as f64) as usize).min(m - 1)];
-        let (lo, hi) = (at(0.5 - d), at(0.5 + d));
+        let rank = |q: f64| ((q * m as f64) as usize).min(m - 1);
+        // The two ranks of the sorted pilot by selection (the same values
+        // as a sort gives; a sort of 2^16 values was most of the median).
+        let (lo_at, hi_at) = (rank(0.5 - d), rank(0.5 + d));
+        let (_, lo, above) = pilot.select_nth_unstable_by(lo_at, f64::total_cmp);
+        let lo = *lo;
+        let hi = if hi_at > lo_at {
+            *above
+                .select_nth_unstable_by(hi_at - lo_at - 1, f64::total_cmp)
+                .1
+        } else {
+            lo
+        };
         let (below, mut inside) = values
             .par_chunks(1 << 14)
             .fold(
@@ -1389,10 +1447,10 @@ pub(crate) fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
         return (0.0, 0.0, [0.0, 0.0], 0);
     }
     let median = median_of(values);
-    let mean = values.iter().sum::<f64>() / n as f64;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
-    let (mut lo, mut hi) = (values[0], values[0]);
+    // The sum (in sample order, as `Iterator::sum`) and the range in one pass.
+    let (mut sum, mut lo, mut hi) = (0.0, values[0], values[0]);
     for &v in values {
+        sum += v;
         if v.total_cmp(&lo).is_lt() {
             lo = v;
         }
@@ -1400,6 +1458,8 @@ pub(crate) fn describe(values: &[f64]) -> (f64, f64, [f64; 2], usize) {
             hi = v;
         }
     }
+    let mean = sum / n as f64;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
     let mut seen: Vec<f64> = Vec::with_capacity(10);
     for &v in values {
         if !seen.contains(&v) {

@@ -863,7 +863,7 @@ impl DriftProblem<'_> {
                 }
             };
         }
-        by_count!(12 16 20 24 32 48)
+        by_count!(12 16 18 20 24 32 48)
     }
 }
 
@@ -885,7 +885,7 @@ impl Problem for DriftProblem<'_> {
                     }
                 };
             }
-            by_count!(12 16 20 24 32 48)
+            by_count!(12 16 18 20 24 32 48)
         }
         chunked(
             self.m,

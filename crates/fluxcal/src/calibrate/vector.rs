@@ -48,7 +48,7 @@ use crate::model::alignment::{
 use crate::model::covariate::{DriftModel, MAX_COVARIATES};
 use crate::model::{norm, Basis, BasisModel, ModelSpec, Params, Prepared};
 use crate::numeric::accumulate::{
-    chunked, lane_normal, subsample, subsample_indices, NormalEquations,
+    chunked, has_avx, subsample, subsample_indices, LaneGroup, LaneNormal, NormalEquations, LANES,
 };
 use crate::solve::lm::{
     levenberg_marquardt, LmOptions, LmReport, Problem, Termination, WARM_DAMPING, WARM_SE_TOL,
@@ -351,8 +351,9 @@ impl Moments {
     }
 
     /// The features of one sample (reading `t` in basis units, target
-    /// `Rᵀ B_ref / f_scale`) and `|ρ|`.
-    #[inline(always)]
+    /// `Rᵀ B_ref / f_scale`) and `|ρ|`: the reference of
+    /// [`Moments::features_lanes`] in tests.
+    #[cfg(test)]
     fn features<const P: usize>(&self, t: [f64; 3], target: [f64; 3]) -> ([f64; P], f64) {
         let mut phi = [0.0; P];
         let mut v = [0.0; 3];
@@ -382,6 +383,50 @@ impl Moments {
             phi,
             (rho[0] * rho[0] + rho[1] * rho[1] + rho[2] * rho[2]).sqrt(),
         )
+    }
+
+    /// [`Moments::features`] of [`LANES`] samples at once, lane `l` in
+    /// `phi[·][l]` (readings `t` and targets in lanes, `|ρ|` returned): the
+    /// same operations in the same order per lane, so the same bits, with
+    /// the features written where the lane kernel reads them.
+    #[inline(always)]
+    fn features_lanes<const P: usize>(
+        &self,
+        t: &[[f64; LANES]; 3],
+        target: &[[f64; LANES]; 3],
+        phi: &mut [[f64; LANES]; P],
+    ) -> [f64; LANES] {
+        #[inline(always)]
+        fn lane(f: impl Fn(usize) -> f64) -> [f64; LANES] {
+            [f(0), f(1), f(2), f(3)]
+        }
+        let mut v = [[0.0; LANES]; 3];
+        for i in 0..3 {
+            let ti = t[i];
+            let d = lane(|l| ti[l] - self.u[i]);
+            let mut tn = d;
+            let b = self.base[i];
+            let mut s = [0.0; LANES];
+            let mut pow = [1.0; LANES];
+            for nn in 0..=self.orders[i] {
+                phi[b + nn] = tn;
+                let q = self.q[i][nn];
+                s = lane(|l| s[l] + q * pow[l]);
+                pow = lane(|l| pow[l] * ti[l]);
+                tn = lane(|l| tn[l] * ti[l]);
+            }
+            phi[b + self.orders[i] + 1] = s;
+            v[i] = lane(|l| s[l] * d[l]);
+        }
+        for a in 0..3 {
+            phi[self.l + a] = target[a];
+        }
+        // ρ = T v - target.
+        let tm = &self.tm;
+        let rho = [0, 1, 2].map(|a| {
+            lane(|l| tm[a][0] * v[0][l] + tm[a][1] * v[1][l] + tm[a][2] * v[2][l] - target[a][l])
+        });
+        lane(|l| (rho[0][l] * rho[0][l] + rho[1][l] * rho[1][l] + rho[2][l] * rho[2][l]).sqrt())
     }
 
     /// `JᵀJ`, `Jᵀρ` from the features' Gram matrix `m` (width × width,
@@ -433,7 +478,7 @@ impl VectorProblem<'_> {
     /// The normal equations of a static model from the Gram matrix of the
     /// per-sample features ([`Moments`]): one pass of `(L + 3)²/2`
     /// multiply-adds per sample (`L ≤ 15`) in the vectorised kernel of
-    /// [`lane_normal`], instead of three rank-1 updates of `P + 3` each;
+    /// [`VectorProblem::moment_gram`], instead of three rank-1 updates of `P + 3` each;
     /// `Σ|ρ|²` is summed directly, not from the moments (which would cancel
     /// near the optimum).
     fn moment_normal_equations(&self, p: &[f64]) -> NormalEquations {
@@ -442,17 +487,11 @@ impl VectorProblem<'_> {
         let moments = Moments::new(&self.model.base, p, &derivative_axes(th));
         let rot = rotation(th);
         let inv_fs = 1.0 / self.model.base.basis.f_scale;
-        let base = self.model.base;
         macro_rules! by_width {
             ($($k:literal)*) => {
                 match moments.l + 3 {
                     $($k => {
-                        let m = lane_normal::<_, $k, _>(self.m, |k, x| {
-                            let target = rotate_back(&rot, self.b_ref[k]).map(|v| v * inv_fs);
-                            let (phi, r) = moments.features::<$k>(base.to_basis(*x), target);
-                            (phi, r, 1.0)
-                        });
-                        let mut m = m;
+                        let mut m = self.moment_gram::<$k>(&moments, &rot, inv_fs);
                         let ssr = m.ssr;
                         m.symmetrize();
                         moments.assemble(&m, ssr, 3 * self.m.len())
@@ -462,6 +501,146 @@ impl VectorProblem<'_> {
             };
         }
         by_width!(9 10 11 12 13 14 15 16 17 18)
+    }
+
+    /// The Gram matrix of the features ([`Moments::features`]) of all
+    /// samples, with `Σ|ρ|²`: [`LANES`] samples a lane group and two groups
+    /// per [`LaneNormal::add2_avx`] update where the CPU has AVX (the
+    /// loads and stores of the sums halved; the same bits as one group at
+    /// a time, each sum adding its groups in sample order).
+    fn moment_gram<const P: usize>(
+        &self,
+        moments: &Moments,
+        rot: &[[f64; 3]; 3],
+        inv_fs: f64,
+    ) -> NormalEquations {
+        let avx = has_avx();
+        chunked(
+            self.m,
+            || NormalEquations::new(P),
+            |ne, start, chunk| {
+                let acc = if avx {
+                    // SAFETY: the CPU has AVX (`has_avx`).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        self.moment_chunk_avx::<P>(moments, rot, inv_fs, start, chunk)
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    unreachable!("AVX is only detected on x86_64")
+                } else {
+                    self.moment_chunk::<P, false>(moments, rot, inv_fs, start, chunk)
+                };
+                *ne = acc.reduce(P);
+            },
+            NormalEquations::merge,
+        )
+    }
+
+    /// The features of the lane group of samples `start + at ..` of
+    /// `chunk` (zeros in the lanes past its end), their `|ρ|` and weights
+    /// (1), and how many lanes are samples.
+    #[inline(always)]
+    fn moment_lanes<const P: usize>(
+        &self,
+        moments: &Moments,
+        rot: &[[f64; 3]; 3],
+        inv_fs: f64,
+        (start, chunk, at): (usize, &[[f64; 3]], usize),
+        g: &mut [[f64; LANES]; P],
+    ) -> ([f64; LANES], [f64; LANES], usize) {
+        let base = self.model.base;
+        let used = (chunk.len() - at).min(LANES);
+        let mut t = [[0.0; LANES]; 3];
+        let mut target = [[0.0; LANES]; 3];
+        let mut w = [0.0; LANES];
+        for l in 0..used {
+            let k = start + at + l;
+            let tl = base.to_basis(chunk[at + l]);
+            let bl = rotate_back(rot, self.b_ref[k]).map(|v| v * inv_fs);
+            for a in 0..3 {
+                t[a][l] = tl[a];
+                target[a][l] = bl[a];
+            }
+            w[l] = 1.0;
+        }
+        let mut r = moments.features_lanes::<P>(&t, &target, g);
+        if used < LANES {
+            // Lanes past the chunk's end add exact zeros.
+            for gj in g.iter_mut() {
+                gj[used..].fill(0.0);
+            }
+            r[used..].fill(0.0);
+        }
+        (r, w, used)
+    }
+
+    /// The feature sums of one chunk (see [`VectorProblem::moment_gram`]).
+    #[inline(always)]
+    fn moment_chunk<const P: usize, const AVX: bool>(
+        &self,
+        moments: &Moments,
+        rot: &[[f64; 3]; 3],
+        inv_fs: f64,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        let mut acc = LaneNormal::<P>::default();
+        let step = if AVX { 2 * LANES } else { LANES };
+        let mut ga = [[0.0; LANES]; P];
+        let mut gb = [[0.0; LANES]; P];
+        let mut at = 0;
+        while at < chunk.len() {
+            let (ra, wa, used_a) =
+                self.moment_lanes(moments, rot, inv_fs, (start, chunk, at), &mut ga);
+            if AVX && at + LANES < chunk.len() {
+                let (rb, wb, used_b) =
+                    self.moment_lanes(moments, rot, inv_fs, (start, chunk, at + LANES), &mut gb);
+                let a = LaneGroup {
+                    g: &ga,
+                    r: &ra,
+                    w: &wa,
+                    used: used_a,
+                };
+                let b = LaneGroup {
+                    g: &gb,
+                    r: &rb,
+                    w: &wb,
+                    used: used_b,
+                };
+                // SAFETY: only `moment_chunk_avx`, which requires AVX, sets AVX.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add2_avx(a, b)
+                }
+            } else if AVX {
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    acc.add_avx(&ga, &ra, &wa, used_a)
+                }
+            } else {
+                acc.add(&ga, &ra, &wa, used_a);
+            }
+            at += step;
+        }
+        acc
+    }
+
+    /// [`VectorProblem::moment_chunk`] compiled for AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn moment_chunk_avx<const P: usize>(
+        &self,
+        moments: &Moments,
+        rot: &[[f64; 3]; 3],
+        inv_fs: f64,
+        start: usize,
+        chunk: &[[f64; 3]],
+    ) -> LaneNormal<P> {
+        self.moment_chunk::<P, true>(moments, rot, inv_fs, start, chunk)
     }
 
     /// The normal equations from the explicit per-sample Jacobian (three
@@ -1123,6 +1302,85 @@ mod tests {
     use super::*;
     use crate::model::covariate::{CovariateBasis, CovariateKind, CovariateSpec, DriftTerms};
     use crate::sim::simulate::{mag3300_params, record_coil, CoilOptions, CoilRecording};
+
+    /// The lane form of the moment features gives each lane the bits of the
+    /// one-sample form, and the moment normal equations (two lane groups
+    /// per update, a partial group at each chunk's end) those of one group
+    /// at a time through `lane_normal`, for every static structure.
+    #[test]
+    fn moment_lanes_match_the_one_sample_features() {
+        let run = record_coil(&mag3300_params(), &CoilOptions::default(), 5).unwrap();
+        let basis = Basis {
+            center: [-1000.0, -800.0, -820.0],
+            radius: 40_000.0,
+            f_scale: 40_000.0,
+        };
+        for spec in ["offset", "diag", "linear", "poly1", "poly2,0,3", "poly3"] {
+            let base = BasisModel {
+                spec: spec.parse().unwrap(),
+                basis,
+            };
+            let mut p = base.from_params(&mag3300_params());
+            p.extend([0.2, -0.1, 0.3]);
+            let nd = base.spec.n_params();
+            let th = [p[nd], p[nd + 1], p[nd + 2]];
+            let moments = Moments::new(&base, &p, &derivative_axes(th));
+            let rot = rotation(th);
+            let inv_fs = 1.0 / basis.f_scale;
+            macro_rules! check {
+                ($($k:literal)*) => {
+                    match moments.l + 3 {
+                        $($k => {
+                            for at in (0..40).step_by(LANES) {
+                                let mut t = [[0.0; LANES]; 3];
+                                let mut target = [[0.0; LANES]; 3];
+                                for l in 0..LANES {
+                                    let tl = base.to_basis(run.m[at + l]);
+                                    let bl = rotate_back(&rot, run.b_ref[at + l]).map(|v| v * inv_fs);
+                                    for a in 0..3 {
+                                        t[a][l] = tl[a];
+                                        target[a][l] = bl[a];
+                                    }
+                                }
+                                let mut phi = [[0.0; LANES]; $k];
+                                let r = moments.features_lanes::<$k>(&t, &target, &mut phi);
+                                for l in 0..LANES {
+                                    let (one, rl) = moments.features::<$k>(
+                                        [t[0][l], t[1][l], t[2][l]],
+                                        [target[0][l], target[1][l], target[2][l]],
+                                    );
+                                    assert_eq!(r[l].to_bits(), rl.to_bits(), "{spec}");
+                                    for j in 0..$k {
+                                        assert_eq!(phi[j][l].to_bits(), one[j].to_bits(), "{spec} {j}");
+                                    }
+                                }
+                            }
+                            // 2 chunks, the last one ending in a partial group.
+                            let n = crate::numeric::accumulate::CHUNK + 4 * LANES + 3;
+                            let m: Vec<[f64; 3]> = (0..n).map(|k| run.m[k % run.m.len()]).collect();
+                            let b_ref: Vec<[f64; 3]> =
+                                (0..n).map(|k| run.b_ref[k % run.b_ref.len()]).collect();
+                            let problem = VectorProblem {
+                                model: DriftModel::new(base, &[]).unwrap(),
+                                m: &m,
+                                b_ref: &b_ref,
+                                covariates: [None; MAX_COVARIATES],
+                            };
+                            let fast = problem.moment_gram::<$k>(&moments, &rot, inv_fs);
+                            let slow = crate::numeric::accumulate::lane_normal::<_, $k, _>(&m, |k, x| {
+                                let target = rotate_back(&rot, b_ref[k]).map(|v| v * inv_fs);
+                                let (phi, r) = moments.features::<$k>(base.to_basis(*x), target);
+                                (phi, r, 1.0)
+                            });
+                            assert_eq!(fast, slow, "{spec}");
+                        })*
+                        w => unreachable!("{w} features"),
+                    }
+                };
+            }
+            check!(9 10 11 12 13 14 15 16 17 18)
+        }
+    }
 
     /// The analytic Jacobian `J̃` of every residual against central finite
     /// differences, for static and drifting models (angles drifting too),
