@@ -184,6 +184,10 @@ pub struct DriftFit {
     /// Jacobian column regressed on all the others), in term order: how
     /// nearly the data make it collinear with other parameters.
     pub inflation: Vec<f64>,
+    /// Each covariate's centre and scale in the fit, in `covariates`'
+    /// order: the standard errors' pass rebuilds the drift model from
+    /// them instead of describing the columns again.
+    pub(crate) bases: Vec<CovariateBasis>,
 }
 
 /// One covariate column for [`fit`].
@@ -881,6 +885,7 @@ fn drift_report(
             covariates: plain_covariates,
             static_rms: fit.rms_after,
             inflation,
+            bases: described.bases.iter().map(|(_, b)| *b).collect(),
         }),
         se: None,
         jtj: Some(report.normal.jtj.clone()),

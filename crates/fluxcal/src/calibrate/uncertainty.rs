@@ -1244,19 +1244,33 @@ pub(crate) fn attach_drift(
     method: SeMethod,
     time_series: bool,
 ) {
-    let bases: Vec<(CovariateSpec, CovariateBasis)> = columns
-        .iter()
-        .map(|(spec, values)| {
-            let (reference, spread, _, _) = crate::calibrate::fit::describe(values);
-            (
-                *spec,
-                CovariateBasis {
-                    reference,
-                    spread: if spread > 0.0 { spread } else { 1.0 },
-                },
-            )
-        })
-        .collect();
+    // The fit's own bases when it kept them (one per column), else the
+    // columns described as the fit describes them.
+    let kept = report
+        .drift
+        .as_ref()
+        .map(|d| &d.bases)
+        .filter(|b| b.len() == columns.len());
+    let bases: Vec<(CovariateSpec, CovariateBasis)> = match kept {
+        Some(kept) => columns
+            .iter()
+            .zip(kept)
+            .map(|((spec, _), b)| (*spec, *b))
+            .collect(),
+        None => columns
+            .iter()
+            .map(|(spec, values)| {
+                let (reference, spread, _, _) = crate::calibrate::fit::describe(values);
+                (
+                    *spec,
+                    CovariateBasis {
+                        reference,
+                        spread: if spread > 0.0 { spread } else { 1.0 },
+                    },
+                )
+            })
+            .collect(),
+    };
     let base = BasisModel {
         spec: report.model,
         basis: report.basis,

@@ -1228,6 +1228,7 @@ pub(crate) fn fit_vector_se(
             covariates: plain_covariates(covariates, groups, se_groups),
             static_rms,
             inflation,
+            bases: drift.covariates.iter().flatten().map(|(_, b)| *b).collect(),
         })
     };
     let params = model.to_params(&p[..ns]);
