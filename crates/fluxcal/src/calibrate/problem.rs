@@ -264,6 +264,12 @@ impl ScalarProblem<'_> {
             let (ra, wa, used_a) =
                 self.gradient_lanes::<P, H>(prep, start, chunk, at, &mut ga, wt, &mut extra);
             sink.add(start + at, &ga, &ra, &wa, used_a);
+            let a = LaneGroup {
+                g: &ga,
+                r: &ra,
+                w: &wa,
+                used: used_a,
+            };
             if AVX && at + LANES < chunk.len() {
                 let (rb, wb, used_b) = self.gradient_lanes::<P, H>(
                     prep,
@@ -275,12 +281,6 @@ impl ScalarProblem<'_> {
                     &mut extra,
                 );
                 sink.add(start + at + LANES, &gb, &rb, &wb, used_b);
-                let a = LaneGroup {
-                    g: &ga,
-                    r: &ra,
-                    w: &wa,
-                    used: used_a,
-                };
                 let b = LaneGroup {
                     g: &gb,
                     r: &rb,
@@ -288,18 +288,10 @@ impl ScalarProblem<'_> {
                     used: used_b,
                 };
                 // SAFETY: only `normal_chunk_avx`, which requires AVX, sets AVX.
-                #[cfg(target_arch = "x86_64")]
-                unsafe {
-                    acc.add2_avx(a, b)
-                }
-            } else if AVX {
-                // SAFETY: as above.
-                #[cfg(target_arch = "x86_64")]
-                unsafe {
-                    acc.add_avx(&ga, &ra, &wa, used_a)
-                }
+                unsafe { acc.add_groups::<AVX>(a, Some(b)) }
             } else {
-                acc.add(&ga, &ra, &wa, used_a);
+                // SAFETY: as above.
+                unsafe { acc.add_groups::<AVX>(a, None) }
             }
             at += step;
         }
@@ -658,15 +650,15 @@ impl DriftProblem<'_> {
         let mut at = 0;
         while at < chunk.len() {
             let (ra, wa, used_a) = self.lanes_at(prep, p, start, chunk, at, Some(&mut ga));
+            let a = LaneGroup {
+                g: &ga,
+                r: &ra,
+                w: &wa,
+                used: used_a,
+            };
             if AVX && at + LANES < chunk.len() {
                 let (rb, wb, used_b) =
                     self.lanes_at(prep, p, start, chunk, at + LANES, Some(&mut gb));
-                let a = LaneGroup {
-                    g: &ga,
-                    r: &ra,
-                    w: &wa,
-                    used: used_a,
-                };
                 let b = LaneGroup {
                     g: &gb,
                     r: &rb,
@@ -674,18 +666,10 @@ impl DriftProblem<'_> {
                     used: used_b,
                 };
                 // SAFETY: only `normal_chunk_avx`, which requires AVX, sets AVX.
-                #[cfg(target_arch = "x86_64")]
-                unsafe {
-                    acc.add2_avx(a, b)
-                }
-            } else if AVX {
-                // SAFETY: as above.
-                #[cfg(target_arch = "x86_64")]
-                unsafe {
-                    acc.add_avx(&ga, &ra, &wa, used_a)
-                }
+                unsafe { acc.add_groups::<AVX>(a, Some(b)) }
             } else {
-                acc.add(&ga, &ra, &wa, used_a);
+                // SAFETY: as above.
+                unsafe { acc.add_groups::<AVX>(a, None) }
             }
             at += step;
         }

@@ -592,15 +592,15 @@ impl VectorProblem<'_> {
         while at < chunk.len() {
             let (ra, wa, used_a) =
                 self.moment_lanes(moments, rot, inv_fs, (start, chunk, at), &mut ga);
+            let a = LaneGroup {
+                g: &ga,
+                r: &ra,
+                w: &wa,
+                used: used_a,
+            };
             if AVX && at + LANES < chunk.len() {
                 let (rb, wb, used_b) =
                     self.moment_lanes(moments, rot, inv_fs, (start, chunk, at + LANES), &mut gb);
-                let a = LaneGroup {
-                    g: &ga,
-                    r: &ra,
-                    w: &wa,
-                    used: used_a,
-                };
                 let b = LaneGroup {
                     g: &gb,
                     r: &rb,
@@ -608,18 +608,10 @@ impl VectorProblem<'_> {
                     used: used_b,
                 };
                 // SAFETY: only `moment_chunk_avx`, which requires AVX, sets AVX.
-                #[cfg(target_arch = "x86_64")]
-                unsafe {
-                    acc.add2_avx(a, b)
-                }
-            } else if AVX {
-                // SAFETY: as above.
-                #[cfg(target_arch = "x86_64")]
-                unsafe {
-                    acc.add_avx(&ga, &ra, &wa, used_a)
-                }
+                unsafe { acc.add_groups::<AVX>(a, Some(b)) }
             } else {
-                acc.add(&ga, &ra, &wa, used_a);
+                // SAFETY: as above.
+                unsafe { acc.add_groups::<AVX>(a, None) }
             }
             at += step;
         }

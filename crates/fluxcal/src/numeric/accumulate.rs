@@ -237,6 +237,37 @@ impl<const P: usize> LaneNormal<P> {
         self.count += used;
     }
 
+    /// Adds group `a` and then, when given, group `b`: with `AVX` by
+    /// [`LaneNormal::add2_avx`] (or [`LaneNormal::add_avx`] for `a`
+    /// alone), otherwise by [`LaneNormal::add`]; the same bits either way.
+    /// The one dispatch of the lane kernels of the scalar, drift and
+    /// vector problems.
+    ///
+    /// # Safety
+    /// With `AVX` the CPU must support AVX.
+    #[inline(always)]
+    pub unsafe fn add_groups<const AVX: bool>(
+        &mut self,
+        a: LaneGroup<'_, P>,
+        b: Option<LaneGroup<'_, P>>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if AVX {
+            // SAFETY: the caller guarantees AVX.
+            unsafe {
+                match b {
+                    Some(b) => self.add2_avx(a, b),
+                    None => self.add_avx(a.g, a.r, a.w, a.used),
+                }
+            }
+            return;
+        }
+        self.add(a.g, a.r, a.w, a.used);
+        if let Some(b) = b {
+            self.add(b.g, b.r, b.w, b.used);
+        }
+    }
+
     /// [`LaneNormal::add_avx`] of two groups of samples, `a` then `b`, with
     /// one load and one store of each sum for both: every sum still adds
     /// `a`'s product and then `b`'s, so the bits are those of two calls,
