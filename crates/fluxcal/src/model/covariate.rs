@@ -472,47 +472,10 @@ impl DriftModel {
             }
             lane(|l| acc[l] * t[i][l] + (q[0] + dq[i][l]))
         });
-        let v = axes(|i| lane(|l| s[i][l] * d[i][l]));
-        let tm = &prep.tm;
-        let b = match prep.trig {
-            Some(_) => [
-                lane(|l| tm[0][0] * v[0][l] + tm[0][1] * v[1][l]),
-                lane(|l| tm[1][1] * v[1][l]),
-                lane(|l| tm[2][0] * v[0][l] + tm[2][1] * v[1][l] + v[2][l]),
-            ],
-            None => v,
+        let Some(grad) = grad else {
+            return prep.lanes_from::<P>(t, &d, &s, None);
         };
-        let mag = lane(|l| (b[0][l] * b[0][l] + b[1][l] * b[1][l] + b[2][l] * b[2][l]).sqrt());
-        let Some(grad) = grad else { return mag };
-        let inv = lane(|l| if mag[l] > 0.0 { 1.0 / mag[l] } else { 0.0 });
-        let g = axes(|i| lane(|l| b[i][l] * inv[l]));
-        let wt = axes(|c| lane(|l| tm[0][c] * g[0][l] + tm[1][c] * g[1][l] + tm[2][c] * g[2][l]));
-        match prep.structure {
-            Structure::Offset => {
-                grad[0] = lane(|l| wt[0][l] * d[0][l] + wt[1][l] * d[1][l] + wt[2][l] * d[2][l])
-            }
-            _ => {
-                for i in 0..3 {
-                    let start = prep.scale_start[i];
-                    let mut tn = d[i];
-                    for gq in &mut grad[start..=start + prep.orders[i]] {
-                        *gq = lane(|l| wt[i][l] * tn[l]);
-                        tn = lane(|l| tn[l] * t[i][l]);
-                    }
-                }
-            }
-        }
-        if let Some([sa, ca, sb, cb, sg, cg]) = prep.trig {
-            let a0 = prep.angles_start;
-            grad[a0] = lane(|l| (-g[0][l] * sa + g[2][l] * ca) * v[0][l]);
-            grad[a0 + 1] = lane(|l| (g[0][l] * cg * cb - g[1][l] * cg * sb) * v[1][l]);
-            grad[a0 + 2] =
-                lane(|l| (-g[0][l] * sg * sb - g[1][l] * sg * cb + g[2][l] * cg) * v[1][l]);
-        }
-        let o = prep.offsets_start;
-        for i in 0..3 {
-            grad[o + i] = lane(|l| -wt[i][l] * s[i][l]);
-        }
+        let mag = prep.lanes_from(t, &d, &s, Some(&mut *grad));
         for (k, term) in self.terms().iter().enumerate() {
             let x = &pw[term.cov as usize][term.power as usize - 1];
             let gt = grad[term.target as usize];

@@ -1029,6 +1029,22 @@ impl Prepared {
             }
             acc
         });
+        self.lanes_from(t, &d, &s, grad)
+    }
+
+    /// The rest of [`Prepared::magnitude_lanes`] from the offset-free
+    /// readings `d_i = t_i − u_i` and the scale factors `s_i` per lane: the
+    /// angle matrix, the magnitude and, with `grad`, its static gradient.
+    /// [`crate::model::covariate::DriftModel::magnitude_lanes`] shares it,
+    /// with `d` and `s` carrying each lane's drift.
+    #[inline(always)]
+    pub(crate) fn lanes_from<const P: usize>(
+        &self,
+        t: &[Lanes; 3],
+        d: &[Lanes; 3],
+        s: &[Lanes; 3],
+        grad: Option<&mut [Lanes; P]>,
+    ) -> Lanes {
         let v = axes(|i| lane(|l| s[i][l] * d[i][l]));
         let tm = &self.tm;
         let b = match self.trig {
