@@ -632,73 +632,6 @@ fn residual_range(vals: &[f64]) -> ((f64, f64), usize) {
     }
 }
 
-/// A scatter panel. With `clip`, the y range is [`residual_range`] and the
-/// samples beyond it are drawn as red triangles at the edge.
-#[allow(clippy::too_many_arguments)]
-fn scatter_panel(
-    area: &Area,
-    caption: &str,
-    x_desc: &str,
-    y_desc: &str,
-    pts: &[(f64, f64)],
-    color: RGBColor,
-    zero_line: bool,
-    clip: bool,
-) -> std::result::Result<(), String> {
-    let (x0, x1) = range(pts.iter().map(|p| p.0));
-    let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
-    let ((y0, y1), outside) = if clip {
-        residual_range(&ys)
-    } else {
-        (range(ys.iter().copied()), 0)
-    };
-    let caption = if outside > 0 {
-        format!("{caption} ({outside} beyond: red ▲ at the edge)")
-    } else {
-        caption.to_string()
-    };
-    let mut chart = ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", 14))
-        .margin(8)
-        .x_label_area_size(36)
-        .y_label_area_size(64)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| e.to_string())?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .x_labels(6)
-        .y_labels(8)
-        .x_label_formatter(&tick_labeler(x0, x1, 6))
-        .y_label_formatter(&tick_labeler(y0, y1, 8))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()
-        .map_err(|e| e.to_string())?;
-    if zero_line && y0 < 0.0 && y1 > 0.0 {
-        chart
-            .draw_series(LineSeries::new([(x0, 0.0), (x1, 0.0)], BLACK.mix(0.5)))
-            .map_err(|e| e.to_string())?;
-    }
-    chart
-        .draw_series(
-            pts.iter()
-                .filter(|p| p.1 >= y0 && p.1 <= y1)
-                .map(|p| Circle::new(*p, 2, color.filled())),
-        )
-        .map_err(|e| e.to_string())?;
-    if outside > 0 {
-        chart
-            .draw_series(
-                pts.iter()
-                    .filter(|p| p.1 < y0 || p.1 > y1)
-                    .map(|p| TriangleMarker::new((p.0, p.1.clamp(y0, y1)), 5, RED.filled())),
-            )
-            .map_err(|e| e.to_string())?;
-    }
-    Ok(())
-}
-
 /// Histogram of the residuals after calibration over the clipped range of
 /// the residual plots (median ± 8 robust standard deviations when needed),
 /// with the normal density of the robust standard deviation (MAD · 1.4826)
@@ -841,7 +774,7 @@ pub fn plot_against_covariate(
                 ),
                 row.unit
             );
-            scatter_panel_shaded(
+            scatter_panel(
                 area,
                 &caption,
                 x_desc,
@@ -869,11 +802,12 @@ pub(crate) fn shared_range<'a>(series: impl Iterator<Item = &'a [f64]>) -> Optio
     (!all.is_empty()).then(|| residual_range(&all).0)
 }
 
-/// [`scatter_panel`] clipped, with a zero line and the x interval `shade`
-/// (a fitted range) shaded when it is narrower than the data; on `y_range`
-/// when given (a scale shared between panels).
+/// A scatter panel with a zero line: on `y_range` when given (a scale
+/// shared between panels), otherwise on [`residual_range`], the samples
+/// beyond it drawn as red triangles at the edge; the x interval `shade` (a
+/// fitted range) shaded when it is narrower than the data.
 #[allow(clippy::too_many_arguments)]
-fn scatter_panel_shaded(
+fn scatter_panel(
     area: &Area,
     caption: &str,
     x_desc: &str,
@@ -971,8 +905,8 @@ pub fn plot_residual_vs_axis_units(
                 &format!("|B| - F ({units})"),
                 &pts,
                 RGBColor(30, 90, 200),
-                true,
-                true,
+                None,
+                None,
             )
             .map_err(&err)?;
         }
