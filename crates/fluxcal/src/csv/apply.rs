@@ -238,7 +238,6 @@ pub(super) fn apply_impl(
         vector,
         mag_column,
         skip_bad,
-        skip_lines,
         rotation,
         extrapolation,
         digits,
@@ -251,23 +250,8 @@ pub(super) fn apply_impl(
         .map(|x| OutsideCounter::new(x, FIELD_MARGIN, *rotation));
     let counter = counter.as_ref();
     let (mag_column, skip_bad) = (mag_column.as_str(), *skip_bad);
-    ensure_distinct(output, &[input])?;
-    let reader = CsvInput::open_skipping(input, *skip_lines)?;
+    let (reader, idx, mut out) = open_io(input, output, options)?;
     let base = reader.base;
-    let idx = [
-        reader.column(&vector[0])?,
-        reader.column(&vector[1])?,
-        reader.column(&vector[2])?,
-    ];
-    if reader.header_names().iter().any(|h| h == mag_column) {
-        return Err(data_err(
-            input,
-            reader.header_line(),
-            Some(mag_column),
-            "the input already has a column of this name; choose another name for the calibrated magnitude",
-        ));
-    }
-    let mut out = AtomicFile::create(output)?;
     let werr = |e: csv::Error| Error::Io {
         path: output.into(),
         error: io::Error::other(e.to_string()),
@@ -584,6 +568,35 @@ impl ApplyExact<'_> {
     }
 }
 
+/// The input and output of an apply run: refuses an output that is the
+/// input, opens the input past `skip_lines`, finds the vector columns,
+/// refuses a header that already has the magnitude column, and creates the
+/// output (exclusively, under a temporary name until it is complete).
+fn open_io(
+    input: &Path,
+    output: &Path,
+    options: &ApplyOptions,
+) -> Result<(CsvInput, [usize; 3], AtomicFile)> {
+    ensure_distinct(output, &[input])?;
+    let reader = CsvInput::open_skipping(input, options.skip_lines)?;
+    let idx = [
+        reader.column(&options.vector[0])?,
+        reader.column(&options.vector[1])?,
+        reader.column(&options.vector[2])?,
+    ];
+    let mag_column = options.mag_column.as_str();
+    if reader.header_names().iter().any(|h| h == mag_column) {
+        return Err(data_err(
+            input,
+            reader.header_line(),
+            Some(mag_column),
+            "the input already has a column of this name; choose another name for the calibrated magnitude",
+        ));
+    }
+    let out = AtomicFile::create(output)?;
+    Ok((reader, idx, out))
+}
+
 /// [`apply`] for a calibration with covariates ([`ApplyDrift`]). A serial
 /// csv-crate pass (no fast path yet); the output has the layout of
 /// [`apply`]'s. Returns the summary and the counts of values outside the
@@ -600,31 +613,15 @@ fn apply_drift(
 ) -> Result<(ApplySummary, Vec<u64>)> {
     use crate::model::covariate::{params_at, Outside};
     check_digits(options.digits)?;
-    ensure_distinct(output, &[input])?;
     let counter = options
         .extrapolation
         .as_ref()
         .map(|x| OutsideCounter::new(x, FIELD_MARGIN, options.rotation));
-    let mut reader = CsvInput::open_skipping(input, options.skip_lines)?;
-    let idx = [
-        reader.column(&options.vector[0])?,
-        reader.column(&options.vector[1])?,
-        reader.column(&options.vector[2])?,
-    ];
+    let (mut reader, idx, mut out) = open_io(input, output, options)?;
     let cidx = columns
         .iter()
         .map(|c| reader.column(c))
         .collect::<Result<Vec<usize>>>()?;
-    let mag_column = options.mag_column.as_str();
-    if reader.header_names().iter().any(|h| h == mag_column) {
-        return Err(data_err(
-            input,
-            reader.header_line(),
-            Some(mag_column),
-            "the input already has a column of this name; choose another name for the calibrated magnitude",
-        ));
-    }
-    let mut out = AtomicFile::create(output)?;
     let werr = |e: csv::Error| Error::Io {
         path: output.into(),
         error: io::Error::other(e.to_string()),
@@ -634,7 +631,7 @@ fn apply_drift(
     {
         let mut w = csv::WriterBuilder::new().from_writer(&mut out);
         let mut header = reader.headers().clone();
-        header.push_field(mag_column.as_bytes());
+        header.push_field(options.mag_column.as_bytes());
         w.write_byte_record(&header).map_err(werr)?;
         let mut rec = csv::ByteRecord::new();
         let mut row = csv::ByteRecord::new();
