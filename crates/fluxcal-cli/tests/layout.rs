@@ -553,14 +553,9 @@ fn simulate_refuses_step_without_a_turntable() {
     ok(&["simulate", "--step", "30", "-o", p(&d.join("y.csv"))]);
 }
 
-/// A layout that reads one column as two things (a vector column as the
-/// reference, a covariate as an axis), or names a site the World Magnetic
-/// Model does not cover, is refused on read by every command, naming the
-/// file and exiting 1 (not 2: the user named no option), before anything
-/// is read or written.
-#[test]
-fn contradictory_layouts_are_refused_on_read_by_every_command() {
-    let d = fresh_dir("layout/contradictory");
+/// A 600-sample random rotation warming from 20 to 40 °C in `d`
+/// (`warm.csv`) and its linear fit with a temperature drift (`cal.json`).
+fn warm_calibration(d: &Path) -> (PathBuf, PathBuf) {
     let warm = d.join("warm.csv");
     let cal = d.join("cal.json");
     ok(&[
@@ -584,6 +579,18 @@ fn contradictory_layouts_are_refused_on_read_by_every_command() {
         "-o",
         p(&cal),
     ]);
+    (warm, cal)
+}
+
+/// A layout that reads one column as two things (a vector column as the
+/// reference, a covariate as an axis), or names a site the World Magnetic
+/// Model does not cover, is refused on read by every command, naming the
+/// file and exiting 1 (not 2: the user named no option), before anything
+/// is read or written.
+#[test]
+fn contradictory_layouts_are_refused_on_read_by_every_command() {
+    let d = fresh_dir("layout/contradictory");
+    let (warm, cal) = warm_calibration(&d);
     let bad = d.join("bad.json");
     let cases: [(&str, serde_json::Value, &str); 6] = [
         (
@@ -669,29 +676,7 @@ fn contradictory_layouts_are_refused_on_read_by_every_command() {
 #[test]
 fn layout_and_covariate_columns_collide_with_options_by_name() {
     let d = fresh_dir("layout/collide");
-    let warm = d.join("warm.csv");
-    let cal = d.join("cal.json");
-    ok(&[
-        "simulate",
-        "--strategy",
-        "random",
-        "-n",
-        "600",
-        "--temp-range",
-        "20,40",
-        "-o",
-        p(&warm),
-    ]);
-    ok(&[
-        "fit",
-        p(&warm),
-        "--model",
-        "linear",
-        "--temp-col",
-        "T",
-        "-o",
-        p(&cal),
-    ]);
+    let (warm, cal) = warm_calibration(&d);
     let o = d.join("o.csv");
     for (args, words) in [
         (
