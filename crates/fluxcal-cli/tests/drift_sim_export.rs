@@ -4,9 +4,9 @@
 
 mod common;
 
-use common::{bin, fresh_dir, json, ok, with_stdin};
+use common::{bin, compile, exported_and_applied, fresh_dir, json, need, ok, with_stdin};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 fn p(path: &Path) -> &str {
     path.to_str().unwrap()
@@ -68,47 +68,14 @@ fn default_simulation_is_unchanged_and_temp_range_adds_a_column() {
     let _ = d;
 }
 
-/// Whether `program` runs.
-fn have(program: &str) -> bool {
-    Command::new(program)
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
-fn compile(cmd: &mut Command) {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "compiling the exported code failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// Largest difference of the `x y z` lines printed by exported code from
 /// the calibrated columns of `apply`'s output, relative to `|B|`.
 fn worst(exported: &str, applied: &str) -> f64 {
-    let want: Vec<Vec<f64>> = applied
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
-        .collect();
-    let got: Vec<Vec<f64>> = exported
-        .lines()
-        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
-        .collect();
-    assert_eq!(got.len(), want.len());
-    let mut worst = 0.0f64;
-    for (g, w) in got.iter().zip(&want) {
-        // apply's columns: t, x, y, z, f, T, b.
-        let mag = w[6];
-        for i in 0..3 {
-            worst = worst.max((g[i] - w[1 + i]).abs() / mag);
-        }
-    }
-    worst
+    // apply's columns: t, x, y, z, f, T, b.
+    exported_and_applied(exported, applied)
+        .iter()
+        .flat_map(|(g, w)| (0..3).map(move |i| (g[i] - w[1 + i]).abs() / w[6]))
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -184,10 +151,8 @@ fn drift_fit_on_simulated_ramp_and_its_exports_match_apply() {
     assert!(c_code.contains("void mag_apply(const double m[3], double temperature, double b[3])"));
     let r_code = run(&["export", p(&cal), "--lang", "rust"]);
     assert!(r_code.contains("pub fn fluxcal_apply(m: [f64; 3], temperature: f64) -> [f64; 3]"));
-    if !(have("gcc") && have("rustc")) {
-        eprintln!("gcc or rustc missing: the exported code is not compiled");
-        return;
-    }
+    need("gcc");
+    need("rustc");
     let c_main = format!(
         "{c_code}\n#include <stdio.h>\nint main(void)\n{{\n    double m[3], t, b[3];\n    while (scanf(\"%lf %lf %lf %lf\", &m[0], &m[1], &m[2], &t) == 4) {{\n        mag_apply(m, t, b);\n        printf(\"%.17g %.17g %.17g\\n\", b[0], b[1], b[2]);\n    }}\n    return 0;\n}}\n"
     );

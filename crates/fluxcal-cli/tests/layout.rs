@@ -5,7 +5,7 @@
 //! translation units include under strict warnings, and its f32 variant.
 
 mod common;
-use common::{bin, fresh_dir};
+use common::{bin, compile, exported_and_applied, fresh_dir, need};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -249,46 +249,16 @@ fn files_without_a_layout_keep_the_defaults_and_bad_layouts_are_refused() {
     }
 }
 
-fn need(program: &str) {
-    let found = Command::new(program)
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
-    assert!(
-        found,
-        "this test compiles the exported code with `{program}`, which was not found on PATH"
-    );
-}
-
-fn compile(cmd: &mut Command) {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "compiling the exported code failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// The largest `|B_exported - B_apply| / |B_apply|` over the rows of
 /// `applied` (columns t,x,y,z,f,b) and the `x y z` lines of `exported`.
 fn worst_relative(exported: &str, applied: &Path) -> f64 {
     let text = std::fs::read_to_string(applied).unwrap();
-    let want: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
-        .collect();
-    let got: Vec<Vec<f64>> = exported
-        .lines()
-        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
-        .collect();
-    assert_eq!(got.len(), want.len());
-    let mut worst = 0.0f64;
-    for (g, w) in got.iter().zip(&want) {
-        let d = ((g[0] - w[1]).powi(2) + (g[1] - w[2]).powi(2) + (g[2] - w[3]).powi(2)).sqrt();
-        worst = worst.max(d / w[5]);
-    }
-    worst
+    exported_and_applied(exported, &text)
+        .iter()
+        .map(|(g, w)| {
+            ((g[0] - w[1]).powi(2) + (g[1] - w[2]).powi(2) + (g[2] - w[3]).powi(2)).sqrt() / w[5]
+        })
+        .fold(0.0, f64::max)
 }
 
 #[test]

@@ -4,7 +4,7 @@
 //! rustc), and calibrations of the real recordings in `tests/data/`.
 
 mod common;
-use common::{bin, fresh_dir, with_stdin};
+use common::{bin, compile, exported_and_applied, fresh_dir, need, with_stdin};
 
 use fluxcal::numeric::SeededRng;
 use fluxcal::sim::simulate::{self, random_direction};
@@ -12,7 +12,7 @@ use fluxcal::Params;
 use rand_distr::{Distribution, Normal};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 
 /// A fresh, empty folder for one test.
 fn dir(name: &str) -> PathBuf {
@@ -409,19 +409,6 @@ fn implausible_units_are_warned_about() {
     assert_eq!(bad.status.code(), Some(2));
 }
 
-fn need(program: &str) {
-    let found = Command::new(program)
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(
-        found,
-        "this test compiles the exported code with `{program}`, which was not found on PATH; install it (Debian: apt-get install gcc; rustc comes with the Rust toolchain)"
-    );
-}
-
 /// Runs the compiled `program` on `input`; returns its standard output.
 fn run_with_stdin(program: &Path, input: &str) -> String {
     let out = with_stdin(&mut Command::new(program), input.as_bytes());
@@ -434,35 +421,13 @@ fn run_with_stdin(program: &Path, input: &str) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
-fn compile(cmd: &mut Command) {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "compiling the exported code failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// Compares `x y z` lines printed by exported code with `fluxcal apply`.
 fn compare(exported: &str, applied: &Path) {
     let text = std::fs::read_to_string(applied).unwrap();
-    let want: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
-        .collect();
-    let got: Vec<Vec<f64>> = exported
-        .lines()
-        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
-        .collect();
-    assert_eq!(got.len(), want.len());
-    let mut worst = 0.0f64;
-    for (g, w) in got.iter().zip(&want) {
-        let mag = w[3];
-        for i in 0..3 {
-            worst = worst.max((g[i] - w[i]).abs() / mag);
-        }
-    }
+    let worst = exported_and_applied(exported, &text)
+        .iter()
+        .flat_map(|(g, w)| (0..3).map(move |i| (g[i] - w[i]).abs() / w[3]))
+        .fold(0.0, f64::max);
     assert!(worst <= 1e-9, "relative difference {worst}");
 }
 

@@ -64,3 +64,45 @@ pub fn with_stdin(cmd: &mut std::process::Command, input: &[u8]) -> std::process
     writer.join().unwrap();
     out
 }
+
+/// Fails the test unless `program` runs (`program --version`): the tests
+/// that compile exported code need gcc and rustc on PATH.
+pub fn need(program: &str) {
+    let found = Command::new(program)
+        .arg("--version")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        found,
+        "this test compiles the exported code with `{program}`, which was not found on PATH; install it (Debian: apt-get install gcc; rustc comes with the Rust toolchain)"
+    );
+}
+
+/// Runs the compiler command `cmd`; fails the test with its standard
+/// error if it fails.
+pub fn compile(cmd: &mut Command) {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "compiling the exported code failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The `x y z` lines printed by exported code beside the rows of `apply`'s
+/// CSV output `applied` (header skipped), as numbers, one pair per row.
+pub fn exported_and_applied(exported: &str, applied: &str) -> Vec<(Vec<f64>, Vec<f64>)> {
+    let want: Vec<Vec<f64>> = applied
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    let got: Vec<Vec<f64>> = exported
+        .lines()
+        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(got.len(), want.len(), "exported rows against applied rows");
+    got.into_iter().zip(want).collect()
+}
