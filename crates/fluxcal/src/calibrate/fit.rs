@@ -21,8 +21,10 @@ pub(crate) use super::checks::{scan_inputs, Sums};
 crate::internal! {
 pub use super::problem::{DriftProblem, ScalarProblem};
 }
+use super::problem::{DriftFuse, DriftSums, FusedDrift};
 pub(crate) use super::problem::{WeighedProblem, Weighing};
 use super::starts::{self, StartKind};
+use super::uncertainty::{FusedSums, SeMethod};
 use crate::error::{Error, Result};
 use crate::model::covariate::{
     Covariate, CovariateBasis, CovariateKind, CovariateSpec, DriftModel, MAX_COVARIATES,
@@ -166,10 +168,12 @@ pub struct FitReport {
     /// ([`crate::calibrate::uncertainty`]) without another pass; `None`
     /// where a report was assembled otherwise.
     pub(crate) jtj: Option<Vec<f64>>,
-    /// The HAC sums at `internal` from the last LM stage's passes when
-    /// [`FitOptions::se`] asked for the sandwich (taken by
-    /// [`crate::calibrate::uncertainty`]); `None` otherwise.
-    pub(crate) scores: Option<super::uncertainty::ScoreBlocks>,
+    /// The standard errors' sums from the last stage's passes when
+    /// [`FitOptions::se`] asked for them (taken by
+    /// [`crate::calibrate::uncertainty`]): the HAC sums at `internal`, and
+    /// for a drift fit the jackknife's per-block normal equations; `None`
+    /// otherwise.
+    pub(crate) scores: Option<FusedSums>,
 }
 
 /// The drift part of a fit with covariates.
@@ -563,7 +567,11 @@ pub(crate) fn fit_scanned(
     let directions = DirectionSpread::measure(&params, ellipsoid_center, &spread_of);
     let scores = hac
         .and_then(|h| h.kept)
-        .and_then(|(at, s)| (at == p).then_some(s));
+        .and_then(|(at, s)| (at == p).then_some(s))
+        .map(|s| FusedSums {
+            hac: Some(s),
+            ..FusedSums::default()
+        });
     Ok(FitReport {
         model: spec,
         n: m.len(),
@@ -783,27 +791,77 @@ fn drift_from_static(
     };
     let mut p0 = fit.internal.clone();
     p0.resize(model.n_params(), 0.0);
-    let report = levenberg_marquardt(&problem, &p0, &options.lm);
+    let (report, sums) = match drift_fuse(options.se, (m, f, weights), covariates, &model) {
+        None => (levenberg_marquardt(&problem, &p0, &options.lm), None),
+        Some(fuse) => {
+            let fused = FusedDrift::new(problem, fuse);
+            let report = levenberg_marquardt(&fused, &p0, &options.lm);
+            let sums = fused.into_sums_at(&report.params);
+            (report, sums)
+        }
+    };
     drift_report(
         &problem,
         covariates,
         described,
-        report,
+        (report, sums),
         fit,
         Vec::new(),
         force,
     )
 }
 
+/// The standard-error sums the all-sample drift stage forms in its own
+/// passes for `se` (`Auto` resolved as [`super::uncertainty::attach`]
+/// resolves it): the jackknife's per-block normal equations, or the HAC
+/// sums; `None` for iid, without `se` or with weights (whose standard
+/// errors the caller computes with the final weights).
+fn drift_fuse(
+    se: Option<SeMethod>,
+    (m, _, weights): Data<'_>,
+    covariates: &[CovariateInput<'_>],
+    model: &DriftModel,
+) -> Option<DriftFuse> {
+    use super::uncertainty as u;
+    let method = se.filter(|_| weights.is_none())?;
+    let (n, np) = (m.len(), model.n_params());
+    let has_time = covariates
+        .iter()
+        .any(|c| c.spec.kind == CovariateKind::Time);
+    let time_series = method == SeMethod::Auto && u::is_time_series(m, has_time);
+    match u::resolve(method, time_series, n, np) {
+        SeMethod::Hac => Some(DriftFuse {
+            spans: vec![(0, n)],
+            hac: Some(u::hac_runs(n)),
+        }),
+        SeMethod::Jackknife => Some(DriftFuse {
+            spans: u::jackknife_bounds(n, np),
+            hac: None,
+        }),
+        _ => None,
+    }
+}
+
+/// The standard errors' sums of a drift stage's pass for the report.
+fn fused_sums(sums: DriftSums) -> FusedSums {
+    let (hac, hac_all) = sums.hac.map_or((None, None), |(a, b)| (Some(a), b));
+    FusedSums {
+        hac,
+        hac_all,
+        blocks: Some(sums.spans),
+    }
+}
+
 /// The report of a drift fit whose last (all-sample) LM stage is
-/// `report`, after the static fit `fit` (whose `stages` and `rms_after`
-/// it extends) and the subsample stages `extra`: the covariance, the
-/// collinearity refusal (unless `force`) and the plain-unit covariates.
+/// `report` (with the standard errors' sums it formed), after the static
+/// fit `fit` (whose `stages` and `rms_after` it extends) and the subsample
+/// stages `extra`: the covariance, the collinearity refusal (unless
+/// `force`) and the plain-unit covariates.
 fn drift_report(
     problem: &DriftProblem<'_>,
     covariates: &[CovariateInput<'_>],
     described: &Described,
-    report: LmReport,
+    (report, sums): (LmReport, Option<DriftSums>),
     fit: FitReport,
     extra: Vec<Stage>,
     force: bool,
@@ -889,7 +947,7 @@ fn drift_report(
         }),
         se: None,
         jtj: Some(report.normal.jtj.clone()),
-        scores: None,
+        scores: sums.map(fused_sums),
         ..fit
     })
 }
@@ -1109,7 +1167,13 @@ pub(crate) fn fit_covariates_scanned(
             return Ok(r);
         }
     }
-    let fit = fit_scanned(data, options, sums, &mut |_| {})?;
+    // The static stage forms no standard errors' sums: the drift stage does.
+    let static_options = FitOptions {
+        lm: options.lm,
+        warm_start: options.warm_start,
+        ..FitOptions::new(options.model)
+    };
+    let fit = fit_scanned(data, &static_options, sums, &mut |_| {})?;
     drift_from_static(data, covariates, &described, fit, options, force)
 }
 
@@ -1189,7 +1253,8 @@ fn warm_drift(
         weights,
     };
     let ne0 = problem.normal_equations(&sub.params);
-    let report = chord_stage(&problem, sub.params, ne0, options);
+    let fuse = drift_fuse(options.se, data, covariates, &model);
+    let (report, se_sums) = chord_stage(&problem, sub.params, ne0, options, fuse.as_ref());
     // The drift model's all-sample optimum is below the static one, itself
     // below the guard: a result above it means the subsample misled.
     // (The start may be above it: without a real drift, the subsample's
@@ -1235,7 +1300,7 @@ fn warm_drift(
         &problem,
         covariates,
         described,
-        report,
+        (report, se_sums),
         fit,
         vec![sub_stage],
         force,
@@ -1248,13 +1313,18 @@ fn warm_drift(
 /// remaining step is below [`DRIFT_SE_TOL`] standard errors (and
 /// `options.lm.se_tol`), or predicted below [`CHORD_PREDICTED`] times
 /// that after a step (the last step, unverified); LM from the current point when a step does not
-/// lower the cost or the steps do not converge.
+/// lower the cost or the steps do not converge. With `fuse`, the first
+/// step's pass is a normal-equations pass that also forms the standard
+/// errors' sums ([`DriftProblem::fused_pass`]), returned when the stage
+/// ends within [`CHORD_FUSED_SE`] standard errors of that step (on the LM
+/// path, LM's own passes form them, kept at its optimum).
 fn chord_stage(
     problem: &DriftProblem<'_>,
     p0: Vec<f64>,
     mut ne0: NormalEquations,
     options: &FitOptions,
-) -> LmReport {
+    fuse: Option<&DriftFuse>,
+) -> (LmReport, Option<DriftSums>) {
     ne0.symmetrize();
     let n = ne0.n;
     let count = ne0.count;
@@ -1269,26 +1339,53 @@ fn chord_stage(
     } else {
         DRIFT_SE_TOL
     };
+    // LM from `p` (whose normal equations are `ne`) after `iterations`
+    // chord steps; with `fuse`, its passes form the sums.
+    let lm_at = |p: Vec<f64>, ne: NormalEquations, iterations: usize| {
+        let (mut r, sums) = match fuse {
+            None => (lm_from(problem, p, ne, &lm, &mut |_, _| {}), None),
+            Some(fuse) => {
+                let fused = FusedDrift::new(*problem, fuse.clone());
+                let r = lm_from(&fused, p, ne, &lm, &mut |_, _| {});
+                let sums = fused.into_sums_at(&r.params);
+                (r, sums)
+            }
+        };
+        r.iterations += iterations;
+        (r, sums)
+    };
     // Equilibrated Cholesky factor of JᵀJ, reused by every step.
     let d: Vec<f64> = (0..n)
         .map(|i| 1.0 / ne0.jtj[i * n + i].max(f64::MIN_POSITIVE).sqrt())
         .collect();
     let scaled = DMatrix::from_fn(n, n, |i, j| ne0.jtj[i * n + j] * d[i] * d[j]);
     let Some(chol) = nalgebra::linalg::Cholesky::new(scaled) else {
-        return lm_from(problem, p0, ne0, &lm, &mut |_, _| {});
+        return lm_at(p0, ne0, 0);
     };
     let (mut p, mut jtr, mut cost) = (p0.clone(), ne0.jtr.clone(), ne0.ssr);
     let mut iterations = 0;
     let mut last_decrement: Option<f64> = None;
+    // The fused pass's point and sums.
+    let mut kept: Option<(Vec<f64>, DriftSums)> = None;
     let fallback = |p: Vec<f64>, iterations: usize| {
         let ne = if p == p0 {
             ne0.clone()
         } else {
             problem.normal_equations(&p)
         };
-        let mut r = lm_from(problem, p, ne, &lm, &mut |_, _| {});
-        r.iterations += iterations;
-        r
+        lm_at(p, ne, iterations)
+    };
+    // The kept sums when `end` lies within CHORD_FUSED_SE standard errors
+    // (σ² = `sigma2`) of their point, measured with the stage's JᵀJ.
+    let near = |kept: Option<(Vec<f64>, DriftSums)>, end: &[f64], sigma2: f64| {
+        kept.filter(|(at, _)| {
+            let s: Vec<f64> = at.iter().zip(end).map(|(a, b)| a - b).collect();
+            let q: f64 = (0..n)
+                .map(|i| s[i] * (0..n).map(|j| ne0.jtj[i * n + j] * s[j]).sum::<f64>())
+                .sum();
+            q <= CHORD_FUSED_SE * CHORD_FUSED_SE * sigma2
+        })
+        .map(|(_, sums)| sums)
     };
     loop {
         let rhs = DVector::from_fn(n, |i, _| -jtr[i] * d[i]);
@@ -1300,7 +1397,8 @@ fn chord_stage(
         }
         let sigma2 = cost / (count.max(n + 1) - n) as f64;
         if decrement <= tol * tol * sigma2 {
-            return LmReport {
+            let sums = near(kept, &p, sigma2);
+            let report = LmReport {
                 params: p,
                 termination: Termination::StepBelowStdError,
                 iterations,
@@ -1313,6 +1411,7 @@ fn chord_stage(
                     count,
                 },
             };
+            return (report, sums);
         }
         if iterations >= MAX_CHORD_STEPS {
             return fallback(p, iterations);
@@ -1336,7 +1435,8 @@ fn chord_stage(
                 let jtr: Vec<f64> = (0..n)
                     .map(|i| jtr[i] + (0..n).map(|j| ne0.jtj[i * n + j] * step[j]).sum::<f64>())
                     .collect();
-                return LmReport {
+                let sums = near(kept, &trial, sigma2);
+                let report = LmReport {
                     params: trial,
                     termination: Termination::StepBelowStdError,
                     iterations: iterations + 1,
@@ -1349,10 +1449,22 @@ fn chord_stage(
                         count,
                     },
                 };
+                return (report, sums);
             }
         }
         last_decrement = Some(decrement);
-        let (trial_jtr, trial_cost) = problem.gradient(&trial);
+        // The first step's pass forms the standard errors' sums too (a
+        // normal-equations pass instead of a gradient pass): the stage
+        // then ends within a fraction of a standard error of its point.
+        let (trial_jtr, trial_cost) = match fuse {
+            Some(fuse) if kept.is_none() => {
+                let sums = problem.fused_pass(&trial, fuse);
+                let ne = sums.total(n);
+                kept = Some((trial.clone(), sums));
+                (ne.jtr, ne.ssr)
+            }
+            _ => problem.gradient(&trial),
+        };
         iterations += 1;
         if !(trial_cost.is_finite() && trial_cost < cost) {
             return fallback(p, iterations);
@@ -1360,6 +1472,16 @@ fn chord_stage(
         (p, jtr, cost) = (trial, trial_jtr, trial_cost);
     }
 }
+
+/// How far (in standard errors, with the drift stage's `JᵀJ`) the end of
+/// [`chord_stage`] may lie from the point of its fused pass for the
+/// standard errors to come from that pass's sums: the jackknife's
+/// leave-one-block-out Gauss–Newton steps from a point `d` standard errors
+/// from the optimum differ from those from the optimum by second order in
+/// `d` (the stage's own convergence rate times `d`), and the HAC sums by
+/// `d/2^16` relatively. The first chord step ends 0.03–0.3 standard
+/// errors from the end at 10^6–10^7 samples.
+const CHORD_FUSED_SE: f64 = 0.5;
 
 /// A chord step of [`chord_stage`] after which the remaining step is
 /// predicted below this multiple of the tolerance ([`DRIFT_SE_TOL`]: 2e-4

@@ -5,7 +5,9 @@
 use crate::calibrate::uncertainty::ScoreBlocks;
 use crate::model::covariate::{DriftModel, MAX_COVARIATES};
 use crate::model::{BasisModel, Lanes, Prepared, MAX_PARAMS};
-use crate::numeric::accumulate::{chunked, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES};
+use crate::numeric::accumulate::{
+    chunked, chunked_spans, has_avx, LaneGroup, LaneNormal, NormalEquations, LANES,
+};
 use crate::solve::lm::Problem;
 
 /// One `match` arm per parameter count a scalar model can have (4 to
@@ -634,14 +636,16 @@ impl DriftProblem<'_> {
     }
 
     /// The normal equations of one chunk in a [`LaneNormal`] (two groups
-    /// per update with AVX, as [`ScalarProblem`]'s kernel).
+    /// per update with AVX, as [`ScalarProblem`]'s kernel); each group of
+    /// samples also goes to `sink`.
     #[inline(always)]
-    fn normal_chunk<const P: usize, const AVX: bool>(
+    fn normal_chunk<const P: usize, const AVX: bool, S: GroupSink<P>>(
         &self,
         prep: &Prepared,
         p: &[f64],
         start: usize,
         chunk: &[[f64; 3]],
+        sink: &mut S,
     ) -> LaneNormal<P> {
         let mut acc = LaneNormal::<P>::default();
         let step = if AVX { 2 * LANES } else { LANES };
@@ -650,6 +654,7 @@ impl DriftProblem<'_> {
         let mut at = 0;
         while at < chunk.len() {
             let (ra, wa, used_a) = self.lanes_at(prep, p, start, chunk, at, Some(&mut ga));
+            sink.add(start + at, &ga, &ra, &wa, used_a);
             let a = LaneGroup {
                 g: &ga,
                 r: &ra,
@@ -659,6 +664,7 @@ impl DriftProblem<'_> {
             if AVX && at + LANES < chunk.len() {
                 let (rb, wb, used_b) =
                     self.lanes_at(prep, p, start, chunk, at + LANES, Some(&mut gb));
+                sink.add(start + at + LANES, &gb, &rb, &wb, used_b);
                 let b = LaneGroup {
                     g: &gb,
                     r: &rb,
@@ -682,14 +688,15 @@ impl DriftProblem<'_> {
     /// The CPU must support AVX.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn normal_chunk_avx<const P: usize>(
+    unsafe fn normal_chunk_avx<const P: usize, S: GroupSink<P>>(
         &self,
         prep: &Prepared,
         p: &[f64],
         start: usize,
         chunk: &[[f64; 3]],
+        sink: &mut S,
     ) -> LaneNormal<P> {
-        self.normal_chunk::<P, true>(prep, p, start, chunk)
+        self.normal_chunk::<P, true, S>(prep, p, start, chunk, sink)
     }
 
     /// `(Jᵀ W r, Σ w r²)` of one chunk, per lane (`ssr` in the last row).
@@ -768,32 +775,52 @@ impl DriftProblem<'_> {
         self.cost_chunk(prep, p, start, chunk)
     }
 
-    fn normal_equations_fixed<const P: usize>(
+    /// The normal equations of each of the consecutive `spans` of samples
+    /// (no chunk straddles two), and the sums of the sink `S` (blocks `bt`)
+    /// over all of them, joined in order.
+    fn normal_equations_fixed<const P: usize, S: GroupSink<P>>(
         &self,
         p: &[f64],
         prep: &Prepared,
-    ) -> NormalEquations {
+        spans: &[(usize, usize)],
+        bt: (usize, usize),
+    ) -> (Vec<NormalEquations>, S::Out) {
         let n = self.model.n_params();
         let avx = has_avx();
-        chunked(
+        let parts = chunked_spans(
             self.m,
-            || NormalEquations::new(n),
-            |ne, start, chunk| {
+            spans,
+            || (NormalEquations::new(n), S::Out::default()),
+            |(ne, out), start, chunk| {
+                let mut sink = S::span(n, start, start + chunk.len(), bt);
                 let acc = if avx {
                     // SAFETY: the CPU has AVX (`has_avx`).
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
-                        self.normal_chunk_avx::<P>(prep, p, start, chunk)
+                        self.normal_chunk_avx::<P, S>(prep, p, start, chunk, &mut sink)
                     }
                     #[cfg(not(target_arch = "x86_64"))]
                     unreachable!("AVX is only detected on x86_64")
                 } else {
-                    self.normal_chunk::<P, false>(prep, p, start, chunk)
+                    self.normal_chunk::<P, false, S>(prep, p, start, chunk, &mut sink)
                 };
                 *ne = acc.reduce(n);
+                *out = sink.finish();
             },
-            NormalEquations::merge,
-        )
+            |(ne, out), (part, part_out)| {
+                ne.merge(part);
+                S::join(out, part_out, n, bt);
+            },
+        );
+        let mut out = S::Out::default();
+        let nes = parts
+            .into_iter()
+            .map(|(ne, part)| {
+                S::join(&mut out, part, n, bt);
+                ne
+            })
+            .collect();
+        (nes, out)
     }
 
     fn gradient_fixed<const P: usize>(&self, p: &[f64], prep: &Prepared) -> (Vec<f64>, f64) {
@@ -857,28 +884,12 @@ impl Problem for DriftProblem<'_> {
     }
 
     fn normal_equations(&self, p: &[f64]) -> NormalEquations {
-        let prep = self.model.base.prepare(&p[..self.model.n_static()]);
         let n = self.model.n_params();
-        if self.lanes_apply() {
-            // One instance per size class (unused rows hold zeros).
-            macro_rules! by_count {
-                ($($k:literal)*) => {
-                    match n {
-                        $(n if n <= $k => return self.normal_equations_fixed::<$k>(p, &prep),)*
-                        _ => unreachable!("lanes_apply bounds the count"),
-                    }
-                };
-            }
-            by_count!(12 16 18 20 24 32 48)
-        }
-        chunked(
-            self.m,
-            || NormalEquations::new(n),
-            |ne, start, chunk| {
-                self.sums(p, &prep, start, chunk.len(), Some(ne));
-            },
-            NormalEquations::merge,
-        )
+        let (parts, _) = self.normal_equations_fused(p, &[(0, self.m.len())], None);
+        parts.into_iter().fold(NormalEquations::new(n), |mut a, b| {
+            a.merge(b);
+            a
+        })
     }
 
     fn cost(&self, p: &[f64]) -> f64 {
@@ -1390,6 +1401,189 @@ impl DriftProblem<'_> {
         bt: (usize, usize),
     ) -> ScoreBlocks {
         self.score_span::<P>(p, prep, start, end, bt)
+    }
+}
+
+// ---------------------------------------------------------------------
+// The drift fit's standard-error sums inside its normal-equations passes:
+// the jackknife's per-block normal equations and the HAC sums.
+
+/// The first HAC pass's sums (blocks `bt`) and, when `bt` takes only the
+/// first samples of each block, those of every sample of the same blocks
+/// (the pass [`crate::calibrate::uncertainty`] makes when the bandwidth is
+/// long), fed the same groups.
+pub(crate) struct BothSums<const P: usize> {
+    first: BlockSums<P>,
+    all: BlockSums<P>,
+}
+
+impl<const P: usize> GroupSink<P> for BothSums<P> {
+    type Out = (ScoreBlocks, ScoreBlocks);
+
+    fn span(n: usize, start: usize, end: usize, bt: (usize, usize)) -> Self {
+        BothSums {
+            first: BlockSums::span(n, start, end, bt),
+            all: BlockSums::span(n, start, end, (bt.0, bt.0)),
+        }
+    }
+
+    #[inline(always)]
+    fn add(&mut self, k: usize, g: &[Lanes; P], r: &Lanes, w: &Lanes, used: usize) {
+        self.first.add(k, g, r, w, used);
+        self.all.add(k, g, r, w, used);
+    }
+
+    fn finish(self) -> Self::Out {
+        (self.first.finish(), self.all.finish())
+    }
+
+    fn join(total: &mut Self::Out, part: Self::Out, n: usize, bt: (usize, usize)) {
+        total.0.append(part.0, n, 1, bt);
+        total.1.append(part.1, n, 1, (bt.0, bt.0));
+    }
+}
+
+/// What a drift fit's all-sample passes form besides the normal
+/// equations, for the standard errors: the normal equations of each of
+/// the consecutive `spans` (the jackknife's blocks; one span for none) and,
+/// with `hac`, the HAC sums of its first pass's blocks `(block, take)`
+/// (and of all samples of those blocks when `take < block`).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct DriftFuse {
+    pub(crate) spans: Vec<(usize, usize)>,
+    pub(crate) hac: Option<(usize, usize)>,
+}
+
+/// The sums of [`DriftFuse`] at one point: the spans' normal equations
+/// (their sum is the pass's) and the HAC sums (first pass, and all
+/// samples when the first pass took only some).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct DriftSums {
+    pub(crate) spans: Vec<NormalEquations>,
+    pub(crate) hac: Option<(ScoreBlocks, Option<ScoreBlocks>)>,
+}
+
+impl DriftSums {
+    /// The normal equations of the whole pass: the spans' in order.
+    pub(crate) fn total(&self, n: usize) -> NormalEquations {
+        self.spans
+            .iter()
+            .cloned()
+            .fold(NormalEquations::new(n), |mut a, b| {
+                a.merge(b);
+                a
+            })
+    }
+}
+
+impl DriftProblem<'_> {
+    /// The normal equations of each of the consecutive `spans` at `p` (no
+    /// chunk straddles two spans, so each span's sums are those of the
+    /// span alone up to rounding) and, with `hac = Some(bt)` and the lane
+    /// kernels ([`DriftProblem::lanes_apply`]), the HAC sums of blocks `bt`
+    /// formed by the same lanes (and those of all samples of the blocks
+    /// when `bt` takes only some).
+    pub(crate) fn normal_equations_fused(
+        &self,
+        p: &[f64],
+        spans: &[(usize, usize)],
+        hac: Option<(usize, usize)>,
+    ) -> (
+        Vec<NormalEquations>,
+        Option<(ScoreBlocks, Option<ScoreBlocks>)>,
+    ) {
+        let prep = self.model.base.prepare(&p[..self.model.n_static()]);
+        let n = self.model.n_params();
+        if self.lanes_apply() {
+            // One instance per size class (unused rows hold zeros).
+            macro_rules! by_count {
+                ($($k:literal)*) => {
+                    match (n, hac) {
+                        $((n, None) if n <= $k => {
+                            let (parts, ()) =
+                                self.normal_equations_fixed::<$k, ()>(p, &prep, spans, (1, 1));
+                            return (parts, None);
+                        })*
+                        $((n, Some(bt)) if n <= $k && bt.1 >= bt.0 => {
+                            let (parts, first) = self
+                                .normal_equations_fixed::<$k, BlockSums<$k>>(p, &prep, spans, bt);
+                            return (parts, Some((first, None)));
+                        })*
+                        $((n, Some(bt)) if n <= $k => {
+                            let (parts, (first, all)) = self
+                                .normal_equations_fixed::<$k, BothSums<$k>>(p, &prep, spans, bt);
+                            return (parts, Some((first, Some(all))));
+                        })*
+                        _ => unreachable!("lanes_apply bounds the count"),
+                    }
+                };
+            }
+            by_count!(12 16 18 20 24 32 48)
+        }
+        let parts = chunked_spans(
+            self.m,
+            spans,
+            || NormalEquations::new(n),
+            |ne, start, chunk| {
+                self.sums(p, &prep, start, chunk.len(), Some(ne));
+            },
+            NormalEquations::merge,
+        );
+        (parts, None)
+    }
+
+    /// [`DriftProblem::normal_equations_fused`] at `p` for `fuse`.
+    pub(crate) fn fused_pass(&self, p: &[f64], fuse: &DriftFuse) -> DriftSums {
+        let (spans, hac) = self.normal_equations_fused(p, &fuse.spans, fuse.hac);
+        DriftSums { spans, hac }
+    }
+}
+
+/// A [`DriftProblem`] for LM whose normal-equations passes also form the
+/// sums of a [`DriftFuse`], keeping those of the pass with the lowest cost
+/// (LM's current point) with that point, as [`ScoredProblem`] does.
+pub(crate) struct FusedDrift<'a> {
+    /// The problem.
+    pub(crate) base: DriftProblem<'a>,
+    fuse: DriftFuse,
+    #[allow(clippy::type_complexity)]
+    kept: std::sync::Mutex<Option<(f64, Vec<f64>, DriftSums)>>,
+}
+
+impl<'a> FusedDrift<'a> {
+    /// `base` with the sums of `fuse` in its passes.
+    pub(crate) fn new(base: DriftProblem<'a>, fuse: DriftFuse) -> Self {
+        FusedDrift {
+            base,
+            fuse,
+            kept: std::sync::Mutex::new(None),
+        }
+    }
+
+    /// The sums kept, if they are those at `p`.
+    pub(crate) fn into_sums_at(self, p: &[f64]) -> Option<DriftSums> {
+        let kept = self.kept.into_inner().unwrap_or_else(|e| e.into_inner());
+        kept.and_then(|(_, at, sums)| (at == p).then_some(sums))
+    }
+}
+
+impl Problem for FusedDrift<'_> {
+    fn n_params(&self) -> usize {
+        self.base.n_params()
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        let sums = self.base.fused_pass(p, &self.fuse);
+        let ne = sums.total(self.base.n_params());
+        let mut kept = self.kept.lock().unwrap_or_else(|e| e.into_inner());
+        if kept.as_ref().is_none_or(|k| ne.ssr < k.0) {
+            *kept = Some((ne.ssr, p.to_vec(), sums));
+        }
+        ne
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        self.base.cost(p)
     }
 }
 

@@ -822,10 +822,15 @@ fn calibrate_drift(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Calib
     }
     let inputs = options.covariates.clone();
     let fo = fit_options(spec, options);
+    // Unweighted, the drift stage forms the standard errors' sums itself.
+    let first = FitOptions {
+        se: options.robust.is_none().then_some(options.se),
+        ..fit_options(spec, options)
+    };
     let report = crate::calibrate::fit::fit_covariates_scanned(
         (m, f, None),
         &inputs,
-        &fo,
+        &first,
         &sums,
         options.force,
     );

@@ -345,6 +345,21 @@ impl ScoreBlocks {
     }
 }
 
+/// The standard-error sums a fit formed at its optimum in its own last
+/// passes ([`FitReport`]'s `scores`), so that [`attach`] makes no pass of
+/// its own for them.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct FusedSums {
+    /// The first HAC pass's sums ([`hac_runs`]).
+    pub(crate) hac: Option<ScoreBlocks>,
+    /// The HAC sums of every sample of the same blocks, when the first
+    /// pass takes only some (what a long bandwidth needs).
+    pub(crate) hac_all: Option<ScoreBlocks>,
+    /// The normal equations of each of the jackknife's blocks
+    /// ([`jackknife_blocks`], bounds `b·N/G`).
+    pub(crate) blocks: Option<Vec<NormalEquations>>,
+}
+
 /// [`Scores::score_blocks`] from [`Scores::rows`], at most [`CHUNK`]
 /// samples per call.
 fn score_blocks_by_rows<S: Scores + ?Sized>(
@@ -881,16 +896,30 @@ pub(crate) fn hac_runs(n: usize) -> (usize, usize) {
     }
 }
 
-/// The HAC covariance of the module documentation in internal units, the
-/// bandwidth it used (Andrews' rounded up to whole blocks) and the
-/// residual correlation it was chosen from. `fused` are the sums of the
-/// first pass ([`hac_runs`]) when the fit formed them at `p` in its own
-/// last pass; otherwise that pass runs here.
+/// [`hac_with`] without the fit's sums over all samples.
+#[cfg(test)]
 pub(crate) fn hac_internal(
     problem: &dyn Scores,
     p: &[f64],
     jtj: Option<&[f64]>,
     fused: Option<ScoreBlocks>,
+) -> Option<(DMatrix<f64>, usize, f64)> {
+    hac_with(problem, p, jtj, fused, None)
+}
+
+/// The HAC covariance of the module documentation in internal units, the
+/// bandwidth it used (Andrews' rounded up to whole blocks) and the
+/// residual correlation it was chosen from. `fused` are the sums of the
+/// first pass ([`hac_runs`]) when the fit formed them at `p` in its own
+/// last pass, `fused_all` those of every sample of its blocks when the fit
+/// formed them too (what a long bandwidth needs); otherwise those passes
+/// run here.
+pub(crate) fn hac_with(
+    problem: &dyn Scores,
+    p: &[f64],
+    jtj: Option<&[f64]>,
+    fused: Option<ScoreBlocks>,
+    fused_all: Option<ScoreBlocks>,
 ) -> Option<(DMatrix<f64>, usize, f64)> {
     let n = problem.samples();
     let np = p.len();
@@ -908,8 +937,9 @@ pub(crate) fn hac_internal(
     // Long logs: first the first SPARSE_RUN samples of each block, enough
     // for short memory; all samples when the bandwidth is longer.
     let sparse = take < block;
+    let whole = |f: &ScoreBlocks| f.len() == n.div_ceil(block) * np && f.start == 0 && f.end == n;
     let first = fused
-        .filter(|f| f.len() == n.div_ceil(block) * np && f.start == 0 && f.end == n)
+        .filter(whole)
         .unwrap_or_else(|| score_pass(problem, p, block, take));
     let rho = ratio(&first);
     let (omega, lags, rho) = if sparse && andrews_bandwidth(rho, n) <= SPARSE_RUN {
@@ -920,7 +950,9 @@ pub(crate) fn hac_internal(
         (omega, SPARSE_RUN, rho)
     } else {
         let all = if sparse {
-            score_pass(problem, p, block, block)
+            fused_all
+                .filter(whole)
+                .unwrap_or_else(|| score_pass(problem, p, block, block))
         } else {
             first
         };
@@ -943,11 +975,28 @@ fn block_bounds(n: usize, g: usize) -> impl Iterator<Item = (usize, usize)> {
     (0..g).map(move |b| (b * n / g, (b + 1) * n / g))
 }
 
+/// The bounds of the jackknife's blocks for `n` samples and `np`
+/// parameters ([`jackknife_blocks`]), for a fit that forms their normal
+/// equations in its own pass.
+pub(crate) fn jackknife_bounds(n: usize, np: usize) -> Vec<(usize, usize)> {
+    block_bounds(n, jackknife_blocks(n, np)).collect()
+}
+
 /// Blocks of the jackknife for `n` samples and `np` parameters:
 /// [`JACKKNIFE_BLOCKS`] or `np + 2` if more, fewer when needed for every
 /// block to hold at least `2(np + 1)` samples, at least 2.
 pub(crate) fn jackknife_blocks(n: usize, np: usize) -> usize {
     JACKKNIFE_BLOCKS.max(np + 2).min(n / (2 * (np + 1))).max(2)
+}
+
+/// [`jackknife_with`] with the blocks' pass made here.
+#[cfg(test)]
+pub(crate) fn jackknife_internal(
+    problem: &dyn Scores,
+    p: &[f64],
+    blocks: usize,
+) -> Option<DMatrix<f64>> {
+    jackknife_with(problem, p, blocks, None)
 }
 
 /// The delete-one-block jackknife covariance in internal units over
@@ -958,24 +1007,36 @@ pub(crate) fn jackknife_blocks(n: usize, np: usize) -> usize {
 /// `θ_g = p − (B − B_g)⁻¹ (b − b_g)`. One pass of the normal equations
 /// (block by block) gives every `B_g` and `b_g`; the step reaches the
 /// refit's optimum to second order in `θ_g − p` (tested against LM
-/// refits).
-pub(crate) fn jackknife_internal(
+/// refits). `fused` are the blocks' normal equations at `p` when the fit
+/// formed them in its own pass (one per block of [`jackknife_bounds`]);
+/// otherwise their pass runs here.
+pub(crate) fn jackknife_with(
     problem: &dyn Scores,
     p: &[f64],
     blocks: usize,
+    fused: Option<Vec<NormalEquations>>,
 ) -> Option<DMatrix<f64>> {
     let n = problem.samples();
     let np = p.len();
     if blocks < 2 || n < blocks * (np + 1) {
         return None;
     }
-    let parts: Vec<NormalEquations> = block_bounds(n, blocks)
-        .map(|(s, e)| {
-            let mut ne = problem.block_normal_equations(p, s, e);
-            ne.symmetrize();
-            ne
-        })
-        .collect();
+    let parts: Vec<NormalEquations> = match fused.filter(|f| f.len() == blocks) {
+        Some(parts) => parts
+            .into_iter()
+            .map(|mut ne| {
+                ne.symmetrize();
+                ne
+            })
+            .collect(),
+        None => block_bounds(n, blocks)
+            .map(|(s, e)| {
+                let mut ne = problem.block_normal_equations(p, s, e);
+                ne.symmetrize();
+                ne
+            })
+            .collect(),
+    };
     let mut total = NormalEquations::new(np);
     for part in &parts {
         total.merge(part.clone());
@@ -1096,8 +1157,12 @@ pub(crate) fn attach(
     // unweighted (a robust fit's last reweighting may follow its last LM).
     let jtj = report.jtj.clone().filter(|_| !weighted);
     // Likewise the HAC sums of its last pass ([`FitReport::scores`]).
-    let fused = report.scores.take().filter(|_| !weighted);
-    let (reported, summary) = dependent(
+    let fused = report
+        .scores
+        .take()
+        .filter(|_| !weighted)
+        .unwrap_or_default();
+    let (reported, summary) = dependent_with(
         problem,
         &p,
         g,
@@ -1120,7 +1185,7 @@ pub(crate) fn attach(
 /// of the paper parameters with respect to the internal ones (row-major),
 /// `jtj` the fit's own `JᵀWJ` at `p` when it has it (the HAC sandwich's
 /// bread; otherwise one pass computes it) and `fused` the HAC sums the fit
-/// formed at `p` in its last pass (otherwise [`hac_internal`] makes that
+/// formed at `p` in its last pass (otherwise [`hac_with`] makes that
 /// pass). `None` (the summary then
 /// records iid) when `method` is iid or the dependent-residual covariance
 /// cannot be formed.
@@ -1130,14 +1195,22 @@ pub(crate) fn dependent(
     p: &[f64],
     g: &[f64],
     (jtj, fused): (Option<&[f64]>, Option<ScoreBlocks>),
-    (iid_se, iid_cov): (&[f64], &[f64]),
+    iid: (&[f64], &[f64]),
     method: SeMethod,
     time_series: bool,
 ) -> (Option<(Vec<f64>, Vec<f64>)>, SeSummary) {
-    let n = problem.samples();
-    let np = p.len();
-    let asked_iid = method == SeMethod::Iid;
-    let method = match method {
+    let fused = FusedSums {
+        hac: fused,
+        ..FusedSums::default()
+    };
+    dependent_with(problem, p, g, (jtj, fused), iid, method, time_series)
+}
+
+/// The method [`SeMethod::Auto`] stands for on `n` samples of a model of
+/// `np` parameters (`time_series`: [`is_time_series`]); other methods as
+/// they are.
+pub(crate) fn resolve(method: SeMethod, time_series: bool, n: usize, np: usize) -> SeMethod {
+    match method {
         // A jackknife over a handful of blocks has as few degrees of
         // freedom, and its one-step refits leave the linear regime: the
         // first 61 samples of a simulated rotation (3 blocks) give 13 133 nT
@@ -1146,7 +1219,24 @@ pub(crate) fn dependent(
         SeMethod::Auto if time_series => SeMethod::Jackknife,
         SeMethod::Auto => SeMethod::Iid,
         m => m,
-    };
+    }
+}
+
+/// [`dependent`] with every sum the fit formed at `p` ([`FusedSums`]).
+#[allow(clippy::type_complexity)]
+pub(crate) fn dependent_with(
+    problem: &dyn Scores,
+    p: &[f64],
+    g: &[f64],
+    (jtj, fused): (Option<&[f64]>, FusedSums),
+    (iid_se, iid_cov): (&[f64], &[f64]),
+    method: SeMethod,
+    time_series: bool,
+) -> (Option<(Vec<f64>, Vec<f64>)>, SeSummary) {
+    let n = problem.samples();
+    let np = p.len();
+    let asked_iid = method == SeMethod::Iid;
+    let method = resolve(method, time_series, n, np);
     let mut summary = SeSummary {
         method: SeMethod::Iid,
         residual_correlation: f64::NAN,
@@ -1158,15 +1248,17 @@ pub(crate) fn dependent(
     };
     let internal = match method {
         SeMethod::Iid | SeMethod::Auto => None,
-        SeMethod::Hac => hac_internal(problem, p, jtj, fused).map(|(c, lags, rho)| {
-            summary.lags = Some(lags);
-            summary.residual_correlation = rho;
-            c
-        }),
+        SeMethod::Hac => {
+            hac_with(problem, p, jtj, fused.hac, fused.hac_all).map(|(c, lags, rho)| {
+                summary.lags = Some(lags);
+                summary.residual_correlation = rho;
+                c
+            })
+        }
         SeMethod::Jackknife => {
             summary.residual_correlation = residual_correlation(problem, p);
             let g = jackknife_blocks(n, np);
-            let c = jackknife_internal(problem, p, g);
+            let c = jackknife_with(problem, p, g, fused.blocks);
             if c.is_some() {
                 summary.blocks = Some(g);
             }
@@ -1609,6 +1701,123 @@ mod tests {
         }
     }
 
+    /// The drift fit's fused pass ([`DriftProblem::normal_equations_fused`]):
+    /// each jackknife block's normal equations and the HAC sums (the first
+    /// pass's, and all samples' when it takes only some) are those of the
+    /// separate passes at the same point to 1e-12 relative, weighted or not,
+    /// for blocks of 1, 3 (split between chunks) and the first 4 of 16.
+    /// Then a drift fit asked for the jackknife or the sandwich keeps the
+    /// sums of its last stage and reports the standard errors of the
+    /// separate passes: to rounding where the sums are at the optimum (LM,
+    /// below the warm start), within 1e-4 where they are at the chord
+    /// stage's first step, a fraction of a standard error from it.
+    #[test]
+    fn fused_drift_sums_match_the_separate_passes() {
+        use crate::calibrate::fit::{fit_covariates, CovariateInput};
+        use crate::model::covariate::{CovariateKind, DriftTerms};
+        let n = 9 * CHUNK + 333;
+        let (m, f, w, temp, rep) = correlated(n);
+        let base = BasisModel {
+            spec: rep.model,
+            basis: rep.basis,
+        };
+        let spec = CovariateSpec {
+            kind: CovariateKind::Temperature,
+            order: 1,
+            terms: DriftTerms::default(),
+        };
+        let tb = CovariateBasis {
+            reference: 25.0,
+            spread: 3.0,
+        };
+        let drift = DriftModel::new(base, &[(spec, tb)]).unwrap();
+        let mut pd = rep.internal.clone();
+        pd.extend((0..drift.n_params() - pd.len()).map(|j| 1e-3 * (j as f64 + 1.0)));
+        let mut covariates = [None; MAX_COVARIATES];
+        covariates[0] = Some(&temp[..]);
+        let np = pd.len();
+        let close = |a: &[f64], b: &[f64], what: &str| {
+            assert_eq!(a.len(), b.len(), "{what}");
+            let scale = b.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+            for (x, y) in a.iter().zip(b) {
+                assert!((x - y).abs() <= 1e-12 * scale, "{what}: {x} vs {y}");
+            }
+        };
+        for weights in [None, Some(&w[..])] {
+            let problem = DriftProblem {
+                model: drift,
+                m: &m,
+                f: &f,
+                covariates,
+                weights,
+            };
+            let spans = jackknife_bounds(n, np);
+            for bt in [(1, 1), (3, 3), (16, 4)] {
+                let (parts, hac) = problem.normal_equations_fused(&pd, &spans, Some(bt));
+                assert_eq!(parts.len(), spans.len());
+                for (part, &(s, e)) in parts.iter().zip(&spans) {
+                    let alone = problem.block_normal_equations(&pd, s, e);
+                    close(&part.jtj, &alone.jtj, "block JᵀJ");
+                    close(&part.jtr, &alone.jtr, "block Jᵀr");
+                    close(&[part.ssr], &[alone.ssr], "block Σr²");
+                    assert_eq!(part.count, alone.count);
+                }
+                let (first, all) = hac.expect("the lane kernels apply");
+                let checks = [(Some(first), bt.1), (all, bt.0)];
+                assert_eq!(checks[1].0.is_some(), bt.1 < bt.0);
+                for (sums, take) in checks {
+                    let Some(sums) = sums else { continue };
+                    let alone = score_pass(&problem, &pd, bt.0, take);
+                    close(&sums.flat(), &alone.flat(), "HAC block sums");
+                    close(&[sums.sq, sums.lag], &[alone.sq, alone.lag], "HAC lag sums");
+                }
+            }
+        }
+        let input = [CovariateInput {
+            spec,
+            column: "T",
+            unit: "C",
+            values: &temp,
+        }];
+        let columns = [(spec, &temp[..])];
+        for size in [n, 60_000] {
+            let (m, f, _, temp, _) = correlated(size);
+            let input = [CovariateInput {
+                values: &temp,
+                ..input[0]
+            }];
+            let columns = [(columns[0].0, &temp[..])];
+            for method in [SeMethod::Jackknife, SeMethod::Hac] {
+                let options = FitOptions {
+                    se: Some(method),
+                    ..FitOptions::new(ModelSpec::LINEAR)
+                };
+                let fused = fit_covariates((&m, &f, None), &input, &options, true).unwrap();
+                let kept = fused.scores.as_ref().expect("the drift stage's sums");
+                match method {
+                    SeMethod::Hac => assert!(kept.hac.is_some()),
+                    _ => assert!(kept.blocks.is_some()),
+                }
+                let mut plain = fused.clone();
+                plain.scores = None;
+                let mut with = fused;
+                for r in [&mut with, &mut plain] {
+                    attach_drift(r, (&m, &f, None), &columns, method, true);
+                    assert_eq!(r.se.as_ref().unwrap().method, method);
+                }
+                let tol = if size > crate::calibrate::fit::WARM_START_ABOVE {
+                    1e-4
+                } else {
+                    1e-10
+                };
+                let (a, b) = (with.std_errors.unwrap(), plain.std_errors.unwrap());
+                for (x, y) in a.iter().zip(&b) {
+                    assert!((x - y).abs() <= tol * y, "{size} {method}: {x} vs {y}");
+                }
+            }
+        }
+    }
+
     /// The HAC sums formed inside the normal-equations pass are those of
     /// the pass of their own (to rounding: chunks of CHUNK samples join
     /// where the pieces did), for blocks of 1, 2, 3 (split between
@@ -1655,7 +1864,8 @@ mod tests {
             ..FitOptions::new(ModelSpec::LINEAR)
         };
         let fused = fit_weighted(&s.m, &s.f, None, &options).unwrap();
-        let kept = fused.scores.as_ref().expect("the sums of the last stage");
+        let kept = fused.scores.as_ref().and_then(|s| s.hac.as_ref());
+        let kept = kept.expect("the sums of the last stage");
         assert_eq!(kept.len(), s.m.len().div_ceil(hac_block(s.m.len())) * 9);
         let with = crate::calibrate::fit::fit(&s, &options).unwrap();
         assert_eq!(with.se.as_ref().unwrap().method, SeMethod::Hac);

@@ -44,6 +44,53 @@ where
     total
 }
 
+/// [`chunked`] over consecutive spans `(start, end)` of `items`: each span
+/// is cut into chunks from its own start, so that no chunk straddles two
+/// spans, and each span's chunk results are merged in order into its own
+/// accumulator (`fold` gets the index in `items` of the chunk's first
+/// item). With the one span `(0, items.len())` the chunks, and so the sums,
+/// are those of [`chunked`].
+pub(crate) fn chunked_spans<T, A, I, F, M>(
+    items: &[T],
+    spans: &[(usize, usize)],
+    init: I,
+    fold: F,
+    merge: M,
+) -> Vec<A>
+where
+    T: Sync,
+    A: Send,
+    I: Fn() -> A + Sync,
+    F: Fn(&mut A, usize, &[T]) + Sync,
+    M: Fn(&mut A, A),
+{
+    let chunks: Vec<(usize, usize, usize)> = spans
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &(s, e))| {
+            (s..e)
+                .step_by(CHUNK)
+                .map(move |c| (i, c, (c + CHUNK).min(e)))
+        })
+        .collect();
+    let one = |&(_, s, e): &(usize, usize, usize)| {
+        let mut acc = init();
+        fold(&mut acc, s, &items[s..e]);
+        acc
+    };
+    let total: usize = spans.iter().map(|&(s, e)| e - s).sum();
+    let parts: Vec<A> = if total <= SEQUENTIAL_MAX {
+        chunks.iter().map(one).collect()
+    } else {
+        chunks.par_iter().map(one).collect()
+    };
+    let mut out: Vec<A> = spans.iter().map(|_| init()).collect();
+    for (&(i, _, _), part) in chunks.iter().zip(parts) {
+        merge(&mut out[i], part);
+    }
+    out
+}
+
 /// Indices of [`subsample`]: one in each run of `step` consecutive indices
 /// of `0..len`, `step` the smallest that keeps at most `at_most`.
 ///
