@@ -70,9 +70,11 @@ pub struct FitOptions {
     /// iid covariance with [`FitReport::se`] unset; a method, those of
     /// [`crate::calibrate::uncertainty::attach_static`] (`Auto` deciding
     /// with [`crate::calibrate::uncertainty::is_time_series`]). With
-    /// [`SeMethod::Hac`](crate::calibrate::uncertainty::SeMethod::Hac) and no weights, the last
-    /// stage of a warm-started fit sums the sandwich's scores in its own
-    /// normal-equations passes instead of a pass of their own.
+    /// [`SeMethod::Hac`] and no weights, the last stage of a warm-started
+    /// fit sums the sandwich's scores in its own normal-equations passes
+    /// instead of a pass of their own; with covariates, the drift stage
+    /// also forms the jackknife's per-block normal equations when the
+    /// method is (or `Auto` resolves to) [`SeMethod::Jackknife`].
     pub se: Option<super::uncertainty::SeMethod>,
 }
 
@@ -1398,20 +1400,7 @@ fn chord_stage(
         let sigma2 = cost / (count.max(n + 1) - n) as f64;
         if decrement <= tol * tol * sigma2 {
             let sums = near(kept, &p, sigma2);
-            let report = LmReport {
-                params: p,
-                termination: Termination::StepBelowStdError,
-                iterations,
-                cost,
-                normal: NormalEquations {
-                    n,
-                    jtj: ne0.jtj,
-                    jtr,
-                    ssr: cost,
-                    count,
-                },
-            };
-            return (report, sums);
+            return (chord_end(p, iterations, cost, (ne0.jtj, jtr, count)), sums);
         }
         if iterations >= MAX_CHORD_STEPS {
             return fallback(p, iterations);
@@ -1436,20 +1425,8 @@ fn chord_stage(
                     .map(|i| jtr[i] + (0..n).map(|j| ne0.jtj[i * n + j] * step[j]).sum::<f64>())
                     .collect();
                 let sums = near(kept, &trial, sigma2);
-                let report = LmReport {
-                    params: trial,
-                    termination: Termination::StepBelowStdError,
-                    iterations: iterations + 1,
-                    cost,
-                    normal: NormalEquations {
-                        n,
-                        jtj: ne0.jtj,
-                        jtr,
-                        ssr: cost,
-                        count,
-                    },
-                };
-                return (report, sums);
+                let end = (ne0.jtj, jtr, count);
+                return (chord_end(trial, iterations + 1, cost, end), sums);
             }
         }
         last_decrement = Some(decrement);
@@ -1470,6 +1447,30 @@ fn chord_stage(
             return fallback(p, iterations);
         }
         (p, jtr, cost) = (trial, trial_jtr, trial_cost);
+    }
+}
+
+/// The report of a [`chord_stage`] that ends at `params` after
+/// `iterations` steps with cost `cost` and normal equations `(JᵀJ, Jᵀr,
+/// samples)`.
+fn chord_end(
+    params: Vec<f64>,
+    iterations: usize,
+    cost: f64,
+    (jtj, jtr, count): (Vec<f64>, Vec<f64>, usize),
+) -> LmReport {
+    LmReport {
+        params,
+        termination: Termination::StepBelowStdError,
+        iterations,
+        cost,
+        normal: NormalEquations {
+            n: jtr.len(),
+            jtj,
+            jtr,
+            ssr: cost,
+            count,
+        },
     }
 }
 

@@ -1278,8 +1278,33 @@ pub(crate) struct ScoredProblem<'a> {
     /// The problem.
     pub(crate) base: ScalarProblem<'a>,
     bt: (usize, usize),
-    /// Cost, point and sums of the cheapest pass so far.
-    kept: std::sync::Mutex<Option<(f64, Vec<f64>, ScoreBlocks)>>,
+    kept: Cheapest<ScoreBlocks>,
+}
+
+/// Cost, point and sums of the cheapest normal-equations pass of an LM
+/// run so far: those at LM's current point (LM accepts only steps that
+/// lower the cost).
+pub(crate) struct Cheapest<T>(std::sync::Mutex<Option<(f64, Vec<f64>, T)>>);
+
+impl<T> Cheapest<T> {
+    /// Nothing kept yet.
+    pub(crate) fn new() -> Self {
+        Cheapest(std::sync::Mutex::new(None))
+    }
+
+    /// Keeps `sums` of the pass at `p` if its cost is the lowest so far.
+    pub(crate) fn offer(&self, cost: f64, p: &[f64], sums: T) {
+        let mut kept = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        if kept.as_ref().is_none_or(|k| cost < k.0) {
+            *kept = Some((cost, p.to_vec(), sums));
+        }
+    }
+
+    /// The sums kept, if they are those at `p`.
+    pub(crate) fn into_at(self, p: &[f64]) -> Option<T> {
+        let kept = self.0.into_inner().unwrap_or_else(|e| e.into_inner());
+        kept.and_then(|(_, at, sums)| (at == p).then_some(sums))
+    }
 }
 
 impl<'a> ScoredProblem<'a> {
@@ -1288,14 +1313,13 @@ impl<'a> ScoredProblem<'a> {
         ScoredProblem {
             base,
             bt,
-            kept: std::sync::Mutex::new(None),
+            kept: Cheapest::new(),
         }
     }
 
     /// The sums kept, if they are those at `p`.
     pub(crate) fn into_sums_at(self, p: &[f64]) -> Option<ScoreBlocks> {
-        let kept = self.kept.into_inner().unwrap_or_else(|e| e.into_inner());
-        kept.and_then(|(_, at, sums)| (at == p).then_some(sums))
+        self.kept.into_at(p)
     }
 }
 
@@ -1306,10 +1330,7 @@ impl Problem for ScoredProblem<'_> {
 
     fn normal_equations(&self, p: &[f64]) -> NormalEquations {
         let (ne, sums) = self.base.normal_equations_scored(p, self.bt);
-        let mut kept = self.kept.lock().unwrap_or_else(|e| e.into_inner());
-        if kept.as_ref().is_none_or(|k| ne.ssr < k.0) {
-            *kept = Some((ne.ssr, p.to_vec(), sums));
-        }
+        self.kept.offer(ne.ssr, p, sums);
         ne
     }
 
@@ -1546,8 +1567,7 @@ pub(crate) struct FusedDrift<'a> {
     /// The problem.
     pub(crate) base: DriftProblem<'a>,
     fuse: DriftFuse,
-    #[allow(clippy::type_complexity)]
-    kept: std::sync::Mutex<Option<(f64, Vec<f64>, DriftSums)>>,
+    kept: Cheapest<DriftSums>,
 }
 
 impl<'a> FusedDrift<'a> {
@@ -1556,14 +1576,13 @@ impl<'a> FusedDrift<'a> {
         FusedDrift {
             base,
             fuse,
-            kept: std::sync::Mutex::new(None),
+            kept: Cheapest::new(),
         }
     }
 
     /// The sums kept, if they are those at `p`.
     pub(crate) fn into_sums_at(self, p: &[f64]) -> Option<DriftSums> {
-        let kept = self.kept.into_inner().unwrap_or_else(|e| e.into_inner());
-        kept.and_then(|(_, at, sums)| (at == p).then_some(sums))
+        self.kept.into_at(p)
     }
 }
 
@@ -1575,10 +1594,7 @@ impl Problem for FusedDrift<'_> {
     fn normal_equations(&self, p: &[f64]) -> NormalEquations {
         let sums = self.base.fused_pass(p, &self.fuse);
         let ne = sums.total(self.base.n_params());
-        let mut kept = self.kept.lock().unwrap_or_else(|e| e.into_inner());
-        if kept.as_ref().is_none_or(|k| ne.ssr < k.0) {
-            *kept = Some((ne.ssr, p.to_vec(), sums));
-        }
+        self.kept.offer(ne.ssr, p, sums);
         ne
     }
 

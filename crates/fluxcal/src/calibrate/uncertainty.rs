@@ -1525,6 +1525,29 @@ mod tests {
         (s.m, f, w, temp, rep)
     }
 
+    /// The linear model of `rep` with a linear temperature drift (centred on
+    /// 25, scaled by 3) and parameters: `rep`'s, drift terms 1e-3, 2e-3, ….
+    fn temperature_drift(rep: &FitReport) -> (DriftModel, Vec<f64>) {
+        use crate::model::covariate::{CovariateKind, DriftTerms};
+        let base = BasisModel {
+            spec: rep.model,
+            basis: rep.basis,
+        };
+        let spec = CovariateSpec {
+            kind: CovariateKind::Temperature,
+            order: 1,
+            terms: DriftTerms::default(),
+        };
+        let tb = CovariateBasis {
+            reference: 25.0,
+            spread: 3.0,
+        };
+        let drift = DriftModel::new(base, &[(spec, tb)]).unwrap();
+        let mut pd = rep.internal.clone();
+        pd.extend((0..drift.n_params() - pd.len()).map(|j| 1e-3 * (j as f64 + 1.0)));
+        (drift, pd)
+    }
+
     /// The HAC pass (lane kernels, pieces joined across their boundaries)
     /// gives the Bartlett sum of the definition with blocks of one sample,
     /// for bandwidths below the piece size, above it and M = 1; every
@@ -1621,31 +1644,13 @@ mod tests {
     /// mid-group.
     #[test]
     fn hac_lane_kernels_match_the_per_sample_path() {
-        use crate::model::covariate::{CovariateKind, DriftTerms};
         let n = 2 * CHUNK + 777;
         let (m, f, w, temp, rep) = correlated(n);
         let base = BasisModel {
             spec: rep.model,
             basis: rep.basis,
         };
-        let spec = CovariateSpec {
-            kind: CovariateKind::Temperature,
-            order: 1,
-            terms: DriftTerms::default(),
-        };
-        let drift = DriftModel::new(
-            base,
-            &[(
-                spec,
-                CovariateBasis {
-                    reference: 25.0,
-                    spread: 3.0,
-                },
-            )],
-        )
-        .unwrap();
-        let mut pd = rep.internal.clone();
-        pd.extend((0..drift.n_params() - pd.len()).map(|j| 1e-3 * (j as f64 + 1.0)));
+        let (drift, pd) = temperature_drift(&rep);
         let mut covariates = [None; MAX_COVARIATES];
         covariates[0] = Some(&temp[..]);
         for weights in [None, Some(&w[..])] {
@@ -1714,25 +1719,10 @@ mod tests {
     #[test]
     fn fused_drift_sums_match_the_separate_passes() {
         use crate::calibrate::fit::{fit_covariates, CovariateInput};
-        use crate::model::covariate::{CovariateKind, DriftTerms};
         let n = 9 * CHUNK + 333;
         let (m, f, w, temp, rep) = correlated(n);
-        let base = BasisModel {
-            spec: rep.model,
-            basis: rep.basis,
-        };
-        let spec = CovariateSpec {
-            kind: CovariateKind::Temperature,
-            order: 1,
-            terms: DriftTerms::default(),
-        };
-        let tb = CovariateBasis {
-            reference: 25.0,
-            spread: 3.0,
-        };
-        let drift = DriftModel::new(base, &[(spec, tb)]).unwrap();
-        let mut pd = rep.internal.clone();
-        pd.extend((0..drift.n_params() - pd.len()).map(|j| 1e-3 * (j as f64 + 1.0)));
+        let (drift, pd) = temperature_drift(&rep);
+        let spec = drift.covariates[0].expect("a temperature term").0;
         let mut covariates = [None; MAX_COVARIATES];
         covariates[0] = Some(&temp[..]);
         let np = pd.len();

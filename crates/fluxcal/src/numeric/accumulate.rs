@@ -25,31 +25,18 @@ where
     F: Fn(&mut A, usize, &[T]) + Sync,
     M: Fn(&mut A, A),
 {
-    let one = |(c, chunk): (usize, &[T])| {
-        let mut acc = init();
-        fold(&mut acc, c * CHUNK, chunk);
-        acc
-    };
-    // Small inputs stay on the calling thread: waking the pool costs more
-    // than the work. The chunks and their order are the same either way.
-    let parts: Vec<A> = if items.len() <= SEQUENTIAL_MAX {
-        items.chunks(CHUNK).enumerate().map(one).collect()
-    } else {
-        items.par_chunks(CHUNK).enumerate().map(one).collect()
-    };
-    let mut total = init();
-    for part in parts {
-        merge(&mut total, part);
-    }
-    total
+    chunked_spans(items, &[(0, items.len())], init, fold, merge)
+        .pop()
+        .expect("one span")
 }
 
 /// [`chunked`] over consecutive spans `(start, end)` of `items`: each span
 /// is cut into chunks from its own start, so that no chunk straddles two
 /// spans, and each span's chunk results are merged in order into its own
 /// accumulator (`fold` gets the index in `items` of the chunk's first
-/// item). With the one span `(0, items.len())` the chunks, and so the sums,
-/// are those of [`chunked`].
+/// item). [`chunked`] is the one span `(0, items.len())`. Small inputs
+/// stay on the calling thread: waking the pool costs more than the work.
+/// The chunks and their order are the same either way.
 pub(crate) fn chunked_spans<T, A, I, F, M>(
     items: &[T],
     spans: &[(usize, usize)],
