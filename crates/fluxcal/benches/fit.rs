@@ -123,7 +123,7 @@ fn fit_temperature(c: &mut Criterion) {
 /// [`fluxcal::calibrate`] (no CV) for a poly3 fit with a linear
 /// temperature drift (`drift_*`, a 40 K ramp) and for a vector-reference
 /// fit (`vector_*`, a coil run of 1000 directions × 1000 magnitudes),
-/// `--se iid` against `--se hac`.
+/// `--se iid` against `--se hac` and `--se jackknife`.
 fn standard_errors(c: &mut Criterion) {
     use fluxcal::calibrate::uncertainty::{attach_static, SeMethod};
     use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
@@ -205,7 +205,7 @@ fn standard_errors(c: &mut Criterion) {
         } else {
             "linear"
         };
-        for se in [SeMethod::Iid, SeMethod::Hac] {
+        for se in [SeMethod::Iid, SeMethod::Hac, SeMethod::Jackknife] {
             let options = CalibrateOptions {
                 cv: CvPolicy::Off,
                 covariates: covariates.clone(),

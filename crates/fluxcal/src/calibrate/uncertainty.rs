@@ -87,6 +87,21 @@
 //! jackknife is one pass of the normal equations, block by block (tested
 //! against LM refits to convergence: standard errors within 1 %).
 //!
+//! **Sums from the drift stage.** A fit with covariates asked for the
+//! jackknife or the sandwich forms their sums in its own all-sample drift
+//! stage: its normal-equations passes are split at the jackknife's block
+//! bounds (no chunk straddles a block; the pass's sums are the blocks'
+//! sums) and feed the HAC sums of the first pass and of all samples from
+//! the same lanes. LM keeps those of the pass at its optimum. The
+//! warm-started stage's chord steps end without a pass at their last
+//! point, so there its first step makes a normal-equations pass (instead
+//! of a gradient pass) that forms them, used when the stage ends within
+//! half a standard error of that step (0.03–0.3 at 10^6–10^7 samples): the
+//! leave-one-block-out Gauss–Newton steps from a point `d` standard errors
+//! off differ from those from the optimum by the stage's convergence rate
+//! times `d` (the jackknife's standard errors moved by at most 5e-7
+//! relative, the sandwich's by 5e-5, at 10^6 samples).
+//!
 //! **Which is reported** ([`SeMethod::Auto`]): for a time series — the
 //! test of the CV split, [`crate::calibrate::crossval::neighbour_correlation`]
 //! above [`crate::calibrate::crossval::TIME_SERIES_CORRELATION`], or a
