@@ -25,23 +25,57 @@ where
     F: Fn(&mut A, usize, &[T]) + Sync,
     M: Fn(&mut A, A),
 {
-    let one = |(c, chunk): (usize, &[T])| {
+    chunked_spans(items, &[(0, items.len())], init, fold, merge)
+        .pop()
+        .expect("one span")
+}
+
+/// [`chunked`] over consecutive spans `(start, end)` of `items`: each span
+/// is cut into chunks from its own start, so that no chunk straddles two
+/// spans, and each span's chunk results are merged in order into its own
+/// accumulator (`fold` gets the index in `items` of the chunk's first
+/// item). [`chunked`] is the one span `(0, items.len())`. Small inputs
+/// stay on the calling thread: waking the pool costs more than the work.
+/// The chunks and their order are the same either way.
+pub(crate) fn chunked_spans<T, A, I, F, M>(
+    items: &[T],
+    spans: &[(usize, usize)],
+    init: I,
+    fold: F,
+    merge: M,
+) -> Vec<A>
+where
+    T: Sync,
+    A: Send,
+    I: Fn() -> A + Sync,
+    F: Fn(&mut A, usize, &[T]) + Sync,
+    M: Fn(&mut A, A),
+{
+    let chunks: Vec<(usize, usize, usize)> = spans
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &(s, e))| {
+            (s..e)
+                .step_by(CHUNK)
+                .map(move |c| (i, c, (c + CHUNK).min(e)))
+        })
+        .collect();
+    let one = |&(_, s, e): &(usize, usize, usize)| {
         let mut acc = init();
-        fold(&mut acc, c * CHUNK, chunk);
+        fold(&mut acc, s, &items[s..e]);
         acc
     };
-    // Small inputs stay on the calling thread: waking the pool costs more
-    // than the work. The chunks and their order are the same either way.
-    let parts: Vec<A> = if items.len() <= SEQUENTIAL_MAX {
-        items.chunks(CHUNK).enumerate().map(one).collect()
+    let total: usize = spans.iter().map(|&(s, e)| e - s).sum();
+    let parts: Vec<A> = if total <= SEQUENTIAL_MAX {
+        chunks.iter().map(one).collect()
     } else {
-        items.par_chunks(CHUNK).enumerate().map(one).collect()
+        chunks.par_iter().map(one).collect()
     };
-    let mut total = init();
-    for part in parts {
-        merge(&mut total, part);
+    let mut out: Vec<A> = spans.iter().map(|_| init()).collect();
+    for (&(i, _, _), part) in chunks.iter().zip(parts) {
+        merge(&mut out[i], part);
     }
-    total
+    out
 }
 
 /// Indices of [`subsample`]: one in each run of `step` consecutive indices
