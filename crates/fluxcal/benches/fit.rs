@@ -223,10 +223,13 @@ fn standard_errors(c: &mut Criterion) {
 
 /// The vector-reference fit (`fit_vector`: calibration and alignment to
 /// `B_ref`) beside the static scalar fit of the same order, on a coil run
-/// of 10^6 rows (1000 directions × 1000 magnitudes, 5–65 µT).
+/// of 10^6 rows (1000 directions × 1000 magnitudes, 5–65 µT); and the
+/// vector fit through `calibrate` (no cross-validation) with each method
+/// of standard errors (`vector_iid`, `vector_hac`, `vector_jackknife`).
 fn fit_vector(c: &mut Criterion) {
     use fluxcal::calibrate::vector::fit_vector;
     use fluxcal::sim::simulate::{mag3300_params, record_coil, CoilOptions};
+    use fluxcal::{calibrate, CalibrateOptions, CvPolicy, ModelChoice, SeMethod};
     let options = CoilOptions {
         directions: 1000,
         magnitudes: 1000,
@@ -254,6 +257,16 @@ fn fit_vector(c: &mut Criterion) {
         group.bench_function(format!("{model}_vector"), |b| {
             b.iter(|| fit_vector(black_box((&vector).into()), &[], &options).unwrap())
         });
+        for se in [SeMethod::Iid, SeMethod::Hac, SeMethod::Jackknife] {
+            let options = CalibrateOptions {
+                cv: CvPolicy::Off,
+                se,
+                ..CalibrateOptions::new(ModelChoice::Fixed(model.parse().unwrap()))
+            };
+            group.bench_function(format!("{model}_vector_{se}"), |b| {
+                b.iter(|| calibrate(black_box(&vector), &options).unwrap())
+            });
+        }
     }
     group.finish();
 }
