@@ -40,21 +40,24 @@ use super::fit::{
     DirectionSpread, DriftFit, FitOptions, FitReport, Stage, COLLAPSE_SAMPLES, WARM_START_ABOVE,
     WARM_START_SAMPLES,
 };
-use super::uncertainty::{self, Scores, SeMethod};
+use super::problem::{by_param_count, BlockSums, GroupSink};
+use super::uncertainty::{self, ScoreBlocks, Scores, SeMethod};
 use crate::error::{Error, Result};
 use crate::model::alignment::{
     angles_of, cross, derivative_axes, rotate, rotate_back, rotation, Alignment,
 };
 use crate::model::covariate::{DriftModel, MAX_COVARIATES};
-use crate::model::{norm, Basis, BasisModel, ModelSpec, Params, Prepared};
+use crate::model::{norm, Basis, BasisModel, Lanes, ModelSpec, Params, Prepared, MAX_PARAMS};
 use crate::numeric::accumulate::{
-    chunked, has_avx, subsample, subsample_indices, LaneGroup, LaneNormal, NormalEquations, LANES,
+    chunked, has_avx, subsample, subsample_indices, LaneGroup, LaneNormal, NormalEquations, CHUNK,
+    LANES,
 };
 use crate::solve::lm::{
     levenberg_marquardt, LmOptions, LmReport, Problem, Termination, WARM_DAMPING, WARM_SE_TOL,
 };
 use crate::solve::quadric::decompose;
 use nalgebra::Matrix3;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::samples::SampleView;
@@ -208,29 +211,26 @@ impl VectorProblem<'_> {
             .collect()
     }
 
-    /// Sums of squares of sample residuals in reference units: before
-    /// (`m - B_ref` per component, `|m| - F`) and after (`R B - B_ref` per
-    /// component, `|B| - F`), in that order.
-    fn figures(&self, p: &[f64], f: &[f64]) -> [f64; 8] {
+    /// Sums of squares of sample residuals in reference units after the
+    /// calibration, at parameters `p`: `R B - B_ref` per component and
+    /// `|B| - F`, in that order (the "after" figures of [`VectorRms`]).
+    fn figures(&self, p: &[f64], f: &[f64]) -> [f64; 4] {
         let at = self.at(p);
         let fs = self.model.base.basis.f_scale;
         chunked(
             self.m,
-            || [0.0; 8],
+            || [0.0; 4],
             |acc, start, chunk| {
                 for k in start..start + chunk.len() {
                     let (b, rho) = self.sample(&at, k, None);
                     let r = rotate(&at.rot, rho);
-                    let (m, br) = (self.m[k], self.b_ref[k]);
                     for a in 0..3 {
-                        acc[a] += (m[a] - br[a]).powi(2);
-                        acc[4 + a] += (r[a] * fs).powi(2);
+                        acc[a] += (r[a] * fs).powi(2);
                     }
-                    acc[3] += (norm(m) - f[k]).powi(2);
-                    acc[7] += (norm(b) * fs - f[k]).powi(2);
+                    acc[3] += (norm(b) * fs - f[k]).powi(2);
                 }
             },
-            |a, b| (0..8).for_each(|i| a[i] += b[i]),
+            |a, b| (0..4).for_each(|i| a[i] += b[i]),
         )
     }
 }
@@ -351,55 +351,37 @@ impl Moments {
     }
 
     /// The features of one sample (reading `t` in basis units, target
-    /// `Rᵀ B_ref / f_scale`) and `|ρ|`: the reference of
-    /// [`Moments::features_lanes`] in tests.
+    /// `Rᵀ B_ref / f_scale`) and `|ρ|`: lane 0 of
+    /// [`Moments::features_lanes`], for the one-sample reference kernel in
+    /// tests.
     #[cfg(test)]
     fn features<const P: usize>(&self, t: [f64; 3], target: [f64; 3]) -> ([f64; P], f64) {
-        let mut phi = [0.0; P];
-        let mut v = [0.0; 3];
-        for i in 0..3 {
-            let d = t[i] - self.u[i];
-            let mut tn = d;
-            let b = self.base[i];
-            let mut s = 0.0;
-            let mut pow = 1.0;
-            for nn in 0..=self.orders[i] {
-                phi[b + nn] = tn;
-                s += self.q[i][nn] * pow;
-                pow *= t[i];
-                tn *= t[i];
-            }
-            phi[b + self.orders[i] + 1] = s;
-            v[i] = s * d;
-        }
-        for a in 0..3 {
-            phi[self.l + a] = target[a];
-        }
-        // ρ = T v - target.
-        let tm = &self.tm;
-        let rho =
-            [0, 1, 2].map(|a| tm[a][0] * v[0] + tm[a][1] * v[1] + tm[a][2] * v[2] - target[a]);
+        let mut phi = [[0.0; LANES]; P];
+        let rho = self
+            .features_lanes(
+                &t.map(|v| [v; LANES]),
+                &target.map(|v| [v; LANES]),
+                &mut phi,
+            )
+            .0;
         (
-            phi,
-            (rho[0] * rho[0] + rho[1] * rho[1] + rho[2] * rho[2]).sqrt(),
+            phi.map(|f| f[0]),
+            (rho[0][0] * rho[0][0] + rho[1][0] * rho[1][0] + rho[2][0] * rho[2][0]).sqrt(),
         )
     }
 
-    /// [`Moments::features`] of [`LANES`] samples at once, lane `l` in
-    /// `phi[·][l]` (readings `t` and targets in lanes, `|ρ|` returned): the
-    /// same operations in the same order per lane, so the same bits, with
-    /// the features written where the lane kernel reads them.
+    /// The features `φ` (see [`Moments`]) of [`LANES`] samples, lane `l`
+    /// in `phi[·][l]` (readings `t` in basis units and targets
+    /// `Rᵀ B_ref / f_scale` in lanes), written where the lane kernel reads
+    /// them; returns the residuals `ρ = B' - target` and the calibrated
+    /// vectors `B' = T v` (sensor frame, basis units) per lane.
     #[inline(always)]
     fn features_lanes<const P: usize>(
         &self,
-        t: &[[f64; LANES]; 3],
-        target: &[[f64; LANES]; 3],
-        phi: &mut [[f64; LANES]; P],
-    ) -> [f64; LANES] {
-        #[inline(always)]
-        fn lane(f: impl Fn(usize) -> f64) -> [f64; LANES] {
-            [f(0), f(1), f(2), f(3)]
-        }
+        t: &[Lanes; 3],
+        target: &[Lanes; 3],
+        phi: &mut [Lanes; P],
+    ) -> ([Lanes; 3], [Lanes; 3]) {
         let mut v = [[0.0; LANES]; 3];
         for i in 0..3 {
             let ti = t[i];
@@ -421,12 +403,12 @@ impl Moments {
         for a in 0..3 {
             phi[self.l + a] = target[a];
         }
-        // ρ = T v - target.
+        // B' = T v, ρ = B' - target.
         let tm = &self.tm;
-        let rho = [0, 1, 2].map(|a| {
-            lane(|l| tm[a][0] * v[0][l] + tm[a][1] * v[1][l] + tm[a][2] * v[2][l] - target[a][l])
-        });
-        lane(|l| (rho[0][l] * rho[0][l] + rho[1][l] * rho[1][l] + rho[2][l] * rho[2][l]).sqrt())
+        let bv = |a: usize| lane(|l| tm[a][0] * v[0][l] + tm[a][1] * v[1][l] + tm[a][2] * v[2][l]);
+        let b = [bv(0), bv(1), bv(2)];
+        let rho = |a: usize| lane(|l| b[a][l] - target[a][l]);
+        ([rho(0), rho(1), rho(2)], b)
     }
 
     /// `JᵀJ`, `Jᵀρ` from the features' Gram matrix `m` (width × width,
@@ -472,6 +454,351 @@ impl Moments {
         ne.count = count;
         ne
     }
+
+    /// The nonzero `H[c][l]` of the columns `c < n` of `J̃` and the reading
+    /// features `l < L`: what maps the block sums `Σ ρ_a φ_l` to the block
+    /// sums of the scores `J̃ᵀρ` ([`Moments::scores_into`]).
+    fn score_map(&self) -> Vec<(usize, usize, [f64; 3])> {
+        let n = self.h.len() - 1;
+        (0..n)
+            .flat_map(|c| (0..self.l).map(move |l| (c, l)))
+            .filter(|&(c, l)| self.h[c][l] != [0.0; 3])
+            .map(|(c, l)| (c, l, self.h[c][l]))
+            .collect()
+    }
+
+    /// The HAC sums of the scores `J̃_kᵀρ_k` (`n` parameters) from those of
+    /// the features, one [`ScoreBlocks`] per residual component `a` whose
+    /// block rows hold `Σ ρ_a φ_l` over the block's samples (`l < L`) and
+    /// whose residual sums are those of `ρ_a`: the score of a sample is
+    /// `Σ_l (H[c][l]·ρ) φ_l`, so its block sum is `Σ_l Σ_a H[c][l][a]
+    /// Σ ρ_a φ_l`; `Σ|ρ|²` and the lag-1 sums of `ρ` add over the
+    /// components.
+    fn scores_of(
+        &self,
+        map: &[(usize, usize, [f64; 3])],
+        parts: [ScoreBlocks; 3],
+        n: usize,
+    ) -> ScoreBlocks {
+        let l = self.l;
+        let convert = |f: [&[f64]; 3]| -> Vec<f64> {
+            let rows = f[0].len() / l;
+            let mut out = vec![0.0; rows * n];
+            for (b, row) in out.chunks_exact_mut(n).enumerate() {
+                let at = b * l;
+                for &(c, j, hv) in map {
+                    row[c] += hv[0] * f[0][at + j] + hv[1] * f[1][at + j] + hv[2] * f[2][at + j];
+                }
+            }
+            out
+        };
+        let pieces: Vec<[&[f64]; 3]> = {
+            let [a, b, c] = [0, 1, 2].map(|i| parts[i].pieces());
+            a.into_iter()
+                .zip(b)
+                .zip(c)
+                .map(|((a, b), c)| [a, b, c])
+                .collect()
+        };
+        let mut sums: Vec<Vec<f64>> = if pieces.len() > 1 {
+            pieces.into_par_iter().map(convert).collect()
+        } else {
+            pieces.into_iter().map(convert).collect()
+        };
+        let [a, b, c] = &parts;
+        ScoreBlocks {
+            sums: sums.pop().unwrap_or_default(),
+            earlier: sums,
+            start: a.start,
+            end: a.end,
+            base: a.base,
+            sq: a.sq + b.sq + c.sq,
+            lag: a.lag + b.lag + c.lag,
+            first: [a.first[0], b.first[0], c.first[0]],
+            last: [a.last[0], b.last[0], c.last[0]],
+        }
+    }
+}
+
+/// `f(l)` for each lane `l` (unrolled, so that it inlines into the AVX
+/// kernels).
+#[inline(always)]
+fn lane(f: impl Fn(usize) -> f64) -> Lanes {
+    [f(0), f(1), f(2), f(3)]
+}
+
+/// One lane group of the moment kernel: `|ρ|` and the weights (1, and 0
+/// in the lanes past the samples) of the Gram matrix's update, the
+/// residuals `ρ` and calibrated vectors `B'` of [`Moments::features_lanes`]
+/// (zeros past the samples), and how many lanes are samples.
+struct MomentGroup {
+    r: Lanes,
+    w: Lanes,
+    rho: [Lanes; 3],
+    b: [Lanes; 3],
+    used: usize,
+}
+
+/// What a pass of the moment kernel forms besides the Gram matrix of the
+/// features, chunk by chunk: nothing (`()`: the passes of every LM stage
+/// but a fit's last), or the sums of the last stage ([`LastChunk`]).
+trait MomentSink<const P: usize>: Sized {
+    /// What the chunks share.
+    type Ctx: Sync;
+    /// The sums of a chunk, and of the pass.
+    type Out: Send + Default;
+    /// The sink of the chunk of samples `start..end`.
+    fn chunk(ctx: &Self::Ctx, start: usize, end: usize) -> Self;
+    /// Where the chunk is cut for the jackknife's blocks: the block bounds
+    /// strictly inside it, ascending.
+    fn cuts(&self) -> &[usize];
+    /// The lane group of samples from `k` on, with features `phi`.
+    fn group(&mut self, ctx: &Self::Ctx, k: usize, phi: &[Lanes; P], g: &MomentGroup);
+    /// The chunk's sums, from its Gram sums `gram` and their values before
+    /// each of its cuts (`before`).
+    fn finish(self, gram: &NormalEquations, before: Vec<NormalEquations>) -> Self::Out;
+    /// Appends the sums of the chunk that follows those in `total`.
+    fn join(ctx: &Self::Ctx, total: &mut Self::Out, part: Self::Out);
+}
+
+impl<const P: usize> MomentSink<P> for () {
+    type Ctx = ();
+    type Out = ();
+    #[inline(always)]
+    fn chunk(_: &(), _: usize, _: usize) {}
+    #[inline(always)]
+    fn cuts(&self) -> &[usize] {
+        &[]
+    }
+    #[inline(always)]
+    fn group(&mut self, _: &(), _: usize, _: &[Lanes; P], _: &MomentGroup) {}
+    #[inline(always)]
+    fn finish(self, _: &NormalEquations, _: Vec<NormalEquations>) {}
+    #[inline(always)]
+    fn join(_: &(), _: &mut (), _: ()) {}
+}
+
+/// What a fit's last LM stage asks of its passes besides the normal
+/// equations ([`LastStage`]).
+#[derive(Debug, Clone, Copy)]
+struct Want<'a> {
+    /// The scalar reference, for the RMS figures ([`VectorRms`]).
+    f: &'a [f64],
+    /// The HAC sandwich's first pass, blocks `(block, take)` of
+    /// [`uncertainty::hac_runs`].
+    hac: Option<(usize, usize)>,
+    /// With `take < block`: the sums of all samples of every block too,
+    /// for a bandwidth too long for the first pass.
+    all: bool,
+    /// Instead of the HAC sums, only `Σ|ρ_k|²` and `Σ ρ_k·ρ_{k+1}` (over
+    /// the neighbours within each chunk), which predict the bandwidth.
+    probe: bool,
+    /// The jackknife's number of blocks.
+    blocks: Option<usize>,
+}
+
+/// The context of a last-stage pass at one point (see [`LastChunk`]).
+struct LastCtx<'a> {
+    f: &'a [f64],
+    rot: [[f64; 3]; 3],
+    f_scale: f64,
+    /// Reading features (the rows of the HAC feature sums).
+    l: usize,
+    /// Blocks of the HAC first pass, and of the all-sample pass when the
+    /// first takes only some samples of each block.
+    first: Option<(usize, usize)>,
+    all: Option<(usize, usize)>,
+    /// See [`Want::probe`].
+    probe: bool,
+    /// The jackknife's block bounds `b·N/G`, `b = 0..=G` (empty without).
+    bounds: Vec<usize>,
+}
+
+/// The sums of a last-stage pass (or of one chunk of it).
+#[derive(Debug, Default)]
+struct LastSums {
+    /// Sums of squares of [`VectorProblem::figures`].
+    figures: [f64; 4],
+    /// The HAC first pass's sums of the features times each component of
+    /// `ρ` ([`Moments::scores_of`]).
+    first: Option<[ScoreBlocks; 3]>,
+    /// Those of every sample of each block, per chunk, when the first pass
+    /// takes some.
+    all: Vec<[ScoreBlocks; 3]>,
+    /// `Σ|ρ_k|²` and `Σ ρ_k·ρ_{k+1}` of [`Want::probe`].
+    probe: [f64; 2],
+    /// The Gram sums of the jackknife's blocks, by block.
+    blocks: Vec<(usize, NormalEquations)>,
+}
+
+/// The sink of one chunk of a last-stage pass: the RMS figures' sums per
+/// lane, the HAC sums (three [`BlockSums`] each, fed `ρ_a` as the residual
+/// and the features as the gradient, so that their rows hold `Σ ρ_a φ_l`)
+/// and the jackknife's cuts.
+struct LastChunk<'a, const P: usize> {
+    figures: [Lanes; 4],
+    first: Option<[BlockSums<P>; 3]>,
+    all: Option<[BlockSums<P>; 3]>,
+    /// [`Want::probe`]'s sums per lane, and `ρ` of the last sample fed.
+    probe: Option<([Lanes; 2], [f64; 3])>,
+    /// Whether the jackknife's block sums are formed, where the chunk is
+    /// cut for them, and the block of its first sample.
+    jackknife: bool,
+    cuts: Vec<usize>,
+    block: usize,
+    ctx: std::marker::PhantomData<LastCtx<'a>>,
+}
+
+impl<'a, const P: usize> MomentSink<P> for LastChunk<'a, P> {
+    type Ctx = LastCtx<'a>;
+    type Out = LastSums;
+
+    fn chunk(ctx: &Self::Ctx, start: usize, end: usize) -> Self {
+        let sums = |bt: (usize, usize)| [0; 3].map(|_| BlockSums::span(ctx.l, start, end, bt));
+        let inside = |b: &usize| *b > start && *b < end;
+        LastChunk {
+            figures: [[0.0; LANES]; 4],
+            first: ctx.first.map(sums),
+            all: ctx.all.map(sums),
+            probe: ctx.probe.then_some(([[0.0; LANES]; 2], [0.0; 3])),
+            jackknife: !ctx.bounds.is_empty(),
+            cuts: ctx.bounds.iter().copied().filter(inside).collect(),
+            block: ctx
+                .bounds
+                .partition_point(|&b| b <= start)
+                .saturating_sub(1),
+            ctx: std::marker::PhantomData,
+        }
+    }
+
+    #[inline(always)]
+    fn cuts(&self) -> &[usize] {
+        &self.cuts
+    }
+
+    #[inline(always)]
+    fn group(&mut self, ctx: &Self::Ctx, k: usize, phi: &[Lanes; P], g: &MomentGroup) {
+        // The figures: `R ρ` and `|B'|` per lane (zeros past the samples).
+        let (fs, rot, rho, b) = (ctx.f_scale, &ctx.rot, &g.rho, &g.b);
+        for (a, sum) in self.figures[..3].iter_mut().enumerate() {
+            let r = lane(|l| rot[a][0] * rho[0][l] + rot[a][1] * rho[1][l] + rot[a][2] * rho[2][l]);
+            *sum = lane(|l| sum[l] + (r[l] * fs) * (r[l] * fs));
+        }
+        let mut f = [0.0; LANES];
+        f[..g.used].copy_from_slice(&ctx.f[k..k + g.used]);
+        let e = lane(|l| {
+            (b[0][l] * b[0][l] + b[1][l] * b[1][l] + b[2][l] * b[2][l]).sqrt() * fs - f[l]
+        });
+        self.figures[3] = lane(|l| self.figures[3][l] + e[l] * e[l]);
+        if let Some(([sq, lag], prev)) = &mut self.probe {
+            let before = |a: usize| [prev[a], rho[a][0], rho[a][1], rho[a][2]];
+            let (b0, b1, b2) = (before(0), before(1), before(2));
+            *sq = lane(|l| {
+                sq[l] + rho[0][l] * rho[0][l] + rho[1][l] * rho[1][l] + rho[2][l] * rho[2][l]
+            });
+            *lag = lane(|l| lag[l] + b0[l] * rho[0][l] + b1[l] * rho[1][l] + b2[l] * rho[2][l]);
+            *prev = [0, 1, 2].map(|a| rho[a][g.used - 1]);
+        }
+        for sums in [&mut self.first, &mut self.all].into_iter().flatten() {
+            for (a, s) in sums.iter_mut().enumerate() {
+                s.add(k, phi, &g.rho[a], &g.w, g.used);
+            }
+        }
+    }
+
+    fn finish(self, gram: &NormalEquations, before: Vec<NormalEquations>) -> LastSums {
+        let lanes = |a: &Lanes| a.iter().fold(0.0, |s, v| s + v);
+        let finish = |s: [BlockSums<P>; 3]| s.map(GroupSink::finish);
+        // Block g's piece of the chunk: the sums up to its end less those
+        // up to its start (exact for the first, rounding of the chunk's
+        // sums otherwise).
+        let mut blocks = Vec::new();
+        if self.jackknife {
+            let mut prev: Option<&NormalEquations> = None;
+            for (i, upto) in before.iter().chain(std::iter::once(gram)).enumerate() {
+                let piece = match prev {
+                    None => upto.clone(),
+                    Some(q) => difference(upto, q),
+                };
+                blocks.push((self.block + i, piece));
+                prev = Some(upto);
+            }
+        }
+        LastSums {
+            figures: self.figures.each_ref().map(lanes),
+            first: self.first.map(finish),
+            all: self.all.map(finish).into_iter().collect(),
+            probe: self
+                .probe
+                .map_or([0.0; 2], |(sums, _)| sums.each_ref().map(lanes)),
+            blocks,
+        }
+    }
+
+    fn join(ctx: &Self::Ctx, total: &mut LastSums, part: LastSums) {
+        for (a, b) in total.figures.iter_mut().zip(part.figures) {
+            *a += b;
+        }
+        for (a, b) in total.probe.iter_mut().zip(part.probe) {
+            *a += b;
+        }
+        if let (Some(parts), Some(bt)) = (part.first, ctx.first) {
+            let t = total.first.get_or_insert_with(Default::default);
+            for (t, p) in t.iter_mut().zip(parts) {
+                t.append(p, ctx.l, 1, bt);
+            }
+        }
+        total.all.extend(part.all);
+        if ctx.bounds.is_empty() {
+            return;
+        }
+        for (b, piece) in part.blocks {
+            match total.blocks.last_mut() {
+                Some((last, sums)) if *last == b => sums.merge(piece),
+                _ => total.blocks.push((b, piece)),
+            }
+        }
+    }
+}
+
+/// `a - b`, entry by entry.
+fn difference(a: &NormalEquations, b: &NormalEquations) -> NormalEquations {
+    let minus = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(x, y)| x - y).collect();
+    NormalEquations {
+        n: a.n,
+        jtj: minus(&a.jtj, &b.jtj),
+        jtr: minus(&a.jtr, &b.jtr),
+        ssr: a.ssr - b.ssr,
+        count: a.count - b.count,
+    }
+}
+
+/// The sums `acc` of a chunk's lane groups before the cut `lanes` samples
+/// into the groups `a` and `b` (the step that the cut falls in), as
+/// [`NormalEquations`]: `acc`'s, and those of the step's samples before the
+/// cut.
+fn before_cut<const P: usize>(
+    acc: &LaneNormal<P>,
+    groups: [Option<(&[Lanes; P], &MomentGroup)>; 2],
+    lanes: usize,
+) -> NormalEquations {
+    let mut ne = acc.reduce(P);
+    let mut part = LaneNormal::<P>::default();
+    for (i, (phi, g)) in groups.into_iter().flatten().enumerate() {
+        let used = lanes.saturating_sub(i * LANES).min(g.used);
+        if used == 0 {
+            continue;
+        }
+        let (mut phi, mut r, mut w) = (*phi, g.r, g.w);
+        for f in phi.iter_mut() {
+            f[used..].fill(0.0);
+        }
+        r[used..].fill(0.0);
+        w[used..].fill(0.0);
+        part.add(&phi, &r, &w, used);
+    }
+    ne.merge(part.reduce(P));
+    ne
 }
 
 impl VectorProblem<'_> {
@@ -482,63 +809,98 @@ impl VectorProblem<'_> {
     /// `Σ|ρ|²` is summed directly, not from the moments (which would cancel
     /// near the optimum).
     fn moment_normal_equations(&self, p: &[f64]) -> NormalEquations {
+        self.moment_pass(p, None).0
+    }
+
+    /// [`VectorProblem::moment_normal_equations`] and, with `want`, the
+    /// sums of a last stage's pass in the same pass ([`LastSums`]).
+    fn moment_pass(&self, p: &[f64], want: Option<&Want<'_>>) -> (NormalEquations, LastSums) {
         let nd = self.n_calibration();
         let th = [p[nd], p[nd + 1], p[nd + 2]];
         let moments = Moments::new(&self.model.base, p, &derivative_axes(th));
         let rot = rotation(th);
         let inv_fs = 1.0 / self.model.base.basis.f_scale;
-        macro_rules! by_width {
-            ($($k:literal)*) => {
-                match moments.l + 3 {
-                    $($k => {
-                        let mut m = self.moment_gram::<$k>(&moments, &rot, inv_fs);
-                        let ssr = m.ssr;
-                        m.symmetrize();
-                        moments.assemble(&m, ssr, 3 * self.m.len())
-                    })*
-                    w => unreachable!("{w} features: a model has 6 to 15 plus 3"),
-                }
-            };
-        }
-        by_width!(9 10 11 12 13 14 15 16 17 18)
+        let count = 3 * self.m.len();
+        let assemble = |mut m: NormalEquations| {
+            let ssr = m.ssr;
+            m.symmetrize();
+            moments.assemble(&m, ssr, count)
+        };
+        // Widths 9 (offset) to 3 (MAX_ORDER + 2) + 3 = MAX_PARAMS, the
+        // macro's last arm.
+        let Some(want) = want else {
+            return by_param_count!(@ moments.l + 3, K => {
+                let (m, ()) = self.moment_gram::<K, ()>(&moments, &rot, inv_fs, &());
+                (assemble(m), LastSums::default())
+            }; 9 10 11 12 13 14 15 16 17);
+        };
+        let n = self.m.len();
+        let ctx = LastCtx {
+            f: want.f,
+            rot,
+            f_scale: self.model.base.basis.f_scale,
+            l: moments.l,
+            first: want.hac,
+            all: want
+                .hac
+                .filter(|(block, take)| want.all && take < block)
+                .map(|(b, _)| (b, b)),
+            probe: want.probe,
+            bounds: want
+                .blocks
+                .map(|g| (0..=g).map(|b| b * n / g).collect())
+                .unwrap_or_default(),
+        };
+        by_param_count!(@ moments.l + 3, K => {
+            let (m, sums) = self.moment_gram::<K, LastChunk<K>>(&moments, &rot, inv_fs, &ctx);
+            (assemble(m), sums)
+        }; 9 10 11 12 13 14 15 16 17)
     }
 
     /// The Gram matrix of the features ([`Moments::features`]) of all
-    /// samples, with `Σ|ρ|²`: [`LANES`] samples a lane group and two groups
-    /// per [`LaneNormal::add2_avx`] update where the CPU has AVX (the
-    /// loads and stores of the sums halved; the same bits as one group at
-    /// a time, each sum adding its groups in sample order).
-    fn moment_gram<const P: usize>(
+    /// samples, with `Σ|ρ|²`, and the sums of `S` over them: [`LANES`]
+    /// samples a lane group and two groups per [`LaneNormal::add2_avx`]
+    /// update where the CPU has AVX (the loads and stores of the sums
+    /// halved; the same bits as one group at a time, each sum adding its
+    /// groups in sample order). The Gram matrix does not depend on `S`.
+    fn moment_gram<const P: usize, S: MomentSink<P>>(
         &self,
         moments: &Moments,
         rot: &[[f64; 3]; 3],
         inv_fs: f64,
-    ) -> NormalEquations {
+        ctx: &S::Ctx,
+    ) -> (NormalEquations, S::Out) {
         let avx = has_avx();
         chunked(
             self.m,
-            || NormalEquations::new(P),
-            |ne, start, chunk| {
-                let acc = if avx {
+            || (NormalEquations::new(P), S::Out::default()),
+            |(ne, out), start, chunk| {
+                let mut sink = S::chunk(ctx, start, start + chunk.len());
+                let kernel = (moments, rot, inv_fs, ctx);
+                let (acc, before) = if avx {
                     // SAFETY: the CPU has AVX (`has_avx`).
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
-                        self.moment_chunk_avx::<P>(moments, rot, inv_fs, start, chunk)
+                        self.moment_chunk_avx::<P, S>(kernel, start, chunk, &mut sink)
                     }
                     #[cfg(not(target_arch = "x86_64"))]
                     unreachable!("AVX is only detected on x86_64")
                 } else {
-                    self.moment_chunk::<P, false>(moments, rot, inv_fs, start, chunk)
+                    self.moment_chunk::<P, false, S>(kernel, start, chunk, &mut sink)
                 };
                 *ne = acc.reduce(P);
+                *out = sink.finish(ne, before);
             },
-            NormalEquations::merge,
+            |(total, sums), (ne, part)| {
+                total.merge(ne);
+                S::join(ctx, sums, part);
+            },
         )
     }
 
     /// The features of the lane group of samples `start + at ..` of
-    /// `chunk` (zeros in the lanes past its end), their `|ρ|` and weights
-    /// (1), and how many lanes are samples.
+    /// `chunk` (zeros in the lanes past its end) and the rest of its
+    /// [`MomentGroup`].
     #[inline(always)]
     fn moment_lanes<const P: usize>(
         &self,
@@ -546,8 +908,8 @@ impl VectorProblem<'_> {
         rot: &[[f64; 3]; 3],
         inv_fs: f64,
         (start, chunk, at): (usize, &[[f64; 3]], usize),
-        g: &mut [[f64; LANES]; P],
-    ) -> ([f64; LANES], [f64; LANES], usize) {
+        g: &mut [Lanes; P],
+    ) -> MomentGroup {
         let base = self.model.base;
         let used = (chunk.len() - at).min(LANES);
         let mut t = [[0.0; LANES]; 3];
@@ -563,59 +925,75 @@ impl VectorProblem<'_> {
             }
             w[l] = 1.0;
         }
-        let mut r = moments.features_lanes::<P>(&t, &target, g);
+        let (mut rho, mut b) = moments.features_lanes::<P>(&t, &target, g);
         if used < LANES {
             // Lanes past the chunk's end add exact zeros.
-            for gj in g.iter_mut() {
+            for gj in g.iter_mut().chain(&mut rho).chain(&mut b) {
                 gj[used..].fill(0.0);
             }
-            r[used..].fill(0.0);
         }
-        (r, w, used)
+        let r = lane(|l| {
+            (rho[0][l] * rho[0][l] + rho[1][l] * rho[1][l] + rho[2][l] * rho[2][l]).sqrt()
+        });
+        MomentGroup { r, w, rho, b, used }
     }
 
-    /// The feature sums of one chunk (see [`VectorProblem::moment_gram`]).
+    /// The Gram sums of one chunk (see [`VectorProblem::moment_gram`]),
+    /// with the sums before each of the sink's cuts, and the sink fed.
     #[inline(always)]
-    fn moment_chunk<const P: usize, const AVX: bool>(
+    fn moment_chunk<const P: usize, const AVX: bool, S: MomentSink<P>>(
         &self,
-        moments: &Moments,
-        rot: &[[f64; 3]; 3],
-        inv_fs: f64,
+        (moments, rot, inv_fs, ctx): (&Moments, &[[f64; 3]; 3], f64, &S::Ctx),
         start: usize,
         chunk: &[[f64; 3]],
-    ) -> LaneNormal<P> {
+        sink: &mut S,
+    ) -> (LaneNormal<P>, Vec<NormalEquations>) {
         let mut acc = LaneNormal::<P>::default();
+        let mut before = Vec::new();
         let step = if AVX { 2 * LANES } else { LANES };
         let mut ga = [[0.0; LANES]; P];
         let mut gb = [[0.0; LANES]; P];
         let mut at = 0;
         while at < chunk.len() {
-            let (ra, wa, used_a) =
-                self.moment_lanes(moments, rot, inv_fs, (start, chunk, at), &mut ga);
-            let a = LaneGroup {
-                g: &ga,
-                r: &ra,
-                w: &wa,
-                used: used_a,
-            };
-            if AVX && at + LANES < chunk.len() {
-                let (rb, wb, used_b) =
-                    self.moment_lanes(moments, rot, inv_fs, (start, chunk, at + LANES), &mut gb);
-                let b = LaneGroup {
-                    g: &gb,
-                    r: &rb,
-                    w: &wb,
-                    used: used_b,
-                };
-                // SAFETY: only `moment_chunk_avx`, which requires AVX, sets AVX.
-                unsafe { acc.add_groups::<AVX>(a, Some(b)) }
+            let a = self.moment_lanes(moments, rot, inv_fs, (start, chunk, at), &mut ga);
+            let b = if AVX && at + LANES < chunk.len() {
+                let group = (start, chunk, at + LANES);
+                Some(self.moment_lanes(moments, rot, inv_fs, group, &mut gb))
             } else {
+                None
+            };
+            while let Some(&cut) = sink.cuts().get(before.len()) {
+                if cut >= start + at + step {
+                    break;
+                }
+                let groups = [Some((&ga, &a)), b.as_ref().map(|b| (&gb, b))];
+                before.push(before_cut(&acc, groups, cut - start - at));
+            }
+            sink.group(ctx, start + at, &ga, &a);
+            let group_a = LaneGroup {
+                g: &ga,
+                r: &a.r,
+                w: &a.w,
+                used: a.used,
+            };
+            match &b {
+                Some(b) => {
+                    sink.group(ctx, start + at + LANES, &gb, b);
+                    let group_b = LaneGroup {
+                        g: &gb,
+                        r: &b.r,
+                        w: &b.w,
+                        used: b.used,
+                    };
+                    // SAFETY: only `moment_chunk_avx`, which requires AVX, sets AVX.
+                    unsafe { acc.add_groups::<AVX>(group_a, Some(group_b)) }
+                }
                 // SAFETY: as above.
-                unsafe { acc.add_groups::<AVX>(a, None) }
+                None => unsafe { acc.add_groups::<AVX>(group_a, None) },
             }
             at += step;
         }
-        acc
+        (acc, before)
     }
 
     /// [`VectorProblem::moment_chunk`] compiled for AVX.
@@ -624,15 +1002,14 @@ impl VectorProblem<'_> {
     /// The CPU must support AVX.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn moment_chunk_avx<const P: usize>(
+    unsafe fn moment_chunk_avx<const P: usize, S: MomentSink<P>>(
         &self,
-        moments: &Moments,
-        rot: &[[f64; 3]; 3],
-        inv_fs: f64,
+        kernel: (&Moments, &[[f64; 3]; 3], f64, &S::Ctx),
         start: usize,
         chunk: &[[f64; 3]],
-    ) -> LaneNormal<P> {
-        self.moment_chunk::<P, true>(moments, rot, inv_fs, start, chunk)
+        sink: &mut S,
+    ) -> (LaneNormal<P>, Vec<NormalEquations>) {
+        self.moment_chunk::<P, true, S>(kernel, start, chunk, sink)
     }
 
     /// The normal equations from the explicit per-sample Jacobian (three
@@ -738,6 +1115,212 @@ impl Scores for VectorProblem<'_> {
 
     fn components(&self) -> usize {
         3
+    }
+}
+
+/// A static [`VectorProblem`] for LM whose normal-equations passes also
+/// form the sums `want` asks for ([`VectorProblem::moment_pass`]), the
+/// same normal equations bit for bit. It keeps those of the pass with the
+/// lowest cost, which is LM's current point (LM accepts only steps that
+/// lower the cost), so that after the fit they are the sums at the
+/// optimum without a pass of their own.
+///
+/// The HAC sums are formed from the stage's second pass on: LM's first
+/// pass is at the stage's start, which is its optimum only when it takes
+/// no step (then the sandwich makes its own pass). The first pass sums
+/// only the residuals' lag-1 products instead ([`Want::probe`]). Those of
+/// all samples of each block (needed when the first pass finds a
+/// bandwidth longer than its runs, [`uncertainty::hac_runs`]) are formed
+/// in a pass when the pass before found that bandwidth (close to the
+/// optimum the prediction holds; otherwise the sandwich makes that pass
+/// itself).
+struct LastStage<'a, 'w> {
+    problem: VectorProblem<'a>,
+    want: Want<'w>,
+    /// Passes so far, and whether the next one forms the all-sample HAC
+    /// sums.
+    passes: std::sync::atomic::AtomicUsize,
+    all: std::sync::atomic::AtomicBool,
+    /// Cost, point and sums of the cheapest pass so far.
+    kept: std::sync::Mutex<Option<(f64, Vec<f64>, LastSums)>>,
+}
+
+impl LastStage<'_, '_> {
+    /// The sums kept, if they are those at `p`, with what they need to be
+    /// read at `p` ([`Fused`]).
+    fn into_fused_at(self, p: &[f64]) -> Option<Fused> {
+        let kept = self.kept.into_inner().unwrap_or_else(|e| e.into_inner());
+        let (_, at, sums) = kept.filter(|(_, at, _)| at == p)?;
+        Some(Fused::new(&self.problem, &self.want, at, sums))
+    }
+}
+
+impl Fused {
+    /// The sums `sums` of a pass of `problem` at `at` that `want` asked
+    /// for, ready to be read ([`WithFused`]).
+    fn new(problem: &VectorProblem<'_>, want: &Want<'_>, at: Vec<f64>, sums: LastSums) -> Fused {
+        let nd = problem.n_calibration();
+        let moments = Moments::new(
+            &problem.model.base,
+            &at,
+            &derivative_axes([at[nd], at[nd + 1], at[nd + 2]]),
+        );
+        let count = |ne: &NormalEquations| 3 * ne.count;
+        let blocks = sums
+            .blocks
+            .into_iter()
+            .map(|(_, mut m)| {
+                let (ssr, count) = (m.ssr, count(&m));
+                m.symmetrize();
+                moments.assemble(&m, ssr, count)
+            })
+            .collect();
+        let map = moments.score_map();
+        let n = at.len();
+        Fused {
+            figures: sums.figures,
+            first: sums.first.map(|s| moments.scores_of(&map, s, n)),
+            all: std::sync::Mutex::new(sums.all.into_iter().map(Some).collect()),
+            all_bt: want.hac.map(|(b, _)| (b, b)),
+            blocks,
+            jackknife: want.blocks,
+            moments,
+            map,
+            p: at,
+        }
+    }
+}
+
+impl Problem for LastStage<'_, '_> {
+    fn n_params(&self) -> usize {
+        self.problem.n_params()
+    }
+
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        use std::sync::atomic::Ordering::Relaxed;
+        let want = match self.passes.fetch_add(1, Relaxed) {
+            0 => Want {
+                hac: None,
+                probe: self.want.hac.is_some(),
+                ..self.want
+            },
+            _ => Want {
+                all: self.all.load(Relaxed),
+                ..self.want
+            },
+        };
+        let (ne, sums) = self.problem.moment_pass(p, Some(&want));
+        if let Some((_, take)) = self.want.hac {
+            let [sq, lag] = match &sums.first {
+                Some(first) => first
+                    .iter()
+                    .fold([0.0; 2], |[s, l], c| [s + c.sq, l + c.lag]),
+                None => sums.probe,
+            };
+            let rho = if sq > 0.0 { lag / sq } else { 0.0 };
+            let all = uncertainty::andrews_bandwidth(rho, self.problem.m.len()) > take;
+            self.all.store(all, Relaxed);
+        }
+        let mut kept = self.kept.lock().unwrap_or_else(|e| e.into_inner());
+        if kept.as_ref().is_none_or(|k| ne.ssr < k.0) {
+            *kept = Some((ne.ssr, p.to_vec(), sums));
+        }
+        ne
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        self.problem.cost(p)
+    }
+}
+
+/// The sums a fit's last pass formed at its optimum `p` ([`LastStage`]).
+struct Fused {
+    p: Vec<f64>,
+    /// Sums of squares of [`VectorProblem::figures`].
+    figures: [f64; 4],
+    /// The HAC sandwich's first pass ([`uncertainty::hac_runs`]).
+    first: Option<ScoreBlocks>,
+    /// The sums of every sample of each block, per chunk, in feature form
+    /// (read once each by [`Scores::score_blocks`]), and their blocks.
+    all: std::sync::Mutex<Vec<Option<[ScoreBlocks; 3]>>>,
+    all_bt: Option<(usize, usize)>,
+    /// The normal equations of the jackknife's blocks, and their number.
+    blocks: Vec<NormalEquations>,
+    jackknife: Option<usize>,
+    /// The features' layout at `p` and its score map.
+    moments: Moments,
+    map: Vec<(usize, usize, [f64; 3])>,
+}
+
+/// A [`VectorProblem`] whose block normal equations and HAC block sums at
+/// `fused.p` come from the sums of the fit's last pass ([`Fused`]), for
+/// [`uncertainty::dependent`]: the jackknife and the sandwich's
+/// all-sample pass then evaluate no sample of their own.
+struct WithFused<'p, 'a> {
+    problem: &'p VectorProblem<'a>,
+    fused: Fused,
+}
+
+impl Problem for WithFused<'_, '_> {
+    fn n_params(&self) -> usize {
+        self.problem.n_params()
+    }
+    fn normal_equations(&self, p: &[f64]) -> NormalEquations {
+        self.problem.normal_equations(p)
+    }
+    fn cost(&self, p: &[f64]) -> f64 {
+        self.problem.cost(p)
+    }
+}
+
+impl Scores for WithFused<'_, '_> {
+    fn samples(&self) -> usize {
+        self.problem.samples()
+    }
+
+    fn rows(
+        &self,
+        p: &[f64],
+        ranges: &[(usize, usize)],
+        scores: Option<&mut Vec<f64>>,
+        resid: &mut Vec<f64>,
+    ) {
+        self.problem.rows(p, ranges, scores, resid)
+    }
+
+    fn block_normal_equations(&self, p: &[f64], start: usize, end: usize) -> NormalEquations {
+        let n = self.samples();
+        let fused = &self.fused;
+        let kept = fused
+            .jackknife
+            .filter(|&g| p == fused.p && fused.blocks.len() == g);
+        if let Some(g) = kept {
+            if let Some(b) = (0..g).find(|&b| (b * n / g, (b + 1) * n / g) == (start, end)) {
+                return fused.blocks[b].clone();
+            }
+        }
+        self.problem.block_normal_equations(p, start, end)
+    }
+
+    fn components(&self) -> usize {
+        3
+    }
+
+    fn score_blocks(&self, p: &[f64], start: usize, end: usize, bt: (usize, usize)) -> ScoreBlocks {
+        let fused = &self.fused;
+        let chunk = start / CHUNK;
+        if p == fused.p && Some(bt) == fused.all_bt && start % CHUNK == 0 {
+            let parts = fused
+                .all
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .get_mut(chunk)
+                .and_then(Option::take);
+            if let Some(parts) = parts.filter(|s| (s[0].start, s[0].end) == (start, end)) {
+                return fused.moments.scores_of(&fused.map, parts, p.len());
+            }
+        }
+        self.problem.score_blocks(p, start, end, bt)
     }
 }
 
@@ -851,8 +1434,25 @@ pub fn vector_start(
     Ok((start, angles_of(&r)))
 }
 
-/// Checks the inputs of a vector fit.
-fn check(m: &[[f64; 3]], f: &[f64], b_ref: &[[f64; 3]], n_params: usize) -> Result<()> {
+/// `method` as [`uncertainty::dependent`] resolves it for `n` samples and
+/// `np` parameters (`Auto`: the jackknife for a time series, HAC when it
+/// is too short for [`uncertainty::MIN_AUTO_BLOCKS`] blocks, iid
+/// otherwise): which sums a fit's last pass forms.
+fn resolved(method: SeMethod, time_series: bool, n: usize, np: usize) -> SeMethod {
+    let few_blocks = uncertainty::jackknife_blocks(n, np) < uncertainty::MIN_AUTO_BLOCKS;
+    match method {
+        SeMethod::Auto if time_series && few_blocks => SeMethod::Hac,
+        SeMethod::Auto if time_series => SeMethod::Jackknife,
+        SeMethod::Auto => SeMethod::Iid,
+        method => method,
+    }
+}
+
+/// Checks the inputs of a vector fit, and sums the squares of the raw
+/// readings' differences from the reference (the "before" figures of
+/// [`VectorRms`]: `m - B_ref` per component and `|m| - F`) in the same
+/// pass.
+fn check(m: &[[f64; 3]], f: &[f64], b_ref: &[[f64; 3]], n_params: usize) -> Result<[f64; 4]> {
     if b_ref.len() != m.len() || f.len() != m.len() {
         return Err(Error::InvalidData(format!(
             "{} readings, {} reference vectors and {} reference magnitudes: one of each per sample",
@@ -861,21 +1461,40 @@ fn check(m: &[[f64; 3]], f: &[f64], b_ref: &[[f64; 3]], n_params: usize) -> Resu
             f.len()
         )));
     }
-    if let Some(k) = b_ref.iter().position(|b| b.iter().any(|v| !v.is_finite())) {
-        return Err(Error::InvalidData(format!(
-            "reference vector {} (sample {}) is not finite: {:?}",
-            k + 1,
-            k + 1,
-            b_ref[k]
-        )));
-    }
-    if let Some(k) = m.iter().position(|b| b.iter().any(|v| !v.is_finite())) {
-        return Err(Error::InvalidData(format!(
-            "reading {} (sample {}) is not finite: {:?}",
-            k + 1,
-            k + 1,
-            m[k]
-        )));
+    // The last sum is NaN when a reading or reference value is not
+    // finite (`x · 0`): then the sample is looked for.
+    let sums = chunked(
+        m,
+        || [0.0; 5],
+        |acc, start, chunk| {
+            for (x, (b, fk)) in chunk.iter().zip(b_ref[start..].iter().zip(&f[start..])) {
+                for a in 0..3 {
+                    acc[a] += (x[a] - b[a]).powi(2);
+                    acc[4] += x[a] * 0.0 + b[a] * 0.0;
+                }
+                acc[3] += (norm(*x) - fk).powi(2);
+            }
+        },
+        |a, b| (0..5).for_each(|i| a[i] += b[i]),
+    );
+    let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+    if !sums[4].is_finite() {
+        if let Some(k) = b_ref.iter().position(|b| !finite(b)) {
+            return Err(Error::InvalidData(format!(
+                "reference vector {} (sample {}) is not finite: {:?}",
+                k + 1,
+                k + 1,
+                b_ref[k]
+            )));
+        }
+        if let Some(k) = m.iter().position(|x| !finite(x)) {
+            return Err(Error::InvalidData(format!(
+                "reading {} (sample {}) is not finite: {:?}",
+                k + 1,
+                k + 1,
+                m[k]
+            )));
+        }
     }
     // Three residuals per sample, but the affine start needs 4 samples and
     // at least as many residuals as parameters plus one for the figures.
@@ -885,17 +1504,36 @@ fn check(m: &[[f64; 3]], f: &[f64], b_ref: &[[f64; 3]], n_params: usize) -> Resu
             m.len()
         )));
     }
-    Ok(())
+    Ok([sums[0], sums[1], sums[2], sums[3]])
 }
 
-/// One LM stage of `problem` from `p0`, and its [`Stage`] entry (vector RMS).
+/// One LM stage of `problem` from `p0`, and its [`Stage`] entry (vector
+/// RMS); with `want` (a static model's last stage), its passes also form
+/// those sums, returned when they are those at the stage's optimum
+/// ([`LastStage`]).
 fn stage(
     problem: &VectorProblem<'_>,
     p0: &[f64],
     lm: &LmOptions,
     name: String,
-) -> (LmReport, Stage) {
-    let report = levenberg_marquardt(problem, p0, lm);
+    want: Option<Want<'_>>,
+) -> (LmReport, Stage, Option<Fused>) {
+    let static_model = problem.model.n_params() == problem.model.n_static();
+    let (report, fused) = match want.filter(|_| static_model) {
+        Some(want) => {
+            let last = LastStage {
+                problem: *problem,
+                want,
+                passes: 0.into(),
+                all: false.into(),
+                kept: std::sync::Mutex::new(None),
+            };
+            let report = levenberg_marquardt(&last, p0, lm);
+            let fused = last.into_fused_at(&report.params);
+            (report, fused)
+        }
+        None => (levenberg_marquardt(problem, p0, lm), None),
+    };
     let dof = (problem.m.len().max(2) - 1) as f64;
     let stage = Stage {
         model: name,
@@ -904,7 +1542,7 @@ fn stage(
         iterations: report.iterations,
         termination: Some(report.termination),
     };
-    (report, stage)
+    (report, stage, fused)
 }
 
 /// The outcome of [`continuation`].
@@ -920,15 +1558,19 @@ struct Continued {
     center: [f64; 3],
     /// The order-0 model's optimum (parameters, then the angles).
     order0: (BasisModel, Vec<f64>),
+    /// The sums `want` asked of the last stage, at `p`.
+    fused: Option<Fused>,
 }
 
 /// The static fit: the affine start, then the continuation of orders on
-/// `(m, b_ref)`.
+/// `(m, b_ref)`; with `want`, the last stage's passes form those sums
+/// ([`stage`]).
 fn continuation(
     m: &[[f64; 3]],
     b_ref: &[[f64; 3]],
     spec: ModelSpec,
     lm: &LmOptions,
+    want: Option<Want<'_>>,
 ) -> Result<Continued> {
     let (start, angles) = vector_start(m, b_ref, spec)?;
     let basis = {
@@ -975,6 +1617,7 @@ fn continuation(
     let max_order = spec.orders.iter().copied().max().unwrap_or(0);
     let mut last = None;
     let mut order0 = None;
+    let mut fused = None;
     for order in 0..=max_order {
         let stage_spec = spec.capped(order);
         if order > 0 && stage_spec == current.spec {
@@ -987,10 +1630,13 @@ fn continuation(
         p = promote(current, next, &p, 0);
         current = next;
         let problem = problem_of(current)?;
-        let (report, st) = stage(&problem, &p, lm, format!("vector:{stage_spec}"));
+        // The requested model's stage (order max_order) is the last.
+        let want = want.filter(|_| order == max_order);
+        let (report, st, sums) = stage(&problem, &p, lm, format!("vector:{stage_spec}"), want);
         p = report.params.clone();
         stages.push(st);
         last = Some(report);
+        fused = sums;
         order0.get_or_insert_with(|| (current, p.clone()));
     }
     Ok(Continued {
@@ -1001,6 +1647,7 @@ fn continuation(
         stages,
         center: start.offset,
         order0: order0.expect("at least one stage"),
+        fused,
     })
 }
 
@@ -1066,9 +1713,21 @@ pub(crate) fn fit_vector_se(
     let spec = options.model;
     spec.validate()?;
     options.lm.validate()?;
-    check(m, f, b_ref, spec.n_params() + 3)?;
+    let before = check(m, f, b_ref, spec.n_params() + 3)?;
     let none = [None; MAX_COVARIATES];
-    let (basis, model, mut p, mut last, mut stages, center, order0) =
+    // A static fit's last stage forms the sums of the RMS figures and of
+    // the standard errors asked for in its own passes.
+    let np = spec.n_params() + 3;
+    let method = se.map(|(method, time_series)| resolved(method, time_series, m.len(), np));
+    let want = covariates.is_empty().then(|| Want {
+        f,
+        all: false,
+        probe: false,
+        hac: (method == Some(SeMethod::Hac)).then(|| uncertainty::hac_runs(m.len())),
+        blocks: (method == Some(SeMethod::Jackknife))
+            .then(|| uncertainty::jackknife_blocks(m.len(), np)),
+    });
+    let (basis, model, mut p, mut last, mut stages, center, order0, fused) =
         if options.warm_start && m.len() > WARM_START_ABOVE {
             let idx: Vec<usize> = subsample_indices(m.len(), WARM_START_SAMPLES).collect();
             let sm: Vec<[f64; 3]> = idx.iter().map(|&i| m[i]).collect();
@@ -1081,7 +1740,7 @@ pub(crate) fn fit_vector_se(
                 center,
                 order0,
                 ..
-            } = continuation(&sm, &sb, spec, &options.lm)?;
+            } = continuation(&sm, &sb, spec, &options.lm, None)?;
             let lm = LmOptions {
                 initial_damping: options.lm.initial_damping.min(WARM_DAMPING),
                 trial_normal_equations: true,
@@ -1094,14 +1753,17 @@ pub(crate) fn fit_vector_se(
                 b_ref,
                 covariates: none,
             };
-            let (last, st) = stage(&problem, &p, &lm, format!("vector:{spec}"));
+            let (last, st, fused) = stage(&problem, &p, &lm, format!("vector:{spec}"), want);
             let mut stages = stages;
             stages.push(st);
             let p = last.params.clone();
-            (basis, model, p, last, stages, center, order0)
+            (basis, model, p, last, stages, center, order0, fused)
         } else {
-            let c = continuation(m, b_ref, spec, &options.lm)?;
-            (c.basis, c.model, c.p, c.last, c.stages, c.center, c.order0)
+            let c = continuation(m, b_ref, spec, &options.lm, want)?;
+            let fused = c.fused;
+            (
+                c.basis, c.model, c.p, c.last, c.stages, c.center, c.order0, fused,
+            )
         };
     let static_rms = stages.last().expect("stages").rms;
     let mut drift = DriftModel::new(model, &[])?;
@@ -1142,11 +1804,12 @@ pub(crate) fn fit_vector_se(
                 b_ref,
                 covariates: columns,
             };
-            let (report, st) = stage(
+            let (report, st, _) = stage(
                 &problem,
                 &q,
                 &options.lm,
                 format!("vector:{stage_spec}+{suffix}"),
+                None,
             );
             stages.push(st);
             q = report.params.clone();
@@ -1173,16 +1836,28 @@ pub(crate) fn fit_vector_se(
         g[a * n + a] = 180.0 / std::f64::consts::PI;
     }
     let cov = covariance_of(&g, &last, 3 * m.len());
+    // The sums of the last pass, when it was at `p` (a static fit's).
+    let mut fused = fused.filter(|fused| fused.p == p);
+    let figures = fused.as_ref().map(|fused| fused.figures);
+    let first = fused.as_mut().and_then(|fused| fused.first.take());
+    let with_fused = fused.map(|fused| WithFused {
+        problem: &problem,
+        fused,
+    });
+    let scores: &dyn Scores = match &with_fused {
+        Some(view) => view,
+        None => &problem,
+    };
     // The reported covariance: `se`'s method, the iid one beside it.
     let mut se_summary = None;
     let mut iid_angle_se = None;
     let cov = match (cov, se) {
         (Some((iid_se, iid_flat, vif)), Some((method, time_series))) => {
             let (reported, mut summary) = uncertainty::dependent(
-                &problem,
+                scores,
                 &p,
                 &g,
-                (Some(&last.normal.jtj), None),
+                (Some(&last.normal.jtj), first),
                 (&iid_se, &iid_flat),
                 method,
                 time_series,
@@ -1229,16 +1904,16 @@ pub(crate) fn fit_vector_se(
             "the vector fit did not give usable parameters: {e}"
         ))
     })?;
-    let sums = problem.figures(&p, f);
+    let after = figures.unwrap_or_else(|| problem.figures(&p, f));
     let dof = (m.len() - 1) as f64;
     let rms = |s: f64| (s / dof).sqrt();
     let figures = VectorRms {
-        rms_vector_before: rms(sums[0] + sums[1] + sums[2]),
-        rms_vector_after: rms(sums[4] + sums[5] + sums[6]),
-        rms_components_before: [0, 1, 2].map(|a| rms(sums[a])),
-        rms_components_after: [0, 1, 2].map(|a| rms(sums[4 + a])),
-        rms_scalar_before: rms(sums[3]),
-        rms_scalar_after: rms(sums[7]),
+        rms_vector_before: rms(before[0] + before[1] + before[2]),
+        rms_vector_after: rms(after[0] + after[1] + after[2]),
+        rms_components_before: [0, 1, 2].map(|a| rms(before[a])),
+        rms_components_after: [0, 1, 2].map(|a| rms(after[a])),
+        rms_scalar_before: rms(before[3]),
+        rms_scalar_after: rms(after[3]),
     };
     let angles = [p[nd], p[nd + 1], p[nd + 2]].map(f64::to_degrees);
     let (std_errors, covariance, angle_se) = match &cov {
@@ -1296,10 +1971,9 @@ mod tests {
     use crate::model::covariate::{CovariateBasis, CovariateKind, CovariateSpec, DriftTerms};
     use crate::sim::simulate::{mag3300_params, record_coil, CoilOptions, CoilRecording};
 
-    /// The lane form of the moment features gives each lane the bits of the
-    /// one-sample form, and the moment normal equations (two lane groups
-    /// per update, a partial group at each chunk's end) those of one group
-    /// at a time through `lane_normal`, for every static structure.
+    /// The moment normal equations (two lane groups per update, a partial
+    /// group at each chunk's end) give the bits of one sample's features at
+    /// a time through `lane_normal`, for every static structure.
     #[test]
     fn moment_lanes_match_the_one_sample_features() {
         let run = record_coil(&mag3300_params(), &CoilOptions::default(), 5).unwrap();
@@ -1324,30 +1998,6 @@ mod tests {
                 ($($k:literal)*) => {
                     match moments.l + 3 {
                         $($k => {
-                            for at in (0..40).step_by(LANES) {
-                                let mut t = [[0.0; LANES]; 3];
-                                let mut target = [[0.0; LANES]; 3];
-                                for l in 0..LANES {
-                                    let tl = base.to_basis(run.m[at + l]);
-                                    let bl = rotate_back(&rot, run.b_ref[at + l]).map(|v| v * inv_fs);
-                                    for a in 0..3 {
-                                        t[a][l] = tl[a];
-                                        target[a][l] = bl[a];
-                                    }
-                                }
-                                let mut phi = [[0.0; LANES]; $k];
-                                let r = moments.features_lanes::<$k>(&t, &target, &mut phi);
-                                for l in 0..LANES {
-                                    let (one, rl) = moments.features::<$k>(
-                                        [t[0][l], t[1][l], t[2][l]],
-                                        [target[0][l], target[1][l], target[2][l]],
-                                    );
-                                    assert_eq!(r[l].to_bits(), rl.to_bits(), "{spec}");
-                                    for j in 0..$k {
-                                        assert_eq!(phi[j][l].to_bits(), one[j].to_bits(), "{spec} {j}");
-                                    }
-                                }
-                            }
                             // 2 chunks, the last one ending in a partial group.
                             let n = crate::numeric::accumulate::CHUNK + 4 * LANES + 3;
                             let m: Vec<[f64; 3]> = (0..n).map(|k| run.m[k % run.m.len()]).collect();
@@ -1359,7 +2009,7 @@ mod tests {
                                 b_ref: &b_ref,
                                 covariates: [None; MAX_COVARIATES],
                             };
-                            let fast = problem.moment_gram::<$k>(&moments, &rot, inv_fs);
+                            let fast = problem.moment_gram::<$k, ()>(&moments, &rot, inv_fs, &()).0;
                             let slow = crate::numeric::accumulate::lane_normal::<_, $k, _>(&m, |k, x| {
                                 let target = rotate_back(&rot, b_ref[k]).map(|v| v * inv_fs);
                                 let (phi, r) = moments.features::<$k>(base.to_basis(*x), target);
@@ -1748,6 +2398,178 @@ mod tests {
             x.se_data,
             xi.se_data
         );
+    }
+
+    /// The sums a last-stage pass forms beside its normal equations
+    /// ([`VectorProblem::moment_pass`], read through [`WithFused`]) are
+    /// those of the separate passes: the same normal equations bit for
+    /// bit; the HAC block sums of the first pass (blocks of 8, the first 4
+    /// samples of each) and of all samples, the jackknife's block normal
+    /// equations (20 blocks, several inside each chunk) and the RMS
+    /// figures' sums to rounding; and so the HAC and jackknife covariances
+    /// too. A fit's last stage keeps the sums of its optimum.
+    #[test]
+    fn last_pass_sums_match_the_separate_passes() {
+        let run = ar1_coil(300, 0.9, 5);
+        let n = run.len();
+        let frame = ["bx", "by", "bz"].map(String::from);
+        let reference = VectorReference {
+            values: run.b_ref.clone(),
+            columns: frame,
+        };
+        let view = SampleView {
+            reference: Some(&reference),
+            ..SampleView::new(&run.m, &run.f)
+        };
+        for spec in [ModelSpec::LINEAR, "poly3".parse().unwrap()] {
+            let fit = fit_vector(view, &[], &FitOptions::new(spec)).unwrap();
+            let model = DriftModel::new(
+                BasisModel {
+                    spec,
+                    basis: fit.report.basis,
+                },
+                &[],
+            )
+            .unwrap();
+            let mut p = fit.report.internal.clone();
+            p.extend(fit.summary.alignment.angles_deg.map(f64::to_radians));
+            let problem = VectorProblem {
+                model,
+                m: &run.m,
+                b_ref: &run.b_ref,
+                covariates: [None; MAX_COVARIATES],
+            };
+            let (bt, g) = ((8, 4), 20);
+            let want = Want {
+                f: &run.f,
+                hac: Some(bt),
+                all: true,
+                probe: false,
+                blocks: Some(g),
+            };
+            let (ne, sums) = problem.moment_pass(&p, Some(&want));
+            assert_eq!(ne, problem.normal_equations(&p), "{spec}");
+            // Within `tol` of the largest value of the same column (rows of
+            // `width` values). The residuals are differences of values of
+            // order 1 (here of order 1e-4), so the scores from the features
+            // and from the explicit Jacobian differ by about 1e-12 of
+            // theirs per sample, more for poly3's high powers.
+            let columns = |a: &[f64], b: &[f64], width: usize, tol: f64, what: &str| {
+                assert_eq!(a.len(), b.len(), "{spec} {what}");
+                let mut scale = vec![0.0f64; width];
+                for (i, v) in b.iter().enumerate() {
+                    scale[i % width] = scale[i % width].max(v.abs());
+                }
+                let mut worst = 0.0f64;
+                for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                    let s = scale[i % width];
+                    assert!((x - y).abs() <= tol * s, "{spec} {what} {i}: {x} vs {y}");
+                    if s > 0.0 {
+                        worst = worst.max((x - y).abs() / s);
+                    }
+                }
+                eprintln!("{spec} {what}: within {worst:.1e} of the column's largest value");
+            };
+            let close = |a: &[f64], b: &[f64], tol: f64, what: &str| columns(a, b, 1, tol, what);
+            let np = p.len();
+            let after = problem.figures(&p, &run.f);
+            close(&sums.figures, &after, 1e-13, "figures");
+            let mut fused = Fused::new(&problem, &want, p.clone(), sums);
+            let first = fused.first.take().expect("first pass");
+            let separate = uncertainty::score_pass(&problem, &p, bt.0, bt.1);
+            columns(&first.flat(), &separate.flat(), np, 1e-10, "first pass");
+            assert_eq!((first.start, first.end, first.base), (0, n, 0));
+            close(
+                &[first.sq, first.lag],
+                &[separate.sq, separate.lag],
+                1e-12,
+                "lag",
+            );
+            for a in 0..3 {
+                close(
+                    &[first.first[a], first.last[a]],
+                    &[separate.first[a], separate.last[a]],
+                    1e-10,
+                    "ends",
+                );
+            }
+            let with = WithFused {
+                problem: &problem,
+                fused,
+            };
+            for start in (0..n).step_by(CHUNK) {
+                let end = (start + CHUNK).min(n);
+                let all = with.score_blocks(&p, start, end, (8, 8));
+                let separate = problem.score_blocks(&p, start, end, (8, 8));
+                columns(&all.flat(), &separate.flat(), np, 1e-10, "all samples");
+                assert!(
+                    with.fused.all.lock().unwrap()[start / CHUNK].is_none(),
+                    "read once"
+                );
+            }
+            assert_eq!(with.fused.blocks.len(), g);
+            for b in 0..g {
+                let (s, e) = (b * n / g, (b + 1) * n / g);
+                let (fused, separate) = (
+                    with.block_normal_equations(&p, s, e),
+                    problem.block_normal_equations(&p, s, e),
+                );
+                // Entry (i, j) within `tol √(B_ii B_jj)`; `b_i` within
+                // `tol √(B_ii N_b)`, the scale of the moments it is formed
+                // from (features and targets of order 1).
+                let d = |i: usize| separate.jtj[i * np + i].sqrt();
+                for i in 0..np {
+                    for j in 0..np {
+                        let (x, y) = (fused.jtj[i * np + j], separate.jtj[i * np + j]);
+                        assert!(
+                            (x - y).abs() <= 1e-12 * d(i) * d(j),
+                            "{spec} block {b} jtj {i} {j}: {x} vs {y}"
+                        );
+                    }
+                    let (x, y) = (fused.jtr[i], separate.jtr[i]);
+                    let scale = d(i) * (separate.count as f64).sqrt();
+                    assert!(
+                        (x - y).abs() <= 1e-12 * scale,
+                        "{spec} block {b} jtr {i}: {x} vs {y}"
+                    );
+                }
+                assert_eq!(fused.count, separate.count);
+            }
+            let cov = |c: nalgebra::DMatrix<f64>| c.iter().copied().collect::<Vec<f64>>();
+            let jk = uncertainty::jackknife_internal(&with, &p, g).unwrap();
+            close(
+                &cov(jk),
+                &cov(uncertainty::jackknife_internal(&problem, &p, g).unwrap()),
+                1e-8,
+                "jackknife",
+            );
+
+            // A fit's last stage (here the continuation's, N < WARM_START_ABOVE)
+            // keeps the sums at its optimum (its first pass only probes), and
+            // the sandwich from them is that of its own pass.
+            let lm = LmOptions::default();
+            let want = Want {
+                hac: Some(uncertainty::hac_runs(n)),
+                ..want
+            };
+            let p0: Vec<f64> = p.iter().map(|v| v * (1.0 + 1e-4)).collect();
+            let (report, _, fused) = stage(&problem, &p0, &lm, "last".into(), Some(want));
+            let mut fused = fused.expect("the sums of the optimum");
+            let q = report.params.clone();
+            assert_eq!(fused.p, q);
+            assert_eq!(fused.blocks.len(), g);
+            let first = fused.first.take().expect("the HAC sums");
+            let with = WithFused {
+                problem: &problem,
+                fused,
+            };
+            let jtj = Some(&report.normal.jtj[..]);
+            let (hac, lags, rho) = uncertainty::hac_internal(&with, &q, jtj, Some(first)).unwrap();
+            let (hac0, lags0, rho0) = uncertainty::hac_internal(&problem, &q, jtj, None).unwrap();
+            assert_eq!(lags, lags0);
+            assert!((rho - rho0).abs() <= 1e-12, "{rho} vs {rho0}");
+            close(&cov(hac), &cov(hac0), 1e-9, "hac");
+        }
     }
 
     /// The start recovers a linear sensor and the misalignment closely
