@@ -1723,7 +1723,13 @@ pub(crate) fn fit_vector_se(
         f,
         all: false,
         probe: false,
-        hac: (method == Some(SeMethod::Hac)).then(|| uncertainty::hac_runs(m.len())),
+        // The HAC sums only on a long log (blocks of more samples than
+        // the first pass takes): with blocks of 1–2 samples their feature
+        // form (3 L values a block, mapped to the scores at the end) costs
+        // more than the sandwich's own pass.
+        hac: (method == Some(SeMethod::Hac))
+            .then(|| uncertainty::hac_runs(m.len()))
+            .filter(|(block, take)| take < block),
         blocks: (method == Some(SeMethod::Jackknife))
             .then(|| uncertainty::jackknife_blocks(m.len(), np)),
     });
