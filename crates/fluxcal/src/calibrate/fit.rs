@@ -1010,17 +1010,25 @@ fn refine_lm(options: &FitOptions) -> LmOptions {
 /// vector, Huber's weights computed inside each pass from the residuals at
 /// the current parameters with threshold `weighing.huber`): one LM stage
 /// of the Huber cost `Σρ` (least squares without a threshold) from `prev`.
-/// Each normal-equations pass is one reweighting, so a Huber fit at a
-/// fixed robust scale takes the passes of one refinement instead of a
-/// refinement per reweighting. The covariance is that of the weighted
-/// least-squares problem at the optimum (`σ² = Σwr²/(N − P)` with the
-/// weights there, one cost pass), as for a refinement under those weights.
+/// With a threshold the passes take Newton steps (`weighing.newton`, see
+/// [`Weighing`]), so a Huber fit at a fixed robust scale takes the two or
+/// three passes of one refinement instead of a refinement per
+/// reweighting; the report then has no covariance (Newton's normal matrix
+/// is not the covariance's): [`weighed_figures`] makes it at the final
+/// optimum. Without a threshold (0/1 weights, a fold) the report is that
+/// of [`refine`] under those weights, to the same bits.
 pub(crate) fn refine_weighed(
     (m, f): (&[[f64; 3]], &[f64]),
     prev: &FitReport,
     options: &FitOptions,
     weighing: Weighing<'_>,
 ) -> Result<FitReport> {
+    use rayon::prelude::*;
+    let huber = weighing.huber.is_finite();
+    debug_assert_eq!(
+        huber, weighing.newton,
+        "Huber refinements take Newton steps"
+    );
     let model = BasisModel {
         spec: prev.model,
         basis: prev.basis,
@@ -1035,18 +1043,75 @@ pub(crate) fn refine_weighed(
         weighing,
     };
     let mut last = levenberg_marquardt(&problem, &prev.internal, &refine_lm(options));
-    let n = if weighing.huber.is_finite() {
-        let (ssr, n) = problem.weighted_ssr(&last.params);
-        last.cost = ssr;
-        n
-    } else {
-        // 0/1 weights: the LM cost is already Σwr² (the same bits as
-        // `refine` under those weights).
-        weighing
-            .mask
-            .map_or(m.len(), |k| k.iter().filter(|&&x| x).count())
+    if huber && last.termination == Termination::StepBelowStdError && last.iterations > 0 {
+        // The Newton step LM stopped on is the remaining distance to the
+        // optimum (not a fraction of it, as a reweighting step): taken, it
+        // leaves about its square. Not when LM stopped at the start: that
+        // point is already within `se_tol`, and a refinement that leaves
+        // its start unmoved ends the reweighting without a further pass.
+        if let Some(step) = crate::solve::lm::gauss_newton_step(&last.normal) {
+            for (p, d) in last.params.iter_mut().zip(step) {
+                *p += d;
+            }
+        }
+    }
+    let n = weighing
+        .mask
+        .map_or(m.len(), |k| k.par_iter().filter(|&&x| x).count());
+    let mut report = refined(m, prev, model, last, n)?;
+    if huber {
+        report.std_errors = None;
+        report.covariance = None;
+        report.jtj = None;
+    }
+    Ok(report)
+}
+
+/// The figures of `report` (a Huber fit's optimum, found by
+/// [`refine_weighed`] with Newton steps) as the weighted least-squares
+/// problem under `weighing`'s reweighting weights at that optimum gives
+/// them: the covariance `σ² (JᵀWJ)⁻¹` with `σ² = Σwr²/(N − P)` over the
+/// rows of weight above 0, and its RMS (and its last stage's) from the
+/// same `Σwr²`. One normal-equations pass.
+pub(crate) fn weighed_figures(
+    (m, f): (&[[f64; 3]], &[f64]),
+    report: &mut FitReport,
+    weighing: Weighing<'_>,
+) {
+    debug_assert!(!weighing.newton);
+    let model = BasisModel {
+        spec: report.model,
+        basis: report.basis,
     };
-    refined(m, prev, model, last, n)
+    let problem = WeighedProblem {
+        base: ScalarProblem {
+            model,
+            m,
+            f,
+            weights: None,
+        },
+        weighing,
+    };
+    let (mut normal, ssr, n) = problem.weighted_normal(&report.internal);
+    normal.symmetrize();
+    let last = LmReport {
+        params: report.internal.clone(),
+        termination: report.termination,
+        iterations: 0,
+        cost: ssr,
+        normal,
+    };
+    let (std_errors, covariance) = covariance(&model, &last, n).unzip();
+    let rms = model.basis.f_scale * (ssr / (n.max(2) - 1) as f64).sqrt();
+    if let Some(stage) = report.stages.last_mut() {
+        stage.rms = rms;
+        stage.samples = n;
+    }
+    report.rms_after = rms;
+    report.n = n;
+    report.std_errors = std_errors;
+    report.covariance = covariance;
+    report.jtj = Some(last.normal.jtj);
 }
 
 /// The report of a refinement of `prev` ending at `last`, `n` rows used.

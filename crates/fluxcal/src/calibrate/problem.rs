@@ -58,12 +58,25 @@ pub struct ScalarProblem<'a> {
 /// `Σ w (r + Jδ)²` lies above it), and LM's accepted steps lower `Σρ`
 /// itself. The fixed point, `Σ ψ(r_k) ∂r_k/∂p = 0` with `ψ(r) = w r`, is the
 /// fixed point of reweighting between whole fits.
+///
+/// With `newton`, the normal matrix weighs each sample by `ρ''/2` instead:
+/// 1 within the threshold, 0 beyond (times the mask), while the gradient
+/// stays `Σ ψ(r_k) ∂r_k/∂p` (the samples beyond add `t sign(r_k) ∂r_k/∂p`).
+/// That is the Gauss–Newton model of `Σρ` itself (the Newton step of an
+/// M-estimator, Huber 1981 §7.8), so the steps converge quadratically
+/// once the set of samples beyond the threshold stops changing, where the
+/// reweighting steps converge linearly (about 7× per pass at `c = 1.345`
+/// under Gaussian noise); the fixed point is the same. The normal matrix
+/// of such a pass is not `JᵀWJ`: the covariance comes from a pass without
+/// `newton` at the optimum.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Weighing<'a> {
     /// Rows used (the others weigh 0); all when `None`.
     pub(crate) mask: Option<&'a [bool]>,
     /// Huber threshold in basis units; `f64::INFINITY` for least squares.
     pub(crate) huber: f64,
+    /// Newton's normal matrix (`ρ''` weights) instead of the reweighting's.
+    pub(crate) newton: bool,
 }
 
 /// A [`ScalarProblem`] with a [`Weighing`]: the robust fits' problem.
@@ -76,34 +89,67 @@ pub(crate) struct WeighedProblem<'a> {
 }
 
 impl WeighedProblem<'_> {
-    /// `Σ w r²` at `p` with the Huber weights at `p` (the cost of the
-    /// weighted least-squares problem whose optimum `p` is, for the
-    /// covariance `σ² = Σwr²/(N − P)`), and the number of used rows.
-    pub(crate) fn weighted_ssr(&self, p: &[f64]) -> (f64, usize) {
+    /// The normal equations `(JᵀWJ, JᵀWr)` at `p` with the Huber weights
+    /// at `p`, `Σ w r²` (the cost of the weighted least-squares problem
+    /// whose optimum `p` is, for the covariance `σ² = Σwr²/(N − P)`) and
+    /// the number of rows of weight above 0: one pass.
+    pub(crate) fn weighted_normal(&self, p: &[f64]) -> (NormalEquations, f64, usize) {
         let prep = self.base.model.prepare(p);
-        let w = &self.weighing;
-        chunked(
-            self.base.m,
-            || (0.0, 0),
-            |acc, start, chunk| {
-                let mut at = 0;
-                while at < chunk.len() {
-                    let (readings, used) = group(chunk, at);
-                    let t = self.base.model.to_basis_lanes(&readings);
-                    let mag = prep.magnitude_lanes::<0>(&t, None);
-                    let (r, wt, _) = self.base.residual_lanes::<true>(start + at, &mag, used, w);
-                    for l in 0..used {
-                        acc.0 += wt[l] * r[l] * r[l];
-                        acc.1 += usize::from(wt[l] > 0.0);
-                    }
-                    at += LANES;
-                }
-            },
-            |a, b| {
-                a.0 += b.0;
-                a.1 += b.1;
-            },
-        )
+        let (ne, (ssr, n)) = by_param_count!(prep.n_params(), K => {
+            self.base
+                .normal_equations_fixed::<K, true, WeightedSsr>(&prep, &self.weighing, (1, 1))
+        });
+        (ne, ssr, n)
+    }
+}
+
+/// `Σ w r²` and the number of samples of weight above 0 of the groups of
+/// a pass ([`WeighedProblem::weighted_normal`]).
+#[derive(Default)]
+pub(crate) struct WeightedSsr {
+    ssr: Lanes,
+    used: usize,
+}
+
+impl<const P: usize> GroupSink<P> for WeightedSsr {
+    type Out = (f64, usize);
+    #[inline(always)]
+    fn span(_: usize, _: usize, _: usize, _: (usize, usize)) -> Self {
+        WeightedSsr::default()
+    }
+    #[inline(always)]
+    fn add(&mut self, _: usize, _: &[Lanes; P], r: &Lanes, w: &Lanes, used: usize) {
+        for l in 0..LANES {
+            self.ssr[l] += w[l] * r[l] * r[l];
+        }
+        self.used += w[..used].iter().filter(|&&x| x > 0.0).count();
+    }
+    #[inline(always)]
+    fn finish(self) -> Self::Out {
+        (self.ssr.iter().fold(0.0, |s, v| s + v), self.used)
+    }
+    #[inline(always)]
+    fn join(total: &mut Self::Out, part: Self::Out, _: usize, _: (usize, usize)) {
+        total.0 += part.0;
+        total.1 += part.1;
+    }
+}
+
+/// Per-lane sums of a Huber pass beside its normal equations: `ρ − w r²`
+/// and, for a Newton pass ([`Weighing::newton`]), the gradient `Σ ψ(r)
+/// ∂r/∂p` of the samples beyond the threshold (normal-matrix weight 0).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct HuberLanes<const P: usize> {
+    rho: Lanes,
+    grad: [Lanes; P],
+}
+
+impl<const P: usize> Default for HuberLanes<P> {
+    fn default() -> Self {
+        HuberLanes {
+            rho: [0.0; LANES],
+            grad: [[0.0; LANES]; P],
+        }
     }
 }
 
@@ -111,6 +157,7 @@ impl WeighedProblem<'_> {
 const PLAIN: Weighing<'static> = Weighing {
     mask: None,
     huber: f64::INFINITY,
+    newton: false,
 };
 
 /// Rows per block of [`ScalarProblem::fold_residuals`].
@@ -131,27 +178,41 @@ impl ScalarProblem<'_> {
     ) -> T {
         use rayon::prelude::*;
         let prep = self.model.prepare(p);
-        let fs = self.model.basis.f_scale;
         self.m
             .par_chunks(RESIDUAL_BLOCK)
             .enumerate()
             .fold(&init, |mut acc, (b, chunk)| {
                 let start = b * RESIDUAL_BLOCK;
                 let mut r = [0.0; RESIDUAL_BLOCK];
-                let mut at = 0;
-                while at < chunk.len() {
-                    let (readings, used) = group(chunk, at);
-                    let t = self.model.to_basis_lanes(&readings);
-                    let mag = prep.magnitude_lanes::<0>(&t, None);
-                    for l in 0..used {
-                        r[at + l] = mag[l] * fs - self.f[start + at + l];
-                    }
-                    at += LANES;
-                }
+                self.residuals_into(&prep, start, chunk, &mut r[..chunk.len()]);
                 k(&mut acc, start, &r[..chunk.len()]);
                 acc
             })
             .reduce(&init, &merge)
+    }
+
+    /// The residuals `|B| - F` (reference units) under `prep` of the rows
+    /// `chunk` (from index `start` on) into `out`, by the lane kernel of
+    /// the cost pass.
+    #[inline]
+    pub(crate) fn residuals_into(
+        &self,
+        prep: &Prepared,
+        start: usize,
+        chunk: &[[f64; 3]],
+        out: &mut [f64],
+    ) {
+        let fs = self.model.basis.f_scale;
+        let mut at = 0;
+        while at < chunk.len() {
+            let (readings, used) = group(chunk, at);
+            let t = self.model.to_basis_lanes(&readings);
+            let mag = prep.magnitude_lanes::<0>(&t, None);
+            for l in 0..used {
+                out[at + l] = mag[l] * fs - self.f[start + at + l];
+            }
+            at += LANES;
+        }
     }
 
     /// Residuals in input units at internal parameters `p` (`|B| - F`).
@@ -199,7 +260,13 @@ impl ScalarProblem<'_> {
                 *ne = acc.reduce(n);
                 if H {
                     // Huber's cost beyond the threshold: ρ − w r².
-                    ne.ssr += extra.iter().fold(0.0, |s, v| s + v);
+                    ne.ssr += extra.rho.iter().fold(0.0, |s, v| s + v);
+                    if wt.newton {
+                        // The gradient of the samples beyond it.
+                        for (j, g) in extra.grad.iter().take(n).enumerate() {
+                            ne.jtr[j] += g.iter().fold(0.0, |s, v| s + v);
+                        }
+                    }
                 }
                 *out = sink.finish();
             },
@@ -243,7 +310,7 @@ impl ScalarProblem<'_> {
     }
 
     /// The sums of one chunk (samples from index `start` on); each group
-    /// of samples also goes to `sink`.
+    /// of samples also goes to `sink` (with the normal-matrix weights).
     #[inline(always)]
     fn normal_chunk<const P: usize, const AVX: bool, const H: bool, S: GroupSink<P>>(
         &self,
@@ -252,9 +319,9 @@ impl ScalarProblem<'_> {
         chunk: &[[f64; 3]],
         wt: &Weighing,
         sink: &mut S,
-    ) -> (LaneNormal<P>, Lanes) {
+    ) -> (LaneNormal<P>, HuberLanes<P>) {
         let mut acc = LaneNormal::<P>::default();
-        let mut extra = [0.0; LANES];
+        let mut extra = HuberLanes::<P>::default();
         // With AVX, two groups per update (`add2_avx`): the same bits.
         let step = if AVX { 2 * LANES } else { LANES };
         let mut ga = [[0.0; LANES]; P];
@@ -303,7 +370,8 @@ impl ScalarProblem<'_> {
     /// The gradients (into `g`), residuals and weights of the group of
     /// samples from `chunk[at]` on, with zeros in the lanes past the
     /// chunk's end, and how many lanes are samples; with `H`, Huber's
-    /// `ρ − w r²` added to `extra`.
+    /// `ρ − w r²` and (with `wt.newton`) the gradient of the samples beyond
+    /// the threshold added to `extra`.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn gradient_lanes<const P: usize, const H: bool>(
@@ -314,21 +382,28 @@ impl ScalarProblem<'_> {
         at: usize,
         g: &mut [[f64; LANES]; P],
         wt: &Weighing,
-        extra: &mut Lanes,
+        extra: &mut HuberLanes<P>,
     ) -> (Lanes, Lanes, usize) {
         let (readings, used) = group(chunk, at);
         let t = self.model.to_basis_lanes(&readings);
         let mag = prep.magnitude_lanes(&t, Some(g));
-        let (r, w, x) = self.residual_lanes::<H>(start + at, &mag, used, wt);
+        let (r, w, x, q) = self.residual_lanes::<H>(start + at, &mag, used, wt);
         if H {
             for l in 0..LANES {
-                extra[l] += x[l];
+                extra.rho[l] += x[l];
             }
         }
         if used < LANES {
             // Unused lanes add exact zeros.
             for gj in g.iter_mut() {
                 gj[used..].fill(0.0);
+            }
+        }
+        if H && wt.newton {
+            for (acc, gj) in extra.grad.iter_mut().zip(g.iter()) {
+                for l in 0..LANES {
+                    acc[l] += gj[l] * q[l];
+                }
             }
         }
         (r, w, used)
@@ -350,7 +425,7 @@ impl ScalarProblem<'_> {
         chunk: &[[f64; 3]],
         wt: &Weighing,
         sink: &mut S,
-    ) -> (LaneNormal<P>, Lanes) {
+    ) -> (LaneNormal<P>, HuberLanes<P>) {
         self.normal_chunk::<P, true, H, S>(prep, start, chunk, wt, sink)
     }
 
@@ -370,7 +445,7 @@ impl ScalarProblem<'_> {
             let (readings, used) = group(chunk, at);
             let t = self.model.to_basis_lanes(&readings);
             let mag = prep.magnitude_lanes::<0>(&t, None);
-            let (r, w, x) = self.residual_lanes::<H>(start + at, &mag, used, wt);
+            let (r, w, x, _) = self.residual_lanes::<H>(start + at, &mag, used, wt);
             for l in 0..LANES {
                 sums[l] += w[l] * r[l] * r[l];
                 if H {
@@ -401,7 +476,9 @@ impl ScalarProblem<'_> {
 
     /// Residuals `|B'| - F_k / f_scale` and weights of the samples from `k`
     /// on, with zeros in the lanes past `used`; with `H`, the weights of
-    /// `wt` (mask, Huber) and Huber's `ρ − w r²` per lane.
+    /// `wt` (mask, Huber), Huber's `ρ − w r²` per lane and, with
+    /// `wt.newton`, the gradient weight `ψ(r) − w r` of the lanes beyond
+    /// the threshold (whose normal-matrix weight `w` is then 0).
     #[inline(always)]
     fn residual_lanes<const H: bool>(
         &self,
@@ -409,11 +486,12 @@ impl ScalarProblem<'_> {
         mag: &Lanes,
         used: usize,
         wt: &Weighing,
-    ) -> (Lanes, Lanes, Lanes) {
+    ) -> (Lanes, Lanes, Lanes, Lanes) {
         let inv_fs = 1.0 / self.model.basis.f_scale;
         let mut r = [0.0; LANES];
         let mut w = [0.0; LANES];
         let mut extra = [0.0; LANES];
+        let mut q = [0.0; LANES];
         for l in 0..used {
             r[l] = mag[l] - self.f[k + l] * inv_fs;
             w[l] = self.weights.map_or(1.0, |w| w[k + l]);
@@ -426,12 +504,18 @@ impl ScalarProblem<'_> {
                 let a = r[l].abs();
                 let t = wt.huber;
                 if a > t {
-                    extra[l] = w[l] * (t * a - t * t);
-                    w[l] *= t / a;
+                    if wt.newton {
+                        extra[l] = w[l] * (2.0 * t * a - t * t);
+                        q[l] = w[l] * t.copysign(r[l]);
+                        w[l] = 0.0;
+                    } else {
+                        extra[l] = w[l] * (t * a - t * t);
+                        w[l] *= t / a;
+                    }
                 }
             }
         }
-        (r, w, extra)
+        (r, w, extra, q)
     }
 }
 
@@ -1235,7 +1319,7 @@ impl ScalarProblem<'_> {
     ) -> ScoreBlocks {
         let mut acc = BlockSums::<P>::span(prep.n_params(), start, end, bt);
         let mut g = [[0.0; LANES]; P];
-        let mut extra = [0.0; LANES];
+        let mut extra = HuberLanes::<P>::default();
         let chunk = &self.m[..end];
         let mut at = 0;
         for (s, e) in runs(start, end, bt) {

@@ -28,8 +28,11 @@
 //! copy of them (a pilot sample brackets it, one pass collects the values
 //! in the bracket). For a static fit the Huber weights are not even
 //! stored: each pass of the refinement computes them from the residuals
-//! at the current parameters, so one refinement per robust scale replaces
-//! one refinement per reweighting; rejection happens inside the same loop
+//! at the current parameters, and takes a Newton step of the Huber cost
+//! (normal matrix weighted by `ρ''`, see `Weighing`), so one refinement
+//! of two or three passes per robust scale replaces a refinement per
+//! reweighting, and one pass at the optimum gives the covariance of the
+//! reweighted problem there; rejection happens inside the same loop
 //! (the pass that finds the scale also finds the rows whose rejection
 //! changes), so a rejection round costs no refinement of its own, and one
 //! last pass gives the summary's sums and lists. The fixed point is the same as that of the exact
@@ -37,8 +40,8 @@
 //! ellipsoid; a test checks the two agree.
 
 use crate::calibrate::fit::{
-    drift_model, fit_drift, fit_weighted, refine, refine_weighed, CovariateInput, FitOptions,
-    FitReport, Weighing, WARM_START_ABOVE,
+    drift_model, fit_drift, fit_weighted, refine, refine_weighed, weighed_figures, CovariateInput,
+    FitOptions, FitReport, Weighing, WARM_START_ABOVE,
 };
 use crate::calibrate::problem::{ScalarProblem, RESIDUAL_BLOCK};
 use crate::error::{Error, Result};
@@ -490,6 +493,14 @@ fn huber_weight(r: f64, s: f64, c: f64) -> f64 {
     }
 }
 
+/// Largest change of any weight between two reweightings at which [`irls`]
+/// stops. IRLS converges linearly, so the fit is left about this far
+/// from its fixed point in relative terms; at 1e-4 the exact path of a
+/// Huber fit with rejection stopped 3e-5 standard errors from the optimum
+/// the at-scale path (Newton steps) reaches, at 1e-6 1e-6 (45 011
+/// samples, poly3), for a few more fits of a small table.
+const EXACT_WEIGHT_TOL: f64 = 1e-6;
+
 /// Huber IRLS (or a plain fit when `huber` is off) on one sample set;
 /// returns the fit, the final weights and the number of fits.
 fn irls(
@@ -522,7 +533,7 @@ fn irls(
         weights = new;
         report = fit_weighted(m, f, Some(&weights), options)?;
         fits += 1;
-        if change < 1e-4 {
+        if change < EXACT_WEIGHT_TOL {
             break;
         }
     }
@@ -1120,7 +1131,7 @@ pub(crate) fn fit_masked(
     let static_rms = start.drift.as_ref().map(|d| d.static_rms);
     let (mut report, fits, exact, scale) = if fitter.covariates.is_empty() {
         let (report, fits, huber_scale, scale) =
-            reweigh_static(fitter, start, &mut kept, allowed, robust)?;
+            reweigh_static(fitter, start, &mut kept, allowed, robust, summarize)?;
         // The weights of the last fit's passes: Huber's at its optimum
         // under the scale it was fitted with, 0 off the kept rows; not
         // stored, computed from the residuals where needed.
@@ -1197,7 +1208,30 @@ fn final_pass(
     use crate::numeric::accumulate::CHUNK;
     let (m, f) = (fitter.m, fitter.f);
     let huber_weights = summarize && robust.huber;
+    // A static fit's residuals by the lane kernel, a chunk at a time.
+    let lanes = report.drift.is_none().then(|| {
+        let problem = ScalarProblem {
+            model: BasisModel {
+                spec: report.model,
+                basis: report.basis,
+            },
+            m,
+            f,
+            weights: None,
+        };
+        let prep = problem.model.prepare(&report.internal);
+        (problem, prep)
+    });
     fitter.with_residuals(report, |res| {
+        // The residuals of rows `start..start + out.len()`.
+        let fill = |start: usize, chunk: &[[f64; 3]], out: &mut [f64]| match &lanes {
+            Some((problem, prep)) => problem.residuals_into(prep, start, chunk, out),
+            None => {
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = res(start + j);
+                }
+            }
+        };
         let flag = |i: usize, residual: f64, weight: f64| Flagged {
             index: i,
             line: lines.and_then(|l| l.get(i).copied()),
@@ -1210,10 +1244,13 @@ fn final_pass(
         let rows =
             |start: usize, chunk: &[[f64; 3]], mut w: Option<&mut [f32]>, flags: &mut Flags| {
                 let mut acc = (0.0, 0.0);
+                let mut buf = [0.0; CHUNK];
+                let res = &mut buf[..chunk.len()];
+                fill(start, chunk, res);
                 for (j, x) in chunk.iter().enumerate() {
                     let i = start + j;
                     if kept[i] {
-                        let r = res(i);
+                        let r = res[j];
                         let raw = crate::model::norm(*x) - f[i];
                         acc.0 += r * r;
                         acc.1 += raw * raw;
@@ -1227,7 +1264,7 @@ fn final_pass(
                             }
                         }
                     } else if summarize && admits(i) {
-                        let r = res(i);
+                        let r = res[j];
                         let wt = final_weight(exact, kept, i, &|| r);
                         flags.rejected.push(flag(i, r, wt), MAX_LISTED_REJECTED);
                     }
@@ -1302,10 +1339,12 @@ fn f32_down(w: f64) -> f32 {
 const SCALE_TOL: f64 = 1e-7;
 
 /// `se_tol` of the Huber refinements of [`reweigh_static`], which stop
-/// on it (not on the relative cost reduction): the remaining step, and
-/// so the distance to the Huber optimum, is below 5e-4 standard errors at
-/// any N (measured at 10^7: 1.7e-4 from a fit converged to 2e-5).
-const HUBER_SE_TOL: f64 = 5e-4;
+/// on it (not on the relative cost reduction): the remaining Newton step,
+/// and so the distance to the Huber optimum, is below 1e-4 standard
+/// errors at any N (and when LM took a step, that remaining step is taken
+/// too, see [`refine_weighed`]). Newton steps converge quadratically, so
+/// this costs a pass only rarely.
+const HUBER_SE_TOL: f64 = 1e-4;
 
 /// Huber reweighting and rejection of a static fit ([`fit_masked`]), one
 /// loop: at the current fit, one pass gives the robust scale `s` (the MAD
@@ -1313,7 +1352,8 @@ const HUBER_SE_TOL: f64 = 5e-4;
 /// state changes at `σ s` ([`Fitter::scale_and_flips`]); the new kept set
 /// is then refined, warm from the current fit, under the Huber cost with
 /// threshold `c s` ([`refine_weighed`], whose passes weigh each sample
-/// from its current residual) or by least squares without Huber. It stops
+/// from its current residual and take Newton steps) or by least squares
+/// without Huber. It stops
 /// when the kept set did not change and `s` moved by less than
 /// [`SCALE_TOL`] since the fit was made (without Huber: when the kept set
 /// did not change), or when a refinement left the parameters where they
@@ -1323,15 +1363,19 @@ const HUBER_SE_TOL: f64 = 5e-4;
 /// subset is stable): the kept rows are those within `σ s` at the fit,
 /// `s` their MAD and the fit the Huber optimum at `c s` on them; a
 /// rejection round costs no refinement of its own. No weight vector
-/// exists during the fit: the kept rows are a mask. Returns the fit, the
-/// fits run, the scale its Huber weights were computed with (`None`
-/// without them) and the robust scale at the final fit.
+/// exists during the fit: the kept rows are a mask. With `figures`, a
+/// Huber fit's covariance and RMS are then made at its optimum
+/// ([`weighed_figures`], one pass; a fold needs only the parameters).
+/// Returns the fit, the fits run, the scale its Huber weights were
+/// computed with (`None` without them) and the robust scale at the final
+/// fit.
 fn reweigh_static(
     fitter: &Fitter<'_>,
     start: FitReport,
     kept: &mut [bool],
     allowed: Option<&[bool]>,
     robust: &RobustOptions,
+    figures: bool,
 ) -> Result<(FitReport, usize, Option<f64>, f64)> {
     let admits = |i: usize| allowed.is_none_or(|a| a[i]);
     let reject = robust.reject_sigma.map(|sigma| Rejection {
@@ -1347,10 +1391,9 @@ fn reweigh_static(
         } else {
             1
         };
-    // Huber refinements stop on the step in standard errors alone: they
-    // converge linearly (about 7x per pass), and LM's relative-cost test
-    // (ftol 1e-12, a step of sqrt(1e-12 N) standard errors: 3e-3 at 10^7)
-    // would stop them that far from the optimum.
+    // Huber refinements stop on the step in standard errors alone: LM's
+    // relative-cost test (ftol 1e-12, a step of sqrt(1e-12 N) standard
+    // errors: 3e-3 at 10^7) would stop them that far from the optimum.
     let huber_options = FitOptions {
         lm: LmOptions {
             ftol: 0.0,
@@ -1364,7 +1407,7 @@ fn reweigh_static(
     // The scale the current fit's Huber weights use (`None`: a least
     // squares fit).
     let mut fitted_at: Option<f64> = None;
-    loop {
+    let (mut report, s) = loop {
         let (s, flips) = fitter.scale_and_flips(&report, kept, reject.as_ref())?;
         for &i in &flips {
             kept[i] = !kept[i];
@@ -1382,7 +1425,7 @@ fn reweigh_static(
             || !usable
             || fitted_at.is_some_and(|prev| (s - prev).abs() <= SCALE_TOL * prev);
         if (flips.is_empty() && settled) || fits > most {
-            return Ok((report, fits, fitted_at, s));
+            break (report, s);
         }
         let huber = robust.huber && usable;
         let weighing = Weighing {
@@ -1392,6 +1435,7 @@ fn reweigh_static(
             } else {
                 f64::INFINITY
             },
+            newton: huber,
         };
         let options = if huber {
             &huber_options
@@ -1407,9 +1451,20 @@ fn reweigh_static(
         }
         if unmoved && flips.is_empty() {
             // The same residuals over the same rows: the same `s`, no flip.
-            return Ok((report, fits, fitted_at, s));
+            break (report, s);
         }
+    };
+    if let (true, Some(at)) = (figures, fitted_at) {
+        // The Huber refinements took Newton steps: the covariance is made
+        // at the optimum under its reweighting weights.
+        let weighing = Weighing {
+            mask: Some(kept),
+            huber: robust.huber_c * at / report.basis.f_scale,
+            newton: false,
+        };
+        weighed_figures(data, &mut report, weighing);
     }
+    Ok((report, fits, fitted_at, s))
 }
 
 /// Huber reweighting and rejection with covariates: each reweighting a

@@ -507,6 +507,7 @@ fn fold_view_fit(
         let weighing = crate::calibrate::fit::Weighing {
             mask: Some(&mask),
             huber: f64::INFINITY,
+            newton: false,
         };
         crate::calibrate::fit::refine_weighed((fitter.m, fitter.f), full, fitter.options, weighing)?
     } else {

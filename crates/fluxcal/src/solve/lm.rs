@@ -200,13 +200,24 @@ pub struct LmReport {
 fn damped_step(ne: &NormalEquations, d: &[f64], lambda: f64) -> Option<Vec<f64>> {
     let n = ne.n;
     let a = DMatrix::from_fn(n, n, |i, j| {
-        ne.jtj[i * n + j] + if i == j { lambda * d[i] } else { 0.0 }
+        ne.jtj[i * n + j]
+            + if i == j && lambda != 0.0 {
+                lambda * d[i]
+            } else {
+                0.0
+            }
     });
     let chol = nalgebra::linalg::Cholesky::new(a)?;
     let x = chol.solve(&DVector::from_iterator(n, ne.jtr.iter().map(|v| -v)));
     x.iter()
         .all(|v| v.is_finite())
         .then(|| x.iter().copied().collect())
+}
+
+/// The undamped Gauss–Newton step `-(JᵀJ)⁻¹Jᵀr` of symmetrised normal
+/// equations; `None` if `JᵀJ` is not positive definite.
+pub(crate) fn gauss_newton_step(ne: &NormalEquations) -> Option<Vec<f64>> {
+    damped_step(ne, &[], 0.0)
 }
 
 /// Levenberg–Marquardt with Marquardt's diagonal scaling (`D` = the largest
