@@ -131,7 +131,8 @@ use crate::model::covariate::{CovariateBasis, CovariateSpec, DriftModel, MAX_COV
 use crate::model::BasisModel;
 use crate::model::MAX_PARAMS;
 use crate::numeric::accumulate::{
-    has_avx, subsample_indices, LaneNormal, NormalEquations, CHUNK, LANES, SEQUENTIAL_MAX,
+    has_avx, subsample_indices, LaneGroup, LaneNormal, NormalEquations, CHUNK, LANES,
+    SEQUENTIAL_MAX,
 };
 #[cfg(test)]
 use crate::solve::lm::levenberg_marquardt;
@@ -377,7 +378,7 @@ pub(crate) struct FusedSums {
 
 /// [`Scores::score_blocks`] from [`Scores::rows`], at most [`CHUNK`]
 /// samples per call.
-fn score_blocks_by_rows<S: Scores + ?Sized>(
+pub(crate) fn score_blocks_by_rows<S: Scores + ?Sized>(
     problem: &S,
     p: &[f64],
     start: usize,
@@ -728,17 +729,18 @@ fn window_stride(len: usize) -> usize {
 /// for every `q` = `stride`-th `e`. With blocks of one sample and `q = 1`
 /// it is the Bartlett sum with bandwidth `L` exactly (module
 /// documentation). A window of one block is that block's row, summed
-/// piece by piece; longer ones are differences of the prefix sums
-/// `d_i = Σ_{j<i} B_j`. The products are summed four windows at a time in
-/// the lane kernel of the normal equations ([`window_products`]).
+/// piece by piece; longer ones are running sums within each group of
+/// consecutive windows (each block added when the window reaches it and
+/// subtracted when it leaves; no prefix array over all blocks). The
+/// products are summed eight windows at a time in the lane kernel of the
+/// normal equations ([`window_products`]).
 pub(crate) fn batch_long_run(pieces: &[&[f64]], np: usize, len: usize, stride: usize) -> Vec<f64> {
     let nb = pieces.iter().map(|p| p.len()).sum::<usize>() / np;
     let (len, q) = (len.max(1), stride.max(1));
     if len == 1 && q == 1 {
         let piece = |piece: &&[f64]| {
-            window_products(piece.len() / np, np, &|i, w| {
-                w.copy_from_slice(&piece[i * np..(i + 1) * np])
-            })
+            let rows = || |i: usize, w: &mut [f64]| w.copy_from_slice(&piece[i * np..(i + 1) * np]);
+            window_products(piece.len() / np, np, &rows)
         };
         let parts: Vec<Vec<f64>> = if nb <= SEQUENTIAL_MAX {
             pieces.iter().flat_map(piece).collect()
@@ -747,53 +749,72 @@ pub(crate) fn batch_long_run(pieces: &[&[f64]], np: usize, len: usize, stride: u
         };
         return window_sum(parts, np, 1.0);
     }
-    let mut d = vec![0.0; (nb + 1) * np];
-    let rows = pieces.iter().flat_map(|p| p.chunks_exact(np));
-    for (i, row) in rows.enumerate() {
-        for j in 0..np {
-            d[(i + 1) * np + j] = d[i * np + j] + row[j];
-        }
-    }
-    // Windows ending at blocks e = 0, q, 2q, … < nb + len − 1.
+    let rows: Vec<&[f64]> = pieces.iter().flat_map(|p| p.chunks_exact(np)).collect();
+    // Windows ending at blocks e = 0, q, 2q, … < nb + len − 1, each group's
+    // from a running sum: blocks `lo..hi` summed in `w`.
     let count = (nb + len - 1).div_ceil(q);
-    let window = |i: usize, w: &mut [f64]| {
-        let e = i * q;
-        let (lo, hi) = ((e + 1).saturating_sub(len), (e + 1).min(nb));
-        for (j, wj) in w.iter_mut().enumerate() {
-            *wj = d[hi * np + j] - d[lo * np + j];
+    let rows = &rows[..];
+    let running = || {
+        let (mut lo, mut hi, mut w) = (0, 0, vec![0.0; np]);
+        move |i: usize, out: &mut [f64]| {
+            let e = i * q;
+            let (l, h) = ((e + 1).saturating_sub(len), (e + 1).min(nb));
+            if l < lo || l >= hi {
+                // The first window of a group, or one that shares no block
+                // with the last.
+                (lo, hi) = (l, l);
+                w.fill(0.0);
+            }
+            for row in &rows[hi.max(l)..h.max(hi)] {
+                for (a, b) in w.iter_mut().zip(*row) {
+                    *a += b;
+                }
+            }
+            hi = hi.max(h);
+            for row in &rows[lo..l] {
+                for (a, b) in w.iter_mut().zip(*row) {
+                    *a -= b;
+                }
+            }
+            lo = l;
+            out.copy_from_slice(&w);
         }
     };
     window_sum(
-        window_products(count, np, &window),
+        window_products(count, np, &running),
         np,
         q as f64 / len as f64,
     )
 }
 
 /// `Σ_i W_i W_iᵀ` (upper triangle, row-major P × P, P = `np`) of the
-/// windows `i = 0..count` (`window(i, w)` writes `W_i` into `w`), one sum
-/// per group of 4096 consecutive windows, the groups in parallel. Each
-/// group runs [`LaneNormal`] with the windows as the gradients of unit
-/// weight and zero residual, four windows per update, in its AVX version
-/// where the CPU has it (P rounded up to a size the kernels are compiled
-/// for; the slots past `np` hold zeros and add exact zeros); above 48
-/// parameters, [`NormalEquations::add`] one window at a time.
-fn window_products(
-    count: usize,
-    np: usize,
-    window: &(dyn Fn(usize, &mut [f64]) + Sync),
-) -> Vec<Vec<f64>> {
+/// windows `i = 0..count`, one sum per group of 4096 consecutive windows,
+/// the groups in parallel: each group makes its window source with
+/// `make()` and asks it for its windows in ascending order (`window(i, w)`
+/// writes `W_i` into `w`). Each group runs [`LaneNormal`] with the windows
+/// as the gradients of unit weight and zero residual, eight windows per
+/// update (two lane groups: [`LaneNormal::add_groups`], its AVX version
+/// where the CPU has it; the bits of one group at a time), P rounded up
+/// to a size the kernels are compiled for (the slots past `np` hold zeros
+/// and add exact zeros); above 48 parameters, [`NormalEquations::add`]
+/// one window at a time.
+fn window_products<F, W>(count: usize, np: usize, make: &F) -> Vec<Vec<f64>>
+where
+    F: Fn() -> W + Sync,
+    W: FnMut(usize, &mut [f64]),
+{
     const GROUP: usize = 4096;
     let group = |g: usize| {
         let range = g * GROUP..((g + 1) * GROUP).min(count);
+        let mut window = make();
         let ne = if np <= MAX_PARAMS {
-            by_param_count!(np, K => lane_products::<K>(range, np, window))
+            by_param_count!(np, K => lane_products::<K, W>(range, np, &mut window))
         } else if np <= 24 {
-            lane_products::<24>(range, np, window)
+            lane_products::<24, W>(range, np, &mut window)
         } else if np <= 32 {
-            lane_products::<32>(range, np, window)
+            lane_products::<32, W>(range, np, &mut window)
         } else if np <= 48 {
-            lane_products::<48>(range, np, window)
+            lane_products::<48, W>(range, np, &mut window)
         } else {
             let mut ne = NormalEquations::new(np);
             let mut w = vec![0.0; np];
@@ -814,37 +835,50 @@ fn window_products(
 }
 
 /// [`window_products`] of the windows `range` with `P ≥ np` slots.
-fn lane_products<const P: usize>(
+fn lane_products<const P: usize, W: FnMut(usize, &mut [f64])>(
     range: std::ops::Range<usize>,
     np: usize,
-    window: &(dyn Fn(usize, &mut [f64]) + Sync),
+    window: &mut W,
 ) -> NormalEquations {
     let avx = has_avx();
     let (zero, one) = ([0.0; LANES], [1.0; LANES]);
     let mut acc = LaneNormal::<P>::default();
-    let mut g = [[0.0; LANES]; P];
+    let mut g = [[[0.0; LANES]; P]; 2];
     let mut w = vec![0.0; np];
     let end = range.end;
-    for at in range.step_by(LANES) {
-        let used = LANES.min(end - at);
-        for l in 0..LANES {
-            if l < used {
-                window(at + l, &mut w);
-            } else {
-                w.fill(0.0);
-            }
-            for (gj, wj) in g.iter_mut().zip(&w) {
-                gj[l] = *wj;
+    for at in range.step_by(2 * LANES) {
+        let used = (2 * LANES).min(end - at);
+        for (h, gh) in g.iter_mut().enumerate() {
+            for l in 0..LANES {
+                let i = h * LANES + l;
+                if i < used {
+                    window(at + i, &mut w);
+                } else {
+                    w.fill(0.0);
+                }
+                for (gj, wj) in gh.iter_mut().zip(&w) {
+                    gj[l] = *wj;
+                }
             }
         }
+        let a = LaneGroup {
+            g: &g[0],
+            r: &zero,
+            w: &one,
+            used: used.min(LANES),
+        };
+        let b = (used > LANES).then(|| LaneGroup {
+            g: &g[1],
+            r: &zero,
+            w: &one,
+            used: used - LANES,
+        });
         if avx {
             // SAFETY: the CPU has AVX (`has_avx`).
-            #[cfg(target_arch = "x86_64")]
-            unsafe {
-                acc.add_avx(&g, &zero, &one, used)
-            }
+            unsafe { acc.add_groups::<true>(a, b) }
         } else {
-            acc.add(&g, &zero, &one, used);
+            // SAFETY: without AVX.
+            unsafe { acc.add_groups::<false>(a, b) }
         }
     }
     acc.reduce(np)
@@ -1633,7 +1667,7 @@ mod tests {
             let flat: Vec<f64> = (0..nb * np).map(|_| r.random_range(-1.0..1.0)).collect();
             let cut = [0, 17, 4096, 4100, nb].map(|b| b * np);
             let pieces: Vec<&[f64]> = cut.windows(2).map(|w| &flat[w[0]..w[1]]).collect();
-            for (len, q) in [(1, 1), (3, 1), (200, 3)] {
+            for (len, q) in [(1, 1), (3, 1), (130, 2), (200, 3)] {
                 let fast = batch_long_run(&pieces, np, len, q);
                 let mut slow = vec![0.0; np * np];
                 for e in (0..nb + len - 1).step_by(q) {

@@ -761,6 +761,120 @@ impl<'a, const P: usize> MomentSink<P> for LastChunk<'a, P> {
     }
 }
 
+/// What the lane kernel of the HAC pass ([`VectorProblem::score_span`])
+/// reads: the features' layout, the score map of the calibration
+/// parameters ([`Moments::score_map`]), the rotation, `1/f_scale` and the
+/// axes `a_j` of the angles' derivatives.
+type ScoreKernel<'a> = (
+    &'a Moments,
+    &'a [(usize, usize, [f64; 3])],
+    &'a [[f64; 3]; 3],
+    f64,
+    &'a [[f64; 3]; 3],
+);
+
+/// Most parameters (calibration and the three angles) of the lane kernel
+/// of the HAC pass ([`VectorProblem::score_blocks_moments`]).
+const SCORE_SLOTS: usize = MAX_PARAMS + 3;
+
+/// The block sums of the HAC pass over a span of samples, fed the scores
+/// and residuals `ρ` of lane groups ([`VectorProblem::score_span`]): the
+/// samples of the runs of `bt` within the span are summed into their
+/// block's row in sample order (each row written once, when its block
+/// ends), with `Σ|ρ_k|²` and `Σ ρ_k·ρ_{k+1}` over the neighbour pairs
+/// within runs, as [`ScoreBlocks`] records them.
+struct VectorBlocks {
+    np: usize,
+    bt: (usize, usize),
+    out: ScoreBlocks,
+    /// The scores summed so far of block `cur`.
+    acc: [f64; SCORE_SLOTS],
+    cur: usize,
+    /// `ρ` of the last sample summed, and the sample after it.
+    prev: [f64; 3],
+    after: usize,
+}
+
+impl VectorBlocks {
+    fn new(np: usize, start: usize, end: usize, bt: (usize, usize)) -> VectorBlocks {
+        let block = bt.0;
+        let base = start / block;
+        let rows = if end > start {
+            (end - 1) / block + 1 - base
+        } else {
+            0
+        };
+        VectorBlocks {
+            np,
+            bt,
+            out: ScoreBlocks {
+                sums: vec![0.0; rows * np],
+                start,
+                end,
+                base,
+                ..ScoreBlocks::default()
+            },
+            acc: [0.0; SCORE_SLOTS],
+            cur: base,
+            prev: [0.0; 3],
+            after: usize::MAX,
+        }
+    }
+
+    /// Writes block `cur`'s sums to its row.
+    #[inline(always)]
+    fn flush(&mut self) {
+        let np = self.np;
+        let i = self.cur - self.out.base;
+        let row = &mut self.out.sums[i * np..(i + 1) * np];
+        row.copy_from_slice(&self.acc[..np]);
+        self.acc = [0.0; SCORE_SLOTS];
+    }
+
+    /// The lane group of samples from `k` on (`used` of them): scores
+    /// `sc[c][l]` and residuals `rho[a][l]`; the lanes before the span's
+    /// start or outside the runs are skipped.
+    #[inline(always)]
+    fn add(&mut self, k: usize, sc: &[Lanes; SCORE_SLOTS], rho: &[Lanes; 3], used: usize) {
+        let (block, take) = self.bt;
+        for l in 0..used {
+            let kk = k + l;
+            if kk < self.out.start || kk >= self.out.end || (take < block && kk % block >= take) {
+                continue;
+            }
+            let b = kk / block;
+            if b != self.cur {
+                self.flush();
+                self.cur = b;
+            }
+            for (a, s) in self.acc[..self.np].iter_mut().zip(sc) {
+                *a += s[l];
+            }
+            let u = [rho[0][l], rho[1][l], rho[2][l]];
+            self.out.sq += u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
+            if kk == self.after && crate::calibrate::problem::pairs_back(kk, self.bt) {
+                let p = self.prev;
+                self.out.lag += p[0] * u[0] + p[1] * u[1] + p[2] * u[2];
+            }
+            if kk == self.out.start {
+                self.out.first = u;
+            }
+            self.prev = u;
+            self.after = kk + 1;
+        }
+    }
+
+    fn finish(mut self) -> ScoreBlocks {
+        if self.after != usize::MAX {
+            self.flush();
+        }
+        if self.after == self.out.end {
+            self.out.last = self.prev;
+        }
+        self.out
+    }
+}
+
 /// `a - b`, entry by entry.
 fn difference(a: &NormalEquations, b: &NormalEquations) -> NormalEquations {
     let minus = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(x, y)| x - y).collect();
@@ -1012,6 +1126,108 @@ impl VectorProblem<'_> {
         self.moment_chunk::<P, true, S>(kernel, start, chunk, sink)
     }
 
+    /// The HAC pass of a static model over the samples `start..end` at `p`
+    /// for blocks `bt` ([`Scores::score_blocks`]) in the moment kernel's
+    /// lanes: per lane group the features and `ρ` of
+    /// [`VectorProblem::moment_lanes`], the scores `J̃ᵀρ = Σ_l (H[c][l]·ρ)
+    /// φ_l` ([`Moments::score_map`]) summed into each block's row as the
+    /// samples arrive (each row written once), and the lag-1 sums of `ρ`;
+    /// only the runs of `bt` are evaluated. No per-sample score rows, no
+    /// explicit Jacobian. `None` for a model with drift terms or more
+    /// parameters than [`SCORE_SLOTS`].
+    fn score_blocks_moments(
+        &self,
+        p: &[f64],
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> Option<ScoreBlocks> {
+        let np = self.n_params();
+        if self.model.n_params() != self.model.n_static() || np > SCORE_SLOTS {
+            return None;
+        }
+        let nd = self.n_calibration();
+        let th = [p[nd], p[nd + 1], p[nd + 2]];
+        let moments = Moments::new(&self.model.base, p, &derivative_axes(th));
+        // The angles' scores `(a_j × B')·ρ = a_j·(B' × ρ)` directly; the
+        // map for the calibration parameters.
+        let map: Vec<_> = moments
+            .score_map()
+            .into_iter()
+            .filter(|&(c, _, _)| c < nd)
+            .collect();
+        let rot = rotation(th);
+        let inv_fs = 1.0 / self.model.base.basis.f_scale;
+        let kernel = (&moments, &map[..], &rot, inv_fs, &derivative_axes(th));
+        Some(by_param_count!(@ moments.l + 3, K => {
+            if has_avx() {
+                // SAFETY: the CPU has AVX (`has_avx`).
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    return Some(self.score_span_avx::<K>(kernel, start, end, bt));
+                }
+            }
+            self.score_span::<K>(kernel, start, end, bt)
+        }; 9 10 11 12 13 14 15 16 17))
+    }
+
+    /// [`VectorProblem::score_blocks_moments`] with `P` feature slots.
+    #[inline(always)]
+    fn score_span<const P: usize>(
+        &self,
+        (moments, map, rot, inv_fs, axes): ScoreKernel<'_>,
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> ScoreBlocks {
+        let np = self.n_params();
+        let nd = np - 3;
+        let mut acc = VectorBlocks::new(np, start, end, bt);
+        let mut phi = [[0.0; LANES]; P];
+        let chunk = &self.m[..end];
+        let mut at = 0;
+        for (s, e) in crate::calibrate::problem::runs(start, end, bt) {
+            at = at.max(s - s % LANES);
+            while at < e {
+                let g = self.moment_lanes(moments, rot, inv_fs, (0, chunk, at), &mut phi);
+                let mut sc = [[0.0; LANES]; SCORE_SLOTS];
+                for &(c, j, h) in map {
+                    let (rho, f) = (&g.rho, &phi[j]);
+                    let s = &mut sc[c];
+                    *s = lane(|l| {
+                        s[l] + (h[0] * rho[0][l] + h[1] * rho[1][l] + h[2] * rho[2][l]) * f[l]
+                    });
+                }
+                let (b, rho) = (&g.b, &g.rho);
+                let x = |a: usize, c: usize| lane(|l| b[a][l] * rho[c][l] - b[c][l] * rho[a][l]);
+                let bxr = [x(1, 2), x(2, 0), x(0, 1)];
+                for (r, ax) in axes.iter().enumerate() {
+                    sc[nd + r] =
+                        lane(|l| ax[0] * bxr[0][l] + ax[1] * bxr[1][l] + ax[2] * bxr[2][l]);
+                }
+                acc.add(at, &sc, &g.rho, g.used);
+                at += LANES;
+            }
+        }
+        acc.finish()
+    }
+
+    /// [`VectorProblem::score_span`] compiled for AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn score_span_avx<const P: usize>(
+        &self,
+        kernel: ScoreKernel<'_>,
+        start: usize,
+        end: usize,
+        bt: (usize, usize),
+    ) -> ScoreBlocks {
+        self.score_span::<P>(kernel, start, end, bt)
+    }
+
     /// The normal equations from the explicit per-sample Jacobian (three
     /// rank-1 updates per sample): the path of models with drift terms,
     /// and the reference the moment form is tested against.
@@ -1115,6 +1331,11 @@ impl Scores for VectorProblem<'_> {
 
     fn components(&self) -> usize {
         3
+    }
+
+    fn score_blocks(&self, p: &[f64], start: usize, end: usize, bt: (usize, usize)) -> ScoreBlocks {
+        self.score_blocks_moments(p, start, end, bt)
+            .unwrap_or_else(|| uncertainty::score_blocks_by_rows(self, p, start, end, bt))
     }
 }
 
@@ -2575,6 +2796,93 @@ mod tests {
             assert_eq!(lags, lags0);
             assert!((rho - rho0).abs() <= 1e-12, "{rho} vs {rho0}");
             close(&cov(hac), &cov(hac0), 1e-9, "hac");
+        }
+    }
+
+    /// The HAC pass in the moment kernel's lanes
+    /// ([`VectorProblem::score_blocks_moments`]) gives the sums of the
+    /// per-sample scores from the explicit Jacobian
+    /// ([`uncertainty::score_blocks_by_rows`]): every block row, the lag-1
+    /// sums and the end residuals, for blocks of every sample and of runs
+    /// (also blocks that are not a multiple of the lanes), spans that start
+    /// and end inside blocks, and the whole pass joined from its pieces.
+    #[test]
+    fn lane_score_blocks_match_the_explicit_scores() {
+        let run = ar1_coil(300, 0.9, 5);
+        let n = run.len();
+        let frame = ["bx", "by", "bz"].map(String::from);
+        let reference = VectorReference {
+            values: run.b_ref.clone(),
+            columns: frame,
+        };
+        let view = SampleView {
+            reference: Some(&reference),
+            ..SampleView::new(&run.m, &run.f)
+        };
+        for spec in ["offset", "linear", "poly3", "poly3,1,2"] {
+            let spec: ModelSpec = spec.parse().unwrap();
+            let fit = fit_vector(view, &[], &FitOptions::new(spec)).unwrap();
+            let model = DriftModel::new(
+                BasisModel {
+                    spec,
+                    basis: fit.report.basis,
+                },
+                &[],
+            )
+            .unwrap();
+            let mut p = fit.report.internal.clone();
+            p.extend(fit.summary.alignment.angles_deg.map(f64::to_radians));
+            let np = p.len();
+            let problem = VectorProblem {
+                model,
+                m: &run.m,
+                b_ref: &run.b_ref,
+                covariates: [None; MAX_COVARIATES],
+            };
+            // Within `tol` of the largest value of the same column (the
+            // scores from the features and from the explicit Jacobian
+            // differ by about 1e-12 of theirs per sample).
+            let check = |a: &ScoreBlocks, b: &ScoreBlocks, what: &str| {
+                assert_eq!((a.start, a.end, a.base), (b.start, b.end, b.base), "{what}");
+                let (fa, fb) = (a.flat(), b.flat());
+                assert_eq!(fa.len(), fb.len(), "{spec} {what}");
+                let mut scale = vec![0.0f64; np];
+                for (i, v) in fb.iter().enumerate() {
+                    scale[i % np] = scale[i % np].max(v.abs());
+                }
+                for (i, (x, y)) in fa.iter().zip(&fb).enumerate() {
+                    let s = scale[i % np];
+                    assert!((x - y).abs() <= 1e-10 * s, "{spec} {what} {i}: {x} vs {y}");
+                }
+                let rel = |x: f64, y: f64| (x - y).abs() <= 1e-12 * y.abs().max(b.sq);
+                assert!(rel(a.sq, b.sq), "{spec} {what} sq {} vs {}", a.sq, b.sq);
+                assert!(
+                    rel(a.lag, b.lag),
+                    "{spec} {what} lag {} vs {}",
+                    a.lag,
+                    b.lag
+                );
+                for c in 0..3 {
+                    for (x, y) in [(a.first[c], b.first[c]), (a.last[c], b.last[c])] {
+                        assert!(
+                            (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                            "{spec} {what} ends"
+                        );
+                    }
+                }
+            };
+            for bt in [(1, 1), (2, 2), (3, 3), (8, 4), (9, 4), (16, 4)] {
+                for (s, e) in [(0, n), (0, 2048), (3, 1001), (1001, 2047), (5, 6), (7, 7)] {
+                    let e = e.min(n);
+                    let lanes = problem.score_blocks_moments(&p, s, e, bt).expect("static");
+                    let rows = uncertainty::score_blocks_by_rows(&problem, &p, s, e, bt);
+                    check(&lanes, &rows, &format!("{bt:?} {s}..{e}"));
+                }
+                // The pass joined from pieces against one span by rows.
+                let pass = uncertainty::score_pass(&problem, &p, bt.0, bt.1);
+                let rows = uncertainty::score_blocks_by_rows(&problem, &p, 0, n, bt);
+                check(&pass, &rows, &format!("{bt:?} pass"));
+            }
         }
     }
 
