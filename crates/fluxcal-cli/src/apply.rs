@@ -1,11 +1,11 @@
 //! `fluxcal apply`: calibrate every row of a CSV file.
 
-use crate::VectorColumns;
+use crate::args::VectorColumns;
+use crate::output::progress_bar;
 use anyhow::Result;
 use clap::Args;
 use fluxcal::csv;
 use fluxcal::format::CalibrationFile;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 /// Apply a calibration to a CSV file (paper eq. 7): the vector columns are
@@ -33,10 +33,10 @@ pub struct ApplyArgs {
     /// N+1 is the header. They are not copied: the output starts with the
     /// header. Messages keep the input's line numbers [default: the
     /// calibration file's, else 0].
-    #[arg(long, value_name = "N", value_parser = crate::parse_u64)]
+    #[arg(long, value_name = "N", value_parser = crate::args::parse_u64)]
     pub skip_lines: Option<u64>,
     #[command(flatten)]
-    pub covariates: crate::eval::CovariateColumns,
+    pub covariates: crate::args::CovariateColumns,
     /// Frame of the written components: `reference` (the frame of the
     /// vector reference the calibration was fitted to; the default when the
     /// file has an alignment) or `sensor` (the sensor's orthogonalised
@@ -46,7 +46,7 @@ pub struct ApplyArgs {
     /// Decimal places of the calibrated components and magnitude (0 to
     /// 17), for smaller files; default: the shortest text that reads back
     /// to the same f64 (up to 17 significant digits).
-    #[arg(long, value_name = "N", value_parser = crate::parse_count)]
+    #[arg(long, value_name = "N", value_parser = crate::args::parse_count)]
     pub digits: Option<usize>,
 }
 
@@ -61,7 +61,9 @@ pub enum Frame {
 
 pub fn run(args: ApplyArgs) -> Result<()> {
     if args.mag_column.trim().is_empty() {
-        return Err(crate::Usage("--mag-col needs a column name, not an empty one".into()).into());
+        return Err(
+            crate::args::Usage("--mag-col needs a column name, not an empty one".into()).into(),
+        );
     }
     csv::ensure_distinct_all(&[&args.output], &[&args.input, &args.calibration])?;
     let cal = CalibrationFile::read(&args.calibration)?;
@@ -88,19 +90,19 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         vector.iter().map(|c| (cols_flag, c.as_str())).collect();
     named.push(("--mag-col", &args.mag_column));
     named.extend(covariate_columns.iter().map(|(f, c)| (*f, c.as_str())));
-    crate::distinct_columns(&named)?;
+    crate::args::distinct_columns(&named)?;
     args.covariates
         .check_used(cal.covariates.as_deref(), &args.calibration)?;
     let rotation = match (args.frame, &cal.alignment) {
         (Some(Frame::Reference), None) => {
-            return Err(crate::Usage(format!(
+            return Err(crate::args::Usage(format!(
                 "--frame reference: {} has no alignment (it was fitted to a scalar reference); fit with --ref-cols for one, or leave --frame out",
                 args.calibration.display()
             ))
             .into())
         }
         (Some(Frame::Sensor), None) => {
-            return Err(crate::Usage(format!(
+            return Err(crate::args::Usage(format!(
                 "--frame sensor has no effect: {} has no alignment, so its components are in the sensor frame already",
                 args.calibration.display()
             ))
@@ -131,7 +133,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
             ..options
         };
         let summary = csv::apply(&cal.params, &args.input, &args.output, &options)?;
-        crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
+        crate::output::report_skipped_of(&summary.skipped, summary.skipped_rows);
         warn_outside(&cal, &options, &summary, &args.input);
         let counts = fluxcal::model::covariate::OutsideCounts {
             counts: summary.outside.clone(),
@@ -162,7 +164,7 @@ pub fn run(args: ApplyArgs) -> Result<()> {
         bar.finish_and_clear();
     }
     let summary = summary?;
-    crate::report_skipped_of(&summary.skipped, summary.skipped_rows);
+    crate::output::report_skipped_of(&summary.skipped, summary.skipped_rows);
     warn_outside(&cal, &options, &summary, &args.input);
     if args.output.as_os_str() != csv::STDIO {
         eprintln!(
@@ -184,38 +186,15 @@ fn warn_outside(
     input: &Path,
 ) {
     if let Some(x) = &options.extrapolation {
-        crate::eval::print_outside(
+        crate::output::print_findings(&fluxcal::evaluate::outside_findings(
             cal,
             x,
             summary.rows,
-            summary.outside_directions,
-            summary.outside_field,
-            input,
-        );
+            (
+                summary.outside_directions as usize,
+                summary.outside_field as usize,
+            ),
+            &input.display().to_string(),
+        ));
     }
-}
-
-/// Inputs from this size on get a progress bar (about a second of work).
-const PROGRESS_FROM_BYTES: u64 = 64 << 20;
-
-/// A progress bar over the input's bytes on stderr, for a large regular file
-/// and only when stderr is a terminal (silent in pipes, logs and tests).
-pub fn progress_bar(input: &Path) -> Option<indicatif::ProgressBar> {
-    let len = csv::input_len(input)?;
-    if len < PROGRESS_FROM_BYTES || !std::io::stderr().is_terminal() {
-        return None;
-    }
-    let bar = indicatif::ProgressBar::with_draw_target(
-        Some(len),
-        indicatif::ProgressDrawTarget::stderr(),
-    );
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{msg} [{bar:40}] {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
-        )
-        .expect("a valid progress template")
-        .progress_chars("=> "),
-    );
-    bar.set_message(format!("reading {}", input.display()));
-    Some(bar)
 }

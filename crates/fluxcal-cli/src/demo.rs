@@ -46,7 +46,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if args.json {
         let mut v = serde_json::to_value(e.summary())?;
         v["figures"] = paths.iter().map(|p| p.display().to_string()).collect();
-        return crate::fit::print_out(&format!("{v}\n"));
+        return crate::output::print_out(&format!("{v}\n"));
     }
     let mut o = format!(
         "fluxcal demo: the experiment of Pang et al., IEEE Trans. Magn. 49(9) 2013, on a\nsimulated MAG3300 fluxgate (profile mag3300), CZM-3 proton magnetometer and\n2-axis turntable; Earth's field 49000 nT, inclination 45°; seed {}.\n\n",
@@ -63,5 +63,5 @@ pub fn run(args: DemoArgs) -> Result<()> {
     for p in &paths {
         o.push_str(&format!("  {}\n", p.display()));
     }
-    crate::fit::print_out(&o)
+    crate::output::print_out(&o)
 }

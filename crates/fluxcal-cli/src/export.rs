@@ -51,5 +51,5 @@ pub fn run(args: ExportArgs) -> Result<()> {
             precision: args.precision,
         },
     )?;
-    crate::fit::print_out(&code)
+    crate::output::print_out(&code)
 }

@@ -1,18 +1,15 @@
 //! `fluxcal fit`: fit a calibration to a CSV of raw readings and a reference.
 
-use crate::format_params;
+use crate::output::{print_out, write_out};
+use crate::text::format_params;
 use anyhow::Result;
 use clap::{Args, ValueEnum};
-use fluxcal::calibrate::crossval::{CvOptions, Split};
-use fluxcal::calibrate::robust::RobustOptions;
-use fluxcal::calibrate::select::{
-    calibrate, CalibrateOptions, Calibration, CvPolicy, ModelChoice, DEFAULT_CV_LIMIT,
-};
+use fluxcal::calibrate::crossval::Split;
+use fluxcal::calibrate::select::{calibrate, Calibration, ModelChoice, DEFAULT_CV_LIMIT};
 use fluxcal::calibrate::uncertainty::SeMethod;
 use fluxcal::csv::{self, NamedColumn};
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
-use fluxcal::model::Structure;
-use fluxcal::{LmOptions, ModelSpec};
+use fluxcal::FitRequest;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -62,14 +59,14 @@ pub struct FitArgs {
     /// samples; above, none (each fold costs a full fit, and with that many
     /// samples the in-sample RMS is within P/N of the out-of-sample one),
     /// except for --model auto, which always cross-validates.
-    #[arg(long, value_parser = crate::parse_count)]
+    #[arg(long, value_parser = crate::args::parse_count)]
     pub folds: Option<usize>,
     /// Seed of the cross-validation split
     ///
     /// [default: 0]
     // An Option, so that a seed that would do nothing (--folds 0,
     // --cv-blocks) is refused even when it equals the default.
-    #[arg(long, value_parser = crate::parse_u64)]
+    #[arg(long, value_parser = crate::args::parse_u64)]
     pub seed: Option<u64>,
     /// Cross-validate on contiguous blocks of rows. The default chooses:
     /// blocks when neighbouring readings correlate above 0.9 (a log sampled
@@ -125,7 +122,7 @@ pub struct CovariateArgs {
     #[arg(long, value_name = "NAME")]
     pub temp_col: Option<String>,
     /// Polynomial order of the temperature drifts (1 to 3).
-    #[arg(long, value_name = "N", default_value_t = 1, requires = "temp_col", value_parser = crate::parse_count)]
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "temp_col", value_parser = crate::args::parse_count)]
     pub temp_order: usize,
     /// Which groups drift with temperature: offset, scale, angles.
     #[arg(long, value_name = "LIST", default_value = "offset,scale", value_parser = parse_terms, requires = "temp_col")]
@@ -137,7 +134,7 @@ pub struct CovariateArgs {
     #[arg(long, value_name = "NAME")]
     pub time_col: Option<String>,
     /// Polynomial order of the time drifts (1 to 3).
-    #[arg(long, value_name = "N", default_value_t = 1, requires = "time_col", value_parser = crate::parse_count)]
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "time_col", value_parser = crate::args::parse_count)]
     pub time_order: usize,
     /// Which groups drift with time: offset, scale, angles.
     #[arg(long, value_name = "LIST", default_value = "offset,scale", value_parser = parse_terms, requires = "time_col")]
@@ -214,7 +211,7 @@ fn parse_orders(s: &str) -> Result<[usize; 3], String> {
     if s.split(',').any(|t| t.trim().starts_with('-')) {
         return Err(format!(
             "the orders must be whole numbers, 0 or more (0: a constant scale factor), got '{}'",
-            crate::short(s)
+            crate::text::short(s)
         ));
     }
     let v: Vec<usize> = s
@@ -224,114 +221,47 @@ fn parse_orders(s: &str) -> Result<[usize; 3], String> {
         .map_err(|_| {
             format!(
                 "expected three orders such as 3,3,1, got '{}'",
-                crate::short(s)
+                crate::text::short(s)
             )
         })?;
     <[usize; 3]>::try_from(v).map_err(|_| {
         format!(
             "expected three orders such as 3,3,1, got '{}'",
-            crate::short(s)
+            crate::text::short(s)
         )
     })
 }
 
-/// The model choice with `--orders` applied.
-fn model_choice(args: &FitArgs) -> Result<ModelChoice> {
-    let Some(orders) = args.orders else {
-        return Ok(args.model);
-    };
-    let usage = |m: String| Err(crate::Usage(m).into());
-    match args.model {
-        ModelChoice::Auto => usage("--orders cannot be combined with --model auto".into()),
-        ModelChoice::Fixed(spec) if spec.structure == Structure::Offset => {
-            usage("the 'offset' model has one constant scale factor; use --model diag or linear with --orders".into())
-        }
-        // --model poly3 --orders 3,3,1: two orders for the same axes.
-        ModelChoice::Fixed(spec) if spec.orders != [0; 3] => usage(format!(
-            "--model {spec} already sets the scale factors' orders; give --orders with --model linear or diag (e.g. --model linear --orders {},{},{})",
-            orders[0], orders[1], orders[2]
-        )),
-        ModelChoice::Fixed(spec) => {
-            let spec = ModelSpec {
-                structure: spec.structure,
-                orders,
-            };
-            spec.validate()?;
-            Ok(ModelChoice::Fixed(spec))
-        }
-    }
-}
-
-/// [`print_out`] of what `write` writes, through a buffer.
-fn write_out(write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>) -> Result<()> {
-    use std::io::Write;
-    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
-    match write(&mut out).and_then(|_| out.flush()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
-            Err(anyhow::Error::new(e).context("writing to standard output"))
-        }
-        _ => Ok(()),
-    }
-}
-
-/// Writes `text` to standard output; a closed pipe (`fluxcal fit ... | head`)
-/// ends the output quietly instead of panicking like `println!`.
-pub fn print_out(text: &str) -> Result<()> {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
-            Err(anyhow::Error::new(e).context("writing to standard output"))
-        }
-        _ => Ok(()),
+/// The fit the flags ask for, in the library's terms (it checks them).
+fn request(args: &FitArgs, covariates: Vec<fluxcal::CovariateSpec>) -> FitRequest {
+    let input = &args.input_args;
+    FitRequest {
+        model: args.model,
+        orders: args.orders,
+        robust: args.robust.map(|_| "huber".to_string()),
+        reject_sigma: args.reject_sigma,
+        folds: args.folds,
+        cv_blocks: args.cv_blocks,
+        cv_shuffle: args.cv_shuffle,
+        seed: args.seed,
+        force: args.force,
+        warm_start: !args.no_warm_start,
+        se: args.se,
+        covariates,
+        averaged: input.average_by.is_some() || input.detect_stationary,
+        reference: fluxcal::request::ReferenceRequest {
+            field: input.field.is_some() || input.wmm.is_some(),
+            vector: input.ref_cols.is_some(),
+        },
     }
 }
 
 /// Refuses options that contradict each other or would have no effect,
 /// and a column named twice, before anything is read.
 fn validate(args: &FitArgs) -> Result<()> {
-    let usage = |m: String| Err(crate::Usage(m).into());
-    let split_flag = if args.cv_blocks {
-        Some("--cv-blocks")
-    } else if args.cv_shuffle {
-        Some("--cv-shuffle")
-    } else {
-        None
-    };
-    if args.folds == Some(0) {
-        if let Some(flag) = split_flag {
-            return usage(format!(
-                "{flag} has no effect with --folds 0 (no cross-validation)"
-            ));
-        }
-        if args.seed.is_some() {
-            return usage(
-                "--seed has no effect with --folds 0 (it seeds the cross-validation split)".into(),
-            );
-        }
-    }
-    if args.cv_blocks && args.seed.is_some() {
-        return usage(
-            "--seed has no effect with --cv-blocks (contiguous blocks are not shuffled)".into(),
-        );
-    }
-    if let Some(s) = args.reject_sigma {
-        if !(s > 0.0 && s.is_finite()) {
-            return usage(format!(
-                "invalid option --reject-sigma: must be a positive number, got {s}"
-            ));
-        }
-    }
+    let (_, covariates) = args.covariates.columns();
+    request(args, covariates).check()?;
     let c = &args.covariates;
-    let input = &args.input_args;
-    if (c.temp_col.is_some() || c.time_col.is_some())
-        && (input.average_by.is_some() || input.detect_stationary)
-    {
-        return usage(
-            "--temp-col/--time-col cannot be combined with --average-by or --detect-stationary yet"
-                .into(),
-        );
-    }
     let mut more: Vec<(&'static str, &str)> = Vec::new();
     if let Some(t) = &c.temp_col {
         more.push(("--temp-col", t));
@@ -351,7 +281,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         .as_ref()
         .is_some_and(|o| o.as_os_str() == csv::STDIO);
     if file_on_stdout && args.json {
-        return Err(crate::Usage(
+        return Err(crate::args::Usage(
             "-o - writes the calibration file to standard output, where --json would print its report too: write the calibration to a file, or drop --json".into(),
         )
         .into());
@@ -359,42 +289,10 @@ pub fn run(args: FitArgs) -> Result<()> {
     if let Some(out) = &args.output {
         csv::ensure_distinct(out, &[&args.input])?;
     }
-    let model = model_choice(&args)?;
+    let model = request(&args, Vec::new()).model()?;
     let (columns, covariates) = args.covariates.columns();
     let table = args.input_args.load(&args.input, &columns)?;
-    let split = if args.cv_blocks {
-        Split::Blocks
-    } else if args.cv_shuffle {
-        Split::Shuffled
-    } else {
-        Split::Auto
-    };
-    let cv = match args.folds {
-        None => CvPolicy::Default {
-            seed: args.seed.unwrap_or(0),
-            split,
-        },
-        Some(0) => CvPolicy::Off,
-        Some(folds) => CvPolicy::Folds(CvOptions {
-            folds,
-            seed: args.seed.unwrap_or(0),
-            split,
-        }),
-    };
-    let options = CalibrateOptions {
-        model,
-        lm: LmOptions::default(),
-        warm_start: !args.no_warm_start,
-        cv,
-        robust: (args.robust.is_some() || args.reject_sigma.is_some()).then(|| RobustOptions {
-            huber: args.robust == Some(RobustMethod::Huber),
-            reject_sigma: args.reject_sigma,
-            ..RobustOptions::default()
-        }),
-        force: args.force,
-        covariates,
-        se: args.se,
-    };
+    let options = request(&args, covariates).options()?;
     let name = match model {
         ModelChoice::Auto => "auto".to_string(),
         ModelChoice::Fixed(s) => s.to_string(),
@@ -424,7 +322,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         set.write(out, file.to_json().as_bytes())?;
         staged = Some(set);
     }
-    let report = &cal.report;
+    let findings = fluxcal::evaluate::fit_findings(&cal, &options);
     if args.json {
         let output = args.output.as_ref().map(|p| p.to_string_lossy());
         let json = fluxcal::format::FitJson {
@@ -436,7 +334,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         };
         write_out(|out| json.write(out))?;
     } else {
-        let mut o = print_human(&args, &cal, &file);
+        let mut o = print_human(&args, &cal, &file, &findings);
         if cal.cv.is_none()
             && cal.cv_note.is_none()
             && args.folds.is_none()
@@ -456,47 +354,15 @@ pub fn run(args: FitArgs) -> Result<()> {
     if let Some(set) = staged {
         set.commit()?;
     }
-    if let Some(note) = &cal.cv_note {
-        eprintln!("fluxcal: warning: {}", crate::in_flag_words(note));
-    }
-    for w in cal.coverage.warnings() {
-        eprintln!("fluxcal: warning: {w}");
-    }
-    if args.force {
-        if let Some(e) = cal.coverage.refusal() {
-            eprintln!("fluxcal: warning: fitted anyway (--force): {e}");
-        }
-    }
-    if !report.termination.converged() {
-        eprintln!(
-            "fluxcal: warning: the fit did not converge ({}); the parameters are the best found",
-            report.termination
-        );
-    }
-    if let Some(why) = se_not_computed(args.se, report) {
-        eprintln!("fluxcal: warning: {why}");
-    }
+    crate::output::print_findings(&findings);
     Ok(())
-}
-
-/// Says so when the standard errors asked for by name (`--se hac`,
-/// `--se jackknife`) could not be computed on these samples (too few for
-/// the jackknife's blocks, or a singular sandwich), so that the iid
-/// figures the file then holds are not taken for them.
-fn se_not_computed(asked: SeMethod, report: &fluxcal::FitReport) -> Option<String> {
-    let se = report.se.as_ref()?;
-    (matches!(asked, SeMethod::Hac | SeMethod::Jackknife) && se.method == SeMethod::Iid).then(|| {
-        format!(
-            "--se {asked} could not be computed on these {} samples (too few for it): the standard errors are the iid ones (independent residuals)",
-            report.n
-        )
-    })
 }
 
 fn print_human(
     args: &FitArgs,
     cal: &Calibration,
     file: &fluxcal::format::CalibrationFile,
+    findings: &[fluxcal::Finding],
 ) -> String {
     let mut o = String::new();
     let report = &cal.report;
@@ -557,9 +423,9 @@ fn print_human(
         args.input.display()
     );
     if u != readings {
-        let _ = writeln!(o, "  {}", crate::units_line(readings, u));
+        let _ = writeln!(o, "  {}", crate::text::units_line(readings, u));
     }
-    let before_u = crate::before_unit(readings, u);
+    let before_u = crate::text::before_unit(readings, u);
     let _ = writeln!(
         o,
         "  RMS before (raw |m| - F, eq. 8):   {:.4} {before_u}",
@@ -708,8 +574,15 @@ fn print_human(
     );
     // The iid figures are named only when asked for (otherwise they are
     // the long-standing default of independent samples).
-    if let Some(why) = se_not_computed(args.se, report) {
-        let _ = writeln!(o, "  (standard errors: {why})");
+    if let Some(why) = findings
+        .iter()
+        .find(|f| f.kind == fluxcal::FindingKind::StandardErrors)
+    {
+        let _ = writeln!(
+            o,
+            "  (standard errors: {})",
+            crate::text::in_flag_words(&why.message)
+        );
     } else if let Some(se) = report
         .se
         .as_ref()
@@ -733,7 +606,11 @@ fn print_human(
             "Covariate drifts (static fit {what} {:.4} {u} -> {:.4} {u} with drifts; ± one standard error):",
             d.static_rms, after
         );
-        let _ = write!(o, "{}", crate::format_covariates(&d.covariates, readings));
+        let _ = write!(
+            o,
+            "{}",
+            crate::text::format_covariates(&d.covariates, readings)
+        );
     }
     if let Some(unc) = &file.uncertainty {
         let n = unc.names.len();

@@ -2,11 +2,12 @@
 //! column, a constant or the World Magnetic Model), units, and the optional
 //! averaging of still positions.
 
-use crate::{ReferenceColumn, VectorColumns};
+use crate::args::{CovariateColumns, ReferenceColumn, VectorColumns};
 use anyhow::{Context, Result};
 use clap::Args;
 use fluxcal::csv::prep::{self, Prepared, StationaryOptions};
 use fluxcal::csv::{self, Columns, NamedColumn, ReadOptions};
+use fluxcal::format::CalibrationFile;
 use fluxcal::model::covariate::CovariateKind;
 use fluxcal::reference::{self, FieldValue, ReferenceSource, Site, Unit};
 use fluxcal::{Observer, Samples};
@@ -42,7 +43,7 @@ pub struct InputArgs {
     /// Ignore the first N lines of the input (a logger's preamble): line
     /// N+1 is the header. Messages keep the file's line numbers [default:
     /// the calibration file's for eval/report, else 0].
-    #[arg(long, value_name = "N", value_parser = crate::parse_u64)]
+    #[arg(long, value_name = "N", value_parser = crate::args::parse_u64)]
     pub skip_lines: Option<u64>,
     /// Average all samples with the same label in this column (one sample
     /// per position, the paper's symmetric strategy); positions that were not
@@ -58,7 +59,7 @@ pub struct InputArgs {
     /// [default: 20]
     // An Option, so that a window given without --detect-stationary (where
     // it would do nothing) is refused even when it equals the default.
-    #[arg(long, value_name = "SAMPLES", value_parser = crate::parse_positive_count)]
+    #[arg(long, value_name = "SAMPLES", value_parser = crate::args::parse_positive_count)]
     pub still_window: Option<usize>,
     /// Largest spread (RMS distance from the mean, input units) of a still
     /// window or position; default: from the data (3 × the lower quartile of
@@ -68,7 +69,7 @@ pub struct InputArgs {
     /// Shortest still segment kept by --detect-stationary, in samples
     ///
     /// [default: 40]
-    #[arg(long, value_name = "SAMPLES", value_parser = crate::parse_positive_count)]
+    #[arg(long, value_name = "SAMPLES", value_parser = crate::args::parse_positive_count)]
     pub min_still: Option<usize>,
     /// A vector reference: the true field vector of every row in these
     /// three columns (a coil facility's field or a reference vector
@@ -78,7 +79,7 @@ pub struct InputArgs {
     /// frame to that frame (roll, pitch, yaw) by minimising |R B - B_ref|,
     /// and reports the vector RMS; the scalar reference is |B_ref|, so no
     /// --ref-col is needed. `eval` reports the vector RMS too.
-    #[arg(long = "ref-cols", value_name = "BX,BY,BZ", value_parser = crate::parse_three, conflicts_with_all = ["field", "wmm", "reference", "average_by", "detect_stationary"])]
+    #[arg(long = "ref-cols", value_name = "BX,BY,BZ", value_parser = crate::args::parse_three, conflicts_with_all = ["reference", "average_by", "detect_stationary"])]
     pub ref_cols: Option<[String; 3]>,
     /// The options [`InputArgs::adopt`] took from a calibration file's
     /// layout (`--cols`, `--ref-col`, `--ref-cols`), so that messages name
@@ -196,8 +197,8 @@ impl InputArgs {
                     };
                     anyhow::anyhow!(
                         "the calibration file's layout.wmm '{}': {}; give the reference with --ref-col, --field or --wmm",
-                        crate::short(w),
-                        crate::short(&why)
+                        crate::text::short(w),
+                        crate::text::short(&why)
                     )
                 };
                 let site = w.parse::<Site>().map_err(bad)?;
@@ -283,8 +284,8 @@ impl InputArgs {
             };
             eprintln!(
                 "fluxcal: note: the reference is the constant {} from {from}; the file's column '{}' is ignored (--ref-col NAME without {from} uses a column)",
-                crate::short_number(f),
-                crate::short(col)
+                crate::text::short_number(f),
+                crate::text::short(col)
             );
         }
     }
@@ -329,7 +330,12 @@ impl InputArgs {
     /// other or would have no effect, and a column named twice among these
     /// options and `more` (the caller's other columns, e.g. covariates).
     pub fn validate(&self, more: &[(&'static str, &str)]) -> Result<()> {
-        let usage = |m: String| Err(crate::Usage(m).into());
+        let usage = |m: String| Err(crate::args::Usage(m).into());
+        fluxcal::request::ReferenceRequest {
+            field: self.field.is_some() || self.wmm.is_some(),
+            vector: self.ref_cols.is_some(),
+        }
+        .check()?;
         let prepares = self.detect_stationary || self.average_by.is_some();
         if self.still_threshold.is_some() && !prepares {
             return usage(
@@ -372,7 +378,7 @@ impl InputArgs {
         if let Some((flag, _)) = named.iter().find(|(_, c)| c.trim().is_empty()) {
             return usage(format!("{flag} needs a column name, not an empty one"));
         }
-        crate::distinct_columns(&named)?;
+        crate::args::distinct_columns(&named)?;
         Ok(())
     }
 
@@ -390,7 +396,7 @@ impl InputArgs {
         let reference_column = self.reference.get();
         if let Some(c) = self.vector.get().iter().find(|c| **c == reference_column) {
             if self.field.is_none() && self.wmm.is_none() && self.ref_cols.is_none() {
-                return Err(crate::Usage(format!(
+                return Err(crate::args::Usage(format!(
                     "column '{c}' is named both as a vector component (--cols) and as the reference (--ref-col)"
                 ))
                 .into());
@@ -402,14 +408,14 @@ impl InputArgs {
             .flatten()
             .find(|c| self.vector.get().contains(c))
         {
-            return Err(crate::Usage(format!(
+            return Err(crate::args::Usage(format!(
                 "column '{}' is named both as a vector component (--cols) and as a reference component (--ref-cols)",
-                crate::short(c)
+                crate::text::short(c)
             ))
             .into());
         }
         if !covariates.is_empty() && (self.average_by.is_some() || self.detect_stationary) {
-            return Err(crate::Usage("covariate columns (--temp-col/--time-col or the calibration file's) cannot be combined with --average-by or --detect-stationary yet".into()).into());
+            return Err(crate::args::Usage("covariate columns (--temp-col/--time-col or the calibration file's) cannot be combined with --average-by or --detect-stationary yet".into()).into());
         }
         // With reference vectors the scalar reference is their magnitude
         // (the reader's rule when no column or constant is named).
@@ -444,7 +450,7 @@ impl InputArgs {
             }
             None => {
                 // A bar on stderr for large inputs when it is a terminal.
-                let bar = crate::apply::progress_bar(path);
+                let bar = crate::output::progress_bar(path);
                 let options = ReadOptions {
                     progress: bar
                         .clone()
@@ -458,10 +464,10 @@ impl InputArgs {
                 (table?, None)
             }
         };
-        crate::report_skipped_of(&table.skipped, table.skipped_rows);
+        crate::output::report_skipped_of(&table.skipped, table.skipped_rows);
         self.note_constant_field(path, field);
         for w in reference::check_units(self.unit(), &table.m, &table.f, field.is_none()) {
-            eprintln!("fluxcal: warning: {}", crate::in_flag_words(&w));
+            eprintln!("fluxcal: warning: {}", crate::text::in_flag_words(&w));
         }
         let prepared = if let Some(labels) = labels {
             let p = prep::average_by_label(&table, &labels, self.still_threshold)
@@ -551,8 +557,33 @@ impl InputArgs {
                 format!("{}-{}", s.first_line, s.last_line),
                 s.n,
                 format!("{:.4} {u}", s.spread),
-                crate::in_flag_words(s.reason.as_deref().unwrap_or("kept"))
+                crate::text::in_flag_words(s.reason.as_deref().unwrap_or("kept"))
             );
         }
     }
+}
+
+/// Reads the calibration file of `eval`/`report` (refused when it is the
+/// input file), takes from it what the options leave unsaid (columns,
+/// reference, preamble, the readings' unit), checks the options against
+/// it, and returns it with the unit of its RMS figures.
+pub fn open_calibration(
+    calibration: &std::path::Path,
+    input: &std::path::Path,
+    input_args: &mut crate::input::InputArgs,
+    covariates: &CovariateColumns,
+) -> Result<(CalibrationFile, String)> {
+    fluxcal::csv::ensure_distinct_all(&[], &[calibration, input])?;
+    let cal = CalibrationFile::read(calibration)?;
+    input_args.adopt(&cal)?;
+    let covariate_columns = covariates.named_with(cal.covariates.as_deref());
+    input_args.validate(
+        &covariate_columns
+            .iter()
+            .map(|(f, c)| (*f, c.as_str()))
+            .collect::<Vec<_>>(),
+    )?;
+    covariates.check_used(cal.covariates.as_deref(), calibration)?;
+    let ru = input_args.reference_unit();
+    Ok((cal, ru))
 }

@@ -65,11 +65,12 @@ pub fn run(args: MergeArgs) -> Result<()> {
         ],
     ] {
         if let Some((flag, _)) = pair.iter().find(|(_, c)| c.trim().is_empty()) {
-            return Err(
-                crate::Usage(format!("{flag} needs a column name, not an empty one")).into(),
-            );
+            return Err(crate::args::Usage(format!(
+                "{flag} needs a column name, not an empty one"
+            ))
+            .into());
         }
-        crate::distinct_columns(&pair)?;
+        crate::args::distinct_columns(&pair)?;
     }
     let options = MergeOptions {
         vector_time: args.time.clone(),
@@ -99,7 +100,7 @@ pub fn run(args: MergeArgs) -> Result<()> {
         if args.output.as_os_str() == fluxcal::csv::STDIO {
             eprintln!("{v}");
         } else {
-            crate::fit::print_out(&format!("{v}\n"))?;
+            crate::output::print_out(&format!("{v}\n"))?;
         }
     } else {
         eprintln!(

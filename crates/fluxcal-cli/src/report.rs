@@ -29,17 +29,17 @@ pub struct ReportArgs {
     #[command(flatten)]
     pub input_args: crate::input::InputArgs,
     #[command(flatten)]
-    pub covariates: crate::eval::CovariateColumns,
+    pub covariates: crate::args::CovariateColumns,
 }
 
 pub fn run(mut args: ReportArgs) -> Result<()> {
     if args.input_args.ref_cols.is_some() {
-        return Err(crate::Usage(
+        return Err(crate::args::Usage(
             "--ref-cols has no effect in report, whose vector RMS reads the reference columns the calibration file records (layout.reference_columns; fluxcal eval --ref-cols gives the vector RMS on other columns)".into(),
         )
         .into());
     }
-    let (cal, ru) = crate::eval::open_calibration(
+    let (cal, ru) = crate::input::open_calibration(
         &args.calibration,
         &args.input,
         &mut args.input_args,
@@ -59,7 +59,8 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
         .input_args
         .load(&args.input, &args.covariates.columns(Some(covs)))?;
     // Errors that square to infinity have no RMS and no plot axis.
-    crate::eval::check_finite(&cal, &table, &args.input)?;
+    fluxcal::evaluate::check_finite(&cal, &(&table).into(), &args.input.display().to_string())?;
+    crate::output::print_findings(fluxcal::evaluate::reference_units_finding(&cal, &ru).as_slice());
     let names = args.covariates.names(covs);
     let input_name = args.input.display().to_string();
     let report = fluxcal::report::build(
@@ -121,7 +122,7 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
             v["rms_components_after"] = serde_json::json!(vf.components_after);
             v["frame"] = serde_json::json!(if vf.aligned { "reference" } else { "sensor" });
         }
-        crate::fit::print_out(&format!("{v}\n"))?;
+        crate::output::print_out(&format!("{v}\n"))?;
     } else {
         let u = &report.reference_units;
         let mut o = format!(
@@ -155,12 +156,15 @@ pub fn run(mut args: ReportArgs) -> Result<()> {
             ));
         }
         if *u != report.units {
-            o.push_str(&format!("  {}\n", crate::units_line(&report.units, u)));
+            o.push_str(&format!(
+                "  {}\n",
+                crate::text::units_line(&report.units, u)
+            ));
         }
         for p in &written {
             o.push_str(&format!("wrote {}\n", p.display()));
         }
-        crate::fit::print_out(&o)?;
+        crate::output::print_out(&o)?;
     }
     Ok(())
 }

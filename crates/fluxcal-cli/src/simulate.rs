@@ -2,6 +2,7 @@
 //! bench (MAG3300-like fluxgate, CZM-3-like proton magnetometer, 2-axis
 //! turntable), or of a coil facility (`--strategy coil`).
 
+use crate::args::Usage;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use fluxcal::csv;
@@ -135,7 +136,7 @@ pub enum StrategyName {
 
 pub fn run(args: SimulateArgs) -> Result<()> {
     if args.step.is_some() && args.strategy != StrategyName::Symmetric {
-        return Err(crate::Usage(format!(
+        return Err(crate::args::Usage(format!(
             "--step sets the turntable step of --strategy symmetric and has no effect with --strategy {}",
             match args.strategy {
                 StrategyName::Random => "random (use -n for its length)",
@@ -249,6 +250,66 @@ pub fn run(args: SimulateArgs) -> Result<()> {
                 .map(|t| format!("; true parameters -> {}", t.display()))
                 .unwrap_or_default()
         );
+    }
+    Ok(())
+}
+
+/// Refuses `simulate` options given on the command line that the chosen
+/// strategy does not use (`-n` with the symmetric strategy, `--step` with
+/// the coil...), and the thermal segment's options without `--thermal`:
+/// each would be silently ignored.
+pub fn flags_used(a: &SimulateArgs, m: &clap::ArgMatches) -> std::result::Result<(), Usage> {
+    use StrategyName::*;
+    let given = |id: &str| m.value_source(id) == Some(clap::parser::ValueSource::CommandLine);
+    let strategy = match a.strategy {
+        Symmetric => "symmetric",
+        Random => "random",
+        Coil => "coil",
+    };
+    let only: [(&str, &str, &[StrategyName]); 15] = [
+        ("step", "--step", &[Symmetric]),
+        ("dwell", "--dwell", &[Symmetric]),
+        ("raw", "--raw", &[Symmetric]),
+        ("samples", "-n", &[Random]),
+        ("directions", "--directions", &[Coil]),
+        ("magnitudes", "--magnitudes", &[Coil]),
+        ("min_field", "--min-field", &[Coil]),
+        ("max_field", "--max-field", &[Coil]),
+        ("noise", "--noise", &[Coil]),
+        ("ref_noise", "--ref-noise", &[Coil]),
+        ("misalignment", "--misalignment", &[Coil]),
+        ("thermal", "--thermal", &[Coil]),
+        ("thermal_rise", "--thermal-rise", &[Coil]),
+        ("tempco", "--tempco", &[Coil]),
+        ("temp_range", "--temp-range", &[Symmetric, Random]),
+    ];
+    for (id, flag, strategies) in only {
+        if given(id) && !strategies.contains(&a.strategy) {
+            let names: Vec<String> = strategies
+                .iter()
+                .map(|s| format!("{s:?}").to_lowercase())
+                .collect();
+            let hint = if id == "temp_range" {
+                "; a coil run's temperature column comes with --thermal (--thermal-rise, --tempco)"
+            } else {
+                ""
+            };
+            return Err(Usage(format!(
+                "{flag} has no effect with --strategy {strategy} (it applies to --strategy {}){hint}",
+                names.join(" and ")
+            )));
+        }
+    }
+    for (id, flag) in [
+        ("thermal_rise", "--thermal-rise"),
+        ("tempco", "--tempco"),
+        ("thermal_field", "--thermal-field"),
+    ] {
+        if given(id) && !a.thermal {
+            return Err(Usage(format!(
+                "{flag} has no effect without --thermal (it shapes the thermal segment)"
+            )));
+        }
     }
     Ok(())
 }

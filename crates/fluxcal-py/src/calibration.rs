@@ -3,11 +3,12 @@
 
 use crate::convert::{self, Scalars};
 use crate::errors::{self, guarded, InputError};
-use fluxcal::calibrate::extrapolation::{OutsideCounter, FIELD_MARGIN};
 use fluxcal::calibrate::select::Calibration as LibCalibration;
+use fluxcal::evaluate::{check_application, EvalOptions};
 use fluxcal::format::{CalibrationFile, FitJson};
-use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, Outside};
-use fluxcal::model::metrics;
+use fluxcal::model::corrector::Corrector;
+use fluxcal::model::covariate::{CovariateKind, Outside};
+use fluxcal::samples::{Column, SampleView};
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -164,28 +165,26 @@ impl Calibration {
         let m = v.as_slice();
         let drift = self.drift_inputs(m.len(), temperature, time, outside)?;
         let mut out = vec![0.0f64; 3 * m.len()];
-        let params = &self.file.params;
         // Components in the reference's frame when the file has an
         // alignment (as `fluxcal apply`).
         let rotation = self.file.alignment.as_ref().map(|a| a.matrix());
-        py.detach(|| {
+        let findings = py.detach(|| {
             guarded(|| {
-                let a = params.applier().rotated(rotation);
+                let findings = check_application(&self.file, drift.view(m), drift.outside, None)?;
+                let c = drift.corrector(&self.file, rotation);
+                let values = drift.values(&self.file);
                 out.par_chunks_mut(3 * CHUNK)
                     .zip(m.par_chunks(CHUNK))
                     .enumerate()
-                    .for_each(|(c, (o, m))| {
+                    .for_each(|(i, (o, m))| {
                         for (j, (o, x)) in o.chunks_exact_mut(3).zip(m).enumerate() {
-                            let b = match &drift {
-                                None => a.apply(*x),
-                                Some(d) => d.params_at(params, c * CHUNK + j).apply(*x),
-                            };
-                            o.copy_from_slice(&b);
+                            o.copy_from_slice(&c.apply_at(&values, i * CHUNK + j, *x));
                         }
                     });
-                Ok(())
+                Ok(findings)
             })
         })?;
+        errors::warn_findings(py, &findings)?;
         let n = m.len();
         let arr = numpy::ndarray::Array2::from_shape_vec((n, 3), out)
             .map_err(|e| errors::Error::new_err(e.to_string()))?;
@@ -207,26 +206,23 @@ impl Calibration {
         let m = v.as_slice();
         let drift = self.drift_inputs(m.len(), temperature, time, outside)?;
         let mut out = vec![0.0f64; m.len()];
-        let params = &self.file.params;
-        py.detach(|| {
+        let findings = py.detach(|| {
             guarded(|| {
-                let a = params.applier();
+                let findings = check_application(&self.file, drift.view(m), drift.outside, None)?;
+                let c = drift.corrector(&self.file, None);
+                let values = drift.values(&self.file);
                 out.par_chunks_mut(CHUNK)
                     .zip(m.par_chunks(CHUNK))
                     .enumerate()
-                    .for_each(|(c, (o, m))| {
+                    .for_each(|(i, (o, m))| {
                         for (j, (o, x)) in o.iter_mut().zip(m).enumerate() {
-                            *o = match &drift {
-                                None => a.magnitude(*x),
-                                Some(d) => fluxcal::model::norm(
-                                    d.params_at(params, c * CHUNK + j).apply(*x),
-                                ),
-                            };
+                            *o = c.magnitude_at(&values, i * CHUNK + j, *x);
                         }
                     });
-                Ok(())
+                Ok(findings)
             })
         })?;
+        errors::warn_findings(py, &findings)?;
         Ok(PyArray1::from_vec(py, out))
     }
 
@@ -272,59 +268,19 @@ impl Calibration {
         };
         let (m, f) = (v.as_slice(), s.as_slice());
         let drift = self.drift_inputs(n, temperature, time, outside)?;
-        let params = &self.file.params;
-        let extrapolation = self
-            .file
-            .fit
-            .as_ref()
-            .and_then(|s| s.extrapolation.as_ref());
-        let (before, after, outside) = py.detach(|| {
+        let options = EvalOptions {
+            outside: drift.outside,
+            ..EvalOptions::default()
+        };
+        let e = py.detach(|| {
             guarded(|| {
-                // As `fluxcal eval`: the readings (calibrated without
-                // drifts) in directions or at magnitudes the fit never saw.
-                let outside = extrapolation.map(|x| {
-                    let counter = OutsideCounter::new(x, FIELD_MARGIN, None);
-                    let ap = params.applier();
-                    m.iter().fold((0usize, 0usize), |(c, f), &v| {
-                        let b = ap.apply(v);
-                        let (oc, of) = counter.check(b, fluxcal::model::norm(b));
-                        (c + usize::from(oc), f + usize::from(of))
-                    })
-                });
-                let after = match &drift {
-                    None => metrics::rms_after(params, m, f),
-                    Some(d) => {
-                        let cols: Vec<&[f64]> = d.values.iter().map(|v| &v[..]).collect();
-                        let (rms, _) = fluxcal::model::covariate::rms_after_drift(
-                            params,
-                            d.covs,
-                            (m, f),
-                            &cols,
-                            d.outside,
-                        );
-                        rms.unwrap_or(f64::NAN)
-                    }
-                };
-                Ok((metrics::rms_before(m, f), after, outside))
+                let view = SampleView { f, ..drift.view(m) };
+                Ok(fluxcal::evaluate(&self.file, view, &options)?)
             })
         })?;
-        if !(before.is_finite() && after.is_finite()) {
-            return Err(InputError::new_err(format!(
-                "the RMS is not finite (before {before:e}, after {after:e}): the samples hold non-finite values, or lie far outside the range the calibration was fitted on"
-            )));
-        }
-        let d = PyDict::new(py);
-        d.set_item("n", n)?;
-        d.set_item("model", &self.file.model)?;
-        d.set_item("units", &self.file.units)?;
-        d.set_item("reference_units", self.file.reference_units())?;
-        d.set_item("rms_before", before)?;
-        d.set_item("rms_after", after)?;
-        if let Some((cells, field)) = outside {
-            d.set_item("outside_directions", cells)?;
-            d.set_item("outside_field", field)?;
-        }
-        Ok(d)
+        errors::warn_findings(py, &e.findings)?;
+        let d = from_json_text(py, &e.to_json(&self.file).to_string())?;
+        Ok(d.cast_into::<PyDict>()?)
     }
 
     /// Write the calibration file (the format `fluxcal fit -o` writes and
@@ -381,91 +337,90 @@ impl Calibration {
     }
 }
 
-/// The covariate values of one call of `apply`, `magnitude` or `eval`, in
-/// the order of the calibration's covariates.
-struct DriftInputs<'a> {
-    covs: &'a [Covariate],
-    values: Vec<Vec<f64>>,
+/// The covariate columns of one call of `apply`, `magnitude` or `eval`,
+/// named and in the units of the calibration's covariates, and how values
+/// outside the fitted range are handled.
+struct DriftInputs {
+    temperature: Option<Column>,
+    time: Option<Column>,
     outside: Outside,
 }
 
-impl DriftInputs<'_> {
-    /// The parameters at sample `k` (`params_at` of its covariates,
-    /// handled as `outside` says; "error" was checked before).
-    fn params_at(&self, params: &fluxcal::Params, k: usize) -> fluxcal::Params {
-        let u: Vec<f64> = self
-            .covs
-            .iter()
-            .zip(&self.values)
-            .map(|(c, v)| c.offset_of(v[k], self.outside).0)
-            .collect();
-        params_at(params, self.covs, &u)
+impl DriftInputs {
+    /// The samples `m` with these columns (no reference).
+    fn view<'a>(&'a self, m: &'a [[f64; 3]]) -> SampleView<'a> {
+        SampleView {
+            temperature: self.temperature.as_ref(),
+            time: self.time.as_ref(),
+            ..SampleView::new(m, &[])
+        }
+    }
+
+    /// The calibration's corrector for these inputs.
+    fn corrector<'a>(
+        &self,
+        file: &'a CalibrationFile,
+        rotation: Option<[[f64; 3]; 3]>,
+    ) -> Corrector<'a> {
+        let covs = file.covariates.as_deref().unwrap_or(&[]);
+        Corrector::new(&file.params, covs, self.outside, rotation)
+    }
+
+    /// The values of each column, in the order of the calibration's
+    /// covariates (checked by the library before use).
+    fn values<'a>(&'a self, file: &CalibrationFile) -> Vec<&'a [f64]> {
+        let covs = file.covariates.as_deref().unwrap_or(&[]);
+        covs.iter()
+            .filter_map(|c| match c.kind {
+                CovariateKind::Temperature => self.temperature.as_ref(),
+                CovariateKind::Time => self.time.as_ref(),
+            })
+            .map(|c| &c.values[..])
+            .collect()
     }
 }
 
 impl Calibration {
-    /// The covariate values `apply` and `eval` need: None for a static
-    /// calibration (given values are then refused); for one with
-    /// covariates, each one's (N,) array, checked.
-    fn drift_inputs<'a>(
-        &'a self,
+    /// The covariate arrays given to `apply`, `magnitude` or `eval` as
+    /// columns named as the calibration's covariates (the library checks
+    /// them: present, finite, inside the range under outside="error").
+    fn drift_inputs(
+        &self,
         n: usize,
         temperature: Option<&Bound<'_, PyAny>>,
         time: Option<&Bound<'_, PyAny>>,
         outside: &str,
-    ) -> PyResult<Option<DriftInputs<'a>>> {
+    ) -> PyResult<DriftInputs> {
         let outside: Outside = outside.parse().map_err(|e| errors::to_py(&e))?;
         let covs = self.file.covariates.as_deref().unwrap_or(&[]);
-        let given = [
-            (CovariateKind::Temperature, temperature),
-            (CovariateKind::Time, time),
-        ];
-        for (kind, v) in &given {
-            if v.is_some() && !covs.iter().any(|c| c.kind == *kind) {
-                return Err(InputError::new_err(format!(
-                    "{kind}= was given, but the calibration has no {kind} drift (fitted without {kind})"
-                )));
-            }
-        }
-        if covs.is_empty() {
-            return Ok(None);
-        }
-        let mut values = Vec::new();
-        for c in covs {
-            let Some(obj) = given
-                .iter()
-                .find(|(k, _)| *k == c.kind)
-                .and_then(|(_, v)| *v)
-            else {
-                return Err(InputError::new_err(format!(
-                    "the calibration drifts with {} (column '{}', {}): give {}=, an (N,) array of its value per sample",
-                    c.kind, c.column, c.unit, c.kind
-                )));
-            };
-            let v = convert::scalars(obj, &c.kind.to_string(), n)?;
-            let v = v.as_slice().to_vec();
-            if let Some(k) = v.iter().position(|x| !x.is_finite()) {
-                return Err(InputError::new_err(format!(
-                    "{}[{k}] is {}: covariate values must be finite",
-                    c.kind, v[k]
-                )));
-            }
-            if outside == Outside::Error {
-                let [lo, hi] = c.range;
-                if let Some(k) = v.iter().position(|x| *x < lo || *x > hi) {
+        let column = |kind: CovariateKind,
+                      given: Option<&Bound<'_, PyAny>>|
+         -> PyResult<Option<Column>> {
+            let Some(obj) = given else {
+                if let Some(c) = covs.iter().find(|c| c.kind == kind) {
                     return Err(InputError::new_err(format!(
-                        "{}[{k}] = {} is outside the fitted range {lo} to {hi} {} (outside=\"error\"; \"clamp\" or \"extrapolate\" apply it anyway)",
-                        c.kind, v[k], c.unit
+                        "the calibration drifts with {} (column '{}', {}): give {}=, an (N,) array of its value per sample",
+                        c.kind, c.column, c.unit, c.kind
                     )));
                 }
-            }
-            values.push(v);
-        }
-        Ok(Some(DriftInputs {
-            covs,
-            values,
+                return Ok(None);
+            };
+            let values = convert::scalars(obj, &kind.to_string(), n)?
+                .as_slice()
+                .to_vec();
+            let (name, unit) = covs
+                .iter()
+                .find(|c| c.kind == kind)
+                .map_or((kind.to_string(), String::new()), |c| {
+                    (c.column.clone(), c.unit.clone())
+                });
+            Ok(Some(Column { name, unit, values }))
+        };
+        Ok(DriftInputs {
+            temperature: column(CovariateKind::Temperature, temperature)?,
+            time: column(CovariateKind::Time, time)?,
             outside,
-        }))
+        })
     }
 }
 

@@ -13,81 +13,48 @@ mod errors;
 use calibration::{report_json, Calibration};
 use convert::{Scalars, Vectors};
 use errors::{guarded, Failure, InputError};
-use fluxcal::calibrate::crossval::{CvOptions, Split};
-use fluxcal::calibrate::robust::RobustOptions;
-use fluxcal::calibrate::select::{CalibrateOptions, CvPolicy, ModelChoice};
+use fluxcal::calibrate::select::CalibrateOptions;
 use fluxcal::csv::{Columns, NamedColumn, ReadOptions};
+use fluxcal::evaluate::{fit_findings, units_findings};
 use fluxcal::format::CalibrationFile;
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::reference::{FieldValue, ReferenceSource};
+use fluxcal::request::{FitRequest, ReferenceRequest};
 use fluxcal::samples::{Column, SampleView, VectorReference};
-use fluxcal::LmOptions;
 use pyo3::prelude::*;
 use rayon::prelude::*;
 use std::path::PathBuf;
 
-/// The fit options of `fit` and `fit_many`, as the CLI's `fit` maps its
-/// flags; the library's defaults where an argument is `None`.
+/// The fit `fit` and `fit_many` ask for, in the library's terms (the
+/// library checks the options together and decides every default).
 #[allow(clippy::too_many_arguments)]
-fn calibrate_options(
+fn fit_request(
     model: &str,
     robust: Option<&str>,
     reject_sigma: Option<f64>,
     folds: Option<usize>,
     (cv_blocks, cv_shuffle): (bool, bool),
-    seed: u64,
+    seed: Option<u64>,
     force: bool,
     warm_start: bool,
-) -> PyResult<CalibrateOptions> {
-    let model: ModelChoice = model.parse().map_err(|e| errors::to_py(&e))?;
-    let huber = match robust {
-        None => false,
-        Some("huber") => true,
-        Some(other) => {
-            return Err(InputError::new_err(format!(
-                "invalid option: robust='{other}': the robust method is 'huber' (or None for plain least squares)"
-            )))
-        }
-    };
-    // As the CLI: blocks or a shuffle when asked, else chosen from the data.
-    if cv_blocks && cv_shuffle {
-        return Err(InputError::new_err(
-            "give cv_blocks=True or cv_shuffle=True, not both (as fluxcal fit's --cv-blocks and --cv-shuffle)",
-        ));
-    }
-    if (cv_blocks || cv_shuffle) && folds == Some(0) {
-        return Err(InputError::new_err(format!(
-            "{}=True chooses the cross-validation split, but folds=0 turns cross-validation off",
-            if cv_blocks { "cv_blocks" } else { "cv_shuffle" }
-        )));
-    }
-    let split = if cv_blocks {
-        Split::Blocks
-    } else if cv_shuffle {
-        Split::Shuffled
-    } else {
-        Split::Auto
-    };
-    let cv = match folds {
-        None => CvPolicy::Default { seed, split },
-        Some(0) => CvPolicy::Off,
-        Some(folds) => CvPolicy::Folds(CvOptions { folds, seed, split }),
-    };
-    Ok(CalibrateOptions {
-        model,
-        lm: LmOptions::default(),
-        warm_start,
-        cv,
-        robust: (huber || reject_sigma.is_some()).then(|| RobustOptions {
-            huber,
-            reject_sigma,
-            ..RobustOptions::default()
-        }),
+) -> PyResult<FitRequest> {
+    Ok(FitRequest {
+        model: model.parse().map_err(|e| errors::to_py(&e))?,
+        robust: robust.map(str::to_string),
+        reject_sigma,
+        folds,
+        cv_blocks,
+        cv_shuffle,
+        seed,
         force,
-        covariates: Vec::new(),
-        // The CLI's default: HAC standard errors for a time series.
-        se: fluxcal::calibrate::uncertainty::SeMethod::Auto,
+        warm_start,
+        ..FitRequest::default()
     })
+}
+
+/// The checked options of `request`.
+fn checked(request: &FitRequest) -> PyResult<CalibrateOptions> {
+    request.options().map_err(|e| errors::to_py(&e))
 }
 
 /// One covariate argument of `fit` (`temperature=`, `time=`).
@@ -251,8 +218,9 @@ fn samples<'py>(
 ///     Folds of a seeded shuffle of the rows whatever their order (`fluxcal
 ///     fit --cv-shuffle`; for independent samples such as one averaged
 ///     reading per position). Not with cv_blocks, nor with folds=0.
-/// seed : int, default 0
-///     Seed of the shuffled cross-validation split.
+/// seed : int, optional
+///     Seed of the shuffled cross-validation split (0 when not given);
+///     refused with folds=0 or cv_blocks=True, where it would do nothing.
 /// temperature : array_like, shape (N,), or str, optional
 ///     The sensor temperature at each sample (with a DataFrame, a column
 ///     name): offsets and scale factors are fitted as polynomials in
@@ -328,7 +296,7 @@ fn samples<'py>(
 /// >>> cal = fluxcal.fit(m, f, model="poly3", temperature=t)
 /// >>> b = cal.apply(m, temperature=t)
 #[pyfunction]
-#[pyo3(signature = (m, f=None, *, field=None, model="linear", temperature=None, time=None, robust=None, reject_sigma=None, folds=None, cv_blocks=false, cv_shuffle=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", temp_order=1, temp_terms="offset,scale", temp_unit="K", time_order=1, time_terms="offset,scale", time_unit="s", ref_vector=None))]
+#[pyo3(signature = (m, f=None, *, field=None, model="linear", temperature=None, time=None, robust=None, reject_sigma=None, folds=None, cv_blocks=false, cv_shuffle=false, seed=None, force=false, warm_start=true, units="nT", cols=None, ref_col="f", temp_order=1, temp_terms="offset,scale", temp_unit="K", time_order=1, time_terms="offset,scale", time_unit="s", ref_vector=None))]
 #[allow(clippy::too_many_arguments)]
 fn fit<'py>(
     py: Python<'py>,
@@ -343,7 +311,7 @@ fn fit<'py>(
     folds: Option<usize>,
     cv_blocks: bool,
     cv_shuffle: bool,
-    seed: u64,
+    seed: Option<u64>,
     force: bool,
     warm_start: bool,
     units: &str,
@@ -357,7 +325,7 @@ fn fit<'py>(
     time_unit: &str,
     ref_vector: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Calibration> {
-    let mut options = calibrate_options(
+    let mut request = fit_request(
         model,
         robust,
         reject_sigma,
@@ -367,6 +335,11 @@ fn fit<'py>(
         force,
         warm_start,
     )?;
+    request.reference = ReferenceRequest {
+        field: field.is_some(),
+        vector: ref_vector.is_some(),
+    };
+    request.check().map_err(|e| errors::to_py(&e))?;
     let units = unit_name(units)?;
     // A vector reference: (N, 3) in the reference's frame; |B_ref| is the
     // scalar reference unless f or field is given (as `fit --ref-cols`).
@@ -422,23 +395,28 @@ fn fit<'py>(
             .find(|(spec, _)| spec.kind == kind)
             .map(|(_, c)| c)
     };
-    options.covariates = covariates.iter().map(|(spec, _)| *spec).collect();
+    request.covariates = covariates.iter().map(|(spec, _)| *spec).collect();
+    let options = checked(&request)?;
+    let unit: fluxcal::reference::Unit = units.parse().map_err(|e| errors::to_py(&e))?;
     let view = SampleView {
         temperature: column(CovariateKind::Temperature),
         time: column(CovariateKind::Time),
         reference: reference.as_ref(),
         ..SampleView::new(m, f)
     };
-    let result = py.detach(|| {
+    let result = errors::interruptible(py, || {
         guarded(|| {
+            let mut findings = units_findings(unit, m, f, field.is_none());
             let cal = fluxcal::calibrate(view, &options)?;
+            findings.extend(fit_findings(&cal, &options));
             let mut file = CalibrationFile::from_calibration(&cal, &units, None);
             file.set_reference_units(&reference_unit(&units, field));
             let report = report_json(&cal, &file, m.len(), 0);
-            Ok((file, report))
+            Ok((file, report, findings))
         })
-    });
-    let (file, report) = result?;
+    })?;
+    let (file, report, findings) = result?;
+    errors::warn_findings(py, &findings)?;
     Ok(Calibration::new(file, Some(report)))
 }
 
@@ -493,7 +471,7 @@ enum Job<'py> {
 /// >>> failed = [r for r in results if isinstance(r, fluxcal.Error)]
 /// >>> warm = fluxcal.fit_many(paths, model="poly3", temperature="T", temp_unit="degC")
 #[pyfunction]
-#[pyo3(signature = (inputs, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, cv_shuffle=false, seed=0, force=false, warm_start=true, units="nT", cols=None, ref_col="f", skip_lines=0, skip_bad=false, temperature=None, time=None, ref_vector=None, temp_order=1, temp_terms="offset,scale", temp_unit="K", time_order=1, time_terms="offset,scale", time_unit="s"))]
+#[pyo3(signature = (inputs, *, field=None, model="linear", robust=None, reject_sigma=None, folds=None, cv_blocks=false, cv_shuffle=false, seed=None, force=false, warm_start=true, units="nT", cols=None, ref_col="f", skip_lines=0, skip_bad=false, temperature=None, time=None, ref_vector=None, temp_order=1, temp_terms="offset,scale", temp_unit="K", time_order=1, time_terms="offset,scale", time_unit="s"))]
 #[allow(clippy::too_many_arguments)]
 fn fit_many<'py>(
     py: Python<'py>,
@@ -505,7 +483,7 @@ fn fit_many<'py>(
     folds: Option<usize>,
     cv_blocks: bool,
     cv_shuffle: bool,
-    seed: u64,
+    seed: Option<u64>,
     force: bool,
     warm_start: bool,
     units: &str,
@@ -523,7 +501,7 @@ fn fit_many<'py>(
     time_terms: &str,
     time_unit: &str,
 ) -> PyResult<Vec<Py<PyAny>>> {
-    let mut options = calibrate_options(
+    let request = fit_request(
         model,
         robust,
         reject_sigma,
@@ -533,6 +511,7 @@ fn fit_many<'py>(
         force,
         warm_start,
     )?;
+    let mut options = checked(&request)?;
     let units = unit_name(units)?;
     let cols = columns(cols);
     // The covariates and the reference vector come from CSV columns, read
@@ -630,28 +609,30 @@ fn fit_many<'py>(
         skip_lines,
         ..ReadOptions::default()
     };
-    let results: Vec<Option<Result<(CalibrationFile, String), Failure>>> = py.detach(|| {
-        work.par_iter()
-            .map(|w| match w {
-                Work::Bad => None,
-                Work::Arrays(m, f, field) => Some(guarded(|| {
-                    let cal = fluxcal::calibrate(SampleView::new(m, f), &options)?;
-                    let mut file = CalibrationFile::from_calibration(&cal, &units, None);
-                    file.set_reference_units(&reference_unit(&units, *field));
-                    let report = report_json(&cal, &file, m.len(), 0);
-                    Ok((file, report))
-                })),
-                Work::File(path) => Some(guarded(|| {
-                    let table = fluxcal::csv::read_samples(*path, &read)?;
-                    let cal = fluxcal::calibrate(&table, &options)?;
-                    let mut file = CalibrationFile::from_calibration(&cal, &units, path.to_str());
-                    file.set_reference_units(&reference_unit(&units, field));
-                    let report = report_json(&cal, &file, table.m.len(), table.skipped_rows);
-                    Ok((file, report))
-                })),
-            })
-            .collect()
-    });
+    let results: Vec<Option<Result<(CalibrationFile, String), Failure>>> =
+        errors::interruptible(py, || {
+            work.par_iter()
+                .map(|w| match w {
+                    Work::Bad => None,
+                    Work::Arrays(m, f, field) => Some(guarded(|| {
+                        let cal = fluxcal::calibrate(SampleView::new(m, f), &options)?;
+                        let mut file = CalibrationFile::from_calibration(&cal, &units, None);
+                        file.set_reference_units(&reference_unit(&units, *field));
+                        let report = report_json(&cal, &file, m.len(), 0);
+                        Ok((file, report))
+                    })),
+                    Work::File(path) => Some(guarded(|| {
+                        let table = fluxcal::csv::read_samples(*path, &read)?;
+                        let cal = fluxcal::calibrate(&table, &options)?;
+                        let mut file =
+                            CalibrationFile::from_calibration(&cal, &units, path.to_str());
+                        file.set_reference_units(&reference_unit(&units, field));
+                        let report = report_json(&cal, &file, table.m.len(), table.skipped_rows);
+                        Ok((file, report))
+                    })),
+                })
+                .collect()
+        })?;
     drop(work);
     let mut out = Vec::with_capacity(results.len());
     for (job, r) in jobs.into_iter().zip(results) {
@@ -745,7 +726,16 @@ fn _time_calibrate<'py>(
     model: &str,
     repeats: usize,
 ) -> PyResult<Vec<f64>> {
-    let options = calibrate_options(model, None, None, None, (false, false), 0, false, true)?;
+    let options = checked(&fit_request(
+        model,
+        None,
+        None,
+        None,
+        (false, false),
+        None,
+        false,
+        true,
+    )?)?;
     let s = samples(m, Some(f), None, &columns(None), "f")?;
     let (m, f) = (s.m.as_slice(), s.f.as_slice());
     let times = py.detach(|| {

@@ -134,6 +134,10 @@ pub enum Error {
     /// non-finite readings, references that are not positive).
     #[error("{0}")]
     InvalidData(String),
+    /// Options that contradict each other, or one that has no effect with
+    /// the others (the message names them in backticks).
+    #[error("{0}")]
+    Options(String),
     /// A fit inside cross-validation failed.
     #[error("cross-validation fold {fold} of {folds} (fitted without {held_out} of the samples): {error}")]
     Fold {

@@ -22,7 +22,8 @@
 //! The modules are layers, each using only those above it in this list
 //! (a test checks it):
 //!
-//! - [`error`], [`numeric`]: the error type; chunked parallel sums, lanes
+//! - [`error`], [`finding`], [`numeric`]: the error type; the findings
+//!   (warnings as data) every result carries; chunked parallel sums, lanes
 //!   for the vectorised kernels, seeded random numbers.
 //! - [`samples`]: the one sample container and its borrowed view.
 //! - [`model`]: the models of the paper, their parameters and how they apply
@@ -36,6 +37,10 @@
 //!   merging a scalar log into a vector log, averaging positions.
 //! - [`format`](mod@format): the calibration file and the code exported from it.
 //! - [`reference`](mod@reference): units and the World Magnetic Model (feature `wmm`).
+//! - [`evaluate`](mod@evaluate): a calibration file on samples: its RMS and
+//!   what its use there should warn of ([`Finding`]s).
+//! - [`request`](mod@request): a fit's options as a front end gives them,
+//!   checked together ([`FitRequest`]).
 //! - [`report`]: plots and the HTML page (feature `report`).
 //! - [`sim`]: simulated sensors and the paper's experiment (feature `sim`).
 #![warn(missing_docs)]
@@ -67,12 +72,15 @@ pub struct ReadmeDoctests;
 pub mod calibrate;
 pub mod csv;
 pub mod error;
+pub mod evaluate;
+pub mod finding;
 pub mod format;
 pub mod model;
 pub mod numeric;
 pub mod reference;
 #[cfg(feature = "report")]
 pub mod report;
+pub mod request;
 pub mod samples;
 #[cfg(feature = "sim")]
 pub mod sim;
@@ -99,12 +107,15 @@ pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, CvPolicy, 
 pub use calibrate::uncertainty::SeMethod;
 pub use csv::{apply, read_samples, ApplyOptions, ApplySummary, Columns, ReadOptions, Source};
 pub use error::{Error, Result};
+pub use evaluate::{evaluate, EvalOptions, Evaluation};
+pub use finding::{Finding, FindingKind};
 pub use format::export::{export, ExportOptions, Lang, Precision};
 pub use format::CalibrationFile;
 pub use model::covariate::{CovariateKind, CovariateSpec};
 pub use model::{ModelSpec, Params, Structure};
 #[cfg(feature = "report")]
 pub use report::{build as build_report, Report, ReportInput};
+pub use request::FitRequest;
 pub use samples::{Column, Observer, SampleView, Samples, VectorReference};
 #[cfg(feature = "sim")]
 pub use sim::simulate::{record, record_coil, Bench, CoilOptions, RecordOptions, Strategy};

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 /// The layers from the bottom, and the top-level modules in each.
 const LAYERS: &[&[&str]] = &[
-    &["error", "numeric"],
+    &["error", "finding", "numeric"],
     &["samples"],
     &["model"],
     &["solve"],
@@ -18,6 +18,7 @@ const LAYERS: &[&[&str]] = &[
     &["csv"],
     &["format"],
     &["reference"],
+    &["evaluate", "request"],
     &["report"],
     &["sim"],
 ];

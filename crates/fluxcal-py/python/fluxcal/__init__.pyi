@@ -32,6 +32,9 @@ class CalibrationFileError(Error):
 class FileError(Error):
     """A file could not be opened, read or written."""
 
+class FluxcalWarning(UserWarning):
+    """What a fit, evaluation or application noticed (the CLI's warnings)."""
+
 class Calibration:
     """A fitted or loaded calibration."""
 
@@ -103,7 +106,7 @@ def fit(
     folds: Optional[int] = None,
     cv_blocks: bool = False,
     cv_shuffle: bool = False,
-    seed: int = 0,
+    seed: Optional[int] = None,
     force: bool = False,
     warm_start: bool = True,
     units: str = "nT",
@@ -128,7 +131,7 @@ def fit_many(
     folds: Optional[int] = None,
     cv_blocks: bool = False,
     cv_shuffle: bool = False,
-    seed: int = 0,
+    seed: Optional[int] = None,
     force: bool = False,
     warm_start: bool = True,
     units: str = "nT",

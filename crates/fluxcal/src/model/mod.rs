@@ -24,8 +24,10 @@
 //! works in a better-conditioned basis ([`Basis`]) and converts exactly.
 
 pub mod alignment;
+pub mod corrector;
 pub mod covariate;
 pub mod metrics;
+pub mod naming;
 
 use crate::error::{Error, Result};
 use crate::numeric::accumulate::LANES;

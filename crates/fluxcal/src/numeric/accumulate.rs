@@ -62,7 +62,10 @@ where
         .collect();
     let one = |&(_, s, e): &(usize, usize, usize)| {
         let mut acc = init();
-        fold(&mut acc, s, &items[s..e]);
+        // An interrupted pass skips its chunks: its sums are discarded.
+        if !super::interrupted() {
+            fold(&mut acc, s, &items[s..e]);
+        }
         acc
     };
     let total: usize = spans.iter().map(|&(s, e)| e - s).sum();

@@ -2,6 +2,9 @@
 //! the samples, lanes for the vectorised kernels, and seeded random numbers.
 
 pub mod accumulate;
+mod interrupt;
+
+pub use interrupt::{clear_interrupt, interrupted, request_interrupt};
 
 use rand::rngs::ChaCha8Rng;
 use rand::{SeedableRng, TryRng};

@@ -148,6 +148,8 @@ pub enum Termination {
     NoProgress,
     /// The cost or the normal equations became non-finite.
     NonFinite,
+    /// [`crate::numeric::request_interrupt`] asked the solver to stop.
+    Interrupted,
 }
 
 impl Termination {
@@ -177,6 +179,7 @@ impl std::fmt::Display for Termination {
             Termination::MaxIterations => "stopped: maximum number of iterations reached",
             Termination::NoProgress => "stopped: no step lowers the cost",
             Termination::NonFinite => "stopped: non-finite cost",
+            Termination::Interrupted => "stopped: interrupted",
         })
     }
 }
@@ -271,6 +274,9 @@ pub(crate) fn lm_from<P: Problem>(
     loop {
         if cost == 0.0 {
             return finish(p, Termination::ZeroResidual, iterations, cost, ne);
+        }
+        if crate::numeric::interrupted() {
+            return finish(p, Termination::Interrupted, iterations, cost, ne);
         }
         // Scaled gradient: max over columns of |J_jᵀ r| / (|J_j| |r|).
         let gnorm = (0..n)
