@@ -83,17 +83,20 @@ pub mod solve;
 #[cfg(feature = "internals")]
 #[doc(hidden)]
 pub mod internals {
-    pub use crate::calibrate::fit::{
-        basis_from_start, fit_covariates, fit_drift, fit_weighted, Data, DriftProblem,
-        ScalarProblem,
-    };
+    pub use crate::calibrate::fit::covariates::fit_covariates;
+    pub use crate::calibrate::fit::drift::fit_drift;
+    pub use crate::calibrate::fit::options::Data;
+    pub use crate::calibrate::fit::scalar::fit_weighted;
+    pub use crate::calibrate::fit::starts::basis_from_start;
+    pub use crate::calibrate::problem::drift::DriftProblem;
+    pub use crate::calibrate::problem::scalar::ScalarProblem;
     pub use crate::solve::lm::Problem;
 }
 
 // What a program needs, at the root: the samples, the checked calibration
 // and its options, the fit, the calibration file, reading, applying,
 // exporting, reporting and simulating.
-pub use calibrate::fit::{fit, FitOptions, FitProgress, FitReport, LmOptions, Termination};
+pub use calibrate::fit::{fit, FitOptions, FitProgress, FitReport};
 pub use calibrate::robust::RobustOptions;
 pub use calibrate::select::{calibrate, CalibrateOptions, Calibration, CvPolicy, ModelChoice};
 pub use calibrate::uncertainty::SeMethod;
@@ -108,3 +111,4 @@ pub use report::{build as build_report, Report, ReportInput};
 pub use samples::{Column, Observer, SampleView, Samples, VectorReference};
 #[cfg(feature = "sim")]
 pub use sim::simulate::{record, record_coil, Bench, CoilOptions, RecordOptions, Strategy};
+pub use solve::lm::{LmOptions, Termination};

@@ -1,4 +1,4 @@
-//! The library's modules form one-way layers (DESIGN.md §7): a module may
+//! The library's modules form one-way layers (docs/architecture.md §7): a module may
 //! use modules of its own layer or of layers below it, never above. This
 //! test reads the sources and fails on any `crate::<module>` path that
 //! points up, and on a top-level module that is not in the table (so that a
@@ -163,6 +163,330 @@ fn the_checker_sees_upward_paths() {
     let code = "use crate::model::Params;\nuse crate::{sim::simulate, csv};\nfn f() { crate::report::plot::x(); }\n#[cfg(test)]\nmod tests { use crate::sim; }\n";
     let found = crate_paths(&production_code(code));
     assert_eq!(found, ["model", "sim", "csv", "report"]);
+}
+
+/// A source file's module path from `src`: `a/b.rs` and `a/b/mod.rs` are
+/// `["a", "b"]`; `lib.rs` is `[]`.
+fn module_of(rel: &Path) -> Vec<String> {
+    let mut parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    let last = parts.pop().unwrap_or_default();
+    let stem = last.trim_end_matches(".rs");
+    if stem != "mod" && stem != "lib" {
+        parts.push(stem.to_string());
+    }
+    parts
+}
+
+/// The paths of a use tree starting at `text` (after `crate::`, `super::`
+/// etc.): `a::b::{c, d::{e, f}}` gives `a::b::c`, `a::b::d::e`,
+/// `a::b::d::f`, each as its segments.
+fn use_tree(text: &str) -> Vec<Vec<String>> {
+    fn ident(s: &str) -> (&str, &str) {
+        let end = s
+            .find(|c: char| !(c.is_alphanumeric() || c == '_'))
+            .unwrap_or(s.len());
+        (&s[..end], &s[end..])
+    }
+    fn tree(mut s: &str, prefix: &[String], out: &mut Vec<Vec<String>>) -> usize {
+        let start = s.len();
+        let mut path = prefix.to_vec();
+        loop {
+            s = s.trim_start();
+            if let Some(group) = s.strip_prefix('{') {
+                let mut rest = group;
+                loop {
+                    let used = tree(rest, &path, out);
+                    rest = rest[used..].trim_start();
+                    match rest.strip_prefix(',') {
+                        Some(r) if !r.trim_start().starts_with('}') => rest = r,
+                        Some(r) => rest = r.trim_start(),
+                        None => {}
+                    }
+                    if let Some(r) = rest.strip_prefix('}') {
+                        return start - r.len();
+                    }
+                    if rest.is_empty() || used == 0 {
+                        return start - rest.len();
+                    }
+                }
+            }
+            let (name, rest) = ident(s);
+            if name.is_empty() {
+                break;
+            }
+            if name != "self" {
+                path.push(name.to_string());
+            }
+            s = rest;
+            match s.strip_prefix("::") {
+                Some(r) => s = r,
+                None => break,
+            }
+        }
+        if path.len() > prefix.len() || !path.is_empty() {
+            out.push(path);
+        }
+        start - s.len()
+    }
+    let mut out = Vec::new();
+    tree(text, &[], &mut out);
+    out
+}
+
+/// The modules (of `modules`, the module paths of the source files) that
+/// the production code of the file of module `own` uses: the file
+/// holding each item named by a `crate::`, `super::` or `self::` path, by
+/// a path through one of `own`'s child modules, or by a relative `use`.
+fn file_edges(own: &[String], code: &str, modules: &[Vec<String>]) -> Vec<Vec<String>> {
+    let is_module = |p: &[String]| modules.iter().any(|m| m == p);
+    let mut found = Vec::new();
+    let bytes = code.as_bytes();
+    let mut i = 0;
+    while i < code.len() {
+        let rest = &code[i..];
+        let prev = code[..i].chars().next_back();
+        let at_start =
+            !prev.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == ':' || c == '$');
+        let (name, after) = {
+            let end = rest
+                .find(|c: char| !(c.is_alphanumeric() || c == '_'))
+                .unwrap_or(rest.len());
+            (&rest[..end], &rest[end..])
+        };
+        if !at_start || name.is_empty() || !after.starts_with("::") {
+            i += name.len().max(1);
+            while i < code.len() && !code.is_char_boundary(i) {
+                i += 1;
+            }
+            continue;
+        }
+        let base: Option<Vec<String>> = match name {
+            "crate" => Some(Vec::new()),
+            "self" => Some(own.to_vec()),
+            "super" => Some(own[..own.len().saturating_sub(1)].to_vec()),
+            child => {
+                let mut p = own.to_vec();
+                p.push(child.to_string());
+                is_module(&p).then_some(own.to_vec())
+            }
+        };
+        let Some(mut base) = base else {
+            i += name.len();
+            continue;
+        };
+        let mut tail = if matches!(name, "crate" | "self" | "super") {
+            &after[2..]
+        } else {
+            rest
+        };
+        // `super::super::x`.
+        while let Some(r) = tail.strip_prefix("super::") {
+            base.pop();
+            tail = r;
+        }
+        for path in use_tree(tail) {
+            let mut full = base.clone();
+            full.extend(path);
+            // The deepest module file on the path holds the item.
+            while !full.is_empty() && !is_module(&full) {
+                full.pop();
+            }
+            if !full.is_empty() && full != own {
+                found.push(full);
+            }
+        }
+        i += name.len() + 2;
+        let _ = bytes;
+    }
+    found.sort();
+    found.dedup();
+    found
+}
+
+/// The cycles of the graph `edges` (node → nodes it uses): every strongly
+/// connected component of more than one node, each as one cycle through it.
+fn cycles(nodes: &[Vec<String>], edges: &[Vec<usize>]) -> Vec<Vec<usize>> {
+    // Tarjan's algorithm, iterative only in spirit: the graph is small.
+    struct State<'e> {
+        edges: &'e [Vec<usize>],
+        index: Vec<Option<usize>>,
+        low: Vec<usize>,
+        on: Vec<bool>,
+        stack: Vec<usize>,
+        next: usize,
+        out: Vec<Vec<usize>>,
+    }
+    fn visit(s: &mut State<'_>, v: usize) {
+        s.index[v] = Some(s.next);
+        s.low[v] = s.next;
+        s.next += 1;
+        s.stack.push(v);
+        s.on[v] = true;
+        for &w in &s.edges[v] {
+            match s.index[w] {
+                None => {
+                    visit(s, w);
+                    s.low[v] = s.low[v].min(s.low[w]);
+                }
+                Some(iw) if s.on[w] => s.low[v] = s.low[v].min(iw),
+                _ => {}
+            }
+        }
+        if Some(s.low[v]) == s.index[v] {
+            let mut scc = Vec::new();
+            loop {
+                let w = s.stack.pop().expect("on the stack");
+                s.on[w] = false;
+                scc.push(w);
+                if w == v {
+                    break;
+                }
+            }
+            if scc.len() > 1 {
+                s.out.push(scc);
+            }
+        }
+    }
+    let n = nodes.len();
+    let mut s = State {
+        edges,
+        index: vec![None; n],
+        low: vec![0; n],
+        on: vec![false; n],
+        stack: Vec::new(),
+        next: 0,
+        out: Vec::new(),
+    };
+    for v in 0..n {
+        if s.index[v].is_none() {
+            visit(&mut s, v);
+        }
+    }
+    // One cycle through each component: a shortest path back to its first
+    // node, by breadth-first search inside it.
+    s.out
+        .into_iter()
+        .map(|scc| {
+            let first = scc[0];
+            let mut from = vec![usize::MAX; n];
+            let mut queue = std::collections::VecDeque::from([first]);
+            'search: while let Some(v) = queue.pop_front() {
+                for &w in &edges[v] {
+                    if !scc.contains(&w) {
+                        continue;
+                    }
+                    if w == first {
+                        from[first] = v;
+                        break 'search;
+                    }
+                    if from[w] == usize::MAX {
+                        from[w] = v;
+                        queue.push_back(w);
+                    }
+                }
+            }
+            let mut cycle = vec![first];
+            let mut v = from[first];
+            while v != first && v != usize::MAX {
+                cycle.push(v);
+                v = from[v];
+            }
+            cycle.reverse();
+            cycle
+        })
+        .collect()
+}
+
+/// The import cycles between the files `(module path, source)`, each as
+/// the modules along it.
+fn file_cycles(files: &[(Vec<String>, String)]) -> Vec<String> {
+    let modules: Vec<Vec<String>> = files.iter().map(|(m, _)| m.clone()).collect();
+    let edges: Vec<Vec<usize>> = files
+        .iter()
+        .map(|(own, text)| {
+            file_edges(own, &production_code(text), &modules)
+                .iter()
+                .filter_map(|m| modules.iter().position(|x| x == m))
+                .collect()
+        })
+        .collect();
+    cycles(&modules, &edges)
+        .into_iter()
+        .map(|c| {
+            let mut names: Vec<String> = c.iter().map(|&v| modules[v].join("::")).collect();
+            names.push(names[0].clone());
+            names.join(" -> ")
+        })
+        .collect()
+}
+
+/// No two files of the library import each other, directly or through
+/// others, in any module's subtree (a file `a/b.rs` may use `a/c.rs` or
+/// `a/mod.rs`, but then neither may use it back): each folder is a tree of
+/// files, each using only those below it. Test modules (`tests.rs` and
+/// `#[cfg(test)]` modules) are not checked.
+#[test]
+fn no_import_cycle_between_the_files_of_any_module() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut paths = Vec::new();
+    sources(&src, &mut paths);
+    paths.sort();
+    let files: Vec<(Vec<String>, String)> = paths
+        .iter()
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n != "tests.rs" && n != "lib.rs")
+        })
+        .map(|p| {
+            (
+                module_of(p.strip_prefix(&src).unwrap()),
+                fs::read_to_string(p).unwrap(),
+            )
+        })
+        .collect();
+    assert!(files.len() > 40, "{} source files found", files.len());
+    let found = file_cycles(&files);
+    assert!(found.is_empty(), "import cycles:\n{}", found.join("\n"));
+}
+
+#[test]
+fn the_file_checker_finds_cycles_through_any_path_form() {
+    let file = |m: &str, text: &str| {
+        let module: Vec<String> = m.split("::").map(String::from).collect();
+        (module, text.to_string())
+    };
+    let tree = |x: &str, y: &str, z: &str| {
+        vec![
+            file("a", "pub mod x;\nmod y;\npub use x::X;\n"),
+            file("a::x", x),
+            file("a::y", y),
+            file("a::z", z),
+            file("b", "use crate::a::X;\n"),
+        ]
+    };
+    // A tree: x uses y, y uses z, z nothing; b through the facade.
+    let ok = tree(
+        "use super::y::Y;\n",
+        "use crate::a::{z::{self, Z}};\n",
+        "#[cfg(test)]\nmod tests { use crate::a::x; }\n",
+    );
+    assert_eq!(file_cycles(&ok), Vec::<String>::new());
+    // z back to x by an inline path.
+    let bad = tree(
+        "use super::y::Y;\n",
+        "use crate::a::{z::{self, Z}};\n",
+        "fn f() { super::x::g(); }\n",
+    );
+    assert_eq!(file_cycles(&bad), ["a::x -> a::y -> a::z -> a::x"]);
+    // A child through its parent's re-export: x -> a (facade) -> x.
+    let facade = tree("use crate::a::X;\n", "", "");
+    assert_eq!(file_cycles(&facade), ["a -> a::x -> a"]);
+    // Two files naming each other in grouped imports.
+    let grouped = tree("use crate::{a::y::{Y, W}};\n", "use crate::a::x::*;\n", "");
+    assert_eq!(file_cycles(&grouped), ["a::x -> a::y -> a::x"]);
 }
 
 /// The modules in a README "Code map" row's first cell: the backticked

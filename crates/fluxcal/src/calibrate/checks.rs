@@ -32,7 +32,7 @@ pub(crate) struct Sums {
 }
 
 impl Sums {
-    /// [`super::fit::basis_from_start`] from the sums: `Σ|m - e|² = Σ|m|² - 2 e·Σm + N|e|²`.
+    /// [`crate::calibrate::fit::starts::basis_from_start`] from the sums: `Σ|m - e|² = Σ|m|² - 2 e·Σm + N|e|²`.
     /// `None` where cancellation leaves no positive radius (offsets far
     /// beyond the spread of the readings), for the caller to take the pass.
     pub(crate) fn basis(&self, n: usize, start: &Params) -> Option<Basis> {
@@ -176,7 +176,7 @@ pub(crate) fn scan_inputs(
     Ok(sums)
 }
 
-/// Smallest reading or reference magnitude [`super::fit::fit`] accepts (see `check_inputs`).
+/// Smallest reading or reference magnitude [`crate::calibrate::fit::fit`] accepts (see `check_inputs`).
 pub const MIN_MAGNITUDE: f64 = 1e-50;
-/// Largest reading or reference magnitude [`super::fit::fit`] accepts.
+/// Largest reading or reference magnitude [`crate::calibrate::fit::fit`] accepts.
 pub const MAX_MAGNITUDE: f64 = 1e50;

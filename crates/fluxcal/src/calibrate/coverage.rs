@@ -39,11 +39,14 @@
 //! samples determine every parameter of the requested model; the parameter
 //! with the largest share of the weakest eigenvector is named.
 
-use crate::calibrate::fit::{basis_from_start, Problem, ScalarProblem};
-use crate::calibrate::starts;
-use crate::model::Structure;
-use crate::model::{norm, BasisModel, ModelSpec, Params};
+use crate::calibrate::fit::starts;
+use crate::calibrate::fit::starts::basis_from_start;
+pub use crate::calibrate::geometry::PLANE_REFUSE_DEG;
+use crate::calibrate::geometry::{eigen3, plane_angle};
+use crate::calibrate::problem::scalar::ScalarProblem;
+use crate::model::{norm, BasisModel, ModelSpec, Params, Structure};
 use crate::numeric::accumulate::subsample;
+use crate::solve::lm::Problem;
 use crate::Error;
 use nalgebra::{DMatrix, Matrix3, SymmetricEigen};
 use serde::{Deserialize, Serialize};
@@ -58,8 +61,6 @@ pub const SECTORS: usize = 12;
 /// Number of equal-area sphere cells (each 1/48 of the sphere, ~860 deg²).
 pub const CELLS: usize = BANDS * SECTORS;
 
-/// Samples within this many degrees of one plane are refused.
-pub const PLANE_REFUSE_DEG: f64 = 5.0;
 /// Samples within this many degrees of one plane get a warning.
 pub const PLANE_WARN_DEG: f64 = 15.0;
 /// Directions within a cap of this half-angle (degrees) are refused.
@@ -201,17 +202,6 @@ fn cells_finding(hit: usize) -> Option<Finding> {
     })
 }
 
-/// Eigenvalues (descending) and eigenvectors (columns, same order) of a
-/// symmetric 3 × 3 matrix; `None` if the iteration fails.
-fn eigen3(a: Matrix3<f64>) -> Option<([f64; 3], [[f64; 3]; 3])> {
-    let e = SymmetricEigen::try_new(a, 1e-15, 200)?;
-    let mut idx = [0usize, 1, 2];
-    idx.sort_by(|&i, &j| e.eigenvalues[j].total_cmp(&e.eigenvalues[i]));
-    let vals = idx.map(|i| e.eigenvalues[i]);
-    let vecs = idx.map(|i| [0, 1, 2].map(|r| e.eigenvectors[(r, i)]));
-    Some((vals, vecs))
-}
-
 /// RMS distance of the readings from their mean, and the mean's magnitude
 /// plus that spread (the scale it is judged against).
 fn spread_and_size(m: &[[f64; 3]]) -> (f64, f64) {
@@ -226,39 +216,6 @@ fn spread_and_size(m: &[[f64; 3]]) -> (f64, f64) {
         / n;
     let spread = ss.sqrt();
     (spread, crate::model::norm(c) + spread)
-}
-
-/// `θ_plane` of the module documentation, degrees.
-pub(crate) fn plane_angle(m: &[[f64; 3]]) -> f64 {
-    let n = m.len() as f64;
-    let mut c = [0.0; 3];
-    for x in m {
-        for i in 0..3 {
-            c[i] += x[i] / n;
-        }
-    }
-    let mut s = Matrix3::<f64>::zeros();
-    for x in m {
-        let d = [x[0] - c[0], x[1] - c[1], x[2] - c[2]];
-        for i in 0..3 {
-            for j in 0..3 {
-                s[(i, j)] += d[i] * d[j] / n;
-            }
-        }
-    }
-    let Some((vals, vecs)) = eigen3(s) else {
-        return 90.0;
-    };
-    let rho = (vals[0].max(0.0) + vals[1].max(0.0)).sqrt();
-    if rho <= 0.0 {
-        return 0.0;
-    }
-    let n3 = vecs[2];
-    let dmax = m
-        .iter()
-        .map(|x| ((x[0] - c[0]) * n3[0] + (x[1] - c[1]) * n3[1] + (x[2] - c[2]) * n3[2]).abs())
-        .fold(0.0, f64::max);
-    (dmax / rho).min(1.0).asin().to_degrees()
 }
 
 /// The equal-area cell of a unit direction.

@@ -28,6 +28,7 @@
 //! ([`neighbour_correlation`] above [`TIME_SERIES_CORRELATION`]), a shuffle
 //! otherwise (e.g. one averaged reading per turntable position).
 
+pub use crate::calibrate::uncertainty::method::TIME_SERIES_CORRELATION;
 use crate::error::{Error, Result};
 use crate::model::Params;
 use rand::seq::SliceRandom;
@@ -39,13 +40,6 @@ pub const DEFAULT_FOLDS: usize = 5;
 
 /// Contiguous blocks of rows in each fold of [`Split::Blocks`].
 pub const BLOCKS_PER_FOLD: usize = 2;
-
-/// Lag-1 correlation of the readings ([`neighbour_correlation`]) above
-/// which [`Split::Auto`] treats the samples as a time series. A log sampled
-/// while the sensor turns is near 1 (0.9967 for 2000 samples of simulated
-/// continuous rotation, 0.9999 for the GyroLib IMU log); the paper's 36
-/// turntable positions in 60° steps give 0.60, independent samples 0.
-pub const TIME_SERIES_CORRELATION: f64 = 0.9;
 
 /// How samples are dealt into folds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -420,7 +414,7 @@ pub struct CvSummary {
 
 /// Fits of more than this many samples refine a full fit per fold
 /// (see [`cross_validate`]); up to it each fold is fitted from scratch.
-pub use crate::calibrate::fit::WARM_START_ABOVE as FOLD_VIEW_ABOVE;
+pub use crate::calibrate::fit::options::WARM_START_ABOVE as FOLD_VIEW_ABOVE;
 
 /// The residual function a fold's fit hands to [`cross_validate`]:
 /// sample index to `|B(m_i)| - F_i`.
@@ -567,7 +561,7 @@ pub fn static_score<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calibrate::fit::fit_weighted;
+    use crate::calibrate::fit::scalar::fit_weighted;
     use crate::sim::simulate::{random_fields, rng, synthesize};
     use crate::{fit, FitOptions, ModelSpec};
 

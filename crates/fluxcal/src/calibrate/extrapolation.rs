@@ -29,13 +29,12 @@
 //! in paper units with a step of 10⁻³ standard errors: the magnitude is
 //! smooth, and one code path then serves every model.
 
-use serde::{Deserialize, Serialize};
-
 use crate::calibrate::coverage::{cell_of, Coverage, Finding, Level, CELLS};
-use crate::calibrate::fit::FitReport;
+use crate::calibrate::fit::options::FitReport;
 use crate::model::{norm, Params};
 use crate::numeric::fibonacci_directions;
 use crate::solve::quadric::{fit_ellipsoid, fit_ellipsoid_pd};
+use serde::{Deserialize, Serialize};
 
 /// Directions on the sphere at which the predicted error is evaluated.
 pub const SPHERE_DIRECTIONS: usize = 1000;
@@ -346,7 +345,8 @@ impl OutsideCounter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calibrate::fit::{fit, FitOptions};
+    use crate::calibrate::fit::fit;
+    use crate::calibrate::fit::options::FitOptions;
     use crate::model::ModelSpec;
     use crate::numeric::rng;
     use crate::sim::simulate::{mag3300_params, synthesize, synthesize_random};

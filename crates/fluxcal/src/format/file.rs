@@ -113,7 +113,7 @@ pub struct FitSummary {
     /// LM iterations over all stages.
     pub iterations: usize,
     /// Why the last LM stage stopped.
-    pub termination: crate::calibrate::fit::Termination,
+    pub termination: crate::solve::lm::Termination,
     /// Whether it converged.
     pub converged: bool,
     /// The linear start and each LM stage.

@@ -676,7 +676,7 @@ fn model_rows(
                 .iter()
                 .try_for_each(|c| c.spec.validate(&spec))
                 .and_then(|_| {
-                    crate::calibrate::fit::fit_covariates(
+                    crate::calibrate::fit::covariates::fit_covariates(
                         (&mk, &fk, None),
                         &inputs,
                         &options,

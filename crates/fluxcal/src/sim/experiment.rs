@@ -5,7 +5,9 @@
 //! This is the logic of `fluxcal demo`; the command only prints and writes
 //! what [`run`] returns.
 
-use crate::calibrate::fit::{fit_covariates, fit_weighted, CovariateInput, FitOptions, FitReport};
+use crate::calibrate::fit::covariates::fit_covariates;
+use crate::calibrate::fit::scalar::fit_weighted;
+use crate::calibrate::fit::{CovariateInput, FitOptions, FitReport};
 use crate::error::Result;
 use crate::model::covariate::{rms_after_drift, CovariateKind, CovariateSpec, DriftTerms, Outside};
 use crate::model::metrics;

@@ -1670,7 +1670,8 @@ mod tests {
 #[cfg(test)]
 mod temperature_tests {
     use super::*;
-    use crate::calibrate::fit::{fit_covariates, CovariateInput};
+    use crate::calibrate::fit::covariates::fit_covariates;
+    use crate::calibrate::fit::CovariateInput;
     use crate::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
     use crate::{FitOptions, ModelSpec};
 

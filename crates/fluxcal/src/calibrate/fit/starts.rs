@@ -1,5 +1,5 @@
 //! Where the scalar fit starts: the algebraic quadric of eq. 5 when it is an
-//! ellipsoid, otherwise the best of several starts (DESIGN.md §6 "Starts").
+//! ellipsoid, otherwise the best of several starts (docs/architecture.md §6 "Starts").
 //!
 //! The quadric minimises an algebraic error in `F²`. With a varying `F` and
 //! a segment of the recording that disagrees with the rest (a thermal test
@@ -24,11 +24,37 @@
 //! When the quadric is positive definite it is the start, as before, with
 //! no extra pass over the data.
 
-use crate::calibrate::fit::{basis_from_start, LmOptions, ScalarProblem};
+use crate::calibrate::problem::scalar::ScalarProblem;
 use crate::error::{Error, Result};
-use crate::model::{metrics, BasisModel, ModelSpec, Params, Structure};
-use crate::solve::lm::levenberg_marquardt;
+use crate::model::{metrics, Basis, BasisModel, ModelSpec, Params, Structure};
+use crate::numeric::accumulate::chunked;
+use crate::solve::lm::{levenberg_marquardt, LmOptions};
 use crate::solve::quadric;
+
+crate::internal! {
+/// The basis for a linear start: centre at its offsets, radius the RMS of
+/// `|m - e|`, reference scale the RMS of `F`.
+pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
+    let e = start.offset;
+    let n = m.len() as f64;
+    let r2 = chunked(
+        m,
+        || 0.0,
+        |acc, _, c| {
+            for x in c {
+                *acc += (x[0] - e[0]).powi(2) + (x[1] - e[1]).powi(2) + (x[2] - e[2]).powi(2);
+            }
+        },
+        |a, b| *a += b,
+    );
+    let f2: f64 = f.iter().map(|v| v * v).sum();
+    Basis {
+        center: e,
+        radius: (r2 / n).sqrt(),
+        f_scale: (f2 / n).sqrt(),
+    }
+}
+}
 
 /// LM iterations from each further start before they are compared: enough
 /// for any of them to reach the basin of its optimum (the continuation
@@ -147,7 +173,7 @@ pub fn choose(
     // Readings within a few degrees of one plane (one circle: a sensor
     // turned about one axis) determine no ellipsoid whatever the start:
     // the quadric's reason stands, even with `--force`.
-    if crate::calibrate::coverage::plane_angle(m) < crate::calibrate::coverage::PLANE_REFUSE_DEG {
+    if crate::calibrate::geometry::plane_angle(m) < crate::calibrate::geometry::PLANE_REFUSE_DEG {
         return Err(quadric_error);
     }
     let lm = LmOptions {
@@ -208,96 +234,4 @@ pub fn choose(
         iterations,
         trials,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::model::norm;
-    use crate::sim::simulate::{random_fields, random_fields_varying, rng, synthesize};
-
-    fn sensor() -> Params {
-        Params {
-            k: [vec![1.02], vec![0.97], vec![1.01]],
-            alpha_deg: 0.3,
-            beta_deg: -0.2,
-            gamma_deg: 0.4,
-            offset: [800.0, -500.0, 300.0],
-        }
-    }
-
-    /// Each start recovers a clean coil run's sensor to within what it
-    /// models: the constrained and the quadric fits the whole sensor, the
-    /// diagonal fit the offsets and scales, unit axes the mean scale.
-    #[test]
-    fn each_start_recovers_what_it_models() {
-        let truth = sensor();
-        let mut r = rng(11);
-        let b = random_fields_varying(600, 5_000.0, 65_000.0, &mut r);
-        let d = synthesize(&truth, &b, 1.0, &mut r);
-        for kind in [StartKind::Quadric, StartKind::Constrained] {
-            let p = kind.start(&d.m, &d.f).unwrap();
-            for i in 0..3 {
-                assert!(
-                    (p.offset[i] - truth.offset[i]).abs() < 5.0,
-                    "{kind:?} {p:?}"
-                );
-                assert!((p.k[i][0] - truth.k[i][0]).abs() < 1e-3, "{kind:?} {p:?}");
-            }
-            assert!(
-                (p.gamma_deg - truth.gamma_deg).abs() < 0.02,
-                "{kind:?} {p:?}"
-            );
-        }
-        let p = StartKind::Diagonal.start(&d.m, &d.f).unwrap();
-        for i in 0..3 {
-            // The angles it leaves out move the centre and scales a little.
-            assert!((p.offset[i] - truth.offset[i]).abs() < 200.0, "{p:?}");
-            assert!((p.k[i][0] - truth.k[i][0]).abs() < 0.01, "{p:?}");
-        }
-        assert_eq!((p.alpha_deg, p.beta_deg, p.gamma_deg), (0.0, 0.0, 0.0));
-        let p = StartKind::UnitAxes.start(&d.m, &d.f).unwrap();
-        let k = p.k[0][0];
-        assert!(p.k.iter().all(|ki| ki == &[k]));
-        let mean_k = truth.k.iter().map(|ki| ki[0]).sum::<f64>() / 3.0;
-        assert!((k - mean_k).abs() < 0.02, "{k}");
-        // The centre is the mean reading: near the offsets for a sphere.
-        assert!(norm([0, 1, 2].map(|i| p.offset[i] - truth.offset[i])) < 5_000.0);
-    }
-
-    /// On a constant field the constrained fit scales to the mean `F²`
-    /// (there is no `F²` column to fit) and still recovers the sensor.
-    #[test]
-    fn constrained_start_on_a_constant_field() {
-        let truth = sensor();
-        let mut r = rng(12);
-        let b = random_fields(400, 49_000.0, &mut r);
-        let d = synthesize(&truth, &b, 1.0, &mut r);
-        let p = StartKind::Constrained.start(&d.m, &d.f).unwrap();
-        for i in 0..3 {
-            assert!((p.offset[i] - truth.offset[i]).abs() < 5.0, "{p:?}");
-            assert!((p.k[i][0] - truth.k[i][0]).abs() < 1e-3, "{p:?}");
-        }
-    }
-
-    /// A positive definite quadric is the start, untouched.
-    #[test]
-    fn a_positive_definite_quadric_is_kept() {
-        let mut r = rng(13);
-        let b = random_fields(300, 49_000.0, &mut r);
-        let d = synthesize(&sensor(), &b, 1.0, &mut r);
-        let c = choose(&d.m, &d.f, None, ModelSpec::LINEAR).unwrap();
-        assert_eq!(c.kind, StartKind::Quadric);
-        assert_eq!(c.params, quadric::fit_ellipsoid(&d.m, &d.f).unwrap().1);
-        assert!(c.trials.is_empty());
-    }
-
-    /// Readings without spread have no start at all: the quadric's reason.
-    #[test]
-    fn no_start_for_identical_readings() {
-        let m = vec![[1.0, 2.0, 3.0]; 20];
-        let f = vec![50.0; 20];
-        let e = choose(&m, &f, None, ModelSpec::LINEAR).unwrap_err();
-        assert!(e.to_string().contains("identical"), "{e}");
-    }
 }
