@@ -7,9 +7,11 @@ use crate::csv::{display, read_json_text, write_atomic};
 use crate::error::{Error, Result};
 use crate::model::alignment::Alignment;
 use crate::model::covariate::Covariate;
-use crate::model::{ModelSpec, Params, Structure};
+use crate::model::{ModelSpec, Params};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+use super::layout::InputLayout;
 
 /// The `format` value of a calibration file.
 pub const FORMAT: &str = "fluxcal-calibration";
@@ -189,170 +191,6 @@ pub struct CalibrationFile {
     pub layout: Option<InputLayout>,
 }
 
-/// The input layout of a calibration file (its `layout` block): how the
-/// CSV the calibration was fitted to was read. The unit of the readings is
-/// the file's `units` and the covariate columns are the `covariates`
-/// blocks' `column`s, so neither is repeated here.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct InputLayout {
-    /// The three raw vector columns (`--cols`).
-    pub columns: [String; 3],
-    /// The scalar reference column (`--ref-col`), when the reference was
-    /// a column.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reference_column: Option<String>,
-    /// The constant field magnitude (`--field`), in the reference's unit,
-    /// when the reference was a constant.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub field: Option<f64>,
-    /// The World Magnetic Model site and date (`--wmm`,
-    /// `LAT,LON,ALT_M,YYYY-MM-DD`), when the reference was the model's.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub wmm: Option<String>,
-    /// The three vector-reference columns (`--ref-cols`), when the
-    /// reference was a vector.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reference_columns: Option<[String; 3]>,
-    /// Lines before the header that were ignored (`--skip-lines`);
-    /// absent when 0.
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub skip_lines: u64,
-}
-
-/// Whether a count is 0 (serde's `skip_serializing_if`).
-fn is_zero(n: &u64) -> bool {
-    *n == 0
-}
-
-impl InputLayout {
-    /// Checks the block: three different non-empty vector columns, at
-    /// most one reference, which names none of the vector columns, a
-    /// positive finite constant field, a World Magnetic Model site and
-    /// date the model covers, and no vector or reference column that is
-    /// also one of `covariates` (the file's covariate columns): one column
-    /// read as two things would calibrate with the wrong numbers.
-    pub(crate) fn validate(&self, covariates: &[&str]) -> std::result::Result<(), String> {
-        let c = &self.columns;
-        if c.iter().any(|s| s.trim().is_empty()) || c[0] == c[1] || c[0] == c[2] || c[1] == c[2] {
-            return Err(format!(
-                "layout.columns must be three different column names, got {}",
-                shown_names(c)
-            ));
-        }
-        let references = usize::from(self.reference_column.is_some())
-            + usize::from(self.field.is_some())
-            + usize::from(self.wmm.is_some())
-            + usize::from(self.reference_columns.is_some());
-        if references > 1 {
-            return Err(
-                "layout names more than one reference (reference_column, field, wmm, reference_columns): keep one".into(),
-            );
-        }
-        if let Some(f) = self.field {
-            if !(f.is_finite() && f > 0.0) {
-                return Err(format!(
-                    "layout.field is {f:e}: a constant field magnitude is a positive finite number"
-                ));
-            }
-        }
-        if let Some(w) = &self.wmm {
-            // The form only (this layer is below the model): the reader
-            // that adopts the site checks the model's validity.
-            if !site_form(w) {
-                return Err(format!(
-                    "layout.wmm is '{}', not LAT,LON,ALT_M,YYYY-MM-DD (e.g. 52.51,13.32,50,2026-06-01)",
-                    shown(w)
-                ));
-            }
-        }
-        let mut named: Vec<(&str, &str)> =
-            c.iter().map(|s| ("layout.columns", s.as_str())).collect();
-        if let Some(r) = &self.reference_column {
-            if r.trim().is_empty() {
-                return Err("layout.reference_column is empty".into());
-            }
-            named.push(("layout.reference_column", r));
-        }
-        if let Some(r) = &self.reference_columns {
-            if r.iter().any(|s| s.trim().is_empty()) || r[0] == r[1] || r[0] == r[2] || r[1] == r[2]
-            {
-                return Err(format!(
-                    "layout.reference_columns must be three different column names, got {}",
-                    shown_names(r)
-                ));
-            }
-            named.extend(r.iter().map(|s| ("layout.reference_columns", s.as_str())));
-        }
-        named.extend(covariates.iter().map(|s| ("covariates[].column", *s)));
-        for (i, (a, name)) in named.iter().enumerate() {
-            if let Some((b, _)) = named[i + 1..].iter().find(|(_, n)| n == name) {
-                let by = if a == b {
-                    format!("twice in {a}")
-                } else {
-                    format!("both in {a} and in {b}")
-                };
-                return Err(format!(
-                    "column '{}' is named {by}: one column cannot be read as two things",
-                    shown(name)
-                ));
-            }
-        }
-        Ok(())
-    }
-}
-
-/// Whether `w` has the form of a World Magnetic Model site and date,
-/// `LAT,LON,ALT_M,YYYY-MM-DD`: three finite numbers, a latitude within
-/// ±90°, and a date of digits.
-fn site_form(w: &str) -> bool {
-    let parts: Vec<&str> = w.split(',').map(str::trim).collect();
-    let [lat, lon, alt, date] = parts.as_slice() else {
-        return false;
-    };
-    let number = |t: &str| t.parse::<f64>().ok().filter(|v| v.is_finite());
-    let date_ok = {
-        let d: Vec<&str> = date.split('-').collect();
-        d.len() == 3
-            && [4, 2, 2]
-                .iter()
-                .zip(&d)
-                .all(|(n, p)| p.len() == *n && p.bytes().all(|b| b.is_ascii_digit()))
-    };
-    number(lat).is_some_and(|v| v.abs() <= 90.0)
-        && number(lon).is_some()
-        && number(alt).is_some()
-        && date_ok
-}
-
-/// `s` as echoed in a message: its first 40 characters (with `...` when
-/// there are more), control characters escaped, so that a hostile name
-/// of a megabyte or with terminal escapes stays a short, inert message.
-fn shown(s: &str) -> String {
-    let head: String = s
-        .chars()
-        .take(40)
-        .map(|c| {
-            if c.is_control() {
-                c.escape_default().to_string()
-            } else {
-                c.to_string()
-            }
-        })
-        .collect();
-    if s.chars().nth(40).is_some() {
-        format!("{head}...")
-    } else {
-        head
-    }
-}
-
-/// Three column names as echoed in a message (each [`shown`]).
-fn shown_names(names: &[String; 3]) -> String {
-    let quoted: Vec<String> = names.iter().map(|n| format!("'{}'", shown(n))).collect();
-    format!("[{}]", quoted.join(", "))
-}
-
 /// The most values (counted as the `,` outside strings) a calibration or
 /// parameter file may hold. A calibration has a few hundred; a file of 16
 /// MiB written by fluxcal, the largest read, a few hundred thousand (the
@@ -430,14 +268,17 @@ impl CalibrationFile {
             fit.extrapolation = cal.extrapolation.clone();
             fit.vector = cal.vector.as_ref().map(|v| v.rms);
         }
-        file.alignment = cal.vector.as_ref().map(|v| v.alignment.clone());
+        file.alignment = cal.vector.as_ref().map(|v| v.alignment.reduced());
         file
     }
 
-    /// A calibration file for a fit.
+    /// A calibration file for a fit, its angles reduced to their exact
+    /// equivalents in the range the file holds (a multiple of 360 degrees;
+    /// gamma mirrored to `180 - gamma` with beta + 180, the same angle
+    /// matrix). [`CalibrationFile::from_fit`] also checks it.
     pub fn from_report(report: &FitReport, units: &str, input: Option<&str>) -> CalibrationFile {
         let covariates = report.drift.as_ref().map(|d| d.covariates.clone());
-        CalibrationFile {
+        let mut file = CalibrationFile {
             format: FORMAT.into(),
             version: if covariates.is_some() {
                 VERSION_COVARIATES
@@ -468,7 +309,9 @@ impl CalibrationFile {
             }),
             alignment: None,
             layout: None,
-        }
+        };
+        super::fitted::reduce_angles(&mut file);
+        file
     }
 
     /// A calibration file of `params` alone (readings in `units`), without
@@ -562,79 +405,7 @@ impl CalibrationFile {
         }
         let file: CalibrationFile =
             serde_json::from_str(text).map_err(|e| bad(json_message(&e)))?;
-        let spec = file.spec().map_err(|e| bad(e.to_string()))?;
-        file.params.validate().map_err(bad)?;
-        match (&file.covariates, file.version) {
-            (Some(_), VERSION) => {
-                return Err(bad(format!(
-                    "it has a \"covariates\" block, which needs version {VERSION_COVARIATES}"
-                )))
-            }
-            (None, VERSION_COVARIATES) => {
-                return Err(bad(format!(
-                    "version {VERSION_COVARIATES} needs a \"covariates\" block"
-                )))
-            }
-            _ => {}
-        }
-        for c in file.covariates.iter().flatten() {
-            c.coefficients
-                .validate()
-                .map_err(|e| bad(format!("covariate '{}': {e}", c.column)))?;
-            // The drift groups the model's structure can hold (as the fit
-            // refuses them): no angle drift without angles, one common
-            // scale drift for the offset structure.
-            if spec.structure != Structure::Full && c.coefficients.angles_deg.is_some() {
-                return Err(bad(format!(
-                    "covariate '{}': model '{}' has no angles, but the file drifts them",
-                    c.column, file.model
-                )));
-            }
-            if let (Structure::Offset, Some(s)) = (spec.structure, &c.coefficients.scale) {
-                if s[0] != s[1] || s[1] != s[2] {
-                    return Err(bad(format!(
-                        "covariate '{}': the offset model has one common scale factor, but its scale drifts differ between axes",
-                        c.column
-                    )));
-                }
-            }
-            if !(c.reference.is_finite() && c.range[0] <= c.range[1]) {
-                return Err(bad(format!(
-                    "covariate '{}': the reference and range must be finite with range[0] <= range[1]",
-                    c.column
-                )));
-            }
-        }
-        let orders = file.params.orders();
-        if spec.structure != Structure::Offset && orders != spec.orders {
-            return Err(bad(format!(
-                "model '{}' has scale-factor orders {:?} but params.k has orders {:?}",
-                file.model, spec.orders, orders
-            )));
-        }
-        if let Some(a) = &file.alignment {
-            a.validate().map_err(bad)?;
-        }
-        if let Some(l) = &file.layout {
-            let covariates: Vec<&str> = file
-                .covariates
-                .iter()
-                .flatten()
-                .map(|c| c.column.as_str())
-                .collect();
-            l.validate(&covariates).map_err(bad)?;
-        }
-        check_units(&file.units).map_err(bad)?;
-        check_structure(&file.params, spec, &file.model).map_err(bad)?;
-        if let Some(u) = &file.uncertainty {
-            let drift: usize = file
-                .covariates
-                .iter()
-                .flatten()
-                .map(|c| drift_terms(&c.coefficients, spec.structure))
-                .sum();
-            check_uncertainty(u, &file.params, spec.n_params() + drift).map_err(bad)?;
-        }
+        file.validate().map_err(bad)?;
         Ok(file)
     }
 
@@ -672,179 +443,6 @@ impl CalibrationFile {
     pub fn write(&self, path: &Path) -> Result<()> {
         write_atomic(path, self.to_json().as_bytes())
     }
-}
-
-/// The unit names a calibration file may carry: the spellings `--units`
-/// (`reference::Unit`) accepts; fluxcal writes nT, uT, mG, G or counts.
-/// Only these, since the value is printed into generated code and the
-/// HTML report, and a calibration in an unknown unit cannot be checked.
-pub const KNOWN_UNITS: &[&str] = &[
-    "nT",
-    "nt",
-    "nanotesla",
-    "uT",
-    "ut",
-    "µT",
-    "μT",
-    "microtesla",
-    "mG",
-    "mg",
-    "milligauss",
-    "G",
-    "g",
-    "Gs",
-    "gauss",
-    "counts",
-    "count",
-    "LSB",
-    "lsb",
-    "raw",
-];
-
-/// Checks a calibration file's `units`: one of [`KNOWN_UNITS`]. Quotes,
-/// comment markers, markup, line breaks and unknown names are refused.
-pub(crate) fn check_units(units: &str) -> std::result::Result<(), String> {
-    if KNOWN_UNITS.contains(&units) {
-        return Ok(());
-    }
-    Err(format!(
-        "units '{}' is not a known unit: use one of nT, uT, mG, G, counts",
-        units
-            .chars()
-            .take(32)
-            .flat_map(char::escape_default)
-            .collect::<String>()
-    ))
-}
-
-/// The largest condition number of the calibration matrix `T diag(k0)`
-/// accepted: beyond it the calibration maps distinct fields to nearly the
-/// same output (a scale factor of 0, an angle near 90°), which no fit
-/// produces.
-const MAX_CONDITION: f64 = 1e8;
-
-/// Checks parameters against the model's structure (no angles for `diag`
-/// and `offset`, one common scale factor for `offset`), the angles against
-/// their range (non-orthogonality angles are small; beyond ±90° they
-/// alias), and the calibration matrix against invertibility.
-fn check_structure(p: &Params, spec: ModelSpec, model: &str) -> std::result::Result<(), String> {
-    let angles = [
-        ("alpha_deg", p.alpha_deg),
-        ("beta_deg", p.beta_deg),
-        ("gamma_deg", p.gamma_deg),
-    ];
-    if spec.structure != Structure::Full {
-        if let Some((n, v)) = angles.iter().find(|(_, v)| *v != 0.0) {
-            return Err(format!(
-                "model '{model}' has orthogonal axes, but params.{n} is {v}, not 0"
-            ));
-        }
-    }
-    if spec.structure == Structure::Offset && (p.k[0] != p.k[1] || p.k[0] != p.k[2]) {
-        return Err(format!(
-            "model '{model}' has one common scale factor, but params.k differs between the axes"
-        ));
-    }
-    if let Some((n, v)) = angles.iter().find(|(_, v)| v.abs() >= 90.0) {
-        return Err(format!(
-            "params.{n} is {v} degrees: a non-orthogonality angle lies between -90 and 90 degrees"
-        ));
-    }
-    let t = crate::model::angle_matrix(
-        p.alpha_deg.to_radians(),
-        p.beta_deg.to_radians(),
-        p.gamma_deg.to_radians(),
-    );
-    let m = nalgebra::Matrix3::from_fn(|i, j| t[i][j] * p.k[j][0]);
-    let sv = m.singular_values();
-    let (max, min) = (sv.max(), sv.min());
-    let cond = max / min;
-    if !(cond.is_finite() && cond <= MAX_CONDITION) {
-        return Err(format!(
-            "the calibration matrix T diag(k0) is singular or nearly so (condition number {cond:.3e}, limit {MAX_CONDITION:.0e}): a scale factor params.k[i][0] is 0 or an angle is near 90 degrees"
-        ));
-    }
-    Ok(())
-}
-
-/// Number of fitted drift terms of one covariate: its order times three
-/// offsets, the scale factors (one common factor for the offset structure)
-/// and three angles, for the groups it drifts.
-fn drift_terms(g: &crate::model::covariate::DriftGroups, structure: Structure) -> usize {
-    let scales = if structure == Structure::Offset { 1 } else { 3 };
-    g.order()
-        * (3 * usize::from(g.offset.is_some())
-            + scales * usize::from(g.scale.is_some())
-            + 3 * usize::from(g.angles_deg.is_some()))
-}
-
-/// Checks that an `uncertainty` section has the parameters' layout: one
-/// name per parameter of the model, a square correlation matrix of that
-/// size with finite entries, and standard errors shaped like `params`.
-fn check_uncertainty(u: &Uncertainty, p: &Params, n: usize) -> std::result::Result<(), String> {
-    if u.names.len() != n {
-        return Err(format!(
-            "uncertainty.names has {} names, but the model has {n} parameters",
-            u.names.len()
-        ));
-    }
-    if u.correlation.len() != n {
-        return Err(format!(
-            "uncertainty.correlation has {} rows, but uncertainty.names has {n} names",
-            u.correlation.len()
-        ));
-    }
-    if let Some((i, r)) = u.correlation.iter().enumerate().find(|(_, r)| r.len() != n) {
-        return Err(format!(
-            "uncertainty.correlation row {} has {} entries, expected {n}",
-            i + 1,
-            r.len()
-        ));
-    }
-    for i in 0..3 {
-        if u.k[i].len() != p.k[i].len() {
-            return Err(format!(
-                "uncertainty.k[{i}] has {} entries, but params.k[{i}] has {}",
-                u.k[i].len(),
-                p.k[i].len()
-            ));
-        }
-    }
-    if let Some(d) = &u.dependence {
-        use crate::calibrate::uncertainty::SeMethod;
-        if matches!(d.method, SeMethod::Auto | SeMethod::Iid) {
-            return Err(format!(
-                "uncertainty.dependence.method is '{}', expected hac or jackknife (iid figures have no dependence block)",
-                d.method
-            ));
-        }
-        if d.iid_std_errors.len() != n {
-            return Err(format!(
-                "uncertainty.dependence.iid_std_errors has {} entries, but uncertainty.names has {n} names",
-                d.iid_std_errors.len()
-            ));
-        }
-        let figures = [d.residual_correlation, d.effective_samples];
-        if d.iid_std_errors
-            .iter()
-            .chain(&figures)
-            .any(|v| !v.is_finite())
-        {
-            return Err("an uncertainty.dependence entry is not a finite number".into());
-        }
-    }
-    let angles = [u.alpha_deg, u.beta_deg, u.gamma_deg];
-    let all = u
-        .correlation
-        .iter()
-        .flatten()
-        .chain(u.k.iter().flatten())
-        .chain(&u.offset)
-        .chain(angles.iter().flatten());
-    if all.into_iter().any(|v| !v.is_finite()) {
-        return Err("an uncertainty entry is not a finite number".into());
-    }
-    Ok(())
 }
 
 /// A JSON error in words: an early end of the text says the file is truncated.
@@ -886,83 +484,4 @@ pub fn read_params(path: &Path) -> Result<Params> {
     })?;
     params.validate().map_err(bad)?;
     Ok(params)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn layout() -> InputLayout {
-        InputLayout {
-            columns: ["x", "y", "z"].map(String::from),
-            reference_column: Some("f".into()),
-            field: None,
-            wmm: None,
-            reference_columns: None,
-            skip_lines: 0,
-        }
-    }
-
-    #[test]
-    fn a_layout_reads_no_column_as_two_things() {
-        assert_eq!(layout().validate(&["T"]), Ok(()));
-        let mut l = layout();
-        l.reference_column = Some("y".into());
-        let e = l.validate(&[]).unwrap_err();
-        assert!(
-            e.contains("'y'") && e.contains("layout.reference_column"),
-            "{e}"
-        );
-        let e = layout().validate(&["z"]).unwrap_err();
-        assert!(
-            e.contains("'z'") && e.contains("covariates[].column"),
-            "{e}"
-        );
-        let e = layout().validate(&["T", "T"]).unwrap_err();
-        assert!(e.contains("twice in covariates[].column"), "{e}");
-        let mut l = layout();
-        l.reference_column = None;
-        l.reference_columns = Some(["bx", "by", "x"].map(String::from));
-        let e = l.validate(&[]).unwrap_err();
-        assert!(
-            e.contains("'x'") && e.contains("layout.reference_columns"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn a_layout_site_must_have_the_form_of_a_site_and_date() {
-        let with = |w: &str| {
-            let mut l = layout();
-            l.reference_column = None;
-            l.wmm = Some(w.into());
-            l.validate(&[])
-        };
-        assert_eq!(with("-32.89,-68.84,750,2025-08-17"), Ok(()));
-        assert!(with("garbage")
-            .unwrap_err()
-            .contains("LAT,LON,ALT_M,YYYY-MM-DD"));
-        // The form only: the model's dates are checked where it is used.
-        assert_eq!(with("0,0,0,2099-01-01"), Ok(()));
-        assert!(with("91,0,0,2025-01-01").is_err());
-        assert!(with("0,0,nan,2025-01-01").is_err());
-        assert!(with("0,0,0,2025-1-01").is_err());
-        // Echoed shortened and inert.
-        let e = with(&"1,\u{1b}".repeat(10_000)).unwrap_err();
-        assert!(e.len() < 200 && !e.contains('\u{1b}'), "{e}");
-    }
-
-    #[test]
-    fn echoed_names_are_short_and_inert() {
-        assert_eq!(shown("x"), "x");
-        assert_eq!(shown("a\u{0}\n"), "a\\u{0}\\n");
-        assert_eq!(shown(&"a".repeat(41)), format!("{}...", "a".repeat(40)));
-        let e = InputLayout {
-            columns: ["a".repeat(1 << 20), String::new(), "z".into()],
-            ..layout()
-        }
-        .validate(&[])
-        .unwrap_err();
-        assert!(e.len() < 200, "{}", e.len());
-    }
 }

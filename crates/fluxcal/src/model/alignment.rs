@@ -45,20 +45,78 @@ impl Alignment {
         rotation(self.angles_deg.map(f64::to_radians))
     }
 
-    /// Checks the angles are finite and the frame names non-empty.
+    /// Checks the angles and the frame: roll and yaw between -180 and 180
+    /// degrees and pitch between -90 and 90 (every rotation has angles
+    /// there, see [`angles_of`]; beyond, a file holds an alias), standard
+    /// errors finite and not negative, and three different, non-empty
+    /// frame names (one column read as two components would calibrate
+    /// with the wrong numbers). Messages name the file's field.
     pub fn validate(&self) -> Result<(), String> {
-        let se = self
-            .std_errors_deg
-            .iter()
-            .chain(&self.iid_std_errors_deg)
-            .flatten();
-        if self.angles_deg.iter().chain(se).any(|v| !v.is_finite()) {
-            return Err("alignment: an angle or standard error is not a finite number".into());
+        let names = ["roll", "pitch", "yaw"];
+        for (j, &a) in self.angles_deg.iter().enumerate() {
+            let limit = if j == 1 { 90.0 } else { 180.0 };
+            if !(a.abs() <= limit) {
+                return Err(format!(
+                    "alignment.angles_deg[{j}] ({}) is {} degrees: roll and yaw lie between -180 and 180 degrees, pitch between -90 and 90",
+                    names[j],
+                    super::rounded(a, 6)
+                ));
+            }
         }
-        if self.frame.iter().any(|n| n.trim().is_empty()) {
-            return Err("alignment: the frame names three reference columns, one is empty".into());
+        for (field, se) in [
+            ("std_errors_deg", &self.std_errors_deg),
+            ("iid_std_errors_deg", &self.iid_std_errors_deg),
+        ] {
+            if let Some((j, v)) = se
+                .iter()
+                .flatten()
+                .enumerate()
+                .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+            {
+                return Err(format!(
+                    "alignment.{field}[{j}] ({}) is {}: a standard error is a finite number, not negative",
+                    names[j],
+                    super::rounded(*v, 4)
+                ));
+            }
+        }
+        if let Some(j) = self.frame.iter().position(|n| n.trim().is_empty()) {
+            return Err(format!(
+                "alignment.frame[{j}] is empty: the frame names three reference columns"
+            ));
+        }
+        let f = &self.frame;
+        if f[0] == f[1] || f[0] == f[2] || f[1] == f[2] {
+            let twice = if f[0] == f[1] || f[0] == f[2] {
+                &f[0]
+            } else {
+                &f[1]
+            };
+            return Err(format!(
+                "alignment.frame names column '{}' twice: the frame is three different reference columns",
+                twice.chars().take(40).flat_map(char::escape_default).collect::<String>()
+            ));
         }
         Ok(())
+    }
+
+    /// The same rotation with its angles where [`Alignment::validate`]
+    /// wants them: roll and yaw in (-180, 180], pitch in [-90, 90]. Exact:
+    /// a multiple of 360 degrees changes no angle's sines and cosines, and
+    /// `(roll + 180, 180 - pitch, yaw + 180)` is the same `Rz Ry Rx`; the
+    /// standard errors stay as they are (only signs of the angles' errors
+    /// change).
+    pub fn reduced(&self) -> Alignment {
+        let [mut r, mut p, mut y] = self.angles_deg.map(super::params::wrap_degrees);
+        if p.abs() > 90.0 {
+            p = super::params::wrap_degrees(p.signum() * 180.0 - p);
+            r = super::params::wrap_degrees(r + 180.0);
+            y = super::params::wrap_degrees(y + 180.0);
+        }
+        Alignment {
+            angles_deg: [r, p, y],
+            ..self.clone()
+        }
     }
 }
 
@@ -152,6 +210,38 @@ mod tests {
                 );
             }
         }
+        // The reduced angles are the same rotation, inside their ranges.
+        for angles in [
+            [400.0, 100.0, -190.0],
+            [-725.0, -95.0, 181.0],
+            [10.0, 20.0, 30.0],
+        ] {
+            let a = Alignment {
+                angles_deg: angles,
+                std_errors_deg: None,
+                iid_std_errors_deg: None,
+                frame: ["bx", "by", "bz"].map(String::from),
+            };
+            let b = a.reduced();
+            assert_eq!(b.validate(), Ok(()), "{angles:?} -> {:?}", b.angles_deg);
+            let (ma, mb) = (a.matrix(), b.matrix());
+            for i in 0..3 {
+                for k in 0..3 {
+                    assert!((ma[i][k] - mb[i][k]).abs() < 1e-14, "{angles:?}");
+                }
+            }
+        }
+        assert_eq!(
+            Alignment {
+                angles_deg: [10.0, 20.0, 30.0],
+                std_errors_deg: None,
+                iid_std_errors_deg: None,
+                frame: ["bx", "by", "bz"].map(String::from),
+            }
+            .reduced()
+            .angles_deg,
+            [10.0, 20.0, 30.0]
+        );
         let back = angles_of(&r);
         for j in 0..3 {
             assert!((back[j] - th[j]).abs() < 1e-14);

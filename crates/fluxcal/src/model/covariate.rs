@@ -1,5 +1,5 @@
 //! Covariates: calibration parameters that drift with the sensor's
-//! temperature or with time (DESIGN.md §6).
+//! temperature or with time (docs/architecture.md §6).
 //!
 //! For a covariate `c` (temperature `T` or time `t`) with reference value
 //! `c0` (the median of the fit data) and `u = c - c0`:
@@ -35,7 +35,7 @@
 //! `s_ip` divides by the fitted `k_i0`, so its standard error takes the
 //! derivative of that quotient ([`DriftModel::paper_jacobian`]).
 
-use super::{axes, lane, BasisModel, Lanes, ModelSpec, Params, Structure, MAX_PARAMS};
+use super::{axes, lane, rounded, BasisModel, Lanes, ModelSpec, Params, Structure, MAX_PARAMS};
 use crate::error::{Error, Result};
 use crate::numeric::accumulate::LANES;
 use serde::{Deserialize, Serialize};
@@ -194,6 +194,47 @@ pub struct CovariateBasis {
     pub spread: f64,
 }
 
+/// Why a covariate's centre and scale cannot serve as its fitting basis,
+/// in words naming the column's values: a value that is not a number, a
+/// spread that overflows f64 (values near 1e300 differ by more than f64
+/// can square), or no spread at all.
+fn check_basis(cb: &CovariateBasis) -> std::result::Result<(), String> {
+    if cb.reference.is_nan() || cb.spread.is_nan() {
+        Err("has a value that is not a number".into())
+    } else if cb.reference.is_infinite() || cb.spread.is_infinite() {
+        Err(format!(
+            "has values too large to compute with (reference {}, spread beyond the largest f64): check its values and unit",
+            rounded(cb.reference, 4)
+        ))
+    } else if cb.spread <= 0.0 {
+        Err(format!(
+            "does not vary (all values {}, spread {})",
+            rounded(cb.reference, 4),
+            rounded(cb.spread, 4)
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+/// Checks the values of a covariate column before a fit: every value a
+/// finite number, naming the column and the first bad row (1-based among
+/// the samples). A NaN otherwise reaches the fit as a basis of NaN or a
+/// drift "collinear" with the other parameters, which names the wrong
+/// culprit.
+pub fn check_values(kind: CovariateKind, column: &str, values: &[f64]) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(k) => Err(Error::InvalidData(format!(
+            "the {kind} column '{}' has {} at sample {} of {}: every {kind} value must be a finite number",
+            column.chars().take(40).flat_map(char::escape_default).collect::<String>(),
+            values[k],
+            k + 1,
+            values.len()
+        ))),
+    }
+}
+
 /// The group a drift term belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Group {
@@ -261,10 +302,10 @@ impl DriftModel {
         let mut covs = [None; MAX_COVARIATES];
         for (c, (cs, cb)) in covariates.iter().enumerate() {
             cs.validate(&spec)?;
-            if !(cb.spread > 0.0 && cb.spread.is_finite() && cb.reference.is_finite()) {
+            if let Err(why) = check_basis(cb) {
                 return Err(Error::InvalidData(format!(
-                    "the {} column does not vary (spread {}): its drift cannot be fitted",
-                    cs.kind, cb.spread
+                    "the {} column {why}: its drift cannot be fitted",
+                    cs.kind
                 )));
             }
             covs[c] = Some((*cs, *cb));
@@ -590,209 +631,10 @@ impl DriftModel {
     }
 }
 
-/// Drift coefficients of one covariate in plain units, per group and axis,
-/// `[axis][p - 1]` for powers `p = 1..order`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DriftGroups {
-    /// Offset drift `d_ip`, input unit per covariate unit^p.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub offset: Option<[Vec<f64>; 3]>,
-    /// Relative scale drift `s_ip`, 1 per covariate unit^p (the offset
-    /// structure's common drift repeated on every axis).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub scale: Option<[Vec<f64>; 3]>,
-    /// Angle drift of alpha, beta, gamma, degrees per covariate unit^p.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub angles_deg: Option<[Vec<f64>; 3]>,
-}
-
-impl DriftGroups {
-    /// The polynomial order (length of the coefficient lists).
-    pub fn order(&self) -> usize {
-        [&self.offset, &self.scale, &self.angles_deg]
-            .iter()
-            .find_map(|g| g.as_ref().map(|g| g[0].len()))
-            .unwrap_or(0)
-    }
-
-    /// Which groups are present.
-    pub fn terms(&self) -> DriftTerms {
-        DriftTerms {
-            offset: self.offset.is_some(),
-            scale: self.scale.is_some(),
-            angles: self.angles_deg.is_some(),
-        }
-    }
-
-    /// Checks lengths and finiteness.
-    pub fn validate(&self) -> Result<(), String> {
-        let order = self.order();
-        if order == 0 || order > MAX_COVARIATE_ORDER {
-            return Err(format!(
-                "a covariate has drifts of order {order}; expected 1 to {MAX_COVARIATE_ORDER}"
-            ));
-        }
-        for g in [&self.offset, &self.scale, &self.angles_deg]
-            .into_iter()
-            .flatten()
-        {
-            if g.iter().any(|a| a.len() != order) {
-                return Err("the drift coefficient lists of a covariate differ in length".into());
-            }
-            if g.iter().flatten().any(|v| !v.is_finite()) {
-                return Err("a drift coefficient is not a finite number".into());
-            }
-        }
-        Ok(())
-    }
-}
-
-/// What to do with a covariate value outside the fitted range.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Outside {
-    /// Use the nearest end of the range (as PX4's thermal calibration).
-    #[default]
-    Clamp,
-    /// Evaluate the polynomials there anyway.
-    Extrapolate,
-    /// Refuse the sample.
-    Error,
-}
-
-impl FromStr for Outside {
-    type Err = Error;
-    /// `clamp`, `extrapolate` or `error`.
-    fn from_str(s: &str) -> Result<Outside> {
-        match s {
-            "clamp" => Ok(Outside::Clamp),
-            "extrapolate" => Ok(Outside::Extrapolate),
-            "error" => Ok(Outside::Error),
-            _ => Err(Error::option(
-                "outside",
-                format!("unknown value '{s}': expected clamp, extrapolate or error"),
-            )),
-        }
-    }
-}
-
-/// One fitted covariate of a calibration, in plain units: what the file's
-/// covariate block holds.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Covariate {
-    /// Temperature or time.
-    pub kind: CovariateKind,
-    /// The CSV column it was read from.
-    pub column: String,
-    /// Its unit as stated (e.g. `K`, `degC`, `s`, or `raw`).
-    pub unit: String,
-    /// Reference value `c0`, covariate units.
-    pub reference: f64,
-    /// Smallest and largest value in the fit data, covariate units.
-    pub range: [f64; 2],
-    /// The drift coefficients.
-    pub coefficients: DriftGroups,
-    /// Their standard errors, when the fit's covariance exists.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub std_errors: Option<DriftGroups>,
-}
-
-impl Covariate {
-    /// `u = c - reference` for a value `c`, with `c` clamped to the fitted
-    /// range under [`Outside::Clamp`]; whether `c` was outside the range.
-    #[inline]
-    pub fn offset_of(&self, c: f64, outside: Outside) -> (f64, bool) {
-        let [lo, hi] = self.range;
-        let out = c < lo || c > hi;
-        let c = match outside {
-            Outside::Clamp => c.clamp(lo, hi),
-            _ => c,
-        };
-        (c - self.reference, out)
-    }
-}
-
-/// The static parameters `params` (at the references) moved to covariate
-/// offsets `u[k] = c_k - reference_k` of `covariates` (the model of the
-/// module documentation): offsets add `Σ d u^p`, `k_i0` multiplies by
-/// `1 + Σ s u^p` (summed over the covariates: the drifts are additive in
-/// the fit), angles add `Σ a u^p`.
-pub fn params_at(params: &Params, covariates: &[Covariate], u: &[f64]) -> Params {
-    let mut out = params.clone();
-    let poly = |c: &[f64], u: f64| c.iter().rev().fold(0.0, |acc, &x| (acc + x) * u);
-    // The relative scale drifts of all covariates add before multiplying.
-    let mut rel = [0.0; 3];
-    for (cov, &u) in covariates.iter().zip(u) {
-        let g = &cov.coefficients;
-        if let Some(d) = &g.offset {
-            for i in 0..3 {
-                out.offset[i] += poly(&d[i], u);
-            }
-        }
-        if let Some(s) = &g.scale {
-            for i in 0..3 {
-                rel[i] += poly(&s[i], u);
-            }
-        }
-        if let Some(a) = &g.angles_deg {
-            out.alpha_deg += poly(&a[0], u);
-            out.beta_deg += poly(&a[1], u);
-            out.gamma_deg += poly(&a[2], u);
-        }
-    }
-    for i in 0..3 {
-        out.k[i][0] *= 1.0 + rel[i];
-    }
-    out
-}
-
-/// How many covariate values of a run lay outside their fitted range, per
-/// covariate, and the index of the first such sample.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct OutsideCounts {
-    /// Samples outside the range, per covariate.
-    pub counts: Vec<u64>,
-    /// Index of the first sample outside any range.
-    pub first: Option<usize>,
-}
-
-/// Eq. 8 RMS of `|B| - F` of a calibration with covariates on samples
-/// `(m, f)` whose covariate values are `values[c][k]` (in the order of
-/// `covariates`), handling values outside the fitted range as `outside`
-/// says (under [`Outside::Error`] the RMS is `None` when any is outside),
-/// with the counts of those values.
-pub fn rms_after_drift(
-    params: &Params,
-    covariates: &[Covariate],
-    (m, f): (&[[f64; 3]], &[f64]),
-    values: &[&[f64]],
-    outside: Outside,
-) -> (Option<f64>, OutsideCounts) {
-    let mut out = OutsideCounts {
-        counts: vec![0; covariates.len()],
-        first: None,
-    };
-    let mut ss = 0.0;
-    let mut u = vec![0.0; covariates.len()];
-    for k in 0..m.len() {
-        for (c, cov) in covariates.iter().enumerate() {
-            let (uc, off) = cov.offset_of(values[c][k], outside);
-            u[c] = uc;
-            if off {
-                out.counts[c] += 1;
-                out.first.get_or_insert(k);
-            }
-        }
-        let b = params_at(params, covariates, &u).apply(m[k]);
-        ss += (super::norm(b) - f[k]).powi(2);
-    }
-    if outside == Outside::Error && out.first.is_some() {
-        return (None, out);
-    }
-    let dof = m.len().max(2) - 1;
-    (Some((ss / dof as f64).sqrt()), out)
-}
+pub(crate) use super::drift::check_drift;
+pub use super::drift::{
+    params_at, rms_after_drift, Covariate, DriftGroups, Outside, OutsideCounts,
+};
 
 #[cfg(test)]
 mod tests {
@@ -938,6 +780,37 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A covariate basis that cannot be fitted names what is wrong with
+    /// the column's values, not "does not vary (spread inf)".
+    #[test]
+    fn a_bad_basis_names_the_values() {
+        let base = model("linear", "offset", 1, false).base;
+        let spec = CovariateSpec {
+            kind: CovariateKind::Temperature,
+            order: 1,
+            terms: DriftTerms::default(),
+        };
+        let err = |reference: f64, spread: f64| {
+            DriftModel::new(base, &[(spec, CovariateBasis { reference, spread })])
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err(1e300, f64::INFINITY);
+        assert!(
+            e.contains("too large") && !e.contains("does not vary"),
+            "{e}"
+        );
+        let e = err(f64::NAN, f64::NAN);
+        assert!(e.contains("not a number"), "{e}");
+        let e = err(25.0, 0.0);
+        assert!(e.contains("does not vary (all values 25"), "{e}");
+        assert!(check_values(CovariateKind::Temperature, "T", &[1.0, 2.0]).is_ok());
+        let e = check_values(CovariateKind::Temperature, "T", &[1.0, f64::NAN, 3.0])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("'T'") && e.contains("sample 2 of 3"), "{e}");
     }
 
     #[test]
