@@ -46,8 +46,8 @@ impl CalibrationFile {
     /// when it is read back.
     ///
     /// Errors: a fit whose parameters have no equivalent a file can hold
-    /// (an angle beyond 90 degrees after the reduction modulo 360, a scale
-    /// factor that is not positive, a singular calibration matrix, a drift
+    /// (an angle beyond 90 degrees after the reduction modulo 360, a
+    /// singular calibration matrix, a drift
     /// that breaks the calibration inside the fitted range) is degenerate,
     /// [`Error::PoorCoverage`] naming the parameter; any other refusal
     /// (e.g. a covariate range that is not finite) is

@@ -9,7 +9,7 @@ use crate::model::{ModelSpec, Params, Structure};
 impl CalibrationFile {
     /// Checks everything the loader checks after the syntax: the model
     /// name, finite parameters the model's structure holds, an invertible
-    /// calibration matrix with positive scale factors, the version the
+    /// calibration matrix, the version the
     /// covariates need, drift and alignment that stay a calibration over
     /// the fitted range ([`crate::model::covariate`]), the layout, the
     /// unit and the uncertainty's layout. Messages name the file's field.
@@ -189,14 +189,6 @@ fn check_structure(p: &Params, spec: ModelSpec, model: &str) -> std::result::Res
         return Err(format!(
             "params.{n} is {} degrees: a non-orthogonality angle lies between -90 and 90 degrees",
             crate::model::rounded(*v, 6)
-        ));
-    }
-    // A negative scale factor is an alias of an angle beyond 90 degrees
-    // (alpha + 180 with k_x negated is the same calibration).
-    if let Some(i) = (0..3).find(|&i| !(p.k[i][0] > 0.0)) {
-        return Err(format!(
-            "params.k[{i}][0] is {}: a scale factor is positive",
-            crate::model::rounded(p.k[i][0], 6)
         ));
     }
     let t = crate::model::angle_matrix(
@@ -414,11 +406,6 @@ mod tests {
                 "/alignment/frame",
                 json!(["bx", "by", "bx"]),
                 "alignment.frame names column 'bx' twice",
-            ),
-            (
-                "/params/k/0",
-                json!([-1.02]),
-                "params.k[0][0] is -1.02: a scale factor is positive",
             ),
         ];
         for (pointer, value, want) in rows {
