@@ -8,7 +8,7 @@ use clap::Args;
 use fluxcal::csv::prep::{self, Prepared, StationaryOptions};
 use fluxcal::csv::{self, Columns, NamedColumn, ReadOptions};
 use fluxcal::model::covariate::CovariateKind;
-use fluxcal::reference::{self, FieldValue, ReferenceSource, Site, Unit};
+use fluxcal::reference::{self, FieldModel, FieldValue, ReferenceSource, Site, Unit};
 use fluxcal::{Observer, Samples};
 use std::path::Path;
 
@@ -31,6 +31,17 @@ pub struct InputArgs {
     /// unit, in nT for counts.
     #[arg(long, value_name = "LAT,LON,ALT_M,DATE", value_parser = parse_site, allow_hyphen_values = true)]
     pub wmm: Option<Site>,
+    /// Reference magnitude from a geomagnetic field model at a site and
+    /// date, as --wmm (WGS 84 degrees, metres above the ellipsoid), e.g.
+    /// 28.48,-89.052,0,2003-06-14; the model is --field-model's. In --units
+    /// when that is a physical unit, in nT for counts.
+    #[arg(long, value_name = "LAT,LON,ALT_M,DATE", value_parser = parse_geomag, allow_hyphen_values = true, conflicts_with_all = ["field", "wmm", "reference", "ref_cols"])]
+    pub geomag: Option<Site>,
+    /// The field model of --geomag: auto chooses by date (the World Magnetic
+    /// Model for 2020-01-01 to 2029-12-31, IGRF-14 for the other dates from
+    /// 1900-01-01 to 2030-01-01), wmm or igrf ask for one [default: auto]
+    #[arg(long, value_name = "auto|wmm|igrf", requires = "geomag", value_parser = parse_field_model)]
+    pub field_model: Option<FieldModel>,
     /// Unit of the raw readings (nT, uT, mG, G, counts): stored in the
     /// calibration file, and magnitudes implausible for it are warned about
     /// [default: the calibration file's for eval/report, else nT].
@@ -112,6 +123,14 @@ fn parse_site(s: &str) -> Result<Site, String> {
     s.parse::<Site>().map_err(|e| e.to_string())
 }
 
+fn parse_geomag(s: &str) -> Result<Site, String> {
+    Site::parse_option(s, "geomag").map_err(|e| e.to_string())
+}
+
+fn parse_field_model(s: &str) -> Result<FieldModel, String> {
+    s.parse::<FieldModel>().map_err(|e| e.to_string())
+}
+
 impl InputArgs {
     /// The stated unit of the raw readings.
     pub fn unit(&self) -> Unit {
@@ -135,11 +154,16 @@ impl InputArgs {
 
     /// Where the reference magnitude comes from.
     pub fn reference_source(&self) -> ReferenceSource {
-        match (&self.field, &self.wmm) {
+        match (&self.field, self.model_site()) {
             (Some(f), _) => ReferenceSource::Field(*f),
             (None, Some(_)) => ReferenceSource::Wmm,
             _ => ReferenceSource::Column,
         }
+    }
+
+    /// The site of a model field, from --wmm or --geomag.
+    fn model_site(&self) -> Option<&Site> {
+        self.wmm.as_ref().or(self.geomag.as_ref())
     }
 
     /// The unit of the reference, the calibrated output and every RMS
@@ -173,7 +197,7 @@ impl InputArgs {
         }
         let given = self.reference.reference.is_some()
             || self.field.is_some()
-            || self.wmm.is_some()
+            || self.model_site().is_some()
             || self.ref_cols.is_some();
         if !given {
             if let Some(c) = &layout.reference_column {
@@ -201,8 +225,18 @@ impl InputArgs {
                     )
                 };
                 let site = w.parse::<Site>().map_err(bad)?;
-                reference::wmm_field(&site).map_err(bad)?;
-                self.wmm = Some(site);
+                // A model recorded by --geomag is asked for by name.
+                match layout.field_model.as_deref().map(str::parse::<FieldModel>) {
+                    Some(model) => {
+                        let model = model.map_err(bad)?;
+                        reference::model_field(&site, model).map_err(bad)?;
+                        (self.geomag, self.field_model) = (Some(site), Some(model));
+                    }
+                    None => {
+                        reference::wmm_field(&site).map_err(bad)?;
+                        self.wmm = Some(site);
+                    }
+                }
             } else if let Some(r) = &layout.reference_columns {
                 if self.average_by.is_none() && !self.detect_stationary {
                     self.ref_cols = Some(r.clone());
@@ -216,32 +250,42 @@ impl InputArgs {
     /// The input layout these options read (recorded in a calibration
     /// file by `fit`).
     pub fn layout(&self) -> fluxcal::format::InputLayout {
-        let constant = self.field.is_some() || self.wmm.is_some() || self.ref_cols.is_some();
+        let constant =
+            self.field.is_some() || self.model_site().is_some() || self.ref_cols.is_some();
         fluxcal::format::InputLayout {
             columns: self.vector.get(),
             reference_column: (!constant).then(|| self.reference.get()),
             field: self
                 .field
                 .and_then(|f| ReferenceSource::Field(f).resolve(self.unit()).0),
-            wmm: self.wmm.map(|s| {
+            wmm: self.model_site().map(|s| {
                 format!(
                     "{},{},{},{:04}-{:02}-{:02}",
                     s.latitude_deg, s.longitude_deg, s.altitude_m, s.year, s.month, s.day
                 )
             }),
+            field_model: self
+                .geomag
+                .map(|s| self.field_model.unwrap_or_default().resolve(&s).to_string()),
             reference_columns: self.ref_cols.clone(),
             skip_lines: self.skip_lines(),
         }
     }
 
-    /// The constant reference, from --field or --wmm (printing the model).
+    /// The constant reference, from --field, --wmm or --geomag (printing
+    /// the model).
     fn constant_field(&self) -> Result<Option<f64>> {
+        let ru = self.unit().reference_unit();
+        let per = ru.nanotesla_per_unit().unwrap_or(1.0);
+        if let Some(site) = &self.geomag {
+            let m = reference::model_field(site, self.field_model.unwrap_or_default())?;
+            eprintln!("fluxcal: reference {}", m.summary(site));
+            return Ok(Some(self.in_reference_unit(m.f_nt / per)));
+        }
         let Some(site) = &self.wmm else {
             return Ok(self.reference_source().resolve(self.unit()).0);
         };
         let w = reference::wmm_field(site)?;
-        let ru = self.unit().reference_unit();
-        let per = ru.nanotesla_per_unit().unwrap_or(1.0);
         let f = w.f_nt / per;
         eprintln!(
             "fluxcal: reference {} (epoch {}.0) at {:.4}°, {:.4}°, {} m on {}: F = {:.1} nT ± {:.0} nT (1σ, the model's stated uncertainty of F); inclination {:.2}°, declination {:.2}°",
@@ -256,12 +300,19 @@ impl InputArgs {
             w.inclination_deg,
             w.declination_deg
         );
+        Ok(Some(self.in_reference_unit(f)))
+    }
+
+    /// Says in which unit the model's field `f` is (the unit rule of
+    /// `fluxcal::reference`), and returns it.
+    fn in_reference_unit(&self, f: f64) -> f64 {
+        let ru = self.unit().reference_unit();
         if ru != Unit::Nanotesla {
             eprintln!("fluxcal: reference in {ru}: F = {f}");
         } else if self.unit() == Unit::Counts {
             eprintln!("fluxcal: raw readings in counts: the calibrated output will be in nT");
         }
-        Ok(Some(f))
+        f
     }
 
     /// Says which reference wins when a constant field (--field, --wmm) is
@@ -278,6 +329,8 @@ impl InputArgs {
         if has {
             let from = if self.field.is_some() {
                 "--field"
+            } else if self.geomag.is_some() {
+                "--geomag"
             } else {
                 "--wmm"
             };
@@ -314,7 +367,7 @@ impl InputArgs {
             .collect();
         match &self.ref_cols {
             Some(cols) => named.extend(cols.iter().map(|c| (label("--ref-cols"), c.as_str()))),
-            None if self.field.is_none() && self.wmm.is_none() => {
+            None if self.field.is_none() && self.model_site().is_none() => {
                 named.push((label("--ref-col"), self.reference.name()))
             }
             None => {}
@@ -389,7 +442,7 @@ impl InputArgs {
         self.validate(&[])?;
         let reference_column = self.reference.get();
         if let Some(c) = self.vector.get().iter().find(|c| **c == reference_column) {
-            if self.field.is_none() && self.wmm.is_none() && self.ref_cols.is_none() {
+            if self.field.is_none() && self.model_site().is_none() && self.ref_cols.is_none() {
                 return Err(crate::Usage(format!(
                     "column '{c}' is named both as a vector component (--cols) and as the reference (--ref-col)"
                 ))

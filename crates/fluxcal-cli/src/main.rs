@@ -523,6 +523,8 @@ fn flag_of(field: &str) -> String {
         "model" => "--model".into(),
         "units" => "--units".into(),
         "wmm" => "--wmm".into(),
+        "geomag" => "--geomag".into(),
+        "field_model" => "--field-model".into(),
         "lang" => "--lang".into(),
         "name" => "--name".into(),
         "folds" => "--folds".into(),

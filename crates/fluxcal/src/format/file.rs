@@ -210,6 +210,11 @@ pub struct InputLayout {
     /// `LAT,LON,ALT_M,YYYY-MM-DD`), when the reference was the model's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wmm: Option<String>,
+    /// The geomagnetic model that gave the field at `wmm`'s site, `wmm` or
+    /// `igrf` (IGRF-14), as chosen by `--geomag`; absent: the WMM (`--wmm`,
+    /// and files written before fluxcal had IGRF-14).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field_model: Option<String>,
     /// The three vector-reference columns (`--ref-cols`), when the
     /// reference was a vector.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -265,6 +270,18 @@ impl InputLayout {
                     shown(w)
                 ));
             }
+        }
+        match (&self.field_model, &self.wmm) {
+            (Some(m), _) if m != "wmm" && m != "igrf" => {
+                return Err(format!(
+                    "layout.field_model is '{}', not wmm or igrf",
+                    shown(m)
+                ))
+            }
+            (Some(_), None) => {
+                return Err("layout.field_model is given without the site layout.wmm".into())
+            }
+            _ => {}
         }
         let mut named: Vec<(&str, &str)> =
             c.iter().map(|s| ("layout.columns", s.as_str())).collect();
@@ -898,6 +915,7 @@ mod tests {
             reference_column: Some("f".into()),
             field: None,
             wmm: None,
+            field_model: None,
             reference_columns: None,
             skip_lines: 0,
         }
@@ -950,6 +968,27 @@ mod tests {
         // Echoed shortened and inert.
         let e = with(&"1,\u{1b}".repeat(10_000)).unwrap_err();
         assert!(e.len() < 200 && !e.contains('\u{1b}'), "{e}");
+    }
+
+    #[test]
+    fn a_layout_field_model_names_a_model_of_its_site() {
+        let with = |w: Option<&str>, m: &str| {
+            let mut l = layout();
+            l.reference_column = None;
+            l.wmm = w.map(String::from);
+            l.field_model = Some(m.into());
+            l.validate(&[])
+        };
+        let site = Some("28.48,-89.052,0,2003-06-14");
+        assert_eq!(with(site, "igrf"), Ok(()));
+        assert_eq!(with(site, "wmm"), Ok(()));
+        let e = with(site, "auto").unwrap_err();
+        assert!(
+            e.contains("layout.field_model is 'auto', not wmm or igrf"),
+            "{e}"
+        );
+        let e = with(None, "igrf").unwrap_err();
+        assert!(e.contains("without the site layout.wmm"), "{e}");
     }
 
     #[test]
