@@ -505,3 +505,140 @@ fn report_renders_in_chromium() {
     // A page of plots compresses far worse than a blank one (~10 kB).
     assert!(png.len() > 100_000, "screenshot only {} bytes", png.len());
 }
+
+/// `text` as one CSV field (quoted, quotes doubled).
+fn csv_field(text: &str) -> String {
+    format!("\"{}\"", text.replace('"', "\"\""))
+}
+
+/// Issue 30, classes 4 and 7: a covariate column of any name gives a
+/// report whose files are bounded, sanitised and distinct (no "File name
+/// too long" for 300 characters), whose every SVG is well-formed XML
+/// (control characters included) and whose page escapes the name.
+#[test]
+fn report_of_any_column_name_writes_bounded_files_and_well_formed_svg() {
+    let d0 = fresh_dir("report_names");
+    let csv = d0.join("warm.csv");
+    ok(bin()
+        .args([
+            "simulate",
+            "--strategy",
+            "random",
+            "-n",
+            "2000",
+            "--temp-range",
+            "20,40",
+            "--seed",
+            "6",
+            "-o",
+        ])
+        .arg(&csv));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let (header, rows) = text.split_once('\n').unwrap();
+    assert_eq!(header, "t,x,y,z,f,T");
+    let long = "x".repeat(300);
+    // (column name, how the page shows it)
+    let names: [(&str, String); 5] = [
+        ("a/b", "a/b".into()),
+        (
+            "T\u{1}\u{1b}[31m\u{7f}\u{85}",
+            "T\u{FFFD}\u{FFFD}[31m\u{FFFD}\u{FFFD}".into(),
+        ),
+        ("<&>\"' T", "&lt;&amp;&gt;&quot;&#39; T".into()),
+        ("température °C 温度", "température °C 温度".into()),
+        (&long, long.clone()),
+    ];
+    for (k, (name, shown)) in names.iter().enumerate() {
+        let d = d0.join(format!("case{k}"));
+        std::fs::create_dir_all(&d).unwrap();
+        let input = d.join("in.csv");
+        std::fs::write(&input, format!("t,x,y,z,f,{}\n{rows}", csv_field(name))).unwrap();
+        let cal = d.join("cal.json");
+        ok(bin()
+            .arg("fit")
+            .arg(&input)
+            .args(["--temp-col", name, "-o"])
+            .arg(&cal));
+        let out = d.join("rep");
+        let v = json(&ok(bin()
+            .arg("report")
+            .arg(&cal)
+            .arg(&input)
+            .arg("--out")
+            .arg(&out)
+            .arg("--json")));
+        let written: Vec<PathBuf> = v["written"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| PathBuf::from(p.as_str().unwrap()))
+            .collect();
+        let files: Vec<String> = written
+            .iter()
+            .map(|p| p.file_name().unwrap().to_str().unwrap().to_string())
+            .collect();
+        // Every file the report names is on disk, distinct, and bounded.
+        let mut on_disk: Vec<String> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        on_disk.sort();
+        let mut listed = files.clone();
+        listed.sort();
+        assert_eq!(on_disk, listed, "case {k}");
+        let folded: std::collections::HashSet<String> =
+            files.iter().map(|f| f.to_ascii_lowercase()).collect();
+        assert_eq!(folded.len(), files.len(), "{files:?}");
+        let cov_plot = files
+            .iter()
+            .find(|f| f.starts_with("error_vs_"))
+            .unwrap_or_else(|| panic!("case {k}: no covariate plot in {files:?}"));
+        for f in &files {
+            assert!(
+                f.len() <= fluxcal::report::MAX_FILE_NAME_BYTES
+                    && f.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
+                "case {k}: {f}"
+            );
+        }
+        for (path, f) in written.iter().zip(&files) {
+            if f.ends_with(".svg") {
+                let svg = std::fs::read_to_string(path).unwrap();
+                if let Err(e) = roxmltree::Document::parse(&svg) {
+                    panic!("case {k}: {f} is not well-formed XML: {e}");
+                }
+            }
+        }
+        // The covariate plot names the column as the page does (the SVG
+        // backend writes the apostrophe and the quote its own way).
+        let svg = std::fs::read_to_string(out.join(cov_plot)).unwrap();
+        let doc = roxmltree::Document::parse(&svg).unwrap();
+        let texts: String = doc
+            .descendants()
+            .filter_map(|n| n.text())
+            .collect::<Vec<_>>()
+            .join("\n");
+        let plain = name
+            .chars()
+            .map(|c| if c.is_control() { '\u{FFFD}' } else { c })
+            .collect::<String>();
+        assert!(
+            texts.contains(&plain),
+            "case {k}: {cov_plot} lacks {plain:?}"
+        );
+        let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+        assert!(
+            html.contains(&format!("(column &#39;{shown}&#39;)")),
+            "case {k}: page lacks {shown:?}"
+        );
+        assert!(
+            !html
+                .chars()
+                .any(|c| c.is_control() && !matches!(c, '\n' | '\t' | '\r')),
+            "case {k}: a control character in the page"
+        );
+        if name.contains('<') {
+            assert!(!html.contains(name), "case {k}: unescaped in the page");
+        }
+    }
+}

@@ -20,30 +20,37 @@
 //! coverage, the `auto` comparison and the down-weighted/rejected samples
 //! stored in the calibration file.
 
+mod html;
+mod models;
+mod names;
 pub mod plot;
 
+pub use html::{escape, grouped, scientific_html};
+pub use names::MAX_FILE_NAME_BYTES;
+
 use crate::calibrate::coverage::{self, Coverage};
-use crate::calibrate::fit::{CovariateInput, FitOptions};
 use crate::calibrate::select::covariate_column;
 use crate::error::Result;
 use crate::format::CalibrationFile;
-use crate::model::covariate::{
-    params_at, rms_after_drift, Covariate, CovariateSpec, Outside, OutsideCounts,
-};
+use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, OutsideCounts};
 use crate::model::metrics;
 use crate::model::norm;
-use crate::model::ParamKind;
 use crate::report::plot::{
-    cell_counts, models_svg, plot_against_covariate, plot_directions_counted, plot_histogram_noted,
+    cell_counts, plot_against_covariate, plot_directions_counted, plot_histogram_noted,
     plot_residual_vs_axis_units, scalar_error_svg, CovariateRow, ScalarErrors, MAX_POINTS,
 };
 use crate::samples::SampleView;
-use std::fmt::Write;
+use html::{html_page, Figures};
+use models::{models_plot, Drawn};
 
 /// One plot: a file name and its SVG text.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plot {
-    /// File name, e.g. `error_per_sample.svg`.
+    /// File name, e.g. `error_per_sample.svg`: at most
+    /// [`MAX_FILE_NAME_BYTES`], of ASCII letters, digits, `-`, `_` and the
+    /// extension, and unique within the report ignoring case (a name made
+    /// from a column name that another plot's already has is numbered,
+    /// `error_vs_a_b-2.svg`).
     pub file: String,
     /// Title shown above it in the page.
     pub title: String,
@@ -98,26 +105,6 @@ pub struct VectorFigures {
     /// Whether the after figures are in the reference frame (the file has
     /// an alignment); `false`: compared in the sensor frame.
     pub aligned: bool,
-}
-
-/// Escapes text for HTML.
-pub fn escape(s: &str) -> String {
-    let mut out = String::with_capacity(s.len());
-    for c in s.chars() {
-        match c {
-            '&' => out.push_str("&amp;"),
-            '<' => out.push_str("&lt;"),
-            '>' => out.push_str("&gt;"),
-            '"' => out.push_str("&quot;"),
-            '\'' => out.push_str("&#39;"),
-            _ => out.push(c),
-        }
-    }
-    out
-}
-
-fn fmt_opt(v: Option<f64>, digits: usize) -> String {
-    v.map_or("–".into(), |x| format!("{x:.digits$}"))
 }
 
 /// What a report is built on: the samples and how to read them.
@@ -433,10 +420,10 @@ pub fn build(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
             format!("{what}, column {} ({})", c.column, c.unit)
         };
         plots.push(Plot {
+            // Bounded and sanitised here, unique below.
             file: format!(
                 "error_vs_{}.svg",
-                c.column
-                    .replace(|ch: char| !ch.is_ascii_alphanumeric(), "_")
+                names::stem(&c.column, MAX_FILE_NAME_BYTES - "error_vs_.svg".len())
             ),
             title: format!(
                 "Scalar error against {what} (column '{}'), before and after: {covers}",
@@ -530,6 +517,12 @@ pub fn build(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
         vector: vector.as_ref(),
         frame: inp.samples.reference.map(|r| &r.columns),
     };
+    // No two plots share a file (columns `a/b` and `a_b`, or names that
+    // differ in case only), decided before the caller writes any.
+    let files = names::unique(plots.iter().map(|p| p.file.clone()).collect());
+    for (p, file) in plots.iter_mut().zip(files) {
+        p.file = file;
+    }
     let html = html_page(cal, inp.input, m.len(), &figures, &cov, &plots);
     Ok(Report {
         plots,
@@ -546,758 +539,16 @@ pub fn build(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     })
 }
 
-/// The scalar figures of a report, for its page.
-struct Figures<'a> {
-    rms_before: f64,
-    rms_after: f64,
-    rms_after_kept: Option<f64>,
-    rejected: usize,
-    outside: Option<OutsideCounts>,
-    units: &'a str,
-    vector: Option<&'a VectorFigures>,
-    /// The vector reference's columns.
-    frame: Option<&'a [String; 3]>,
-}
-
-/// The thinned series of a report's figures.
-struct Drawn<'a> {
-    /// Positions of the drawn samples.
-    shown: &'a [usize],
-    /// Positions in `shown` of the samples the fit rejected.
-    rejected_shown: &'a [usize],
-    /// `|B| − F` of the calibration (with its drifts) at each drawn sample.
-    after: &'a [f64],
-    /// Which samples the figures cover, for the titles.
-    covers: &'a str,
-    x_label: &'a str,
-}
-
-/// Linear and poly3 refitted on the drawn (not rejected) samples beside the
-/// calibration's own model, on one y scale: with the calibration's drift
-/// terms (the same covariates, orders and groups) when it has covariates,
-/// scalar fits to `|B_ref|` when the samples have a vector reference.
-/// `None` when they could not be fitted (too few samples, poor coverage,
-/// a drift the drawn samples cannot determine).
-fn models_plot(
-    cal: &CalibrationFile,
-    drawn: &Drawn,
-    inp: &ReportInput,
-    cov_values: &[&[f64]],
-    units: &str,
-) -> Result<Option<Plot>> {
-    let Some((sample, rows)) = model_rows(cal, drawn, inp, cov_values)? else {
-        return Ok(None);
-    };
-    let covs: &[Covariate] = cal.covariates.as_deref().unwrap_or(&[]);
-    let title = if covs.is_empty() {
-        format!(
-            "Linear, poly3 and the calibration's model on one scale: {}",
-            drawn.covers
-        )
-    } else {
-        format!(
-            "Linear and poly3 with the calibration's {} drift terms, and the calibration's model, on one scale: {}",
-            drift_names(covs),
-            drawn.covers
-        )
-    };
-    Ok(Some(Plot {
-        file: "models_compared.svg".into(),
-        title,
-        svg: models_svg(
-            "Scalar error |B| - F of each model, one y scale (in-sample: the CV RMS says which generalises)",
-            &sample,
-            &rows,
-            units,
-            drawn.x_label,
-        )?,
-    }))
-}
-
-/// `temperature (column 'T') and time (column 't')`.
-fn drift_names(covs: &[Covariate]) -> String {
-    covs.iter()
-        .map(|c| format!("{} (column '{}')", c.kind, c.column))
-        .collect::<Vec<_>>()
-        .join(" and ")
-}
-
-/// The rows of [`models_plot`]: the sample numbers and, per model, its
-/// label and `|B| − F` at each kept drawn sample (linear, poly3, the
-/// calibration's).
-#[allow(clippy::type_complexity)]
-fn model_rows(
-    cal: &CalibrationFile,
-    drawn: &Drawn,
-    inp: &ReportInput,
-    cov_values: &[&[f64]],
-) -> Result<Option<(Vec<f64>, Vec<(String, Vec<f64>)>)>> {
-    let (m, f) = (inp.samples.m, inp.samples.f);
-    let (shown, after) = (drawn.shown, drawn.after);
-    let keep: Vec<usize> = (0..shown.len())
-        .filter(|p| drawn.rejected_shown.binary_search(p).is_err())
-        .collect();
-    if keep.len() < 60 {
-        return Ok(None);
-    }
-    let mk: Vec<[f64; 3]> = keep.iter().map(|&p| m[shown[p]]).collect();
-    let fk: Vec<f64> = keep.iter().map(|&p| f[shown[p]]).collect();
-    let sample: Vec<f64> = keep.iter().map(|&p| (shown[p] + 1) as f64).collect();
-    let covs: &[Covariate] = cal.covariates.as_deref().unwrap_or(&[]);
-    // The covariates' values at the kept drawn samples, and the drift
-    // terms of the file (order and groups per covariate).
-    let vk: Vec<Vec<f64>> = cov_values
-        .iter()
-        .map(|v| keep.iter().map(|&p| v[shown[p]]).collect())
-        .collect();
-    let inputs: Vec<CovariateInput> = covs
-        .iter()
-        .zip(&vk)
-        .map(|(c, values)| CovariateInput {
-            spec: CovariateSpec {
-                kind: c.kind,
-                order: c.coefficients.order(),
-                terms: c.coefficients.terms(),
-            },
-            column: &c.column,
-            unit: &c.unit,
-            values,
-        })
-        .collect();
-    let drifts = drift_names(covs);
-    let mut rows: Vec<(String, Vec<f64>)> = Vec::new();
-    for name in ["linear", "poly3"] {
-        let spec: crate::model::ModelSpec = name.parse()?;
-        let options = FitOptions::new(spec);
-        let fitted = if inputs.is_empty() {
-            crate::calibrate::fit::fit(SampleView::new(&mk, &fk), &options)
-        } else {
-            inputs
-                .iter()
-                .try_for_each(|c| c.spec.validate(&spec))
-                .and_then(|_| {
-                    crate::calibrate::fit::fit_covariates(
-                        (&mk, &fk, None),
-                        &inputs,
-                        &options,
-                        false,
-                    )
-                })
-        };
-        let Ok(r) = fitted else {
-            return Ok(None);
-        };
-        let residuals: Vec<f64> = match r.drift.as_ref() {
-            None => {
-                let a = r.params.applier();
-                mk.iter()
-                    .zip(&fk)
-                    .map(|(x, fv)| a.magnitude(*x) - fv)
-                    .collect()
-            }
-            Some(d) => (0..mk.len())
-                .map(|j| {
-                    let u: Vec<f64> = d
-                        .covariates
-                        .iter()
-                        .zip(&vk)
-                        .map(|(c, v)| c.offset_of(v[j], Outside::Extrapolate).0)
-                        .collect();
-                    params_at(&r.params, &d.covariates, &u)
-                        .applier()
-                        .magnitude(mk[j])
-                        - fk[j]
-                })
-                .collect(),
-        };
-        let label = if inputs.is_empty() {
-            format!(
-                "{name} refitted on these {} samples (in-sample, {} parameters{})",
-                mk.len(),
-                spec.n_params(),
-                if inp.samples.reference.is_some() {
-                    ", a scalar fit to |B_ref|"
-                } else {
-                    ""
-                }
-            )
-        } else {
-            format!(
-                "{name} + the file's {drifts} drift, refitted on these {} samples (in-sample, {} parameters)",
-                mk.len(),
-                r.param_names.len()
-            )
-        };
-        rows.push((label, residuals));
-    }
-    rows.push((
-        format!(
-            "the calibration's {}{} (from the file), on the same samples",
-            cal.model,
-            if cal.covariates.is_some() {
-                " with its drifts"
-            } else {
-                ""
-            }
-        ),
-        keep.iter().map(|&p| after[p]).collect(),
-    ));
-    Ok(Some((sample, rows)))
-}
-
-/// `v` with `decimals` decimals, digits grouped in threes by a narrow space
-/// on both sides of the point and a real minus sign: `0.969 369 2`,
-/// `−1 082.438`.
-pub fn grouped(v: f64, decimals: usize) -> String {
-    if !v.is_finite() {
-        return v.to_string();
-    }
-    let t = format!("{:.decimals$}", v.abs());
-    let (int, frac) = t.split_once('.').unwrap_or((&t, ""));
-    let sep = '\u{202F}';
-    let mut out = String::new();
-    if v < 0.0 && t.chars().any(|c| c.is_ascii_digit() && c != '0') {
-        out.push('−');
-    }
-    for (i, c) in int.chars().enumerate() {
-        if i > 0 && (int.len() - i) % 3 == 0 && int.len() > 3 {
-            out.push(sep);
-        }
-        out.push(c);
-    }
-    if !frac.is_empty() {
-        out.push('.');
-        for (i, c) in frac.chars().enumerate() {
-            if i > 0 && i % 3 == 0 && frac.len() > 4 {
-                out.push(sep);
-            }
-            out.push(c);
-        }
-    }
-    out
-}
-
-/// `v` in scientific notation for the page: `−4.913 × 10<sup>−9</sup>`,
-/// `digits` significant digits (fixed point between 10⁻³ and 10⁶).
-pub fn scientific_html(v: f64, digits: usize) -> String {
-    if v == 0.0 || !v.is_finite() {
-        return grouped(v, 0);
-    }
-    let e = v.abs().log10().floor() as i32;
-    if (-3..6).contains(&e) {
-        return grouped(v, (digits as i32 - 1 - e).max(0) as usize);
-    }
-    let mant = v / 10f64.powi(e);
-    let exp = if e < 0 {
-        format!("−{}", -e)
-    } else {
-        e.to_string()
-    };
-    format!(
-        "{} × 10<sup>{exp}</sup>",
-        grouped(mant, digits.saturating_sub(1))
-    )
-}
-
-const STYLE: &str = "body{font-family:sans-serif;margin:24px;max-width:1240px;color:#222}\
-h1{font-size:22px}h2{font-size:18px;margin-top:28px;border-bottom:1px solid #ccc}\
-table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}\
-th{background:#f0f0f0}td.l,th.l{text-align:left}.poor{color:#b00;font-weight:bold}.marginal{color:#a60}\
-.good{color:#070}figure{margin:12px 0}figcaption{font-weight:bold;margin-bottom:4px}svg{max-width:100%;height:auto}\
-table.corr td{padding:2px 4px;font-size:12px}";
-
-fn html_page(
-    cal: &CalibrationFile,
-    input: &str,
-    n: usize,
-    fig: &Figures,
-    cov: &Coverage,
-    plots: &[Plot],
-) -> String {
-    // RMS figures in the reference's unit, offsets in the readings'.
-    let u = escape(fig.units);
-    let ru = escape(&cal.units);
-    let (rms_before, rms_after) = (fig.rms_before, fig.rms_after);
-    let mut h = String::new();
-    let _ = write!(
-        h,
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>fluxcal report: {}</title>\n<style>{STYLE}</style>\n</head>\n<body>\n<h1>fluxcal calibration report</h1>\n",
-        escape(input)
-    );
-    let fit = cal.fit.as_ref();
-    let _ = write!(
-        h,
-        "<h2>Summary</h2>\n<table>\n<tr><th class=\"l\">model</th><td class=\"l\">{} ({} parameters)</td></tr>\n<tr><th class=\"l\">data</th><td class=\"l\">{} ({n} samples)</td></tr>\n<tr><th class=\"l\">RMS before calibration (eq. 8, |m| − F)</th><td>{rms_before:.4} {u}</td></tr>\n<tr><th class=\"l\">RMS after calibration (eq. 8, |B| − F)</th><td>{rms_after:.4} {u}</td></tr>\n",
-        escape(&cal.model),
-        cal.spec().map(|s| s.n_params()).unwrap_or(0),
-        escape(input),
-    );
-    if let Some(k) = fig.rms_after_kept {
-        // The threshold the file records, in the library's words (the
-        // report is read by users of every front end).
-        let beyond = fit
-            .and_then(|f| f.robust.as_ref())
-            .and_then(|r| r.reject_sigma)
-            .map(|k| format!(" beyond {k} robust σ"))
-            .unwrap_or_default();
-        let _ = writeln!(
-            h,
-            "<tr><th class=\"l\">RMS after on the {} samples the fit kept ({} rejected{beyond})</th><td>{k:.4} {u}</td></tr>",
-            n - fig.rejected,
-            fig.rejected
-        );
-    }
-    if fig.units != cal.units {
-        let _ = writeln!(
-            h,
-            "<tr><th class=\"l\">units</th><td class=\"l\">readings and offsets in {ru}; reference, calibrated output and RMS in {u}{}</td></tr>",
-            if fig.units == crate::reference::UNIT_SPHERE {
-                " (the unit sphere: fractions of the field magnitude)"
-            } else {
-                ""
-            }
-        );
-    }
-    if let (Some(o), Some(covs)) = (&fig.outside, cal.covariates.as_ref()) {
-        for (c, k) in covs.iter().zip(&o.counts) {
-            if *k > 0 {
-                let _ = writeln!(
-                    h,
-                    "<tr><th class=\"l\">{} column '{}' outside the fitted range {} to {} {}</th><td>{k} samples</td></tr>",
-                    c.kind,
-                    escape(&c.column),
-                    c.range[0],
-                    c.range[1],
-                    escape(&c.unit)
-                );
-            }
-        }
-    }
-    if let Some(fs) = fit {
-        let _ = write!(
-            h,
-            "<tr><th class=\"l\">fitted to</th><td class=\"l\">{} ({} samples)</td></tr>\n<tr><th class=\"l\">in-sample RMS at fit time</th><td>{:.4} {u}</td></tr>\n",
-            escape(fs.input.as_deref().unwrap_or("?")),
-            fs.n,
-            fs.rms_after
-        );
-        if let Some(cv) = &fs.cv {
-            let _ = writeln!(
-                h,
-                "<tr><th class=\"l\">{}-fold cross-validated RMS (seed {})</th><td>{:.4} ± {:.4} {u}</td></tr>",
-                cv.folds, cv.seed, cv.rms, cv.std_error
-            );
-        }
-        let _ = writeln!(
-            h,
-            "<tr><th class=\"l\">termination</th><td class=\"l\">{} after {} iterations</td></tr>",
-            escape(&fs.termination.to_string()),
-            fs.iterations
-        );
-    }
-    h.push_str("</table>\n");
-    if let Some(v) = fig.vector {
-        vector_section(&mut h, cal, v, fig.frame, &u);
-    }
-
-    h.push_str("<h2>Plots</h2>\n");
-    for pl in plots {
-        let svg = pl.svg.trim_start_matches(|c: char| c != '<').trim_start();
-        let _ = write!(
-            h,
-            "<figure id=\"{}\">\n<figcaption>{}</figcaption>\n{}\n</figure>\n",
-            escape(pl.file.trim_end_matches(".svg")),
-            escape(&pl.title),
-            svg
-        );
-    }
-    // Coverage.
-    let level = |l: coverage::Level| match l {
-        coverage::Level::Good => ("good", "good"),
-        coverage::Level::Marginal => ("marginal", "marginal"),
-        coverage::Level::Poor => ("poor", "poor"),
-    };
-    let (cls, word) = level(cov.level);
-    let _ = write!(
-        h,
-        "<h2>Orientation coverage of this data</h2>\n<p>Level: <span class=\"{cls}\">{word}</span></p>\n<table>\n<tr><th class=\"l\">samples within this angle of one plane (90° = full sphere)</th><td>{:.1}°</td></tr>\n<tr><th class=\"l\">direction scatter eigenvalues (1/3 each = uniform)</th><td>{:.3}, {:.3}, {:.3}</td></tr>\n<tr><th class=\"l\">cap: largest angle from the mean direction</th><td>{:.0}°</td></tr>\n<tr><th class=\"l\">equal-area cells hit</th><td>{} of {}</td></tr>\n<tr><th class=\"l\">scaled Jacobian condition number</th><td>{}</td></tr>\n</table>\n",
-        cov.plane_deg,
-        cov.eigenvalues[0],
-        cov.eigenvalues[1],
-        cov.eigenvalues[2],
-        cov.cap_deg,
-        cov.cells_hit,
-        cov.cells,
-        cov.condition
-            .map(|c| format!("{c:.3e} (weakest: {})", escape(cov.weakest.as_deref().unwrap_or("?"))))
-            .unwrap_or_else(|| "–".into())
-    );
-    if !cov.findings.is_empty() {
-        h.push_str("<ul>\n");
-        for fd in &cov.findings {
-            let (cls, word) = level(fd.level);
-            let _ = writeln!(
-                h,
-                "<li><span class=\"{cls}\">{word}</span>: {}</li>",
-                escape(&fd.message)
-            );
-        }
-        h.push_str("</ul>\n");
-    }
-
-    // Parameters.
-    let p = &cal.params;
-    let unc = cal.uncertainty.as_ref();
-    let _ = writeln!(h, "<h2>Parameters (paper Table I layout)</h2>");
-    // Which standard errors (absent: the iid ones).
-    if let Some(d) = unc.and_then(|u| u.dependence.as_ref()) {
-        let how = match (d.lags, d.blocks) {
-            (Some(l), _) => format!("HAC sandwich (Newey–West, {l} lags)"),
-            (_, Some(b)) => format!("delete-one-block jackknife over {b} contiguous blocks"),
-            _ => d.method.to_string(),
-        };
-        let _ = writeln!(
-            h,
-            "<p>Standard errors and correlations: {how}; the residuals correlate at {:.4} between neighbours, worth {:.0} independent samples (the independent-noise figures are in the file's <code>uncertainty.dependence.iid_std_errors</code>).</p>",
-            d.residual_correlation, d.effective_samples
-        );
-    }
-    let _ = write!(
-        h,
-        "<table>\n<tr><th class=\"l\">parameter</th><th>value</th><th>standard error</th><th class=\"l\">unit</th></tr>\n"
-    );
-    // Readable numbers: k0 to 7 decimals, angles to 6, offsets to 3,
-    // digits grouped in threes; higher k in scientific notation; standard
-    // errors to 2 significant digits.
-    let mut row = |name: String, v: String, se: Option<f64>, unit: String| {
-        let _ = writeln!(
-            h,
-            "<tr><td class=\"l\">{name}</td><td>{v}</td><td>{}</td><td class=\"l\">{unit}</td></tr>",
-            se.map_or("–".into(), |e| scientific_html(e, 2))
-        );
-    };
-    // The rows in the one layout of the parameters (Params::entries).
-    for entry in p.entries() {
-        let v = entry.value;
-        match entry.kind {
-            ParamKind::Scale { axis, power: k } => {
-                let (unit, text) = if k == 0 {
-                    let unit = if fig.units == cal.units {
-                        "1".to_string()
-                    } else {
-                        format!("{u}/{ru}")
-                    };
-                    // 7 decimals near 1; 7 significant digits otherwise (a
-                    // unit-sphere scale factor is 4.6e-4 F per count).
-                    let text = if (0.1..1e4).contains(&v.abs()) {
-                        grouped(v, 7)
-                    } else {
-                        scientific_html(v, 7)
-                    };
-                    (unit, text)
-                } else {
-                    (format!("{ru}<sup>−{k}</sup>"), scientific_html(v, 5))
-                };
-                row(
-                    entry.kind.name(),
-                    text,
-                    unc.and_then(|x| x.k[axis].get(k).copied()),
-                    unit,
-                );
-            }
-            ParamKind::Angle(i) => row(
-                ["α", "β", "γ"][i].into(),
-                grouped(v, 6),
-                unc.and_then(|x| [x.alpha_deg, x.beta_deg, x.gamma_deg][i]),
-                "degrees".into(),
-            ),
-            ParamKind::Offset(i) => row(
-                entry.kind.name(),
-                grouped(v, 3),
-                unc.map(|x| x.offset[i]),
-                ru.clone(),
-            ),
-            // Params hold the offset structure's common scale on every
-            // axis: entries() lists it as each axis's Scale.
-            ParamKind::CommonScale => {}
-        }
-    }
-    h.push_str("</table>\n");
-
-    if let Some(unc) = unc {
-        h.push_str(
-            "<h2>Correlations of the parameters</h2>\n<table class=\"corr\">\n<tr><th></th>",
-        );
-        for nme in &unc.names {
-            let _ = write!(h, "<th>{}</th>", escape(nme));
-        }
-        h.push_str("</tr>\n");
-        for (i, nme) in unc.names.iter().enumerate() {
-            let _ = write!(h, "<tr><th>{}</th>", escape(nme));
-            for r in &unc.correlation[i] {
-                // Shade by |r|: white at 0, saturated at 1.
-                let a = r.abs().min(1.0);
-                let (cr, cg, cb) = if *r >= 0.0 {
-                    (255.0 - 120.0 * a, 255.0 - 120.0 * a, 255.0)
-                } else {
-                    (255.0, 255.0 - 120.0 * a, 255.0 - 120.0 * a)
-                };
-                let _ = write!(
-                    h,
-                    "<td style=\"background:rgb({},{},{})\">{r:+.2}</td>",
-                    cr as u8, cg as u8, cb as u8
-                );
-            }
-            h.push_str("</tr>\n");
-        }
-        h.push_str("</table>\n");
-    }
-
-    if let Some(sel) = fit.and_then(|f| f.selection.as_ref()) {
-        let _ = write!(
-            h,
-            "<h2>Model choice (auto)</h2>\n<p>{}: chosen <b>{}</b> (lowest CV RMS: {}).</p>\n<table>\n<tr><th class=\"l\">model</th><th>parameters</th><th>in-sample RMS</th><th>CV RMS</th><th>CV SE</th><th class=\"l\">note</th></tr>\n",
-            escape(&sel.rule),
-            escape(&sel.chosen),
-            escape(&sel.best_cv)
-        );
-        for c in &sel.candidates {
-            let _ = writeln!(
-                h,
-                "<tr><td class=\"l\">{}{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td class=\"l\">{}</td></tr>",
-                escape(&c.model),
-                if c.model == sel.chosen { " ←" } else { "" },
-                c.n_params,
-                fmt_opt(c.rms, 4),
-                fmt_opt(c.cv_rms, 4),
-                fmt_opt(c.cv_std_error, 4),
-                escape(c.skipped.as_deref().unwrap_or(""))
-            );
-        }
-        h.push_str("</table>\n");
-    }
-
-    if let Some(rb) = fit.and_then(|f| f.robust.as_ref()) {
-        let _ = write!(
-            h,
-            "<h2>Robust fit ({})</h2>\n<p>Robust scale {:.4} {u}; {} samples down-weighted, {} rejected (at fit time, on {}).</p>\n",
-            escape(&rb.method),
-            rb.scale,
-            rb.downweighted_count(),
-            rb.rejected_count(),
-            escape(fit.and_then(|f| f.input.as_deref()).unwrap_or("the fitted data"))
-        );
-        for (what, list) in [
-            ("rejected", &rb.rejected),
-            ("down-weighted", &rb.downweighted),
-        ] {
-            if list.is_empty() {
-                continue;
-            }
-            let _ = write!(
-                h,
-                "<table>\n<tr><th class=\"l\">{what}</th><th>line</th><th>residual ({u})</th><th>weight</th></tr>\n"
-            );
-            for x in list.iter().take(20) {
-                let _ = writeln!(
-                    h,
-                    "<tr><td></td><td>{}</td><td>{:.4}</td><td>{:.3}</td></tr>",
-                    x.line.map_or("?".into(), |l| l.to_string()),
-                    x.residual,
-                    x.weight
-                );
-            }
-            if list.len() > 20 {
-                let _ = writeln!(
-                    h,
-                    "<tr><td class=\"l\" colspan=\"4\">… {} more in the calibration file</td></tr>",
-                    list.len() - 20
-                );
-            }
-            h.push_str("</table>\n");
-        }
-    }
-
-    h.push_str("</body>\n</html>\n");
-    h
-}
-
-/// The vector RMS per reference component and in all, before and after,
-/// and the alignment to the reference frame with its standard errors (as
-/// `fit` and `eval` print them).
-fn vector_section(
-    h: &mut String,
-    cal: &CalibrationFile,
-    v: &VectorFigures,
-    frame: Option<&[String; 3]>,
-    u: &str,
-) {
-    let names = frame.map_or(["x".into(), "y".into(), "z".into()], |f| {
-        f.clone().map(|c| escape(&c))
-    });
-    let _ = write!(
-        h,
-        "<h2>Vector reference (columns {})</h2>\n<p>Vector RMS (eq. 8 of the vector residual) in {u}, in all and per component of the reference.</p>\n<table>\n<tr><th class=\"l\"></th><th>in all</th><th>{}</th><th>{}</th><th>{}</th></tr>\n",
-        names.join(", "),
-        names[0],
-        names[1],
-        names[2]
-    );
-    let after = if v.aligned {
-        "after calibration and alignment (R B − B_ref)"
-    } else {
-        "after calibration (B − B_ref; the file has no alignment: compared in the sensor frame)"
-    };
-    for (what, total, c) in [
-        (
-            "before calibration (m − B_ref)",
-            v.rms_before,
-            v.components_before,
-        ),
-        (after, v.rms_after, v.components_after),
-    ] {
-        let _ = writeln!(
-            h,
-            "<tr><th class=\"l\">{what}</th><td>{total:.4} {u}</td><td>{:.4} {u}</td><td>{:.4} {u}</td><td>{:.4} {u}</td></tr>",
-            c[0], c[1], c[2]
-        );
-    }
-    h.push_str("</table>\n");
-    if let Some(a) = &cal.alignment {
-        let _ = write!(
-            h,
-            "<p>Alignment of the calibrated sensor to the reference frame (R = Rz Ry Rx, <code>B_ref = R B</code>).</p>\n<table>\n<tr><th class=\"l\">angle</th><th>value</th><th>standard error</th><th class=\"l\">unit</th></tr>\n"
-        );
-        for (i, name) in ["roll (about x)", "pitch (about y)", "yaw (about z)"]
-            .iter()
-            .enumerate()
-        {
-            let _ = writeln!(
-                h,
-                "<tr><td class=\"l\">{name}</td><td>{:.5}</td><td>{}</td><td class=\"l\">degrees</td></tr>",
-                a.angles_deg[i],
-                a.std_errors_deg.map_or("–".into(), |s| format!("{:.5}", s[i]))
-            );
-        }
-        h.push_str("</table>\n");
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn parameters_read_in_groups_of_three() {
-        let n = '\u{202F}';
-        assert_eq!(grouped(0.9693692, 7), format!("0.969{n}369{n}2"));
-        assert_eq!(grouped(-1082.4381, 3), format!("−1{n}082.438"));
-        assert_eq!(grouped(56.5, 3), "56.500");
-        assert_eq!(grouped(-0.0000001, 3), "0.000");
-        assert_eq!(scientific_html(-4.9137e-9, 4), "−4.914 × 10<sup>−9</sup>");
-        assert_eq!(scientific_html(6.461, 2), "6.5");
-    }
-
-    use crate::model::covariate::{CovariateKind, DriftTerms};
+    use crate::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
     use crate::samples::VectorReference;
     use crate::sim::simulate::{
         mag3300_params, record, record_coil, Bench, CoilOptions, RecordOptions, Strategy,
     };
     use crate::{calibrate, CalibrateOptions, CvPolicy, ModelChoice, ModelSpec};
-
-    fn rms(v: &[f64]) -> f64 {
-        metrics::rms_eq8(v.iter().copied())
-    }
-
-    /// A drift calibration's comparison refits linear and poly3 with the
-    /// same temperature terms: the poly3 refit on all the samples reaches
-    /// the calibration's own optimum, far below a static poly3 (what the
-    /// figure compared before: a static refit beside a drift model).
-    #[test]
-    fn models_are_refitted_with_the_calibrations_covariates() {
-        let ramp = RecordOptions {
-            strategy: Strategy::Random { n: 4000 },
-            ambient_ramp_c: Some([20.0, 40.0]),
-        };
-        let run = record(&Bench::mag3300(), &ramp, 3).unwrap();
-        let samples = run.samples();
-        let options = CalibrateOptions {
-            cv: CvPolicy::Off,
-            covariates: vec![CovariateSpec {
-                kind: CovariateKind::Temperature,
-                order: 1,
-                terms: DriftTerms::default(),
-            }],
-            ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::poly(3).unwrap()))
-        };
-        let file =
-            CalibrationFile::from_calibration(&calibrate(&samples, &options).unwrap(), "nT", None);
-        let covs = file.covariates.as_deref().unwrap();
-        let t = &run.temperature;
-        let after: Vec<f64> = (0..run.len())
-            .map(|k| {
-                let u = [covs[0].offset_of(t[k], Outside::Clamp).0];
-                params_at(&file.params, covs, &u)
-                    .applier()
-                    .magnitude(run.m[k])
-                    - run.f[k]
-            })
-            .collect();
-        let shown: Vec<usize> = (0..run.len()).collect();
-        let drawn = Drawn {
-            shown: &shown,
-            rejected_shown: &[],
-            after: &after,
-            covers: "all",
-            x_label: "sample number",
-        };
-        let (sample, rows) = model_rows(&file, &drawn, &ReportInput::new(&samples, "warm"), &[t])
-            .unwrap()
-            .unwrap();
-        assert_eq!(sample.len(), run.len());
-        for (label, _) in &rows[..2] {
-            assert!(
-                label.contains(
-                    "+ the file's temperature (column 'T') drift, refitted on these 4000"
-                ),
-                "{label}"
-            );
-        }
-        // poly3: 18 static + 6 drift parameters (offsets and scales, order 1).
-        assert!(rows[1].0.contains("24 parameters"), "{}", rows[1].0);
-        let (linear, poly3, own) = (rms(&rows[0].1), rms(&rows[1].1), rms(&rows[2].1));
-        assert!(
-            (poly3 - own).abs() < 1e-6 * own,
-            "poly3 + T refit {poly3} vs the calibration {own}"
-        );
-        assert!(linear > poly3, "linear {linear} poly3 {poly3}");
-        let plain =
-            crate::calibrate::fit::fit(&samples, &FitOptions::new(ModelSpec::poly(3).unwrap()))
-                .unwrap();
-        assert!(
-            poly3 < 0.7 * plain.rms_after,
-            "poly3 + T {poly3} vs static poly3 {}",
-            plain.rms_after
-        );
-        // The page's figure says what it compares.
-        let report = build(&file, &ReportInput::new(&samples, "warm")).unwrap();
-        let fig = report
-            .plots
-            .iter()
-            .find(|p| p.file == "models_compared.svg")
-            .unwrap();
-        assert!(
-            fig.title.starts_with(
-                "Linear and poly3 with the calibration's temperature (column 'T') drift terms"
-            ),
-            "{}",
-            fig.title
-        );
-        // Without the temperature column the report is refused, naming it.
-        let bare = crate::Samples::new(run.m.clone(), run.f.clone());
-        let e = build(&file, &ReportInput::new(&bare, "warm")).unwrap_err();
-        assert!(e.to_string().contains("temperature column"), "{e}");
-    }
 
     /// A vector-reference calibration's report has the fit's vector RMS
     /// (in all and per component) and its alignment, in its page; a scalar
@@ -1362,6 +613,7 @@ mod tests {
 
     /// The parameter table lists Params::entries in its order, the angles
     /// by their Greek letters.
+
     #[test]
     fn parameter_table_follows_the_one_layout() {
         let run = record(
@@ -1404,11 +656,65 @@ mod tests {
         assert_eq!(names.len(), 3 + 2 + 4 + 3 + 3);
     }
 
+    /// Issue 30, class 4: two covariate columns whose names sanitise alike
+    /// (`a/b` and `a_b`), differ in case only, or are 300 characters long
+    /// get distinct, bounded plot files; the page's figure ids follow.
     #[test]
-    fn escape_covers_markup() {
-        assert_eq!(
-            escape("<a href='x'>&\""),
-            "&lt;a href=&#39;x&#39;&gt;&amp;&quot;"
+    fn covariate_plots_never_share_a_file() {
+        let ramp = RecordOptions {
+            strategy: Strategy::Random { n: 1500 },
+            ambient_ramp_c: Some([20.0, 40.0]),
+        };
+        let run = record(&Bench::mag3300(), &ramp, 4).unwrap();
+        let options = CalibrateOptions {
+            cv: CvPolicy::Off,
+            covariates: vec![CovariateSpec {
+                kind: CovariateKind::Temperature,
+                order: 1,
+                terms: DriftTerms::default(),
+            }],
+            ..CalibrateOptions::new(ModelChoice::Fixed(ModelSpec::LINEAR))
+        };
+        let fitted = CalibrationFile::from_calibration(
+            &calibrate(&run.samples(), &options).unwrap(),
+            "nT",
+            None,
         );
+        let long = "é".repeat(150);
+        for (a, b) in [
+            ("a/b", "a_b"),
+            ("T", "t"),
+            (long.as_str(), &format!("{long}y")[..]),
+        ] {
+            let mut file = fitted.clone();
+            let covs = file.covariates.as_mut().unwrap();
+            covs[0].column = a.into();
+            let mut time = covs[0].clone();
+            time.kind = CovariateKind::Time;
+            time.column = b.into();
+            covs.push(time);
+            let mut samples = run.samples();
+            samples.time = samples.temperature.clone();
+            let report = build(&file, &ReportInput::new(&samples, "r")).unwrap();
+            let files: Vec<&str> = report.plots.iter().map(|p| p.file.as_str()).collect();
+            let against: Vec<&&str> = files
+                .iter()
+                .filter(|f| f.starts_with("error_vs_"))
+                .collect();
+            assert_eq!(against.len(), 2, "{files:?}");
+            let folded: std::collections::HashSet<String> =
+                files.iter().map(|f| f.to_ascii_lowercase()).collect();
+            assert_eq!(folded.len(), files.len(), "{files:?}");
+            for f in &files {
+                assert!(f.len() <= MAX_FILE_NAME_BYTES, "{f}");
+                assert!(
+                    f.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
+                    "{f}"
+                );
+                let id = format!("<figure id=\"{}\">", f.trim_end_matches(".svg"));
+                assert_eq!(report.html.matches(&id).count(), 1, "{id}");
+            }
+        }
     }
 }

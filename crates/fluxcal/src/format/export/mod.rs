@@ -13,9 +13,14 @@
 use crate::error::{Error, Result};
 use crate::format::CalibrationFile;
 use crate::model::angle_matrix;
-use crate::model::covariate::{Covariate, CovariateKind};
+use crate::model::covariate::Covariate;
 use std::fmt::Write;
 use std::str::FromStr;
+mod code;
+mod single;
+
+use code::{alignment_block, comment_text, covariate_args, drift_lines, horner_expr, lit};
+pub use single::{f32_error, F32Error};
 
 /// Target language of [`export`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -40,36 +45,6 @@ impl FromStr for Lang {
     }
 }
 
-/// A literal that reads back to exactly `x` in C and in Rust.
-fn lit(x: f64) -> String {
-    // Debug prints the shortest round-trip form and always marks a float
-    // ("1.0", "1e-23"), which both languages parse as a double.
-    format!("{x:?}")
-}
-
-/// `text` made safe inside a generated comment (C `/* */` or Rust `//`):
-/// line breaks and other control characters become `?` (a line break would
-/// end a `//` comment), and the comment delimiters `*/` and `/*`, and C's
-/// `??` trigraph start, are split by a space, so that no string from a
-/// calibration file or its path can close the comment and become code.
-fn comment_text(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    for c in text.chars() {
-        let c = if c.is_control() || matches!(c, '\u{2028}' | '\u{2029}' | '\u{85}') {
-            '?'
-        } else {
-            c
-        };
-        if let (Some(prev), true) = (out.chars().last(), matches!(c, '/' | '*' | '?')) {
-            if matches!((prev, c), ('*', '/') | ('/', '*') | ('?', '?')) {
-                out.push(' ');
-            }
-        }
-        out.push(c);
-    }
-    out
-}
-
 /// Checks that `name` is an identifier usable as a prefix in C and Rust.
 fn check_name(name: &str) -> Result<()> {
     let ok = name
@@ -85,49 +60,6 @@ fn check_name(name: &str) -> Result<()> {
             "'{name}' is not a valid identifier prefix (letters, digits, '_', not starting with a digit)"
         )))
     }
-}
-
-/// Horner expression of `c[0] + c[1] x + ...` with `c[n]` written as
-/// `coef(n)`, in the order of the model's own Horner evaluation.
-fn horner_expr(order: usize, x: &str, coef: impl Fn(usize) -> String) -> String {
-    let mut e = coef(order);
-    for n in (0..order).rev() {
-        e = format!("({e} * {x} + {})", coef(n));
-    }
-    e
-}
-
-/// The argument of the generated function for one covariate: `temperature`
-/// or `time` (a second covariate of the same kind gets its index appended),
-/// and the prefix of its constants, `{NAME}_TEMPERATURE`.
-fn covariate_args(covs: &[Covariate], upper: &str) -> Vec<(String, String)> {
-    covs.iter()
-        .enumerate()
-        .map(|(k, c)| {
-            let base = match c.kind {
-                CovariateKind::Temperature => "temperature",
-                CovariateKind::Time => "time",
-            };
-            let dup = covs[..k].iter().any(|o| o.kind == c.kind);
-            let arg = if dup {
-                format!("{base}{k}")
-            } else {
-                base.to_string()
-            };
-            let konst = format!("{upper}_{}", arg.to_ascii_uppercase());
-            (arg, konst)
-        })
-        .collect()
-}
-
-/// `Σ_p c[p-1] u^p` as [`crate::model::covariate::params_at`] evaluates
-/// it, `((c[P-1] u + c[P-2]) u + ...) u`, with `c[n]` written `coef(n)`.
-fn drift_poly_expr(order: usize, u: &str, coef: impl Fn(usize) -> String) -> String {
-    let mut e = format!("{} * {u}", coef(order - 1));
-    for n in (0..order - 1).rev() {
-        e = format!("({e} + {}) * {u}", coef(n));
-    }
-    e
 }
 
 /// The covariates of `cal` that the export can write: offset and scale
@@ -191,18 +123,18 @@ impl FromStr for Precision {
 }
 
 /// The type names of a [`Precision`] in generated code.
-struct Types {
+pub(crate) struct Types {
     /// The C type.
-    dt: &'static str,
+    pub(crate) dt: &'static str,
     /// The Rust type.
-    rt: &'static str,
+    pub(crate) rt: &'static str,
     /// The literal 1 of the type (C: `1.0f` for float, so that the
     /// expression stays single precision).
-    one: &'static str,
+    pub(crate) one: &'static str,
 }
 
 impl Precision {
-    fn types(self, lang: Lang) -> Types {
+    pub(crate) fn types(self, lang: Lang) -> Types {
         match (self, lang) {
             (Precision::F64, _) => Types {
                 dt: "double",
@@ -225,165 +157,13 @@ impl Precision {
     /// A literal of `x` in the type: the shortest form that reads back to
     /// `x` (f64), or to `x` rounded to the nearest f32 (with C's `f`
     /// suffix; Rust takes the type from the constant's).
-    fn literal(self, x: f64, lang: Lang) -> String {
+    pub(crate) fn literal(self, x: f64, lang: Lang) -> String {
         match (self, lang) {
             (Precision::F64, _) => lit(x),
             (Precision::F32, Lang::C) => format!("{:?}f", x as f32),
             (Precision::F32, Lang::Rust) => format!("{:?}", x as f32),
         }
     }
-}
-
-/// The scalar parts of a calibration in f32, in the layout of the
-/// generated code.
-struct Single {
-    offset: [f32; 3],
-    k: [Vec<f32>; 3],
-    /// T00, T01, T11, T20, T21.
-    t: [f32; 5],
-}
-
-/// One reading through the generated f32 code, operation for operation
-/// (offsets and `k_i[0]` moved to the covariates `values` as
-/// [`drift_lines`] writes it, Horner scale factors, then `T`).
-fn apply_single(c: &Single, covs: &[Covariate], values: &[f64], m: [f32; 3]) -> [f32; 3] {
-    let mut e = c.offset;
-    let mut rel: [Option<f32>; 3] = [None; 3];
-    for (cov, &v) in covs.iter().zip(values) {
-        let (lo, hi, r) = (
-            cov.range[0] as f32,
-            cov.range[1] as f32,
-            cov.reference as f32,
-        );
-        let v = v as f32;
-        let u = (if v < lo {
-            lo
-        } else if v > hi {
-            hi
-        } else {
-            v
-        }) - r;
-        let order = cov.coefficients.order();
-        let poly = |g: &[Vec<f64>], i: usize| {
-            let mut p = g[i][order - 1] as f32 * u;
-            for n in (0..order - 1).rev() {
-                p = (p + g[i][n] as f32) * u;
-            }
-            p
-        };
-        if let Some(g) = &cov.coefficients.offset {
-            for i in 0..3 {
-                e[i] += poly(g, i);
-            }
-        }
-        if let Some(g) = &cov.coefficients.scale {
-            for i in 0..3 {
-                let p = poly(g, i);
-                rel[i] = Some(rel[i].map_or(p, |prev| prev + p));
-            }
-        }
-    }
-    let v: [f32; 3] = std::array::from_fn(|i| {
-        let k = &c.k[i];
-        let k0 = match (rel.iter().all(Option::is_some), rel[i]) {
-            (true, Some(r)) => k[0] * (1.0 + r),
-            _ => k[0],
-        };
-        let order = k.len() - 1;
-        let coef = |n: usize| if n == 0 { k0 } else { k[n] };
-        let mut h = coef(order);
-        for n in (0..order).rev() {
-            h = h * m[i] + coef(n);
-        }
-        h * (m[i] - e[i])
-    });
-    [
-        c.t[0] * v[0] + c.t[1] * v[1],
-        c.t[2] * v[1],
-        c.t[3] * v[0] + c.t[4] * v[1] + v[2],
-    ]
-}
-
-/// The error of the f32 export of `cal` against its f64 calibration (the
-/// numbers of `fluxcal apply`): `(max |ΔB|, RMS |ΔB|, max |ΔB| / |B|,
-/// readings)` over raw readings whose calibrated field covers the
-/// sphere of directions (500 Fibonacci directions) at each end of the
-/// fit's field range (`fit.extrapolation.field_range`, else the
-/// layout's constant field), mapped back through the linear part
-/// `offset + (T diag(k0))^-1 B`, and, with covariates, at each
-/// covariate's reference and at both ends of its fitted range. `None`
-/// when the file records no field magnitude.
-pub fn f32_error(cal: &CalibrationFile) -> Option<(f64, f64, f64, usize)> {
-    let covs = cal.covariates.as_deref().unwrap_or(&[]);
-    let fields: Vec<f64> = match (
-        cal.fit.as_ref().and_then(|f| f.extrapolation.as_ref()),
-        cal.layout.as_ref().and_then(|l| l.field),
-    ) {
-        (Some(x), _) if x.field_range[0] < x.field_range[1] => x.field_range.to_vec(),
-        (Some(x), _) => vec![x.field_range[0]],
-        (None, Some(f)) => vec![f],
-        (None, None) => return None,
-    };
-    if !fields.iter().all(|f| f.is_finite() && *f > 0.0) {
-        return None;
-    }
-    let p = &cal.params;
-    let t = angle_matrix(
-        p.alpha_deg.to_radians(),
-        p.beta_deg.to_radians(),
-        p.gamma_deg.to_radians(),
-    );
-    let single = Single {
-        offset: p.offset.map(|v| v as f32),
-        k: p.k.clone().map(|k| k.iter().map(|&v| v as f32).collect()),
-        t: [t[0][0], t[0][1], t[1][1], t[2][0], t[2][1]].map(|v| v as f32),
-    };
-    let linear = nalgebra::Matrix3::from_fn(|i, j| t[i][j] * p.k[j][0]);
-    let inv = linear.try_inverse()?;
-    // The covariate settings: each covariate at its reference and at the
-    // ends of its range, the others at their references.
-    let mut settings: Vec<Vec<f64>> = vec![covs.iter().map(|c| c.reference).collect()];
-    for (j, c) in covs.iter().enumerate() {
-        for end in c.range {
-            let mut v: Vec<f64> = covs.iter().map(|c| c.reference).collect();
-            v[j] = end;
-            settings.push(v);
-        }
-    }
-    const DIRECTIONS: usize = 500;
-    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-    let (mut worst, mut sum2, mut worst_rel, mut n) = (0.0f64, 0.0, 0.0f64, 0usize);
-    for values in &settings {
-        let u: Vec<f64> = covs
-            .iter()
-            .zip(values)
-            .map(|(c, &v)| c.offset_of(v, crate::model::covariate::Outside::Clamp).0)
-            .collect();
-        let at = crate::model::covariate::params_at(p, covs, &u);
-        let ap = at.applier();
-        for &f in &fields {
-            for d in 0..DIRECTIONS {
-                let z = 1.0 - 2.0 * (d as f64 + 0.5) / DIRECTIONS as f64;
-                let r = (1.0 - z * z).sqrt();
-                let phi = golden * d as f64;
-                let b = nalgebra::Vector3::new(f * r * phi.cos(), f * r * phi.sin(), f * z);
-                let m0 = inv * b;
-                let m = [0, 1, 2].map(|i| m0[i] + p.offset[i]);
-                let want = ap.apply(m);
-                let got = apply_single(&single, covs, values, m.map(|v| v as f32));
-                let err = crate::model::norm([0, 1, 2].map(|i| got[i] as f64 - want[i]));
-                let mag = crate::model::norm(want);
-                if !(err.is_finite() && mag > 0.0) {
-                    return Some((f64::INFINITY, f64::INFINITY, f64::INFINITY, n + 1));
-                }
-                worst = worst.max(err);
-                worst_rel = worst_rel.max(err / mag);
-                sum2 += err * err;
-                n += 1;
-            }
-        }
-    }
-    Some((worst, (sum2 / n as f64).sqrt(), worst_rel, n))
 }
 
 /// Options of [`export`]: the language, the prefix of the names, the
@@ -535,24 +315,38 @@ pub fn export(cal: &CalibrationFile, options: &ExportOptions) -> Result<String> 
     match prec {
         Precision::F64 => {}
         Precision::F32 => match f32_error(cal) {
-            Some((worst, rms, rel, n)) => {
+            Some(x) => {
+                let [mx, my, mz] = x.reading_bounds;
                 let _ = writeln!(
                     s,
-                    "{c1} Single precision: against fluxcal apply (f64), |B_f32 - B| is at most {worst:.3e}"
+                    "{c1} Single precision: against fluxcal apply (f64), |B_f32 - B| is at most {:.3e}",
+                    x.bound
                 );
                 let _ = writeln!(
                     s,
-                    "{c1}   (RMS {rms:.3e}, reference's unit; at most {rel:.2e} of |B|) on {n} readings over all"
+                    "{c1}   (reference's unit; at most {:.2e} of |B| where |B| >= {:.4e}) for every reading",
+                    x.relative_bound,
+                    x.min_field
                 );
                 let _ = writeln!(
                     s,
-                    "{c1}   directions at the fitted field (measured with IEEE f32 arithmetic in this order)."
+                    "{c1}   with |mx| <= {mx:.4e}, |my| <= {my:.4e}, |mz| <= {mz:.4e} (fields to {:.0} % above the fit's)",
+                    crate::calibrate::extrapolation::FIELD_MARGIN * 100.0
+                );
+                let _ = writeln!(
+                    s,
+                    "{c1}   at any covariate value: a bound on IEEE f32 rounding in this code's order. Measured"
+                );
+                let _ = writeln!(
+                    s,
+                    "{c1}   on {} readings over all directions at the fitted field: largest {:.3e}, RMS {:.3e}.",
+                    x.n, x.measured_max, x.measured_rms
                 );
             }
             None => {
                 let _ = writeln!(
                     s,
-                    "{c1} Single precision: the error against fluxcal apply (f64) was not measured: the file records no field magnitude."
+                    "{c1} Single precision: the error against fluxcal apply (f64) is not bounded: the file records no field magnitude, or a scale factor may come near zero within the fitted field."
                 );
             }
         },
@@ -787,161 +581,11 @@ pub fn export(cal: &CalibrationFile, options: &ExportOptions) -> Result<String> 
     Ok(s)
 }
 
-/// The rotation of a vector-reference calibration
-/// ([`crate::model::alignment`]) as a constant, and `{name}_apply_reference`,
-/// which applies the calibration and then the rotation (the components
-/// `fluxcal apply` writes for such a file).
-fn alignment_block(
-    s: &mut String,
-    a: &crate::model::alignment::Alignment,
-    lang: Lang,
-    name: &str,
-    prec: Precision,
-) {
-    let upper = name.to_ascii_uppercase();
-    let Types { dt, rt, .. } = prec.types(lang);
-    let lv = |x: f64| prec.literal(x, lang);
-    let r = a.matrix();
-    let rows = r.map(|row| row.map(lv).join(", "));
-    let why = format!(
-        "Rotation R to the frame of the reference {} (B_ref = R B), roll {} deg, pitch {} deg, yaw {} deg, R = Rz(yaw) Ry(pitch) Rx(roll).",
-        comment_text(&a.frame.join(",")),
-        lit(a.angles_deg[0]),
-        lit(a.angles_deg[1]),
-        lit(a.angles_deg[2])
-    );
-    let rb = |i: usize, b: &str| {
-        format!(
-            "{upper}_R[{i}][0] * {b}[0] + {upper}_R[{i}][1] * {b}[1] + {upper}_R[{i}][2] * {b}[2]"
-        )
-    };
-    match lang {
-        Lang::C => {
-            let _ = writeln!(s, "\n/* {why} */");
-            let _ = writeln!(
-                s,
-                "static const {dt} {upper}_R[3][3] = {{{{{}}}, {{{}}}, {{{}}}}};",
-                rows[0], rows[1], rows[2]
-            );
-            let _ = writeln!(
-                s,
-                "\n/* Calibrated vector of one raw reading m in the reference's frame. */"
-            );
-            let _ = writeln!(
-                s,
-                "static inline void {name}_apply_reference(const {dt} m[3], {dt} out[3])\n{{"
-            );
-            let _ = writeln!(s, "    {dt} b[3];");
-            let _ = writeln!(s, "    {name}_apply(m, b);");
-            for i in 0..3 {
-                let _ = writeln!(s, "    out[{i}] = {};", rb(i, "b"));
-            }
-            let _ = writeln!(s, "}}");
-        }
-        Lang::Rust => {
-            let _ = writeln!(s, "\n/// {why}");
-            let _ = writeln!(
-                s,
-                "pub const {upper}_R: [[{rt}; 3]; 3] = [[{}], [{}], [{}]];",
-                rows[0], rows[1], rows[2]
-            );
-            let _ = writeln!(
-                s,
-                "\n/// Calibrated vector of one raw reading `m` in the reference's frame."
-            );
-            let _ = writeln!(
-                s,
-                "pub fn {name}_apply_reference(m: [{rt}; 3]) -> [{rt}; 3] {{"
-            );
-            let _ = writeln!(s, "    let b = {name}_apply(m);");
-            let _ = writeln!(s, "    [{}, {}, {}]", rb(0, "b"), rb(1, "b"), rb(2, "b"));
-            let _ = writeln!(s, "}}");
-        }
-    }
-}
-
-/// Writes the lines of the apply function that move the offsets and
-/// `k_i[0]` to the covariates (the operations of
-/// [`crate::model::covariate::params_at`] in its order: per covariate,
-/// clamp, `u`, the offsets' polynomials added in turn; the relative scale
-/// drifts summed, then `k_i[0] (1 + rel_i)`), and returns the expressions
-/// of the offsets and (when a scale drifts) of the `k_i[0]`.
-fn drift_lines(
-    s: &mut String,
-    lang: Lang,
-    prec: Precision,
-    covs: &[Covariate],
-    args: &[(String, String)],
-    upper: &str,
-) -> ([String; 3], Option<[String; 3]>) {
-    let Types { dt, one, .. } = prec.types(lang);
-    let c_decl = format!("const {dt}");
-    let axes = ["X", "Y", "Z"];
-    let x = ["x", "y", "z"];
-    let offsets = [0, 1, 2].map(|i| format!("{upper}_OFFSET[{i}]"));
-    if covs.is_empty() {
-        return (offsets, None);
-    }
-    let decl = match lang {
-        Lang::C => c_decl.as_str(),
-        Lang::Rust => "let",
-    };
-    let mut e = offsets;
-    let mut rel: [Option<String>; 3] = [None, None, None];
-    for (k, (c, (arg, konst))) in covs.iter().zip(args).enumerate() {
-        let order = c.coefficients.order();
-        let u = format!("u{k}");
-        match lang {
-            Lang::C => {
-                let _ = writeln!(
-                    s,
-                    "    const {dt} {u} = ({arg} < {konst}_MIN ? {konst}_MIN : ({arg} > {konst}_MAX ? {konst}_MAX : {arg})) - {konst}_REF;"
-                );
-            }
-            Lang::Rust => {
-                let _ = writeln!(
-                    s,
-                    "    let {u} = {arg}.clamp({konst}_MIN, {konst}_MAX) - {konst}_REF;"
-                );
-            }
-        }
-        if c.coefficients.offset.is_some() {
-            for i in 0..3 {
-                let poly = drift_poly_expr(order, &u, |n| format!("{konst}_DOFFSET[{i}][{n}]"));
-                let name = format!("e{}{k}", x[i]);
-                let _ = writeln!(s, "    {decl} {name} = {} + {poly};", e[i]);
-                e[i] = name;
-            }
-        }
-        if c.coefficients.scale.is_some() {
-            for i in 0..3 {
-                let poly = drift_poly_expr(order, &u, |n| format!("{konst}_DSCALE[{i}][{n}]"));
-                rel[i] = Some(match rel[i].take() {
-                    None => poly,
-                    Some(prev) => format!("{prev} + {poly}"),
-                });
-            }
-        }
-    }
-    let k0 = rel.iter().all(Option::is_some).then(|| {
-        [0, 1, 2].map(|i| {
-            let name = format!("k{}0", x[i]);
-            let _ = writeln!(
-                s,
-                "    {decl} {name} = {upper}_K{}[0] * ({one} + {});",
-                axes[i],
-                rel[i].as_deref().expect("checked")
-            );
-            name
-        })
-    });
-    (e, k0)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::format::{FORMAT, VERSION};
+    use crate::model::covariate::CovariateKind;
     use crate::Params;
 
     fn cal() -> CalibrationFile {
