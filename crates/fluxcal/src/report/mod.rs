@@ -544,6 +544,7 @@ mod tests {
     use super::*;
 
     use crate::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
+    use crate::model::ParamKind;
     use crate::samples::VectorReference;
     use crate::sim::simulate::{
         mag3300_params, record, record_coil, Bench, CoilOptions, RecordOptions, Strategy,

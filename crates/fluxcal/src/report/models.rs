@@ -201,10 +201,7 @@ mod tests {
     use crate::model::covariate::{CovariateKind, DriftTerms};
     use crate::model::metrics;
     use crate::report::build;
-    use crate::samples::VectorReference;
-    use crate::sim::simulate::{
-        mag3300_params, record, record_coil, Bench, CoilOptions, RecordOptions, Strategy,
-    };
+    use crate::sim::simulate::{record, Bench, RecordOptions, Strategy};
     use crate::{calibrate, CalibrateOptions, CvPolicy, ModelChoice, ModelSpec};
 
     fn rms(v: &[f64]) -> f64 {
