@@ -126,6 +126,16 @@ pub(crate) fn unit_test_sensor() -> Params {
 /// rate is 20 Hz").
 pub const SAMPLE_RATE_HZ: f64 = 20.0;
 
+/// The temperature at which a simulated sensor's offsets are the model's,
+/// °C: every offset drift is its temperature coefficient times
+/// `T - DRIFT_REFERENCE_C`, with `T` the sensor's absolute temperature, so
+/// two runs at the same temperature drift alike whatever their ramps (and a
+/// calibration fitted on one ramp transfers to another). 20 °C, the usual
+/// laboratory reference and the default of the coil runs and the demo, so
+/// runs at or starting from it read as they did when the drift was relative
+/// to a run's start.
+pub const DRIFT_REFERENCE_C: f64 = 20.0;
+
 /// Names of the built-in sensor profiles accepted by [`Bench::profile`].
 pub const PROFILES: &[&str] = &["mag3300", "ideal"];
 
@@ -140,7 +150,10 @@ pub const PROFILES: &[&str] = &["mag3300", "ideal"];
 ///    operator of half-width `hysteresis_nt[i]`, so while the field along the
 ///    axis rises the reading lags below it, while it falls the reading lags
 ///    above it, and at rest it keeps the lag of its last approach;
-/// 3. offset drift with temperature: `offset_tempco_nt_per_k[i] · ΔT(t)`;
+/// 3. offset drift with temperature: `offset_tempco_nt_per_k[i] · (T(t) -`
+///    [`DRIFT_REFERENCE_C`]`)`, `T(t)` the sensor's absolute temperature
+///    (the ambient, at the reference without a ramp, plus its warm-up and
+///    fluctuation);
 /// 4. white noise of `noise_nt` (standard deviation, per axis and sample);
 /// 5. clipping to `±range_nt` and quantisation to `resolution_nt`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -156,7 +169,8 @@ pub struct Fluxgate {
     pub noise_nt: f64,
     /// Half-width of the play operator modelling hysteresis, per axis, nT.
     pub hysteresis_nt: [f64; 3],
-    /// Change of each axis's offset per kelvin of sensor warming, nT/K.
+    /// Change of each axis's offset per kelvin of sensor temperature above
+    /// [`DRIFT_REFERENCE_C`], nT/K.
     pub offset_tempco_nt_per_k: [f64; 3],
 }
 
@@ -771,15 +785,21 @@ impl<'a> Run<'a> {
                 b[0], b[1], b[2]
             ))
         })?;
-        let mut dt = self.bench.warming(self.t) + self.temperature;
+        // The sensor's rise above ambient (warm-up and fluctuation), and its
+        // temperature relative to the drift's reference: without a ramp the
+        // ambient is the reference. Summed in this order so that a run whose
+        // ramp starts at the reference drifts exactly as before.
+        let warm = self.bench.warming(self.t) + self.temperature;
+        let mut above_reference = warm;
         if let Some((start, end, t0, t1)) = self.ambient {
             let x = if t1 > t0 {
                 ((self.t - t0) / (t1 - t0)).clamp(0.0, 1.0)
             } else {
                 0.0
             };
-            dt += (end - start) * x;
-            self.last_temperature = start + dt;
+            let ramp = (end - start) * x;
+            above_reference = warm + ((start - DRIFT_REFERENCE_C) + ramp);
+            self.last_temperature = start + (warm + ramp);
         }
         let mut m = [0.0; 3];
         for i in 0..3 {
@@ -795,7 +815,7 @@ impl<'a> Run<'a> {
                 self.play[i].clamp(ideal[i] - w, ideal[i] + w)
             };
             self.play[i] = p;
-            let drift = fg.offset_tempco_nt_per_k[i] * dt;
+            let drift = fg.offset_tempco_nt_per_k[i] * above_reference;
             let x = p + drift + self.noise.sample(&mut self.rng);
             m[i] = quantise(x.clamp(-fg.range_nt, fg.range_nt), fg.resolution_nt);
         }
@@ -834,9 +854,11 @@ pub struct RecordOptions {
     /// ([`Recording::temperature`], CSV column `T`): the ambient plus the
     /// profile's warm-up and fluctuation, `T(t) = start + ramp(t) + ΔT(t)`.
     /// The offsets drift by the profile's `offset_tempco_nt_per_k` times
-    /// `T(t) - start` (without a ramp the same drift follows the warm-up
-    /// and fluctuation alone), so a drift fit has a drift to find: 15,
-    /// −12, 18 nT/K for `mag3300`. The random draws are those of the same
+    /// `T(t) -` [`DRIFT_REFERENCE_C`] (20 °C; without a ramp the ambient is
+    /// that reference, so the drift follows the warm-up and fluctuation
+    /// alone), so a drift fit has a drift to find (15, −12, 18 nT/K for
+    /// `mag3300`), and runs over different ranges drift alike at the same
+    /// temperature. The random draws are those of the same
     /// seed without a ramp (the temperature does not draw), so only the
     /// drift and the column differ. `None`: no ramp, no column.
     pub ambient_ramp_c: Option<[f64; 2]>,
@@ -1072,7 +1094,9 @@ pub struct Thermal {
     /// Warming over the segment, K (linear ramp from
     /// [`CoilOptions::temperature_c`]).
     pub rise_k: f64,
-    /// Change of each axis's offset per kelvin, nT/K.
+    /// Change of each axis's offset per kelvin of sensor temperature above
+    /// [`DRIFT_REFERENCE_C`], nT/K (in the grid's rows too when
+    /// [`CoilOptions::temperature_c`] is not the reference).
     pub offset_tempco_nt_per_k: [f64; 3],
     /// `Some(F)`: the segment holds one field of magnitude `F` nT along the
     /// run's first direction (a thermal test in a chamber); `None`: it steps
@@ -1378,9 +1402,16 @@ pub fn record_coil(sensor: &Params, options: &CoilOptions, seed: u64) -> Result<
         alignment,
         ..CoilRecording::default()
     };
+    // The offsets drift with the sensor's absolute temperature (relative to
+    // DRIFT_REFERENCE_C), so the grid rows of a run at another temperature
+    // drift too; `0 + dt` keeps runs at the reference exactly as before.
+    let tempco = options
+        .thermal
+        .map_or([0.0; 3], |th| th.offset_tempco_nt_per_k);
+    let base = options.temperature_c - DRIFT_REFERENCE_C;
     for k in 0..grid.len() + thermal_rows {
         let (b, temperature, drift) = if k < grid.len() {
-            (grid[k], options.temperature_c, [0.0; 3])
+            (grid[k], options.temperature_c, tempco.map(|c| c * base))
         } else {
             let th = options.thermal.expect("thermal rows only with a segment");
             let j = k - grid.len();
@@ -1394,7 +1425,7 @@ pub fn record_coil(sensor: &Params, options: &CoilOptions, seed: u64) -> Result<
             (
                 b,
                 options.temperature_c + dt,
-                th.offset_tempco_nt_per_k.map(|c| c * dt),
+                tempco.map(|c| c * (base + dt)),
             )
         };
         let ideal = sensor.invert(b).ok_or_else(|| {
