@@ -28,12 +28,20 @@ Strategies (paper §III-B):
              nT), one row per step; a reference vector magnetometer
              (--ref-noise, --misalignment) gives f and bx,by,bz in its own
              frame; --thermal appends a segment where the sensor warms and
-             its offsets drift. Columns t,x,y,z,f,bx,by,bz,T
+             its offsets drift (at one held field with --thermal-field and
+             --thermal-direction). Columns t,x,y,z,f,bx,by,bz,T
+
+Temperature drift: the simulated offsets drift by their temperature
+coefficient times (T - 20 °C), T the sensor's absolute temperature, so runs
+over different --temp-range ramps drift alike at the same temperature.
+Without --temp-range the ambient is 20 °C.
 
 Examples:
   fluxcal simulate -o sym.csv --truth truth.json
   fluxcal simulate --strategy random -n 2000 --seed 7 -o rnd.csv
   fluxcal simulate --strategy coil --thermal -o coil.csv
+  fluxcal simulate --strategy coil --thermal --thermal-field 44000 \
+      --thermal-direction 1,0,0 -o chamber.csv   (a thermal test at 44 µT along x)
   fluxcal simulate --strategy random -n 20000 --temp-range 20,40 -o warm.csv
                                       (then: fluxcal fit warm.csv --temp-col T)
   fluxcal simulate --params cal.json -o again.csv    (simulate a fitted sensor)")]
@@ -79,10 +87,15 @@ pub struct SimulateArgs {
     #[arg(long, value_name = "AX,AY,AZ", value_delimiter = ',',
           default_values_t = CoilOptions::default().reference_misalignment_deg)]
     pub misalignment: Vec<f64>,
-    /// Coil: append a thermal segment (a fifth of the rows; the sensor warms
-    /// by --thermal-rise K and its offsets drift by --tempco nT/K).
+    /// Coil: append a thermal segment (--thermal-fraction of the rows; the
+    /// sensor warms from 20 °C by --thermal-rise K and its offsets drift by
+    /// --tempco nT/K times the temperature above 20 °C).
     #[arg(long)]
     pub thermal: bool,
+    /// Coil: the thermal segment's share of all the rows, between 0 and 1
+    /// [default: 0.2].
+    #[arg(long, value_name = "FRACTION")]
+    pub thermal_fraction: Option<f64>,
     /// Coil: warming over the thermal segment, K.
     #[arg(long, default_value_t = Thermal::default().rise_k, value_name = "K")]
     pub thermal_rise: f64,
@@ -90,16 +103,23 @@ pub struct SimulateArgs {
     #[arg(long, value_name = "X,Y,Z", value_delimiter = ',',
           default_values_t = Thermal::default().offset_tempco_nt_per_k)]
     pub tempco: Vec<f64>,
-    /// Coil: hold one field of this magnitude (nT, along the run's first
-    /// direction) during the thermal segment, as a thermal test in a chamber
-    /// does; without it the segment steps through the grid again.
+    /// Coil: hold one field of this magnitude (nT, along --thermal-direction,
+    /// else the run's first direction) during the thermal segment, as a
+    /// thermal test in a chamber does, so the temperature varies only at
+    /// that field; without it the segment steps through the grid again.
     #[arg(long, value_name = "NT")]
     pub thermal_field: Option<f64>,
+    /// Coil: direction of the --thermal-field in the coil (and sensor)
+    /// frame, three comma-separated components of any length (1,0,0: along
+    /// x); needs --thermal-field.
+    #[arg(long, value_name = "X,Y,Z", value_delimiter = ',')]
+    pub thermal_direction: Option<Vec<f64>>,
     /// Symmetric and random: ramp the ambient temperature linearly from LO
     /// to HI °C over the run and write the sensor temperature (ramp plus the
     /// profile's warm-up and fluctuation) as a last column T; the offsets
     /// drift by the profile's temperature coefficients (mag3300: 15, -12,
-    /// 18 nT/K), so `fit --temp-col T` has a drift to find.
+    /// 18 nT/K) times T - 20 °C, so `fit --temp-col T` has a drift to find
+    /// and a calibration fitted on one range applies to another.
     #[arg(long, value_name = "LO,HI", value_delimiter = ',')]
     pub temp_range: Option<Vec<f64>>,
     /// Built-in bench profile: mag3300 (the paper's instrument, with
@@ -133,7 +153,50 @@ pub enum StrategyName {
     Coil,
 }
 
+/// The flag of each simulator option the library names in a refusal.
+const FLAGS: [(&str, &str); 18] = [
+    ("step_deg", "--step"),
+    ("dwell_s", "--dwell"),
+    ("n", "-n"),
+    ("ambient_ramp_c", "--temp-range"),
+    ("directions", "--directions"),
+    ("magnitudes", "--magnitudes"),
+    ("min_field_nt", "--min-field"),
+    ("max_field_nt", "--max-field"),
+    ("noise_nt", "--noise"),
+    ("reference_noise_nt", "--ref-noise"),
+    ("reference_misalignment_deg", "--misalignment"),
+    ("thermal.fraction", "--thermal-fraction"),
+    ("thermal.rise_k", "--thermal-rise"),
+    ("thermal.offset_tempco_nt_per_k", "--tempco"),
+    ("thermal.field_nt", "--thermal-field"),
+    ("thermal.direction", "--thermal-direction"),
+    ("params", "--params"),
+    ("profile", "--sensor"),
+];
+
+/// A library refusal of a simulator option as a usage error naming its flag.
+fn in_flags(e: fluxcal::Error) -> anyhow::Error {
+    if let fluxcal::Error::InvalidOption { field, message } = &e {
+        if let Some((_, flag)) = FLAGS.iter().find(|(f, _)| f == field) {
+            return crate::Usage(format!("invalid option {flag}: {message}")).into();
+        }
+    }
+    e.into()
+}
+
 pub fn run(args: SimulateArgs) -> Result<()> {
+    for (given, flag) in [
+        (args.thermal_fraction.is_some(), "--thermal-fraction"),
+        (args.thermal_direction.is_some(), "--thermal-direction"),
+    ] {
+        if given && !args.thermal {
+            return Err(crate::Usage(format!(
+                "{flag} has no effect without --strategy coil --thermal (it shapes the thermal segment)"
+            ))
+            .into());
+        }
+    }
     if args.step.is_some() && args.strategy != StrategyName::Symmetric {
         return Err(crate::Usage(format!(
             "--step sets the turntable step of --strategy symmetric and has no effect with --strategy {}",
@@ -144,7 +207,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
         ))
         .into());
     }
-    let mut bench = Bench::profile(&args.sensor)?;
+    let mut bench = Bench::profile(&args.sensor).map_err(in_flags)?;
     // Neither output may overwrite the sensor file it is simulated from.
     let inputs: Vec<&std::path::Path> = args.params.iter().map(PathBuf::as_path).collect();
     // Nor may the two outputs be one file; they are replaced together or not at all.
@@ -165,10 +228,10 @@ pub fn run(args: SimulateArgs) -> Result<()> {
             }
             let three = |v: &[f64], flag: &str| match v {
                 [a, b, c] => Ok([*a, *b, *c]),
-                _ => Err(anyhow::anyhow!(
+                _ => Err(crate::Usage(format!(
                     "--{flag} takes three comma-separated numbers, got {}",
                     v.len()
-                )),
+                ))),
             };
             let options = CoilOptions {
                 directions: args.directions,
@@ -183,13 +246,18 @@ pub fn run(args: SimulateArgs) -> Result<()> {
                         rise_k: args.thermal_rise,
                         offset_tempco_nt_per_k: three(&args.tempco, "tempco")?,
                         field_nt: args.thermal_field,
-                        ..Thermal::default()
+                        direction: match &args.thermal_direction {
+                            Some(v) => Some(three(v, "thermal-direction")?),
+                            None => None,
+                        },
+                        fraction: args.thermal_fraction.unwrap_or(Thermal::default().fraction),
                     }),
                     false => None,
                 },
                 ..CoilOptions::default()
             };
             let rec = record_coil(&bench.fluxgate.params, &options, args.seed)
+                .map_err(in_flags)
                 .context("simulating the coil run")?;
             rec.write_csv(&mut out)
                 .and_then(|_| out.flush())
@@ -217,7 +285,9 @@ pub fn run(args: SimulateArgs) -> Result<()> {
                 strategy,
                 ambient_ramp_c,
             };
-            let rec = record(&bench, &options, args.seed).context("simulating the recording")?;
+            let rec = record(&bench, &options, args.seed)
+                .map_err(in_flags)
+                .context("simulating the recording")?;
             rec.write_csv(&mut out)
                 .and_then(|_| out.flush())
                 .with_context(|| format!("writing {}", args.output.display()))?;

@@ -135,3 +135,62 @@ fn bad_options_fail_with_a_message() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("bad.json"));
 }
+
+/// A coil run with a thermal test at one orientation (the collinear case of
+/// a real AMR recording: the temperature varies only while the coils hold
+/// about 44 µT along x): the grid rows sit at one temperature, and every row
+/// whose temperature differs holds the one field along x.
+#[test]
+fn coil_thermal_test_at_one_orientation() {
+    let d = tempdir("coil_thermal_one_orientation");
+    let o = fluxcal(
+        &d,
+        &[
+            "simulate",
+            "--strategy",
+            "coil",
+            "--directions",
+            "100",
+            "--magnitudes",
+            "14",
+            "--thermal",
+            "--thermal-fraction",
+            "0.1982",
+            "--thermal-rise",
+            "42",
+            "--thermal-field",
+            "44000",
+            "--thermal-direction",
+            "1,0,0",
+            "-o",
+            "chamber.csv",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(d.join("chamber.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("t,x,y,z,f,bx,by,bz,T"));
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 1746);
+    let base = rows[0][8];
+    let varying: Vec<&Vec<f64>> = rows.iter().filter(|r| r[8] != base).collect();
+    assert_eq!(varying.len(), 1746 - 1400);
+    let (lo, hi) = rows
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), r| (a.min(r[8]), b.max(r[8])));
+    assert_eq!((lo, hi), (20.0, 62.0));
+    for r in &varying {
+        // The reference's frame is turned by a few hundredths of a degree.
+        let (bx, by, bz) = (r[5], r[6], r[7]);
+        assert!((bx - 44_000.0).abs() < 5.0, "{r:?}");
+        assert!(by.abs() < 50.0 && bz.abs() < 50.0, "{r:?}");
+    }
+    // The grid's rows point every way.
+    let off_axis = rows[..1400]
+        .iter()
+        .filter(|r| r[6].abs() > 10_000.0 || r[7].abs() > 10_000.0)
+        .count();
+    assert!(off_axis > 700, "{off_axis}");
+}

@@ -1098,10 +1098,16 @@ pub struct Thermal {
     /// [`DRIFT_REFERENCE_C`], nT/K (in the grid's rows too when
     /// [`CoilOptions::temperature_c`] is not the reference).
     pub offset_tempco_nt_per_k: [f64; 3],
-    /// `Some(F)`: the segment holds one field of magnitude `F` nT along the
-    /// run's first direction (a thermal test in a chamber); `None`: it steps
-    /// through the grid again.
+    /// `Some(F)`: the segment holds one field of magnitude `F` nT along
+    /// [`Thermal::direction`] (a thermal test in a chamber), so the
+    /// temperature varies only at that one field; `None`: it steps through
+    /// the grid again.
     pub field_nt: Option<f64>,
+    /// Direction of the held field in the coil (and sensor) frame, any
+    /// length, e.g. `[1, 0, 0]` for along x; `None`: the run's first grid
+    /// direction. Only with [`Thermal::field_nt`].
+    #[serde(default)]
+    pub direction: Option<[f64; 3]>,
 }
 
 impl Default for Thermal {
@@ -1113,6 +1119,7 @@ impl Default for Thermal {
             rise_k: 30.0,
             offset_tempco_nt_per_k: [40.0, -30.0, 25.0],
             field_nt: None,
+            direction: None,
         }
     }
 }
@@ -1345,8 +1352,11 @@ fn mat_vec(r: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
 /// `b_ref = R b + noise` and gives `f = |b_ref|`. The thermal segment, when
 /// asked for, is appended: it steps through the grid again (every
 /// `p`-th step, `p` coprime with the grid's size, so it visits directions
-/// and magnitudes alike) while the temperature ramps linearly by
-/// [`Thermal::rise_k`]. The same options and seed give the same run.
+/// and magnitudes alike), or holds one field ([`Thermal::field_nt`] along
+/// [`Thermal::direction`]), while the temperature ramps linearly by
+/// [`Thermal::rise_k`]. The offsets drift by the tempco times the sensor's
+/// temperature above [`DRIFT_REFERENCE_C`]. The same options and seed give
+/// the same run.
 ///
 /// ```
 /// use fluxcal::sim::simulate::{mag3300_params, record_coil, CoilOptions};
@@ -1409,6 +1419,13 @@ pub fn record_coil(sensor: &Params, options: &CoilOptions, seed: u64) -> Result<
         .thermal
         .map_or([0.0; 3], |th| th.offset_tempco_nt_per_k);
     let base = options.temperature_c - DRIFT_REFERENCE_C;
+    let held = match options.thermal.and_then(|th| th.direction) {
+        Some(u) => {
+            let n = crate::model::norm(u);
+            u.map(|x| x / n)
+        }
+        None => dirs[0],
+    };
     for k in 0..grid.len() + thermal_rows {
         let (b, temperature, drift) = if k < grid.len() {
             (grid[k], options.temperature_c, tempco.map(|c| c * base))
@@ -1416,10 +1433,10 @@ pub fn record_coil(sensor: &Params, options: &CoilOptions, seed: u64) -> Result<
             let th = options.thermal.expect("thermal rows only with a segment");
             let j = k - grid.len();
             let dt = th.rise_k * (j + 1) as f64 / thermal_rows as f64;
-            // A fixed field along the first direction (a thermal test in a
-            // chamber), or the grid stepped again.
+            // A fixed field along the asked-for direction or the first one
+            // (a thermal test in a chamber), or the grid stepped again.
             let b = match th.field_nt {
-                Some(f) => dirs[0].map(|x| x * f),
+                Some(f) => held.map(|x| x * f),
                 None => grid[(j * stride) % grid.len()],
             };
             (
