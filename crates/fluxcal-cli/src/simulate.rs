@@ -276,10 +276,13 @@ pub fn run(args: SimulateArgs) -> Result<()> {
             let ambient_ramp_c = match args.temp_range.as_deref() {
                 None => None,
                 Some(&[lo, hi]) => Some([lo, hi]),
-                Some(r) => anyhow::bail!(
+                Some(r) => {
+                    return Err(crate::Usage(format!(
                     "--temp-range takes two comma-separated temperatures in °C (e.g. 20,40), got {}",
                     r.len()
-                ),
+                ))
+                    .into())
+                }
             };
             let options = RecordOptions {
                 strategy,

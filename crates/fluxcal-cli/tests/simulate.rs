@@ -194,3 +194,138 @@ fn coil_thermal_test_at_one_orientation() {
         .count();
     assert!(off_axis > 700, "{off_axis}");
 }
+
+/// Every numeric option of `simulate` gives finite rows or a usage error
+/// (exit 2) naming the option, with the number rounded, and writes nothing.
+/// On the code before these checks each row exited 0 with rows of inf or
+/// out-of-range values, blamed `--params`, or printed the number in full.
+#[test]
+fn every_numeric_option_is_bounded_and_named() {
+    let d = tempdir("numeric_options");
+    let coil = ["--strategy", "coil"];
+    let thermal = ["--strategy", "coil", "--thermal"];
+    let rows: Vec<(Vec<&str>, &str)> = vec![
+        (
+            [&thermal[..], &["--thermal-rise", "-1e308"]].concat(),
+            "--thermal-rise",
+        ),
+        (
+            [&thermal[..], &["--thermal-rise", "1e6"]].concat(),
+            "--thermal-rise",
+        ),
+        (
+            [&thermal[..], &["--tempco", "1e308,0,0"]].concat(),
+            "--tempco",
+        ),
+        (
+            [&thermal[..], &["--thermal-field", "1e308"]].concat(),
+            "--thermal-field",
+        ),
+        (
+            [&thermal[..], &["--thermal-field", "-5"]].concat(),
+            "--thermal-field",
+        ),
+        (
+            [&thermal[..], &["--thermal-fraction", "1"]].concat(),
+            "--thermal-fraction",
+        ),
+        (
+            [&thermal[..], &["--thermal-fraction", "0.99999999"]].concat(),
+            "--thermal-fraction",
+        ),
+        (
+            [
+                &thermal[..],
+                &["--thermal-field", "1", "--thermal-direction", "0,0,0"],
+            ]
+            .concat(),
+            "--thermal-direction",
+        ),
+        (
+            [&thermal[..], &["--thermal-direction", "1,0,0"]].concat(),
+            "--thermal-direction",
+        ),
+        (
+            [&coil[..], &["--max-field", "1e308"]].concat(),
+            "--max-field",
+        ),
+        (
+            [&coil[..], &["--min-field", "1e308", "--max-field", "1e308"]].concat(),
+            "--min-field",
+        ),
+        ([&coil[..], &["--noise", "1e308"]].concat(), "--noise"),
+        (
+            [&coil[..], &["--ref-noise", "1e308"]].concat(),
+            "--ref-noise",
+        ),
+        (
+            [&coil[..], &["--misalignment", "1e308,0,0"]].concat(),
+            "--misalignment",
+        ),
+        (
+            vec!["--strategy", "random", "--temp-range", "-300,40"],
+            "--temp-range",
+        ),
+        (
+            vec!["--strategy", "random", "--temp-range", "20,1e300"],
+            "--temp-range",
+        ),
+        (vec!["--step", "1e308"], "--step"),
+        (vec!["--dwell", "1e308"], "--dwell"),
+    ];
+    for (args, flag) in rows {
+        let o = fluxcal(&d, &[&["simulate"][..], &args, &["-o", "o.csv"]].concat());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains(&format!("invalid option {flag}:")),
+            "{args:?}: {err}"
+        );
+        let longest_digits = err
+            .split(|c: char| !c.is_ascii_digit())
+            .map(str::len)
+            .max()
+            .unwrap_or(0);
+        assert!(longest_digits < 12, "{args:?}: {err}");
+        assert!(!d.join("o.csv").exists(), "{args:?}");
+    }
+    // At the ends of their ranges the options give finite rows (a linear
+    // sensor: the profile's nonlinear one cannot read 1e9 nT).
+    std::fs::write(
+        d.join("linear.json"),
+        r#"{"k":[[1.0],[1.0],[1.0]],"alpha_deg":0,"beta_deg":0,"gamma_deg":0,"offset":[0,0,0]}"#,
+    )
+    .unwrap();
+    let o = fluxcal(
+        &d,
+        &[
+            "simulate",
+            "--params",
+            "linear.json",
+            "--strategy",
+            "coil",
+            "--directions",
+            "5",
+            "--magnitudes",
+            "2",
+            "--max-field",
+            "1e9",
+            "--noise",
+            "1e9",
+            "--ref-noise",
+            "1e9",
+            "--thermal",
+            "--tempco",
+            "1e6,-1e6,1e6",
+            "--thermal-rise",
+            "980",
+            "-o",
+            "edge.csv",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(d.join("edge.csv")).unwrap();
+    for v in text.lines().skip(1).flat_map(|l| l.split(',')) {
+        assert!(v.parse::<f64>().unwrap().is_finite(), "{v}");
+    }
+}

@@ -136,6 +136,97 @@ pub const SAMPLE_RATE_HZ: f64 = 20.0;
 /// to a run's start.
 pub const DRIFT_REFERENCE_C: f64 = 20.0;
 
+/// Largest field magnitude and noise the simulator takes, nT (1 T: beyond
+/// any magnetometer's calibration, and small enough that no sum or square
+/// of the simulation overflows).
+pub const MAX_FIELD_NT: f64 = 1e9;
+
+/// Largest offset temperature coefficient the simulator takes, nT/K (with
+/// temperatures within absolute zero to [`MAX_TEMPERATURE_C`], a drift of
+/// at most about 1.3e9 nT).
+pub const MAX_TEMPCO_NT_PER_K: f64 = 1e6;
+
+/// Highest sensor temperature the simulator takes, °C.
+pub const MAX_TEMPERATURE_C: f64 = 1000.0;
+
+/// Absolute zero, °C: the lowest temperature the simulator takes.
+const ABSOLUTE_ZERO_C: f64 = -273.15;
+
+/// Most rows (or samples) of one simulated run.
+const MAX_ROWS: usize = 50_000_000;
+
+/// Longest time at one coil step, s (rows × dwell stays far below
+/// overflow).
+const MAX_DWELL_S: f64 = 1e6;
+
+/// A number for a message: as given when of everyday size, else in
+/// exponent form (`-1e308`, not 309 digits).
+pub(crate) fn shown(v: f64) -> String {
+    let plain = format!("{v}");
+    if plain.len() <= 10 {
+        return plain;
+    }
+    if v.abs() >= 1e6 || v.abs() < 1e-3 {
+        let e = format!("{v:.3e}");
+        let (mantissa, exponent) = e.split_once('e').expect("exponent form");
+        let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
+        format!("{mantissa}e{exponent}")
+    } else {
+        let t = format!("{v:.6}");
+        t.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
+/// Refuses a temperature outside absolute zero to [`MAX_TEMPERATURE_C`],
+/// naming `field`.
+fn check_temperature(field: &str, what: &str, t: f64) -> Result<()> {
+    if (ABSOLUTE_ZERO_C..=MAX_TEMPERATURE_C).contains(&t) {
+        return Ok(());
+    }
+    Err(Error::option(
+        field,
+        format!(
+            "{what} must lie between {ABSOLUTE_ZERO_C} and {MAX_TEMPERATURE_C} °C, got {} °C",
+            shown(t)
+        ),
+    ))
+}
+
+/// Refuses a temperature coefficient above [`MAX_TEMPCO_NT_PER_K`] in size
+/// (or not finite), naming `field`.
+fn check_tempco(field: &str, tempco: [f64; 3]) -> Result<()> {
+    match tempco.iter().find(|c| !(c.abs() <= MAX_TEMPCO_NT_PER_K)) {
+        None => Ok(()),
+        Some(c) => Err(Error::option(
+            field,
+            format!(
+                "an offset temperature coefficient must be at most {} nT/K in size, got {} nT/K",
+                shown(MAX_TEMPCO_NT_PER_K),
+                shown(*c)
+            ),
+        )),
+    }
+}
+
+/// Refuses a run with a value that is not finite (what no option's range
+/// allows, but sensor parameters of extreme size can make), naming the
+/// parameters and the first such row.
+fn check_finite<'a>(rows: impl Iterator<Item = (&'a str, &'a [f64])>) -> Result<()> {
+    for (column, values) in rows {
+        if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::option(
+                "params",
+                format!(
+                    "the simulated {column} of row {} is {}: the sensor parameters overflow at the run's fields (a scale factor near 0 or an offset near the largest number)",
+                    k + 1,
+                    values[k]
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Names of the built-in sensor profiles accepted by [`Bench::profile`].
 pub const PROFILES: &[&str] = &["mag3300", "ideal"];
 
@@ -408,7 +499,9 @@ impl Bench {
             (
                 "fluxgate.offset_tempco_nt_per_k",
                 fg.offset_tempco_nt_per_k.iter().sum(),
-                fg.offset_tempco_nt_per_k.iter().all(|c| c.is_finite()),
+                fg.offset_tempco_nt_per_k
+                    .iter()
+                    .all(|c| c.abs() <= MAX_TEMPCO_NT_PER_K),
             ),
             (
                 "proton.resolution_nt",
@@ -420,7 +513,11 @@ impl Bench {
                 self.proton.accuracy_nt,
                 self.proton.accuracy_nt >= 0.0,
             ),
-            ("environment.field_nt", env.field_nt, env.field_nt > 0.0),
+            (
+                "environment.field_nt",
+                env.field_nt,
+                env.field_nt > 0.0 && env.field_nt <= MAX_FIELD_NT,
+            ),
             (
                 "environment.inclination_deg",
                 env.inclination_deg,
@@ -439,12 +536,12 @@ impl Bench {
             (
                 "environment.warmup_time_constant_s",
                 env.warmup_time_constant_s,
-                env.warmup_time_constant_s > 0.0 && env.warmup_k.is_finite(),
+                env.warmup_time_constant_s > 0.0 && env.warmup_k.abs() <= MAX_TEMPERATURE_C,
             ),
             (
                 "environment.temperature_fluctuation_k",
                 env.temperature_fluctuation_k,
-                env.temperature_fluctuation_k >= 0.0,
+                (0.0..=100.0).contains(&env.temperature_fluctuation_k),
             ),
             (
                 "environment.temperature_correlation_s",
@@ -476,7 +573,7 @@ impl Bench {
             if !(ok && value.is_finite()) {
                 return Err(Error::option(
                     name,
-                    format!("{name} = {value} is out of range"),
+                    format!("{name} = {} is out of range", shown(value)),
                 ));
             }
         }
@@ -536,21 +633,29 @@ impl Strategy {
                     return Err(Error::option(
                         "step_deg",
                         format!(
-                        "step {step_deg}° must divide 360° into at least 2 steps (e.g. 60, 45, 30)"
-                    ),
+                            "step {}° must divide 360° into at least 2 steps (e.g. 60, 45, 30)",
+                            shown(step_deg)
+                        ),
                     ));
                 }
                 if !(dwell_s * SAMPLE_RATE_HZ >= 1.0 && dwell_s.is_finite()) {
                     return Err(Error::option(
                         "dwell_s",
-                        format!("dwell time {dwell_s} s must hold at least one 20 Hz sample"),
+                        format!(
+                            "dwell time {} s must hold at least one 20 Hz sample",
+                            shown(dwell_s)
+                        ),
                     ));
                 }
                 if steps.round() * steps.round() * dwell_s * SAMPLE_RATE_HZ > 5e7 {
                     return Err(Error::option(
-"dwell_s", format!(
-                        "{step_deg}° steps with {dwell_s} s per position would simulate more than 5e7 samples"
-                    )));
+                        "dwell_s",
+                        format!(
+                            "{}° steps with {} s per position would simulate more than 5e7 samples",
+                            shown(step_deg),
+                            shown(dwell_s)
+                        ),
+                    ));
                 }
                 Ok(())
             }
@@ -900,12 +1005,16 @@ pub fn record(bench: &Bench, options: &RecordOptions, seed: u64) -> Result<Recor
     let Some(ambient_c) = options.ambient_ramp_c else {
         return record_in(bench, strategy, seed, None);
     };
-    if !ambient_c.iter().all(|v| v.is_finite() && v.abs() < 1e4) {
+    if !ambient_c
+        .iter()
+        .all(|v| (ABSOLUTE_ZERO_C..=MAX_TEMPERATURE_C).contains(v))
+    {
         return Err(Error::option(
             "ambient_ramp_c",
             format!(
-                "the ambient temperature range {} to {} must be finite numbers (°C)",
-                ambient_c[0], ambient_c[1]
+                "the ambient temperature range {} to {} °C must be finite numbers between {ABSOLUTE_ZERO_C} and {MAX_TEMPERATURE_C} °C",
+                shown(ambient_c[0]),
+                shown(ambient_c[1])
             ),
         ));
     }
@@ -949,6 +1058,14 @@ fn record_in(
         } => symmetric(&mut run, &mut out, step_deg, dwell_s, raw)?,
         Strategy::Random { n } => random(&mut run, &mut out, n)?,
     }
+    check_finite(
+        [
+            ("readings", out.m.as_flattened()),
+            ("reference", &out.f[..]),
+            ("temperature", &out.temperature[..]),
+        ]
+        .into_iter(),
+    )?;
     Ok(out)
 }
 
@@ -1176,7 +1293,11 @@ impl Default for CoilOptions {
 }
 
 impl CoilOptions {
-    /// Checks the options.
+    /// Checks the options: counts and sizes the simulator can hold, and
+    /// ranges that keep every simulated value finite (fields and noise up
+    /// to [`MAX_FIELD_NT`], temperatures from absolute zero to
+    /// [`MAX_TEMPERATURE_C`], tempcos up to [`MAX_TEMPCO_NT_PER_K`]). The
+    /// error names the field.
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &str, m: String| Err(Error::option(field, m));
         if self.directions < 1 || self.magnitudes < 1 {
@@ -1192,7 +1313,8 @@ impl CoilOptions {
                 ),
             );
         }
-        if self.directions.saturating_mul(self.magnitudes) > 50_000_000 {
+        let grid = self.directions.saturating_mul(self.magnitudes);
+        if grid > MAX_ROWS {
             return bad(
                 "directions",
                 format!(
@@ -1201,57 +1323,139 @@ impl CoilOptions {
                 ),
             );
         }
-        if !(self.min_field_nt > 0.0
-            && self.max_field_nt >= self.min_field_nt
-            && self.max_field_nt.is_finite())
-        {
+        if !(self.min_field_nt > 0.0 && self.min_field_nt <= MAX_FIELD_NT) {
             return bad(
                 "min_field_nt",
                 format!(
-                    "the field magnitudes must satisfy 0 < min ({}) ≤ max ({}) nT",
-                    self.min_field_nt, self.max_field_nt
+                    "the smallest field magnitude must be above 0 and at most {} nT, got {} nT",
+                    shown(MAX_FIELD_NT),
+                    shown(self.min_field_nt)
                 ),
             );
         }
-        for (field, what, v) in [
-            ("coil_dwell_s", "dwell time", self.dwell_s),
-            ("noise_nt", "sensor noise", self.noise_nt),
+        if !(self.max_field_nt >= self.min_field_nt && self.max_field_nt <= MAX_FIELD_NT) {
+            return bad(
+                "max_field_nt",
+                format!(
+                    "the largest field magnitude must lie between the smallest ({} nT) and {} nT, got {} nT",
+                    shown(self.min_field_nt),
+                    shown(MAX_FIELD_NT),
+                    shown(self.max_field_nt)
+                ),
+            );
+        }
+        for (field, what, v, max, unit) in [
+            ("coil_dwell_s", "dwell time", self.dwell_s, MAX_DWELL_S, "s"),
+            (
+                "noise_nt",
+                "sensor noise",
+                self.noise_nt,
+                MAX_FIELD_NT,
+                "nT",
+            ),
             (
                 "reference_noise_nt",
                 "reference noise",
                 self.reference_noise_nt,
+                MAX_FIELD_NT,
+                "nT",
             ),
         ] {
-            if !(v >= 0.0 && v.is_finite()) {
+            if !(v >= 0.0 && v <= max) {
                 return bad(
                     field,
-                    format!("the {what} must be finite and not negative, got {v}"),
+                    format!(
+                        "the {what} must be between 0 and {} {unit}, got {} {unit}",
+                        shown(max),
+                        shown(v)
+                    ),
                 );
             }
         }
-        if self
+        if let Some(a) = self
             .reference_misalignment_deg
             .iter()
-            .chain(std::iter::once(&self.temperature_c))
-            .any(|v| !v.is_finite())
+            .find(|a| !(a.abs() <= 180.0))
         {
             return bad(
                 "reference_misalignment_deg",
-                "the misalignment and temperature must be finite".into(),
+                format!(
+                    "the reference's misalignment angles must lie within ±180°, got {}°",
+                    shown(*a)
+                ),
             );
         }
-        if let Some(th) = &self.thermal {
-            if !(th.fraction > 0.0 && th.fraction < 1.0) {
-                return bad(
-                    "thermal",
-                    format!(
-                    "the thermal segment's fraction of the rows must be between 0 and 1, got {}",
-                    th.fraction
+        check_temperature(
+            "temperature_c",
+            "the sensor temperature",
+            self.temperature_c,
+        )?;
+        let Some(th) = &self.thermal else {
+            return Ok(());
+        };
+        if !(th.fraction > 0.0 && th.fraction < 1.0) {
+            return bad(
+                "thermal.fraction",
+                format!(
+                    "the thermal segment's fraction of the rows must be between 0 and 1 (both excluded), got {}",
+                    shown(th.fraction)
                 ),
+            );
+        }
+        let rows = grid as f64 / (1.0 - th.fraction);
+        if rows > MAX_ROWS as f64 {
+            return bad(
+                "thermal.fraction",
+                format!(
+                    "{grid} grid rows with a thermal fraction of {} make {} rows, more than the simulator's limit of 5e7",
+                    shown(th.fraction),
+                    shown(rows.round())
+                ),
+            );
+        }
+        let end = self.temperature_c + th.rise_k;
+        if !(th.rise_k.is_finite() && (ABSOLUTE_ZERO_C..=MAX_TEMPERATURE_C).contains(&end)) {
+            return bad(
+                "thermal.rise_k",
+                format!(
+                    "a thermal rise of {} K takes the sensor from {} °C to {} °C, outside {ABSOLUTE_ZERO_C} to {MAX_TEMPERATURE_C} °C",
+                    shown(th.rise_k),
+                    shown(self.temperature_c),
+                    shown(end)
+                ),
+            );
+        }
+        check_tempco("thermal.offset_tempco_nt_per_k", th.offset_tempco_nt_per_k)?;
+        if let Some(f) = th.field_nt {
+            if !(f >= 0.0 && f <= MAX_FIELD_NT) {
+                return bad(
+                    "thermal.field_nt",
+                    format!(
+                        "the thermal segment's field must be between 0 and {} nT, got {} nT",
+                        shown(MAX_FIELD_NT),
+                        shown(f)
+                    ),
                 );
             }
-            if !th.rise_k.is_finite() || th.offset_tempco_nt_per_k.iter().any(|v| !v.is_finite()) {
-                return bad("thermal", "the thermal rise, temperature coefficients and field must be finite (the field not negative)".into());
+        }
+        if let Some(u) = th.direction {
+            if th.field_nt.is_none() {
+                return bad(
+                    "thermal.direction",
+                    "a direction of the thermal segment's field needs its magnitude (field_nt): without it the segment steps through the grid".into(),
+                );
+            }
+            let n = crate::model::norm(u);
+            if !(n.is_finite() && n > 0.0) {
+                return bad(
+                    "thermal.direction",
+                    format!(
+                        "the direction of the thermal segment's field must be a finite, non-zero vector, got ({}, {}, {})",
+                        shown(u[0]),
+                        shown(u[1]),
+                        shown(u[2])
+                    ),
+                );
             }
         }
         Ok(())
@@ -1459,6 +1663,15 @@ pub fn record_coil(sensor: &Params, options: &CoilOptions, seed: u64) -> Result<
         out.b_ref.push(b_ref);
         out.temperature.push(temperature);
     }
+    check_finite(
+        [
+            ("readings", out.m.as_flattened()),
+            ("reference", &out.f[..]),
+            ("reference vector", out.b_ref.as_flattened()),
+            ("temperature", &out.temperature[..]),
+        ]
+        .into_iter(),
+    )?;
     Ok(out)
 }
 
@@ -1528,6 +1741,160 @@ mod coil_tests {
             csv,
             record_coil(&sensor, &options, 4).unwrap().to_csv_string()
         );
+    }
+
+    /// A thermal test at one orientation: the segment holds 44 µT along x
+    /// while the temperature ramps, and the grid stays at 20 °C.
+    #[test]
+    fn thermal_segment_holds_one_field_along_the_asked_for_direction() {
+        let options = CoilOptions {
+            directions: 20,
+            magnitudes: 4,
+            reference_misalignment_deg: [0.0; 3],
+            thermal: Some(Thermal {
+                field_nt: Some(44_000.0),
+                direction: Some([2.0, 0.0, 0.0]),
+                ..Thermal::default()
+            }),
+            ..CoilOptions::default()
+        };
+        let run = record_coil(&Params::identity(), &options, 3).unwrap();
+        assert_eq!(run.thermal_rows, 20);
+        for k in 0..run.len() {
+            let b = run.b_ref[k];
+            if k < 80 {
+                assert_eq!(run.temperature[k], 20.0);
+            } else {
+                assert!(run.temperature[k] > 20.0);
+                assert!((b[0] - 44_000.0).abs() < 1.0 && b[1].abs() < 1.0 && b[2].abs() < 1.0);
+            }
+        }
+    }
+
+    /// Every option is refused, naming its field, where it would make the
+    /// run overflow or leave the physical range.
+    #[test]
+    fn coil_options_out_of_range_name_their_field() {
+        let th = Thermal::default();
+        let with = |t: Thermal| CoilOptions {
+            thermal: Some(t),
+            ..CoilOptions::default()
+        };
+        let cases: Vec<(CoilOptions, &str)> = vec![
+            (
+                CoilOptions {
+                    max_field_nt: 1e308,
+                    ..CoilOptions::default()
+                },
+                "max_field_nt",
+            ),
+            (
+                CoilOptions {
+                    noise_nt: 1e308,
+                    ..CoilOptions::default()
+                },
+                "noise_nt",
+            ),
+            (
+                CoilOptions {
+                    reference_noise_nt: 1e308,
+                    ..CoilOptions::default()
+                },
+                "reference_noise_nt",
+            ),
+            (
+                CoilOptions {
+                    dwell_s: 1e308,
+                    ..CoilOptions::default()
+                },
+                "coil_dwell_s",
+            ),
+            (
+                CoilOptions {
+                    reference_misalignment_deg: [1e308, 0.0, 0.0],
+                    ..CoilOptions::default()
+                },
+                "reference_misalignment_deg",
+            ),
+            (
+                CoilOptions {
+                    temperature_c: -300.0,
+                    ..CoilOptions::default()
+                },
+                "temperature_c",
+            ),
+            (
+                with(Thermal {
+                    rise_k: -1e308,
+                    ..th
+                }),
+                "thermal.rise_k",
+            ),
+            (
+                with(Thermal {
+                    offset_tempco_nt_per_k: [1e308, 0.0, 0.0],
+                    ..th
+                }),
+                "thermal.offset_tempco_nt_per_k",
+            ),
+            (
+                with(Thermal {
+                    field_nt: Some(-5.0),
+                    ..th
+                }),
+                "thermal.field_nt",
+            ),
+            (
+                with(Thermal {
+                    fraction: 1.0 - 1e-9,
+                    ..th
+                }),
+                "thermal.fraction",
+            ),
+            (
+                with(Thermal {
+                    direction: Some([1.0, 0.0, 0.0]),
+                    ..th
+                }),
+                "thermal.direction",
+            ),
+            (
+                with(Thermal {
+                    field_nt: Some(1.0),
+                    direction: Some([0.0; 3]),
+                    ..th
+                }),
+                "thermal.direction",
+            ),
+        ];
+        for (options, name) in cases {
+            match record_coil(&Params::identity(), &options, 1) {
+                Err(Error::InvalidOption { field, message }) => {
+                    assert_eq!(field, name, "{message}");
+                    assert!(!message.contains("0000000000"), "{message}");
+                }
+                other => panic!("{name}: {other:?}"),
+            }
+        }
+    }
+
+    /// The last guard: a value that is not finite is refused, naming the
+    /// sensor parameters and the row.
+    #[test]
+    fn non_finite_values_are_refused() {
+        let ok = [1.0, 2.0];
+        assert!(check_finite([("readings", &ok[..])].into_iter()).is_ok());
+        let bad = [1.0, f64::INFINITY];
+        let e =
+            check_finite([("readings", &ok[..]), ("reference", &bad[..])].into_iter()).unwrap_err();
+        assert!(
+            matches!(&e, Error::InvalidOption { field, .. } if field == "params"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("reference of row 2 is inf"), "{e}");
+        assert_eq!(shown(-1e308), "-1e308");
+        assert_eq!(shown(44_000.0), "44000");
+        assert_eq!(shown(0.1 + 0.2), "0.3");
     }
 
     #[test]
@@ -1721,6 +2088,39 @@ mod temperature_tests {
     use crate::calibrate::fit::{fit_covariates, CovariateInput};
     use crate::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
     use crate::{FitOptions, ModelSpec};
+
+    /// The drift follows the absolute temperature: the same seed at a
+    /// constant ambient of 20 and of 30 °C reads 10 K × the tempco apart
+    /// (the draws are the same; only quantisation differs), and the 20 °C
+    /// run reads as a run without a ramp (the ambient is the reference).
+    #[test]
+    fn drift_is_relative_to_the_reference_temperature() {
+        let bench = Bench::mag3300();
+        let strategy = Strategy::Random { n: 2000 };
+        let at = |c: f64| {
+            let options = RecordOptions {
+                ambient_ramp_c: Some([c, c]),
+                ..RecordOptions::new(strategy)
+            };
+            record(&bench, &options, 4).unwrap()
+        };
+        let (cool, warm) = (at(DRIFT_REFERENCE_C), at(DRIFT_REFERENCE_C + 10.0));
+        assert_eq!(
+            cool.m,
+            record(&bench, &RecordOptions::new(strategy), 4).unwrap().m
+        );
+        for i in 0..3 {
+            let mean = cool
+                .m
+                .iter()
+                .zip(&warm.m)
+                .map(|(a, b)| b[i] - a[i])
+                .sum::<f64>()
+                / cool.len() as f64;
+            let want = 10.0 * bench.fluxgate.offset_tempco_nt_per_k[i];
+            assert!((mean - want).abs() < 0.5, "axis {i}: {mean} vs {want}");
+        }
+    }
 
     /// A random run with the ambient ramping 20 → 40 °C: the default
     /// recording is unchanged (no `T` column, the same draws), the column
