@@ -40,8 +40,9 @@ Examples:
   fluxcal simulate -o sym.csv --truth truth.json
   fluxcal simulate --strategy random -n 2000 --seed 7 -o rnd.csv
   fluxcal simulate --strategy coil --thermal -o coil.csv
-  fluxcal simulate --strategy coil --thermal --thermal-field 44000 \
-      --thermal-direction 1,0,0 -o chamber.csv   (a thermal test at 44 µT along x)
+  fluxcal simulate --strategy coil --thermal --thermal-field 44000
+      --thermal-direction 1,0,0 -o chamber.csv    (a thermal test at 44 µT
+                                      along x: the drift terms are collinear)
   fluxcal simulate --strategy random -n 20000 --temp-range 20,40 -o warm.csv
                                       (then: fluxcal fit warm.csv --temp-col T)
   fluxcal simulate --params cal.json -o again.csv    (simulate a fitted sensor)")]
