@@ -145,7 +145,7 @@ impl CoilOptions {
                 ),
             );
         }
-        if !(self.max_field_nt >= self.min_field_nt && self.max_field_nt <= MAX_FIELD_NT) {
+        if !(self.min_field_nt..=MAX_FIELD_NT).contains(&self.max_field_nt) {
             return bad(
                 "max_field_nt",
                 format!(
@@ -173,7 +173,7 @@ impl CoilOptions {
                 "nT",
             ),
         ] {
-            if !(v >= 0.0 && v <= max) {
+            if !(0.0..=max).contains(&v) {
                 return bad(
                     field,
                     format!(
@@ -187,7 +187,7 @@ impl CoilOptions {
         if let Some(a) = self
             .reference_misalignment_deg
             .iter()
-            .find(|a| !(a.abs() <= 180.0))
+            .find(|a| !(-180.0..=180.0).contains(*a))
         {
             return bad(
                 "reference_misalignment_deg",
@@ -239,7 +239,7 @@ impl CoilOptions {
         }
         check_tempco("thermal.offset_tempco_nt_per_k", th.offset_tempco_nt_per_k)?;
         if let Some(f) = th.field_nt {
-            if !(f >= 0.0 && f <= MAX_FIELD_NT) {
+            if !(0.0..=MAX_FIELD_NT).contains(&f) {
                 return bad(
                     "thermal.field_nt",
                     format!(

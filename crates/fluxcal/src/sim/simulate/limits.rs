@@ -72,7 +72,8 @@ pub(super) fn check_temperature(field: &str, what: &str, t: f64) -> Result<()> {
 /// Refuses a temperature coefficient above [`MAX_TEMPCO_NT_PER_K`] in size
 /// (or not finite), naming `field`.
 pub(super) fn check_tempco(field: &str, tempco: [f64; 3]) -> Result<()> {
-    match tempco.iter().find(|c| !(c.abs() <= MAX_TEMPCO_NT_PER_K)) {
+    let range = -MAX_TEMPCO_NT_PER_K..=MAX_TEMPCO_NT_PER_K;
+    match tempco.iter().find(|c| !range.contains(*c)) {
         None => Ok(()),
         Some(c) => Err(Error::option(
             field,

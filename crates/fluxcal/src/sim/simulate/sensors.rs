@@ -23,9 +23,9 @@ pub fn table1_as_printed() -> Params {
 
 /// The sensor of the benchmarks, `examples/gen_samples` (whose files
 /// `bench/compare_scipy.sh` fits) and `examples/profile_passes`:
-/// [`table1_as_printed`] with `kz1` read as `1.5e-8` nT⁻¹ (docs/architecture.md §5: as
-/// printed it is a 7 % scale change across the range), the other nonlinear
-/// coefficients as printed.
+/// [`table1_as_printed`] with `kz1` read as `1.5e-8` nT⁻¹
+/// (docs/architecture.md §5: as printed it is a 7 % scale change across the
+/// range), the other nonlinear coefficients as printed.
 pub fn benchmark_sensor() -> Params {
     let mut p = table1_as_printed();
     p.k[2][1] = 1.5e-8;
@@ -44,7 +44,8 @@ pub(crate) fn unit_test_sensor() -> Params {
         offset: [-1000.0, 800.0, -500.0],
     }
 }
-/// The true parameters of the `mag3300` profile (see [`Bench::mag3300`]).
+/// The true parameters of the `mag3300` profile (see
+/// [`Bench::mag3300`](super::Bench::mag3300)).
 ///
 /// Paper Table I with the angles read in degrees; the nonlinear coefficients
 /// are Table I's, with `kz1` read as `1.5e-9` (not the printed `1.5e-6`) and
