@@ -64,6 +64,11 @@ pub(crate) use internal;
 #[doc = include_str!("../../../README.md")]
 pub struct ReadmeDoctests;
 
+/// The examples of the manual's library page, run as doctests too.
+#[cfg(doctest)]
+#[doc = include_str!("../../../docs/library.md")]
+pub struct LibraryDocDoctests;
+
 pub mod calibrate;
 pub mod csv;
 pub mod error;

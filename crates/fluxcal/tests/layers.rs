@@ -165,7 +165,7 @@ fn the_checker_sees_upward_paths() {
     assert_eq!(found, ["model", "sim", "csv", "report"]);
 }
 
-/// The modules in a README "Code map" row's first cell: the backticked
+/// The modules in a "Code map" row's first cell: the backticked
 /// names before the `|` that ends it.
 fn row_modules(row: &str) -> Vec<String> {
     let cell = row.trim_start_matches('|').split('|').next().unwrap_or("");
@@ -176,17 +176,17 @@ fn row_modules(row: &str) -> Vec<String> {
         .collect()
 }
 
-/// The README's "Code map" names every top-level module of the library,
+/// The "Code map" of docs/architecture.md names every top-level module of the library,
 /// one per line, in the order of the layers (bottom first), and the tree
 /// holds exactly those modules.
 #[test]
 fn readme_code_map_matches_the_layers_and_the_tree() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let readme = fs::read_to_string(root.join("../../README.md")).unwrap();
+    let readme = fs::read_to_string(root.join("../../docs/architecture.md")).unwrap();
     let map = readme
         .split("\n## Code map\n")
         .nth(1)
-        .expect("README has a Code map section");
+        .expect("docs/architecture.md has a Code map section");
     let rows: Vec<&str> = map
         .lines()
         .skip_while(|l| !l.starts_with("| module"))
@@ -199,7 +199,7 @@ fn readme_code_map_matches_the_layers_and_the_tree() {
         .iter()
         .flat_map(|l| l.iter().map(|m| m.to_string()))
         .collect();
-    assert_eq!(listed, layered, "README Code map rows: {rows:#?}");
+    assert_eq!(listed, layered, "Code map rows: {rows:#?}");
     assert!(
         per_row.iter().all(|&n| n == 1),
         "one module per line: {rows:#?}"
