@@ -2,7 +2,7 @@
 """The poly3 scalar calibration of Pang et al. (2013) as a scientist would
 write it with numpy + scipy: eq. 6-7 residuals |B(m)| - F, an analytic
 Jacobian, scipy.optimize.least_squares(method="lm") started from the same
-kind of linear start fluxcal uses (ellipsoid fit, DESIGN.md section 2, with
+kind of linear start fluxcal uses (ellipsoid fit, docs/architecture.md §2, with
 the polynomial terms at zero), in the same well-conditioned basis
 (t = (m - c) / r, F / f_scale), so that both programs solve the same
 problem from comparable starts.
@@ -30,7 +30,7 @@ from scipy.optimize import least_squares
 def ellipsoid_start(m, f):
     """Quadric x'Mx + n'x = 1 in normalised readings, centre, scaled so the
     mean of (x-xc)'M(x-xc) is the mean F^2, decomposed into eq. 2 (a
-    permuted Cholesky factor, DESIGN.md section 2)."""
+    permuted Cholesky factor, docs/architecture.md §2)."""
     mu = m.mean(axis=0)
     sigma = np.sqrt(((m - mu) ** 2).sum(axis=1).mean())
     x = (m - mu) / sigma

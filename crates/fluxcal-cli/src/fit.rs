@@ -114,7 +114,7 @@ pub struct FitArgs {
     pub covariates: CovariateArgs,
 }
 
-/// The covariate columns of a fit (DESIGN.md §6).
+/// The covariate columns of a fit (docs/architecture.md §6).
 #[derive(Debug, Args)]
 pub struct CovariateArgs {
     /// Fit offsets and scale factors that drift with the sensor

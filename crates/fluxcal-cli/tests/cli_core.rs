@@ -1,6 +1,6 @@
 //! End-to-end tests of `fit`, `apply` and `eval`: the built binary on files.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, linear_sensor, mems_sensor, ok, poly3_sensor, rotation};
 
 use fluxcal::sim::simulate::{rng, synthesize_random, Samples};

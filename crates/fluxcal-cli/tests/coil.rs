@@ -3,7 +3,7 @@
 //! algebraic quadric indefinite `fluxcal fit` fits every model without
 //! `--force`, naming the start that won (in the text and in `--json`).
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, ok};
 
 #[test]

@@ -1,7 +1,7 @@
 //! End-to-end: `fit --temp-col`, the version-2 file, `eval` and `apply`
 //! with a temperature column, and their errors.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, ok};
 
 use fluxcal::model::covariate::{params_at, Covariate, CovariateKind, DriftGroups};

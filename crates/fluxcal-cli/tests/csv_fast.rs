@@ -5,7 +5,7 @@
 //! fast path handles everything or hands over to the csv crate in a later
 //! block; and standard input streams through the same path.
 
-mod common;
+use crate::common;
 use common::with_stdin;
 use fluxcal::csv::{self, ReadOptions};
 use fluxcal::model::Params;

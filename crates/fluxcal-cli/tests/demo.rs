@@ -1,6 +1,6 @@
 //! End-to-end: `fluxcal demo` reproduces the paper's experiment in size.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, ok};
 
 #[test]

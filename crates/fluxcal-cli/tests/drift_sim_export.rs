@@ -2,7 +2,7 @@
 //! strategies), `fit --temp-col T` on it, and the C and Rust exports of the
 //! drift calibration against `fluxcal apply`.
 
-mod common;
+use crate::common;
 
 use common::{bin, compile, exported_and_applied, fresh_dir, json, need, ok, with_stdin};
 use std::path::Path;

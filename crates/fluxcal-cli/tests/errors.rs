@@ -4,7 +4,7 @@
 //! run never touches an existing output; `-` is standard input and output;
 //! numerically hostile inputs give a correct result or a clear error.
 
-mod common;
+use crate::common;
 use common::{bin, csv_text, fresh_dir, json, rotation, with_stdin};
 use fluxcal::model::Params;
 use fluxcal::sim::simulate::{random_fields, rng, table1_as_printed, Samples};

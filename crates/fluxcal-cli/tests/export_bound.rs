@@ -6,7 +6,7 @@
 //! largest error on sampled readings: 9.897e-3 nT here, against 1.117e-2
 //! on the fit data.)
 
-mod common;
+use crate::common;
 
 use common::{bin, compile, fresh_dir, need, ok, with_stdin};
 use std::path::Path;

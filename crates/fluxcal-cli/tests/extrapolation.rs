@@ -1,7 +1,7 @@
 //! Extrapolation through the binary: a fit to part of a rotation is
 //! flagged, and `eval` warns about readings in directions the fit never saw.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, ok};
 
 /// The first `k` rows of a 500-sample simulated random rotation, the rest,

@@ -3,7 +3,7 @@
 //! calibrated against IGRF-14, the choice is recorded and read back, and
 //! bad choices are usage errors.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir};
 
 use fluxcal::numeric::SeededRng;

@@ -2,7 +2,7 @@
 //! multiple of its size (issue 15, class 14). Its own test binary, so the
 //! peak resident size of the children it waits for is only theirs.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir};
 use std::io::Write;
 use std::path::Path;

@@ -4,7 +4,7 @@
 //! otherwise; and the firmware export (item 6): a C header that two
 //! translation units include under strict warnings, and its f32 variant.
 
-mod common;
+use crate::common;
 use common::{bin, compile, exported_and_applied, fresh_dir, need};
 
 use std::path::{Path, PathBuf};

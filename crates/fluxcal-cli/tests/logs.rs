@@ -3,7 +3,7 @@
 //! WMM reference, unit warnings, firmware export (compiled with gcc and
 //! rustc), and calibrations of the real recordings in `tests/data/`.
 
-mod common;
+use crate::common;
 use common::{bin, compile, exported_and_applied, fresh_dir, need, with_stdin};
 
 use fluxcal::numeric::SeededRng;

@@ -2,7 +2,7 @@
 //! simulated repetitions, cross-validation, coverage refusals, model choice
 //! and robust fitting, in the library and through the `fluxcal` binary.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, linear_sensor, nonlinear_sensor, ok, rotation, write_csv};
 
 use fluxcal::calibrate::select::{calibrate, CalibrateOptions, ModelChoice};

@@ -2,7 +2,7 @@
 //! built binary. `report_renders_in_chromium` (ignored by default) loads the
 //! page in headless Chromium: `cargo test --release --test report -- --ignored`.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, nonlinear_sensor, ok, rotation, write_csv};
 
 use std::path::PathBuf;

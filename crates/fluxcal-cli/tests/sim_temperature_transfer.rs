@@ -5,7 +5,7 @@
 //! was relative to each run's start, the 35 → 45 run came out at 3.3 times
 //! the in-sample RMS.)
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, ok};
 
 #[test]

@@ -1,7 +1,7 @@
 //! End-to-end: `fluxcal simulate` writes a CSV that `fluxcal fit` reads,
 //! reproducibly, and `--truth` writes a calibration file of the true sensor.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir};
 
 use std::path::{Path, PathBuf};

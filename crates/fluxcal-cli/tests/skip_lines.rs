@@ -4,7 +4,7 @@
 //! crate and on the csv-crate path throughout; too few lines, standard
 //! input, and `apply` (which does not copy the preamble).
 
-mod common;
+use crate::common;
 use common::with_stdin;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

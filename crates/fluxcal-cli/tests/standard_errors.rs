@@ -1,7 +1,7 @@
 //! `fit --se`: which standard errors a calibration reports, through the
 //! binary, on the public QMC5883L log in `tests/data` (a time series).
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, ok};
 
 const QMC: &str = concat!(

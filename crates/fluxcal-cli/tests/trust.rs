@@ -5,7 +5,7 @@
 //! calibration files, checked writes to standard output, and inputs that
 //! would take unbounded memory.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir};
 use std::io::Write;
 use std::path::{Path, PathBuf};

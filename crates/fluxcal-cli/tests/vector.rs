@@ -2,7 +2,7 @@
 //! bx,by,bz --json` → `apply` (components in the reference frame) → `eval
 //! --ref-cols`, and the errors of the vector reference's flags.
 
-mod common;
+use crate::common;
 use common::{bin, fresh_dir, json, ok};
 
 fn simulate(d: &std::path::Path, extra: &[&str]) {

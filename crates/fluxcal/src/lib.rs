@@ -47,19 +47,15 @@
 // Loops over the three axes index several per-axis arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-/// Declares an item `pub` (and hidden from the documentation) with the
-/// `internals` feature, for the benches, fuzz targets and tests that reach
-/// it through [`internals`], and `pub(crate)` without it.
+/// Declares an item `pub` but hidden from the documentation, for the
+/// benches, fuzz targets and tests that reach it through [`internals`]
+/// (always compiled, so that the tests link the one library the release
+/// build made instead of a second one with a feature).
 macro_rules! internal {
     ($(#[$meta:meta])* pub $($rest:tt)*) => {
-        #[cfg(feature = "internals")]
         $(#[$meta])*
         #[doc(hidden)]
         pub $($rest)*
-        #[cfg(not(feature = "internals"))]
-        $(#[$meta])*
-        #[allow(dead_code, unused_imports)]
-        pub(crate) $($rest)*
     };
 }
 pub(crate) use internal;
@@ -91,9 +87,8 @@ pub mod samples;
 pub mod sim;
 pub mod solve;
 
-/// Internals for the benches, fuzz targets and tests (feature
-/// `internals`): not part of the library's interface, and may change.
-#[cfg(feature = "internals")]
+/// Internals for the benches, fuzz targets and tests: not part of the
+/// library's interface (hidden from its documentation), and may change.
 #[doc(hidden)]
 pub mod internals {
     pub use crate::calibrate::fit::covariates::fit_covariates;

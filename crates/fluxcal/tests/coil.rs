@@ -1,14 +1,11 @@
-//! Coil-facility data (DESIGN.md §6): a field stepped through directions and
+//! Coil-facility data (docs/architecture.md §6): a field stepped through directions and
 //! magnitudes. A thermal segment whose offsets drift makes the algebraic
 //! quadric of eq. 5 indefinite; every model must still fit, to the optimum
 //! an independent solver (the `levenberg-marquardt` crate) reaches from the
 //! same start. Clean coil runs must recover the sensor, and coverage must
 //! say what stepped runs cannot determine.
 
-mod common;
-#[macro_use]
-#[path = "common/oracle.rs"]
-mod oracle;
+use crate::common;
 
 use fluxcal::calibrate::coverage::{assess, Level};
 use fluxcal::calibrate::starts::StartKind;

@@ -1,11 +1,7 @@
 //! Covariate drifts: recovery of known temperature coefficients on
 //! simulated data, and the same optimum as an independent solver.
 
-mod common;
-
-#[macro_use]
-#[path = "common/oracle.rs"]
-mod oracle;
+use crate::common;
 
 use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy};
 use fluxcal::model::covariate::{params_at, Covariate, Outside};
@@ -151,7 +147,7 @@ fn covariates_that_cannot_determine_their_terms_are_refused() {
 }
 
 /// An independent model of the linear sensor with linear temperature drift
-/// of offsets and scale factors, written from DESIGN.md §2 and §6, for the
+/// of offsets and scale factors, written from docs/architecture.md §2 and §6, for the
 /// `levenberg-marquardt` crate with a finite-difference Jacobian.
 struct Oracle<'a> {
     m: &'a [[f64; 3]],

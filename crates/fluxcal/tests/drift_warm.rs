@@ -4,7 +4,7 @@
 //! the all-sample static fit (`fit` then `fit_drift`, the path without a
 //! warm start), and recovers the drift the sensor was built with.
 
-mod common;
+use crate::common;
 
 use fluxcal::calibrate::fit::{CovariateInput, FitReport, WARM_START_ABOVE, WARM_START_SAMPLES};
 use fluxcal::internals::{fit_covariates, fit_drift, fit_weighted};

@@ -2,10 +2,7 @@
 //! was built with, and reaches the same optimum as an independent solver
 //! (the `levenberg-marquardt` crate, a MINPACK port).
 
-mod common;
-#[macro_use]
-#[path = "common/oracle.rs"]
-mod oracle;
+use crate::common;
 
 use common::{linear_sensor, mems_sensor, poly3_sensor, rotation};
 

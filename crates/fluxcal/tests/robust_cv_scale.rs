@@ -3,11 +3,11 @@
 //! (every subset and fold fitted from scratch on a copy), and both work
 //! with covariates.
 
+use crate::common;
 use fluxcal::calibrate::crossval::{cross_validate, static_score, CvOptions, Split};
 use fluxcal::calibrate::fit::{FitOptions, FitReport, WARM_START_ABOVE};
 use fluxcal::calibrate::robust::{fit_robust, RobustOptions};
 use fluxcal::internals::fit_weighted;
-mod common;
 
 use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy};
 use fluxcal::model::covariate::Covariate;

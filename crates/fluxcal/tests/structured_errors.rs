@@ -1,9 +1,9 @@
 //! The library's errors carry fields a program can act on, and name API
 //! fields, never command-line flags (those belong to the CLI).
 
-use fluxcal::calibrate::robust::RobustOptions;
-mod common;
+use crate::common;
 use common::linear_sensor;
+use fluxcal::calibrate::robust::RobustOptions;
 use fluxcal::sim::simulate::{rng, synthesize};
 use fluxcal::{calibrate, CalibrateOptions, Error, ModelChoice, ModelSpec};
 

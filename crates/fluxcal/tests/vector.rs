@@ -1,13 +1,10 @@
-//! Vector reference (issue 14 item 2, DESIGN.md §6): on simulated coil runs
+//! Vector reference (issue 14 item 2, docs/architecture.md §6): on simulated coil runs
 //! (`record_coil`) the fit of `Σ|R B(m_k) - B_ref,k|²` recovers the sensor
 //! and the reference's misalignment, reaches the optimum of an independent
 //! solver (the `levenberg-marquardt` crate) from the same start, and with a
 //! thermal segment fits the offsets' temperature drift.
 
-mod common;
-#[macro_use]
-#[path = "common/oracle.rs"]
-mod oracle;
+use crate::common;
 
 use fluxcal::calibrate::select::CvPolicy;
 use fluxcal::calibrate::vector::{vector_start, VectorReference};

@@ -1,6 +1,6 @@
 //! Data shared by the benchmarks: a simulated poly3 sensor
 //! (`simulate::benchmark_sensor`: paper Table I with the angles in degrees
-//! and kz1 = 1.5e-8, DESIGN.md §5) in random orientations, constant
+//! and kz1 = 1.5e-8, docs/architecture.md §5) in random orientations, constant
 //! 49,000 nT reference, 1 nT noise.
 
 #![allow(dead_code)]

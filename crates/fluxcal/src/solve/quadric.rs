@@ -5,7 +5,7 @@
 //! (eq. 3), linear in the ten coefficients `P1..P10` of eq. 5. That 10-term
 //! solve is rank deficient when `F` is (nearly) constant — the paper's own
 //! setup: the quadric `Q(m) - F²` then vanishes on every sample, so any
-//! multiple of it can be added (DESIGN.md §2). So, in readings normalised by
+//! multiple of it can be added (docs/architecture.md §2). So, in readings normalised by
 //! their mean and spread:
 //!
 //! 1. fit `xᵀMx + nᵀx = 1` (the constant fixed; nine unknowns, well posed),
@@ -26,7 +26,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 /// Scale factors and angles (radians) of eq. 2 from `S = AᵀA`.
 ///
 /// `A` has the shape of eq. 2 with positive diagonal; it is the Cholesky
-/// factor of `S` taken in permuted order (DESIGN.md §2):
+/// factor of `S` taken in permuted order (docs/architecture.md §2):
 /// `a33 = √S33, a31 = S13/a33, a32 = S23/a33, a11 = √(S11 - a31²),
 /// a12 = (S12 - a31 a32)/a11, a22 = √(S22 - a12² - a32²)`, then
 /// `k1 = |(a11, a31)|, alpha = atan2(a31, a11), k2 = |(a12, a22, a32)|,
@@ -227,7 +227,7 @@ pub fn fit_ellipsoid(m: &[[f64; 3]], f: &[f64]) -> Result<(Ellipsoid, Params)> {
         let built = centre_and_matrix(&coef).and_then(|(xc, mm)| {
             let mut s = mm;
             if mean_scaled {
-                // Scale M so that mean (x-xc)ᵀM(x-xc) equals mean F² (DESIGN.md §2).
+                // Scale M so that mean (x-xc)ᵀM(x-xc) equals mean F² (docs/architecture.md §2).
                 let q: f64 = m
                     .iter()
                     .map(|x| {
@@ -377,7 +377,7 @@ impl Normalised {
     }
 
     /// `M` scaled so that the mean of `(x - x_c)ᵀM(x - x_c)` is the mean
-    /// `F'²` (DESIGN.md §2), or an error when that mean is not positive.
+    /// `F'²` (docs/architecture.md §2), or an error when that mean is not positive.
     fn mean_scaled(&self, xc: Vector3<f64>, mm: Matrix3<f64>) -> Result<Matrix3<f64>> {
         let q = self
             .x

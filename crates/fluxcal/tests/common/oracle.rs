@@ -1,7 +1,7 @@
 //! The independent solver the fit tests compare against: the
 //! `levenberg-marquardt` crate on a test's own residuals, with a
 //! central-difference Jacobian. Included by the library's tests that use
-//! it (`#[macro_use] #[path = "common/oracle.rs"] mod oracle;`), not by
+//! it (tests/main.rs declares it once, with `#[macro_use]`), not by
 //! `common/mod.rs`, which the CLI's tests share without these
 //! dev-dependencies.
 

@@ -196,7 +196,6 @@ impl ScalarProblem<'_> {
     }
 
     /// Residuals in input units at internal parameters `p` (`|B| - F`).
-    #[cfg_attr(not(feature = "internals"), allow(dead_code))]
     pub fn residuals(&self, p: &[f64]) -> Vec<f64> {
         let fs = self.model.basis.f_scale;
         let prep = self.model.prepare(p);

@@ -73,6 +73,7 @@ pub fn calibrate<'a>(
     options: &CalibrateOptions,
 ) -> Result<Calibration> {
     let samples = samples.into();
+    samples.check_covariates()?;
     let (m, f) = (samples.m, samples.f);
     let options = &Job::new(&samples, options)?;
     let mut cal = if options.reference.is_some() {
