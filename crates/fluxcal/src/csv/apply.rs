@@ -611,8 +611,10 @@ fn apply_drift(
     output: &Path,
     options: &ApplyOptions,
 ) -> Result<(ApplySummary, Vec<u64>)> {
-    use crate::model::covariate::{params_at, Outside};
+    use crate::model::covariate::Outside;
     check_digits(options.digits)?;
+    let corrector =
+        crate::model::corrector::Corrector::new(params, covariates, outside, options.rotation);
     let counter = options
         .extrapolation
         .as_ref()
@@ -637,7 +639,7 @@ fn apply_drift(
         let mut row = csv::ByteRecord::new();
         let mut buf = ryu::Buffer::new();
         let mut scratch = Vec::new();
-        let mut u = vec![0.0; covariates.len()];
+        let mut values = vec![0.0; covariates.len()];
         while reader.next_record(&mut rec)? {
             let line = record_line(&rec);
             let field = |k: usize, name: &str| -> std::result::Result<f64, (String, String)> {
@@ -656,8 +658,7 @@ fn apply_drift(
                 }
                 for (c, cov) in covariates.iter().enumerate() {
                     let v = field(cidx[c], &columns[c])?;
-                    let (uc, off) = cov.offset_of(v, outside);
-                    if off {
+                    if cov.offset_of(v, outside).1 {
                         if outside == Outside::Error {
                             return Err((
                                 columns[c].clone(),
@@ -669,7 +670,7 @@ fn apply_drift(
                         }
                         counts[c] += 1;
                     }
-                    u[c] = uc;
+                    values[c] = v;
                 }
                 Ok(m)
             })();
@@ -686,11 +687,7 @@ fn apply_drift(
                     continue;
                 }
             };
-            let b = params_at(params, covariates, &u).apply(m);
-            let b = match &options.rotation {
-                Some(r) => crate::model::alignment::rotate(r, b),
-                None => b,
-            };
+            let b = corrector.apply(&values, m);
             let mag = crate::model::norm(b);
             if !mag.is_finite() {
                 if !options.skip_bad {

@@ -32,7 +32,8 @@ use crate::calibrate::coverage::{self, Coverage};
 use crate::calibrate::select::covariate_column;
 use crate::error::Result;
 use crate::format::CalibrationFile;
-use crate::model::covariate::{params_at, rms_after_drift, Covariate, Outside, OutsideCounts};
+use crate::model::corrector::Corrector;
+use crate::model::covariate::{rms_after_drift, Covariate, Outside, OutsideCounts};
 use crate::model::metrics;
 use crate::model::norm;
 use crate::report::plot::{
@@ -212,20 +213,13 @@ pub fn build(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
         .map(|c| covariate_column(&inp.samples, c.kind).map(|col| col.values.as_slice()))
         .collect::<Result<_>>()?;
     // The calibration at sample k's covariate values.
-    let params_of = |k: usize| {
-        let u: Vec<f64> = covs
-            .iter()
-            .zip(&cov_values)
-            .map(|(c, v)| c.offset_of(v[k], inp.outside).0)
-            .collect();
-        params_at(&cal.params, covs, &u)
-    };
+    let corrector = Corrector::new(&cal.params, covs, inp.outside, None);
     // |B| - F of sample k: with the drifts at its covariate values.
     let after_at = |k: usize| -> f64 {
         if covs.is_empty() {
             ap.magnitude(m[k]) - f[k]
         } else {
-            params_of(k).applier().magnitude(m[k]) - f[k]
+            corrector.magnitude_at(&cov_values, k, m[k]) - f[k]
         }
     };
     // The RMS figures stream over all samples; the plots use the thinned
@@ -491,14 +485,9 @@ pub fn build(cal: &CalibrationFile, inp: &ReportInput) -> Result<Report> {
     let vector = inp.samples.reference.map(|r| {
         let b = &r.values;
         let (rms_before, components_before) = metrics::vector_rms(m, b, |_, x| x);
-        let (rms_after, components_after) = if covs.is_empty() {
-            let ap = cal.params.applier().rotated(rotation);
-            metrics::vector_rms(m, b, |_, x| ap.apply(x))
-        } else {
-            metrics::vector_rms(m, b, |k, x| {
-                params_of(k).applier().rotated(rotation).apply(x)
-            })
-        };
+        let turned = Corrector::new(&cal.params, covs, inp.outside, rotation);
+        let (rms_after, components_after) =
+            metrics::vector_rms(m, b, |k, x| turned.apply_at(&cov_values, k, x));
         VectorFigures {
             rms_before,
             components_before,
