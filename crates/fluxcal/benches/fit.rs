@@ -36,7 +36,7 @@ fn fit_vs_n(c: &mut Criterion) {
         }
         // The continuation on all samples, as before the warm start (the
         // same below WARM_START_ABOVE samples).
-        if n > fluxcal::calibrate::fit::WARM_START_ABOVE && n <= 1_000_000 {
+        if n > fluxcal::internals::WARM_START_ABOVE && n <= 1_000_000 {
             let options = FitOptions {
                 warm_start: false,
                 ..FitOptions::new(ModelSpec::poly(3).unwrap())

@@ -85,7 +85,7 @@ pub mod solve;
 pub mod internals {
     pub use crate::calibrate::fit::covariates::fit_covariates;
     pub use crate::calibrate::fit::drift::fit_drift;
-    pub use crate::calibrate::fit::options::Data;
+    pub use crate::calibrate::fit::options::{Data, WARM_START_ABOVE, WARM_START_SAMPLES};
     pub use crate::calibrate::fit::scalar::fit_weighted;
     pub use crate::calibrate::fit::starts::basis_from_start;
     pub use crate::calibrate::problem::drift::DriftProblem;

@@ -234,7 +234,7 @@ fn a_large_drifting_run_fits_through_the_warm_start() {
         .flat_map(|j| m0.iter().map(move |v| v.map(|x| x + 0.01 * j as f64)))
         .collect();
     let f: Vec<f64> = (0..reps).flat_map(|_| f0.iter().copied()).collect();
-    assert!(m.len() > fluxcal::calibrate::fit::WARM_START_ABOVE);
+    assert!(m.len() > fluxcal::internals::WARM_START_ABOVE);
     let cal = calibrate(
         &Samples::new(m.clone(), f.clone()),
         &CalibrateOptions::new("poly3".parse().unwrap()),

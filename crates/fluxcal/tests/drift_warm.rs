@@ -6,8 +6,9 @@
 
 mod common;
 
-use fluxcal::calibrate::fit::{CovariateInput, FitReport, WARM_START_ABOVE, WARM_START_SAMPLES};
+use fluxcal::calibrate::fit::{CovariateInput, FitReport};
 use fluxcal::internals::{fit_covariates, fit_drift, fit_weighted};
+use fluxcal::internals::{WARM_START_ABOVE, WARM_START_SAMPLES};
 use fluxcal::model::covariate::{Covariate, CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::sim::simulate::{benchmark_sensor, rng};
 use fluxcal::{FitOptions, ModelSpec, Params};

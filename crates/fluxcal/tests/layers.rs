@@ -3,7 +3,8 @@
 //! test reads the sources and fails on any `crate::<module>` path that
 //! points up, and on a top-level module that is not in the table (so that a
 //! new module is placed in a layer deliberately). Unit tests (`#[cfg(test)]`
-//! modules) may use the simulator above them and are not checked.
+//! modules and `tests.rs` files) may use the simulator above them and are
+//! not checked.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -40,9 +41,10 @@ fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// The text of a source file without its `#[cfg(test)]` modules (they
-/// start at a `#[cfg(test)]` line at the start of a line and run to the end
-/// of the file in this code base) and without comments.
+/// The text of a source file without its `#[cfg(test)]` modules (an
+/// inline one starts at a `#[cfg(test)]` line at the start of a line and
+/// runs to the end of the file in this code base; `#[cfg(test)] mod
+/// tests;` declares one in its own file) and without comments.
 fn production_code(text: &str) -> String {
     let mut code = String::new();
     let mut lines = text.lines().peekable();
@@ -50,6 +52,12 @@ fn production_code(text: &str) -> String {
         let t = line.trim_start();
         if line.starts_with("#[cfg(test)]") {
             let next = lines.peek().map(|l| l.trim_start()).unwrap_or("");
+            // `#[cfg(test)] mod tests;` declares a test file: skip the
+            // declaration, not the rest of this file.
+            if next.contains("mod ") && next.trim_end().ends_with(';') {
+                lines.next();
+                continue;
+            }
             if next.contains("mod ") {
                 break;
             }
@@ -116,7 +124,8 @@ fn modules_use_only_their_own_layer_and_those_below() {
             .as_os_str()
             .to_string_lossy();
         let module = first.trim_end_matches(".rs").to_string();
-        if module == "lib" {
+        // `tests.rs` files are `#[cfg(test)]` modules, like inline ones.
+        if module == "lib" || file.file_name().is_some_and(|n| n == "tests.rs") {
             continue;
         }
         let Some(own) = layer_of(&module) else {
@@ -481,6 +490,12 @@ fn the_file_checker_finds_cycles_through_any_path_form() {
         "fn f() { super::x::g(); }\n",
     );
     assert_eq!(file_cycles(&bad), ["a::x -> a::y -> a::z -> a::x"]);
+    // Code after a test module's declaration is checked.
+    let declared = vec![
+        file("a", "#[cfg(test)]\nmod tests;\nuse crate::a::x::X;\n"),
+        file("a::x", "use crate::a::Y;\n"),
+    ];
+    assert_eq!(file_cycles(&declared), ["a -> a::x -> a"]);
     // A child through its parent's re-export: x -> a (facade) -> x.
     let facade = tree("use crate::a::X;\n", "", "");
     assert_eq!(file_cycles(&facade), ["a -> a::x -> a"]);

@@ -4,9 +4,10 @@
 //! with covariates.
 
 use fluxcal::calibrate::crossval::{cross_validate, static_score, CvOptions, Split};
-use fluxcal::calibrate::fit::{FitOptions, FitReport, WARM_START_ABOVE};
+use fluxcal::calibrate::fit::{FitOptions, FitReport};
 use fluxcal::calibrate::robust::{fit_robust, RobustOptions};
 use fluxcal::internals::fit_weighted;
+use fluxcal::internals::WARM_START_ABOVE;
 mod common;
 
 use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy};

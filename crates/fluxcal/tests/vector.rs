@@ -10,11 +10,12 @@ mod common;
 mod oracle;
 
 use fluxcal::calibrate::select::CvPolicy;
-use fluxcal::calibrate::vector::{vector_start, VectorReference};
+use fluxcal::calibrate::vector::vector_start;
 use fluxcal::model::alignment::rotation;
 use fluxcal::model::covariate::{CovariateKind, CovariateSpec, DriftTerms};
 use fluxcal::samples::Column;
 use fluxcal::sim::simulate::{mag3300_params, record_coil, CoilOptions, CoilRecording, Thermal};
+use fluxcal::VectorReference;
 use fluxcal::{calibrate, CalibrateOptions, Calibration, ModelChoice, ModelSpec, Params, Samples};
 use levenberg_marquardt::LevenbergMarquardt;
 use nalgebra::DVector;

@@ -52,7 +52,7 @@ use nalgebra::{DMatrix, Matrix3, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
 /// Most samples [`assess`] measures; above, a [`subsample`] of this many.
-pub const ASSESS_MAX: usize = 10_000;
+pub(crate) const ASSESS_MAX: usize = 10_000;
 
 /// Equal-area bands in `u_z`.
 pub const BANDS: usize = 4;
@@ -418,7 +418,7 @@ fn stepped_findings(
 /// Measures the coverage of readings `m` (input units) with reference `f`
 /// for model `spec`. Never fails: what cannot be computed is a finding.
 ///
-/// Above [`ASSESS_MAX`] samples the measures are taken on one sample in
+/// Above `ASSESS_MAX` samples the measures are taken on one sample in
 /// each run of k = ⌈N / ASSESS_MAX⌉ ([`subsample`], so the whole recording
 /// is spanned): the spread of
 /// directions and the scaled condition number do not need a million samples,

@@ -15,7 +15,7 @@
 //! every held-out sample into the training set and the CV RMS comes out
 //! barely above the in-sample one. [`Split::Blocks`] holds out contiguous
 //! blocks of the file instead, which asks the calibration to predict times
-//! it did not see: the rows are cut into [`BLOCKS_PER_FOLD`]` · k` blocks
+//! it did not see: the rows are cut into `BLOCKS_PER_FOLD`` · k` blocks
 //! and block b goes to fold `b mod k`, so each fold's held-out rows come
 //! from two separate stretches of the log. With one block a fold, a slow
 //! rotation's fold is one whole region of orientations that training never
@@ -28,7 +28,7 @@
 //! ([`neighbour_correlation`] above [`TIME_SERIES_CORRELATION`]), a shuffle
 //! otherwise (e.g. one averaged reading per turntable position).
 
-pub use crate::calibrate::uncertainty::method::TIME_SERIES_CORRELATION;
+pub use crate::calibrate::uncertainty::method::{neighbour_correlation, TIME_SERIES_CORRELATION};
 use crate::error::{Error, Result};
 use crate::model::Params;
 use rand::seq::SliceRandom;
@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 pub const DEFAULT_FOLDS: usize = 5;
 
 /// Contiguous blocks of rows in each fold of [`Split::Blocks`].
-pub const BLOCKS_PER_FOLD: usize = 2;
+pub(crate) const BLOCKS_PER_FOLD: usize = 2;
 
 /// How samples are dealt into folds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -62,37 +62,6 @@ impl Split {
     fn legacy() -> Split {
         Split::Shuffled
     }
-}
-
-/// Lag-1 correlation of the readings, from the von Neumann ratio:
-/// `ρ₁ = 1 - mean|m_{k+1} - m_k|² / (2 mean|m_k - m̄|²)`. Near 1 when each
-/// sample is close to the one before (a log of a turning sensor), near 0
-/// for samples in independent orientations; NaN for fewer than 3 samples
-/// or readings that do not vary.
-pub fn neighbour_correlation(m: &[[f64; 3]]) -> f64 {
-    let n = m.len();
-    if n < 3 {
-        return f64::NAN;
-    }
-    let mut mean = [0.0; 3];
-    for v in m {
-        for i in 0..3 {
-            mean[i] += v[i];
-        }
-    }
-    mean = mean.map(|x| x / n as f64);
-    let spread: f64 = m
-        .iter()
-        .map(|v| (0..3).map(|i| (v[i] - mean[i]).powi(2)).sum::<f64>())
-        .sum();
-    let steps: f64 = m
-        .windows(2)
-        .map(|w| (0..3).map(|i| (w[1][i] - w[0][i]).powi(2)).sum::<f64>())
-        .sum();
-    if spread <= 0.0 {
-        return f64::NAN;
-    }
-    1.0 - (steps / (n - 1) as f64) / (2.0 * spread / n as f64)
 }
 
 /// The split `split` stands for on readings `m`, and the neighbour
@@ -211,7 +180,7 @@ fn fold_of_shuffled(n: usize, folds: usize, seed: u64) -> FoldIds {
 }
 
 /// Fold (0-based) of each of `n` samples in contiguous blocks: sample `i` is
-/// in block `b = ⌊i B k / n⌋` ([`BLOCKS_PER_FOLD`] `B`) and in fold `b mod k`,
+/// in block `b = ⌊i B k / n⌋` (`BLOCKS_PER_FOLD` `B`) and in fold `b mod k`,
 /// so block sizes differ by at most one.
 pub fn assign_blocks(n: usize, folds: usize) -> Vec<usize> {
     (0..n).map(|i| block_fold(i, n, folds)).collect()
@@ -414,7 +383,7 @@ pub struct CvSummary {
 
 /// Fits of more than this many samples refine a full fit per fold
 /// (see [`cross_validate`]); up to it each fold is fitted from scratch.
-pub use crate::calibrate::fit::options::WARM_START_ABOVE as FOLD_VIEW_ABOVE;
+pub(crate) use crate::calibrate::fit::options::WARM_START_ABOVE as FOLD_VIEW_ABOVE;
 
 /// The residual function a fold's fit hands to [`cross_validate`]:
 /// sample index to `|B(m_i)| - F_i`.

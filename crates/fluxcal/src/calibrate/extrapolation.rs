@@ -13,7 +13,7 @@
 //!
 //! [`assess`] evaluates `se` at the fit's own readings (the RMS of `se`
 //! "where the data are") and at the raw readings that would measure a field
-//! of the data's magnitude in each of [`SPHERE_DIRECTIONS`] directions
+//! of the data's magnitude in each of `SPHERE_DIRECTIONS` directions
 //! spread evenly over the sphere (on the ellipsoid of the readings, the
 //! algebraic fit of paper eq. 5 with a positive-definite constraint: a
 //! polynomial model's own inverse can run far off where no reading
@@ -37,15 +37,15 @@ use crate::solve::quadric::{fit_ellipsoid, fit_ellipsoid_pd};
 use serde::{Deserialize, Serialize};
 
 /// Directions on the sphere at which the predicted error is evaluated.
-pub const SPHERE_DIRECTIONS: usize = 1000;
+pub(crate) const SPHERE_DIRECTIONS: usize = 1000;
 
 /// At most this many of the fit's readings (an even stride) are used for
 /// the predicted error where the data are.
-pub const MAX_DATA_SAMPLES: usize = 1024;
+pub(crate) const MAX_DATA_SAMPLES: usize = 1024;
 
 /// At most this many readings (an even stride) give the cells and the
 /// range of magnitudes the fit saw.
-pub const MAX_DIRECTION_SAMPLES: usize = 8192;
+pub(crate) const MAX_DIRECTION_SAMPLES: usize = 8192;
 
 /// A ratio of the predicted error over the sphere to that at the data
 /// above this is a [`Level::Marginal`] finding: measured on 500 simulated
@@ -78,7 +78,7 @@ pub struct Extrapolation {
     /// RMS over the fit's readings of the predicted standard error of the
     /// calibrated magnitude, reference units.
     pub se_data: f64,
-    /// RMS of the same over [`SPHERE_DIRECTIONS`] directions at the
+    /// RMS of the same over `SPHERE_DIRECTIONS` directions at the
     /// magnitudes in `fields`, reference units.
     pub se_sphere: f64,
     /// `se_sphere / se_data`.
@@ -89,7 +89,7 @@ pub struct Extrapolation {
     /// Field magnitudes at which the sphere was evaluated, reference units.
     pub fields: Vec<f64>,
     /// Equal-area cells ([`cell_of`]) hit by the calibrated directions of
-    /// the fit's readings (at most [`MAX_DIRECTION_SAMPLES`]), ascending: `eval` warns about readings outside.
+    /// the fit's readings (at most `MAX_DIRECTION_SAMPLES`), ascending: `eval` warns about readings outside.
     pub cells_seen: Vec<usize>,
     /// Smallest and largest calibrated magnitude of the fit's readings,
     /// reference units.
@@ -218,7 +218,7 @@ pub fn assess(report: &FitReport, m: &[[f64; 3]], f: &[f64]) -> Option<Extrapola
 
 /// The magnitudes at which the sphere is evaluated: the median of a
 /// constant reference, else its minimum, quartiles, median and maximum
-/// (of an even stride of at most [`MAX_DIRECTION_SAMPLES`] values).
+/// (of an even stride of at most `MAX_DIRECTION_SAMPLES` values).
 fn sphere_fields(f: &[f64]) -> Option<Vec<f64>> {
     // Quantiles of at most MAX_DIRECTION_SAMPLES values: sorting 10^7 would
     // cost more than the rest of the assessment.

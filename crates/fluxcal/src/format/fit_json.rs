@@ -4,7 +4,7 @@
 
 use crate::calibrate::robust::{Flagged, RobustSummary};
 use crate::calibrate::select::Calibration;
-use crate::format::CalibrationFile;
+use crate::format::file::CalibrationFile;
 use serde_json::{json, Value};
 use std::io::{self, Write};
 

@@ -196,7 +196,7 @@ pub(crate) fn warm_drift(
 
 /// The all-sample stage of [`fit`]: chord steps with the `JᵀJ`
 /// of `ne0` (at `p0`), each verified by a gradient pass, until the
-/// remaining step is below [`DRIFT_SE_TOL`] standard errors (and
+/// remaining step is below `DRIFT_SE_TOL` standard errors (and
 /// `options.lm.se_tol`), or predicted below [`CHORD_PREDICTED`] times
 /// that after a step (the last step, unverified); LM from the current point when a step does not
 /// lower the cost or the steps do not converge. With `fuse`, the first
@@ -369,7 +369,7 @@ pub(crate) fn chord_end(
 pub(crate) const CHORD_FUSED_SE: f64 = 0.5;
 
 /// A chord step of [`chord_stage`] after which the remaining step is
-/// predicted below this multiple of the tolerance ([`DRIFT_SE_TOL`]: 2e-4
+/// predicted below this multiple of the tolerance (`DRIFT_SE_TOL`: 2e-4
 /// standard errors) ends the stage without a further gradient pass. The
 /// stage then stops within about 2e-4 standard errors of the optimum
 /// where a confirmed stop would be within 1e-4: far below the 1e-3

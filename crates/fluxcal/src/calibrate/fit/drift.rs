@@ -405,7 +405,7 @@ pub(crate) fn drift_model(
 /// (or predicted below twice that after a step, without the gradient pass
 /// that would confirm it); tighter than [`WARM_SE_TOL`]: its steps after
 /// the first cost a gradient pass, about half a normal-equations pass.
-pub const DRIFT_SE_TOL: f64 = 1e-4;
+pub(crate) const DRIFT_SE_TOL: f64 = 1e-4;
 
 /// Most chord steps of the all-sample drift stage of [`fit`]
 /// before it hands over to LM.

@@ -8,7 +8,7 @@
 //! polynomial orders start from the next lower order's optimum with the new
 //! coefficients at zero (continuation), so the in-sample RMS can only fall
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
-//! lower the cost. Above [`WARM_START_ABOVE`] samples the continuation runs
+//! lower the cost. Above `WARM_START_ABOVE` samples the continuation runs
 //! on a subsample and usually only the requested model is refined on all
 //! samples (see [`fit`]): the result then fits all samples
 //! better than the subsample's order-0 model (`linear`, or `diag` for
@@ -31,21 +31,19 @@ use crate::calibrate::fit::scalar::fit_weighted_with_progress;
 use crate::error::{Error, Result};
 use crate::model::covariate::{CovariateKind, CovariateSpec};
 use crate::samples::SampleView;
-pub use drift::DRIFT_SE_TOL;
 pub use options::{
     CovariateInput, DirectionSpread, DriftFit, FitOptions, FitProgress, FitReport, Stage,
-    COLLAPSE_SAMPLES, MAX_DRIFT_INFLATION, MIN_TEMPERATURE_SPAN, WARM_START_ABOVE,
-    WARM_START_SAMPLES,
+    MAX_DRIFT_INFLATION, MIN_TEMPERATURE_SPAN,
 };
 
 /// Fits a calibration to readings `m` (input units) and reference magnitudes
 /// `f` (reference units). This is the bare fit; [`crate::calibrate()`] adds
 /// the coverage checks, cross-validation and model choice a program needs.
 ///
-/// Up to [`WARM_START_ABOVE`] samples the fit is the continuation of the
+/// Up to `WARM_START_ABOVE` samples the fit is the continuation of the
 /// module documentation on all samples. Above, the ellipsoid and the whole
 /// continuation run first on one sample in each run of `s = ⌈N / 10 000⌉`
-/// (a [`subsample`] of about [`WARM_START_SAMPLES`]), and one LM stage runs on all N
+/// (a [`subsample`] of about `WARM_START_SAMPLES`), and one LM stage runs on all N
 /// samples: the requested model from the subsample's optimum, when that
 /// fits all samples better than the subsample's optimum of the order-0
 /// model of the structure (e.g. `linear`; one cost pass tells). LM only
@@ -80,10 +78,10 @@ pub use options::{
 /// to `(m, f, weights)`: the result of [`fit`] after
 /// [`fit`], with the same checks and refusals.
 ///
-/// Up to [`WARM_START_ABOVE`] samples (or without `options.warm_start`)
+/// Up to `WARM_START_ABOVE` samples (or without `options.warm_start`)
 /// it is exactly that. Above, as the static fit
 /// ([`fit`]), the ellipsoid and the static
-/// continuation run on a [`subsample`] of about [`WARM_START_SAMPLES`],
+/// continuation run on a [`subsample`] of about `WARM_START_SAMPLES`,
 /// and so does the drift stage, from the static optimum with the drift
 /// coefficients at 0 (the covariates scaled as on all samples). One
 /// normal-equations pass on all samples at the subsample's drift optimum
@@ -91,7 +89,7 @@ pub use options::{
 /// then chord steps `δ = -(JᵀJ)⁻¹ Jᵀr`, each verified by a gradient pass
 /// (`DriftProblem::gradient`: `Jᵀr` and `Σr²` without `JᵀJ`) and
 /// accepted only when it lowers the cost, until the remaining step is
-/// below [`DRIFT_SE_TOL`] standard errors, or predicted from the last two
+/// below `DRIFT_SE_TOL` standard errors, or predicted from the last two
 /// decrements below twice that after a step (which then ends the stage
 /// without its gradient pass). `JᵀJ` changes by a relative
 /// ~1e-4 over such a distance, so each chord step gains about four digits

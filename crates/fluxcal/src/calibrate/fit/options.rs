@@ -17,7 +17,7 @@ pub struct FitOptions {
     pub model: ModelSpec,
     /// Levenberg–Marquardt options.
     pub lm: LmOptions,
-    /// Above [`WARM_START_ABOVE`] samples, start from a fit on a
+    /// Above `WARM_START_ABOVE` samples, start from a fit on a
     /// subsample (see [`fit`]); `false` runs the whole continuation on all
     /// samples whatever their number.
     pub warm_start: bool,
@@ -121,7 +121,7 @@ pub struct FitReport {
     /// The internal parameters at the optimum (in `basis`).
     pub internal: Vec<f64>,
     /// Spread of the field directions before and after calibration,
-    /// measured on a [`subsample`] of at most [`COLLAPSE_SAMPLES`].
+    /// measured on a [`subsample`] of at most `COLLAPSE_SAMPLES`.
     pub directions: DirectionSpread,
     /// The covariate drifts of a fit with covariates ([`fit`]):
     /// then `params` are the static parameters at the covariates'
@@ -287,18 +287,22 @@ pub struct FitProgress {
 
 /// Samples on which [`FitReport::directions`] is measured, at most (every
 /// k-th sample above).
-pub const COLLAPSE_SAMPLES: usize = 20_000;
+pub(crate) const COLLAPSE_SAMPLES: usize = 20_000;
 
+crate::internal! {
 /// Fits above this many samples start from a warm start on a subsample
-/// of about [`WARM_START_SAMPLES`] (see [`fit`]).
+/// of about `WARM_START_SAMPLES` (see [`fit`]).
 pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
+}
 
+crate::internal! {
 /// Size of the subsample of a warm start. Its optimum lies within about
 /// one of its own standard errors of the all-sample optimum (relative
 /// excess cost on all samples ≈ P / 10 000 ≤ 2e-3), where the quadratic
 /// model of the cost holds and one Gauss–Newton step reaches the optimum;
 /// and the whole continuation on it costs about one pass over 10^5 samples.
 pub const WARM_START_SAMPLES: usize = 10_000;
+}
 
 crate::internal! {
 /// Readings, references and optional weights of a fit.

@@ -14,7 +14,7 @@
 //! - [`StartKind::UnitAxes`]: unit axes about the mean reading with the mean
 //!   scale ([`quadric::unit_axes`]),
 //!
-//! runs a short LM ([`SHORT_LM_ITERATIONS`]) of the order-0 model from each,
+//! runs a short LM (`SHORT_LM_ITERATIONS`) of the order-0 model from each,
 //! and keeps the one with the lowest scalar cost. Refusing the data is left
 //! to their own measures (coverage, conditioning, collapse); a start fails
 //! only when none of them exists (readings without spread), or when the
@@ -60,7 +60,7 @@ pub fn basis_from_start(m: &[[f64; 3]], f: &[f64], start: &Params) -> Basis {
 /// for any of them to reach the basin of its optimum (the continuation
 /// then finishes the job from the winner), few enough that three of them
 /// cost little beside the fit.
-pub const SHORT_LM_ITERATIONS: usize = 30;
+pub(crate) const SHORT_LM_ITERATIONS: usize = 30;
 
 /// Which start a fit began from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -18,7 +18,7 @@
 //! Either way the samples that were down-weighted or rejected are listed
 //! (index, residual, weight) so that the user can look at them.
 //!
-//! **At scale** (above [`WARM_START_ABOVE`] samples, or with covariates)
+//! **At scale** (above `WARM_START_ABOVE` samples, or with covariates)
 //! no subset is copied and no reweighted fit starts from scratch: the
 //! weights live in one vector over the sample table (0 for a rejected
 //! sample, or for a row a cross-validation fold leaves out) and each

@@ -221,7 +221,7 @@ fn calibrate_vector(m: &[[f64; 3]], f: &[f64], options: &Job<'_>) -> Result<Cali
 /// them, then the static model and its drift terms are fitted by
 /// [`crate::calibrate::fit::covariates::fit_covariates`] (the static fit, then the
 /// drift stage; warm-started together above
-/// [`crate::calibrate::fit::options::WARM_START_ABOVE`] samples), which refuses
+/// `crate::calibrate::fit::options::WARM_START_ABOVE` samples), which refuses
 /// covariates that cannot determine them unless `force`.
 ///
 /// Robust fitting reweights (and rejects) with the drift applied: each

@@ -3,6 +3,7 @@
 
 use crate::calibrate::problem::lanes::by_param_count;
 use crate::calibrate::problem::scores::{ScoreBlocks, Scores};
+use crate::calibrate::uncertainty::method::RHO_PAIRS;
 use crate::calibrate::uncertainty::method::{hac_runs, ANDREWS_BARTLETT, SPARSE_RUN};
 use crate::model::MAX_PARAMS;
 use crate::numeric::accumulate::{
@@ -12,18 +13,11 @@ use crate::numeric::accumulate::{
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
-/// Most neighbour pairs the lag-1 residual correlation
-/// ([`SeSummary::residual_correlation`]) sums: above, a
-/// [`subsample_indices`] of this many pairs spread over the data (the ratio
-/// is then known to about `1/√RHO_PAIRS` = 0.006, far below what changes
-/// the bandwidth noticeably), so that the figure costs no full pass.
-pub const RHO_PAIRS: usize = 1 << 15;
-
 /// Lag-1 correlation `Σ u_k·u_{k+1} / Σ |u_k|²` of the residuals `u = √w r`
 /// at `p` (for a vector reference `u_k` is the 3-vector `ρ_k`, so the
 /// correlation is pooled over its components): over all pairs, streamed
 /// over chunks (each chunk also evaluates the sample after its end, so the
-/// pairs across chunk boundaries are counted), up to [`RHO_PAIRS`] pairs;
+/// pairs across chunk boundaries are counted), up to `RHO_PAIRS` pairs;
 /// over that many spread over the data above.
 pub(crate) fn residual_correlation(problem: &dyn Scores, p: &[f64]) -> f64 {
     let n = problem.samples();

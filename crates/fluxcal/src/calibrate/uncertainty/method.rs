@@ -2,13 +2,11 @@
 //! whether the data are a time series, and the blocks of the HAC pass and
 //! of the jackknife.
 
-use crate::calibrate::crossval::{resolve_split, Split};
-use crate::calibrate::uncertainty::hac::RHO_PAIRS;
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 
 /// Lag-1 correlation of the readings ([`neighbour_correlation`]) above
-/// which [`Split::Auto`] treats the samples as a time series. A log sampled
+/// which [`Split::Auto`](crate::calibrate::crossval::Split::Auto) treats the samples as a time series. A log sampled
 /// while the sensor turns is near 1 (0.9967 for 2000 samples of simulated
 /// continuous rotation, 0.9999 for the GyroLib IMU log); the paper's 36
 /// turntable positions in 60° steps give 0.60, independent samples 0.
@@ -17,12 +15,12 @@ pub const TIME_SERIES_CORRELATION: f64 = 0.9;
 /// Number of contiguous blocks of [`SeMethod::Jackknife`] (at least; a
 /// model with P parameters gets P + 2, so that the covariance has full
 /// rank).
-pub const JACKKNIFE_BLOCKS: usize = 20;
+pub(crate) const JACKKNIFE_BLOCKS: usize = 20;
 
 /// Below this many jackknife blocks (short time series: fewer than
 /// `2 (P + 1)` samples per block otherwise) [`SeMethod::Auto`] reports the
 /// HAC sandwich instead of the jackknife.
-pub const MIN_AUTO_BLOCKS: usize = 8;
+pub(crate) const MIN_AUTO_BLOCKS: usize = 8;
 
 /// Andrews' (1991) constant of the Bartlett kernel's plug-in bandwidth.
 pub(crate) const ANDREWS_BARTLETT: f64 = 1.1447;
@@ -40,7 +38,7 @@ pub enum SeMethod {
     Iid,
     /// The Newey–West sandwich with Andrews' bandwidth.
     Hac,
-    /// The delete-one-block jackknife over [`JACKKNIFE_BLOCKS`] blocks.
+    /// The delete-one-block jackknife over `JACKKNIFE_BLOCKS` blocks.
     Jackknife,
 }
 
@@ -103,7 +101,7 @@ pub struct SeSummary {
 }
 
 /// Samples per block of the HAC pass for `n` samples: `⌈n/HAC_WINDOWS⌉`,
-/// so that at most [`HAC_WINDOWS`] blocks are summed (1 up to 2^16
+/// so that at most `HAC_WINDOWS` blocks are summed (1 up to 2^16
 /// samples: every window of the definition).
 pub(crate) fn hac_block(n: usize) -> usize {
     n.div_ceil(HAC_WINDOWS).max(1)
@@ -113,7 +111,7 @@ pub(crate) fn hac_block(n: usize) -> usize {
 /// `⌈N/HAC_WINDOWS⌉` samples): `2^16` batch sums leave a relative sampling error of about `√(2/2^16)`
 /// = 0.6 % in a variance (0.3 % in a standard error); see the module
 /// documentation.
-pub const HAC_WINDOWS: usize = 1 << 16;
+pub(crate) const HAC_WINDOWS: usize = 1 << 16;
 
 /// Samples per block the HAC pass evaluates first on a long log (blocks of
 /// at least twice as many): all of them only when Andrews' bandwidth is
@@ -145,7 +143,7 @@ pub(crate) fn jackknife_bounds(n: usize, np: usize) -> Vec<(usize, usize)> {
 }
 
 /// Blocks of the jackknife for `n` samples and `np` parameters:
-/// [`JACKKNIFE_BLOCKS`] or `np + 2` if more, fewer when needed for every
+/// `JACKKNIFE_BLOCKS` or `np + 2` if more, fewer when needed for every
 /// block to hold at least `2(np + 1)` samples, at least 2.
 pub(crate) fn jackknife_blocks(n: usize, np: usize) -> usize {
     JACKKNIFE_BLOCKS.max(np + 2).min(n / (2 * (np + 1))).max(2)
@@ -155,7 +153,7 @@ pub(crate) fn jackknife_blocks(n: usize, np: usize) -> usize {
 /// split's test on the readings, or a time covariate.
 ///
 /// Above `2 RHO_PAIRS` samples the readings' lag-1 correlation is measured on
-/// [`RHO_PAIRS`] neighbour pairs spread evenly over the log (the whole-log
+/// `RHO_PAIRS` neighbour pairs spread evenly over the log (the whole-log
 /// passes were 4 % of a plain 10^6-sample fit, serial): the decision is
 /// against [`crate::calibrate::uncertainty::method::TIME_SERIES_CORRELATION`] = 0.9,
 /// far from both the 0.6 of independent orientations and the 0.99+ of logs.
@@ -164,7 +162,7 @@ pub fn is_time_series(m: &[[f64; 3]], has_time_column: bool) -> bool {
         return true;
     }
     if m.len() <= 2 * RHO_PAIRS {
-        return resolve_split(Split::Auto, m).0 == Split::Blocks;
+        return neighbour_correlation(m) > TIME_SERIES_CORRELATION;
     }
     let stride = (m.len() - 1) / RHO_PAIRS;
     let pairs = || (0..RHO_PAIRS).map(|j| (m[j * stride], m[j * stride + 1]));
@@ -200,4 +198,42 @@ pub(crate) fn resolve(method: SeMethod, time_series: bool, n: usize, np: usize) 
         SeMethod::Auto => SeMethod::Iid,
         m => m,
     }
+}
+
+/// Most neighbour pairs the lag-1 residual correlation
+/// ([`SeSummary::residual_correlation`]) sums: above, a
+/// [`subsample_indices`] of this many pairs spread over the data (the ratio
+/// is then known to about `1/√RHO_PAIRS` = 0.006, far below what changes
+/// the bandwidth noticeably), so that the figure costs no full pass.
+pub(crate) const RHO_PAIRS: usize = 1 << 15;
+
+/// Lag-1 correlation of the readings, from the von Neumann ratio:
+/// `ρ₁ = 1 - mean|m_{k+1} - m_k|² / (2 mean|m_k - m̄|²)`. Near 1 when each
+/// sample is close to the one before (a log of a turning sensor), near 0
+/// for samples in independent orientations; NaN for fewer than 3 samples
+/// or readings that do not vary.
+pub fn neighbour_correlation(m: &[[f64; 3]]) -> f64 {
+    let n = m.len();
+    if n < 3 {
+        return f64::NAN;
+    }
+    let mut mean = [0.0; 3];
+    for v in m {
+        for i in 0..3 {
+            mean[i] += v[i];
+        }
+    }
+    mean = mean.map(|x| x / n as f64);
+    let spread: f64 = m
+        .iter()
+        .map(|v| (0..3).map(|i| (v[i] - mean[i]).powi(2)).sum::<f64>())
+        .sum();
+    let steps: f64 = m
+        .windows(2)
+        .map(|w| (0..3).map(|i| (w[1][i] - w[0][i]).powi(2)).sum::<f64>())
+        .sum();
+    if spread <= 0.0 {
+        return f64::NAN;
+    }
+    1.0 - (steps / (n - 1) as f64) / (2.0 * spread / n as f64)
 }

@@ -34,7 +34,7 @@
 //! overlapping-batch-means form of the Bartlett kernel; Meketon &
 //! Schmeiser, "Overlapping batch means: something for nothing?", *Proc.
 //! Winter Simulation Conf.*, 1984). The pass sums the scores over blocks
-//! of `b = ⌈N/2^16⌉` samples ([`HAC_WINDOWS`]; `b = 1` up to 2^16 samples)
+//! of `b = ⌈N/2^16⌉` samples (`HAC_WINDOWS`; `b = 1` up to 2^16 samples)
 //! — `O(P)` work per sample in the lane kernels of the normal equations,
 //! without their `P²` rank-1 updates — and sums the residuals' lag-1
 //! products `Σ u_k u_{k+1}` and `Σ u_k²` in the same pass; the windows
@@ -72,7 +72,7 @@
 //! the alignment angles too; `N` in `N/(N − P)` counts samples.
 //!
 //! **Block jackknife** ([`SeMethod::Jackknife`]): the samples are cut into
-//! `G` contiguous blocks ([`JACKKNIFE_BLOCKS`], more for models with more
+//! `G` contiguous blocks (`JACKKNIFE_BLOCKS`, more for models with more
 //! parameters); each is left out in turn and the model refitted from the
 //! full fit; with `θ_g` the internal parameters without block `g`,
 //! `C = (G − 1)/G Σ_g (θ_g − θ̄)(θ_g − θ̄)ᵀ`, the delete-a-group jackknife
@@ -106,7 +106,7 @@
 //! test of the CV split, [`crate::calibrate::crossval::neighbour_correlation`]
 //! above [`crate::calibrate::uncertainty::method::TIME_SERIES_CORRELATION`], or a
 //! fit with a time covariate — the block jackknife (the HAC sandwich when
-//! the series is too short for [`MIN_AUTO_BLOCKS`] blocks); otherwise the
+//! the series is too short for `MIN_AUTO_BLOCKS` blocks); otherwise the
 //! iid formula. Chosen by measurement (README "Standard errors",
 //! `scripts/se_check.py`, linear model): on the four public recordings the
 //! jackknife's half-split z-scores are all within ±2.2 and the moving-block
@@ -135,9 +135,8 @@ use crate::calibrate::uncertainty::jackknife::jackknife_with;
 use crate::calibrate::uncertainty::method::{jackknife_blocks, resolve};
 use crate::model::covariate::{CovariateBasis, CovariateSpec, DriftModel, MAX_COVARIATES};
 use crate::model::BasisModel;
-pub use hac::{andrews_bandwidth, RHO_PAIRS};
-pub use method::HAC_WINDOWS;
-pub use method::{is_time_series, SeMethod, SeSummary, JACKKNIFE_BLOCKS, MIN_AUTO_BLOCKS};
+pub use hac::andrews_bandwidth;
+pub use method::{is_time_series, SeMethod, SeSummary};
 use nalgebra::DMatrix;
 
 /// Replaces the standard errors and covariance of `report` by those of

@@ -137,7 +137,7 @@ pub fn vector_start(
 
 /// `method` as [`crate::calibrate::uncertainty::dependent`] resolves it for `n` samples and
 /// `np` parameters (`Auto`: the jackknife for a time series, HAC when it
-/// is too short for [`crate::calibrate::uncertainty::method::MIN_AUTO_BLOCKS`] blocks, iid
+/// is too short for `crate::calibrate::uncertainty::method::MIN_AUTO_BLOCKS` blocks, iid
 /// otherwise): which sums a fit's last pass forms.
 pub(crate) fn resolved(method: SeMethod, time_series: bool, n: usize, np: usize) -> SeMethod {
     let few_blocks = crate::calibrate::uncertainty::method::jackknife_blocks(n, np)
@@ -361,9 +361,9 @@ pub(crate) fn promote(from: BasisModel, to: BasisModel, p: &[f64], n_drift: usiz
 /// last stage on all samples, with the checks of
 /// [`crate::fit()`] (refused unless `force`).
 ///
-/// Above [`WARM_START_ABOVE`] samples (and `options.warm_start`) the start
+/// Above `WARM_START_ABOVE` samples (and `options.warm_start`) the start
 /// and the continuation run on a [`subsample`] of about
-/// [`WARM_START_SAMPLES`], and one LM stage of the requested model refines
+/// `WARM_START_SAMPLES`, and one LM stage of the requested model refines
 /// the result on all samples, as in the scalar fit.
 ///
 /// Its standard errors are the independent-residual (iid) ones, as

@@ -44,6 +44,5 @@ pub(crate) mod sinks;
 #[cfg(test)]
 mod tests;
 
-pub use crate::samples::VectorReference;
 pub use fit::{affine_fit, fit_vector, vector_start};
 pub use problem::{VectorFit, VectorProblem, VectorRms, VectorSummary};
