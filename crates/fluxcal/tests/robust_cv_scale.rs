@@ -5,9 +5,10 @@
 
 use crate::common;
 use fluxcal::calibrate::crossval::{cross_validate, static_score, CvOptions, Split};
-use fluxcal::calibrate::fit::{FitOptions, FitReport, WARM_START_ABOVE};
+use fluxcal::calibrate::fit::{FitOptions, FitReport};
 use fluxcal::calibrate::robust::{fit_robust, RobustOptions};
 use fluxcal::internals::fit_weighted;
+use fluxcal::internals::WARM_START_ABOVE;
 
 use fluxcal::calibrate::select::{calibrate, CalibrateOptions, CvPolicy};
 use fluxcal::model::covariate::Covariate;
