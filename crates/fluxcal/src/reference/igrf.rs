@@ -325,7 +325,7 @@ mod tests {
             ("", "no line of epochs"),
             ("g/h n m 1900.0 1903.0 SV\n", "5 years apart"),
             ("g 1 0 1 2 3\n", "before the epochs"),
-            (&*format!("{header}g 1 0 1 2\n"), "4 fields, expected 6"),
+            (&*format!("{header}g 1 0 1 2\n"), "5 fields, expected 6"),
             (&*format!("{header}g 1 0 1 2 x\n"), "'x' is not a number"),
             (&*format!("{header}h 1 0 1 2 3\n"), "no coefficient h(1,0)"),
             (

@@ -355,6 +355,7 @@ mod tests {
     /// time since the epoch's 1 January there).
     #[test]
     fn igrf_matches_an_independent_implementation_to_1_nt() {
+        let mut worst: f64 = 0.0;
         for (lat, lon, alt, date, want) in PPIGRF {
             let s = site(lat, lon, alt, date);
             let got = igrf_components(&s, "geomag").unwrap();
@@ -378,6 +379,7 @@ mod tests {
                 );
                 assert!((from_angles[k] - got[k]).abs() < 1e-6, "{date}: {k}");
             }
+            worst = (0..3).fold(worst, |w, k| w.max((got[k] - want[k]).abs()));
             assert!(
                 (m.f_nt - want[3]).abs() < 1.0,
                 "{date}: F {} against {}",
@@ -385,6 +387,8 @@ mod tests {
                 want[3]
             );
         }
+        // The measured agreement, for the record (cargo test -- --nocapture).
+        eprintln!("IGRF-14 against ppigrf 2.1.0: worst component {worst:.3} nT");
     }
 
     #[cfg(feature = "wmm")]
@@ -455,6 +459,7 @@ mod tests {
                 "{lat},{lon}"
             );
         }
+        eprintln!("WMM2025 against IGRF-14 in 2025: F differs by at most {worst:.1} nT");
         assert!(worst < 140.0, "WMM and IGRF-14 differ by {worst} nT");
     }
 
