@@ -129,8 +129,11 @@ pub(crate) fn parse(text: &str) -> std::result::Result<Coefficients, String> {
     // h(n, 0) does not exist; all others must be present.
     let missing = (1..=DEGREE)
         .flat_map(|n| (0..=n).map(move |m| (n, m)))
-        .flat_map(|(n, m)| [("g", n, m, index(n, m)), ("h", n, m, TERMS + index(n, m))])
-        .find(|&(kind, _, m, k)| !seen[k] && !(kind == "h" && m == 0));
+        .flat_map(|(n, m)| {
+            let h = (m > 0).then_some(("h", n, m, TERMS + index(n, m)));
+            std::iter::once(("g", n, m, index(n, m))).chain(h)
+        })
+        .find(|&(.., k)| !seen[k]);
     if let Some((kind, n, m, _)) = missing {
         return Err(format!("coefficient {kind}({n},{m}) is missing"));
     }
