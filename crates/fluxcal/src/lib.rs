@@ -36,7 +36,8 @@
 //! - [`csv`]: CSV input, the fast path, streaming apply, atomic outputs,
 //!   merging a scalar log into a vector log, averaging positions.
 //! - [`format`](mod@format): the calibration file and the code exported from it.
-//! - [`reference`](mod@reference): units and the World Magnetic Model (feature `wmm`).
+//! - [`reference`](mod@reference): units and their plausibility; the
+//!   geomagnetic field models, WMM (feature `wmm`) and IGRF-14.
 //! - [`evaluate`](mod@evaluate): a calibration file on samples: its RMS and
 //!   what its use there should warn of ([`Finding`]s).
 //! - [`request`](mod@request): a fit's options as a front end gives them,

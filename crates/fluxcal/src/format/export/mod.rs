@@ -302,7 +302,14 @@ pub fn export(cal: &CalibrationFile, options: &ExportOptions) -> Result<String> 
         let reference = match (&l.reference_column, l.field, &l.wmm, &l.reference_columns) {
             (Some(c), ..) => format!("column '{}'", comment_text(c)),
             (_, Some(f), ..) => format!("the constant field {}", lit(f)),
-            (_, _, Some(w), _) => format!("the World Magnetic Model at {}", comment_text(w)),
+            (_, _, Some(w), _) => format!(
+                "{} at {}",
+                match l.field_model.as_deref() {
+                    Some("igrf") => "IGRF-14",
+                    _ => "the World Magnetic Model",
+                },
+                comment_text(w)
+            ),
             (.., Some(r)) => format!("the vector columns {}", comment_text(&r.join(","))),
             _ => "unknown".into(),
         };
