@@ -91,8 +91,9 @@ impl CalibrationFile {
             ("beta", fitted.beta_deg, p.beta_deg),
             ("gamma", fitted.gamma_deg, p.gamma_deg),
         ];
-        let finding = if let Some((name, was, is)) =
-            angles.iter().find(|(_, _, is)| !(is.abs() < 90.0))
+        let finding = if let Some((name, was, is)) = angles
+            .iter()
+            .find(|(_, _, is)| is.is_nan() || is.abs() >= 90.0)
         {
             let reduced = if was == is {
                 String::new()

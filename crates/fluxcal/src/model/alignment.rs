@@ -55,7 +55,7 @@ impl Alignment {
         let names = ["roll", "pitch", "yaw"];
         for (j, &a) in self.angles_deg.iter().enumerate() {
             let limit = if j == 1 { 90.0 } else { 180.0 };
-            if !(a.abs() <= limit) {
+            if a.is_nan() || a.abs() > limit {
                 return Err(format!(
                     "alignment.angles_deg[{j}] ({}) is {} degrees: roll and yaw lie between -180 and 180 degrees, pitch between -90 and 90",
                     names[j],

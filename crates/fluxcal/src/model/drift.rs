@@ -301,9 +301,9 @@ pub(crate) fn check_drift(params: &Params, covariates: &[Covariate]) -> Result<(
         if at_low.is_empty() {
             continue;
         }
-        let (value, at) = if !(low > -90.0) {
+        let (value, at) = if low.is_nan() || low <= -90.0 {
             (low, at_low)
-        } else if !(high < 90.0) {
+        } else if high.is_nan() || high >= 90.0 {
             (high, at_high)
         } else {
             continue;
