@@ -307,13 +307,21 @@ pub fn run(args: FitArgs) -> Result<()> {
             args.input.display()
         )),
     })?;
-    let mut file = fluxcal::format::CalibrationFile::from_calibration(
+    // The file as the loader will read it (angles reduced to their
+    // equivalents), or the reason it cannot be written.
+    let file = fluxcal::format::CalibrationFile::from_fit(
         &cal,
         &args.input_args.units_name(),
         args.input.to_str(),
-    );
-    file.set_reference_units(&args.input_args.reference_unit());
-    file.layout = Some(args.input_args.layout());
+        &args.input_args.reference_unit(),
+        Some(args.input_args.layout()),
+    )
+    .map_err(|e| {
+        anyhow::Error::new(e).context(format!(
+            "writing the calibration of {}",
+            args.input.display()
+        ))
+    })?;
     // Written now, renamed into place only after the report is printed: a
     // failed print (a full disk behind stdout) leaves an existing file as it was.
     let mut staged = None;

@@ -409,8 +409,15 @@ fn fit<'py>(
             let mut findings = units_findings(unit, m, f, field.is_none());
             let cal = fluxcal::calibrate(view, &options)?;
             findings.extend(fit_findings(&cal, &options));
-            let mut file = CalibrationFile::from_calibration(&cal, &units, None);
-            file.set_reference_units(&reference_unit(&units, field));
+            // What the loader refuses is never handed back (a degenerate
+            // angle, a NaN): as `fluxcal fit` writes only what it reads.
+            let file = CalibrationFile::from_fit(
+                &cal,
+                &units,
+                None,
+                &reference_unit(&units, field),
+                None,
+            )?;
             let report = report_json(&cal, &file, m.len(), 0);
             Ok((file, report, findings))
         })
@@ -616,17 +623,26 @@ fn fit_many<'py>(
                     Work::Bad => None,
                     Work::Arrays(m, f, field) => Some(guarded(|| {
                         let cal = fluxcal::calibrate(SampleView::new(m, f), &options)?;
-                        let mut file = CalibrationFile::from_calibration(&cal, &units, None);
-                        file.set_reference_units(&reference_unit(&units, *field));
+                        let file = CalibrationFile::from_fit(
+                            &cal,
+                            &units,
+                            None,
+                            &reference_unit(&units, *field),
+                            None,
+                        )?;
                         let report = report_json(&cal, &file, m.len(), 0);
                         Ok((file, report))
                     })),
                     Work::File(path) => Some(guarded(|| {
                         let table = fluxcal::csv::read_samples(*path, &read)?;
                         let cal = fluxcal::calibrate(&table, &options)?;
-                        let mut file =
-                            CalibrationFile::from_calibration(&cal, &units, path.to_str());
-                        file.set_reference_units(&reference_unit(&units, field));
+                        let file = CalibrationFile::from_fit(
+                            &cal,
+                            &units,
+                            path.to_str(),
+                            &reference_unit(&units, field),
+                            None,
+                        )?;
                         let report = report_json(&cal, &file, table.m.len(), table.skipped_rows);
                         Ok((file, report))
                     })),

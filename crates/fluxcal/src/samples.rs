@@ -147,27 +147,6 @@ impl<'a> SampleView<'a> {
     pub fn lines(&self) -> Option<&'a [u64]> {
         (!self.lines.is_empty()).then_some(self.lines)
     }
-
-    /// Refuses a covariate column (temperature, time) with a value that is
-    /// not a finite number, naming the column and the first such sample (its
-    /// line when known): a drift fitted through it would be NaN, and the
-    /// file it writes unreadable.
-    pub fn check_covariates(&self) -> crate::error::Result<()> {
-        for (kind, column) in [("temperature", self.temperature), ("time", self.time)] {
-            let Some(c) = column else { continue };
-            if let Some(k) = c.values.iter().position(|v| !v.is_finite()) {
-                let at = match self.lines().and_then(|l| l.get(k)) {
-                    Some(line) => format!("line {line}"),
-                    None => format!("sample {k}"),
-                };
-                return Err(crate::error::Error::InvalidData(format!(
-                    "the {kind} column '{}' is {} at {at}: covariate values must be finite",
-                    c.name, c.values[k]
-                )));
-            }
-        }
-        Ok(())
-    }
 }
 
 impl<'a> From<&'a Samples> for SampleView<'a> {

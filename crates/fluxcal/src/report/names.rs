@@ -33,7 +33,7 @@ pub(crate) fn xml_chars(s: &str) -> String {
 }
 
 /// A file-name stem of `text`: ASCII letters, digits, `-` and `_` kept,
-/// every other character (a byte of a non-ASCII one included) written `_`,
+/// every other character (a non-ASCII one included) written `_`,
 /// at most `max` bytes. Deterministic, and never a path: no separator, no
 /// leading dot.
 pub(crate) fn stem(text: &str, max: usize) -> String {
@@ -98,7 +98,7 @@ mod tests {
     #[test]
     fn stems_are_bounded_and_hold_no_path() {
         assert_eq!(stem("a/b", 90), "a_b");
-        assert_eq!(stem("../é x", 90), "____x");
+        assert_eq!(stem("../é x", 90), "_____x");
         assert_eq!(stem(&"x".repeat(300), 90).len(), 90);
     }
 

@@ -10,7 +10,7 @@
 //! from `linear` to `poly1`, `poly2`, `poly3`: LM only accepts steps that
 //! lower the cost. Above `WARM_START_ABOVE` samples the continuation runs
 //! on a subsample and usually only the requested model is refined on all
-//! samples (see [`fit`]): the result then fits all samples
+//! samples (see [`fit`](crate::fit())): the result then fits all samples
 //! better than the subsample's order-0 model (`linear`, or `diag` for
 //! `diag-polyN`) by construction, and the fits of separate orders are
 //! nested when each reaches its optimum (tested at 60 011 samples, not
@@ -43,7 +43,7 @@ pub use options::{
 /// Up to `WARM_START_ABOVE` samples the fit is the continuation of the
 /// module documentation on all samples. Above, the ellipsoid and the whole
 /// continuation run first on one sample in each run of `s = ⌈N / 10 000⌉`
-/// (a [`subsample`] of about `WARM_START_SAMPLES`), and one LM stage runs on all N
+/// (a [`subsample`](crate::numeric::accumulate::subsample) of about `WARM_START_SAMPLES`), and one LM stage runs on all N
 /// samples: the requested model from the subsample's optimum, when that
 /// fits all samples better than the subsample's optimum of the order-0
 /// model of the structure (e.g. `linear`; one cost pass tells). LM only
@@ -75,13 +75,13 @@ pub use options::{
 /// [`MAX_DRIFT_INFLATION`] ([`Error::PoorCoverage`], with the reason).
 ///
 /// Fits the static model of `options` and the drift terms of `covariates`
-/// to `(m, f, weights)`: the result of [`fit`] after
-/// [`fit`], with the same checks and refusals.
+/// to `(m, f, weights)`: the result of [`fit`](crate::fit()) after
+/// [`fit`](crate::fit()), with the same checks and refusals.
 ///
 /// Up to `WARM_START_ABOVE` samples (or without `options.warm_start`)
 /// it is exactly that. Above, as the static fit
-/// ([`fit`]), the ellipsoid and the static
-/// continuation run on a [`subsample`] of about `WARM_START_SAMPLES`,
+/// ([`fit`](crate::fit())), the ellipsoid and the static
+/// continuation run on a [`subsample`](crate::numeric::accumulate::subsample) of about `WARM_START_SAMPLES`,
 /// and so does the drift stage, from the static optimum with the drift
 /// coefficients at 0 (the covariates scaled as on all samples). One
 /// normal-equations pass on all samples at the subsample's drift optimum
@@ -105,7 +105,7 @@ pub use options::{
 /// which is not computed, is below it by about `P_static / 20 000` of the
 /// RMS, and the drift optimum below that. When the result is not below it
 /// (a subsample unlike the rest of the data), the fit falls back to
-/// [`fit`] and [`fit`]; when a chord step does not lower the
+/// [`fit`](crate::fit()) and [`fit`](crate::fit()); when a chord step does not lower the
 /// cost, to LM from the current point.
 ///
 /// ```

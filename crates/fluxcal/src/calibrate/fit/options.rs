@@ -10,7 +10,7 @@ use crate::samples::{Column, Observer, SampleView};
 use crate::solve::lm::{LmOptions, Termination};
 use serde::{Deserialize, Serialize};
 
-/// Options of [`fit`].
+/// Options of [`fit`](crate::fit()).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FitOptions {
     /// The model to fit.
@@ -18,7 +18,7 @@ pub struct FitOptions {
     /// Levenberg–Marquardt options.
     pub lm: LmOptions,
     /// Above `WARM_START_ABOVE` samples, start from a fit on a
-    /// subsample (see [`fit`]); `false` runs the whole continuation on all
+    /// subsample (see [`fit`](crate::fit())); `false` runs the whole continuation on all
     /// samples whatever their number.
     pub warm_start: bool,
     /// Per-sample weights `w_k` of the cost `Σ w_k r_k²` (e.g. from a
@@ -30,20 +30,20 @@ pub struct FitOptions {
     /// Covariates whose drift terms are fitted with the static model
     /// (each reads its column of the samples, [`Samples::temperature`](crate::Samples::temperature),
     /// [`Samples::time`](crate::Samples::time)); empty for a static fit. See
-    /// [`fit`] for the stages.
+    /// [`fit`](crate::fit()) for the stages.
     pub covariates: Vec<CovariateSpec>,
     /// Fit the drift terms even when the covariates cannot determine them
     /// (see [`MIN_TEMPERATURE_SPAN`], [`MAX_DRIFT_INFLATION`]).
     pub force: bool,
-    /// The standard errors of [`fit`]'s report: `None` (the default), the
-    /// iid covariance with [`FitReport::se`] unset; a method, those of
+    /// The standard errors of [`fit`](crate::fit())'s report: `None` (the default), the
+    /// iid covariance with [`FitReport::se`](crate::FitReport::se) unset; a method, those of
     /// [`crate::calibrate::uncertainty::attach_static`] (`Auto` deciding
     /// with [`crate::calibrate::uncertainty::method::is_time_series`]). With
-    /// [`SeMethod::Hac`] and no weights, the last stage of a warm-started
+    /// [`SeMethod::Hac`](crate::SeMethod::Hac) and no weights, the last stage of a warm-started
     /// fit sums the sandwich's scores in its own normal-equations passes
     /// instead of a pass of their own; with covariates, the drift stage
     /// also forms the jackknife's per-block normal equations when the
-    /// method is (or `Auto` resolves to) [`SeMethod::Jackknife`].
+    /// method is (or `Auto` resolves to) [`SeMethod::Jackknife`](crate::SeMethod::Jackknife).
     pub se: Option<crate::calibrate::uncertainty::method::SeMethod>,
 }
 
@@ -73,7 +73,7 @@ pub struct Stage {
     /// iterations are those of its short LM).
     pub model: String,
     /// Samples the stage was fitted on: all of them, or the subsample of a
-    /// warm start (see [`fit`]). 0 in files written
+    /// warm start (see [`fit`](crate::fit())). 0 in files written
     /// before fluxcal recorded it.
     #[serde(default)]
     pub samples: usize,
@@ -85,7 +85,7 @@ pub struct Stage {
     pub termination: Option<Termination>,
 }
 
-/// The result of [`fit`], returned whether or not LM converged.
+/// The result of [`fit`](crate::fit()), returned whether or not LM converged.
 #[derive(Debug, Clone)]
 pub struct FitReport {
     /// The fitted model.
@@ -98,7 +98,7 @@ pub struct FitReport {
     pub rms_before: f64,
     /// RMS of `|B(m)| - F` after calibration (eq. 8), reference units: the
     /// last stage's RMS, from its LM cost in the fit's basis when
-    /// unweighted; [`metrics::rms_after`] of `params` (what `eval` reports)
+    /// unweighted; [`metrics::rms_after`](crate::model::metrics::rms_after) of `params` (what `eval` reports)
     /// agrees to rounding.
     pub rms_after: f64,
     /// Why the final LM stage stopped.
@@ -121,9 +121,9 @@ pub struct FitReport {
     /// The internal parameters at the optimum (in `basis`).
     pub internal: Vec<f64>,
     /// Spread of the field directions before and after calibration,
-    /// measured on a [`subsample`] of at most `COLLAPSE_SAMPLES`.
+    /// measured on a [`subsample`](crate::numeric::accumulate::subsample) of at most `COLLAPSE_SAMPLES`.
     pub directions: DirectionSpread,
-    /// The covariate drifts of a fit with covariates ([`fit`]):
+    /// The covariate drifts of a fit with covariates ([`fit`](crate::fit())):
     /// then `params` are the static parameters at the covariates'
     /// reference values, and `param_names`, `std_errors`, `covariance` and
     /// `internal` cover the drift terms after the static ones.
@@ -131,7 +131,7 @@ pub struct FitReport {
     /// How `std_errors` and `covariance` were computed, with the
     /// independent-residual figures beside them, when
     /// [`crate::calibrate::select::calibrate`] chose the method
-    /// ([`crate::calibrate::uncertainty`]); `None` for a bare [`fit`], whose
+    /// ([`crate::calibrate::uncertainty`]); `None` for a bare [`fit`](crate::fit()), whose
     /// covariance is the iid one.
     pub se: Option<crate::calibrate::uncertainty::method::SeSummary>,
     /// `JᵀWJ` in internal units at `internal` (row-major, symmetric): the
@@ -165,7 +165,7 @@ pub struct DriftFit {
     pub(crate) bases: Vec<CovariateBasis>,
 }
 
-/// One covariate column for [`fit`].
+/// One covariate column for [`fit`](crate::fit()).
 #[derive(Debug, Clone, Copy)]
 pub struct CovariateInput<'a> {
     /// Kind, order and drifting groups.
@@ -179,12 +179,12 @@ pub struct CovariateInput<'a> {
 }
 
 /// Smallest span (largest minus smallest value) of a temperature column
-/// whose drift [`fit`] fits without `force`, in its unit (1 K or
+/// whose drift [`fit`](crate::fit()) fits without `force`, in its unit (1 K or
 /// 1 °C): below it a drift of tens of nT/K moves the readings less than
 /// their noise, and the coefficients only fit noise.
 pub const MIN_TEMPERATURE_SPAN: f64 = 1.0;
 
-/// Largest variance inflation of a drift term [`fit`] accepts
+/// Largest variance inflation of a drift term [`fit`](crate::fit()) accepts
 /// without `force`: above, its column is within 1/√10⁴ = 1 % of a
 /// combination of the others (temperature that changed only while the
 /// sensor pointed one way, or in step with a rotation).
@@ -271,7 +271,7 @@ impl FitReport {
 }
 
 /// Where a fit is, for a progress display: sent at every LM iteration of
-/// every stage by [`fit`].
+/// every stage by [`fit`](crate::fit()).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitProgress {
     /// The model of the current continuation stage.
@@ -291,7 +291,7 @@ pub(crate) const COLLAPSE_SAMPLES: usize = 20_000;
 
 crate::internal! {
 /// Fits above this many samples start from a warm start on a subsample
-/// of about `WARM_START_SAMPLES` (see [`fit`]).
+/// of about `WARM_START_SAMPLES` (see [`fit`](crate::fit())).
 pub const WARM_START_ABOVE: usize = 4 * WARM_START_SAMPLES;
 }
 

@@ -20,7 +20,7 @@ use crate::solve::lm::Problem;
 /// The scalar problem with drift terms ([`DriftModel`]): residuals
 /// `|B'(t_k, w_k)| - F_k / f_scale` with the covariates `w_k` of each
 /// sample. The normal equations are streamed over chunks like
-/// [`ScalarProblem`]'s, [`LANES`] samples at a time in the same AVX
+/// `ScalarProblem`'s, [`LANES`] samples at a time in the same AVX
 /// [`LaneNormal`] kernels, each lane with its own shifted offsets and
 /// scale factors ([`DriftModel::magnitude_lanes`]); angle drifts (whose
 /// sines and cosines differ per sample) take a portable per-sample
@@ -174,7 +174,7 @@ impl DriftProblem<'_> {
     }
 
     /// The normal equations of one chunk in a [`LaneNormal`] (two groups
-    /// per update with AVX, as [`ScalarProblem`]'s kernel); each group of
+    /// per update with AVX, as `ScalarProblem`'s kernel); each group of
     /// samples also goes to `sink`.
     #[inline(always)]
     pub(crate) fn normal_chunk<const P: usize, const AVX: bool, S: GroupSink<P>>(

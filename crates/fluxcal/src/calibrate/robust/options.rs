@@ -11,7 +11,7 @@ pub const HUBER_C: f64 = 1.345;
 /// Converts the median absolute deviation into σ for Gaussian noise.
 pub const MAD_TO_SIGMA: f64 = 1.482_602_218_505_602;
 
-/// Options of [`fit_robust`].
+/// Options of [`fit_robust`](crate::calibrate::robust::fit_robust).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobustOptions {
     /// Huber reweighting.
@@ -207,7 +207,7 @@ impl RobustSummary {
     }
 }
 
-/// The result of [`fit_robust`].
+/// The result of [`fit_robust`](crate::calibrate::robust::fit_robust).
 #[derive(Debug, Clone)]
 pub struct RobustFit {
     /// The final fit (on the kept samples, with their final weights). Its

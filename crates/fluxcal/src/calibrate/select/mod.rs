@@ -36,7 +36,7 @@ use crate::calibrate::select::options::Job;
 use crate::calibrate::uncertainty::method::SeMethod;
 use crate::calibrate::vector::fit::fit_vector_se;
 use crate::error::{Error, Result};
-use crate::model::covariate::CovariateSpec;
+use crate::model::covariate::{CovariateKind, CovariateSpec};
 use crate::model::ModelSpec;
 use crate::samples::SampleView;
 pub use fitting::one_se_rule;
@@ -73,7 +73,16 @@ pub fn calibrate<'a>(
     options: &CalibrateOptions,
 ) -> Result<Calibration> {
     let samples = samples.into();
-    samples.check_covariates()?;
+    // A non-finite covariate value would make every drift NaN (and the
+    // file that holds them unreadable), forced or not.
+    for (kind, column) in [
+        (CovariateKind::Temperature, samples.temperature),
+        (CovariateKind::Time, samples.time),
+    ] {
+        if let Some(c) = column {
+            crate::model::covariate::check_values(kind, &c.name, &c.values)?;
+        }
+    }
     let (m, f) = (samples.m, samples.f);
     let options = &Job::new(&samples, options)?;
     let mut cal = if options.reference.is_some() {

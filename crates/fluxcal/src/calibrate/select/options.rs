@@ -30,7 +30,7 @@ pub enum ModelChoice {
 
 impl std::str::FromStr for ModelChoice {
     type Err = Error;
-    /// `auto` or any model name [`ModelSpec`] parses.
+    /// `auto` or any model name [`ModelSpec`](crate::ModelSpec) parses.
     fn from_str(s: &str) -> Result<Self> {
         if s == "auto" {
             Ok(ModelChoice::Auto)
@@ -40,11 +40,11 @@ impl std::str::FromStr for ModelChoice {
     }
 }
 
-/// Up to this many samples [`calibrate`] cross-validates by default: each
+/// Up to this many samples [`calibrate`](crate::calibrate()) cross-validates by default: each
 /// fold is a full fit, so above it CV costs more than the fit it checks.
 pub const DEFAULT_CV_LIMIT: usize = 100_000;
 
-/// Whether and how [`calibrate`] cross-validates.
+/// Whether and how [`calibrate`](crate::calibrate()) cross-validates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CvPolicy {
     /// [`DEFAULT_FOLDS`] folds where every training fold can determine the
@@ -92,7 +92,7 @@ impl CvPolicy {
     }
 }
 
-/// Options of [`calibrate`]: what to fit and how; the data (readings,
+/// Options of [`calibrate`](crate::calibrate()): what to fit and how; the data (readings,
 /// reference, file lines, covariate columns, a vector reference) are in the
 /// [`Samples`](crate::Samples).
 #[derive(Debug, Clone, PartialEq)]
@@ -101,7 +101,7 @@ pub struct CalibrateOptions {
     pub model: ModelChoice,
     /// Levenberg–Marquardt options.
     pub lm: LmOptions,
-    /// Warm start of large fits on a subsample ([`FitOptions::warm_start`]).
+    /// Warm start of large fits on a subsample ([`FitOptions::warm_start`](crate::FitOptions::warm_start)).
     pub warm_start: bool,
     /// Cross-validation (`auto` requires it).
     pub cv: CvPolicy,
@@ -122,7 +122,7 @@ pub struct CalibrateOptions {
 
 /// [`CalibrateOptions`] with the data of the samples beside them (lines,
 /// covariate columns, vector reference), borrowed: what the steps of
-/// [`calibrate`] read.
+/// [`calibrate`](crate::calibrate()) read.
 #[derive(Debug, Clone)]
 pub(crate) struct Job<'a> {
     pub(crate) model: ModelChoice,
@@ -205,7 +205,7 @@ pub struct Selection {
     pub rule: String,
 }
 
-/// Everything [`calibrate`] found.
+/// Everything [`calibrate`](crate::calibrate()) found.
 #[derive(Debug, Clone)]
 pub struct Calibration {
     /// The final fit.

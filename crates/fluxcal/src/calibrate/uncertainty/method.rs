@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 /// turntable positions in 60° steps give 0.60, independent samples 0.
 pub const TIME_SERIES_CORRELATION: f64 = 0.9;
 
-/// Number of contiguous blocks of [`SeMethod::Jackknife`] (at least; a
+/// Number of contiguous blocks of [`SeMethod::Jackknife`](crate::SeMethod::Jackknife) (at least; a
 /// model with P parameters gets P + 2, so that the covariance has full
 /// rank).
 pub(crate) const JACKKNIFE_BLOCKS: usize = 20;
@@ -29,7 +29,7 @@ pub(crate) const ANDREWS_BARTLETT: f64 = 1.1447;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SeMethod {
-    /// [`SeMethod::Jackknife`] for a time series, [`SeMethod::Iid`] otherwise
+    /// [`SeMethod::Jackknife`](crate::SeMethod::Jackknife) for a time series, [`SeMethod::Iid`] otherwise
     /// (see the module documentation). A report always records the method
     /// it used, never `Auto`.
     #[default]
@@ -76,7 +76,7 @@ impl std::str::FromStr for SeMethod {
     }
 }
 
-/// How a report's standard errors were computed ([`FitReport::se`]).
+/// How a report's standard errors were computed ([`FitReport::se`](crate::FitReport::se)).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SeSummary {
     /// The method of `std_errors` and `covariance` (never `Auto`).

@@ -8,7 +8,7 @@
 //! Σ_k |R B(m_k) - B_ref,k|²,    R = Rz(yaw) Ry(pitch) Rx(roll)
 //! ```
 //!
-//! over the calibration (any [`ModelSpec`], with the covariate terms of
+//! over the calibration (any [`ModelSpec`](crate::ModelSpec), with the covariate terms of
 //! [`crate::model::covariate`]) and the three alignment angles
 //! ([`crate::model::alignment`]).
 //!

@@ -38,7 +38,7 @@ pub struct VectorSummary {
     pub rms: VectorRms,
 }
 
-/// The result of [`fit_vector`].
+/// The result of `fit_vector`.
 #[derive(Debug, Clone)]
 pub struct VectorFit {
     /// The calibration: as a scalar fit's report (its `rms_before` and
