@@ -20,7 +20,7 @@ fn p(path: &Path) -> &str {
 fn number_after(text: &str, key: &str) -> f64 {
     text.split(key)
         .nth(1)
-        .and_then(|s| s.split([' ', ')', ',']).next())
+        .and_then(|s| s.split([' ', ')', ',', '\n']).next())
         .and_then(|s| s.parse().ok())
         .unwrap_or_else(|| panic!("no number after '{key}' in:\n{text}"))
 }

@@ -1,18 +1,36 @@
 //! Refusing a hostile calibration file takes memory bounded by a small
-//! multiple of its size (issue 15, class 14). Its own test binary, so the
-//! peak resident size of the children it waits for is only theirs.
+//! multiple of its size (issue 15, class 14), measured on each child
+//! process alone. Its own test binary: a child's peak resident size counts
+//! the pages of the process it was started from, which in the binary of
+//! the other tests holds their data.
 
-use crate::common;
+mod common;
 use common::{bin, fresh_dir};
 use std::io::Write;
 use std::path::Path;
 
-/// Peak resident size of any waited-for child so far, bytes.
-fn children_peak_rss() -> u64 {
-    // SAFETY: getrusage fills the zeroed struct it is given.
+/// The exit status, peak resident size (bytes) and standard error of
+/// `child`, waited for.
+fn peak_rss_of(child: std::process::Child) -> (std::process::ExitStatus, u64, Vec<u8>) {
+    // The child's own peak (wait4), not that of every child of this test
+    // binary: other tests run their own children beside this one.
+    use std::io::Read;
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = child;
+    let mut stderr = Vec::new();
+    if let Some(mut e) = child.stderr.take() {
+        e.read_to_end(&mut stderr).unwrap();
+    }
+    let pid = child.id() as libc::pid_t;
+    let mut status = 0;
+    // SAFETY: wait4 fills the zeroed struct and the status it is given.
     let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    assert_eq!(unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) }, 0);
-    u.ru_maxrss as u64 * 1024
+    assert_eq!(unsafe { libc::wait4(pid, &mut status, 0, &mut u) }, pid);
+    (
+        std::process::ExitStatus::from_raw(status),
+        u.ru_maxrss as u64 * 1024,
+        stderr,
+    )
 }
 
 #[test]
@@ -87,19 +105,21 @@ fn hostile_calibration_files_are_refused_in_bounded_memory() {
         drop(w);
         let len = std::fs::metadata(&path).unwrap().len();
         assert!(len < 16 << 20, "{name}: {len}");
-        let out = bin()
+        let child = bin()
             .arg("eval")
             .arg(&path)
             .arg(d.join("rnd.csv"))
-            .output()
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
             .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{name}: {err}");
+        let (status, now, stderr) = peak_rss_of(child);
+        let err = String::from_utf8_lossy(&stderr);
+        assert_eq!(status.code(), Some(1), "{name}: {err}");
         assert!(err.contains(&format!("{name}.json")), "{name}: {err}");
         assert!(!err.contains("panicked"), "{name}: {err}");
         assert!(err.len() < 1000, "{name}: a message of {} bytes", err.len());
-        let now = children_peak_rss();
-        eprintln!("{name}: peak RSS of the children so far {} MiB", now >> 20);
+        eprintln!("{name}: peak RSS {} MiB", now >> 20);
         peak = peak.max(now);
         std::fs::remove_file(&path).unwrap();
     }

@@ -13,7 +13,6 @@ mod errors;
 mod export_bound;
 mod extrapolation;
 mod geomag;
-mod json_memory;
 mod layout;
 mod logs;
 mod properties;

@@ -153,12 +153,14 @@ fn calibration_file() -> impl Strategy<Value = CalibrationFile> {
                 structure: Structure::Full,
                 orders,
             };
+            // Standard errors are not negative (the reader refuses them).
             let uncertainty = se.map(|se| Uncertainty {
-                k: k.clone().map(|k| k.iter().map(|v| v * 0.5).collect()),
-                alpha_deg: Some(se[0]),
-                beta_deg: Some(se[1]),
+                k: k.clone()
+                    .map(|k| k.iter().map(|v| (v * 0.5).abs()).collect()),
+                alpha_deg: Some(se[0].abs()),
+                beta_deg: Some(se[1].abs()),
                 gamma_deg: None,
-                offset: se,
+                offset: se.map(f64::abs),
                 names: (0..model.n_params()).map(|i| format!("p{i}")).collect(),
                 correlation: (0..model.n_params())
                     .map(|i| {

@@ -540,9 +540,11 @@ fn report_of_any_column_name_writes_bounded_files_and_well_formed_svg() {
     // (column name, how the page shows it)
     let names: [(&str, String); 5] = [
         ("a/b", "a/b".into()),
+        // (U+0085 inside the name: the reader trims white space, which
+        // U+0085 is, from a header's ends.)
         (
-            "T\u{1}\u{1b}[31m\u{7f}\u{85}",
-            "T\u{FFFD}\u{FFFD}[31m\u{FFFD}\u{FFFD}".into(),
+            "T\u{1}\u{1b}[31m\u{7f}\u{85}x",
+            "T\u{FFFD}\u{FFFD}[31m\u{FFFD}\u{FFFD}x".into(),
         ),
         ("<&>\"' T", "&lt;&amp;&gt;&quot;&#39; T".into()),
         ("température °C 温度", "température °C 温度".into()),

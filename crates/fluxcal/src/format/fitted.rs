@@ -78,12 +78,33 @@ impl CalibrationFile {
         file.layout = layout;
         // The loader itself on the text the file would hold: a value that
         // JSON cannot hold (a NaN is written as null) fails here too.
-        let message = match CalibrationFile::from_json(&file.to_json(), Path::new("fit")) {
-            Ok(back) if back == file => return Ok(file),
-            Ok(_) => "it does not read back as written".to_string(),
-            Err(Error::CalibrationFile { message, .. }) => message,
-            Err(e) => e.to_string(),
+        let reads_back = |file: &CalibrationFile| match CalibrationFile::from_json(
+            &file.to_json(),
+            Path::new("fit"),
+        ) {
+            Ok(back) if back == *file => Ok(()),
+            Ok(_) => Err("it does not read back as written".to_string()),
+            Err(Error::CalibrationFile { message, .. }) => Err(message),
+            Err(e) => Err(e.to_string()),
         };
+        let mut message = match reads_back(&file) {
+            Ok(()) => return Ok(file),
+            Err(m) => m,
+        };
+        // Standard errors that overflow (readings of 1e40 nT) say nothing:
+        // the calibration is kept without them rather than not written.
+        // The same for the predicted errors of its extrapolation.
+        let mut without = file.clone();
+        without.uncertainty = None;
+        if let Some(fit) = without.fit.as_mut() {
+            fit.extrapolation = None;
+        }
+        if without != file {
+            match reads_back(&without) {
+                Ok(()) => return Ok(without),
+                Err(m) => message = m,
+            }
+        }
         let fitted = &cal.report.params;
         let p = &file.params;
         let angles = [
