@@ -106,6 +106,7 @@ pub fn to_py(e: &fluxcal::Error) -> PyErr {
     match e {
         E::TooFewSamples { .. } => TooFewSamplesError::new_err(msg),
         E::Data { .. }
+        | E::Options(_)
         | E::OutOfRange(_)
         | E::InvalidOption { .. }
         | E::InvalidData(_)

@@ -94,7 +94,7 @@ def test_options(good):
     m, f = good
     with pytest.raises(fluxcal.InputError, match="polynomial order 9 is above the highest supported order 3"):
         fluxcal.fit(m, f, model="poly9")
-    with pytest.raises(fluxcal.InputError, match="robust='tukey'"):
+    with pytest.raises(fluxcal.InputError, match="robust: unknown method 'tukey'"):
         fluxcal.fit(m, f, robust="tukey")
     with pytest.raises(fluxcal.InputError, match="unknown unit 'furlong'"):
         fluxcal.fit(m, f, units="furlong")

@@ -87,7 +87,10 @@ def test_clamped_temperatures_are_warned_of_and_refused_alike(tmp_path, cli):
     write_csv(hot, sensor(b, hot_t), f, hot_t)
     cal = fluxcal.load(cal_path)
     # Clamped by default: one warning, in each front end's words.
-    want = cli_warnings(cli("eval", cal_path, hot, "--temp-col", "T"))
+    # (The Python fit stored its array under the column name "temperature";
+    # the CLI reads the file's column T.)
+    want = [w.replace("column 'T'", "column 'temperature'")
+            for w in cli_warnings(cli("eval", cal_path, hot, "--temp-col", "T"))]
     assert len(want) == 1 and "clamped to the range (--outside clamp)" in want[0], want
     got, _ = py_warnings(lambda: cal.eval(sensor(b, hot_t), f, temperature=hot_t))
     assert got == [want[0].replace("(--outside clamp)", '(outside="clamp")')]
@@ -95,7 +98,7 @@ def test_clamped_temperatures_are_warned_of_and_refused_alike(tmp_path, cli):
     assert got == [want[0].replace("(--outside clamp)", '(outside="clamp")')]
     # Refused under outside="error", naming where.
     p = cli("eval", cal_path, hot, "--temp-col", "T", "--outside", "error", check=False)
-    cli_msg = cli_error(p)
+    cli_msg = cli_error(p).replace("column 'T'", "column 'temperature'")
     with pytest.raises(fluxcal.InputError) as e:
         cal.eval(sensor(b, hot_t), f, temperature=hot_t, outside="error")
     first = int(np.argmax(hot_t > 40.0))
@@ -104,9 +107,9 @@ def test_clamped_temperatures_are_warned_of_and_refused_alike(tmp_path, cli):
     # A non-finite temperature is refused, naming the column and sample.
     bad = hot_t.copy()
     bad[5] = np.nan
-    with pytest.raises(fluxcal.InputError, match=r"'T' is NaN at sample 5"):
+    with pytest.raises(fluxcal.InputError, match=r"'temperature' is NaN at sample 5"):
         cal.eval(sensor(b, hot_t), f, temperature=bad)
-    with pytest.raises(fluxcal.InputError, match=r"'T' is NaN at sample 5"):
+    with pytest.raises(fluxcal.InputError, match=r"'temperature' is NaN at sample 5"):
         cal.apply(sensor(b, hot_t), temperature=bad)
 
 
