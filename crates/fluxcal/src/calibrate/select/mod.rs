@@ -25,6 +25,8 @@ mod tests;
 
 use crate::calibrate::coverage::Level;
 use crate::calibrate::crossval::{cross_validate, CvOptions, Fold};
+// The report's figures read the covariate columns as the fit does.
+#[cfg_attr(not(feature = "report"), allow(unused_imports))]
 pub(crate) use crate::calibrate::fit::options::covariate_column;
 use crate::calibrate::fit::options::{CovariateInput, FitOptions, FitReport};
 use crate::calibrate::robust::masked::fit_robust_masked;
